@@ -1,0 +1,40 @@
+# lapctl: every target creates .venv when it is missing and installs the exact
+# tested versions from constraints.txt into it.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.lapctl-installed
+OUT    ?= bench-out
+
+.PHONY: venv test lint typecheck pytest bench docs clean
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml constraints.txt
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	# torch first, pinned: the CPU build on disk, never a multi-GB CUDA download.
+	$(BIN)/python -m pip install --quiet -c constraints.txt torch==2.13.0
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[dev,ray,docs]'
+	touch $(STAMP)
+
+lint: $(STAMP)
+	$(BIN)/ruff check lapctl tests benchmarks
+	$(BIN)/ruff format --check lapctl tests benchmarks
+
+typecheck: $(STAMP)
+	$(BIN)/mypy lapctl
+
+pytest: $(STAMP)
+	$(BIN)/python -m pytest -n 2 lapctl tests
+
+test: lint typecheck pytest
+
+bench: $(STAMP)
+	$(BIN)/lapctl bench --out $(OUT)
+
+docs: $(STAMP)
+	$(BIN)/sphinx-build -W --keep-going -b html docs docs/_build/html
+
+clean:
+	rm -rf $(VENV) docs/_build .pytest_cache .mypy_cache .ruff_cache

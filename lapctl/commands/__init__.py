@@ -1,0 +1,1 @@
+"""Sub-commands of the ``lapctl`` command line (one module each)."""

@@ -1,0 +1,1 @@
+"""lapctl.evaluation."""

@@ -1,0 +1,39 @@
+"""Kinematics of the laparoscope arm: Pinocchio model, RCM, camera, actions, coal distances.
+
+>>> from lapctl.kinematics import LaparoscopeArm
+>>> LaparoscopeArm().n_active
+4
+"""
+
+from lapctl.kinematics.actions import (
+    DISCRETE_ACTIONS,
+    STEP_ANGLE_RAD,
+    STEP_INSERTION_M,
+    STEP_LIMITS,
+    JointStep,
+    action_delta,
+    apply_action,
+    apply_delta,
+)
+from lapctl.kinematics.arm import ACTIVE_JOINT_NAMES, DEFAULT_SETUP, SETUP_JOINT_NAMES, LaparoscopeArm
+from lapctl.kinematics.camera import DEFAULT_FOV_Y_DEG, CameraIntrinsics
+from lapctl.kinematics.collision import Clearances, CollisionModel
+
+__all__ = [
+    "LaparoscopeArm",
+    "ACTIVE_JOINT_NAMES",
+    "SETUP_JOINT_NAMES",
+    "DEFAULT_SETUP",
+    "DISCRETE_ACTIONS",
+    "JointStep",
+    "STEP_ANGLE_RAD",
+    "STEP_INSERTION_M",
+    "STEP_LIMITS",
+    "action_delta",
+    "apply_action",
+    "apply_delta",
+    "CollisionModel",
+    "Clearances",
+    "CameraIntrinsics",
+    "DEFAULT_FOV_Y_DEG",
+]

@@ -1,0 +1,117 @@
+"""Pinhole intrinsics of the laparoscope camera and the image-feature convention.
+
+Image features (DESIGN.md): a pixel ``(u, v)`` maps to normalised image
+coordinates ``x = (u - cx) / (W / 2)``, ``y = (v - cy) / (H / 2)``, so the image
+spans [-1, 1] on both axes; ``size`` is an apparent length divided by the image
+width. Pixel centres follow OpenCV: pixel ``i`` covers [i - 0.5, i + 0.5], so
+``cx = (W - 1) / 2``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from lapctl.errors import ConfigurationError
+
+__all__ = ["CameraIntrinsics", "DEFAULT_FOV_Y_DEG"]
+
+#: Vertical field of view of the simulated 0° laparoscope (typical scopes: 70–80° diagonal).
+DEFAULT_FOV_Y_DEG = 70.0
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """Pinhole camera with square pixels and the principal point at the centre.
+
+    Args:
+        width: Image width (px).
+        height: Image height (px).
+        fov_y_deg: Vertical field of view (degrees), as PyBullet's projection takes it.
+        near_m: Near clipping distance for rendering.
+        far_m: Far clipping distance for rendering.
+
+    Example:
+        >>> cam = CameraIntrinsics(128, 128)
+        >>> round(cam.fy, 2)
+        91.4
+        >>> cam.project([[0.0, 0.0, 0.1]]).tolist()
+        [[63.5, 63.5]]
+    """
+
+    width: int = 128
+    height: int = 128
+    fov_y_deg: float = DEFAULT_FOV_Y_DEG
+    near_m: float = 0.002
+    far_m: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 8 <= v <= 4096:
+                raise ConfigurationError(f"{name} must be an integer in [8, 4096], got {v!r}")
+        if not (np.isfinite(self.fov_y_deg) and 1.0 <= self.fov_y_deg <= 170.0):
+            raise ConfigurationError(f"fov_y_deg must be in [1, 170], got {self.fov_y_deg!r}")
+        if not (0 < self.near_m < self.far_m):
+            raise ConfigurationError(f"need 0 < near_m < far_m, got {self.near_m}, {self.far_m}")
+
+    @property
+    def fy(self) -> float:
+        """Focal length in pixels (vertical = horizontal: square pixels)."""
+        return (self.height / 2.0) / math.tan(math.radians(self.fov_y_deg) / 2.0)
+
+    @property
+    def fx(self) -> float:
+        """Horizontal focal length in pixels (equals ``fy``)."""
+        return self.fy
+
+    @property
+    def cx(self) -> float:
+        """Principal point, x (px)."""
+        return (self.width - 1) / 2.0
+
+    @property
+    def cy(self) -> float:
+        """Principal point, y (px)."""
+        return (self.height - 1) / 2.0
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """The 3×3 camera matrix K."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def project(self, points_camera: ArrayLike) -> np.ndarray:
+        """Project (N, 3) points in the optical frame (z forward) to (N, 2) pixels."""
+        p = np.atleast_2d(np.asarray(points_camera, dtype=float))
+        if p.shape[1] != 3:
+            raise ConfigurationError(f"points must have shape (N, 3), got {p.shape}")
+        z = p[:, 2]
+        if np.any(z <= 0):
+            raise ConfigurationError("cannot project points at or behind the camera (z <= 0)")
+        return np.stack([self.fx * p[:, 0] / z + self.cx, self.fy * p[:, 1] / z + self.cy], axis=1)
+
+    def pixels_to_features(self, uv: ArrayLike) -> np.ndarray:
+        """Pixel coordinates (..., 2) to normalised features x, y in [-1, 1]."""
+        a = np.asarray(uv, dtype=float)
+        return np.stack(
+            [(a[..., 0] - self.cx) / (self.width / 2.0), (a[..., 1] - self.cy) / (self.height / 2.0)],
+            axis=-1,
+        )
+
+    def features_to_pixels(self, xy: ArrayLike) -> np.ndarray:
+        """Normalised features (..., 2) to pixel coordinates."""
+        a = np.asarray(xy, dtype=float)
+        return np.stack(
+            [a[..., 0] * self.width / 2.0 + self.cx, a[..., 1] * self.height / 2.0 + self.cy], axis=-1
+        )
+
+    def feature_to_metric_scale(self) -> tuple[float, float]:
+        """Factors that turn feature x, y into metric normalised coordinates X/Z, Y/Z."""
+        return (self.width / 2.0) / self.fx, (self.height / 2.0) / self.fy
+
+    def scaled(self, width: int, height: int) -> CameraIntrinsics:
+        """The same lens at another resolution."""
+        return CameraIntrinsics(width, height, self.fov_y_deg, self.near_m, self.far_m)

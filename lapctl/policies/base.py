@@ -1,0 +1,78 @@
+"""The policy interface every controller implements, and the policy registry."""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Mapping
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from lapctl.errors import ConfigurationError
+
+__all__ = ["Policy", "make_policy", "register_policy", "available_policies"]
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """A controller: reads an observation (and the env's ``info``), returns an action.
+
+    ``info`` carries ground truth; a policy must not read ``info["features"]``
+    unless it is an oracle and says so in its name. Policies may read
+    ``info["q"]`` (the arm's joint encoders, which a real robot has) and the
+    camera intrinsics.
+    """
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start a new episode (clear internal state; seed any randomness)."""
+        ...
+
+    def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> Any:
+        """Return the action for this observation."""
+        ...
+
+
+# name -> "module:attribute" of a factory taking **kwargs; imported lazily so
+# that, e.g., torch is imported only when the DQN is asked for.
+_REGISTRY: dict[str, str | Callable[..., Policy]] = {
+    "random": "lapctl.policies.random_policy:RandomPolicy",
+    "ibvs": "lapctl.policies.ibvs:IBVSPolicy",
+    "ibvs-discrete": "lapctl.policies.ibvs:DiscreteIBVSPolicy",
+    "ibvs-oracle": "lapctl.policies.ibvs:OracleIBVSPolicy",
+    "dqn": "lapctl.policies.dqn.policy:DQNPolicy",
+}
+
+
+def register_policy(name: str, factory: str | Callable[..., Policy]) -> None:
+    """Register a policy factory under ``name`` (a callable or ``"module:attr"``)."""
+    if not isinstance(name, str) or not name:
+        raise ConfigurationError(f"policy name must be a non-empty string, got {name!r}")
+    _REGISTRY[name] = factory
+
+
+def available_policies() -> tuple[str, ...]:
+    """Names :func:`make_policy` accepts."""
+    return tuple(sorted(_REGISTRY))
+
+
+def make_policy(name: str, **kwargs: Any) -> Policy:
+    """Build the policy registered as ``name`` with keyword arguments ``kwargs``.
+
+    Raises:
+        ConfigurationError: For an unknown name.
+
+    Example:
+        >>> make_policy("no-such-policy")
+        Traceback (most recent call last):
+        ...
+        lapctl.errors.ConfigurationError: unknown policy 'no-such-policy'; available: ...
+    """
+    if name not in _REGISTRY:
+        raise ConfigurationError(
+            f"unknown policy {name!r}; available: {', '.join(available_policies())}"
+        )
+    factory = _REGISTRY[name]
+    if isinstance(factory, str):
+        module_name, attr = factory.split(":")
+        factory = getattr(importlib.import_module(module_name), attr)
+    return factory(**kwargs)
