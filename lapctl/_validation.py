@@ -46,5 +46,7 @@ def positive(value: Any, name: str) -> float:
 def choice(value: Any, allowed: tuple[str, ...] | list[str], name: str) -> str:
     """Return ``value`` if it is one of ``allowed``, else raise a clear error."""
     if value not in allowed:
-        raise ConfigurationError(f"unknown {name} {value!r}; allowed: {', '.join(map(str, allowed))}")
+        raise ConfigurationError(
+            f"unknown {name} {value!r}; allowed: {', '.join(map(str, allowed))}"
+        )
     return str(value)

@@ -15,7 +15,12 @@ from lapctl.kinematics.actions import (
     apply_action,
     apply_delta,
 )
-from lapctl.kinematics.arm import ACTIVE_JOINT_NAMES, DEFAULT_SETUP, SETUP_JOINT_NAMES, LaparoscopeArm
+from lapctl.kinematics.arm import (
+    ACTIVE_JOINT_NAMES,
+    DEFAULT_SETUP,
+    SETUP_JOINT_NAMES,
+    LaparoscopeArm,
+)
 from lapctl.kinematics.camera import DEFAULT_FOV_Y_DEG, CameraIntrinsics
 from lapctl.kinematics.collision import Clearances, CollisionModel
 

@@ -32,10 +32,10 @@ STEP_LIMITS.setflags(write=False)
 
 
 class JointStep(NamedTuple):
-    """One discrete action: add ``delta`` to the active joint at ``index``."""
+    """One discrete action: add ``delta`` to the active joint at ``joint_index``."""
 
     name: str
-    index: int
+    joint_index: int
     delta: float
 
 
@@ -59,10 +59,12 @@ def action_delta(action: int) -> np.ndarray:
     if isinstance(action, bool) or not isinstance(action, (int, np.integer)):
         raise ActionError(f"a discrete action must be an integer 0-5, got {action!r}")
     if not 0 <= int(action) < len(DISCRETE_ACTIONS):
-        raise ActionError(f"discrete action must be in 0..{len(DISCRETE_ACTIONS) - 1}, got {action}")
+        raise ActionError(
+            f"discrete action must be in 0..{len(DISCRETE_ACTIONS) - 1}, got {action}"
+        )
     step = DISCRETE_ACTIONS[int(action)]
     delta = np.zeros(4)
-    delta[step.index] = step.delta
+    delta[step.joint_index] = step.delta
     return delta
 
 

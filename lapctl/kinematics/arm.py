@@ -94,7 +94,9 @@ class LaparoscopeArm:
         self.data: pin.Data = self.model.createData()
         names = tuple(self.model.names[1:])
         if names != ACTIVE_JOINT_NAMES:
-            raise KinematicsError(f"expected active joints {ACTIVE_JOINT_NAMES}, URDF gives {names}")
+            raise KinematicsError(
+                f"expected active joints {ACTIVE_JOINT_NAMES}, URDF gives {names}"
+            )
         if not self.model.existFrame(self.camera_frame):
             raise KinematicsError(f"URDF {path} has no link named {self.camera_frame!r}")
         self._camera_fid = self.model.getFrameId(self.camera_frame)
@@ -171,7 +173,7 @@ class LaparoscopeArm:
         return bool(np.all(arr >= self._lower - tol) and np.all(arr <= self._upper + tol))
 
     def check_within_limits(self, q: ArrayLike, name: str = "q") -> np.ndarray:
-        """Return ``q`` (validated copy) if inside the limits, else raise :class:`JointLimitError`."""
+        """Return a validated copy of ``q``, or raise :class:`JointLimitError` outside the limits."""
         arr = self.check_q(q, name=name)
         bad = (arr < self._lower - _LIMIT_SLACK) | (arr > self._upper + _LIMIT_SLACK)
         if np.any(bad):
@@ -206,7 +208,9 @@ class LaparoscopeArm:
         """4×4 ``world_T_camera`` of ``camera_optical`` (OpenCV optical frame) at ``q``."""
         arr = self.check_q(q)
         pin.forwardKinematics(self.model, self.data, arr)
-        return np.array(pin.updateFramePlacement(self.model, self.data, self._camera_fid).homogeneous)
+        return np.array(
+            pin.updateFramePlacement(self.model, self.data, self._camera_fid).homogeneous
+        )
 
     def camera_jacobian(self, q: ArrayLike) -> np.ndarray:
         """Camera twist Jacobian, shape (6, 4), expressed in the camera frame.
@@ -223,8 +227,9 @@ class LaparoscopeArm:
     def camera_pose_and_jacobian(self, q: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """``(camera_pose(q), camera_jacobian(q))`` from one forward pass (hot path)."""
         arr = self.check_q(q)
-        jac = pin.computeFrameJacobian(self.model, self.data, arr, self._camera_fid, pin.LOCAL)
+        pin.computeJointJacobians(self.model, self.data, arr)  # includes forward kinematics
         pose = pin.updateFramePlacement(self.model, self.data, self._camera_fid).homogeneous
+        jac = pin.getFrameJacobian(self.model, self.data, self._camera_fid, pin.LOCAL)
         return np.array(pose), np.array(jac)
 
     def rcm_error(self, q: ArrayLike) -> float:

@@ -97,7 +97,10 @@ class CameraIntrinsics:
         """Pixel coordinates (..., 2) to normalised features x, y in [-1, 1]."""
         a = np.asarray(uv, dtype=float)
         return np.stack(
-            [(a[..., 0] - self.cx) / (self.width / 2.0), (a[..., 1] - self.cy) / (self.height / 2.0)],
+            [
+                (a[..., 0] - self.cx) / (self.width / 2.0),
+                (a[..., 1] - self.cy) / (self.height / 2.0),
+            ],
             axis=-1,
         )
 
@@ -105,7 +108,8 @@ class CameraIntrinsics:
         """Normalised features (..., 2) to pixel coordinates."""
         a = np.asarray(xy, dtype=float)
         return np.stack(
-            [a[..., 0] * self.width / 2.0 + self.cx, a[..., 1] * self.height / 2.0 + self.cy], axis=-1
+            [a[..., 0] * self.width / 2.0 + self.cx, a[..., 1] * self.height / 2.0 + self.cy],
+            axis=-1,
         )
 
     def feature_to_metric_scale(self) -> tuple[float, float]:

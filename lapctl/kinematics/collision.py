@@ -44,7 +44,9 @@ def _check_pose(T: ArrayLike, name: str) -> np.ndarray:
     except (TypeError, ValueError) as exc:
         raise KinematicsError(f"{name} must be a 4x4 numeric matrix") from exc
     if arr.shape != (4, 4) or not np.all(np.isfinite(arr)):
-        raise KinematicsError(f"{name} must be a finite 4x4 homogeneous matrix, got shape {arr.shape}")
+        raise KinematicsError(
+            f"{name} must be a finite 4x4 homogeneous matrix, got shape {arr.shape}"
+        )
     R = arr[:3, :3]
     if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
         raise KinematicsError(f"{name} rotation block is not a rotation matrix")
@@ -103,13 +105,17 @@ class CollisionModel:
         T[:3, 3] = T[:3, 3] - self._scope_half * T[:3, 2]
         return T
 
-    def _distance(self, g1: object, tf1: coal.Transform3s, g2: object, tf2: coal.Transform3s) -> float:
+    def _distance(
+        self, g1: object, tf1: coal.Transform3s, g2: object, tf2: coal.Transform3s
+    ) -> float:
         result = coal.DistanceResult()
         return float(coal.distance(g1, tf1, g2, tf2, self._request, result))
 
     def scope_to_tissue(self, q: ArrayLike) -> float:
         """Signed distance (m) from the scope to the tissue half-space."""
-        return self._distance(self._scope, _transform(self.scope_pose(q)), self._tissue, self._identity)
+        return self._distance(
+            self._scope, _transform(self.scope_pose(q)), self._tissue, self._identity
+        )
 
     def scope_to_instrument(self, q: ArrayLike, world_T_instrument: ArrayLike) -> float:
         """Distance (m) between the scope and the instrument shaft.
