@@ -1,0 +1,209 @@
+r"""One step of Algorithm 1: ε-greedy acting, the TD update and the target copy.
+
+The update minimises, over a sampled batch, the TD error
+
+.. math::
+
+    y = \sum_{k=0}^{n-1} \gamma^k r_{t+k} + \gamma^n (1 - d)\,
+        Q_{\bar\theta}\bigl(s_{t+n}, a^*\bigr), \qquad
+    a^* = \begin{cases}
+        \arg\max_a Q_{\theta}(s_{t+n}, a) & \text{Double DQN} \\
+        \arg\max_a Q_{\bar\theta}(s_{t+n}, a) & \text{otherwise}
+    \end{cases}
+
+with the squared error (the paper) or the Huber loss, plus
+``move_loss_weight`` times the cross-entropy of the move head against the
+threshold decision's labels. :math:`\bar\theta` (the target network) is
+copied from :math:`\theta` every ``target_update_every`` updates.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F  # noqa: N812
+
+from lapctl.errors import CheckpointError, ConfigurationError
+from lapctl.policies.dqn.config import DQNConfig
+from lapctl.policies.dqn.network import QNetwork
+from lapctl.policies.dqn.replay import ReplayBatch
+
+__all__ = ["DQNAgent", "UpdateStats", "resolve_device"]
+
+
+@dataclass(frozen=True)
+class UpdateStats:
+    """Figures of one gradient update.
+
+    Attributes:
+        loss: Total loss (TD loss + weighted move loss).
+        td_loss: TD loss (squared or Huber).
+        move_loss: Cross-entropy of the move head.
+        mean_q: Mean Q value of the taken actions.
+        move_accuracy: Share of the batch whose move decision matches its label.
+        grad_norm: Global gradient norm before clipping.
+        target_synced: Whether the target network was copied after this update.
+    """
+
+    loss: float
+    td_loss: float
+    move_loss: float
+    mean_q: float
+    move_accuracy: float
+    grad_norm: float
+    target_synced: bool
+
+
+def resolve_device(device: str | torch.device) -> torch.device:
+    """Return ``device`` as a ``torch.device``; ``"cuda"`` must be available.
+
+    Raises:
+        ConfigurationError: For an unknown device or CUDA that is not there.
+    """
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as exc:
+        raise ConfigurationError(f"unknown device {device!r}; allowed: cpu, cuda") from exc
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigurationError("device 'cuda' was asked for but torch sees no CUDA GPU")
+    if dev.type not in ("cpu", "cuda"):
+        raise ConfigurationError(f"unsupported device {device!r}; allowed: cpu, cuda")
+    return dev
+
+
+class DQNAgent:
+    """Online and target :class:`QNetwork`, optimiser and the update rule.
+
+    Args:
+        config: Hyperparameters (optimiser, loss, Double DQN, n-step, ...).
+        device: ``"cpu"`` or ``"cuda"``.
+
+    Raises:
+        ConfigurationError: For an unavailable device.
+    """
+
+    def __init__(self, config: DQNConfig, device: str | torch.device = "cpu") -> None:
+        self.config = config
+        self.device = resolve_device(device)
+        self.online = QNetwork(config.n_actions, config.image_size).to(self.device)
+        self.target = copy.deepcopy(self.online)
+        self.target.requires_grad_(False)
+        self.target.eval()
+        params = self.online.parameters()
+        self.optimizer: torch.optim.Optimizer
+        if config.optimizer == "adam":
+            self.optimizer = torch.optim.Adam(params, lr=config.learning_rate)
+        else:
+            self.optimizer = torch.optim.RMSprop(params, lr=config.learning_rate)
+        self.updates = 0
+
+    @property
+    def n_actions(self) -> int:
+        """Number of discrete actions."""
+        return self.online.n_actions
+
+    def _to_device(self, frames: np.ndarray) -> torch.Tensor:
+        # uint8 all the way to the device; the network normalises
+        return torch.from_numpy(frames).to(self.device, non_blocking=True)
+
+    @torch.no_grad()
+    def q_values(self, frame: np.ndarray) -> np.ndarray:
+        """Q values of one uint8 frame ``(H, W, 3)`` as a float64 vector."""
+        x = self._to_device(np.ascontiguousarray(frame)[None])
+        return self.online.q_values(x)[0].double().cpu().numpy()
+
+    def act(self, frame: np.ndarray, epsilon: float, rng: np.random.Generator) -> int:
+        """ε-greedy action: random with probability ``epsilon``, else greedy."""
+        if rng.random() < epsilon:
+            return int(rng.integers(self.n_actions))
+        return int(np.argmax(self.q_values(frame)))
+
+    def td_loss(self, batch: ReplayBatch) -> torch.Tensor:
+        """TD loss of ``batch`` under the current networks (no update)."""
+        with torch.no_grad():
+            return self._losses(batch)[1]
+
+    def _losses(
+        self, batch: ReplayBatch
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        cfg = self.config
+        obs = self._to_device(batch.observations)
+        nxt = self._to_device(batch.next_observations)
+        actions = torch.from_numpy(batch.actions).to(self.device)
+        returns = torch.from_numpy(batch.returns).to(self.device)
+        discounts = torch.from_numpy(batch.discounts).to(self.device)
+        labels = torch.from_numpy(batch.move_labels).to(self.device)
+        out = self.online(obs)
+        q_taken = out.q.gather(1, actions[:, None])[:, 0]
+        with torch.no_grad():
+            q_next_target = self.target.q_values(nxt)
+            if cfg.double_dqn:
+                best = self.online.q_values(nxt).argmax(1, keepdim=True)
+            else:
+                best = q_next_target.argmax(1, keepdim=True)
+            y = returns + discounts * q_next_target.gather(1, best)[:, 0]
+        if cfg.loss == "huber":
+            td = F.smooth_l1_loss(q_taken, y)
+        else:
+            td = F.mse_loss(q_taken, y)
+        move = F.cross_entropy(out.move_logits, labels)
+        total = td + cfg.move_loss_weight * move if cfg.move_loss_weight > 0 else td
+        move_acc = (out.move_logits.argmax(1) == labels).float().mean()
+        return total, td, move, q_taken.mean(), move_acc
+
+    def update(self, batch: ReplayBatch) -> UpdateStats:
+        """One gradient step on ``batch``; copies the target when it is due."""
+        self.online.train()
+        total, td, move, mean_q, move_acc = self._losses(batch)
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        max_norm = self.config.max_grad_norm
+        grad_norm = torch.nn.utils.clip_grad_norm_(
+            self.online.parameters(), max_norm if max_norm is not None else float("inf")
+        )
+        self.optimizer.step()
+        self.updates += 1
+        synced = self.updates % self.config.target_update_every == 0
+        if synced:
+            self.sync_target()
+        return UpdateStats(
+            loss=float(total.detach()),
+            td_loss=float(td.detach()),
+            move_loss=float(move.detach()),
+            mean_q=float(mean_q.detach()),
+            move_accuracy=float(move_acc),
+            grad_norm=float(grad_norm),
+            target_synced=synced,
+        )
+
+    def sync_target(self) -> None:
+        """Copy the online network's weights into the target network."""
+        self.target.load_state_dict(self.online.state_dict())
+
+    def state_dict(self) -> dict[str, Any]:
+        """Weights of both networks, the optimiser state and the update counter."""
+        return {
+            "online": self.online.state_dict(),
+            "target": self.target.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "updates": self.updates,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict`.
+
+        Raises:
+            CheckpointError: When the weights are of another architecture or
+                the state is incomplete.
+        """
+        try:
+            self.online.load_state_dict(state["online"])
+            self.target.load_state_dict(state["target"])
+            self.optimizer.load_state_dict(state["optimizer"])
+            self.updates = int(state["updates"])
+        except (KeyError, RuntimeError, ValueError, TypeError) as exc:
+            raise CheckpointError(f"agent state does not fit this network: {exc}") from exc

@@ -1,0 +1,293 @@
+"""Safe, atomic saving and loading of DQN models and training checkpoints.
+
+Two formats, neither of which can run code when it is read:
+
+* a **model** (what :class:`~lapctl.policies.dqn.policy.DQNPolicy` loads and
+  what ships under ``lapctl/assets/models/``) is a safetensors file: the
+  online network's tensors plus string metadata (format tag, number of
+  actions, image size, the training config as JSON);
+* a **training checkpoint** is a ``torch.save`` archive of tensors, numbers
+  and strings only, read back with ``torch.load(..., weights_only=True)``,
+  whose restricted unpickler refuses any other object; the replay buffer's
+  arrays go beside it in an ``.npz`` file read with ``allow_pickle=False``.
+
+Every file is written to a temporary file in the same folder, flushed to
+disk and renamed over the target, so a crash leaves the previous file whole.
+Anything unreadable (corrupt, truncated, another architecture, a pickle
+payload) raises :class:`~lapctl.errors.CheckpointError`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+import torch
+
+from lapctl.errors import CheckpointError, ConfigurationError
+from lapctl.policies.dqn.config import DQNConfig
+from lapctl.policies.dqn.network import QNetwork
+
+__all__ = [
+    "LoadedModel",
+    "MODEL_FORMAT",
+    "TRAINING_FORMAT",
+    "atomic_write",
+    "save_model",
+    "load_model",
+    "save_training_state",
+    "load_training_state",
+    "save_arrays",
+    "load_arrays",
+]
+
+MODEL_FORMAT = "lapctl-dqn-model"
+TRAINING_FORMAT = "lapctl-dqn-training"
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class LoadedModel:
+    """A network read from a model or training checkpoint.
+
+    Attributes:
+        network: The :class:`QNetwork` in eval mode, weights loaded.
+        config: The training configuration stored with it, if any.
+        metadata: The file's string metadata.
+    """
+
+    network: QNetwork
+    config: DQNConfig | None
+    metadata: dict[str, str]
+
+
+def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], object]) -> Path:
+    """Write a file through ``write(fileobj)`` to a temporary file, then rename it.
+
+    Raises:
+        CheckpointError: When the folder is not writable or ``write`` fails;
+            the target is then untouched and no temporary file is left.
+    """
+    target = Path(path)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    except OSError as exc:
+        raise CheckpointError(f"cannot write {target}: {exc}") from exc
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, target)
+    except BaseException as exc:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        if isinstance(exc, OSError):
+            raise CheckpointError(f"cannot write {target}: {exc}") from exc
+        raise
+    return target
+
+
+def _read_bytes(path: str | os.PathLike[str]) -> bytes:
+    p = Path(path)
+    try:
+        return p.read_bytes()
+    except FileNotFoundError as exc:
+        raise CheckpointError(f"checkpoint {p} does not exist") from exc
+    except OSError as exc:
+        raise CheckpointError(f"cannot read checkpoint {p}: {exc}") from exc
+
+
+# ------------------------------------------------------------------- models
+def save_model(
+    path: str | os.PathLike[str],
+    network: QNetwork,
+    config: DQNConfig | None = None,
+    metadata: dict[str, str] | None = None,
+) -> Path:
+    """Save ``network``'s weights as a safetensors model file (atomically).
+
+    Args:
+        path: Target file (``.safetensors``).
+        network: The network to save.
+        config: Training configuration to store beside the weights.
+        metadata: Extra string metadata (e.g. the git commit).
+
+    Returns:
+        The written path.
+    """
+    from safetensors.torch import save
+
+    meta = {str(k): str(v) for k, v in (metadata or {}).items()}
+    meta.update(
+        format=MODEL_FORMAT,
+        version=str(FORMAT_VERSION),
+        n_actions=str(network.n_actions),
+        image_size=str(network.image_size),
+        config=config.to_json() if config is not None else "",
+    )
+    tensors = {k: v.detach().cpu().contiguous() for k, v in network.state_dict().items()}
+    blob = save(tensors, metadata=meta)
+    return atomic_write(path, lambda fh: fh.write(blob))
+
+
+def _build_network(n_actions: Any, image_size: Any, source: str) -> QNetwork:
+    try:
+        return QNetwork(int(n_actions), int(image_size))
+    except (TypeError, ValueError, ConfigurationError) as exc:
+        raise CheckpointError(f"{source}: bad architecture metadata: {exc}") from exc
+
+
+def _load_weights(network: QNetwork, tensors: dict[str, Any], source: str) -> None:
+    expected = network.state_dict()
+    missing = sorted(set(expected) - set(tensors))
+    unexpected = sorted(set(tensors) - set(expected))
+    if missing or unexpected:
+        raise CheckpointError(
+            f"{source} is of another architecture: missing {missing[:3]}, "
+            f"unexpected {unexpected[:3]}"
+        )
+    for name, ref in expected.items():
+        t = tensors[name]
+        if not isinstance(t, torch.Tensor) or tuple(t.shape) != tuple(ref.shape):
+            shape = tuple(t.shape) if isinstance(t, torch.Tensor) else type(t).__name__
+            raise CheckpointError(
+                f"{source} is of another architecture: {name} has shape {shape}, "
+                f"expected {tuple(ref.shape)}"
+            )
+    network.load_state_dict(tensors)
+
+
+def _parse_config(text: str | None, source: str) -> DQNConfig | None:
+    if not text:
+        return None
+    try:
+        return DQNConfig.from_json(text)
+    except ConfigurationError as exc:
+        raise CheckpointError(f"{source}: stored config is invalid: {exc}") from exc
+
+
+def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu") -> LoadedModel:
+    """Load a network from a safetensors model or a training checkpoint.
+
+    Raises:
+        CheckpointError: For a missing, corrupt, truncated or unsafe file, or
+            weights of another architecture.
+    """
+    data = _read_bytes(path)
+    source = f"checkpoint {path}"
+    if data[:2] == b"PK" or data[:1] == b"\x80":  # torch zip archive or legacy pickle
+        state = _torch_load(data, source)
+        if state.get("format") != TRAINING_FORMAT:
+            raise CheckpointError(f"{source} is not a lapctl DQN training checkpoint")
+        config = _parse_config(state.get("config"), source)
+        if config is None:
+            raise CheckpointError(f"{source} carries no config")
+        net = _build_network(config.n_actions, config.image_size, source)
+        agent = state.get("agent")
+        if not isinstance(agent, dict) or "online" not in agent:
+            raise CheckpointError(f"{source} carries no network weights")
+        _load_weights(net, agent["online"], source)
+        meta = {"format": TRAINING_FORMAT, "config": config.to_json()}
+        return LoadedModel(net.to(device).eval(), config, meta)
+    from safetensors import SafetensorError
+    from safetensors.torch import load
+
+    try:
+        tensors = load(data)
+        meta = _safetensors_metadata(data)
+    except (SafetensorError, ValueError, RuntimeError, OSError, UnicodeDecodeError) as exc:
+        raise CheckpointError(f"{source} is corrupt or not a model file: {exc}") from exc
+    if meta.get("format") != MODEL_FORMAT:
+        raise CheckpointError(f"{source} is not a lapctl DQN model (format {meta.get('format')!r})")
+    net = _build_network(meta.get("n_actions"), meta.get("image_size"), source)
+    _load_weights(net, tensors, source)
+    return LoadedModel(net.to(device).eval(), _parse_config(meta.get("config"), source), meta)
+
+
+def _safetensors_metadata(data: bytes) -> dict[str, str]:
+    n = int.from_bytes(data[:8], "little")
+    header = json.loads(data[8 : 8 + n].decode("utf-8"))
+    meta = header.get("__metadata__", {}) if isinstance(header, dict) else {}
+    return {str(k): str(v) for k, v in meta.items()}
+
+
+# ------------------------------------------------------- training checkpoints
+def save_training_state(path: str | os.PathLike[str], state: dict[str, Any]) -> Path:
+    """Save a training checkpoint (tensors, numbers, strings) atomically."""
+    payload = dict(state, format=TRAINING_FORMAT, version=FORMAT_VERSION)
+    return atomic_write(path, lambda fh: torch.save(payload, fh))
+
+
+def _torch_load(data: bytes, source: str) -> dict[str, Any]:
+    import io
+    import pickle
+
+    try:
+        state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, zipfile.BadZipFile) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise CheckpointError(
+            f"{source} is corrupt, truncated or holds objects other than weights "
+            f"(refused, nothing was executed): {first}"
+        ) from exc
+    except Exception as exc:  # any other unpickling failure of a hostile file
+        raise CheckpointError(f"{source} cannot be read safely: {exc}") from exc
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{source} does not hold a dictionary")
+    return state
+
+
+def load_training_state(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read a training checkpoint written by :func:`save_training_state`.
+
+    Raises:
+        CheckpointError: For a missing, corrupt, truncated or unsafe file, or
+            one of another format.
+    """
+    source = f"checkpoint {path}"
+    state = _torch_load(_read_bytes(path), source)
+    if state.get("format") != TRAINING_FORMAT:
+        raise CheckpointError(f"{source} is not a lapctl DQN training checkpoint")
+    if state.get("version") != FORMAT_VERSION:
+        raise CheckpointError(
+            f"{source} has format version {state.get('version')!r}, expected {FORMAT_VERSION}"
+        )
+    return state
+
+
+# ------------------------------------------------------------- numpy arrays
+def save_arrays(path: str | os.PathLike[str], arrays: dict[str, np.ndarray]) -> Path:
+    """Save numeric arrays as an uncompressed ``.npz`` file (atomically)."""
+    for name, arr in arrays.items():
+        if np.asarray(arr).dtype == object:
+            raise CheckpointError(f"array {name!r} has dtype object; only numeric arrays are saved")
+    payload: dict[str, Any] = dict(arrays)
+    return atomic_write(path, lambda fh: np.savez(fh, **payload))
+
+
+def load_arrays(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
+    """Read a ``.npz`` file of numeric arrays without unpickling anything.
+
+    Raises:
+        CheckpointError: For a missing, corrupt or truncated file, or one
+            holding pickled objects.
+    """
+    p = Path(path)
+    try:
+        with np.load(p, allow_pickle=False) as npz:
+            return {name: npz[name] for name in npz.files}
+    except FileNotFoundError as exc:
+        raise CheckpointError(f"replay file {p} does not exist") from exc
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
+        raise CheckpointError(f"replay file {p} is corrupt or unsafe: {exc}") from exc

@@ -1,0 +1,277 @@
+"""Training configuration of the DQN and its two presets, ``paper`` and ``improved``.
+
+``paper`` is Algorithm 1 of Yu et al. (2022) with the hyperparameters of their
+Sect. 6.1 exactly: RMSprop with learning rate 0.002, discount 0.9, greedy with
+probability 0.9 (a constant ε = 0.1), batch 64, replay memory 20 000, learning
+starts after 200 steps, one update every 5 steps, the target network copied
+every 200 updates, 8000 episodes, squared TD error. ``improved`` changes what
+measurement and the DQN literature say helps: Double DQN, 3-step returns, the
+Huber loss, Adam with gradient clipping, and an ε schedule that decays from 1.
+
+This module does not import torch.
+
+>>> paper = DQNConfig.from_preset("paper")
+>>> (paper.learning_rate, paper.gamma, paper.epsilon_end, paper.batch_size)
+(0.002, 0.9, 0.1, 64)
+>>> paper.with_overrides(episodes=10).episodes
+10
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from typing import Any
+
+from lapctl.errors import ConfigurationError
+
+__all__ = ["DQNConfig", "PRESETS", "TASKS", "SCENARIOS", "OPTIMIZERS", "LOSSES"]
+
+TASKS: tuple[str, ...] = ("recover", "track")
+SCENARIOS: tuple[str, ...] = ("A", "B", "C", "mixed")
+OPTIMIZERS: tuple[str, ...] = ("rmsprop", "adam")
+LOSSES: tuple[str, ...] = ("mse", "huber")
+
+
+@dataclass(frozen=True)
+class DQNConfig:
+    """Every hyperparameter of one DQN training run.
+
+    Attributes:
+        preset: Name of the preset the values came from (``"paper"``,
+            ``"improved"`` or ``"custom"``); informative only.
+        task: ``"recover"`` (``lapctl/LapRecover-v0``, six actions) or
+            ``"track"`` (``lapctl/LapTrack-v0``, seven actions with hold).
+        scenario: ``"A"``, ``"B"``, ``"C"``, or ``"mixed"`` (one of the three
+            drawn at random for every episode).
+        image_size: Side of the square observation in pixels (a multiple of 32).
+        max_steps: Episode step limit passed to the env; ``None`` keeps the
+            env's default.
+        episodes: Number of training episodes.
+        optimizer: ``"rmsprop"`` or ``"adam"`` (torch defaults otherwise).
+        learning_rate: Optimiser step size.
+        gamma: Discount factor.
+        batch_size: Transitions per update.
+        replay_capacity: Frames the replay buffer holds (one slot per frame).
+        learning_starts: Environment steps before the first update.
+        train_every: Environment steps between two updates.
+        target_update_every: Updates between two copies of the online network
+            into the target network.
+        epsilon_start: Exploration probability at step 0.
+        epsilon_end: Exploration probability after the decay.
+        epsilon_decay_steps: Environment steps of the linear decay from
+            ``epsilon_start`` to ``epsilon_end`` (0: constant ``epsilon_end``).
+        double_dqn: Select the bootstrap action with the online network
+            (van Hasselt et al., 2016) instead of the target's own max.
+        n_step: Length of the multi-step return.
+        loss: TD loss, ``"mse"`` (the paper's squared error) or ``"huber"``.
+        max_grad_norm: Clip the global gradient norm to this value; ``None``
+            disables clipping.
+        move_loss_weight: Weight of the move head's cross-entropy against the
+            threshold decision's labels; 0 leaves the move head untrained.
+        checkpoint_every: Episodes between two checkpoints (one is always
+            written at the end).
+        checkpoint_replay: Store the replay buffer's contents with each
+            checkpoint, so that ``resume`` continues exactly; when ``False``
+            a resumed run starts with an empty buffer and waits
+            ``learning_starts`` steps again.
+        num_threads: ``torch.set_num_threads`` for training; ``None`` keeps
+            torch's default.
+        tensorboard: Also write TensorBoard event files.
+    """
+
+    preset: str = "paper"
+    task: str = "recover"
+    scenario: str = "A"
+    image_size: int = 128
+    max_steps: int | None = None
+    episodes: int = 8000
+    optimizer: str = "rmsprop"
+    learning_rate: float = 0.002
+    gamma: float = 0.9
+    batch_size: int = 64
+    replay_capacity: int = 20000
+    learning_starts: int = 200
+    train_every: int = 5
+    target_update_every: int = 200
+    epsilon_start: float = 0.1
+    epsilon_end: float = 0.1
+    epsilon_decay_steps: int = 0
+    double_dqn: bool = False
+    n_step: int = 1
+    loss: str = "mse"
+    max_grad_norm: float | None = None
+    move_loss_weight: float = 1.0
+    checkpoint_every: int = 100
+    checkpoint_replay: bool = True
+    num_threads: int | None = None
+    tensorboard: bool = False
+
+    def __post_init__(self) -> None:
+        _check_choice(self.task, TASKS, "task")
+        _check_choice(self.scenario, SCENARIOS, "scenario")
+        _check_choice(self.optimizer, OPTIMIZERS, "optimizer")
+        _check_choice(self.loss, LOSSES, "loss")
+        _check_int(self.image_size, "image_size", 32)
+        if self.image_size % 32:
+            raise ConfigurationError(
+                f"image_size must be a multiple of 32 (five 2x2 poolings), got {self.image_size}"
+            )
+        if self.max_steps is not None:
+            _check_int(self.max_steps, "max_steps", 1)
+        _check_int(self.episodes, "episodes", 1)
+        _check_int(self.batch_size, "batch_size", 1)
+        _check_int(self.replay_capacity, "replay_capacity", 2)
+        _check_int(self.learning_starts, "learning_starts", 0)
+        _check_int(self.train_every, "train_every", 1)
+        _check_int(self.target_update_every, "target_update_every", 1)
+        _check_int(self.epsilon_decay_steps, "epsilon_decay_steps", 0)
+        _check_int(self.n_step, "n_step", 1)
+        _check_int(self.checkpoint_every, "checkpoint_every", 1)
+        if self.num_threads is not None:
+            _check_int(self.num_threads, "num_threads", 1)
+        _check_float(self.learning_rate, "learning_rate", low=0.0, low_open=True)
+        _check_float(self.gamma, "gamma", low=0.0, high=1.0)
+        _check_float(self.epsilon_start, "epsilon_start", low=0.0, high=1.0)
+        _check_float(self.epsilon_end, "epsilon_end", low=0.0, high=1.0)
+        _check_float(self.move_loss_weight, "move_loss_weight", low=0.0)
+        if self.max_grad_norm is not None:
+            _check_float(self.max_grad_norm, "max_grad_norm", low=0.0, low_open=True)
+        if self.batch_size > self.replay_capacity:
+            raise ConfigurationError(
+                f"batch_size ({self.batch_size}) must not exceed replay_capacity "
+                f"({self.replay_capacity})"
+            )
+
+    @property
+    def n_actions(self) -> int:
+        """Discrete actions of the task: 6 for recovery, 7 (with hold) for tracking."""
+        return 6 if self.task == "recover" else 7
+
+    def epsilon(self, step: int) -> float:
+        """Exploration probability after ``step`` environment steps (linear decay).
+
+        >>> cfg = DQNConfig.from_preset("improved")
+        >>> cfg.epsilon(0) == cfg.epsilon_start, cfg.epsilon(10**9) == cfg.epsilon_end
+        (True, True)
+        """
+        if self.epsilon_decay_steps <= 0:
+            return self.epsilon_end
+        frac = max(step, 0) / self.epsilon_decay_steps
+        if frac >= 1.0:
+            return self.epsilon_end
+        return self.epsilon_start + frac * (self.epsilon_end - self.epsilon_start)
+
+    @classmethod
+    def from_preset(cls, name: str, **overrides: Any) -> DQNConfig:
+        """Return the preset ``name`` (``"paper"`` or ``"improved"``) with ``overrides``.
+
+        Raises:
+            ConfigurationError: For an unknown preset or an invalid override.
+        """
+        if name not in PRESETS:
+            raise ConfigurationError(f"unknown preset {name!r}; allowed: {', '.join(PRESETS)}")
+        return PRESETS[name].with_overrides(**overrides)
+
+    def with_overrides(self, **overrides: Any) -> DQNConfig:
+        """Return a copy with the given fields replaced (and validated).
+
+        Raises:
+            ConfigurationError: For an unknown field or an invalid value.
+        """
+        names = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(overrides) - names)
+        if unknown:
+            raise ConfigurationError(
+                f"unknown DQN config field(s) {', '.join(unknown)}; "
+                f"allowed: {', '.join(sorted(names))}"
+            )
+        return dataclasses.replace(self, **overrides)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON dictionary of every field."""
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        """The configuration as a JSON string (sorted keys)."""
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> DQNConfig:
+        """Inverse of :meth:`to_dict`.
+
+        Raises:
+            ConfigurationError: When ``data`` is not a mapping of known fields.
+        """
+        if not isinstance(data, dict):
+            raise ConfigurationError(f"a DQN config must be a dict, got {type(data).__name__}")
+        return cls().with_overrides(**data)
+
+    @classmethod
+    def from_json(cls, text: str) -> DQNConfig:
+        """Inverse of :meth:`to_json`.
+
+        Raises:
+            ConfigurationError: When ``text`` is not a JSON object of known fields.
+        """
+        try:
+            data = json.loads(text)
+        except (TypeError, ValueError) as exc:
+            raise ConfigurationError(f"a DQN config must be JSON: {exc}") from exc
+        return cls.from_dict(data)
+
+
+def _check_choice(value: Any, allowed: tuple[str, ...], name: str) -> None:
+    if value not in allowed:
+        raise ConfigurationError(f"unknown {name} {value!r}; allowed: {', '.join(allowed)}")
+
+
+def _check_int(value: Any, name: str, low: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ConfigurationError(f"{name} must be an integer >= {low}, got {value!r}")
+
+
+def _check_float(
+    value: Any,
+    name: str,
+    low: float | None = None,
+    high: float | None = None,
+    low_open: bool = False,
+) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigurationError(f"{name} must be a number, got {value!r}")
+    v = float(value)
+    bad = v != v or (low is not None and (v <= low if low_open else v < low))
+    bad = bad or (high is not None and v > high)
+    if bad:
+        lo = "" if low is None else f"{'>' if low_open else '>='} {low}"
+        hi = "" if high is None else f"<= {high}"
+        bounds = " and ".join(p for p in (lo, hi) if p)
+        raise ConfigurationError(f"{name} must be {bounds}, got {v}")
+
+
+#: The two presets. ``paper`` is Sect. 6.1 of the paper exactly.
+PRESETS: dict[str, DQNConfig] = {
+    "paper": DQNConfig(),
+    "improved": DQNConfig(
+        preset="improved",
+        episodes=1000,
+        optimizer="adam",
+        learning_rate=5e-4,
+        gamma=0.95,
+        batch_size=64,
+        replay_capacity=20000,
+        learning_starts=500,
+        train_every=2,
+        target_update_every=250,
+        epsilon_start=1.0,
+        epsilon_end=0.02,
+        epsilon_decay_steps=6000,
+        double_dqn=True,
+        n_step=3,
+        loss="huber",
+        max_grad_norm=10.0,
+        move_loss_weight=0.5,
+    ),
+}

@@ -1,0 +1,133 @@
+"""The training curves of the paper's Fig. 8, over one or more seeds.
+
+Two panels against the episode number: the success rate over each window of
+100 episodes and the mean episode return over the same windows; with several
+runs (seeds), the mean line and a band of ± one standard deviation (and the
+min–max range, lighter).
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from lapctl.errors import ConfigurationError
+
+__all__ = ["TrainingLog", "load_training_log", "windowed", "plot_training_curves"]
+
+
+@dataclass(frozen=True)
+class TrainingLog:
+    """Per-episode columns of one run's ``log.csv``.
+
+    Attributes:
+        path: The file read.
+        episodes: Episode numbers (1-based).
+        returns: Episode returns.
+        successes: 1.0 for a successful episode, else 0.0.
+    """
+
+    path: Path
+    episodes: np.ndarray
+    returns: np.ndarray
+    successes: np.ndarray
+
+
+def load_training_log(path: str | os.PathLike[str]) -> TrainingLog:
+    """Read a run's ``log.csv`` (or the run folder holding it).
+
+    Raises:
+        ConfigurationError: When the file is missing or lacks the columns.
+    """
+    p = Path(path)
+    if p.is_dir():
+        p = p / "log.csv"
+    try:
+        with p.open(newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        episodes = np.array([int(r["episode"]) for r in rows], dtype=np.int64)
+        returns = np.array([float(r["return"]) for r in rows], dtype=np.float64)
+        successes = np.array([float(r["success"]) for r in rows], dtype=np.float64)
+    except FileNotFoundError as exc:
+        raise ConfigurationError(f"no training log at {p}") from exc
+    except (KeyError, ValueError, OSError) as exc:
+        raise ConfigurationError(f"{p} is not a lapctl training log: {exc}") from exc
+    return TrainingLog(p, episodes, returns, successes)
+
+
+def windowed(values: np.ndarray, window: int = 100) -> np.ndarray:
+    """Means over consecutive, non-overlapping windows (a shorter last one is dropped).
+
+    >>> windowed(np.arange(10.0), window=5).tolist()
+    [2.0, 7.0]
+    """
+    if isinstance(window, bool) or not isinstance(window, int) or window < 1:
+        raise ConfigurationError(f"window must be an integer >= 1, got {window!r}")
+    n = len(values) // window
+    return np.asarray(values[: n * window], dtype=np.float64).reshape(n, window).mean(axis=1)
+
+
+def plot_training_curves(
+    runs: Sequence[str | os.PathLike[str]],
+    out_path: str | os.PathLike[str],
+    window: int = 100,
+    title: str | None = None,
+) -> Path:
+    """Plot Fig. 8 (success and mean return per ``window`` episodes) for ``runs``.
+
+    Args:
+        runs: ``log.csv`` files or run folders, one per seed.
+        out_path: Image to write (``.png``, ``.pdf``, ``.svg``).
+        window: Episodes per point.
+        title: Figure title.
+
+    Returns:
+        The written path.
+
+    Raises:
+        ConfigurationError: When no run has a full window of episodes.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    logs = [load_training_log(r) for r in runs]
+    if not logs:
+        raise ConfigurationError("plot_training_curves needs at least one run")
+    succ = [windowed(lg.successes, window) for lg in logs]
+    rets = [windowed(lg.returns, window) for lg in logs]
+    n = min(len(s) for s in succ)
+    if n == 0:
+        raise ConfigurationError(f"every run needs at least {window} episodes to plot")
+    x = (np.arange(n) + 1) * window
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), constrained_layout=True)
+    for ax, series, label in (
+        (axes[0], succ, f"success rate per {window} episodes"),
+        (axes[1], rets, f"mean return per {window} episodes"),
+    ):
+        data = np.stack([s[:n] for s in series])
+        mean, std = data.mean(axis=0), data.std(axis=0)
+        ax.plot(x, mean, color="C0", label=f"mean of {len(logs)} run(s)")
+        if len(logs) > 1:
+            ax.fill_between(
+                x, data.min(axis=0), data.max(axis=0), color="C0", alpha=0.12, label="min–max"
+            )
+            ax.fill_between(x, mean - std, mean + std, color="C0", alpha=0.3, label="± 1 s.d.")
+        ax.set_xlabel("episode")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="lower right")
+    axes[0].set_ylim(-0.02, 1.02)
+    if title:
+        fig.suptitle(title)
+    out = Path(out_path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out

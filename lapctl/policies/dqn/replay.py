@@ -1,0 +1,268 @@
+"""A replay memory that stores every uint8 frame once.
+
+Frames of an episode go into consecutive slots of one ring of ``capacity``
+uint8 frames. Slot ``i`` holds the observation at one step and, when a
+transition starts there, its action, reward and flags; the next observation
+is simply slot ``i + 1``. When an episode ends, its final observation takes
+one slot that starts no transition, and the next episode's first frame
+follows it, so a sampled transition never bootstraps from another episode's
+frame. An episode of ``L`` steps therefore uses ``L + 1`` slots, against the
+``2 L`` frames of a buffer that keeps ``obs`` and ``next_obs`` apart.
+
+Multi-step (n-step) returns are computed at sampling time by walking forward
+along the ring: the walk stops at a termination (no bootstrap), at the end
+of a truncated episode (bootstrap from its final frame) and at the newest
+frame of the running episode (a shorter, still unbiased, return).
+
+Every frame also carries a move label (0 no move, 1 move) for the
+supervised move head.
+
+>>> import numpy as np
+>>> buf = ReplayBuffer(capacity=8, frame_shape=(4, 4, 3))
+>>> frame = np.zeros((4, 4, 3), dtype=np.uint8)
+>>> buf.start_episode(frame)
+>>> buf.add(action=1, reward=-0.5, next_frame=frame + 1, terminated=False, truncated=False)
+>>> buf.add(action=2, reward=3.0, next_frame=frame + 2, terminated=True, truncated=False)
+>>> len(buf), buf.nbytes
+(2, 496)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from lapctl.errors import CheckpointError, ConfigurationError
+
+__all__ = ["ReplayBuffer", "ReplayBatch"]
+
+# Per-slot flag bits.
+_HAS_TRANSITION = np.uint8(1)  # a transition starts at this slot
+_TERMINATED = np.uint8(2)  # ... and the env terminated after it
+_EPISODE_END = np.uint8(4)  # ... and it was the episode's last step (terminated or truncated)
+
+
+@dataclass(frozen=True)
+class ReplayBatch:
+    """A sampled mini-batch of (n-step) transitions.
+
+    Attributes:
+        indices: Ring slots of the first observations, ``(B,)`` int64.
+        observations: uint8 frames ``(B, H, W, 3)``.
+        actions: ``(B,)`` int64.
+        returns: Discounted n-step rewards, ``(B,)`` float32.
+        next_observations: uint8 frames to bootstrap from, ``(B, H, W, 3)``.
+        discounts: ``gamma ** k`` for the bootstrap after ``k`` steps, 0 after a
+            termination, ``(B,)`` float32.
+        move_labels: Move label of the first observation, ``(B,)`` int64.
+    """
+
+    indices: np.ndarray
+    observations: np.ndarray
+    actions: np.ndarray
+    returns: np.ndarray
+    next_observations: np.ndarray
+    discounts: np.ndarray
+    move_labels: np.ndarray
+
+
+class ReplayBuffer:
+    """Ring buffer of uint8 frames with one slot per frame.
+
+    Args:
+        capacity: Slots (frames) held; the oldest are overwritten.
+        frame_shape: Shape of one frame, e.g. ``(128, 128, 3)``.
+
+    Raises:
+        ConfigurationError: For a capacity below 2 or a bad frame shape.
+
+    The memory is allocated up front with ``np.zeros`` (the operating system
+    hands out pages as they are first written); :attr:`nbytes` reports the
+    full bound.
+    """
+
+    _ARRAYS: tuple[str, ...] = ("frames", "actions", "rewards", "flags", "labels")
+
+    def __init__(self, capacity: int, frame_shape: Sequence[int] = (128, 128, 3)) -> None:
+        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 2:
+            raise ConfigurationError(f"capacity must be an integer >= 2, got {capacity!r}")
+        shape = tuple(int(s) for s in frame_shape)
+        if not shape or any(s < 1 for s in shape):
+            raise ConfigurationError(f"frame_shape must be positive sizes, got {frame_shape!r}")
+        self.capacity = capacity
+        self.frame_shape = shape
+        self.frames = np.zeros((capacity, *shape), dtype=np.uint8)
+        self.actions = np.zeros(capacity, dtype=np.int64)
+        self.rewards = np.zeros(capacity, dtype=np.float32)
+        self.flags = np.zeros(capacity, dtype=np.uint8)
+        self.labels = np.zeros(capacity, dtype=np.uint8)
+        self._pos = 0  # slot of the newest frame
+        self._frames_written = 0  # total frames ever written
+        self._open = False  # an episode is running (the newest frame awaits its action)
+
+    # ------------------------------------------------------------------ writing
+    def start_episode(self, frame: ArrayLike, move_label: int = 0) -> None:
+        """Store the first frame of a new episode."""
+        if self._frames_written:
+            self._pos = (self._pos + 1) % self.capacity
+        self._write(self._pos, frame, move_label)
+        self._open = True
+
+    def add(
+        self,
+        action: int,
+        reward: float,
+        next_frame: ArrayLike,
+        terminated: bool,
+        truncated: bool,
+        next_move_label: int = 0,
+    ) -> None:
+        """Store one step taken from the newest frame.
+
+        Raises:
+            ConfigurationError: When no episode is running (call
+                :meth:`start_episode` first, and again after an episode ended).
+        """
+        if not self._open:
+            raise ConfigurationError("no episode is running; call start_episode(frame) first")
+        i = self._pos
+        self.actions[i] = int(action)
+        self.rewards[i] = float(reward)
+        flag = _HAS_TRANSITION
+        if terminated:
+            flag |= _TERMINATED
+        if terminated or truncated:
+            flag |= _EPISODE_END
+            self._open = False
+        self.flags[i] = flag
+        self._pos = (i + 1) % self.capacity
+        self._write(self._pos, next_frame, next_move_label)
+
+    def _write(self, slot: int, frame: ArrayLike, label: int) -> None:
+        arr = np.asarray(frame)
+        if arr.shape != self.frame_shape:
+            raise ConfigurationError(f"frame must have shape {self.frame_shape}, got {arr.shape}")
+        if arr.dtype != np.uint8:
+            raise ConfigurationError(f"frame must be uint8, got {arr.dtype}")
+        self.frames[slot] = arr
+        self.labels[slot] = 1 if label else 0
+        self.flags[slot] = 0  # the transition that started here (if any) is gone
+        self._frames_written += 1
+
+    # ------------------------------------------------------------------ reading
+    def __len__(self) -> int:
+        """Number of stored transitions that can be sampled."""
+        return int(np.count_nonzero(self.flags & _HAS_TRANSITION))
+
+    @property
+    def position(self) -> int:
+        """Slot of the newest frame."""
+        return self._pos
+
+    @property
+    def frames_written(self) -> int:
+        """Frames ever written (including overwritten ones)."""
+        return self._frames_written
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of all arrays of the buffer at full capacity."""
+        return int(sum(getattr(self, name).nbytes for name in self._ARRAYS))
+
+    def sample(
+        self, batch_size: int, rng: np.random.Generator, n_step: int = 1, gamma: float = 0.99
+    ) -> ReplayBatch:
+        """Draw ``batch_size`` transitions uniformly (with replacement).
+
+        Raises:
+            ConfigurationError: When the buffer holds no transition or the
+                arguments are invalid.
+        """
+        if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+            raise ConfigurationError(f"batch_size must be an integer >= 1, got {batch_size!r}")
+        if isinstance(n_step, bool) or not isinstance(n_step, int) or n_step < 1:
+            raise ConfigurationError(f"n_step must be an integer >= 1, got {n_step!r}")
+        valid = np.flatnonzero(self.flags & _HAS_TRANSITION)
+        if valid.size == 0:
+            raise ConfigurationError("the replay buffer holds no transition yet")
+        idx = valid[rng.integers(0, valid.size, size=batch_size)]
+        returns, next_idx, discounts = self._n_step(idx, n_step, float(gamma))
+        return ReplayBatch(
+            indices=idx,
+            observations=self.frames[idx],
+            actions=self.actions[idx],
+            returns=returns,
+            next_observations=self.frames[next_idx],
+            discounts=discounts,
+            move_labels=self.labels[idx].astype(np.int64),
+        )
+
+    def _n_step(
+        self, idx: np.ndarray, n_step: int, gamma: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        returns = np.zeros(idx.shape, dtype=np.float64)
+        discount = np.ones(idx.shape, dtype=np.float64)
+        active = np.ones(idx.shape, dtype=bool)  # still walking
+        cur = idx.copy()
+        next_idx = (idx + 1) % self.capacity
+        done = np.zeros(idx.shape, dtype=bool)  # terminated: no bootstrap
+        for k in range(n_step):
+            flags = self.flags[cur]
+            returns = np.where(active, returns + discount * self.rewards[cur], returns)
+            discount = np.where(active, discount * gamma, discount)
+            nxt = (cur + 1) % self.capacity
+            next_idx = np.where(active, nxt, next_idx)
+            done |= active & ((flags & _TERMINATED) != 0)
+            stop = (flags & _EPISODE_END) != 0
+            # the next slot must start a transition of the same episode to walk on
+            stop |= (self.flags[nxt] & _HAS_TRANSITION) == 0
+            if k + 1 < n_step:
+                active &= ~stop
+                cur = np.where(active, nxt, cur)
+        discounts = np.where(done, 0.0, discount)
+        return returns.astype(np.float32), next_idx, discounts.astype(np.float32)
+
+    # ------------------------------------------------------------ persistence
+    def state_dict(self) -> dict[str, Any]:
+        """Arrays and counters that :meth:`load_state_dict` restores (numpy only)."""
+        state: dict[str, Any] = {name: getattr(self, name) for name in self._ARRAYS}
+        state["meta"] = np.array(
+            [self.capacity, self._pos, self._frames_written, int(self._open)], dtype=np.int64
+        )
+        state["frame_shape"] = np.array(self.frame_shape, dtype=np.int64)
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`state_dict` returned.
+
+        Raises:
+            CheckpointError: When the arrays do not match this buffer's
+                capacity and frame shape.
+        """
+        try:
+            capacity, pos, written, is_open = (int(v) for v in np.asarray(state["meta"]))
+            shape = tuple(int(s) for s in np.asarray(state["frame_shape"]))
+            arrays = {name: np.asarray(state[name]) for name in self._ARRAYS}
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CheckpointError(f"replay state is incomplete or malformed: {exc}") from exc
+        if capacity != self.capacity or shape != self.frame_shape:
+            raise CheckpointError(
+                f"replay state is for capacity {capacity} and frames {shape}, "
+                f"this buffer has {self.capacity} and {self.frame_shape}"
+            )
+        for name, arr in arrays.items():
+            ref = getattr(self, name)
+            if arr.shape != ref.shape or arr.dtype != ref.dtype:
+                raise CheckpointError(
+                    f"replay array {name!r} has shape {arr.shape} {arr.dtype}, "
+                    f"expected {ref.shape} {ref.dtype}"
+                )
+        if not 0 <= pos < capacity:
+            raise CheckpointError(f"replay position {pos} outside [0, {capacity})")
+        for name, arr in arrays.items():
+            getattr(self, name)[...] = arr
+        self._pos, self._frames_written, self._open = pos, written, bool(is_open)

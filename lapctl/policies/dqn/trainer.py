@@ -1,0 +1,548 @@
+"""The training loop of Algorithm 1: episodes, logs, checkpoints and resume.
+
+A run lives in one folder:
+
+``config.json``
+    The configuration and the seed of the run.
+``log.csv``
+    One row per episode: return, length, success, success rate and mean
+    return over the last 100 episodes, mean TD loss, mean Q, move-head
+    accuracy, ε, steps/s.
+``checkpoint.pt`` and ``replay-<frames>.npz``
+    The latest checkpoint (weights of both networks, optimiser state, update
+    and step counters, RNG states, the last 100 returns and successes) and,
+    when ``checkpoint_replay`` is on, the replay buffer's arrays and write
+    position. Written every ``checkpoint_every`` episodes and at the end,
+    each file atomically; the replay file is named after its frame counter
+    and the checkpoint names the file it belongs to, so the pair is always
+    consistent.
+``model.safetensors`` and ``model.json``
+    The final online network and its model card.
+``tb/``
+    TensorBoard event files (with ``tensorboard=True``).
+
+:meth:`Trainer.resume` reloads the checkpoint, drops log rows written after
+it (an interrupted run may have logged a few more episodes), and continues
+with the next episode; each episode's env seed (and scenario, for
+``"mixed"``) is derived from the run's seed and the episode number alone, so
+a resumed run meets the same episodes as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import platform
+import subprocess
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from lapctl.errors import CheckpointError, ConfigurationError, MissingDependencyError
+from lapctl.policies.dqn.agent import DQNAgent
+from lapctl.policies.dqn.checkpoint import (
+    atomic_write,
+    load_arrays,
+    load_training_state,
+    save_arrays,
+    save_model,
+    save_training_state,
+)
+from lapctl.policies.dqn.config import DQNConfig
+from lapctl.policies.dqn.labels import move_label
+from lapctl.policies.dqn.replay import ReplayBuffer
+
+__all__ = [
+    "Trainer",
+    "TrainResult",
+    "EnvFactory",
+    "make_env",
+    "LOG_COLUMNS",
+    "episode_seed",
+    "read_log",
+]
+
+#: Builds the env of one scenario (``"A"``, ``"B"`` or ``"C"``).
+EnvFactory = Callable[[str], Any]
+
+LOG_COLUMNS: tuple[str, ...] = (
+    "episode",
+    "scenario",
+    "steps",
+    "total_steps",
+    "return",
+    "success",
+    "success_rate_100",
+    "mean_return_100",
+    "loss",
+    "mean_q",
+    "move_accuracy",
+    "epsilon",
+    "steps_per_s",
+    "wall_s",
+)
+
+_ENV_IDS = {"recover": "lapctl/LapRecover-v0", "track": "lapctl/LapTrack-v0"}
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """Summary of a finished (or extended) training run.
+
+    Attributes:
+        out_dir: The run folder.
+        episodes: Episodes completed in total.
+        total_steps: Environment steps in total.
+        updates: Gradient updates in total.
+        wall_s: Wall time of this call in seconds.
+        success_rate_100: Success rate over the last 100 episodes.
+        mean_return_100: Mean return over the last 100 episodes.
+        model_path: The final safetensors model.
+        checkpoint_path: The last checkpoint.
+    """
+
+    out_dir: Path
+    episodes: int
+    total_steps: int
+    updates: int
+    wall_s: float
+    success_rate_100: float
+    mean_return_100: float
+    model_path: Path
+    checkpoint_path: Path
+
+
+def make_env(config: DQNConfig, scenario: str) -> Any:
+    """Build the lapctl env of ``config.task`` for one scenario (discrete actions).
+
+    Raises:
+        ConfigurationError: When the lapctl envs are not registered.
+    """
+    import gymnasium
+
+    import lapctl  # noqa: F401  (registers the envs)
+
+    kwargs: dict[str, Any] = {
+        "scenario": scenario,
+        "image_size": config.image_size,
+        "action_mode": "discrete",
+    }
+    if config.max_steps is not None:
+        kwargs["max_steps"] = config.max_steps
+    try:
+        return gymnasium.make(_ENV_IDS[config.task], **kwargs)
+    except gymnasium.error.Error as exc:
+        raise ConfigurationError(f"cannot create {_ENV_IDS[config.task]}: {exc}") from exc
+
+
+def episode_seed(seed: int, episode: int) -> tuple[int, int]:
+    """Env reset seed and scenario draw of ``episode``, from the run's ``seed`` only.
+
+    >>> episode_seed(0, 5) == episode_seed(0, 5), episode_seed(0, 5) != episode_seed(0, 6)
+    (True, True)
+    """
+    rng = np.random.default_rng([int(seed), int(episode), 0x1A9C])
+    env_seed, draw = rng.integers(0, 2**31 - 1, size=2)
+    return int(env_seed), int(draw)
+
+
+def _git_commit() -> str | None:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None
+
+
+def _check_seed(seed: Any) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ConfigurationError(f"seed must be an integer >= 0, got {seed!r}")
+    return seed
+
+
+class Trainer:
+    """Trains a :class:`DQNAgent` on the lapctl env, with logs and checkpoints.
+
+    Args:
+        config: Hyperparameters and task.
+        out_dir: Run folder (created); must not hold a run already (use
+            :meth:`resume` for that).
+        seed: The one seed from which torch's, numpy's and every episode's
+            env seed are derived.
+        device: ``"cpu"`` or ``"cuda"``.
+        env_factory: ``scenario -> env``; defaults to :func:`make_env`.
+        progress: Show a tqdm progress bar.
+
+    Raises:
+        ConfigurationError: For a bad seed or device, or an ``out_dir`` that
+            holds a run already or cannot be written.
+    """
+
+    def __init__(
+        self,
+        config: DQNConfig,
+        out_dir: str | os.PathLike[str],
+        seed: int = 0,
+        device: str = "cpu",
+        env_factory: EnvFactory | None = None,
+        progress: bool = True,
+        _resuming: bool = False,
+    ) -> None:
+        self.config = config
+        self.seed = _check_seed(seed)
+        self.out_dir = Path(out_dir)
+        self.device = device
+        self.progress = progress
+        self._env_factory = env_factory or (lambda scenario: make_env(self.config, scenario))
+        self._envs: dict[str, Any] = {}
+        if not _resuming:
+            if (self.out_dir / "checkpoint.pt").exists() or (self.out_dir / "log.csv").exists():
+                raise ConfigurationError(
+                    f"{self.out_dir} already holds a training run; pass resume or another folder"
+                )
+            self._prepare_out_dir()
+        if config.num_threads is not None:
+            torch.set_num_threads(config.num_threads)
+        torch.manual_seed(self.seed)
+        self.rng = np.random.default_rng([self.seed, 0x5EED])
+        self.agent = DQNAgent(config, device=device)
+        self.buffer = ReplayBuffer(
+            config.replay_capacity, (config.image_size, config.image_size, 3)
+        )
+        self.episode = 0
+        self.total_steps = 0
+        self.recent_returns: deque[float] = deque(maxlen=100)
+        self.recent_successes: deque[bool] = deque(maxlen=100)
+        self._replay_file: str | None = None
+        if not _resuming:
+            atomic_write(
+                self.out_dir / "config.json",
+                lambda fh: fh.write(
+                    json.dumps(
+                        {"config": config.to_dict(), "seed": self.seed}, indent=2, sort_keys=True
+                    ).encode()
+                ),
+            )
+
+    def _prepare_out_dir(self) -> None:
+        try:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            probe = self.out_dir / ".write-probe"
+            probe.write_bytes(b"")
+            probe.unlink()
+        except OSError as exc:
+            raise ConfigurationError(f"cannot write to --out {self.out_dir}: {exc}") from exc
+
+    # ---------------------------------------------------------------- resume
+    @classmethod
+    def resume(
+        cls,
+        out_dir: str | os.PathLike[str],
+        episodes: int | None = None,
+        device: str = "cpu",
+        env_factory: EnvFactory | None = None,
+        progress: bool = True,
+    ) -> Trainer:
+        """Reload the run in ``out_dir`` from its last checkpoint.
+
+        Args:
+            out_dir: Folder of a run started by :class:`Trainer`.
+            episodes: New total number of episodes (to extend a finished run);
+                ``None`` keeps the configured total.
+            device: ``"cpu"`` or ``"cuda"``.
+            env_factory: As for :class:`Trainer`.
+            progress: Show a progress bar.
+
+        Raises:
+            CheckpointError: When there is no checkpoint or it is unreadable.
+        """
+        out = Path(out_dir)
+        state = load_training_state(out / "checkpoint.pt")
+        try:
+            config = DQNConfig.from_json(state["config"])
+            seed = int(state["seed"])
+        except (KeyError, TypeError, ValueError, ConfigurationError) as exc:
+            raise CheckpointError(f"checkpoint in {out} has no valid config: {exc}") from exc
+        if episodes is not None:
+            config = config.with_overrides(episodes=episodes)
+        trainer = cls(config, out, seed, device, env_factory, progress, _resuming=True)
+        trainer._prepare_out_dir()
+        trainer._restore(state)
+        return trainer
+
+    def _restore(self, state: dict[str, Any]) -> None:
+        try:
+            self.agent.load_state_dict(state["agent"])
+            counters = state["counters"]
+            self.episode = int(counters["episode"])
+            self.total_steps = int(counters["total_steps"])
+            self.recent_returns.extend(float(v) for v in state["recent_returns"])
+            self.recent_successes.extend(bool(v) for v in state["recent_successes"])
+            self.rng.bit_generator.state = json.loads(state["numpy_rng"])
+            torch.set_rng_state(state["torch_rng"])
+            replay_file = state.get("replay_file")
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise CheckpointError(f"checkpoint in {self.out_dir} is incomplete: {exc}") from exc
+        if replay_file:
+            self.buffer.load_state_dict(load_arrays(self.out_dir / str(replay_file)))
+            self._replay_file = str(replay_file)
+        self._truncate_log(self.episode)
+
+    def _truncate_log(self, episodes: int) -> None:
+        path = self.out_dir / "log.csv"
+        if not path.exists():
+            return
+        with path.open(newline="") as fh:
+            rows = [r for r in csv.DictReader(fh) if int(r["episode"]) <= episodes]
+        text = io.StringIO()
+        writer = csv.DictWriter(text, fieldnames=LOG_COLUMNS, lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
+        atomic_write(path, lambda fh: fh.write(text.getvalue().encode()))
+
+    # --------------------------------------------------------------- training
+    def _env(self, scenario: str) -> Any:
+        if scenario not in self._envs:
+            self._envs[scenario] = self._env_factory(scenario)
+        return self._envs[scenario]
+
+    def _scenario(self, draw: int) -> str:
+        if self.config.scenario == "mixed":
+            return ("A", "B", "C")[draw % 3]
+        return self.config.scenario
+
+    def train(self) -> TrainResult:
+        """Run episodes until ``config.episodes`` are done; checkpoint and save the model."""
+        cfg = self.config
+        t0 = time.perf_counter()
+        log_path = self.out_dir / "log.csv"
+        new_log = not log_path.exists()
+        writer_tb = self._tensorboard()
+        from tqdm import tqdm
+
+        bar = tqdm(
+            total=cfg.episodes,
+            initial=self.episode,
+            desc="lapctl train",
+            unit="ep",
+            disable=not self.progress,
+            dynamic_ncols=True,
+        )
+        try:
+            with log_path.open("a", newline="") as fh:
+                log = csv.DictWriter(fh, fieldnames=LOG_COLUMNS, lineterminator="\n")
+                if new_log:
+                    log.writeheader()
+                while self.episode < cfg.episodes:
+                    row = self._run_episode(t0)
+                    log.writerow(row)
+                    fh.flush()
+                    if writer_tb is not None:
+                        self._log_tensorboard(writer_tb, row)
+                    bar.update(1)
+                    bar.set_postfix(
+                        success100=f"{row['success_rate_100']:.2f}",
+                        ret100=f"{row['mean_return_100']:.2f}",
+                        eps=f"{row['epsilon']:.2f}",
+                        sps=f"{row['steps_per_s']:.0f}",
+                    )
+                    if self.episode % cfg.checkpoint_every == 0 or self.episode == cfg.episodes:
+                        self.save_checkpoint()
+        finally:
+            bar.close()
+            if writer_tb is not None:
+                writer_tb.close()
+            for env in self._envs.values():
+                env.close()
+            self._envs.clear()
+        model_path = self.save_final_model(time.perf_counter() - t0)
+        return TrainResult(
+            out_dir=self.out_dir,
+            episodes=self.episode,
+            total_steps=self.total_steps,
+            updates=self.agent.updates,
+            wall_s=time.perf_counter() - t0,
+            success_rate_100=self._success_rate(),
+            mean_return_100=self._mean_return(),
+            model_path=model_path,
+            checkpoint_path=self.out_dir / "checkpoint.pt",
+        )
+
+    def _success_rate(self) -> float:
+        return float(np.mean(self.recent_successes)) if self.recent_successes else 0.0
+
+    def _mean_return(self) -> float:
+        return float(np.mean(self.recent_returns)) if self.recent_returns else 0.0
+
+    def _run_episode(self, t0: float) -> dict[str, Any]:
+        cfg = self.config
+        env_seed, draw = episode_seed(self.seed, self.episode)
+        scenario = self._scenario(draw)
+        env = self._env(scenario)
+        t_start = time.perf_counter()
+        obs, info = env.reset(seed=env_seed)
+        self.buffer.start_episode(obs, move_label(info))
+        ep_return, steps = 0.0, 0
+        losses: list[float] = []
+        qs: list[float] = []
+        accs: list[float] = []
+        terminated = truncated = False
+        reward = 0.0
+        eps = cfg.epsilon(self.total_steps)
+        while not (terminated or truncated):
+            eps = cfg.epsilon(self.total_steps)
+            action = self.agent.act(obs, eps, self.rng)
+            obs, reward, terminated, truncated, info = env.step(action)
+            reward = float(reward)
+            self.buffer.add(action, reward, obs, terminated, truncated, move_label(info))
+            ep_return += reward
+            steps += 1
+            self.total_steps += 1
+            if (
+                self.total_steps >= cfg.learning_starts
+                and self.total_steps % cfg.train_every == 0
+                and len(self.buffer) >= cfg.batch_size
+            ):
+                batch = self.buffer.sample(cfg.batch_size, self.rng, cfg.n_step, cfg.gamma)
+                stats = self.agent.update(batch)
+                losses.append(stats.td_loss)
+                qs.append(stats.mean_q)
+                accs.append(stats.move_accuracy)
+        success = bool(info.get("success", terminated and reward > 0))
+        self.episode += 1
+        self.recent_returns.append(ep_return)
+        self.recent_successes.append(success)
+        dt = time.perf_counter() - t_start
+        return {
+            "episode": self.episode,
+            "scenario": scenario,
+            "steps": steps,
+            "total_steps": self.total_steps,
+            "return": round(ep_return, 6),
+            "success": int(success),
+            "success_rate_100": self._success_rate(),
+            "mean_return_100": round(self._mean_return(), 6),
+            "loss": float(np.mean(losses)) if losses else math.nan,
+            "mean_q": float(np.mean(qs)) if qs else math.nan,
+            "move_accuracy": float(np.mean(accs)) if accs else math.nan,
+            "epsilon": round(eps, 6),
+            "steps_per_s": round(steps / dt, 3) if dt > 0 else math.nan,
+            "wall_s": round(time.perf_counter() - t0, 3),
+        }
+
+    # ------------------------------------------------------------ persistence
+    def save_checkpoint(self) -> Path:
+        """Write the checkpoint (and the replay file) of the current state atomically."""
+        replay_file = None
+        if self.config.checkpoint_replay:
+            replay_file = f"replay-{self.buffer.frames_written}.npz"
+            if replay_file != self._replay_file:
+                save_arrays(self.out_dir / replay_file, self.buffer.state_dict())
+        state = {
+            "config": self.config.to_json(),
+            "seed": self.seed,
+            "agent": self.agent.state_dict(),
+            "counters": {"episode": self.episode, "total_steps": self.total_steps},
+            "recent_returns": [float(v) for v in self.recent_returns],
+            "recent_successes": [bool(v) for v in self.recent_successes],
+            "numpy_rng": json.dumps(self.rng.bit_generator.state),
+            "torch_rng": torch.get_rng_state(),
+            "replay_file": replay_file or "",
+        }
+        path = save_training_state(self.out_dir / "checkpoint.pt", state)
+        self._replay_file = replay_file
+        for stale in self.out_dir.glob("replay-*.npz"):  # older ones, now unreferenced
+            if stale.name != replay_file:
+                stale.unlink(missing_ok=True)
+        return path
+
+    def save_final_model(self, wall_s: float) -> Path:
+        """Save the online network as ``model.safetensors`` with its ``model.json`` card."""
+        commit = _git_commit()
+        meta = {"seed": str(self.seed), "episodes": str(self.episode)}
+        if commit:
+            meta["git_commit"] = commit
+        path = save_model(self.out_dir / "model.safetensors", self.agent.online, self.config, meta)
+        card = {
+            "model": path.name,
+            "preset": self.config.preset,
+            "task": self.config.task,
+            "scenario": self.config.scenario,
+            "seed": self.seed,
+            "episodes": self.episode,
+            "total_steps": self.total_steps,
+            "updates": self.agent.updates,
+            "success_rate_last_100": self._success_rate(),
+            "mean_return_last_100": self._mean_return(),
+            "wall_s_last_call": round(wall_s, 3),
+            "machine": {
+                "platform": platform.platform(),
+                "processor": platform.processor() or platform.machine(),
+                "cpu_count": os.cpu_count(),
+                "torch_threads": torch.get_num_threads(),
+                "device": str(self.agent.device),
+                "torch": torch.__version__,
+            },
+            "git_commit": commit,
+            "parameters": self.agent.online.parameter_count(),
+            "config": self.config.to_dict(),
+            "command": (
+                f"lapctl train --preset {self.config.preset} --episodes {self.config.episodes} "
+                f"--seed {self.seed} --scenario {self.config.scenario} --task {self.config.task} "
+                f"--out {self.out_dir}"
+            ),
+        }
+        atomic_write(
+            self.out_dir / "model.json",
+            lambda fh: fh.write(json.dumps(card, indent=2, sort_keys=True).encode()),
+        )
+        return path
+
+    # ------------------------------------------------------------ tensorboard
+    def _tensorboard(self) -> Any:
+        if not self.config.tensorboard:
+            return None
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError as exc:
+            raise MissingDependencyError("tensorboard", "tensorboard") from exc
+        return SummaryWriter(log_dir=str(self.out_dir / "tb"), purge_step=self.episode + 1)
+
+    @staticmethod
+    def _log_tensorboard(writer: Any, row: dict[str, Any]) -> None:
+        step = int(row["episode"])
+        for key in (
+            "return",
+            "success_rate_100",
+            "mean_return_100",
+            "loss",
+            "mean_q",
+            "move_accuracy",
+            "epsilon",
+            "steps_per_s",
+        ):
+            value = float(row[key])
+            if not math.isnan(value):
+                writer.add_scalar(f"train/{key}", value, step)
+
+
+def read_log(path: str | os.PathLike[str]) -> list[dict[str, str]]:
+    """Rows of a ``log.csv`` as dictionaries of strings."""
+    with Path(path).open(newline="") as fh:
+        return list(csv.DictReader(fh))
