@@ -1,0 +1,249 @@
+"""Colour models: HSV histograms learnt from a reference region of a frame.
+
+A :class:`ColorModel` is a histogram over one or two HSV channels. It is built
+as a *ratio histogram* (Swain and Ballard): the histogram of the region's
+pixels divided by the histogram of the whole frame, so a bin holds the fraction
+of the frame's pixels of that colour that belong to the object. Colours that
+are common in the background (red tissue) get low weight even when a few of
+them fall inside the region. Both histograms are smoothed by one bin (hue
+wraps around) before the division so that small lighting changes still
+back-project; the result is scaled so that its largest bin is 255.
+
+Two factories build the models lapctl uses:
+
+* :func:`marker_color_model`: hue and saturation of the marker; dark and
+  washed-out pixels (unreliable hue) are masked out, when the model is built
+  and when it is back-projected (``mask_low[2]``, the smallest value).
+* :func:`instrument_color_model`: saturation and value of the instrument's
+  achromatic (grey, steel) parts, for marker-less tracking; saturated pixels
+  (tissue) are masked out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from lapctl.errors import VisionError
+from lapctl.vision.frames import Window, as_rgb_frame, as_window
+
+__all__ = ["ColorModel", "marker_color_model", "instrument_color_model"]
+
+_RANGES = {0: (0.0, 180.0), 1: (0.0, 256.0), 2: (0.0, 256.0)}
+
+
+@dataclass(frozen=True, eq=False)
+class ColorModel:
+    """A back-projectable HSV histogram.
+
+    Attributes:
+        histogram: float32 histogram with one axis per channel, values in [0, 255].
+            (OpenCV's Python binding cannot back-project 3-D histograms: it
+            reads a 3-D array as a multi-channel 2-D one.)
+        channels: HSV channel indices (0 = hue, 1 = saturation, 2 = value).
+        mask_low: Lower HSV bounds of the pixels that built the model.
+        mask_high: Upper HSV bounds of the pixels that built the model.
+    """
+
+    histogram: np.ndarray
+    channels: tuple[int, ...]
+    mask_low: tuple[int, int, int] = (0, 0, 0)
+    mask_high: tuple[int, int, int] = (180, 255, 255)
+    _ranges: list[float] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        hist = np.array(self.histogram, dtype=np.float32, copy=True)
+        if hist.ndim != len(self.channels) or not 1 <= hist.ndim <= 2:
+            raise VisionError(
+                f"histogram has {hist.ndim} axes but {len(self.channels)} channels were given"
+            )
+        if any(c not in _RANGES for c in self.channels):
+            raise VisionError(f"channels must be HSV indices 0, 1, 2, got {self.channels}")
+        if not np.all(np.isfinite(hist)) or np.any(hist < 0):
+            raise VisionError("histogram must be finite and non-negative")
+        hist.setflags(write=False)
+        object.__setattr__(self, "histogram", hist)
+        object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
+        ranges: list[float] = []
+        for c in self.channels:
+            ranges.extend(_RANGES[c])
+        object.__setattr__(self, "_ranges", ranges)
+
+    def backproject_hsv(self, hsv: np.ndarray) -> np.ndarray:
+        """Back-project the model into an HSV image (uint8, as OpenCV converts it).
+
+        Args:
+            hsv: ``(h, w, 3)`` uint8 HSV image (hue 0..179).
+
+        Returns:
+            ``(h, w)`` uint8 probability map (255 = surely the object).
+
+        Raises:
+            VisionError: When OpenCV rejects the input.
+        """
+        try:
+            prob = cv2.calcBackProject([hsv], list(self.channels), self.histogram, self._ranges, 1)
+            if 2 not in self.channels and self.mask_low[2] > 0:
+                value = cv2.extractChannel(hsv, 2)
+                _, bright = cv2.threshold(value, self.mask_low[2] - 1, 255, cv2.THRESH_BINARY)
+                prob = cv2.bitwise_and(prob, bright)
+            return prob
+        except cv2.error as exc:
+            raise VisionError(f"back-projection failed: {exc.msg.strip()}") from exc
+
+
+def _smooth(hist: np.ndarray, channels: tuple[int, ...]) -> np.ndarray:
+    out = hist.astype(np.float64)
+    for axis, ch in enumerate(channels):
+        if out.shape[axis] < 3:
+            continue
+        if ch == 0:  # hue wraps around
+            prev, nxt = np.roll(out, 1, axis), np.roll(out, -1, axis)
+        else:
+            pad = [(0, 0)] * out.ndim
+            pad[axis] = (1, 1)
+            padded = np.pad(out, pad, mode="edge")
+            n = out.shape[axis]
+            prev = np.take(padded, np.arange(0, n), axis=axis)
+            nxt = np.take(padded, np.arange(2, n + 2), axis=axis)
+        out = 0.25 * prev + 0.5 * out + 0.25 * nxt
+    return out
+
+
+def _ratio_model(
+    frame: np.ndarray,
+    roi: Window,
+    channels: tuple[int, ...],
+    bins: tuple[int, ...],
+    low: tuple[int, int, int],
+    high: tuple[int, int, int],
+) -> ColorModel:
+    try:
+        hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)
+        mask = cv2.inRange(hsv, np.array(low, np.uint8), np.array(high, np.uint8))
+        x, y, w, h = roi
+        ranges: list[float] = []
+        for c in channels:
+            ranges.extend(_RANGES[c])
+        roi_mask = np.zeros_like(mask)
+        roi_mask[y : y + h, x : x + w] = mask[y : y + h, x : x + w]
+        obj = cv2.calcHist([hsv], list(channels), roi_mask, list(bins), ranges)
+        allh = cv2.calcHist([hsv], list(channels), None, list(bins), ranges)
+    except cv2.error as exc:
+        raise VisionError(f"could not build the colour model: {exc.msg.strip()}") from exc
+    if float(obj.sum()) <= 0.0:
+        raise VisionError(
+            f"no pixel of the region {roi} has the model's colours "
+            f"(HSV between {low} and {high}); choose another region"
+        )
+    ratio = _smooth(obj, channels) / (_smooth(allh, channels) + 1.0)
+    peak = float(ratio.max())
+    hist = (ratio * (255.0 / peak)).astype(np.float32)
+    return ColorModel(hist, channels, low, high)
+
+
+def marker_color_model(
+    frame: np.ndarray,
+    roi: Window,
+    *,
+    hue_bins: int = 30,
+    saturation_bins: int = 16,
+    min_saturation: int = 60,
+    min_value: int = 40,
+) -> ColorModel:
+    """Hue–saturation model of a coloured marker inside ``roi``.
+
+    Args:
+        frame: uint8 RGB reference frame.
+        roi: Window ``(x, y, w, h)`` around the marker.
+        hue_bins: Hue bins over OpenCV's 0..180.
+        saturation_bins: Saturation bins.
+        min_saturation: Pixels less saturated than this (0..255) are ignored.
+        min_value: Pixels darker than this (0..255) are ignored.
+
+    Returns:
+        The model.
+
+    Raises:
+        VisionError: On a bad frame or region, or when no pixel of the region
+            passes the saturation/value mask.
+
+    Example:
+        >>> import numpy as np
+        >>> frame = np.zeros((32, 32, 3), np.uint8); frame[..., 0] = 200
+        >>> frame[10:20, 10:20] = (13, 217, 64)
+        >>> model = marker_color_model(frame, (10, 10, 10, 10))
+        >>> model.histogram.shape, model.channels
+        ((30, 16), (0, 1))
+    """
+    frame = as_rgb_frame(frame)
+    window = as_window(roi, frame.shape)
+    _check_bins(hue_bins, saturation_bins)
+    return _ratio_model(
+        frame,
+        window,
+        (0, 1),
+        (hue_bins, saturation_bins),
+        (0, _u8(min_saturation, "min_saturation"), _u8(min_value, "min_value")),
+        (180, 255, 255),
+    )
+
+
+def instrument_color_model(
+    frame: np.ndarray,
+    roi: Window,
+    *,
+    saturation_bins: int = 16,
+    value_bins: int = 16,
+    max_saturation: int = 70,
+    min_value: int = 90,
+) -> ColorModel:
+    """Saturation–value model of the instrument's grey (steel) tip inside ``roi``.
+
+    Args:
+        frame: uint8 RGB reference frame.
+        roi: Window ``(x, y, w, h)`` around the instrument tip.
+        saturation_bins: Saturation bins.
+        value_bins: Value bins.
+        max_saturation: Pixels more saturated than this (tissue) are ignored.
+        min_value: Pixels darker than this (the black shaft, shadows) are ignored.
+
+    Returns:
+        The model.
+
+    Raises:
+        VisionError: On a bad frame or region, or when no pixel of the region
+            is grey and bright enough.
+
+    Example:
+        >>> import numpy as np
+        >>> frame = np.zeros((32, 32, 3), np.uint8); frame[..., 0] = 200
+        >>> frame[10:20, 12:16] = (190, 196, 204)
+        >>> instrument_color_model(frame, (12, 10, 4, 10)).channels
+        (1, 2)
+    """
+    frame = as_rgb_frame(frame)
+    window = as_window(roi, frame.shape)
+    _check_bins(saturation_bins, value_bins)
+    return _ratio_model(
+        frame,
+        window,
+        (1, 2),
+        (saturation_bins, value_bins),
+        (0, 0, _u8(min_value, "min_value")),
+        (180, _u8(max_saturation, "max_saturation"), 255),
+    )
+
+
+def _check_bins(*bins: int) -> None:
+    for b in bins:
+        if isinstance(b, bool) or not isinstance(b, (int, np.integer)) or not 1 <= b <= 256:
+            raise VisionError(f"histogram bins must be integers in [1, 256], got {b!r}")
+
+
+def _u8(value: int, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 0 <= value <= 255:
+        raise VisionError(f"{name} must be an integer in [0, 255], got {value!r}")
+    return int(value)

@@ -1,0 +1,141 @@
+"""Automatic pre-operative detection of the marker and the instrument tip.
+
+Used by ``from_reference(frame, roi=None)`` to find the region that the colour
+model is learnt from.
+
+* :func:`find_marker`: the marker is the largest blob of saturated pixels whose
+  hue is far from the frame's dominant hue (the tissue). Nothing assumes the
+  marker is green; it only has to differ in hue from the background.
+* :func:`find_instrument_tip`: the tip is the largest blob of bright grey
+  (achromatic) pixels, preferring blobs that touch dark achromatic pixels (the
+  black shaft), which separates the steel jaw from specular highlights on the
+  tissue.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from lapctl.errors import VisionError
+from lapctl.vision.frames import Window, as_rgb_frame
+
+__all__ = ["find_marker", "find_instrument_tip"]
+
+
+def _largest_blob(mask: np.ndarray, min_area_px: int, prefer: np.ndarray | None) -> Window | None:
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    areas = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
+    if n <= 1 or areas.max() < min_area_px:
+        return None
+    score = areas.copy()
+    score[areas < min_area_px] = -1.0
+    if prefer is not None and prefer.any():
+        near = cv2.dilate(prefer.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        touching = np.bincount(labels[near].ravel(), minlength=n)[1:] > 0
+        if np.any(touching & (areas >= min_area_px)):
+            score[~touching] = -1.0
+    best = 1 + int(np.argmax(score))
+    x, y, w, h = (int(v) for v in stats[best, :4])
+    return (x, y, w, h)
+
+
+def find_marker(
+    frame: np.ndarray,
+    *,
+    min_saturation: int = 60,
+    min_value: int = 40,
+    min_hue_distance: int = 25,
+    min_area_px: int = 4,
+) -> Window:
+    """Find the coloured marker: the largest blob whose hue differs from the background's.
+
+    Args:
+        frame: uint8 RGB frame.
+        min_saturation: Saturation (0..255) below which a pixel has no reliable hue.
+        min_value: Value (0..255) below which a pixel has no reliable hue.
+        min_hue_distance: Smallest circular hue distance (OpenCV units, 0..90)
+            from the dominant hue for a marker pixel.
+        min_area_px: Smallest marker area (px).
+
+    Returns:
+        The marker's bounding window ``(x, y, w, h)``.
+
+    Raises:
+        VisionError: On a bad frame, or when no such blob exists.
+
+    Example:
+        >>> import numpy as np, cv2
+        >>> frame = np.full((64, 64, 3), (200, 30, 30), np.uint8)
+        >>> _ = cv2.circle(frame, (40, 20), 5, (13, 217, 64), -1)
+        >>> find_marker(frame)
+        (35, 15, 11, 11)
+    """
+    frame = as_rgb_frame(frame)
+    try:
+        hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)
+    except cv2.error as exc:  # pragma: no cover - validated input
+        raise VisionError(f"colour conversion failed: {exc.msg.strip()}") from exc
+    hue = hsv[..., 0].astype(np.int16)
+    chroma = (hsv[..., 1] >= min_saturation) & (hsv[..., 2] >= min_value)
+    if not chroma.any():
+        raise VisionError("no saturated pixel in the frame: cannot find a coloured marker")
+    counts = np.bincount(hue[chroma].ravel(), minlength=180).astype(np.float64)
+    counts = counts + np.roll(counts, 1) + np.roll(counts, -1)
+    dominant = int(np.argmax(counts))
+    d = np.abs(hue - dominant)
+    d = np.minimum(d, 180 - d)
+    window = _largest_blob(chroma & (d >= min_hue_distance), min_area_px, None)
+    if window is None:
+        raise VisionError(
+            "no marker found: no blob of a hue different from the background; pass roi"
+        )
+    return window
+
+
+def find_instrument_tip(
+    frame: np.ndarray,
+    *,
+    max_saturation: int = 70,
+    min_value: int = 90,
+    dark_value: int = 70,
+    min_area_px: int = 4,
+) -> Window:
+    """Find the instrument's grey tip: the largest bright achromatic blob next to the dark shaft.
+
+    Args:
+        frame: uint8 RGB frame.
+        max_saturation: Largest saturation (0..255) of an instrument pixel.
+        min_value: Smallest value (0..255) of a tip (steel) pixel.
+        dark_value: Largest value of a shaft (black) pixel.
+        min_area_px: Smallest tip area (px).
+
+    Returns:
+        The tip's bounding window ``(x, y, w, h)``.
+
+    Raises:
+        VisionError: On a bad frame, or when no grey blob exists.
+
+    Example:
+        >>> import numpy as np, cv2
+        >>> frame = np.full((64, 64, 3), (200, 30, 30), np.uint8)
+        >>> _ = cv2.line(frame, (0, 0), (30, 30), (20, 20, 23), 4)
+        >>> _ = cv2.line(frame, (30, 30), (38, 38), (190, 196, 204), 4)
+        >>> x, y, w, h = find_instrument_tip(frame); 28 <= x <= 31 and w < 15
+        True
+    """
+    frame = as_rgb_frame(frame)
+    try:
+        hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)
+    except cv2.error as exc:  # pragma: no cover - validated input
+        raise VisionError(f"colour conversion failed: {exc.msg.strip()}") from exc
+    grey = hsv[..., 1] <= max_saturation
+    tip = grey & (hsv[..., 2] >= min_value)
+    # near-black pixels have a noisy saturation; judge them by value and low chroma
+    rgb = frame.astype(np.int16)
+    chroma = rgb.max(axis=2) - rgb.min(axis=2)
+    dark = (hsv[..., 2] <= dark_value) & (chroma <= 25)
+    window = _largest_blob(tip, min_area_px, dark)
+    if window is None:
+        raise VisionError("no instrument tip found: no bright grey blob in the frame; pass roi")
+    return window

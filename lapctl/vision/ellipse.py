@@ -1,0 +1,171 @@
+r"""Ellipse fit from the image moments of a weight map (the paper's Sect. 4).
+
+For a non-negative weight map :math:`w(u, v)` (a back-projected probability
+map), the zeroth, first and second central moments give the centre and the
+covariance of the weight:
+
+.. math::
+
+    m_{00} = \sum w, \quad
+    \bar u = \frac{\sum u\,w}{m_{00}}, \quad
+    \bar v = \frac{\sum v\,w}{m_{00}}, \quad
+    C = \frac{1}{m_{00}} \sum w
+        \begin{pmatrix} (u-\bar u)^2 & (u-\bar u)(v-\bar v) \\
+                        (u-\bar u)(v-\bar v) & (v-\bar v)^2 \end{pmatrix}
+        + \frac{1}{12} I .
+
+A uniformly filled ellipse with full axes :math:`A \ge B` has covariance
+eigenvalues :math:`A^2/16` and :math:`B^2/16`, so the fitted full axes are
+:math:`4\sqrt{\lambda_{1,2}}`. The :math:`I/12` term (Sheppard's correction) adds
+the variance of each pixel's own unit square, which treating pixels as points
+leaves out; it removes a bias of about :math:`1/(6 A^2)` relative on small
+ellipses and makes a single pixel an ellipse of axes :math:`4/\sqrt{12}` px.
+Pixel ``i`` covers ``[i - 0.5, i + 0.5]`` (OpenCV's convention), so the centre
+is in the same pixel coordinates as :class:`lapctl.kinematics.CameraIntrinsics`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from lapctl.errors import VisionError
+
+__all__ = ["Ellipse", "fit_ellipse_moments", "ellipse_from_moments"]
+
+_SHEPPARD = 1.0 / 12.0
+
+
+class Ellipse(NamedTuple):
+    """An ellipse in pixel coordinates.
+
+    Attributes:
+        center: Centre ``(u, v)`` in pixels (OpenCV pixel centres).
+        major: Full length of the major axis (px).
+        minor: Full length of the minor axis (px), ``minor <= major``.
+        angle: Direction of the major axis (rad), measured from the ``+u`` axis
+            towards ``+v`` (clockwise on screen), in ``(-pi/2, pi/2]``.
+    """
+
+    center: tuple[float, float]
+    major: float
+    minor: float
+    angle: float
+
+
+def ellipse_from_moments(
+    m00: float,
+    m10: float,
+    m01: float,
+    mu20: float,
+    mu11: float,
+    mu02: float,
+    offset: tuple[float, float] = (0.0, 0.0),
+) -> Ellipse | None:
+    """Ellipse from raw first and central second moments (as :func:`cv2.moments` names them).
+
+    Args:
+        m00: Zeroth moment (total weight).
+        m10: First moment in ``u``.
+        m01: First moment in ``v``.
+        mu20: Second central moment in ``u`` (not normalised by ``m00``).
+        mu11: Mixed second central moment.
+        mu02: Second central moment in ``v``.
+        offset: Pixel position of the moment origin in the full image.
+
+    Returns:
+        The ellipse, or ``None`` when ``m00`` is not positive and finite.
+
+    Example:
+        >>> e = ellipse_from_moments(1.0, 3.0, 4.0, 0.0, 0.0, 0.0)
+        >>> e.center, round(e.major, 3)
+        ((3.0, 4.0), 1.155)
+    """
+    if not (math.isfinite(m00) and m00 > 0.0):
+        return None
+    cu = m10 / m00 + offset[0]
+    cv = m01 / m00 + offset[1]
+    a = mu20 / m00 + _SHEPPARD
+    b = mu11 / m00
+    c = mu02 / m00 + _SHEPPARD
+    half_trace = 0.5 * (a + c)
+    root = math.sqrt(max(0.0, 0.25 * (a - c) ** 2 + b * b))
+    lam1 = half_trace + root
+    lam2 = max(half_trace - root, 0.0)
+    angle = 0.5 * math.atan2(2.0 * b, a - c)
+    if angle <= -math.pi / 2:
+        angle += math.pi
+    values = (cu, cv, lam1, lam2, angle)
+    if not all(math.isfinite(v) for v in values):
+        return None
+    return Ellipse((cu, cv), 4.0 * math.sqrt(lam1), 4.0 * math.sqrt(lam2), angle)
+
+
+def fit_ellipse_moments(weights: ArrayLike) -> Ellipse | None:
+    """Fit an ellipse to a 2-D non-negative weight map by its image moments.
+
+    Args:
+        weights: ``(H, W)`` map of finite, non-negative weights (any real dtype;
+            a back-projected uint8 probability map works as it is).
+
+    Returns:
+        The :class:`Ellipse` (centre in pixels, full axis lengths, angle in
+        radians), or ``None`` when the map holds no weight (all zeros).
+
+    Raises:
+        VisionError: When ``weights`` is not numeric, not 2-D, empty, or holds
+            negative or non-finite values.
+
+    Example:
+        >>> import numpy as np, cv2
+        >>> w = np.zeros((64, 64), np.uint8)
+        >>> _ = cv2.ellipse(w, (32, 20), (15, 6), 0, 0, 360, 255, -1)
+        >>> e = fit_ellipse_moments(w)
+        >>> [round(c, 1) for c in e.center], round(e.major), round(e.minor)
+        ([32.0, 20.0], 31, 13)
+
+        (OpenCV draws semi-axes 15 and 6 as 31 and 13 pixels across.)
+        >>> fit_ellipse_moments(np.zeros((4, 4))) is None
+        True
+    """
+    w = _as_weight_map(weights)
+    m00 = float(w.sum())
+    if m00 <= 0.0:
+        return None
+    if not math.isfinite(m00):
+        raise VisionError("weights are too large: their sum overflows")
+    u = np.arange(w.shape[1], dtype=np.float64)
+    v = np.arange(w.shape[0], dtype=np.float64)
+    col = w.sum(axis=0)
+    row = w.sum(axis=1)
+    cu = float(col @ u) / m00
+    cv = float(row @ v) / m00
+    du = u - cu
+    dv = v - cv
+    mu20 = float(col @ (du * du))
+    mu02 = float(row @ (dv * dv))
+    mu11 = float(dv @ (w @ du))
+    return ellipse_from_moments(m00, cu * m00, cv * m00, mu20, mu11, mu02)
+
+
+def _as_weight_map(weights: Any) -> np.ndarray:
+    if isinstance(weights, (str, bytes)) or weights is None:
+        raise VisionError(f"weights must be a 2-D numeric array, got {type(weights).__name__}")
+    try:
+        w = np.array(weights, dtype=np.float64, copy=True)
+    except (TypeError, ValueError) as exc:
+        raise VisionError(
+            f"weights must be a 2-D numeric array, got {type(weights).__name__}"
+        ) from exc
+    if w.ndim != 2:
+        raise VisionError(f"weights must be 2-D (H, W), got shape {w.shape}")
+    if w.size == 0:
+        raise VisionError(f"weights must not be empty, got shape {w.shape}")
+    if not np.all(np.isfinite(w)):
+        raise VisionError("weights must be finite (no NaN or inf)")
+    if np.any(w < 0):
+        raise VisionError("weights must be non-negative")
+    return w

@@ -1,0 +1,69 @@
+"""The tracker's output: where the instrument is in the image, and how sure we are."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from lapctl.vision.frames import Window
+
+__all__ = ["InstrumentEstimate"]
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    out = np.array(a, dtype=np.float64, copy=True)
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class InstrumentEstimate:
+    """Estimate of the marker (or the instrument tip) in one frame.
+
+    When the tracker has lost the target (``found`` is ``False``) every number
+    is zero: ``center`` and ``features`` are zero vectors, ``major``,
+    ``minor``, ``angle``, ``confidence`` and ``mass`` are ``0.0`` and ``window``
+    is ``None``. The values are never NaN; a consumer must look at ``found``
+    first (:func:`lapctl.decision.decide` holds the arm on a lost estimate).
+
+    Attributes:
+        found: Whether the target was found in this frame.
+        center: Centre ``(u, v)`` in pixels, shape ``(2,)``, read-only.
+        major: Full major axis of the fitted ellipse (px).
+        minor: Full minor axis (px).
+        angle: Direction of the major axis (rad, from ``+u`` towards ``+v``).
+        confidence: Mean back-projected probability inside the fitted ellipse, in [0, 1].
+        features: ``(x, y, size)``, shape ``(3,)``, read-only: the normalised
+            image coordinates of DESIGN.md, ``x = (u - cx) / (W / 2)``,
+            ``y = (v - cy) / (H / 2)``, ``size = major / W``.
+        window: Tracking window ``(x, y, w, h)`` after this frame, or ``None``.
+        mass: Back-projected mass (sum of probabilities, in pixels of probability 1).
+
+    Example:
+        >>> est = InstrumentEstimate.not_found()
+        >>> est.found, est.features.tolist()
+        (False, [0.0, 0.0, 0.0])
+    """
+
+    found: bool
+    center: np.ndarray
+    major: float
+    minor: float = 0.0
+    angle: float = 0.0
+    confidence: float = 0.0
+    features: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    window: Window | None = None
+    mass: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "found", bool(self.found))
+        object.__setattr__(self, "center", _frozen(self.center))
+        object.__setattr__(self, "features", _frozen(self.features))
+        for name in ("major", "minor", "angle", "confidence", "mass"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+
+    @classmethod
+    def not_found(cls) -> InstrumentEstimate:
+        """The documented estimate of a lost target: ``found=False`` and zeros."""
+        return cls(False, np.zeros(2), 0.0)

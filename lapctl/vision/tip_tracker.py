@@ -1,0 +1,67 @@
+"""Marker-less tracker of the instrument tip (scenario C)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from lapctl.vision.color_model import instrument_color_model
+from lapctl.vision.detection import find_instrument_tip
+from lapctl.vision.frames import Window, as_rgb_frame, as_window
+from lapctl.vision.tracker import CamShiftTracker
+
+__all__ = ["InstrumentTipTracker"]
+
+
+class InstrumentTipTracker(CamShiftTracker):
+    """CAMShift tracker of the instrument's grey tip, for scenes without a marker.
+
+    The colour model is the saturation and value of the instrument's steel jaw
+    (low saturation, bright) against saturated red tissue; the black shaft is
+    masked out by value, so the tracked region is the distal tip. The estimate
+    has the same meaning as :class:`MarkerTracker`'s: the centre of the tip
+    region and its major axis. Unlike the marker disc's, the jaw's apparent
+    length depends on its tilt as well as its distance, so ``size`` is a
+    rougher depth cue here (``benchmarks/perf_vision.py`` measures how rough).
+
+    Example:
+        >>> import numpy as np, cv2
+        >>> frame = np.full((128, 128, 3), (190, 40, 35), np.uint8)
+        >>> _ = cv2.line(frame, (0, 10), (60, 60), (20, 20, 23), 6)
+        >>> _ = cv2.line(frame, (60, 60), (75, 72), (190, 196, 204), 6)
+        >>> tracker = InstrumentTipTracker.from_reference(frame)
+        >>> est = tracker.update(frame)
+        >>> est.found, [round(c) for c in est.center]
+        (True, [68, 66])
+    """
+
+    @classmethod
+    def from_reference(
+        cls,
+        frame: np.ndarray,
+        roi: Window | None = None,
+        *,
+        model_options: dict[str, Any] | None = None,
+        **tracker_options: Any,
+    ) -> InstrumentTipTracker:
+        """Learn the tip's colour model from ``frame`` and start tracking there.
+
+        Args:
+            frame: uint8 RGB reference frame showing the instrument tip.
+            roi: Window ``(x, y, w, h)`` around the tip; ``None`` finds it with
+                :func:`lapctl.vision.find_instrument_tip`.
+            model_options: Keyword arguments of :func:`lapctl.vision.instrument_color_model`.
+            **tracker_options: Keyword arguments of :class:`CamShiftTracker`.
+
+        Returns:
+            The tracker, its window on the tip.
+
+        Raises:
+            VisionError: On a bad frame or region, or when no tip is found.
+            ConfigurationError: On an invalid tracker option.
+        """
+        frame = as_rgb_frame(frame)
+        window = find_instrument_tip(frame) if roi is None else as_window(roi, frame.shape)
+        model = instrument_color_model(frame, window, **(model_options or {}))
+        return cls(model, frame.shape, window, **tracker_options)

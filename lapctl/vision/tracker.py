@@ -1,0 +1,273 @@
+"""CAMShift tracking of a colour model, with lost-track detection and global re-search.
+
+Per frame, :meth:`CamShiftTracker.update`
+
+1. back-projects the colour model into a *search region*: the last window
+   grown by ``search_margin`` of its size on every side (at least
+   ``min_search_margin_px``), so a tracked frame costs a small crop;
+2. runs OpenCV's CAMShift from the last window inside that region; CAMShift
+   adapts the window to the target's size and orientation;
+3. fits the ellipse to the image moments of the probability map inside the new
+   window (padded by ``window_padding`` so that the target's tails are not
+   cut; :func:`lapctl.vision.fit_ellipse_moments`);
+4. declares the target *lost* when the back-projected mass is below
+   ``min_mass_px`` or the mean probability inside the fitted ellipse (the
+   confidence) is below ``min_confidence``;
+5. on a lost local track, searches the whole frame at once: the largest
+   connected region of probability above one half seeds CAMShift again. If
+   that fails too, the estimate is :meth:`InstrumentEstimate.not_found` and
+   the next frame starts with a global search.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from lapctl.errors import ConfigurationError, VisionError
+from lapctl.kinematics.camera import CameraIntrinsics
+from lapctl.vision.backprojection import backproject_region
+from lapctl.vision.color_model import ColorModel
+from lapctl.vision.ellipse import Ellipse, ellipse_from_moments
+from lapctl.vision.estimate import InstrumentEstimate
+from lapctl.vision.frames import Window, as_rgb_frame, as_window, clip_window
+
+__all__ = ["CamShiftTracker"]
+
+
+class CamShiftTracker:
+    """Track the region of a frame that matches a :class:`ColorModel`.
+
+    :class:`~lapctl.vision.MarkerTracker` and
+    :class:`~lapctl.vision.InstrumentTipTracker` are this tracker with a colour
+    model and an automatic detector of their own; use them through their
+    ``from_reference`` constructors.
+
+    Args:
+        model: The colour model to track.
+        frame_shape: ``(H, W)`` or ``(H, W, 3)`` of the frames to come.
+        window: Initial window ``(x, y, w, h)``; ``None`` starts with a global search.
+        search_margin: Search-region growth on each side, as a fraction of the window size.
+        min_search_margin_px: Smallest growth on each side (px).
+        window_padding: Padding of the moment window, fraction of the CAMShift window.
+        min_mass_px: Smallest back-projected mass of a found target, in pixels of
+            probability 1; ``None`` gives ``max(3, 2e-4 * H * W)`` (3.3 px at
+            128×128, 52 px at 512×512).
+        min_confidence: Smallest mean probability inside the fitted ellipse.
+        max_iterations: CAMShift's iteration limit.
+        epsilon_px: CAMShift's convergence threshold (px).
+
+    Raises:
+        ConfigurationError: On an invalid parameter.
+        VisionError: On an invalid frame shape or window.
+    """
+
+    def __init__(
+        self,
+        model: ColorModel,
+        frame_shape: tuple[int, ...],
+        window: Window | None = None,
+        *,
+        search_margin: float = 0.5,
+        min_search_margin_px: int = 8,
+        window_padding: float = 0.25,
+        min_mass_px: float | None = None,
+        min_confidence: float = 0.25,
+        max_iterations: int = 10,
+        epsilon_px: float = 0.5,
+    ) -> None:
+        if not isinstance(model, ColorModel):
+            raise ConfigurationError(f"model must be a ColorModel, got {type(model).__name__}")
+        try:
+            h, w = int(frame_shape[0]), int(frame_shape[1])
+        except (TypeError, ValueError, IndexError) as exc:
+            raise VisionError(f"frame_shape must be (H, W[, 3]), got {frame_shape!r}") from exc
+        as_rgb_frame(np.empty((h, w, 3), np.uint8), "a frame of frame_shape")
+        self._model = model
+        self._shape = (h, w)
+        self._camera = CameraIntrinsics(w, h)
+        self._margin = _non_negative(search_margin, "search_margin")
+        self._min_margin = int(_non_negative(min_search_margin_px, "min_search_margin_px"))
+        self._padding = _non_negative(window_padding, "window_padding")
+        self._min_mass = (
+            max(3.0, 2e-4 * h * w)
+            if min_mass_px is None
+            else _non_negative(min_mass_px, "min_mass_px")
+        )
+        self._min_conf = _non_negative(min_confidence, "min_confidence")
+        if self._min_conf > 1.0:
+            raise ConfigurationError(f"min_confidence must be in [0, 1], got {min_confidence!r}")
+        if (
+            isinstance(max_iterations, bool)
+            or not isinstance(max_iterations, int)
+            or max_iterations < 1
+        ):
+            raise ConfigurationError(f"max_iterations must be an int >= 1, got {max_iterations!r}")
+        eps = _non_negative(epsilon_px, "epsilon_px")
+        self._criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, max_iterations, eps)
+        self._window: Window | None = None if window is None else as_window(window, self._shape)
+        self._lost_frames = 0
+
+    @property
+    def model(self) -> ColorModel:
+        """The colour model being tracked."""
+        return self._model
+
+    @property
+    def frame_shape(self) -> tuple[int, int]:
+        """``(H, W)`` of the frames this tracker accepts."""
+        return self._shape
+
+    @property
+    def window(self) -> Window | None:
+        """Current tracking window, ``None`` while the target is lost."""
+        return self._window
+
+    @property
+    def lost(self) -> bool:
+        """Whether the next :meth:`update` starts with a global search."""
+        return self._window is None
+
+    @property
+    def lost_frames(self) -> int:
+        """Number of consecutive frames in which the target was not found."""
+        return self._lost_frames
+
+    def reset(self, window: Window | None = None) -> None:
+        """Forget the track: re-acquire globally, or start from ``window``.
+
+        Args:
+            window: Optional window ``(x, y, w, h)`` to restart from.
+
+        Raises:
+            VisionError: When ``window`` is invalid.
+        """
+        self._window = None if window is None else as_window(window, self._shape)
+        self._lost_frames = 0
+
+    def update(self, frame: np.ndarray) -> InstrumentEstimate:
+        """Track the target into ``frame``.
+
+        Args:
+            frame: uint8 RGB frame of the tracker's ``frame_shape``.
+
+        Returns:
+            The estimate; ``found`` is ``False`` (and the numbers zero) when the
+            target is neither near the last window nor anywhere in the frame.
+
+        Raises:
+            VisionError: When ``frame`` is not a uint8 RGB image of ``frame_shape``.
+        """
+        frame = as_rgb_frame(frame)
+        if frame.shape[:2] != self._shape:
+            raise VisionError(
+                f"frame must have the tracker's shape {self._shape + (3,)}, got {frame.shape}"
+            )
+        estimate = None
+        if self._window is not None:
+            estimate = self._track_local(frame, self._window)
+        if estimate is None:
+            estimate = self._search_global(frame)
+        if estimate is None:
+            self._window = None
+            self._lost_frames += 1
+            return InstrumentEstimate.not_found()
+        self._window = estimate.window
+        self._lost_frames = 0
+        return estimate
+
+    # -- internals -------------------------------------------------------------------------
+
+    def _search_region(self, window: Window) -> Window:
+        x, y, w, h = window
+        mx = max(self._min_margin, int(math.ceil(self._margin * w)))
+        my = max(self._min_margin, int(math.ceil(self._margin * h)))
+        region = clip_window((x - mx, y - my, w + 2 * mx, h + 2 * my), self._shape)
+        return region if region is not None else (0, 0, self._shape[1], self._shape[0])
+
+    def _track_local(self, frame: np.ndarray, window: Window) -> InstrumentEstimate | None:
+        region = self._search_region(window)
+        prob = backproject_region(frame, self._model, region)
+        return self._camshift(prob, region, window)
+
+    def _search_global(self, frame: np.ndarray) -> InstrumentEstimate | None:
+        full = (0, 0, self._shape[1], self._shape[0])
+        prob = backproject_region(frame, self._model, full)
+        try:
+            _, mask = cv2.threshold(prob, 127, 255, cv2.THRESH_BINARY)
+            n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        except cv2.error as exc:
+            raise VisionError(f"global search failed: {exc.msg.strip()}") from exc
+        if n <= 1:
+            return None
+        best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        x, y, w, h = (int(v) for v in stats[best, :4])
+        return self._camshift(prob, full, (x, y, w, h))
+
+    def _camshift(
+        self, prob: np.ndarray, region: Window, window: Window
+    ) -> InstrumentEstimate | None:
+        rx, ry, rw, rh = region
+        local = clip_window((window[0] - rx, window[1] - ry, window[2], window[3]), (rh, rw))
+        if local is None:
+            return None
+        try:
+            _, new = cv2.CamShift(prob, local, self._criteria)
+        except cv2.error:
+            return None  # OpenCV refuses an empty window: nothing to track here
+        new_local = clip_window(tuple(int(v) for v in new), (rh, rw))  # type: ignore[arg-type]
+        if new_local is None:
+            return None
+        nx, ny, nw, nh = new_local
+        px = int(math.ceil(self._padding * nw)) + 1
+        py = int(math.ceil(self._padding * nh)) + 1
+        sub = clip_window((nx - px, ny - py, nw + 2 * px, nh + 2 * py), (rh, rw))
+        if sub is None:
+            return None
+        sx, sy, sw, sh = sub
+        try:
+            m = cv2.moments(prob[sy : sy + sh, sx : sx + sw], False)
+        except cv2.error as exc:
+            raise VisionError(f"moment computation failed: {exc.msg.strip()}") from exc
+        mass = m["m00"] / 255.0
+        if mass < self._min_mass:
+            return None
+        ellipse = ellipse_from_moments(
+            m["m00"], m["m10"], m["m01"], m["mu20"], m["mu11"], m["mu02"], (rx + sx, ry + sy)
+        )
+        if ellipse is None:
+            return None
+        confidence = min(1.0, mass / (math.pi / 4.0 * ellipse.major * ellipse.minor))
+        if confidence < self._min_conf:
+            return None
+        return self._estimate(ellipse, confidence, mass, (rx + nx, ry + ny, nw, nh))
+
+    def _estimate(
+        self, ellipse: Ellipse, confidence: float, mass: float, window: Window
+    ) -> InstrumentEstimate:
+        center = np.array(ellipse.center, dtype=np.float64)
+        xy = self._camera.pixels_to_features(center)
+        features = np.array([xy[0], xy[1], ellipse.major / self._shape[1]])
+        return InstrumentEstimate(
+            True,
+            center,
+            ellipse.major,
+            ellipse.minor,
+            ellipse.angle,
+            confidence,
+            features,
+            window,
+            mass,
+        )
+
+
+def _non_negative(value: float, name: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"{name} must be a number, got {value!r}") from exc
+    if not math.isfinite(v) or v < 0.0:
+        raise ConfigurationError(f"{name} must be a finite number >= 0, got {value!r}")
+    return v
