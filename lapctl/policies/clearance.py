@@ -1,0 +1,245 @@
+r"""Linearised coal clearance constraints: scope to tissue, scope to instrument.
+
+The distance :math:`d(q)` between the scope shaft and an obstacle is computed
+with coal (the same cylinder and half-space as
+:class:`~lapctl.kinematics.CollisionModel`); its gradient comes from coal's
+witness point :math:`p` on the scope, expressed in the camera frame as :math:`r`,
+and the unit separation direction :math:`n` (camera frame):
+
+.. math::
+
+    \nabla_q d = n^\top J_v + (r \times n)^\top J_\omega ,
+
+with :math:`J = [J_v; J_\omega]` the camera Jacobian. The QP row is the velocity
+damper :math:`\nabla_q d\, \Delta q \ge \xi\,(d_{\min} - d)` (gain :math:`\xi`):
+with :math:`\xi = 1` it is the first-order promise :math:`d + \nabla_q d\,\Delta q
+\ge d_{\min}`. The row is left out while the clearance exceeds the margin by more
+than ``activation_m`` (one step cannot close that gap).
+"""
+
+from __future__ import annotations
+
+import coal
+import numpy as np
+
+from lapctl._validation import positive
+from lapctl.errors import ConfigurationError
+from lapctl.kinematics.collision import (
+    INSTRUMENT_LENGTH_M,
+    INSTRUMENT_RADIUS_M,
+    SCOPE_LENGTH_M,
+    SCOPE_RADIUS_M,
+)
+from lapctl.policies.limits import ArmState, QPBounds, QPInequalities
+
+__all__ = ["TissueClearanceLimit", "InstrumentClearanceLimit"]
+
+
+def _gain(value: float) -> float:
+    g = positive(value, "gain")
+    if g > 1.0:
+        raise ConfigurationError(f"gain must be in (0, 1], got {value}")
+    return g
+
+
+def _nonnegative(value: float, name: str) -> float:
+    v = float(value)
+    if not (np.isfinite(v) and v >= 0.0):
+        raise ConfigurationError(f"{name} must be a finite number >= 0, got {value!r}")
+    return v
+
+
+class _ScopeClearance:
+    """Shared machinery: the scope cylinder, the coal query and the gradient row."""
+
+    def __init__(
+        self,
+        margin_m: float,
+        activation_m: float,
+        gain: float,
+        scope_radius_m: float,
+        scope_length_m: float,
+    ) -> None:
+        self.margin_m = _nonnegative(margin_m, "margin_m")
+        self.activation_m = _nonnegative(activation_m, "activation_m")
+        self.gain = _gain(gain)
+        self.scope_radius_m = positive(scope_radius_m, "scope_radius_m")
+        self.scope_length_m = positive(scope_length_m, "scope_length_m")
+        self._scope = coal.Cylinder(self.scope_radius_m, self.scope_length_m)
+        self._half = self.scope_length_m / 2.0
+        self._request = coal.DistanceRequest()
+        self._tf_scope = coal.Transform3s()
+
+    def _scope_transform(self, world_T_camera: np.ndarray) -> coal.Transform3s:
+        R = world_T_camera[:3, :3]
+        self._tf_scope.setRotation(np.ascontiguousarray(R))
+        self._tf_scope.setTranslation(world_T_camera[:3, 3] - self._half * R[:, 2])
+        return self._tf_scope
+
+    def _row(
+        self, state: ArmState, distance_m: float, witness_world: np.ndarray, n_world: np.ndarray
+    ) -> QPInequalities:
+        T = state.world_T_camera
+        R = T[:3, :3]
+        r = R.T @ (witness_world - T[:3, 3])
+        n = R.T @ n_world
+        J = state.camera_jacobian
+        grad = n @ J[:3] + np.cross(r, n) @ J[3:]
+        # grad·Δq ≥ ξ (margin − d)   <=>   −grad·Δq ≤ ξ (d − margin)
+        return QPInequalities(-grad[None, :], np.array([self.gain * (distance_m - self.margin_m)]))
+
+    def compute_qp_bounds(self, state: ArmState) -> QPBounds | None:
+        """No box (the limit is an inequality)."""
+        return None
+
+
+class TissueClearanceLimit(_ScopeClearance):
+    """Keep the scope at least ``margin_m`` above the tissue plane (linearised, coal).
+
+    Args:
+        margin_m: Smallest allowed scope-to-tissue distance (m).
+        activation_m: The row is added only while the distance is below
+            ``margin_m + activation_m``.
+        gain: Velocity-damper gain ξ in (0, 1].
+        tissue_height_m: Height of the tissue plane ``z = tissue_height_m`` (world).
+        scope_radius_m: Radius of the scope shaft.
+        scope_length_m: Length of the scope shaft.
+
+    Example:
+        >>> from lapctl.kinematics import LaparoscopeArm
+        >>> arm = LaparoscopeArm()
+        >>> q = arm.home(); q[3] = 0.14                 # tip 10 mm above the tissue
+        >>> T, J = arm.camera_pose_and_jacobian(q)
+        >>> rows = TissueClearanceLimit(margin_m=0.005).compute_qp_inequalities(
+        ...     ArmState(q, T, J))
+        >>> (rows.G.round(3) + 0.0).tolist(), rows.h.round(4).tolist()   # insert <= 5 mm
+        ([[0.0, 0.0, 0.0, 1.0]], [0.005])
+    """
+
+    def __init__(
+        self,
+        margin_m: float = 0.005,
+        activation_m: float = 0.03,
+        gain: float = 1.0,
+        tissue_height_m: float = 0.0,
+        scope_radius_m: float = SCOPE_RADIUS_M,
+        scope_length_m: float = SCOPE_LENGTH_M,
+    ) -> None:
+        super().__init__(margin_m, activation_m, gain, scope_radius_m, scope_length_m)
+        self.tissue_height_m = float(tissue_height_m)
+        self._normal = np.array([0.0, 0.0, 1.0])
+        self._tissue = coal.Halfspace(self._normal, self.tissue_height_m)
+        self._identity = coal.Transform3s()
+
+    def distance_m(self, world_T_camera: np.ndarray) -> float:
+        """Signed scope-to-tissue distance (m) at camera pose ``world_T_camera`` (coal)."""
+        result = coal.DistanceResult()
+        return float(
+            coal.distance(
+                self._scope,
+                self._scope_transform(world_T_camera),
+                self._tissue,
+                self._identity,
+                self._request,
+                result,
+            )
+        )
+
+    def compute_qp_inequalities(self, state: ArmState) -> QPInequalities | None:
+        """One row ``∇d·Δq ≥ ξ (margin − d)`` near the tissue, else ``None``."""
+        T = state.world_T_camera
+        # Cheap lower bound first: the lowest point of the shaft is at an end disc.
+        tip_z = T[2, 3]
+        back_z = tip_z - self.scope_length_m * T[2, 2]
+        lowest = min(tip_z, back_z) - self.scope_radius_m - self.tissue_height_m
+        if lowest > self.margin_m + self.activation_m:
+            return None
+        result = coal.DistanceResult()
+        d = float(
+            coal.distance(
+                self._scope,
+                self._scope_transform(T),
+                self._tissue,
+                self._identity,
+                self._request,
+                result,
+            )
+        )
+        if d > self.margin_m + self.activation_m:
+            return None
+        return self._row(state, d, np.asarray(result.getNearestPoint1()), self._normal)
+
+
+class InstrumentClearanceLimit(_ScopeClearance):
+    """Keep the scope at least ``margin_m`` from the instrument shaft (linearised, coal).
+
+    The instrument pose is ground truth (``info["world_T_instrument"]``), so only the
+    oracle controller uses this limit by default; without a pose the limit is inactive.
+
+    Args:
+        margin_m: Smallest allowed scope-to-instrument distance (m).
+        activation_m: The row is added only while the distance is below
+            ``margin_m + activation_m``.
+        gain: Velocity-damper gain ξ in (0, 1].
+        instrument_radius_m: Radius of the instrument shaft.
+        instrument_length_m: Length of the instrument, tip to proximal end.
+        scope_radius_m: Radius of the scope shaft.
+        scope_length_m: Length of the scope shaft.
+    """
+
+    def __init__(
+        self,
+        margin_m: float = 0.005,
+        activation_m: float = 0.03,
+        gain: float = 1.0,
+        instrument_radius_m: float = INSTRUMENT_RADIUS_M,
+        instrument_length_m: float = INSTRUMENT_LENGTH_M,
+        scope_radius_m: float = SCOPE_RADIUS_M,
+        scope_length_m: float = SCOPE_LENGTH_M,
+    ) -> None:
+        super().__init__(margin_m, activation_m, gain, scope_radius_m, scope_length_m)
+        self.instrument_radius_m = positive(instrument_radius_m, "instrument_radius_m")
+        self.instrument_length_m = positive(instrument_length_m, "instrument_length_m")
+        self._instrument = coal.Cylinder(self.instrument_radius_m, self.instrument_length_m)
+        self._tf_instrument = coal.Transform3s()
+
+    def _instrument_transform(self, world_T_instrument: np.ndarray) -> coal.Transform3s:
+        R = world_T_instrument[:3, :3]
+        self._tf_instrument.setRotation(np.ascontiguousarray(R))
+        # The shaft extends from the tip frame along +z (out of the patient).
+        centre = world_T_instrument[:3, 3] + 0.5 * self.instrument_length_m * R[:, 2]
+        self._tf_instrument.setTranslation(centre)
+        return self._tf_instrument
+
+    def distance_m(self, world_T_camera: np.ndarray, world_T_instrument: np.ndarray) -> float:
+        """Scope-to-instrument distance (m) at the given poses (coal)."""
+        return self._query(world_T_camera, world_T_instrument)[0]
+
+    def _query(
+        self, world_T_camera: np.ndarray, world_T_instrument: np.ndarray
+    ) -> tuple[float, coal.DistanceResult]:
+        result = coal.DistanceResult()
+        d = coal.distance(
+            self._scope,
+            self._scope_transform(world_T_camera),
+            self._instrument,
+            self._instrument_transform(world_T_instrument),
+            self._request,
+            result,
+        )
+        return float(d), result
+
+    def compute_qp_inequalities(self, state: ArmState) -> QPInequalities | None:
+        """One row ``∇d·Δq ≥ ξ (margin − d)`` near the instrument, else ``None``."""
+        if state.world_T_instrument is None:
+            return None
+        d, result = self._query(state.world_T_camera, state.world_T_instrument)
+        if d > self.margin_m + self.activation_m:
+            return None
+        p1 = np.asarray(result.getNearestPoint1())
+        p2 = np.asarray(result.getNearestPoint2())
+        gap = p1 - p2
+        norm = float(np.linalg.norm(gap))
+        # coal's normal points from the scope to the instrument; d grows along -normal.
+        n = gap / norm if norm > 1e-12 else -np.asarray(result.normal)
+        return self._row(state, d, p1, n)

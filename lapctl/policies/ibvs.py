@@ -1,0 +1,290 @@
+"""IBVS-QP policies for the lapctl environments: continuous, discrete and oracle.
+
+All three read the joint encoders ``info["q"]`` and the task's goal
+``info["target_features"]`` (default ``(0, 0, 0.15)``), get the features from a
+:class:`~lapctl.policies.feature_source.FeatureSource` and solve one
+:class:`~lapctl.policies.ibvs_controller.IBVSController` step.
+
+* :class:`IBVSPolicy` returns the env's continuous action
+  ``Δq[[0, 1, 3]] / STEP_LIMITS[[0, 1, 3]]`` in ``[-1, 1]^3`` (float32).
+* :class:`DiscreteIBVSPolicy` quantises that step to one of the paper's six
+  actions (see the class for the rule), or holds (action 6) in the tracking task.
+* :class:`OracleIBVSPolicy` is :class:`IBVSPolicy` reading the ground-truth
+  ``info["features"]`` and keeping the scope clear of the (ground-truth)
+  instrument; it is the upper bound of the vision pipeline, named so.
+
+Marker lost (the tracker reports ``found=False``): the continuous policies return
+the zero action (hold); the discrete policy holds (6) in the tracking task and, in
+the recovery task which has no hold action, retracts the scope (action 5,
+``joint8-``), which widens the view.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from lapctl._validation import as_finite_vector
+from lapctl.errors import ConfigurationError
+from lapctl.kinematics.actions import DISCRETE_ACTIONS, STEP_LIMITS
+from lapctl.policies.clearance import InstrumentClearanceLimit, TissueClearanceLimit
+from lapctl.policies.feature_source import (
+    FeatureSource,
+    OracleFeatureSource,
+    TrackerFeatureSource,
+)
+from lapctl.policies.ibvs_controller import IBVSController, IBVSSolution
+from lapctl.policies.limits import JointPositionLimit
+
+__all__ = [
+    "DEFAULT_TARGET_FEATURES",
+    "DEFAULT_TOLERANCE",
+    "IBVSPolicy",
+    "DiscreteIBVSPolicy",
+    "OracleIBVSPolicy",
+]
+
+#: The environments' goal ``(x0, y0, size0)`` when ``info`` does not give one.
+DEFAULT_TARGET_FEATURES: tuple[float, float, float] = (0.0, 0.0, 0.15)
+#: The environments' success box (full widths) when ``info`` does not give one.
+DEFAULT_TOLERANCE: tuple[float, float, float] = (0.2, 0.2, 0.06)
+#: Indices of joint5, joint6, joint8: the continuous action's components.
+_ACTION_JOINTS = np.array([0, 1, 3])
+_ACTION_SCALE = STEP_LIMITS[_ACTION_JOINTS]
+#: Discrete action of (joint index, sign).
+_ACTION_OF: dict[tuple[int, bool], int] = {
+    (s.joint_index, s.delta > 0): i for i, s in enumerate(DISCRETE_ACTIONS)
+}
+_HOLD = len(DISCRETE_ACTIONS)
+_RETRACT = _ACTION_OF[(3, False)]
+
+
+def _check_observation(observation: Any) -> np.ndarray:
+    if not isinstance(observation, np.ndarray):
+        raise ConfigurationError(
+            f"observation must be a uint8 RGB array (H, W, 3), got {type(observation).__name__}"
+        )
+    if observation.ndim != 3 or observation.shape[2] != 3 or observation.dtype != np.uint8:
+        raise ConfigurationError(
+            "observation must be a uint8 RGB array (H, W, 3), got "
+            f"{observation.dtype} array of shape {observation.shape}"
+        )
+    return observation
+
+
+def _check_info(info: Any) -> Mapping[str, Any]:
+    if not isinstance(info, Mapping):
+        raise ConfigurationError(f"info must be a mapping (the env's info dict), got {info!r}")
+    if "q" not in info:
+        raise ConfigurationError(
+            "info must hold 'q' (the joint encoders, shape (4,)); "
+            f"info has: {', '.join(map(str, info)) or 'nothing'}"
+        )
+    return info
+
+
+class _IBVSBase:
+    """What the IBVS policies share: inputs, feature source, controller, target."""
+
+    def __init__(
+        self,
+        *,
+        feature_source: FeatureSource | None = None,
+        controller: IBVSController | None = None,
+        target_features: ArrayLike | None = None,
+        **controller_options: Any,
+    ) -> None:
+        if controller is not None and controller_options:
+            raise ConfigurationError("give either controller or controller options, not both")
+        self.feature_source: FeatureSource = (
+            feature_source if feature_source is not None else TrackerFeatureSource()
+        )
+        if not isinstance(self.feature_source, FeatureSource):
+            raise ConfigurationError(
+                "feature_source must have reset() and read(observation, info), "
+                f"got {feature_source!r}"
+            )
+        self.controller = (
+            controller if controller is not None else self._build_controller(controller_options)
+        )
+        self.target_features = (
+            None
+            if target_features is None
+            else as_finite_vector(target_features, 3, "target_features")
+        )
+        self.last_solution: IBVSSolution | None = None
+
+    def _build_controller(self, options: dict[str, Any]) -> IBVSController:
+        return IBVSController(**options)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start an episode: forget the tracker and the last solution (nothing is random)."""
+        self.feature_source.reset()
+        self.last_solution = None
+
+    def _target(self, info: Mapping[str, Any]) -> Any:
+        if self.target_features is not None:
+            return self.target_features
+        return info.get("target_features", DEFAULT_TARGET_FEATURES)
+
+    def _solve(self, observation: Any, info: Any) -> tuple[Mapping[str, Any], IBVSSolution | None]:
+        obs = _check_observation(observation)
+        inf = _check_info(info)
+        reading = self.feature_source.read(obs, inf)
+        if not reading.found:
+            self.last_solution = None
+            return inf, None
+        self.last_solution = self.controller.solve(
+            inf["q"],
+            reading.features,
+            self._target(inf),
+            world_T_instrument=self._instrument_pose(inf),
+        )
+        return inf, self.last_solution
+
+    def _instrument_pose(self, info: Mapping[str, Any]) -> np.ndarray | None:
+        return None  # ground truth: only the oracle reads it
+
+
+class IBVSPolicy(_IBVSBase):
+    """IBVS-QP with the continuous action of the envs (``action_mode="continuous"``).
+
+    Args:
+        feature_source: Where the features come from; a
+            :class:`~lapctl.policies.feature_source.TrackerFeatureSource` (the
+            vision pipeline, built on the first frame) by default.
+        controller: The IBVS-QP law; built from ``controller_options`` by default.
+        target_features: A fixed goal ``(x, y, size)``; ``None`` reads
+            ``info["target_features"]`` (or :data:`DEFAULT_TARGET_FEATURES`).
+        **controller_options: Keyword arguments of
+            :class:`~lapctl.policies.ibvs_controller.IBVSController` (``gain``,
+            ``damping``, ``solver``, ``marker_diameter_m``, ...).
+
+    Example:
+        >>> import numpy as np
+        >>> from lapctl.policies.feature_source import OracleFeatureSource
+        >>> policy = IBVSPolicy(feature_source=OracleFeatureSource())
+        >>> frame = np.zeros((128, 128, 3), np.uint8)
+        >>> a = policy.act(frame, {"q": [0.0, 0.0, 0.0, 0.05], "features": [0.0, 0.0, 0.3]})
+        >>> a.dtype, a.shape, float(a[2]) < 0      # too close: pull the scope back
+        (dtype('float32'), (3,), True)
+    """
+
+    def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> np.ndarray:
+        """Continuous action (3,) float32 in [-1, 1]; zeros while the marker is lost."""
+        _, sol = self._solve(observation, info)
+        if sol is None:
+            return np.zeros(3, dtype=np.float32)
+        return np.clip(sol.dq[_ACTION_JOINTS] / _ACTION_SCALE, -1.0, 1.0).astype(np.float32)
+
+
+class DiscreteIBVSPolicy(_IBVSBase):
+    """IBVS-QP quantised to the paper's actions (``action_mode="discrete"``).
+
+    Rule: with ``u`` the QP step of (joint5, joint6, joint8) divided by the step
+    limits, the action is the one of the six whose step is nearest to ``u``
+    (Euclidean, in these units): the joint with the largest ``|u_i|``, moved in the
+    sign of ``u_i`` (ties: the lower joint). With ``n_actions=7`` (the tracking
+    task) the policy holds (action 6) while every feature error is inside the
+    tolerance box (``|x - x0| ≤ t_x/2``, ``|y - y0| ≤ t_y/2``, ``|size - size0| ≤
+    t_size/2``, with ``t`` from ``info["tolerance"]`` or :data:`DEFAULT_TOLERANCE`)
+    or when the QP asks for no motion at all.
+
+    Args:
+        n_actions: 6 (recovery: the paper's actions) or 7 (tracking: with hold).
+        **kwargs: As :class:`IBVSPolicy`.
+
+    Example:
+        >>> from lapctl.policies.feature_source import OracleFeatureSource
+        >>> import numpy as np
+        >>> policy = DiscreteIBVSPolicy(n_actions=7, feature_source=OracleFeatureSource())
+        >>> frame = np.zeros((128, 128, 3), np.uint8)
+        >>> policy.act(frame, {"q": [0, 0, 0, 0.05], "features": [0.0, 0.0, 0.3]})  # joint8-
+        5
+        >>> policy.act(frame, {"q": [0, 0, 0, 0.05], "features": [0.05, 0.0, 0.16]})  # hold
+        6
+    """
+
+    def __init__(self, *, n_actions: int = 6, **kwargs: Any) -> None:
+        if isinstance(n_actions, bool) or n_actions not in (_HOLD, _HOLD + 1):
+            raise ConfigurationError(
+                f"n_actions must be {_HOLD} (recovery) or {_HOLD + 1} (tracking, with hold), "
+                f"got {n_actions!r}"
+            )
+        super().__init__(**kwargs)
+        self.n_actions = int(n_actions)
+
+    @property
+    def can_hold(self) -> bool:
+        """Whether the action space has the hold action (6)."""
+        return self.n_actions > _HOLD
+
+    def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> int:
+        """Discrete action (an int in ``0..n_actions-1``), by the rule of the class docstring."""
+        inf, sol = self._solve(observation, info)
+        if sol is None:
+            return _HOLD if self.can_hold else _RETRACT
+        if self.can_hold and self._inside_tolerance(sol, inf):
+            return _HOLD
+        u = sol.dq[_ACTION_JOINTS] / _ACTION_SCALE
+        k = int(np.argmax(np.abs(u)))
+        if u[k] == 0.0 and self.can_hold:
+            return _HOLD
+        return _ACTION_OF[(int(_ACTION_JOINTS[k]), bool(u[k] > 0.0))]
+
+    def _inside_tolerance(self, sol: IBVSSolution, info: Mapping[str, Any]) -> bool:
+        tol = as_finite_vector(info.get("tolerance", DEFAULT_TOLERANCE), 3, "info['tolerance']")
+        target = as_finite_vector(self._target(info), 3, "target_features")
+        e = sol.error
+        size = target[2] * np.exp(e[2])
+        return bool(
+            abs(e[0]) <= tol[0] / 2
+            and abs(e[1]) <= tol[1] / 2
+            and abs(size - target[2]) <= tol[2] / 2
+        )
+
+
+class OracleIBVSPolicy(IBVSPolicy):
+    """IBVS-QP on ground truth: ``info["features"]`` and ``info["world_T_instrument"]``.
+
+    The upper bound of the vision pipeline (named oracle: it reads ground truth).
+    Besides the default limits it keeps the scope ``instrument_margin_m`` clear of
+    the instrument shaft, whose pose only the oracle may read.
+
+    Args:
+        instrument_margin_m: Smallest allowed scope-to-instrument distance (m).
+        **kwargs: As :class:`IBVSPolicy` (a given ``feature_source`` is refused).
+    """
+
+    def __init__(self, *, instrument_margin_m: float = 0.005, **kwargs: Any) -> None:
+        if "feature_source" in kwargs:
+            raise ConfigurationError(
+                "the oracle reads info['features']; it takes no feature_source"
+            )
+        self._instrument_margin_m = instrument_margin_m
+        super().__init__(feature_source=OracleFeatureSource(), **kwargs)
+
+    def _build_controller(self, options: dict[str, Any]) -> IBVSController:
+        if "limits" not in options:
+            ctrl = IBVSController(**options)
+            ctrl.limits = [
+                JointPositionLimit(ctrl.arm),
+                TissueClearanceLimit(),
+                InstrumentClearanceLimit(margin_m=self._instrument_margin_m),
+            ]
+            return ctrl
+        return IBVSController(**options)
+
+    def _instrument_pose(self, info: Mapping[str, Any]) -> np.ndarray | None:
+        pose = info.get("world_T_instrument")
+        if pose is None:
+            return None
+        arr = np.asarray(pose, dtype=float)
+        if arr.shape != (4, 4) or not np.isfinite(arr).all():
+            raise ConfigurationError(
+                f"info['world_T_instrument'] must be a finite 4x4 matrix, got shape {arr.shape}"
+            )
+        return arr

@@ -1,0 +1,250 @@
+r"""The IBVS control law, solved as a small QP at every step.
+
+With the features :math:`s = (x, y, \log \mathrm{size})`, their target
+:math:`s^*`, the interaction matrix :math:`L(s, \hat Z)` of
+:class:`~lapctl.policies.interaction.FeatureInteraction` and the camera Jacobian
+:math:`J(q)` (camera frame), the step :math:`\Delta q` of the free joints solves
+
+.. math::
+
+    \min_{\Delta q}\; \lVert L J\,\Delta q + k\,(s - s^*) \rVert_W^2
+        + \lambda \lVert S^{-1} \Delta q \rVert^2
+    \quad \text{s.t.}\quad
+    -S\mathbf{1} \le \Delta q \le S\mathbf{1},\;
+    \text{and every limit's rows (joint limits, clearances)},
+
+where :math:`S` is the diagonal of per-step limits (±2°, ±2°, ±10 mm; joint7,
+whose limit is 0, is held and left out of the QP), :math:`k \in (0, 1]` the gain
+(``k = 1`` asks for the whole linearised correction in one step) and
+:math:`\lambda` the damping. The QP is solved in the step-normalised variable
+:math:`u = S^{-1}\Delta q \in [-1, 1]^3`, which is exactly the continuous action of
+the environment.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from lapctl._validation import as_finite_vector, positive
+from lapctl.errors import ConfigurationError
+from lapctl.kinematics.actions import STEP_LIMITS
+from lapctl.kinematics.arm import LaparoscopeArm
+from lapctl.kinematics.camera import CameraIntrinsics
+from lapctl.policies.clearance import TissueClearanceLimit
+from lapctl.policies.interaction import MARKER_DIAMETER_M, FeatureInteraction
+from lapctl.policies.limits import ArmState, JointPositionLimit, Limit
+from lapctl.policies.qp_solver import DEFAULT_QP_SOLVER, check_solver, solve_qp
+
+__all__ = ["IBVSController", "IBVSSolution", "feature_error"]
+
+_RELAX = 1e-9
+
+
+def _three(value: ArrayLike, name: str) -> tuple[float, float, float]:
+    """Three finite floats from a length-3 vector (cheap check for the hot path)."""
+    try:
+        a, b, c = (float(v) for v in value)  # type: ignore[union-attr, arg-type]
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"{name} must be 3 numbers (x, y, size), got {value!r}") from exc
+    if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c)):
+        raise ConfigurationError(f"{name} must be finite, got {[a, b, c]}")
+    return a, b, c
+
+
+class IBVSSolution(NamedTuple):
+    """One solved control step.
+
+    Attributes:
+        dq: Joint step (4,) (rad, rad, rad, m); held joints are 0.
+        action: The step of the free joints divided by their step limits, in [-1, 1].
+        error: Feature error ``s - s*`` (3,) in ``(x, y, log size)``.
+        task_jacobian: ``L J`` (3, 4): ``d s / d q`` at this state.
+    """
+
+    dq: np.ndarray
+    action: np.ndarray
+    error: np.ndarray
+    task_jacobian: np.ndarray
+
+
+def feature_error(features: ArrayLike, target: ArrayLike) -> np.ndarray:
+    """Error ``(x - x*, y - y*, log size - log size*)`` of features ``(x, y, size)``.
+
+    Example:
+        >>> feature_error([0.1, 0.0, 0.3], [0.0, 0.0, 0.15]).round(4).tolist()
+        [0.1, 0.0, 0.6931]
+    """
+    f = as_finite_vector(features, 3, "features")
+    t = as_finite_vector(target, 3, "target")
+    if f[2] <= 0.0 or t[2] <= 0.0:
+        raise ConfigurationError(f"feature sizes must be > 0, got {f[2]} and target {t[2]}")
+    return np.array([f[0] - t[0], f[1] - t[1], np.log(f[2] / t[2])])
+
+
+class IBVSController:
+    """Image-based visual servoing of the laparoscope as a QP (qpsolvers).
+
+    Args:
+        arm: The arm model (a new :class:`~lapctl.kinematics.LaparoscopeArm` by default).
+        intrinsics: Camera intrinsics (``CameraIntrinsics(128, 128)`` by default).
+        marker_diameter_m: Diameter of the circular marker (sets the depth estimate).
+        gain: Feature-error gain ``k`` in (0, 1].
+        damping: Damping ``λ`` >= 0 on the step-normalised joint step.
+        weights: Positive weights ``W`` of the errors in ``(x, y, log size)``.
+        step_limits: Largest per-step ``|Δq|`` of each active joint; a 0 holds the joint.
+        limits: The hard limits; ``None`` means ``[JointPositionLimit(arm),
+            TissueClearanceLimit()]``. Pass a list to add or drop limits.
+        solver: QP solver name, one of :data:`~lapctl.policies.qp_solver.QP_SOLVERS`.
+
+    Example:
+        >>> import numpy as np
+        >>> ctrl = IBVSController()
+        >>> q = ctrl.arm.home()
+        >>> dq = ctrl.step(q, [0.3, 0.0, 0.15], [0.0, 0.0, 0.15])   # marker right of centre
+        >>> bool(abs(dq[0]) > 0 or abs(dq[1]) > 0), float(dq[2])
+        (True, 0.0)
+        >>> bool(np.all(np.abs(dq) <= ctrl.step_limits + 1e-12))
+        True
+    """
+
+    def __init__(
+        self,
+        arm: LaparoscopeArm | None = None,
+        *,
+        intrinsics: CameraIntrinsics | None = None,
+        marker_diameter_m: float = MARKER_DIAMETER_M,
+        gain: float = 0.8,
+        damping: float = 1e-3,
+        weights: ArrayLike = (1.0, 1.0, 1.0),
+        step_limits: ArrayLike = STEP_LIMITS,
+        limits: Sequence[Limit] | None = None,
+        solver: str = DEFAULT_QP_SOLVER,
+    ) -> None:
+        self.arm = arm if arm is not None else LaparoscopeArm()
+        if not isinstance(self.arm, LaparoscopeArm):
+            raise ConfigurationError(f"arm must be a LaparoscopeArm, got {arm!r}")
+        self.interaction = FeatureInteraction(intrinsics, marker_diameter_m)
+        g = positive(gain, "gain")
+        if g > 1.0:
+            raise ConfigurationError(f"gain must be in (0, 1], got {gain}")
+        self.gain = g
+        lam = float(damping)
+        if not (np.isfinite(lam) and lam >= 0.0):
+            raise ConfigurationError(f"damping must be a finite number >= 0, got {damping!r}")
+        self.damping = lam
+        w = as_finite_vector(weights, 3, "weights")
+        if np.any(w <= 0):
+            raise ConfigurationError(f"weights must be > 0, got {w.tolist()}")
+        self.weights = w
+        s = as_finite_vector(step_limits, self.arm.n_active, "step_limits")
+        if np.any(s < 0):
+            raise ConfigurationError(f"step_limits must be >= 0, got {s.tolist()}")
+        self.step_limits = s
+        self.free = np.flatnonzero(s > 0)
+        if self.free.size == 0:
+            raise ConfigurationError("step_limits hold every joint; nothing to control")
+        if limits is None:
+            limits = [JointPositionLimit(self.arm), TissueClearanceLimit()]
+        for lim in limits:
+            if not isinstance(lim, Limit):
+                raise ConfigurationError(
+                    "limits must provide compute_qp_bounds and compute_qp_inequalities, "
+                    f"got {lim!r}"
+                )
+        self.limits: list[Limit] = list(limits)
+        self.solver = check_solver(solver)
+        # Prebuilt pieces of the hot path.
+        self._scale = s[self.free]
+        self._n_free = self.free.size
+        # Δq = S u: S (4, n_free) selects the free joints and scales by their step limits.
+        self._select = np.zeros((self.arm.n_active, self._n_free))
+        self._select[self.free, np.arange(self._n_free)] = self._scale
+        self._select_inv = np.zeros_like(self._select)
+        self._select_inv[self.free, np.arange(self._n_free)] = 1.0 / self._scale
+        self._sqrt_w_col = np.sqrt(w)[:, None]
+        self._gain_sqrt_w = g * np.sqrt(w)
+        self._lam_eye = lam * np.eye(self._n_free)
+        self._ones = np.ones(self._n_free)
+        self._ones.setflags(write=False)
+        self._minus_ones = -self._ones
+        self._minus_ones.setflags(write=False)
+
+    def task_jacobian(self, q: ArrayLike, features: ArrayLike) -> np.ndarray:
+        """``L J`` (3, 4): the derivative of ``(x, y, log size)`` with respect to ``q``."""
+        f = as_finite_vector(features, 3, "features")
+        return self.interaction.matrix(f) @ self.arm.camera_jacobian(q)
+
+    def solve(
+        self,
+        q: ArrayLike,
+        features: ArrayLike,
+        target: ArrayLike,
+        *,
+        world_T_instrument: np.ndarray | None = None,
+    ) -> IBVSSolution:
+        """Solve one control step.
+
+        Args:
+            q: Active joint configuration (4,).
+            features: Measured ``(x, y, size)``.
+            target: Target ``(x*, y*, size*)``.
+            world_T_instrument: Instrument pose for clearance limits (oracle only).
+
+        Raises:
+            KinematicsError: For a ``q`` of the wrong shape or with NaN.
+            ConfigurationError: For bad features or target.
+            SolverError: When the QP solver fails.
+        """
+        x, y, size = _three(features, "features")
+        tx, ty, tsize = _three(target, "target")
+        if not (size > 0.0 and tsize > 0.0):
+            raise ConfigurationError(f"feature sizes must be > 0, got {size} and target {tsize}")
+        e = np.array([x - tx, y - ty, math.log(size / tsize)])
+        qv = np.asarray(q, dtype=np.float64)
+        pose, J = self.arm.camera_pose_and_jacobian(qv)  # validates q
+        LJ = self.interaction.matrix_unchecked(x, y, size) @ J
+        WB = self._sqrt_w_col * (LJ @ self._select)  # W^½ d s / d u
+        P = WB.T @ WB + self._lam_eye
+        c = WB.T @ (self._gain_sqrt_w * e)
+        lb = self._minus_ones
+        ub = self._ones
+        state = ArmState(qv, pose, J, world_T_instrument)
+        G_rows: list[np.ndarray] = []
+        h_rows: list[np.ndarray] = []
+        for lim in self.limits:
+            box = lim.compute_qp_bounds(state)
+            if box is not None:
+                lb = np.maximum(lb, box.lower @ self._select_inv)
+                ub = np.minimum(ub, box.upper @ self._select_inv)
+            rows = lim.compute_qp_inequalities(state)
+            if rows is not None:
+                G_rows.append(rows.G @ self._select)
+                h_rows.append(rows.h)
+        if G_rows:
+            G = np.vstack(G_rows) if len(G_rows) > 1 else G_rows[0]
+            h = np.concatenate(h_rows) if len(h_rows) > 1 else h_rows[0].copy()
+            # A row the box cannot satisfy is relaxed to the best the box allows.
+            reachable = np.minimum(G * lb, G * ub).sum(axis=1) + _RELAX
+            np.maximum(h, reachable, out=h)
+            u = solve_qp(P, c, G, h, lb, ub, self.solver)
+        else:
+            u = solve_qp(P, c, None, None, lb, ub, self.solver)
+        np.minimum(np.maximum(u, lb, out=u), ub, out=u)
+        dq = self._select @ u
+        return IBVSSolution(dq, u, e, LJ)
+
+    def step(
+        self,
+        q: ArrayLike,
+        features: ArrayLike,
+        target: ArrayLike,
+        *,
+        world_T_instrument: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Joint step ``Δq`` (4,) for measured ``features`` and ``target`` (see :meth:`solve`)."""
+        return self.solve(q, features, target, world_T_instrument=world_T_instrument).dq
