@@ -127,25 +127,29 @@ class DQNAgent:
         with torch.no_grad():
             return self._losses(batch)[1]
 
+    @torch.no_grad()
+    def td_targets(self, batch: ReplayBatch) -> torch.Tensor:
+        """Bootstrapped targets ``y`` of ``batch`` (see the module docstring), ``(B,)``."""
+        nxt = self._to_device(batch.next_observations)
+        returns = torch.from_numpy(batch.returns).to(self.device)
+        discounts = torch.from_numpy(batch.discounts).to(self.device)
+        q_next_target = self.target.q_values(nxt)
+        if self.config.double_dqn:
+            best = self.online.q_values(nxt).argmax(1, keepdim=True)
+        else:
+            best = q_next_target.argmax(1, keepdim=True)
+        return returns + discounts * q_next_target.gather(1, best)[:, 0]
+
     def _losses(
         self, batch: ReplayBatch
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         cfg = self.config
         obs = self._to_device(batch.observations)
-        nxt = self._to_device(batch.next_observations)
         actions = torch.from_numpy(batch.actions).to(self.device)
-        returns = torch.from_numpy(batch.returns).to(self.device)
-        discounts = torch.from_numpy(batch.discounts).to(self.device)
         labels = torch.from_numpy(batch.move_labels).to(self.device)
         out = self.online(obs)
         q_taken = out.q.gather(1, actions[:, None])[:, 0]
-        with torch.no_grad():
-            q_next_target = self.target.q_values(nxt)
-            if cfg.double_dqn:
-                best = self.online.q_values(nxt).argmax(1, keepdim=True)
-            else:
-                best = q_next_target.argmax(1, keepdim=True)
-            y = returns + discounts * q_next_target.gather(1, best)[:, 0]
+        y = self.td_targets(batch)
         if cfg.loss == "huber":
             td = F.smooth_l1_loss(q_taken, y)
         else:

@@ -232,9 +232,12 @@ def save_training_state(path: str | os.PathLike[str], state: dict[str, Any]) -> 
 def _torch_load(data: bytes, source: str) -> dict[str, Any]:
     import io
     import pickle
+    import warnings
 
     try:
-        state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "unusual pickle protocol" notes
+            state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, zipfile.BadZipFile) as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise CheckpointError(

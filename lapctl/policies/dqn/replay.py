@@ -228,8 +228,13 @@ class ReplayBuffer:
 
     # ------------------------------------------------------------ persistence
     def state_dict(self) -> dict[str, Any]:
-        """Arrays and counters that :meth:`load_state_dict` restores (numpy only)."""
-        state: dict[str, Any] = {name: getattr(self, name) for name in self._ARRAYS}
+        """Arrays and counters that :meth:`load_state_dict` restores (numpy only).
+
+        Only the slots written so far are included (views, not copies), so the
+        state of a young buffer is small.
+        """
+        filled = min(self._frames_written, self.capacity)
+        state: dict[str, Any] = {name: getattr(self, name)[:filled] for name in self._ARRAYS}
         state["meta"] = np.array(
             [self.capacity, self._pos, self._frames_written, int(self._open)], dtype=np.int64
         )
@@ -241,7 +246,7 @@ class ReplayBuffer:
 
         Raises:
             CheckpointError: When the arrays do not match this buffer's
-                capacity and frame shape.
+                capacity and frame shape, or the counters are inconsistent.
         """
         try:
             capacity, pos, written, is_open = (int(v) for v in np.asarray(state["meta"]))
@@ -254,15 +259,18 @@ class ReplayBuffer:
                 f"replay state is for capacity {capacity} and frames {shape}, "
                 f"this buffer has {self.capacity} and {self.frame_shape}"
             )
+        filled = min(written, capacity)
+        if not 0 <= pos < capacity or (written and pos >= filled):
+            raise CheckpointError(f"replay position {pos} is inconsistent with {written} frames")
         for name, arr in arrays.items():
             ref = getattr(self, name)
-            if arr.shape != ref.shape or arr.dtype != ref.dtype:
+            if arr.shape != (filled, *ref.shape[1:]) or arr.dtype != ref.dtype:
                 raise CheckpointError(
                     f"replay array {name!r} has shape {arr.shape} {arr.dtype}, "
-                    f"expected {ref.shape} {ref.dtype}"
+                    f"expected {(filled, *ref.shape[1:])} {ref.dtype}"
                 )
-        if not 0 <= pos < capacity:
-            raise CheckpointError(f"replay position {pos} outside [0, {capacity})")
         for name, arr in arrays.items():
-            getattr(self, name)[...] = arr
+            ref = getattr(self, name)
+            ref[:filled] = arr
+            ref[filled:] = 0
         self._pos, self._frames_written, self._open = pos, written, bool(is_open)

@@ -1,0 +1,164 @@
+import os
+import pickle
+import zipfile
+
+import numpy as np
+import pytest
+import torch
+
+from lapctl.errors import CheckpointError
+from lapctl.policies.dqn.checkpoint import (
+    atomic_write,
+    load_arrays,
+    load_model,
+    load_training_state,
+    save_arrays,
+    save_model,
+    save_training_state,
+)
+from lapctl.policies.dqn.config import DQNConfig
+from lapctl.policies.dqn.network import QNetwork
+
+RNG = np.random.default_rng(0)
+FRAMES = torch.from_numpy(RNG.integers(0, 256, (2, 128, 128, 3), dtype=np.uint8))
+
+
+class Evil:
+    """Unpickling this object would run a shell command."""
+
+    def __init__(self, marker: str) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_model_round_trip(tmp_path):
+    torch.manual_seed(0)
+    net = QNetwork(n_actions=7)
+    cfg = DQNConfig.from_preset("improved", task="track")
+    path = save_model(tmp_path / "m.safetensors", net, cfg, {"git_commit": "abc"})
+    loaded = load_model(path)
+    assert loaded.config == cfg and loaded.metadata["git_commit"] == "abc"
+    assert loaded.network.n_actions == 7 and not loaded.network.training
+    torch.testing.assert_close(loaded.network(FRAMES).q, net.eval()(FRAMES).q)
+    assert not list(tmp_path.glob(".*tmp"))  # no temporary file left
+
+
+def test_training_state_round_trip(tmp_path):
+    net = QNetwork()
+    state = {
+        "agent": {"online": net.state_dict()},
+        "config": DQNConfig().to_json(),
+        "counters": {"episode": 3},
+        "rng": torch.get_rng_state(),
+        "vals": [1.0, 2.0],
+    }
+    save_training_state(tmp_path / "c.pt", state)
+    back = load_training_state(tmp_path / "c.pt")
+    assert back["counters"] == {"episode": 3} and back["vals"] == [1.0, 2.0]
+    assert torch.equal(back["rng"], state["rng"])
+    # a training checkpoint also loads as a model
+    loaded = load_model(tmp_path / "c.pt").network
+    torch.testing.assert_close(loaded(FRAMES).q, net.eval()(FRAMES).q)
+
+
+@pytest.mark.parametrize("cut", [0, 7, 100, 5000, -10])
+def test_truncated_files_are_refused(tmp_path, cut):
+    good = save_model(tmp_path / "m.safetensors", QNetwork()).read_bytes()
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(good[:cut])
+    with pytest.raises(CheckpointError):
+        load_model(bad)
+    save_training_state(tmp_path / "c.pt", {"x": torch.zeros(1000)})
+    blob = (tmp_path / "c.pt").read_bytes()
+    (tmp_path / "c_bad.pt").write_bytes(blob[: max(cut, 0) or len(blob) // 2])
+    with pytest.raises(CheckpointError):
+        load_training_state(tmp_path / "c_bad.pt")
+
+
+def test_corrupt_and_missing_files_are_refused(tmp_path):
+    good = bytearray(save_model(tmp_path / "m.safetensors", QNetwork()).read_bytes())
+    good[10:60] = b"\xff" * 50  # garble the JSON header
+    (tmp_path / "garbled.safetensors").write_bytes(bytes(good))
+    (tmp_path / "noise.bin").write_bytes(np.random.default_rng(0).bytes(4096))
+    for name in ("garbled.safetensors", "noise.bin", "missing.safetensors"):
+        with pytest.raises(CheckpointError):
+            load_model(tmp_path / name)
+
+
+def test_other_architecture_is_refused(tmp_path):
+    path = save_model(tmp_path / "m7.safetensors", QNetwork(n_actions=7))
+    blob = path.read_bytes()
+    # same tensors but metadata claiming six actions
+    n = int.from_bytes(blob[:8], "little")
+    header = blob[8 : 8 + n].replace(b'"n_actions":"7"', b'"n_actions":"6"')
+    assert header != blob[8 : 8 + n]
+    lie = len(header).to_bytes(8, "little") + header + blob[8 + n :]
+    (tmp_path / "lie.safetensors").write_bytes(lie)
+    with pytest.raises(CheckpointError, match="architecture"):
+        load_model(tmp_path / "lie.safetensors")
+    # a safetensors file of some other network
+    from safetensors.torch import save_file
+
+    save_file(
+        {"w": torch.zeros(3)},
+        str(tmp_path / "other.safetensors"),
+        metadata={"format": "lapctl-dqn-model", "n_actions": "6", "image_size": "128"},
+    )
+    with pytest.raises(CheckpointError, match="architecture"):
+        load_model(tmp_path / "other.safetensors")
+    # a training checkpoint with a 64-pixel network but a 128-pixel config
+    state = {
+        "agent": {"online": QNetwork(image_size=64).state_dict()},
+        "config": DQNConfig().to_json(),
+    }
+    save_training_state(tmp_path / "c.pt", state)
+    with pytest.raises(CheckpointError, match="architecture"):
+        load_model(tmp_path / "c.pt")
+
+
+@pytest.mark.parametrize("container", ["raw-pickle", "torch-zip"])
+def test_pickle_payload_is_refused_without_running_it(tmp_path, container):
+    marker = tmp_path / "pwned"
+    path = tmp_path / "evil.pt"
+    if container == "raw-pickle":
+        path.write_bytes(pickle.dumps({"agent": Evil(str(marker))}))
+    else:
+        torch.save({"format": "lapctl-dqn-training", "agent": Evil(str(marker))}, path)
+        assert zipfile.is_zipfile(path)
+    # sanity: the payload really would run if unpickled without restrictions
+    if container == "raw-pickle":
+        probe = tmp_path / "probe"
+        pickle.loads(pickle.dumps(Evil(str(probe))))
+        assert probe.exists()
+    for loader in (load_model, load_training_state):
+        with pytest.raises(CheckpointError):
+            loader(path)
+    assert not marker.exists()
+
+
+def test_arrays_round_trip_and_object_arrays_refused(tmp_path):
+    arrays = {"a": np.arange(5, dtype=np.uint8), "b": np.ones((2, 3), dtype=np.float32)}
+    back = load_arrays(save_arrays(tmp_path / "r.npz", arrays))
+    assert all(np.array_equal(back[k], arrays[k]) for k in arrays)
+    np.savez(tmp_path / "obj.npz", a=np.array([Evil(str(tmp_path / "x"))], dtype=object))
+    with pytest.raises(CheckpointError):
+        load_arrays(tmp_path / "obj.npz")
+    assert not (tmp_path / "x").exists()
+    with pytest.raises(CheckpointError):
+        save_arrays(tmp_path / "o2.npz", {"a": np.array([None], dtype=object)})
+
+
+def test_atomic_write_keeps_old_file_on_failure(tmp_path):
+    target = tmp_path / "f.bin"
+    atomic_write(target, lambda fh: fh.write(b"old"))
+
+    def boom(fh):
+        fh.write(b"partial")
+        raise RuntimeError("disk on fire")
+
+    with pytest.raises(RuntimeError):
+        atomic_write(target, boom)
+    assert target.read_bytes() == b"old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.bin"]
