@@ -11,15 +11,17 @@ covariance of the weight:
     \bar v = \frac{\sum v\,w}{m_{00}}, \quad
     C = \frac{1}{m_{00}} \sum w
         \begin{pmatrix} (u-\bar u)^2 & (u-\bar u)(v-\bar v) \\
-                        (u-\bar u)(v-\bar v) & (v-\bar v)^2 \end{pmatrix}
-        + \frac{1}{12} I .
+                        (u-\bar u)(v-\bar v) & (v-\bar v)^2 \end{pmatrix} .
 
 A uniformly filled ellipse with full axes :math:`A \ge B` has covariance
 eigenvalues :math:`A^2/16` and :math:`B^2/16`, so the fitted full axes are
-:math:`4\sqrt{\lambda_{1,2}}`. The :math:`I/12` term (Sheppard's correction) adds
-the variance of each pixel's own unit square, which treating pixels as points
-leaves out; it removes a bias of about :math:`1/(6 A^2)` relative on small
-ellipses and makes a single pixel an ellipse of axes :math:`4/\sqrt{12}` px.
+:math:`4\sqrt{\lambda_{1,2}}`. Pixels are treated as point weights at their
+centres. On an anti-aliased (area-coverage) map this slightly overestimates
+the axes, because a partly covered border pixel's weight sits nearer the
+centre than the pixel's centre does: measured on exact coverage maps, the
+bias is below 1.5 % for axes of 8 px and more, about 4 % at 6 px (Sheppard's
+:math:`+1/12` pixel-area correction, right for binary maps, would double it
+here, so it is not applied). A single pixel gives an ellipse of zero axes.
 Pixel ``i`` covers ``[i - 0.5, i + 0.5]`` (OpenCV's convention), so the centre
 is in the same pixel coordinates as :class:`lapctl.kinematics.CameraIntrinsics`.
 """
@@ -35,8 +37,6 @@ from numpy.typing import ArrayLike
 from lapctl.errors import VisionError
 
 __all__ = ["Ellipse", "fit_ellipse_moments", "ellipse_from_moments"]
-
-_SHEPPARD = 1.0 / 12.0
 
 
 class Ellipse(NamedTuple):
@@ -81,16 +81,16 @@ def ellipse_from_moments(
 
     Example:
         >>> e = ellipse_from_moments(1.0, 3.0, 4.0, 0.0, 0.0, 0.0)
-        >>> e.center, round(e.major, 3)
-        ((3.0, 4.0), 1.155)
+        >>> e.center, e.major
+        ((3.0, 4.0), 0.0)
     """
     if not (math.isfinite(m00) and m00 > 0.0):
         return None
     cu = m10 / m00 + offset[0]
     cv = m01 / m00 + offset[1]
-    a = mu20 / m00 + _SHEPPARD
+    a = mu20 / m00
     b = mu11 / m00
-    c = mu02 / m00 + _SHEPPARD
+    c = mu02 / m00
     half_trace = 0.5 * (a + c)
     root = math.sqrt(max(0.0, 0.25 * (a - c) ** 2 + b * b))
     lam1 = half_trace + root

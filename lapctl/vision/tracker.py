@@ -239,7 +239,8 @@ class CamShiftTracker:
         )
         if ellipse is None:
             return None
-        confidence = min(1.0, mass / (math.pi / 4.0 * ellipse.major * ellipse.minor))
+        area = max(1.0, math.pi / 4.0 * ellipse.major * ellipse.minor)
+        confidence = min(1.0, mass / area)
         if confidence < self._min_conf:
             return None
         return self._estimate(ellipse, confidence, mass, (rx + nx, ry + ny, nw, nh))

@@ -1,0 +1,68 @@
+import math
+
+import pytest
+
+from lapctl.decision import DEFAULT_BAND, DEFAULT_TOLERANCE, Thresholds
+from lapctl.errors import ConfigurationError
+
+FAILURE = (1.8, 1.8, 0.2)  # the env's failure box, full widths
+
+
+def test_defaults_are_from_tolerance_with_the_default_band() -> None:
+    th = Thresholds()
+    ref = Thresholds.from_tolerance()
+    for name in ("T_l", "T_h", "T_x", "T_y"):
+        assert getattr(th, name) == pytest.approx(getattr(ref, name), abs=1e-12)
+    assert th.tolerance == DEFAULT_TOLERANCE and DEFAULT_BAND == 1.5
+    assert th.target == (0.0, 0.0, 0.15)
+
+
+def test_defaults_lie_between_tolerance_and_failure_borders() -> None:
+    th = Thresholds()
+    hx, hy, hs = th.half_tolerance
+    assert hx < th.T_x < FAILURE[0] / 2
+    assert hy < th.T_y < FAILURE[1] / 2
+    assert th.size_target - FAILURE[2] / 2 < th.T_l < th.size_target - hs
+    assert th.size_target + hs < th.T_h < th.size_target + FAILURE[2] / 2
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"T_x": 0.05},  # inside the tolerance half-width 0.1: no hysteresis
+        {"T_y": 0.0999},
+        {"T_l": 0.13},
+        {"T_h": 0.17},
+        {"T_l": 0.2},
+        {"T_l": -0.1},
+        {"T_x": math.nan},
+        {"T_h": math.inf},
+        {"T_x": "a"},
+        {"tolerance": (0.1, 0.1)},
+        {"tolerance": (0.1, -0.1, 0.06)},
+        {"tolerance": 3},
+    ],
+)
+def test_invalid_thresholds(kwargs: dict) -> None:
+    with pytest.raises(ConfigurationError):
+        Thresholds(**kwargs)
+
+
+def test_threshold_equal_to_tolerance_border_is_allowed() -> None:
+    th = Thresholds.from_tolerance((0.2, 0.2, 0.06), band=1.0)
+    assert th.T_x == pytest.approx(0.1)
+
+
+def test_from_tolerance_validation() -> None:
+    with pytest.raises(ConfigurationError):
+        Thresholds.from_tolerance(band=0.9)
+    with pytest.raises(ConfigurationError):
+        Thresholds.from_tolerance((0.1, 0.1))  # type: ignore[arg-type]
+    with pytest.raises(ConfigurationError):
+        Thresholds.from_tolerance(size_target=0.01)  # T_l would be negative
+
+
+def test_thresholds_are_frozen() -> None:
+    th = Thresholds()
+    with pytest.raises(AttributeError):
+        th.T_x = 0.3  # type: ignore[misc]

@@ -1,0 +1,133 @@
+import numpy as np
+import pytest
+
+from lapctl.errors import LapctlError, VisionError
+from lapctl.vision import (
+    InstrumentTipTracker,
+    MarkerTracker,
+    backproject,
+    find_instrument_tip,
+    find_marker,
+    marker_color_model,
+)
+from lapctl.vision.frames import as_rgb_frame, as_window
+from lapctl.vision.synthetic import MARKER_RGB, draw_ellipse, tissue_background
+
+BAD_FRAMES = [
+    None,
+    "frame.png",
+    [[[0, 0, 0]] * 16] * 16,  # a list, not an array
+    np.zeros((16, 16, 3), np.float32),
+    np.zeros((16, 16, 3), np.uint16),
+    np.zeros((16, 16), np.uint8),
+    np.zeros((16, 16, 4), np.uint8),
+    np.zeros((16, 16, 1), np.uint8),
+    np.zeros((0, 0, 3), np.uint8),
+    np.zeros((4, 16, 3), np.uint8),
+    np.zeros((2, 16, 16, 3), np.uint8),
+]
+
+
+@pytest.fixture(scope="module")
+def reference() -> np.ndarray:
+    bg = tissue_background((64, 64), np.random.default_rng(0))
+    return draw_ellipse(bg, (30.0, 30.0), 12.0, 8.0, 0.2, MARKER_RGB)
+
+
+@pytest.mark.parametrize("bad", BAD_FRAMES, ids=range(len(BAD_FRAMES)))
+def test_bad_frames_raise_vision_error(bad: object, reference: np.ndarray) -> None:
+    tracker = MarkerTracker.from_reference(reference)
+    calls = [
+        lambda: as_rgb_frame(bad),
+        lambda: tracker.update(bad),  # type: ignore[arg-type]
+        lambda: MarkerTracker.from_reference(bad),  # type: ignore[arg-type]
+        lambda: InstrumentTipTracker.from_reference(bad),  # type: ignore[arg-type]
+        lambda: find_marker(bad),  # type: ignore[arg-type]
+        lambda: find_instrument_tip(bad),  # type: ignore[arg-type]
+        lambda: backproject(bad, tracker.model),  # type: ignore[arg-type]
+    ]
+    for call in calls:
+        with pytest.raises(VisionError) as info:
+            call()
+        assert (
+            "uint8" in str(info.value) or "shape" in str(info.value) or "pixels" in str(info.value)
+        )
+
+
+def test_error_message_says_what_is_expected() -> None:
+    with pytest.raises(VisionError, match=r"dtype uint8.*float64"):
+        as_rgb_frame(np.zeros((16, 16, 3)))
+    with pytest.raises(VisionError, match=r"\(H, W, 3\).*\(16, 16, 4\)"):
+        as_rgb_frame(np.zeros((16, 16, 4), np.uint8))
+
+
+def test_frame_of_other_shape_is_refused(reference: np.ndarray) -> None:
+    tracker = MarkerTracker.from_reference(reference)
+    with pytest.raises(VisionError, match="tracker's shape"):
+        tracker.update(np.zeros((32, 64, 3), np.uint8))
+
+
+@pytest.mark.parametrize(
+    "roi",
+    [
+        None,
+        (1, 2, 3),
+        (0, 0, 0, 5),
+        (0, 0, 5, -1),
+        (100, 100, 5, 5),
+        (1.5, 2, 3, 4),
+        "abcd",
+        (True, 0, 4, 4),
+    ],
+)
+def test_bad_roi(roi: object, reference: np.ndarray) -> None:
+    with pytest.raises(VisionError):
+        as_window(roi, reference.shape)
+    if roi is not None:
+        with pytest.raises(VisionError):
+            MarkerTracker.from_reference(reference, roi)  # type: ignore[arg-type]
+
+
+def test_roi_without_marker_colours_is_refused(reference: np.ndarray) -> None:
+    dark = reference.copy()
+    dark[:8, :8] = 5  # too dark for a hue: nothing passes the model's mask
+    with pytest.raises(VisionError, match="no pixel"):
+        marker_color_model(dark, (0, 0, 8, 8))
+
+
+def test_no_marker_in_reference_is_a_clear_error() -> None:
+    plain = tissue_background((64, 64), np.random.default_rng(0))
+    with pytest.raises(VisionError, match="no marker found"):
+        MarkerTracker.from_reference(plain)
+    with pytest.raises(VisionError, match="no instrument tip"):
+        InstrumentTipTracker.from_reference(plain)
+    with pytest.raises(VisionError, match="no saturated"):
+        find_marker(np.full((16, 16, 3), 128, np.uint8))
+
+
+def test_bad_tracker_options(reference: np.ndarray) -> None:
+    for kwargs in (
+        {"search_margin": -1},
+        {"min_confidence": 2.0},
+        {"max_iterations": 0},
+        {"epsilon_px": float("nan")},
+        {"min_mass_px": "x"},
+    ):
+        with pytest.raises(LapctlError):
+            MarkerTracker.from_reference(reference, **kwargs)
+
+
+def test_reference_frame_is_not_modified(reference: np.ndarray) -> None:
+    before = reference.copy()
+    tracker = MarkerTracker.from_reference(reference)
+    tracker.update(reference)
+    np.testing.assert_array_equal(reference, before)
+
+
+def test_non_contiguous_frames_work(reference: np.ndarray) -> None:
+    big = np.zeros((64, 128, 3), np.uint8)
+    big[:, ::2] = reference
+    view = big[:, ::2]
+    assert not view.flags["C_CONTIGUOUS"]
+    tracker = MarkerTracker.from_reference(view)
+    assert tracker.update(view).found

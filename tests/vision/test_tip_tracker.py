@@ -1,0 +1,53 @@
+import math
+
+import numpy as np
+import pytest
+
+from lapctl.vision import InstrumentTipTracker, find_instrument_tip
+from lapctl.vision.synthetic import degrade, draw_instrument, tissue_background
+
+
+@pytest.mark.parametrize(("n", "textured"), [(128, False), (128, True), (512, True)])
+def test_tip_tracker_follows_the_jaw_without_a_marker(n: int, textured: bool) -> None:
+    s = n / 128
+    rng = np.random.default_rng(2)
+    bg = tissue_background((n, n), rng, textured=textured)
+    tracker = None
+    errors, majors = [], []
+    for k in range(30):
+        tip = (64 * s + 25 * s * math.cos(k / 10), 64 * s + 20 * s * math.sin(k / 7))
+        jaw = 14 * s * (1 + 0.2 * math.sin(k / 8))
+        frame, jaw_centre = draw_instrument(
+            bg, tip, -2.3 + 0.3 * math.sin(k / 6), jaw_length_px=jaw, width_px=4 * s, marker=False
+        )
+        frame = degrade(frame, rng, noise_std=6.0, blur_sigma=0.7 * s)
+        if tracker is None:
+            tracker = InstrumentTipTracker.from_reference(frame)
+            continue
+        est = tracker.update(frame)
+        assert est.found
+        errors.append(math.hypot(*(est.center - np.array(jaw_centre))))
+        majors.append(est.major / jaw)
+    # centre of the tip region within a pixel (1.5 px at 512, where the jaw is 56 px long)
+    assert np.median(errors) < 1.0 * max(1.0, s / 3)
+    # the major axis of a rod's equal-moment ellipse is 1.155 x its length (plus round caps)
+    assert 1.0 < np.median(majors) < 1.5
+
+
+def test_tip_is_found_next_to_the_shaft_not_on_a_highlight() -> None:
+    bg = tissue_background((128, 128), np.random.default_rng(0))
+    frame, centre = draw_instrument(
+        bg, (60.0, 70.0), -2.0, jaw_length_px=10, width_px=4, marker=False
+    )
+    frame[100:110, 10:22] = (240, 235, 232)  # a large specular highlight, not touching the shaft
+    x, y, w, h = find_instrument_tip(frame)
+    assert x <= centre[0] <= x + w and y <= centre[1] <= y + h
+
+
+def test_tip_lost_when_instrument_leaves() -> None:
+    bg = tissue_background((128, 128), np.random.default_rng(0))
+    frame, _ = draw_instrument(bg, (60.0, 70.0), -2.0, jaw_length_px=10, width_px=4, marker=False)
+    tracker = InstrumentTipTracker.from_reference(frame)
+    assert tracker.update(frame).found
+    assert not tracker.update(bg).found
+    assert tracker.update(frame).found
