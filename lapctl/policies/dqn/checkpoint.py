@@ -186,7 +186,8 @@ def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu")
     """
     data = _read_bytes(path)
     source = f"checkpoint {path}"
-    if data[:2] == b"PK" or data[:1] == b"\x80":  # torch zip archive or legacy pickle
+    if not _looks_like_safetensors(data) and (data[:2] == b"PK" or data[:1] == b"\x80"):
+        # a torch zip archive or a legacy pickle: the restricted unpickler only
         state = _torch_load(data, source)
         if state.get("format") != TRAINING_FORMAT:
             raise CheckpointError(f"{source} is not a lapctl DQN training checkpoint")
@@ -213,6 +214,11 @@ def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu")
     net = _build_network(meta.get("n_actions"), meta.get("image_size"), source)
     _load_weights(net, tensors, source)
     return LoadedModel(net.to(device).eval(), _parse_config(meta.get("config"), source), meta)
+
+
+def _looks_like_safetensors(data: bytes) -> bool:
+    n = int.from_bytes(data[:8], "little") if len(data) >= 8 else 0
+    return 0 < n <= len(data) - 8 and data[8:9] == b"{"
 
 
 def _safetensors_metadata(data: bytes) -> dict[str, str]:

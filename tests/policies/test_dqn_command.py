@@ -1,0 +1,73 @@
+import csv
+
+import gymnasium
+import pytest
+
+from lapctl.cli import main
+
+
+def real_env_available() -> bool:
+    try:
+        import lapctl  # noqa: F401
+
+        gymnasium.spec("lapctl/LapRecover-v0")
+    except Exception:
+        return False
+    return True
+
+
+def test_bad_episodes_exit_2_with_one_line(tmp_path, capsys):
+    assert main(["train", "--episodes", "0", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--episodes must be >= 1" in err[0]
+    assert not (tmp_path / "x").exists()
+
+
+def test_unwritable_out_exit_2_with_one_line(tmp_path, capsys):
+    blocker = tmp_path / "file.txt"
+    blocker.write_text("a file, not a folder")
+    assert main(["train", "--episodes", "1", "--out", str(blocker / "run")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not writable" in err[0]
+
+
+def test_resume_without_checkpoint_exit_2(tmp_path, capsys):
+    assert main(["train", "--resume", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "does not exist" in err[0]
+
+
+def test_unknown_preset_is_an_argparse_error(tmp_path):
+    with pytest.raises(SystemExit) as exc:
+        main(["train", "--preset", "fast", "--out", str(tmp_path)])
+    assert exc.value.code == 2
+
+
+@pytest.mark.skipif(not real_env_available(), reason="lapctl/LapRecover-v0 is not built yet")
+def test_train_tiny_budget_and_resume(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = [
+        "train",
+        "--preset",
+        "paper",
+        "--episodes",
+        "2",
+        "--max-steps",
+        "4",
+        "--seed",
+        "1",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--threads",
+        "1",
+    ]
+    assert main(args) == 0
+    assert "trained 2 episodes" in capsys.readouterr().out
+    for name in ("config.json", "log.csv", "checkpoint.pt", "model.safetensors", "model.json"):
+        assert (out / name).exists()
+    assert main(args) == 2  # the folder holds a run: refuse, do not overwrite
+    assert "already holds a training run" in capsys.readouterr().err
+    assert main(["train", "--resume", "--episodes", "3", "--out", str(out), "--no-progress"]) == 0
+    with open(out / "log.csv", newline="") as fh:
+        assert [r["episode"] for r in csv.DictReader(fh)] == ["1", "2", "3"]

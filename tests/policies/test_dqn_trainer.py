@@ -1,0 +1,230 @@
+import csv
+
+import gymnasium
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+from lapctl.policies.dqn.checkpoint import load_model, load_training_state
+from lapctl.policies.dqn.config import DQNConfig
+from lapctl.policies.dqn.curves import load_training_log, plot_training_curves
+from lapctl.policies.dqn.trainer import Trainer
+
+
+class BlobEnv(gymnasium.Env):
+    """A coloured square on a 32x32 image, moved by six discrete actions.
+
+    Actions 0/1 move it -x/+x, 2/3 -y/+y, 4/5 shrink/grow. +3 (terminate) when the
+    blob is centred at the target size, -3 (terminate) when it leaves the image,
+    else a shaped negative reward; truncation after ``max_steps``.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, scenario: str = "A", max_steps: int = 12) -> None:
+        self.scenario = scenario
+        self.max_steps = max_steps
+        self.observation_space = spaces.Box(0, 255, (32, 32, 3), np.uint8)
+        self.action_space = spaces.Discrete(6)
+
+    def _obs(self) -> np.ndarray:
+        img = np.zeros((32, 32, 3), dtype=np.uint8)
+        img[..., 0] = {"A": 120, "B": 60, "C": 30}[self.scenario]
+        x, y, s = self.state
+        img[max(16 + y - s, 0) : 16 + y + s, max(16 + x - s, 0) : 16 + x + s] = (0, 255, 0)
+        return img
+
+    def _info(self) -> dict:
+        x, y, s = self.state
+        return {"in_tolerance": abs(x) <= 1 and abs(y) <= 1 and s == 3, "features": [x, y, s]}
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        r = self.np_random
+        self.state = [int(r.integers(-6, 7)), int(r.integers(-6, 7)), int(r.integers(2, 5))]
+        self.t = 0
+        return self._obs(), self._info()
+
+    def step(self, action):
+        dx, dy, ds = [(-1, 0, 0), (1, 0, 0), (0, -1, 0), (0, 1, 0), (0, 0, -1), (0, 0, 1)][action]
+        x, y, s = self.state
+        self.state = [x + dx, y + dy, min(max(s + ds, 1), 6)]
+        self.t += 1
+        info = self._info()
+        x, y, s = self.state
+        terminated = False
+        if info["in_tolerance"]:
+            reward, terminated = 3.0, True
+        elif abs(x) > 10 or abs(y) > 10:
+            reward, terminated = -3.0, True
+        else:
+            reward = -(abs(x) + abs(y) + abs(s - 3)) / 20.0
+        truncated = not terminated and self.t >= self.max_steps
+        if terminated or truncated:
+            info["success"] = bool(reward > 0)
+        return self._obs(), reward, terminated, truncated, info
+
+
+def tiny(**kw) -> DQNConfig:
+    base = dict(
+        image_size=32,
+        replay_capacity=300,
+        learning_starts=10,
+        batch_size=8,
+        train_every=2,
+        target_update_every=5,
+        epsilon_decay_steps=50,
+        checkpoint_every=2,
+        episodes=6,
+    )
+    base.update(kw)
+    return DQNConfig.from_preset("improved", **base)
+
+
+def blob_factory(scenario):
+    return BlobEnv(scenario)
+
+
+def rows(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+DETERMINISTIC = (
+    "episode",
+    "scenario",
+    "steps",
+    "total_steps",
+    "return",
+    "success",
+    "loss",
+    "mean_q",
+    "epsilon",
+)
+
+
+def test_training_is_deterministic_and_resume_continues_exactly(tmp_path):
+    full = Trainer(tiny(), tmp_path / "full", seed=3, env_factory=blob_factory, progress=False)
+    result = full.train()
+    assert result.episodes == 6 and result.updates > 0
+    # interrupted after 4 episodes (the checkpoint at episode 4), then resumed to 6
+    part = Trainer(
+        tiny(episodes=4), tmp_path / "part", seed=3, env_factory=blob_factory, progress=False
+    )
+    part.train()
+    resumed = Trainer.resume(
+        tmp_path / "part", episodes=6, env_factory=blob_factory, progress=False
+    )
+    assert resumed.episode == 4
+    resumed.train()
+    a, b = rows(tmp_path / "full" / "log.csv"), rows(tmp_path / "part" / "log.csv")
+    assert [r["episode"] for r in b] == [str(i) for i in range(1, 7)]  # appended, no duplicates
+    for ra, rb in zip(a, b, strict=True):
+        assert {k: ra[k] for k in DETERMINISTIC} == {k: rb[k] for k in DETERMINISTIC}
+    wa = load_model(tmp_path / "full" / "model.safetensors").network.state_dict()
+    wb = load_model(tmp_path / "part" / "model.safetensors").network.state_dict()
+    assert all(np.array_equal(wa[k].numpy(), wb[k].numpy()) for k in wa)
+
+
+def test_resume_drops_rows_logged_after_the_checkpoint(tmp_path):
+    out = tmp_path / "run"
+    Trainer(
+        tiny(episodes=5, checkpoint_every=2), out, seed=0, env_factory=blob_factory, progress=False
+    ).train()
+    # the final checkpoint is at episode 5; fake a crash after episode 4 was checkpointed
+    # and episode 5 logged: rewind the checkpoint by re-running to 4 in another folder
+    other = tmp_path / "other"
+    Trainer(
+        tiny(episodes=4, checkpoint_every=2),
+        other,
+        seed=0,
+        env_factory=blob_factory,
+        progress=False,
+    ).train()
+    with open(other / "log.csv", "a", newline="") as fh:  # a row written after the checkpoint
+        fh.write(",".join(["5"] + ["0"] * 13) + "\n")
+    state = load_training_state(other / "checkpoint.pt")
+    assert state["counters"]["episode"] == 4
+    trainer = Trainer.resume(other, episodes=5, env_factory=blob_factory, progress=False)
+    assert [r["episode"] for r in rows(other / "log.csv")] == ["1", "2", "3", "4"]
+    trainer.train()
+    a, b = rows(out / "log.csv"), rows(other / "log.csv")
+    assert [r["return"] for r in a] == [r["return"] for r in b]
+
+
+def test_mixed_scenarios_replay_policy_and_refusals(tmp_path):
+    cfg = tiny(scenario="mixed", episodes=9, checkpoint_replay=False, checkpoint_every=3)
+    Trainer(cfg, tmp_path / "m", seed=1, env_factory=blob_factory, progress=False).train()
+    log = rows(tmp_path / "m" / "log.csv")
+    assert {r["scenario"] for r in log} == {"A", "B", "C"}
+    assert not list((tmp_path / "m").glob("replay-*.npz"))
+    with pytest.raises(Exception, match="already holds a training run"):
+        Trainer(cfg, tmp_path / "m", seed=1, env_factory=blob_factory, progress=False)
+    resumed = Trainer.resume(tmp_path / "m", episodes=10, env_factory=blob_factory, progress=False)
+    assert len(resumed.buffer) == 0  # documented: no replay contents without checkpoint_replay
+
+
+def test_replay_file_matches_checkpoint(tmp_path):
+    out = tmp_path / "r"
+    trainer = Trainer(tiny(episodes=4), out, seed=0, env_factory=blob_factory, progress=False)
+    trainer.train()
+    files = list(out.glob("replay-*.npz"))
+    assert len(files) == 1
+    state = load_training_state(out / "checkpoint.pt")
+    assert state["replay_file"] == files[0].name
+    back = Trainer.resume(out, env_factory=blob_factory, progress=False)
+    assert back.buffer.frames_written == trainer.buffer.frames_written
+    assert np.array_equal(back.buffer.frames, trainer.buffer.frames)
+
+
+def test_tensorboard_and_curves(tmp_path):
+    runs = []
+    for seed in (0, 1):
+        out = tmp_path / f"s{seed}"
+        cfg = tiny(episodes=8, tensorboard=True, learning_starts=1000)
+        Trainer(cfg, out, seed=seed, env_factory=blob_factory, progress=False).train()
+        assert list((out / "tb").glob("events.*"))
+        runs.append(out)
+    log = load_training_log(runs[0])
+    assert log.episodes.tolist() == list(range(1, 9))
+    png = plot_training_curves(runs, tmp_path / "fig8.png", window=4, title="t")
+    assert png.stat().st_size > 1000
+    with pytest.raises(Exception, match="at least 100 episodes"):
+        plot_training_curves(runs, tmp_path / "x.png")
+
+
+def real_env_available() -> bool:
+    try:
+        import lapctl  # noqa: F401
+
+        gymnasium.spec("lapctl/LapRecover-v0")
+    except Exception:
+        return False
+    return True
+
+
+@pytest.mark.skipif(not real_env_available(), reason="lapctl/LapRecover-v0 is not built yet")
+def test_smoke_on_the_real_env_with_resume(tmp_path):
+    out = tmp_path / "real"
+    cfg = DQNConfig.from_preset(
+        "improved",
+        episodes=2,
+        max_steps=6,
+        learning_starts=4,
+        batch_size=4,
+        train_every=1,
+        replay_capacity=100,
+        checkpoint_every=1,
+        num_threads=1,
+    )
+    first = Trainer(cfg, out, seed=0, progress=False).train()
+    assert first.episodes == 2 and first.updates > 0
+    resumed = Trainer.resume(out, episodes=3, progress=False)
+    assert resumed.episode == 2 and resumed.total_steps == first.total_steps
+    second = resumed.train()
+    assert second.episodes == 3 and second.total_steps > first.total_steps
+    assert second.updates > first.updates
+    log = rows(out / "log.csv")
+    assert [r["episode"] for r in log] == ["1", "2", "3"]
+    assert all(1 <= int(r["steps"]) <= 6 for r in log)
+    assert load_model(out / "model.safetensors").network.n_actions == 6
