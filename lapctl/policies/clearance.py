@@ -68,6 +68,9 @@ class _ScopeClearance:
         self._scope = coal.Cylinder(self.scope_radius_m, self.scope_length_m)
         self._half = self.scope_length_m / 2.0
         self._request = coal.DistanceRequest()
+        # Tight GJK: the witness points (hence the gradient) are as exact as the distance.
+        self._request.gjk_tolerance = 1e-10
+        self._request.epa_tolerance = 1e-10
         self._tf_scope = coal.Transform3s()
 
     def _scope_transform(self, world_T_camera: np.ndarray) -> coal.Transform3s:

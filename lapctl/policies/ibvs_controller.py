@@ -42,7 +42,8 @@ from lapctl.policies.qp_solver import DEFAULT_QP_SOLVER, check_solver, solve_qp
 
 __all__ = ["IBVSController", "IBVSSolution", "feature_error"]
 
-_RELAX = 1e-9
+#: Fraction of a row's range left feasible when a box-unreachable inequality is relaxed.
+_RELAX = 1e-3
 
 
 def _three(value: ArrayLike, name: str) -> tuple[float, float, float]:
@@ -211,6 +212,10 @@ class IBVSController:
         WB = self._sqrt_w_col * (LJ @ self._select)  # W^½ d s / d u
         P = WB.T @ WB + self._lam_eye
         c = WB.T @ (self._gain_sqrt_w * e)
+        # Same minimiser, unit-sized Hessian: solver tolerances become meaningful.
+        scale = self._n_free / (P.trace() + 1e-12)
+        P *= scale
+        c *= scale
         lb = self._minus_ones
         ub = self._ones
         state = ArmState(qv, pose, J, world_T_instrument)
@@ -223,14 +228,20 @@ class IBVSController:
                 ub = np.minimum(ub, box.upper @ self._select_inv)
             rows = lim.compute_qp_inequalities(state)
             if rows is not None:
-                G_rows.append(rows.G @ self._select)
-                h_rows.append(rows.h)
+                Gu = rows.G @ self._select
+                # Unit rows: the solvers' tolerances then mean the same for every limit.
+                norms = np.sqrt((Gu * Gu).sum(axis=1))
+                norms[norms == 0.0] = 1.0
+                G_rows.append(Gu / norms[:, None])
+                h_rows.append(rows.h / norms)
         if G_rows:
             G = np.vstack(G_rows) if len(G_rows) > 1 else G_rows[0]
             h = np.concatenate(h_rows) if len(h_rows) > 1 else h_rows[0].copy()
-            # A row the box cannot satisfy is relaxed to the best the box allows.
-            reachable = np.minimum(G * lb, G * ub).sum(axis=1) + _RELAX
-            np.maximum(h, reachable, out=h)
+            # A row the box cannot satisfy is relaxed to (nearly) the best the box
+            # allows, keeping a sliver of the row's range so the QP stays well posed.
+            low_end = np.minimum(G * lb, G * ub).sum(axis=1)
+            span = (np.abs(G) * (ub - lb)).sum(axis=1)
+            np.maximum(h, low_end + _RELAX * span + 1e-12, out=h)
             u = solve_qp(P, c, G, h, lb, ub, self.solver)
         else:
             u = solve_qp(P, c, None, None, lb, ub, self.solver)

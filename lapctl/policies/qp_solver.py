@@ -22,11 +22,11 @@ __all__ = ["QP_SOLVERS", "DEFAULT_QP_SOLVER", "SOLVER_OPTIONS", "check_solver", 
 QP_SOLVERS: tuple[str, ...] = ("daqp", "osqp", "quadprog", "proxqp")
 #: The fastest of :data:`QP_SOLVERS` on the controller's problems (see the module docstring).
 DEFAULT_QP_SOLVER: str = "daqp"
-#: Tolerances passed to the iterative solvers so that their answers agree with the
-#: active-set ones to about 1e-6 in step units (the benchmark measures it).
+#: Tolerances passed to the iterative solvers (the Hessian is normalised to unit
+#: trace per variable); the benchmark measures how closely they then agree.
 SOLVER_OPTIONS: dict[str, dict[str, Any]] = {
     "osqp": {"eps_abs": 1e-7, "eps_rel": 1e-7},
-    "proxqp": {"eps_abs": 1e-9},
+    "proxqp": {"eps_abs": 1e-8},
 }
 _SPARSE = frozenset({"osqp"})
 

@@ -1,0 +1,128 @@
+"""IBVS policies: inputs, lost marker, hold rule, tracker source, registry."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+
+from lapctl.errors import ConfigurationError, KinematicsError, LapctlError, VisionError
+from lapctl.policies import make_policy
+from lapctl.policies.base import Policy
+from lapctl.policies.clearance import InstrumentClearanceLimit
+from lapctl.policies.feature_source import FeatureReading, TrackerFeatureSource
+from lapctl.policies.ibvs import DiscreteIBVSPolicy, IBVSPolicy, OracleIBVSPolicy
+from lapctl.policies.random_policy import RandomPolicy
+
+FRAME = np.zeros((128, 128, 3), np.uint8)
+Q = [0.0, 0.0, 0.0, 0.05]
+
+
+class _Lost:
+    def reset(self) -> None:
+        pass
+
+    def read(self, observation: np.ndarray, info: Any) -> FeatureReading:
+        return FeatureReading(False, np.zeros(3))
+
+
+def test_make_policy_builds_the_four_policies() -> None:
+    expected = {
+        "random": RandomPolicy,
+        "ibvs": IBVSPolicy,
+        "ibvs-discrete": DiscreteIBVSPolicy,
+        "ibvs-oracle": OracleIBVSPolicy,
+    }
+    for name, cls in expected.items():
+        policy = make_policy(name)
+        assert isinstance(policy, cls)
+        assert isinstance(policy, Policy)
+    assert make_policy("ibvs", solver="quadprog").controller.solver == "quadprog"
+
+
+def test_lost_marker_behaviour() -> None:
+    assert np.all(IBVSPolicy(feature_source=_Lost()).act(FRAME, {"q": Q}) == 0.0)
+    assert DiscreteIBVSPolicy(n_actions=7, feature_source=_Lost()).act(FRAME, {"q": Q}) == 6
+    assert DiscreteIBVSPolicy(n_actions=6, feature_source=_Lost()).act(FRAME, {"q": Q}) == 5
+    oracle = OracleIBVSPolicy()
+    assert np.all(oracle.act(FRAME, {"q": Q, "features": [0.0, 0.0, 0.0]}) == 0.0)
+
+
+def test_discrete_hold_only_in_tracking_and_inside_tolerance() -> None:
+    info = {"q": Q, "features": [0.09, -0.09, 0.17], "tolerance": [0.2, 0.2, 0.06]}
+    track = make_policy(
+        "ibvs-discrete", n_actions=7, feature_source=OracleIBVSPolicy().feature_source
+    )
+    assert track.act(FRAME, info) == 6
+    recover = DiscreteIBVSPolicy(feature_source=OracleIBVSPolicy().feature_source)
+    assert recover.act(FRAME, info) in range(6)
+    # Just outside the box in x: move, and move the right way (marker right -> joint6-).
+    info["features"] = [0.3, 0.0, 0.15]
+    assert track.act(FRAME, info) == 3
+    with pytest.raises(ConfigurationError):
+        DiscreteIBVSPolicy(n_actions=5)
+
+
+def test_inputs_are_validated() -> None:
+    policy = OracleIBVSPolicy()
+    good = {"q": Q, "features": [0.1, 0.0, 0.15]}
+    with pytest.raises(ConfigurationError, match="uint8 RGB"):
+        policy.act(np.zeros((128, 128)), good)
+    with pytest.raises(ConfigurationError, match="uint8 RGB"):
+        policy.act(FRAME.astype(np.float32), good)
+    with pytest.raises(ConfigurationError, match="'q'"):
+        policy.act(FRAME, {"features": [0.1, 0.0, 0.15]})
+    with pytest.raises(ConfigurationError, match="features"):
+        policy.act(FRAME, {"q": Q})
+    with pytest.raises(KinematicsError):
+        policy.act(FRAME, {"q": [0.0, 0.0], "features": [0.1, 0.0, 0.15]})
+    with pytest.raises(ConfigurationError):
+        policy.act(FRAME, [("q", Q)])
+    with pytest.raises(LapctlError):
+        IBVSPolicy(feature_source=object())  # type: ignore[arg-type]
+    with pytest.raises(ConfigurationError):
+        OracleIBVSPolicy(feature_source=_Lost())
+
+
+def test_oracle_keeps_clear_of_the_instrument() -> None:
+    oracle = OracleIBVSPolicy()
+    assert any(isinstance(lim, InstrumentClearanceLimit) for lim in oracle.controller.limits)
+    assert not any(
+        isinstance(lim, InstrumentClearanceLimit) for lim in IBVSPolicy().controller.limits
+    )
+    with pytest.raises(ConfigurationError):
+        oracle.act(FRAME, {"q": Q, "features": [0.1, 0.0, 0.15], "world_T_instrument": np.eye(3)})
+
+
+def _marker_frame(center: tuple[int, int]) -> np.ndarray:
+    frame = np.full((128, 128, 3), (190, 40, 35), np.uint8)
+    cv2.circle(frame, center, 9, (13, 217, 64), -1)
+    return frame
+
+
+def test_tracker_source_feeds_the_law_from_frames() -> None:
+    policy = IBVSPolicy()  # default: the vision tracker, built on the first frame
+    a = policy.act(_marker_frame((100, 64)), {"q": Q})  # marker right of centre
+    assert policy.last_solution is not None
+    assert policy.last_solution.error[0] > 0.3
+    assert a[1] < 0  # joint6- brings it back (as for the oracle)
+    policy.reset()
+    policy.act(_marker_frame((30, 64)), {"q": Q})
+    assert policy.last_solution is not None and policy.last_solution.error[0] < -0.3
+
+
+def test_tracker_source_retries_when_the_first_frame_has_no_marker() -> None:
+    calls = []
+
+    def factory(frame: np.ndarray) -> Any:
+        calls.append(1)
+        raise VisionError("no marker")
+
+    src = TrackerFeatureSource(factory)
+    assert not src.read(FRAME, {}).found
+    assert not src.read(FRAME, {}).found
+    assert len(calls) == 2
+    with pytest.raises(ConfigurationError):
+        TrackerFeatureSource(factory, vmin=3)
