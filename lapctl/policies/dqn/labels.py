@@ -1,36 +1,64 @@
 """Move labels for the supervised move head, from the simulator's ground truth.
 
-Label 1 (*move*) when the instrument is outside the success box, 0 (*no
-move*) inside it. The env says so in ``info["in_tolerance"]``; without it the
-label is computed from ``info["features"]`` (x, y, size) against the default
-target (0, 0, 0.15) and tolerances (0.2, 0.2, 0.06) (full widths).
+The label is the threshold decision of :func:`lapctl.decision.decide` applied
+to the ground-truth features in ``info`` (an oracle estimate, used for
+training only), with ``moving=True``: label 1 (*move*) while any feature is
+outside the tolerance box, 0 (*no move*) inside it. ``moving=True`` makes the
+label a function of the frame alone, which is what a per-frame classifier
+can learn; the hysteresis of the decision module (start only beyond the
+wider thresholds) is left to the controller that uses the move head. The box
+is the env's own (``info["target_features"]``, ``info["tolerance"]``), the
+decision module's defaults when ``info`` lacks them; without features the
+label falls back to ``info["in_tolerance"]``.
 
->>> move_label({"in_tolerance": True}), move_label({"features": [0.5, 0.0, 0.15]})
+>>> move_label({"features": [0.0, 0.0, 0.15]}), move_label({"features": [0.5, 0.0, 0.15]})
 (0, 1)
+>>> move_label({"in_tolerance": False})
+1
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-__all__ = ["move_label", "DEFAULT_TARGET", "DEFAULT_TOLERANCE"]
+from lapctl.decision import DEFAULT_SIZE_TARGET, DEFAULT_TOLERANCE, Thresholds, decide
 
-#: Target features (x0, y0, size0) when ``info`` does not say otherwise.
-DEFAULT_TARGET: tuple[float, float, float] = (0.0, 0.0, 0.15)
-#: Full widths of the success box (t_x, t_y, t_size).
-DEFAULT_TOLERANCE: tuple[float, float, float] = (0.2, 0.2, 0.06)
+__all__ = ["move_label", "GroundTruthEstimate"]
+
+
+@dataclass(frozen=True)
+class GroundTruthEstimate:
+    """An oracle estimate made of the simulator's true features (training labels only).
+
+    Attributes:
+        features: ``(x, y, size)`` in the normalised image coordinates.
+        found: Always ``True``.
+    """
+
+    features: np.ndarray
+    found: bool = True
+
+
+def _thresholds(info: Mapping[str, Any]) -> Thresholds:
+    target = np.asarray(info.get("target_features", (0.0, 0.0, DEFAULT_SIZE_TARGET)), float)
+    tol = np.asarray(info.get("tolerance", DEFAULT_TOLERANCE), float)
+    return Thresholds.from_tolerance(
+        (float(tol[0]), float(tol[1]), float(tol[2])),
+        size_target=float(target[2]),
+        x_target=float(target[0]),
+        y_target=float(target[1]),
+    )
 
 
 def move_label(info: Mapping[str, Any]) -> int:
     """Return 1 if the arm should move (instrument outside tolerance), else 0."""
+    if "features" in info:
+        est = GroundTruthEstimate(np.asarray(info["features"], dtype=np.float64))
+        return int(decide(est, _thresholds(info), moving=True).move)
     if "in_tolerance" in info:
         return 0 if bool(info["in_tolerance"]) else 1
-    if "features" in info:
-        f = np.asarray(info["features"], dtype=np.float64)
-        target = np.asarray(info.get("target_features", DEFAULT_TARGET), dtype=np.float64)
-        tol = np.asarray(info.get("tolerance", DEFAULT_TOLERANCE), dtype=np.float64)
-        return 0 if bool(np.all(np.abs(f - target) <= tol / 2)) else 1
     return 1
