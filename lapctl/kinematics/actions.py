@@ -80,6 +80,6 @@ def apply_action(arm: LaparoscopeArm, q: ArrayLike, action: int) -> np.ndarray:
 
     >>> arm = LaparoscopeArm()
     >>> apply_action(arm, arm.home(), 5).round(3).tolist()
-    [0.0, 0.0, 0.0, 0.05]
+    [0.0, 0.0, 0.0, 0.04]
     """
     return apply_delta(arm, q, action_delta(action))

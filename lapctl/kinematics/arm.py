@@ -21,8 +21,8 @@ ACTIVE_JOINT_NAMES: tuple[str, ...] = ("joint5", "joint6", "joint7", "joint8")
 #: (0, 0, 0.15) m, 15 cm above the tissue plane z = 0.
 DEFAULT_SETUP: Mapping[str, float] = {"joint1": 0.30, "joint2": 0.0, "joint3": 0.45, "joint4": 0.0}
 
-#: Home of the active joints: scope vertical, no roll, tip 60 mm past the trocar.
-DEFAULT_HOME: tuple[float, ...] = (0.0, 0.0, 0.0, 0.06)
+#: Home of the active joints: scope vertical, no roll, tip 50 mm past the trocar.
+DEFAULT_HOME: tuple[float, ...] = (0.0, 0.0, 0.0, 0.05)
 
 _LIMIT_SLACK = 1e-9
 
@@ -49,7 +49,7 @@ class LaparoscopeArm:
         [0.0, 0.0, 0.15]
         >>> T = arm.camera_pose(arm.home())
         >>> (np.round(T[:3, 3], 3) + 0.0).tolist(), (np.round(T[:3, 2], 3) + 0.0).tolist()
-        ([0.0, 0.0, 0.09], [0.0, 0.0, -1.0])
+        ([0.0, 0.0, 0.1], [0.0, 0.0, -1.0])
         >>> arm.rcm_error(arm.home()) < 1e-12
         True
     """
@@ -173,7 +173,7 @@ class LaparoscopeArm:
         return bool(np.all(arr >= self._lower - tol) and np.all(arr <= self._upper + tol))
 
     def check_within_limits(self, q: ArrayLike, name: str = "q") -> np.ndarray:
-        """Return a validated copy of ``q``, or raise :class:`JointLimitError` outside the limits."""
+        """Return a validated copy of ``q``; raise :class:`JointLimitError` outside the limits."""
         arr = self.check_q(q, name=name)
         bad = (arr < self._lower - _LIMIT_SLACK) | (arr > self._upper + _LIMIT_SLACK)
         if np.any(bad):

@@ -67,8 +67,8 @@ class CollisionModel:
     Example:
         >>> arm = LaparoscopeArm()
         >>> cm = CollisionModel(arm)
-        >>> round(cm.scope_to_tissue(arm.home()), 4)   # tip at z = 0.09 m
-        0.09
+        >>> round(cm.scope_to_tissue(arm.home()), 4)   # tip at z = 0.10 m
+        0.1
     """
 
     def __init__(

@@ -1,1 +1,11 @@
-"""lapctl.sim."""
+"""The PyBullet simulator and the Gymnasium environments.
+
+PyBullet is imported only when an environment or scene is built
+(``lapctl.sim.envs``, ``lapctl.sim.scene``).
+"""
+
+from lapctl.sim.registration import ENV_IDS, register_envs
+from lapctl.sim.reward import recover_reward, shaped_reward
+from lapctl.sim.task_spec import TaskSpec
+
+__all__ = ["ENV_IDS", "register_envs", "TaskSpec", "recover_reward", "shaped_reward"]

@@ -17,8 +17,9 @@
   <material name="marker_green"><color rgba="0.05 0.85 0.25 1"/></material>
 
   <link name="instrument_tip">
-    <inertial><origin xyz="0 0 0.01"/><mass value="0.01"/>
-      <inertia ixx="3.5e-7" ixy="0" ixz="0" iyy="3.5e-7" iyz="0" izz="3.1e-8"/></inertial>
+    <!-- inertial origin at the link frame: PyBullet places a base by its inertial frame -->
+    <inertial><origin xyz="0 0 0"/><mass value="0.01"/>
+      <inertia ixx="1.4e-6" ixy="0" ixz="0" iyy="1.4e-6" iyz="0" izz="3.1e-8"/></inertial>
     <visual><origin xyz="0 0 0.01"/><geometry><cylinder radius="0.0025" length="0.02"/></geometry><material name="steel"/></visual>
     <collision><origin xyz="0 0 0.01"/><geometry><cylinder radius="0.0025" length="0.02"/></geometry></collision>
   </link>
@@ -29,7 +30,7 @@
   </joint>
   <link name="marker">
     <inertial><mass value="0.002"/><inertia ixx="1.8e-8" ixy="0" ixz="0" iyy="1.8e-8" iyz="0" izz="3.6e-8"/></inertial>
-    <visual><geometry><cylinder radius="0.006" length="0.002"/></geometry><material name="marker_green"/></visual>
+    <visual><geometry><mesh filename="../meshes/marker_disc.obj"/></geometry><material name="marker_green"/></visual>
   </link>
 
   <joint name="shaft_joint" type="fixed">

@@ -1,0 +1,132 @@
+"""Ground-truth image features of the marker.
+
+Two computations, both with the moment definition the vision module uses
+(``x, y`` from the centroid; ``size`` = full major axis / image width, where
+the full major axis of a region with second central moments μ is
+``4 sqrt(λ_max(μ / m00))``, exact for an ellipse):
+
+* :func:`project_marker`: the marker disc's rim projected through the pinhole
+  camera, the moments of the projected polygon (the whole disc, as if nothing
+  hid any of it);
+* :func:`visible_marker`: the moments of the marker's *visible* pixels in
+  the renderer's segmentation mask. The instrument shaft passes through the
+  disc and hides a strip of it when the disc is seen obliquely, which makes
+  the visible region longer (up to ~25 %) and shifts its centroid by a few
+  pixels; this is what a camera, and so the vision module, sees.
+
+The environments report the visible features as ground truth while the whole
+disc projects inside the image and at least a quarter of it is visible, and
+the projected features otherwise (so a marker leaving the view, or hidden,
+still has a defined, continuous position that runs out of the failure box).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+
+from lapctl.kinematics.camera import CameraIntrinsics
+
+__all__ = [
+    "ProjectedMarker",
+    "project_marker",
+    "polygon_ellipse",
+    "visible_marker",
+    "marker_ground_truth",
+]
+
+
+class ProjectedMarker(NamedTuple):
+    """The marker as the camera sees it (ground truth)."""
+
+    features: np.ndarray  #: (3,) x, y, size (normalised)
+    center_px: np.ndarray  #: (2,) centroid in pixels
+    major_px: float  #: full major axis (px)
+    minor_px: float  #: full minor axis (px)
+    depth_m: float  #: depth of the marker centre along the optical axis
+    visible: bool  #: whole rim in front of the camera
+    area_px: float = 0.0  #: projected area of the whole disc (px²)
+    inside_image: bool = False  #: whole projected rim inside the image
+
+
+def polygon_ellipse(uv: np.ndarray) -> tuple[np.ndarray, float, float, float]:
+    """Centroid, full major and minor axes, and area of the polygon's moment ellipse."""
+    x, y = uv[:, 0], uv[:, 1]
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    cross = x * yn - xn * y
+    area = cross.sum() / 2.0
+    if abs(area) < 1e-12:
+        c = uv.mean(axis=0)
+        return c, 0.0, 0.0, 0.0
+    cx = ((x + xn) * cross).sum() / (6 * area)
+    cy = ((y + yn) * cross).sum() / (6 * area)
+    sxx = ((x * x + x * xn + xn * xn) * cross).sum() / (12 * area) - cx * cx
+    syy = ((y * y + y * yn + yn * yn) * cross).sum() / (12 * area) - cy * cy
+    sxy = ((x * yn + 2 * x * y + 2 * xn * yn + xn * y) * cross).sum() / (24 * area) - cx * cy
+    evals = np.linalg.eigvalsh(np.array([[sxx, sxy], [sxy, syy]]))
+    evals = np.clip(evals, 0.0, None)
+    return np.array([cx, cy]), float(4 * np.sqrt(evals[1])), float(4 * np.sqrt(evals[0])), abs(area)
+
+
+def project_marker(
+    world_T_camera: np.ndarray, rim_world: np.ndarray, cam: CameraIntrinsics
+) -> ProjectedMarker:
+    """Project the marker rim and return its ground-truth features.
+
+    When part of the rim is at or behind the camera the marker is not
+    ``visible`` and its features are +inf (beyond any failure box).
+    """
+    R, t = world_T_camera[:3, :3], world_T_camera[:3, 3]
+    pc = (rim_world - t) @ R  # world -> camera: R^T (p - t), row-wise
+    depth = float(pc[:, 2].mean())
+    if np.any(pc[:, 2] <= cam.near_m):
+        inf = np.full(3, np.inf)
+        return ProjectedMarker(inf, np.full(2, np.inf), float("inf"), float("inf"), depth, False)
+    uv = cam.project(pc)
+    centre, major, minor, area = polygon_ellipse(uv)
+    xy = cam.pixels_to_features(centre)
+    feats = np.array([xy[0], xy[1], major / cam.width])
+    inside = bool(
+        np.all(uv >= -0.5)
+        and np.all(uv[:, 0] <= cam.width - 0.5)
+        and np.all(uv[:, 1] <= cam.height - 0.5)
+    )
+    return ProjectedMarker(feats, centre, major, minor, depth, True, area, inside)
+
+
+def visible_marker(
+    mask: np.ndarray, mask_cam: CameraIntrinsics, cam: CameraIntrinsics
+) -> tuple[np.ndarray, np.ndarray, float, float] | None:
+    """Features of the visible marker pixels in ``mask`` (rendered with ``mask_cam``).
+
+    Returns ``(features, center_px, major_px, area_px)`` in the pixels of
+    ``cam`` (the observation), or ``None`` when no pixel is visible.
+    """
+    m = cv2.moments(mask.astype(np.uint8), binaryImage=True)
+    if m["m00"] <= 0:
+        return None
+    scale = cam.width / mask_cam.width
+    c_r = np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]])
+    centre = (c_r + 0.5) * scale - 0.5
+    cov = np.array([[m["mu20"], m["mu11"]], [m["mu11"], m["mu02"]]]) / m["m00"]
+    major = 4.0 * float(np.sqrt(max(np.linalg.eigvalsh(cov)[1], 0.0))) * scale
+    xy = cam.pixels_to_features(centre)
+    return np.array([xy[0], xy[1], major / cam.width]), centre, major, float(m["m00"])
+
+
+def marker_ground_truth(
+    projected: ProjectedMarker, mask: np.ndarray, mask_cam: CameraIntrinsics, cam: CameraIntrinsics
+) -> tuple[np.ndarray, np.ndarray, float, str]:
+    """The ground truth the envs report: ``(features, center_px, major_px, source)``.
+
+    ``source`` is ``"visible"`` (segmentation moments) or ``"projected"``; see
+    the module docstring for the rule.
+    """
+    if projected.visible and projected.inside_image:
+        vis = visible_marker(mask, mask_cam, cam)
+        scale2 = (mask_cam.width / cam.width) ** 2
+        if vis is not None and vis[3] >= 0.25 * projected.area_px * scale2:
+            return vis[0], vis[1], vis[2], "visible"
+    return projected.features, projected.center_px, projected.major_px, "projected"

@@ -1,0 +1,60 @@
+r"""The paper's reward, Eq. (1)–(2), with the two signs the transcription lost restored.
+
+.. math::
+
+   r = \begin{cases}
+     +3 & \text{every } |i - i_0| \le t_i/2 \quad\text{(success, terminate)}\\
+     -3 & \text{any } |i - i_0| > m_i/2 \quad\text{(failure, terminate)}\\
+     -\sum_i \lambda_i \dfrac{2\max(|i - i_0|, t_i/2) - t_i}{m_i - t_i} & \text{otherwise}
+   \end{cases}
+
+The shaped term is 0 on the tolerance border and :math:`-\lambda_i` on the
+failure border of feature *i*. The transcription of the paper reads "≤" in the
+failure case and "+" in front of :math:`t_i/(m_i-t_i)`; with those signs the
+reward would grow with the error, which contradicts the text around it.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from lapctl.sim.task_spec import TaskSpec
+
+__all__ = ["RewardOutcome", "shaped_reward", "recover_reward", "SUCCESS_REWARD", "FAILURE_REWARD"]
+
+SUCCESS_REWARD = 3.0
+FAILURE_REWARD = -3.0
+
+
+class RewardOutcome(NamedTuple):
+    """A step's reward and what it says about the episode."""
+
+    reward: float
+    success: bool
+    failure: bool
+
+
+def shaped_reward(features: ArrayLike, spec: TaskSpec) -> float:
+    """The shaped term of Eq. (2) (≤ 0), without the terminal cases.
+
+    >>> round(shaped_reward([0.1, 0.0, 0.15], TaskSpec()), 12)   # on the tolerance border
+    0.0
+    >>> round(shaped_reward([0.9, 0.0, 0.15], TaskSpec()), 6)    # x on its failure border
+    -0.333333
+    """
+    err = np.maximum(spec.error(features), spec.tolerance / 2)
+    return float(
+        -np.sum(spec.weights * (2 * err - spec.tolerance) / (spec.max_error - spec.tolerance))
+    )
+
+
+def recover_reward(features: ArrayLike, spec: TaskSpec) -> RewardOutcome:
+    """Eq. (1)–(2): +3 on success, −3 on failure, the shaped term otherwise."""
+    if spec.out_of_bounds(features):
+        return RewardOutcome(FAILURE_REWARD, False, True)
+    if spec.in_tolerance(features):
+        return RewardOutcome(SUCCESS_REWARD, True, False)
+    return RewardOutcome(shaped_reward(features, spec), False, False)

@@ -1,0 +1,311 @@
+"""The PyBullet scene: the arm, the instrument, the tissue, and the laparoscope camera.
+
+One PyBullet client per scene (``p.DIRECT``), so several scenes in one process
+never share state. The arm and the instrument are kinematic: joint values and
+the instrument pose are set directly, and the only simulation work is
+rendering (TinyRenderer by default, EGL when asked for and available).
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pybullet as p
+from numpy.typing import ArrayLike
+
+from lapctl.assets import INSTRUMENT_URDF
+from lapctl.errors import ConfigurationError, SimulationError
+from lapctl.kinematics.arm import LaparoscopeArm
+from lapctl.kinematics.camera import CameraIntrinsics
+from lapctl.sim.texture import plain_tissue_texture, tissue_texture
+
+__all__ = ["LaparoscopeScene", "SCENARIOS", "RENDERERS"]
+
+SCENARIOS: tuple[str, ...] = ("A", "B", "C")
+RENDERERS: tuple[str, ...] = ("tiny", "egl")
+#: Half extent of the square tissue patch (m).
+TISSUE_HALF_EXTENT_M = 0.15
+
+
+class LaparoscopeScene:
+    """PyBullet world with the laparoscope arm, the instrument and the tissue.
+
+    Args:
+        arm: The kinematic model; the scene loads the same URDF.
+        scenario: ``"A"`` plain red tissue with marker, ``"B"`` textured tissue
+            with marker, ``"C"`` plain red tissue without the marker.
+        renderer: ``"tiny"`` (CPU TinyRenderer) or ``"egl"`` (hardware, if the
+            EGL plug-in loads).
+        texture_seed: Seed of the scenario-B texture.
+    """
+
+    def __init__(
+        self,
+        arm: LaparoscopeArm,
+        scenario: str = "A",
+        renderer: str = "tiny",
+        texture_seed: int = 0,
+    ) -> None:
+        if scenario not in SCENARIOS:
+            raise ConfigurationError(
+                f"unknown scenario {scenario!r}; allowed: {', '.join(SCENARIOS)}"
+            )
+        if renderer not in RENDERERS:
+            raise ConfigurationError(
+                f"unknown renderer {renderer!r}; allowed: {', '.join(RENDERERS)}"
+            )
+        self.arm = arm
+        self.scenario = scenario
+        self._tmpdir = Path(tempfile.mkdtemp(prefix="lapctl-scene-"))
+        self._client = p.connect(p.DIRECT)
+        if self._client < 0:
+            raise SimulationError("could not start a PyBullet DIRECT client")
+        self._renderer_flag = p.ER_TINY_RENDERER
+        self._egl_plugin = -1
+        try:
+            if renderer == "egl":
+                self._enable_egl()
+            self._load(texture_seed)
+        except Exception:
+            self.close()
+            raise
+
+    # -------------------------------------------------------------- set-up
+    def _enable_egl(self) -> None:
+        import importlib.util
+
+        spec = importlib.util.find_spec("eglRenderer")
+        if spec is None or spec.origin is None:
+            raise SimulationError(
+                "EGL renderer requested but the eglRenderer plug-in is not available"
+            )
+        plugin = p.loadPlugin(spec.origin, "_eglRendererPlugin", physicsClientId=self._client)
+        if plugin < 0:
+            raise SimulationError(
+                "EGL renderer requested but the plug-in failed to load (no EGL device?)"
+            )
+        self._egl_plugin = plugin
+        self._renderer_flag = p.ER_BULLET_HARDWARE_OPENGL
+
+    def _load(self, texture_seed: int) -> None:
+        cid = self._client
+        try:
+            self.arm_id = p.loadURDF(
+                str(self.arm.urdf_path), useFixedBase=True, physicsClientId=cid
+            )
+            self.instrument_id = p.loadURDF(
+                str(INSTRUMENT_URDF), useFixedBase=True, physicsClientId=cid
+            )
+        except p.error as exc:
+            raise SimulationError(f"PyBullet could not load the URDFs: {exc}") from exc
+        self._joint_index: dict[str, int] = {}
+        self._link_index: dict[str, int] = {}
+        for j in range(p.getNumJoints(self.arm_id, physicsClientId=cid)):
+            info = p.getJointInfo(self.arm_id, j, physicsClientId=cid)
+            self._joint_index[info[1].decode()] = j
+            self._link_index[info[12].decode()] = j
+        for name, value in self.arm.setup_joint_values.items():
+            p.resetJointState(self.arm_id, self._joint_index[name], value, physicsClientId=cid)
+        self._active = [self._joint_index[n] for n in self.arm.active_joint_names]
+        self._camera_link = self._link_index["camera_optical"]
+        marker_link = None
+        for j in range(p.getNumJoints(self.instrument_id, physicsClientId=cid)):
+            if p.getJointInfo(self.instrument_id, j, physicsClientId=cid)[12].decode() == "marker":
+                marker_link = j
+        if marker_link is None:
+            raise SimulationError("instrument URDF has no 'marker' link")
+        self._marker_link = marker_link
+        if self.scenario == "C":
+            # Scenario C: the marker is removed; shrink it into the shaft so nothing shows.
+            p.changeVisualShape(
+                self.instrument_id,
+                marker_link,
+                rgbaColor=[0.08, 0.08, 0.09, 1.0],
+                physicsClientId=cid,
+            )
+        self._tissue_id = self._make_tissue()
+        self.set_texture_seed(texture_seed)
+
+    def _make_tissue(self) -> int:
+        h = TISSUE_HALF_EXTENT_M
+        vertices = [[-h, -h, 0.0], [h, -h, 0.0], [h, h, 0.0], [-h, h, 0.0]]
+        uvs = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]
+        normals = [[0.0, 0.0, 1.0]] * 4
+        vis = p.createVisualShape(
+            p.GEOM_MESH,
+            vertices=vertices,
+            indices=[0, 1, 2, 0, 2, 3],
+            uvs=uvs,
+            normals=normals,
+            physicsClientId=self._client,
+        )
+        return int(
+            p.createMultiBody(baseMass=0, baseVisualShapeIndex=vis, physicsClientId=self._client)
+        )
+
+    def set_texture_seed(self, seed: int) -> None:
+        """Paint the tissue: plain red in A and C, the seeded texture in B."""
+        img = (
+            tissue_texture(int(seed), size=512)
+            if self.scenario == "B"
+            else plain_tissue_texture(16)
+        )
+        path = self._tmpdir / f"tissue_{self.scenario}_{int(seed)}.png"
+        if not path.exists():
+            if not cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
+                raise SimulationError(f"could not write the tissue texture to {path}")
+        tex = p.loadTexture(str(path), physicsClientId=self._client)
+        p.changeVisualShape(
+            self._tissue_id,
+            -1,
+            textureUniqueId=tex,
+            rgbaColor=[1, 1, 1, 1],
+            physicsClientId=self._client,
+        )
+
+    def set_tissue_offset(self, xy_m: ArrayLike, yaw_rad: float) -> None:
+        """Shift and turn the tissue patch (gives texture variety in scenario B)."""
+        xy = np.asarray(xy_m, dtype=float)
+        quat = p.getQuaternionFromEuler([0.0, 0.0, float(yaw_rad)])
+        p.resetBasePositionAndOrientation(
+            self._tissue_id, [xy[0], xy[1], 0.0], quat, physicsClientId=self._client
+        )
+
+    # ------------------------------------------------------------- state
+    @property
+    def client(self) -> int:
+        """The PyBullet client id."""
+        return self._client
+
+    def set_q(self, q: ArrayLike) -> None:
+        """Set the active joints (already validated by the caller)."""
+        for j, v in zip(self._active, np.asarray(q, dtype=float), strict=True):
+            p.resetJointState(self.arm_id, j, float(v), physicsClientId=self._client)
+
+    def set_instrument_pose(self, world_T_instrument: np.ndarray) -> None:
+        """Place the instrument's tip frame."""
+        R = world_T_instrument[:3, :3]
+        quat = _quat_from_matrix(R)
+        p.resetBasePositionAndOrientation(
+            self.instrument_id,
+            world_T_instrument[:3, 3].tolist(),
+            quat,
+            physicsClientId=self._client,
+        )
+
+    def camera_pose_bullet(self) -> np.ndarray:
+        """``world_T_camera`` as PyBullet computes it (for cross-checks)."""
+        st = p.getLinkState(
+            self.arm_id,
+            self._camera_link,
+            computeForwardKinematics=True,
+            physicsClientId=self._client,
+        )
+        T = np.eye(4)
+        T[:3, :3] = np.array(p.getMatrixFromQuaternion(st[5])).reshape(3, 3)
+        T[:3, 3] = st[4]
+        return T
+
+    # ------------------------------------------------------------ render
+    def render(
+        self, world_T_camera: np.ndarray, cam: CameraIntrinsics
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Render the laparoscope view.
+
+        Returns:
+            The uint8 RGB frame (cam.height, cam.width, 3) and a boolean mask of
+            the pixels where the marker disc is visible (not occluded).
+        """
+        eye = world_T_camera[:3, 3]
+        forward = world_T_camera[:3, 2]
+        down = world_T_camera[:3, 1]
+        view = p.computeViewMatrix(eye.tolist(), (eye + forward).tolist(), (-down).tolist())
+        proj = p.computeProjectionMatrixFOV(
+            cam.fov_y_deg, cam.width / cam.height, cam.near_m, cam.far_m
+        )
+        kwargs: dict[str, Any] = {
+            "renderer": self._renderer_flag,
+            "flags": p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
+            "physicsClientId": self._client,
+        }
+        if self._renderer_flag == p.ER_TINY_RENDERER:
+            # the scope carries its light: light from the camera's direction
+            kwargs.update(
+                lightDirection=(-forward).tolist(),
+                shadow=0,
+                lightAmbientCoeff=0.55,
+                lightDiffuseCoeff=0.5,
+                lightSpecularCoeff=0.15,
+            )
+        try:
+            _, _, rgba, _, seg = p.getCameraImage(cam.width, cam.height, view, proj, **kwargs)
+        except p.error as exc:
+            raise SimulationError(f"PyBullet rendering failed: {exc}") from exc
+        img = np.asarray(rgba, dtype=np.uint8).reshape(cam.height, cam.width, 4)
+        marker_id = self.instrument_id + ((self._marker_link + 1) << 24)
+        mask = np.asarray(seg, dtype=np.int64).reshape(cam.height, cam.width) == marker_id
+        return np.ascontiguousarray(img[:, :, :3]), mask
+
+    # ------------------------------------------------------------- close
+    def close(self) -> None:
+        """Disconnect the PyBullet client and remove temporary files (idempotent)."""
+        if getattr(self, "_client", -1) >= 0:
+            try:
+                if self._egl_plugin >= 0:
+                    p.unloadPlugin(self._egl_plugin, physicsClientId=self._client)
+                p.disconnect(self._client)
+            except p.error:
+                pass
+            self._client = -1
+        if getattr(self, "_tmpdir", None) is not None:
+            shutil.rmtree(self._tmpdir, ignore_errors=True)
+            self._tmpdir = None  # type: ignore[assignment]
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # pragma: no cover - interpreter shutdown
+            pass
+
+
+def _quat_from_matrix(R: np.ndarray) -> list[float]:
+    """Rotation matrix to PyBullet quaternion (x, y, z, w)."""
+    tr = np.trace(R)
+    if tr > 0:
+        s = np.sqrt(tr + 1.0) * 2
+        w, x, y, z = (
+            0.25 * s,
+            (R[2, 1] - R[1, 2]) / s,
+            (R[0, 2] - R[2, 0]) / s,
+            (R[1, 0] - R[0, 1]) / s,
+        )
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
+        w, x, y, z = (
+            (R[2, 1] - R[1, 2]) / s,
+            0.25 * s,
+            (R[0, 1] + R[1, 0]) / s,
+            (R[0, 2] + R[2, 0]) / s,
+        )
+    elif R[1, 1] > R[2, 2]:
+        s = np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
+        w, x, y, z = (
+            (R[0, 2] - R[2, 0]) / s,
+            (R[0, 1] + R[1, 0]) / s,
+            0.25 * s,
+            (R[1, 2] + R[2, 1]) / s,
+        )
+    else:
+        s = np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
+        w, x, y, z = (
+            (R[1, 0] - R[0, 1]) / s,
+            (R[0, 2] + R[2, 0]) / s,
+            (R[1, 2] + R[2, 1]) / s,
+            0.25 * s,
+        )
+    return [float(x), float(y), float(z), float(w)]

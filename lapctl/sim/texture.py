@@ -1,0 +1,93 @@
+"""Procedural tissue textures for the simulated abdomen.
+
+Scenario A is the paper's plain red training scene. Scenario B stands in for
+the paper's real surgical photograph (which cannot be redistributed or
+downloaded here): a tissue-like texture generated from a seed, with a mottled
+red base, branching darker vessels and small specular highlights. The same seed
+always gives the same texture.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["plain_tissue_texture", "tissue_texture"]
+
+_BASE_RED = np.array([0.72, 0.12, 0.10])
+
+
+def plain_tissue_texture(size: int = 64) -> np.ndarray:
+    """A uniform red texture (scenario A), uint8 (size, size, 3)."""
+    img = np.empty((size, size, 3), dtype=np.uint8)
+    img[:] = np.round(_BASE_RED * 255).astype(np.uint8)
+    return img
+
+
+def _smooth_noise(rng: np.random.Generator, size: int, cells: int) -> np.ndarray:
+    """Bilinearly upsampled random grid in [0, 1] (value noise)."""
+    grid = rng.random((cells + 1, cells + 1))
+    t = np.linspace(0, cells, size, endpoint=False)
+    i = t.astype(int)
+    f = t - i
+    f = f * f * (3 - 2 * f)
+    a = grid[np.ix_(i, i)]
+    b = grid[np.ix_(i, i + 1)]
+    c = grid[np.ix_(i + 1, i)]
+    d = grid[np.ix_(i + 1, i + 1)]
+    fx = f[None, :]
+    fy = f[:, None]
+    return (a * (1 - fx) + b * fx) * (1 - fy) + (c * (1 - fx) + d * fx) * fy
+
+
+def _draw_vessels(rng: np.random.Generator, size: int, n_roots: int) -> np.ndarray:
+    """A map in [0, 1] of branching vessels drawn as random walks."""
+    acc = np.zeros((size, size))
+    yy, xx = np.mgrid[0:size, 0:size]
+    stack = [
+        (rng.uniform(0, size), rng.uniform(0, size), rng.uniform(0, 2 * np.pi), size * 0.01)
+        for _ in range(n_roots)
+    ]
+    segments = 0
+    while stack and segments < 400:
+        x, y, heading, width = stack.pop()
+        for _ in range(int(rng.integers(8, 20))):
+            heading += rng.normal(0, 0.35)
+            step = size * 0.02
+            nx, ny = x + step * np.cos(heading), y + step * np.sin(heading)
+            x0, x1 = int(max(min(x, nx) - 3 * width, 0)), int(min(max(x, nx) + 3 * width, size))
+            y0, y1 = int(max(min(y, ny) - 3 * width, 0)), int(min(max(y, ny) + 3 * width, size))
+            if x1 > x0 and y1 > y0:
+                px, py = xx[y0:y1, x0:x1], yy[y0:y1, x0:x1]
+                d = np.hypot(px - nx, py - ny)
+                acc[y0:y1, x0:x1] = np.maximum(acc[y0:y1, x0:x1], np.exp(-((d / width) ** 2)))
+            x, y = nx, ny
+            segments += 1
+            if not (0 <= x < size and 0 <= y < size):
+                break
+            if rng.random() < 0.12 and width > 0.6:
+                stack.append(
+                    (x, y, heading + rng.choice([-1, 1]) * rng.uniform(0.5, 1.1), width * 0.7)
+                )
+        width *= 0.8
+    return acc
+
+
+def tissue_texture(seed: int, size: int = 256) -> np.ndarray:
+    """A tissue-like texture (scenario B), uint8 (size, size, 3), deterministic in ``seed``.
+
+    >>> a = tissue_texture(3, size=64)
+    >>> a.shape, a.dtype.name, bool((a == tissue_texture(3, size=64)).all())
+    ((64, 64, 3), 'uint8', True)
+    """
+    rng = np.random.default_rng(seed)
+    mottle = 0.6 * _smooth_noise(rng, size, 6) + 0.4 * _smooth_noise(rng, size, 18)
+    base = _BASE_RED[None, None, :] * (0.75 + 0.45 * mottle[..., None])
+    # yellowish fat patches
+    fat = np.clip((_smooth_noise(rng, size, 4) - 0.72) * 5.0, 0, 1)[..., None]
+    base = base * (1 - 0.6 * fat) + np.array([0.85, 0.62, 0.35]) * 0.6 * fat
+    vessels = _draw_vessels(rng, size, n_roots=int(rng.integers(3, 6)))[..., None]
+    base = base * (1 - 0.65 * vessels) + np.array([0.35, 0.03, 0.08]) * 0.65 * vessels
+    # specular highlights: small bright spots
+    spots = np.clip((_smooth_noise(rng, size, 24) - 0.85) * 8.0, 0, 1)[..., None]
+    base = base * (1 - 0.7 * spots) + 0.7 * spots * np.array([1.0, 0.92, 0.9])
+    return np.clip(np.round(base * 255), 0, 255).astype(np.uint8)
