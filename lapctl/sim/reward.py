@@ -40,7 +40,7 @@ class RewardOutcome(NamedTuple):
 def shaped_reward(features: ArrayLike, spec: TaskSpec) -> float:
     """The shaped term of Eq. (2) (≤ 0), without the terminal cases.
 
-    >>> round(shaped_reward([0.1, 0.0, 0.15], TaskSpec()), 12)   # on the tolerance border
+    >>> abs(round(shaped_reward([0.1, 0.0, 0.15], TaskSpec()), 12))   # on the tolerance border
     0.0
     >>> round(shaped_reward([0.9, 0.0, 0.15], TaskSpec()), 6)    # x on its failure border
     -0.333333
