@@ -19,6 +19,7 @@ from lapctl.vision.detection import find_instrument_tip, find_marker
 from lapctl.vision.ellipse import Ellipse, ellipse_from_moments, fit_ellipse_moments
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.frames import Window, as_rgb_frame
+from lapctl.vision.instrument_geometry import InstrumentGeometry, marker_from_jaw
 from lapctl.vision.marker_tracker import MarkerTracker
 from lapctl.vision.tip_tracker import InstrumentTipTracker
 from lapctl.vision.tracker import CamShiftTracker
@@ -37,6 +38,8 @@ __all__ = [
     "CamShiftTracker",
     "MarkerTracker",
     "InstrumentTipTracker",
+    "InstrumentGeometry",
+    "marker_from_jaw",
     "Window",
     "as_rgb_frame",
 ]

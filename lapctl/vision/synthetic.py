@@ -153,13 +153,15 @@ def draw_ellipse(
 def _segment_coverage(
     shape: tuple[int, int], p0: np.ndarray, p1: np.ndarray, width: float, supersample: int = 4
 ) -> np.ndarray:
+    """Coverage of a flat-ended bar from ``p0`` to ``p1`` (a cylinder's silhouette)."""
     h, w = int(shape[0]), int(shape[1])
     s = supersample
+    d = p1 - p0
+    n = np.array([-d[1], d[0]]) / max(1e-12, float(np.hypot(*d))) * 0.5 * width
+    corners = np.array([p0 + n, p1 + n, p1 - n, p0 - n])
+    fine = np.rint(((corners + 0.5) * s - 0.5) * 16).astype(np.int32)
     canvas = np.zeros((h * s, w * s), np.uint8)
-    a = np.rint(((p0 + 0.5) * s - 0.5) * 16).astype(np.int64)
-    b = np.rint(((p1 + 0.5) * s - 0.5) * 16).astype(np.int64)
-    thick = max(1, int(round(width * s)))
-    cv2.line(canvas, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), 255, thick, cv2.LINE_8, 4)
+    cv2.fillPoly(canvas, [fine], 255, cv2.LINE_8, 4)
     return cv2.resize(canvas, (w, h), interpolation=cv2.INTER_AREA).astype(np.float64) / 255.0
 
 

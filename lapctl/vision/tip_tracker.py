@@ -6,9 +6,13 @@ from typing import Any
 
 import numpy as np
 
-from lapctl.vision.color_model import instrument_color_model
+from lapctl.errors import ConfigurationError
+from lapctl.kinematics.camera import CameraIntrinsics
+from lapctl.vision.color_model import ColorModel, instrument_color_model
 from lapctl.vision.detection import find_instrument_tip
+from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.frames import Window, as_rgb_frame, as_window
+from lapctl.vision.instrument_geometry import InstrumentGeometry, marker_from_jaw
 from lapctl.vision.tracker import CamShiftTracker
 
 __all__ = ["InstrumentTipTracker"]
@@ -25,6 +29,20 @@ class InstrumentTipTracker(CamShiftTracker):
     length depends on its tilt as well as its distance, so ``size`` is a
     rougher depth cue here (``benchmarks/perf_vision.py`` measures how rough).
 
+    With ``geometry`` (an :class:`InstrumentGeometry`), the estimate is instead
+    the point and size the instrument's marker would have, inferred from the
+    jaw (:func:`lapctl.vision.instrument_geometry.marker_from_jaw`): the same
+    quantities the environments report as ground truth in scenario C, so a
+    controller servoing on them needs no other change.
+
+    Args:
+        model: The tip's colour model.
+        frame_shape: ``(H, W[, 3])`` of the frames to come.
+        window: Initial window.
+        geometry: Report marker-equivalent features for this instrument;
+            ``None`` reports the tip region itself.
+        **options: Keyword arguments of :class:`CamShiftTracker`.
+
     Example:
         >>> import numpy as np, cv2
         >>> frame = np.full((128, 128, 3), (190, 40, 35), np.uint8)
@@ -36,12 +54,46 @@ class InstrumentTipTracker(CamShiftTracker):
         (True, [68, 66])
     """
 
+    def __init__(
+        self,
+        model: ColorModel,
+        frame_shape: tuple[int, ...],
+        window: Window | None = None,
+        *,
+        geometry: InstrumentGeometry | None = None,
+        **options: Any,
+    ) -> None:
+        super().__init__(model, frame_shape, window, **options)
+        if geometry is not None and not isinstance(geometry, InstrumentGeometry):
+            raise ConfigurationError(
+                f"geometry must be an InstrumentGeometry or None, got {type(geometry).__name__}"
+            )
+        self._geometry = geometry
+        self._camera_model = CameraIntrinsics(self.frame_shape[1], self.frame_shape[0])
+        self._direction: np.ndarray | None = None
+
+    @property
+    def geometry(self) -> InstrumentGeometry | None:
+        """The instrument geometry used for marker-equivalent features, or ``None``."""
+        return self._geometry
+
+    def update(self, frame: np.ndarray) -> InstrumentEstimate:
+        """Track the tip into ``frame`` (see :meth:`CamShiftTracker.update`)."""
+        estimate = super().update(frame)
+        if self._geometry is None or not estimate.found:
+            return estimate
+        estimate, self._direction = marker_from_jaw(
+            estimate, frame, self._geometry, self._camera_model, self._direction
+        )
+        return estimate
+
     @classmethod
     def from_reference(
         cls,
         frame: np.ndarray,
         roi: Window | None = None,
         *,
+        geometry: InstrumentGeometry | None = None,
         model_options: dict[str, Any] | None = None,
         **tracker_options: Any,
     ) -> InstrumentTipTracker:
@@ -51,6 +103,7 @@ class InstrumentTipTracker(CamShiftTracker):
             frame: uint8 RGB reference frame showing the instrument tip.
             roi: Window ``(x, y, w, h)`` around the tip; ``None`` finds it with
                 :func:`lapctl.vision.find_instrument_tip`.
+            geometry: See the class docstring.
             model_options: Keyword arguments of :func:`lapctl.vision.instrument_color_model`.
             **tracker_options: Keyword arguments of :class:`CamShiftTracker`.
 
@@ -64,4 +117,4 @@ class InstrumentTipTracker(CamShiftTracker):
         frame = as_rgb_frame(frame)
         window = find_instrument_tip(frame) if roi is None else as_window(roi, frame.shape)
         model = instrument_color_model(frame, window, **(model_options or {}))
-        return cls(model, frame.shape, window, **tracker_options)
+        return cls(model, frame.shape, window, geometry=geometry, **tracker_options)

@@ -51,3 +51,42 @@ def test_tip_lost_when_instrument_leaves() -> None:
     assert tracker.update(frame).found
     assert not tracker.update(bg).found
     assert tracker.update(frame).found
+
+
+def test_geometry_maps_the_jaw_to_the_marker_point() -> None:
+    from lapctl.vision import InstrumentGeometry
+
+    # synthetic instrument: jaw 14 x 4 px, marker 6.4 px wide centred 16.8 px behind the tip
+    geometry = InstrumentGeometry(
+        jaw_length_m=14.0, jaw_diameter_m=4.0, marker_offset_m=16.8, marker_diameter_m=6.4
+    )
+    rng = np.random.default_rng(4)
+    bg = tissue_background((128, 128), rng)
+    tracker = None
+    errors, sizes = [], []
+    for k in range(12):
+        direction = -2.3 + 0.25 * k  # the shaft turns through more than a right angle
+        tip = (60.0 + k, 66.0 - k)
+        frame, _ = draw_instrument(bg, tip, direction, jaw_length_px=14, width_px=4, marker=False)
+        frame = degrade(frame, rng, noise_std=4.0)
+        marker = np.array(tip) + 16.8 * np.array([math.cos(direction), math.sin(direction)])
+        if tracker is None:
+            tracker = InstrumentTipTracker.from_reference(frame, geometry=geometry)
+        est = tracker.update(frame)
+        assert est.found
+        errors.append(math.hypot(*(est.center - marker)))
+        sizes.append(est.major / 6.4)
+    assert np.median(errors) < 1.5
+    assert 0.8 < np.median(sizes) < 1.3
+
+
+def test_bad_geometry() -> None:
+    from lapctl.errors import ConfigurationError
+    from lapctl.vision import InstrumentGeometry
+
+    with pytest.raises(ConfigurationError):
+        InstrumentGeometry(jaw_length_m=0.0)
+    bg = tissue_background((64, 64), np.random.default_rng(0))
+    frame, _ = draw_instrument(bg, (30.0, 30.0), -2.0, jaw_length_px=10, width_px=4, marker=False)
+    with pytest.raises(ConfigurationError):
+        InstrumentTipTracker.from_reference(frame, geometry="urdf")  # type: ignore[arg-type]
