@@ -28,10 +28,11 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
+import pinocchio as pin
 from numpy.typing import ArrayLike
 
 from lapctl._validation import as_finite_vector, positive
-from lapctl.errors import ConfigurationError
+from lapctl.errors import ConfigurationError, KinematicsError
 from lapctl.kinematics.actions import STEP_LIMITS
 from lapctl.kinematics.arm import LaparoscopeArm
 from lapctl.kinematics.camera import CameraIntrinsics
@@ -49,12 +50,13 @@ _RELAX = 1e-3
 def _three(value: ArrayLike, name: str) -> tuple[float, float, float]:
     """Three finite floats from a length-3 vector (cheap check for the hot path)."""
     try:
-        a, b, c = (float(v) for v in value)  # type: ignore[union-attr, arg-type]
+        a, b, c = value  # type: ignore[misc]
+        x, y, z = float(a), float(b), float(c)
     except (TypeError, ValueError) as exc:
         raise ConfigurationError(f"{name} must be 3 numbers (x, y, size), got {value!r}") from exc
-    if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c)):
-        raise ConfigurationError(f"{name} must be finite, got {[a, b, c]}")
-    return a, b, c
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+        raise ConfigurationError(f"{name} must be finite, got {[x, y, z]}")
+    return x, y, z
 
 
 class IBVSSolution(NamedTuple):
@@ -160,6 +162,10 @@ class IBVSController:
         self.limits: list[Limit] = list(limits)
         self.solver = check_solver(solver)
         # Prebuilt pieces of the hot path.
+        self._model = self.arm.model
+        self._data = self.arm.model.createData()
+        self._fid = self.arm.model.getFrameId(self.arm.camera_frame)
+        self._q_shape = (self.arm.n_active,)
         self._scale = s[self.free]
         self._n_free = self.free.size
         # Δq = S u: S (4, n_free) selects the free joints and scales by their step limits.
@@ -206,8 +212,13 @@ class IBVSController:
         if not (size > 0.0 and tsize > 0.0):
             raise ConfigurationError(f"feature sizes must be > 0, got {size} and target {tsize}")
         e = np.array([x - tx, y - ty, math.log(size / tsize)])
-        qv = np.asarray(q, dtype=np.float64)
-        pose, J = self.arm.camera_pose_and_jacobian(qv)  # validates q
+        qv = np.array(q, dtype=np.float64)
+        if qv.shape != self._q_shape or not math.isfinite(qv.sum()):
+            raise KinematicsError(f"q must be a finite vector of shape (4,), got {q!r}")
+        # One forward pass on the controller's own Pinocchio data (the arm's model).
+        pin.computeJointJacobians(self._model, self._data, qv)
+        pose = pin.updateFramePlacement(self._model, self._data, self._fid).homogeneous
+        J = pin.getFrameJacobian(self._model, self._data, self._fid, pin.LOCAL)
         LJ = self.interaction.matrix_unchecked(x, y, size) @ J
         WB = self._sqrt_w_col * (LJ @ self._select)  # W^½ d s / d u
         P = WB.T @ WB + self._lam_eye

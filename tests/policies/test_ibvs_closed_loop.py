@@ -47,7 +47,7 @@ def test_continuous_ibvs_converges_into_tolerance(seed: int) -> None:
     rng = np.random.default_rng(seed)
     p, q = random_start(rng)
     ctrl = IBVSController(ARM)
-    for step in range(40):
+    for _ in range(40):
         f = features(q, p)
         assert f is not None, "the marker left the view"
         if inside(f):

@@ -78,3 +78,6 @@ def test_task_jacobian_matches_finite_differences_through_camera_pose(seed: int)
     h = 1e-7
     fd = np.column_stack([(s_of(q + h * e) - s_of(q - h * e)) / (2 * h) for e in np.eye(4)])
     np.testing.assert_allclose(LJ, fd, rtol=1e-5, atol=1e-5)
+    # The controller's own hot-path forward pass gives the same L J.
+    sol = ctrl.solve(q, [s0[0], s0[1], np.exp(s0[2])], [0.0, 0.0, 0.15])
+    np.testing.assert_allclose(sol.task_jacobian, LJ, atol=1e-12)
