@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -47,10 +47,10 @@ __all__ = ["IBVSController", "IBVSSolution", "feature_error"]
 _RELAX = 1e-3
 
 
-def _three(value: ArrayLike, name: str) -> tuple[float, float, float]:
+def _three(value: Any, name: str) -> tuple[float, float, float]:
     """Three finite floats from a length-3 vector (cheap check for the hot path)."""
     try:
-        a, b, c = value  # type: ignore[misc]
+        a, b, c = value
         x, y, z = float(a), float(b), float(c)
     except (TypeError, ValueError) as exc:
         raise ConfigurationError(f"{name} must be 3 numbers (x, y, size), got {value!r}") from exc
