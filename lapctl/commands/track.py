@@ -1,0 +1,251 @@
+"""``lapctl track VIDEO``: run the marker (or marker-less tip) tracker over a video.
+
+VIDEO is a video file OpenCV can read (mp4, avi, ...) or a folder of frames
+(png, jpg, bmp, tif; sorted by name). The colour model is learnt from the
+first frame (the marker is found automatically unless ``--roi`` is given).
+Writes ``OUT/track.csv`` (one row per frame: ``frame, found, u_px, v_px,
+major_px, minor_px, angle_rad, confidence, x, y, size``) and, unless
+``--no-video``, ``OUT/annotated.mp4`` with the tracking window and the fitted
+ellipse drawn. Files are written under temporary names and renamed at the
+end, so a failed run leaves no half-written result.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from lapctl.errors import ConfigurationError, VisionError
+from lapctl.vision import (
+    InstrumentEstimate,
+    InstrumentGeometry,
+    InstrumentTipTracker,
+    MarkerTracker,
+)
+from lapctl.vision.tracker import CamShiftTracker
+
+__all__ = ["add_parser", "run", "read_frames", "CSV_COLUMNS"]
+
+#: Columns of ``track.csv``.
+CSV_COLUMNS = (
+    "frame",
+    "found",
+    "u_px",
+    "v_px",
+    "major_px",
+    "minor_px",
+    "angle_rad",
+    "confidence",
+    "x",
+    "y",
+    "size",
+)
+_IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
+
+
+def add_parser(subparsers: Any) -> None:
+    """Add the ``track`` sub-command to ``subparsers``."""
+    p = subparsers.add_parser(
+        "track",
+        help="track the marker (or the instrument tip) through a video or a folder of frames",
+        description=__doc__.splitlines()[0] if __doc__ else None,
+    )
+    p.add_argument("video", metavar="VIDEO", help="video file or folder of frames")
+    p.add_argument("--out", default="track-out", help="output folder (default: track-out)")
+    p.add_argument(
+        "--roi",
+        default=None,
+        help="marker window in the first frame, X,Y,W,H in pixels (default: found automatically)",
+    )
+    p.add_argument(
+        "--markerless",
+        action="store_true",
+        help="track the instrument's grey tip instead of a marker (scenario C)",
+    )
+    p.add_argument(
+        "--tip-region",
+        action="store_true",
+        help="with --markerless: report the tip region itself, not marker-equivalent features",
+    )
+    p.add_argument("--fps", type=float, default=None, help="frame rate of the annotated video")
+    p.add_argument("--no-video", action="store_true", help="write only the CSV")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.set_defaults(func=run)
+
+
+def _parse_roi(text: str | None) -> tuple[int, int, int, int] | None:
+    if text is None:
+        return None
+    try:
+        x, y, w, h = (int(v) for v in text.split(","))
+    except ValueError as exc:
+        raise ConfigurationError(f"--roi must be X,Y,W,H (four integers), got {text!r}") from exc
+    return (x, y, w, h)
+
+
+def read_frames(path: Path) -> tuple[Iterator[np.ndarray], int | None, float | None]:
+    """Open a video file or a folder of frames.
+
+    Args:
+        path: Video file or folder.
+
+    Returns:
+        An iterator over uint8 RGB frames, the number of frames when known, and
+        the video's frame rate when known.
+
+    Raises:
+        ConfigurationError: When ``path`` does not exist.
+        VisionError: When it holds no readable frame.
+    """
+    if not path.exists():
+        raise ConfigurationError(f"VIDEO {str(path)!r} does not exist")
+    if path.is_dir():
+        files = sorted(f for f in path.iterdir() if f.suffix.lower() in _IMAGE_SUFFIXES)
+        if not files:
+            raise VisionError(
+                f"folder {str(path)!r} holds no frames ({', '.join(sorted(_IMAGE_SUFFIXES))})"
+            )
+
+        def images() -> Iterator[np.ndarray]:
+            for f in files:
+                bgr = cv2.imread(str(f), cv2.IMREAD_COLOR)
+                if bgr is None:
+                    raise VisionError(f"cannot read the image {str(f)!r}")
+                yield cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+        return images(), len(files), None
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise VisionError(f"cannot open {str(path)!r} as a video")
+    count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    fps = float(cap.get(cv2.CAP_PROP_FPS))
+
+    def video() -> Iterator[np.ndarray]:
+        try:
+            while True:
+                ok, bgr = cap.read()
+                if not ok:
+                    return
+                yield cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        finally:
+            cap.release()
+
+    return video(), (count if count > 0 else None), (fps if fps > 0 else None)
+
+
+def _annotate(frame: np.ndarray, est: InstrumentEstimate) -> np.ndarray:
+    bgr = cv2.cvtColor(frame, cv2.COLOR_RGB2BGR)
+    scale = max(1, round(max(frame.shape[:2]) / 256))
+    if est.found:
+        if est.window is not None:
+            x, y, w, h = est.window
+            cv2.rectangle(bgr, (x, y), (x + w - 1, y + h - 1), (255, 200, 0), scale)
+        center = (float(est.center[0]), float(est.center[1]))
+        axes = (max(est.major, 1.0), max(est.minor, 1.0))
+        box = (center, axes, math.degrees(est.angle))
+        cv2.ellipse(bgr, box, (0, 255, 255), scale, cv2.LINE_AA)
+        cv2.drawMarker(
+            bgr,
+            (round(center[0]), round(center[1])),
+            (0, 255, 255),
+            cv2.MARKER_CROSS,
+            4 * scale,
+            scale,
+        )
+    else:
+        cv2.putText(
+            bgr,
+            "lost",
+            (4, 14 * scale),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.4 * scale,
+            (255, 255, 255),
+            scale,
+        )
+    return bgr
+
+
+def _row(index: int, est: InstrumentEstimate) -> list[Any]:
+    return [
+        index,
+        int(est.found),
+        f"{est.center[0]:.4f}",
+        f"{est.center[1]:.4f}",
+        f"{est.major:.4f}",
+        f"{est.minor:.4f}",
+        f"{est.angle:.6f}",
+        f"{est.confidence:.4f}",
+        f"{est.features[0]:.6f}",
+        f"{est.features[1]:.6f}",
+        f"{est.features[2]:.6f}",
+    ]
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the sub-command; returns the exit status (lapctl errors exit 2 in :mod:`lapctl.cli`)."""
+    roi = _parse_roi(args.roi)
+    if args.fps is not None and not (math.isfinite(args.fps) and args.fps > 0):
+        raise ConfigurationError(f"--fps must be > 0, got {args.fps}")
+    if args.tip_region and not args.markerless:
+        raise ConfigurationError("--tip-region needs --markerless")
+    frames, total, fps = read_frames(Path(args.video))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path, video_path = out / "track.csv", out / "annotated.mp4"
+    tmp_csv, tmp_video = out / ".track.csv.part", out / ".annotated.part.mp4"
+    writer: cv2.VideoWriter | None = None
+    tracker: CamShiftTracker | None = None
+    n = found = 0
+    try:
+        with open(tmp_csv, "w", newline="") as fh:
+            table = csv.writer(fh)
+            table.writerow(CSV_COLUMNS)
+            for index, frame in enumerate(
+                tqdm(frames, total=total, unit="frame", disable=args.no_progress, desc="track")
+            ):
+                if tracker is None:
+                    if args.markerless:
+                        geometry = None if args.tip_region else InstrumentGeometry()
+                        tracker = InstrumentTipTracker.from_reference(frame, roi, geometry=geometry)
+                    else:
+                        tracker = MarkerTracker.from_reference(frame, roi)
+                est = tracker.update(frame)
+                table.writerow(_row(index, est))
+                n += 1
+                found += int(est.found)
+                if not args.no_video:
+                    if writer is None:
+                        h, w = frame.shape[:2]
+                        fourcc = cv2.VideoWriter.fourcc(*"mp4v")
+                        rate = args.fps or fps or 10.0
+                        writer = cv2.VideoWriter(str(tmp_video), fourcc, rate, (w, h))
+                        if not writer.isOpened():
+                            raise VisionError(f"cannot write an mp4 video to {str(out)!r}")
+                    writer.write(_annotate(frame, est))
+        if n == 0:
+            raise VisionError(f"{args.video!r} holds no readable frame")
+        if writer is not None:
+            writer.release()
+            writer = None
+            os.replace(tmp_video, video_path)
+        os.replace(tmp_csv, csv_path)
+    except cv2.error as exc:
+        raise VisionError(f"OpenCV failed: {exc.msg.strip()}") from exc
+    finally:
+        if writer is not None:
+            writer.release()
+        for tmp in (tmp_csv, tmp_video):
+            if tmp.exists():
+                tmp.unlink()
+    outputs = str(csv_path) + ("" if args.no_video else f", {video_path}")
+    print(f"tracked {n} frames, found in {found} ({100.0 * found / n:.1f} %); wrote {outputs}")
+    return 0
