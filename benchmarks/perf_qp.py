@@ -124,7 +124,9 @@ def main(argv: list[str] | None = None) -> int:
             }
         )
 
-    command = "python benchmarks/perf_qp.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    command = (
+        "python benchmarks/perf_qp.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    ).strip()
     header = (
         "| solver | step median (us) | step p90 (us) | QP only median (us) | max dev vs daqp "
         "| median dev | failures |\n|---|---|---|---|---|---|---|\n"

@@ -20,7 +20,7 @@ __all__ = ["FeatureReading", "FeatureSource", "TrackerFeatureSource", "OracleFea
 class FeatureReading(NamedTuple):
     """Features of one frame.
 
-    Attributes:
+    Fields:
         found: Whether the marker was seen (``features`` is meaningless otherwise).
         features: ``(x, y, size)`` (3,), zeros when not found.
     """

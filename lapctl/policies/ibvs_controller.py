@@ -62,7 +62,7 @@ def _three(value: Any, name: str) -> tuple[float, float, float]:
 class IBVSSolution(NamedTuple):
     """One solved control step.
 
-    Attributes:
+    Fields:
         dq: Joint step (4,) (rad, rad, rad, m); held joints are 0.
         action: The step of the free joints divided by their step limits, in [-1, 1].
         error: Feature error ``s - s*`` (3,) in ``(x, y, log size)``.

@@ -22,7 +22,7 @@ __all__ = ["ArmState", "QPBounds", "QPInequalities", "Limit", "JointPositionLimi
 class ArmState(NamedTuple):
     """What a limit may read at one control step (the controller computes it once).
 
-    Attributes:
+    Fields:
         q: Active joint configuration (4,).
         world_T_camera: 4×4 pose of ``camera_optical`` at ``q``.
         camera_jacobian: (6, 4) camera Jacobian at ``q``, camera frame, rows ``[v; ω]``.
