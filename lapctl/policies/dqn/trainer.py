@@ -327,8 +327,14 @@ class Trainer:
             return ("A", "B", "C")[draw % 3]
         return self.config.scenario
 
-    def train(self) -> TrainResult:
-        """Run episodes until ``config.episodes`` are done; checkpoint and save the model."""
+    def train(self, max_total_steps: int | None = None) -> TrainResult:
+        """Run episodes until ``config.episodes`` are done; checkpoint and save the model.
+
+        Args:
+            max_total_steps: Also stop after the episode in which the run's
+                environment steps reach this budget (benchmarks); ``None``: no
+                step budget.
+        """
         cfg = self.config
         t0 = time.perf_counter()
         log_path = self.out_dir / "log.csv"
@@ -349,7 +355,9 @@ class Trainer:
                 log = csv.DictWriter(fh, fieldnames=LOG_COLUMNS, lineterminator="\n")
                 if new_log:
                     log.writeheader()
-                while self.episode < cfg.episodes:
+                while self.episode < cfg.episodes and (
+                    max_total_steps is None or self.total_steps < max_total_steps
+                ):
                     row = self._run_episode(t0)
                     log.writerow(row)
                     fh.flush()
@@ -362,7 +370,10 @@ class Trainer:
                         eps=f"{row['epsilon']:.2f}",
                         sps=f"{row['steps_per_s']:.0f}",
                     )
-                    if self.episode % cfg.checkpoint_every == 0 or self.episode == cfg.episodes:
+                    last = self.episode == cfg.episodes or (
+                        max_total_steps is not None and self.total_steps >= max_total_steps
+                    )
+                    if self.episode % cfg.checkpoint_every == 0 or last:
                         self.save_checkpoint()
         finally:
             bar.close()

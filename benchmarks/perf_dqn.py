@@ -1,0 +1,304 @@
+"""Training throughput of lapctl's DQN against Stable-Baselines3's, and inference time.
+
+Both agents use the network of Table 1 (SB3 without the move head, which only
+makes ours do more work), a 20 000-transition buffer, learning from step 200,
+one update of batch 64 every 5 steps, the target copied every 200 updates,
+RMSprop lr 0.002, gamma 0.9, epsilon 0.1 (the paper's schedule), on the same
+env (``lapctl/LapRecover-v0``, scenario A), one after the other in one run
+with the same torch thread count. Reported: env steps per second over the
+whole run (env stepping, acting, storing, updating), episodes and successes
+reached within the same step budget, and the replay memory each holds at
+full capacity. Then inference time per frame on one core (torch threads =
+1): the median of ``DQNPolicy.act`` over single frames.
+
+Usage::
+
+    .venv/bin/python benchmarks/perf_dqn.py --steps 2000 --threads 2
+
+Results go to ``benchmarks/results/perf_dqn.json`` and ``.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import shlex
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import gymnasium
+import numpy as np
+import torch
+from torch import nn
+
+import lapctl  # noqa: F401  (registers the envs)
+from lapctl.policies.dqn.config import DQNConfig
+from lapctl.policies.dqn.network import TRUNK_CHANNELS
+from lapctl.policies.dqn.trainer import Trainer
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+class Table1Extractor:
+    """Built lazily so that SB3 is imported only when the benchmark runs."""
+
+    @staticmethod
+    def make():
+        from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+
+        class Extractor(BaseFeaturesExtractor):
+            def __init__(self, observation_space, features_dim: int = 1024) -> None:
+                super().__init__(observation_space, features_dim)
+                layers: list[nn.Module] = []
+                c = observation_space.shape[0]  # SB3 transposes images to channels-first
+                for out in TRUNK_CHANNELS:
+                    layers += [nn.Conv2d(c, out, 3, padding=1), nn.MaxPool2d(2), nn.ReLU()]
+                    c = out
+                self.cnn = nn.Sequential(*layers, nn.Flatten())
+
+            def forward(self, obs):
+                return self.cnn(obs)
+
+        return Extractor
+
+
+def make_env(max_steps: int | None):
+    kwargs = {"scenario": "A", "image_size": 128, "action_mode": "discrete"}
+    if max_steps is not None:
+        kwargs["max_steps"] = max_steps
+    return gymnasium.make("lapctl/LapRecover-v0", **kwargs)
+
+
+def paper_config(max_steps: int | None) -> DQNConfig:
+    return DQNConfig.from_preset(
+        "paper",
+        episodes=10**6,
+        max_steps=max_steps,
+        checkpoint_every=10**6,
+        checkpoint_replay=False,
+    )
+
+
+def run_ours(steps: int, seed: int, max_steps: int | None) -> dict:
+    cfg = paper_config(max_steps)
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer = Trainer(
+            cfg,
+            Path(tmp) / "run",
+            seed=seed,
+            env_factory=lambda s: make_env(max_steps),
+            progress=False,
+        )
+        t0 = time.perf_counter()
+        result = trainer.train(max_total_steps=steps)
+        wall = time.perf_counter() - t0
+        successes = sum(trainer.recent_successes)  # at most the last 100 episodes
+        log = (Path(tmp) / "run" / "log.csv").read_text().splitlines()[1:]
+        succ_all = sum(int(r.split(",")[5]) for r in log)
+        return {
+            "steps": result.total_steps,
+            "episodes": result.episodes,
+            "successes": succ_all,
+            "updates": result.updates,
+            "wall_s": wall,
+            "steps_per_s": result.total_steps / wall,
+            "replay_nbytes": trainer.buffer.nbytes,
+            "recent_successes": successes,
+        }
+
+
+def run_sb3(steps: int, seed: int, max_steps: int | None) -> dict:
+    from stable_baselines3 import DQN
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Count(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.episodes = 0
+            self.successes = 0
+
+        def _on_step(self) -> bool:
+            for done, info in zip(self.locals["dones"], self.locals["infos"], strict=True):
+                if done:
+                    self.episodes += 1
+                    self.successes += int(bool(info.get("success", False)))
+            return True
+
+    env = make_env(max_steps)
+    model = DQN(
+        "CnnPolicy",
+        env,
+        learning_rate=0.002,
+        buffer_size=20000,
+        learning_starts=200,
+        batch_size=64,
+        gamma=0.9,
+        train_freq=5,
+        gradient_steps=1,
+        target_update_interval=200 * 5,  # SB3 counts env steps: 200 updates x 5 steps
+        exploration_fraction=1e-9,
+        exploration_initial_eps=0.1,
+        exploration_final_eps=0.1,
+        policy_kwargs={
+            "features_extractor_class": Table1Extractor.make(),
+            "features_extractor_kwargs": {"features_dim": 1024},
+            "net_arch": [256],
+            "optimizer_class": torch.optim.RMSprop,
+        },
+        seed=seed,
+        device="cpu",
+        verbose=0,
+    )
+    count = Count()
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=steps, callback=count)
+    wall = time.perf_counter() - t0
+    rb = model.replay_buffer
+    nbytes = rb.observations.nbytes + (
+        rb.next_observations.nbytes if rb.next_observations is not None else 0
+    )
+    n_updates = int(model._n_updates)
+    env.close()
+    return {
+        "steps": steps,
+        "episodes": count.episodes,
+        "successes": count.successes,
+        "updates": n_updates,
+        "wall_s": wall,
+        "steps_per_s": steps / wall,
+        "replay_nbytes": int(nbytes),
+        "params": int(sum(p.numel() for p in model.q_net.parameters())),
+    }
+
+
+def _median_run(runs: list[dict]) -> dict:
+    """The run with the median steps/s (the upper one for an even count)."""
+    return sorted(runs, key=lambda r: r["steps_per_s"])[len(runs) // 2]
+
+
+def inference(repeats: int) -> dict:
+    from lapctl.policies.dqn.checkpoint import save_model
+    from lapctl.policies.dqn.network import QNetwork
+    from lapctl.policies.dqn.policy import DQNPolicy
+
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = save_model(Path(tmp) / "m.safetensors", QNetwork())
+        policy = DQNPolicy(path, num_threads=1)
+    frames = np.random.default_rng(0).integers(0, 256, (16, 128, 128, 3), dtype=np.uint8)
+    for f in frames:
+        policy.act(f, {})
+    times = []
+    for i in range(repeats):
+        f = frames[i % len(frames)]
+        t = time.perf_counter()
+        policy.act(f, {})
+        times.append(time.perf_counter() - t)
+    ms = np.array(times) * 1e3
+    return {
+        "threads": 1,
+        "repeats": repeats,
+        "median_ms": float(np.median(ms)),
+        "p90_ms": float(np.percentile(ms, 90)),
+        "mean_ms": float(ms.mean()),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=2000, help="env steps per agent")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads for training")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--max-steps", type=int, default=None, help="episode step limit")
+    parser.add_argument("--inference-repeats", type=int, default=500)
+    parser.add_argument("--skip-sb3", action="store_true")
+    parser.add_argument("--repeats", type=int, default=1, help="alternating runs of each agent")
+    parser.add_argument("--out", default=str(RESULTS / "perf_dqn"), help="path stem")
+    args = parser.parse_args(argv)
+    command = "python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *(argv or sys.argv[1:])])
+
+    ours_runs: list[dict] = []
+    sb3_runs: list[dict] = []
+    for rep in range(args.repeats):  # alternate, so that machine load hits both alike
+        torch.set_num_threads(args.threads)
+        r = run_ours(args.steps, args.seed, args.max_steps)
+        ours_runs.append(r)
+        print(
+            f"[{rep}] lapctl DQN: {r['steps_per_s']:.1f} steps/s ({r['steps']} steps, "
+            f"{r['updates']} updates, {r['episodes']} episodes, {r['successes']} successes)"
+        )
+        if not args.skip_sb3:
+            torch.set_num_threads(args.threads)
+            r = run_sb3(args.steps, args.seed, args.max_steps)
+            sb3_runs.append(r)
+            print(
+                f"[{rep}] SB3 DQN:    {r['steps_per_s']:.1f} steps/s ({r['steps']} steps, "
+                f"{r['updates']} updates, {r['episodes']} episodes, {r['successes']} successes)"
+            )
+    ours = _median_run(ours_runs)
+    sb3 = _median_run(sb3_runs) if sb3_runs else None
+    if sb3:
+        print(
+            f"speed-up (medians): {ours['steps_per_s'] / sb3['steps_per_s']:.2f}x; replay memory "
+            f"{ours['replay_nbytes'] / 2**20:.0f} MiB vs {sb3['replay_nbytes'] / 2**20:.0f} MiB"
+        )
+    inf = inference(args.inference_repeats)
+    print(f"inference:  {inf['median_ms']:.3f} ms/frame median (p90 {inf['p90_ms']:.3f}), 1 thread")
+
+    record = {
+        "command": command,
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.processor(),
+            "torch": torch.__version__,
+            "cpu_threads": args.threads,
+        },
+        "ours": ours,
+        "sb3": sb3,
+        "ours_runs": ours_runs,
+        "sb3_runs": sb3_runs,
+        "speedup": (ours["steps_per_s"] / sb3["steps_per_s"]) if sb3 else None,
+        "inference": inf,
+    }
+    stem = Path(args.out)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    stem.with_suffix(".json").write_text(json.dumps(record, indent=2) + "\n")
+    lines = [
+        "# DQN performance",
+        "",
+        f"Command: `{command}`",
+        "",
+        f"Machine: {record['machine']['platform']}, torch {torch.__version__}, "
+        f"{args.threads} training thread(s).",
+        "",
+        "| agent | steps/s | steps | updates | episodes | successes | replay memory (MiB) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, r in (("lapctl", ours), ("SB3", sb3)):
+        if r:
+            lines.append(
+                f"| {name} | {r['steps_per_s']:.1f} | {r['steps']} | {r['updates']} | "
+                f"{r['episodes']} | {r['successes']} | {r['replay_nbytes'] / 2**20:.0f} |"
+            )
+    if sb3:
+        lines += [
+            "",
+            f"Speed-up (ours / SB3, same run, median of {args.repeats} alternating "
+            f"runs each): {record['speedup']:.2f}x",
+        ]
+    lines += [
+        "",
+        f"Inference (1 thread, `DQNPolicy.act`, {inf['repeats']} frames): median "
+        f"{inf['median_ms']:.3f} ms, p90 {inf['p90_ms']:.3f} ms",
+        "",
+    ]
+    stem.with_suffix(".md").write_text("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
