@@ -71,3 +71,25 @@ def test_train_tiny_budget_and_resume(tmp_path, capsys):
     assert main(["train", "--resume", "--episodes", "3", "--out", str(out), "--no-progress"]) == 0
     with open(out / "log.csv", newline="") as fh:
         assert [r["episode"] for r in csv.DictReader(fh)] == ["1", "2", "3"]
+
+
+def test_command_module_and_presets_do_not_import_torch():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, lapctl.commands.train, lapctl.policies.dqn.config, lapctl.policies; "
+        "print('torch' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "False"
+
+
+def test_cuda_without_gpu_exit_2(tmp_path, capsys):
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("a CUDA GPU is present")
+    assert main(["train", "--device", "cuda", "--episodes", "1", "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cuda" in err[0].lower()
