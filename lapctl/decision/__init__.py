@@ -9,9 +9,9 @@
 (True, ('y',), 'start')
 """
 
-from lapctl.decision.decide import EstimateLike, decide
 from lapctl.decision.decider import MoveDecider
 from lapctl.decision.move_decision import Bound, MoveDecision, Reason
+from lapctl.decision.move_rule import EstimateLike, decide
 from lapctl.decision.thresholds import (
     DEFAULT_BAND,
     DEFAULT_SIZE_TARGET,

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from lapctl.decision.decide import EstimateLike, decide
 from lapctl.decision.move_decision import MoveDecision
+from lapctl.decision.move_rule import EstimateLike, decide
 from lapctl.decision.thresholds import Thresholds
 from lapctl.errors import ConfigurationError
 

@@ -8,7 +8,7 @@ The pipeline of the paper's Sect. 4, for uint8 RGB frames ``(H, W, 3)``:
 >>> _ = cv2.circle(frame, (64, 64), 9, (13, 217, 64), -1)
 >>> est = MarkerTracker.from_reference(frame).update(frame)
 >>> est.found, np.round(est.features, 2).tolist()
-(True, [0.01, 0.01, 0.15])
+(True, [0.01, 0.01, 0.14])
 
 Importing this package needs only numpy and OpenCV (no PyBullet, no torch).
 """

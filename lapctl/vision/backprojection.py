@@ -57,11 +57,11 @@ def backproject(frame: np.ndarray, model: ColorModel, region: Window | None = No
     Example:
         >>> import numpy as np
         >>> from lapctl.vision import marker_color_model
-        >>> frame = np.zeros((32, 32, 3), np.uint8); frame[..., 0] = 200
+        >>> frame = np.zeros((64, 64, 3), np.uint8); frame[..., 0] = 200
         >>> frame[10:20, 10:20] = (13, 217, 64)
         >>> prob = backproject(frame, marker_color_model(frame, (8, 8, 14, 14)))
-        >>> int(prob[15, 15]), int(prob[0, 0]) < 32  # background: low, not zero
-        (255, True)
+        >>> int(prob[15, 15]), int(prob[0, 0])
+        (255, 0)
     """
     frame = as_rgb_frame(frame)
     full = (0, 0, frame.shape[1], frame.shape[0])

@@ -7,7 +7,9 @@ of the frame's pixels of that colour that belong to the object. Colours that
 are common in the background (red tissue) get low weight even when a few of
 them fall inside the region. Both histograms are smoothed by one bin (hue
 wraps around) before the division so that small lighting changes still
-back-project; the result is scaled so that its largest bin is 255.
+back-project; bins below a tenth of the largest ratio (colours seen mostly
+outside the region, such as the tissue in the corners of the marker's
+bounding box) are zeroed, and the result is scaled so that its largest bin is 255.
 
 Two factories build the models lapctl uses:
 
@@ -32,6 +34,8 @@ from lapctl.vision.frames import Window, as_rgb_frame, as_window
 __all__ = ["ColorModel", "marker_color_model", "instrument_color_model"]
 
 _RANGES = {0: (0.0, 180.0), 1: (0.0, 256.0), 2: (0.0, 256.0)}
+#: Bins whose ratio is below this fraction of the largest are zeroed.
+_MIN_RATIO = 0.1
 
 
 @dataclass(frozen=True, eq=False)
@@ -140,6 +144,7 @@ def _ratio_model(
         )
     ratio = _smooth(obj, channels) / (_smooth(allh, channels) + 1.0)
     peak = float(ratio.max())
+    ratio[ratio < _MIN_RATIO * peak] = 0.0  # colours mostly seen outside the region
     hist = (ratio * (255.0 / peak)).astype(np.float32)
     return ColorModel(hist, channels, low, high)
 

@@ -40,19 +40,16 @@ __all__ = ["Ellipse", "fit_ellipse_moments", "ellipse_from_moments"]
 
 
 class Ellipse(NamedTuple):
-    """An ellipse in pixel coordinates.
+    """An ellipse in pixel coordinates: ``center``, ``major``, ``minor``, ``angle``."""
 
-    Attributes:
-        center: Centre ``(u, v)`` in pixels (OpenCV pixel centres).
-        major: Full length of the major axis (px).
-        minor: Full length of the minor axis (px), ``minor <= major``.
-        angle: Direction of the major axis (rad), measured from the ``+u`` axis
-            towards ``+v`` (clockwise on screen), in ``(-pi/2, pi/2]``.
-    """
-
+    #: Centre ``(u, v)`` in pixels (OpenCV pixel centres).
     center: tuple[float, float]
+    #: Full length of the major axis (px).
     major: float
+    #: Full length of the minor axis (px), ``minor <= major``.
     minor: float
+    #: Direction of the major axis (rad), from the ``+u`` axis towards ``+v``
+    #: (clockwise on screen), in ``(-pi/2, pi/2]``.
     angle: float
 
 

@@ -3,7 +3,7 @@
 The scene follows the simulator's colours: red tissue (plain, or textured with
 darker vessels and specular highlights), a green marker disc seen as an
 ellipse, a near-black instrument shaft with a steel-grey jaw. Shapes are drawn
-by exact area coverage (``supersample``² samples per pixel) and blended, so
+by exact area coverage (``supersample`` squared samples per pixel) and blended, so
 the ground-truth centre and axes are known to a small fraction of a pixel.
 
 >>> import numpy as np

@@ -190,7 +190,7 @@ class CamShiftTracker:
     def _track_local(self, frame: np.ndarray, window: Window) -> InstrumentEstimate | None:
         region = self._search_region(window)
         prob = backproject_region(frame, self._model, region)
-        return self._camshift(prob, region, window)
+        return self._camshift(frame, prob, region, window)
 
     def _search_global(self, frame: np.ndarray) -> InstrumentEstimate | None:
         full = (0, 0, self._shape[1], self._shape[0])
@@ -204,10 +204,10 @@ class CamShiftTracker:
             return None
         best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
         x, y, w, h = (int(v) for v in stats[best, :4])
-        return self._camshift(prob, full, (x, y, w, h))
+        return self._camshift(frame, prob, full, (x, y, w, h))
 
     def _camshift(
-        self, prob: np.ndarray, region: Window, window: Window
+        self, frame: np.ndarray, prob: np.ndarray, region: Window, window: Window
     ) -> InstrumentEstimate | None:
         rx, ry, rw, rh = region
         local = clip_window((window[0] - rx, window[1] - ry, window[2], window[3]), (rh, rw))
@@ -226,6 +226,38 @@ class CamShiftTracker:
         sub = clip_window((nx - px, ny - py, nw + 2 * px, nh + 2 * py), (rh, rw))
         if sub is None:
             return None
+        fit = self._fit(prob, sub)
+        if fit is None:
+            return None
+        # one refinement: refit inside the padded bounding box of the fitted ellipse, so
+        # that a CAMShift window that cut part of the target off does not bias the fit
+        # (in frame coordinates); when that box leaves the search region, the target moved
+        # far: back-project the box itself
+        ellipse, mass = fit
+        box = self._ellipse_box(
+            ellipse._replace(center=(ellipse.center[0] + rx, ellipse.center[1] + ry))
+        )
+        if box is not None:
+            bx, by, bw, bh = box
+            if bx < rx or by < ry or bx + bw > rx + rw or by + bh > ry + rh:
+                x0, y0 = min(bx, rx), min(by, ry)
+                x1, y1 = max(bx + bw, rx + rw), max(by + bh, ry + rh)
+                rx, ry, rw, rh = x0, y0, x1 - x0, y1 - y0
+                prob = backproject_region(frame, self._model, (rx, ry, rw, rh))
+            fit = self._fit(prob, (bx - rx, by - ry, bw, bh))
+            if fit is None:
+                return None
+            ellipse, mass = fit
+        nx, ny = nx + region[0] - rx, ny + region[1] - ry  # window in the (grown) region
+        ellipse = ellipse._replace(center=(ellipse.center[0] + rx, ellipse.center[1] + ry))
+        area = max(1.0, math.pi / 4.0 * ellipse.major * ellipse.minor)
+        confidence = min(1.0, mass / area)
+        if confidence < self._min_conf:
+            return None
+        return self._estimate(ellipse, confidence, mass, (rx + nx, ry + ny, nw, nh))
+
+    def _fit(self, prob: np.ndarray, sub: Window) -> tuple[Ellipse, float] | None:
+        """Moment ellipse (crop coordinates) and mass of ``prob`` inside ``sub``."""
         sx, sy, sw, sh = sub
         try:
             m = cv2.moments(prob[sy : sy + sh, sx : sx + sw], False)
@@ -235,15 +267,21 @@ class CamShiftTracker:
         if mass < self._min_mass:
             return None
         ellipse = ellipse_from_moments(
-            m["m00"], m["m10"], m["m01"], m["mu20"], m["mu11"], m["mu02"], (rx + sx, ry + sy)
+            m["m00"], m["m10"], m["m01"], m["mu20"], m["mu11"], m["mu02"], (sx, sy)
         )
-        if ellipse is None:
-            return None
-        area = max(1.0, math.pi / 4.0 * ellipse.major * ellipse.minor)
-        confidence = min(1.0, mass / area)
-        if confidence < self._min_conf:
-            return None
-        return self._estimate(ellipse, confidence, mass, (rx + nx, ry + ny, nw, nh))
+        return None if ellipse is None else (ellipse, mass)
+
+    def _ellipse_box(self, ellipse: Ellipse) -> Window | None:
+        """Padded bounding box of ``ellipse`` (frame coordinates), clipped to the frame."""
+        a, b = 0.5 * ellipse.major, 0.5 * ellipse.minor
+        c, s = math.cos(ellipse.angle), math.sin(ellipse.angle)
+        scale = 1.0 + self._padding
+        ex = scale * math.hypot(a * c, b * s) + 2.0
+        ey = scale * math.hypot(a * s, b * c) + 2.0
+        u, v = ellipse.center
+        x0, y0 = int(math.floor(u - ex)), int(math.floor(v - ey))
+        x1, y1 = int(math.ceil(u + ex)) + 1, int(math.ceil(v + ey)) + 1
+        return clip_window((x0, y0, x1 - x0, y1 - y0), self._shape)
 
     def _estimate(
         self, ellipse: Ellipse, confidence: float, mass: float, window: Window

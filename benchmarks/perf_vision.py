@@ -1,0 +1,369 @@
+"""Vision pipeline: speed per frame and accuracy, on synthetic frames and in the simulator.
+
+Speed (the issue's target: back-projection + CAMShift + moments <= 0.3 ms per
+512x512 frame, median): a textured 512x512 (and 128x128) synthetic sequence of
+a moving, resizing marker with noise and blur; per frame we time
+
+* ``core_ms``: the tracked-frame path alone (``CamShiftTracker._track_local``:
+  crop of the search region, RGB->HSV, back-projection, CAMShift, moments,
+  ellipse), the number the target refers to;
+* ``update_ms``: the whole public ``MarkerTracker.update`` call (validation,
+  the above, the estimate object);
+* ``global_ms``: a global search (``update`` right after ``reset``), what a
+  lost frame costs.
+
+Accuracy on synthetic frames (exact ground truth by area coverage): plain red
+("A"), textured tissue ("B") and marker-less ("C", tip tracker against the
+jaw centre / against the marker point through ``InstrumentGeometry``).
+
+Accuracy in the simulator (when ``lapctl/LapRecover-v0`` is available):
+scenarios A, B (``MarkerTracker``) and C (``InstrumentTipTracker`` with
+``InstrumentGeometry()``) at 128 and 512 px. Each episode: reset with a seed,
+learn the colour model from the reset frame (automatic detection), then
+random actions; every frame is compared with ``info['features']``:
+centre error in px (feature error times W/2, H/2), size error in % of the
+true size, lost rate (frames with ``found=False``), over the frames whose
+ground truth is the visible marker (``features_source == 'visible'``) and
+over all frames.
+
+Usage::
+
+    .venv/bin/python benchmarks/perf_vision.py [--frames 400] [--episodes 20] \
+        [--steps 10] [--seed 0] [--no-sim] [--out benchmarks/results]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import shlex
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from lapctl.vision import InstrumentGeometry, InstrumentTipTracker, MarkerTracker
+from lapctl.vision.synthetic import degrade, draw_ellipse, draw_instrument, tissue_background
+
+
+def marker_sequence(n_px: int, frames: int, seed: int, textured: bool):
+    rng = np.random.default_rng(seed)
+    bg = tissue_background((n_px, n_px), rng, textured=textured)
+    s = n_px / 128
+    out = []
+    for k in range(frames):
+        c = (64 * s + 30 * s * math.cos(k / 10), 64 * s + 25 * s * math.sin(k / 7))
+        major = 19 * s * (1 + 0.3 * math.sin(k / 9))
+        f = draw_ellipse(bg, c, major, 0.6 * major, k / 5)
+        out.append((degrade(f, rng, noise_std=6.0, blur_sigma=0.7 * s), np.array(c), major))
+    return out
+
+
+def tip_sequence(n_px: int, frames: int, seed: int):
+    rng = np.random.default_rng(seed)
+    bg = tissue_background((n_px, n_px), rng)
+    s = n_px / 128
+    out = []
+    for k in range(frames):
+        tip = np.array([64 * s + 25 * s * math.cos(k / 10), 64 * s + 20 * s * math.sin(k / 7)])
+        direction = -2.3 + 0.3 * math.sin(k / 6)
+        jaw = 14 * s
+        f, jaw_c = draw_instrument(
+            bg, tuple(tip), direction, jaw_length_px=jaw, width_px=4 * s, marker=False
+        )
+        marker = tip + 1.2 * jaw * np.array([math.cos(direction), math.sin(direction)])
+        out.append(
+            (
+                degrade(f, rng, noise_std=6.0, blur_sigma=0.7 * s),
+                np.array(jaw_c),
+                jaw,
+                marker,
+                1.6 * 4 * s,
+            )
+        )
+    return out
+
+
+def timing(n_px: int, frames: int, seed: int) -> dict[str, Any]:
+    seq = marker_sequence(n_px, frames, seed, textured=True)
+    tracker = MarkerTracker.from_reference(seq[0][0])
+    core, update, glob = [], [], []
+    # each timing is the first touch of a new frame, as in a live loop: even passes time the
+    # core path (then update untimed, to move the window on), odd passes time update alone
+    for rep in range(4):
+        for frame, _, _ in seq:
+            window = tracker.window
+            if rep % 2 == 0 and window is not None:
+                t0 = time.perf_counter()
+                tracker._track_local(frame, window)
+                core.append(time.perf_counter() - t0)
+                tracker.update(frame)
+            else:
+                t0 = time.perf_counter()
+                tracker.update(frame)
+                update.append(time.perf_counter() - t0)
+    for frame, _, _ in seq[: max(20, frames // 10)]:
+        tracker.reset()
+        t0 = time.perf_counter()
+        tracker.update(frame)
+        glob.append(time.perf_counter() - t0)
+    ms = lambda a: 1e3 * float(np.median(a))  # noqa: E731
+    return {
+        "image_px": n_px,
+        "frames_timed": len(update) + len(core),
+        "core_ms_median": ms(core),
+        "core_ms_p90": 1e3 * float(np.percentile(core, 90)),
+        "update_ms_median": ms(update),
+        "update_ms_p90": 1e3 * float(np.percentile(update, 90)),
+        "global_search_ms_median": ms(glob),
+    }
+
+
+def synthetic_accuracy(n_px: int, frames: int, seed: int) -> list[dict[str, Any]]:
+    rows = []
+    for name, textured in (("A-like (plain)", False), ("B-like (textured)", True)):
+        seq = marker_sequence(n_px, frames, seed, textured)
+        tracker = MarkerTracker.from_reference(seq[0][0])
+        c_err, s_err, lost = [], [], 0
+        for frame, c, major in seq[1:]:
+            est = tracker.update(frame)
+            if not est.found:
+                lost += 1
+                continue
+            c_err.append(float(np.hypot(*(est.center - c))))
+            s_err.append(100.0 * (est.major / major - 1.0))
+        rows.append(_acc_row(name, n_px, c_err, s_err, lost, len(seq) - 1))
+    seq = tip_sequence(n_px, frames, seed)
+    for name, geometry in (("C-like tip region", None), ("C-like marker point", True)):
+        geom = None
+        if geometry:
+            s = n_px / 128
+            geom = InstrumentGeometry(14 * s, 4 * s, 1.2 * 14 * s, 1.6 * 4 * s)
+        tracker = InstrumentTipTracker.from_reference(seq[0][0], geometry=geom)
+        c_err, s_err, lost = [], [], 0
+        for frame, jaw_c, jaw, marker, marker_d in seq[1:]:
+            est = tracker.update(frame)
+            if not est.found:
+                lost += 1
+                continue
+            target, size = (jaw_c, jaw) if geom is None else (marker, marker_d)
+            c_err.append(float(np.hypot(*(est.center - target))))
+            s_err.append(100.0 * (est.major / size - 1.0))
+        rows.append(_acc_row(name, n_px, c_err, s_err, lost, len(seq) - 1))
+    return rows
+
+
+def _acc_row(name: str, n_px: int, c_err, s_err, lost: int, n: int, **extra) -> dict[str, Any]:
+    def stat(a, f):
+        return float(f(a)) if len(a) else float("nan")
+
+    return {
+        "case": name,
+        "image_px": n_px,
+        "frames": n,
+        "centre_err_px_median": stat(c_err, np.median),
+        "centre_err_px_p90": stat(c_err, lambda a: np.percentile(a, 90)),
+        "size_err_pct_median": stat(s_err, np.median),
+        "size_abs_err_pct_median": stat(np.abs(s_err), np.median),
+        "lost_rate": lost / n if n else float("nan"),
+        **extra,
+    }
+
+
+def sim_accuracy(n_px: int, episodes: int, steps: int, seed: int) -> list[dict[str, Any]]:
+    import gymnasium
+
+    import lapctl  # noqa: F401  (registers the envs)
+
+    rows = []
+    for scenario in ("A", "B", "C"):
+        env = gymnasium.make("lapctl/LapRecover-v0", scenario=scenario, image_size=n_px)
+        env.action_space.seed(seed)
+        vis = {"c": [], "s": [], "lost": 0, "n": 0}
+        allf = {"c": [], "s": [], "lost": 0, "n": 0}
+        ref_failures = 0
+        for ep in range(episodes):
+            obs, info = env.reset(seed=seed + ep)
+            try:
+                if scenario == "C":
+                    tracker = InstrumentTipTracker.from_reference(
+                        obs, geometry=InstrumentGeometry()
+                    )
+                else:
+                    tracker = MarkerTracker.from_reference(obs)
+            except Exception:  # noqa: BLE001 - counted: automatic detection failed
+                ref_failures += 1
+                tracker = None
+            for _ in range(steps):
+                gt = np.asarray(info["features"], dtype=float)
+                buckets = [allf] + ([vis] if info.get("features_source") == "visible" else [])
+                est = tracker.update(obs) if tracker is not None else None
+                for b in buckets:
+                    b["n"] += 1
+                    if est is None or not est.found:
+                        b["lost"] += 1
+                    elif np.all(np.isfinite(gt)):
+                        d = (est.features[:2] - gt[:2]) * np.array([n_px / 2, n_px / 2])
+                        b["c"].append(float(np.hypot(*d)))
+                        b["s"].append(100.0 * (est.features[2] / gt[2] - 1.0))
+                obs, _, term, trunc, info = env.step(env.action_space.sample())
+                if term or trunc:
+                    break
+        env.close()
+        for label, b in (("visible", vis), ("all", allf)):
+            rows.append(
+                _acc_row(
+                    f"sim {scenario} ({label})",
+                    n_px,
+                    b["c"],
+                    b["s"],
+                    b["lost"],
+                    b["n"],
+                    reference_failures=ref_failures,
+                    episodes=episodes,
+                )
+            )
+    return rows
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else f"{v:.3f}"
+    return str(v)
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--frames", type=int, default=400)
+    p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--steps", type=int, default=10)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-sim", action="store_true")
+    p.add_argument("--out", default="benchmarks/results")
+    args = p.parse_args()
+    command = "python benchmarks/perf_vision.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+
+    speed = [timing(n, args.frames, args.seed) for n in (512, 128)]
+    synth = [r for n in (128, 512) for r in synthetic_accuracy(n, min(args.frames, 120), args.seed)]
+    sim: list[dict[str, Any]] = []
+    sim_note = ""
+    if args.no_sim:
+        sim_note = "simulator figures skipped (--no-sim)"
+    else:
+        try:
+            import gymnasium
+
+            import lapctl  # noqa: F401
+
+            gymnasium.make("lapctl/LapRecover-v0").close()
+        except Exception as exc:  # noqa: BLE001
+            sim_note = (
+                f"simulator not available ({type(exc).__name__}: {exc}); synthetic figures only"
+            )
+        else:
+            sim = [
+                r for n in (128, 512) for r in sim_accuracy(n, args.episodes, args.steps, args.seed)
+            ]
+    env = {
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "processor": platform.platform(),
+        "cpu_count": os.cpu_count(),
+        "opencv": cv2.__version__,
+        "opencv_threads": cv2.getNumThreads(),
+        "numpy": np.__version__,
+    }
+    result = {
+        "command": command,
+        "speed": speed,
+        "synthetic": synth,
+        "sim": sim,
+        "sim_note": sim_note,
+        "environment": env,
+    }
+
+    for r in speed:
+        print(
+            f"{r['image_px']} px: core {r['core_ms_median']:.3f} ms (p90 {r['core_ms_p90']:.3f}), "
+            f"update {r['update_ms_median']:.3f} ms, global search {r['global_search_ms_median']:.3f} ms"
+        )
+    for r in synth + sim:
+        print(
+            f"{r['case']:>26s} {r['image_px']:>4d} px: centre {r['centre_err_px_median']:.3f} px "
+            f"(p90 {r['centre_err_px_p90']:.3f}), size {r['size_err_pct_median']:+.2f} %, lost {100 * r['lost_rate']:.1f} %"
+        )
+    if sim_note:
+        print(sim_note)
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "perf_vision.json").write_text(json.dumps(result, indent=2) + "\n")
+    lines = [
+        "# Vision pipeline: speed and accuracy",
+        "",
+        f"Command: `{command}`",
+        "",
+        "## Speed (textured synthetic sequence, moving and resizing marker, noise and blur)",
+        "",
+        "core = crop + RGB->HSV + back-projection + CAMShift + moments + ellipse (the tracked-frame path); "
+        "update = the whole `MarkerTracker.update`; global = a frame after `reset()` (full-frame search). "
+        "Target: core <= 0.3 ms median at 512x512.",
+        "",
+        "| image | frames timed | core median (ms) | core p90 (ms) | update median (ms) | update p90 (ms) | global search median (ms) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in speed:
+        lines.append(
+            f"| {r['image_px']}x{r['image_px']} | {r['frames_timed']} | {_fmt(r['core_ms_median'])} | {_fmt(r['core_ms_p90'])} | "
+            f"{_fmt(r['update_ms_median'])} | {_fmt(r['update_ms_p90'])} | {_fmt(r['global_search_ms_median'])} |"
+        )
+    head = "| case | image | frames | centre err median (px) | centre err p90 (px) | size err median (%) | abs size err median (%) | lost rate |"
+    lines += [
+        "",
+        "## Accuracy on synthetic frames (exact ground truth)",
+        "",
+        "C-like tip region: against the jaw centre and length; C-like marker point: `InstrumentGeometry` of the synthetic instrument, against the marker point and diameter.",
+        "",
+        head,
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in synth:
+        lines.append(
+            f"| {r['case']} | {r['image_px']} | {r['frames']} | {_fmt(r['centre_err_px_median'])} | {_fmt(r['centre_err_px_p90'])} | "
+            f"{_fmt(r['size_err_pct_median'])} | {_fmt(r['size_abs_err_pct_median'])} | {_fmt(r['lost_rate'])} |"
+        )
+    lines += [
+        "",
+        "## Accuracy in the simulator (`lapctl/LapRecover-v0`, against `info['features']`)",
+        "",
+    ]
+    if sim:
+        lines += [
+            f"{args.episodes} episodes x up to {args.steps} random steps per scenario and size (seeds {args.seed}..{args.seed + args.episodes - 1}). "
+            "'visible' = frames whose ground truth is the visible marker's moments; 'all' = every frame "
+            "(including a marker partly outside the image or hidden, where the ground truth is the projected disc). "
+            "C: `InstrumentTipTracker` with `InstrumentGeometry()` (marker-equivalent point from the jaw).",
+            "",
+            head + " reference detection failures |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for r in sim:
+            lines.append(
+                f"| {r['case']} | {r['image_px']} | {r['frames']} | {_fmt(r['centre_err_px_median'])} | {_fmt(r['centre_err_px_p90'])} | "
+                f"{_fmt(r['size_err_pct_median'])} | {_fmt(r['size_abs_err_pct_median'])} | {_fmt(r['lost_rate'])} | {r['reference_failures']} |"
+            )
+    else:
+        lines.append(sim_note)
+    lines += ["", f"Environment: {json.dumps(env)}", ""]
+    (out / "perf_vision.md").write_text("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
