@@ -1,0 +1,214 @@
+"""``lapctl bench``: compare controllers on the benchmark cells and write the results."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from lapctl.errors import ConfigurationError
+
+__all__ = ["add_parser", "run", "FULL_RECOVER_EPISODES", "FULL_TRACK_EPISODES"]
+
+#: The paper's counts: 5000 recovery tests per scenario, 500 per trajectory per scenario.
+FULL_RECOVER_EPISODES = 5000
+FULL_TRACK_EPISODES = 500
+DEFAULT_RECOVER_EPISODES = 20
+
+
+def _names(value: str) -> list[str]:
+    return [v for v in value.replace(",", " ").split() if v]
+
+
+def add_parser(sub: Any) -> None:
+    """Add the ``bench`` sub-command."""
+    from lapctl.evaluation.cells import SCENARIOS, TASKS, TRAJECTORIES
+    from lapctl.evaluation.controllers import CONTROLLERS, DEFAULT_CONTROLLERS
+
+    p = sub.add_parser(
+        "bench",
+        help="compare controllers on the benchmark cells",
+        description=(
+            "Play every cell (controller x task x scenario x trajectory) and write "
+            "results.json, results.csv, results.md and plots to --out."
+        ),
+    )
+    p.add_argument(
+        "--controllers",
+        type=_names,
+        default=list(DEFAULT_CONTROLLERS),
+        help=f"comma-separated, from: {', '.join(CONTROLLERS)} (default: %(default)s)",
+    )
+    p.add_argument(
+        "--tasks", type=_names, default=list(TASKS), help="recover, track (default: both)"
+    )
+    p.add_argument(
+        "--scenarios", type=_names, default=list(SCENARIOS), help="A, B, C (default: all)"
+    )
+    p.add_argument(
+        "--trajectories",
+        type=_names,
+        default=list(TRAJECTORIES),
+        help="random, line, curve (default: all)",
+    )
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help=f"episodes per recovery cell (default {DEFAULT_RECOVER_EPISODES}; --full: {FULL_RECOVER_EPISODES})",
+    )
+    p.add_argument(
+        "--track-episodes",
+        type=int,
+        default=None,
+        help=f"episodes per tracking cell (default: episodes/5, at least 1; --full: {FULL_TRACK_EPISODES})",
+    )
+    p.add_argument(
+        "--full",
+        action="store_true",
+        help="the paper's counts (5000 recovery, 500 tracking episodes per cell)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="one seed for every episode (default 0)")
+    p.add_argument(
+        "--backend", choices=["local", "ray"], default="local", help="local process pool or Ray"
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="worker processes (default: CPU count)",
+    )
+    p.add_argument(
+        "--address", default=None, help="address of a running Ray cluster (--backend ray)"
+    )
+    p.add_argument(
+        "--batch-size", type=int, default=10, help="episodes per task sent to a worker (default 10)"
+    )
+    p.add_argument(
+        "--image-size", type=int, default=128, help="observation size in px (default 128)"
+    )
+    p.add_argument("--dqn-model", default=None, help="DQN checkpoint instead of the shipped model")
+    p.add_argument("--out", default="bench-out", help="output folder (default: bench-out)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def _git_commit() -> str | None:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            cwd=Path(__file__).resolve().parent,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None if out.returncode == 0 else None
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark; returns the exit status."""
+    from tqdm import tqdm
+
+    from lapctl.evaluation.cells import make_cells
+    from lapctl.evaluation.controllers import CONTROLLERS, supports
+    from lapctl.evaluation.report import check_out_dir, markdown_table, write_results
+    from lapctl.evaluation.runner import make_batches, run_cells
+    from lapctl.evaluation.summary import summarise
+    from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH
+
+    for c in args.controllers:
+        if c not in CONTROLLERS:
+            raise ConfigurationError(f"unknown controller {c!r}; allowed: {', '.join(CONTROLLERS)}")
+    recover_n = (
+        args.episodes
+        if args.episodes is not None
+        else (FULL_RECOVER_EPISODES if args.full else DEFAULT_RECOVER_EPISODES)
+    )
+    if recover_n < 1:
+        raise ConfigurationError(f"--episodes must be >= 1, got {recover_n}")
+    track_n = (
+        args.track_episodes
+        if args.track_episodes is not None
+        else (FULL_TRACK_EPISODES if args.full else max(1, recover_n // 5))
+    )
+    if track_n < 1:
+        raise ConfigurationError(f"--track-episodes must be >= 1, got {track_n}")
+    if args.workers < 1:
+        raise ConfigurationError(f"--workers must be >= 1, got {args.workers}")
+    controllers = list(args.controllers)
+    if "dqn" in controllers and args.dqn_model is None and not DEFAULT_MODEL_PATH.is_file():
+        print(
+            f"note: no shipped DQN model at {DEFAULT_MODEL_PATH}; the dqn controller is skipped "
+            "(train one with `lapctl train` and pass --dqn-model)",
+            file=sys.stderr,
+        )
+        controllers.remove("dqn")
+        if not controllers:
+            raise ConfigurationError("no controller left to run")
+    if args.dqn_model is not None and not Path(args.dqn_model).is_file():
+        raise ConfigurationError(f"--dqn-model {args.dqn_model!r} does not exist")
+    out = check_out_dir(args.out)
+    cells = [
+        c
+        for c in make_cells(controllers, args.tasks, args.scenarios, args.trajectories)
+        if supports(c.controller, c.task)
+    ]
+    batches = make_batches(
+        cells,
+        lambda c: recover_n if c.task == "recover" else track_n,
+        args.seed,
+        args.batch_size,
+        args.dqn_model,
+        args.image_size,
+    )
+    total = sum(len(b.seeds) for b in batches)
+    t0 = time.perf_counter()
+    with tqdm(
+        total=total, unit="ep", desc="lapctl bench", disable=args.quiet, file=sys.stderr
+    ) as bar:
+        per_batch = run_cells(
+            batches,
+            backend=args.backend,
+            workers=args.workers,
+            address=args.address,
+            progress=bar.update,
+        )
+    wall_s = time.perf_counter() - t0
+    by_cell: dict[Any, list[Any]] = {c: [] for c in cells}
+    for b, res in zip(batches, per_batch, strict=True):
+        by_cell[b.cell].extend(res)
+    summaries = [summarise(c, by_cell[c], args.image_size) for c in cells]
+    meta = {
+        "command": "lapctl " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+        if sys.argv[0].endswith("lapctl")
+        else " ".join(shlex.quote(a) for a in sys.argv),
+        "commit": _git_commit(),
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.processor(),
+            "cpu_count": os.cpu_count(),
+            "python": platform.python_version(),
+        },
+        "seed": args.seed,
+        "backend": args.backend,
+        "workers": args.workers,
+        "recover_episodes": recover_n,
+        "track_episodes": track_n,
+        "wall_s": wall_s,
+        "dqn_model": args.dqn_model or (str(DEFAULT_MODEL_PATH) if "dqn" in controllers else None),
+    }
+    write_results(summaries, out, meta, plots=not args.no_plots)
+    print(markdown_table(summaries))
+    print(
+        f"{total} episodes in {wall_s:.1f} s ({args.backend}, {args.workers} workers); results in {out}/"
+    )
+    return 0

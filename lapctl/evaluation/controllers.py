@@ -1,0 +1,114 @@
+"""The controllers the benchmark compares, and how each is built for a cell.
+
+==================  ===========  ===========================================================
+name                action mode  what it is
+==================  ===========  ===========================================================
+``random``          discrete     uniform random actions (the floor)
+``ibvs``            continuous   IBVS-QP on the vision tracker's features
+``ibvs-discrete``   discrete     the same QP step quantised to the paper's six actions
+``ibvs-gated``      discrete     vision → threshold decision → discrete IBVS (track only)
+``ibvs-oracle``     continuous   IBVS-QP on ground-truth features (a reference, not a
+                                 controller one could deploy)
+``dqn``             discrete     the DQN from raw images; in tracking it holds while its
+                                 move head says "no move" (the paper's test procedure)
+==================  ===========  ===========================================================
+
+In scenario C (no marker) the vision-based controllers track the instrument
+tip (:class:`lapctl.vision.InstrumentTipTracker`) instead of the marker.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lapctl.errors import ConfigurationError
+from lapctl.policies.base import Policy, make_policy
+
+__all__ = ["CONTROLLERS", "DEFAULT_CONTROLLERS", "build_controller", "supports", "DQNTrackPolicy"]
+
+CONTROLLERS: tuple[str, ...] = (
+    "random",
+    "ibvs",
+    "ibvs-discrete",
+    "ibvs-gated",
+    "ibvs-oracle",
+    "dqn",
+)
+#: The controllers of ``lapctl bench`` without ``--controllers`` (the DQN joins when its model exists).
+DEFAULT_CONTROLLERS: tuple[str, ...] = ("random", "ibvs", "ibvs-discrete", "ibvs-gated", "dqn")
+_HOLD = 6
+
+
+def supports(controller: str, task: str) -> bool:
+    """Whether ``controller`` runs on ``task`` (the gate needs the hold action of tracking)."""
+    return not (controller == "ibvs-gated" and task != "track")
+
+
+def _tracker_source(scenario: str) -> Any:
+    from lapctl.policies.feature_source import TrackerFeatureSource
+
+    if scenario == "C":
+        from lapctl.vision import InstrumentTipTracker
+
+        return TrackerFeatureSource(tracker_factory=InstrumentTipTracker.from_reference)
+    return TrackerFeatureSource()
+
+
+class DQNTrackPolicy:
+    """The DQN in the tracking task: hold (action 6) unless the move head says move.
+
+    Args:
+        dqn: A :class:`lapctl.policies.dqn.policy.DQNPolicy` with six Q outputs.
+    """
+
+    def __init__(self, dqn: Any) -> None:
+        self.dqn = dqn
+
+    def reset(self, seed: int | None = None) -> None:
+        """Reset the inner policy."""
+        self.dqn.reset(seed=seed)
+
+    def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> int:
+        """Hold, or the greedy Q action."""
+        d = self.dqn.decide(observation)
+        if self.dqn.n_actions > _HOLD:  # a model trained with the hold action decides itself
+            return int(d.action)
+        return int(d.action) if d.move else _HOLD
+
+
+def build_controller(
+    name: str, task: str, scenario: str, dqn_model: str | Path | None = None, seed: int = 0
+) -> tuple[Policy, str]:
+    """Build controller ``name`` for a cell; returns ``(policy, action_mode)``."""
+    if name not in CONTROLLERS:
+        raise ConfigurationError(f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}")
+    if not supports(name, task):
+        raise ConfigurationError(f"controller {name!r} does not run the {task!r} task")
+    n_actions = 7 if task == "track" else 6
+    if name == "random":
+        return make_policy("random", n_actions=n_actions, seed=seed), "discrete"
+    if name == "ibvs":
+        return make_policy("ibvs", feature_source=_tracker_source(scenario)), "continuous"
+    if name == "ibvs-oracle":
+        return make_policy("ibvs-oracle"), "continuous"
+    if name == "ibvs-discrete":
+        return (
+            make_policy(
+                "ibvs-discrete", n_actions=n_actions, feature_source=_tracker_source(scenario)
+            ),
+            "discrete",
+        )
+    if name == "ibvs-gated":
+        from lapctl.policies.gated import GatedController
+
+        inner = make_policy("ibvs-discrete", n_actions=n_actions)
+        return GatedController(inner, feature_source=_tracker_source(scenario)), "discrete"
+    # dqn
+    dqn = make_policy("dqn", model_path=dqn_model, num_threads=1)
+    if task == "track":
+        return DQNTrackPolicy(dqn), "discrete"
+    return dqn, "discrete"

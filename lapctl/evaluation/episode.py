@@ -1,0 +1,123 @@
+"""Play one episode of a policy in an env and measure it."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from lapctl.policies.base import Policy
+
+__all__ = ["EpisodeResult", "run_episode"]
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """Measurements of one episode.
+
+    Errors are in the observation's pixels (``center_error_px``) and in
+    normalised size (``size_error``, ``|size - size0|``): for recovery at the
+    last step, for tracking averaged over the steps.
+    """
+
+    seed: int
+    success: bool
+    steps: int
+    center_error_px: float
+    size_error: float
+    time_in_tolerance: float
+    camera_moves: int
+    joint_travel_rad: float
+    joint_travel_m: float
+    max_rcm_error_m: float
+    limit_violations: int
+    min_clearance_tissue_m: float
+    policy_ms: float
+    step_ms: float
+    trace_xy: tuple[tuple[float, float], ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict."""
+        d = asdict(self)
+        d["trace_xy"] = [list(p) for p in self.trace_xy]
+        return d
+
+
+def run_episode(
+    env: gym.Env[Any, Any], policy: Policy, seed: int, task: str, keep_trace: bool = False
+) -> EpisodeResult:
+    """Reset ``env`` with ``seed``, play ``policy`` to the end, return the measurements."""
+    obs, info = env.reset(seed=seed)
+    policy.reset(seed=seed)
+    unwrapped: Any = env.unwrapped
+    arm = unwrapped.arm
+    lower, upper = arm.lower - 1e-9, arm.upper + 1e-9
+    width = obs.shape[1]
+    target = np.asarray(info["target_features"], dtype=float)
+    q_prev = np.asarray(info["q"], dtype=float)
+    centre_errs, size_errs, in_tol = [], [], []
+    moves = 0
+    travel_rad = travel_m = 0.0
+    max_rcm = float(info["rcm_error"])
+    violations = 0
+    min_clear = float(info["clearance_tissue_m"])
+    policy_s = step_s = 0.0
+    f0 = info["features"]
+    trace: list[tuple[float, float]] = [(float(f0[0]), float(f0[1]))] if keep_trace else []
+    steps = 0
+    success = False
+    while True:
+        t0 = time.perf_counter()
+        action = policy.act(obs, info)
+        t1 = time.perf_counter()
+        obs, _, terminated, truncated, info = env.step(action)
+        t2 = time.perf_counter()
+        policy_s += t1 - t0
+        step_s += t2 - t1
+        steps += 1
+        q = np.asarray(info["q"], dtype=float)
+        dq = np.abs(q - q_prev)
+        if np.any(dq > 0):
+            moves += 1
+        travel_rad += float(dq[:3].sum())
+        travel_m += float(dq[3])
+        q_prev = q
+        violations += int(np.any(q < lower) or np.any(q > upper))
+        max_rcm = max(max_rcm, float(info["rcm_error"]))
+        min_clear = min(min_clear, float(info["clearance_tissue_m"]))
+        f = np.asarray(info["features"], dtype=float)
+        finite = bool(np.all(np.isfinite(f)))
+        centre_errs.append(
+            float(np.linalg.norm(f[:2] - target[:2]) * width / 2) if finite else np.inf
+        )
+        size_errs.append(float(abs(f[2] - target[2])) if finite else np.inf)
+        in_tol.append(bool(info["in_tolerance"]))
+        if keep_trace and finite:
+            trace.append((float(f[0]), float(f[1])))
+        if terminated or truncated:
+            success = bool(info.get("success", False))
+            break
+    if task == "recover":
+        c_err, s_err = centre_errs[-1], size_errs[-1]
+    else:
+        c_err, s_err = float(np.mean(centre_errs)), float(np.mean(size_errs))
+    return EpisodeResult(
+        seed=int(seed),
+        success=success,
+        steps=steps,
+        center_error_px=c_err,
+        size_error=s_err,
+        time_in_tolerance=float(np.mean(in_tol)),
+        camera_moves=moves,
+        joint_travel_rad=travel_rad,
+        joint_travel_m=travel_m,
+        max_rcm_error_m=max_rcm,
+        limit_violations=violations,
+        min_clearance_tissue_m=min_clear,
+        policy_ms=1e3 * policy_s / steps,
+        step_ms=1e3 * step_s / steps,
+        trace_xy=tuple(trace),
+    )

@@ -1,0 +1,196 @@
+"""Write benchmark results: JSON, CSV, Markdown and plots, each file atomically."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from lapctl.errors import ConfigurationError
+from lapctl.evaluation.summary import CellResult
+
+__all__ = ["write_results", "markdown_table", "atomic_write_text", "check_out_dir", "CSV_FIELDS"]
+
+CSV_FIELDS: tuple[str, ...] = (
+    "controller", "task", "scenario", "trajectory", "episodes", "successes", "success_rate",
+    "ci95_low", "ci95_high", "mean_steps", "center_error_px", "size_error", "time_in_tolerance",
+    "camera_moves", "joint_travel_rad", "joint_travel_m", "max_rcm_error_m", "limit_violations",
+    "min_clearance_tissue_m", "step_ms", "env_step_ms", "image_size",
+)  # fmt: skip
+
+
+def check_out_dir(out: str | os.PathLike[str]) -> Path:
+    """Create ``out`` if needed and check it is writable; raise a clear error if not."""
+    path = Path(out)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = tempfile.NamedTemporaryFile(dir=path, prefix=".lapctl-probe-", delete=True)
+        probe.close()
+    except OSError as exc:
+        raise ConfigurationError(
+            f"cannot write to --out {str(path)!r}: {exc.strerror or exc}"
+        ) from exc
+    return path
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and a rename."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _fmt(v: float | None, spec: str) -> str:
+    return "–" if v is None or v != v else format(v, spec)
+
+
+def markdown_table(cells: Sequence[CellResult]) -> str:
+    """The comparison table (one row per cell)."""
+    head = (
+        "| controller | task | scen. | traj. | n | success | 95 % CI | steps | centre err px "
+        "| size err | in tol. | RCM max m | ctrl ms |\n"
+        "|---|---|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|\n"
+    )
+    rows = []
+    for c in cells:
+        rows.append(
+            f"| {c.controller} | {c.task} | {c.scenario} | {c.trajectory} | {c.episodes} "
+            f"| {100 * c.success_rate:.1f} % | [{100 * c.ci95[0]:.1f}, {100 * c.ci95[1]:.1f}] "
+            f"| {c.mean_steps:.1f} | {_fmt(c.center_error_px, '.2f')} | {_fmt(c.size_error, '.3f')} "
+            f"| {100 * c.time_in_tolerance:.0f} % | {c.max_rcm_error_m:.1e} | {c.step_ms:.3f} |"
+        )
+    return head + "\n".join(rows) + "\n"
+
+
+def _csv_text(cells: Sequence[CellResult]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(CSV_FIELDS))
+    w.writeheader()
+    for c in cells:
+        d = c.to_dict()
+        d["ci95_low"], d["ci95_high"] = c.ci95
+        w.writerow({k: d[k] for k in CSV_FIELDS})
+    return buf.getvalue()
+
+
+def _plots(cells: Sequence[CellResult], out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    written = []
+    # 1. success rate with Wilson intervals: controllers x (task, scenario, trajectory)
+    controllers = sorted({c.controller for c in cells})
+    colours = {name: plt.get_cmap("tab10")(i) for i, name in enumerate(controllers)}
+    columns = sorted(
+        {(c.task, c.scenario, c.trajectory) for c in cells}, key=lambda k: (k[0] != "recover", k)
+    )
+    grid = np.full((len(controllers), len(columns)), np.nan)
+    text = [["" for _ in columns] for _ in controllers]
+    for c in cells:
+        i, j = controllers.index(c.controller), columns.index((c.task, c.scenario, c.trajectory))
+        grid[i, j] = 100 * c.success_rate
+        text[i][j] = f"{100 * c.success_rate:.0f}\n[{100 * c.ci95[0]:.0f},{100 * c.ci95[1]:.0f}]"
+    fig, ax = plt.subplots(figsize=(max(6, 0.8 * len(columns) + 2), 0.6 * len(controllers) + 1.8))
+    im = ax.imshow(grid, cmap="RdYlGn", vmin=0, vmax=100, aspect="auto")
+    for i in range(len(controllers)):
+        for j in range(len(columns)):
+            ax.text(j, i, text[i][j], ha="center", va="center", fontsize=6)
+    ax.set_yticks(range(len(controllers)), controllers, fontsize=8)
+    ax.set_xticks(
+        range(len(columns)),
+        [f"{t}\n{s}{'' if tr == '-' else ' ' + tr}" for t, s, tr in columns],
+        fontsize=7,
+        rotation=45,
+        ha="right",
+    )
+    fig.colorbar(im, ax=ax, label="success (%)")
+    ax.set_title("success per cell, with 95 % Wilson interval", fontsize=9)
+    fig.tight_layout()
+    written.append(_save(fig, out / "success.png"))
+    plt.close(fig)
+    # 2. distributions of the centring error per controller and task
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, task in zip(axes, ("recover", "track"), strict=True):
+        data, names = [], []
+        for name in controllers:
+            vals = [v for c in cells if c.controller == name and c.task == task
+                    for v in c.episode_center_error_px if v == v and v != float("inf")]  # fmt: skip
+            if vals:
+                data.append(vals)
+                names.append(name)
+        if data:
+            ax.boxplot(data, showfliers=False)
+            ax.set_xticks(range(1, len(names) + 1), names, rotation=30, fontsize=8)
+        ax.set_title(f"{task}: {'final' if task == 'recover' else 'mean'} centring error")
+        ax.set_ylabel("px")
+    fig.tight_layout()
+    written.append(_save(fig, out / "errors.png"))
+    plt.close(fig)
+    # 3. sample trajectories in the image plane (tracking cells)
+    track = [c for c in cells if c.task == "track" and c.sample_trace_xy]
+    if track:
+        fig, ax = plt.subplots(figsize=(5, 5))
+        for c in track:
+            xy = np.array(c.sample_trace_xy)
+            ax.plot(xy[:, 0], xy[:, 1], lw=0.8, color=colours[c.controller], alpha=0.7)
+        for name in controllers:
+            ax.plot([], [], color=colours[name], label=name)
+        ax.add_patch(plt.Rectangle((-0.1, -0.1), 0.2, 0.2, fill=False, ls="--", color="k"))
+        ax.set_xlim(-1, 1)
+        ax.set_ylim(1, -1)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (normalised)")
+        ax.set_ylabel("y (normalised)")
+        ax.set_title("marker in the image, first episode per tracking cell")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        written.append(_save(fig, out / "trajectories.png"))
+        plt.close(fig)
+    return written
+
+
+def _save(fig: Any, path: Path) -> Path:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=120)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_results(
+    cells: Sequence[CellResult], out: Path, meta: dict[str, Any], plots: bool = True
+) -> list[Path]:
+    """Write ``results.json`` (a list of cells), ``results.csv``, ``results.md``, ``meta.json`` and plots."""
+    out = check_out_dir(out)
+    files = []
+    data = [c.to_dict() for c in cells]
+    atomic_write_text(out / "results.csv", _csv_text(cells))
+    files.append(out / "results.csv")
+    md = f"# lapctl bench\n\nCommand: `{meta.get('command', '')}`\n\n" + markdown_table(cells)
+    atomic_write_text(out / "results.md", md)
+    files.append(out / "results.md")
+    atomic_write_text(out / "meta.json", json.dumps(meta, indent=2) + "\n")
+    files.append(out / "meta.json")
+    if plots:
+        files.extend(_plots(cells, out))
+    # results.json last: its presence means the run completed
+    atomic_write_text(out / "results.json", json.dumps(data, indent=1) + "\n")
+    files.append(out / "results.json")
+    return files

@@ -1,0 +1,187 @@
+"""Run benchmark cells: batches of episodes on a local process pool or on Ray.
+
+A batch is (cell, a slice of its episode seeds). Each batch builds its own env
+and controller, so batches are independent and the same seed gives the same
+results whatever the back-end, the number of workers or the batch size.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+from lapctl.errors import ConfigurationError, MissingDependencyError
+from lapctl.evaluation.cells import Cell, episode_seeds
+from lapctl.evaluation.controllers import build_controller
+from lapctl.evaluation.episode import EpisodeResult, run_episode
+
+__all__ = ["Batch", "run_batch", "run_cells", "BACKENDS"]
+
+BACKENDS: tuple[str, ...] = ("local", "ray")
+_ENV_IDS = {"recover": "lapctl/LapRecover-v0", "track": "lapctl/LapTrack-v0"}
+
+
+@dataclass(frozen=True)
+class Batch:
+    """Episodes ``seeds`` of ``cell`` (``index`` orders the results)."""
+
+    index: int
+    cell: Cell
+    seeds: tuple[int, ...]
+    dqn_model: str | None = None
+    image_size: int = 128
+    keep_trace_first: bool = False
+
+
+def run_batch(batch: Batch) -> tuple[int, list[EpisodeResult]]:
+    """Play the batch's episodes; returns ``(batch.index, results)``."""
+    import lapctl  # noqa: F401  (registers the envs in a fresh worker)
+
+    cell = batch.cell
+    policy, action_mode = build_controller(
+        cell.controller, cell.task, cell.scenario, dqn_model=batch.dqn_model
+    )
+    kwargs: dict[str, Any] = {
+        "scenario": cell.scenario,
+        "action_mode": action_mode,
+        "image_size": batch.image_size,
+    }
+    if cell.task == "track":
+        kwargs["trajectory"] = cell.trajectory
+    env = gym.make(_ENV_IDS[cell.task], **kwargs)
+    try:
+        results = [
+            run_episode(env, policy, s, cell.task, keep_trace=batch.keep_trace_first and i == 0)
+            for i, s in enumerate(batch.seeds)
+        ]
+    finally:
+        env.close()
+    return batch.index, results
+
+
+def make_batches(
+    cells: Sequence[Cell],
+    episodes_of: Callable[[Cell], int],
+    seed: int,
+    batch_size: int,
+    dqn_model: str | Path | None,
+    image_size: int,
+) -> list[Batch]:
+    """Split every cell's episodes into batches of at most ``batch_size``."""
+    if batch_size < 1:
+        raise ConfigurationError(f"batch_size must be >= 1, got {batch_size}")
+    batches: list[Batch] = []
+    model = None if dqn_model is None else str(dqn_model)
+    for cell in cells:
+        seeds = episode_seeds(seed, cell, episodes_of(cell))
+        for start in range(0, len(seeds), batch_size):
+            batches.append(
+                Batch(
+                    len(batches),
+                    cell,
+                    tuple(seeds[start : start + batch_size]),
+                    model,
+                    image_size,
+                    start == 0,
+                )
+            )
+    return batches
+
+
+def _init_worker() -> None:
+    # one thread per worker process: the workers are the parallelism
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover - torch is a dependency
+        pass
+
+
+def run_cells(
+    batches: Sequence[Batch],
+    backend: str = "local",
+    workers: int = 2,
+    address: str | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> list[list[EpisodeResult]]:
+    """Run all batches; returns the results in batch order.
+
+    Args:
+        batches: From :func:`make_batches`.
+        backend: ``"local"`` (process pool; ``workers=1`` runs in this process)
+            or ``"ray"`` (Ray tasks; a local Ray unless ``address`` is given).
+        workers: Processes of the local pool, or CPUs of a local Ray.
+        address: Address of a running Ray cluster.
+        progress: Called with the number of episodes each finished batch held.
+    """
+    if backend not in BACKENDS:
+        raise ConfigurationError(f"unknown backend {backend!r}; allowed: {', '.join(BACKENDS)}")
+    if workers < 1:
+        raise ConfigurationError(f"workers must be >= 1, got {workers}")
+    out: list[list[EpisodeResult] | None] = [None] * len(batches)
+
+    def done(index: int, results: list[EpisodeResult]) -> None:
+        out[index] = results
+        if progress is not None:
+            progress(len(results))
+
+    if backend == "ray":
+        _run_ray(batches, workers, address, done)
+    elif workers == 1:
+        for b in batches:
+            done(*run_batch(b))
+    else:
+        ctx = mp.get_context("spawn")
+        with ProcessPoolExecutor(
+            max_workers=workers, mp_context=ctx, initializer=_init_worker
+        ) as pool:
+            futures = [pool.submit(run_batch, b) for b in batches]
+            try:
+                for fut in as_completed(futures):
+                    done(*fut.result())
+            except BaseException:
+                for f in futures:
+                    f.cancel()
+                raise
+    return [r if r is not None else [] for r in out]
+
+
+def _run_ray(
+    batches: Sequence[Batch],
+    workers: int,
+    address: str | None,
+    done: Callable[[int, list[EpisodeResult]], None],
+) -> None:
+    try:
+        import ray
+    except ImportError as exc:
+        raise MissingDependencyError("ray", "ray") from exc
+    started_here = not ray.is_initialized()
+    if started_here:
+        if address is None:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(address=address, log_to_driver=False)
+    try:
+        remote = ray.remote(num_cpus=1)(_ray_batch)
+        pending = [remote.remote(b) for b in batches]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            done(*ray.get(ready[0]))
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def _ray_batch(batch: Batch) -> tuple[int, list[EpisodeResult]]:
+    _init_worker()
+    return run_batch(batch)

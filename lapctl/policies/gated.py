@@ -1,0 +1,113 @@
+"""The gated controller: vision → decision → policy (the paper's test procedure).
+
+Every frame goes through a feature source (the vision tracker by default);
+:class:`lapctl.decision.MoveDecider` applies the ``T_l/T_h/T_x/T_y``
+thresholds with hysteresis; while it says "no move" (or the marker is lost)
+the controller holds, otherwise the inner policy acts. The inner policy gets
+the same reading the gate used (the tracker runs once per frame) when it is
+an IBVS policy.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from lapctl.decision import MoveDecider, MoveDecision, Thresholds
+from lapctl.errors import ConfigurationError
+from lapctl.policies.base import Policy
+from lapctl.policies.feature_source import FeatureReading, FeatureSource, TrackerFeatureSource
+
+__all__ = ["GatedController", "SharedReading", "HOLD_ACTION"]
+
+#: The hold action of the tracking task's discrete space.
+HOLD_ACTION = 6
+
+
+class SharedReading:
+    """A feature source that returns the reading its owner stored for this frame."""
+
+    def __init__(self) -> None:
+        self.reading = FeatureReading(False, np.zeros(3))
+
+    def reset(self) -> None:
+        """Forget the stored reading."""
+        self.reading = FeatureReading(False, np.zeros(3))
+
+    def read(self, observation: np.ndarray, info: Mapping[str, Any]) -> FeatureReading:
+        """The stored reading (``observation`` and ``info`` are not read)."""
+        return self.reading
+
+
+class GatedController:
+    """Hold while the decision module says no move; otherwise let ``policy`` act.
+
+    Args:
+        policy: The inner controller (IBVS, DQN, ...).
+        thresholds: Decision thresholds (defaults of :class:`Thresholds`).
+        feature_source: Where the gate's features come from; the vision
+            tracker by default.
+        hold_action: Action returned while holding: ``6`` for the discrete
+            tracking space, or ``"zeros"`` for the continuous space.
+
+    Example:
+        >>> import numpy as np
+        >>> from lapctl.policies import make_policy
+        >>> from lapctl.policies.feature_source import OracleFeatureSource
+        >>> gate = GatedController(make_policy("random", n_actions=7, seed=0),
+        ...                        feature_source=OracleFeatureSource())
+        >>> frame = np.zeros((128, 128, 3), np.uint8)
+        >>> gate.act(frame, {"q": [0, 0, 0, 0.05], "features": [0.05, 0.0, 0.15]})  # inside: hold
+        6
+    """
+
+    def __init__(
+        self,
+        policy: Policy,
+        thresholds: Thresholds | None = None,
+        feature_source: FeatureSource | None = None,
+        hold_action: int | str = HOLD_ACTION,
+    ) -> None:
+        if not isinstance(policy, Policy):
+            raise ConfigurationError(f"policy must have reset() and act(), got {policy!r}")
+        if hold_action != "zeros" and not (
+            isinstance(hold_action, int) and not isinstance(hold_action, bool)
+        ):
+            raise ConfigurationError(f"hold_action must be an int or 'zeros', got {hold_action!r}")
+        self.policy = policy
+        self.decider = MoveDecider(thresholds)
+        self.feature_source: FeatureSource = (
+            feature_source if feature_source is not None else TrackerFeatureSource()
+        )
+        self._shared: SharedReading | None = None
+        if hasattr(policy, "feature_source"):
+            self._shared = SharedReading()
+            policy.feature_source = self._shared  # the inner policy reuses the gate's reading
+        self.hold_action = hold_action
+        self.last_decision: MoveDecision | None = None
+
+    def reset(self, seed: int | None = None) -> None:
+        """Reset the tracker, the hysteresis state and the inner policy."""
+        self.feature_source.reset()
+        self.decider.reset()
+        self.policy.reset(seed=seed)
+        if self._shared is not None:
+            self._shared.reset()
+
+    def _hold(self) -> Any:
+        if self.hold_action == "zeros":
+            return np.zeros(3, dtype=np.float32)
+        return self.hold_action
+
+    def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> Any:
+        """Hold, or the inner policy's action, as the decision module says."""
+        reading = self.feature_source.read(observation, info)
+        decision = self.decider.update(reading)
+        self.last_decision = decision
+        if self._shared is not None:
+            self._shared.reading = reading
+        if not decision.move:
+            return self._hold()
+        return self.policy.act(observation, info)

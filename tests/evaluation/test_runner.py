@@ -1,0 +1,147 @@
+import json
+
+import numpy as np
+import pytest
+
+from lapctl.cli import main
+from lapctl.errors import ConfigurationError
+from lapctl.evaluation.cells import Cell, episode_seeds, make_cells
+from lapctl.evaluation.runner import make_batches, run_cells
+from lapctl.evaluation.summary import summarise
+
+
+def test_seeds_shared_across_controllers_and_independent_of_other_cells():
+    a = episode_seeds(7, Cell("ibvs", "track", "B", "line"), 5)
+    b = episode_seeds(7, Cell("random", "track", "B", "line"), 5)
+    c = episode_seeds(7, Cell("random", "track", "B", "curve"), 5)
+    assert a == b and a != c
+    assert (
+        episode_seeds(7, Cell("x", "recover", "A"), 3)
+        == episode_seeds(7, Cell("x", "recover", "A"), 10)[:3]
+    )
+
+
+def test_make_cells_validates_names():
+    cells = make_cells(["random"], ["recover", "track"], ["A"], ["line", "curve"])
+    assert [c.key for c in cells] == [
+        "random/recover/A/-",
+        "random/track/A/line",
+        "random/track/A/curve",
+    ]
+    with pytest.raises(ConfigurationError, match="scenario"):
+        make_cells(["random"], ["recover"], ["Z"], [])
+    with pytest.raises(ConfigurationError, match="task"):
+        make_cells(["random"], ["fly"], ["A"], [])
+
+
+def _run(workers, batch_size, backend="local"):
+    cells = make_cells(["random", "ibvs-oracle"], ["recover"], ["A"], [])
+    batches = make_batches(cells, lambda c: 4, 3, batch_size, None, 64)
+    res = run_cells(batches, backend=backend, workers=workers)
+    return [r.to_dict() for rs in res for r in rs]
+
+
+def test_same_seed_same_results_any_workers_or_batching():
+    one = _run(workers=1, batch_size=4)
+    two = _run(workers=2, batch_size=1)
+
+    def strip(rows):  # timings differ run to run; everything else must be identical
+        return [{k: v for k, v in r.items() if not k.endswith("_ms")} for r in rows]
+
+    assert strip(one) == strip(two)
+    assert len(one) == 8
+
+
+def test_oracle_ibvs_recovers_and_keeps_the_rcm():
+    cells = make_cells(["ibvs-oracle"], ["recover"], ["A"], [])
+    batches = make_batches(cells, lambda c: 5, 11, 5, None, 128)
+    (results,) = run_cells(batches, workers=1)
+    s = summarise(cells[0], results, 128)
+    assert s.successes == 5
+    assert s.max_rcm_error_m < 1e-9 and s.limit_violations == 0
+    assert s.ci95[0] < 1.0 == s.ci95[1]
+
+
+def test_bench_command_writes_results(tmp_path, capsys):
+    out = tmp_path / "bench"
+    code = main(
+        [
+            "bench",
+            "--controllers",
+            "random,ibvs-oracle",
+            "--tasks",
+            "recover,track",
+            "--scenarios",
+            "A",
+            "--trajectories",
+            "line",
+            "--episodes",
+            "2",
+            "--track-episodes",
+            "1",
+            "--workers",
+            "1",
+            "--image-size",
+            "64",
+            "--out",
+            str(out),
+            "--quiet",
+        ]
+    )
+    assert code == 0
+    data = json.loads((out / "results.json").read_text())
+    assert {d["controller"] for d in data} == {"random", "ibvs-oracle"}
+    required = {
+        "controller",
+        "task",
+        "scenario",
+        "trajectory",
+        "episodes",
+        "successes",
+        "success_rate",
+        "ci95",
+        "mean_steps",
+        "center_error_px",
+        "size_error",
+        "time_in_tolerance",
+        "max_rcm_error_m",
+        "step_ms",
+    }
+    for d in data:
+        assert required <= set(d)
+        assert d["successes"] == sum(d["episode_success"])
+        assert np.isclose(d["success_rate"], d["successes"] / d["episodes"])
+    for name in ("results.csv", "results.md", "success.png", "errors.png", "meta.json"):
+        assert (out / name).stat().st_size > 0
+    assert "| ibvs-oracle | recover |" in capsys.readouterr().out
+    assert not list(out.glob(".*.tmp"))
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["--controllers", "nope"], "unknown controller"),
+        (["--tasks", "fly"], "unknown task"),
+        (["--scenarios", "Q"], "unknown scenario"),
+        (["--episodes", "0"], "--episodes must be >= 1"),
+        (["--out", "/proc/lapctl-cannot-write"], "cannot write"),
+    ],
+)
+def test_bench_bad_input_is_one_clear_line(args, needle, capsys, tmp_path):
+    base = ["bench", "--controllers", "random", "--quiet", "--out", str(tmp_path / "o")]
+    code = main(base + args)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1 and needle in err[0]
+    assert not (tmp_path / "o" / "results.json").exists()
+
+
+def test_ray_backend_agrees_with_local():
+    pytest.importorskip("ray")
+
+    def strip(rows):
+        return [{k: v for k, v in r.items() if not k.endswith("_ms")} for r in rows]
+
+    assert strip(_run(workers=2, batch_size=2, backend="ray")) == strip(
+        _run(workers=1, batch_size=4)
+    )
