@@ -18,6 +18,8 @@ The environments report the visible features as ground truth while the whole
 disc projects inside the image and at least a quarter of it is visible, and
 the projected features otherwise (so a marker leaving the view, or hidden,
 still has a defined, continuous position that runs out of the failure box).
+In scenario C the marker is not drawn, so its ground truth is always the
+projection of the whole disc: where the marker would be.
 """
 
 from __future__ import annotations

@@ -121,11 +121,11 @@ class LaparoscopeScene:
             raise SimulationError("instrument URDF has no 'marker' link")
         self._marker_link = marker_link
         if self.scenario == "C":
-            # Scenario C: the marker is removed; shrink it into the shaft so nothing shows.
+            # Scenario C: the marker is removed (fully transparent: neither drawn nor in the mask).
             p.changeVisualShape(
                 self.instrument_id,
                 marker_link,
-                rgbaColor=[0.08, 0.08, 0.09, 1.0],
+                rgbaColor=[0.05, 0.85, 0.25, 0.0],
                 physicsClientId=cid,
             )
         self._tissue_id = self._make_tissue()

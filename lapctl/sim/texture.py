@@ -9,6 +9,7 @@ always gives the same texture.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 __all__ = ["plain_tissue_texture", "tissue_texture"]
@@ -40,36 +41,38 @@ def _smooth_noise(rng: np.random.Generator, size: int, cells: int) -> np.ndarray
 
 
 def _draw_vessels(rng: np.random.Generator, size: int, n_roots: int) -> np.ndarray:
-    """A map in [0, 1] of branching vessels drawn as random walks."""
-    acc = np.zeros((size, size))
-    yy, xx = np.mgrid[0:size, 0:size]
+    """A map in [0, 1] of branching vessels: random walks drawn as tapering lines."""
+    acc = np.zeros((size, size), dtype=np.float32)
     stack = [
-        (rng.uniform(0, size), rng.uniform(0, size), rng.uniform(0, 2 * np.pi), size * 0.01)
+        (rng.uniform(0, size), rng.uniform(0, size), rng.uniform(0, 2 * np.pi), size * 0.012)
         for _ in range(n_roots)
     ]
     segments = 0
-    while stack and segments < 400:
+    while stack and segments < 600:
         x, y, heading, width = stack.pop()
-        for _ in range(int(rng.integers(8, 20))):
-            heading += rng.normal(0, 0.35)
+        for _ in range(int(rng.integers(10, 25))):
+            heading += rng.normal(0, 0.3)
             step = size * 0.02
             nx, ny = x + step * np.cos(heading), y + step * np.sin(heading)
-            x0, x1 = int(max(min(x, nx) - 3 * width, 0)), int(min(max(x, nx) + 3 * width, size))
-            y0, y1 = int(max(min(y, ny) - 3 * width, 0)), int(min(max(y, ny) + 3 * width, size))
-            if x1 > x0 and y1 > y0:
-                px, py = xx[y0:y1, x0:x1], yy[y0:y1, x0:x1]
-                d = np.hypot(px - nx, py - ny)
-                acc[y0:y1, x0:x1] = np.maximum(acc[y0:y1, x0:x1], np.exp(-((d / width) ** 2)))
+            cv2.line(
+                acc,
+                (int(x * 16), int(y * 16)),
+                (int(nx * 16), int(ny * 16)),
+                1.0,
+                thickness=max(1, int(round(width))),
+                lineType=cv2.LINE_AA,
+                shift=4,
+            )
             x, y = nx, ny
             segments += 1
             if not (0 <= x < size and 0 <= y < size):
                 break
-            if rng.random() < 0.12 and width > 0.6:
+            if rng.random() < 0.15 and width > 1.0:
                 stack.append(
                     (x, y, heading + rng.choice([-1, 1]) * rng.uniform(0.5, 1.1), width * 0.7)
                 )
-        width *= 0.8
-    return acc
+            width *= 0.97
+    return cv2.GaussianBlur(acc, (0, 0), sigmaX=max(0.6, size / 500)).astype(np.float64)
 
 
 def tissue_texture(seed: int, size: int = 256) -> np.ndarray:
