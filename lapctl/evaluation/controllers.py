@@ -14,7 +14,8 @@ name                action mode  what it is
 ==================  ===========  ===========================================================
 
 In scenario C (no marker) the vision-based controllers track the instrument
-tip (:class:`lapctl.vision.InstrumentTipTracker`) instead of the marker.
+tip (:class:`lapctl.vision.InstrumentTipTracker`) and convert the jaw to the
+point where the marker would be (:class:`lapctl.vision.InstrumentGeometry`).
 """
 
 from __future__ import annotations
@@ -52,9 +53,14 @@ def _tracker_source(scenario: str) -> Any:
     from lapctl.policies.feature_source import TrackerFeatureSource
 
     if scenario == "C":
-        from lapctl.vision import InstrumentTipTracker
+        from lapctl.vision import InstrumentGeometry, InstrumentTipTracker
 
-        return TrackerFeatureSource(tracker_factory=InstrumentTipTracker.from_reference)
+        geometry = InstrumentGeometry()  # converts the tracked jaw to the marker point
+
+        def factory(frame: np.ndarray) -> Any:
+            return InstrumentTipTracker.from_reference(frame, geometry=geometry)
+
+        return TrackerFeatureSource(tracker_factory=factory)
     return TrackerFeatureSource()
 
 
