@@ -7,6 +7,10 @@ starts after 200 steps, one update every 5 steps, the target network copied
 every 200 updates, 8000 episodes, squared TD error. ``improved`` changes what
 measurement and the DQN literature say helps: Double DQN, 3-step returns, the
 Huber loss, Adam with gradient clipping, and an ε schedule that decays from 1.
+It also learns from batches of 32 every 4 steps: one update of the Table 1
+network on a batch of 32 takes about 0.2 s on one CPU core of the project's
+machine (measured: 0.20 s with 1 thread, 0.43 s for a batch of 64), so the
+update budget, not the env, sets the training time there.
 
 This module does not import torch.
 
@@ -260,14 +264,14 @@ PRESETS: dict[str, DQNConfig] = {
         optimizer="adam",
         learning_rate=5e-4,
         gamma=0.95,
-        batch_size=64,
+        batch_size=32,
         replay_capacity=20000,
         learning_starts=500,
-        train_every=2,
-        target_update_every=250,
+        train_every=4,
+        target_update_every=200,
         epsilon_start=1.0,
         epsilon_end=0.02,
-        epsilon_decay_steps=6000,
+        epsilon_decay_steps=5000,
         double_dqn=True,
         n_step=3,
         loss="huber",
