@@ -262,9 +262,18 @@ class LapRecoverEnv(_LapEnv):
     ``target_features``, ``tolerance``, ``world_T_instrument``,
     ``clearance_tissue_m``, ``clearance_instrument_m``, ``refused_motion``.
 
+    ``terminate_on_success=False`` keeps the episode going after the marker
+    enters the tolerance box (+3 every step spent inside it; failure still
+    terminates), to measure how precisely a controller settles;
+    ``info["success"]`` is then whether the marker is inside the box at the end.
+
     ## Version history
     * v0: first version.
     """
+
+    def __init__(self, *, terminate_on_success: bool = True, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.terminate_on_success = bool(terminate_on_success)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -332,7 +341,7 @@ class LapRecoverEnv(_LapEnv):
         obs = self._observe()
         info = self._info()
         outcome = recover_reward(info["features"], self.task)
-        terminated = outcome.success or outcome.failure
+        terminated = outcome.failure or (outcome.success and self.terminate_on_success)
         truncated = not terminated and self._steps >= self.max_steps
         info["refused_motion"] = refused
         if terminated or truncated:

@@ -244,3 +244,15 @@ def test_render_size_option_resizes():
     assert obs.shape == (128, 128, 3)
     assert env.render().shape == (128, 128, 3)
     env.close()
+
+
+def test_recover_without_termination_on_success_keeps_going():
+    env = gym.make("lapctl/LapRecover-v0", terminate_on_success=False, max_steps=3)
+    _, info = env.reset(seed=0, options={"features": (0.0, 0.0, 0.115)})
+    _, r, term, trunc, info = env.step(4)
+    assert info["in_tolerance"] and r == 3.0 and not term and not trunc
+    _, r, term, trunc, info = env.step(5)
+    assert not term and not trunc and r < 0
+    _, r, term, trunc, info = env.step(4)
+    assert trunc and info["success"] is True
+    env.close()

@@ -1,0 +1,105 @@
+"""How precisely IBVS settles: final centring and size error at 512 px.
+
+The recovery episodes normally end as soon as the marker enters the tolerance
+box; here they go on (``terminate_on_success=False``) for ``--steps`` steps,
+and the error at the last step is recorded. Ground truth is the env's
+``info["features"]`` at the same resolution.
+
+Usage::
+
+    .venv/bin/python benchmarks/ibvs_convergence.py [--episodes 20] [--steps 40] [--image-size 512]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+import lapctl  # noqa: F401
+from lapctl.evaluation.cells import Cell, episode_seeds
+from lapctl.evaluation.controllers import build_controller
+from lapctl.evaluation.episode import run_episode
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=20)
+    ap.add_argument("--steps", type=int, default=40)
+    ap.add_argument("--image-size", type=int, default=512)
+    ap.add_argument("--controllers", default="ibvs,ibvs-oracle")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="benchmarks/results")
+    args = ap.parse_args()
+    rows = []
+    for name in args.controllers.split(","):
+        for scenario in "ABC":
+            policy, mode = build_controller(name, "recover", scenario)
+            env = gym.make(
+                "lapctl/LapRecover-v0",
+                scenario=scenario,
+                action_mode=mode,
+                image_size=args.image_size,
+                max_steps=args.steps,
+                terminate_on_success=False,
+            )
+            seeds = episode_seeds(args.seed, Cell(name, "recover", scenario), args.episodes)
+            res = [run_episode(env, policy, s, "recover") for s in seeds]
+            env.close()
+            c = np.array([r.center_error_px for r in res])
+            e = np.array([r.size_error for r in res])
+            rows.append(
+                {
+                    "controller": name,
+                    "scenario": scenario,
+                    "episodes": len(res),
+                    "in_tolerance_at_end": int(sum(r.success for r in res)),
+                    "final_center_error_px_median": float(np.median(c)),
+                    "final_center_error_px_p90": float(np.percentile(c, 90)),
+                    "final_size_error_rel_median_pct": float(np.median(e) / 0.15 * 100),
+                    "max_rcm_error_m": float(max(r.max_rcm_error_m for r in res)),
+                    "limit_violations": int(sum(r.limit_violations for r in res)),
+                }
+            )
+            print(rows[-1], flush=True)
+    command = " ".join(shlex.quote(a) for a in [".venv/bin/python", *sys.argv])
+    meta = {
+        "command": command,
+        "machine": platform.platform(),
+        "cpu_count": os.cpu_count(),
+        "date": time.strftime("%Y-%m-%d"),
+        "image_size": args.image_size,
+        "steps": args.steps,
+    }
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "ibvs_convergence.json").write_text(
+        json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n"
+    )
+    md = [
+        f"# IBVS convergence at {args.image_size} px\n",
+        f"Command: `{command}`  ",
+        f"Machine: {meta['machine']}, {meta['cpu_count']} CPUs, {meta['date']}\n",
+        "| controller | scen. | n | in tol. at end | final centre err px (median / p90) | size err % (median) | RCM max m | limit viol. |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    md += [
+        f"| {r['controller']} | {r['scenario']} | {r['episodes']} | {r['in_tolerance_at_end']} | "
+        f"{r['final_center_error_px_median']:.2f} / {r['final_center_error_px_p90']:.2f} | "
+        f"{r['final_size_error_rel_median_pct']:.2f} | {r['max_rcm_error_m']:.1e} | {r['limit_violations']} |"
+        for r in rows
+    ]
+    (out / "ibvs_convergence.md").write_text("\n".join(md) + "\n")
+    print("\n".join(md))
+
+
+if __name__ == "__main__":
+    main()
