@@ -1,0 +1,157 @@
+"""``lapctl render``: play one episode of a controller and save it as a GIF or MP4.
+
+Each frame is the laparoscope view (upscaled for viewing), annotated with the
+tolerance box (green), the ground-truth marker position (cyan cross) and the
+step, reward and features. The file is written to a temporary name and
+renamed at the end, so an interrupted render leaves no half-written video.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from lapctl.errors import ConfigurationError, SimulationError
+
+__all__ = ["add_parser", "run", "annotate"]
+
+
+def add_parser(sub: Any) -> None:
+    """Add the ``render`` sub-command."""
+    from lapctl.evaluation.controllers import CONTROLLERS
+
+    p = sub.add_parser(
+        "render",
+        help="save one episode of a controller as a GIF or MP4",
+        description=__doc__.splitlines()[0],
+    )
+    p.add_argument(
+        "--controller", default="ibvs", help=f"one of: {', '.join(CONTROLLERS)} (default ibvs)"
+    )
+    p.add_argument("--task", default="recover", choices=["recover", "track"])
+    p.add_argument("--scenario", default="A", choices=["A", "B", "C"])
+    p.add_argument("--trajectory", default="curve", choices=["random", "line", "curve"])
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--image-size", type=int, default=128, help="observation size (px)")
+    p.add_argument("--scale", type=int, default=3, help="upscaling of the saved frames (default 3)")
+    p.add_argument("--fps", type=float, default=10.0)
+    p.add_argument("--dqn-model", default=None)
+    p.add_argument("--out", default="episode.gif", help="output .gif or .mp4 (default episode.gif)")
+    p.set_defaults(func=run)
+
+
+def annotate(frame: Any, info: dict[str, Any], step: int, reward: float, scale: int) -> Any:
+    """The frame, upscaled, with the tolerance box, the true marker position and a caption."""
+    import cv2
+    import numpy as np
+
+    h, w = frame.shape[:2]
+    img = cv2.resize(frame, (w * scale, h * scale), interpolation=cv2.INTER_NEAREST)
+    tol = np.asarray(info["tolerance"], dtype=float)
+    tgt = np.asarray(info["target_features"], dtype=float)
+    W, H = w * scale, h * scale
+
+    def px(x: float, y: float) -> tuple[int, int]:
+        return int(round((x * w / 2 + (w - 1) / 2 + 0.5) * scale)), int(
+            round((y * h / 2 + (h - 1) / 2 + 0.5) * scale)
+        )
+
+    cv2.rectangle(
+        img,
+        px(tgt[0] - tol[0] / 2, tgt[1] - tol[1] / 2),
+        px(tgt[0] + tol[0] / 2, tgt[1] + tol[1] / 2),
+        (60, 230, 60),
+        1,
+    )
+    f = np.asarray(info["features"], dtype=float)
+    if np.all(np.isfinite(f)):
+        cv2.drawMarker(img, px(f[0], f[1]), (0, 230, 255), cv2.MARKER_CROSS, 10, 1)
+    status = "in tolerance" if info["in_tolerance"] else ("OUT" if info["out_of_bounds"] else "")
+    text = f"step {step:3d}  r {reward:+.2f}  x {f[0]:+.2f} y {f[1]:+.2f} s {f[2]:.3f} {status}"
+    cv2.rectangle(img, (0, H - 16), (W, H), (0, 0, 0), -1)
+    cv2.putText(
+        img, text, (3, H - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (255, 255, 255), 1, cv2.LINE_AA
+    )
+    return img
+
+
+def run(args: argparse.Namespace) -> int:
+    """Render the episode; returns the exit status."""
+    import cv2
+    import gymnasium as gym
+    import imageio.v3 as iio
+
+    import lapctl  # noqa: F401
+    from lapctl.evaluation.controllers import CONTROLLERS, build_controller, supports
+
+    out = Path(args.out)
+    suffix = out.suffix.lower()
+    if suffix not in (".gif", ".mp4"):
+        raise ConfigurationError(f"--out must end in .gif or .mp4, got {out.name!r}")
+    if args.controller not in CONTROLLERS:
+        raise ConfigurationError(
+            f"unknown controller {args.controller!r}; allowed: {', '.join(CONTROLLERS)}"
+        )
+    if not supports(args.controller, args.task):
+        raise ConfigurationError(
+            f"controller {args.controller!r} does not run the {args.task!r} task"
+        )
+    if args.scale < 1 or args.fps <= 0:
+        raise ConfigurationError("--scale must be >= 1 and --fps > 0")
+    if not out.parent.exists() or not os.access(out.parent, os.W_OK):
+        raise ConfigurationError(f"cannot write to {str(out.parent)!r}")
+    policy, mode = build_controller(
+        args.controller, args.task, args.scenario, dqn_model=args.dqn_model
+    )
+    kwargs: dict[str, Any] = {
+        "scenario": args.scenario,
+        "action_mode": mode,
+        "image_size": args.image_size,
+    }
+    if args.task == "track":
+        kwargs["trajectory"] = args.trajectory
+    env = gym.make(
+        "lapctl/LapTrack-v0" if args.task == "track" else "lapctl/LapRecover-v0", **kwargs
+    )
+    frames = []
+    try:
+        obs, info = env.reset(seed=args.seed)
+        policy.reset(seed=args.seed)
+        frames.append(annotate(obs, info, 0, 0.0, args.scale))
+        step = 0
+        while True:
+            obs, reward, term, trunc, info = env.step(policy.act(obs, info))
+            step += 1
+            frames.append(annotate(obs, info, step, float(reward), args.scale))
+            if term or trunc:
+                break
+    finally:
+        env.close()
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=suffix)
+    os.close(fd)
+    try:
+        if suffix == ".gif":
+            iio.imwrite(tmp, frames, duration=1000.0 / args.fps, loop=0)
+        else:
+            h, w = frames[0].shape[:2]
+            writer = cv2.VideoWriter(tmp, cv2.VideoWriter.fourcc(*"mp4v"), args.fps, (w, h))
+            if not writer.isOpened():
+                raise SimulationError("OpenCV could not open an MP4 writer")
+            for fr in frames:
+                writer.write(cv2.cvtColor(fr, cv2.COLOR_RGB2BGR))
+            writer.release()
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, out)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    ok = info.get("success")
+    print(
+        f"{args.controller} {args.task} {args.scenario}: {step} steps, success={ok}; wrote {out}",
+        file=sys.stdout,
+    )
+    return 0

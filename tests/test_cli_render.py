@@ -1,0 +1,72 @@
+import imageio.v3 as iio
+import pytest
+
+from lapctl.cli import main
+
+
+def test_render_gif(tmp_path, capsys):
+    out = tmp_path / "ep.gif"
+    code = main(
+        [
+            "render",
+            "--controller",
+            "ibvs-oracle",
+            "--scenario",
+            "A",
+            "--image-size",
+            "64",
+            "--scale",
+            "1",
+            "--seed",
+            "2",
+            "--out",
+            str(out),
+        ]
+    )
+    assert code == 0
+    frames = iio.imread(out, index=None)
+    assert frames.shape[0] >= 2 and frames.shape[1:3] == (64, 64)
+    assert "success=True" in capsys.readouterr().out
+    assert list(tmp_path.iterdir()) == [out]  # no temporary left behind
+
+
+def test_render_mp4(tmp_path):
+    out = tmp_path / "ep.mp4"
+    assert (
+        main(
+            [
+                "render",
+                "--controller",
+                "random",
+                "--task",
+                "track",
+                "--trajectory",
+                "line",
+                "--image-size",
+                "32",
+                "--scale",
+                "2",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    assert out.stat().st_size > 1000
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--out", "x.avi"],
+        ["--controller", "nope"],
+        ["--scale", "0"],
+        ["--controller", "ibvs-gated", "--task", "recover"],
+    ],
+)
+def test_render_bad_input(tmp_path, args, capsys):
+    argv = ["render", "--out", str(tmp_path / "e.gif"), *args]
+    if "--out" in args:
+        argv = ["render", *args]
+    assert main(argv) == 2
+    assert "error" in capsys.readouterr().err
