@@ -1,0 +1,53 @@
+"""``lapctl eval MODEL``: evaluate a trained DQN model on fresh-seed episodes.
+
+A shortcut for ``lapctl bench --controllers dqn --dqn-model MODEL`` with the
+recovery task and more episodes by default; it prints the table and writes the
+same files as ``bench`` to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from typing import Any
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(sub: Any) -> None:
+    """Add the ``eval`` sub-command."""
+    p = sub.add_parser(
+        "eval", help="evaluate a trained DQN model", description=__doc__.splitlines()[0]
+    )
+    p.add_argument(
+        "model", help="a .safetensors model or a training checkpoint from `lapctl train`"
+    )
+    p.add_argument("--tasks", default="recover", help="recover, track (default recover)")
+    p.add_argument("--scenarios", default="A,B,C", help="default A,B,C")
+    p.add_argument("--trajectories", default="random,line,curve")
+    p.add_argument(
+        "--episodes", type=int, default=200, help="episodes per recovery cell (default 200)"
+    )
+    p.add_argument("--track-episodes", type=int, default=None)
+    p.add_argument(
+        "--seed", type=int, default=12345, help="seed of the fresh episodes (default 12345)"
+    )
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--backend", choices=["local", "ray"], default="local")
+    p.add_argument("--out", default="eval-out")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the evaluation through ``lapctl bench``."""
+    from lapctl.commands import bench
+
+    names = bench._names
+    bench_args = argparse.Namespace(
+        controllers=["dqn"], tasks=names(args.tasks), scenarios=names(args.scenarios),
+        trajectories=names(args.trajectories), episodes=args.episodes, track_episodes=args.track_episodes,
+        full=False, seed=args.seed, backend=args.backend, workers=args.workers, address=None, batch_size=10,
+        image_size=128, dqn_model=args.model, out=args.out, no_plots=False, quiet=args.quiet,
+    )  # fmt: skip
+    return bench.run(bench_args)
