@@ -1,5 +1,10 @@
 """``lapctl train``: train the DQN, log, checkpoint, and continue an interrupted run.
 
+``--seed S`` trains one run in ``--out``; ``--seeds 1,2,3`` trains one run per
+seed in ``--out/seed_<s>/``, in parallel on a local process pool or on Ray
+(``--backend ray``), and writes ``curves.png`` (Fig. 8 over the seeds) and
+``summary.json`` beside them (see :mod:`lapctl.policies.dqn.multiseed`).
+
 torch is imported only when the command runs, not when the parser is built.
 """
 
@@ -7,6 +12,8 @@ from __future__ import annotations
 
 import argparse
 import os
+import shlex
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -35,10 +42,40 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         default=None,
         help="training episodes (default: the preset's); with --resume, the new total",
     )
-    p.add_argument("--seed", type=int, default=0, help="the run's one seed (default 0)")
-    p.add_argument("--out", default="runs/dqn", help="run folder (default runs/dqn)")
     p.add_argument(
-        "--resume", action="store_true", help="continue the run in --out from its last checkpoint"
+        "--seed", type=int, default=None, help="the run's one seed (default 0); not with --seeds"
+    )
+    p.add_argument(
+        "--seeds",
+        default=None,
+        metavar="LIST",
+        help="train one run per seed in --out/seed_<s>/, in parallel: 1,2,3 or 1-3",
+    )
+    p.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default=None,
+        help="with --seeds: local process pool (default) or one Ray task per seed",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="with --seeds: parallel seeds (processes, or CPUs of a local Ray); "
+        "default min(seeds, CPU count)",
+    )
+    p.add_argument(
+        "--address", default=None, help="with --backend ray: address of a running Ray cluster"
+    )
+    p.add_argument(
+        "--out",
+        default="runs/dqn",
+        help="run folder, or with --seeds the parent of the seed folders (default runs/dqn)",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --out (with --seeds: every seed folder) from its last checkpoint",
     )
     p.add_argument(
         "--scenario",
@@ -51,7 +88,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--max-steps", type=int, default=None, help="episode step limit (default: the env's)"
     )
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch threads (default: torch's; with --seeds: 1 per worker)",
+    )
     p.add_argument(
         "--checkpoint-every",
         type=int,
@@ -72,34 +114,90 @@ def _check_out(out: Path) -> None:
         raise ConfigurationError(f"--out {out} is not writable")
 
 
+def _config(args: argparse.Namespace) -> Any:
+    from lapctl.policies.dqn.config import DQNConfig
+
+    overrides: dict[str, Any] = {"scenario": args.scenario, "task": args.task}
+    for key, value in (
+        ("episodes", args.episodes),
+        ("max_steps", args.max_steps),
+        ("num_threads", args.threads),
+        ("checkpoint_every", args.checkpoint_every),
+    ):
+        if value is not None:
+            overrides[key] = value
+    if args.tensorboard:
+        overrides["tensorboard"] = True
+    return DQNConfig.from_preset(args.preset, **overrides)
+
+
+def _command() -> str:
+    argv = sys.argv[1:] if Path(sys.argv[0]).name == "lapctl" else sys.argv
+    return ("lapctl " if Path(sys.argv[0]).name == "lapctl" else "") + shlex.join(argv)
+
+
+def _run_seeds(args: argparse.Namespace, out: Path) -> int:
+    from lapctl.policies.dqn.multiseed import parse_seeds, train_seeds
+
+    seeds = parse_seeds(args.seeds)
+    if args.workers is not None and args.workers < 1:
+        raise ConfigurationError(f"--workers must be >= 1, got {args.workers}")
+    if args.threads is not None and args.threads < 1:
+        raise ConfigurationError(f"--threads must be >= 1, got {args.threads}")
+    backend = args.backend or "local"
+    if args.address is not None and backend != "ray":
+        raise ConfigurationError("--address needs --backend ray")
+    result = train_seeds(
+        None if args.resume else _config(args),
+        out,
+        seeds,
+        backend=backend,
+        workers=args.workers,
+        address=args.address,
+        episodes=args.episodes if args.resume else None,
+        device=args.device,
+        num_threads=args.threads or 1,
+        progress=not args.no_progress,
+        command=_command(),
+    )
+    for r in result.runs:
+        print(
+            f"seed {r.seed}: {r.episodes} episodes ({r.total_steps} steps, {r.updates} updates) "
+            f"in {r.wall_s:.1f} s; success over the last 100: {r.success_rate_100:.3f}, "
+            f"mean return {r.mean_return_100:.3f}; run folder: {r.out_dir}"
+        )
+    print(
+        f"trained {len(result.runs)} seeds in {result.wall_s:.1f} s ({backend}); "
+        f"summary: {result.summary_path}"
+        + (f"; curves: {result.curves_path}" if result.curves_path else "")
+    )
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``lapctl train``; returns the exit status (0 on success)."""
     if args.episodes is not None and args.episodes < 1:
         raise ConfigurationError(f"--episodes must be >= 1, got {args.episodes}")
-    if args.seed < 0:
-        raise ConfigurationError(f"--seed must be >= 0, got {args.seed}")
+    if args.seed is not None and args.seeds is not None:
+        raise ConfigurationError("--seed and --seeds are exclusive: pass one of them")
+    if args.seeds is None and (
+        args.backend is not None or args.workers is not None or args.address is not None
+    ):
+        raise ConfigurationError("--backend, --workers and --address need --seeds")
+    seed = 0 if args.seed is None else args.seed
+    if seed < 0:
+        raise ConfigurationError(f"--seed must be >= 0, got {seed}")
     out = Path(args.out)
     _check_out(out)
-    from lapctl.policies.dqn.config import DQNConfig
+    if args.seeds is not None:
+        return _run_seeds(args, out)
     from lapctl.policies.dqn.trainer import Trainer
 
     progress = not args.no_progress
     if args.resume:
         trainer = Trainer.resume(out, episodes=args.episodes, device=args.device, progress=progress)
     else:
-        overrides: dict[str, Any] = {"scenario": args.scenario, "task": args.task}
-        for key, value in (
-            ("episodes", args.episodes),
-            ("max_steps", args.max_steps),
-            ("num_threads", args.threads),
-            ("checkpoint_every", args.checkpoint_every),
-        ):
-            if value is not None:
-                overrides[key] = value
-        if args.tensorboard:
-            overrides["tensorboard"] = True
-        config = DQNConfig.from_preset(args.preset, **overrides)
-        trainer = Trainer(config, out, seed=args.seed, device=args.device, progress=progress)
+        trainer = Trainer(_config(args), out, seed=seed, device=args.device, progress=progress)
     result = trainer.train()
     print(
         f"trained {result.episodes} episodes ({result.total_steps} steps, {result.updates} "

@@ -1,0 +1,501 @@
+"""Multi-seed training: one ordinary run folder per seed, trained in parallel.
+
+``train_seeds(config, "runs/improved", [1, 2, 3])`` trains three runs, in
+``runs/improved/seed_1/`` … ``seed_3/``, each an ordinary run folder of
+:class:`~lapctl.policies.dqn.trainer.Trainer` (so ``lapctl train --resume
+--out runs/improved/seed_2`` works on it), then writes
+
+``curves.png``
+    The training curves of the paper's Fig. 8 over the seeds (mean, ± one
+    standard deviation and the min–max range), by
+    :func:`~lapctl.policies.dqn.curves.plot_training_curves`.
+``summary.json``
+    Per seed: episodes, environment steps, updates, success rate and mean
+    return over the last 100 episodes, wall time; the mean and spread of the
+    final success rate over the seeds; the back-end, commit and machine.
+
+Two back-ends run the seeds:
+
+``"local"``
+    A process pool (``spawn`` context) of ``workers`` processes, one torch
+    thread each; ``workers=1`` trains the seeds one after the other in this
+    process.
+``"ray"``
+    One Ray task per seed (``num_cpus=1``); a local Ray with ``workers`` CPUs
+    unless ``address`` names a running cluster. On a cluster the run folders
+    are written by the node that trains the seed, so ``out_dir`` must lie on
+    a file system that every node shares.
+
+A run is a function of its configuration and its seed alone (the trainer
+derives every random stream from the seed), and every worker trains with the
+same torch thread count, so a seed gives the same run whatever the back-end
+and the number of workers; only the timing columns of ``log.csv`` differ.
+
+This module imports neither torch nor ray; the workers import torch, and ray
+is imported when the Ray back-end is asked for.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import platform
+import statistics
+import subprocess
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from lapctl.errors import (
+    CheckpointError,
+    ConfigurationError,
+    LapctlError,
+    MissingDependencyError,
+)
+from lapctl.policies.dqn.config import DQNConfig
+
+__all__ = [
+    "BACKENDS",
+    "SeedJob",
+    "SeedRun",
+    "MultiSeedResult",
+    "parse_seeds",
+    "seed_dir",
+    "train_one_seed",
+    "train_seeds",
+]
+
+BACKENDS: tuple[str, ...] = ("local", "ray")
+_POLL_S = 1.0
+
+
+@dataclass(frozen=True)
+class SeedJob:
+    """What one worker trains: a new run of ``config`` or the resumption of ``out_dir``.
+
+    Attributes:
+        seed: The run's seed.
+        out_dir: The seed's run folder.
+        config_json: :meth:`DQNConfig.to_json` of a new run; ``None`` to resume.
+        episodes: With a resumption, the new total of episodes (``None`` keeps
+            the configured one).
+        device: ``"cpu"`` or ``"cuda"``.
+        num_threads: torch threads of the worker.
+        progress: Show the trainer's own progress bar (sequential runs only).
+    """
+
+    seed: int
+    out_dir: str
+    config_json: str | None
+    episodes: int | None = None
+    device: str = "cpu"
+    num_threads: int = 1
+    progress: bool = False
+
+
+@dataclass(frozen=True)
+class SeedRun:
+    """The outcome of one seed's run (a row of ``summary.json``).
+
+    Attributes:
+        seed: The run's seed.
+        out_dir: Its run folder.
+        episodes: Episodes completed in total.
+        total_steps: Environment steps in total.
+        updates: Gradient updates in total.
+        success_rate_100: Success rate over the last 100 episodes.
+        mean_return_100: Mean return over the last 100 episodes.
+        wall_s: Wall time of this call's training in seconds (without the
+            worker's start-up).
+        model_path: The final model.
+    """
+
+    seed: int
+    out_dir: str
+    episodes: int
+    total_steps: int
+    updates: int
+    success_rate_100: float
+    mean_return_100: float
+    wall_s: float
+    model_path: str
+
+
+@dataclass(frozen=True)
+class MultiSeedResult:
+    """All seeds' runs and the files written beside them.
+
+    Attributes:
+        out_dir: The parent folder.
+        runs: One :class:`SeedRun` per seed, in the order of the seeds asked for.
+        wall_s: Wall time of the whole call in seconds.
+        curves_path: ``curves.png``, or ``None`` when no run had an episode.
+        summary_path: ``summary.json``.
+    """
+
+    out_dir: Path
+    runs: tuple[SeedRun, ...]
+    wall_s: float
+    curves_path: Path | None
+    summary_path: Path
+
+
+def parse_seeds(text: str) -> list[int]:
+    """Parse ``"1,2,3"`` or a range ``"1-5"`` (or a mix, ``"0,4-6"``) into distinct seeds.
+
+    >>> parse_seeds("1,2,3"), parse_seeds("0, 4-6")
+    ([1, 2, 3], [0, 4, 5, 6])
+
+    Raises:
+        ConfigurationError: For an empty list, a non-integer, a negative seed,
+            a descending range or a repeated seed.
+    """
+    seeds: list[int] = []
+    for part in (p.strip() for p in text.split(",")):
+        if not part:
+            continue
+        lo, sep, hi = part.partition("-")
+        try:
+            if sep and lo:
+                a, b = int(lo), int(hi)
+                if b < a:
+                    raise ConfigurationError(f"seed range {part!r} is descending")
+                seeds.extend(range(a, b + 1))
+            else:
+                seeds.append(int(part))
+        except ValueError as exc:
+            raise ConfigurationError(
+                f"--seeds takes integers >= 0 such as 1,2,3 or 1-3, got {text!r}"
+            ) from exc
+    if not seeds:
+        raise ConfigurationError(f"--seeds needs at least one seed, got {text!r}")
+    if any(s < 0 for s in seeds):
+        raise ConfigurationError(f"seeds must be >= 0, got {text!r}")
+    if len(set(seeds)) != len(seeds):
+        raise ConfigurationError(f"--seeds repeats a seed: {text!r}")
+    return seeds
+
+
+def seed_dir(out_dir: str | os.PathLike[str], seed: int) -> Path:
+    """The run folder of ``seed`` under ``out_dir``: ``out_dir/seed_<seed>``."""
+    return Path(out_dir) / f"seed_{seed}"
+
+
+def train_one_seed(job: SeedJob) -> SeedRun:
+    """Train (or resume) one seed's run; the function every worker calls."""
+    import torch
+
+    from lapctl.policies.dqn.trainer import Trainer
+
+    os.environ["OMP_NUM_THREADS"] = str(job.num_threads)
+    torch.set_num_threads(job.num_threads)
+    if job.config_json is None:
+        trainer = Trainer.resume(
+            job.out_dir, episodes=job.episodes, device=job.device, progress=job.progress
+        )
+    else:
+        config = DQNConfig.from_json(job.config_json)
+        trainer = Trainer(
+            config, job.out_dir, seed=job.seed, device=job.device, progress=job.progress
+        )
+    result = trainer.train()
+    return SeedRun(
+        seed=job.seed,
+        out_dir=str(result.out_dir),
+        episodes=result.episodes,
+        total_steps=result.total_steps,
+        updates=result.updates,
+        success_rate_100=result.success_rate_100,
+        mean_return_100=result.mean_return_100,
+        wall_s=round(result.wall_s, 3),
+        model_path=str(result.model_path),
+    )
+
+
+def _logged_episodes(out_dir: str) -> int:
+    try:
+        with open(Path(out_dir) / "log.csv", "rb") as fh:
+            return max(sum(1 for _ in fh) - 1, 0)
+    except OSError:
+        return 0
+
+
+def _check_folders(jobs: Sequence[SeedJob], resume: bool) -> None:
+    """Refuse before anything starts: every folder must (not) hold a run."""
+    for job in jobs:
+        folder = Path(job.out_dir)
+        has_run = (folder / "checkpoint.pt").exists() or (folder / "log.csv").exists()
+        if resume and not (folder / "checkpoint.pt").is_file():
+            raise CheckpointError(f"no checkpoint to resume in {folder} (seed {job.seed})")
+        if not resume and has_run:
+            raise ConfigurationError(
+                f"{folder} already holds a training run; pass resume or another folder"
+            )
+
+
+def _run_local(
+    jobs: Sequence[SeedJob],
+    workers: int,
+    tick: Callable[[], None],
+) -> list[SeedRun]:
+    if workers == 1:
+        runs = []
+        for job in jobs:
+            runs.append(train_one_seed(job))
+            tick()
+        return runs
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        futures: list[Future[SeedRun]] = [pool.submit(train_one_seed, j) for j in jobs]
+        try:
+            pending = set(futures)
+            while pending:
+                _, pending = wait(pending, timeout=_POLL_S, return_when=FIRST_COMPLETED)
+                tick()
+            return [f.result() for f in futures]
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            raise
+
+
+def _run_ray(
+    jobs: Sequence[SeedJob],
+    workers: int,
+    address: str | None,
+    tick: Callable[[], None],
+) -> list[SeedRun]:
+    try:
+        import ray
+    except ImportError as exc:
+        raise MissingDependencyError("ray", "ray") from exc
+    started_here = not ray.is_initialized()
+    if started_here:
+        if address is None:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(address=address, log_to_driver=False)
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=0)(train_one_seed)
+        refs = [remote.remote(j) for j in jobs]
+        pending = list(refs)
+        while pending:
+            _, pending = ray.wait(pending, num_returns=len(pending), timeout=_POLL_S)
+            tick()
+        try:
+            return list(ray.get(refs))
+        except ray.exceptions.RayTaskError as exc:
+            if isinstance(exc.cause, LapctlError):  # one clear line, not a remote traceback
+                raise exc.cause from None
+            raise
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def _git_commit() -> str | None:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None
+
+
+def _write_json(path: Path, data: Any) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def train_seeds(
+    config: DQNConfig | None,
+    out_dir: str | os.PathLike[str],
+    seeds: Sequence[int],
+    backend: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    episodes: int | None = None,
+    device: str = "cpu",
+    num_threads: int = 1,
+    progress: bool = True,
+    curve_window: int = 100,
+    command: str | None = None,
+) -> MultiSeedResult:
+    """Train one run per seed in ``out_dir/seed_<s>/``, in parallel; plot and summarise.
+
+    Args:
+        config: The configuration of new runs; ``None`` resumes every seed's
+            folder from its last checkpoint.
+        out_dir: Parent folder of the seed folders (created).
+        seeds: Distinct seeds >= 0.
+        backend: ``"local"`` (process pool) or ``"ray"``.
+        workers: Parallel workers (processes, or CPUs of a local Ray); default
+            ``min(len(seeds), os.cpu_count())``.
+        address: Address of a running Ray cluster (``backend="ray"`` only).
+        episodes: With ``config=None``, the new total of episodes of every run.
+        device: ``"cpu"`` or ``"cuda"``.
+        num_threads: torch threads per worker (the same on every back-end, so
+            that the back-ends agree).
+        progress: Show a progress bar over the episodes of all seeds.
+        curve_window: Episodes per point of ``curves.png`` (shrunk to the
+            shortest run when that is shorter).
+        command: The command line to record in ``summary.json``.
+
+    Returns:
+        The runs, in the order of ``seeds``, and the written files.
+
+    Raises:
+        ConfigurationError: For bad arguments, or a seed folder that already
+            holds a run (new runs).
+        CheckpointError: For a seed folder without a checkpoint (resume).
+        MissingDependencyError: For ``backend="ray"`` without ray installed.
+    """
+    if backend not in BACKENDS:
+        raise ConfigurationError(f"unknown backend {backend!r}; allowed: {', '.join(BACKENDS)}")
+    if address is not None and backend != "ray":
+        raise ConfigurationError("an address is only used with the ray backend")
+    seeds = list(seeds)
+    if not seeds:
+        raise ConfigurationError("train_seeds needs at least one seed")
+    for s in seeds:
+        if isinstance(s, bool) or not isinstance(s, int) or s < 0:
+            raise ConfigurationError(f"seeds must be integers >= 0, got {s!r}")
+    if len(set(seeds)) != len(seeds):
+        raise ConfigurationError(f"seeds must be distinct, got {seeds}")
+    if workers is None:
+        workers = max(1, min(len(seeds), os.cpu_count() or 1))
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ConfigurationError(f"workers must be an integer >= 1, got {workers!r}")
+    if isinstance(num_threads, bool) or not isinstance(num_threads, int) or num_threads < 1:
+        raise ConfigurationError(f"num_threads must be an integer >= 1, got {num_threads!r}")
+    if episodes is not None and config is not None:
+        raise ConfigurationError("episodes only applies when resuming (config=None)")
+    if isinstance(curve_window, bool) or not isinstance(curve_window, int) or curve_window < 1:
+        raise ConfigurationError(f"curve_window must be an integer >= 1, got {curve_window!r}")
+    if backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError as exc:
+            raise MissingDependencyError("ray", "ray") from exc
+
+    out = Path(out_dir)
+    resume = config is None
+    if config is not None:  # recorded in config.json, so a resumed seed keeps it
+        config = config.with_overrides(num_threads=num_threads)
+    sequential = backend == "local" and workers == 1
+    jobs = [
+        SeedJob(
+            seed=s,
+            out_dir=str(seed_dir(out, s)),
+            config_json=None if config is None else config.to_json(),
+            episodes=episodes,
+            device=device,
+            num_threads=num_threads,
+            progress=False,
+        )
+        for s in seeds
+    ]
+    _check_folders(jobs, resume)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigurationError(f"cannot write to --out {out}: {exc}") from exc
+
+    from tqdm import tqdm
+
+    total = config.episodes * len(seeds) if config is not None else None
+    bar = tqdm(
+        total=total,
+        desc=f"lapctl train ({len(seeds)} seeds, {backend})",
+        unit="ep",
+        disable=not progress,
+        dynamic_ncols=True,
+    )
+
+    def tick() -> None:
+        done = sum(_logged_episodes(j.out_dir) for j in jobs)
+        bar.update(done - bar.n)
+
+    t0 = time.perf_counter()
+    if resume:
+        tick()  # start the bar at the episodes already logged
+    try:
+        if backend == "ray":
+            runs = _run_ray(jobs, workers, address, tick)
+        else:
+            runs = _run_local(jobs, workers, tick)
+        tick()
+    finally:
+        bar.close()
+    wall_s = time.perf_counter() - t0
+
+    curves_path, window = _plot(out, runs, curve_window, config)
+    summary_path = out / "summary.json"
+    rates = [r.success_rate_100 for r in runs]
+    _write_json(
+        summary_path,
+        {
+            "command": command,
+            "preset": _preset(runs, config),
+            "seeds": seeds,
+            "backend": backend,
+            "workers": workers,
+            "address": address,
+            "sequential": sequential,
+            "torch_threads_per_worker": num_threads,
+            "wall_s": round(wall_s, 3),
+            "runs": [asdict(r) for r in runs],
+            "success_rate_100": {
+                "mean": statistics.fmean(rates),
+                "std": statistics.pstdev(rates) if len(rates) > 1 else 0.0,
+                "min": min(rates),
+                "max": max(rates),
+            },
+            "curves": None if curves_path is None else curves_path.name,
+            "curve_window": window,
+            "git_commit": _git_commit(),
+            "machine": {
+                "platform": platform.platform(),
+                "processor": platform.processor() or platform.machine(),
+                "cpu_count": os.cpu_count(),
+                "python": platform.python_version(),
+            },
+        },
+    )
+    return MultiSeedResult(out, tuple(runs), wall_s, curves_path, summary_path)
+
+
+def _preset(runs: Sequence[SeedRun], config: DQNConfig | None) -> str | None:
+    if config is not None:
+        return config.preset
+    try:
+        data = json.loads((Path(runs[0].out_dir) / "config.json").read_text())
+        return str(data["config"]["preset"])
+    except (OSError, KeyError, TypeError, ValueError):
+        return None
+
+
+def _plot(
+    out: Path, runs: Sequence[SeedRun], window: int, config: DQNConfig | None
+) -> tuple[Path | None, int]:
+    from lapctl.policies.dqn.curves import plot_training_curves
+
+    shortest = min(r.episodes for r in runs)
+    if shortest < 1:
+        return None, window
+    window = min(window, shortest)
+    preset = _preset(runs, config)
+    title = f"{preset or 'DQN'}: {len(runs)} seed(s), {window} episodes per point"
+    path = plot_training_curves([r.out_dir for r in runs], out / "curves.png", window, title)
+    return path, window
