@@ -1,15 +1,31 @@
-"""Sphinx configuration of the lapctl documentation."""
+"""Sphinx configuration of the lapctl documentation.
 
+The API reference documents every object once, in the module that defines it
+(``lapctl.kinematics.arm.LaparoscopeArm``); the packages' ``__init__`` pages
+carry only their docstrings. Cross-references to the public, re-exported names
+(``:class:`lapctl.kinematics.LaparoscopeArm```) are resolved to the defining
+module by :func:`_resolve_reexport`, so the concept pages can use the short
+names users import.
+"""
+
+import importlib
 import os
 import sys
 
 sys.path.insert(0, os.path.abspath(".."))
+sys.path.insert(0, os.path.abspath("ext"))
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 project = "lapctl"
 author = "lapctl developers"
 copyright = "2026, lapctl developers"
-extensions = ["sphinx.ext.autodoc", "sphinx.ext.napoleon", "sphinx.ext.mathjax", "sphinx.ext.viewcode"]
+extensions = [
+    "sphinx.ext.autodoc",
+    "sphinx.ext.napoleon",
+    "sphinx.ext.mathjax",
+    "sphinx.ext.viewcode",
+    "lapctl_docs",
+]
 napoleon_google_docstring = True
 napoleon_numpy_docstring = False
 autodoc_member_order = "bysource"
@@ -19,3 +35,56 @@ nitpicky = False
 exclude_patterns = ["_build"]
 html_theme = "alabaster"
 html_static_path: list[str] = []
+
+
+def _canonical_name(target: str) -> str | None:
+    """The defining module's name for a re-exported ``lapctl`` object, or ``None``."""
+    parts = target.split(".")
+    if parts[0] != "lapctl":
+        return None
+    module = None
+    i = len(parts)
+    while i > 0:  # the longest importable module prefix
+        try:
+            module = importlib.import_module(".".join(parts[:i]))
+            break
+        except ImportError:
+            i -= 1
+    if module is None or i == len(parts):
+        return None
+    obj = getattr(module, parts[i], None)
+    owner = getattr(obj, "__module__", None)
+    qualname = getattr(obj, "__qualname__", None)
+    if not owner or not qualname or not owner.startswith("lapctl"):
+        return None
+    canonical = ".".join([owner, qualname, *parts[i + 1 :]])
+    return canonical if canonical != target else None
+
+
+def _resolve_reexport(app, env, node, contnode):  # type: ignore[no-untyped-def]
+    """``missing-reference`` handler: retry a ``py`` reference under its defining module."""
+    if node.get("refdomain") != "py":
+        return None
+    target = node.get("reftarget", "")
+    domain = env.get_domain("py")
+    canonical = _canonical_name(target)
+    if canonical is None:
+        # data and constants carry no __module__: look for one documented object
+        # under the same package with the same trailing name
+        parts = target.split(".")
+        if parts[0] != "lapctl" or len(parts) < 3:
+            return None
+        prefix, tail = ".".join(parts[:-1]) + ".", "." + parts[-1]
+        found = [k for k in domain.objects if k.startswith(prefix) and k.endswith(tail)]
+        if len(found) != 1:
+            return None
+        canonical = found[0]
+    return domain.resolve_xref(
+        env, node["refdoc"], app.builder, node["reftype"], canonical, node, contnode
+    )
+
+
+def setup(app):  # type: ignore[no-untyped-def]
+    """Register the cross-reference resolver."""
+    app.connect("missing-reference", _resolve_reexport)
+    return {"parallel_read_safe": True}
