@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import os
 import shlex
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -131,9 +130,30 @@ def _config(args: argparse.Namespace) -> Any:
     return DQNConfig.from_preset(args.preset, **overrides)
 
 
-def _command() -> str:
-    argv = sys.argv[1:] if Path(sys.argv[0]).name == "lapctl" else sys.argv
-    return ("lapctl " if Path(sys.argv[0]).name == "lapctl" else "") + shlex.join(argv)
+def _command(args: argparse.Namespace) -> str:
+    """The ``lapctl train`` command line equivalent to ``args`` (for the records)."""
+    words = ["lapctl", "train"]
+    if not args.resume:
+        words += ["--preset", args.preset, "--scenario", args.scenario, "--task", args.task]
+    for flag, value in (
+        ("--episodes", args.episodes),
+        ("--seeds", args.seeds),
+        ("--backend", args.backend),
+        ("--workers", args.workers),
+        ("--address", args.address),
+        ("--out", args.out),
+        ("--device", args.device),
+        ("--max-steps", None if args.resume else args.max_steps),
+        ("--threads", args.threads),
+        ("--checkpoint-every", None if args.resume else args.checkpoint_every),
+    ):
+        if value is not None:
+            words += [flag, str(value)]
+    if args.resume:
+        words.append("--resume")
+    if args.tensorboard and not args.resume:
+        words.append("--tensorboard")
+    return shlex.join(words)
 
 
 def _run_seeds(args: argparse.Namespace, out: Path) -> int:
@@ -158,7 +178,7 @@ def _run_seeds(args: argparse.Namespace, out: Path) -> int:
         device=args.device,
         num_threads=args.threads or 1,
         progress=not args.no_progress,
-        command=_command(),
+        command=_command(args),
     )
     for r in result.runs:
         print(
