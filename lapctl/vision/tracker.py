@@ -9,7 +9,11 @@ Per frame, :meth:`CamShiftTracker.update`
    adapts the window to the target's size and orientation;
 3. fits the ellipse to the image moments of the probability map inside the new
    window (padded by ``window_padding`` so that the target's tails are not
-   cut; :func:`lapctl.vision.fit_ellipse_moments`);
+   cut; :func:`lapctl.vision.fit_ellipse_moments`), then refits inside the
+   padded bounding box of the fitted ellipse until that box stops changing
+   (CAMShift's window can settle on part of a large or crescent-shaped target:
+   the marker ring partly hidden by the shaft); the search region grows when
+   the box leaves it;
 4. declares the target *lost* when the back-projected mass is below
    ``min_mass_px`` or the mean probability inside the fitted ellipse (the
    confidence) is below ``min_confidence``;
@@ -50,7 +54,10 @@ class CamShiftTracker:
         frame_shape: ``(H, W)`` or ``(H, W, 3)`` of the frames to come.
         window: Initial window ``(x, y, w, h)``; ``None`` starts with a global search.
         search_margin: Search-region growth on each side, as a fraction of the window size.
-        min_search_margin_px: Smallest growth on each side (px).
+        min_search_margin_px: Smallest growth on each side (px); ``None`` gives
+            ``max(8, W / 16)``: 8 px at 128×128, 32 px at 512×512, the same share
+            of the image (a step of the scope moves the image by the same share
+            at any resolution).
         window_padding: Padding of the moment window, fraction of the CAMShift window.
         min_mass_px: Smallest back-projected mass of a found target, in pixels of
             probability 1; ``None`` gives ``max(3, 2e-4 * H * W)`` (3.3 px at
@@ -58,6 +65,8 @@ class CamShiftTracker:
         min_confidence: Smallest mean probability inside the fitted ellipse.
         max_iterations: CAMShift's iteration limit.
         epsilon_px: CAMShift's convergence threshold (px).
+        max_refinements: Most refits of the moments inside the padded box of the
+            last fitted ellipse (they stop as soon as the box stops changing).
 
     Raises:
         ConfigurationError: On an invalid parameter.
@@ -71,12 +80,13 @@ class CamShiftTracker:
         window: Window | None = None,
         *,
         search_margin: float = 0.5,
-        min_search_margin_px: int = 8,
+        min_search_margin_px: int | None = None,
         window_padding: float = 0.25,
         min_mass_px: float | None = None,
         min_confidence: float = 0.25,
         max_iterations: int = 10,
         epsilon_px: float = 0.5,
+        max_refinements: int = 10,
     ) -> None:
         if not isinstance(model, ColorModel):
             raise ConfigurationError(f"model must be a ColorModel, got {type(model).__name__}")
@@ -89,7 +99,11 @@ class CamShiftTracker:
         self._shape = (h, w)
         self._camera = CameraIntrinsics(w, h)
         self._margin = _non_negative(search_margin, "search_margin")
-        self._min_margin = int(_non_negative(min_search_margin_px, "min_search_margin_px"))
+        self._min_margin = (
+            max(8, int(math.ceil(w / 16)))
+            if min_search_margin_px is None
+            else int(_non_negative(min_search_margin_px, "min_search_margin_px"))
+        )
         self._padding = _non_negative(window_padding, "window_padding")
         self._min_mass = (
             max(3.0, 2e-4 * h * w)
@@ -105,6 +119,15 @@ class CamShiftTracker:
             or max_iterations < 1
         ):
             raise ConfigurationError(f"max_iterations must be an int >= 1, got {max_iterations!r}")
+        if (
+            isinstance(max_refinements, bool)
+            or not isinstance(max_refinements, int)
+            or max_refinements < 1
+        ):
+            raise ConfigurationError(
+                f"max_refinements must be an int >= 1, got {max_refinements!r}"
+            )
+        self._refinements = max_refinements
         eps = _non_negative(epsilon_px, "epsilon_px")
         self._criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, max_iterations, eps)
         self._window: Window | None = None if window is None else as_window(window, self._shape)
@@ -229,32 +252,41 @@ class CamShiftTracker:
         fit = self._fit(prob, sub)
         if fit is None:
             return None
-        # one refinement: refit inside the padded bounding box of the fitted ellipse, so
-        # that a CAMShift window that cut part of the target off does not bias the fit
-        # (in frame coordinates); when that box leaves the search region, the target moved
-        # far: back-project the box itself
+        # refinement: refit inside the padded bounding box of the fitted ellipse until the
+        # box stops changing, so that a CAMShift window that cut part of the target off
+        # (mean shift converges on a part of a large or crescent-shaped target) does not
+        # bias the fit; each refit that grows the box takes in more of the target. When
+        # the box leaves the search region the target moved far or is large: back-project
+        # the union of the two (frame coordinates).
         ellipse, mass = fit
-        box = self._ellipse_box(
-            ellipse._replace(center=(ellipse.center[0] + rx, ellipse.center[1] + ry))
-        )
-        if box is not None:
+        last_box: Window | None = None
+        for _ in range(self._refinements):
+            box = self._ellipse_box(
+                ellipse._replace(center=(ellipse.center[0] + rx, ellipse.center[1] + ry))
+            )
+            if box is None or box == last_box:
+                break
+            last_box = box
             bx, by, bw, bh = box
             if bx < rx or by < ry or bx + bw > rx + rw or by + bh > ry + rh:
                 x0, y0 = min(bx, rx), min(by, ry)
                 x1, y1 = max(bx + bw, rx + rw), max(by + bh, ry + rh)
+                prob = backproject_region(frame, self._model, (x0, y0, x1 - x0, y1 - y0))
                 rx, ry, rw, rh = x0, y0, x1 - x0, y1 - y0
-                prob = backproject_region(frame, self._model, (rx, ry, rw, rh))
             fit = self._fit(prob, (bx - rx, by - ry, bw, bh))
             if fit is None:
                 return None
             ellipse, mass = fit
-        nx, ny = nx + region[0] - rx, ny + region[1] - ry  # window in the (grown) region
+        # the window tracked into the next frame: the box of the final fit (it covers the
+        # whole target, where CAMShift's window may cover a part of it)
+        if last_box is None:
+            last_box = (region[0] + nx, region[1] + ny, nw, nh)
         ellipse = ellipse._replace(center=(ellipse.center[0] + rx, ellipse.center[1] + ry))
         area = max(1.0, math.pi / 4.0 * ellipse.major * ellipse.minor)
         confidence = min(1.0, mass / area)
         if confidence < self._min_conf:
             return None
-        return self._estimate(ellipse, confidence, mass, (rx + nx, ry + ny, nw, nh))
+        return self._estimate(ellipse, confidence, mass, last_box)
 
     def _fit(self, prob: np.ndarray, sub: Window) -> tuple[Ellipse, float] | None:
         """Moment ellipse (crop coordinates) and mass of ``prob`` inside ``sub``."""
