@@ -3,6 +3,10 @@
 * ``.. lapctl-presets::`` renders the DQN presets of
   :data:`lapctl.policies.dqn.config.PRESETS` as a table, so the training page
   always shows the values ``lapctl train --preset`` uses.
+* ``.. lapctl-results:: PATH`` renders a recorded results file of
+  ``benchmarks/results/`` (Markdown: headings, paragraphs, pipe tables,
+  inline code) as part of the page (its ``# title`` left out), so the docs always show the recorded
+  numbers and the commands that produced them. A missing file is an error.
 * NamedTuple fields: autodoc documents each field of a ``NamedTuple`` as an
   attribute ("Alias for field number 0"), and napoleon documents the class's
   ``Attributes:`` section as attributes too, which Sphinx reports as duplicate
@@ -14,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import os
 import re
 from typing import Any
 
@@ -58,6 +63,107 @@ class PresetsDirective(SphinxDirective):
         container = nodes.container()
         self.state.nested_parse(StringList(lines, source="lapctl-presets"), 0, container)
         return list(container.children)
+
+
+def _inline(text: str) -> list[nodes.Node]:
+    """Markdown inline code (backticks) as literals; everything else as plain text."""
+    out: list[nodes.Node] = []
+    for i, part in enumerate(text.split("`")):
+        if part:
+            out.append(nodes.literal(part, part) if i % 2 else nodes.Text(part))
+    return out
+
+
+def _row(cells: list[str], header: bool = False) -> nodes.row:
+    row = nodes.row()
+    for cell in cells:
+        entry = nodes.entry()
+        entry += nodes.paragraph("", "", *_inline(cell))
+        row += entry
+    return row
+
+
+def _table(lines: list[str]) -> nodes.table:
+    rows = [[c.strip() for c in ln.strip().strip("|").split("|")] for ln in lines]
+    if len(rows) > 1 and all(set(c) <= set(":- ") for c in rows[1]):
+        head, body = rows[:1], rows[2:]
+    else:
+        head, body = [], rows
+    ncols = max(len(r) for r in rows)
+    table = nodes.table(classes=["lapctl-results"])
+    group = nodes.tgroup(cols=ncols)
+    table += group
+    for _ in range(ncols):
+        group += nodes.colspec(colwidth=1)
+    if head:
+        thead = nodes.thead()
+        thead += _row(head[0] + [""] * (ncols - len(head[0])))
+        group += thead
+    tbody = nodes.tbody()
+    for r in body:
+        tbody += _row(r + [""] * (ncols - len(r)))
+    group += tbody
+    return table
+
+
+def markdown_to_nodes(text: str) -> list[nodes.Node]:
+    """The subset of Markdown the results files use, as docutils nodes."""
+    out: list[nodes.Node] = []
+    block: list[str] = []
+    kind = ""
+
+    def flush() -> None:
+        nonlocal block, kind
+        if block and kind == "table":
+            out.append(_table(block))
+        elif block:
+            out.append(nodes.paragraph("", "", *_inline(" ".join(s.strip() for s in block))))
+        block, kind = [], ""
+
+    for line in text.splitlines():
+        if not line.strip():
+            flush()
+        elif line.startswith("# "):
+            flush()  # the file's title: the page gives its own heading
+        elif line.lstrip().startswith("#"):
+            flush()
+            title = line.lstrip("# ").strip()
+            out.append(nodes.rubric("", "", *_inline(title)))
+        elif line.lstrip().startswith("|"):
+            if kind != "table":
+                flush()
+            kind = "table"
+            block.append(line)
+        else:
+            if kind == "table":
+                flush()
+            kind = "text"
+            block.append(line)
+    flush()
+    return out
+
+
+class ResultsDirective(SphinxDirective):
+    """Render one recorded results file (Markdown) of ``benchmarks/results/``."""
+
+    required_arguments = 1
+    has_content = False
+
+    def run(self) -> list[nodes.Node]:
+        rel, path = self.env.relfn2path(self.arguments[0])
+        self.env.note_dependency(rel)
+        try:
+            with open(path, encoding="utf-8") as fh:
+                text = fh.read()
+        except OSError as exc:
+            raise self.error(f"lapctl-results: cannot read {self.arguments[0]!r}: {exc}") from exc
+        container = nodes.container(classes=["lapctl-results"])
+        shown = os.path.relpath(path, os.path.dirname(os.path.abspath(self.env.srcdir)))
+        container += nodes.paragraph(
+            "", "", nodes.Text("Recorded in "), nodes.literal(shown, shown), nodes.Text(":")
+        )
+        container.extend(markdown_to_nodes(text))
+        return [container]
 
 
 _SECTION = re.compile(r"^(\s*)(Attributes|Fields):\s*$")
@@ -124,5 +230,6 @@ def namedtuple_fields(
 def setup(app: Any) -> dict[str, Any]:
     """Register the directives and handlers."""
     app.add_directive("lapctl-presets", PresetsDirective)
+    app.add_directive("lapctl-results", ResultsDirective)
     app.connect("autodoc-process-docstring", namedtuple_fields, priority=400)
     return {"parallel_read_safe": True, "parallel_write_safe": True}
