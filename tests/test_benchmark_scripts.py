@@ -1,0 +1,137 @@
+"""The suite scripts under benchmarks/ run end to end with tiny counts and write their records."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from lapctl.policies.dqn.config import DQNConfig
+from lapctl.policies.dqn.multiseed import seed_dir, train_seeds
+
+BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
+SMALL = ["--image-size", "64", "--workers", "1", "--quiet"]
+
+
+def run_script(name, *args, cwd):
+    proc = subprocess.run(
+        [sys.executable, str(BENCHMARKS / name), *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    return proc
+
+
+def check_record(meta, script):
+    assert script in meta["command"]
+    assert meta["commit"] is None or len(meta["commit"]) == 40
+    assert meta["machine"]["cpu_count"] >= 1
+
+
+@pytest.fixture(scope="module")
+def tiny_runs(tmp_path_factory):
+    """Three tiny runs of one setting (seeds 1-3), at the 64 px image size of SMALL."""
+    root = tmp_path_factory.mktemp("runs")
+    config = DQNConfig.from_preset("paper", episodes=2, max_steps=3, image_size=64)
+    train_seeds(config, root / "paper", [1, 2, 3], workers=1, progress=False)
+    return root
+
+
+def test_suite_scenarios(tmp_path):
+    out = tmp_path / "out"
+    proc = run_script(
+        "suite_scenarios.py", "--episodes", "1", *SMALL, "--out", str(out), cwd=tmp_path
+    )
+    assert proc.returncode == 0, proc.stderr
+    for name in (
+        "results.json",
+        "results.csv",
+        "results.md",
+        "meta.json",
+        "suite.json",
+        "suite.md",
+    ):
+        assert (out / name).is_file(), name
+    assert (out / "success.png").is_file()
+    cells = json.loads((out / "results.json").read_text())
+    assert {c["task"] for c in cells} == {"recover"}
+    assert {c["scenario"] for c in cells} == {"A", "B", "C"}
+    assert {"random", "ibvs", "ibvs-discrete", "ibvs-oracle"} <= {c["controller"] for c in cells}
+    suite = json.loads((out / "suite.json").read_text())
+    check_record(suite["meta"], "suite_scenarios.py")
+    assert len(suite["rows"]) == len(cells)
+    assert "steps to success" in proc.stdout and "| ibvs-oracle | A |" in proc.stdout
+
+
+def test_suite_table2(tmp_path):
+    out = tmp_path / "out"
+    args = ["--track-episodes", "1", "--scenarios", "A", "--trajectories", "line", *SMALL]
+    proc = run_script("suite_table2.py", *args, "--out", str(out), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    cells = json.loads((out / "results.json").read_text())
+    assert {(c["task"], c["scenario"], c["trajectory"]) for c in cells} == {("track", "A", "line")}
+    assert "ibvs-gated" in {c["controller"] for c in cells}  # the tracking-only controller joins
+    check_record(json.loads((out / "meta.json").read_text()), "suite_table2.py")
+    assert (out / "suite.md").read_text().startswith("# suite_table2")
+
+
+def test_two_dqn_models_side_by_side(tmp_path, tiny_runs):
+    out = tmp_path / "out"
+    models = ",".join(
+        f"{name}={seed_dir(tiny_runs / 'paper', s) / 'model.safetensors'}"
+        for name, s in (("paper", 1), ("improved", 2))
+    )
+    args = ["--episodes", "1", "--scenarios", "A", "--controllers", "random,dqn"]
+    proc = run_script(
+        "suite_scenarios.py", *args, "--dqn-models", models, *SMALL, "--out", str(out), cwd=tmp_path
+    )
+    assert proc.returncode == 0, proc.stderr
+    cells = json.loads((out / "results.json").read_text())
+    assert sorted(c["controller"] for c in cells) == ["dqn-improved", "dqn-paper", "random"]
+
+
+def test_suite_training_curves(tmp_path, tiny_runs):
+    out = tmp_path / "out"
+    proc = run_script(
+        "suite_training_curves.py", "--root", str(tiny_runs), "--window", "1", "--out", str(out),
+        cwd=tmp_path,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    for name in ("summary.json", "summary.csv", "summary.md", "curves_paper_recover_A.png"):
+        assert (out / name).is_file(), name
+    data = json.loads((out / "summary.json").read_text())
+    check_record(data["meta"], "suite_training_curves.py")
+    (group,) = data["groups"]
+    assert group["seeds"] == [1, 2, 3] and [r["episodes"] for r in group["runs"]] == [2, 2, 2]
+    # fewer seeds than --min-seeds: a clear error, exit 2
+    proc = run_script(
+        "suite_training_curves.py", "--root", str(tiny_runs), "--min-seeds", "4",
+        "--out", str(tmp_path / "none"), cwd=tmp_path,
+    )  # fmt: skip
+    assert proc.returncode == 2 and "no group of run folders has 4 seeds" in proc.stderr
+
+
+def test_scaling_smoke(tmp_path):
+    pytest.importorskip("ray")
+    out = tmp_path / "out"
+    args = ["--controllers", "random", "--episodes", "2", "--batch-size", "1", "--image-size", "64"]
+    proc = run_script("scaling.py", *args, "--out", str(out), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads((out / "scaling.json").read_text())
+    assert set(data["timings_s"]) == {"local-1", "local-2", "ray-1", "ray-2"}
+    assert data["identical_results"] is True
+    assert "local-1 / local-2 (total)" in data["speedups"]
+    check_record(data, "scaling.py")
+    assert (out / "scaling.md").is_file()
+
+
+def test_bad_controller_is_one_line_exit_2(tmp_path):
+    proc = run_script(
+        "suite_scenarios.py", "--controllers", "nope", "--out", str(tmp_path / "o"), cwd=tmp_path
+    )
+    assert proc.returncode == 2
+    lines = [ln for ln in proc.stderr.splitlines() if not ln.startswith("pybullet build time")]
+    assert len(lines) == 1 and "unknown controller 'nope'" in lines[0]
