@@ -249,18 +249,17 @@ def _run_local(
             tick()
         return runs
     ctx = mp.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    try:
         futures: list[Future[SeedRun]] = [pool.submit(train_one_seed, j) for j in jobs]
-        try:
-            pending = set(futures)
-            while pending:
-                _, pending = wait(pending, timeout=_POLL_S, return_when=FIRST_COMPLETED)
-                tick()
-            return [f.result() for f in futures]
-        except BaseException:
-            for f in futures:
-                f.cancel()
-            raise
+        pending = set(futures)
+        while pending:
+            _, pending = wait(pending, timeout=_POLL_S, return_when=FIRST_COMPLETED)
+            tick()
+        return [f.result() for f in futures]
+    finally:
+        # seeds not started yet are dropped; a failed seed does not stop the others' runs
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _run_ray(
