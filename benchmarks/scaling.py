@@ -144,7 +144,7 @@ def run(argv: Sequence[str] | None = None) -> int:
         ratios["ray-1 / ray-2 (total)"] = _ratio(timings, "ray-1", "ray-2", "total_s")
         ratios["ray-1 / ray-2 (run, without ray.init)"] = _ratio(timings, "ray-1", "ray-2", "run_s")
         ratios["local-2 / ray-2 (total)"] = _ratio(timings, "local-2", "ray-2", "total_s")
-    record = {
+    record: dict[str, Any] = {
         "command": command_line(),
         "commit": git_commit(),
         "machine": machine(),
