@@ -52,36 +52,51 @@ def _canonical_name(target: str) -> str | None:
             i -= 1
     if module is None or i == len(parts):
         return None
-    obj = getattr(module, parts[i], None)
-    owner = getattr(obj, "__module__", None)
-    qualname = getattr(obj, "__qualname__", None)
-    if not owner or not qualname or not owner.startswith("lapctl"):
-        return None
-    canonical = ".".join([owner, qualname, *parts[i + 1 :]])
+    # walk the attributes; the deepest one that knows where it was defined
+    # (classes, functions, methods) names the rest
+    obj, canonical = module, None
+    for j in range(i, len(parts)):
+        obj = getattr(obj, parts[j], None)
+        if obj is None:
+            break
+        owner = getattr(obj, "__module__", None)
+        qualname = getattr(obj, "__qualname__", None)
+        if isinstance(owner, str) and owner.startswith("lapctl") and isinstance(qualname, str):
+            canonical = ".".join([owner, qualname, *parts[j + 1 :]])
     return canonical if canonical != target else None
 
 
 def _resolve_reexport(app, env, node, contnode):  # type: ignore[no-untyped-def]
-    """``missing-reference`` handler: retry a ``py`` reference under its defining module."""
+    """``missing-reference`` handler: retry a ``py`` reference under its defining module.
+
+    A short name in a docstring (``:class:`Thresholds```) is looked up in the
+    module (and class) the docstring belongs to, as Python would.
+    """
     if node.get("refdomain") != "py":
         return None
     target = node.get("reftarget", "")
     domain = env.get_domain("py")
-    canonical = _canonical_name(target)
-    if canonical is None:
-        # data and constants carry no __module__: look for one documented object
-        # under the same package with the same trailing name
-        parts = target.split(".")
-        if parts[0] != "lapctl" or len(parts) < 3:
-            return None
-        prefix, tail = ".".join(parts[:-1]) + ".", "." + parts[-1]
-        found = [k for k in domain.objects if k.startswith(prefix) and k.endswith(tail)]
-        if len(found) != 1:
-            return None
-        canonical = found[0]
-    return domain.resolve_xref(
-        env, node["refdoc"], app.builder, node["reftype"], canonical, node, contnode
-    )
+    module, cls = node.get("py:module"), node.get("py:class")
+    candidates = [target]
+    if not target.startswith("lapctl.") and module:
+        if cls:
+            candidates.append(f"{module}.{cls}.{target}")
+        candidates.append(f"{module}.{target}")
+    for full in candidates:
+        canonical = _canonical_name(full)
+        if canonical is None and full.startswith("lapctl.") and full.count(".") >= 2:
+            # data and constants carry no __module__: look for the one documented
+            # object under the same package with the same trailing name
+            prefix, tail = full.rsplit(".", 1)
+            found = [
+                k for k in domain.objects if k.startswith(prefix + ".") and k.endswith("." + tail)
+            ]
+            canonical = found[0] if len(found) == 1 else None
+        if canonical is not None and canonical in domain.objects:
+            return domain.resolve_xref(
+                env, node["refdoc"], app.builder, node["reftype"], canonical, node, contnode
+            )
+    return None
 
 
 def setup(app):  # type: ignore[no-untyped-def]

@@ -12,6 +12,11 @@
   ``Attributes:`` section as attributes too, which Sphinx reports as duplicate
   objects. :func:`namedtuple_fields` moves the descriptions of an
   ``Attributes:`` (or ``Fields:``) section of a NamedTuple onto its fields.
+* Sentence-like first lines: napoleon reads the first line of an attribute
+  or property docstring as ``type: description``, so "Discrete actions of
+  the task: 6 for recovery" would get the type "Discrete actions of the
+  task". lapctl gives types as annotations, never inline;
+  :func:`restore_inline_colon` puts such a sentence back together.
 """
 
 from __future__ import annotations
@@ -227,9 +232,34 @@ def namedtuple_fields(
                 lines[:] = [" ".join(s for s in entries[field] if s), ""]
 
 
+def _sentence_like(text: str) -> bool:
+    return " " in text and text[:1].isupper() and not any(c in text for c in "|[]")
+
+
+def restore_inline_colon(
+    app: Any, what: str, name: str, obj: Any, options: Any, lines: list[str]
+) -> None:
+    """``autodoc-process-docstring`` handler (runs after napoleon's)."""
+    if what not in {"attribute", "data", "property"}:
+        return
+    for i, line in enumerate(lines):
+        if line.startswith(":type: ") and _sentence_like(line[len(":type: ") :]):
+            sentence = line[len(":type: ") :]
+            del lines[i]
+            if i and not lines[i - 1].strip():
+                del lines[i - 1]
+            first = next((j for j, ln in enumerate(lines) if ln.strip()), None)
+            if first is None:
+                lines.insert(0, sentence)
+            else:
+                lines[first] = f"{sentence}: {lines[first].lstrip()}"
+            return
+
+
 def setup(app: Any) -> dict[str, Any]:
     """Register the directives and handlers."""
     app.add_directive("lapctl-presets", PresetsDirective)
     app.add_directive("lapctl-results", ResultsDirective)
     app.connect("autodoc-process-docstring", namedtuple_fields, priority=400)
+    app.connect("autodoc-process-docstring", restore_inline_colon, priority=600)
     return {"parallel_read_safe": True, "parallel_write_safe": True}
