@@ -19,8 +19,8 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 lint: $(STAMP)
-	$(BIN)/ruff check lapctl tests benchmarks
-	$(BIN)/ruff format --check lapctl tests benchmarks
+	$(BIN)/ruff check lapctl tests benchmarks examples docs/scripts docs/ext
+	$(BIN)/ruff format --check lapctl tests benchmarks examples docs/scripts docs/ext
 
 typecheck: $(STAMP)
 	$(BIN)/mypy lapctl
@@ -28,6 +28,7 @@ typecheck: $(STAMP)
 pytest: $(STAMP)
 	$(BIN)/python -m pytest -n 2 lapctl tests
 
+# pytest also builds the docs with warnings as errors (tests/test_docs.py) and runs examples/.
 test: lint typecheck pytest
 
 bench: $(STAMP)

@@ -50,7 +50,13 @@ def sim_frames(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarra
         obs1, _, _, _, _ = env.step(0)
         frames += [obs0, obs1]
         env.close()
-    return frames[0], frames[1], frames[2], frames[3], f"simulator, LapRecover-v0, 512 px, seed {seed}"
+    return (
+        frames[0],
+        frames[1],
+        frames[2],
+        frames[3],
+        f"simulator, LapRecover-v0, 512 px, seed {seed}",
+    )
 
 
 def synthetic_frames() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, str]:
@@ -59,8 +65,12 @@ def synthetic_frames() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, 
     b0, _ = draw_instrument(bg, (230.0, 300.0), -0.6, jaw_length_px=56, width_px=16)
     b1, _ = draw_instrument(bg, (240.0, 296.0), -0.62, jaw_length_px=56, width_px=16)
     plain = tissue_background((512, 512), rng)
-    c0, _ = draw_instrument(plain, (230.0, 300.0), -0.6, jaw_length_px=56, width_px=16, marker=False)
-    c1, _ = draw_instrument(plain, (240.0, 296.0), -0.62, jaw_length_px=56, width_px=16, marker=False)
+    c0, _ = draw_instrument(
+        plain, (230.0, 300.0), -0.6, jaw_length_px=56, width_px=16, marker=False
+    )
+    c1, _ = draw_instrument(
+        plain, (240.0, 296.0), -0.62, jaw_length_px=56, width_px=16, marker=False
+    )
     return (
         degrade(b0, rng, noise_std=4),
         degrade(b1, rng, noise_std=4),

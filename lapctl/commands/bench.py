@@ -16,9 +16,11 @@ from lapctl.errors import ConfigurationError
 
 __all__ = ["add_parser", "run", "FULL_RECOVER_EPISODES", "FULL_TRACK_EPISODES"]
 
-#: The paper's counts: 5000 recovery tests per scenario, 500 per trajectory per scenario.
+#: The paper's count of recovery tests per scenario (``--full``).
 FULL_RECOVER_EPISODES = 5000
+#: The paper's count of tracking tests per trajectory per scenario (``--full``).
 FULL_TRACK_EPISODES = 500
+#: Recovery episodes per cell without ``--episodes`` (sized for ``make bench`` ≈ 5 min on 2 cores).
 DEFAULT_RECOVER_EPISODES = 20
 
 

@@ -16,6 +16,7 @@ from lapctl.evaluation.summary import CellResult
 
 __all__ = ["write_results", "markdown_table", "atomic_write_text", "check_out_dir", "CSV_FIELDS"]
 
+#: Columns of ``results.csv``, in order.
 CSV_FIELDS: tuple[str, ...] = (
     "controller", "task", "scenario", "trajectory", "episodes", "successes", "success_rate",
     "ci95_low", "ci95_high", "mean_steps", "center_error_px", "size_error", "time_in_tolerance",

@@ -22,7 +22,7 @@ from lapctl.evaluation.cells import Cell, episode_seeds
 from lapctl.evaluation.controllers import build_controller
 from lapctl.evaluation.episode import EpisodeResult, run_episode
 
-__all__ = ["Batch", "run_batch", "run_cells", "BACKENDS"]
+__all__ = ["Batch", "make_batches", "run_batch", "run_cells", "BACKENDS"]
 
 BACKENDS: tuple[str, ...] = ("local", "ray")
 _ENV_IDS = {"recover": "lapctl/LapRecover-v0", "track": "lapctl/LapTrack-v0"}

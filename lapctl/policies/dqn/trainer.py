@@ -74,6 +74,7 @@ __all__ = [
 #: Builds the env of one scenario (``"A"``, ``"B"`` or ``"C"``).
 EnvFactory = Callable[[str], Any]
 
+#: Columns of a run's ``log.csv``, one row per episode.
 LOG_COLUMNS: tuple[str, ...] = (
     "episode",
     "scenario",
