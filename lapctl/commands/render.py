@@ -87,6 +87,7 @@ def run(args: argparse.Namespace) -> int:
 
     import lapctl  # noqa: F401
     from lapctl.evaluation.controllers import CONTROLLERS, build_controller, supports
+    from lapctl.evaluation.episode import policy_seed
 
     out = Path(args.out)
     suffix = out.suffix.lower()
@@ -120,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
     frames = []
     try:
         obs, info = env.reset(seed=args.seed)
-        policy.reset(seed=args.seed)
+        policy.reset(seed=policy_seed(args.seed))
         frames.append(annotate(obs, info, 0, 0.0, args.scale))
         step = 0
         while True:

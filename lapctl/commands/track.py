@@ -199,7 +199,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigurationError("--tip-region needs --markerless")
     frames, total, fps = read_frames(Path(args.video))
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    from lapctl.evaluation.report import check_out_dir
+
+    out = check_out_dir(out)
     csv_path, video_path = out / "track.csv", out / "annotated.mp4"
     tmp_csv, tmp_video = out / ".track.csv.part", out / ".annotated.part.mp4"
     writer: cv2.VideoWriter | None = None

@@ -11,7 +11,20 @@ import numpy as np
 
 from lapctl.policies.base import Policy
 
-__all__ = ["EpisodeResult", "run_episode"]
+__all__ = ["EpisodeResult", "run_episode", "policy_seed"]
+
+
+def policy_seed(seed: int) -> int:
+    """The policy's own seed for an episode seeded ``seed``.
+
+    Gymnasium's ``np_random(seed)`` is ``np.random.default_rng(seed)``; a
+    policy seeded with the same number would draw the very bits that placed
+    the instrument. A derived, independent stream avoids that.
+
+    >>> policy_seed(3) != 3
+    True
+    """
+    return int(np.random.SeedSequence([int(seed), 0x9071C7]).generate_state(1)[0])
 
 
 @dataclass(frozen=True)
@@ -51,7 +64,7 @@ def run_episode(
 ) -> EpisodeResult:
     """Reset ``env`` with ``seed``, play ``policy`` to the end, return the measurements."""
     obs, info = env.reset(seed=seed)
-    policy.reset(seed=seed)
+    policy.reset(seed=policy_seed(seed))
     unwrapped: Any = env.unwrapped
     arm = unwrapped.arm
     lower, upper = arm.lower - 1e-9, arm.upper + 1e-9

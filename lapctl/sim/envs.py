@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from lapctl._validation import choice
+from lapctl._validation import as_finite_vector, choice
 from lapctl.errors import ConfigurationError, SimulationError
 from lapctl.kinematics.arm import LaparoscopeArm
 from lapctl.kinematics.camera import DEFAULT_FOV_Y_DEG, CameraIntrinsics
@@ -272,6 +272,11 @@ class LapRecoverEnv(_LapEnv):
     """
 
     def __init__(self, *, terminate_on_success: bool = True, **kwargs: Any) -> None:
+        if "trajectory" in kwargs:
+            raise ConfigurationError(
+                "the recovery task has no trajectory (the instrument stays put); "
+                "use lapctl/LapTrack-v0 for trajectory='random'|'line'|'curve'"
+            )
         super().__init__(**kwargs)
         self.terminate_on_success = bool(terminate_on_success)
 
@@ -291,12 +296,7 @@ class LapRecoverEnv(_LapEnv):
         self._scene.set_q(self._q)
         self._new_texture()
         if options and "features" in options:
-            try:
-                wanted = np.asarray(options["features"], dtype=float).reshape(3)
-            except (TypeError, ValueError) as exc:
-                raise ConfigurationError(
-                    "options['features'] must be three numbers (x, y, size)"
-                ) from exc
+            wanted = as_finite_vector(options["features"], 3, "options['features'] (x, y, size)")
             obs = self._place_at_features(wanted)
         else:
             obs = self._sample_start()

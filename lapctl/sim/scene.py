@@ -129,6 +129,8 @@ class LaparoscopeScene:
                 physicsClientId=cid,
             )
         self._tissue_id = self._make_tissue()
+        self._textures: dict[int, int] = {}
+        self._current_texture = -1
         self.set_texture_seed(texture_seed)
 
     def _make_tissue(self) -> int:
@@ -149,17 +151,25 @@ class LaparoscopeScene:
         )
 
     def set_texture_seed(self, seed: int) -> None:
-        """Paint the tissue: plain red in A and C, the seeded texture in B."""
-        img = (
-            tissue_texture(int(seed), size=512)
-            if self.scenario == "B"
-            else plain_tissue_texture(16)
-        )
-        path = self._tmpdir / f"tissue_{self.scenario}_{int(seed)}.png"
-        if not path.exists():
+        """Paint the tissue: plain red in A and C, the seeded texture in B.
+
+        Each texture is generated and loaded once per scene and reused (PyBullet
+        never frees a loaded texture).
+        """
+        key = int(seed) if self.scenario == "B" else 0
+        tex = self._textures.get(key)
+        if tex is None:
+            img = (
+                tissue_texture(key, size=512) if self.scenario == "B" else plain_tissue_texture(16)
+            )
+            path = self._tmpdir / f"tissue_{self.scenario}_{key}.png"
             if not cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
                 raise SimulationError(f"could not write the tissue texture to {path}")
-        tex = p.loadTexture(str(path), physicsClientId=self._client)
+            tex = int(p.loadTexture(str(path), physicsClientId=self._client))
+            self._textures[key] = tex
+        if tex == self._current_texture:
+            return
+        self._current_texture = tex
         p.changeVisualShape(
             self._tissue_id,
             -1,

@@ -152,7 +152,15 @@ def _as_weight_map(weights: Any) -> np.ndarray:
     if isinstance(weights, (str, bytes)) or weights is None:
         raise VisionError(f"weights must be a 2-D numeric array, got {type(weights).__name__}")
     try:
-        w = np.array(weights, dtype=np.float64, copy=True)
+        raw = np.asarray(weights)
+    except (TypeError, ValueError) as exc:
+        raise VisionError(
+            f"weights must be a 2-D numeric array, got {type(weights).__name__}"
+        ) from exc
+    if np.iscomplexobj(raw):
+        raise VisionError("weights must be real, got a complex array")
+    try:
+        w = np.array(raw, dtype=np.float64, copy=True)
     except (TypeError, ValueError) as exc:
         raise VisionError(
             f"weights must be a 2-D numeric array, got {type(weights).__name__}"

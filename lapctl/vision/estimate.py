@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from lapctl.errors import VisionError
 from lapctl.vision.frames import Window
 
 __all__ = ["InstrumentEstimate"]
@@ -62,6 +63,22 @@ class InstrumentEstimate:
         object.__setattr__(self, "features", _frozen(self.features))
         for name in ("major", "minor", "angle", "confidence", "mass"):
             object.__setattr__(self, name, float(getattr(self, name)))
+        if self.center.shape != (2,) or self.features.shape != (3,):
+            raise VisionError(
+                f"InstrumentEstimate needs center (2,) and features (3,), got "
+                f"{self.center.shape} and {self.features.shape}"
+            )
+        values = (
+            *self.center,
+            *self.features,
+            self.major,
+            self.minor,
+            self.angle,
+            self.confidence,
+            self.mass,
+        )
+        if not np.all(np.isfinite(values)):
+            raise VisionError("InstrumentEstimate values must be finite (never NaN)")
 
     @classmethod
     def not_found(cls) -> InstrumentEstimate:

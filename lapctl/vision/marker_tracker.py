@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from lapctl.errors import ConfigurationError
 from lapctl.vision.color_model import marker_color_model
 from lapctl.vision.detection import find_marker
 from lapctl.vision.frames import Window, as_rgb_frame, as_window
@@ -60,5 +61,8 @@ class MarkerTracker(CamShiftTracker):
         """
         frame = as_rgb_frame(frame)
         window = find_marker(frame) if roi is None else as_window(roi, frame.shape)
-        model = marker_color_model(frame, window, **(model_options or {}))
-        return cls(model, frame.shape, window, **tracker_options)
+        try:
+            model = marker_color_model(frame, window, **(model_options or {}))
+            return cls(model, frame.shape, window, **tracker_options)
+        except TypeError as exc:  # an unknown keyword option
+            raise ConfigurationError(f"invalid MarkerTracker option: {exc}") from exc

@@ -24,7 +24,7 @@ class InstrumentTipTracker(CamShiftTracker):
     The colour model is the saturation and value of the instrument's steel jaw
     (low saturation, bright) against saturated red tissue; the black shaft is
     masked out by value, so the tracked region is the distal tip. The estimate
-    has the same meaning as :class:`MarkerTracker`'s: the centre of the tip
+    has the same meaning as :class:`~lapctl.vision.MarkerTracker`'s: the centre of the tip
     region and its major axis. Unlike the marker disc's, the jaw's apparent
     length depends on its tilt as well as its distance, so ``size`` is a
     rougher depth cue here (``benchmarks/perf_vision.py`` measures how rough).
@@ -116,5 +116,8 @@ class InstrumentTipTracker(CamShiftTracker):
         """
         frame = as_rgb_frame(frame)
         window = find_instrument_tip(frame) if roi is None else as_window(roi, frame.shape)
-        model = instrument_color_model(frame, window, **(model_options or {}))
-        return cls(model, frame.shape, window, geometry=geometry, **tracker_options)
+        try:
+            model = instrument_color_model(frame, window, **(model_options or {}))
+            return cls(model, frame.shape, window, geometry=geometry, **tracker_options)
+        except TypeError as exc:  # an unknown keyword option
+            raise ConfigurationError(f"invalid InstrumentTipTracker option: {exc}") from exc

@@ -1,19 +1,8 @@
 import csv
 
-import gymnasium
 import pytest
 
 from lapctl.cli import main
-
-
-def real_env_available() -> bool:
-    try:
-        import lapctl  # noqa: F401
-
-        gymnasium.spec("lapctl/LapRecover-v0")
-    except Exception:
-        return False
-    return True
 
 
 def test_bad_episodes_exit_2_with_one_line(tmp_path, capsys):
@@ -43,7 +32,6 @@ def test_unknown_preset_is_an_argparse_error(tmp_path):
     assert exc.value.code == 2
 
 
-@pytest.mark.skipif(not real_env_available(), reason="lapctl/LapRecover-v0 is not built yet")
 def test_train_tiny_budget_and_resume(tmp_path, capsys):
     out = tmp_path / "run"
     args = [

@@ -30,17 +30,6 @@ def test_fallbacks():
     assert move_label({}) == 1
 
 
-def real_env_available() -> bool:
-    try:
-        import lapctl  # noqa: F401
-
-        gymnasium.spec("lapctl/LapRecover-v0")
-    except Exception:
-        return False
-    return True
-
-
-@pytest.mark.skipif(not real_env_available(), reason="lapctl/LapRecover-v0 is not built yet")
 def test_labels_agree_with_the_env_success_box():
     env = gymnasium.make("lapctl/LapRecover-v0", max_steps=15)
     env.action_space.seed(0)

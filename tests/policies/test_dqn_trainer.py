@@ -193,17 +193,6 @@ def test_tensorboard_and_curves(tmp_path):
         plot_training_curves(runs, tmp_path / "x.png")
 
 
-def real_env_available() -> bool:
-    try:
-        import lapctl  # noqa: F401
-
-        gymnasium.spec("lapctl/LapRecover-v0")
-    except Exception:
-        return False
-    return True
-
-
-@pytest.mark.skipif(not real_env_available(), reason="lapctl/LapRecover-v0 is not built yet")
 def test_smoke_on_the_real_env_with_resume(tmp_path):
     out = tmp_path / "real"
     cfg = DQNConfig.from_preset(
@@ -228,3 +217,12 @@ def test_smoke_on_the_real_env_with_resume(tmp_path):
     assert [r["episode"] for r in log] == ["1", "2", "3"]
     assert all(1 <= int(r["steps"]) <= 6 for r in log)
     assert load_model(out / "model.safetensors").network.n_actions == 6
+
+
+def test_run_stopped_before_its_first_checkpoint_can_start_over(tmp_path):
+    out = tmp_path / "early"
+    out.mkdir()
+    (out / "log.csv").write_text("episode\n1\n")  # what an interrupted first episode leaves
+    cfg = tiny(episodes=2)
+    Trainer(cfg, out, seed=0, env_factory=blob_factory, progress=False).train()
+    assert len(rows(out / "log.csv")) == 2

@@ -256,3 +256,20 @@ def test_recover_without_termination_on_success_keeps_going():
     _, r, term, trunc, info = env.step(4)
     assert trunc and info["success"] is True
     env.close()
+
+
+def test_recover_has_no_trajectory_and_nan_start_features_are_refused():
+    with pytest.raises(ConfigurationError, match="no trajectory"):
+        gym.make("lapctl/LapRecover-v0", trajectory="line")
+    env = gym.make("lapctl/LapRecover-v0", image_size=32)
+    with pytest.raises(ConfigurationError, match="finite"):
+        env.reset(seed=0, options={"features": (np.nan, 0.0, 0.15)})
+    env.close()
+
+
+def test_scenario_b_textures_are_loaded_once_and_reused():
+    env = gym.make("lapctl/LapRecover-v0", scenario="B", image_size=32)
+    for s in range(30):
+        env.reset(seed=s)
+    assert 1 <= len(env.unwrapped._scene._textures) <= 8
+    env.close()

@@ -228,7 +228,7 @@ def _check_folders(jobs: Sequence[SeedJob], resume: bool) -> None:
     """Refuse before anything starts: every folder must (not) hold a run."""
     for job in jobs:
         folder = Path(job.out_dir)
-        has_run = (folder / "checkpoint.pt").exists() or (folder / "log.csv").exists()
+        has_run = (folder / "checkpoint.pt").exists()
         if resume and not (folder / "checkpoint.pt").is_file():
             raise CheckpointError(f"no checkpoint to resume in {folder} (seed {job.seed})")
         if not resume and has_run:
@@ -312,9 +312,9 @@ def _git_commit() -> str | None:
 
 
 def _write_json(path: Path, data: Any) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    from lapctl.evaluation.report import atomic_write_text
+
+    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
 def train_seeds(

@@ -213,10 +213,13 @@ class Trainer:
         self._env_factory = env_factory or (lambda scenario: make_env(self.config, scenario))
         self._envs: dict[str, Any] = {}
         if not _resuming:
-            if (self.out_dir / "checkpoint.pt").exists() or (self.out_dir / "log.csv").exists():
+            if (self.out_dir / "checkpoint.pt").exists():
                 raise ConfigurationError(
                     f"{self.out_dir} already holds a training run; pass resume or another folder"
                 )
+            # a run stopped before its first checkpoint left only a log: nothing to resume,
+            # so it starts over (the stale log would otherwise be appended to)
+            (self.out_dir / "log.csv").unlink(missing_ok=True)
             self._prepare_out_dir()
         if config.num_threads is not None:
             torch.set_num_threads(config.num_threads)
