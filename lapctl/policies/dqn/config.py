@@ -7,10 +7,10 @@ starts after 200 steps, one update every 5 steps, the target network copied
 every 200 updates, 8000 episodes, squared TD error. ``improved`` changes what
 measurement and the DQN literature say helps: Double DQN, 3-step returns, the
 Huber loss, Adam with gradient clipping, and an ε schedule that decays from 1.
-It also learns from batches of 32 every 4 steps: one update of the Table 1
-network on a batch of 32 takes about 0.2 s on one CPU core of the project's
-machine (measured: 0.20 s with 1 thread, 0.43 s for a batch of 64), so the
-update budget, not the env, sets the training time there.
+It also learns from batches of 32 every 4 steps: on the project's 2-core CPU
+one update, not the env, sets the training time (an update of batch 64 costs
+about twice one of batch 32; ``benchmarks/perf_dqn_update.py`` records the
+figures in ``benchmarks/results/perf_dqn_update.md``).
 
 This module does not import torch.
 
