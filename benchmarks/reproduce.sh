@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# Every recorded number under benchmarks/results/, in the order they were produced
+# for this release. Run from the repository root after `make venv`.
+# The training runs take about an hour each on 2 CPU cores; the rest about 40 minutes.
+set -euo pipefail
+PY=.venv/bin/python
+LAPCTL=.venv/bin/lapctl
+
+# 1. training (the shipped model; the three seeds of the improved preset's curve)
+$LAPCTL train --preset improved --scenario mixed --episodes 2500 --seed 0 --out runs/dqn_ship --threads 1 --no-progress
+$LAPCTL train --preset improved --scenario A --episodes 1000 --seed 1 --out runs/improved_A_s1 --threads 1 --no-progress
+$LAPCTL train --preset improved --scenario A --episodes 1000 --seeds 2,3 --workers 2 --out runs/improved_A --no-progress
+
+# 2. evaluation of the shipped model on fresh seeds, and packaging with its card
+$LAPCTL eval runs/dqn_ship/model.safetensors --scenarios A,B,C --episodes 1000 --out benchmarks/results/dqn_eval_recover --quiet
+$LAPCTL eval runs/dqn_ship/model.safetensors --tasks track --scenarios A,B,C --track-episodes 30 --out benchmarks/results/dqn_eval_track --quiet
+$PY benchmarks/ship_model.py runs/dqn_ship benchmarks/results/dqn_eval_recover benchmarks/results/dqn_eval_track
+
+# 3. the controller comparison (paper's scenario table and Table 2, reduced counts)
+$PY benchmarks/suite_scenarios.py --episodes 1000 --workers 2 --quiet
+$PY benchmarks/suite_table2.py --track-episodes 30 --workers 2 --quiet
+$PY benchmarks/suite_training_curves.py --root runs
+
+# 4. performance
+$PY benchmarks/ibvs_convergence.py --episodes 10 --steps 40
+$PY benchmarks/perf_qp.py
+$PY benchmarks/perf_vision.py
+$PY benchmarks/perf_sim.py
+$PY benchmarks/perf_dqn.py --steps 1500 --repeats 3 --threads 1
+$PY benchmarks/perf_dqn_update.py
+$PY benchmarks/scaling.py --repeats 3
