@@ -30,12 +30,23 @@ def main() -> None:
     ap.add_argument("eval", type=Path, nargs="+")
     ap.add_argument("--train-command", default=None, help="the exact command that trained the run")
     ap.add_argument("--wall-s", type=float, default=None, help="total training wall time (s)")
+    ap.add_argument(
+        "--code-commit",
+        default=None,
+        help="the commit whose training code the run used, when it differs from the one recorded at the end",
+    )
+    ap.add_argument("--note", default=None, help="a note for the card (how the run was made)")
     args = ap.parse_args()
     card = json.loads((args.run / "model.json").read_text())
     if args.train_command:
         card["command"] = args.train_command
     if args.wall_s is not None:
         card["wall_s_total"] = args.wall_s
+    if args.code_commit:
+        card["git_commit_recorded_at_end"] = card["git_commit"]
+        card["git_commit"] = args.code_commit
+    if args.note:
+        card["note"] = args.note
     evals = []
     for ev in args.eval:
         meta = json.loads((ev / "meta.json").read_text())
