@@ -107,11 +107,15 @@ class DQNPolicy:
                 f"the DQN expects a uint8 frame of shape ({size}, {size}, 3), "
                 f"got {frame.dtype} {frame.shape}"
             )
-        x = torch.from_numpy(np.ascontiguousarray(frame)[None]).to(self.device)
+        x = torch.from_numpy(np.ascontiguousarray(frame)[None])
+        if self.device.type != "cpu":
+            x = x.to(self.device)
         with torch.inference_mode():
             out = self.network(x)
-            q = out.q[0].double().cpu().numpy()
-            p_move = float(torch.softmax(out.move_logits[0].double(), 0)[1])
+            q = out.q[0].cpu().numpy().astype(np.float64)
+            logits = out.move_logits[0].cpu().numpy().astype(np.float64)
+        # softmax of two logits: P(move) = 1 / (1 + exp(l_hold - l_move))
+        p_move = float(1.0 / (1.0 + np.exp(logits[0] - logits[1])))
         decision = DQNDecision(
             action=int(np.argmax(q)), move=p_move >= 0.5, move_probability=p_move, q_values=q
         )
