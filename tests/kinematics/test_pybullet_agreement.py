@@ -44,3 +44,18 @@ def test_pybullet_camera_pose_matches_pinocchio(bullet):
         T = arm.camera_pose(q)
         assert np.linalg.norm(pos - T[:3, 3]) < 1e-6
         assert _rotation_angle(R_pb.T @ T[:3, :3]) < 1e-6
+
+
+def test_urdfs_load_in_pybullet_without_warnings(capfd):
+    from lapctl.assets import ARM_URDF, INSTRUMENT_URDF
+
+    cid = p.connect(p.DIRECT)
+    try:
+        capfd.readouterr()
+        p.loadURDF(str(ARM_URDF), useFixedBase=True, physicsClientId=cid)
+        p.loadURDF(str(INSTRUMENT_URDF), physicsClientId=cid)
+        out, err = capfd.readouterr()
+    finally:
+        p.disconnect(cid)
+    text = (out + err).lower()
+    assert "warning" not in text and "error" not in text and "no inertial" not in text, text
