@@ -12,13 +12,15 @@ $LAPCTL train --preset improved --scenario A --episodes 1000 --seed 1 --out runs
 $LAPCTL train --preset improved --scenario A --episodes 1000 --seeds 2,3 --workers 2 --out runs/improved_A --no-progress
 
 # 2. evaluation of the shipped model on fresh seeds, and packaging with its card
-$LAPCTL eval runs/dqn_ship/model.safetensors --scenarios A,B,C --episodes 1000 --out benchmarks/results/dqn_eval_recover --quiet
-$LAPCTL eval runs/dqn_ship/model.safetensors --tasks track --scenarios A,B,C --track-episodes 30 --out benchmarks/results/dqn_eval_track --quiet
-$PY benchmarks/ship_model.py runs/dqn_ship benchmarks/results/dqn_eval_recover benchmarks/results/dqn_eval_track
+$LAPCTL eval runs/dqn_ship/model.safetensors --scenarios A,B,C --episodes 1000 --workers 2 --out benchmarks/results/dqn_eval_recover --quiet
+$LAPCTL eval runs/dqn_ship/model.safetensors --tasks track --scenarios A,B,C --track-episodes 30 --workers 2 --out benchmarks/results/dqn_eval_track --quiet
+$PY benchmarks/ship_model.py runs/dqn_ship benchmarks/results/dqn_eval_recover benchmarks/results/dqn_eval_track \
+    --train-command "lapctl train --preset improved --scenario mixed --episodes 2500 --seed 0 --out runs/dqn_ship --threads 1 --no-progress" \
+    --wall-s 2676.0 --code-commit 37fa1a3
 
 # 3. the controller comparison (paper's scenario table and Table 2, reduced counts)
 $PY benchmarks/suite_scenarios.py --episodes 1000 --workers 2 --quiet
-$PY benchmarks/suite_table2.py --track-episodes 30 --workers 2 --quiet
+$PY benchmarks/suite_table2.py --track-episodes 20 --workers 2 --quiet
 $PY benchmarks/suite_training_curves.py --root runs
 
 # 4. performance
@@ -26,6 +28,6 @@ $PY benchmarks/ibvs_convergence.py --episodes 10 --steps 40
 $PY benchmarks/perf_qp.py
 $PY benchmarks/perf_vision.py
 $PY benchmarks/perf_sim.py
-$PY benchmarks/perf_dqn.py --steps 1500 --repeats 3 --threads 1
-$PY benchmarks/perf_dqn_update.py
-$PY benchmarks/scaling.py --repeats 3
+$PY benchmarks/perf_dqn_update.py --repeats 10
+$PY benchmarks/perf_dqn.py --steps 600 --repeats 3 --threads 1
+$PY benchmarks/scaling.py --repeats 2
