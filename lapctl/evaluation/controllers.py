@@ -10,7 +10,8 @@ name                action mode  what it is
 ``ibvs-oracle``     continuous   IBVS-QP on ground-truth features (a reference, not a
                                  controller one could deploy)
 ``dqn``             discrete     the DQN from raw images; in tracking it holds while its
-                                 move head says "no move" (the paper's test procedure)
+                                 move head says "no move" (the paper's test procedure; the
+                                 shipped model's move head always says "move", see its card)
 ==================  ===========  ===========================================================
 
 In scenario C (no marker) the vision-based controllers track the instrument

@@ -133,3 +133,42 @@ def test_config_presets_and_validation():
         DQNConfig.from_preset("fast")
     with pytest.raises(ConfigurationError):
         resolve_device("tpu")
+
+
+def test_move_head_loss_includes_the_final_frames_only_seen_as_next_observations():
+    """Recovery: every first observation says "move"; only final frames say "no move"."""
+    import numpy as np
+    import torch
+    import torch.nn.functional as F
+
+    from lapctl.policies.dqn.agent import DQNAgent
+    from lapctl.policies.dqn.config import DQNConfig
+    from lapctl.policies.dqn.replay import ReplayBuffer
+
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    size = 32
+    cfg = DQNConfig.from_preset("improved", image_size=size, batch_size=16)
+    agent = DQNAgent(cfg, "cpu")
+    buf = ReplayBuffer(200, (size, size, 3))
+    dark = np.zeros((size, size, 3), np.uint8)
+    bright = np.full((size, size, 3), 200, np.uint8)  # the "in tolerance" look
+    for _ in range(20):
+        buf.start_episode(dark, 1)
+        for k in range(3):
+            last = k == 2
+            buf.add(
+                0, 3.0 if last else -0.5, bright if last else dark, last, False, 0 if last else 1
+            )
+    batch = buf.sample(16, rng, cfg.n_step, cfg.gamma)
+    assert set(batch.move_labels.tolist()) == {1}  # first frames never say "no move"
+    assert set(batch.next_move_labels.tolist()) == {0}  # n-step: the final frame
+    _, _, move, _, _ = agent._losses(batch)
+    with torch.no_grad():
+        first = agent.online(torch.from_numpy(batch.observations)).move_logits
+        nxt = agent.online(torch.from_numpy(batch.next_observations)).move_logits
+    expected = F.cross_entropy(
+        torch.cat([first, nxt]),
+        torch.from_numpy(np.concatenate([batch.move_labels, batch.next_move_labels])),
+    )
+    assert torch.isclose(move.detach(), expected, atol=1e-5)

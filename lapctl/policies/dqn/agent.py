@@ -130,15 +130,21 @@ class DQNAgent:
     @torch.no_grad()
     def td_targets(self, batch: ReplayBatch) -> torch.Tensor:
         """Bootstrapped targets ``y`` of ``batch`` (see the module docstring), ``(B,)``."""
+        return self._targets_and_next_features(batch)[0]
+
+    @torch.no_grad()
+    def _targets_and_next_features(self, batch: ReplayBatch) -> tuple[torch.Tensor, torch.Tensor]:
+        """TD targets and the online trunk's features of the next frames (no gradient)."""
         nxt = self._to_device(batch.next_observations)
         returns = torch.from_numpy(batch.returns).to(self.device)
         discounts = torch.from_numpy(batch.discounts).to(self.device)
         q_next_target = self.target.q_values(nxt)
+        z_next = self.online.features(nxt)
         if self.config.double_dqn:
-            best = self.online.q_values(nxt).argmax(1, keepdim=True)
+            best = self.online.q_head(z_next).argmax(1, keepdim=True)
         else:
             best = q_next_target.argmax(1, keepdim=True)
-        return returns + discounts * q_next_target.gather(1, best)[:, 0]
+        return returns + discounts * q_next_target.gather(1, best)[:, 0], z_next
 
     def _losses(
         self, batch: ReplayBatch
@@ -149,14 +155,19 @@ class DQNAgent:
         labels = torch.from_numpy(batch.move_labels).to(self.device)
         out = self.online(obs)
         q_taken = out.q.gather(1, actions[:, None])[:, 0]
-        y = self.td_targets(batch)
+        y, z_next = self._targets_and_next_features(batch)
         if cfg.loss == "huber":
             td = F.smooth_l1_loss(q_taken, y)
         else:
             td = F.mse_loss(q_taken, y)
-        move = F.cross_entropy(out.move_logits, labels)
+        # The move head learns on the first frames and, through the trunk features
+        # already computed for the targets (detached), on the next frames too.
+        next_labels = torch.from_numpy(batch.next_move_labels).to(self.device)
+        logits = torch.cat([out.move_logits, self.online.move_head(z_next)])
+        all_labels = torch.cat([labels, next_labels])
+        move = F.cross_entropy(logits, all_labels)
         total = td + cfg.move_loss_weight * move if cfg.move_loss_weight > 0 else td
-        move_acc = (out.move_logits.argmax(1) == labels).float().mean()
+        move_acc = (logits.argmax(1) == all_labels).float().mean()
         return total, td, move, q_taken.mean(), move_acc
 
     def update(self, batch: ReplayBatch) -> UpdateStats:

@@ -59,6 +59,10 @@ class ReplayBatch:
         discounts: ``gamma ** k`` for the bootstrap after ``k`` steps, 0 after a
             termination, ``(B,)`` float32.
         move_labels: Move label of the first observation, ``(B,)`` int64.
+        next_move_labels: Move label of ``next_observations``, ``(B,)`` int64.
+            (In recovery every non-terminal frame is outside the tolerance box,
+            so the "no move" examples are the final frames, which are only ever
+            next observations.)
     """
 
     indices: np.ndarray
@@ -68,6 +72,7 @@ class ReplayBatch:
     next_observations: np.ndarray
     discounts: np.ndarray
     move_labels: np.ndarray
+    next_move_labels: np.ndarray
 
 
 class ReplayBuffer:
@@ -199,6 +204,7 @@ class ReplayBuffer:
             next_observations=self.frames[next_idx],
             discounts=discounts,
             move_labels=self.labels[idx].astype(np.int64),
+            next_move_labels=self.labels[next_idx].astype(np.int64),
         )
 
     def _n_step(
