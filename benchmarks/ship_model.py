@@ -97,6 +97,7 @@ def main() -> None:
         f"{card['machine']['torch_threads']}, device {card['machine']['device']}, torch {card['machine']['torch']})",
         f"- git commit of the training code: `{card['git_commit']}`",
         f"- parameters: {card['parameters']}",
+        *([f"- note: {card['note']}"] if card.get("note") else []),
         "",
         "## Evaluation (fresh seeds, never seen in training)",
         "",
