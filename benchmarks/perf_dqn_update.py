@@ -34,9 +34,9 @@ def _time_updates(batch: int, threads: int, channels_last: bool, repeats: int) -
     torch.manual_seed(0)
     cfg = DQNConfig.from_preset("improved", batch_size=batch)
     agent = DQNAgent(cfg, "cpu")
-    if not channels_last:
-        agent.online.to(memory_format=torch.contiguous_format)
-        agent.target.to(memory_format=torch.contiguous_format)
+    fmt = torch.channels_last if channels_last else torch.contiguous_format
+    agent.online.to(memory_format=fmt)  # type: ignore[call-overload]
+    agent.target.to(memory_format=fmt)  # type: ignore[call-overload]
     rng = np.random.default_rng(0)
     rb = ReplayBuffer(600, (128, 128, 3))
     rb.start_episode(rng.integers(0, 255, (128, 128, 3), dtype=np.uint8), 1)
