@@ -106,6 +106,7 @@ def controller_entries(
     controllers: Sequence[str] | None,
     dqn_model: str | None,
     dqn_models: dict[str, str] | None,
+    image_size: int = 128,
 ) -> list[Entry]:
     """The suite's columns: every controller of ``task``, the DQN only with a model."""
     from lapctl.evaluation.controllers import CONTROLLERS, supports
@@ -135,7 +136,16 @@ def controller_entries(
                 raise ConfigurationError(f"--dqn-model {dqn_model!r} does not exist")
             entries.append(Entry("dqn", "dqn", str(dqn_model)))
         elif DEFAULT_MODEL_PATH.is_file():
-            entries.append(Entry("dqn", "dqn", None))
+            from lapctl.evaluation.controllers import dqn_image_size
+
+            if dqn_image_size() == image_size:
+                entries.append(Entry("dqn", "dqn", None))
+            else:
+                print(
+                    f"note: the shipped DQN takes {dqn_image_size()} px frames, not {image_size}; "
+                    "the dqn controller is skipped",
+                    file=sys.stderr,
+                )
         else:
             print(
                 f"note: no shipped DQN model at {DEFAULT_MODEL_PATH}; the dqn controller is "
@@ -215,7 +225,9 @@ def run_suite(
     _check_counts(args)
     if episodes < 1:
         raise ConfigurationError(f"episodes per cell must be >= 1, got {episodes}")
-    entries = controller_entries(task, args.controllers, args.dqn_model, args.dqn_models)
+    entries = controller_entries(
+        task, args.controllers, args.dqn_model, args.dqn_models, args.image_size
+    )
     out = check_out_dir(args.out)
     plan: list[tuple[Entry, Any]] = []
     batches: list[Any] = []

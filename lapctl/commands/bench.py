@@ -158,6 +158,15 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigurationError("no controller left to run")
     if args.dqn_model is not None and not Path(args.dqn_model).is_file():
         raise ConfigurationError(f"--dqn-model {args.dqn_model!r} does not exist")
+    if "dqn" in controllers:
+        from lapctl.evaluation.controllers import dqn_image_size
+
+        size = dqn_image_size(args.dqn_model)
+        if size != args.image_size:
+            raise ConfigurationError(
+                f"the DQN model takes {size} px frames but --image-size is {args.image_size}; "
+                f"pass --image-size {size} or another model"
+            )
     out = check_out_dir(args.out)
     cells = [
         c

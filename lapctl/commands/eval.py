@@ -42,12 +42,16 @@ def add_parser(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the evaluation through ``lapctl bench``."""
     from lapctl.commands import bench
+    from lapctl.errors import ConfigurationError
+    from lapctl.evaluation.controllers import dqn_image_size
 
     names = bench._names
+    if not os.path.isfile(args.model):
+        raise ConfigurationError(f"model {args.model!r} does not exist")
     bench_args = argparse.Namespace(
         controllers=["dqn"], tasks=names(args.tasks), scenarios=names(args.scenarios),
         trajectories=names(args.trajectories), episodes=args.episodes, track_episodes=args.track_episodes,
         full=False, seed=args.seed, backend=args.backend, workers=args.workers, address=None, batch_size=10,
-        image_size=128, dqn_model=args.model, out=args.out, no_plots=False, quiet=args.quiet,
+        image_size=dqn_image_size(args.model), dqn_model=args.model, out=args.out, no_plots=False, quiet=args.quiet,
     )  # fmt: skip
     return bench.run(bench_args)

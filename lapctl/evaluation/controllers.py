@@ -30,7 +30,14 @@ import numpy as np
 from lapctl.errors import ConfigurationError
 from lapctl.policies.base import Policy, make_policy
 
-__all__ = ["CONTROLLERS", "DEFAULT_CONTROLLERS", "build_controller", "supports", "DQNTrackPolicy"]
+__all__ = [
+    "CONTROLLERS",
+    "DEFAULT_CONTROLLERS",
+    "build_controller",
+    "supports",
+    "DQNTrackPolicy",
+    "dqn_image_size",
+]
 
 CONTROLLERS: tuple[str, ...] = (
     "random",
@@ -43,6 +50,20 @@ CONTROLLERS: tuple[str, ...] = (
 #: The controllers of ``lapctl bench`` without ``--controllers`` (the DQN joins when its model exists).
 DEFAULT_CONTROLLERS: tuple[str, ...] = ("random", "ibvs", "ibvs-discrete", "ibvs-gated", "dqn")
 _HOLD = 6
+
+
+def dqn_image_size(model_path: str | Path | None = None) -> int:
+    """Input image size of a DQN model file (the shipped one when ``None``).
+
+    Raises:
+        CheckpointError: When the file is missing or not a lapctl model.
+    """
+    from lapctl.policies.dqn.checkpoint import load_model
+    from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH
+
+    return int(
+        load_model(DEFAULT_MODEL_PATH if model_path is None else model_path).network.image_size
+    )
 
 
 def supports(controller: str, task: str) -> bool:
