@@ -16,7 +16,7 @@ def table1_parameter_count(n_actions: int) -> int:
 
 def test_block_shapes_follow_table1():
     net = QNetwork(n_actions=6)
-    x = torch.zeros(2, 3, 128, 128)
+    x = torch.zeros(2, 3, 128, 128).to(memory_format=torch.channels_last)
     shapes = []
     for layer in net.trunk:
         x = layer(x)
@@ -41,13 +41,17 @@ def test_outputs_and_parameter_count(n_actions):
     assert net.parameter_count() < 0.45e6
 
 
-def test_uint8_input_is_normalised_inside():
+def test_uint8_input_is_normalised_inside_and_channels_last():
     torch.manual_seed(0)
     net = QNetwork()
     frames = torch.randint(0, 256, (2, 128, 128, 3), dtype=torch.uint8)
     manual = frames.permute(0, 3, 1, 2).float().contiguous() / 255.0
     ref = net.q_head(net.trunk(manual).flatten(1))
     torch.testing.assert_close(net.q_values(frames), ref, rtol=1e-4, atol=1e-5)
+    conv = net.trunk[0]
+    assert conv.weight.is_contiguous(memory_format=torch.channels_last)
+    # the NHWC uint8 frame viewed as NCHW is already channels-last: no copy needed
+    assert frames.permute(0, 3, 1, 2).is_contiguous(memory_format=torch.channels_last)
 
 
 def test_other_image_sizes_and_bad_arguments():

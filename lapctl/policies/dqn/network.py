@@ -7,10 +7,9 @@ conv 3×3 (padding 1) → max-pool 2×2 → ReLU with 16, 16, 32, 32, 64 filters
 128×128×3 → 4×4×64 = 1024 features; the Q head is 1024 → 256 → ``n_actions``
 and the move head 1024 → 128 → 2 (logits of *no move* and *move*).
 
-The layers keep torch's default (NCHW) memory format: on the project's CPU it
-measured faster than ``channels_last`` both for one update of a batch (0.14 s
-against 0.20 s for batch 32, one thread) and for one frame of inference
-(``benchmarks/results/perf_dqn_update.md``, ``perf_dqn.md``).
+The layers use torch's ``channels_last`` memory format: a ``(B, H, W, 3)``
+uint8 tensor permuted to ``(B, 3, H, W)`` already *is* a channels-last tensor,
+so no copy is made before the first convolution.
 
 >>> import torch
 >>> net = QNetwork(n_actions=6)
@@ -96,6 +95,7 @@ class QNetwork(nn.Module):
         self.move_head = nn.Sequential(
             nn.Linear(self.feature_dim, MOVE_HIDDEN), nn.ReLU(), nn.Linear(MOVE_HIDDEN, 2)
         )
+        self.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
 
     def features(self, frames: torch.Tensor) -> torch.Tensor:
         """Trunk features ``(B, feature_dim)`` of uint8 frames ``(B, H, W, 3)``."""
