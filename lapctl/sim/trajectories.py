@@ -15,6 +15,7 @@ The marker never goes below ``min_height_m`` above the tissue.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from typing import Protocol
 
 import numpy as np
@@ -45,13 +46,14 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-class _Base:
+class _Base(ABC):
     def __init__(self, start: np.ndarray, min_height_m: float) -> None:
         self.start = np.array(start, dtype=float)
         self.min_height_m = float(min_height_m)
 
+    @abstractmethod
     def _offset(self, t_s: float) -> np.ndarray:
-        raise NotImplementedError  # pragma: no cover - abstract
+        """Offset from the start at time ``t_s``."""
 
     def position(self, t_s: float) -> np.ndarray:
         """World position at time ``t_s`` (clamped above the tissue)."""

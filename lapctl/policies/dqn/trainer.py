@@ -36,7 +36,6 @@ import json
 import math
 import os
 import platform
-import subprocess
 import time
 from collections import deque
 from collections.abc import Callable
@@ -47,6 +46,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from lapctl._provenance import git_commit
 from lapctl.errors import CheckpointError, ConfigurationError, MissingDependencyError
 from lapctl.policies.dqn.agent import DQNAgent
 from lapctl.policies.dqn.checkpoint import (
@@ -157,18 +157,7 @@ def episode_seed(seed: int, episode: int) -> tuple[int, int]:
 
 
 def _git_commit() -> str | None:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            cwd=Path(__file__).resolve().parent,
-            capture_output=True,
-            text=True,
-            timeout=5,
-            check=True,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip() or None
+    return git_commit()
 
 
 def _check_seed(seed: Any) -> int:
