@@ -19,7 +19,7 @@ __all__ = ["add_parser", "run", "FULL_RECOVER_EPISODES", "FULL_TRACK_EPISODES"]
 FULL_RECOVER_EPISODES = 5000
 #: The paper's count of tracking tests per trajectory per scenario (``--full``).
 FULL_TRACK_EPISODES = 500
-#: Recovery episodes per cell without ``--episodes`` (sized for ``make bench`` ≈ 5 min on 2 cores).
+#: Recovery episodes per cell without ``--episodes`` (``make bench`` takes about 2 min on 2 cores).
 DEFAULT_RECOVER_EPISODES = 20
 
 
