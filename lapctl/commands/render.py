@@ -82,12 +82,12 @@ def annotate(frame: Any, info: dict[str, Any], step: int, reward: float, scale: 
 def run(args: argparse.Namespace) -> int:
     """Render the episode; returns the exit status."""
     import cv2
-    import gymnasium as gym
     import imageio.v3 as iio
 
     import lapctl  # noqa: F401
     from lapctl.evaluation.controllers import CONTROLLERS, build_controller, supports
     from lapctl.evaluation.episode import policy_seed
+    from lapctl.evaluation.runner import make_env
 
     out = Path(args.out)
     suffix = out.suffix.lower()
@@ -108,16 +108,7 @@ def run(args: argparse.Namespace) -> int:
     policy, mode = build_controller(
         args.controller, args.task, args.scenario, dqn_model=args.dqn_model
     )
-    kwargs: dict[str, Any] = {
-        "scenario": args.scenario,
-        "action_mode": mode,
-        "image_size": args.image_size,
-    }
-    if args.task == "track":
-        kwargs["trajectory"] = args.trajectory
-    env = gym.make(
-        "lapctl/LapTrack-v0" if args.task == "track" else "lapctl/LapRecover-v0", **kwargs
-    )
+    env = make_env(args.task, args.scenario, mode, args.image_size, args.trajectory)
     frames = []
     try:
         obs, info = env.reset(seed=args.seed)

@@ -17,12 +17,13 @@ from typing import Any
 
 import gymnasium as gym
 
-from lapctl.errors import ConfigurationError, MissingDependencyError
+from lapctl.errors import ConfigurationError
 from lapctl.evaluation.cells import Cell, episode_seeds
 from lapctl.evaluation.controllers import build_controller
 from lapctl.evaluation.episode import EpisodeResult, run_episode
+from lapctl.evaluation.ray_session import ray_session
 
-__all__ = ["Batch", "make_batches", "run_batch", "run_cells", "BACKENDS"]
+__all__ = ["Batch", "make_batches", "make_env", "run_batch", "run_cells", "BACKENDS"]
 
 BACKENDS: tuple[str, ...] = ("local", "ray")
 _ENV_IDS = {"recover": "lapctl/LapRecover-v0", "track": "lapctl/LapTrack-v0"}
@@ -40,6 +41,22 @@ class Batch:
     keep_trace_first: bool = False
 
 
+def make_env(
+    task: str, scenario: str, action_mode: str, image_size: int, trajectory: str = "-"
+) -> gym.Env[Any, Any]:
+    """The env of a benchmark cell (``trajectory`` applies to the track task only)."""
+    import lapctl  # noqa: F401  (registers the envs in a fresh worker)
+
+    kwargs: dict[str, Any] = {
+        "scenario": scenario,
+        "action_mode": action_mode,
+        "image_size": image_size,
+    }
+    if task == "track":
+        kwargs["trajectory"] = trajectory
+    return gym.make(_ENV_IDS[task], **kwargs)
+
+
 def run_batch(batch: Batch) -> tuple[int, list[EpisodeResult]]:
     """Play the batch's episodes; returns ``(batch.index, results)``."""
     import lapctl  # noqa: F401  (registers the envs in a fresh worker)
@@ -48,14 +65,7 @@ def run_batch(batch: Batch) -> tuple[int, list[EpisodeResult]]:
     policy, action_mode = build_controller(
         cell.controller, cell.task, cell.scenario, dqn_model=batch.dqn_model
     )
-    kwargs: dict[str, Any] = {
-        "scenario": cell.scenario,
-        "action_mode": action_mode,
-        "image_size": batch.image_size,
-    }
-    if cell.task == "track":
-        kwargs["trajectory"] = cell.trajectory
-    env = gym.make(_ENV_IDS[cell.task], **kwargs)
+    env = make_env(cell.task, cell.scenario, action_mode, batch.image_size, cell.trajectory)
     try:
         results = [
             run_episode(env, policy, s, cell.task, keep_trace=batch.keep_trace_first and i == 0)
@@ -161,25 +171,12 @@ def _run_ray(
     address: str | None,
     done: Callable[[int, list[EpisodeResult]], None],
 ) -> None:
-    try:
-        import ray
-    except ImportError as exc:
-        raise MissingDependencyError("ray", "ray") from exc
-    started_here = not ray.is_initialized()
-    if started_here:
-        if address is None:
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-        else:
-            ray.init(address=address, log_to_driver=False)
-    try:
+    with ray_session(workers, address) as ray:
         remote = ray.remote(num_cpus=1)(_ray_batch)
         pending = [remote.remote(b) for b in batches]
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
             done(*ray.get(ready[0]))
-    finally:
-        if started_here:
-            ray.shutdown()
 
 
 def _ray_batch(batch: Batch) -> tuple[int, list[EpisodeResult]]:

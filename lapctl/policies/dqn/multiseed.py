@@ -268,17 +268,9 @@ def _run_ray(
     address: str | None,
     tick: Callable[[], None],
 ) -> list[SeedRun]:
-    try:
-        import ray
-    except ImportError as exc:
-        raise MissingDependencyError("ray", "ray") from exc
-    started_here = not ray.is_initialized()
-    if started_here:
-        if address is None:
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-        else:
-            ray.init(address=address, log_to_driver=False)
-    try:
+    from lapctl.evaluation.ray_session import ray_session
+
+    with ray_session(workers, address) as ray:
         remote = ray.remote(num_cpus=1, max_retries=0)(train_one_seed)
         refs = [remote.remote(j) for j in jobs]
         pending = list(refs)
@@ -291,9 +283,6 @@ def _run_ray(
             if isinstance(exc.cause, LapctlError):  # one clear line, not a remote traceback
                 raise exc.cause from None
             raise
-    finally:
-        if started_here:
-            ray.shutdown()
 
 
 def _git_commit() -> str | None:
