@@ -7,9 +7,11 @@ the defaults here are chosen from the geometry of the simulated scope:
   image coordinates at the target depth, so the position tolerance
   ``t_x = t_y = 0.2`` (±0.1, i.e. ±6.4 px at 128 px) is wider than one step and
   a controller can always land inside it.
-* One 10 mm step of joint 8 changes the apparent size by about 0.03 at the
-  target size ``size0 = 0.15`` (12 mm marker ≈ 57 mm away), hence
-  ``t_size = 0.06`` (±0.03).
+* One 10 mm step of joint 8 changes the apparent size by +0.024 (inserting)
+  or −0.018 (retracting) at the target size ``size0 = 0.15`` (12 mm marker
+  ≈ 57 mm away), hence ``t_size = 0.06`` (±0.03), wider than either step.
+  (Measured from the target with ``reset(options={"features": (0, 0, 0.15)})``
+  and one step: joint6+ moves x by 0.085, joint5+ moves y by 0.089.)
 * The failure box ``m_x = m_y = 1.8`` (±0.9) is the image less a 5 % border,
   where the marker begins to leave the view; ``m_size = 0.2`` (size in
   (0.05, 0.25)) keeps the marker between ≈ 6 px and ≈ 32 px at 128 px.
