@@ -172,3 +172,74 @@ def test_move_head_loss_includes_the_final_frames_only_seen_as_next_observations
         torch.from_numpy(np.concatenate([batch.move_labels, batch.next_move_labels])),
     )
     assert torch.isclose(move.detach(), expected, atol=1e-5)
+
+
+@pytest.mark.parametrize("preset", ["paper", "improved"])
+def test_next_frames_reach_the_online_network_only_when_needed(preset):
+    """Without Double DQN the online trunk sees the batch and only the terminal next frames."""
+    torch.manual_seed(0)
+    cfg = small_config(preset, batch_size=16)
+    agent = DQNAgent(cfg, "cpu")
+    batch = filled_buffer().sample(16, np.random.default_rng(3), cfg.n_step, cfg.gamma)
+    n_final = int((batch.discounts == 0).sum())
+    assert 0 < n_final < 16
+    seen: list[int] = []
+    agent.online.trunk.register_forward_hook(lambda m, inp, out: seen.append(inp[0].shape[0]))
+    agent.update(batch)
+    if cfg.double_dqn:
+        assert sorted(seen) == [16, 16]  # the batch, and every next frame for the argmax
+    else:
+        assert sorted(seen) == [n_final, 16]
+    # the move loss is over the first frames and the terminal next frames only
+    _, _, move, _, _ = agent._losses(batch)
+    final = batch.discounts == 0
+    with torch.no_grad():
+        first = agent.online(torch.from_numpy(batch.observations)).move_logits
+        last = agent.online(torch.from_numpy(batch.next_observations[final])).move_logits
+    expected = torch.nn.functional.cross_entropy(
+        torch.cat([first, last]),
+        torch.from_numpy(np.concatenate([batch.move_labels, batch.next_move_labels[final]])),
+    )
+    assert torch.isclose(move.detach(), expected, atol=1e-5)
+
+
+def test_target_cache_gives_the_recomputed_values_and_is_emptied_by_a_copy():
+    torch.manual_seed(0)
+    cfg = small_config("improved", batch_size=32, target_update_every=3)
+    agent = DQNAgent(cfg, "cpu")
+    buf = filled_buffer()
+    rng = np.random.default_rng(5)
+    for _ in range(7):
+        batch = buf.sample(32, rng, cfg.n_step, cfg.gamma)
+        with torch.no_grad():
+            fresh = agent.target.q_values(torch.from_numpy(batch.next_observations))
+        cached = agent._target_q(batch, torch.from_numpy(batch.next_observations))
+        torch.testing.assert_close(cached, fresh, rtol=1e-5, atol=1e-6)
+        agent.update(batch)  # a copy every 3 updates empties the cache
+    assert 0 < agent.target_cache_hits < agent.target_cache_lookups
+    # a frame written into a slot replaces the old one's cached values
+    slot = int(batch.next_indices[0])
+    before = agent._target_q(batch, torch.from_numpy(batch.next_observations))[0].clone()
+    buf.frames[slot] = 255 - buf.frames[slot]
+    buf.generations[slot] = 10**9  # what ReplayBuffer._write does for a new frame
+    batch2 = buf.sample(32, np.random.default_rng(5), cfg.n_step, cfg.gamma)
+    rows = np.flatnonzero(batch2.next_indices == slot)
+    if rows.size:
+        got = agent._target_q(batch2, torch.from_numpy(batch2.next_observations))[rows[0]]
+        with torch.no_grad():
+            want = agent.target.q_values(torch.from_numpy(batch2.next_observations[rows[:1]]))[0]
+        torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+        assert not torch.equal(got, before) or torch.equal(want, before)
+    agent.sync_target()
+    assert np.all(agent._cache_generation == np.iinfo(np.int64).min)
+
+
+def test_replay_generations_name_each_written_frame():
+    buf = ReplayBuffer(capacity=4, frame_shape=(2, 2, 3))
+    z = np.zeros((2, 2, 3), np.uint8)
+    buf.start_episode(z)
+    for _ in range(5):  # wraps around: 6 frames written into 4 slots
+        buf.add(0, 0.0, z, False, False)
+    assert sorted(buf.generations.tolist()) == [2, 3, 4, 5]
+    batch = buf.sample(8, np.random.default_rng(0))
+    assert np.array_equal(batch.next_generations, buf.generations[batch.next_indices])

@@ -73,3 +73,27 @@ def test_forward_is_deterministic_given_seed():
     rng = np.random.default_rng(0)
     x = torch.from_numpy(rng.integers(0, 256, (1, 128, 128, 3), dtype=np.uint8))
     assert torch.equal(a.q_values(x), b.q_values(x))
+
+
+@pytest.mark.parametrize("layout", ["channels_last", "nchw"])
+def test_fast_pool_without_grad_equals_max_pool_and_training_keeps_its_gradient(layout):
+    from lapctl.policies.dqn.network import MaxPool2x2
+
+    torch.manual_seed(1)
+    x = torch.randn(3, 5, 12, 10)
+    if layout == "channels_last":
+        x = x.to(memory_format=torch.channels_last)
+    pool = MaxPool2x2()
+    with torch.no_grad():
+        fast = pool(x)
+    assert torch.equal(fast, torch.nn.functional.max_pool2d(x, 2))
+    xg = x.clone().requires_grad_(True)
+    pool(xg).sum().backward()  # the autograd path: one unit of gradient per window
+    assert xg.grad is not None and float(xg.grad.sum()) == 3 * 5 * 6 * 5
+    assert set(torch.unique(xg.grad).tolist()) == {0.0, 1.0}
+    # the network's outputs agree between the two paths
+    net = QNetwork(n_actions=6, image_size=64)
+    frames = torch.randint(0, 256, (2, 64, 64, 3), dtype=torch.uint8)
+    with torch.no_grad():
+        q_fast = net(frames).q
+    torch.testing.assert_close(net(frames).q.detach(), q_fast)

@@ -10,6 +10,8 @@
               tissue in hue (OpenCV hue ~60 against ~0-10/170-180).
     shaft   : 360 mm black cylinder, radius 2.5 mm (z in [0.02, 0.38])
   The marker link is separate so scenario C can hide it (rgba alpha 0).
+  The visuals of jaw and shaft are exact meshes (lapctl/sim/meshes.py writes them):
+  PyBullet's TinyRenderer draws a <cylinder> of 2.5 mm radius 6.9 mm wide.
 -->
 <robot name="lapctl_instrument">
   <material name="steel"><color rgba="0.75 0.77 0.8 1"/></material>
@@ -20,7 +22,7 @@
     <!-- inertial origin at the link frame: PyBullet places a base by its inertial frame -->
     <inertial><origin xyz="0 0 0"/><mass value="0.01"/>
       <inertia ixx="1.4e-6" ixy="0" ixz="0" iyy="1.4e-6" iyz="0" izz="3.1e-8"/></inertial>
-    <visual><origin xyz="0 0 0.01"/><geometry><cylinder radius="0.0025" length="0.02"/></geometry><material name="steel"/></visual>
+    <visual><origin xyz="0 0 0.01"/><geometry><mesh filename="../meshes/jaw_cylinder.obj"/></geometry><material name="steel"/></visual>
     <collision><origin xyz="0 0 0.01"/><geometry><cylinder radius="0.0025" length="0.02"/></geometry></collision>
   </link>
 
@@ -40,7 +42,7 @@
   <link name="shaft">
     <inertial><origin xyz="0 0 0.18"/><mass value="0.1"/>
       <inertia ixx="0.00108" ixy="0" ixz="0" iyy="0.00108" iyz="0" izz="3.1e-7"/></inertial>
-    <visual><origin xyz="0 0 0.18"/><geometry><cylinder radius="0.0025" length="0.36"/></geometry><material name="black"/></visual>
+    <visual><origin xyz="0 0 0.18"/><geometry><mesh filename="../meshes/shaft_cylinder.obj"/></geometry><material name="black"/></visual>
     <collision><origin xyz="0 0 0.18"/><geometry><cylinder radius="0.0025" length="0.36"/></geometry></collision>
   </link>
 </robot>

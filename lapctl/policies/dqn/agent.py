@@ -15,6 +15,17 @@ with the squared error (the paper) or the Huber loss, plus
 ``move_loss_weight`` times the cross-entropy of the move head against the
 threshold decision's labels. :math:`\bar\theta` (the target network) is
 copied from :math:`\theta` every ``target_update_every`` updates.
+
+Between two copies the target network does not change, so its values of a
+stored frame do not either: the agent keeps them per replay slot (a slot and
+the write that filled it name one frame) and runs the target network only on
+the next frames of a batch it has not seen since the last copy. This is
+exact (the same numbers as recomputing), costs ``n_actions`` floats per slot,
+and is emptied on every copy, on :meth:`DQNAgent.load_state_dict` and by
+:meth:`DQNAgent.clear_target_cache`. How much it saves depends on how often
+frames are drawn again before the next copy: most draws while the buffer is
+small, about a quarter with the paper's full 20 000-frame buffer (12 800
+draws per copy).
 """
 
 from __future__ import annotations
@@ -33,6 +44,8 @@ from lapctl.policies.dqn.network import QNetwork
 from lapctl.policies.dqn.replay import ReplayBatch
 
 __all__ = ["DQNAgent", "UpdateStats", "resolve_device"]
+
+_NO_ENTRY = np.iinfo(np.int64).min  # a cache slot holding nothing (no frame has this generation)
 
 
 @dataclass(frozen=True)
@@ -100,6 +113,39 @@ class DQNAgent:
         else:
             self.optimizer = torch.optim.RMSprop(params, lr=config.learning_rate)
         self.updates = 0
+        self._cache_generation = np.full(0, _NO_ENTRY, dtype=np.int64)
+        self._cache_q = torch.zeros(0, config.n_actions)
+        self.target_cache_hits = 0
+        self.target_cache_lookups = 0
+
+    def clear_target_cache(self) -> None:
+        """Forget the target network's stored values (see the module docstring)."""
+        self._cache_generation.fill(_NO_ENTRY)
+
+    @torch.no_grad()
+    def _target_q(self, batch: ReplayBatch, nxt: torch.Tensor) -> torch.Tensor:
+        """Target network's Q values of the next frames, from the cache where it has them."""
+        slots, generations = batch.next_indices, batch.next_generations
+        if slots is None or generations is None or self.device.type != "cpu":
+            return self.target.q_values(nxt)
+        top = int(slots.max()) + 1
+        if top > self._cache_generation.size:  # grow to the largest slot seen
+            size = max(top, 2 * self._cache_generation.size)
+            grown = np.full(size, _NO_ENTRY, dtype=np.int64)
+            grown[: self._cache_generation.size] = self._cache_generation
+            q_grown = torch.zeros(size, self.n_actions)
+            q_grown[: self._cache_q.shape[0]] = self._cache_q
+            self._cache_generation, self._cache_q = grown, q_grown
+        hit = self._cache_generation[slots] == generations
+        miss = np.flatnonzero(~hit)
+        self.target_cache_lookups += int(slots.size)
+        self.target_cache_hits += int(slots.size - miss.size)
+        if miss.size:
+            rows = torch.from_numpy(miss)
+            q_miss = self.target.q_values(nxt.index_select(0, rows))
+            self._cache_q[torch.from_numpy(slots[miss])] = q_miss
+            self._cache_generation[slots[miss]] = generations[miss]
+        return self._cache_q[torch.from_numpy(slots)]
 
     @property
     def n_actions(self) -> int:
@@ -130,17 +176,24 @@ class DQNAgent:
     @torch.no_grad()
     def td_targets(self, batch: ReplayBatch) -> torch.Tensor:
         """Bootstrapped targets ``y`` of ``batch`` (see the module docstring), ``(B,)``."""
-        return self._targets_and_next_features(batch)[0]
+        return self._targets(batch, self._to_device(batch.next_observations))[0]
 
     @torch.no_grad()
-    def _targets_and_next_features(self, batch: ReplayBatch) -> tuple[torch.Tensor, torch.Tensor]:
-        """TD targets and the online trunk's features of the next frames (no gradient)."""
-        nxt = self._to_device(batch.next_observations)
+    def _targets(
+        self, batch: ReplayBatch, nxt: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """TD targets and, with Double DQN, the online trunk's features of the next frames.
+
+        Without Double DQN the online network never sees the next frames here:
+        the target network alone gives the bootstrap (one forward pass of the
+        batch fewer per update).
+        """
         returns = torch.from_numpy(batch.returns).to(self.device)
         discounts = torch.from_numpy(batch.discounts).to(self.device)
-        q_next_target = self.target.q_values(nxt)
-        z_next = self.online.features(nxt)
+        q_next_target = self._target_q(batch, nxt)
+        z_next = None
         if self.config.double_dqn:
+            z_next = self.online.features(nxt)
             best = self.online.q_head(z_next).argmax(1, keepdim=True)
         else:
             best = q_next_target.argmax(1, keepdim=True)
@@ -151,20 +204,32 @@ class DQNAgent:
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         cfg = self.config
         obs = self._to_device(batch.observations)
+        nxt = self._to_device(batch.next_observations)
         actions = torch.from_numpy(batch.actions).to(self.device)
         labels = torch.from_numpy(batch.move_labels).to(self.device)
         out = self.online(obs)
         q_taken = out.q.gather(1, actions[:, None])[:, 0]
-        y, z_next = self._targets_and_next_features(batch)
+        y, z_next = self._targets(batch, nxt)
         if cfg.loss == "huber":
             td = F.smooth_l1_loss(q_taken, y)
         else:
             td = F.mse_loss(q_taken, y)
-        # The move head learns on the first frames and, through the trunk features
-        # already computed for the targets (detached), on the next frames too.
-        next_labels = torch.from_numpy(batch.next_move_labels).to(self.device)
-        logits = torch.cat([out.move_logits, self.online.move_head(z_next)])
-        all_labels = torch.cat([labels, next_labels])
+        # The move head learns on the first frames and on the final frames of
+        # terminated episodes (discount 0): those are only ever next
+        # observations, and in recovery they are the only "no move" examples.
+        # Every other next frame is some transition's first frame already.
+        # Their trunk features carry no gradient (as the targets' do not).
+        final = torch.from_numpy(np.flatnonzero(batch.discounts == 0)).to(self.device)
+        logits, all_labels = out.move_logits, labels
+        if final.numel():
+            if z_next is not None:
+                z_final = z_next.index_select(0, final)
+            else:
+                with torch.no_grad():
+                    z_final = self.online.features(nxt.index_select(0, final))
+            next_labels = torch.from_numpy(batch.next_move_labels).to(self.device)
+            logits = torch.cat([logits, self.online.move_head(z_final)])
+            all_labels = torch.cat([labels, next_labels.index_select(0, final)])
         move = F.cross_entropy(logits, all_labels)
         total = td + cfg.move_loss_weight * move if cfg.move_loss_weight > 0 else td
         move_acc = (logits.argmax(1) == all_labels).float().mean()
@@ -196,8 +261,9 @@ class DQNAgent:
         )
 
     def sync_target(self) -> None:
-        """Copy the online network's weights into the target network."""
+        """Copy the online network's weights into the target network (empties the cache)."""
         self.target.load_state_dict(self.online.state_dict())
+        self.clear_target_cache()
 
     def state_dict(self) -> dict[str, Any]:
         """Weights of both networks, the optimiser state and the update counter."""
@@ -220,5 +286,6 @@ class DQNAgent:
             self.target.load_state_dict(state["target"])
             self.optimizer.load_state_dict(state["optimizer"])
             self.updates = int(state["updates"])
+            self.clear_target_cache()
         except (KeyError, RuntimeError, ValueError, TypeError) as exc:
             raise CheckpointError(f"agent state does not fit this network: {exc}") from exc

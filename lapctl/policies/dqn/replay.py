@@ -63,6 +63,13 @@ class ReplayBatch:
             (In recovery every non-terminal frame is outside the tolerance box,
             so the "no move" examples are the final frames, which are only ever
             next observations.)
+        next_indices: Ring slots of ``next_observations``, ``(B,)`` int64
+            (``None`` in a batch built by hand).
+        next_generations: Write count of each of those slots when its frame
+            was stored, ``(B,)`` int64: a slot and its generation name one frame
+            for as long as it is in the buffer, which is what lets
+            :class:`~lapctl.policies.dqn.DQNAgent` reuse the target network's
+            values of a frame until the next target copy.
     """
 
     indices: np.ndarray
@@ -73,6 +80,8 @@ class ReplayBatch:
     discounts: np.ndarray
     move_labels: np.ndarray
     next_move_labels: np.ndarray
+    next_indices: np.ndarray | None = None
+    next_generations: np.ndarray | None = None
 
 
 class ReplayBuffer:
@@ -105,6 +114,9 @@ class ReplayBuffer:
         self.rewards = np.zeros(capacity, dtype=np.float32)
         self.flags = np.zeros(capacity, dtype=np.uint8)
         self.labels = np.zeros(capacity, dtype=np.uint8)
+        # which write put the frame in each slot (not checkpointed: it only has to
+        # tell frames apart within one process; see ReplayBatch.next_generations)
+        self.generations = np.full(capacity, -1, dtype=np.int64)
         self._pos = 0  # slot of the newest frame
         self._frames_written = 0  # total frames ever written
         self._open = False  # an episode is running (the newest frame awaits its action)
@@ -155,6 +167,7 @@ class ReplayBuffer:
             raise ConfigurationError(f"frame must be uint8, got {arr.dtype}")
         self.frames[slot] = arr
         self.labels[slot] = 1 if label else 0
+        self.generations[slot] = self._frames_written
         self.flags[slot] = 0  # the transition that started here (if any) is gone
         self._frames_written += 1
 
@@ -205,6 +218,8 @@ class ReplayBuffer:
             discounts=discounts,
             move_labels=self.labels[idx].astype(np.int64),
             next_move_labels=self.labels[next_idx].astype(np.int64),
+            next_indices=next_idx,
+            next_generations=self.generations[next_idx],
         )
 
     def _n_step(
@@ -279,4 +294,7 @@ class ReplayBuffer:
             ref = getattr(self, name)
             ref[:filled] = arr
             ref[filled:] = 0
+        # restored frames get generations of their own, below any future write's
+        self.generations[:filled] = -2 - np.arange(filled)
+        self.generations[filled:] = -1
         self._pos, self._frames_written, self._open = pos, written, bool(is_open)

@@ -471,6 +471,9 @@ class Trainer:
         }
         path = save_training_state(self.out_dir / "checkpoint.pt", state)
         self._replay_file = replay_file
+        # a run resumed from here starts with no cached target values: so does this one,
+        # and the two stay identical
+        self.agent.clear_target_cache()
         for stale in self.out_dir.glob("replay-*.npz"):  # older ones, now unreferenced
             if stale.name != replay_file:
                 stale.unlink(missing_ok=True)

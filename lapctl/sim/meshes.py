@@ -1,0 +1,85 @@
+"""Exact triangle meshes of the instrument's cylinders (jaw and shaft).
+
+PyBullet's TinyRenderer does not draw a URDF ``<cylinder>`` visual at its
+size: measured with its segmentation mask, a cylinder of 2.5 mm radius and
+20 mm length is drawn 6.9 mm wide and 21.7 mm long (a 5 mm radius one 11.5 mm
+wide), while boxes, spheres and meshes come out as specified. The
+instrument's visuals are therefore meshes written by :func:`cylinder_obj`
+(``lapctl/assets/meshes/*.obj``; ``tests/sim/test_meshes.py`` checks that the
+shipped files are what this module writes and that they render at their
+size), so what the camera sees is the instrument of the URDF and of
+:class:`lapctl.vision.InstrumentGeometry`.
+
+Regenerate the files with::
+
+    .venv/bin/python -m lapctl.sim.meshes
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+__all__ = ["cylinder_obj", "INSTRUMENT_MESHES", "write_instrument_meshes"]
+
+#: File name -> (radius m, length m) of the instrument's cylinder meshes.
+INSTRUMENT_MESHES: dict[str, tuple[float, float]] = {
+    "jaw_cylinder.obj": (0.0025, 0.02),
+    "shaft_cylinder.obj": (0.0025, 0.36),
+}
+
+_MESH_DIR = Path(__file__).resolve().parents[1] / "assets" / "meshes"
+
+
+def cylinder_obj(radius_m: float, length_m: float, segments: int = 48, name: str = "") -> str:
+    """Wavefront OBJ text of a closed cylinder: axis z, centred at the origin.
+
+    The side has radial vertex normals (smooth shading), the caps flat ones.
+
+    >>> text = cylinder_obj(0.0025, 0.02, segments=8)
+    >>> sum(line.startswith("f ") for line in text.splitlines())  # 2 per side quad + 2 caps
+    32
+    """
+    if not (radius_m > 0 and length_m > 0) or segments < 3:
+        raise ValueError("radius and length must be > 0 and segments >= 3")
+    h = 0.5 * length_m
+    lines = [
+        f"# lapctl {name or 'cylinder'}: radius {radius_m * 1000:g} mm, length "
+        f"{length_m * 1000:g} mm, {segments} segments, axis z, centred at the origin",
+        "# written by lapctl.sim.meshes (python -m lapctl.sim.meshes); do not edit",
+    ]
+    angles = [2.0 * math.pi * k / segments for k in range(segments)]
+    ring = [(radius_m * math.cos(a), radius_m * math.sin(a)) for a in angles]
+    # vertices: 1 top centre, 2 bottom centre, then top ring, then bottom ring
+    lines.append(f"v 0 0 {h:.7f}")
+    lines.append(f"v 0 0 {-h:.7f}")
+    lines += [f"v {x:.7f} {y:.7f} {h:.7f}" for x, y in ring]
+    lines += [f"v {x:.7f} {y:.7f} {-h:.7f}" for x, y in ring]
+    # normals: 1 up, 2 down, then one radial per segment
+    lines += ["vn 0 0 1", "vn 0 0 -1"]
+    lines += [f"vn {math.cos(a):.7f} {math.sin(a):.7f} 0" for a in angles]
+    top = [3 + k for k in range(segments)]
+    bottom = [3 + segments + k for k in range(segments)]
+    for k in range(segments):
+        j = (k + 1) % segments
+        lines.append(f"f 1//1 {top[k]}//1 {top[j]}//1")
+        lines.append(f"f 2//2 {bottom[j]}//2 {bottom[k]}//2")
+        nk, nj = 3 + k, 3 + j
+        lines.append(f"f {top[k]}//{nk} {bottom[k]}//{nk} {bottom[j]}//{nj}")
+        lines.append(f"f {top[k]}//{nk} {bottom[j]}//{nj} {top[j]}//{nj}")
+    return "\n".join(lines) + "\n"
+
+
+def write_instrument_meshes(directory: Path = _MESH_DIR) -> list[Path]:
+    """Write :data:`INSTRUMENT_MESHES` into ``directory``; returns the paths."""
+    out = []
+    for file_name, (radius, length) in INSTRUMENT_MESHES.items():
+        path = Path(directory) / file_name
+        path.write_text(cylinder_obj(radius, length, name=file_name.removesuffix(".obj")))
+        out.append(path)
+    return out
+
+
+if __name__ == "__main__":  # pragma: no cover - the regeneration command
+    for written in write_instrument_meshes():
+        print(written)
