@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike
 
 from lapctl.errors import ConfigurationError
 
-__all__ = ["CameraIntrinsics", "DEFAULT_FOV_Y_DEG"]
+__all__ = ["CameraIntrinsics", "DEFAULT_FOV_Y_DEG", "polygon_ellipse"]
 
 #: Vertical field of view of the simulated 0° laparoscope (typical scopes: 70–80° diagonal).
 DEFAULT_FOV_Y_DEG = 70.0
@@ -119,3 +119,34 @@ class CameraIntrinsics:
     def scaled(self, width: int, height: int) -> CameraIntrinsics:
         """The same lens at another resolution."""
         return CameraIntrinsics(width, height, self.fov_y_deg, self.near_m, self.far_m)
+
+
+def polygon_ellipse(uv: np.ndarray) -> tuple[np.ndarray, float, float, float]:
+    """Centroid, full major and minor axes, and area of a polygon's moment ellipse.
+
+    The moments are those of the filled polygon (exact, from its vertices
+    ``uv``, ``(N, 2)`` pixels in order); the full axes are
+    ``4 sqrt(eigenvalue)`` of the second central moments over the area, exact
+    for an ellipse. The ground truth of a projected marker disc and the
+    marker-less tracker's marker estimate both use it.
+
+    >>> t = np.linspace(0, 2 * np.pi, 720, endpoint=False)
+    >>> c, major, minor, area = polygon_ellipse(np.c_[10 + 8 * np.cos(t), 5 + 3 * np.sin(t)])
+    >>> [round(float(v), 2) for v in (*c, major, minor)]
+    [10.0, 5.0, 16.0, 6.0]
+    """
+    x, y = uv[:, 0], uv[:, 1]
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    cross = x * yn - xn * y
+    area = cross.sum() / 2.0
+    if abs(area) < 1e-12:
+        c = uv.mean(axis=0)
+        return c, 0.0, 0.0, 0.0
+    cx = ((x + xn) * cross).sum() / (6 * area)
+    cy = ((y + yn) * cross).sum() / (6 * area)
+    sxx = ((x * x + x * xn + xn * xn) * cross).sum() / (12 * area) - cx * cx
+    syy = ((y * y + y * yn + yn * yn) * cross).sum() / (12 * area) - cy * cy
+    sxy = ((x * yn + 2 * x * y + 2 * xn * yn + xn * y) * cross).sum() / (24 * area) - cx * cy
+    evals = np.linalg.eigvalsh(np.array([[sxx, sxy], [sxy, syy]]))
+    evals = np.clip(evals, 0.0, None)
+    return np.array([cx, cy]), float(4 * np.sqrt(evals[1])), float(4 * np.sqrt(evals[0])), abs(area)

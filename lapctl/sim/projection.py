@@ -29,7 +29,7 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
-from lapctl.kinematics.camera import CameraIntrinsics
+from lapctl.kinematics.camera import CameraIntrinsics, polygon_ellipse
 
 __all__ = [
     "ProjectedMarker",
@@ -51,25 +51,6 @@ class ProjectedMarker(NamedTuple):
     visible: bool  #: whole rim in front of the camera
     area_px: float = 0.0  #: projected area of the whole disc (px²)
     inside_image: bool = False  #: whole projected rim inside the image
-
-
-def polygon_ellipse(uv: np.ndarray) -> tuple[np.ndarray, float, float, float]:
-    """Centroid, full major and minor axes, and area of the polygon's moment ellipse."""
-    x, y = uv[:, 0], uv[:, 1]
-    xn, yn = np.roll(x, -1), np.roll(y, -1)
-    cross = x * yn - xn * y
-    area = cross.sum() / 2.0
-    if abs(area) < 1e-12:
-        c = uv.mean(axis=0)
-        return c, 0.0, 0.0, 0.0
-    cx = ((x + xn) * cross).sum() / (6 * area)
-    cy = ((y + yn) * cross).sum() / (6 * area)
-    sxx = ((x * x + x * xn + xn * xn) * cross).sum() / (12 * area) - cx * cx
-    syy = ((y * y + y * yn + yn * yn) * cross).sum() / (12 * area) - cy * cy
-    sxy = ((x * yn + 2 * x * y + 2 * xn * yn + xn * y) * cross).sum() / (24 * area) - cx * cy
-    evals = np.linalg.eigvalsh(np.array([[sxx, sxy], [sxy, syy]]))
-    evals = np.clip(evals, 0.0, None)
-    return np.array([cx, cy]), float(4 * np.sqrt(evals[1])), float(4 * np.sqrt(evals[0])), abs(area)
 
 
 def project_marker(

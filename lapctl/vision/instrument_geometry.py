@@ -4,22 +4,33 @@ Without a marker, :class:`~lapctl.vision.InstrumentTipTracker` tracks the
 instrument's grey jaw. The environments' ground truth in scenario C is still
 the (hidden) marker's centre and diameter, which lie at a known place on the
 instrument: the lapctl grasper (``assets/urdf/instrument.urdf``) has a 20 mm
-jaw of 5 mm diameter at its tip and the 12 mm marker disc centred 25 mm
-behind the tip. Given those lengths, :func:`marker_from_jaw` maps the jaw's
-moment ellipse to a marker-equivalent estimate:
+jaw of 5 mm diameter at its tip and the 12 mm marker disc, normal to the
+shaft, centred 25 mm behind the tip. :func:`marker_from_jaw` recovers the
+jaw's 3-D position from its moment ellipse and places the disc there:
 
 * the jaw's silhouette is close to a rectangle of length ``L`` and width
-  ``w``, whose equal-moment ellipse has full axes ``4 L / sqrt(12)`` and
+  ``w`` (px), whose equal-moment ellipse has full axes ``4 L / sqrt(12)`` and
   ``4 w / sqrt(12)``; so ``L = major * sqrt(12) / 4``, ``w = minor * sqrt(12) / 4``;
-* the marker centre lies ``(marker_offset - jaw_length / 2)`` behind the jaw
-  centre along the jaw's axis; that length projects with the same
-  foreshortening as the jaw, so in pixels it is ``L`` times
-  ``(marker_offset - jaw_length / 2) / jaw_length``;
-* "behind" is the end of the jaw where the black shaft continues: the end
-  with more dark achromatic pixels just beyond it;
-* the marker's apparent diameter is the jaw's apparent width times
-  ``marker_diameter / jaw_diameter`` (a cylinder's width, like a disc's
-  diameter, does not shrink with tilt).
+* a cylinder's apparent width does not shrink with tilt, so the depth of the
+  jaw's middle is ``Z = f * jaw_diameter / w``;
+* the jaw's ends are seen at ``centre -/+ L/2`` along its axis (the centre
+  first moved by half the tip circle's apparent minor axis, which the
+  region's centroid is pulled towards the tip by); on their
+  viewing rays, the two depths ``Z - d`` and ``Z + d`` that put them
+  ``jaw_length`` apart solve a quadratic in ``d``. Of its two roots (the jaw
+  tilted towards or away from the camera) the one with the shaft's end
+  nearer the camera is taken: the instrument and the laparoscope both enter
+  through the abdominal wall, so the shaft rises towards the camera
+  (``InstrumentGeometry.shaft_towards_camera``; the other root when ``False``);
+* "the shaft's end" is the end of the jaw where the black shaft continues:
+  the end with more dark achromatic pixels just beyond it;
+* the marker centre is on the jaw's 3-D axis ``marker_offset`` from the tip;
+  its image is the moment ellipse of the projected rim of a disc of
+  ``marker_diameter`` normal to that axis, exactly as the environments
+  compute the ground truth of a hidden marker.
+
+``benchmarks/perf_vision.py`` measures the result against the simulator's
+ground truth (scenario C rows).
 """
 
 from __future__ import annotations
@@ -30,12 +41,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from lapctl._validation import positive
-from lapctl.kinematics.camera import CameraIntrinsics
+from lapctl.errors import ConfigurationError
+from lapctl.kinematics.camera import CameraIntrinsics, polygon_ellipse
 from lapctl.vision.estimate import InstrumentEstimate
 
-__all__ = ["InstrumentGeometry", "marker_from_jaw"]
+__all__ = ["InstrumentGeometry", "marker_from_jaw", "jaw_axis_3d"]
 
 _RECT = math.sqrt(12.0) / 4.0
+_SHIFT_PASSES = 1
+_RIM_ANGLES = np.linspace(0.0, 2.0 * np.pi, 48, endpoint=False)
 
 
 @dataclass(frozen=True)
@@ -47,6 +61,9 @@ class InstrumentGeometry:
         jaw_diameter_m: Diameter of the jaw (and shaft).
         marker_offset_m: Distance from the tool tip to the marker centre.
         marker_diameter_m: Marker disc diameter.
+        shaft_towards_camera: Which of the two 3-D poses that fit the jaw's
+            image to take: the shaft's end nearer the camera (laparoscopy: both
+            enter through the abdominal wall) or farther.
 
     Raises:
         ConfigurationError: When a length is not a finite number > 0.
@@ -56,10 +73,15 @@ class InstrumentGeometry:
     jaw_diameter_m: float = 0.005
     marker_offset_m: float = 0.025
     marker_diameter_m: float = 0.012
+    shaft_towards_camera: bool = True
 
     def __post_init__(self) -> None:
         for name in ("jaw_length_m", "jaw_diameter_m", "marker_offset_m", "marker_diameter_m"):
             object.__setattr__(self, name, positive(getattr(self, name), name))
+        if not isinstance(self.shaft_towards_camera, bool):
+            raise ConfigurationError(
+                f"shaft_towards_camera must be a bool, got {self.shaft_towards_camera!r}"
+            )
 
 
 def _darkness(frame: np.ndarray, u: float, v: float, r: int) -> float:
@@ -72,6 +94,80 @@ def _darkness(frame: np.ndarray, u: float, v: float, r: int) -> float:
     value = patch.max(axis=2)
     chroma = value - patch.min(axis=2)
     return float(np.mean((value <= 70) & (chroma <= 25)))
+
+
+def _viewing_ray(camera: CameraIntrinsics, uv: np.ndarray) -> np.ndarray:
+    return np.array([(uv[0] - camera.cx) / camera.fx, (uv[1] - camera.cy) / camera.fy, 1.0])
+
+
+def jaw_axis_3d(
+    center_px: np.ndarray,
+    direction: np.ndarray,
+    length_px: float,
+    width_px: float,
+    geometry: InstrumentGeometry,
+    camera: CameraIntrinsics,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame 3-D points of the jaw's tip and shaft end (see the module docstring).
+
+    Args:
+        center_px: The jaw silhouette's centre (px).
+        direction: Unit image vector from the jaw towards the shaft.
+        length_px: Apparent length of the jaw (px).
+        width_px: Apparent width of the jaw (px, > 0).
+        geometry: The instrument's lengths.
+        camera: Intrinsics of the frame's size.
+
+    Returns:
+        ``(tip, shaft_end)``, each ``(3,)`` metres in the camera frame.
+
+    Example:
+        >>> cam = CameraIntrinsics(512, 512)
+        >>> g = InstrumentGeometry()
+        >>> # a jaw parallel to the image plane 50 mm away: 20 mm long, 5 mm wide
+        >>> f, z = cam.fx, 0.05
+        >>> tip, end = jaw_axis_3d(np.array([cam.cx, cam.cy]), np.array([1.0, 0.0]),
+        ...                        f * 0.02 / z, f * 0.005 / z, g, cam)
+        >>> [round(float(v), 4) for v in (*tip, *end)]
+        [-0.01, 0.0, 0.05, 0.01, 0.0, 0.05]
+    """
+    g = geometry
+    depth = camera.fx * g.jaw_diameter_m / width_px
+    # The grey region is not the jaw's cylinder between its end circles: seen
+    # tilted, the tip's end circle adds a half-ellipse beyond the tip (at the other
+    # end the shaft continues the cylinder), of half minor axis
+    # h = (w / 2) |cos(angle between the jaw axis and the viewing ray)|, which
+    # moves the region's centre by h / 2 towards the tip. Solve once from the
+    # centre as measured, then from the centre moved back by h / 2 (a second
+    # correction changes the result by well under a pixel). Measured against the
+    # simulator (benchmarks/perf_vision.py) this takes the marker point's error
+    # along the axis from ~6 px to under 1 px at 512x512; the length is used as
+    # measured (correcting it by h too made the error larger).
+    shift = 0.0
+    tip = end = np.zeros(3)
+    for _ in range(_SHIFT_PASSES + 1):
+        mid = center_px + 0.5 * shift * direction
+        half = 0.5 * length_px
+        r_tip = _viewing_ray(camera, mid - half * direction)
+        r_end = _viewing_ray(camera, mid + half * direction)
+        diff, total = r_end - r_tip, r_end + r_tip
+        # |(Z + d) r_end - (Z - d) r_tip|^2 = L^2  <=>  a d^2 + b d + c = 0
+        a = float(total @ total)
+        b = 2.0 * depth * float(diff @ total)
+        c = depth * depth * float(diff @ diff) - g.jaw_length_m**2
+        disc = b * b - 4.0 * a * c
+        if c < 0.0 and disc >= 0.0:  # the usual case: one root each way
+            root = math.sqrt(disc)
+            d = (-b - root) / (2 * a) if g.shaft_towards_camera else (-b + root) / (2 * a)
+        else:  # the jaw looks longer than it can be at that depth (noise): closest fit
+            d = -b / (2 * a)
+        d = float(np.clip(d, -0.9 * depth, 0.9 * depth))
+        tip, end = (depth - d) * r_tip, (depth + d) * r_end
+        axis = (end - tip) / max(float(np.linalg.norm(end - tip)), 1e-12)
+        ray = 0.5 * (tip + end)
+        ray /= max(float(np.linalg.norm(ray)), 1e-12)
+        shift = 0.5 * width_px * abs(float(axis @ ray))
+    return tip, end
 
 
 def marker_from_jaw(
@@ -92,8 +188,8 @@ def marker_from_jaw(
             last frame, used when the shaft's side is ambiguous.
 
     Returns:
-        The marker-equivalent estimate (``minor = major``: the disc's tilt is
-        unknown) and the unit vector towards the shaft.
+        The marker-equivalent estimate (centre, major and minor axes and
+        orientation of the projected disc) and the unit vector towards the shaft.
     """
     if not jaw.found:
         return jaw, (np.zeros(2) if previous_direction is None else previous_direction)
@@ -111,16 +207,29 @@ def marker_from_jaw(
     else:
         direction = axis if float(axis @ previous_direction) >= 0 else -axis
     g = geometry
-    offset_px = length_px * (g.marker_offset_m - 0.5 * g.jaw_length_m) / g.jaw_length_m
-    center = c + offset_px * direction
-    diameter = width_px * g.marker_diameter_m / g.jaw_diameter_m
-    xy = camera.pixels_to_features(center)
-    features = np.array([xy[0], xy[1], diameter / camera.width])
+    tip, end = jaw_axis_3d(c, direction, length_px, width_px, g, camera)
+    shaft = (end - tip) / max(float(np.linalg.norm(end - tip)), 1e-12)
+    centre_3d = tip + g.marker_offset_m * shaft
+    # the rim of a disc normal to the shaft, as the environments project it
+    e1 = np.cross(shaft, [0.0, 0.0, 1.0])
+    if np.linalg.norm(e1) < 1e-9:
+        e1 = np.array([1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(shaft, e1)
+    rim = centre_3d + 0.5 * g.marker_diameter_m * (
+        np.cos(_RIM_ANGLES)[:, None] * e1 + np.sin(_RIM_ANGLES)[:, None] * e2
+    )
+    rim[:, 2] = np.maximum(rim[:, 2], camera.near_m)
+    centre, major, minor, _ = polygon_ellipse(camera.project(rim))
+    if not (np.all(np.isfinite(centre)) and math.isfinite(major) and major > 0):
+        return InstrumentEstimate.not_found(), direction
+    xy = camera.pixels_to_features(centre)
+    features = np.array([xy[0], xy[1], major / camera.width])
     estimate = InstrumentEstimate(
         True,
-        center,
-        diameter,
-        diameter,
+        centre,
+        major,
+        minor,
         jaw.angle,
         jaw.confidence,
         features,
