@@ -11,8 +11,10 @@ the full major axis of a region with second central moments μ is
 * :func:`visible_marker`: the moments of the marker's *visible* pixels in
   the renderer's segmentation mask. The instrument shaft passes through the
   disc and hides a strip of it when the disc is seen obliquely, which makes
-  the visible region longer (up to ~25 %) and shifts its centroid by a few
-  pixels; this is what a camera, and so the vision module, sees.
+  the visible region's major axis longer than the whole disc's (measured over
+  53 scenario-A starts at 128 px: +17 % median, +19 % at most) and shifts its
+  centroid (0.6 px median, 1.4 px at most); this is what a camera, and so the
+  vision module, sees.
 
 The environments report the visible features as ground truth while the whole
 disc projects inside the image and at least a quarter of it is visible, and

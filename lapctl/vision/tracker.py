@@ -53,7 +53,9 @@ class CamShiftTracker:
         model: The colour model to track.
         frame_shape: ``(H, W)`` or ``(H, W, 3)`` of the frames to come.
         window: Initial window ``(x, y, w, h)``; ``None`` starts with a global search.
-        search_margin: Search-region growth on each side, as a fraction of the window size.
+        search_margin: Search-region growth on each side, as a fraction of the window size
+            (0.35: measured in ``benchmarks/perf_vision.py``, 0.5 cost 12 % more per
+            512×512 frame and tracked no better; the floor below keeps fast motion in reach).
         min_search_margin_px: Smallest growth on each side (px); ``None`` gives
             ``max(8, W / 16)``: 8 px at 128×128, 32 px at 512×512, the same share
             of the image (a step of the scope moves the image by the same share
@@ -79,7 +81,7 @@ class CamShiftTracker:
         frame_shape: tuple[int, ...],
         window: Window | None = None,
         *,
-        search_margin: float = 0.5,
+        search_margin: float = 0.35,
         min_search_margin_px: int | None = None,
         window_padding: float = 0.25,
         min_mass_px: float | None = None,
