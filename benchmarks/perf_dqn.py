@@ -11,6 +11,16 @@ reached within the same step budget, and the replay memory each holds at
 full capacity. Then inference time per frame on one core (torch threads =
 1): the median of ``DQNPolicy.act`` over single frames.
 
+What makes ours faster, with the same arithmetic: channels-last convolutions
+(SB3 feeds NCHW float tensors), uint8 frames stored once and normalised inside
+the network, no online-network pass over the next frames without Double DQN,
+max-pooling without argmax indices where no gradient is needed, and the
+target network's values of a stored frame kept until the next target copy
+(:mod:`lapctl.policies.dqn.agent`). That last saving depends on how often a
+frame is drawn again between two copies: most draws while the buffer is young
+(a short run like this one), about a quarter with a full 20 000-frame buffer;
+the hit rate is reported, so a longer ``--steps`` shows the later regime.
+
 Usage::
 
     .venv/bin/python benchmarks/perf_dqn.py --steps 2000 --threads 2
@@ -107,6 +117,11 @@ def run_ours(steps: int, seed: int, max_steps: int | None) -> dict:
             "steps_per_s": result.total_steps / wall,
             "replay_nbytes": trainer.buffer.nbytes,
             "recent_successes": successes,
+            "target_cache_hit_rate": (
+                trainer.agent.target_cache_hits / trainer.agent.target_cache_lookups
+                if trainer.agent.target_cache_lookups
+                else 0.0
+            ),
         }
 
 
@@ -275,14 +290,16 @@ def main(argv: list[str] | None = None) -> int:
         f"Machine: {record['machine']['platform']}, torch {torch.__version__}, "
         f"{args.threads} training thread(s).",
         "",
-        "| agent | steps/s | steps | updates | episodes | successes | replay memory (MiB) |",
-        "|---|---|---|---|---|---|---|",
+        "| agent | steps/s | steps | updates | episodes | successes | replay memory (MiB) "
+        "| target values reused |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for name, r in (("lapctl", ours), ("SB3", sb3)):
         if r:
             lines.append(
                 f"| {name} | {r['steps_per_s']:.1f} | {r['steps']} | {r['updates']} | "
-                f"{r['episodes']} | {r['successes']} | {r['replay_nbytes'] / 2**20:.0f} |"
+                f"{r['episodes']} | {r['successes']} | {r['replay_nbytes'] / 2**20:.0f} | "
+                + (f"{100 * r['target_cache_hit_rate']:.0f} % |" if name == "lapctl" else "- |")
             )
     if sb3:
         lines += [
