@@ -175,30 +175,22 @@ def test_move_head_loss_includes_the_final_frames_only_seen_as_next_observations
 
 
 @pytest.mark.parametrize("preset", ["paper", "improved"])
-def test_next_frames_reach_the_online_network_only_when_needed(preset):
-    """Without Double DQN the online trunk sees the batch and only the terminal next frames."""
+def test_one_online_pass_over_the_next_frames_and_the_move_loss_over_all_frames(preset):
     torch.manual_seed(0)
     cfg = small_config(preset, batch_size=16)
     agent = DQNAgent(cfg, "cpu")
     batch = filled_buffer().sample(16, np.random.default_rng(3), cfg.n_step, cfg.gamma)
-    n_final = int((batch.discounts == 0).sum())
-    assert 0 < n_final < 16
     seen: list[int] = []
     agent.online.trunk.register_forward_hook(lambda m, inp, out: seen.append(inp[0].shape[0]))
     agent.update(batch)
-    if cfg.double_dqn:
-        assert sorted(seen) == [16, 16]  # the batch, and every next frame for the argmax
-    else:
-        assert sorted(seen) == [n_final, 16]
-    # the move loss is over the first frames and the terminal next frames only
+    assert seen == [16, 16]  # the batch with gradient, the next frames once (no gradient)
     _, _, move, _, _ = agent._losses(batch)
-    final = batch.discounts == 0
     with torch.no_grad():
         first = agent.online(torch.from_numpy(batch.observations)).move_logits
-        last = agent.online(torch.from_numpy(batch.next_observations[final])).move_logits
+        nxt = agent.online(torch.from_numpy(batch.next_observations)).move_logits
     expected = torch.nn.functional.cross_entropy(
-        torch.cat([first, last]),
-        torch.from_numpy(np.concatenate([batch.move_labels, batch.next_move_labels[final]])),
+        torch.cat([first, nxt]),
+        torch.from_numpy(np.concatenate([batch.move_labels, batch.next_move_labels])),
     )
     assert torch.isclose(move.detach(), expected, atol=1e-5)
 

@@ -184,9 +184,9 @@ class DQNAgent:
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """TD targets and, with Double DQN, the online trunk's features of the next frames.
 
-        Without Double DQN the online network never sees the next frames here:
-        the target network alone gives the bootstrap (one forward pass of the
-        batch fewer per update).
+        Without Double DQN the target network alone gives the bootstrap (the
+        online features of the next frames, which the move head learns from,
+        are then computed by the caller).
         """
         returns = torch.from_numpy(batch.returns).to(self.device)
         discounts = torch.from_numpy(batch.discounts).to(self.device)
@@ -214,22 +214,19 @@ class DQNAgent:
             td = F.smooth_l1_loss(q_taken, y)
         else:
             td = F.mse_loss(q_taken, y)
-        # The move head learns on the first frames and on the final frames of
-        # terminated episodes (discount 0): those are only ever next
-        # observations, and in recovery they are the only "no move" examples.
-        # Every other next frame is some transition's first frame already.
-        # Their trunk features carry no gradient (as the targets' do not).
-        final = torch.from_numpy(np.flatnonzero(batch.discounts == 0)).to(self.device)
-        logits, all_labels = out.move_logits, labels
-        if final.numel():
-            if z_next is not None:
-                z_final = z_next.index_select(0, final)
-            else:
-                with torch.no_grad():
-                    z_final = self.online.features(nxt.index_select(0, final))
-            next_labels = torch.from_numpy(batch.next_move_labels).to(self.device)
-            logits = torch.cat([logits, self.online.move_head(z_final)])
-            all_labels = torch.cat([labels, next_labels.index_select(0, final)])
+        # The move head learns on the first frames and, through trunk features that
+        # carry no gradient (as the targets' do not), on every next frame: the final
+        # frames of terminated episodes are only ever next observations, and in
+        # recovery they are the only "no move" examples. Measured: restricting the
+        # next frames to those final ones (one forward pass fewer without Double
+        # DQN) learned markedly slower (scenario A, seed 1: 32 % vs 49-57 % success
+        # per 100 at episode 150), so every next frame stays in.
+        if z_next is None:
+            with torch.no_grad():
+                z_next = self.online.features(nxt)
+        next_labels = torch.from_numpy(batch.next_move_labels).to(self.device)
+        logits = torch.cat([out.move_logits, self.online.move_head(z_next)])
+        all_labels = torch.cat([labels, next_labels])
         move = F.cross_entropy(logits, all_labels)
         total = td + cfg.move_loss_weight * move if cfg.move_loss_weight > 0 else td
         move_acc = (logits.argmax(1) == all_labels).float().mean()
