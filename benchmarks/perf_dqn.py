@@ -1,8 +1,9 @@
 """Training throughput of lapctl's DQN against Stable-Baselines3's, and inference time.
 
 Both agents use the network of Table 1 (SB3 without the move head, which only
-makes ours do more work), a 20 000-transition buffer, learning from step 200,
-one update of batch 64 every 5 steps, the target copied every 200 updates,
+makes ours do more work: a pass of the online network over the next frames,
+which the move head learns from), a 20 000-transition buffer, learning from
+step 200, one update of batch 64 every 5 steps, the target copied every 200 updates,
 RMSprop lr 0.002, gamma 0.9, epsilon 0.1 (the paper's schedule), on the same
 env (``lapctl/LapRecover-v0``, scenario A), one after the other in one run
 with the same torch thread count. Reported: env steps per second over the
@@ -13,9 +14,8 @@ full capacity. Then inference time per frame on one core (torch threads =
 
 What makes ours faster, with the same arithmetic: channels-last convolutions
 (SB3 feeds NCHW float tensors), uint8 frames stored once and normalised inside
-the network, no online-network pass over the next frames without Double DQN,
-max-pooling without argmax indices where no gradient is needed, and the
-target network's values of a stored frame kept until the next target copy
+the network, max-pooling without argmax indices where no gradient is needed,
+and the target network's values of a stored frame kept until the next copy
 (:mod:`lapctl.policies.dqn.agent`). That last saving depends on how often a
 frame is drawn again between two copies: most draws while the buffer is young
 (a short run like this one), about a quarter with a full 20 000-frame buffer;
