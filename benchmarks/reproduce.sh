@@ -7,16 +7,16 @@ PY=.venv/bin/python
 LAPCTL=.venv/bin/lapctl
 
 # 1. training (the shipped model; the three seeds of the improved preset's curve)
-$LAPCTL train --preset improved --scenario mixed --episodes 2500 --seed 0 --out runs/dqn_ship --threads 1 --no-progress
+$LAPCTL train --preset improved --scenario mixed --episodes 2500 --seed 0 --out runs/dqn_ship2 --threads 1 --no-progress
 $LAPCTL train --preset improved --scenario A --episodes 1000 --seed 1 --out runs/improved_A_s1 --threads 1 --no-progress
 $LAPCTL train --preset improved --scenario A --episodes 1000 --seeds 2,3 --workers 2 --out runs/improved_A --no-progress
 
 # 2. evaluation of the shipped model on fresh seeds, and packaging with its card
-$LAPCTL eval runs/dqn_ship/model.safetensors --scenarios A,B,C --episodes 1000 --workers 2 --out benchmarks/results/dqn_eval_recover --quiet
-$LAPCTL eval runs/dqn_ship/model.safetensors --tasks track --scenarios A,B,C --track-episodes 30 --workers 2 --out benchmarks/results/dqn_eval_track --quiet
-$PY benchmarks/ship_model.py runs/dqn_ship benchmarks/results/dqn_eval_recover benchmarks/results/dqn_eval_track \
-    --train-command "lapctl train --preset improved --scenario mixed --episodes 2500 --seed 0 --out runs/dqn_ship --threads 1 --no-progress" \
-    --wall-s 2676.0 --code-commit 37fa1a3
+$LAPCTL eval runs/dqn_ship2/model.safetensors --scenarios A,B,C --episodes 1000 --workers 2 --out benchmarks/results/dqn_eval_recover --quiet
+$LAPCTL eval runs/dqn_ship2/model.safetensors --tasks track --scenarios A,B,C --track-episodes 30 --workers 2 --out benchmarks/results/dqn_eval_track --quiet
+$PY benchmarks/ship_model.py runs/dqn_ship2 benchmarks/results/dqn_eval_recover benchmarks/results/dqn_eval_track \
+    --train-command "lapctl train --preset improved --scenario mixed --episodes 2500 --seed 0 --out runs/dqn_ship2 --threads 1 --no-progress" \
+    --wall-s 2179.1 --code-commit ab6663b
 
 # 3. the controller comparison (paper's scenario table and Table 2, reduced counts)
 $PY benchmarks/suite_scenarios.py --episodes 1000 --workers 2 --quiet
