@@ -18,8 +18,9 @@ the network, max-pooling without argmax indices where no gradient is needed,
 and the target network's values of a stored frame kept until the next copy
 (:mod:`lapctl.policies.dqn.agent`). That last saving depends on how often a
 frame is drawn again between two copies: most draws while the buffer is young
-(a short run like this one), about a quarter with a full 20 000-frame buffer;
-the hit rate is reported, so a longer ``--steps`` shows the later regime.
+(a short run like this one); with a full 20 000-frame buffer uniform sampling
+predicts (not measured) about a quarter; the hit rate is reported, so a longer
+``--steps`` shows the later regime.
 
 Usage::
 

@@ -24,8 +24,8 @@ exact (the same numbers as recomputing), costs ``n_actions`` floats per slot,
 and is emptied on every copy, on :meth:`DQNAgent.load_state_dict` and by
 :meth:`DQNAgent.clear_target_cache`. How much it saves depends on how often
 frames are drawn again before the next copy: most draws while the buffer is
-small, about a quarter with the paper's full 20 000-frame buffer (12 800
-draws per copy).
+small; with the paper's full 20 000-frame buffer, uniform sampling predicts
+(not measured) about a quarter (12 800 draws per copy).
 """
 
 from __future__ import annotations
