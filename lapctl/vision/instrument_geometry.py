@@ -48,7 +48,6 @@ from lapctl.vision.estimate import InstrumentEstimate
 __all__ = ["InstrumentGeometry", "marker_from_jaw", "jaw_axis_3d"]
 
 _RECT = math.sqrt(12.0) / 4.0
-_SHIFT_PASSES = 1
 _RIM_ANGLES = np.linspace(0.0, 2.0 * np.pi, 48, endpoint=False)
 
 
@@ -133,23 +132,10 @@ def jaw_axis_3d(
     """
     g = geometry
     depth = camera.fx * g.jaw_diameter_m / width_px
-    # The grey region is not the jaw's cylinder between its end circles: seen
-    # tilted, the tip's end circle adds a half-ellipse beyond the tip (at the other
-    # end the shaft continues the cylinder), of half minor axis
-    # h = (w / 2) |cos(angle between the jaw axis and the viewing ray)|, which
-    # moves the region's centre by h / 2 towards the tip. Solve once from the
-    # centre as measured, then from the centre moved back by h / 2 (a second
-    # correction changes the result by well under a pixel). Measured against the
-    # simulator (benchmarks/perf_vision.py) this takes the marker point's error
-    # along the axis from ~6 px to under 1 px at 512x512; the length is used as
-    # measured (correcting it by h too made the error larger).
-    shift = 0.0
-    tip = end = np.zeros(3)
-    for _ in range(_SHIFT_PASSES + 1):
-        mid = center_px + 0.5 * shift * direction
-        half = 0.5 * length_px
-        r_tip = _viewing_ray(camera, mid - half * direction)
-        r_end = _viewing_ray(camera, mid + half * direction)
+
+    def ends(mid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r_tip = _viewing_ray(camera, mid - 0.5 * length_px * direction)
+        r_end = _viewing_ray(camera, mid + 0.5 * length_px * direction)
         diff, total = r_end - r_tip, r_end + r_tip
         # |(Z + d) r_end - (Z - d) r_tip|^2 = L^2  <=>  a d^2 + b d + c = 0
         a = float(total @ total)
@@ -162,12 +148,23 @@ def jaw_axis_3d(
         else:  # the jaw looks longer than it can be at that depth (noise): closest fit
             d = -b / (2 * a)
         d = float(np.clip(d, -0.9 * depth, 0.9 * depth))
-        tip, end = (depth - d) * r_tip, (depth + d) * r_end
-        axis = (end - tip) / max(float(np.linalg.norm(end - tip)), 1e-12)
-        ray = 0.5 * (tip + end)
-        ray /= max(float(np.linalg.norm(ray)), 1e-12)
-        shift = 0.5 * width_px * abs(float(axis @ ray))
-    return tip, end
+        return (depth - d) * r_tip, (depth + d) * r_end
+
+    # The grey region is not the jaw's cylinder between its end circles: seen
+    # tilted, the tip's end circle adds a half-ellipse beyond the tip (at the other
+    # end the shaft continues the cylinder), of half minor axis
+    # h = (w / 2) |cos(angle between the jaw axis and the viewing ray)|, which
+    # moves the region's centre by h / 2 towards the tip. Solve from the centre
+    # as measured, then again from the centre moved back by h / 2 (a further pass
+    # changes the result by well under a pixel). In an ad-hoc check over 109
+    # scenario-C frames at 512x512 this took the marker point's median error
+    # along the axis from -5.9 px to -0.7 px; the length is used as measured
+    # (correcting it by h too made the error larger).
+    tip, end = ends(center_px)
+    axis = (end - tip) / max(float(np.linalg.norm(end - tip)), 1e-12)
+    ray = (tip + end) / max(float(np.linalg.norm(tip + end)), 1e-12)
+    shift = 0.5 * width_px * abs(float(axis @ ray))
+    return ends(center_px + 0.5 * shift * direction)
 
 
 def marker_from_jaw(
