@@ -18,7 +18,8 @@ Two factories build the models lapctl uses:
   and when it is back-projected (``mask_low[2]``, the smallest value).
 * :func:`instrument_color_model`: saturation and value of the instrument's
   achromatic (grey, steel) parts, for marker-less tracking; saturated pixels
-  (tissue) are masked out.
+  (tissue) are masked out. Its histograms are smoothed further along value
+  (``value_spread``), because steel's brightness follows the viewing angle.
 """
 
 from __future__ import annotations
@@ -98,9 +99,15 @@ class ColorModel:
             raise VisionError(f"back-projection failed: {exc.msg.strip()}") from exc
 
 
-def _smooth(hist: np.ndarray, channels: tuple[int, ...]) -> np.ndarray:
+def _smooth(
+    hist: np.ndarray, channels: tuple[int, ...], extra: dict[int, int] | None = None
+) -> np.ndarray:
+    """One [1/4, 1/2, 1/4] pass per axis, plus ``extra[channel]`` more along that channel."""
     out = hist.astype(np.float64)
+    passes = [(axis, ch) for axis, ch in enumerate(channels)]
     for axis, ch in enumerate(channels):
+        passes.extend([(axis, ch)] * (extra or {}).get(ch, 0))
+    for axis, ch in passes:
         if out.shape[axis] < 3:
             continue
         if ch == 0:  # hue wraps around
@@ -123,6 +130,7 @@ def _ratio_model(
     bins: tuple[int, ...],
     low: tuple[int, int, int],
     high: tuple[int, int, int],
+    extra_smoothing: dict[int, int] | None = None,
 ) -> ColorModel:
     try:
         hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)
@@ -142,7 +150,9 @@ def _ratio_model(
             f"no pixel of the region {roi} has the model's colours "
             f"(HSV between {low} and {high}); choose another region"
         )
-    ratio = _smooth(obj, channels) / (_smooth(allh, channels) + 1.0)
+    ratio = _smooth(obj, channels, extra_smoothing) / (
+        _smooth(allh, channels, extra_smoothing) + 1.0
+    )
     peak = float(ratio.max())
     ratio[ratio < _MIN_RATIO * peak] = 0.0  # colours mostly seen outside the region
     hist = (ratio * (255.0 / peak)).astype(np.float32)
@@ -204,6 +214,7 @@ def instrument_color_model(
     value_bins: int = 16,
     max_saturation: int = 70,
     min_value: int = 90,
+    value_spread: int = 4,
 ) -> ColorModel:
     """Saturation–value model of the instrument's grey (steel) tip inside ``roi``.
 
@@ -214,6 +225,16 @@ def instrument_color_model(
         value_bins: Value bins.
         max_saturation: Pixels more saturated than this (tissue) are ignored.
         min_value: Pixels darker than this (the black shaft, shadows) are ignored.
+        value_spread: Extra smoothing passes along value (each a [1/4, 1/2, 1/4]
+            kernel; ``k`` passes spread a bin with a standard deviation of
+            ``sqrt((k + 1) / 2)`` bins). Steel's brightness changes with the
+            viewing angle far more than its saturation does: as the camera
+            turns, the jaw's median value moves by some 30 levels (two bins)
+            within ten steps, which took a one-pass model's probability below
+            the tracker's confidence floor (``benchmarks/results/suite_scenarios``
+            lost 6 of 1000 scenario C episodes that way). Both the region's and
+            the frame's histograms are spread alike, so colours common in the
+            frame stay suppressed.
 
     Returns:
         The model.
@@ -232,6 +253,10 @@ def instrument_color_model(
     frame = as_rgb_frame(frame)
     window = as_window(roi, frame.shape)
     _check_bins(saturation_bins, value_bins)
+    if isinstance(value_spread, bool) or not isinstance(value_spread, (int, np.integer)):
+        raise VisionError(f"value_spread must be an integer >= 0, got {value_spread!r}")
+    if not 0 <= value_spread <= 64:
+        raise VisionError(f"value_spread must be in [0, 64], got {value_spread!r}")
     return _ratio_model(
         frame,
         window,
@@ -239,6 +264,7 @@ def instrument_color_model(
         (saturation_bins, value_bins),
         (0, 0, _u8(min_value, "min_value")),
         (180, _u8(max_saturation, "max_saturation"), 255),
+        {2: int(value_spread)},
     )
 
 

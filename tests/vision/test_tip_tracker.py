@@ -90,3 +90,26 @@ def test_bad_geometry() -> None:
     frame, _ = draw_instrument(bg, (30.0, 30.0), -2.0, jaw_length_px=10, width_px=4, marker=False)
     with pytest.raises(ConfigurationError):
         InstrumentTipTracker.from_reference(frame, geometry="urdf")  # type: ignore[arg-type]
+
+
+def test_instrument_model_tolerates_a_brighter_jaw_but_not_white() -> None:
+    """The jaw brightens as the camera turns (scenario C); white stays background."""
+    import cv2
+
+    from lapctl.errors import VisionError
+    from lapctl.vision import instrument_color_model
+
+    frame = np.full((64, 64, 3), (190, 40, 35), np.uint8)
+    frame[20:30, 20:40] = (140, 145, 152)  # steel, V = 152 (saturation 16)
+    later = frame.copy()
+    later[20:30, 20:40] = (171, 177, 185)  # the same steel, 33 levels brighter
+    later[0:10, 40:64] = (255, 255, 255)  # the void beyond the tissue's edge
+    hsv = cv2.cvtColor(later, cv2.COLOR_RGB2HSV)
+    spread = instrument_color_model(frame, (18, 18, 24, 14))
+    narrow = instrument_color_model(frame, (18, 18, 24, 14), value_spread=0)
+    jaw_spread = float(spread.backproject_hsv(hsv)[20:30, 20:40].mean())
+    jaw_narrow = float(narrow.backproject_hsv(hsv)[20:30, 20:40].mean())
+    assert jaw_spread > 150 > jaw_narrow
+    assert float(spread.backproject_hsv(hsv)[0:10, 40:64].max()) == 0.0
+    with pytest.raises(VisionError, match="value_spread"):
+        instrument_color_model(frame, (18, 18, 24, 14), value_spread=-1)
