@@ -68,3 +68,57 @@ def test_default_model_path():
             DQNPolicy()
     else:
         assert DQNPolicy().n_actions in (6, 7)
+
+
+def _policy_preferring(tmp_path, order):
+    """A policy whose Q values rank the actions as ``order`` (best first) on any frame."""
+    torch.manual_seed(0)
+    net = QNetwork(n_actions=6)
+    with torch.no_grad():
+        last = net.q_head[-1]
+        last.weight.zero_()
+        last.bias.copy_(torch.tensor([-float(order.index(a)) for a in range(6)]))
+    return DQNPolicy(save_model(tmp_path / "pref.safetensors", net, DQNConfig()))
+
+
+def test_blocked_actions_at_joint_limits_and_after_a_refused_motion(tmp_path):
+    from lapctl.kinematics.arm import LaparoscopeArm
+
+    arm = LaparoscopeArm()
+    policy = _policy_preferring(tmp_path, [5, 4, 0, 1, 2, 3])  # prefers joint8-
+    f = frames(1)[0]
+    q = arm.home().copy()
+    policy.reset()
+    assert policy.act(f, {"q": q}) == 5  # room to retract: the favourite
+    q_low = q.copy()
+    q_low[3] = arm.lower[3] + 0.004  # less than half a 10 mm step above the limit
+    policy.reset()
+    assert policy.blocked_actions(q_low) == (5,)
+    assert policy.act(f, {"q": q_low}) == 4  # the next best
+    assert policy.last_decision.blocked == (5,)
+    assert policy.last_decision.q_values.argmax() == 5  # recorded unmasked
+    # a motion that left q unchanged (refused) is not tried again until q moves
+    policy.reset()
+    assert policy.act(f, {"q": q}) == 5
+    assert policy.act(f, {"q": q}) == 4
+    assert policy.last_decision.blocked == (5,)
+    q_moved = q.copy()
+    q_moved[0] += 0.01
+    assert policy.act(f, {"q": q_moved}) == 5
+    # no q, or masking off: the plain greedy action
+    assert policy.act(f, {}) == 5
+    off = DQNPolicy(policy.model_path, mask_blocked=False)
+    assert off.act(f, {"q": q_low}) == 5
+
+
+def test_blocked_actions_refuse_bad_q_and_options(tmp_path, model_path):
+    from lapctl.errors import ConfigurationError
+
+    policy = DQNPolicy(model_path[0])
+    for bad in ([0.0, 0.0], [0.0, np.nan, 0.0, 0.05]):
+        with pytest.raises(ConfigurationError, match="info\\['q'\\]"):
+            policy.act(frames(1)[0], {"q": bad})
+    with pytest.raises(ConfigurationError, match="mask_blocked"):
+        DQNPolicy(model_path[0], mask_blocked="yes")
+    with pytest.raises(ConfigurationError, match="arm"):
+        DQNPolicy(model_path[0], arm=object())

@@ -19,6 +19,8 @@ import numpy as np
 import torch
 
 from lapctl.errors import ConfigurationError, VisionError
+from lapctl.kinematics.actions import DISCRETE_ACTIONS
+from lapctl.kinematics.arm import LaparoscopeArm
 from lapctl.policies.dqn.agent import resolve_device
 from lapctl.policies.dqn.checkpoint import load_model
 from lapctl.policies.dqn.config import DQNConfig
@@ -36,22 +38,38 @@ class DQNDecision:
     """Both heads' outputs for one frame.
 
     Attributes:
-        action: Greedy action of the Q head.
+        action: Greedy action of the Q head (among the actions not blocked).
         move: The move head's decision (``True``: the arm should move).
         move_probability: Softmax probability of *move*.
-        q_values: Q values of all actions (float64 copy).
+        q_values: Q values of all actions (float64 copy, unmasked).
+        blocked: Actions excluded for this frame (see :class:`DQNPolicy`).
     """
 
     action: int
     move: bool
     move_probability: float
     q_values: np.ndarray
+    blocked: tuple[int, ...] = ()
 
 
 class DQNPolicy:
     """Greedy controller from a DQN model or training checkpoint.
 
-    Reads only the frame (never ``info``'s ground truth).
+    Reads the frame and, to rule out motions the arm cannot make, the joint
+    positions ``info["q"]`` (proprioception); never ``info``'s ground truth of
+    the instrument.
+
+    **Blocked actions.** A greedy policy whose best action does nothing (a
+    joint at its limit, or a motion the env refuses because the scope would
+    come too close to the tissue) sees the same frame again and picks the
+    same action until the episode times out. With ``mask_blocked`` (the
+    default) :meth:`act` takes the best action among those that move the arm:
+    an action whose joint is within half a step of its limit in the direction
+    of the step is excluded, and so is the previous action when it left
+    ``q`` unchanged (a refused motion), until ``q`` changes. Without ``info``
+    (or without ``"q"`` in it) nothing is masked. The hold action of the
+    tracking task is never blocked. :attr:`last_decision` records the
+    unmasked Q values and what was blocked.
 
     Args:
         model_path: A ``.safetensors`` model (from ``lapctl train``, or the
@@ -59,6 +77,8 @@ class DQNPolicy:
         device: ``"cpu"`` or ``"cuda"``.
         num_threads: If given, ``torch.set_num_threads(num_threads)`` (a
             process-wide setting); ``1`` is the fastest for one frame at a time.
+        mask_blocked: Exclude actions that cannot move the arm (see above).
+        arm: The arm whose joint limits apply (the envs' default arm when ``None``).
 
     Raises:
         CheckpointError: For a missing, corrupt, unsafe or foreign model file.
@@ -70,7 +90,15 @@ class DQNPolicy:
         model_path: str | os.PathLike[str] | None = None,
         device: str = "cpu",
         num_threads: int | None = None,
+        mask_blocked: bool = True,
+        arm: LaparoscopeArm | None = None,
     ) -> None:
+        if not isinstance(mask_blocked, bool):
+            raise ConfigurationError(f"mask_blocked must be True or False, got {mask_blocked!r}")
+        if arm is not None and not isinstance(arm, LaparoscopeArm):
+            raise ConfigurationError(
+                f"arm must be a LaparoscopeArm or None, got {type(arm).__name__}"
+            )
         if num_threads is not None:
             if isinstance(num_threads, bool) or not isinstance(num_threads, int) or num_threads < 1:
                 raise ConfigurationError(
@@ -84,6 +112,10 @@ class DQNPolicy:
         self.config: DQNConfig | None = loaded.config
         self.metadata = dict(loaded.metadata)
         self.last_decision: DQNDecision | None = None
+        self.mask_blocked = mask_blocked
+        self._arm = arm
+        self._prev_q: np.ndarray | None = None
+        self._prev_action: int | None = None
 
     @property
     def n_actions(self) -> int:
@@ -93,9 +125,50 @@ class DQNPolicy:
     def reset(self, seed: int | None = None) -> None:
         """Start an episode; the greedy policy has no randomness, so ``seed`` is unused."""
         self.last_decision = None
+        self._prev_q = None
+        self._prev_action = None
 
-    def decide(self, observation: np.ndarray) -> DQNDecision:
+    def blocked_actions(self, q: Any) -> tuple[int, ...]:
+        """Actions that cannot move the arm from joint positions ``q`` (4,).
+
+        An action is blocked when its joint is within half a step of the limit
+        it steps towards; the previous action is blocked too when it left ``q``
+        unchanged. The hold action (index 6) never is.
+
+        Raises:
+            ConfigurationError: When ``q`` is not 4 finite numbers.
+        """
+        if self._arm is None:
+            self._arm = LaparoscopeArm()
+        arm = self._arm
+        q_arr = np.asarray(q, dtype=np.float64)
+        if q_arr.shape != (arm.n_active,) or not np.all(np.isfinite(q_arr)):
+            raise ConfigurationError(
+                f"info['q'] must be {arm.n_active} finite joint positions, got {q!r}"
+            )
+        blocked = []
+        for a, step in enumerate(DISCRETE_ACTIONS[: self.n_actions]):
+            j = step.joint_index
+            room = arm.upper[j] - q_arr[j] if step.delta > 0 else q_arr[j] - arm.lower[j]
+            if room < 0.5 * abs(step.delta):
+                blocked.append(a)
+        if (
+            self._prev_action is not None
+            and self._prev_q is not None
+            and np.array_equal(self._prev_q, q_arr)
+            and self._prev_action < len(DISCRETE_ACTIONS)
+            and self._prev_action not in blocked
+        ):
+            blocked.append(self._prev_action)
+        return tuple(sorted(blocked))
+
+    def decide(self, observation: np.ndarray, blocked: tuple[int, ...] = ()) -> DQNDecision:
         """Run both heads on one uint8 RGB frame ``(H, W, 3)``.
+
+        Args:
+            observation: The frame.
+            blocked: Actions the greedy choice must avoid (when all are
+                blocked, the plain greedy action is returned).
 
         Raises:
             VisionError: When the frame is not uint8 of the network's size.
@@ -116,15 +189,34 @@ class DQNPolicy:
             logits = out.move_logits[0].cpu().numpy().astype(np.float64)
         # softmax of two logits: P(move) = 1 / (1 + exp(l_hold - l_move))
         p_move = float(1.0 / (1.0 + np.exp(logits[0] - logits[1])))
+        masked = q
+        if blocked and len(blocked) < q.size:
+            masked = q.copy()
+            masked[list(blocked)] = -np.inf
         decision = DQNDecision(
-            action=int(np.argmax(q)), move=p_move >= 0.5, move_probability=p_move, q_values=q
+            action=int(np.argmax(masked)),
+            move=p_move >= 0.5,
+            move_probability=p_move,
+            q_values=q,
+            blocked=tuple(blocked),
         )
         self.last_decision = decision
         return decision
 
     def act(self, observation: np.ndarray, info: Mapping[str, Any] | None = None) -> int:
-        """Greedy action for ``observation``; the move decision is in :attr:`last_decision`."""
-        return self.decide(observation).action
+        """Greedy action for ``observation`` (among unblocked actions, when ``info`` has ``q``).
+
+        The move decision is in :attr:`last_decision`.
+        """
+        blocked: tuple[int, ...] = ()
+        q = None if info is None or not self.mask_blocked else info.get("q")
+        if q is not None:
+            blocked = self.blocked_actions(q)
+        action = self.decide(observation, blocked).action
+        if q is not None:
+            self._prev_q = np.asarray(q, dtype=np.float64).copy()
+            self._prev_action = action
+        return action
 
     def should_move(self, observation: np.ndarray) -> bool:
         """The move head's decision for ``observation`` (``True``: move)."""
