@@ -14,8 +14,9 @@ jaw's 3-D position from its moment ellipse and places the disc there:
 * a cylinder's apparent width does not shrink with tilt, so the depth of the
   jaw's middle is ``Z = f * jaw_diameter / w``;
 * the jaw's ends are seen at ``centre -/+ L/2`` along its axis (the centre
-  first moved by half the tip circle's apparent minor axis, which the
-  region's centroid is pulled towards the tip by); on their
+  first moved back by the amount the end circles pull the region's centroid
+  towards the tip: about 0.64 of the tip circle's apparent half minor axis
+  at 512 px, less at lower resolutions; see :func:`jaw_axis_3d`); on their
   viewing rays, the two depths ``Z - d`` and ``Z + d`` that put them
   ``jaw_length`` apart solve a quadratic in ``d``. Of its two roots (the jaw
   tilted towards or away from the camera) the one with the shaft's end
@@ -49,6 +50,10 @@ __all__ = ["InstrumentGeometry", "marker_from_jaw", "jaw_axis_3d"]
 
 _RECT = math.sqrt(12.0) / 4.0
 _RIM_ANGLES = np.linspace(0.0, 2.0 * np.pi, 48, endpoint=False)
+#: The tip-cap shift of the region's centre is h * (_CAP_SHIFT - _CAP_SHIFT_PX / w) (see
+#: jaw_axis_3d).
+_CAP_SHIFT = 0.64
+_CAP_SHIFT_PX = 1.12
 
 
 @dataclass(frozen=True)
@@ -151,20 +156,26 @@ def jaw_axis_3d(
         return (depth - d) * r_tip, (depth + d) * r_end
 
     # The grey region is not the jaw's cylinder between its end circles: seen
-    # tilted, the tip's end circle adds a half-ellipse beyond the tip (at the other
-    # end the shaft continues the cylinder), of half minor axis
-    # h = (w / 2) |cos(angle between the jaw axis and the viewing ray)|, which
-    # moves the region's centre by h / 2 towards the tip. Solve from the centre
-    # as measured, then again from the centre moved back by h / 2 (a further pass
-    # changes the result by well under a pixel). In an ad-hoc check over 109
-    # scenario-C frames at 512x512 this took the marker point's median error
-    # along the axis from -5.9 px to -0.7 px; the length is used as measured
-    # (correcting it by h too made the error larger).
+    # tilted, the tip's end circle adds a half-ellipse beyond the tip and the root's
+    # circle takes one out at the shaft's end, both of half minor axis
+    # h = (w / 2) |cos(angle between the jaw axis and the viewing ray)|. A region
+    # between two such congruent curves has its centroid h * pi / 4 towards the tip
+    # from the middle of the axis; the segmented region falls short of that (the
+    # anti-aliased rim pixels are not grey enough to count), the more so the fewer
+    # pixels wide the jaw is. Fitted (least absolute deviations) over 450
+    # scenario-C start frames (seeds 1000-1149 at 128, 256 and 512 px) against the
+    # simulator's ground truth, the shift is h * (0.64 - 1.12 px / w) (median
+    # residual -0.18, -0.12, -0.02 px at the three sizes; h / 2, used before, left
+    # +1.05 px at 512 px). Solve from the centre as measured, then again from the
+    # centre moved back by that shift (a further pass changes the result by well
+    # under a pixel). The length is used as measured (correcting it by h made the
+    # error larger).
     tip, end = ends(center_px)
     axis = (end - tip) / max(float(np.linalg.norm(end - tip)), 1e-12)
     ray = (tip + end) / max(float(np.linalg.norm(tip + end)), 1e-12)
-    shift = 0.5 * width_px * abs(float(axis @ ray))
-    return ends(center_px + 0.5 * shift * direction)
+    h = 0.5 * width_px * abs(float(axis @ ray))
+    shift = h * max(0.0, _CAP_SHIFT - _CAP_SHIFT_PX / width_px)
+    return ends(center_px + shift * direction)
 
 
 def marker_from_jaw(
