@@ -122,3 +122,44 @@ def test_blocked_actions_refuse_bad_q_and_options(tmp_path, model_path):
         DQNPolicy(model_path[0], mask_blocked="yes")
     with pytest.raises(ConfigurationError, match="arm"):
         DQNPolicy(model_path[0], arm=object())
+
+
+def test_a_revisited_state_tries_the_next_best_action(tmp_path):
+    """joint6+ then joint6- would cycle forever in a static scene; the revisit breaks it."""
+    from lapctl.kinematics.arm import LaparoscopeArm
+
+    policy = _policy_preferring(tmp_path, [2, 3, 0, 1, 4, 5])
+    arm = LaparoscopeArm()
+    f0, f1 = frames(2)
+    q0 = arm.home().copy()
+    q1 = q0.copy()
+    q1[1] += 0.0349
+    policy.reset()
+    assert policy.act(f0, {"q": q0}) == 2
+    assert policy.act(f1, {"q": q1}) == 2  # a new state: the favourite
+    assert policy.act(f0, {"q": q0}) == 3  # back where it chose 2: the next best
+    assert policy.last_decision.blocked == (2,)
+    assert policy.act(f0, {"q": q0}) == 0  # and again: the next one
+    assert policy.act(f0.copy(), {"q": q0 + 1e-6}) == 2  # another state is not a revisit
+    policy.reset()  # the memory is per episode
+    assert policy.act(f0, {"q": q0}) == 2
+    off = DQNPolicy(policy.model_path, avoid_loops=False, mask_blocked=False)
+    assert [off.act(f0, {"q": q0}) for _ in range(3)] == [2, 2, 2]
+    from lapctl.errors import ConfigurationError
+
+    with pytest.raises(ConfigurationError, match="avoid_loops"):
+        DQNPolicy(policy.model_path, avoid_loops=1)
+
+
+def test_hold_is_never_treated_as_a_loop(tmp_path):
+    torch.manual_seed(0)
+    net = QNetwork(n_actions=7)
+    with torch.no_grad():
+        net.q_head[-1].weight.zero_()
+        net.q_head[-1].bias.copy_(torch.tensor([0.0, 0, 0, 0, 0, 0, 1.0]))
+    policy = DQNPolicy(save_model(tmp_path / "hold.safetensors", net, DQNConfig()))
+    from lapctl.kinematics.arm import LaparoscopeArm
+
+    q = LaparoscopeArm().home()
+    f = frames(1)[0]
+    assert [policy.act(f, {"q": q}) for _ in range(4)] == [6, 6, 6, 6]

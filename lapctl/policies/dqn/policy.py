@@ -9,7 +9,9 @@ lapctl.errors.CheckpointError: checkpoint no/such/model.safetensors does not exi
 
 from __future__ import annotations
 
+import hashlib
 import os
+from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +28,9 @@ from lapctl.policies.dqn.checkpoint import load_model
 from lapctl.policies.dqn.config import DQNConfig
 
 __all__ = ["DQNPolicy", "DQNDecision", "DEFAULT_MODEL_PATH"]
+
+#: States remembered per episode for loop avoidance.
+_MAX_VISITED = 4096
 
 #: The shipped model (its model card is ``dqn_recover.json`` beside it).
 DEFAULT_MODEL_PATH: Path = (
@@ -71,6 +76,16 @@ class DQNPolicy:
     tracking task is never blocked. :attr:`last_decision` records the
     unmasked Q values and what was blocked.
 
+    **Loops.** The policy is deterministic: in a state it has been in before
+    (the same joint positions and the very same frame, as in a static scene)
+    it would choose what it chose then, and go round the same cycle again,
+    e.g. joint 6 + then joint 6 − forever. With ``avoid_loops`` (the default)
+    the actions already chosen in an identical state (same ``q``, same frame
+    bytes) within the episode are excluded, so a revisit tries the next best
+    action. Hold is never excluded (holding a centred instrument is a fixed
+    point, not a loop). The memory holds the last 4096 states of the
+    episode; :meth:`reset` clears it.
+
     Args:
         model_path: A ``.safetensors`` model (from ``lapctl train``, or the
             shipped one when ``None``) or a training ``checkpoint.pt``.
@@ -78,6 +93,7 @@ class DQNPolicy:
         num_threads: If given, ``torch.set_num_threads(num_threads)`` (a
             process-wide setting); ``1`` is the fastest for one frame at a time.
         mask_blocked: Exclude actions that cannot move the arm (see above).
+        avoid_loops: Exclude actions already chosen in an identical state (see above).
         arm: The arm whose joint limits apply (the envs' default arm when ``None``).
 
     Raises:
@@ -92,9 +108,12 @@ class DQNPolicy:
         num_threads: int | None = None,
         mask_blocked: bool = True,
         arm: LaparoscopeArm | None = None,
+        avoid_loops: bool = True,
     ) -> None:
         if not isinstance(mask_blocked, bool):
             raise ConfigurationError(f"mask_blocked must be True or False, got {mask_blocked!r}")
+        if not isinstance(avoid_loops, bool):
+            raise ConfigurationError(f"avoid_loops must be True or False, got {avoid_loops!r}")
         if arm is not None and not isinstance(arm, LaparoscopeArm):
             raise ConfigurationError(
                 f"arm must be a LaparoscopeArm or None, got {type(arm).__name__}"
@@ -116,6 +135,8 @@ class DQNPolicy:
         self._arm = arm
         self._prev_q: np.ndarray | None = None
         self._prev_action: int | None = None
+        self.avoid_loops = avoid_loops
+        self._visited: OrderedDict[tuple[bytes, bytes], set[int]] = OrderedDict()
 
     @property
     def n_actions(self) -> int:
@@ -127,6 +148,7 @@ class DQNPolicy:
         self.last_decision = None
         self._prev_q = None
         self._prev_action = None
+        self._visited.clear()
 
     def blocked_actions(self, q: Any) -> tuple[int, ...]:
         """Actions that cannot move the arm from joint positions ``q`` (4,).
@@ -173,13 +195,7 @@ class DQNPolicy:
         Raises:
             VisionError: When the frame is not uint8 of the network's size.
         """
-        frame = np.asarray(observation)
-        size = self.network.image_size
-        if frame.shape != (size, size, 3) or frame.dtype != np.uint8:
-            raise VisionError(
-                f"the DQN expects a uint8 frame of shape ({size}, {size}, 3), "
-                f"got {frame.dtype} {frame.shape}"
-            )
+        frame = self._check_frame(observation)
         x = torch.from_numpy(np.ascontiguousarray(frame)[None])
         if self.device.type != "cpu":
             x = x.to(self.device)
@@ -209,14 +225,42 @@ class DQNPolicy:
         The move decision is in :attr:`last_decision`.
         """
         blocked: tuple[int, ...] = ()
-        q = None if info is None or not self.mask_blocked else info.get("q")
-        if q is not None:
+        q = None if info is None else info.get("q")
+        if q is not None and self.mask_blocked:
             blocked = self.blocked_actions(q)
+        key = None
+        if q is not None and self.avoid_loops:
+            key = self._state_key(observation, q)
+            tried = self._visited.get(key)
+            if tried:
+                blocked = tuple(sorted(set(blocked) | tried))
         action = self.decide(observation, blocked).action
-        if q is not None:
+        if q is not None and self.mask_blocked:
             self._prev_q = np.asarray(q, dtype=np.float64).copy()
             self._prev_action = action
+        if key is not None and action < len(DISCRETE_ACTIONS):  # hold is never a loop
+            self._visited.setdefault(key, set()).add(action)
+            self._visited.move_to_end(key)
+            while len(self._visited) > _MAX_VISITED:
+                self._visited.popitem(last=False)
         return action
+
+    def _check_frame(self, observation: Any) -> np.ndarray:
+        frame = np.asarray(observation)
+        size = self.network.image_size
+        if frame.shape != (size, size, 3) or frame.dtype != np.uint8:
+            raise VisionError(
+                f"the DQN expects a uint8 frame of shape ({size}, {size}, 3), "
+                f"got {frame.dtype} {frame.shape}"
+            )
+        return frame
+
+    def _state_key(self, observation: np.ndarray, q: Any) -> tuple[bytes, bytes]:
+        q_arr = np.asarray(q, dtype=np.float64)
+        if q_arr.ndim != 1 or not np.all(np.isfinite(q_arr)):
+            raise ConfigurationError(f"info['q'] must be finite joint positions, got {q!r}")
+        frame = np.ascontiguousarray(self._check_frame(observation))
+        return q_arr.tobytes(), hashlib.blake2b(frame.data, digest_size=16).digest()
 
     def should_move(self, observation: np.ndarray) -> bool:
         """The move head's decision for ``observation`` (``True``: move)."""
