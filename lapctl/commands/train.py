@@ -99,6 +99,14 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         default=None,
         help="episodes between checkpoints (default: the preset's)",
     )
+    p.add_argument(
+        "--failed-start-replay",
+        type=float,
+        default=None,
+        metavar="P",
+        help="probability that an episode restarts from a start an earlier episode failed "
+        "from (default: the preset's, 0); with --resume, from here on",
+    )
     p.add_argument("--tensorboard", action="store_true", help="also write TensorBoard logs")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
@@ -122,6 +130,7 @@ def _config(args: argparse.Namespace) -> Any:
         ("max_steps", args.max_steps),
         ("num_threads", args.threads),
         ("checkpoint_every", args.checkpoint_every),
+        ("failed_start_replay", args.failed_start_replay),
     ):
         if value is not None:
             overrides[key] = value
@@ -146,6 +155,7 @@ def _command(args: argparse.Namespace) -> str:
         ("--max-steps", None if args.resume else args.max_steps),
         ("--threads", args.threads),
         ("--checkpoint-every", None if args.resume else args.checkpoint_every),
+        ("--failed-start-replay", args.failed_start_replay),
     ):
         if value is not None:
             words += [flag, str(value)]
@@ -160,6 +170,10 @@ def _run_seeds(args: argparse.Namespace, out: Path) -> int:
     from lapctl.policies.dqn.multiseed import parse_seeds, train_seeds
 
     seeds = parse_seeds(args.seeds)
+    if args.resume and args.failed_start_replay is not None:
+        raise ConfigurationError(
+            "--failed-start-replay with --resume needs a single run, not --seeds"
+        )
     if args.workers is not None and args.workers < 1:
         raise ConfigurationError(f"--workers must be >= 1, got {args.workers}")
     if args.threads is not None and args.threads < 1:
@@ -215,7 +229,13 @@ def run(args: argparse.Namespace) -> int:
 
     progress = not args.no_progress
     if args.resume:
-        trainer = Trainer.resume(out, episodes=args.episodes, device=args.device, progress=progress)
+        trainer = Trainer.resume(
+            out,
+            episodes=args.episodes,
+            device=args.device,
+            progress=progress,
+            failed_start_replay=args.failed_start_replay,
+        )
     else:
         trainer = Trainer(_config(args), out, seed=seed, device=args.device, progress=progress)
     result = trainer.train()

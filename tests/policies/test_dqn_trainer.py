@@ -226,3 +226,64 @@ def test_run_stopped_before_its_first_checkpoint_can_start_over(tmp_path):
     cfg = tiny(episodes=2)
     Trainer(cfg, out, seed=0, env_factory=blob_factory, progress=False).train()
     assert len(rows(out / "log.csv")) == 2
+
+
+class SeedRecordingBlobEnv(BlobEnv):
+    """BlobEnv that remembers the seeds it was reset with."""
+
+    seeds: list = []
+
+    def reset(self, *, seed=None, options=None):
+        SeedRecordingBlobEnv.seeds.append(seed)
+        return super().reset(seed=seed, options=options)
+
+
+def test_failed_starts_are_replayed_and_resume_stays_exact(tmp_path):
+    from lapctl.errors import ConfigurationError
+    from lapctl.policies.dqn.trainer import episode_seed
+
+    cfg = tiny(episodes=12, failed_start_replay=0.5, epsilon_end=1.0, epsilon_start=1.0)
+    SeedRecordingBlobEnv.seeds = []
+    full = Trainer(cfg, tmp_path / "full", seed=1, env_factory=SeedRecordingBlobEnv, progress=False)
+    full.train()
+    seen = list(SeedRecordingBlobEnv.seeds)
+    log = rows(tmp_path / "full" / "log.csv")
+    replayed = [i for i, s in enumerate(seen) if s != episode_seed(1, i)[0]]
+    assert replayed and full.replayed_starts == len(replayed)
+    for i in replayed:  # a replayed start is the seed of an earlier episode that failed
+        earlier = [t for t, r in zip(seen[:i], log[:i], strict=True) if r["success"] == "0"]
+        assert seen[i] in earlier
+    # interrupted at episode 6 and resumed: the same episodes, the same replays
+    part = Trainer(
+        cfg.with_overrides(episodes=6),
+        tmp_path / "part",
+        seed=1,
+        env_factory=SeedRecordingBlobEnv,
+        progress=False,
+    )
+    SeedRecordingBlobEnv.seeds = []
+    part.train()
+    Trainer.resume(
+        tmp_path / "part", episodes=12, env_factory=SeedRecordingBlobEnv, progress=False
+    ).train()
+    assert SeedRecordingBlobEnv.seeds == seen
+    b = rows(tmp_path / "part" / "log.csv")
+    assert [{k: r[k] for k in DETERMINISTIC} for r in log] == [
+        {k: r[k] for k in DETERMINISTIC} for r in b
+    ]
+    for bad in (-0.1, 1.0, float("nan")):
+        with pytest.raises(ConfigurationError, match="failed_start_replay"):
+            tiny(failed_start_replay=bad)
+    # switched on when resuming a run that had it off
+    off = Trainer(
+        tiny(episodes=2), tmp_path / "off", seed=1, env_factory=blob_factory, progress=False
+    )
+    off.train()
+    on = Trainer.resume(
+        tmp_path / "off",
+        episodes=4,
+        env_factory=blob_factory,
+        progress=False,
+        failed_start_replay=0.3,
+    )
+    assert on.config.failed_start_replay == 0.3

@@ -83,6 +83,16 @@ class DQNConfig:
         num_threads: ``torch.set_num_threads`` for training; ``None`` keeps
             torch's default.
         tensorboard: Also write TensorBoard event files.
+        failed_start_replay: Probability that an episode starts again from a
+            start state an earlier episode of the run failed from, instead of
+            a fresh one: a simple form of prioritised level replay (Jiang et
+            al., 2021). Failures of the recovery task concentrate on rare
+            starts (a large marker near the edge of the view, where one
+            rotation is fatal), which a uniform stream of starts shows the
+            agent too seldom. Up to 512 failed starts are kept, each replayed
+            once and queued again if it fails again. 0 (both presets): every
+            start is fresh. The success statistics of the run then include
+            the replayed starts.
     """
 
     preset: str = "paper"
@@ -111,6 +121,7 @@ class DQNConfig:
     checkpoint_replay: bool = True
     num_threads: int | None = None
     tensorboard: bool = False
+    failed_start_replay: float = 0.0
 
     def __post_init__(self) -> None:
         _check_choice(self.task, TASKS, "task")
@@ -140,6 +151,11 @@ class DQNConfig:
         _check_float(self.epsilon_start, "epsilon_start", low=0.0, high=1.0)
         _check_float(self.epsilon_end, "epsilon_end", low=0.0, high=1.0)
         _check_float(self.move_loss_weight, "move_loss_weight", low=0.0)
+        _check_float(self.failed_start_replay, "failed_start_replay", low=0.0, high=1.0)
+        if self.failed_start_replay >= 1.0:
+            raise ConfigurationError(
+                f"failed_start_replay must be in [0, 1), got {self.failed_start_replay}"
+            )
         if self.max_grad_norm is not None:
             _check_float(self.max_grad_norm, "max_grad_norm", low=0.0, low_open=True)
         if self.batch_size > self.replay_capacity:

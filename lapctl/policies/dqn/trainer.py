@@ -145,6 +145,10 @@ def make_env(config: DQNConfig, scenario: str) -> Any:
         raise ConfigurationError(f"cannot create {_ENV_IDS[config.task]}: {exc}") from exc
 
 
+#: Failed starts kept for ``DQNConfig.failed_start_replay``.
+_MAX_FAILED_STARTS = 512
+
+
 def episode_seed(seed: int, episode: int) -> tuple[int, int]:
     """Env reset seed and scenario draw of ``episode``, from the run's ``seed`` only.
 
@@ -222,6 +226,9 @@ class Trainer:
         self.total_steps = 0
         self.recent_returns: deque[float] = deque(maxlen=100)
         self.recent_successes: deque[bool] = deque(maxlen=100)
+        #: ``(env seed, scenario draw)`` of failed starts, for ``failed_start_replay``.
+        self.failed_starts: deque[tuple[int, int]] = deque(maxlen=_MAX_FAILED_STARTS)
+        self.replayed_starts = 0
         self._replay_file: str | None = None
         if not _resuming:
             atomic_write(
@@ -251,6 +258,7 @@ class Trainer:
         device: str = "cpu",
         env_factory: EnvFactory | None = None,
         progress: bool = True,
+        failed_start_replay: float | None = None,
     ) -> Trainer:
         """Reload the run in ``out_dir`` from its last checkpoint.
 
@@ -261,9 +269,12 @@ class Trainer:
             device: ``"cpu"`` or ``"cuda"``.
             env_factory: As for :class:`Trainer`.
             progress: Show a progress bar.
+            failed_start_replay: A new ``DQNConfig.failed_start_replay`` from
+                here on (to fine-tune a run on its failures); ``None`` keeps it.
 
         Raises:
             CheckpointError: When there is no checkpoint or it is unreadable.
+            ConfigurationError: For an invalid ``failed_start_replay``.
         """
         out = Path(out_dir)
         state = load_training_state(out / "checkpoint.pt")
@@ -274,6 +285,8 @@ class Trainer:
             raise CheckpointError(f"checkpoint in {out} has no valid config: {exc}") from exc
         if episodes is not None:
             config = config.with_overrides(episodes=episodes)
+        if failed_start_replay is not None:
+            config = config.with_overrides(failed_start_replay=failed_start_replay)
         trainer = cls(config, out, seed, device, env_factory, progress, _resuming=True)
         trainer._prepare_out_dir()
         trainer._restore(state)
@@ -290,6 +303,8 @@ class Trainer:
             self.rng.bit_generator.state = json.loads(state["numpy_rng"])
             torch.set_rng_state(state["torch_rng"])
             replay_file = state.get("replay_file")
+            self.failed_starts.extend((int(a), int(b)) for a, b in state.get("failed_starts", []))
+            self.replayed_starts = int(state.get("replayed_starts", 0))
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             raise CheckpointError(f"checkpoint in {self.out_dir} is incomplete: {exc}") from exc
         if replay_file:
@@ -397,6 +412,10 @@ class Trainer:
     def _run_episode(self, t0: float) -> dict[str, Any]:
         cfg = self.config
         env_seed, draw = episode_seed(self.seed, self.episode)
+        p_replay = cfg.failed_start_replay
+        if p_replay > 0 and self.failed_starts and self.rng.random() < p_replay:
+            env_seed, draw = self.failed_starts.popleft()
+            self.replayed_starts += 1
         scenario = self._scenario(draw)
         env = self._env(scenario)
         t_start = time.perf_counter()
@@ -429,6 +448,8 @@ class Trainer:
                 qs.append(stats.mean_q)
                 accs.append(stats.move_accuracy)
         success = bool(info.get("success", terminated and reward > 0))
+        if not success and p_replay > 0:
+            self.failed_starts.append((env_seed, draw))
         self.episode += 1
         self.recent_returns.append(ep_return)
         self.recent_successes.append(success)
@@ -468,6 +489,8 @@ class Trainer:
             "numpy_rng": json.dumps(self.rng.bit_generator.state),
             "torch_rng": torch.get_rng_state(),
             "replay_file": replay_file or "",
+            "failed_starts": [[int(a), int(b)] for a, b in self.failed_starts],
+            "replayed_starts": int(self.replayed_starts),
         }
         path = save_training_state(self.out_dir / "checkpoint.pt", state)
         self._replay_file = replay_file
