@@ -231,8 +231,8 @@ def instrument_color_model(
             viewing angle far more than its saturation does: as the camera
             turns, the jaw's median value moves by some 30 levels (two bins)
             within ten steps, which took a one-pass model's probability below
-            the tracker's confidence floor (``benchmarks/results/suite_scenarios``
-            lost 6 of 1000 scenario C episodes that way). Both the region's and
+            the tracker's confidence floor (before this spread, the scenario
+            suite lost 6 of 1000 scenario C episodes that way). Both the region's and
             the frame's histograms are spread alike, so colours common in the
             frame stay suppressed.
 
