@@ -160,14 +160,8 @@ class DQNPolicy:
         Raises:
             ConfigurationError: When ``q`` is not 4 finite numbers.
         """
-        if self._arm is None:
-            self._arm = LaparoscopeArm()
-        arm = self._arm
-        q_arr = np.asarray(q, dtype=np.float64)
-        if q_arr.shape != (arm.n_active,) or not np.all(np.isfinite(q_arr)):
-            raise ConfigurationError(
-                f"info['q'] must be {arm.n_active} finite joint positions, got {q!r}"
-            )
+        arm = self._get_arm()
+        q_arr = self._joint_positions(q)
         blocked = []
         for a, step in enumerate(DISCRETE_ACTIONS[: self.n_actions]):
             j = step.joint_index
@@ -184,6 +178,18 @@ class DQNPolicy:
             blocked.append(self._prev_action)
         return tuple(sorted(blocked))
 
+    def _get_arm(self) -> LaparoscopeArm:
+        if self._arm is None:
+            self._arm = LaparoscopeArm()
+        return self._arm
+
+    def _joint_positions(self, q: Any) -> np.ndarray:
+        n = self._get_arm().n_active
+        q_arr = np.asarray(q, dtype=np.float64)
+        if q_arr.shape != (n,) or not np.all(np.isfinite(q_arr)):
+            raise ConfigurationError(f"info['q'] must be {n} finite joint positions, got {q!r}")
+        return q_arr
+
     def decide(self, observation: np.ndarray, blocked: tuple[int, ...] = ()) -> DQNDecision:
         """Run both heads on one uint8 RGB frame ``(H, W, 3)``.
 
@@ -195,7 +201,10 @@ class DQNPolicy:
         Raises:
             VisionError: When the frame is not uint8 of the network's size.
         """
-        frame = self._check_frame(observation)
+        return self._decide(self._check_frame(observation), blocked)
+
+    def _decide(self, frame: np.ndarray, blocked: tuple[int, ...]) -> DQNDecision:
+        """:meth:`decide` on a frame already checked."""
         x = torch.from_numpy(np.ascontiguousarray(frame)[None])
         if self.device.type != "cpu":
             x = x.to(self.device)
@@ -224,19 +233,21 @@ class DQNPolicy:
 
         The move decision is in :attr:`last_decision`.
         """
-        blocked: tuple[int, ...] = ()
+        frame = self._check_frame(observation)
         q = None if info is None else info.get("q")
-        if q is not None and self.mask_blocked:
-            blocked = self.blocked_actions(q)
+        if q is None or not (self.mask_blocked or self.avoid_loops):
+            return self._decide(frame, ()).action
+        q_arr = self._joint_positions(q)
+        blocked = self.blocked_actions(q_arr) if self.mask_blocked else ()
         key = None
-        if q is not None and self.avoid_loops:
-            key = self._state_key(observation, q)
+        if self.avoid_loops:
+            key = (q_arr.tobytes(), self._frame_digest(frame))
             tried = self._visited.get(key)
             if tried:
                 blocked = tuple(sorted(set(blocked) | tried))
-        action = self.decide(observation, blocked).action
-        if q is not None and self.mask_blocked:
-            self._prev_q = np.asarray(q, dtype=np.float64).copy()
+        action = self._decide(frame, blocked).action
+        if self.mask_blocked:
+            self._prev_q = q_arr.copy()
             self._prev_action = action
         if key is not None and action < len(DISCRETE_ACTIONS):  # hold is never a loop
             self._visited.setdefault(key, set()).add(action)
@@ -255,12 +266,9 @@ class DQNPolicy:
             )
         return frame
 
-    def _state_key(self, observation: np.ndarray, q: Any) -> tuple[bytes, bytes]:
-        q_arr = np.asarray(q, dtype=np.float64)
-        if q_arr.ndim != 1 or not np.all(np.isfinite(q_arr)):
-            raise ConfigurationError(f"info['q'] must be finite joint positions, got {q!r}")
-        frame = np.ascontiguousarray(self._check_frame(observation))
-        return q_arr.tobytes(), hashlib.blake2b(frame.data, digest_size=16).digest()
+    @staticmethod
+    def _frame_digest(frame: np.ndarray) -> bytes:
+        return hashlib.blake2b(np.ascontiguousarray(frame).data, digest_size=16).digest()
 
     def should_move(self, observation: np.ndarray) -> bool:
         """The move head's decision for ``observation`` (``True``: move)."""
