@@ -9,8 +9,14 @@ env (``lapctl/LapRecover-v0``, scenario A), one after the other in one run
 with the same torch thread count. Reported: env steps per second over the
 whole run (env stepping, acting, storing, updating), episodes and successes
 reached within the same step budget, and the replay memory each holds at
-full capacity. Then inference time per frame on one core (torch threads =
-1): the median of ``DQNPolicy.act`` over single frames.
+full capacity. Ours runs twice per round, with the update in float32 and in
+bfloat16 mixed precision (``DQNConfig.precision``, ``lapctl train --precision
+bf16``), and each is compared with SB3 (float32, its only CPU mode): the
+bfloat16 passes run on the CPU's AMX / AVX-512 BF16 units where it has them
+and buy nothing (or cost) where it does not. Then inference time per frame on
+one core (torch threads = 1): the median of ``DQNPolicy.act`` over single
+frames, without and with ``info["q"]`` (the blocked-action mask and loop
+avoidance then run too). Acting is always float32.
 
 What makes ours faster, with the same arithmetic: channels-last convolutions
 (SB3 feeds NCHW float tensors), uint8 frames stored once and normalised inside
@@ -83,18 +89,19 @@ def make_env(max_steps: int | None):
     return gymnasium.make("lapctl/LapRecover-v0", **kwargs)
 
 
-def paper_config(max_steps: int | None) -> DQNConfig:
+def paper_config(max_steps: int | None, precision: str = "fp32") -> DQNConfig:
     return DQNConfig.from_preset(
         "paper",
         episodes=10**6,
         max_steps=max_steps,
         checkpoint_every=10**6,
         checkpoint_replay=False,
+        precision=precision,
     )
 
 
-def run_ours(steps: int, seed: int, max_steps: int | None) -> dict:
-    cfg = paper_config(max_steps)
+def run_ours(steps: int, seed: int, max_steps: int | None, precision: str = "fp32") -> dict:
+    cfg = paper_config(max_steps, precision)
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(
             cfg,
@@ -110,6 +117,7 @@ def run_ours(steps: int, seed: int, max_steps: int | None) -> dict:
         log = (Path(tmp) / "run" / "log.csv").read_text().splitlines()[1:]
         succ_all = sum(int(r.split(",")[5]) for r in log)
         return {
+            "precision": precision,
             "steps": result.total_steps,
             "episodes": result.episodes,
             "successes": succ_all,
@@ -206,22 +214,33 @@ def inference(repeats: int) -> dict:
         path = save_model(Path(tmp) / "m.safetensors", QNetwork())
         policy = DQNPolicy(path, num_threads=1)
     frames = np.random.default_rng(0).integers(0, 256, (16, 128, 128, 3), dtype=np.uint8)
-    for f in frames:
-        policy.act(f, {})
-    times = []
-    for i in range(repeats):
-        f = frames[i % len(frames)]
-        t = time.perf_counter()
-        policy.act(f, {})
-        times.append(time.perf_counter() - t)
-    ms = np.array(times) * 1e3
-    return {
-        "threads": 1,
-        "repeats": repeats,
-        "median_ms": float(np.median(ms)),
-        "p90_ms": float(np.percentile(ms, 90)),
-        "mean_ms": float(ms.mean()),
-    }
+    from lapctl.kinematics import LaparoscopeArm
+
+    home = LaparoscopeArm().home()
+    out: dict = {"threads": 1, "repeats": repeats}
+    # plain: the network and the greedy choice; with_rules: what an env loop calls,
+    # info["q"] given, so that blocked-action masking and loop avoidance run too
+    for name, info in (("plain", {}), ("with_rules", {"q": home})):
+        for f in frames:
+            policy.act(f, info)
+        times = []
+        for i in range(repeats):
+            f = frames[i % len(frames)]
+            t = time.perf_counter()
+            policy.act(f, info)
+            times.append(time.perf_counter() - t)
+            policy.reset()
+        ms = np.array(times) * 1e3
+        stats = {
+            "median_ms": float(np.median(ms)),
+            "p90_ms": float(np.percentile(ms, 90)),
+            "mean_ms": float(ms.mean()),
+        }
+        if name == "plain":
+            out.update(stats)
+        else:
+            out["with_rules"] = stats
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -232,21 +251,31 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-steps", type=int, default=None, help="episode step limit")
     parser.add_argument("--inference-repeats", type=int, default=500)
     parser.add_argument("--skip-sb3", action="store_true")
+    parser.add_argument(
+        "--precision",
+        default="fp32,bf16",
+        help="lapctl's update precisions to run, comma-separated (default: fp32,bf16)",
+    )
     parser.add_argument("--repeats", type=int, default=1, help="alternating runs of each agent")
     parser.add_argument("--out", default=str(RESULTS / "perf_dqn"), help="path stem")
     args = parser.parse_args(argv)
     command = "python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *(argv or sys.argv[1:])])
 
-    ours_runs: list[dict] = []
+    precisions = [p.strip() for p in args.precision.split(",") if p.strip()]
+    if not precisions or any(p not in ("fp32", "bf16") for p in precisions):
+        parser.error(f"--precision must list fp32 and/or bf16, got {args.precision!r}")
+    ours_runs: dict[str, list[dict]] = {p: [] for p in precisions}
     sb3_runs: list[dict] = []
-    for rep in range(args.repeats):  # alternate, so that machine load hits both alike
-        torch.set_num_threads(args.threads)
-        r = run_ours(args.steps, args.seed, args.max_steps)
-        ours_runs.append(r)
-        print(
-            f"[{rep}] lapctl DQN: {r['steps_per_s']:.1f} steps/s ({r['steps']} steps, "
-            f"{r['updates']} updates, {r['episodes']} episodes, {r['successes']} successes)"
-        )
+    for rep in range(args.repeats):  # alternate, so that machine load hits all alike
+        for prec in precisions:
+            torch.set_num_threads(args.threads)
+            r = run_ours(args.steps, args.seed, args.max_steps, prec)
+            ours_runs[prec].append(r)
+            print(
+                f"[{rep}] lapctl DQN ({prec}): {r['steps_per_s']:.1f} steps/s ({r['steps']} "
+                f"steps, {r['updates']} updates, {r['episodes']} episodes, "
+                f"{r['successes']} successes)"
+            )
         if not args.skip_sb3:
             torch.set_num_threads(args.threads)
             r = run_sb3(args.steps, args.seed, args.max_steps)
@@ -255,15 +284,20 @@ def main(argv: list[str] | None = None) -> int:
                 f"[{rep}] SB3 DQN:    {r['steps_per_s']:.1f} steps/s ({r['steps']} steps, "
                 f"{r['updates']} updates, {r['episodes']} episodes, {r['successes']} successes)"
             )
-    ours = _median_run(ours_runs)
+    ours_by = {p: _median_run(runs) for p, runs in ours_runs.items()}
+    ours = ours_by[precisions[0]]
     sb3 = _median_run(sb3_runs) if sb3_runs else None
-    if sb3:
+    speedups = {p: o["steps_per_s"] / sb3["steps_per_s"] for p, o in ours_by.items()} if sb3 else {}
+    for p, x in speedups.items():
         print(
-            f"speed-up (medians): {ours['steps_per_s'] / sb3['steps_per_s']:.2f}x; replay memory "
-            f"{ours['replay_nbytes'] / 2**20:.0f} MiB vs {sb3['replay_nbytes'] / 2**20:.0f} MiB"
+            f"speed-up ({p}, medians): {x:.2f}x; replay memory "
+            f"{ours_by[p]['replay_nbytes'] / 2**20:.0f} MiB vs {sb3['replay_nbytes'] / 2**20:.0f} MiB"
         )
     inf = inference(args.inference_repeats)
-    print(f"inference:  {inf['median_ms']:.3f} ms/frame median (p90 {inf['p90_ms']:.3f}), 1 thread")
+    print(
+        f"inference:  {inf['median_ms']:.3f} ms/frame median (p90 {inf['p90_ms']:.3f}), 1 thread; "
+        f"with the rules {inf['with_rules']['median_ms']:.3f} ms"
+    )
 
     record = {
         "command": command,
@@ -274,10 +308,12 @@ def main(argv: list[str] | None = None) -> int:
             "cpu_threads": args.threads,
         },
         "ours": ours,
+        "ours_by_precision": ours_by,
         "sb3": sb3,
         "ours_runs": ours_runs,
         "sb3_runs": sb3_runs,
-        "speedup": (ours["steps_per_s"] / sb3["steps_per_s"]) if sb3 else None,
+        "speedup": speedups.get(precisions[0]),
+        "speedup_by_precision": speedups,
         "inference": inf,
     }
     stem = Path(args.out)
@@ -295,23 +331,27 @@ def main(argv: list[str] | None = None) -> int:
         "| target values reused |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for name, r in (("lapctl", ours), ("SB3", sb3)):
+    rows = [(f"lapctl ({p})", r) for p, r in ours_by.items()] + [("SB3 (fp32)", sb3)]
+    for name, r in rows:
         if r:
             lines.append(
                 f"| {name} | {r['steps_per_s']:.1f} | {r['steps']} | {r['updates']} | "
                 f"{r['episodes']} | {r['successes']} | {r['replay_nbytes'] / 2**20:.0f} | "
-                + (f"{100 * r['target_cache_hit_rate']:.0f} % |" if name == "lapctl" else "- |")
+                + (f"{100 * r['target_cache_hit_rate']:.0f} % |" if name != "SB3 (fp32)" else "- |")
             )
     if sb3:
-        lines += [
-            "",
-            f"Speed-up (ours / SB3, same run, median of {args.repeats} alternating "
-            f"runs each): {record['speedup']:.2f}x",
-        ]
+        lines.append("")
+        for p, x in speedups.items():
+            lines.append(
+                f"Speed-up, lapctl {p} / SB3 (same run, median of {args.repeats} alternating "
+                f"runs each): {x:.2f}x  "
+            )
     lines += [
         "",
         f"Inference (1 thread, `DQNPolicy.act`, {inf['repeats']} frames): median "
-        f"{inf['median_ms']:.3f} ms, p90 {inf['p90_ms']:.3f} ms",
+        f"{inf['median_ms']:.3f} ms, p90 {inf['p90_ms']:.3f} ms; with `info['q']` (blocked-"
+        f"action masking and loop avoidance): median {inf['with_rules']['median_ms']:.3f} ms, "
+        f"p90 {inf['with_rules']['p90_ms']:.3f} ms",
         "",
     ]
     stem.with_suffix(".md").write_text("\n".join(lines))

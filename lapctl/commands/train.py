@@ -107,6 +107,20 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="probability that an episode restarts from a start an earlier episode failed "
         "from (default: the preset's, 0); with --resume, from here on",
     )
+    p.add_argument(
+        "--precision",
+        choices=("fp32", "bf16"),
+        default=None,
+        help="the update's network passes in float32 or bfloat16 mixed precision (default: "
+        "the preset's, fp32; bf16 pays on CPUs with AMX or AVX-512 BF16); not with --resume",
+    )
+    p.add_argument(
+        "--prioritized-replay",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="sample replay by TD error (prioritised replay) or uniformly (default: the "
+        "preset's); not with --resume",
+    )
     p.add_argument("--tensorboard", action="store_true", help="also write TensorBoard logs")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
@@ -131,6 +145,8 @@ def _config(args: argparse.Namespace) -> Any:
         ("num_threads", args.threads),
         ("checkpoint_every", args.checkpoint_every),
         ("failed_start_replay", args.failed_start_replay),
+        ("prioritized_replay", args.prioritized_replay),
+        ("precision", args.precision),
     ):
         if value is not None:
             overrides[key] = value
@@ -156,9 +172,14 @@ def _command(args: argparse.Namespace) -> str:
         ("--threads", args.threads),
         ("--checkpoint-every", None if args.resume else args.checkpoint_every),
         ("--failed-start-replay", args.failed_start_replay),
+        ("--precision", None if args.resume else args.precision),
     ):
         if value is not None:
             words += [flag, str(value)]
+    if args.prioritized_replay is not None and not args.resume:
+        words.append(
+            "--prioritized-replay" if args.prioritized_replay else "--no-prioritized-replay"
+        )
     if args.resume:
         words.append("--resume")
     if args.tensorboard and not args.resume:
@@ -218,6 +239,15 @@ def run(args: argparse.Namespace) -> int:
         args.backend is not None or args.workers is not None or args.address is not None
     ):
         raise ConfigurationError("--backend, --workers and --address need --seeds")
+    if args.resume and args.precision is not None:
+        raise ConfigurationError(
+            "--precision cannot change on --resume: the run keeps the precision it was started with"
+        )
+    if args.resume and args.prioritized_replay is not None:
+        raise ConfigurationError(
+            "--prioritized-replay cannot change on --resume: the run keeps the replay it "
+            "was started with"
+        )
     seed = 0 if args.seed is None else args.seed
     if seed < 0:
         raise ConfigurationError(f"--seed must be >= 0, got {seed}")

@@ -181,8 +181,15 @@ def test_one_online_pass_over_the_next_frames_and_the_move_loss_over_all_frames(
     agent = DQNAgent(cfg, "cpu")
     batch = filled_buffer().sample(16, np.random.default_rng(3), cfg.n_step, cfg.gamma)
     seen: list[int] = []
-    agent.online.trunk.register_forward_hook(lambda m, inp, out: seen.append(inp[0].shape[0]))
+    features = agent.online.features
+
+    def counting(frames):
+        seen.append(frames.shape[0])
+        return features(frames)
+
+    agent.online.features = counting  # the trunk runs once per call (hooks miss the no-grad path)
     agent.update(batch)
+    del agent.online.features
     assert seen == [16, 16]  # the batch with gradient, the next frames once (no gradient)
     _, _, move, _, _ = agent._losses(batch)
     with torch.no_grad():
@@ -235,3 +242,47 @@ def test_replay_generations_name_each_written_frame():
     assert sorted(buf.generations.tolist()) == [2, 3, 4, 5]
     batch = buf.sample(8, np.random.default_rng(0))
     assert np.array_equal(batch.next_generations, buf.generations[batch.next_indices])
+
+
+def test_importance_weights_scale_the_td_loss_and_errors_are_reported():
+    import dataclasses
+
+    config = small_config("improved")
+    torch.manual_seed(0)
+    agent = DQNAgent(config)
+    batch = filled_buffer().sample(16, np.random.default_rng(2), config.n_step, config.gamma)
+    y = agent.td_targets(batch)
+    with torch.no_grad():
+        q = agent.online(torch.from_numpy(batch.observations)).q
+    q_taken = q.gather(1, torch.from_numpy(batch.actions)[:, None])[:, 0]
+    per = torch.nn.functional.smooth_l1_loss(q_taken, y, reduction="none")
+    weights = np.linspace(0.1, 1.0, 16).astype(np.float32)
+    weighted = dataclasses.replace(batch, weights=weights)
+    expected = float((torch.from_numpy(weights) * per).mean())
+    assert float(agent.td_loss(weighted)) == pytest.approx(expected, rel=1e-5)
+    assert float(agent.td_loss(batch)) == pytest.approx(float(per.mean()), rel=1e-5)
+    stats = agent.update(weighted)
+    np.testing.assert_allclose(stats.td_errors, (y - q_taken).abs().numpy(), rtol=1e-5)
+    assert stats.td_errors.shape == (16,)
+
+
+def test_bf16_update_is_close_to_fp32_and_reduces_td_loss():
+    fp32 = small_config("improved")
+    bf16 = small_config("improved", precision="bf16")
+    batch = filled_buffer().sample(64, np.random.default_rng(1), fp32.n_step, fp32.gamma)
+    torch.manual_seed(0)
+    a = DQNAgent(fp32)
+    torch.manual_seed(0)
+    b = DQNAgent(bf16)
+    # same weights; bfloat16 passes agree to about three significant digits
+    ya, yb = a.td_targets(batch), b.td_targets(batch)
+    assert yb.dtype == torch.float32
+    np.testing.assert_allclose(yb.numpy(), ya.numpy(), atol=0.05)
+    before = float(b.td_loss(batch))
+    assert before == pytest.approx(float(a.td_loss(batch)), rel=0.05)
+    stats = b.update(batch)
+    assert stats.td_errors.dtype == np.float64
+    assert all(p.dtype == torch.float32 for p in b.online.parameters())  # master weights
+    assert float(b.td_loss(batch)) < before
+    with pytest.raises(ConfigurationError, match="precision"):
+        small_config("improved", precision="fp16")

@@ -81,3 +81,20 @@ def test_cuda_without_gpu_exit_2(tmp_path, capsys):
     assert main(["train", "--device", "cuda", "--episodes", "1", "--out", str(tmp_path / "r")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "cuda" in err[0].lower()
+
+
+def test_prioritized_replay_flag_recorded_and_fixed_on_resume(tmp_path, capsys):
+    import json
+
+    out = tmp_path / "per"
+    base = ["train", "--episodes", "1", "--max-steps", "3", "--out", str(out), "--no-progress"]
+    assert main([*base, "--prioritized-replay", "--threads", "1"]) == 0
+    cfg = json.loads((out / "config.json").read_text())["config"]
+    assert cfg["prioritized_replay"] is True
+    assert "--prioritized-replay" in json.loads((out / "model.json").read_text())["command"]
+    capsys.readouterr()
+    resume = ["train", "--resume", "--episodes", "2", "--out", str(out), "--no-progress"]
+    assert main([*resume, "--no-prioritized-replay"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cannot change on --resume" in err[0]
+    assert main(resume) == 0

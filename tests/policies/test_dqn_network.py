@@ -97,3 +97,26 @@ def test_fast_pool_without_grad_equals_max_pool_and_training_keeps_its_gradient(
     with torch.no_grad():
         q_fast = net(frames).q
     torch.testing.assert_close(net(frames).q.detach(), q_fast)
+
+
+def test_no_grad_path_matches_the_module_path_and_follows_copies():
+    import copy
+
+    torch.manual_seed(3)
+    net = QNetwork(7)
+    frames = torch.randint(0, 256, (4, 128, 128, 3), dtype=torch.uint8)
+    with_grad = net(frames)
+    with torch.inference_mode():
+        fast = net(frames)
+    assert torch.equal(fast.q, with_grad.q.detach())
+    assert torch.equal(fast.move_logits, with_grad.move_logits.detach())
+    # a deep copy (the target network) runs its own weights on the fast path
+    twin = copy.deepcopy(net)
+    own = [m for m in twin.trunk if isinstance(m, torch.nn.Conv2d)]
+    assert len(own) == 5 and all(a is b for a, b in zip(twin._convs, own, strict=True))
+    assert twin._convs[0] is not net._convs[0]
+    with torch.no_grad():
+        twin.trunk[0].weight.add_(1.0)
+        assert not torch.equal(twin.q_values(frames), net.q_values(frames))
+        net.load_state_dict(twin.state_dict())
+        assert torch.equal(twin.q_values(frames), net.q_values(frames))

@@ -132,3 +132,86 @@ def test_errors():
     buf.add(0, 0.0, frame(2), True, False)
     with pytest.raises(ConfigurationError):
         buf.add(0, 0.0, frame(3), False, False)  # the episode ended
+
+
+# ------------------------------------------------------------------ prioritised replay
+def test_prioritized_sampling_follows_priorities_and_weights():
+    from lapctl.policies.dqn.replay import PrioritizedReplayBuffer
+
+    buf = PrioritizedReplayBuffer(16, SHAPE, alpha=1.0, epsilon=1e-6)
+    fill(buf, [(4, True), (3, False)])  # transitions at slots 0-3 and 5-7
+    slots = np.flatnonzero(buf.flags & 1)
+    assert slots.tolist() == [0, 1, 2, 3, 5, 6, 7]
+    # new transitions all start at the same (max) priority: uniform over valid slots
+    rng = np.random.default_rng(0)
+    first = buf.sample(7000, rng, beta=1.0)
+    counts = np.bincount(first.indices, minlength=16)
+    assert counts[4] == 0 and counts[8:].sum() == 0
+    assert np.all(np.abs(counts[slots] / 7000 - 1 / 7) < 0.02)
+    np.testing.assert_allclose(first.weights, 1.0)
+    # TD errors 1 and 3 elsewhere: slot 2 drawn three times as often as each other slot
+    errors = np.where(slots == 2, 3.0, 1.0)
+    buf.update_priorities(slots, errors)
+    batch = buf.sample(9000, rng, beta=1.0)
+    share = np.bincount(batch.indices, minlength=16)[slots] / 9000
+    expected = errors / errors.sum()
+    np.testing.assert_allclose(share, expected, atol=0.015)
+    # weights (N P)^-β normalised by the largest: the frequent slot weighs 1/3
+    w = {int(i): float(x) for i, x in zip(batch.indices, batch.weights, strict=True)}
+    assert w[2] == pytest.approx(1 / 3, rel=1e-5) and w[0] == pytest.approx(1.0)
+    # β = 0: no correction
+    assert np.all(buf.sample(50, rng, beta=0.0).weights == 1.0)
+    # a new transition gets the largest priority seen so far
+    buf.start_episode(frame(100))
+    buf.add(0, 0.0, frame(101), False, False)
+    new_slot = int(np.flatnonzero(buf.flags & 1)[-1])
+    assert buf.priorities[new_slot] == pytest.approx(3.0, rel=1e-5)
+
+
+def test_prioritized_overwritten_slots_lose_priority_and_state_round_trips():
+    from lapctl.policies.dqn.replay import PrioritizedReplayBuffer
+
+    buf = PrioritizedReplayBuffer(6, SHAPE, alpha=0.5)
+    fill(buf, [(3, True), (4, False)])  # wraps: 9 frames into 6 slots
+    assert np.all((buf.priorities > 0) == ((buf.flags & 1) > 0))
+    buf.update_priorities(np.array([0, 1]), np.array([2.0, -5.0]))  # |δ| is used
+    assert buf.priorities[1] == pytest.approx((5.0 + buf.epsilon) ** 0.5)
+    rng = np.random.default_rng(1)
+    buf.sample(4, rng, beta=0.7)
+    state = buf.state_dict()
+    other = PrioritizedReplayBuffer(6, SHAPE, alpha=0.5)
+    other.load_state_dict(state)
+    np.testing.assert_array_equal(other.priorities, buf.priorities)
+    assert (other.max_priority, other.beta) == (buf.max_priority, buf.beta)
+    a = buf.sample(8, np.random.default_rng(5), n_step=2, gamma=0.9)
+    b = other.sample(8, np.random.default_rng(5), n_step=2, gamma=0.9)
+    np.testing.assert_array_equal(a.indices, b.indices)
+    np.testing.assert_array_equal(a.weights, b.weights)
+    # a uniform buffer's state, or another alpha, is refused
+    with pytest.raises(CheckpointError, match="no priorities"):
+        other.load_state_dict(ReplayBuffer(6, SHAPE).state_dict())
+    with pytest.raises(CheckpointError, match="alpha"):
+        PrioritizedReplayBuffer(6, SHAPE, alpha=0.9).load_state_dict(state)
+    bad = dict(state, priorities=np.full(6, np.nan))
+    with pytest.raises(CheckpointError, match="finite"):
+        PrioritizedReplayBuffer(6, SHAPE, alpha=0.5).load_state_dict(bad)
+
+
+def test_prioritized_errors():
+    from lapctl.policies.dqn.replay import PrioritizedReplayBuffer
+
+    for kwargs in ({"alpha": 0.0}, {"alpha": 1.5}, {"epsilon": 0.0}, {"alpha": "x"}):
+        with pytest.raises(ConfigurationError):
+            PrioritizedReplayBuffer(8, SHAPE, **kwargs)
+    buf = PrioritizedReplayBuffer(8, SHAPE)
+    with pytest.raises(ConfigurationError, match="no transition"):
+        buf.sample(2, np.random.default_rng(0))
+    fill(buf, [(2, True)])
+    with pytest.raises(ConfigurationError, match="beta"):
+        buf.sample(2, np.random.default_rng(0), beta=1.5)
+    with pytest.raises(ConfigurationError, match="matching"):
+        buf.update_priorities(np.array([0, 1]), np.array([1.0]))
+    with pytest.raises(ConfigurationError, match="slots"):
+        buf.update_priorities(np.array([8]), np.array([1.0]))
+    with pytest.raises(ConfigurationError, match="finite"):
+        buf.update_priorities(np.array([0]), np.array([np.inf]))

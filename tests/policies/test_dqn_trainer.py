@@ -287,3 +287,36 @@ def test_failed_starts_are_replayed_and_resume_stays_exact(tmp_path):
         failed_start_replay=0.3,
     )
     assert on.config.failed_start_replay == 0.3
+
+
+def test_prioritized_replay_training_learns_priorities_and_resumes_exactly(tmp_path):
+    from lapctl.policies.dqn.replay import PrioritizedReplayBuffer
+
+    cfg = tiny(prioritized_replay=True, episodes=6)
+    full = Trainer(cfg, tmp_path / "full", seed=4, env_factory=blob_factory, progress=False)
+    assert isinstance(full.buffer, PrioritizedReplayBuffer)
+    full.train()
+    pr = full.buffer.priorities[(full.buffer.flags & 1) > 0]
+    # updated from TD errors: no longer all equal to the initial priority
+    assert pr.min() < pr.max() and full.buffer.max_priority > 1.0
+    assert full.buffer.beta == pytest.approx(cfg.priority_beta(full.total_steps))
+    part = Trainer(
+        tiny(prioritized_replay=True, episodes=4),
+        tmp_path / "part",
+        seed=4,
+        env_factory=blob_factory,
+        progress=False,
+    )
+    part.train()
+    resumed = Trainer.resume(
+        tmp_path / "part", episodes=6, env_factory=blob_factory, progress=False
+    )
+    assert isinstance(resumed.buffer, PrioritizedReplayBuffer)
+    resumed.train()
+    a, b = rows(tmp_path / "full" / "log.csv"), rows(tmp_path / "part" / "log.csv")
+    assert [[r[k] for k in DETERMINISTIC] for r in a] == [[r[k] for k in DETERMINISTIC] for r in b]
+    np.testing.assert_array_equal(resumed.buffer.priorities, full.buffer.priorities)
+    # and it differs from the uniform run of the same seed
+    uniform = Trainer(tiny(), tmp_path / "u", seed=4, env_factory=blob_factory, progress=False)
+    uniform.train()
+    assert [r["loss"] for r in rows(tmp_path / "u" / "log.csv")] != [r["loss"] for r in a]

@@ -14,7 +14,10 @@ The update minimises, over a sampled batch, the TD error
 with the squared error (the paper) or the Huber loss, plus
 ``move_loss_weight`` times the cross-entropy of the move head against the
 threshold decision's labels. :math:`\bar\theta` (the target network) is
-copied from :math:`\theta` every ``target_update_every`` updates.
+copied from :math:`\theta` every ``target_update_every`` updates. A batch
+from a :class:`~lapctl.policies.dqn.PrioritizedReplayBuffer` carries
+importance-sampling weights, which multiply each transition's TD loss; every
+update reports the batch's absolute TD errors, the priorities to store back.
 
 Between two copies the target network does not change, so its values of a
 stored frame do not either: the agent keeps them per replay slot (a slot and
@@ -60,6 +63,9 @@ class UpdateStats:
         move_accuracy: Share of the batch whose move decision matches its label.
         grad_norm: Global gradient norm before clipping.
         target_synced: Whether the target network was copied after this update.
+        td_errors: ``|y - Q(s, a)|`` of each transition of the batch before
+            the step, ``(B,)`` float64 (the new priorities of a prioritised
+            replay).
     """
 
     loss: float
@@ -69,6 +75,7 @@ class UpdateStats:
     move_accuracy: float
     grad_norm: float
     target_synced: bool
+    td_errors: np.ndarray | None = None
 
 
 def resolve_device(device: str | torch.device) -> torch.device:
@@ -117,6 +124,7 @@ class DQNAgent:
         self._cache_q = torch.zeros(0, config.n_actions)
         self.target_cache_hits = 0
         self.target_cache_lookups = 0
+        self._last_td_errors = torch.zeros(0)
 
     def clear_target_cache(self) -> None:
         """Forget the target network's stored values (see the module docstring)."""
@@ -127,7 +135,7 @@ class DQNAgent:
         """Target network's Q values of the next frames, from the cache where it has them."""
         slots, generations = batch.next_indices, batch.next_generations
         if slots is None or generations is None or self.device.type != "cpu":
-            return self.target.q_values(nxt)
+            return self.target.q_values(nxt).float()
         top = int(slots.max()) + 1
         if top > self._cache_generation.size:  # grow to the largest slot seen
             size = max(top, 2 * self._cache_generation.size)
@@ -142,7 +150,7 @@ class DQNAgent:
         self.target_cache_hits += int(slots.size - miss.size)
         if miss.size:
             rows = torch.from_numpy(miss)
-            q_miss = self.target.q_values(nxt.index_select(0, rows))
+            q_miss = self.target.q_values(nxt.index_select(0, rows)).float()
             self._cache_q[torch.from_numpy(slots[miss])] = q_miss
             self._cache_generation[slots[miss]] = generations[miss]
         return self._cache_q[torch.from_numpy(slots)]
@@ -176,7 +184,15 @@ class DQNAgent:
     @torch.no_grad()
     def td_targets(self, batch: ReplayBatch) -> torch.Tensor:
         """Bootstrapped targets ``y`` of ``batch`` (see the module docstring), ``(B,)``."""
-        return self._targets(batch, self._to_device(batch.next_observations))[0]
+        with self._autocast():
+            y = self._targets(batch, self._to_device(batch.next_observations))[0]
+        return y.float()
+
+    def _autocast(self) -> torch.autocast:
+        """bfloat16 mixed precision of the update's network passes (``precision="bf16"``)."""
+        return torch.autocast(
+            self.device.type, dtype=torch.bfloat16, enabled=self.config.precision == "bf16"
+        )
 
     @torch.no_grad()
     def _targets(
@@ -207,13 +223,24 @@ class DQNAgent:
         nxt = self._to_device(batch.next_observations)
         actions = torch.from_numpy(batch.actions).to(self.device)
         labels = torch.from_numpy(batch.move_labels).to(self.device)
-        out = self.online(obs)
-        q_taken = out.q.gather(1, actions[:, None])[:, 0]
-        y, z_next = self._targets(batch, nxt)
+        with self._autocast():
+            out = self.online(obs)
+            y, z_next = self._targets(batch, nxt)
+            if z_next is None:
+                with torch.no_grad():
+                    z_next = self.online.features(nxt)
+            next_logits = self.online.move_head(z_next)
+        q_taken = out.q.float().gather(1, actions[:, None])[:, 0]
+        y = y.float()
         if cfg.loss == "huber":
-            td = F.smooth_l1_loss(q_taken, y)
+            per = F.smooth_l1_loss(q_taken, y, reduction="none")
         else:
-            td = F.mse_loss(q_taken, y)
+            per = F.mse_loss(q_taken, y, reduction="none")
+        if batch.weights is not None:
+            td = (torch.from_numpy(batch.weights).to(self.device) * per).mean()
+        else:
+            td = per.mean()
+        self._last_td_errors = (y - q_taken).detach().abs()
         # The move head learns on the first frames and, through trunk features that
         # carry no gradient (as the targets' do not), on every next frame: the final
         # frames of terminated episodes are only ever next observations, and in
@@ -221,11 +248,8 @@ class DQNAgent:
         # next frames to those final ones (one forward pass fewer without Double
         # DQN) learned markedly slower (scenario A, seed 1: 32 % vs 49-57 % success
         # per 100 at episode 150), so every next frame stays in.
-        if z_next is None:
-            with torch.no_grad():
-                z_next = self.online.features(nxt)
         next_labels = torch.from_numpy(batch.next_move_labels).to(self.device)
-        logits = torch.cat([out.move_logits, self.online.move_head(z_next)])
+        logits = torch.cat([out.move_logits.float(), next_logits.float()])
         all_labels = torch.cat([labels, next_labels])
         move = F.cross_entropy(logits, all_labels)
         total = td + cfg.move_loss_weight * move if cfg.move_loss_weight > 0 else td
@@ -255,6 +279,7 @@ class DQNAgent:
             move_accuracy=float(move_acc),
             grad_norm=float(grad_norm),
             target_synced=synced,
+            td_errors=self._last_td_errors.double().cpu().numpy(),
         )
 
     def sync_target(self) -> None:

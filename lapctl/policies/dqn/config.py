@@ -30,12 +30,13 @@ from typing import Any
 
 from lapctl.errors import ConfigurationError
 
-__all__ = ["DQNConfig", "PRESETS", "TASKS", "SCENARIOS", "OPTIMIZERS", "LOSSES"]
+__all__ = ["DQNConfig", "PRESETS", "TASKS", "SCENARIOS", "OPTIMIZERS", "LOSSES", "PRECISIONS"]
 
 TASKS: tuple[str, ...] = ("recover", "track")
 SCENARIOS: tuple[str, ...] = ("A", "B", "C", "mixed")
 OPTIMIZERS: tuple[str, ...] = ("rmsprop", "adam")
 LOSSES: tuple[str, ...] = ("mse", "huber")
+PRECISIONS: tuple[str, ...] = ("fp32", "bf16")
 
 
 @dataclass(frozen=True)
@@ -93,6 +94,25 @@ class DQNConfig:
             once and queued again if it fails again. 0 (both presets): every
             start is fresh. The success statistics of the run then include
             the replayed starts.
+        precision: ``"fp32"`` (both presets) or ``"bf16"``: the update's
+            network passes in bfloat16 mixed precision (``torch.autocast``;
+            the weights, the optimiser, the targets' sums and the losses stay
+            float32). On a CPU with AMX or AVX-512 BF16 units the
+            convolutions run on them; elsewhere bf16 may be slower than fp32.
+            Acting always runs in float32.
+        prioritized_replay: Sample transitions by their TD error
+            (proportional prioritised replay, Schaul et al., 2016; see
+            :class:`~lapctl.policies.dqn.PrioritizedReplayBuffer`) instead of
+            uniformly.
+        priority_alpha: Prioritisation exponent ``α`` in ``(0, 1]``.
+        priority_beta_start: Importance-sampling exponent ``β`` at step 0,
+            raised linearly to 1 over ``priority_beta_steps`` environment
+            steps (a schedule in steps, like ε's, so that extending a run with
+            ``--resume`` does not change its past).
+        priority_beta_steps: Environment steps of that rise (0: ``β`` = 1
+            throughout).
+        priority_epsilon: Added to every absolute TD error (``> 0``), so that
+            no transition's probability falls to zero.
     """
 
     preset: str = "paper"
@@ -122,12 +142,19 @@ class DQNConfig:
     num_threads: int | None = None
     tensorboard: bool = False
     failed_start_replay: float = 0.0
+    precision: str = "fp32"
+    prioritized_replay: bool = False
+    priority_alpha: float = 0.6
+    priority_beta_start: float = 0.4
+    priority_beta_steps: int = 20000
+    priority_epsilon: float = 0.01
 
     def __post_init__(self) -> None:
         _check_choice(self.task, TASKS, "task")
         _check_choice(self.scenario, SCENARIOS, "scenario")
         _check_choice(self.optimizer, OPTIMIZERS, "optimizer")
         _check_choice(self.loss, LOSSES, "loss")
+        _check_choice(self.precision, PRECISIONS, "precision")
         _check_int(self.image_size, "image_size", 32)
         if self.image_size % 32:
             raise ConfigurationError(
@@ -143,6 +170,7 @@ class DQNConfig:
         _check_int(self.target_update_every, "target_update_every", 1)
         _check_int(self.epsilon_decay_steps, "epsilon_decay_steps", 0)
         _check_int(self.n_step, "n_step", 1)
+        _check_int(self.priority_beta_steps, "priority_beta_steps", 0)
         _check_int(self.checkpoint_every, "checkpoint_every", 1)
         if self.num_threads is not None:
             _check_int(self.num_threads, "num_threads", 1)
@@ -156,6 +184,13 @@ class DQNConfig:
             raise ConfigurationError(
                 f"failed_start_replay must be in [0, 1), got {self.failed_start_replay}"
             )
+        if not isinstance(self.prioritized_replay, bool):
+            raise ConfigurationError(
+                f"prioritized_replay must be true or false, got {self.prioritized_replay!r}"
+            )
+        _check_float(self.priority_alpha, "priority_alpha", low=0.0, high=1.0, low_open=True)
+        _check_float(self.priority_beta_start, "priority_beta_start", low=0.0, high=1.0)
+        _check_float(self.priority_epsilon, "priority_epsilon", low=0.0, low_open=True)
         if self.max_grad_norm is not None:
             _check_float(self.max_grad_norm, "max_grad_norm", low=0.0, low_open=True)
         if self.batch_size > self.replay_capacity:
@@ -168,6 +203,18 @@ class DQNConfig:
     def n_actions(self) -> int:
         """Discrete actions of the task: 6 for recovery, 7 (with hold) for tracking."""
         return 6 if self.task == "recover" else 7
+
+    def priority_beta(self, step: int) -> float:
+        """Importance-sampling exponent ``β`` after ``step`` environment steps (linear to 1).
+
+        >>> cfg = DQNConfig.from_preset("improved", prioritized_replay=True)
+        >>> cfg.priority_beta(0), cfg.priority_beta(cfg.priority_beta_steps)
+        (0.4, 1.0)
+        """
+        if self.priority_beta_steps <= 0:
+            return 1.0
+        frac = min(max(step, 0) / self.priority_beta_steps, 1.0)
+        return self.priority_beta_start + frac * (1.0 - self.priority_beta_start)
 
     def epsilon(self, step: int) -> float:
         """Exploration probability after ``step`` environment steps (linear decay).

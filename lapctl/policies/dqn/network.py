@@ -25,6 +25,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import torch
+import torch.nn.functional as F  # noqa: N812
 from torch import nn
 
 from lapctl.errors import ConfigurationError
@@ -80,11 +81,16 @@ class MaxPool2x2(nn.Module):
         """Pool ``x`` ``(B, C, H, W)`` to ``(B, C, H/2, W/2)``."""
         if torch.is_grad_enabled() and x.requires_grad:
             return nn.functional.max_pool2d(x, 2)
-        n, c, h, w = x.shape
-        # channels-last memory is (B, H, W, C): view it as (B, H/2, 2, W/2, 2C)
-        v = x.permute(0, 2, 3, 1).reshape(n, h // 2, 2, w // 2, 2 * c)
-        rows = torch.maximum(v[:, :, 0], v[:, :, 1])
-        return torch.maximum(rows[..., :c], rows[..., c:]).permute(0, 3, 1, 2)
+        return _max_pool_2x2(x)
+
+
+def _max_pool_2x2(x: torch.Tensor) -> torch.Tensor:
+    """2×2 max-pooling of a channels-last ``(B, C, H, W)`` tensor as strided maxima."""
+    n, c, h, w = x.shape
+    # channels-last memory is (B, H, W, C): view it as (B, H/2, 2, W/2, 2C)
+    v = x.permute(0, 2, 3, 1).reshape(n, h // 2, 2, w // 2, 2 * c)
+    rows = torch.maximum(v[:, :, 0], v[:, :, 1])
+    return torch.maximum(rows[..., :c], rows[..., c:]).permute(0, 3, 1, 2)
 
 
 class QNetwork(nn.Module):
@@ -123,6 +129,9 @@ class QNetwork(nn.Module):
             blocks += [nn.Conv2d(in_ch, out_ch, 3, padding=1), MaxPool2x2(), nn.ReLU()]
             in_ch = out_ch
         self.trunk = nn.Sequential(*blocks)
+        self._convs: tuple[nn.Conv2d, ...] = tuple(
+            m for m in self.trunk if isinstance(m, nn.Conv2d)
+        )
         side = image_size // 2 ** len(TRUNK_CHANNELS)
         self.feature_dim = side * side * TRUNK_CHANNELS[-1]
         self.q_head = nn.Sequential(
@@ -134,10 +143,21 @@ class QNetwork(nn.Module):
         self.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
 
     def features(self, frames: torch.Tensor) -> torch.Tensor:
-        """Trunk features ``(B, feature_dim)`` of uint8 frames ``(B, H, W, 3)``."""
+        """Trunk features ``(B, feature_dim)`` of uint8 frames ``(B, H, W, 3)``.
+
+        Without autograd (acting, targets) the five blocks run as plain
+        function calls with in-place ReLUs instead of through the fifteen
+        modules of :attr:`trunk`: the same operations on the same weights,
+        without the per-module call overhead, which is a tenth of the time of
+        one 128 px frame on one core (``benchmarks/perf_dqn.py``).
+        """
         x = frames.permute(0, 3, 1, 2)  # a channels-last view, no copy
         x = x.to(torch.float32).mul_(1.0 / 255.0)
-        return self.trunk(x).flatten(1)
+        if torch.is_grad_enabled():
+            return self.trunk(x).flatten(1)
+        for conv in self._convs:
+            x = _max_pool_2x2(F.conv2d(x, conv.weight, conv.bias, padding=1)).relu_()
+        return x.flatten(1)
 
     def forward(self, frames: torch.Tensor) -> NetworkOutput:
         """Q values and move logits of uint8 frames ``(B, H, W, 3)``."""

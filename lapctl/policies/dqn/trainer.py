@@ -36,6 +36,7 @@ import json
 import math
 import os
 import platform
+import shlex
 import time
 from collections import deque
 from collections.abc import Callable
@@ -57,9 +58,9 @@ from lapctl.policies.dqn.checkpoint import (
     save_model,
     save_training_state,
 )
-from lapctl.policies.dqn.config import DQNConfig
+from lapctl.policies.dqn.config import PRESETS, DQNConfig
 from lapctl.policies.dqn.labels import move_label
-from lapctl.policies.dqn.replay import ReplayBuffer
+from lapctl.policies.dqn.replay import PrioritizedReplayBuffer, ReplayBuffer
 
 __all__ = [
     "Trainer",
@@ -219,9 +220,14 @@ class Trainer:
         torch.manual_seed(self.seed)
         self.rng = np.random.default_rng([self.seed, 0x5EED])
         self.agent = DQNAgent(config, device=device)
-        self.buffer = ReplayBuffer(
-            config.replay_capacity, (config.image_size, config.image_size, 3)
-        )
+        shape = (config.image_size, config.image_size, 3)
+        self.buffer: ReplayBuffer
+        if config.prioritized_replay:
+            self.buffer = PrioritizedReplayBuffer(
+                config.replay_capacity, shape, config.priority_alpha, config.priority_epsilon
+            )
+        else:
+            self.buffer = ReplayBuffer(config.replay_capacity, shape)
         self.episode = 0
         self.total_steps = 0
         self.recent_returns: deque[float] = deque(maxlen=100)
@@ -442,8 +448,20 @@ class Trainer:
                 and self.total_steps % cfg.train_every == 0
                 and len(self.buffer) >= cfg.batch_size
             ):
-                batch = self.buffer.sample(cfg.batch_size, self.rng, cfg.n_step, cfg.gamma)
-                stats = self.agent.update(batch)
+                if isinstance(self.buffer, PrioritizedReplayBuffer):
+                    batch = self.buffer.sample(
+                        cfg.batch_size,
+                        self.rng,
+                        cfg.n_step,
+                        cfg.gamma,
+                        beta=cfg.priority_beta(self.total_steps),
+                    )
+                    stats = self.agent.update(batch)
+                    assert stats.td_errors is not None  # every update reports them
+                    self.buffer.update_priorities(batch.indices, stats.td_errors)
+                else:
+                    batch = self.buffer.sample(cfg.batch_size, self.rng, cfg.n_step, cfg.gamma)
+                    stats = self.agent.update(batch)
                 losses.append(stats.td_loss)
                 qs.append(stats.mean_q)
                 accs.append(stats.move_accuracy)
@@ -532,17 +550,43 @@ class Trainer:
             "git_commit": commit,
             "parameters": self.agent.online.parameter_count(),
             "config": self.config.to_dict(),
-            "command": (
-                f"lapctl train --preset {self.config.preset} --episodes {self.config.episodes} "
-                f"--seed {self.seed} --scenario {self.config.scenario} --task {self.config.task} "
-                f"--out {self.out_dir}"
-            ),
+            "command": self._command(),
         }
         atomic_write(
             self.out_dir / "model.json",
             lambda fh: fh.write(json.dumps(card, indent=2, sort_keys=True).encode()),
         )
         return path
+
+    def _command(self) -> str:
+        """The ``lapctl train`` line of this run's configuration.
+
+        Fields that differ from the preset and have a flag are written as flags;
+        any other difference (a configuration built in Python) is not a flag of
+        the command, and the card's ``config`` holds every value.
+        """
+        cfg = self.config
+        words = ["lapctl", "train", "--preset", cfg.preset, "--episodes", str(cfg.episodes)]
+        words += ["--seed", str(self.seed), "--scenario", cfg.scenario, "--task", cfg.task]
+        base = PRESETS.get(cfg.preset)
+        if base is not None:
+            for field, flag in (
+                ("max_steps", "--max-steps"),
+                ("checkpoint_every", "--checkpoint-every"),
+                ("failed_start_replay", "--failed-start-replay"),
+                ("precision", "--precision"),
+            ):
+                value = getattr(cfg, field)
+                if value != getattr(base, field) and value is not None:
+                    words += [flag, str(value)]
+            if cfg.prioritized_replay != base.prioritized_replay:
+                words.append(
+                    "--prioritized-replay" if cfg.prioritized_replay else "--no-prioritized-replay"
+                )
+            if cfg.tensorboard:
+                words.append("--tensorboard")
+        words += ["--out", str(self.out_dir)]
+        return shlex.join(words)
 
     # ------------------------------------------------------------ tensorboard
     def _tensorboard(self) -> Any:
