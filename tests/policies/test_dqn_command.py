@@ -88,11 +88,14 @@ def test_prioritized_replay_flag_recorded_and_fixed_on_resume(tmp_path, capsys):
 
     out = tmp_path / "per"
     base = ["train", "--episodes", "1", "--max-steps", "3", "--out", str(out), "--no-progress"]
-    assert main([*base, "--prioritized-replay", "--threads", "1"]) == 0
+    assert main([*base, "--prioritized-replay", "--precision", "bf16", "--threads", "1"]) == 0
     cfg = json.loads((out / "config.json").read_text())["config"]
-    assert cfg["prioritized_replay"] is True
-    assert "--prioritized-replay" in json.loads((out / "model.json").read_text())["command"]
+    assert cfg["prioritized_replay"] is True and cfg["precision"] == "bf16"
+    command = json.loads((out / "model.json").read_text())["command"]
+    assert "--prioritized-replay" in command and "--precision bf16" in command
     capsys.readouterr()
+    assert main(["train", "--resume", "--out", str(out), "--precision", "fp32"]) == 2
+    assert "--precision cannot change" in capsys.readouterr().err
     resume = ["train", "--resume", "--episodes", "2", "--out", str(out), "--no-progress"]
     assert main([*resume, "--no-prioritized-replay"]) == 2
     err = capsys.readouterr().err.strip().splitlines()

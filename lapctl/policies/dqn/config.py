@@ -6,7 +6,9 @@ probability 0.9 (a constant ε = 0.1), batch 64, replay memory 20 000, learning
 starts after 200 steps, one update every 5 steps, the target network copied
 every 200 updates, 8000 episodes, squared TD error. ``improved`` changes what
 measurement and the DQN literature say helps: Double DQN, 3-step returns, the
-Huber loss, Adam with gradient clipping, and an ε schedule that decays from 1.
+Huber loss, Adam with gradient clipping, and an ε schedule that decays from 1
+to 0 in 5000 steps (with any ε > 0 left, the random actions near the border of
+the view fail episodes that the greedy policy would not).
 It also learns from batches of 32 every 4 steps: on the project's 2-core CPU
 one update, not the env, sets the training time (an update of batch 64 costs
 about twice one of batch 32; ``benchmarks/perf_dqn_update.py`` records the
@@ -333,7 +335,7 @@ PRESETS: dict[str, DQNConfig] = {
         train_every=4,
         target_update_every=200,
         epsilon_start=1.0,
-        epsilon_end=0.02,
+        epsilon_end=0.0,
         epsilon_decay_steps=5000,
         double_dqn=True,
         n_step=3,
