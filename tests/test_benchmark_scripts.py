@@ -135,3 +135,20 @@ def test_bad_controller_is_one_line_exit_2(tmp_path):
     assert proc.returncode == 2
     lines = [ln for ln in proc.stderr.splitlines() if not ln.startswith("pybullet build time")]
     assert len(lines) == 1 and "unknown controller 'nope'" in lines[0]
+
+
+def test_dqn_experiments_table(tmp_path, tiny_runs):
+    runs = [str(tiny_runs / "paper" / f"seed_{s}") for s in (1, 2)]
+    out = tmp_path / "exp"
+    proc = run_script("dqn_experiments.py", *runs, "--out", str(out), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads((out / "summary.json").read_text())
+    assert [r["seed"] for r in data["runs"]] == [1, 2]
+    first = data["runs"][0]
+    # the tiny runs differ from the paper preset in exactly these fields
+    assert first["changed"] == {"image_size": 64, "max_steps": 3}
+    assert first["episodes"] == 2 and first["success_at"]["250"] is None
+    assert sum(first["last_200_failures"].values()) <= 2
+    assert "| ep 250 |" in (out / "summary.md").read_text()
+    proc = run_script("dqn_experiments.py", str(tmp_path), "--out", str(out), cwd=tmp_path)
+    assert proc.returncode == 2 and "not a training run folder" in proc.stderr

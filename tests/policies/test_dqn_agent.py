@@ -286,3 +286,40 @@ def test_bf16_update_is_close_to_fp32_and_reduces_td_loss():
     assert float(b.td_loss(batch)) < before
     with pytest.raises(ConfigurationError, match="precision"):
         small_config("improved", precision="fp16")
+
+
+def test_feature_head_learns_the_stored_features_and_round_trips():
+    cfg = small_config("improved", feature_loss_weight=1.0)
+    rng = np.random.default_rng(4)
+    buf = ReplayBuffer(capacity=200, frame_shape=(32, 32, 3))
+
+    def frame_and_features(v):  # a plain frame whose brightness is its "x"
+        return np.full((32, 32, 3), v, dtype=np.uint8), [v / 128.0 - 1.0, 0.0, 0.0]
+
+    for _ in range(4):
+        f, feats = frame_and_features(int(rng.integers(256)))
+        buf.start_episode(f, 1, feats)
+        for t in range(8):
+            f, feats = frame_and_features(int(rng.integers(256)))
+            buf.add(0, -0.1, f, t == 7, False, 1, None if t == 3 else feats)  # some without
+    torch.manual_seed(0)
+    agent = DQNAgent(cfg)
+    assert agent.feature_head is not None
+    batch = buf.sample(32, np.random.default_rng(0), cfg.n_step, cfg.gamma)
+    first = agent.update(batch).feature_loss
+    for _ in range(30):
+        last = agent.update(batch).feature_loss
+    assert np.isfinite(first) and last < 0.5 * first
+    twin = DQNAgent(cfg)
+    twin.load_state_dict(agent.state_dict())
+    torch.testing.assert_close(twin.feature_head.weight, agent.feature_head.weight)
+    # the head is an extra of training: the network itself is Table 1's
+    assert "feature_head" not in dict(agent.online.named_modules())
+    without = DQNAgent(small_config("improved"))
+    assert without.feature_head is None and np.isnan(without.update(batch).feature_loss)
+    state = agent.state_dict()
+    del state["feature_head"]
+    from lapctl.errors import CheckpointError
+
+    with pytest.raises(CheckpointError):
+        twin.load_state_dict(state)

@@ -49,7 +49,8 @@ def test_wrap_around_keeps_only_consistent_transitions_and_memory_bound():
     cap = 7
     buf = ReplayBuffer(capacity=cap, frame_shape=SHAPE)
     nbytes = buf.nbytes
-    assert nbytes == cap * (int(np.prod(SHAPE)) + 8 + 4 + 1 + 1)
+    # frame, action (int64), reward (f32), flags, label, features (3 f32)
+    assert nbytes == cap * (int(np.prod(SHAPE)) + 8 + 4 + 1 + 1 + 12)
     truth = fill(buf, [(5, False), (4, True), (6, False), (3, True)])
     assert buf.frames_written == 22 and len(buf) <= cap - 1
     assert buf.nbytes == nbytes
@@ -215,3 +216,30 @@ def test_prioritized_errors():
         buf.update_priorities(np.array([8]), np.array([1.0]))
     with pytest.raises(ConfigurationError, match="finite"):
         buf.update_priorities(np.array([0]), np.array([np.inf]))
+
+
+def test_features_are_stored_with_their_frames_and_optional_in_old_states():
+    buf = ReplayBuffer(8, SHAPE)
+    buf.start_episode(frame(1), features=[0.1, 0.2, 0.3])
+    buf.add(0, -0.1, frame(2), False, False, next_features=[0.4, 0.5, 0.6])
+    buf.add(1, -0.1, frame(3), True, False)  # no features: NaN
+    batch = buf.sample(64, np.random.default_rng(0))
+    for v, f in zip(batch.observations[:, 0, 0, 0], batch.features, strict=True):
+        expected = {1: [0.1, 0.2, 0.3], 2: [0.4, 0.5, 0.6]}[int(v)]
+        np.testing.assert_allclose(f, expected, rtol=1e-6)
+    assert np.isnan(buf.features[2]).all()
+    before = buf.state_dict()
+    with pytest.raises(ConfigurationError, match="features must have shape"):
+        buf.start_episode(frame(4), features=[1.0, 2.0])
+    with pytest.raises(ConfigurationError, match="frame must have shape"):
+        buf.start_episode(np.zeros((3, 3, 3), np.uint8))
+    after = buf.state_dict()  # a refused write changed nothing
+    assert all(np.array_equal(before[k], after[k], equal_nan=True) for k in before)
+    # a state saved before features existed loads, with NaN features
+    state = {k: v for k, v in buf.state_dict().items() if k != "features"}
+    other = ReplayBuffer(8, SHAPE)
+    other.load_state_dict(state)
+    assert len(other) == 2 and np.isnan(other.features).all()
+    back = ReplayBuffer(8, SHAPE)
+    back.load_state_dict(buf.state_dict())
+    np.testing.assert_array_equal(back.features[:2], buf.features[:2])

@@ -320,3 +320,27 @@ def test_prioritized_replay_training_learns_priorities_and_resumes_exactly(tmp_p
     uniform = Trainer(tiny(), tmp_path / "u", seed=4, env_factory=blob_factory, progress=False)
     uniform.train()
     assert [r["loss"] for r in rows(tmp_path / "u" / "log.csv")] != [r["loss"] for r in a]
+
+
+def test_feature_loss_run_stores_features_and_saves_table1_network(tmp_path):
+    cfg = tiny(feature_loss_weight=1.0, episodes=3)
+    trainer = Trainer(cfg, tmp_path / "f", seed=2, env_factory=blob_factory, progress=False)
+    trainer.train()
+    stored = trainer.buffer.features[: trainer.buffer.frames_written]
+    assert np.isfinite(stored).all()
+    # (x - 0) / 0.9 of the blob's integer position: multiples of 1 / 0.9
+    x = stored[:, 0] * 0.9
+    np.testing.assert_allclose(x, np.round(x), atol=1e-5)
+    assert trainer.agent.feature_head is not None
+    model = load_model(tmp_path / "f" / "model.safetensors")
+    assert model.network.parameter_count() == trainer.agent.online.parameter_count()
+    resumed = Trainer.resume(tmp_path / "f", episodes=4, env_factory=blob_factory, progress=False)
+    torch_equal = [
+        (a == b).all().item()
+        for a, b in zip(
+            resumed.agent.feature_head.parameters(),
+            trainer.agent.feature_head.parameters(),
+            strict=True,
+        )
+    ]
+    assert all(torch_equal)

@@ -34,6 +34,7 @@ small; with the paper's full 20 000-frame buffer, uniform sampling predicts
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -43,7 +44,7 @@ import torch.nn.functional as F  # noqa: N812
 
 from lapctl.errors import CheckpointError, ConfigurationError
 from lapctl.policies.dqn.config import DQNConfig
-from lapctl.policies.dqn.network import QNetwork
+from lapctl.policies.dqn.network import NetworkOutput, QNetwork
 from lapctl.policies.dqn.replay import ReplayBatch
 
 __all__ = ["DQNAgent", "UpdateStats", "resolve_device"]
@@ -66,6 +67,8 @@ class UpdateStats:
         td_errors: ``|y - Q(s, a)|`` of each transition of the batch before
             the step, ``(B,)`` float64 (the new priorities of a prioritised
             replay).
+        feature_loss: Squared error of the feature head (NaN without one, or
+            when the batch has no known features).
     """
 
     loss: float
@@ -76,6 +79,7 @@ class UpdateStats:
     grad_norm: float
     target_synced: bool
     td_errors: np.ndarray | None = None
+    feature_loss: float = math.nan
 
 
 def resolve_device(device: str | torch.device) -> torch.device:
@@ -113,7 +117,13 @@ class DQNAgent:
         self.target = copy.deepcopy(self.online)
         self.target.requires_grad_(False)
         self.target.eval()
-        params = self.online.parameters()
+        #: Auxiliary head regressing the ground-truth features (training only;
+        #: ``None`` unless ``config.feature_loss_weight > 0``).
+        self.feature_head: torch.nn.Linear | None = None
+        params = list(self.online.parameters())
+        if config.feature_loss_weight > 0:
+            self.feature_head = torch.nn.Linear(self.online.feature_dim, 3).to(self.device)
+            params += list(self.feature_head.parameters())
         self.optimizer: torch.optim.Optimizer
         if config.optimizer == "adam":
             self.optimizer = torch.optim.Adam(params, lr=config.learning_rate)
@@ -125,6 +135,7 @@ class DQNAgent:
         self.target_cache_hits = 0
         self.target_cache_lookups = 0
         self._last_td_errors = torch.zeros(0)
+        self._last_feature_loss = math.nan
 
     def clear_target_cache(self) -> None:
         """Forget the target network's stored values (see the module docstring)."""
@@ -224,7 +235,9 @@ class DQNAgent:
         actions = torch.from_numpy(batch.actions).to(self.device)
         labels = torch.from_numpy(batch.move_labels).to(self.device)
         with self._autocast():
-            out = self.online(obs)
+            z = self.online.features(obs)
+            out = NetworkOutput(self.online.q_head(z), self.online.move_head(z))
+            feature_pred = None if self.feature_head is None else self.feature_head(z)
             y, z_next = self._targets(batch, nxt)
             if z_next is None:
                 with torch.no_grad():
@@ -253,6 +266,20 @@ class DQNAgent:
         all_labels = torch.cat([labels, next_labels])
         move = F.cross_entropy(logits, all_labels)
         total = td + cfg.move_loss_weight * move if cfg.move_loss_weight > 0 else td
+        self._last_feature_loss = math.nan
+        if feature_pred is not None:
+            if batch.features is None:
+                raise ConfigurationError(
+                    "feature_loss_weight > 0 needs batches with features (ReplayBuffer "
+                    "stores them when start_episode/add are given features)"
+                )
+            target = torch.from_numpy(batch.features).to(self.device)
+            known = torch.isfinite(target)
+            if bool(known.any()):
+                err = (feature_pred.float() - torch.nan_to_num(target)) ** 2
+                feature_loss = err[known].mean()
+                total = total + cfg.feature_loss_weight * feature_loss
+                self._last_feature_loss = float(feature_loss.detach())
         move_acc = (logits.argmax(1) == all_labels).float().mean()
         return total, td, move, q_taken.mean(), move_acc
 
@@ -280,6 +307,7 @@ class DQNAgent:
             grad_norm=float(grad_norm),
             target_synced=synced,
             td_errors=self._last_td_errors.double().cpu().numpy(),
+            feature_loss=self._last_feature_loss,
         )
 
     def sync_target(self) -> None:
@@ -289,12 +317,15 @@ class DQNAgent:
 
     def state_dict(self) -> dict[str, Any]:
         """Weights of both networks, the optimiser state and the update counter."""
-        return {
+        state = {
             "online": self.online.state_dict(),
             "target": self.target.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "updates": self.updates,
         }
+        if self.feature_head is not None:
+            state["feature_head"] = self.feature_head.state_dict()
+        return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore :meth:`state_dict`.
@@ -306,6 +337,8 @@ class DQNAgent:
         try:
             self.online.load_state_dict(state["online"])
             self.target.load_state_dict(state["target"])
+            if self.feature_head is not None:
+                self.feature_head.load_state_dict(state["feature_head"])
             self.optimizer.load_state_dict(state["optimizer"])
             self.updates = int(state["updates"])
             self.clear_target_cache()

@@ -96,6 +96,13 @@ class DQNConfig:
             once and queued again if it fails again. 0 (both presets): every
             start is fresh. The success statistics of the run then include
             the replayed starts.
+        feature_loss_weight: Weight of an auxiliary loss (training only): a
+            linear head on the trunk's features regresses the simulator's
+            ground-truth ``(x, y, size)`` of the frame, scaled by the failure
+            box (:func:`~lapctl.policies.dqn.labels.feature_target`), with the
+            squared error. It shapes the trunk to encode where the marker is
+            and how large; the head is not part of the saved model, whose
+            network stays Table 1's. 0 (both presets): off.
         precision: ``"fp32"`` (both presets) or ``"bf16"``: the update's
             network passes in bfloat16 mixed precision (``torch.autocast``;
             the weights, the optimiser, the targets' sums and the losses stay
@@ -144,6 +151,7 @@ class DQNConfig:
     num_threads: int | None = None
     tensorboard: bool = False
     failed_start_replay: float = 0.0
+    feature_loss_weight: float = 0.0
     precision: str = "fp32"
     prioritized_replay: bool = False
     priority_alpha: float = 0.6
@@ -181,6 +189,7 @@ class DQNConfig:
         _check_float(self.epsilon_start, "epsilon_start", low=0.0, high=1.0)
         _check_float(self.epsilon_end, "epsilon_end", low=0.0, high=1.0)
         _check_float(self.move_loss_weight, "move_loss_weight", low=0.0)
+        _check_float(self.feature_loss_weight, "feature_loss_weight", low=0.0)
         _check_float(self.failed_start_replay, "failed_start_replay", low=0.0, high=1.0)
         if self.failed_start_replay >= 1.0:
             raise ConfigurationError(

@@ -27,7 +27,7 @@ import numpy as np
 
 from lapctl.decision import DEFAULT_SIZE_TARGET, DEFAULT_TOLERANCE, Thresholds, decide
 
-__all__ = ["move_label", "GroundTruthEstimate"]
+__all__ = ["move_label", "feature_target", "GroundTruthEstimate"]
 
 
 @dataclass(frozen=True)
@@ -62,3 +62,26 @@ def move_label(info: Mapping[str, Any]) -> int:
     if "in_tolerance" in info:
         return 0 if bool(info["in_tolerance"]) else 1
     return 1
+
+
+#: Half-widths of the default failure box: the scale of :func:`feature_target`.
+_FEATURE_SCALE = np.array([0.9, 0.9, 0.1])
+
+
+def feature_target(info: Mapping[str, Any]) -> np.ndarray:
+    """Ground-truth features as the regression target of the feature head (training only).
+
+    ``(features - target) / half-width of the default failure box`` (0.9, 0.9,
+    0.1), so that each lies in [-1, 1] while the marker is inside the box;
+    NaN where the env reports no finite features (``float32``, ``(3,)``).
+
+    >>> feature_target({"features": [0.45, 0.0, 0.2], "target_features": [0, 0, 0.15]})
+    array([0.5, 0. , 0.5], dtype=float32)
+    """
+    f = info.get("features")
+    if f is None:
+        return np.full(3, np.nan, dtype=np.float32)
+    arr = np.asarray(f, dtype=float).reshape(-1)[:3]
+    target = np.asarray(info.get("target_features", (0.0, 0.0, DEFAULT_SIZE_TARGET)), float)
+    out = (arr - target) / _FEATURE_SCALE
+    return np.where(np.isfinite(out), out, np.nan).astype(np.float32)

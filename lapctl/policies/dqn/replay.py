@@ -15,7 +15,9 @@ of a truncated episode (bootstrap from its final frame) and at the newest
 frame of the running episode (a shorter, still unbiased, return).
 
 Every frame also carries a move label (0 no move, 1 move) for the
-supervised move head.
+supervised move head and, when given, its ground-truth features (three
+float32, NaN otherwise) for the optional feature head
+(``DQNConfig.feature_loss_weight``).
 
 >>> import numpy as np
 >>> buf = ReplayBuffer(capacity=8, frame_shape=(4, 4, 3))
@@ -24,7 +26,7 @@ supervised move head.
 >>> buf.add(action=1, reward=-0.5, next_frame=frame + 1, terminated=False, truncated=False)
 >>> buf.add(action=2, reward=3.0, next_frame=frame + 2, terminated=True, truncated=False)
 >>> len(buf), buf.nbytes
-(2, 496)
+(2, 592)
 """
 
 from __future__ import annotations
@@ -73,6 +75,8 @@ class ReplayBatch:
         weights: Importance-sampling weights of a prioritised sample,
             ``(B,)`` float32 with maximum 1 (``None``: uniform sample, every
             weight 1).
+        features: Ground-truth features of the first observations stored
+            with them, ``(B, 3)`` float32, NaN where none were given.
     """
 
     indices: np.ndarray
@@ -86,6 +90,7 @@ class ReplayBatch:
     next_indices: np.ndarray | None = None
     next_generations: np.ndarray | None = None
     weights: np.ndarray | None = None
+    features: np.ndarray | None = None
 
 
 class ReplayBuffer:
@@ -103,7 +108,9 @@ class ReplayBuffer:
     full bound.
     """
 
-    _ARRAYS: tuple[str, ...] = ("frames", "actions", "rewards", "flags", "labels")
+    _ARRAYS: tuple[str, ...] = ("frames", "actions", "rewards", "flags", "labels", "features")
+    #: Arrays a state may lack (saved before they existed); they load as NaN.
+    _OPTIONAL: tuple[str, ...] = ("features",)
 
     def __init__(self, capacity: int, frame_shape: Sequence[int] = (128, 128, 3)) -> None:
         if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 2:
@@ -118,6 +125,7 @@ class ReplayBuffer:
         self.rewards = np.zeros(capacity, dtype=np.float32)
         self.flags = np.zeros(capacity, dtype=np.uint8)
         self.labels = np.zeros(capacity, dtype=np.uint8)
+        self.features = np.full((capacity, 3), np.nan, dtype=np.float32)
         # which write put the frame in each slot (not checkpointed: it only has to
         # tell frames apart within one process; see ReplayBatch.next_generations)
         self.generations = np.full(capacity, -1, dtype=np.int64)
@@ -126,11 +134,14 @@ class ReplayBuffer:
         self._open = False  # an episode is running (the newest frame awaits its action)
 
     # ------------------------------------------------------------------ writing
-    def start_episode(self, frame: ArrayLike, move_label: int = 0) -> None:
-        """Store the first frame of a new episode."""
+    def start_episode(
+        self, frame: ArrayLike, move_label: int = 0, features: ArrayLike | None = None
+    ) -> None:
+        """Store the first frame of a new episode (and, optionally, its features)."""
+        arr, feats = self._checked(frame, features)  # before anything changes
         if self._frames_written:
             self._pos = (self._pos + 1) % self.capacity
-        self._write(self._pos, frame, move_label)
+        self._write(self._pos, arr, move_label, feats)
         self._open = True
 
     def add(
@@ -141,8 +152,12 @@ class ReplayBuffer:
         terminated: bool,
         truncated: bool,
         next_move_label: int = 0,
+        next_features: ArrayLike | None = None,
     ) -> None:
         """Store one step taken from the newest frame.
+
+        ``next_features`` are the ground-truth features ``(3,)`` of
+        ``next_frame`` for an auxiliary loss (``None``: not stored, NaN).
 
         Raises:
             ConfigurationError: When no episode is running (call
@@ -150,6 +165,7 @@ class ReplayBuffer:
         """
         if not self._open:
             raise ConfigurationError("no episode is running; call start_episode(frame) first")
+        arr, feats = self._checked(next_frame, next_features)  # before anything changes
         i = self._pos
         self.actions[i] = int(action)
         self.rewards[i] = float(reward)
@@ -162,18 +178,31 @@ class ReplayBuffer:
         self.flags[i] = flag
         self._new_transition(i)
         self._pos = (i + 1) % self.capacity
-        self._write(self._pos, next_frame, next_move_label)
+        self._write(self._pos, arr, next_move_label, feats)
 
     def _new_transition(self, slot: int) -> None:
         """Hook: a transition now starts at ``slot``."""
 
-    def _write(self, slot: int, frame: ArrayLike, label: int) -> None:
+    def _checked(
+        self, frame: ArrayLike, features: ArrayLike | None
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         arr = np.asarray(frame)
         if arr.shape != self.frame_shape:
             raise ConfigurationError(f"frame must have shape {self.frame_shape}, got {arr.shape}")
         if arr.dtype != np.uint8:
             raise ConfigurationError(f"frame must be uint8, got {arr.dtype}")
-        self.frames[slot] = arr
+        if features is None:
+            return arr, None
+        f = np.asarray(features, dtype=np.float32)
+        if f.shape != (3,):
+            raise ConfigurationError(f"features must have shape (3,), got {f.shape}")
+        return arr, f
+
+    def _write(
+        self, slot: int, frame: np.ndarray, label: int, features: np.ndarray | None = None
+    ) -> None:
+        self.features[slot] = np.nan if features is None else features
+        self.frames[slot] = frame
         self.labels[slot] = 1 if label else 0
         self.generations[slot] = self._frames_written
         self.flags[slot] = 0  # the transition that started here (if any) is gone
@@ -226,6 +255,7 @@ class ReplayBuffer:
             next_indices=next_idx,
             next_generations=self.generations[next_idx],
             weights=weights,
+            features=self.features[idx],
         )
 
     def _draw(
@@ -287,7 +317,11 @@ class ReplayBuffer:
         try:
             capacity, pos, written, is_open = (int(v) for v in np.asarray(state["meta"]))
             shape = tuple(int(s) for s in np.asarray(state["frame_shape"]))
-            arrays = {name: np.asarray(state[name]) for name in self._ARRAYS}
+            arrays = {
+                name: np.asarray(state[name])
+                for name in self._ARRAYS
+                if name in state or name not in self._OPTIONAL
+            }
         except (KeyError, TypeError, ValueError) as exc:
             raise CheckpointError(f"replay state is incomplete or malformed: {exc}") from exc
         if capacity != self.capacity or shape != self.frame_shape:
@@ -308,7 +342,10 @@ class ReplayBuffer:
         for name, arr in arrays.items():
             ref = getattr(self, name)
             ref[:filled] = arr
-            ref[filled:] = 0
+            ref[filled:] = np.nan if name == "features" else 0
+        for name in self._OPTIONAL:
+            if name not in arrays:
+                getattr(self, name)[:] = np.nan
         # restored frames get generations of their own, below any future write's
         self.generations[:filled] = -2 - np.arange(filled)
         self.generations[filled:] = -1
@@ -378,8 +415,10 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         self.max_priority = 1.0  # p^α given to new transitions
         self.beta = 0.4  # used when sample() is not given one
 
-    def _write(self, slot: int, frame: ArrayLike, label: int) -> None:
-        super()._write(slot, frame, label)
+    def _write(
+        self, slot: int, frame: np.ndarray, label: int, features: np.ndarray | None = None
+    ) -> None:
+        super()._write(slot, frame, label, features)
         self.priorities[slot] = 0.0
 
     def _new_transition(self, slot: int) -> None:

@@ -59,7 +59,7 @@ from lapctl.policies.dqn.checkpoint import (
     save_training_state,
 )
 from lapctl.policies.dqn.config import PRESETS, DQNConfig
-from lapctl.policies.dqn.labels import move_label
+from lapctl.policies.dqn.labels import feature_target, move_label
 from lapctl.policies.dqn.replay import PrioritizedReplayBuffer, ReplayBuffer
 
 __all__ = [
@@ -426,7 +426,7 @@ class Trainer:
         env = self._env(scenario)
         t_start = time.perf_counter()
         obs, info = env.reset(seed=env_seed)
-        self.buffer.start_episode(obs, move_label(info))
+        self.buffer.start_episode(obs, move_label(info), feature_target(info))
         ep_return, steps = 0.0, 0
         losses: list[float] = []
         qs: list[float] = []
@@ -439,7 +439,15 @@ class Trainer:
             action = self.agent.act(obs, eps, self.rng)
             obs, reward, terminated, truncated, info = env.step(action)
             reward = float(reward)
-            self.buffer.add(action, reward, obs, terminated, truncated, move_label(info))
+            self.buffer.add(
+                action,
+                reward,
+                obs,
+                terminated,
+                truncated,
+                move_label(info),
+                feature_target(info),
+            )
             ep_return += reward
             steps += 1
             self.total_steps += 1
