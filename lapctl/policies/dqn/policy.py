@@ -133,6 +133,7 @@ class DQNPolicy:
         self.last_decision: DQNDecision | None = None
         self.mask_blocked = mask_blocked
         self._arm = arm
+        self._limits: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._prev_q: np.ndarray | None = None
         self._prev_action: int | None = None
         self.avoid_loops = avoid_loops
@@ -160,14 +161,20 @@ class DQNPolicy:
         Raises:
             ConfigurationError: When ``q`` is not 4 finite numbers.
         """
-        arm = self._get_arm()
-        q_arr = self._joint_positions(q)
-        blocked = []
-        for a, step in enumerate(DISCRETE_ACTIONS[: self.n_actions]):
-            j = step.joint_index
-            room = arm.upper[j] - q_arr[j] if step.delta > 0 else q_arr[j] - arm.lower[j]
-            if room < 0.5 * abs(step.delta):
-                blocked.append(a)
+        return self._blocked(self._joint_positions(q))
+
+    def _blocked(self, q_arr: np.ndarray) -> tuple[int, ...]:
+        """:meth:`blocked_actions` of joint positions already checked."""
+        if self._limits is None:
+            arm = self._get_arm()
+            steps = DISCRETE_ACTIONS[: min(self.n_actions, len(DISCRETE_ACTIONS))]
+            joints = np.array([st.joint_index for st in steps])
+            deltas = np.array([st.delta for st in steps], dtype=float)
+            self._limits = (joints, deltas, arm.lower[joints], arm.upper[joints])
+        joints, deltas, lower, upper = self._limits
+        qj = q_arr[joints]
+        room = np.where(deltas > 0, upper - qj, qj - lower)
+        blocked = np.flatnonzero(room < 0.5 * np.abs(deltas)).tolist()
         if (
             self._prev_action is not None
             and self._prev_q is not None
@@ -238,7 +245,7 @@ class DQNPolicy:
         if q is None or not (self.mask_blocked or self.avoid_loops):
             return self._decide(frame, ()).action
         q_arr = self._joint_positions(q)
-        blocked = self.blocked_actions(q_arr) if self.mask_blocked else ()
+        blocked = self._blocked(q_arr) if self.mask_blocked else ()
         key = None
         if self.avoid_loops:
             key = (q_arr.tobytes(), self._frame_digest(frame))
