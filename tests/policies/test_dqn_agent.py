@@ -315,7 +315,7 @@ def test_feature_head_learns_the_stored_features_and_round_trips():
     torch.testing.assert_close(twin.feature_head.weight, agent.feature_head.weight)
     # the head is an extra of training: the network itself is Table 1's
     assert "feature_head" not in dict(agent.online.named_modules())
-    without = DQNAgent(small_config("improved"))
+    without = DQNAgent(small_config("improved", feature_loss_weight=0.0))
     assert without.feature_head is None and np.isnan(without.update(batch).feature_loss)
     state = agent.state_dict()
     del state["feature_head"]

@@ -9,10 +9,13 @@ measurement and the DQN literature say helps: Double DQN, 3-step returns, the
 Huber loss, Adam with gradient clipping, and an ε schedule that decays from 1
 to 0 in 5000 steps (with any ε > 0 left, the random actions near the border of
 the view fail episodes that the greedy policy would not).
-It also learns from batches of 32 every 4 steps: on the project's 2-core CPU
-one update, not the env, sets the training time (an update of batch 64 costs
-about twice one of batch 32; ``benchmarks/perf_dqn_update.py`` records the
-figures in ``benchmarks/results/perf_dqn_update.md``).
+It learns from batches of 32 every 2 steps (on a CPU one update, not the
+env, sets the training time, and an update of batch 64 costs about twice one
+of batch 32; ``benchmarks/perf_dqn_update.py`` records the figures in
+``benchmarks/results/perf_dqn_update.md``), and its trunk also learns to
+regress the simulator's ground-truth features (``feature_loss_weight``), which
+measured faster learning of the rare starts a large marker near the border
+makes fatal.
 
 This module does not import torch.
 
@@ -341,7 +344,7 @@ PRESETS: dict[str, DQNConfig] = {
         batch_size=32,
         replay_capacity=20000,
         learning_starts=500,
-        train_every=4,
+        train_every=2,
         target_update_every=200,
         epsilon_start=1.0,
         epsilon_end=0.0,
@@ -351,5 +354,6 @@ PRESETS: dict[str, DQNConfig] = {
         loss="huber",
         max_grad_norm=10.0,
         move_loss_weight=0.5,
+        feature_loss_weight=1.0,
     ),
 }
