@@ -13,8 +13,23 @@ $LAPCTL train --preset improved --scenario mixed --episodes 2500 --seed 0 --out 
 $LAPCTL train --resume --out runs/dqn_ship --episodes 4000 --threads 1 --no-progress
 $LAPCTL train --resume --out runs/dqn_ship --episodes 6000 --threads 1 --no-progress
 $LAPCTL train --resume --out runs/dqn_ship --episodes 8000 --threads 1 --no-progress
-$LAPCTL train --preset improved --scenario A --episodes 1000 --seed 1 --out runs/improved_A_s1 --threads 1 --no-progress
-$LAPCTL train --preset improved --scenario A --episodes 1000 --seeds 2,3 --workers 2 --out runs/improved_A --no-progress
+#    the improved preset's three-seed curve (bf16 updates: about half the time on a CPU with AMX)
+$LAPCTL train --preset improved --precision bf16 --scenario A --seeds 1,2,3 --workers 3 --out runs/improved_A3 --no-progress
+#    the single-seed runs that chose the preset (benchmarks/results/dqn_experiments/; they ran
+#    through DQNConfig.from_preset("improved", **overrides), which these flags reproduce; the
+#    "changed" column of summary.md lists each run's differences from the preset as it is now)
+A1="--preset improved --scenario A --episodes 1000 --seed 1 --threads 1 --no-progress"
+$LAPCTL train $A1 --set train_every=4 --set feature_loss_weight=0 --set epsilon_end=0.02 --out runs/exp/base_s1
+$LAPCTL train $A1 --precision bf16 --set train_every=4 --set feature_loss_weight=0 --out runs/exp/bf_e0_s1
+$LAPCTL train $A1 --precision bf16 --set feature_loss_weight=0 --out runs/exp/bf_e0_te2_s1
+$LAPCTL train $A1 --precision bf16 --set train_every=4 --out runs/exp/bf_e0_feat_s1
+$LAPCTL train $A1 --precision bf16 --set train_every=4 --set feature_loss_weight=0 --set gamma=0.8 --episodes 403 --out runs/exp/bf_e0_g80_s1
+# (the recorded PER run raised beta over its episodes, an earlier schedule; this one over 20 000 steps)
+$LAPCTL train $A1 --prioritized-replay --set train_every=4 --set feature_loss_weight=0 --set epsilon_end=0.02 --episodes 366 --out runs/exp/per_s1
+$LAPCTL train $A1 --set train_every=1 --set feature_loss_weight=0 --set epsilon_end=0.02 --episodes 195 --out runs/exp/te1_s1
+$LAPCTL train --preset improved --precision bf16 --scenario A --set train_every=4 --set feature_loss_weight=0 --seeds 1,2 --workers 2 --out runs/improved_A2 --no-progress
+$PY benchmarks/dqn_experiments.py runs/exp/base_s1 runs/exp/bf_e0_s1 runs/improved_A2/seed_2 runs/exp/bf_e0_te2_s1 \
+    runs/exp/bf_e0_feat_s1 runs/exp/bf_e0_g80_s1 runs/exp/per_s1 runs/exp/te1_s1 --out benchmarks/results/dqn_experiments
 
 # 2. evaluation of the shipped model on fresh seeds, and packaging with its card
 #    (the stages in benchmarks/results/dqn_eval_candidates/ were evaluated the same way)
@@ -27,7 +42,7 @@ $PY benchmarks/ship_model.py runs/dqn_ship benchmarks/results/dqn_eval_recover b
 # 3. the controller comparison (paper's scenario table and Table 2, reduced counts)
 $PY benchmarks/suite_scenarios.py --episodes 1000 --workers 2 --quiet
 $PY benchmarks/suite_table2.py --track-episodes 20 --workers 2 --quiet
-$PY benchmarks/suite_training_curves.py --root runs
+$PY benchmarks/suite_training_curves.py --root runs/improved_A3
 
 # 4. performance
 $PY benchmarks/ibvs_convergence.py --episodes 10 --steps 40
@@ -35,5 +50,5 @@ $PY benchmarks/perf_qp.py
 $PY benchmarks/perf_vision.py
 $PY benchmarks/perf_sim.py
 $PY benchmarks/perf_dqn_update.py --repeats 10
-$PY benchmarks/perf_dqn.py --steps 600 --repeats 3 --threads 1
+$PY benchmarks/perf_dqn.py --steps 2000 --repeats 1 --threads 1
 $PY benchmarks/scaling.py --repeats 2

@@ -11,6 +11,7 @@ torch is imported only when the command runs, not when the parser is built.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shlex
 from pathlib import Path
@@ -121,6 +122,16 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="sample replay by TD error (prioritised replay) or uniformly (default: the "
         "preset's); not with --resume",
     )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        dest="overrides",
+        help="override any DQNConfig field (repeatable), e.g. --set gamma=0.9 --set "
+        "train_every=4; VALUE is read as JSON (numbers, true/false, null), else as a "
+        "string; not with --resume",
+    )
     p.add_argument("--tensorboard", action="store_true", help="also write TensorBoard logs")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
@@ -152,7 +163,24 @@ def _config(args: argparse.Namespace) -> Any:
             overrides[key] = value
     if args.tensorboard:
         overrides["tensorboard"] = True
+    overrides.update(_parse_overrides(args.overrides))
     return DQNConfig.from_preset(args.preset, **overrides)
+
+
+def _parse_overrides(items: list[str]) -> dict[str, Any]:
+    """``FIELD=VALUE`` strings of ``--set`` as a dict (VALUE as JSON, else a string)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        field, sep, text = item.partition("=")
+        field = field.strip()
+        if not sep or not field:
+            raise ConfigurationError(f"--set needs FIELD=VALUE, got {item!r}")
+        try:
+            value = json.loads(text)
+        except ValueError:
+            value = text
+        out[field] = value
+    return out
 
 
 def _command(args: argparse.Namespace) -> str:
@@ -176,6 +204,8 @@ def _command(args: argparse.Namespace) -> str:
     ):
         if value is not None:
             words += [flag, str(value)]
+    for item in args.overrides:
+        words += ["--set", item]
     if args.prioritized_replay is not None and not args.resume:
         words.append(
             "--prioritized-replay" if args.prioritized_replay else "--no-prioritized-replay"
@@ -239,6 +269,11 @@ def run(args: argparse.Namespace) -> int:
         args.backend is not None or args.workers is not None or args.address is not None
     ):
         raise ConfigurationError("--backend, --workers and --address need --seeds")
+    if args.resume and args.overrides:
+        raise ConfigurationError(
+            "--set cannot change a run on --resume: it keeps the configuration it was started "
+            "with (--episodes and --failed-start-replay may change)"
+        )
     if args.resume and args.precision is not None:
         raise ConfigurationError(
             "--precision cannot change on --resume: the run keeps the precision it was started with"

@@ -101,3 +101,32 @@ def test_prioritized_replay_flag_recorded_and_fixed_on_resume(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "cannot change on --resume" in err[0]
     assert main(resume) == 0
+
+
+def test_set_overrides_any_field_and_the_card_command_rebuilds_the_config(tmp_path, capsys):
+    import json
+    import shlex
+
+    from lapctl.cli import _build_parser
+    from lapctl.commands.train import _config
+
+    out = tmp_path / "set"
+    args = ["train", "--episodes", "1", "--max-steps", "3", "--out", str(out), "--no-progress",
+            "--set", "gamma=0.9", "--set", "train_every=3", "--set", "loss=mse", "--threads", "1"]  # fmt: skip
+    assert main(args) == 0
+    cfg = json.loads((out / "config.json").read_text())["config"]
+    assert (cfg["gamma"], cfg["train_every"], cfg["loss"]) == (0.9, 3, "mse")
+    command = json.loads((out / "model.json").read_text())["command"]
+    rebuilt = _config(_build_parser().parse_args(shlex.split(command)[1:]))
+    assert rebuilt.to_dict() == cfg
+    capsys.readouterr()
+    for bad, message in (
+        (["--set", "gamma"], "FIELD=VALUE"),
+        (["--set", "gamma=2.0"], "gamma must be"),
+        (["--set", "no_such_field=1"], "unknown DQN config field"),
+    ):
+        assert main(["train", "--out", str(tmp_path / "bad"), *bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0], err
+    assert main(["train", "--resume", "--out", str(out), "--set", "gamma=0.5"]) == 2
+    assert "--set cannot change" in capsys.readouterr().err

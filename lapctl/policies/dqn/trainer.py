@@ -569,24 +569,30 @@ class Trainer:
     def _command(self) -> str:
         """The ``lapctl train`` line of this run's configuration.
 
-        Fields that differ from the preset and have a flag are written as flags;
-        any other difference (a configuration built in Python) is not a flag of
-        the command, and the card's ``config`` holds every value.
+        Fields that differ from the preset are written as their flags, or as
+        ``--set FIELD=VALUE`` where they have none, so that the line rebuilds
+        the same configuration.
         """
         cfg = self.config
         words = ["lapctl", "train", "--preset", cfg.preset, "--episodes", str(cfg.episodes)]
         words += ["--seed", str(self.seed), "--scenario", cfg.scenario, "--task", cfg.task]
         base = PRESETS.get(cfg.preset)
         if base is not None:
-            for field, flag in (
-                ("max_steps", "--max-steps"),
-                ("checkpoint_every", "--checkpoint-every"),
-                ("failed_start_replay", "--failed-start-replay"),
-                ("precision", "--precision"),
-            ):
-                value = getattr(cfg, field)
-                if value != getattr(base, field) and value is not None:
-                    words += [flag, str(value)]
+            flags = {
+                "max_steps": "--max-steps",
+                "checkpoint_every": "--checkpoint-every",
+                "failed_start_replay": "--failed-start-replay",
+                "precision": "--precision",
+                "num_threads": "--threads",
+            }
+            skip = {"preset", "episodes", "scenario", "task", "tensorboard", "prioritized_replay"}
+            for field, value in cfg.to_dict().items():
+                if field in skip or value == getattr(base, field):
+                    continue
+                if field in flags and value is not None:
+                    words += [flags[field], str(value)]
+                else:
+                    words += ["--set", f"{field}={json.dumps(value)}"]
             if cfg.prioritized_replay != base.prioritized_replay:
                 words.append(
                     "--prioritized-replay" if cfg.prioritized_replay else "--no-prioritized-replay"
