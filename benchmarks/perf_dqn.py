@@ -1,8 +1,13 @@
 """Training throughput of lapctl's DQN against Stable-Baselines3's, and inference time.
 
-Both agents use the network of Table 1 (SB3 without the move head, which only
-makes ours do more work: a pass of the online network over the next frames,
-which the move head learns from), a 20 000-transition buffer, learning from
+Both agents run the same algorithm: the paper's schedule with SB3's DQN loss
+(Huber, gradient norm clipped at 10, which SB3 always uses; the ``paper``
+preset itself has the squared error) and the move head untrained
+(``move_loss_weight=0``: SB3 has none). Measured at 2000 steps with the move
+head trained (weight 1, the paper preset's), ours succeeded in 9 of 65
+episodes against SB3's 45 of 84: the move head's cross-entropy on the shared
+trunk slows the early Q-learning of the paper's schedule. Both use the
+network of Table 1, a 20 000-transition buffer, learning from
 step 200, one update of batch 64 every 5 steps, the target copied every 200 updates,
 RMSprop lr 0.002, gamma 0.9, epsilon 0.1 (the paper's schedule), on the same
 env (``lapctl/LapRecover-v0``, scenario A), one after the other in one run
@@ -90,6 +95,15 @@ def make_env(max_steps: int | None):
 
 
 def paper_config(max_steps: int | None, precision: str = "fp32") -> DQNConfig:
+    """The paper's schedule with SB3's DQN loss and no move head: SB3's algorithm exactly.
+
+    SB3's DQN always uses the Huber loss and clips the gradient norm at 10 by
+    default; the paper's preset uses the squared error without clipping, and
+    trains the move head. So that "success at equal steps" compares the same
+    algorithm, ours takes SB3's loss and clipping and leaves the move head out
+    (``move_loss_weight=0``, which also skips the online pass over the next
+    frames that only the move head needs).
+    """
     return DQNConfig.from_preset(
         "paper",
         episodes=10**6,
@@ -97,6 +111,9 @@ def paper_config(max_steps: int | None, precision: str = "fp32") -> DQNConfig:
         checkpoint_every=10**6,
         checkpoint_replay=False,
         precision=precision,
+        loss="huber",
+        max_grad_norm=10.0,
+        move_loss_weight=0.0,
     )
 
 

@@ -323,3 +323,26 @@ def test_feature_head_learns_the_stored_features_and_round_trips():
 
     with pytest.raises(CheckpointError):
         twin.load_state_dict(state)
+
+
+def test_without_the_move_loss_the_next_frames_get_no_online_pass():
+    torch.manual_seed(0)
+    cfg = small_config("paper", batch_size=16, move_loss_weight=0.0)
+    agent = DQNAgent(cfg, "cpu")
+    batch = filled_buffer().sample(16, np.random.default_rng(3), cfg.n_step, cfg.gamma)
+    seen: list[int] = []
+    features = agent.online.features
+
+    def counting(frames):
+        seen.append(frames.shape[0])
+        return features(frames)
+
+    agent.online.features = counting
+    before = [p.detach().clone() for p in agent.online.move_head.parameters()]
+    stats = agent.update(batch)
+    del agent.online.features
+    assert seen == [16]  # the batch with gradient only (the target net has its own pass)
+    assert all(
+        torch.equal(a, b) for a, b in zip(before, agent.online.move_head.parameters(), strict=True)
+    )
+    assert np.isfinite(stats.move_loss) and np.isfinite(stats.td_loss)

@@ -239,10 +239,12 @@ class DQNAgent:
             out = NetworkOutput(self.online.q_head(z), self.online.move_head(z))
             feature_pred = None if self.feature_head is None else self.feature_head(z)
             y, z_next = self._targets(batch, nxt)
-            if z_next is None:
-                with torch.no_grad():
-                    z_next = self.online.features(nxt)
-            next_logits = self.online.move_head(z_next)
+            next_logits = None
+            if cfg.move_loss_weight > 0:  # else the next frames need no online pass
+                if z_next is None:
+                    with torch.no_grad():
+                        z_next = self.online.features(nxt)
+                next_logits = self.online.move_head(z_next)
         q_taken = out.q.float().gather(1, actions[:, None])[:, 0]
         y = y.float()
         if cfg.loss == "huber":
@@ -261,9 +263,12 @@ class DQNAgent:
         # next frames to those final ones (one forward pass fewer without Double
         # DQN) learned markedly slower (scenario A, seed 1: 32 % vs 49-57 % success
         # per 100 at episode 150), so every next frame stays in.
-        next_labels = torch.from_numpy(batch.next_move_labels).to(self.device)
-        logits = torch.cat([out.move_logits.float(), next_logits.float()])
-        all_labels = torch.cat([labels, next_labels])
+        if next_logits is not None:
+            next_labels = torch.from_numpy(batch.next_move_labels).to(self.device)
+            logits = torch.cat([out.move_logits.float(), next_logits.float()])
+            all_labels = torch.cat([labels, next_labels])
+        else:  # untrained move head: its loss and accuracy on the first frames, for the log
+            logits, all_labels = out.move_logits.float(), labels
         move = F.cross_entropy(logits, all_labels)
         total = td + cfg.move_loss_weight * move if cfg.move_loss_weight > 0 else td
         self._last_feature_loss = math.nan
