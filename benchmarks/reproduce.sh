@@ -9,7 +9,7 @@ LAPCTL=.venv/bin/lapctl
 
 # 1. training (the shipped model: one run, resumed three times; the three seeds of the
 #    improved preset's curve)
-$LAPCTL train --preset improved --scenario mixed --episodes 2500 --seed 0 --out runs/dqn_ship --threads 1 --no-progress
+$LAPCTL train --preset improved --set train_every=4 --set epsilon_end=0.02 --set feature_loss_weight=0 --scenario mixed --episodes 2500 --seed 0 --out runs/dqn_ship --threads 1 --no-progress
 $LAPCTL train --resume --out runs/dqn_ship --episodes 4000 --threads 1 --no-progress
 $LAPCTL train --resume --out runs/dqn_ship --episodes 6000 --threads 1 --no-progress
 $LAPCTL train --resume --out runs/dqn_ship --episodes 8000 --threads 1 --no-progress
@@ -36,7 +36,7 @@ $PY benchmarks/dqn_experiments.py runs/exp/base_s1 runs/exp/bf_e0_s1 runs/improv
 $LAPCTL eval runs/dqn_ship/model.safetensors --scenarios A,B,C --episodes 1000 --workers 2 --out benchmarks/results/dqn_eval_recover --quiet
 $LAPCTL eval runs/dqn_ship/model.safetensors --tasks track --scenarios A,B,C --track-episodes 30 --workers 2 --out benchmarks/results/dqn_eval_track --quiet
 $PY benchmarks/ship_model.py runs/dqn_ship benchmarks/results/dqn_eval_recover benchmarks/results/dqn_eval_track \
-    --train-command "lapctl train --preset improved --scenario mixed --episodes 2500 --seed 0 --out runs/dqn_ship --threads 1 --no-progress, then --resume to 4000, 6000 and 8000 episodes" \
+    --train-command "lapctl train --preset improved --set train_every=4 --set epsilon_end=0.02 --set feature_loss_weight=0 --scenario mixed --episodes 2500 --seed 0 --out runs/dqn_ship --threads 1 --no-progress, then --resume to 4000, 6000 and 8000 episodes" \
     --wall-s 5809.6
 
 # 3. the controller comparison (paper's scenario table and Table 2, reduced counts)
