@@ -2,8 +2,9 @@
 
 Both agents run the same algorithm: the paper's schedule with SB3's DQN loss
 (Huber, gradient norm clipped at 10, which SB3 always uses; the ``paper``
-preset itself has the squared error) and the move head untrained
-(``move_loss_weight=0``: SB3 has none). Measured at 2000 steps with the move
+preset itself has the squared error), random actions until learning starts
+(``random_warmup``, as SB3) and the move head untrained (``move_loss_weight=0``:
+SB3 has none). Measured at 2000 steps with the move
 head trained (weight 1, the paper preset's), ours succeeded in 9 of 65
 episodes against SB3's 45 of 84: the move head's cross-entropy on the shared
 trunk slows the early Q-learning of the paper's schedule. Both use the
@@ -95,12 +96,13 @@ def make_env(max_steps: int | None):
 
 
 def paper_config(max_steps: int | None, precision: str = "fp32") -> DQNConfig:
-    """The paper's schedule with SB3's DQN loss and no move head: SB3's algorithm exactly.
+    """The paper's schedule with SB3's DQN loss, warm-up and no move head: SB3's algorithm.
 
     SB3's DQN always uses the Huber loss and clips the gradient norm at 10 by
     default; the paper's preset uses the squared error without clipping, and
     trains the move head. So that "success at equal steps" compares the same
-    algorithm, ours takes SB3's loss and clipping and leaves the move head out
+    algorithm, ours takes SB3's loss and clipping, acts at random until learning
+    starts as SB3 does (``random_warmup``), and leaves the move head out
     (``move_loss_weight=0``, which also skips the online pass over the next
     frames that only the move head needs).
     """
@@ -114,6 +116,7 @@ def paper_config(max_steps: int | None, precision: str = "fp32") -> DQNConfig:
         loss="huber",
         max_grad_norm=10.0,
         move_loss_weight=0.0,
+        random_warmup=True,
     )
 
 

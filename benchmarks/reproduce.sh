@@ -27,8 +27,8 @@ $LAPCTL train $A1 --precision bf16 --set train_every=4 --set feature_loss_weight
 # (the recorded PER run raised beta over its episodes, an earlier schedule; this one over 20 000 steps)
 $LAPCTL train $A1 --prioritized-replay --set train_every=4 --set feature_loss_weight=0 --set epsilon_end=0.02 --episodes 366 --out runs/exp/per_s1
 $LAPCTL train $A1 --set train_every=1 --set feature_loss_weight=0 --set epsilon_end=0.02 --episodes 195 --out runs/exp/te1_s1
-$LAPCTL train --preset improved --precision bf16 --scenario A --set train_every=4 --set feature_loss_weight=0 --seeds 1,2 --workers 2 --out runs/improved_A2 --no-progress
-$PY benchmarks/dqn_experiments.py runs/exp/base_s1 runs/exp/bf_e0_s1 runs/improved_A2/seed_2 runs/exp/bf_e0_te2_s1 \
+$LAPCTL train --preset improved --precision bf16 --scenario A --set train_every=4 --set feature_loss_weight=0 --seeds 1,2,3 --workers 2 --out runs/improved_A2 --no-progress
+$PY benchmarks/dqn_experiments.py runs/exp/base_s1 runs/exp/bf_e0_s1 runs/improved_A2/seed_2 runs/improved_A2/seed_3 runs/exp/bf_e0_te2_s1 \
     runs/exp/bf_e0_feat_s1 runs/exp/bf_e0_g80_s1 runs/exp/per_s1 runs/exp/te1_s1 --out benchmarks/results/dqn_experiments
 
 # 2. evaluation of the shipped model on fresh seeds, and packaging with its card

@@ -344,3 +344,22 @@ def test_feature_loss_run_stores_features_and_saves_table1_network(tmp_path):
         )
     ]
     assert all(torch_equal)
+
+
+def test_random_warmup_acts_at_random_until_learning_starts(tmp_path):
+    calls = []
+    cfg = tiny(
+        random_warmup=True, epsilon_start=0.0, epsilon_end=0.0, learning_starts=15, episodes=3
+    )
+    trainer = Trainer(cfg, tmp_path / "w", seed=1, env_factory=blob_factory, progress=False)
+    act = trainer.agent.act
+
+    def spy(frame, epsilon, rng):
+        calls.append((trainer.total_steps, epsilon))
+        return act(frame, epsilon, rng)
+
+    trainer.agent.act = spy
+    trainer.train()
+    assert all(eps == 1.0 for step, eps in calls if step < 15)
+    assert all(eps == 0.0 for step, eps in calls if step >= 15)
+    assert any(step >= 15 for step, _ in calls)

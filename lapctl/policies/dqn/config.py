@@ -99,6 +99,10 @@ class DQNConfig:
             once and queued again if it fails again. 0 (both presets): every
             start is fresh. The success statistics of the run then include
             the replayed starts.
+        random_warmup: Act uniformly at random until ``learning_starts``
+            steps (as Stable-Baselines3's DQN does) instead of ε-greedily on
+            the untrained network. Off in both presets (``improved`` starts
+            at ε = 1 anyway; the paper's ε is 0.1 from the first step).
         feature_loss_weight: Weight of an auxiliary loss (training only): a
             linear head on the trunk's features regresses the simulator's
             ground-truth ``(x, y, size)`` of the frame, scaled by the failure
@@ -154,6 +158,7 @@ class DQNConfig:
     num_threads: int | None = None
     tensorboard: bool = False
     failed_start_replay: float = 0.0
+    random_warmup: bool = False
     feature_loss_weight: float = 0.0
     precision: str = "fp32"
     prioritized_replay: bool = False
@@ -197,6 +202,10 @@ class DQNConfig:
         if self.failed_start_replay >= 1.0:
             raise ConfigurationError(
                 f"failed_start_replay must be in [0, 1), got {self.failed_start_replay}"
+            )
+        if not isinstance(self.random_warmup, bool):
+            raise ConfigurationError(
+                f"random_warmup must be true or false, got {self.random_warmup!r}"
             )
         if not isinstance(self.prioritized_replay, bool):
             raise ConfigurationError(

@@ -436,6 +436,8 @@ class Trainer:
         eps = cfg.epsilon(self.total_steps)
         while not (terminated or truncated):
             eps = cfg.epsilon(self.total_steps)
+            if cfg.random_warmup and self.total_steps < cfg.learning_starts:
+                eps = 1.0
             action = self.agent.act(obs, eps, self.rng)
             obs, reward, terminated, truncated, info = env.step(action)
             reward = float(reward)
