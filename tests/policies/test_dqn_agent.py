@@ -29,6 +29,21 @@ def filled_buffer(seed: int = 0) -> ReplayBuffer:
     return buf
 
 
+def count_trunk_passes(agent: DQNAgent, seen: list[int]) -> None:
+    """Record the batch size of every trunk pass of ``agent.online`` into ``seen``.
+
+    The trunk runs once per ``features`` call; forward hooks would miss the no-grad
+    path, which calls the blocks as functions. ``del agent.online.features`` undoes it.
+    """
+    features = agent.online.features
+
+    def counting(frames):
+        seen.append(frames.shape[0])
+        return features(frames)
+
+    agent.online.features = counting
+
+
 @pytest.mark.parametrize(
     "config",
     [
@@ -181,13 +196,7 @@ def test_one_online_pass_over_the_next_frames_and_the_move_loss_over_all_frames(
     agent = DQNAgent(cfg, "cpu")
     batch = filled_buffer().sample(16, np.random.default_rng(3), cfg.n_step, cfg.gamma)
     seen: list[int] = []
-    features = agent.online.features
-
-    def counting(frames):
-        seen.append(frames.shape[0])
-        return features(frames)
-
-    agent.online.features = counting  # the trunk runs once per call (hooks miss the no-grad path)
+    count_trunk_passes(agent, seen)
     agent.update(batch)
     del agent.online.features
     assert seen == [16, 16]  # the batch with gradient, the next frames once (no gradient)
@@ -331,13 +340,7 @@ def test_without_the_move_loss_the_next_frames_get_no_online_pass():
     agent = DQNAgent(cfg, "cpu")
     batch = filled_buffer().sample(16, np.random.default_rng(3), cfg.n_step, cfg.gamma)
     seen: list[int] = []
-    features = agent.online.features
-
-    def counting(frames):
-        seen.append(frames.shape[0])
-        return features(frames)
-
-    agent.online.features = counting
+    count_trunk_passes(agent, seen)
     before = [p.detach().clone() for p in agent.online.move_head.parameters()]
     stats = agent.update(batch)
     del agent.online.features
