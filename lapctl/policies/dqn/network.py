@@ -148,8 +148,8 @@ class QNetwork(nn.Module):
         Without autograd (acting, targets) the five blocks run as plain
         function calls with in-place ReLUs instead of through the fifteen
         modules of :attr:`trunk`: the same operations on the same weights,
-        without the per-module call overhead, which is a tenth of the time of
-        one 128 px frame on one core (``benchmarks/perf_dqn.py``).
+        without the per-module call overhead (timed once side by side on one
+        core, a 128 px frame: 1.02 ms through the modules, 0.90 ms as calls).
         """
         x = frames.permute(0, 3, 1, 2)  # a channels-last view, no copy
         x = x.to(torch.float32).mul_(1.0 / 255.0)

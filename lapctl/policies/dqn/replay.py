@@ -366,7 +366,7 @@ class PrioritizedReplayBuffer(ReplayBuffer):
 
     The frames are stored once, as in :class:`ReplayBuffer`; the priorities
     add one float64 per slot. With at most a few ten thousand slots a sample
-    is one cumulative sum and a binary search (tens of microseconds), far
+    is one cumulative sum over the slots and a binary search, far
     below the cost of the update it feeds, so there is no sum tree.
 
     Args:
