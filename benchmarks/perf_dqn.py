@@ -34,9 +34,15 @@ frame is drawn again between two copies: most draws while the buffer is young
 predicts (not measured) about a quarter; the hit rate is reported, so a longer
 ``--steps`` shows the later regime.
 
+Early Q-learning varies a lot from seed to seed, so ``--seeds 0,1,2,3`` runs
+every agent on each seed (alternating agents seed by seed); success at equal
+steps is then the sum over the seeds, and steps/s is each agent's total steps
+over its total time.
+
 Usage::
 
     .venv/bin/python benchmarks/perf_dqn.py --steps 2000 --threads 2
+    .venv/bin/python benchmarks/perf_dqn.py --steps 2000 --threads 1 --seeds 0,1,2,3 --precision bf16
 
 Results go to ``benchmarks/results/perf_dqn.json`` and ``.md``.
 """
@@ -218,6 +224,20 @@ def run_sb3(steps: int, seed: int, max_steps: int | None) -> dict:
     }
 
 
+def _totals(runs: list[dict]) -> dict:
+    """Sums over an agent's runs, and its steps/s as total steps over total time."""
+    steps = sum(r["steps"] for r in runs)
+    wall = sum(r["wall_s"] for r in runs)
+    return {
+        "runs": len(runs),
+        "steps": steps,
+        "wall_s": wall,
+        "steps_per_s": steps / wall,
+        "episodes": sum(r["episodes"] for r in runs),
+        "successes": sum(r["successes"] for r in runs),
+    }
+
+
 def _median_run(runs: list[dict]) -> dict:
     """The run with the median steps/s (the upper one for an even count)."""
     return sorted(runs, key=lambda r: r["steps_per_s"])[len(runs) // 2]
@@ -268,6 +288,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=2000, help="env steps per agent")
     parser.add_argument("--threads", type=int, default=2, help="torch threads for training")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--seeds",
+        default=None,
+        help="comma-separated seeds, each run by every agent (default: --seed alone); "
+        "success at equal steps is then summed over the seeds",
+    )
     parser.add_argument("--max-steps", type=int, default=None, help="episode step limit")
     parser.add_argument("--inference-repeats", type=int, default=500)
     parser.add_argument("--skip-sb3", action="store_true")
@@ -284,34 +310,61 @@ def main(argv: list[str] | None = None) -> int:
     precisions = [p.strip() for p in args.precision.split(",") if p.strip()]
     if not precisions or any(p not in ("fp32", "bf16") for p in precisions):
         parser.error(f"--precision must list fp32 and/or bf16, got {args.precision!r}")
+    try:
+        seeds = [int(x) for x in args.seeds.split(",")] if args.seeds else [args.seed]
+    except ValueError:
+        parser.error(f"--seeds must be comma-separated integers, got {args.seeds!r}")
+    if not seeds:
+        parser.error("--seeds lists no seed")
     ours_runs: dict[str, list[dict]] = {p: [] for p in precisions}
     sb3_runs: list[dict] = []
     for rep in range(args.repeats):  # alternate, so that machine load hits all alike
-        for prec in precisions:
-            torch.set_num_threads(args.threads)
-            r = run_ours(args.steps, args.seed, args.max_steps, prec)
-            ours_runs[prec].append(r)
-            print(
-                f"[{rep}] lapctl DQN ({prec}): {r['steps_per_s']:.1f} steps/s ({r['steps']} "
-                f"steps, {r['updates']} updates, {r['episodes']} episodes, "
-                f"{r['successes']} successes)"
-            )
-        if not args.skip_sb3:
-            torch.set_num_threads(args.threads)
-            r = run_sb3(args.steps, args.seed, args.max_steps)
-            sb3_runs.append(r)
-            print(
-                f"[{rep}] SB3 DQN:    {r['steps_per_s']:.1f} steps/s ({r['steps']} steps, "
-                f"{r['updates']} updates, {r['episodes']} episodes, {r['successes']} successes)"
-            )
+        for seed in seeds:
+            for prec in precisions:
+                torch.set_num_threads(args.threads)
+                r = run_ours(args.steps, seed, args.max_steps, prec)
+                r["seed"] = seed
+                ours_runs[prec].append(r)
+                print(
+                    f"[{rep}] seed {seed} lapctl DQN ({prec}): {r['steps_per_s']:.1f} steps/s "
+                    f"({r['steps']} steps, {r['updates']} updates, {r['episodes']} episodes, "
+                    f"{r['successes']} successes)",
+                    flush=True,
+                )
+            if not args.skip_sb3:
+                torch.set_num_threads(args.threads)
+                r = run_sb3(args.steps, seed, args.max_steps)
+                r["seed"] = seed
+                sb3_runs.append(r)
+                print(
+                    f"[{rep}] seed {seed} SB3 DQN:    {r['steps_per_s']:.1f} steps/s ({r['steps']} "
+                    f"steps, {r['updates']} updates, {r['episodes']} episodes, "
+                    f"{r['successes']} successes)",
+                    flush=True,
+                )
     ours_by = {p: _median_run(runs) for p, runs in ours_runs.items()}
     ours = ours_by[precisions[0]]
     sb3 = _median_run(sb3_runs) if sb3_runs else None
-    speedups = {p: o["steps_per_s"] / sb3["steps_per_s"] for p, o in ours_by.items()} if sb3 else {}
+    totals = {f"lapctl ({p})": _totals(runs) for p, runs in ours_runs.items()}
+    if sb3_runs:
+        totals["SB3 (fp32)"] = _totals(sb3_runs)
+    # steps/s over all runs of an agent (all seeds, all repeats): total steps / total time
+    speedups = (
+        {
+            p: totals[f"lapctl ({p})"]["steps_per_s"] / totals["SB3 (fp32)"]["steps_per_s"]
+            for p in precisions
+        }
+        if sb3
+        else {}
+    )
     for p, x in speedups.items():
         print(
-            f"speed-up ({p}, medians): {x:.2f}x; replay memory "
+            f"speed-up ({p}, all runs): {x:.2f}x; replay memory "
             f"{ours_by[p]['replay_nbytes'] / 2**20:.0f} MiB vs {sb3['replay_nbytes'] / 2**20:.0f} MiB"
+        )
+    for name, t in totals.items():
+        print(
+            f"{name}: {t['successes']} successes in {t['episodes']} episodes over {len(seeds)} seed(s)"
         )
     inf = inference(args.inference_repeats)
     print(
@@ -332,6 +385,8 @@ def main(argv: list[str] | None = None) -> int:
         "sb3": sb3,
         "ours_runs": ours_runs,
         "sb3_runs": sb3_runs,
+        "seeds": seeds,
+        "totals": totals,
         "speedup": speedups.get(precisions[0]),
         "speedup_by_precision": speedups,
         "inference": inf,
@@ -347,25 +402,41 @@ def main(argv: list[str] | None = None) -> int:
         f"Machine: {record['machine']['platform']}, torch {torch.__version__}, "
         f"{args.threads} training thread(s).",
         "",
-        "| agent | steps/s | steps | updates | episodes | successes | replay memory (MiB) "
+        "Every run (the agents alternate seed by seed, so machine load hits all alike):",
+        "",
+        "| agent | seed | steps/s | steps | updates | episodes | successes | replay memory (MiB) "
         "| target values reused |",
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    rows = [(f"lapctl ({p})", r) for p, r in ours_by.items()] + [("SB3 (fp32)", sb3)]
+    rows = [(f"lapctl ({p})", r) for p, runs in ours_runs.items() for r in runs]
+    rows += [("SB3 (fp32)", r) for r in sb3_runs]
     for name, r in rows:
-        if r:
-            lines.append(
-                f"| {name} | {r['steps_per_s']:.1f} | {r['steps']} | {r['updates']} | "
-                f"{r['episodes']} | {r['successes']} | {r['replay_nbytes'] / 2**20:.0f} | "
-                + (f"{100 * r['target_cache_hit_rate']:.0f} % |" if name != "SB3 (fp32)" else "- |")
+        lines.append(
+            f"| {name} | {r['seed']} | {r['steps_per_s']:.1f} | {r['steps']} | {r['updates']} | "
+            f"{r['episodes']} | {r['successes']} | {r['replay_nbytes'] / 2**20:.0f} | "
+            + (
+                f"{100 * r['target_cache_hit_rate']:.0f} % |"
+                if "target_cache_hit_rate" in r
+                else "- |"
             )
+        )
+    lines += [
+        "",
+        f"Totals over {len(seeds)} seed(s) x {args.repeats} repeat(s):",
+        "",
+        "| agent | steps/s (total steps / total time) | episodes | successes | success rate |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for name, t in totals.items():
+        rate = t["successes"] / t["episodes"] if t["episodes"] else 0.0
+        lines.append(
+            f"| {name} | {t['steps_per_s']:.1f} | {t['episodes']} | {t['successes']} | "
+            f"{100 * rate:.1f} % |"
+        )
     if sb3:
         lines.append("")
         for p, x in speedups.items():
-            lines.append(
-                f"Speed-up, lapctl {p} / SB3 (same run, median of {args.repeats} alternating "
-                f"runs each): {x:.2f}x  "
-            )
+            lines.append(f"Speed-up, lapctl {p} / SB3 (steps/s over all runs): {x:.2f}x  ")
     lines += [
         "",
         f"Inference (1 thread, `DQNPolicy.act`, {inf['repeats']} frames): median "

@@ -120,3 +120,70 @@ def test_no_grad_path_matches_the_module_path_and_follows_copies():
         assert not torch.equal(twin.q_values(frames), net.q_values(frames))
         net.load_state_dict(twin.state_dict())
         assert torch.equal(twin.q_values(frames), net.q_values(frames))
+
+
+def test_joined_heads_follow_every_change_of_the_head_weights():
+    import copy
+
+    torch.manual_seed(4)
+    net = QNetwork(6)
+    frames = torch.randint(0, 256, (3, 128, 128, 3), dtype=torch.uint8)
+
+    def separate(n: QNetwork) -> tuple[torch.Tensor, torch.Tensor]:
+        z = n.features(frames)
+        return n.q_head(z), n.move_head(z)
+
+    with torch.no_grad():
+        before = net(frames)
+        q, m = separate(net)
+        assert torch.allclose(before.q, q, atol=1e-6) and torch.allclose(
+            before.move_logits, m, atol=1e-6
+        )
+        # an in-place write (as an optimiser step does) rebuilds the joined weights
+        net.q_head[2].bias.add_(1.0)
+        net.move_head[0].weight.mul_(0.5)
+        after = net(frames)
+        assert torch.allclose(after.q, before.q + 1.0, atol=1e-5)
+        q, m = separate(net)
+        assert torch.allclose(after.move_logits, m, atol=1e-6)
+        # a parameter replaced outright, and load_state_dict
+        net.q_head[0].weight = torch.nn.Parameter(torch.zeros_like(net.q_head[0].weight))
+        zeroed = net(frames).q
+        assert torch.allclose(zeroed, net.q_head(torch.zeros(1, 1024)).expand(3, 6), atol=1e-6)
+        assert not torch.allclose(zeroed, after.q, atol=1e-3)
+        twin = copy.deepcopy(net)
+        twin.q_head[2].bias.add_(2.0)
+        net.load_state_dict(twin.state_dict())
+        assert torch.allclose(net(frames).q, zeroed + 2.0, atol=1e-5)
+        assert torch.equal(twin(frames).q, net(frames).q)
+    # training: an optimiser step changes what acting sees
+    opt = torch.optim.SGD(net.parameters(), lr=0.1)
+    with torch.no_grad():
+        q0 = net(frames).q.clone()
+    net(frames).q.sum().backward()
+    opt.step()
+    with torch.no_grad():
+        assert not torch.allclose(net(frames).q, q0)
+        assert torch.allclose(net(frames).q, separate(net)[0], atol=1e-5)
+
+
+def test_bf16_trunk_is_close_to_fp32_for_acting_only():
+    torch.manual_seed(5)
+    net = QNetwork(6)
+    frames = torch.randint(0, 256, (4, 128, 128, 3), dtype=torch.uint8)
+    with torch.inference_mode():
+        z32 = net.features(frames)
+        z16 = net.features(frames, "bf16")
+        out = net(frames, "bf16")
+    assert z16.dtype == torch.float32 and z16.shape == z32.shape
+    assert not torch.equal(z16, z32)  # it really ran in another precision
+    assert (z16 - z32).abs().max() <= 0.02 * z32.abs().max()
+    assert out.q.dtype == torch.float32 and torch.allclose(out.q, net(frames).q.detach(), atol=0.02)
+    # the bf16 weights follow a change of the float32 ones
+    with torch.no_grad():
+        net.trunk[0].bias.add_(0.5)
+        assert not torch.allclose(net.features(frames, "bf16"), z16)
+    with pytest.raises(ConfigurationError, match="autograd"):
+        net.features(frames, "bf16")
+    with pytest.raises(ConfigurationError, match="precision"):
+        net.features(frames, "fp16")

@@ -163,3 +163,33 @@ def test_hold_is_never_treated_as_a_loop(tmp_path):
     q = LaparoscopeArm().home()
     f = frames(1)[0]
     assert [policy.act(f, {"q": q}) for _ in range(4)] == [6, 6, 6, 6]
+
+
+def test_bf16_precision_acts_on_the_same_model_within_a_few_thousandths(model_path):
+    from lapctl.errors import ConfigurationError
+
+    path, _ = model_path
+    fp32 = make_policy("dqn", model_path=path)
+    bf16 = make_policy("dqn", model_path=path, precision="bf16")
+    assert bf16.precision == "bf16" and fp32.precision == "fp32"
+    for f in frames(4):
+        a, b = fp32.decide(f), bf16.decide(f)
+        assert not np.array_equal(a.q_values, b.q_values)
+        assert np.allclose(a.q_values, b.q_values, atol=0.02)
+        assert abs(a.move_probability - b.move_probability) < 0.02
+    with pytest.raises(ConfigurationError, match="precision"):
+        DQNPolicy(path, precision="float16")
+
+
+def test_extreme_move_logits_give_probabilities_not_overflow(tmp_path):
+    net = QNetwork(n_actions=6)
+    with torch.no_grad():
+        net.move_head[2].weight.zero_()
+        net.move_head[2].bias.copy_(torch.tensor([0.0, -1e4]))
+    policy = DQNPolicy(save_model(tmp_path / "x.safetensors", net))
+    d = policy.decide(frames(1)[0])
+    assert 0.0 <= d.move_probability < 1e-300 and d.move is False
+    with torch.no_grad():
+        policy.network.move_head[2].bias.copy_(torch.tensor([-1e4, 0.0]))
+    d = policy.decide(frames(1)[0])
+    assert d.move_probability == 1.0 and d.move is True

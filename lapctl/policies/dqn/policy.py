@@ -9,7 +9,7 @@ lapctl.errors.CheckpointError: checkpoint no/such/model.safetensors does not exi
 
 from __future__ import annotations
 
-import hashlib
+import math
 import os
 from collections import OrderedDict
 from collections.abc import Mapping
@@ -95,6 +95,13 @@ class DQNPolicy:
         mask_blocked: Exclude actions that cannot move the arm (see above).
         avoid_loops: Exclude actions already chosen in an identical state (see above).
         arm: The arm whose joint limits apply (the envs' default arm when ``None``).
+        precision: ``"fp32"`` (the default: the numbers the model was
+            evaluated with), or ``"bf16"``: the convolutions in bfloat16 (see
+            :meth:`QNetwork.features <lapctl.policies.dqn.network.QNetwork.features>`),
+            about a quarter faster on a CPU with AVX-512 BF16 or AMX, slower on
+            one without. The Q values move by a few thousandths, so a near tie
+            between two actions can go the other way; the docs' *The learned
+            controller* page gives the shipped model's success with each.
 
     Raises:
         CheckpointError: For a missing, corrupt, unsafe or foreign model file.
@@ -109,7 +116,10 @@ class DQNPolicy:
         mask_blocked: bool = True,
         arm: LaparoscopeArm | None = None,
         avoid_loops: bool = True,
+        precision: str = "fp32",
     ) -> None:
+        if precision not in ("fp32", "bf16"):
+            raise ConfigurationError(f"precision must be 'fp32' or 'bf16', got {precision!r}")
         if not isinstance(mask_blocked, bool):
             raise ConfigurationError(f"mask_blocked must be True or False, got {mask_blocked!r}")
         if not isinstance(avoid_loops, bool):
@@ -132,12 +142,13 @@ class DQNPolicy:
         self.metadata = dict(loaded.metadata)
         self.last_decision: DQNDecision | None = None
         self.mask_blocked = mask_blocked
+        self.precision = precision
         self._arm = arm
-        self._limits: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
-        self._prev_q: np.ndarray | None = None
+        self._limits: tuple[tuple[int, bool, float, float], ...] | None = None
+        self._prev_q: list[float] | None = None
         self._prev_action: int | None = None
         self.avoid_loops = avoid_loops
-        self._visited: OrderedDict[tuple[bytes, bytes], set[int]] = OrderedDict()
+        self._visited: OrderedDict[tuple[bytes, int], set[int]] = OrderedDict()
 
     @property
     def n_actions(self) -> int:
@@ -165,25 +176,35 @@ class DQNPolicy:
 
     def _blocked(self, q_arr: np.ndarray) -> tuple[int, ...]:
         """:meth:`blocked_actions` of joint positions already checked."""
+        # plain Python on a handful of floats: several times faster than numpy here
         if self._limits is None:
             arm = self._get_arm()
             steps = DISCRETE_ACTIONS[: min(self.n_actions, len(DISCRETE_ACTIONS))]
-            joints = np.array([st.joint_index for st in steps])
-            deltas = np.array([st.delta for st in steps], dtype=float)
-            self._limits = (joints, deltas, arm.lower[joints], arm.upper[joints])
-        joints, deltas, lower, upper = self._limits
-        qj = q_arr[joints]
-        room = np.where(deltas > 0, upper - qj, qj - lower)
-        blocked = np.flatnonzero(room < 0.5 * np.abs(deltas)).tolist()
+            self._limits = tuple(
+                (
+                    st.joint_index,
+                    float(st.delta) > 0,
+                    float(arm.upper[st.joint_index]) - 0.5 * abs(float(st.delta)),
+                    float(arm.lower[st.joint_index]) + 0.5 * abs(float(st.delta)),
+                )
+                for st in steps
+            )
+        qs = q_arr.tolist()
+        blocked = [
+            i
+            for i, (joint, up, upper_edge, lower_edge) in enumerate(self._limits)
+            if (qs[joint] > upper_edge if up else qs[joint] < lower_edge)
+        ]
         if (
             self._prev_action is not None
             and self._prev_q is not None
-            and np.array_equal(self._prev_q, q_arr)
+            and self._prev_q == qs
             and self._prev_action < len(DISCRETE_ACTIONS)
             and self._prev_action not in blocked
         ):
             blocked.append(self._prev_action)
-        return tuple(sorted(blocked))
+            blocked.sort()
+        return tuple(blocked)
 
     def _get_arm(self) -> LaparoscopeArm:
         if self._arm is None:
@@ -216,17 +237,17 @@ class DQNPolicy:
         if self.device.type != "cpu":
             x = x.to(self.device)
         with torch.inference_mode():
-            out = self.network(x)
+            out = self.network(x, self.precision)
             q = out.q[0].cpu().numpy().astype(np.float64)
-            logits = out.move_logits[0].cpu().numpy().astype(np.float64)
+            logits = out.move_logits[0].tolist()
         # softmax of two logits: P(move) = 1 / (1 + exp(l_hold - l_move))
-        p_move = float(1.0 / (1.0 + np.exp(logits[0] - logits[1])))
-        masked = q
-        if blocked and len(blocked) < q.size:
-            masked = q.copy()
-            masked[list(blocked)] = -np.inf
+        p_move = 1.0 / (1.0 + math.exp(min(logits[0] - logits[1], 700.0)))
+        values = q.tolist()
+        if blocked and len(blocked) < len(values):
+            for i in blocked:
+                values[i] = -math.inf
         decision = DQNDecision(
-            action=int(np.argmax(masked)),
+            action=max(range(len(values)), key=values.__getitem__),
             move=p_move >= 0.5,
             move_probability=p_move,
             q_values=q,
@@ -254,7 +275,7 @@ class DQNPolicy:
                 blocked = tuple(sorted(set(blocked) | tried))
         action = self._decide(frame, blocked).action
         if self.mask_blocked:
-            self._prev_q = q_arr.copy()
+            self._prev_q = q_arr.tolist()
             self._prev_action = action
         if key is not None and action < len(DISCRETE_ACTIONS):  # hold is never a loop
             self._visited.setdefault(key, set()).add(action)
@@ -274,8 +295,10 @@ class DQNPolicy:
         return frame
 
     @staticmethod
-    def _frame_digest(frame: np.ndarray) -> bytes:
-        return hashlib.blake2b(np.ascontiguousarray(frame).data, digest_size=16).digest()
+    def _frame_digest(frame: np.ndarray) -> int:
+        # Python's 64-bit hash of the bytes: about 4x faster than blake2b for a
+        # 128 px frame, and it only has to tell this episode's frames apart
+        return hash(np.ascontiguousarray(frame).tobytes())
 
     def should_move(self, observation: np.ndarray) -> bool:
         """The move head's decision for ``observation`` (``True``: move)."""
