@@ -51,4 +51,5 @@ $PY benchmarks/perf_vision.py
 $PY benchmarks/perf_sim.py
 $PY benchmarks/perf_dqn_update.py --repeats 10
 $PY benchmarks/perf_dqn.py --steps 2000 --repeats 1 --threads 1
+$PY benchmarks/dqn_precision.py --episodes 1000
 $PY benchmarks/scaling.py --repeats 2
