@@ -35,3 +35,25 @@ def test_eval_runs_a_model_through_the_benchmark(tmp_path, capsys):
 def test_eval_missing_model(tmp_path, capsys):
     assert main(["eval", str(tmp_path / "nope.safetensors"), "--out", str(tmp_path / "o")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_eval_precision_reaches_the_policy_and_the_record(tmp_path):
+    import pytest
+
+    from lapctl.errors import ConfigurationError
+    from lapctl.evaluation.cells import Cell
+    from lapctl.evaluation.controllers import build_controller
+    from lapctl.evaluation.runner import make_batches
+
+    torch.manual_seed(0)
+    model = save_model(tmp_path / "m.safetensors", QNetwork(6))
+    out = tmp_path / "ev16"
+    args = ["eval", str(model), "--scenarios", "B", "--episodes", "1", "--workers", "1"]
+    assert main([*args, "--precision", "bf16", "--out", str(out), "--quiet"]) == 0
+    assert json.loads((out / "meta.json").read_text())["dqn_precision"] == "bf16"
+    batches = make_batches([Cell("dqn", "recover", "A")], lambda c: 3, 0, 2, model, 128, "bf16")
+    assert [b.dqn_precision for b in batches] == ["bf16", "bf16"]
+    policy, _ = build_controller("dqn", "recover", "A", dqn_model=model, dqn_precision="bf16")
+    assert policy.precision == "bf16"  # type: ignore[attr-defined]
+    with pytest.raises(ConfigurationError, match="dqn_precision"):
+        make_batches([Cell("dqn", "recover", "A")], lambda c: 1, 0, 1, model, 128, "int8")

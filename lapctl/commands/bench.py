@@ -95,6 +95,13 @@ def add_parser(sub: Any) -> None:
         "--image-size", type=int, default=128, help="observation size in px (default 128)"
     )
     p.add_argument("--dqn-model", default=None, help="DQN checkpoint instead of the shipped model")
+    p.add_argument(
+        "--dqn-precision",
+        choices=["fp32", "bf16"],
+        default="fp32",
+        help="the DQN's convolutions in float32 (default) or bfloat16 (faster on CPUs with "
+        "AVX-512 BF16 / AMX; see the docs' The learned controller)",
+    )
     p.add_argument("--out", default="bench-out", help="output folder (default: bench-out)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -171,6 +178,7 @@ def run(args: argparse.Namespace) -> int:
         args.batch_size,
         args.dqn_model,
         args.image_size,
+        args.dqn_precision,
     )
     total = sum(len(b.seeds) for b in batches)
     t0 = time.perf_counter()
@@ -207,6 +215,7 @@ def run(args: argparse.Namespace) -> int:
         "track_episodes": track_n,
         "wall_s": wall_s,
         "dqn_model": args.dqn_model or (str(DEFAULT_MODEL_PATH) if "dqn" in controllers else None),
+        "dqn_precision": args.dqn_precision if "dqn" in controllers else None,
     }
     write_results(summaries, out, meta, plots=not args.no_plots)
     print(markdown_table(summaries))

@@ -34,6 +34,12 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     p.add_argument("--backend", choices=["local", "ray"], default="local")
+    p.add_argument(
+        "--precision",
+        choices=["fp32", "bf16"],
+        default="fp32",
+        help="the convolutions in float32 (default) or bfloat16 (DQNPolicy's precision)",
+    )
     p.add_argument("--out", default="eval-out")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=run)
@@ -53,5 +59,6 @@ def run(args: argparse.Namespace) -> int:
         trajectories=names(args.trajectories), episodes=args.episodes, track_episodes=args.track_episodes,
         full=False, seed=args.seed, backend=args.backend, workers=args.workers, address=None, batch_size=10,
         image_size=dqn_image_size(args.model), dqn_model=args.model, out=args.out, no_plots=False, quiet=args.quiet,
+        dqn_precision=args.precision,
     )  # fmt: skip
     return bench.run(bench_args)

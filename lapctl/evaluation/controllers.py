@@ -109,9 +109,18 @@ class DQNTrackPolicy:
 
 
 def build_controller(
-    name: str, task: str, scenario: str, dqn_model: str | Path | None = None, seed: int = 0
+    name: str,
+    task: str,
+    scenario: str,
+    dqn_model: str | Path | None = None,
+    seed: int = 0,
+    dqn_precision: str = "fp32",
 ) -> tuple[Policy, str]:
-    """Build controller ``name`` for a cell; returns ``(policy, action_mode)``."""
+    """Build controller ``name`` for a cell; returns ``(policy, action_mode)``.
+
+    ``dqn_precision`` (``"fp32"`` or ``"bf16"``) is the DQN policy's
+    convolution precision (:class:`lapctl.policies.dqn.policy.DQNPolicy`).
+    """
     if name not in CONTROLLERS:
         raise ConfigurationError(f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}")
     if not supports(name, task):
@@ -136,7 +145,7 @@ def build_controller(
         inner = make_policy("ibvs-discrete", n_actions=n_actions)
         return GatedController(inner, feature_source=_tracker_source(scenario)), "discrete"
     # dqn
-    dqn = make_policy("dqn", model_path=dqn_model, num_threads=1)
+    dqn = make_policy("dqn", model_path=dqn_model, num_threads=1, precision=dqn_precision)
     if task == "track":
         return DQNTrackPolicy(dqn), "discrete"
     return dqn, "discrete"

@@ -39,6 +39,7 @@ class Batch:
     dqn_model: str | None = None
     image_size: int = 128
     keep_trace_first: bool = False
+    dqn_precision: str = "fp32"
 
 
 def make_env(
@@ -63,7 +64,11 @@ def run_batch(batch: Batch) -> tuple[int, list[EpisodeResult]]:
 
     cell = batch.cell
     policy, action_mode = build_controller(
-        cell.controller, cell.task, cell.scenario, dqn_model=batch.dqn_model
+        cell.controller,
+        cell.task,
+        cell.scenario,
+        dqn_model=batch.dqn_model,
+        dqn_precision=batch.dqn_precision,
     )
     env = make_env(cell.task, cell.scenario, action_mode, batch.image_size, cell.trajectory)
     try:
@@ -83,10 +88,13 @@ def make_batches(
     batch_size: int,
     dqn_model: str | Path | None,
     image_size: int,
+    dqn_precision: str = "fp32",
 ) -> list[Batch]:
     """Split every cell's episodes into batches of at most ``batch_size``."""
     if batch_size < 1:
         raise ConfigurationError(f"batch_size must be >= 1, got {batch_size}")
+    if dqn_precision not in ("fp32", "bf16"):
+        raise ConfigurationError(f"dqn_precision must be 'fp32' or 'bf16', got {dqn_precision!r}")
     batches: list[Batch] = []
     model = None if dqn_model is None else str(dqn_model)
     for cell in cells:
@@ -100,6 +108,7 @@ def make_batches(
                     model,
                     image_size,
                     start == 0,
+                    dqn_precision,
                 )
             )
     return batches
