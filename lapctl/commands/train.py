@@ -80,8 +80,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--scenario",
         choices=SCENARIOS,
-        default="A",
-        help="A, B, C, or mixed (one drawn per episode); default A",
+        default=None,
+        help="A, B, C, or mixed (one drawn per episode); default A; with --resume, the "
+        "scenario from here on (to fine-tune a run on one scenario, as the paper did for B "
+        "and C)",
     )
     p.add_argument("--task", choices=TASKS, default="recover", help="recover (default) or track")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="default cpu")
@@ -149,7 +151,7 @@ def _check_out(out: Path) -> None:
 def _config(args: argparse.Namespace) -> Any:
     from lapctl.policies.dqn.config import DQNConfig
 
-    overrides: dict[str, Any] = {"scenario": args.scenario, "task": args.task}
+    overrides: dict[str, Any] = {"scenario": args.scenario or "A", "task": args.task}
     for key, value in (
         ("episodes", args.episodes),
         ("max_steps", args.max_steps),
@@ -187,7 +189,9 @@ def _command(args: argparse.Namespace) -> str:
     """The ``lapctl train`` command line equivalent to ``args`` (for the records)."""
     words = ["lapctl", "train"]
     if not args.resume:
-        words += ["--preset", args.preset, "--scenario", args.scenario, "--task", args.task]
+        words += ["--preset", args.preset, "--scenario", args.scenario or "A", "--task", args.task]
+    elif args.scenario is not None:
+        words += ["--scenario", args.scenario]
     for flag, value in (
         ("--episodes", args.episodes),
         ("--seeds", args.seeds),
@@ -221,9 +225,9 @@ def _run_seeds(args: argparse.Namespace, out: Path) -> int:
     from lapctl.policies.dqn.multiseed import parse_seeds, train_seeds
 
     seeds = parse_seeds(args.seeds)
-    if args.resume and args.failed_start_replay is not None:
+    if args.resume and (args.failed_start_replay is not None or args.scenario is not None):
         raise ConfigurationError(
-            "--failed-start-replay with --resume needs a single run, not --seeds"
+            "--failed-start-replay or --scenario with --resume needs a single run, not --seeds"
         )
     if args.workers is not None and args.workers < 1:
         raise ConfigurationError(f"--workers must be >= 1, got {args.workers}")
@@ -272,7 +276,7 @@ def run(args: argparse.Namespace) -> int:
     if args.resume and args.overrides:
         raise ConfigurationError(
             "--set cannot change a run on --resume: it keeps the configuration it was started "
-            "with (--episodes and --failed-start-replay may change)"
+            "with (--episodes, --scenario and --failed-start-replay may change)"
         )
     if args.resume and args.precision is not None:
         raise ConfigurationError(
@@ -300,6 +304,7 @@ def run(args: argparse.Namespace) -> int:
             device=args.device,
             progress=progress,
             failed_start_replay=args.failed_start_replay,
+            scenario=args.scenario,
         )
     else:
         trainer = Trainer(_config(args), out, seed=seed, device=args.device, progress=progress)

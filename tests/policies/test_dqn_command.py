@@ -1,4 +1,5 @@
 import csv
+import json
 
 import pytest
 
@@ -59,6 +60,19 @@ def test_train_tiny_budget_and_resume(tmp_path, capsys):
     assert main(["train", "--resume", "--episodes", "3", "--out", str(out), "--no-progress"]) == 0
     with open(out / "log.csv", newline="") as fh:
         assert [r["episode"] for r in csv.DictReader(fh)] == ["1", "2", "3"]
+    # fine-tuning: the scenario may change on --resume, and the record says so
+    resume = ["train", "--resume", "--episodes", "4", "--out", str(out), "--no-progress"]
+    assert main([*resume, "--scenario", "C"]) == 0
+    with open(out / "log.csv", newline="") as fh:
+        assert [r["scenario"] for r in csv.DictReader(fh)] == ["A", "A", "A", "C"]
+    card = json.loads((out / "model.json").read_text())
+    assert "--scenario C" in json.dumps(card)
+    capsys.readouterr()
+    assert (
+        main(["train", "--resume", "--seeds", "1,2", "--out", str(tmp_path), "--scenario", "B"])
+        == 2
+    )
+    assert "--scenario with --resume needs a single run" in capsys.readouterr().err
 
 
 def test_command_module_and_presets_do_not_import_torch():

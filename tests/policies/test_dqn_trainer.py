@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
+from lapctl.errors import ConfigurationError
 from lapctl.policies.dqn.checkpoint import load_model, load_training_state
 from lapctl.policies.dqn.config import DQNConfig
 from lapctl.policies.dqn.curves import load_training_log, plot_training_curves
@@ -239,7 +240,6 @@ class SeedRecordingBlobEnv(BlobEnv):
 
 
 def test_failed_starts_are_replayed_and_resume_stays_exact(tmp_path):
-    from lapctl.errors import ConfigurationError
     from lapctl.policies.dqn.trainer import episode_seed
 
     cfg = tiny(episodes=12, failed_start_replay=0.5, epsilon_end=1.0, epsilon_start=1.0)
@@ -287,6 +287,23 @@ def test_failed_starts_are_replayed_and_resume_stays_exact(tmp_path):
         failed_start_replay=0.3,
     )
     assert on.config.failed_start_replay == 0.3
+
+
+def test_resume_can_fine_tune_on_another_scenario(tmp_path):
+    Trainer(
+        tiny(episodes=3, scenario="mixed"), tmp_path / "r", seed=2, env_factory=blob_factory,
+        progress=False,
+    ).train()  # fmt: skip
+    tuned = Trainer.resume(
+        tmp_path / "r", episodes=6, env_factory=blob_factory, progress=False, scenario="C"
+    )
+    assert tuned.config.scenario == "C"
+    tuned.train()
+    log = rows(tmp_path / "r" / "log.csv")
+    assert [r["scenario"] for r in log][3:] == ["C", "C", "C"]
+    assert {r["scenario"] for r in log[:3]} != {"C"}  # drawn per episode before
+    with pytest.raises(ConfigurationError, match="scenario"):
+        Trainer.resume(tmp_path / "r", episodes=7, env_factory=blob_factory, scenario="D")
 
 
 def test_prioritized_replay_training_learns_priorities_and_resumes_exactly(tmp_path):

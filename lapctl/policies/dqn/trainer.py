@@ -265,6 +265,7 @@ class Trainer:
         env_factory: EnvFactory | None = None,
         progress: bool = True,
         failed_start_replay: float | None = None,
+        scenario: str | None = None,
     ) -> Trainer:
         """Reload the run in ``out_dir`` from its last checkpoint.
 
@@ -277,10 +278,13 @@ class Trainer:
             progress: Show a progress bar.
             failed_start_replay: A new ``DQNConfig.failed_start_replay`` from
                 here on (to fine-tune a run on its failures); ``None`` keeps it.
+            scenario: A new ``DQNConfig.scenario`` from here on (to fine-tune a
+                run on one scenario, as the paper did for B and C); ``None``
+                keeps it. The log's ``scenario`` column shows where it changed.
 
         Raises:
             CheckpointError: When there is no checkpoint or it is unreadable.
-            ConfigurationError: For an invalid ``failed_start_replay``.
+            ConfigurationError: For an invalid ``failed_start_replay`` or ``scenario``.
         """
         out = Path(out_dir)
         state = load_training_state(out / "checkpoint.pt")
@@ -293,6 +297,8 @@ class Trainer:
             config = config.with_overrides(episodes=episodes)
         if failed_start_replay is not None:
             config = config.with_overrides(failed_start_replay=failed_start_replay)
+        if scenario is not None:
+            config = config.with_overrides(scenario=scenario)
         trainer = cls(config, out, seed, device, env_factory, progress, _resuming=True)
         trainer._prepare_out_dir()
         trainer._restore(state)
