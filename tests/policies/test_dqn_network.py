@@ -151,6 +151,11 @@ def test_joined_heads_follow_every_change_of_the_head_weights():
         zeroed = net(frames).q
         assert torch.allclose(zeroed, net.q_head(torch.zeros(1, 1024)).expand(3, 6), atol=1e-6)
         assert not torch.allclose(zeroed, after.q, atol=1e-3)
+        # new storage under the same parameter, as module.to(...) does
+        net.q_head[2].bias.data = net.q_head[2].bias.data + 3.0
+        assert torch.allclose(net(frames).q, zeroed + 3.0, atol=1e-5)
+        net.q_head[2].bias.data = net.q_head[2].bias.data - 3.0
+        assert torch.allclose(net(frames).q, zeroed, atol=1e-5)
         twin = copy.deepcopy(net)
         twin.q_head[2].bias.add_(2.0)
         net.load_state_dict(twin.state_dict())

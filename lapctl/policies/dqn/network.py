@@ -238,24 +238,26 @@ class QNetwork(nn.Module):
     def _cached(self, name: str, params: tuple[torch.Tensor, ...], build: Any) -> Any:
         """``build(params)``, cached under ``name`` until one of ``params`` changes.
 
-        A change is a new tensor in a parameter's place or an in-place write
-        to one (an optimiser step, ``load_state_dict``), which bumps its
-        version counter. The cache keeps the parameters themselves, so that
-        their identities stay theirs.
+        A change is a new tensor in a parameter's place, new storage under the
+        same parameter (``module.to(...)`` swaps ``param.data``), or an
+        in-place write (an optimiser step, ``load_state_dict``), which bumps
+        the version counter. The cache keeps the parameters and their storage
+        alive, so that neither an identity nor an address can be reused by
+        another tensor while it is cached.
         """
-        versions = tuple(p._version for p in params)
+        key = tuple((p._version, p.data_ptr()) for p in params)
         cache: dict[str, Any] = self.__dict__.setdefault("_derived_cache", {})
         hit = cache.get(name)
         if (
             hit is not None
-            and hit[1] == versions
+            and hit[1] == key
             and all(a is b for a, b in zip(hit[0], params, strict=True))
         ):
-            return hit[2]
+            return hit[3]
         # built outside inference mode so that the result also serves no_grad callers
         with torch.inference_mode(False), torch.no_grad():
             value = build(params)
-        cache[name] = (params, versions, value)
+        cache[name] = (params, key, tuple(p.data for p in params), value)
         return value
 
     def _bf16_convs(self) -> tuple[tuple[torch.Tensor, torch.Tensor], ...]:
