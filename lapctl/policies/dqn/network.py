@@ -48,7 +48,7 @@ MOVE_HIDDEN: int = 128
 
 
 #: Feature maps of at most this many values are pooled by ``F.max_pool2d`` when
-#: acting (measured on one core: 6 and 4 µs instead of 11 and 10 µs for one
+#: acting (timed once on one core: 6 and 4 µs instead of 11 and 10 µs for one
 #: frame's 32×16×16 and 64×8×8 maps; at batch 32 the strided maxima win).
 _SMALL_MAP = 8192
 
