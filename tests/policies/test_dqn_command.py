@@ -65,8 +65,9 @@ def test_train_tiny_budget_and_resume(tmp_path, capsys):
     assert main([*resume, "--scenario", "C"]) == 0
     with open(out / "log.csv", newline="") as fh:
         assert [r["scenario"] for r in csv.DictReader(fh)] == ["A", "A", "A", "C"]
-    card = json.loads((out / "model.json").read_text())
-    assert "--scenario C" in json.dumps(card)
+    command = json.loads((out / "model.json").read_text())["command"]
+    assert command.endswith(f"; then lapctl train --resume --out {out} --episodes 4 --scenario C")
+    assert "--scenario A" in command.split("; then ")[0]
     capsys.readouterr()
     assert (
         main(["train", "--resume", "--seeds", "1,2", "--out", str(tmp_path), "--scenario", "B"])

@@ -1,4 +1,5 @@
 import csv
+import json
 
 import gymnasium
 import numpy as np
@@ -304,6 +305,19 @@ def test_resume_can_fine_tune_on_another_scenario(tmp_path):
     assert {r["scenario"] for r in log[:3]} != {"C"}  # drawn per episode before
     with pytest.raises(ConfigurationError, match="scenario"):
         Trainer.resume(tmp_path / "r", episodes=7, env_factory=blob_factory, scenario="D")
+    # the card's command tells the chain: started mixed for 3, fine-tuned on C to 6 ...
+    out = tmp_path / "r"
+    first, second = json.loads((out / "model.json").read_text())["command"].split("; then ")
+    assert "--scenario mixed" in first and "--episodes 3 " in first
+    assert second == f"lapctl train --resume --out {out} --episodes 6 --scenario C"
+    # ... and the history survives a further resume (kept in the checkpoint)
+    again = Trainer.resume(
+        out, episodes=7, env_factory=blob_factory, progress=False, failed_start_replay=0.5
+    )
+    again.train()
+    chain = json.loads((out / "model.json").read_text())["command"].split("; then ")
+    assert chain[:2] == [first, second]
+    assert chain[2] == f"lapctl train --resume --out {out} --episodes 7 --failed-start-replay 0.5"
 
 
 def test_prioritized_replay_training_learns_priorities_and_resumes_exactly(tmp_path):

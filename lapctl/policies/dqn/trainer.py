@@ -235,6 +235,9 @@ class Trainer:
         #: ``(env seed, scenario draw)`` of failed starts, for ``failed_start_replay``.
         self.failed_starts: deque[tuple[int, int]] = deque(maxlen=_MAX_FAILED_STARTS)
         self.replayed_starts = 0
+        #: Settings a ``resume`` changed: ``{"at_episode": E, "changes": {field: [old, new]}}``
+        #: each, oldest first (kept in the checkpoint, written into the card's command).
+        self.resume_changes: list[dict[str, Any]] = []
         self._replay_file: str | None = None
         if not _resuming:
             atomic_write(
@@ -295,13 +298,16 @@ class Trainer:
             raise CheckpointError(f"checkpoint in {out} has no valid config: {exc}") from exc
         if episodes is not None:
             config = config.with_overrides(episodes=episodes)
-        if failed_start_replay is not None:
-            config = config.with_overrides(failed_start_replay=failed_start_replay)
-        if scenario is not None:
-            config = config.with_overrides(scenario=scenario)
+        changes: dict[str, list[Any]] = {}
+        for field, value in (("scenario", scenario), ("failed_start_replay", failed_start_replay)):
+            if value is not None and value != getattr(config, field):
+                changes[field] = [getattr(config, field), value]
+                config = config.with_overrides(**{field: value})
         trainer = cls(config, out, seed, device, env_factory, progress, _resuming=True)
         trainer._prepare_out_dir()
         trainer._restore(state)
+        if changes and trainer.episode > 0:  # at episode 0 the run simply starts so
+            trainer.resume_changes.append({"at_episode": trainer.episode, "changes": changes})
         return trainer
 
     def _restore(self, state: dict[str, Any]) -> None:
@@ -317,6 +323,7 @@ class Trainer:
             replay_file = state.get("replay_file")
             self.failed_starts.extend((int(a), int(b)) for a, b in state.get("failed_starts", []))
             self.replayed_starts = int(state.get("replayed_starts", 0))
+            self.resume_changes = list(json.loads(state.get("resume_changes", "[]")))
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             raise CheckpointError(f"checkpoint in {self.out_dir} is incomplete: {exc}") from exc
         if replay_file:
@@ -525,6 +532,7 @@ class Trainer:
             "replay_file": replay_file or "",
             "failed_starts": [[int(a), int(b)] for a, b in self.failed_starts],
             "replayed_starts": int(self.replayed_starts),
+            "resume_changes": json.dumps(self.resume_changes),
         }
         path = save_training_state(self.out_dir / "checkpoint.pt", state)
         self._replay_file = replay_file
@@ -575,13 +583,30 @@ class Trainer:
         return path
 
     def _command(self) -> str:
-        """The ``lapctl train`` line of this run's configuration.
+        """The ``lapctl train`` lines of this run's configuration.
 
         Fields that differ from the preset are written as their flags, or as
         ``--set FIELD=VALUE`` where they have none, so that the line rebuilds
-        the same configuration.
+        the same configuration. A run whose scenario or failed-start replay
+        changed on a resume gets the first line with the settings it started
+        with, then one ``lapctl train --resume`` line per change.
         """
-        cfg = self.config
+        start = self.config
+        for change in reversed(self.resume_changes):
+            start = start.with_overrides(**{f: old for f, (old, _) in change["changes"].items()})
+        ends = [int(c["at_episode"]) for c in self.resume_changes] + [self.config.episodes]
+        lines = [self._start_command(start.with_overrides(episodes=ends[0]))]
+        flags = {"scenario": "--scenario", "failed_start_replay": "--failed-start-replay"}
+        for change, end in zip(self.resume_changes, ends[1:], strict=True):
+            words = ["lapctl", "train", "--resume", "--out", str(self.out_dir)]
+            words += ["--episodes", str(end)]
+            for field, (_, new) in change["changes"].items():
+                words += [flags[field], str(new)]
+            lines.append(shlex.join(words))
+        return "; then ".join(lines)
+
+    def _start_command(self, cfg: DQNConfig) -> str:
+        """The ``lapctl train`` line that starts a run with ``cfg``."""
         words = ["lapctl", "train", "--preset", cfg.preset, "--episodes", str(cfg.episodes)]
         words += ["--seed", str(self.seed), "--scenario", cfg.scenario, "--task", cfg.task]
         base = PRESETS.get(cfg.preset)
