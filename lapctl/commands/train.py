@@ -111,6 +111,22 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "from (default: the preset's, 0); with --resume, from here on",
     )
     p.add_argument(
+        "--learning-rate",
+        type=float,
+        default=None,
+        metavar="LR",
+        help="the optimiser's learning rate (default: the preset's); with --resume, from here "
+        "on (a lower one fine-tunes a trained run)",
+    )
+    p.add_argument(
+        "--epsilon-end",
+        type=float,
+        default=None,
+        metavar="EPS",
+        help="exploration rate once its decay is over (default: the preset's); with --resume, "
+        "from here on",
+    )
+    p.add_argument(
         "--precision",
         choices=("fp32", "bf16"),
         default=None,
@@ -158,6 +174,8 @@ def _config(args: argparse.Namespace) -> Any:
         ("num_threads", args.threads),
         ("checkpoint_every", args.checkpoint_every),
         ("failed_start_replay", args.failed_start_replay),
+        ("learning_rate", args.learning_rate),
+        ("epsilon_end", args.epsilon_end),
         ("prioritized_replay", args.prioritized_replay),
         ("precision", args.precision),
     ):
@@ -204,6 +222,8 @@ def _command(args: argparse.Namespace) -> str:
         ("--threads", args.threads),
         ("--checkpoint-every", None if args.resume else args.checkpoint_every),
         ("--failed-start-replay", args.failed_start_replay),
+        ("--learning-rate", args.learning_rate),
+        ("--epsilon-end", args.epsilon_end),
         ("--precision", None if args.resume else args.precision),
     ):
         if value is not None:
@@ -225,9 +245,11 @@ def _run_seeds(args: argparse.Namespace, out: Path) -> int:
     from lapctl.policies.dqn.multiseed import parse_seeds, train_seeds
 
     seeds = parse_seeds(args.seeds)
-    if args.resume and (args.failed_start_replay is not None or args.scenario is not None):
+    changing = (args.failed_start_replay, args.scenario, args.learning_rate, args.epsilon_end)
+    if args.resume and any(v is not None for v in changing):
         raise ConfigurationError(
-            "--failed-start-replay or --scenario with --resume needs a single run, not --seeds"
+            "--failed-start-replay, --scenario, --learning-rate or --epsilon-end with --resume "
+            "needs a single run, not --seeds"
         )
     if args.workers is not None and args.workers < 1:
         raise ConfigurationError(f"--workers must be >= 1, got {args.workers}")
@@ -276,7 +298,8 @@ def run(args: argparse.Namespace) -> int:
     if args.resume and args.overrides:
         raise ConfigurationError(
             "--set cannot change a run on --resume: it keeps the configuration it was started "
-            "with (--episodes, --scenario and --failed-start-replay may change)"
+            "with (--episodes, --scenario, --failed-start-replay, --learning-rate and "
+            "--epsilon-end may change)"
         )
     if args.resume and args.precision is not None:
         raise ConfigurationError(
@@ -305,6 +328,8 @@ def run(args: argparse.Namespace) -> int:
             progress=progress,
             failed_start_replay=args.failed_start_replay,
             scenario=args.scenario,
+            learning_rate=args.learning_rate,
+            epsilon_end=args.epsilon_end,
         )
     else:
         trainer = Trainer(_config(args), out, seed=seed, device=args.device, progress=progress)

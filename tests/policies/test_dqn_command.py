@@ -4,6 +4,7 @@ import json
 import pytest
 
 from lapctl.cli import main
+from lapctl.policies.dqn.checkpoint import load_training_state
 
 
 def test_bad_episodes_exit_2_with_one_line(tmp_path, capsys):
@@ -68,12 +69,27 @@ def test_train_tiny_budget_and_resume(tmp_path, capsys):
     command = json.loads((out / "model.json").read_text())["command"]
     assert command.endswith(f"; then lapctl train --resume --out {out} --episodes 4 --scenario C")
     assert "--scenario A" in command.split("; then ")[0]
-    capsys.readouterr()
-    assert (
-        main(["train", "--resume", "--seeds", "1,2", "--out", str(tmp_path), "--scenario", "B"])
-        == 2
+    # and so may the learning rate and the final epsilon (a lower rate fine-tunes)
+    resume = ["train", "--resume", "--episodes", "5", "--out", str(out), "--no-progress"]
+    assert main([*resume, "--learning-rate", "1e-4", "--epsilon-end", "0.05"]) == 0
+    with open(out / "log.csv", newline="") as fh:
+        assert [float(r["epsilon"]) for r in csv.DictReader(fh)] == [0.1] * 4 + [0.05]
+    state = load_training_state(out / "checkpoint.pt")
+    assert [g["lr"] for g in state["agent"]["optimizer"]["param_groups"]] == [1e-4]
+    assert json.loads(state["config"])["learning_rate"] == 1e-4
+    command = json.loads((out / "model.json").read_text())["command"]
+    assert command.endswith(
+        f"; then lapctl train --resume --out {out} --episodes 5 --learning-rate 0.0001 "
+        "--epsilon-end 0.05"
     )
-    assert "--scenario with --resume needs a single run" in capsys.readouterr().err
+    assert "--learning-rate" not in command.split("; then ")[0]
+    capsys.readouterr()
+    assert main([*resume, "--learning-rate", "0"]) == 2  # validated like the config field
+    assert "learning_rate" in capsys.readouterr().err
+    for flag, value in (("--scenario", "B"), ("--learning-rate", "1e-4")):
+        resume_seeds = ["train", "--resume", "--seeds", "1,2", "--out", str(tmp_path)]
+        assert main([*resume_seeds, flag, value]) == 2
+        assert "with --resume needs a single run" in capsys.readouterr().err
 
 
 def test_command_module_and_presets_do_not_import_torch():

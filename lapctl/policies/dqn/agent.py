@@ -345,6 +345,10 @@ class DQNAgent:
             if self.feature_head is not None:
                 self.feature_head.load_state_dict(state["feature_head"])
             self.optimizer.load_state_dict(state["optimizer"])
+            # the saved state carries the learning rate it ran with; this agent's
+            # config decides (a resume may lower it to fine-tune)
+            for group in self.optimizer.param_groups:
+                group["lr"] = self.config.learning_rate
             self.updates = int(state["updates"])
             self.clear_target_cache()
         except (KeyError, RuntimeError, ValueError, TypeError) as exc:

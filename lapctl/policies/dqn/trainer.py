@@ -269,6 +269,8 @@ class Trainer:
         progress: bool = True,
         failed_start_replay: float | None = None,
         scenario: str | None = None,
+        learning_rate: float | None = None,
+        epsilon_end: float | None = None,
     ) -> Trainer:
         """Reload the run in ``out_dir`` from its last checkpoint.
 
@@ -284,10 +286,17 @@ class Trainer:
             scenario: A new ``DQNConfig.scenario`` from here on (to fine-tune a
                 run on one scenario, as the paper did for B and C); ``None``
                 keeps it. The log's ``scenario`` column shows where it changed.
+            learning_rate: A new ``DQNConfig.learning_rate`` from here on (a
+                lower one to fine-tune a trained run); the optimiser keeps its
+                moment estimates. ``None`` keeps it.
+            epsilon_end: A new ``DQNConfig.epsilon_end``: the exploration rate
+                once the decay is over (at once, when it already is); ``None``
+                keeps it.
 
         Raises:
             CheckpointError: When there is no checkpoint or it is unreadable.
-            ConfigurationError: For an invalid ``failed_start_replay`` or ``scenario``.
+            ConfigurationError: For an invalid ``failed_start_replay``,
+                ``scenario``, ``learning_rate`` or ``epsilon_end``.
         """
         out = Path(out_dir)
         state = load_training_state(out / "checkpoint.pt")
@@ -299,7 +308,12 @@ class Trainer:
         if episodes is not None:
             config = config.with_overrides(episodes=episodes)
         changes: dict[str, list[Any]] = {}
-        for field, value in (("scenario", scenario), ("failed_start_replay", failed_start_replay)):
+        for field, value in (
+            ("scenario", scenario),
+            ("failed_start_replay", failed_start_replay),
+            ("learning_rate", learning_rate),
+            ("epsilon_end", epsilon_end),
+        ):
             if value is not None and value != getattr(config, field):
                 changes[field] = [getattr(config, field), value]
                 config = config.with_overrides(**{field: value})
@@ -587,8 +601,8 @@ class Trainer:
 
         Fields that differ from the preset are written as their flags, or as
         ``--set FIELD=VALUE`` where they have none, so that the line rebuilds
-        the same configuration. A run whose scenario or failed-start replay
-        changed on a resume gets the first line with the settings it started
+        the same configuration. A run whose scenario, failed-start replay,
+        learning rate or final ε changed on a resume gets the first line with the settings it started
         with, then one ``lapctl train --resume`` line per change.
         """
         start = self.config
@@ -596,7 +610,12 @@ class Trainer:
             start = start.with_overrides(**{f: old for f, (old, _) in change["changes"].items()})
         ends = [int(c["at_episode"]) for c in self.resume_changes] + [self.config.episodes]
         lines = [self._start_command(start.with_overrides(episodes=ends[0]))]
-        flags = {"scenario": "--scenario", "failed_start_replay": "--failed-start-replay"}
+        flags = {
+            "scenario": "--scenario",
+            "failed_start_replay": "--failed-start-replay",
+            "learning_rate": "--learning-rate",
+            "epsilon_end": "--epsilon-end",
+        }
         for change, end in zip(self.resume_changes, ends[1:], strict=True):
             words = ["lapctl", "train", "--resume", "--out", str(self.out_dir)]
             words += ["--episodes", str(end)]
