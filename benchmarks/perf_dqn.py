@@ -34,6 +34,14 @@ frame is drawn again between two copies: most draws while the buffer is young
 predicts (not measured) about a quarter; the hit rate is reported, so a longer
 ``--steps`` shows the later regime.
 
+``--algorithms improved`` runs ours at its best instead: the ``improved``
+preset's learning rules (Double DQN, 3-step returns, Adam at 5e-4, discount
+0.95, the ground-truth feature head) on SB3's schedule and budget, so that the
+work per step (the network, batch 64, an update every 5 steps, the buffer, a
+constant ε = 0.1) stays the same and only how an update learns differs. Double
+DQN costs one more pass of the online network over the next frames per update.
+``--algorithms sb3,improved`` runs both.
+
 Early Q-learning varies a lot from seed to seed, so ``--seeds 0,1,2,3`` runs
 every agent on each seed (alternating agents seed by seed); success at equal
 steps is then the sum over the seeds, and steps/s is each agent's total steps
@@ -43,6 +51,8 @@ Usage::
 
     .venv/bin/python benchmarks/perf_dqn.py --steps 2000 --threads 2
     .venv/bin/python benchmarks/perf_dqn.py --steps 2000 --threads 1 --seeds 0,1,2,3 --precision bf16
+    .venv/bin/python benchmarks/perf_dqn.py --steps 2000 --threads 1 --seeds 0,1,2,3,4,5,6,7 \
+        --algorithms improved --precision fp32,bf16
 
 Results go to ``benchmarks/results/perf_dqn.json`` and ``.md``.
 """
@@ -126,8 +136,40 @@ def paper_config(max_steps: int | None, precision: str = "fp32") -> DQNConfig:
     )
 
 
-def run_ours(steps: int, seed: int, max_steps: int | None, precision: str = "fp32") -> dict:
-    cfg = paper_config(max_steps, precision)
+def improved_config(max_steps: int | None, precision: str = "fp32") -> DQNConfig:
+    """The ``improved`` preset's learning rules on the paper's schedule: ours at its best.
+
+    The work per step stays SB3's (the network, batch 64, an update every 5 steps,
+    the target copied every 200 updates, the 20 000-transition buffer, learning from
+    step 200 after random actions, a constant ε = 0.1, no move head), so steps/s
+    and success at equal steps compare like with like. What changes is how an update
+    learns, as in ``improved``: Double DQN, 3-step returns, Adam at 5e-4, discount
+    0.95 and the trunk's ground-truth feature head (``feature_loss_weight=1``).
+    """
+    improved = DQNConfig.from_preset("improved")
+    return paper_config(max_steps, precision).with_overrides(
+        preset="custom",
+        optimizer=improved.optimizer,
+        learning_rate=improved.learning_rate,
+        gamma=improved.gamma,
+        double_dqn=improved.double_dqn,
+        n_step=improved.n_step,
+        feature_loss_weight=improved.feature_loss_weight,
+    )
+
+
+#: lapctl's algorithms, each run on SB3's schedule: SB3's own, and the improved rules.
+ALGORITHMS = {"sb3": paper_config, "improved": improved_config}
+
+
+def run_ours(
+    steps: int,
+    seed: int,
+    max_steps: int | None,
+    precision: str = "fp32",
+    algorithm: str = "sb3",
+) -> dict:
+    cfg = ALGORITHMS[algorithm](max_steps, precision)
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(
             cfg,
@@ -144,6 +186,7 @@ def run_ours(steps: int, seed: int, max_steps: int | None, precision: str = "fp3
         succ_all = sum(int(r.split(",")[5]) for r in log)
         return {
             "precision": precision,
+            "algorithm": algorithm,
             "steps": result.total_steps,
             "episodes": result.episodes,
             "successes": succ_all,
@@ -224,6 +267,19 @@ def run_sb3(steps: int, seed: int, max_steps: int | None) -> dict:
     }
 
 
+def _agent_key(algorithm: str, precision: str) -> str:
+    """``"fp32"`` / ``"bf16"`` for SB3's algorithm (as before), ``"improved-fp32"`` etc."""
+    return precision if algorithm == "sb3" else f"{algorithm}-{precision}"
+
+
+def _label(key: str) -> str:
+    """``lapctl (fp32)`` for SB3's algorithm, ``lapctl improved (fp32)`` for the improved rules."""
+    if "-" in key:
+        algorithm, precision = key.split("-", 1)
+        return f"lapctl {algorithm} ({precision})"
+    return f"lapctl ({key})"
+
+
 def _totals(runs: list[dict]) -> dict:
     """Sums over an agent's runs, and its steps/s as total steps over total time."""
     steps = sum(r["steps"] for r in runs)
@@ -302,6 +358,12 @@ def main(argv: list[str] | None = None) -> int:
         default="fp32,bf16",
         help="lapctl's update precisions to run, comma-separated (default: fp32,bf16)",
     )
+    parser.add_argument(
+        "--algorithms",
+        default="sb3",
+        help="lapctl's learning rules to run on SB3's schedule, comma-separated: sb3 (SB3's "
+        "algorithm, the default) and/or improved (the improved preset's rules)",
+    )
     parser.add_argument("--repeats", type=int, default=1, help="alternating runs of each agent")
     parser.add_argument("--out", default=str(RESULTS / "perf_dqn"), help="path stem")
     args = parser.parse_args(argv)
@@ -310,23 +372,28 @@ def main(argv: list[str] | None = None) -> int:
     precisions = [p.strip() for p in args.precision.split(",") if p.strip()]
     if not precisions or any(p not in ("fp32", "bf16") for p in precisions):
         parser.error(f"--precision must list fp32 and/or bf16, got {args.precision!r}")
+    algorithms = [a.strip() for a in args.algorithms.split(",") if a.strip()]
+    if not algorithms or any(a not in ALGORITHMS for a in algorithms):
+        parser.error(f"--algorithms must list sb3 and/or improved, got {args.algorithms!r}")
+    # one agent of ours per (algorithm, precision); SB3's algorithm keeps the key "fp32"/"bf16"
+    agents = {_agent_key(a, p): (a, p) for a in algorithms for p in precisions}
     try:
         seeds = [int(x) for x in args.seeds.split(",")] if args.seeds else [args.seed]
     except ValueError:
         parser.error(f"--seeds must be comma-separated integers, got {args.seeds!r}")
     if not seeds:
         parser.error("--seeds lists no seed")
-    ours_runs: dict[str, list[dict]] = {p: [] for p in precisions}
+    ours_runs: dict[str, list[dict]] = {k: [] for k in agents}
     sb3_runs: list[dict] = []
     for rep in range(args.repeats):  # alternate, so that machine load hits all alike
         for seed in seeds:
-            for prec in precisions:
+            for key, (alg, prec) in agents.items():
                 torch.set_num_threads(args.threads)
-                r = run_ours(args.steps, seed, args.max_steps, prec)
+                r = run_ours(args.steps, seed, args.max_steps, prec, alg)
                 r["seed"] = seed
-                ours_runs[prec].append(r)
+                ours_runs[key].append(r)
                 print(
-                    f"[{rep}] seed {seed} lapctl DQN ({prec}): {r['steps_per_s']:.1f} steps/s "
+                    f"[{rep}] seed {seed} {_label(key)}: {r['steps_per_s']:.1f} steps/s "
                     f"({r['steps']} steps, {r['updates']} updates, {r['episodes']} episodes, "
                     f"{r['successes']} successes)",
                     flush=True,
@@ -342,24 +409,21 @@ def main(argv: list[str] | None = None) -> int:
                     f"{r['successes']} successes)",
                     flush=True,
                 )
-    ours_by = {p: _median_run(runs) for p, runs in ours_runs.items()}
-    ours = ours_by[precisions[0]]
+    ours_by = {k: _median_run(runs) for k, runs in ours_runs.items()}
+    ours = ours_by[next(iter(agents))]
     sb3 = _median_run(sb3_runs) if sb3_runs else None
-    totals = {f"lapctl ({p})": _totals(runs) for p, runs in ours_runs.items()}
+    totals = {_label(k): _totals(runs) for k, runs in ours_runs.items()}
     if sb3_runs:
         totals["SB3 (fp32)"] = _totals(sb3_runs)
     # steps/s over all runs of an agent (all seeds, all repeats): total steps / total time
     speedups = (
-        {
-            p: totals[f"lapctl ({p})"]["steps_per_s"] / totals["SB3 (fp32)"]["steps_per_s"]
-            for p in precisions
-        }
+        {k: totals[_label(k)]["steps_per_s"] / totals["SB3 (fp32)"]["steps_per_s"] for k in agents}
         if sb3
         else {}
     )
     for p, x in speedups.items():
         print(
-            f"speed-up ({p}, all runs): {x:.2f}x; replay memory "
+            f"speed-up ({_label(p)}, all runs): {x:.2f}x; replay memory "
             f"{ours_by[p]['replay_nbytes'] / 2**20:.0f} MiB vs {sb3['replay_nbytes'] / 2**20:.0f} MiB"
         )
     for name, t in totals.items():
@@ -387,7 +451,8 @@ def main(argv: list[str] | None = None) -> int:
         "sb3_runs": sb3_runs,
         "seeds": seeds,
         "totals": totals,
-        "speedup": speedups.get(precisions[0]),
+        "speedup": speedups.get(next(iter(agents))),
+        "algorithms": algorithms,
         "speedup_by_precision": speedups,
         "inference": inf,
     }
@@ -408,7 +473,7 @@ def main(argv: list[str] | None = None) -> int:
         "| target values reused |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    rows = [(f"lapctl ({p})", r) for p, runs in ours_runs.items() for r in runs]
+    rows = [(_label(k), r) for k, runs in ours_runs.items() for r in runs]
     rows += [("SB3 (fp32)", r) for r in sb3_runs]
     for name, r in rows:
         lines.append(
@@ -436,7 +501,7 @@ def main(argv: list[str] | None = None) -> int:
     if sb3:
         lines.append("")
         for p, x in speedups.items():
-            lines.append(f"Speed-up, lapctl {p} / SB3 (steps/s over all runs): {x:.2f}x  ")
+            lines.append(f"Speed-up, {_label(p)} / SB3 (steps/s over all runs): {x:.2f}x  ")
     lines += [
         "",
         f"Inference (1 thread, `DQNPolicy.act`, {inf['repeats']} frames): median "

@@ -152,3 +152,56 @@ def test_dqn_experiments_table(tmp_path, tiny_runs):
     assert "| ep 250 |" in (out / "summary.md").read_text()
     proc = run_script("dqn_experiments.py", str(tmp_path), "--out", str(out), cwd=tmp_path)
     assert proc.returncode == 2 and "not a training run folder" in proc.stderr
+
+
+def _load_perf_dqn():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("perf_dqn", BENCHMARKS / "perf_dqn.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_perf_dqn_improved_rules_keep_sb3s_schedule():
+    """The improved agent of perf_dqn differs from SB3's algorithm only in how it learns."""
+    perf = _load_perf_dqn()
+    sb3, improved = perf.paper_config(None), perf.improved_config(None)
+    schedule = (
+        "batch_size",
+        "replay_capacity",
+        "learning_starts",
+        "train_every",
+        "target_update_every",
+        "epsilon_start",
+        "epsilon_end",
+        "epsilon_decay_steps",
+        "move_loss_weight",
+        "random_warmup",
+        "loss",
+        "max_grad_norm",
+    )
+    assert {f: getattr(improved, f) for f in schedule} == {f: getattr(sb3, f) for f in schedule}
+    rules = DQNConfig.from_preset("improved")
+    for field in ("optimizer", "learning_rate", "gamma", "double_dqn", "n_step"):
+        assert getattr(improved, field) == getattr(rules, field) != getattr(sb3, field)
+    assert improved.feature_loss_weight == rules.feature_loss_weight > 0
+
+
+def test_perf_dqn_runs_both_algorithms_and_records_them(tmp_path):
+    out = tmp_path / "perf"
+    proc = run_script(
+        "perf_dqn.py",
+        *("--steps", "40", "--max-steps", "8", "--threads", "1", "--skip-sb3"),
+        *("--algorithms", "sb3,improved", "--precision", "fp32", "--inference-repeats", "3"),
+        *("--out", str(out)),
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr
+    record = json.loads(out.with_suffix(".json").read_text())
+    assert set(record["totals"]) == {"lapctl (fp32)", "lapctl improved (fp32)"}
+    assert [r["algorithm"] for r in record["ours_runs"]["improved-fp32"]] == ["improved"]
+    assert all(t["steps"] >= 40 for t in record["totals"].values())
+    assert "| lapctl improved (fp32) | 0 |" in out.with_suffix(".md").read_text()
+    bad = run_script("perf_dqn.py", "--algorithms", "fast", cwd=tmp_path)
+    assert bad.returncode == 2 and "--algorithms must list" in bad.stderr
