@@ -19,7 +19,8 @@ Nothing is trained here. Usage::
     .venv/bin/lapctl train --preset paper --seeds 1,2,3 --out runs/paper
     .venv/bin/python benchmarks/suite_training_curves.py --root runs
 
-Writes ``curves_<group>.png``, ``summary.json``, ``summary.csv`` and
+Writes ``curves_<group>.png`` (and, with more than one group, ``curves_all.png``
+with every group in one figure, one colour each), ``summary.json``, ``summary.csv`` and
 ``summary.md`` to ``benchmarks/results/suite_training_curves/`` (or ``--out``).
 """
 
@@ -176,8 +177,19 @@ def run(argv: Sequence[str] | None = None) -> int:
                 "runs": rows,
             }
         )
+    # every group in one figure (the presets side by side, as Fig. 8 would compare them)
+    plotted = {r["group"]: [f for _, f in kept[r["group"]]] for r in records if r["curves"]}
+    together = None
+    if len(plotted) > 1:
+        together = plot_training_curves(
+            plotted,
+            out / "curves_all.png",
+            args.window,
+            f"{len(plotted)} groups, {args.window} episodes per point",
+        ).name
     meta = {
         "suite": NAME,
+        "curves_all": together,
         "command": command_line(),
         "commit": git_commit(),
         "machine": machine(),
@@ -190,6 +202,8 @@ def run(argv: Sequence[str] | None = None) -> int:
     )
     atomic_write_text(out / "summary.csv", _csv(records))
     table = _table(records, args.window, args.target)
+    if together:
+        table += f"\nAll groups in one figure: {together}\n"
     atomic_write_text(
         out / "summary.md",
         f"# {NAME}\n\nCommand: `{meta['command']}`\n\nCommit: `{meta['commit']}`; machine: "

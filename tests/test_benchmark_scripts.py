@@ -112,6 +112,25 @@ def test_suite_training_curves(tmp_path, tiny_runs):
         "--out", str(tmp_path / "none"), cwd=tmp_path,
     )  # fmt: skip
     assert proc.returncode == 2 and "no group of run folders has 4 seeds" in proc.stderr
+    # a second setting (the same logs under another gamma): its own group, and both together
+    import shutil
+
+    other = tmp_path / "other"
+    for run in sorted((tiny_runs / "paper").glob("seed_*")):
+        shutil.copytree(run, other / run.name)
+        data = json.loads((other / run.name / "config.json").read_text())
+        data["config"]["gamma"] = 0.5
+        (other / run.name / "config.json").write_text(json.dumps(data))
+    out2 = tmp_path / "out2"
+    proc = run_script(
+        "suite_training_curves.py", "--root", str(tiny_runs), "--root", str(other),
+        "--window", "1", "--out", str(out2), cwd=tmp_path,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads((out2 / "summary.json").read_text())
+    assert len(data["groups"]) == 2 and data["meta"]["curves_all"] == "curves_all.png"
+    assert (out2 / "curves_all.png").stat().st_size > 1000
+    assert "All groups in one figure: curves_all.png" in (out2 / "summary.md").read_text()
 
 
 def test_scaling_smoke(tmp_path):

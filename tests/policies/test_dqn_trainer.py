@@ -193,6 +193,11 @@ def test_tensorboard_and_curves(tmp_path):
     assert png.stat().st_size > 1000
     with pytest.raises(Exception, match="at least 100 episodes"):
         plot_training_curves(runs, tmp_path / "x.png")
+    # labelled groups (presets, say) in one figure
+    both = plot_training_curves({"one": runs[:1], "two": runs}, tmp_path / "both.png", window=4)
+    assert both.stat().st_size > png.stat().st_size // 2
+    with pytest.raises(ConfigurationError, match="at least one run for 'two'"):
+        plot_training_curves({"one": runs, "two": []}, tmp_path / "y.png", window=4)
 
 
 def test_smoke_on_the_real_env_with_resume(tmp_path):

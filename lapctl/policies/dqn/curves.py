@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import csv
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -73,7 +73,7 @@ def windowed(values: np.ndarray, window: int = 100) -> np.ndarray:
 
 
 def plot_training_curves(
-    runs: Sequence[str | os.PathLike[str]],
+    runs: Sequence[str | os.PathLike[str]] | Mapping[str, Sequence[str | os.PathLike[str]]],
     out_path: str | os.PathLike[str],
     window: int = 100,
     title: str | None = None,
@@ -81,7 +81,9 @@ def plot_training_curves(
     """Plot Fig. 8 (success and mean return per ``window`` episodes) for ``runs``.
 
     Args:
-        runs: ``log.csv`` files or run folders, one per seed.
+        runs: ``log.csv`` files or run folders, one per seed; or a mapping of
+            labels to such lists (one per preset, say), drawn in one figure,
+            one colour per label, each over its own runs' common length.
         out_path: Image to write (``.png``, ``.pdf``, ``.svg``).
         window: Episodes per point.
         title: Figure title.
@@ -90,39 +92,56 @@ def plot_training_curves(
         The written path.
 
     Raises:
-        ConfigurationError: When no run has a full window of episodes.
+        ConfigurationError: When no run (of some label) has a full window of
+            episodes, or a label has no run.
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    logs = [load_training_log(r) for r in runs]
-    if not logs:
+    groups = dict(runs) if isinstance(runs, Mapping) else {"": list(runs)}
+    if not groups:
         raise ConfigurationError("plot_training_curves needs at least one run")
-    succ = [windowed(lg.successes, window) for lg in logs]
-    rets = [windowed(lg.returns, window) for lg in logs]
-    n = min(len(s) for s in succ)
-    if n == 0:
-        raise ConfigurationError(f"every run needs at least {window} episodes to plot")
-    x = (np.arange(n) + 1) * window
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), constrained_layout=True)
-    for ax, series, label in (
-        (axes[0], succ, f"success rate per {window} episodes"),
-        (axes[1], rets, f"mean return per {window} episodes"),
-    ):
-        data = np.stack([s[:n] for s in series])
-        mean, std = data.mean(axis=0), data.std(axis=0)
-        ax.plot(x, mean, color="C0", label=f"mean of {len(logs)} run(s)")
-        if len(logs) > 1:
-            ax.fill_between(
-                x, data.min(axis=0), data.max(axis=0), color="C0", alpha=0.12, label="min–max"
+    for i, (name, members) in enumerate(groups.items()):
+        logs = [load_training_log(r) for r in members]
+        if not logs:
+            raise ConfigurationError(
+                f"plot_training_curves needs at least one run{f' for {name!r}' if name else ''}"
             )
-            ax.fill_between(x, mean - std, mean + std, color="C0", alpha=0.3, label="± 1 s.d.")
+        succ = [windowed(lg.successes, window) for lg in logs]
+        rets = [windowed(lg.returns, window) for lg in logs]
+        n = min(len(s) for s in succ)
+        if n == 0:
+            raise ConfigurationError(f"every run needs at least {window} episodes to plot")
+        x = (np.arange(n) + 1) * window
+        color = f"C{i}"
+        prefix = f"{name}: " if name else ""
+        for ax, series in ((axes[0], succ), (axes[1], rets)):
+            data = np.stack([s[:n] for s in series])
+            mean, std = data.mean(axis=0), data.std(axis=0)
+            ax.plot(x, mean, color=color, label=f"{prefix}mean of {len(logs)} run(s)")
+            if len(logs) > 1:
+                ax.fill_between(
+                    x,
+                    data.min(axis=0),
+                    data.max(axis=0),
+                    color=color,
+                    alpha=0.12,
+                    label=f"{prefix}min–max",
+                )
+                ax.fill_between(
+                    x, mean - std, mean + std, color=color, alpha=0.3, label=f"{prefix}± 1 s.d."
+                )
+    for ax, label in (
+        (axes[0], f"success rate per {window} episodes"),
+        (axes[1], f"mean return per {window} episodes"),
+    ):
         ax.set_xlabel("episode")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-        ax.legend(loc="lower right")
+        ax.legend(loc="lower right", fontsize="small" if len(groups) > 1 else None)
     axes[0].set_ylim(-0.02, 1.02)
     if title:
         fig.suptitle(title)
