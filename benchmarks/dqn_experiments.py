@@ -36,7 +36,15 @@ def summarise(run: Path) -> dict:
     cfg_data = json.loads((run / "config.json").read_text())
     cfg = DQNConfig.from_dict(cfg_data["config"])
     base = PRESETS.get(cfg.preset, DQNConfig())
-    skip = {"episodes", "num_threads", "checkpoint_every", "tensorboard", "scenario", "task"}
+    skip = {
+        "episodes",
+        "num_threads",
+        "checkpoint_every",
+        "snapshot_every",
+        "tensorboard",
+        "scenario",
+        "task",
+    }
     changed = {k: v for k, v in cfg.to_dict().items() if k not in skip and v != getattr(base, k)}
     rows = read_log(run / "log.csv")
     rate = {int(r["episode"]): float(r["success_rate_100"]) for r in rows}

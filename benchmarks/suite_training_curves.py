@@ -45,7 +45,14 @@ from lapctl.policies.dqn.curves import load_training_log, plot_training_curves
 
 NAME = "suite_training_curves"
 #: Config fields that do not change what a run learns (left out of the grouping).
-_NOT_SETTINGS = {"episodes", "checkpoint_every", "checkpoint_replay", "num_threads", "tensorboard"}
+_NOT_SETTINGS = {
+    "episodes",
+    "checkpoint_every",
+    "checkpoint_replay",
+    "snapshot_every",
+    "num_threads",
+    "tensorboard",
+}
 
 
 def find_runs(roots: Sequence[Path]) -> list[Path]:

@@ -103,6 +103,15 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="episodes between checkpoints (default: the preset's)",
     )
     p.add_argument(
+        "--snapshot-every",
+        type=int,
+        default=None,
+        metavar="N",
+        help="also keep the weights every N episodes as snapshots/ep<episode>.safetensors in "
+        "the run folder, to choose a stage later with lapctl eval (default: none); may "
+        "change on --resume",
+    )
+    p.add_argument(
         "--failed-start-replay",
         type=float,
         default=None,
@@ -173,6 +182,7 @@ def _config(args: argparse.Namespace) -> Any:
         ("max_steps", args.max_steps),
         ("num_threads", args.threads),
         ("checkpoint_every", args.checkpoint_every),
+        ("snapshot_every", args.snapshot_every),
         ("failed_start_replay", args.failed_start_replay),
         ("learning_rate", args.learning_rate),
         ("epsilon_end", args.epsilon_end),
@@ -221,6 +231,7 @@ def _command(args: argparse.Namespace) -> str:
         ("--max-steps", None if args.resume else args.max_steps),
         ("--threads", args.threads),
         ("--checkpoint-every", None if args.resume else args.checkpoint_every),
+        ("--snapshot-every", args.snapshot_every),
         ("--failed-start-replay", args.failed_start_replay),
         ("--learning-rate", args.learning_rate),
         ("--epsilon-end", args.epsilon_end),
@@ -245,11 +256,17 @@ def _run_seeds(args: argparse.Namespace, out: Path) -> int:
     from lapctl.policies.dqn.multiseed import parse_seeds, train_seeds
 
     seeds = parse_seeds(args.seeds)
-    changing = (args.failed_start_replay, args.scenario, args.learning_rate, args.epsilon_end)
+    changing = (
+        args.failed_start_replay,
+        args.scenario,
+        args.learning_rate,
+        args.epsilon_end,
+        args.snapshot_every,
+    )
     if args.resume and any(v is not None for v in changing):
         raise ConfigurationError(
-            "--failed-start-replay, --scenario, --learning-rate or --epsilon-end with --resume "
-            "needs a single run, not --seeds"
+            "--failed-start-replay, --scenario, --learning-rate, --epsilon-end or "
+            "--snapshot-every with --resume needs a single run, not --seeds"
         )
     if args.workers is not None and args.workers < 1:
         raise ConfigurationError(f"--workers must be >= 1, got {args.workers}")
@@ -330,6 +347,7 @@ def run(args: argparse.Namespace) -> int:
             scenario=args.scenario,
             learning_rate=args.learning_rate,
             epsilon_end=args.epsilon_end,
+            snapshot_every=args.snapshot_every,
         )
     else:
         trainer = Trainer(_config(args), out, seed=seed, device=args.device, progress=progress)

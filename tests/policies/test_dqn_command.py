@@ -83,10 +83,17 @@ def test_train_tiny_budget_and_resume(tmp_path, capsys):
         "--epsilon-end 0.05"
     )
     assert "--learning-rate" not in command.split("; then ")[0]
+    resume = ["train", "--resume", "--episodes", "6", "--out", str(out), "--no-progress"]
+    assert main([*resume, "--snapshot-every", "3"]) == 0  # changes nothing learnt: allowed
+    assert [p.name for p in (out / "snapshots").iterdir()] == ["ep6.safetensors"]
     capsys.readouterr()
     assert main([*resume, "--learning-rate", "0"]) == 2  # validated like the config field
     assert "learning_rate" in capsys.readouterr().err
-    for flag, value in (("--scenario", "B"), ("--learning-rate", "1e-4")):
+    for flag, value in (
+        ("--scenario", "B"),
+        ("--learning-rate", "1e-4"),
+        ("--snapshot-every", "5"),
+    ):
         resume_seeds = ["train", "--resume", "--seeds", "1,2", "--out", str(tmp_path)]
         assert main([*resume_seeds, flag, value]) == 2
         assert "with --resume needs a single run" in capsys.readouterr().err

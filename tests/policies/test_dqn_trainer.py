@@ -4,6 +4,7 @@ import json
 import gymnasium
 import numpy as np
 import pytest
+import torch
 from gymnasium import spaces
 
 from lapctl.errors import ConfigurationError
@@ -399,3 +400,32 @@ def test_random_warmup_acts_at_random_until_learning_starts(tmp_path):
     assert all(eps == 1.0 for step, eps in calls if step < 15)
     assert all(eps == 0.0 for step, eps in calls if step >= 15)
     assert any(step >= 15 for step, _ in calls)
+
+
+def test_snapshots_keep_stages_of_the_run_and_may_change_on_resume(tmp_path):
+    out = tmp_path / "snap"
+    cfg = tiny(episodes=4, snapshot_every=2, feature_loss_weight=0.0)
+    Trainer(cfg, out, seed=0, env_factory=blob_factory, progress=False).train()
+    assert sorted(p.name for p in (out / "snapshots").iterdir()) == [
+        "ep2.safetensors",
+        "ep4.safetensors",
+    ]
+    ep2, ep4 = (load_model(out / "snapshots" / f"ep{n}.safetensors") for n in (2, 4))
+    final = load_model(out / "model.safetensors")
+    assert ep4.metadata["episodes"] == "4" and ep2.metadata["episodes"] == "2"
+    for name, tensor in final.network.state_dict().items():
+        assert torch.equal(ep4.network.state_dict()[name], tensor)  # the last stage is final
+    assert any(  # the run learnt between the two stages
+        not torch.equal(ep2.network.state_dict()[k], v)
+        for k, v in final.network.state_dict().items()
+    )
+    resumed = Trainer.resume(
+        out, episodes=6, env_factory=blob_factory, progress=False, snapshot_every=1
+    )
+    assert resumed.resume_changes == []  # nothing the run learns changed
+    resumed.train()
+    assert sorted(p.name for p in (out / "snapshots").iterdir()) == [
+        f"ep{n}.safetensors" for n in (2, 4, 5, 6)
+    ]
+    with pytest.raises(ConfigurationError, match="snapshot_every"):
+        tiny(snapshot_every=-1)

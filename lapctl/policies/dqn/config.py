@@ -82,6 +82,11 @@ class DQNConfig:
             threshold decision's labels; 0 leaves the move head untrained.
         checkpoint_every: Episodes between two checkpoints (one is always
             written at the end).
+        snapshot_every: Keep the online network's weights every this many
+            episodes as ``snapshots/ep<episode>.safetensors`` in the run folder
+            (about 1.7 MB each, loadable like the final model), so that a stage
+            of the run can be chosen afterwards by evaluating it; 0 (both
+            presets): none. It does not change what the run learns.
         checkpoint_replay: Store the replay buffer's contents with each
             checkpoint, so that ``resume`` continues exactly; when ``False``
             a resumed run starts with an empty buffer and waits
@@ -155,6 +160,7 @@ class DQNConfig:
     move_loss_weight: float = 1.0
     checkpoint_every: int = 100
     checkpoint_replay: bool = True
+    snapshot_every: int = 0
     num_threads: int | None = None
     tensorboard: bool = False
     failed_start_replay: float = 0.0
@@ -190,6 +196,7 @@ class DQNConfig:
         _check_int(self.n_step, "n_step", 1)
         _check_int(self.priority_beta_steps, "priority_beta_steps", 0)
         _check_int(self.checkpoint_every, "checkpoint_every", 1)
+        _check_int(self.snapshot_every, "snapshot_every", 0)
         if self.num_threads is not None:
             _check_int(self.num_threads, "num_threads", 1)
         _check_float(self.learning_rate, "learning_rate", low=0.0, low_open=True)

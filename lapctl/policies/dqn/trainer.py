@@ -18,6 +18,9 @@ A run lives in one folder:
     consistent.
 ``model.safetensors`` and ``model.json``
     The final online network and its model card.
+``snapshots/ep<episode>.safetensors``
+    The online network every ``snapshot_every`` episodes (when set), to
+    choose a stage of the run by evaluating it (``lapctl eval``).
 ``tb/``
     TensorBoard event files (with ``tensorboard=True``).
 
@@ -271,6 +274,7 @@ class Trainer:
         scenario: str | None = None,
         learning_rate: float | None = None,
         epsilon_end: float | None = None,
+        snapshot_every: int | None = None,
     ) -> Trainer:
         """Reload the run in ``out_dir`` from its last checkpoint.
 
@@ -292,10 +296,13 @@ class Trainer:
             epsilon_end: A new ``DQNConfig.epsilon_end``: the exploration rate
                 once the decay is over (at once, when it already is); ``None``
                 keeps it.
+            snapshot_every: A new ``DQNConfig.snapshot_every`` (it changes
+                nothing the run learns, so it is not recorded as a change);
+                ``None`` keeps it.
 
         Raises:
             CheckpointError: When there is no checkpoint or it is unreadable.
-            ConfigurationError: For an invalid ``failed_start_replay``,
+            ConfigurationError: For an invalid ``snapshot_every``, ``failed_start_replay``,
                 ``scenario``, ``learning_rate`` or ``epsilon_end``.
         """
         out = Path(out_dir)
@@ -307,6 +314,8 @@ class Trainer:
             raise CheckpointError(f"checkpoint in {out} has no valid config: {exc}") from exc
         if episodes is not None:
             config = config.with_overrides(episodes=episodes)
+        if snapshot_every is not None:
+            config = config.with_overrides(snapshot_every=snapshot_every)
         changes: dict[str, list[Any]] = {}
         for field, value in (
             ("scenario", scenario),
@@ -414,6 +423,8 @@ class Trainer:
                     last = self.episode == cfg.episodes or (
                         max_total_steps is not None and self.total_steps >= max_total_steps
                     )
+                    if cfg.snapshot_every and self.episode % cfg.snapshot_every == 0:
+                        self.save_snapshot()
                     if self.episode % cfg.checkpoint_every == 0 or last:
                         self.save_checkpoint()
         finally:
@@ -558,6 +569,13 @@ class Trainer:
                 stale.unlink(missing_ok=True)
         return path
 
+    def save_snapshot(self) -> Path:
+        """Save the online network now as ``snapshots/ep<episode>.safetensors`` (atomically)."""
+        meta = {"seed": str(self.seed), "episodes": str(self.episode)}
+        path = self.out_dir / "snapshots" / f"ep{self.episode}.safetensors"
+        path.parent.mkdir(exist_ok=True)
+        return save_model(path, self.agent.online, self.config, meta)
+
     def save_final_model(self, wall_s: float) -> Path:
         """Save the online network as ``model.safetensors`` with its ``model.json`` card."""
         commit = _git_commit()
@@ -633,6 +651,7 @@ class Trainer:
             flags = {
                 "max_steps": "--max-steps",
                 "checkpoint_every": "--checkpoint-every",
+                "snapshot_every": "--snapshot-every",
                 "failed_start_replay": "--failed-start-replay",
                 "precision": "--precision",
                 "num_threads": "--threads",
