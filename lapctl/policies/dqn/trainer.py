@@ -302,8 +302,9 @@ class Trainer:
 
         Raises:
             CheckpointError: When there is no checkpoint or it is unreadable.
-            ConfigurationError: For an invalid ``snapshot_every``, ``failed_start_replay``,
-                ``scenario``, ``learning_rate`` or ``epsilon_end``.
+            ConfigurationError: For an invalid ``snapshot_every``,
+                ``failed_start_replay``, ``scenario``, ``learning_rate`` or
+                ``epsilon_end``.
         """
         out = Path(out_dir)
         state = load_training_state(out / "checkpoint.pt")
@@ -620,8 +621,9 @@ class Trainer:
         Fields that differ from the preset are written as their flags, or as
         ``--set FIELD=VALUE`` where they have none, so that the line rebuilds
         the same configuration. A run whose scenario, failed-start replay,
-        learning rate or final ε changed on a resume gets the first line with the settings it started
-        with, then one ``lapctl train --resume`` line per change.
+        learning rate or final ε changed on a resume gets the first line with
+        the settings it started with, then one ``lapctl train --resume`` line
+        per change.
         """
         start = self.config
         for change in reversed(self.resume_changes):
