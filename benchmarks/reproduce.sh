@@ -15,6 +15,10 @@ $LAPCTL train --resume --out runs/dqn_ship --episodes 6000 --threads 1 --no-prog
 $LAPCTL train --resume --out runs/dqn_ship --episodes 8000 --threads 1 --no-progress
 #    the improved preset's three-seed curve (bf16 updates: about half the time on a CPU with AMX)
 $LAPCTL train --preset improved --precision bf16 --scenario A --seeds 1,2,3 --workers 3 --out runs/improved_A3 --no-progress
+#    the paper preset's three-seed curve: the first 1000 of its 8000 episodes (sixth session)
+for s in 1 2 3; do
+    $LAPCTL train --preset paper --scenario A --episodes 1000 --precision bf16 --seed $s --threads 1 --no-progress --out runs/paper_A/seed_$s
+done
 #    the single-seed runs that chose the preset (benchmarks/results/dqn_experiments/; they ran
 #    through DQNConfig.from_preset("improved", **overrides), which these flags reproduce; the
 #    "changed" column of summary.md lists each run's differences from the preset as it is now)
@@ -42,7 +46,7 @@ $PY benchmarks/ship_model.py runs/dqn_ship benchmarks/results/dqn_eval_recover b
 # 3. the controller comparison (paper's scenario table and Table 2, reduced counts)
 $PY benchmarks/suite_scenarios.py --episodes 1000 --workers 2 --quiet
 $PY benchmarks/suite_table2.py --track-episodes 20 --workers 2 --quiet
-$PY benchmarks/suite_training_curves.py --root runs/improved_A3
+$PY benchmarks/suite_training_curves.py --root runs/improved_A3 --root runs/paper_A
 
 # 4. performance
 $PY benchmarks/ibvs_convergence.py --episodes 10 --steps 40
@@ -51,5 +55,9 @@ $PY benchmarks/perf_vision.py
 $PY benchmarks/perf_sim.py
 $PY benchmarks/perf_dqn_update.py --repeats 10
 $PY benchmarks/perf_dqn.py --steps 2000 --repeats 1 --threads 1
+$PY benchmarks/perf_dqn.py --steps 2000 --threads 1 --seeds 0,1,2,3 --precision fp32,bf16 --out benchmarks/results/perf_dqn_seeds/perf_dqn
+$PY benchmarks/perf_dqn.py --steps 2000 --threads 1 --seeds 4,5 --precision bf16 --inference-repeats 100 --out benchmarks/results/perf_dqn_seeds/perf_dqn_seeds_4_5
+$PY benchmarks/perf_dqn.py --steps 2000 --threads 1 --seeds 6,7 --precision bf16 --inference-repeats 100 --out benchmarks/results/perf_dqn_seeds/perf_dqn_seeds_6_7
+$PY benchmarks/perf_dqn.py --steps 2000 --threads 1 --seeds 0,1,2,3,4,5,6,7 --algorithms improved --precision fp32,bf16 --inference-repeats 200 --out benchmarks/results/perf_dqn_improved/perf_dqn
 $PY benchmarks/dqn_precision.py --episodes 1000
 $PY benchmarks/scaling.py --repeats 2
