@@ -94,7 +94,13 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--image-size", type=int, default=128, help="observation size in px (default 128)"
     )
-    p.add_argument("--dqn-model", default=None, help="DQN checkpoint instead of the shipped model")
+    p.add_argument(
+        "--dqn-model",
+        default=None,
+        metavar="PATH | A=PATH,B=PATH,C=PATH",
+        help="DQN checkpoint instead of the shipped model, or one per scenario (models "
+        "fine-tuned on one scenario each)",
+    )
     p.add_argument(
         "--dqn-precision",
         choices=["fp32", "bf16"],
@@ -119,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from lapctl.evaluation.cells import make_cells
-    from lapctl.evaluation.controllers import CONTROLLERS, supports
+    from lapctl.evaluation.controllers import CONTROLLERS, parse_dqn_model, supports
     from lapctl.evaluation.report import check_out_dir, markdown_table, write_results
     from lapctl.evaluation.runner import make_batches, run_cells
     from lapctl.evaluation.summary import summarise
@@ -145,7 +151,8 @@ def run(args: argparse.Namespace) -> int:
     if args.workers < 1:
         raise ConfigurationError(f"--workers must be >= 1, got {args.workers}")
     controllers = list(args.controllers)
-    if "dqn" in controllers and args.dqn_model is None and not DEFAULT_MODEL_PATH.is_file():
+    dqn_model = None if args.dqn_model is None else parse_dqn_model(args.dqn_model)
+    if "dqn" in controllers and dqn_model is None and not DEFAULT_MODEL_PATH.is_file():
         print(
             f"note: no shipped DQN model at {DEFAULT_MODEL_PATH}; the dqn controller is skipped "
             "(train one with `lapctl train` and pass --dqn-model)",
@@ -154,17 +161,29 @@ def run(args: argparse.Namespace) -> int:
         controllers.remove("dqn")
         if not controllers:
             raise ConfigurationError("no controller left to run")
-    if args.dqn_model is not None and not Path(args.dqn_model).is_file():
-        raise ConfigurationError(f"--dqn-model {args.dqn_model!r} does not exist")
+    per_scenario = dqn_model if isinstance(dqn_model, dict) else {"": dqn_model}
+    for scenario, path in per_scenario.items():
+        if path is not None and not Path(path).is_file():
+            name = f"{scenario}={path}" if scenario else path
+            raise ConfigurationError(f"--dqn-model {name!r} does not exist")
+    if isinstance(dqn_model, dict) and "dqn" in controllers:
+        missing = [s for s in args.scenarios if s not in dqn_model]
+        if missing:
+            raise ConfigurationError(
+                f"--dqn-model gives no model for scenario {', '.join(missing)}; name one per "
+                f"scenario run (A=PATH,B=PATH,C=PATH) or pass --scenarios "
+                f"{','.join(s for s in args.scenarios if s in dqn_model) or 'A'}"
+            )
     if "dqn" in controllers:
         from lapctl.evaluation.controllers import dqn_image_size
 
-        size = dqn_image_size(args.dqn_model)
-        if size != args.image_size:
-            raise ConfigurationError(
-                f"the DQN model takes {size} px frames but --image-size is {args.image_size}; "
-                f"pass --image-size {size} or another model"
-            )
+        for path in per_scenario.values():
+            size = dqn_image_size(path)
+            if size != args.image_size:
+                raise ConfigurationError(
+                    f"the DQN model takes {size} px frames but --image-size is "
+                    f"{args.image_size}; pass --image-size {size} or another model"
+                )
     out = check_out_dir(args.out)
     cells = [
         c
@@ -176,7 +195,7 @@ def run(args: argparse.Namespace) -> int:
         lambda c: recover_n if c.task == "recover" else track_n,
         args.seed,
         args.batch_size,
-        args.dqn_model,
+        dqn_model,
         args.image_size,
         args.dqn_precision,
     )
@@ -214,7 +233,7 @@ def run(args: argparse.Namespace) -> int:
         "recover_episodes": recover_n,
         "track_episodes": track_n,
         "wall_s": wall_s,
-        "dqn_model": args.dqn_model or (str(DEFAULT_MODEL_PATH) if "dqn" in controllers else None),
+        "dqn_model": dqn_model or (str(DEFAULT_MODEL_PATH) if "dqn" in controllers else None),
         "dqn_precision": args.dqn_precision if "dqn" in controllers else None,
     }
     write_results(summaries, out, meta, plots=not args.no_plots)

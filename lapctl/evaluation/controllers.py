@@ -34,6 +34,7 @@ __all__ = [
     "CONTROLLERS",
     "DEFAULT_CONTROLLERS",
     "build_controller",
+    "parse_dqn_model",
     "supports",
     "DQNTrackPolicy",
     "dqn_image_size",
@@ -64,6 +65,44 @@ def dqn_image_size(model_path: str | Path | None = None) -> int:
     return int(
         load_model(DEFAULT_MODEL_PATH if model_path is None else model_path).network.image_size
     )
+
+
+def parse_dqn_model(spec: str) -> str | dict[str, str]:
+    """A ``--dqn-model`` value: one model ``PATH``, or one per scenario ``A=PATH,B=PATH,C=PATH``.
+
+    The per-scenario form is for models fine-tuned on one scenario each, as
+    the paper fine-tuned its scenario-A model for B and C. Files are not
+    checked here.
+
+    >>> parse_dqn_model("runs/dqn/model.safetensors")
+    'runs/dqn/model.safetensors'
+    >>> parse_dqn_model("A=a.safetensors,C=c.safetensors")
+    {'A': 'a.safetensors', 'C': 'c.safetensors'}
+
+    Raises:
+        ConfigurationError: For an empty value, a scenario other than A, B or
+            C, a scenario named twice, or an empty path.
+    """
+    spec = spec.strip()
+    if not spec:
+        raise ConfigurationError("--dqn-model needs a PATH or A=PATH,B=PATH,C=PATH")
+    parts = [part.strip() for part in spec.split(",")]
+    if not all("=" in part and part.split("=", 1)[0].strip() in ("A", "B", "C") for part in parts):
+        if any(part.split("=", 1)[0].strip() in ("A", "B", "C") for part in parts if "=" in part):
+            raise ConfigurationError(
+                f"--dqn-model {spec!r} mixes a path with SCENARIO=PATH entries; give one "
+                "PATH, or A=PATH,B=PATH,C=PATH"
+            )
+        return spec
+    models: dict[str, str] = {}
+    for part in parts:
+        scenario, path = (x.strip() for x in part.split("=", 1))
+        if scenario in models:
+            raise ConfigurationError(f"--dqn-model names scenario {scenario} twice")
+        if not path:
+            raise ConfigurationError(f"--dqn-model gives no path for scenario {scenario}")
+        models[scenario] = path
+    return models
 
 
 def supports(controller: str, task: str) -> bool:

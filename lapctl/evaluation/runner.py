@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -86,18 +86,35 @@ def make_batches(
     episodes_of: Callable[[Cell], int],
     seed: int,
     batch_size: int,
-    dqn_model: str | Path | None,
+    dqn_model: str | Path | Mapping[str, str | Path] | None,
     image_size: int,
     dqn_precision: str = "fp32",
 ) -> list[Batch]:
-    """Split every cell's episodes into batches of at most ``batch_size``."""
+    """Split every cell's episodes into batches of at most ``batch_size``.
+
+    ``dqn_model`` is one model for every cell, or a mapping of scenarios to
+    models (one fine-tuned per scenario); ``None`` is the shipped model.
+
+    Raises:
+        ConfigurationError: For a bad ``batch_size`` or ``dqn_precision``, or a
+            mapping without a model for the scenario of a DQN cell.
+    """
     if batch_size < 1:
         raise ConfigurationError(f"batch_size must be >= 1, got {batch_size}")
     if dqn_precision not in ("fp32", "bf16"):
         raise ConfigurationError(f"dqn_precision must be 'fp32' or 'bf16', got {dqn_precision!r}")
     batches: list[Batch] = []
-    model = None if dqn_model is None else str(dqn_model)
     for cell in cells:
+        if isinstance(dqn_model, Mapping):
+            if cell.controller == "dqn" and cell.scenario not in dqn_model:
+                raise ConfigurationError(
+                    f"no DQN model for scenario {cell.scenario} (models given for "
+                    f"{', '.join(sorted(dqn_model))})"
+                )
+            chosen = dqn_model.get(cell.scenario)
+        else:
+            chosen = dqn_model
+        model = None if chosen is None else str(chosen)
         seeds = episode_seeds(seed, cell, episodes_of(cell))
         for start in range(0, len(seeds), batch_size):
             batches.append(

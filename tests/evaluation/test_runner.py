@@ -145,3 +145,57 @@ def test_ray_backend_agrees_with_local():
     assert strip(_run(workers=2, batch_size=2, backend="ray")) == strip(
         _run(workers=1, batch_size=4)
     )
+
+
+def test_parse_dqn_model_one_path_or_one_per_scenario():
+    from lapctl.evaluation.controllers import parse_dqn_model
+
+    assert parse_dqn_model("runs/x=y/model.safetensors") == "runs/x=y/model.safetensors"
+    assert parse_dqn_model(" A=a.st , B = b.st ") == {"A": "a.st", "B": "b.st"}
+    for bad, needle in (
+        ("", "needs a PATH"),
+        ("A=a.st,B=b.st,A=c.st", "names scenario A twice"),
+        ("A=", "no path for scenario A"),
+        ("A=a.st,other.st", "mixes a path"),
+    ):
+        with pytest.raises(ConfigurationError, match=needle):
+            parse_dqn_model(bad)
+
+
+def test_make_batches_routes_one_model_per_scenario():
+    cells = make_cells(["dqn", "random"], ["recover"], ["A", "B"], [])
+    batches = make_batches(cells, lambda c: 3, 0, 2, {"A": "a.st", "B": "b.st"}, 128)
+    models = {(b.cell.controller, b.cell.scenario, b.dqn_model) for b in batches}
+    assert ("dqn", "A", "a.st") in models and ("dqn", "B", "b.st") in models
+    assert {m for c, s, m in models if c == "dqn" and s == "A"} == {"a.st"}
+    with pytest.raises(ConfigurationError, match="no DQN model for scenario B"):
+        make_batches(cells, lambda c: 3, 0, 2, {"A": "a.st"}, 128)
+
+
+def test_bench_with_a_model_per_scenario(tmp_path, capsys):
+    from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH
+
+    if not DEFAULT_MODEL_PATH.is_file():
+        pytest.skip("no shipped model")
+    out = tmp_path / "per"
+    base = ["bench", "--controllers", "dqn", "--tasks", "recover", "--episodes", "1"]
+    base += ["--workers", "1", "--quiet", "--no-plots"]
+    spec = f"A={DEFAULT_MODEL_PATH},B={DEFAULT_MODEL_PATH}"
+    assert main([*base, "--scenarios", "A,B", "--dqn-model", spec, "--out", str(out)]) == 0
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["dqn_model"] == {"A": str(DEFAULT_MODEL_PATH), "B": str(DEFAULT_MODEL_PATH)}
+    assert [d["scenario"] for d in json.loads((out / "results.json").read_text())] == ["A", "B"]
+    capsys.readouterr()
+    for args, needle in (
+        (
+            ["--scenarios", "A,B", "--dqn-model", f"A={DEFAULT_MODEL_PATH}"],
+            "no model for scenario B",
+        ),
+        (
+            ["--scenarios", "A", "--dqn-model", "A=/nope.safetensors"],
+            "'A=/nope.safetensors' does not exist",
+        ),
+    ):
+        assert main([*base, *args, "--out", str(tmp_path / "bad")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and needle in err[0]
