@@ -42,6 +42,14 @@ $LAPCTL eval runs/dqn_ship/model.safetensors --tasks track --scenarios A,B,C --t
 $PY benchmarks/ship_model.py runs/dqn_ship benchmarks/results/dqn_eval_recover benchmarks/results/dqn_eval_track \
     --train-command "lapctl train --preset improved --set train_every=4 --set epsilon_end=0.02 --set feature_loss_weight=0 --scenario mixed --episodes 2500 --seed 0 --out runs/dqn_ship --threads 1 --no-progress, then --resume to 4000, 6000 and 8000 episodes" \
     --wall-s 5809.6
+#    the scenario-C model: the shipped run fine-tuned on C alone (sixth session)
+cp -r runs/dqn_ship runs/dqn_ship11
+$LAPCTL train --resume --out runs/dqn_ship11 --episodes 9500 --scenario C --threads 1 --no-progress
+$LAPCTL eval runs/dqn_ship11/model.safetensors --scenarios A,B,C --episodes 1000 --workers 2 --out benchmarks/results/dqn_eval_candidates/ship11_9500_finetune_C --quiet
+$LAPCTL eval runs/dqn_ship11/model.safetensors --scenarios C --episodes 1000 --seed 0 --workers 1 --out benchmarks/results/dqn_eval_C/recover_seed0 --quiet
+$LAPCTL eval runs/dqn_ship11/model.safetensors --tasks track --scenarios C --track-episodes 30 --workers 1 --out benchmarks/results/dqn_eval_C/track --quiet
+$PY benchmarks/ship_model.py runs/dqn_ship11 benchmarks/results/dqn_eval_candidates/ship11_9500_finetune_C \
+    benchmarks/results/dqn_eval_C/recover_seed0 benchmarks/results/dqn_eval_C/track --name dqn_recover_C --wall-s 7061.1
 
 # 3. the controller comparison (paper's scenario table and Table 2, reduced counts)
 $PY benchmarks/suite_scenarios.py --episodes 1000 --workers 2 --quiet

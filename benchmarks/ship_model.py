@@ -9,6 +9,9 @@ Reads ``RUN/model.safetensors`` and ``RUN/model.json`` (written by
   evaluation per cell, the commands that reproduce both),
 * ``lapctl/assets/models/MODEL_CARD.md`` (the same, for people).
 
+``--name dqn_recover_C`` writes ``dqn_recover_C.safetensors``, ``.json`` and
+``MODEL_CARD_dqn_recover_C.md`` instead (a model fine-tuned for one scenario).
+
 Usage::
 
     .venv/bin/python benchmarks/ship_model.py runs/dqn_ship eval-out [--train-command "..."]
@@ -36,6 +39,12 @@ def main() -> None:
         help="the commit whose training code the run used, when it differs from the one recorded at the end",
     )
     ap.add_argument("--note", default=None, help="a note for the card (how the run was made)")
+    ap.add_argument(
+        "--name",
+        default="dqn_recover",
+        help="file stem under lapctl/assets/models/ (default dqn_recover, the shipped model; "
+        "dqn_recover_C for the model fine-tuned on scenario C)",
+    )
     args = ap.parse_args()
     card = json.loads((args.run / "model.json").read_text())
     if args.train_command:
@@ -77,10 +86,14 @@ def main() -> None:
         )
     card["evaluation"] = evals
     MODELS.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(args.run / "model.safetensors", MODELS / "dqn_recover.safetensors")
-    (MODELS / "dqn_recover.json").write_text(json.dumps(card, indent=2, sort_keys=True) + "\n")
+    name = args.name
+    if not name or "/" in name or name.startswith("."):
+        ap.error(f"--name must be a plain file stem, got {name!r}")
+    shutil.copyfile(args.run / "model.safetensors", MODELS / f"{name}.safetensors")
+    (MODELS / f"{name}.json").write_text(json.dumps(card, indent=2, sort_keys=True) + "\n")
+    card_md = "MODEL_CARD.md" if name == "dqn_recover" else f"MODEL_CARD_{name}.md"
     lines = [
-        "# Model card: lapctl shipped DQN (`dqn_recover.safetensors`)",
+        f"# Model card: lapctl shipped DQN (`{name}.safetensors`)",
         "",
         "The network of Yu et al. (2022), Table 1 (five conv 3x3 + max-pool + ReLU blocks, "
         "16-16-32-32-64 filters, Q head 1024-256-6, move head 1024-128-2), trained by lapctl's own "
@@ -116,7 +129,7 @@ def main() -> None:
                 f"{100 * c['success_rate']:.2f} % | [{100 * lo:.2f}, {100 * hi:.2f}] | {c['mean_steps']:.1f} |"
             )
         lines.append("")
-    (MODELS / "MODEL_CARD.md").write_text("\n".join(lines) + "\n")
+    (MODELS / card_md).write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

@@ -102,6 +102,12 @@ def add_parser(sub: Any) -> None:
         "fine-tuned on one scenario each)",
     )
     p.add_argument(
+        "--dqn-fine-tuned",
+        action="store_true",
+        help="run each scenario's shipped fine-tuned DQN where there is one (C), else the "
+        "shipped model; not with --dqn-model",
+    )
+    p.add_argument(
         "--dqn-precision",
         choices=["fp32", "bf16"],
         default="fp32",
@@ -152,6 +158,12 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigurationError(f"--workers must be >= 1, got {args.workers}")
     controllers = list(args.controllers)
     dqn_model = None if args.dqn_model is None else parse_dqn_model(args.dqn_model)
+    if args.dqn_fine_tuned:
+        if dqn_model is not None:
+            raise ConfigurationError("--dqn-fine-tuned and --dqn-model are exclusive")
+        from lapctl.policies.dqn.policy import shipped_model_path
+
+        dqn_model = {s: str(shipped_model_path(s)) for s in args.scenarios}
     if "dqn" in controllers and dqn_model is None and not DEFAULT_MODEL_PATH.is_file():
         print(
             f"note: no shipped DQN model at {DEFAULT_MODEL_PATH}; the dqn controller is skipped "

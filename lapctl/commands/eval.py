@@ -59,6 +59,6 @@ def run(args: argparse.Namespace) -> int:
         trajectories=names(args.trajectories), episodes=args.episodes, track_episodes=args.track_episodes,
         full=False, seed=args.seed, backend=args.backend, workers=args.workers, address=None, batch_size=10,
         image_size=dqn_image_size(args.model), dqn_model=args.model, out=args.out, no_plots=False, quiet=args.quiet,
-        dqn_precision=args.precision,
+        dqn_precision=args.precision, dqn_fine_tuned=False,
     )  # fmt: skip
     return bench.run(bench_args)

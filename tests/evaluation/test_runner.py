@@ -199,3 +199,29 @@ def test_bench_with_a_model_per_scenario(tmp_path, capsys):
         assert main([*base, *args, "--out", str(tmp_path / "bad")]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and needle in err[0]
+
+
+def test_bench_dqn_fine_tuned_runs_the_c_model_in_c(tmp_path, capsys):
+    from lapctl.policies.dqn.checkpoint import load_model
+    from lapctl.policies.dqn.policy import (
+        DEFAULT_MODEL_PATH,
+        FINE_TUNED_MODEL_PATHS,
+        shipped_model_path,
+    )
+
+    c_model = FINE_TUNED_MODEL_PATHS["C"]
+    assert c_model.is_file() and shipped_model_path("C") == c_model
+    assert shipped_model_path("B") == DEFAULT_MODEL_PATH
+    assert load_model(c_model).network.n_actions == 6
+    card = json.loads(c_model.with_suffix(".json").read_text())
+    assert card["scenario"] == "C" and card["evaluation"]
+    out = tmp_path / "ft"
+    base = ["bench", "--controllers", "dqn", "--tasks", "recover", "--episodes", "1"]
+    base += ["--workers", "1", "--quiet", "--no-plots", "--scenarios", "A,C"]
+    assert main([*base, "--dqn-fine-tuned", "--out", str(out)]) == 0
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["dqn_model"] == {"A": str(DEFAULT_MODEL_PATH), "C": str(c_model)}
+    capsys.readouterr()
+    bad = [*base, "--dqn-fine-tuned", "--dqn-model", str(c_model), "--out", str(tmp_path / "x")]
+    assert main(bad) == 2
+    assert "exclusive" in capsys.readouterr().err

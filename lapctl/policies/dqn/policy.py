@@ -27,7 +27,13 @@ from lapctl.policies.dqn.agent import resolve_device
 from lapctl.policies.dqn.checkpoint import load_model
 from lapctl.policies.dqn.config import DQNConfig
 
-__all__ = ["DQNPolicy", "DQNDecision", "DEFAULT_MODEL_PATH"]
+__all__ = [
+    "DQNPolicy",
+    "DQNDecision",
+    "DEFAULT_MODEL_PATH",
+    "FINE_TUNED_MODEL_PATHS",
+    "shipped_model_path",
+]
 
 #: States remembered per episode for loop avoidance.
 _MAX_VISITED = 4096
@@ -36,6 +42,23 @@ _MAX_VISITED = 4096
 DEFAULT_MODEL_PATH: Path = (
     Path(__file__).resolve().parents[2] / "assets" / "models" / "dqn_recover.safetensors"
 )
+
+#: Shipped models fine-tuned for one scenario (the shipped model's run resumed on
+#: that scenario alone, as the paper fine-tuned for B and C), by scenario; each
+#: has its card ``dqn_recover_<scenario>.json`` beside it.
+FINE_TUNED_MODEL_PATHS: dict[str, Path] = {
+    "C": DEFAULT_MODEL_PATH.with_name("dqn_recover_C.safetensors"),
+}
+
+
+def shipped_model_path(scenario: str | None = None) -> Path:
+    """The shipped model for ``scenario``: its fine-tuned one where shipped, else the default.
+
+    >>> shipped_model_path("C").name, shipped_model_path("A").name, shipped_model_path().name
+    ('dqn_recover_C.safetensors', 'dqn_recover.safetensors', 'dqn_recover.safetensors')
+    """
+    path = FINE_TUNED_MODEL_PATHS.get(scenario) if scenario is not None else None
+    return path if path is not None and path.is_file() else DEFAULT_MODEL_PATH
 
 
 @dataclass(frozen=True)
