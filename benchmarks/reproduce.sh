@@ -50,6 +50,18 @@ $LAPCTL eval runs/dqn_ship11/model.safetensors --scenarios C --episodes 1000 --s
 $LAPCTL eval runs/dqn_ship11/model.safetensors --tasks track --scenarios C --track-episodes 30 --workers 1 --out benchmarks/results/dqn_eval_C/track --quiet
 $PY benchmarks/ship_model.py runs/dqn_ship11 benchmarks/results/dqn_eval_candidates/ship11_9500_finetune_C \
     benchmarks/results/dqn_eval_C/recover_seed0 benchmarks/results/dqn_eval_C/track --name dqn_recover_C --wall-s 7061.1
+#    the scenario-B model (and the A fine-tune that did not help A), the same way with a lower rate
+for X in A B; do
+    cp -r runs/dqn_ship runs/dqn_ft$X
+    $LAPCTL train --resume --out runs/dqn_ft$X --episodes 9500 --scenario $X --learning-rate 1e-4 --epsilon-end 0 --snapshot-every 500 --threads 1 --no-progress
+done
+$LAPCTL eval runs/dqn_ftA/model.safetensors --scenarios A --episodes 1000 --seed 12345 --workers 1 --out benchmarks/results/dqn_eval_candidates/ftA_9500_A_only/recover_seed12345 --quiet
+$LAPCTL eval runs/dqn_ftA/model.safetensors --scenarios A --episodes 1000 --seed 0 --workers 1 --out benchmarks/results/dqn_eval_candidates/ftA_9500_A_only/recover_seed0 --quiet
+$LAPCTL eval runs/dqn_ftB/model.safetensors --scenarios B --episodes 1000 --seed 12345 --workers 1 --out benchmarks/results/dqn_eval_B/recover_seed12345 --quiet
+$LAPCTL eval runs/dqn_ftB/model.safetensors --scenarios B --episodes 1000 --seed 0 --workers 1 --out benchmarks/results/dqn_eval_B/recover_seed0 --quiet
+$LAPCTL eval runs/dqn_ftB/model.safetensors --tasks track --scenarios B --track-episodes 30 --workers 2 --out benchmarks/results/dqn_eval_B/track --quiet
+$PY benchmarks/ship_model.py runs/dqn_ftB benchmarks/results/dqn_eval_B/recover_seed12345 benchmarks/results/dqn_eval_B/recover_seed0 \
+    benchmarks/results/dqn_eval_B/track --name dqn_recover_B --wall-s 6915.6
 
 # 3. the controller comparison (paper's scenario table and Table 2, reduced counts)
 $PY benchmarks/suite_scenarios.py --episodes 1000 --workers 2 --quiet

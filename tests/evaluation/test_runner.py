@@ -201,7 +201,7 @@ def test_bench_with_a_model_per_scenario(tmp_path, capsys):
         assert len(err) == 1 and needle in err[0]
 
 
-def test_bench_dqn_fine_tuned_runs_the_c_model_in_c(tmp_path, capsys):
+def test_bench_dqn_fine_tuned_runs_each_scenarios_model(tmp_path, capsys):
     from lapctl.policies.dqn.checkpoint import load_model
     from lapctl.policies.dqn.policy import (
         DEFAULT_MODEL_PATH,
@@ -211,7 +211,8 @@ def test_bench_dqn_fine_tuned_runs_the_c_model_in_c(tmp_path, capsys):
 
     c_model = FINE_TUNED_MODEL_PATHS["C"]
     assert c_model.is_file() and shipped_model_path("C") == c_model
-    assert shipped_model_path("B") == DEFAULT_MODEL_PATH
+    assert shipped_model_path("A") == DEFAULT_MODEL_PATH
+    assert shipped_model_path("B") == FINE_TUNED_MODEL_PATHS["B"] != DEFAULT_MODEL_PATH
     assert load_model(c_model).network.n_actions == 6
     card = json.loads(c_model.with_suffix(".json").read_text())
     assert card["scenario"] == "C" and card["evaluation"]

@@ -47,6 +47,7 @@ DEFAULT_MODEL_PATH: Path = (
 #: that scenario alone, as the paper fine-tuned for B and C), by scenario; each
 #: has its card ``dqn_recover_<scenario>.json`` beside it.
 FINE_TUNED_MODEL_PATHS: dict[str, Path] = {
+    "B": DEFAULT_MODEL_PATH.with_name("dqn_recover_B.safetensors"),
     "C": DEFAULT_MODEL_PATH.with_name("dqn_recover_C.safetensors"),
 }
 
