@@ -79,9 +79,12 @@ def parse_dqn_model(spec: str) -> str | dict[str, str]:
     >>> parse_dqn_model("A=a.safetensors,C=c.safetensors")
     {'A': 'a.safetensors', 'C': 'c.safetensors'}
 
+    A value whose parts are not all ``A=``, ``B=`` or ``C=`` entries is one
+    path (so ``runs/x=1/model.safetensors`` stays a path).
+
     Raises:
-        ConfigurationError: For an empty value, a scenario other than A, B or
-            C, a scenario named twice, or an empty path.
+        ConfigurationError: For an empty value, a path mixed with
+            ``SCENARIO=PATH`` entries, a scenario named twice, or an empty path.
     """
     spec = spec.strip()
     if not spec:

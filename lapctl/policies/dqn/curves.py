@@ -104,49 +104,51 @@ def plot_training_curves(
     if not groups:
         raise ConfigurationError("plot_training_curves needs at least one run")
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), constrained_layout=True)
-    for i, (name, members) in enumerate(groups.items()):
-        logs = [load_training_log(r) for r in members]
-        if not logs:
-            raise ConfigurationError(
-                f"plot_training_curves needs at least one run{f' for {name!r}' if name else ''}"
-            )
-        succ = [windowed(lg.successes, window) for lg in logs]
-        rets = [windowed(lg.returns, window) for lg in logs]
-        n = min(len(s) for s in succ)
-        if n == 0:
-            raise ConfigurationError(f"every run needs at least {window} episodes to plot")
-        x = (np.arange(n) + 1) * window
-        color = f"C{i}"
-        prefix = f"{name}: " if name else ""
-        for ax, series in ((axes[0], succ), (axes[1], rets)):
-            data = np.stack([s[:n] for s in series])
-            mean, std = data.mean(axis=0), data.std(axis=0)
-            ax.plot(x, mean, color=color, label=f"{prefix}mean of {len(logs)} run(s)")
-            if len(logs) > 1:
-                ax.fill_between(
-                    x,
-                    data.min(axis=0),
-                    data.max(axis=0),
-                    color=color,
-                    alpha=0.12,
-                    label=f"{prefix}min–max",
+    try:
+        for i, (name, members) in enumerate(groups.items()):
+            logs = [load_training_log(r) for r in members]
+            if not logs:
+                raise ConfigurationError(
+                    f"plot_training_curves needs at least one run{f' for {name!r}' if name else ''}"
                 )
-                ax.fill_between(
-                    x, mean - std, mean + std, color=color, alpha=0.3, label=f"{prefix}± 1 s.d."
-                )
-    for ax, label in (
-        (axes[0], f"success rate per {window} episodes"),
-        (axes[1], f"mean return per {window} episodes"),
-    ):
-        ax.set_xlabel("episode")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-        ax.legend(loc="lower right", fontsize="small" if len(groups) > 1 else None)
-    axes[0].set_ylim(-0.02, 1.02)
-    if title:
-        fig.suptitle(title)
-    out = Path(out_path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
+            succ = [windowed(lg.successes, window) for lg in logs]
+            rets = [windowed(lg.returns, window) for lg in logs]
+            n = min(len(s) for s in succ)
+            if n == 0:
+                raise ConfigurationError(f"every run needs at least {window} episodes to plot")
+            x = (np.arange(n) + 1) * window
+            color = f"C{i}"
+            prefix = f"{name}: " if name else ""
+            for ax, series in ((axes[0], succ), (axes[1], rets)):
+                data = np.stack([s[:n] for s in series])
+                mean, std = data.mean(axis=0), data.std(axis=0)
+                ax.plot(x, mean, color=color, label=f"{prefix}mean of {len(logs)} run(s)")
+                if len(logs) > 1:
+                    ax.fill_between(
+                        x,
+                        data.min(axis=0),
+                        data.max(axis=0),
+                        color=color,
+                        alpha=0.12,
+                        label=f"{prefix}min–max",
+                    )
+                    ax.fill_between(
+                        x, mean - std, mean + std, color=color, alpha=0.3, label=f"{prefix}± 1 s.d."
+                    )
+        for ax, label in (
+            (axes[0], f"success rate per {window} episodes"),
+            (axes[1], f"mean return per {window} episodes"),
+        ):
+            ax.set_xlabel("episode")
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+            ax.legend(loc="lower right", fontsize="small" if len(groups) > 1 else None)
+        axes[0].set_ylim(-0.02, 1.02)
+        if title:
+            fig.suptitle(title)
+        out = Path(out_path)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(out, dpi=120)
+    finally:
+        plt.close(fig)
     return out
