@@ -8,7 +8,9 @@ per-cell summary and the report writer), so a number here is the number
 
 Several DQN checkpoints can run side by side (``--dqn-models
 paper=PATH,improved=PATH``): each plays as the ``dqn`` controller with its
-own model, and its rows are labelled ``dqn-<name>``.
+own model, and its rows are labelled ``dqn-<name>``. ``--dqn-fine-tuned``
+adds ``dqn-fine-tuned``: the shipped models fine-tuned per scenario (B, C),
+the shipped model elsewhere.
 """
 
 from __future__ import annotations
@@ -40,7 +42,8 @@ class Entry:
 
     label: str
     controller: str
-    dqn_model: str | None = None
+    #: one model, or one per scenario (``dqn-fine-tuned``); ``None``: the shipped model
+    dqn_model: str | dict[str, str] | None = None
 
 
 def names(value: str) -> list[str]:
@@ -93,6 +96,12 @@ def add_common_arguments(p: argparse.ArgumentParser, name: str) -> None:
         help="several DQN checkpoints side by side, e.g. paper=A.safetensors,improved=B.safetensors",
     )
     p.add_argument(
+        "--dqn-fine-tuned",
+        action="store_true",
+        help="also run dqn-fine-tuned: each scenario's shipped fine-tuned DQN (B, C), the "
+        "shipped model elsewhere",
+    )
+    p.add_argument(
         "--out",
         default=str(RESULTS / name),
         help=f"output folder (default benchmarks/results/{name})",
@@ -107,8 +116,14 @@ def controller_entries(
     dqn_model: str | None,
     dqn_models: dict[str, str] | None,
     image_size: int = 128,
+    fine_tuned_scenarios: Sequence[str] | None = None,
 ) -> list[Entry]:
-    """The suite's columns: every controller of ``task``, the DQN only with a model."""
+    """The suite's columns: every controller of ``task``, the DQN only with a model.
+
+    With ``fine_tuned_scenarios``, the DQN also runs as ``dqn-fine-tuned``: in
+    each of those scenarios the shipped model fine-tuned for it, where there is
+    one (:func:`lapctl.policies.dqn.policy.shipped_model_path`).
+    """
     from lapctl.evaluation.controllers import CONTROLLERS, supports
     from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH
 
@@ -152,6 +167,22 @@ def controller_entries(
                 "skipped (pass --dqn-model or --dqn-models)",
                 file=sys.stderr,
             )
+        if c == "dqn" and fine_tuned_scenarios is not None:
+            from lapctl.policies.dqn.policy import shipped_model_path
+
+            per_scenario = {s: str(shipped_model_path(s)) for s in fine_tuned_scenarios}
+            from lapctl.evaluation.controllers import dqn_image_size
+
+            for s, path in per_scenario.items():
+                if not Path(path).is_file():
+                    raise ConfigurationError(f"no shipped DQN model for scenario {s} at {path}")
+                if dqn_image_size(path) != image_size:
+                    raise ConfigurationError(
+                        f"the shipped DQN for scenario {s} takes {dqn_image_size(path)} px "
+                        f"frames, not {image_size}: --dqn-fine-tuned needs --image-size "
+                        f"{dqn_image_size(path)}"
+                    )
+            entries.append(Entry("dqn-fine-tuned", "dqn", per_scenario))
     if not entries:
         raise ConfigurationError("no controller left to run")
     return entries
@@ -226,7 +257,12 @@ def run_suite(
     if episodes < 1:
         raise ConfigurationError(f"episodes per cell must be >= 1, got {episodes}")
     entries = controller_entries(
-        task, args.controllers, args.dqn_model, args.dqn_models, args.image_size
+        task,
+        args.controllers,
+        args.dqn_model,
+        args.dqn_models,
+        args.image_size,
+        list(args.scenarios) if args.dqn_fine_tuned else None,
     )
     out = check_out_dir(args.out)
     plan: list[tuple[Entry, Any]] = []

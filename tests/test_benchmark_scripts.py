@@ -224,3 +224,29 @@ def test_perf_dqn_runs_both_algorithms_and_records_them(tmp_path):
     assert "| lapctl improved (fp32) | 0 |" in out.with_suffix(".md").read_text()
     bad = run_script("perf_dqn.py", "--algorithms", "fast", cwd=tmp_path)
     assert bad.returncode == 2 and "--algorithms must list" in bad.stderr
+
+
+def test_suite_runs_the_fine_tuned_models_beside_the_shipped_one(tmp_path):
+    from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, FINE_TUNED_MODEL_PATHS
+
+    out = tmp_path / "out"
+    args = ["--episodes", "1", "--scenarios", "A,C", "--controllers", "dqn", "--dqn-fine-tuned"]
+    args += ["--workers", "1", "--quiet", "--no-plots", "--out", str(out)]
+    proc = run_script("suite_scenarios.py", *args, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    cells = json.loads((out / "results.json").read_text())
+    assert sorted((c["controller"], c["scenario"]) for c in cells) == [
+        ("dqn", "A"),
+        ("dqn", "C"),
+        ("dqn-fine-tuned", "A"),
+        ("dqn-fine-tuned", "C"),
+    ]
+    entries = {e["label"]: e for e in json.loads((out / "meta.json").read_text())["controllers"]}
+    assert entries["dqn-fine-tuned"]["dqn_model"] == {
+        "A": str(DEFAULT_MODEL_PATH),
+        "C": str(FINE_TUNED_MODEL_PATHS["C"]),
+    }
+    small = run_script(
+        "suite_scenarios.py", *args[:-2], *SMALL, "--out", str(tmp_path / "x"), cwd=tmp_path
+    )
+    assert small.returncode == 2 and "--dqn-fine-tuned needs --image-size 128" in small.stderr
