@@ -67,6 +67,7 @@ $PY benchmarks/ship_model.py runs/dqn_ftB benchmarks/results/dqn_eval_B/recover_
 $PY benchmarks/suite_scenarios.py --episodes 1000 --workers 2 --quiet
 $PY benchmarks/suite_table2.py --track-episodes 20 --workers 2 --quiet
 $PY benchmarks/suite_training_curves.py --root runs/improved_A3 --root runs/paper_A
+$PY benchmarks/suite_scenarios.py --controllers dqn --dqn-fine-tuned --scenarios B,C --episodes 1000 --workers 2 --quiet --out benchmarks/results/suite_scenarios_fine_tuned
 
 # 4. performance
 $PY benchmarks/ibvs_convergence.py --episodes 10 --steps 40
