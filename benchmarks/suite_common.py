@@ -168,19 +168,18 @@ def controller_entries(
                 file=sys.stderr,
             )
         if c == "dqn" and fine_tuned_scenarios is not None:
+            from lapctl.evaluation.controllers import dqn_image_size
             from lapctl.policies.dqn.policy import shipped_model_path
 
             per_scenario = {s: str(shipped_model_path(s)) for s in fine_tuned_scenarios}
-            from lapctl.evaluation.controllers import dqn_image_size
-
             for s, path in per_scenario.items():
                 if not Path(path).is_file():
                     raise ConfigurationError(f"no shipped DQN model for scenario {s} at {path}")
-                if dqn_image_size(path) != image_size:
+                size = dqn_image_size(path)  # reads the file: once per model
+                if size != image_size:
                     raise ConfigurationError(
-                        f"the shipped DQN for scenario {s} takes {dqn_image_size(path)} px "
-                        f"frames, not {image_size}: --dqn-fine-tuned needs --image-size "
-                        f"{dqn_image_size(path)}"
+                        f"the shipped DQN for scenario {s} takes {size} px frames, not "
+                        f"{image_size}: --dqn-fine-tuned needs --image-size {size}"
                     )
             entries.append(Entry("dqn-fine-tuned", "dqn", per_scenario))
     if not entries:
