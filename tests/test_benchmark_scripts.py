@@ -250,3 +250,64 @@ def test_suite_runs_the_fine_tuned_models_beside_the_shipped_one(tmp_path):
         "suite_scenarios.py", *args[:-2], *SMALL, "--out", str(tmp_path / "x"), cwd=tmp_path
     )
     assert small.returncode == 2 and "--dqn-fine-tuned needs --image-size 128" in small.stderr
+
+
+def test_dqn_failures_replays_every_recorded_failure(tmp_path, tiny_runs):
+    model = seed_dir(tiny_runs / "paper", 1) / "model.safetensors"
+    record = tmp_path / "record"
+    args = ["--episodes", "4", "--scenarios", "A", "--controllers", "dqn", "--no-plots"]
+    proc = run_script(
+        "suite_scenarios.py",
+        *args,
+        "--dqn-model",
+        str(model),
+        *SMALL,
+        "--out",
+        str(record),
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr
+    cell = json.loads((record / "results.json").read_text())[0]
+    out = tmp_path / "failures"
+    proc = run_script(
+        "dqn_failures.py",
+        "--results",
+        str(record),
+        "--all-starts",
+        "--out",
+        str(out),
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads((out / "failures.json").read_text())
+    check_record(report, "dqn_failures.py")
+    assert report["model"] == str(model) and report["episodes"] == 4
+    # the untrained model fails; every recorded failure is replayed and fails again
+    assert report["failures"] == 4 - cell["successes"] > 0
+    assert report["replays_agree"]
+    failed = [i for i, ok in enumerate(cell["episode_success"]) if not ok]
+    assert [f["index"] for f in report["episodes_failed"]] == failed
+    for f in report["episodes_failed"]:
+        assert f["ending"] in ("timeout", "out of box") and f["steps"] == len(f["actions"])
+        assert len(f["q_start"]) == 6 and len(f["start"]) == 3
+        if f["ending"] == "out of box" and f["steps"] == 1:
+            assert len(f["one_step"]) == 6 and f["actions"][0] not in f["survive_step1"]
+    c = report["classes"]
+    assert c["first_step"] + c["later"] + c["timeout"] == report["failures"]
+    assert report["starts"]["n"] == 4 and (out / "failures.png").stat().st_size > 0
+    assert "every replay failed again" in (out / "failures.md").read_text()
+    missing = run_script(
+        "dqn_failures.py", "--results", str(tmp_path / "nope"), "--out", str(out), cwd=tmp_path
+    )
+    assert missing.returncode == 2 and "not a recorded bench folder" in missing.stderr
+    other = run_script(
+        "dqn_failures.py",
+        "--results",
+        str(record),
+        "--label",
+        "random",
+        "--out",
+        str(out),
+        cwd=tmp_path,
+    )
+    assert other.returncode == 2 and "no recovery cell of 'random'" in other.stderr

@@ -1,0 +1,330 @@
+"""Why the DQN's recovery episodes fail: a replay of every failure of a recorded cell.
+
+The paper's failure analysis (Sect. 6) says that its failures start at the very
+edge of the view and either need more than 40 steps or "move straight to
+failure". This script makes the same analysis of any recorded recovery cell
+(a ``suite_scenarios.py`` or ``lapctl eval`` folder): it re-derives the
+cell's episode seeds (``episode_seeds(meta seed, cell, n)``), replays each
+failed episode with the same model and checks that the replay fails again
+(the runs are deterministic), then reports for each failure
+
+* the start features (x, y, size) and the target;
+* how it ended: ``timeout`` (the step limit), or ``out of box`` after *k*
+  steps with the feature(s) that left the failure box;
+* the actions the DQN took, and its Q values at the start;
+* the one-step counterfactual: from the same start, which of the six actions
+  would *not* have ended the episode at once (only for first-step failures).
+
+With ``--all-starts`` it also resets every episode of the cell to draw the
+start states (x, y, size) of all episodes with the failures marked
+(``failures.png``).
+
+Usage::
+
+    .venv/bin/python benchmarks/dqn_failures.py --results benchmarks/results/suite_scenarios \\
+        --scenario A --all-starts --out benchmarks/results/dqn_failures_A
+
+writes ``failures.json`` and ``failures.md`` (and ``failures.png``) under ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from suite_common import command_line, git_commit, machine, main_guard  # noqa: E402
+
+from lapctl.errors import ConfigurationError  # noqa: E402
+from lapctl.evaluation.cells import Cell, episode_seeds  # noqa: E402
+from lapctl.evaluation.controllers import build_controller  # noqa: E402
+from lapctl.evaluation.episode import policy_seed  # noqa: E402
+from lapctl.evaluation.report import atomic_write_text, check_out_dir  # noqa: E402
+from lapctl.evaluation.runner import make_env  # noqa: E402
+from lapctl.kinematics.actions import DISCRETE_ACTIONS  # noqa: E402
+from lapctl.sim.task_spec import TaskSpec  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results"
+FEATURES = ("x", "y", "size")
+N_ACTIONS = len(DISCRETE_ACTIONS)
+
+
+def _load_record(folder: Path) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    try:
+        results = json.loads((folder / "results.json").read_text())
+        meta = json.loads((folder / "meta.json").read_text())
+    except FileNotFoundError as exc:
+        raise ConfigurationError(f"{folder} is not a recorded bench folder: {exc}") from exc
+    except json.JSONDecodeError as exc:
+        raise ConfigurationError(f"{folder}: unreadable record: {exc}") from exc
+    if not isinstance(results, list) or not isinstance(meta, dict):
+        raise ConfigurationError(f"{folder}: results.json / meta.json have the wrong shape")
+    return results, meta
+
+
+def _model_of(meta: dict[str, Any], label: str, scenario: str) -> str | None:
+    """The DQN checkpoint the record used for ``label`` in ``scenario`` (None: shipped)."""
+    for entry in meta.get("controllers") or []:
+        if entry.get("label") == label:
+            if entry.get("controller") != "dqn":
+                raise ConfigurationError(f"{label!r} is not a DQN controller in this record")
+            model = entry.get("dqn_model")
+            return model.get(scenario) if isinstance(model, dict) else model
+    if meta.get("controllers"):
+        raise ConfigurationError(f"the record has no controller labelled {label!r}")
+    return meta.get("dqn_model")
+
+
+def _out_of_box(features: np.ndarray, spec: TaskSpec) -> list[str]:
+    if not np.all(np.isfinite(features)):
+        return ["lost"]
+    over = spec.error(features) > spec.max_error / 2
+    return [FEATURES[i] for i in np.flatnonzero(over)]
+
+
+def replay(env: Any, policy: Any, seed: int, spec: TaskSpec) -> dict[str, Any]:
+    """Play one episode as the record did; what happened, step by step."""
+    obs, info = env.reset(seed=seed)
+    policy.reset(seed=policy_seed(seed))
+    start = np.asarray(info["features"], dtype=float)
+    q0 = policy.decide(obs).q_values
+    actions: list[int] = []
+    feats = [start.tolist()]
+    while True:
+        action = int(policy.act(obs, info))
+        obs, _, terminated, truncated, info = env.step(action)
+        actions.append(action)
+        f = np.asarray(info["features"], dtype=float)
+        feats.append(f.tolist())
+        if terminated or truncated:
+            break
+    success = bool(info.get("success", False))
+    ending = "success" if success else ("timeout" if truncated else "out of box")
+    return {
+        "seed": int(seed),
+        "start": start.tolist(),
+        "success": success,
+        "ending": ending,
+        "steps": len(actions),
+        "left_box_by": [] if ending != "out of box" else _out_of_box(f, spec),
+        "actions": actions,
+        "q_start": [round(float(v), 4) for v in q0],
+        "last_features": feats[-1],
+    }
+
+
+def one_step_outcomes(env: Any, seed: int) -> list[dict[str, Any]]:
+    """From the episode's start, every action once: does the episode end there?"""
+    out = []
+    for a in range(N_ACTIONS):
+        env.reset(seed=seed)
+        _, _, terminated, _, info = env.step(a)
+        out.append(
+            {
+                "action": a,
+                "ends": bool(terminated),
+                "success": bool(info.get("success", False)) if terminated else False,
+                "features": [round(float(v), 4) for v in info["features"]],
+            }
+        )
+    return out
+
+
+def _plot(starts: np.ndarray, failed: np.ndarray, spec: TaskSpec, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.8))
+    try:
+        sc = ax0.scatter(starts[:, 0], starts[:, 1], c=starts[:, 2], s=6, cmap="viridis")
+        ax0.scatter(starts[failed, 0], starts[failed, 1], marker="x", c="red", s=60, label="failed")
+        half = spec.max_error / 2
+        box = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1], [-1, -1]]) * half[:2] + spec.target[:2]
+        ax0.plot(box[:, 0], box[:, 1], "k--", lw=0.8, label="failure box")
+        ax0.set_xlabel("start x (normalised)")
+        ax0.set_ylabel("start y (normalised)")
+        ax0.set_aspect("equal")
+        ax0.invert_yaxis()
+        fig.colorbar(sc, ax=ax0, label="start size")
+        ax0.legend(loc="upper right", fontsize=8)
+        r = np.abs(starts[:, 1] - spec.target[1])
+        ax1.scatter(r, starts[:, 2], s=6, c="0.5", label="episodes")
+        ax1.scatter(r[failed], starts[failed, 2], marker="x", c="red", s=60, label="failed")
+        ax1.axhline(spec.target[2] + half[2], color="k", ls="--", lw=0.8, label="size bound")
+        ax1.set_xlabel("start |y - y0|")
+        ax1.set_ylabel("start size")
+        ax1.legend(loc="lower left", fontsize=8)
+        fig.suptitle(title)
+        fig.tight_layout()
+        tmp = path.with_name(path.name + ".tmp.png")
+        fig.savefig(tmp, dpi=110)
+        tmp.replace(path)
+    finally:
+        plt.close(fig)
+
+
+def _markdown(report: dict[str, Any]) -> str:
+    lines = [
+        f"# Failures of `{report['label']}` in recovery, scenario {report['scenario']}",
+        "",
+        f"Command: `{report['command']}`  ",
+        f"Record: `{report['record']}` ({report['episodes']} episodes, seed {report['seed']}, "
+        f"model `{report['model'] or 'shipped'}`)  ",
+        f"Commit: `{report['commit']}`",
+        "",
+        f"{report['failures']} failures; every replay "
+        + ("failed again" if report["replays_agree"] else "did NOT reproduce the record")
+        + ".",
+        "",
+        "| episode | seed | start x | start y | start size | ending | steps | left by | actions "
+        "| Q at start | actions that survive step 1 |",
+        "|---:|---:|---:|---:|---:|---|---:|---|---|---|---|",
+    ]
+    for f in report["episodes_failed"]:
+        survive = f.get("survive_step1")
+        lines.append(
+            f"| {f['index']} | {f['seed']} | {f['start'][0]:.3f} | {f['start'][1]:.3f} | "
+            f"{f['start'][2]:.3f} | {f['ending']} | {f['steps']} | "
+            f"{', '.join(f['left_box_by']) or '-'} | {_actions(f['actions'])} | "
+            f"{' '.join(f'{v:.2f}' for v in f['q_start'])} | "
+            f"{'-' if survive is None else (', '.join(map(str, survive)) or 'none')} |"
+        )
+    c = report["classes"]
+    legend = ", ".join(f"{i} = {a.name}" for i, a in enumerate(DISCRETE_ACTIONS))
+    lines += [
+        "",
+        f"Actions: {legend} (joints 5 and 6 turn the scope about the RCM, joint 8 moves it "
+        "along its axis; joint8+ inserts it).",
+        "",
+        f"First-step failures: {c['first_step']}; later out of box: {c['later']}; "
+        f"timeouts: {c['timeout']}. First-step failures with an action that survives step 1: "
+        f"{c['first_step_avoidable']}.",
+    ]
+    if report.get("starts"):
+        s = report["starts"]
+        lines += [
+            "",
+            f"Start states of all {s['n']} episodes: {s['large_near_y_edge']} start with size above "
+            f"{s['size_threshold']} and |y - y0| above {s['y_threshold']}; "
+            f"{s['large_near_y_edge_failed']} of them failed "
+            f"(`failures.png`).",
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def _actions(actions: list[int]) -> str:
+    if len(actions) <= 12:
+        return " ".join(map(str, actions))
+    return " ".join(map(str, actions[:10])) + f" ... ({len(actions)})"
+
+
+def run(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--results", type=Path, required=True, help="a recorded bench folder")
+    ap.add_argument("--scenario", default="A", help="the recovery cell's scenario (default A)")
+    ap.add_argument("--label", default="dqn", help="the DQN controller's label (default dqn)")
+    ap.add_argument(
+        "--all-starts", action="store_true", help="also draw every episode's start state"
+    )
+    ap.add_argument("--out", type=Path, default=None, help="output folder")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    results, meta = _load_record(args.results)
+    cells = [
+        r
+        for r in results
+        if r.get("controller") == args.label
+        and r.get("task") == "recover"
+        and r.get("scenario") == args.scenario
+    ]
+    if not cells:
+        raise ConfigurationError(
+            f"{args.results} has no recovery cell of {args.label!r} in scenario {args.scenario}"
+        )
+    cell_rec = cells[0]
+    success = [bool(s) for s in cell_rec["episode_success"]]
+    n = len(success)
+    model = _model_of(meta, args.label, args.scenario)
+    image_size = int(cell_rec.get("image_size") or meta.get("image_size") or 128)
+    seeds = episode_seeds(int(meta["seed"]), Cell("dqn", "recover", args.scenario), n)
+    policy, mode = build_controller("dqn", "recover", args.scenario, dqn_model=model)
+    env = make_env("recover", args.scenario, mode, image_size)
+    spec = env.unwrapped.task
+    out = check_out_dir(args.out or RESULTS / f"dqn_failures_{args.scenario}")
+    failed_idx = [i for i, s in enumerate(success) if not s]
+    rows = []
+    try:
+        for i in failed_idx:
+            r = replay(env, policy, seeds[i], spec)
+            r["index"] = i
+            if r["ending"] == "out of box" and r["steps"] == 1:
+                r["one_step"] = one_step_outcomes(env, seeds[i])
+                r["survive_step1"] = [o["action"] for o in r["one_step"] if not o["ends"]]
+            rows.append(r)
+            print(
+                f"episode {i:5d} seed {seeds[i]:10d}: start {np.round(r['start'], 3).tolist()} "
+                f"{r['ending']} after {r['steps']} steps {r['left_box_by'] or ''}"
+            )
+        starts_info = None
+        if args.all_starts:
+            starts = np.array([env.reset(seed=s)[1]["features"] for s in seeds], dtype=float)
+            failed = np.array([not s for s in success])
+            size_thr = round(float(spec.target[2] + spec.max_error[2] / 2 - 0.03), 3)
+            y_thr = 0.75
+            big = (starts[:, 2] > size_thr) & (np.abs(starts[:, 1] - spec.target[1]) > y_thr)
+            starts_info = {
+                "n": n,
+                "size_threshold": size_thr,
+                "y_threshold": y_thr,
+                "large_near_y_edge": int(big.sum()),
+                "large_near_y_edge_failed": int((big & failed).sum()),
+            }
+            _plot(
+                starts,
+                failed,
+                spec,
+                out / "failures.png",
+                f"{args.label}, recovery in {args.scenario}: {int(failed.sum())} failures "
+                f"in {n} starts",
+            )
+    finally:
+        env.close()
+    classes = {
+        "first_step": sum(r["ending"] == "out of box" and r["steps"] == 1 for r in rows),
+        "later": sum(r["ending"] == "out of box" and r["steps"] > 1 for r in rows),
+        "timeout": sum(r["ending"] == "timeout" for r in rows),
+        "first_step_avoidable": sum(bool(r.get("survive_step1")) for r in rows),
+    }
+    report = {
+        "command": command_line(),
+        "commit": git_commit(),
+        "machine": machine(),
+        "record": str(args.results),
+        "label": args.label,
+        "scenario": args.scenario,
+        "model": model,
+        "seed": int(meta["seed"]),
+        "episodes": n,
+        "failures": len(rows),
+        "replays_agree": all(not r["success"] for r in rows),
+        "classes": classes,
+        "episodes_failed": rows,
+        "starts": starts_info,
+    }
+    atomic_write_text(out / "failures.json", json.dumps(report, indent=2) + "\n")
+    md = _markdown(report)
+    atomic_write_text(out / "failures.md", md)
+    print(md)
+    return 0 if report["replays_agree"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main_guard(run, None))
