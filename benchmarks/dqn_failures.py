@@ -250,12 +250,20 @@ def run(argv: list[str] | None = None) -> int:
             f"{args.results} has no recovery cell of {args.label!r} in scenario {args.scenario}"
         )
     cell_rec = cells[0]
+    if not isinstance(cell_rec.get("episode_success"), list) or "seed" not in meta:
+        raise ConfigurationError(
+            f"{args.results}: the record lacks per-episode successes or its seed "
+            "(made by an older lapctl?)"
+        )
     success = [bool(s) for s in cell_rec["episode_success"]]
     n = len(success)
     model = _model_of(meta, args.label, args.scenario)
     image_size = int(cell_rec.get("image_size") or meta.get("image_size") or 128)
     seeds = episode_seeds(int(meta["seed"]), Cell("dqn", "recover", args.scenario), n)
-    policy, mode = build_controller("dqn", "recover", args.scenario, dqn_model=model)
+    precision = str(meta.get("dqn_precision") or "fp32")
+    policy, mode = build_controller(
+        "dqn", "recover", args.scenario, dqn_model=model, dqn_precision=precision
+    )
     env = make_env("recover", args.scenario, mode, image_size)
     spec = env.unwrapped.task
     out = check_out_dir(args.out or RESULTS / f"dqn_failures_{args.scenario}")
@@ -311,6 +319,7 @@ def run(argv: list[str] | None = None) -> int:
         "label": args.label,
         "scenario": args.scenario,
         "model": model,
+        "precision": precision,
         "seed": int(meta["seed"]),
         "episodes": n,
         "failures": len(rows),
