@@ -50,7 +50,6 @@ from lapctl.evaluation.runner import make_env  # noqa: E402
 from lapctl.kinematics.actions import DISCRETE_ACTIONS  # noqa: E402
 from lapctl.sim.task_spec import TaskSpec  # noqa: E402
 
-RESULTS = Path(__file__).resolve().parent / "results"
 FEATURES = ("x", "y", "size")
 N_ACTIONS = len(DISCRETE_ACTIONS)
 
@@ -59,26 +58,55 @@ def _load_record(folder: Path) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     try:
         results = json.loads((folder / "results.json").read_text())
         meta = json.loads((folder / "meta.json").read_text())
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, NotADirectoryError) as exc:
         raise ConfigurationError(f"{folder} is not a recorded bench folder: {exc}") from exc
-    except json.JSONDecodeError as exc:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ConfigurationError(f"{folder}: unreadable record: {exc}") from exc
-    if not isinstance(results, list) or not isinstance(meta, dict):
+    if (
+        not isinstance(results, list)
+        or not all(isinstance(r, dict) for r in results)
+        or not isinstance(meta, dict)
+        or not all(isinstance(e, dict) for e in meta.get("controllers") or [])
+    ):
         raise ConfigurationError(f"{folder}: results.json / meta.json have the wrong shape")
+    seed = meta.get("seed")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ConfigurationError(f"{folder}: meta.json has no episode seed (got {seed!r})")
     return results, meta
 
 
 def _model_of(meta: dict[str, Any], label: str, scenario: str) -> str | None:
-    """The DQN checkpoint the record used for ``label`` in ``scenario`` (None: shipped)."""
-    for entry in meta.get("controllers") or []:
-        if entry.get("label") == label:
-            if entry.get("controller") != "dqn":
-                raise ConfigurationError(f"{label!r} is not a DQN controller in this record")
-            model = entry.get("dqn_model")
-            return model.get(scenario) if isinstance(model, dict) else model
-    if meta.get("controllers"):
-        raise ConfigurationError(f"the record has no controller labelled {label!r}")
-    return meta.get("dqn_model")
+    """The DQN checkpoint the record used for ``label`` in ``scenario`` (None: shipped).
+
+    A suite record lists its controllers with their models; a ``lapctl bench``
+    or ``lapctl eval`` record has one ``dqn_model`` (a path, or one per scenario).
+    """
+    entries = meta.get("controllers")
+    if entries:
+        chosen = [e for e in entries if e.get("label") == label]
+        if not chosen:
+            raise ConfigurationError(f"the record has no controller labelled {label!r}")
+        if chosen[0].get("controller") != "dqn":
+            raise ConfigurationError(f"{label!r} is not a DQN controller in this record")
+        model = chosen[0].get("dqn_model")
+    elif label != "dqn":
+        raise ConfigurationError(f"this record's only DQN is labelled 'dqn', not {label!r}")
+    else:
+        model = meta.get("dqn_model")
+    if isinstance(model, dict):
+        if scenario not in model:
+            raise ConfigurationError(f"the record has no DQN model for scenario {scenario}")
+        model = model[scenario]
+    if model is not None and not isinstance(model, str):
+        raise ConfigurationError(f"the record's DQN model is not a path: {model!r}")
+    return model
+
+
+def _same(a: float | None, b: Any) -> bool:
+    """Two final centre errors equal (``None``: the marker was lost)."""
+    if a is None or b is None:
+        return a is None and b is None
+    return bool(np.isclose(a, float(b), rtol=1e-9, atol=1e-6))
 
 
 def _out_of_box(features: np.ndarray, spec: TaskSpec) -> list[str]:
@@ -106,6 +134,11 @@ def replay(env: Any, policy: Any, seed: int, spec: TaskSpec) -> dict[str, Any]:
             break
     success = bool(info.get("success", False))
     ending = "success" if success else ("timeout" if truncated else "out of box")
+    target = np.asarray(info["target_features"], dtype=float)
+    width = obs.shape[1]
+    centre_err = (
+        float(np.linalg.norm(f[:2] - target[:2]) * width / 2) if np.all(np.isfinite(f)) else None
+    )
     return {
         "seed": int(seed),
         "start": start.tolist(),
@@ -116,6 +149,7 @@ def replay(env: Any, policy: Any, seed: int, spec: TaskSpec) -> dict[str, Any]:
         "actions": actions,
         "q_start": [round(float(v), 4) for v in q0],
         "last_features": feats[-1],
+        "final_center_error_px": centre_err,
     }
 
 
@@ -180,9 +214,7 @@ def _markdown(report: dict[str, Any]) -> str:
         f"model `{report['model'] or 'shipped'}`)  ",
         f"Commit: `{report['commit']}`",
         "",
-        f"{report['failures']} failures; every replay "
-        + ("failed again" if report["replays_agree"] else "did NOT reproduce the record")
-        + ".",
+        _agreement(report),
         "",
         "| episode | seed | start x | start y | start size | ending | steps | left by | actions "
         "| Q at start | actions that survive step 1 |",
@@ -220,6 +252,19 @@ def _markdown(report: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _agreement(report: dict[str, Any]) -> str:
+    n = report["failures"]
+    if n == 0:
+        return "No failures in this cell."
+    if report["replays_agree"]:
+        return (
+            f"{n} failures; every replay failed again, with the recorded final centre error "
+            "(the same episode)."
+        )
+    bad = [str(f["index"]) for f in report["episodes_failed"] if not f["matches_record"]]
+    return f"{n} failures; the replays of episodes {', '.join(bad)} did NOT reproduce the record."
+
+
 def _actions(actions: list[int]) -> str:
     if len(actions) <= 12:
         return " ".join(map(str, actions))
@@ -234,7 +279,7 @@ def run(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--all-starts", action="store_true", help="also draw every episode's start state"
     )
-    ap.add_argument("--out", type=Path, default=None, help="output folder")
+    ap.add_argument("--out", type=Path, required=True, help="output folder")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     results, meta = _load_record(args.results)
@@ -259,23 +304,32 @@ def run(argv: list[str] | None = None) -> int:
     n = len(success)
     model = _model_of(meta, args.label, args.scenario)
     image_size = int(cell_rec.get("image_size") or meta.get("image_size") or 128)
-    seeds = episode_seeds(int(meta["seed"]), Cell("dqn", "recover", args.scenario), n)
+    seeds = episode_seeds(meta["seed"], Cell("dqn", "recover", args.scenario), n)
     precision = str(meta.get("dqn_precision") or "fp32")
     policy, mode = build_controller(
         "dqn", "recover", args.scenario, dqn_model=model, dqn_precision=precision
     )
     env = make_env("recover", args.scenario, mode, image_size)
     spec = env.unwrapped.task
-    out = check_out_dir(args.out or RESULTS / f"dqn_failures_{args.scenario}")
+    out = check_out_dir(args.out)
     failed_idx = [i for i, s in enumerate(success) if not s]
+    recorded_err = cell_rec.get("episode_center_error_px")
+    if not isinstance(recorded_err, list) or len(recorded_err) != n:
+        recorded_err = None
     rows = []
     try:
         for i in failed_idx:
             r = replay(env, policy, seeds[i], spec)
             r["index"] = i
+            r["matches_record"] = not r["success"] and _same(
+                r["final_center_error_px"],
+                recorded_err[i] if recorded_err else r["final_center_error_px"],
+            )
             if r["ending"] == "out of box" and r["steps"] == 1:
                 r["one_step"] = one_step_outcomes(env, seeds[i])
-                r["survive_step1"] = [o["action"] for o in r["one_step"] if not o["ends"]]
+                r["survive_step1"] = [
+                    o["action"] for o in r["one_step"] if not o["ends"] or o["success"]
+                ]
             rows.append(r)
             print(
                 f"episode {i:5d} seed {seeds[i]:10d}: start {np.round(r['start'], 3).tolist()} "
@@ -320,10 +374,10 @@ def run(argv: list[str] | None = None) -> int:
         "scenario": args.scenario,
         "model": model,
         "precision": precision,
-        "seed": int(meta["seed"]),
+        "seed": meta["seed"],
         "episodes": n,
         "failures": len(rows),
-        "replays_agree": all(not r["success"] for r in rows),
+        "replays_agree": all(r["matches_record"] for r in rows),
         "classes": classes,
         "episodes_failed": rows,
         "starts": starts_info,

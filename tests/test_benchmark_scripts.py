@@ -253,6 +253,8 @@ def test_suite_runs_the_fine_tuned_models_beside_the_shipped_one(tmp_path):
 
 
 def test_dqn_failures_replays_every_recorded_failure(tmp_path, tiny_runs):
+    import shutil
+
     model = seed_dir(tiny_runs / "paper", 1) / "model.safetensors"
     record = tmp_path / "record"
     args = ["--episodes", "4", "--scenarios", "A", "--controllers", "dqn", "--no-plots"]
@@ -268,26 +270,27 @@ def test_dqn_failures_replays_every_recorded_failure(tmp_path, tiny_runs):
     )
     assert proc.returncode == 0, proc.stderr
     cell = json.loads((record / "results.json").read_text())[0]
-    out = tmp_path / "failures"
-    proc = run_script(
-        "dqn_failures.py",
-        "--results",
-        str(record),
-        "--all-starts",
-        "--out",
-        str(out),
-        cwd=tmp_path,
-    )
+
+    def failures(folder, *extra):
+        out = tmp_path / f"failures_{folder.name}"
+        proc = run_script(
+            "dqn_failures.py", "--results", str(folder), "--out", str(out), *extra, cwd=tmp_path
+        )
+        return proc, out
+
+    proc, out = failures(record, "--all-starts")
     assert proc.returncode == 0, proc.stderr
     report = json.loads((out / "failures.json").read_text())
     check_record(report, "dqn_failures.py")
     assert report["model"] == str(model) and report["episodes"] == 4
-    # the untrained model fails; every recorded failure is replayed and fails again
+    # the untrained model fails; every recorded failure is replayed and ends as recorded
     assert report["failures"] == 4 - cell["successes"] > 0
     assert report["replays_agree"]
     failed = [i for i, ok in enumerate(cell["episode_success"]) if not ok]
     assert [f["index"] for f in report["episodes_failed"]] == failed
     for f in report["episodes_failed"]:
+        recorded = cell["episode_center_error_px"][f["index"]]
+        assert f["final_center_error_px"] == pytest.approx(recorded, abs=1e-6)
         assert f["ending"] in ("timeout", "out of box") and f["steps"] == len(f["actions"])
         assert len(f["q_start"]) == 6 and len(f["start"]) == 3
         if f["ending"] == "out of box" and f["steps"] == 1:
@@ -296,18 +299,41 @@ def test_dqn_failures_replays_every_recorded_failure(tmp_path, tiny_runs):
     assert c["first_step"] + c["later"] + c["timeout"] == report["failures"]
     assert report["starts"]["n"] == 4 and (out / "failures.png").stat().st_size > 0
     assert "every replay failed again" in (out / "failures.md").read_text()
-    missing = run_script(
-        "dqn_failures.py", "--results", str(tmp_path / "nope"), "--out", str(out), cwd=tmp_path
-    )
-    assert missing.returncode == 2 and "not a recorded bench folder" in missing.stderr
-    other = run_script(
-        "dqn_failures.py",
-        "--results",
-        str(record),
-        "--label",
-        "random",
-        "--out",
-        str(out),
-        cwd=tmp_path,
-    )
-    assert other.returncode == 2 and "no recovery cell of 'random'" in other.stderr
+
+    # a lapctl bench / eval record: no controller list, one model per scenario
+    bench = tmp_path / "bench"
+    shutil.copytree(record, bench)
+    meta = json.loads((bench / "meta.json").read_text())
+    del meta["controllers"]
+    meta["dqn_model"] = {"A": str(model)}
+    (bench / "meta.json").write_text(json.dumps(meta))
+    proc, out_b = failures(bench)
+    assert proc.returncode == 0, proc.stderr
+    again = json.loads((out_b / "failures.json").read_text())
+    assert again["model"] == str(model) and again["episodes_failed"] == report["episodes_failed"]
+    other = tmp_path / "other"
+    shutil.copytree(bench, other)
+    cells = json.loads((other / "results.json").read_text())
+    cells[0]["controller"] = "ibvs"
+    (other / "results.json").write_text(json.dumps(cells))
+    proc, _ = failures(other, "--label", "ibvs")
+    assert proc.returncode == 2 and "only DQN is labelled 'dqn'" in proc.stderr
+
+    # a record whose seed is not the one its episodes came from does not reproduce
+    meta["seed"] = 1
+    (bench / "meta.json").write_text(json.dumps(meta))
+    proc, out_b = failures(bench)
+    assert proc.returncode == 1
+    assert "did NOT reproduce the record" in (out_b / "failures.md").read_text()
+
+    proc, _ = failures(tmp_path / "nope")
+    assert proc.returncode == 2 and "not a recorded bench folder" in proc.stderr
+    proc, _ = failures(record / "results.json")
+    assert proc.returncode == 2 and "not a recorded bench folder" in proc.stderr
+    proc, _ = failures(record, "--label", "random")
+    assert proc.returncode == 2 and "no recovery cell of 'random'" in proc.stderr
+    cells = json.loads((bench / "results.json").read_text())
+    del cells[0]["episode_success"]
+    (bench / "results.json").write_text(json.dumps(cells))
+    proc, _ = failures(bench)
+    assert proc.returncode == 2 and "lacks per-episode successes" in proc.stderr
