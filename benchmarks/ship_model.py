@@ -15,83 +15,99 @@ Reads ``RUN/model.safetensors`` and ``RUN/model.json`` (written by
 Usage::
 
     .venv/bin/python benchmarks/ship_model.py runs/dqn_ship eval-out [--train-command "..."]
+
+``--add-eval`` adds evaluations to a shipped model's card without touching the
+weights: ``ship_model.py --add-eval dqn_recover_C benchmarks/results/suite_scenarios_dqn_5000
+--label dqn-fine-tuned --scenarios C`` appends that record's ``dqn-fine-tuned``
+cells in C (a suite record holds several controllers; ``--label`` picks one).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
+import sys
+import tempfile
 from pathlib import Path
+from typing import Any
 
 MODELS = Path(__file__).resolve().parents[1] / "lapctl" / "assets" / "models"
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("run", type=Path)
-    ap.add_argument("eval", type=Path, nargs="+")
-    ap.add_argument("--train-command", default=None, help="the exact command that trained the run")
-    ap.add_argument("--wall-s", type=float, default=None, help="total training wall time (s)")
-    ap.add_argument(
-        "--code-commit",
-        default=None,
-        help="the commit whose training code the run used, when it differs from the one recorded at the end",
-    )
-    ap.add_argument("--note", default=None, help="a note for the card (how the run was made)")
-    ap.add_argument(
-        "--name",
-        default="dqn_recover",
-        help="file stem under lapctl/assets/models/ (default dqn_recover, the shipped model; "
-        "dqn_recover_C for the model fine-tuned on scenario C)",
-    )
-    args = ap.parse_args()
-    card = json.loads((args.run / "model.json").read_text())
-    if args.train_command:
-        card["command"] = args.train_command
-    if args.wall_s is not None:
-        card["wall_s_total"] = args.wall_s
-    if args.code_commit:
-        card["git_commit_recorded_at_end"] = card["git_commit"]
-        card["git_commit"] = args.code_commit
-    if args.note:
-        card["note"] = args.note
-    evals = []
-    for ev in args.eval:
-        meta = json.loads((ev / "meta.json").read_text())
-        cells = json.loads((ev / "results.json").read_text())
-        evals.append(
-            {
-                "command": meta["command"],
-                "commit": meta.get("commit"),
-                "seed": meta["seed"],
-                "cells": [
-                    {
-                        k: c[k]
-                        for k in (
-                            "task",
-                            "scenario",
-                            "trajectory",
-                            "episodes",
-                            "successes",
-                            "success_rate",
-                            "ci95",
-                            "mean_steps",
-                            "center_error_px",
-                        )
-                    }
-                    for c in cells
-                ],
-            }
+CELL_KEYS = (
+    "task",
+    "scenario",
+    "trajectory",
+    "episodes",
+    "successes",
+    "success_rate",
+    "ci95",
+    "mean_steps",
+    "center_error_px",
+)
+
+
+class ShipError(Exception):
+    """A bad argument or record: one line, exit status 2."""
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ShipError(f"cannot read {path}: {exc}") from exc
+
+
+def eval_entry(ev: Path, label: str | None = None, scenarios: list[str] | None = None) -> dict:
+    """One evaluation record (``lapctl eval`` / ``lapctl bench`` / a suite script) for a card.
+
+    ``label`` keeps the cells of one controller (a suite record holds several);
+    ``scenarios`` keeps those scenarios only.
+    """
+    meta = _read_json(ev / "meta.json")
+    cells = _read_json(ev / "results.json")
+    if not isinstance(meta, dict) or not isinstance(cells, list):
+        raise ShipError(f"{ev}: not a results record")
+    labels = {c.get("controller") for c in cells}
+    if label is None and len(labels) > 1:
+        raise ShipError(f"{ev} holds {', '.join(sorted(map(str, labels)))}: pick one with --label")
+    chosen = [
+        c
+        for c in cells
+        if (label is None or c.get("controller") == label)
+        and (scenarios is None or c.get("scenario") in scenarios)
+    ]
+    if not chosen:
+        raise ShipError(
+            f"{ev}: no cells of {label or 'the controller'} in {scenarios or 'any scenario'}"
         )
-    card["evaluation"] = evals
-    MODELS.mkdir(parents=True, exist_ok=True)
-    name = args.name
-    if not name or "/" in name or name.startswith("."):
-        ap.error(f"--name must be a plain file stem, got {name!r}")
-    shutil.copyfile(args.run / "model.safetensors", MODELS / f"{name}.safetensors")
-    (MODELS / f"{name}.json").write_text(json.dumps(card, indent=2, sort_keys=True) + "\n")
-    card_md = "MODEL_CARD.md" if name == "dqn_recover" else f"MODEL_CARD_{name}.md"
+    try:
+        return {
+            "command": meta["command"],
+            "commit": meta.get("commit"),
+            "seed": meta["seed"],
+            **({"label": label} if label else {}),
+            "cells": [{k: c[k] for k in CELL_KEYS} for c in chosen],
+        }
+    except KeyError as exc:
+        raise ShipError(f"{ev}: the record lacks {exc}") from exc
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def card_markdown(name: str, card: dict) -> str:
+    """The model card for people."""
     lines = [
         f"# Model card: lapctl shipped DQN (`{name}.safetensors`)",
         "",
@@ -102,6 +118,7 @@ def main() -> None:
         "## Training",
         "",
         f"- command: `{card['command']}`",
+        *([f"- ({card['command_note']})"] if card.get("command_note") else []),
         f"- preset: `{card['preset']}`, task `{card['task']}`, scenario `{card['scenario']}`, seed {card['seed']}",
         f"- episodes: {card['episodes']}, env steps: {card['total_steps']}, updates: {card['updates']}",
         f"- success in the last 100 training episodes: {100 * card['success_rate_last_100']:.0f} %",
@@ -115,9 +132,10 @@ def main() -> None:
         "## Evaluation (fresh seeds, never seen in training)",
         "",
     ]
-    for ev in evals:
+    for ev in card["evaluation"]:
+        shown = f" (rows labelled `{ev['label']}`)" if ev.get("label") else ""
         lines += [
-            f"Command: `{ev['command']}` (commit `{ev['commit']}`)",
+            f"Command: `{ev['command']}` (commit `{ev['commit']}`){shown}",
             "",
             "| task | scenario | trajectory | episodes | success | 95 % Wilson CI | mean steps |",
             "|---|---|---|---:|---:|---|---:|",
@@ -129,9 +147,99 @@ def main() -> None:
                 f"{100 * c['success_rate']:.2f} % | [{100 * lo:.2f}, {100 * hi:.2f}] | {c['mean_steps']:.1f} |"
             )
         lines.append("")
-    (MODELS / card_md).write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    return "\n".join(lines) + "\n"
+
+
+def _card_md_path(models: Path, name: str) -> Path:
+    return models / ("MODEL_CARD.md" if name == "dqn_recover" else f"MODEL_CARD_{name}.md")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run", type=Path, nargs="?", help="the run folder (not with --add-eval)")
+    ap.add_argument("eval", type=Path, nargs="*", help="evaluation records for the card")
+    ap.add_argument("--train-command", default=None, help="the exact command that trained the run")
+    ap.add_argument("--wall-s", type=float, default=None, help="total training wall time (s)")
+    ap.add_argument(
+        "--code-commit",
+        default=None,
+        help="the commit whose training code the run used, when it differs from the one recorded at the end",
+    )
+    ap.add_argument("--note", default=None, help="a note for the card (how the run was made)")
+    ap.add_argument(
+        "--command-note", default=None, help="a remark on the training command, shown beside it"
+    )
+    ap.add_argument(
+        "--name",
+        default="dqn_recover",
+        help="file stem under lapctl/assets/models/ (default dqn_recover, the shipped model; "
+        "dqn_recover_C for the model fine-tuned on scenario C)",
+    )
+    ap.add_argument(
+        "--add-eval",
+        metavar="NAME",
+        default=None,
+        help="add the evaluation records to the card of shipped model NAME (weights untouched)",
+    )
+    ap.add_argument("--label", default=None, help="the controller label to take from a record")
+    ap.add_argument(
+        "--scenarios", default=None, help="comma-separated scenarios to take from a record"
+    )
+    ap.add_argument("--models-dir", type=Path, default=MODELS, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    try:
+        return _run(args)
+    except ShipError as exc:
+        print(f"ship_model.py: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
+    models: Path = args.models_dir
+    scenarios = [s for s in args.scenarios.split(",") if s] if args.scenarios else None
+    if args.add_eval is not None:
+        name = args.add_eval
+        records = [p for p in (args.run, *args.eval) if p is not None]
+        if not records:
+            raise ShipError("--add-eval needs at least one evaluation record")
+        card_path = models / f"{name}.json"
+        if not (models / f"{name}.safetensors").is_file() or not card_path.is_file():
+            raise ShipError(f"no shipped model {name!r} with a card in {models}")
+        card = _read_json(card_path)
+        new = [eval_entry(ev, args.label, scenarios) for ev in records]
+        known = {(e["command"], e.get("label")) for e in card["evaluation"]}
+        card["evaluation"] += [e for e in new if (e["command"], e.get("label")) not in known]
+        _atomic_write(card_path, json.dumps(card, indent=2, sort_keys=True) + "\n")
+        md = card_markdown(name, card)
+        _atomic_write(_card_md_path(models, name), md)
+        print(md)
+        return 0
+    if args.run is None or not args.eval:
+        raise ShipError("give a run folder and at least one evaluation record")
+    name = args.name
+    if not name or "/" in name or name.startswith("."):
+        raise ShipError(f"--name must be a plain file stem, got {name!r}")
+    card = _read_json(args.run / "model.json")
+    if args.train_command:
+        card["command"] = args.train_command
+    if args.wall_s is not None:
+        card["wall_s_total"] = args.wall_s
+    if args.code_commit:
+        card["git_commit_recorded_at_end"] = card["git_commit"]
+        card["git_commit"] = args.code_commit
+    if args.note:
+        card["note"] = args.note
+    if args.command_note:
+        card["command_note"] = args.command_note
+    card["evaluation"] = [eval_entry(ev, args.label, scenarios) for ev in args.eval]
+    models.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(args.run / "model.safetensors", models / f"{name}.safetensors")
+    _atomic_write(models / f"{name}.json", json.dumps(card, indent=2, sort_keys=True) + "\n")
+    md = card_markdown(name, card)
+    _atomic_write(_card_md_path(models, name), md)
+    print(md)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

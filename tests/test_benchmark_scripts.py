@@ -337,3 +337,59 @@ def test_dqn_failures_replays_every_recorded_failure(tmp_path, tiny_runs):
     (bench / "results.json").write_text(json.dumps(cells))
     proc, _ = failures(bench)
     assert proc.returncode == 2 and "lacks per-episode successes" in proc.stderr
+
+
+def _fake_record(folder, cells, command="suite"):
+    folder.mkdir(parents=True)
+    keys = dict(trajectory="-", success_rate=0.5, ci95=[0.1, 0.9], mean_steps=7.0)
+    rows = [
+        dict(keys, controller=c, task="recover", scenario=s, episodes=4, successes=2,
+             center_error_px=3.0)
+        for c, s in cells
+    ]  # fmt: skip
+    (folder / "results.json").write_text(json.dumps(rows))
+    (folder / "meta.json").write_text(json.dumps({"command": command, "commit": None, "seed": 0}))
+
+
+def test_ship_model_writes_and_extends_cards(tmp_path, tiny_runs):
+    import shutil
+
+    models = tmp_path / "models"
+    run = seed_dir(tiny_runs / "paper", 1)
+    ev = tmp_path / "eval"
+    _fake_record(ev, [("dqn", "A")], command="lapctl eval tiny")
+    ship = ["--models-dir", str(models), "--name", "tiny"]
+    proc = run_script(
+        "ship_model.py", str(run), str(ev), *ship, "--command-note", "hi", cwd=tmp_path
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert (models / "tiny.safetensors").read_bytes() == (run / "model.safetensors").read_bytes()
+    card = json.loads((models / "tiny.json").read_text())
+    assert [e["command"] for e in card["evaluation"]] == ["lapctl eval tiny"]
+    md = (models / "MODEL_CARD_tiny.md").read_text()
+    assert "- (hi)" in md and "| recover | A | - | 4 | 50.00 % | [10.00, 90.00] | 7.0 |" in md
+
+    suite = tmp_path / "suite"
+    _fake_record(suite, [("dqn", "A"), ("dqn", "B"), ("dqn-fine-tuned", "B")])
+    add = ["--add-eval", "tiny", str(suite), "--models-dir", str(models)]
+    proc = run_script("ship_model.py", *add, cwd=tmp_path)
+    assert proc.returncode == 2 and "pick one with --label" in proc.stderr
+    weights = (models / "tiny.safetensors").stat().st_mtime_ns
+    for _ in range(2):  # adding the same record twice keeps one copy
+        proc = run_script(
+            "ship_model.py", *add, "--label", "dqn-fine-tuned", "--scenarios", "B", cwd=tmp_path
+        )
+        assert proc.returncode == 0, proc.stderr
+    card = json.loads((models / "tiny.json").read_text())
+    assert len(card["evaluation"]) == 2 and card["evaluation"][1]["label"] == "dqn-fine-tuned"
+    assert [c["scenario"] for c in card["evaluation"][1]["cells"]] == ["B"]
+    md2 = (models / "MODEL_CARD_tiny.md").read_text()
+    assert md2.startswith(md.rstrip("\n")) and "(rows labelled `dqn-fine-tuned`)" in md2
+    assert (models / "tiny.safetensors").stat().st_mtime_ns == weights
+    proc = run_script(
+        "ship_model.py", "--add-eval", "nope", str(suite), "--models-dir", str(models), cwd=tmp_path
+    )
+    assert proc.returncode == 2 and "no shipped model 'nope'" in proc.stderr
+    shutil.rmtree(suite)
+    proc = run_script("ship_model.py", *add, "--label", "dqn", cwd=tmp_path)
+    assert proc.returncode == 2 and "cannot read" in proc.stderr
