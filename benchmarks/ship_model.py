@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -68,7 +67,11 @@ def eval_entry(ev: Path, label: str | None = None, scenarios: list[str] | None =
     """
     meta = _read_json(ev / "meta.json")
     cells = _read_json(ev / "results.json")
-    if not isinstance(meta, dict) or not isinstance(cells, list):
+    if (
+        not isinstance(meta, dict)
+        or not isinstance(cells, list)
+        or not all(isinstance(c, dict) for c in cells)
+    ):
         raise ShipError(f"{ev}: not a results record")
     labels = {c.get("controller") for c in cells}
     if label is None and len(labels) > 1:
@@ -80,11 +83,10 @@ def eval_entry(ev: Path, label: str | None = None, scenarios: list[str] | None =
         and (scenarios is None or c.get("scenario") in scenarios)
     ]
     if not chosen:
-        raise ShipError(
-            f"{ev}: no cells of {label or 'the controller'} in {scenarios or 'any scenario'}"
-        )
+        where = ", ".join(scenarios) if scenarios else "any scenario"
+        raise ShipError(f"{ev}: no cells of {label or 'the controller'} in {where}")
     try:
-        return {
+        entry = {
             "command": meta["command"],
             "commit": meta.get("commit"),
             "seed": meta["seed"],
@@ -93,13 +95,33 @@ def eval_entry(ev: Path, label: str | None = None, scenarios: list[str] | None =
         }
     except KeyError as exc:
         raise ShipError(f"{ev}: the record lacks {exc}") from exc
+    for c in entry["cells"]:
+        ci = c["ci95"]
+        if not (isinstance(ci, list) and len(ci) == 2 and all(isinstance(v, float) for v in ci)):
+            raise ShipError(f"{ev}: a cell's ci95 is not a pair of numbers: {ci!r}")
+    return entry
 
 
-def _atomic_write(path: Path, text: str) -> None:
+def _same_eval(a: dict, b: dict) -> bool:
+    """The same record and the same cells (an entry without a label is its only controller's)."""
+
+    def key(e: dict) -> tuple:
+        cells = frozenset((c["task"], c["scenario"], c["trajectory"]) for c in e["cells"])
+        return (e["command"], e.get("commit"), e.get("seed"), cells)
+
+    labels = {a.get("label"), b.get("label")} - {None}
+    return key(a) == key(b) and len(labels) <= 1
+
+
+def _atomic_write(path: Path, data: str | bytes) -> None:
+    """Write through a temporary file and a rename; the file gets the usual 0644-style mode."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data.encode("utf-8") if isinstance(data, str) else data)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -186,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
         "--scenarios", default=None, help="comma-separated scenarios to take from a record"
     )
     ap.add_argument("--models-dir", type=Path, default=MODELS, help=argparse.SUPPRESS)
-    args = ap.parse_args(argv)
+    args = ap.parse_intermixed_args(argv)
     try:
         return _run(args)
     except ShipError as exc:
@@ -198,6 +220,20 @@ def _run(args: argparse.Namespace) -> int:
     models: Path = args.models_dir
     scenarios = [s for s in args.scenarios.split(",") if s] if args.scenarios else None
     if args.add_eval is not None:
+        ship_only = [
+            flag
+            for flag, value in (
+                ("--name", args.name != "dqn_recover"),
+                ("--train-command", args.train_command),
+                ("--wall-s", args.wall_s is not None),
+                ("--code-commit", args.code_commit),
+                ("--note", args.note),
+                ("--command-note", args.command_note),
+            )
+            if value
+        ]
+        if ship_only:
+            raise ShipError(f"{', '.join(ship_only)}: not with --add-eval (the card keeps its own)")
         name = args.add_eval
         records = [p for p in (args.run, *args.eval) if p is not None]
         if not records:
@@ -206,13 +242,15 @@ def _run(args: argparse.Namespace) -> int:
         if not (models / f"{name}.safetensors").is_file() or not card_path.is_file():
             raise ShipError(f"no shipped model {name!r} with a card in {models}")
         card = _read_json(card_path)
-        new = [eval_entry(ev, args.label, scenarios) for ev in records]
-        known = {(e["command"], e.get("label")) for e in card["evaluation"]}
-        card["evaluation"] += [e for e in new if (e["command"], e.get("label")) not in known]
-        _atomic_write(card_path, json.dumps(card, indent=2, sort_keys=True) + "\n")
-        md = card_markdown(name, card)
-        _atomic_write(_card_md_path(models, name), md)
-        print(md)
+        if not isinstance(card, dict) or not isinstance(card.get("evaluation"), list):
+            raise ShipError(f"{card_path}: not a model card (no evaluation list)")
+        for ev in records:
+            entry = eval_entry(ev, args.label, scenarios)
+            if any(_same_eval(entry, old) for old in card["evaluation"]):
+                print(f"ship_model.py: {ev}: already on the card, skipped", file=sys.stderr)
+                continue
+            card["evaluation"].append(entry)
+        _write_card(models, name, card)
         return 0
     if args.run is None or not args.eval:
         raise ShipError("give a run folder and at least one evaluation record")
@@ -220,25 +258,40 @@ def _run(args: argparse.Namespace) -> int:
     if not name or "/" in name or name.startswith("."):
         raise ShipError(f"--name must be a plain file stem, got {name!r}")
     card = _read_json(args.run / "model.json")
+    if not isinstance(card, dict):
+        raise ShipError(f"{args.run / 'model.json'}: not a model card")
     if args.train_command:
         card["command"] = args.train_command
     if args.wall_s is not None:
         card["wall_s_total"] = args.wall_s
     if args.code_commit:
-        card["git_commit_recorded_at_end"] = card["git_commit"]
+        card["git_commit_recorded_at_end"] = card.get("git_commit")
         card["git_commit"] = args.code_commit
     if args.note:
         card["note"] = args.note
     if args.command_note:
         card["command_note"] = args.command_note
     card["evaluation"] = [eval_entry(ev, args.label, scenarios) for ev in args.eval]
+    try:
+        weights = (args.run / "model.safetensors").read_bytes()
+    except OSError as exc:
+        raise ShipError(f"cannot read the run's weights: {exc}") from exc
     models.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(args.run / "model.safetensors", models / f"{name}.safetensors")
+    _write_card(models, name, card, weights)
+    return 0
+
+
+def _write_card(models: Path, name: str, card: dict, weights: bytes | None = None) -> None:
+    """Render first (a card that cannot be rendered writes nothing), then write each file atomically."""
+    try:
+        md = card_markdown(name, card)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ShipError(f"the card of {name!r} lacks or mangles a field: {exc!r}") from exc
+    if weights is not None:
+        _atomic_write(models / f"{name}.safetensors", weights)
     _atomic_write(models / f"{name}.json", json.dumps(card, indent=2, sort_keys=True) + "\n")
-    md = card_markdown(name, card)
     _atomic_write(_card_md_path(models, name), md)
     print(md)
-    return 0
 
 
 if __name__ == "__main__":

@@ -274,6 +274,7 @@ def run_suite(
             plan.append((entry, b.cell))
             batches.append(dataclasses.replace(b, index=len(batches)))
     total = sum(len(b.seeds) for b in batches)
+    commit = git_commit()  # the code that runs, not whatever HEAD is when it ends
     t0 = time.perf_counter()
     with tqdm(total=total, unit="ep", desc=name, disable=args.quiet, file=sys.stderr) as bar:
         per_batch = run_cells(
@@ -319,7 +320,7 @@ def run_suite(
     meta = {
         "suite": name,
         "command": command_line(),
-        "commit": git_commit(),
+        "commit": commit,
         "machine": machine(),
         "seed": args.seed,
         "backend": args.backend,

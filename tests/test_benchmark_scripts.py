@@ -358,38 +358,70 @@ def test_ship_model_writes_and_extends_cards(tmp_path, tiny_runs):
     run = seed_dir(tiny_runs / "paper", 1)
     ev = tmp_path / "eval"
     _fake_record(ev, [("dqn", "A")], command="lapctl eval tiny")
-    ship = ["--models-dir", str(models), "--name", "tiny"]
-    proc = run_script(
-        "ship_model.py", str(run), str(ev), *ship, "--command-note", "hi", cwd=tmp_path
-    )
+    # options may come between the run and the records
+    ship = ["--models-dir", str(models), "--command-note", "hi", str(ev)]
+    proc = run_script("ship_model.py", str(run), "--name", "tiny", *ship, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert (models / "tiny.safetensors").read_bytes() == (run / "model.safetensors").read_bytes()
+    assert (models / "tiny.json").stat().st_mode & 0o044 == 0o044  # readable by all, as before
     card = json.loads((models / "tiny.json").read_text())
     assert [e["command"] for e in card["evaluation"]] == ["lapctl eval tiny"]
     md = (models / "MODEL_CARD_tiny.md").read_text()
     assert "- (hi)" in md and "| recover | A | - | 4 | 50.00 % | [10.00, 90.00] | 7.0 |" in md
 
     suite = tmp_path / "suite"
-    _fake_record(suite, [("dqn", "A"), ("dqn", "B"), ("dqn-fine-tuned", "B")])
+    cells = [("dqn", "A"), ("dqn", "B"), ("dqn-fine-tuned", "A"), ("dqn-fine-tuned", "B")]
+    _fake_record(suite, cells)
     add = ["--add-eval", "tiny", str(suite), "--models-dir", str(models)]
     proc = run_script("ship_model.py", *add, cwd=tmp_path)
     assert proc.returncode == 2 and "pick one with --label" in proc.stderr
     weights = (models / "tiny.safetensors").stat().st_mtime_ns
-    for _ in range(2):  # adding the same record twice keeps one copy
-        proc = run_script(
-            "ship_model.py", *add, "--label", "dqn-fine-tuned", "--scenarios", "B", cwd=tmp_path
-        )
-        assert proc.returncode == 0, proc.stderr
+    fine_b = [*add, "--label", "dqn-fine-tuned", "--scenarios", "B"]
+    proc = run_script("ship_model.py", *fine_b, str(suite), cwd=tmp_path)  # twice in one call
+    assert proc.returncode == 0, proc.stderr
+    proc = run_script("ship_model.py", *fine_b, cwd=tmp_path)  # and again
+    assert proc.returncode == 0 and "already on the card" in proc.stderr
     card = json.loads((models / "tiny.json").read_text())
     assert len(card["evaluation"]) == 2 and card["evaluation"][1]["label"] == "dqn-fine-tuned"
     assert [c["scenario"] for c in card["evaluation"][1]["cells"]] == ["B"]
+    # other cells of the same record, or another controller's, are new evaluations
+    proc = run_script("ship_model.py", *add, "--label", "dqn-fine-tuned", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    proc = run_script("ship_model.py", *add, "--label", "dqn", "--scenarios", "B", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    card = json.loads((models / "tiny.json").read_text())
+    assert [(e.get("label"), [c["scenario"] for c in e["cells"]]) for e in card["evaluation"]] == [
+        (None, ["A"]),
+        ("dqn-fine-tuned", ["B"]),
+        ("dqn-fine-tuned", ["A", "B"]),
+        ("dqn", ["B"]),
+    ]
     md2 = (models / "MODEL_CARD_tiny.md").read_text()
     assert md2.startswith(md.rstrip("\n")) and "(rows labelled `dqn-fine-tuned`)" in md2
     assert (models / "tiny.safetensors").stat().st_mtime_ns == weights
-    proc = run_script(
-        "ship_model.py", "--add-eval", "nope", str(suite), "--models-dir", str(models), cwd=tmp_path
-    )
-    assert proc.returncode == 2 and "no shipped model 'nope'" in proc.stderr
+
+    def fails(*args, message):
+        proc = run_script("ship_model.py", *args, cwd=tmp_path)
+        assert proc.returncode == 2 and message in proc.stderr, proc.stderr
+        assert "Traceback" not in proc.stderr
+
+    fails("--add-eval", "nope", str(suite), "--models-dir", str(models), message="no shipped model")
+    fails(*add, "--label", "dqn", "--note", "x", message="--note: not with --add-eval")
+    fails(*add, "--label", "nobody", message="no cells of nobody")
+    bad = tmp_path / "bad"
+    _fake_record(bad, [("dqn", "A")])
+    (bad / "results.json").write_text("[1, 2]")
+    fails("--add-eval", "tiny", str(bad), "--models-dir", str(models), message="not a results")
+    empty_run = tmp_path / "empty_run"
+    empty_run.mkdir()
+    shutil.copy(run / "model.json", empty_run / "model.json")
+    fails(str(empty_run), str(ev), "--models-dir", str(models), message="cannot read the run's")
+    partial = json.loads((run / "model.json").read_text())
+    del partial["preset"]
+    (empty_run / "model.json").write_text(json.dumps(partial))
+    shutil.copy(run / "model.safetensors", empty_run / "model.safetensors")
+    out2 = tmp_path / "models2"
+    fails(str(empty_run), str(ev), "--models-dir", str(out2), message="lacks or mangles")
+    assert not out2.exists() or not any(out2.iterdir())  # nothing half-written
     shutil.rmtree(suite)
-    proc = run_script("ship_model.py", *add, "--label", "dqn", cwd=tmp_path)
-    assert proc.returncode == 2 and "cannot read" in proc.stderr
+    fails(*add, "--label", "dqn", message="cannot read")

@@ -212,6 +212,7 @@ def run(args: argparse.Namespace) -> int:
         args.dqn_precision,
     )
     total = sum(len(b.seeds) for b in batches)
+    commit = _git_commit()  # the code that runs, not whatever HEAD is when it ends
     t0 = time.perf_counter()
     with tqdm(
         total=total, unit="ep", desc="lapctl bench", disable=args.quiet, file=sys.stderr
@@ -232,7 +233,7 @@ def run(args: argparse.Namespace) -> int:
         "command": "lapctl " + " ".join(shlex.quote(a) for a in sys.argv[1:])
         if sys.argv[0].endswith("lapctl")
         else " ".join(shlex.quote(a) for a in sys.argv),
-        "commit": _git_commit(),
+        "commit": commit,
         "machine": {
             "platform": platform.platform(),
             "processor": platform.processor(),
