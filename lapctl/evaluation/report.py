@@ -14,7 +14,7 @@ from typing import Any
 from lapctl.errors import ConfigurationError
 from lapctl.evaluation.summary import CellResult
 
-__all__ = ["write_results", "markdown_table", "atomic_write_text", "check_out_dir", "CSV_FIELDS"]
+__all__ = ["write_results", "markdown_table", "atomic_write_text", "atomic_write_bytes", "check_out_dir", "CSV_FIELDS"]
 
 #: Columns of ``results.csv``, in order.
 CSV_FIELDS: tuple[str, ...] = (
@@ -41,10 +41,22 @@ def check_out_dir(out: str | os.PathLike[str]) -> Path:
 
 def atomic_write_text(path: Path, text: str) -> None:
     """Write ``text`` to ``path`` through a temporary file and a rename."""
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename.
+
+    The file gets the mode a plain ``open`` would give it (``0o666`` less the
+    umask), not the ``0o600`` of the temporary file.
+    """
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
