@@ -14,7 +14,14 @@ from typing import Any
 from lapctl.errors import ConfigurationError
 from lapctl.evaluation.summary import CellResult
 
-__all__ = ["write_results", "markdown_table", "atomic_write_text", "atomic_write_bytes", "check_out_dir", "CSV_FIELDS"]
+__all__ = [
+    "write_results",
+    "markdown_table",
+    "atomic_write_text",
+    "atomic_write_bytes",
+    "check_out_dir",
+    "CSV_FIELDS",
+]
 
 #: Columns of ``results.csv``, in order.
 CSV_FIELDS: tuple[str, ...] = (
