@@ -23,7 +23,6 @@ import platform
 import shlex
 import subprocess
 import sys
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from lapctl.errors import ConfigurationError, LapctlError
+from lapctl.evaluation.journal import RunJournal
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -105,6 +105,12 @@ def add_common_arguments(p: argparse.ArgumentParser, name: str) -> None:
         "--out",
         default=str(RESULTS / name),
         help=f"output folder (default benchmarks/results/{name})",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the unfinished run in --out (its partial.jsonl): only the missing "
+        "batches play",
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -275,16 +281,64 @@ def run_suite(
             batches.append(dataclasses.replace(b, index=len(batches)))
     total = sum(len(b.seeds) for b in batches)
     commit = git_commit()  # the code that runs, not whatever HEAD is when it ends
-    t0 = time.perf_counter()
-    with tqdm(total=total, unit="ep", desc=name, disable=args.quiet, file=sys.stderr) as bar:
-        per_batch = run_cells(
-            batches,
-            backend=args.backend,
-            workers=args.workers,
-            address=args.address,
-            progress=bar.update,
+    plan_settings = {
+        "suite": name,
+        "task": task,
+        "controllers": [dataclasses.asdict(e) for e in entries],
+        "scenarios": list(args.scenarios),
+        "trajectories": list(trajectories),
+        "episodes_per_cell": episodes,
+        "seed": args.seed,
+        "batch_size": args.batch_size,
+        "image_size": args.image_size,
+    }
+    keys = [
+        f"{entry.label}|{b.cell.key}|{b.dqn_model}|{','.join(map(str, b.seeds))}"
+        for (entry, _), b in zip(plan, batches, strict=True)
+    ]
+    journal = RunJournal.open(
+        out,
+        plan_settings,
+        keys,
+        resume=args.resume,
+        segment={"commit": commit, "command": command_line()},
+    )
+    per_batch: list[list[Any]] = [journal.done.get(i, []) for i in range(len(batches))]
+    todo = [b for b in batches if b.index not in journal.done]
+    ahead = total - sum(len(b.seeds) for b in todo)
+    if journal.done:
+        print(
+            f"resuming: {len(journal.done)} of {len(batches)} batches ({ahead} of {total} "
+            f"episodes) are in {journal.path}",
+            file=sys.stderr,
         )
-    wall_s = time.perf_counter() - t0
+    local = [dataclasses.replace(b, index=k) for k, b in enumerate(todo)]
+
+    def finished(k: int, results: list[Any]) -> None:
+        journal.record(todo[k].index, results)
+        per_batch[todo[k].index] = results
+
+    try:
+        with tqdm(
+            total=total, initial=ahead, unit="ep", desc=name, disable=args.quiet, file=sys.stderr
+        ) as bar:
+            run_cells(
+                local,
+                backend=args.backend,
+                workers=args.workers,
+                address=args.address,
+                progress=bar.update,
+                on_batch=finished,
+            )
+    except KeyboardInterrupt:
+        journal.close()
+        raise LapctlError(
+            f"interrupted; the finished batches are kept in {journal.path}: run the same "
+            "command with --resume to play the rest"
+        ) from None
+    finally:
+        journal.close()
+    wall_s = journal.wall_s()
     grouped: dict[tuple[str, Any], list[Any]] = {}
     for (entry, cell), results in zip(plan, per_batch, strict=True):
         grouped.setdefault((entry.label, cell), []).extend(results)
@@ -317,10 +371,13 @@ def run_suite(
                 "env_step_ms": s.env_step_ms,
             }
         )
+    commits = list(dict.fromkeys(seg.get("commit") for seg in journal.segments))
     meta = {
         "suite": name,
-        "command": command_line(),
-        "commit": commit,
+        # the first start's command and commit: the run from scratch (a resume's are in
+        # "segments")
+        "command": journal.segments[0].get("command", command_line()),
+        "commit": journal.segments[0].get("commit"),
         "machine": machine(),
         "seed": args.seed,
         "backend": args.backend,
@@ -330,10 +387,17 @@ def run_suite(
         "controllers": [dataclasses.asdict(e) for e in entries],
         "wall_s": round(wall_s, 3),
     }
+    if len(journal.segments) > 1:
+        # a resumed run: each start with its commit and time (an earlier start's time
+        # runs up to its last saved batch)
+        meta["segments"] = journal.segment_record()
+        if len(commits) > 1:
+            meta["commits"] = commits
     write_results(summaries, out, meta, plots=not args.no_plots)
     table = suite_table(rows)
     atomic_write_text(out / "suite.json", json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n")
     atomic_write_text(out / "suite.md", suite_markdown(name, meta, table))
+    journal.finish()
     print(table)
     print(f"{total} episodes in {wall_s:.1f} s ({args.backend}, {args.workers} workers); {out}/")
     return summaries, rows, out

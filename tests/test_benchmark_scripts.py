@@ -425,3 +425,55 @@ def test_ship_model_writes_and_extends_cards(tmp_path, tiny_runs):
     assert not out2.exists() or not any(out2.iterdir())  # nothing half-written
     shutil.rmtree(suite)
     fails(*add, "--label", "dqn", message="cannot read")
+
+
+def test_a_killed_suite_run_resumes_to_the_same_record(tmp_path):
+    """SIGKILL mid-run, then --resume: only the missing batches play, the record is the same."""
+    import signal
+    import time
+
+    args = ["--controllers", "random", "--scenarios", "A", "--episodes", "16", "--batch-size", "2"]
+    whole = tmp_path / "whole"
+    proc = run_script("suite_scenarios.py", *args, *SMALL, "--out", str(whole), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert not (whole / "partial.jsonl").exists()  # a finished run leaves no journal
+
+    cut = tmp_path / "cut"
+    journal = cut / "partial.jsonl"
+    killed = subprocess.Popen(
+        [sys.executable, str(BENCHMARKS / "suite_scenarios.py"), *args, *SMALL, "--out", str(cut)],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and killed.poll() is None:
+            if journal.exists() and journal.read_text().count('"batch"') >= 2:
+                break
+            time.sleep(0.02)
+        assert killed.poll() is None, "the run finished before it could be cut off"
+        killed.send_signal(signal.SIGKILL)
+        killed.wait(timeout=30)
+    finally:
+        if killed.poll() is None:
+            killed.kill()
+    saved = journal.read_text().count('"batch"')
+    assert 2 <= saved < 8 and not (cut / "results.json").exists()
+
+    again = run_script("suite_scenarios.py", *args, *SMALL, "--out", str(cut), cwd=tmp_path)
+    assert again.returncode == 2 and "--resume" in again.stderr  # never overwritten silently
+    resumed = run_script(
+        "suite_scenarios.py", *args, *SMALL, "--out", str(cut), "--resume", cwd=tmp_path
+    )
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"resuming: {saved} of 8 batches" in resumed.stderr
+    assert not journal.exists()
+    a = json.loads((whole / "results.json").read_text())
+    b = json.loads((cut / "results.json").read_text())
+    for key in ("episode_success", "episode_center_error_px", "successes", "mean_steps"):
+        assert a[0][key] == b[0][key], key
+    meta = json.loads((cut / "suite.json").read_text())["meta"]
+    first, then = (s["command"] for s in meta["segments"])
+    assert meta["command"] == first and "--resume" not in first and then == first + " --resume"
+    assert meta["wall_s"] >= meta["segments"][1]["wall_s"] > 0

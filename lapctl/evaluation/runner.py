@@ -148,6 +148,7 @@ def run_cells(
     workers: int = 2,
     address: str | None = None,
     progress: Callable[[int], None] | None = None,
+    on_batch: Callable[[int, list[EpisodeResult]], None] | None = None,
 ) -> list[list[EpisodeResult]]:
     """Run all batches; returns the results in batch order.
 
@@ -158,6 +159,9 @@ def run_cells(
         workers: Processes of the local pool, or CPUs of a local Ray.
         address: Address of a running Ray cluster.
         progress: Called with the number of episodes each finished batch held.
+        on_batch: Called with ``(batch.index, results)`` as each batch finishes
+            (in the order they finish), e.g. to journal them
+            (:class:`lapctl.evaluation.journal.RunJournal`).
     """
     if backend not in BACKENDS:
         raise ConfigurationError(f"unknown backend {backend!r}; allowed: {', '.join(BACKENDS)}")
@@ -167,6 +171,8 @@ def run_cells(
 
     def done(index: int, results: list[EpisodeResult]) -> None:
         out[index] = results
+        if on_batch is not None:
+            on_batch(index, results)
         if progress is not None:
             progress(len(results))
 

@@ -22,60 +22,80 @@ from pathlib import Path
 
 __all__ = ["cylinder_obj", "INSTRUMENT_MESHES", "write_instrument_meshes"]
 
-#: File name -> (radius m, length m) of the instrument's cylinder meshes.
-INSTRUMENT_MESHES: dict[str, tuple[float, float]] = {
-    "jaw_cylinder.obj": (0.0025, 0.02),
-    "shaft_cylinder.obj": (0.0025, 0.36),
+#: File name -> (radius m, length m, sections along the axis) of the instrument's cylinders.
+#: The side is cut into sections of about 5 mm: TinyRenderer scans each
+#: triangle's screen bounding box, and one 360 mm sliver of the shaft spans the
+#: whole frame, so the uncut shaft made a 128 px render 3-4x slower for the
+#: same picture (``benchmarks/perf_sim.py`` records the step time).
+INSTRUMENT_MESHES: dict[str, tuple[float, float, int]] = {
+    "jaw_cylinder.obj": (0.0025, 0.02, 4),
+    "shaft_cylinder.obj": (0.0025, 0.36, 64),
 }
 
 _MESH_DIR = Path(__file__).resolve().parents[1] / "assets" / "meshes"
 
 
-def cylinder_obj(radius_m: float, length_m: float, segments: int = 48, name: str = "") -> str:
+def cylinder_obj(
+    radius_m: float, length_m: float, segments: int = 48, name: str = "", sections: int = 1
+) -> str:
     """Wavefront OBJ text of a closed cylinder: axis z, centred at the origin.
 
     The side has radial vertex normals (smooth shading), the caps flat ones.
+    ``sections`` cuts the side into that many equal rings along the axis: the
+    same surface, drawn the same, in smaller triangles.
 
     >>> text = cylinder_obj(0.0025, 0.02, segments=8)
     >>> sum(line.startswith("f ") for line in text.splitlines())  # 2 per side quad + 2 caps
     32
+    >>> text = cylinder_obj(0.0025, 0.02, segments=8, sections=4)
+    >>> sum(line.startswith("f ") for line in text.splitlines())  # 4 rings of 8 quads + caps
+    80
     """
-    if not (radius_m > 0 and length_m > 0) or segments < 3:
-        raise ValueError("radius and length must be > 0 and segments >= 3")
+    if not (radius_m > 0 and length_m > 0) or segments < 3 or sections < 1:
+        raise ValueError("radius and length must be > 0, segments >= 3 and sections >= 1")
     h = 0.5 * length_m
     lines = [
         f"# lapctl {name or 'cylinder'}: radius {radius_m * 1000:g} mm, length "
-        f"{length_m * 1000:g} mm, {segments} segments, axis z, centred at the origin",
+        f"{length_m * 1000:g} mm, {segments} segments, {sections} sections, axis z, "
+        "centred at the origin",
         "# written by lapctl.sim.meshes (python -m lapctl.sim.meshes); do not edit",
     ]
     angles = [2.0 * math.pi * k / segments for k in range(segments)]
     ring = [(radius_m * math.cos(a), radius_m * math.sin(a)) for a in angles]
-    # vertices: 1 top centre, 2 bottom centre, then top ring, then bottom ring
+    # vertices: 1 top centre, 2 bottom centre, then the rings from top (z = h) to bottom
     lines.append(f"v 0 0 {h:.7f}")
     lines.append(f"v 0 0 {-h:.7f}")
-    lines += [f"v {x:.7f} {y:.7f} {h:.7f}" for x, y in ring]
-    lines += [f"v {x:.7f} {y:.7f} {-h:.7f}" for x, y in ring]
+    for i in range(sections + 1):
+        z = h - length_m * i / sections
+        lines += [f"v {x:.7f} {y:.7f} {z:.7f}" for x, y in ring]
     # normals: 1 up, 2 down, then one radial per segment
     lines += ["vn 0 0 1", "vn 0 0 -1"]
     lines += [f"vn {math.cos(a):.7f} {math.sin(a):.7f} 0" for a in angles]
-    top = [3 + k for k in range(segments)]
-    bottom = [3 + segments + k for k in range(segments)]
+
+    def vertex(i: int, k: int) -> int:  # ring i (0 = top), segment k
+        return 3 + i * segments + k
+
     for k in range(segments):
         j = (k + 1) % segments
-        lines.append(f"f 1//1 {top[k]}//1 {top[j]}//1")
-        lines.append(f"f 2//2 {bottom[j]}//2 {bottom[k]}//2")
+        lines.append(f"f 1//1 {vertex(0, k)}//1 {vertex(0, j)}//1")
+        lines.append(f"f 2//2 {vertex(sections, j)}//2 {vertex(sections, k)}//2")
         nk, nj = 3 + k, 3 + j
-        lines.append(f"f {top[k]}//{nk} {bottom[k]}//{nk} {bottom[j]}//{nj}")
-        lines.append(f"f {top[k]}//{nk} {bottom[j]}//{nj} {top[j]}//{nj}")
+        for i in range(sections):
+            a, b = vertex(i, k), vertex(i + 1, k)
+            c, d = vertex(i + 1, j), vertex(i, j)
+            lines.append(f"f {a}//{nk} {b}//{nk} {c}//{nj}")
+            lines.append(f"f {a}//{nk} {c}//{nj} {d}//{nj}")
     return "\n".join(lines) + "\n"
 
 
 def write_instrument_meshes(directory: Path = _MESH_DIR) -> list[Path]:
     """Write :data:`INSTRUMENT_MESHES` into ``directory``; returns the paths."""
     out = []
-    for file_name, (radius, length) in INSTRUMENT_MESHES.items():
+    for file_name, (radius, length, sections) in INSTRUMENT_MESHES.items():
         path = Path(directory) / file_name
-        path.write_text(cylinder_obj(radius, length, name=file_name.removesuffix(".obj")))
+        path.write_text(
+            cylinder_obj(radius, length, name=file_name.removesuffix(".obj"), sections=sections)
+        )
         out.append(path)
     return out
 

@@ -8,9 +8,11 @@ from lapctl.sim.meshes import _MESH_DIR, INSTRUMENT_MESHES, cylinder_obj
 
 @pytest.mark.parametrize("name", sorted(INSTRUMENT_MESHES))
 def test_shipped_meshes_are_what_the_generator_writes(name):
-    radius, length = INSTRUMENT_MESHES[name]
+    radius, length, sections = INSTRUMENT_MESHES[name]
     shipped = (_MESH_DIR / name).read_text()
-    assert shipped == cylinder_obj(radius, length, name=name.removesuffix(".obj"))
+    assert shipped == cylinder_obj(
+        radius, length, name=name.removesuffix(".obj"), sections=sections
+    )
     vertices = np.array(
         [
             [float(v) for v in line.split()[1:]]
@@ -63,3 +65,70 @@ def test_mesh_cylinder_renders_at_its_size_where_a_urdf_cylinder_does_not():
         p.disconnect(client)
     assert abs(widths["mesh"] - 5.0) < 0.4  # one pixel is 0.3 mm here
     assert widths["cylinder"] > 6.0  # why the instrument uses meshes
+
+
+def test_cylinder_sections_keep_the_surface():
+    one = cylinder_obj(0.0025, 0.36, segments=12)
+    cut = cylinder_obj(0.0025, 0.36, segments=12, sections=8)
+
+    def parse(text, tag):
+        return [line.split()[1:] for line in text.splitlines() if line.startswith(tag + " ")]
+
+    v1 = np.array(parse(one, "v"), dtype=float)
+    v8 = np.array(parse(cut, "v"), dtype=float)
+    assert len(parse(cut, "f")) == 2 * 12 + 2 * 12 * 8
+    # the same radius, the same ends; the new rings sit at equal steps between them
+    assert np.allclose(np.hypot(v8[2:, 0], v8[2:, 1]), 0.0025, atol=1e-7)
+    assert np.allclose(sorted(set(np.round(v8[2:, 2], 7))), np.linspace(-0.18, 0.18, 9))
+    assert np.allclose(v1[:, 2].min(), v8[:, 2].min()) and np.allclose(v1[:, 2].max(), 0.18)
+    # every face index points at a vertex, and every side face's normals are radial
+    for face in parse(cut, "f"):
+        for corner in face:
+            vi, _, ni = corner.split("/")
+            assert 1 <= int(vi) <= len(v8) and 1 <= int(ni) <= 2 + 12
+    with pytest.raises(ValueError, match="sections"):
+        cylinder_obj(0.0025, 0.36, sections=0)
+
+
+def test_a_cut_shaft_draws_the_same_picture(tmp_path):
+    """The shaft is cut into sections for speed; the frame it gives must not change."""
+    import pybullet as p
+
+    n = 128
+    frames = {}
+    for sections in (1, 64):
+        path = tmp_path / f"shaft_{sections}.obj"  # one name each: PyBullet caches by path
+        path.write_text(cylinder_obj(0.0025, 0.36, sections=sections))
+        client = p.connect(p.DIRECT)
+        try:
+            vis = p.createVisualShape(
+                p.GEOM_MESH,
+                fileName=str(path),
+                rgbaColor=[0.1, 0.1, 0.1, 1],
+                physicsClientId=client,
+            )
+            # the shaft runs from near the camera out across the frame, as in the scene
+            body = p.createMultiBody(
+                0,
+                -1,
+                vis,
+                basePosition=[0.02, 0.0, 0.17],
+                baseOrientation=p.getQuaternionFromEuler([0.0, 1.2, 0.3]),
+                physicsClientId=client,
+            )
+            view = p.computeViewMatrix([0, 0, 0.3], [0, 0, 0], [0, 1, 0], physicsClientId=client)
+            proj = p.computeProjectionMatrixFOV(70.0, 1.0, 0.01, 1.0, physicsClientId=client)
+            _, _, rgba, _, seg = p.getCameraImage(
+                n, n, view, proj, renderer=p.ER_TINY_RENDERER, physicsClientId=client
+            )
+            frames[sections] = (
+                np.asarray(rgba, dtype=np.uint8).reshape(n, n, 4)[..., :3],
+                np.asarray(seg).reshape(n, n) == body,
+            )
+        finally:
+            p.disconnect(client)
+    (rgb1, mask1), (rgb64, mask64) = frames[1], frames[64]
+    assert mask1.sum() > 300  # the shaft crosses the frame
+    # at most a few edge pixels change hands between neighbouring triangles
+    assert (mask1 != mask64).sum() <= 5
+    assert (np.abs(rgb1.astype(int) - rgb64.astype(int)).max(axis=-1) > 2).sum() <= 5

@@ -1,0 +1,262 @@
+"""A journal of finished batches, so that a long benchmark run survives a cut-off.
+
+A paper-scale run (5000 recovery or 500 tracking episodes per cell) takes
+hours on a small machine. While it runs, every finished batch is appended to
+``partial.jsonl`` in the output folder (one JSON line, flushed and synced), so
+a run that is stopped (Ctrl-C, a lost session, a reboot) loses at most the
+batches in flight. Run the same command again with ``--resume`` and only the
+missing batches play; the records at the end are the same as those of one
+uninterrupted run, because every batch plays its own seeds in its own env.
+When the run completes, the journal is removed.
+
+The first line holds the plan (the settings and a digest of every batch); a
+resume with other settings is refused, so two runs are never mixed. Each
+later start adds a ``segment`` line (commit, command, start time): the final
+record lists them, and its wall time is the sum of theirs.
+
+>>> import tempfile
+>>> from pathlib import Path
+>>> from lapctl.evaluation.episode import EpisodeResult
+>>> out = Path(tempfile.mkdtemp())
+>>> plan = {"suite": "demo", "episodes": 2}
+>>> j = RunJournal.open(out, plan, ["a/0", "a/1"], resume=False, segment={"commit": None})
+>>> r = EpisodeResult(1, True, 3, 0.5, 0.01, 1.0, 2, 0.1, 0.0, 1e-4, 0, 0.02, 0.3, 5.0)
+>>> j.record(0, [r])
+>>> j.close()
+>>> again = RunJournal.open(out, plan, ["a/0", "a/1"], resume=True, segment={"commit": None})
+>>> sorted(again.done), again.done[0][0] == r, len(again.segments)
+([0], True, 2)
+>>> again.finish()
+>>> (out / JOURNAL_NAME).exists()
+False
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import IO, Any
+
+from lapctl.errors import ConfigurationError
+from lapctl.evaluation.episode import EpisodeResult
+from lapctl.evaluation.report import atomic_write_text
+
+__all__ = ["RunJournal", "JOURNAL_NAME", "JOURNAL_VERSION"]
+
+#: The journal's file name inside the output folder.
+JOURNAL_NAME = "partial.jsonl"
+#: Bumped when the line format changes; an older journal is refused, not misread.
+JOURNAL_VERSION = 1
+
+
+def _digest(batch_keys: Sequence[str]) -> str:
+    return hashlib.sha256("\n".join(batch_keys).encode()).hexdigest()
+
+
+def _result(d: Any, where: str) -> EpisodeResult:
+    if not isinstance(d, dict):
+        raise ConfigurationError(f"{where}: an episode is not a JSON object")
+    try:
+        trace = tuple((float(x), float(y)) for x, y in d.get("trace_xy", ()))
+        return EpisodeResult(**{**d, "trace_xy": trace})
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"{where}: not an episode record ({exc})") from exc
+
+
+class RunJournal:
+    """The ``partial.jsonl`` of one run: what is done, and a place to add to it.
+
+    Use :meth:`open`, then :meth:`record` for each finished batch, and
+    :meth:`finish` once the final records are written.
+
+    Attributes:
+        path: The journal file.
+        done: Results of the batches finished before, by batch index.
+        segments: One dict per start of the run (the first run and each resume),
+            this one last; earlier ones carry their ``wall_s``.
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        batch_keys: Sequence[str],
+        done: dict[int, list[EpisodeResult]],
+        segments: list[dict[str, Any]],
+        fh: IO[str],
+    ) -> None:
+        self.path = path
+        self._keys = list(batch_keys)
+        self.done = done
+        self.segments = segments
+        self._fh: IO[str] | None = fh
+        self._t0 = time.perf_counter()
+
+    # ------------------------------------------------------------ opening
+    @classmethod
+    def open(
+        cls,
+        out: str | os.PathLike[str],
+        plan: Mapping[str, Any],
+        batch_keys: Sequence[str],
+        resume: bool,
+        segment: Mapping[str, Any],
+    ) -> RunJournal:
+        """Start a journal in ``out``, or (``resume``) continue the one there.
+
+        Args:
+            out: The run's output folder (it must exist).
+            plan: The settings that make the run what it is (JSON-ready); a
+                resume must give the same.
+            batch_keys: One text per batch, in order, naming its cell, seeds and
+                model; their digest joins the plan.
+            resume: Continue the journal in ``out``. Without it, an unfinished
+                journal there is an error (it would be overwritten).
+            segment: What to record of this start (commit, command, ...).
+
+        Raises:
+            ConfigurationError: An unfinished run in ``out`` without ``resume``;
+                a journal of other settings, another format or with a corrupt
+                line; a file that cannot be written.
+        """
+        path = Path(out) / JOURNAL_NAME
+        full_plan = {**plan, "batches": len(batch_keys), "batches_sha256": _digest(batch_keys)}
+        header = {"journal": JOURNAL_VERSION, "plan": full_plan}
+        done: dict[int, list[EpisodeResult]] = {}
+        segments: list[dict[str, Any]] = []
+        lines: list[str] = []
+        if path.exists():
+            if not resume:
+                n = sum(1 for line in path.read_text().splitlines() if '"batch"' in line)
+                raise ConfigurationError(
+                    f"{path.parent} holds an unfinished run ({n} of its batches are in "
+                    f"{JOURNAL_NAME}): pass --resume to continue it, or remove {path} to "
+                    "start over"
+                )
+            lines, done, segments = cls._read(path, full_plan, batch_keys)
+        elif resume:
+            print(f"note: no {JOURNAL_NAME} in {path.parent}; starting the run", file=sys.stderr)
+        if not lines:
+            lines = [json.dumps(header)]
+        seg = {**segment, "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+        segments.append(seg)
+        lines.append(json.dumps({"segment": seg}))
+        try:
+            # rewrite what was read (it drops a torn last line), then append
+            atomic_write_text(path, "\n".join(lines) + "\n")
+            fh = path.open("a", encoding="utf-8")
+        except OSError as exc:
+            raise ConfigurationError(f"cannot write the run journal {path}: {exc}") from exc
+        return cls(path, batch_keys, done, segments, fh)
+
+    @staticmethod
+    def _read(
+        path: Path, plan: Mapping[str, Any], batch_keys: Sequence[str]
+    ) -> tuple[list[str], dict[int, list[EpisodeResult]], list[dict[str, Any]]]:
+        text = path.read_text(encoding="utf-8", errors="replace")
+        raw = text.split("\n")
+        if raw and raw[-1] == "":
+            raw.pop()
+        elif raw:
+            raw.pop()  # a last line without its newline: torn by the cut-off, dropped
+        kept: list[str] = []
+        done: dict[int, list[EpisodeResult]] = {}
+        segments: list[dict[str, Any]] = []
+        for n, line in enumerate(raw, 1):
+            where = f"{path}, line {n}"
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError as exc:
+                raise ConfigurationError(f"{where}: corrupt journal line ({exc.msg})") from exc
+            if not isinstance(rec, dict):
+                raise ConfigurationError(f"{where}: not a journal record")
+            if n == 1:
+                if rec.get("journal") != JOURNAL_VERSION or not isinstance(rec.get("plan"), dict):
+                    raise ConfigurationError(
+                        f"{where}: not a lapctl run journal of version {JOURNAL_VERSION}"
+                    )
+                old = rec["plan"]
+                if old != dict(plan):
+                    differ = sorted(k for k in set(old) | set(plan) if old.get(k) != plan.get(k))
+                    shown = ", ".join(
+                        f"{k}: {old.get(k)!r} there, {plan.get(k)!r} now"
+                        for k in differ
+                        if k != "batches_sha256"
+                    )
+                    raise ConfigurationError(
+                        f"--resume: the unfinished run in {path.parent} has other settings ("
+                        + (shown or "the batches differ")
+                        + f"); rerun with its settings, or remove {path} to start over"
+                    )
+            elif "segment" in rec:
+                segments.append(dict(rec["segment"]))
+            elif "batch" in rec:
+                index = rec["batch"]
+                if not isinstance(index, int) or not 0 <= index < len(batch_keys):
+                    raise ConfigurationError(f"{where}: batch index {index!r} out of range")
+                if rec.get("key") != batch_keys[index]:
+                    raise ConfigurationError(f"{where}: batch {index} is not the planned batch")
+                results = rec.get("results")
+                if not isinstance(results, list):
+                    raise ConfigurationError(f"{where}: batch {index} has no results")
+                done[index] = [_result(r, where) for r in results]
+                if segments:
+                    segments[-1]["wall_s"] = max(
+                        float(segments[-1].get("wall_s", 0.0)), float(rec.get("t", 0.0))
+                    )
+            else:
+                raise ConfigurationError(f"{where}: unknown journal record")
+            kept.append(line)
+        if not kept:
+            raise ConfigurationError(f"{path}: an empty journal; remove it to start over")
+        return kept, done, segments
+
+    # ------------------------------------------------------------ writing
+    def record(self, index: int, results: Sequence[EpisodeResult]) -> None:
+        """Append batch ``index``'s results (flushed and synced before returning)."""
+        if self._fh is None:
+            raise ConfigurationError(f"the run journal {self.path} is closed")
+        line = json.dumps(
+            {
+                "batch": index,
+                "key": self._keys[index],
+                "t": round(time.perf_counter() - self._t0, 3),
+                "results": [r.to_dict() for r in results],
+            }
+        )
+        self._fh.write(line + "\n")
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+
+    def wall_s(self) -> float:
+        """Seconds of every segment: the earlier ones' and this one's so far."""
+        before = sum(float(s.get("wall_s", 0.0)) for s in self.segments[:-1])
+        return before + time.perf_counter() - self._t0
+
+    def segment_record(self) -> list[dict[str, Any]]:
+        """Every start of the run with its ``wall_s`` (this one's up to now), for the record."""
+        now = time.perf_counter() - self._t0
+        return [
+            {**seg, "wall_s": round(float(seg.get("wall_s", 0.0)), 3)} for seg in self.segments[:-1]
+        ] + [{**self.segments[-1], "wall_s": round(now, 3)}]
+
+    def close(self) -> None:
+        """Close the file (the journal stays for a later ``--resume``)."""
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
+    def finish(self) -> None:
+        """Close and remove the journal: the run is complete and recorded."""
+        self.close()
+        self.path.unlink(missing_ok=True)
+
+    def __enter__(self) -> RunJournal:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
