@@ -1,5 +1,11 @@
 """Simulator and kinematics speed: env step, render, reset, Pinocchio calls.
 
+``render at start states`` renders the recovery env's start states (the
+instrument always in view, as in a benchmark episode) with the shipped
+instrument and with the shaft uncut (one section, as before the shaft was cut
+into rings), alternately in one run, and counts the channel values in which
+the two frames differ.
+
 Everything is measured in one run, so the numbers compare as ratios on this
 (shared, noisy) machine. Prints a table and writes
 ``benchmarks/results/perf_sim.{json,md}`` with the command.
@@ -36,9 +42,79 @@ def _median_us(fn, n: int) -> float:
     return float(np.median(ts) * 1e6)
 
 
+def _uncut_instrument_urdf(tmp: Path) -> Path:
+    """A copy of the instrument URDF whose jaw and shaft are single-section cylinders."""
+    from lapctl.assets import INSTRUMENT_URDF
+    from lapctl.sim.meshes import INSTRUMENT_MESHES, cylinder_obj
+
+    text = Path(INSTRUMENT_URDF).read_text()
+    mesh_dir = Path(INSTRUMENT_URDF).parent.parent / "meshes"
+    (tmp / "meshes").mkdir()
+    (tmp / "urdf").mkdir()
+    for name, (radius, length, _) in INSTRUMENT_MESHES.items():
+        # another file name: PyBullet caches meshes by path
+        (tmp / "meshes" / f"uncut_{name}").write_text(cylinder_obj(radius, length))
+        text = text.replace(f"../meshes/{name}", f"../meshes/uncut_{name}")
+    marker = "marker_disc.obj"
+    (tmp / "meshes" / marker).write_text((mesh_dir / marker).read_text())
+    path = tmp / "urdf" / "instrument_uncut.urdf"
+    path.write_text(text)
+    return path
+
+
+def _render_start_states(n: int) -> list[tuple[str, str, str, float]]:
+    """Median render time at ``n`` recovery start states: uncut vs shipped shaft, one run."""
+    import tempfile
+    from unittest import mock
+
+    import lapctl.sim.scene as scene_module
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        uncut_urdf = _uncut_instrument_urdf(Path(tmp))
+        for scenario in ("A", "C"):  # plain tissue: the two scenes paint it the same
+            env = gym.make("lapctl/LapRecover-v0", scenario=scenario, image_size=128)
+            u = env.unwrapped
+            shipped = u._scene
+            with mock.patch.object(scene_module, "INSTRUMENT_URDF", uncut_urdf):
+                uncut = scene_module.LaparoscopeScene(u.arm, scenario, texture_seed=0)
+            times: dict[str, list[float]] = {"uncut": [], "cut": []}
+            differing = 0
+            for seed in range(n):
+                _, info = env.reset(seed=seed)
+                T = u.arm.camera_pose(u._q)
+                uncut.set_q(u._q)
+                uncut.set_instrument_pose(info["world_T_instrument"])
+                frames = {}
+                for name, sc in (("uncut", uncut), ("cut", shipped)):
+                    sc.render(T, u.render_camera)  # warm
+                    t0 = time.perf_counter()
+                    frames[name] = sc.render(T, u.render_camera)[0]
+                    times[name].append(time.perf_counter() - t0)
+                differing += int((frames["uncut"] != frames["cut"]).sum())
+            uncut.close()
+            env.close()
+            what = f"render at start states, {scenario} 128px ({n} states)"
+            t_uncut = float(np.median(times["uncut"]) * 1e3)
+            t_cut = float(np.median(times["cut"]) * 1e3)
+            rows += [
+                ("render", f"{what}, shaft uncut (before)", "ms", t_uncut),
+                ("render", f"{what}, shaft cut (shipped)", "ms", t_cut),
+                ("render", f"{what}, speed-up", "x", t_uncut / t_cut),
+                (
+                    "render",
+                    f"{what}, channel values that differ (of {n * 128 * 128 * 3})",
+                    "",
+                    float(differing),
+                ),
+            ]
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--start-states", type=int, default=50)
     ap.add_argument("--out", default="benchmarks/results")
     args = ap.parse_args()
     rows = []
@@ -107,6 +183,7 @@ def main() -> None:
             rows.append(("env", f"{name} render only", "ms", render_ms))
             if reset_t:
                 rows.append(("env", f"{name} reset", "ms", float(np.median(reset_t) * 1e3)))
+    rows += _render_start_states(args.start_states)
     command = " ".join(shlex.quote(a) for a in [".venv/bin/python", *sys.argv])
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
