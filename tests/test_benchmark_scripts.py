@@ -477,3 +477,18 @@ def test_a_killed_suite_run_resumes_to_the_same_record(tmp_path):
     first, then = (s["command"] for s in meta["segments"])
     assert meta["command"] == first and "--resume" not in first and then == first + " --resume"
     assert meta["wall_s"] >= meta["segments"][1]["wall_s"] > 0
+
+
+def test_perf_sim_compares_the_uncut_and_the_cut_shaft(tmp_path):
+    proc = run_script(
+        "perf_sim.py", "--steps", "3", "--start-states", "2", "--out", str(tmp_path), cwd=tmp_path
+    )
+    assert proc.returncode == 0, proc.stderr
+    rows = json.loads((tmp_path / "perf_sim.json").read_text())["rows"]
+    render = {r["what"]: r["median"] for r in rows if r["group"] == "render"}
+    for scenario in ("A", "C"):
+        what = f"render at start states, {scenario} 128px (2 states)"
+        assert render[f"{what}, shaft uncut (before)"] > 0
+        assert render[f"{what}, shaft cut (shipped)"] > 0
+        # the same frames: the cut only changes which triangle draws an edge pixel
+        assert render[f"{what}, channel values that differ (of {2 * 128 * 128 * 3})"] <= 10
