@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from lapctl.errors import ConfigurationError, LapctlError
-from lapctl.evaluation.journal import RunJournal
+from lapctl.evaluation.journal import run_journaled
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -251,11 +251,10 @@ def run_suite(
     Returns:
         The per-cell summaries (labelled), the suite rows and the output folder.
     """
-    from tqdm import tqdm
 
     from lapctl.evaluation.cells import make_cells
     from lapctl.evaluation.report import atomic_write_text, check_out_dir, write_results
-    from lapctl.evaluation.runner import make_batches, run_cells
+    from lapctl.evaluation.runner import make_batches
     from lapctl.evaluation.summary import summarise
 
     _check_counts(args)
@@ -292,52 +291,19 @@ def run_suite(
         "batch_size": args.batch_size,
         "image_size": args.image_size,
     }
-    keys = [
-        f"{entry.label}|{b.cell.key}|{b.dqn_model}|{','.join(map(str, b.seeds))}"
-        for (entry, _), b in zip(plan, batches, strict=True)
-    ]
-    journal = RunJournal.open(
+    per_batch, journal = run_journaled(
+        batches,
         out,
         plan_settings,
-        keys,
         resume=args.resume,
         segment={"commit": commit, "command": command_line()},
+        labels=[entry.label for entry, _ in plan],
+        backend=args.backend,
+        workers=args.workers,
+        address=args.address,
+        desc=name,
+        quiet=args.quiet,
     )
-    per_batch: list[list[Any]] = [journal.done.get(i, []) for i in range(len(batches))]
-    todo = [b for b in batches if b.index not in journal.done]
-    ahead = total - sum(len(b.seeds) for b in todo)
-    if journal.done:
-        print(
-            f"resuming: {len(journal.done)} of {len(batches)} batches ({ahead} of {total} "
-            f"episodes) are in {journal.path}",
-            file=sys.stderr,
-        )
-    local = [dataclasses.replace(b, index=k) for k, b in enumerate(todo)]
-
-    def finished(k: int, results: list[Any]) -> None:
-        journal.record(todo[k].index, results)
-        per_batch[todo[k].index] = results
-
-    try:
-        with tqdm(
-            total=total, initial=ahead, unit="ep", desc=name, disable=args.quiet, file=sys.stderr
-        ) as bar:
-            run_cells(
-                local,
-                backend=args.backend,
-                workers=args.workers,
-                address=args.address,
-                progress=bar.update,
-                on_batch=finished,
-            )
-    except KeyboardInterrupt:
-        journal.close()
-        raise LapctlError(
-            f"interrupted; the finished batches are kept in {journal.path}: run the same "
-            "command with --resume to play the rest"
-        ) from None
-    finally:
-        journal.close()
     wall_s = journal.wall_s()
     grouped: dict[tuple[str, Any], list[Any]] = {}
     for (entry, cell), results in zip(plan, per_batch, strict=True):

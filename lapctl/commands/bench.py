@@ -7,7 +7,6 @@ import os
 import platform
 import shlex
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -115,6 +114,12 @@ def add_parser(sub: Any) -> None:
         "AVX-512 BF16 / AMX; see the docs' The learned controller)",
     )
     p.add_argument("--out", default="bench-out", help="output folder (default: bench-out)")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the unfinished run in --out (its partial.jsonl): only the missing "
+        "batches play",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -128,12 +133,11 @@ def _git_commit() -> str | None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark; returns the exit status."""
-    from tqdm import tqdm
-
     from lapctl.evaluation.cells import make_cells
     from lapctl.evaluation.controllers import CONTROLLERS, parse_dqn_model, supports
+    from lapctl.evaluation.journal import run_journaled
     from lapctl.evaluation.report import check_out_dir, markdown_table, write_results
-    from lapctl.evaluation.runner import make_batches, run_cells
+    from lapctl.evaluation.runner import make_batches
     from lapctl.evaluation.summary import summarise
     from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH
 
@@ -213,27 +217,44 @@ def run(args: argparse.Namespace) -> int:
     )
     total = sum(len(b.seeds) for b in batches)
     commit = _git_commit()  # the code that runs, not whatever HEAD is when it ends
-    t0 = time.perf_counter()
-    with tqdm(
-        total=total, unit="ep", desc="lapctl bench", disable=args.quiet, file=sys.stderr
-    ) as bar:
-        per_batch = run_cells(
-            batches,
-            backend=args.backend,
-            workers=args.workers,
-            address=args.address,
-            progress=bar.update,
-        )
-    wall_s = time.perf_counter() - t0
+    command = (
+        "lapctl " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+        if sys.argv[0].endswith("lapctl")
+        else " ".join(shlex.quote(a) for a in sys.argv)
+    )
+    dqn_used = dqn_model or (str(DEFAULT_MODEL_PATH) if "dqn" in controllers else None)
+    plan = {
+        "run": "lapctl bench",
+        "cells": [c.key for c in cells],
+        "recover_episodes": recover_n,
+        "track_episodes": track_n,
+        "seed": args.seed,
+        "batch_size": args.batch_size,
+        "image_size": args.image_size,
+        "dqn_model": dqn_used,
+        "dqn_precision": args.dqn_precision if "dqn" in controllers else None,
+    }
+    per_batch, journal = run_journaled(
+        batches,
+        out,
+        plan,
+        resume=args.resume,
+        segment={"commit": commit, "command": command},
+        backend=args.backend,
+        workers=args.workers,
+        address=args.address,
+        desc="lapctl bench",
+        quiet=args.quiet,
+    )
+    wall_s = journal.wall_s()
     by_cell: dict[Any, list[Any]] = {c: [] for c in cells}
     for b, res in zip(batches, per_batch, strict=True):
         by_cell[b.cell].extend(res)
     summaries = [summarise(c, by_cell[c], args.image_size) for c in cells]
     meta = {
-        "command": "lapctl " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-        if sys.argv[0].endswith("lapctl")
-        else " ".join(shlex.quote(a) for a in sys.argv),
-        "commit": commit,
+        # the first start's command and commit (a resume's are under "segments")
+        "command": journal.segments[0].get("command", command),
+        "commit": journal.segments[0].get("commit"),
         "machine": {
             "platform": platform.platform(),
             "processor": platform.processor(),
@@ -246,10 +267,16 @@ def run(args: argparse.Namespace) -> int:
         "recover_episodes": recover_n,
         "track_episodes": track_n,
         "wall_s": wall_s,
-        "dqn_model": dqn_model or (str(DEFAULT_MODEL_PATH) if "dqn" in controllers else None),
+        "dqn_model": dqn_used,
         "dqn_precision": args.dqn_precision if "dqn" in controllers else None,
     }
+    if len(journal.segments) > 1:
+        meta["segments"] = journal.segment_record()
+        commits = list(dict.fromkeys(seg.get("commit") for seg in journal.segments))
+        if len(commits) > 1:
+            meta["commits"] = commits
     write_results(summaries, out, meta, plots=not args.no_plots)
+    journal.finish()
     print(markdown_table(summaries))
     print(
         f"{total} episodes in {wall_s:.1f} s ({args.backend}, {args.workers} workers); results in {out}/"

@@ -41,6 +41,11 @@ def add_parser(sub: Any) -> None:
         help="the convolutions in float32 (default) or bfloat16 (DQNPolicy's precision)",
     )
     p.add_argument("--out", default="eval-out")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the unfinished evaluation in --out: only the missing batches play",
+    )
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=run)
 
@@ -59,6 +64,6 @@ def run(args: argparse.Namespace) -> int:
         trajectories=names(args.trajectories), episodes=args.episodes, track_episodes=args.track_episodes,
         full=False, seed=args.seed, backend=args.backend, workers=args.workers, address=None, batch_size=10,
         image_size=dqn_image_size(args.model), dqn_model=args.model, out=args.out, no_plots=False, quiet=args.quiet,
-        dqn_precision=args.precision, dqn_fine_tuned=False,
+        dqn_precision=args.precision, dqn_fine_tuned=False, resume=args.resume,
     )  # fmt: skip
     return bench.run(bench_args)

@@ -33,6 +33,7 @@ False
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -40,13 +41,16 @@ import sys
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
-from lapctl.errors import ConfigurationError
+if TYPE_CHECKING:
+    from lapctl.evaluation.runner import Batch
+
+from lapctl.errors import ConfigurationError, LapctlError
 from lapctl.evaluation.episode import EpisodeResult
 from lapctl.evaluation.report import atomic_write_text
 
-__all__ = ["RunJournal", "JOURNAL_NAME", "JOURNAL_VERSION"]
+__all__ = ["RunJournal", "run_journaled", "batch_key", "JOURNAL_NAME", "JOURNAL_VERSION"]
 
 #: The journal's file name inside the output folder.
 JOURNAL_NAME = "partial.jsonl"
@@ -260,3 +264,97 @@ class RunJournal:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def batch_key(batch: Batch, label: str = "") -> str:
+    """The journal's name of a batch: its label, cell, model and seeds.
+
+    (The settings every batch shares, such as the image size or the DQN's
+    precision, belong in the journal's plan.)
+    """
+    seeds = ",".join(map(str, batch.seeds))
+    return f"{label}|{batch.cell.key}|{batch.dqn_model}|{seeds}"
+
+
+def run_journaled(
+    batches: Sequence[Batch],
+    out: str | os.PathLike[str],
+    plan: Mapping[str, Any],
+    *,
+    resume: bool,
+    segment: Mapping[str, Any],
+    labels: Sequence[str] | None = None,
+    backend: str = "local",
+    workers: int = 2,
+    address: str | None = None,
+    desc: str = "episodes",
+    quiet: bool = False,
+) -> tuple[list[list[EpisodeResult]], RunJournal]:
+    """Run ``batches`` (:func:`~lapctl.evaluation.runner.run_cells`), journalled in ``out``.
+
+    Batches already in the journal (``resume``) are not played again. Returns
+    every batch's results, in order, and the (closed) journal: write the
+    records, then call :meth:`RunJournal.finish`.
+
+    Args:
+        batches: From :func:`~lapctl.evaluation.runner.make_batches`, indexed 0..n-1.
+        out: The output folder (it must exist), where the journal lives.
+        plan: The run's settings (:meth:`RunJournal.open`).
+        resume: Continue the journal in ``out``.
+        segment: What to record of this start (commit, command, ...).
+        labels: One label per batch, for runs where two batches share a cell
+            (the suite's DQN checkpoints side by side).
+        backend: ``"local"`` or ``"ray"`` (``run_cells``).
+        workers: Processes, or Ray CPUs.
+        address: A running Ray cluster.
+        desc: The progress bar's label.
+        quiet: No progress bar.
+
+    Raises:
+        LapctlError: When interrupted (Ctrl-C): the finished batches stay in the
+            journal, and the message says how to resume.
+    """
+    from tqdm import tqdm
+
+    from lapctl.evaluation.runner import run_cells
+
+    labels = [""] * len(batches) if labels is None else list(labels)
+    if len(labels) != len(batches):
+        raise ConfigurationError(f"{len(labels)} labels for {len(batches)} batches")
+    keys = [batch_key(b, label) for b, label in zip(batches, labels, strict=True)]
+    journal = RunJournal.open(out, plan, keys, resume=resume, segment=segment)
+    per_batch = [journal.done.get(i, []) for i in range(len(batches))]
+    todo = [i for i in range(len(batches)) if i not in journal.done]
+    total = sum(len(b.seeds) for b in batches)
+    ahead = total - sum(len(batches[i].seeds) for i in todo)
+    if journal.done:
+        print(
+            f"resuming: {len(journal.done)} of {len(batches)} batches ({ahead} of {total} "
+            f"episodes) are in {journal.path}",
+            file=sys.stderr,
+        )
+
+    def finished(k: int, results: list[EpisodeResult]) -> None:
+        journal.record(todo[k], results)
+        per_batch[todo[k]] = results
+
+    try:
+        with tqdm(
+            total=total, initial=ahead, unit="ep", desc=desc, disable=quiet, file=sys.stderr
+        ) as bar:
+            run_cells(
+                [dataclasses.replace(batches[i], index=k) for k, i in enumerate(todo)],
+                backend=backend,
+                workers=workers,
+                address=address,
+                progress=bar.update,
+                on_batch=finished,
+            )
+    except KeyboardInterrupt:
+        raise LapctlError(
+            f"interrupted; the finished batches are kept in {journal.path}: run the same "
+            "command with --resume to play the rest"
+        ) from None
+    finally:
+        journal.close()
+    return per_batch, journal

@@ -226,3 +226,43 @@ def test_bench_dqn_fine_tuned_runs_each_scenarios_model(tmp_path, capsys):
     bad = [*base, "--dqn-fine-tuned", "--dqn-model", str(c_model), "--out", str(tmp_path / "x")]
     assert main(bad) == 2
     assert "exclusive" in capsys.readouterr().err
+
+
+def test_bench_resume_plays_only_the_missing_batches(tmp_path, capsys, monkeypatch):
+    """A cut-off `lapctl bench` keeps its finished batches; --resume gives the same record."""
+    import lapctl.evaluation.runner as runner
+
+    base = ["bench", "--controllers", "random", "--tasks", "recover", "--scenarios", "A"]
+    base += ["--episodes", "6", "--batch-size", "2", "--workers", "1", "--image-size", "64"]
+    base += ["--no-plots", "--quiet"]
+    assert main([*base, "--out", str(tmp_path / "whole")]) == 0
+    whole = json.loads((tmp_path / "whole" / "results.json").read_text())
+
+    played = []
+    real = runner.run_batch
+
+    def cut_after_two(batch):
+        if len(played) == 2:
+            raise KeyboardInterrupt  # Ctrl-C while the third batch plays
+        played.append(batch.seeds)
+        return real(batch)
+
+    monkeypatch.setattr(runner, "run_batch", cut_after_two)
+    out = tmp_path / "cut"
+    assert main([*base, "--out", str(out)]) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert (out / "partial.jsonl").read_text().count('"batch"') == 2
+    assert not (out / "results.json").exists()
+    assert main([*base, "--out", str(out)]) == 2  # not overwritten without --resume
+
+    played.clear()
+    monkeypatch.setattr(runner, "run_batch", lambda b: (played.append(b.seeds), real(b))[1])
+    assert main([*base, "--out", str(out), "--resume"]) == 0
+    assert len(played) == 1  # the two saved batches did not play again
+    assert "resuming: 2 of 3 batches" in capsys.readouterr().err
+    resumed = json.loads((out / "results.json").read_text())
+    for key in ("episode_success", "episode_center_error_px", "successes"):
+        assert resumed[0][key] == whole[0][key]
+    meta = json.loads((out / "meta.json").read_text())
+    assert len(meta["segments"]) == 2 and "--resume" not in meta["command"]
+    assert not (out / "partial.jsonl").exists()
