@@ -80,6 +80,7 @@ def _render_start_states(n: int) -> list[tuple[str, str, str, float]]:
                 uncut = scene_module.LaparoscopeScene(u.arm, scenario, texture_seed=0)
             times: dict[str, list[float]] = {"uncut": [], "cut": []}
             differing = 0
+            marker_px = []  # the marker's visible pixels: the instrument is on screen
             for seed in range(n):
                 _, info = env.reset(seed=seed)
                 T = u.arm.camera_pose(u._q)
@@ -89,8 +90,9 @@ def _render_start_states(n: int) -> list[tuple[str, str, str, float]]:
                 for name, sc in (("uncut", uncut), ("cut", shipped)):
                     sc.render(T, u.render_camera)  # warm
                     t0 = time.perf_counter()
-                    frames[name] = sc.render(T, u.render_camera)[0]
+                    frames[name], mask = sc.render(T, u.render_camera)
                     times[name].append(time.perf_counter() - t0)
+                marker_px.append(int(mask.sum()))
                 differing += int((frames["uncut"] != frames["cut"]).sum())
             uncut.close()
             env.close()
@@ -107,6 +109,8 @@ def _render_start_states(n: int) -> list[tuple[str, str, str, float]]:
                     "",
                     float(differing),
                 ),
+                # in C the marker is hidden, so 0 there; in A it shows the instrument is drawn
+                ("render", f"{what}, marker pixels (mean)", "px", float(np.mean(marker_px))),
             ]
     return rows
 

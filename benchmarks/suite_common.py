@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from lapctl.errors import ConfigurationError, LapctlError
-from lapctl.evaluation.journal import run_journaled
+from lapctl.evaluation.journal import model_digests, run_journaled
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -256,6 +256,7 @@ def run_suite(
     from lapctl.evaluation.report import atomic_write_text, check_out_dir, write_results
     from lapctl.evaluation.runner import make_batches
     from lapctl.evaluation.summary import summarise
+    from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH
 
     _check_counts(args)
     if episodes < 1:
@@ -290,6 +291,12 @@ def run_suite(
         "seed": args.seed,
         "batch_size": args.batch_size,
         "image_size": args.image_size,
+        # the weights, not only their paths
+        "model_sha256": {
+            e.label: model_digests(e.dqn_model if e.dqn_model is not None else DEFAULT_MODEL_PATH)
+            for e in entries
+            if e.controller == "dqn"
+        },
     }
     per_batch, journal = run_journaled(
         batches,
@@ -304,7 +311,8 @@ def run_suite(
         desc=name,
         quiet=args.quiet,
     )
-    wall_s = journal.wall_s()
+    segments = journal.segment_record()
+    wall_s = sum(seg["wall_s"] for seg in segments)
     grouped: dict[tuple[str, Any], list[Any]] = {}
     for (entry, cell), results in zip(plan, per_batch, strict=True):
         grouped.setdefault((entry.label, cell), []).extend(results)
@@ -337,13 +345,13 @@ def run_suite(
                 "env_step_ms": s.env_step_ms,
             }
         )
-    commits = list(dict.fromkeys(seg.get("commit") for seg in journal.segments))
+    commits = list(dict.fromkeys(seg.get("commit") for seg in segments))
     meta = {
         "suite": name,
         # the first start's command and commit: the run from scratch (a resume's are in
         # "segments")
-        "command": journal.segments[0].get("command", command_line()),
-        "commit": journal.segments[0].get("commit"),
+        "command": segments[0].get("command", command_line()),
+        "commit": segments[0].get("commit"),
         "machine": machine(),
         "seed": args.seed,
         "backend": args.backend,
@@ -353,10 +361,10 @@ def run_suite(
         "controllers": [dataclasses.asdict(e) for e in entries],
         "wall_s": round(wall_s, 3),
     }
-    if len(journal.segments) > 1:
+    if len(segments) > 1:
         # a resumed run: each start with its commit and time (an earlier start's time
         # runs up to its last saved batch)
-        meta["segments"] = journal.segment_record()
+        meta["segments"] = segments
         if len(commits) > 1:
             meta["commits"] = commits
     write_results(summaries, out, meta, plots=not args.no_plots)
@@ -406,7 +414,13 @@ def suite_markdown(name: str, meta: dict[str, Any], table: str) -> str:
     return (
         f"# {name}\n\n"
         f"Command: `{meta['command']}`\n\n"
-        f"Commit: `{meta['commit']}`; machine: {m['platform']}, {m['processor']}, "
+        + (
+            f"Commits: {', '.join(f'`{c}`' for c in meta['commits'])} (the run was resumed at "
+            "another commit; see `segments` in meta.json); machine:"
+            if meta.get("commits")
+            else f"Commit: `{meta['commit']}`; machine:"
+        )
+        + f" {m['platform']}, {m['processor']}, "
         f"{m['cpu_count']} CPUs, Python {m['python']}; {meta['backend']} back-end, "
         f"{meta['workers']} workers, wall time {meta['wall_s']:.1f} s.\n\n"
         f"{table}"
@@ -420,3 +434,6 @@ def main_guard(run: Any, argv: Sequence[str] | None) -> int:
     except LapctlError as exc:
         print(f"{Path(sys.argv[0]).name}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"{Path(sys.argv[0]).name}: interrupted", file=sys.stderr)
+        return 130

@@ -428,11 +428,11 @@ def test_ship_model_writes_and_extends_cards(tmp_path, tiny_runs):
 
 
 def test_a_killed_suite_run_resumes_to_the_same_record(tmp_path):
-    """SIGKILL mid-run, then --resume: only the missing batches play, the record is the same."""
+    """SIGKILL mid-run (process pool), then --resume: the missing batches play, same record."""
     import signal
     import time
 
-    args = ["--controllers", "random", "--scenarios", "A", "--episodes", "16", "--batch-size", "2"]
+    args = ["--controllers", "random", "--scenarios", "A", "--episodes", "40", "--batch-size", "2"]
     whole = tmp_path / "whole"
     proc = run_script("suite_scenarios.py", *args, *SMALL, "--out", str(whole), cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
@@ -440,8 +440,9 @@ def test_a_killed_suite_run_resumes_to_the_same_record(tmp_path):
 
     cut = tmp_path / "cut"
     journal = cut / "partial.jsonl"
+    pool = [*SMALL, "--workers", "2"]  # the pool's on_batch path (the last --workers wins)
     killed = subprocess.Popen(
-        [sys.executable, str(BENCHMARKS / "suite_scenarios.py"), *args, *SMALL, "--out", str(cut)],
+        [sys.executable, str(BENCHMARKS / "suite_scenarios.py"), *args, *pool, "--out", str(cut)],
         cwd=tmp_path,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
@@ -451,7 +452,7 @@ def test_a_killed_suite_run_resumes_to_the_same_record(tmp_path):
         while time.monotonic() < deadline and killed.poll() is None:
             if journal.exists() and journal.read_text().count('"batch"') >= 2:
                 break
-            time.sleep(0.02)
+            time.sleep(0.01)
         assert killed.poll() is None, "the run finished before it could be cut off"
         killed.send_signal(signal.SIGKILL)
         killed.wait(timeout=30)
@@ -459,15 +460,15 @@ def test_a_killed_suite_run_resumes_to_the_same_record(tmp_path):
         if killed.poll() is None:
             killed.kill()
     saved = journal.read_text().count('"batch"')
-    assert 2 <= saved < 8 and not (cut / "results.json").exists()
+    assert 2 <= saved < 20 and not (cut / "results.json").exists()
 
-    again = run_script("suite_scenarios.py", *args, *SMALL, "--out", str(cut), cwd=tmp_path)
+    again = run_script("suite_scenarios.py", *args, *pool, "--out", str(cut), cwd=tmp_path)
     assert again.returncode == 2 and "--resume" in again.stderr  # never overwritten silently
     resumed = run_script(
-        "suite_scenarios.py", *args, *SMALL, "--out", str(cut), "--resume", cwd=tmp_path
+        "suite_scenarios.py", *args, *pool, "--out", str(cut), "--resume", cwd=tmp_path
     )
     assert resumed.returncode == 0, resumed.stderr
-    assert f"resuming: {saved} of 8 batches" in resumed.stderr
+    assert f"resuming: {saved} of 20 batches" in resumed.stderr
     assert not journal.exists()
     a = json.loads((whole / "results.json").read_text())
     b = json.loads((cut / "results.json").read_text())
@@ -476,7 +477,11 @@ def test_a_killed_suite_run_resumes_to_the_same_record(tmp_path):
     meta = json.loads((cut / "suite.json").read_text())["meta"]
     first, then = (s["command"] for s in meta["segments"])
     assert meta["command"] == first and "--resume" not in first and then == first + " --resume"
-    assert meta["wall_s"] >= meta["segments"][1]["wall_s"] > 0
+    assert meta["wall_s"] == pytest.approx(sum(s["wall_s"] for s in meta["segments"]), abs=1e-2)
+    finished = run_script(
+        "suite_scenarios.py", *args, *pool, "--out", str(cut), "--resume", cwd=tmp_path
+    )
+    assert finished.returncode == 2 and "nothing to resume" in finished.stderr
 
 
 def test_perf_sim_compares_the_uncut_and_the_cut_shaft(tmp_path):
@@ -492,3 +497,46 @@ def test_perf_sim_compares_the_uncut_and_the_cut_shaft(tmp_path):
         assert render[f"{what}, shaft cut (shipped)"] > 0
         # the same frames: the cut only changes which triangle draws an edge pixel
         assert render[f"{what}, channel values that differ (of {2 * 128 * 128 * 3})"] <= 10
+    # the instrument was on screen (its marker, visible in A, hidden in C)
+    assert render["render at start states, A 128px (2 states), marker pixels (mean)"] > 20
+    assert render["render at start states, C 128px (2 states), marker pixels (mean)"] == 0
+
+
+def test_compare_records_tells_the_same_run_from_another(tmp_path):
+    def record(name, success, errors, commit):
+        d = tmp_path / name
+        d.mkdir()
+        cell = {
+            "controller": "dqn",
+            "task": "recover",
+            "scenario": "A",
+            "trajectory": "-",
+            "episode_success": success,
+            "episode_center_error_px": errors,
+            "env_step_ms": 5.0,
+            "step_ms": 1.0,
+        }
+        other = {**cell, "controller": "ibvs"}  # only in this record: not compared
+        (d / "results.json").write_text(json.dumps([cell, other] if name == "b" else [cell]))
+        (d / "meta.json").write_text(json.dumps({"commit": commit}))
+        return d
+
+    a = record("a", [True, True, False], [0.5, 0.25, None], "c1")
+    b = record("b", [True, True, False], [0.5, 0.25, None], "c2")
+    c = record("c", [True, False, False], [0.5, 9.0, None], "c3")
+    same = run_script(
+        "compare_records.py", str(a), str(b), "--out", str(tmp_path / "o"), cwd=tmp_path
+    )
+    assert same.returncode == 0, same.stderr
+    assert "every one of 3 episodes ends the same" in same.stdout
+    rows = json.loads((tmp_path / "o" / "compare.json").read_text())["rows"]
+    assert [(r["controller"], r["same_success"], r["same_final_error"]) for r in rows] == [
+        ("dqn", 3, 3)
+    ]
+    differ = run_script("compare_records.py", str(a), str(c), cwd=tmp_path)
+    assert differ.returncode == 1 and "1 episodes end differently" in differ.stderr
+    allowed = run_script("compare_records.py", str(a), str(c), "--allow-differences", cwd=tmp_path)
+    assert allowed.returncode == 0 and "| 3 | 2 | 2 | 2 / 1 |" in allowed.stdout
+    (tmp_path / "bad.json").write_text("{")
+    bad = run_script("compare_records.py", str(a), str(tmp_path / "bad.json"), cwd=tmp_path)
+    assert bad.returncode == 2 and "not JSON" in bad.stderr and "Traceback" not in bad.stderr

@@ -135,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the benchmark; returns the exit status."""
     from lapctl.evaluation.cells import make_cells
     from lapctl.evaluation.controllers import CONTROLLERS, parse_dqn_model, supports
-    from lapctl.evaluation.journal import run_journaled
+    from lapctl.evaluation.journal import model_digests, run_journaled
     from lapctl.evaluation.report import check_out_dir, markdown_table, write_results
     from lapctl.evaluation.runner import make_batches
     from lapctl.evaluation.summary import summarise
@@ -233,6 +233,7 @@ def run(args: argparse.Namespace) -> int:
         "image_size": args.image_size,
         "dqn_model": dqn_used,
         "dqn_precision": args.dqn_precision if "dqn" in controllers else None,
+        "dqn_model_sha256": model_digests(dqn_used) if "dqn" in controllers else {},
     }
     per_batch, journal = run_journaled(
         batches,
@@ -246,15 +247,16 @@ def run(args: argparse.Namespace) -> int:
         desc="lapctl bench",
         quiet=args.quiet,
     )
-    wall_s = journal.wall_s()
+    segments = journal.segment_record()
+    wall_s = sum(seg["wall_s"] for seg in segments)
     by_cell: dict[Any, list[Any]] = {c: [] for c in cells}
     for b, res in zip(batches, per_batch, strict=True):
         by_cell[b.cell].extend(res)
     summaries = [summarise(c, by_cell[c], args.image_size) for c in cells]
     meta = {
         # the first start's command and commit (a resume's are under "segments")
-        "command": journal.segments[0].get("command", command),
-        "commit": journal.segments[0].get("commit"),
+        "command": segments[0].get("command", command),
+        "commit": segments[0].get("commit"),
         "machine": {
             "platform": platform.platform(),
             "processor": platform.processor(),
@@ -270,9 +272,9 @@ def run(args: argparse.Namespace) -> int:
         "dqn_model": dqn_used,
         "dqn_precision": args.dqn_precision if "dqn" in controllers else None,
     }
-    if len(journal.segments) > 1:
-        meta["segments"] = journal.segment_record()
-        commits = list(dict.fromkeys(seg.get("commit") for seg in journal.segments))
+    if len(segments) > 1:
+        meta["segments"] = segments
+        commits = list(dict.fromkeys(seg.get("commit") for seg in segments))
         if len(commits) > 1:
             meta["commits"] = commits
     write_results(summaries, out, meta, plots=not args.no_plots)

@@ -9,10 +9,14 @@ missing batches play; the records at the end are the same as those of one
 uninterrupted run, because every batch plays its own seeds in its own env.
 When the run completes, the journal is removed.
 
-The first line holds the plan (the settings and a digest of every batch); a
-resume with other settings is refused, so two runs are never mixed. Each
-later start adds a ``segment`` line (commit, command, start time): the final
-record lists them, and its wall time is the sum of theirs.
+The first line holds the plan (the settings, the digest of every model file
+and of every batch); a resume with other settings or other models is
+refused, so two runs are never mixed, and one run holds a lock on its output
+folder, so two processes never write one journal. Each later start adds a
+``segment`` line (commit, command, start time): the final record lists them,
+and its wall time is the sum of theirs. A resume at another commit than the
+first start's is allowed (a fix elsewhere need not throw away hours of
+episodes) but warned about, and the record lists every commit.
 
 >>> import tempfile
 >>> from pathlib import Path
@@ -36,6 +40,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import os
 import sys
 import time
@@ -46,11 +51,18 @@ from typing import IO, TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from lapctl.evaluation.runner import Batch
 
-from lapctl.errors import ConfigurationError, LapctlError
+from lapctl.errors import ConfigurationError
 from lapctl.evaluation.episode import EpisodeResult
 from lapctl.evaluation.report import atomic_write_text
 
-__all__ = ["RunJournal", "run_journaled", "batch_key", "JOURNAL_NAME", "JOURNAL_VERSION"]
+__all__ = [
+    "RunJournal",
+    "run_journaled",
+    "batch_key",
+    "model_digests",
+    "JOURNAL_NAME",
+    "JOURNAL_VERSION",
+]
 
 #: The journal's file name inside the output folder.
 JOURNAL_NAME = "partial.jsonl"
@@ -58,8 +70,58 @@ JOURNAL_NAME = "partial.jsonl"
 JOURNAL_VERSION = 1
 
 
+def model_digests(models: Any) -> dict[str, str]:
+    """SHA-256 of each model file named in ``models`` (a path, a mapping of paths, or ``None``).
+
+    For a journal's plan: a resume must play the same weights, wherever the
+    file now lies, and a model retrained at the same path is another model.
+    """
+    paths: list[str] = []
+    if isinstance(models, Mapping):
+        paths = [str(p) for p in models.values() if p is not None]
+    elif models is not None:
+        paths = [str(models)]
+    digests = {}
+    for p in paths:
+        h = hashlib.sha256()
+        try:
+            with open(p, "rb") as fh:
+                while chunk := fh.read(1 << 20):
+                    h.update(chunk)
+        except OSError as exc:
+            raise ConfigurationError(f"cannot read the model {p}: {exc}") from exc
+        digests[p] = h.hexdigest()
+    return digests
+
+
 def _digest(batch_keys: Sequence[str]) -> str:
     return hashlib.sha256("\n".join(batch_keys).encode()).hexdigest()
+
+
+def _lock(out_dir: Path) -> int:
+    """Hold an exclusive lock on ``out_dir`` (released when the descriptor closes)."""
+    import fcntl
+
+    try:
+        fd = os.open(out_dir, os.O_RDONLY)
+    except OSError as exc:
+        raise ConfigurationError(f"cannot open the output folder {out_dir}: {exc}") from exc
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise ConfigurationError(
+            f"another run is writing to {out_dir}; wait for it, or give another --out"
+        ) from None
+    return fd
+
+
+def _saved_batches(path: Path) -> int:
+    try:
+        with path.open("rb") as fh:
+            return sum(1 for line in fh if line.startswith(b'{"batch"'))
+    except OSError as exc:
+        raise ConfigurationError(f"cannot read the run journal {path}: {exc}") from exc
 
 
 def _result(d: Any, where: str) -> EpisodeResult:
@@ -92,8 +154,10 @@ class RunJournal:
         done: dict[int, list[EpisodeResult]],
         segments: list[dict[str, Any]],
         fh: IO[str],
+        lock: int = -1,
     ) -> None:
         self.path = path
+        self._lock = lock
         self._keys = list(batch_keys)
         self.done = done
         self.segments = segments
@@ -127,41 +191,67 @@ class RunJournal:
                 a journal of other settings, another format or with a corrupt
                 line; a file that cannot be written.
         """
-        path = Path(out) / JOURNAL_NAME
+        out_dir = Path(out)
+        path = out_dir / JOURNAL_NAME
         full_plan = {**plan, "batches": len(batch_keys), "batches_sha256": _digest(batch_keys)}
         header = {"journal": JOURNAL_VERSION, "plan": full_plan}
         done: dict[int, list[EpisodeResult]] = {}
         segments: list[dict[str, Any]] = []
         lines: list[str] = []
-        if path.exists():
-            if not resume:
-                n = sum(1 for line in path.read_text().splitlines() if '"batch"' in line)
+        lock = _lock(out_dir)
+        try:
+            if path.is_dir() or (path.exists() and not path.is_file()):
+                raise ConfigurationError(f"{path} is not a file; remove it")
+            saved = _saved_batches(path) if path.exists() else 0
+            if path.exists() and saved > 0 and not resume:
                 raise ConfigurationError(
-                    f"{path.parent} holds an unfinished run ({n} of its batches are in "
+                    f"{out_dir} holds an unfinished run ({saved} of its batches are in "
                     f"{JOURNAL_NAME}): pass --resume to continue it, or remove {path} to "
                     "start over"
                 )
-            lines, done, segments = cls._read(path, full_plan, batch_keys)
-        elif resume:
-            print(f"note: no {JOURNAL_NAME} in {path.parent}; starting the run", file=sys.stderr)
-        if not lines:
-            lines = [json.dumps(header)]
-        seg = {**segment, "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-        segments.append(seg)
-        lines.append(json.dumps({"segment": seg}))
-        try:
-            # rewrite what was read (it drops a torn last line), then append
-            atomic_write_text(path, "\n".join(lines) + "\n")
-            fh = path.open("a", encoding="utf-8")
-        except OSError as exc:
-            raise ConfigurationError(f"cannot write the run journal {path}: {exc}") from exc
-        return cls(path, batch_keys, done, segments, fh)
+            if path.exists() and saved > 0:
+                lines, done, segments = cls._read(path, full_plan, batch_keys)
+                first = segments[0].get("commit") if segments else None
+                if segments and segment.get("commit") != first:
+                    print(
+                        f"warning: resuming at commit {segment.get('commit')} a run started "
+                        f"at {first}; the record lists both",
+                        file=sys.stderr,
+                    )
+            elif resume:
+                if (out_dir / "results.json").exists() and not path.exists():
+                    raise ConfigurationError(
+                        f"nothing to resume: {out_dir} holds a finished run (results.json) "
+                        "and no unfinished one; drop --resume to run it again"
+                    )
+                print(
+                    f"note: no saved batch in {out_dir}; --resume starts the run", file=sys.stderr
+                )
+            # (a journal without a saved batch holds nothing to lose: it is replaced)
+            if not lines:
+                lines = [json.dumps(header)]
+            seg = {**segment, "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+            segments.append(seg)
+            lines.append(json.dumps({"segment": seg}))
+            try:
+                # rewrite what was read (it drops a torn last line), then append
+                atomic_write_text(path, "\n".join(lines) + "\n")
+                fh = path.open("a", encoding="utf-8")
+            except OSError as exc:
+                raise ConfigurationError(f"cannot write the run journal {path}: {exc}") from exc
+        except BaseException:
+            os.close(lock)
+            raise
+        return cls(path, batch_keys, done, segments, fh, lock)
 
     @staticmethod
     def _read(
         path: Path, plan: Mapping[str, Any], batch_keys: Sequence[str]
     ) -> tuple[list[str], dict[int, list[EpisodeResult]], list[dict[str, Any]]]:
-        text = path.read_text(encoding="utf-8", errors="replace")
+        try:
+            text = path.read_text(encoding="utf-8", errors="replace")
+        except OSError as exc:
+            raise ConfigurationError(f"cannot read the run journal {path}: {exc}") from exc
         raw = text.split("\n")
         if raw and raw[-1] == "":
             raw.pop()
@@ -197,7 +287,9 @@ class RunJournal:
                         + f"); rerun with its settings, or remove {path} to start over"
                     )
             elif "segment" in rec:
-                segments.append(dict(rec["segment"]))
+                if not isinstance(rec["segment"], dict):
+                    raise ConfigurationError(f"{where}: a segment is not a JSON object")
+                segments.append({**rec["segment"], "batches": 0})
             elif "batch" in rec:
                 index = rec["batch"]
                 if not isinstance(index, int) or not 0 <= index < len(batch_keys):
@@ -205,18 +297,23 @@ class RunJournal:
                 if rec.get("key") != batch_keys[index]:
                     raise ConfigurationError(f"{where}: batch {index} is not the planned batch")
                 results = rec.get("results")
+                seeds = batch_keys[index].rsplit("|", 1)[-1].split(",")
                 if not isinstance(results, list):
                     raise ConfigurationError(f"{where}: batch {index} has no results")
                 done[index] = [_result(r, where) for r in results]
-                if segments:
-                    segments[-1]["wall_s"] = max(
-                        float(segments[-1].get("wall_s", 0.0)), float(rec.get("t", 0.0))
+                if [str(r.seed) for r in done[index]] != seeds:
+                    raise ConfigurationError(
+                        f"{where}: batch {index} holds other episodes than its seeds"
                     )
+                t = rec.get("t", 0.0)
+                if not isinstance(t, (int, float)) or not math.isfinite(t) or t < 0:
+                    raise ConfigurationError(f"{where}: batch {index} has a bad time {t!r}")
+                if segments:
+                    segments[-1]["wall_s"] = max(float(segments[-1].get("wall_s", 0.0)), t)
+                    segments[-1]["batches"] += 1
             else:
                 raise ConfigurationError(f"{where}: unknown journal record")
             kept.append(line)
-        if not kept:
-            raise ConfigurationError(f"{path}: an empty journal; remove it to start over")
         return kept, done, segments
 
     # ------------------------------------------------------------ writing
@@ -232,20 +329,29 @@ class RunJournal:
                 "results": [r.to_dict() for r in results],
             }
         )
-        self._fh.write(line + "\n")
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
+        try:
+            self._fh.write(line + "\n")
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+        except OSError as exc:
+            raise ConfigurationError(
+                f"cannot append to the run journal {self.path}: {exc}; the batches saved "
+                "before stay there for --resume"
+            ) from exc
+        self.segments[-1]["batches"] = self.segments[-1].get("batches", 0) + 1
 
     def wall_s(self) -> float:
-        """Seconds of every segment: the earlier ones' and this one's so far."""
-        before = sum(float(s.get("wall_s", 0.0)) for s in self.segments[:-1])
-        return before + time.perf_counter() - self._t0
+        """Seconds of the run: the sum of :meth:`segment_record`'s."""
+        return sum(seg["wall_s"] for seg in self.segment_record())
 
     def segment_record(self) -> list[dict[str, Any]]:
         """Every start of the run with its ``wall_s`` (this one's up to now), for the record."""
         now = time.perf_counter() - self._t0
+        # an earlier start that saved no batch (it failed, or was stopped at once) is left out
         return [
-            {**seg, "wall_s": round(float(seg.get("wall_s", 0.0)), 3)} for seg in self.segments[:-1]
+            {**seg, "wall_s": round(float(seg.get("wall_s", 0.0)), 3)}
+            for seg in self.segments[:-1]
+            if seg.get("batches", 0) > 0
         ] + [{**self.segments[-1], "wall_s": round(now, 3)}]
 
     def close(self) -> None:
@@ -253,11 +359,17 @@ class RunJournal:
         if self._fh is not None:
             self._fh.close()
             self._fh = None
+        if self._lock >= 0:
+            os.close(self._lock)  # releases the folder's lock
+            self._lock = -1
 
     def finish(self) -> None:
-        """Close and remove the journal: the run is complete and recorded."""
+        """Remove the journal and close it: the run is complete and recorded."""
+        if self._fh is None and self._lock < 0:
+            self.path.unlink(missing_ok=True)
+            return
+        self.path.unlink(missing_ok=True)  # still under this run's lock
         self.close()
-        self.path.unlink(missing_ok=True)
 
     def __enter__(self) -> RunJournal:
         return self
@@ -293,8 +405,8 @@ def run_journaled(
     """Run ``batches`` (:func:`~lapctl.evaluation.runner.run_cells`), journalled in ``out``.
 
     Batches already in the journal (``resume``) are not played again. Returns
-    every batch's results, in order, and the (closed) journal: write the
-    records, then call :meth:`RunJournal.finish`.
+    every batch's results, in order, and the journal, still open and holding
+    the folder's lock: write the records, then call :meth:`RunJournal.finish`.
 
     Args:
         batches: From :func:`~lapctl.evaluation.runner.make_batches`, indexed 0..n-1.
@@ -311,8 +423,8 @@ def run_journaled(
         quiet: No progress bar.
 
     Raises:
-        LapctlError: When interrupted (Ctrl-C): the finished batches stay in the
-            journal, and the message says how to resume.
+        KeyboardInterrupt: Ctrl-C, after a line on stderr that says how to
+            resume; the finished batches stay in the journal.
     """
     from tqdm import tqdm
 
@@ -339,22 +451,27 @@ def run_journaled(
         per_batch[todo[k]] = results
 
     try:
-        with tqdm(
-            total=total, initial=ahead, unit="ep", desc=desc, disable=quiet, file=sys.stderr
-        ) as bar:
-            run_cells(
-                [dataclasses.replace(batches[i], index=k) for k, i in enumerate(todo)],
-                backend=backend,
-                workers=workers,
-                address=address,
-                progress=bar.update,
-                on_batch=finished,
-            )
+        if todo:
+            with tqdm(
+                total=total, initial=ahead, unit="ep", desc=desc, disable=quiet, file=sys.stderr
+            ) as bar:
+                run_cells(
+                    [dataclasses.replace(batches[i], index=k) for k, i in enumerate(todo)],
+                    backend=backend,
+                    workers=workers,
+                    address=address,
+                    progress=bar.update,
+                    on_batch=finished,
+                )
     except KeyboardInterrupt:
-        raise LapctlError(
-            f"interrupted; the finished batches are kept in {journal.path}: run the same "
-            "command with --resume to play the rest"
-        ) from None
-    finally:
+        print(
+            f"interrupted: the finished batches are kept in {journal.path}; run the same "
+            "command with --resume to play the rest",
+            file=sys.stderr,
+        )
         journal.close()
+        raise
+    except BaseException:
+        journal.close()
+        raise
     return per_batch, journal

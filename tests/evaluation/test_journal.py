@@ -43,9 +43,9 @@ def test_an_infinite_error_survives_the_journal(tmp_path):
     lost = EpisodeResult(
         1, False, 1, float("inf"), float("inf"), 0.0, 1, 0.1, 0.0, 0.0, 0, 0.0, 0.1, 5.0
     )
-    j.record(0, [lost])
+    j.record(0, [lost, result(2)])
     j.close()
-    assert start(tmp_path, resume=True).done[0] == [lost]
+    assert start(tmp_path, resume=True).done[0] == [lost, result(2)]
 
 
 def test_an_unfinished_run_is_not_overwritten_without_resume(tmp_path):
@@ -58,7 +58,9 @@ def test_an_unfinished_run_is_not_overwritten_without_resume(tmp_path):
 
 
 def test_a_resume_with_other_settings_is_refused(tmp_path):
-    start(tmp_path).close()
+    j = start(tmp_path)
+    j.record(0, [result(1), result(2)])
+    j.close()
     with pytest.raises(ConfigurationError, match=r"seed: 0 there, 1 now"):
         start(tmp_path, resume=True, plan={**PLAN, "seed": 1})
     with pytest.raises(ConfigurationError, match="the batches differ"):
@@ -97,11 +99,35 @@ def test_a_torn_last_line_is_dropped_and_the_rest_kept(tmp_path):
             "not an episode record",
         ),
         (lambda lines: lines + ['{"what": 1}'], "unknown journal record"),
-        (lambda lines: [], "empty journal"),
+        (lambda lines: lines + ['{"segment": 5}'], "segment is not a JSON object"),
+        (
+            lambda lines: (
+                lines + [json.dumps({"batch": 1, "key": KEYS[1], "results": [result(3).to_dict()]})]
+            ),
+            "other episodes than its seeds",
+        ),
+        (
+            lambda lines: (
+                lines
+                + [
+                    json.dumps(
+                        {
+                            "batch": 1,
+                            "key": KEYS[1],
+                            "t": "x",
+                            "results": [result(3).to_dict(), result(4).to_dict()],
+                        }
+                    )
+                ]
+            ),
+            "bad time",
+        ),
     ],
 )
 def test_a_damaged_journal_is_a_clear_error(tmp_path, damage, match):
-    start(tmp_path).close()
+    j = start(tmp_path)
+    j.record(0, [result(1), result(2)])  # a saved batch: the journal is worth keeping
+    j.close()
     path = tmp_path / JOURNAL_NAME
     lines = damage(path.read_text().splitlines())
     path.write_text("".join(line + "\n" for line in lines))
@@ -113,4 +139,76 @@ def test_resume_without_a_journal_starts_the_run(tmp_path, capsys):
     j = start(tmp_path, resume=True)
     assert j.done == {} and len(j.segments) == 1
     j.close()
-    assert "starting the run" in capsys.readouterr().err
+    assert "--resume starts the run" in capsys.readouterr().err
+
+
+def test_a_journal_without_a_saved_batch_is_replaced(tmp_path):
+    start(tmp_path).close()  # stopped before its first batch finished
+    j = start(tmp_path)  # no --resume needed: there is nothing to lose
+    assert j.done == {}
+    j.close()
+    (tmp_path / JOURNAL_NAME).write_text('{"journal": 1, "pl')  # a torn header
+    again = start(tmp_path, resume=True)
+    assert again.done == {}
+    again.close()
+
+
+def test_resume_after_a_finished_run_is_refused(tmp_path):
+    (tmp_path / "results.json").write_text("[]")
+    with pytest.raises(ConfigurationError, match="nothing to resume"):
+        start(tmp_path, resume=True)
+
+
+def test_two_runs_cannot_share_a_folder(tmp_path):
+    j = start(tmp_path)
+    with pytest.raises(ConfigurationError, match="another run is writing"):
+        start(tmp_path, resume=True)
+    j.finish()
+    start(tmp_path).finish()  # the lock went with the first run
+
+
+def test_a_resume_at_another_commit_is_warned_and_recorded(tmp_path, capsys):
+    j = start(tmp_path)
+    j.record(0, [result(1), result(2)])
+    j.close()
+    again = RunJournal.open(tmp_path, PLAN, KEYS, resume=True, segment={"commit": "def"})
+    assert "resuming at commit def a run started at abc" in capsys.readouterr().err
+    assert [s["commit"] for s in again.segment_record()] == ["abc", "def"]
+    again.close()
+
+
+def test_an_earlier_start_that_saved_nothing_is_left_out_of_the_record(tmp_path):
+    start(tmp_path).close()
+    j = start(tmp_path)
+    j.record(0, [result(1), result(2)])
+    j.close()
+    again = start(tmp_path, resume=True)
+    record = again.segment_record()
+    assert len(record) == 2 and record[0]["batches"] == 1
+    assert again.wall_s() == pytest.approx(sum(s["wall_s"] for s in record), abs=0.01)
+    again.close()
+
+
+def test_a_non_text_journal_is_a_clear_error(tmp_path):
+    j = start(tmp_path)
+    j.record(0, [result(1), result(2)])
+    j.close()
+    path = tmp_path / JOURNAL_NAME
+    path.write_bytes(path.read_bytes() + b"\xff\xfe{bad\n")
+    with pytest.raises(ConfigurationError, match="corrupt journal line"):
+        start(tmp_path, resume=True)
+
+
+def test_model_digests_name_the_weights(tmp_path):
+    from lapctl.evaluation.journal import model_digests
+
+    a, b = tmp_path / "a.safetensors", tmp_path / "b.safetensors"
+    a.write_bytes(b"one")
+    b.write_bytes(b"two")
+    assert model_digests(None) == {}
+    one = model_digests(str(a))
+    assert list(one) == [str(a)] and len(one[str(a)]) == 64
+    both = model_digests({"A": a, "B": b})
+    assert both[str(a)] == one[str(a)] != both[str(b)]
+    with pytest.raises(ConfigurationError, match="cannot read the model"):
+        model_digests(str(tmp_path / "missing"))

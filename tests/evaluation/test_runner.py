@@ -249,7 +249,7 @@ def test_bench_resume_plays_only_the_missing_batches(tmp_path, capsys, monkeypat
 
     monkeypatch.setattr(runner, "run_batch", cut_after_two)
     out = tmp_path / "cut"
-    assert main([*base, "--out", str(out)]) == 2
+    assert main([*base, "--out", str(out)]) == 130  # Ctrl-C's status
     assert "--resume" in capsys.readouterr().err
     assert (out / "partial.jsonl").read_text().count('"batch"') == 2
     assert not (out / "results.json").exists()

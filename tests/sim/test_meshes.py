@@ -81,13 +81,43 @@ def test_cylinder_sections_keep_the_surface():
     assert np.allclose(np.hypot(v8[2:, 0], v8[2:, 1]), 0.0025, atol=1e-7)
     assert np.allclose(sorted(set(np.round(v8[2:, 2], 7))), np.linspace(-0.18, 0.18, 9))
     assert np.allclose(v1[:, 2].min(), v8[:, 2].min()) and np.allclose(v1[:, 2].max(), 0.18)
-    # every face index points at a vertex, and every side face's normals are radial
+    # every face index points at a vertex
     for face in parse(cut, "f"):
         for corner in face:
             vi, _, ni = corner.split("/")
             assert 1 <= int(vi) <= len(v8) and 1 <= int(ni) <= 2 + 12
     with pytest.raises(ValueError, match="sections"):
         cylinder_obj(0.0025, 0.36, sections=0)
+
+
+@pytest.mark.parametrize("sections", [1, 4, 64])
+def test_cylinder_faces_point_outwards_and_close_the_surface(sections):
+    text = cylinder_obj(0.0025, 0.02, segments=16, sections=sections)
+    lines = text.splitlines()
+    v = np.array([line.split()[1:] for line in lines if line.startswith("v ")], dtype=float)
+    vn = np.array([line.split()[1:] for line in lines if line.startswith("vn ")], dtype=float)
+    edges = set()
+    for line in (x for x in lines if x.startswith("f ")):
+        corners = [c.split("/") for c in line.split()[1:]]
+        idx = [int(c[0]) - 1 for c in corners]
+        normals = vn[[int(c[2]) - 1 for c in corners]]
+        p0, p1, p2 = v[idx]
+        face_normal = np.cross(p1 - p0, p2 - p0)
+        centre = (p0 + p1 + p2) / 3
+        # counter-clockwise seen from outside: the face normal points away from the axis
+        # (side) or along +-z (caps), and agrees with each corner's vertex normal
+        outward = centre.copy()
+        if np.allclose(normals, normals[0]) and abs(normals[0][2]) == 1:
+            outward = np.array([0.0, 0.0, normals[0][2]])
+        else:
+            outward[2] = 0.0
+        assert face_normal @ outward > 0
+        assert np.all(normals @ face_normal > 0)
+        for a, b in zip(idx, idx[1:] + idx[:1], strict=True):
+            assert (a, b) not in edges  # each directed edge once
+            edges.add((a, b))
+    # closed: every edge is met once in each direction
+    assert all((b, a) in edges for a, b in edges)
 
 
 def test_a_cut_shaft_draws_the_same_picture(tmp_path):
