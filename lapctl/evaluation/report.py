@@ -55,12 +55,15 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file and a rename.
 
     The file gets the mode a plain ``open`` would give it (``0o666`` less the
-    umask), not the ``0o600`` of the temporary file.
+    umask), not the ``0o600`` of the temporary file. The data is synced before
+    the rename, so after a power loss the path holds the old or the new file.
     """
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())  # on disk before the rename makes it the file
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)
