@@ -37,7 +37,17 @@ def test_make_cells_validates_names():
 def _run(workers, batch_size, backend="local"):
     cells = make_cells(["random", "ibvs-oracle"], ["recover"], ["A"], [])
     batches = make_batches(cells, lambda c: 4, 3, batch_size, None, 64)
-    res = run_cells(batches, backend=backend, workers=workers)
+    reported = {}
+    res = run_cells(
+        batches,
+        backend=backend,
+        workers=workers,
+        on_batch=lambda i, results: reported.setdefault(i, list(results)),
+    )
+    # every back-end reports each batch once, under its index, with its results
+    assert sorted(reported) == list(range(len(batches)))
+    assert all(reported[i] == res[i] for i in reported)
+    assert all([r.seed for r in res[b.index]] == list(b.seeds) for b in batches)
     return [r.to_dict() for rs in res for r in rs]
 
 
