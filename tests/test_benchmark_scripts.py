@@ -429,6 +429,7 @@ def test_ship_model_writes_and_extends_cards(tmp_path, tiny_runs):
 
 def test_a_killed_suite_run_resumes_to_the_same_record(tmp_path):
     """SIGKILL mid-run (process pool), then --resume: the missing batches play, same record."""
+    import os
     import signal
     import time
 
@@ -446,6 +447,7 @@ def test_a_killed_suite_run_resumes_to_the_same_record(tmp_path):
         cwd=tmp_path,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
+        start_new_session=True,  # its own process group: the kill takes the pool's workers too
     )
     try:
         deadline = time.monotonic() + 120
@@ -454,11 +456,36 @@ def test_a_killed_suite_run_resumes_to_the_same_record(tmp_path):
                 break
             time.sleep(0.01)
         assert killed.poll() is None, "the run finished before it could be cut off"
-        killed.send_signal(signal.SIGKILL)
+        import shutil
+
+        workers = (
+            subprocess.run(
+                ["pgrep", "-P", str(killed.pid)], capture_output=True, text=True
+            ).stdout.split()
+            if shutil.which("pgrep")
+            else []
+        )
+        killed.kill()  # the main process alone: its workers must not outlive it
         killed.wait(timeout=30)
+        if sys.platform.startswith("linux") and workers:
+
+            def alive(pid):  # a zombie waiting for init to reap it has ended
+                try:
+                    return Path(f"/proc/{pid}/stat").read_text().split(") ")[1][0] != "Z"
+                except (OSError, IndexError):
+                    return False
+
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline and any(alive(w) for w in workers):
+                time.sleep(0.1)
+            assert not any(alive(w) for w in workers), "orphaned workers outlive the run"
     finally:
-        if killed.poll() is None:
-            killed.kill()
+        # whatever is left of the group (nothing, when the workers followed their parent)
+        try:
+            os.killpg(killed.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        killed.wait(timeout=30)
     saved = journal.read_text().count('"batch"')
     assert 2 <= saved < 20 and not (cut / "results.json").exists()
 

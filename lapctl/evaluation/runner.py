@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import sys
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -131,7 +132,27 @@ def make_batches(
     return batches
 
 
+def _die_with_parent() -> None:
+    """Linux: end this worker when the process that started it dies (even by SIGKILL).
+
+    Without it, a pool worker whose parent was killed waits for work forever.
+    """
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # pragma: no cover - no prctl: best effort
+        return
+    if os.getppid() == 1:  # the parent died before prctl took effect
+        os._exit(1)
+
+
 def _init_worker() -> None:
+    _die_with_parent()
     # one thread per worker process: the workers are the parallelism
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
