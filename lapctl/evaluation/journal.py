@@ -23,11 +23,12 @@ episodes) but warned about, and the record lists every commit.
 >>> from lapctl.evaluation.episode import EpisodeResult
 >>> out = Path(tempfile.mkdtemp())
 >>> plan = {"suite": "demo", "episodes": 2}
->>> j = RunJournal.open(out, plan, ["a/0", "a/1"], resume=False, segment={"commit": None})
+>>> keys = ["|random/recover/A/-|None|1", "|random/recover/A/-|None|2"]  # batch_key's form
+>>> j = RunJournal.open(out, plan, keys, resume=False, segment={"commit": None})
 >>> r = EpisodeResult(1, True, 3, 0.5, 0.01, 1.0, 2, 0.1, 0.0, 1e-4, 0, 0.02, 0.3, 5.0)
 >>> j.record(0, [r])
 >>> j.close()
->>> again = RunJournal.open(out, plan, ["a/0", "a/1"], resume=True, segment={"commit": None})
+>>> again = RunJournal.open(out, plan, keys, resume=True, segment={"commit": None})
 >>> sorted(again.done), again.done[0][0] == r, len(again.segments)
 ([0], True, 2)
 >>> again.finish()
