@@ -311,8 +311,8 @@ def run_suite(
         desc=name,
         quiet=args.quiet,
     )
-    segments = journal.segment_record()
-    wall_s = sum(seg["wall_s"] for seg in segments)
+    timing = journal.record_meta()  # command, commit, wall_s (and a resumed run's starts)
+    wall_s = timing["wall_s"]
     grouped: dict[tuple[str, Any], list[Any]] = {}
     for (entry, cell), results in zip(plan, per_batch, strict=True):
         grouped.setdefault((entry.label, cell), []).extend(results)
@@ -345,13 +345,10 @@ def run_suite(
                 "env_step_ms": s.env_step_ms,
             }
         )
-    commits = list(dict.fromkeys(seg.get("commit") for seg in segments))
     meta = {
         "suite": name,
-        # the first start's command and commit: the run from scratch (a resume's are in
-        # "segments")
-        "command": segments[0].get("command", command_line()),
-        "commit": segments[0].get("commit"),
+        "command": timing["command"],
+        "commit": timing["commit"],
         "machine": machine(),
         "seed": args.seed,
         "backend": args.backend,
@@ -359,14 +356,8 @@ def run_suite(
         "episodes_per_cell": episodes,
         "image_size": args.image_size,
         "controllers": [dataclasses.asdict(e) for e in entries],
-        "wall_s": round(wall_s, 3),
+        **{k: v for k, v in timing.items() if k not in ("command", "commit")},
     }
-    if len(segments) > 1:
-        # a resumed run: each start with its commit and time (an earlier start's time
-        # runs up to its last saved batch)
-        meta["segments"] = segments
-        if len(commits) > 1:
-            meta["commits"] = commits
     write_results(summaries, out, meta, plots=not args.no_plots)
     table = suite_table(rows)
     atomic_write_text(out / "suite.json", json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n")

@@ -247,16 +247,15 @@ def run(args: argparse.Namespace) -> int:
         desc="lapctl bench",
         quiet=args.quiet,
     )
-    segments = journal.segment_record()
-    wall_s = sum(seg["wall_s"] for seg in segments)
+    timing = journal.record_meta()  # command, commit, wall_s (and a resumed run's starts)
+    wall_s = timing["wall_s"]
     by_cell: dict[Any, list[Any]] = {c: [] for c in cells}
     for b, res in zip(batches, per_batch, strict=True):
         by_cell[b.cell].extend(res)
     summaries = [summarise(c, by_cell[c], args.image_size) for c in cells]
     meta = {
-        # the first start's command and commit (a resume's are under "segments")
-        "command": segments[0].get("command", command),
-        "commit": segments[0].get("commit"),
+        "command": timing["command"],
+        "commit": timing["commit"],
         "machine": {
             "platform": platform.platform(),
             "processor": platform.processor(),
@@ -268,15 +267,10 @@ def run(args: argparse.Namespace) -> int:
         "workers": args.workers,
         "recover_episodes": recover_n,
         "track_episodes": track_n,
-        "wall_s": wall_s,
+        **{k: v for k, v in timing.items() if k not in ("command", "commit")},
         "dqn_model": dqn_used,
         "dqn_precision": args.dqn_precision if "dqn" in controllers else None,
     }
-    if len(segments) > 1:
-        meta["segments"] = segments
-        commits = list(dict.fromkeys(seg.get("commit") for seg in segments))
-        if len(commits) > 1:
-            meta["commits"] = commits
     write_results(summaries, out, meta, plots=not args.no_plots)
     journal.finish()
     print(markdown_table(summaries))

@@ -345,6 +345,26 @@ class RunJournal:
         """Seconds of the run: the sum of :meth:`segment_record`'s."""
         return sum(seg["wall_s"] for seg in self.segment_record())
 
+    def record_meta(self) -> dict[str, Any]:
+        """The run's ``command``, ``commit`` and ``wall_s`` for ``meta.json``.
+
+        The command and commit are the first start's (the run from scratch);
+        a resumed run adds ``segments`` (each start: command, commit, saved
+        batches, time) and, when the starts ran different commits, ``commits``.
+        """
+        segments = self.segment_record()
+        meta: dict[str, Any] = {
+            "command": segments[0].get("command"),
+            "commit": segments[0].get("commit"),
+            "wall_s": round(sum(seg["wall_s"] for seg in segments), 3),
+        }
+        if len(segments) > 1:
+            meta["segments"] = segments
+            commits = list(dict.fromkeys(seg.get("commit") for seg in segments))
+            if len(commits) > 1:
+                meta["commits"] = commits
+        return meta
+
     def segment_record(self) -> list[dict[str, Any]]:
         """Every start of the run with its ``wall_s`` (this one's up to now), for the record."""
         now = time.perf_counter() - self._t0
