@@ -120,6 +120,23 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "from (default: the preset's, 0); with --resume, from here on",
     )
     p.add_argument(
+        "--hard-starts",
+        type=float,
+        default=None,
+        metavar="P",
+        help="probability that an episode starts from a hard start: a large marker near the "
+        "border of the view, drawn from the env's own start distribution (default: the "
+        "preset's, 0); not with --resume",
+    )
+    p.add_argument(
+        "--init-from",
+        default=None,
+        metavar="MODEL",
+        help="start the networks from this model's weights (a .safetensors model or a run's "
+        "checkpoint.pt), e.g. to fine-tune the shipped model; the replay buffer and the "
+        "optimiser start empty; not with --resume or --seeds",
+    )
+    p.add_argument(
         "--learning-rate",
         type=float,
         default=None,
@@ -184,6 +201,7 @@ def _config(args: argparse.Namespace) -> Any:
         ("checkpoint_every", args.checkpoint_every),
         ("snapshot_every", args.snapshot_every),
         ("failed_start_replay", args.failed_start_replay),
+        ("hard_start_fraction", args.hard_starts),
         ("learning_rate", args.learning_rate),
         ("epsilon_end", args.epsilon_end),
         ("prioritized_replay", args.prioritized_replay),
@@ -233,6 +251,8 @@ def _command(args: argparse.Namespace) -> str:
         ("--checkpoint-every", None if args.resume else args.checkpoint_every),
         ("--snapshot-every", args.snapshot_every),
         ("--failed-start-replay", args.failed_start_replay),
+        ("--hard-starts", args.hard_starts),
+        ("--init-from", args.init_from),
         ("--learning-rate", args.learning_rate),
         ("--epsilon-end", args.epsilon_end),
         ("--precision", None if args.resume else args.precision),
@@ -318,6 +338,13 @@ def run(args: argparse.Namespace) -> int:
             "with (--episodes, --scenario, --failed-start-replay, --learning-rate and "
             "--epsilon-end may change)"
         )
+    if args.resume and (args.hard_starts is not None or args.init_from is not None):
+        raise ConfigurationError(
+            "--hard-starts and --init-from start a new run; a resumed run keeps its starts and "
+            "its weights (start a new run with --init-from <run>/checkpoint.pt instead)"
+        )
+    if args.init_from is not None and args.seeds is not None:
+        raise ConfigurationError("--init-from starts one run: pass --seed, not --seeds")
     if args.resume and args.precision is not None:
         raise ConfigurationError(
             "--precision cannot change on --resume: the run keeps the precision it was started with"
@@ -350,7 +377,14 @@ def run(args: argparse.Namespace) -> int:
             snapshot_every=args.snapshot_every,
         )
     else:
-        trainer = Trainer(_config(args), out, seed=seed, device=args.device, progress=progress)
+        trainer = Trainer(
+            _config(args),
+            out,
+            seed=seed,
+            device=args.device,
+            progress=progress,
+            init_from=args.init_from,
+        )
     result = trainer.train()
     print(
         f"trained {result.episodes} episodes ({result.total_steps} steps, {result.updates} "

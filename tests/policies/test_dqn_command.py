@@ -168,3 +168,30 @@ def test_set_overrides_any_field_and_the_card_command_rebuilds_the_config(tmp_pa
         assert len(err) == 1 and message in err[0], err
     assert main(["train", "--resume", "--out", str(out), "--set", "gamma=0.5"]) == 2
     assert "--set cannot change" in capsys.readouterr().err
+
+
+def test_init_from_and_hard_starts_flags(tmp_path, capsys):
+    import json
+
+    base = ["train", "--episodes", "1", "--max-steps", "3", "--no-progress", "--threads", "1"]
+    assert main([*base, "--out", str(tmp_path / "a")]) == 0
+    model = tmp_path / "a" / "model.safetensors"
+    out = tmp_path / "b"
+    args = [*base, "--out", str(out), "--init-from", str(model), "--hard-starts", "0.5"]
+    assert main(args) == 0
+    run = json.loads((out / "config.json").read_text())
+    assert run["config"]["hard_start_fraction"] == 0.5 and run["init_from"]["path"] == str(model)
+    command = json.loads((out / "model.json").read_text())["command"]
+    assert "--hard-starts 0.5" in command and f"--init-from {model}" in command
+    capsys.readouterr()
+    for bad, message in (
+        (["--resume", "--out", str(out), "--hard-starts", "0.2"], "start a new run"),
+        (["--resume", "--out", str(out), "--init-from", str(model)], "start a new run"),
+        (["--seeds", "1,2", "--out", str(tmp_path / "c"), "--init-from", str(model)], "--seed"),
+        (["--out", str(tmp_path / "d"), "--hard-starts", "2"], "hard_start_fraction"),
+        (["--out", str(tmp_path / "e"), "--init-from", str(tmp_path / "none.safetensors")], ""),
+    ):
+        assert main(["train", *bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "e").exists()

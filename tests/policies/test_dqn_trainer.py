@@ -429,3 +429,124 @@ def test_snapshots_keep_stages_of_the_run_and_may_change_on_resume(tmp_path):
     ]
     with pytest.raises(ConfigurationError, match="snapshot_every"):
         tiny(snapshot_every=-1)
+
+
+class BorderBlobEnv(BlobEnv):
+    """BlobEnv whose features are in the real env's scale, so that some starts are hard.
+
+    A start is hard (``is_hard_start``) when the blob is large (s = 4) and 5 or
+    more pixels off centre. Records the ``(seed, features)`` of the reset each
+    episode starts from (the last one before its first step).
+    """
+
+    starts: list = []
+
+    def _info(self) -> dict:
+        info = super()._info()
+        x, y, s = self.state
+        info["features"] = [x * 0.18, y * 0.18, 0.15 + (s - 3) * 0.08]
+        return info
+
+    def reset(self, *, seed=None, options=None):
+        self._pending = seed
+        self._stepped = False
+        return super().reset(seed=seed, options=options)
+
+    def step(self, action):
+        if not self._stepped:
+            BorderBlobEnv.starts.append((self._pending, self._info()))
+            self._stepped = True
+        return super().step(action)
+
+
+def test_hard_starts_draw_large_markers_near_the_border_and_resume_exactly(tmp_path):
+    from lapctl.policies.dqn.labels import is_hard_start
+    from lapctl.policies.dqn.trainer import episode_seed
+
+    cfg = tiny(episodes=16, hard_start_fraction=0.5)
+    BorderBlobEnv.starts = []
+    full = Trainer(cfg, tmp_path / "full", seed=4, env_factory=BorderBlobEnv, progress=False)
+    full.train()
+    starts = list(BorderBlobEnv.starts)
+    assert len(starts) == 16
+    drawn = [i for i, (s, _) in enumerate(starts) if s != episode_seed(4, i)[0]]
+    # about half the episodes drew a hard start, and every drawn start is hard
+    assert 3 <= len(drawn) <= 13 and full.hard_starts == len(drawn)
+    assert all(is_hard_start(starts[i][1]) for i in drawn)
+    uniform = [i for i in range(16) if i not in drawn]
+    assert not all(is_hard_start(starts[i][1]) for i in uniform)
+    card = json.loads((tmp_path / "full" / "model.json").read_text())
+    assert card["hard_starts"] == len(drawn) and "--hard-starts 0.5" in card["command"]
+    # interrupted and resumed: the same starts
+    part = Trainer(
+        cfg.with_overrides(episodes=8), tmp_path / "part", seed=4, env_factory=BorderBlobEnv,
+        progress=False,
+    )  # fmt: skip
+    BorderBlobEnv.starts = []
+    part.train()
+    resumed = Trainer.resume(tmp_path / "part", episodes=16, env_factory=BorderBlobEnv)
+    resumed.progress = False
+    resumed.train()
+    assert [s for s, _ in BorderBlobEnv.starts] == [s for s, _ in starts]
+    assert resumed.hard_starts == full.hard_starts
+    # off: every episode starts from its own seed
+    BorderBlobEnv.starts = []
+    Trainer(
+        tiny(episodes=4), tmp_path / "off", seed=4, env_factory=BorderBlobEnv, progress=False
+    ).train()
+    assert [s for s, _ in BorderBlobEnv.starts] == [episode_seed(4, i)[0] for i in range(4)]
+    for bad in (-0.1, 1.5, float("nan"), "half"):
+        with pytest.raises(ConfigurationError, match="hard_start_fraction"):
+            tiny(hard_start_fraction=bad)
+
+
+def test_init_from_starts_the_networks_from_a_model_and_records_it(tmp_path):
+    import hashlib
+
+    from lapctl.errors import CheckpointError
+
+    Trainer(
+        tiny(episodes=3), tmp_path / "base", seed=1, env_factory=blob_factory, progress=False
+    ).train()
+    model = tmp_path / "base" / "model.safetensors"
+    weights = load_model(model).network.state_dict()
+    tuned = Trainer(
+        tiny(episodes=5, epsilon_start=0.05, learning_rate=1e-4), tmp_path / "tuned", seed=2,
+        env_factory=blob_factory, progress=False, init_from=model,
+    )  # fmt: skip
+    for net in (tuned.agent.online, tuned.agent.target):
+        state = net.state_dict()
+        assert all(torch.equal(state[k].cpu(), weights[k]) for k in weights)
+    fresh = Trainer(tiny(), tmp_path / "fresh", seed=2, env_factory=blob_factory, progress=False)
+    assert not torch.equal(
+        fresh.agent.online.state_dict()["q_head.0.weight"].cpu(), weights["q_head.0.weight"]
+    )
+    tuned.train()
+    digest = hashlib.sha256(model.read_bytes()).hexdigest()
+    run = json.loads((tmp_path / "tuned" / "config.json").read_text())
+    assert run["init_from"] == {"path": str(model), "sha256": digest}
+    card = json.loads((tmp_path / "tuned" / "model.json").read_text())
+    assert card["init_from"]["sha256"] == digest and f"--init-from {model}" in card["command"]
+    # a resumed run keeps the record (from its checkpoint) and its own weights
+    again = Trainer.resume(tmp_path / "tuned", episodes=6, env_factory=blob_factory, progress=False)
+    assert again.init_from == run["init_from"]
+    # the checkpoint of a run works as a source too
+    from_ckpt = Trainer(
+        tiny(), tmp_path / "ck", seed=2, env_factory=blob_factory, progress=False,
+        init_from=tmp_path / "base" / "checkpoint.pt",
+    )  # fmt: skip
+    assert from_ckpt.init_from["path"].endswith("checkpoint.pt")
+    # another architecture, a corrupt file, a missing one: CheckpointError, nothing written
+    for bad_cfg, source, message in (
+        (tiny(task="track"), model, "another architecture"),
+        (tiny(image_size=64), model, "another architecture"),
+    ):
+        with pytest.raises(CheckpointError, match=message):
+            Trainer(bad_cfg, tmp_path / "bad", seed=0, env_factory=blob_factory, init_from=source)
+    junk = tmp_path / "junk.safetensors"
+    junk.write_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00{not json}")
+    with pytest.raises(CheckpointError):
+        Trainer(tiny(), tmp_path / "bad2", seed=0, env_factory=blob_factory, init_from=junk)
+    with pytest.raises(CheckpointError):
+        Trainer(tiny(), tmp_path / "bad3", seed=0, init_from=tmp_path / "missing.safetensors")
+    assert not any((tmp_path / name).exists() for name in ("bad", "bad2", "bad3"))

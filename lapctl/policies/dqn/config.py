@@ -104,6 +104,19 @@ class DQNConfig:
             once and queued again if it fails again. 0 (both presets): every
             start is fresh. The success statistics of the run then include
             the replayed starts.
+        hard_start_fraction: Probability that an episode starts from a hard
+            start instead of a uniform one: a start of the env's own
+            distribution (the same rule, drawn with other seeds) whose
+            marker is large (size above the target by more than 70 % of the
+            failure box's half-width on size) and near the border of the
+            view (x or y error above 85 % of the box's half-width), as
+            :func:`~lapctl.policies.dqn.labels.is_hard_start` tells. About
+            5 % of uniform starts in scenario A are hard (52 of 1000), and
+            9 of the shipped model's 10 failures in 1000 episodes started
+            there (``benchmarks/results/dqn_failures_A``): from them only
+            three of the six actions keep the marker inside the box.
+            Used to fine-tune a trained model on those starts
+            (``--hard-starts``); 0 (both presets): every start is uniform.
         random_warmup: Act uniformly at random until ``learning_starts``
             steps (as Stable-Baselines3's DQN does) instead of ε-greedily on
             the untrained network. Off in both presets (``improved`` starts
@@ -164,6 +177,7 @@ class DQNConfig:
     num_threads: int | None = None
     tensorboard: bool = False
     failed_start_replay: float = 0.0
+    hard_start_fraction: float = 0.0
     random_warmup: bool = False
     feature_loss_weight: float = 0.0
     precision: str = "fp32"
@@ -210,6 +224,7 @@ class DQNConfig:
             raise ConfigurationError(
                 f"failed_start_replay must be in [0, 1), got {self.failed_start_replay}"
             )
+        _check_float(self.hard_start_fraction, "hard_start_fraction", low=0.0, high=1.0)
         if not isinstance(self.random_warmup, bool):
             raise ConfigurationError(
                 f"random_warmup must be true or false, got {self.random_warmup!r}"

@@ -27,7 +27,7 @@ import numpy as np
 
 from lapctl.decision import DEFAULT_SIZE_TARGET, DEFAULT_TOLERANCE, Thresholds, decide
 
-__all__ = ["move_label", "feature_target", "GroundTruthEstimate"]
+__all__ = ["move_label", "feature_target", "is_hard_start", "GroundTruthEstimate"]
 
 
 @dataclass(frozen=True)
@@ -85,3 +85,29 @@ def feature_target(info: Mapping[str, Any]) -> np.ndarray:
     target = np.asarray(info.get("target_features", (0.0, 0.0, DEFAULT_SIZE_TARGET)), float)
     out = (arr - target) / _FEATURE_SCALE
     return np.where(np.isfinite(out), out, np.nan).astype(np.float32)
+
+
+#: A hard start's size error, as a fraction of the failure box's half-width on size.
+HARD_START_SIZE = 0.7
+#: A hard start's x or y error, as a fraction of the box's half-width.
+HARD_START_BORDER = 0.85
+
+
+def is_hard_start(info: Mapping[str, Any]) -> bool:
+    """Whether a start is hard: a large marker near the border of the view.
+
+    True when the size is above the target by more than ``HARD_START_SIZE``
+    (70 %) of the default failure box's half-width on size and the x or the y
+    error is above ``HARD_START_BORDER`` (85 %) of its half-width, in the
+    scale of :func:`feature_target`. From such starts some actions take the
+    marker out of the box at once (``DQNConfig.hard_start_fraction``).
+
+    >>> is_hard_start({"features": [0.1, 0.8, 0.23]}), is_hard_start({"features": [0.1, 0.8, 0.15]})
+    (True, False)
+    >>> is_hard_start({})
+    False
+    """
+    t = feature_target(info)
+    if not np.all(np.isfinite(t)):
+        return False
+    return bool(t[2] > HARD_START_SIZE and max(abs(t[0]), abs(t[1])) > HARD_START_BORDER)

@@ -34,6 +34,7 @@ a resumed run meets the same episodes as an uninterrupted one.
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import math
@@ -56,13 +57,14 @@ from lapctl.policies.dqn.agent import DQNAgent
 from lapctl.policies.dqn.checkpoint import (
     atomic_write,
     load_arrays,
+    load_model,
     load_training_state,
     save_arrays,
     save_model,
     save_training_state,
 )
 from lapctl.policies.dqn.config import PRESETS, DQNConfig
-from lapctl.policies.dqn.labels import feature_target, move_label
+from lapctl.policies.dqn.labels import feature_target, is_hard_start, move_label
 from lapctl.policies.dqn.replay import PrioritizedReplayBuffer, ReplayBuffer
 
 __all__ = [
@@ -151,6 +153,8 @@ def make_env(config: DQNConfig, scenario: str) -> Any:
 
 #: Failed starts kept for ``DQNConfig.failed_start_replay``.
 _MAX_FAILED_STARTS = 512
+#: Resets tried for one hard start (``DQNConfig.hard_start_fraction``).
+_HARD_START_TRIES = 400
 
 
 def episode_seed(seed: int, episode: int) -> tuple[int, int]:
@@ -186,10 +190,19 @@ class Trainer:
         device: ``"cpu"`` or ``"cuda"``.
         env_factory: ``scenario -> env``; defaults to :func:`make_env`.
         progress: Show a tqdm progress bar.
+        init_from: A model file (or a run's checkpoint) whose network weights
+            the online and target networks start from, instead of a random
+            initialisation: to fine-tune a trained model on a scenario, a
+            kind of start or other settings. Only the weights are taken (the
+            replay buffer, optimiser and counters start fresh; set a small
+            ``epsilon_start``, a lower ``learning_rate``); its path and SHA-256
+            are recorded in ``config.json``, the checkpoint and the model card.
 
     Raises:
         ConfigurationError: For a bad seed or device, or an ``out_dir`` that
             holds a run already or cannot be written.
+        CheckpointError: When ``init_from`` is unreadable, unsafe, or of
+            another architecture (action count or image size).
     """
 
     def __init__(
@@ -201,6 +214,7 @@ class Trainer:
         env_factory: EnvFactory | None = None,
         progress: bool = True,
         _resuming: bool = False,
+        init_from: str | os.PathLike[str] | None = None,
     ) -> None:
         self.config = config
         self.seed = _check_seed(seed)
@@ -209,6 +223,10 @@ class Trainer:
         self.progress = progress
         self._env_factory = env_factory or (lambda scenario: make_env(self.config, scenario))
         self._envs: dict[str, Any] = {}
+        if init_from is not None and _resuming:
+            raise ConfigurationError("init_from starts a new run; a resumed run has its weights")
+        # read (and check) the initial weights before anything is written
+        initial = None if init_from is None else self._read_initial_weights(init_from)
         if not _resuming:
             if (self.out_dir / "checkpoint.pt").exists():
                 raise ConfigurationError(
@@ -238,19 +256,40 @@ class Trainer:
         #: ``(env seed, scenario draw)`` of failed starts, for ``failed_start_replay``.
         self.failed_starts: deque[tuple[int, int]] = deque(maxlen=_MAX_FAILED_STARTS)
         self.replayed_starts = 0
+        #: Episodes that began at a hard start (``hard_start_fraction``).
+        self.hard_starts = 0
+        #: ``{"path", "sha256"}`` of the model the run's weights started from, if any.
+        self.init_from: dict[str, str] | None = None
         #: Settings a ``resume`` changed: ``{"at_episode": E, "changes": {field: [old, new]}}``
         #: each, oldest first (kept in the checkpoint, written into the card's command).
         self.resume_changes: list[dict[str, Any]] = []
         self._replay_file: str | None = None
+        if initial is not None:
+            network, self.init_from = initial
+            self.agent.online.load_state_dict(network.state_dict())
+            self.agent.sync_target()
         if not _resuming:
+            run: dict[str, Any] = {"config": config.to_dict(), "seed": self.seed}
+            if self.init_from:
+                run["init_from"] = self.init_from
             atomic_write(
                 self.out_dir / "config.json",
-                lambda fh: fh.write(
-                    json.dumps(
-                        {"config": config.to_dict(), "seed": self.seed}, indent=2, sort_keys=True
-                    ).encode()
-                ),
+                lambda fh: fh.write(json.dumps(run, indent=2, sort_keys=True).encode()),
             )
+
+    def _read_initial_weights(
+        self, path: str | os.PathLike[str]
+    ) -> tuple[torch.nn.Module, dict[str, str]]:
+        net = load_model(path).network
+        if net.n_actions != self.config.n_actions or net.image_size != self.config.image_size:
+            raise CheckpointError(
+                f"{path} is of another architecture: {net.n_actions} actions on "
+                f"{net.image_size}x{net.image_size} frames, this run has "
+                f"{self.config.n_actions} on {self.config.image_size}x{self.config.image_size}"
+                f" (task {self.config.task!r})"
+            )
+        digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+        return net, {"path": str(path), "sha256": digest}
 
     def _prepare_out_dir(self) -> None:
         try:
@@ -347,6 +386,9 @@ class Trainer:
             replay_file = state.get("replay_file")
             self.failed_starts.extend((int(a), int(b)) for a, b in state.get("failed_starts", []))
             self.replayed_starts = int(state.get("replayed_starts", 0))
+            self.hard_starts = int(state.get("hard_starts", 0))
+            init_from = state.get("init_from")
+            self.init_from = json.loads(init_from) if init_from else None
             self.resume_changes = list(json.loads(state.get("resume_changes", "[]")))
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:
             raise CheckpointError(f"checkpoint in {self.out_dir} is incomplete: {exc}") from exc
@@ -454,6 +496,23 @@ class Trainer:
     def _mean_return(self) -> float:
         return float(np.mean(self.recent_returns)) if self.recent_returns else 0.0
 
+    def _hard_start(self, env: Any) -> tuple[int, np.ndarray, dict[str, Any]]:
+        """Reset ``env`` with seeds of this episode's own stream until the start is hard.
+
+        The seeds come from the run's seed and the episode number only, so a
+        resumed run meets the same starts. Gives up (keeping the last, uniform
+        start) after ``_HARD_START_TRIES`` resets, which at the measured rate
+        of about 4 % happens about once in 10⁷ episodes.
+        """
+        rng = np.random.default_rng([self.seed, self.episode, 0x4A2D])
+        for _ in range(_HARD_START_TRIES):
+            env_seed = int(rng.integers(0, 2**31 - 1))
+            obs, info = env.reset(seed=env_seed)
+            if is_hard_start(info):
+                self.hard_starts += 1
+                break
+        return env_seed, obs, info
+
     def _run_episode(self, t0: float) -> dict[str, Any]:
         cfg = self.config
         env_seed, draw = episode_seed(self.seed, self.episode)
@@ -465,6 +524,8 @@ class Trainer:
         env = self._env(scenario)
         t_start = time.perf_counter()
         obs, info = env.reset(seed=env_seed)
+        if cfg.hard_start_fraction > 0 and self.rng.random() < cfg.hard_start_fraction:
+            env_seed, obs, info = self._hard_start(env)
         self.buffer.start_episode(obs, move_label(info), feature_target(info))
         ep_return, steps = 0.0, 0
         losses: list[float] = []
@@ -558,6 +619,8 @@ class Trainer:
             "replay_file": replay_file or "",
             "failed_starts": [[int(a), int(b)] for a, b in self.failed_starts],
             "replayed_starts": int(self.replayed_starts),
+            "hard_starts": int(self.hard_starts),
+            "init_from": json.dumps(self.init_from) if self.init_from else "",
             "resume_changes": json.dumps(self.resume_changes),
         }
         path = save_training_state(self.out_dir / "checkpoint.pt", state)
@@ -593,6 +656,7 @@ class Trainer:
             "episodes": self.episode,
             "total_steps": self.total_steps,
             "updates": self.agent.updates,
+            "hard_starts": self.hard_starts,
             "success_rate_last_100": self._success_rate(),
             "mean_return_last_100": self._mean_return(),
             "wall_s_last_call": round(wall_s, 3),
@@ -609,6 +673,8 @@ class Trainer:
             "config": self.config.to_dict(),
             "command": self._command(),
         }
+        if self.init_from:
+            card["init_from"] = self.init_from
         atomic_write(
             self.out_dir / "model.json",
             lambda fh: fh.write(json.dumps(card, indent=2, sort_keys=True).encode()),
@@ -655,6 +721,7 @@ class Trainer:
                 "checkpoint_every": "--checkpoint-every",
                 "snapshot_every": "--snapshot-every",
                 "failed_start_replay": "--failed-start-replay",
+                "hard_start_fraction": "--hard-starts",
                 "precision": "--precision",
                 "num_threads": "--threads",
             }
@@ -672,6 +739,8 @@ class Trainer:
                 )
             if cfg.tensorboard:
                 words.append("--tensorboard")
+        if self.init_from:
+            words += ["--init-from", self.init_from["path"]]
         words += ["--out", str(self.out_dir)]
         return shlex.join(words)
 
