@@ -48,6 +48,7 @@ from lapctl.evaluation.episode import policy_seed  # noqa: E402
 from lapctl.evaluation.report import atomic_write_text, check_out_dir  # noqa: E402
 from lapctl.evaluation.runner import make_env  # noqa: E402
 from lapctl.kinematics.actions import DISCRETE_ACTIONS  # noqa: E402
+from lapctl.policies.dqn.labels import is_hard_start  # noqa: E402
 from lapctl.sim.task_spec import TaskSpec  # noqa: E402
 
 FEATURES = ("x", "y", "size")
@@ -249,6 +250,13 @@ def _markdown(report: dict[str, Any]) -> str:
             f"{s['large_near_y_edge_failed']} of them failed "
             f"(`failures.png`).",
         ]
+        if "hard" in s:
+            lines += [
+                "",
+                f"Hard starts (`lapctl.policies.dqn.labels.is_hard_start`, what `lapctl train "
+                f"--hard-starts` draws): {s['hard']} of {s['n']}; {s['hard_failed']} of them "
+                f"failed, of {report['failures']} failures in all.",
+            ]
     return "\n".join(lines) + "\n"
 
 
@@ -342,8 +350,13 @@ def run(argv: list[str] | None = None) -> int:
             size_thr = round(float(spec.target[2] + spec.max_error[2] / 2 - 0.03), 3)
             y_thr = 0.75
             big = (starts[:, 2] > size_thr) & (np.abs(starts[:, 1] - spec.target[1]) > y_thr)
+            hard = np.array(
+                [is_hard_start({"features": f, "target_features": spec.target}) for f in starts]
+            )
             starts_info = {
                 "n": n,
+                "hard": int(hard.sum()),
+                "hard_failed": int((hard & failed).sum()),
                 "size_threshold": size_thr,
                 "y_threshold": y_thr,
                 "large_near_y_edge": int(big.sum()),

@@ -298,6 +298,9 @@ def test_dqn_failures_replays_every_recorded_failure(tmp_path, tiny_runs):
     c = report["classes"]
     assert c["first_step"] + c["later"] + c["timeout"] == report["failures"]
     assert report["starts"]["n"] == 4 and (out / "failures.png").stat().st_size > 0
+    starts = report["starts"]
+    assert 0 <= starts["hard_failed"] <= min(starts["hard"], report["failures"])
+    assert "Hard starts" in (out / "failures.md").read_text()
     assert "every replay failed again" in (out / "failures.md").read_text()
 
     # a lapctl bench / eval record: no controller list, one model per scenario
