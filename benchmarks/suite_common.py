@@ -9,8 +9,10 @@ per-cell summary and the report writer), so a number here is the number
 Several DQN checkpoints can run side by side (``--dqn-models
 paper=PATH,improved=PATH``): each plays as the ``dqn`` controller with its
 own model, and its rows are labelled ``dqn-<name>``. ``--dqn-fine-tuned``
-adds ``dqn-fine-tuned``: the shipped models fine-tuned per scenario (B, C),
-the shipped model elsewhere.
+adds ``dqn-fine-tuned``: in each scenario the shipped model fine-tuned for it
+(:data:`lapctl.policies.dqn.policy.FINE_TUNED_MODEL_PATHS`), the shipped model
+where there is none; ``--controllers dqn-fine-tuned --dqn-fine-tuned`` runs
+those alone, without the shipped model's own rows.
 """
 
 from __future__ import annotations
@@ -98,7 +100,7 @@ def add_common_arguments(p: argparse.ArgumentParser, name: str) -> None:
     p.add_argument(
         "--dqn-fine-tuned",
         action="store_true",
-        help="also run dqn-fine-tuned: each scenario's shipped fine-tuned DQN (B, C), the "
+        help="also run dqn-fine-tuned: each scenario's shipped fine-tuned DQN (A, B, C), the "
         "shipped model elsewhere",
     )
     p.add_argument(
@@ -136,11 +138,18 @@ def controller_entries(
     if dqn_model is not None and dqn_models is not None:
         raise ConfigurationError("--dqn-model and --dqn-models are exclusive")
     asked = list(CONTROLLERS) if controllers is None else list(controllers)
+    allowed = (*CONTROLLERS, "dqn-fine-tuned")
     for c in asked:
-        if c not in CONTROLLERS:
-            raise ConfigurationError(f"unknown controller {c!r}; allowed: {', '.join(CONTROLLERS)}")
+        if c not in allowed:
+            raise ConfigurationError(f"unknown controller {c!r}; allowed: {', '.join(allowed)}")
+    if "dqn-fine-tuned" in asked and fine_tuned_scenarios is None:
+        raise ConfigurationError("--controllers dqn-fine-tuned needs --dqn-fine-tuned")
     entries: list[Entry] = []
     for c in asked:
+        if c == "dqn-fine-tuned":  # the fine-tuned models alone, without the shipped one
+            if "dqn" not in asked:
+                entries.append(_fine_tuned_entry(fine_tuned_scenarios or [], image_size))
+            continue
         if not supports(c, task):
             if controllers is not None:
                 raise ConfigurationError(f"controller {c!r} does not run the {task!r} task")
@@ -174,23 +183,28 @@ def controller_entries(
                 file=sys.stderr,
             )
         if c == "dqn" and fine_tuned_scenarios is not None:
-            from lapctl.evaluation.controllers import dqn_image_size
-            from lapctl.policies.dqn.policy import shipped_model_path
-
-            per_scenario = {s: str(shipped_model_path(s)) for s in fine_tuned_scenarios}
-            for s, path in per_scenario.items():
-                if not Path(path).is_file():
-                    raise ConfigurationError(f"no shipped DQN model for scenario {s} at {path}")
-                size = dqn_image_size(path)  # reads the file: once per model
-                if size != image_size:
-                    raise ConfigurationError(
-                        f"the shipped DQN for scenario {s} takes {size} px frames, not "
-                        f"{image_size}: --dqn-fine-tuned needs --image-size {size}"
-                    )
-            entries.append(Entry("dqn-fine-tuned", "dqn", per_scenario))
+            entries.append(_fine_tuned_entry(fine_tuned_scenarios, image_size))
     if not entries:
         raise ConfigurationError("no controller left to run")
     return entries
+
+
+def _fine_tuned_entry(scenarios: Sequence[str], image_size: int) -> Entry:
+    """``dqn-fine-tuned``: in each scenario the shipped model fine-tuned for it, if any."""
+    from lapctl.evaluation.controllers import dqn_image_size
+    from lapctl.policies.dqn.policy import shipped_model_path
+
+    per_scenario = {s: str(shipped_model_path(s)) for s in scenarios}
+    for s, path in per_scenario.items():
+        if not Path(path).is_file():
+            raise ConfigurationError(f"no shipped DQN model for scenario {s} at {path}")
+        size = dqn_image_size(path)  # reads the file: once per model
+        if size != image_size:
+            raise ConfigurationError(
+                f"the shipped DQN for scenario {s} takes {size} px frames, not "
+                f"{image_size}: --dqn-fine-tuned needs --image-size {size}"
+            )
+    return Entry("dqn-fine-tuned", "dqn", per_scenario)
 
 
 def git_commit() -> str | None:

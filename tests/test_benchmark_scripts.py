@@ -227,7 +227,7 @@ def test_perf_dqn_runs_both_algorithms_and_records_them(tmp_path):
 
 
 def test_suite_runs_the_fine_tuned_models_beside_the_shipped_one(tmp_path):
-    from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, FINE_TUNED_MODEL_PATHS
+    from lapctl.policies.dqn.policy import FINE_TUNED_MODEL_PATHS, shipped_model_path
 
     out = tmp_path / "out"
     args = ["--episodes", "1", "--scenarios", "A,C", "--controllers", "dqn", "--dqn-fine-tuned"]
@@ -243,9 +243,22 @@ def test_suite_runs_the_fine_tuned_models_beside_the_shipped_one(tmp_path):
     ]
     entries = {e["label"]: e for e in json.loads((out / "meta.json").read_text())["controllers"]}
     assert entries["dqn-fine-tuned"]["dqn_model"] == {
-        "A": str(DEFAULT_MODEL_PATH),
+        "A": str(shipped_model_path("A")),
         "C": str(FINE_TUNED_MODEL_PATHS["C"]),
     }
+    # the fine-tuned models alone, the same episodes as beside the shipped one
+    alone = tmp_path / "alone"
+    only = [*args[:5], "dqn-fine-tuned", *args[6:-1], str(alone)]
+    proc = run_script("suite_scenarios.py", *only, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    solo = json.loads((alone / "results.json").read_text())
+    assert [c["controller"] for c in solo] == ["dqn-fine-tuned", "dqn-fine-tuned"]
+    beside = [c for c in cells if c["controller"] == "dqn-fine-tuned"]
+    key = ("scenario", "episode_success", "episode_center_error_px")
+    assert [{k: c[k] for k in key} for c in solo] == [{k: c[k] for k in key} for c in beside]
+    no_flag = [a for a in only if a != "--dqn-fine-tuned"]
+    bad = run_script("suite_scenarios.py", *no_flag[:-1], str(tmp_path / "y"), cwd=tmp_path)
+    assert bad.returncode == 2 and "needs --dqn-fine-tuned" in bad.stderr
     small = run_script(
         "suite_scenarios.py", *args[:-2], *SMALL, "--out", str(tmp_path / "x"), cwd=tmp_path
     )
