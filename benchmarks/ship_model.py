@@ -16,6 +16,9 @@ Usage::
 
     .venv/bin/python benchmarks/ship_model.py runs/dqn_ship eval-out [--train-command "..."]
 
+``--snapshot E`` ships ``RUN/snapshots/epE.safetensors`` (a stage kept by
+``lapctl train --snapshot-every``) with the card of that stage.
+
 ``--add-eval`` adds evaluations to a shipped model's card without touching the
 weights: ``ship_model.py --add-eval dqn_recover_C benchmarks/results/suite_scenarios_dqn_5000
 --label dqn-fine-tuned --scenarios C`` appends that record's ``dqn-fine-tuned``
@@ -192,6 +195,14 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="add the evaluation records to the card of shipped model NAME (weights untouched)",
     )
+    ap.add_argument(
+        "--snapshot",
+        type=int,
+        default=None,
+        metavar="EPISODE",
+        help="ship the run's snapshot RUN/snapshots/ep<EPISODE>.safetensors instead of its "
+        "final model; the card's episodes, steps and updates are those of that episode",
+    )
     ap.add_argument("--label", default=None, help="the controller label to take from a record")
     ap.add_argument(
         "--scenarios", default=None, help="comma-separated scenarios to take from a record"
@@ -261,13 +272,51 @@ def _run(args: argparse.Namespace) -> int:
     if args.command_note:
         card["command_note"] = args.command_note
     card["evaluation"] = [eval_entry(ev, args.label, scenarios) for ev in args.eval]
+    weights_path = args.run / "model.safetensors"
+    if args.snapshot is not None:
+        weights_path = args.run / "snapshots" / f"ep{args.snapshot}.safetensors"
+        _snapshot_card(card, args.run, args.snapshot)
     try:
-        weights = (args.run / "model.safetensors").read_bytes()
+        weights = weights_path.read_bytes()
     except OSError as exc:
         raise ShipError(f"cannot read the run's weights: {exc}") from exc
     models.mkdir(parents=True, exist_ok=True)
     _write_card(models, name, card, weights)
     return 0
+
+
+def _snapshot_card(card: dict, run: Path, episode: int) -> None:
+    """Make the run's final card that of its snapshot at ``episode`` (from ``log.csv``).
+
+    The episodes, env steps and the last-100 statistics are the log's row of
+    that episode; the updates follow from the schedule (an update every
+    ``train_every`` steps from ``learning_starts`` on, as the trainer does
+    once the buffer holds a batch).
+    """
+    import csv
+
+    try:
+        with (run / "log.csv").open(newline="") as fh:
+            rows = {int(r["episode"]): r for r in csv.DictReader(fh)}
+    except (OSError, KeyError, ValueError) as exc:
+        raise ShipError(f"cannot read {run / 'log.csv'}: {exc}") from exc
+    if episode not in rows:
+        raise ShipError(f"{run / 'log.csv'} has no episode {episode}")
+    row, cfg = rows[episode], card.get("config", {})
+    steps = int(row["total_steps"])
+    start, every = int(cfg["learning_starts"]), int(cfg["train_every"])
+    if int(cfg["batch_size"]) > start:
+        raise ShipError("the updates of a snapshot follow from the schedule only when the "
+                        "batch size is at most learning_starts")  # fmt: skip
+    card["final_episodes"] = card["episodes"]
+    if "hard_starts" in card:  # counted for the whole run only
+        card["hard_starts_final"] = card.pop("hard_starts")
+    card["snapshot"] = f"snapshots/ep{episode}.safetensors"
+    card["episodes"] = episode
+    card["total_steps"] = steps
+    card["updates"] = max(0, steps // every - (start - 1) // every)
+    card["success_rate_last_100"] = float(row["success_rate_100"])
+    card["mean_return_last_100"] = float(row["mean_return_100"])
 
 
 def _write_card(models: Path, name: str, card: dict, weights: bytes | None = None) -> None:

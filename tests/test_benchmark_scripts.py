@@ -1,5 +1,6 @@
 """The suite scripts under benchmarks/ run end to end with tiny counts and write their records."""
 
+import csv
 import json
 import subprocess
 import sys
@@ -420,6 +421,29 @@ def test_ship_model_writes_and_extends_cards(tmp_path, tiny_runs):
         proc = run_script("ship_model.py", *args, cwd=tmp_path)
         assert proc.returncode == 2 and message in proc.stderr, proc.stderr
         assert "Traceback" not in proc.stderr
+
+    # a stage kept by --snapshot-every ships with the card of that stage
+    import torch
+
+    from lapctl.policies.dqn.checkpoint import save_model
+    from lapctl.policies.dqn.network import QNetwork
+
+    staged = tmp_path / "staged"
+    shutil.copytree(run, staged)
+    (staged / "snapshots").mkdir(exist_ok=True)
+    torch.manual_seed(5)
+    snap = save_model(staged / "snapshots" / "ep1.safetensors", QNetwork(6, 64), None, {})
+    ship_snap = [str(staged), "--name", "tiny_snap", "--snapshot", "1", *ship]
+    proc = run_script("ship_model.py", *ship_snap, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert (models / "tiny_snap.safetensors").read_bytes() == snap.read_bytes()
+    card = json.loads((models / "tiny_snap.json").read_text())
+    with (staged / "log.csv").open() as fh:
+        first = next(csv.DictReader(fh))
+    assert (card["episodes"], card["final_episodes"]) == (1, 2)
+    assert card["total_steps"] == int(first["total_steps"]) and card["updates"] == 0
+    assert card["snapshot"] == "snapshots/ep1.safetensors"
+    fails(str(staged), "--name", "t2", "--snapshot", "9", *ship, message="has no episode 9")
 
     fails("--add-eval", "nope", str(suite), "--models-dir", str(models), message="no shipped model")
     fails(*add, "--label", "dqn", "--note", "x", message="--note: not with --add-eval")
