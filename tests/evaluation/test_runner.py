@@ -211,7 +211,7 @@ def test_bench_with_a_model_per_scenario(tmp_path, capsys):
         assert len(err) == 1 and needle in err[0]
 
 
-def test_bench_dqn_fine_tuned_runs_each_scenarios_model(tmp_path, capsys):
+def test_bench_dqn_fine_tuned_runs_each_scenarios_model(tmp_path, capsys, monkeypatch):
     from lapctl.policies.dqn.checkpoint import load_model
     from lapctl.policies.dqn.policy import (
         DEFAULT_MODEL_PATH,
@@ -221,8 +221,15 @@ def test_bench_dqn_fine_tuned_runs_each_scenarios_model(tmp_path, capsys):
 
     c_model = FINE_TUNED_MODEL_PATHS["C"]
     assert c_model.is_file() and shipped_model_path("C") == c_model
-    assert shipped_model_path("A") == DEFAULT_MODEL_PATH
-    assert shipped_model_path("B") == FINE_TUNED_MODEL_PATHS["B"] != DEFAULT_MODEL_PATH
+    for s in ("A", "B"):
+        assert shipped_model_path(s) == FINE_TUNED_MODEL_PATHS[s] != DEFAULT_MODEL_PATH
+        assert FINE_TUNED_MODEL_PATHS[s].is_file()
+    assert shipped_model_path() == DEFAULT_MODEL_PATH
+    # a scenario whose fine-tuned file is not there gets the shipped model
+    gone = dict(FINE_TUNED_MODEL_PATHS, A=tmp_path / "missing.safetensors")
+    with monkeypatch.context() as m:
+        m.setattr("lapctl.policies.dqn.policy.FINE_TUNED_MODEL_PATHS", gone)
+        assert shipped_model_path("A") == DEFAULT_MODEL_PATH
     assert load_model(c_model).network.n_actions == 6
     card = json.loads(c_model.with_suffix(".json").read_text())
     assert card["scenario"] == "C" and card["evaluation"]
@@ -231,7 +238,7 @@ def test_bench_dqn_fine_tuned_runs_each_scenarios_model(tmp_path, capsys):
     base += ["--workers", "1", "--quiet", "--no-plots", "--scenarios", "A,C"]
     assert main([*base, "--dqn-fine-tuned", "--out", str(out)]) == 0
     meta = json.loads((out / "meta.json").read_text())
-    assert meta["dqn_model"] == {"A": str(DEFAULT_MODEL_PATH), "C": str(c_model)}
+    assert meta["dqn_model"] == {"A": str(FINE_TUNED_MODEL_PATHS["A"]), "C": str(c_model)}
     capsys.readouterr()
     bad = [*base, "--dqn-fine-tuned", "--dqn-model", str(c_model), "--out", str(tmp_path / "x")]
     assert main(bad) == 2

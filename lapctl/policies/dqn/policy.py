@@ -43,10 +43,13 @@ DEFAULT_MODEL_PATH: Path = (
     Path(__file__).resolve().parents[2] / "assets" / "models" / "dqn_recover.safetensors"
 )
 
-#: Shipped models fine-tuned for one scenario (the shipped model's run resumed on
-#: that scenario alone, as the paper fine-tuned for B and C), by scenario; each
-#: has its card ``dqn_recover_<scenario>.json`` beside it.
+#: Shipped models fine-tuned for one scenario, by scenario (B's and C's: the
+#: shipped model's run resumed on that scenario alone, as the paper fine-tuned
+#: for B and C; A's: the shipped model fine-tuned on A with hard starts,
+#: ``lapctl train --init-from ... --hard-starts 0.3``); each has its card
+#: ``dqn_recover_<scenario>.json`` beside it.
 FINE_TUNED_MODEL_PATHS: dict[str, Path] = {
+    "A": DEFAULT_MODEL_PATH.with_name("dqn_recover_A.safetensors"),
     "B": DEFAULT_MODEL_PATH.with_name("dqn_recover_B.safetensors"),
     "C": DEFAULT_MODEL_PATH.with_name("dqn_recover_C.safetensors"),
 }
@@ -56,7 +59,7 @@ def shipped_model_path(scenario: str | None = None) -> Path:
     """The shipped model for ``scenario``: its fine-tuned one where shipped, else the default.
 
     >>> shipped_model_path("C").name, shipped_model_path("A").name, shipped_model_path().name
-    ('dqn_recover_C.safetensors', 'dqn_recover.safetensors', 'dqn_recover.safetensors')
+    ('dqn_recover_C.safetensors', 'dqn_recover_A.safetensors', 'dqn_recover.safetensors')
     """
     path = FINE_TUNED_MODEL_PATHS.get(scenario) if scenario is not None else None
     return path if path is not None and path.is_file() else DEFAULT_MODEL_PATH
