@@ -103,7 +103,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--dqn-fine-tuned",
         action="store_true",
-        help="run each scenario's shipped fine-tuned DQN where there is one (B, C), else the "
+        help="run each scenario's shipped fine-tuned DQN where there is one (A, B, C), else the "
         "shipped model; not with --dqn-model",
     )
     p.add_argument(
