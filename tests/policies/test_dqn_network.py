@@ -106,10 +106,18 @@ def test_no_grad_path_matches_the_module_path_and_follows_copies():
     net = QNetwork(7)
     frames = torch.randint(0, 256, (4, 128, 128, 3), dtype=torch.uint8)
     with_grad = net(frames)
+    z = net.features(frames)
     with torch.inference_mode():
         fast = net(frames)
-    assert torch.equal(fast.q, with_grad.q.detach())
-    assert torch.equal(fast.move_logits, with_grad.move_logits.detach())
+        # the trunk as plain calls is the modules' computation exactly
+        assert torch.equal(net.features(frames), z.detach())
+    # the joined heads are the same sums of the same products; the BLAS may block
+    # the longer product differently (last-bit differences on an AMD EPYC)
+    torch.testing.assert_close(fast.q, with_grad.q.detach(), rtol=1e-6, atol=1e-7)
+    torch.testing.assert_close(
+        fast.move_logits, with_grad.move_logits.detach(), rtol=1e-6, atol=1e-7
+    )
+    assert torch.equal(fast.q.argmax(1), with_grad.q.argmax(1))
     # a deep copy (the target network) runs its own weights on the fast path
     twin = copy.deepcopy(net)
     own = [m for m in twin.trunk if isinstance(m, torch.nn.Conv2d)]

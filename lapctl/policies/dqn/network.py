@@ -218,8 +218,10 @@ class QNetwork(nn.Module):
         Without autograd the two heads run as one: their first layers as one
         ``1024 → 384`` product, their second layers as one block-diagonal
         ``384 → n_actions + 2`` product (three operations instead of eight;
-        each output is the same sum of the same products, and the result is
-        compared with the separate heads in the tests). The joined weights are
+        each output is the same sum of the same products, though the BLAS may
+        block the longer product differently and so round differently in the
+        last bits, as on an AMD EPYC; the tests compare it with the separate
+        heads). The joined weights are
         cached and rebuilt whenever a head's parameter changes (an optimiser
         step, ``load_state_dict``, a move to another device). The heads are
         float32 whatever ``precision`` the trunk runs in (see :meth:`features`).
