@@ -111,7 +111,7 @@ class DQNConfig:
             failure box's half-width on size) and near the border of the
             view (x or y error above 85 % of the box's half-width), as
             :func:`~lapctl.policies.dqn.labels.is_hard_start` tells. About
-            5 % of uniform starts in scenario A are hard (52 of 1000), and
+            5 % of uniform starts in scenario A are hard (51 of the suite's 1000), and
             9 of the shipped model's 10 failures in 1000 episodes started
             there (``benchmarks/results/dqn_failures_A``): from them only
             three of the six actions keep the marker inside the box.
