@@ -495,6 +495,13 @@ def test_hard_starts_draw_large_markers_near_the_border_and_resume_exactly(tmp_p
         tiny(episodes=4), tmp_path / "off", seed=4, env_factory=BorderBlobEnv, progress=False
     ).train()
     assert [s for s, _ in BorderBlobEnv.starts] == [episode_seed(4, i)[0] for i in range(4)]
+    # with failed-start replay too, the hard-start draw comes second and wins
+    both = tiny(episodes=8, hard_start_fraction=1.0, failed_start_replay=0.5,
+                epsilon_start=1.0, epsilon_end=1.0)  # fmt: skip
+    BorderBlobEnv.starts = []
+    t = Trainer(both, tmp_path / "both", seed=4, env_factory=BorderBlobEnv, progress=False)
+    t.train()
+    assert t.hard_starts == 8 and all(is_hard_start(i) for _, i in BorderBlobEnv.starts)
     for bad in (-0.1, 1.5, float("nan"), "half"):
         with pytest.raises(ConfigurationError, match="hard_start_fraction"):
             tiny(hard_start_fraction=bad)

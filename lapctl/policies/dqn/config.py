@@ -117,6 +117,10 @@ class DQNConfig:
             three of the six actions keep the marker inside the box.
             Used to fine-tune a trained model on those starts
             (``--hard-starts``); 0 (both presets): every start is uniform.
+            With ``failed_start_replay`` too, the hard-start draw comes
+            second and wins: an episode that drew both starts hard, and the
+            failed start it would have replayed leaves the queue unplayed
+            (the shipped A and B models were trained so).
         random_warmup: Act uniformly at random until ``learning_starts``
             steps (as Stable-Baselines3's DQN does) instead of ε-greedily on
             the untrained network. Off in both presets (``improved`` starts
