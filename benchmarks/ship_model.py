@@ -303,20 +303,39 @@ def _snapshot_card(card: dict, run: Path, episode: int) -> None:
     if episode not in rows:
         raise ShipError(f"{run / 'log.csv'} has no episode {episode}")
     row, cfg = rows[episode], card.get("config", {})
-    steps = int(row["total_steps"])
-    start, every = int(cfg["learning_starts"]), int(cfg["train_every"])
-    if int(cfg["batch_size"]) > start:
-        raise ShipError("the updates of a snapshot follow from the schedule only when the "
-                        "batch size is at most learning_starts")  # fmt: skip
+    try:
+        steps = int(row["total_steps"])
+        start, every = int(cfg["learning_starts"]), int(cfg["train_every"])
+        batch = int(cfg["batch_size"])
+        last = (float(row["success_rate_100"]), float(row["mean_return_100"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ShipError(f"the run's card or log lacks a field of the schedule: {exc!r}") from exc
+    updates = _snapshot_updates(run / "snapshots" / f"ep{episode}.safetensors")
+    if updates is None and (batch > start or not cfg.get("checkpoint_replay", True)):
+        raise ShipError("this snapshot does not record its updates, and they follow from the "
+                        "schedule only when the batch size is at most learning_starts and the "
+                        "replay buffer was checkpointed")  # fmt: skip
     card["final_episodes"] = card["episodes"]
     if "hard_starts" in card:  # counted for the whole run only
         card["hard_starts_final"] = card.pop("hard_starts")
     card["snapshot"] = f"snapshots/ep{episode}.safetensors"
     card["episodes"] = episode
     card["total_steps"] = steps
-    card["updates"] = max(0, steps // every - (start - 1) // every)
-    card["success_rate_last_100"] = float(row["success_rate_100"])
-    card["mean_return_last_100"] = float(row["mean_return_100"])
+    if updates is None:
+        updates = max(0, steps // every - (start - 1) // every)
+    card["updates"] = updates
+    card["success_rate_last_100"], card["mean_return_last_100"] = last
+
+
+def _snapshot_updates(path: Path) -> int | None:
+    """The updates a snapshot records in its metadata (snapshots since session 9), or None."""
+    try:
+        data = path.read_bytes()
+        n = int.from_bytes(data[:8], "little")
+        meta = json.loads(data[8 : 8 + n]).get("__metadata__", {})
+        return int(meta["updates"]) if "updates" in meta else None
+    except (OSError, ValueError, TypeError, AttributeError) as exc:
+        raise ShipError(f"cannot read {path}: {exc}") from exc
 
 
 def _write_card(models: Path, name: str, card: dict, weights: bytes | None = None) -> None:

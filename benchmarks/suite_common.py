@@ -144,6 +144,11 @@ def controller_entries(
             raise ConfigurationError(f"unknown controller {c!r}; allowed: {', '.join(allowed)}")
     if "dqn-fine-tuned" in asked and fine_tuned_scenarios is None:
         raise ConfigurationError("--controllers dqn-fine-tuned needs --dqn-fine-tuned")
+    if "dqn-fine-tuned" in asked and "dqn" not in asked and (dqn_model or dqn_models):
+        raise ConfigurationError(
+            "--dqn-model and --dqn-models choose the dqn controller's model; "
+            "--controllers dqn-fine-tuned alone runs the shipped fine-tuned ones"
+        )
     entries: list[Entry] = []
     for c in asked:
         if c == "dqn-fine-tuned":  # the fine-tuned models alone, without the shipped one

@@ -260,6 +260,10 @@ def test_suite_runs_the_fine_tuned_models_beside_the_shipped_one(tmp_path):
     no_flag = [a for a in only if a != "--dqn-fine-tuned"]
     bad = run_script("suite_scenarios.py", *no_flag[:-1], str(tmp_path / "y"), cwd=tmp_path)
     assert bad.returncode == 2 and "needs --dqn-fine-tuned" in bad.stderr
+    model = str(shipped_model_path("A"))
+    bad = run_script("suite_scenarios.py", *only[:-1], str(tmp_path / "z"), "--dqn-model", model,
+                     cwd=tmp_path)  # fmt: skip
+    assert bad.returncode == 2 and "alone runs the shipped fine-tuned" in bad.stderr
     small = run_script(
         "suite_scenarios.py", *args[:-2], *SMALL, "--out", str(tmp_path / "x"), cwd=tmp_path
     )

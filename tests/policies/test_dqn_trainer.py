@@ -413,6 +413,10 @@ def test_snapshots_keep_stages_of_the_run_and_may_change_on_resume(tmp_path):
     ep2, ep4 = (load_model(out / "snapshots" / f"ep{n}.safetensors") for n in (2, 4))
     final = load_model(out / "model.safetensors")
     assert ep4.metadata["episodes"] == "4" and ep2.metadata["episodes"] == "2"
+    card = json.loads((out / "model.json").read_text())  # the stage records its counts
+    assert ep4.metadata["updates"] == str(card["updates"]) > "0"
+    assert ep4.metadata["total_steps"] == str(card["total_steps"])
+    assert int(ep2.metadata["updates"]) < card["updates"]
     for name, tensor in final.network.state_dict().items():
         assert torch.equal(ep4.network.state_dict()[name], tensor)  # the last stage is final
     assert any(  # the run learnt between the two stages
@@ -502,6 +506,8 @@ def test_hard_starts_draw_large_markers_near_the_border_and_resume_exactly(tmp_p
     t = Trainer(both, tmp_path / "both", seed=4, env_factory=BorderBlobEnv, progress=False)
     t.train()
     assert t.hard_starts == 8 and all(is_hard_start(i) for _, i in BorderBlobEnv.starts)
+    with pytest.raises(ConfigurationError, match="recover task"):
+        tiny(hard_start_fraction=0.3, task="track")
     for bad in (-0.1, 1.5, float("nan"), "half"):
         with pytest.raises(ConfigurationError, match="hard_start_fraction"):
             tiny(hard_start_fraction=bad)

@@ -229,6 +229,11 @@ class DQNConfig:
                 f"failed_start_replay must be in [0, 1), got {self.failed_start_replay}"
             )
         _check_float(self.hard_start_fraction, "hard_start_fraction", low=0.0, high=1.0)
+        if self.hard_start_fraction > 0 and self.task != "recover":
+            raise ConfigurationError(
+                "hard_start_fraction is for the recover task (a tracking episode starts "
+                f"centred, never hard), got task {self.task!r}"
+            )
         if not isinstance(self.random_warmup, bool):
             raise ConfigurationError(
                 f"random_warmup must be true or false, got {self.random_warmup!r}"

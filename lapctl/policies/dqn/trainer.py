@@ -42,6 +42,7 @@ import os
 import platform
 import shlex
 import time
+import warnings
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -288,7 +289,10 @@ class Trainer:
                 f"{self.config.n_actions} on {self.config.image_size}x{self.config.image_size}"
                 f" (task {self.config.task!r})"
             )
-        digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+        try:
+            digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+        except OSError as exc:
+            raise CheckpointError(f"cannot read {path}: {exc}") from exc
         return net, {"path": str(path), "sha256": digest}
 
     def _prepare_out_dir(self) -> None:
@@ -502,7 +506,7 @@ class Trainer:
         The seeds come from the run's seed and the episode number only, so a
         resumed run meets the same starts. Gives up (keeping the last, uniform
         start) after ``_HARD_START_TRIES`` resets, which at the measured rate
-        of about 4 % happens about once in 10⁷ episodes.
+        of about 5 % (recovery) happens about once in 10⁸ episodes.
         """
         rng = np.random.default_rng([self.seed, self.episode, 0x4A2D])
         for _ in range(_HARD_START_TRIES):
@@ -511,20 +515,31 @@ class Trainer:
             if is_hard_start(info):
                 self.hard_starts += 1
                 break
+        else:
+            warnings.warn(
+                f"episode {self.episode + 1}: no hard start in {_HARD_START_TRIES} resets; "
+                "it starts from the last (uniform) one",
+                RuntimeWarning,
+                stacklevel=2,
+            )
         return env_seed, obs, info
 
     def _run_episode(self, t0: float) -> dict[str, Any]:
         cfg = self.config
         env_seed, draw = episode_seed(self.seed, self.episode)
         p_replay = cfg.failed_start_replay
+        replayed = False
         if p_replay > 0 and self.failed_starts and self.rng.random() < p_replay:
             env_seed, draw = self.failed_starts.popleft()
             self.replayed_starts += 1
+            replayed = True
         scenario = self._scenario(draw)
         env = self._env(scenario)
         t_start = time.perf_counter()
         obs, info = env.reset(seed=env_seed)
         if cfg.hard_start_fraction > 0 and self.rng.random() < cfg.hard_start_fraction:
+            if replayed:  # the hard start wins; the replayed start was not played
+                self.replayed_starts -= 1
             env_seed, obs, info = self._hard_start(env)
         self.buffer.start_episode(obs, move_label(info), feature_target(info))
         ep_return, steps = 0.0, 0
@@ -635,7 +650,12 @@ class Trainer:
 
     def save_snapshot(self) -> Path:
         """Save the online network now as ``snapshots/ep<episode>.safetensors`` (atomically)."""
-        meta = {"seed": str(self.seed), "episodes": str(self.episode)}
+        meta = {
+            "seed": str(self.seed),
+            "episodes": str(self.episode),
+            "total_steps": str(self.total_steps),
+            "updates": str(self.agent.updates),
+        }
         path = self.out_dir / "snapshots" / f"ep{self.episode}.safetensors"
         path.parent.mkdir(exist_ok=True)
         return save_model(path, self.agent.online, self.config, meta)
