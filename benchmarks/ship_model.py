@@ -329,12 +329,13 @@ def _snapshot_card(card: dict, run: Path, episode: int) -> None:
 
 def _snapshot_updates(path: Path) -> int | None:
     """The updates a snapshot records in its metadata (snapshots since session 9), or None."""
+    from lapctl.errors import LapctlError
+    from lapctl.policies.dqn.checkpoint import load_model
+
     try:
-        data = path.read_bytes()
-        n = int.from_bytes(data[:8], "little")
-        meta = json.loads(data[8 : 8 + n]).get("__metadata__", {})
+        meta = load_model(path).metadata
         return int(meta["updates"]) if "updates" in meta else None
-    except (OSError, ValueError, TypeError, AttributeError) as exc:
+    except (LapctlError, ValueError) as exc:
         raise ShipError(f"cannot read {path}: {exc}") from exc
 
 

@@ -448,6 +448,11 @@ def test_ship_model_writes_and_extends_cards(tmp_path, tiny_runs):
     assert card["total_steps"] == int(first["total_steps"]) and card["updates"] == 0
     assert card["snapshot"] == "snapshots/ep1.safetensors"
     fails(str(staged), "--name", "t2", "--snapshot", "9", *ship, message="has no episode 9")
+    # a snapshot that records its updates (lapctl train writes them) is taken at its word
+    save_model(snap, QNetwork(6, 64), None, {"updates": "7"})
+    proc = run_script("ship_model.py", *ship_snap, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads((models / "tiny_snap.json").read_text())["updates"] == 7
 
     fails("--add-eval", "nope", str(suite), "--models-dir", str(models), message="no shipped model")
     fails(*add, "--label", "dqn", "--note", "x", message="--note: not with --add-eval")

@@ -505,8 +505,8 @@ class Trainer:
 
         The seeds come from the run's seed and the episode number only, so a
         resumed run meets the same starts. Gives up (keeping the last, uniform
-        start) after ``_HARD_START_TRIES`` resets, which at the measured rate
-        of about 5 % (recovery) happens about once in 10⁸ episodes.
+        start, with a warning) after ``_HARD_START_TRIES`` resets: at about 5 %
+        hard starts per reset (recovery in A), a chance of 0.95⁴⁰⁰ ≈ 10⁻⁹.
         """
         rng = np.random.default_rng([self.seed, self.episode, 0x4A2D])
         for _ in range(_HARD_START_TRIES):
