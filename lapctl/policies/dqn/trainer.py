@@ -536,11 +536,14 @@ class Trainer:
         scenario = self._scenario(draw)
         env = self._env(scenario)
         t_start = time.perf_counter()
-        obs, info = env.reset(seed=env_seed)
+        # the env is reseeded by each reset, so drawing this before the reset changes nothing
+        # but saves the uniform start's reset where a hard one replaces it
         if cfg.hard_start_fraction > 0 and self.rng.random() < cfg.hard_start_fraction:
             if replayed:  # the hard start wins; the replayed start was not played
                 self.replayed_starts -= 1
             env_seed, obs, info = self._hard_start(env)
+        else:
+            obs, info = env.reset(seed=env_seed)
         self.buffer.start_episode(obs, move_label(info), feature_target(info))
         ep_return, steps = 0.0, 0
         losses: list[float] = []
