@@ -1,19 +1,23 @@
-"""The DQN policy in float32 and in bfloat16: success, agreement and time per frame.
+"""The DQN policy in float32, in bfloat16 and on ONNX Runtime: success, agreement, time per frame.
 
 ``DQNPolicy(precision="bf16")`` runs the five convolutions on bfloat16 copies
-of the weights (the heads stay float32). This script measures what that
-changes, in one run on real episodes:
+of the weights (the heads stay float32); ``DQNPolicy(runtime="onnxruntime")``
+runs the network, float32, as an ONNX graph on ONNX Runtime
+(:mod:`lapctl.policies.dqn.export`). This script measures what each variant
+(``--precisions``: ``fp32``, ``bf16``, ``onnxruntime``) changes, in one run
+on real episodes:
 
 * **success** of each precision over the same fresh-seed recovery episodes
   (the seeds ``lapctl eval`` uses: ``episode_seeds(--seed, cell, n)``, so the
   float32 figures are those of ``lapctl eval MODEL --episodes n`` with the
   same seed);
-* **agreement**: on every frame the bfloat16 policy meets, the action the
-  float32 network would choose under the same blocked set;
+* **agreement**: on every frame one variant meets, the action the other
+  (with three variants: the first other one listed) would choose under the
+  same blocked set;
 * **time per frame** on one core (torch threads = 1): the median of
   ``DQNPolicy.act`` over frames collected from those episodes, without and
-  with ``info["q"]`` (the blocked-action mask and loop avoidance), the two
-  precisions interleaved frame by frame so that machine load hits both alike;
+  with ``info["q"]`` (the blocked-action mask and loop avoidance), the
+  variants interleaved frame by frame so that machine load hits all alike;
   and the median of the same call **in the episodes** themselves, between
   the env's steps (rendering and physics evict the network's weights from the
   caches, so this is the time a control loop sees).
@@ -55,7 +59,14 @@ from lapctl.policies.dqn.agent import bf16_is_native  # noqa: E402
 from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, DQNPolicy  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
-PRECISIONS = ("fp32", "bf16")
+PRECISIONS = ("fp32", "bf16", "onnxruntime")
+
+
+def _policy(model: str, variant: str) -> DQNPolicy:
+    """``variant``'s policy on one thread: a torch precision, or float32 on ONNX Runtime."""
+    if variant == "onnxruntime":
+        return DQNPolicy(model, num_threads=1, runtime="onnxruntime")
+    return DQNPolicy(model, num_threads=1, precision=variant)
 
 
 class _Shadowed:
@@ -109,6 +120,19 @@ def _time_acts(policies: dict[str, DQNPolicy], frames: list[Any], rounds: int) -
     return out
 
 
+_LABELS = {
+    "fp32": "float32",
+    "bf16": "bfloat16",
+    "onnxruntime": "float32 on ONNX Runtime",
+}
+
+
+def _onnxruntime_version() -> str:
+    import onnxruntime
+
+    return str(onnxruntime.__version__)
+
+
 def run(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--model", default=str(DEFAULT_MODEL_PATH), help="default: the shipped model")
@@ -117,7 +141,11 @@ def run(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=12345, help="as lapctl eval's default")
     p.add_argument("--timing-frames", type=int, default=300, help="frames timed per precision")
     p.add_argument("--timing-rounds", type=int, default=3, help="passes over the timed frames")
-    p.add_argument("--precisions", default="fp32,bf16", help="fp32 and/or bf16, comma-separated")
+    p.add_argument(
+        "--precisions",
+        default="fp32,bf16",
+        help="variants, comma-separated: fp32, bf16 (torch) and/or onnxruntime (float32)",
+    )
     p.add_argument("--out", default=str(RESULTS / "dqn_precision"), help="path stem")
     args = p.parse_args(argv)
     if args.episodes < 1 or args.timing_frames < 1 or args.timing_rounds < 1:
@@ -125,12 +153,12 @@ def run(argv: list[str] | None = None) -> int:
     precisions = [x.strip() for x in args.precisions.split(",") if x.strip()]
     if not precisions or any(x not in PRECISIONS for x in precisions):
         raise ConfigurationError(
-            f"--precisions must list fp32 and/or bf16, got {args.precisions!r}"
+            f"--precisions must list fp32, bf16 and/or onnxruntime, got {args.precisions!r}"
         )
     precisions = list(dict.fromkeys(precisions))
     scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
     torch.set_num_threads(1)
-    policies = {prec: DQNPolicy(args.model, num_threads=1, precision=prec) for prec in precisions}
+    policies = {prec: _policy(args.model, prec) for prec in precisions}
     loop_times: dict[str, list[float]] = {prec: [] for prec in precisions}
     t_start = time.perf_counter()
     cells: list[dict[str, Any]] = []
@@ -208,6 +236,7 @@ def run(argv: list[str] | None = None) -> int:
             "torch_threads": 1,
             "cpu_capability": torch.backends.cpu.get_cpu_capability(),
             "bf16_native": bf16_is_native("cpu"),
+            **({"onnxruntime": _onnxruntime_version()} if "onnxruntime" in precisions else {}),
         },
         "precisions": precisions,
         "model": str(args.model),
@@ -221,16 +250,18 @@ def run(argv: list[str] | None = None) -> int:
     atomic_write_text(stem.with_suffix(".json"), json.dumps(record, indent=2) + "\n")
     m = record["machine"]
     lines = [
-        "# DQN policy: float32 and bfloat16",
+        "# DQN policy: " + ", ".join(_LABELS[x] for x in precisions),
         "",
         f"Command: `{record['command']}`",
         "",
         f"Commit: `{record['commit']}`; machine: {m['platform']}, {m['cpu_model'] or 'CPU model unknown'} "
         f"({m['cpu_capability']}, bfloat16 {'native' if m['bf16_native'] else 'emulated'}), "
-        f"{m['cpu_count']} CPUs, torch {m['torch']}, 1 thread; model `{args.model}`; "
+        f"{m['cpu_count']} CPUs, torch {m['torch']}"
+        + (f", ONNX Runtime {m['onnxruntime']}" if "onnxruntime" in m else "")
+        + f", 1 thread; model `{args.model}`; "
         f"wall time {record['wall_s']:.0f} s.",
         "",
-        "| scenario | precision | episodes | success | 95 % Wilson CI | mean steps | same action as the other |",
+        "| scenario | variant | episodes | success | 95 % Wilson CI | mean steps | same action as the other |",
         "|---|---|---:|---:|---|---:|---:|",
     ]
     for c in cells:
@@ -246,16 +277,16 @@ def run(argv: list[str] | None = None) -> int:
         "",
         f"Time per frame, `DQNPolicy.act`, one core, median over {len(kept)} frames of these "
         f"episodes x {args.timing_rounds} rounds"
-        + (", the precisions interleaved" if len(precisions) > 1 else "")
+        + (", the variants interleaved" if len(precisions) > 1 else "")
         + "; and in the episodes, between the env's steps (the rules on"
         + (
-            "; each frame was also given to the other precision, between two timed calls)"
+            "; each frame was also given to the other variant, between two timed calls)"
             if len(precisions) > 1
             else ")"
         )
         + ":",
         "",
-        "| precision | act (ms) | p90 (ms) | act with the rules (ms) | p90 (ms) "
+        "| variant | act (ms) | p90 (ms) | act with the rules (ms) | p90 (ms) "
         "| in the episodes (ms) | p90 (ms) |",
         "|---|---:|---:|---:|---:|---:|---:|",
     ]

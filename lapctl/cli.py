@@ -1,4 +1,4 @@
-"""The ``lapctl`` command: ``bench``, ``train``, ``eval``, ``track``, ``render``.
+"""The ``lapctl`` command: ``bench``, ``train``, ``eval``, ``track``, ``render``, ``export``.
 
 Each sub-command lives in ``lapctl/commands/<name>.py`` with two functions,
 ``add_parser(subparsers)`` and ``run(args) -> int``; this module only wires them.
@@ -17,7 +17,7 @@ from lapctl.errors import LapctlError
 
 __all__ = ["main", "COMMANDS"]
 
-COMMANDS: tuple[str, ...] = ("bench", "train", "eval", "track", "render")
+COMMANDS: tuple[str, ...] = ("bench", "train", "eval", "track", "render", "export")
 
 
 def _build_parser() -> argparse.ArgumentParser:

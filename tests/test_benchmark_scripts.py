@@ -650,7 +650,33 @@ def test_dqn_precision_times_acting_in_the_episodes_and_names_the_cpu(tmp_path, 
     assert 0 < t["in_episodes"]["median_ms"] and t["plain"]["n"] == min(4, cell["frames"])
     assert "in the episodes" in out.with_suffix(".md").read_text()
     bad = run_script("dqn_precision.py", "--precisions", "fp16", "--out", str(out), cwd=tmp_path)
-    assert bad.returncode == 2 and "fp32 and/or bf16" in bad.stderr
+    assert bad.returncode == 2 and "fp32, bf16 and/or onnxruntime" in bad.stderr
+
+
+def test_dqn_precision_compares_torch_with_onnx_runtime(tmp_path, tiny_runs):
+    model = seed_dir(tiny_runs / "paper", 1) / "model.safetensors"
+    out = tmp_path / "ort"
+    proc = run_script(
+        "dqn_precision.py",
+        *("--model", str(model), "--scenarios", "A", "--episodes", "2"),
+        *("--timing-frames", "3", "--timing-rounds", "1"),
+        *("--precisions", "fp32,onnxruntime", "--out", str(out)),
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr
+    rec = json.loads(out.with_suffix(".json").read_text())
+    assert rec["precisions"] == ["fp32", "onnxruntime"]
+    import onnxruntime
+
+    assert rec["machine"]["onnxruntime"] == onnxruntime.__version__
+    fp32, ort = rec["cells"]
+    # the same episodes, and each variant's every frame asked of the other
+    assert (fp32["precision"], ort["precision"]) == ("fp32", "onnxruntime")
+    assert fp32["successes"] == ort["successes"] and fp32["frames"] == ort["frames"]
+    assert fp32["agreement"] == ort["agreement"] == 1.0
+    assert rec["timing"]["onnxruntime"]["plain"]["median_ms"] > 0
+    md = out.with_suffix(".md").read_text()
+    assert "float32 on ONNX Runtime" in md and "| A | onnxruntime | 2 |" in md
 
 
 def test_suite_markdown_names_every_machine_of_a_resumed_run():

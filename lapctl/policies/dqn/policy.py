@@ -27,6 +27,7 @@ from lapctl.kinematics.arm import LaparoscopeArm
 from lapctl.policies.dqn.agent import resolve_device, warn_if_bf16_emulated
 from lapctl.policies.dqn.checkpoint import load_model
 from lapctl.policies.dqn.config import DQNConfig
+from lapctl.policies.dqn.export import OnnxNetwork, to_onnx
 
 __all__ = [
     "DQNPolicy",
@@ -34,7 +35,11 @@ __all__ = [
     "DEFAULT_MODEL_PATH",
     "FINE_TUNED_MODEL_PATHS",
     "shipped_model_path",
+    "RUNTIMES",
 ]
+
+#: What can run the network when acting (:class:`DQNPolicy`'s ``runtime``).
+RUNTIMES: tuple[str, ...] = ("torch", "onnxruntime")
 
 #: States remembered per episode for loop avoidance.
 _MAX_VISITED = 4096
@@ -132,10 +137,19 @@ class DQNPolicy:
             :func:`~lapctl.policies.dqn.agent.bf16_is_native`). The Q values move by a few thousandths, so a near tie
             between two actions can go the other way; the docs' *The learned
             controller* page gives the shipped model's success with each.
+        runtime: ``"torch"`` (the default) or ``"onnxruntime"``: the network
+            exported to ONNX (:func:`~lapctl.policies.dqn.export.to_onnx`)
+            and run by ONNX Runtime on ``num_threads`` threads (1 when not
+            given), float32 on the CPU only. On an AVX2 CPU one frame takes
+            about half of torch's time; the Q values agree with torch's to
+            about 1e-5, so a near tie can go the other way. Needs the
+            ``onnx`` extra (``pip install 'lapctl[onnx]'``).
 
     Raises:
         CheckpointError: For a missing, corrupt, unsafe or foreign model file.
-        ConfigurationError: For a bad device or thread count.
+        ConfigurationError: For a bad device, thread count or runtime, or
+            ``"onnxruntime"`` with another precision or device, or without
+            its package.
     """
 
     def __init__(
@@ -147,9 +161,16 @@ class DQNPolicy:
         arm: LaparoscopeArm | None = None,
         avoid_loops: bool = True,
         precision: str = "fp32",
+        runtime: str = "torch",
     ) -> None:
         if precision not in ("fp32", "bf16"):
             raise ConfigurationError(f"precision must be 'fp32' or 'bf16', got {precision!r}")
+        if runtime not in RUNTIMES:
+            raise ConfigurationError(
+                f"runtime must be one of {', '.join(map(repr, RUNTIMES))}, got {runtime!r}"
+            )
+        if runtime == "onnxruntime" and precision != "fp32":
+            raise ConfigurationError("runtime 'onnxruntime' runs float32 only (precision='fp32')")
         if not isinstance(mask_blocked, bool):
             raise ConfigurationError(f"mask_blocked must be True or False, got {mask_blocked!r}")
         if not isinstance(avoid_loops, bool):
@@ -165,6 +186,10 @@ class DQNPolicy:
                 )
             torch.set_num_threads(num_threads)
         self.device = resolve_device(device)
+        if runtime == "onnxruntime" and self.device.type != "cpu":
+            raise ConfigurationError(
+                f"runtime 'onnxruntime' runs on the CPU, got device {str(self.device)!r}"
+            )
         warn_if_bf16_emulated(precision, self.device, "acting")
         self.model_path = Path(model_path) if model_path is not None else DEFAULT_MODEL_PATH
         loaded = load_model(self.model_path, self.device)
@@ -174,6 +199,13 @@ class DQNPolicy:
         self.last_decision: DQNDecision | None = None
         self.mask_blocked = mask_blocked
         self.precision = precision
+        self.runtime = runtime
+        self._onnx: OnnxNetwork | None = None
+        if runtime == "onnxruntime":
+            self._onnx = OnnxNetwork(
+                to_onnx(self.network, {"lapctl.source": self.model_path.name}),
+                num_threads=num_threads or 1,
+            )
         self._arm = arm
         self._limits: tuple[tuple[int, bool, float, float], ...] | None = None
         self._prev_q: list[float] | None = None
@@ -278,13 +310,18 @@ class DQNPolicy:
 
     def _decide(self, frame: np.ndarray, blocked: tuple[int, ...]) -> DQNDecision:
         """:meth:`decide` on a frame already checked."""
-        x = torch.from_numpy(np.ascontiguousarray(frame)[None])
-        if self.device.type != "cpu":
-            x = x.to(self.device)
-        with torch.inference_mode():
-            out = self.network(x, self.precision)
-            q = out.q[0].cpu().numpy().astype(np.float64)
-            logits = out.move_logits[0].tolist()
+        if self._onnx is not None:
+            q32, move32 = self._onnx(frame[None])
+            q = q32[0].astype(np.float64)
+            logits = move32[0].tolist()
+        else:
+            x = torch.from_numpy(np.ascontiguousarray(frame)[None])
+            if self.device.type != "cpu":
+                x = x.to(self.device)
+            with torch.inference_mode():
+                out = self.network(x, self.precision)
+                q = out.q[0].cpu().numpy().astype(np.float64)
+                logits = out.move_logits[0].tolist()
         # softmax of two logits: P(move) = 1 / (1 + exp(l_hold - l_move))
         p_move = 1.0 / (1.0 + math.exp(min(logits[0] - logits[1], 700.0)))
         values = q.tolist()
