@@ -68,3 +68,44 @@ def test_eval_refuses_a_folder_and_a_negative_seed(tmp_path, capsys):
     assert main(["eval", str(model), "--seed", "-1", "--out", str(tmp_path / "o")]) == 2
     assert "seed must be an integer >= 0" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_eval_on_onnx_runtime_plays_the_episodes_torch_plays(tmp_path, monkeypatch, capsys):
+    from lapctl.errors import ConfigurationError
+    from lapctl.evaluation.cells import Cell
+    from lapctl.evaluation.controllers import build_controller
+    from lapctl.evaluation.runner import make_batches
+    from lapctl.policies.dqn import export
+
+    torch.manual_seed(0)
+    model = save_model(tmp_path / "m.safetensors", QNetwork(6))
+    args = ["eval", str(model), "--scenarios", "A", "--episodes", "3", "--workers", "1", "--quiet"]
+    records = {}
+    for runtime in ("torch", "onnxruntime"):
+        out = tmp_path / runtime
+        assert main([*args, "--runtime", runtime, "--out", str(out)]) == 0
+        meta = json.loads((out / "meta.json").read_text())
+        assert meta["dqn_runtime"] == runtime
+        (row,) = json.loads((out / "results.json").read_text())
+        records[runtime] = row
+    # the same seeds, the same actions: every episode ends alike
+    t, o = records["torch"], records["onnxruntime"]
+    assert t["episodes"] == o["episodes"] == 3 and t["mean_steps"] == o["mean_steps"]
+    assert t["episode_success"] == o["episode_success"]
+    assert t["episode_center_error_px"] == pytest.approx(o["episode_center_error_px"], abs=1e-6)
+    batches = make_batches(
+        [Cell("dqn", "recover", "A")], lambda c: 3, 0, 2, model, 128, "fp32", "onnxruntime"
+    )
+    assert [b.dqn_runtime for b in batches] == ["onnxruntime", "onnxruntime"]
+    policy, _ = build_controller("dqn", "recover", "A", dqn_model=model, dqn_runtime="onnxruntime")
+    assert policy.runtime == "onnxruntime"  # type: ignore[attr-defined]
+    cell = [Cell("dqn", "recover", "A")]
+    with pytest.raises(ConfigurationError, match="dqn_runtime"):
+        make_batches(cell, lambda c: 1, 0, 1, model, 128, "fp32", "tensorrt")
+    with pytest.raises(ConfigurationError, match="float32 only"):
+        make_batches(cell, lambda c: 1, 0, 1, model, 128, "bf16", "onnxruntime")
+    # without the package: one clear error before --out is made
+    monkeypatch.setattr(export, "onnx_available", lambda: False)
+    out = tmp_path / "never"
+    assert main([*args, "--runtime", "onnxruntime", "--out", str(out)]) == 2
+    assert "lapctl[onnx]" in capsys.readouterr().err and not out.exists()

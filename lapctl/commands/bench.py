@@ -114,6 +114,13 @@ def add_parser(sub: Any) -> None:
         help="the DQN's convolutions in float32 (default) or bfloat16 (faster on CPUs with "
         "AVX-512 BF16 / AMX; see the docs' The learned controller)",
     )
+    p.add_argument(
+        "--dqn-runtime",
+        choices=["torch", "onnxruntime"],
+        default="torch",
+        help="what runs the DQN's network: torch (default) or ONNX Runtime (float32; faster for "
+        "one frame on AVX2 CPUs; needs pip install 'lapctl[onnx]')",
+    )
     p.add_argument("--out", default="bench-out", help="output folder (default: bench-out)")
     p.add_argument(
         "--resume",
@@ -219,7 +226,16 @@ def run(args: argparse.Namespace) -> int:
         dqn_model,
         args.image_size,
         args.dqn_precision,
+        args.dqn_runtime,
     )
+    if args.dqn_runtime != "torch" and "dqn" in controllers:
+        from lapctl.policies.dqn.export import onnx_available
+
+        if not onnx_available():  # refused here, not in every worker
+            raise ConfigurationError(
+                "--dqn-runtime onnxruntime needs pip install 'lapctl[onnx]' "
+                "(the onnx and onnxruntime packages)"
+            )
     out = check_out_dir(args.out)
     total = sum(len(b.seeds) for b in batches)
     commit = _git_commit()  # the code that runs, not whatever HEAD is when it ends
@@ -239,6 +255,12 @@ def run(args: argparse.Namespace) -> int:
         "image_size": args.image_size,
         "dqn_model": dqn_used,
         "dqn_precision": args.dqn_precision if "dqn" in controllers else None,
+        # only where it is not torch: journals written before the option resume as they were
+        **(
+            {"dqn_runtime": args.dqn_runtime}
+            if "dqn" in controllers and args.dqn_runtime != "torch"
+            else {}
+        ),
         "dqn_model_sha256": model_digests(dqn_used) if "dqn" in controllers else {},
     }
     per_batch, journal = run_journaled(
@@ -271,6 +293,7 @@ def run(args: argparse.Namespace) -> int:
         **{k: v for k, v in timing.items() if k not in ("command", "commit")},
         "dqn_model": dqn_used,
         "dqn_precision": args.dqn_precision if "dqn" in controllers else None,
+        "dqn_runtime": args.dqn_runtime if "dqn" in controllers else None,
     }
     write_results(summaries, out, meta, plots=not args.no_plots)
     journal.finish()

@@ -40,6 +40,12 @@ def add_parser(sub: Any) -> None:
         default="fp32",
         help="the convolutions in float32 (default) or bfloat16 (DQNPolicy's precision)",
     )
+    p.add_argument(
+        "--runtime",
+        choices=["torch", "onnxruntime"],
+        default="torch",
+        help="what runs the network: torch (default) or ONNX Runtime (float32; DQNPolicy's runtime)",
+    )
     p.add_argument("--out", default="eval-out")
     p.add_argument(
         "--resume",
@@ -67,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
         trajectories=names(args.trajectories), episodes=args.episodes, track_episodes=args.track_episodes,
         full=False, seed=args.seed, backend=args.backend, workers=args.workers, address=None, batch_size=10,
         image_size=dqn_image_size(args.model), dqn_model=args.model, out=args.out, no_plots=False, quiet=args.quiet,
-        dqn_precision=args.precision, dqn_fine_tuned=False, resume=args.resume,
+        dqn_precision=args.precision, dqn_runtime=args.runtime, dqn_fine_tuned=False,
+        resume=args.resume,
     )  # fmt: skip
     return bench.run(bench_args)

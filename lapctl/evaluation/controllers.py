@@ -157,11 +157,13 @@ def build_controller(
     dqn_model: str | Path | None = None,
     seed: int = 0,
     dqn_precision: str = "fp32",
+    dqn_runtime: str = "torch",
 ) -> tuple[Policy, str]:
     """Build controller ``name`` for a cell; returns ``(policy, action_mode)``.
 
     ``dqn_precision`` (``"fp32"`` or ``"bf16"``) is the DQN policy's
-    convolution precision (:class:`lapctl.policies.dqn.policy.DQNPolicy`).
+    convolution precision and ``dqn_runtime`` (``"torch"`` or ``"onnxruntime"``)
+    what runs its network (:class:`lapctl.policies.dqn.policy.DQNPolicy`).
     """
     if name not in CONTROLLERS:
         raise ConfigurationError(f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}")
@@ -187,7 +189,13 @@ def build_controller(
         inner = make_policy("ibvs-discrete", n_actions=n_actions)
         return GatedController(inner, feature_source=_tracker_source(scenario)), "discrete"
     # dqn
-    dqn = make_policy("dqn", model_path=dqn_model, num_threads=1, precision=dqn_precision)
+    dqn = make_policy(
+        "dqn",
+        model_path=dqn_model,
+        num_threads=1,
+        precision=dqn_precision,
+        runtime=dqn_runtime,
+    )
     if task == "track":
         return DQNTrackPolicy(dqn), "discrete"
     return dqn, "discrete"

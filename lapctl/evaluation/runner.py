@@ -41,6 +41,7 @@ class Batch:
     image_size: int = 128
     keep_trace_first: bool = False
     dqn_precision: str = "fp32"
+    dqn_runtime: str = "torch"
 
 
 def make_env(
@@ -70,6 +71,7 @@ def run_batch(batch: Batch) -> tuple[int, list[EpisodeResult]]:
         cell.scenario,
         dqn_model=batch.dqn_model,
         dqn_precision=batch.dqn_precision,
+        dqn_runtime=batch.dqn_runtime,
     )
     env = make_env(cell.task, cell.scenario, action_mode, batch.image_size, cell.trajectory)
     try:
@@ -90,6 +92,7 @@ def make_batches(
     dqn_model: str | Path | Mapping[str, str | Path] | None,
     image_size: int,
     dqn_precision: str = "fp32",
+    dqn_runtime: str = "torch",
 ) -> list[Batch]:
     """Split every cell's episodes into batches of at most ``batch_size``.
 
@@ -97,13 +100,24 @@ def make_batches(
     models (one fine-tuned per scenario); ``None`` is the shipped model.
 
     Raises:
-        ConfigurationError: For a bad ``batch_size`` or ``dqn_precision``, or a
-            mapping without a model for the scenario of a DQN cell.
+        ConfigurationError: For a bad ``batch_size``, ``dqn_precision`` or
+            ``dqn_runtime`` (``"torch"`` or ``"onnxruntime"``, float32 only),
+            or a mapping without a model for the scenario of a DQN cell.
     """
+    from lapctl.policies.dqn.export import RUNTIMES
+
     if batch_size < 1:
         raise ConfigurationError(f"batch_size must be >= 1, got {batch_size}")
     if dqn_precision not in ("fp32", "bf16"):
         raise ConfigurationError(f"dqn_precision must be 'fp32' or 'bf16', got {dqn_precision!r}")
+    if dqn_runtime not in RUNTIMES:
+        raise ConfigurationError(
+            f"dqn_runtime must be one of {', '.join(map(repr, RUNTIMES))}, got {dqn_runtime!r}"
+        )
+    if dqn_runtime == "onnxruntime" and dqn_precision != "fp32":
+        raise ConfigurationError(
+            "dqn_runtime 'onnxruntime' runs float32 only (dqn_precision='fp32')"
+        )
     batches: list[Batch] = []
     for cell in cells:
         if isinstance(dqn_model, Mapping):
@@ -127,6 +141,7 @@ def make_batches(
                     image_size,
                     start == 0,
                     dqn_precision,
+                    dqn_runtime,
                 )
             )
     return batches

@@ -51,12 +51,16 @@ from lapctl._files import atomic_write_file
 from lapctl.errors import CheckpointError, ConfigurationError, VisionError
 
 __all__ = [
+    "RUNTIMES",
     "ONNX_OPSET",
     "onnx_available",
     "to_onnx",
     "export_onnx",
     "OnnxNetwork",
 ]
+
+#: What can run the network when acting (``DQNPolicy``'s ``runtime``).
+RUNTIMES: tuple[str, ...] = ("torch", "onnxruntime")
 
 #: The ONNX operator set of the exported graph (Conv, Relu, MaxPool, Gemm and
 #: Split with sizes as an input are all in opset 13 and later).

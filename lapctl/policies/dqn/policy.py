@@ -27,7 +27,7 @@ from lapctl.kinematics.arm import LaparoscopeArm
 from lapctl.policies.dqn.agent import resolve_device, warn_if_bf16_emulated
 from lapctl.policies.dqn.checkpoint import load_model
 from lapctl.policies.dqn.config import DQNConfig
-from lapctl.policies.dqn.export import OnnxNetwork, to_onnx
+from lapctl.policies.dqn.export import RUNTIMES, OnnxNetwork, to_onnx
 
 __all__ = [
     "DQNPolicy",
@@ -37,9 +37,6 @@ __all__ = [
     "shipped_model_path",
     "RUNTIMES",
 ]
-
-#: What can run the network when acting (:class:`DQNPolicy`'s ``runtime``).
-RUNTIMES: tuple[str, ...] = ("torch", "onnxruntime")
 
 #: States remembered per episode for loop avoidance.
 _MAX_VISITED = 4096
