@@ -203,7 +203,7 @@ def run(argv: list[str] | None = None) -> int:
                 agreed = (
                     ""
                     if c["agreement"] is None
-                    else f", same action as the other precision on {100 * c['agreement']:.3f} % "
+                    else f", same action as the other variant on {100 * c['agreement']:.3f} % "
                     f"of {c['frames']} frames"
                 )
                 print(
