@@ -42,17 +42,22 @@ def add_parser(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     """Export the model and print where it went."""
     from lapctl.errors import ConfigurationError
-    from lapctl.policies.dqn.export import OnnxNetwork, export_onnx
+    from lapctl.policies.dqn.export import export_onnx
     from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH
 
     model = DEFAULT_MODEL_PATH if args.model is None else args.model
     if os.path.isdir(model):
         raise ConfigurationError(f"model {str(model)!r} is a folder, not a model file")
     out = export_onnx(model, args.out, check=not args.no_check)
-    net = OnnxNetwork(out)
+    # read back with onnx alone: --no-check needs no onnxruntime
+    import onnx
+
+    graph = onnx.load(str(out)).graph
+    size = graph.input[0].type.tensor_type.shape.dim[1].dim_value
+    n_actions = graph.output[0].type.tensor_type.shape.dim[1].dim_value
     checked = "" if args.no_check else "; outputs checked against torch"
     print(
-        f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB): uint8 frames (B, {net.image_size}, "
-        f"{net.image_size}, 3) -> q (B, {net.n_actions}), move_logits (B, 2){checked}"
+        f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB): uint8 frames (B, {size}, {size}, 3) "
+        f"-> q (B, {n_actions}), move_logits (B, 2){checked}"
     )
     return 0

@@ -207,5 +207,62 @@ def test_lapctl_export_command(model, tmp_path, capsys):
     assert OnnxNetwork(out).n_actions == 7
     assert str(out) in capsys.readouterr().out
     assert cli.main(["export", str(tmp_path / "nope.safetensors"), "--out", str(out)]) == 2
-    assert "error" in capsys.readouterr().err
+    assert "nope.safetensors does not exist" in capsys.readouterr().err
     assert cli.main(["export", str(DEFAULT_MODEL_PATH), "--out", str(tmp_path / "x.txt")]) == 2
+    assert "must end in .onnx" in capsys.readouterr().err and not (tmp_path / "x.txt").exists()
+    # a folder that cannot be made: one error line, nothing written
+    (tmp_path / "a_file").write_text("")
+    assert cli.main(["export", str(path), "--out", str(tmp_path / "a_file" / "m.onnx")]) == 2
+    assert "cannot write" in capsys.readouterr().err
+
+
+def test_export_without_the_check_needs_no_onnxruntime(model, tmp_path, monkeypatch, capsys):
+    path, net = model
+    real_import = builtins.__import__
+
+    def no_ort(name, *args, **kwargs):
+        if name == "onnxruntime":
+            raise ImportError("No module named 'onnxruntime'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_ort)
+    out = tmp_path / "m.onnx"
+    assert cli.main(["export", str(path), "--out", str(out), "--no-check"]) == 0
+    assert "q (B, 7)" in capsys.readouterr().out
+    assert cli.main(["export", str(path), "--out", str(tmp_path / "b.onnx")]) == 2  # the check
+    assert "onnxruntime" in capsys.readouterr().err and not (tmp_path / "b.onnx").exists()
+    monkeypatch.undo()
+    x = frames(1)
+    with torch.no_grad():
+        ref = net(torch.from_numpy(x)).q.numpy()
+    np.testing.assert_allclose(OnnxNetwork(out)(x)[0], ref, atol=1e-5, rtol=1e-5)
+
+
+def test_graphs_with_other_outputs_are_refused():
+    from onnx import TensorProto, helper
+
+    def graph(q_type, q_shape, move_shape):
+        nodes = [
+            helper.make_node("Cast", ["frames"], ["q"], to=q_type),
+            helper.make_node("Cast", ["frames"], ["move_logits"], to=TensorProto.FLOAT),
+        ]
+        g = helper.make_graph(
+            nodes,
+            "g",
+            [helper.make_tensor_value_info("frames", TensorProto.UINT8, ["batch", 8, 8, 3])],
+            [
+                helper.make_tensor_value_info("q", q_type, q_shape),
+                helper.make_tensor_value_info("move_logits", TensorProto.FLOAT, move_shape),
+            ],
+        )
+        m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
+        m.ir_version = 9
+        return m.SerializeToString()
+
+    for q_type, q_shape, move_shape in (
+        (TensorProto.UINT8, ["batch", 6], ["batch", 2]),  # integer Q values
+        (TensorProto.FLOAT, ["batch"], ["batch", 2]),  # rank 1
+        (TensorProto.FLOAT, ["batch", 6], ["batch", 3]),  # three move logits
+    ):
+        with pytest.raises(CheckpointError, match="not a lapctl DQN graph"):
+            OnnxNetwork(graph(q_type, q_shape, move_shape))

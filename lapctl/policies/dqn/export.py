@@ -10,7 +10,7 @@ before the pooling is the same function as after it), then the two heads
 joined as in :meth:`QNetwork.forward <lapctl.policies.dqn.network.QNetwork.forward>`.
 
 :class:`OnnxNetwork` runs such a graph on ONNX Runtime's CPU kernels. For one
-frame at a time on one core it takes about half of torch's time on an AVX2
+frame at a time on one core it takes about 0.6 of torch's time on an AVX2
 CPU (``benchmarks/dqn_precision.py``, the docs' *The learned controller*
 page): torch's eager calls cost several microseconds each, and its
 convolutions at batch 1 are not its fastest. The outputs agree with torch's
@@ -245,8 +245,11 @@ def export_onnx(
     data = to_onnx(loaded.network, meta)
     if check:
         _check_against_torch(loaded.network, OnnxNetwork(data))
-    target.parent.mkdir(parents=True, exist_ok=True)
-    return atomic_write_file(target, lambda fh: fh.write(data))
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        return atomic_write_file(target, lambda fh: fh.write(data))
+    except OSError as exc:
+        raise ConfigurationError(f"cannot write {target}: {exc}") from exc
 
 
 def _check_against_torch(network: Any, onnx_net: OnnxNetwork, tolerance: float = 1e-3) -> None:
@@ -299,7 +302,10 @@ class OnnxNetwork:
             source = str(path)
             if not path.is_file():
                 raise CheckpointError(f"ONNX model {source} does not exist")
-            data = path.read_bytes()
+            try:
+                data = path.read_bytes()
+            except OSError as exc:
+                raise CheckpointError(f"cannot read ONNX model {source}: {exc}") from exc
         else:
             raise ConfigurationError(f"model must be bytes or a path, got {type(model).__name__}")
         options = ort.SessionOptions()
@@ -325,7 +331,9 @@ class OnnxNetwork:
             or not isinstance(shape[1], int)
             or shape[1] != shape[2]
             or [o.name for o in outputs] != [_Q, _MOVE]
+            or any(o.type != "tensor(float)" or len(o.shape) != 2 for o in outputs)
             or not isinstance(outputs[0].shape[1], int)
+            or outputs[1].shape[1] != 2
         ):
             raise CheckpointError(
                 f"{source} is not a lapctl DQN graph (uint8 '{_INPUT}' (B, S, S, 3) in, "

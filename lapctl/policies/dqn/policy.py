@@ -138,7 +138,7 @@ class DQNPolicy:
             exported to ONNX (:func:`~lapctl.policies.dqn.export.to_onnx`)
             and run by ONNX Runtime on ``num_threads`` threads (1 when not
             given), float32 on the CPU only. On an AVX2 CPU one frame takes
-            about half of torch's time; the Q values agree with torch's to
+            about 0.6 of torch's time; the Q values agree with torch's to
             about 1e-5, so a near tie can go the other way. Needs the
             ``onnx`` extra (``pip install 'lapctl[onnx]'``).
 
