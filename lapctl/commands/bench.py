@@ -31,6 +31,7 @@ def add_parser(sub: Any) -> None:
     """Add the ``bench`` sub-command."""
     from lapctl.evaluation.cells import SCENARIOS, TASKS, TRAJECTORIES
     from lapctl.evaluation.controllers import CONTROLLERS, DEFAULT_CONTROLLERS
+    from lapctl.policies.dqn.export import RUNTIMES
 
     p = sub.add_parser(
         "bench",
@@ -116,7 +117,7 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument(
         "--dqn-runtime",
-        choices=["torch", "onnxruntime"],
+        choices=list(RUNTIMES),
         default="torch",
         help="what runs the DQN's network: torch (default) or ONNX Runtime (float32; faster for "
         "one frame on AVX2 CPUs; needs pip install 'lapctl[onnx]')",
@@ -228,14 +229,6 @@ def run(args: argparse.Namespace) -> int:
         args.dqn_precision,
         args.dqn_runtime,
     )
-    if args.dqn_runtime != "torch" and "dqn" in controllers:
-        from lapctl.policies.dqn.export import onnx_available
-
-        if not onnx_available():  # refused here, not in every worker
-            raise ConfigurationError(
-                "--dqn-runtime onnxruntime needs pip install 'lapctl[onnx]' "
-                "(the onnx and onnxruntime packages)"
-            )
     out = check_out_dir(args.out)
     total = sum(len(b.seeds) for b in batches)
     commit = _git_commit()  # the code that runs, not whatever HEAD is when it ends

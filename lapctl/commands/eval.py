@@ -16,6 +16,8 @@ __all__ = ["add_parser", "run"]
 
 def add_parser(sub: Any) -> None:
     """Add the ``eval`` sub-command."""
+    from lapctl.policies.dqn.export import RUNTIMES
+
     p = sub.add_parser(
         "eval", help="evaluate a trained DQN model", description=__doc__.splitlines()[0]
     )
@@ -42,7 +44,7 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument(
         "--runtime",
-        choices=["torch", "onnxruntime"],
+        choices=list(RUNTIMES),
         default="torch",
         help="what runs the network: torch (default) or ONNX Runtime (float32; DQNPolicy's runtime)",
     )

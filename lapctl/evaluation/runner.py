@@ -104,20 +104,13 @@ def make_batches(
             ``dqn_runtime`` (``"torch"`` or ``"onnxruntime"``, float32 only),
             or a mapping without a model for the scenario of a DQN cell.
     """
-    from lapctl.policies.dqn.export import RUNTIMES
+    from lapctl.policies.dqn.export import check_runtime
 
     if batch_size < 1:
         raise ConfigurationError(f"batch_size must be >= 1, got {batch_size}")
     if dqn_precision not in ("fp32", "bf16"):
         raise ConfigurationError(f"dqn_precision must be 'fp32' or 'bf16', got {dqn_precision!r}")
-    if dqn_runtime not in RUNTIMES:
-        raise ConfigurationError(
-            f"dqn_runtime must be one of {', '.join(map(repr, RUNTIMES))}, got {dqn_runtime!r}"
-        )
-    if dqn_runtime == "onnxruntime" and dqn_precision != "fp32":
-        raise ConfigurationError(
-            "dqn_runtime 'onnxruntime' runs float32 only (dqn_precision='fp32')"
-        )
+    check_runtime(dqn_runtime, dqn_precision, "dqn_runtime")  # in the driver, not every worker
     batches: list[Batch] = []
     for cell in cells:
         if isinstance(dqn_model, Mapping):

@@ -54,6 +54,7 @@ __all__ = [
     "RUNTIMES",
     "ONNX_OPSET",
     "onnx_available",
+    "check_runtime",
     "to_onnx",
     "export_onnx",
     "OnnxNetwork",
@@ -80,6 +81,24 @@ def onnx_available() -> bool:
     except ImportError:
         return False
     return True
+
+
+def check_runtime(runtime: Any, precision: Any = "fp32", name: str = "runtime") -> None:
+    """ConfigurationError unless ``runtime`` can run the network in ``precision`` here.
+
+    ``runtime`` must be one of :data:`RUNTIMES`; ``"onnxruntime"`` runs
+    float32 only and needs the ``onnx`` extra. ``name`` is what the message
+    calls the option (``"--dqn-runtime"``, ``"dqn_runtime"``, ...).
+    """
+    if runtime not in RUNTIMES:
+        raise ConfigurationError(
+            f"{name} must be one of {', '.join(map(repr, RUNTIMES))}, got {runtime!r}"
+        )
+    if runtime == "onnxruntime":
+        if precision != "fp32":
+            raise ConfigurationError(f"{name} 'onnxruntime' runs float32 only (precision 'fp32')")
+        if not onnx_available():
+            raise ConfigurationError(f"{name} 'onnxruntime' needs {_EXTRA_HINT}")
 
 
 def _import_onnx() -> Any:
@@ -363,5 +382,9 @@ class OnnxNetwork:
                 f"the ONNX network expects uint8 frames of shape (B, {s}, {s}, 3), B >= 1, "
                 f"got {frames.dtype} {frames.shape}"
             )
+        return self._run(frames)
+
+    def _run(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`__call__` on frames already checked (the policy's path)."""
         q, move = self._session.run(self._outputs, {_INPUT: np.ascontiguousarray(frames)})
         return q, move

@@ -27,7 +27,7 @@ from lapctl.kinematics.arm import LaparoscopeArm
 from lapctl.policies.dqn.agent import resolve_device, warn_if_bf16_emulated
 from lapctl.policies.dqn.checkpoint import load_model
 from lapctl.policies.dqn.config import DQNConfig
-from lapctl.policies.dqn.export import RUNTIMES, OnnxNetwork, to_onnx
+from lapctl.policies.dqn.export import RUNTIMES, OnnxNetwork, check_runtime, to_onnx
 
 __all__ = [
     "DQNPolicy",
@@ -162,12 +162,7 @@ class DQNPolicy:
     ) -> None:
         if precision not in ("fp32", "bf16"):
             raise ConfigurationError(f"precision must be 'fp32' or 'bf16', got {precision!r}")
-        if runtime not in RUNTIMES:
-            raise ConfigurationError(
-                f"runtime must be one of {', '.join(map(repr, RUNTIMES))}, got {runtime!r}"
-            )
-        if runtime == "onnxruntime" and precision != "fp32":
-            raise ConfigurationError("runtime 'onnxruntime' runs float32 only (precision='fp32')")
+        check_runtime(runtime, precision)
         if not isinstance(mask_blocked, bool):
             raise ConfigurationError(f"mask_blocked must be True or False, got {mask_blocked!r}")
         if not isinstance(avoid_loops, bool):
@@ -308,7 +303,7 @@ class DQNPolicy:
     def _decide(self, frame: np.ndarray, blocked: tuple[int, ...]) -> DQNDecision:
         """:meth:`decide` on a frame already checked."""
         if self._onnx is not None:
-            q32, move32 = self._onnx(frame[None])
+            q32, move32 = self._onnx._run(frame[None])  # the frame is checked
             q = q32[0].astype(np.float64)
             logits = move32[0].tolist()
         else:
