@@ -1,11 +1,12 @@
-"""The DQN policy in float32, in bfloat16 and on ONNX Runtime: success, agreement, time per frame.
+"""The DQN policy in float32, in bfloat16, on ONNX Runtime and on native kernels: success, agreement, time per frame.
 
 ``DQNPolicy(precision="bf16")`` runs the five convolutions on bfloat16 copies
 of the weights (the heads stay float32); ``DQNPolicy(runtime="onnxruntime")``
 runs the network, float32, as an ONNX graph on ONNX Runtime
-(:mod:`lapctl.policies.dqn.export`). This script measures what each variant
-(``--precisions``: ``fp32``, ``bf16``, ``onnxruntime``) changes, in one run
-on real episodes:
+(:mod:`lapctl.policies.dqn.export`); ``DQNPolicy(runtime="native")`` runs it,
+float32, on lapctl's own AVX2/FMA kernels (:mod:`lapctl.policies.dqn.native`).
+This script measures what each variant (``--precisions``: ``fp32``, ``bf16``,
+``onnxruntime``, ``native``) changes, in one run on real episodes:
 
 * **success** of each precision over the same fresh-seed recovery episodes
   (the seeds ``lapctl eval`` uses: ``episode_seeds(--seed, cell, n)``, so the
@@ -59,13 +60,13 @@ from lapctl.policies.dqn.agent import bf16_is_native  # noqa: E402
 from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, DQNPolicy  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
-PRECISIONS = ("fp32", "bf16", "onnxruntime")
+PRECISIONS = ("fp32", "bf16", "onnxruntime", "native")
 
 
 def _policy(model: str, variant: str) -> DQNPolicy:
-    """``variant``'s policy on one thread: a torch precision, or float32 on ONNX Runtime."""
-    if variant == "onnxruntime":
-        return DQNPolicy(model, num_threads=1, runtime="onnxruntime")
+    """``variant``'s policy on one thread: a torch precision, or float32 on another runtime."""
+    if variant in ("onnxruntime", "native"):
+        return DQNPolicy(model, num_threads=1, runtime=variant)
     return DQNPolicy(model, num_threads=1, precision=variant)
 
 
@@ -124,6 +125,7 @@ _LABELS = {
     "fp32": "float32",
     "bf16": "bfloat16",
     "onnxruntime": "float32 on ONNX Runtime",
+    "native": "float32 on lapctl's native AVX2 kernels",
 }
 
 
@@ -144,7 +146,7 @@ def run(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--precisions",
         default="fp32,bf16",
-        help="variants, comma-separated: fp32, bf16 (torch) and/or onnxruntime (float32)",
+        help="variants, comma-separated: fp32, bf16 (torch), onnxruntime and/or native (float32)",
     )
     p.add_argument("--out", default=str(RESULTS / "dqn_precision"), help="path stem")
     args = p.parse_args(argv)
@@ -153,7 +155,7 @@ def run(argv: list[str] | None = None) -> int:
     precisions = [x.strip() for x in args.precisions.split(",") if x.strip()]
     if not precisions or any(x not in PRECISIONS for x in precisions):
         raise ConfigurationError(
-            f"--precisions must list fp32, bf16 and/or onnxruntime, got {args.precisions!r}"
+            f"--precisions must list fp32, bf16, onnxruntime and/or native, got {args.precisions!r}"
         )
     precisions = list(dict.fromkeys(precisions))
     scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]

@@ -650,7 +650,7 @@ def test_dqn_precision_times_acting_in_the_episodes_and_names_the_cpu(tmp_path, 
     assert 0 < t["in_episodes"]["median_ms"] and t["plain"]["n"] == min(4, cell["frames"])
     assert "in the episodes" in out.with_suffix(".md").read_text()
     bad = run_script("dqn_precision.py", "--precisions", "fp16", "--out", str(out), cwd=tmp_path)
-    assert bad.returncode == 2 and "fp32, bf16 and/or onnxruntime" in bad.stderr
+    assert bad.returncode == 2 and "fp32, bf16, onnxruntime and/or native" in bad.stderr
 
 
 def test_dqn_precision_compares_torch_with_onnx_runtime(tmp_path, tiny_runs):

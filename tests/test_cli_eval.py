@@ -81,7 +81,7 @@ def test_eval_on_onnx_runtime_plays_the_episodes_torch_plays(tmp_path, monkeypat
     model = save_model(tmp_path / "m.safetensors", QNetwork(6))
     args = ["eval", str(model), "--scenarios", "A", "--episodes", "3", "--workers", "1", "--quiet"]
     records = {}
-    for runtime in ("torch", "onnxruntime"):
+    for runtime in ("torch", "onnxruntime", "native"):
         out = tmp_path / runtime
         assert main([*args, "--runtime", runtime, "--out", str(out)]) == 0
         meta = json.loads((out / "meta.json").read_text())
@@ -89,10 +89,11 @@ def test_eval_on_onnx_runtime_plays_the_episodes_torch_plays(tmp_path, monkeypat
         (row,) = json.loads((out / "results.json").read_text())
         records[runtime] = row
     # the same seeds, the same actions: every episode ends alike
-    t, o = records["torch"], records["onnxruntime"]
-    assert t["episodes"] == o["episodes"] == 3 and t["mean_steps"] == o["mean_steps"]
-    assert t["episode_success"] == o["episode_success"]
-    assert t["episode_center_error_px"] == pytest.approx(o["episode_center_error_px"], abs=1e-6)
+    t = records["torch"]
+    for o in (records["onnxruntime"], records["native"]):
+        assert t["episodes"] == o["episodes"] == 3 and t["mean_steps"] == o["mean_steps"]
+        assert t["episode_success"] == o["episode_success"]
+        assert t["episode_center_error_px"] == pytest.approx(o["episode_center_error_px"], abs=1e-6)
     batches = make_batches(
         [Cell("dqn", "recover", "A")], lambda c: 3, 0, 2, model, 128, "fp32", "onnxruntime"
     )
@@ -102,8 +103,9 @@ def test_eval_on_onnx_runtime_plays_the_episodes_torch_plays(tmp_path, monkeypat
     cell = [Cell("dqn", "recover", "A")]
     with pytest.raises(ConfigurationError, match="dqn_runtime"):
         make_batches(cell, lambda c: 1, 0, 1, model, 128, "fp32", "tensorrt")
-    with pytest.raises(ConfigurationError, match="float32 only"):
-        make_batches(cell, lambda c: 1, 0, 1, model, 128, "bf16", "onnxruntime")
+    for runtime in ("onnxruntime", "native"):
+        with pytest.raises(ConfigurationError, match="float32 only"):
+            make_batches(cell, lambda c: 1, 0, 1, model, 128, "bf16", runtime)
     # without the package: one clear error before --out is made
     monkeypatch.setattr(export, "onnx_available", lambda: False)
     out = tmp_path / "never"

@@ -46,7 +46,8 @@ def add_parser(sub: Any) -> None:
         "--runtime",
         choices=list(RUNTIMES),
         default="torch",
-        help="what runs the network: torch (default) or ONNX Runtime (float32; DQNPolicy's runtime)",
+        help="what runs the network: torch (default), ONNX Runtime or lapctl's native AVX2 "
+        "kernels (both float32; DQNPolicy's runtime)",
     )
     p.add_argument("--out", default="eval-out")
     p.add_argument(

@@ -162,7 +162,7 @@ def build_controller(
     """Build controller ``name`` for a cell; returns ``(policy, action_mode)``.
 
     ``dqn_precision`` (``"fp32"`` or ``"bf16"``) is the DQN policy's
-    convolution precision and ``dqn_runtime`` (``"torch"`` or ``"onnxruntime"``)
+    convolution precision and ``dqn_runtime`` (``"torch"``, ``"onnxruntime"`` or ``"native"``)
     what runs its network (:class:`lapctl.policies.dqn.policy.DQNPolicy`).
     """
     if name not in CONTROLLERS:

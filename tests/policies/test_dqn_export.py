@@ -1,4 +1,4 @@
-"""The ONNX graph of the DQN network and acting through ONNX Runtime."""
+"""The ONNX graph of the DQN network and acting through ONNX Runtime (and the native kernels)."""
 
 import builtins
 import os
@@ -15,6 +15,7 @@ from lapctl.policies.dqn import export
 from lapctl.policies.dqn.checkpoint import save_model
 from lapctl.policies.dqn.config import DQNConfig
 from lapctl.policies.dqn.export import OnnxNetwork, export_onnx, onnx_available, to_onnx
+from lapctl.policies.dqn.native import native_available
 from lapctl.policies.dqn.network import QNetwork
 from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, DQNPolicy
 
@@ -61,11 +62,24 @@ def test_graph_of_a_smaller_network_and_its_weights_not_a_copy_of_an_old_state()
     np.testing.assert_allclose(after(x)[0] - before(x)[0], 1.0, atol=1e-4)
 
 
-def test_the_shipped_model_acts_alike_on_both_runtimes_over_real_episodes():
+@pytest.mark.parametrize(
+    ("runtime", "scenario"),
+    [
+        ("onnxruntime", "A"),
+        pytest.param(
+            "native",
+            "B",
+            marks=pytest.mark.skipif(not native_available()[0], reason=native_available()[1]),
+        ),
+    ],
+)
+def test_the_shipped_model_acts_alike_on_each_runtime_and_torch_over_real_episodes(
+    runtime, scenario
+):
     torch_policy = DQNPolicy(num_threads=1)
-    onnx_policy = make_policy("dqn", runtime="onnxruntime")
-    assert onnx_policy.runtime == "onnxruntime" and torch_policy.runtime == "torch"
-    env = make_env("recover", "A", "discrete", 128)
+    onnx_policy = make_policy("dqn", runtime=runtime)
+    assert onnx_policy.runtime == runtime and torch_policy.runtime == "torch"
+    env = make_env("recover", scenario, "discrete", 128)
     steps = 0
     try:
         for seed in (3, 4):

@@ -60,8 +60,10 @@ __all__ = [
     "OnnxNetwork",
 ]
 
-#: What can run the network when acting (``DQNPolicy``'s ``runtime``).
-RUNTIMES: tuple[str, ...] = ("torch", "onnxruntime")
+#: What can run the network when acting (``DQNPolicy``'s ``runtime``): torch,
+#: ONNX Runtime (:class:`OnnxNetwork`) or lapctl's own AVX2 kernels
+#: (:class:`~lapctl.policies.dqn.native.NativeNetwork`).
+RUNTIMES: tuple[str, ...] = ("torch", "onnxruntime", "native")
 
 #: The ONNX operator set of the exported graph (Conv, Relu, MaxPool, Gemm and
 #: Split with sizes as an input are all in opset 13 and later).
@@ -86,9 +88,11 @@ def onnx_available() -> bool:
 def check_runtime(runtime: Any, precision: Any = "fp32", name: str = "runtime") -> None:
     """ConfigurationError unless ``runtime`` can run the network in ``precision`` here.
 
-    ``runtime`` must be one of :data:`RUNTIMES`; ``"onnxruntime"`` runs
-    float32 only and needs the ``onnx`` extra. ``name`` is what the message
-    calls the option (``"--dqn-runtime"``, ``"dqn_runtime"``, ...).
+    ``runtime`` must be one of :data:`RUNTIMES`; ``"onnxruntime"`` and
+    ``"native"`` run float32 only; ``"onnxruntime"`` needs the ``onnx`` extra,
+    ``"native"`` the compiled module and an AVX2/FMA CPU
+    (:func:`~lapctl.policies.dqn.native.native_available`). ``name`` is what
+    the message calls the option (``"--dqn-runtime"``, ``"dqn_runtime"``, ...).
     """
     if runtime not in RUNTIMES:
         raise ConfigurationError(
@@ -99,6 +103,30 @@ def check_runtime(runtime: Any, precision: Any = "fp32", name: str = "runtime") 
             raise ConfigurationError(f"{name} 'onnxruntime' runs float32 only (precision 'fp32')")
         if not onnx_available():
             raise ConfigurationError(f"{name} 'onnxruntime' needs {_EXTRA_HINT}")
+    if runtime == "native":
+        from lapctl.policies.dqn.native import native_available
+
+        if precision != "fp32":
+            raise ConfigurationError(f"{name} 'native' runs float32 only (precision 'fp32')")
+        ok, why = native_available()
+        if not ok:
+            raise ConfigurationError(f"{name} 'native' cannot run here: {why}")
+
+
+def check_frames(frames: Any, size: int, who: str) -> np.ndarray:
+    """``frames`` as an array, or a VisionError unless uint8 ``(B, size, size, 3)``, B >= 1."""
+    frames = np.asarray(frames)
+    if (
+        frames.dtype != np.uint8
+        or frames.ndim != 4
+        or frames.shape[1:] != (size, size, 3)
+        or frames.shape[0] < 1
+    ):
+        raise VisionError(
+            f"{who} expects uint8 frames of shape (B, {size}, {size}, 3), B >= 1, "
+            f"got {frames.dtype} {frames.shape}"
+        )
+    return frames
 
 
 def _import_onnx() -> Any:
@@ -370,19 +398,7 @@ class OnnxNetwork:
             VisionError: When ``frames`` is not uint8 ``(B, S, S, 3)`` of the
                 graph's size.
         """
-        frames = np.asarray(frames)
-        s = self.image_size
-        if (
-            frames.dtype != np.uint8
-            or frames.ndim != 4
-            or frames.shape[1:] != (s, s, 3)
-            or frames.shape[0] < 1
-        ):
-            raise VisionError(
-                f"the ONNX network expects uint8 frames of shape (B, {s}, {s}, 3), B >= 1, "
-                f"got {frames.dtype} {frames.shape}"
-            )
-        return self._run(frames)
+        return self._run(check_frames(frames, self.image_size, "the ONNX network"))
 
     def _run(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`__call__` on frames already checked (the policy's path)."""

@@ -28,6 +28,7 @@ from lapctl.policies.dqn.agent import resolve_device, warn_if_bf16_emulated
 from lapctl.policies.dqn.checkpoint import load_model
 from lapctl.policies.dqn.config import DQNConfig
 from lapctl.policies.dqn.export import RUNTIMES, OnnxNetwork, check_runtime, to_onnx
+from lapctl.policies.dqn.native import NativeNetwork
 
 __all__ = [
     "DQNPolicy",
@@ -140,13 +141,19 @@ class DQNPolicy:
             given), float32 on the CPU only. On an AVX2 CPU one frame takes
             about 0.6 of torch's time; the Q values agree with torch's to
             about 1e-5, so a near tie can go the other way. Needs the
-            ``onnx`` extra (``pip install 'lapctl[onnx]'``).
+            ``onnx`` extra (``pip install 'lapctl[onnx]'``). Or
+            ``"native"``: lapctl's own AVX2/FMA kernels for this network
+            (:class:`~lapctl.policies.dqn.native.NativeNetwork`), one thread,
+            float32 on the CPU only: on an AVX2 CPU one frame takes about
+            0.4 of torch's time and 0.7 of ONNX Runtime's, with the same
+            agreement with torch. Needs an x86-64 CPU with AVX2/FMA and the
+            module built at install time (a C compiler).
 
     Raises:
         CheckpointError: For a missing, corrupt, unsafe or foreign model file.
         ConfigurationError: For a bad device, thread count or runtime, or
-            ``"onnxruntime"`` with another precision or device, or without
-            its package.
+            ``"onnxruntime"`` or ``"native"`` with another precision or
+            device, or without its package (module, CPU support).
     """
 
     def __init__(
@@ -178,9 +185,9 @@ class DQNPolicy:
                 )
             torch.set_num_threads(num_threads)
         self.device = resolve_device(device)
-        if runtime == "onnxruntime" and self.device.type != "cpu":
+        if runtime != "torch" and self.device.type != "cpu":
             raise ConfigurationError(
-                f"runtime 'onnxruntime' runs on the CPU, got device {str(self.device)!r}"
+                f"runtime {runtime!r} runs on the CPU, got device {str(self.device)!r}"
             )
         warn_if_bf16_emulated(precision, self.device, "acting")
         self.model_path = Path(model_path) if model_path is not None else DEFAULT_MODEL_PATH
@@ -192,12 +199,15 @@ class DQNPolicy:
         self.mask_blocked = mask_blocked
         self.precision = precision
         self.runtime = runtime
-        self._onnx: OnnxNetwork | None = None
+        # the network outside torch (ONNX Runtime or the native kernels), when not torch
+        self._outside: OnnxNetwork | NativeNetwork | None = None
         if runtime == "onnxruntime":
-            self._onnx = OnnxNetwork(
+            self._outside = OnnxNetwork(
                 to_onnx(self.network, {"lapctl.source": self.model_path.name}),
                 num_threads=num_threads or 1,
             )
+        elif runtime == "native":
+            self._outside = NativeNetwork(self.network)
         self._arm = arm
         self._limits: tuple[tuple[int, bool, float, float], ...] | None = None
         self._prev_q: list[float] | None = None
@@ -302,8 +312,8 @@ class DQNPolicy:
 
     def _decide(self, frame: np.ndarray, blocked: tuple[int, ...]) -> DQNDecision:
         """:meth:`decide` on a frame already checked."""
-        if self._onnx is not None:
-            q32, move32 = self._onnx._run(frame[None])  # the frame is checked
+        if self._outside is not None:
+            q32, move32 = self._outside._run(frame[None])  # the frame is checked
             q = q32[0].astype(np.float64)
             logits = move32[0].tolist()
         else:
