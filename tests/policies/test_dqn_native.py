@@ -38,8 +38,10 @@ def test_the_kernels_are_built_and_run_where_a_compiler_and_avx2_are():
         pytest.skip("no C compiler: the optional module is not built")
     assert native._native is not None, native_available()[1]
     ok, why = native_available()
-    flags = open("/proc/cpuinfo").read() if sysconfig.get_platform().startswith("linux") else ""
-    if " avx2" in flags and " fma" in flags:
+    if not sysconfig.get_platform().startswith("linux"):
+        return  # the CPU's flags are read from /proc/cpuinfo below
+    flags = open("/proc/cpuinfo").read().split()
+    if "avx2" in flags and "fma" in flags:
         assert ok and why == "", why
     else:
         assert not ok and "AVX2" in why
