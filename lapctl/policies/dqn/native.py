@@ -11,9 +11,10 @@ folded into the first weights as in the ONNX graph: every output is the
 float32 sum of torch's products in another order, so the outputs agree with
 torch's to about 1e-5 and on a near tie two actions can swap.
 
-For one 128 px frame on one core it takes about half of ONNX Runtime's time
-and a third of torch's on an AVX2 CPU (``benchmarks/dqn_precision.py``; the
-docs' *The learned controller* page gives the measurements).
+For one 128 px frame on one core it takes about 0.7 of ONNX Runtime's time
+and 0.4 of torch's on an AVX2 CPU, under 1 ms per ``act`` (0.82 ms interleaved
+with the other two, 0.64 ms alone; ``benchmarks/results/dqn_runtime_native_amd.md``,
+the docs' *The learned controller* page).
 ``DQNPolicy(runtime="native")`` (``make_policy("dqn", runtime="native")``,
 ``lapctl eval --runtime native``) acts through it.
 
