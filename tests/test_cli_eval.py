@@ -81,7 +81,10 @@ def test_eval_on_onnx_runtime_plays_the_episodes_torch_plays(tmp_path, monkeypat
     model = save_model(tmp_path / "m.safetensors", QNetwork(6))
     args = ["eval", str(model), "--scenarios", "A", "--episodes", "3", "--workers", "1", "--quiet"]
     records = {}
-    for runtime in ("torch", "onnxruntime", "native"):
+    from lapctl.policies.dqn import native
+
+    runtimes = ["torch", "onnxruntime"] + (["native"] if native.native_available()[0] else [])
+    for runtime in runtimes:
         out = tmp_path / runtime
         assert main([*args, "--runtime", runtime, "--out", str(out)]) == 0
         meta = json.loads((out / "meta.json").read_text())
@@ -90,7 +93,7 @@ def test_eval_on_onnx_runtime_plays_the_episodes_torch_plays(tmp_path, monkeypat
         records[runtime] = row
     # the same seeds, the same actions: every episode ends alike
     t = records["torch"]
-    for o in (records["onnxruntime"], records["native"]):
+    for o in (records[r] for r in runtimes[1:]):
         assert t["episodes"] == o["episodes"] == 3 and t["mean_steps"] == o["mean_steps"]
         assert t["episode_success"] == o["episode_success"]
         assert t["episode_center_error_px"] == pytest.approx(o["episode_center_error_px"], abs=1e-6)
@@ -111,3 +114,7 @@ def test_eval_on_onnx_runtime_plays_the_episodes_torch_plays(tmp_path, monkeypat
     out = tmp_path / "never"
     assert main([*args, "--runtime", "onnxruntime", "--out", str(out)]) == 2
     assert "lapctl[onnx]" in capsys.readouterr().err and not out.exists()
+    # nor without the native kernels
+    monkeypatch.setattr(native, "_native", None)
+    assert main([*args, "--runtime", "native", "--out", str(out)]) == 2
+    assert "runtime 'native' cannot run here" in capsys.readouterr().err and not out.exists()

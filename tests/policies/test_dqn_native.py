@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from lapctl.errors import ConfigurationError, VisionError
+from lapctl.policies import make_policy
 from lapctl.policies.dqn import native
 from lapctl.policies.dqn.export import check_runtime
 from lapctl.policies.dqn.native import NativeNetwork, native_available
@@ -47,11 +48,13 @@ def test_the_kernels_are_built_and_run_where_a_compiler_and_avx2_are():
         assert not ok and "AVX2" in why
 
 
-pytestmark = pytest.mark.skipif(not native_available()[0], reason=native_available()[1])
+# on each test that runs the kernels (not module-wide: the build test above must run)
+needs_native = pytest.mark.skipif(not native_available()[0], reason=native_available()[1])
 
 
+@needs_native
 @pytest.mark.parametrize(
-    ("n_actions", "size", "batch"), [(6, 128, 1), (7, 128, 3), (6, 64, 2), (7, 32, 4)]
+    ("n_actions", "size", "batch"), [(6, 128, 1), (7, 128, 3), (6, 96, 2), (6, 64, 2), (7, 32, 4)]
 )
 def test_outputs_are_torchs_for_every_size_and_batch(n_actions, size, batch):
     net = net_of(n_actions, size, seed=size + n_actions)
@@ -72,6 +75,7 @@ def test_outputs_are_torchs_for_every_size_and_batch(n_actions, size, batch):
         np.testing.assert_allclose(fast(x[i : i + 1])[0][0], q[i], atol=1e-6)
 
 
+@needs_native
 def test_every_pixel_and_weight_reaches_the_outputs():
     # a change at any corner pixel, or in any block's weights, moves the Q values:
     # the borders, the remainder columns and every block are computed
@@ -92,6 +96,7 @@ def test_every_pixel_and_weight_reaches_the_outputs():
         base = moved
 
 
+@needs_native
 def test_weights_are_copied_when_made():
     net = net_of(6, 32, seed=1)
     fast = NativeNetwork(net)
@@ -103,6 +108,7 @@ def test_weights_are_copied_when_made():
     np.testing.assert_allclose(NativeNetwork(net)(x)[0] - before, 1.0, atol=1e-5)
 
 
+@needs_native
 def test_frames_of_any_memory_layout_are_read_as_frames():
     net = net_of(6, 32, seed=2)
     fast = NativeNetwork(net)
@@ -112,6 +118,7 @@ def test_frames_of_any_memory_layout_are_read_as_frames():
     np.testing.assert_array_equal(fast(view)[0], fast(x)[0])
 
 
+@needs_native
 @pytest.mark.parametrize(
     "bad",
     [
@@ -127,6 +134,7 @@ def test_bad_frames_get_a_vision_error(bad):
         NativeNetwork(net_of(6, 32, seed=0))(bad)
 
 
+@needs_native
 def test_bad_networks_get_configuration_errors():
     with pytest.raises(ConfigurationError, match="QNetwork"):
         NativeNetwork(torch.nn.Linear(2, 2))
@@ -137,6 +145,7 @@ def test_bad_networks_get_configuration_errors():
         NativeNetwork(net)
 
 
+@needs_native
 def test_the_compiled_functions_refuse_wrong_buffers():
     # the module's own guards, below the Python checks
     mod = native._native
@@ -148,6 +157,12 @@ def test_the_compiled_functions_refuse_wrong_buffers():
         mod.forward(fast._capsule, x, np.empty((2, 8), np.float64))
     with pytest.raises(ValueError, match="frames must be uint8"):
         mod.forward(fast._capsule, np.ascontiguousarray(x[:, :, :31]), np.empty((2, 8), np.float32))
+    # the same bytes in another shape are refused, not read as frames
+    for wrong in (np.ascontiguousarray(x.transpose(0, 3, 1, 2)), x.tobytes()):
+        with pytest.raises(ValueError, match="frames must be uint8"):
+            mod.forward(fast._capsule, wrong, np.empty((2, 8), np.float32))
+    with pytest.raises(ValueError, match="out must be float32"):
+        mod.forward(fast._capsule, x, np.empty((16,), np.float32))
     ws = tuple(
         np.zeros(9 * a * b, np.float32)
         for a, b in ((3, 16), (16, 16), (16, 32), (32, 32), (32, 64))
@@ -164,6 +179,7 @@ def test_the_compiled_functions_refuse_wrong_buffers():
         mod.prepare(48, ws, bs, w1, b1, w2, b2, 384, 8)
 
 
+@needs_native
 def test_threads_take_turns_and_get_their_own_answers():
     net = net_of(6, 64, seed=4)
     fast = NativeNetwork(net)
@@ -190,6 +206,17 @@ def test_threads_take_turns_and_get_their_own_answers():
 def test_runtime_native_refuses_other_precisions_and_missing_support(monkeypatch):
     with pytest.raises(ConfigurationError, match="'native' runs float32 only"):
         DQNPolicy(runtime="native", precision="bf16")
+
+    class NoAvx2:  # the module as it answers on a CPU without AVX2/FMA
+        @staticmethod
+        def available():
+            return False, "this CPU (or its operating system) lacks AVX2/FMA"
+
+    monkeypatch.setattr(native, "_native", NoAvx2)
+    with pytest.raises(ConfigurationError, match="runtime 'native' cannot run here: this CPU"):
+        make_policy("dqn", runtime="native")
+    with pytest.raises(ConfigurationError, match="lacks AVX2/FMA"):
+        NativeNetwork(net_of(6, 32, seed=0))
     monkeypatch.setattr(native, "_native", None)
     monkeypatch.setattr(native, "_IMPORT_ERROR", "No module named 'lapctl.policies.dqn._native'")
     assert native_available()[0] is False and "C compiler" in native_available()[1]

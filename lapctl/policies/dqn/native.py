@@ -19,7 +19,7 @@ the docs' *The learned controller* page).
 ``lapctl eval --runtime native``) acts through it.
 
 It needs an x86-64 CPU with AVX2 and FMA (most since 2013-2015) and the module
-built at install time (a C compiler); :func:`native_available` says whether
+built at install time (a C compiler and Python's headers); :func:`native_available` says whether
 both hold, and the runtime's errors say which is missing. Weights are copied
 when the network is made: later training steps do not reach it.
 
@@ -66,8 +66,9 @@ def native_available() -> tuple[bool, str]:
     if _native is None:
         return False, (
             "lapctl's compiled module lapctl.policies.dqn._native is missing (it is built "
-            "when lapctl is installed where a C compiler is found: reinstall with gcc or "
-            f"clang on the PATH); import error: {_IMPORT_ERROR}"
+            "when lapctl is installed where a C compiler and Python's headers are found: "
+            "reinstall with gcc or clang on the PATH and the python3-dev package); import "
+            f"error: {_IMPORT_ERROR}"
         )
     ok, why = _native.available()
     return bool(ok), str(why)
@@ -125,18 +126,16 @@ class NativeNetwork:
                 weights.append(np.ascontiguousarray(w.transpose(2, 3, 1, 0)))  # [ky][kx][ci][co]
                 biases.append(_packed(conv.bias, f"conv{i} biases"))
             w1, b1, w2, b2 = network._joined_heads()
-            w1n = _packed(w1, "head weights")
+            w1n = _packed(w1, "first head layers' weights")
             side = network.image_size // 2 ** len(TRUNK_CHANNELS)
             c = TRUNK_CHANNELS[-1]
             # torch flattens (C, H, W); the kernels' features are (H, W, C)
             w1n = np.ascontiguousarray(
                 w1n.reshape(-1, c, side, side).transpose(0, 2, 3, 1).reshape(w1n.shape[0], -1)
             )
-            b1n, w2n, b2n = (
-                _packed(b1, "head biases"),
-                _packed(w2, "head weights"),
-                _packed(b2, "head biases"),
-            )
+            b1n = _packed(b1, "first head layers' biases")
+            w2n = _packed(w2, "second head layers' weights")
+            b2n = _packed(b2, "second head layers' biases")
         self.n_actions: int = network.n_actions
         self.image_size: int = network.image_size
         self._n_out = int(w2n.shape[0])
