@@ -10,7 +10,10 @@ a moving, resizing marker with noise and blur; per frame we time
 * ``update_ms``: the whole public ``MarkerTracker.update`` call (validation,
   the above, the estimate object);
 * ``global_ms``: a global search (``update`` right after ``reset``), what a
-  lost frame costs.
+  lost frame costs;
+* CAMShift's 1 px convergence threshold (the default) against the former
+  0.5 px, which never stopped early: ``update`` time and centre error of two
+  trackers on the same sequence.
 
 Accuracy on synthetic frames (exact ground truth by area coverage): plain red
 ("A"), textured tissue ("B") and marker-less ("C", tip tracker against the
@@ -49,6 +52,7 @@ import cv2
 import numpy as np
 
 from lapctl._provenance import cpu_model
+from lapctl.evaluation.report import atomic_write_text
 from lapctl.vision import InstrumentGeometry, InstrumentTipTracker, MarkerTracker
 from lapctl.vision.synthetic import degrade, draw_ellipse, draw_instrument, tissue_background
 
@@ -124,6 +128,53 @@ def timing(n_px: int, frames: int, seed: int) -> dict[str, Any]:
         "update_ms_p90": 1e3 * float(np.percentile(update, 90)),
         "global_search_ms_median": ms(glob),
     }
+
+
+def epsilon_comparison(n_px: int, frames: int, seed: int, rounds: int = 4) -> dict[str, Any]:
+    """CAMShift's 1 px convergence threshold (the default) against the former 0.5 px.
+
+    OpenCV stops when the squared whole-pixel shift is below ``round(eps ** 2)``:
+    with 0.5 px that is 0, so every frame ran all ``max_iterations``. Two trackers
+    from the same reference follow the same textured sequence, their ``update``
+    calls interleaved (the order alternating); each frame's centre is compared
+    with the exact one.
+    """
+    seq = marker_sequence(n_px, frames, seed, textured=True)
+    trackers = {
+        "eps_1px": MarkerTracker.from_reference(seq[0][0]),
+        "eps_0.5px": MarkerTracker.from_reference(seq[0][0]),
+    }
+    t = trackers["eps_0.5px"]
+    # the former setting, set past the constructor (which now refuses it)
+    t._criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, t._criteria[1], 0.5)
+    times: dict[str, list[float]] = {k: [] for k in trackers}
+    errors: dict[str, list[float]] = {k: [] for k in trackers}
+    lost = dict.fromkeys(trackers, 0)
+    for r in range(rounds):
+        for i, (frame, c, _) in enumerate(seq[1:]):
+            order = list(trackers) if (i + r) % 2 == 0 else list(trackers)[::-1]
+            for name in order:
+                t0 = time.perf_counter()
+                est = trackers[name].update(frame)
+                times[name].append(time.perf_counter() - t0)
+                if r == 0:
+                    if est.found:
+                        errors[name].append(float(np.hypot(*(est.center - c))))
+                    else:
+                        lost[name] += 1
+    out: dict[str, Any] = {"image_px": n_px, "frames": len(seq) - 1, "rounds": rounds}
+    for name in trackers:
+        out[name] = {
+            "update_ms_median": 1e3 * float(np.median(times[name])),
+            "update_ms_p90": 1e3 * float(np.percentile(times[name], 90)),
+            "centre_err_px_median": float(np.median(errors[name])),
+            "centre_err_px_p90": float(np.percentile(errors[name], 90)),
+            "lost": lost[name],
+        }
+    out["time_ratio_1px_over_0.5px"] = (
+        out["eps_1px"]["update_ms_median"] / out["eps_0.5px"]["update_ms_median"]
+    )
+    return out
 
 
 def synthetic_accuracy(n_px: int, frames: int, seed: int) -> list[dict[str, Any]]:
@@ -251,6 +302,7 @@ def main() -> int:
     command = "python benchmarks/perf_vision.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
 
     speed = [timing(n, args.frames, args.seed) for n in (512, 128)]
+    epsilon = [epsilon_comparison(n, args.frames, args.seed) for n in (512, 128)]
     synth = [r for n in (128, 512) for r in synthetic_accuracy(n, min(args.frames, 120), args.seed)]
     sim: list[dict[str, Any]] = []
     sim_note = ""
@@ -284,6 +336,7 @@ def main() -> int:
     result = {
         "command": command,
         "speed": speed,
+        "camshift_epsilon": epsilon,
         "synthetic": synth,
         "sim": sim,
         "sim_note": sim_note,
@@ -295,6 +348,12 @@ def main() -> int:
             f"{r['image_px']} px: core {r['core_ms_median']:.3f} ms (p90 {r['core_ms_p90']:.3f}), "
             f"update {r['update_ms_median']:.3f} ms, global search {r['global_search_ms_median']:.3f} ms"
         )
+    for r in epsilon:
+        print(
+            f"{r['image_px']} px: update {r['eps_1px']['update_ms_median']:.3f} ms with the 1 px "
+            f"threshold, {r['eps_0.5px']['update_ms_median']:.3f} ms with 0.5 px "
+            f"(ratio {r['time_ratio_1px_over_0.5px']:.2f})"
+        )
     for r in synth + sim:
         print(
             f"{r['case']:>26s} {r['image_px']:>4d} px: centre {r['centre_err_px_median']:.3f} px "
@@ -305,7 +364,7 @@ def main() -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "perf_vision.json").write_text(json.dumps(result, indent=2) + "\n")
+    atomic_write_text(out / "perf_vision.json", json.dumps(result, indent=2) + "\n")
     lines = [
         "# Vision pipeline: speed and accuracy",
         "",
@@ -325,6 +384,30 @@ def main() -> int:
             f"| {r['image_px']}x{r['image_px']} | {r['frames_timed']} | {_fmt(r['core_ms_median'])} | {_fmt(r['core_ms_p90'])} | "
             f"{_fmt(r['update_ms_median'])} | {_fmt(r['update_ms_p90'])} | {_fmt(r['global_search_ms_median'])} |"
         )
+    lines += [
+        "",
+        "## CAMShift's convergence threshold: 1 px (the default) against the former 0.5 px",
+        "",
+        "OpenCV stops when the squared whole-pixel shift is below round(eps^2), so 0.5 px never "
+        "stopped early. Two `MarkerTracker`s from the same reference on the same textured "
+        "sequence, `update` calls interleaved (order alternating), "
+        f"{epsilon[0]['rounds']} passes; centre error on the first pass against the exact centre.",
+        "",
+        "| image | frames | threshold | update median (ms) | update p90 (ms) | centre err median (px) | centre err p90 (px) | lost |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in epsilon:
+        for name, label in (("eps_1px", "1 px"), ("eps_0.5px", "0.5 px (former)")):
+            e = r[name]
+            lines.append(
+                f"| {r['image_px']}x{r['image_px']} | {r['frames']} | {label} | {_fmt(e['update_ms_median'])} | "
+                f"{_fmt(e['update_ms_p90'])} | {_fmt(e['centre_err_px_median'])} | {_fmt(e['centre_err_px_p90'])} | {e['lost']} |"
+            )
+    lines += [
+        "",
+        "Time ratio 1 px / 0.5 px (medians): "
+        + ", ".join(f"{r['image_px']} px {r['time_ratio_1px_over_0.5px']:.2f}" for r in epsilon),
+    ]
     head = "| case | image | frames | centre err median (px) | centre err p90 (px) | size err median (%) | abs size err median (%) | lost rate |"
     lines += [
         "",
@@ -363,7 +446,7 @@ def main() -> int:
     else:
         lines.append(sim_note)
     lines += ["", f"Environment: {json.dumps(env)}", ""]
-    (out / "perf_vision.md").write_text("\n".join(lines))
+    atomic_write_text(out / "perf_vision.md", "\n".join(lines))
     return 0
 
 

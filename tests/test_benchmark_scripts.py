@@ -737,3 +737,26 @@ def test_a_background_run_stops_cleanly_on_sigint_and_sigterm(tmp_path, signame)
     assert "interrupted" in err
     saved = journal.read_text().count('"batch"')
     assert 1 <= saved < 100 and not (out / "results.json").exists()
+
+
+def test_perf_vision_records_speed_and_the_camshift_threshold_comparison(tmp_path):
+    out = tmp_path / "pv"
+    proc = run_script(
+        "perf_vision.py", "--frames", "24", "--no-sim", "--out", str(out), cwd=tmp_path
+    )
+    assert proc.returncode == 0, proc.stderr
+    rec = json.loads((out / "perf_vision.json").read_text())
+    assert [r["image_px"] for r in rec["speed"]] == [512, 128]
+    assert rec["sim"] == [] and "--no-sim" in rec["sim_note"]
+    for r in rec["camshift_epsilon"]:
+        assert r["frames"] == 23 and r["rounds"] == 4
+        for name in ("eps_1px", "eps_0.5px"):
+            e = r[name]
+            # both thresholds track the synthetic marker to a fraction of a pixel
+            assert e["lost"] == 0 and 0 <= e["centre_err_px_median"] < 1.0
+            assert e["update_ms_median"] > 0
+        ratio = r["eps_1px"]["update_ms_median"] / r["eps_0.5px"]["update_ms_median"]
+        assert r["time_ratio_1px_over_0.5px"] == pytest.approx(ratio)
+    md = (out / "perf_vision.md").read_text()
+    assert "| 0.5 px (former) |" in md and "Time ratio 1 px / 0.5 px" in md
+    assert not list(out.glob("*.tmp*"))  # written atomically, nothing left over
