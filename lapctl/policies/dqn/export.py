@@ -147,6 +147,31 @@ def _import_onnxruntime() -> Any:
     return onnxruntime
 
 
+class FramesNetwork:
+    """What :class:`OnnxNetwork` and the native network share: checked uint8 frames in.
+
+    Subclasses set :attr:`image_size`, :attr:`n_actions` and ``_who`` (the
+    name the error gives) and implement :meth:`_run`.
+    """
+
+    image_size: int
+    n_actions: int
+    _who: str = "the network"
+
+    def __call__(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Q values ``(B, n_actions)`` and move logits ``(B, 2)`` (float32) of uint8 frames.
+
+        Raises:
+            VisionError: When ``frames`` is not uint8 ``(B, S, S, 3)`` of the
+                network's size.
+        """
+        return self._run(check_frames(frames, self.image_size, self._who))
+
+    def _run(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`__call__` on frames already checked (the policy's path)."""
+        raise NotImplementedError
+
+
 def _array(t: Any) -> np.ndarray:
     """A float32 numpy copy of a torch tensor (any device)."""
     return np.ascontiguousarray(t.detach().float().cpu().numpy(), dtype=np.float32)
@@ -318,7 +343,7 @@ def _check_against_torch(network: Any, onnx_net: OnnxNetwork, tolerance: float =
         )
 
 
-class OnnxNetwork:
+class OnnxNetwork(FramesNetwork):
     """An exported DQN network on ONNX Runtime's CPU kernels.
 
     Args:
@@ -337,6 +362,8 @@ class OnnxNetwork:
             is not a lapctl DQN graph (other inputs or outputs).
         ConfigurationError: For a bad thread count or a missing package.
     """
+
+    _who = "the ONNX network"
 
     def __init__(self, model: bytes | str | os.PathLike[str], num_threads: int = 1) -> None:
         if isinstance(num_threads, bool) or not isinstance(num_threads, int) or num_threads < 1:
@@ -390,15 +417,6 @@ class OnnxNetwork:
         self.n_actions: int = int(outputs[0].shape[1])
         self.metadata: dict[str, str] = dict(self._session.get_modelmeta().custom_metadata_map)
         self._outputs = [_Q, _MOVE]
-
-    def __call__(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Q values ``(B, n_actions)`` and move logits ``(B, 2)`` (float32) of uint8 frames.
-
-        Raises:
-            VisionError: When ``frames`` is not uint8 ``(B, S, S, 3)`` of the
-                graph's size.
-        """
-        return self._run(check_frames(frames, self.image_size, "the ONNX network"))
 
     def _run(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`__call__` on frames already checked (the policy's path)."""

@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from lapctl.errors import ConfigurationError
-from lapctl.policies.dqn.export import check_frames
+from lapctl.policies.dqn.export import FramesNetwork, _array
 
 __all__ = ["native_available", "NativeNetwork"]
 
@@ -82,13 +82,13 @@ def _require() -> Any:
 
 
 def _packed(t: Any, name: str) -> np.ndarray:
-    a = np.ascontiguousarray(t.detach().float().cpu().numpy(), dtype=np.float32)
+    a = _array(t)
     if not np.all(np.isfinite(a)):
         raise ConfigurationError(f"the network's {name} are not all finite")
     return a
 
 
-class NativeNetwork:
+class NativeNetwork(FramesNetwork):
     """A copy of a :class:`~lapctl.policies.dqn.network.QNetwork` on the native kernels.
 
     Args:
@@ -106,6 +106,8 @@ class NativeNetwork:
 
     Calls from several threads are safe; they take turns (one workspace).
     """
+
+    _who = "the native network"
 
     def __init__(self, network: Any) -> None:
         from lapctl.policies.dqn.network import TRUNK_CHANNELS, QNetwork
@@ -152,15 +154,6 @@ class NativeNetwork:
         )
         self._forward = native.forward
         self._lock = threading.Lock()
-
-    def __call__(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Q values ``(B, n_actions)`` and move logits ``(B, 2)`` (float32) of uint8 frames.
-
-        Raises:
-            VisionError: When ``frames`` is not uint8 ``(B, S, S, 3)`` of the
-                network's size.
-        """
-        return self._run(check_frames(frames, self.image_size, "the native network"))
 
     def _run(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`__call__` on frames already checked (the policy's path)."""

@@ -27,7 +27,13 @@ from lapctl.kinematics.arm import LaparoscopeArm
 from lapctl.policies.dqn.agent import resolve_device, warn_if_bf16_emulated
 from lapctl.policies.dqn.checkpoint import load_model
 from lapctl.policies.dqn.config import DQNConfig
-from lapctl.policies.dqn.export import RUNTIMES, OnnxNetwork, check_runtime, to_onnx
+from lapctl.policies.dqn.export import (
+    RUNTIMES,
+    FramesNetwork,
+    OnnxNetwork,
+    check_runtime,
+    to_onnx,
+)
 from lapctl.policies.dqn.native import NativeNetwork
 
 __all__ = [
@@ -200,7 +206,7 @@ class DQNPolicy:
         self.precision = precision
         self.runtime = runtime
         # the network outside torch (ONNX Runtime or the native kernels), when not torch
-        self._outside: OnnxNetwork | NativeNetwork | None = None
+        self._outside: FramesNetwork | None = None
         if runtime == "onnxruntime":
             self._outside = OnnxNetwork(
                 to_onnx(self.network, {"lapctl.source": self.model_path.name}),
