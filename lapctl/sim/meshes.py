@@ -1,4 +1,13 @@
-"""Exact triangle meshes of the instrument's cylinders (jaw and shaft).
+"""The scene's triangle meshes as files: the instrument's cylinders and the tissue patch.
+
+The scene is built only from files (URDFs, these meshes, texture images), so
+that every renderer draws the same world: PyBullet's EGL plug-in cannot draw a
+mesh passed as vertex arrays (``createVisualShape(vertices=...)``; it logs
+"issue extracting mesh from COLLADA/STL file" and leaves the shape out), which
+is how the tissue was first built. The tissue patch is :func:`plane_obj`
+(``tissue_patch.obj``): the same two triangles, texture coordinates and normal
+as that in-code mesh, so TinyRenderer draws the same frames from the file, bit
+for bit.
 
 PyBullet's TinyRenderer does not draw a URDF ``<cylinder>`` visual at its
 size: measured with its segmentation mask, a cylinder of 2.5 mm radius and
@@ -6,8 +15,8 @@ size: measured with its segmentation mask, a cylinder of 2.5 mm radius and
 wide), while boxes, spheres and meshes come out as specified. The
 instrument's visuals are therefore meshes written by :func:`cylinder_obj`
 (``lapctl/assets/meshes/*.obj``; ``tests/sim/test_meshes.py`` checks that the
-shipped files are what this module writes and that they render at their
-size), so what the camera sees is the instrument of the URDF and of
+shipped files are what this module writes and that the cylinders render at
+their size), so what the camera sees is the instrument of the URDF and of
 :class:`lapctl.vision.InstrumentGeometry`.
 
 Regenerate the files with::
@@ -22,7 +31,15 @@ from pathlib import Path
 
 from lapctl._files import atomic_write_file
 
-__all__ = ["cylinder_obj", "INSTRUMENT_MESHES", "write_instrument_meshes"]
+__all__ = [
+    "cylinder_obj",
+    "mesh_texts",
+    "plane_obj",
+    "INSTRUMENT_MESHES",
+    "TISSUE_HALF_EXTENT_M",
+    "TISSUE_MESH",
+    "write_meshes",
+]
 
 #: File name -> (radius m, length m, sections along the axis) of the instrument's cylinders.
 #: The side is cut into sections of about 5 mm: TinyRenderer scans each
@@ -35,7 +52,12 @@ INSTRUMENT_MESHES: dict[str, tuple[float, float, int]] = {
     "shaft_cylinder.obj": (0.0025, 0.36, 64),
 }
 
+#: Half extent of the square tissue patch (m): it spans [-h, h] in x and y at z = 0.
+TISSUE_HALF_EXTENT_M = 0.15
+
 _MESH_DIR = Path(__file__).resolve().parents[1] / "assets" / "meshes"
+#: The tissue patch's mesh file (:func:`plane_obj` of :data:`TISSUE_HALF_EXTENT_M`).
+TISSUE_MESH = _MESH_DIR / "tissue_patch.obj"
 
 
 def cylinder_obj(
@@ -91,12 +113,47 @@ def cylinder_obj(
     return "\n".join(lines) + "\n"
 
 
-def write_instrument_meshes(directory: Path = _MESH_DIR) -> list[Path]:
-    """Write :data:`INSTRUMENT_MESHES` into ``directory``; returns the paths."""
+def plane_obj(half_extent_m: float, name: str = "") -> str:
+    """Wavefront OBJ text of a square in the plane z = 0, facing +z, textured once.
+
+    Corners (-h, -h), (h, -h), (h, h), (-h, h) with texture coordinates (0, 0),
+    (1, 0), (1, 1), (0, 1), one normal +z, two counter-clockwise triangles.
+
+    >>> text = plane_obj(0.15)
+    >>> [line for line in text.splitlines() if line.startswith("f ")]
+    ['f 1/1/1 2/2/1 3/3/1', 'f 1/1/1 3/3/1 4/4/1']
+    """
+    if not half_extent_m > 0:
+        raise ValueError(f"half_extent_m must be > 0, got {half_extent_m!r}")
+    h = half_extent_m
+    lines = [
+        f"# lapctl {name or 'plane'}: square of half extent {h * 1000:g} mm in z = 0, "
+        "facing +z, texture coordinates 0..1 across it",
+        "# written by lapctl.sim.meshes (python -m lapctl.sim.meshes); do not edit",
+    ]
+    lines += [f"v {x:.7f} {y:.7f} 0" for x, y in ((-h, -h), (h, -h), (h, h), (-h, h))]
+    lines += ["vt 0 0", "vt 1 0", "vt 1 1", "vt 0 1", "vn 0 0 1"]
+    lines += ["f 1/1/1 2/2/1 3/3/1", "f 1/1/1 3/3/1 4/4/1"]
+    return "\n".join(lines) + "\n"
+
+
+def mesh_texts() -> dict[str, str]:
+    """File name -> OBJ text of every generated mesh (the instrument's and the tissue's)."""
+    texts = {
+        file_name: cylinder_obj(
+            radius, length, name=file_name.removesuffix(".obj"), sections=sections
+        )
+        for file_name, (radius, length, sections) in INSTRUMENT_MESHES.items()
+    }
+    texts[TISSUE_MESH.name] = plane_obj(TISSUE_HALF_EXTENT_M, name=TISSUE_MESH.stem)
+    return texts
+
+
+def write_meshes(directory: Path = _MESH_DIR) -> list[Path]:
+    """Write :func:`mesh_texts` into ``directory``; returns the paths."""
     out = []
-    for file_name, (radius, length, sections) in INSTRUMENT_MESHES.items():
+    for file_name, text in mesh_texts().items():
         path = Path(directory) / file_name
-        text = cylinder_obj(radius, length, name=file_name.removesuffix(".obj"), sections=sections)
         data = text.encode()
         atomic_write_file(path, lambda fh: fh.write(data))  # noqa: B023 - called at once
         out.append(path)
@@ -104,5 +161,5 @@ def write_instrument_meshes(directory: Path = _MESH_DIR) -> list[Path]:
 
 
 if __name__ == "__main__":  # pragma: no cover - the regeneration command
-    for written in write_instrument_meshes():
+    for written in write_meshes():
         print(written)

@@ -4,6 +4,15 @@ One PyBullet client per scene (``p.DIRECT``), so several scenes in one process
 never share state. The arm and the instrument are kinematic: joint values and
 the instrument pose are set directly, and the only simulation work is
 rendering (TinyRenderer by default, EGL when asked for and available).
+
+The scene is built only from files (the URDFs, the meshes of
+:mod:`lapctl.sim.meshes`, the texture images), so both renderers draw the same
+world: the same geometry, the same textures, the same segmentation. They shade
+it differently: PyBullet's EGL plug-in lights with its own fixed OpenGL shader
+(it takes the light direction but ignores the ambient, diffuse and specular
+coefficients, and never brightens a surface beyond its texture colour), so its
+frames are darker than TinyRenderer's; ``tests/sim/test_renderers.py``
+measures and bounds the difference.
 """
 
 from __future__ import annotations
@@ -22,14 +31,13 @@ from lapctl.assets import INSTRUMENT_URDF
 from lapctl.errors import ConfigurationError, SimulationError
 from lapctl.kinematics.arm import LaparoscopeArm
 from lapctl.kinematics.camera import CameraIntrinsics
+from lapctl.sim.meshes import TISSUE_MESH
 from lapctl.sim.texture import plain_tissue_texture, tissue_texture
 
 __all__ = ["LaparoscopeScene", "SCENARIOS", "RENDERERS"]
 
 SCENARIOS: tuple[str, ...] = ("A", "B", "C")
 RENDERERS: tuple[str, ...] = ("tiny", "egl")
-#: Half extent of the square tissue patch (m).
-TISSUE_HALF_EXTENT_M = 0.15
 
 
 class LaparoscopeScene:
@@ -39,8 +47,10 @@ class LaparoscopeScene:
         arm: The kinematic model; the scene loads the same URDF.
         scenario: ``"A"`` plain red tissue with marker, ``"B"`` textured tissue
             with marker, ``"C"`` plain red tissue without the marker.
-        renderer: ``"tiny"`` (CPU TinyRenderer) or ``"egl"`` (hardware, if the
-            EGL plug-in loads).
+        renderer: ``"tiny"`` (PyBullet's CPU TinyRenderer) or ``"egl"``
+            (OpenGL through PyBullet's EGL plug-in: a GPU, or Mesa's llvmpipe
+            on the CPU; :class:`SimulationError` where the plug-in does not
+            load). Same world, different shading (see the module docstring).
         texture_seed: Seed of the scenario-B texture.
     """
 
@@ -61,6 +71,8 @@ class LaparoscopeScene:
             )
         self.arm = arm
         self.scenario = scenario
+        #: Scenario C removes the marker: it is neither drawn nor in the mask.
+        self._marker_visible = scenario != "C"
         self._tmpdir = Path(tempfile.mkdtemp(prefix="lapctl-scene-"))
         self._client = p.connect(p.DIRECT)
         if self._client < 0:
@@ -120,8 +132,9 @@ class LaparoscopeScene:
         if marker_link is None:
             raise SimulationError("instrument URDF has no 'marker' link")
         self._marker_link = marker_link
-        if self.scenario == "C":
-            # Scenario C: the marker is removed (fully transparent: neither drawn nor in the mask).
+        if not self._marker_visible:
+            # Scenario C: the marker is removed: fully transparent, so not drawn (and
+            # TinyRenderer leaves it out of its mask; EGL does not, see render()).
             p.changeVisualShape(
                 self.instrument_id,
                 marker_link,
@@ -134,18 +147,13 @@ class LaparoscopeScene:
         self.set_texture_seed(texture_seed)
 
     def _make_tissue(self) -> int:
-        h = TISSUE_HALF_EXTENT_M
-        vertices = [[-h, -h, 0.0], [h, -h, 0.0], [h, h, 0.0], [-h, h, 0.0]]
-        uvs = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]
-        normals = [[0.0, 0.0, 1.0]] * 4
-        vis = p.createVisualShape(
-            p.GEOM_MESH,
-            vertices=vertices,
-            indices=[0, 1, 2, 0, 2, 3],
-            uvs=uvs,
-            normals=normals,
-            physicsClientId=self._client,
-        )
+        # From a file, not from vertex arrays: the EGL plug-in draws only the former.
+        try:
+            vis = p.createVisualShape(
+                p.GEOM_MESH, fileName=str(TISSUE_MESH), physicsClientId=self._client
+            )
+        except p.error as exc:
+            raise SimulationError(f"PyBullet could not load {TISSUE_MESH}: {exc}") from exc
         return int(
             p.createMultiBody(baseMass=0, baseVisualShapeIndex=vis, physicsClientId=self._client)
         )
@@ -238,27 +246,28 @@ class LaparoscopeScene:
         proj = p.computeProjectionMatrixFOV(
             cam.fov_y_deg, cam.width / cam.height, cam.near_m, cam.far_m
         )
+        # The scope carries its light: light from the camera's direction. The EGL
+        # plug-in uses the direction only (its shader has fixed coefficients).
         kwargs: dict[str, Any] = {
             "renderer": self._renderer_flag,
             "flags": p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
             "physicsClientId": self._client,
+            "lightDirection": (-forward).tolist(),
+            "shadow": 0,
+            "lightAmbientCoeff": 0.55,
+            "lightDiffuseCoeff": 0.5,
+            "lightSpecularCoeff": 0.15,
         }
-        if self._renderer_flag == p.ER_TINY_RENDERER:
-            # the scope carries its light: light from the camera's direction
-            kwargs.update(
-                lightDirection=(-forward).tolist(),
-                shadow=0,
-                lightAmbientCoeff=0.55,
-                lightDiffuseCoeff=0.5,
-                lightSpecularCoeff=0.15,
-            )
         try:
             _, _, rgba, _, seg = p.getCameraImage(cam.width, cam.height, view, proj, **kwargs)
         except p.error as exc:
             raise SimulationError(f"PyBullet rendering failed: {exc}") from exc
         img = np.asarray(rgba, dtype=np.uint8).reshape(cam.height, cam.width, 4)
-        marker_id = self.instrument_id + ((self._marker_link + 1) << 24)
-        mask = np.asarray(seg, dtype=np.int64).reshape(cam.height, cam.width) == marker_id
+        if self._marker_visible:
+            marker_id = self.instrument_id + ((self._marker_link + 1) << 24)
+            mask = np.asarray(seg, dtype=np.int64).reshape(cam.height, cam.width) == marker_id
+        else:  # EGL's segmentation pass draws the transparent marker; it is not there
+            mask = np.zeros((cam.height, cam.width), dtype=bool)
         return np.ascontiguousarray(img[:, :, :3]), mask
 
     # ------------------------------------------------------------- close

@@ -3,7 +3,41 @@ import math
 import numpy as np
 import pytest
 
-from lapctl.sim.meshes import _MESH_DIR, INSTRUMENT_MESHES, cylinder_obj
+from lapctl.sim.meshes import (
+    _MESH_DIR,
+    INSTRUMENT_MESHES,
+    TISSUE_HALF_EXTENT_M,
+    TISSUE_MESH,
+    cylinder_obj,
+    mesh_texts,
+    plane_obj,
+)
+
+
+@pytest.mark.parametrize("name", sorted(mesh_texts()))
+def test_every_shipped_mesh_is_what_the_generator_writes(name):
+    assert (_MESH_DIR / name).read_text() == mesh_texts()[name]
+
+
+def test_the_tissue_patch_is_the_square_the_scene_used_to_build_in_code():
+    """The in-code mesh's corners, texture coordinates, normal and triangles."""
+    text = TISSUE_MESH.read_text()
+    assert text == plane_obj(TISSUE_HALF_EXTENT_M, name="tissue_patch")
+
+    def parse(tag):
+        return [line.split()[1:] for line in text.splitlines() if line.startswith(tag + " ")]
+
+    h = TISSUE_HALF_EXTENT_M
+    assert np.array_equal(
+        np.array(parse("v"), dtype=float), [[-h, -h, 0], [h, -h, 0], [h, h, 0], [-h, h, 0]]
+    )
+    assert np.array_equal(np.array(parse("vt"), dtype=float), [[0, 0], [1, 0], [1, 1], [0, 1]])
+    assert np.array_equal(np.array(parse("vn"), dtype=float), [[0, 0, 1]])
+    faces = [[int(c.split("/")[0]) - 1 for c in f] for f in parse("f")]
+    assert faces == [[0, 1, 2], [0, 2, 3]]
+    assert all(c.split("/")[1:] == [c.split("/")[0], "1"] for f in parse("f") for c in f)
+    with pytest.raises(ValueError, match="half_extent_m"):
+        plane_obj(0.0)
 
 
 @pytest.mark.parametrize("name", sorted(INSTRUMENT_MESHES))
