@@ -17,7 +17,10 @@ measures and bounds the difference.
 
 from __future__ import annotations
 
+import functools
 import shutil
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -96,6 +99,9 @@ class LaparoscopeScene:
             raise SimulationError(
                 "EGL renderer requested but the eglRenderer plug-in is not available"
             )
+        failure = _egl_failure(spec.origin)
+        if failure is not None:
+            raise SimulationError(f"EGL renderer requested but {failure}")
         plugin = p.loadPlugin(spec.origin, "_eglRendererPlugin", physicsClientId=self._client)
         if plugin < 0:
             raise SimulationError(
@@ -290,6 +296,50 @@ class LaparoscopeScene:
             self.close()
         except Exception:  # pragma: no cover - interpreter shutdown
             pass
+
+
+#: Loads the EGL plug-in in a fresh PyBullet client and renders one small frame.
+_EGL_PROBE = """
+import sys
+import pybullet as p
+client = p.connect(p.DIRECT)
+if p.loadPlugin(sys.argv[1], "_eglRendererPlugin", physicsClientId=client) < 0:
+    sys.exit(3)
+p.getCameraImage(8, 8, renderer=p.ER_BULLET_HARDWARE_OPENGL, physicsClientId=client)
+"""
+
+
+@functools.cache
+def _egl_failure(plugin_path: str) -> str | None:
+    """Why PyBullet's EGL plug-in cannot render in this environment, or ``None``.
+
+    The plug-in ends the whole process (``exit``) when EGL does not initialise
+    (no device, no driver), so it is first tried in a child process, once per
+    process and plug-in path.
+    """
+    try:
+        run = subprocess.run(
+            [sys.executable, "-c", _EGL_PROBE, plugin_path],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return f"the EGL plug-in could not be tried in a child process: {exc}"
+    if run.returncode == 0:
+        return None
+    if run.returncode == 3:
+        return f"the EGL plug-in {plugin_path} failed to load"
+    lines = [
+        line.strip()
+        for line in (run.stdout + "\n" + run.stderr).splitlines()
+        if line.strip() and not line.startswith("pybullet build time")
+    ]
+    last = lines[-1] if lines else "no output"
+    return (
+        f"EGL did not initialise (no EGL device or driver?): the plug-in ended its "
+        f"process with status {run.returncode} ({last})"
+    )
 
 
 def _quat_from_matrix(R: np.ndarray) -> list[float]:
