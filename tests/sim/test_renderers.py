@@ -1,12 +1,12 @@
 """Both renderers draw the same world (issue 21: EGL once drew no tissue, silently).
 
-The bounds below come from measurements on PyBullet 3.2's EGL plug-in on Mesa's
+The bounds below come from measurements on PyBullet 3.2.7's EGL plug-in on Mesa's
 llvmpipe against TinyRenderer, over 18 states (6 seeded resets, 2 steps each)
 per scenario at 128 and 512 px:
 
 * EGL shades with its own fixed OpenGL shader, which never brightens a surface
   beyond its texture colour, while the scene's TinyRenderer lighting (ambient
-  0.55, diffuse 0.5, specular 0.15) does: EGL frames are 16 % darker (mean
+  0.55, diffuse 0.5, specular 0.15) does: EGL frames are 11-16 % darker (mean
   ratio EGL/TinyRenderer 0.84-0.89 per channel). On the red tissue that is a
   mean absolute difference of at most 35.5 in R and 8.9 in G and B.
 * Geometry and textures agree: at most 0.7 % of the pixels differ by more than
@@ -14,9 +14,11 @@ per scenario at 128 and 512 px:
   the marker's moment ellipse differs by at most 0.98 px in centre and 5 % in
   major axis.
 
-The former defect (the tissue left out, a lavender background) measured a mean
-absolute difference of 47 / 133 / 162 (R / G / B) and 97 % of the pixels
-differing by more than 64: every bound here catches it several times over.
+The former defect (the tissue left out, a lavender background), over the same
+states, measured a mean absolute difference of 46-48 / 132-135 / 161-165
+(R / G / B), 96-98 % of the pixels differing by more than 64, and EGL's mean G
+and B 3-6 times TinyRenderer's: these tests fail on it (checked against commit
+d62c290).
 """
 
 import functools
