@@ -4,11 +4,23 @@ One PyBullet client per scene (``p.DIRECT``), so several scenes in one process
 never share state. The arm and the instrument are kinematic: joint values and
 the instrument pose are set directly, and the only simulation work is
 rendering (TinyRenderer by default, EGL when asked for and available).
+
+The scene is built only from files (the URDFs, the meshes of
+:mod:`lapctl.sim.meshes`, the texture images), so both renderers draw the same
+world: the same geometry, the same textures, the same segmentation. They shade
+it differently: PyBullet's EGL plug-in lights with its own fixed OpenGL shader
+(it takes the light direction but ignores the ambient, diffuse and specular
+coefficients, and never brightens a surface beyond its texture colour), so its
+frames are darker than TinyRenderer's; ``tests/sim/test_renderers.py``
+measures and bounds the difference.
 """
 
 from __future__ import annotations
 
+import functools
 import shutil
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -22,14 +34,13 @@ from lapctl.assets import INSTRUMENT_URDF
 from lapctl.errors import ConfigurationError, SimulationError
 from lapctl.kinematics.arm import LaparoscopeArm
 from lapctl.kinematics.camera import CameraIntrinsics
+from lapctl.sim.meshes import TISSUE_MESH
 from lapctl.sim.texture import plain_tissue_texture, tissue_texture
 
 __all__ = ["LaparoscopeScene", "SCENARIOS", "RENDERERS"]
 
 SCENARIOS: tuple[str, ...] = ("A", "B", "C")
 RENDERERS: tuple[str, ...] = ("tiny", "egl")
-#: Half extent of the square tissue patch (m).
-TISSUE_HALF_EXTENT_M = 0.15
 
 
 class LaparoscopeScene:
@@ -39,8 +50,10 @@ class LaparoscopeScene:
         arm: The kinematic model; the scene loads the same URDF.
         scenario: ``"A"`` plain red tissue with marker, ``"B"`` textured tissue
             with marker, ``"C"`` plain red tissue without the marker.
-        renderer: ``"tiny"`` (CPU TinyRenderer) or ``"egl"`` (hardware, if the
-            EGL plug-in loads).
+        renderer: ``"tiny"`` (PyBullet's CPU TinyRenderer) or ``"egl"``
+            (OpenGL through PyBullet's EGL plug-in: a GPU, or Mesa's llvmpipe
+            on the CPU; :class:`SimulationError` where the plug-in does not
+            load). Same world, different shading (see the module docstring).
         texture_seed: Seed of the scenario-B texture.
     """
 
@@ -61,6 +74,8 @@ class LaparoscopeScene:
             )
         self.arm = arm
         self.scenario = scenario
+        #: Scenario C removes the marker: it is neither drawn nor in the mask.
+        self._marker_visible = scenario != "C"
         self._tmpdir = Path(tempfile.mkdtemp(prefix="lapctl-scene-"))
         self._client = p.connect(p.DIRECT)
         if self._client < 0:
@@ -84,6 +99,9 @@ class LaparoscopeScene:
             raise SimulationError(
                 "EGL renderer requested but the eglRenderer plug-in is not available"
             )
+        failure = _egl_failure(spec.origin)
+        if failure is not None:
+            raise SimulationError(f"EGL renderer requested but {failure}")
         plugin = p.loadPlugin(spec.origin, "_eglRendererPlugin", physicsClientId=self._client)
         if plugin < 0:
             raise SimulationError(
@@ -120,8 +138,9 @@ class LaparoscopeScene:
         if marker_link is None:
             raise SimulationError("instrument URDF has no 'marker' link")
         self._marker_link = marker_link
-        if self.scenario == "C":
-            # Scenario C: the marker is removed (fully transparent: neither drawn nor in the mask).
+        if not self._marker_visible:
+            # Scenario C: the marker is removed: fully transparent, so not drawn (and
+            # TinyRenderer leaves it out of its mask; EGL does not, see render()).
             p.changeVisualShape(
                 self.instrument_id,
                 marker_link,
@@ -134,18 +153,13 @@ class LaparoscopeScene:
         self.set_texture_seed(texture_seed)
 
     def _make_tissue(self) -> int:
-        h = TISSUE_HALF_EXTENT_M
-        vertices = [[-h, -h, 0.0], [h, -h, 0.0], [h, h, 0.0], [-h, h, 0.0]]
-        uvs = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]
-        normals = [[0.0, 0.0, 1.0]] * 4
-        vis = p.createVisualShape(
-            p.GEOM_MESH,
-            vertices=vertices,
-            indices=[0, 1, 2, 0, 2, 3],
-            uvs=uvs,
-            normals=normals,
-            physicsClientId=self._client,
-        )
+        # From a file, not from vertex arrays: the EGL plug-in draws only the former.
+        try:
+            vis = p.createVisualShape(
+                p.GEOM_MESH, fileName=str(TISSUE_MESH), physicsClientId=self._client
+            )
+        except p.error as exc:
+            raise SimulationError(f"PyBullet could not load {TISSUE_MESH}: {exc}") from exc
         return int(
             p.createMultiBody(baseMass=0, baseVisualShapeIndex=vis, physicsClientId=self._client)
         )
@@ -238,27 +252,28 @@ class LaparoscopeScene:
         proj = p.computeProjectionMatrixFOV(
             cam.fov_y_deg, cam.width / cam.height, cam.near_m, cam.far_m
         )
+        # The scope carries its light: light from the camera's direction. The EGL
+        # plug-in uses the direction only (its shader has fixed coefficients).
         kwargs: dict[str, Any] = {
             "renderer": self._renderer_flag,
             "flags": p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
             "physicsClientId": self._client,
+            "lightDirection": (-forward).tolist(),
+            "shadow": 0,
+            "lightAmbientCoeff": 0.55,
+            "lightDiffuseCoeff": 0.5,
+            "lightSpecularCoeff": 0.15,
         }
-        if self._renderer_flag == p.ER_TINY_RENDERER:
-            # the scope carries its light: light from the camera's direction
-            kwargs.update(
-                lightDirection=(-forward).tolist(),
-                shadow=0,
-                lightAmbientCoeff=0.55,
-                lightDiffuseCoeff=0.5,
-                lightSpecularCoeff=0.15,
-            )
         try:
             _, _, rgba, _, seg = p.getCameraImage(cam.width, cam.height, view, proj, **kwargs)
         except p.error as exc:
             raise SimulationError(f"PyBullet rendering failed: {exc}") from exc
         img = np.asarray(rgba, dtype=np.uint8).reshape(cam.height, cam.width, 4)
-        marker_id = self.instrument_id + ((self._marker_link + 1) << 24)
-        mask = np.asarray(seg, dtype=np.int64).reshape(cam.height, cam.width) == marker_id
+        if self._marker_visible:
+            marker_id = self.instrument_id + ((self._marker_link + 1) << 24)
+            mask = np.asarray(seg, dtype=np.int64).reshape(cam.height, cam.width) == marker_id
+        else:  # EGL's segmentation pass draws the transparent marker; it is not there
+            mask = np.zeros((cam.height, cam.width), dtype=bool)
         return np.ascontiguousarray(img[:, :, :3]), mask
 
     # ------------------------------------------------------------- close
@@ -281,6 +296,50 @@ class LaparoscopeScene:
             self.close()
         except Exception:  # pragma: no cover - interpreter shutdown
             pass
+
+
+#: Loads the EGL plug-in in a fresh PyBullet client and renders one small frame.
+_EGL_PROBE = """
+import sys
+import pybullet as p
+client = p.connect(p.DIRECT)
+if p.loadPlugin(sys.argv[1], "_eglRendererPlugin", physicsClientId=client) < 0:
+    sys.exit(3)
+p.getCameraImage(8, 8, renderer=p.ER_BULLET_HARDWARE_OPENGL, physicsClientId=client)
+"""
+
+
+@functools.cache
+def _egl_failure(plugin_path: str) -> str | None:
+    """Why PyBullet's EGL plug-in cannot render in this environment, or ``None``.
+
+    The plug-in ends the whole process (``exit``) when EGL does not initialise
+    (no device, no driver), so it is first tried in a child process, once per
+    process and plug-in path.
+    """
+    try:
+        run = subprocess.run(
+            [sys.executable, "-c", _EGL_PROBE, plugin_path],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return f"the EGL plug-in could not be tried in a child process: {exc}"
+    if run.returncode == 0:
+        return None
+    if run.returncode == 3:
+        return f"the EGL plug-in {plugin_path} failed to load"
+    lines = [
+        line.strip()
+        for line in (run.stdout + "\n" + run.stderr).splitlines()
+        if line.strip() and not line.startswith("pybullet build time")
+    ]
+    last = lines[-1] if lines else "no output"
+    return (
+        f"EGL did not initialise (no EGL device or driver?): the plug-in ended its "
+        f"process with status {run.returncode} ({last})"
+    )
 
 
 def _quat_from_matrix(R: np.ndarray) -> list[float]:
