@@ -50,7 +50,7 @@ from lapctl.evaluation.report import atomic_write_text, check_out_dir  # noqa: E
 from lapctl.evaluation.runner import make_env  # noqa: E402
 from lapctl.kinematics.actions import DISCRETE_ACTIONS  # noqa: E402
 from lapctl.policies.dqn.labels import is_hard_start  # noqa: E402
-from lapctl.sim.task_spec import TaskSpec  # noqa: E402
+from lapctl.task import TaskSpec  # noqa: E402
 
 FEATURES = ("x", "y", "size")
 N_ACTIONS = len(DISCRETE_ACTIONS)

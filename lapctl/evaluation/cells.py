@@ -10,12 +10,9 @@ import numpy as np
 
 from lapctl._validation import check_seed, choice
 from lapctl.errors import ConfigurationError
+from lapctl.task import SCENARIOS, TASKS, TRAJECTORIES
 
-__all__ = ["Cell", "TASKS", "SCENARIOS", "TRAJECTORIES", "make_cells", "episode_seeds"]
-
-TASKS: tuple[str, ...] = ("recover", "track")
-SCENARIOS: tuple[str, ...] = ("A", "B", "C")
-TRAJECTORIES: tuple[str, ...] = ("random", "line", "curve")
+__all__ = ["Cell", "make_cells", "episode_seeds"]
 
 
 @dataclass(frozen=True)

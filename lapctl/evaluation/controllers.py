@@ -29,6 +29,7 @@ import numpy as np
 
 from lapctl.errors import ConfigurationError
 from lapctl.policies.base import Policy, make_policy
+from lapctl.task import HOLD_ACTION
 
 __all__ = [
     "CONTROLLERS",
@@ -50,7 +51,6 @@ CONTROLLERS: tuple[str, ...] = (
 )
 #: The controllers of ``lapctl bench`` without ``--controllers`` (the DQN joins when its model exists).
 DEFAULT_CONTROLLERS: tuple[str, ...] = ("random", "ibvs", "ibvs-discrete", "ibvs-gated", "dqn")
-_HOLD = 6
 
 
 def dqn_image_size(model_path: str | Path | None = None) -> int:
@@ -145,9 +145,9 @@ class DQNTrackPolicy:
     def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> int:
         """Hold, or the greedy Q action."""
         d = self.dqn.decide(observation)
-        if self.dqn.n_actions > _HOLD:  # a model trained with the hold action decides itself
+        if self.dqn.n_actions > HOLD_ACTION:  # a model trained with the hold action decides itself
             return int(d.action)
-        return int(d.action) if d.move else _HOLD
+        return int(d.action) if d.move else HOLD_ACTION
 
 
 def build_controller(

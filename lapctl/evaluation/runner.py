@@ -14,20 +14,17 @@ from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-import gymnasium as gym
 
 from lapctl.errors import ConfigurationError
 from lapctl.evaluation.cells import Cell, episode_seeds
 from lapctl.evaluation.controllers import build_controller
 from lapctl.evaluation.episode import EpisodeResult, run_episode
 from lapctl.evaluation.ray_session import ray_session
+from lapctl.task import make_env
 
-__all__ = ["Batch", "make_batches", "make_env", "run_batch", "run_cells", "BACKENDS"]
+__all__ = ["Batch", "make_batches", "run_batch", "run_cells", "BACKENDS"]
 
 BACKENDS: tuple[str, ...] = ("local", "ray")
-_ENV_IDS = {"recover": "lapctl/LapRecover-v0", "track": "lapctl/LapTrack-v0"}
 
 
 @dataclass(frozen=True)
@@ -42,22 +39,6 @@ class Batch:
     keep_trace_first: bool = False
     dqn_precision: str = "fp32"
     dqn_runtime: str = "torch"
-
-
-def make_env(
-    task: str, scenario: str, action_mode: str, image_size: int, trajectory: str = "-"
-) -> gym.Env[Any, Any]:
-    """The env of a benchmark cell (``trajectory`` applies to the track task only)."""
-    import lapctl  # noqa: F401  (registers the envs in a fresh worker)
-
-    kwargs: dict[str, Any] = {
-        "scenario": scenario,
-        "action_mode": action_mode,
-        "image_size": image_size,
-    }
-    if task == "track":
-        kwargs["trajectory"] = trajectory
-    return gym.make(_ENV_IDS[task], **kwargs)
 
 
 def run_batch(batch: Batch) -> tuple[int, list[EpisodeResult]]:

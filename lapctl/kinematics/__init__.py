@@ -1,10 +1,13 @@
-"""Kinematics of the laparoscope arm: Pinocchio model, RCM, camera, actions, coal distances.
+"""Kinematics of the laparoscope arm: Pinocchio model, RCM, camera pose, actions, coal distances.
+
+Camera intrinsics live in :mod:`lapctl.camera` (re-exported here).
 
 >>> from lapctl.kinematics import LaparoscopeArm
 >>> LaparoscopeArm().n_active
 4
 """
 
+from lapctl.camera import DEFAULT_FOV_Y_DEG, CameraIntrinsics
 from lapctl.kinematics.actions import (
     DISCRETE_ACTIONS,
     STEP_ANGLE_RAD,
@@ -21,7 +24,6 @@ from lapctl.kinematics.arm import (
     SETUP_JOINT_NAMES,
     LaparoscopeArm,
 )
-from lapctl.kinematics.camera import DEFAULT_FOV_Y_DEG, CameraIntrinsics
 from lapctl.kinematics.collision import Clearances, CollisionModel
 
 __all__ = [

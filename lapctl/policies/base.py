@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable, Mapping
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from lapctl._validation import check_keywords
 from lapctl.errors import ConfigurationError
 
-__all__ = ["Policy", "make_policy", "register_policy", "available_policies"]
+if TYPE_CHECKING:  # pragma: no cover
+    from lapctl.vision.estimate import InstrumentEstimate
+
+__all__ = ["Policy", "EstimatePolicy", "make_policy", "register_policy", "available_policies"]
 
 
 @runtime_checkable
@@ -30,6 +33,21 @@ class Policy(Protocol):
 
     def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> Any:
         """Return the action for this observation."""
+        ...
+
+
+@runtime_checkable
+class EstimatePolicy(Policy, Protocol):
+    """A policy that can act on an estimate it is given instead of one it reads itself.
+
+    :class:`~lapctl.policies.gated.GatedController` passes its own estimate
+    this way, so the frame is tracked once.
+    """
+
+    def act_on(
+        self, estimate: InstrumentEstimate, observation: np.ndarray, info: Mapping[str, Any]
+    ) -> Any:
+        """Return the action for ``estimate`` of this observation."""
         ...
 
 

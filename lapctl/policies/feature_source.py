@@ -1,36 +1,25 @@
 """Where the IBVS controller gets its image features from: the tracker, or ground truth.
 
-A feature source turns an observation (and the env's ``info``) into a
-:class:`FeatureReading`. The controller never looks at ground truth unless it is
-given :class:`OracleFeatureSource`, which the oracle policy (named so) uses.
+A feature source turns an observation (and the env's ``info``) into an
+:class:`~lapctl.vision.InstrumentEstimate`, the one estimate type that vision,
+decision and policies share. The controller never looks at ground truth unless
+it is given :class:`OracleFeatureSource`, which the oracle policy (named so)
+uses.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from typing import Any, NamedTuple, Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from lapctl.errors import ConfigurationError, VisionError
+from lapctl.vision.estimate import InstrumentEstimate
 
-__all__ = ["FeatureReading", "FeatureSource", "TrackerFeatureSource", "OracleFeatureSource"]
+__all__ = ["FeatureSource", "TrackerFeatureSource", "OracleFeatureSource"]
 
-
-class FeatureReading(NamedTuple):
-    """Features of one frame.
-
-    Fields:
-        found: Whether the marker was seen (``features`` is meaningless otherwise).
-        features: ``(x, y, size)`` (3,), zeros when not found.
-    """
-
-    found: bool
-    features: np.ndarray
-
-
-_NOT_FOUND = FeatureReading(False, np.zeros(3))
-_NOT_FOUND.features.setflags(write=False)
+_NOT_FOUND = InstrumentEstimate.not_found()
 
 
 @runtime_checkable
@@ -41,8 +30,8 @@ class FeatureSource(Protocol):
         """Forget everything (a new episode starts)."""
         ...
 
-    def read(self, observation: np.ndarray, info: Mapping[str, Any]) -> FeatureReading:
-        """Features of this frame."""
+    def read(self, observation: np.ndarray, info: Mapping[str, Any]) -> InstrumentEstimate:
+        """The estimate of this frame."""
         ...
 
 
@@ -83,22 +72,32 @@ class TrackerFeatureSource:
 
         return MarkerTracker.from_reference(frame, **self._options)
 
-    def read(self, observation: np.ndarray, info: Mapping[str, Any]) -> FeatureReading:
-        """Track the marker in ``observation``; ``info`` is not read."""
+    def read(self, observation: np.ndarray, info: Mapping[str, Any]) -> InstrumentEstimate:
+        """Track the marker in ``observation`` (``info`` is not read).
+
+        The tracker's estimate, or :meth:`InstrumentEstimate.not_found` when
+        it is lost or reports no positive size.
+        """
         if self._tracker is None:
             try:
                 self._tracker = self._make(observation)
             except VisionError:
                 return _NOT_FOUND
         est = self._tracker.update(observation)
-        features = np.asarray(est.features, dtype=float)
-        if not est.found or features.shape != (3,) or not features[2] > 0.0:
+        if not isinstance(est, InstrumentEstimate):
+            raise ConfigurationError(
+                f"the tracker's update() must return an InstrumentEstimate, got {est!r:.60}"
+            )
+        if not est.found or not est.features[2] > 0.0:
             return _NOT_FOUND
-        return FeatureReading(True, features)
+        return est
 
 
 class OracleFeatureSource:
     """Ground-truth features ``info["features"]`` (for the oracle policy only).
+
+    The estimate is :meth:`InstrumentEstimate.from_features` in the
+    observation's pixels.
 
     Example:
         >>> import numpy as np
@@ -110,7 +109,7 @@ class OracleFeatureSource:
     def reset(self) -> None:
         """Nothing to forget."""
 
-    def read(self, observation: np.ndarray, info: Mapping[str, Any]) -> FeatureReading:
+    def read(self, observation: np.ndarray, info: Mapping[str, Any]) -> InstrumentEstimate:
         """Read ``info["features"]``; a marker outside the image reads as not found."""
         if "features" not in info:
             raise ConfigurationError(
@@ -123,6 +122,10 @@ class OracleFeatureSource:
             raise ConfigurationError("info['features'] must be 3 numbers (x, y, size)") from exc
         if f.shape != (3,):
             raise ConfigurationError(f"info['features'] must have shape (3,), got {f.shape}")
-        if not (np.isfinite(f).all() and f[2] > 0.0):
-            return _NOT_FOUND
-        return FeatureReading(True, f)
+        shape = np.shape(observation)
+        if len(shape) != 3:
+            raise ConfigurationError(f"observation must be an image (H, W, 3), got shape {shape}")
+        try:
+            return InstrumentEstimate.from_features(f, int(shape[1]), int(shape[0]))
+        except VisionError as exc:
+            raise ConfigurationError(f"observation of shape {shape}: {exc}") from exc

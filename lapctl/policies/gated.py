@@ -3,9 +3,10 @@
 Every frame goes through a feature source (the vision tracker by default);
 :class:`lapctl.decision.MoveDecider` applies the ``T_l/T_h/T_x/T_y``
 thresholds with hysteresis; while it says "no move" (or the marker is lost)
-the controller holds, otherwise the inner policy acts. The inner policy gets
-the same reading the gate used (the tracker runs once per frame) when it is
-an IBVS policy.
+the controller holds, otherwise the inner policy acts. An inner policy that
+acts on an estimate (:class:`~lapctl.policies.base.EstimatePolicy`, e.g. the
+IBVS policies) is given the gate's estimate explicitly, so the tracker runs
+once per frame; any other policy acts on the frame itself.
 """
 
 from __future__ import annotations
@@ -17,28 +18,11 @@ import numpy as np
 
 from lapctl.decision import MoveDecider, MoveDecision, Thresholds
 from lapctl.errors import ConfigurationError
-from lapctl.policies.base import Policy
-from lapctl.policies.feature_source import FeatureReading, FeatureSource, TrackerFeatureSource
+from lapctl.policies.base import EstimatePolicy, Policy
+from lapctl.policies.feature_source import FeatureSource, TrackerFeatureSource
+from lapctl.task import HOLD_ACTION
 
-__all__ = ["GatedController", "SharedReading", "HOLD_ACTION"]
-
-#: The hold action of the tracking task's discrete space.
-HOLD_ACTION = 6
-
-
-class SharedReading:
-    """A feature source that returns the reading its owner stored for this frame."""
-
-    def __init__(self) -> None:
-        self.reading = FeatureReading(False, np.zeros(3))
-
-    def reset(self) -> None:
-        """Forget the stored reading."""
-        self.reading = FeatureReading(False, np.zeros(3))
-
-    def read(self, observation: np.ndarray, info: Mapping[str, Any]) -> FeatureReading:
-        """The stored reading (``observation`` and ``info`` are not read)."""
-        return self.reading
+__all__ = ["GatedController"]
 
 
 class GatedController:
@@ -47,10 +31,11 @@ class GatedController:
     Args:
         policy: The inner controller (IBVS, DQN, ...).
         thresholds: Decision thresholds (defaults of :class:`Thresholds`).
-        feature_source: Where the gate's features come from; the vision
+        feature_source: Where the gate's estimates come from; the vision
             tracker by default.
-        hold_action: Action returned while holding: ``6`` for the discrete
-            tracking space, or ``"zeros"`` for the continuous space.
+        hold_action: Action returned while holding: :data:`lapctl.task.HOLD_ACTION`
+            (6) for the discrete tracking space, or ``"zeros"`` for the
+            continuous space.
 
     Example:
         >>> import numpy as np
@@ -81,10 +66,11 @@ class GatedController:
         self.feature_source: FeatureSource = (
             feature_source if feature_source is not None else TrackerFeatureSource()
         )
-        self._shared: SharedReading | None = None
-        if hasattr(policy, "feature_source"):
-            self._shared = SharedReading()
-            policy.feature_source = self._shared  # the inner policy reuses the gate's reading
+        if not isinstance(self.feature_source, FeatureSource):
+            raise ConfigurationError(
+                "feature_source must have reset() and read(observation, info), "
+                f"got {feature_source!r}"
+            )
         self.hold_action = hold_action
         self.last_decision: MoveDecision | None = None
 
@@ -93,8 +79,6 @@ class GatedController:
         self.feature_source.reset()
         self.decider.reset()
         self.policy.reset(seed=seed)
-        if self._shared is not None:
-            self._shared.reset()
 
     def _hold(self) -> Any:
         if self.hold_action == "zeros":
@@ -103,11 +87,11 @@ class GatedController:
 
     def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> Any:
         """Hold, or the inner policy's action, as the decision module says."""
-        reading = self.feature_source.read(observation, info)
-        decision = self.decider.update(reading)
+        estimate = self.feature_source.read(observation, info)
+        decision = self.decider.update(estimate)
         self.last_decision = decision
-        if self._shared is not None:
-            self._shared.reading = reading
         if not decision.move:
             return self._hold()
+        if isinstance(self.policy, EstimatePolicy):
+            return self.policy.act_on(estimate, observation, info)
         return self.policy.act(observation, info)

@@ -1,14 +1,17 @@
 """IBVS-QP policies for the lapctl environments: continuous, discrete and oracle.
 
 All three read the joint encoders ``info["q"]`` and the task's goal
-``info["target_features"]`` (default ``(0, 0, 0.15)``), get the features from a
-:class:`~lapctl.policies.feature_source.FeatureSource` and solve one
+``info["target_features"]`` (default: :class:`lapctl.task.TaskSpec`'s target),
+get an :class:`~lapctl.vision.InstrumentEstimate` from a
+:class:`~lapctl.policies.feature_source.FeatureSource` (or are given one:
+:meth:`act_on <IBVSPolicy.act_on>`) and solve one
 :class:`~lapctl.policies.ibvs_controller.IBVSController` step.
 
 * :class:`IBVSPolicy` returns the env's continuous action
   ``Δq[[0, 1, 3]] / STEP_LIMITS[[0, 1, 3]]`` in ``[-1, 1]^3`` (float32).
 * :class:`DiscreteIBVSPolicy` quantises that step to one of the paper's six
-  actions (see the class for the rule), or holds (action 6) in the tracking task.
+  actions (see the class for the rule), or holds (:data:`lapctl.task.HOLD_ACTION`)
+  in the tracking task.
 * :class:`OracleIBVSPolicy` is :class:`IBVSPolicy` reading the ground-truth
   ``info["features"]`` and keeping the scope clear of the (ground-truth)
   instrument; it is the upper bound of the vision pipeline, named so.
@@ -38,6 +41,8 @@ from lapctl.policies.feature_source import (
 )
 from lapctl.policies.ibvs_controller import IBVSController, IBVSSolution
 from lapctl.policies.limits import JointPositionLimit
+from lapctl.task import HOLD_ACTION, TaskSpec
+from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.frames import MIN_FRAME_SIZE
 
 __all__ = [
@@ -48,10 +53,19 @@ __all__ = [
     "OracleIBVSPolicy",
 ]
 
+_SPEC = TaskSpec()
 #: The environments' goal ``(x0, y0, size0)`` when ``info`` does not give one.
-DEFAULT_TARGET_FEATURES: tuple[float, float, float] = (0.0, 0.0, 0.15)
+DEFAULT_TARGET_FEATURES: tuple[float, float, float] = (
+    float(_SPEC.target[0]),
+    float(_SPEC.target[1]),
+    float(_SPEC.target[2]),
+)
 #: The environments' success box (full widths) when ``info`` does not give one.
-DEFAULT_TOLERANCE: tuple[float, float, float] = (0.2, 0.2, 0.06)
+DEFAULT_TOLERANCE: tuple[float, float, float] = (
+    float(_SPEC.tolerance[0]),
+    float(_SPEC.tolerance[1]),
+    float(_SPEC.tolerance[2]),
+)
 #: Indices of joint5, joint6, joint8: the continuous action's components.
 _ACTION_JOINTS = np.array([0, 1, 3])
 _ACTION_SCALE = STEP_LIMITS[_ACTION_JOINTS]
@@ -59,7 +73,7 @@ _ACTION_SCALE = STEP_LIMITS[_ACTION_JOINTS]
 _ACTION_OF: dict[tuple[int, bool], int] = {
     (s.joint_index, s.delta > 0): i for i, s in enumerate(DISCRETE_ACTIONS)
 }
-_HOLD = len(DISCRETE_ACTIONS)
+_N_ACTIONS = len(DISCRETE_ACTIONS)  # the paper's six; HOLD_ACTION comes after them
 _RETRACT = _ACTION_OF[(3, False)]
 
 
@@ -139,10 +153,19 @@ class _IBVSBase:
             return self.target_features
         return info.get("target_features", DEFAULT_TARGET_FEATURES)
 
-    def _solve(self, observation: Any, info: Any) -> tuple[Mapping[str, Any], IBVSSolution | None]:
+    def _solve(
+        self, observation: Any, info: Any, estimate: InstrumentEstimate | None = None
+    ) -> tuple[Mapping[str, Any], IBVSSolution | None]:
         obs = _check_observation(observation)
         inf = _check_info(info)
-        reading = self.feature_source.read(obs, inf)
+        if estimate is None:
+            reading = self.feature_source.read(obs, inf)
+        elif isinstance(estimate, InstrumentEstimate):
+            reading = estimate
+        else:
+            raise ConfigurationError(
+                f"estimate must be an InstrumentEstimate, got {type(estimate).__name__}"
+            )
         if not reading.found:
             self.last_solution = None
             return inf, None
@@ -184,7 +207,16 @@ class IBVSPolicy(_IBVSBase):
 
     def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> np.ndarray:
         """Continuous action (3,) float32 in [-1, 1]; zeros while the marker is lost."""
-        _, sol = self._solve(observation, info)
+        return self._act(observation, info, None)
+
+    def act_on(
+        self, estimate: InstrumentEstimate, observation: np.ndarray, info: Mapping[str, Any]
+    ) -> np.ndarray:
+        """As :meth:`act`, on ``estimate`` instead of the feature source's reading."""
+        return self._act(observation, info, estimate)
+
+    def _act(self, observation: Any, info: Any, estimate: InstrumentEstimate | None) -> np.ndarray:
+        _, sol = self._solve(observation, info, estimate)
         if sol is None:
             return np.zeros(3, dtype=np.float32)
         return np.clip(sol.dq[_ACTION_JOINTS] / _ACTION_SCALE, -1.0, 1.0).astype(np.float32)
@@ -218,9 +250,9 @@ class DiscreteIBVSPolicy(_IBVSBase):
     """
 
     def __init__(self, *, n_actions: int = 6, **kwargs: Any) -> None:
-        if isinstance(n_actions, bool) or n_actions not in (_HOLD, _HOLD + 1):
+        if isinstance(n_actions, bool) or n_actions not in (_N_ACTIONS, _N_ACTIONS + 1):
             raise ConfigurationError(
-                f"n_actions must be {_HOLD} (recovery) or {_HOLD + 1} (tracking, with hold), "
+                f"n_actions must be {_N_ACTIONS} (recovery) or {_N_ACTIONS + 1} (tracking, with hold), "
                 f"got {n_actions!r}"
             )
         super().__init__(**kwargs)
@@ -229,19 +261,28 @@ class DiscreteIBVSPolicy(_IBVSBase):
     @property
     def can_hold(self) -> bool:
         """Whether the action space has the hold action (6)."""
-        return self.n_actions > _HOLD
+        return self.n_actions > _N_ACTIONS
 
     def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> int:
         """Discrete action (an int in ``0..n_actions-1``), by the rule of the class docstring."""
-        inf, sol = self._solve(observation, info)
+        return self._act(observation, info, None)
+
+    def act_on(
+        self, estimate: InstrumentEstimate, observation: np.ndarray, info: Mapping[str, Any]
+    ) -> int:
+        """As :meth:`act`, on ``estimate`` instead of the feature source's reading."""
+        return self._act(observation, info, estimate)
+
+    def _act(self, observation: Any, info: Any, estimate: InstrumentEstimate | None) -> int:
+        inf, sol = self._solve(observation, info, estimate)
         if sol is None:
-            return _HOLD if self.can_hold else _RETRACT
+            return HOLD_ACTION if self.can_hold else _RETRACT
         if self.can_hold and self._inside_tolerance(sol, inf):
-            return _HOLD
+            return HOLD_ACTION
         u = sol.dq[_ACTION_JOINTS] / _ACTION_SCALE
         k = int(np.argmax(np.abs(u)))
         if u[k] == 0.0 and self.can_hold:
-            return _HOLD
+            return HOLD_ACTION
         return _ACTION_OF[(int(_ACTION_JOINTS[k]), bool(u[k] > 0.0))]
 
     def _inside_tolerance(self, sol: IBVSSolution, info: Mapping[str, Any]) -> bool:

@@ -32,10 +32,10 @@ import pinocchio as pin
 from numpy.typing import ArrayLike
 
 from lapctl._validation import as_finite_vector, positive
+from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError, KinematicsError
 from lapctl.kinematics.actions import STEP_LIMITS
 from lapctl.kinematics.arm import LaparoscopeArm
-from lapctl.kinematics.camera import CameraIntrinsics
 from lapctl.policies.clearance import TissueClearanceLimit
 from lapctl.policies.interaction import MARKER_DIAMETER_M, FeatureInteraction
 from lapctl.policies.limits import ArmState, JointPositionLimit, Limit

@@ -1,9 +1,9 @@
 r"""Interaction matrix of the image features ``s = (x, y, log size)`` of a circular marker.
 
-The features follow DESIGN.md: ``x = (u - cx) / (W / 2)``, ``y = (v - cy) / (H / 2)``
+The features follow :mod:`lapctl.task`: ``x = (u - cx) / (W / 2)``, ``y = (v - cy) / (H / 2)``
 and ``size = major axis / W``. With the metric normalised coordinates
 :math:`\bar x = X/Z = k_x x`, :math:`\bar y = Y/Z = k_y y` (``k_x, k_y`` from
-:meth:`~lapctl.kinematics.CameraIntrinsics.feature_to_metric_scale`) the classical
+:meth:`~lapctl.camera.CameraIntrinsics.feature_to_metric_scale`) the classical
 point interaction matrix (Chaumette & Hutchinson 2006) gives, for the camera twist
 ``(v, ω)`` in the optical frame and a point fixed in the world,
 
@@ -37,13 +37,11 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from lapctl._validation import as_finite_vector, positive
+from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError
-from lapctl.kinematics.camera import CameraIntrinsics
+from lapctl.sim.instrument import MARKER_DIAMETER_M
 
-__all__ = ["MARKER_DIAMETER_M", "FeatureInteraction"]
-
-#: Diameter of the paper's circular marker (the sim's 12 mm disc).
-MARKER_DIAMETER_M: float = 0.012
+__all__ = ["FeatureInteraction"]
 
 
 class FeatureInteraction:

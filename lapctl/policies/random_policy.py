@@ -9,10 +9,9 @@ import numpy as np
 
 from lapctl._validation import check_seed, choice
 from lapctl.errors import ConfigurationError
+from lapctl.task import ACTION_MODES
 
 __all__ = ["RandomPolicy"]
-
-_MODES = ("discrete", "continuous")
 
 
 class RandomPolicy:
@@ -66,7 +65,7 @@ class RandomPolicy:
                 raise ConfigurationError(
                     f"action_space must be a Discrete or a Box space, got {action_space!r}"
                 )
-        elif choice(action_mode, _MODES, "action_mode") == "discrete":
+        elif choice(action_mode, ACTION_MODES, "action_mode") == "discrete":
             if isinstance(n_actions, bool) or not isinstance(n_actions, (int, np.integer)):
                 raise ConfigurationError(f"n_actions must be an integer >= 1, got {n_actions!r}")
             self._discrete_n = int(n_actions)

@@ -13,12 +13,10 @@ from gymnasium import spaces
 
 from lapctl.errors import ActionError, ConfigurationError
 from lapctl.kinematics.actions import STEP_LIMITS, action_delta
+from lapctl.task import ACTION_MODES, HOLD_ACTION
 
-__all__ = ["DiscreteActionMap", "ContinuousActionMap", "HOLD_ACTION", "ACTION_MODES"]
+__all__ = ["DiscreteActionMap", "ContinuousActionMap", "make_action_map"]
 
-ACTION_MODES: tuple[str, ...] = ("discrete", "continuous")
-#: Index of the hold action in the tracking task's discrete space.
-HOLD_ACTION = 6
 _ACTIVE_STEPPED = np.array([0, 1, 3])  # joints 5, 6, 8
 
 

@@ -11,17 +11,17 @@ import numpy as np
 from gymnasium import spaces
 
 from lapctl._validation import as_finite_vector, check_keywords, check_seed, choice, is_number
+from lapctl.camera import DEFAULT_FOV_Y_DEG, CameraIntrinsics
 from lapctl.errors import ConfigurationError, SimulationError
 from lapctl.kinematics.arm import LaparoscopeArm
-from lapctl.kinematics.camera import DEFAULT_FOV_Y_DEG, CameraIntrinsics
 from lapctl.kinematics.collision import CollisionModel
-from lapctl.sim.action_maps import ACTION_MODES, make_action_map
+from lapctl.sim.action_maps import make_action_map
 from lapctl.sim.instrument import InstrumentModel
 from lapctl.sim.projection import marker_ground_truth, project_marker
 from lapctl.sim.reward import FAILURE_REWARD, recover_reward, shaped_reward
-from lapctl.sim.scene import RENDERERS, SCENARIOS, LaparoscopeScene
-from lapctl.sim.task_spec import TaskSpec
-from lapctl.sim.trajectories import TRAJECTORIES, Trajectory, make_trajectory
+from lapctl.sim.scene import RENDERERS, LaparoscopeScene
+from lapctl.sim.trajectories import Trajectory, make_trajectory
+from lapctl.task import ACTION_MODES, MAX_EPISODE_STEPS, SCENARIOS, TRAJECTORIES, TaskSpec
 
 __all__ = ["LapRecoverEnv", "LapTrackEnv", "CONTROL_PERIOD_S"]
 
@@ -45,7 +45,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         scenario: str = "A",
         image_size: int = 128,
         action_mode: str = "discrete",
-        max_steps: int = 60,
+        max_steps: int = MAX_EPISODE_STEPS["recover"],
         render_size: int | None = None,
         renderer: str = "tiny",
         task: TaskSpec | None = None,
@@ -277,7 +277,11 @@ class LapRecoverEnv(_LapEnv):
     ## Episode end
     Terminates on success (every feature within tolerance) or failure (any
     beyond the maximum error); truncates after ``max_steps`` steps (default
-    60; the paper's hardest starts needed more than 40).
+    60; the paper's hardest starts needed more than 40). The id is registered
+    with ``max_episode_steps=60``, so ``gymnasium.make`` adds a ``TimeLimit``
+    that truncates at the same step; for longer episodes through
+    ``gymnasium.make`` pass ``max_episode_steps`` too (or use
+    :func:`lapctl.task.make_env`, which passes both).
 
     ## Arguments
     ``scenario`` ("A" plain red with marker, "B" textured tissue, "C" no
@@ -297,7 +301,8 @@ class LapRecoverEnv(_LapEnv):
     ``info["success"]`` is then whether the marker is inside the box at the end.
 
     ## Version history
-    * v0: first version.
+    * v0: first version; registered with ``max_episode_steps`` (Gymnasium's
+      ``TimeLimit``), which ends episodes at the same step as before.
     """
 
     def __init__(self, *, terminate_on_success: bool = True, **kwargs: Any) -> None:
@@ -421,8 +426,9 @@ class LapTrackEnv(_LapEnv):
 
     ## Episode end
     Terminates on failure (any feature beyond the maximum error); truncates at
-    ``max_steps``. ``info["success"]`` is true when the marker never left the
-    failure box.
+    ``max_steps`` (registered as ``max_episode_steps=150``, as for
+    :class:`LapRecoverEnv`). ``info["success"]`` is true when the marker
+    never left the failure box.
 
     ## Arguments
     Those of :class:`LapRecoverEnv`, plus ``trajectory`` ("random", "line",
@@ -434,7 +440,9 @@ class LapTrackEnv(_LapEnv):
 
     _with_hold = True
 
-    def __init__(self, trajectory: str = "random", max_steps: int = 150, **kwargs: Any) -> None:
+    def __init__(
+        self, trajectory: str = "random", max_steps: int = MAX_EPISODE_STEPS["track"], **kwargs: Any
+    ) -> None:
         choice(trajectory, TRAJECTORIES, "trajectory")
         check_keywords(_LapEnv.__init__, kwargs, "env", extra=("trajectory",))
         super().__init__(max_steps=max_steps, **kwargs)

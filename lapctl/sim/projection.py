@@ -31,7 +31,7 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
-from lapctl.kinematics.camera import CameraIntrinsics, polygon_ellipse
+from lapctl.camera import CameraIntrinsics, polygon_ellipse
 
 __all__ = [
     "ProjectedMarker",

@@ -21,7 +21,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lapctl.sim.task_spec import TaskSpec
+from lapctl.task import TaskSpec
 
 __all__ = ["RewardOutcome", "shaped_reward", "recover_reward", "SUCCESS_REWARD", "FAILURE_REWARD"]
 

@@ -19,14 +19,14 @@ import pybullet as p
 from numpy.typing import ArrayLike
 
 from lapctl.assets import INSTRUMENT_URDF
+from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError, SimulationError
 from lapctl.kinematics.arm import LaparoscopeArm
-from lapctl.kinematics.camera import CameraIntrinsics
 from lapctl.sim.texture import plain_tissue_texture, tissue_texture
+from lapctl.task import SCENARIOS
 
 __all__ = ["LaparoscopeScene", "SCENARIOS", "RENDERERS"]
 
-SCENARIOS: tuple[str, ...] = ("A", "B", "C")
 RENDERERS: tuple[str, ...] = ("tiny", "egl")
 #: Half extent of the square tissue patch (m).
 TISSUE_HALF_EXTENT_M = 0.15

@@ -21,6 +21,7 @@ from typing import Protocol
 import numpy as np
 
 from lapctl.errors import ConfigurationError
+from lapctl.task import TRAJECTORIES
 
 __all__ = [
     "Trajectory",
@@ -30,8 +31,6 @@ __all__ = [
     "make_trajectory",
     "TRAJECTORIES",
 ]
-
-TRAJECTORIES: tuple[str, ...] = ("random", "line", "curve")
 
 
 class Trajectory(Protocol):

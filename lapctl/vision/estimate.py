@@ -1,12 +1,19 @@
-"""The tracker's output: where the instrument is in the image, and how sure we are."""
+"""The one estimate type: where the instrument is in the image, and how sure we are.
+
+Vision produces it, :func:`lapctl.decision.decide` reads it and the IBVS
+policies servo on it; a ground-truth reading (the oracle, the DQN's training
+labels) is one too, built by :meth:`InstrumentEstimate.from_features`.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from lapctl._validation import is_number
+from lapctl.camera import CameraIntrinsics
 from lapctl.errors import VisionError
 from lapctl.vision.frames import Window
 
@@ -40,7 +47,7 @@ class InstrumentEstimate:
         angle: Direction of the major axis (rad, from ``+u`` towards ``+v``).
         confidence: Mean back-projected probability inside the fitted ellipse, in [0, 1].
         features: ``(x, y, size)``, shape ``(3,)``, read-only: the normalised
-            image coordinates of DESIGN.md, ``x = (u - cx) / (W / 2)``,
+            image coordinates of :mod:`lapctl.task`, ``x = (u - cx) / (W / 2)``,
             ``y = (v - cy) / (H / 2)``, ``size = major / W``.
         window: Tracking window ``(x, y, w, h)`` after this frame, or ``None``.
         mass: Back-projected mass (sum of probabilities, in pixels of probability 1).
@@ -93,3 +100,54 @@ class InstrumentEstimate:
     def not_found(cls) -> InstrumentEstimate:
         """The documented estimate of a lost target: ``found=False`` and zeros."""
         return cls(False, np.zeros(2), 0.0)
+
+    @classmethod
+    def from_features(
+        cls, features: ArrayLike, width: int, height: int | None = None
+    ) -> InstrumentEstimate:
+        """An estimate read off known features (ground truth), for a ``width × height`` image.
+
+        Found when the features are three finite numbers with ``size > 0`` (a
+        marker the camera sees); otherwise :meth:`not_found`. ``center`` and
+        ``major`` are the pixels of those features in the image
+        (:class:`lapctl.camera.CameraIntrinsics`); ``confidence`` is 1. The
+        oracle policy and the DQN's training labels read ``info["features"]``
+        through this.
+
+        Args:
+            features: ``(x, y, size)`` in normalised image coordinates.
+            width: Image width (px).
+            height: Image height (px); ``width`` when ``None`` (square frames).
+
+        Raises:
+            VisionError: When ``features`` is not three numbers or the image
+                size is not an integer in [8, 4096].
+
+        Example:
+            >>> est = InstrumentEstimate.from_features([0.5, 0.0, 0.25], 128)
+            >>> est.found, est.center.tolist(), est.major
+            (True, [95.5, 63.5], 32.0)
+            >>> InstrumentEstimate.from_features([np.inf, 0.0, 0.2], 128).found
+            False
+        """
+        try:
+            f = np.array(features, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise VisionError(
+                f"features must be 3 numbers (x, y, size), got {features!r:.60}"
+            ) from exc
+        if f.shape != (3,):
+            raise VisionError(f"features must have shape (3,), got {f.shape}")
+        try:
+            camera = CameraIntrinsics(width, width if height is None else height)
+        except ValueError as exc:
+            raise VisionError(str(exc)) from exc
+        if not (np.isfinite(f).all() and f[2] > 0.0):
+            return cls.not_found()
+        return cls(
+            True,
+            camera.features_to_pixels(f[:2]),
+            float(f[2] * camera.width),
+            confidence=1.0,
+            features=f,
+        )

@@ -42,8 +42,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from lapctl._validation import positive
+from lapctl.camera import CameraIntrinsics, polygon_ellipse
 from lapctl.errors import ConfigurationError
-from lapctl.kinematics.camera import CameraIntrinsics, polygon_ellipse
 from lapctl.vision.estimate import InstrumentEstimate
 
 __all__ = ["InstrumentGeometry", "marker_from_jaw", "jaw_axis_3d"]

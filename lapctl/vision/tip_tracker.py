@@ -6,8 +6,8 @@ from typing import Any
 
 import numpy as np
 
+from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError
-from lapctl.kinematics.camera import CameraIntrinsics
 from lapctl.vision.color_model import ColorModel, instrument_color_model
 from lapctl.vision.detection import find_instrument_tip
 from lapctl.vision.estimate import InstrumentEstimate

@@ -30,8 +30,8 @@ import math
 import cv2
 import numpy as np
 
+from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError, VisionError
-from lapctl.kinematics.camera import CameraIntrinsics
 from lapctl.vision.backprojection import backproject_region
 from lapctl.vision.color_model import ColorModel
 from lapctl.vision.ellipse import Ellipse, ellipse_from_moments

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
+from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError, KinematicsError
 from lapctl.kinematics.arm import LaparoscopeArm
-from lapctl.kinematics.camera import CameraIntrinsics
 from lapctl.kinematics.collision import CollisionModel
 
 ARM = LaparoscopeArm()

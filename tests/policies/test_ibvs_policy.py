@@ -12,9 +12,10 @@ from lapctl.errors import ConfigurationError, KinematicsError, LapctlError, Visi
 from lapctl.policies import make_policy
 from lapctl.policies.base import Policy
 from lapctl.policies.clearance import InstrumentClearanceLimit
-from lapctl.policies.feature_source import FeatureReading, TrackerFeatureSource
+from lapctl.policies.feature_source import TrackerFeatureSource
 from lapctl.policies.ibvs import DiscreteIBVSPolicy, IBVSPolicy, OracleIBVSPolicy
 from lapctl.policies.random_policy import RandomPolicy
+from lapctl.vision import InstrumentEstimate
 
 FRAME = np.zeros((128, 128, 3), np.uint8)
 Q = [0.0, 0.0, 0.0, 0.05]
@@ -24,8 +25,8 @@ class _Lost:
     def reset(self) -> None:
         pass
 
-    def read(self, observation: np.ndarray, info: Any) -> FeatureReading:
-        return FeatureReading(False, np.zeros(3))
+    def read(self, observation: np.ndarray, info: Any) -> InstrumentEstimate:
+        return InstrumentEstimate.not_found()
 
 
 def test_make_policy_builds_the_four_policies() -> None:

@@ -5,7 +5,7 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 
 import lapctl  # noqa: F401  (registers the envs)
 from lapctl.errors import ActionError, ConfigurationError, LapctlError, SimulationError
-from lapctl.sim.action_maps import HOLD_ACTION
+from lapctl.task import HOLD_ACTION
 
 IDS = ["lapctl/LapRecover-v0", "lapctl/LapTrack-v0"]
 

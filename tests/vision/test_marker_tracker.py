@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from lapctl.kinematics.camera import CameraIntrinsics
+from lapctl.camera import CameraIntrinsics
 from lapctl.vision import InstrumentEstimate, MarkerTracker
 from lapctl.vision.synthetic import MARKER_RGB, degrade, draw_ellipse, tissue_background
 

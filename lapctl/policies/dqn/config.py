@@ -35,11 +35,13 @@ from dataclasses import dataclass
 from typing import Any
 
 from lapctl.errors import ConfigurationError
+from lapctl.task import SCENARIOS as _TASK_SCENARIOS
+from lapctl.task import TASKS
 
 __all__ = ["DQNConfig", "PRESETS", "TASKS", "SCENARIOS", "OPTIMIZERS", "LOSSES", "PRECISIONS"]
 
-TASKS: tuple[str, ...] = ("recover", "track")
-SCENARIOS: tuple[str, ...] = ("A", "B", "C", "mixed")
+#: The task's scenarios and ``"mixed"`` (training draws one per episode).
+SCENARIOS: tuple[str, ...] = (*_TASK_SCENARIOS, "mixed")
 OPTIMIZERS: tuple[str, ...] = ("rmsprop", "adam")
 LOSSES: tuple[str, ...] = ("mse", "huber")
 PRECISIONS: tuple[str, ...] = ("fp32", "bf16")

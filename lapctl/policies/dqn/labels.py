@@ -20,27 +20,18 @@ label falls back to ``info["in_tolerance"]``.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from lapctl.decision import DEFAULT_SIZE_TARGET, DEFAULT_TOLERANCE, Thresholds, decide
+from lapctl.vision.estimate import InstrumentEstimate
 
-__all__ = ["move_label", "feature_target", "is_hard_start", "GroundTruthEstimate"]
+__all__ = ["move_label", "feature_target", "is_hard_start"]
 
-
-@dataclass(frozen=True)
-class GroundTruthEstimate:
-    """An oracle estimate made of the simulator's true features (training labels only).
-
-    Attributes:
-        features: ``(x, y, size)`` in the normalised image coordinates.
-        found: Always ``True``.
-    """
-
-    features: np.ndarray
-    found: bool = True
+#: Image width the ground-truth estimate's pixel fields are given in; the
+#: label reads only its features, which do not depend on it.
+_LABEL_IMAGE_SIZE = 128
 
 
 def _thresholds(info: Mapping[str, Any]) -> Thresholds:
@@ -57,7 +48,9 @@ def _thresholds(info: Mapping[str, Any]) -> Thresholds:
 def move_label(info: Mapping[str, Any]) -> int:
     """Return 1 if the arm should move (instrument outside tolerance), else 0."""
     if "features" in info:
-        est = GroundTruthEstimate(np.asarray(info["features"], dtype=np.float64))
+        est = InstrumentEstimate.from_features(info["features"], _LABEL_IMAGE_SIZE)
+        if not est.found:  # a marker the camera cannot see: the arm must move
+            return 1
         return int(decide(est, _thresholds(info), moving=True).move)
     if "in_tolerance" in info:
         return 0 if bool(info["in_tolerance"]) else 1

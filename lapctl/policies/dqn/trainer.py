@@ -66,12 +66,12 @@ from lapctl.policies.dqn.checkpoint import (
 from lapctl.policies.dqn.config import PRESETS, DQNConfig
 from lapctl.policies.dqn.labels import feature_target, is_hard_start, move_label
 from lapctl.policies.dqn.replay import PrioritizedReplayBuffer, ReplayBuffer
+from lapctl.task import make_env
 
 __all__ = [
     "Trainer",
     "TrainResult",
     "EnvFactory",
-    "make_env",
     "LOG_COLUMNS",
     "episode_seed",
     "read_log",
@@ -97,8 +97,6 @@ LOG_COLUMNS: tuple[str, ...] = (
     "steps_per_s",
     "wall_s",
 )
-
-_ENV_IDS = {"recover": "lapctl/LapRecover-v0", "track": "lapctl/LapTrack-v0"}
 
 
 @dataclass(frozen=True)
@@ -126,29 +124,6 @@ class TrainResult:
     mean_return_100: float
     model_path: Path
     checkpoint_path: Path
-
-
-def make_env(config: DQNConfig, scenario: str) -> Any:
-    """Build the lapctl env of ``config.task`` for one scenario (discrete actions).
-
-    Raises:
-        ConfigurationError: When the lapctl envs are not registered.
-    """
-    import gymnasium
-
-    import lapctl  # noqa: F401  (registers the envs)
-
-    kwargs: dict[str, Any] = {
-        "scenario": scenario,
-        "image_size": config.image_size,
-        "action_mode": "discrete",
-    }
-    if config.max_steps is not None:
-        kwargs["max_steps"] = config.max_steps
-    try:
-        return gymnasium.make(_ENV_IDS[config.task], **kwargs)
-    except gymnasium.error.Error as exc:
-        raise ConfigurationError(f"cannot create {_ENV_IDS[config.task]}: {exc}") from exc
 
 
 #: Failed starts kept for ``DQNConfig.failed_start_replay``.
@@ -188,7 +163,7 @@ class Trainer:
         seed: The one seed from which torch's, numpy's and every episode's
             env seed are derived.
         device: ``"cpu"`` or ``"cuda"``.
-        env_factory: ``scenario -> env``; defaults to :func:`make_env`.
+        env_factory: ``scenario -> env``; defaults to :func:`lapctl.task.make_env`.
         progress: Show a tqdm progress bar.
         init_from: A model file (or a run's checkpoint) whose network weights
             the online and target networks start from, instead of a random
@@ -224,7 +199,15 @@ class Trainer:
         self.out_dir = Path(out_dir)
         self.device = device
         self.progress = progress
-        self._env_factory = env_factory or (lambda scenario: make_env(self.config, scenario))
+        self._env_factory = env_factory or (
+            lambda scenario: make_env(
+                self.config.task,
+                scenario,
+                "discrete",
+                self.config.image_size,
+                max_steps=self.config.max_steps,
+            )
+        )
         self._envs: dict[str, Any] = {}
         if init_from is not None and _resuming:
             raise ConfigurationError("init_from starts a new run; a resumed run has its weights")

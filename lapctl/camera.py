@@ -1,10 +1,11 @@
-"""Pinhole intrinsics of the laparoscope camera and the image-feature convention.
+"""Camera intrinsics, projection and the image-feature conversions (no Pinocchio import).
 
-Image features (DESIGN.md): a pixel ``(u, v)`` maps to normalised image
-coordinates ``x = (u - cx) / (W / 2)``, ``y = (v - cy) / (H / 2)``, so the image
-spans [-1, 1] on both axes; ``size`` is an apparent length divided by the image
-width. Pixel centres follow OpenCV: pixel ``i`` covers [i - 0.5, i + 0.5], so
-``cx = (W - 1) / 2``.
+:class:`CameraIntrinsics` converts pixels to the normalised image features of
+:mod:`lapctl.task` and back: a pixel ``(u, v)`` maps to ``x = (u - cx) / (W / 2)``,
+``y = (v - cy) / (H / 2)``, so the image spans [-1, 1] on both axes; ``size`` is
+an apparent length divided by the image width. Pixel centres follow OpenCV:
+pixel ``i`` covers [i - 0.5, i + 0.5], so ``cx = (W - 1) / 2``. This module
+needs only numpy, so the vision pipeline can use it without the kinematics.
 """
 
 from __future__ import annotations

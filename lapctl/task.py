@@ -1,0 +1,261 @@
+r"""The task's vocabulary, defined once: features, task spec, actions, env ids, ``make_env``.
+
+Every other module imports these names from here; this module imports only
+numpy (and Gymnasium inside :func:`make_env`), never PyBullet, torch or
+Pinocchio.
+
+Image features
+    A controller servoes on three numbers, :data:`FEATURE_NAMES` ``(x, y,
+    size)``. For the marker (or tool-tip) centre at pixel ``(u, v)`` in a
+    ``W × H`` image,
+
+    .. math::
+
+        x = \frac{u - c_x}{W / 2}, \qquad y = \frac{v - c_y}{H / 2},
+        \qquad \mathrm{size} = \frac{\text{ellipse major axis}}{W},
+
+    with the principal point at the image centre, ``c_x = (W - 1) / 2``,
+    ``c_y = (H - 1) / 2`` (OpenCV's pixel centres: pixel ``i`` covers
+    ``[i - 0.5, i + 0.5]``), so the image spans ``[-1, 1]`` on both axes.
+    :class:`lapctl.camera.CameraIntrinsics` converts between pixels and
+    features.
+
+Targets and boxes
+    :class:`TaskSpec` holds the target ``(x0, y0, size0)``, the tolerance box
+    ``t_i`` (success) and the failure box ``m_i``, as full widths (as in the
+    paper). The decision thresholds (:mod:`lapctl.decision`) are derived from
+    it.
+
+Actions
+    The paper's six discrete actions (joint5 ±2°, joint6 ±2°, joint8 ±10 mm,
+    :data:`lapctl.kinematics.DISCRETE_ACTIONS`) are indices 0–5; the tracking
+    task adds :data:`HOLD_ACTION` (no motion).
+
+Environments
+    :data:`TASK_ENV_ID` maps each of :data:`TASKS` to its Gymnasium id
+    (:data:`ENV_IDS` lists them);
+    :func:`make_env` builds one.
+
+>>> TASKS, SCENARIOS, TRAJECTORIES
+(('recover', 'track'), ('A', 'B', 'C'), ('random', 'line', 'curve'))
+>>> TASK_ENV_ID["track"], HOLD_ACTION
+('lapctl/LapTrack-v0', 6)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from lapctl._validation import as_finite_vector, choice
+from lapctl.errors import ConfigurationError
+
+if TYPE_CHECKING:  # pragma: no cover
+    import gymnasium as gym
+
+__all__ = [
+    "FEATURE_NAMES",
+    "TaskSpec",
+    "HOLD_ACTION",
+    "ACTION_MODES",
+    "TASKS",
+    "SCENARIOS",
+    "TRAJECTORIES",
+    "RECOVER_ENV_ID",
+    "TRACK_ENV_ID",
+    "ENV_IDS",
+    "TASK_ENV_ID",
+    "MAX_EPISODE_STEPS",
+    "make_env",
+]
+
+#: Names of the three image features, in order.
+FEATURE_NAMES: tuple[str, str, str] = ("x", "y", "size")
+
+#: Index of the hold action (no motion) in the tracking task's discrete space,
+#: after the paper's six actions 0–5.
+HOLD_ACTION = 6
+
+#: Action spaces of the envs: the paper's discrete actions (plus hold in the
+#: tracking task), or ``Box(-1, 1, (3,))`` scaled to the same per-step limits.
+ACTION_MODES: tuple[str, ...] = ("discrete", "continuous")
+#: The two tasks: recover the instrument into tolerance, or track a moving one.
+TASKS: tuple[str, ...] = ("recover", "track")
+#: Scenes: ``"A"`` plain red background with marker, ``"B"`` textured tissue,
+#: ``"C"`` no marker (the instrument tip is tracked).
+SCENARIOS: tuple[str, ...] = ("A", "B", "C")
+#: Instrument trajectories of the tracking task (:mod:`lapctl.sim.trajectories`).
+TRAJECTORIES: tuple[str, ...] = ("random", "line", "curve")
+
+#: Gymnasium id of the recovery task (the paper's training task and its tests).
+RECOVER_ENV_ID = "lapctl/LapRecover-v0"
+#: Gymnasium id of the tracking task (the paper's Table 2).
+TRACK_ENV_ID = "lapctl/LapTrack-v0"
+#: The Gymnasium ids of the lapctl envs.
+ENV_IDS: tuple[str, ...] = (RECOVER_ENV_ID, TRACK_ENV_ID)
+#: Task name to Gymnasium id.
+TASK_ENV_ID: Mapping[str, str] = MappingProxyType(
+    {"recover": RECOVER_ENV_ID, "track": TRACK_ENV_ID}
+)
+#: Default episode length (control steps) of each task: the envs truncate there
+#: and Gymnasium's ``TimeLimit`` is registered with it (recovery: the paper's
+#: hardest starts needed more than 40 steps; tracking: 15 s at 0.1 s per step).
+MAX_EPISODE_STEPS: Mapping[str, int] = MappingProxyType({"recover": 60, "track": 150})
+
+
+def _vec(values: ArrayLike, name: str) -> np.ndarray:
+    arr = as_finite_vector(values, 3, name)
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """Target, tolerance (``t_i``), failure (``m_i``) boxes and reward weights (``λ_i``).
+
+    The paper gives no numbers for its tolerances ``t_i`` and maximum errors
+    ``m_i``; the defaults are chosen from the geometry of the simulated scope:
+
+    * One 2° step of joint 5 or 6 moves the marker by about 0.09 in
+      normalised image coordinates at the target depth, so the position
+      tolerance ``t_x = t_y = 0.2`` (±0.1, i.e. ±6.4 px at 128 px) is wider
+      than one step and a controller can always land inside it.
+    * One 10 mm step of joint 8 changes the apparent size by +0.024
+      (inserting) or −0.018 (retracting) at the target size ``size0 = 0.15``
+      (12 mm marker ≈ 57 mm away), hence ``t_size = 0.06`` (±0.03), wider
+      than either step. (Measured from the target with
+      ``reset(options={"features": (0, 0, 0.15)})`` and one step: joint6+
+      moves x by 0.085, joint5+ moves y by 0.089.)
+    * The failure box ``m_x = m_y = 1.8`` (±0.9) is the image less a 5 %
+      border, where the marker begins to leave the view; ``m_size = 0.2``
+      (size in (0.05, 0.25)) keeps the marker between ≈ 6 px and ≈ 32 px at
+      128 px.
+
+    Args:
+        target: ``(x0, y0, size0)``.
+        tolerance: Full widths ``t_i`` of the success box.
+        max_error: Full widths ``m_i`` of the failure box (each > ``t_i``).
+        weights: ``λ_i`` of the shaped reward; the step reward lies in
+            ``[-Σλ_i, 0]``.
+
+    Raises:
+        ConfigurationError: For widths that are not positive, a failure box
+            not wider than the tolerance box, negative weights, or a failure
+            box that reaches size 0.
+
+    Example:
+        >>> spec = TaskSpec()
+        >>> spec.in_tolerance([0.05, -0.09, 0.16])
+        True
+        >>> spec.out_of_bounds([0.95, 0.0, 0.15])
+        True
+    """
+
+    target: np.ndarray = field(default_factory=lambda: _vec((0.0, 0.0, 0.15), "target"))
+    tolerance: np.ndarray = field(default_factory=lambda: _vec((0.2, 0.2, 0.06), "tolerance"))
+    max_error: np.ndarray = field(default_factory=lambda: _vec((1.8, 1.8, 0.2), "max_error"))
+    weights: np.ndarray = field(default_factory=lambda: _vec((1 / 3, 1 / 3, 1 / 3), "weights"))
+
+    def __post_init__(self) -> None:
+        for name in ("target", "tolerance", "max_error", "weights"):
+            object.__setattr__(self, name, _vec(getattr(self, name), name))
+        if np.any(self.tolerance <= 0):
+            raise ConfigurationError(f"tolerance widths must be > 0, got {self.tolerance.tolist()}")
+        if np.any(self.max_error <= self.tolerance):
+            raise ConfigurationError(
+                "each max_error width must exceed its tolerance width, got "
+                f"max_error={self.max_error.tolist()} tolerance={self.tolerance.tolist()}"
+            )
+        if np.any(self.weights < 0):
+            raise ConfigurationError(f"weights must be >= 0, got {self.weights.tolist()}")
+        if not 0 < self.target[2] - self.max_error[2] / 2:
+            raise ConfigurationError("the failure box on size must stay above size 0")
+
+    def error(self, features: ArrayLike) -> np.ndarray:
+        """``|i - i0|`` for each feature."""
+        return np.abs(np.asarray(features, dtype=float) - self.target)
+
+    def in_tolerance(self, features: ArrayLike) -> bool:
+        """Every ``|i - i0| <= t_i / 2``."""
+        return bool(np.all(self.error(features) <= self.tolerance / 2))
+
+    def out_of_bounds(self, features: ArrayLike) -> bool:
+        """Any ``|i - i0| > m_i / 2`` (non-finite features count as out of bounds)."""
+        f = np.asarray(features, dtype=float)
+        if not np.all(np.isfinite(f)):
+            return True
+        return bool(np.any(self.error(f) > self.max_error / 2))
+
+
+def make_env(
+    task: str,
+    scenario: str = "A",
+    action_mode: str = "discrete",
+    image_size: int = 128,
+    trajectory: str | None = None,
+    *,
+    max_steps: int | None = None,
+    **env_kwargs: Any,
+) -> gym.Env[Any, Any]:
+    """Make the Gymnasium env of ``task`` (``gymnasium.make`` of :data:`TASK_ENV_ID`).
+
+    Args:
+        task: ``"recover"`` or ``"track"``.
+        scenario: One of :data:`SCENARIOS`.
+        action_mode: ``"discrete"`` or ``"continuous"``.
+        image_size: Observation size in pixels.
+        trajectory: The tracking task's trajectory (:data:`TRAJECTORIES`; the
+            env's default when ``None``). ``None`` or ``"-"`` for the recovery
+            task, which has none.
+        max_steps: Episode length; ``None`` keeps the task's
+            :data:`MAX_EPISODE_STEPS`. Passed to the env and to Gymnasium's
+            ``TimeLimit`` (``max_episode_steps``) alike.
+        **env_kwargs: Further keyword arguments of the env (``render_size``,
+            ``renderer``, ``task`` as a :class:`TaskSpec`, ...).
+
+    Returns:
+        The env, wrapped as ``gymnasium.make`` wraps it.
+
+    Raises:
+        ConfigurationError: For an unknown task, a trajectory given to the
+            recovery task, bad env arguments, or when Gymnasium refuses.
+
+    Example:
+        >>> env = make_env("recover", "A", image_size=32, max_steps=5)
+        >>> env.spec.max_episode_steps, env.unwrapped.max_steps
+        (5, 5)
+        >>> env.close()
+    """
+    import gymnasium
+
+    import lapctl.sim.registration as registration
+
+    choice(task, TASKS, "task")
+    registration.register_envs()  # a fresh worker process may not have imported lapctl
+    kwargs: dict[str, Any] = {
+        "scenario": scenario,
+        "action_mode": action_mode,
+        "image_size": image_size,
+        **env_kwargs,
+    }
+    if trajectory not in (None, "-"):
+        if task != "track":
+            raise ConfigurationError(
+                f"the {task!r} task has no trajectory (got {trajectory!r}); "
+                f"trajectories belong to 'track': {', '.join(TRAJECTORIES)}"
+            )
+        kwargs["trajectory"] = trajectory
+    limit: dict[str, Any] = {}
+    if max_steps is not None:
+        kwargs["max_steps"] = max_steps
+        if isinstance(max_steps, (int, np.integer)) and not isinstance(max_steps, bool):
+            limit["max_episode_steps"] = int(max_steps)
+    try:
+        return gymnasium.make(TASK_ENV_ID[task], **limit, **kwargs)
+    except gymnasium.error.Error as exc:
+        raise ConfigurationError(f"cannot create {TASK_ENV_ID[task]}: {exc}") from exc
