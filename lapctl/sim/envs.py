@@ -301,8 +301,7 @@ class LapRecoverEnv(_LapEnv):
     ``info["success"]`` is then whether the marker is inside the box at the end.
 
     ## Version history
-    * v0: first version; registered with ``max_episode_steps`` (Gymnasium's
-      ``TimeLimit``), which ends episodes at the same step as before.
+    * v0: first version.
     """
 
     def __init__(self, *, terminate_on_success: bool = True, **kwargs: Any) -> None:

@@ -23,7 +23,7 @@ bias is below 1.5 % for axes of 8 px and more, about 4 % at 6 px (Sheppard's
 :math:`+1/12` pixel-area correction, right for binary maps, would double it
 here, so it is not applied). A single pixel gives an ellipse of zero axes.
 Pixel ``i`` covers ``[i - 0.5, i + 0.5]`` (OpenCV's convention), so the centre
-is in the same pixel coordinates as :class:`lapctl.kinematics.CameraIntrinsics`.
+is in the same pixel coordinates as :class:`lapctl.camera.CameraIntrinsics`.
 """
 
 from __future__ import annotations

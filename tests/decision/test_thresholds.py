@@ -66,3 +66,25 @@ def test_thresholds_are_frozen() -> None:
     th = Thresholds()
     with pytest.raises(AttributeError):
         th.T_x = 0.3  # type: ignore[misc]
+
+
+def test_defaults_are_derived_from_the_task_spec_and_keep_their_values() -> None:
+    from lapctl.task import TaskSpec
+
+    th = Thresholds()
+    # the values the decision used before they were derived from the task spec, exactly
+    assert (th.T_l, th.T_h, th.T_x, th.T_y) == (0.105, 0.195, 0.15, 0.15)
+    assert th.target == (0.0, 0.0, 0.15) and th.tolerance == (0.2, 0.2, 0.06)
+    spec = TaskSpec()
+    assert th == Thresholds.from_task(spec)
+    assert th.target == tuple(spec.target.tolist())
+    assert th.tolerance == tuple(spec.tolerance.tolist())
+    wider = Thresholds.from_task(TaskSpec(tolerance=(0.4, 0.2, 0.08)), band=2.0)
+    assert (wider.T_x, wider.T_y, wider.T_l, wider.T_h) == (0.4, 0.2, 0.07, 0.23)
+    with pytest.raises(ConfigurationError):
+        Thresholds.from_task((0.2, 0.2, 0.06))  # type: ignore[arg-type]
+
+
+def test_band_one_puts_the_thresholds_on_the_border() -> None:
+    th = Thresholds.from_tolerance((0.2, 0.2, 0.04), band=1.0)
+    assert (th.T_x, th.T_l, th.T_h) == (0.1, 0.13, 0.17)

@@ -324,3 +324,34 @@ def test_scenario_b_textures_are_loaded_once_and_reused():
         env.reset(seed=s)
     assert 1 <= len(env.unwrapped._scene._textures) <= 8
     env.close()
+
+
+@pytest.mark.parametrize(("env_id", "steps"), [(IDS[0], 60), (IDS[1], 150)])
+def test_registered_with_the_time_limit_the_env_keeps(env_id, steps):
+    spec = gym.spec(env_id)
+    assert spec.max_episode_steps == steps
+    env = gym.make(env_id, image_size=32)
+    assert env.unwrapped.max_steps == steps  # the env truncates at the same step
+    assert env.spec is not None and env.spec.max_episode_steps == steps
+    env.close()
+
+
+def test_time_limit_and_env_truncate_at_the_same_step_with_the_same_info():
+    env = gym.make("lapctl/LapRecover-v0", image_size=32)
+    assert isinstance(env, gym.wrappers.TimeLimit)
+    env.reset(seed=1, options={"features": (0.5, 0.5, 0.15)})
+    for i in range(60):
+        _, _, term, trunc, info = env.step(0 if i % 2 == 0 else 1)
+        assert not term
+        assert trunc == (i == 59), i
+        assert env.unwrapped._steps == i + 1
+    assert info["success"] is False and info["step"] == 60
+    env.close()
+
+
+def test_a_shorter_custom_max_steps_still_ends_the_episode():
+    env = gym.make("lapctl/LapTrack-v0", image_size=32, trajectory="line", max_steps=4)
+    env.reset(seed=0)
+    truncs = [env.step(HOLD_ACTION)[3] for _ in range(4)]
+    assert truncs == [False, False, False, True]
+    env.close()
