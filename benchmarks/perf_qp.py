@@ -6,13 +6,13 @@ features, some near the tissue so that the clearance row is active) through
 
 * ``step_us``: median time of one ``IBVSController.solve`` (Jacobian, interaction
   matrix, limits, QP) -- the number behind the "<= 50 us per step" target;
-* ``qp_us``: median time of the QP alone (``lapctl.policies.qp_solver.solve_qp``
+* ``qp_us``: median time of the QP alone (``lapctl.policies.ibvs.qp_solver.solve_qp``
   on the recorded problems);
 * ``max_dev``: the largest deviation of the step (in step-normalised units,
   i.e. the continuous action) from DAQP's, and ``failures``.
 
 The fastest solver whose steps agree with the active-set reference is the
-default (``lapctl.policies.qp_solver.DEFAULT_QP_SOLVER``).
+default (``lapctl.policies.ibvs.qp_solver.DEFAULT_QP_SOLVER``).
 
 Usage::
 
@@ -34,12 +34,12 @@ from pathlib import Path
 
 import numpy as np
 
-import lapctl.policies.ibvs_controller as ibvs_controller
+import lapctl.policies.ibvs.controller as ibvs_controller
 from lapctl._provenance import cpu_model
 from lapctl.errors import SolverError
 from lapctl.kinematics import LaparoscopeArm
-from lapctl.policies.ibvs_controller import IBVSController
-from lapctl.policies.qp_solver import DEFAULT_QP_SOLVER, QP_SOLVERS, solve_qp
+from lapctl.policies.ibvs.controller import IBVSController
+from lapctl.policies.ibvs.qp_solver import DEFAULT_QP_SOLVER, QP_SOLVERS, solve_qp
 
 TARGET = np.array([0.0, 0.0, 0.15])
 

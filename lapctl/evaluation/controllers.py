@@ -114,7 +114,7 @@ def supports(controller: str, task: str) -> bool:
 
 
 def _tracker_source(scenario: str) -> Any:
-    from lapctl.policies.feature_source import TrackerFeatureSource
+    from lapctl.policies.ibvs.feature_source import TrackerFeatureSource
 
     if scenario == "C":
         from lapctl.vision import InstrumentGeometry, InstrumentTipTracker

@@ -19,7 +19,7 @@ import numpy as np
 from lapctl.decision import MoveDecider, MoveDecision, Thresholds
 from lapctl.errors import ConfigurationError
 from lapctl.policies.base import EstimatePolicy, Policy
-from lapctl.policies.feature_source import FeatureSource, TrackerFeatureSource
+from lapctl.policies.ibvs.feature_source import FeatureSource, TrackerFeatureSource
 from lapctl.task import HOLD_ACTION
 
 __all__ = ["GatedController"]
@@ -40,7 +40,7 @@ class GatedController:
     Example:
         >>> import numpy as np
         >>> from lapctl.policies import make_policy
-        >>> from lapctl.policies.feature_source import OracleFeatureSource
+        >>> from lapctl.policies.ibvs.feature_source import OracleFeatureSource
         >>> gate = GatedController(make_policy("random", n_actions=7, seed=0),
         ...                        feature_source=OracleFeatureSource())
         >>> frame = np.zeros((128, 128, 3), np.uint8)

@@ -9,9 +9,9 @@ import pytest
 
 from lapctl.errors import ConfigurationError
 from lapctl.policies.base import EstimatePolicy
-from lapctl.policies.feature_source import OracleFeatureSource
 from lapctl.policies.gated import GatedController
 from lapctl.policies.ibvs import DiscreteIBVSPolicy
+from lapctl.policies.ibvs.feature_source import OracleFeatureSource
 from lapctl.task import HOLD_ACTION
 from lapctl.vision import InstrumentEstimate
 

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from lapctl.kinematics import STEP_LIMITS, CameraIntrinsics, LaparoscopeArm, action_delta
-from lapctl.policies.feature_source import OracleFeatureSource
 from lapctl.policies.ibvs import DiscreteIBVSPolicy, IBVSPolicy
-from lapctl.policies.ibvs_controller import IBVSController
-from lapctl.policies.interaction import MARKER_DIAMETER_M
+from lapctl.policies.ibvs.controller import IBVSController
+from lapctl.policies.ibvs.feature_source import OracleFeatureSource
+from lapctl.policies.ibvs.interaction import MARKER_DIAMETER_M
 
 ARM = LaparoscopeArm()
 CAM = CameraIntrinsics(128, 128)

@@ -8,8 +8,8 @@ import pytest
 
 from lapctl.errors import ConfigurationError
 from lapctl.kinematics import CameraIntrinsics, LaparoscopeArm
-from lapctl.policies.ibvs_controller import IBVSController
-from lapctl.policies.interaction import MARKER_DIAMETER_M, FeatureInteraction
+from lapctl.policies.ibvs.controller import IBVSController
+from lapctl.policies.ibvs.interaction import MARKER_DIAMETER_M, FeatureInteraction
 
 CAM = CameraIntrinsics(128, 128)
 

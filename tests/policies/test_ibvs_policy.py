@@ -11,9 +11,9 @@ import pytest
 from lapctl.errors import ConfigurationError, KinematicsError, LapctlError, VisionError
 from lapctl.policies import make_policy
 from lapctl.policies.base import Policy
-from lapctl.policies.clearance import InstrumentClearanceLimit
-from lapctl.policies.feature_source import TrackerFeatureSource
 from lapctl.policies.ibvs import DiscreteIBVSPolicy, IBVSPolicy, OracleIBVSPolicy
+from lapctl.policies.ibvs.clearance import InstrumentClearanceLimit
+from lapctl.policies.ibvs.feature_source import TrackerFeatureSource
 from lapctl.policies.random_policy import RandomPolicy
 from lapctl.vision import InstrumentEstimate
 
@@ -130,7 +130,7 @@ def test_tracker_source_retries_when_the_first_frame_has_no_marker() -> None:
 
 
 def test_a_joint_reading_no_arm_can_have_is_refused() -> None:
-    from lapctl.policies.ibvs_controller import IBVSController
+    from lapctl.policies.ibvs.controller import IBVSController
 
     ctrl = IBVSController()
     for q in ([1e308, -1e308, 0.0, 0.0], [np.nan, 0.0, 0.0, 0.0], "abcd", [0.0, 0.0, 0.0]):

@@ -7,10 +7,10 @@ import pytest
 
 from lapctl.errors import ConfigurationError, KinematicsError, SolverError
 from lapctl.kinematics import STEP_LIMITS, CollisionModel, LaparoscopeArm
-from lapctl.policies.clearance import InstrumentClearanceLimit, TissueClearanceLimit
-from lapctl.policies.ibvs_controller import IBVSController
-from lapctl.policies.limits import ArmState, JointPositionLimit, QPInequalities
-from lapctl.policies.qp_solver import QP_SOLVERS, check_solver
+from lapctl.policies.ibvs.clearance import InstrumentClearanceLimit, TissueClearanceLimit
+from lapctl.policies.ibvs.controller import IBVSController
+from lapctl.policies.ibvs.limits import ArmState, JointPositionLimit, QPInequalities
+from lapctl.policies.ibvs.qp_solver import QP_SOLVERS, check_solver
 
 ARM = LaparoscopeArm()
 TARGET = np.array([0.0, 0.0, 0.15])

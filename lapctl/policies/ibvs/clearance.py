@@ -30,7 +30,7 @@ from lapctl.kinematics.collision import (
     SCOPE_LENGTH_M,
     SCOPE_RADIUS_M,
 )
-from lapctl.policies.limits import ArmState, QPBounds, QPInequalities
+from lapctl.policies.ibvs.limits import ArmState, QPBounds, QPInequalities
 
 __all__ = ["TissueClearanceLimit", "InstrumentClearanceLimit"]
 

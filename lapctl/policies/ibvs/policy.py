@@ -3,9 +3,9 @@
 All three read the joint encoders ``info["q"]`` and the task's goal
 ``info["target_features"]`` (default: :class:`lapctl.task.TaskSpec`'s target),
 get an :class:`~lapctl.vision.InstrumentEstimate` from a
-:class:`~lapctl.policies.feature_source.FeatureSource` (or are given one:
+:class:`~lapctl.policies.ibvs.feature_source.FeatureSource` (or are given one:
 :meth:`act_on <IBVSPolicy.act_on>`) and solve one
-:class:`~lapctl.policies.ibvs_controller.IBVSController` step.
+:class:`~lapctl.policies.ibvs.controller.IBVSController` step.
 
 * :class:`IBVSPolicy` returns the env's continuous action
   ``Δq[[0, 1, 3]] / STEP_LIMITS[[0, 1, 3]]`` in ``[-1, 1]^3`` (float32).
@@ -33,14 +33,14 @@ from numpy.typing import ArrayLike
 from lapctl._validation import as_finite_vector, check_keywords
 from lapctl.errors import ConfigurationError
 from lapctl.kinematics.actions import DISCRETE_ACTIONS, STEP_LIMITS
-from lapctl.policies.clearance import InstrumentClearanceLimit, TissueClearanceLimit
-from lapctl.policies.feature_source import (
+from lapctl.policies.ibvs.clearance import InstrumentClearanceLimit, TissueClearanceLimit
+from lapctl.policies.ibvs.controller import IBVSController, IBVSSolution
+from lapctl.policies.ibvs.feature_source import (
     FeatureSource,
     OracleFeatureSource,
     TrackerFeatureSource,
 )
-from lapctl.policies.ibvs_controller import IBVSController, IBVSSolution
-from lapctl.policies.limits import JointPositionLimit
+from lapctl.policies.ibvs.limits import JointPositionLimit
 from lapctl.task import HOLD_ACTION, TaskSpec
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.frames import MIN_FRAME_SIZE
@@ -186,18 +186,18 @@ class IBVSPolicy(_IBVSBase):
 
     Args:
         feature_source: Where the features come from; a
-            :class:`~lapctl.policies.feature_source.TrackerFeatureSource` (the
+            :class:`~lapctl.policies.ibvs.feature_source.TrackerFeatureSource` (the
             vision pipeline, built on the first frame) by default.
         controller: The IBVS-QP law; built from ``controller_options`` by default.
         target_features: A fixed goal ``(x, y, size)``; ``None`` reads
             ``info["target_features"]`` (or :data:`DEFAULT_TARGET_FEATURES`).
         **controller_options: Keyword arguments of
-            :class:`~lapctl.policies.ibvs_controller.IBVSController` (``gain``,
+            :class:`~lapctl.policies.ibvs.controller.IBVSController` (``gain``,
             ``damping``, ``solver``, ``marker_diameter_m``, ...).
 
     Example:
         >>> import numpy as np
-        >>> from lapctl.policies.feature_source import OracleFeatureSource
+        >>> from lapctl.policies.ibvs.feature_source import OracleFeatureSource
         >>> policy = IBVSPolicy(feature_source=OracleFeatureSource())
         >>> frame = np.zeros((128, 128, 3), np.uint8)
         >>> a = policy.act(frame, {"q": [0.0, 0.0, 0.0, 0.05], "features": [0.0, 0.0, 0.3]})
@@ -239,7 +239,7 @@ class DiscreteIBVSPolicy(_IBVSBase):
         **kwargs: As :class:`IBVSPolicy`.
 
     Example:
-        >>> from lapctl.policies.feature_source import OracleFeatureSource
+        >>> from lapctl.policies.ibvs.feature_source import OracleFeatureSource
         >>> import numpy as np
         >>> policy = DiscreteIBVSPolicy(n_actions=7, feature_source=OracleFeatureSource())
         >>> frame = np.zeros((128, 128, 3), np.uint8)

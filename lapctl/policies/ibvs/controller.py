@@ -2,7 +2,7 @@ r"""The IBVS control law, solved as a small QP at every step.
 
 With the features :math:`s = (x, y, \log \mathrm{size})`, their target
 :math:`s^*`, the interaction matrix :math:`L(s, \hat Z)` of
-:class:`~lapctl.policies.interaction.FeatureInteraction` and the camera Jacobian
+:class:`~lapctl.policies.ibvs.interaction.FeatureInteraction` and the camera Jacobian
 :math:`J(q)` (camera frame), the step :math:`\Delta q` of the free joints solves
 
 .. math::
@@ -36,10 +36,10 @@ from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError, KinematicsError
 from lapctl.kinematics.actions import STEP_LIMITS
 from lapctl.kinematics.arm import LaparoscopeArm
-from lapctl.policies.clearance import TissueClearanceLimit
-from lapctl.policies.interaction import MARKER_DIAMETER_M, FeatureInteraction
-from lapctl.policies.limits import ArmState, JointPositionLimit, Limit
-from lapctl.policies.qp_solver import DEFAULT_QP_SOLVER, check_solver, solve_qp
+from lapctl.policies.ibvs.clearance import TissueClearanceLimit
+from lapctl.policies.ibvs.interaction import MARKER_DIAMETER_M, FeatureInteraction
+from lapctl.policies.ibvs.limits import ArmState, JointPositionLimit, Limit
+from lapctl.policies.ibvs.qp_solver import DEFAULT_QP_SOLVER, check_solver, solve_qp
 
 __all__ = ["IBVSController", "IBVSSolution", "feature_error"]
 
@@ -102,7 +102,7 @@ class IBVSController:
         step_limits: Largest per-step ``|Δq|`` of each active joint; a 0 holds the joint.
         limits: The hard limits; ``None`` means ``[JointPositionLimit(arm),
             TissueClearanceLimit()]``. Pass a list to add or drop limits.
-        solver: QP solver name, one of :data:`~lapctl.policies.qp_solver.QP_SOLVERS`.
+        solver: QP solver name, one of :data:`~lapctl.policies.ibvs.qp_solver.QP_SOLVERS`.
 
     Example:
         >>> import numpy as np
