@@ -109,7 +109,8 @@ def run(args: argparse.Namespace) -> int:
     policy, mode = build_controller(
         args.controller, args.task, args.scenario, dqn_model=args.dqn_model
     )
-    env = make_env(args.task, args.scenario, mode, args.image_size, args.trajectory)
+    trajectory = args.trajectory if args.task == "track" else None  # recovery has none
+    env = make_env(args.task, args.scenario, mode, args.image_size, trajectory)
     frames = []
     try:
         obs, info = env.reset(seed=args.seed)
