@@ -11,10 +11,11 @@ import pytest
 from lapctl.errors import ConfigurationError, KinematicsError, LapctlError, VisionError
 from lapctl.policies import make_policy
 from lapctl.policies.base import Policy
-from lapctl.policies.clearance import InstrumentClearanceLimit
-from lapctl.policies.feature_source import FeatureReading, TrackerFeatureSource
 from lapctl.policies.ibvs import DiscreteIBVSPolicy, IBVSPolicy, OracleIBVSPolicy
+from lapctl.policies.ibvs.clearance import InstrumentClearanceLimit
+from lapctl.policies.ibvs.feature_source import TrackerFeatureSource
 from lapctl.policies.random_policy import RandomPolicy
+from lapctl.vision import InstrumentEstimate
 
 FRAME = np.zeros((128, 128, 3), np.uint8)
 Q = [0.0, 0.0, 0.0, 0.05]
@@ -24,8 +25,8 @@ class _Lost:
     def reset(self) -> None:
         pass
 
-    def read(self, observation: np.ndarray, info: Any) -> FeatureReading:
-        return FeatureReading(False, np.zeros(3))
+    def read(self, observation: np.ndarray, info: Any) -> InstrumentEstimate:
+        return InstrumentEstimate.not_found()
 
 
 def test_make_policy_builds_the_four_policies() -> None:
@@ -129,7 +130,7 @@ def test_tracker_source_retries_when_the_first_frame_has_no_marker() -> None:
 
 
 def test_a_joint_reading_no_arm_can_have_is_refused() -> None:
-    from lapctl.policies.ibvs_controller import IBVSController
+    from lapctl.policies.ibvs.controller import IBVSController
 
     ctrl = IBVSController()
     for q in ([1e308, -1e308, 0.0, 0.0], [np.nan, 0.0, 0.0, 0.0], "abcd", [0.0, 0.0, 0.0]):
