@@ -29,9 +29,9 @@ import pybullet as p
 import pytest
 
 import lapctl.sim.scene as scene_module
+from lapctl.camera import CameraIntrinsics
 from lapctl.errors import SimulationError
 from lapctl.kinematics.arm import LaparoscopeArm
-from lapctl.kinematics.camera import CameraIntrinsics
 from lapctl.sim.envs import LapRecoverEnv
 from lapctl.sim.scene import SCENARIOS, LaparoscopeScene, _egl_failure
 from lapctl.vision import fit_ellipse_moments
