@@ -10,13 +10,11 @@ OUT    ?= bench-out
 
 venv: $(STAMP)
 
-$(STAMP): pyproject.toml constraints.txt setup.py lapctl/policies/dqn/_native.c
+$(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	# torch first, pinned: the CPU build on disk, never a multi-GB CUDA download.
 	$(BIN)/python -m pip install --quiet -c constraints.txt torch==2.13.0
-	# the native kernels are rebuilt in place; a stale build must not outlive a failed one
-	rm -f lapctl/policies/dqn/_native.*.so
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[dev,ray,docs,onnx]'
 	touch $(STAMP)
 
@@ -41,4 +39,3 @@ docs: $(STAMP)
 
 clean:
 	rm -rf $(VENV) docs/_build .pytest_cache .mypy_cache .ruff_cache build
-	rm -f lapctl/policies/dqn/_native.*.so

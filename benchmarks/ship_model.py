@@ -33,6 +33,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from lapctl._files import atomic_write_file
+
 MODELS = Path(__file__).resolve().parents[1] / "lapctl" / "assets" / "models"
 
 
@@ -112,12 +114,6 @@ def _same_eval(a: dict, b: dict) -> bool:
 
     labels = {a.get("label"), b.get("label")} - {None}
     return key(a) == key(b) and len(labels) <= 1
-
-
-def _atomic_write(path: Path, data: str | bytes) -> None:
-    from lapctl.evaluation.report import atomic_write_bytes
-
-    atomic_write_bytes(path, data.encode("utf-8") if isinstance(data, str) else data)
 
 
 def card_markdown(name: str, card: dict) -> str:
@@ -346,9 +342,10 @@ def _write_card(models: Path, name: str, card: dict, weights: bytes | None = Non
     except (KeyError, TypeError, ValueError) as exc:
         raise ShipError(f"the card of {name!r} lacks or mangles a field: {exc!r}") from exc
     if weights is not None:
-        _atomic_write(models / f"{name}.safetensors", weights)
-    _atomic_write(models / f"{name}.json", json.dumps(card, indent=2, sort_keys=True) + "\n")
-    _atomic_write(_card_md_path(models, name), md)
+        atomic_write_file(models / f"{name}.safetensors", lambda fh: fh.write(weights))
+    text = json.dumps(card, indent=2, sort_keys=True) + "\n"
+    atomic_write_file(models / f"{name}.json", lambda fh: fh.write(text.encode()))
+    atomic_write_file(_card_md_path(models, name), lambda fh: fh.write(md.encode()))
     print(md)
 
 

@@ -5,6 +5,11 @@ seed in ``--out/seed_<s>/``, in parallel on a local process pool or on Ray
 (``--backend ray``), and writes ``curves.png`` (Fig. 8 over the seeds) and
 ``summary.json`` beside them (see :mod:`lapctl.policies.dqn.multiseed`).
 
+Checkpoints, snapshots, evaluation, TensorBoard and the progress bar are
+callbacks (:mod:`lapctl.policies.dqn.callbacks`) that this command builds from
+its flags; the progress bar, :class:`ProgressCallback`, is this layer's own,
+as the only one that prints.
+
 torch is imported only when the command runs, not when the parser is built.
 """
 
@@ -18,9 +23,10 @@ from pathlib import Path
 from typing import Any
 
 from lapctl.errors import ConfigurationError
+from lapctl.policies.dqn.callbacks import Callback
 from lapctl.policies.dqn.config import PRESETS, SCENARIOS, TASKS
 
-__all__ = ["add_parser", "run"]
+__all__ = ["add_parser", "run", "ProgressCallback"]
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -99,8 +105,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--checkpoint-every",
         type=int,
-        default=None,
-        help="episodes between checkpoints (default: the preset's)",
+        default=100,
+        metavar="N",
+        help="episodes between checkpoints (default 100; one is always written at the end)",
     )
     p.add_argument(
         "--snapshot-every",
@@ -108,8 +115,22 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         default=None,
         metavar="N",
         help="also keep the weights every N episodes as snapshots/ep<episode>.safetensors in "
-        "the run folder, to choose a stage later with lapctl eval (default: none); may "
-        "change on --resume",
+        "the run folder, to choose a stage later with lapctl eval (default: none)",
+    )
+    p.add_argument(
+        "--eval-every",
+        type=int,
+        default=None,
+        metavar="N",
+        help="every N episodes, play --eval-episodes greedy episodes on seeds of their own and "
+        "append the success rate to eval.csv in the run folder (default: never)",
+    )
+    p.add_argument(
+        "--eval-episodes",
+        type=int,
+        default=20,
+        metavar="K",
+        help="episodes per evaluation of --eval-every (default 20)",
     )
     p.add_argument(
         "--failed-start-replay",
@@ -160,13 +181,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "the preset's, fp32; bf16 pays on CPUs with AMX or AVX-512 BF16); not with --resume",
     )
     p.add_argument(
-        "--prioritized-replay",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="sample replay by TD error (prioritised replay) or uniformly (default: the "
-        "preset's); not with --resume",
-    )
-    p.add_argument(
         "--set",
         action="append",
         default=[],
@@ -198,19 +212,14 @@ def _config(args: argparse.Namespace) -> Any:
         ("episodes", args.episodes),
         ("max_steps", args.max_steps),
         ("num_threads", args.threads),
-        ("checkpoint_every", args.checkpoint_every),
-        ("snapshot_every", args.snapshot_every),
         ("failed_start_replay", args.failed_start_replay),
         ("hard_start_fraction", args.hard_starts),
         ("learning_rate", args.learning_rate),
         ("epsilon_end", args.epsilon_end),
-        ("prioritized_replay", args.prioritized_replay),
         ("precision", args.precision),
     ):
         if value is not None:
             overrides[key] = value
-    if args.tensorboard:
-        overrides["tensorboard"] = True
     overrides.update(_parse_overrides(args.overrides))
     return DQNConfig.from_preset(args.preset, **overrides)
 
@@ -248,8 +257,10 @@ def _command(args: argparse.Namespace) -> str:
         ("--device", args.device),
         ("--max-steps", None if args.resume else args.max_steps),
         ("--threads", args.threads),
-        ("--checkpoint-every", None if args.resume else args.checkpoint_every),
+        ("--checkpoint-every", args.checkpoint_every if args.checkpoint_every != 100 else None),
         ("--snapshot-every", args.snapshot_every),
+        ("--eval-every", args.eval_every),
+        ("--eval-episodes", args.eval_episodes if args.eval_every is not None else None),
         ("--failed-start-replay", args.failed_start_replay),
         ("--hard-starts", args.hard_starts),
         ("--init-from", args.init_from),
@@ -261,33 +272,34 @@ def _command(args: argparse.Namespace) -> str:
             words += [flag, str(value)]
     for item in args.overrides:
         words += ["--set", item]
-    if args.prioritized_replay is not None and not args.resume:
-        words.append(
-            "--prioritized-replay" if args.prioritized_replay else "--no-prioritized-replay"
-        )
     if args.resume:
         words.append("--resume")
-    if args.tensorboard and not args.resume:
+    if args.tensorboard:
         words.append("--tensorboard")
     return shlex.join(words)
+
+
+def _print_seed(r: Any) -> None:
+    print(
+        f"seed {r.seed}: {r.episodes} episodes ({r.total_steps} steps, {r.updates} updates) "
+        f"in {r.wall_s:.1f} s; success over the last 100: {r.success_rate_100:.3f}, "
+        f"mean return {r.mean_return_100:.3f}; run folder: {r.out_dir}",
+        flush=True,
+    )
 
 
 def _run_seeds(args: argparse.Namespace, out: Path) -> int:
     from lapctl.policies.dqn.multiseed import parse_seeds, train_seeds
 
     seeds = parse_seeds(args.seeds)
-    changing = (
-        args.failed_start_replay,
-        args.scenario,
-        args.learning_rate,
-        args.epsilon_end,
-        args.snapshot_every,
-    )
+    changing = (args.failed_start_replay, args.scenario, args.learning_rate, args.epsilon_end)
     if args.resume and any(v is not None for v in changing):
         raise ConfigurationError(
-            "--failed-start-replay, --scenario, --learning-rate, --epsilon-end or "
-            "--snapshot-every with --resume needs a single run, not --seeds"
+            "--failed-start-replay, --scenario, --learning-rate or --epsilon-end with "
+            "--resume needs a single run, not --seeds"
         )
+    if args.eval_every is not None or args.tensorboard:
+        raise ConfigurationError("--eval-every and --tensorboard need a single run, not --seeds")
     if args.workers is not None and args.workers < 1:
         raise ConfigurationError(f"--workers must be >= 1, got {args.workers}")
     if args.threads is not None and args.threads < 1:
@@ -305,21 +317,75 @@ def _run_seeds(args: argparse.Namespace, out: Path) -> int:
         episodes=args.episodes if args.resume else None,
         device=args.device,
         num_threads=args.threads or 1,
-        progress=not args.no_progress,
         command=_command(args),
+        checkpoint_every=args.checkpoint_every,
+        snapshot_every=args.snapshot_every or 0,
+        on_seed_done=_print_seed,
     )
-    for r in result.runs:
-        print(
-            f"seed {r.seed}: {r.episodes} episodes ({r.total_steps} steps, {r.updates} updates) "
-            f"in {r.wall_s:.1f} s; success over the last 100: {r.success_rate_100:.3f}, "
-            f"mean return {r.mean_return_100:.3f}; run folder: {r.out_dir}"
-        )
     print(
         f"trained {len(result.runs)} seeds in {result.wall_s:.1f} s ({backend}); "
         f"summary: {result.summary_path}"
         + (f"; curves: {result.curves_path}" if result.curves_path else "")
     )
     return 0
+
+
+class ProgressCallback(Callback):
+    """A tqdm progress bar over the run's episodes, with the log's running figures.
+
+    Args:
+        disable: Show nothing (``--no-progress``).
+    """
+
+    def __init__(self, disable: bool = False) -> None:
+        self.disable = disable
+        self._bar: Any = None
+
+    def on_training_start(self, trainer: Any) -> None:  # noqa: D102
+        from tqdm import tqdm
+
+        self._bar = tqdm(
+            total=trainer.config.episodes,
+            initial=trainer.episode,
+            desc="lapctl train",
+            unit="ep",
+            disable=self.disable,
+            dynamic_ncols=True,
+        )
+
+    def on_episode_end(self, trainer: Any, row: dict[str, Any]) -> bool:  # noqa: D102
+        self._bar.update(1)
+        self._bar.set_postfix(
+            success100=f"{row['success_rate_100']:.2f}",
+            ret100=f"{row['mean_return_100']:.2f}",
+            eps=f"{row['epsilon']:.2f}",
+            sps=f"{row['steps_per_s']:.0f}",
+        )
+        return True
+
+    def on_training_end(self, trainer: Any) -> None:  # noqa: D102
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+
+
+def _callbacks(args: argparse.Namespace) -> list[Callback]:
+    """The callbacks of one run, from the flags."""
+    from lapctl.policies.dqn.callbacks import (
+        CheckpointCallback,
+        EvalCallback,
+        TensorBoardCallback,
+    )
+
+    callbacks: list[Callback] = [
+        CheckpointCallback(args.checkpoint_every, snapshot_every=args.snapshot_every or 0)
+    ]
+    if args.eval_every is not None:
+        callbacks.append(EvalCallback(args.eval_every, args.eval_episodes))
+    if args.tensorboard:
+        callbacks.append(TensorBoardCallback())
+    callbacks.append(ProgressCallback(disable=args.no_progress))
+    return callbacks
 
 
 def run(args: argparse.Namespace) -> int:
@@ -349,11 +415,6 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigurationError(
             "--precision cannot change on --resume: the run keeps the precision it was started with"
         )
-    if args.resume and args.prioritized_replay is not None:
-        raise ConfigurationError(
-            "--prioritized-replay cannot change on --resume: the run keeps the replay it "
-            "was started with"
-        )
     seed = 0 if args.seed is None else args.seed
     if seed < 0:
         raise ConfigurationError(f"--seed must be >= 0, got {seed}")
@@ -363,29 +424,22 @@ def run(args: argparse.Namespace) -> int:
         return _run_seeds(args, out)
     from lapctl.policies.dqn.trainer import Trainer
 
-    progress = not args.no_progress
+    callbacks = _callbacks(args)  # bad values refused before anything is written
     if args.resume:
         trainer = Trainer.resume(
             out,
             episodes=args.episodes,
             device=args.device,
-            progress=progress,
             failed_start_replay=args.failed_start_replay,
             scenario=args.scenario,
             learning_rate=args.learning_rate,
             epsilon_end=args.epsilon_end,
-            snapshot_every=args.snapshot_every,
         )
     else:
         trainer = Trainer(
-            _config(args),
-            out,
-            seed=seed,
-            device=args.device,
-            progress=progress,
-            init_from=args.init_from,
+            _config(args), out, seed=seed, device=args.device, init_from=args.init_from
         )
-    result = trainer.train()
+    result = trainer.train(callbacks=callbacks)
     print(
         f"trained {result.episodes} episodes ({result.total_steps} steps, {result.updates} "
         f"updates) in {result.wall_s:.1f} s; success over the last 100: "

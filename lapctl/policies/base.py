@@ -40,7 +40,7 @@ _REGISTRY: dict[str, str | Callable[..., Policy]] = {
     "ibvs": "lapctl.policies.ibvs:IBVSPolicy",
     "ibvs-discrete": "lapctl.policies.ibvs:DiscreteIBVSPolicy",
     "ibvs-oracle": "lapctl.policies.ibvs:OracleIBVSPolicy",
-    "dqn": "lapctl.policies.dqn.policy:DQNPolicy",
+    "dqn": "lapctl.policies.dqn.policy:DQNController",
 }
 
 

@@ -14,21 +14,7 @@ The update minimises, over a sampled batch, the TD error
 with the squared error (the paper) or the Huber loss, plus
 ``move_loss_weight`` times the cross-entropy of the move head against the
 threshold decision's labels. :math:`\bar\theta` (the target network) is
-copied from :math:`\theta` every ``target_update_every`` updates. A batch
-from a :class:`~lapctl.policies.dqn.PrioritizedReplayBuffer` carries
-importance-sampling weights, which multiply each transition's TD loss; every
-update reports the batch's absolute TD errors, the priorities to store back.
-
-Between two copies the target network does not change, so its values of a
-stored frame do not either: the agent keeps them per replay slot (a slot and
-the write that filled it name one frame) and runs the target network only on
-the next frames of a batch it has not seen since the last copy. This is
-exact (the same numbers as recomputing), costs ``n_actions`` floats per slot,
-and is emptied on every copy, on :meth:`DQNAgent.load_state_dict` and by
-:meth:`DQNAgent.clear_target_cache`. How much it saves depends on how often
-frames are drawn again before the next copy: most draws while the buffer is
-small; with the paper's full 20 000-frame buffer, uniform sampling predicts
-(not measured) about a quarter (12 800 draws per copy).
+copied from :math:`\theta` every ``target_update_every`` updates.
 """
 
 from __future__ import annotations
@@ -47,12 +33,10 @@ import torch.nn.functional as F  # noqa: N812
 
 from lapctl.errors import CheckpointError, ConfigurationError
 from lapctl.policies.dqn.config import DQNConfig
-from lapctl.policies.dqn.network import NetworkOutput, QNetwork
+from lapctl.policies.dqn.network import NetworkOutput, QMoveNetwork
 from lapctl.policies.dqn.replay import ReplayBatch
 
 __all__ = ["DQNAgent", "UpdateStats", "resolve_device", "bf16_is_native", "warn_if_bf16_emulated"]
-
-_NO_ENTRY = np.iinfo(np.int64).min  # a cache slot holding nothing (no frame has this generation)
 
 
 @dataclass(frozen=True)
@@ -67,9 +51,6 @@ class UpdateStats:
         move_accuracy: Share of the batch whose move decision matches its label.
         grad_norm: Global gradient norm before clipping.
         target_synced: Whether the target network was copied after this update.
-        td_errors: ``|y - Q(s, a)|`` of each transition of the batch before
-            the step, ``(B,)`` float64 (the new priorities of a prioritised
-            replay).
         feature_loss: Squared error of the feature head (NaN without one, or
             when the batch has no known features).
     """
@@ -81,7 +62,6 @@ class UpdateStats:
     move_accuracy: float
     grad_norm: float
     target_synced: bool
-    td_errors: np.ndarray | None = None
     feature_loss: float = math.nan
 
 
@@ -161,7 +141,7 @@ def warn_if_bf16_emulated(precision: str, device: str | torch.device, what: str)
     """Warn (``RuntimeWarning``) when ``precision`` is ``"bf16"`` on a device that emulates it.
 
     The warning names the first line outside lapctl that led here (the user's
-    ``make_policy``, ``DQNPolicy`` or ``Trainer`` call).
+    ``make_policy``, ``DQNController`` or ``Trainer`` call).
     """
     if precision == "bf16" and not bf16_is_native(device):
         kind = torch.device(device).type
@@ -175,7 +155,7 @@ def warn_if_bf16_emulated(precision: str, device: str | torch.device, what: str)
 
 
 class DQNAgent:
-    """Online and target :class:`QNetwork`, optimiser and the update rule.
+    """Online and target :class:`QMoveNetwork`, optimiser and the update rule.
 
     Args:
         config: Hyperparameters (optimiser, loss, Double DQN, n-step, ...).
@@ -189,7 +169,7 @@ class DQNAgent:
         self.config = config
         self.device = resolve_device(device)
         warn_if_bf16_emulated(config.precision, self.device, "training")
-        self.online = QNetwork(config.n_actions, config.image_size).to(self.device)
+        self.online = QMoveNetwork(config.n_actions, config.image_size).to(self.device)
         self.target = copy.deepcopy(self.online)
         self.target.requires_grad_(False)
         self.target.eval()
@@ -206,41 +186,7 @@ class DQNAgent:
         else:
             self.optimizer = torch.optim.RMSprop(params, lr=config.learning_rate)
         self.updates = 0
-        self._cache_generation = np.full(0, _NO_ENTRY, dtype=np.int64)
-        self._cache_q = torch.zeros(0, config.n_actions)
-        self.target_cache_hits = 0
-        self.target_cache_lookups = 0
-        self._last_td_errors = torch.zeros(0)
         self._last_feature_loss = math.nan
-
-    def clear_target_cache(self) -> None:
-        """Forget the target network's stored values (see the module docstring)."""
-        self._cache_generation.fill(_NO_ENTRY)
-
-    @torch.no_grad()
-    def _target_q(self, batch: ReplayBatch, nxt: torch.Tensor) -> torch.Tensor:
-        """Target network's Q values of the next frames, from the cache where it has them."""
-        slots, generations = batch.next_indices, batch.next_generations
-        if slots is None or generations is None or self.device.type != "cpu":
-            return self.target.q_values(nxt).float()
-        top = int(slots.max()) + 1
-        if top > self._cache_generation.size:  # grow to the largest slot seen
-            size = max(top, 2 * self._cache_generation.size)
-            grown = np.full(size, _NO_ENTRY, dtype=np.int64)
-            grown[: self._cache_generation.size] = self._cache_generation
-            q_grown = torch.zeros(size, self.n_actions)
-            q_grown[: self._cache_q.shape[0]] = self._cache_q
-            self._cache_generation, self._cache_q = grown, q_grown
-        hit = self._cache_generation[slots] == generations
-        miss = np.flatnonzero(~hit)
-        self.target_cache_lookups += int(slots.size)
-        self.target_cache_hits += int(slots.size - miss.size)
-        if miss.size:
-            rows = torch.from_numpy(miss)
-            q_miss = self.target.q_values(nxt.index_select(0, rows)).float()
-            self._cache_q[torch.from_numpy(slots[miss])] = q_miss
-            self._cache_generation[slots[miss]] = generations[miss]
-        return self._cache_q[torch.from_numpy(slots)]
 
     @property
     def n_actions(self) -> int:
@@ -293,7 +239,7 @@ class DQNAgent:
         """
         returns = torch.from_numpy(batch.returns).to(self.device)
         discounts = torch.from_numpy(batch.discounts).to(self.device)
-        q_next_target = self._target_q(batch, nxt)
+        q_next_target = self.target.q_values(nxt).float()
         z_next = None
         if self.config.double_dqn:
             z_next = self.online.features(nxt)
@@ -327,11 +273,7 @@ class DQNAgent:
             per = F.smooth_l1_loss(q_taken, y, reduction="none")
         else:
             per = F.mse_loss(q_taken, y, reduction="none")
-        if batch.weights is not None:
-            td = (torch.from_numpy(batch.weights).to(self.device) * per).mean()
-        else:
-            td = per.mean()
-        self._last_td_errors = (y - q_taken).detach().abs()
+        td = per.mean()
         # The move head learns on the first frames and, through trunk features that
         # carry no gradient (as the targets' do not), on every next frame: the final
         # frames of terminated episodes are only ever next observations, and in
@@ -387,14 +329,12 @@ class DQNAgent:
             move_accuracy=float(move_acc),
             grad_norm=float(grad_norm),
             target_synced=synced,
-            td_errors=self._last_td_errors.double().cpu().numpy(),
             feature_loss=self._last_feature_loss,
         )
 
     def sync_target(self) -> None:
-        """Copy the online network's weights into the target network (empties the cache)."""
+        """Copy the online network's weights into the target network."""
         self.target.load_state_dict(self.online.state_dict())
-        self.clear_target_cache()
 
     def state_dict(self) -> dict[str, Any]:
         """Weights of both networks, the optimiser state and the update counter."""
@@ -426,6 +366,5 @@ class DQNAgent:
             for group in self.optimizer.param_groups:
                 group["lr"] = self.config.learning_rate
             self.updates = int(state["updates"])
-            self.clear_target_cache()
         except (KeyError, RuntimeError, ValueError, TypeError) as exc:
             raise CheckpointError(f"agent state does not fit this network: {exc}") from exc

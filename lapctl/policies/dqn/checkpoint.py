@@ -2,7 +2,7 @@
 
 Two formats, neither of which can run code when it is read:
 
-* a **model** (what :class:`~lapctl.policies.dqn.policy.DQNPolicy` loads and
+* a **model** (what :class:`~lapctl.policies.dqn.policy.DQNController` loads and
   what ships under ``lapctl/assets/models/``) is a safetensors file: the
   online network's tensors plus string metadata (format tag, number of
   actions, image size, the training config as JSON);
@@ -33,13 +33,12 @@ import torch
 from lapctl._files import atomic_write_file
 from lapctl.errors import CheckpointError, ConfigurationError
 from lapctl.policies.dqn.config import DQNConfig
-from lapctl.policies.dqn.network import QNetwork
+from lapctl.policies.dqn.network import QMoveNetwork
 
 __all__ = [
     "LoadedModel",
     "MODEL_FORMAT",
     "TRAINING_FORMAT",
-    "atomic_write",
     "save_model",
     "load_model",
     "save_training_state",
@@ -58,17 +57,17 @@ class LoadedModel:
     """A network read from a model or training checkpoint.
 
     Attributes:
-        network: The :class:`QNetwork` in eval mode, weights loaded.
+        network: The :class:`QMoveNetwork` in eval mode, weights loaded.
         config: The training configuration stored with it, if any.
         metadata: The file's string metadata.
     """
 
-    network: QNetwork
+    network: QMoveNetwork
     config: DQNConfig | None
     metadata: dict[str, str]
 
 
-def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], object]) -> Path:
+def _atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], object]) -> Path:
     """Write a file through ``write(fileobj)`` to a temporary file, then rename it.
 
     Raises:
@@ -96,7 +95,7 @@ def _read_bytes(path: str | os.PathLike[str]) -> bytes:
 # ------------------------------------------------------------------- models
 def save_model(
     path: str | os.PathLike[str],
-    network: QNetwork,
+    network: QMoveNetwork,
     config: DQNConfig | None = None,
     metadata: dict[str, str] | None = None,
 ) -> Path:
@@ -131,10 +130,10 @@ def save_model(
     )
     tensors = {k: v.detach().cpu().contiguous() for k, v in network.state_dict().items()}
     blob = save(tensors, metadata=meta)
-    return atomic_write(path, lambda fh: fh.write(blob))
+    return _atomic_write(path, lambda fh: fh.write(blob))
 
 
-def _config_mismatch(config: DQNConfig | None, net: QNetwork) -> str | None:
+def _config_mismatch(config: DQNConfig | None, net: QMoveNetwork) -> str | None:
     """How ``config`` contradicts ``net``'s action count or image size, or ``None``."""
     if config is None or (config.n_actions, config.image_size) == (net.n_actions, net.image_size):
         return None
@@ -144,14 +143,14 @@ def _config_mismatch(config: DQNConfig | None, net: QNetwork) -> str | None:
     )
 
 
-def _build_network(n_actions: Any, image_size: Any, source: str) -> QNetwork:
+def _build_network(n_actions: Any, image_size: Any, source: str) -> QMoveNetwork:
     try:
-        return QNetwork(int(n_actions), int(image_size))
+        return QMoveNetwork(int(n_actions), int(image_size))
     except (TypeError, ValueError, ConfigurationError) as exc:
         raise CheckpointError(f"{source}: bad architecture metadata: {exc}") from exc
 
 
-def _load_weights(network: QNetwork, tensors: dict[str, Any], source: str) -> None:
+def _load_weights(network: QMoveNetwork, tensors: dict[str, Any], source: str) -> None:
     expected = network.state_dict()
     if not isinstance(tensors, dict):
         raise CheckpointError(f"{source} carries no network weights (got {type(tensors).__name__})")
@@ -230,7 +229,7 @@ def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu")
     return LoadedModel(_to_device(net, device), config, meta)
 
 
-def _to_device(net: QNetwork, device: str | torch.device) -> QNetwork:
+def _to_device(net: QMoveNetwork, device: str | torch.device) -> QMoveNetwork:
     from lapctl.policies.dqn.agent import resolve_device  # ConfigurationError for a bad one
 
     return net.to(resolve_device(device)).eval()
@@ -252,7 +251,7 @@ def _safetensors_metadata(data: bytes) -> dict[str, str]:
 def save_training_state(path: str | os.PathLike[str], state: dict[str, Any]) -> Path:
     """Save a training checkpoint (tensors, numbers, strings) atomically."""
     payload = dict(state, format=TRAINING_FORMAT, version=FORMAT_VERSION)
-    return atomic_write(path, lambda fh: torch.save(payload, fh))
+    return _atomic_write(path, lambda fh: torch.save(payload, fh))
 
 
 def _torch_load(data: bytes, source: str) -> dict[str, Any]:
@@ -302,7 +301,7 @@ def save_arrays(path: str | os.PathLike[str], arrays: dict[str, np.ndarray]) -> 
         if np.asarray(arr).dtype == object:
             raise CheckpointError(f"array {name!r} has dtype object; only numeric arrays are saved")
     payload: dict[str, Any] = dict(arrays)
-    return atomic_write(path, lambda fh: np.savez(fh, **payload))
+    return _atomic_write(path, lambda fh: np.savez(fh, **payload))
 
 
 def load_arrays(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:

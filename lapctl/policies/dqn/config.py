@@ -45,6 +45,21 @@ LOSSES: tuple[str, ...] = ("mse", "huber")
 PRECISIONS: tuple[str, ...] = ("fp32", "bf16")
 
 
+#: Fields of earlier versions' configs that :meth:`DQNConfig.from_dict` drops.
+_RETIRED_FIELDS: frozenset[str] = frozenset(
+    {
+        "checkpoint_every",
+        "checkpoint_replay",
+        "snapshot_every",
+        "tensorboard",
+        "prioritized_replay",
+        "priority_alpha",
+        "priority_beta_start",
+        "priority_beta_steps",
+        "priority_epsilon",
+    }
+)
+
 #: Largest ``image_size`` a config or a model may name (the paper's is 128).
 MAX_IMAGE_SIZE = 1024
 
@@ -88,20 +103,8 @@ class DQNConfig:
             disables clipping.
         move_loss_weight: Weight of the move head's cross-entropy against the
             threshold decision's labels; 0 leaves the move head untrained.
-        checkpoint_every: Episodes between two checkpoints (one is always
-            written at the end).
-        snapshot_every: Keep the online network's weights every this many
-            episodes as ``snapshots/ep<episode>.safetensors`` in the run folder
-            (about 1.7 MB each, loadable like the final model), so that a stage
-            of the run can be chosen afterwards by evaluating it; 0 (both
-            presets): none. It does not change what the run learns.
-        checkpoint_replay: Store the replay buffer's contents with each
-            checkpoint, so that ``resume`` continues exactly; when ``False``
-            a resumed run starts with an empty buffer and waits
-            ``learning_starts`` steps again.
         num_threads: ``torch.set_num_threads`` for training; ``None`` keeps
             torch's default.
-        tensorboard: Also write TensorBoard event files.
         failed_start_replay: Probability that an episode starts again from a
             start state an earlier episode of the run failed from, instead of
             a fresh one: a simple form of prioritised level replay (Jiang et
@@ -146,19 +149,6 @@ class DQNConfig:
             float32). On a CPU with AMX or AVX-512 BF16 units the
             convolutions run on them; elsewhere bf16 may be slower than fp32.
             Acting always runs in float32.
-        prioritized_replay: Sample transitions by their TD error
-            (proportional prioritised replay, Schaul et al., 2016; see
-            :class:`~lapctl.policies.dqn.PrioritizedReplayBuffer`) instead of
-            uniformly.
-        priority_alpha: Prioritisation exponent ``α`` in ``(0, 1]``.
-        priority_beta_start: Importance-sampling exponent ``β`` at step 0,
-            raised linearly to 1 over ``priority_beta_steps`` environment
-            steps (a schedule in steps, like ε's, so that extending a run with
-            ``--resume`` does not change its past).
-        priority_beta_steps: Environment steps of that rise (0: ``β`` = 1
-            throughout).
-        priority_epsilon: Added to every absolute TD error (``> 0``), so that
-            no transition's probability falls to zero.
     """
 
     preset: str = "paper"
@@ -183,21 +173,12 @@ class DQNConfig:
     loss: str = "mse"
     max_grad_norm: float | None = None
     move_loss_weight: float = 1.0
-    checkpoint_every: int = 100
-    checkpoint_replay: bool = True
-    snapshot_every: int = 0
     num_threads: int | None = None
-    tensorboard: bool = False
     failed_start_replay: float = 0.0
     hard_start_fraction: float = 0.0
     random_warmup: bool = False
     feature_loss_weight: float = 0.0
     precision: str = "fp32"
-    prioritized_replay: bool = False
-    priority_alpha: float = 0.6
-    priority_beta_start: float = 0.4
-    priority_beta_steps: int = 20000
-    priority_epsilon: float = 0.01
 
     def __post_init__(self) -> None:
         _check_choice(self.task, TASKS, "task")
@@ -220,9 +201,6 @@ class DQNConfig:
         _check_int(self.target_update_every, "target_update_every", 1)
         _check_int(self.epsilon_decay_steps, "epsilon_decay_steps", 0)
         _check_int(self.n_step, "n_step", 1)
-        _check_int(self.priority_beta_steps, "priority_beta_steps", 0)
-        _check_int(self.checkpoint_every, "checkpoint_every", 1)
-        _check_int(self.snapshot_every, "snapshot_every", 0)
         if self.num_threads is not None:
             _check_int(self.num_threads, "num_threads", 1)
         _check_float(self.learning_rate, "learning_rate", low=0.0, low_open=True)
@@ -247,9 +225,6 @@ class DQNConfig:
                 raise ConfigurationError(
                     f"{field.name} must be true or false, got {getattr(self, field.name)!r}"
                 )
-        _check_float(self.priority_alpha, "priority_alpha", low=0.0, high=1.0, low_open=True)
-        _check_float(self.priority_beta_start, "priority_beta_start", low=0.0, high=1.0)
-        _check_float(self.priority_epsilon, "priority_epsilon", low=0.0, low_open=True)
         if self.max_grad_norm is not None:
             _check_float(self.max_grad_norm, "max_grad_norm", low=0.0, low_open=True)
         if self.batch_size > self.replay_capacity:
@@ -262,18 +237,6 @@ class DQNConfig:
     def n_actions(self) -> int:
         """Discrete actions of the task: 6 for recovery, 7 (with hold) for tracking."""
         return 6 if self.task == "recover" else 7
-
-    def priority_beta(self, step: int) -> float:
-        """Importance-sampling exponent ``β`` after ``step`` environment steps (linear to 1).
-
-        >>> cfg = DQNConfig.from_preset("improved", prioritized_replay=True)
-        >>> cfg.priority_beta(0), cfg.priority_beta(cfg.priority_beta_steps)
-        (0.4, 1.0)
-        """
-        if self.priority_beta_steps <= 0:
-            return 1.0
-        frac = min(max(step, 0) / self.priority_beta_steps, 1.0)
-        return self.priority_beta_start + frac * (1.0 - self.priority_beta_start)
 
     def epsilon(self, step: int) -> float:
         """Exploration probability after ``step`` environment steps (linear decay).
@@ -325,16 +288,29 @@ class DQNConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> DQNConfig:
-        """Inverse of :meth:`to_dict`.
+        """Inverse of :meth:`to_dict`; also reads the configs of earlier versions.
+
+        Fields that earlier versions had are dropped: ``checkpoint_every``,
+        ``checkpoint_replay``, ``snapshot_every`` and ``tensorboard`` (now
+        :mod:`~lapctl.policies.dqn.callbacks` settings; they never changed what
+        a run learned), and ``prioritized_replay`` with its ``priority_*``
+        settings when it is off (the prioritised replay buffer was removed).
 
         Raises:
-            ConfigurationError: When ``data`` is not a mapping of known fields.
+            ConfigurationError: When ``data`` is not a mapping of known fields,
+                or it asks for prioritised replay.
         """
         if not isinstance(data, dict):
             raise ConfigurationError(f"a DQN config must be a dict, got {type(data).__name__}")
         if not all(isinstance(k, str) for k in data):
             raise ConfigurationError(f"a DQN config's keys must be field names, got {list(data)!r}")
-        return cls().with_overrides(**data)
+        if data.get("prioritized_replay", False) is not False:
+            raise ConfigurationError(
+                "this config asks for prioritized_replay, which lapctl no longer has (the "
+                "prioritised replay buffer was removed: no recorded result used it)"
+            )
+        kept = {k: v for k, v in data.items() if k not in _RETIRED_FIELDS}
+        return cls().with_overrides(**kept)
 
     @classmethod
     def from_json(cls, text: str) -> DQNConfig:

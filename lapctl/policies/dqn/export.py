@@ -1,32 +1,30 @@
 """The DQN network as an ONNX graph, and acting through ONNX Runtime.
 
-:func:`to_onnx` writes the network of Table 1 as an ONNX graph built node by
-node from the trained weights (no tracing, no exporter): uint8 frames
-``(B, H, W, 3)`` in, exactly as the envs render them; the Q values
+:func:`to_onnx` exports :class:`~lapctl.policies.dqn.network.QMoveNetwork`
+with torch's own exporter (``torch.onnx.export``, the ``torch.export``-based
+one, which needs the ``onnxscript`` package) on a thin wrapper module: uint8
+frames ``(B, H, W, 3)`` in, exactly as the envs render them; the Q values
 ``(B, n_actions)`` and the move head's logits ``(B, 2)`` out. The graph is
-the network's own computation: the 1/255 scaling folded into the first
-convolution's weights, five blocks of conv 3×3 → ReLU → max-pool 2×2 (ReLU
-before the pooling is the same function as after it), then the two heads
-joined as in :meth:`QNetwork.forward <lapctl.policies.dqn.network.QNetwork.forward>`.
+the module's own forward, traced, so there is no second description of the
+network to keep in step with it.
 
-:class:`OnnxNetwork` runs such a graph on ONNX Runtime's CPU kernels. For one
-frame at a time on one core it takes about 0.6 of torch's time on an AVX2
-CPU (``benchmarks/dqn_precision.py``, the docs' *The learned controller*
-page): torch's eager calls cost several microseconds each, and its
-convolutions at batch 1 are not its fastest. The outputs agree with torch's
-to about 1e-5 (float32 sums in another order), so on a near tie between two
-actions the two can choose differently. ``DQNPolicy(runtime="onnxruntime")``
+:class:`OnnxNetwork` runs such a graph on ONNX Runtime's CPU kernels, which
+for one frame at a time on one core take less time than torch's eager calls
+(``benchmarks/dqn_precision.py``; the docs' *The learned controller* page
+gives the recorded figures). The outputs agree with torch's to about 1e-5
+(float32 sums in another order), so on a near tie between two actions the two
+can choose differently. ``DQNController(runtime="onnxruntime")``
 (``make_policy("dqn", runtime="onnxruntime")``) acts through it;
 :func:`export_onnx` and ``lapctl export`` write the graph to a file for use
 outside lapctl (any ONNX runtime, C++ included).
 
-Needs the ``onnx`` extra (``pip install 'lapctl[onnx]'``: the ``onnx`` and
-``onnxruntime`` packages); without it these functions raise a
-:class:`~lapctl.errors.ConfigurationError` that says so.
+Needs the ``onnx`` extra (``pip install 'lapctl[onnx]'``: the ``onnx``,
+``onnxscript`` and ``onnxruntime`` packages); without it these functions raise
+a :class:`~lapctl.errors.ConfigurationError` that says so.
 
->>> from lapctl.policies.dqn.network import QNetwork
+>>> from lapctl.policies.dqn.network import QMoveNetwork
 >>> import numpy as np, torch
->>> net = QNetwork(n_actions=6, image_size=32)
+>>> net = QMoveNetwork(n_actions=6, image_size=32)
 >>> onnx_net = OnnxNetwork(to_onnx(net))
 >>> q, move_logits = onnx_net(np.zeros((2, 32, 32, 3), np.uint8))
 >>> q.shape, move_logits.shape
@@ -39,8 +37,12 @@ True
 
 from __future__ import annotations
 
+import copy
 import hashlib
+import importlib
+import logging
 import os
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -60,26 +62,25 @@ __all__ = [
     "OnnxNetwork",
 ]
 
-#: What can run the network when acting (``DQNPolicy``'s ``runtime``): torch,
-#: ONNX Runtime (:class:`OnnxNetwork`) or lapctl's own AVX2 kernels
-#: (:class:`~lapctl.policies.dqn.native.NativeNetwork`).
-RUNTIMES: tuple[str, ...] = ("torch", "onnxruntime", "native")
+#: What can run the network when acting (``DQNController``'s ``runtime``):
+#: torch, or ONNX Runtime (:class:`OnnxNetwork`).
+RUNTIMES: tuple[str, ...] = ("torch", "onnxruntime")
 
-#: The ONNX operator set of the exported graph (Conv, Relu, MaxPool, Gemm and
-#: Split with sizes as an input are all in opset 13 and later).
-ONNX_OPSET: int = 17
+#: The ONNX operator set of the exported graph.
+ONNX_OPSET: int = 18
 
 #: The graph's input and outputs, by name.
 _INPUT, _Q, _MOVE = "frames", "q", "move_logits"
 
-_EXTRA_HINT = "pip install 'lapctl[onnx]' (the onnx and onnxruntime packages)"
+_EXTRA_HINT = "pip install 'lapctl[onnx]' (the onnx, onnxscript and onnxruntime packages)"
 
 
 def onnx_available() -> bool:
-    """Whether the ``onnx`` and ``onnxruntime`` packages can be imported."""
+    """Whether the ``onnx``, ``onnxscript`` and ``onnxruntime`` packages can be imported."""
     try:
         import onnx  # noqa: F401
         import onnxruntime  # noqa: F401
+        import onnxscript  # noqa: F401
     except ImportError:
         return False
     return True
@@ -88,11 +89,9 @@ def onnx_available() -> bool:
 def check_runtime(runtime: Any, precision: Any = "fp32", name: str = "runtime") -> None:
     """ConfigurationError unless ``runtime`` can run the network in ``precision`` here.
 
-    ``runtime`` must be one of :data:`RUNTIMES`; ``"onnxruntime"`` and
-    ``"native"`` run float32 only; ``"onnxruntime"`` needs the ``onnx`` extra,
-    ``"native"`` the compiled module and an AVX2/FMA CPU
-    (:func:`~lapctl.policies.dqn.native.native_available`). ``name`` is what
-    the message calls the option (``"--dqn-runtime"``, ``"dqn_runtime"``, ...).
+    ``runtime`` must be one of :data:`RUNTIMES`; ``"onnxruntime"`` runs
+    float32 only and needs the ``onnx`` extra. ``name`` is what the message
+    calls the option (``"--dqn-runtime"``, ``"dqn_runtime"``, ...).
     """
     if runtime not in RUNTIMES:
         raise ConfigurationError(
@@ -103,85 +102,21 @@ def check_runtime(runtime: Any, precision: Any = "fp32", name: str = "runtime") 
             raise ConfigurationError(f"{name} 'onnxruntime' runs float32 only (precision 'fp32')")
         if not onnx_available():
             raise ConfigurationError(f"{name} 'onnxruntime' needs {_EXTRA_HINT}")
-    if runtime == "native":
-        from lapctl.policies.dqn.native import native_available
-
-        if precision != "fp32":
-            raise ConfigurationError(f"{name} 'native' runs float32 only (precision 'fp32')")
-        ok, why = native_available()
-        if not ok:
-            raise ConfigurationError(f"{name} 'native' cannot run here: {why}")
 
 
-def check_frames(frames: Any, size: int, who: str) -> np.ndarray:
-    """``frames`` as an array, or a VisionError unless uint8 ``(B, size, size, 3)``, B >= 1."""
-    frames = np.asarray(frames)
-    if (
-        frames.dtype != np.uint8
-        or frames.ndim != 4
-        or frames.shape[1:] != (size, size, 3)
-        or frames.shape[0] < 1
-    ):
-        raise VisionError(
-            f"{who} expects uint8 frames of shape (B, {size}, {size}, 3), B >= 1, "
-            f"got {frames.dtype} {frames.shape}"
-        )
-    return frames
-
-
-def _import_onnx() -> Any:
+def _import(name: str, why: str) -> Any:
     try:
-        import onnx
+        return importlib.import_module(name)
     except ImportError as exc:
-        raise ConfigurationError(f"ONNX export needs the onnx package: {_EXTRA_HINT}") from exc
-    return onnx
-
-
-def _import_onnxruntime() -> Any:
-    try:
-        import onnxruntime
-    except ImportError as exc:
-        raise ConfigurationError(
-            f"runtime 'onnxruntime' needs the onnxruntime package: {_EXTRA_HINT}"
-        ) from exc
-    return onnxruntime
-
-
-class FramesNetwork:
-    """What :class:`OnnxNetwork` and the native network share: checked uint8 frames in.
-
-    Subclasses set :attr:`image_size`, :attr:`n_actions` and ``_who`` (the
-    name the error gives) and implement :meth:`_run`.
-    """
-
-    image_size: int
-    n_actions: int
-    _who: str = "the network"
-
-    def __call__(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Q values ``(B, n_actions)`` and move logits ``(B, 2)`` (float32) of uint8 frames.
-
-        Raises:
-            VisionError: When ``frames`` is not uint8 ``(B, S, S, 3)`` of the
-                network's size.
-        """
-        return self._run(check_frames(frames, self.image_size, self._who))
-
-    def _run(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`__call__` on frames already checked (the policy's path)."""
-        raise NotImplementedError
-
-
-def _array(t: Any) -> np.ndarray:
-    """A float32 numpy copy of a torch tensor (any device)."""
-    return np.ascontiguousarray(t.detach().float().cpu().numpy(), dtype=np.float32)
+        raise ConfigurationError(f"{why} needs the {name} package: {_EXTRA_HINT}") from exc
 
 
 def to_onnx(network: Any, metadata: Mapping[str, str] | None = None) -> bytes:
-    """The serialised ONNX model of ``network`` (a :class:`~lapctl.policies.dqn.network.QNetwork`).
+    """The serialised ONNX model of ``network`` (a :class:`~lapctl.policies.dqn.network.QMoveNetwork`).
 
-    The batch dimension is free (named ``batch``); height and width are the
-    network's ``image_size``.
+    Exported with ``torch.onnx.export`` from the network's own forward (on a
+    copy in eval mode, on the CPU). The batch dimension is free (named
+    ``batch``); height and width are the network's ``image_size``.
 
     Args:
         network: The network; its current weights are copied into the graph.
@@ -189,92 +124,80 @@ def to_onnx(network: Any, metadata: Mapping[str, str] | None = None) -> bytes:
             where the weights came from.
 
     Raises:
-        ConfigurationError: When ``network`` is not a ``QNetwork``, its
+        ConfigurationError: When ``network`` is not a ``QMoveNetwork``, its
             weights are not finite, ``metadata`` is not a mapping of strings,
-            or the ``onnx`` package is missing.
+            a package of the ``onnx`` extra is missing, or the export fails.
     """
-    from lapctl.policies.dqn.network import QNetwork
+    import torch
 
-    if not isinstance(network, QNetwork):
-        raise ConfigurationError(f"network must be a QNetwork, got {type(network).__name__}")
+    from lapctl.policies.dqn.network import QMoveNetwork
+
+    if not isinstance(network, QMoveNetwork):
+        raise ConfigurationError(f"network must be a QMoveNetwork, got {type(network).__name__}")
     meta = dict(metadata or {})
     if not all(isinstance(k, str) and isinstance(v, str) for k, v in meta.items()):
         raise ConfigurationError("metadata must map strings to strings")
-    onnx = _import_onnx()
-    helper, numpy_helper = onnx.helper, onnx.numpy_helper
-    import torch
-
-    initializers: list[Any] = []
-
-    def constant(name: str, value: np.ndarray) -> str:
-        if not np.all(np.isfinite(value)):
+    for name, p in network.named_parameters():
+        if not bool(torch.isfinite(p).all()):
             raise ConfigurationError(f"the network's {name} are not all finite")
-        initializers.append(numpy_helper.from_array(value, name))
-        return name
-
+    onnx = _import("onnx", "ONNX export")
+    _import("onnxscript", "ONNX export")
+    wrapper = _frames_to_outputs(network)
     size = network.image_size
-    nodes = [
-        helper.make_node("Cast", [_INPUT], ["pixels"], to=onnx.TensorProto.FLOAT),
-        helper.make_node("Transpose", ["pixels"], ["x0"], perm=[0, 3, 1, 2]),
-    ]
-    x = "x0"
-    with torch.no_grad():
-        for i, conv in enumerate(network._convs):
-            weight = _array(conv.weight)
-            if i == 0:
-                weight = weight / np.float32(255.0)  # the network's 1/255, folded
-            w = constant(f"conv{i}.weight", weight)
-            b = constant(f"conv{i}.bias", _array(conv.bias))
-            nodes += [
-                helper.make_node(
-                    "Conv", [x, w, b], [f"conv{i}"], kernel_shape=[3, 3], pads=[1, 1, 1, 1]
-                ),
-                helper.make_node("Relu", [f"conv{i}"], [f"relu{i}"]),
-                helper.make_node(
-                    "MaxPool", [f"relu{i}"], [f"pool{i}"], kernel_shape=[2, 2], strides=[2, 2]
-                ),
-            ]
-            x = f"pool{i}"
-        w1, b1, w2, b2 = (_array(t) for t in network._joined_heads())
-    n = network.n_actions
-    nodes += [
-        helper.make_node("Flatten", [x], ["features"], axis=1),
-        helper.make_node(
-            "Gemm", ["features", constant("heads.0.weight", w1), constant("heads.0.bias", b1)],
-            ["hidden"], transB=1,
-        ),
-        helper.make_node("Relu", ["hidden"], ["hidden_relu"]),
-        helper.make_node(
-            "Gemm", ["hidden_relu", constant("heads.1.weight", w2), constant("heads.1.bias", b2)],
-            ["heads"], transB=1,
-        ),
-        helper.make_node(
-            "Split", ["heads", constant("split", np.array([n, 2], np.int64))], [_Q, _MOVE], axis=1
-        ),
-    ]  # fmt: skip
-    graph = helper.make_graph(
-        nodes,
-        "lapctl_dqn",
-        [helper.make_tensor_value_info(_INPUT, onnx.TensorProto.UINT8, ["batch", size, size, 3])],
-        [
-            helper.make_tensor_value_info(_Q, onnx.TensorProto.FLOAT, ["batch", n]),
-            helper.make_tensor_value_info(_MOVE, onnx.TensorProto.FLOAT, ["batch", 2]),
-        ],
-        initializer=initializers,
-    )
-    model = helper.make_model(
-        graph,
-        opset_imports=[helper.make_opsetid("", ONNX_OPSET)],
-        producer_name="lapctl",
-        doc_string="Yu et al. (2022), Table 1: uint8 frames (B, H, W, 3) -> q, move_logits",
-    )
-    model.ir_version = min(model.ir_version, 9)  # readable by ONNX Runtime 1.16 and later
-    helper.set_model_props(
-        model,
-        {**meta, "lapctl.n_actions": str(n), "lapctl.image_size": str(size)},
-    )
+    example = (torch.zeros(2, size, size, 3, dtype=torch.uint8),)  # batch 2: not specialised
+    with warnings.catch_warnings():
+        # torch's exporter warns of a deprecation inside torch itself (not actionable here)
+        warnings.filterwarnings("ignore", message=".*LeafSpec.*")
+        quiet = logging.getLogger("torch.onnx._internal.exporter._registration")
+        level = quiet.level
+        quiet.setLevel(logging.ERROR)  # "torchvision is not installed": no torchvision ops here
+        try:
+            program = torch.onnx.export(
+                wrapper,
+                example,
+                input_names=[_INPUT],
+                output_names=[_Q, _MOVE],
+                dynamic_shapes=({0: torch.export.Dim("batch")},),
+                opset_version=ONNX_OPSET,
+                dynamo=True,
+                optimize=True,
+                verbose=False,
+            )
+        except Exception as exc:  # torch raises its own exporter errors
+            raise ConfigurationError(f"torch.onnx.export failed: {exc}") from exc
+        finally:
+            quiet.setLevel(level)
+    if program is None:  # only without dynamo; here for the type checker
+        raise ConfigurationError("torch.onnx.export returned no program")
+    model = program.model_proto
+    model.producer_name = "lapctl"
+    model.doc_string = "Yu et al. (2022), Table 1: uint8 frames (B, H, W, 3) -> q, move_logits"
+    props = {**meta, "lapctl.n_actions": str(network.n_actions), "lapctl.image_size": str(size)}
+    del model.metadata_props[:]
+    onnx.helper.set_model_props(model, props)
     onnx.checker.check_model(model)
     return bytes(model.SerializeToString())
+
+
+def _frames_to_outputs(network: Any) -> Any:
+    """A copy of ``network`` (eval mode, CPU) returning the tuple ``(q, move_logits)``.
+
+    The thin wrapper the exporter traces (it needs plain tensors out, not the
+    network's named tuple). Made here, not at import, so that this module
+    does not import torch.
+    """
+    from torch import nn
+
+    class FramesToOutputs(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.network = copy.deepcopy(network).cpu().float()
+
+        def forward(self, frames: Any) -> tuple[Any, Any]:
+            out = self.network(frames)
+            return out.q, out.move_logits
+
+    return FramesToOutputs().eval()
 
 
 def export_onnx(
@@ -343,7 +266,7 @@ def _check_against_torch(network: Any, onnx_net: OnnxNetwork, tolerance: float =
         )
 
 
-class OnnxNetwork(FramesNetwork):
+class OnnxNetwork:
     """An exported DQN network on ONNX Runtime's CPU kernels.
 
     Args:
@@ -363,12 +286,10 @@ class OnnxNetwork(FramesNetwork):
         ConfigurationError: For a bad thread count or a missing package.
     """
 
-    _who = "the ONNX network"
-
     def __init__(self, model: bytes | str | os.PathLike[str], num_threads: int = 1) -> None:
         if isinstance(num_threads, bool) or not isinstance(num_threads, int) or num_threads < 1:
             raise ConfigurationError(f"num_threads must be an integer >= 1, got {num_threads!r}")
-        ort = _import_onnxruntime()
+        ort = _import("onnxruntime", "runtime 'onnxruntime'")
         if isinstance(model, (bytes, bytearray)):
             data, source = bytes(model), "the ONNX model"
         elif isinstance(model, (str, os.PathLike)):
@@ -417,6 +338,27 @@ class OnnxNetwork(FramesNetwork):
         self.n_actions: int = int(outputs[0].shape[1])
         self.metadata: dict[str, str] = dict(self._session.get_modelmeta().custom_metadata_map)
         self._outputs = [_Q, _MOVE]
+
+    def __call__(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Q values ``(B, n_actions)`` and move logits ``(B, 2)`` (float32) of uint8 frames.
+
+        Raises:
+            VisionError: When ``frames`` is not uint8 ``(B, S, S, 3)`` of the
+                network's size, B >= 1.
+        """
+        frames = np.asarray(frames)
+        size = self.image_size
+        if (
+            frames.dtype != np.uint8
+            or frames.ndim != 4
+            or frames.shape[1:] != (size, size, 3)
+            or frames.shape[0] < 1
+        ):
+            raise VisionError(
+                f"the ONNX network expects uint8 frames of shape (B, {size}, {size}, 3), B >= 1, "
+                f"got {frames.dtype} {frames.shape}"
+            )
+        return self._run(frames)
 
     def _run(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`__call__` on frames already checked (the policy's path)."""

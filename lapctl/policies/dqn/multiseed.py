@@ -14,17 +14,14 @@
     return over the last 100 episodes, wall time; the mean and spread of the
     final success rate over the seeds; the back-end, commit and machine.
 
-Two back-ends run the seeds:
-
-``"local"``
-    A process pool (``spawn`` context) of ``workers`` processes, one torch
-    thread each; ``workers=1`` trains the seeds one after the other in this
-    process.
-``"ray"``
-    One Ray task per seed (``num_cpus=1``); a local Ray with ``workers`` CPUs
-    unless ``address`` names a running cluster. On a cluster the run folders
-    are written by the node that trains the seed, so ``out_dir`` must lie on
-    a file system that every node shares.
+The seeds run on the evaluation runner's back-ends
+(:func:`lapctl.evaluation.backends.run_tasks`): ``"local"``, a process pool of
+``workers`` processes (``workers=1`` trains the seeds one after the other in
+this process), or ``"ray"``, one Ray task per seed. On a Ray cluster the run
+folders are written by the node that trains the seed, so ``out_dir`` must lie
+on a file system that every node shares. Each seed's run checkpoints through
+a :class:`~lapctl.policies.dqn.callbacks.CheckpointCallback` of the settings
+given.
 
 A run is a function of its configuration and its seed alone (the trainer
 derives every random stream from the seed), and every worker trains with the
@@ -38,23 +35,18 @@ is imported when the Ray back-end is asked for.
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import os
 import statistics
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from lapctl._provenance import git_commit, machine_info
-from lapctl.errors import (
-    CheckpointError,
-    ConfigurationError,
-    LapctlError,
-    MissingDependencyError,
-)
+from lapctl import _provenance
+from lapctl._files import atomic_write_file
+from lapctl.errors import CheckpointError, ConfigurationError, MissingDependencyError
+from lapctl.evaluation.backends import BACKENDS, run_tasks
 from lapctl.policies.dqn.config import DQNConfig
 
 __all__ = [
@@ -67,9 +59,6 @@ __all__ = [
     "train_one_seed",
     "train_seeds",
 ]
-
-BACKENDS: tuple[str, ...] = ("local", "ray")
-_POLL_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -84,7 +73,8 @@ class SeedJob:
             the configured one).
         device: ``"cpu"`` or ``"cuda"``.
         num_threads: torch threads of the worker.
-        progress: Show the trainer's own progress bar (sequential runs only).
+        checkpoint_every: Episodes between two checkpoints of the run.
+        snapshot_every: Episodes between two snapshots (0: none).
         git_commit: The commit the multi-seed run started from, recorded on
             every seed's card (``None``: each trainer reads HEAD).
     """
@@ -95,7 +85,8 @@ class SeedJob:
     episodes: int | None = None
     device: str = "cpu"
     num_threads: int = 1
-    progress: bool = False
+    checkpoint_every: int = 100
+    snapshot_every: int = 0
     git_commit: str | None = None
 
 
@@ -191,6 +182,7 @@ def train_one_seed(job: SeedJob) -> SeedRun:
     """Train (or resume) one seed's run; the function every worker calls."""
     import torch
 
+    from lapctl.policies.dqn.callbacks import CheckpointCallback
     from lapctl.policies.dqn.trainer import Trainer
 
     os.environ["OMP_NUM_THREADS"] = str(job.num_threads)
@@ -200,7 +192,6 @@ def train_one_seed(job: SeedJob) -> SeedRun:
             job.out_dir,
             episodes=job.episodes,
             device=job.device,
-            progress=job.progress,
             git_commit=job.git_commit,
         )
     else:
@@ -210,10 +201,11 @@ def train_one_seed(job: SeedJob) -> SeedRun:
             job.out_dir,
             seed=job.seed,
             device=job.device,
-            progress=job.progress,
             git_commit=job.git_commit,
         )
-    result = trainer.train()
+    result = trainer.train(
+        callbacks=[CheckpointCallback(job.checkpoint_every, snapshot_every=job.snapshot_every)]
+    )
     return SeedRun(
         seed=job.seed,
         out_dir=str(result.out_dir),
@@ -225,14 +217,6 @@ def train_one_seed(job: SeedJob) -> SeedRun:
         wall_s=round(result.wall_s, 3),
         model_path=str(result.model_path),
     )
-
-
-def _logged_episodes(out_dir: str) -> int:
-    try:
-        with open(Path(out_dir) / "log.csv", "rb") as fh:
-            return max(sum(1 for _ in fh) - 1, 0)
-    except OSError:
-        return 0
 
 
 def _check_folders(jobs: Sequence[SeedJob], resume: bool) -> None:
@@ -248,62 +232,9 @@ def _check_folders(jobs: Sequence[SeedJob], resume: bool) -> None:
             )
 
 
-def _run_local(
-    jobs: Sequence[SeedJob],
-    workers: int,
-    tick: Callable[[], None],
-) -> list[SeedRun]:
-    if workers == 1:
-        runs = []
-        for job in jobs:
-            runs.append(train_one_seed(job))
-            tick()
-        return runs
-    ctx = mp.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
-    try:
-        futures: list[Future[SeedRun]] = [pool.submit(train_one_seed, j) for j in jobs]
-        pending = set(futures)
-        while pending:
-            _, pending = wait(pending, timeout=_POLL_S, return_when=FIRST_COMPLETED)
-            tick()
-        return [f.result() for f in futures]
-    finally:
-        # seeds not started yet are dropped; a failed seed does not stop the others' runs
-        pool.shutdown(wait=True, cancel_futures=True)
-
-
-def _run_ray(
-    jobs: Sequence[SeedJob],
-    workers: int,
-    address: str | None,
-    tick: Callable[[], None],
-) -> list[SeedRun]:
-    from lapctl.evaluation.ray_session import ray_session
-
-    with ray_session(workers, address) as ray:
-        remote = ray.remote(num_cpus=1, max_retries=0)(train_one_seed)
-        refs = [remote.remote(j) for j in jobs]
-        pending = list(refs)
-        while pending:
-            _, pending = ray.wait(pending, num_returns=len(pending), timeout=_POLL_S)
-            tick()
-        try:
-            return list(ray.get(refs))
-        except ray.exceptions.RayTaskError as exc:
-            if isinstance(exc.cause, LapctlError):  # one clear line, not a remote traceback
-                raise exc.cause from None
-            raise
-
-
-def _git_commit() -> str | None:
-    return git_commit()
-
-
 def _write_json(path: Path, data: Any) -> None:
-    from lapctl.evaluation.report import atomic_write_text
-
-    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
+    text = json.dumps(data, indent=2, sort_keys=True) + "\n"
+    atomic_write_file(path, lambda fh: fh.write(text.encode()))
 
 
 def train_seeds(
@@ -316,9 +247,11 @@ def train_seeds(
     episodes: int | None = None,
     device: str = "cpu",
     num_threads: int = 1,
-    progress: bool = True,
     curve_window: int = 100,
     command: str | None = None,
+    checkpoint_every: int = 100,
+    snapshot_every: int = 0,
+    on_seed_done: Callable[[SeedRun], None] | None = None,
 ) -> MultiSeedResult:
     """Train one run per seed in ``out_dir/seed_<s>/``, in parallel; plot and summarise.
 
@@ -335,10 +268,13 @@ def train_seeds(
         device: ``"cpu"`` or ``"cuda"``.
         num_threads: torch threads per worker (the same on every back-end, so
             that the back-ends agree).
-        progress: Show a progress bar over the episodes of all seeds.
         curve_window: Episodes per point of ``curves.png`` (shrunk to the
             shortest run when that is shorter).
         command: The command line to record in ``summary.json``.
+        checkpoint_every: Episodes between two checkpoints of each run.
+        snapshot_every: Episodes between two snapshots of each run (0: none).
+        on_seed_done: Called in this process with each seed's run as it ends
+            (e.g. to show progress).
 
     Returns:
         The runs, in the order of ``seeds``, and the written files.
@@ -353,7 +289,9 @@ def train_seeds(
         raise ConfigurationError(f"unknown backend {backend!r}; allowed: {', '.join(BACKENDS)}")
     if address is not None and backend != "ray":
         raise ConfigurationError("an address is only used with the ray backend")
-    commit = _git_commit()  # the code that trains, not whatever HEAD is when the seeds end
+    commit = (
+        _provenance.git_commit()
+    )  # the code that trains, not whatever HEAD is when the seeds end
     seeds = list(seeds)
     if not seeds:
         raise ConfigurationError("train_seeds needs at least one seed")
@@ -372,6 +310,9 @@ def train_seeds(
         raise ConfigurationError("episodes only applies when resuming (config=None)")
     if isinstance(curve_window, bool) or not isinstance(curve_window, int) or curve_window < 1:
         raise ConfigurationError(f"curve_window must be an integer >= 1, got {curve_window!r}")
+    from lapctl.policies.dqn.callbacks import CheckpointCallback
+
+    CheckpointCallback(checkpoint_every, snapshot_every=snapshot_every)  # refuse bad values now
     if backend == "ray":
         try:
             import ray  # noqa: F401
@@ -391,7 +332,8 @@ def train_seeds(
             episodes=episodes,
             device=device,
             num_threads=num_threads,
-            progress=False,
+            checkpoint_every=checkpoint_every,
+            snapshot_every=snapshot_every,
             git_commit=commit,
         )
         for s in seeds
@@ -402,32 +344,14 @@ def train_seeds(
     except OSError as exc:
         raise ConfigurationError(f"cannot write to --out {out}: {exc}") from exc
 
-    from tqdm import tqdm
-
-    total = config.episodes * len(seeds) if config is not None else None
-    bar = tqdm(
-        total=total,
-        desc=f"lapctl train ({len(seeds)} seeds, {backend})",
-        unit="ep",
-        disable=not progress,
-        dynamic_ncols=True,
-    )
-
-    def tick() -> None:
-        done = sum(_logged_episodes(j.out_dir) for j in jobs)
-        bar.update(done - bar.n)
+    def done(index: int, run: SeedRun) -> None:
+        if on_seed_done is not None:
+            on_seed_done(run)
 
     t0 = time.perf_counter()
-    if resume:
-        tick()  # start the bar at the episodes already logged
-    try:
-        if backend == "ray":
-            runs = _run_ray(jobs, workers, address, tick)
-        else:
-            runs = _run_local(jobs, workers, tick)
-        tick()
-    finally:
-        bar.close()
+    runs = run_tasks(
+        train_one_seed, jobs, backend=backend, workers=workers, address=address, on_result=done
+    )
     wall_s = time.perf_counter() - t0
 
     curves_path, window = _plot(out, runs, curve_window, config)
@@ -455,7 +379,7 @@ def train_seeds(
             "curves": None if curves_path is None else curves_path.name,
             "curve_window": window,
             "git_commit": commit,
-            "machine": machine_info(),
+            "machine": _provenance.machine_info(),
         },
     )
     return MultiSeedResult(out, tuple(runs), wall_s, curves_path, summary_path)

@@ -29,15 +29,14 @@ from lapctl.policies.dqn.checkpoint import load_model
 from lapctl.policies.dqn.config import DQNConfig
 from lapctl.policies.dqn.export import (
     RUNTIMES,
-    FramesNetwork,
     OnnxNetwork,
+    _check_against_torch,
     check_runtime,
     to_onnx,
 )
-from lapctl.policies.dqn.native import NativeNetwork
 
 __all__ = [
-    "DQNPolicy",
+    "DQNController",
     "DQNDecision",
     "DEFAULT_MODEL_PATH",
     "FINE_TUNED_MODEL_PATHS",
@@ -84,7 +83,7 @@ class DQNDecision:
         move: The move head's decision (``True``: the arm should move).
         move_probability: Softmax probability of *move*.
         q_values: Q values of all actions (float64 copy, unmasked).
-        blocked: Actions excluded for this frame (see :class:`DQNPolicy`).
+        blocked: Actions excluded for this frame (see :class:`DQNController`).
     """
 
     action: int
@@ -94,8 +93,12 @@ class DQNDecision:
     blocked: tuple[int, ...] = ()
 
 
-class DQNPolicy:
+class DQNController:
     """Greedy controller from a DQN model or training checkpoint.
+
+    Named a *controller* (what ``make_policy("dqn")`` returns) rather than
+    ``DQNPolicy``: in Stable-Baselines3 that name is the module holding the
+    Q network and its target, a part of the learner, not a controller.
 
     Reads the frame and, to rule out motions the arm cannot make, the joint
     positions ``info["q"]`` (proprioception); never ``info``'s ground truth of
@@ -133,33 +136,27 @@ class DQNPolicy:
         avoid_loops: Exclude actions already chosen in an identical state (see above).
         arm: The arm whose joint limits apply (the envs' default arm when ``None``).
         precision: ``"fp32"`` (the default: the numbers the model was
-            evaluated with), or ``"bf16"``: the convolutions in bfloat16 (see
-            :meth:`QNetwork.features <lapctl.policies.dqn.network.QNetwork.features>`),
-            about a quarter faster on a CPU with AVX-512 BF16 or AMX; on one
-            without, bfloat16 is emulated and acting is several times slower
-            (a ``RuntimeWarning`` says so; see
-            :func:`~lapctl.policies.dqn.agent.bf16_is_native`). The Q values move by a few thousandths, so a near tie
-            between two actions can go the other way; the docs' *The learned
-            controller* page gives the shipped model's success with each.
+            evaluated with), or ``"bf16"``: the network's forward under
+            ``torch.autocast`` in bfloat16 (the same module, its matrix
+            products and convolutions in bfloat16). On a CPU without
+            AVX-512 BF16 or AMX bfloat16 is emulated and acting is several
+            times slower (a ``RuntimeWarning`` says so; see
+            :func:`~lapctl.policies.dqn.agent.bf16_is_native`). The Q values
+            move by a few thousandths, so a near tie between two actions can
+            go the other way.
         runtime: ``"torch"`` (the default) or ``"onnxruntime"``: the network
-            exported to ONNX (:func:`~lapctl.policies.dqn.export.to_onnx`)
-            and run by ONNX Runtime on ``num_threads`` threads (1 when not
-            given), float32 on the CPU only. On an AVX2 CPU one frame takes
-            about 0.6 of torch's time; the Q values agree with torch's to
-            about 1e-5, so a near tie can go the other way. Needs the
-            ``onnx`` extra (``pip install 'lapctl[onnx]'``). Or
-            ``"native"``: lapctl's own AVX2/FMA kernels for this network
-            (:class:`~lapctl.policies.dqn.native.NativeNetwork`), one thread,
-            float32 on the CPU only: on an AVX2 CPU one frame takes about
-            0.4 of torch's time and 0.7 of ONNX Runtime's, with the same
-            agreement with torch. Needs an x86-64 CPU with AVX2/FMA and the
-            module built at install time (a C compiler).
+            exported to ONNX (:func:`~lapctl.policies.dqn.export.to_onnx`),
+            checked against torch on a seeded frame, and run by ONNX Runtime
+            on ``num_threads`` threads (1 when not given), float32 on the CPU
+            only. The Q values agree with torch's to about 1e-5, so a near
+            tie can go the other way. Needs the ``onnx`` extra
+            (``pip install 'lapctl[onnx]'``).
 
     Raises:
         CheckpointError: For a missing, corrupt, unsafe or foreign model file.
         ConfigurationError: For a bad device, thread count or runtime, or
-            ``"onnxruntime"`` or ``"native"`` with another precision or
-            device, or without its package (module, CPU support).
+            ``"onnxruntime"`` with another precision or device, or without
+            its packages.
     """
 
     def __init__(
@@ -205,15 +202,17 @@ class DQNPolicy:
         self.mask_blocked = mask_blocked
         self.precision = precision
         self.runtime = runtime
-        # the network outside torch (ONNX Runtime or the native kernels), when not torch
-        self._outside: FramesNetwork | None = None
+        self._autocast = torch.autocast(
+            self.device.type, dtype=torch.bfloat16, enabled=precision == "bf16"
+        )
+        # the network on ONNX Runtime, when not torch
+        self._onnx: OnnxNetwork | None = None
         if runtime == "onnxruntime":
-            self._outside = OnnxNetwork(
+            self._onnx = OnnxNetwork(
                 to_onnx(self.network, {"lapctl.source": self.model_path.name}),
                 num_threads=num_threads or 1,
             )
-        elif runtime == "native":
-            self._outside = NativeNetwork(self.network)
+            _check_against_torch(self.network, self._onnx)
         self._arm = arm
         self._limits: tuple[tuple[int, bool, float, float], ...] | None = None
         self._prev_q: list[float] | None = None
@@ -318,18 +317,18 @@ class DQNPolicy:
 
     def _decide(self, frame: np.ndarray, blocked: tuple[int, ...]) -> DQNDecision:
         """:meth:`decide` on a frame already checked."""
-        if self._outside is not None:
-            q32, move32 = self._outside._run(frame[None])  # the frame is checked
+        if self._onnx is not None:
+            q32, move32 = self._onnx._run(frame[None])  # the frame is checked
             q = q32[0].astype(np.float64)
             logits = move32[0].tolist()
         else:
             x = torch.from_numpy(np.ascontiguousarray(frame)[None])
             if self.device.type != "cpu":
                 x = x.to(self.device)
-            with torch.inference_mode():
-                out = self.network(x, self.precision)
-                q = out.q[0].cpu().numpy().astype(np.float64)
-                logits = out.move_logits[0].tolist()
+            with torch.inference_mode(), self._autocast:
+                out = self.network(x)
+                q = out.q[0].float().cpu().numpy().astype(np.float64)
+                logits = out.move_logits[0].float().tolist()
         # softmax of two logits: P(move) = 1 / (1 + exp(l_hold - l_move))
         p_move = 1.0 / (1.0 + math.exp(min(logits[0] - logits[1], 700.0)))
         values = q.tolist()

@@ -41,7 +41,7 @@ from numpy.typing import ArrayLike
 
 from lapctl.errors import CheckpointError, ConfigurationError
 
-__all__ = ["ReplayBuffer", "ReplayBatch", "PrioritizedReplayBuffer"]
+__all__ = ["ReplayBuffer", "ReplayBatch"]
 
 # Per-slot flag bits.
 _HAS_TRANSITION = np.uint8(1)  # a transition starts at this slot
@@ -66,16 +66,6 @@ class ReplayBatch:
             (In recovery every non-terminal frame is outside the tolerance box,
             so the "no move" examples are the final frames, which are only ever
             next observations.)
-        next_indices: Ring slots of ``next_observations``, ``(B,)`` int64
-            (``None`` in a batch built by hand).
-        next_generations: Write count of each of those slots when its frame
-            was stored, ``(B,)`` int64: a slot and its generation name one frame
-            for as long as it is in the buffer, which is what lets
-            :class:`~lapctl.policies.dqn.DQNAgent` reuse the target network's
-            values of a frame until the next target copy.
-        weights: Importance-sampling weights of a prioritised sample,
-            ``(B,)`` float32 with maximum 1 (``None``: uniform sample, every
-            weight 1).
         features: Ground-truth features of the first observations stored
             with them, ``(B, 3)`` float32, NaN where none were given.
     """
@@ -88,9 +78,6 @@ class ReplayBatch:
     discounts: np.ndarray
     move_labels: np.ndarray
     next_move_labels: np.ndarray
-    next_indices: np.ndarray | None = None
-    next_generations: np.ndarray | None = None
-    weights: np.ndarray | None = None
     features: np.ndarray | None = None
 
 
@@ -134,9 +121,6 @@ class ReplayBuffer:
                 f"a replay buffer of {capacity} frames of {shape} needs about "
                 f"{need / 2**30:.1f} GiB, which this machine cannot allocate: {exc}"
             ) from exc
-        # which write put the frame in each slot (not checkpointed: it only has to
-        # tell frames apart within one process; see ReplayBatch.next_generations)
-        self.generations = np.full(capacity, -1, dtype=np.int64)
         self._pos = 0  # slot of the newest frame
         self._frames_written = 0  # total frames ever written
         self._open = False  # an episode is running (the newest frame awaits its action)
@@ -184,12 +168,8 @@ class ReplayBuffer:
             flag |= _EPISODE_END
             self._open = False
         self.flags[i] = flag
-        self._new_transition(i)
         self._pos = (i + 1) % self.capacity
         self._write(self._pos, arr, next_move_label, feats)
-
-    def _new_transition(self, slot: int) -> None:
-        """Hook: a transition now starts at ``slot``."""
 
     def _checked(
         self, frame: ArrayLike, features: ArrayLike | None
@@ -212,7 +192,6 @@ class ReplayBuffer:
         self.features[slot] = np.nan if features is None else features
         self.frames[slot] = frame
         self.labels[slot] = 1 if label else 0
-        self.generations[slot] = self._frames_written
         self.flags[slot] = 0  # the transition that started here (if any) is gone
         self._frames_written += 1
 
@@ -249,7 +228,10 @@ class ReplayBuffer:
             raise ConfigurationError(f"batch_size must be an integer >= 1, got {batch_size!r}")
         if isinstance(n_step, bool) or not isinstance(n_step, int) or n_step < 1:
             raise ConfigurationError(f"n_step must be an integer >= 1, got {n_step!r}")
-        idx, weights = self._draw(batch_size, rng)
+        valid = np.flatnonzero(self.flags & _HAS_TRANSITION)
+        if valid.size == 0:
+            raise ConfigurationError("the replay buffer holds no transition yet")
+        idx = valid[rng.integers(0, valid.size, size=batch_size)]
         returns, next_idx, discounts = self._n_step(idx, n_step, float(gamma))
         return ReplayBatch(
             indices=idx,
@@ -260,20 +242,8 @@ class ReplayBuffer:
             discounts=discounts,
             move_labels=self.labels[idx].astype(np.int64),
             next_move_labels=self.labels[next_idx].astype(np.int64),
-            next_indices=next_idx,
-            next_generations=self.generations[next_idx],
-            weights=weights,
             features=self.features[idx],
         )
-
-    def _draw(
-        self, batch_size: int, rng: np.random.Generator
-    ) -> tuple[np.ndarray, np.ndarray | None]:
-        """Slots of ``batch_size`` transitions and their importance weights (uniform: none)."""
-        valid = np.flatnonzero(self.flags & _HAS_TRANSITION)
-        if valid.size == 0:
-            raise ConfigurationError("the replay buffer holds no transition yet")
-        return valid[rng.integers(0, valid.size, size=batch_size)], None
 
     def _n_step(
         self, idx: np.ndarray, n_step: int, gamma: float
@@ -354,200 +324,4 @@ class ReplayBuffer:
         for name in self._OPTIONAL:
             if name not in arrays:
                 getattr(self, name)[:] = np.nan
-        # restored frames get generations of their own, below any future write's
-        self.generations[:filled] = -2 - np.arange(filled)
-        self.generations[filled:] = -1
         self._pos, self._frames_written, self._open = pos, written, bool(is_open)
-
-
-class PrioritizedReplayBuffer(ReplayBuffer):
-    """:class:`ReplayBuffer` that samples transitions by TD error (Schaul et al., 2016).
-
-    Proportional prioritisation: transition ``i`` is drawn with probability
-    ``P(i) = p_i^α / Σ_k p_k^α``, where ``p_i`` is the absolute TD error of
-    its last update (plus ``epsilon``, so that none starves); a new
-    transition gets the largest priority seen so far, so it is replayed at
-    least once soon. Each drawn transition carries the importance-sampling
-    weight ``w_i = (N P(i))^-β / max_k w_k``, which the agent multiplies into
-    its TD loss; β is raised towards 1 over training (the bias correction
-    matters most near convergence).
-
-    The frames are stored once, as in :class:`ReplayBuffer`; the priorities
-    add one float64 per slot. With at most a few ten thousand slots a sample
-    is one cumulative sum over the slots and a binary search, far
-    below the cost of the update it feeds, so there is no sum tree.
-
-    Args:
-        capacity: Slots (frames) held.
-        frame_shape: Shape of one frame.
-        alpha: Prioritisation exponent ``α`` in ``(0, 1]`` (1: fully
-            proportional).
-        epsilon: Added to every absolute TD error, ``> 0``.
-
-    Raises:
-        ConfigurationError: For an invalid argument.
-
-    >>> import numpy as np
-    >>> buf = PrioritizedReplayBuffer(capacity=8, frame_shape=(4, 4, 3), alpha=1.0)
-    >>> frame = np.zeros((4, 4, 3), dtype=np.uint8)
-    >>> buf.start_episode(frame)
-    >>> for k in range(3):
-    ...     buf.add(action=0, reward=-0.1, next_frame=frame, terminated=False, truncated=False)
-    >>> buf.update_priorities(np.array([0, 1, 2]), np.array([0.0, 0.0, 10.0]))
-    >>> batch = buf.sample(1000, np.random.default_rng(0), beta=1.0)
-    >>> round(float(np.mean(batch.indices == 2)), 2)
-    1.0
-    """
-
-    _ARRAYS: tuple[str, ...] = (*ReplayBuffer._ARRAYS, "priorities")
-
-    def __init__(
-        self,
-        capacity: int,
-        frame_shape: Sequence[int] = (128, 128, 3),
-        alpha: float = 0.6,
-        epsilon: float = 1e-3,
-    ) -> None:
-        for value, name in ((alpha, "alpha"), (epsilon, "epsilon")):
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ConfigurationError(f"{name} must be a number, got {value!r}")
-        if not 0.0 < float(alpha) <= 1.0:
-            raise ConfigurationError(f"alpha must be in (0, 1], got {alpha}")
-        if not float(epsilon) > 0.0 or not np.isfinite(epsilon):
-            raise ConfigurationError(f"epsilon must be a finite number > 0, got {epsilon}")
-        super().__init__(capacity, frame_shape)
-        self.alpha = float(alpha)
-        self.epsilon = float(epsilon)
-        #: ``p_i^α`` of every slot; 0 where no transition starts.
-        self.priorities = np.zeros(capacity, dtype=np.float64)
-        self.max_priority = 1.0  # p^α given to new transitions
-        self.beta = 0.4  # used when sample() is not given one
-
-    def _write(
-        self, slot: int, frame: np.ndarray, label: int, features: np.ndarray | None = None
-    ) -> None:
-        super()._write(slot, frame, label, features)
-        self.priorities[slot] = 0.0
-
-    def _new_transition(self, slot: int) -> None:
-        self.priorities[slot] = self.max_priority
-
-    def sample(
-        self,
-        batch_size: int,
-        rng: np.random.Generator,
-        n_step: int = 1,
-        gamma: float = 0.99,
-        beta: float | None = None,
-    ) -> ReplayBatch:
-        """Draw ``batch_size`` transitions by priority (with replacement).
-
-        Args:
-            batch_size: Transitions to draw.
-            rng: Random generator.
-            n_step: Length of the multi-step return.
-            gamma: Discount.
-            beta: Importance-sampling exponent in ``[0, 1]``; ``None`` uses
-                :attr:`beta`.
-
-        Raises:
-            ConfigurationError: When the buffer holds no transition or the
-                arguments are invalid.
-        """
-        if beta is not None:
-            if isinstance(beta, bool) or not isinstance(beta, (int, float)):
-                raise ConfigurationError(f"beta must be a number, got {beta!r}")
-            if not 0.0 <= float(beta) <= 1.0:
-                raise ConfigurationError(f"beta must be in [0, 1], got {beta}")
-            self.beta = float(beta)
-        return super().sample(batch_size, rng, n_step, gamma)
-
-    def _draw(
-        self, batch_size: int, rng: np.random.Generator
-    ) -> tuple[np.ndarray, np.ndarray | None]:
-        p = np.where(self.flags & _HAS_TRANSITION, self.priorities, 0.0)
-        cum = np.cumsum(p)
-        total = float(cum[-1]) if cum.size else 0.0
-        if total <= 0.0:
-            raise ConfigurationError("the replay buffer holds no transition yet")
-        u = rng.random(batch_size) * total
-        idx = np.minimum(np.searchsorted(cum, u, side="right"), self.capacity - 1)
-        # a draw that lands on a zero-priority slot (floating-point edge) moves to a
-        # valid one: the last slot with positive probability at or before it
-        bad = p[idx] <= 0.0
-        if np.any(bad):
-            valid = np.flatnonzero(p > 0.0)
-            pos = np.searchsorted(valid, idx[bad], side="right") - 1
-            idx[bad] = valid[np.maximum(pos, 0)]
-        # (N P_i)^-β / max_k (N P_k)^-β, and the largest weight is the rarest slot's
-        weights = (p[idx] / p[p > 0.0].min()) ** (-self.beta)
-        return idx.astype(np.int64), weights.astype(np.float32)
-
-    def update_priorities(self, indices: ArrayLike, td_errors: ArrayLike) -> None:
-        """Set the priorities of the transitions at ``indices`` from their TD errors.
-
-        Args:
-            indices: Ring slots, as in :attr:`ReplayBatch.indices`.
-            td_errors: Their TD errors (the absolute value is used).
-
-        Raises:
-            ConfigurationError: For mismatched shapes, slots outside the ring,
-                or non-finite errors.
-        """
-        idx = np.asarray(indices)
-        err = np.asarray(td_errors, dtype=np.float64)
-        if idx.ndim != 1 or err.shape != idx.shape:
-            raise ConfigurationError(
-                f"indices and td_errors must be matching 1-D arrays, got {idx.shape} and "
-                f"{err.shape}"
-            )
-        if idx.size and (
-            not np.issubdtype(idx.dtype, np.integer) or idx.min() < 0 or idx.max() >= self.capacity
-        ):
-            raise ConfigurationError(f"indices must be slots in [0, {self.capacity})")
-        if not np.all(np.isfinite(err)):
-            raise ConfigurationError("td_errors must be finite")
-        pa = (np.abs(err) + self.epsilon) ** self.alpha
-        live = (self.flags[idx] & _HAS_TRANSITION) != 0  # a slot overwritten since: skip
-        self.priorities[idx[live]] = pa[live]
-        if pa.size:
-            self.max_priority = max(self.max_priority, float(pa.max()))
-
-    def state_dict(self) -> dict[str, Any]:
-        """As :meth:`ReplayBuffer.state_dict`, with the priorities and their settings."""
-        state = super().state_dict()
-        state["priority_meta"] = np.array(
-            [self.alpha, self.epsilon, self.max_priority, self.beta], dtype=np.float64
-        )
-        return state
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore :meth:`state_dict`.
-
-        Raises:
-            CheckpointError: As :meth:`ReplayBuffer.load_state_dict`, and for a
-                state without priorities, with invalid ones, or saved with
-                another ``alpha`` or ``epsilon``.
-        """
-        if "priorities" not in state or "priority_meta" not in state:
-            raise CheckpointError(
-                "replay state has no priorities: it was saved by a uniform replay buffer"
-            )
-        super().load_state_dict(state)
-        try:
-            alpha, epsilon, max_priority, beta = (float(v) for v in state["priority_meta"])
-        except (TypeError, ValueError) as exc:
-            raise CheckpointError(f"replay priority state is malformed: {exc}") from exc
-        if (
-            not np.all(np.isfinite(self.priorities))
-            or np.any(self.priorities < 0)
-            or not (np.isfinite(max_priority) and max_priority > 0)
-            or not 0.0 <= beta <= 1.0
-        ):
-            raise CheckpointError("replay priorities are not finite and non-negative")
-        if abs(alpha - self.alpha) > 1e-12 or abs(epsilon - self.epsilon) > 1e-12:
-            raise CheckpointError(
-                f"replay state was saved with alpha={alpha}, epsilon={epsilon}; this buffer "
-                f"has alpha={self.alpha}, epsilon={self.epsilon}"
-            )
-        self.max_priority, self.beta = max_priority, beta

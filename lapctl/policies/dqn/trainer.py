@@ -11,18 +11,17 @@ A run lives in one folder:
 ``checkpoint.pt`` and ``replay-<frames>.npz``
     The latest checkpoint (weights of both networks, optimiser state, update
     and step counters, RNG states, the last 100 returns and successes) and,
-    when ``checkpoint_replay`` is on, the replay buffer's arrays and write
-    position. Written every ``checkpoint_every`` episodes and at the end,
-    each file atomically; the replay file is named after its frame counter
-    and the checkpoint names the file it belongs to, so the pair is always
+    with ``replay``, the replay buffer's arrays and write position; written by
+    a :class:`~lapctl.policies.dqn.callbacks.CheckpointCallback`, each file
+    atomically; the replay file is named after its frame counter and the
+    checkpoint names the file it belongs to, so the pair is always
     consistent.
 ``model.safetensors`` and ``model.json``
     The final online network and its model card.
-``snapshots/ep<episode>.safetensors``
-    The online network every ``snapshot_every`` episodes (when set), to
-    choose a stage of the run by evaluating it (``lapctl eval``).
-``tb/``
-    TensorBoard event files (with ``tensorboard=True``).
+``snapshots/ep<episode>.safetensors``, ``eval.csv``, ``tb/``
+    Snapshots of the online network, evaluations and TensorBoard event
+    files, when the callbacks that write them are given
+    (:mod:`lapctl.policies.dqn.callbacks`).
 
 :meth:`Trainer.resume` reloads the checkpoint, drops log rows written after
 it (an interrupted run may have logged a few more episodes), and continues
@@ -43,7 +42,7 @@ import shlex
 import time
 import warnings
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -51,11 +50,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from lapctl._provenance import git_commit, machine_info
-from lapctl.errors import CheckpointError, ConfigurationError, MissingDependencyError
+from lapctl import _provenance
+from lapctl._files import atomic_write_file
+from lapctl.errors import CheckpointError, ConfigurationError
 from lapctl.policies.dqn.agent import DQNAgent
+from lapctl.policies.dqn.callbacks import Callback, CallbackList
 from lapctl.policies.dqn.checkpoint import (
-    atomic_write,
     load_arrays,
     load_model,
     load_training_state,
@@ -65,7 +65,7 @@ from lapctl.policies.dqn.checkpoint import (
 )
 from lapctl.policies.dqn.config import PRESETS, DQNConfig
 from lapctl.policies.dqn.labels import feature_target, is_hard_start, move_label
-from lapctl.policies.dqn.replay import PrioritizedReplayBuffer, ReplayBuffer
+from lapctl.policies.dqn.replay import ReplayBuffer
 
 __all__ = [
     "Trainer",
@@ -114,7 +114,8 @@ class TrainResult:
         success_rate_100: Success rate over the last 100 episodes.
         mean_return_100: Mean return over the last 100 episodes.
         model_path: The final safetensors model.
-        checkpoint_path: The last checkpoint.
+        checkpoint_path: The last checkpoint (``None`` when no
+            :class:`~lapctl.policies.dqn.callbacks.CheckpointCallback` wrote one).
     """
 
     out_dir: Path
@@ -125,7 +126,7 @@ class TrainResult:
     success_rate_100: float
     mean_return_100: float
     model_path: Path
-    checkpoint_path: Path
+    checkpoint_path: Path | None
 
 
 def make_env(config: DQNConfig, scenario: str) -> Any:
@@ -168,10 +169,6 @@ def episode_seed(seed: int, episode: int) -> tuple[int, int]:
     return int(env_seed), int(draw)
 
 
-def _git_commit() -> str | None:
-    return git_commit()
-
-
 def _check_seed(seed: Any) -> int:
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ConfigurationError(f"seed must be an integer >= 0, got {seed!r}")
@@ -189,7 +186,6 @@ class Trainer:
             env seed are derived.
         device: ``"cpu"`` or ``"cuda"``.
         env_factory: ``scenario -> env``; defaults to :func:`make_env`.
-        progress: Show a tqdm progress bar.
         init_from: A model file (or a run's checkpoint) whose network weights
             the online and target networks start from, instead of a random
             initialisation: to fine-tune a trained model on a scenario, a
@@ -214,7 +210,6 @@ class Trainer:
         seed: int = 0,
         device: str = "cpu",
         env_factory: EnvFactory | None = None,
-        progress: bool = True,
         _resuming: bool = False,
         init_from: str | os.PathLike[str] | None = None,
         git_commit: str | None = None,
@@ -223,8 +218,10 @@ class Trainer:
         self.seed = _check_seed(seed)
         self.out_dir = Path(out_dir)
         self.device = device
-        self.progress = progress
-        self._env_factory = env_factory or (lambda scenario: make_env(self.config, scenario))
+        #: ``scenario -> env``, as given or :func:`make_env` of the config.
+        self.env_factory: EnvFactory = env_factory or (
+            lambda scenario: make_env(self.config, scenario)
+        )
         self._envs: dict[str, Any] = {}
         if init_from is not None and _resuming:
             raise ConfigurationError("init_from starts a new run; a resumed run has its weights")
@@ -245,13 +242,7 @@ class Trainer:
         self.rng = np.random.default_rng([self.seed, 0x5EED])
         self.agent = DQNAgent(config, device=device)
         shape = (config.image_size, config.image_size, 3)
-        self.buffer: ReplayBuffer
-        if config.prioritized_replay:
-            self.buffer = PrioritizedReplayBuffer(
-                config.replay_capacity, shape, config.priority_alpha, config.priority_epsilon
-            )
-        else:
-            self.buffer = ReplayBuffer(config.replay_capacity, shape)
+        self.buffer = ReplayBuffer(config.replay_capacity, shape)
         self.episode = 0
         self.total_steps = 0
         self.recent_returns: deque[float] = deque(maxlen=100)
@@ -262,7 +253,7 @@ class Trainer:
         #: The commit of the code that runs this call: ``git_commit`` if given (a
         #: multi-seed run passes the one it started from), else HEAD read now. HEAD can
         #: move while a long run trains; the card names the code that trained.
-        self.git_commit = git_commit if git_commit is not None else _git_commit()
+        self.git_commit = git_commit if git_commit is not None else _provenance.git_commit()
         #: Every call's commit, ``{"at_episode", "git_commit"}``, the first from the
         #: start of the run (kept in the checkpoint; a resume adds one when it differs).
         self.code_commits: list[dict[str, Any]] = [{"at_episode": 0, "git_commit": self.git_commit}]
@@ -282,10 +273,7 @@ class Trainer:
             run: dict[str, Any] = {"config": config.to_dict(), "seed": self.seed}
             if self.init_from:
                 run["init_from"] = self.init_from
-            atomic_write(
-                self.out_dir / "config.json",
-                lambda fh: fh.write(json.dumps(run, indent=2, sort_keys=True).encode()),
-            )
+            _write(self.out_dir / "config.json", json.dumps(run, indent=2, sort_keys=True))
 
     def _read_initial_weights(
         self, path: str | os.PathLike[str]
@@ -321,12 +309,10 @@ class Trainer:
         episodes: int | None = None,
         device: str = "cpu",
         env_factory: EnvFactory | None = None,
-        progress: bool = True,
         failed_start_replay: float | None = None,
         scenario: str | None = None,
         learning_rate: float | None = None,
         epsilon_end: float | None = None,
-        snapshot_every: int | None = None,
         git_commit: str | None = None,
     ) -> Trainer:
         """Reload the run in ``out_dir`` from its last checkpoint.
@@ -337,7 +323,6 @@ class Trainer:
                 ``None`` keeps the configured total.
             device: ``"cpu"`` or ``"cuda"``.
             env_factory: As for :class:`Trainer`.
-            progress: Show a progress bar.
             failed_start_replay: A new ``DQNConfig.failed_start_replay`` from
                 here on (to fine-tune a run on its failures); ``None`` keeps it.
             scenario: A new ``DQNConfig.scenario`` from here on (to fine-tune a
@@ -349,17 +334,13 @@ class Trainer:
             epsilon_end: A new ``DQNConfig.epsilon_end``: the exploration rate
                 once the decay is over (at once, when it already is); ``None``
                 keeps it.
-            snapshot_every: A new ``DQNConfig.snapshot_every`` (it changes
-                nothing the run learns, so it is not recorded as a change);
-                ``None`` keeps it.
             git_commit: As for :class:`Trainer`; the card's ``git_commits``
                 lists every call's.
 
         Raises:
             CheckpointError: When there is no checkpoint or it is unreadable.
-            ConfigurationError: For an invalid ``snapshot_every``,
-                ``failed_start_replay``, ``scenario``, ``learning_rate`` or
-                ``epsilon_end``.
+            ConfigurationError: For an invalid ``failed_start_replay``,
+                ``scenario``, ``learning_rate`` or ``epsilon_end``.
         """
         out = Path(out_dir)
         state = load_training_state(out / "checkpoint.pt")
@@ -370,8 +351,6 @@ class Trainer:
             raise CheckpointError(f"checkpoint in {out} has no valid config: {exc}") from exc
         if episodes is not None:
             config = config.with_overrides(episodes=episodes)
-        if snapshot_every is not None:
-            config = config.with_overrides(snapshot_every=snapshot_every)
         changes: dict[str, list[Any]] = {}
         for field, value in (
             ("scenario", scenario),
@@ -382,9 +361,7 @@ class Trainer:
             if value is not None and value != getattr(config, field):
                 changes[field] = [getattr(config, field), value]
                 config = config.with_overrides(**{field: value})
-        trainer = cls(
-            config, out, seed, device, env_factory, progress, _resuming=True, git_commit=git_commit
-        )
+        trainer = cls(config, out, seed, device, env_factory, _resuming=True, git_commit=git_commit)
         trainer._prepare_out_dir()
         trainer._restore(state)
         if changes and trainer.episode > 0:  # at episode 0 the run simply starts so
@@ -432,12 +409,12 @@ class Trainer:
         writer = csv.DictWriter(text, fieldnames=LOG_COLUMNS, lineterminator="\n")
         writer.writeheader()
         writer.writerows(rows)
-        atomic_write(path, lambda fh: fh.write(text.getvalue().encode()))
+        _write(path, text.getvalue())
 
     # --------------------------------------------------------------- training
     def _env(self, scenario: str) -> Any:
         if scenario not in self._envs:
-            self._envs[scenario] = self._env_factory(scenario)
+            self._envs[scenario] = self.env_factory(scenario)
         return self._envs[scenario]
 
     def _scenario(self, draw: int) -> str:
@@ -445,29 +422,34 @@ class Trainer:
             return ("A", "B", "C")[draw % 3]
         return self.config.scenario
 
-    def train(self, max_total_steps: int | None = None) -> TrainResult:
-        """Run episodes until ``config.episodes`` are done; checkpoint and save the model.
+    def train(
+        self,
+        max_total_steps: int | None = None,
+        callbacks: Callback | Sequence[Callback] | None = None,
+    ) -> TrainResult:
+        """Run episodes until ``config.episodes`` are done, then save the model.
 
         Args:
             max_total_steps: Also stop after the episode in which the run's
                 environment steps reach this budget (benchmarks); ``None``: no
                 step budget.
+            callbacks: Called at the start, after every episode and at the end
+                (:mod:`lapctl.policies.dqn.callbacks`): checkpoints, snapshots,
+                evaluation, progress. Without a
+                :class:`~lapctl.policies.dqn.callbacks.CheckpointCallback` the
+                run writes no checkpoint and cannot be resumed.
         """
         cfg = self.config
+        if callbacks is None:
+            callback = CallbackList([])
+        elif isinstance(callbacks, Callback):
+            callback = CallbackList([callbacks])
+        else:
+            callback = CallbackList(list(callbacks))
         t0 = time.perf_counter()
         log_path = self.out_dir / "log.csv"
         new_log = not log_path.exists()
-        writer_tb = self._tensorboard()
-        from tqdm import tqdm
-
-        bar = tqdm(
-            total=cfg.episodes,
-            initial=self.episode,
-            desc="lapctl train",
-            unit="ep",
-            disable=not self.progress,
-            dynamic_ncols=True,
-        )
+        callback.on_training_start(self)
         try:
             with log_path.open("a", newline="") as fh:
                 log = csv.DictWriter(fh, fieldnames=LOG_COLUMNS, lineterminator="\n")
@@ -479,30 +461,15 @@ class Trainer:
                     row = self._run_episode(t0)
                     log.writerow(row)
                     fh.flush()
-                    if writer_tb is not None:
-                        self._log_tensorboard(writer_tb, row)
-                    bar.update(1)
-                    bar.set_postfix(
-                        success100=f"{row['success_rate_100']:.2f}",
-                        ret100=f"{row['mean_return_100']:.2f}",
-                        eps=f"{row['epsilon']:.2f}",
-                        sps=f"{row['steps_per_s']:.0f}",
-                    )
-                    last = self.episode == cfg.episodes or (
-                        max_total_steps is not None and self.total_steps >= max_total_steps
-                    )
-                    if cfg.snapshot_every and self.episode % cfg.snapshot_every == 0:
-                        self.save_snapshot()
-                    if self.episode % cfg.checkpoint_every == 0 or last:
-                        self.save_checkpoint()
+                    if not callback.on_episode_end(self, row):
+                        break
+            callback.on_training_end(self)
         finally:
-            bar.close()
-            if writer_tb is not None:
-                writer_tb.close()
             for env in self._envs.values():
                 env.close()
             self._envs.clear()
         model_path = self.save_final_model(time.perf_counter() - t0)
+        checkpoint = self.out_dir / "checkpoint.pt"
         return TrainResult(
             out_dir=self.out_dir,
             episodes=self.episode,
@@ -512,7 +479,7 @@ class Trainer:
             success_rate_100=self._success_rate(),
             mean_return_100=self._mean_return(),
             model_path=model_path,
-            checkpoint_path=self.out_dir / "checkpoint.pt",
+            checkpoint_path=checkpoint if checkpoint.is_file() else None,
         )
 
     def _success_rate(self) -> float:
@@ -597,20 +564,8 @@ class Trainer:
                 and self.total_steps % cfg.train_every == 0
                 and len(self.buffer) >= cfg.batch_size
             ):
-                if isinstance(self.buffer, PrioritizedReplayBuffer):
-                    batch = self.buffer.sample(
-                        cfg.batch_size,
-                        self.rng,
-                        cfg.n_step,
-                        cfg.gamma,
-                        beta=cfg.priority_beta(self.total_steps),
-                    )
-                    stats = self.agent.update(batch)
-                    assert stats.td_errors is not None  # every update reports them
-                    self.buffer.update_priorities(batch.indices, stats.td_errors)
-                else:
-                    batch = self.buffer.sample(cfg.batch_size, self.rng, cfg.n_step, cfg.gamma)
-                    stats = self.agent.update(batch)
+                batch = self.buffer.sample(cfg.batch_size, self.rng, cfg.n_step, cfg.gamma)
+                stats = self.agent.update(batch)
                 losses.append(stats.td_loss)
                 qs.append(stats.mean_q)
                 accs.append(stats.move_accuracy)
@@ -639,10 +594,10 @@ class Trainer:
         }
 
     # ------------------------------------------------------------ persistence
-    def save_checkpoint(self) -> Path:
-        """Write the checkpoint (and the replay file) of the current state atomically."""
+    def save_checkpoint(self, replay: bool = True) -> Path:
+        """Write the checkpoint (and, with ``replay``, the replay file) of now, atomically."""
         replay_file = None
-        if self.config.checkpoint_replay:
+        if replay:
             replay_file = f"replay-{self.buffer.frames_written}.npz"
             if replay_file != self._replay_file:
                 save_arrays(self.out_dir / replay_file, self.buffer.state_dict())
@@ -665,9 +620,6 @@ class Trainer:
         }
         path = save_training_state(self.out_dir / "checkpoint.pt", state)
         self._replay_file = replay_file
-        # a run resumed from here starts with no cached target values: so does this one,
-        # and the two stay identical
-        self.agent.clear_target_cache()
         for stale in self.out_dir.glob("replay-*.npz"):  # older ones, now unreferenced
             if stale.name != replay_file:
                 stale.unlink(missing_ok=True)
@@ -706,7 +658,7 @@ class Trainer:
             "mean_return_last_100": self._mean_return(),
             "wall_s_last_call": round(wall_s, 3),
             "machine": {
-                **machine_info(),
+                **_provenance.machine_info(),
                 "torch_threads": torch.get_num_threads(),
                 "device": str(self.agent.device),
                 "torch": torch.__version__,
@@ -719,10 +671,7 @@ class Trainer:
         }
         if self.init_from:
             card["init_from"] = self.init_from
-        atomic_write(
-            self.out_dir / "model.json",
-            lambda fh: fh.write(json.dumps(card, indent=2, sort_keys=True).encode()),
-        )
+        _write(self.out_dir / "model.json", json.dumps(card, indent=2, sort_keys=True))
         return path
 
     def _command(self) -> str:
@@ -762,14 +711,12 @@ class Trainer:
         if base is not None:
             flags = {
                 "max_steps": "--max-steps",
-                "checkpoint_every": "--checkpoint-every",
-                "snapshot_every": "--snapshot-every",
                 "failed_start_replay": "--failed-start-replay",
                 "hard_start_fraction": "--hard-starts",
                 "precision": "--precision",
                 "num_threads": "--threads",
             }
-            skip = {"preset", "episodes", "scenario", "task", "tensorboard", "prioritized_replay"}
+            skip = {"preset", "episodes", "scenario", "task"}
             for field, value in cfg.to_dict().items():
                 if field in skip or value == getattr(base, field):
                     continue
@@ -777,43 +724,18 @@ class Trainer:
                     words += [flags[field], str(value)]
                 else:
                     words += ["--set", f"{field}={json.dumps(value)}"]
-            if cfg.prioritized_replay != base.prioritized_replay:
-                words.append(
-                    "--prioritized-replay" if cfg.prioritized_replay else "--no-prioritized-replay"
-                )
-            if cfg.tensorboard:
-                words.append("--tensorboard")
         if self.init_from:
             words += ["--init-from", self.init_from["path"]]
         words += ["--out", str(self.out_dir)]
         return shlex.join(words)
 
-    # ------------------------------------------------------------ tensorboard
-    def _tensorboard(self) -> Any:
-        if not self.config.tensorboard:
-            return None
-        try:
-            from torch.utils.tensorboard import SummaryWriter
-        except ImportError as exc:
-            raise MissingDependencyError("tensorboard", "tensorboard") from exc
-        return SummaryWriter(log_dir=str(self.out_dir / "tb"), purge_step=self.episode + 1)
 
-    @staticmethod
-    def _log_tensorboard(writer: Any, row: dict[str, Any]) -> None:
-        step = int(row["episode"])
-        for key in (
-            "return",
-            "success_rate_100",
-            "mean_return_100",
-            "loss",
-            "mean_q",
-            "move_accuracy",
-            "epsilon",
-            "steps_per_s",
-        ):
-            value = float(row[key])
-            if not math.isnan(value):
-                writer.add_scalar(f"train/{key}", value, step)
+def _write(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` whole or not at all (CheckpointError when it cannot)."""
+    try:
+        atomic_write_file(path, lambda fh: fh.write(text.encode()))
+    except OSError as exc:
+        raise CheckpointError(f"cannot write {path}: {exc}") from exc
 
 
 def read_log(path: str | os.PathLike[str]) -> list[dict[str, str]]:

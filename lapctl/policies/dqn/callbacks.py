@@ -1,0 +1,281 @@
+"""What happens around the training loop: checkpoints, snapshots, evaluation, TensorBoard.
+
+:meth:`Trainer.train <lapctl.policies.dqn.trainer.Trainer.train>` calls each
+callback at the start of training, after every episode and at the end, as
+Stable-Baselines3's callbacks are called (its ``BaseCallback``; lapctl's loop
+is per episode, so the hook is :meth:`Callback.on_episode_end`). A callback
+whose ``on_episode_end`` returns ``False`` stops the run after that episode.
+None of them changes what the run learns: they read the trainer, never its
+random streams, so a run gives the same ``log.csv`` with or without them.
+
+* :class:`CheckpointCallback` writes ``checkpoint.pt`` (and the replay file)
+  every ``every`` episodes and at the end, which :meth:`Trainer.resume
+  <lapctl.policies.dqn.trainer.Trainer.resume>` needs, and optionally keeps
+  snapshots of the online network.
+* :class:`EvalCallback` plays greedy episodes on seeds of its own every
+  ``every`` episodes and appends their success rate to ``eval.csv``.
+* :class:`TensorBoardCallback` writes the log's figures as TensorBoard scalars.
+
+The progress bar of ``lapctl train`` is a callback of the command layer
+(:mod:`lapctl.commands.train`), the only layer that prints.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from lapctl.errors import ConfigurationError, MissingDependencyError
+
+if TYPE_CHECKING:
+    from lapctl.policies.dqn.trainer import Trainer
+
+__all__ = [
+    "Callback",
+    "CallbackList",
+    "CheckpointCallback",
+    "EvalCallback",
+    "TensorBoardCallback",
+    "EVAL_COLUMNS",
+]
+
+
+def _check_int(value: Any, name: str, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ConfigurationError(f"{name} must be an integer >= {low}, got {value!r}")
+    return value
+
+
+class Callback:
+    """The protocol of a training callback; every hook does nothing by default."""
+
+    def on_training_start(self, trainer: Trainer) -> None:
+        """Called once before the first episode of this call to ``train``."""
+
+    def on_episode_end(self, trainer: Trainer, row: dict[str, Any]) -> bool:
+        """Called after each episode with its ``log.csv`` row; ``False`` stops the run."""
+        return True
+
+    def on_training_end(self, trainer: Trainer) -> None:
+        """Called once after the last episode (also when a callback stopped the run)."""
+
+
+class CallbackList(Callback):
+    """Several callbacks called in order; the run stops when any asks to.
+
+    Args:
+        callbacks: The callbacks.
+    """
+
+    def __init__(self, callbacks: Sequence[Callback]) -> None:
+        for cb in callbacks:
+            if not isinstance(cb, Callback):
+                raise ConfigurationError(f"callbacks must be Callback objects, got {cb!r}")
+        self.callbacks = list(callbacks)
+
+    def on_training_start(self, trainer: Trainer) -> None:  # noqa: D102
+        for cb in self.callbacks:
+            cb.on_training_start(trainer)
+
+    def on_episode_end(self, trainer: Trainer, row: dict[str, Any]) -> bool:  # noqa: D102
+        go_on = True
+        for cb in self.callbacks:
+            go_on = cb.on_episode_end(trainer, row) is not False and go_on
+        return go_on
+
+    def on_training_end(self, trainer: Trainer) -> None:  # noqa: D102
+        for cb in self.callbacks:
+            cb.on_training_end(trainer)
+
+
+class CheckpointCallback(Callback):
+    """Checkpoint the run every ``every`` episodes and at the end; keep snapshots.
+
+    Args:
+        every: Episodes between two checkpoints (one is always written when
+            training ends).
+        replay: Store the replay buffer's contents with each checkpoint, so
+            that a resume continues exactly; without it a resumed run starts
+            with an empty buffer and waits ``learning_starts`` steps again.
+        snapshot_every: Also keep the online network every this many episodes
+            as ``snapshots/ep<episode>.safetensors`` (about 1.7 MB each,
+            loadable like the final model), to choose a stage of the run by
+            evaluating it; 0: none.
+
+    Raises:
+        ConfigurationError: For a bad ``every``, ``replay`` or ``snapshot_every``.
+    """
+
+    def __init__(self, every: int = 100, replay: bool = True, snapshot_every: int = 0) -> None:
+        self.every = _check_int(every, "checkpoint every", 1)
+        if not isinstance(replay, bool):
+            raise ConfigurationError(f"replay must be True or False, got {replay!r}")
+        self.replay = replay
+        self.snapshot_every = _check_int(snapshot_every, "snapshot_every", 0)
+        self._saved_at: int | None = None
+
+    def on_episode_end(self, trainer: Trainer, row: dict[str, Any]) -> bool:  # noqa: D102
+        if self.snapshot_every and trainer.episode % self.snapshot_every == 0:
+            trainer.save_snapshot()
+        if trainer.episode % self.every == 0:
+            trainer.save_checkpoint(replay=self.replay)
+            self._saved_at = trainer.episode
+        return True
+
+    def on_training_end(self, trainer: Trainer) -> None:  # noqa: D102
+        if self._saved_at != trainer.episode:
+            trainer.save_checkpoint(replay=self.replay)
+            self._saved_at = trainer.episode
+
+
+#: Columns of ``eval.csv`` (:class:`EvalCallback`), one row per evaluation.
+EVAL_COLUMNS: tuple[str, ...] = (
+    "episode",
+    "total_steps",
+    "episodes",
+    "success_rate",
+    "mean_return",
+)
+
+
+class EvalCallback(Callback):
+    """Evaluate the greedy online network every ``every`` episodes; append to ``eval.csv``.
+
+    Each evaluation plays ``episodes`` episodes with the greedy action of the
+    online network (no exploration, no learning) on an env of its own, reset
+    with the seeds ``seed``, ``seed + 1``, ... (the same at every evaluation,
+    so the rows compare one stage of the run with another), in the run's
+    scenario (``"mixed"``: A, B and C in turn). It draws from none of the
+    trainer's random streams, so the run learns the same with it.
+
+    Args:
+        every: Training episodes between two evaluations.
+        episodes: Episodes per evaluation.
+        seed: The first evaluation seed (far from the run's own env seeds
+            by default).
+        stop_at_success_rate: Stop training once an evaluation's success
+            rate reaches this value (``None``: never).
+        env_factory: ``scenario -> env``; the trainer's own factory when ``None``
+            (a separate env is made either way).
+
+    Raises:
+        ConfigurationError: For bad arguments.
+    """
+
+    def __init__(
+        self,
+        every: int = 100,
+        episodes: int = 20,
+        seed: int = 10**9,
+        stop_at_success_rate: float | None = None,
+        env_factory: Callable[[str], Any] | None = None,
+    ) -> None:
+        self.every = _check_int(every, "eval every", 1)
+        self.episodes = _check_int(episodes, "eval episodes", 1)
+        self.seed = _check_int(seed, "eval seed", 0)
+        if stop_at_success_rate is not None and (
+            isinstance(stop_at_success_rate, bool)
+            or not isinstance(stop_at_success_rate, (int, float))
+            or not 0.0 <= stop_at_success_rate <= 1.0
+        ):
+            raise ConfigurationError(
+                f"stop_at_success_rate must be in [0, 1] or None, got {stop_at_success_rate!r}"
+            )
+        self.stop_at_success_rate = stop_at_success_rate
+        self.env_factory = env_factory
+        self._envs: dict[str, Any] = {}
+        #: ``(episode, success_rate, mean_return)`` of every evaluation of this call.
+        self.results: list[tuple[int, float, float]] = []
+
+    def evaluate(self, trainer: Trainer) -> tuple[float, float]:
+        """Success rate and mean return of the greedy online network now."""
+        scenarios = ("A", "B", "C") if trainer.config.scenario == "mixed" else None
+        successes, returns = 0, []
+        for i in range(self.episodes):
+            scenario = scenarios[i % 3] if scenarios else trainer.config.scenario
+            env = self._env(trainer, scenario)
+            obs, info = env.reset(seed=self.seed + i)
+            total, terminated, truncated, reward = 0.0, False, False, 0.0
+            while not (terminated or truncated):
+                action = int(np.argmax(trainer.agent.q_values(obs)))
+                obs, reward, terminated, truncated, info = env.step(action)
+                total += float(reward)
+            successes += int(bool(info.get("success", terminated and reward > 0)))
+            returns.append(total)
+        return successes / self.episodes, math.fsum(returns) / self.episodes
+
+    def _env(self, trainer: Trainer, scenario: str) -> Any:
+        if scenario not in self._envs:
+            factory = self.env_factory or trainer.env_factory
+            self._envs[scenario] = factory(scenario)
+        return self._envs[scenario]
+
+    def on_episode_end(self, trainer: Trainer, row: dict[str, Any]) -> bool:  # noqa: D102
+        if trainer.episode % self.every:
+            return True
+        rate, mean_return = self.evaluate(trainer)
+        self.results.append((trainer.episode, rate, mean_return))
+        path = trainer.out_dir / "eval.csv"
+        new = not path.exists()
+        with path.open("a", newline="") as fh:
+            writer = csv.writer(fh, lineterminator="\n")
+            if new:
+                writer.writerow(EVAL_COLUMNS)
+            writer.writerow(
+                [trainer.episode, trainer.total_steps, self.episodes, rate, round(mean_return, 6)]
+            )
+        return self.stop_at_success_rate is None or rate < self.stop_at_success_rate
+
+    def on_training_end(self, trainer: Trainer) -> None:  # noqa: D102
+        for env in self._envs.values():
+            env.close()
+        self._envs.clear()
+
+
+class TensorBoardCallback(Callback):
+    """Write each episode's log figures as TensorBoard scalars in ``<run>/tb/``.
+
+    Raises:
+        MissingDependencyError: At the start of training, without the
+            ``tensorboard`` package.
+    """
+
+    _KEYS = (
+        "return",
+        "success_rate_100",
+        "mean_return_100",
+        "loss",
+        "mean_q",
+        "move_accuracy",
+        "epsilon",
+        "steps_per_s",
+    )
+
+    def __init__(self) -> None:
+        self._writer: Any = None
+
+    def on_training_start(self, trainer: Trainer) -> None:  # noqa: D102
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError as exc:
+            raise MissingDependencyError("tensorboard", "tensorboard") from exc
+        self._writer = SummaryWriter(
+            log_dir=str(trainer.out_dir / "tb"), purge_step=trainer.episode + 1
+        )
+
+    def on_episode_end(self, trainer: Trainer, row: dict[str, Any]) -> bool:  # noqa: D102
+        step = int(row["episode"])
+        for key in self._KEYS:
+            value = float(row[key])
+            if not math.isnan(value):
+                self._writer.add_scalar(f"train/{key}", value, step)
+        return True
+
+    def on_training_end(self, trainer: Trainer) -> None:  # noqa: D102
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
