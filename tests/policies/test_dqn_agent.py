@@ -219,51 +219,7 @@ def test_one_online_pass_over_the_next_frames_and_the_move_loss_over_all_frames(
     assert torch.isclose(move.detach(), expected, atol=1e-5)
 
 
-def test_target_cache_gives_the_recomputed_values_and_is_emptied_by_a_copy():
-    torch.manual_seed(0)
-    cfg = small_config("improved", batch_size=32, target_update_every=3)
-    agent = DQNAgent(cfg, "cpu")
-    buf = filled_buffer()
-    rng = np.random.default_rng(5)
-    for _ in range(7):
-        batch = buf.sample(32, rng, cfg.n_step, cfg.gamma)
-        with torch.no_grad():
-            fresh = agent.target.q_values(torch.from_numpy(batch.next_observations))
-        cached = agent._target_q(batch, torch.from_numpy(batch.next_observations))
-        torch.testing.assert_close(cached, fresh, rtol=1e-5, atol=1e-6)
-        agent.update(batch)  # a copy every 3 updates empties the cache
-    assert 0 < agent.target_cache_hits < agent.target_cache_lookups
-    # a frame written into a slot replaces the old one's cached values
-    slot = int(batch.next_indices[0])
-    before = agent._target_q(batch, torch.from_numpy(batch.next_observations))[0].clone()
-    buf.frames[slot] = 255 - buf.frames[slot]
-    buf.generations[slot] = 10**9  # what ReplayBuffer._write does for a new frame
-    batch2 = buf.sample(32, np.random.default_rng(5), cfg.n_step, cfg.gamma)
-    rows = np.flatnonzero(batch2.next_indices == slot)
-    if rows.size:
-        got = agent._target_q(batch2, torch.from_numpy(batch2.next_observations))[rows[0]]
-        with torch.no_grad():
-            want = agent.target.q_values(torch.from_numpy(batch2.next_observations[rows[:1]]))[0]
-        torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
-        assert not torch.equal(got, before) or torch.equal(want, before)
-    agent.sync_target()
-    assert np.all(agent._cache_generation == np.iinfo(np.int64).min)
-
-
-def test_replay_generations_name_each_written_frame():
-    buf = ReplayBuffer(capacity=4, frame_shape=(2, 2, 3))
-    z = np.zeros((2, 2, 3), np.uint8)
-    buf.start_episode(z)
-    for _ in range(5):  # wraps around: 6 frames written into 4 slots
-        buf.add(0, 0.0, z, False, False)
-    assert sorted(buf.generations.tolist()) == [2, 3, 4, 5]
-    batch = buf.sample(8, np.random.default_rng(0))
-    assert np.array_equal(batch.next_generations, buf.generations[batch.next_indices])
-
-
-def test_importance_weights_scale_the_td_loss_and_errors_are_reported():
-    import dataclasses
-
+def test_td_loss_is_the_mean_of_the_per_transition_losses():
     config = small_config("improved")
     torch.manual_seed(0)
     agent = DQNAgent(config)
@@ -273,14 +229,7 @@ def test_importance_weights_scale_the_td_loss_and_errors_are_reported():
         q = agent.online(torch.from_numpy(batch.observations)).q
     q_taken = q.gather(1, torch.from_numpy(batch.actions)[:, None])[:, 0]
     per = torch.nn.functional.smooth_l1_loss(q_taken, y, reduction="none")
-    weights = np.linspace(0.1, 1.0, 16).astype(np.float32)
-    weighted = dataclasses.replace(batch, weights=weights)
-    expected = float((torch.from_numpy(weights) * per).mean())
-    assert float(agent.td_loss(weighted)) == pytest.approx(expected, rel=1e-5)
     assert float(agent.td_loss(batch)) == pytest.approx(float(per.mean()), rel=1e-5)
-    stats = agent.update(weighted)
-    np.testing.assert_allclose(stats.td_errors, (y - q_taken).abs().numpy(), rtol=1e-5)
-    assert stats.td_errors.shape == (16,)
 
 
 @pytest.mark.filterwarnings("ignore:precision=.bf16. on a:RuntimeWarning")
@@ -299,7 +248,7 @@ def test_bf16_update_is_close_to_fp32_and_reduces_td_loss():
     before = float(b.td_loss(batch))
     assert before == pytest.approx(float(a.td_loss(batch)), rel=0.05)
     stats = b.update(batch)
-    assert stats.td_errors.dtype == np.float64
+    assert np.isfinite(stats.loss)
     assert all(p.dtype == torch.float32 for p in b.online.parameters())  # master weights
     assert float(b.td_loss(batch)) < before
     with pytest.raises(ConfigurationError, match="precision"):

@@ -8,7 +8,7 @@ import torch
 
 from lapctl.errors import CheckpointError
 from lapctl.policies.dqn.checkpoint import (
-    atomic_write,
+    _atomic_write,
     load_arrays,
     load_model,
     load_training_state,
@@ -17,7 +17,7 @@ from lapctl.policies.dqn.checkpoint import (
     save_training_state,
 )
 from lapctl.policies.dqn.config import DQNConfig
-from lapctl.policies.dqn.network import QNetwork
+from lapctl.policies.dqn.network import QMoveNetwork
 
 RNG = np.random.default_rng(0)
 FRAMES = torch.from_numpy(RNG.integers(0, 256, (2, 128, 128, 3), dtype=np.uint8))
@@ -35,7 +35,7 @@ class Evil:
 
 def test_model_round_trip(tmp_path):
     torch.manual_seed(0)
-    net = QNetwork(n_actions=7)
+    net = QMoveNetwork(n_actions=7)
     cfg = DQNConfig.from_preset("improved", task="track")
     path = save_model(tmp_path / "m.safetensors", net, cfg, {"git_commit": "abc"})
     loaded = load_model(path)
@@ -47,7 +47,7 @@ def test_model_round_trip(tmp_path):
 
 
 def test_training_state_round_trip(tmp_path):
-    net = QNetwork()
+    net = QMoveNetwork()
     state = {
         "agent": {"online": net.state_dict()},
         "config": DQNConfig().to_json(),
@@ -66,7 +66,7 @@ def test_training_state_round_trip(tmp_path):
 
 @pytest.mark.parametrize("cut", [0, 7, 100, 5000, -10])
 def test_truncated_files_are_refused(tmp_path, cut):
-    good = save_model(tmp_path / "m.safetensors", QNetwork()).read_bytes()
+    good = save_model(tmp_path / "m.safetensors", QMoveNetwork()).read_bytes()
     bad = tmp_path / "bad.safetensors"
     bad.write_bytes(good[:cut])
     with pytest.raises(CheckpointError):
@@ -79,7 +79,7 @@ def test_truncated_files_are_refused(tmp_path, cut):
 
 
 def test_corrupt_and_missing_files_are_refused(tmp_path):
-    good = bytearray(save_model(tmp_path / "m.safetensors", QNetwork()).read_bytes())
+    good = bytearray(save_model(tmp_path / "m.safetensors", QMoveNetwork()).read_bytes())
     good[10:60] = b"\xff" * 50  # garble the JSON header
     (tmp_path / "garbled.safetensors").write_bytes(bytes(good))
     (tmp_path / "noise.bin").write_bytes(np.random.default_rng(0).bytes(4096))
@@ -89,7 +89,7 @@ def test_corrupt_and_missing_files_are_refused(tmp_path):
 
 
 def test_other_architecture_is_refused(tmp_path):
-    path = save_model(tmp_path / "m7.safetensors", QNetwork(n_actions=7))
+    path = save_model(tmp_path / "m7.safetensors", QMoveNetwork(n_actions=7))
     blob = path.read_bytes()
     # same tensors but metadata claiming six actions
     n = int.from_bytes(blob[:8], "little")
@@ -111,7 +111,7 @@ def test_other_architecture_is_refused(tmp_path):
         load_model(tmp_path / "other.safetensors")
     # a training checkpoint with a 64-pixel network but a 128-pixel config
     state = {
-        "agent": {"online": QNetwork(image_size=64).state_dict()},
+        "agent": {"online": QMoveNetwork(image_size=64).state_dict()},
         "config": DQNConfig().to_json(),
     }
     save_training_state(tmp_path / "c.pt", state)
@@ -153,14 +153,14 @@ def test_arrays_round_trip_and_object_arrays_refused(tmp_path):
 
 def test_atomic_write_keeps_old_file_on_failure(tmp_path):
     target = tmp_path / "f.bin"
-    atomic_write(target, lambda fh: fh.write(b"old"))
+    _atomic_write(target, lambda fh: fh.write(b"old"))
 
     def boom(fh):
         fh.write(b"partial")
         raise RuntimeError("disk on fire")
 
     with pytest.raises(RuntimeError):
-        atomic_write(target, boom)
+        _atomic_write(target, boom)
     assert target.read_bytes() == b"old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["f.bin"]
 
@@ -176,7 +176,7 @@ def _umask() -> int:
 def test_weights_that_are_not_finite_floats_are_refused(tmp_path):
     from safetensors.torch import save_file
 
-    net = QNetwork()
+    net = QMoveNetwork()
     good = save_model(tmp_path / "good.safetensors", net, DQNConfig.from_preset("paper"))
     meta = load_model(good).metadata
     for name, change in (
@@ -200,10 +200,10 @@ def test_a_stored_config_that_contradicts_the_network_is_refused(tmp_path):
 
     track = DQNConfig.from_preset("paper", task="track")
     with pytest.raises(ConfigurationError, match="contradicts the network"):
-        save_model(tmp_path / "m.safetensors", QNetwork(n_actions=6), track)
+        save_model(tmp_path / "m.safetensors", QMoveNetwork(n_actions=6), track)
     assert not (tmp_path / "m.safetensors").exists()
     # a file written elsewhere with the contradiction is refused on loading
-    net = QNetwork(n_actions=6)
+    net = QMoveNetwork(n_actions=6)
     good = load_model(save_model(tmp_path / "g.safetensors", net, DQNConfig())).metadata
     tensors = {k: v.detach().contiguous() for k, v in net.state_dict().items()}
     meta = {**good, "config": track.to_json()}
@@ -215,7 +215,7 @@ def test_a_stored_config_that_contradicts_the_network_is_refused(tmp_path):
 def test_a_bad_device_is_a_configuration_error(tmp_path):
     from lapctl.errors import ConfigurationError
 
-    path = save_model(tmp_path / "m.safetensors", QNetwork(), DQNConfig.from_preset("paper"))
+    path = save_model(tmp_path / "m.safetensors", QMoveNetwork(), DQNConfig.from_preset("paper"))
     with pytest.raises(ConfigurationError, match="device"):
         load_model(path, device="bogus")
 

@@ -16,14 +16,14 @@ from lapctl.policies.dqn.checkpoint import save_model
 from lapctl.policies.dqn.config import DQNConfig
 from lapctl.policies.dqn.export import OnnxNetwork, export_onnx, onnx_available, to_onnx
 from lapctl.policies.dqn.native import native_available
-from lapctl.policies.dqn.network import QNetwork
-from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, DQNPolicy
+from lapctl.policies.dqn.network import QMoveNetwork
+from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, DQNController
 
 
 @pytest.fixture
 def model(tmp_path):
     torch.manual_seed(0)
-    net = QNetwork(n_actions=7).eval()
+    net = QMoveNetwork(n_actions=7).eval()
     return save_model(tmp_path / "m.safetensors", net, DQNConfig(task="track")), net
 
 
@@ -53,7 +53,7 @@ def test_graph_gives_torchs_outputs_for_any_batch(model):
 
 def test_graph_of_a_smaller_network_and_its_weights_not_a_copy_of_an_old_state():
     torch.manual_seed(1)
-    net = QNetwork(n_actions=6, image_size=64).eval()
+    net = QMoveNetwork(n_actions=6, image_size=64).eval()
     before = OnnxNetwork(to_onnx(net))
     with torch.no_grad():
         net.q_head[2].bias.add_(1.0)  # the export copies the weights of the moment
@@ -76,7 +76,7 @@ def test_graph_of_a_smaller_network_and_its_weights_not_a_copy_of_an_old_state()
 def test_the_shipped_model_acts_alike_on_each_runtime_and_torch_over_real_episodes(
     runtime, scenario
 ):
-    torch_policy = DQNPolicy(num_threads=1)
+    torch_policy = DQNController(num_threads=1)
     onnx_policy = make_policy("dqn", runtime=runtime)
     assert onnx_policy.runtime == runtime and torch_policy.runtime == "torch"
     env = make_env("recover", scenario, "discrete", 128)
@@ -179,7 +179,7 @@ def test_bad_files_inputs_and_options_are_lapctl_errors(model, tmp_path):
     with pytest.raises(ConfigurationError):
         to_onnx(net, {"k": 1})
     with torch.no_grad():
-        broken = QNetwork(n_actions=6, image_size=32)
+        broken = QMoveNetwork(n_actions=6, image_size=32)
         broken.trunk[0].weight[0, 0, 0, 0] = float("nan")
     with pytest.raises(ConfigurationError, match="finite"):
         to_onnx(broken)
@@ -188,10 +188,10 @@ def test_bad_files_inputs_and_options_are_lapctl_errors(model, tmp_path):
 def test_policy_runtime_options_are_checked(model):
     path, _ = model
     with pytest.raises(ConfigurationError, match="runtime"):
-        DQNPolicy(path, runtime="tensorrt")
+        DQNController(path, runtime="tensorrt")
     with pytest.raises(ConfigurationError, match="float32"):
-        DQNPolicy(path, runtime="onnxruntime", precision="bf16")
-    policy = DQNPolicy(path, runtime="onnxruntime")
+        DQNController(path, runtime="onnxruntime", precision="bf16")
+    policy = DQNController(path, runtime="onnxruntime")
     with pytest.raises(VisionError):
         policy.act(np.zeros((64, 64, 3), np.uint8), {})
 
@@ -210,8 +210,8 @@ def test_a_missing_package_is_a_configuration_error_naming_the_extra(model, monk
     with pytest.raises(ConfigurationError, match=r"lapctl\[onnx\]"):
         to_onnx(net)
     with pytest.raises(ConfigurationError, match=r"lapctl\[onnx\]"):
-        DQNPolicy(path, runtime="onnxruntime")
-    assert DQNPolicy(path).runtime == "torch"  # the default needs neither
+        DQNController(path, runtime="onnxruntime")
+    assert DQNController(path).runtime == "torch"  # the default needs neither
 
 
 def test_lapctl_export_command(model, tmp_path, capsys):

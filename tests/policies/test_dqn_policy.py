@@ -6,14 +6,14 @@ from lapctl.errors import CheckpointError, VisionError
 from lapctl.policies import make_policy
 from lapctl.policies.dqn.checkpoint import save_model, save_training_state
 from lapctl.policies.dqn.config import DQNConfig
-from lapctl.policies.dqn.network import QNetwork
-from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, DQNPolicy
+from lapctl.policies.dqn.network import QMoveNetwork
+from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, DQNController
 
 
 @pytest.fixture
 def model_path(tmp_path):
     torch.manual_seed(0)
-    net = QNetwork(n_actions=6)
+    net = QMoveNetwork(n_actions=6)
     return save_model(tmp_path / "m.safetensors", net, DQNConfig()), net
 
 
@@ -24,7 +24,7 @@ def frames(n=5):
 def test_make_policy_loads_the_model_and_acts_greedily(model_path):
     path, net = model_path
     policy = make_policy("dqn", model_path=path)
-    assert isinstance(policy, DQNPolicy)
+    assert isinstance(policy, DQNController)
     policy.reset(seed=0)
     with torch.no_grad():
         out = net.eval()(torch.from_numpy(frames()))
@@ -46,12 +46,12 @@ def test_policy_loads_a_training_checkpoint(tmp_path, model_path):
     save_training_state(
         tmp_path / "c.pt", {"agent": {"online": net.state_dict()}, "config": DQNConfig().to_json()}
     )
-    policy = DQNPolicy(tmp_path / "c.pt", num_threads=1)
-    assert policy.act(frames(1)[0], {}) == DQNPolicy(model_path[0]).act(frames(1)[0], {})
+    policy = DQNController(tmp_path / "c.pt", num_threads=1)
+    assert policy.act(frames(1)[0], {}) == DQNController(model_path[0]).act(frames(1)[0], {})
 
 
 def test_policy_refuses_bad_frames_and_files(tmp_path, model_path):
-    policy = DQNPolicy(model_path[0])
+    policy = DQNController(model_path[0])
     for bad in (np.zeros((64, 64, 3), np.uint8), np.zeros((128, 128, 3), np.float32)):
         with pytest.raises(VisionError):
             policy.act(bad, {})
@@ -65,20 +65,20 @@ def test_default_model_path():
     assert DEFAULT_MODEL_PATH.parent.name == "models"
     if not DEFAULT_MODEL_PATH.exists():  # not shipped yet: a clear error, not a crash
         with pytest.raises(CheckpointError, match="does not exist"):
-            DQNPolicy()
+            DQNController()
     else:
-        assert DQNPolicy().n_actions in (6, 7)
+        assert DQNController().n_actions in (6, 7)
 
 
 def _policy_preferring(tmp_path, order):
     """A policy whose Q values rank the actions as ``order`` (best first) on any frame."""
     torch.manual_seed(0)
-    net = QNetwork(n_actions=6)
+    net = QMoveNetwork(n_actions=6)
     with torch.no_grad():
         last = net.q_head[-1]
         last.weight.zero_()
         last.bias.copy_(torch.tensor([-float(order.index(a)) for a in range(6)]))
-    return DQNPolicy(save_model(tmp_path / "pref.safetensors", net, DQNConfig()))
+    return DQNController(save_model(tmp_path / "pref.safetensors", net, DQNConfig()))
 
 
 def test_blocked_actions_at_joint_limits_and_after_a_refused_motion(tmp_path):
@@ -107,21 +107,21 @@ def test_blocked_actions_at_joint_limits_and_after_a_refused_motion(tmp_path):
     assert policy.act(f, {"q": q_moved}) == 5
     # no q, or masking off: the plain greedy action
     assert policy.act(f, {}) == 5
-    off = DQNPolicy(policy.model_path, mask_blocked=False)
+    off = DQNController(policy.model_path, mask_blocked=False)
     assert off.act(f, {"q": q_low}) == 5
 
 
 def test_blocked_actions_refuse_bad_q_and_options(tmp_path, model_path):
     from lapctl.errors import ConfigurationError
 
-    policy = DQNPolicy(model_path[0])
+    policy = DQNController(model_path[0])
     for bad in ([0.0, 0.0], [0.0, np.nan, 0.0, 0.05]):
         with pytest.raises(ConfigurationError, match="info\\['q'\\]"):
             policy.act(frames(1)[0], {"q": bad})
     with pytest.raises(ConfigurationError, match="mask_blocked"):
-        DQNPolicy(model_path[0], mask_blocked="yes")
+        DQNController(model_path[0], mask_blocked="yes")
     with pytest.raises(ConfigurationError, match="arm"):
-        DQNPolicy(model_path[0], arm=object())
+        DQNController(model_path[0], arm=object())
 
 
 def test_a_revisited_state_tries_the_next_best_action(tmp_path):
@@ -143,21 +143,21 @@ def test_a_revisited_state_tries_the_next_best_action(tmp_path):
     assert policy.act(f0.copy(), {"q": q0 + 1e-6}) == 2  # another state is not a revisit
     policy.reset()  # the memory is per episode
     assert policy.act(f0, {"q": q0}) == 2
-    off = DQNPolicy(policy.model_path, avoid_loops=False, mask_blocked=False)
+    off = DQNController(policy.model_path, avoid_loops=False, mask_blocked=False)
     assert [off.act(f0, {"q": q0}) for _ in range(3)] == [2, 2, 2]
     from lapctl.errors import ConfigurationError
 
     with pytest.raises(ConfigurationError, match="avoid_loops"):
-        DQNPolicy(policy.model_path, avoid_loops=1)
+        DQNController(policy.model_path, avoid_loops=1)
 
 
 def test_hold_is_never_treated_as_a_loop(tmp_path):
     torch.manual_seed(0)
-    net = QNetwork(n_actions=7)
+    net = QMoveNetwork(n_actions=7)
     with torch.no_grad():
         net.q_head[-1].weight.zero_()
         net.q_head[-1].bias.copy_(torch.tensor([0.0, 0, 0, 0, 0, 0, 1.0]))
-    policy = DQNPolicy(save_model(tmp_path / "hold.safetensors", net, DQNConfig(task="track")))
+    policy = DQNController(save_model(tmp_path / "hold.safetensors", net, DQNConfig(task="track")))
     from lapctl.kinematics.arm import LaparoscopeArm
 
     q = LaparoscopeArm().home()
@@ -179,15 +179,15 @@ def test_bf16_precision_acts_on_the_same_model_within_a_few_thousandths(model_pa
         assert np.allclose(a.q_values, b.q_values, atol=0.02)
         assert abs(a.move_probability - b.move_probability) < 0.02
     with pytest.raises(ConfigurationError, match="precision"):
-        DQNPolicy(path, precision="float16")
+        DQNController(path, precision="float16")
 
 
 def test_extreme_move_logits_give_probabilities_not_overflow(tmp_path):
-    net = QNetwork(n_actions=6)
+    net = QMoveNetwork(n_actions=6)
     with torch.no_grad():
         net.move_head[2].weight.zero_()
         net.move_head[2].bias.copy_(torch.tensor([0.0, -1e4]))
-    policy = DQNPolicy(save_model(tmp_path / "x.safetensors", net))
+    policy = DQNController(save_model(tmp_path / "x.safetensors", net))
     d = policy.decide(frames(1)[0])
     assert 0.0 <= d.move_probability < 1e-300 and d.move is False
     with torch.no_grad():
@@ -204,7 +204,7 @@ def test_bf16_acting_on_a_cpu_that_emulates_it_is_warned_about(model_path, monke
     path, _ = model_path
     monkeypatch.setattr(agent_mod, "bf16_is_native", lambda device="cpu": False)
     with pytest.warns(RuntimeWarning, match="acting runs several times slower") as w:
-        DQNPolicy(path, precision="bf16")
+        DQNController(path, precision="bf16")
     # the warning points at the user's line, also through make_policy
     assert w[0].filename == __file__
     with pytest.warns(RuntimeWarning, match="acting") as w:
@@ -212,7 +212,7 @@ def test_bf16_acting_on_a_cpu_that_emulates_it_is_warned_about(model_path, monke
     assert w[0].filename == __file__
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        DQNPolicy(path)
+        DQNController(path)
 
 
 def test_bad_blocked_actions_and_info_are_lapctl_errors(model_path):
