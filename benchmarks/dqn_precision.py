@@ -1,12 +1,11 @@
-"""The DQN policy in float32, in bfloat16, on ONNX Runtime and on native kernels: success, agreement, time per frame.
+"""The DQN policy in float32, in bfloat16 and on ONNX Runtime: success, agreement, time per frame.
 
-``DQNPolicy(precision="bf16")`` runs the five convolutions on bfloat16 copies
-of the weights (the heads stay float32); ``DQNPolicy(runtime="onnxruntime")``
-runs the network, float32, as an ONNX graph on ONNX Runtime
-(:mod:`lapctl.policies.dqn.export`); ``DQNPolicy(runtime="native")`` runs it,
-float32, on lapctl's own AVX2/FMA kernels (:mod:`lapctl.policies.dqn.native`).
-This script measures what each variant (``--precisions``: ``fp32``, ``bf16``,
-``onnxruntime``, ``native``) changes, in one run on real episodes:
+``DQNController(precision="bf16")`` runs the network's forward under
+``torch.autocast`` in bfloat16; ``DQNController(runtime="onnxruntime")`` runs
+the network, float32, exported by ``torch.onnx.export`` and run by ONNX
+Runtime (:mod:`lapctl.policies.dqn.export`). This script measures what each
+variant (``--precisions``: ``fp32``, ``bf16``, ``onnxruntime``) changes, in one
+run on real episodes:
 
 * **success** of each precision over the same fresh-seed recovery episodes
   (the seeds ``lapctl eval`` uses: ``episode_seeds(--seed, cell, n)``, so the
@@ -16,7 +15,7 @@ This script measures what each variant (``--precisions``: ``fp32``, ``bf16``,
   (with three variants: the first other one listed) would choose under the
   same blocked set;
 * **time per frame** on one core (torch threads = 1): the median of
-  ``DQNPolicy.act`` over frames collected from those episodes, without and
+  ``DQNController.act`` over frames collected from those episodes, without and
   with ``info["q"]`` (the blocked-action mask and loop avoidance), the
   variants interleaved frame by frame so that machine load hits all alike;
   and the median of the same call **in the episodes** themselves, between
@@ -30,9 +29,11 @@ The record names the CPU model and whether it has native bfloat16
 
 Usage::
 
-    .venv/bin/python benchmarks/dqn_precision.py --episodes 1000
+    .venv/bin/python benchmarks/dqn_precision.py --precisions fp32,onnxruntime \
+        --episodes 100 --timing-rounds 10 --out benchmarks/results/dqn_runtime
 
-writes ``benchmarks/results/dqn_precision.{json,md}``.
+writes ``benchmarks/results/dqn_runtime.{json,md}`` (the default ``--out`` is
+``benchmarks/results/dqn_precision``).
 """
 
 from __future__ import annotations
@@ -48,8 +49,9 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from suite_common import command_line, git_commit, machine, main_guard  # noqa: E402
+from suite_common import command_line, machine, main_guard  # noqa: E402
 
+from lapctl._provenance import git_commit  # noqa: E402
 from lapctl.errors import ConfigurationError  # noqa: E402
 from lapctl.evaluation.cells import Cell, episode_seeds  # noqa: E402
 from lapctl.evaluation.episode import run_episode  # noqa: E402
@@ -57,23 +59,25 @@ from lapctl.evaluation.report import atomic_write_text  # noqa: E402
 from lapctl.evaluation.runner import make_env  # noqa: E402
 from lapctl.evaluation.statistics import wilson_interval  # noqa: E402
 from lapctl.policies.dqn.agent import bf16_is_native  # noqa: E402
-from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, DQNPolicy  # noqa: E402
+from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, DQNController  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
-PRECISIONS = ("fp32", "bf16", "onnxruntime", "native")
+PRECISIONS = ("fp32", "bf16", "onnxruntime")
 
 
-def _policy(model: str, variant: str) -> DQNPolicy:
+def _policy(model: str, variant: str) -> DQNController:
     """``variant``'s policy on one thread: a torch precision, or float32 on another runtime."""
-    if variant in ("onnxruntime", "native"):
-        return DQNPolicy(model, num_threads=1, runtime=variant)
-    return DQNPolicy(model, num_threads=1, precision=variant)
+    if variant == "onnxruntime":
+        return DQNController(model, num_threads=1, runtime=variant)
+    return DQNController(model, num_threads=1, precision=variant)
 
 
 class _Shadowed:
     """Plays ``policy`` and times it; on each frame also asks ``other`` (if any) the same."""
 
-    def __init__(self, policy: DQNPolicy, other: DQNPolicy | None, keep: list[Any], keep_max: int):
+    def __init__(
+        self, policy: DQNController, other: DQNController | None, keep: list[Any], keep_max: int
+    ):
         self.policy, self.other = policy, other
         self.steps = self.agree = 0
         self.keep, self.keep_max = keep, keep_max
@@ -96,7 +100,9 @@ class _Shadowed:
         return action
 
 
-def _time_acts(policies: dict[str, DQNPolicy], frames: list[Any], rounds: int) -> dict[str, Any]:
+def _time_acts(
+    policies: dict[str, DQNController], frames: list[Any], rounds: int
+) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for rules in (False, True):
         times: dict[str, list[float]] = {p: [] for p in policies}
@@ -125,7 +131,6 @@ _LABELS = {
     "fp32": "float32",
     "bf16": "bfloat16",
     "onnxruntime": "float32 on ONNX Runtime",
-    "native": "float32 on lapctl's native AVX2 kernels",
 }
 
 
@@ -146,7 +151,7 @@ def run(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--precisions",
         default="fp32,bf16",
-        help="variants, comma-separated: fp32, bf16 (torch), onnxruntime and/or native (float32)",
+        help="variants, comma-separated: fp32, bf16 (torch) and/or onnxruntime (float32)",
     )
     p.add_argument("--out", default=str(RESULTS / "dqn_precision"), help="path stem")
     args = p.parse_args(argv)
@@ -155,7 +160,7 @@ def run(argv: list[str] | None = None) -> int:
     precisions = [x.strip() for x in args.precisions.split(",") if x.strip()]
     if not precisions or any(x not in PRECISIONS for x in precisions):
         raise ConfigurationError(
-            f"--precisions must list fp32, bf16, onnxruntime and/or native, got {args.precisions!r}"
+            f"--precisions must list fp32, bf16 and/or onnxruntime, got {args.precisions!r}"
         )
     precisions = list(dict.fromkeys(precisions))
     scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
@@ -277,7 +282,7 @@ def run(argv: list[str] | None = None) -> int:
         )
     lines += [
         "",
-        f"Time per frame, `DQNPolicy.act`, one core, median over {len(kept)} frames of these "
+        f"Time per frame, `DQNController.act`, one core, median over {len(kept)} frames of these "
         f"episodes x {args.timing_rounds} rounds"
         + (", the variants interleaved" if len(precisions) > 1 else "")
         + "; and in the episodes, between the env's steps (the rules on"

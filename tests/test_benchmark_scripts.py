@@ -430,13 +430,13 @@ def test_ship_model_writes_and_extends_cards(tmp_path, tiny_runs):
     import torch
 
     from lapctl.policies.dqn.checkpoint import save_model
-    from lapctl.policies.dqn.network import QNetwork
+    from lapctl.policies.dqn.network import QMoveNetwork
 
     staged = tmp_path / "staged"
     shutil.copytree(run, staged)
     (staged / "snapshots").mkdir(exist_ok=True)
     torch.manual_seed(5)
-    snap = save_model(staged / "snapshots" / "ep1.safetensors", QNetwork(6, 64), None, {})
+    snap = save_model(staged / "snapshots" / "ep1.safetensors", QMoveNetwork(6, 64), None, {})
     ship_snap = [str(staged), "--name", "tiny_snap", "--snapshot", "1", *ship]
     proc = run_script("ship_model.py", *ship_snap, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
@@ -449,7 +449,7 @@ def test_ship_model_writes_and_extends_cards(tmp_path, tiny_runs):
     assert card["snapshot"] == "snapshots/ep1.safetensors"
     fails(str(staged), "--name", "t2", "--snapshot", "9", *ship, message="has no episode 9")
     # a snapshot that records its updates (lapctl train writes them) is taken at its word
-    save_model(snap, QNetwork(6, 64), None, {"updates": "7"})
+    save_model(snap, QMoveNetwork(6, 64), None, {"updates": "7"})
     proc = run_script("ship_model.py", *ship_snap, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert json.loads((models / "tiny_snap.json").read_text())["updates"] == 7
@@ -650,7 +650,7 @@ def test_dqn_precision_times_acting_in_the_episodes_and_names_the_cpu(tmp_path, 
     assert 0 < t["in_episodes"]["median_ms"] and t["plain"]["n"] == min(4, cell["frames"])
     assert "in the episodes" in out.with_suffix(".md").read_text()
     bad = run_script("dqn_precision.py", "--precisions", "fp16", "--out", str(out), cwd=tmp_path)
-    assert bad.returncode == 2 and "fp32, bf16, onnxruntime and/or native" in bad.stderr
+    assert bad.returncode == 2 and "fp32, bf16 and/or onnxruntime" in bad.stderr
 
 
 def test_dqn_precision_compares_torch_with_onnx_runtime(tmp_path, tiny_runs):

@@ -5,12 +5,12 @@ import torch
 
 from lapctl.cli import main
 from lapctl.policies.dqn.checkpoint import save_model
-from lapctl.policies.dqn.network import QNetwork
+from lapctl.policies.dqn.network import QMoveNetwork
 
 
 def test_eval_runs_a_model_through_the_benchmark(tmp_path, capsys):
     torch.manual_seed(0)
-    model = save_model(tmp_path / "m.safetensors", QNetwork(6))
+    model = save_model(tmp_path / "m.safetensors", QMoveNetwork(6))
     out = tmp_path / "ev"
     code = main(
         [
@@ -48,7 +48,7 @@ def test_eval_precision_reaches_the_policy_and_the_record(tmp_path):
     from lapctl.evaluation.runner import make_batches
 
     torch.manual_seed(0)
-    model = save_model(tmp_path / "m.safetensors", QNetwork(6))
+    model = save_model(tmp_path / "m.safetensors", QMoveNetwork(6))
     out = tmp_path / "ev16"
     args = ["eval", str(model), "--scenarios", "B", "--episodes", "1", "--workers", "1"]
     assert main([*args, "--precision", "bf16", "--out", str(out), "--quiet"]) == 0
@@ -64,7 +64,7 @@ def test_eval_precision_reaches_the_policy_and_the_record(tmp_path):
 def test_eval_refuses_a_folder_and_a_negative_seed(tmp_path, capsys):
     assert main(["eval", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
     assert "is a folder, not a model file" in capsys.readouterr().err
-    model = save_model(tmp_path / "m.safetensors", QNetwork(), None)
+    model = save_model(tmp_path / "m.safetensors", QMoveNetwork(), None)
     assert main(["eval", str(model), "--seed", "-1", "--out", str(tmp_path / "o")]) == 2
     assert "seed must be an integer >= 0" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
@@ -78,12 +78,10 @@ def test_eval_on_onnx_runtime_plays_the_episodes_torch_plays(tmp_path, monkeypat
     from lapctl.policies.dqn import export
 
     torch.manual_seed(0)
-    model = save_model(tmp_path / "m.safetensors", QNetwork(6))
+    model = save_model(tmp_path / "m.safetensors", QMoveNetwork(6))
     args = ["eval", str(model), "--scenarios", "A", "--episodes", "3", "--workers", "1", "--quiet"]
     records = {}
-    from lapctl.policies.dqn import native
-
-    runtimes = ["torch", "onnxruntime"] + (["native"] if native.native_available()[0] else [])
+    runtimes = ["torch", "onnxruntime"]
     for runtime in runtimes:
         out = tmp_path / runtime
         assert main([*args, "--runtime", runtime, "--out", str(out)]) == 0
@@ -106,15 +104,14 @@ def test_eval_on_onnx_runtime_plays_the_episodes_torch_plays(tmp_path, monkeypat
     cell = [Cell("dqn", "recover", "A")]
     with pytest.raises(ConfigurationError, match="dqn_runtime"):
         make_batches(cell, lambda c: 1, 0, 1, model, 128, "fp32", "tensorrt")
-    for runtime in ("onnxruntime", "native"):
-        with pytest.raises(ConfigurationError, match="float32 only"):
-            make_batches(cell, lambda c: 1, 0, 1, model, 128, "bf16", runtime)
+    with pytest.raises(ConfigurationError, match="float32 only"):
+        make_batches(cell, lambda c: 1, 0, 1, model, 128, "bf16", "onnxruntime")
     # without the package: one clear error before --out is made
     monkeypatch.setattr(export, "onnx_available", lambda: False)
     out = tmp_path / "never"
     assert main([*args, "--runtime", "onnxruntime", "--out", str(out)]) == 2
     assert "lapctl[onnx]" in capsys.readouterr().err and not out.exists()
-    # nor without the native kernels
-    monkeypatch.setattr(native, "_native", None)
-    assert main([*args, "--runtime", "native", "--out", str(out)]) == 2
-    assert "runtime 'native' cannot run here" in capsys.readouterr().err and not out.exists()
+    # a runtime that is gone (lapctl's former native kernels) is refused by argparse
+    with pytest.raises(SystemExit):
+        main([*args, "--runtime", "native", "--out", str(out)])
+    assert not out.exists()

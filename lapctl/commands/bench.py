@@ -119,8 +119,8 @@ def add_parser(sub: Any) -> None:
         "--dqn-runtime",
         choices=list(RUNTIMES),
         default="torch",
-        help="what runs the DQN's network: torch (default), ONNX Runtime (needs pip install "
-        "'lapctl[onnx]') or lapctl's native AVX2 kernels (fastest for one frame); both float32",
+        help="what runs the DQN's network: torch (default) or ONNX Runtime (float32; needs "
+        "pip install 'lapctl[onnx]')",
     )
     p.add_argument("--out", default="bench-out", help="output folder (default: bench-out)")
     p.add_argument(

@@ -40,14 +40,14 @@ def add_parser(sub: Any) -> None:
         "--precision",
         choices=["fp32", "bf16"],
         default="fp32",
-        help="the convolutions in float32 (default) or bfloat16 (DQNPolicy's precision)",
+        help="the convolutions in float32 (default) or bfloat16 (DQNController's precision)",
     )
     p.add_argument(
         "--runtime",
         choices=list(RUNTIMES),
         default="torch",
-        help="what runs the network: torch (default), ONNX Runtime or lapctl's native AVX2 "
-        "kernels (both float32; DQNPolicy's runtime)",
+        help="what runs the network: torch (default) or ONNX Runtime (float32; "
+        "DQNController's runtime)",
     )
     p.add_argument("--out", default="eval-out")
     p.add_argument(

@@ -394,6 +394,14 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigurationError(f"--episodes must be >= 1, got {args.episodes}")
     if args.seed is not None and args.seeds is not None:
         raise ConfigurationError("--seed and --seeds are exclusive: pass one of them")
+    for flag, value, low in (
+        ("--checkpoint-every", args.checkpoint_every, 1),
+        ("--snapshot-every", args.snapshot_every, 0),
+        ("--eval-every", args.eval_every, 1),
+        ("--eval-episodes", args.eval_episodes, 1),
+    ):
+        if value is not None and value < low:
+            raise ConfigurationError(f"{flag} must be >= {low}, got {value}")
     if args.seeds is None and (
         args.backend is not None or args.workers is not None or args.address is not None
     ):

@@ -132,7 +132,7 @@ class DQNTrackPolicy:
     """The DQN in the tracking task: hold (action 6) unless the move head says move.
 
     Args:
-        dqn: A :class:`lapctl.policies.dqn.policy.DQNPolicy` with six Q outputs.
+        dqn: A :class:`lapctl.policies.dqn.policy.DQNController` with six Q outputs.
     """
 
     def __init__(self, dqn: Any) -> None:
@@ -162,8 +162,8 @@ def build_controller(
     """Build controller ``name`` for a cell; returns ``(policy, action_mode)``.
 
     ``dqn_precision`` (``"fp32"`` or ``"bf16"``) is the DQN policy's
-    convolution precision and ``dqn_runtime`` (``"torch"``, ``"onnxruntime"`` or ``"native"``)
-    what runs its network (:class:`lapctl.policies.dqn.policy.DQNPolicy`).
+    convolution precision and ``dqn_runtime`` (``"torch"`` or ``"onnxruntime"``)
+    what runs its network (:class:`lapctl.policies.dqn.policy.DQNController`).
     """
     if name not in CONTROLLERS:
         raise ConfigurationError(f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}")

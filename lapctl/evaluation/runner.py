@@ -96,8 +96,8 @@ def make_batches(
 
     Raises:
         ConfigurationError: For a bad ``batch_size``, ``dqn_precision`` or
-            ``dqn_runtime`` (``"torch"``, ``"onnxruntime"`` or ``"native"``; the
-            last two float32 only),
+            ``dqn_runtime`` (``"torch"`` or ``"onnxruntime"``; the latter
+            float32 only),
             or a mapping without a model for the scenario of a DQN cell.
     """
     from lapctl.policies.dqn.export import check_runtime

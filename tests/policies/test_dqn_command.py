@@ -89,11 +89,7 @@ def test_train_tiny_budget_and_resume(tmp_path, capsys):
     capsys.readouterr()
     assert main([*resume, "--learning-rate", "0"]) == 2  # validated like the config field
     assert "learning_rate" in capsys.readouterr().err
-    for flag, value in (
-        ("--scenario", "B"),
-        ("--learning-rate", "1e-4"),
-        ("--snapshot-every", "5"),
-    ):
+    for flag, value in (("--scenario", "B"), ("--learning-rate", "1e-4")):
         resume_seeds = ["train", "--resume", "--seeds", "1,2", "--out", str(tmp_path)]
         assert main([*resume_seeds, flag, value]) == 2
         assert "with --resume needs a single run" in capsys.readouterr().err
@@ -122,24 +118,31 @@ def test_cuda_without_gpu_exit_2(tmp_path, capsys):
 
 
 @pytest.mark.filterwarnings("ignore:precision=.bf16. on a:RuntimeWarning")
-def test_prioritized_replay_flag_recorded_and_fixed_on_resume(tmp_path, capsys):
+def test_precision_recorded_and_fixed_on_resume_and_callback_flags(tmp_path, capsys):
     import json
 
-    out = tmp_path / "per"
-    base = ["train", "--episodes", "1", "--max-steps", "3", "--out", str(out), "--no-progress"]
-    assert main([*base, "--prioritized-replay", "--precision", "bf16", "--threads", "1"]) == 0
+    out = tmp_path / "bf16"
+    base = ["train", "--episodes", "2", "--max-steps", "3", "--out", str(out), "--no-progress"]
+    flags = ["--precision", "bf16", "--threads", "1", "--checkpoint-every", "1"]
+    assert main([*base, *flags, "--eval-every", "2", "--eval-episodes", "1", "--tensorboard"]) == 0
     cfg = json.loads((out / "config.json").read_text())["config"]
-    assert cfg["prioritized_replay"] is True and cfg["precision"] == "bf16"
+    assert cfg["precision"] == "bf16" and "checkpoint_every" not in cfg
     command = json.loads((out / "model.json").read_text())["command"]
-    assert "--prioritized-replay" in command and "--precision bf16" in command
+    assert "--precision bf16" in command and "--checkpoint-every" not in command  # not learnt
+    with open(out / "eval.csv", newline="") as fh:
+        assert [r["episode"] for r in csv.DictReader(fh)] == ["2"]
+    assert list((out / "tb").glob("events.*"))
     capsys.readouterr()
     assert main(["train", "--resume", "--out", str(out), "--precision", "fp32"]) == 2
     assert "--precision cannot change" in capsys.readouterr().err
-    resume = ["train", "--resume", "--episodes", "2", "--out", str(out), "--no-progress"]
-    assert main([*resume, "--no-prioritized-replay"]) == 2
+    resume = ["train", "--resume", "--episodes", "3", "--out", str(out), "--no-progress"]
+    assert main([*resume, "--checkpoint-every", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "cannot change on --resume" in err[0]
+    assert len(err) == 1 and "--checkpoint-every must be >= 1" in err[0]
     assert main(resume) == 0
+    seeds = ["train", "--seeds", "1,2", "--out", str(tmp_path / "s"), "--eval-every", "1"]
+    assert main(seeds) == 2
+    assert "need a single run" in capsys.readouterr().err
 
 
 def test_set_overrides_any_field_and_the_card_command_rebuilds_the_config(tmp_path, capsys):

@@ -1,4 +1,4 @@
-"""The ONNX graph of the DQN network and acting through ONNX Runtime (and the native kernels)."""
+"""The ONNX export of the DQN network (torch.onnx.export) and acting through ONNX Runtime."""
 
 import builtins
 import os
@@ -15,7 +15,6 @@ from lapctl.policies.dqn import export
 from lapctl.policies.dqn.checkpoint import save_model
 from lapctl.policies.dqn.config import DQNConfig
 from lapctl.policies.dqn.export import OnnxNetwork, export_onnx, onnx_available, to_onnx
-from lapctl.policies.dqn.native import native_available
 from lapctl.policies.dqn.network import QMoveNetwork
 from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, DQNController
 
@@ -62,17 +61,7 @@ def test_graph_of_a_smaller_network_and_its_weights_not_a_copy_of_an_old_state()
     np.testing.assert_allclose(after(x)[0] - before(x)[0], 1.0, atol=1e-4)
 
 
-@pytest.mark.parametrize(
-    ("runtime", "scenario"),
-    [
-        ("onnxruntime", "A"),
-        pytest.param(
-            "native",
-            "B",
-            marks=pytest.mark.skipif(not native_available()[0], reason=native_available()[1]),
-        ),
-    ],
-)
+@pytest.mark.parametrize(("runtime", "scenario"), [("onnxruntime", "A"), ("onnxruntime", "B")])
 def test_the_shipped_model_acts_alike_on_each_runtime_and_torch_over_real_episodes(
     runtime, scenario
 ):
@@ -201,7 +190,7 @@ def test_a_missing_package_is_a_configuration_error_naming_the_extra(model, monk
     real_import = builtins.__import__
 
     def no_onnx(name, *args, **kwargs):
-        if name in ("onnx", "onnxruntime"):
+        if name in ("onnx", "onnxruntime", "onnxscript"):
             raise ImportError(f"No module named {name!r}")
         return real_import(name, *args, **kwargs)
 

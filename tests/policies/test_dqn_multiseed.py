@@ -45,7 +45,7 @@ def weights(folder):
 @pytest.fixture(scope="module")
 def local_runs(tmp_path_factory):
     out = tmp_path_factory.mktemp("local")
-    result = train_seeds(tiny_config(), out, [3, 4], backend="local", workers=2, progress=False)
+    result = train_seeds(tiny_config(), out, [3, 4], backend="local", workers=2)
     return out, result
 
 
@@ -80,10 +80,10 @@ def test_same_seed_same_run_on_ray_and_in_process(local_runs, tmp_path):
     pytest.importorskip("ray")
     out, _ = local_runs
     ray_out = tmp_path / "ray"
-    result = train_seeds(tiny_config(), ray_out, [3, 4], backend="ray", workers=2, progress=False)
+    result = train_seeds(tiny_config(), ray_out, [3, 4], backend="ray", workers=2)
     assert json.loads((ray_out / "summary.json").read_text())["backend"] == "ray"
     seq_out = tmp_path / "seq"
-    train_seeds(tiny_config(), seq_out, [4], backend="local", workers=1, progress=False)
+    train_seeds(tiny_config(), seq_out, [4], backend="local", workers=1)
     for seed in (3, 4):
         assert log_without_timing(seed_dir(ray_out, seed)) == log_without_timing(
             seed_dir(out, seed)
@@ -118,7 +118,7 @@ def test_cli_resume_every_seed_folder(tmp_path, capsys):
 
 def test_resume_of_a_missing_seed_folder_fails_before_training(tmp_path):
     with pytest.raises(CheckpointError, match="seed_7"):
-        train_seeds(None, tmp_path, [7], progress=False)
+        train_seeds(None, tmp_path, [7])
     assert not (tmp_path / "summary.json").exists()
 
 
@@ -144,7 +144,7 @@ def test_bad_multiseed_arguments_exit_2_with_one_line(tmp_path, capsys, extra, m
 def test_missing_ray_names_the_extra(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
     with pytest.raises(MissingDependencyError, match=r"lapctl\[ray\]"):
-        train_seeds(tiny_config(), tmp_path, [1], backend="ray", progress=False)
+        train_seeds(tiny_config(), tmp_path, [1], backend="ray")
     assert not any(tmp_path.iterdir())
 
 
@@ -158,12 +158,17 @@ def test_bad_api_arguments():
 
 
 def test_every_seed_card_names_the_commit_the_multi_seed_run_started_from(tmp_path, monkeypatch):
-    from lapctl.policies.dqn import multiseed, trainer
+    from lapctl import _provenance
 
-    monkeypatch.setattr(multiseed, "_git_commit", lambda: "c" * 40)
-    # HEAD as a seed's trainer would read it later (a commit made while the seeds train)
-    monkeypatch.setattr(trainer, "_git_commit", lambda: "d" * 40)
-    train_seeds(tiny_config(), tmp_path, [1, 2], backend="local", workers=1, progress=False)
+    # HEAD when the multi-seed run starts, then as a seed's trainer would read it later
+    # (a commit made while the seeds train)
+    heads = iter(["c" * 40])
+    monkeypatch.setattr(_provenance, "git_commit", lambda: next(heads, "d" * 40))
+    done = []
+    train_seeds(
+        tiny_config(), tmp_path, [1, 2], backend="local", workers=1, on_seed_done=done.append
+    )
+    assert [r.seed for r in done] == [1, 2] and done[0].episodes == 2
     assert json.loads((tmp_path / "summary.json").read_text())["git_commit"] == "c" * 40
     for s in (1, 2):
         card = json.loads((seed_dir(tmp_path, s) / "model.json").read_text())

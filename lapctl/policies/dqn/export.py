@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import copy
 import hashlib
-import importlib
 import logging
 import os
 import warnings
@@ -106,7 +105,7 @@ def check_runtime(runtime: Any, precision: Any = "fp32", name: str = "runtime") 
 
 def _import(name: str, why: str) -> Any:
     try:
-        return importlib.import_module(name)
+        return __import__(name)
     except ImportError as exc:
         raise ConfigurationError(f"{why} needs the {name} package: {_EXTRA_HINT}") from exc
 
