@@ -20,7 +20,7 @@ bfloat16 mixed precision (``DQNConfig.precision``, ``lapctl train --precision
 bf16``), and each is compared with SB3 (float32, its only CPU mode): the
 bfloat16 passes run on the CPU's AMX / AVX-512 BF16 units where it has them
 and buy nothing (or cost) where it does not. Then inference time per frame on
-one core (torch threads = 1): the median of ``DQNPolicy.act`` over single
+one core (torch threads = 1): the median of ``DQNController.act`` over single
 frames, without and with ``info["q"]`` (the blocked-action mask and loop
 avoidance then run too). Acting is always float32.
 
@@ -302,14 +302,14 @@ def _median_run(runs: list[dict]) -> dict:
 
 def inference(repeats: int) -> dict:
     from lapctl.policies.dqn.checkpoint import save_model
-    from lapctl.policies.dqn.network import QNetwork
-    from lapctl.policies.dqn.policy import DQNPolicy
+    from lapctl.policies.dqn.network import QMoveNetwork
+    from lapctl.policies.dqn.policy import DQNController
 
     torch.set_num_threads(1)
     torch.manual_seed(0)
     with tempfile.TemporaryDirectory() as tmp:
-        path = save_model(Path(tmp) / "m.safetensors", QNetwork())
-        policy = DQNPolicy(path, num_threads=1)
+        path = save_model(Path(tmp) / "m.safetensors", QMoveNetwork())
+        policy = DQNController(path, num_threads=1)
     frames = np.random.default_rng(0).integers(0, 256, (16, 128, 128, 3), dtype=np.uint8)
     from lapctl.kinematics import LaparoscopeArm
 
@@ -506,7 +506,7 @@ def main(argv: list[str] | None = None) -> int:
             lines.append(f"Speed-up, {_label(p)} / SB3 (steps/s over all runs): {x:.2f}x  ")
     lines += [
         "",
-        f"Inference (1 thread, `DQNPolicy.act`, {inf['repeats']} frames): median "
+        f"Inference (1 thread, `DQNController.act`, {inf['repeats']} frames): median "
         f"{inf['median_ms']:.3f} ms, p90 {inf['p90_ms']:.3f} ms; with `info['q']` (blocked-"
         f"action masking and loop avoidance): median {inf['with_rules']['median_ms']:.3f} ms, "
         f"p90 {inf['with_rules']['p90_ms']:.3f} ms",
