@@ -40,9 +40,6 @@ def summarise(run: Path) -> dict:
     skip = {
         "episodes",
         "num_threads",
-        "checkpoint_every",
-        "snapshot_every",
-        "tensorboard",
         "scenario",
         "task",
     }

@@ -127,8 +127,6 @@ def paper_config(max_steps: int | None, precision: str = "fp32") -> DQNConfig:
         "paper",
         episodes=10**6,
         max_steps=max_steps,
-        checkpoint_every=10**6,
-        checkpoint_replay=False,
         precision=precision,
         loss="huber",
         max_grad_norm=10.0,
@@ -177,7 +175,6 @@ def run_ours(
             Path(tmp) / "run",
             seed=seed,
             env_factory=lambda s: make_env(max_steps),
-            progress=False,
         )
         t0 = time.perf_counter()
         result = trainer.train(max_total_steps=steps)
@@ -196,11 +193,6 @@ def run_ours(
             "steps_per_s": result.total_steps / wall,
             "replay_nbytes": trainer.buffer.nbytes,
             "recent_successes": successes,
-            "target_cache_hit_rate": (
-                trainer.agent.target_cache_hits / trainer.agent.target_cache_lookups
-                if trainer.agent.target_cache_lookups
-                else 0.0
-            ),
         }
 
 
@@ -471,21 +463,15 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "Every run (the agents alternate seed by seed, so machine load hits all alike):",
         "",
-        "| agent | seed | steps/s | steps | updates | episodes | successes | replay memory (MiB) "
-        "| target values reused |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| agent | seed | steps/s | steps | updates | episodes | successes | replay memory (MiB) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     rows = [(_label(k), r) for k, runs in ours_runs.items() for r in runs]
     rows += [("SB3 (fp32)", r) for r in sb3_runs]
     for name, r in rows:
         lines.append(
             f"| {name} | {r['seed']} | {r['steps_per_s']:.1f} | {r['steps']} | {r['updates']} | "
-            f"{r['episodes']} | {r['successes']} | {r['replay_nbytes'] / 2**20:.0f} | "
-            + (
-                f"{100 * r['target_cache_hit_rate']:.0f} % |"
-                if "target_cache_hit_rate" in r
-                else "- |"
-            )
+            f"{r['episodes']} | {r['successes']} | {r['replay_nbytes'] / 2**20:.0f} |"
         )
     lines += [
         "",

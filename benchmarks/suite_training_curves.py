@@ -44,7 +44,8 @@ from lapctl.evaluation.report import atomic_write_text, check_out_dir
 from lapctl.policies.dqn.curves import load_training_log, plot_training_curves
 
 NAME = "suite_training_curves"
-#: Config fields that do not change what a run learns (left out of the grouping).
+#: Config fields that do not change what a run learns (left out of the grouping); the
+#: callback settings are no longer config fields but are in older runs' config.json.
 _NOT_SETTINGS = {
     "episodes",
     "checkpoint_every",

@@ -37,7 +37,7 @@ def tiny_runs(tmp_path_factory):
     """Three tiny runs of one setting (seeds 1-3), at the 64 px image size of SMALL."""
     root = tmp_path_factory.mktemp("runs")
     config = DQNConfig.from_preset("paper", episodes=2, max_steps=3, image_size=64)
-    train_seeds(config, root / "paper", [1, 2, 3], workers=1, progress=False)
+    train_seeds(config, root / "paper", [1, 2, 3], workers=1)
     return root
 
 
