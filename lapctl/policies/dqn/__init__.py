@@ -1,4 +1,4 @@
-"""The paper's DQN: network, replay buffer, agent, trainer, checkpoints and policy.
+"""The paper's DQN: network, replay buffer, agent, trainer and its callbacks, checkpoints, policy.
 
 The sub-modules that need torch import it themselves; importing this package
 does not, so ``lapctl.policies.dqn.config`` stays light (the ``lapctl train``
@@ -26,6 +26,10 @@ __all__ = [
     "UpdateStats",
     "Trainer",
     "TrainResult",
+    "Callback",
+    "CheckpointCallback",
+    "EvalCallback",
+    "TensorBoardCallback",
     "DQNController",
     "DQNDecision",
     "save_model",
@@ -47,6 +51,10 @@ _WHERE: dict[str, str] = {
     "UpdateStats": "agent",
     "Trainer": "trainer",
     "TrainResult": "trainer",
+    "Callback": "callbacks",
+    "CheckpointCallback": "callbacks",
+    "EvalCallback": "callbacks",
+    "TensorBoardCallback": "callbacks",
     "DQNController": "policy",
     "DQNDecision": "policy",
     "save_model": "checkpoint",
