@@ -90,7 +90,7 @@ def bf16_is_native(device: str | torch.device = "cpu") -> bool:
     AVX-512 without). Other CPUs emulate bfloat16, AVX-512 ones without BF16 (Skylake to Ice Lake) as well as AVX2
     ones. This project measured an AMD EPYC with AVX2 only at 17 ms to act on
     one frame against 2 ms in float32
-    (``benchmarks/results/dqn_precision_amd.md``, the two interleaved), and,
+    (``benchmarks/results/dqn_precision/dqn_precision_amd.md``, the two interleaved), and,
     in a side script, at 2.2 s for one ``improved`` update of batch 32 against
     0.17 s. On CUDA: ``torch.cuda.is_bf16_supported`` without emulation
     (Ampere and later).

@@ -12,7 +12,7 @@ the view fail episodes that the greedy policy would not).
 It learns from batches of 32 every 2 steps (on a CPU one update, not the
 env, sets the training time, and an update of batch 64 costs about twice one
 of batch 32; ``benchmarks/perf_dqn_update.py`` records the figures in
-``benchmarks/results/perf_dqn_update.md``), and its trunk also learns to
+``benchmarks/results/perf_dqn_update/perf_dqn_update.md``), and its trunk also learns to
 regress the simulator's ground-truth features (``feature_loss_weight``), which
 measured faster learning of the rare starts a large marker near the border
 makes fatal.
