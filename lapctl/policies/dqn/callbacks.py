@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from lapctl.errors import ConfigurationError, MissingDependencyError
+from lapctl.policies.dqn.config import _check_int
 
 if TYPE_CHECKING:
     from lapctl.policies.dqn.trainer import Trainer
@@ -44,10 +45,9 @@ __all__ = [
 ]
 
 
-def _check_int(value: Any, name: str, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < low:
-        raise ConfigurationError(f"{name} must be an integer >= {low}, got {value!r}")
-    return value
+def _int(value: Any, name: str, low: int) -> int:
+    _check_int(value, name, low)
+    return int(value)
 
 
 class Callback:
@@ -111,11 +111,11 @@ class CheckpointCallback(Callback):
     """
 
     def __init__(self, every: int = 100, replay: bool = True, snapshot_every: int = 0) -> None:
-        self.every = _check_int(every, "checkpoint every", 1)
+        self.every = _int(every, "checkpoint every", 1)
         if not isinstance(replay, bool):
             raise ConfigurationError(f"replay must be True or False, got {replay!r}")
         self.replay = replay
-        self.snapshot_every = _check_int(snapshot_every, "snapshot_every", 0)
+        self.snapshot_every = _int(snapshot_every, "snapshot_every", 0)
         self._saved_at: int | None = None
 
     def on_episode_end(self, trainer: Trainer, row: dict[str, Any]) -> bool:  # noqa: D102
@@ -174,9 +174,9 @@ class EvalCallback(Callback):
         stop_at_success_rate: float | None = None,
         env_factory: Callable[[str], Any] | None = None,
     ) -> None:
-        self.every = _check_int(every, "eval every", 1)
-        self.episodes = _check_int(episodes, "eval episodes", 1)
-        self.seed = _check_int(seed, "eval seed", 0)
+        self.every = _int(every, "eval every", 1)
+        self.episodes = _int(episodes, "eval episodes", 1)
+        self.seed = _int(seed, "eval seed", 0)
         if stop_at_success_rate is not None and (
             isinstance(stop_at_success_rate, bool)
             or not isinstance(stop_at_success_rate, (int, float))
@@ -244,16 +244,8 @@ class TensorBoardCallback(Callback):
             ``tensorboard`` package.
     """
 
-    _KEYS = (
-        "return",
-        "success_rate_100",
-        "mean_return_100",
-        "loss",
-        "mean_q",
-        "move_accuracy",
-        "epsilon",
-        "steps_per_s",
-    )
+    #: Columns of the log row that are not written as scalars (counters, labels, clock).
+    _SKIP = frozenset({"episode", "scenario", "steps", "total_steps", "success", "wall_s"})
 
     def __init__(self) -> None:
         self._writer: Any = None
@@ -269,7 +261,7 @@ class TensorBoardCallback(Callback):
 
     def on_episode_end(self, trainer: Trainer, row: dict[str, Any]) -> bool:  # noqa: D102
         step = int(row["episode"])
-        for key in self._KEYS:
+        for key in row.keys() - self._SKIP:
             value = float(row[key])
             if not math.isnan(value):
                 self._writer.add_scalar(f"train/{key}", value, step)
