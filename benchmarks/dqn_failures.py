@@ -47,10 +47,12 @@ from lapctl.evaluation.cells import Cell, episode_seeds  # noqa: E402
 from lapctl.evaluation.controllers import build_controller  # noqa: E402
 from lapctl.evaluation.episode import policy_seed  # noqa: E402
 from lapctl.evaluation.report import atomic_write_text, check_out_dir  # noqa: E402
-from lapctl.evaluation.runner import make_env  # noqa: E402
 from lapctl.kinematics.actions import DISCRETE_ACTIONS  # noqa: E402
 from lapctl.policies.dqn.labels import is_hard_start  # noqa: E402
-from lapctl.task import TaskSpec  # noqa: E402
+from lapctl.task import (
+    TaskSpec,  # noqa: E402
+    make_env,  # noqa: E402
+)
 
 FEATURES = ("x", "y", "size")
 N_ACTIONS = len(DISCRETE_ACTIONS)

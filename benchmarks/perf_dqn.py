@@ -20,7 +20,7 @@ bfloat16 mixed precision (``DQNConfig.precision``, ``lapctl train --precision
 bf16``), and each is compared with SB3 (float32, its only CPU mode): the
 bfloat16 passes run on the CPU's AMX / AVX-512 BF16 units where it has them
 and buy nothing (or cost) where it does not. Then inference time per frame on
-one core (torch threads = 1): the median of ``DQNPolicy.act`` over single
+one core (torch threads = 1): the median of ``DQNController.act`` over single
 frames, without and with ``info["q"]`` (the blocked-action mask and loop
 avoidance then run too). Acting is always float32.
 
@@ -127,8 +127,6 @@ def paper_config(max_steps: int | None, precision: str = "fp32") -> DQNConfig:
         "paper",
         episodes=10**6,
         max_steps=max_steps,
-        checkpoint_every=10**6,
-        checkpoint_replay=False,
         precision=precision,
         loss="huber",
         max_grad_norm=10.0,
@@ -177,7 +175,6 @@ def run_ours(
             Path(tmp) / "run",
             seed=seed,
             env_factory=lambda s: make_env(max_steps),
-            progress=False,
         )
         t0 = time.perf_counter()
         result = trainer.train(max_total_steps=steps)
@@ -196,11 +193,6 @@ def run_ours(
             "steps_per_s": result.total_steps / wall,
             "replay_nbytes": trainer.buffer.nbytes,
             "recent_successes": successes,
-            "target_cache_hit_rate": (
-                trainer.agent.target_cache_hits / trainer.agent.target_cache_lookups
-                if trainer.agent.target_cache_lookups
-                else 0.0
-            ),
         }
 
 
@@ -302,14 +294,14 @@ def _median_run(runs: list[dict]) -> dict:
 
 def inference(repeats: int) -> dict:
     from lapctl.policies.dqn.checkpoint import save_model
-    from lapctl.policies.dqn.network import QNetwork
-    from lapctl.policies.dqn.policy import DQNPolicy
+    from lapctl.policies.dqn.network import QMoveNetwork
+    from lapctl.policies.dqn.policy import DQNController
 
     torch.set_num_threads(1)
     torch.manual_seed(0)
     with tempfile.TemporaryDirectory() as tmp:
-        path = save_model(Path(tmp) / "m.safetensors", QNetwork())
-        policy = DQNPolicy(path, num_threads=1)
+        path = save_model(Path(tmp) / "m.safetensors", QMoveNetwork())
+        policy = DQNController(path, num_threads=1)
     frames = np.random.default_rng(0).integers(0, 256, (16, 128, 128, 3), dtype=np.uint8)
     from lapctl.kinematics import LaparoscopeArm
 
@@ -471,21 +463,15 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "Every run (the agents alternate seed by seed, so machine load hits all alike):",
         "",
-        "| agent | seed | steps/s | steps | updates | episodes | successes | replay memory (MiB) "
-        "| target values reused |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| agent | seed | steps/s | steps | updates | episodes | successes | replay memory (MiB) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     rows = [(_label(k), r) for k, runs in ours_runs.items() for r in runs]
     rows += [("SB3 (fp32)", r) for r in sb3_runs]
     for name, r in rows:
         lines.append(
             f"| {name} | {r['seed']} | {r['steps_per_s']:.1f} | {r['steps']} | {r['updates']} | "
-            f"{r['episodes']} | {r['successes']} | {r['replay_nbytes'] / 2**20:.0f} | "
-            + (
-                f"{100 * r['target_cache_hit_rate']:.0f} % |"
-                if "target_cache_hit_rate" in r
-                else "- |"
-            )
+            f"{r['episodes']} | {r['successes']} | {r['replay_nbytes'] / 2**20:.0f} |"
         )
     lines += [
         "",
@@ -506,7 +492,7 @@ def main(argv: list[str] | None = None) -> int:
             lines.append(f"Speed-up, {_label(p)} / SB3 (steps/s over all runs): {x:.2f}x  ")
     lines += [
         "",
-        f"Inference (1 thread, `DQNPolicy.act`, {inf['repeats']} frames): median "
+        f"Inference (1 thread, `DQNController.act`, {inf['repeats']} frames): median "
         f"{inf['median_ms']:.3f} ms, p90 {inf['p90_ms']:.3f} ms; with `info['q']` (blocked-"
         f"action masking and loop avoidance): median {inf['with_rules']['median_ms']:.3f} ms, "
         f"p90 {inf['with_rules']['p90_ms']:.3f} ms",

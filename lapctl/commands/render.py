@@ -88,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
     import lapctl  # noqa: F401
     from lapctl.evaluation.controllers import CONTROLLERS, build_controller, supports
     from lapctl.evaluation.episode import policy_seed
-    from lapctl.evaluation.runner import make_env
+    from lapctl.task import make_env
 
     out = Path(args.out)
     suffix = out.suffix.lower()

@@ -1,4 +1,4 @@
-"""The ONNX graph of the DQN network and acting through ONNX Runtime (and the native kernels)."""
+"""The ONNX export of the DQN network (torch.onnx.export) and acting through ONNX Runtime."""
 
 import builtins
 import os
@@ -9,21 +9,20 @@ import torch
 
 from lapctl import cli
 from lapctl.errors import CheckpointError, ConfigurationError, VisionError
-from lapctl.evaluation.runner import make_env
 from lapctl.policies import make_policy
 from lapctl.policies.dqn import export
 from lapctl.policies.dqn.checkpoint import save_model
 from lapctl.policies.dqn.config import DQNConfig
 from lapctl.policies.dqn.export import OnnxNetwork, export_onnx, onnx_available, to_onnx
-from lapctl.policies.dqn.native import native_available
-from lapctl.policies.dqn.network import QNetwork
-from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, DQNPolicy
+from lapctl.policies.dqn.network import QMoveNetwork
+from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, DQNController
+from lapctl.task import make_env
 
 
 @pytest.fixture
 def model(tmp_path):
     torch.manual_seed(0)
-    net = QNetwork(n_actions=7).eval()
+    net = QMoveNetwork(n_actions=7).eval()
     return save_model(tmp_path / "m.safetensors", net, DQNConfig(task="track")), net
 
 
@@ -53,7 +52,7 @@ def test_graph_gives_torchs_outputs_for_any_batch(model):
 
 def test_graph_of_a_smaller_network_and_its_weights_not_a_copy_of_an_old_state():
     torch.manual_seed(1)
-    net = QNetwork(n_actions=6, image_size=64).eval()
+    net = QMoveNetwork(n_actions=6, image_size=64).eval()
     before = OnnxNetwork(to_onnx(net))
     with torch.no_grad():
         net.q_head[2].bias.add_(1.0)  # the export copies the weights of the moment
@@ -62,21 +61,11 @@ def test_graph_of_a_smaller_network_and_its_weights_not_a_copy_of_an_old_state()
     np.testing.assert_allclose(after(x)[0] - before(x)[0], 1.0, atol=1e-4)
 
 
-@pytest.mark.parametrize(
-    ("runtime", "scenario"),
-    [
-        ("onnxruntime", "A"),
-        pytest.param(
-            "native",
-            "B",
-            marks=pytest.mark.skipif(not native_available()[0], reason=native_available()[1]),
-        ),
-    ],
-)
+@pytest.mark.parametrize(("runtime", "scenario"), [("onnxruntime", "A"), ("onnxruntime", "B")])
 def test_the_shipped_model_acts_alike_on_each_runtime_and_torch_over_real_episodes(
     runtime, scenario
 ):
-    torch_policy = DQNPolicy(num_threads=1)
+    torch_policy = DQNController(num_threads=1)
     onnx_policy = make_policy("dqn", runtime=runtime)
     assert onnx_policy.runtime == runtime and torch_policy.runtime == "torch"
     env = make_env("recover", scenario, "discrete", 128)
@@ -179,7 +168,7 @@ def test_bad_files_inputs_and_options_are_lapctl_errors(model, tmp_path):
     with pytest.raises(ConfigurationError):
         to_onnx(net, {"k": 1})
     with torch.no_grad():
-        broken = QNetwork(n_actions=6, image_size=32)
+        broken = QMoveNetwork(n_actions=6, image_size=32)
         broken.trunk[0].weight[0, 0, 0, 0] = float("nan")
     with pytest.raises(ConfigurationError, match="finite"):
         to_onnx(broken)
@@ -188,10 +177,10 @@ def test_bad_files_inputs_and_options_are_lapctl_errors(model, tmp_path):
 def test_policy_runtime_options_are_checked(model):
     path, _ = model
     with pytest.raises(ConfigurationError, match="runtime"):
-        DQNPolicy(path, runtime="tensorrt")
+        DQNController(path, runtime="tensorrt")
     with pytest.raises(ConfigurationError, match="float32"):
-        DQNPolicy(path, runtime="onnxruntime", precision="bf16")
-    policy = DQNPolicy(path, runtime="onnxruntime")
+        DQNController(path, runtime="onnxruntime", precision="bf16")
+    policy = DQNController(path, runtime="onnxruntime")
     with pytest.raises(VisionError):
         policy.act(np.zeros((64, 64, 3), np.uint8), {})
 
@@ -201,7 +190,7 @@ def test_a_missing_package_is_a_configuration_error_naming_the_extra(model, monk
     real_import = builtins.__import__
 
     def no_onnx(name, *args, **kwargs):
-        if name in ("onnx", "onnxruntime"):
+        if name in ("onnx", "onnxruntime", "onnxscript"):
             raise ImportError(f"No module named {name!r}")
         return real_import(name, *args, **kwargs)
 
@@ -210,8 +199,8 @@ def test_a_missing_package_is_a_configuration_error_naming_the_extra(model, monk
     with pytest.raises(ConfigurationError, match=r"lapctl\[onnx\]"):
         to_onnx(net)
     with pytest.raises(ConfigurationError, match=r"lapctl\[onnx\]"):
-        DQNPolicy(path, runtime="onnxruntime")
-    assert DQNPolicy(path).runtime == "torch"  # the default needs neither
+        DQNController(path, runtime="onnxruntime")
+    assert DQNController(path).runtime == "torch"  # the default needs neither
 
 
 def test_lapctl_export_command(model, tmp_path, capsys):

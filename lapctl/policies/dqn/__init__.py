@@ -1,4 +1,4 @@
-"""The paper's DQN: network, replay buffer, agent, trainer, checkpoints and policy.
+"""The paper's DQN: network, replay buffer, agent, trainer and its callbacks, checkpoints, policy.
 
 The sub-modules that need torch import it themselves; importing this package
 does not, so ``lapctl.policies.dqn.config`` stays light (the ``lapctl train``
@@ -18,16 +18,19 @@ from typing import Any
 __all__ = [
     "DQNConfig",
     "PRESETS",
-    "QNetwork",
+    "QMoveNetwork",
     "NetworkOutput",
     "ReplayBuffer",
     "ReplayBatch",
-    "PrioritizedReplayBuffer",
     "DQNAgent",
     "UpdateStats",
     "Trainer",
     "TrainResult",
-    "DQNPolicy",
+    "Callback",
+    "CheckpointCallback",
+    "EvalCallback",
+    "TensorBoardCallback",
+    "DQNController",
     "DQNDecision",
     "save_model",
     "load_model",
@@ -40,16 +43,19 @@ __all__ = [
 _WHERE: dict[str, str] = {
     "DQNConfig": "config",
     "PRESETS": "config",
-    "QNetwork": "network",
+    "QMoveNetwork": "network",
     "NetworkOutput": "network",
     "ReplayBuffer": "replay",
     "ReplayBatch": "replay",
-    "PrioritizedReplayBuffer": "replay",
     "DQNAgent": "agent",
     "UpdateStats": "agent",
     "Trainer": "trainer",
     "TrainResult": "trainer",
-    "DQNPolicy": "policy",
+    "Callback": "callbacks",
+    "CheckpointCallback": "callbacks",
+    "EvalCallback": "callbacks",
+    "TensorBoardCallback": "callbacks",
+    "DQNController": "policy",
     "DQNDecision": "policy",
     "save_model": "checkpoint",
     "load_model": "checkpoint",
