@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 import lapctl
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -33,11 +35,22 @@ def test_the_top_level_re_exports_the_working_api() -> None:
         raise AssertionError("an unknown attribute must raise AttributeError")
 
 
-def test_importing_lapctl_imports_no_heavy_dependency() -> None:
+#: Modules that must import without the heavy dependencies, and what each may not load.
+LIGHT_MODULES = {
+    # the top level registers the envs, and re-exports the rest lazily
+    "lapctl": ("pinocchio", "coal", "pybullet", "torch", "ray"),
+    # vision needs only numpy and OpenCV; the task's vocabulary needs no simulator
+    "lapctl.vision": ("pinocchio", "coal", "pybullet", "torch"),
+    "lapctl.task": ("pinocchio", "coal", "pybullet", "torch"),
+}
+
+
+@pytest.mark.parametrize("module", sorted(LIGHT_MODULES))
+def test_light_modules_import_no_heavy_dependency(module: str) -> None:
     code = (
-        "import sys, lapctl\n"
+        f"import sys, {module}\n"
         "assert 'lapctl/LapTrack-v0' in __import__('gymnasium').registry\n"
-        "heavy = [m for m in ('pinocchio', 'coal', 'pybullet', 'torch', 'ray') if m in sys.modules]\n"
+        f"heavy = [m for m in {LIGHT_MODULES[module]!r} if m in sys.modules]\n"
         "print(','.join(heavy))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

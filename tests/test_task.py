@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -30,16 +27,6 @@ def test_the_dqn_config_adds_mixed_to_the_task_scenarios() -> None:
     from lapctl.policies.dqn.config import SCENARIOS, TASKS
 
     assert SCENARIOS == (*task.SCENARIOS, "mixed") and TASKS is task.TASKS
-
-
-def test_task_imports_no_heavy_dependency() -> None:
-    code = (
-        "import sys, lapctl.task\n"
-        "heavy = [m for m in ('pinocchio', 'coal', 'pybullet', 'torch') if m in sys.modules]\n"
-        "print(','.join(heavy))\n"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == ""
 
 
 def test_make_env_builds_each_task() -> None:

@@ -19,7 +19,7 @@ import numpy as np
 from lapctl.decision import MoveDecider, MoveDecision, Thresholds
 from lapctl.errors import ConfigurationError
 from lapctl.policies.base import EstimatePolicy, Policy
-from lapctl.policies.ibvs.feature_source import FeatureSource, TrackerFeatureSource
+from lapctl.policies.ibvs.feature_source import FeatureSource, feature_source_or_tracker
 from lapctl.task import HOLD_ACTION
 
 __all__ = ["GatedController"]
@@ -63,14 +63,7 @@ class GatedController:
             raise ConfigurationError(f"hold_action must be an int or 'zeros', got {hold_action!r}")
         self.policy = policy
         self.decider = MoveDecider(thresholds)
-        self.feature_source: FeatureSource = (
-            feature_source if feature_source is not None else TrackerFeatureSource()
-        )
-        if not isinstance(self.feature_source, FeatureSource):
-            raise ConfigurationError(
-                "feature_source must have reset() and read(observation, info), "
-                f"got {feature_source!r}"
-            )
+        self.feature_source: FeatureSource = feature_source_or_tracker(feature_source)
         self.hold_action = hold_action
         self.last_decision: MoveDecision | None = None
 

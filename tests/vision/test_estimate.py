@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 
@@ -34,13 +31,3 @@ def test_features_no_camera_can_see_are_not_found(features) -> None:
 def test_bad_input_raises(features, width) -> None:
     with pytest.raises(VisionError):
         InstrumentEstimate.from_features(features, width)
-
-
-def test_importing_vision_needs_neither_pinocchio_nor_pybullet_nor_torch() -> None:
-    code = (
-        "import sys, lapctl.vision\n"
-        "heavy = [m for m in ('pinocchio', 'coal', 'pybullet', 'torch') if m in sys.modules]\n"
-        "print(','.join(heavy))\n"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == ""

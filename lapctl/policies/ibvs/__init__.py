@@ -21,6 +21,7 @@ from lapctl.policies.ibvs.feature_source import (
     FeatureSource,
     OracleFeatureSource,
     TrackerFeatureSource,
+    feature_source_or_tracker,
 )
 from lapctl.policies.ibvs.interaction import FeatureInteraction
 from lapctl.policies.ibvs.limits import JointPositionLimit, Limit
@@ -49,4 +50,5 @@ __all__ = [
     "FeatureSource",
     "TrackerFeatureSource",
     "OracleFeatureSource",
+    "feature_source_or_tracker",
 ]

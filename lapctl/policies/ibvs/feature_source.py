@@ -17,7 +17,12 @@ import numpy as np
 from lapctl.errors import ConfigurationError, VisionError
 from lapctl.vision.estimate import InstrumentEstimate
 
-__all__ = ["FeatureSource", "TrackerFeatureSource", "OracleFeatureSource"]
+__all__ = [
+    "FeatureSource",
+    "TrackerFeatureSource",
+    "OracleFeatureSource",
+    "feature_source_or_tracker",
+]
 
 _NOT_FOUND = InstrumentEstimate.not_found()
 
@@ -129,3 +134,18 @@ class OracleFeatureSource:
             return InstrumentEstimate.from_features(f, int(shape[1]), int(shape[0]))
         except VisionError as exc:
             raise ConfigurationError(f"observation of shape {shape}: {exc}") from exc
+
+
+def feature_source_or_tracker(feature_source: Any) -> FeatureSource:
+    """``feature_source``, or a new :class:`TrackerFeatureSource` when it is ``None``.
+
+    Raises:
+        ConfigurationError: When ``feature_source`` has no ``reset()`` and
+            ``read(observation, info)``.
+    """
+    source = feature_source if feature_source is not None else TrackerFeatureSource()
+    if not isinstance(source, FeatureSource):
+        raise ConfigurationError(
+            f"feature_source must have reset() and read(observation, info), got {feature_source!r}"
+        )
+    return source

@@ -38,7 +38,7 @@ from lapctl.policies.ibvs.controller import IBVSController, IBVSSolution
 from lapctl.policies.ibvs.feature_source import (
     FeatureSource,
     OracleFeatureSource,
-    TrackerFeatureSource,
+    feature_source_or_tracker,
 )
 from lapctl.policies.ibvs.limits import JointPositionLimit
 from lapctl.task import HOLD_ACTION, TaskSpec
@@ -121,14 +121,7 @@ class _IBVSBase:
             raise ConfigurationError("give either controller or controller options, not both")
         if controller is not None and not isinstance(controller, IBVSController):
             raise ConfigurationError(f"controller must be an IBVSController, got {controller!r}")
-        self.feature_source: FeatureSource = (
-            feature_source if feature_source is not None else TrackerFeatureSource()
-        )
-        if not isinstance(self.feature_source, FeatureSource):
-            raise ConfigurationError(
-                "feature_source must have reset() and read(observation, info), "
-                f"got {feature_source!r}"
-            )
+        self.feature_source: FeatureSource = feature_source_or_tracker(feature_source)
         self.controller = (
             controller if controller is not None else self._build_controller(controller_options)
         )
