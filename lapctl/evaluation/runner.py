@@ -7,11 +7,7 @@ results whatever the back-end, the number of workers or the batch size.
 
 from __future__ import annotations
 
-import multiprocessing as mp
-import os
-import sys
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,14 +15,13 @@ from typing import Any
 import gymnasium as gym
 
 from lapctl.errors import ConfigurationError
+from lapctl.evaluation.backends import run_tasks
 from lapctl.evaluation.cells import Cell, episode_seeds
 from lapctl.evaluation.controllers import build_controller
 from lapctl.evaluation.episode import EpisodeResult, run_episode
-from lapctl.evaluation.ray_session import ray_session
 
-__all__ = ["Batch", "make_batches", "make_env", "run_batch", "run_cells", "BACKENDS"]
+__all__ = ["Batch", "make_batches", "make_env", "run_batch", "run_cells"]
 
-BACKENDS: tuple[str, ...] = ("local", "ray")
 _ENV_IDS = {"recover": "lapctl/LapRecover-v0", "track": "lapctl/LapTrack-v0"}
 
 
@@ -141,37 +136,6 @@ def make_batches(
     return batches
 
 
-def _die_with_parent() -> None:
-    """Linux: end this worker when the process that started it dies (even by SIGKILL).
-
-    Without it, a pool worker whose parent was killed waits for work forever.
-    """
-    if not sys.platform.startswith("linux"):
-        return
-    import ctypes
-    import signal
-
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):  # pragma: no cover - no prctl: best effort
-        return
-    if os.getppid() == 1:  # the parent died before prctl took effect
-        os._exit(1)
-
-
-def _init_worker() -> None:
-    _die_with_parent()
-    # one thread per worker process: the workers are the parallelism
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover - torch is a dependency
-        pass
-
-
 def run_cells(
     batches: Sequence[Batch],
     backend: str = "local",
@@ -193,54 +157,15 @@ def run_cells(
             (in the order they finish), e.g. to journal them
             (:class:`lapctl.evaluation.journal.RunJournal`).
     """
-    if backend not in BACKENDS:
-        raise ConfigurationError(f"unknown backend {backend!r}; allowed: {', '.join(BACKENDS)}")
-    if workers < 1:
-        raise ConfigurationError(f"workers must be >= 1, got {workers}")
-    out: list[list[EpisodeResult] | None] = [None] * len(batches)
 
-    def done(index: int, results: list[EpisodeResult]) -> None:
-        out[index] = results
+    def done(index: int, result: tuple[int, list[EpisodeResult]]) -> None:
         if on_batch is not None:
-            on_batch(index, results)
+            on_batch(*result)
         if progress is not None:
-            progress(len(results))
+            progress(len(result[1]))
 
-    if backend == "ray":
-        _run_ray(batches, workers, address, done)
-    elif workers == 1:
-        for b in batches:
-            done(*run_batch(b))
-    else:
-        ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(
-            max_workers=workers, mp_context=ctx, initializer=_init_worker
-        ) as pool:
-            futures = [pool.submit(run_batch, b) for b in batches]
-            try:
-                for fut in as_completed(futures):
-                    done(*fut.result())
-            except BaseException:
-                for f in futures:
-                    f.cancel()
-                raise
-    return [r if r is not None else [] for r in out]
-
-
-def _run_ray(
-    batches: Sequence[Batch],
-    workers: int,
-    address: str | None,
-    done: Callable[[int, list[EpisodeResult]], None],
-) -> None:
-    with ray_session(workers, address) as ray:
-        remote = ray.remote(num_cpus=1)(_ray_batch)
-        pending = [remote.remote(b) for b in batches]
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            done(*ray.get(ready[0]))
-
-
-def _ray_batch(batch: Batch) -> tuple[int, list[EpisodeResult]]:
-    _init_worker()
-    return run_batch(batch)
+    # run_batch is looked up here, at call time, so that a test can replace it
+    played = run_tasks(
+        run_batch, batches, backend=backend, workers=workers, address=address, on_result=done
+    )
+    return [results for _, results in played]
