@@ -12,13 +12,20 @@ have given it.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO
 
-__all__ = ["new_file_mode", "atomic_write_file"]
+__all__ = [
+    "new_file_mode",
+    "atomic_path",
+    "atomic_write_file",
+    "atomic_write_bytes",
+    "atomic_write_text",
+]
 
 
 def new_file_mode() -> int:
@@ -40,15 +47,54 @@ def new_file_mode() -> int:
     return 0o666 & ~umask
 
 
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike[str], suffix: str = ".tmp") -> Iterator[Path]:
+    """Yield a temporary path to write ``path`` through; it becomes ``path`` when the block ends.
+
+    For writers that take a file name (video and image writers). The
+    temporary file lies in the target's folder and its name ends with
+    ``suffix`` (writers that pick a format by the name need the right one).
+    When the block ends without an exception the file gets the usual mode, is
+    synced to disk and renamed over ``path``; on any exception it is removed,
+    ``path`` is untouched and the exception is raised again. The folder must
+    exist.
+
+    >>> import tempfile, pathlib
+    >>> d = pathlib.Path(tempfile.mkdtemp())
+    >>> with atomic_path(d / "a.txt") as tmp:
+    ...     _ = tmp.write_text("hi")
+    >>> (d / "a.txt").read_text(), sorted(p.name for p in d.iterdir())
+    ('hi', ['a.txt'])
+    """
+    target = Path(path)
+    fd, name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=suffix)
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        yield tmp
+        try:
+            os.chmod(tmp, new_file_mode())
+        except OSError:  # a file system without modes (some network or FUSE mounts)
+            pass
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)  # on disk before the rename makes it the file
+        finally:
+            os.close(fd)
+        os.replace(tmp, target)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 def atomic_write_file(
     path: str | os.PathLike[str], write: Callable[[IO[bytes]], object], suffix: str = ".tmp"
 ) -> Path:
-    """Write ``path`` through ``write(fileobj)``: a temporary file, chmod, fsync, rename.
+    """Write ``path`` through ``write(fileobj)``, whole or not at all (:func:`atomic_path`).
 
     ``suffix`` ends the temporary file's name (some writers pick a format by
-    it). The folder must exist. On any exception, ``OSError`` included, the
-    temporary file is removed, ``path`` is untouched and the exception is
-    raised again.
+    it). On any exception, ``OSError`` included, the temporary file is
+    removed, ``path`` is untouched and the exception is raised again.
 
     >>> import tempfile, pathlib
     >>> d = pathlib.Path(tempfile.mkdtemp())
@@ -57,19 +103,16 @@ def atomic_write_file(
     >>> sorted(p.name for p in d.iterdir())
     ['a.txt']
     """
-    target = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=suffix)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-            fh.flush()
-            try:
-                os.fchmod(fh.fileno(), new_file_mode())
-            except OSError:  # a file system without modes (some network or FUSE mounts)
-                pass
-            os.fsync(fh.fileno())  # on disk before the rename makes it the file
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return target
+    with atomic_path(path, suffix) as tmp, open(tmp, "wb") as fh:
+        write(fh)
+    return Path(path)
+
+
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
+    """Write ``data`` to ``path`` whole or not at all (:func:`atomic_write_file`)."""
+    return atomic_write_file(path, lambda fh: fh.write(data))
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` whole or not at all (:func:`atomic_write_file`)."""
+    return atomic_write_bytes(path, text.encode("utf-8"))

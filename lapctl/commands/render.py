@@ -11,11 +11,10 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
-from lapctl._files import new_file_mode
+from lapctl._files import atomic_path
 from lapctl.errors import ConfigurationError, SimulationError
 
 __all__ = ["add_parser", "run", "annotate"]
@@ -124,24 +123,17 @@ def run(args: argparse.Namespace) -> int:
                 break
     finally:
         env.close()
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=suffix)
-    os.close(fd)
-    try:
+    with atomic_path(out, suffix) as tmp:  # the file appears whole or not at all
         if suffix == ".gif":
             iio.imwrite(tmp, frames, duration=1000.0 / args.fps, loop=0)
         else:
             h, w = frames[0].shape[:2]
-            writer = cv2.VideoWriter(tmp, cv2.VideoWriter.fourcc(*"mp4v"), args.fps, (w, h))
+            writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter.fourcc(*"mp4v"), args.fps, (w, h))
             if not writer.isOpened():
                 raise SimulationError("OpenCV could not open an MP4 writer")
             for fr in frames:
                 writer.write(cv2.cvtColor(fr, cv2.COLOR_RGB2BGR))
             writer.release()
-        os.chmod(tmp, new_file_mode())
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     ok = info.get("success")
     print(
         f"{args.controller} {args.task} {args.scenario}: {step} steps, success={ok}; wrote {out}",

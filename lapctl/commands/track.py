@@ -13,9 +13,9 @@ end, so a failed run leaves no half-written result.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import math
-import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from lapctl._files import atomic_path
 from lapctl.errors import ConfigurationError, VisionError
 from lapctl.vision import (
     InstrumentEstimate,
@@ -203,51 +204,53 @@ def run(args: argparse.Namespace) -> int:
 
     out = check_out_dir(out)
     csv_path, video_path = out / "track.csv", out / "annotated.mp4"
-    tmp_csv, tmp_video = out / ".track.csv.part", out / ".annotated.part.mp4"
     writer: cv2.VideoWriter | None = None
     tracker: CamShiftTracker | None = None
     n = found = 0
     try:
-        with open(tmp_csv, "w", newline="") as fh:
-            table = csv.writer(fh)
-            table.writerow(CSV_COLUMNS)
-            for index, frame in enumerate(
-                tqdm(frames, total=total, unit="frame", disable=args.no_progress, desc="track")
-            ):
-                if tracker is None:
-                    if args.markerless:
-                        geometry = None if args.tip_region else InstrumentGeometry()
-                        tracker = InstrumentTipTracker.from_reference(frame, roi, geometry=geometry)
-                    else:
-                        tracker = MarkerTracker.from_reference(frame, roi)
-                est = tracker.update(frame)
-                table.writerow(_row(index, est))
-                n += 1
-                found += int(est.found)
-                if not args.no_video:
-                    if writer is None:
-                        h, w = frame.shape[:2]
-                        fourcc = cv2.VideoWriter.fourcc(*"mp4v")
-                        rate = args.fps or fps or 10.0
-                        writer = cv2.VideoWriter(str(tmp_video), fourcc, rate, (w, h))
-                        if not writer.isOpened():
-                            raise VisionError(f"cannot write an mp4 video to {str(out)!r}")
-                    writer.write(_annotate(frame, est))
-        if n == 0:
-            raise VisionError(f"{args.video!r} holds no readable frame")
-        if writer is not None:
-            writer.release()
-            writer = None
-            os.replace(tmp_video, video_path)
-        os.replace(tmp_csv, csv_path)
+        # each file appears whole or not at all: the video first, then the table
+        with contextlib.ExitStack() as files:
+            tmp_csv = files.enter_context(atomic_path(csv_path, ".csv"))
+            tmp_video = (
+                None if args.no_video else files.enter_context(atomic_path(video_path, ".mp4"))
+            )
+            with open(tmp_csv, "w", newline="") as fh:
+                table = csv.writer(fh)
+                table.writerow(CSV_COLUMNS)
+                for index, frame in enumerate(
+                    tqdm(frames, total=total, unit="frame", disable=args.no_progress, desc="track")
+                ):
+                    if tracker is None:
+                        if args.markerless:
+                            geometry = None if args.tip_region else InstrumentGeometry()
+                            tracker = InstrumentTipTracker.from_reference(
+                                frame, roi, geometry=geometry
+                            )
+                        else:
+                            tracker = MarkerTracker.from_reference(frame, roi)
+                    est = tracker.update(frame)
+                    table.writerow(_row(index, est))
+                    n += 1
+                    found += int(est.found)
+                    if tmp_video is not None:
+                        if writer is None:
+                            h, w = frame.shape[:2]
+                            fourcc = cv2.VideoWriter.fourcc(*"mp4v")
+                            rate = args.fps or fps or 10.0
+                            writer = cv2.VideoWriter(str(tmp_video), fourcc, rate, (w, h))
+                            if not writer.isOpened():
+                                raise VisionError(f"cannot write an mp4 video to {str(out)!r}")
+                        writer.write(_annotate(frame, est))
+            if n == 0:
+                raise VisionError(f"{args.video!r} holds no readable frame")
+            if writer is not None:
+                writer.release()
+                writer = None
     except cv2.error as exc:
         raise VisionError(f"OpenCV failed: {exc.msg.strip()}") from exc
     finally:
         if writer is not None:
             writer.release()
-        for tmp in (tmp_csv, tmp_video):
-            if tmp.exists():
-                tmp.unlink()
     outputs = str(csv_path) + ("" if args.no_video else f", {video_path}")
     print(f"tracked {n} frames, found in {found} ({100.0 * found / n:.1f} %); wrote {outputs}")
     return 0

@@ -11,18 +11,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from lapctl._files import atomic_write_file
+from lapctl._files import atomic_write_bytes as atomic_write_bytes  # for older scripts
+from lapctl._files import atomic_write_file, atomic_write_text
 from lapctl.errors import ConfigurationError
 from lapctl.evaluation.summary import CellResult
 
-__all__ = [
-    "write_results",
-    "markdown_table",
-    "atomic_write_text",
-    "atomic_write_bytes",
-    "check_out_dir",
-    "CSV_FIELDS",
-]
+__all__ = ["write_results", "markdown_table", "check_out_dir", "CSV_FIELDS"]
+# atomic_write_text and atomic_write_bytes live in lapctl._files; they stay importable from
+# here (not re-documented) for the scripts that import them from this module
 
 #: Columns of ``results.csv``, in order.
 CSV_FIELDS: tuple[str, ...] = (
@@ -34,7 +30,11 @@ CSV_FIELDS: tuple[str, ...] = (
 
 
 def check_out_dir(out: str | os.PathLike[str]) -> Path:
-    """Create ``out`` if needed and check it is writable; raise a clear error if not."""
+    """Create the output folder ``out`` if needed and check it is writable.
+
+    Raises:
+        ConfigurationError: When it cannot be made or written to.
+    """
     path = Path(out)
     try:
         path.mkdir(parents=True, exist_ok=True)
@@ -42,24 +42,9 @@ def check_out_dir(out: str | os.PathLike[str]) -> Path:
         probe.close()
     except OSError as exc:
         raise ConfigurationError(
-            f"cannot write to --out {str(path)!r}: {exc.strerror or exc}"
+            f"cannot write to the folder {str(path)!r}: {exc.strerror or exc}"
         ) from exc
     return path
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename."""
-    atomic_write_bytes(path, text.encode("utf-8"))
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename.
-
-    The file gets the mode a plain ``open`` would give it (``0o666`` less the
-    umask), not the ``0o600`` of the temporary file. The data is synced before
-    the rename, so after a power loss the path holds the old or the new file.
-    """
-    atomic_write_file(path, lambda fh: fh.write(data))
 
 
 def _fmt(v: float | None, spec: str) -> str:

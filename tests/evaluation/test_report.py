@@ -1,10 +1,10 @@
-"""Atomic writes of the report module."""
+"""Atomic writes of the records (lapctl._files, used by the report module)."""
 
 
 def test_atomic_writes_give_the_usual_file_mode(tmp_path):
     import os
 
-    from lapctl.evaluation.report import atomic_write_bytes, atomic_write_text
+    from lapctl._files import atomic_write_bytes, atomic_write_text
 
     umask = os.umask(0o022)
     try:

@@ -50,7 +50,7 @@ def test_track_folder_of_frames(tmp_path: Path, capsys: pytest.CaptureFixture[st
     while cap.read()[0]:
         count += 1
     assert count == len(frames)
-    assert not list(out.glob(".*part*"))
+    assert not list(out.glob(".*"))  # no temporary file left
     captured = capsys.readouterr()
     assert "tracked 12 frames" in captured.out
     assert "frame" in captured.err  # the tqdm progress bar
