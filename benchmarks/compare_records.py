@@ -26,7 +26,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from suite_common import command_line, git_commit, machine, main_guard
+from _common import command_line, git_commit, machine, main_guard
 
 from lapctl.errors import ConfigurationError
 from lapctl.evaluation.report import atomic_write_text, check_out_dir

@@ -39,7 +39,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from suite_common import command_line, git_commit, machine, main_guard  # noqa: E402
+from _common import command_line, git_commit, machine, main_guard  # noqa: E402
 
 from lapctl._files import atomic_write_file
 from lapctl.errors import ConfigurationError  # noqa: E402

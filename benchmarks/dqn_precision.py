@@ -48,7 +48,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from suite_common import command_line, git_commit, machine, main_guard  # noqa: E402
+from _common import command_line, git_commit, machine, main_guard  # noqa: E402
 
 from lapctl.errors import ConfigurationError  # noqa: E402
 from lapctl.evaluation.cells import Cell, episode_seeds  # noqa: E402

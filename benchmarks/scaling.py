@@ -41,7 +41,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from suite_common import RESULTS, command_line, git_commit, machine, main_guard, names
+from _common import RESULTS, command_line, git_commit, machine, main_guard, names
 
 from lapctl.errors import ConfigurationError, MissingDependencyError
 from lapctl.evaluation.cells import make_cells

@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from suite_common import RESULTS, command_line, git_commit, machine, main_guard
+from _common import RESULTS, command_line, git_commit, machine, main_guard
 
 from lapctl.errors import ConfigurationError
 from lapctl.evaluation.report import atomic_write_text, check_out_dir

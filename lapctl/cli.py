@@ -39,6 +39,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``lapctl`` console script; returns the exit status."""
     parser = _build_parser()
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # the command, for the records
     from lapctl._signals import stop_on_signals
 
     try:

@@ -1,4 +1,5 @@
-"""The suite scripts under benchmarks/ run end to end with tiny counts and write their records."""
+"""The suites (`lapctl bench --suite ...`) and the scripts under benchmarks/ run end to end
+with tiny counts and write their records."""
 
 import csv
 import json
@@ -13,6 +14,14 @@ from lapctl.policies.dqn.multiseed import seed_dir, train_seeds
 
 BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
 SMALL = ["--image-size", "64", "--workers", "1", "--quiet"]
+
+
+#: `lapctl bench` in a fresh process (the suites' records and journals, signals, SIGKILL)
+BENCH = [sys.executable, "-m", "lapctl.cli", "bench"]
+
+
+def run_bench(*args, cwd):
+    return subprocess.run([*BENCH, *args], cwd=cwd, capture_output=True, text=True, timeout=300)
 
 
 def run_script(name, *args, cwd):
@@ -43,8 +52,8 @@ def tiny_runs(tmp_path_factory):
 
 def test_suite_scenarios(tmp_path):
     out = tmp_path / "out"
-    proc = run_script(
-        "suite_scenarios.py", "--episodes", "1", *SMALL, "--out", str(out), cwd=tmp_path
+    proc = run_bench(
+        "--suite", "scenarios", "--episodes", "1", *SMALL, "--out", str(out), cwd=tmp_path
     )
     assert proc.returncode == 0, proc.stderr
     for name in (
@@ -62,7 +71,7 @@ def test_suite_scenarios(tmp_path):
     assert {c["scenario"] for c in cells} == {"A", "B", "C"}
     assert {"random", "ibvs", "ibvs-discrete", "ibvs-oracle"} <= {c["controller"] for c in cells}
     suite = json.loads((out / "suite.json").read_text())
-    check_record(suite["meta"], "suite_scenarios.py")
+    check_record(suite["meta"], "lapctl bench --suite scenarios")
     assert len(suite["rows"]) == len(cells)
     assert "steps to success" in proc.stdout and "| ibvs-oracle | A |" in proc.stdout
 
@@ -70,12 +79,12 @@ def test_suite_scenarios(tmp_path):
 def test_suite_table2(tmp_path):
     out = tmp_path / "out"
     args = ["--track-episodes", "1", "--scenarios", "A", "--trajectories", "line", *SMALL]
-    proc = run_script("suite_table2.py", *args, "--out", str(out), cwd=tmp_path)
+    proc = run_bench("--suite", "table2", *args, "--out", str(out), cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     cells = json.loads((out / "results.json").read_text())
     assert {(c["task"], c["scenario"], c["trajectory"]) for c in cells} == {("track", "A", "line")}
     assert "ibvs-gated" in {c["controller"] for c in cells}  # the tracking-only controller joins
-    check_record(json.loads((out / "meta.json").read_text()), "suite_table2.py")
+    check_record(json.loads((out / "meta.json").read_text()), "lapctl bench --suite table2")
     assert (out / "suite.md").read_text().startswith("# suite_table2")
 
 
@@ -86,8 +95,16 @@ def test_two_dqn_models_side_by_side(tmp_path, tiny_runs):
         for name, s in (("paper", 1), ("improved", 2))
     )
     args = ["--episodes", "1", "--scenarios", "A", "--controllers", "random,dqn"]
-    proc = run_script(
-        "suite_scenarios.py", *args, "--dqn-models", models, *SMALL, "--out", str(out), cwd=tmp_path
+    proc = run_bench(
+        "--suite",
+        "scenarios",
+        *args,
+        "--dqn-models",
+        models,
+        *SMALL,
+        "--out",
+        str(out),
+        cwd=tmp_path,
     )
     assert proc.returncode == 0, proc.stderr
     cells = json.loads((out / "results.json").read_text())
@@ -149,8 +166,8 @@ def test_scaling_smoke(tmp_path):
 
 
 def test_bad_controller_is_one_line_exit_2(tmp_path):
-    proc = run_script(
-        "suite_scenarios.py", "--controllers", "nope", "--out", str(tmp_path / "o"), cwd=tmp_path
+    proc = run_bench(
+        "--suite", "scenarios", "--controllers", "nope", "--out", str(tmp_path / "o"), cwd=tmp_path
     )
     assert proc.returncode == 2
     lines = [ln for ln in proc.stderr.splitlines() if not ln.startswith("pybullet build time")]
@@ -233,7 +250,7 @@ def test_suite_runs_the_fine_tuned_models_beside_the_shipped_one(tmp_path):
     out = tmp_path / "out"
     args = ["--episodes", "1", "--scenarios", "A,C", "--controllers", "dqn", "--dqn-fine-tuned"]
     args += ["--workers", "1", "--quiet", "--no-plots", "--out", str(out)]
-    proc = run_script("suite_scenarios.py", *args, cwd=tmp_path)
+    proc = run_bench("--suite", "scenarios", *args, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     cells = json.loads((out / "results.json").read_text())
     assert sorted((c["controller"], c["scenario"]) for c in cells) == [
@@ -250,7 +267,7 @@ def test_suite_runs_the_fine_tuned_models_beside_the_shipped_one(tmp_path):
     # the fine-tuned models alone, the same episodes as beside the shipped one
     alone = tmp_path / "alone"
     only = [*args[:5], "dqn-fine-tuned", *args[6:-1], str(alone)]
-    proc = run_script("suite_scenarios.py", *only, cwd=tmp_path)
+    proc = run_bench("--suite", "scenarios", *only, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     solo = json.loads((alone / "results.json").read_text())
     assert [c["controller"] for c in solo] == ["dqn-fine-tuned", "dqn-fine-tuned"]
@@ -258,14 +275,14 @@ def test_suite_runs_the_fine_tuned_models_beside_the_shipped_one(tmp_path):
     key = ("scenario", "episode_success", "episode_center_error_px")
     assert [{k: c[k] for k in key} for c in solo] == [{k: c[k] for k in key} for c in beside]
     no_flag = [a for a in only if a != "--dqn-fine-tuned"]
-    bad = run_script("suite_scenarios.py", *no_flag[:-1], str(tmp_path / "y"), cwd=tmp_path)
+    bad = run_bench("--suite", "scenarios", *no_flag[:-1], str(tmp_path / "y"), cwd=tmp_path)
     assert bad.returncode == 2 and "needs --dqn-fine-tuned" in bad.stderr
     model = str(shipped_model_path("A"))
-    bad = run_script("suite_scenarios.py", *only[:-1], str(tmp_path / "z"), "--dqn-model", model,
+    bad = run_bench("--suite", "scenarios", *only[:-1], str(tmp_path / "z"), "--dqn-model", model,
                      cwd=tmp_path)  # fmt: skip
     assert bad.returncode == 2 and "alone runs the shipped fine-tuned" in bad.stderr
-    small = run_script(
-        "suite_scenarios.py", *args[:-2], *SMALL, "--out", str(tmp_path / "x"), cwd=tmp_path
+    small = run_bench(
+        "--suite", "scenarios", *args[:-2], *SMALL, "--out", str(tmp_path / "x"), cwd=tmp_path
     )
     assert small.returncode == 2 and "--dqn-fine-tuned needs --image-size 128" in small.stderr
 
@@ -276,8 +293,9 @@ def test_dqn_failures_replays_every_recorded_failure(tmp_path, tiny_runs):
     model = seed_dir(tiny_runs / "paper", 1) / "model.safetensors"
     record = tmp_path / "record"
     args = ["--episodes", "4", "--scenarios", "A", "--controllers", "dqn", "--no-plots"]
-    proc = run_script(
-        "suite_scenarios.py",
+    proc = run_bench(
+        "--suite",
+        "scenarios",
         *args,
         "--dqn-model",
         str(model),
@@ -484,7 +502,7 @@ def test_a_killed_suite_run_resumes_to_the_same_record(tmp_path):
 
     args = ["--controllers", "random", "--scenarios", "A", "--episodes", "40", "--batch-size", "2"]
     whole = tmp_path / "whole"
-    proc = run_script("suite_scenarios.py", *args, *SMALL, "--out", str(whole), cwd=tmp_path)
+    proc = run_bench("--suite", "scenarios", *args, *SMALL, "--out", str(whole), cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert not (whole / "partial.jsonl").exists()  # a finished run leaves no journal
 
@@ -492,7 +510,7 @@ def test_a_killed_suite_run_resumes_to_the_same_record(tmp_path):
     journal = cut / "partial.jsonl"
     pool = [*SMALL, "--workers", "2"]  # the pool's on_batch path (the last --workers wins)
     killed = subprocess.Popen(
-        [sys.executable, str(BENCHMARKS / "suite_scenarios.py"), *args, *pool, "--out", str(cut)],
+        [*BENCH, "--suite", "scenarios", *args, *pool, "--out", str(cut)],
         cwd=tmp_path,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
@@ -538,10 +556,10 @@ def test_a_killed_suite_run_resumes_to_the_same_record(tmp_path):
     saved = journal.read_text().count('"batch"')
     assert 2 <= saved < 20 and not (cut / "results.json").exists()
 
-    again = run_script("suite_scenarios.py", *args, *pool, "--out", str(cut), cwd=tmp_path)
+    again = run_bench("--suite", "scenarios", *args, *pool, "--out", str(cut), cwd=tmp_path)
     assert again.returncode == 2 and "--resume" in again.stderr  # never overwritten silently
-    resumed = run_script(
-        "suite_scenarios.py", *args, *pool, "--out", str(cut), "--resume", cwd=tmp_path
+    resumed = run_bench(
+        "--suite", "scenarios", *args, *pool, "--out", str(cut), "--resume", cwd=tmp_path
     )
     assert resumed.returncode == 0, resumed.stderr
     assert f"resuming: {saved} of 20 batches" in resumed.stderr
@@ -554,8 +572,8 @@ def test_a_killed_suite_run_resumes_to_the_same_record(tmp_path):
     first, then = (s["command"] for s in meta["segments"])
     assert meta["command"] == first and "--resume" not in first and then == first + " --resume"
     assert meta["wall_s"] == pytest.approx(sum(s["wall_s"] for s in meta["segments"]), abs=1e-2)
-    finished = run_script(
-        "suite_scenarios.py", *args, *pool, "--out", str(cut), "--resume", cwd=tmp_path
+    finished = run_bench(
+        "--suite", "scenarios", *args, *pool, "--out", str(cut), "--resume", cwd=tmp_path
     )
     assert finished.returncode == 2 and "nothing to resume" in finished.stderr
 
@@ -680,14 +698,11 @@ def test_dqn_precision_compares_torch_with_onnx_runtime(tmp_path, tiny_runs):
 
 
 def test_suite_markdown_names_every_machine_of_a_resumed_run():
-    sys.path.insert(0, str(BENCHMARKS))
-    try:
-        import suite_common
-    finally:
-        sys.path.remove(str(BENCHMARKS))
+    from lapctl.evaluation.suite import suite_markdown
+
     amd = {"platform": "Linux-b", "cpu_model": "AMD EPYC", "cpu_count": 2, "python": "3.11.7"}
     meta = {
-        "command": "suite_table2.py",
+        "command": "lapctl bench --suite table2",
         "commit": "abc",
         "commits": ["abc", "def"],
         "machine": amd,
@@ -695,9 +710,9 @@ def test_suite_markdown_names_every_machine_of_a_resumed_run():
         "workers": 2,
         "wall_s": 12.0,
     }
-    one = suite_common.suite_markdown("t", meta, "TABLE\n")
+    one = suite_markdown("t", meta, "TABLE\n")
     assert "machine: Linux-b, AMD EPYC, 2 CPUs, Python 3.11.7;" in one and "not recorded" not in one
-    both = suite_common.suite_markdown("t", {**meta, "machines": [None, amd]}, "TABLE\n")
+    both = suite_markdown("t", {**meta, "machines": [None, amd]}, "TABLE\n")
     assert "machines: not recorded; Linux-b, AMD EPYC, 2 CPUs" in both
     assert "Commits: `abc`, `def`" in both and both.endswith("TABLE\n")
 
@@ -713,7 +728,7 @@ def test_a_background_run_stops_cleanly_on_sigint_and_sigterm(tmp_path, signame)
     journal = out / "partial.jsonl"
     args = ["--controllers", "random", "--scenarios", "A", "--episodes", "200", "--batch-size", "2"]
     proc = subprocess.Popen(
-        [sys.executable, str(BENCHMARKS / "suite_scenarios.py"), *args, *SMALL, "--out", str(out)],
+        [*BENCH, "--suite", "scenarios", *args, *SMALL, "--out", str(out)],
         cwd=tmp_path,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,

@@ -1,19 +1,43 @@
-"""``lapctl bench``: compare controllers on the benchmark cells and write the results."""
+"""``lapctl bench``: compare controllers on the benchmark cells and write the results.
+
+``lapctl bench --suite scenarios`` and ``lapctl bench --suite table2`` run the
+paper's scenario table and Table 2 (:mod:`lapctl.evaluation.suite`): every
+controller that runs the task, DQN checkpoints side by side
+(``--dqn-models NAME=PATH,...``) and the shipped fine-tuned models
+(``--dqn-fine-tuned``), with ``suite.json`` and ``suite.md`` beside the usual
+files.
+
+This module drives a run: it journals every finished batch
+(:class:`lapctl.evaluation.journal.RunJournal`), shows the progress, and says
+how to resume a run that was cut off (``--resume``).
+"""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import os
 import shlex
 import sys
+import warnings
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from lapctl._provenance import machine_info
+from lapctl._provenance import git_commit, machine_info
 from lapctl._validation import check_seed
 from lapctl.errors import ConfigurationError
 
-__all__ = ["add_parser", "run", "FULL_RECOVER_EPISODES", "FULL_TRACK_EPISODES"]
+__all__ = [
+    "add_parser",
+    "run",
+    "run_journaled",
+    "controller_entries",
+    "parse_dqn_models",
+    "FULL_RECOVER_EPISODES",
+    "FULL_TRACK_EPISODES",
+]
 
 #: The paper's count of recovery tests per scenario (``--full``).
 FULL_RECOVER_EPISODES = 5000
@@ -27,10 +51,36 @@ def _names(value: str) -> list[str]:
     return [v for v in value.replace(",", " ").split() if v]
 
 
+def parse_dqn_models(value: str) -> dict[str, str]:
+    """Parse ``--dqn-models paper=PATH,improved=PATH`` into ``{"paper": PATH, ...}``.
+
+    >>> parse_dqn_models("paper=a.safetensors, improved=b.safetensors")
+    {'paper': 'a.safetensors', 'improved': 'b.safetensors'}
+
+    Raises:
+        ConfigurationError: For a part that is not ``NAME=PATH``, a name given
+            twice, or no model at all.
+    """
+    models: dict[str, str] = {}
+    for part in (p.strip() for p in value.split(",")):
+        if not part:
+            continue
+        name, sep, path = part.partition("=")
+        if not sep or not name or not path:
+            raise ConfigurationError(f"--dqn-models takes NAME=PATH[,NAME=PATH], got {value!r}")
+        if name in models:
+            raise ConfigurationError(f"--dqn-models names {name!r} twice")
+        models[name] = path
+    if not models:
+        raise ConfigurationError("--dqn-models needs at least one NAME=PATH")
+    return models
+
+
 def add_parser(sub: Any) -> None:
     """Add the ``bench`` sub-command."""
     from lapctl.evaluation.cells import SCENARIOS, TASKS, TRAJECTORIES
     from lapctl.evaluation.controllers import CONTROLLERS, DEFAULT_CONTROLLERS
+    from lapctl.evaluation.suite import SUITES
     from lapctl.policies.dqn.export import RUNTIMES
 
     p = sub.add_parser(
@@ -38,17 +88,31 @@ def add_parser(sub: Any) -> None:
         help="compare controllers on the benchmark cells",
         description=(
             "Play every cell (controller x task x scenario x trajectory) and write "
-            "results.json, results.csv, results.md and plots to --out."
+            "results.json, results.csv, results.md and plots to --out; --suite runs one of "
+            "the paper's tables."
         ),
+    )
+    p.add_argument(
+        "--suite",
+        choices=list(SUITES),
+        default=None,
+        help="the paper's scenario table (recovery in A, B, C) or its Table 2 (tracking per "
+        "trajectory): every controller that runs the task, labelled DQN columns, and "
+        "suite.json / suite.md",
     )
     p.add_argument(
         "--controllers",
         type=_names,
-        default=list(DEFAULT_CONTROLLERS),
-        help=f"comma-separated, from: {', '.join(CONTROLLERS)} (default: %(default)s)",
+        default=None,
+        help=f"comma-separated, from: {', '.join(CONTROLLERS)} (default: "
+        f"{','.join(DEFAULT_CONTROLLERS)}; with --suite: every one that runs the task, and "
+        "dqn-fine-tuned with --dqn-fine-tuned)",
     )
     p.add_argument(
-        "--tasks", type=_names, default=list(TASKS), help="recover, track (default: both)"
+        "--tasks",
+        type=_names,
+        default=None,
+        help=f"{', '.join(TASKS)} (default: both; --suite sets the task)",
     )
     p.add_argument(
         "--scenarios", type=_names, default=list(SCENARIOS), help="A, B, C (default: all)"
@@ -56,8 +120,8 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--trajectories",
         type=_names,
-        default=list(TRAJECTORIES),
-        help="random, line, curve (default: all)",
+        default=None,
+        help=f"{', '.join(TRAJECTORIES)} (default: all)",
     )
     p.add_argument(
         "--episodes",
@@ -103,10 +167,19 @@ def add_parser(sub: Any) -> None:
         "fine-tuned on one scenario each)",
     )
     p.add_argument(
+        "--dqn-models",
+        type=parse_dqn_models,
+        default=None,
+        metavar="NAME=PATH,...",
+        help="--suite: several DQN checkpoints side by side, labelled dqn-NAME, e.g. "
+        "paper=A.safetensors,improved=B.safetensors",
+    )
+    p.add_argument(
         "--dqn-fine-tuned",
         action="store_true",
         help="run each scenario's shipped fine-tuned DQN where there is one (A, B, C), else the "
-        "shipped model; not with --dqn-model",
+        "shipped model; not with --dqn-model. With --suite: as the extra column "
+        "dqn-fine-tuned (--controllers dqn-fine-tuned: that column alone)",
     )
     p.add_argument(
         "--dqn-precision",
@@ -134,28 +207,28 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def _git_commit() -> str | None:
-    from lapctl._provenance import git_commit
+def _command(args: argparse.Namespace) -> str:
+    """The command line that ran, as the records store it."""
+    argv = getattr(args, "argv", None)
+    if argv is not None:  # from lapctl.cli.main
+        return "lapctl " + shlex.join(argv)
+    if sys.argv[0].endswith("lapctl"):
+        return "lapctl " + shlex.join(sys.argv[1:])
+    return shlex.join(sys.argv)
 
-    return git_commit()
+
+def _out_dir(out: str) -> Path:
+    from lapctl.evaluation.report import check_out_dir
+
+    try:
+        return check_out_dir(out)
+    except ConfigurationError as exc:
+        cause = exc.__cause__
+        reason = getattr(cause, "strerror", None) or cause or exc
+        raise ConfigurationError(f"cannot write to --out {out!r}: {reason}") from cause
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run the benchmark; returns the exit status."""
-    from lapctl.evaluation.cells import make_cells
-    from lapctl.evaluation.controllers import CONTROLLERS, parse_dqn_model, supports
-    from lapctl.evaluation.journal import model_digests, run_journaled
-    from lapctl.evaluation.report import check_out_dir, markdown_table, write_results
-    from lapctl.evaluation.runner import make_batches
-    from lapctl.evaluation.summary import summarise
-    from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH
-
-    for c in args.controllers:
-        if c not in CONTROLLERS:
-            raise ConfigurationError(f"unknown controller {c!r}; allowed: {', '.join(CONTROLLERS)}")
-    check_seed(args.seed, "--seed", allow_none=False)  # named as the flag the user typed
-    if args.address is not None and args.backend != "ray":
-        raise ConfigurationError("--address joins a Ray cluster: it needs --backend ray")
+def _episode_counts(args: argparse.Namespace) -> tuple[int, int]:
     recover_n = (
         args.episodes
         if args.episodes is not None
@@ -170,9 +243,46 @@ def run(args: argparse.Namespace) -> int:
     )
     if track_n < 1:
         raise ConfigurationError(f"--track-episodes must be >= 1, got {track_n}")
+    return recover_n, track_n
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark (or, with ``args.suite``, a suite); returns the exit status."""
+    check_seed(args.seed, "--seed", allow_none=False)  # named as the flag the user typed
+    if args.address is not None and args.backend != "ray":
+        raise ConfigurationError("--address joins a Ray cluster: it needs --backend ray")
     if args.workers < 1:
         raise ConfigurationError(f"--workers must be >= 1, got {args.workers}")
-    controllers = list(args.controllers)
+    if getattr(args, "suite", None) is not None:  # (lapctl eval passes no suite)
+        return _run_suite(args)
+    if getattr(args, "dqn_models", None) is not None:
+        raise ConfigurationError(
+            "--dqn-models runs DQN checkpoints side by side in a suite: it needs --suite"
+        )
+    return _run_bench(args)
+
+
+def _run_bench(args: argparse.Namespace) -> int:
+    from lapctl.evaluation.cells import TASKS, TRAJECTORIES, make_cells
+    from lapctl.evaluation.controllers import (
+        CONTROLLERS,
+        DEFAULT_CONTROLLERS,
+        parse_dqn_model,
+        supports,
+    )
+    from lapctl.evaluation.journal import BatchKey, model_digests
+    from lapctl.evaluation.report import markdown_table, write_results
+    from lapctl.evaluation.runner import make_batches
+    from lapctl.evaluation.summary import summarise
+    from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH
+
+    controllers = list(DEFAULT_CONTROLLERS if args.controllers is None else args.controllers)
+    tasks = list(TASKS if args.tasks is None else args.tasks)
+    trajectories = list(TRAJECTORIES if args.trajectories is None else args.trajectories)
+    for c in controllers:
+        if c not in CONTROLLERS:
+            raise ConfigurationError(f"unknown controller {c!r}; allowed: {', '.join(CONTROLLERS)}")
+    recover_n, track_n = _episode_counts(args)
     dqn_model = None if args.dqn_model is None else parse_dqn_model(args.dqn_model)
     if args.dqn_fine_tuned:
         if dqn_model is not None:
@@ -216,7 +326,7 @@ def run(args: argparse.Namespace) -> int:
     # cells and batches first: bad names and seeds are refused before --out is made
     cells = [
         c
-        for c in make_cells(controllers, args.tasks, args.scenarios, args.trajectories)
+        for c in make_cells(controllers, tasks, args.scenarios, trajectories)
         if supports(c.controller, c.task)
     ]
     batches = make_batches(
@@ -229,14 +339,9 @@ def run(args: argparse.Namespace) -> int:
         args.dqn_precision,
         args.dqn_runtime,
     )
-    out = check_out_dir(args.out)
+    out = _out_dir(args.out)
     total = sum(len(b.seeds) for b in batches)
-    commit = _git_commit()  # the code that runs, not whatever HEAD is when it ends
-    command = (
-        "lapctl " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-        if sys.argv[0].endswith("lapctl")
-        else " ".join(shlex.quote(a) for a in sys.argv)
-    )
+    commit = git_commit()  # the code that runs, not whatever HEAD is when it ends
     dqn_used = dqn_model or (str(DEFAULT_MODEL_PATH) if "dqn" in controllers else None)
     plan = {
         "run": "lapctl bench",
@@ -258,10 +363,11 @@ def run(args: argparse.Namespace) -> int:
     }
     per_batch, journal = run_journaled(
         batches,
+        [BatchKey.of(b) for b in batches],
         out,
         plan,
         resume=args.resume,
-        segment={"commit": commit, "command": command, "machine": machine_info()},
+        segment={"commit": commit, "command": _command(args), "machine": machine_info()},
         backend=args.backend,
         workers=args.workers,
         address=args.address,
@@ -295,3 +401,345 @@ def run(args: argparse.Namespace) -> int:
         f"{total} episodes in {wall_s:.1f} s ({args.backend}, {args.workers} workers); results in {out}/"
     )
     return 0
+
+
+# ---------------------------------------------------------------- the suites
+
+
+def controller_entries(
+    task: str,
+    controllers: Sequence[str] | None,
+    dqn_model: str | dict[str, str] | None,
+    dqn_models: Mapping[str, str] | None,
+    image_size: int = 128,
+    fine_tuned_scenarios: Sequence[str] | None = None,
+) -> list[Any]:
+    """A suite's columns (:class:`~lapctl.evaluation.suite.Entry`): every controller of ``task``.
+
+    ``controllers=None`` takes every controller that runs ``task``, the DQN
+    only where its model exists. With ``fine_tuned_scenarios``, the DQN also
+    runs as ``dqn-fine-tuned``: in each of those scenarios the shipped model
+    fine-tuned for it, where there is one
+    (:func:`lapctl.policies.dqn.policy.shipped_model_path`).
+
+    Raises:
+        ConfigurationError: For an unknown controller, one that does not run
+            ``task``, a model file that is not there, or exclusive options.
+    """
+    from lapctl.evaluation.controllers import CONTROLLERS, dqn_image_size, supports
+    from lapctl.evaluation.suite import Entry
+    from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH
+
+    if dqn_model is not None and dqn_models is not None:
+        raise ConfigurationError("--dqn-model and --dqn-models are exclusive")
+    asked = list(CONTROLLERS) if controllers is None else list(controllers)
+    allowed = (*CONTROLLERS, "dqn-fine-tuned")
+    for c in asked:
+        if c not in allowed:
+            raise ConfigurationError(f"unknown controller {c!r}; allowed: {', '.join(allowed)}")
+    if "dqn-fine-tuned" in asked and fine_tuned_scenarios is None:
+        raise ConfigurationError("--controllers dqn-fine-tuned needs --dqn-fine-tuned")
+    if "dqn-fine-tuned" in asked and "dqn" not in asked and (dqn_model or dqn_models):
+        raise ConfigurationError(
+            "--dqn-model and --dqn-models choose the dqn controller's model; "
+            "--controllers dqn-fine-tuned alone runs the shipped fine-tuned ones"
+        )
+    entries: list[Entry] = []
+    for c in asked:
+        if c == "dqn-fine-tuned":  # the fine-tuned models alone, without the shipped one
+            if "dqn" not in asked:
+                entries.append(_fine_tuned_entry(fine_tuned_scenarios or [], image_size))
+            continue
+        if not supports(c, task):
+            if controllers is not None:
+                raise ConfigurationError(f"controller {c!r} does not run the {task!r} task")
+            continue
+        if c != "dqn":
+            entries.append(Entry(c, c))
+        elif dqn_models is not None:
+            for name, path in dqn_models.items():
+                if not Path(path).is_file():
+                    raise ConfigurationError(f"--dqn-models {name}={path!r} does not exist")
+                entries.append(Entry(f"dqn-{name}", "dqn", str(path)))
+        elif dqn_model is not None:
+            paths = dqn_model.values() if isinstance(dqn_model, dict) else [dqn_model]
+            for path in paths:
+                if not Path(path).is_file():
+                    raise ConfigurationError(f"--dqn-model {path!r} does not exist")
+            entries.append(Entry("dqn", "dqn", dqn_model))
+        elif DEFAULT_MODEL_PATH.is_file():
+            if dqn_image_size() == image_size:
+                entries.append(Entry("dqn", "dqn", None))
+            else:
+                print(
+                    f"note: the shipped DQN takes {dqn_image_size()} px frames, not {image_size}; "
+                    "the dqn controller is skipped",
+                    file=sys.stderr,
+                )
+        else:
+            print(
+                f"note: no shipped DQN model at {DEFAULT_MODEL_PATH}; the dqn controller is "
+                "skipped (pass --dqn-model or --dqn-models)",
+                file=sys.stderr,
+            )
+        if c == "dqn" and fine_tuned_scenarios is not None:
+            entries.append(_fine_tuned_entry(fine_tuned_scenarios, image_size))
+    if not entries:
+        raise ConfigurationError("no controller left to run")
+    return entries
+
+
+def _fine_tuned_entry(scenarios: Sequence[str], image_size: int) -> Any:
+    """``dqn-fine-tuned``: in each scenario the shipped model fine-tuned for it, if any."""
+    from lapctl.evaluation.controllers import dqn_image_size
+    from lapctl.evaluation.suite import Entry
+    from lapctl.policies.dqn.policy import shipped_model_path
+
+    per_scenario = {s: str(shipped_model_path(s)) for s in scenarios}
+    for s, path in per_scenario.items():
+        if not Path(path).is_file():
+            raise ConfigurationError(f"no shipped DQN model for scenario {s} at {path}")
+        size = dqn_image_size(path)  # reads the file: once per model
+        if size != image_size:
+            raise ConfigurationError(
+                f"the shipped DQN for scenario {s} takes {size} px frames, not "
+                f"{image_size}: --dqn-fine-tuned needs --image-size {size}"
+            )
+    return Entry("dqn-fine-tuned", "dqn", per_scenario)
+
+
+def _run_suite(args: argparse.Namespace) -> int:
+    from lapctl.evaluation.cells import make_cells
+    from lapctl.evaluation.controllers import parse_dqn_model
+    from lapctl.evaluation.journal import BatchKey, model_digests
+    from lapctl.evaluation.report import write_results
+    from lapctl.evaluation.runner import make_batches
+    from lapctl.evaluation.suite import SUITES, suite_markdown, suite_results, suite_table
+    from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH
+
+    suite = SUITES[args.suite]
+    if args.tasks is not None:
+        raise ConfigurationError(f"--suite {args.suite} plays the {suite.task} task; drop --tasks")
+    if suite.task == "recover" and args.trajectories is not None:
+        raise ConfigurationError(
+            f"--trajectories belongs to tracking; --suite {args.suite} plays recovery"
+        )
+    trajectories = (
+        list(suite.trajectories if args.trajectories is None else args.trajectories)
+        if suite.task == "track"
+        else []
+    )
+    recover_n, track_n = _episode_counts(args)
+    episodes = recover_n if suite.task == "recover" else track_n
+    dqn_model = None if args.dqn_model is None else parse_dqn_model(args.dqn_model)
+    entries = controller_entries(
+        suite.task,
+        args.controllers,
+        dqn_model,
+        args.dqn_models,
+        args.image_size,
+        list(args.scenarios) if args.dqn_fine_tuned else None,
+    )
+    labelled: list[tuple[str, Any]] = []  # (label, cell) of each batch
+    batches: list[Any] = []
+    for entry in entries:
+        cells = make_cells([entry.controller], [suite.task], list(args.scenarios), trajectories)
+        for b in make_batches(
+            cells,
+            lambda c: episodes,
+            args.seed,
+            args.batch_size,
+            entry.dqn_model,
+            args.image_size,
+            args.dqn_precision,
+            args.dqn_runtime,
+        ):
+            labelled.append((entry.label, b.cell))
+            batches.append(dataclasses.replace(b, index=len(batches)))
+    out = _out_dir(args.out)
+    total = sum(len(b.seeds) for b in batches)
+    commit = git_commit()  # the code that runs, not whatever HEAD is when it ends
+    has_dqn = any(e.controller == "dqn" for e in entries)
+    plan = {
+        "suite": suite.name,
+        "task": suite.task,
+        "controllers": [dataclasses.asdict(e) for e in entries],
+        "scenarios": list(args.scenarios),
+        "trajectories": trajectories,
+        "episodes_per_cell": episodes,
+        "seed": args.seed,
+        "batch_size": args.batch_size,
+        "image_size": args.image_size,
+        # the weights, not only their paths
+        "model_sha256": {
+            e.label: model_digests(e.dqn_model if e.dqn_model is not None else DEFAULT_MODEL_PATH)
+            for e in entries
+            if e.controller == "dqn"
+        },
+        # only where not the default: journals written before these options resume as they were
+        **(
+            {"dqn_precision": args.dqn_precision}
+            if has_dqn and args.dqn_precision != "fp32"
+            else {}
+        ),
+        **({"dqn_runtime": args.dqn_runtime} if has_dqn and args.dqn_runtime != "torch" else {}),
+    }
+    per_batch, journal = run_journaled(
+        batches,
+        [BatchKey.of(b, label) for b, (label, _) in zip(batches, labelled, strict=True)],
+        out,
+        plan,
+        resume=args.resume,
+        segment={"commit": commit, "command": _command(args), "machine": machine_info()},
+        backend=args.backend,
+        workers=args.workers,
+        address=args.address,
+        desc=suite.name,
+        quiet=args.quiet,
+    )
+    timing = journal.record_meta()  # command, commit, wall_s (and a resumed run's starts)
+    grouped: dict[tuple[str, Any], list[Any]] = {}
+    for pair, results in zip(labelled, per_batch, strict=True):
+        grouped.setdefault(pair, []).extend(results)
+    summaries, rows = suite_results(list(grouped), grouped, args.image_size)
+    meta = {
+        "suite": suite.name,
+        "command": timing["command"],
+        "commit": timing["commit"],
+        "machine": machine_info(),
+        "seed": args.seed,
+        "backend": args.backend,
+        "workers": args.workers,
+        "episodes_per_cell": episodes,
+        "image_size": args.image_size,
+        "controllers": [dataclasses.asdict(e) for e in entries],
+        **{k: v for k, v in timing.items() if k not in ("command", "commit")},
+    }
+    write_results(summaries, out, meta, plots=not args.no_plots)
+    table = suite_table(rows)
+    from lapctl._files import atomic_write_text
+
+    atomic_write_text(out / "suite.json", json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n")
+    atomic_write_text(out / "suite.md", suite_markdown(suite.name, meta, table))
+    journal.finish()
+    print(table)
+    print(
+        f"{total} episodes in {timing['wall_s']:.1f} s ({args.backend}, {args.workers} workers); "
+        f"{out}/"
+    )
+    return 0
+
+
+# ---------------------------------------------------------------- the run's driver
+
+
+def run_journaled(
+    batches: Sequence[Any],
+    keys: Sequence[Any],
+    out: str | os.PathLike[str],
+    plan: Mapping[str, Any],
+    *,
+    resume: bool,
+    segment: Mapping[str, Any],
+    backend: str = "local",
+    workers: int = 2,
+    address: str | None = None,
+    desc: str = "episodes",
+    quiet: bool = False,
+) -> tuple[list[list[Any]], Any]:
+    """Run ``batches`` (:func:`~lapctl.evaluation.runner.run_cells`), journalled in ``out``.
+
+    Batches already in the journal (``resume``) are not played again. Returns
+    every batch's results, in order, and the journal, still open and holding
+    the folder's lock: write the records, then call its ``finish()``.
+
+    Args:
+        batches: From :func:`~lapctl.evaluation.runner.make_batches`, indexed 0..n-1.
+        keys: One :class:`~lapctl.evaluation.journal.BatchKey` per batch.
+        out: The output folder (it must exist), where the journal lives.
+        plan: The run's settings (:meth:`~lapctl.evaluation.journal.RunJournal.open`).
+        resume: Continue the journal in ``out`` (``--resume``).
+        segment: What to record of this start (commit, command, ...).
+        backend: ``"local"`` or ``"ray"``.
+        workers: Processes, or Ray CPUs.
+        address: A running Ray cluster.
+        desc: The progress bar's label.
+        quiet: No progress bar.
+
+    Raises:
+        ConfigurationError: For a journal that cannot be continued (the
+            message names ``--resume`` where it helps).
+        KeyboardInterrupt: Ctrl-C, after a line on stderr that says how to
+            resume; the finished batches stay in the journal.
+    """
+    from tqdm import tqdm
+
+    from lapctl.evaluation.journal import (
+        NothingToResumeError,
+        ResumeCommitWarning,
+        RunJournal,
+        UnfinishedRunError,
+    )
+    from lapctl.evaluation.runner import run_cells
+
+    if len(keys) != len(batches):
+        raise ConfigurationError(f"{len(keys)} keys for {len(batches)} batches")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ResumeCommitWarning)
+        try:
+            journal = RunJournal.open(out, plan, keys, resume=resume, segment=segment)
+        except UnfinishedRunError as exc:
+            raise ConfigurationError(
+                f"{exc.path.parent} holds an unfinished run ({exc.saved} of its batches are in "
+                f"{exc.path.name}): pass --resume to continue it, or remove {exc.path} to start "
+                "over"
+            ) from None
+        except NothingToResumeError as exc:
+            raise ConfigurationError(f"{exc}; drop --resume to run it again") from None
+    for w in caught:
+        if issubclass(w.category, ResumeCommitWarning):
+            print(f"warning: {w.message}", file=sys.stderr)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    if resume and not journal.done:
+        print(f"note: no saved batch in {out}; --resume starts the run", file=sys.stderr)
+    per_batch = [journal.done.get(i, []) for i in range(len(batches))]
+    todo = [i for i in range(len(batches)) if i not in journal.done]
+    total = sum(len(b.seeds) for b in batches)
+    ahead = total - sum(len(batches[i].seeds) for i in todo)
+    if journal.done:
+        print(
+            f"resuming: {len(journal.done)} of {len(batches)} batches ({ahead} of {total} "
+            f"episodes) are in {journal.path}",
+            file=sys.stderr,
+        )
+
+    def finished(k: int, results: list[Any]) -> None:
+        journal.record(todo[k], results)
+        per_batch[todo[k]] = results
+
+    try:
+        if todo:
+            with tqdm(
+                total=total, initial=ahead, unit="ep", desc=desc, disable=quiet, file=sys.stderr
+            ) as bar:
+                run_cells(
+                    [dataclasses.replace(batches[i], index=k) for k, i in enumerate(todo)],
+                    backend=backend,
+                    workers=workers,
+                    address=address,
+                    progress=bar.update,
+                    on_batch=finished,
+                )
+    except KeyboardInterrupt:
+        print(
+            f"interrupted: the finished batches are kept in {journal.path}; run the same "
+            "command with --resume to play the rest",
+            file=sys.stderr,
+        )
+        journal.close()
+        raise
+    except BaseException:
+        journal.close()
+        raise
+    return per_batch, journal

@@ -4,7 +4,7 @@ A paper-scale run (5000 recovery or 500 tracking episodes per cell) takes
 hours on a small machine. While it runs, every finished batch is appended to
 ``partial.jsonl`` in the output folder (one JSON line, flushed and synced), so
 a run that is stopped (Ctrl-C, a lost session, a reboot) loses at most the
-batches in flight. Run the same command again with ``--resume`` and only the
+batches in flight. Open the journal again with ``resume=True`` and only the
 missing batches play; the records at the end are the same as those of one
 uninterrupted run, because every batch plays its own seeds in its own env.
 When the run completes, the journal is removed.
@@ -16,14 +16,28 @@ folder, so two processes never write one journal. Each later start adds a
 ``segment`` line (commit, command, start time): the final record lists them,
 and its wall time is the sum of theirs. A resume at another commit than the
 first start's is allowed (a fix elsewhere need not throw away hours of
-episodes) but warned about, and the record lists every commit.
+episodes) but warned about (:class:`ResumeCommitWarning`), and the record
+lists every commit.
+
+Each batch is named by a :class:`BatchKey` (label, cell, model, seeds). The
+file stores a key as the text ``label|controller/task/scenario/trajectory|model|seeds``
+(:attr:`BatchKey.text`, the format of every journal written so far, so old
+journals still resume); the journal compares those texts and checks a saved
+batch's episodes against the key's own seeds, never against a string parsed
+back.
+
+This module prints nothing: a command that drives a run
+(:mod:`lapctl.commands.bench`) says how to resume it.
 
 >>> import tempfile
 >>> from pathlib import Path
+>>> from lapctl.evaluation.cells import Cell
 >>> from lapctl.evaluation.episode import EpisodeResult
 >>> out = Path(tempfile.mkdtemp())
 >>> plan = {"suite": "demo", "episodes": 2}
->>> keys = ["|random/recover/A/-|None|1", "|random/recover/A/-|None|2"]  # batch_key's form
+>>> keys = [BatchKey("", Cell("random", "recover", "A"), None, (s,)) for s in (1, 2)]
+>>> keys[0].text
+'|random/recover/A/-|None|1'
 >>> j = RunJournal.open(out, plan, keys, resume=False, segment={"commit": None})
 >>> r = EpisodeResult(1, True, 3, 0.5, 0.01, 1.0, 2, 0.1, 0.0, 1e-4, 0, 0.02, 0.3, 5.0)
 >>> j.record(0, [r])
@@ -38,29 +52,32 @@ False
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import math
 import os
-import sys
 import time
+import warnings
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from lapctl.evaluation.runner import Batch
 
+from lapctl._files import atomic_write_text
 from lapctl.errors import ConfigurationError
+from lapctl.evaluation.cells import Cell
 from lapctl.evaluation.episode import EpisodeResult
-from lapctl.evaluation.report import atomic_write_text
 
 __all__ = [
     "RunJournal",
-    "run_journaled",
-    "batch_key",
+    "BatchKey",
     "model_digests",
+    "UnfinishedRunError",
+    "NothingToResumeError",
+    "ResumeCommitWarning",
     "JOURNAL_NAME",
     "JOURNAL_VERSION",
 ]
@@ -69,6 +86,79 @@ __all__ = [
 JOURNAL_NAME = "partial.jsonl"
 #: Bumped when the line format changes; an older journal is refused, not misread.
 JOURNAL_VERSION = 1
+
+
+class UnfinishedRunError(ConfigurationError):
+    """The output folder holds an unfinished run, and no resume was asked for.
+
+    Attributes:
+        path: The journal file.
+        saved: How many of its batches are saved.
+    """
+
+    def __init__(self, path: Path, saved: int) -> None:
+        super().__init__(
+            f"{path.parent} holds an unfinished run ({saved} of its batches are in "
+            f"{path.name}): resume it, or remove {path} to start over"
+        )
+        self.path = path
+        self.saved = saved
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (type(self), (self.path, self.saved))
+
+
+class NothingToResumeError(ConfigurationError):
+    """A resume was asked for in a folder that holds a finished run and no journal.
+
+    Attributes:
+        out_dir: The output folder.
+    """
+
+    def __init__(self, out_dir: Path) -> None:
+        super().__init__(
+            f"nothing to resume: {out_dir} holds a finished run (results.json) and no "
+            "unfinished one"
+        )
+        self.out_dir = out_dir
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (type(self), (self.out_dir,))
+
+
+class ResumeCommitWarning(UserWarning):
+    """A run is resumed at another commit than the one it started at (the record lists both)."""
+
+
+@dataclass(frozen=True)
+class BatchKey:
+    """The journal's name of a batch: its label, cell, model and seeds.
+
+    (The settings every batch shares, such as the image size or the DQN's
+    precision, belong in the journal's plan.)
+
+    Attributes:
+        label: The batch's column, for runs where two batches share a cell (the
+            suite's DQN checkpoints side by side); ``""`` otherwise.
+        cell: The batch's cell.
+        model: The batch's DQN model path, or ``None``.
+        seeds: The batch's episode seeds, in order.
+    """
+
+    label: str
+    cell: Cell
+    model: str | None
+    seeds: tuple[int, ...]
+
+    @classmethod
+    def of(cls, batch: Batch, label: str = "") -> BatchKey:
+        """The key of a :class:`~lapctl.evaluation.runner.Batch`."""
+        return cls(label, batch.cell, batch.dqn_model, tuple(batch.seeds))
+
+    @property
+    def text(self) -> str:
+        """The key as the journal file stores it: ``label|cell key|model|seed,seed,...``."""
+        return f"{self.label}|{self.cell.key}|{self.model}|{','.join(map(str, self.seeds))}"
 
 
 def model_digests(models: Any) -> dict[str, str]:
@@ -95,8 +185,8 @@ def model_digests(models: Any) -> dict[str, str]:
     return digests
 
 
-def _digest(batch_keys: Sequence[str]) -> str:
-    return hashlib.sha256("\n".join(batch_keys).encode()).hexdigest()
+def _digest(batch_keys: Sequence[BatchKey]) -> str:
+    return hashlib.sha256("\n".join(k.text for k in batch_keys).encode()).hexdigest()
 
 
 def _lock(out_dir: Path) -> int:
@@ -112,7 +202,7 @@ def _lock(out_dir: Path) -> int:
     except OSError:
         os.close(fd)
         raise ConfigurationError(
-            f"another run is writing to {out_dir}; wait for it, or give another --out"
+            f"another run is writing to {out_dir}; wait for it, or write elsewhere"
         ) from None
     return fd
 
@@ -151,7 +241,7 @@ class RunJournal:
     def __init__(
         self,
         path: Path,
-        batch_keys: Sequence[str],
+        batch_keys: Sequence[BatchKey],
         done: dict[int, list[EpisodeResult]],
         segments: list[dict[str, Any]],
         fh: IO[str],
@@ -171,7 +261,7 @@ class RunJournal:
         cls,
         out: str | os.PathLike[str],
         plan: Mapping[str, Any],
-        batch_keys: Sequence[str],
+        batch_keys: Sequence[BatchKey],
         resume: bool,
         segment: Mapping[str, Any],
     ) -> RunJournal:
@@ -181,16 +271,23 @@ class RunJournal:
             out: The run's output folder (it must exist).
             plan: The settings that make the run what it is (JSON-ready); a
                 resume must give the same.
-            batch_keys: One text per batch, in order, naming its cell, seeds and
-                model; their digest joins the plan.
+            batch_keys: One key per batch, in order, naming its cell, seeds and
+                model; the digest of their texts joins the plan.
             resume: Continue the journal in ``out``. Without it, an unfinished
                 journal there is an error (it would be overwritten).
             segment: What to record of this start (commit, command, ...).
 
         Raises:
-            ConfigurationError: An unfinished run in ``out`` without ``resume``;
-                a journal of other settings, another format or with a corrupt
-                line; a file that cannot be written.
+            UnfinishedRunError: An unfinished run in ``out`` without ``resume``.
+            NothingToResumeError: ``resume`` in a folder that holds a finished
+                run and no journal.
+            ConfigurationError: A journal of other settings, another format or
+                with a corrupt line; a file that cannot be written; another run
+                writing to ``out``.
+
+        Warns:
+            ResumeCommitWarning: When the run resumes at another commit than
+                its first start's.
         """
         out_dir = Path(out)
         path = out_dir / JOURNAL_NAME
@@ -205,29 +302,19 @@ class RunJournal:
                 raise ConfigurationError(f"{path} is not a file; remove it")
             saved = _saved_batches(path) if path.exists() else 0
             if path.exists() and saved > 0 and not resume:
-                raise ConfigurationError(
-                    f"{out_dir} holds an unfinished run ({saved} of its batches are in "
-                    f"{JOURNAL_NAME}): pass --resume to continue it, or remove {path} to "
-                    "start over"
-                )
+                raise UnfinishedRunError(path, saved)
             if path.exists() and saved > 0:
                 lines, done, segments = cls._read(path, full_plan, batch_keys)
                 first = segments[0].get("commit") if segments else None
                 if segments and segment.get("commit") != first:
-                    print(
-                        f"warning: resuming at commit {segment.get('commit')} a run started "
+                    warnings.warn(
+                        f"resuming at commit {segment.get('commit')} a run started "
                         f"at {first}; the record lists both",
-                        file=sys.stderr,
+                        ResumeCommitWarning,
+                        stacklevel=2,
                     )
-            elif resume:
-                if (out_dir / "results.json").exists() and not path.exists():
-                    raise ConfigurationError(
-                        f"nothing to resume: {out_dir} holds a finished run (results.json) "
-                        "and no unfinished one; drop --resume to run it again"
-                    )
-                print(
-                    f"note: no saved batch in {out_dir}; --resume starts the run", file=sys.stderr
-                )
+            elif resume and (out_dir / "results.json").exists() and not path.exists():
+                raise NothingToResumeError(out_dir)
             # (a journal without a saved batch holds nothing to lose: it is replaced)
             if not lines:
                 lines = [json.dumps(header)]
@@ -247,7 +334,7 @@ class RunJournal:
 
     @staticmethod
     def _read(
-        path: Path, plan: Mapping[str, Any], batch_keys: Sequence[str]
+        path: Path, plan: Mapping[str, Any], batch_keys: Sequence[BatchKey]
     ) -> tuple[list[str], dict[int, list[EpisodeResult]], list[dict[str, Any]]]:
         try:
             text = path.read_text(encoding="utf-8", errors="replace")
@@ -283,7 +370,7 @@ class RunJournal:
                         if k != "batches_sha256"
                     )
                     raise ConfigurationError(
-                        f"--resume: the unfinished run in {path.parent} has other settings ("
+                        f"cannot resume: the unfinished run in {path.parent} has other settings ("
                         + (shown or "the batches differ")
                         + f"); rerun with its settings, or remove {path} to start over"
                     )
@@ -295,14 +382,14 @@ class RunJournal:
                 index = rec["batch"]
                 if not isinstance(index, int) or not 0 <= index < len(batch_keys):
                     raise ConfigurationError(f"{where}: batch index {index!r} out of range")
-                if rec.get("key") != batch_keys[index]:
+                key = batch_keys[index]
+                if rec.get("key") != key.text:
                     raise ConfigurationError(f"{where}: batch {index} is not the planned batch")
                 results = rec.get("results")
-                seeds = batch_keys[index].rsplit("|", 1)[-1].split(",")
                 if not isinstance(results, list):
                     raise ConfigurationError(f"{where}: batch {index} has no results")
                 done[index] = [_result(r, where) for r in results]
-                if [str(r.seed) for r in done[index]] != seeds:
+                if tuple(r.seed for r in done[index]) != key.seeds:
                     raise ConfigurationError(
                         f"{where}: batch {index} holds other episodes than its seeds"
                     )
@@ -325,7 +412,7 @@ class RunJournal:
         line = json.dumps(
             {
                 "batch": index,
-                "key": self._keys[index],
+                "key": self._keys[index].text,
                 "t": round(time.perf_counter() - self._t0, 3),
                 "results": [r.to_dict() for r in results],
             }
@@ -337,7 +424,7 @@ class RunJournal:
         except OSError as exc:
             raise ConfigurationError(
                 f"cannot append to the run journal {self.path}: {exc}; the batches saved "
-                "before stay there for --resume"
+                "before stay there, to resume"
             ) from exc
         self.segments[-1]["batches"] = self.segments[-1].get("batches", 0) + 1
 
@@ -387,7 +474,7 @@ class RunJournal:
         ] + [{**self.segments[-1], "wall_s": round(now, 3)}]
 
     def close(self) -> None:
-        """Close the file (the journal stays for a later ``--resume``)."""
+        """Close the file (the journal stays, for a later resume)."""
         if self._fh is not None:
             self._fh.close()
             self._fh = None
@@ -408,102 +495,3 @@ class RunJournal:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def batch_key(batch: Batch, label: str = "") -> str:
-    """The journal's name of a batch: its label, cell, model and seeds.
-
-    (The settings every batch shares, such as the image size or the DQN's
-    precision, belong in the journal's plan.)
-    """
-    seeds = ",".join(map(str, batch.seeds))
-    return f"{label}|{batch.cell.key}|{batch.dqn_model}|{seeds}"
-
-
-def run_journaled(
-    batches: Sequence[Batch],
-    out: str | os.PathLike[str],
-    plan: Mapping[str, Any],
-    *,
-    resume: bool,
-    segment: Mapping[str, Any],
-    labels: Sequence[str] | None = None,
-    backend: str = "local",
-    workers: int = 2,
-    address: str | None = None,
-    desc: str = "episodes",
-    quiet: bool = False,
-) -> tuple[list[list[EpisodeResult]], RunJournal]:
-    """Run ``batches`` (:func:`~lapctl.evaluation.runner.run_cells`), journalled in ``out``.
-
-    Batches already in the journal (``resume``) are not played again. Returns
-    every batch's results, in order, and the journal, still open and holding
-    the folder's lock: write the records, then call :meth:`RunJournal.finish`.
-
-    Args:
-        batches: From :func:`~lapctl.evaluation.runner.make_batches`, indexed 0..n-1.
-        out: The output folder (it must exist), where the journal lives.
-        plan: The run's settings (:meth:`RunJournal.open`).
-        resume: Continue the journal in ``out``.
-        segment: What to record of this start (commit, command, ...).
-        labels: One label per batch, for runs where two batches share a cell
-            (the suite's DQN checkpoints side by side).
-        backend: ``"local"`` or ``"ray"`` (``run_cells``).
-        workers: Processes, or Ray CPUs.
-        address: A running Ray cluster.
-        desc: The progress bar's label.
-        quiet: No progress bar.
-
-    Raises:
-        KeyboardInterrupt: Ctrl-C, after a line on stderr that says how to
-            resume; the finished batches stay in the journal.
-    """
-    from tqdm import tqdm
-
-    from lapctl.evaluation.runner import run_cells
-
-    labels = [""] * len(batches) if labels is None else list(labels)
-    if len(labels) != len(batches):
-        raise ConfigurationError(f"{len(labels)} labels for {len(batches)} batches")
-    keys = [batch_key(b, label) for b, label in zip(batches, labels, strict=True)]
-    journal = RunJournal.open(out, plan, keys, resume=resume, segment=segment)
-    per_batch = [journal.done.get(i, []) for i in range(len(batches))]
-    todo = [i for i in range(len(batches)) if i not in journal.done]
-    total = sum(len(b.seeds) for b in batches)
-    ahead = total - sum(len(batches[i].seeds) for i in todo)
-    if journal.done:
-        print(
-            f"resuming: {len(journal.done)} of {len(batches)} batches ({ahead} of {total} "
-            f"episodes) are in {journal.path}",
-            file=sys.stderr,
-        )
-
-    def finished(k: int, results: list[EpisodeResult]) -> None:
-        journal.record(todo[k], results)
-        per_batch[todo[k]] = results
-
-    try:
-        if todo:
-            with tqdm(
-                total=total, initial=ahead, unit="ep", desc=desc, disable=quiet, file=sys.stderr
-            ) as bar:
-                run_cells(
-                    [dataclasses.replace(batches[i], index=k) for k, i in enumerate(todo)],
-                    backend=backend,
-                    workers=workers,
-                    address=address,
-                    progress=bar.update,
-                    on_batch=finished,
-                )
-    except KeyboardInterrupt:
-        print(
-            f"interrupted: the finished batches are kept in {journal.path}; run the same "
-            "command with --resume to play the rest",
-            file=sys.stderr,
-        )
-        journal.close()
-        raise
-    except BaseException:
-        journal.close()
-        raise
-    return per_batch, journal

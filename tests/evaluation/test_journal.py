@@ -5,11 +5,58 @@ import json
 import pytest
 
 from lapctl.errors import ConfigurationError
+from lapctl.evaluation.cells import Cell
 from lapctl.evaluation.episode import EpisodeResult
-from lapctl.evaluation.journal import JOURNAL_NAME, RunJournal
+from lapctl.evaluation.journal import (
+    JOURNAL_NAME,
+    BatchKey,
+    NothingToResumeError,
+    ResumeCommitWarning,
+    RunJournal,
+    UnfinishedRunError,
+)
 
 PLAN = {"suite": "t", "episodes_per_cell": 4, "seed": 0}
-KEYS = ["random|random/recover/A/-|None|1,2", "random|random/recover/A/-|None|3,4"]
+CELL = Cell("random", "recover", "A")
+KEYS = [BatchKey("random", CELL, None, (1, 2)), BatchKey("random", CELL, None, (3, 4))]
+#: the same keys as journals store them (the format of every journal written so far)
+TEXTS = ["random|random/recover/A/-|None|1,2", "random|random/recover/A/-|None|3,4"]
+
+
+def test_a_key_is_stored_as_the_text_old_journals_hold():
+    assert [k.text for k in KEYS] == TEXTS
+    from lapctl.evaluation.runner import Batch
+
+    batch = Batch(0, Cell("dqn", "track", "B", "line"), (7, 8), "m.safetensors")
+    assert BatchKey.of(batch, "dqn-paper") == BatchKey(
+        "dqn-paper", batch.cell, "m.safetensors", (7, 8)
+    )
+    assert BatchKey.of(batch).text == "|dqn/track/B/line|m.safetensors|7,8"
+
+
+def test_a_journal_written_before_the_structured_keys_still_resumes(tmp_path):
+    """A journal file as the string-keyed code wrote it (plan digest of the joined texts)."""
+    import hashlib
+
+    plan = {
+        **PLAN,
+        "batches": 2,
+        "batches_sha256": hashlib.sha256("\n".join(TEXTS).encode()).hexdigest(),
+    }
+    lines = [
+        {"journal": 1, "plan": plan},
+        {"segment": {"commit": "abc", "started": "2026-01-01T00:00:00+0000"}},
+        {
+            "batch": 1,
+            "key": TEXTS[1],
+            "t": 2.5,
+            "results": [result(3).to_dict(), result(4).to_dict()],
+        },
+    ]
+    (tmp_path / JOURNAL_NAME).write_text("".join(json.dumps(x) + "\n" for x in lines))
+    again = start(tmp_path, resume=True)
+    assert list(again.done) == [1] and [r.seed for r in again.done[1]] == [3, 4]
+    again.close()
 
 
 def result(seed, success=True, trace=()):
@@ -52,8 +99,11 @@ def test_an_unfinished_run_is_not_overwritten_without_resume(tmp_path):
     j = start(tmp_path)
     j.record(0, [result(1), result(2)])
     j.close()
-    with pytest.raises(ConfigurationError, match="unfinished run .*1 of its batches.*--resume"):
+    with pytest.raises(
+        UnfinishedRunError, match="unfinished run .*1 of its batches.*resume it"
+    ) as e:
         start(tmp_path)
+    assert e.value.saved == 1 and isinstance(e.value, ConfigurationError)
     assert '"batch": 0' in (tmp_path / JOURNAL_NAME).read_text()  # untouched
 
 
@@ -64,7 +114,7 @@ def test_a_resume_with_other_settings_is_refused(tmp_path):
     with pytest.raises(ConfigurationError, match=r"seed: 0 there, 1 now"):
         start(tmp_path, resume=True, plan={**PLAN, "seed": 1})
     with pytest.raises(ConfigurationError, match="the batches differ"):
-        start(tmp_path, resume=True, keys=[KEYS[0], KEYS[0] + ",5"])
+        start(tmp_path, resume=True, keys=[KEYS[0], BatchKey("random", CELL, None, (1, 2, 5))])
 
 
 def test_a_torn_last_line_is_dropped_and_the_rest_kept(tmp_path):
@@ -72,7 +122,7 @@ def test_a_torn_last_line_is_dropped_and_the_rest_kept(tmp_path):
     j.record(0, [result(1), result(2)])
     j.close()
     path = tmp_path / JOURNAL_NAME
-    line = json.dumps({"batch": 1, "key": KEYS[1], "t": 1.0, "results": [result(3).to_dict()]})
+    line = json.dumps({"batch": 1, "key": TEXTS[1], "t": 1.0, "results": [result(3).to_dict()]})
     path.write_text(path.read_text() + line[: len(line) // 2])  # killed mid-write
     again = start(tmp_path, resume=True)
     assert list(again.done) == [0]
@@ -95,14 +145,17 @@ def test_a_torn_last_line_is_dropped_and_the_rest_kept(tmp_path):
             "not the planned batch",
         ),
         (
-            lambda lines: lines + [json.dumps({"batch": 1, "key": KEYS[1], "results": [{"x": 1}]})],
+            lambda lines: (
+                lines + [json.dumps({"batch": 1, "key": TEXTS[1], "results": [{"x": 1}]})]
+            ),
             "not an episode record",
         ),
         (lambda lines: lines + ['{"what": 1}'], "unknown journal record"),
         (lambda lines: lines + ['{"segment": 5}'], "segment is not a JSON object"),
         (
             lambda lines: (
-                lines + [json.dumps({"batch": 1, "key": KEYS[1], "results": [result(3).to_dict()]})]
+                lines
+                + [json.dumps({"batch": 1, "key": TEXTS[1], "results": [result(3).to_dict()]})]
             ),
             "other episodes than its seeds",
         ),
@@ -113,7 +166,7 @@ def test_a_torn_last_line_is_dropped_and_the_rest_kept(tmp_path):
                     json.dumps(
                         {
                             "batch": 1,
-                            "key": KEYS[1],
+                            "key": TEXTS[1],
                             "t": "x",
                             "results": [result(3).to_dict(), result(4).to_dict()],
                         }
@@ -135,11 +188,11 @@ def test_a_damaged_journal_is_a_clear_error(tmp_path, damage, match):
         start(tmp_path, resume=True)
 
 
-def test_resume_without_a_journal_starts_the_run(tmp_path, capsys):
+def test_resume_without_a_journal_starts_the_run_and_prints_nothing(tmp_path, capsys):
     j = start(tmp_path, resume=True)
     assert j.done == {} and len(j.segments) == 1
     j.close()
-    assert "--resume starts the run" in capsys.readouterr().err
+    assert capsys.readouterr() == ("", "")  # library code prints nothing
 
 
 def test_a_journal_without_a_saved_batch_is_replaced(tmp_path):
@@ -155,7 +208,7 @@ def test_a_journal_without_a_saved_batch_is_replaced(tmp_path):
 
 def test_resume_after_a_finished_run_is_refused(tmp_path):
     (tmp_path / "results.json").write_text("[]")
-    with pytest.raises(ConfigurationError, match="nothing to resume"):
+    with pytest.raises(NothingToResumeError, match="nothing to resume"):
         start(tmp_path, resume=True)
 
 
@@ -171,8 +224,9 @@ def test_a_resume_at_another_commit_is_warned_and_recorded(tmp_path, capsys):
     j = start(tmp_path)
     j.record(0, [result(1), result(2)])
     j.close()
-    again = RunJournal.open(tmp_path, PLAN, KEYS, resume=True, segment={"commit": "def"})
-    assert "resuming at commit def a run started at abc" in capsys.readouterr().err
+    with pytest.warns(ResumeCommitWarning, match="resuming at commit def a run started at abc"):
+        again = RunJournal.open(tmp_path, PLAN, KEYS, resume=True, segment={"commit": "def"})
+    assert capsys.readouterr().err == ""
     assert [s["commit"] for s in again.segment_record()] == ["abc", "def"]
     again.close()
 

@@ -138,6 +138,17 @@ def test_bench_command_writes_results(tmp_path, capsys):
         (["--seed", "-1"], "--seed must be an integer >= 0"),
         (["--address", "localhost:1"], "it needs --backend ray"),
         (["--dqn-model", "/tmp"], "is a folder, not a model file"),
+        (["--dqn-models", "a=b.safetensors"], "it needs --suite"),
+        (["--suite", "scenarios", "--tasks", "track"], "plays the recover task; drop --tasks"),
+        (["--suite", "scenarios", "--trajectories", "line"], "--suite scenarios plays recovery"),
+        (["--suite", "table2", "--controllers", "nope"], "unknown controller 'nope'"),
+        (["--suite", "scenarios", "--controllers", "ibvs-gated"], "does not run the 'recover'"),
+        (["--suite", "table2", "--controllers", "dqn-fine-tuned"], "needs --dqn-fine-tuned"),
+        (
+            ["--suite", "table2", "--controllers", "dqn", "--dqn-models", "a=/no.st"],
+            "does not exist",
+        ),
+        (["--suite", "table2", "--dqn-models", "a=x,a=y"], "names 'a' twice"),
     ],
 )
 def test_bench_bad_input_is_one_clear_line(args, needle, capsys, tmp_path):

@@ -1,0 +1,197 @@
+"""The paper's tables as benchmark suites: labelled controller columns and the wide table.
+
+``lapctl bench --suite scenarios`` is the paper's scenario table (recovery,
+``lapctl/LapRecover-v0``, in scenarios A, B and C; the paper tests its DQN 5000
+times per scenario); ``lapctl bench --suite table2`` is its Table 2 (tracking,
+``lapctl/LapTrack-v0``, per trajectory and scenario; 500 tests each). A suite
+plays every controller that runs its task with the same episode seeds, and
+records beside the ``lapctl bench`` files (``results.*``, ``meta.json``, the
+plots) ``suite.json`` and ``suite.md``: success with its Wilson interval, steps
+to success (recovery), centring and size error, time within tolerance, camera
+moves, joint travel and compute per step.
+
+A suite's columns are :class:`Entry` objects: a label, the controller it builds
+and its DQN model. Several DQN checkpoints run side by side as ``dqn-<name>``;
+``dqn-fine-tuned`` is, in each scenario, the shipped model fine-tuned for it
+(:func:`lapctl.policies.dqn.policy.shipped_model_path`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from lapctl.evaluation.cells import TRAJECTORIES, Cell
+from lapctl.evaluation.episode import EpisodeResult
+from lapctl.evaluation.summary import CellResult, summarise
+
+__all__ = ["Suite", "SUITES", "Entry", "suite_results", "suite_table", "suite_markdown"]
+
+
+@dataclass(frozen=True)
+class Suite:
+    """One of the paper's tables.
+
+    Attributes:
+        name: The name in the records (``meta.json``'s ``suite``, the heading of
+            ``suite.md``, the journal's plan).
+        task: ``"recover"`` or ``"track"``.
+        trajectories: The tracking trajectories (none for recovery).
+        paper_episodes: The paper's count of episodes per cell.
+    """
+
+    name: str
+    task: str
+    trajectories: tuple[str, ...]
+    paper_episodes: int
+
+
+#: The suites by their ``--suite`` name.
+SUITES: dict[str, Suite] = {
+    "scenarios": Suite("suite_scenarios", "recover", (), 5000),
+    "table2": Suite("suite_table2", "track", TRAJECTORIES, 500),
+}
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One controller column of a suite: a label, the controller it builds, its model.
+
+    Attributes:
+        label: The column's name in the records (``dqn-paper``, ``dqn-fine-tuned``, ...).
+        controller: The controller it builds (:data:`~lapctl.evaluation.controllers.CONTROLLERS`).
+        dqn_model: One model, or one per scenario (``dqn-fine-tuned``); ``None``:
+            the shipped model.
+    """
+
+    label: str
+    controller: str
+    dqn_model: str | dict[str, str] | None = None
+
+
+def _finite(v: float) -> float | None:
+    return None if not np.isfinite(v) else float(v)
+
+
+def suite_results(
+    cells: Sequence[tuple[str, Cell]],
+    results: Mapping[tuple[str, Cell], Sequence[EpisodeResult]],
+    image_size: int,
+) -> tuple[list[CellResult], list[dict[str, Any]]]:
+    """Summaries (labelled) and the rows of ``suite.json``, one per ``(label, cell)``.
+
+    Args:
+        cells: ``(label, cell)`` pairs in the order of the records.
+        results: Each pair's episodes.
+        image_size: The observations' size in pixels.
+    """
+    summaries, rows = [], []
+    for label, cell in cells:
+        played = list(results[(label, cell)])
+        s = dataclasses.replace(summarise(cell, played, image_size), controller=label)
+        summaries.append(s)
+        steps_ok = [r.steps for r in played if r.success]
+        rows.append(
+            {
+                "controller": label,
+                "task": cell.task,
+                "scenario": cell.scenario,
+                "trajectory": cell.trajectory,
+                "episodes": s.episodes,
+                "successes": s.successes,
+                "success_rate": s.success_rate,
+                "ci95": s.ci95,
+                "median_steps_to_success": float(np.median(steps_ok)) if steps_ok else None,
+                "mean_steps": s.mean_steps,
+                "center_error_px": _finite(s.center_error_px),
+                "size_error": _finite(s.size_error),
+                "time_in_tolerance": s.time_in_tolerance,
+                "camera_moves": s.camera_moves,
+                "joint_travel_rad": s.joint_travel_rad,
+                "joint_travel_m": s.joint_travel_m,
+                "max_rcm_error_m": s.max_rcm_error_m,
+                "limit_violations": s.limit_violations,
+                "step_ms": s.step_ms,
+                "env_step_ms": s.env_step_ms,
+            }
+        )
+    return summaries, rows
+
+
+def _f(v: float | None, spec: str) -> str:
+    return "–" if v is None else format(v, spec)
+
+
+def suite_table(rows: Sequence[Mapping[str, Any]]) -> str:
+    """Markdown table of the suite rows, with the comparisons the paper did not make."""
+    recover = all(r["task"] == "recover" for r in rows)
+    head = (
+        "| controller | scen. | traj. | n | success | 95 % CI "
+        + ("| steps to success (median) " if recover else "")
+        + "| centre err px | size err | in tol. | camera moves | joint travel rad "
+        "| joint travel m | ctrl ms/step |\n"
+        "|---|---|---|---:|---:|---|" + ("---:|" if recover else "") + "---:|" * 7 + "\n"
+    )
+    lines = [
+        f"| {r['controller']} | {r['scenario']} | {r['trajectory']} | {r['episodes']} "
+        f"| {100 * r['success_rate']:.2f} % | [{100 * r['ci95'][0]:.2f}, {100 * r['ci95'][1]:.2f}] "
+        + (f"| {_f(r['median_steps_to_success'], '.0f')} " if recover else "")
+        + f"| {_f(r['center_error_px'], '.2f')} "
+        f"| {_f(r['size_error'], '.3f')} | {100 * r['time_in_tolerance']:.0f} % "
+        f"| {r['camera_moves']:.1f} | {r['joint_travel_rad']:.3f} | {r['joint_travel_m']:.4f} "
+        f"| {r['step_ms']:.3f} |"
+        for r in rows
+    ]
+    return head + "\n".join(lines) + "\n"
+
+
+def suite_markdown(name: str, meta: Mapping[str, Any], table: str) -> str:
+    """The recorded Markdown page: command, commit, machine, then the table.
+
+    A run resumed on other machines (``meta["machines"]``) names each, and
+    says where a start's machine was not recorded.
+
+    >>> m = {"platform": "Linux", "cpu_model": "CPU", "cpu_count": 2, "python": "3.11"}
+    >>> meta = {"command": "lapctl bench --suite table2", "commit": "abc", "machine": m,
+    ...         "backend": "local", "workers": 2, "wall_s": 1.0}
+    >>> print(suite_markdown("suite_table2", meta, "TABLE"))
+    # suite_table2
+    <BLANKLINE>
+    Command: `lapctl bench --suite table2`
+    <BLANKLINE>
+    Commit: `abc`; machine: Linux, CPU, 2 CPUs, Python 3.11; local back-end, 2 workers, wall time 1.0 s.
+    <BLANKLINE>
+    TABLE
+    """
+    if meta.get("machines"):
+        where = (
+            "machines: "
+            + "; ".join(_machine_text(m) if m else "not recorded" for m in meta["machines"])
+            + " (each once, in the order of the starts; see `segments` in meta.json)"
+        )
+    else:
+        where = f"machine: {_machine_text(meta['machine'])}"
+    return (
+        f"# {name}\n\n"
+        f"Command: `{meta['command']}`\n\n"
+        + (
+            f"Commits: {', '.join(f'`{c}`' for c in meta['commits'])} (the run was resumed at "
+            "another commit; see `segments` in meta.json); "
+            if meta.get("commits")
+            else f"Commit: `{meta['commit']}`; "
+        )
+        + f"{where}; {meta['backend']} back-end, "
+        f"{meta['workers']} workers, wall time {meta['wall_s']:.1f} s.\n\n"
+        f"{table}"
+    )
+
+
+def _machine_text(m: Mapping[str, Any]) -> str:
+    return (
+        f"{m.get('platform')}, {m.get('cpu_model') or m.get('processor')}, "
+        f"{m.get('cpu_count')} CPUs, Python {m.get('python')}"
+    )
