@@ -1,0 +1,92 @@
+"""Recorded episodes replay: the same seeds give the episodes the cited records hold.
+
+Each case plays a few episodes of a record under ``benchmarks/results/`` again,
+through the benchmark's own batch runner, and checks what the record keeps
+per episode: success, the final (recovery) or mean (tracking) centring error,
+the first episode's marker trace (hence its number of steps) and, for a
+failure of the shipped DQN that ``benchmarks/dqn_failures.py`` recorded, its
+steps and final error.
+"""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lapctl.evaluation.cells import Cell, episode_seeds
+from lapctl.evaluation.runner import Batch, run_batch
+
+RESULTS = Path(__file__).resolve().parents[2] / "benchmarks" / "results"
+
+
+def _record(name):
+    folder = RESULTS / name
+    meta = json.loads((folder / "meta.json").read_text())
+    cells = json.loads((folder / "results.json").read_text())
+    return meta, cells
+
+
+def _cell(cells, controller, scenario, trajectory="-"):
+    (cell,) = [
+        c
+        for c in cells
+        if (c["controller"], c["scenario"], c["trajectory"]) == (controller, scenario, trajectory)
+    ]
+    return cell
+
+
+def _replay(meta, recorded, controller, n, dqn_model=None):
+    cell = Cell(controller, recorded["task"], recorded["scenario"], recorded["trajectory"])
+    seeds = episode_seeds(meta["seed"], cell, recorded["episodes"])[:n]
+    batch = Batch(0, cell, tuple(seeds), dqn_model, meta["image_size"], keep_trace_first=True)
+    index, results = run_batch(batch)
+    assert index == 0 and [r.seed for r in results] == seeds
+    return results
+
+
+def _check(results, recorded):
+    for i, r in enumerate(results):
+        assert r.success == recorded["episode_success"][i], i
+        assert r.center_error_px == pytest.approx(
+            recorded["episode_center_error_px"][i], rel=1e-9, abs=1e-9
+        ), i
+    trace = [list(p) for p in results[0].trace_xy]
+    assert len(trace) == len(recorded["sample_trace_xy"])  # the first episode's steps
+    np.testing.assert_allclose(trace, recorded["sample_trace_xy"], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "controller,scenario,n",
+    [("random", "A", 2), ("ibvs", "B", 1), ("ibvs-discrete", "C", 1)],
+)
+def test_classical_and_random_recovery_episodes_replay(controller, scenario, n):
+    meta, cells = _record("suite_scenarios_5000")
+    recorded = _cell(cells, controller, scenario)
+    _check(_replay(meta, recorded, controller, n), recorded)
+
+
+def test_a_tracking_episode_replays():
+    meta, cells = _record("suite_table2_500")
+    recorded = _cell(cells, "ibvs-discrete", "A", "line")
+    (result,) = _replay(meta, recorded, "ibvs-discrete", 1)
+    _check([result], recorded)
+    assert result.steps == len(recorded["sample_trace_xy"]) - 1
+
+
+def test_the_shipped_dqn_replays_a_recorded_episode_and_a_recorded_failure():
+    meta, cells = _record("suite_scenarios_dqn_5000")
+    assert meta["controllers"][0] == {"label": "dqn", "controller": "dqn", "dqn_model": None}
+    recorded = _cell(cells, "dqn", "A")
+    _check(_replay(meta, recorded, "dqn", 1), recorded)
+
+    # a failure of the shipped model, replayed by dqn_failures.py when it was recorded
+    failures = json.loads((RESULTS / "dqn_failures_A" / "failures.json").read_text())
+    assert failures["model"] is None and failures["seed"] == meta["seed"] == 0
+    failed = failures["episodes_failed"][0]
+    cell = Cell("dqn", "recover", failures["scenario"])
+    assert episode_seeds(0, cell, failures["episodes"])[failed["index"]] == failed["seed"]
+    batch = Batch(0, cell, (failed["seed"],), None, 128, keep_trace_first=True)
+    (result,) = run_batch(batch)[1]
+    assert not result.success and result.steps == failed["steps"]
+    assert result.center_error_px == pytest.approx(failed["final_center_error_px"], abs=1e-9)
