@@ -3,7 +3,7 @@
 The paper's failure analysis (Sect. 6) says that its failures start at the very
 edge of the view and either need more than 40 steps or "move straight to
 failure". This script makes the same analysis of any recorded recovery cell
-(a ``suite_scenarios.py`` or ``lapctl eval`` folder): it re-derives the
+(a ``lapctl bench --suite scenarios``, ``lapctl bench`` or ``lapctl eval`` folder): it re-derives the
 cell's episode seeds (``episode_seeds(meta seed, cell, n)``), replays each
 failed episode with the same model and checks that the replay fails again
 (the runs are deterministic), then reports for each failure

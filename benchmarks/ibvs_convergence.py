@@ -38,7 +38,7 @@ def main() -> None:
     ap.add_argument("--image-size", type=int, default=512)
     ap.add_argument("--controllers", default="ibvs,ibvs-oracle")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default="benchmarks/results")
+    ap.add_argument("--out", default="benchmarks/results/ibvs_convergence")
     args = ap.parse_args()
     rows = []
     for name in args.controllers.split(","):

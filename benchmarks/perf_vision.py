@@ -297,7 +297,7 @@ def main() -> int:
     p.add_argument("--steps", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-sim", action="store_true")
-    p.add_argument("--out", default="benchmarks/results")
+    p.add_argument("--out", default="benchmarks/results/perf_vision")
     args = p.parse_args()
     command = "python benchmarks/perf_vision.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
 

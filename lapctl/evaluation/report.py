@@ -16,7 +16,7 @@ from lapctl._files import atomic_write_file, atomic_write_text
 from lapctl.errors import ConfigurationError
 from lapctl.evaluation.summary import CellResult
 
-__all__ = ["write_results", "markdown_table", "check_out_dir", "CSV_FIELDS"]
+__all__ = ["write_results", "markdown_table", "results_json", "check_out_dir", "CSV_FIELDS"]
 # atomic_write_text and atomic_write_bytes live in lapctl._files; they stay importable from
 # here (not re-documented) for the scripts that import them from this module
 
@@ -45,6 +45,21 @@ def check_out_dir(out: str | os.PathLike[str]) -> Path:
             f"cannot write to the folder {str(path)!r}: {exc.strerror or exc}"
         ) from exc
     return path
+
+
+def results_json(cells: Sequence[dict[str, Any]]) -> str:
+    """The text of ``results.json``: a JSON list with one cell per line.
+
+    A cell's per-episode lists make it long; one line each keeps the file
+    small and a diff of two records readable cell by cell.
+
+    >>> print(results_json([{"a": 1, "b": [1, 2]}, {"a": 2, "b": []}]), end="")
+    [
+    {"a":1,"b":[1,2]},
+    {"a":2,"b":[]}
+    ]
+    """
+    return "[\n" + ",\n".join(json.dumps(c, separators=(",", ":")) for c in cells) + "\n]\n"
 
 
 def _fmt(v: float | None, spec: str) -> str:
@@ -180,6 +195,6 @@ def write_results(
     if plots:
         files.extend(_plots(cells, out))
     # results.json last: its presence means the run completed
-    atomic_write_text(out / "results.json", json.dumps(data, indent=1) + "\n")
+    atomic_write_text(out / "results.json", results_json(data))
     files.append(out / "results.json")
     return files
