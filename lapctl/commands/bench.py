@@ -253,6 +253,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigurationError("--address joins a Ray cluster: it needs --backend ray")
     if args.workers < 1:
         raise ConfigurationError(f"--workers must be >= 1, got {args.workers}")
+    if args.batch_size < 1:
+        raise ConfigurationError(f"--batch-size must be >= 1, got {args.batch_size}")
     if getattr(args, "suite", None) is not None:  # (lapctl eval passes no suite)
         return _run_suite(args)
     if getattr(args, "dqn_models", None) is not None:

@@ -138,6 +138,7 @@ def test_bench_command_writes_results(tmp_path, capsys):
         (["--seed", "-1"], "--seed must be an integer >= 0"),
         (["--address", "localhost:1"], "it needs --backend ray"),
         (["--dqn-model", "/tmp"], "is a folder, not a model file"),
+        (["--batch-size", "0"], "--batch-size must be >= 1, got 0"),
         (["--dqn-models", "a=b.safetensors"], "it needs --suite"),
         (["--suite", "scenarios", "--tasks", "track"], "plays the recover task; drop --tasks"),
         (["--suite", "scenarios", "--trajectories", "line"], "--suite scenarios plays recovery"),
