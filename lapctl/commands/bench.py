@@ -168,7 +168,6 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument(
         "--dqn-models",
-        type=parse_dqn_models,
         default=None,
         metavar="NAME=PATH,...",
         help="--suite: several DQN checkpoints side by side, labelled dqn-NAME, e.g. "
@@ -534,11 +533,12 @@ def _run_suite(args: argparse.Namespace) -> int:
     recover_n, track_n = _episode_counts(args)
     episodes = recover_n if suite.task == "recover" else track_n
     dqn_model = None if args.dqn_model is None else parse_dqn_model(args.dqn_model)
+    dqn_models = None if args.dqn_models is None else parse_dqn_models(args.dqn_models)
     entries = controller_entries(
         suite.task,
         args.controllers,
         dqn_model,
-        args.dqn_models,
+        dqn_models,
         args.image_size,
         list(args.scenarios) if args.dqn_fine_tuned else None,
     )
