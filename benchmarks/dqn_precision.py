@@ -30,10 +30,9 @@ The record names the CPU model and whether it has native bfloat16
 Usage::
 
     .venv/bin/python benchmarks/dqn_precision.py --precisions fp32,onnxruntime \
-        --episodes 100 --timing-rounds 10 --out benchmarks/results/dqn_runtime
+        --episodes 100 --timing-rounds 10
 
-writes ``benchmarks/results/dqn_runtime.{json,md}`` (the default ``--out`` is
-``benchmarks/results/dqn_precision``).
+writes ``benchmarks/results/dqn_runtime/dqn_runtime.{json,md}`` (``--out`` is the path stem).
 """
 
 from __future__ import annotations
@@ -49,7 +48,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from suite_common import command_line, machine, main_guard  # noqa: E402
+from _common import command_line, machine, main_guard  # noqa: E402
 
 from lapctl._provenance import git_commit  # noqa: E402
 from lapctl.errors import ConfigurationError  # noqa: E402
@@ -153,7 +152,7 @@ def run(argv: list[str] | None = None) -> int:
         default="fp32,bf16",
         help="variants, comma-separated: fp32, bf16 (torch) and/or onnxruntime (float32)",
     )
-    p.add_argument("--out", default=str(RESULTS / "dqn_precision"), help="path stem")
+    p.add_argument("--out", default=str(RESULTS / "dqn_runtime" / "dqn_runtime"), help="path stem")
     args = p.parse_args(argv)
     if args.episodes < 1 or args.timing_frames < 1 or args.timing_rounds < 1:
         raise ConfigurationError("--episodes, --timing-frames and --timing-rounds must be >= 1")
