@@ -94,5 +94,5 @@ $PY benchmarks/perf_dqn.py --steps 2000 --threads 1 --seeds 0,1,2,3 --precision 
 $PY benchmarks/perf_dqn.py --steps 2000 --threads 1 --seeds 4,5 --precision bf16 --inference-repeats 100 --out benchmarks/results/perf_dqn_seeds/perf_dqn_seeds_4_5
 $PY benchmarks/perf_dqn.py --steps 2000 --threads 1 --seeds 6,7 --precision bf16 --inference-repeats 100 --out benchmarks/results/perf_dqn_seeds/perf_dqn_seeds_6_7
 $PY benchmarks/perf_dqn.py --steps 2000 --threads 1 --seeds 0,1,2,3,4,5,6,7 --algorithms improved --precision fp32,bf16 --inference-repeats 200 --out benchmarks/results/perf_dqn_improved/perf_dqn
-$PY benchmarks/dqn_precision.py --episodes 1000 --out benchmarks/results/dqn_precision/dqn_precision
+$PY benchmarks/dqn_precision.py --precisions fp32,onnxruntime --episodes 100 --timing-rounds 10 --out benchmarks/results/dqn_runtime/dqn_runtime
 $PY benchmarks/scaling.py --repeats 2
