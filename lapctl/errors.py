@@ -22,6 +22,7 @@ __all__ = [
     "ActionError",
     "SolverError",
     "MissingDependencyError",
+    "LapctlWarning",
 ]
 
 
@@ -76,3 +77,7 @@ class MissingDependencyError(LapctlError, ImportError):
         )
         self.package = package
         self.extra = extra
+
+
+class LapctlWarning(UserWarning):
+    """Base class of the warnings lapctl issues: the input was used, but look at it."""

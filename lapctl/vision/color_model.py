@@ -211,8 +211,8 @@ def marker_color_model(
         The model.
 
     Raises:
-        VisionError: On a bad frame or region, or when no pixel of the region
-            passes the saturation/value mask.
+        VisionError: On a bad frame, a region not wholly inside the frame, or
+            when no pixel of the region passes the saturation/value mask.
 
     Example:
         >>> import numpy as np
@@ -223,7 +223,7 @@ def marker_color_model(
         ((30, 16), (0, 1))
     """
     frame = as_rgb_frame(frame)
-    window = as_window(roi, frame.shape)
+    window = as_window(roi, frame.shape, clip=False)
     _check_bins(hue_bins, saturation_bins)
     return _ratio_model(
         frame,
@@ -269,8 +269,8 @@ def instrument_color_model(
         The model.
 
     Raises:
-        VisionError: On a bad frame or region, or when no pixel of the region
-            is grey and bright enough.
+        VisionError: On a bad frame, a region not wholly inside the frame, or
+            when no pixel of the region is grey and bright enough.
 
     Example:
         >>> import numpy as np
@@ -280,7 +280,7 @@ def instrument_color_model(
         (1, 2)
     """
     frame = as_rgb_frame(frame)
-    window = as_window(roi, frame.shape)
+    window = as_window(roi, frame.shape, clip=False)
     _check_bins(saturation_bins, value_bins)
     if isinstance(value_spread, bool) or not isinstance(value_spread, (int, np.integer)):
         raise VisionError(f"value_spread must be an integer >= 0, got {value_spread!r}")

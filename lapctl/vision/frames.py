@@ -63,24 +63,31 @@ def as_rgb_frame(frame: Any, name: str = "frame") -> np.ndarray:
     return np.ascontiguousarray(frame)
 
 
-def as_window(roi: Any, shape: tuple[int, ...], name: str = "roi") -> Window:
+def as_window(roi: Any, shape: tuple[int, ...], name: str = "roi", *, clip: bool = True) -> Window:
     """Check an OpenCV window ``(x, y, w, h)`` and clip it to an image of ``shape``.
 
     Args:
         roi: Four integers ``(x, y, w, h)`` with ``w, h >= 1``.
         shape: Shape of the image the window lies in (``H, W, ...``).
         name: Name used in error messages.
+        clip: Clip a window that is partly outside the image; ``False`` refuses
+            it instead (a reference region must lie inside the frame).
 
     Returns:
         The window clipped to the image, as a tuple of Python ints.
 
     Raises:
         VisionError: When ``roi`` is not four integers, has a non-positive width
-            or height, or does not overlap the image.
+            or height, does not overlap the image, or (``clip=False``) is not
+            wholly inside it.
 
     Example:
         >>> as_window((-2, 3, 10, 4), (16, 16, 3))
         (0, 3, 8, 4)
+        >>> as_window((-2, 3, 10, 4), (16, 16, 3), clip=False)
+        Traceback (most recent call last):
+            ...
+        lapctl.errors.VisionError: roi (-2, 3, 10, 4) is partly outside the 16x16 image (x 0..15, y 0..15): it would be clipped to (0, 3, 8, 4); give a window inside the image
     """
     try:
         values = [v for v in roi]
@@ -101,6 +108,12 @@ def as_window(roi: Any, shape: tuple[int, ...], name: str = "roi") -> Window:
     clipped = clip_window((x, y, w, h), shape)
     if clipped is None:
         raise VisionError(f"{name} {tuple(ints)} does not overlap the {shape[1]}x{shape[0]} image")
+    if not clip and clipped != (x, y, w, h):
+        raise VisionError(
+            f"{name} {tuple(ints)} is partly outside the {shape[1]}x{shape[0]} image "
+            f"(x 0..{int(shape[1]) - 1}, y 0..{int(shape[0]) - 1}): it would be clipped to "
+            f"{clipped}; give a window inside the image"
+        )
     return clipped
 
 

@@ -9,7 +9,8 @@ import numpy as np
 from lapctl.errors import ConfigurationError
 from lapctl.vision.color_model import marker_color_model
 from lapctl.vision.detection import find_marker
-from lapctl.vision.frames import Window, as_rgb_frame, as_window
+from lapctl.vision.frames import Window, as_rgb_frame
+from lapctl.vision.reference import reference_model
 from lapctl.vision.tracker import CamShiftTracker
 
 __all__ = ["MarkerTracker"]
@@ -60,9 +61,10 @@ class MarkerTracker(CamShiftTracker):
             ConfigurationError: On an invalid tracker option.
         """
         frame = as_rgb_frame(frame)
-        window = find_marker(frame) if roi is None else as_window(roi, frame.shape)
         try:
-            model = marker_color_model(frame, window, **(model_options or {}))
+            window, model = reference_model(
+                frame, roi, find_marker, marker_color_model, model_options, "marker"
+            )
             return cls(model, frame.shape, window, **tracker_options)
         except TypeError as exc:  # an unknown keyword option
             raise ConfigurationError(f"invalid MarkerTracker option: {exc}") from exc

@@ -11,8 +11,9 @@ from lapctl.errors import ConfigurationError
 from lapctl.vision.color_model import ColorModel, instrument_color_model
 from lapctl.vision.detection import find_instrument_tip
 from lapctl.vision.estimate import InstrumentEstimate
-from lapctl.vision.frames import Window, as_rgb_frame, as_window
+from lapctl.vision.frames import Window, as_rgb_frame
 from lapctl.vision.instrument_geometry import InstrumentGeometry, marker_from_jaw
+from lapctl.vision.reference import reference_model
 from lapctl.vision.tracker import CamShiftTracker
 
 __all__ = ["InstrumentTipTracker"]
@@ -115,9 +116,15 @@ class InstrumentTipTracker(CamShiftTracker):
             ConfigurationError: On an invalid tracker option.
         """
         frame = as_rgb_frame(frame)
-        window = find_instrument_tip(frame) if roi is None else as_window(roi, frame.shape)
         try:
-            model = instrument_color_model(frame, window, **(model_options or {}))
+            window, model = reference_model(
+                frame,
+                roi,
+                find_instrument_tip,
+                instrument_color_model,
+                model_options,
+                "instrument tip",
+            )
             return cls(model, frame.shape, window, geometry=geometry, **tracker_options)
         except TypeError as exc:  # an unknown keyword option
             raise ConfigurationError(f"invalid InstrumentTipTracker option: {exc}") from exc

@@ -15,10 +15,16 @@ Per frame, :meth:`CamShiftTracker.update`
    the marker ring partly hidden by the shaft); the search region grows when
    the box leaves it;
 4. declares the target *lost* when the back-projected mass is below
-   ``min_mass_px`` or the mean probability inside the fitted ellipse (the
-   confidence) is below ``min_confidence``;
+   ``min_mass_px``, the mean probability inside the fitted ellipse (the
+   confidence) is below ``min_confidence``, or the fit is larger than the
+   frame: a major axis longer than the frame's longer side, or a mass above
+   :data:`~lapctl.vision.reference.MAX_COVERAGE` of the frame's area. A colour
+   model that matches the background back-projects onto the whole frame, and
+   the moment ellipse of a uniformly covered W-pixel frame is 1.15 W long; a
+   real target is never reported that way;
 5. on a lost local track, searches the whole frame at once: the largest
-   connected region of probability above one half seeds CAMShift again. If
+   connected region of probability above one half seeds CAMShift again,
+   unless more than ``MAX_COVERAGE`` of the frame is above one half. If
    that fails too, the estimate is :meth:`InstrumentEstimate.not_found` and
    the next frame starts with a global search.
 """
@@ -37,6 +43,7 @@ from lapctl.vision.color_model import ColorModel
 from lapctl.vision.ellipse import Ellipse, ellipse_from_moments
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.frames import Window, as_rgb_frame, as_window, clip_window
+from lapctl.vision.reference import MAX_COVERAGE
 
 __all__ = ["CamShiftTracker"]
 
@@ -246,8 +253,8 @@ class CamShiftTracker:
             n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
         except cv2.error as exc:
             raise VisionError(f"global search failed: {exc.msg.strip()}") from exc
-        if n <= 1:
-            return None
+        if n <= 1 or int(stats[1:, cv2.CC_STAT_AREA].sum()) > MAX_COVERAGE * prob.size:
+            return None  # nothing, or the model matches most of the frame: no target
         best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
         x, y, w, h = (int(v) for v in stats[best, :4])
         return self._camshift(frame, prob, full, (x, y, w, h))
@@ -309,6 +316,9 @@ class CamShiftTracker:
         confidence = min(1.0, mass / area)
         if confidence < self._min_conf:
             return None
+        height, width = self._shape
+        if ellipse.major > max(height, width) or mass > MAX_COVERAGE * height * width:
+            return None  # larger than the frame: the model matches the background
         return self._estimate(ellipse, confidence, mass, last_box)
 
     def _fit(self, prob: np.ndarray, sub: Window) -> tuple[Ellipse, float] | None:
