@@ -6,29 +6,27 @@ ellipse the size of the frame in every frame. :func:`region_contrast` measures
 how well a model separates its region from the rest of the frame, and
 :func:`check_reference_region` refuses a region whose model does not.
 
-Three measurements of the model back-projected into the whole frame decide:
+The rule counts the frame's pixels whose back-projected probability is above
+one half (the threshold of the tracker's global search), its *hits*:
 
-* **share**: the fraction of the back-projected probability mass that lies
-  inside the region. A distinct target's colours occur (almost) only there, so
-  the share is near 1 however loosely the region is drawn around the target; a
-  background colour occurs all over the frame, so its share is about the
-  region's area over the frame's.
-* **inside**: the mean probability (0..1) inside the region; a region where
-  only a few pixels pass the model's mask has a share of 1 but holds no target.
-* **coverage**: the fraction of the frame above one half (the tracker's global
-  search threshold); a model that covers most of the frame tracks the frame.
+* **coverage**: the fraction of the frame that is a hit. A model of the
+  background matches the background everywhere: it covers most of the frame,
+  and a tracker on it "finds" the whole frame.
+* **fill**: the region's hits over its area. A target fills a good part of a
+  region drawn around it, even a loose one; a model learnt from a few specks of
+  an uncommon tissue colour does not.
+* **spill**: the hits outside the region over the region's area. A target's
+  colour is (nearly) absent outside the region; a colour common in the frame is
+  not. A second object of the target's colour elsewhere adds its own area,
+  so the limit leaves room for one or two such objects.
 
-A region is accepted when ``share >= MIN_SHARE``, ``inside >= MIN_INSIDE`` and
-``coverage <= MAX_COVERAGE``. The thresholds come from measurements on the
-environments' own frames (128 px, scenarios A, B, C, tasks ``recover`` and
-``track``, 4 episodes of 10 frames each; see ``docs/concepts/vision.rst``):
-the automatically detected marker (A, B) and tip (C) regions, 206 of them, had
-a share of at least 0.918, an inside of at least 0.36 and a coverage of at most
-0.021; of 9658 background regions (20 x 20 and 5 x 5 windows clear of the
-target, with the marker's and the tip's model), those with an inside of at
-least 0.1 had a share of at most 0.505, and those with a share of at least 0.75
-an inside of at most 0.012. No background region passed all three tests, and
-no target region failed one.
+A region is accepted when ``coverage <= MAX_COVERAGE``, ``hits >= MIN_HITS``,
+``fill >= MIN_FILL`` and ``spill <= MAX_SPILL``. The thresholds come from
+measurements on the environments' own frames; the constants give the numbers
+and ``docs/concepts/vision.rst`` the measurement. The mean probability inside
+over the mean outside (also reported) does not separate the two: a loose region
+around the marker in scenario B measured as low as 1.6, and specks of tissue as
+high as 130.
 """
 
 from __future__ import annotations
@@ -46,23 +44,28 @@ from lapctl.vision.color_model import ColorModel
 from lapctl.vision.frames import Window, as_rgb_frame, as_window
 
 __all__ = [
-    "MIN_SHARE",
-    "MIN_INSIDE",
     "MAX_COVERAGE",
+    "MIN_HITS",
+    "MIN_FILL",
+    "MAX_SPILL",
     "RegionContrast",
     "region_contrast",
     "check_reference_region",
     "reference_model",
 ]
 
-#: Smallest share of the back-projected mass inside the region (targets >= 0.918,
-#: background regions with some probability <= 0.505).
-MIN_SHARE = 0.75
-#: Smallest mean probability inside the region (targets >= 0.36; background
-#: regions with a share of at least 0.75 <= 0.012).
-MIN_INSIDE = 0.1
-#: Largest fraction of the frame above one half (targets <= 0.021).
+#: Largest fraction of the frame above one half. Measured at 128 px (scenarios
+#: A, B, C; 214 frames): the marker's and tip's regions at most 0.021; 9071 of
+#: 10098 background regions more than 0.5.
 MAX_COVERAGE = 0.5
+#: Fewest hits in the region: the smallest marker :func:`lapctl.vision.find_marker`
+#: accepts (its ``min_area_px``). Measured: targets at least 36.
+MIN_HITS = 4
+#: Smallest fill. Measured: detected regions at least 0.366; regions twice
+#: their size (a loose box drawn by hand) at least 0.076.
+MIN_FILL = 0.05
+#: Largest spill. Measured: target regions, tight or loose, at most 0.005.
+MAX_SPILL = 2.0
 
 #: Probability (0..255) above which a pixel counts as the target; the tracker's
 #: global search uses the same threshold.
@@ -75,17 +78,20 @@ class RegionContrast(NamedTuple):
     Attributes:
         inside: Mean back-projected probability (0..1) inside the region.
         outside: Mean back-projected probability (0..1) outside the region.
+        hits: Pixels of the region above one half.
+        fill: ``hits`` over the region's area.
+        spill: Pixels outside the region above one half, over the region's area.
         coverage: Fraction of the frame's pixels above one half.
-        share: Fraction of the back-projected mass (the sum of the probabilities)
-            that lies inside the region; 0 when nothing back-projects.
         peak: The model's strongest bin, as ``(channel, value)`` pairs at the bin's
             centre (hue in OpenCV's 0..179, saturation and value in 0..255).
     """
 
     inside: float
     outside: float
+    hits: int
+    fill: float
+    spill: float
     coverage: float
-    share: float
     peak: tuple[tuple[str, int], ...]
 
 
@@ -110,11 +116,11 @@ def region_contrast(frame: np.ndarray, model: ColorModel, roi: Window) -> Region
     Example:
         >>> import numpy as np
         >>> from lapctl.vision import marker_color_model
-        >>> frame = np.full((32, 32, 3), (200, 30, 30), np.uint8)
+        >>> frame = np.full((64, 64, 3), (200, 30, 30), np.uint8)
         >>> frame[10:20, 10:20] = (13, 217, 64)
         >>> c = region_contrast(frame, marker_color_model(frame, (8, 8, 14, 14)), (8, 8, 14, 14))
-        >>> round(c.inside, 2), c.outside, c.share
-        (0.51, 0.0, 1.0)
+        >>> c.hits, round(c.fill, 2), c.spill, round(c.coverage, 3)
+        (100, 0.51, 0.0, 0.024)
     """
     frame = as_rgb_frame(frame)
     x, y, w, h = roi
@@ -130,6 +136,8 @@ def region_contrast(frame: np.ndarray, model: ColorModel, roi: Window) -> Region
     total_mass = float(prob.sum())
     in_mass = float(prob[y : y + h, x : x + w].sum())
     rest = height * width - area
+    inside = in_mass / (255.0 * area)
+    hits, total_hits = int(above[y : y + h, x : x + w].sum()), int(above.sum())
     outside = (total_mass - in_mass) / (255.0 * rest) if rest > 0 else 0.0
     hist = model.histogram
     index = np.unravel_index(int(np.argmax(hist)), hist.shape)
@@ -138,10 +146,12 @@ def region_contrast(frame: np.ndarray, model: ColorModel, roi: Window) -> Region
         for axis, (c, i) in enumerate(zip(model.channels, index, strict=True))
     )
     return RegionContrast(
-        inside=in_mass / (255.0 * area),
+        inside=inside,
         outside=outside,
-        coverage=int(above.sum()) / (height * width),
-        share=in_mass / total_mass if total_mass > 0.0 else 0.0,
+        hits=hits,
+        fill=hits / area,
+        spill=(total_hits - hits) / area,
+        coverage=total_hits / (height * width),
         peak=peak,
     )
 
@@ -161,28 +171,33 @@ def check_reference_region(
         The measurements (:func:`region_contrast`) of an accepted region.
 
     Raises:
-        VisionError: When the model fails one of the three tests (the module's
-            docstring): the region holds the background's colours, too few
-            pixels of the model's colours, or the model covers most of the frame.
+        VisionError: When the model fails one of the tests (the module's
+            docstring): the model covers most of the frame, the region holds too few
+            hits, or its colours are common in the frame;
+            the message gives the measurements.
     """
     c = region_contrast(frame, model, roi)
-    if c.share >= MIN_SHARE and c.inside >= MIN_INSIDE and c.coverage <= MAX_COVERAGE:
+    if c.coverage > MAX_COVERAGE:
+        why = (
+            f"it back-projects onto {100.0 * c.coverage:.1f} % of the frame "
+            f"(at most {100.0 * MAX_COVERAGE:g} % for a target): the region is background"
+        )
+    elif c.hits < MIN_HITS or c.fill < MIN_FILL:
+        why = (
+            f"only {c.hits} of the region's {roi[2] * roi[3]} pixels back-project above one "
+            f"half (at least {MIN_HITS} and {100.0 * MIN_FILL:g} % for a target)"
+        )
+    elif c.spill > MAX_SPILL:
+        why = (
+            f"{c.spill:.1f} times the region's area outside it back-projects above one half "
+            f"(at most {MAX_SPILL:g} for a target): its colours are common in the frame"
+        )
+    else:
         return c
     peak = ", ".join(f"{name} {value}" for name, value in c.peak)
-    if c.coverage > MAX_COVERAGE:
-        why = f"it back-projects onto {100.0 * c.coverage:.1f} % of the frame"
-    elif c.inside < MIN_INSIDE:
-        why = f"its mean probability inside the region is {c.inside:.3f} (< {MIN_INSIDE:g})"
-    else:
-        why = (
-            f"only {100.0 * c.share:.1f} % of its back-projection lies inside the region "
-            f"(< {100.0 * MIN_SHARE:g} %): the region's colours are the background's"
-        )
     raise VisionError(
         f"the region {tuple(roi)} of the {frame.shape[1]}x{frame.shape[0]} frame holds no "
-        f"distinct {target}: its colour model (strongest bin: {peak}) is not specific, {why}; "
-        f"draw the region around the {target}, or leave it out to find the {target} "
-        "automatically"
+        f"distinct {target}: its colour model (strongest bin: {peak}) is not specific, {why}"
     )
 
 
@@ -228,12 +243,19 @@ def reference_model(
             check_reference_region(frame, model, window, target)
         except VisionError as exc:
             warnings.warn(
-                f"the automatically found {target} region may be wrong: {exc}",
+                f"the automatically found {target} region may be wrong ({exc}); "
+                f"pass the region around the {target} (roi)",
                 LapctlWarning,
                 stacklevel=3,
             )
         return window, model
     window = as_window(roi, frame.shape, clip=False)
     model = factory(frame, window, **(model_options or {}))
-    check_reference_region(frame, model, window, target)
+    try:
+        check_reference_region(frame, model, window, target)
+    except VisionError as exc:
+        raise VisionError(
+            f"{exc}; draw the region around the {target}, or leave it out to find the "
+            f"{target} automatically"
+        ) from None
     return window, model

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -41,6 +42,7 @@ def _check(est) -> None:
 
 @SETTINGS
 @given(frame=frames)
+@pytest.mark.filterwarnings("ignore::lapctl.errors.LapctlWarning")  # noise: no distinct target
 def test_random_frames_never_raise_other_errors_nor_nan(frame: np.ndarray) -> None:
     for cls, ref in ((MarkerTracker, _REF), (InstrumentTipTracker, _TIP_REF)):
         try:

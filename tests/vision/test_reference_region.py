@@ -27,8 +27,9 @@ from lapctl.vision import (
 )
 from lapctl.vision.reference import (
     MAX_COVERAGE,
-    MIN_INSIDE,
-    MIN_SHARE,
+    MAX_SPILL,
+    MIN_FILL,
+    MIN_HITS,
     check_reference_region,
     reference_model,
     region_contrast,
@@ -49,8 +50,9 @@ def test_marker_region_is_accepted_with_its_measurements() -> None:
     frame = _scene()
     window = find_marker(frame)
     c = check_reference_region(frame, marker_color_model(frame, window), window, "marker")
-    assert c.share >= MIN_SHARE and c.inside >= MIN_INSIDE and c.coverage <= MAX_COVERAGE
-    assert c.outside < 0.01
+    assert c.coverage <= MAX_COVERAGE and c.hits >= MIN_HITS
+    assert c.fill >= MIN_FILL and c.spill <= MAX_SPILL
+    assert c.spill < 0.01 and c.inside > 50 * c.outside
     assert c.peak[0][0] == "hue" and c.peak[1][0] == "saturation"
     # a loose region around the marker is still a distinct target
     loose = (window[0] - 8, window[1] - 8, window[2] + 16, window[3] + 16)
@@ -75,8 +77,28 @@ def test_background_measurements_fail_the_rule() -> None:
     roi = (10, 10, 20, 20)
     c = region_contrast(frame, marker_color_model(frame, roi), roi)
     assert c.coverage > MAX_COVERAGE
-    assert c.share < 20 * 20 / _N**2 * 2  # about the region's share of the frame
+    assert c.spill > 20.0  # most of the frame, in region areas (128**2 / 20**2 = 41)
     assert c.inside < 2.0 * c.outside
+
+
+def test_specks_and_common_colours_are_refused() -> None:
+    frame = np.full((_N, _N, 3), (190, 40, 35), np.uint8)
+    frame[5, 5] = frame[7, 9] = (13, 217, 64)  # two green specks in a large region
+    with pytest.raises(VisionError, match=r"only 2 of the region's 400 pixels"):
+        MarkerTracker.from_reference(frame, roi=(0, 0, 20, 20))
+    # green dots all over a tenth of the frame: the region holds one of them
+    dots = frame.copy()
+    dots[::4, ::4] = (13, 217, 64)
+    dots[40:44, 40:44] = (13, 217, 64)
+    with pytest.raises(VisionError, match=r"times the region's area outside it"):
+        MarkerTracker.from_reference(dots, roi=(40, 40, 4, 4))
+
+
+def test_a_second_marker_of_the_same_colour_is_allowed() -> None:
+    bg = tissue_background((_N, _N), np.random.default_rng(0))
+    frame = draw_ellipse(draw_ellipse(bg, (30.0, 30.0), 12.0, 9.0, 0.0), (95.0, 90.0), 12.0, 9.0, 1)
+    c = check_reference_region(frame, marker_color_model(frame, (88, 84, 15, 13)), (88, 84, 15, 13))
+    assert 0.2 < c.spill <= MAX_SPILL  # the other marker, about the region's size
 
 
 def test_region_partly_outside_the_frame_is_refused_not_clipped() -> None:
