@@ -64,7 +64,8 @@ MIN_HITS = 4
 #: Smallest fill. Measured: detected regions at least 0.366; regions twice
 #: their size (a loose box drawn by hand) at least 0.076.
 MIN_FILL = 0.05
-#: Largest spill. Measured: target regions, tight or loose, at most 0.005.
+#: Largest spill. Measured: target regions, tight or loose, at most 0.0051; it leaves
+#: room for a second object of the target's colour about the region's size.
 MAX_SPILL = 2.0
 
 #: Probability (0..255) above which a pixel counts as the target; the tracker's
