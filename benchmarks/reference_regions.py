@@ -3,7 +3,7 @@
 Not a test: run it by hand (some 2 minutes on one core) to re-derive the numbers that
 ``lapctl/vision/reference.py`` and ``docs/concepts/vision.rst`` quote::
 
-    python tests/vision/measure_reference_regions.py
+    python benchmarks/reference_regions.py
 
 Frames: 128 px, tasks recover and track, scenarios A, B, C, 4 seeded episodes of 10
 frames with seeded random actions. Regions: the detected marker (A, B) or tip (C), the
