@@ -1,16 +1,10 @@
 """``lapctl train``: train the DQN, log, checkpoint, and continue an interrupted run.
 
-``--seed S`` trains one run in ``--out``; ``--seeds 1,2,3`` trains one run per
-seed in ``--out/seed_<s>/``, in parallel on a local process pool or on Ray
-(``--backend ray``), and writes ``curves.png`` (Fig. 8 over the seeds) and
-``summary.json`` beside them (see :mod:`lapctl.policies.dqn.multiseed`).
-
-Checkpoints, snapshots, evaluation, TensorBoard and the progress bar are
-callbacks (:mod:`lapctl.policies.dqn.callbacks`) that this command builds from
-its flags; the progress bar, :class:`ProgressCallback`, is this layer's own,
-as the only one that prints.
-
-torch is imported only when the command runs, not when the parser is built.
+``--seed S`` trains one run in ``--out``; ``--seeds 1,2,3`` one run per seed
+in ``--out/seed_<s>/`` (:mod:`lapctl.policies.dqn.multiseed`). Checkpoints,
+snapshots, evaluation, TensorBoard and the progress bar
+(:class:`ProgressCallback`, this layer's own) are callbacks built from the
+flags. torch is imported only when the command runs.
 """
 
 from __future__ import annotations
@@ -67,8 +61,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--workers",
         type=int,
         default=None,
-        help="with --seeds: parallel seeds (processes, or CPUs of a local Ray); "
-        "default min(seeds, CPU count)",
+        help="with --seeds: parallel seeds (default min(seeds, CPU count))",
     )
     p.add_argument(
         "--address", default=None, help="with --backend ray: address of a running Ray cluster"
@@ -88,8 +81,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         choices=SCENARIOS,
         default=None,
         help="A, B, C, or mixed (one drawn per episode); default A; with --resume, the "
-        "scenario from here on (to fine-tune a run on one scenario, as the paper did for B "
-        "and C)",
+        "scenario from here on",
     )
     p.add_argument("--task", choices=TASKS, default="recover", help="recover (default) or track")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="default cpu")
@@ -114,16 +106,15 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         type=int,
         default=None,
         metavar="N",
-        help="also keep the weights every N episodes as snapshots/ep<episode>.safetensors in "
-        "the run folder, to choose a stage later with lapctl eval (default: none)",
+        help="also keep the weights every N episodes in snapshots/ (default: none)",
     )
     p.add_argument(
         "--eval-every",
         type=int,
         default=None,
         metavar="N",
-        help="every N episodes, play --eval-episodes greedy episodes on seeds of their own and "
-        "append the success rate to eval.csv in the run folder (default: never)",
+        help="every N episodes, play --eval-episodes greedy episodes and append the success "
+        "rate to eval.csv (default: never)",
     )
     p.add_argument(
         "--eval-episodes",
@@ -137,33 +128,30 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         type=float,
         default=None,
         metavar="P",
-        help="probability that an episode restarts from a start an earlier episode failed "
-        "from (default: the preset's, 0); with --resume, from here on",
+        help="probability that an episode restarts from a failed start (default: the "
+        "preset's); with --resume, from here on",
     )
     p.add_argument(
         "--hard-starts",
         type=float,
         default=None,
         metavar="P",
-        help="probability that an episode starts from a hard start: a large marker near the "
-        "border of the view, drawn from the env's own start distribution (default: the "
-        "preset's, 0); not with --resume",
+        help="probability that an episode starts with a large marker near the border "
+        "(default: the preset's); not with --resume",
     )
     p.add_argument(
         "--init-from",
         default=None,
         metavar="MODEL",
-        help="start the networks from this model's weights (a .safetensors model or a run's "
-        "checkpoint.pt), e.g. to fine-tune the shipped model; the replay buffer and the "
-        "optimiser start empty; not with --resume or --seeds",
+        help="start the networks from this model's weights (.safetensors or checkpoint.pt); "
+        "not with --resume or --seeds",
     )
     p.add_argument(
         "--learning-rate",
         type=float,
         default=None,
         metavar="LR",
-        help="the optimiser's learning rate (default: the preset's); with --resume, from here "
-        "on (a lower one fine-tunes a trained run)",
+        help="the optimiser's learning rate (default: the preset's); with --resume, from here on",
     )
     p.add_argument(
         "--epsilon-end",
@@ -178,7 +166,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         choices=("fp32", "bf16"),
         default=None,
         help="the update's network passes in float32 or bfloat16 mixed precision (default: "
-        "the preset's, fp32; bf16 pays on CPUs with AMX or AVX-512 BF16); not with --resume",
+        "the preset's); not with --resume",
     )
     p.add_argument(
         "--set",
@@ -186,8 +174,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         default=[],
         metavar="FIELD=VALUE",
         dest="overrides",
-        help="override any DQNConfig field (repeatable), e.g. --set gamma=0.9 --set "
-        "train_every=4; VALUE is read as JSON (numbers, true/false, null), else as a "
+        help="override any DQNConfig field (repeatable); VALUE is read as JSON, else as a "
         "string; not with --resume",
     )
     p.add_argument("--tensorboard", action="store_true", help="also write TensorBoard logs")

@@ -1,20 +1,9 @@
-r"""One step of Algorithm 1: ε-greedy acting, the TD update and the target copy.
+"""One step of Algorithm 1: ε-greedy acting, the TD update and the target copy.
 
-The update minimises, over a sampled batch, the TD error
-
-.. math::
-
-    y = \sum_{k=0}^{n-1} \gamma^k r_{t+k} + \gamma^n (1 - d)\,
-        Q_{\bar\theta}\bigl(s_{t+n}, a^*\bigr), \qquad
-    a^* = \begin{cases}
-        \arg\max_a Q_{\theta}(s_{t+n}, a) & \text{Double DQN} \\
-        \arg\max_a Q_{\bar\theta}(s_{t+n}, a) & \text{otherwise}
-    \end{cases}
-
-with the squared error (the paper) or the Huber loss, plus
-``move_loss_weight`` times the cross-entropy of the move head against the
-threshold decision's labels. :math:`\bar\theta` (the target network) is
-copied from :math:`\theta` every ``target_update_every`` updates.
+The update minimises the (Double) DQN TD error over an n-step return, with
+the squared error or the Huber loss, plus ``move_loss_weight`` times the move
+head's cross-entropy; the docs' *The learned controller* page gives the
+formula and what each pass computes.
 """
 
 from __future__ import annotations
@@ -85,16 +74,9 @@ def resolve_device(device: str | torch.device) -> torch.device:
 def bf16_is_native(device: str | torch.device = "cpu") -> bool:
     """Whether ``device`` runs bfloat16 arithmetic in hardware.
 
-    On a CPU: AVX-512 BF16 or AMX (``torch.cpu``'s own tests; a torch without
-    both also asks oneDNN, whose test alone cannot tell AVX-512 with BF16 from
-    AVX-512 without). Other CPUs emulate bfloat16, AVX-512 ones without BF16 (Skylake to Ice Lake) as well as AVX2
-    ones. This project measured an AMD EPYC with AVX2 only at 17 ms to act on
-    one frame against 2 ms in float32
-    (``benchmarks/results/dqn_precision_amd.md`` in the git history at ``d62c290``, the two
-    interleaved), and,
-    in a side script, at 2.2 s for one ``improved`` update of batch 32 against
-    0.17 s. On CUDA: ``torch.cuda.is_bf16_supported`` without emulation
-    (Ampere and later).
+    On a CPU: AVX-512 BF16 or AMX (``torch.cpu``'s own tests, with oneDNN's
+    where this torch lacks one); other CPUs emulate it, several times slower
+    than float32. On CUDA: ``torch.cuda.is_bf16_supported`` without emulation.
 
     >>> isinstance(bf16_is_native("cpu"), bool)
     True
@@ -108,10 +90,8 @@ def bf16_is_native(device: str | torch.device = "cpu") -> bool:
     found = [getattr(torch.cpu, n, None) for n in _CPU_BF16_CHECKS]
     checks = [c for c in found if c is not None]
     if len(checks) < len(found):
-        # An older torch without one or both. oneDNN's own test is broader: it
-        # also says yes on AVX-512 CPUs without BF16, which emulate. So where this
-        # torch has one of the two tests, that test decides with oneDNN; where it
-        # has neither, oneDNN's answer is all there is.
+        # an older torch: oneDNN's test also says yes on AVX-512 without BF16, so a
+        # torch.cpu test that exists decides with it
         try:
             onednn = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
         except (AttributeError, RuntimeError):  # nor oneDNN
@@ -275,13 +255,8 @@ class DQNAgent:
         else:
             per = F.mse_loss(q_taken, y, reduction="none")
         td = per.mean()
-        # The move head learns on the first frames and, through trunk features that
-        # carry no gradient (as the targets' do not), on every next frame: the final
-        # frames of terminated episodes are only ever next observations, and in
-        # recovery they are the only "no move" examples. Measured: restricting the
-        # next frames to those final ones (one forward pass fewer without Double
-        # DQN) learned markedly slower (scenario A, seed 1: 32 % vs 49-57 % success
-        # per 100 at episode 150), so every next frame stays in.
+        # the move head also learns on every next frame (no gradient into the trunk):
+        # final frames, recovery's only "no move" examples, are only next observations
         if next_logits is not None:
             next_labels = torch.from_numpy(batch.next_move_labels).to(self.device)
             logits = torch.cat([out.move_logits.float(), next_logits.float()])

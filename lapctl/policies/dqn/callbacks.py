@@ -1,23 +1,11 @@
 """What happens around the training loop: checkpoints, snapshots, evaluation, TensorBoard.
 
 :meth:`Trainer.train <lapctl.policies.dqn.trainer.Trainer.train>` calls each
-callback at the start of training, after every episode and at the end, as
-Stable-Baselines3's callbacks are called (its ``BaseCallback``; lapctl's loop
-is per episode, so the hook is :meth:`Callback.on_episode_end`). A callback
-whose ``on_episode_end`` returns ``False`` stops the run after that episode.
-None of them changes what the run learns: they read the trainer, never its
-random streams, so a run gives the same ``log.csv`` with or without them.
-
-* :class:`CheckpointCallback` writes ``checkpoint.pt`` (and the replay file)
-  every ``every`` episodes and at the end, which :meth:`Trainer.resume
-  <lapctl.policies.dqn.trainer.Trainer.resume>` needs, and optionally keeps
-  snapshots of the online network.
-* :class:`EvalCallback` plays greedy episodes on seeds of its own every
-  ``every`` episodes and appends their success rate to ``eval.csv``.
-* :class:`TensorBoardCallback` writes the log's figures as TensorBoard scalars.
-
-The progress bar of ``lapctl train`` is a callback of the command layer
-(:mod:`lapctl.commands.train`), the only layer that prints.
+callback at the start, after every episode and at the end, as
+Stable-Baselines3 calls its callbacks; an ``on_episode_end`` that returns
+``False`` stops the run. They read the trainer, never its random streams, so
+a run gives the same ``log.csv`` with or without them. The progress bar of
+``lapctl train`` is a callback of the command layer.
 """
 
 from __future__ import annotations
@@ -30,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from lapctl.errors import ConfigurationError, MissingDependencyError
-from lapctl.policies.dqn.config import _check_int
+from lapctl.policies.dqn.config import _check_float, _check_int
 
 if TYPE_CHECKING:
     from lapctl.policies.dqn.trainer import Trainer
@@ -43,11 +31,6 @@ __all__ = [
     "TensorBoardCallback",
     "EVAL_COLUMNS",
 ]
-
-
-def _int(value: Any, name: str, low: int) -> int:
-    _check_int(value, name, low)
-    return int(value)
 
 
 class Callback:
@@ -65,11 +48,7 @@ class Callback:
 
 
 class CallbackList(Callback):
-    """Several callbacks called in order; the run stops when any asks to.
-
-    Args:
-        callbacks: The callbacks.
-    """
+    """Several callbacks called in order; the run stops when any asks to."""
 
     def __init__(self, callbacks: Sequence[Callback]) -> None:
         for cb in callbacks:
@@ -102,20 +81,19 @@ class CheckpointCallback(Callback):
             that a resume continues exactly; without it a resumed run starts
             with an empty buffer and waits ``learning_starts`` steps again.
         snapshot_every: Also keep the online network every this many episodes
-            as ``snapshots/ep<episode>.safetensors`` (about 1.7 MB each,
-            loadable like the final model), to choose a stage of the run by
-            evaluating it; 0: none.
+            as ``snapshots/ep<episode>.safetensors`` (loadable like the final
+            model); 0: none.
 
     Raises:
         ConfigurationError: For a bad ``every``, ``replay`` or ``snapshot_every``.
     """
 
     def __init__(self, every: int = 100, replay: bool = True, snapshot_every: int = 0) -> None:
-        self.every = _int(every, "checkpoint every", 1)
+        self.every = _check_int(every, "checkpoint every", 1)
         if not isinstance(replay, bool):
             raise ConfigurationError(f"replay must be True or False, got {replay!r}")
         self.replay = replay
-        self.snapshot_every = _int(snapshot_every, "snapshot_every", 0)
+        self.snapshot_every = _check_int(snapshot_every, "snapshot_every", 0)
         self._saved_at: int | None = None
 
     def on_episode_end(self, trainer: Trainer, row: dict[str, Any]) -> bool:  # noqa: D102
@@ -145,22 +123,17 @@ EVAL_COLUMNS: tuple[str, ...] = (
 class EvalCallback(Callback):
     """Evaluate the greedy online network every ``every`` episodes; append to ``eval.csv``.
 
-    Each evaluation plays ``episodes`` episodes with the greedy action of the
-    online network (no exploration, no learning) on an env of its own, reset
-    with the seeds ``seed``, ``seed + 1``, ... (the same at every evaluation,
-    so the rows compare one stage of the run with another), in the run's
-    scenario (``"mixed"``: A, B and C in turn). It draws from none of the
-    trainer's random streams, so the run learns the same with it.
+    Each evaluation plays ``episodes`` greedy episodes on an env of its own,
+    reset with the seeds ``seed``, ``seed + 1``, ... (the same every time), in
+    the run's scenario (``"mixed"``: A, B and C in turn).
 
     Args:
         every: Training episodes between two evaluations.
         episodes: Episodes per evaluation.
-        seed: The first evaluation seed (far from the run's own env seeds
-            by default).
+        seed: The first evaluation seed.
         stop_at_success_rate: Stop training once an evaluation's success
             rate reaches this value (``None``: never).
-        env_factory: ``scenario -> env``; the trainer's own factory when ``None``
-            (a separate env is made either way).
+        env_factory: ``scenario -> env``; the trainer's own factory when ``None``.
 
     Raises:
         ConfigurationError: For bad arguments.
@@ -174,17 +147,11 @@ class EvalCallback(Callback):
         stop_at_success_rate: float | None = None,
         env_factory: Callable[[str], Any] | None = None,
     ) -> None:
-        self.every = _int(every, "eval every", 1)
-        self.episodes = _int(episodes, "eval episodes", 1)
-        self.seed = _int(seed, "eval seed", 0)
-        if stop_at_success_rate is not None and (
-            isinstance(stop_at_success_rate, bool)
-            or not isinstance(stop_at_success_rate, (int, float))
-            or not 0.0 <= stop_at_success_rate <= 1.0
-        ):
-            raise ConfigurationError(
-                f"stop_at_success_rate must be in [0, 1] or None, got {stop_at_success_rate!r}"
-            )
+        self.every = _check_int(every, "eval every", 1)
+        self.episodes = _check_int(episodes, "eval episodes", 1)
+        self.seed = _check_int(seed, "eval seed", 0)
+        if stop_at_success_rate is not None:
+            _check_float(stop_at_success_rate, "stop_at_success_rate", low=0.0, high=1.0)
         self.stop_at_success_rate = stop_at_success_rate
         self.env_factory = env_factory
         self._envs: dict[str, Any] = {}

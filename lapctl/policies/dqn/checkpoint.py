@@ -1,26 +1,20 @@
 """Safe, atomic saving and loading of DQN models and training checkpoints.
 
-Two formats, neither of which can run code when it is read:
-
-* a **model** (what :class:`~lapctl.policies.dqn.policy.DQNController` loads and
-  what ships under ``lapctl/assets/models/``) is a safetensors file: the
-  online network's tensors plus string metadata (format tag, number of
-  actions, image size, the training config as JSON);
-* a **training checkpoint** is a ``torch.save`` archive of tensors, numbers
-  and strings only, read back with ``torch.load(..., weights_only=True)``,
-  whose restricted unpickler refuses any other object; the replay buffer's
-  arrays go beside it in an ``.npz`` file read with ``allow_pickle=False``.
-
-Every file is written to a temporary file in the same folder, flushed to
-disk and renamed over the target, so a crash leaves the previous file whole.
-Anything unreadable (corrupt, truncated, another architecture, a pickle
-payload) raises :class:`~lapctl.errors.CheckpointError`.
+A **model** is a safetensors file (the online network's tensors and string
+metadata); a **training checkpoint** is a ``torch.save`` archive of tensors,
+numbers and strings read back with ``weights_only=True``; replay arrays go in
+an ``.npz`` read with ``allow_pickle=False``. So reading runs no code. Every
+file is written to a temporary file and renamed over the target; anything
+unreadable raises :class:`~lapctl.errors.CheckpointError`.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import os
+import pickle
+import warnings
 import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -68,12 +62,7 @@ class LoadedModel:
 
 
 def _atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], object]) -> Path:
-    """Write a file through ``write(fileobj)`` to a temporary file, then rename it.
-
-    Raises:
-        CheckpointError: When the folder is not writable or ``write`` fails;
-            the target is then untouched and no temporary file is left.
-    """
+    """Write a file through ``write(fileobj)`` atomically (CheckpointError when it cannot)."""
     target = Path(path)
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -107,9 +96,6 @@ def save_model(
         config: Training configuration to store beside the weights.
         metadata: Extra string metadata (e.g. the git commit).
 
-    Returns:
-        The written path.
-
     Raises:
         ConfigurationError: When ``config`` names another action count or
             image size than ``network`` has (the file could not be loaded).
@@ -119,7 +105,6 @@ def save_model(
     mismatch = _config_mismatch(config, network)
     if mismatch:
         raise ConfigurationError(f"the config {mismatch}")
-
     meta = {str(k): str(v) for k, v in (metadata or {}).items()}
     meta.update(
         format=MODEL_FORMAT,
@@ -255,10 +240,6 @@ def save_training_state(path: str | os.PathLike[str], state: dict[str, Any]) -> 
 
 
 def _torch_load(data: bytes, source: str) -> dict[str, Any]:
-    import io
-    import pickle
-    import warnings
-
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # "unusual pickle protocol" notes

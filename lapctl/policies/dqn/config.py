@@ -1,22 +1,7 @@
 """Training configuration of the DQN and its two presets, ``paper`` and ``improved``.
 
-``paper`` is Algorithm 1 of Yu et al. (2022) with the hyperparameters of their
-Sect. 6.1 exactly: RMSprop with learning rate 0.002, discount 0.9, greedy with
-probability 0.9 (a constant ε = 0.1), batch 64, replay memory 20 000, learning
-starts after 200 steps, one update every 5 steps, the target network copied
-every 200 updates, 8000 episodes, squared TD error. ``improved`` changes what
-measurement and the DQN literature say helps: Double DQN, 3-step returns, the
-Huber loss, Adam with gradient clipping, and an ε schedule that decays from 1
-to 0 in 5000 steps (with any ε > 0 left, the random actions near the border of
-the view fail episodes that the greedy policy would not).
-It learns from batches of 32 every 2 steps (on a CPU one update, not the
-env, sets the training time, and an update of batch 64 costs about twice one
-of batch 32; ``benchmarks/perf_dqn_update.py`` records the figures in
-``benchmarks/results/perf_dqn_update/perf_dqn_update.md``), and its trunk also learns to
-regress the simulator's ground-truth features (``feature_loss_weight``), which
-measured faster learning of the rare starts a large marker near the border
-makes fatal.
-
+``paper`` is Sect. 6.1 of Yu et al. (2022) exactly; ``improved`` makes the
+changes that the docs' *The learned controller* page explains and measures.
 This module does not import torch.
 
 >>> paper = DQNConfig.from_preset("paper")
@@ -108,49 +93,18 @@ class DQNConfig:
         num_threads: ``torch.set_num_threads`` for training; ``None`` keeps
             torch's default.
         failed_start_replay: Probability that an episode starts again from a
-            start state an earlier episode of the run failed from, instead of
-            a fresh one: a simple form of prioritised level replay (Jiang et
-            al., 2021). Failures of the recovery task concentrate on rare
-            starts (a large marker near the edge of the view, where one
-            rotation is fatal), which a uniform stream of starts shows the
-            agent too seldom. Up to 512 failed starts are kept, each replayed
-            once and queued again if it fails again. 0 (both presets): every
-            start is fresh. The success statistics of the run then include
-            the replayed starts.
+            start an earlier episode failed from (up to 512 kept, each
+            replayed once); 0: every start is fresh.
         hard_start_fraction: Probability that an episode starts from a hard
-            start instead of a uniform one: a start of the env's own
-            distribution (the same rule, drawn with other seeds) whose
-            marker is large (size above the target by more than 70 % of the
-            failure box's half-width on size) and near the border of the
-            view (x or y error above 85 % of the box's half-width), as
-            :func:`~lapctl.policies.dqn.labels.is_hard_start` tells. About
-            5 % of uniform starts in scenario A are hard (51 of the suite's 1000), and
-            9 of the shipped model's 10 failures in 1000 episodes started
-            there (``benchmarks/results/dqn_failures_A``): from them only
-            three of the six actions keep the marker inside the box.
-            Used to fine-tune a trained model on those starts
-            (``--hard-starts``); 0 (both presets): every start is uniform.
-            With ``failed_start_replay`` too, the hard-start draw comes
-            second and wins: an episode that drew both starts hard, and the
-            failed start it would have replayed leaves the queue unplayed
-            (the shipped A and B models were trained so).
-        random_warmup: Act uniformly at random until ``learning_starts``
-            steps (as Stable-Baselines3's DQN does) instead of ε-greedily on
-            the untrained network. Off in both presets (``improved`` starts
-            at ε = 1 anyway; the paper's ε is 0.1 from the first step).
-        feature_loss_weight: Weight of an auxiliary loss (training only): a
-            linear head on the trunk's features regresses the simulator's
-            ground-truth ``(x, y, size)`` of the frame, scaled by the failure
-            box (:func:`~lapctl.policies.dqn.labels.feature_target`), with the
-            squared error. It shapes the trunk to encode where the marker is
-            and how large; the head is not part of the saved model, whose
-            network stays Table 1's. 0 (both presets): off.
-        precision: ``"fp32"`` (both presets) or ``"bf16"``: the update's
-            network passes in bfloat16 mixed precision (``torch.autocast``;
-            the weights, the optimiser, the targets' sums and the losses stay
-            float32). On a CPU with AMX or AVX-512 BF16 units the
-            convolutions run on them; elsewhere bf16 may be slower than fp32.
-            Acting always runs in float32.
+            start (:func:`~lapctl.policies.dqn.labels.is_hard_start`) of the
+            env's own distribution; recover task only. With
+            ``failed_start_replay`` too, this draw comes second and wins.
+        random_warmup: Act uniformly at random until ``learning_starts`` steps.
+        feature_loss_weight: Weight of an auxiliary, training-only linear head
+            on the trunk regressing the ground-truth features
+            (:func:`~lapctl.policies.dqn.labels.feature_target`); 0: off.
+        precision: ``"fp32"`` or ``"bf16"``: the update's network passes in
+            bfloat16 mixed precision (``torch.autocast``); acting is float32.
     """
 
     preset: str = "paper"
@@ -333,7 +287,7 @@ def _check_choice(value: Any, allowed: tuple[str, ...], name: str) -> None:
         raise ConfigurationError(f"unknown {name} {value!r}; allowed: {', '.join(allowed)}")
 
 
-def _check_int(value: Any, name: str, low: int, high: int | None = None) -> None:
+def _check_int(value: Any, name: str, low: int, high: int | None = None) -> int:
     if (
         isinstance(value, bool)
         or not isinstance(value, int)
@@ -342,6 +296,7 @@ def _check_int(value: Any, name: str, low: int, high: int | None = None) -> None
     ):
         bounds = f">= {low}" if high is None else f"in [{low}, {high}]"
         raise ConfigurationError(f"{name} must be an integer {bounds}, got {value!r}")
+    return int(value)
 
 
 def _check_float(

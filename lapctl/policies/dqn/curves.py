@@ -18,6 +18,7 @@ import numpy as np
 
 from lapctl._files import atomic_write_file
 from lapctl.errors import ConfigurationError
+from lapctl.policies.dqn.config import _check_int
 
 __all__ = ["TrainingLog", "load_training_log", "windowed", "plot_training_curves"]
 
@@ -67,8 +68,7 @@ def windowed(values: np.ndarray, window: int = 100) -> np.ndarray:
     >>> windowed(np.arange(10.0), window=5).tolist()
     [2.0, 7.0]
     """
-    if isinstance(window, bool) or not isinstance(window, int) or window < 1:
-        raise ConfigurationError(f"window must be an integer >= 1, got {window!r}")
+    _check_int(window, "window", 1)
     n = len(values) // window
     return np.asarray(values[: n * window], dtype=np.float64).reshape(n, window).mean(axis=1)
 

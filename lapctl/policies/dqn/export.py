@@ -1,26 +1,11 @@
-"""The DQN network as an ONNX graph, and acting through ONNX Runtime.
+"""The DQN network as an ONNX graph (``torch.onnx.export``), and acting through ONNX Runtime.
 
-:func:`to_onnx` exports :class:`~lapctl.policies.dqn.network.QMoveNetwork`
-with torch's own exporter (``torch.onnx.export``, the ``torch.export``-based
-one, which needs the ``onnxscript`` package) on a thin wrapper module: uint8
-frames ``(B, H, W, 3)`` in, exactly as the envs render them; the Q values
-``(B, n_actions)`` and the move head's logits ``(B, 2)`` out. The graph is
-the module's own forward, traced, so there is no second description of the
-network to keep in step with it.
-
-:class:`OnnxNetwork` runs such a graph on ONNX Runtime's CPU kernels, which
-for one frame at a time on one core take less time than torch's eager calls
-(``benchmarks/dqn_precision.py``; the docs' *The learned controller* page
-gives the recorded figures). The outputs agree with torch's to about 1e-5
-(float32 sums in another order), so on a near tie between two actions the two
-can choose differently. ``DQNController(runtime="onnxruntime")``
-(``make_policy("dqn", runtime="onnxruntime")``) acts through it;
-:func:`export_onnx` and ``lapctl export`` write the graph to a file for use
-outside lapctl (any ONNX runtime, C++ included).
-
-Needs the ``onnx`` extra (``pip install 'lapctl[onnx]'``: the ``onnx``,
-``onnxscript`` and ``onnxruntime`` packages); without it these functions raise
-a :class:`~lapctl.errors.ConfigurationError` that says so.
+The graph takes uint8 frames ``(B, H, W, 3)`` and gives the Q values
+``(B, n_actions)`` and the move head's logits ``(B, 2)``; it is the network's
+own forward, traced. Needs the ``onnx`` extra (``pip install 'lapctl[onnx]'``);
+without it these functions raise a :class:`~lapctl.errors.ConfigurationError`
+that says so. The docs' *The learned controller* page gives the background
+and the recorded timings.
 
 >>> from lapctl.policies.dqn.network import QMoveNetwork
 >>> import numpy as np, torch
@@ -50,6 +35,7 @@ import numpy as np
 
 from lapctl._files import atomic_write_file
 from lapctl.errors import CheckpointError, ConfigurationError, VisionError
+from lapctl.policies.dqn.config import _check_int
 
 __all__ = [
     "RUNTIMES",
@@ -61,8 +47,7 @@ __all__ = [
     "OnnxNetwork",
 ]
 
-#: What can run the network when acting (``DQNController``'s ``runtime``):
-#: torch, or ONNX Runtime (:class:`OnnxNetwork`).
+#: What can run the network when acting (``DQNController``'s ``runtime``).
 RUNTIMES: tuple[str, ...] = ("torch", "onnxruntime")
 
 #: The ONNX operator set of the exported graph.
@@ -88,9 +73,8 @@ def onnx_available() -> bool:
 def check_runtime(runtime: Any, precision: Any = "fp32", name: str = "runtime") -> None:
     """ConfigurationError unless ``runtime`` can run the network in ``precision`` here.
 
-    ``runtime`` must be one of :data:`RUNTIMES`; ``"onnxruntime"`` runs
-    float32 only and needs the ``onnx`` extra. ``name`` is what the message
-    calls the option (``"--dqn-runtime"``, ``"dqn_runtime"``, ...).
+    ``"onnxruntime"`` runs float32 only and needs the ``onnx`` extra; ``name``
+    is what the message calls the option.
     """
     if runtime not in RUNTIMES:
         raise ConfigurationError(
@@ -111,16 +95,14 @@ def _import(name: str, why: str) -> Any:
 
 
 def to_onnx(network: Any, metadata: Mapping[str, str] | None = None) -> bytes:
-    """The serialised ONNX model of ``network`` (a :class:`~lapctl.policies.dqn.network.QMoveNetwork`).
+    """The serialised ONNX model of a :class:`~lapctl.policies.dqn.network.QMoveNetwork`.
 
-    Exported with ``torch.onnx.export`` from the network's own forward (on a
-    copy in eval mode, on the CPU). The batch dimension is free (named
-    ``batch``); height and width are the network's ``image_size``.
+    Exported from a copy in eval mode on the CPU; the batch dimension is free
+    (named ``batch``), height and width are the network's ``image_size``.
 
     Args:
         network: The network; its current weights are copied into the graph.
-        metadata: Strings stored in the model's ``metadata_props``, e.g.
-            where the weights came from.
+        metadata: Strings stored in the model's ``metadata_props``.
 
     Raises:
         ConfigurationError: When ``network`` is not a ``QMoveNetwork``, its
@@ -141,18 +123,26 @@ def to_onnx(network: Any, metadata: Mapping[str, str] | None = None) -> bytes:
             raise ConfigurationError(f"the network's {name} are not all finite")
     onnx = _import("onnx", "ONNX export")
     _import("onnxscript", "ONNX export")
-    wrapper = _frames_to_outputs(network)
+
+    class FramesToOutputs(torch.nn.Module):  # the exporter needs plain tensors out
+        def __init__(self) -> None:
+            super().__init__()
+            self.network = copy.deepcopy(network).cpu().float()
+
+        def forward(self, frames: Any) -> tuple[Any, Any]:
+            out = self.network(frames)
+            return out.q, out.move_logits
+
     size = network.image_size
     example = (torch.zeros(2, size, size, 3, dtype=torch.uint8),)  # batch 2: not specialised
-    with warnings.catch_warnings():
-        # torch's exporter warns of a deprecation inside torch itself (not actionable here)
-        warnings.filterwarnings("ignore", message=".*LeafSpec.*")
-        quiet = logging.getLogger("torch.onnx._internal.exporter._registration")
-        level = quiet.level
-        quiet.setLevel(logging.ERROR)  # "torchvision is not installed": no torchvision ops here
-        try:
+    quiet = logging.getLogger("torch.onnx._internal.exporter._registration")
+    level = quiet.level
+    quiet.setLevel(logging.ERROR)  # "torchvision is not installed": no torchvision ops here
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*LeafSpec.*")  # inside torch itself
             program = torch.onnx.export(
-                wrapper,
+                FramesToOutputs().eval(),
                 example,
                 input_names=[_INPUT],
                 output_names=[_Q, _MOVE],
@@ -162,10 +152,10 @@ def to_onnx(network: Any, metadata: Mapping[str, str] | None = None) -> bytes:
                 optimize=True,
                 verbose=False,
             )
-        except Exception as exc:  # torch raises its own exporter errors
-            raise ConfigurationError(f"torch.onnx.export failed: {exc}") from exc
-        finally:
-            quiet.setLevel(level)
+    except Exception as exc:  # torch raises its own exporter errors
+        raise ConfigurationError(f"torch.onnx.export failed: {exc}") from exc
+    finally:
+        quiet.setLevel(level)
     if program is None:  # only without dynamo; here for the type checker
         raise ConfigurationError("torch.onnx.export returned no program")
     model = program.model_proto
@@ -176,27 +166,6 @@ def to_onnx(network: Any, metadata: Mapping[str, str] | None = None) -> bytes:
     onnx.helper.set_model_props(model, props)
     onnx.checker.check_model(model)
     return bytes(model.SerializeToString())
-
-
-def _frames_to_outputs(network: Any) -> Any:
-    """A copy of ``network`` (eval mode, CPU) returning the tuple ``(q, move_logits)``.
-
-    The thin wrapper the exporter traces (it needs plain tensors out, not the
-    network's named tuple). Made here, not at import, so that this module
-    does not import torch.
-    """
-    from torch import nn
-
-    class FramesToOutputs(nn.Module):
-        def __init__(self) -> None:
-            super().__init__()
-            self.network = copy.deepcopy(network).cpu().float()
-
-        def forward(self, frames: Any) -> tuple[Any, Any]:
-            out = self.network(frames)
-            return out.q, out.move_logits
-
-    return FramesToOutputs().eval()
 
 
 def export_onnx(
@@ -210,9 +179,8 @@ def export_onnx(
     Args:
         model_path: A ``.safetensors`` model or a training ``checkpoint.pt``.
         out: The ``.onnx`` file to write (its folder is created).
-        check: Run the written graph once in ONNX Runtime on a seeded random
-            frame and refuse it (nothing written) when its Q values differ
-            from torch's by more than 1e-3.
+        check: Run the graph once in ONNX Runtime on a seeded random frame
+            and write nothing when it differs from torch by more than 1e-3.
 
     Returns:
         ``out``.
@@ -271,8 +239,8 @@ class OnnxNetwork:
     Args:
         model: The serialised model (:func:`to_onnx`), or the path of an
             ``.onnx`` file written by :func:`export_onnx`.
-        num_threads: ONNX Runtime's threads for one call (its own setting,
-            not torch's); ``1`` is the fastest for one frame at a time.
+        num_threads: ONNX Runtime's threads for one call; ``1`` is the
+            fastest for one frame at a time.
 
     Attributes:
         n_actions: Outputs of the Q head.
@@ -286,18 +254,16 @@ class OnnxNetwork:
     """
 
     def __init__(self, model: bytes | str | os.PathLike[str], num_threads: int = 1) -> None:
-        if isinstance(num_threads, bool) or not isinstance(num_threads, int) or num_threads < 1:
-            raise ConfigurationError(f"num_threads must be an integer >= 1, got {num_threads!r}")
+        _check_int(num_threads, "num_threads", 1)
         ort = _import("onnxruntime", "runtime 'onnxruntime'")
         if isinstance(model, (bytes, bytearray)):
             data, source = bytes(model), "the ONNX model"
         elif isinstance(model, (str, os.PathLike)):
-            path = Path(model)
-            source = str(path)
-            if not path.is_file():
+            source = str(model)
+            if not Path(model).is_file():
                 raise CheckpointError(f"ONNX model {source} does not exist")
             try:
-                data = path.read_bytes()
+                data = Path(model).read_bytes()
             except OSError as exc:
                 raise CheckpointError(f"cannot read ONNX model {source}: {exc}") from exc
         else:
@@ -336,7 +302,6 @@ class OnnxNetwork:
         self.image_size: int = int(shape[1])
         self.n_actions: int = int(outputs[0].shape[1])
         self.metadata: dict[str, str] = dict(self._session.get_modelmeta().custom_metadata_map)
-        self._outputs = [_Q, _MOVE]
 
     def __call__(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Q values ``(B, n_actions)`` and move logits ``(B, 2)`` (float32) of uint8 frames.
@@ -347,12 +312,7 @@ class OnnxNetwork:
         """
         frames = np.asarray(frames)
         size = self.image_size
-        if (
-            frames.dtype != np.uint8
-            or frames.ndim != 4
-            or frames.shape[1:] != (size, size, 3)
-            or frames.shape[0] < 1
-        ):
+        if frames.dtype != np.uint8 or frames.shape[1:] != (size, size, 3) or len(frames) < 1:
             raise VisionError(
                 f"the ONNX network expects uint8 frames of shape (B, {size}, {size}, 3), B >= 1, "
                 f"got {frames.dtype} {frames.shape}"
@@ -360,6 +320,6 @@ class OnnxNetwork:
         return self._run(frames)
 
     def _run(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`__call__` on frames already checked (the policy's path)."""
-        q, move = self._session.run(self._outputs, {_INPUT: np.ascontiguousarray(frames)})
+        """:meth:`__call__` without the check of ``frames`` (the policy checks them itself)."""
+        q, move = self._session.run([_Q, _MOVE], {_INPUT: np.ascontiguousarray(frames)})
         return q, move

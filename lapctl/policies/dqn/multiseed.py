@@ -1,35 +1,15 @@
 """Multi-seed training: one ordinary run folder per seed, trained in parallel.
 
-``train_seeds(config, "runs/improved", [1, 2, 3])`` trains three runs, in
-``runs/improved/seed_1/`` … ``seed_3/``, each an ordinary run folder of
-:class:`~lapctl.policies.dqn.trainer.Trainer` (so ``lapctl train --resume
---out runs/improved/seed_2`` works on it), then writes
+``train_seeds(config, "runs/improved", [1, 2, 3])`` trains ``seed_1/`` …
+``seed_3/`` (each an ordinary :class:`~lapctl.policies.dqn.trainer.Trainer`
+run folder) on the evaluation runner's back-ends
+(:func:`lapctl.evaluation.backends.run_tasks`), then writes ``curves.png``
+(Fig. 8 over the seeds) and ``summary.json`` beside them. A run is a function
+of its configuration and seed alone, and every worker trains with the same
+torch thread count, so a seed gives the same run on any back-end; on a Ray
+cluster ``out_dir`` must be on a file system every node shares.
 
-``curves.png``
-    The training curves of the paper's Fig. 8 over the seeds (mean, ± one
-    standard deviation and the min–max range), by
-    :func:`~lapctl.policies.dqn.curves.plot_training_curves`.
-``summary.json``
-    Per seed: episodes, environment steps, updates, success rate and mean
-    return over the last 100 episodes, wall time; the mean and spread of the
-    final success rate over the seeds; the back-end, commit and machine.
-
-The seeds run on the evaluation runner's back-ends
-(:func:`lapctl.evaluation.backends.run_tasks`): ``"local"``, a process pool of
-``workers`` processes (``workers=1`` trains the seeds one after the other in
-this process), or ``"ray"``, one Ray task per seed. On a Ray cluster the run
-folders are written by the node that trains the seed, so ``out_dir`` must lie
-on a file system that every node shares. Each seed's run checkpoints through
-a :class:`~lapctl.policies.dqn.callbacks.CheckpointCallback` of the settings
-given.
-
-A run is a function of its configuration and its seed alone (the trainer
-derives every random stream from the seed), and every worker trains with the
-same torch thread count, so a seed gives the same run whatever the back-end
-and the number of workers; only the timing columns of ``log.csv`` differ.
-
-This module imports neither torch nor ray; the workers import torch, and ray
-is imported when the Ray back-end is asked for.
+This module imports neither torch nor ray.
 """
 
 from __future__ import annotations
@@ -47,7 +27,7 @@ from lapctl import _provenance
 from lapctl._files import atomic_write_file
 from lapctl.errors import CheckpointError, ConfigurationError, MissingDependencyError
 from lapctl.evaluation.backends import BACKENDS, run_tasks
-from lapctl.policies.dqn.config import DQNConfig
+from lapctl.policies.dqn.config import DQNConfig, _check_int
 
 __all__ = [
     "BACKENDS",
@@ -63,20 +43,10 @@ __all__ = [
 
 @dataclass(frozen=True)
 class SeedJob:
-    """What one worker trains: a new run of ``config`` or the resumption of ``out_dir``.
+    """What one worker trains: a new run (``config_json``) or, with ``None``, a resumption.
 
-    Attributes:
-        seed: The run's seed.
-        out_dir: The seed's run folder.
-        config_json: :meth:`DQNConfig.to_json` of a new run; ``None`` to resume.
-        episodes: With a resumption, the new total of episodes (``None`` keeps
-            the configured one).
-        device: ``"cpu"`` or ``"cuda"``.
-        num_threads: torch threads of the worker.
-        checkpoint_every: Episodes between two checkpoints of the run.
-        snapshot_every: Episodes between two snapshots (0: none).
-        git_commit: The commit the multi-seed run started from, recorded on
-            every seed's card (``None``: each trainer reads HEAD).
+    The fields are :func:`train_seeds`' arguments for one seed; ``git_commit``
+    is the commit the multi-seed run started from, recorded on every card.
     """
 
     seed: int
@@ -92,20 +62,7 @@ class SeedJob:
 
 @dataclass(frozen=True)
 class SeedRun:
-    """The outcome of one seed's run (a row of ``summary.json``).
-
-    Attributes:
-        seed: The run's seed.
-        out_dir: Its run folder.
-        episodes: Episodes completed in total.
-        total_steps: Environment steps in total.
-        updates: Gradient updates in total.
-        success_rate_100: Success rate over the last 100 episodes.
-        mean_return_100: Mean return over the last 100 episodes.
-        wall_s: Wall time of this call's training in seconds (without the
-            worker's start-up).
-        model_path: The final model.
-    """
+    """The outcome of one seed's run (a row of ``summary.json``; the fields of its ``TrainResult``)."""
 
     seed: int
     out_dir: str
@@ -120,15 +77,7 @@ class SeedRun:
 
 @dataclass(frozen=True)
 class MultiSeedResult:
-    """All seeds' runs and the files written beside them.
-
-    Attributes:
-        out_dir: The parent folder.
-        runs: One :class:`SeedRun` per seed, in the order of the seeds asked for.
-        wall_s: Wall time of the whole call in seconds.
-        curves_path: ``curves.png``, or ``None`` when no run had an episode.
-        summary_path: ``summary.json``.
-    """
+    """All seeds' runs (in the order of the seeds), the wall time and the files written."""
 
     out_dir: Path
     runs: tuple[SeedRun, ...]
@@ -189,19 +138,12 @@ def train_one_seed(job: SeedJob) -> SeedRun:
     torch.set_num_threads(job.num_threads)
     if job.config_json is None:
         trainer = Trainer.resume(
-            job.out_dir,
-            episodes=job.episodes,
-            device=job.device,
-            git_commit=job.git_commit,
+            job.out_dir, episodes=job.episodes, device=job.device, git_commit=job.git_commit
         )
     else:
         config = DQNConfig.from_json(job.config_json)
         trainer = Trainer(
-            config,
-            job.out_dir,
-            seed=job.seed,
-            device=job.device,
-            git_commit=job.git_commit,
+            config, job.out_dir, seed=job.seed, device=job.device, git_commit=job.git_commit
         )
     result = trainer.train(
         callbacks=[CheckpointCallback(job.checkpoint_every, snapshot_every=job.snapshot_every)]
@@ -222,11 +164,11 @@ def train_one_seed(job: SeedJob) -> SeedRun:
 def _check_folders(jobs: Sequence[SeedJob], resume: bool) -> None:
     """Refuse before anything starts: every folder must (not) hold a run."""
     for job in jobs:
-        folder = Path(job.out_dir)
-        has_run = (folder / "checkpoint.pt").exists()
-        if resume and not (folder / "checkpoint.pt").is_file():
+        checkpoint = Path(job.out_dir) / "checkpoint.pt"
+        folder = checkpoint.parent
+        if resume and not checkpoint.is_file():
             raise CheckpointError(f"no checkpoint to resume in {folder} (seed {job.seed})")
-        if not resume and has_run:
+        if not resume and checkpoint.exists():
             raise ConfigurationError(
                 f"{folder} already holds a training run; pass resume or another folder"
             )
@@ -266,15 +208,13 @@ def train_seeds(
         address: Address of a running Ray cluster (``backend="ray"`` only).
         episodes: With ``config=None``, the new total of episodes of every run.
         device: ``"cpu"`` or ``"cuda"``.
-        num_threads: torch threads per worker (the same on every back-end, so
-            that the back-ends agree).
-        curve_window: Episodes per point of ``curves.png`` (shrunk to the
-            shortest run when that is shorter).
+        num_threads: torch threads per worker (the same on every back-end).
+        curve_window: Episodes per point of ``curves.png`` (at most the
+            shortest run's length).
         command: The command line to record in ``summary.json``.
         checkpoint_every: Episodes between two checkpoints of each run.
         snapshot_every: Episodes between two snapshots of each run (0: none).
-        on_seed_done: Called in this process with each seed's run as it ends
-            (e.g. to show progress).
+        on_seed_done: Called in this process with each seed's run as it ends.
 
     Returns:
         The runs, in the order of ``seeds``, and the written files.
@@ -289,27 +229,21 @@ def train_seeds(
         raise ConfigurationError(f"unknown backend {backend!r}; allowed: {', '.join(BACKENDS)}")
     if address is not None and backend != "ray":
         raise ConfigurationError("an address is only used with the ray backend")
-    commit = (
-        _provenance.git_commit()
-    )  # the code that trains, not whatever HEAD is when the seeds end
+    commit = _provenance.git_commit()  # the code that trains, not HEAD when the seeds end
     seeds = list(seeds)
     if not seeds:
         raise ConfigurationError("train_seeds needs at least one seed")
     for s in seeds:
-        if isinstance(s, bool) or not isinstance(s, int) or s < 0:
-            raise ConfigurationError(f"seeds must be integers >= 0, got {s!r}")
+        _check_int(s, "seeds", 0)
     if len(set(seeds)) != len(seeds):
         raise ConfigurationError(f"seeds must be distinct, got {seeds}")
     if workers is None:
         workers = max(1, min(len(seeds), os.cpu_count() or 1))
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ConfigurationError(f"workers must be an integer >= 1, got {workers!r}")
-    if isinstance(num_threads, bool) or not isinstance(num_threads, int) or num_threads < 1:
-        raise ConfigurationError(f"num_threads must be an integer >= 1, got {num_threads!r}")
+    _check_int(workers, "workers", 1)
+    _check_int(num_threads, "num_threads", 1)
     if episodes is not None and config is not None:
         raise ConfigurationError("episodes only applies when resuming (config=None)")
-    if isinstance(curve_window, bool) or not isinstance(curve_window, int) or curve_window < 1:
-        raise ConfigurationError(f"curve_window must be an integer >= 1, got {curve_window!r}")
+    _check_int(curve_window, "curve_window", 1)
     from lapctl.policies.dqn.callbacks import CheckpointCallback
 
     CheckpointCallback(checkpoint_every, snapshot_every=snapshot_every)  # refuse bad values now
@@ -354,14 +288,23 @@ def train_seeds(
     )
     wall_s = time.perf_counter() - t0
 
-    curves_path, window = _plot(out, runs, curve_window, config)
+    preset = _preset(runs, config)
+    curves_path, window = None, curve_window
+    if min(r.episodes for r in runs) >= 1:
+        from lapctl.policies.dqn.curves import plot_training_curves
+
+        window = min(curve_window, *(r.episodes for r in runs))
+        title = f"{preset or 'DQN'}: {len(runs)} seed(s), {window} episodes per point"
+        curves_path = plot_training_curves(
+            [r.out_dir for r in runs], out / "curves.png", window, title
+        )
     summary_path = out / "summary.json"
     rates = [r.success_rate_100 for r in runs]
     _write_json(
         summary_path,
         {
             "command": command,
-            "preset": _preset(runs, config),
+            "preset": preset,
             "seeds": seeds,
             "backend": backend,
             "workers": workers,
@@ -393,18 +336,3 @@ def _preset(runs: Sequence[SeedRun], config: DQNConfig | None) -> str | None:
         return str(data["config"]["preset"])
     except (OSError, KeyError, TypeError, ValueError):
         return None
-
-
-def _plot(
-    out: Path, runs: Sequence[SeedRun], window: int, config: DQNConfig | None
-) -> tuple[Path | None, int]:
-    from lapctl.policies.dqn.curves import plot_training_curves
-
-    shortest = min(r.episodes for r in runs)
-    if shortest < 1:
-        return None, window
-    window = min(window, shortest)
-    preset = _preset(runs, config)
-    title = f"{preset or 'DQN'}: {len(runs)} seed(s), {window} episodes per point"
-    path = plot_training_curves([r.out_dir for r in runs], out / "curves.png", window, title)
-    return path, window

@@ -26,7 +26,7 @@ from lapctl.kinematics.actions import DISCRETE_ACTIONS
 from lapctl.kinematics.arm import LaparoscopeArm
 from lapctl.policies.dqn.agent import resolve_device, warn_if_bf16_emulated
 from lapctl.policies.dqn.checkpoint import load_model
-from lapctl.policies.dqn.config import DQNConfig
+from lapctl.policies.dqn.config import PRECISIONS, DQNConfig, _check_choice, _check_int
 from lapctl.policies.dqn.export import (
     RUNTIMES,
     OnnxNetwork,
@@ -52,11 +52,8 @@ DEFAULT_MODEL_PATH: Path = (
     Path(__file__).resolve().parents[2] / "assets" / "models" / "dqn_recover.safetensors"
 )
 
-#: Shipped models fine-tuned for one scenario, by scenario (B's and C's: the
-#: shipped model's run resumed on that scenario alone, as the paper fine-tuned
-#: for B and C; A's: the shipped model fine-tuned on A with hard starts,
-#: ``lapctl train --init-from ... --hard-starts 0.3``); each has its card
-#: ``dqn_recover_<scenario>.json`` beside it.
+#: Shipped models fine-tuned for one scenario, by scenario (cards
+#: ``dqn_recover_<scenario>.json`` beside them).
 FINE_TUNED_MODEL_PATHS: dict[str, Path] = {
     "A": DEFAULT_MODEL_PATH.with_name("dqn_recover_A.safetensors"),
     "B": DEFAULT_MODEL_PATH.with_name("dqn_recover_B.safetensors"),
@@ -96,35 +93,14 @@ class DQNDecision:
 class DQNController:
     """Greedy controller from a DQN model or training checkpoint.
 
-    Named a *controller* (what ``make_policy("dqn")`` returns) rather than
-    ``DQNPolicy``: in Stable-Baselines3 that name is the module holding the
-    Q network and its target, a part of the learner, not a controller.
-
     Reads the frame and, to rule out motions the arm cannot make, the joint
-    positions ``info["q"]`` (proprioception); never ``info``'s ground truth of
-    the instrument.
-
-    **Blocked actions.** A greedy policy whose best action does nothing (a
-    joint at its limit, or a motion the env refuses because the scope would
-    come too close to the tissue) sees the same frame again and picks the
-    same action until the episode times out. With ``mask_blocked`` (the
-    default) :meth:`act` takes the best action among those that move the arm:
-    an action whose joint is within half a step of its limit in the direction
-    of the step is excluded, and so is the previous action when it left
-    ``q`` unchanged (a refused motion), until ``q`` changes. Without ``info``
-    (or without ``"q"`` in it) nothing is masked. The hold action of the
-    tracking task is never blocked. :attr:`last_decision` records the
-    unmasked Q values and what was blocked.
-
-    **Loops.** The policy is deterministic: in a state it has been in before
-    (the same joint positions and the very same frame, as in a static scene)
-    it would choose what it chose then, and go round the same cycle again,
-    e.g. joint 6 + then joint 6 − forever. With ``avoid_loops`` (the default)
-    the actions already chosen in an identical state (same ``q``, same frame
-    bytes) within the episode are excluded, so a revisit tries the next best
-    action. Hold is never excluded (holding a centred instrument is a fixed
-    point, not a loop). The memory holds the last 4096 states of the
-    episode; :meth:`reset` clears it.
+    positions ``info["q"]``; never ``info``'s ground truth of the instrument.
+    With ``mask_blocked``, :meth:`act` skips actions that cannot move the arm
+    (see :meth:`blocked_actions`); with ``avoid_loops``, the actions already
+    chosen in an identical state of the episode (same ``q``, same frame
+    bytes; the last 4096 states). The hold action is never excluded, and
+    nothing is masked without ``info["q"]``. The docs' *The learned
+    controller* page says why and what each rule measured.
 
     Args:
         model_path: A ``.safetensors`` model (from ``lapctl train``, or the
@@ -135,22 +111,13 @@ class DQNController:
         mask_blocked: Exclude actions that cannot move the arm (see above).
         avoid_loops: Exclude actions already chosen in an identical state (see above).
         arm: The arm whose joint limits apply (the envs' default arm when ``None``).
-        precision: ``"fp32"`` (the default: the numbers the model was
-            evaluated with), or ``"bf16"``: the network's forward under
-            ``torch.autocast`` in bfloat16 (the same module, its matrix
-            products and convolutions in bfloat16). On a CPU without
-            AVX-512 BF16 or AMX bfloat16 is emulated and acting is several
-            times slower (a ``RuntimeWarning`` says so; see
-            :func:`~lapctl.policies.dqn.agent.bf16_is_native`). The Q values
-            move by a few thousandths, so a near tie between two actions can
-            go the other way.
+        precision: ``"fp32"`` (the default) or ``"bf16"``: the forward under
+            ``torch.autocast`` in bfloat16 (a ``RuntimeWarning`` where the
+            device emulates it).
         runtime: ``"torch"`` (the default) or ``"onnxruntime"``: the network
-            exported to ONNX (:func:`~lapctl.policies.dqn.export.to_onnx`),
-            checked against torch on a seeded frame, and run by ONNX Runtime
-            on ``num_threads`` threads (1 when not given), float32 on the CPU
-            only. The Q values agree with torch's to about 1e-5, so a near
-            tie can go the other way. Needs the ``onnx`` extra
-            (``pip install 'lapctl[onnx]'``).
+            exported (:func:`~lapctl.policies.dqn.export.to_onnx`), checked
+            against torch, and run by ONNX Runtime on ``num_threads`` threads
+            (1 when not given), float32 on the CPU only.
 
     Raises:
         CheckpointError: For a missing, corrupt, unsafe or foreign model file.
@@ -170,23 +137,17 @@ class DQNController:
         precision: str = "fp32",
         runtime: str = "torch",
     ) -> None:
-        if precision not in ("fp32", "bf16"):
-            raise ConfigurationError(f"precision must be 'fp32' or 'bf16', got {precision!r}")
+        _check_choice(precision, PRECISIONS, "precision")
         check_runtime(runtime, precision)
-        if not isinstance(mask_blocked, bool):
-            raise ConfigurationError(f"mask_blocked must be True or False, got {mask_blocked!r}")
-        if not isinstance(avoid_loops, bool):
-            raise ConfigurationError(f"avoid_loops must be True or False, got {avoid_loops!r}")
+        for name, flag in (("mask_blocked", mask_blocked), ("avoid_loops", avoid_loops)):
+            if not isinstance(flag, bool):
+                raise ConfigurationError(f"{name} must be True or False, got {flag!r}")
         if arm is not None and not isinstance(arm, LaparoscopeArm):
             raise ConfigurationError(
                 f"arm must be a LaparoscopeArm or None, got {type(arm).__name__}"
             )
         if num_threads is not None:
-            if isinstance(num_threads, bool) or not isinstance(num_threads, int) or num_threads < 1:
-                raise ConfigurationError(
-                    f"num_threads must be an integer >= 1, got {num_threads!r}"
-                )
-            torch.set_num_threads(num_threads)
+            torch.set_num_threads(_check_int(num_threads, "num_threads", 1))
         self.device = resolve_device(device)
         if runtime != "torch" and self.device.type != "cpu":
             raise ConfigurationError(
@@ -205,7 +166,6 @@ class DQNController:
         self._autocast = torch.autocast(
             self.device.type, dtype=torch.bfloat16, enabled=precision == "bf16"
         )
-        # the network on ONNX Runtime, when not torch
         self._onnx: OnnxNetwork | None = None
         if runtime == "onnxruntime":
             self._onnx = OnnxNetwork(
@@ -248,7 +208,7 @@ class DQNController:
         """:meth:`blocked_actions` of joint positions already checked."""
         # plain Python on a handful of floats: several times faster than numpy here
         if self._limits is None:
-            arm = self._get_arm()
+            arm = self._arm = self._arm or LaparoscopeArm()
             steps = DISCRETE_ACTIONS[: min(self.n_actions, len(DISCRETE_ACTIONS))]
             self._limits = tuple(
                 (
@@ -276,13 +236,9 @@ class DQNController:
             blocked.sort()
         return tuple(blocked)
 
-    def _get_arm(self) -> LaparoscopeArm:
-        if self._arm is None:
-            self._arm = LaparoscopeArm()
-        return self._arm
-
     def _joint_positions(self, q: Any) -> np.ndarray:
-        return as_finite_vector(q, self._get_arm().n_active, "info['q'] (joint positions)")
+        self._arm = self._arm or LaparoscopeArm()
+        return as_finite_vector(q, self._arm.n_active, "info['q'] (joint positions)")
 
     def decide(self, observation: np.ndarray, blocked: tuple[int, ...] = ()) -> DQNDecision:
         """Run both heads on one uint8 RGB frame ``(H, W, 3)``.

@@ -1,23 +1,13 @@
 """A replay memory that stores every uint8 frame once.
 
-Frames of an episode go into consecutive slots of one ring of ``capacity``
-uint8 frames. Slot ``i`` holds the observation at one step and, when a
-transition starts there, its action, reward and flags; the next observation
-is simply slot ``i + 1``. When an episode ends, its final observation takes
-one slot that starts no transition, and the next episode's first frame
-follows it, so a sampled transition never bootstraps from another episode's
-frame. An episode of ``L`` steps therefore uses ``L + 1`` slots, against the
-``2 L`` frames of a buffer that keeps ``obs`` and ``next_obs`` apart.
-
-Multi-step (n-step) returns are computed at sampling time by walking forward
-along the ring: the walk stops at a termination (no bootstrap), at the end
-of a truncated episode (bootstrap from its final frame) and at the newest
-frame of the running episode (a shorter, still unbiased, return).
-
-Every frame also carries a move label (0 no move, 1 move) for the
-supervised move head and, when given, its ground-truth features (three
-float32, NaN otherwise) for the optional feature head
-(``DQNConfig.feature_loss_weight``).
+Slot ``i`` of a ring of frames holds an observation and the action, reward
+and flags of the transition that starts there; its next observation is slot
+``i + 1``. An episode's final frame takes one slot that starts no transition,
+so nothing bootstraps from another episode's frame. n-step returns are
+walked along the ring at sampling time. Each frame also carries a move label
+and, when given, its ground-truth features (NaN otherwise). The docs' *The
+learned controller* page compares the memory with a buffer of separate
+``obs`` and ``next_obs``.
 
 >>> import numpy as np
 >>> buf = ReplayBuffer(capacity=8, frame_shape=(4, 4, 3))
@@ -40,6 +30,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from lapctl.errors import CheckpointError, ConfigurationError
+from lapctl.policies.dqn.config import _check_int
 
 __all__ = ["ReplayBuffer", "ReplayBatch"]
 
@@ -54,7 +45,6 @@ class ReplayBatch:
     """A sampled mini-batch of (n-step) transitions.
 
     Attributes:
-        indices: Ring slots of the first observations, ``(B,)`` int64.
         observations: uint8 frames ``(B, H, W, 3)``.
         actions: ``(B,)`` int64.
         returns: Discounted n-step rewards, ``(B,)`` float32.
@@ -63,14 +53,10 @@ class ReplayBatch:
             termination, ``(B,)`` float32.
         move_labels: Move label of the first observation, ``(B,)`` int64.
         next_move_labels: Move label of ``next_observations``, ``(B,)`` int64.
-            (In recovery every non-terminal frame is outside the tolerance box,
-            so the "no move" examples are the final frames, which are only ever
-            next observations.)
         features: Ground-truth features of the first observations stored
             with them, ``(B, 3)`` float32, NaN where none were given.
     """
 
-    indices: np.ndarray
     observations: np.ndarray
     actions: np.ndarray
     returns: np.ndarray
@@ -89,11 +75,8 @@ class ReplayBuffer:
         frame_shape: Shape of one frame, e.g. ``(128, 128, 3)``.
 
     Raises:
-        ConfigurationError: For a capacity below 2 or a bad frame shape.
-
-    The memory is allocated up front with ``np.zeros`` (the operating system
-    hands out pages as they are first written); :attr:`nbytes` reports the
-    full bound.
+        ConfigurationError: For a capacity below 2, a bad frame shape, or
+            more memory than the machine can allocate.
     """
 
     _ARRAYS: tuple[str, ...] = ("frames", "actions", "rewards", "flags", "labels", "features")
@@ -101,8 +84,7 @@ class ReplayBuffer:
     _OPTIONAL: tuple[str, ...] = ("features",)
 
     def __init__(self, capacity: int, frame_shape: Sequence[int] = (128, 128, 3)) -> None:
-        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 2:
-            raise ConfigurationError(f"capacity must be an integer >= 2, got {capacity!r}")
+        _check_int(capacity, "capacity", 2)
         shape = tuple(int(s) for s in frame_shape)
         if not shape or any(s < 1 for s in shape):
             raise ConfigurationError(f"frame_shape must be positive sizes, got {frame_shape!r}")
@@ -201,11 +183,6 @@ class ReplayBuffer:
         return int(np.count_nonzero(self.flags & _HAS_TRANSITION))
 
     @property
-    def position(self) -> int:
-        """Slot of the newest frame."""
-        return self._pos
-
-    @property
     def frames_written(self) -> int:
         """Frames ever written (including overwritten ones)."""
         return self._frames_written
@@ -224,17 +201,14 @@ class ReplayBuffer:
             ConfigurationError: When the buffer holds no transition or the
                 arguments are invalid.
         """
-        if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
-            raise ConfigurationError(f"batch_size must be an integer >= 1, got {batch_size!r}")
-        if isinstance(n_step, bool) or not isinstance(n_step, int) or n_step < 1:
-            raise ConfigurationError(f"n_step must be an integer >= 1, got {n_step!r}")
+        _check_int(batch_size, "batch_size", 1)
+        _check_int(n_step, "n_step", 1)
         valid = np.flatnonzero(self.flags & _HAS_TRANSITION)
         if valid.size == 0:
             raise ConfigurationError("the replay buffer holds no transition yet")
         idx = valid[rng.integers(0, valid.size, size=batch_size)]
         returns, next_idx, discounts = self._n_step(idx, n_step, float(gamma))
         return ReplayBatch(
-            indices=idx,
             observations=self.frames[idx],
             actions=self.actions[idx],
             returns=returns,

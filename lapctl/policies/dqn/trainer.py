@@ -1,33 +1,11 @@
 """The training loop of Algorithm 1: episodes, logs, checkpoints and resume.
 
-A run lives in one folder:
-
-``config.json``
-    The configuration and the seed of the run.
-``log.csv``
-    One row per episode: return, length, success, success rate and mean
-    return over the last 100 episodes, mean TD loss, mean Q, move-head
-    accuracy, ε, steps/s.
-``checkpoint.pt`` and ``replay-<frames>.npz``
-    The latest checkpoint (weights of both networks, optimiser state, update
-    and step counters, RNG states, the last 100 returns and successes) and,
-    with ``replay``, the replay buffer's arrays and write position; written by
-    a :class:`~lapctl.policies.dqn.callbacks.CheckpointCallback`, each file
-    atomically; the replay file is named after its frame counter and the
-    checkpoint names the file it belongs to, so the pair is always
-    consistent.
-``model.safetensors`` and ``model.json``
-    The final online network and its model card.
-``snapshots/ep<episode>.safetensors``, ``eval.csv``, ``tb/``
-    Snapshots of the online network, evaluations and TensorBoard event
-    files, when the callbacks that write them are given
-    (:mod:`lapctl.policies.dqn.callbacks`).
-
-:meth:`Trainer.resume` reloads the checkpoint, drops log rows written after
-it (an interrupted run may have logged a few more episodes), and continues
-with the next episode; each episode's env seed (and scenario, for
-``"mixed"``) is derived from the run's seed and the episode number alone, so
-a resumed run meets the same episodes as an uninterrupted one.
+A run lives in one folder (``config.json``, ``log.csv``, ``checkpoint.pt``
+with its ``replay-<frames>.npz``, ``model.safetensors`` with its
+``model.json`` card; see the docs' *Training* page). Each episode's env seed
+and scenario derive from the run's seed and the episode number alone
+(:func:`episode_seed`), so a resumed run meets the same episodes as an
+uninterrupted one.
 """
 
 from __future__ import annotations
@@ -51,11 +29,12 @@ import numpy as np
 import torch
 
 from lapctl import _provenance
-from lapctl._files import atomic_write_file
 from lapctl.errors import CheckpointError, ConfigurationError
 from lapctl.policies.dqn.agent import DQNAgent
 from lapctl.policies.dqn.callbacks import Callback, CallbackList
 from lapctl.policies.dqn.checkpoint import (
+    _atomic_write,
+    _read_bytes,
     load_arrays,
     load_model,
     load_training_state,
@@ -63,7 +42,7 @@ from lapctl.policies.dqn.checkpoint import (
     save_model,
     save_training_state,
 )
-from lapctl.policies.dqn.config import PRESETS, DQNConfig
+from lapctl.policies.dqn.config import PRESETS, DQNConfig, _check_int
 from lapctl.policies.dqn.labels import feature_target, is_hard_start, move_label
 from lapctl.policies.dqn.replay import ReplayBuffer
 from lapctl.task import make_env
@@ -112,8 +91,7 @@ class TrainResult:
         success_rate_100: Success rate over the last 100 episodes.
         mean_return_100: Mean return over the last 100 episodes.
         model_path: The final safetensors model.
-        checkpoint_path: The last checkpoint (``None`` when no
-            :class:`~lapctl.policies.dqn.callbacks.CheckpointCallback` wrote one).
+        checkpoint_path: The last checkpoint (``None`` without a ``CheckpointCallback``).
     """
 
     out_dir: Path
@@ -144,12 +122,6 @@ def episode_seed(seed: int, episode: int) -> tuple[int, int]:
     return int(env_seed), int(draw)
 
 
-def _check_seed(seed: Any) -> int:
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ConfigurationError(f"seed must be an integer >= 0, got {seed!r}")
-    return seed
-
-
 class Trainer:
     """Trains a :class:`DQNAgent` on the lapctl env, with logs and checkpoints.
 
@@ -162,12 +134,8 @@ class Trainer:
         device: ``"cpu"`` or ``"cuda"``.
         env_factory: ``scenario -> env``; defaults to :func:`lapctl.task.make_env`.
         init_from: A model file (or a run's checkpoint) whose network weights
-            the online and target networks start from, instead of a random
-            initialisation: to fine-tune a trained model on a scenario, a
-            kind of start or other settings. Only the weights are taken (the
-            replay buffer, optimiser and counters start fresh; set a small
-            ``epsilon_start``, a lower ``learning_rate``); its path and SHA-256
-            are recorded in ``config.json``, the checkpoint and the model card.
+            both networks start from (to fine-tune it); only the weights are
+            taken, and its path and SHA-256 are recorded.
         git_commit: The commit to record as the code of this call (``None``:
             read HEAD when the trainer is made).
 
@@ -190,10 +158,9 @@ class Trainer:
         git_commit: str | None = None,
     ) -> None:
         self.config = config
-        self.seed = _check_seed(seed)
+        self.seed = _check_int(seed, "seed", 0)
         self.out_dir = Path(out_dir)
         self.device = device
-        #: ``scenario -> env``, as given or :func:`lapctl.task.make_env` of the config.
         self.env_factory: EnvFactory = env_factory or (
             lambda scenario: make_env(
                 self.config.task,
@@ -204,8 +171,6 @@ class Trainer:
             )
         )
         self._envs: dict[str, Any] = {}
-        if init_from is not None and _resuming:
-            raise ConfigurationError("init_from starts a new run; a resumed run has its weights")
         # read (and check) the initial weights before anything is written
         initial = None if init_from is None else self._read_initial_weights(init_from)
         if not _resuming:
@@ -216,7 +181,12 @@ class Trainer:
             # a run stopped before its first checkpoint left only a log: nothing to resume,
             # so it starts over (the stale log would otherwise be appended to)
             (self.out_dir / "log.csv").unlink(missing_ok=True)
-            self._prepare_out_dir()
+        try:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            (self.out_dir / ".write-probe").write_bytes(b"")
+            (self.out_dir / ".write-probe").unlink()
+        except OSError as exc:
+            raise ConfigurationError(f"cannot write to --out {self.out_dir}: {exc}") from exc
         if config.num_threads is not None:
             torch.set_num_threads(config.num_threads)
         torch.manual_seed(self.seed)
@@ -228,22 +198,18 @@ class Trainer:
         self.total_steps = 0
         self.recent_returns: deque[float] = deque(maxlen=100)
         self.recent_successes: deque[bool] = deque(maxlen=100)
-        #: ``(env seed, scenario draw)`` of failed starts, for ``failed_start_replay``.
+        #: ``(env seed, scenario draw)`` of failed starts (``failed_start_replay``).
         self.failed_starts: deque[tuple[int, int]] = deque(maxlen=_MAX_FAILED_STARTS)
         self.replayed_starts = 0
-        #: The commit of the code that runs this call: ``git_commit`` if given (a
-        #: multi-seed run passes the one it started from), else HEAD read now. HEAD can
-        #: move while a long run trains; the card names the code that trained.
+        #: The commit of the code that runs this call (HEAD can move while a run trains).
         self.git_commit = git_commit if git_commit is not None else _provenance.git_commit()
-        #: Every call's commit, ``{"at_episode", "git_commit"}``, the first from the
-        #: start of the run (kept in the checkpoint; a resume adds one when it differs).
+        #: Every call's ``{"at_episode", "git_commit"}`` (a resume adds one when it differs).
         self.code_commits: list[dict[str, Any]] = [{"at_episode": 0, "git_commit": self.git_commit}]
         #: Episodes that began at a hard start (``hard_start_fraction``).
         self.hard_starts = 0
         #: ``{"path", "sha256"}`` of the model the run's weights started from, if any.
         self.init_from: dict[str, str] | None = None
-        #: Settings a ``resume`` changed: ``{"at_episode": E, "changes": {field: [old, new]}}``
-        #: each, oldest first (kept in the checkpoint, written into the card's command).
+        #: ``{"at_episode": E, "changes": {field: [old, new]}}`` per resume that changed settings.
         self.resume_changes: list[dict[str, Any]] = []
         self._replay_file: str | None = None
         if initial is not None:
@@ -267,20 +233,7 @@ class Trainer:
                 f"{self.config.n_actions} on {self.config.image_size}x{self.config.image_size}"
                 f" (task {self.config.task!r})"
             )
-        try:
-            digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
-        except OSError as exc:
-            raise CheckpointError(f"cannot read {path}: {exc}") from exc
-        return net, {"path": str(path), "sha256": digest}
-
-    def _prepare_out_dir(self) -> None:
-        try:
-            self.out_dir.mkdir(parents=True, exist_ok=True)
-            probe = self.out_dir / ".write-probe"
-            probe.write_bytes(b"")
-            probe.unlink()
-        except OSError as exc:
-            raise ConfigurationError(f"cannot write to --out {self.out_dir}: {exc}") from exc
+        return net, {"path": str(path), "sha256": hashlib.sha256(_read_bytes(path)).hexdigest()}
 
     # ---------------------------------------------------------------- resume
     @classmethod
@@ -304,19 +257,13 @@ class Trainer:
                 ``None`` keeps the configured total.
             device: ``"cpu"`` or ``"cuda"``.
             env_factory: As for :class:`Trainer`.
-            failed_start_replay: A new ``DQNConfig.failed_start_replay`` from
-                here on (to fine-tune a run on its failures); ``None`` keeps it.
-            scenario: A new ``DQNConfig.scenario`` from here on (to fine-tune a
-                run on one scenario, as the paper did for B and C); ``None``
-                keeps it. The log's ``scenario`` column shows where it changed.
-            learning_rate: A new ``DQNConfig.learning_rate`` from here on (a
-                lower one to fine-tune a trained run); the optimiser keeps its
-                moment estimates. ``None`` keeps it.
-            epsilon_end: A new ``DQNConfig.epsilon_end``: the exploration rate
-                once the decay is over (at once, when it already is); ``None``
-                keeps it.
-            git_commit: As for :class:`Trainer`; the card's ``git_commits``
-                lists every call's.
+            failed_start_replay: A new value of this field from here on (to
+                fine-tune the run); ``None`` keeps it, as for the next three.
+            scenario: A new ``DQNConfig.scenario``.
+            learning_rate: A new ``DQNConfig.learning_rate`` (the optimiser
+                keeps its moment estimates).
+            epsilon_end: A new ``DQNConfig.epsilon_end``.
+            git_commit: As for :class:`Trainer`.
 
         Raises:
             CheckpointError: When there is no checkpoint or it is unreadable.
@@ -343,7 +290,6 @@ class Trainer:
                 changes[field] = [getattr(config, field), value]
                 config = config.with_overrides(**{field: value})
         trainer = cls(config, out, seed, device, env_factory, _resuming=True, git_commit=git_commit)
-        trainer._prepare_out_dir()
         trainer._restore(state)
         if changes and trainer.episode > 0:  # at episode 0 the run simply starts so
             trainer.resume_changes.append({"at_episode": trainer.episode, "changes": changes})
@@ -393,16 +339,6 @@ class Trainer:
         _write(path, text.getvalue())
 
     # --------------------------------------------------------------- training
-    def _env(self, scenario: str) -> Any:
-        if scenario not in self._envs:
-            self._envs[scenario] = self.env_factory(scenario)
-        return self._envs[scenario]
-
-    def _scenario(self, draw: int) -> str:
-        if self.config.scenario == "mixed":
-            return ("A", "B", "C")[draw % 3]
-        return self.config.scenario
-
     def train(
         self,
         max_total_steps: int | None = None,
@@ -415,18 +351,13 @@ class Trainer:
                 environment steps reach this budget (benchmarks); ``None``: no
                 step budget.
             callbacks: Called at the start, after every episode and at the end
-                (:mod:`lapctl.policies.dqn.callbacks`): checkpoints, snapshots,
-                evaluation, progress. Without a
-                :class:`~lapctl.policies.dqn.callbacks.CheckpointCallback` the
-                run writes no checkpoint and cannot be resumed.
+                (:mod:`lapctl.policies.dqn.callbacks`); without a
+                ``CheckpointCallback`` the run cannot be resumed.
         """
         cfg = self.config
-        if callbacks is None:
-            callback = CallbackList([])
-        elif isinstance(callbacks, Callback):
-            callback = CallbackList([callbacks])
-        else:
-            callback = CallbackList(list(callbacks))
+        callback = CallbackList(
+            [callbacks] if isinstance(callbacks, Callback) else list(callbacks or [])
+        )
         t0 = time.perf_counter()
         log_path = self.out_dir / "log.csv"
         new_log = not log_path.exists()
@@ -502,8 +433,10 @@ class Trainer:
             env_seed, draw = self.failed_starts.popleft()
             self.replayed_starts += 1
             replayed = True
-        scenario = self._scenario(draw)
-        env = self._env(scenario)
+        scenario = ("A", "B", "C")[draw % 3] if cfg.scenario == "mixed" else cfg.scenario
+        if scenario not in self._envs:
+            self._envs[scenario] = self.env_factory(scenario)
+        env = self._envs[scenario]
         t_start = time.perf_counter()
         # the env is reseeded by each reset, so drawing this before the reset changes nothing
         # but saves the uniform start's reset where a hard one replaces it
@@ -713,10 +646,7 @@ class Trainer:
 
 def _write(path: Path, text: str) -> None:
     """Write ``text`` to ``path`` whole or not at all (CheckpointError when it cannot)."""
-    try:
-        atomic_write_file(path, lambda fh: fh.write(text.encode()))
-    except OSError as exc:
-        raise CheckpointError(f"cannot write {path}: {exc}") from exc
+    _atomic_write(path, lambda fh: fh.write(text.encode()))
 
 
 def read_log(path: str | os.PathLike[str]) -> list[dict[str, str]]:
