@@ -27,7 +27,6 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "model",
         nargs="?",
-        default=None,
         help="a .safetensors model or a training checkpoint (default: the shipped model)",
     )
     p.add_argument("--out", default="dqn.onnx", help="the .onnx file to write (default dqn.onnx)")

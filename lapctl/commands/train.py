@@ -39,33 +39,25 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--episodes",
         type=int,
-        default=None,
         help="training episodes (default: the preset's); with --resume, the new total",
     )
-    p.add_argument(
-        "--seed", type=int, default=None, help="the run's one seed (default 0); not with --seeds"
-    )
+    p.add_argument("--seed", type=int, help="the run's one seed (default 0); not with --seeds")
     p.add_argument(
         "--seeds",
-        default=None,
         metavar="LIST",
         help="train one run per seed in --out/seed_<s>/, in parallel: 1,2,3 or 1-3",
     )
     p.add_argument(
         "--backend",
         choices=("local", "ray"),
-        default=None,
         help="with --seeds: local process pool (default) or one Ray task per seed",
     )
     p.add_argument(
         "--workers",
         type=int,
-        default=None,
         help="with --seeds: parallel seeds (default min(seeds, CPU count))",
     )
-    p.add_argument(
-        "--address", default=None, help="with --backend ray: address of a running Ray cluster"
-    )
+    p.add_argument("--address", help="with --backend ray: address of a running Ray cluster")
     p.add_argument(
         "--out",
         default="runs/dqn",
@@ -79,19 +71,15 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--scenario",
         choices=SCENARIOS,
-        default=None,
         help="A, B, C, or mixed (one drawn per episode); default A; with --resume, the "
         "scenario from here on",
     )
     p.add_argument("--task", choices=TASKS, default="recover", help="recover (default) or track")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="default cpu")
-    p.add_argument(
-        "--max-steps", type=int, default=None, help="episode step limit (default: the env's)"
-    )
+    p.add_argument("--max-steps", type=int, help="episode step limit (default: the env's)")
     p.add_argument(
         "--threads",
         type=int,
-        default=None,
         help="torch threads (default: torch's; with --seeds: 1 per worker)",
     )
     p.add_argument(
@@ -104,14 +92,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--snapshot-every",
         type=int,
-        default=None,
         metavar="N",
         help="also keep the weights every N episodes in snapshots/ (default: none)",
     )
     p.add_argument(
         "--eval-every",
         type=int,
-        default=None,
         metavar="N",
         help="every N episodes, play --eval-episodes greedy episodes and append the success "
         "rate to eval.csv (default: never)",
@@ -126,7 +112,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--failed-start-replay",
         type=float,
-        default=None,
         metavar="P",
         help="probability that an episode restarts from a failed start (default: the "
         "preset's); with --resume, from here on",
@@ -134,14 +119,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--hard-starts",
         type=float,
-        default=None,
         metavar="P",
         help="probability that an episode starts with a large marker near the border "
         "(default: the preset's); not with --resume",
     )
     p.add_argument(
         "--init-from",
-        default=None,
         metavar="MODEL",
         help="start the networks from this model's weights (.safetensors or checkpoint.pt); "
         "not with --resume or --seeds",
@@ -149,14 +132,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--learning-rate",
         type=float,
-        default=None,
         metavar="LR",
         help="the optimiser's learning rate (default: the preset's); with --resume, from here on",
     )
     p.add_argument(
         "--epsilon-end",
         type=float,
-        default=None,
         metavar="EPS",
         help="exploration rate once its decay is over (default: the preset's); with --resume, "
         "from here on",
@@ -164,7 +145,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--precision",
         choices=("fp32", "bf16"),
-        default=None,
         help="the update's network passes in float32 or bfloat16 mixed precision (default: "
         "the preset's); not with --resume",
     )

@@ -15,55 +15,20 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-__all__ = [
-    "DQNConfig",
-    "PRESETS",
-    "QMoveNetwork",
-    "NetworkOutput",
-    "ReplayBuffer",
-    "ReplayBatch",
-    "DQNAgent",
-    "UpdateStats",
-    "Trainer",
-    "TrainResult",
-    "Callback",
-    "CheckpointCallback",
-    "EvalCallback",
-    "TensorBoardCallback",
-    "DQNController",
-    "DQNDecision",
-    "save_model",
-    "load_model",
-    "save_training_state",
-    "load_training_state",
-    "plot_training_curves",
-    "load_training_log",
-]
-
-_WHERE: dict[str, str] = {
-    "DQNConfig": "config",
-    "PRESETS": "config",
-    "QMoveNetwork": "network",
-    "NetworkOutput": "network",
-    "ReplayBuffer": "replay",
-    "ReplayBatch": "replay",
-    "DQNAgent": "agent",
-    "UpdateStats": "agent",
-    "Trainer": "trainer",
-    "TrainResult": "trainer",
-    "Callback": "callbacks",
-    "CheckpointCallback": "callbacks",
-    "EvalCallback": "callbacks",
-    "TensorBoardCallback": "callbacks",
-    "DQNController": "policy",
-    "DQNDecision": "policy",
-    "save_model": "checkpoint",
-    "load_model": "checkpoint",
-    "save_training_state": "checkpoint",
-    "load_training_state": "checkpoint",
-    "plot_training_curves": "curves",
-    "load_training_log": "curves",
+#: The public names of each sub-module.
+_EXPORTS: dict[str, tuple[str, ...]] = {
+    "config": ("DQNConfig", "PRESETS"),
+    "network": ("QMoveNetwork", "NetworkOutput"),
+    "replay": ("ReplayBuffer", "ReplayBatch"),
+    "agent": ("DQNAgent", "UpdateStats"),
+    "trainer": ("Trainer", "TrainResult"),
+    "callbacks": ("Callback", "CheckpointCallback", "EvalCallback", "TensorBoardCallback"),
+    "policy": ("DQNController", "DQNDecision"),
+    "checkpoint": ("save_model", "load_model", "save_training_state", "load_training_state"),
+    "curves": ("plot_training_curves", "load_training_log"),
 }
+_WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
+__all__ = list(_WHERE)
 
 
 def __getattr__(name: str) -> Any:

@@ -142,11 +142,7 @@ class DQNConfig:
         _check_choice(self.optimizer, OPTIMIZERS, "optimizer")
         _check_choice(self.loss, LOSSES, "loss")
         _check_choice(self.precision, PRECISIONS, "precision")
-        _check_int(self.image_size, "image_size", 32, high=MAX_IMAGE_SIZE)
-        if self.image_size % 32:
-            raise ConfigurationError(
-                f"image_size must be a multiple of 32 (five 2x2 poolings), got {self.image_size}"
-            )
+        _check_image_size(self.image_size)
         if self.max_steps is not None:
             _check_int(self.max_steps, "max_steps", 1)
         _check_int(self.episodes, "episodes", 1)
@@ -246,11 +242,8 @@ class DQNConfig:
     def from_dict(cls, data: dict[str, Any]) -> DQNConfig:
         """Inverse of :meth:`to_dict`; also reads the configs of earlier versions.
 
-        Fields that earlier versions had are dropped: ``checkpoint_every``,
-        ``checkpoint_replay``, ``snapshot_every`` and ``tensorboard`` (now
-        :mod:`~lapctl.policies.dqn.callbacks` settings; they never changed what
-        a run learned), and ``prioritized_replay`` with its ``priority_*``
-        settings when it is off (the prioritised replay buffer was removed).
+        Their retired fields (now callback settings, or prioritised replay when
+        off) are dropped.
 
         Raises:
             ConfigurationError: When ``data`` is not a mapping of known fields,
@@ -296,6 +289,15 @@ def _check_int(value: Any, name: str, low: int, high: int | None = None) -> int:
     ):
         bounds = f">= {low}" if high is None else f"in [{low}, {high}]"
         raise ConfigurationError(f"{name} must be an integer {bounds}, got {value!r}")
+    return int(value)
+
+
+def _check_image_size(value: Any) -> int:
+    _check_int(value, "image_size", 32, high=MAX_IMAGE_SIZE)
+    if value % 32:
+        raise ConfigurationError(
+            f"image_size must be a multiple of 32 (five 2x2 poolings), got {value}"
+        )
     return int(value)
 
 

@@ -1,15 +1,9 @@
 """Move labels for the supervised move head, from the simulator's ground truth.
 
-The label is the threshold decision of :func:`lapctl.decision.decide` applied
-to the ground-truth features in ``info`` (an oracle estimate, used for
-training only), with ``moving=True``: label 1 (*move*) while any feature is
-outside the tolerance box, 0 (*no move*) inside it. ``moving=True`` makes the
-label a function of the frame alone, which is what a per-frame classifier
-can learn; the hysteresis of the decision module (start only beyond the
-wider thresholds) is left to the controller that uses the move head. The box
-is the env's own (``info["target_features"]``, ``info["tolerance"]``), the
-decision module's defaults when ``info`` lacks them; without features the
-label falls back to ``info["in_tolerance"]``.
+The label is :func:`lapctl.decision.decide` on the ground-truth features in
+``info`` (training only) with ``moving=True``: 1 (*move*) while any feature is
+outside the env's tolerance box (the decision module's defaults when ``info``
+lacks it), else 0; without features, ``info["in_tolerance"]`` decides.
 
 >>> move_label({"features": [0.0, 0.0, 0.15]}), move_label({"features": [0.5, 0.0, 0.15]})
 (0, 1)
@@ -89,11 +83,8 @@ HARD_START_BORDER = 0.85
 def is_hard_start(info: Mapping[str, Any]) -> bool:
     """Whether a start is hard: a large marker near the border of the view.
 
-    True when the size is above the target by more than ``HARD_START_SIZE``
-    (70 %) of the default failure box's half-width on size and the x or the y
-    error is above ``HARD_START_BORDER`` (85 %) of its half-width, in the
-    scale of :func:`feature_target`. From such starts some actions take the
-    marker out of the box at once (``DQNConfig.hard_start_fraction``).
+    True when, in the scale of :func:`feature_target`, the size error is above
+    ``HARD_START_SIZE`` and the x or the y error above ``HARD_START_BORDER``.
 
     >>> is_hard_start({"features": [0.1, 0.8, 0.23]}), is_hard_start({"features": [0.1, 0.8, 0.15]})
     (True, False)

@@ -7,13 +7,9 @@ conv 3×3 (padding 1) → max-pool 2×2 → ReLU with 16, 16, 32, 32, 64 filters
 128×128×3 → 4×4×64 = 1024 features; the Q head is 1024 → 256 → ``n_actions``
 and the move head 1024 → 128 → 2 (logits of *no move* and *move*).
 
-The layers use torch's ``channels_last`` memory format: a ``(B, H, W, 3)``
-uint8 tensor permuted to ``(B, 3, H, W)`` already *is* a channels-last tensor,
-so no copy is made before the first convolution.
-
-This is the one form of the network: training, acting in torch and the ONNX
-export (:func:`~lapctl.policies.dqn.export.to_onnx`) all run
-:meth:`QMoveNetwork.forward`.
+The layers use torch's ``channels_last`` memory format, which a permuted
+``(B, H, W, 3)`` frame already is. Training, acting and the ONNX export all
+run :meth:`QMoveNetwork.forward`.
 
 >>> import torch
 >>> net = QMoveNetwork(n_actions=6)
@@ -32,7 +28,7 @@ import torch
 from torch import nn
 
 from lapctl.errors import ConfigurationError
-from lapctl.policies.dqn.config import MAX_IMAGE_SIZE
+from lapctl.policies.dqn.config import _check_image_size, _check_int
 
 __all__ = [
     "QMoveNetwork",
@@ -80,23 +76,8 @@ class QMoveNetwork(nn.Module):
 
     def __init__(self, n_actions: int = 6, image_size: int = 128) -> None:
         super().__init__()
-        if (
-            isinstance(n_actions, bool)
-            or not isinstance(n_actions, int)
-            or not 1 <= n_actions <= 64
-        ):
-            raise ConfigurationError(f"n_actions must be an integer in [1, 64], got {n_actions!r}")
-        if (
-            isinstance(image_size, bool)
-            or not isinstance(image_size, int)
-            or not 32 <= image_size <= MAX_IMAGE_SIZE
-            or image_size % 32
-        ):
-            raise ConfigurationError(
-                f"image_size must be a multiple of 32 in [32, {MAX_IMAGE_SIZE}], got {image_size!r}"
-            )
-        self.n_actions = n_actions
-        self.image_size = image_size
+        self.n_actions = _check_int(n_actions, "n_actions", 1, high=64)
+        self.image_size = _check_image_size(image_size)
         blocks: list[nn.Module] = []
         in_ch = 3
         for out_ch in TRUNK_CHANNELS:

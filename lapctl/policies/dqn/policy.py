@@ -55,9 +55,7 @@ DEFAULT_MODEL_PATH: Path = (
 #: Shipped models fine-tuned for one scenario, by scenario (cards
 #: ``dqn_recover_<scenario>.json`` beside them).
 FINE_TUNED_MODEL_PATHS: dict[str, Path] = {
-    "A": DEFAULT_MODEL_PATH.with_name("dqn_recover_A.safetensors"),
-    "B": DEFAULT_MODEL_PATH.with_name("dqn_recover_B.safetensors"),
-    "C": DEFAULT_MODEL_PATH.with_name("dqn_recover_C.safetensors"),
+    s: DEFAULT_MODEL_PATH.with_name(f"dqn_recover_{s}.safetensors") for s in "ABC"
 }
 
 

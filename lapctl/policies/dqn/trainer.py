@@ -105,6 +105,13 @@ class TrainResult:
     checkpoint_path: Path | None
 
 
+#: The settings a resume may change, and their ``lapctl train`` flags.
+_RESUME_FLAGS = {
+    "scenario": "--scenario",
+    "failed_start_replay": "--failed-start-replay",
+    "learning_rate": "--learning-rate",
+    "epsilon_end": "--epsilon-end",
+}
 #: Failed starts kept for ``DQNConfig.failed_start_replay``.
 _MAX_FAILED_STARTS = 512
 #: Resets tried for one hard start (``DQNConfig.hard_start_fraction``).
@@ -160,7 +167,6 @@ class Trainer:
         self.config = config
         self.seed = _check_int(seed, "seed", 0)
         self.out_dir = Path(out_dir)
-        self.device = device
         self.env_factory: EnvFactory = env_factory or (
             lambda scenario: make_env(
                 self.config.task,
@@ -280,11 +286,8 @@ class Trainer:
         if episodes is not None:
             config = config.with_overrides(episodes=episodes)
         changes: dict[str, list[Any]] = {}
-        for field, value in (
-            ("scenario", scenario),
-            ("failed_start_replay", failed_start_replay),
-            ("learning_rate", learning_rate),
-            ("epsilon_end", epsilon_end),
+        for field, value in zip(
+            _RESUME_FLAGS, (scenario, failed_start_replay, learning_rate, epsilon_end), strict=True
         ):
             if value is not None and value != getattr(config, field):
                 changes[field] = [getattr(config, field), value]
@@ -330,8 +333,7 @@ class Trainer:
         path = self.out_dir / "log.csv"
         if not path.exists():
             return
-        with path.open(newline="") as fh:
-            rows = [r for r in csv.DictReader(fh) if int(r["episode"]) <= episodes]
+        rows = [r for r in read_log(path) if int(r["episode"]) <= episodes]
         text = io.StringIO()
         writer = csv.DictWriter(text, fieldnames=LOG_COLUMNS, lineterminator="\n")
         writer.writeheader()
@@ -403,10 +405,8 @@ class Trainer:
     def _hard_start(self, env: Any) -> tuple[int, np.ndarray, dict[str, Any]]:
         """Reset ``env`` with seeds of this episode's own stream until the start is hard.
 
-        The seeds come from the run's seed and the episode number only, so a
-        resumed run meets the same starts. Gives up (keeping the last, uniform
-        start, with a warning) after ``_HARD_START_TRIES`` resets: at about 5 %
-        hard starts per reset (recovery in A), a chance of 0.95⁴⁰⁰ ≈ 10⁻⁹.
+        Gives up (keeping the last start, with a warning) after
+        ``_HARD_START_TRIES`` resets: at about 5 % hard starts, a chance of 10⁻⁹.
         """
         rng = np.random.default_rng([self.seed, self.episode, 0x4A2D])
         for _ in range(_HARD_START_TRIES):
@@ -548,7 +548,6 @@ class Trainer:
             "updates": str(self.agent.updates),
         }
         path = self.out_dir / "snapshots" / f"ep{self.episode}.safetensors"
-        path.parent.mkdir(exist_ok=True)
         return save_model(path, self.agent.online, self.config, meta)
 
     def save_final_model(self, wall_s: float) -> Path:
@@ -589,31 +588,21 @@ class Trainer:
         return path
 
     def _command(self) -> str:
-        """The ``lapctl train`` lines of this run's configuration.
+        """The ``lapctl train`` lines that rebuild this run: its start, then one per resume change.
 
         Fields that differ from the preset are written as their flags, or as
-        ``--set FIELD=VALUE`` where they have none, so that the line rebuilds
-        the same configuration. A run whose scenario, failed-start replay,
-        learning rate or final ε changed on a resume gets the first line with
-        the settings it started with, then one ``lapctl train --resume`` line
-        per change.
+        ``--set FIELD=VALUE`` where they have none.
         """
         start = self.config
         for change in reversed(self.resume_changes):
             start = start.with_overrides(**{f: old for f, (old, _) in change["changes"].items()})
         ends = [int(c["at_episode"]) for c in self.resume_changes] + [self.config.episodes]
         lines = [self._start_command(start.with_overrides(episodes=ends[0]))]
-        flags = {
-            "scenario": "--scenario",
-            "failed_start_replay": "--failed-start-replay",
-            "learning_rate": "--learning-rate",
-            "epsilon_end": "--epsilon-end",
-        }
         for change, end in zip(self.resume_changes, ends[1:], strict=True):
             words = ["lapctl", "train", "--resume", "--out", str(self.out_dir)]
             words += ["--episodes", str(end)]
             for field, (_, new) in change["changes"].items():
-                words += [flags[field], str(new)]
+                words += [_RESUME_FLAGS[field], str(new)]
             lines.append(shlex.join(words))
         return "; then ".join(lines)
 
