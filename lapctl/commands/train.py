@@ -357,11 +357,11 @@ def _callbacks(args: argparse.Namespace) -> list[Callback]:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``lapctl train``; returns the exit status (0 on success)."""
-    if args.episodes is not None and args.episodes < 1:
-        raise ConfigurationError(f"--episodes must be >= 1, got {args.episodes}")
     if args.seed is not None and args.seeds is not None:
         raise ConfigurationError("--seed and --seeds are exclusive: pass one of them")
     for flag, value, low in (
+        ("--episodes", args.episodes, 1),
+        ("--seed", args.seed, 0),
         ("--checkpoint-every", args.checkpoint_every, 1),
         ("--snapshot-every", args.snapshot_every, 0),
         ("--eval-every", args.eval_every, 1),
@@ -390,9 +390,6 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigurationError(
             "--precision cannot change on --resume: the run keeps the precision it was started with"
         )
-    seed = 0 if args.seed is None else args.seed
-    if seed < 0:
-        raise ConfigurationError(f"--seed must be >= 0, got {seed}")
     out = Path(args.out)
     _check_out(out)
     if args.seeds is not None:
@@ -412,7 +409,7 @@ def run(args: argparse.Namespace) -> int:
         )
     else:
         trainer = Trainer(
-            _config(args), out, seed=seed, device=args.device, init_from=args.init_from
+            _config(args), out, seed=args.seed or 0, device=args.device, init_from=args.init_from
         )
     result = trainer.train(callbacks=callbacks)
     print(

@@ -1,8 +1,12 @@
+import warnings
+
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
-from lapctl.errors import ConfigurationError
+from lapctl.errors import CheckpointError, ConfigurationError
+from lapctl.policies.dqn import agent as agent_mod
 from lapctl.policies.dqn.agent import DQNAgent, resolve_device
 from lapctl.policies.dqn.config import DQNConfig
 from lapctl.policies.dqn.replay import ReplayBuffer
@@ -160,14 +164,6 @@ def test_config_presets_and_validation():
 
 def test_move_head_loss_includes_the_final_frames_only_seen_as_next_observations():
     """Recovery: every first observation says "move"; only final frames say "no move"."""
-    import numpy as np
-    import torch
-    import torch.nn.functional as F
-
-    from lapctl.policies.dqn.agent import DQNAgent
-    from lapctl.policies.dqn.config import DQNConfig
-    from lapctl.policies.dqn.replay import ReplayBuffer
-
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
     size = 32
@@ -286,8 +282,6 @@ def test_feature_head_learns_the_stored_features_and_round_trips():
     assert without.feature_head is None and np.isnan(without.update(batch).feature_loss)
     state = agent.state_dict()
     del state["feature_head"]
-    from lapctl.errors import CheckpointError
-
     with pytest.raises(CheckpointError):
         twin.load_state_dict(state)
 
@@ -310,10 +304,6 @@ def test_without_the_move_loss_the_next_frames_get_no_online_pass():
 
 
 def test_bf16_on_a_cpu_that_emulates_it_is_warned_about(monkeypatch):
-    import warnings
-
-    from lapctl.policies.dqn import agent as agent_mod
-
     # hardware bfloat16 is AVX-512 BF16 or AMX; AVX-512 alone (Skylake) still emulates it
     native = agent_mod.bf16_is_native("cpu")
     assert native == (torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())

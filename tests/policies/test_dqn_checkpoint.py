@@ -5,8 +5,9 @@ import zipfile
 import numpy as np
 import pytest
 import torch
+from safetensors.torch import save_file
 
-from lapctl.errors import CheckpointError
+from lapctl.errors import CheckpointError, ConfigurationError
 from lapctl.policies.dqn.checkpoint import (
     _atomic_write,
     load_arrays,
@@ -100,8 +101,6 @@ def test_other_architecture_is_refused(tmp_path):
     with pytest.raises(CheckpointError, match="architecture"):
         load_model(tmp_path / "lie.safetensors")
     # a safetensors file of some other network
-    from safetensors.torch import save_file
-
     save_file(
         {"w": torch.zeros(3)},
         str(tmp_path / "other.safetensors"),
@@ -166,16 +165,12 @@ def test_atomic_write_keeps_old_file_on_failure(tmp_path):
 
 
 def _umask() -> int:
-    import os
-
     umask = os.umask(0)
     os.umask(umask)
     return umask
 
 
 def test_weights_that_are_not_finite_floats_are_refused(tmp_path):
-    from safetensors.torch import save_file
-
     net = QMoveNetwork()
     good = save_model(tmp_path / "good.safetensors", net, DQNConfig.from_preset("paper"))
     meta = load_model(good).metadata
@@ -194,10 +189,6 @@ def test_weights_that_are_not_finite_floats_are_refused(tmp_path):
 
 
 def test_a_stored_config_that_contradicts_the_network_is_refused(tmp_path):
-    from safetensors.torch import save_file
-
-    from lapctl.errors import ConfigurationError
-
     track = DQNConfig.from_preset("paper", task="track")
     with pytest.raises(ConfigurationError, match="contradicts the network"):
         save_model(tmp_path / "m.safetensors", QMoveNetwork(n_actions=6), track)
@@ -213,16 +204,12 @@ def test_a_stored_config_that_contradicts_the_network_is_refused(tmp_path):
 
 
 def test_a_bad_device_is_a_configuration_error(tmp_path):
-    from lapctl.errors import ConfigurationError
-
     path = save_model(tmp_path / "m.safetensors", QMoveNetwork(), DQNConfig.from_preset("paper"))
     with pytest.raises(ConfigurationError, match="device"):
         load_model(path, device="bogus")
 
 
 def test_bad_preset_names_config_keys_and_weight_containers(tmp_path):
-    from lapctl.errors import ConfigurationError
-
     with pytest.raises(ConfigurationError, match="unknown preset"):
         DQNConfig.from_preset(["paper"])
     with pytest.raises(ConfigurationError, match="field names"):

@@ -1,10 +1,15 @@
-import csv
 import json
+import shlex
+import subprocess
+import sys
 
 import pytest
+import torch
 
-from lapctl.cli import main
+from lapctl.cli import _build_parser, main
+from lapctl.commands.train import _config
 from lapctl.policies.dqn.checkpoint import load_training_state
+from lapctl.policies.dqn.trainer import read_log
 
 
 def test_bad_episodes_exit_2_with_one_line(tmp_path, capsys):
@@ -59,21 +64,18 @@ def test_train_tiny_budget_and_resume(tmp_path, capsys):
     assert main(args) == 2  # the folder holds a run: refuse, do not overwrite
     assert "already holds a training run" in capsys.readouterr().err
     assert main(["train", "--resume", "--episodes", "3", "--out", str(out), "--no-progress"]) == 0
-    with open(out / "log.csv", newline="") as fh:
-        assert [r["episode"] for r in csv.DictReader(fh)] == ["1", "2", "3"]
+    assert [r["episode"] for r in read_log(out / "log.csv")] == ["1", "2", "3"]
     # fine-tuning: the scenario may change on --resume, and the record says so
     resume = ["train", "--resume", "--episodes", "4", "--out", str(out), "--no-progress"]
     assert main([*resume, "--scenario", "C"]) == 0
-    with open(out / "log.csv", newline="") as fh:
-        assert [r["scenario"] for r in csv.DictReader(fh)] == ["A", "A", "A", "C"]
+    assert [r["scenario"] for r in read_log(out / "log.csv")] == ["A", "A", "A", "C"]
     command = json.loads((out / "model.json").read_text())["command"]
     assert command.endswith(f"; then lapctl train --resume --out {out} --episodes 4 --scenario C")
     assert "--scenario A" in command.split("; then ")[0]
     # and so may the learning rate and the final epsilon (a lower rate fine-tunes)
     resume = ["train", "--resume", "--episodes", "5", "--out", str(out), "--no-progress"]
     assert main([*resume, "--learning-rate", "1e-4", "--epsilon-end", "0.05"]) == 0
-    with open(out / "log.csv", newline="") as fh:
-        assert [float(r["epsilon"]) for r in csv.DictReader(fh)] == [0.1] * 4 + [0.05]
+    assert [float(r["epsilon"]) for r in read_log(out / "log.csv")] == [0.1] * 4 + [0.05]
     state = load_training_state(out / "checkpoint.pt")
     assert [g["lr"] for g in state["agent"]["optimizer"]["param_groups"]] == [1e-4]
     assert json.loads(state["config"])["learning_rate"] == 1e-4
@@ -96,9 +98,6 @@ def test_train_tiny_budget_and_resume(tmp_path, capsys):
 
 
 def test_command_module_and_presets_do_not_import_torch():
-    import subprocess
-    import sys
-
     code = (
         "import sys, lapctl.commands.train, lapctl.policies.dqn.config, lapctl.policies; "
         "print('torch' in sys.modules)"
@@ -108,8 +107,6 @@ def test_command_module_and_presets_do_not_import_torch():
 
 
 def test_cuda_without_gpu_exit_2(tmp_path, capsys):
-    import torch
-
     if torch.cuda.is_available():
         pytest.skip("a CUDA GPU is present")
     assert main(["train", "--device", "cuda", "--episodes", "1", "--out", str(tmp_path / "r")]) == 2
@@ -119,8 +116,6 @@ def test_cuda_without_gpu_exit_2(tmp_path, capsys):
 
 @pytest.mark.filterwarnings("ignore:precision=.bf16. on a:RuntimeWarning")
 def test_precision_recorded_and_fixed_on_resume_and_callback_flags(tmp_path, capsys):
-    import json
-
     out = tmp_path / "bf16"
     base = ["train", "--episodes", "2", "--max-steps", "3", "--out", str(out), "--no-progress"]
     flags = ["--precision", "bf16", "--threads", "1", "--checkpoint-every", "1"]
@@ -129,8 +124,7 @@ def test_precision_recorded_and_fixed_on_resume_and_callback_flags(tmp_path, cap
     assert cfg["precision"] == "bf16" and "checkpoint_every" not in cfg
     command = json.loads((out / "model.json").read_text())["command"]
     assert "--precision bf16" in command and "--checkpoint-every" not in command  # not learnt
-    with open(out / "eval.csv", newline="") as fh:
-        assert [r["episode"] for r in csv.DictReader(fh)] == ["2"]
+    assert [r["episode"] for r in read_log(out / "eval.csv")] == ["2"]
     assert list((out / "tb").glob("events.*"))
     capsys.readouterr()
     assert main(["train", "--resume", "--out", str(out), "--precision", "fp32"]) == 2
@@ -146,12 +140,6 @@ def test_precision_recorded_and_fixed_on_resume_and_callback_flags(tmp_path, cap
 
 
 def test_set_overrides_any_field_and_the_card_command_rebuilds_the_config(tmp_path, capsys):
-    import json
-    import shlex
-
-    from lapctl.cli import _build_parser
-    from lapctl.commands.train import _config
-
     out = tmp_path / "set"
     args = ["train", "--episodes", "1", "--max-steps", "3", "--out", str(out), "--no-progress",
             "--set", "gamma=0.9", "--set", "train_every=3", "--set", "loss=mse", "--threads", "1"]  # fmt: skip
@@ -175,8 +163,6 @@ def test_set_overrides_any_field_and_the_card_command_rebuilds_the_config(tmp_pa
 
 
 def test_init_from_and_hard_starts_flags(tmp_path, capsys):
-    import json
-
     base = ["train", "--episodes", "1", "--max-steps", "3", "--no-progress", "--threads", "1"]
     assert main([*base, "--out", str(tmp_path / "a")]) == 0
     model = tmp_path / "a" / "model.safetensors"

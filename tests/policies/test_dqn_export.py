@@ -26,6 +26,17 @@ def model(tmp_path):
     return save_model(tmp_path / "m.safetensors", net, DQNConfig(task="track")), net
 
 
+def block_imports(monkeypatch, *names):
+    real_import = builtins.__import__
+
+    def fake_import(name, *args, **kwargs):
+        if name in names:
+            raise ImportError(f"No module named {name!r}")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", fake_import)
+
+
 def frames(n, size=128, seed=0):
     return np.random.default_rng(seed).integers(0, 256, (n, size, size, 3), dtype=np.uint8)
 
@@ -187,14 +198,7 @@ def test_policy_runtime_options_are_checked(model):
 
 def test_a_missing_package_is_a_configuration_error_naming_the_extra(model, monkeypatch):
     path, net = model
-    real_import = builtins.__import__
-
-    def no_onnx(name, *args, **kwargs):
-        if name in ("onnx", "onnxruntime", "onnxscript"):
-            raise ImportError(f"No module named {name!r}")
-        return real_import(name, *args, **kwargs)
-
-    monkeypatch.setattr(builtins, "__import__", no_onnx)
+    block_imports(monkeypatch, "onnx", "onnxruntime", "onnxscript")
     assert not onnx_available()
     with pytest.raises(ConfigurationError, match=r"lapctl\[onnx\]"):
         to_onnx(net)
@@ -221,14 +225,7 @@ def test_lapctl_export_command(model, tmp_path, capsys):
 
 def test_export_without_the_check_needs_no_onnxruntime(model, tmp_path, monkeypatch, capsys):
     path, net = model
-    real_import = builtins.__import__
-
-    def no_ort(name, *args, **kwargs):
-        if name == "onnxruntime":
-            raise ImportError("No module named 'onnxruntime'")
-        return real_import(name, *args, **kwargs)
-
-    monkeypatch.setattr(builtins, "__import__", no_ort)
+    block_imports(monkeypatch, "onnxruntime")
     out = tmp_path / "m.onnx"
     assert cli.main(["export", str(path), "--out", str(out), "--no-check"]) == 0
     assert "q (B, 7)" in capsys.readouterr().out

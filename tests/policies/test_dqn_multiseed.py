@@ -1,16 +1,18 @@
 """Multi-seed training: ``lapctl train --seeds`` on the process pool and on Ray."""
 
-import csv
 import json
 import sys
 
 import numpy as np
 import pytest
+from safetensors.numpy import load_file
 
+from lapctl import _provenance
 from lapctl.cli import main
 from lapctl.errors import CheckpointError, ConfigurationError, MissingDependencyError
 from lapctl.policies.dqn.config import DQNConfig
 from lapctl.policies.dqn.multiseed import parse_seeds, seed_dir, train_seeds
+from lapctl.policies.dqn.trainer import read_log
 
 TIMING_COLUMNS = {"steps_per_s", "wall_s"}
 
@@ -32,13 +34,13 @@ def tiny_config(**overrides):
 
 
 def log_without_timing(folder):
-    with open(folder / "log.csv", newline="") as fh:
-        return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in csv.DictReader(fh)]
+    return [
+        {k: v for k, v in r.items() if k not in TIMING_COLUMNS}
+        for r in read_log(folder / "log.csv")
+    ]
 
 
 def weights(folder):
-    from safetensors.numpy import load_file
-
     return load_file(str(folder / "model.safetensors"))
 
 
@@ -107,8 +109,7 @@ def test_cli_resume_every_seed_folder(tmp_path, capsys):
     assert "already holds a training run" in capsys.readouterr().err
     assert main([*base, "--seeds", "1,2", "--resume", "--episodes", "3", "--workers", "1"]) == 0
     for seed in (1, 2):
-        with open(seed_dir(out, seed) / "log.csv", newline="") as fh:
-            assert [r["episode"] for r in csv.DictReader(fh)] == ["1", "2", "3"]
+        assert [r["episode"] for r in read_log(seed_dir(out, seed) / "log.csv")] == ["1", "2", "3"]
     summary = json.loads((out / "summary.json").read_text())
     assert [r["episodes"] for r in summary["runs"]] == [3, 3]
     assert summary["preset"] == "paper" and "--resume" in summary["command"]
@@ -158,8 +159,6 @@ def test_bad_api_arguments():
 
 
 def test_every_seed_card_names_the_commit_the_multi_seed_run_started_from(tmp_path, monkeypatch):
-    from lapctl import _provenance
-
     # HEAD when the multi-seed run starts, then as a seed's trainer would read it later
     # (a commit made while the seeds train)
     heads = iter(["c" * 40])

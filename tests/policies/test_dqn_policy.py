@@ -1,9 +1,13 @@
+import warnings
+
 import numpy as np
 import pytest
 import torch
 
-from lapctl.errors import CheckpointError, VisionError
+from lapctl.errors import ActionError, CheckpointError, ConfigurationError, VisionError
+from lapctl.kinematics.arm import LaparoscopeArm
 from lapctl.policies import make_policy
+from lapctl.policies.dqn import agent as agent_mod
 from lapctl.policies.dqn.checkpoint import save_model, save_training_state
 from lapctl.policies.dqn.config import DQNConfig
 from lapctl.policies.dqn.network import QMoveNetwork
@@ -82,8 +86,6 @@ def _policy_preferring(tmp_path, order):
 
 
 def test_blocked_actions_at_joint_limits_and_after_a_refused_motion(tmp_path):
-    from lapctl.kinematics.arm import LaparoscopeArm
-
     arm = LaparoscopeArm()
     policy = _policy_preferring(tmp_path, [5, 4, 0, 1, 2, 3])  # prefers joint8-
     f = frames(1)[0]
@@ -112,8 +114,6 @@ def test_blocked_actions_at_joint_limits_and_after_a_refused_motion(tmp_path):
 
 
 def test_blocked_actions_refuse_bad_q_and_options(tmp_path, model_path):
-    from lapctl.errors import ConfigurationError
-
     policy = DQNController(model_path[0])
     for bad in ([0.0, 0.0], [0.0, np.nan, 0.0, 0.05]):
         with pytest.raises(ConfigurationError, match="info\\['q'\\]"):
@@ -126,8 +126,6 @@ def test_blocked_actions_refuse_bad_q_and_options(tmp_path, model_path):
 
 def test_a_revisited_state_tries_the_next_best_action(tmp_path):
     """joint6+ then joint6- would cycle forever in a static scene; the revisit breaks it."""
-    from lapctl.kinematics.arm import LaparoscopeArm
-
     policy = _policy_preferring(tmp_path, [2, 3, 0, 1, 4, 5])
     arm = LaparoscopeArm()
     f0, f1 = frames(2)
@@ -145,8 +143,6 @@ def test_a_revisited_state_tries_the_next_best_action(tmp_path):
     assert policy.act(f0, {"q": q0}) == 2
     off = DQNController(policy.model_path, avoid_loops=False, mask_blocked=False)
     assert [off.act(f0, {"q": q0}) for _ in range(3)] == [2, 2, 2]
-    from lapctl.errors import ConfigurationError
-
     with pytest.raises(ConfigurationError, match="avoid_loops"):
         DQNController(policy.model_path, avoid_loops=1)
 
@@ -158,8 +154,6 @@ def test_hold_is_never_treated_as_a_loop(tmp_path):
         net.q_head[-1].weight.zero_()
         net.q_head[-1].bias.copy_(torch.tensor([0.0, 0, 0, 0, 0, 0, 1.0]))
     policy = DQNController(save_model(tmp_path / "hold.safetensors", net, DQNConfig(task="track")))
-    from lapctl.kinematics.arm import LaparoscopeArm
-
     q = LaparoscopeArm().home()
     f = frames(1)[0]
     assert [policy.act(f, {"q": q}) for _ in range(4)] == [6, 6, 6, 6]
@@ -167,8 +161,6 @@ def test_hold_is_never_treated_as_a_loop(tmp_path):
 
 @pytest.mark.filterwarnings("ignore:precision=.bf16. on a:RuntimeWarning")
 def test_bf16_precision_acts_on_the_same_model_within_a_few_thousandths(model_path):
-    from lapctl.errors import ConfigurationError
-
     path, _ = model_path
     fp32 = make_policy("dqn", model_path=path)
     bf16 = make_policy("dqn", model_path=path, precision="bf16")
@@ -197,10 +189,6 @@ def test_extreme_move_logits_give_probabilities_not_overflow(tmp_path):
 
 
 def test_bf16_acting_on_a_cpu_that_emulates_it_is_warned_about(model_path, monkeypatch):
-    import warnings
-
-    from lapctl.policies.dqn import agent as agent_mod
-
     path, _ = model_path
     monkeypatch.setattr(agent_mod, "bf16_is_native", lambda device="cpu": False)
     with pytest.warns(RuntimeWarning, match="acting runs several times slower") as w:
@@ -216,8 +204,6 @@ def test_bf16_acting_on_a_cpu_that_emulates_it_is_warned_about(model_path, monke
 
 
 def test_bad_blocked_actions_and_info_are_lapctl_errors(model_path):
-    from lapctl.errors import ActionError, ConfigurationError
-
     path, _ = model_path
     policy = make_policy("dqn", model_path=path)
     frame = frames(1)[0]
@@ -233,8 +219,6 @@ def test_bad_blocked_actions_and_info_are_lapctl_errors(model_path):
 
 
 def test_unknown_policy_options_and_names_are_configuration_errors():
-    from lapctl.errors import ConfigurationError
-
     for name, kwargs in (
         ("random", {"bogus": 1}),
         ("dqn", {"bogus": 1}),

@@ -1,6 +1,5 @@
 """The network and the trainer give what the code before the rewrite gave (tests/policies/data)."""
 
-import csv
 import hashlib
 import json
 from pathlib import Path
@@ -14,7 +13,7 @@ import lapctl
 from lapctl.policies.dqn.callbacks import CheckpointCallback
 from lapctl.policies.dqn.checkpoint import load_model
 from lapctl.policies.dqn.config import DQNConfig
-from lapctl.policies.dqn.trainer import Trainer
+from lapctl.policies.dqn.trainer import Trainer, read_log
 
 DATA = Path(__file__).parent / "data"
 MODELS = Path(lapctl.__file__).parent / "assets" / "models"
@@ -73,11 +72,6 @@ TIMING = {"steps_per_s", "wall_s"}
 EPISODES = ("episode", "scenario", "steps", "total_steps", "return", "success")
 
 
-def read(path: Path) -> list[dict[str, str]]:
-    with path.open(newline="") as fh:
-        return list(csv.DictReader(fh))
-
-
 def weights_sha256(path: Path) -> str:
     sd = load_model(path).network.state_dict()
     h = hashlib.sha256()
@@ -105,9 +99,9 @@ def test_a_seed_trains_as_before(tmp_path, preset):
         Trainer(cfg, tmp_path, seed=7).train(callbacks=[CheckpointCallback(every=2)])
     finally:
         torch.set_num_threads(threads)
-    got = read(tmp_path / "log.csv")
-    want = read(DATA / LOGS[preset])
-    cached = read(DATA / f"dqn_log_{preset}.csv")
+    got = read_log(tmp_path / "log.csv")
+    want = read_log(DATA / LOGS[preset])
+    cached = read_log(DATA / f"dqn_log_{preset}.csv")
     assert len(got) == len(want) == len(cached) == 3
     for g, w, c in zip(got, want, cached, strict=True):
         assert {k: v for k, v in g.items() if k not in TIMING} == {

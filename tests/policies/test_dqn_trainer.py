@@ -1,4 +1,4 @@
-import csv
+import hashlib
 import json
 
 import gymnasium
@@ -6,7 +6,10 @@ import numpy as np
 import pytest
 import torch
 from gymnasium import spaces
+from safetensors import safe_open
+from safetensors.torch import load_file, save_file
 
+from lapctl import _provenance
 from lapctl.errors import CheckpointError, ConfigurationError
 from lapctl.policies.dqn.callbacks import (
     EVAL_COLUMNS,
@@ -16,10 +19,11 @@ from lapctl.policies.dqn.callbacks import (
     EvalCallback,
     TensorBoardCallback,
 )
-from lapctl.policies.dqn.checkpoint import load_model, load_training_state
+from lapctl.policies.dqn.checkpoint import load_model, load_training_state, save_training_state
 from lapctl.policies.dqn.config import DQNConfig
 from lapctl.policies.dqn.curves import load_training_log, plot_training_curves
-from lapctl.policies.dqn.trainer import Trainer
+from lapctl.policies.dqn.labels import is_hard_start
+from lapctl.policies.dqn.trainer import Trainer, episode_seed, read_log
 
 
 class BlobEnv(gymnasium.Env):
@@ -100,11 +104,6 @@ def blob_factory(scenario):
     return BlobEnv(scenario)
 
 
-def rows(path):
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
-
-
 DETERMINISTIC = (
     "episode",
     "scenario",
@@ -128,7 +127,7 @@ def test_training_is_deterministic_and_resume_continues_exactly(tmp_path):
     resumed = Trainer.resume(tmp_path / "part", episodes=6, env_factory=blob_factory)
     assert resumed.episode == 4
     resumed.train(callbacks=ck())
-    a, b = rows(tmp_path / "full" / "log.csv"), rows(tmp_path / "part" / "log.csv")
+    a, b = read_log(tmp_path / "full" / "log.csv"), read_log(tmp_path / "part" / "log.csv")
     assert [r["episode"] for r in b] == [str(i) for i in range(1, 7)]  # appended, no duplicates
     for ra, rb in zip(a, b, strict=True):
         assert {k: ra[k] for k in DETERMINISTIC} == {k: rb[k] for k in DETERMINISTIC}
@@ -154,9 +153,9 @@ def test_resume_drops_rows_logged_after_the_checkpoint(tmp_path):
     state = load_training_state(other / "checkpoint.pt")
     assert state["counters"]["episode"] == 4
     trainer = Trainer.resume(other, episodes=5, env_factory=blob_factory)
-    assert [r["episode"] for r in rows(other / "log.csv")] == ["1", "2", "3", "4"]
+    assert [r["episode"] for r in read_log(other / "log.csv")] == ["1", "2", "3", "4"]
     trainer.train(callbacks=ck())
-    a, b = rows(out / "log.csv"), rows(other / "log.csv")
+    a, b = read_log(out / "log.csv"), read_log(other / "log.csv")
     assert [r["return"] for r in a] == [r["return"] for r in b]
 
 
@@ -165,7 +164,7 @@ def test_mixed_scenarios_replay_policy_and_refusals(tmp_path):
     Trainer(cfg, tmp_path / "m", seed=1, env_factory=blob_factory).train(
         callbacks=ck(3, replay=False)
     )
-    log = rows(tmp_path / "m" / "log.csv")
+    log = read_log(tmp_path / "m" / "log.csv")
     assert {r["scenario"] for r in log} == {"A", "B", "C"}
     assert not list((tmp_path / "m").glob("replay-*.npz"))
     with pytest.raises(Exception, match="already holds a training run"):
@@ -235,7 +234,7 @@ def test_smoke_on_the_real_env_with_resume(tmp_path):
     second = resumed.train(callbacks=ck())
     assert second.episodes == 3 and second.total_steps > first.total_steps
     assert second.updates > first.updates
-    log = rows(out / "log.csv")
+    log = read_log(out / "log.csv")
     assert [r["episode"] for r in log] == ["1", "2", "3"]
     assert all(1 <= int(r["steps"]) <= 6 for r in log)
     assert load_model(out / "model.safetensors").network.n_actions == 6
@@ -247,7 +246,7 @@ def test_run_stopped_before_its_first_checkpoint_can_start_over(tmp_path):
     (out / "log.csv").write_text("episode\n1\n")  # what an interrupted first episode leaves
     cfg = tiny(episodes=2)
     Trainer(cfg, out, seed=0, env_factory=blob_factory).train(callbacks=ck())
-    assert len(rows(out / "log.csv")) == 2
+    assert len(read_log(out / "log.csv")) == 2
 
 
 class SeedRecordingBlobEnv(BlobEnv):
@@ -261,14 +260,12 @@ class SeedRecordingBlobEnv(BlobEnv):
 
 
 def test_failed_starts_are_replayed_and_resume_stays_exact(tmp_path):
-    from lapctl.policies.dqn.trainer import episode_seed
-
     cfg = tiny(episodes=12, failed_start_replay=0.5, epsilon_end=1.0, epsilon_start=1.0)
     SeedRecordingBlobEnv.seeds = []
     full = Trainer(cfg, tmp_path / "full", seed=1, env_factory=SeedRecordingBlobEnv)
     full.train(callbacks=ck())
     seen = list(SeedRecordingBlobEnv.seeds)
-    log = rows(tmp_path / "full" / "log.csv")
+    log = read_log(tmp_path / "full" / "log.csv")
     replayed = [i for i, s in enumerate(seen) if s != episode_seed(1, i)[0]]
     assert replayed and full.replayed_starts == len(replayed)
     for i in replayed:  # a replayed start is the seed of an earlier episode that failed
@@ -287,7 +284,7 @@ def test_failed_starts_are_replayed_and_resume_stays_exact(tmp_path):
         callbacks=ck()
     )
     assert SeedRecordingBlobEnv.seeds == seen
-    b = rows(tmp_path / "part" / "log.csv")
+    b = read_log(tmp_path / "part" / "log.csv")
     assert [{k: r[k] for k in DETERMINISTIC} for r in log] == [
         {k: r[k] for k in DETERMINISTIC} for r in b
     ]
@@ -313,7 +310,7 @@ def test_resume_can_fine_tune_on_another_scenario(tmp_path):
     tuned = Trainer.resume(tmp_path / "r", episodes=6, env_factory=blob_factory, scenario="C")
     assert tuned.config.scenario == "C"
     tuned.train(callbacks=ck())
-    log = rows(tmp_path / "r" / "log.csv")
+    log = read_log(tmp_path / "r" / "log.csv")
     assert [r["scenario"] for r in log][3:] == ["C", "C", "C"]
     assert {r["scenario"] for r in log[:3]} != {"C"}  # drawn per episode before
     with pytest.raises(ConfigurationError, match="scenario"):
@@ -434,9 +431,6 @@ class BorderBlobEnv(BlobEnv):
 
 
 def test_hard_starts_draw_large_markers_near_the_border_and_resume_exactly(tmp_path):
-    from lapctl.policies.dqn.labels import is_hard_start
-    from lapctl.policies.dqn.trainer import episode_seed
-
     cfg = tiny(episodes=16, hard_start_fraction=0.5)
     BorderBlobEnv.starts = []
     full = Trainer(cfg, tmp_path / "full", seed=4, env_factory=BorderBlobEnv)
@@ -482,10 +476,6 @@ def test_hard_starts_draw_large_markers_near_the_border_and_resume_exactly(tmp_p
 
 
 def test_init_from_starts_the_networks_from_a_model_and_records_it(tmp_path):
-    import hashlib
-
-    from lapctl.errors import CheckpointError
-
     Trainer(tiny(episodes=3), tmp_path / "base", seed=1, env_factory=blob_factory).train(
         callbacks=ck()
     )
@@ -534,8 +524,6 @@ def test_init_from_starts_the_networks_from_a_model_and_records_it(tmp_path):
 
 
 def test_the_card_names_the_commit_the_run_started_from(tmp_path, monkeypatch):
-    from lapctl import _provenance
-
     monkeypatch.setattr(_provenance, "git_commit", lambda: "a" * 40)
     trainer = Trainer(tiny(episodes=2), tmp_path / "c", seed=0, env_factory=blob_factory)
     # HEAD moves while the run trains (a commit made beside a long run)
@@ -561,9 +549,6 @@ def test_the_card_names_the_commit_the_run_started_from(tmp_path, monkeypatch):
         "git_commit": "b" * 40,
     }
     # a checkpoint whose commit list is not a list of records is a damaged checkpoint
-    from lapctl.errors import CheckpointError
-    from lapctl.policies.dqn.checkpoint import save_training_state
-
     state = load_training_state(tmp_path / "c" / "checkpoint.pt")
     for bad in ('["abc"]', '{"git_commit": "abc"}'):
         save_training_state(tmp_path / "c" / "checkpoint.pt", {**state, "code_commits": bad})
@@ -615,9 +600,9 @@ def test_evaluation_writes_eval_csv_and_changes_nothing_the_run_learns(tmp_path)
     ev = EvalCallback(every=3, episodes=4)
     evaluated = Trainer(tiny(), tmp_path / "eval", seed=5, env_factory=blob_factory)
     evaluated.train(callbacks=[CheckpointCallback(2), ev])
-    a, b = rows(tmp_path / "plain" / "log.csv"), rows(tmp_path / "eval" / "log.csv")
+    a, b = read_log(tmp_path / "plain" / "log.csv"), read_log(tmp_path / "eval" / "log.csv")
     assert [[r[k] for k in DETERMINISTIC] for r in a] == [[r[k] for k in DETERMINISTIC] for r in b]
-    evals = rows(tmp_path / "eval" / "eval.csv")
+    evals = read_log(tmp_path / "eval" / "eval.csv")
     assert list(evals[0]) == list(EVAL_COLUMNS)
     assert [r["episode"] for r in evals] == ["3", "6"]
     assert all(r["episodes"] == "4" and 0.0 <= float(r["success_rate"]) <= 1.0 for r in evals)
@@ -654,9 +639,6 @@ def test_configs_of_earlier_versions_load_and_refuse_removed_features(tmp_path):
     # a model file whose stored config asks for prioritised replay is refused as such
     Trainer(tiny(episodes=1), tmp_path / "r", seed=0, env_factory=blob_factory).train()
     model = tmp_path / "r" / "model.safetensors"
-    from safetensors import safe_open
-    from safetensors.torch import load_file, save_file
-
     with safe_open(str(model), "pt") as fh:
         meta = dict(fh.metadata())
     cfg = json.loads(meta["config"])

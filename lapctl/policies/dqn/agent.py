@@ -38,7 +38,6 @@ class UpdateStats:
         move_loss: Cross-entropy of the move head.
         mean_q: Mean Q value of the taken actions.
         move_accuracy: Share of the batch whose move decision matches its label.
-        grad_norm: Global gradient norm before clipping.
         target_synced: Whether the target network was copied after this update.
         feature_loss: Squared error of the feature head (NaN without one, or
             when the batch has no known features).
@@ -49,7 +48,6 @@ class UpdateStats:
     move_loss: float
     mean_q: float
     move_accuracy: float
-    grad_norm: float
     target_synced: bool
     feature_loss: float = math.nan
 
@@ -267,11 +265,6 @@ class DQNAgent:
         total = td + cfg.move_loss_weight * move if cfg.move_loss_weight > 0 else td
         self._last_feature_loss = math.nan
         if feature_pred is not None:
-            if batch.features is None:
-                raise ConfigurationError(
-                    "feature_loss_weight > 0 needs batches with features (ReplayBuffer "
-                    "stores them when start_episode/add are given features)"
-                )
             target = torch.from_numpy(batch.features).to(self.device)
             known = torch.isfinite(target)
             if bool(known.any()):
@@ -289,7 +282,7 @@ class DQNAgent:
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
         max_norm = self.config.max_grad_norm
-        grad_norm = torch.nn.utils.clip_grad_norm_(
+        torch.nn.utils.clip_grad_norm_(
             self.online.parameters(), max_norm if max_norm is not None else float("inf")
         )
         self.optimizer.step()
@@ -303,7 +296,6 @@ class DQNAgent:
             move_loss=float(move.detach()),
             mean_q=float(mean_q.detach()),
             move_accuracy=float(move_acc),
-            grad_norm=float(grad_norm),
             target_synced=synced,
             feature_loss=self._last_feature_loss,
         )

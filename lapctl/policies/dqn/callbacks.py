@@ -164,7 +164,9 @@ class EvalCallback(Callback):
         successes, returns = 0, []
         for i in range(self.episodes):
             scenario = scenarios[i % 3] if scenarios else trainer.config.scenario
-            env = self._env(trainer, scenario)
+            if scenario not in self._envs:
+                self._envs[scenario] = (self.env_factory or trainer.env_factory)(scenario)
+            env = self._envs[scenario]
             obs, info = env.reset(seed=self.seed + i)
             total, terminated, truncated, reward = 0.0, False, False, 0.0
             while not (terminated or truncated):
@@ -174,12 +176,6 @@ class EvalCallback(Callback):
             successes += int(bool(info.get("success", terminated and reward > 0)))
             returns.append(total)
         return successes / self.episodes, math.fsum(returns) / self.episodes
-
-    def _env(self, trainer: Trainer, scenario: str) -> Any:
-        if scenario not in self._envs:
-            factory = self.env_factory or trainer.env_factory
-            self._envs[scenario] = factory(scenario)
-        return self._envs[scenario]
 
     def on_episode_end(self, trainer: Trainer, row: dict[str, Any]) -> bool:  # noqa: D102
         if trainer.episode % self.every:

@@ -81,7 +81,6 @@ def _read_bytes(path: str | os.PathLike[str]) -> bytes:
         raise CheckpointError(f"cannot read checkpoint {p}: {exc}") from exc
 
 
-# ------------------------------------------------------------------- models
 def save_model(
     path: str | os.PathLike[str],
     network: QMoveNetwork,
@@ -183,8 +182,6 @@ def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu")
     if not _looks_like_safetensors(data) and (data[:2] == b"PK" or data[:1] == b"\x80"):
         # a torch zip archive or a legacy pickle: the restricted unpickler only
         state = _torch_load(data, source)
-        if state.get("format") != TRAINING_FORMAT:
-            raise CheckpointError(f"{source} is not a lapctl DQN training checkpoint")
         config = _parse_config(state.get("config"), source)
         if config is None:
             raise CheckpointError(f"{source} carries no config")
@@ -232,7 +229,6 @@ def _safetensors_metadata(data: bytes) -> dict[str, str]:
     return {str(k): str(v) for k, v in meta.items()}
 
 
-# ------------------------------------------------------- training checkpoints
 def save_training_state(path: str | os.PathLike[str], state: dict[str, Any]) -> Path:
     """Save a training checkpoint (tensors, numbers, strings) atomically."""
     payload = dict(state, format=TRAINING_FORMAT, version=FORMAT_VERSION)
@@ -254,6 +250,8 @@ def _torch_load(data: bytes, source: str) -> dict[str, Any]:
         raise CheckpointError(f"{source} cannot be read safely: {exc}") from exc
     if not isinstance(state, dict):
         raise CheckpointError(f"{source} does not hold a dictionary")
+    if state.get("format") != TRAINING_FORMAT:
+        raise CheckpointError(f"{source} is not a lapctl DQN training checkpoint")
     return state
 
 
@@ -266,8 +264,6 @@ def load_training_state(path: str | os.PathLike[str]) -> dict[str, Any]:
     """
     source = f"checkpoint {path}"
     state = _torch_load(_read_bytes(path), source)
-    if state.get("format") != TRAINING_FORMAT:
-        raise CheckpointError(f"{source} is not a lapctl DQN training checkpoint")
     if state.get("version") != FORMAT_VERSION:
         raise CheckpointError(
             f"{source} has format version {state.get('version')!r}, expected {FORMAT_VERSION}"
@@ -275,7 +271,6 @@ def load_training_state(path: str | os.PathLike[str]) -> dict[str, Any]:
     return state
 
 
-# ------------------------------------------------------------- numpy arrays
 def save_arrays(path: str | os.PathLike[str], arrays: dict[str, np.ndarray]) -> Path:
     """Save numeric arrays as an uncompressed ``.npz`` file (atomically)."""
     for name, arr in arrays.items():

@@ -1,10 +1,4 @@
-"""The training curves of the paper's Fig. 8, over one or more seeds.
-
-Two panels against the episode number: the success rate over each window of
-100 episodes and the mean episode return over the same windows; with several
-runs (seeds), the mean line and a band of ± one standard deviation (and the
-min–max range, lighter).
-"""
+"""The training curves of the paper's Fig. 8 (success and mean return) over one or more seeds."""
 
 from __future__ import annotations
 
@@ -28,13 +22,11 @@ class TrainingLog:
     """Per-episode columns of one run's ``log.csv``.
 
     Attributes:
-        path: The file read.
         episodes: Episode numbers (1-based).
         returns: Episode returns.
         successes: 1.0 for a successful episode, else 0.0.
     """
 
-    path: Path
     episodes: np.ndarray
     returns: np.ndarray
     successes: np.ndarray
@@ -59,7 +51,7 @@ def load_training_log(path: str | os.PathLike[str]) -> TrainingLog:
         raise ConfigurationError(f"no training log at {p}") from exc
     except (KeyError, ValueError, OSError) as exc:
         raise ConfigurationError(f"{p} is not a lapctl training log: {exc}") from exc
-    return TrainingLog(p, episodes, returns, successes)
+    return TrainingLog(episodes, returns, successes)
 
 
 def windowed(values: np.ndarray, window: int = 100) -> np.ndarray:

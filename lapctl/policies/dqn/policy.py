@@ -314,7 +314,8 @@ class DQNController:
         blocked = self._blocked(q_arr) if self.mask_blocked else ()
         key = None
         if self.avoid_loops:
-            key = (q_arr.tobytes(), self._frame_digest(frame))
+            # Python's hash of the frame bytes: 4x faster than blake2b, enough within an episode
+            key = (q_arr.tobytes(), hash(np.ascontiguousarray(frame).tobytes()))
             tried = self._visited.get(key)
             if tried:
                 blocked = tuple(sorted(set(blocked) | tried))
@@ -338,12 +339,6 @@ class DQNController:
                 f"got {frame.dtype} {frame.shape}"
             )
         return frame
-
-    @staticmethod
-    def _frame_digest(frame: np.ndarray) -> int:
-        # Python's 64-bit hash of the bytes: about 4x faster than blake2b for a
-        # 128 px frame, and it only has to tell this episode's frames apart
-        return hash(np.ascontiguousarray(frame).tobytes())
 
     def should_move(self, observation: np.ndarray) -> bool:
         """The move head's decision for ``observation`` (``True``: move)."""

@@ -64,7 +64,7 @@ class ReplayBatch:
     discounts: np.ndarray
     move_labels: np.ndarray
     next_move_labels: np.ndarray
-    features: np.ndarray | None = None
+    features: np.ndarray
 
 
 class ReplayBuffer:
@@ -107,7 +107,6 @@ class ReplayBuffer:
         self._frames_written = 0  # total frames ever written
         self._open = False  # an episode is running (the newest frame awaits its action)
 
-    # ------------------------------------------------------------------ writing
     def start_episode(
         self, frame: ArrayLike, move_label: int = 0, features: ArrayLike | None = None
     ) -> None:
@@ -177,7 +176,6 @@ class ReplayBuffer:
         self.flags[slot] = 0  # the transition that started here (if any) is gone
         self._frames_written += 1
 
-    # ------------------------------------------------------------------ reading
     def __len__(self) -> int:
         """Number of stored transitions that can be sampled."""
         return int(np.count_nonzero(self.flags & _HAS_TRANSITION))
@@ -244,7 +242,6 @@ class ReplayBuffer:
         discounts = np.where(done, 0.0, discount)
         return returns.astype(np.float32), next_idx, discounts.astype(np.float32)
 
-    # ------------------------------------------------------------ persistence
     def state_dict(self) -> dict[str, Any]:
         """Arrays and counters that :meth:`load_state_dict` restores (numpy only).
 

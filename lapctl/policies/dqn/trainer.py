@@ -241,7 +241,6 @@ class Trainer:
             )
         return net, {"path": str(path), "sha256": hashlib.sha256(_read_bytes(path)).hexdigest()}
 
-    # ---------------------------------------------------------------- resume
     @classmethod
     def resume(
         cls,
@@ -340,7 +339,6 @@ class Trainer:
         writer.writerows(rows)
         _write(path, text.getvalue())
 
-    # --------------------------------------------------------------- training
     def train(
         self,
         max_total_steps: int | None = None,
@@ -438,8 +436,7 @@ class Trainer:
             self._envs[scenario] = self.env_factory(scenario)
         env = self._envs[scenario]
         t_start = time.perf_counter()
-        # the env is reseeded by each reset, so drawing this before the reset changes nothing
-        # but saves the uniform start's reset where a hard one replaces it
+        # drawn before the reset (each reset reseeds the env) to save a replaced uniform reset
         if cfg.hard_start_fraction > 0 and self.rng.random() < cfg.hard_start_fraction:
             if replayed:  # the hard start wins; the replayed start was not played
                 self.replayed_starts -= 1
@@ -507,7 +504,6 @@ class Trainer:
             "wall_s": round(time.perf_counter() - t0, 3),
         }
 
-    # ------------------------------------------------------------ persistence
     def save_checkpoint(self, replay: bool = True) -> Path:
         """Write the checkpoint (and, with ``replay``, the replay file) of now, atomically."""
         replay_file = None
