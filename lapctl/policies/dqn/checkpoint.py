@@ -1,26 +1,20 @@
 """Safe, atomic saving and loading of DQN models and training checkpoints.
 
-Two formats, neither of which can run code when it is read:
-
-* a **model** (what :class:`~lapctl.policies.dqn.policy.DQNController` loads and
-  what ships under ``lapctl/assets/models/``) is a safetensors file: the
-  online network's tensors plus string metadata (format tag, number of
-  actions, image size, the training config as JSON);
-* a **training checkpoint** is a ``torch.save`` archive of tensors, numbers
-  and strings only, read back with ``torch.load(..., weights_only=True)``,
-  whose restricted unpickler refuses any other object; the replay buffer's
-  arrays go beside it in an ``.npz`` file read with ``allow_pickle=False``.
-
-Every file is written to a temporary file in the same folder, flushed to
-disk and renamed over the target, so a crash leaves the previous file whole.
-Anything unreadable (corrupt, truncated, another architecture, a pickle
-payload) raises :class:`~lapctl.errors.CheckpointError`.
+A **model** is a safetensors file (the online network's tensors and string
+metadata); a **training checkpoint** is a ``torch.save`` archive of tensors,
+numbers and strings read back with ``weights_only=True``; replay arrays go in
+an ``.npz`` read with ``allow_pickle=False``. So reading runs no code. Every
+file is written to a temporary file and renamed over the target; anything
+unreadable raises :class:`~lapctl.errors.CheckpointError`.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import os
+import pickle
+import warnings
 import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -68,12 +62,7 @@ class LoadedModel:
 
 
 def _atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], object]) -> Path:
-    """Write a file through ``write(fileobj)`` to a temporary file, then rename it.
-
-    Raises:
-        CheckpointError: When the folder is not writable or ``write`` fails;
-            the target is then untouched and no temporary file is left.
-    """
+    """Write a file through ``write(fileobj)`` atomically (CheckpointError when it cannot)."""
     target = Path(path)
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -92,7 +81,6 @@ def _read_bytes(path: str | os.PathLike[str]) -> bytes:
         raise CheckpointError(f"cannot read checkpoint {p}: {exc}") from exc
 
 
-# ------------------------------------------------------------------- models
 def save_model(
     path: str | os.PathLike[str],
     network: QMoveNetwork,
@@ -107,9 +95,6 @@ def save_model(
         config: Training configuration to store beside the weights.
         metadata: Extra string metadata (e.g. the git commit).
 
-    Returns:
-        The written path.
-
     Raises:
         ConfigurationError: When ``config`` names another action count or
             image size than ``network`` has (the file could not be loaded).
@@ -119,7 +104,6 @@ def save_model(
     mismatch = _config_mismatch(config, network)
     if mismatch:
         raise ConfigurationError(f"the config {mismatch}")
-
     meta = {str(k): str(v) for k, v in (metadata or {}).items()}
     meta.update(
         format=MODEL_FORMAT,
@@ -198,8 +182,6 @@ def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu")
     if not _looks_like_safetensors(data) and (data[:2] == b"PK" or data[:1] == b"\x80"):
         # a torch zip archive or a legacy pickle: the restricted unpickler only
         state = _torch_load(data, source)
-        if state.get("format") != TRAINING_FORMAT:
-            raise CheckpointError(f"{source} is not a lapctl DQN training checkpoint")
         config = _parse_config(state.get("config"), source)
         if config is None:
             raise CheckpointError(f"{source} carries no config")
@@ -247,7 +229,6 @@ def _safetensors_metadata(data: bytes) -> dict[str, str]:
     return {str(k): str(v) for k, v in meta.items()}
 
 
-# ------------------------------------------------------- training checkpoints
 def save_training_state(path: str | os.PathLike[str], state: dict[str, Any]) -> Path:
     """Save a training checkpoint (tensors, numbers, strings) atomically."""
     payload = dict(state, format=TRAINING_FORMAT, version=FORMAT_VERSION)
@@ -255,10 +236,6 @@ def save_training_state(path: str | os.PathLike[str], state: dict[str, Any]) -> 
 
 
 def _torch_load(data: bytes, source: str) -> dict[str, Any]:
-    import io
-    import pickle
-    import warnings
-
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # "unusual pickle protocol" notes
@@ -273,6 +250,8 @@ def _torch_load(data: bytes, source: str) -> dict[str, Any]:
         raise CheckpointError(f"{source} cannot be read safely: {exc}") from exc
     if not isinstance(state, dict):
         raise CheckpointError(f"{source} does not hold a dictionary")
+    if state.get("format") != TRAINING_FORMAT:
+        raise CheckpointError(f"{source} is not a lapctl DQN training checkpoint")
     return state
 
 
@@ -285,8 +264,6 @@ def load_training_state(path: str | os.PathLike[str]) -> dict[str, Any]:
     """
     source = f"checkpoint {path}"
     state = _torch_load(_read_bytes(path), source)
-    if state.get("format") != TRAINING_FORMAT:
-        raise CheckpointError(f"{source} is not a lapctl DQN training checkpoint")
     if state.get("version") != FORMAT_VERSION:
         raise CheckpointError(
             f"{source} has format version {state.get('version')!r}, expected {FORMAT_VERSION}"
@@ -294,7 +271,6 @@ def load_training_state(path: str | os.PathLike[str]) -> dict[str, Any]:
     return state
 
 
-# ------------------------------------------------------------- numpy arrays
 def save_arrays(path: str | os.PathLike[str], arrays: dict[str, np.ndarray]) -> Path:
     """Save numeric arrays as an uncompressed ``.npz`` file (atomically)."""
     for name, arr in arrays.items():

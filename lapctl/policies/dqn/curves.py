@@ -1,10 +1,4 @@
-"""The training curves of the paper's Fig. 8, over one or more seeds.
-
-Two panels against the episode number: the success rate over each window of
-100 episodes and the mean episode return over the same windows; with several
-runs (seeds), the mean line and a band of ± one standard deviation (and the
-min–max range, lighter).
-"""
+"""The training curves of the paper's Fig. 8 (success and mean return) over one or more seeds."""
 
 from __future__ import annotations
 
@@ -18,6 +12,7 @@ import numpy as np
 
 from lapctl._files import atomic_write_file
 from lapctl.errors import ConfigurationError
+from lapctl.policies.dqn.config import _check_int
 
 __all__ = ["TrainingLog", "load_training_log", "windowed", "plot_training_curves"]
 
@@ -27,13 +22,11 @@ class TrainingLog:
     """Per-episode columns of one run's ``log.csv``.
 
     Attributes:
-        path: The file read.
         episodes: Episode numbers (1-based).
         returns: Episode returns.
         successes: 1.0 for a successful episode, else 0.0.
     """
 
-    path: Path
     episodes: np.ndarray
     returns: np.ndarray
     successes: np.ndarray
@@ -58,7 +51,7 @@ def load_training_log(path: str | os.PathLike[str]) -> TrainingLog:
         raise ConfigurationError(f"no training log at {p}") from exc
     except (KeyError, ValueError, OSError) as exc:
         raise ConfigurationError(f"{p} is not a lapctl training log: {exc}") from exc
-    return TrainingLog(p, episodes, returns, successes)
+    return TrainingLog(episodes, returns, successes)
 
 
 def windowed(values: np.ndarray, window: int = 100) -> np.ndarray:
@@ -67,8 +60,7 @@ def windowed(values: np.ndarray, window: int = 100) -> np.ndarray:
     >>> windowed(np.arange(10.0), window=5).tolist()
     [2.0, 7.0]
     """
-    if isinstance(window, bool) or not isinstance(window, int) or window < 1:
-        raise ConfigurationError(f"window must be an integer >= 1, got {window!r}")
+    _check_int(window, "window", 1)
     n = len(values) // window
     return np.asarray(values[: n * window], dtype=np.float64).reshape(n, window).mean(axis=1)
 
