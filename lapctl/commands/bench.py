@@ -1,15 +1,10 @@
 """``lapctl bench``: compare controllers on the benchmark cells and write the results.
 
-``lapctl bench --suite scenarios`` and ``lapctl bench --suite table2`` run the
-paper's scenario table and Table 2 (:mod:`lapctl.evaluation.suite`): every
-controller that runs the task, DQN checkpoints side by side
-(``--dqn-models NAME=PATH,...``) and the shipped fine-tuned models
-(``--dqn-fine-tuned``), with ``suite.json`` and ``suite.md`` beside the usual
-files.
-
-This module drives a run: it journals every finished batch
-(:class:`lapctl.evaluation.journal.RunJournal`), shows the progress, and says
-how to resume a run that was cut off (``--resume``).
+``lapctl bench --suite scenarios|table2`` runs one of the paper's tables
+(:mod:`lapctl.evaluation.suite`) and writes ``suite.json`` and ``suite.md``
+beside the usual files. Every finished batch is journalled
+(:class:`lapctl.evaluation.journal.RunJournal`), so a run that was cut off
+continues with ``--resume``.
 """
 
 from __future__ import annotations
@@ -32,7 +27,6 @@ from lapctl.errors import ConfigurationError
 __all__ = [
     "add_parser",
     "run",
-    "run_journaled",
     "controller_entries",
     "parse_dqn_models",
     "FULL_RECOVER_EPISODES",
@@ -245,6 +239,12 @@ def _episode_counts(args: argparse.Namespace) -> tuple[int, int]:
     return recover_n, track_n
 
 
+def _check_model_file(flag: str, name: str, path: str) -> None:
+    if not Path(path).is_file():
+        what = "is a folder, not a model file" if Path(path).is_dir() else "does not exist"
+        raise ConfigurationError(f"{flag} {name!r} {what}")
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark (or, with ``args.suite``, a suite); returns the exit status."""
     check_seed(args.seed, "--seed", allow_none=False)  # named as the flag the user typed
@@ -268,6 +268,7 @@ def _run_bench(args: argparse.Namespace) -> int:
     from lapctl.evaluation.controllers import (
         CONTROLLERS,
         DEFAULT_CONTROLLERS,
+        dqn_image_size,
         parse_dqn_model,
         supports,
     )
@@ -275,7 +276,7 @@ def _run_bench(args: argparse.Namespace) -> int:
     from lapctl.evaluation.report import markdown_table, write_results
     from lapctl.evaluation.runner import make_batches
     from lapctl.evaluation.summary import summarise
-    from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH
+    from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, shipped_model_path
 
     controllers = list(DEFAULT_CONTROLLERS if args.controllers is None else args.controllers)
     tasks = list(TASKS if args.tasks is None else args.tasks)
@@ -288,8 +289,6 @@ def _run_bench(args: argparse.Namespace) -> int:
     if args.dqn_fine_tuned:
         if dqn_model is not None:
             raise ConfigurationError("--dqn-fine-tuned and --dqn-model are exclusive")
-        from lapctl.policies.dqn.policy import shipped_model_path
-
         dqn_model = {s: str(shipped_model_path(s)) for s in args.scenarios}
     if "dqn" in controllers and dqn_model is None and not DEFAULT_MODEL_PATH.is_file():
         print(
@@ -302,11 +301,10 @@ def _run_bench(args: argparse.Namespace) -> int:
             raise ConfigurationError("no controller left to run")
     per_scenario = dqn_model if isinstance(dqn_model, dict) else {"": dqn_model}
     for scenario, path in per_scenario.items():
-        if path is not None and not Path(path).is_file():
-            name = f"{scenario}={path}" if scenario else path
-            what = "is a folder, not a model file" if Path(path).is_dir() else "does not exist"
-            raise ConfigurationError(f"--dqn-model {name!r} {what}")
-    if isinstance(dqn_model, dict) and "dqn" in controllers:
+        if path is not None:
+            _check_model_file("--dqn-model", f"{scenario}={path}" if scenario else path, path)
+    has_dqn = "dqn" in controllers
+    if isinstance(dqn_model, dict) and has_dqn:
         missing = [s for s in args.scenarios if s not in dqn_model]
         if missing:
             raise ConfigurationError(
@@ -314,16 +312,13 @@ def _run_bench(args: argparse.Namespace) -> int:
                 f"scenario run (A=PATH,B=PATH,C=PATH) or pass --scenarios "
                 f"{','.join(s for s in args.scenarios if s in dqn_model) or 'A'}"
             )
-    if "dqn" in controllers:
-        from lapctl.evaluation.controllers import dqn_image_size
-
-        for path in per_scenario.values():
-            size = dqn_image_size(path)
-            if size != args.image_size:
-                raise ConfigurationError(
-                    f"the DQN model takes {size} px frames but --image-size is "
-                    f"{args.image_size}; pass --image-size {size} or another model"
-                )
+    for path in per_scenario.values() if has_dqn else ():
+        size = dqn_image_size(path)
+        if size != args.image_size:
+            raise ConfigurationError(
+                f"the DQN model takes {size} px frames but --image-size is "
+                f"{args.image_size}; pass --image-size {size} or another model"
+            )
     # cells and batches first: bad names and seeds are refused before --out is made
     cells = [
         c
@@ -340,10 +335,7 @@ def _run_bench(args: argparse.Namespace) -> int:
         args.dqn_precision,
         args.dqn_runtime,
     )
-    out = _out_dir(args.out)
-    total = sum(len(b.seeds) for b in batches)
-    commit = git_commit()  # the code that runs, not whatever HEAD is when it ends
-    dqn_used = dqn_model or (str(DEFAULT_MODEL_PATH) if "dqn" in controllers else None)
+    dqn_used = dqn_model or (str(DEFAULT_MODEL_PATH) if has_dqn else None)
     plan = {
         "run": "lapctl bench",
         "cells": [c.key for c in cells],
@@ -353,34 +345,16 @@ def _run_bench(args: argparse.Namespace) -> int:
         "batch_size": args.batch_size,
         "image_size": args.image_size,
         "dqn_model": dqn_used,
-        "dqn_precision": args.dqn_precision if "dqn" in controllers else None,
+        "dqn_precision": args.dqn_precision if has_dqn else None,
         # only where it is not torch: journals written before the option resume as they were
-        **(
-            {"dqn_runtime": args.dqn_runtime}
-            if "dqn" in controllers and args.dqn_runtime != "torch"
-            else {}
-        ),
-        "dqn_model_sha256": model_digests(dqn_used) if "dqn" in controllers else {},
+        **({"dqn_runtime": args.dqn_runtime} if has_dqn and args.dqn_runtime != "torch" else {}),
+        "dqn_model_sha256": model_digests(dqn_used) if has_dqn else {},
     }
-    per_batch, journal = run_journaled(
-        batches,
-        [BatchKey.of(b) for b in batches],
-        out,
-        plan,
-        resume=args.resume,
-        segment={"commit": commit, "command": _command(args), "machine": machine_info()},
-        backend=args.backend,
-        workers=args.workers,
-        address=args.address,
-        desc="lapctl bench",
-        quiet=args.quiet,
+    keys = [BatchKey.of(b) for b in batches]
+    out, grouped, journal, timing = _run_journaled(
+        args, batches, keys, [b.cell for b in batches], plan, "lapctl bench"
     )
-    timing = journal.record_meta()  # command, commit, wall_s (and a resumed run's starts)
-    wall_s = timing["wall_s"]
-    by_cell: dict[Any, list[Any]] = {c: [] for c in cells}
-    for b, res in zip(batches, per_batch, strict=True):
-        by_cell[b.cell].extend(res)
-    summaries = [summarise(c, by_cell[c], args.image_size) for c in cells]
+    summaries = [summarise(c, grouped[c], args.image_size) for c in cells]
     meta = {
         "command": timing["command"],
         "commit": timing["commit"],
@@ -392,14 +366,15 @@ def _run_bench(args: argparse.Namespace) -> int:
         "track_episodes": track_n,
         **{k: v for k, v in timing.items() if k not in ("command", "commit")},
         "dqn_model": dqn_used,
-        "dqn_precision": args.dqn_precision if "dqn" in controllers else None,
-        "dqn_runtime": args.dqn_runtime if "dqn" in controllers else None,
+        "dqn_precision": args.dqn_precision if has_dqn else None,
+        "dqn_runtime": args.dqn_runtime if has_dqn else None,
     }
     write_results(summaries, out, meta, plots=not args.no_plots)
     journal.finish()
     print(markdown_table(summaries))
     print(
-        f"{total} episodes in {wall_s:.1f} s ({args.backend}, {args.workers} workers); results in {out}/"
+        f"{sum(len(b.seeds) for b in batches)} episodes in {timing['wall_s']:.1f} s "
+        f"({args.backend}, {args.workers} workers); results in {out}/"
     )
     return 0
 
@@ -459,28 +434,24 @@ def controller_entries(
             entries.append(Entry(c, c))
         elif dqn_models is not None:
             for name, path in dqn_models.items():
-                if not Path(path).is_file():
-                    raise ConfigurationError(f"--dqn-models {name}={path!r} does not exist")
+                _check_model_file("--dqn-models", f"{name}={path}", path)
                 entries.append(Entry(f"dqn-{name}", "dqn", str(path)))
         elif dqn_model is not None:
-            paths = dqn_model.values() if isinstance(dqn_model, dict) else [dqn_model]
-            for path in paths:
-                if not Path(path).is_file():
-                    raise ConfigurationError(f"--dqn-model {path!r} does not exist")
+            for path in dqn_model.values() if isinstance(dqn_model, dict) else [dqn_model]:
+                _check_model_file("--dqn-model", path, path)
             entries.append(Entry("dqn", "dqn", dqn_model))
-        elif DEFAULT_MODEL_PATH.is_file():
-            if dqn_image_size() == image_size:
-                entries.append(Entry("dqn", "dqn", None))
-            else:
-                print(
-                    f"note: the shipped DQN takes {dqn_image_size()} px frames, not {image_size}; "
-                    "the dqn controller is skipped",
-                    file=sys.stderr,
-                )
-        else:
+        elif not DEFAULT_MODEL_PATH.is_file():
             print(
                 f"note: no shipped DQN model at {DEFAULT_MODEL_PATH}; the dqn controller is "
                 "skipped (pass --dqn-model or --dqn-models)",
+                file=sys.stderr,
+            )
+        elif dqn_image_size() == image_size:
+            entries.append(Entry("dqn", "dqn", None))
+        else:
+            print(
+                f"note: the shipped DQN takes {dqn_image_size()} px frames, not {image_size}; "
+                "the dqn controller is skipped",
                 file=sys.stderr,
             )
         if c == "dqn" and fine_tuned_scenarios is not None:
@@ -510,6 +481,7 @@ def _fine_tuned_entry(scenarios: Sequence[str], image_size: int) -> Any:
 
 
 def _run_suite(args: argparse.Namespace) -> int:
+    from lapctl._files import atomic_write_text
     from lapctl.evaluation.cells import make_cells
     from lapctl.evaluation.controllers import parse_dqn_model
     from lapctl.evaluation.journal import BatchKey, model_digests
@@ -532,17 +504,15 @@ def _run_suite(args: argparse.Namespace) -> int:
     )
     recover_n, track_n = _episode_counts(args)
     episodes = recover_n if suite.task == "recover" else track_n
-    dqn_model = None if args.dqn_model is None else parse_dqn_model(args.dqn_model)
-    dqn_models = None if args.dqn_models is None else parse_dqn_models(args.dqn_models)
     entries = controller_entries(
         suite.task,
         args.controllers,
-        dqn_model,
-        dqn_models,
+        None if args.dqn_model is None else parse_dqn_model(args.dqn_model),
+        None if args.dqn_models is None else parse_dqn_models(args.dqn_models),
         args.image_size,
         list(args.scenarios) if args.dqn_fine_tuned else None,
     )
-    labelled: list[tuple[str, Any]] = []  # (label, cell) of each batch
+    groups: list[tuple[str, Any]] = []  # (label, cell) of each batch
     batches: list[Any] = []
     for entry in entries:
         cells = make_cells([entry.controller], [suite.task], list(args.scenarios), trajectories)
@@ -556,16 +526,14 @@ def _run_suite(args: argparse.Namespace) -> int:
             args.dqn_precision,
             args.dqn_runtime,
         ):
-            labelled.append((entry.label, b.cell))
+            groups.append((entry.label, b.cell))
             batches.append(dataclasses.replace(b, index=len(batches)))
-    out = _out_dir(args.out)
-    total = sum(len(b.seeds) for b in batches)
-    commit = git_commit()  # the code that runs, not whatever HEAD is when it ends
     has_dqn = any(e.controller == "dqn" for e in entries)
+    columns = [dataclasses.asdict(e) for e in entries]
     plan = {
         "suite": suite.name,
         "task": suite.task,
-        "controllers": [dataclasses.asdict(e) for e in entries],
+        "controllers": columns,
         "scenarios": list(args.scenarios),
         "trajectories": trajectories,
         "episodes_per_cell": episodes,
@@ -586,23 +554,8 @@ def _run_suite(args: argparse.Namespace) -> int:
         ),
         **({"dqn_runtime": args.dqn_runtime} if has_dqn and args.dqn_runtime != "torch" else {}),
     }
-    per_batch, journal = run_journaled(
-        batches,
-        [BatchKey.of(b, label) for b, (label, _) in zip(batches, labelled, strict=True)],
-        out,
-        plan,
-        resume=args.resume,
-        segment={"commit": commit, "command": _command(args), "machine": machine_info()},
-        backend=args.backend,
-        workers=args.workers,
-        address=args.address,
-        desc=suite.name,
-        quiet=args.quiet,
-    )
-    timing = journal.record_meta()  # command, commit, wall_s (and a resumed run's starts)
-    grouped: dict[tuple[str, Any], list[Any]] = {}
-    for pair, results in zip(labelled, per_batch, strict=True):
-        grouped.setdefault(pair, []).extend(results)
+    keys = [BatchKey.of(b, label) for b, (label, _) in zip(batches, groups, strict=True)]
+    out, grouped, journal, timing = _run_journaled(args, batches, keys, groups, plan, suite.name)
     summaries, rows = suite_results(list(grouped), grouped, args.image_size)
     meta = {
         "suite": suite.name,
@@ -614,20 +567,18 @@ def _run_suite(args: argparse.Namespace) -> int:
         "workers": args.workers,
         "episodes_per_cell": episodes,
         "image_size": args.image_size,
-        "controllers": [dataclasses.asdict(e) for e in entries],
+        "controllers": columns,
         **{k: v for k, v in timing.items() if k not in ("command", "commit")},
     }
     write_results(summaries, out, meta, plots=not args.no_plots)
     table = suite_table(rows)
-    from lapctl._files import atomic_write_text
-
     atomic_write_text(out / "suite.json", json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n")
     atomic_write_text(out / "suite.md", suite_markdown(suite.name, meta, table))
     journal.finish()
     print(table)
     print(
-        f"{total} episodes in {timing['wall_s']:.1f} s ({args.backend}, {args.workers} workers); "
-        f"{out}/"
+        f"{sum(len(b.seeds) for b in batches)} episodes in {timing['wall_s']:.1f} s "
+        f"({args.backend}, {args.workers} workers); {out}/"
     )
     return 0
 
@@ -635,42 +586,24 @@ def _run_suite(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------- the run's driver
 
 
-def run_journaled(
+def _run_journaled(
+    args: argparse.Namespace,
     batches: Sequence[Any],
     keys: Sequence[Any],
-    out: str | os.PathLike[str],
+    groups: Sequence[Any],
     plan: Mapping[str, Any],
-    *,
-    resume: bool,
-    segment: Mapping[str, Any],
-    backend: str = "local",
-    workers: int = 2,
-    address: str | None = None,
-    desc: str = "episodes",
-    quiet: bool = False,
-) -> tuple[list[list[Any]], Any]:
-    """Run ``batches`` (:func:`~lapctl.evaluation.runner.run_cells`), journalled in ``out``.
+    desc: str,
+) -> tuple[Path, dict[Any, list[Any]], Any, dict[str, Any]]:
+    """Play ``batches`` journalled in ``--out``, skipping those a ``--resume`` finds done.
 
-    Batches already in the journal (``resume``) are not played again. Returns
-    every batch's results, in order, and the journal, still open and holding
-    the folder's lock: write the records, then call its ``finish()``.
-
-    Args:
-        batches: From :func:`~lapctl.evaluation.runner.make_batches`, indexed 0..n-1.
-        keys: One :class:`~lapctl.evaluation.journal.BatchKey` per batch.
-        out: The output folder (it must exist), where the journal lives.
-        plan: The run's settings (:meth:`~lapctl.evaluation.journal.RunJournal.open`).
-        resume: Continue the journal in ``out`` (``--resume``).
-        segment: What to record of this start (commit, command, ...).
-        backend: ``"local"`` or ``"ray"``.
-        workers: Processes, or Ray CPUs.
-        address: A running Ray cluster.
-        desc: The progress bar's label.
-        quiet: No progress bar.
+    Returns the output folder, the episodes of each group (in the order the
+    groups first appear in ``groups``, one per batch), the journal (still
+    open and holding the folder's lock: write the records, then call its
+    ``finish()``) and its :meth:`~lapctl.evaluation.journal.RunJournal.record_meta`.
 
     Raises:
-        ConfigurationError: For a journal that cannot be continued (the
-            message names ``--resume`` where it helps).
+        ConfigurationError: For a journal that cannot be continued (naming
+            ``--resume`` where it helps).
         KeyboardInterrupt: Ctrl-C, after a line on stderr that says how to
             resume; the finished batches stay in the journal.
     """
@@ -684,12 +617,12 @@ def run_journaled(
     )
     from lapctl.evaluation.runner import run_cells
 
-    if len(keys) != len(batches):
-        raise ConfigurationError(f"{len(keys)} keys for {len(batches)} batches")
+    out = _out_dir(args.out)
+    segment = {"commit": git_commit(), "command": _command(args), "machine": machine_info()}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ResumeCommitWarning)
         try:
-            journal = RunJournal.open(out, plan, keys, resume=resume, segment=segment)
+            journal = RunJournal.open(out, plan, keys, resume=args.resume, segment=segment)
         except UnfinishedRunError as exc:
             raise ConfigurationError(
                 f"{exc.path.parent} holds an unfinished run ({exc.saved} of its batches are in "
@@ -703,7 +636,7 @@ def run_journaled(
             print(f"warning: {w.message}", file=sys.stderr)
         else:
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    if resume and not journal.done:
+    if args.resume and not journal.done:
         print(f"note: no saved batch in {out}; --resume starts the run", file=sys.stderr)
     per_batch = [journal.done.get(i, []) for i in range(len(batches))]
     todo = [i for i in range(len(batches)) if i not in journal.done]
@@ -723,13 +656,18 @@ def run_journaled(
     try:
         if todo:
             with tqdm(
-                total=total, initial=ahead, unit="ep", desc=desc, disable=quiet, file=sys.stderr
+                total=total,
+                initial=ahead,
+                unit="ep",
+                desc=desc,
+                disable=args.quiet,
+                file=sys.stderr,
             ) as bar:
                 run_cells(
                     [dataclasses.replace(batches[i], index=k) for k, i in enumerate(todo)],
-                    backend=backend,
-                    workers=workers,
-                    address=address,
+                    backend=args.backend,
+                    workers=args.workers,
+                    address=args.address,
                     progress=bar.update,
                     on_batch=finished,
                 )
@@ -744,4 +682,7 @@ def run_journaled(
     except BaseException:
         journal.close()
         raise
-    return per_batch, journal
+    grouped: dict[Any, list[Any]] = {}
+    for group, results in zip(groups, per_batch, strict=True):
+        grouped.setdefault(group, []).extend(results)
+    return out, grouped, journal, journal.record_meta()
