@@ -23,7 +23,6 @@ __all__ = [
     "new_file_mode",
     "atomic_path",
     "atomic_write_file",
-    "atomic_write_bytes",
     "atomic_write_text",
 ]
 
@@ -51,13 +50,11 @@ def new_file_mode() -> int:
 def atomic_path(path: str | os.PathLike[str], suffix: str = ".tmp") -> Iterator[Path]:
     """Yield a temporary path to write ``path`` through; it becomes ``path`` when the block ends.
 
-    For writers that take a file name (video and image writers). The
-    temporary file lies in the target's folder and its name ends with
-    ``suffix`` (writers that pick a format by the name need the right one).
-    When the block ends without an exception the file gets the usual mode, is
-    synced to disk and renamed over ``path``; on any exception it is removed,
-    ``path`` is untouched and the exception is raised again. The folder must
-    exist.
+    For writers that take a file name (video and image writers; ``suffix``
+    ends the temporary name, for those that pick a format by it). Without an
+    exception the file gets the usual mode, is synced and renamed over
+    ``path``; on any exception it is removed and ``path`` is untouched. The
+    folder must exist.
 
     >>> import tempfile, pathlib
     >>> d = pathlib.Path(tempfile.mkdtemp())
@@ -92,10 +89,6 @@ def atomic_write_file(
 ) -> Path:
     """Write ``path`` through ``write(fileobj)``, whole or not at all (:func:`atomic_path`).
 
-    ``suffix`` ends the temporary file's name (some writers pick a format by
-    it). On any exception, ``OSError`` included, the temporary file is
-    removed, ``path`` is untouched and the exception is raised again.
-
     >>> import tempfile, pathlib
     >>> d = pathlib.Path(tempfile.mkdtemp())
     >>> atomic_write_file(d / "a.txt", lambda fh: fh.write(b"hi")).read_bytes()
@@ -108,11 +101,6 @@ def atomic_write_file(
     return Path(path)
 
 
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
-    """Write ``data`` to ``path`` whole or not at all (:func:`atomic_write_file`)."""
-    return atomic_write_file(path, lambda fh: fh.write(data))
-
-
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` whole or not at all (:func:`atomic_write_file`)."""
-    return atomic_write_bytes(path, text.encode("utf-8"))
+    return atomic_write_file(path, lambda fh: fh.write(text.encode("utf-8")))

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -85,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     import imageio.v3 as iio
 
     import lapctl  # noqa: F401
-    from lapctl.evaluation.controllers import CONTROLLERS, build_controller, supports
+    from lapctl.evaluation.controllers import build_controller
     from lapctl.evaluation.episode import policy_seed
     from lapctl.task import make_env
 
@@ -93,18 +92,11 @@ def run(args: argparse.Namespace) -> int:
     suffix = out.suffix.lower()
     if suffix not in (".gif", ".mp4"):
         raise ConfigurationError(f"--out must end in .gif or .mp4, got {out.name!r}")
-    if args.controller not in CONTROLLERS:
-        raise ConfigurationError(
-            f"unknown controller {args.controller!r}; allowed: {', '.join(CONTROLLERS)}"
-        )
-    if not supports(args.controller, args.task):
-        raise ConfigurationError(
-            f"controller {args.controller!r} does not run the {args.task!r} task"
-        )
     if args.scale < 1 or args.fps <= 0:
         raise ConfigurationError("--scale must be >= 1 and --fps > 0")
     if not out.parent.exists() or not os.access(out.parent, os.W_OK):
         raise ConfigurationError(f"cannot write to {str(out.parent)!r}")
+    # build_controller refuses an unknown controller, or one that does not run the task
     policy, mode = build_controller(
         args.controller, args.task, args.scenario, dqn_model=args.dqn_model
     )
@@ -136,8 +128,5 @@ def run(args: argparse.Namespace) -> int:
                 writer.write(cv2.cvtColor(fr, cv2.COLOR_RGB2BGR))
             writer.release()
     ok = info.get("success")
-    print(
-        f"{args.controller} {args.task} {args.scenario}: {step} steps, success={ok}; wrote {out}",
-        file=sys.stdout,
-    )
+    print(f"{args.controller} {args.task} {args.scenario}: {step} steps, success={ok}; wrote {out}")
     return 0

@@ -1,27 +1,12 @@
 """Run independent work items on a local process pool or on Ray: the one home of both back-ends.
 
-The benchmark runner (:func:`lapctl.evaluation.runner.run_cells`) and
-multi-seed training share :func:`run_tasks`:
-
-``"local"``
-    A ``spawn`` :class:`~concurrent.futures.ProcessPoolExecutor` of ``workers``
-    processes. Each worker ends when the process that started it dies (Linux,
-    even by SIGKILL) and runs with one torch / OpenMP thread: the workers are
-    the parallelism. ``workers=1`` runs the items one after the other in this
-    process, with nothing started.
-``"ray"``
-    One Ray task per item (``num_cpus=1``, no retries), in a local Ray with
-    ``workers`` CPUs unless ``address`` names a running cluster
-    (:func:`lapctl.evaluation.ray_session.ray_session`).
-
-A :class:`~lapctl.errors.LapctlError` raised by ``fn`` in a worker reaches the
-caller as itself (not wrapped in a remote traceback). A worker that dies
-without an exception (killed by a signal, e.g. by the out-of-memory killer)
-raises a :class:`~lapctl.errors.LapctlError` that names the items that were
-running and are lost.
-
-This module imports neither torch nor ray; the workers import torch, and ray
-is imported when the Ray back-end is asked for.
+``"local"`` is a ``spawn`` process pool of ``workers`` processes, each with one
+torch / OpenMP thread and ended when its parent dies (``workers=1`` runs the
+items in this process); ``"ray"`` runs one Ray task per item (``num_cpus=1``,
+no retries; :func:`lapctl.evaluation.ray_session.ray_session`). A
+:class:`~lapctl.errors.LapctlError` raised in a worker reaches the caller as
+itself; a worker killed by a signal raises :class:`WorkerLostError`. This
+module imports neither torch nor ray (docs: "Scaling out with Ray").
 
 >>> run_tasks(abs, [-2, 3, -1])
 [2, 3, 1]
@@ -67,10 +52,7 @@ class WorkerLostError(LapctlError):
 
 
 def _die_with_parent() -> None:
-    """Linux: end this worker when the process that started it dies (even by SIGKILL).
-
-    Without it, a pool worker whose parent was killed waits for work forever.
-    """
+    """Linux: end this worker when the process that started it dies (even by SIGKILL)."""
     if not sys.platform.startswith("linux"):
         return
     import ctypes

@@ -1,33 +1,14 @@
 """A journal of finished batches, so that a long benchmark run survives a cut-off.
 
-A paper-scale run (5000 recovery or 500 tracking episodes per cell) takes
-hours on a small machine. While it runs, every finished batch is appended to
-``partial.jsonl`` in the output folder (one JSON line, flushed and synced), so
-a run that is stopped (Ctrl-C, a lost session, a reboot) loses at most the
-batches in flight. Open the journal again with ``resume=True`` and only the
-missing batches play; the records at the end are the same as those of one
-uninterrupted run, because every batch plays its own seeds in its own env.
-When the run completes, the journal is removed.
-
-The first line holds the plan (the settings, the digest of every model file
-and of every batch); a resume with other settings or other models is
-refused, so two runs are never mixed, and one run holds a lock on its output
-folder, so two processes never write one journal. Each later start adds a
-``segment`` line (commit, command, start time): the final record lists them,
-and its wall time is the sum of theirs. A resume at another commit than the
-first start's is allowed (a fix elsewhere need not throw away hours of
-episodes) but warned about (:class:`ResumeCommitWarning`), and the record
-lists every commit.
-
-Each batch is named by a :class:`BatchKey` (label, cell, model, seeds). The
-file stores a key as the text ``label|controller/task/scenario/trajectory|model|seeds``
-(:attr:`BatchKey.text`, the format of every journal written so far, so old
-journals still resume); the journal compares those texts and checks a saved
-batch's episodes against the key's own seeds, never against a string parsed
-back.
-
-This module prints nothing: a command that drives a run
-(:mod:`lapctl.commands.bench`) says how to resume it.
+Every finished batch is appended to ``partial.jsonl`` in the output folder
+(one JSON line, flushed and synced); a later :meth:`RunJournal.open` with
+``resume=True`` gives back the batches done, so only the missing ones play
+(docs: "Long runs: stopping and resuming"). The first line holds the plan (the
+settings, the models' digests, the digest of the batch keys): a resume with
+other settings is refused. Each start adds a ``segment`` line (commit,
+command, start time). A batch's key is stored as the text of
+:attr:`BatchKey.text`, the format of every journal written so far. This module
+prints nothing; :mod:`lapctl.commands.bench` says how to resume.
 
 >>> import tempfile
 >>> from pathlib import Path
@@ -104,9 +85,6 @@ class UnfinishedRunError(ConfigurationError):
         self.path = path
         self.saved = saved
 
-    def __reduce__(self) -> tuple[Any, ...]:
-        return (type(self), (self.path, self.saved))
-
 
 class NothingToResumeError(ConfigurationError):
     """A resume was asked for in a folder that holds a finished run and no journal.
@@ -122,9 +100,6 @@ class NothingToResumeError(ConfigurationError):
         )
         self.out_dir = out_dir
 
-    def __reduce__(self) -> tuple[Any, ...]:
-        return (type(self), (self.out_dir,))
-
 
 class ResumeCommitWarning(UserWarning):
     """A run is resumed at another commit than the one it started at (the record lists both)."""
@@ -132,10 +107,7 @@ class ResumeCommitWarning(UserWarning):
 
 @dataclass(frozen=True)
 class BatchKey:
-    """The journal's name of a batch: its label, cell, model and seeds.
-
-    (The settings every batch shares, such as the image size or the DQN's
-    precision, belong in the journal's plan.)
+    """The journal's name of a batch (the settings all batches share are in the plan).
 
     Attributes:
         label: The batch's column, for runs where two batches share a cell (the
@@ -164,8 +136,7 @@ class BatchKey:
 def model_digests(models: Any) -> dict[str, str]:
     """SHA-256 of each model file named in ``models`` (a path, a mapping of paths, or ``None``).
 
-    For a journal's plan: a resume must play the same weights, wherever the
-    file now lies, and a model retrained at the same path is another model.
+    For a journal's plan: a resume must play the same weights.
     """
     paths: list[str] = []
     if isinstance(models, Mapping):
@@ -245,7 +216,7 @@ class RunJournal:
         done: dict[int, list[EpisodeResult]],
         segments: list[dict[str, Any]],
         fh: IO[str],
-        lock: int = -1,
+        lock: int,
     ) -> None:
         self.path = path
         self._lock = lock
@@ -298,12 +269,12 @@ class RunJournal:
         lines: list[str] = []
         lock = _lock(out_dir)
         try:
-            if path.is_dir() or (path.exists() and not path.is_file()):
+            if path.exists() and not path.is_file():
                 raise ConfigurationError(f"{path} is not a file; remove it")
             saved = _saved_batches(path) if path.exists() else 0
-            if path.exists() and saved > 0 and not resume:
+            if saved > 0 and not resume:
                 raise UnfinishedRunError(path, saved)
-            if path.exists() and saved > 0:
+            if saved > 0:
                 lines, done, segments = cls._read(path, full_plan, batch_keys)
                 first = segments[0].get("commit") if segments else None
                 if segments and segment.get("commit") != first:
@@ -428,19 +399,13 @@ class RunJournal:
             ) from exc
         self.segments[-1]["batches"] = self.segments[-1].get("batches", 0) + 1
 
-    def wall_s(self) -> float:
-        """Seconds of the run: the sum of :meth:`segment_record`'s."""
-        return sum(seg["wall_s"] for seg in self.segment_record())
-
     def record_meta(self) -> dict[str, Any]:
-        """The run's ``command``, ``commit`` and ``wall_s`` for ``meta.json``.
+        """The run's ``command``, ``commit`` (the first start's) and ``wall_s`` for ``meta.json``.
 
-        The command and commit are the first start's (the run from scratch);
-        a resumed run adds ``segments`` (each start: command, commit, saved
-        batches, time, and the machine where the caller records it) and, when
-        the starts ran different commits, ``commits``; when they ran on
-        different machines, or some start did not record its machine,
-        ``machines`` (each once, in order, ``None`` for one not recorded).
+        A resumed run adds ``segments`` (:meth:`segment_record`), ``commits``
+        when its starts ran different commits and ``machines`` when they ran
+        on different machines (each once, in order; ``None`` where a start did
+        not record its machine).
         """
         segments = self.segment_record()
         meta: dict[str, Any] = {
@@ -457,8 +422,6 @@ class RunJournal:
             for seg in segments:
                 if seg.get("machine") not in machines:
                     machines.append(seg.get("machine"))
-            # timings then mix machines, or some start's machine is unknown (None:
-            # a journal from before segments recorded it): the record says which
             if len(machines) > 1:
                 meta["machines"] = machines
         return meta
@@ -484,14 +447,5 @@ class RunJournal:
 
     def finish(self) -> None:
         """Remove the journal and close it: the run is complete and recorded."""
-        if self._fh is None and self._lock < 0:
-            self.path.unlink(missing_ok=True)
-            return
         self.path.unlink(missing_ok=True)  # still under this run's lock
-        self.close()
-
-    def __enter__(self) -> RunJournal:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
         self.close()

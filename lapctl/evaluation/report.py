@@ -11,14 +11,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from lapctl._files import atomic_write_bytes as atomic_write_bytes  # for older scripts
 from lapctl._files import atomic_write_file, atomic_write_text
 from lapctl.errors import ConfigurationError
 from lapctl.evaluation.summary import CellResult
 
 __all__ = ["write_results", "markdown_table", "results_json", "check_out_dir", "CSV_FIELDS"]
-# atomic_write_text and atomic_write_bytes live in lapctl._files; they stay importable from
-# here (not re-documented) for the scripts that import them from this module
+# atomic_write_text (lapctl._files) stays importable from here for the benchmark scripts
 
 #: Columns of ``results.csv``, in order.
 CSV_FIELDS: tuple[str, ...] = (
@@ -95,14 +93,13 @@ def _csv_text(cells: Sequence[CellResult]) -> str:
     return buf.getvalue()
 
 
-def _plots(cells: Sequence[CellResult], out: Path) -> list[Path]:
+def _plots(cells: Sequence[CellResult], out: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    written = []
     # 1. success rate with Wilson intervals: controllers x (task, scenario, trajectory)
     controllers = sorted({c.controller for c in cells})
     colours = {name: plt.get_cmap("tab10")(i) for i, name in enumerate(controllers)}
@@ -131,7 +128,7 @@ def _plots(cells: Sequence[CellResult], out: Path) -> list[Path]:
     fig.colorbar(im, ax=ax, label="success (%)")
     ax.set_title("success per cell, with 95 % Wilson interval", fontsize=9)
     fig.tight_layout()
-    written.append(_save(fig, out / "success.png"))
+    _save(fig, out / "success.png")
     plt.close(fig)
     # 2. distributions of the centring error per controller and task
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
@@ -149,7 +146,7 @@ def _plots(cells: Sequence[CellResult], out: Path) -> list[Path]:
         ax.set_title(f"{task}: {'final' if task == 'recover' else 'mean'} centring error")
         ax.set_ylabel("px")
     fig.tight_layout()
-    written.append(_save(fig, out / "errors.png"))
+    _save(fig, out / "errors.png")
     plt.close(fig)
     # 3. sample trajectories in the image plane (tracking cells)
     track = [c for c in cells if c.task == "track" and c.sample_trace_xy]
@@ -169,9 +166,8 @@ def _plots(cells: Sequence[CellResult], out: Path) -> list[Path]:
         ax.set_title("marker in the image, first episode per tracking cell")
         ax.legend(fontsize=7)
         fig.tight_layout()
-        written.append(_save(fig, out / "trajectories.png"))
+        _save(fig, out / "trajectories.png")
         plt.close(fig)
-    return written
 
 
 def _save(fig: Any, path: Path) -> Path:
@@ -180,21 +176,14 @@ def _save(fig: Any, path: Path) -> Path:
 
 def write_results(
     cells: Sequence[CellResult], out: Path, meta: dict[str, Any], plots: bool = True
-) -> list[Path]:
+) -> None:
     """Write ``results.json`` (a list of cells), ``results.csv``, ``results.md``, ``meta.json`` and plots."""
     out = check_out_dir(out)
-    files = []
-    data = [c.to_dict() for c in cells]
     atomic_write_text(out / "results.csv", _csv_text(cells))
-    files.append(out / "results.csv")
     md = f"# lapctl bench\n\nCommand: `{meta.get('command', '')}`\n\n" + markdown_table(cells)
     atomic_write_text(out / "results.md", md)
-    files.append(out / "results.md")
     atomic_write_text(out / "meta.json", json.dumps(meta, indent=2) + "\n")
-    files.append(out / "meta.json")
     if plots:
-        files.extend(_plots(cells, out))
+        _plots(cells, out)
     # results.json last: its presence means the run completed
-    atomic_write_text(out / "results.json", results_json(data))
-    files.append(out / "results.json")
-    return files
+    atomic_write_text(out / "results.json", results_json([c.to_dict() for c in cells]))

@@ -1,19 +1,12 @@
 """The paper's tables as benchmark suites: labelled controller columns and the wide table.
 
-``lapctl bench --suite scenarios`` is the paper's scenario table (recovery,
-``lapctl/LapRecover-v0``, in scenarios A, B and C; the paper tests its DQN 5000
-times per scenario); ``lapctl bench --suite table2`` is its Table 2 (tracking,
-``lapctl/LapTrack-v0``, per trajectory and scenario; 500 tests each). A suite
-plays every controller that runs its task with the same episode seeds, and
-records beside the ``lapctl bench`` files (``results.*``, ``meta.json``, the
-plots) ``suite.json`` and ``suite.md``: success with its Wilson interval, steps
-to success (recovery), centring and size error, time within tolerance, camera
-moves, joint travel and compute per step.
-
-A suite's columns are :class:`Entry` objects: a label, the controller it builds
-and its DQN model. Several DQN checkpoints run side by side as ``dqn-<name>``;
-``dqn-fine-tuned`` is, in each scenario, the shipped model fine-tuned for it
-(:func:`lapctl.policies.dqn.policy.shipped_model_path`).
+``lapctl bench --suite scenarios`` is the paper's scenario table (recovery in
+scenarios A, B and C), ``--suite table2`` its Table 2 (tracking per trajectory
+and scenario). A suite plays every controller that runs its task with the same
+episode seeds and adds ``suite.json`` and ``suite.md`` to the ``lapctl bench``
+records. Its columns are :class:`Entry` objects: several DQN checkpoints run
+side by side as ``dqn-<name>``; ``dqn-fine-tuned`` is, in each scenario, the
+shipped model fine-tuned for it.
 """
 
 from __future__ import annotations
@@ -27,6 +20,7 @@ import numpy as np
 
 from lapctl.evaluation.cells import TRAJECTORIES, Cell
 from lapctl.evaluation.episode import EpisodeResult
+from lapctl.evaluation.report import _fmt
 from lapctl.evaluation.summary import CellResult, summarise
 
 __all__ = ["Suite", "SUITES", "Entry", "suite_results", "suite_table", "suite_markdown"]
@@ -41,19 +35,17 @@ class Suite:
             ``suite.md``, the journal's plan).
         task: ``"recover"`` or ``"track"``.
         trajectories: The tracking trajectories (none for recovery).
-        paper_episodes: The paper's count of episodes per cell.
     """
 
     name: str
     task: str
     trajectories: tuple[str, ...]
-    paper_episodes: int
 
 
 #: The suites by their ``--suite`` name.
 SUITES: dict[str, Suite] = {
-    "scenarios": Suite("suite_scenarios", "recover", (), 5000),
-    "table2": Suite("suite_table2", "track", TRAJECTORIES, 500),
+    "scenarios": Suite("suite_scenarios", "recover", ()),
+    "table2": Suite("suite_table2", "track", TRAJECTORIES),
 }
 
 
@@ -122,10 +114,6 @@ def suite_results(
     return summaries, rows
 
 
-def _f(v: float | None, spec: str) -> str:
-    return "–" if v is None else format(v, spec)
-
-
 def suite_table(rows: Sequence[Mapping[str, Any]]) -> str:
     """Markdown table of the suite rows, with the comparisons the paper did not make."""
     recover = all(r["task"] == "recover" for r in rows)
@@ -139,9 +127,9 @@ def suite_table(rows: Sequence[Mapping[str, Any]]) -> str:
     lines = [
         f"| {r['controller']} | {r['scenario']} | {r['trajectory']} | {r['episodes']} "
         f"| {100 * r['success_rate']:.2f} % | [{100 * r['ci95'][0]:.2f}, {100 * r['ci95'][1]:.2f}] "
-        + (f"| {_f(r['median_steps_to_success'], '.0f')} " if recover else "")
-        + f"| {_f(r['center_error_px'], '.2f')} "
-        f"| {_f(r['size_error'], '.3f')} | {100 * r['time_in_tolerance']:.0f} % "
+        + (f"| {_fmt(r['median_steps_to_success'], '.0f')} " if recover else "")
+        + f"| {_fmt(r['center_error_px'], '.2f')} "
+        f"| {_fmt(r['size_error'], '.3f')} | {100 * r['time_in_tolerance']:.0f} % "
         f"| {r['camera_moves']:.1f} | {r['joint_travel_rad']:.3f} | {r['joint_travel_m']:.4f} "
         f"| {r['step_ms']:.3f} |"
         for r in rows

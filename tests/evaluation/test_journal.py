@@ -239,7 +239,9 @@ def test_an_earlier_start_that_saved_nothing_is_left_out_of_the_record(tmp_path)
     again = start(tmp_path, resume=True)
     record = again.segment_record()
     assert len(record) == 2 and record[0]["batches"] == 1
-    assert again.wall_s() == pytest.approx(sum(s["wall_s"] for s in record), abs=0.01)
+    assert again.record_meta()["wall_s"] == pytest.approx(
+        sum(s["wall_s"] for s in record), abs=0.01
+    )
     again.close()
 
 

@@ -4,12 +4,12 @@
 def test_atomic_writes_give_the_usual_file_mode(tmp_path):
     import os
 
-    from lapctl._files import atomic_write_bytes, atomic_write_text
+    from lapctl._files import atomic_write_file, atomic_write_text
 
     umask = os.umask(0o022)
     try:
         atomic_write_text(tmp_path / "a.md", "hello")
-        atomic_write_bytes(tmp_path / "b.bin", b"\x00\x01")
+        atomic_write_file(tmp_path / "b.bin", lambda fh: fh.write(b"\x00\x01"))
     finally:
         os.umask(umask)
     assert (tmp_path / "a.md").read_text() == "hello"
