@@ -14,8 +14,8 @@ from pathlib import Path
 from typing import Any
 
 from lapctl._provenance import git_commit, machine_info
-from lapctl._signals import stop_on_signals
-from lapctl.errors import LapctlError
+from lapctl._signals import run_command
+from lapctl.commands.bench import _names as names  # "a,b c" -> ["a", "b", "c"]
 
 __all__ = ["RESULTS", "names", "command_line", "git_commit", "machine", "main_guard"]
 
@@ -24,11 +24,6 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 #: The machine the numbers were measured on (:func:`lapctl._provenance.machine_info`).
 machine = machine_info
-
-
-def names(value: str) -> list[str]:
-    """Split ``"a,b c"`` into ``["a", "b", "c"]``."""
-    return [v for v in value.replace(",", " ").split() if v]
 
 
 def command_line() -> str:
@@ -47,12 +42,4 @@ def main_guard(run: Callable[[Sequence[str] | None], Any], argv: Sequence[str] |
     SIGINT and SIGTERM stop the run as Ctrl-C does (status 130), even when the
     script was started in the background, where SIGINT comes ignored.
     """
-    try:
-        with stop_on_signals():
-            return int(run(argv))
-    except LapctlError as exc:
-        print(f"{Path(sys.argv[0]).name}: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"{Path(sys.argv[0]).name}: interrupted", file=sys.stderr)
-        return 130
+    return run_command(lambda: run(argv), Path(sys.argv[0]).name)

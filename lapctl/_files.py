@@ -1,13 +1,10 @@
 """Writing files whole or not at all (internal).
 
-The files lapctl writes in one piece (records, plots, models, checkpoints,
-meshes) go to a temporary file in the target's folder, are flushed to disk
-and are then renamed over the target, so that a crash or an exception leaves
-either the previous file or the new one, never half of one. (Files that grow
-as a run goes, the training log and the run journal, are appended to
-instead, a line at a time.) The temporary file of :func:`tempfile.mkstemp` is
-private (``0o600``); the renamed file gets the mode a plain ``open`` would
-have given it.
+Records, plots, models, checkpoints and meshes go to a temporary file in the
+target's folder, are synced and renamed over the target, so a crash leaves
+the previous file or the new one, never half of one; the renamed file gets the
+mode a plain ``open`` would have given it. (The training log and the run
+journal grow a line at a time instead.)
 """
 
 from __future__ import annotations

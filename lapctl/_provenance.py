@@ -28,12 +28,7 @@ def git_commit() -> str | None:
 
 
 def cpu_model() -> str | None:
-    """The CPU's model name (``/proc/cpuinfo`` on Linux), or ``None`` where it is not known.
-
-    Recorded beside timings because the project's machines differ in kind
-    (an Intel CPU with AVX-512 and AMX, an AMD EPYC with AVX2 only), and
-    bfloat16 in particular is fast on one and emulated on the other.
-    """
+    """The CPU's model name (``/proc/cpuinfo`` on Linux), or ``None`` where it is not known."""
     try:
         with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as fh:
             for line in fh:

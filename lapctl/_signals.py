@@ -1,24 +1,22 @@
-"""Make a long command stoppable by SIGINT and SIGTERM (internal).
+"""Make a long command stoppable by SIGINT and SIGTERM, as by Ctrl-C (internal).
 
-A command started by a non-interactive shell with ``&`` (or under ``nohup``)
-inherits SIGINT as ignored, and Python then never raises
-``KeyboardInterrupt``: ``kill -INT`` does nothing. SIGTERM, the default of
-``kill``, ends the process at once, without the clean stop that Ctrl-C gets
-(the journal of finished batches is safe either way: each line is synced
-when it is written). :func:`stop_on_signals` gives both signals Ctrl-C's
-behaviour: ``KeyboardInterrupt`` in the main thread, so the command closes
-its pool and its files and exits with status 130.
+A command started in the background inherits SIGINT as ignored, and SIGTERM
+ends it without a clean stop; :func:`stop_on_signals` turns both into
+``KeyboardInterrupt``, and :func:`run_command` turns that into exit status 130.
 """
 
 from __future__ import annotations
 
 import contextlib
 import signal
+import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
-__all__ = ["stop_on_signals"]
+from lapctl.errors import LapctlError
+
+__all__ = ["stop_on_signals", "run_command"]
 
 
 def _interrupt(signum: int, frame: Any) -> None:
@@ -50,3 +48,19 @@ def stop_on_signals() -> Iterator[None]:
     finally:
         signal.signal(signal.SIGINT, old_int)
         signal.signal(signal.SIGTERM, old_term)
+
+
+def run_command(run: Callable[[], Any], prog: str) -> int:
+    """``run()``'s exit status; a lapctl error is one line on stderr (status 2), a stop 130.
+
+    ``run`` runs under :func:`stop_on_signals`; ``prog`` begins the lines.
+    """
+    try:
+        with stop_on_signals():
+            return int(run())
+    except LapctlError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130

@@ -13,7 +13,6 @@ import sys
 from collections.abc import Sequence
 
 from lapctl import __version__
-from lapctl.errors import LapctlError
 
 __all__ = ["main", "COMMANDS"]
 
@@ -25,13 +24,7 @@ def _build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"lapctl {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMANDS:
-        try:
-            module = importlib.import_module(f"lapctl.commands.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"lapctl.commands.{name}":
-                continue  # sub-command not part of this build
-            raise
-        module.add_parser(sub)
+        importlib.import_module(f"lapctl.commands.{name}").add_parser(sub)
     return parser
 
 
@@ -40,18 +33,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = _build_parser()
     args = parser.parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)  # the command, for the records
-    from lapctl._signals import stop_on_signals
+    from lapctl._signals import run_command
 
-    try:
-        # kill -INT / -TERM stop a run as Ctrl-C does (exit status 130)
-        with stop_on_signals():
-            return int(args.func(args))
-    except LapctlError as exc:
-        print(f"lapctl {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"lapctl {args.command}: interrupted", file=sys.stderr)
-        return 130
+    # kill -INT / -TERM stop a run as Ctrl-C does (exit status 130)
+    return run_command(lambda: args.func(args), f"lapctl {args.command}")
 
 
 if __name__ == "__main__":  # pragma: no cover

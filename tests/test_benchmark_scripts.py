@@ -95,17 +95,8 @@ def test_two_dqn_models_side_by_side(tmp_path, tiny_runs):
         for name, s in (("paper", 1), ("improved", 2))
     )
     args = ["--episodes", "1", "--scenarios", "A", "--controllers", "random,dqn"]
-    proc = run_bench(
-        "--suite",
-        "scenarios",
-        *args,
-        "--dqn-models",
-        models,
-        *SMALL,
-        "--out",
-        str(out),
-        cwd=tmp_path,
-    )
+    args += ["--dqn-models", models, *SMALL, "--out", str(out)]
+    proc = run_bench("--suite", "scenarios", *args, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     cells = json.loads((out / "results.json").read_text())
     assert sorted(c["controller"] for c in cells) == ["dqn-improved", "dqn-paper", "random"]
@@ -293,17 +284,8 @@ def test_dqn_failures_replays_every_recorded_failure(tmp_path, tiny_runs):
     model = seed_dir(tiny_runs / "paper", 1) / "model.safetensors"
     record = tmp_path / "record"
     args = ["--episodes", "4", "--scenarios", "A", "--controllers", "dqn", "--no-plots"]
-    proc = run_bench(
-        "--suite",
-        "scenarios",
-        *args,
-        "--dqn-model",
-        str(model),
-        *SMALL,
-        "--out",
-        str(record),
-        cwd=tmp_path,
-    )
+    args += ["--dqn-model", str(model), *SMALL, "--out", str(record)]
+    proc = run_bench("--suite", "scenarios", *args, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     cell = json.loads((record / "results.json").read_text())[0]
 

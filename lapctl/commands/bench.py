@@ -210,17 +210,6 @@ def _command(args: argparse.Namespace) -> str:
     return shlex.join(sys.argv)
 
 
-def _out_dir(out: str) -> Path:
-    from lapctl.evaluation.report import check_out_dir
-
-    try:
-        return check_out_dir(out)
-    except ConfigurationError as exc:
-        cause = exc.__cause__
-        reason = getattr(cause, "strerror", None) or cause or exc
-        raise ConfigurationError(f"cannot write to --out {out!r}: {reason}") from cause
-
-
 def _episode_counts(args: argparse.Namespace) -> tuple[int, int]:
     recover_n = (
         args.episodes
@@ -615,9 +604,10 @@ def _run_journaled(
         RunJournal,
         UnfinishedRunError,
     )
+    from lapctl.evaluation.report import check_out_dir
     from lapctl.evaluation.runner import run_cells
 
-    out = _out_dir(args.out)
+    out = check_out_dir(args.out, "--out")
     segment = {"commit": git_commit(), "command": _command(args), "machine": machine_info()}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ResumeCommitWarning)

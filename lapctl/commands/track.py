@@ -199,10 +199,9 @@ def run(args: argparse.Namespace) -> int:
     if args.tip_region and not args.markerless:
         raise ConfigurationError("--tip-region needs --markerless")
     frames, total, fps = read_frames(Path(args.video))
-    out = Path(args.out)
     from lapctl.evaluation.report import check_out_dir
 
-    out = check_out_dir(out)
+    out = check_out_dir(args.out)
     csv_path, video_path = out / "track.csv", out / "annotated.mp4"
     writer: cv2.VideoWriter | None = None
     tracker: CamShiftTracker | None = None

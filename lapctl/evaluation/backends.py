@@ -3,9 +3,9 @@
 ``"local"`` is a ``spawn`` process pool of ``workers`` processes, each with one
 torch / OpenMP thread and ended when its parent dies (``workers=1`` runs the
 items in this process); ``"ray"`` runs one Ray task per item (``num_cpus=1``,
-no retries; :func:`lapctl.evaluation.ray_session.ray_session`). A
-:class:`~lapctl.errors.LapctlError` raised in a worker reaches the caller as
-itself; a worker killed by a signal raises :class:`WorkerLostError`. This
+no retries), in a local Ray of ``workers`` CPUs unless ``address`` names a
+running cluster (Ray is the ``ray`` extra). A :class:`~lapctl.errors.LapctlError`
+raised in a worker reaches the caller as itself; a worker killed by a signal raises :class:`WorkerLostError`. This
 module imports neither torch nor ray (docs: "Scaling out with Ray").
 
 >>> run_tasks(abs, [-2, 3, -1])
@@ -23,7 +23,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, TypeVar
 
-from lapctl.errors import ConfigurationError, LapctlError
+from lapctl.errors import ConfigurationError, LapctlError, MissingDependencyError
 
 __all__ = ["BACKENDS", "WorkerLostError", "run_tasks"]
 
@@ -46,9 +46,6 @@ class WorkerLostError(LapctlError):
     def __init__(self, message: str, indices: Sequence[int] = ()) -> None:
         super().__init__(message)
         self.indices = tuple(indices)
-
-    def __reduce__(self) -> tuple[Any, ...]:
-        return (type(self), (str(self), self.indices))
 
 
 def _die_with_parent() -> None:
@@ -195,27 +192,37 @@ def _run_ray(
     address: str | None,
     done: Callable[[int, R], None],
 ) -> None:
-    from lapctl.evaluation.ray_session import ray_session
-
-    with ray_session(workers, address) as ray:
-        remote = ray.remote(num_cpus=1, max_retries=0)(_call_ray)
+    try:
+        import ray
+    except ImportError as exc:
+        raise MissingDependencyError("ray", "ray") from exc
+    started_here = not ray.is_initialized()  # a Ray the caller started is left running
+    if started_here and address is None:
+        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+    elif started_here:
+        ray.init(address=address, log_to_driver=False)
+    pending: list[Any] = []
+    try:
+        remote: Any = ray.remote(num_cpus=1, max_retries=0)(_call_ray)
         index_of = {remote.remote(fn, item): i for i, item in enumerate(items)}
         pending = list(index_of)
-        try:
-            while pending:
-                ready, pending = ray.wait(pending, num_returns=1)
-                ref = ready[0]
-                try:
-                    result = ray.get(ref)
-                except ray.exceptions.RayTaskError as exc:
-                    if isinstance(exc.cause, LapctlError):  # one clear line, not a traceback
-                        raise exc.cause from None
-                    raise
-                except (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError):
-                    raise _lost([index_of[ref]], "a Ray worker crashed") from None
-                done(index_of[ref], result)
-        except BaseException:
-            for ref in pending:
-                with contextlib.suppress(Exception):  # best effort: the session ends anyway
-                    ray.cancel(ref, force=True)
-            raise
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            ref = ready[0]
+            try:
+                result = ray.get(ref)
+            except ray.exceptions.RayTaskError as exc:
+                if isinstance(exc.cause, LapctlError):  # one clear line, not a traceback
+                    raise exc.cause from None
+                raise
+            except (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError):
+                raise _lost([index_of[ref]], "a Ray worker crashed") from None
+            done(index_of[ref], result)
+    except BaseException:
+        for ref in pending:
+            with contextlib.suppress(Exception):  # best effort: the session ends anyway
+                ray.cancel(ref, force=True)
+        raise
+    finally:
+        if started_here:
+            ray.shutdown()

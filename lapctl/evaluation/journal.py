@@ -138,13 +138,9 @@ def model_digests(models: Any) -> dict[str, str]:
 
     For a journal's plan: a resume must play the same weights.
     """
-    paths: list[str] = []
-    if isinstance(models, Mapping):
-        paths = [str(p) for p in models.values() if p is not None]
-    elif models is not None:
-        paths = [str(models)]
+    paths = models.values() if isinstance(models, Mapping) else [models]
     digests = {}
-    for p in paths:
+    for p in (str(p) for p in paths if p is not None):
         h = hashlib.sha256()
         try:
             with open(p, "rb") as fh:

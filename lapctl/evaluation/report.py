@@ -27,11 +27,12 @@ CSV_FIELDS: tuple[str, ...] = (
 )  # fmt: skip
 
 
-def check_out_dir(out: str | os.PathLike[str]) -> Path:
+def check_out_dir(out: str | os.PathLike[str], name: str = "the folder") -> Path:
     """Create the output folder ``out`` if needed and check it is writable.
 
     Raises:
-        ConfigurationError: When it cannot be made or written to.
+        ConfigurationError: When it cannot be made or written to (the message
+            calls it ``name``, e.g. the flag that gave it).
     """
     path = Path(out)
     try:
@@ -40,7 +41,7 @@ def check_out_dir(out: str | os.PathLike[str]) -> Path:
         probe.close()
     except OSError as exc:
         raise ConfigurationError(
-            f"cannot write to the folder {str(path)!r}: {exc.strerror or exc}"
+            f"cannot write to {name} {str(path)!r}: {exc.strerror or exc}"
         ) from exc
     return path
 

@@ -65,8 +65,16 @@ class Entry:
     dqn_model: str | dict[str, str] | None = None
 
 
-def _finite(v: float) -> float | None:
-    return None if not np.isfinite(v) else float(v)
+#: The per-cell figures of :class:`~lapctl.evaluation.summary.CellResult` that suite rows leave out.
+_NOT_IN_ROWS = frozenset(
+    {
+        "min_clearance_tissue_m",
+        "image_size",
+        "sample_trace_xy",
+        "episode_success",
+        "episode_center_error_px",
+    }
+)
 
 
 def suite_results(
@@ -75,6 +83,9 @@ def suite_results(
     image_size: int,
 ) -> tuple[list[CellResult], list[dict[str, Any]]]:
     """Summaries (labelled) and the rows of ``suite.json``, one per ``(label, cell)``.
+
+    A row is the summary's figures (non-finite ones ``None``) less the
+    per-episode lists, with the median steps to success after ``ci95``.
 
     Args:
         cells: ``(label, cell)`` pairs in the order of the records.
@@ -87,30 +98,13 @@ def suite_results(
         s = dataclasses.replace(summarise(cell, played, image_size), controller=label)
         summaries.append(s)
         steps_ok = [r.steps for r in played if r.success]
-        rows.append(
-            {
-                "controller": label,
-                "task": cell.task,
-                "scenario": cell.scenario,
-                "trajectory": cell.trajectory,
-                "episodes": s.episodes,
-                "successes": s.successes,
-                "success_rate": s.success_rate,
-                "ci95": s.ci95,
-                "median_steps_to_success": float(np.median(steps_ok)) if steps_ok else None,
-                "mean_steps": s.mean_steps,
-                "center_error_px": _finite(s.center_error_px),
-                "size_error": _finite(s.size_error),
-                "time_in_tolerance": s.time_in_tolerance,
-                "camera_moves": s.camera_moves,
-                "joint_travel_rad": s.joint_travel_rad,
-                "joint_travel_m": s.joint_travel_m,
-                "max_rcm_error_m": s.max_rcm_error_m,
-                "limit_violations": s.limit_violations,
-                "step_ms": s.step_ms,
-                "env_step_ms": s.env_step_ms,
-            }
-        )
+        row: dict[str, Any] = {}
+        for k, v in s.to_dict().items():
+            if k not in _NOT_IN_ROWS:
+                row[k] = v
+            if k == "ci95":
+                row["median_steps_to_success"] = float(np.median(steps_ok)) if steps_ok else None
+        rows.append(row)
     return summaries, rows
 
 

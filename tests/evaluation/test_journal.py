@@ -69,6 +69,18 @@ def start(tmp_path, resume=False, plan=PLAN, keys=KEYS):
     return RunJournal.open(tmp_path, plan, keys, resume=resume, segment={"commit": "abc"})
 
 
+def cut_after_one_batch(tmp_path, segment=None):
+    """A run stopped after its batch 0 finished (its journal holds that batch)."""
+    segment = {"commit": "abc"} if segment is None else segment
+    j = RunJournal.open(tmp_path, PLAN, KEYS, resume=False, segment=segment)
+    j.record(0, [result(1), result(2)])
+    j.close()
+
+
+def batch_line(index, key, results, **fields):
+    return json.dumps({"batch": index, "key": key, **fields, "results": results})
+
+
 def test_finished_batches_come_back_on_resume(tmp_path):
     j = start(tmp_path)
     assert j.done == {}
@@ -96,9 +108,7 @@ def test_an_infinite_error_survives_the_journal(tmp_path):
 
 
 def test_an_unfinished_run_is_not_overwritten_without_resume(tmp_path):
-    j = start(tmp_path)
-    j.record(0, [result(1), result(2)])
-    j.close()
+    cut_after_one_batch(tmp_path)
     with pytest.raises(
         UnfinishedRunError, match="unfinished run .*1 of its batches.*resume it"
     ) as e:
@@ -108,9 +118,7 @@ def test_an_unfinished_run_is_not_overwritten_without_resume(tmp_path):
 
 
 def test_a_resume_with_other_settings_is_refused(tmp_path):
-    j = start(tmp_path)
-    j.record(0, [result(1), result(2)])
-    j.close()
+    cut_after_one_batch(tmp_path)
     with pytest.raises(ConfigurationError, match=r"seed: 0 there, 1 now"):
         start(tmp_path, resume=True, plan={**PLAN, "seed": 1})
     with pytest.raises(ConfigurationError, match="the batches differ"):
@@ -118,11 +126,9 @@ def test_a_resume_with_other_settings_is_refused(tmp_path):
 
 
 def test_a_torn_last_line_is_dropped_and_the_rest_kept(tmp_path):
-    j = start(tmp_path)
-    j.record(0, [result(1), result(2)])
-    j.close()
+    cut_after_one_batch(tmp_path)
     path = tmp_path / JOURNAL_NAME
-    line = json.dumps({"batch": 1, "key": TEXTS[1], "t": 1.0, "results": [result(3).to_dict()]})
+    line = batch_line(1, TEXTS[1], [result(3).to_dict()], t=1.0)
     path.write_text(path.read_text() + line[: len(line) // 2])  # killed mid-write
     again = start(tmp_path, resume=True)
     assert list(again.done) == [0]
@@ -136,51 +142,25 @@ def test_a_torn_last_line_is_dropped_and_the_rest_kept(tmp_path):
     [
         (lambda lines: lines[:1] + ["{not json"] + lines[1:], "corrupt journal line"),
         (lambda lines: ['{"journal": 99, "plan": {}}'] + lines[1:], "version 1"),
-        (
-            lambda lines: lines + [json.dumps({"batch": 7, "key": "x", "results": []})],
-            "out of range",
-        ),
-        (
-            lambda lines: lines + [json.dumps({"batch": 1, "key": "other", "results": []})],
-            "not the planned batch",
-        ),
-        (
-            lambda lines: (
-                lines + [json.dumps({"batch": 1, "key": TEXTS[1], "results": [{"x": 1}]})]
-            ),
-            "not an episode record",
-        ),
+        (lambda lines: lines + [batch_line(7, "x", [])], "out of range"),
+        (lambda lines: lines + [batch_line(1, "other", [])], "not the planned batch"),
+        (lambda lines: lines + [batch_line(1, TEXTS[1], [{"x": 1}])], "not an episode record"),
         (lambda lines: lines + ['{"what": 1}'], "unknown journal record"),
         (lambda lines: lines + ['{"segment": 5}'], "segment is not a JSON object"),
         (
-            lambda lines: (
-                lines
-                + [json.dumps({"batch": 1, "key": TEXTS[1], "results": [result(3).to_dict()]})]
-            ),
+            lambda lines: lines + [batch_line(1, TEXTS[1], [result(3).to_dict()])],
             "other episodes than its seeds",
         ),
         (
             lambda lines: (
-                lines
-                + [
-                    json.dumps(
-                        {
-                            "batch": 1,
-                            "key": TEXTS[1],
-                            "t": "x",
-                            "results": [result(3).to_dict(), result(4).to_dict()],
-                        }
-                    )
-                ]
+                lines + [batch_line(1, TEXTS[1], [result(3).to_dict(), result(4).to_dict()], t="x")]
             ),
             "bad time",
         ),
     ],
 )
 def test_a_damaged_journal_is_a_clear_error(tmp_path, damage, match):
-    j = start(tmp_path)
-    j.record(0, [result(1), result(2)])  # a saved batch: the journal is worth keeping
-    j.close()
+    cut_after_one_batch(tmp_path)  # a saved batch: the journal is worth keeping
     path = tmp_path / JOURNAL_NAME
     lines = damage(path.read_text().splitlines())
     path.write_text("".join(line + "\n" for line in lines))
@@ -221,9 +201,7 @@ def test_two_runs_cannot_share_a_folder(tmp_path):
 
 
 def test_a_resume_at_another_commit_is_warned_and_recorded(tmp_path, capsys):
-    j = start(tmp_path)
-    j.record(0, [result(1), result(2)])
-    j.close()
+    cut_after_one_batch(tmp_path)
     with pytest.warns(ResumeCommitWarning, match="resuming at commit def a run started at abc"):
         again = RunJournal.open(tmp_path, PLAN, KEYS, resume=True, segment={"commit": "def"})
     assert capsys.readouterr().err == ""
@@ -233,9 +211,7 @@ def test_a_resume_at_another_commit_is_warned_and_recorded(tmp_path, capsys):
 
 def test_an_earlier_start_that_saved_nothing_is_left_out_of_the_record(tmp_path):
     start(tmp_path).close()
-    j = start(tmp_path)
-    j.record(0, [result(1), result(2)])
-    j.close()
+    cut_after_one_batch(tmp_path)
     again = start(tmp_path, resume=True)
     record = again.segment_record()
     assert len(record) == 2 and record[0]["batches"] == 1
@@ -246,9 +222,7 @@ def test_an_earlier_start_that_saved_nothing_is_left_out_of_the_record(tmp_path)
 
 
 def test_a_non_text_journal_is_a_clear_error(tmp_path):
-    j = start(tmp_path)
-    j.record(0, [result(1), result(2)])
-    j.close()
+    cut_after_one_batch(tmp_path)
     path = tmp_path / JOURNAL_NAME
     path.write_bytes(path.read_bytes() + b"\xff\xfe{bad\n")
     with pytest.raises(ConfigurationError, match="corrupt journal line"):
@@ -274,9 +248,7 @@ def test_a_run_resumed_on_another_machine_names_both(tmp_path):
     intel = {"cpu_model": "Intel Xeon", "cpu_count": 2}
     amd = {"cpu_model": "AMD EPYC", "cpu_count": 2}
     seg = {"commit": "abc", "machine": intel}
-    j = RunJournal.open(tmp_path, PLAN, KEYS, resume=False, segment=seg)
-    j.record(0, [result(1), result(2)])
-    j.close()
+    cut_after_one_batch(tmp_path, seg)
     same = RunJournal.open(tmp_path, PLAN, KEYS, resume=True, segment=seg)
     assert "machines" not in same.record_meta()  # one machine: nothing to say
     same.close()
@@ -289,9 +261,7 @@ def test_a_run_resumed_on_another_machine_names_both(tmp_path):
 
 def test_a_start_that_did_not_record_its_machine_is_named_unknown(tmp_path):
     amd = {"cpu_model": "AMD EPYC", "cpu_count": 2}
-    old = RunJournal.open(tmp_path, PLAN, KEYS, resume=False, segment={"commit": "abc"})
-    old.record(0, [result(1), result(2)])  # a journal from before segments named their machine
-    old.close()
+    cut_after_one_batch(tmp_path)  # a journal from before segments named their machine
     new = RunJournal.open(
         tmp_path, PLAN, KEYS, resume=True, segment={"commit": "abc", "machine": amd}
     )

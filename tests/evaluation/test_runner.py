@@ -51,14 +51,13 @@ def _run(workers, batch_size, backend="local"):
     return [r.to_dict() for rs in res for r in rs]
 
 
+def _strip(rows):  # timings differ run to run; everything else must be identical
+    return [{k: v for k, v in r.items() if not k.endswith("_ms")} for r in rows]
+
+
 def test_same_seed_same_results_any_workers_or_batching():
     one = _run(workers=1, batch_size=4)
-    two = _run(workers=2, batch_size=1)
-
-    def strip(rows):  # timings differ run to run; everything else must be identical
-        return [{k: v for k, v in r.items() if not k.endswith("_ms")} for r in rows]
-
-    assert strip(one) == strip(two)
+    assert _strip(one) == _strip(_run(workers=2, batch_size=1))
     assert len(one) == 8
 
 
@@ -165,13 +164,7 @@ def test_bench_bad_input_is_one_clear_line(args, needle, capsys, tmp_path):
 
 def test_ray_backend_agrees_with_local():
     pytest.importorskip("ray")
-
-    def strip(rows):
-        return [{k: v for k, v in r.items() if not k.endswith("_ms")} for r in rows]
-
-    assert strip(_run(workers=2, batch_size=2, backend="ray")) == strip(
-        _run(workers=1, batch_size=4)
-    )
+    assert _strip(_run(workers=2, batch_size=2, backend="ray")) == _strip(_run(1, 4))
 
 
 def test_parse_dqn_model_one_path_or_one_per_scenario():
