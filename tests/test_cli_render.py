@@ -6,23 +6,8 @@ from lapctl.cli import main
 
 def test_render_gif(tmp_path, capsys):
     out = tmp_path / "ep.gif"
-    code = main(
-        [
-            "render",
-            "--controller",
-            "ibvs-oracle",
-            "--scenario",
-            "A",
-            "--image-size",
-            "64",
-            "--scale",
-            "1",
-            "--seed",
-            "2",
-            "--out",
-            str(out),
-        ]
-    )
+    args = ["--controller", "ibvs-oracle", "--scenario", "A", "--image-size", "64", "--scale", "1"]
+    code = main(["render", *args, "--seed", "2", "--out", str(out)])
     assert code == 0
     frames = iio.imread(out, index=None)
     assert frames.shape[0] >= 2 and frames.shape[1:3] == (64, 64)
@@ -32,26 +17,8 @@ def test_render_gif(tmp_path, capsys):
 
 def test_render_mp4(tmp_path):
     out = tmp_path / "ep.mp4"
-    assert (
-        main(
-            [
-                "render",
-                "--controller",
-                "random",
-                "--task",
-                "track",
-                "--trajectory",
-                "line",
-                "--image-size",
-                "32",
-                "--scale",
-                "2",
-                "--out",
-                str(out),
-            ]
-        )
-        == 0
-    )
+    args = ["--controller", "random", "--task", "track", "--trajectory", "line"]
+    assert main(["render", *args, "--image-size", "32", "--scale", "2", "--out", str(out)]) == 0
     assert out.stat().st_size > 1000
 
 

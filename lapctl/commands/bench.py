@@ -27,7 +27,6 @@ from lapctl.errors import ConfigurationError
 __all__ = [
     "add_parser",
     "run",
-    "controller_entries",
     "parse_dqn_models",
     "FULL_RECOVER_EPISODES",
     "FULL_TRACK_EPISODES",
@@ -371,26 +370,15 @@ def _run_bench(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------- the suites
 
 
-def controller_entries(
+def _entries(
     task: str,
     controllers: Sequence[str] | None,
     dqn_model: str | dict[str, str] | None,
     dqn_models: Mapping[str, str] | None,
-    image_size: int = 128,
-    fine_tuned_scenarios: Sequence[str] | None = None,
+    image_size: int,
+    fine_tuned_scenarios: Sequence[str] | None,
 ) -> list[Any]:
-    """A suite's columns (:class:`~lapctl.evaluation.suite.Entry`): every controller of ``task``.
-
-    ``controllers=None`` takes every controller that runs ``task``, the DQN
-    only where its model exists. With ``fine_tuned_scenarios``, the DQN also
-    runs as ``dqn-fine-tuned``: in each of those scenarios the shipped model
-    fine-tuned for it, where there is one
-    (:func:`lapctl.policies.dqn.policy.shipped_model_path`).
-
-    Raises:
-        ConfigurationError: For an unknown controller, one that does not run
-            ``task``, a model file that is not there, or exclusive options.
-    """
+    """A suite's columns: ``controllers`` (``None``: all that run ``task``), DQNs labelled."""
     from lapctl.evaluation.controllers import CONTROLLERS, dqn_image_size, supports
     from lapctl.evaluation.suite import Entry
     from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH
@@ -493,7 +481,7 @@ def _run_suite(args: argparse.Namespace) -> int:
     )
     recover_n, track_n = _episode_counts(args)
     episodes = recover_n if suite.task == "recover" else track_n
-    entries = controller_entries(
+    entries = _entries(
         suite.task,
         args.controllers,
         None if args.dqn_model is None else parse_dqn_model(args.dqn_model),

@@ -73,30 +73,10 @@ def test_oracle_ibvs_recovers_and_keeps_the_rcm():
 
 def test_bench_command_writes_results(tmp_path, capsys):
     out = tmp_path / "bench"
-    code = main(
-        [
-            "bench",
-            "--controllers",
-            "random,ibvs-oracle",
-            "--tasks",
-            "recover,track",
-            "--scenarios",
-            "A",
-            "--trajectories",
-            "line",
-            "--episodes",
-            "2",
-            "--track-episodes",
-            "1",
-            "--workers",
-            "1",
-            "--image-size",
-            "64",
-            "--out",
-            str(out),
-            "--quiet",
-        ]
-    )
+    args = ["--controllers", "random,ibvs-oracle", "--tasks", "recover,track", "--scenarios", "A"]
+    args += ["--trajectories", "line", "--episodes", "2", "--track-episodes", "1"]
+    args += ["--workers", "1", "--image-size", "64", "--out", str(out), "--quiet"]
+    code = main(["bench", *args])
     assert code == 0
     data = json.loads((out / "results.json").read_text())
     assert {d["controller"] for d in data} == {"random", "ibvs-oracle"}
