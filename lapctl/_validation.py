@@ -12,6 +12,26 @@ from numpy.typing import ArrayLike
 from lapctl.errors import ConfigurationError, LapctlError
 
 
+def as_vector(
+    value: ArrayLike,
+    length: int,
+    name: str,
+    error: type[LapctlError] = ConfigurationError,
+) -> np.ndarray:
+    """Return ``value`` as a new float64 vector of ``length`` entries (NaN/inf allowed).
+
+    Raises:
+        error: When the value is not numeric or has another shape.
+    """
+    try:
+        arr = np.array(value, dtype=np.float64, copy=True)
+    except (TypeError, ValueError) as exc:
+        raise error(f"{name} must be numeric, got {type(value).__name__}") from exc
+    if arr.shape != (length,):
+        raise error(f"{name} must have shape ({length},), got {arr.shape}")
+    return arr
+
+
 def as_finite_vector(
     value: ArrayLike,
     length: int,
@@ -23,12 +43,7 @@ def as_finite_vector(
     Raises:
         error: When the value is not numeric, has another shape, or holds NaN/inf.
     """
-    try:
-        arr = np.array(value, dtype=np.float64, copy=True)
-    except (TypeError, ValueError) as exc:
-        raise error(f"{name} must be numeric, got {type(value).__name__}") from exc
-    if arr.shape != (length,):
-        raise error(f"{name} must have shape ({length},), got {arr.shape}")
+    arr = as_vector(value, length, name, error)
     if not np.all(np.isfinite(arr)):
         raise error(f"{name} must be finite, got {arr.tolist()}")
     return arr

@@ -344,15 +344,10 @@ def _run_bench(args: argparse.Namespace) -> int:
     )
     summaries = [summarise(c, grouped[c], args.image_size) for c in cells]
     meta = {
-        "command": timing["command"],
-        "commit": timing["commit"],
-        "machine": machine_info(),
-        "seed": args.seed,
-        "backend": args.backend,
-        "workers": args.workers,
+        **_run_meta(args, timing),
         "recover_episodes": recover_n,
         "track_episodes": track_n,
-        **{k: v for k, v in timing.items() if k not in ("command", "commit")},
+        **_timing_meta(timing),
         "dqn_model": dqn_used,
         "dqn_precision": args.dqn_precision if has_dqn else None,
         "dqn_runtime": args.dqn_runtime if has_dqn else None,
@@ -536,16 +531,11 @@ def _run_suite(args: argparse.Namespace) -> int:
     summaries, rows = suite_results(list(grouped), grouped, args.image_size)
     meta = {
         "suite": suite.name,
-        "command": timing["command"],
-        "commit": timing["commit"],
-        "machine": machine_info(),
-        "seed": args.seed,
-        "backend": args.backend,
-        "workers": args.workers,
+        **_run_meta(args, timing),
         "episodes_per_cell": episodes,
         "image_size": args.image_size,
         "controllers": columns,
-        **{k: v for k, v in timing.items() if k not in ("command", "commit")},
+        **_timing_meta(timing),
     }
     write_results(summaries, out, meta, plots=not args.no_plots)
     table = suite_table(rows)
@@ -561,6 +551,23 @@ def _run_suite(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------- the run's driver
+
+
+def _run_meta(args: argparse.Namespace, timing: dict[str, Any]) -> dict[str, Any]:
+    """The head of a record's meta: what ran, where, and on which back-end."""
+    return {
+        "command": timing["command"],
+        "commit": timing["commit"],
+        "machine": machine_info(),
+        "seed": args.seed,
+        "backend": args.backend,
+        "workers": args.workers,
+    }
+
+
+def _timing_meta(timing: dict[str, Any]) -> dict[str, Any]:
+    """The rest of the run driver's timing record (its command and commit lead the meta)."""
+    return {k: v for k, v in timing.items() if k not in ("command", "commit")}
 
 
 def _run_journaled(

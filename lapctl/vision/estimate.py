@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lapctl._validation import is_number
+from lapctl._validation import as_vector, is_number
 from lapctl.camera import CameraIntrinsics
 from lapctl.errors import VisionError
 from lapctl.vision.frames import Window
@@ -130,14 +130,7 @@ class InstrumentEstimate:
             >>> InstrumentEstimate.from_features([np.inf, 0.0, 0.2], 128).found
             False
         """
-        try:
-            f = np.array(features, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise VisionError(
-                f"features must be 3 numbers (x, y, size), got {features!r:.60}"
-            ) from exc
-        if f.shape != (3,):
-            raise VisionError(f"features must have shape (3,), got {f.shape}")
+        f = as_vector(features, 3, "features (x, y, size)", VisionError)
         try:
             camera = CameraIntrinsics(width, width if height is None else height)
         except ValueError as exc:
