@@ -11,28 +11,9 @@ box, :math:`|i - i_0| \le t_i / 2` (the environment's success box). The gap
 between the two is the hysteresis band that keeps measurement noise from
 switching the arm on and off.
 
-Default values, derived from the task spec (:class:`lapctl.task.TaskSpec`,
-full widths): target :math:`(x_0, y_0, s_0) = (0, 0, 0.15)`, tolerance
-:math:`t = (0.2, 0.2, 0.06)` and failure :math:`m = (1.8, 1.8, 0.2)` for
-:math:`(x, y, s)`.
-
-* The thresholds sit at :data:`DEFAULT_BAND` = 1.5 times the tolerance
-  half-widths, :math:`T_{x,y} = 1.5\,t_{x,y}/2` and
-  :math:`T_{l,h} = s_0 \mp 1.5\,t_s/2`:
-  :math:`T_x = T_y = 1.5 \cdot 0.1 = 0.15` and
-  :math:`T_{l,h} = 0.15 \mp 1.5 \cdot 0.03 = 0.105, 0.195`
-  (:meth:`Thresholds.from_task`; binary rounding noise is removed, so round
-  widths give round thresholds).
-* The band beyond the tolerance border is then :math:`t_i / 4` (0.05 in
-  position, 3.2 px at 128 px; 0.015 in size, 1.9 px of major axis). The
-  tracker's errors on synthetic frames are a small fraction of that (centre
-  well below 1 px, size a few per cent; ``benchmarks/perf_vision.py``), so
-  noise alone does not start the arm.
-* The thresholds stay far from the failure border :math:`m_i / 2`
-  (0.9 in position, 0.1 in size): the arm starts at one sixth of the
-  position failure distance and halfway to the size failure distance, which
-  leaves several of the paper's steps (about 0.06 in position per 2° and
-  about 0.015 in size per 10 mm) before failure.
+The defaults are derived from :class:`lapctl.task.TaskSpec` at :data:`DEFAULT_BAND`
+times the tolerance half-widths; the docs page "The move decision" gives the values
+and the reasons for them.
 
 >>> import numpy as np
 >>> from lapctl.vision import InstrumentEstimate
@@ -46,7 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -89,6 +70,19 @@ def _finite(value: float, name: str) -> float:
     return v
 
 
+def _tolerance(value: Any) -> tuple[float, float, float]:
+    """``value`` as three finite full widths >= 0 (ConfigurationError else)."""
+    try:
+        tol = tuple(_finite(t, "tolerance") for t in value)
+    except TypeError:  # not iterable
+        tol = ()
+    if len(tol) != 3 or min(tol) < 0:
+        raise ConfigurationError(
+            f"tolerance must be three full widths >= 0 (t_x, t_y, t_size), got {value!r}"
+        )
+    return (tol[0], tol[1], tol[2])
+
+
 def _snap(value: float) -> float:
     """``value`` without binary rounding noise: the nearest 12-decimal number if it is that close.
 
@@ -119,8 +113,7 @@ _DEFAULT_T = _band_thresholds(DEFAULT_TOLERANCE, DEFAULT_SIZE_TARGET, DEFAULT_BA
 class Thresholds:
     """The move thresholds ``T_l, T_h, T_x, T_y`` and the tolerance box that stops motion.
 
-    The defaults are :meth:`from_task` of the default :class:`~lapctl.task.TaskSpec`
-    with ``band=1.5`` (see the module docstring).
+    The defaults are :meth:`from_task` of the default :class:`~lapctl.task.TaskSpec`.
 
     Args:
         T_l: Start moving when the size is below this.
@@ -154,18 +147,7 @@ class Thresholds:
     def __post_init__(self) -> None:
         for name in ("T_l", "T_h", "T_x", "T_y", "x_target", "y_target", "size_target"):
             object.__setattr__(self, name, _finite(getattr(self, name), name))
-        try:
-            tol = tuple(_finite(t, "tolerance") for t in self.tolerance)
-        except TypeError as exc:
-            raise ConfigurationError(
-                f"tolerance must be three full widths (t_x, t_y, t_size), got {self.tolerance!r}"
-            ) from exc
-        if len(tol) != 3 or any(t < 0 for t in tol):
-            raise ConfigurationError(
-                "tolerance must be three full widths >= 0 (t_x, t_y, t_size), "
-                f"got {self.tolerance!r}"
-            )
-        object.__setattr__(self, "tolerance", tol)
+        object.__setattr__(self, "tolerance", _tolerance(self.tolerance))
         if not 0.0 < self.T_l < self.size_target < self.T_h:
             raise ConfigurationError(
                 f"need 0 < T_l < size_target < T_h, got T_l={self.T_l}, "
@@ -205,7 +187,7 @@ class Thresholds:
             y_target: ``y0``.
 
         Returns:
-            The thresholds (binary rounding noise removed: see the module docstring).
+            The thresholds (binary rounding noise removed: round widths give round values).
 
         Raises:
             ConfigurationError: When ``band < 1`` or the result is invalid.
@@ -219,22 +201,10 @@ class Thresholds:
             raise ConfigurationError(
                 f"band must be >= 1 (thresholds outside the box), got {band!r}"
             )
-        try:
-            tx, ty, ts = (_finite(t, "tolerance") for t in tolerance)
-        except (TypeError, ValueError) as exc:
-            raise ConfigurationError(f"tolerance must be three numbers, got {tolerance!r}") from exc
+        tol = _tolerance(tolerance)
         s0 = _finite(size_target, "size_target")
-        T_l, T_h, T_x, T_y = _band_thresholds((tx, ty, ts), s0, b)
-        return cls(
-            T_l=T_l,
-            T_h=T_h,
-            T_x=T_x,
-            T_y=T_y,
-            x_target=x_target,
-            y_target=y_target,
-            size_target=s0,
-            tolerance=(tx, ty, ts),
-        )
+        T_l, T_h, T_x, T_y = _band_thresholds(tol, s0, b)
+        return cls(T_l, T_h, T_x, T_y, x_target, y_target, s0, tol)
 
     @classmethod
     def from_task(cls, spec: TaskSpec, *, band: float = DEFAULT_BAND) -> Thresholds:
@@ -246,14 +216,9 @@ class Thresholds:
         """
         if not isinstance(spec, TaskSpec):
             raise ConfigurationError(f"spec must be a TaskSpec, got {type(spec).__name__}")
-        t = spec.tolerance
-        return cls.from_tolerance(
-            (float(t[0]), float(t[1]), float(t[2])),
-            size_target=float(spec.target[2]),
-            band=band,
-            x_target=float(spec.target[0]),
-            y_target=float(spec.target[1]),
-        )
+        x0, y0, s0 = spec.target.tolist()
+        t = tuple(spec.tolerance.tolist())
+        return cls.from_tolerance(t, size_target=s0, band=band, x_target=x0, y_target=y0)
 
     @property
     def target(self) -> tuple[float, float, float]:
@@ -267,13 +232,7 @@ class Thresholds:
         return (t[0] / 2, t[1] / 2, t[2] / 2)
 
 
-#: Why the decision was taken.
-#:
-#: * ``"start"``: not moving, a threshold is crossed: start moving.
-#: * ``"continue"``: moving, some feature is still outside the tolerance box.
-#: * ``"settled"``: moving, every feature is back inside the tolerance box: stop.
-#: * ``"idle"``: not moving and no threshold crossed: stay still.
-#: * ``"lost"``: the estimate was not found: hold the arm still.
+#: Why the decision was taken (see :func:`decide`).
 Reason = Literal["start", "continue", "settled", "idle", "lost"]
 
 #: Names of the bounds a decision can report as violated.
@@ -307,44 +266,24 @@ class MoveDecision:
         object.__setattr__(self, "violated", tuple(self.violated))
 
 
-def _threshold_violations(f: np.ndarray, th: Thresholds) -> tuple[Bound, ...]:
-    out: list[Bound] = []
-    if abs(f[0] - th.x_target) > th.T_x:
-        out.append("x")
-    if abs(f[1] - th.y_target) > th.T_y:
-        out.append("y")
-    if f[2] < th.T_l:
-        out.append("size_low")
-    if f[2] > th.T_h:
-        out.append("size_high")
-    return tuple(out)
-
-
-def _tolerance_violations(f: np.ndarray, th: Thresholds) -> tuple[Bound, ...]:
-    hx, hy, hs = th.half_tolerance
-    out: list[Bound] = []
-    if abs(f[0] - th.x_target) > hx:
-        out.append("x")
-    if abs(f[1] - th.y_target) > hy:
-        out.append("y")
-    if f[2] < th.size_target - hs:
-        out.append("size_low")
-    if f[2] > th.size_target + hs:
-        out.append("size_high")
-    return tuple(out)
+def _violations(
+    f: np.ndarray, th: Thresholds, half_x: float, half_y: float, low: float, high: float
+) -> tuple[Bound, ...]:
+    checks: tuple[tuple[Bound, bool], ...] = (
+        ("x", abs(f[0] - th.x_target) > half_x),
+        ("y", abs(f[1] - th.y_target) > half_y),
+        ("size_low", f[2] < low),
+        ("size_high", f[2] > high),
+    )
+    return tuple(name for name, crossed in checks if crossed)
 
 
 def decide(estimate: InstrumentEstimate, thresholds: Thresholds, moving: bool) -> MoveDecision:
     """Decide whether the arm moves this step.
 
-    * Lost estimate (``found`` false): ``move=False``, reason ``"lost"``: the
-      arm holds still while the tracker searches the frame (it never raises).
-    * Not moving: start (``"start"``) when a threshold is crossed strictly,
-      ``s < T_l``, ``s > T_h``, ``|x - x0| > T_x`` or ``|y - y0| > T_y``;
-      otherwise stay (``"idle"``). A feature exactly on a threshold does not start.
-    * Moving: keep moving (``"continue"``) while any feature is outside the
-      tolerance box, ``|i - i0| > t_i / 2``; stop (``"settled"``) when all are
-      inside it (on the border counts as inside, as in the environment).
+    Not moving: ``"start"`` when a threshold is crossed strictly, else ``"idle"``.
+    Moving: ``"continue"`` while a feature is outside the tolerance box (its border
+    counts as inside), else ``"settled"``. Lost estimate: ``"lost"``, no motion.
 
     Args:
         estimate: The :class:`~lapctl.vision.InstrumentEstimate` of this frame
@@ -387,11 +326,14 @@ def decide(estimate: InstrumentEstimate, thresholds: Thresholds, moving: bool) -
     f = estimate.features  # three finite numbers: InstrumentEstimate checks them
     error = f - np.asarray(thresholds.target)
     if moving:
-        outside = _tolerance_violations(f, thresholds)
+        hx, hy, hs = thresholds.half_tolerance
+        s0 = thresholds.size_target
+        outside = _violations(f, thresholds, hx, hy, s0 - hs, s0 + hs)
         if outside:
             return MoveDecision(True, outside, "continue", error)
         return MoveDecision(False, (), "settled", error)
-    crossed = _threshold_violations(f, thresholds)
+    th = thresholds
+    crossed = _violations(f, th, th.T_x, th.T_y, th.T_l, th.T_h)
     if crossed:
         return MoveDecision(True, crossed, "start", error)
     return MoveDecision(False, (), "idle", error)
