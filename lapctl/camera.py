@@ -1,11 +1,8 @@
 """Camera intrinsics, projection and the image-feature conversions (no Pinocchio import).
 
-:class:`CameraIntrinsics` converts pixels to the normalised image features of
-:mod:`lapctl.task` and back: a pixel ``(u, v)`` maps to ``x = (u - cx) / (W / 2)``,
-``y = (v - cy) / (H / 2)``, so the image spans [-1, 1] on both axes; ``size`` is
-an apparent length divided by the image width. Pixel centres follow OpenCV:
-pixel ``i`` covers [i - 0.5, i + 0.5], so ``cx = (W - 1) / 2``. This module
-needs only numpy, so the vision pipeline can use it without the kinematics.
+:class:`CameraIntrinsics` converts pixels to the normalised image features that
+:mod:`lapctl.task` defines, and back. This module needs only numpy, so the vision
+pipeline can use it without the kinematics.
 """
 
 from __future__ import annotations
@@ -83,11 +80,6 @@ class CameraIntrinsics:
     def cy(self) -> float:
         """Principal point, y (px)."""
         return (self.height - 1) / 2.0
-
-    @property
-    def matrix(self) -> np.ndarray:
-        """The 3×3 camera matrix K."""
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
     def project(self, points_camera: ArrayLike) -> np.ndarray:
         """Project (N, 3) points in the optical frame (z forward) to (N, 2) pixels."""

@@ -16,7 +16,6 @@ from lapctl.kinematics.actions import (
     JointStep,
     action_delta,
     apply_action,
-    apply_delta,
 )
 from lapctl.kinematics.arm import (
     ACTIVE_JOINT_NAMES,
@@ -38,7 +37,6 @@ __all__ = [
     "STEP_LIMITS",
     "action_delta",
     "apply_action",
-    "apply_delta",
     "CollisionModel",
     "Clearances",
     "CameraIntrinsics",

@@ -18,7 +18,6 @@ __all__ = [
     "STEP_INSERTION_M",
     "action_delta",
     "apply_action",
-    "apply_delta",
 ]
 
 #: Per-step rotation of joints 5 and 6: 2 degrees (the paper).
@@ -68,13 +67,6 @@ def action_delta(action: int) -> np.ndarray:
     return delta
 
 
-def apply_delta(arm: LaparoscopeArm, q: ArrayLike, delta: ArrayLike) -> np.ndarray:
-    """Return ``q + delta`` clipped to the joint limits; ``q`` must be inside them."""
-    q_arr = arm.check_within_limits(q)
-    d = arm.check_q(delta, name="delta")
-    return np.clip(q_arr + d, arm.lower, arm.upper)
-
-
 def apply_action(arm: LaparoscopeArm, q: ArrayLike, action: int) -> np.ndarray:
     """Apply discrete action ``action`` to ``q`` and clip to the joint limits.
 
@@ -82,4 +74,5 @@ def apply_action(arm: LaparoscopeArm, q: ArrayLike, action: int) -> np.ndarray:
     >>> apply_action(arm, arm.home(), 5).round(3).tolist()
     [0.0, 0.0, 0.0, 0.04]
     """
-    return apply_delta(arm, q, action_delta(action))
+    delta = action_delta(action)
+    return np.clip(arm.check_within_limits(q) + delta, arm.lower, arm.upper)

@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from lapctl._validation import as_finite_vector, check_keywords, check_seed, choice, is_number
+from lapctl._validation import as_finite_vector, check_keywords, check_seed, choice
 from lapctl.camera import DEFAULT_FOV_Y_DEG, CameraIntrinsics
 from lapctl.errors import ConfigurationError, SimulationError
 from lapctl.kinematics.arm import LaparoscopeArm
@@ -34,6 +34,10 @@ TISSUE_MARGIN_M = 0.005
 _MARKER_MIN_HEIGHT_M = 0.010
 
 
+def _is_int(value: Any) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
 class _LapEnv(gym.Env[np.ndarray, Any]):
     """Shared machinery of both tasks (scene, camera, features, safety)."""
 
@@ -55,26 +59,16 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         choice(scenario, SCENARIOS, "scenario")
         choice(action_mode, ACTION_MODES, "action_mode")
         choice(renderer, RENDERERS, "renderer")
-        if (
-            isinstance(max_steps, bool)
-            or not isinstance(max_steps, (int, np.integer))
-            or max_steps < 1
-        ):
+        if not _is_int(max_steps) or max_steps < 1:
             raise ConfigurationError(f"max_steps must be an integer >= 1, got {max_steps!r}")
         if render_mode not in (None, "rgb_array"):
             raise ConfigurationError(
                 f"render_mode must be None or 'rgb_array', got {render_mode!r}"
             )
-        if render_size is not None and (
-            isinstance(render_size, bool)
-            or not isinstance(render_size, (int, np.integer))
-            or not 16 <= int(render_size) <= 4096
-        ):
+        if render_size is not None and not (_is_int(render_size) and 16 <= render_size <= 4096):
             raise ConfigurationError(
                 f"render_size must be None or an integer in [16, 4096], got {render_size!r}"
             )
-        if not is_number(fov_y_deg):
-            raise ConfigurationError(f"fov_y_deg must be a number, got {fov_y_deg!r}")
         if task is not None and not isinstance(task, TaskSpec):
             raise ConfigurationError(f"task must be a TaskSpec, got {type(task).__name__}")
         self.scenario = scenario
@@ -83,10 +77,11 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self.render_mode = render_mode
         self.task = task if task is not None else TaskSpec()
         self.camera = CameraIntrinsics(image_size, image_size, fov_y_deg)
-        if render_size is not None:
-            self.render_camera = self.camera.scaled(int(render_size), int(render_size))
-        else:
-            self.render_camera = self.camera
+        self.render_camera = (
+            self.camera
+            if render_size is None
+            else self.camera.scaled(int(render_size), int(render_size))
+        )
         self.arm = LaparoscopeArm()
         self.collision = CollisionModel(self.arm)
         self.instrument = InstrumentModel()
@@ -97,7 +92,9 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         )
         self._scene = LaparoscopeScene(self.arm, scenario, renderer=renderer, texture_seed=0)
         self._q = self.arm.home()
-        self._T_instrument = self.instrument.pose_from_marker(self._centred_marker(self._q, 0.057))
+        self._T_instrument = self.instrument.pose_from_marker(
+            self._marker_at_features(self._q, 0.0, 0.0, 0.057)
+        )
         self._obs: np.ndarray | None = None
         self._steps = 0
         self._gt: tuple[np.ndarray, np.ndarray, float, str] | None = None
@@ -122,10 +119,6 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
             )
         return dict(options)
 
-    def _centred_marker(self, q: np.ndarray, depth_m: float) -> np.ndarray:
-        T = self.arm.camera_pose(q)
-        return T[:3, 3] + depth_m * T[:3, 2]
-
     def _marker_at_features(self, q: np.ndarray, x: float, y: float, depth_m: float) -> np.ndarray:
         """World point seen at normalised features (x, y) at optical depth ``depth_m``."""
         T = self.arm.camera_pose(q)
@@ -133,7 +126,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         p_cam = np.array([x * sx * depth_m, y * sy * depth_m, depth_m])
         return T[:3, :3] @ p_cam + T[:3, 3]
 
-    def _place_at_features(self, features: np.ndarray, iterations: int = 4) -> np.ndarray:
+    def _place_at_features(self, features: np.ndarray) -> np.ndarray:
         """Place the marker so that its reported features approach ``features``; render.
 
         Starts from the pinhole relation (size·W = f·D/Z) and corrects the
@@ -144,8 +137,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         if not size > 0:
             raise ConfigurationError(f"features size must be > 0, got {size}")
         cmd = np.array([x, y, size])
-        obs = None
-        for _ in range(iterations):
+        for _ in range(4):
             depth = (self.instrument.marker_diameter_m * self.camera.fx) / (
                 cmd[2] * self.camera.width
             )
@@ -158,8 +150,6 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
                 break
             cmd[:2] += np.array([x, y]) - got[:2]
             cmd[2] *= size / got[2]
-        if obs is None:  # pragma: no cover - iterations >= 1
-            raise SimulationError("placement needs at least one iteration")
         return obs
 
     def _place_instrument(self, marker_world: np.ndarray) -> None:
@@ -205,9 +195,33 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
             "step": self._steps,
         }
 
+    def _begin_episode(self, seed: int | None) -> None:
+        """Seed the generator, put the arm home and repaint the tissue (reset's first part)."""
+        super().reset(seed=seed)
+        self._check_open()
+        self._episode_open = False
+        self._steps = 0
+        self._q = self.arm.home()
+        self._scene.set_q(self._q)
+        self._new_texture()
+
+    def _open_episode(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset's result; from now on step() may advance the episode."""
+        info = self._info()
+        info["refused_motion"] = False
+        self._episode_open = True
+        return obs, info
+
     def _move_arm(self, action: Any) -> bool:
-        """Apply the action's joint step (clipped to limits); refuse tissue collisions."""
+        """Step count and the action's joint step (clipped to limits); refuse tissue collisions.
+
+        Returns whether the motion was refused (the scope would touch the tissue).
+        """
+        self._check_open()
+        if not self._episode_open:
+            raise SimulationError("call reset() before step()")
         delta = self._action_map.delta(action)
+        self._steps += 1
         if not np.any(delta):
             return False
         q_new = np.clip(self._q + delta, self.arm.lower, self.arm.upper)
@@ -339,18 +353,10 @@ class LapRecoverEnv(_LapEnv):
                     f"widths {tuple(float(v) for v in self.task.max_error / 2)}): the episode "
                     "would start failed"
                 )
-        super().reset(seed=seed)
-        self._check_open()
-        self._episode_open = False
-        self._steps = 0
-        self._q = self.arm.home()
-        self._scene.set_q(self._q)
-        self._new_texture()
-        obs = self._place_at_features(wanted) if wanted is not None else self._sample_start()
-        info = self._info()
-        info["refused_motion"] = False
-        self._episode_open = True
-        return obs, info
+        self._begin_episode(seed)
+        return self._open_episode(
+            self._place_at_features(wanted) if wanted is not None else self._sample_start()
+        )
 
     def _sample_start(self) -> np.ndarray:
         half = self.task.max_error[:2] / 2
@@ -383,11 +389,7 @@ class LapRecoverEnv(_LapEnv):
 
     def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         """Apply one action; see the class docstring for rewards and episode end."""
-        self._check_open()
-        if not self._episode_open:
-            raise SimulationError("call reset() before step()")
         refused = self._move_arm(action)
-        self._steps += 1
         obs = self._observe()
         info = self._info()
         outcome = recover_reward(info["features"], self.task)
@@ -454,30 +456,18 @@ class LapTrackEnv(_LapEnv):
         """Start an episode with a new trajectory drawn from the seed (no options)."""
         seed = check_seed(seed)
         self._check_options(options, ())
-        super().reset(seed=seed)
-        self._check_open()
-        self._episode_open = False
-        self._steps = 0
-        self._q = self.arm.home()
-        self._scene.set_q(self._q)
-        self._new_texture()
+        self._begin_episode(seed)
         self._place_at_features(self.task.target)
         start = self.instrument.marker_centre(self._T_instrument)
         self._trajectory = make_trajectory(self.trajectory_name, start, self.np_random)
         self._place_instrument(self._trajectory.position(0.0))
-        obs = self._observe()
-        info = self._info()
-        info["refused_motion"] = False
-        self._episode_open = True
-        return obs, info
+        return self._open_episode(self._observe())
 
     def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         """Apply one action, advance the instrument by one control period."""
-        self._check_open()
-        if self._trajectory is None or not self._episode_open:
-            raise SimulationError("call reset() before step()")
         refused = self._move_arm(action)
-        self._steps += 1
+        if self._trajectory is None:  # pragma: no cover - an open episode has one
+            raise SimulationError("call reset() before step()")
         self._place_instrument(self._trajectory.position(self._steps * CONTROL_PERIOD_S))
         obs = self._observe()
         info = self._info()

@@ -1,23 +1,11 @@
 """The scene's triangle meshes as files: the instrument's cylinders and the tissue patch.
 
-The scene is built only from files (URDFs, these meshes, texture images), so
-that every renderer draws the same world: PyBullet's EGL plug-in cannot draw a
-mesh passed as vertex arrays (``createVisualShape(vertices=...)``; it logs
-"issue extracting mesh from COLLADA/STL file" and leaves the shape out), which
-is how the tissue was first built. The tissue patch is :func:`plane_obj`
-(``tissue_patch.obj``): the same two triangles, texture coordinates and normal
-as that in-code mesh, so TinyRenderer draws the same frames from the file, bit
-for bit.
-
-PyBullet's TinyRenderer does not draw a URDF ``<cylinder>`` visual at its
-size: measured with its segmentation mask, a cylinder of 2.5 mm radius and
-20 mm length is drawn 6.9 mm wide and 21.7 mm long (a 5 mm radius one 11.5 mm
-wide), while boxes, spheres and meshes come out as specified. The
-instrument's visuals are therefore meshes written by :func:`cylinder_obj`
-(``lapctl/assets/meshes/*.obj``; ``tests/sim/test_meshes.py`` checks that the
-shipped files are what this module writes and that the cylinders render at
-their size), so what the camera sees is the instrument of the URDF and of
-:class:`lapctl.vision.InstrumentGeometry`.
+The scene is built only from files so that every renderer draws the same world
+(PyBullet's EGL plug-in cannot draw a mesh passed as vertex arrays). The tissue
+patch is :func:`plane_obj`; the instrument's visuals are :func:`cylinder_obj`
+meshes, because TinyRenderer draws a URDF ``<cylinder>`` too wide (the docs page
+"The environments" gives the measurements; ``tests/sim/test_meshes.py`` checks
+that the shipped files are what this module writes and render at their size).
 
 Regenerate the files with::
 

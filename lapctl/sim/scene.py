@@ -3,16 +3,9 @@
 One PyBullet client per scene (``p.DIRECT``), so several scenes in one process
 never share state. The arm and the instrument are kinematic: joint values and
 the instrument pose are set directly, and the only simulation work is
-rendering (TinyRenderer by default, EGL when asked for and available).
-
-The scene is built only from files (the URDFs, the meshes of
-:mod:`lapctl.sim.meshes`, the texture images), so both renderers draw the same
-world: the same geometry, the same textures, the same segmentation. They shade
-it differently: PyBullet's EGL plug-in lights with its own fixed OpenGL shader
-(it takes the light direction but ignores the ambient, diffuse and specular
-coefficients, and never brightens a surface beyond its texture colour), so its
-frames are darker than TinyRenderer's; ``tests/sim/test_renderers.py``
-measures and bounds the difference.
+rendering (TinyRenderer by default, EGL when asked for and available). The
+scene is built only from files, so both renderers draw the same world; how their
+shading differs is on the docs page "The environments".
 """
 
 from __future__ import annotations
@@ -30,9 +23,10 @@ import numpy as np
 import pybullet as p
 from numpy.typing import ArrayLike
 
+from lapctl._validation import choice
 from lapctl.assets import INSTRUMENT_URDF
 from lapctl.camera import CameraIntrinsics
-from lapctl.errors import ConfigurationError, SimulationError
+from lapctl.errors import SimulationError
 from lapctl.kinematics.arm import LaparoscopeArm
 from lapctl.sim.meshes import TISSUE_MESH
 from lapctl.sim.texture import plain_tissue_texture, tissue_texture
@@ -64,14 +58,8 @@ class LaparoscopeScene:
         renderer: str = "tiny",
         texture_seed: int = 0,
     ) -> None:
-        if scenario not in SCENARIOS:
-            raise ConfigurationError(
-                f"unknown scenario {scenario!r}; allowed: {', '.join(SCENARIOS)}"
-            )
-        if renderer not in RENDERERS:
-            raise ConfigurationError(
-                f"unknown renderer {renderer!r}; allowed: {', '.join(RENDERERS)}"
-            )
+        choice(scenario, SCENARIOS, "scenario")
+        choice(renderer, RENDERERS, "renderer")
         self.arm = arm
         self.scenario = scenario
         #: Scenario C removes the marker: it is neither drawn nor in the mask.
@@ -121,16 +109,13 @@ class LaparoscopeScene:
             )
         except p.error as exc:
             raise SimulationError(f"PyBullet could not load the URDFs: {exc}") from exc
-        self._joint_index: dict[str, int] = {}
-        self._link_index: dict[str, int] = {}
-        for j in range(p.getNumJoints(self.arm_id, physicsClientId=cid)):
-            info = p.getJointInfo(self.arm_id, j, physicsClientId=cid)
-            self._joint_index[info[1].decode()] = j
-            self._link_index[info[12].decode()] = j
+        joint_index = {
+            p.getJointInfo(self.arm_id, j, physicsClientId=cid)[1].decode(): j
+            for j in range(p.getNumJoints(self.arm_id, physicsClientId=cid))
+        }
         for name, value in self.arm.setup_joint_values.items():
-            p.resetJointState(self.arm_id, self._joint_index[name], value, physicsClientId=cid)
-        self._active = [self._joint_index[n] for n in self.arm.active_joint_names]
-        self._camera_link = self._link_index["camera_optical"]
+            p.resetJointState(self.arm_id, joint_index[name], value, physicsClientId=cid)
+        self._active = [joint_index[n] for n in self.arm.active_joint_names]
         marker_link = None
         for j in range(p.getNumJoints(self.instrument_id, physicsClientId=cid)):
             if p.getJointInfo(self.instrument_id, j, physicsClientId=cid)[12].decode() == "marker":
@@ -221,19 +206,6 @@ class LaparoscopeScene:
             quat,
             physicsClientId=self._client,
         )
-
-    def camera_pose_bullet(self) -> np.ndarray:
-        """``world_T_camera`` as PyBullet computes it (for cross-checks)."""
-        st = p.getLinkState(
-            self.arm_id,
-            self._camera_link,
-            computeForwardKinematics=True,
-            physicsClientId=self._client,
-        )
-        T = np.eye(4)
-        T[:3, :3] = np.array(p.getMatrixFromQuaternion(st[5])).reshape(3, 3)
-        T[:3, 3] = st[4]
-        return T
 
     # ------------------------------------------------------------ render
     def render(

@@ -16,7 +16,7 @@
 """
 
 from lapctl.policies.ibvs.clearance import InstrumentClearanceLimit, TissueClearanceLimit
-from lapctl.policies.ibvs.controller import IBVSController, IBVSSolution, feature_error
+from lapctl.policies.ibvs.controller import IBVSController, IBVSSolution
 from lapctl.policies.ibvs.feature_source import (
     FeatureSource,
     OracleFeatureSource,
@@ -41,7 +41,6 @@ __all__ = [
     "OracleIBVSPolicy",
     "IBVSController",
     "IBVSSolution",
-    "feature_error",
     "FeatureInteraction",
     "Limit",
     "JointPositionLimit",

@@ -35,16 +35,21 @@ from lapctl.policies.ibvs.limits import ArmState, QPBounds, QPInequalities
 __all__ = ["TissueClearanceLimit", "InstrumentClearanceLimit"]
 
 
-def _gain(value: float) -> float:
+def unit_gain(value: float) -> float:
+    """``value`` as a gain in (0, 1] (ConfigurationError else)."""
     g = positive(value, "gain")
     if g > 1.0:
         raise ConfigurationError(f"gain must be in (0, 1], got {value}")
     return g
 
 
-def _nonnegative(value: float, name: str) -> float:
-    v = float(value)
-    if not (np.isfinite(v) and v >= 0.0):
+def nonnegative(value: float, name: str) -> float:
+    """``value`` as a finite float >= 0, not a bool (ConfigurationError else)."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        v = float("nan")
+    if isinstance(value, bool) or not (np.isfinite(v) and v >= 0.0):
         raise ConfigurationError(f"{name} must be a finite number >= 0, got {value!r}")
     return v
 
@@ -60,9 +65,9 @@ class _ScopeClearance:
         scope_radius_m: float,
         scope_length_m: float,
     ) -> None:
-        self.margin_m = _nonnegative(margin_m, "margin_m")
-        self.activation_m = _nonnegative(activation_m, "activation_m")
-        self.gain = _gain(gain)
+        self.margin_m = nonnegative(margin_m, "margin_m")
+        self.activation_m = nonnegative(activation_m, "activation_m")
+        self.gain = unit_gain(gain)
         self.scope_radius_m = positive(scope_radius_m, "scope_radius_m")
         self.scope_length_m = positive(scope_length_m, "scope_length_m")
         self._scope = coal.Cylinder(self.scope_radius_m, self.scope_length_m)
@@ -136,17 +141,13 @@ class TissueClearanceLimit(_ScopeClearance):
 
     def distance_m(self, world_T_camera: np.ndarray) -> float:
         """Signed scope-to-tissue distance (m) at camera pose ``world_T_camera`` (coal)."""
+        return self._query(world_T_camera)[0]
+
+    def _query(self, world_T_camera: np.ndarray) -> tuple[float, coal.DistanceResult]:
         result = coal.DistanceResult()
-        return float(
-            coal.distance(
-                self._scope,
-                self._scope_transform(world_T_camera),
-                self._tissue,
-                self._identity,
-                self._request,
-                result,
-            )
-        )
+        tf = self._scope_transform(world_T_camera)
+        d = coal.distance(self._scope, tf, self._tissue, self._identity, self._request, result)
+        return float(d), result
 
     def compute_qp_inequalities(self, state: ArmState) -> QPInequalities | None:
         """One row ``∇d·Δq ≥ ξ (margin − d)`` near the tissue, else ``None``."""
@@ -157,17 +158,7 @@ class TissueClearanceLimit(_ScopeClearance):
         lowest = min(tip_z, back_z) - self.scope_radius_m - self.tissue_height_m
         if lowest > self.margin_m + self.activation_m:
             return None
-        result = coal.DistanceResult()
-        d = float(
-            coal.distance(
-                self._scope,
-                self._scope_transform(T),
-                self._tissue,
-                self._identity,
-                self._request,
-                result,
-            )
-        )
+        d, result = self._query(T)
         if d > self.margin_m + self.activation_m:
             return None
         return self._row(state, d, np.asarray(result.getNearestPoint1()), self._normal)

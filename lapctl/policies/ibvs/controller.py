@@ -31,17 +31,17 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike
 
-from lapctl._validation import as_finite_vector, positive
+from lapctl._validation import as_finite_vector
 from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError, KinematicsError
 from lapctl.kinematics.actions import STEP_LIMITS
 from lapctl.kinematics.arm import LaparoscopeArm
-from lapctl.policies.ibvs.clearance import TissueClearanceLimit
+from lapctl.policies.ibvs.clearance import TissueClearanceLimit, nonnegative, unit_gain
 from lapctl.policies.ibvs.interaction import MARKER_DIAMETER_M, FeatureInteraction
 from lapctl.policies.ibvs.limits import ArmState, JointPositionLimit, Limit
 from lapctl.policies.ibvs.qp_solver import DEFAULT_QP_SOLVER, check_solver, solve_qp
 
-__all__ = ["IBVSController", "IBVSSolution", "feature_error"]
+__all__ = ["IBVSController", "IBVSSolution"]
 
 #: Fraction of a row's range left feasible when a box-unreachable inequality is relaxed.
 _RELAX = 1e-3
@@ -73,20 +73,6 @@ class IBVSSolution(NamedTuple):
     action: np.ndarray
     error: np.ndarray
     task_jacobian: np.ndarray
-
-
-def feature_error(features: ArrayLike, target: ArrayLike) -> np.ndarray:
-    """Error ``(x - x*, y - y*, log size - log size*)`` of features ``(x, y, size)``.
-
-    Example:
-        >>> feature_error([0.1, 0.0, 0.3], [0.0, 0.0, 0.15]).round(4).tolist()
-        [0.1, 0.0, 0.6931]
-    """
-    f = as_finite_vector(features, 3, "features")
-    t = as_finite_vector(target, 3, "target")
-    if f[2] <= 0.0 or t[2] <= 0.0:
-        raise ConfigurationError(f"feature sizes must be > 0, got {f[2]} and target {t[2]}")
-    return np.array([f[0] - t[0], f[1] - t[1], np.log(f[2] / t[2])])
 
 
 class IBVSController:
@@ -132,19 +118,8 @@ class IBVSController:
         if not isinstance(self.arm, LaparoscopeArm):
             raise ConfigurationError(f"arm must be a LaparoscopeArm, got {arm!r}")
         self.interaction = FeatureInteraction(intrinsics, marker_diameter_m)
-        g = positive(gain, "gain")
-        if g > 1.0:
-            raise ConfigurationError(f"gain must be in (0, 1], got {gain}")
-        self.gain = g
-        try:
-            lam = float(damping)
-        except (TypeError, ValueError) as exc:
-            raise ConfigurationError(
-                f"damping must be a finite number >= 0, got {damping!r}"
-            ) from exc
-        if isinstance(damping, bool) or not (np.isfinite(lam) and lam >= 0.0):
-            raise ConfigurationError(f"damping must be a finite number >= 0, got {damping!r}")
-        self.damping = lam
+        self.gain = g = unit_gain(gain)
+        self.damping = lam = nonnegative(damping, "damping")
         w = as_finite_vector(weights, 3, "weights")
         if np.any(w <= 0):
             raise ConfigurationError(f"weights must be > 0, got {w.tolist()}")

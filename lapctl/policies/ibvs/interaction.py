@@ -76,20 +76,11 @@ class FeatureInteraction:
         self._depth_factor = cam.fx * self.marker_diameter_m / cam.width
         self._L = np.zeros((3, 6))
 
-    @property
-    def metric_scale(self) -> tuple[float, float]:
-        """``(k_x, k_y)``: metric normalised coordinates are ``(k_x x, k_y y)``."""
-        return self._kx, self._ky
-
     def depth_m(self, size: float) -> float:
         """Depth ``Z`` (m) of the marker estimated from its apparent ``size`` (> 0)."""
         if not size > 0.0:
             raise ConfigurationError(f"feature size must be > 0 to estimate the depth, got {size}")
         return self._depth_factor / size
-
-    def size_at_depth(self, depth_m: float) -> float:
-        """Apparent size of the marker at depth ``depth_m`` (the inverse of :meth:`depth_m`)."""
-        return self._depth_factor / positive(depth_m, "depth_m")
 
     def matrix(self, features: ArrayLike) -> np.ndarray:
         """Return ``L`` (3, 6), rows ``d(x, y, log size)/d[v; ω]`` (camera frame), a new array."""

@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from lapctl._validation import as_finite_vector, check_keywords
+from lapctl.decision import DEFAULT_TOLERANCE
 from lapctl.errors import ConfigurationError
 from lapctl.kinematics.actions import DISCRETE_ACTIONS, STEP_LIMITS
 from lapctl.policies.ibvs.clearance import InstrumentClearanceLimit, TissueClearanceLimit
@@ -59,12 +60,6 @@ DEFAULT_TARGET_FEATURES: tuple[float, float, float] = (
     float(_SPEC.target[0]),
     float(_SPEC.target[1]),
     float(_SPEC.target[2]),
-)
-#: The environments' success box (full widths) when ``info`` does not give one.
-DEFAULT_TOLERANCE: tuple[float, float, float] = (
-    float(_SPEC.tolerance[0]),
-    float(_SPEC.tolerance[1]),
-    float(_SPEC.tolerance[2]),
 )
 #: Indices of joint5, joint6, joint8: the continuous action's components.
 _ACTION_JOINTS = np.array([0, 1, 3])
@@ -311,15 +306,14 @@ class OracleIBVSPolicy(IBVSPolicy):
         super().__init__(feature_source=OracleFeatureSource(), **kwargs)
 
     def _build_controller(self, options: dict[str, Any]) -> IBVSController:
+        ctrl = super()._build_controller(options)
         if "limits" not in options:
-            ctrl = IBVSController(**options)
             ctrl.limits = [
                 JointPositionLimit(ctrl.arm),
                 TissueClearanceLimit(),
                 InstrumentClearanceLimit(margin_m=self._instrument_margin_m),
             ]
-            return ctrl
-        return IBVSController(**options)
+        return ctrl
 
     def _instrument_pose(self, info: Mapping[str, Any]) -> np.ndarray | None:
         pose = info.get("world_T_instrument")
