@@ -5,9 +5,8 @@ numpy (and Gymnasium inside :func:`make_env`), never PyBullet, torch or
 Pinocchio.
 
 Image features
-    A controller servoes on three numbers, :data:`FEATURE_NAMES` ``(x, y,
-    size)``. For the marker (or tool-tip) centre at pixel ``(u, v)`` in a
-    ``W × H`` image,
+    A controller servoes on three numbers ``(x, y, size)``. For the marker (or
+    tool-tip) centre at pixel ``(u, v)`` in a ``W × H`` image,
 
     .. math::
 
@@ -21,20 +20,9 @@ Image features
     features.
 
 Targets and boxes
-    :class:`TaskSpec` holds the target ``(x0, y0, size0)``, the tolerance box
-    ``t_i`` (success) and the failure box ``m_i``, as full widths (as in the
-    paper). The decision thresholds (:mod:`lapctl.decision`) are derived from
-    it.
-
-Actions
-    The paper's six discrete actions (joint5 ±2°, joint6 ±2°, joint8 ±10 mm,
-    :data:`lapctl.kinematics.DISCRETE_ACTIONS`) are indices 0–5; the tracking
-    task adds :data:`HOLD_ACTION` (no motion).
-
-Environments
-    :data:`TASK_ENV_ID` maps each of :data:`TASKS` to its Gymnasium id
-    (:data:`ENV_IDS` lists them);
-    :func:`make_env` builds one.
+    :class:`TaskSpec` holds the target, the tolerance (success) and failure boxes
+    as full widths, as in the paper; :mod:`lapctl.decision` derives its
+    thresholds from it.
 
 >>> TASKS, SCENARIOS, TRAJECTORIES
 (('recover', 'track'), ('A', 'B', 'C'), ('random', 'line', 'curve'))
@@ -59,7 +47,6 @@ if TYPE_CHECKING:  # pragma: no cover
     import gymnasium as gym
 
 __all__ = [
-    "FEATURE_NAMES",
     "TaskSpec",
     "HOLD_ACTION",
     "ACTION_MODES",
@@ -73,9 +60,6 @@ __all__ = [
     "MAX_EPISODE_STEPS",
     "make_env",
 ]
-
-#: Names of the three image features, in order.
-FEATURE_NAMES: tuple[str, str, str] = ("x", "y", "size")
 
 #: Index of the hold action (no motion) in the tracking task's discrete space,
 #: after the paper's six actions 0–5.

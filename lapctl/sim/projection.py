@@ -1,27 +1,16 @@
-"""Ground-truth image features of the marker.
+"""Ground-truth image features of the marker, with the moment definition vision uses.
 
-Two computations, both with the moment definition the vision module uses
-(``x, y`` from the centroid; ``size`` = full major axis / image width, where
-the full major axis of a region with second central moments μ is
-``4 sqrt(λ_max(μ / m00))``, exact for an ellipse):
+* :func:`project_marker`: the moments of the marker disc's rim projected through
+  the pinhole camera (the whole disc, as if nothing hid any of it);
+* :func:`visible_marker`: the moments of the marker's *visible* pixels in the
+  segmentation mask, what a camera sees: the shaft hides a strip of an obliquely
+  seen disc (over 53 scenario-A starts at 128 px this lengthens the major axis by
+  17 % median, 19 % at most, and shifts the centroid by 0.6 px median, 1.4 px at most).
 
-* :func:`project_marker`: the marker disc's rim projected through the pinhole
-  camera, the moments of the projected polygon (the whole disc, as if nothing
-  hid any of it);
-* :func:`visible_marker`: the moments of the marker's *visible* pixels in
-  the renderer's segmentation mask. The instrument shaft passes through the
-  disc and hides a strip of it when the disc is seen obliquely, which makes
-  the visible region's major axis longer than the whole disc's (measured over
-  53 scenario-A starts at 128 px: +17 % median, +19 % at most) and shifts its
-  centroid (0.6 px median, 1.4 px at most); this is what a camera, and so the
-  vision module, sees.
-
-The environments report the visible features as ground truth while the whole
-disc projects inside the image and at least a quarter of it is visible, and
-the projected features otherwise (so a marker leaving the view, or hidden,
-still has a defined, continuous position that runs out of the failure box).
-In scenario C the marker is not drawn, so its ground truth is always the
-projection of the whole disc: where the marker would be.
+:func:`marker_ground_truth` reports the visible features while the whole disc
+projects inside the image and at least a quarter of it is visible, the projected
+ones otherwise (so a marker leaving the view, or hidden, or not drawn as in
+scenario C, still has a continuous position that runs out of the failure box).
 """
 
 from __future__ import annotations

@@ -1,12 +1,4 @@
-"""Registration of the lapctl environments with Gymnasium.
-
-Both ids are registered with ``max_episode_steps`` (:data:`lapctl.task.MAX_EPISODE_STEPS`),
-so ``gymnasium.make`` wraps them in ``TimeLimit``, which truncates at the same
-step as the envs themselves (they truncate at ``max_steps`` and report
-``info["success"]`` there). For a longer episode through ``gymnasium.make``,
-pass ``max_episode_steps`` along with ``max_steps``, or use
-:func:`lapctl.task.make_env`, which passes both.
-"""
+"""Registration of the lapctl environments with Gymnasium (with ``max_episode_steps``)."""
 
 from __future__ import annotations
 

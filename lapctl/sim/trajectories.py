@@ -16,11 +16,10 @@ The marker never goes below ``min_height_m`` above the tissue.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Protocol
 
 import numpy as np
 
-from lapctl.errors import ConfigurationError
+from lapctl._validation import choice
 from lapctl.task import TRAJECTORIES
 
 __all__ = [
@@ -33,19 +32,13 @@ __all__ = [
 ]
 
 
-class Trajectory(Protocol):
-    """Marker centre position (world, m) as a function of time."""
-
-    def position(self, t_s: float) -> np.ndarray:
-        """World position at time ``t_s``."""
-        ...
-
-
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-class _Base(ABC):
+class Trajectory(ABC):
+    """Marker centre position (world, m) as a function of time."""
+
     def __init__(self, start: np.ndarray, min_height_m: float) -> None:
         self.start = np.array(start, dtype=float)
         self.min_height_m = float(min_height_m)
@@ -61,7 +54,7 @@ class _Base(ABC):
         return p
 
 
-class LineTrajectory(_Base):
+class LineTrajectory(Trajectory):
     """Back and forth along a line through the start."""
 
     def __init__(
@@ -84,7 +77,7 @@ class LineTrajectory(_Base):
         return self.amplitude_m * np.sin(self.omega * t_s + self.phase) * self.direction
 
 
-class CurveTrajectory(_Base):
+class CurveTrajectory(Trajectory):
     """A figure-eight in a random tilted plane, with a slow depth wave."""
 
     def __init__(
@@ -112,7 +105,7 @@ class CurveTrajectory(_Base):
         return planar + np.array([0.0, 0.0, self.depth_m * (np.cos(0.5 * w) - 1.0)])
 
 
-class RandomTrajectory(_Base):
+class RandomTrajectory(Trajectory):
     """Smooth random motion: three random sinusoids per axis, fixed RMS speed."""
 
     def __init__(
@@ -139,6 +132,4 @@ class RandomTrajectory(_Base):
 def make_trajectory(name: str, start: np.ndarray, rng: np.random.Generator) -> Trajectory:
     """Build the trajectory called ``name`` (``random``, ``line`` or ``curve``)."""
     classes = {"random": RandomTrajectory, "line": LineTrajectory, "curve": CurveTrajectory}
-    if name not in classes:
-        raise ConfigurationError(f"unknown trajectory {name!r}; allowed: {', '.join(TRAJECTORIES)}")
-    return classes[name](start, rng)  # type: ignore[abstract]
+    return classes[choice(name, TRAJECTORIES, "trajectory")](start, rng)

@@ -1,20 +1,15 @@
 r"""Linearised coal clearance constraints: scope to tissue, scope to instrument.
 
-The distance :math:`d(q)` between the scope shaft and an obstacle is computed
-with coal (the same cylinder and half-space as
-:class:`~lapctl.kinematics.CollisionModel`); its gradient comes from coal's
-witness point :math:`p` on the scope, expressed in the camera frame as :math:`r`,
-and the unit separation direction :math:`n` (camera frame):
+The distance :math:`d(q)` from the scope shaft to an obstacle (coal, the geometry of
+:class:`~lapctl.kinematics.CollisionModel`) is linearised with coal's witness point
+:math:`r` on the scope and the separation direction :math:`n` (camera frame),
 
 .. math::
 
     \nabla_q d = n^\top J_v + (r \times n)^\top J_\omega ,
 
-with :math:`J = [J_v; J_\omega]` the camera Jacobian. The QP row is the velocity
-damper :math:`\nabla_q d\, \Delta q \ge \xi\,(d_{\min} - d)` (gain :math:`\xi`):
-with :math:`\xi = 1` it is the first-order promise :math:`d + \nabla_q d\,\Delta q
-\ge d_{\min}`. The row is left out while the clearance exceeds the margin by more
-than ``activation_m`` (one step cannot close that gap).
+into the velocity damper :math:`\nabla_q d\, \Delta q \ge \xi\,(d_{\min} - d)`. The
+row is left out while the clearance exceeds the margin by more than ``activation_m``.
 """
 
 from __future__ import annotations

@@ -1,34 +1,10 @@
 r"""Interaction matrix of the image features ``s = (x, y, log size)`` of a circular marker.
 
-The features follow :mod:`lapctl.task`: ``x = (u - cx) / (W / 2)``, ``y = (v - cy) / (H / 2)``
-and ``size = major axis / W``. With the metric normalised coordinates
-:math:`\bar x = X/Z = k_x x`, :math:`\bar y = Y/Z = k_y y` (``k_x, k_y`` from
-:meth:`~lapctl.camera.CameraIntrinsics.feature_to_metric_scale`) the classical
-point interaction matrix (Chaumette & Hutchinson 2006) gives, for the camera twist
-``(v, ω)`` in the optical frame and a point fixed in the world,
-
-.. math::
-
-    \dot{\bar x} = \begin{bmatrix} -\tfrac{1}{Z} & 0 & \tfrac{\bar x}{Z} &
-        \bar x \bar y & -(1 + \bar x^2) & \bar y \end{bmatrix} \begin{bmatrix} v \\ \omega
-        \end{bmatrix},\qquad
-    \dot{\bar y} = \begin{bmatrix} 0 & -\tfrac{1}{Z} & \tfrac{\bar y}{Z} &
-        1 + \bar y^2 & -\bar x \bar y & -\bar x \end{bmatrix} \begin{bmatrix} v \\ \omega
-        \end{bmatrix}.
-
-A disc of diameter :math:`D` at depth :math:`Z` has an image major axis of
-:math:`f_x D / Z` pixels (exact for a disc parallel to the image plane; tilting it
-shrinks only the minor axis), so ``size = f_x D / (W Z)`` and
-
-.. math::
-
-    \frac{d}{dt} \log(\mathrm{size}) = -\frac{\dot Z}{Z}
-        = \begin{bmatrix} 0 & 0 & \tfrac{1}{Z} & \bar y & -\bar x & 0 \end{bmatrix}
-          \begin{bmatrix} v \\ \omega \end{bmatrix},
-
-using :math:`\dot Z = -v_z - \omega_x Y + \omega_y X` for a world-fixed point. The
-depth is never fixed: it is estimated from the apparent size,
-:math:`\hat Z = f_x D / (W\,\mathrm{size})`.
+The classical point interaction matrix (Chaumette & Hutchinson 2006) for ``x`` and
+``y``, and for ``log size`` the row of the disc's depth, :math:`-\dot Z / Z`; the
+depth is never fixed but estimated from the apparent size,
+:math:`\hat Z = f_x D / (W\,\mathrm{size})`. The docs page "IBVS as a quadratic
+program" derives the matrix.
 """
 
 from __future__ import annotations

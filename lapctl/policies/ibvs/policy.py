@@ -1,25 +1,12 @@
 """IBVS-QP policies for the lapctl environments: continuous, discrete and oracle.
 
-All three read the joint encoders ``info["q"]`` and the task's goal
-``info["target_features"]`` (default: :class:`lapctl.task.TaskSpec`'s target),
-get an :class:`~lapctl.vision.InstrumentEstimate` from a
-:class:`~lapctl.policies.ibvs.feature_source.FeatureSource` (or are given one:
-:meth:`act_on <IBVSPolicy.act_on>`) and solve one
-:class:`~lapctl.policies.ibvs.controller.IBVSController` step.
-
-* :class:`IBVSPolicy` returns the env's continuous action
-  ``Δq[[0, 1, 3]] / STEP_LIMITS[[0, 1, 3]]`` in ``[-1, 1]^3`` (float32).
-* :class:`DiscreteIBVSPolicy` quantises that step to one of the paper's six
-  actions (see the class for the rule), or holds (:data:`lapctl.task.HOLD_ACTION`)
-  in the tracking task.
-* :class:`OracleIBVSPolicy` is :class:`IBVSPolicy` reading the ground-truth
-  ``info["features"]`` and keeping the scope clear of the (ground-truth)
-  instrument; it is the upper bound of the vision pipeline, named so.
-
-Marker lost (the tracker reports ``found=False``): the continuous policies return
-the zero action (hold); the discrete policy holds (6) in the tracking task and, in
-the recovery task which has no hold action, retracts the scope (action 5,
-``joint8-``), which widens the view.
+All three read the joint encoders ``info["q"]`` and the goal
+``info["target_features"]``, get an :class:`~lapctl.vision.InstrumentEstimate`
+from a :class:`~lapctl.policies.ibvs.feature_source.FeatureSource` (or are given
+one: ``act_on``) and solve one
+:class:`~lapctl.policies.ibvs.controller.IBVSController` step. The docs page "IBVS
+as a quadratic program" describes the actions and what each does when the marker
+is lost.
 """
 
 from __future__ import annotations
