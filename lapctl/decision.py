@@ -365,11 +365,6 @@ class MoveDecider:
         self._moving = False
 
     @property
-    def thresholds(self) -> Thresholds:
-        """The thresholds in use."""
-        return self._thresholds
-
-    @property
     def moving(self) -> bool:
         """Whether the last decision was to move."""
         return self._moving

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lapctl._validation import as_finite_vector
 from lapctl.errors import SimulationError
 
 __all__ = [
@@ -30,22 +29,11 @@ class InstrumentModel:
     The instrument is placed by the world position of its marker centre; the
     shaft direction follows from the trocar, so the pose has the three degrees
     of freedom that matter for the view (pivot about the trocar, insertion).
-
-    Args:
-        trocar: Instrument trocar point (world, m).
-        marker_offset_m: Distance from the tool tip to the marker centre.
-        marker_diameter_m: Marker disc diameter.
     """
 
-    def __init__(
-        self,
-        trocar: ArrayLike = INSTRUMENT_TROCAR,
-        marker_offset_m: float = MARKER_OFFSET_M,
-        marker_diameter_m: float = MARKER_DIAMETER_M,
-    ) -> None:
-        self.trocar = as_finite_vector(trocar, 3, "trocar")
-        self.marker_offset_m = float(marker_offset_m)
-        self.marker_diameter_m = float(marker_diameter_m)
+    trocar = INSTRUMENT_TROCAR
+    marker_offset_m = MARKER_OFFSET_M
+    marker_diameter_m = MARKER_DIAMETER_M
 
     def pose_from_marker(self, marker_world: ArrayLike) -> np.ndarray:
         """4×4 ``world_T_instrument`` (tip frame, z along the shaft out of the patient).

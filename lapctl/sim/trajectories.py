@@ -39,9 +39,11 @@ def _unit(v: np.ndarray) -> np.ndarray:
 class Trajectory(ABC):
     """Marker centre position (world, m) as a function of time."""
 
-    def __init__(self, start: np.ndarray, min_height_m: float) -> None:
+    #: The marker never goes lower than this above the tissue (m).
+    min_height_m = 0.012
+
+    def __init__(self, start: np.ndarray) -> None:
         self.start = np.array(start, dtype=float)
-        self.min_height_m = float(min_height_m)
 
     @abstractmethod
     def _offset(self, t_s: float) -> np.ndarray:
@@ -57,20 +59,14 @@ class Trajectory(ABC):
 class LineTrajectory(Trajectory):
     """Back and forth along a line through the start."""
 
-    def __init__(
-        self,
-        start: np.ndarray,
-        rng: np.random.Generator,
-        min_height_m: float = 0.012,
-        amplitude_m: float = 0.020,
-        period_s: float = 8.0,
-    ) -> None:
-        super().__init__(start, min_height_m)
+    amplitude_m = 0.020
+
+    def __init__(self, start: np.ndarray, rng: np.random.Generator) -> None:
+        super().__init__(start)
         d = rng.normal(size=3)
         d[2] *= 0.4  # mostly lateral, some depth
         self.direction = _unit(d)
-        self.amplitude_m = amplitude_m
-        self.omega = 2 * np.pi / period_s
+        self.omega = 2 * np.pi / 8.0  # period 8 s
         self.phase = rng.choice([0.0, np.pi])
 
     def _offset(self, t_s: float) -> np.ndarray:
@@ -80,24 +76,17 @@ class LineTrajectory(Trajectory):
 class CurveTrajectory(Trajectory):
     """A figure-eight in a random tilted plane, with a slow depth wave."""
 
-    def __init__(
-        self,
-        start: np.ndarray,
-        rng: np.random.Generator,
-        min_height_m: float = 0.012,
-        size_m: tuple[float, float] = (0.018, 0.012),
-        period_s: float = 10.0,
-        depth_m: float = 0.008,
-    ) -> None:
-        super().__init__(start, min_height_m)
+    size_m = (0.018, 0.012)
+    depth_m = 0.008
+
+    def __init__(self, start: np.ndarray, rng: np.random.Generator) -> None:
+        super().__init__(start)
         a = _unit(np.array([*rng.normal(size=2), 0.0]))
         b = np.cross(np.array([0.0, 0.0, 1.0]), a)
         tilt = rng.uniform(-0.4, 0.4)
         self.u = a
         self.v = _unit(np.cos(tilt) * b + np.sin(tilt) * np.array([0.0, 0.0, 1.0]))
-        self.size_m = size_m
-        self.omega = 2 * np.pi / period_s
-        self.depth_m = depth_m
+        self.omega = 2 * np.pi / 10.0  # period 10 s
 
     def _offset(self, t_s: float) -> np.ndarray:
         w = self.omega * t_s
@@ -108,21 +97,17 @@ class CurveTrajectory(Trajectory):
 class RandomTrajectory(Trajectory):
     """Smooth random motion: three random sinusoids per axis, fixed RMS speed."""
 
-    def __init__(
-        self,
-        start: np.ndarray,
-        rng: np.random.Generator,
-        min_height_m: float = 0.012,
-        rms_speed_m_s: float = 0.008,
-    ) -> None:
-        super().__init__(start, min_height_m)
+    rms_speed_m_s = 0.008
+
+    def __init__(self, start: np.ndarray, rng: np.random.Generator) -> None:
+        super().__init__(start)
         self.omega = 2 * np.pi / rng.uniform(3.0, 12.0, size=(3, 3))
         self.phase = rng.uniform(0, 2 * np.pi, size=(3, 3))
         amp = rng.uniform(0.3, 1.0, size=(3, 3))
         amp[2] *= 0.5  # less depth motion than lateral
         # RMS speed of sum_k A sin(w t + phi) per axis is sqrt(sum A^2 w^2 / 2)
         rms = np.sqrt(np.sum(amp**2 * self.omega**2) / 2)
-        self.amp = amp * (rms_speed_m_s / rms)
+        self.amp = amp * (self.rms_speed_m_s / rms)
 
     def _offset(self, t_s: float) -> np.ndarray:
         s = self.amp * (np.sin(self.omega * t_s + self.phase) - np.sin(self.phase))
@@ -132,4 +117,4 @@ class RandomTrajectory(Trajectory):
 def make_trajectory(name: str, start: np.ndarray, rng: np.random.Generator) -> Trajectory:
     """Build the trajectory called ``name`` (``random``, ``line`` or ``curve``)."""
     classes = {"random": RandomTrajectory, "line": LineTrajectory, "curve": CurveTrajectory}
-    return classes[choice(name, TRAJECTORIES, "trajectory")](start, rng)
+    return classes[choice(name, TRAJECTORIES, "trajectory")](start, rng)  # type: ignore[abstract]

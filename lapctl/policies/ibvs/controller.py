@@ -225,17 +225,16 @@ class IBVSController:
                 norms[norms == 0.0] = 1.0
                 G_rows.append(Gu / norms[:, None])
                 h_rows.append(rows.h / norms)
+        G = h = None
         if G_rows:
-            G = np.vstack(G_rows) if len(G_rows) > 1 else G_rows[0]
-            h = np.concatenate(h_rows) if len(h_rows) > 1 else h_rows[0].copy()
+            G = np.vstack(G_rows)
+            h = np.concatenate(h_rows)
             # A row the box cannot satisfy is relaxed to (nearly) the best the box
             # allows, keeping a sliver of the row's range so the QP stays well posed.
             low_end = np.minimum(G * lb, G * ub).sum(axis=1)
             span = (np.abs(G) * (ub - lb)).sum(axis=1)
             np.maximum(h, low_end + _RELAX * span + 1e-12, out=h)
-            u = solve_qp(P, c, G, h, lb, ub, self.solver)
-        else:
-            u = solve_qp(P, c, None, None, lb, ub, self.solver)
+        u = solve_qp(P, c, G, h, lb, ub, self.solver)
         np.minimum(np.maximum(u, lb, out=u), ub, out=u)
         dq = self._select @ u
         return IBVSSolution(dq, u, e, LJ)

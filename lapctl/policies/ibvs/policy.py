@@ -182,15 +182,12 @@ class IBVSPolicy(_IBVSBase):
 
     def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> np.ndarray:
         """Continuous action (3,) float32 in [-1, 1]; zeros while the marker is lost."""
-        return self._act(observation, info, None)
+        return self.act_on(None, observation, info)
 
     def act_on(
-        self, estimate: InstrumentEstimate, observation: np.ndarray, info: Mapping[str, Any]
+        self, estimate: InstrumentEstimate | None, observation: Any, info: Any
     ) -> np.ndarray:
         """As :meth:`act`, on ``estimate`` instead of the feature source's reading."""
-        return self._act(observation, info, estimate)
-
-    def _act(self, observation: Any, info: Any, estimate: InstrumentEstimate | None) -> np.ndarray:
         _, sol = self._solve(observation, info, estimate)
         if sol is None:
             return np.zeros(3, dtype=np.float32)
@@ -240,15 +237,10 @@ class DiscreteIBVSPolicy(_IBVSBase):
 
     def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> int:
         """Discrete action (an int in ``0..n_actions-1``), by the rule of the class docstring."""
-        return self._act(observation, info, None)
+        return self.act_on(None, observation, info)
 
-    def act_on(
-        self, estimate: InstrumentEstimate, observation: np.ndarray, info: Mapping[str, Any]
-    ) -> int:
+    def act_on(self, estimate: InstrumentEstimate | None, observation: Any, info: Any) -> int:
         """As :meth:`act`, on ``estimate`` instead of the feature source's reading."""
-        return self._act(observation, info, estimate)
-
-    def _act(self, observation: Any, info: Any, estimate: InstrumentEstimate | None) -> int:
         inf, sol = self._solve(observation, info, estimate)
         if sol is None:
             return HOLD_ACTION if self.can_hold else _RETRACT
