@@ -50,12 +50,6 @@ __all__ = [
 _SPEC = TaskSpec()
 #: The task's target size (major axis / image width), from :class:`~lapctl.task.TaskSpec`.
 DEFAULT_SIZE_TARGET: float = float(_SPEC.target[2])
-#: The task's tolerance box, full widths for (x, y, size), from :class:`~lapctl.task.TaskSpec`.
-DEFAULT_TOLERANCE: tuple[float, float, float] = (
-    float(_SPEC.tolerance[0]),
-    float(_SPEC.tolerance[1]),
-    float(_SPEC.tolerance[2]),
-)
 #: Thresholds as a multiple of the tolerance half-widths.
 DEFAULT_BAND = 1.5
 
@@ -106,6 +100,8 @@ def _band_thresholds(
     )
 
 
+#: The task's tolerance box, full widths for (x, y, size), from :class:`~lapctl.task.TaskSpec`.
+DEFAULT_TOLERANCE = _tolerance(_SPEC.tolerance)
 _DEFAULT_T = _band_thresholds(DEFAULT_TOLERANCE, DEFAULT_SIZE_TARGET, DEFAULT_BAND)
 
 

@@ -1,12 +1,8 @@
 """The gated controller: vision → decision → policy (the paper's test procedure).
 
-Every frame goes through a feature source (the vision tracker by default);
-:class:`lapctl.decision.MoveDecider` applies the ``T_l/T_h/T_x/T_y``
-thresholds with hysteresis; while it says "no move" (or the marker is lost)
-the controller holds, otherwise the inner policy acts. An inner policy that
-acts on an estimate (:class:`~lapctl.policies.base.EstimatePolicy`, e.g. the
-IBVS policies) is given the gate's estimate explicitly, so the tracker runs
-once per frame; any other policy acts on the frame itself.
+The docs page "Controllers" describes the pipeline: the gate holds while
+:class:`lapctl.decision.MoveDecider` says "no move" (or the marker is lost) and
+otherwise lets the inner policy act, on the gate's own estimate when it can.
 """
 
 from __future__ import annotations

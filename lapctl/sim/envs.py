@@ -291,11 +291,8 @@ class LapRecoverEnv(_LapEnv):
     ## Episode end
     Terminates on success (every feature within tolerance) or failure (any
     beyond the maximum error); truncates after ``max_steps`` steps (default
-    60; the paper's hardest starts needed more than 40). The id is registered
-    with ``max_episode_steps=60``, so ``gymnasium.make`` adds a ``TimeLimit``
-    that truncates at the same step; for longer episodes through
-    ``gymnasium.make`` pass ``max_episode_steps`` too (or use
-    :func:`lapctl.task.make_env`, which passes both).
+    60; the paper's hardest starts needed more than 40), as does the
+    ``TimeLimit`` of the registered id (see :func:`lapctl.task.make_env`).
 
     ## Arguments
     ``scenario`` ("A" plain red with marker, "B" textured tissue, "C" no

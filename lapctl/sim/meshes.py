@@ -29,12 +29,8 @@ __all__ = [
     "write_meshes",
 ]
 
-#: File name -> (radius m, length m, sections along the axis) of the instrument's cylinders.
-#: The side is cut into sections of about 5 mm: TinyRenderer scans each
-#: triangle's screen bounding box, and one 360 mm sliver of the shaft spans the
-#: whole frame, so the uncut shaft made a 128 px render of a start state 2.5x
-#: slower for the same picture (``benchmarks/perf_sim.py``, its "render at start
-#: states" rows, times both in one run).
+#: File name -> (radius m, length m, sections along the axis) of the instrument's cylinders;
+#: sections of about 5 mm keep TinyRenderer fast (docs page "The environments").
 INSTRUMENT_MESHES: dict[str, tuple[float, float, int]] = {
     "jaw_cylinder.obj": (0.0025, 0.02, 4),
     "shaft_cylinder.obj": (0.0025, 0.36, 64),

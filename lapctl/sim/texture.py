@@ -1,10 +1,8 @@
-"""Procedural tissue textures for the simulated abdomen.
+"""Procedural tissue textures: plain red (scenarios A and C) and a seeded tissue-like one (B).
 
-Scenario A is the paper's plain red training scene. Scenario B stands in for
-the paper's real surgical photograph (which cannot be redistributed or
-downloaded here): a tissue-like texture generated from a seed, with a mottled
-red base, branching darker vessels and small specular highlights. The same seed
-always gives the same texture.
+The B texture stands in for the paper's real surgical photograph: a mottled red
+base, branching darker vessels and small specular highlights; the same seed always
+gives the same texture.
 """
 
 from __future__ import annotations

@@ -1,14 +1,8 @@
 """Image-based visual servoing as a QP: the law, its limits, the solver and the policies.
 
-* :mod:`~lapctl.policies.ibvs.interaction`: the interaction matrix of ``(x, y, log size)``.
-* :mod:`~lapctl.policies.ibvs.controller`: the IBVS-QP law (:class:`IBVSController`).
-* :mod:`~lapctl.policies.ibvs.limits`, :mod:`~lapctl.policies.ibvs.clearance`: the
-  hard limits, objects in a list (joint limits, tissue and instrument clearance).
-* :mod:`~lapctl.policies.ibvs.qp_solver`: the QP back-ends (qpsolvers).
-* :mod:`~lapctl.policies.ibvs.feature_source`: where the estimate comes from
-  (the vision tracker, or ground truth for the oracle).
-* :mod:`~lapctl.policies.ibvs.policy`: the policies of ``make_policy("ibvs")``,
-  ``"ibvs-discrete"`` and ``"ibvs-oracle"``.
+The law (:mod:`~lapctl.policies.ibvs.controller`) with its interaction matrix, its
+hard limits (objects in a list), the QP back-ends, the feature sources and the
+policies of ``make_policy("ibvs")``, ``"ibvs-discrete"`` and ``"ibvs-oracle"``.
 
 >>> from lapctl.policies.ibvs import IBVSPolicy
 >>> IBVSPolicy().controller.solver
