@@ -292,9 +292,7 @@ def decide(estimate: InstrumentEstimate, thresholds: Thresholds, moving: bool) -
         The decision; feed ``decision.move`` back as ``moving`` next step.
 
     Raises:
-        ConfigurationError: When ``estimate`` is not an
-            :class:`~lapctl.vision.InstrumentEstimate`, ``thresholds`` is not a
-            :class:`Thresholds` or ``moving`` is not a bool.
+        ConfigurationError: When an argument is not of the type above.
 
     Example:
         >>> import numpy as np

@@ -42,7 +42,7 @@ class RandomPolicy:
         n_actions: int = 6,
         seed: int | None = None,
     ) -> None:
-        self._discrete_n: int | None
+        self._discrete_n: int | None = None
         self._low: np.ndarray | None = None
         self._high: np.ndarray | None = None
         self._start = 0
@@ -56,7 +56,6 @@ class RandomPolicy:
                         f"a Discrete action space needs integer n and start, got {action_space!r}"
                     ) from exc
             elif hasattr(action_space, "low") and hasattr(action_space, "high"):
-                self._discrete_n = None
                 self._low = np.asarray(action_space.low, dtype=np.float64)
                 self._high = np.asarray(action_space.high, dtype=np.float64)
                 if not (np.isfinite(self._low).all() and np.isfinite(self._high).all()):
@@ -70,7 +69,6 @@ class RandomPolicy:
                 raise ConfigurationError(f"n_actions must be an integer >= 1, got {n_actions!r}")
             self._discrete_n = int(n_actions)
         else:
-            self._discrete_n = None
             self._low, self._high = -np.ones(3), np.ones(3)
         if self._discrete_n is not None and not 1 <= self._discrete_n <= 2**62:
             raise ConfigurationError(

@@ -92,9 +92,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         )
         self._scene = LaparoscopeScene(self.arm, scenario, renderer=renderer, texture_seed=0)
         self._q = self.arm.home()
-        self._T_instrument = self.instrument.pose_from_marker(
-            self._marker_at_features(self._q, 0.0, 0.0, 0.057)
-        )
+        self._T_instrument = np.eye(4)  # placed by reset()
         self._obs: np.ndarray | None = None
         self._steps = 0
         self._gt: tuple[np.ndarray, np.ndarray, float, str] | None = None

@@ -116,13 +116,13 @@ class LaparoscopeScene:
         for name, value in self.arm.setup_joint_values.items():
             p.resetJointState(self.arm_id, joint_index[name], value, physicsClientId=cid)
         self._active = [joint_index[n] for n in self.arm.active_joint_names]
-        marker_link = None
-        for j in range(p.getNumJoints(self.instrument_id, physicsClientId=cid)):
-            if p.getJointInfo(self.instrument_id, j, physicsClientId=cid)[12].decode() == "marker":
-                marker_link = j
-        if marker_link is None:
+        links = [
+            p.getJointInfo(self.instrument_id, j, physicsClientId=cid)[12].decode()
+            for j in range(p.getNumJoints(self.instrument_id, physicsClientId=cid))
+        ]
+        if "marker" not in links:
             raise SimulationError("instrument URDF has no 'marker' link")
-        self._marker_link = marker_link
+        self._marker_link = marker_link = links.index("marker")
         if not self._marker_visible:
             # Scenario C: the marker is removed: fully transparent, so not drawn (and
             # TinyRenderer leaves it out of its mask; EGL does not, see render()).

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from lapctl._validation import as_finite_vector, check_keywords
-from lapctl.decision import DEFAULT_TOLERANCE
+from lapctl.decision import DEFAULT_TOLERANCE, Thresholds
 from lapctl.errors import ConfigurationError
 from lapctl.kinematics.actions import DISCRETE_ACTIONS, STEP_LIMITS
 from lapctl.policies.ibvs.clearance import InstrumentClearanceLimit, TissueClearanceLimit
@@ -29,7 +29,7 @@ from lapctl.policies.ibvs.feature_source import (
     feature_source_or_tracker,
 )
 from lapctl.policies.ibvs.limits import JointPositionLimit
-from lapctl.task import HOLD_ACTION, TaskSpec
+from lapctl.task import HOLD_ACTION
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.frames import MIN_FRAME_SIZE
 
@@ -41,13 +41,8 @@ __all__ = [
     "OracleIBVSPolicy",
 ]
 
-_SPEC = TaskSpec()
-#: The environments' goal ``(x0, y0, size0)`` when ``info`` does not give one.
-DEFAULT_TARGET_FEATURES: tuple[float, float, float] = (
-    float(_SPEC.target[0]),
-    float(_SPEC.target[1]),
-    float(_SPEC.target[2]),
-)
+#: The environments' goal ``(x0, y0, size0)`` (the task spec's) when ``info`` gives none.
+DEFAULT_TARGET_FEATURES = Thresholds().target
 #: Indices of joint5, joint6, joint8: the continuous action's components.
 _ACTION_JOINTS = np.array([0, 1, 3])
 _ACTION_SCALE = STEP_LIMITS[_ACTION_JOINTS]
