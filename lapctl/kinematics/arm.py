@@ -122,7 +122,6 @@ class LaparoscopeArm:
         pin.forwardKinematics(self.model, self.data, self._home)
         self._rcm = np.array(self.data.oMi[self.model.getJointId("joint5")].translation)
 
-    # ----------------------------------------------------------------- basics
     @property
     def urdf_path(self) -> Path:
         """Path of the URDF this model was built from."""
@@ -162,7 +161,6 @@ class LaparoscopeArm:
         """Return the home configuration (a new array)."""
         return self._home.copy()
 
-    # ------------------------------------------------------------- validation
     def check_q(self, q: ArrayLike, name: str = "q") -> np.ndarray:
         """Return ``q`` as a new float vector of length 4, or raise :class:`KinematicsError`."""
         try:
@@ -202,7 +200,6 @@ class LaparoscopeArm:
         """Return ``q`` clipped to the joint limits."""
         return np.clip(self.check_q(q), self._lower, self._upper)
 
-    # ------------------------------------------------------------ kinematics
     def frame_pose(self, q: ArrayLike, frame: str) -> np.ndarray:
         """4×4 ``world_T_frame`` of any frame (link) of the model at ``q``.
 

@@ -99,7 +99,6 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self._depth_m = float("nan")
         self._episode_open = False  # reset() has started an episode that step() may advance
 
-    # ----------------------------------------------------------- helpers
     @staticmethod
     def _check_options(options: Any, allowed: tuple[str, ...]) -> dict[str, Any]:
         """``options`` as a dict whose keys are all in ``allowed`` (ConfigurationError else)."""

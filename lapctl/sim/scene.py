@@ -78,7 +78,6 @@ class LaparoscopeScene:
             self.close()
             raise
 
-    # -------------------------------------------------------------- set-up
     def _enable_egl(self) -> None:
         import importlib.util
 
@@ -185,7 +184,6 @@ class LaparoscopeScene:
             self._tissue_id, [xy[0], xy[1], 0.0], quat, physicsClientId=self._client
         )
 
-    # ------------------------------------------------------------- state
     @property
     def client(self) -> int:
         """The PyBullet client id."""
@@ -207,7 +205,6 @@ class LaparoscopeScene:
             physicsClientId=self._client,
         )
 
-    # ------------------------------------------------------------ render
     def render(
         self, world_T_camera: np.ndarray, cam: CameraIntrinsics
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -248,7 +245,6 @@ class LaparoscopeScene:
             mask = np.zeros((cam.height, cam.width), dtype=bool)
         return np.ascontiguousarray(img[:, :, :3]), mask
 
-    # ------------------------------------------------------------- close
     def close(self) -> None:
         """Disconnect the PyBullet client and remove temporary files (idempotent)."""
         if getattr(self, "_client", -1) >= 0:
