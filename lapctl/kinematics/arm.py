@@ -116,7 +116,7 @@ class LaparoscopeArm:
             raise KinematicsError(
                 f"home_q must be {len(DEFAULT_HOME)} numbers, got {home_q!r}"
             ) from exc
-        self._home = self.check_within_limits(self.check_q(home, name="home_q"))
+        self._home = self.check_within_limits(home, name="home_q")
         # The RCM is where the joint5 and joint6 axes meet: joint5's origin, whose
         # placement does not depend on the active joints.
         pin.forwardKinematics(self.model, self.data, self._home)
