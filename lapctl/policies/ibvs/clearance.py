@@ -52,19 +52,13 @@ def nonnegative(value: float, name: str) -> float:
 class _ScopeClearance:
     """Shared machinery: the scope cylinder, the coal query and the gradient row."""
 
-    def __init__(
-        self,
-        margin_m: float,
-        activation_m: float,
-        gain: float,
-        scope_radius_m: float,
-        scope_length_m: float,
-    ) -> None:
+    scope_radius_m = SCOPE_RADIUS_M
+    scope_length_m = SCOPE_LENGTH_M
+
+    def __init__(self, margin_m: float, activation_m: float, gain: float) -> None:
         self.margin_m = nonnegative(margin_m, "margin_m")
         self.activation_m = nonnegative(activation_m, "activation_m")
         self.gain = unit_gain(gain)
-        self.scope_radius_m = positive(scope_radius_m, "scope_radius_m")
-        self.scope_length_m = positive(scope_length_m, "scope_length_m")
         self._scope = coal.Cylinder(self.scope_radius_m, self.scope_length_m)
         self._half = self.scope_length_m / 2.0
         self._request = coal.DistanceRequest()
@@ -104,9 +98,6 @@ class TissueClearanceLimit(_ScopeClearance):
         activation_m: The row is added only while the distance is below
             ``margin_m + activation_m``.
         gain: Velocity-damper gain ξ in (0, 1].
-        tissue_height_m: Height of the tissue plane ``z = tissue_height_m`` (world).
-        scope_radius_m: Radius of the scope shaft.
-        scope_length_m: Length of the scope shaft.
 
     Example:
         >>> from lapctl.kinematics import LaparoscopeArm
@@ -119,17 +110,13 @@ class TissueClearanceLimit(_ScopeClearance):
         ([[0.0, 0.0, 0.0, 1.0]], [0.005])
     """
 
+    #: Height of the tissue plane ``z = tissue_height_m`` (world).
+    tissue_height_m = 0.0
+
     def __init__(
-        self,
-        margin_m: float = 0.005,
-        activation_m: float = 0.03,
-        gain: float = 1.0,
-        tissue_height_m: float = 0.0,
-        scope_radius_m: float = SCOPE_RADIUS_M,
-        scope_length_m: float = SCOPE_LENGTH_M,
+        self, margin_m: float = 0.005, activation_m: float = 0.03, gain: float = 1.0
     ) -> None:
-        super().__init__(margin_m, activation_m, gain, scope_radius_m, scope_length_m)
-        self.tissue_height_m = float(tissue_height_m)
+        super().__init__(margin_m, activation_m, gain)
         self._normal = np.array([0.0, 0.0, 1.0])
         self._tissue = coal.Halfspace(self._normal, self.tissue_height_m)
         self._identity = coal.Transform3s()
@@ -170,25 +157,15 @@ class InstrumentClearanceLimit(_ScopeClearance):
         activation_m: The row is added only while the distance is below
             ``margin_m + activation_m``.
         gain: Velocity-damper gain ξ in (0, 1].
-        instrument_radius_m: Radius of the instrument shaft.
-        instrument_length_m: Length of the instrument, tip to proximal end.
-        scope_radius_m: Radius of the scope shaft.
-        scope_length_m: Length of the scope shaft.
     """
 
+    instrument_radius_m = INSTRUMENT_RADIUS_M
+    instrument_length_m = INSTRUMENT_LENGTH_M
+
     def __init__(
-        self,
-        margin_m: float = 0.005,
-        activation_m: float = 0.03,
-        gain: float = 1.0,
-        instrument_radius_m: float = INSTRUMENT_RADIUS_M,
-        instrument_length_m: float = INSTRUMENT_LENGTH_M,
-        scope_radius_m: float = SCOPE_RADIUS_M,
-        scope_length_m: float = SCOPE_LENGTH_M,
+        self, margin_m: float = 0.005, activation_m: float = 0.03, gain: float = 1.0
     ) -> None:
-        super().__init__(margin_m, activation_m, gain, scope_radius_m, scope_length_m)
-        self.instrument_radius_m = positive(instrument_radius_m, "instrument_radius_m")
-        self.instrument_length_m = positive(instrument_length_m, "instrument_length_m")
+        super().__init__(margin_m, activation_m, gain)
         self._instrument = coal.Cylinder(self.instrument_radius_m, self.instrument_length_m)
         self._tf_instrument = coal.Transform3s()
 
