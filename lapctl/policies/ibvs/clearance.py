@@ -1,20 +1,15 @@
 r"""Linearised coal clearance constraints: scope to tissue, scope to instrument.
 
-The distance :math:`d(q)` between the scope shaft and an obstacle is computed
-with coal (the same cylinder and half-space as
-:class:`~lapctl.kinematics.CollisionModel`); its gradient comes from coal's
-witness point :math:`p` on the scope, expressed in the camera frame as :math:`r`,
-and the unit separation direction :math:`n` (camera frame):
+The distance :math:`d(q)` from the scope shaft to an obstacle (coal, the geometry of
+:class:`~lapctl.kinematics.CollisionModel`) is linearised with coal's witness point
+:math:`r` on the scope and the separation direction :math:`n` (camera frame),
 
 .. math::
 
     \nabla_q d = n^\top J_v + (r \times n)^\top J_\omega ,
 
-with :math:`J = [J_v; J_\omega]` the camera Jacobian. The QP row is the velocity
-damper :math:`\nabla_q d\, \Delta q \ge \xi\,(d_{\min} - d)` (gain :math:`\xi`):
-with :math:`\xi = 1` it is the first-order promise :math:`d + \nabla_q d\,\Delta q
-\ge d_{\min}`. The row is left out while the clearance exceeds the margin by more
-than ``activation_m`` (one step cannot close that gap).
+into the velocity damper :math:`\nabla_q d\, \Delta q \ge \xi\,(d_{\min} - d)`. The
+row is left out while the clearance exceeds the margin by more than ``activation_m``.
 """
 
 from __future__ import annotations
@@ -35,16 +30,21 @@ from lapctl.policies.ibvs.limits import ArmState, QPBounds, QPInequalities
 __all__ = ["TissueClearanceLimit", "InstrumentClearanceLimit"]
 
 
-def _gain(value: float) -> float:
+def unit_gain(value: float) -> float:
+    """``value`` as a gain in (0, 1] (ConfigurationError else)."""
     g = positive(value, "gain")
     if g > 1.0:
         raise ConfigurationError(f"gain must be in (0, 1], got {value}")
     return g
 
 
-def _nonnegative(value: float, name: str) -> float:
-    v = float(value)
-    if not (np.isfinite(v) and v >= 0.0):
+def nonnegative(value: float, name: str) -> float:
+    """``value`` as a finite float >= 0, not a bool (ConfigurationError else)."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        v = float("nan")
+    if isinstance(value, bool) or not (np.isfinite(v) and v >= 0.0):
         raise ConfigurationError(f"{name} must be a finite number >= 0, got {value!r}")
     return v
 
@@ -52,19 +52,13 @@ def _nonnegative(value: float, name: str) -> float:
 class _ScopeClearance:
     """Shared machinery: the scope cylinder, the coal query and the gradient row."""
 
-    def __init__(
-        self,
-        margin_m: float,
-        activation_m: float,
-        gain: float,
-        scope_radius_m: float,
-        scope_length_m: float,
-    ) -> None:
-        self.margin_m = _nonnegative(margin_m, "margin_m")
-        self.activation_m = _nonnegative(activation_m, "activation_m")
-        self.gain = _gain(gain)
-        self.scope_radius_m = positive(scope_radius_m, "scope_radius_m")
-        self.scope_length_m = positive(scope_length_m, "scope_length_m")
+    scope_radius_m = SCOPE_RADIUS_M
+    scope_length_m = SCOPE_LENGTH_M
+
+    def __init__(self, margin_m: float, activation_m: float, gain: float) -> None:
+        self.margin_m = nonnegative(margin_m, "margin_m")
+        self.activation_m = nonnegative(activation_m, "activation_m")
+        self.gain = unit_gain(gain)
         self._scope = coal.Cylinder(self.scope_radius_m, self.scope_length_m)
         self._half = self.scope_length_m / 2.0
         self._request = coal.DistanceRequest()
@@ -104,9 +98,6 @@ class TissueClearanceLimit(_ScopeClearance):
         activation_m: The row is added only while the distance is below
             ``margin_m + activation_m``.
         gain: Velocity-damper gain ξ in (0, 1].
-        tissue_height_m: Height of the tissue plane ``z = tissue_height_m`` (world).
-        scope_radius_m: Radius of the scope shaft.
-        scope_length_m: Length of the scope shaft.
 
     Example:
         >>> from lapctl.kinematics import LaparoscopeArm
@@ -119,34 +110,26 @@ class TissueClearanceLimit(_ScopeClearance):
         ([[0.0, 0.0, 0.0, 1.0]], [0.005])
     """
 
+    #: Height of the tissue plane ``z = tissue_height_m`` (world).
+    tissue_height_m = 0.0
+
     def __init__(
-        self,
-        margin_m: float = 0.005,
-        activation_m: float = 0.03,
-        gain: float = 1.0,
-        tissue_height_m: float = 0.0,
-        scope_radius_m: float = SCOPE_RADIUS_M,
-        scope_length_m: float = SCOPE_LENGTH_M,
+        self, margin_m: float = 0.005, activation_m: float = 0.03, gain: float = 1.0
     ) -> None:
-        super().__init__(margin_m, activation_m, gain, scope_radius_m, scope_length_m)
-        self.tissue_height_m = float(tissue_height_m)
+        super().__init__(margin_m, activation_m, gain)
         self._normal = np.array([0.0, 0.0, 1.0])
         self._tissue = coal.Halfspace(self._normal, self.tissue_height_m)
         self._identity = coal.Transform3s()
 
     def distance_m(self, world_T_camera: np.ndarray) -> float:
         """Signed scope-to-tissue distance (m) at camera pose ``world_T_camera`` (coal)."""
+        return self._query(world_T_camera)[0]
+
+    def _query(self, world_T_camera: np.ndarray) -> tuple[float, coal.DistanceResult]:
         result = coal.DistanceResult()
-        return float(
-            coal.distance(
-                self._scope,
-                self._scope_transform(world_T_camera),
-                self._tissue,
-                self._identity,
-                self._request,
-                result,
-            )
-        )
+        tf = self._scope_transform(world_T_camera)
+        d = coal.distance(self._scope, tf, self._tissue, self._identity, self._request, result)
+        return float(d), result
 
     def compute_qp_inequalities(self, state: ArmState) -> QPInequalities | None:
         """One row ``∇d·Δq ≥ ξ (margin − d)`` near the tissue, else ``None``."""
@@ -157,17 +140,7 @@ class TissueClearanceLimit(_ScopeClearance):
         lowest = min(tip_z, back_z) - self.scope_radius_m - self.tissue_height_m
         if lowest > self.margin_m + self.activation_m:
             return None
-        result = coal.DistanceResult()
-        d = float(
-            coal.distance(
-                self._scope,
-                self._scope_transform(T),
-                self._tissue,
-                self._identity,
-                self._request,
-                result,
-            )
-        )
+        d, result = self._query(T)
         if d > self.margin_m + self.activation_m:
             return None
         return self._row(state, d, np.asarray(result.getNearestPoint1()), self._normal)
@@ -184,25 +157,15 @@ class InstrumentClearanceLimit(_ScopeClearance):
         activation_m: The row is added only while the distance is below
             ``margin_m + activation_m``.
         gain: Velocity-damper gain ξ in (0, 1].
-        instrument_radius_m: Radius of the instrument shaft.
-        instrument_length_m: Length of the instrument, tip to proximal end.
-        scope_radius_m: Radius of the scope shaft.
-        scope_length_m: Length of the scope shaft.
     """
 
+    instrument_radius_m = INSTRUMENT_RADIUS_M
+    instrument_length_m = INSTRUMENT_LENGTH_M
+
     def __init__(
-        self,
-        margin_m: float = 0.005,
-        activation_m: float = 0.03,
-        gain: float = 1.0,
-        instrument_radius_m: float = INSTRUMENT_RADIUS_M,
-        instrument_length_m: float = INSTRUMENT_LENGTH_M,
-        scope_radius_m: float = SCOPE_RADIUS_M,
-        scope_length_m: float = SCOPE_LENGTH_M,
+        self, margin_m: float = 0.005, activation_m: float = 0.03, gain: float = 1.0
     ) -> None:
-        super().__init__(margin_m, activation_m, gain, scope_radius_m, scope_length_m)
-        self.instrument_radius_m = positive(instrument_radius_m, "instrument_radius_m")
-        self.instrument_length_m = positive(instrument_length_m, "instrument_length_m")
+        super().__init__(margin_m, activation_m, gain)
         self._instrument = coal.Cylinder(self.instrument_radius_m, self.instrument_length_m)
         self._tf_instrument = coal.Transform3s()
 

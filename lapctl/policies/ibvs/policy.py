@@ -1,25 +1,12 @@
 """IBVS-QP policies for the lapctl environments: continuous, discrete and oracle.
 
-All three read the joint encoders ``info["q"]`` and the task's goal
-``info["target_features"]`` (default: :class:`lapctl.task.TaskSpec`'s target),
-get an :class:`~lapctl.vision.InstrumentEstimate` from a
-:class:`~lapctl.policies.ibvs.feature_source.FeatureSource` (or are given one:
-:meth:`act_on <IBVSPolicy.act_on>`) and solve one
-:class:`~lapctl.policies.ibvs.controller.IBVSController` step.
-
-* :class:`IBVSPolicy` returns the env's continuous action
-  ``Δq[[0, 1, 3]] / STEP_LIMITS[[0, 1, 3]]`` in ``[-1, 1]^3`` (float32).
-* :class:`DiscreteIBVSPolicy` quantises that step to one of the paper's six
-  actions (see the class for the rule), or holds (:data:`lapctl.task.HOLD_ACTION`)
-  in the tracking task.
-* :class:`OracleIBVSPolicy` is :class:`IBVSPolicy` reading the ground-truth
-  ``info["features"]`` and keeping the scope clear of the (ground-truth)
-  instrument; it is the upper bound of the vision pipeline, named so.
-
-Marker lost (the tracker reports ``found=False``): the continuous policies return
-the zero action (hold); the discrete policy holds (6) in the tracking task and, in
-the recovery task which has no hold action, retracts the scope (action 5,
-``joint8-``), which widens the view.
+All three read the joint encoders ``info["q"]`` and the goal
+``info["target_features"]``, get an :class:`~lapctl.vision.InstrumentEstimate`
+from a :class:`~lapctl.policies.ibvs.feature_source.FeatureSource` (or are given
+one: ``act_on``) and solve one
+:class:`~lapctl.policies.ibvs.controller.IBVSController` step. The docs page "IBVS
+as a quadratic program" describes the actions and what each does when the marker
+is lost.
 """
 
 from __future__ import annotations
@@ -31,6 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from lapctl._validation import as_finite_vector, check_keywords
+from lapctl.decision import DEFAULT_TOLERANCE, Thresholds
 from lapctl.errors import ConfigurationError
 from lapctl.kinematics.actions import DISCRETE_ACTIONS, STEP_LIMITS
 from lapctl.policies.ibvs.clearance import InstrumentClearanceLimit, TissueClearanceLimit
@@ -41,7 +29,7 @@ from lapctl.policies.ibvs.feature_source import (
     feature_source_or_tracker,
 )
 from lapctl.policies.ibvs.limits import JointPositionLimit
-from lapctl.task import HOLD_ACTION, TaskSpec
+from lapctl.task import HOLD_ACTION
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.frames import MIN_FRAME_SIZE
 
@@ -53,19 +41,8 @@ __all__ = [
     "OracleIBVSPolicy",
 ]
 
-_SPEC = TaskSpec()
-#: The environments' goal ``(x0, y0, size0)`` when ``info`` does not give one.
-DEFAULT_TARGET_FEATURES: tuple[float, float, float] = (
-    float(_SPEC.target[0]),
-    float(_SPEC.target[1]),
-    float(_SPEC.target[2]),
-)
-#: The environments' success box (full widths) when ``info`` does not give one.
-DEFAULT_TOLERANCE: tuple[float, float, float] = (
-    float(_SPEC.tolerance[0]),
-    float(_SPEC.tolerance[1]),
-    float(_SPEC.tolerance[2]),
-)
+#: The environments' goal ``(x0, y0, size0)`` (the task spec's) when ``info`` gives none.
+DEFAULT_TARGET_FEATURES = Thresholds().target
 #: Indices of joint5, joint6, joint8: the continuous action's components.
 _ACTION_JOINTS = np.array([0, 1, 3])
 _ACTION_SCALE = STEP_LIMITS[_ACTION_JOINTS]
@@ -200,15 +177,12 @@ class IBVSPolicy(_IBVSBase):
 
     def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> np.ndarray:
         """Continuous action (3,) float32 in [-1, 1]; zeros while the marker is lost."""
-        return self._act(observation, info, None)
+        return self.act_on(None, observation, info)
 
     def act_on(
-        self, estimate: InstrumentEstimate, observation: np.ndarray, info: Mapping[str, Any]
+        self, estimate: InstrumentEstimate | None, observation: Any, info: Any
     ) -> np.ndarray:
         """As :meth:`act`, on ``estimate`` instead of the feature source's reading."""
-        return self._act(observation, info, estimate)
-
-    def _act(self, observation: Any, info: Any, estimate: InstrumentEstimate | None) -> np.ndarray:
         _, sol = self._solve(observation, info, estimate)
         if sol is None:
             return np.zeros(3, dtype=np.float32)
@@ -258,15 +232,10 @@ class DiscreteIBVSPolicy(_IBVSBase):
 
     def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> int:
         """Discrete action (an int in ``0..n_actions-1``), by the rule of the class docstring."""
-        return self._act(observation, info, None)
+        return self.act_on(None, observation, info)
 
-    def act_on(
-        self, estimate: InstrumentEstimate, observation: np.ndarray, info: Mapping[str, Any]
-    ) -> int:
+    def act_on(self, estimate: InstrumentEstimate | None, observation: Any, info: Any) -> int:
         """As :meth:`act`, on ``estimate`` instead of the feature source's reading."""
-        return self._act(observation, info, estimate)
-
-    def _act(self, observation: Any, info: Any, estimate: InstrumentEstimate | None) -> int:
         inf, sol = self._solve(observation, info, estimate)
         if sol is None:
             return HOLD_ACTION if self.can_hold else _RETRACT
@@ -311,15 +280,14 @@ class OracleIBVSPolicy(IBVSPolicy):
         super().__init__(feature_source=OracleFeatureSource(), **kwargs)
 
     def _build_controller(self, options: dict[str, Any]) -> IBVSController:
+        ctrl = super()._build_controller(options)
         if "limits" not in options:
-            ctrl = IBVSController(**options)
             ctrl.limits = [
                 JointPositionLimit(ctrl.arm),
                 TissueClearanceLimit(),
                 InstrumentClearanceLimit(margin_m=self._instrument_margin_m),
             ]
-            return ctrl
-        return IBVSController(**options)
+        return ctrl
 
     def _instrument_pose(self, info: Mapping[str, Any]) -> np.ndarray | None:
         pose = info.get("world_T_instrument")
