@@ -1,9 +1,4 @@
-"""Back-projection of a colour model into a frame, optionally inside a search region.
-
-Restricting the back-projection to a search region around the last tracking
-window is what keeps a tracked frame cheap: only that crop is converted to HSV
-and looked up in the histogram.
-"""
+"""Back-projection of a colour model into a frame, optionally inside a search region."""
 
 from __future__ import annotations
 
@@ -18,19 +13,7 @@ __all__ = ["backproject", "backproject_region"]
 
 
 def backproject_region(frame: np.ndarray, model: ColorModel, region: Window) -> np.ndarray:
-    """Probability map of ``model`` inside ``region`` of a validated frame (internal fast path).
-
-    Args:
-        frame: C-contiguous uint8 RGB frame (already validated).
-        model: The colour model.
-        region: Window inside the frame (already clipped).
-
-    Returns:
-        ``(h, w)`` uint8 probability map of the crop.
-
-    Raises:
-        VisionError: When OpenCV rejects the input.
-    """
+    """``(h, w)`` uint8 map of ``model`` in ``region`` (clipped) of a validated frame."""
     if not isinstance(model, ColorModel):
         raise VisionError(f"model must be a ColorModel, got {type(model).__name__}")
     x, y, w, h = region

@@ -1,25 +1,8 @@
-"""Colour models: HSV histograms learnt from a reference region of a frame.
+"""Colour models: ratio histograms over HSV channels learnt from a reference region.
 
-A :class:`ColorModel` is a histogram over one or two HSV channels. It is built
-as a *ratio histogram* (Swain and Ballard): the histogram of the region's
-pixels divided by the histogram of the whole frame, so a bin holds the fraction
-of the frame's pixels of that colour that belong to the object. Colours that
-are common in the background (red tissue) get low weight even when a few of
-them fall inside the region. Both histograms are smoothed by one bin (hue
-wraps around) before the division so that small lighting changes still
-back-project; bins below a tenth of the largest ratio (colours seen mostly
-outside the region, such as the tissue in the corners of the marker's
-bounding box) are zeroed, and the result is scaled so that its largest bin is 255.
-
-Two factories build the models lapctl uses:
-
-* :func:`marker_color_model`: hue and saturation of the marker; dark and
-  washed-out pixels (unreliable hue) are masked out, when the model is built
-  and when it is back-projected (``mask_low[2]``, the smallest value).
-* :func:`instrument_color_model`: saturation and value of the instrument's
-  achromatic (grey, steel) parts, for marker-less tracking; saturated pixels
-  (tissue) are masked out. Its histograms are smoothed further along value
-  (``value_spread``), because steel's brightness follows the viewing angle.
+:func:`marker_color_model` models the marker's hue and saturation,
+:func:`instrument_color_model` the steel jaw's saturation and value
+(``docs/concepts/vision.rst`` explains the ratio histogram and its smoothing).
 """
 
 from __future__ import annotations
@@ -37,8 +20,6 @@ __all__ = ["ColorModel", "marker_color_model", "instrument_color_model"]
 _RANGES = {0: (0.0, 180.0), 1: (0.0, 256.0), 2: (0.0, 256.0)}
 #: Bins whose ratio is below this fraction of the largest are zeroed.
 _MIN_RATIO = 0.1
-
-
 #: Largest HSV values of OpenCV's 8-bit conversion (hue is halved to 0..179).
 _MASK_UPPER = (180, 255, 255)
 
@@ -70,11 +51,14 @@ class ColorModel:
             raise VisionError(
                 f"histogram must be numbers and channels a sequence of HSV indices: {exc}"
             ) from exc
-        if any(isinstance(c, bool) or not isinstance(c, (int, np.integer)) for c in channels):
+        if any(
+            isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c not in _RANGES
+            for c in channels
+        ):
             raise VisionError(f"channels must be HSV indices 0, 1, 2, got {self.channels!r}")
         if len(set(channels)) != len(channels):
             raise VisionError(f"channels must differ, got {self.channels!r}")
-        object.__setattr__(self, "channels", channels)
+        channels = tuple(int(c) for c in channels)
         for name in ("mask_low", "mask_high"):
             bound = getattr(self, name)
             try:
@@ -89,21 +73,16 @@ class ColorModel:
                     f"{name} must be three integers within (180, 255, 255), got {bound!r}"
                 )
             object.__setattr__(self, name, tuple(int(v) for v in values))
-        if hist.ndim != len(self.channels) or not 1 <= hist.ndim <= 2:
+        if hist.ndim != len(channels) or not 1 <= hist.ndim <= 2:
             raise VisionError(
-                f"histogram has {hist.ndim} axes but {len(self.channels)} channels were given"
+                f"histogram has {hist.ndim} axes but {len(channels)} channels were given"
             )
-        if any(c not in _RANGES for c in self.channels):
-            raise VisionError(f"channels must be HSV indices 0, 1, 2, got {self.channels}")
         if not np.all(np.isfinite(hist)) or np.any(hist < 0):
             raise VisionError("histogram must be finite and non-negative")
         hist.setflags(write=False)
         object.__setattr__(self, "histogram", hist)
-        object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
-        ranges: list[float] = []
-        for c in self.channels:
-            ranges.extend(_RANGES[c])
-        object.__setattr__(self, "_ranges", ranges)
+        object.__setattr__(self, "channels", channels)
+        object.__setattr__(self, "_ranges", _ranges_of(channels))
 
     def backproject_hsv(self, hsv: np.ndarray) -> np.ndarray:
         """Back-project the model into an HSV image (uint8, as OpenCV converts it).
@@ -126,6 +105,10 @@ class ColorModel:
             return prob
         except cv2.error as exc:
             raise VisionError(f"back-projection failed: {exc.msg.strip()}") from exc
+
+
+def _ranges_of(channels: tuple[int, ...]) -> list[float]:
+    return [bound for c in channels for bound in _RANGES[c]]
 
 
 def _smooth(
@@ -165,9 +148,7 @@ def _ratio_model(
         hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)
         mask = cv2.inRange(hsv, np.array(low, np.uint8), np.array(high, np.uint8))
         x, y, w, h = roi
-        ranges: list[float] = []
-        for c in channels:
-            ranges.extend(_RANGES[c])
+        ranges = _ranges_of(channels)
         roi_mask = np.zeros_like(mask)
         roi_mask[y : y + h, x : x + w] = mask[y : y + h, x : x + w]
         obj = cv2.calcHist([hsv], list(channels), roi_mask, list(bins), ranges)
@@ -224,13 +205,13 @@ def marker_color_model(
     """
     frame = as_rgb_frame(frame)
     window = as_window(roi, frame.shape, clip=False)
-    _check_bins(hue_bins, saturation_bins)
+    bins = (_int(hue_bins, "hue_bins", 1, 256), _int(saturation_bins, "saturation_bins", 1, 256))
     return _ratio_model(
         frame,
         window,
         (0, 1),
-        (hue_bins, saturation_bins),
-        (0, _u8(min_saturation, "min_saturation"), _u8(min_value, "min_value")),
+        bins,
+        (0, _int(min_saturation, "min_saturation"), _int(min_value, "min_value")),
         (180, 255, 255),
     )
 
@@ -254,16 +235,9 @@ def instrument_color_model(
         value_bins: Value bins.
         max_saturation: Pixels more saturated than this (tissue) are ignored.
         min_value: Pixels darker than this (the black shaft, shadows) are ignored.
-        value_spread: Extra smoothing passes along value (each a [1/4, 1/2, 1/4]
-            kernel; ``k`` passes spread a bin with a standard deviation of
-            ``sqrt((k + 1) / 2)`` bins). Steel's brightness changes with the
-            viewing angle far more than its saturation does: as the camera
-            turns, the jaw's median value moves by some 30 levels (two bins)
-            within ten steps, which took a one-pass model's probability below
-            the tracker's confidence floor (before this spread, the scenario
-            suite lost 6 of 1000 scenario C episodes that way). Both the region's and
-            the frame's histograms are spread alike, so colours common in the
-            frame stay suppressed.
+        value_spread: Extra [1/4, 1/2, 1/4] smoothing passes along value, for
+            both the region's and the frame's histograms (steel's brightness
+            follows the viewing angle: ``docs/concepts/vision.rst``).
 
     Returns:
         The model.
@@ -281,29 +255,27 @@ def instrument_color_model(
     """
     frame = as_rgb_frame(frame)
     window = as_window(roi, frame.shape, clip=False)
-    _check_bins(saturation_bins, value_bins)
-    if isinstance(value_spread, bool) or not isinstance(value_spread, (int, np.integer)):
-        raise VisionError(f"value_spread must be an integer >= 0, got {value_spread!r}")
-    if not 0 <= value_spread <= 64:
-        raise VisionError(f"value_spread must be in [0, 64], got {value_spread!r}")
+    bins = (
+        _int(saturation_bins, "saturation_bins", 1, 256),
+        _int(value_bins, "value_bins", 1, 256),
+    )
+    spread = _int(value_spread, "value_spread", 0, 64)
     return _ratio_model(
         frame,
         window,
         (1, 2),
-        (saturation_bins, value_bins),
-        (0, 0, _u8(min_value, "min_value")),
-        (180, _u8(max_saturation, "max_saturation"), 255),
-        {2: int(value_spread)},
+        bins,
+        (0, 0, _int(min_value, "min_value")),
+        (180, _int(max_saturation, "max_saturation"), 255),
+        {2: spread},
     )
 
 
-def _check_bins(*bins: int) -> None:
-    for b in bins:
-        if isinstance(b, bool) or not isinstance(b, (int, np.integer)) or not 1 <= b <= 256:
-            raise VisionError(f"histogram bins must be integers in [1, 256], got {b!r}")
-
-
-def _u8(value: int, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 0 <= value <= 255:
-        raise VisionError(f"{name} must be an integer in [0, 255], got {value!r}")
+def _int(value: int, name: str, low: int = 0, high: int = 255) -> int:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, np.integer))
+        or not low <= value <= high
+    ):
+        raise VisionError(f"{name} must be an integer in [{low}, {high}], got {value!r}")
     return int(value)

@@ -2,14 +2,6 @@
 
 Used by ``from_reference(frame, roi=None)`` to find the region that the colour
 model is learnt from.
-
-* :func:`find_marker`: the marker is the largest blob of saturated pixels whose
-  hue is far from the frame's dominant hue (the tissue). Nothing assumes the
-  marker is green; it only has to differ in hue from the background.
-* :func:`find_instrument_tip`: the tip is the largest blob of bright grey
-  (achromatic) pixels, preferring blobs that touch dark achromatic pixels (the
-  black shaft), which separates the steel jaw from specular highlights on the
-  tissue.
 """
 
 from __future__ import annotations
@@ -72,10 +64,7 @@ def find_marker(
         (35, 15, 11, 11)
     """
     frame = as_rgb_frame(frame)
-    try:
-        hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)
-    except cv2.error as exc:  # pragma: no cover - validated input
-        raise VisionError(f"colour conversion failed: {exc.msg.strip()}") from exc
+    hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)
     hue = hsv[..., 0].astype(np.int16)
     chroma = (hsv[..., 1] >= min_saturation) & (hsv[..., 2] >= min_value)
     if not chroma.any():
@@ -125,10 +114,7 @@ def find_instrument_tip(
         True
     """
     frame = as_rgb_frame(frame)
-    try:
-        hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)
-    except cv2.error as exc:  # pragma: no cover - validated input
-        raise VisionError(f"colour conversion failed: {exc.msg.strip()}") from exc
+    hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)
     grey = hsv[..., 1] <= max_saturation
     tip = grey & (hsv[..., 2] >= min_value)
     # near-black pixels have a noisy saturation; judge them by value and low chroma

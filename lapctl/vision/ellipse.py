@@ -1,29 +1,9 @@
-r"""Ellipse fit from the image moments of a weight map (the paper's Sect. 4).
+"""Ellipse fit from the image moments of a weight map (the paper's Sect. 4).
 
-For a non-negative weight map :math:`w(u, v)` (a back-projected probability
-map), the zeroth, first and second central moments give the centre and the
-covariance of the weight:
-
-.. math::
-
-    m_{00} = \sum w, \quad
-    \bar u = \frac{\sum u\,w}{m_{00}}, \quad
-    \bar v = \frac{\sum v\,w}{m_{00}}, \quad
-    C = \frac{1}{m_{00}} \sum w
-        \begin{pmatrix} (u-\bar u)^2 & (u-\bar u)(v-\bar v) \\
-                        (u-\bar u)(v-\bar v) & (v-\bar v)^2 \end{pmatrix} .
-
-A uniformly filled ellipse with full axes :math:`A \ge B` has covariance
-eigenvalues :math:`A^2/16` and :math:`B^2/16`, so the fitted full axes are
-:math:`4\sqrt{\lambda_{1,2}}`. Pixels are treated as point weights at their
-centres. On an anti-aliased (area-coverage) map this slightly overestimates
-the axes, because a partly covered border pixel's weight sits nearer the
-centre than the pixel's centre does: measured on exact coverage maps, the
-bias is below 1.5 % for axes of 8 px and more, about 4 % at 6 px (Sheppard's
-:math:`+1/12` pixel-area correction, right for binary maps, would double it
-here, so it is not applied). A single pixel gives an ellipse of zero axes.
-Pixel ``i`` covers ``[i - 0.5, i + 0.5]`` (OpenCV's convention), so the centre
-is in the same pixel coordinates as :class:`lapctl.camera.CameraIntrinsics`.
+The full axes are ``4 sqrt(lambda)`` of the weight covariance (exact for a
+filled ellipse); pixels are point weights at their centres, pixel ``i``
+covering ``[i - 0.5, i + 0.5]`` as in :class:`lapctl.camera.CameraIntrinsics`
+(the bias this leaves: ``docs/concepts/vision.rst``, "Moment ellipse").
 """
 
 from __future__ import annotations
@@ -159,22 +139,16 @@ def fit_ellipse_moments(weights: ArrayLike) -> Ellipse | None:
 
 
 def _as_weight_map(weights: Any) -> np.ndarray:
+    bad = f"weights must be a 2-D numeric array, got {type(weights).__name__}"
     if isinstance(weights, (str, bytes)) or weights is None:
-        raise VisionError(f"weights must be a 2-D numeric array, got {type(weights).__name__}")
+        raise VisionError(bad)
     try:
         raw = np.asarray(weights)
+        w = None if np.iscomplexobj(raw) else np.array(raw, dtype=np.float64, copy=True)
     except (TypeError, ValueError) as exc:
-        raise VisionError(
-            f"weights must be a 2-D numeric array, got {type(weights).__name__}"
-        ) from exc
-    if np.iscomplexobj(raw):
+        raise VisionError(bad) from exc
+    if w is None:
         raise VisionError("weights must be real, got a complex array")
-    try:
-        w = np.array(raw, dtype=np.float64, copy=True)
-    except (TypeError, ValueError) as exc:
-        raise VisionError(
-            f"weights must be a 2-D numeric array, got {type(weights).__name__}"
-        ) from exc
     if w.ndim != 2:
         raise VisionError(f"weights must be 2-D (H, W), got shape {w.shape}")
     if w.size == 0:

@@ -33,11 +33,8 @@ def _frozen(a: np.ndarray) -> np.ndarray:
 class InstrumentEstimate:
     """Estimate of the marker (or the instrument tip) in one frame.
 
-    When the tracker has lost the target (``found`` is ``False``) every number
-    is zero: ``center`` and ``features`` are zero vectors, ``major``,
-    ``minor``, ``angle``, ``confidence`` and ``mass`` are ``0.0`` and ``window``
-    is ``None``. The values are never NaN; a consumer must look at ``found``
-    first (:func:`lapctl.decision.decide` holds the arm on a lost estimate).
+    When the target is lost (``found`` is ``False``) every number is zero and
+    ``window`` is ``None``, never NaN: a consumer must look at ``found`` first.
 
     Attributes:
         found: Whether the target was found in this frame.
@@ -102,17 +99,29 @@ class InstrumentEstimate:
         return cls(False, np.zeros(2), 0.0)
 
     @classmethod
+    def from_ellipse(
+        cls,
+        camera: CameraIntrinsics,
+        ellipse: tuple[ArrayLike, float, float, float],
+        confidence: float,
+        window: Window | None,
+        mass: float,
+    ) -> InstrumentEstimate:
+        """A found estimate of ``ellipse`` ``(center, major, minor, angle)`` in ``camera``'s image."""
+        center, major, minor, angle = ellipse
+        center = np.asarray(center, dtype=np.float64)
+        xy = camera.pixels_to_features(center)
+        features = np.array([xy[0], xy[1], major / camera.width])
+        return cls(True, center, major, minor, angle, confidence, features, window, mass)
+
+    @classmethod
     def from_features(
         cls, features: ArrayLike, width: int, height: int | None = None
     ) -> InstrumentEstimate:
         """An estimate read off known features (ground truth), for a ``width × height`` image.
 
-        Found when the features are three finite numbers with ``size > 0`` (a
-        marker the camera sees); otherwise :meth:`not_found`. ``center`` and
-        ``major`` are the pixels of those features in the image
-        (:class:`lapctl.camera.CameraIntrinsics`); ``confidence`` is 1. The
-        oracle policy and the DQN's training labels read ``info["features"]``
-        through this.
+        Found (``confidence`` 1) when the features are three finite numbers
+        with ``size > 0``; otherwise :meth:`not_found`.
 
         Args:
             features: ``(x, y, size)`` in normalised image coordinates.

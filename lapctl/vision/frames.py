@@ -89,19 +89,16 @@ def as_window(roi: Any, shape: tuple[int, ...], name: str = "roi", *, clip: bool
             ...
         lapctl.errors.VisionError: roi (-2, 3, 10, 4) is partly outside the 16x16 image (x 0..15, y 0..15): it would be clipped to (0, 3, 8, 4); give a window inside the image
     """
+    bad = f"{name} must be a window (x, y, w, h) of 4 integers, got {roi!r}"
     try:
-        values = [v for v in roi]
+        values = list(roi)
     except TypeError as exc:
-        raise VisionError(
-            f"{name} must be a window (x, y, w, h) of 4 integers, got {roi!r}"
-        ) from exc
-    ints: list[int] = []
-    for v in values:
-        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
-            raise VisionError(f"{name} must be a window (x, y, w, h) of 4 integers, got {roi!r}")
-        ints.append(int(v))
-    if len(ints) != 4:
-        raise VisionError(f"{name} must be a window (x, y, w, h) of 4 integers, got {roi!r}")
+        raise VisionError(bad) from exc
+    if len(values) != 4 or any(
+        isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) for v in values
+    ):
+        raise VisionError(bad)
+    ints = [int(v) for v in values]
     x, y, w, h = ints
     if w < 1 or h < 1:
         raise VisionError(f"{name} must have width and height >= 1, got {roi!r}")

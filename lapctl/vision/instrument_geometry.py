@@ -1,37 +1,9 @@
 """From the tracked steel jaw to the point and size the marker would have (scenario C).
 
-Without a marker, :class:`~lapctl.vision.InstrumentTipTracker` tracks the
-instrument's grey jaw. The environments' ground truth in scenario C is still
-the (hidden) marker's centre and diameter, which lie at a known place on the
-instrument: the lapctl grasper (``assets/urdf/instrument.urdf``) has a 20 mm
-jaw of 5 mm diameter at its tip and the 12 mm marker disc, normal to the
-shaft, centred 25 mm behind the tip. :func:`marker_from_jaw` recovers the
-jaw's 3-D position from its moment ellipse and places the disc there:
-
-* the jaw's silhouette is close to a rectangle of length ``L`` and width
-  ``w`` (px), whose equal-moment ellipse has full axes ``4 L / sqrt(12)`` and
-  ``4 w / sqrt(12)``; so ``L = major * sqrt(12) / 4``, ``w = minor * sqrt(12) / 4``;
-* a cylinder's apparent width does not shrink with tilt, so the depth of the
-  jaw's middle is ``Z = f * jaw_diameter / w``;
-* the jaw's ends are seen at ``centre -/+ L/2`` along its axis (the centre
-  first moved back by the amount the end circles pull the region's centroid
-  towards the tip: about 0.64 of the tip circle's apparent half minor axis
-  at 512 px, less at lower resolutions; see :func:`jaw_axis_3d`); on their
-  viewing rays, the two depths ``Z - d`` and ``Z + d`` that put them
-  ``jaw_length`` apart solve a quadratic in ``d``. Of its two roots (the jaw
-  tilted towards or away from the camera) the one with the shaft's end
-  nearer the camera is taken: the instrument and the laparoscope both enter
-  through the abdominal wall, so the shaft rises towards the camera
-  (``InstrumentGeometry.shaft_towards_camera``; the other root when ``False``);
-* "the shaft's end" is the end of the jaw where the black shaft continues:
-  the end with more dark achromatic pixels just beyond it;
-* the marker centre is on the jaw's 3-D axis ``marker_offset`` from the tip;
-  its image is the moment ellipse of the projected rim of a disc of
-  ``marker_diameter`` normal to that axis, exactly as the environments
-  compute the ground truth of a hidden marker.
-
-``benchmarks/perf_vision.py`` measures the result against the simulator's
-ground truth (scenario C rows).
+:func:`marker_from_jaw` recovers the jaw's 3-D axis from its moment ellipse
+(:func:`jaw_axis_3d`) and projects the hidden marker disc placed on it, as the
+environments compute the ground truth (``docs/concepts/vision.rst``,
+"Marker-less mode"; ``benchmarks/perf_vision.py`` measures the result).
 """
 
 from __future__ import annotations
@@ -155,21 +127,9 @@ def jaw_axis_3d(
         d = float(np.clip(d, -0.9 * depth, 0.9 * depth))
         return (depth - d) * r_tip, (depth + d) * r_end
 
-    # The grey region is not the jaw's cylinder between its end circles: seen
-    # tilted, the tip's end circle adds a half-ellipse beyond the tip and the root's
-    # circle takes one out at the shaft's end, both of half minor axis
-    # h = (w / 2) |cos(angle between the jaw axis and the viewing ray)|. A region
-    # between two such congruent curves has its centroid h * pi / 4 towards the tip
-    # from the middle of the axis; the segmented region falls short of that (the
-    # anti-aliased rim pixels are not grey enough to count), the more so the fewer
-    # pixels wide the jaw is. Fitted (least absolute deviations) over 450
-    # scenario-C start frames (seeds 1000-1149 at 128, 256 and 512 px) against the
-    # simulator's ground truth, the shift is h * (0.64 - 1.12 px / w) (median
-    # residual -0.18, -0.12, -0.02 px at the three sizes; h / 2, used before, left
-    # +1.05 px at 512 px). Solve from the centre as measured, then again from the
-    # centre moved back by that shift (a further pass changes the result by well
-    # under a pixel). The length is used as measured (correcting it by h made the
-    # error larger).
+    # Solve from the centre as measured, then from the centre moved back by the
+    # tip-cap shift h * (0.64 - 1.12 px / w), fitted against ground truth
+    # (docs/concepts/vision.rst, "Marker-less mode").
     tip, end = ends(center_px)
     axis = (end - tip) / max(float(np.linalg.norm(end - tip)), 1e-12)
     ray = (tip + end) / max(float(np.linalg.norm(tip + end)), 1e-12)
@@ -231,17 +191,6 @@ def marker_from_jaw(
     centre, major, minor, _ = polygon_ellipse(camera.project(rim))
     if not (np.all(np.isfinite(centre)) and math.isfinite(major) and major > 0):
         return InstrumentEstimate.not_found(), direction
-    xy = camera.pixels_to_features(centre)
-    features = np.array([xy[0], xy[1], major / camera.width])
-    estimate = InstrumentEstimate(
-        True,
-        centre,
-        major,
-        minor,
-        jaw.angle,
-        jaw.confidence,
-        features,
-        jaw.window,
-        jaw.mass,
-    )
-    return estimate, direction
+    ellipse = (centre, major, minor, jaw.angle)
+    est = InstrumentEstimate.from_ellipse(camera, ellipse, jaw.confidence, jaw.window, jaw.mass)
+    return est, direction

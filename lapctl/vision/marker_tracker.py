@@ -19,11 +19,9 @@ __all__ = ["MarkerTracker"]
 class MarkerTracker(CamShiftTracker):
     """CAMShift tracker of the circular marker, the paper's Sect. 4 pipeline.
 
-    The marker's colour model (hue, saturation, value) is learnt once from a
-    reference frame ("pre-operative detection"); each :meth:`update`
-    back-projects it around the last window, runs CAMShift and fits the
-    moment ellipse. The ellipse's major axis is the disc's diameter whatever
-    its tilt, so ``features[2]`` (size) measures distance only.
+    The marker's colour model is learnt once from a reference frame; the
+    ellipse's major axis is the disc's diameter whatever its tilt, so
+    ``features[2]`` (size) measures distance only.
 
     Example:
         >>> import numpy as np, cv2

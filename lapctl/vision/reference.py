@@ -1,32 +1,10 @@
 """Checks of the reference region a colour model is learnt from.
 
-A colour model learnt from a region that holds no distinct target (tissue only,
-say) back-projects onto the whole frame, and a tracker built on it "finds" an
-ellipse the size of the frame in every frame. :func:`region_contrast` measures
-how well a model separates its region from the rest of the frame, and
-:func:`check_reference_region` refuses a region whose model does not.
-
-The rule counts the frame's pixels whose back-projected probability is above
-one half (the threshold of the tracker's global search), its *hits*:
-
-* **coverage**: the fraction of the frame that is a hit. A model of the
-  background matches the background everywhere: it covers most of the frame,
-  and a tracker on it "finds" the whole frame.
-* **fill**: the region's hits over its area. A target fills a good part of a
-  region drawn around it, even a loose one; a model learnt from a few specks of
-  an uncommon tissue colour does not.
-* **spill**: the hits outside the region over the region's area. A target's
-  colour is (nearly) absent outside the region; a colour common in the frame is
-  not. A second object of the target's colour elsewhere adds its own area,
-  so the limit leaves room for one or two such objects.
-
-A region is accepted when ``coverage <= MAX_COVERAGE``, ``hits >= MIN_HITS``,
-``fill >= MIN_FILL`` and ``spill <= MAX_SPILL``. The thresholds come from
-measurements on the environments' own frames; the constants give the numbers
-and ``docs/concepts/vision.rst`` the measurement. The mean probability inside
-over the mean outside (also reported) does not separate the two: a loose region
-around the marker in scenario B measured as low as 1.6, and specks of tissue as
-high as 130.
+:func:`region_contrast` counts the frame's pixels that back-project above one
+half (*hits*); :func:`check_reference_region` accepts a region when
+``coverage <= MAX_COVERAGE``, ``hits >= MIN_HITS``, ``fill >= MIN_FILL`` and
+``spill <= MAX_SPILL`` (the measurements behind these thresholds:
+``docs/concepts/vision.rst``, "Reference regions").
 """
 
 from __future__ import annotations
@@ -40,7 +18,7 @@ import numpy as np
 
 from lapctl.errors import LapctlWarning, VisionError
 from lapctl.vision.backprojection import backproject_region
-from lapctl.vision.color_model import ColorModel
+from lapctl.vision.color_model import _RANGES, ColorModel
 from lapctl.vision.frames import Window, as_rgb_frame, as_window
 
 __all__ = [
@@ -97,7 +75,6 @@ class RegionContrast(NamedTuple):
 
 
 _NAMES = {0: "hue", 1: "saturation", 2: "value"}
-_SPANS = {0: 180.0, 1: 256.0, 2: 256.0}
 
 
 def region_contrast(frame: np.ndarray, model: ColorModel, roi: Window) -> RegionContrast:
@@ -129,10 +106,7 @@ def region_contrast(frame: np.ndarray, model: ColorModel, roi: Window) -> Region
     if w < 1 or h < 1 or x < 0 or y < 0 or x + w > width or y + h > height:
         raise VisionError(f"roi {tuple(roi)} is not inside the {width}x{height} frame")
     prob = backproject_region(frame, model, (0, 0, width, height))
-    try:
-        _, above = cv2.threshold(prob, _THRESHOLD, 1, cv2.THRESH_BINARY)
-    except cv2.error as exc:  # pragma: no cover - validated input
-        raise VisionError(f"thresholding failed: {exc.msg.strip()}") from exc
+    _, above = cv2.threshold(prob, _THRESHOLD, 1, cv2.THRESH_BINARY)
     area = w * h
     total_mass = float(prob.sum())
     in_mass = float(prob[y : y + h, x : x + w].sum())
@@ -143,7 +117,7 @@ def region_contrast(frame: np.ndarray, model: ColorModel, roi: Window) -> Region
     hist = model.histogram
     index = np.unravel_index(int(np.argmax(hist)), hist.shape)
     peak = tuple(
-        (_NAMES[c], int((i + 0.5) * _SPANS[c] / hist.shape[axis]))
+        (_NAMES[c], int((i + 0.5) * _RANGES[c][1] / hist.shape[axis]))
         for axis, (c, i) in enumerate(zip(model.channels, index, strict=True))
     )
     return RegionContrast(
@@ -172,10 +146,8 @@ def check_reference_region(
         The measurements (:func:`region_contrast`) of an accepted region.
 
     Raises:
-        VisionError: When the model fails one of the tests (the module's
-            docstring): the model covers most of the frame, the region holds too few
-            hits, or its colours are common in the frame;
-            the message gives the measurements.
+        VisionError: When the model fails one of the module's tests; the
+            message gives the measurements.
     """
     c = region_contrast(frame, model, roi)
     if c.coverage > MAX_COVERAGE:
@@ -212,13 +184,10 @@ def reference_model(
 ) -> tuple[Window, ColorModel]:
     """The window and colour model a tracker's ``from_reference`` starts from.
 
-    A region given by the caller must lie wholly inside the frame (it is not
-    clipped) and hold a distinct target (:func:`check_reference_region`), or it
-    is refused. A region found by ``find`` (``roi=None``) was chosen as a
-    distinct blob already; should its model still fail the check, a
-    :class:`~lapctl.errors.LapctlWarning` says so and the model is used (the
-    environments' trackers build their models this way, and the check must not
-    change what they track).
+    A caller's region must lie wholly inside the frame and pass
+    :func:`check_reference_region`; a region found by ``find`` that fails the
+    check only gives a :class:`~lapctl.errors.LapctlWarning` (the environments'
+    trackers are built that way, and the check must not change what they track).
 
     Args:
         frame: Validated uint8 RGB reference frame.
@@ -237,26 +206,20 @@ def reference_model(
         TypeError: On an unknown model option (the caller turns it into a
             :class:`~lapctl.errors.ConfigurationError`).
     """
-    if roi is None:
-        window = find(frame)
-        model = factory(frame, window, **(model_options or {}))
-        try:
-            check_reference_region(frame, model, window, target)
-        except VisionError as exc:
-            warnings.warn(
-                f"the automatically found {target} region may be wrong ({exc}); "
-                f"pass the region around the {target} (roi)",
-                LapctlWarning,
-                stacklevel=3,
-            )
-        return window, model
-    window = as_window(roi, frame.shape, clip=False)
+    window = find(frame) if roi is None else as_window(roi, frame.shape, clip=False)
     model = factory(frame, window, **(model_options or {}))
     try:
         check_reference_region(frame, model, window, target)
     except VisionError as exc:
-        raise VisionError(
-            f"{exc}; draw the region around the {target}, or leave it out to find the "
-            f"{target} automatically"
-        ) from None
+        if roi is not None:
+            raise VisionError(
+                f"{exc}; draw the region around the {target}, or leave it out to find the "
+                f"{target} automatically"
+            ) from None
+        warnings.warn(
+            f"the automatically found {target} region may be wrong ({exc}); "
+            f"pass the region around the {target} (roi)",
+            LapctlWarning,
+            stacklevel=3,
+        )
     return window, model

@@ -151,11 +151,11 @@ def draw_ellipse(
 
 
 def _segment_coverage(
-    shape: tuple[int, int], p0: np.ndarray, p1: np.ndarray, width: float, supersample: int = 4
+    shape: tuple[int, int], p0: np.ndarray, p1: np.ndarray, width: float
 ) -> np.ndarray:
     """Coverage of a flat-ended bar from ``p0`` to ``p1`` (a cylinder's silhouette)."""
     h, w = int(shape[0]), int(shape[1])
-    s = supersample
+    s = 4  # samples per pixel side
     d = p1 - p0
     n = np.array([-d[1], d[0]]) / max(1e-12, float(np.hypot(*d))) * 0.5 * width
     corners = np.array([p0 + n, p1 + n, p1 - n, p0 - n])
@@ -173,8 +173,6 @@ def draw_instrument(
     jaw_length_px: float,
     width_px: float,
     marker: bool = True,
-    marker_offset_px: float | None = None,
-    marker_minor_ratio: float = 0.6,
 ) -> tuple[np.ndarray, tuple[float, float]]:
     """Draw a shaft from outside the image to ``tip``, its grey jaw, and optionally the marker.
 
@@ -184,9 +182,8 @@ def draw_instrument(
         direction_rad: Direction from the tip back along the shaft (rad).
         jaw_length_px: Jaw length (px).
         width_px: Shaft and jaw width (px).
-        marker: Draw the green marker disc on the shaft.
-        marker_offset_px: Marker centre distance from the tip; default 1.2 × jaw length.
-        marker_minor_ratio: Marker ellipse minor/major (disc tilt).
+        marker: Draw the green marker disc (minor/major 0.6) on the shaft, 1.2 jaw
+            lengths from the tip.
 
     Returns:
         The frame and the jaw's centre ``(u, v)`` (the tip region's centre).
@@ -198,12 +195,9 @@ def draw_instrument(
     out = _blend(frame, _segment_coverage(frame.shape[:2], jaw_end, far, width_px), SHAFT_RGB)
     out = _blend(out, _segment_coverage(frame.shape[:2], t, jaw_end, width_px), JAW_RGB)
     if marker:
-        off = 1.2 * jaw_length_px if marker_offset_px is None else marker_offset_px
-        mc = t + d * off
+        mc = t + d * 1.2 * jaw_length_px
         major = 1.6 * width_px
-        out = draw_ellipse(
-            out, (float(mc[0]), float(mc[1])), major, marker_minor_ratio * major, direction_rad
-        )
+        out = draw_ellipse(out, (float(mc[0]), float(mc[1])), major, 0.6 * major, direction_rad)
     centre = t + d * 0.5 * jaw_length_px
     return out, (float(centre[0]), float(centre[1]))
 

@@ -6,7 +6,6 @@ from typing import Any
 
 import numpy as np
 
-from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError
 from lapctl.vision.color_model import ColorModel, instrument_color_model
 from lapctl.vision.detection import find_instrument_tip
@@ -22,19 +21,11 @@ __all__ = ["InstrumentTipTracker"]
 class InstrumentTipTracker(CamShiftTracker):
     """CAMShift tracker of the instrument's grey tip, for scenes without a marker.
 
-    The colour model is the saturation and value of the instrument's steel jaw
-    (low saturation, bright) against saturated red tissue; the black shaft is
-    masked out by value, so the tracked region is the distal tip. The estimate
-    has the same meaning as :class:`~lapctl.vision.MarkerTracker`'s: the centre of the tip
-    region and its major axis. Unlike the marker disc's, the jaw's apparent
-    length depends on its tilt as well as its distance, so ``size`` is a
-    rougher depth cue here (``benchmarks/perf_vision.py`` measures how rough).
-
-    With ``geometry`` (an :class:`InstrumentGeometry`), the estimate is instead
-    the point and size the instrument's marker would have, inferred from the
-    jaw (:func:`lapctl.vision.instrument_geometry.marker_from_jaw`): the same
-    quantities the environments report as ground truth in scenario C, so a
-    controller servoing on them needs no other change.
+    The colour model is the saturation and value of the steel jaw; the black
+    shaft is masked out by value. The estimate is the centre and major axis of
+    the tip region, or with ``geometry`` the point and size the hidden marker
+    would have (:func:`lapctl.vision.instrument_geometry.marker_from_jaw`), the
+    environments' ground truth in scenario C.
 
     Args:
         model: The tip's colour model.
@@ -70,13 +61,7 @@ class InstrumentTipTracker(CamShiftTracker):
                 f"geometry must be an InstrumentGeometry or None, got {type(geometry).__name__}"
             )
         self._geometry = geometry
-        self._camera_model = CameraIntrinsics(self.frame_shape[1], self.frame_shape[0])
         self._direction: np.ndarray | None = None
-
-    @property
-    def geometry(self) -> InstrumentGeometry | None:
-        """The instrument geometry used for marker-equivalent features, or ``None``."""
-        return self._geometry
 
     def update(self, frame: np.ndarray) -> InstrumentEstimate:
         """Track the tip into ``frame`` (see :meth:`CamShiftTracker.update`)."""
@@ -84,7 +69,7 @@ class InstrumentTipTracker(CamShiftTracker):
         if self._geometry is None or not estimate.found:
             return estimate
         estimate, self._direction = marker_from_jaw(
-            estimate, frame, self._geometry, self._camera_model, self._direction
+            estimate, frame, self._geometry, self._camera, self._direction
         )
         return estimate
 

@@ -1,32 +1,11 @@
 """CAMShift tracking of a colour model, with lost-track detection and global re-search.
 
-Per frame, :meth:`CamShiftTracker.update`
-
-1. back-projects the colour model into a *search region*: the last window
-   grown by ``search_margin`` of its size on every side (at least
-   ``min_search_margin_px``), so a tracked frame costs a small crop;
-2. runs OpenCV's CAMShift from the last window inside that region; CAMShift
-   adapts the window to the target's size and orientation;
-3. fits the ellipse to the image moments of the probability map inside the new
-   window (padded by ``window_padding`` so that the target's tails are not
-   cut; :func:`lapctl.vision.fit_ellipse_moments`), then refits inside the
-   padded bounding box of the fitted ellipse until that box stops changing
-   (CAMShift's window can settle on part of a large or crescent-shaped target:
-   the marker ring partly hidden by the shaft); the search region grows when
-   the box leaves it;
-4. declares the target *lost* when the back-projected mass is below
-   ``min_mass_px``, the mean probability inside the fitted ellipse (the
-   confidence) is below ``min_confidence``, or the fit is larger than the
-   frame: a major axis longer than the frame's longer side, or a mass above
-   :data:`~lapctl.vision.reference.MAX_COVERAGE` of the frame's area. A colour
-   model that matches the background back-projects onto the whole frame, and
-   the moment ellipse of a uniformly covered W-pixel frame is 1.15 W long; a
-   real target is never reported that way;
-5. on a lost local track, searches the whole frame at once: the largest
-   connected region of probability above one half seeds CAMShift again,
-   unless more than ``MAX_COVERAGE`` of the frame is above one half. If
-   that fails too, the estimate is :meth:`InstrumentEstimate.not_found` and
-   the next frame starts with a global search.
+Per frame, :meth:`CamShiftTracker.update` back-projects the model into a search
+region around the last window, runs CAMShift, fits the moment ellipse (refitted
+inside its padded bounding box until that box stops changing), and declares the
+target lost on too little mass, too low a confidence or a fit larger than the
+frame; a lost local track falls back to a global search of the whole frame
+(``docs/concepts/vision.rst``, "Tracking, lost track and re-acquisition").
 """
 
 from __future__ import annotations
@@ -63,27 +42,21 @@ class CamShiftTracker:
 
     Args:
         model: The colour model to track.
-        frame_shape: ``(H, W)`` or ``(H, W, 3)`` of the frames to come.
+        frame_shape: ``(H, W[, 3])`` of the frames to come.
         window: Initial window ``(x, y, w, h)``; ``None`` starts with a global search.
-        search_margin: Search-region growth on each side, as a fraction of the window size
-            (0.35: measured in ``benchmarks/perf_vision.py``, 0.5 cost 12 % more per
-            512×512 frame and tracked no better; the floor below keeps fast motion in reach).
+        search_margin: Search-region growth on each side, as a fraction of the
+            window size (0.35 tracked as well as 0.5 for 12 % less time per
+            512×512 frame, ``benchmarks/perf_vision.py``).
         min_search_margin_px: Smallest growth on each side (px); ``None`` gives
-            ``max(8, W / 16)``: 8 px at 128×128, 32 px at 512×512, the same share
-            of the image (a step of the scope moves the image by the same share
-            at any resolution).
+            ``max(8, W / 16)``, the same share of the image at any resolution.
         window_padding: Padding of the moment window, fraction of the CAMShift window.
         min_mass_px: Smallest back-projected mass of a found target, in pixels of
             probability 1; ``None`` gives ``max(3, 2e-4 * H * W)`` (3.3 px at
             128×128, 52 px at 512×512).
         min_confidence: Smallest mean probability inside the fitted ellipse.
         max_iterations: CAMShift's iteration limit (1 to 1000).
-        epsilon_px: CAMShift's convergence threshold (px), at least 1.
-            OpenCV's mean shift moves the window by whole pixels and stops
-            when the squared shift is below ``round(epsilon_px ** 2)``: 1
-            stops as soon as the window no longer moves, and a threshold
-            below 1 px (0.5 was the default here) rounds to 0, never stops
-            early and runs every iteration to the same window.
+        epsilon_px: CAMShift's convergence threshold (px), at least 1 (OpenCV
+            moves the window by whole pixels: a smaller one never stops early).
         max_refinements: Most refits of the moments inside the padded box of the
             last fitted ellipse (they stop as soon as the box stops changing).
 
@@ -136,22 +109,14 @@ class CamShiftTracker:
         self._min_conf = _non_negative(min_confidence, "min_confidence")
         if self._min_conf > 1.0:
             raise ConfigurationError(f"min_confidence must be in [0, 1], got {min_confidence!r}")
-        if (
-            isinstance(max_iterations, bool)
-            or not isinstance(max_iterations, int)
-            or not 1 <= max_iterations <= _MAX_ITERATIONS
+        for name, value, top in (
+            ("max_iterations", max_iterations, _MAX_ITERATIONS),
+            ("max_refinements", max_refinements, None),
         ):
-            raise ConfigurationError(
-                f"max_iterations must be an int in [1, {_MAX_ITERATIONS}], got {max_iterations!r}"
-            )
-        if (
-            isinstance(max_refinements, bool)
-            or not isinstance(max_refinements, int)
-            or max_refinements < 1
-        ):
-            raise ConfigurationError(
-                f"max_refinements must be an int >= 1, got {max_refinements!r}"
-            )
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigurationError(f"{name} must be an int >= 1, got {value!r}")
+            if top is not None and value > top:
+                raise ConfigurationError(f"{name} must be an int in [1, {top}], got {value!r}")
         self._refinements = max_refinements
         eps = _non_negative(epsilon_px, "epsilon_px")
         if eps < 1.0:
@@ -220,7 +185,9 @@ class CamShiftTracker:
             )
         estimate = None
         if self._window is not None:
-            estimate = self._track_local(frame, self._window)
+            region = self._search_region(self._window)
+            prob = backproject_region(frame, self._model, region)
+            estimate = self._camshift(frame, prob, region, self._window)
         if estimate is None:
             estimate = self._search_global(frame)
         if estimate is None:
@@ -239,11 +206,6 @@ class CamShiftTracker:
         my = max(self._min_margin, int(math.ceil(self._margin * h)))
         region = clip_window((x - mx, y - my, w + 2 * mx, h + 2 * my), self._shape)
         return region if region is not None else (0, 0, self._shape[1], self._shape[0])
-
-    def _track_local(self, frame: np.ndarray, window: Window) -> InstrumentEstimate | None:
-        region = self._search_region(window)
-        prob = backproject_region(frame, self._model, region)
-        return self._camshift(frame, prob, region, window)
 
     def _search_global(self, frame: np.ndarray) -> InstrumentEstimate | None:
         full = (0, 0, self._shape[1], self._shape[0])
@@ -282,12 +244,9 @@ class CamShiftTracker:
         fit = self._fit(prob, sub)
         if fit is None:
             return None
-        # refinement: refit inside the padded bounding box of the fitted ellipse until the
-        # box stops changing, so that a CAMShift window that cut part of the target off
-        # (mean shift converges on a part of a large or crescent-shaped target) does not
-        # bias the fit; each refit that grows the box takes in more of the target. When
-        # the box leaves the search region the target moved far or is large: back-project
-        # the union of the two (frame coordinates).
+        # refit inside the padded box of the fitted ellipse until the box stops changing
+        # (CAMShift may settle on part of the target); a box leaving the search region
+        # back-projects the union of the two (frame coordinates)
         ellipse, mass = fit
         last_box: Window | None = None
         for _ in range(self._refinements):
@@ -307,8 +266,7 @@ class CamShiftTracker:
             if fit is None:
                 return None
             ellipse, mass = fit
-        # the window tracked into the next frame: the box of the final fit (it covers the
-        # whole target, where CAMShift's window may cover a part of it)
+        # the window tracked into the next frame: the box of the final fit
         if last_box is None:
             last_box = (region[0] + nx, region[1] + ny, nw, nh)
         ellipse = ellipse._replace(center=(ellipse.center[0] + rx, ellipse.center[1] + ry))
@@ -319,7 +277,7 @@ class CamShiftTracker:
         height, width = self._shape
         if ellipse.major > max(height, width) or mass > MAX_COVERAGE * height * width:
             return None  # larger than the frame: the model matches the background
-        return self._estimate(ellipse, confidence, mass, last_box)
+        return InstrumentEstimate.from_ellipse(self._camera, ellipse, confidence, last_box, mass)
 
     def _fit(self, prob: np.ndarray, sub: Window) -> tuple[Ellipse, float] | None:
         """Moment ellipse (crop coordinates) and mass of ``prob`` inside ``sub``."""
@@ -347,24 +305,6 @@ class CamShiftTracker:
         x0, y0 = int(math.floor(u - ex)), int(math.floor(v - ey))
         x1, y1 = int(math.ceil(u + ex)) + 1, int(math.ceil(v + ey)) + 1
         return clip_window((x0, y0, x1 - x0, y1 - y0), self._shape)
-
-    def _estimate(
-        self, ellipse: Ellipse, confidence: float, mass: float, window: Window
-    ) -> InstrumentEstimate:
-        center = np.array(ellipse.center, dtype=np.float64)
-        xy = self._camera.pixels_to_features(center)
-        features = np.array([xy[0], xy[1], ellipse.major / self._shape[1]])
-        return InstrumentEstimate(
-            True,
-            center,
-            ellipse.major,
-            ellipse.minor,
-            ellipse.angle,
-            confidence,
-            features,
-            window,
-            mass,
-        )
 
 
 def _non_negative(value: float, name: str) -> float:
