@@ -45,8 +45,8 @@ class CamShiftTracker:
         frame_shape: ``(H, W[, 3])`` of the frames to come.
         window: Initial window ``(x, y, w, h)``; ``None`` starts with a global search.
         search_margin: Search-region growth on each side, as a fraction of the
-            window size (0.35 tracked as well as 0.5 for 12 % less time per
-            512×512 frame, ``benchmarks/perf_vision.py``).
+            window size (0.5 cost 12 % more per 512×512 frame and tracked no
+            better, ``benchmarks/perf_vision.py``).
         min_search_margin_px: Smallest growth on each side (px); ``None`` gives
             ``max(8, W / 16)``, the same share of the image at any resolution.
         window_padding: Padding of the moment window, fraction of the CAMShift window.
