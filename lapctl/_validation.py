@@ -12,16 +12,18 @@ from numpy.typing import ArrayLike
 from lapctl.errors import ConfigurationError, LapctlError
 
 
-def as_vector(
+def as_finite_vector(
     value: ArrayLike,
     length: int,
     name: str,
     error: type[LapctlError] = ConfigurationError,
+    finite: bool = True,
 ) -> np.ndarray:
-    """Return ``value`` as a new float64 vector of ``length`` entries (NaN/inf allowed).
+    """Return ``value`` as a new float64 vector of ``length`` entries, finite unless ``finite=False``.
 
     Raises:
-        error: When the value is not numeric or has another shape.
+        error: When the value is not numeric, has another shape, or (with
+            ``finite``) holds NaN/inf.
     """
     try:
         arr = np.array(value, dtype=np.float64, copy=True)
@@ -29,22 +31,7 @@ def as_vector(
         raise error(f"{name} must be numeric, got {type(value).__name__}") from exc
     if arr.shape != (length,):
         raise error(f"{name} must have shape ({length},), got {arr.shape}")
-    return arr
-
-
-def as_finite_vector(
-    value: ArrayLike,
-    length: int,
-    name: str,
-    error: type[LapctlError] = ConfigurationError,
-) -> np.ndarray:
-    """Return ``value`` as a new float64 vector of ``length`` finite entries.
-
-    Raises:
-        error: When the value is not numeric, has another shape, or holds NaN/inf.
-    """
-    arr = as_vector(value, length, name, error)
-    if not np.all(np.isfinite(arr)):
+    if finite and not np.all(np.isfinite(arr)):
         raise error(f"{name} must be finite, got {arr.tolist()}")
     return arr
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lapctl._validation import as_vector, is_number
+from lapctl._validation import as_finite_vector, is_number
 from lapctl.camera import CameraIntrinsics
 from lapctl.errors import VisionError
 from lapctl.vision.frames import Window
@@ -139,7 +139,7 @@ class InstrumentEstimate:
             >>> InstrumentEstimate.from_features([np.inf, 0.0, 0.2], 128).found
             False
         """
-        f = as_vector(features, 3, "features (x, y, size)", VisionError)
+        f = as_finite_vector(features, 3, "features (x, y, size)", VisionError, finite=False)
         try:
             camera = CameraIntrinsics(width, width if height is None else height)
         except ValueError as exc:
