@@ -185,9 +185,7 @@ class CamShiftTracker:
             )
         estimate = None
         if self._window is not None:
-            region = self._search_region(self._window)
-            prob = backproject_region(frame, self._model, region)
-            estimate = self._camshift(frame, prob, region, self._window)
+            estimate = self._track_local(frame, self._window)
         if estimate is None:
             estimate = self._search_global(frame)
         if estimate is None:
@@ -206,6 +204,12 @@ class CamShiftTracker:
         my = max(self._min_margin, int(math.ceil(self._margin * h)))
         region = clip_window((x - mx, y - my, w + 2 * mx, h + 2 * my), self._shape)
         return region if region is not None else (0, 0, self._shape[1], self._shape[0])
+
+    def _track_local(self, frame: np.ndarray, window: Window) -> InstrumentEstimate | None:
+        """The tracked-frame path (``benchmarks/perf_vision.py`` times it alone)."""
+        region = self._search_region(window)
+        prob = backproject_region(frame, self._model, region)
+        return self._camshift(frame, prob, region, window)
 
     def _search_global(self, frame: np.ndarray) -> InstrumentEstimate | None:
         full = (0, 0, self._shape[1], self._shape[0])
