@@ -231,3 +231,9 @@ def test_unknown_policy_options_and_names_are_configuration_errors():
             make_policy(name, **kwargs)
     with pytest.raises(ConfigurationError, match="unknown policy"):
         make_policy(["dqn"])
+
+
+@pytest.mark.parametrize("bad", [123, 1.5, b"model.safetensors", ["m.safetensors"], object()])
+def test_a_model_path_that_is_not_a_path_is_a_configuration_error(bad):
+    with pytest.raises(ConfigurationError, match="model_path must be"):
+        make_policy("dqn", model_path=bad)

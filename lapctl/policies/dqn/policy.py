@@ -119,7 +119,8 @@ class DQNController:
 
     Raises:
         CheckpointError: For a missing, corrupt, unsafe or foreign model file.
-        ConfigurationError: For a bad device, thread count or runtime, or
+        ConfigurationError: For a model path that is not a path, a bad
+            device, thread count or runtime, or
             ``"onnxruntime"`` with another precision or device, or without
             its packages.
     """
@@ -135,6 +136,13 @@ class DQNController:
         precision: str = "fp32",
         runtime: str = "torch",
     ) -> None:
+        if model_path is not None and not isinstance(model_path, (str, os.PathLike)):
+            raise ConfigurationError(
+                f"model_path must be a path (str or os.PathLike) or None, "
+                f"got {type(model_path).__name__}"
+            )
+        if model_path is not None and not isinstance(os.fspath(model_path), str):
+            raise ConfigurationError("model_path must be a text path, got a bytes path")
         _check_choice(precision, PRECISIONS, "precision")
         check_runtime(runtime, precision)
         for name, flag in (("mask_blocked", mask_blocked), ("avoid_loops", avoid_loops)):
