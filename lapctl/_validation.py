@@ -56,13 +56,26 @@ def is_number(value: Any) -> bool:
     )
 
 
+#: The largest seed lapctl takes, everywhere (envs, controllers, every command):
+#: ``2**64 - 1``, the largest that ``torch.manual_seed`` accepts (training seeds torch).
+SEED_MAX = 2**64 - 1
+
+
 def check_seed(seed: Any, name: str = "seed", allow_none: bool = True) -> int | None:
-    """``seed`` as an int (or ``None`` where allowed); ConfigurationError unless an integer >= 0."""
+    """``seed`` as an int (or ``None`` where allowed).
+
+    Raises:
+        ConfigurationError: Unless an integer in ``[0, SEED_MAX]``.
+    """
     if seed is None and allow_none:
         return None
-    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
+    if (
+        isinstance(seed, (bool, np.bool_))
+        or not isinstance(seed, (int, np.integer))
+        or not 0 <= seed <= SEED_MAX
+    ):
         what = "None or an integer" if allow_none else "an integer"
-        raise ConfigurationError(f"{name} must be {what} >= 0, got {seed!r}")
+        raise ConfigurationError(f"{name} must be {what} >= 0 and <= 2**64 - 1, got {seed!r}")
     return int(seed)
 
 

@@ -11,6 +11,8 @@ import argparse
 import os
 from typing import Any
 
+from lapctl._validation import check_seed
+
 __all__ = ["add_parser", "run"]
 
 
@@ -66,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
     from lapctl.evaluation.controllers import dqn_image_size
 
     names = bench._names
+    check_seed(args.seed, "--seed", allow_none=False)  # (bench checks it too; before the model)
     if not os.path.isfile(args.model):
         raise ConfigurationError(
             f"model {args.model!r} "

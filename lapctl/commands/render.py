@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from lapctl._files import atomic_path
+from lapctl._validation import check_seed
 from lapctl.errors import ConfigurationError, SimulationError
 
 __all__ = ["add_parser", "run", "annotate"]
@@ -88,6 +89,7 @@ def run(args: argparse.Namespace) -> int:
     from lapctl.evaluation.episode import policy_seed
     from lapctl.task import make_env
 
+    check_seed(args.seed, "--seed", allow_none=False)  # the one seed rule of every command
     out = Path(args.out)
     suffix = out.suffix.lower()
     if suffix not in (".gif", ".mp4"):

@@ -16,6 +16,7 @@ import shlex
 from pathlib import Path
 from typing import Any
 
+from lapctl._validation import check_seed
 from lapctl.errors import ConfigurationError
 from lapctl.policies.dqn.callbacks import Callback
 from lapctl.policies.dqn.config import PRESETS, SCENARIOS, TASKS
@@ -359,9 +360,9 @@ def run(args: argparse.Namespace) -> int:
     """Run ``lapctl train``; returns the exit status (0 on success)."""
     if args.seed is not None and args.seeds is not None:
         raise ConfigurationError("--seed and --seeds are exclusive: pass one of them")
+    check_seed(args.seed, "--seed")  # the one seed rule of every command
     for flag, value, low in (
         ("--episodes", args.episodes, 1),
-        ("--seed", args.seed, 0),
         ("--checkpoint-every", args.checkpoint_every, 1),
         ("--snapshot-every", args.snapshot_every, 0),
         ("--eval-every", args.eval_every, 1),

@@ -25,6 +25,7 @@ from typing import Any
 
 from lapctl import _provenance
 from lapctl._files import atomic_write_file
+from lapctl._validation import check_seed
 from lapctl.errors import CheckpointError, ConfigurationError, MissingDependencyError
 from lapctl.evaluation.backends import BACKENDS, run_tasks
 from lapctl.policies.dqn.config import DQNConfig, _check_int
@@ -93,8 +94,9 @@ def parse_seeds(text: str) -> list[int]:
     ([1, 2, 3], [0, 4, 5, 6])
 
     Raises:
-        ConfigurationError: For an empty list, a non-integer, a negative seed,
-            a descending range or a repeated seed.
+        ConfigurationError: For an empty list, a non-integer, a seed outside
+            ``[0, 2**64 - 1]`` (the rule of every seed), a
+            descending range or a repeated seed.
     """
     seeds: list[int] = []
     for part in (p.strip() for p in text.split(",")):
@@ -102,21 +104,18 @@ def parse_seeds(text: str) -> list[int]:
             continue
         lo, sep, hi = part.partition("-")
         try:
-            if sep and lo:
-                a, b = int(lo), int(hi)
-                if b < a:
-                    raise ConfigurationError(f"seed range {part!r} is descending")
-                seeds.extend(range(a, b + 1))
-            else:
-                seeds.append(int(part))
+            a, b = (int(lo), int(hi)) if sep and lo else (int(part), int(part))
         except ValueError as exc:
             raise ConfigurationError(
                 f"--seeds takes integers >= 0 such as 1,2,3 or 1-3, got {text!r}"
             ) from exc
+        if b < a:
+            raise ConfigurationError(f"seed range {part!r} is descending")
+        for end in (a, b):  # before a range is built
+            check_seed(end, "every seed of --seeds", allow_none=False)
+        seeds.extend(range(a, b + 1))
     if not seeds:
         raise ConfigurationError(f"--seeds needs at least one seed, got {text!r}")
-    if any(s < 0 for s in seeds):
-        raise ConfigurationError(f"seeds must be >= 0, got {text!r}")
     if len(set(seeds)) != len(seeds):
         raise ConfigurationError(f"--seeds repeats a seed: {text!r}")
     return seeds

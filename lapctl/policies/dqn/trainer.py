@@ -23,12 +23,13 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
 
 from lapctl import _provenance
+from lapctl._validation import check_seed
 from lapctl.errors import CheckpointError, ConfigurationError
 from lapctl.policies.dqn.agent import DQNAgent
 from lapctl.policies.dqn.callbacks import Callback, CallbackList
@@ -42,7 +43,7 @@ from lapctl.policies.dqn.checkpoint import (
     save_model,
     save_training_state,
 )
-from lapctl.policies.dqn.config import PRESETS, DQNConfig, _check_int
+from lapctl.policies.dqn.config import PRESETS, DQNConfig
 from lapctl.policies.dqn.labels import feature_target, is_hard_start, move_label
 from lapctl.policies.dqn.replay import ReplayBuffer
 from lapctl.task import make_env
@@ -165,7 +166,7 @@ class Trainer:
         git_commit: str | None = None,
     ) -> None:
         self.config = config
-        self.seed = _check_int(seed, "seed", 0)
+        self.seed = cast(int, check_seed(seed, "seed", allow_none=False))
         self.out_dir = Path(out_dir)
         self.env_factory: EnvFactory = env_factory or (
             lambda scenario: make_env(

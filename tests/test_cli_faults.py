@@ -1,0 +1,53 @@
+"""Bad input given to the commands: one clear error (exit status 2), nothing written (issue 26)."""
+
+import pytest
+import torch
+
+from lapctl._validation import SEED_MAX, check_seed
+from lapctl.cli import main
+from lapctl.errors import ConfigurationError
+from lapctl.policies.dqn.checkpoint import save_model
+from lapctl.policies.dqn.network import QMoveNetwork
+
+TOO_BIG = "99999999999999999999999"
+
+
+@pytest.fixture
+def model(tmp_path):
+    torch.manual_seed(0)
+    return str(save_model(tmp_path / "m.safetensors", QMoveNetwork(6)))
+
+
+def _argv(command, out, model):
+    return {
+        "train": ["train", "--episodes", "1", "--out", str(out)],
+        "bench": ["bench", "--controllers", "random", "--episodes", "1", "--out", str(out)],
+        "eval": ["eval", model, "--episodes", "1", "--out", str(out)],
+        "render": ["render", "--controller", "random", "--out", str(out) + ".gif"],
+    }[command]
+
+
+@pytest.mark.parametrize("command", ["train", "bench", "eval", "render"])
+@pytest.mark.parametrize("seed", [TOO_BIG, str(SEED_MAX + 1), "-1"])
+def test_one_seed_rule_for_every_command(command, seed, tmp_path, model, capsys):
+    out = tmp_path / "out"
+    assert main([*_argv(command, out, model), "--seed", seed]) == 2
+    err = capsys.readouterr().err
+    assert "--seed must be" in err and "<= 2**64 - 1" in err and "Traceback" not in err
+    assert not out.exists() and not (tmp_path / "out.gif").exists()
+
+
+def test_the_seed_rule_takes_torchs_whole_range():
+    assert check_seed(SEED_MAX) == SEED_MAX == 2**64 - 1
+    torch.manual_seed(SEED_MAX)  # the largest seed is one torch takes
+    with pytest.raises(ConfigurationError, match=r"<= 2\*\*64 - 1"):
+        check_seed(SEED_MAX + 1)
+
+
+def test_seeds_out_of_range_are_refused_before_a_range_is_built():
+    from lapctl.policies.dqn.multiseed import parse_seeds
+
+    with pytest.raises(ConfigurationError, match="every seed of --seeds"):
+        parse_seeds(f"1,{SEED_MAX + 1}")
+    with pytest.raises(ConfigurationError, match="every seed of --seeds"):
+        parse_seeds(f"{SEED_MAX}-{SEED_MAX + 10**30}")  # refused, not a list of 10**30 seeds
