@@ -51,3 +51,24 @@ def test_seeds_out_of_range_are_refused_before_a_range_is_built():
         parse_seeds(f"1,{SEED_MAX + 1}")
     with pytest.raises(ConfigurationError, match="every seed of --seeds"):
         parse_seeds(f"{SEED_MAX}-{SEED_MAX + 10**30}")  # refused, not a list of 10**30 seeds
+
+
+@pytest.mark.parametrize("flag", ["--episodes", "--track-episodes"])
+@pytest.mark.parametrize("count", ["99999999999999999999", "1000000000", "100001", "0"])
+@pytest.mark.parametrize("suite", [[], ["--suite", "scenarios"]])
+def test_episode_counts_are_bounded(flag, count, suite, tmp_path, capsys):
+    from lapctl.commands.bench import MAX_EPISODES
+
+    out = tmp_path / "out"
+    argv = ["bench", *suite, "--controllers", "random", flag, count, "--out", str(out)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"{flag} must be in [1, {MAX_EPISODES}]" in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_eval_episode_counts_are_bounded(tmp_path, model, capsys):
+    out = tmp_path / "out"
+    assert main(["eval", model, "--episodes", "1000000000", "--out", str(out)]) == 2
+    assert "--episodes must be in [1, 100000]" in capsys.readouterr().err
+    assert not out.exists()

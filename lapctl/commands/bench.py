@@ -30,6 +30,7 @@ __all__ = [
     "parse_dqn_models",
     "FULL_RECOVER_EPISODES",
     "FULL_TRACK_EPISODES",
+    "MAX_EPISODES",
 ]
 
 #: The paper's count of recovery tests per scenario (``--full``).
@@ -38,6 +39,9 @@ FULL_RECOVER_EPISODES = 5000
 FULL_TRACK_EPISODES = 500
 #: Recovery episodes per cell without ``--episodes`` (``make bench`` takes about 2 min on 2 cores).
 DEFAULT_RECOVER_EPISODES = 20
+#: The most episodes a cell may play (``--episodes``, ``--track-episodes``): 20 times the
+#: paper's count; a larger count is refused rather than allocated.
+MAX_EPISODES = 100_000
 
 
 def _names(value: str) -> list[str]:
@@ -215,15 +219,19 @@ def _episode_counts(args: argparse.Namespace) -> tuple[int, int]:
         if args.episodes is not None
         else (FULL_RECOVER_EPISODES if args.full else DEFAULT_RECOVER_EPISODES)
     )
-    if recover_n < 1:
-        raise ConfigurationError(f"--episodes must be >= 1, got {recover_n}")
+    if not 1 <= recover_n <= MAX_EPISODES:
+        raise ConfigurationError(
+            f"--episodes must be in [1, {MAX_EPISODES}] (episodes per cell), got {recover_n}"
+        )
     track_n = (
         args.track_episodes
         if args.track_episodes is not None
         else (FULL_TRACK_EPISODES if args.full else max(1, recover_n // 5))
     )
-    if track_n < 1:
-        raise ConfigurationError(f"--track-episodes must be >= 1, got {track_n}")
+    if not 1 <= track_n <= MAX_EPISODES:
+        raise ConfigurationError(
+            f"--track-episodes must be in [1, {MAX_EPISODES}] (episodes per cell), got {track_n}"
+        )
     return recover_n, track_n
 
 
