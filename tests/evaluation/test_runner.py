@@ -112,7 +112,7 @@ def test_bench_command_writes_results(tmp_path, capsys):
         (["--controllers", "nope"], "unknown controller"),
         (["--tasks", "fly"], "unknown task"),
         (["--scenarios", "Q"], "unknown scenario"),
-        (["--episodes", "0"], "--episodes must be >= 1"),
+        (["--episodes", "0"], "--episodes must be in [1, 100000]"),
         (["--out", "/proc/lapctl-cannot-write"], "cannot write"),
         (["--seed", "-1"], "--seed must be an integer >= 0"),
         (["--address", "localhost:1"], "it needs --backend ray"),
