@@ -196,6 +196,30 @@ def test_policy_runtime_options_are_checked(model):
         policy.act(np.zeros((64, 64, 3), np.uint8), {})
 
 
+def test_a_model_file_is_exported_once_per_process_until_it_changes(model, monkeypatch):
+    from lapctl.policies.dqn import policy as policy_module
+
+    path, _ = model
+    calls = []
+    real = policy_module.to_onnx
+    monkeypatch.setattr(policy_module, "to_onnx", lambda *a, **k: calls.append(1) or real(*a, **k))
+    monkeypatch.setattr(policy_module, "_ONNX_GRAPHS", {})
+    DQNController(path, runtime="onnxruntime")
+    DQNController(path, runtime="onnxruntime")
+    assert len(calls) == 1
+    torch.manual_seed(1)
+    changed = QMoveNetwork(n_actions=7).eval()
+    save_model(path, changed, DQNConfig(task="track"))
+    os.utime(path, ns=(1, 1))  # a new stamp even where the clock's resolution is coarse
+    controller = DQNController(path, runtime="onnxruntime")
+    assert len(calls) == 2
+    x = frames(2, seed=3)
+    q, _ = controller._onnx(x)
+    with torch.inference_mode():
+        want = changed(torch.from_numpy(x)).q.numpy()
+    np.testing.assert_allclose(q, want, atol=1e-4)
+
+
 def test_a_missing_package_is_a_configuration_error_naming_the_extra(model, monkeypatch):
     path, net = model
     block_imports(monkeypatch, "onnx", "onnxruntime", "onnxscript")

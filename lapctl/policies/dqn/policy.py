@@ -69,6 +69,20 @@ def shipped_model_path(scenario: str | None = None) -> Path:
     return path if path is not None and path.is_file() else DEFAULT_MODEL_PATH
 
 
+#: Exported graphs by model file (path, mtime, size): torch.onnx.export takes seconds,
+#: and a benchmark worker builds a controller for every batch of the same file.
+_ONNX_GRAPHS: dict[tuple[str, int, int], bytes] = {}
+
+
+def _onnx_graph(path: Path, network: Any) -> bytes:
+    """The ONNX graph of ``network``, loaded from ``path``, exported once per process."""
+    st = path.stat()
+    key = (str(path.resolve()), st.st_mtime_ns, st.st_size)
+    if key not in _ONNX_GRAPHS:
+        _ONNX_GRAPHS[key] = to_onnx(network, {"lapctl.source": path.name})
+    return _ONNX_GRAPHS[key]
+
+
 @dataclass(frozen=True)
 class DQNDecision:
     """Both heads' outputs for one frame.
@@ -175,8 +189,7 @@ class DQNController:
         self._onnx: OnnxNetwork | None = None
         if runtime == "onnxruntime":
             self._onnx = OnnxNetwork(
-                to_onnx(self.network, {"lapctl.source": self.model_path.name}),
-                num_threads=num_threads or 1,
+                _onnx_graph(self.model_path, self.network), num_threads=num_threads or 1
             )
             _check_against_torch(self.network, self._onnx)
         self._arm = arm
