@@ -20,6 +20,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+import pinocchio as pin
 import pybullet as p
 from numpy.typing import ArrayLike
 
@@ -196,8 +197,8 @@ class LaparoscopeScene:
 
     def set_instrument_pose(self, world_T_instrument: np.ndarray) -> None:
         """Place the instrument's tip frame."""
-        R = world_T_instrument[:3, :3]
-        quat = _quat_from_matrix(R)
+        # Pinocchio's quaternion is (x, y, z, w), PyBullet's order
+        quat = pin.Quaternion(world_T_instrument[:3, :3]).coeffs().tolist()
         p.resetBasePositionAndOrientation(
             self.instrument_id,
             world_T_instrument[:3, 3].tolist(),
@@ -308,41 +309,3 @@ def _egl_failure(plugin_path: str) -> str | None:
         f"EGL did not initialise (no EGL device or driver?): the plug-in ended its "
         f"process with status {run.returncode} ({last})"
     )
-
-
-def _quat_from_matrix(R: np.ndarray) -> list[float]:
-    """Rotation matrix to PyBullet quaternion (x, y, z, w)."""
-    tr = np.trace(R)
-    if tr > 0:
-        s = np.sqrt(tr + 1.0) * 2
-        w, x, y, z = (
-            0.25 * s,
-            (R[2, 1] - R[1, 2]) / s,
-            (R[0, 2] - R[2, 0]) / s,
-            (R[1, 0] - R[0, 1]) / s,
-        )
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
-        w, x, y, z = (
-            (R[2, 1] - R[1, 2]) / s,
-            0.25 * s,
-            (R[0, 1] + R[1, 0]) / s,
-            (R[0, 2] + R[2, 0]) / s,
-        )
-    elif R[1, 1] > R[2, 2]:
-        s = np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
-        w, x, y, z = (
-            (R[0, 2] - R[2, 0]) / s,
-            (R[0, 1] + R[1, 0]) / s,
-            0.25 * s,
-            (R[1, 2] + R[2, 1]) / s,
-        )
-    else:
-        s = np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
-        w, x, y, z = (
-            (R[1, 0] - R[0, 1]) / s,
-            (R[0, 2] + R[2, 0]) / s,
-            (R[1, 2] + R[2, 1]) / s,
-            0.25 * s,
-        )
-    return [float(x), float(y), float(z), float(w)]
