@@ -17,7 +17,7 @@ from lapctl._validation import is_number
 from lapctl.errors import KinematicsError
 from lapctl.kinematics.arm import LaparoscopeArm
 
-__all__ = ["CollisionModel", "Clearances", "SCOPE_RADIUS_M", "SCOPE_LENGTH_M"]
+__all__ = ["CollisionModel", "Clearances", "ScopeShapes", "SCOPE_RADIUS_M", "SCOPE_LENGTH_M"]
 
 SCOPE_RADIUS_M = 0.005
 SCOPE_LENGTH_M = 0.33
@@ -32,11 +32,63 @@ class Clearances(NamedTuple):
     scope_to_tissue_m: float
 
 
-def _transform(T: np.ndarray) -> coal.Transform3s:
+def _transform(R: np.ndarray, t: np.ndarray) -> coal.Transform3s:
     tf = coal.Transform3s()
-    tf.setRotation(np.ascontiguousarray(T[:3, :3]))
-    tf.setTranslation(np.ascontiguousarray(T[:3, 3]))
+    tf.setRotation(np.ascontiguousarray(R))
+    tf.setTranslation(np.ascontiguousarray(t))
     return tf
+
+
+_IDENTITY = coal.Transform3s()
+
+
+class ScopeShapes:
+    """The coal shapes of :class:`CollisionModel` (and the IBVS clearance limits), posed by camera.
+
+    Arguments as :class:`CollisionModel`'s (not checked here), and ``tolerance``:
+    coal's GJK and EPA tolerance (``None``: coal's default).
+    """
+
+    def __init__(
+        self,
+        scope_radius_m: float,
+        scope_length_m: float,
+        instrument_radius_m: float,
+        instrument_length_m: float,
+        tissue_height_m: float,
+        tolerance: float | None = None,
+    ) -> None:
+        self.scope = coal.Cylinder(scope_radius_m, scope_length_m)
+        self.scope_half_m = scope_length_m / 2.0
+        self.instrument = coal.Cylinder(instrument_radius_m, instrument_length_m)
+        self.instrument_half_m = instrument_length_m / 2.0
+        self.tissue = coal.Halfspace(np.array([0.0, 0.0, 1.0]), tissue_height_m)
+        self.request = coal.DistanceRequest()
+        if tolerance is not None:
+            self.request.gjk_tolerance = self.request.epa_tolerance = tolerance
+
+    def _distance(
+        self, world_T_camera: np.ndarray, shape: object, tf: coal.Transform3s
+    ) -> tuple[float, coal.DistanceResult]:
+        # The shaft extends back from the tip (the camera) along -z of the camera.
+        R = world_T_camera[:3, :3]
+        tf_scope = _transform(R, world_T_camera[:3, 3] - self.scope_half_m * R[:, 2])
+        result = coal.DistanceResult()
+        d = coal.distance(self.scope, tf_scope, shape, tf, self.request, result)
+        return float(d), result
+
+    def to_tissue(self, world_T_camera: np.ndarray) -> tuple[float, coal.DistanceResult]:
+        """Signed scope-to-tissue distance (m) and coal's result (witness points, normal)."""
+        return self._distance(world_T_camera, self.tissue, _IDENTITY)
+
+    def to_instrument(
+        self, world_T_camera: np.ndarray, world_T_instrument: np.ndarray
+    ) -> tuple[float, coal.DistanceResult]:
+        """Scope-to-instrument distance (m) and coal's result (scope first)."""
+        R = world_T_instrument[:3, :3]
+        # The shaft extends from the tip frame along +z (out of the patient).
+        tf = _transform(R, world_T_instrument[:3, 3] + self.instrument_half_m * R[:, 2])
+        return self._distance(world_T_camera, self.instrument, tf)
 
 
 def _check_pose(T: ArrayLike, name: str) -> np.ndarray:
@@ -99,32 +151,17 @@ class CollisionModel:
             )
         self.arm = arm
         self.tissue_height_m = float(tissue_height_m)
-        self._scope = coal.Cylinder(scope_radius_m, scope_length_m)
-        self._scope_half = scope_length_m / 2.0
-        self._instrument = coal.Cylinder(instrument_radius_m, instrument_length_m)
-        self._instrument_half = instrument_length_m / 2.0
-        self._tissue = coal.Halfspace(np.array([0.0, 0.0, 1.0]), self.tissue_height_m)
-        self._identity = coal.Transform3s()
-        self._request = coal.DistanceRequest()
-
-    def scope_pose(self, q: ArrayLike) -> np.ndarray:
-        """``world_T_scope``: the scope cylinder's centre frame (z along the scope axis)."""
-        T = self.arm.camera_pose(q)
-        # The shaft extends back from the tip (the camera) along -z of the camera.
-        T[:3, 3] = T[:3, 3] - self._scope_half * T[:3, 2]
-        return T
-
-    def _distance(
-        self, g1: object, tf1: coal.Transform3s, g2: object, tf2: coal.Transform3s
-    ) -> float:
-        result = coal.DistanceResult()
-        return float(coal.distance(g1, tf1, g2, tf2, self._request, result))
+        self._shapes = ScopeShapes(
+            scope_radius_m,
+            scope_length_m,
+            instrument_radius_m,
+            instrument_length_m,
+            self.tissue_height_m,
+        )
 
     def scope_to_tissue(self, q: ArrayLike) -> float:
         """Signed distance (m) from the scope to the tissue half-space."""
-        return self._distance(
-            self._scope, _transform(self.scope_pose(q)), self._tissue, self._identity
-        )
+        return self._shapes.to_tissue(self.arm.camera_pose(q))[0]
 
     def scope_to_instrument(self, q: ArrayLike, world_T_instrument: ArrayLike) -> float:
         """Distance (m) between the scope and the instrument shaft.
@@ -135,10 +172,7 @@ class CollisionModel:
                 shaft, pointing out of the patient), as in ``instrument.urdf``.
         """
         T_i = _check_pose(world_T_instrument, "world_T_instrument")
-        T_i[:3, 3] = T_i[:3, 3] + self._instrument_half * T_i[:3, 2]
-        return self._distance(
-            self._scope, _transform(self.scope_pose(q)), self._instrument, _transform(T_i)
-        )
+        return self._shapes.to_instrument(self.arm.camera_pose(q), T_i)[0]
 
     def clearances(self, q: ArrayLike, world_T_instrument: ArrayLike) -> Clearances:
         """Both distances at once."""

@@ -14,7 +14,6 @@ row is left out while the clearance exceeds the margin by more than ``activation
 
 from __future__ import annotations
 
-import coal
 import numpy as np
 
 from lapctl._validation import positive
@@ -24,10 +23,13 @@ from lapctl.kinematics.collision import (
     INSTRUMENT_RADIUS_M,
     SCOPE_LENGTH_M,
     SCOPE_RADIUS_M,
+    ScopeShapes,
 )
 from lapctl.policies.ibvs.limits import ArmState, QPBounds, QPInequalities
 
 __all__ = ["TissueClearanceLimit", "InstrumentClearanceLimit"]
+
+_UP = np.array([0.0, 0.0, 1.0])  # the tissue plane's normal
 
 
 def unit_gain(value: float) -> float:
@@ -50,28 +52,30 @@ def nonnegative(value: float, name: str) -> float:
 
 
 class _ScopeClearance:
-    """Shared machinery: the scope cylinder, the coal query and the gradient row."""
+    """Shared machinery: the coal shapes (tight GJK) and the gradient row."""
 
     scope_radius_m = SCOPE_RADIUS_M
     scope_length_m = SCOPE_LENGTH_M
+    instrument_radius_m = INSTRUMENT_RADIUS_M
+    instrument_length_m = INSTRUMENT_LENGTH_M
+    #: Height of the tissue plane ``z = tissue_height_m`` (world).
+    tissue_height_m = 0.0
 
-    def __init__(self, margin_m: float, activation_m: float, gain: float) -> None:
+    def __init__(
+        self, margin_m: float = 0.005, activation_m: float = 0.03, gain: float = 1.0
+    ) -> None:
         self.margin_m = nonnegative(margin_m, "margin_m")
         self.activation_m = nonnegative(activation_m, "activation_m")
         self.gain = unit_gain(gain)
-        self._scope = coal.Cylinder(self.scope_radius_m, self.scope_length_m)
-        self._half = self.scope_length_m / 2.0
-        self._request = coal.DistanceRequest()
         # Tight GJK: the witness points (hence the gradient) are as exact as the distance.
-        self._request.gjk_tolerance = 1e-10
-        self._request.epa_tolerance = 1e-10
-        self._tf_scope = coal.Transform3s()
-
-    def _scope_transform(self, world_T_camera: np.ndarray) -> coal.Transform3s:
-        R = world_T_camera[:3, :3]
-        self._tf_scope.setRotation(np.ascontiguousarray(R))
-        self._tf_scope.setTranslation(world_T_camera[:3, 3] - self._half * R[:, 2])
-        return self._tf_scope
+        self._shapes = ScopeShapes(
+            self.scope_radius_m,
+            self.scope_length_m,
+            self.instrument_radius_m,
+            self.instrument_length_m,
+            self.tissue_height_m,
+            tolerance=1e-10,
+        )
 
     def _row(
         self, state: ArmState, distance_m: float, witness_world: np.ndarray, n_world: np.ndarray
@@ -110,26 +114,9 @@ class TissueClearanceLimit(_ScopeClearance):
         ([[0.0, 0.0, 0.0, 1.0]], [0.005])
     """
 
-    #: Height of the tissue plane ``z = tissue_height_m`` (world).
-    tissue_height_m = 0.0
-
-    def __init__(
-        self, margin_m: float = 0.005, activation_m: float = 0.03, gain: float = 1.0
-    ) -> None:
-        super().__init__(margin_m, activation_m, gain)
-        self._normal = np.array([0.0, 0.0, 1.0])
-        self._tissue = coal.Halfspace(self._normal, self.tissue_height_m)
-        self._identity = coal.Transform3s()
-
     def distance_m(self, world_T_camera: np.ndarray) -> float:
         """Signed scope-to-tissue distance (m) at camera pose ``world_T_camera`` (coal)."""
-        return self._query(world_T_camera)[0]
-
-    def _query(self, world_T_camera: np.ndarray) -> tuple[float, coal.DistanceResult]:
-        result = coal.DistanceResult()
-        tf = self._scope_transform(world_T_camera)
-        d = coal.distance(self._scope, tf, self._tissue, self._identity, self._request, result)
-        return float(d), result
+        return self._shapes.to_tissue(world_T_camera)[0]
 
     def compute_qp_inequalities(self, state: ArmState) -> QPInequalities | None:
         """One row ``∇d·Δq ≥ ξ (margin − d)`` near the tissue, else ``None``."""
@@ -140,10 +127,10 @@ class TissueClearanceLimit(_ScopeClearance):
         lowest = min(tip_z, back_z) - self.scope_radius_m - self.tissue_height_m
         if lowest > self.margin_m + self.activation_m:
             return None
-        d, result = self._query(T)
+        d, result = self._shapes.to_tissue(T)
         if d > self.margin_m + self.activation_m:
             return None
-        return self._row(state, d, np.asarray(result.getNearestPoint1()), self._normal)
+        return self._row(state, d, np.asarray(result.getNearestPoint1()), _UP)
 
 
 class InstrumentClearanceLimit(_ScopeClearance):
@@ -159,47 +146,15 @@ class InstrumentClearanceLimit(_ScopeClearance):
         gain: Velocity-damper gain ξ in (0, 1].
     """
 
-    instrument_radius_m = INSTRUMENT_RADIUS_M
-    instrument_length_m = INSTRUMENT_LENGTH_M
-
-    def __init__(
-        self, margin_m: float = 0.005, activation_m: float = 0.03, gain: float = 1.0
-    ) -> None:
-        super().__init__(margin_m, activation_m, gain)
-        self._instrument = coal.Cylinder(self.instrument_radius_m, self.instrument_length_m)
-        self._tf_instrument = coal.Transform3s()
-
-    def _instrument_transform(self, world_T_instrument: np.ndarray) -> coal.Transform3s:
-        R = world_T_instrument[:3, :3]
-        self._tf_instrument.setRotation(np.ascontiguousarray(R))
-        # The shaft extends from the tip frame along +z (out of the patient).
-        centre = world_T_instrument[:3, 3] + 0.5 * self.instrument_length_m * R[:, 2]
-        self._tf_instrument.setTranslation(centre)
-        return self._tf_instrument
-
     def distance_m(self, world_T_camera: np.ndarray, world_T_instrument: np.ndarray) -> float:
         """Scope-to-instrument distance (m) at the given poses (coal)."""
-        return self._query(world_T_camera, world_T_instrument)[0]
-
-    def _query(
-        self, world_T_camera: np.ndarray, world_T_instrument: np.ndarray
-    ) -> tuple[float, coal.DistanceResult]:
-        result = coal.DistanceResult()
-        d = coal.distance(
-            self._scope,
-            self._scope_transform(world_T_camera),
-            self._instrument,
-            self._instrument_transform(world_T_instrument),
-            self._request,
-            result,
-        )
-        return float(d), result
+        return self._shapes.to_instrument(world_T_camera, world_T_instrument)[0]
 
     def compute_qp_inequalities(self, state: ArmState) -> QPInequalities | None:
         """One row ``∇d·Δq ≥ ξ (margin − d)`` near the instrument, else ``None``."""
         if state.world_T_instrument is None:
             return None
-        d, result = self._query(state.world_T_camera, state.world_T_instrument)
+        d, result = self._shapes.to_instrument(state.world_T_camera, state.world_T_instrument)
         if d > self.margin_m + self.activation_m:
             return None
         p1 = np.asarray(result.getNearestPoint1())
