@@ -28,7 +28,6 @@ from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
-import pinocchio as pin
 from numpy.typing import ArrayLike
 
 from lapctl._validation import as_finite_vector
@@ -142,10 +141,6 @@ class IBVSController:
         self.limits: list[Limit] = list(limits)
         self.solver = check_solver(solver)
         # Prebuilt pieces of the hot path.
-        self._model = self.arm.model
-        self._data = self.arm.model.createData()
-        self._fid = self.arm.model.getFrameId(self.arm.camera_frame)
-        self._q_shape = (self.arm.n_active,)
         self._scale = s[self.free]
         self._n_free = self.free.size
         # Δq = S u: S (4, n_free) selects the free joints and scales by their step limits.
@@ -192,13 +187,10 @@ class IBVSController:
         if not (size > 0.0 and tsize > 0.0):
             raise ConfigurationError(f"feature sizes must be > 0, got {size} and target {tsize}")
         e = np.array([x - tx, y - ty, math.log(size / tsize)])
-        qv = as_finite_vector(q, self._q_shape[0], "q (a joint reading)", KinematicsError)
+        qv = as_finite_vector(q, self.arm.n_active, "q (a joint reading)", KinematicsError)
         if not (np.abs(qv) < 1e3).all():  # no joint reading is this large (rad or m)
             raise KinematicsError(f"q (a joint reading) must have |q| < 1e3, got {qv.tolist()}")
-        # One forward pass on the controller's own Pinocchio data (the arm's model).
-        pin.computeJointJacobians(self._model, self._data, qv)
-        pose = pin.updateFramePlacement(self._model, self._data, self._fid).homogeneous
-        J = pin.getFrameJacobian(self._model, self._data, self._fid, pin.LOCAL)
+        pose, J = self.arm.camera_pose_and_jacobian(qv)  # one forward pass
         LJ = self.interaction.matrix_unchecked(x, y, size) @ J
         WB = self._sqrt_w_col * (LJ @ self._select)  # W^½ d s / d u
         P = WB.T @ WB + self._lam_eye
