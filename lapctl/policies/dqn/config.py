@@ -19,6 +19,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from lapctl._validation import choice
 from lapctl.errors import ConfigurationError
 from lapctl.task import SCENARIOS as _TASK_SCENARIOS
 from lapctl.task import TASKS
@@ -137,11 +138,11 @@ class DQNConfig:
     precision: str = "fp32"
 
     def __post_init__(self) -> None:
-        _check_choice(self.task, TASKS, "task")
-        _check_choice(self.scenario, SCENARIOS, "scenario")
-        _check_choice(self.optimizer, OPTIMIZERS, "optimizer")
-        _check_choice(self.loss, LOSSES, "loss")
-        _check_choice(self.precision, PRECISIONS, "precision")
+        choice(self.task, TASKS, "task")
+        choice(self.scenario, SCENARIOS, "scenario")
+        choice(self.optimizer, OPTIMIZERS, "optimizer")
+        choice(self.loss, LOSSES, "loss")
+        choice(self.precision, PRECISIONS, "precision")
         _check_image_size(self.image_size)
         if self.max_steps is not None:
             _check_int(self.max_steps, "max_steps", 1)
@@ -273,11 +274,6 @@ class DQNConfig:
         except (TypeError, ValueError) as exc:
             raise ConfigurationError(f"a DQN config must be JSON: {exc}") from exc
         return cls.from_dict(data)
-
-
-def _check_choice(value: Any, allowed: tuple[str, ...], name: str) -> None:
-    if value not in allowed:
-        raise ConfigurationError(f"unknown {name} {value!r}; allowed: {', '.join(allowed)}")
 
 
 def _check_int(value: Any, name: str, low: int, high: int | None = None) -> int:

@@ -20,13 +20,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from lapctl._validation import as_finite_vector
+from lapctl._validation import as_finite_vector, choice
 from lapctl.errors import ActionError, ConfigurationError, VisionError
 from lapctl.kinematics.actions import DISCRETE_ACTIONS
 from lapctl.kinematics.arm import LaparoscopeArm
 from lapctl.policies.dqn.agent import resolve_device, warn_if_bf16_emulated
 from lapctl.policies.dqn.checkpoint import load_model
-from lapctl.policies.dqn.config import PRECISIONS, DQNConfig, _check_choice, _check_int
+from lapctl.policies.dqn.config import PRECISIONS, DQNConfig, _check_int
 from lapctl.policies.dqn.export import (
     RUNTIMES,
     OnnxNetwork,
@@ -157,7 +157,7 @@ class DQNController:
             )
         if model_path is not None and not isinstance(os.fspath(model_path), str):
             raise ConfigurationError("model_path must be a text path, got a bytes path")
-        _check_choice(precision, PRECISIONS, "precision")
+        choice(precision, PRECISIONS, "precision")
         check_runtime(runtime, precision)
         for name, flag in (("mask_blocked", mask_blocked), ("avoid_loops", avoid_loops)):
             if not isinstance(flag, bool):
