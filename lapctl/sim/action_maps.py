@@ -11,11 +11,11 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from lapctl.errors import ActionError, ConfigurationError
+from lapctl.errors import ActionError
 from lapctl.kinematics.actions import STEP_LIMITS, action_delta
-from lapctl.task import ACTION_MODES, HOLD_ACTION
+from lapctl.task import HOLD_ACTION
 
-__all__ = ["DiscreteActionMap", "ContinuousActionMap", "make_action_map"]
+__all__ = ["DiscreteActionMap", "ContinuousActionMap"]
 
 _ACTIVE_STEPPED = np.array([0, 1, 3])  # joints 5, 6, 8
 
@@ -70,12 +70,3 @@ class ContinuousActionMap:
         d = np.zeros(4)
         d[_ACTIVE_STEPPED] = np.clip(a, -1.0, 1.0) * STEP_LIMITS[_ACTIVE_STEPPED]
         return d
-
-
-def make_action_map(mode: str, with_hold: bool) -> DiscreteActionMap | ContinuousActionMap:
-    """The action map of ``mode`` (``discrete`` or ``continuous``)."""
-    if mode == "discrete":
-        return DiscreteActionMap(with_hold=with_hold)
-    if mode == "continuous":
-        return ContinuousActionMap()
-    raise ConfigurationError(f"unknown action_mode {mode!r}; allowed: {', '.join(ACTION_MODES)}")

@@ -15,7 +15,7 @@ from lapctl.camera import DEFAULT_FOV_Y_DEG, CameraIntrinsics
 from lapctl.errors import ConfigurationError, SimulationError
 from lapctl.kinematics.arm import LaparoscopeArm
 from lapctl.kinematics.collision import CollisionModel
-from lapctl.sim.action_maps import make_action_map
+from lapctl.sim.action_maps import ContinuousActionMap, DiscreteActionMap
 from lapctl.sim.instrument import InstrumentModel
 from lapctl.sim.projection import marker_ground_truth, project_marker
 from lapctl.sim.reward import FAILURE_REWARD, recover_reward, shaped_reward
@@ -85,7 +85,11 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self.arm = LaparoscopeArm()
         self.collision = CollisionModel(self.arm)
         self.instrument = InstrumentModel()
-        self._action_map = make_action_map(action_mode, self._with_hold)
+        self._action_map: DiscreteActionMap | ContinuousActionMap = (
+            DiscreteActionMap(self._with_hold)
+            if action_mode == "discrete"
+            else ContinuousActionMap()
+        )
         self.action_space = self._action_map.space
         self.observation_space = spaces.Box(
             0, 255, shape=(image_size, image_size, 3), dtype=np.uint8

@@ -63,7 +63,7 @@ class InstrumentModel:
     def marker_rim(self, world_T_instrument: np.ndarray, n_points: int = 72) -> np.ndarray:
         """(n_points, 3) world points on the marker disc's rim."""
         T = world_T_instrument
-        centre = T[:3, 3] + self.marker_offset_m * T[:3, 2]
+        centre = self.marker_centre(T)
         angles = np.linspace(0.0, 2 * np.pi, n_points, endpoint=False)
         r = self.marker_diameter_m / 2
         return centre + r * (
