@@ -92,15 +92,21 @@ def check_keywords(
         )
 
 
-def positive(value: Any, name: str) -> float:
-    """Return ``value`` as a float that is finite and > 0, else raise."""
+def finite(value: Any, name: str, low: float | None = None, strict: bool = False) -> float:
+    """``value`` as a finite float, ``>= low`` (``> low`` when ``strict``) if given, else raise."""
     try:
         v = float(value)
     except (TypeError, ValueError) as exc:
         raise ConfigurationError(f"{name} must be a number, got {value!r}") from exc
-    if not np.isfinite(v) or v <= 0.0:
-        raise ConfigurationError(f"{name} must be a finite number > 0, got {value!r}")
+    if not np.isfinite(v) or (low is not None and (v <= low if strict else v < low)):
+        need = "finite" if low is None else f"a finite number {'>' if strict else '>='} {low:g}"
+        raise ConfigurationError(f"{name} must be {need}, got {value!r}")
     return v
+
+
+def positive(value: Any, name: str) -> float:
+    """Return ``value`` as a float that is finite and > 0, else raise."""
+    return finite(value, name, 0.0, strict=True)
 
 
 def choice(value: Any, allowed: tuple[str, ...] | list[str], name: str) -> str:

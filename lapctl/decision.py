@@ -31,6 +31,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from lapctl._validation import finite
 from lapctl.errors import ConfigurationError
 from lapctl.task import TaskSpec
 from lapctl.vision.estimate import InstrumentEstimate
@@ -54,20 +55,10 @@ DEFAULT_SIZE_TARGET: float = float(_SPEC.target[2])
 DEFAULT_BAND = 1.5
 
 
-def _finite(value: float, name: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ConfigurationError(f"{name} must be a number, got {value!r}") from exc
-    if not math.isfinite(v):
-        raise ConfigurationError(f"{name} must be finite, got {value!r}")
-    return v
-
-
 def _tolerance(value: Any) -> tuple[float, float, float]:
     """``value`` as three finite full widths >= 0 (ConfigurationError else)."""
     try:
-        tol = tuple(_finite(t, "tolerance") for t in value)
+        tol = tuple(finite(t, "tolerance") for t in value)
     except TypeError:  # not iterable
         tol = ()
     if len(tol) != 3 or min(tol) < 0:
@@ -142,7 +133,7 @@ class Thresholds:
 
     def __post_init__(self) -> None:
         for name in ("T_l", "T_h", "T_x", "T_y", "x_target", "y_target", "size_target"):
-            object.__setattr__(self, name, _finite(getattr(self, name), name))
+            object.__setattr__(self, name, finite(getattr(self, name), name))
         object.__setattr__(self, "tolerance", _tolerance(self.tolerance))
         if not 0.0 < self.T_l < self.size_target < self.T_h:
             raise ConfigurationError(
@@ -192,13 +183,13 @@ class Thresholds:
             >>> Thresholds.from_tolerance((0.1, 0.1, 0.04), band=2.0).T_x
             0.1
         """
-        b = _finite(band, "band")
+        b = finite(band, "band")
         if b < 1.0:
             raise ConfigurationError(
                 f"band must be >= 1 (thresholds outside the box), got {band!r}"
             )
         tol = _tolerance(tolerance)
-        s0 = _finite(size_target, "size_target")
+        s0 = finite(size_target, "size_target")
         T_l, T_h, T_x, T_y = _band_thresholds(tol, s0, b)
         return cls(T_l, T_h, T_x, T_y, x_target, y_target, s0, tol)
 

@@ -15,6 +15,7 @@ import math
 import cv2
 import numpy as np
 
+from lapctl._validation import finite
 from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError, VisionError
 from lapctl.vision.backprojection import backproject_region
@@ -94,19 +95,19 @@ class CamShiftTracker:
         self._model = model
         self._shape = (h, w)
         self._camera = CameraIntrinsics(w, h)
-        self._margin = _non_negative(search_margin, "search_margin")
+        self._margin = finite(search_margin, "search_margin", 0.0)
         self._min_margin = (
             max(8, int(math.ceil(w / 16)))
             if min_search_margin_px is None
-            else int(_non_negative(min_search_margin_px, "min_search_margin_px"))
+            else int(finite(min_search_margin_px, "min_search_margin_px", 0.0))
         )
-        self._padding = _non_negative(window_padding, "window_padding")
+        self._padding = finite(window_padding, "window_padding", 0.0)
         self._min_mass = (
             max(3.0, 2e-4 * h * w)
             if min_mass_px is None
-            else _non_negative(min_mass_px, "min_mass_px")
+            else finite(min_mass_px, "min_mass_px", 0.0)
         )
-        self._min_conf = _non_negative(min_confidence, "min_confidence")
+        self._min_conf = finite(min_confidence, "min_confidence", 0.0)
         if self._min_conf > 1.0:
             raise ConfigurationError(f"min_confidence must be in [0, 1], got {min_confidence!r}")
         for name, value, top in (
@@ -118,7 +119,7 @@ class CamShiftTracker:
             if top is not None and value > top:
                 raise ConfigurationError(f"{name} must be an int in [1, {top}], got {value!r}")
         self._refinements = max_refinements
-        eps = _non_negative(epsilon_px, "epsilon_px")
+        eps = finite(epsilon_px, "epsilon_px", 0.0)
         if eps < 1.0:
             raise ConfigurationError(
                 f"epsilon_px must be >= 1, got {epsilon_px!r}: OpenCV's mean shift moves the "
@@ -309,13 +310,3 @@ class CamShiftTracker:
         x0, y0 = int(math.floor(u - ex)), int(math.floor(v - ey))
         x1, y1 = int(math.ceil(u + ex)) + 1, int(math.ceil(v + ey)) + 1
         return clip_window((x0, y0, x1 - x0, y1 - y0), self._shape)
-
-
-def _non_negative(value: float, name: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ConfigurationError(f"{name} must be a number, got {value!r}") from exc
-    if not math.isfinite(v) or v < 0.0:
-        raise ConfigurationError(f"{name} must be a finite number >= 0, got {value!r}")
-    return v
