@@ -1,0 +1,637 @@
+r"""Endoscope optics applied to a rendered frame and its depth buffer, in one vectorised pass.
+
+A laparoscope carries its light at its tip and looks through a wide-angle lens
+onto a small sensor. :class:`EndoscopeOptics` turns a rendered RGB frame (taken
+as the surface colour) and PyBullet's depth buffer of the same view into what
+such a scope shows, in this order (the physical order of the light's path):
+
+1. **Light at the scope tip.** A point light at the camera centre: the surface
+   colour is scaled by
+
+   .. math::
+
+      g = a + P \, \cos\theta \, \left(\frac{d_\mathrm{ref}}{d}\right)^2
+
+   where :math:`d` is the distance of the surface point from the tip (the
+   range, not the depth along the axis), :math:`\theta` the angle between the
+   surface normal (from the depth map) and the ray back to the tip,
+   :math:`P` the light's gain at the reference distance :math:`d_\mathrm{ref}`
+   at normal incidence and :math:`a` the ambient level. A farther wall is
+   darker; retracting the scope darkens the image.
+2. **Smoke** (optional), single scattering along the ray:
+   :math:`I = I_c\,e^{-\beta d} + L_a\,(1 - e^{-\beta d})`, with density
+   :math:`\beta` (1/m) and airlight colour :math:`L_a`; :math:`\beta = 0` is the
+   identity.
+3. **Radial lens distortion**, OpenCV's model with :math:`k_1, k_2`
+   (:class:`LensDistortion`); the same object maps points, so the camera model
+   and the IBVS use the same calibration as the image.
+4. **Vignetting**, :math:`V = 1 - s\,\rho^2` with :math:`\rho` the distance from
+   the principal point over the half diagonal (1 in the corners).
+5. **Motion blur** from the camera's pixel motion during the exposure: a line
+   kernel along the motion, as long as the motion times the exposure fraction.
+6. **Sensor noise**: Gaussian, variance :math:`\sigma_r^2 + k_s I` (read and
+   shot noise), from a seeded :class:`numpy.random.Generator` passed in.
+
+Intensities are handled as the frame's values over 255 (no gamma), then
+clipped and rounded back to uint8. Every step whose parameters make it the
+identity is skipped, so :meth:`EndoscopeOptics.off` returns its input exactly.
+The per-camera maps (rays, vignetting, distortion) are computed once per
+camera and parameters and cached.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike
+
+from lapctl._validation import as_finite_vector, is_number
+from lapctl.camera import CameraIntrinsics
+from lapctl.errors import ConfigurationError, SimulationError
+
+__all__ = [
+    "EndoscopeOptics",
+    "LensDistortion",
+    "depth_buffer_to_metric",
+    "metric_to_depth_buffer",
+    "depth_to_range",
+    "incidence_cosine",
+    "image_motion_px",
+    "motion_blur_kernel",
+]
+
+
+def depth_buffer_to_metric(depth_buffer: ArrayLike, near_m: float, far_m: float) -> np.ndarray:
+    """PyBullet's (OpenGL's) nonlinear depth buffer in [0, 1] to metric depth along the axis.
+
+    ``z = far·near / (far − (far − near)·b)``: 0 gives ``near_m``, 1 gives
+    ``far_m``. Returns float32 metres, the depth along the optical axis (see
+    :func:`depth_to_range` for the distance from the camera centre).
+
+    >>> [round(float(z), 6) for z in depth_buffer_to_metric([0.0, 1.0], 0.002, 1.0)]
+    [0.002, 1.0]
+
+    Raises:
+        ConfigurationError: Planes not ``0 < near < far``, or a buffer value
+            that is not finite or lies outside [0, 1].
+    """
+    if not (is_number(near_m) and is_number(far_m) and 0 < near_m < far_m < math.inf):
+        raise ConfigurationError(f"need 0 < near_m < far_m, got {near_m!r}, {far_m!r}")
+    try:
+        b = np.asarray(depth_buffer, dtype=np.float32)
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"depth buffer must be numbers, got {depth_buffer!r:.60}") from exc
+    if not np.isfinite(b).all():
+        raise ConfigurationError("depth buffer must be finite (no NaN or infinity)")
+    if b.size and (b.min() < 0.0 or b.max() > 1.0):
+        raise ConfigurationError(
+            f"depth buffer values must lie in [0, 1] (PyBullet's buffer), got "
+            f"[{float(b.min()):g}, {float(b.max()):g}]"
+        )
+    b64 = b.astype(np.float64)  # float32 here loses 1e-5 of the depth near the far plane
+    return (far_m * near_m / (far_m - (far_m - near_m) * b64)).astype(np.float32)
+
+
+def metric_to_depth_buffer(depth_m: ArrayLike, near_m: float, far_m: float) -> np.ndarray:
+    """The inverse of :func:`depth_buffer_to_metric`: metric depth to the buffer's [0, 1].
+
+    For synthetic depth maps (tests, figures). Depths outside ``[near_m, far_m]``
+    are refused.
+
+    >>> b = metric_to_depth_buffer([0.002, 0.07, 1.0], 0.002, 1.0)
+    >>> [round(float(v), 4) for v in b], [round(float(z), 6) for z in depth_buffer_to_metric(b, 0.002, 1.0)]
+    ([0.0, 0.9734, 1.0], [0.002, 0.07, 1.0])
+    """
+    if not (is_number(near_m) and is_number(far_m) and 0 < near_m < far_m < math.inf):
+        raise ConfigurationError(f"need 0 < near_m < far_m, got {near_m!r}, {far_m!r}")
+    try:
+        z = np.asarray(depth_m, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"depth must be numbers, got {depth_m!r:.60}") from exc
+    if not np.isfinite(z).all() or (z.size and (z.min() < near_m or z.max() > far_m)):
+        raise ConfigurationError(f"depth must be finite and within [{near_m:g}, {far_m:g}] m")
+    return ((far_m - far_m * near_m / z) / (far_m - near_m)).astype(np.float32)
+
+
+@functools.lru_cache(maxsize=32)
+def _rays(cam: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per pixel: x/z and y/z of the ray (each broadcastable) and its length over z, float32."""
+    a = ((np.arange(cam.width, dtype=np.float64) - cam.cx) / cam.fx)[None, :]
+    b = ((np.arange(cam.height, dtype=np.float64) - cam.cy) / cam.fy)[:, None]
+    norm = np.sqrt(1.0 + a * a + b * b)
+    out = (a.astype(np.float32), b.astype(np.float32), norm.astype(np.float32))
+    for arr in out:
+        arr.setflags(write=False)
+    return out
+
+
+def depth_to_range(depth_m: ArrayLike, cam: CameraIntrinsics) -> np.ndarray:
+    """Depth along the optical axis (H, W) to the distance of each pixel's point from the camera.
+
+    >>> cam = CameraIntrinsics(9, 9)
+    >>> r = depth_to_range(np.full((9, 9), 0.1), cam)
+    >>> round(float(r[4, 4]), 6), bool(r[0, 0] > r[4, 4])
+    (0.1, True)
+    """
+    z = _depth_map(depth_m, cam)
+    return z * _rays(cam)[2]
+
+
+def _depth_map(depth_m: ArrayLike, cam: CameraIntrinsics) -> np.ndarray:
+    """``depth_m`` as a float32 (H, W) map of finite depths > 0 (ConfigurationError else)."""
+    try:
+        z = np.asarray(depth_m, dtype=np.float32)
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"depth must be numbers, got {depth_m!r:.60}") from exc
+    if z.shape != (cam.height, cam.width):
+        raise ConfigurationError(
+            f"depth must have the camera's shape {(cam.height, cam.width)}, got {z.shape}"
+        )
+    if not np.isfinite(z).all() or z.min() <= 0:
+        raise ConfigurationError("depth must be finite and > 0 everywhere")
+    return z
+
+
+def _edge_aware_gradient(z: np.ndarray, axis: int) -> np.ndarray:
+    """Central differences of ``z``, one-sided across depth edges.
+
+    Where the forward and backward differences disagree by more than 5 % of
+    the depth (a depth edge: the instrument in front of the tissue), the
+    smaller in magnitude of the two is taken, so that each side keeps its own
+    slope; elsewhere the central difference (second-order accurate). NumPy's
+    and OpenCV's derivatives (``np.gradient``, ``cv2.Sobel``) difference across
+    edges, which tilts the normals on both sides, hence this.
+    """
+    d = np.diff(z, axis=axis)
+    pad_lo = [(0, 0), (0, 0)]
+    pad_hi = [(0, 0), (0, 0)]
+    pad_lo[axis] = (1, 0)
+    pad_hi[axis] = (0, 1)
+    backward = np.pad(d, pad_lo, mode="edge")
+    forward = np.pad(d, pad_hi, mode="edge")
+    one_sided = np.where(np.abs(forward) < np.abs(backward), forward, backward)
+    edge = np.abs(forward - backward) > np.float32(0.05) * z
+    return np.where(edge, one_sided, np.float32(0.5) * (forward + backward))
+
+
+def incidence_cosine(
+    depth_m: ArrayLike, cam: CameraIntrinsics, smoothing_px: float = 0.0
+) -> np.ndarray:
+    r"""Cosine of the angle between each pixel's surface normal and the ray back to the camera.
+
+    The normal is that of the surface the depth map describes, from its
+    gradient: with :math:`a = (u - c_x)/f`, :math:`b = (v - c_y)/f` and
+    :math:`z_u, z_v` the depth's derivatives along the image axes, the cross
+    product of the point's derivatives is proportional to
+    :math:`n = (-z_u, -z_v, a z_u + b z_v + z/f)` and
+
+    .. math::
+
+       \cos\theta = \frac{z/f}{\lVert n \rVert \sqrt{1 + a^2 + b^2}}
+
+    (a closed form, so no 3-channel cross product per pixel is needed). A light
+    at the camera centre meets a surface facing the camera at 1, a grazing one
+    near 0. ``smoothing_px`` blurs the depth's gradient (a Gaussian of that
+    standard deviation in pixels) so that a triangle mesh's facets do not show.
+
+    >>> cam = CameraIntrinsics(33, 33)
+    >>> cos = incidence_cosine(np.full((33, 33), 0.1), cam)   # a plane facing the camera
+    >>> round(float(cos[16, 16]), 6), round(float(cos[16, 0]), 4)  # centre, edge: cos = z / r
+    (1.0, 0.8273)
+    """
+    z = _depth_map(depth_m, cam)
+    if not (is_number(smoothing_px) and 0 <= smoothing_px <= 100):
+        raise ConfigurationError(f"smoothing_px must be in [0, 100], got {smoothing_px!r}")
+    zu = _edge_aware_gradient(z, 1)
+    zv = _edge_aware_gradient(z, 0)
+    if smoothing_px > 0:
+        zu = cv2.GaussianBlur(zu, (0, 0), float(smoothing_px))
+        zv = cv2.GaussianBlur(zv, (0, 0), float(smoothing_px))
+    a, b, norm = _rays(cam)
+    z_f = z * np.float32(1.0 / cam.fx)
+    nz = a * zu + b * zv + z_f
+    n_len = np.sqrt(zu * zu + zv * zv + nz * nz)
+    return np.clip(z_f / (n_len * norm), 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class LensDistortion:
+    """Radial lens distortion, OpenCV's model with ``k1`` and ``k2`` (no tangential terms).
+
+    An ideal (pinhole) point at normalised coordinates :math:`(x, y)`, radius
+    :math:`r`, is seen at :math:`(x, y)(1 + k_1 r^2 + k_2 r^4)`; :math:`k_1 < 0`
+    is barrel distortion, what a wide-angle endoscope shows. The same
+    coefficients map points (:meth:`distort_points`, :meth:`undistort_points`)
+    and images (:meth:`warp`), so a tracker's pixels can be taken back to the
+    pinhole camera of :class:`~lapctl.camera.CameraIntrinsics` that the IBVS
+    and the ground truth use.
+
+    Args:
+        k1: Second-order radial coefficient, in [-0.5, 0.5] (endoscopes: about
+            -0.3 to 0).
+        k2: Fourth-order radial coefficient, in [-0.5, 0.5].
+
+    Example:
+        >>> lens = LensDistortion(k1=-0.2)
+        >>> cam = CameraIntrinsics(128, 128)
+        >>> seen = lens.distort_points([[120.0, 10.0]], cam)
+        >>> seen.round(2).tolist(), lens.undistort_points(seen, cam).round(3).tolist()
+        ([[111.81, 17.75]], [[120.0, 10.0]])
+    """
+
+    k1: float = 0.0
+    k2: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("k1", "k2"):
+            v = getattr(self, name)
+            if not (is_number(v) and math.isfinite(v) and -0.5 <= v <= 0.5):
+                raise ConfigurationError(f"{name} must be a number in [-0.5, 0.5], got {v!r}")
+
+    @property
+    def is_identity(self) -> bool:
+        """Whether both coefficients are 0 (no distortion)."""
+        return self.k1 == 0.0 and self.k2 == 0.0
+
+    def _opencv(self, cam: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+        K = np.array([[cam.fx, 0.0, cam.cx], [0.0, cam.fy, cam.cy], [0.0, 0.0, 1.0]])
+        return K, np.array([self.k1, self.k2, 0.0, 0.0])
+
+    def check(self, cam: CameraIntrinsics) -> None:
+        """Raise unless the distortion is one-to-one over the whole image of ``cam``.
+
+        Strong barrel distortion folds over: beyond some radius a larger ideal
+        radius is seen at a smaller one, and the image's corners then show no
+        point of the scene at all. Both are refused.
+
+        Raises:
+            ConfigurationError: When the distorted radius stops growing before it
+                reaches the image's corner.
+        """
+        corner = math.hypot(cam.cx / cam.fx, cam.cy / cam.fy)
+        r = np.linspace(0.0, 4.0 * corner, 4001)
+        r_d = r * (1 + self.k1 * r**2 + self.k2 * r**4)
+        slope = 1 + 3 * self.k1 * r**2 + 5 * self.k2 * r**4
+        folds = np.flatnonzero(slope <= 0)
+        reach = r_d[: folds[0]] if folds.size else r_d
+        if reach.max() < corner:
+            raise ConfigurationError(
+                f"lens distortion k1={self.k1:g}, k2={self.k2:g} folds over inside the "
+                f"image of a {cam.width}x{cam.height} camera with a {cam.fov_y_deg:g} degree "
+                "field of view (its corners would show nothing); use a smaller |k1| or |k2|"
+            )
+
+    def distort_points(self, uv: ArrayLike, cam: CameraIntrinsics) -> np.ndarray:
+        """Pinhole pixels (N, 2) to where the distorted lens shows them (``cv2.projectPoints``)."""
+        pts = _points(uv)
+        if self.is_identity or not len(pts):
+            return pts
+        K, D = self._opencv(cam)
+        xy = np.column_stack([(pts[:, 0] - cam.cx) / cam.fx, (pts[:, 1] - cam.cy) / cam.fy])
+        obj = np.column_stack([xy, np.ones(len(xy))])
+        out, _ = cv2.projectPoints(obj, np.zeros(3), np.zeros(3), K, D)
+        return out.reshape(-1, 2)
+
+    def undistort_points(self, uv: ArrayLike, cam: CameraIntrinsics) -> np.ndarray:
+        """Distorted pixels (N, 2) back to pinhole pixels (``cv2.undistortPoints``, iterated).
+
+        OpenCV's iteration runs until it moves less than 1e-10 (normalised
+        units) or 100 times, not its default 5, so that a round trip through
+        :meth:`distort_points` is exact to far below a pixel.
+        """
+        pts = _points(uv)
+        if self.is_identity or not len(pts):
+            return pts
+        K, D = self._opencv(cam)
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
+        out = cv2.undistortPoints(pts.reshape(-1, 1, 2), K, D, P=K, criteria=criteria)
+        return out.reshape(-1, 2).astype(np.float64)
+
+    def warp(
+        self, image: np.ndarray, cam: CameraIntrinsics, interpolation: int = cv2.INTER_LINEAR
+    ) -> np.ndarray:
+        """The pinhole ``image`` (H, W[, C]) as the distorted lens shows it (``cv2.remap``).
+
+        Each output pixel samples the pinhole image where :meth:`undistort_points`
+        puts it; output pixels whose ray falls outside the rendered view are 0.
+        Pass ``cv2.INTER_NEAREST`` for masks and label images.
+        """
+        if image.shape[:2] != (cam.height, cam.width):
+            raise ConfigurationError(
+                f"image must have the camera's shape {(cam.height, cam.width)}, "
+                f"got {image.shape[:2]}"
+            )
+        if self.is_identity:
+            return image.copy()
+        map1, map2 = _distortion_maps(self, cam)
+        return cv2.remap(image, map1, map2, interpolation, borderMode=cv2.BORDER_CONSTANT)
+
+
+def _points(uv: ArrayLike) -> np.ndarray:
+    try:
+        pts = np.array(uv, dtype=np.float64, ndmin=2)
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"points must be numbers, got {uv!r:.60}") from exc
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise ConfigurationError(f"points must have shape (N, 2), got {pts.shape}")
+    if not np.isfinite(pts).all():
+        raise ConfigurationError("points must be finite (no NaN or infinity)")
+    return pts
+
+
+@functools.lru_cache(maxsize=16)
+def _distortion_maps(lens: LensDistortion, cam: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """``cv2.remap`` maps (fixed point) from each distorted pixel to its pinhole location.
+
+    ``cv2.initUndistortRectifyMap`` computes the opposite direction (the
+    distorted location of each pinhole pixel), so the map is built from
+    :meth:`LensDistortion.undistort_points` over the pixel grid and checked by
+    mapping it forward again.
+    """
+    lens.check(cam)
+    u, v = np.meshgrid(np.arange(cam.width, dtype=np.float64), np.arange(cam.height))
+    grid = np.column_stack([u.ravel(), v.ravel()])
+    ideal = lens.undistort_points(grid, cam)
+    back = lens.distort_points(ideal, cam)
+    err = float(np.abs(back - grid).max())
+    if not err < 1e-3:
+        raise SimulationError(
+            f"undistorting the pixel grid did not converge (round-trip error {err:.3g} px)"
+        )
+    mx = ideal[:, 0].reshape(cam.height, cam.width).astype(np.float32)
+    my = ideal[:, 1].reshape(cam.height, cam.width).astype(np.float32)
+    return cv2.convertMaps(mx, my, cv2.CV_16SC2)
+
+
+def motion_blur_kernel(motion_px: ArrayLike) -> np.ndarray:
+    """A normalised line kernel (float32, odd square) along the motion ``(du, dv)`` in pixels.
+
+    The kernel is the segment from ``-motion/2`` to ``+motion/2`` (the image
+    point's path during the exposure), sampled at four points per pixel and
+    splatted bilinearly onto the pixel grid, so its second moment is that of
+    a segment of the motion's length. (``cv2.line`` draws both end pixels,
+    which makes a short streak a pixel too long, hence the sampling here.) A
+    motion under half a pixel gives the 1x1 identity kernel.
+
+    >>> k = motion_blur_kernel([4.0, 0.0])
+    >>> k.shape, round(float(k.sum()), 6), bool(k[k.shape[0] // 2].sum() > 0.99)
+    ((7, 7), 1.0, True)
+    """
+    m = as_finite_vector(motion_px, 2, "motion_px")
+    length = float(np.hypot(*m))
+    if length < 0.5:
+        return np.ones((1, 1), dtype=np.float32)
+    n = 2 * int(math.ceil(length / 2)) + 3
+    c = (n - 1) / 2
+    samples = max(2, int(math.ceil(4 * length)))
+    t = (np.arange(samples) + 0.5) / samples - 0.5  # midpoints along the segment
+    x, y = c + t * m[0], c + t * m[1]
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = x - x0, y - y0
+    kernel = np.zeros((n, n), dtype=np.float64)
+    for dx, dy, w in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)),
+                      (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):  # fmt: skip
+        np.add.at(kernel, (y0 + dy, x0 + dx), w)
+    return (kernel / kernel.sum()).astype(np.float32)
+
+
+def image_motion_px(
+    cam: CameraIntrinsics,
+    world_T_camera_before: ArrayLike,
+    world_T_camera_after: ArrayLike,
+    depth_m: float,
+) -> np.ndarray:
+    """How far (du, dv) px the scene at the image centre moved in the image between two poses.
+
+    The point seen at the principal point at ``depth_m`` from the first pose is
+    projected from the second; the difference is the pixel motion that
+    :meth:`EndoscopeOptics.apply` blurs along. (A roll about the optical axis
+    does not move the centre and gives no blur.)
+
+    >>> import numpy as np
+    >>> before, after = np.eye(4), np.eye(4)
+    >>> after[0, 3] = 0.001                      # 1 mm to the right at 0.1 m depth
+    >>> image_motion_px(CameraIntrinsics(128, 128), before, after, 0.1).round(3).tolist()
+    [-0.914, 0.0]
+    """
+    Ta = np.asarray(world_T_camera_before, dtype=float)
+    Tb = np.asarray(world_T_camera_after, dtype=float)
+    for name, T in (("world_T_camera_before", Ta), ("world_T_camera_after", Tb)):
+        if T.shape != (4, 4) or not np.isfinite(T).all():
+            raise ConfigurationError(f"{name} must be a finite 4x4 pose, got shape {T.shape}")
+    if not (is_number(depth_m) and 0 < depth_m < math.inf):
+        raise ConfigurationError(f"depth_m must be a finite number > 0, got {depth_m!r}")
+    world = Ta[:3, :3] @ np.array([0.0, 0.0, float(depth_m)]) + Ta[:3, 3]
+    p_cam = Tb[:3, :3].T @ (world - Tb[:3, 3])
+    if p_cam[2] <= 0:
+        raise ConfigurationError("the scene point left the front of the camera between the poses")
+    uv = cam.project(p_cam[None, :])[0]
+    return uv - np.array([cam.cx, cam.cy])
+
+
+@functools.lru_cache(maxsize=32)
+def _vignetting_map(cam: CameraIntrinsics, strength: float) -> np.ndarray:
+    u = np.arange(cam.width, dtype=np.float64)[None, :] - cam.cx
+    v = np.arange(cam.height, dtype=np.float64)[:, None] - cam.cy
+    rho2 = (u * u + v * v) / (cam.cx**2 + cam.cy**2)
+    vmap = (1.0 - strength * rho2).astype(np.float32)[..., None]
+    vmap.setflags(write=False)
+    return vmap
+
+
+def _unit_range(value: Any, name: str, low: float, high: float, what: str = "") -> None:
+    if not (is_number(value) and math.isfinite(value) and low <= value <= high):
+        raise ConfigurationError(
+            f"{name} must be a number in [{low:g}, {high:g}]{what}, got {value!r}"
+        )
+
+
+@dataclass(frozen=True)
+class EndoscopeOptics:
+    r"""The endoscope's light, lens and sensor (the module docstring gives the model).
+
+    The defaults are a plausible 0° laparoscope at the task's working distance;
+    the ranges are what the arguments accept.
+
+    Args:
+        light_gain: The light's gain :math:`P` at ``reference_distance_m`` at
+            normal incidence, in [0, 20] (default 1: a wall facing the scope at
+            the reference distance shows its rendered colour, plus ambient).
+        reference_distance_m: :math:`d_\mathrm{ref}` (m), in (0, 1] (default
+            0.07, the task's working distance).
+        ambient: Ambient level :math:`a` (light not from the tip), in [0, 1]
+            (default 0.1).
+        vignetting: Strength :math:`s` of :math:`V = 1 - s\rho^2`, in [0, 1]
+            (default 0.35: the corners get 65 %).
+        distortion: The lens (default ``LensDistortion(k1=-0.12, k2=0.01)``,
+            mild barrel).
+        noise_std: Read noise :math:`\sigma_r` in intensity units (1 is white),
+            in [0, 0.5] (default 0.01, about 2.5 grey levels).
+        shot_noise: Shot-noise factor :math:`k_s` (variance per unit intensity),
+            in [0, 0.1] (default 1e-4).
+        exposure_fraction: Fraction of the step's pixel motion that falls in the
+            exposure (sets the blur length), in [0, 1] (default 0.3).
+        smoke_density_per_m: Smoke extinction :math:`\beta` (1/m), in
+            [0, 10000] (default 0: no smoke; 10–30 is dense surgical smoke at
+            the working distance; large values tend to the airlight).
+        smoke_color: Airlight :math:`L_a`, RGB in [0, 1] (default light grey).
+        normal_smoothing: Standard deviation of the blur of the depth gradient
+            that gives the normals, as a fraction of the image width, in
+            [0, 0.1] (default 0.01, about 1.3 px at 128 px and 5 px at 512 px,
+            so the look does not depend on the resolution).
+
+    Example:
+        >>> cam = CameraIntrinsics(32, 32)
+        >>> frame = np.full((32, 32, 3), 200, dtype=np.uint8)
+        >>> near = metric_to_depth_buffer(np.full((32, 32), 0.05), cam.near_m, cam.far_m)
+        >>> far = metric_to_depth_buffer(np.full((32, 32), 0.10), cam.near_m, cam.far_m)
+        >>> optics = EndoscopeOptics()
+        >>> a = optics.apply(frame, near, cam, rng=np.random.default_rng(0))
+        >>> b = optics.apply(frame, far, cam, rng=np.random.default_rng(0))
+        >>> bool(a[16, 16].mean() > b[16, 16].mean())   # a farther wall is darker
+        True
+        >>> bool((EndoscopeOptics.off().apply(frame, near, cam) == frame).all())
+        True
+    """
+
+    light_gain: float = 1.0
+    reference_distance_m: float = 0.07
+    ambient: float = 0.1
+    vignetting: float = 0.35
+    distortion: LensDistortion = field(default_factory=lambda: LensDistortion(k1=-0.12, k2=0.01))
+    noise_std: float = 0.01
+    shot_noise: float = 1e-4
+    exposure_fraction: float = 0.3
+    smoke_density_per_m: float = 0.0
+    smoke_color: tuple[float, float, float] = (0.82, 0.80, 0.78)
+    normal_smoothing: float = 0.01
+
+    def __post_init__(self) -> None:
+        _unit_range(self.light_gain, "light_gain", 0.0, 20.0)
+        if not (
+            is_number(self.reference_distance_m)
+            and math.isfinite(self.reference_distance_m)
+            and 0 < self.reference_distance_m <= 1.0
+        ):
+            raise ConfigurationError(
+                f"reference_distance_m must be a number in (0, 1], got "
+                f"{self.reference_distance_m!r}"
+            )
+        _unit_range(self.ambient, "ambient", 0.0, 1.0)
+        _unit_range(self.vignetting, "vignetting", 0.0, 1.0)
+        if not isinstance(self.distortion, LensDistortion):
+            raise ConfigurationError(
+                f"distortion must be a LensDistortion, got {type(self.distortion).__name__}"
+            )
+        _unit_range(self.noise_std, "noise_std", 0.0, 0.5)
+        _unit_range(self.shot_noise, "shot_noise", 0.0, 0.1)
+        _unit_range(self.exposure_fraction, "exposure_fraction", 0.0, 1.0)
+        _unit_range(
+            self.smoke_density_per_m, "smoke_density_per_m", 0.0, 1e4, " (1/m; 0 is no smoke)"
+        )
+        color = as_finite_vector(self.smoke_color, 3, "smoke_color")
+        if color.min() < 0 or color.max() > 1:
+            raise ConfigurationError(f"smoke_color must be RGB in [0, 1], got {color.tolist()}")
+        object.__setattr__(self, "smoke_color", tuple(float(c) for c in color))
+        _unit_range(self.normal_smoothing, "normal_smoothing", 0.0, 0.1)
+
+    @classmethod
+    def off(cls) -> EndoscopeOptics:
+        """Parameters under which :meth:`apply` returns its input unchanged (even light, no lens)."""
+        return cls(
+            light_gain=0.0,
+            ambient=1.0,
+            vignetting=0.0,
+            distortion=LensDistortion(),
+            noise_std=0.0,
+            shot_noise=0.0,
+            exposure_fraction=0.0,
+            smoke_density_per_m=0.0,
+        )
+
+    def apply(
+        self,
+        rgb: np.ndarray,
+        depth_buffer: ArrayLike,
+        cam: CameraIntrinsics,
+        *,
+        rng: np.random.Generator | None = None,
+        motion_px: ArrayLike = (0.0, 0.0),
+    ) -> np.ndarray:
+        """The frame as the endoscope shows it.
+
+        Args:
+            rgb: The rendered frame, uint8 (H, W, 3), the surface colour.
+            depth_buffer: PyBullet's depth buffer of the same render, (H, W) in
+                [0, 1], with ``cam``'s near and far planes.
+            cam: The camera the frame was rendered with.
+            rng: The generator of the sensor noise; required when there is noise.
+            motion_px: The image motion (du, dv) in pixels over the step
+                (:func:`image_motion_px`); blurred over ``exposure_fraction`` of it.
+
+        Returns:
+            uint8 (H, W, 3), a new array.
+
+        Raises:
+            ConfigurationError: A frame or depth buffer of another shape or type,
+                non-finite values, a motion longer than the image, or noise
+                without ``rng``.
+        """
+        if not (isinstance(rgb, np.ndarray) and rgb.dtype == np.uint8):
+            raise ConfigurationError(
+                f"rgb must be a uint8 numpy array, got {getattr(rgb, 'dtype', type(rgb).__name__)}"
+            )
+        if rgb.shape != (cam.height, cam.width, 3):
+            raise ConfigurationError(
+                f"rgb must have shape {(cam.height, cam.width, 3)} (the camera's), got {rgb.shape}"
+            )
+        noisy = self.noise_std > 0 or self.shot_noise > 0
+        if noisy and not isinstance(rng, np.random.Generator):
+            raise ConfigurationError(
+                "sensor noise needs rng, a numpy.random.Generator (for example the env's "
+                f"np_random), got {type(rng).__name__}"
+            )
+        motion = as_finite_vector(motion_px, 2, "motion_px")
+        blur = motion * self.exposure_fraction
+        if np.hypot(*blur) > max(cam.width, cam.height):
+            raise ConfigurationError(
+                f"the blur length {np.hypot(*blur):.1f} px exceeds the image "
+                f"({cam.width}x{cam.height}); motion_px is {motion.tolist()}"
+            )
+        z = depth_buffer_to_metric(depth_buffer, cam.near_m, cam.far_m)
+        z = _depth_map(z, cam)
+        lit = self.light_gain > 0 or self.ambient != 1.0
+        smoky = self.smoke_density_per_m > 0
+        blurred = bool(np.hypot(*blur) >= 0.5)
+        if not (lit or smoky or noisy or blurred or self.vignetting > 0 or
+                not self.distortion.is_identity):  # fmt: skip
+            return rgb.copy()
+        img: np.ndarray = rgb.astype(np.float32) * np.float32(1.0 / 255.0)
+        rng_m = z * _rays(cam)[2]  # distance of each pixel's point from the tip (m)
+        if lit:
+            cos = incidence_cosine(z, cam, self.normal_smoothing * cam.width)
+            ratio = np.float32(self.reference_distance_m) / rng_m
+            gain = np.float32(self.ambient) + np.float32(self.light_gain) * cos * ratio * ratio
+            img *= gain[..., None]
+        if smoky:
+            t = np.exp(np.float32(-self.smoke_density_per_m) * rng_m)[..., None]
+            air = np.asarray(self.smoke_color, dtype=np.float32)
+            img = img * t + air * (1.0 - t)
+        if not self.distortion.is_identity:
+            img = self.distortion.warp(img, cam)
+        if self.vignetting > 0:
+            img *= _vignetting_map(cam, float(self.vignetting))
+        if blurred:
+            img = cv2.filter2D(img, -1, motion_blur_kernel(blur), borderType=cv2.BORDER_REFLECT)
+        if noisy and isinstance(rng, np.random.Generator):  # (checked above)
+            sigma = np.sqrt(
+                np.float32(self.noise_std**2) + np.float32(self.shot_noise) * np.clip(img, 0, None)
+            )
+            img += sigma * rng.standard_normal(img.shape, dtype=np.float32)
+        np.clip(img, 0.0, 1.0, out=img)
+        return np.rint(img * np.float32(255.0)).astype(np.uint8)
