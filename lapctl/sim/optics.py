@@ -168,15 +168,19 @@ def _edge_aware_gradient(z: np.ndarray, axis: int) -> np.ndarray:
     edges, which tilts the normals on both sides, hence this.
     """
     d = np.diff(z, axis=axis)
-    pad_lo = [(0, 0), (0, 0)]
-    pad_hi = [(0, 0), (0, 0)]
-    pad_lo[axis] = (1, 0)
-    pad_hi[axis] = (0, 1)
-    backward = np.pad(d, pad_lo, mode="edge")
-    forward = np.pad(d, pad_hi, mode="edge")
-    one_sided = np.where(np.abs(forward) < np.abs(backward), forward, backward)
+    if axis == 1:
+        forward = np.concatenate([d, d[:, -1:]], axis=1)
+        backward = np.concatenate([d[:, :1], d], axis=1)
+    else:
+        forward = np.concatenate([d, d[-1:]], axis=0)
+        backward = np.concatenate([d[:1], d], axis=0)
+    grad = forward + backward
+    grad *= np.float32(0.5)
     edge = np.abs(forward - backward) > np.float32(0.05) * z
-    return np.where(edge, one_sided, np.float32(0.5) * (forward + backward))
+    if edge.any():
+        one_sided = np.where(np.abs(forward) < np.abs(backward), forward, backward)
+        grad[edge] = one_sided[edge]
+    return grad
 
 
 def incidence_cosine(
@@ -207,16 +211,28 @@ def incidence_cosine(
     z = _depth_map(depth_m, cam)
     if not (is_number(smoothing_px) and 0 <= smoothing_px <= 100):
         raise ConfigurationError(f"smoothing_px must be in [0, 100], got {smoothing_px!r}")
+    return _incidence_cosine(z, cam, float(smoothing_px))
+
+
+def _incidence_cosine(z: np.ndarray, cam: CameraIntrinsics, smoothing_px: float) -> np.ndarray:
+    """:func:`incidence_cosine` of a checked float32 depth map."""
     zu = _edge_aware_gradient(z, 1)
     zv = _edge_aware_gradient(z, 0)
     if smoothing_px > 0:
-        zu = cv2.GaussianBlur(zu, (0, 0), float(smoothing_px))
-        zv = cv2.GaussianBlur(zv, (0, 0), float(smoothing_px))
+        zu = cv2.GaussianBlur(zu, (0, 0), smoothing_px)
+        zv = cv2.GaussianBlur(zv, (0, 0), smoothing_px)
     a, b, norm = _rays(cam)
     z_f = z * np.float32(1.0 / cam.fx)
-    nz = a * zu + b * zv + z_f
-    n_len = np.sqrt(zu * zu + zv * zv + nz * nz)
-    return np.clip(z_f / (n_len * norm), 0.0, 1.0)
+    nz = a * zu
+    nz += b * zv
+    nz += z_f
+    n_len = zu * zu
+    n_len += zv * zv
+    n_len += nz * nz
+    np.sqrt(n_len, out=n_len)
+    n_len *= norm
+    np.divide(z_f, n_len, out=z_f)
+    return np.clip(z_f, 0.0, 1.0, out=z_f)
 
 
 @dataclass(frozen=True)
@@ -439,7 +455,7 @@ def _vignetting_map(cam: CameraIntrinsics, strength: float) -> np.ndarray:
     u = np.arange(cam.width, dtype=np.float64)[None, :] - cam.cx
     v = np.arange(cam.height, dtype=np.float64)[:, None] - cam.cy
     rho2 = (u * u + v * v) / (cam.cx**2 + cam.cy**2)
-    vmap = (1.0 - strength * rho2).astype(np.float32)[..., None]
+    vmap = np.repeat((1.0 - strength * rho2).astype(np.float32)[..., None], 3, axis=2)
     vmap.setflags(write=False)
     return vmap
 
@@ -603,35 +619,53 @@ class EndoscopeOptics:
                 f"the blur length {np.hypot(*blur):.1f} px exceeds the image "
                 f"({cam.width}x{cam.height}); motion_px is {motion.tolist()}"
             )
-        z = depth_buffer_to_metric(depth_buffer, cam.near_m, cam.far_m)
-        z = _depth_map(z, cam)
+        z = depth_buffer_to_metric(depth_buffer, cam.near_m, cam.far_m)  # finite, in [near, far]
+        if z.shape != (cam.height, cam.width):
+            raise ConfigurationError(
+                f"depth_buffer must have the camera's shape {(cam.height, cam.width)}, "
+                f"got {z.shape}"
+            )
         lit = self.light_gain > 0 or self.ambient != 1.0
         smoky = self.smoke_density_per_m > 0
         blurred = bool(np.hypot(*blur) >= 0.5)
         if not (lit or smoky or noisy or blurred or self.vignetting > 0 or
                 not self.distortion.is_identity):  # fmt: skip
             return rgb.copy()
-        img: np.ndarray = rgb.astype(np.float32) * np.float32(1.0 / 255.0)
-        rng_m = z * _rays(cam)[2]  # distance of each pixel's point from the tip (m)
+        # Intensities on the 0-255 scale in float32; per-pixel factors are (H, W)
+        # maps merged to three channels for OpenCV's arithmetic (faster than
+        # NumPy's broadcasting here).
+        r = z * _rays(cam)[2]  # distance of each pixel's point from the tip (m)
+        factor: np.ndarray | None = None
         if lit:
-            cos = incidence_cosine(z, cam, self.normal_smoothing * cam.width)
-            ratio = np.float32(self.reference_distance_m) / rng_m
-            gain = np.float32(self.ambient) + np.float32(self.light_gain) * cos * ratio * ratio
-            img *= gain[..., None]
+            factor = np.float32(self.reference_distance_m) / r
+            factor *= factor
+            factor *= _incidence_cosine(z, cam, self.normal_smoothing * cam.width)
+            factor *= np.float32(self.light_gain)
+            factor += np.float32(self.ambient)
         if smoky:
-            t = np.exp(np.float32(-self.smoke_density_per_m) * rng_m)[..., None]
-            air = np.asarray(self.smoke_color, dtype=np.float32)
-            img = img * t + air * (1.0 - t)
+            transmission = cv2.exp(r * np.float32(-self.smoke_density_per_m))
+            factor = transmission if factor is None else factor * transmission
+        if factor is None:
+            img = rgb.astype(np.float32)
+        else:
+            img = cv2.multiply(rgb, cv2.merge([factor, factor, factor]), dtype=cv2.CV_32F)
+        if smoky:
+            haze = 1.0 - transmission
+            img += cv2.merge([haze * np.float32(255.0 * c) for c in self.smoke_color])
         if not self.distortion.is_identity:
             img = self.distortion.warp(img, cam)
         if self.vignetting > 0:
-            img *= _vignetting_map(cam, float(self.vignetting))
+            img = cv2.multiply(img, _vignetting_map(cam, float(self.vignetting)))
         if blurred:
             img = cv2.filter2D(img, -1, motion_blur_kernel(blur), borderType=cv2.BORDER_REFLECT)
         if noisy and isinstance(rng, np.random.Generator):  # (checked above)
-            sigma = np.sqrt(
-                np.float32(self.noise_std**2) + np.float32(self.shot_noise) * np.clip(img, 0, None)
-            )
-            img += sigma * rng.standard_normal(img.shape, dtype=np.float32)
-        np.clip(img, 0.0, 1.0, out=img)
-        return np.rint(img * np.float32(255.0)).astype(np.uint8)
+            noise = rng.standard_normal(img.shape, dtype=np.float32)
+            if self.shot_noise > 0:  # variance 255² (σ_r² + k_s I/255) on the 0-255 scale
+                var = np.clip(img, 0.0, None) * np.float32(255.0 * self.shot_noise)
+                var += np.float32((255.0 * self.noise_std) ** 2)
+                noise *= cv2.sqrt(var)
+            else:
+                noise *= np.float32(255.0 * self.noise_std)
+            img += noise
+        np.clip(img, 0.0, 255.0, out=img)
+        return np.rint(img, out=img).astype(np.uint8)
