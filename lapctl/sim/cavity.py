@@ -1,0 +1,262 @@
+"""The abdominal cavity's wall as a mesh file: a curved floor with organ-like bulges.
+
+:class:`CavityShape` is a height field over the square tissue patch (the
+plane ``z = 0`` of :mod:`lapctl.sim.meshes`, the same extent): a bowl that
+rises towards the patch's edges plus smooth Gaussian bulges of different
+heights and widths (liver lobes, bowel loops), so that the depth seen by the
+scope varies by several centimetres across the view. :func:`cavity_obj`
+writes it as a Wavefront OBJ with texture coordinates and smooth vertex
+normals, and :func:`write_cavity_obj` puts it in a file, because the scene is
+built only from files that every renderer loads (EGL included; see
+:mod:`lapctl.sim.meshes`). PyBullet loads the same file as a visual shape and,
+with ``p.GEOM_FORCE_CONCAVE_TRIMESH``, as a static collision shape.
+
+>>> shape = CavityShape()
+>>> round(float(shape.height_m(0.0, 0.0)), 4), round(float(shape.height_m(0.15, 0.0)), 4)
+(0.0201, 0.0302)
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from lapctl._files import atomic_write_file
+from lapctl._validation import check_seed, is_number
+from lapctl.errors import ConfigurationError
+from lapctl.sim.meshes import TISSUE_HALF_EXTENT_M
+
+__all__ = [
+    "Bulge",
+    "CavityShape",
+    "DEFAULT_BULGES",
+    "MAX_HEIGHT_M",
+    "RELIEF_M",
+    "cavity_obj",
+    "write_cavity_obj",
+]
+
+
+#: The least height span (m) of a :meth:`CavityShape.random` floor over ``|x|, |y| <= 5 cm``.
+RELIEF_M = 0.03
+#: The greatest height (m) of a :meth:`CavityShape.random` floor within 8 cm of the centre
+#: (the scope's home position is 10 cm above ``z = 0``).
+MAX_HEIGHT_M = 0.05
+
+
+@dataclass(frozen=True)
+class Bulge:
+    """One smooth bulge of the cavity floor: ``height · exp(-|p - centre|² / (2 radius²))``.
+
+    Args:
+        x_m: Centre, x (m, world frame).
+        y_m: Centre, y (m).
+        radius_m: Standard deviation of the Gaussian (m), in [0.005, 0.2].
+        height_m: Height at the centre (m), in [-0.08, 0.08] (negative: a hollow).
+    """
+
+    x_m: float
+    y_m: float
+    radius_m: float
+    height_m: float
+
+    def __post_init__(self) -> None:
+        for name, low, high in (
+            ("x_m", -1.0, 1.0),
+            ("y_m", -1.0, 1.0),
+            ("radius_m", 0.005, 0.2),
+            ("height_m", -0.08, 0.08),
+        ):
+            v = getattr(self, name)
+            if not (is_number(v) and math.isfinite(v) and low <= v <= high):
+                raise ConfigurationError(
+                    f"bulge {name} must be a number in [{low:g}, {high:g}], got {v!r}"
+                )
+
+
+#: The default floor under the scope's home view (which spans about ±7 cm at
+#: z = 0): a liver-like lobe, bowel loops and a fat pad, 1.8 to 4 cm high.
+DEFAULT_BULGES: tuple[Bulge, ...] = (
+    Bulge(0.035, -0.025, 0.022, 0.040),
+    Bulge(-0.040, 0.030, 0.018, 0.028),
+    Bulge(0.010, 0.050, 0.014, 0.020),
+    Bulge(-0.045, -0.040, 0.020, 0.032),
+    Bulge(0.060, 0.050, 0.016, 0.018),
+)
+
+
+@dataclass(frozen=True)
+class CavityShape:
+    r"""The cavity floor's height field :math:`z(x, y)` (m) and how it is meshed.
+
+    .. math::
+
+        z = b \, \frac{x^2 + y^2}{h^2} + \sum_i H_i
+            \exp\left(-\frac{(x - x_i)^2 + (y - y_i)^2}{2 r_i^2}\right)
+
+    Args:
+        half_extent_m: Half side ``h`` of the square patch (m), in [0.02, 1]
+            (default: the tissue patch's, :data:`~lapctl.sim.meshes.TISSUE_HALF_EXTENT_M`).
+        bowl_m: Rise ``b`` of the curved wall at distance ``h`` from the centre
+            (m), in [-0.1, 0.1] (default 0.03).
+        bulges: The :class:`Bulge` s (default :data:`DEFAULT_BULGES`).
+        resolution: Grid cells per side of the mesh, in [2, 512] (default 48:
+            cells of 6.25 mm, under 0.5 mm from the height field for the default
+            bulges; each cell is two triangles).
+        uv_repeat: How many times the texture repeats across the patch, in
+            (0, 64] (default 1).
+    """
+
+    half_extent_m: float = TISSUE_HALF_EXTENT_M
+    bowl_m: float = 0.03
+    bulges: tuple[Bulge, ...] = DEFAULT_BULGES
+    resolution: int = 48
+    uv_repeat: float = 1.0
+
+    def __post_init__(self) -> None:
+        h = self.half_extent_m
+        if not (is_number(h) and math.isfinite(h) and 0.02 <= h <= 1.0):
+            raise ConfigurationError(f"half_extent_m must be a number in [0.02, 1], got {h!r}")
+        b = self.bowl_m
+        if not (is_number(b) and math.isfinite(b) and -0.1 <= b <= 0.1):
+            raise ConfigurationError(f"bowl_m must be a number in [-0.1, 0.1], got {b!r}")
+        if not isinstance(self.bulges, tuple) or not all(isinstance(g, Bulge) for g in self.bulges):
+            raise ConfigurationError("bulges must be a tuple of Bulge")
+        n = self.resolution
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 2 <= n <= 512:
+            raise ConfigurationError(f"resolution must be an integer in [2, 512], got {n!r}")
+        u = self.uv_repeat
+        if not (is_number(u) and math.isfinite(u) and 0 < u <= 64):
+            raise ConfigurationError(f"uv_repeat must be a number in (0, 64], got {u!r}")
+
+    @classmethod
+    def random(cls, seed: int, bulges: int = 5) -> CavityShape:
+        """A seeded floor with ``bulges`` bulges (in [1, 12]) under the home view.
+
+        The first bulge is 3 to 4 cm high within 3 cm of the centre; the others
+        are 0.8 to 3.5 cm high, 1.2 to 3.5 cm wide (standard deviation), within
+        8 cm of the centre. Draws whose heights over ``|x|, |y| <= 5 cm`` span
+        less than :data:`RELIEF_M`, or that rise above :data:`MAX_HEIGHT_M`
+        within 8 cm of the centre, are redrawn: every floor has that relief
+        under the home view and stays 5 cm below the scope's home position.
+        """
+        check_seed(seed, allow_none=False)
+        if isinstance(bulges, bool) or not isinstance(bulges, (int, np.integer)):
+            raise ConfigurationError(f"bulges must be an integer in [1, 12], got {bulges!r}")
+        if not 1 <= bulges <= 12:
+            raise ConfigurationError(f"bulges must be an integer in [1, 12], got {bulges!r}")
+        rng = np.random.default_rng(int(seed))
+        g = np.linspace(-0.05, 0.05, 21)
+        x, y = np.meshgrid(g, g)
+        xw, yw = np.meshgrid(np.linspace(-0.08, 0.08, 33), np.linspace(-0.08, 0.08, 33))
+        while True:  # redrawn (from the same stream) until the relief is there
+            out = [
+                Bulge(
+                    *(float(c) for c in rng.uniform(-0.03, 0.03, 2)),
+                    float(rng.uniform(0.015, 0.03)),
+                    float(rng.uniform(0.03, 0.04)),
+                )
+            ]
+            for _ in range(int(bulges) - 1):
+                bx, by = (float(c) for c in rng.uniform(-0.08, 0.08, 2))
+                out.append(
+                    Bulge(
+                        bx, by, float(rng.uniform(0.012, 0.035)), float(rng.uniform(0.008, 0.035))
+                    )
+                )
+            shape = cls(bulges=tuple(out))
+            z = shape.height_m(x, y)
+            if z.max() - z.min() >= RELIEF_M and shape.height_m(xw, yw).max() <= MAX_HEIGHT_M:
+                return shape
+
+    def height_m(self, x_m: ArrayLike, y_m: ArrayLike) -> np.ndarray:
+        """The floor's height z (m) at world x, y (arrays broadcast together)."""
+        x = np.asarray(x_m, dtype=float)
+        y = np.asarray(y_m, dtype=float)
+        z = self.bowl_m * (x * x + y * y) / self.half_extent_m**2
+        for g in self.bulges:
+            z = z + g.height_m * np.exp(
+                -((x - g.x_m) ** 2 + (y - g.y_m) ** 2) / (2 * g.radius_m**2)
+            )
+        return np.asarray(z)
+
+    def gradient(self, x_m: ArrayLike, y_m: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """The height field's derivatives dz/dx, dz/dy at world x, y (analytic)."""
+        x = np.asarray(x_m, dtype=float)
+        y = np.asarray(y_m, dtype=float)
+        zx = 2 * self.bowl_m * x / self.half_extent_m**2
+        zy = 2 * self.bowl_m * y / self.half_extent_m**2
+        for g in self.bulges:
+            e = g.height_m * np.exp(-((x - g.x_m) ** 2 + (y - g.y_m) ** 2) / (2 * g.radius_m**2))
+            zx = zx - e * (x - g.x_m) / g.radius_m**2
+            zy = zy - e * (y - g.y_m) / g.radius_m**2
+        return np.asarray(zx), np.asarray(zy)
+
+
+def cavity_obj(shape: CavityShape | None = None, name: str = "") -> str:
+    """Wavefront OBJ text of the cavity floor: a grid of the height field, facing +z.
+
+    ``(resolution + 1)²`` vertices with texture coordinates ``(x + h, y + h) /
+    2h`` (times ``uv_repeat``) and unit normals from the analytic gradient
+    (smooth shading), two counter-clockwise triangles per cell.
+
+    >>> text = cavity_obj(CavityShape(resolution=4))
+    >>> sum(line.startswith("v ") for line in text.splitlines()), sum(
+    ...     line.startswith("f ") for line in text.splitlines())
+    (25, 32)
+    """
+    s = CavityShape() if shape is None else shape
+    if not isinstance(s, CavityShape):
+        raise ConfigurationError(f"shape must be a CavityShape, got {type(s).__name__}")
+    n, h = int(s.resolution), s.half_extent_m
+    ticks = np.linspace(-h, h, n + 1)
+    x, y = np.meshgrid(ticks, ticks)  # row j: y = ticks[j]; column i: x = ticks[i]
+    z = s.height_m(x, y)
+    zx, zy = s.gradient(x, y)
+    normals = np.stack([-zx, -zy, np.ones_like(zx)], axis=-1)
+    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+    uv = np.stack([(x + h) / (2 * h), (y + h) / (2 * h)], axis=-1) * s.uv_repeat
+    lines = [
+        f"# lapctl {name or 'cavity'}: height field over a square of half extent "
+        f"{h * 1000:g} mm, {n}x{n} cells, bowl {s.bowl_m * 1000:g} mm, {len(s.bulges)} bulges",
+        "# written by lapctl.sim.cavity (cavity_obj); do not edit",
+    ]
+    lines += [
+        f"v {a:.7f} {b:.7f} {c:.7f}"
+        for a, b, c in zip(x.ravel(), y.ravel(), z.ravel(), strict=True)
+    ]
+    lines += [f"vt {a:.6f} {b:.6f}" for a, b in uv.reshape(-1, 2)]
+    lines += [f"vn {a:.6f} {b:.6f} {c:.6f}" for a, b, c in normals.reshape(-1, 3)]
+
+    def k(i: int, j: int) -> int:  # 1-based OBJ index of the vertex at column i, row j
+        return j * (n + 1) + i + 1
+
+    for j in range(n):
+        for i in range(n):
+            a, b, c, d = k(i, j), k(i + 1, j), k(i + 1, j + 1), k(i, j + 1)
+            lines.append(f"f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}")
+            lines.append(f"f {a}/{a}/{a} {c}/{c}/{c} {d}/{d}/{d}")
+    return "\n".join(lines) + "\n"
+
+
+def write_cavity_obj(
+    path: str | os.PathLike[str], shape: CavityShape | None = None, name: str = ""
+) -> Path:
+    """Write :func:`cavity_obj` to ``path`` (whole or not at all); returns the path.
+
+    The folder must exist. PyBullet caches meshes by file name, so write
+    different shapes to different names.
+
+    Raises:
+        ConfigurationError: A path that does not end in ``.obj``, or a bad shape.
+    """
+    target = Path(path)
+    if target.suffix.lower() != ".obj":
+        raise ConfigurationError(f"the mesh file must end in .obj, got {target.name!r}")
+    data = cavity_obj(shape, name=name or target.stem).encode()
+    return atomic_write_file(target, lambda fh: fh.write(data))
