@@ -155,13 +155,8 @@ class CavityShape:
         x, y = np.meshgrid(g, g)
         xw, yw = np.meshgrid(np.linspace(-0.08, 0.08, 33), np.linspace(-0.08, 0.08, 33))
         while True:  # redrawn (from the same stream) until the relief is there
-            out = [
-                Bulge(
-                    *(float(c) for c in rng.uniform(-0.03, 0.03, 2)),
-                    float(rng.uniform(0.015, 0.03)),
-                    float(rng.uniform(0.03, 0.04)),
-                )
-            ]
+            cx, cy = (float(c) for c in rng.uniform(-0.03, 0.03, 2))
+            out = [Bulge(cx, cy, float(rng.uniform(0.015, 0.03)), float(rng.uniform(0.03, 0.04)))]
             for _ in range(int(bulges) - 1):
                 bx, by = (float(c) for c in rng.uniform(-0.08, 0.08, 2))
                 out.append(

@@ -645,6 +645,7 @@ class EndoscopeOptics:
         if smoky:
             transmission = cv2.exp(r * np.float32(-self.smoke_density_per_m))
             factor = transmission if factor is None else factor * transmission
+        img: np.ndarray
         if factor is None:
             img = rgb.astype(np.float32)
         else:

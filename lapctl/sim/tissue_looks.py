@@ -127,9 +127,8 @@ def _lobule_borders(rng: np.random.Generator, size: int, cells: int) -> np.ndarr
     border = np.zeros((size, size), dtype=np.float32)
     border[:, 1:] += labels[:, 1:] != labels[:, :-1]
     border[1:, :] += labels[1:, :] != labels[:-1, :]
-    border = np.minimum(border, 1.0)
-    border = cv2.GaussianBlur(border, (0, 0), max(0.7, size / 400))
-    return np.clip(border * 2.0, 0.0, 1.0).astype(np.float64)
+    blurred = cv2.GaussianBlur(np.minimum(border, 1.0), (0, 0), max(0.7, size / 400))
+    return np.clip(blurred * 2.0, 0.0, 1.0).astype(np.float64)
 
 
 def _wet_spots(rng: np.random.Generator, size: int, count: int) -> np.ndarray:
@@ -154,8 +153,8 @@ def _wet_spots(rng: np.random.Generator, size: int, count: int) -> np.ndarray:
             cv2.LINE_AA,
             4,
         )
-    acc = cv2.GaussianBlur(acc, (0, 0), max(0.6, size / 400))
-    return np.clip(acc * 1.6, 0.0, 1.0).astype(np.float64)
+    blurred = cv2.GaussianBlur(acc, (0, 0), max(0.6, size / 400))
+    return np.clip(blurred * 1.6, 0.0, 1.0).astype(np.float64)
 
 
 def _mix(
