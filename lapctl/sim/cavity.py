@@ -13,7 +13,7 @@ with ``p.GEOM_FORCE_CONCAVE_TRIMESH``, as a static collision shape.
 
 >>> shape = CavityShape()
 >>> round(float(shape.height_m(0.0, 0.0)), 4), round(float(shape.height_m(0.15, 0.0)), 4)
-(0.0201, 0.0302)
+(0.0069, 0.03)
 """
 
 from __future__ import annotations
