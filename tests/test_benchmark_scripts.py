@@ -757,3 +757,19 @@ def test_perf_vision_records_speed_and_the_camshift_threshold_comparison(tmp_pat
     md = (out / "perf_vision.md").read_text()
     assert "| 0.5 px (former) |" in md and "Time ratio 1 px / 0.5 px" in md
     assert not list(out.glob("*.tmp*"))  # written atomically, nothing left over
+
+
+def test_perf_optics_times_the_optics_against_a_copy_and_the_render(tmp_path):
+    proc = run_script("perf_optics.py", "--repeats", "2", "--repeats-512", "1", "--out",
+                      str(tmp_path), cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    rec = json.loads((tmp_path / "perf_optics.json").read_text())
+    check_record(rec["meta"], "benchmarks/perf_optics.py")
+    rows = {(r["size_px"], r["what"]): r["median"] for r in rec["rows"]}
+    for size in (128, 512):
+        for what in ("copy", "optics (defaults)", "optics (all on)", "render", "cavity floor"):
+            assert rows[(size, what)] > 0, (size, what)
+        assert rows[(size, "(render + optics (defaults)) / render")] > 1
+    assert "| 128 px | optics (defaults) / copy |" in (tmp_path / "perf_optics.md").read_text()
+    bad = run_script("perf_optics.py", "--repeats", "0", "--out", str(tmp_path), cwd=tmp_path)
+    assert bad.returncode == 2 and "--repeats" in bad.stderr

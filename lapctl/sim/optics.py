@@ -200,8 +200,9 @@ def incidence_cosine(
 
     (a closed form, so no 3-channel cross product per pixel is needed). A light
     at the camera centre meets a surface facing the camera at 1, a grazing one
-    near 0. ``smoothing_px`` blurs the depth's gradient (a Gaussian of that
-    standard deviation in pixels) so that a triangle mesh's facets do not show.
+    near 0. ``smoothing_px`` blurs the depth's gradient (twice a box filter,
+    close to a Gaussian of that standard deviation in pixels) so that a
+    triangle mesh's facets do not show.
 
     >>> cam = CameraIntrinsics(33, 33)
     >>> cos = incidence_cosine(np.full((33, 33), 0.1), cam)   # a plane facing the camera
@@ -219,8 +220,11 @@ def _incidence_cosine(z: np.ndarray, cam: CameraIntrinsics, smoothing_px: float)
     zu = _edge_aware_gradient(z, 1)
     zv = _edge_aware_gradient(z, 0)
     if smoothing_px > 0:
-        zu = cv2.GaussianBlur(zu, (0, 0), smoothing_px)
-        zv = cv2.GaussianBlur(zv, (0, 0), smoothing_px)
+        # two box filters of width w: variance (w² - 1) / 6, close to a Gaussian's,
+        # at a cost that does not grow with the width (cv2.GaussianBlur's does)
+        w = max(1, round(math.sqrt(6 * smoothing_px**2 + 1)))
+        zu = cv2.blur(cv2.blur(zu, (w, w)), (w, w))
+        zv = cv2.blur(cv2.blur(zv, (w, w)), (w, w))
     a, b, norm = _rays(cam)
     z_f = z * np.float32(1.0 / cam.fx)
     nz = a * zu
