@@ -483,7 +483,7 @@ class EndoscopeOptics:
             normal incidence, in [0, 20] (default 1: a wall facing the scope at
             the reference distance shows its rendered colour, plus ambient).
         reference_distance_m: :math:`d_\mathrm{ref}` (m), in (0, 1] (default
-            0.07, the task's working distance).
+            0.1, the tissue's distance from the scope's home position).
         ambient: Ambient level :math:`a` (light not from the tip), in [0, 1]
             (default 0.1).
         vignetting: Strength :math:`s` of :math:`V = 1 - s\rho^2`, in [0, 1]
@@ -497,8 +497,9 @@ class EndoscopeOptics:
         exposure_fraction: Fraction of the step's pixel motion that falls in the
             exposure (sets the blur length), in [0, 1] (default 0.3).
         smoke_density_per_m: Smoke extinction :math:`\beta` (1/m), in
-            [0, 10000] (default 0: no smoke; 10–30 is dense surgical smoke at
-            the working distance; large values tend to the airlight).
+            [0, 10000] (default 0: no smoke; at 10 cm, 3 /m is a light haze,
+            8 /m halves the contrast, 20 /m leaves an eighth of it; large values
+            tend to the airlight).
         smoke_color: Airlight :math:`L_a`, RGB in [0, 1] (default light grey).
         normal_smoothing: Standard deviation of the blur of the depth gradient
             that gives the normals, as a fraction of the image width, in
@@ -520,7 +521,7 @@ class EndoscopeOptics:
     """
 
     light_gain: float = 1.0
-    reference_distance_m: float = 0.07
+    reference_distance_m: float = 0.1
     ambient: float = 0.1
     vignetting: float = 0.35
     distortion: LensDistortion = field(default_factory=lambda: LensDistortion(k1=-0.12, k2=0.01))
