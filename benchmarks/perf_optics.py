@@ -18,9 +18,9 @@ made). At 128 and 512 px, interleaved in one run:
 
 The ratios ``(render + optics) / render`` are what the optics add to an
 observation. Also timed: the tissue alone as the flat patch and as the cavity
-floor (:mod:`lapctl.sim.cavity`, textured with a tissue look), in a bare
-PyBullet client with the same camera, so the cost of the relief mesh is seen
-apart from the optics.
+floor (:mod:`lapctl.sim.cavity`, textured with a tissue look) meshed with 48
+(the default) and 24 cells a side, each in a bare PyBullet client with the
+home camera, so the cost of the relief mesh is seen apart from the optics.
 
 Usage::
 
@@ -55,7 +55,7 @@ from lapctl._files import atomic_write_text
 from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError
 from lapctl.evaluation.report import check_out_dir
-from lapctl.sim.cavity import write_cavity_obj
+from lapctl.sim.cavity import CavityShape, write_cavity_obj
 from lapctl.sim.meshes import TISSUE_MESH
 from lapctl.sim.optics import EndoscopeOptics
 from lapctl.sim.tissue_looks import write_tissue_look
@@ -105,11 +105,20 @@ def _tissue_renders(size: int, repeats: int) -> dict[str, float]:
     cam = CameraIntrinsics(size, size)
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
-        mesh = write_cavity_obj(Path(tmp) / "cavity.obj")
+        meshes = [("flat patch", TISSUE_MESH)]
+        for cells in (48, 24):
+            meshes.append(
+                (
+                    f"cavity floor ({cells} cells)",
+                    write_cavity_obj(
+                        Path(tmp) / f"cavity{cells}.obj", CavityShape(resolution=cells)
+                    ),
+                )
+            )
         texture = write_tissue_look(Path(tmp) / "liver.png", "liver", seed=0)
         fns = {}
         clients = []
-        for name, path in (("flat patch", TISSUE_MESH), ("cavity floor", mesh)):
+        for name, path in meshes:
             cid = p.connect(p.DIRECT)
             clients.append(cid)
             vis = p.createVisualShape(p.GEOM_MESH, fileName=str(path), physicsClientId=cid)
@@ -195,14 +204,15 @@ def run(argv: Sequence[str] | None = None) -> int:
                     "median": (ms["render"] + ms[variant]) / ms["render"],
                 }
             )
-        rows.append(
-            {
-                "size_px": size,
-                "what": "cavity floor / flat patch (render)",
-                "unit": "x",
-                "median": ms["cavity floor"] / ms["flat patch"],
-            }
-        )
+        for cells in (48, 24):
+            rows.append(
+                {
+                    "size_px": size,
+                    "what": f"cavity floor ({cells} cells) / flat patch (render)",
+                    "unit": "x",
+                    "median": ms[f"cavity floor ({cells} cells)"] / ms["flat patch"],
+                }
+            )
         print(f"{size} px done", file=sys.stderr)
     record = {
         "meta": {

@@ -767,7 +767,8 @@ def test_perf_optics_times_the_optics_against_a_copy_and_the_render(tmp_path):
     check_record(rec["meta"], "benchmarks/perf_optics.py")
     rows = {(r["size_px"], r["what"]): r["median"] for r in rec["rows"]}
     for size in (128, 512):
-        for what in ("copy", "optics (defaults)", "optics (all on)", "render", "cavity floor"):
+        for what in ("copy", "optics (defaults)", "optics (all on)", "render", "flat patch",
+                     "cavity floor (48 cells)", "cavity floor (24 cells)"):  # fmt: skip
             assert rows[(size, what)] > 0, (size, what)
         assert rows[(size, "(render + optics (defaults)) / render")] > 1
     assert "| 128 px | optics (defaults) / copy |" in (tmp_path / "perf_optics.md").read_text()
