@@ -133,6 +133,18 @@ def test_retracting_the_scope_darkens_the_image_with_the_default_optics():
     assert all(a > b for a, b in zip(means, means[1:], strict=False))
 
 
+def test_a_view_of_a_frame_is_taken_as_the_frame():
+    rng = np.random.default_rng(4)
+    frame = rng.integers(0, 256, (128, 128, 3), dtype=np.uint8)
+    depth = buffer(sphere_depth(CAM, 0.08))
+    optics = EndoscopeOptics(smoke_density_per_m=5.0)
+    bgr_view = frame[:, :, ::-1]
+    assert np.array_equal(
+        optics.apply(bgr_view, depth, CAM, rng=np.random.default_rng(1)),
+        optics.apply(bgr_view.copy(), depth, CAM, rng=np.random.default_rng(1)),
+    )
+
+
 def test_off_returns_the_frame_unchanged():
     rng = np.random.default_rng(1)
     frame = rng.integers(0, 256, (128, 128, 3), dtype=np.uint8)
