@@ -104,6 +104,18 @@ def test_the_cosine_of_a_tilted_plane_is_the_angle_of_its_normal_to_each_ray():
     assert np.allclose(cos, expected, atol=1e-2)  # one-sided on the border
 
 
+def test_a_depth_edge_does_not_tilt_the_normals_on_either_side_of_it():
+    """An instrument-like step (a facing square at 5 cm before a facing wall at 10 cm)."""
+    z = np.full((128, 128), 0.10)
+    z[40:90, 30:80] = 0.05
+    a, b = rays(CAM)
+    facing = 1 / np.sqrt(1 + a * a + b * b)  # the cosine of a plane facing the camera
+    cos = incidence_cosine(z, CAM)
+    assert np.allclose(cos, facing, atol=1e-5)  # the pixels along the step included
+    # smoothing then spreads only the two sides' own slopes (here none): still exact
+    assert np.allclose(incidence_cosine(z, CAM, smoothing_px=2.0), facing, atol=1e-5)
+
+
 @pytest.mark.parametrize("d1, d2", [(0.07, 0.14), (0.05, 0.09)])
 def test_the_fall_off_between_two_depths_is_the_inverse_square(d1, d2):
     """At normal incidence (a sphere about the tip) the gain is (d_ref / d)^2 everywhere."""
