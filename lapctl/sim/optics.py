@@ -30,7 +30,9 @@ such a scope shows, in this order (the physical order of the light's path):
 5. **Motion blur** from the camera's pixel motion during the exposure: a line
    kernel along the motion, as long as the motion times the exposure fraction.
 6. **Sensor noise**: Gaussian, variance :math:`\sigma_r^2 + k_s I` (read and
-   shot noise), from a seeded :class:`numpy.random.Generator` passed in.
+   shot noise), from a seeded :class:`numpy.random.Generator` passed in (by
+   inverse-transform sampling of 16-bit uniform integers, which is faster
+   here than ``Generator.standard_normal``).
 
 Intensities are handled as the frame's values over 255 (no gamma), then
 clipped and rounded back to uint8. Every step whose parameters make it the
@@ -454,6 +456,30 @@ def image_motion_px(
     return uv - np.array([cam.cx, cam.cy])
 
 
+@functools.lru_cache(maxsize=1)
+def _normal_quantiles() -> np.ndarray:
+    """The 65536 midpoint quantiles of the unit normal, scaled to unit variance (float32)."""
+    from scipy.special import ndtri
+
+    q = ndtri((np.arange(65536) + 0.5) / 65536).astype(np.float32)
+    q /= q.std()
+    q.setflags(write=False)
+    return q
+
+
+def _standard_normal(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    """Unit Gaussian float32 samples from ``rng`` by inverse-transform sampling.
+
+    Each sample is the quantile of a uniform 16-bit integer: a Gaussian in
+    65536 steps of about 1e-4 standard deviations near the mean, with tails
+    cut at 4.3. ``Generator.standard_normal`` gives the same distribution to
+    well within a grey level of sensor noise, but costs three to four times
+    as much here, and the noise is the largest part of the optics' cost.
+    """
+    index = rng.integers(0, 65536, size=shape, dtype=np.uint16)
+    return _normal_quantiles()[index]
+
+
 @functools.lru_cache(maxsize=32)
 def _vignetting_map(cam: CameraIntrinsics, strength: float) -> np.ndarray:
     u = np.arange(cam.width, dtype=np.float64)[None, :] - cam.cx
@@ -665,7 +691,7 @@ class EndoscopeOptics:
         if blurred:
             img = cv2.filter2D(img, -1, motion_blur_kernel(blur), borderType=cv2.BORDER_REFLECT)
         if noisy and isinstance(rng, np.random.Generator):  # (checked above)
-            noise = rng.standard_normal(img.shape, dtype=np.float32)
+            noise = _standard_normal(rng, img.shape)
             if self.shot_noise > 0:  # variance 255² (σ_r² + k_s I/255) on the 0-255 scale
                 var = np.clip(img, 0.0, None) * np.float32(255.0 * self.shot_noise)
                 var += np.float32((255.0 * self.noise_std) ** 2)

@@ -250,6 +250,13 @@ def test_sensor_noise_is_seeded_and_of_the_set_size():
     c = noisy.apply(frame, depth, CAM, rng=np.random.default_rng(8))
     assert np.array_equal(a, b) and not np.array_equal(a, c)
     assert (a.astype(float) - 128).std() == pytest.approx(0.02 * 255, rel=0.05)
+    wide = dataclasses.replace(OFF, noise_std=0.05).apply(
+        frame, depth, CAM, rng=np.random.default_rng(9)
+    )
+    d = (wide.astype(float) - 128) / (0.05 * 255)  # in standard deviations
+    assert np.mean(np.abs(d) < 1) == pytest.approx(0.683, abs=0.01)  # Gaussian
+    assert np.mean(np.abs(d) < 2) == pytest.approx(0.954, abs=0.005)
+    assert d.mean() == pytest.approx(0.0, abs=0.02)
     full = EndoscopeOptics(smoke_density_per_m=10.0)
     assert np.array_equal(
         full.apply(frame, depth, CAM, rng=np.random.default_rng(5), motion_px=(3, 1)),
