@@ -104,7 +104,7 @@ class CavityShape:
             (default: the tissue patch's, :data:`~lapctl.sim.meshes.TISSUE_HALF_EXTENT_M`).
         bowl_m: Rise ``b`` of the curved wall at distance ``h`` from the centre
             (m), in [-0.1, 0.1] (default 0.03).
-        bulges: The :class:`Bulge` s (default :data:`DEFAULT_BULGES`).
+        bulges: A tuple of :class:`Bulge` (default :data:`DEFAULT_BULGES`).
         resolution: Grid cells per side of the mesh, in [2, 512] (default 48:
             cells of 6.25 mm, under 0.5 mm from the height field for the default
             bulges; each cell is two triangles).
