@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	# torch first, pinned: the CPU build on disk, never a multi-GB CUDA download.
 	$(BIN)/python -m pip install --quiet -c constraints.txt torch==2.13.0
-	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[dev,ray,docs,onnx]'
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[dev,ray,docs,onnx,ros,viewer]'
 	touch $(STAMP)
 
 lint: $(STAMP)
