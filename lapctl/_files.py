@@ -4,23 +4,31 @@ Records, plots, models, checkpoints and meshes go to a temporary file in the
 target's folder, are synced and renamed over the target, so a crash leaves
 the previous file or the new one, never half of one; the renamed file gets the
 mode a plain ``open`` would have given it. (The training log and the run
-journal grow a line at a time instead.)
+journal grow a line at a time instead.) A command that writes a folder holds
+:func:`lock_folder` on it for the whole run, so that a second run into the
+same folder is refused instead of mixing its files with the first's.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import tempfile
+import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO
+
+from lapctl.errors import ConfigurationError, LapctlWarning
 
 __all__ = [
     "new_file_mode",
     "atomic_path",
     "atomic_write_file",
     "atomic_write_text",
+    "lock_folder",
+    "locked_folder",
 ]
 
 
@@ -101,3 +109,73 @@ def atomic_write_file(
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` whole or not at all (:func:`atomic_write_file`)."""
     return atomic_write_file(path, lambda fh: fh.write(text.encode("utf-8")))
+
+
+def lock_folder(folder: str | os.PathLike[str]) -> int:
+    """Hold an exclusive lock on the folder ``folder``; close the returned descriptor to release it.
+
+    The lock is ``flock`` on the folder itself (no lock file is left
+    behind); the system releases it when the process ends, however it ends,
+    so a killed run never leaves a stale lock. A second lock on the same
+    folder is refused, in another process or in this one. Where the file
+    system cannot lock (some network mounts), the run goes on unlocked with a
+    :class:`~lapctl.errors.LapctlWarning`.
+
+    >>> import tempfile
+    >>> d = tempfile.mkdtemp()
+    >>> fd = lock_folder(d)
+    >>> lock_folder(d)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    lapctl.errors.ConfigurationError: another run is writing to ...; wait for it, or write elsewhere
+    >>> os.close(fd)
+    >>> os.close(lock_folder(d))
+
+    Raises:
+        ConfigurationError: When the folder cannot be opened, or another run holds it.
+    """
+    import fcntl
+
+    try:
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError as exc:
+        raise ConfigurationError(
+            f"cannot open the output folder {os.fspath(folder)}: {exc.strerror or exc}"
+        ) from exc
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as exc:
+        if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+            os.close(fd)
+            raise ConfigurationError(
+                f"another run is writing to {os.fspath(folder)}; wait for it, or write elsewhere"
+            ) from None
+        warnings.warn(
+            f"cannot lock {os.fspath(folder)} ({exc.strerror or exc}): nothing stops a second "
+            "run from writing to it at the same time",
+            LapctlWarning,
+            stacklevel=2,
+        )
+    return fd
+
+
+@contextlib.contextmanager
+def locked_folder(folder: str | os.PathLike[str]) -> Iterator[Path]:
+    """Hold :func:`lock_folder` on ``folder`` within the block (it yields the folder's path).
+
+    >>> import tempfile
+    >>> d = tempfile.mkdtemp()
+    >>> with locked_folder(d):
+    ...     os.close(lock_folder(d))  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    lapctl.errors.ConfigurationError: another run is writing to ...
+    >>> with locked_folder(d) as path:
+    ...     path == Path(d)
+    True
+    """
+    fd = lock_folder(folder)
+    try:
+        yield Path(folder)
+    finally:
+        os.close(fd)

@@ -48,6 +48,7 @@ if TYPE_CHECKING:
     from lapctl.evaluation.runner import Batch
 
 from lapctl._files import atomic_write_text
+from lapctl._files import lock_folder as _lock
 from lapctl.errors import ConfigurationError
 from lapctl.evaluation.cells import Cell
 from lapctl.evaluation.episode import EpisodeResult
@@ -154,24 +155,6 @@ def model_digests(models: Any) -> dict[str, str]:
 
 def _digest(batch_keys: Sequence[BatchKey]) -> str:
     return hashlib.sha256("\n".join(k.text for k in batch_keys).encode()).hexdigest()
-
-
-def _lock(out_dir: Path) -> int:
-    """Hold an exclusive lock on ``out_dir`` (released when the descriptor closes)."""
-    import fcntl
-
-    try:
-        fd = os.open(out_dir, os.O_RDONLY)
-    except OSError as exc:
-        raise ConfigurationError(f"cannot open the output folder {out_dir}: {exc}") from exc
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        os.close(fd)
-        raise ConfigurationError(
-            f"another run is writing to {out_dir}; wait for it, or write elsewhere"
-        ) from None
-    return fd
 
 
 def _saved_batches(path: Path) -> int:
