@@ -7,7 +7,8 @@ Writes ``OUT/track.csv`` (one row per frame: ``frame, found, u_px, v_px,
 major_px, minor_px, angle_rad, confidence, x, y, size``) and, unless
 ``--no-video``, ``OUT/annotated.mp4`` with the tracking window and the fitted
 ellipse drawn. Files are written under temporary names and renamed at the
-end, so a failed run leaves no half-written result.
+end, so a failed run leaves no half-written result, and OUT is locked for the
+whole run: a second ``lapctl track`` into it is refused (exit status 2).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from lapctl._files import atomic_path
+from lapctl._files import atomic_path, locked_folder
 from lapctl.errors import ConfigurationError, VisionError
 from lapctl.vision import (
     InstrumentEstimate,
@@ -198,10 +199,24 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigurationError(f"--fps must be > 0, got {args.fps}")
     if args.tip_region and not args.markerless:
         raise ConfigurationError("--tip-region needs --markerless")
+    if not args.out:
+        raise ConfigurationError('--out must name a folder, got ""')
     frames, total, fps = read_frames(Path(args.video))
     from lapctl.evaluation.report import check_out_dir
 
     out = check_out_dir(args.out)
+    with locked_folder(out):  # the whole run: a second one into OUT is refused
+        return _track(args, frames, total, fps, roi, out)
+
+
+def _track(
+    args: argparse.Namespace,
+    frames: Iterator[np.ndarray],
+    total: int | None,
+    fps: float | None,
+    roi: tuple[int, int, int, int] | None,
+    out: Path,
+) -> int:
     csv_path, video_path = out / "track.csv", out / "annotated.mp4"
     writer: cv2.VideoWriter | None = None
     tracker: CamShiftTracker | None = None

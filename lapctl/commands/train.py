@@ -21,7 +21,11 @@ from lapctl.errors import ConfigurationError
 from lapctl.policies.dqn.callbacks import Callback
 from lapctl.policies.dqn.config import PRESETS, SCENARIOS, TASKS
 
-__all__ = ["add_parser", "run", "ProgressCallback"]
+__all__ = ["add_parser", "run", "ProgressCallback", "MAX_EPISODES"]
+
+#: The most training episodes of one run (``--episodes``, ``--set episodes=``):
+#: 100 times the longest run recorded (the shipped models' 9500 and fewer).
+MAX_EPISODES = 1_000_000
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -40,7 +44,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--episodes",
         type=int,
-        help="training episodes (default: the preset's); with --resume, the new total",
+        help=f"training episodes, at most {MAX_EPISODES} (default: the preset's); with --resume, "
+        "the new total",
     )
     p.add_argument("--seed", type=int, help="the run's one seed (default 0); not with --seeds")
     p.add_argument(
@@ -164,12 +169,16 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
-def _check_out(out: Path) -> None:
+def _check_out(text: str) -> Path:
+    if not text:
+        raise ConfigurationError('--out must name a folder, got ""')
+    out = Path(text)
     probe = out
     while not probe.exists():
         probe = probe.parent
     if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
         raise ConfigurationError(f"--out {out} is not writable")
+    return out
 
 
 def _config(args: argparse.Namespace) -> Any:
@@ -189,7 +198,13 @@ def _config(args: argparse.Namespace) -> Any:
         if value is not None:
             overrides[key] = value
     overrides.update(_parse_overrides(args.overrides))
-    return DQNConfig.from_preset(args.preset, **overrides)
+    config = DQNConfig.from_preset(args.preset, **overrides)
+    if config.episodes > MAX_EPISODES:
+        raise ConfigurationError(
+            f"episodes must be <= {MAX_EPISODES} (training episodes of one run), got "
+            f"{config.episodes}"
+        )
+    return config
 
 
 def _parse_overrides(items: list[str]) -> dict[str, Any]:
@@ -370,6 +385,11 @@ def run(args: argparse.Namespace) -> int:
     ):
         if value is not None and value < low:
             raise ConfigurationError(f"{flag} must be >= {low}, got {value}")
+    if args.episodes is not None and args.episodes > MAX_EPISODES:
+        raise ConfigurationError(
+            f"--episodes must be <= {MAX_EPISODES} (training episodes of one run), got "
+            f"{args.episodes}"
+        )
     if args.seeds is None and (
         args.backend is not None or args.workers is not None or args.address is not None
     ):
@@ -391,8 +411,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigurationError(
             "--precision cannot change on --resume: the run keeps the precision it was started with"
         )
-    out = Path(args.out)
-    _check_out(out)
+    out = _check_out(args.out)
     if args.seeds is not None:
         return _run_seeds(args, out)
     from lapctl.policies.dqn.trainer import Trainer

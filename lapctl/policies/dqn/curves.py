@@ -1,9 +1,14 @@
-"""The training curves of the paper's Fig. 8 (success and mean return) over one or more seeds."""
+"""A run's ``log.csv`` read back, and the training curves of the paper's Fig. 8 over seeds.
+
+:func:`read_log_rows` is the one reader of a training log that checks it: the
+trainer's resume and :func:`load_training_log` use it.
+"""
 
 from __future__ import annotations
 
 import csv
 import os
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,10 +16,13 @@ from pathlib import Path
 import numpy as np
 
 from lapctl._files import atomic_write_file
-from lapctl.errors import ConfigurationError
+from lapctl.errors import ConfigurationError, LapctlError, LapctlWarning
 from lapctl.policies.dqn.config import _check_int
 
-__all__ = ["TrainingLog", "load_training_log", "windowed", "plot_training_curves"]
+__all__ = ["TrainingLog", "load_training_log", "read_log_rows", "windowed", "plot_training_curves"]
+
+#: The one text column of a training log; every other holds a number (or is empty).
+_TEXT_COLUMNS = frozenset({"scenario"})
 
 
 @dataclass(frozen=True)
@@ -32,24 +40,112 @@ class TrainingLog:
     successes: np.ndarray
 
 
-def load_training_log(path: str | os.PathLike[str]) -> TrainingLog:
-    """Read a run's ``log.csv`` (or the run folder holding it).
+def _header_problem(fields: list[str]) -> str | None:
+    if "episode" not in fields or "" in fields or len(set(fields)) != len(fields):
+        return "not the header of a training log (the column names, episode among them)"
+    return None
+
+
+def _row_problem(header: list[str], fields: list[str], expected: int) -> str | None:
+    if len(fields) != len(header):
+        return f"{len(fields)} fields where the header names {len(header)}"
+    row = dict(zip(header, fields, strict=True))
+    try:
+        episode = int(row["episode"])
+    except ValueError:
+        return f"the episode {row['episode']!r} is not a whole number"
+    if episode != expected:
+        return f"episode {episode} where episode {expected} comes next"
+    for column, value in row.items():
+        if column in _TEXT_COLUMNS or column == "episode" or value == "":
+            continue
+        try:
+            float(value)
+        except ValueError:
+            return f"{column} {value!r} is not a number"
+    return None
+
+
+def read_log_rows(
+    path: str | os.PathLike[str], error: type[LapctlError] = ConfigurationError
+) -> list[dict[str, str]]:
+    """The rows of a run's ``log.csv`` (strings by column), checked; a torn last line is dropped.
+
+    The trainer appends one row per episode. A run cut off while it writes
+    one leaves the last line torn (without its newline); a machine that
+    crashed can leave garbage there. Either is dropped with a
+    :class:`~lapctl.errors.LapctlWarning` that says so (on a resume the
+    checkpoint decides where the run goes on, and that row is after it).
+    Every line before the last must be whole: the header, then rows of as
+    many fields, episodes 1, 2, 3, ... in order, numbers (or nothing) in
+    every column but ``scenario``.
 
     Raises:
-        ConfigurationError: When the file is missing or lacks the columns.
+        error: When the file cannot be read or a line before the last is
+            damaged (the message names the line).
+    """
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise error(f"cannot read the training log {p}: {exc.strerror or exc}") from exc
+    lines = data.split(b"\n")
+    torn = lines[-1] != b""  # no newline after the last line: cut off while written
+    if not torn:
+        lines.pop()
+    header: list[str] | None = None
+    rows: list[dict[str, str]] = []
+    for n, raw in enumerate(lines, 1):
+        problem: str | None = None
+        fields: list[str] = []
+        try:
+            fields = next(csv.reader([raw.decode("utf-8")]), [])
+        except (UnicodeDecodeError, csv.Error) as exc:
+            problem = f"not a line of text ({exc})"
+        if problem is None:
+            problem = (
+                _header_problem(fields)
+                if header is None
+                else _row_problem(header, fields, len(rows) + 1)
+            )
+        if n == len(lines) and (torn or problem is not None):
+            why = problem if problem is not None else "no newline: the run stopped while writing it"
+            warnings.warn(
+                f"{p}, line {n}: the last line is torn or garbage ({why}); it is dropped",
+                LapctlWarning,
+                stacklevel=2,
+            )
+            break
+        if problem is not None:
+            raise error(
+                f"{p}, line {n}: {problem}; the log is damaged before its last line (only a "
+                "torn last line is dropped): repair or remove that line"
+            )
+        if header is None:
+            header = fields
+        else:
+            rows.append(dict(zip(header, fields, strict=True)))
+    return rows
+
+
+def load_training_log(path: str | os.PathLike[str]) -> TrainingLog:
+    """Read a run's ``log.csv`` (or the run folder holding it) with :func:`read_log_rows`.
+
+    Raises:
+        ConfigurationError: When the file is missing, damaged before its last
+            line or lacks the columns.
     """
     p = Path(path)
     if p.is_dir():
         p = p / "log.csv"
+    if not p.is_file():
+        raise ConfigurationError(f"no training log at {p}")
+    rows = read_log_rows(p)
     try:
-        with p.open(newline="") as fh:
-            rows = list(csv.DictReader(fh))
         episodes = np.array([int(r["episode"]) for r in rows], dtype=np.int64)
         returns = np.array([float(r["return"]) for r in rows], dtype=np.float64)
         successes = np.array([float(r["success"]) for r in rows], dtype=np.float64)
-    except FileNotFoundError as exc:
-        raise ConfigurationError(f"no training log at {p}") from exc
-    except (KeyError, ValueError, OSError) as exc:
+    except (KeyError, ValueError) as exc:
         raise ConfigurationError(f"{p} is not a lapctl training log: {exc}") from exc
     return TrainingLog(episodes, returns, successes)
 

@@ -7,7 +7,10 @@ run folder) on the evaluation runner's back-ends
 (Fig. 8 over the seeds) and ``summary.json`` beside them. A run is a function
 of its configuration and seed alone, and every worker trains with the same
 torch thread count, so a seed gives the same run on any back-end; on a Ray
-cluster ``out_dir`` must be on a file system every node shares.
+cluster ``out_dir`` must be on a file system every node shares. The parent
+folder is locked for the whole call and each seed folder by its trainer, so a
+second run (or a resume) into them is refused while this one trains; the local
+pool's workers end with the process that started them (even killed by SIGKILL).
 
 This module imports neither torch nor ray.
 """
@@ -24,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from lapctl import _provenance
-from lapctl._files import atomic_write_file
+from lapctl._files import atomic_write_file, locked_folder
 from lapctl._validation import check_seed
 from lapctl.errors import CheckpointError, ConfigurationError, MissingDependencyError
 from lapctl.evaluation.backends import BACKENDS, run_tasks
@@ -219,8 +222,9 @@ def train_seeds(
         The runs, in the order of ``seeds``, and the written files.
 
     Raises:
-        ConfigurationError: For bad arguments, or a seed folder that already
-            holds a run (new runs).
+        ConfigurationError: For bad arguments, a seed folder that already
+            holds a run (new runs), or another run writing to ``out_dir`` or
+            a seed folder.
         CheckpointError: For a seed folder without a checkpoint (resume).
         MissingDependencyError: For ``backend="ray"`` without ray installed.
     """
@@ -271,60 +275,62 @@ def train_seeds(
         )
         for s in seeds
     ]
-    _check_folders(jobs, resume)
+    _check_folders(jobs, resume)  # before a folder is made
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConfigurationError(f"cannot write to --out {out}: {exc}") from exc
+    with locked_folder(out):  # the whole call, until summary.json is written
+        _check_folders(jobs, resume)  # again: another run may have written before the lock
 
-    def done(index: int, run: SeedRun) -> None:
-        if on_seed_done is not None:
-            on_seed_done(run)
+        def done(index: int, run: SeedRun) -> None:
+            if on_seed_done is not None:
+                on_seed_done(run)
 
-    t0 = time.perf_counter()
-    runs = run_tasks(
-        train_one_seed, jobs, backend=backend, workers=workers, address=address, on_result=done
-    )
-    wall_s = time.perf_counter() - t0
-
-    preset = _preset(runs, config)
-    curves_path, window = None, curve_window
-    if min(r.episodes for r in runs) >= 1:
-        from lapctl.policies.dqn.curves import plot_training_curves
-
-        window = min(curve_window, *(r.episodes for r in runs))
-        title = f"{preset or 'DQN'}: {len(runs)} seed(s), {window} episodes per point"
-        curves_path = plot_training_curves(
-            [r.out_dir for r in runs], out / "curves.png", window, title
+        t0 = time.perf_counter()
+        runs = run_tasks(
+            train_one_seed, jobs, backend=backend, workers=workers, address=address, on_result=done
         )
-    summary_path = out / "summary.json"
-    rates = [r.success_rate_100 for r in runs]
-    _write_json(
-        summary_path,
-        {
-            "command": command,
-            "preset": preset,
-            "seeds": seeds,
-            "backend": backend,
-            "workers": workers,
-            "address": address,
-            "sequential": sequential,
-            "torch_threads_per_worker": num_threads,
-            "wall_s": round(wall_s, 3),
-            "runs": [asdict(r) for r in runs],
-            "success_rate_100": {
-                "mean": statistics.fmean(rates),
-                "std": statistics.pstdev(rates) if len(rates) > 1 else 0.0,
-                "min": min(rates),
-                "max": max(rates),
+        wall_s = time.perf_counter() - t0
+
+        preset = _preset(runs, config)
+        curves_path, window = None, curve_window
+        if min(r.episodes for r in runs) >= 1:
+            from lapctl.policies.dqn.curves import plot_training_curves
+
+            window = min(curve_window, *(r.episodes for r in runs))
+            title = f"{preset or 'DQN'}: {len(runs)} seed(s), {window} episodes per point"
+            curves_path = plot_training_curves(
+                [r.out_dir for r in runs], out / "curves.png", window, title
+            )
+        summary_path = out / "summary.json"
+        rates = [r.success_rate_100 for r in runs]
+        _write_json(
+            summary_path,
+            {
+                "command": command,
+                "preset": preset,
+                "seeds": seeds,
+                "backend": backend,
+                "workers": workers,
+                "address": address,
+                "sequential": sequential,
+                "torch_threads_per_worker": num_threads,
+                "wall_s": round(wall_s, 3),
+                "runs": [asdict(r) for r in runs],
+                "success_rate_100": {
+                    "mean": statistics.fmean(rates),
+                    "std": statistics.pstdev(rates) if len(rates) > 1 else 0.0,
+                    "min": min(rates),
+                    "max": max(rates),
+                },
+                "curves": None if curves_path is None else curves_path.name,
+                "curve_window": window,
+                "git_commit": commit,
+                "machine": _provenance.machine_info(),
             },
-            "curves": None if curves_path is None else curves_path.name,
-            "curve_window": window,
-            "git_commit": commit,
-            "machine": _provenance.machine_info(),
-        },
-    )
-    return MultiSeedResult(out, tuple(runs), wall_s, curves_path, summary_path)
+        )
+        return MultiSeedResult(out, tuple(runs), wall_s, curves_path, summary_path)
 
 
 def _preset(runs: Sequence[SeedRun], config: DQNConfig | None) -> str | None:

@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from lapctl import _provenance
+from lapctl._files import lock_folder
 from lapctl._validation import check_seed
 from lapctl.errors import CheckpointError, ConfigurationError
 from lapctl.policies.dqn.agent import DQNAgent
@@ -44,6 +45,7 @@ from lapctl.policies.dqn.checkpoint import (
     save_training_state,
 )
 from lapctl.policies.dqn.config import PRESETS, DQNConfig
+from lapctl.policies.dqn.curves import read_log_rows
 from lapctl.policies.dqn.labels import feature_target, is_hard_start, move_label
 from lapctl.policies.dqn.replay import ReplayBuffer
 from lapctl.task import make_env
@@ -147,9 +149,15 @@ class Trainer:
         git_commit: The commit to record as the code of this call (``None``:
             read HEAD when the trainer is made).
 
+    The trainer holds a lock on ``out_dir`` (:func:`lapctl._files.lock_folder`)
+    from before it writes ``config.json`` until :meth:`train` returns (or
+    :meth:`close`), so a second trainer, in this process or another, cannot
+    write into the same run folder meanwhile.
+
     Raises:
         ConfigurationError: For a bad seed or device, or an ``out_dir`` that
-            holds a run already or cannot be written.
+            holds a run already, cannot be written, or that another run is
+            writing to.
         CheckpointError: When ``init_from`` is unreadable, unsafe, or of
             another architecture (action count or image size).
     """
@@ -164,7 +172,10 @@ class Trainer:
         _resuming: bool = False,
         init_from: str | os.PathLike[str] | None = None,
         git_commit: str | None = None,
+        _lock: int | None = None,
     ) -> None:
+        self._lock = -1 if _lock is None else _lock  # the folder's lock, once held
+        self._log: Any = None  # the open log.csv while train() runs
         self.config = config
         self.seed = cast(int, check_seed(seed, "seed", allow_none=False))
         self.out_dir = Path(out_dir)
@@ -178,22 +189,43 @@ class Trainer:
             )
         )
         self._envs: dict[str, Any] = {}
+        try:
+            self._init(config, seed, device, _resuming, init_from, git_commit)
+        except BaseException:
+            self.close()
+            raise
+
+    def _init(
+        self,
+        config: DQNConfig,
+        seed: int,
+        device: str,
+        _resuming: bool,
+        init_from: str | os.PathLike[str] | None,
+        git_commit: str | None,
+    ) -> None:
         # read (and check) the initial weights before anything is written
         initial = None if init_from is None else self._read_initial_weights(init_from)
-        if not _resuming:
-            if (self.out_dir / "checkpoint.pt").exists():
-                raise ConfigurationError(
-                    f"{self.out_dir} already holds a training run; pass resume or another folder"
-                )
-            # a run stopped before its first checkpoint left only a log: nothing to resume,
-            # so it starts over (the stale log would otherwise be appended to)
-            (self.out_dir / "log.csv").unlink(missing_ok=True)
+        if not _resuming and (self.out_dir / "checkpoint.pt").exists():
+            raise ConfigurationError(
+                f"{self.out_dir} already holds a training run; pass resume or another folder"
+            )
         try:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             (self.out_dir / ".write-probe").write_bytes(b"")
             (self.out_dir / ".write-probe").unlink()
         except OSError as exc:
             raise ConfigurationError(f"cannot write to --out {self.out_dir}: {exc}") from exc
+        if self._lock < 0:
+            self._lock = lock_folder(self.out_dir)  # before anything of the run is written
+        if not _resuming:
+            if (self.out_dir / "checkpoint.pt").exists():  # written before the lock was held
+                raise ConfigurationError(
+                    f"{self.out_dir} already holds a training run; pass resume or another folder"
+                )
+            # a run stopped before its first checkpoint left only a log: nothing to resume,
+            # so it starts over (the stale log would otherwise be appended to)
+            (self.out_dir / "log.csv").unlink(missing_ok=True)
         if config.num_threads is not None:
             torch.set_num_threads(config.num_threads)
         torch.manual_seed(self.seed)
@@ -271,29 +303,61 @@ class Trainer:
             epsilon_end: A new ``DQNConfig.epsilon_end``.
             git_commit: As for :class:`Trainer`.
 
+        The run folder is locked first (as by :class:`Trainer`): a resume is
+        refused while another process still writes the run. The log rows
+        after the checkpoint's episode are dropped, and a torn or garbage
+        last line of ``log.csv`` (a run cut off while writing it) with a
+        :class:`~lapctl.errors.LapctlWarning`
+        (:func:`~lapctl.policies.dqn.curves.read_log_rows`), so that the log
+        holds one row per episode up to the checkpoint.
+
         Raises:
-            CheckpointError: When there is no checkpoint or it is unreadable.
+            CheckpointError: When there is no checkpoint or it is unreadable,
+                or ``log.csv`` is damaged before its last line or lacks rows
+                up to the checkpoint.
             ConfigurationError: For an invalid ``failed_start_replay``,
-                ``scenario``, ``learning_rate`` or ``epsilon_end``.
+                ``scenario``, ``learning_rate`` or ``epsilon_end``; when
+                another run is writing to ``out_dir``.
         """
         out = Path(out_dir)
-        state = load_training_state(out / "checkpoint.pt")
+        lock = lock_folder(out) if out.is_dir() else -1  # (no folder: the checkpoint's error)
         try:
-            config = DQNConfig.from_json(state["config"])
-            seed = int(state["seed"])
-        except (KeyError, TypeError, ValueError, ConfigurationError) as exc:
-            raise CheckpointError(f"checkpoint in {out} has no valid config: {exc}") from exc
-        if episodes is not None:
-            config = config.with_overrides(episodes=episodes)
-        changes: dict[str, list[Any]] = {}
-        for field, value in zip(
-            _RESUME_FLAGS, (scenario, failed_start_replay, learning_rate, epsilon_end), strict=True
-        ):
-            if value is not None and value != getattr(config, field):
-                changes[field] = [getattr(config, field), value]
-                config = config.with_overrides(**{field: value})
-        trainer = cls(config, out, seed, device, env_factory, _resuming=True, git_commit=git_commit)
-        trainer._restore(state)
+            state = load_training_state(out / "checkpoint.pt")
+            try:
+                config = DQNConfig.from_json(state["config"])
+                seed = int(state["seed"])
+            except (KeyError, TypeError, ValueError, ConfigurationError) as exc:
+                raise CheckpointError(f"checkpoint in {out} has no valid config: {exc}") from exc
+            if episodes is not None:
+                config = config.with_overrides(episodes=episodes)
+            changes: dict[str, list[Any]] = {}
+            for field, value in zip(
+                _RESUME_FLAGS,
+                (scenario, failed_start_replay, learning_rate, epsilon_end),
+                strict=True,
+            ):
+                if value is not None and value != getattr(config, field):
+                    changes[field] = [getattr(config, field), value]
+                    config = config.with_overrides(**{field: value})
+        except BaseException:
+            if lock >= 0:
+                os.close(lock)
+            raise
+        trainer = cls(
+            config,
+            out,
+            seed,
+            device,
+            env_factory,
+            _resuming=True,
+            git_commit=git_commit,
+            _lock=lock,
+        )
+        try:
+            trainer._restore(state)
+        except BaseException:
+            trainer.close()
+            raise
         if changes and trainer.episode > 0:  # at episode 0 the run simply starts so
             trainer.resume_changes.append({"at_episode": trainer.episode, "changes": changes})
         return trainer
@@ -330,10 +394,17 @@ class Trainer:
         self._truncate_log(self.episode)
 
     def _truncate_log(self, episodes: int) -> None:
+        """Keep the log's rows of episodes 1 to ``episodes`` (the checkpoint's), no other."""
         path = self.out_dir / "log.csv"
         if not path.exists():
             return
-        rows = [r for r in read_log(path) if int(r["episode"]) <= episodes]
+        rows = read_log_rows(path, CheckpointError)
+        if len(rows) < episodes:
+            raise CheckpointError(
+                f"{path} logs {len(rows)} episodes, the checkpoint in {self.out_dir} is at "
+                f"episode {episodes}: the log lost rows of episodes the checkpoint counts"
+            )
+        del rows[episodes:]  # logged after the checkpoint: they are played again
         text = io.StringIO()
         writer = csv.DictWriter(text, fieldnames=LOG_COLUMNS, lineterminator="\n")
         writer.writeheader()
@@ -355,16 +426,25 @@ class Trainer:
                 (:mod:`lapctl.policies.dqn.callbacks`); without a
                 ``CheckpointCallback`` the run cannot be resumed.
         """
-        cfg = self.config
         callback = CallbackList(
             [callbacks] if isinstance(callbacks, Callback) else list(callbacks or [])
         )
+        if self._lock < 0:  # a second call, after the first released the folder
+            self._lock = lock_folder(self.out_dir)
+        try:
+            return self._train(max_total_steps, callback)
+        finally:
+            self.close()  # the run's files are written: the folder is free again
+
+    def _train(self, max_total_steps: int | None, callback: CallbackList) -> TrainResult:
+        cfg = self.config
         t0 = time.perf_counter()
         log_path = self.out_dir / "log.csv"
         new_log = not log_path.exists()
         callback.on_training_start(self)
         try:
             with log_path.open("a", newline="") as fh:
+                self._log = fh
                 log = csv.DictWriter(fh, fieldnames=LOG_COLUMNS, lineterminator="\n")
                 if new_log:
                     log.writeheader()
@@ -376,8 +456,9 @@ class Trainer:
                     fh.flush()
                     if not callback.on_episode_end(self, row):
                         break
-            callback.on_training_end(self)
+                callback.on_training_end(self)
         finally:
+            self._log = None
             for env in self._envs.values():
                 env.close()
             self._envs.clear()
@@ -394,6 +475,15 @@ class Trainer:
             model_path=model_path,
             checkpoint_path=checkpoint if checkpoint.is_file() else None,
         )
+
+    def close(self) -> None:
+        """Release the run folder's lock (:meth:`train` does when it returns); idempotent."""
+        if self._lock >= 0:
+            os.close(self._lock)
+            self._lock = -1
+
+    def __del__(self) -> None:
+        self.close()
 
     def _success_rate(self) -> float:
         return float(np.mean(self.recent_successes)) if self.recent_successes else 0.0
@@ -506,7 +596,14 @@ class Trainer:
         }
 
     def save_checkpoint(self, replay: bool = True) -> Path:
-        """Write the checkpoint (and, with ``replay``, the replay file) of now, atomically."""
+        """Write the checkpoint (and, with ``replay``, the replay file) of now, atomically.
+
+        The log's rows up to now are synced to disk first, so that the log is
+        never behind a checkpoint, even after a power cut.
+        """
+        if self._log is not None:
+            self._log.flush()
+            os.fsync(self._log.fileno())
         replay_file = None
         if replay:
             replay_file = f"replay-{self.buffer.frames_written}.npz"
