@@ -201,7 +201,7 @@ def _config(args: argparse.Namespace) -> Any:
     config = DQNConfig.from_preset(args.preset, **overrides)
     if config.episodes > MAX_EPISODES:
         raise ConfigurationError(
-            f"episodes must be <= {MAX_EPISODES} (training episodes of one run), got "
+            f"episodes must be in [1, {MAX_EPISODES}] (training episodes of one run), got "
             f"{config.episodes}"
         )
     return config
@@ -387,7 +387,7 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigurationError(f"{flag} must be >= {low}, got {value}")
     if args.episodes is not None and args.episodes > MAX_EPISODES:
         raise ConfigurationError(
-            f"--episodes must be <= {MAX_EPISODES} (training episodes of one run), got "
+            f"--episodes must be in [1, {MAX_EPISODES}] (training episodes of one run), got "
             f"{args.episodes}"
         )
     if args.seeds is None and (

@@ -109,7 +109,7 @@ def read_log_rows(
                 else _row_problem(header, fields, len(rows) + 1)
             )
         if n == len(lines) and (torn or problem is not None):
-            why = problem if problem is not None else "no newline: the run stopped while writing it"
+            why = "no newline: the run stopped while writing it" if torn else problem
             warnings.warn(
                 f"{p}, line {n}: the last line is torn or garbage ({why}); it is dropped",
                 LapctlWarning,
