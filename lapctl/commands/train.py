@@ -4,7 +4,9 @@
 in ``--out/seed_<s>/`` (:mod:`lapctl.policies.dqn.multiseed`). Checkpoints,
 snapshots, evaluation, TensorBoard and the progress bar
 (:class:`ProgressCallback`, this layer's own) are callbacks built from the
-flags. torch is imported only when the command runs.
+flags. The run folder (with ``--seeds``, the parent and every seed folder) is
+locked while the run writes it, so a second run or a resume into it exits with
+status 2 and changes nothing. torch is imported only when the command runs.
 """
 
 from __future__ import annotations

@@ -425,6 +425,12 @@ class Trainer:
             callbacks: Called at the start, after every episode and at the end
                 (:mod:`lapctl.policies.dqn.callbacks`); without a
                 ``CheckpointCallback`` the run cannot be resumed.
+
+        The run folder's lock is released when this returns (or raises).
+
+        Raises:
+            ConfigurationError: On a second call, when another run is writing
+                to the folder meanwhile.
         """
         callback = CallbackList(
             [callbacks] if isinstance(callbacks, Callback) else list(callbacks or [])
