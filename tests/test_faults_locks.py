@@ -52,7 +52,7 @@ def _wait_for(what, proc: subprocess.Popen, timeout: float = WAIT_S) -> None:
         if time.monotonic() > end:
             proc.kill()
             pytest.fail(f"the first run did not get there in {timeout} s")
-        time.sleep(0.02)
+        time.sleep(0.005)
 
 
 def _logged(path: Path, rows: int = 1):
@@ -107,6 +107,19 @@ def test_the_folder_lock_is_one_helper_and_refuses_a_second_holder(tmp_path):
         lock_folder(tmp_path / "missing")
 
 
+def test_a_file_system_without_locks_gives_a_warning_not_a_refusal(tmp_path, monkeypatch):
+    import errno
+    import fcntl
+
+    def no_locks(fd, op):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(fcntl, "flock", no_locks)
+    with pytest.warns(LapctlWarning, match="cannot lock .*No locks available"):
+        fd = lock_folder(tmp_path)
+    os.close(fd)
+
+
 # ------------------------------------------------------------------ item 1: train and track
 def test_a_second_train_into_a_running_folder_is_refused_and_changes_nothing(tmp_path, capsys):
     out = tmp_path / "run"
@@ -148,12 +161,13 @@ def _frames(folder: Path, n: int) -> Path:
 
 
 def test_a_second_track_into_a_running_folder_is_refused(tmp_path, capsys):
-    video = _frames(tmp_path / "frames", 300)
+    video = _frames(tmp_path / "frames", 1000)  # about a second of tracking: time to catch it
     out = tmp_path / "out"
     first = _lapctl("track", str(video), "--out", str(out), "--no-progress")
     try:
         _wait_for(lambda: any(out.glob(".track.csv.*")), first)  # it writes its table
         first.send_signal(signal.SIGSTOP)
+        assert first.poll() is None, "the first track ended before it could be held"
         before = _snapshot(out)
         assert main(["track", str(video), "--out", str(out), "--no-progress", "--no-video"]) == 2
         err = capsys.readouterr().err.strip().splitlines()
@@ -166,7 +180,7 @@ def test_a_second_track_into_a_running_folder_is_refused(tmp_path, capsys):
         first.wait()
     assert first.returncode == 0, stderr
     lines = (out / "track.csv").read_text().splitlines()
-    assert len(lines) == 301 and [int(line.split(",")[0]) for line in lines[1:]] == list(range(300))
+    assert [int(line.split(",")[0]) for line in lines[1:]] == list(range(1000))
     assert sorted(p.name for p in out.iterdir()) == ["annotated.mp4", "track.csv"]
 
 
