@@ -103,9 +103,16 @@ def test_a_seed_trains_as_before(tmp_path, preset):
     want = read_log(DATA / LOGS[preset])
     cached = read_log(DATA / f"dqn_log_{preset}.csv")
     assert len(got) == len(want) == len(cached) == 3
+    exact = True
     for g, w, c in zip(got, want, cached, strict=True):
-        assert {k: v for k, v in g.items() if k not in TIMING} == {
-            k: v for k, v in w.items() if k not in TIMING
-        }
-        assert [g[k] for k in EPISODES] == [c[k] for k in EPISODES]
-    assert weights_sha256(tmp_path / "model.safetensors") == WEIGHTS_SHA256[preset]
+        assert [g[k] for k in EPISODES] == [w[k] for k in EPISODES] == [c[k] for k in EPISODES]
+        assert g.keys() == w.keys()
+        for k in g.keys() - TIMING - set(EPISODES):
+            exact &= g[k] == w[k]
+            assert float(g[k]) == pytest.approx(float(w[k]), rel=1e-6, abs=1e-9), k
+    # torch picks its CPU kernels at run time (torch.backends.cpu.get_cpu_capability():
+    # AVX2, AVX512...), and they round differently in the last bits: on an AVX2 machine
+    # mean_q differs from the log by about 2e-9 from the first update. Where the log is
+    # bit-exact (the kernel that wrote it), so are the weights.
+    if exact:
+        assert weights_sha256(tmp_path / "model.safetensors") == WEIGHTS_SHA256[preset]
