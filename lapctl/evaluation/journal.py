@@ -33,11 +33,14 @@ False
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import hashlib
 import json
 import math
 import os
 import time
+import typing
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -182,14 +185,57 @@ def _saved_batches(path: Path) -> int:
         raise ConfigurationError(f"cannot read the run journal {path}: {exc}") from exc
 
 
+def _is_real(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+#: What a stored episode's fields hold, by :class:`EpisodeResult`'s own annotations.
+_KINDS: dict[type, tuple[str, Any]] = {
+    bool: ("true or false", lambda v: isinstance(v, bool)),
+    int: ("an integer", lambda v: isinstance(v, int) and not isinstance(v, bool)),
+    float: ("a number", _is_real),
+}
+
+
+@functools.cache
+def _field_kinds() -> dict[str, tuple[str, Any]]:
+    hints = typing.get_type_hints(EpisodeResult)
+    return {
+        f.name: _KINDS[hints[f.name]]
+        for f in dataclasses.fields(EpisodeResult)
+        if hints[f.name] in _KINDS
+    }
+
+
+def _is_trace(v: Any) -> bool:
+    return isinstance(v, list) and all(
+        isinstance(p, list) and len(p) == 2 and all(_is_real(c) for c in p) for p in v
+    )
+
+
 def _result(d: Any, where: str) -> EpisodeResult:
+    """One stored episode, every field of the type it must have (else refused, naming it)."""
     if not isinstance(d, dict):
         raise ConfigurationError(f"{where}: an episode is not a JSON object")
-    try:
-        trace = tuple((float(x), float(y)) for x, y in d.get("trace_xy", ()))
-        return EpisodeResult(**{**d, "trace_xy": trace})
-    except (TypeError, ValueError) as exc:
-        raise ConfigurationError(f"{where}: not an episode record ({exc})") from exc
+    fields = dataclasses.fields(EpisodeResult)
+    unknown = sorted(set(d) - {f.name for f in fields})
+    missing = [f.name for f in fields if f.name not in d and f.default is dataclasses.MISSING]
+    if unknown or missing:
+        what = "; ".join(
+            f"{label} {', '.join(map(repr, names))}"
+            for label, names in (("unknown field", unknown), ("missing field", missing))
+            if names
+        )
+        raise ConfigurationError(f"{where}: not an episode record ({what})")
+    for name, (kind, ok) in _field_kinds().items():
+        if not ok(d[name]):
+            raise ConfigurationError(
+                f"{where}: episode field {name!r} must be {kind}, got {d[name]!r}"
+            )
+    if not _is_trace(d.get("trace_xy", [])):
+        raise ConfigurationError(f"{where}: episode field 'trace_xy' must be a list of [x, y]")
+    trace = tuple((float(x), float(y)) for x, y in d.get("trace_xy", ()))
+    return EpisodeResult(**{**d, "trace_xy": trace})
 
 
 class RunJournal:
@@ -347,7 +393,11 @@ class RunJournal:
                 segments.append({**rec["segment"], "batches": 0})
             elif "batch" in rec:
                 index = rec["batch"]
-                if not isinstance(index, int) or not 0 <= index < len(batch_keys):
+                if (
+                    isinstance(index, bool)
+                    or not isinstance(index, int)
+                    or not 0 <= index < len(batch_keys)
+                ):
                     raise ConfigurationError(f"{where}: batch index {index!r} out of range")
                 key = batch_keys[index]
                 if rec.get("key") != key.text:
@@ -361,7 +411,7 @@ class RunJournal:
                         f"{where}: batch {index} holds other episodes than its seeds"
                     )
                 t = rec.get("t", 0.0)
-                if not isinstance(t, (int, float)) or not math.isfinite(t) or t < 0:
+                if not _is_real(t) or not math.isfinite(t) or t < 0:
                     raise ConfigurationError(f"{where}: batch {index} has a bad time {t!r}")
                 if segments:
                     segments[-1]["wall_s"] = max(float(segments[-1].get("wall_s", 0.0)), t)
