@@ -2,12 +2,15 @@
 
 A command started in the background inherits SIGINT as ignored, and SIGTERM
 ends it without a clean stop; :func:`stop_on_signals` turns both into
-``KeyboardInterrupt``, and :func:`run_command` turns that into exit status 130.
+``KeyboardInterrupt``, and :func:`run_command` turns that into exit status 130,
+a lapctl error or a file that cannot be written (:func:`os_error_text`) into
+one line and exit status 2.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import signal
 import sys
 import threading
@@ -16,7 +19,7 @@ from typing import Any
 
 from lapctl.errors import LapctlError
 
-__all__ = ["stop_on_signals", "run_command"]
+__all__ = ["stop_on_signals", "run_command", "os_error_text"]
 
 
 def _interrupt(signum: int, frame: Any) -> None:
@@ -50,16 +53,48 @@ def stop_on_signals() -> Iterator[None]:
         signal.signal(signal.SIGTERM, old_term)
 
 
-def run_command(run: Callable[[], Any], prog: str) -> int:
-    """``run()``'s exit status; a lapctl error is one line on stderr (status 2), a stop 130.
+def os_error_text(exc: OSError) -> str:
+    """One line for a failed file operation: the path and the cause.
 
-    ``run`` runs under :func:`stop_on_signals`; ``prog`` begins the lines.
+    The cause is the first failure of the chain (cleaning up after a full
+    disk fails again, with less to say), the path the first one named, a
+    rename's target before its source.
+
+    >>> os_error_text(OSError(errno.ENOSPC, "No space left on device", "out/a.json"))
+    'out/a.json: No space left on device (ENOSPC)'
+    >>> os_error_text(PermissionError(errno.EACCES, "Permission denied", "out/.a~", None, "out/a"))
+    'out/a: Permission denied (EACCES)'
+    """
+    chain: list[BaseException] = []
+    e: BaseException | None = exc
+    while e is not None and all(e is not c for c in chain):
+        chain.append(e)
+        e = e.__cause__ or e.__context__
+    errors = [e for e in chain if isinstance(e, OSError)]
+    root = next((e for e in reversed(errors) if e.errno), exc)
+    path = next((p for e in errors for p in (e.filename2, e.filename) if p is not None), None)
+    reason = root.strerror or str(root) or type(root).__name__
+    code = errno.errorcode.get(root.errno) if root.errno else None
+    text = f"{reason} ({code})" if code else reason
+    return f"{path}: {text}" if path is not None else text
+
+
+def run_command(run: Callable[[], Any], prog: str) -> int:
+    """``run()``'s exit status; an error is one line on stderr (status 2), a stop 130.
+
+    A lapctl error prints its message; a file that cannot be read or written
+    (``OSError``: no permission, a full disk) its path and cause
+    (:func:`os_error_text`), not three chained tracebacks. ``run`` runs
+    under :func:`stop_on_signals`; ``prog`` begins the lines.
     """
     try:
         with stop_on_signals():
             return int(run())
     except LapctlError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"{prog}: error: {os_error_text(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)

@@ -22,6 +22,7 @@ __all__ = [
     "ActionError",
     "SolverError",
     "MissingDependencyError",
+    "OutputError",
     "LapctlWarning",
 ]
 
@@ -77,6 +78,13 @@ class MissingDependencyError(LapctlError, ImportError):
         )
         self.package = package
         self.extra = extra
+
+
+class OutputError(LapctlError):
+    """A command's records could not be written (no permission, a full disk, ...).
+
+    The message names the path and the cause, and what was kept to resume from.
+    """
 
 
 class LapctlWarning(UserWarning):

@@ -10,19 +10,23 @@ continues with ``--resume``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
+import math
 import os
 import shlex
 import sys
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from lapctl._provenance import git_commit, machine_info
+from lapctl._signals import os_error_text
 from lapctl._validation import check_seed
-from lapctl.errors import ConfigurationError
+from lapctl.errors import ConfigurationError, OutputError
+from lapctl.evaluation.backends import DEFAULT_CONNECT_TIMEOUT_S, WorkerLostError, probe_cluster
 
 __all__ = [
     "add_parser",
@@ -151,6 +155,14 @@ def add_parser(sub: Any) -> None:
         "--address", default=None, help="address of a running Ray cluster (--backend ray)"
     )
     p.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help=f"--address: give up joining the cluster after about this long (default "
+        f"{DEFAULT_CONNECT_TIMEOUT_S:g})",
+    )
+    p.add_argument(
         "--batch-size", type=int, default=10, help="episodes per task sent to a worker (default 10)"
     )
     p.add_argument(
@@ -214,6 +226,18 @@ def _command(args: argparse.Namespace) -> str:
 
 
 def _episode_counts(args: argparse.Namespace) -> tuple[int, int]:
+    if args.full:
+        given = [
+            f
+            for f, v in (("--episodes", args.episodes), ("--track-episodes", args.track_episodes))
+            if v is not None
+        ]
+        if given:
+            raise ConfigurationError(
+                f"--full sets the paper's counts ({FULL_RECOVER_EPISODES} recovery, "
+                f"{FULL_TRACK_EPISODES} tracking episodes per cell): drop {' and '.join(given)}, "
+                "or --full"
+            )
     recover_n = (
         args.episodes
         if args.episodes is not None
@@ -241,11 +265,47 @@ def _check_model_file(flag: str, name: str, path: str) -> None:
         raise ConfigurationError(f"{flag} {name!r} {what}")
 
 
+def _check_connect_timeout(args: argparse.Namespace) -> float:
+    timeout = getattr(args, "connect_timeout", None)  # (lapctl eval has no --address)
+    if timeout is None:
+        return DEFAULT_CONNECT_TIMEOUT_S
+    if args.address is None:
+        raise ConfigurationError(
+            "--connect-timeout bounds joining a Ray cluster: it needs --address"
+        )
+    if not math.isfinite(timeout) or timeout <= 0:
+        raise ConfigurationError(f"--connect-timeout must be seconds > 0, got {timeout:g}")
+    return float(timeout)
+
+
+def _check_image_size(size: int, flag: str = "--image-size") -> int:
+    """``size`` if the envs render frames of it, else the camera's rule, named as ``flag``.
+
+    Raises:
+        ConfigurationError: Outside the rule of
+            :class:`~lapctl.camera.CameraIntrinsics` (before any folder is made).
+    """
+    from lapctl.camera import CameraIntrinsics
+
+    try:
+        CameraIntrinsics(size, size)
+    except ConfigurationError as exc:
+        raise ConfigurationError(f"{flag}: {exc}") from None
+    return size
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark (or, with ``args.suite``, a suite); returns the exit status."""
+    # every argument is checked before --out is made: a refused run leaves nothing on disk
     check_seed(args.seed, "--seed", allow_none=False)  # named as the flag the user typed
+    if not str(args.out).strip():
+        raise ConfigurationError("--out must name a folder, got an empty name")
     if args.address is not None and args.backend != "ray":
         raise ConfigurationError("--address joins a Ray cluster: it needs --backend ray")
+    timeout = _check_connect_timeout(args)
+    _check_image_size(args.image_size)
+    if args.backend == "ray" and args.address is not None:
+        probe_cluster(args.address, timeout)  # an address that answers nothing: before --out
     if args.workers < 1:
         raise ConfigurationError(f"--workers must be >= 1, got {args.workers}")
     if args.batch_size < 1:
@@ -300,6 +360,12 @@ def _run_bench(args: argparse.Namespace) -> int:
         if path is not None:
             _check_model_file("--dqn-model", f"{scenario}={path}" if scenario else path, path)
     has_dqn = "dqn" in controllers
+    if dqn_model is not None and not has_dqn:
+        flag = "--dqn-fine-tuned" if args.dqn_fine_tuned else "--dqn-model"
+        raise ConfigurationError(
+            f"{flag} chooses the dqn controller's model, but --controllers "
+            f"{','.join(controllers)} has no dqn: add dqn to --controllers, or drop {flag}"
+        )
     if isinstance(dqn_model, dict) and has_dqn:
         missing = [s for s in args.scenarios if s not in dqn_model]
         if missing:
@@ -360,8 +426,8 @@ def _run_bench(args: argparse.Namespace) -> int:
         "dqn_precision": args.dqn_precision if has_dqn else None,
         "dqn_runtime": args.dqn_runtime if has_dqn else None,
     }
-    write_results(summaries, out, meta, plots=not args.no_plots)
-    journal.finish()
+    with _records(out, journal):
+        write_results(summaries, out, meta, plots=not args.no_plots)
     print(markdown_table(summaries))
     print(
         f"{sum(len(b.seeds) for b in batches)} episodes in {timing['wall_s']:.1f} s "
@@ -399,6 +465,17 @@ def _entries(
         raise ConfigurationError(
             "--dqn-model and --dqn-models choose the dqn controller's model; "
             "--controllers dqn-fine-tuned alone runs the shipped fine-tuned ones"
+        )
+    if "dqn" not in asked and (dqn_model or dqn_models):
+        flag = "--dqn-model" if dqn_model else "--dqn-models"
+        raise ConfigurationError(
+            f"{flag} chooses the dqn controller's model, but --controllers "
+            f"{','.join(asked)} has no dqn: add dqn to --controllers, or drop {flag}"
+        )
+    if "dqn" not in asked and "dqn-fine-tuned" not in asked and fine_tuned_scenarios is not None:
+        raise ConfigurationError(
+            f"--dqn-fine-tuned runs the shipped fine-tuned DQNs, but --controllers "
+            f"{','.join(asked)} has neither dqn nor dqn-fine-tuned: add one, or drop --dqn-fine-tuned"
         )
     entries: list[Entry] = []
     for c in asked:
@@ -545,11 +622,13 @@ def _run_suite(args: argparse.Namespace) -> int:
         "controllers": columns,
         **_timing_meta(timing),
     }
-    write_results(summaries, out, meta, plots=not args.no_plots)
     table = suite_table(rows)
-    atomic_write_text(out / "suite.json", json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n")
-    atomic_write_text(out / "suite.md", suite_markdown(suite.name, meta, table))
-    journal.finish()
+    with _records(out, journal):
+        write_results(summaries, out, meta, plots=not args.no_plots)
+        atomic_write_text(
+            out / "suite.json", json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n"
+        )
+        atomic_write_text(out / "suite.md", suite_markdown(suite.name, meta, table))
     print(table)
     print(
         f"{sum(len(b.seeds) for b in batches)} episodes in {timing['wall_s']:.1f} s "
@@ -576,6 +655,42 @@ def _run_meta(args: argparse.Namespace, timing: dict[str, Any]) -> dict[str, Any
 def _timing_meta(timing: dict[str, Any]) -> dict[str, Any]:
     """The rest of the run driver's timing record (its command and commit lead the meta)."""
     return {k: v for k, v in timing.items() if k not in ("command", "commit")}
+
+
+@contextlib.contextmanager
+def _records(out: Path, journal: Any) -> Iterator[None]:
+    """Write the records in the block; the journal ends with it, or stays to resume from.
+
+    Raises:
+        OutputError: For a record that cannot be written (no permission, a full
+            disk): one line naming the path and the cause, and the journal, kept.
+    """
+    try:
+        yield
+    except OSError as exc:
+        journal.close()
+        raise OutputError(
+            f"cannot write the records in {out}: {os_error_text(exc)}; every batch played is "
+            f"kept in {journal.path}: make room (or fix the permission) and run the same "
+            "command with --resume to write them"
+        ) from exc
+    except BaseException:
+        journal.close()
+        raise
+    journal.finish()
+
+
+def _lost_batches(lost: Sequence[int], batches: Sequence[Any]) -> str:
+    """The batches a killed worker took with it, by journal index and cell."""
+    if not lost:
+        return "the batches in flight are lost"
+    parts = []
+    for i in lost:
+        n = len(batches[i].seeds)
+        parts.append(f"{i} ({batches[i].cell.key}, {n} episode{'s' if n != 1 else ''})")
+    if len(lost) == 1:
+        return f"batch {parts[0]} is lost"
+    return f"batches {', '.join(parts)} are lost"
 
 
 def _run_journaled(
@@ -642,9 +757,12 @@ def _run_journaled(
             file=sys.stderr,
         )
 
+    saved = [len(journal.done)]
+
     def finished(k: int, results: list[Any]) -> None:
         journal.record(todo[k], results)
         per_batch[todo[k]] = results
+        saved[0] += 1
 
     try:
         if todo:
@@ -663,6 +781,7 @@ def _run_journaled(
                     address=args.address,
                     progress=bar.update,
                     on_batch=finished,
+                    connect_timeout=_check_connect_timeout(args),
                 )
     except KeyboardInterrupt:
         print(
@@ -672,6 +791,16 @@ def _run_journaled(
         )
         journal.close()
         raise
+    except WorkerLostError as exc:
+        journal.close()
+        lost = [todo[k] for k in exc.indices if 0 <= k < len(todo)]  # journal indices
+        raise WorkerLostError(
+            "a worker process was killed (by a signal, e.g. the out-of-memory killer): "
+            f"{_lost_batches(lost, batches)}; the {saved[0]} of {len(batches)} batches "
+            f"finished are kept in {journal.path}: run the same command with --resume to "
+            "play the rest",
+            lost,
+        ) from None
     except BaseException:
         journal.close()
         raise

@@ -90,6 +90,8 @@ def run(args: argparse.Namespace) -> int:
     from lapctl.task import make_env
 
     check_seed(args.seed, "--seed", allow_none=False)  # the one seed rule of every command
+    if not args.out.strip():
+        raise ConfigurationError("--out must name a .gif or .mp4 file, got an empty name")
     out = Path(args.out)
     suffix = out.suffix.lower()
     if suffix not in (".gif", ".mp4"):

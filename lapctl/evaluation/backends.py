@@ -4,9 +4,12 @@
 torch / OpenMP thread and ended when its parent dies (``workers=1`` runs the
 items in this process); ``"ray"`` runs one Ray task per item (``num_cpus=1``,
 no retries), in a local Ray of ``workers`` CPUs unless ``address`` names a
-running cluster (Ray is the ``ray`` extra). A :class:`~lapctl.errors.LapctlError`
-raised in a worker reaches the caller as itself; a worker killed by a signal raises :class:`WorkerLostError`. This
-module imports neither torch nor ray (docs: "Scaling out with Ray").
+running cluster (Ray is the ``ray`` extra); reaching that cluster takes at most
+about ``connect_timeout`` seconds, or fails with an error that names the
+address (Ray itself retries for minutes). A :class:`~lapctl.errors.LapctlError`
+raised in a worker reaches the caller as itself; a worker killed by a signal
+raises :class:`WorkerLostError`. This module imports neither torch nor ray
+(docs: "Scaling out with Ray").
 
 >>> run_tasks(abs, [-2, 3, -1])
 [2, 3, 1]
@@ -15,19 +18,26 @@ module imports neither torch nor ray (docs: "Scaling out with Ray").
 from __future__ import annotations
 
 import contextlib
+import logging
+import math
 import multiprocessing as mp
 import os
+import socket
 import sys
-from collections.abc import Callable, Sequence
+import threading
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, TypeVar
 
 from lapctl.errors import ConfigurationError, LapctlError, MissingDependencyError
 
-__all__ = ["BACKENDS", "WorkerLostError", "run_tasks"]
+__all__ = ["BACKENDS", "DEFAULT_CONNECT_TIMEOUT_S", "WorkerLostError", "probe_cluster", "run_tasks"]
 
 BACKENDS: tuple[str, ...] = ("local", "ray")
+
+#: Seconds to reach a running Ray cluster (``address``) before giving up.
+DEFAULT_CONNECT_TIMEOUT_S = 30.0
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -111,6 +121,7 @@ def run_tasks(
     workers: int = 1,
     address: str | None = None,
     on_result: Callable[[int, R], None] | None = None,
+    connect_timeout: float = DEFAULT_CONNECT_TIMEOUT_S,
 ) -> list[R]:
     """Run ``fn`` on every item; return the results in the order of ``items``.
 
@@ -123,13 +134,17 @@ def run_tasks(
         address: Address of a running Ray cluster (Ray only).
         on_result: Called in this process with ``(index, result)`` as each item
             finishes, in the order they finish.
+        connect_timeout: Seconds (> 0) to reach the cluster at ``address``:
+            the address must accept a connection within it, and Ray's own
+            attempts to join are bounded by it (about that long in all).
 
     Returns:
         ``[fn(item) for item in items]``.
 
     Raises:
-        ConfigurationError: For an unknown ``backend``, ``workers < 1`` or an
-            ``address`` without the Ray back-end.
+        ConfigurationError: For an unknown ``backend``, ``workers < 1``, an
+            ``address`` without the Ray back-end, a bad ``connect_timeout``, or
+            a cluster that cannot be reached at ``address`` (the message names it).
         WorkerLostError: A worker died without an exception; the error names
             the items that were running.
         LapctlError: Whatever ``fn`` raised in a worker, as itself.
@@ -140,6 +155,15 @@ def run_tasks(
         raise ConfigurationError(f"workers must be an integer >= 1, got {workers!r}")
     if address is not None and backend != "ray":
         raise ConfigurationError("address names a Ray cluster; it needs backend='ray'")
+    if (
+        isinstance(connect_timeout, bool)
+        or not isinstance(connect_timeout, (int, float))
+        or not math.isfinite(connect_timeout)
+        or connect_timeout <= 0
+    ):
+        raise ConfigurationError(
+            f"connect_timeout must be a finite number of seconds > 0, got {connect_timeout!r}"
+        )
     out: list[Any] = [None] * len(items)
 
     def done(index: int, result: R) -> None:
@@ -148,7 +172,7 @@ def run_tasks(
             on_result(index, result)
 
     if backend == "ray":
-        _run_ray(fn, items, workers, address, done)
+        _run_ray(fn, items, workers, address, float(connect_timeout), done)
     elif workers == 1:
         for i, item in enumerate(items):
             done(i, fn(item))
@@ -172,17 +196,120 @@ def _run_pool(
         try:
             while pending:
                 finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                broken = False
                 for fut in sorted(finished, key=futures.__getitem__):
                     try:
                         result = fut.result()
                     except BrokenProcessPool:
-                        running = [i for i in range(len(items)) if started[i]]
-                        raise _lost(running, "the process pool broke") from None
+                        broken = True  # the results that did come are reported first
+                        continue
                     done(futures[fut], result)
+                if broken:
+                    running = [i for i in range(len(items)) if started[i]]
+                    raise _lost(running, "the process pool broke")
         except BaseException:
             for f in pending:
                 f.cancel()
             raise
+
+
+#: Ray's settings (``RAY_<name>`` variables) that bound its waits while it joins a
+#: cluster: the GCS connection and its pubsub (each), the cluster's id. Ray's C++ core
+#: reads them when ``ray`` is first imported; the number of attempts, at ``ray.init``.
+_RAY_WAITS = ("RAY_gcs_rpc_server_connect_timeout_s", "RAY_py_gcs_connect_timeout_s")
+
+
+@contextlib.contextmanager
+def _bounded_ray_waits(timeout: float) -> Iterator[None]:
+    """Within the block Ray joins a cluster in about ``timeout`` s: one attempt, three waits.
+
+    Without them one attempt waits 40 s and Ray makes 20 (13 minutes). The
+    caller's own ``RAY_*`` settings win; the environment is restored after.
+    """
+    settings = dict.fromkeys(_RAY_WAITS, str(max(1, int(timeout // 3))))
+    settings["RAY_gcs_server_port_wait_time_s"] = "1"  # one attempt
+    added = [name for name in settings if name not in os.environ]
+    os.environ.update({name: settings[name] for name in added})
+    try:
+        yield
+    finally:
+        for name in added:
+            os.environ.pop(name, None)
+
+
+def _unreachable(address: str, why: object) -> ConfigurationError:
+    return ConfigurationError(
+        f"cannot reach the Ray cluster at {address} ({why}); check the address (a head "
+        "node's GCS port, 6379 unless it was changed) and that the cluster runs"
+    )
+
+
+def probe_cluster(address: str, timeout: float = DEFAULT_CONNECT_TIMEOUT_S) -> None:
+    """Refuse within ``timeout`` seconds a cluster ``address`` where nothing accepts a connection.
+
+    :func:`run_tasks` does it before it joins a cluster; a command does it
+    before it writes anything. ``host:port`` and ``ray://host:port`` are
+    probed; ``auto``, ``local`` and other forms are left to Ray (whose
+    attempts :func:`run_tasks` bounds too).
+
+    >>> probe_cluster("127.0.0.1:1", timeout=2)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    lapctl.errors.ConfigurationError: cannot reach the Ray cluster at 127.0.0.1:1 (connection refused); ...
+
+    Raises:
+        ConfigurationError: Naming the address, when no connection opens in time.
+    """
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not host or not port.isdigit():
+        return
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            pass
+    except TimeoutError:
+        why = f"no answer within {timeout:g} s; a slow network needs a longer connect timeout"
+        raise _unreachable(address, why) from None
+    except OSError as exc:
+        raise _unreachable(address, str(exc.strerror or exc).lower()) from None
+
+
+def _not_sigterm_note(record: logging.LogRecord) -> bool:
+    # lapctl's own SIGTERM handling stays (a stop that journals), as it should
+    return not record.getMessage().startswith("SIGTERM handler is not set")
+
+
+def _join_ray(ray: Any, address: str) -> None:
+    """``ray.init(address=...)``, or a clear error naming ``address``; Ctrl-C stops it at once.
+
+    Ray waits in its C++ core, where a signal reaches Python only when the
+    wait ends: the join runs in a daemon thread, and this one waits for it.
+    """
+    outcome: list[BaseException | None] = []
+
+    def join() -> None:
+        try:
+            ray.init(address=address, log_to_driver=False)
+            outcome.append(None)
+        except BaseException as exc:  # handed to the waiting thread
+            outcome.append(exc)
+
+    log = logging.getLogger("ray._private.worker")
+    log.addFilter(_not_sigterm_note)
+    try:
+        thread = threading.Thread(target=join, name="lapctl-ray-join", daemon=True)
+        thread.start()
+        while thread.is_alive():
+            thread.join(0.1)  # Ctrl-C lands here (the attempt ends in the background)
+    finally:
+        log.removeFilter(_not_sigterm_note)
+    exc = outcome[0] if outcome else None
+    if isinstance(exc, (ConnectionError, ValueError)):  # (Ray's AuthenticationError is one)
+        with contextlib.suppress(Exception):
+            ray.shutdown()  # whatever half of a session the attempt left
+        why = str(exc).strip() or type(exc).__name__
+        raise ConfigurationError(f"cannot connect to the Ray cluster at {address}: {why}") from None
+    if exc is not None:
+        raise exc
 
 
 def _run_ray(
@@ -190,17 +317,22 @@ def _run_ray(
     items: Sequence[T],
     workers: int,
     address: str | None,
+    connect_timeout: float,
     done: Callable[[int, R], None],
 ) -> None:
-    try:
-        import ray
-    except ImportError as exc:
-        raise MissingDependencyError("ray", "ray") from exc
-    started_here = not ray.is_initialized()  # a Ray the caller started is left running
-    if started_here and address is None:
-        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-    elif started_here:
-        ray.init(address=address, log_to_driver=False)
+    if address is not None:
+        probe_cluster(address, connect_timeout)  # before Ray is imported: fast, and clear
+    waits = _bounded_ray_waits(connect_timeout) if address else contextlib.nullcontext()
+    with waits:  # (set before ray is imported, where they take effect)
+        try:
+            import ray
+        except ImportError as exc:
+            raise MissingDependencyError("ray", "ray") from exc
+        started_here = not ray.is_initialized()  # a Ray the caller started is left running
+        if started_here and address is None:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        elif started_here and address is not None:
+            _join_ray(ray, address)
     pending: list[Any] = []
     try:
         remote: Any = ray.remote(num_cpus=1, max_retries=0)(_call_ray)

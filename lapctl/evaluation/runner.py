@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from lapctl.errors import ConfigurationError
-from lapctl.evaluation.backends import run_tasks
+from lapctl.evaluation.backends import DEFAULT_CONNECT_TIMEOUT_S, run_tasks
 from lapctl.evaluation.cells import Cell, episode_seeds
 from lapctl.evaluation.controllers import build_controller
 from lapctl.evaluation.episode import EpisodeResult, run_episode
@@ -123,6 +123,7 @@ def run_cells(
     address: str | None = None,
     progress: Callable[[int], None] | None = None,
     on_batch: Callable[[int, list[EpisodeResult]], None] | None = None,
+    connect_timeout: float = DEFAULT_CONNECT_TIMEOUT_S,
 ) -> list[list[EpisodeResult]]:
     """Run all batches; returns the results in batch order.
 
@@ -136,6 +137,12 @@ def run_cells(
         on_batch: Called with ``(batch.index, results)`` as each batch finishes
             (in the order they finish), e.g. to journal them
             (:class:`lapctl.evaluation.journal.RunJournal`).
+        connect_timeout: Seconds to reach the cluster at ``address``
+            (:func:`~lapctl.evaluation.backends.run_tasks`).
+
+    Raises:
+        WorkerLostError: A worker was killed; its ``indices`` are the lost
+            batches' positions in ``batches``.
     """
 
     def done(index: int, result: tuple[int, list[EpisodeResult]]) -> None:
@@ -146,6 +153,12 @@ def run_cells(
 
     # run_batch is looked up here, at call time, so that a test can replace it
     played = run_tasks(
-        run_batch, batches, backend=backend, workers=workers, address=address, on_result=done
+        run_batch,
+        batches,
+        backend=backend,
+        workers=workers,
+        address=address,
+        on_result=done,
+        connect_timeout=connect_timeout,
     )
     return [results for _, results in played]
