@@ -72,3 +72,24 @@ def test_eval_episode_counts_are_bounded(tmp_path, model, capsys):
     assert main(["eval", model, "--episodes", "1000000000", "--out", str(out)]) == 2
     assert "--episodes must be in [1, 100000]" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_a_seed_range_is_bounded_before_it_is_built(tmp_path, capsys):
+    from lapctl.policies.dqn.multiseed import MAX_SEEDS, parse_seeds
+
+    assert len(parse_seeds(f"0-{MAX_SEEDS - 1}")) == MAX_SEEDS
+    with pytest.raises(ConfigurationError, match=f"more than {MAX_SEEDS} seeds"):
+        parse_seeds("0-99999999999")
+    with pytest.raises(ConfigurationError, match=f"more than {MAX_SEEDS} seeds"):
+        parse_seeds(f"0-{MAX_SEEDS - 1},5000")
+    assert main(["train", "--seeds", "0-99999999999", "--out", str(tmp_path / "run")]) == 2
+    assert "more than" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
+def test_a_refused_device_leaves_no_folder(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", "--device", "cuda", "--episodes", "2", "--out", str(out)]) == 2
+    assert "no CUDA GPU" in capsys.readouterr().err
+    assert not out.exists()

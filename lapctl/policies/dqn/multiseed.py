@@ -38,6 +38,7 @@ __all__ = [
     "SeedJob",
     "SeedRun",
     "MultiSeedResult",
+    "MAX_SEEDS",
     "parse_seeds",
     "seed_dir",
     "train_one_seed",
@@ -90,6 +91,10 @@ class MultiSeedResult:
     summary_path: Path
 
 
+#: The most seeds one ``--seeds`` may name: each is a whole training run.
+MAX_SEEDS = 1000
+
+
 def parse_seeds(text: str) -> list[int]:
     """Parse ``"1,2,3"`` or a range ``"1-5"`` (or a mix, ``"0,4-6"``) into distinct seeds.
 
@@ -99,7 +104,7 @@ def parse_seeds(text: str) -> list[int]:
     Raises:
         ConfigurationError: For an empty list, a non-integer, a seed outside
             ``[0, 2**64 - 1]`` (the rule of every seed), a
-            descending range or a repeated seed.
+            descending range, a repeated seed, or more than :data:`MAX_SEEDS` seeds.
     """
     seeds: list[int] = []
     for part in (p.strip() for p in text.split(",")):
@@ -116,6 +121,10 @@ def parse_seeds(text: str) -> list[int]:
             raise ConfigurationError(f"seed range {part!r} is descending")
         for end in (a, b):  # before a range is built
             check_seed(end, "every seed of --seeds", allow_none=False)
+        if len(seeds) + b - a + 1 > MAX_SEEDS:
+            raise ConfigurationError(
+                f"--seeds names more than {MAX_SEEDS} seeds (one training run each): {text!r:.80}"
+            )
         seeds.extend(range(a, b + 1))
     if not seeds:
         raise ConfigurationError(f"--seeds needs at least one seed, got {text!r}")

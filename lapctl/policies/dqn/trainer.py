@@ -32,7 +32,7 @@ from lapctl import _provenance
 from lapctl._files import lock_folder
 from lapctl._validation import check_seed
 from lapctl.errors import CheckpointError, ConfigurationError
-from lapctl.policies.dqn.agent import DQNAgent
+from lapctl.policies.dqn.agent import DQNAgent, resolve_device
 from lapctl.policies.dqn.callbacks import Callback, CallbackList
 from lapctl.policies.dqn.checkpoint import (
     _atomic_write,
@@ -204,7 +204,8 @@ class Trainer:
         init_from: str | os.PathLike[str] | None,
         git_commit: str | None,
     ) -> None:
-        # read (and check) the initial weights before anything is written
+        # check the device and read (and check) the initial weights before anything is written
+        resolve_device(device)
         initial = None if init_from is None else self._read_initial_weights(init_from)
         if not _resuming and (self.out_dir / "checkpoint.pt").exists():
             raise ConfigurationError(
