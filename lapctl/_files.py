@@ -3,14 +3,18 @@
 Records, plots, models, checkpoints and meshes go to a temporary file in the
 target's folder, are synced and renamed over the target, so a crash leaves
 the previous file or the new one, never half of one; the renamed file gets the
-mode a plain ``open`` would have given it. (The training log and the run
-journal grow a line at a time instead.)
+mode a plain ``open`` would have given it. Folders written as a whole (a
+ROS 2 bag: its storage file and ``metadata.yaml``) are built in a hidden
+temporary folder beside the target and renamed into place the same way
+(:func:`atomic_directory`). (The training log and the run journal grow a
+line at a time instead.)
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -21,6 +25,7 @@ __all__ = [
     "atomic_path",
     "atomic_write_file",
     "atomic_write_text",
+    "atomic_directory",
 ]
 
 
@@ -101,3 +106,69 @@ def atomic_write_file(
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` whole or not at all (:func:`atomic_write_file`)."""
     return atomic_write_file(path, lambda fh: fh.write(text.encode("utf-8")))
+
+
+def _fsync_tree(root: Path) -> None:
+    """Sync every file under ``root`` and the folders that hold them."""
+    for folder, _, files in os.walk(root):
+        for name in files:
+            fd = os.open(os.path.join(folder, name), os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        with contextlib.suppress(OSError):  # some file systems cannot sync a folder
+            fd = os.open(folder, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+
+
+@contextlib.contextmanager
+def atomic_directory(path: str | os.PathLike[str], *, overwrite: bool = False) -> Iterator[Path]:
+    """Yield a path (not yet created) to build the folder ``path`` at; it becomes ``path`` at the end.
+
+    The yielded path lies in a hidden temporary folder beside ``path``, for
+    writers that create their folder themselves (and refuse an existing
+    one). Without an exception the tree is synced and renamed to ``path``
+    (an existing ``path`` is replaced when ``overwrite``, after the new one
+    is complete); on any exception, or when the block creates nothing,
+    everything temporary is removed and ``path`` is untouched. The parent
+    folder must exist.
+
+    Raises:
+        FileExistsError: When ``path`` exists and ``overwrite`` is false
+            (before the block runs).
+        FileNotFoundError: When the block did not create the folder.
+
+    >>> import tempfile, pathlib
+    >>> d = pathlib.Path(tempfile.mkdtemp())
+    >>> with atomic_directory(d / "bag") as tmp:
+    ...     tmp.mkdir()
+    ...     _ = (tmp / "a.txt").write_text("hi")
+    >>> sorted(p.name for p in d.iterdir()), (d / "bag" / "a.txt").read_text()
+    (['bag'], 'hi')
+    """
+    target = Path(path)
+    if os.path.lexists(target) and not overwrite:
+        raise FileExistsError(f"{target} exists already")
+    holder = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp"))
+    try:
+        tmp = holder / target.name
+        yield tmp
+        if not tmp.is_dir():
+            raise FileNotFoundError(f"the writer of {target} created no folder")
+        _fsync_tree(tmp)
+        old = holder / ".replaced"
+        if not os.path.lexists(target):
+            os.replace(tmp, target)
+        else:
+            os.replace(target, old)  # a folder cannot be renamed over a non-empty one
+            try:
+                os.replace(tmp, target)
+            except BaseException:
+                os.replace(old, target)
+                raise
+    finally:
+        shutil.rmtree(holder, ignore_errors=True)

@@ -22,6 +22,10 @@ __all__ = [
     "ActionError",
     "SolverError",
     "MissingDependencyError",
+    "BagError",
+    "BagTopicError",
+    "BagMessageTypeError",
+    "ImageEncodingError",
     "LapctlWarning",
 ]
 
@@ -77,6 +81,22 @@ class MissingDependencyError(LapctlError, ImportError):
         )
         self.package = package
         self.extra = extra
+
+
+class BagError(LapctlError):
+    """A ROS 2 bag or MCAP file is missing, corrupt, or cannot be written."""
+
+
+class BagTopicError(BagError, ConfigurationError):
+    """A bag has no topic of the name (or no image topic) that was asked for."""
+
+
+class BagMessageTypeError(BagError, ConfigurationError):
+    """A bag topic carries another message type than the one asked for."""
+
+
+class ImageEncodingError(BagError):
+    """An image message is in an encoding (or compressed format) lapctl cannot decode."""
 
 
 class LapctlWarning(UserWarning):

@@ -142,6 +142,11 @@ class DQNTrackPolicy:
         """Reset the inner policy."""
         self.dqn.reset(seed=seed)
 
+    @property
+    def last_decision(self) -> Any:
+        """The DQN's decision on the frame it last saw (both heads), for a recorder."""
+        return self.dqn.last_decision
+
     def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> int:
         """Hold, or the greedy Q action."""
         d = self.dqn.decide(observation)

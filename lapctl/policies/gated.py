@@ -17,6 +17,7 @@ from lapctl.errors import ConfigurationError
 from lapctl.policies.base import EstimatePolicy, Policy
 from lapctl.policies.ibvs.feature_source import FeatureSource, feature_source_or_tracker
 from lapctl.task import HOLD_ACTION
+from lapctl.vision.estimate import InstrumentEstimate
 
 __all__ = ["GatedController"]
 
@@ -32,6 +33,11 @@ class GatedController:
         hold_action: Action returned while holding: :data:`lapctl.task.HOLD_ACTION`
             (6) for the discrete tracking space, or ``"zeros"`` for the
             continuous space.
+
+    Attributes:
+        last_estimate: The estimate of the frame :meth:`act` last saw
+            (``None`` before the first); a recorder reads it.
+        last_decision: The decision taken on it.
 
     Example:
         >>> import numpy as np
@@ -62,12 +68,15 @@ class GatedController:
         self.feature_source: FeatureSource = feature_source_or_tracker(feature_source)
         self.hold_action = hold_action
         self.last_decision: MoveDecision | None = None
+        self.last_estimate: InstrumentEstimate | None = None
 
     def reset(self, seed: int | None = None) -> None:
         """Reset the tracker, the hysteresis state and the inner policy."""
         self.feature_source.reset()
         self.decider.reset()
         self.policy.reset(seed=seed)
+        self.last_estimate = None
+        self.last_decision = None
 
     def _hold(self) -> Any:
         if self.hold_action == "zeros":
@@ -78,6 +87,7 @@ class GatedController:
         """Hold, or the inner policy's action, as the decision module says."""
         estimate = self.feature_source.read(observation, info)
         decision = self.decider.update(estimate)
+        self.last_estimate = estimate
         self.last_decision = decision
         if not decision.move:
             return self._hold()

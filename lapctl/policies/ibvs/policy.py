@@ -108,6 +108,8 @@ class _IBVSBase:
             else as_finite_vector(target_features, 3, "target_features")
         )
         self.last_solution: IBVSSolution | None = None
+        #: The estimate the last action was computed on (``None`` before the first); a recorder reads it.
+        self.last_estimate: InstrumentEstimate | None = None
 
     def _build_controller(self, options: dict[str, Any]) -> IBVSController:
         check_keywords(IBVSController, options, "IBVS controller")
@@ -117,6 +119,7 @@ class _IBVSBase:
         """Start an episode: forget the tracker and the last solution (nothing is random)."""
         self.feature_source.reset()
         self.last_solution = None
+        self.last_estimate = None
 
     def _target(self, info: Mapping[str, Any]) -> Any:
         if self.target_features is not None:
@@ -136,6 +139,7 @@ class _IBVSBase:
             raise ConfigurationError(
                 f"estimate must be an InstrumentEstimate, got {type(estimate).__name__}"
             )
+        self.last_estimate = reading
         if not reading.found:
             self.last_solution = None
             return inf, None
