@@ -120,7 +120,7 @@ _ESTIMATE = "lapctl_msgs/msg/Estimate"
 _DECISION = "lapctl_msgs/msg/Decision"
 _ACTION = "lapctl_msgs/msg/Action"
 _GROUND_TRUTH = "lapctl_msgs/msg/GroundTruth"
-_BAG_VERSION = 8
+_BAG_VERSION: Literal[8] = 8
 
 #: ``.msg`` definitions of lapctl's own topics, registered with rosbags' type store.
 LAPCTL_MESSAGE_DEFINITIONS: dict[str, str] = {
