@@ -7,21 +7,21 @@ installation and serialises every message (CDR) from its type store; the MCAP
 file embeds each topic's message definition, so Foxglove, ``ros2 bag`` and
 ``mcap-ros2-support`` decode every topic, lapctl's own included.
 
-=================================  =================================  =================================
-topic                              type                               what
-=================================  =================================  =================================
-``/camera/image_raw``              ``sensor_msgs/msg/Image``          the frame, ``rgb8``
-``/camera/image_raw/compressed``   ``sensor_msgs/msg/CompressedImage``  the frame as PNG (``image_format="png"``)
-``/camera/camera_info``            ``sensor_msgs/msg/CameraInfo``     K, P of the pinhole camera; ``plumb_bob``
-``/joint_states``                  ``sensor_msgs/msg/JointState``     the arm's joints (set-up joints included)
-``/camera/pose``                   ``geometry_msgs/msg/PoseStamped``  ``world_T_camera`` (frame ``world``)
-``/lapctl/instrument_pose``        ``geometry_msgs/msg/PoseStamped``  ground-truth instrument pose
-``/lapctl/estimate``               ``lapctl_msgs/msg/Estimate``       the policy's estimate
-``/lapctl/decision``               ``lapctl_msgs/msg/Decision``       the policy's move decision
-``/lapctl/action``                 ``lapctl_msgs/msg/Action``         the action taken
-``/lapctl/ground_truth``           ``lapctl_msgs/msg/GroundTruth``    the simulator's features and boxes
-``/lapctl/joint_targets``          ``sensor_msgs/msg/JointState``     commanded active joints (runtime)
-=================================  =================================  =================================
+=================================  ====================================  =================================
+topic                              type                                  what
+=================================  ====================================  =================================
+``/camera/image_raw``              ``sensor_msgs/msg/Image``             the frame, ``rgb8``
+``/camera/image_raw/compressed``   ``sensor_msgs/msg/CompressedImage``     the frame as PNG (``image_format="png"``)
+``/camera/camera_info``            ``sensor_msgs/msg/CameraInfo``        K, P of the pinhole camera; ``plumb_bob``
+``/joint_states``                  ``sensor_msgs/msg/JointState``        the arm's joints (set-up joints included)
+``/camera/pose``                   ``geometry_msgs/msg/PoseStamped``     ``world_T_camera`` (frame ``world``)
+``/lapctl/instrument_pose``        ``geometry_msgs/msg/PoseStamped``     ground-truth instrument pose
+``/lapctl/estimate``               ``lapctl_msgs/msg/Estimate``          the policy's estimate
+``/lapctl/decision``               ``lapctl_msgs/msg/Decision``          the policy's move decision
+``/lapctl/action``                 ``lapctl_msgs/msg/Action``            the action taken
+``/lapctl/ground_truth``           ``lapctl_msgs/msg/GroundTruth``       the simulator's features and boxes
+``/lapctl/joint_targets``          ``sensor_msgs/msg/JointState``        commanded active joints (runtime)
+=================================  ====================================  =================================
 
 The lapctl types are defined by :data:`LAPCTL_MESSAGE_DEFINITIONS` (``.msg``
 text). Each message's ``header.stamp`` and its bag time are the step's stamp on

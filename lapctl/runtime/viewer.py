@@ -8,24 +8,24 @@ recorded bag with :func:`bag_to_rerun`. It writes a file with
 ``rerun episode.rrd``. The file is written under a temporary name and renamed
 when it is closed (:func:`lapctl._files.atomic_path`).
 
-==================================  ==========================================================
-entity                              what
-==================================  ==========================================================
-``world/arm``                       the arm's URDF (Rerun's URDF loader), posed at every step
-                                    by its joint transforms (``world/arm/joint_transforms``)
-``world/camera``                    the camera pose (``Transform3D``) and the scope's view
-                                    frustum (``Pinhole``, OpenCV axes: right, down, forward)
-``world/camera/image``              the frame
-``world/camera/image/ellipse``      the tracked ellipse, labelled with the decision
-                                    (green: hold, orange: move, no ellipse: lost)
-``world/trocar``                    the trocar point (the RCM)
-``world/instrument``                the ground-truth instrument origin
-``decision``                        the decision as a text log (reason, violated bounds)
-``features/estimate/{x,y,size}``    the estimate's features (time series)
+====================================  ==========================================================
+entity                                what
+====================================  ==========================================================
+``world/arm``                         the arm's URDF (Rerun's URDF loader), posed at every step
+                                      by its joint transforms (``world/arm/joint_transforms``)
+``world/camera``                      the camera pose (``Transform3D``) and the scope's view
+                                      frustum (``Pinhole``, OpenCV axes: right, down, forward)
+``world/camera/image``                the frame
+``world/camera/image/ellipse``        the tracked ellipse, labelled with the decision
+                                      (green: hold, orange: move, no ellipse: lost)
+``world/trocar``                      the trocar point (the RCM)
+``world/instrument``                  the ground-truth instrument origin
+``decision``                          the decision as a text log (reason, violated bounds)
+``features/estimate/{x,y,size}``      the estimate's features (time series)
 ``features/ground_truth/{x,y,size}``  the simulator's features
-``joints/{name}``                   the active joint positions (rad, m)
-``rcm_error_m``                     the distance of the scope axis from the trocar (m)
-==================================  ==========================================================
+``joints/{name}``                     the active joint positions (rad, m)
+``rcm_error_m``                       the distance of the scope axis from the trocar (m)
+====================================  ==========================================================
 
 Two timelines: ``step`` (the control step) and ``control_time`` (its stamp on
 the control clock, :class:`~lapctl.runtime.recording.ControlClock`).
