@@ -4,8 +4,9 @@ A bag that lapctl writes is a rosbag2 folder (``metadata.yaml`` and one
 ``.mcap`` file, format version 8) made with the `rosbags
 <https://ternaris.gitlab.io/rosbags/>`_ library, which needs no ROS
 installation and serialises every message (CDR) from its type store; the MCAP
-file embeds each topic's message definition, so Foxglove, ``ros2 bag`` and
-``mcap-ros2-support`` decode every topic, lapctl's own included.
+file embeds each topic's message definition, so a reader of ROS 2 MCAP files
+decodes every topic, lapctl's own included, without lapctl (the tests check
+this with ``mcap-ros2-support``).
 
 =================================  ====================================  =================================
 topic                              type                                  what

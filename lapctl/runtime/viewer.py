@@ -12,7 +12,8 @@ when it is closed (:func:`lapctl._files.atomic_path`).
 entity                                what
 ====================================  ==========================================================
 ``world/arm``                         the arm's URDF (Rerun's URDF loader), posed at every step
-                                      by its joint transforms (``world/arm/joint_transforms``)
+                                      by its joint transforms (``world/arm/joint_transforms``;
+                                      the locked set-up joints: ``world/arm/setup_transforms``)
 ``world/camera``                      the camera pose (``Transform3D``) and the scope's view
                                       frustum (``Pinhole``, OpenCV axes: right, down, forward)
 ``world/camera/image``                the frame
@@ -223,9 +224,15 @@ class RerunWriter:
             rr.Transform3D(parent_frame="tf#/world", child_frame=tree.root_link().name),
             static=True,
         )
-        self._joints = [j for j in tree.joints() if j.joint_type != "fixed"]
-        self._fixed = {str(k): float(v) for k, v in self.arm.setup_joint_values.items()}
         self._active = tuple(str(n) for n in self.arm.active_joint_names)
+        moving = [j for j in tree.joints() if j.joint_type != "fixed"]
+        self._joints = [j for j in moving if j.name in self._active]
+        # the locked set-up joints hold their values for the whole recording
+        for name, value in self.arm.setup_joint_values.items():
+            joint = tree.get_joint_by_name(str(name))
+            if joint is not None:
+                transform = joint.compute_transform(float(value), clamp=False)
+                rec.log(f"world/arm/setup_transforms/{name}", transform, static=True)
         rec.log(
             "world/trocar",
             rr.Points3D([np.asarray(self.arm.rcm_point, dtype=float)], radii=0.003,
@@ -307,13 +314,12 @@ class RerunWriter:
             raise ConfigurationError(
                 f"q must have {len(self._active)} entries ({', '.join(self._active)}), got {len(q)}"
             )
-        values = {**self._fixed, **dict(zip(self._active, (float(v) for v in q), strict=True))}
+        values = dict(zip(self._active, (float(v) for v in q), strict=True))
         for name in self._active:
             rec.log(f"joints/{name}", rr.Scalars(values[name]))
         for joint in self._joints:
-            if joint.name in values:
-                transform = joint.compute_transform(values[joint.name], clamp=False)
-                rec.log("world/arm/joint_transforms", transform)
+            transform = joint.compute_transform(values[joint.name], clamp=False)
+            rec.log("world/arm/joint_transforms", transform)
 
 
 def bag_to_rerun(

@@ -403,3 +403,25 @@ def test_an_episode_interrupted_by_an_exception_leaves_no_bag(tmp_path: Path) ->
     with pytest.raises(Boom):
         record_episode(env, policy, 0, "track", tmp_path / "ep", rerun_path=tmp_path / "ep.rrd")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_dqn_move_head_is_recorded_as_a_decision(tmp_path: Path) -> None:
+    pytest.importorskip("torch")
+    from lapctl.evaluation.controllers import build_controller, dqn_image_size
+    from lapctl.runtime.bag import MoveHeadDecision
+    from lapctl.task import make_env
+
+    policy, mode = build_controller("dqn", "track", "A")
+    env = make_env(
+        "track", scenario="A", image_size=dqn_image_size(), action_mode=mode, max_steps=3
+    )
+    rec = record_episode(env, policy, 0, "track", tmp_path / "dqn")
+    with BagReader(rec.bag) as r:
+        decisions = [d for _, d in r.decisions()]
+        actions = [m.message.index for m in r.messages(bagmod.ACTION_TOPIC)]
+    assert len(decisions) == 3 and all(isinstance(d, MoveHeadDecision) for d in decisions)
+    assert all(0.0 <= d.move_probability <= 1.0 for d in decisions)
+    # the recorded action is the policy's (DQNTrackPolicy): the greedy action when the
+    # head says move (or the model has a hold action of its own), else hold
+    own_hold = policy.dqn.n_actions > 6  # type: ignore[attr-defined]
+    assert actions == [d.action if d.move or own_hold else 6 for d in decisions]
