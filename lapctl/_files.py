@@ -7,6 +7,9 @@ mode a plain ``open`` would have given it. (The training log and the run
 journal grow a line at a time instead.) A command that writes a folder holds
 :func:`lock_folder` on it for the whole run, so that a second run into the
 same folder is refused instead of mixing its files with the first's.
+Folders written as a whole (a ROS 2 bag: its storage file and
+``metadata.yaml``) are built in a hidden temporary folder beside the target
+and renamed into place the same way (:func:`atomic_directory`).
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+import shutil
 import tempfile
 import warnings
 from collections.abc import Callable, Iterator
@@ -29,6 +33,7 @@ __all__ = [
     "atomic_write_text",
     "lock_folder",
     "locked_folder",
+    "atomic_directory",
 ]
 
 
@@ -179,3 +184,69 @@ def locked_folder(folder: str | os.PathLike[str]) -> Iterator[Path]:
         yield Path(folder)
     finally:
         os.close(fd)
+
+
+def _fsync_tree(root: Path) -> None:
+    """Sync every file under ``root`` and the folders that hold them."""
+    for folder, _, files in os.walk(root):
+        for name in files:
+            fd = os.open(os.path.join(folder, name), os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        with contextlib.suppress(OSError):  # some file systems cannot sync a folder
+            fd = os.open(folder, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+
+
+@contextlib.contextmanager
+def atomic_directory(path: str | os.PathLike[str], *, overwrite: bool = False) -> Iterator[Path]:
+    """Yield a path (not yet created) to build the folder ``path`` at; it becomes ``path`` at the end.
+
+    The yielded path lies in a hidden temporary folder beside ``path``, for
+    writers that create their folder themselves (and refuse an existing
+    one). Without an exception the tree is synced and renamed to ``path``
+    (an existing ``path`` is replaced when ``overwrite``, after the new one
+    is complete); on any exception, or when the block creates nothing,
+    everything temporary is removed and ``path`` is untouched. The parent
+    folder must exist.
+
+    Raises:
+        FileExistsError: When ``path`` exists and ``overwrite`` is false
+            (before the block runs).
+        FileNotFoundError: When the block did not create the folder.
+
+    >>> import tempfile, pathlib
+    >>> d = pathlib.Path(tempfile.mkdtemp())
+    >>> with atomic_directory(d / "bag") as tmp:
+    ...     tmp.mkdir()
+    ...     _ = (tmp / "a.txt").write_text("hi")
+    >>> sorted(p.name for p in d.iterdir()), (d / "bag" / "a.txt").read_text()
+    (['bag'], 'hi')
+    """
+    target = Path(path)
+    if os.path.lexists(target) and not overwrite:
+        raise FileExistsError(f"{target} exists already")
+    holder = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp"))
+    try:
+        tmp = holder / target.name
+        yield tmp
+        if not tmp.is_dir():
+            raise FileNotFoundError(f"the writer of {target} created no folder")
+        _fsync_tree(tmp)
+        old = holder / ".replaced"
+        if not os.path.lexists(target):
+            os.replace(tmp, target)
+        else:
+            os.replace(target, old)  # a folder cannot be renamed over a non-empty one
+            try:
+                os.replace(tmp, target)
+            except BaseException:
+                os.replace(old, target)
+                raise
+    finally:
+        shutil.rmtree(holder, ignore_errors=True)

@@ -23,6 +23,10 @@ __all__ = [
     "SolverError",
     "MissingDependencyError",
     "OutputError",
+    "BagError",
+    "BagTopicError",
+    "BagMessageTypeError",
+    "ImageEncodingError",
     "LapctlWarning",
 ]
 
@@ -85,6 +89,22 @@ class OutputError(LapctlError):
 
     The message names the path and the cause, and what was kept to resume from.
     """
+
+
+class BagError(LapctlError):
+    """A ROS 2 bag or MCAP file is missing, corrupt, or cannot be written."""
+
+
+class BagTopicError(BagError, ConfigurationError):
+    """A bag has no topic of the name (or no image topic) that was asked for."""
+
+
+class BagMessageTypeError(BagError, ConfigurationError):
+    """A bag topic carries another message type than the one asked for."""
+
+
+class ImageEncodingError(BagError):
+    """An image message is in an encoding (or compressed format) lapctl cannot decode."""
 
 
 class LapctlWarning(UserWarning):
