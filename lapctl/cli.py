@@ -16,7 +16,7 @@ from lapctl import __version__
 
 __all__ = ["main", "COMMANDS"]
 
-COMMANDS: tuple[str, ...] = ("bench", "train", "eval", "track", "render", "export")
+COMMANDS: tuple[str, ...] = ("bench", "train", "eval", "track", "render", "export", "run")
 
 
 def _build_parser() -> argparse.ArgumentParser:

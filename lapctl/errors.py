@@ -22,6 +22,7 @@ __all__ = [
     "ActionError",
     "SolverError",
     "MissingDependencyError",
+    "DriverError",
     "LapctlWarning",
 ]
 
@@ -77,6 +78,10 @@ class MissingDependencyError(LapctlError, ImportError):
         )
         self.package = package
         self.extra = extra
+
+
+class DriverError(LapctlError):
+    """A robot arm's driver refused a command or failed (:mod:`lapctl.runtime.drivers`)."""
 
 
 class LapctlWarning(UserWarning):

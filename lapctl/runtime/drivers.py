@@ -1,0 +1,291 @@
+"""Arm drivers: what the control loop sends its joint targets to.
+
+A driver is any object with the four methods of :class:`Driver`; wrapping a
+real robot's API is one small class (the docs page "Running on a robot" shows
+one). Joint vectors are the arm's active joints in the order of
+:attr:`lapctl.kinematics.LaparoscopeArm.active_joint_names` (joint5, joint6,
+joint7, joint8), in rad, rad, rad and m.
+
+The loop calls, once per cycle, ``read()`` and then exactly one of
+``command(q)`` (a target the watchdog accepted) or ``hold()`` (no target this
+cycle, or the watchdog holds the arm). ``stop()`` is called once, when the
+watchdog stops the arm or the loop fails or is interrupted; the loop calls
+nothing after it. A driver signals failure by raising (any exception; a
+:class:`~lapctl.errors.DriverError` for a refusal it understands): the loop
+then stops the arm.
+
+=====================  ===========================================================
+driver                 what it moves
+=====================  ===========================================================
+:class:`SimDriver`     the simulated arm of a :class:`~lapctl.runtime.sources.SimSource`
+:class:`DryRunDriver`  nothing: a virtual arm that reaches every target at once
+                       (a dry run on real footage)
+:class:`RecordingDriver`  another driver, writing its readings and commands to a ROS 2
+                       bag (:class:`lapctl.runtime.bag.BagWriter`)
+=====================  ===========================================================
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from lapctl._validation import as_finite_vector
+from lapctl.errors import DriverError
+from lapctl.runtime.sources import SimSource, bag_module
+
+__all__ = ["Driver", "SimDriver", "DryRunDriver", "RecordingDriver", "check_recording_available"]
+
+# joints 5, 6 and 8: the components of the envs' continuous action
+_STEPPED = np.array([0, 1, 3])
+
+
+@runtime_checkable
+class Driver(Protocol):
+    """An arm the control loop commands (joint positions in, joint targets out).
+
+    Every method may block for a short time; a ``command()`` that takes longer
+    than the watchdog's ``command_timeout_s`` stops the arm.
+    """
+
+    def read(self) -> np.ndarray:
+        """The joint positions now (4,), rad for joints 5–7, m for joint 8."""
+        ...
+
+    def command(self, q_target: np.ndarray) -> None:
+        """Move towards ``q_target`` (4,), to be reached within one cycle of the loop."""
+        ...
+
+    def hold(self) -> None:
+        """Keep the current position (stop moving; a later ``command`` resumes)."""
+        ...
+
+    def stop(self) -> None:
+        """Stop now, for good (brakes on, motion disabled); no command follows."""
+        ...
+
+
+class SimDriver:
+    """The simulated arm: each command or hold steps the env of a :class:`SimSource`.
+
+    A target becomes the env's continuous action (the step of joints 5, 6 and
+    8 over their per-step limits, ±2°, ±2°, ±10 mm); the env clips it to the
+    joint limits and refuses motions into the tissue, as the benchmark's
+    episodes do. A hold steps the env with no motion, so the simulated
+    instrument keeps moving. After the episode's last frame nothing is
+    stepped (the source then reports the end).
+
+    Args:
+        source: The simulator source whose env this driver moves.
+
+    Raises:
+        DriverError: (from :meth:`command`) for a target that rolls joint 7,
+            steps further than the per-step limits, or comes after :meth:`stop`.
+    """
+
+    def __init__(self, source: SimSource) -> None:
+        if not isinstance(source, SimSource):
+            raise DriverError(f"SimDriver needs a SimSource, got {type(source).__name__}")
+        from lapctl.kinematics.actions import STEP_LIMITS
+
+        self.source = source
+        self._scale = np.asarray(STEP_LIMITS, dtype=float)[_STEPPED]
+        self.stopped = False
+
+    def _check(self) -> bool:
+        if self.stopped:
+            raise DriverError("the arm was stopped; it takes no command")
+        return not self.source.ended
+
+    def read(self) -> np.ndarray:
+        """The simulated joint encoders (the env's ``info["q"]``)."""
+        return np.array(self.source.info["q"], dtype=float)
+
+    def command(self, q_target: np.ndarray) -> None:
+        """Step the env towards ``q_target``."""
+        if not self._check():
+            return
+        target = as_finite_vector(q_target, 4, "q_target", DriverError)
+        delta = target - self.read()
+        if abs(delta[2]) > 1e-12:
+            raise DriverError("the simulated arm holds joint7 (roll); a target may not change it")
+        action = delta[_STEPPED] / self._scale
+        if np.any(np.abs(action) > 1.0 + 1e-9):
+            raise DriverError(
+                "the simulator moves joints 5, 6 and 8 by at most 2°, 2° and 10 mm per step; "
+                f"the target asks for {np.round(delta[_STEPPED], 5).tolist()}"
+            )
+        self.source.step(np.clip(action, -1.0, 1.0).astype(np.float32))
+
+    def hold(self) -> None:
+        """Step the env without moving the arm."""
+        if self._check():
+            self.source.step(np.zeros(3, dtype=np.float32))
+
+    def stop(self) -> None:
+        """Refuse every later command."""
+        self.stopped = True
+
+
+class DryRunDriver:
+    """A virtual arm that is at every accepted target at once (no robot moves).
+
+    For a dry run on recorded or live footage: the controller and the
+    watchdog run as on a robot, and the commands can be recorded, but nothing
+    moves, so the footage does not respond to them.
+
+    Args:
+        q0: Starting joint positions (4,); the arm's home when ``None``.
+        arm: The arm whose home is the default start (:class:`LaparoscopeArm`).
+
+    Example:
+        >>> d = DryRunDriver(q0=[0.0, 0.0, 0.0, 0.05])
+        >>> d.command(np.array([0.01, 0.0, 0.0, 0.05])); d.read().tolist()
+        [0.01, 0.0, 0.0, 0.05]
+    """
+
+    def __init__(self, q0: ArrayLike | None = None, arm: Any = None) -> None:
+        if q0 is None:
+            if arm is None:
+                from lapctl.kinematics import LaparoscopeArm
+
+                arm = LaparoscopeArm()
+            q0 = arm.home()
+        self._q = as_finite_vector(q0, 4, "q0", DriverError)
+        self.stopped = False
+        self.commands = 0
+        self.holds = 0
+
+    def read(self) -> np.ndarray:
+        """The virtual arm's joint positions (a copy)."""
+        return self._q.copy()
+
+    def command(self, q_target: np.ndarray) -> None:
+        """Be at ``q_target``."""
+        if self.stopped:
+            raise DriverError("the arm was stopped; it takes no command")
+        self._q = as_finite_vector(q_target, 4, "q_target", DriverError)
+        self.commands += 1
+
+    def hold(self) -> None:
+        """Stay."""
+        if self.stopped:
+            raise DriverError("the arm was stopped; it takes no command")
+        self.holds += 1
+
+    def stop(self) -> None:
+        """Refuse every later command."""
+        self.stopped = True
+
+
+def check_recording_available() -> None:
+    """Raise unless bags can be written (:mod:`lapctl.runtime.bag` and ``rosbags``).
+
+    Raises:
+        MissingDependencyError: Without ``rosbags`` (``pip install 'lapctl[ros]'``).
+    """
+    from lapctl.errors import MissingDependencyError
+
+    bag_module()
+    try:
+        import rosbags.rosbag2  # noqa: F401
+    except ImportError as exc:
+        raise MissingDependencyError(exc.name or "rosbags", "ros") from exc
+
+
+class RecordingDriver:
+    """Another driver, with each cycle's joint reading and command written to a ROS 2 bag.
+
+    ``/joint_states`` gets the inner driver's reading at every ``read()``;
+    ``/lapctl/joint_targets`` every commanded target, and at a hold the
+    position held (the last reading). Stamps are the loop's clock in
+    nanoseconds. Use it as a context manager: the bag folder appears at
+    ``path`` when the block ends (also after a stop), and not at all when the
+    block ends with an exception. Wrap a :class:`DryRunDriver` for a dry run
+    on real footage.
+
+    Args:
+        inner: The driver that moves (or pretends to move) the arm.
+        path: The bag folder to create (:class:`lapctl.runtime.bag.BagWriter`).
+        arm: The arm whose joint names the messages carry; the
+            :class:`LaparoscopeArm` when ``None``.
+        clock: The loop's clock.
+
+    Raises:
+        BagError: When ``path`` exists or its folder is missing.
+        MissingDependencyError: Without ``rosbags``.
+    """
+
+    def __init__(
+        self,
+        inner: Driver,
+        path: str | Path,
+        *,
+        arm: Any = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if not isinstance(inner, Driver):
+            raise DriverError(f"inner must be a Driver, got {type(inner).__name__}")
+        if arm is None:
+            from lapctl.kinematics import LaparoscopeArm
+
+            arm = LaparoscopeArm()
+        self.inner = inner
+        self._clock = clock
+        self._writer: Any = bag_module().BagWriter(path, arm=arm)
+        self._last: np.ndarray | None = None
+        self.path = Path(path)
+
+    def _ns(self) -> int:
+        return max(0, round(self._clock() * 1e9))
+
+    def read(self) -> np.ndarray:
+        """The inner reading, recorded on ``/joint_states`` when it is finite."""
+        q = np.asarray(self.inner.read(), dtype=float)
+        if q.shape == (4,) and np.all(np.isfinite(q)):
+            self._writer.write_joint_state(self._ns(), q)
+            self._last = q.copy()
+        return q
+
+    def command(self, q_target: np.ndarray) -> None:
+        """Command the inner driver, then record the target."""
+        self.inner.command(q_target)
+        self._writer.write_joint_targets(self._ns(), q_target)
+
+    def hold(self) -> None:
+        """Hold the inner driver, then record the held position as the target."""
+        self.inner.hold()
+        if self._last is not None:
+            self._writer.write_joint_targets(self._ns(), self._last)
+
+    def stop(self) -> None:
+        """Stop the inner driver (the bag is finished by :meth:`close`)."""
+        self.inner.stop()
+
+    def close(self) -> Path:
+        """Finish the bag; returns its folder."""
+        return Path(self._writer.close())
+
+    def abort(self) -> None:
+        """Drop the bag."""
+        self._writer.abort()
+
+    def __enter__(self) -> RecordingDriver:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()

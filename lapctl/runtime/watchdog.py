@@ -1,0 +1,388 @@
+"""The control loop's watchdog: when to hold the arm, and when to stop it for good.
+
+The watchdog holds no I/O; :class:`~lapctl.runtime.loop.ControlLoop` tells it
+what happened (frames, tracker results, deadlines) and asks it before every
+command. Its rules:
+
+**Hold** (the arm keeps its place; the loop carries on and resumes when the
+rule no longer applies):
+
+=================  ==============================================================
+rule               holds when
+=================  ==============================================================
+``stale-frame``    the newest frame is older than ``stale_s`` (a delayed or
+                   dropped frame, a camera that stopped delivering), or no frame
+                   has come yet
+``frozen-frame``   the image has not changed for ``frozen_s`` (a camera that
+                   repeats one frame; a real camera's noise changes every frame)
+``deadline``       ``miss_limit`` cycles in a row finished after their deadline
+``tracker-lost``   the instrument has not been found for ``lost_s`` (frames with
+                   no contrast, black or one flat colour, count as not found)
+=================  ==============================================================
+
+**Stop** (final: the driver's ``stop()`` is called and nothing is commanded
+after it):
+
+=================  ==============================================================
+rule               stops when
+=================  ==============================================================
+``joint-reading``  the driver's joint reading is not 4 finite numbers
+``joint-limit``    a joint target lies outside the arm's joint limits
+``velocity``       a joint would move faster than its cap to reach its target
+                   within one cycle
+``rcm``            the target's RCM error (distance of the scope axis from the
+                   trocar) exceeds ``rcm_error_m``
+``driver``         the driver raised, or a command took longer than
+                   ``command_timeout_s``
+``controller``     the controller raised a lapctl error or gave an invalid action
+``interrupted``    the operator interrupted the loop (Ctrl-C, SIGTERM)
+=================  ==============================================================
+
+The controllers of :mod:`lapctl.evaluation.controllers` step at most ±2°
+(joints 5, 6) and ±10 mm (joint 8) per 0.1 s, 0.35 rad/s and 0.1 m/s, which
+the default caps leave room for.
+
+Example:
+    >>> import numpy as np
+    >>> from lapctl.kinematics import LaparoscopeArm
+    >>> dog = Watchdog(LaparoscopeArm())
+    >>> dog.check_command([0.0, 0.0, 0.0, 0.25], [0.0, 0.0, 0.0, 0.05], 1 / 30).rule
+    <Rule.JOINT_LIMIT: 'joint-limit'>
+    >>> dog.check_reading([0.0, float("nan"), 0.0, 0.05]).reason
+    'the joint reading is not finite: [0.0, nan, 0.0, 0.05]'
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from lapctl._validation import finite, is_number, positive
+from lapctl.errors import ConfigurationError
+from lapctl.runtime.sources import Frame
+
+__all__ = [
+    "Rule",
+    "Verdict",
+    "ArmModel",
+    "Watchdog",
+    "DEFAULT_VELOCITY_CAPS",
+    "JOINT_UNITS",
+]
+
+#: Units of the active joints (joint5, joint6, joint7: revolute; joint8: insertion).
+JOINT_UNITS: tuple[str, ...] = ("rad", "rad", "rad", "m")
+#: Default velocity caps of joints 5–8 (rad/s, rad/s, rad/s, m/s): about 1.4 times the
+#: fastest step of the lapctl controllers (2° or 10 mm per 0.1 s).
+DEFAULT_VELOCITY_CAPS: tuple[float, ...] = (0.5, 0.5, 0.5, 0.15)
+_LIMIT_SLACK = 1e-9
+_BLANK_STRIDE = 4  # pixels between the samples of the blank-frame test
+
+
+class Rule(str, enum.Enum):
+    """Why the watchdog held or stopped the arm (the ``rule`` of a :class:`Verdict`)."""
+
+    STALE_FRAME = "stale-frame"
+    FROZEN_FRAME = "frozen-frame"
+    DEADLINE = "deadline"
+    TRACKER_LOST = "tracker-lost"
+    JOINT_READING = "joint-reading"
+    JOINT_LIMIT = "joint-limit"
+    VELOCITY = "velocity"
+    RCM = "rcm"
+    DRIVER = "driver"
+    CONTROLLER = "controller"
+    INTERRUPTED = "interrupted"
+
+
+#: The rules that hold the arm; every other rule stops it.
+HOLD_RULES = frozenset({Rule.STALE_FRAME, Rule.FROZEN_FRAME, Rule.DEADLINE, Rule.TRACKER_LOST})
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """A rule that applies, and why, in words.
+
+    Attributes:
+        rule: The rule.
+        reason: What was measured against which bound.
+    """
+
+    rule: Rule
+    reason: str
+
+    @property
+    def stops(self) -> bool:
+        """Whether this verdict stops the arm (otherwise it holds it)."""
+        return self.rule not in HOLD_RULES
+
+
+class ArmModel(Protocol):
+    """What the watchdog reads of the arm (:class:`lapctl.kinematics.LaparoscopeArm` has it)."""
+
+    @property
+    def lower(self) -> np.ndarray:
+        """Lower joint limits (4,)."""
+        ...
+
+    @property
+    def upper(self) -> np.ndarray:
+        """Upper joint limits (4,)."""
+        ...
+
+    @property
+    def active_joint_names(self) -> tuple[str, ...]:
+        """Names of the active joints, in the order of ``q``."""
+        ...
+
+    def rcm_error(self, q: ArrayLike) -> float:
+        """Distance (m) of the trocar point from the scope axis at ``q``."""
+        ...
+
+
+def _bound(value: Any, name: str, allow_none: bool = False) -> float | None:
+    if value is None and allow_none:
+        return None
+    return positive(value, name)
+
+
+class Watchdog:
+    """The safety rules of the control loop (see the module docstring).
+
+    Args:
+        arm: The arm's model (joint limits, RCM); :class:`LaparoscopeArm` by default.
+        stale_s: Oldest frame the loop acts on (s); default 0.1 s, three
+            cycles at 30 Hz.
+        frozen_s: Longest an image may stay unchanged (s), or ``None`` to
+            never hold for it; default 0.5 s. A simulator renders a still
+            scene seen by a still camera identically, so in simulation this
+            rule can hold a still arm.
+        lost_s: Longest the instrument may stay lost before the arm is held
+            (s); default 0.25 s. Until then the controller's own rule for a
+            lost instrument applies.
+        miss_limit: Missed deadlines in a row that hold the arm; default 3.
+        velocity_caps: Largest joint speeds (4,), rad/s for joints 5–7, m/s
+            for joint 8; default :data:`DEFAULT_VELOCITY_CAPS`.
+        rcm_error_m: Largest RCM error of a target (m); default 2 mm.
+        command_timeout_s: Longest a driver's ``command()`` may take (s);
+            default 0.1 s.
+        blank_contrast: A frame whose pixel values span at most this many
+            levels (sampled every 4th pixel) has no content; default 8.
+
+    Raises:
+        ConfigurationError: For a bound that is not a positive number.
+    """
+
+    def __init__(
+        self,
+        arm: ArmModel | None = None,
+        *,
+        stale_s: float = 0.1,
+        frozen_s: float | None = 0.5,
+        lost_s: float = 0.25,
+        miss_limit: int = 3,
+        velocity_caps: ArrayLike = DEFAULT_VELOCITY_CAPS,
+        rcm_error_m: float = 0.002,
+        command_timeout_s: float = 0.1,
+        blank_contrast: int = 8,
+    ) -> None:
+        if arm is None:
+            from lapctl.kinematics import LaparoscopeArm
+
+            arm = LaparoscopeArm()
+        self.arm = arm
+        self.stale_s = float(positive(stale_s, "stale_s"))
+        self.frozen_s = _bound(frozen_s, "frozen_s", allow_none=True)
+        self.lost_s = float(positive(lost_s, "lost_s"))
+        if not (is_number(miss_limit) and float(miss_limit).is_integer() and miss_limit >= 1):
+            raise ConfigurationError(f"miss_limit must be an integer >= 1, got {miss_limit!r}")
+        self.miss_limit = int(miss_limit)
+        try:
+            caps = np.array(velocity_caps, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ConfigurationError(
+                f"velocity_caps must be 4 numbers, got {velocity_caps!r}"
+            ) from exc
+        if caps.shape != (4,) or not np.all(np.isfinite(caps)) or np.any(caps <= 0):
+            raise ConfigurationError(
+                f"velocity_caps must be 4 finite numbers > 0, got {np.asarray(velocity_caps).tolist()}"
+            )
+        self.velocity_caps = caps
+        self.rcm_error_m = float(positive(rcm_error_m, "rcm_error_m"))
+        self.command_timeout_s = float(positive(command_timeout_s, "command_timeout_s"))
+        if not (is_number(blank_contrast) and 0 <= blank_contrast < 255):
+            raise ConfigurationError(f"blank_contrast must be in [0, 255), got {blank_contrast!r}")
+        self.blank_contrast = float(finite(blank_contrast, "blank_contrast"))
+        self._lower = np.asarray(arm.lower, dtype=float)
+        self._upper = np.asarray(arm.upper, dtype=float)
+        self._names = tuple(arm.active_joint_names)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every frame, estimate and deadline seen."""
+        self._last_stamp: float | None = None
+        self._last_image: np.ndarray | None = None
+        self._content_since: float | None = None
+        self._blank = False
+        self._seen_since: float | None = None  # last time the instrument was seen
+        self._lost_blank = False
+        self._misses = 0
+
+    # -- what happened ------------------------------------------------------------------------
+
+    def is_blank(self, image: np.ndarray) -> bool:
+        """Whether ``image`` has no content (black, white or one flat colour)."""
+        sample = image[::_BLANK_STRIDE, ::_BLANK_STRIDE]
+        return bool(int(sample.max()) - int(sample.min()) <= self.blank_contrast)
+
+    def observe_frame(self, frame: Frame) -> None:
+        """A new frame arrived (its age, whether its image changed, whether it is blank)."""
+        image = frame.image
+        prev = self._last_image
+        same = (
+            prev is not None
+            and prev.shape == image.shape
+            and np.array_equal(prev[::7, ::7], image[::7, ::7])  # cheap test first
+            and np.array_equal(prev, image)
+        )
+        if not same or self._content_since is None:
+            self._content_since = frame.stamp
+        self._last_image = image
+        self._last_stamp = frame.stamp
+        self._blank = self.is_blank(image)
+        if self._seen_since is None:
+            self._seen_since = frame.stamp  # the grace of lost_s starts with the first frame
+
+    def observe_estimate(self, found: bool | None, stamp: float) -> None:
+        """The controller's tracker found the instrument (``True``), or not; ``None``: no tracker.
+
+        A blank frame counts as not found whatever the tracker says.
+        """
+        seen = found is not False and not self._blank
+        if seen:
+            self._seen_since = stamp
+            self._lost_blank = False
+        elif self._blank:
+            self._lost_blank = True
+
+    def observe_deadline(self, missed: bool) -> None:
+        """A cycle ended, after its deadline (``missed``) or in time."""
+        self._misses = self._misses + 1 if missed else 0
+
+    @property
+    def consecutive_misses(self) -> int:
+        """Cycles in a row that missed their deadline."""
+        return self._misses
+
+    # -- holds --------------------------------------------------------------------------------
+
+    def hold_verdict(self, now: float) -> Verdict | None:
+        """The first hold rule that applies at ``now`` (in the table's order), or ``None``."""
+        if self._last_stamp is None:
+            return Verdict(Rule.STALE_FRAME, "no frame has arrived yet")
+        age = now - self._last_stamp
+        if age > self.stale_s:
+            return Verdict(
+                Rule.STALE_FRAME,
+                f"the newest frame is {age:.3f} s old (bound {self.stale_s:.3f} s)",
+            )
+        if self.frozen_s is not None and self._content_since is not None:
+            still = now - self._content_since
+            if still > self.frozen_s:
+                return Verdict(
+                    Rule.FROZEN_FRAME,
+                    f"the image has not changed for {still:.3f} s (bound {self.frozen_s:.3f} s)",
+                )
+        if self._misses >= self.miss_limit:
+            return Verdict(
+                Rule.DEADLINE,
+                f"{self._misses} cycles in a row missed their deadline (bound {self.miss_limit})",
+            )
+        if self._seen_since is not None:
+            lost = now - self._seen_since
+            if lost > self.lost_s:
+                why = " (blank frames)" if self._lost_blank else ""
+                return Verdict(
+                    Rule.TRACKER_LOST,
+                    f"the instrument has not been found for {lost:.3f} s{why} "
+                    f"(bound {self.lost_s:.3f} s)",
+                )
+        return None
+
+    # -- stops --------------------------------------------------------------------------------
+
+    def check_reading(self, q: Any) -> Verdict | None:
+        """A stop verdict when the joint reading ``q`` is not 4 finite numbers."""
+        try:
+            arr = np.asarray(q, dtype=float)
+        except (TypeError, ValueError):
+            return Verdict(Rule.JOINT_READING, f"the joint reading is not numeric: {q!r:.80}")
+        if arr.shape != (len(self._names),):
+            return Verdict(
+                Rule.JOINT_READING,
+                f"the joint reading has shape {arr.shape}, not ({len(self._names)},)",
+            )
+        if not np.all(np.isfinite(arr)):
+            return Verdict(Rule.JOINT_READING, f"the joint reading is not finite: {arr.tolist()}")
+        return None
+
+    def check_command(
+        self, target: ArrayLike, reading: ArrayLike, period_s: float
+    ) -> Verdict | None:
+        """A stop verdict when ``target`` breaks a joint limit, a velocity cap or the RCM bound.
+
+        Args:
+            target: The joint target (4,).
+            reading: The joint reading it starts from (4,).
+            period_s: Time the arm has to reach it (the loop's period).
+        """
+        t = np.asarray(target, dtype=float)
+        q = np.asarray(reading, dtype=float)
+        if t.shape != q.shape or not np.all(np.isfinite(t)):
+            return Verdict(
+                Rule.JOINT_LIMIT,
+                f"the joint target is not {q.shape[0]} finite numbers: {t.tolist()}",
+            )
+        for i in range(t.shape[0]):
+            name, unit = self._names[i], JOINT_UNITS[i]
+            if t[i] < self._lower[i] - _LIMIT_SLACK:
+                return Verdict(
+                    Rule.JOINT_LIMIT,
+                    f"{name} target {t[i]:.4f} {unit} is below its lower limit {self._lower[i]:.4f} {unit}",
+                )
+            if t[i] > self._upper[i] + _LIMIT_SLACK:
+                return Verdict(
+                    Rule.JOINT_LIMIT,
+                    f"{name} target {t[i]:.4f} {unit} is above its upper limit {self._upper[i]:.4f} {unit}",
+                )
+        speed = np.abs(t - q) / period_s
+        fast = np.flatnonzero(speed > self.velocity_caps)
+        if fast.size:
+            k = int(fast[0])
+            unit = JOINT_UNITS[k]
+            return Verdict(
+                Rule.VELOCITY,
+                f"{self._names[k]} would move at {speed[k]:.3f} {unit}/s "
+                f"(cap {self.velocity_caps[k]:.3f} {unit}/s)",
+            )
+        rcm = float(self.arm.rcm_error(t))
+        if not rcm <= self.rcm_error_m:
+            return Verdict(
+                Rule.RCM,
+                f"the target's RCM error is {1e3 * rcm:.2f} mm (bound {1e3 * self.rcm_error_m:.2f} mm)",
+            )
+        return None
+
+    def check_command_time(self, elapsed_s: float) -> Verdict | None:
+        """A stop verdict when a driver's ``command()`` took longer than ``command_timeout_s``."""
+        if elapsed_s > self.command_timeout_s:
+            return Verdict(
+                Rule.DRIVER,
+                f"the driver took {elapsed_s:.3f} s to take a command "
+                f"(bound {self.command_timeout_s:.3f} s)",
+            )
+        return None
