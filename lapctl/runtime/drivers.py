@@ -78,8 +78,8 @@ class SimDriver:
     8 over their per-step limits, ±2°, ±2°, ±10 mm); the env clips it to the
     joint limits and refuses motions into the tissue, as the benchmark's
     episodes do. A hold steps the env with no motion, so the simulated
-    instrument keeps moving. After the episode's last frame nothing is
-    stepped (the source then reports the end).
+    instrument keeps moving. After the episode's end nothing is stepped
+    (the source reports the end).
 
     Args:
         source: The simulator source whose env this driver moves.

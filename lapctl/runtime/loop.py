@@ -256,7 +256,7 @@ class LoopResult:
 
     Attributes:
         rate_hz: The loop's rate.
-        cycles: Cycles run.
+        cycles: Cycles run (a read that finds the end of the footage is not one).
         frames: New frames read.
         commands: Targets sent with ``driver.command``.
         holds: Cycles that sent ``driver.hold`` (held by the watchdog or without a new frame).
@@ -468,6 +468,7 @@ class _Run:
                 t_end = self.clock()
                 self.overhead_s.append(max(0.0, t_end - start - self._outside))
                 if ended:
+                    self.started -= 1  # the read that found the end is no cycle
                     end = "source ended"
                     break
                 missed = t_end > deadline

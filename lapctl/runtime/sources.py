@@ -56,7 +56,14 @@ def bag_module() -> Any:
     """:mod:`lapctl.runtime.bag` (imported on first use; it loads ``rosbags`` lazily itself)."""
     import importlib
 
-    return importlib.import_module("lapctl.runtime.bag")
+    try:
+        return importlib.import_module("lapctl.runtime.bag")
+    except ModuleNotFoundError as exc:
+        if exc.name != "lapctl.runtime.bag":
+            raise
+        raise ConfigurationError(
+            "this lapctl has no ROS 2 bag support (lapctl.runtime.bag)"
+        ) from exc
 
 
 def _check_size(size: Any) -> tuple[int, int] | None:
@@ -144,9 +151,10 @@ class SimSource:
     construction; each env step (a command or a hold of the driver) makes one
     new frame, which ``read()`` returns once (a second ``read()`` before the
     next step is :attr:`NoFrame.DROPPED`). When the episode ends (the
-    instrument left the view, or ``max_steps`` was reached) the last frame is
-    returned and then :attr:`NoFrame.ENDED`. The simulated world does not
-    move between steps, so a frame is stamped when it is read.
+    instrument left the view, or ``max_steps`` was reached) ``read()``
+    returns :attr:`NoFrame.ENDED` (the last observation is not acted on, as
+    in :func:`lapctl.evaluation.episode.run_episode`). The simulated world
+    does not move between steps, so a frame is stamped when it is read.
 
     Args:
         env: A lapctl env (``make_env(..., action_mode="continuous")``).
@@ -223,8 +231,10 @@ class SimSource:
 
     def read(self) -> Frame | NoFrame:
         """The frame of the last step (once), :attr:`NoFrame.DROPPED` or :attr:`NoFrame.ENDED`."""
+        if self._done or self._closed:
+            return NoFrame.ENDED
         if self._obs is None:
-            return NoFrame.ENDED if self._done or self._closed else NoFrame.DROPPED
+            return NoFrame.DROPPED
         frame = Frame(self._obs, self._clock(), self._index, truth=self._info)
         self._obs = None
         self._index += 1
