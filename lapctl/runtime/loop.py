@@ -57,6 +57,7 @@ __all__ = [
 ]
 
 _log = logging.getLogger(__name__)
+_log.addHandler(logging.NullHandler())  # events reach the log only where an application sets one up
 
 #: The loop's default rate (Hz).
 DEFAULT_RATE_HZ = 30.0

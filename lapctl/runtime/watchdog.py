@@ -80,7 +80,12 @@ JOINT_UNITS: tuple[str, ...] = ("rad", "rad", "rad", "m")
 #: fastest step of the lapctl controllers (2° or 10 mm per 0.1 s).
 DEFAULT_VELOCITY_CAPS: tuple[float, ...] = (0.5, 0.5, 0.5, 0.15)
 _LIMIT_SLACK = 1e-9
-_BLANK_STRIDE = 4  # pixels between the samples of the blank-frame test
+
+
+def _grid(image: np.ndarray, samples: int) -> np.ndarray:
+    """About ``samples`` x ``samples`` pixels of ``image``, evenly spaced."""
+    step = max(1, min(image.shape[0], image.shape[1]) // samples)
+    return image[::step, ::step]
 
 
 class Rule(str, enum.Enum):
@@ -170,8 +175,9 @@ class Watchdog:
         rcm_error_m: Largest RCM error of a target (m); default 2 mm.
         command_timeout_s: Longest a driver's ``command()`` may take (s);
             default 0.1 s.
-        blank_contrast: A frame whose pixel values span at most this many
-            levels (sampled every 4th pixel) has no content; default 8.
+        blank_contrast: A frame each of whose channels spans at most this
+            many levels (on a grid of about 32 x 32 pixels) has no content;
+            default 8.
 
     Raises:
         ConfigurationError: For a bound that is not a positive number.
@@ -235,9 +241,13 @@ class Watchdog:
     # -- what happened ------------------------------------------------------------------------
 
     def is_blank(self, image: np.ndarray) -> bool:
-        """Whether ``image`` has no content (black, white or one flat colour)."""
-        sample = image[::_BLANK_STRIDE, ::_BLANK_STRIDE]
-        return bool(int(sample.max()) - int(sample.min()) <= self.blank_contrast)
+        """Whether ``image`` has no content: black, white or one flat colour.
+
+        Each channel's values, on a grid of about 32 x 32 pixels, span at
+        most ``blank_contrast`` levels.
+        """
+        sample = np.ascontiguousarray(_grid(image, 32)).reshape(-1, image.shape[2])
+        return bool(np.all(np.ptp(sample, axis=0) <= self.blank_contrast))
 
     def observe_frame(self, frame: Frame) -> None:
         """A new frame arrived (its age, whether its image changed, whether it is blank)."""
@@ -246,7 +256,7 @@ class Watchdog:
         same = (
             prev is not None
             and prev.shape == image.shape
-            and np.array_equal(prev[::7, ::7], image[::7, ::7])  # cheap test first
+            and np.array_equal(_grid(prev, 16), _grid(image, 16))  # a cheap test first
             and np.array_equal(prev, image)
         )
         if not same or self._content_since is None:

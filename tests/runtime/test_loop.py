@@ -400,6 +400,19 @@ def test_the_end_of_the_footage_ends_the_loop():
     assert r.end == "source ended" and r.frames == 4 and r.commands == 4 and not r.stopped
 
 
+def test_importing_the_runtime_loads_neither_rosbags_nor_rerun():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, lapctl.runtime, lapctl.runtime.sources, lapctl.runtime.drivers; "
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('rosbags', 'rerun', 'mcap')))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
+
+
 def test_bad_arguments():
     clock = ManualClock()
     source, driver = FaultySource(clock), SpyDriver(clock)

@@ -114,13 +114,14 @@ def test_blank_frames_count_as_lost_even_without_a_tracker():
     assert v.rule is Rule.TRACKER_LOST and "(blank frames)" in v.reason
 
 
-@pytest.mark.parametrize("value", [0, 5, 250, 128])
-def test_flat_images_are_blank(value):
+@pytest.mark.parametrize("colour", [(0, 0, 0), (5, 5, 5), (250, 250, 250), (200, 30, 30)])
+def test_flat_images_are_blank(colour):
     dog = _dog()
-    assert dog.is_blank(np.full((64, 64, 3), value, np.uint8))
-    noisy = np.full((64, 64, 3), value, np.uint8)
-    noisy[::8, ::8] = 0 if value > 127 else 255  # a pattern on the sampled grid
-    assert not dog.is_blank(noisy)
+    flat = np.empty((480, 640, 3), np.uint8)
+    flat[:] = colour
+    assert dog.is_blank(flat)
+    flat[::2, ::2, 1] += 40  # a pattern in one channel
+    assert not dog.is_blank(flat)
 
 
 def test_a_stale_frame_is_reported_before_a_lost_instrument():
