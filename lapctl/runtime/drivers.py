@@ -14,15 +14,15 @@ nothing after it. A driver signals failure by raising (any exception; a
 :class:`~lapctl.errors.DriverError` for a refusal it understands): the loop
 then stops the arm.
 
-=====================  ===========================================================
-driver                 what it moves
-=====================  ===========================================================
-:class:`SimDriver`     the simulated arm of a :class:`~lapctl.runtime.sources.SimSource`
-:class:`DryRunDriver`  nothing: a virtual arm that reaches every target at once
-                       (a dry run on real footage)
-:class:`RecordingDriver`  another driver, writing its readings and commands to a ROS 2
-                       bag (:class:`lapctl.runtime.bag.BagWriter`)
-=====================  ===========================================================
+========================  ========================================================
+driver                    what it moves
+========================  ========================================================
+:class:`SimDriver`        the simulated arm of a :class:`~lapctl.runtime.sources.SimSource`
+:class:`DryRunDriver`     nothing: a virtual arm that reaches every target at once
+                          (a dry run on real footage)
+:class:`RecordingDriver`  another driver, writing its readings and commands to a
+                          ROS 2 bag (:class:`lapctl.runtime.bag.BagWriter`)
+========================  ========================================================
 """
 
 from __future__ import annotations

@@ -68,6 +68,7 @@ from lapctl.runtime.sources import Frame
 __all__ = [
     "Rule",
     "Verdict",
+    "HOLD_RULES",
     "ArmModel",
     "Watchdog",
     "DEFAULT_VELOCITY_CAPS",

@@ -465,3 +465,57 @@ def test_the_simulator_at_10_hz_plays_the_benchmarks_episode():
     assert r.end == "source ended" and r.commands == expected.steps == 25
     np.testing.assert_array_equal(info["q"], q_expected)
     assert info["success"] == expected.success
+
+
+def _docs_driver_class():
+    """The ``VendorArmDriver`` example of docs/concepts/runtime.rst, executed."""
+    import re
+    import textwrap
+    from pathlib import Path
+
+    page = (Path(__file__).resolve().parents[2] / "docs" / "concepts" / "runtime.rst").read_text()
+    blocks = re.findall(r"\.\. code-block:: python\n\n((?:   .*\n|\n)+)", page)
+    (code,) = [b for b in blocks if "class VendorArmDriver" in b]
+    namespace: dict = {}
+    exec(textwrap.dedent(code), namespace)
+    return namespace["VendorArmDriver"]
+
+
+class FakeVendorApi:
+    """A vendor's arm API as the docs' example assumes it (a test double)."""
+
+    def __init__(self, accept=lambda k: True):
+        self.q, self.accept, self.calls = list(HOME), accept, []
+
+    def get_joint_positions(self):
+        return list(self.q)
+
+    def move_joints(self, q, timeout):
+        self.calls.append("move")
+        if not self.accept(len(self.calls) - 1):
+            return False
+        self.q = list(q)
+        return True
+
+    def halt(self):
+        self.calls.append("halt")
+
+    def disable_motors(self):
+        self.calls.append("disable")
+
+
+def test_the_docs_driver_example_runs_and_stops():
+    from lapctl.runtime import Driver
+
+    VendorArmDriver = _docs_driver_class()
+    api = FakeVendorApi(accept=lambda k: k < 3)
+    driver = VendorArmDriver(api)
+    assert isinstance(driver, Driver)
+    clock = ManualClock()
+    loop, _, _ = _loop(driver=driver, clock=clock)
+    r = loop.run(max_cycles=10)
+    assert r.stop.rule is Rule.DRIVER and "DriverError: the arm did not take the target" in (
+        r.stop.reason
+    )
+    assert r.commands == 3 and api.calls == ["move"] * 4 + ["halt", "disable"]
+    assert api.q[0] > HOME[0]  # the accepted targets moved the arm
