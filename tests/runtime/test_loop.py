@@ -521,59 +521,65 @@ def test_the_docs_driver_example_runs_and_stops():
     assert api.q[0] > HOME[0]  # the accepted targets moved the arm
 
 
+def _random_run(rng, fast):
+    """80 cycles with seeded random faults in the source, the controller and the driver."""
+    clock = ManualClock()
+    kinds = np.array([None, "drop", "freeze", "black", ("delay", 0.3)], dtype=object)
+    source_faults = rng.choice(kinds, size=80, p=[0.7, 0.1, 0.08, 0.07, 0.05])
+    command_faults = rng.choice(
+        np.array([None, TimeoutError("late"), 0.2], dtype=object), size=80, p=[0.98, 0.01, 0.01]
+    )
+    nan_reads = rng.random(80) < 0.01
+    actions = rng.uniform(-1.0, 1.0, (80, 3)).astype(np.float32)
+    actions[rng.random(80) < 0.01, 0] = 1.5  # now and then an invalid action
+    q0 = rng.uniform(ARM.lower, ARM.upper)
+    q0[2] = 0.0
+
+    class Wild(ConstantPolicy):
+        def act(self, observation, info):
+            super().act(observation, info)
+            return actions[self.calls - 1]
+
+    def driver_fault(name, k):
+        if name == "read":
+            return "nan" if nan_reads[k % 80] else None
+        return command_faults[k % 80]
+
+    driver = SpyDriver(clock, q0=q0, fault=driver_fault)
+    loop, _, _ = _loop(
+        source=FaultySource(clock, lambda k: source_faults[k % 80]),
+        policy=Wild(found=lambda k: rng.random() < 0.9),
+        driver=driver,
+        clock=clock,
+        # faster than the caps allow, at times
+        step_scale=PERIOD / 0.1 * (1.6 if fast else 1.0),
+    )
+    return loop.run(max_cycles=80), driver, q0
+
+
 def test_random_faults_never_give_a_command_outside_the_limits():
-    """Seeded random faults in the source, the controller and the driver, 40 runs."""
+    """40 seeded runs: every command inside the limits and the caps, every stop final."""
     from lapctl.runtime.watchdog import HOLD_RULES
 
     rng = np.random.default_rng(25)
-    dog = Watchdog(ARM)
+    caps = Watchdog(ARM).velocity_caps
     stops = set()
     for run in range(40):
-        clock = ManualClock()
-        source_faults = rng.choice(
-            np.array([None, "drop", "freeze", "black", ("delay", 0.3)], dtype=object),
-            size=80,
-            p=[0.7, 0.1, 0.08, 0.07, 0.05],
-        )
-        driver_faults = rng.choice(
-            np.array([None, "nan", TimeoutError("late"), 0.2], dtype=object),
-            size=80,
-            p=[0.97, 0.01, 0.01, 0.01],
-        )
-        actions = rng.uniform(-1.0, 1.0, (80, 3)).astype(np.float32)
-        actions[rng.random(80) < 0.01, 0] = 1.5  # now and then an invalid action
-        q0 = rng.uniform(ARM.lower, ARM.upper)
-        q0[2] = 0.0
-
-        class Wild(ConstantPolicy):
-            def act(self, observation, info):
-                super().act(observation, info)
-                return actions[self.calls - 1]
-
-        driver = SpyDriver(
-            clock,
-            q0=q0,
-            fault=lambda name, k: driver_faults[k % 80] if name == "command" or
-            driver_faults[k % 80] == "nan" else None,
-        )  # fmt: skip
-        loop, _, _ = _loop(
-            source=FaultySource(clock, lambda k: source_faults[k % 80]),
-            policy=Wild(found=lambda k: rng.random() < 0.9),
-            driver=driver,
-            clock=clock,
-            # in every other run the steps are faster than the caps allow, at times
-            step_scale=PERIOD / 0.1 * (1.6 if run % 2 else 1.0),
-        )
-        r = loop.run(max_cycles=80)
-        q_prev = q0
+        r, driver, q_prev = _random_run(rng, fast=run % 2 == 1)
         for name, q in driver.log:
             if name == "command":
                 assert np.all(q >= ARM.lower) and np.all(q <= ARM.upper)
-                assert np.all(np.abs(q - q_prev) / PERIOD <= dog.velocity_caps + 1e-12)
+                assert np.all(np.abs(q - q_prev) / PERIOD <= caps + 1e-12)
                 q_prev = q
         assert all(e.rule in HOLD_RULES for e in r.events if e.kind == "hold")
         if r.stopped:
             assert r.stop.rule not in HOLD_RULES and driver.after_stop() == []
             stops.add(r.stop.rule)
-    # the runs reach most of the stop rules
-    assert {Rule.JOINT_LIMIT, Rule.VELOCITY, Rule.DRIVER, Rule.CONTROLLER} <= stops
+    # the runs reach the stop rules
+    assert {
+        Rule.JOINT_LIMIT,
+        Rule.VELOCITY,
+        Rule.DRIVER,
+        Rule.CONTROLLER,
+        Rule.JOINT_READING,
+    } <= stops
