@@ -27,6 +27,7 @@ __all__ = [
     "BagTopicError",
     "BagMessageTypeError",
     "ImageEncodingError",
+    "DriverError",
     "LapctlWarning",
 ]
 
@@ -105,6 +106,10 @@ class BagMessageTypeError(BagError, ConfigurationError):
 
 class ImageEncodingError(BagError):
     """An image message is in an encoding (or compressed format) lapctl cannot decode."""
+
+
+class DriverError(LapctlError):
+    """A robot arm's driver refused a command or failed (:mod:`lapctl.runtime.drivers`)."""
 
 
 class LapctlWarning(UserWarning):
