@@ -18,29 +18,15 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
-import shlex
-import sys
 import time
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+from _common import md_table, median_s, provenance, write_record
 
 import lapctl  # noqa: F401
-from lapctl._provenance import cpu_model
 from lapctl.kinematics import CollisionModel, LaparoscopeArm
-
-
-def _median_us(fn, n: int) -> float:
-    ts = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts) * 1e6)
 
 
 def _uncut_instrument_urdf(tmp: Path) -> Path:
@@ -98,18 +84,13 @@ def _render_start_states(n: int) -> list[tuple[str, str, str, float]]:
             uncut.close()
             env.close()
             what = f"render at start states, {scenario} 128px ({n} states)"
-            t_uncut = float(np.median(times["uncut"]) * 1e3)
-            t_cut = float(np.median(times["cut"]) * 1e3)
+            t_uncut, t_cut = (float(np.median(times[k]) * 1e3) for k in ("uncut", "cut"))
+            size = n * 128 * 128 * 3
             rows += [
                 ("render", f"{what}, shaft uncut (before)", "ms", t_uncut),
                 ("render", f"{what}, shaft cut (shipped)", "ms", t_cut),
                 ("render", f"{what}, speed-up", "x", t_uncut / t_cut),
-                (
-                    "render",
-                    f"{what}, channel values that differ (of {n * 128 * 128 * 3})",
-                    "",
-                    float(differing),
-                ),
+                ("render", f"{what}, channel values that differ (of {size})", "", float(differing)),
                 # in C the marker is hidden, so 0 there; in A it shows the instrument is drawn
                 ("render", f"{what}, marker pixels (mean)", "px", float(np.mean(marker_px))),
             ]
@@ -127,39 +108,15 @@ def main() -> None:
     cm = CollisionModel(arm)
     rng = np.random.default_rng(0)
     qs = rng.uniform(arm.lower, arm.upper, size=(args.steps, 4))
-    it = iter(np.tile(qs, (20, 1)))
-    rows.append(
-        (
-            "kinematics",
-            "camera_pose",
-            "µs",
-            _median_us(lambda: arm.camera_pose(next(it)), args.steps * 5),
-        )
-    )
-    rows.append(
-        (
-            "kinematics",
-            "camera_jacobian",
-            "µs",
-            _median_us(lambda: arm.camera_jacobian(next(it)), args.steps * 5),
-        )
-    )
-    rows.append(
-        (
-            "kinematics",
-            "rcm_error",
-            "µs",
-            _median_us(lambda: arm.rcm_error(next(it)), args.steps * 5),
-        )
-    )
-    rows.append(
-        (
-            "kinematics",
-            "coal scope_to_tissue",
-            "µs",
-            _median_us(lambda: cm.scope_to_tissue(next(it)), args.steps * 5),
-        )
-    )
+    it = iter(np.tile(qs, (20, 1)))  # the four calls below draw 5 x --steps states each
+    for name, fn in (
+        ("camera_pose", arm.camera_pose),
+        ("camera_jacobian", arm.camera_jacobian),
+        ("rcm_error", arm.rcm_error),
+        ("coal scope_to_tissue", cm.scope_to_tissue),
+    ):
+        us = 1e6 * median_s(lambda fn=fn: fn(next(it)), args.steps * 5)
+        rows.append(("kinematics", name, "µs", us))
     for env_id, size in (
         ("lapctl/LapRecover-v0", 128),
         ("lapctl/LapRecover-v0", 512),
@@ -181,7 +138,7 @@ def main() -> None:
                     reset_t.append(time.perf_counter() - t0)
             u = env.unwrapped
             T = u.arm.camera_pose(u._q)
-            render_ms = _median_us(lambda u=u, T=T: u._scene.render(T, u.render_camera), 50) / 1e3
+            render_ms = 1e3 * median_s(lambda u=u, T=T: u._scene.render(T, u.render_camera), 50)
             env.close()
             name = f"{env_id.split('/')[1]} {scenario} {size}px"
             rows.append(("env", f"{name} step", "ms", float(np.median(step_t) * 1e3)))
@@ -189,34 +146,18 @@ def main() -> None:
             if reset_t:
                 rows.append(("env", f"{name} reset", "ms", float(np.median(reset_t) * 1e3)))
     rows += _render_start_states(args.start_states)
-    command = " ".join(shlex.quote(a) for a in [".venv/bin/python", *sys.argv])
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    meta = {
-        "command": command,
-        "machine": platform.platform(),
-        "cpu_model": cpu_model(),
-        "cpu_count": os.cpu_count(),
-        "date": time.strftime("%Y-%m-%d"),
-    }
-    (out / "perf_sim.json").write_text(
-        json.dumps(
-            {
-                "meta": meta,
-                "rows": [{"group": g, "what": w, "unit": un, "median": v} for g, w, un, v in rows],
-            },
-            indent=1,
-        )
-        + "\n"
+    meta = {**provenance(), "date": time.strftime("%Y-%m-%d")}
+    m = meta["machine"]
+    page = (
+        f"# perf_sim\n\nCommand: `{meta['command']}`  \nMachine: {m['platform']}, "
+        f"{m['cpu_model']}, {m['cpu_count']} CPUs, {meta['date']}\n\n"
+    ) + md_table("group | what | median", (f"{g} | {w} | {v:.2f} {un}" for g, w, un, v in rows))
+    keys = ("group", "what", "unit", "median")
+    write_record(
+        Path(args.out) / "perf_sim",
+        {"meta": meta, "rows": [dict(zip(keys, r, strict=True)) for r in rows]},
+        page,
     )
-    md = [
-        f"# perf_sim\n\nCommand: `{command}`  \nMachine: {meta['machine']}, {meta['cpu_model']}, {meta['cpu_count']} CPUs, {meta['date']}\n",
-        "| group | what | median |",
-        "|---|---|---:|",
-    ]
-    md += [f"| {g} | {w} | {v:.2f} {un} |" for g, w, un, v in rows]
-    (out / "perf_sim.md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
 
 
 if __name__ == "__main__":
