@@ -13,19 +13,14 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
-import shlex
-import sys
 import time
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+from _common import md_table, provenance, write_record
 
 import lapctl  # noqa: F401
-from lapctl._provenance import cpu_model
 from lapctl.evaluation.cells import Cell, episode_seeds
 from lapctl.evaluation.controllers import build_controller
 from lapctl.evaluation.episode import run_episode
@@ -71,36 +66,29 @@ def main() -> None:
                 }
             )
             print(rows[-1], flush=True)
-    command = " ".join(shlex.quote(a) for a in [".venv/bin/python", *sys.argv])
     meta = {
-        "command": command,
-        "machine": platform.platform(),
-        "cpu_model": cpu_model(),
-        "cpu_count": os.cpu_count(),
+        **provenance(),
         "date": time.strftime("%Y-%m-%d"),
         "image_size": args.image_size,
         "steps": args.steps,
     }
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "ibvs_convergence.json").write_text(
-        json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n"
+    m = meta["machine"]
+    table = md_table(
+        "controller | scen. | n | in tol. at end | final centre err px (median / p90) "
+        "| size err % (median) | RCM max m | limit viol.",
+        (
+            f"{r['controller']} | {r['scenario']} | {r['episodes']} | {r['in_tolerance_at_end']} | "
+            f"{r['final_center_error_px_median']:.2f} / {r['final_center_error_px_p90']:.2f} | "
+            f"{r['final_size_error_rel_median_pct']:.2f} | {r['max_rcm_error_m']:.1e} | "
+            f"{r['limit_violations']}"
+            for r in rows
+        ),
     )
-    md = [
-        f"# IBVS convergence at {args.image_size} px\n",
-        f"Command: `{command}`  ",
-        f"Machine: {meta['machine']}, {meta['cpu_model']}, {meta['cpu_count']} CPUs, {meta['date']}\n",
-        "| controller | scen. | n | in tol. at end | final centre err px (median / p90) | size err % (median) | RCM max m | limit viol. |",
-        "|---|---|---:|---:|---:|---:|---:|---:|",
-    ]
-    md += [
-        f"| {r['controller']} | {r['scenario']} | {r['episodes']} | {r['in_tolerance_at_end']} | "
-        f"{r['final_center_error_px_median']:.2f} / {r['final_center_error_px_p90']:.2f} | "
-        f"{r['final_size_error_rel_median_pct']:.2f} | {r['max_rcm_error_m']:.1e} | {r['limit_violations']} |"
-        for r in rows
-    ]
-    (out / "ibvs_convergence.md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
+    page = (
+        f"# IBVS convergence at {args.image_size} px\n\nCommand: `{meta['command']}`  \n"
+        f"Machine: {m['platform']}, {m['cpu_model']}, {m['cpu_count']} CPUs, {meta['date']}\n\n"
+    )
+    write_record(Path(args.out) / "ibvs_convergence", {"meta": meta, "rows": rows}, page + table)
 
 
 if __name__ == "__main__":
