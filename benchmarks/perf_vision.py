@@ -19,7 +19,7 @@ Accuracy on synthetic frames (exact ground truth by area coverage): plain red
 ("A"), textured tissue ("B") and marker-less ("C", tip tracker against the
 jaw centre / against the marker point through ``InstrumentGeometry``).
 
-Accuracy in the simulator (when ``lapctl/LapRecover-v0`` is available):
+Accuracy in the simulator (``lapctl/LapRecover-v0``; ``--no-sim`` skips it):
 scenarios A, B (``MarkerTracker``) and C (``InstrumentTipTracker`` with
 ``InstrumentGeometry()``) at 128 and 512 px. Each episode: reset with a seed,
 learn the colour model from the reset frame (automatic detection), then
@@ -40,9 +40,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import platform
-import shlex
 import sys
 import time
 from pathlib import Path
@@ -50,9 +47,8 @@ from typing import Any
 
 import cv2
 import numpy as np
+from _common import md_table, provenance, write_record
 
-from lapctl._provenance import cpu_model
-from lapctl.evaluation.report import atomic_write_text
 from lapctl.vision import InstrumentGeometry, InstrumentTipTracker, MarkerTracker
 from lapctl.vision.synthetic import degrade, draw_ellipse, draw_instrument, tissue_background
 
@@ -83,15 +79,8 @@ def tip_sequence(n_px: int, frames: int, seed: int):
             bg, tuple(tip), direction, jaw_length_px=jaw, width_px=4 * s, marker=False
         )
         marker = tip + 1.2 * jaw * np.array([math.cos(direction), math.sin(direction)])
-        out.append(
-            (
-                degrade(f, rng, noise_std=6.0, blur_sigma=0.7 * s),
-                np.array(jaw_c),
-                jaw,
-                marker,
-                1.6 * 4 * s,
-            )
-        )
+        f = degrade(f, rng, noise_std=6.0, blur_sigma=0.7 * s)
+        out.append((f, np.array(jaw_c), jaw, marker, 1.6 * 4 * s))
     return out
 
 
@@ -178,34 +167,27 @@ def epsilon_comparison(n_px: int, frames: int, seed: int, rounds: int = 4) -> di
 
 
 def synthetic_accuracy(n_px: int, frames: int, seed: int) -> list[dict[str, Any]]:
-    rows = []
+    cases = []  # (case, tracker, [(frame, true centre, true size), ...])
     for name, textured in (("A-like (plain)", False), ("B-like (textured)", True)):
         seq = marker_sequence(n_px, frames, seed, textured)
-        tracker = MarkerTracker.from_reference(seq[0][0])
+        cases.append((name, MarkerTracker.from_reference(seq[0][0]), seq))
+    tips = tip_sequence(n_px, frames, seed)
+    s = n_px / 128
+    geometry = InstrumentGeometry(14 * s, 4 * s, 1.2 * 14 * s, 1.6 * 4 * s)
+    for name, geom, truth in (
+        ("C-like tip region", None, [(f, jaw_c, jaw) for f, jaw_c, jaw, _, _ in tips]),
+        ("C-like marker point", geometry, [(f, m, d) for f, _, _, m, d in tips]),
+    ):
+        cases.append((name, InstrumentTipTracker.from_reference(tips[0][0], geometry=geom), truth))
+    rows = []
+    for name, tracker, seq in cases:
         c_err, s_err, lost = [], [], 0
-        for frame, c, major in seq[1:]:
+        for frame, centre, size in seq[1:]:
             est = tracker.update(frame)
             if not est.found:
                 lost += 1
                 continue
-            c_err.append(float(np.hypot(*(est.center - c))))
-            s_err.append(100.0 * (est.major / major - 1.0))
-        rows.append(_acc_row(name, n_px, c_err, s_err, lost, len(seq) - 1))
-    seq = tip_sequence(n_px, frames, seed)
-    for name, geometry in (("C-like tip region", None), ("C-like marker point", True)):
-        geom = None
-        if geometry:
-            s = n_px / 128
-            geom = InstrumentGeometry(14 * s, 4 * s, 1.2 * 14 * s, 1.6 * 4 * s)
-        tracker = InstrumentTipTracker.from_reference(seq[0][0], geometry=geom)
-        c_err, s_err, lost = [], [], 0
-        for frame, jaw_c, jaw, marker, marker_d in seq[1:]:
-            est = tracker.update(frame)
-            if not est.found:
-                lost += 1
-                continue
-            target, size = (jaw_c, jaw) if geom is None else (marker, marker_d)
-            c_err.append(float(np.hypot(*(est.center - target))))
+            c_err.append(float(np.hypot(*(est.center - centre))))
             s_err.append(100.0 * (est.major / size - 1.0))
         rows.append(_acc_row(name, n_px, c_err, s_err, lost, len(seq) - 1))
     return rows
@@ -299,93 +281,47 @@ def main() -> int:
     p.add_argument("--no-sim", action="store_true")
     p.add_argument("--out", default="benchmarks/results/perf_vision")
     args = p.parse_args()
-    command = "python benchmarks/perf_vision.py " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-
     speed = [timing(n, args.frames, args.seed) for n in (512, 128)]
     epsilon = [epsilon_comparison(n, args.frames, args.seed) for n in (512, 128)]
     synth = [r for n in (128, 512) for r in synthetic_accuracy(n, min(args.frames, 120), args.seed)]
-    sim: list[dict[str, Any]] = []
-    sim_note = ""
-    if args.no_sim:
-        sim_note = "simulator figures skipped (--no-sim)"
-    else:
-        try:
-            import gymnasium
-
-            import lapctl  # noqa: F401
-
-            gymnasium.make("lapctl/LapRecover-v0").close()
-        except Exception as exc:  # noqa: BLE001
-            sim_note = (
-                f"simulator not available ({type(exc).__name__}: {exc}); synthetic figures only"
-            )
-        else:
-            sim = [
-                r for n in (128, 512) for r in sim_accuracy(n, args.episodes, args.steps, args.seed)
-            ]
+    sim = []
+    if not args.no_sim:
+        sim = [r for n in (128, 512) for r in sim_accuracy(n, args.episodes, args.steps, args.seed)]
     env = {
-        "python": platform.python_version(),
-        "machine": platform.machine(),
-        "processor": platform.platform(),
-        "cpu_model": cpu_model(),
-        "cpu_count": os.cpu_count(),
         "opencv": cv2.__version__,
         "opencv_threads": cv2.getNumThreads(),
         "numpy": np.__version__,
     }
     result = {
-        "command": command,
+        **provenance(**env),
         "speed": speed,
         "camshift_epsilon": epsilon,
         "synthetic": synth,
         "sim": sim,
-        "sim_note": sim_note,
-        "environment": env,
+        "sim_note": "simulator figures skipped (--no-sim)" if args.no_sim else "",
     }
-
-    for r in speed:
-        print(
-            f"{r['image_px']} px: core {r['core_ms_median']:.3f} ms (p90 {r['core_ms_p90']:.3f}), "
-            f"update {r['update_ms_median']:.3f} ms, global search {r['global_search_ms_median']:.3f} ms"
-        )
-    for r in epsilon:
-        print(
-            f"{r['image_px']} px: update {r['eps_1px']['update_ms_median']:.3f} ms with the 1 px "
-            f"threshold, {r['eps_0.5px']['update_ms_median']:.3f} ms with 0.5 px "
-            f"(ratio {r['time_ratio_1px_over_0.5px']:.2f})"
-        )
-    for r in synth + sim:
-        print(
-            f"{r['case']:>26s} {r['image_px']:>4d} px: centre {r['centre_err_px_median']:.3f} px "
-            f"(p90 {r['centre_err_px_p90']:.3f}), size {r['size_err_pct_median']:+.2f} %, lost {100 * r['lost_rate']:.1f} %"
-        )
-    if sim_note:
-        print(sim_note)
-
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out / "perf_vision.json", json.dumps(result, indent=2) + "\n")
+    f = _fmt
     lines = [
         "# Vision pipeline: speed and accuracy",
         "",
-        f"Command: `{command}`",
+        f"Command: `{result['command']}`",
         "",
         "## Speed (textured synthetic sequence, moving and resizing marker, noise and blur)",
         "",
-        "core = crop + RGB->HSV + back-projection + CAMShift + moments + ellipse (the tracked-frame path); "
-        "update = the whole `MarkerTracker.update`; global = a frame after `reset()` (full-frame search). "
-        "Target: core <= 0.3 ms median at 512x512.",
+        "core = crop + RGB->HSV + back-projection + CAMShift + moments + ellipse (the tracked-frame "
+        "path); update = the whole `MarkerTracker.update`; global = a frame after `reset()` "
+        "(full-frame search). Target: core <= 0.3 ms median at 512x512.",
         "",
-        "| image | frames timed | core median (ms) | core p90 (ms) | update median (ms) | update p90 (ms) | global search median (ms) |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for r in speed:
-        lines.append(
-            f"| {r['image_px']}x{r['image_px']} | {r['frames_timed']} | {_fmt(r['core_ms_median'])} | {_fmt(r['core_ms_p90'])} | "
-            f"{_fmt(r['update_ms_median'])} | {_fmt(r['update_ms_p90'])} | {_fmt(r['global_search_ms_median'])} |"
-        )
-    lines += [
-        "",
+        md_table(
+            "image | frames timed | core median (ms) | core p90 (ms) | update median (ms) "
+            "| update p90 (ms) | global search median (ms)",
+            (
+                f"{r['image_px']}x{r['image_px']} | {r['frames_timed']} | "
+                f"{f(r['core_ms_median'])} | {f(r['core_ms_p90'])} | {f(r['update_ms_median'])} | "
+                f"{f(r['update_ms_p90'])} | {f(r['global_search_ms_median'])}"
+                for r in speed
+            ),
+        ),
         "## CAMShift's convergence threshold: 1 px (the default) against the former 0.5 px",
         "",
         "OpenCV stops when the squared whole-pixel shift is below round(eps^2), so 0.5 px never "
@@ -393,60 +329,59 @@ def main() -> int:
         "sequence, `update` calls interleaved (order alternating), "
         f"{epsilon[0]['rounds']} passes; centre error on the first pass against the exact centre.",
         "",
-        "| image | frames | threshold | update median (ms) | update p90 (ms) | centre err median (px) | centre err p90 (px) | lost |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for r in epsilon:
-        for name, label in (("eps_1px", "1 px"), ("eps_0.5px", "0.5 px (former)")):
-            e = r[name]
-            lines.append(
-                f"| {r['image_px']}x{r['image_px']} | {r['frames']} | {label} | {_fmt(e['update_ms_median'])} | "
-                f"{_fmt(e['update_ms_p90'])} | {_fmt(e['centre_err_px_median'])} | {_fmt(e['centre_err_px_p90'])} | {e['lost']} |"
-            )
-    lines += [
-        "",
+        md_table(
+            "image | frames | threshold | update median (ms) | update p90 (ms) "
+            "| centre err median (px) | centre err p90 (px) | lost",
+            (
+                f"{r['image_px']}x{r['image_px']} | {r['frames']} | {label} | "
+                f"{f(e['update_ms_median'])} | {f(e['update_ms_p90'])} | "
+                f"{f(e['centre_err_px_median'])} | {f(e['centre_err_px_p90'])} | {e['lost']}"
+                for r in epsilon
+                for e, label in ((r["eps_1px"], "1 px"), (r["eps_0.5px"], "0.5 px (former)"))
+            ),
+        ),
         "Time ratio 1 px / 0.5 px (medians): "
         + ", ".join(f"{r['image_px']} px {r['time_ratio_1px_over_0.5px']:.2f}" for r in epsilon),
-    ]
-    head = "| case | image | frames | centre err median (px) | centre err p90 (px) | size err median (%) | abs size err median (%) | lost rate |"
-    lines += [
         "",
         "## Accuracy on synthetic frames (exact ground truth)",
         "",
-        "C-like tip region: against the jaw centre and length; C-like marker point: `InstrumentGeometry` of the synthetic instrument, against the marker point and diameter.",
+        "C-like tip region: against the jaw centre and length; C-like marker point: "
+        "`InstrumentGeometry` of the synthetic instrument, against the marker point and diameter.",
         "",
-        head,
-        "|---|---|---|---|---|---|---|---|",
     ]
-    for r in synth:
-        lines.append(
-            f"| {r['case']} | {r['image_px']} | {r['frames']} | {_fmt(r['centre_err_px_median'])} | {_fmt(r['centre_err_px_p90'])} | "
-            f"{_fmt(r['size_err_pct_median'])} | {_fmt(r['size_abs_err_pct_median'])} | {_fmt(r['lost_rate'])} |"
+    head = (
+        "case | image | frames | centre err median (px) | centre err p90 (px) "
+        "| size err median (%) | abs size err median (%) | lost rate"
+    )
+
+    def accuracy(r: dict[str, Any]) -> str:
+        return (
+            f"{r['case']} | {r['image_px']} | {r['frames']} | {f(r['centre_err_px_median'])} | "
+            f"{f(r['centre_err_px_p90'])} | {f(r['size_err_pct_median'])} | "
+            f"{f(r['size_abs_err_pct_median'])} | {f(r['lost_rate'])}"
         )
-    lines += [
-        "",
-        "## Accuracy in the simulator (`lapctl/LapRecover-v0`, against `info['features']`)",
-        "",
-    ]
+
+    lines.append(md_table(head, map(accuracy, synth)))
+    lines += ["## Accuracy in the simulator (`lapctl/LapRecover-v0`, against `info['features']`)"]
     if sim:
         lines += [
-            f"{args.episodes} episodes x up to {args.steps} random steps per scenario and size (seeds {args.seed}..{args.seed + args.episodes - 1}). "
-            "'visible' = frames whose ground truth is the visible marker's moments; 'all' = every frame "
-            "(including a marker partly outside the image or hidden, where the ground truth is the projected disc). "
-            "C: `InstrumentTipTracker` with `InstrumentGeometry()` (marker-equivalent point from the jaw).",
             "",
-            head + " reference detection failures |",
-            "|---|---|---|---|---|---|---|---|---|",
+            f"{args.episodes} episodes x up to {args.steps} random steps per scenario and size "
+            f"(seeds {args.seed}..{args.seed + args.episodes - 1}). 'visible' = frames whose "
+            "ground truth is the visible marker's moments; 'all' = every frame (including a marker "
+            "partly outside the image or hidden, where the ground truth is the projected disc). "
+            "C: `InstrumentTipTracker` with `InstrumentGeometry()` (marker-equivalent point from "
+            "the jaw).",
+            "",
+            md_table(
+                head + " | reference detection failures",
+                (f"{accuracy(r)} | {r['reference_failures']}" for r in sim),
+            ),
         ]
-        for r in sim:
-            lines.append(
-                f"| {r['case']} | {r['image_px']} | {r['frames']} | {_fmt(r['centre_err_px_median'])} | {_fmt(r['centre_err_px_p90'])} | "
-                f"{_fmt(r['size_err_pct_median'])} | {_fmt(r['size_abs_err_pct_median'])} | {_fmt(r['lost_rate'])} | {r['reference_failures']} |"
-            )
     else:
-        lines.append(sim_note)
-    lines += ["", f"Environment: {json.dumps(env)}", ""]
-    atomic_write_text(out / "perf_vision.md", "\n".join(lines))
+        lines += ["", result["sim_note"], ""]
+    lines += [f"Environment: {json.dumps(result['machine'])}", ""]
+    write_record(Path(args.out) / "perf_vision", result, "\n".join(lines))
     return 0
 
 
