@@ -26,13 +26,8 @@ avoidance then run too). Acting is always float32.
 
 What makes ours faster, with the same arithmetic: channels-last convolutions
 (SB3 feeds NCHW float tensors), uint8 frames stored once and normalised inside
-the network, max-pooling without argmax indices where no gradient is needed,
-and the target network's values of a stored frame kept until the next copy
-(:mod:`lapctl.policies.dqn.agent`). That last saving depends on how often a
-frame is drawn again between two copies: most draws while the buffer is young
-(a short run like this one); with a full 20 000-frame buffer uniform sampling
-predicts (not measured) about a quarter; the hit rate is reported, so a longer
-``--steps`` shows the later regime.
+the network and max-pooling without argmax indices where no gradient is needed
+(:mod:`lapctl.policies.dqn.network`).
 
 ``--algorithms improved`` runs ours at its best instead: the ``improved``
 preset's learning rules (Double DQN, 3-step returns, Adam at 5e-4, discount
@@ -54,15 +49,12 @@ Usage::
     .venv/bin/python benchmarks/perf_dqn.py --steps 2000 --threads 1 --seeds 0,1,2,3,4,5,6,7 \
         --algorithms improved --precision fp32,bf16
 
-Results go to ``benchmarks/results/perf_dqn.json`` and ``.md``.
+Results go to ``benchmarks/results/perf_dqn.json`` and ``.md`` (``--out`` is the path stem).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import platform
-import shlex
 import sys
 import tempfile
 import time
@@ -71,38 +63,37 @@ from pathlib import Path
 import gymnasium
 import numpy as np
 import torch
+from _common import RESULTS, choices, main_guard, md_table, provenance, time_acts, write_record
 from torch import nn
 
 import lapctl  # noqa: F401  (registers the envs)
-from lapctl._provenance import cpu_model
+from lapctl.kinematics import LaparoscopeArm
+from lapctl.policies.dqn.checkpoint import save_model
 from lapctl.policies.dqn.config import DQNConfig
-from lapctl.policies.dqn.network import TRUNK_CHANNELS
-from lapctl.policies.dqn.trainer import Trainer
+from lapctl.policies.dqn.multiseed import parse_seeds
+from lapctl.policies.dqn.network import TRUNK_CHANNELS, QMoveNetwork
+from lapctl.policies.dqn.policy import DQNController
+from lapctl.policies.dqn.trainer import Trainer, read_log
 
-RESULTS = Path(__file__).resolve().parent / "results"
 
+def _table1_extractor():
+    """The Table 1 trunk as an SB3 features extractor (SB3 imported only when it runs)."""
+    from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
-class Table1Extractor:
-    """Built lazily so that SB3 is imported only when the benchmark runs."""
+    class Extractor(BaseFeaturesExtractor):
+        def __init__(self, observation_space, features_dim: int = 1024) -> None:
+            super().__init__(observation_space, features_dim)
+            layers: list[nn.Module] = []
+            c = observation_space.shape[0]  # SB3 transposes images to channels-first
+            for out in TRUNK_CHANNELS:
+                layers += [nn.Conv2d(c, out, 3, padding=1), nn.MaxPool2d(2), nn.ReLU()]
+                c = out
+            self.cnn = nn.Sequential(*layers, nn.Flatten())
 
-    @staticmethod
-    def make():
-        from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+        def forward(self, obs):
+            return self.cnn(obs)
 
-        class Extractor(BaseFeaturesExtractor):
-            def __init__(self, observation_space, features_dim: int = 1024) -> None:
-                super().__init__(observation_space, features_dim)
-                layers: list[nn.Module] = []
-                c = observation_space.shape[0]  # SB3 transposes images to channels-first
-                for out in TRUNK_CHANNELS:
-                    layers += [nn.Conv2d(c, out, 3, padding=1), nn.MaxPool2d(2), nn.ReLU()]
-                    c = out
-                self.cnn = nn.Sequential(*layers, nn.Flatten())
-
-            def forward(self, obs):
-                return self.cnn(obs)
-
-        return Extractor
+    return Extractor
 
 
 def make_env(max_steps: int | None):
@@ -161,38 +152,26 @@ def improved_config(max_steps: int | None, precision: str = "fp32") -> DQNConfig
 ALGORITHMS = {"sb3": paper_config, "improved": improved_config}
 
 
-def run_ours(
-    steps: int,
-    seed: int,
-    max_steps: int | None,
-    precision: str = "fp32",
-    algorithm: str = "sb3",
-) -> dict:
+def run_ours(steps: int, seed: int, max_steps: int | None, precision: str, algorithm: str) -> dict:
     cfg = ALGORITHMS[algorithm](max_steps, precision)
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(
-            cfg,
-            Path(tmp) / "run",
-            seed=seed,
-            env_factory=lambda s: make_env(max_steps),
+            cfg, Path(tmp) / "run", seed=seed, env_factory=lambda s: make_env(max_steps)
         )
         t0 = time.perf_counter()
         result = trainer.train(max_total_steps=steps)
         wall = time.perf_counter() - t0
-        successes = sum(trainer.recent_successes)  # at most the last 100 episodes
-        log = (Path(tmp) / "run" / "log.csv").read_text().splitlines()[1:]
-        succ_all = sum(int(r.split(",")[5]) for r in log)
+        log = read_log(Path(tmp) / "run" / "log.csv")
         return {
             "precision": precision,
             "algorithm": algorithm,
             "steps": result.total_steps,
             "episodes": result.episodes,
-            "successes": succ_all,
+            "successes": sum(int(r["success"]) for r in log),
             "updates": result.updates,
             "wall_s": wall,
             "steps_per_s": result.total_steps / wall,
             "replay_nbytes": trainer.buffer.nbytes,
-            "recent_successes": successes,
         }
 
 
@@ -229,7 +208,7 @@ def run_sb3(steps: int, seed: int, max_steps: int | None) -> dict:
         exploration_initial_eps=0.1,
         exploration_final_eps=0.1,
         policy_kwargs={
-            "features_extractor_class": Table1Extractor.make(),
+            "features_extractor_class": _table1_extractor(),
             "features_extractor_kwargs": {"features_dim": 1024},
             "net_arch": [256],
             "optimizer_class": torch.optim.RMSprop,
@@ -246,13 +225,12 @@ def run_sb3(steps: int, seed: int, max_steps: int | None) -> dict:
     nbytes = rb.observations.nbytes + (
         rb.next_observations.nbytes if rb.next_observations is not None else 0
     )
-    n_updates = int(model._n_updates)
     env.close()
     return {
         "steps": steps,
         "episodes": count.episodes,
         "successes": count.successes,
-        "updates": n_updates,
+        "updates": int(model._n_updates),
         "wall_s": wall,
         "steps_per_s": steps / wall,
         "replay_nbytes": int(nbytes),
@@ -260,79 +238,25 @@ def run_sb3(steps: int, seed: int, max_steps: int | None) -> dict:
     }
 
 
-def _agent_key(algorithm: str, precision: str) -> str:
-    """``"fp32"`` / ``"bf16"`` for SB3's algorithm (as before), ``"improved-fp32"`` etc."""
-    return precision if algorithm == "sb3" else f"{algorithm}-{precision}"
-
-
-def _label(key: str) -> str:
-    """``lapctl (fp32)`` for SB3's algorithm, ``lapctl improved (fp32)`` for the improved rules."""
-    if "-" in key:
-        algorithm, precision = key.split("-", 1)
-        return f"lapctl {algorithm} ({precision})"
-    return f"lapctl ({key})"
-
-
-def _totals(runs: list[dict]) -> dict:
-    """Sums over an agent's runs, and its steps/s as total steps over total time."""
-    steps = sum(r["steps"] for r in runs)
-    wall = sum(r["wall_s"] for r in runs)
-    return {
-        "runs": len(runs),
-        "steps": steps,
-        "wall_s": wall,
-        "steps_per_s": steps / wall,
-        "episodes": sum(r["episodes"] for r in runs),
-        "successes": sum(r["successes"] for r in runs),
-    }
-
-
-def _median_run(runs: list[dict]) -> dict:
-    """The run with the median steps/s (the upper one for an even count)."""
-    return sorted(runs, key=lambda r: r["steps_per_s"])[len(runs) // 2]
-
-
 def inference(repeats: int) -> dict:
-    from lapctl.policies.dqn.checkpoint import save_model
-    from lapctl.policies.dqn.network import QMoveNetwork
-    from lapctl.policies.dqn.policy import DQNController
-
+    """``DQNController.act`` on one thread over 16 random frames, plain and with the rules."""
     torch.set_num_threads(1)
     torch.manual_seed(0)
     with tempfile.TemporaryDirectory() as tmp:
         path = save_model(Path(tmp) / "m.safetensors", QMoveNetwork())
         policy = DQNController(path, num_threads=1)
     frames = np.random.default_rng(0).integers(0, 256, (16, 128, 128, 3), dtype=np.uint8)
-    from lapctl.kinematics import LaparoscopeArm
-
     home = LaparoscopeArm().home()
-    out: dict = {"threads": 1, "repeats": repeats}
-    # plain: the network and the greedy choice; with_rules: what an env loop calls,
-    # info["q"] given, so that blocked-action masking and loop avoidance run too
-    for name, info in (("plain", {}), ("with_rules", {"q": home})):
-        for f in frames:
-            policy.act(f, info)
-        times = []
-        for i in range(repeats):
-            f = frames[i % len(frames)]
-            t = time.perf_counter()
-            policy.act(f, info)
-            times.append(time.perf_counter() - t)
-            policy.reset()
-        ms = np.array(times) * 1e3
-        stats = {
-            "median_ms": float(np.median(ms)),
-            "p90_ms": float(np.percentile(ms, 90)),
-            "mean_ms": float(ms.mean()),
-        }
-        if name == "plain":
-            out.update(stats)
-        else:
-            out["with_rules"] = stats
-    return out
+    # with_rules: info["q"] given, as an env loop does, so that blocked-action masking and loop
+    # avoidance run too
+    timed = time_acts({"act": policy}, [(f, home) for f in frames], repeats)["act"]
+    return {"threads": 1, "repeats": repeats, **timed}
 
 
-def main(argv: list[str] | None = None) -> int:
+SB3 = "SB3 (fp32)"
+
+
+def run(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=2000, help="env steps per agent")
     parser.add_argument("--threads", type=int, default=2, help="torch threads for training")
@@ -360,147 +284,95 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=1, help="alternating runs of each agent")
     parser.add_argument("--out", default=str(RESULTS / "perf_dqn"), help="path stem")
     args = parser.parse_args(argv)
-    command = "python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *(argv or sys.argv[1:])])
-
-    precisions = [p.strip() for p in args.precision.split(",") if p.strip()]
-    if not precisions or any(p not in ("fp32", "bf16") for p in precisions):
-        parser.error(f"--precision must list fp32 and/or bf16, got {args.precision!r}")
-    algorithms = [a.strip() for a in args.algorithms.split(",") if a.strip()]
-    if not algorithms or any(a not in ALGORITHMS for a in algorithms):
-        parser.error(f"--algorithms must list sb3 and/or improved, got {args.algorithms!r}")
-    # one agent of ours per (algorithm, precision); SB3's algorithm keeps the key "fp32"/"bf16"
-    agents = {_agent_key(a, p): (a, p) for a in algorithms for p in precisions}
-    try:
-        seeds = [int(x) for x in args.seeds.split(",")] if args.seeds else [args.seed]
-    except ValueError:
-        parser.error(f"--seeds must be comma-separated integers, got {args.seeds!r}")
-    if not seeds:
-        parser.error("--seeds lists no seed")
-    ours_runs: dict[str, list[dict]] = {k: [] for k in agents}
-    sb3_runs: list[dict] = []
+    precisions = choices(args.precision, "--precision", ("fp32", "bf16"))
+    algorithms = choices(args.algorithms, "--algorithms", tuple(ALGORITHMS))
+    seeds = parse_seeds(args.seeds) if args.seeds else [args.seed]
+    # one agent of ours per (algorithm, precision), then SB3's, each a function of the seed
+    agents = {
+        f"lapctl ({p})" if a == "sb3" else f"lapctl {a} ({p})": (
+            lambda seed, a=a, p=p: run_ours(args.steps, seed, args.max_steps, p, a)
+        )
+        for a in algorithms
+        for p in precisions
+    }
+    if not args.skip_sb3:
+        agents[SB3] = lambda seed: run_sb3(args.steps, seed, args.max_steps)
+    runs: dict[str, list[dict]] = {name: [] for name in agents}
     for rep in range(args.repeats):  # alternate, so that machine load hits all alike
         for seed in seeds:
-            for key, (alg, prec) in agents.items():
+            for name, agent in agents.items():
                 torch.set_num_threads(args.threads)
-                r = run_ours(args.steps, seed, args.max_steps, prec, alg)
-                r["seed"] = seed
-                ours_runs[key].append(r)
+                r = {**agent(seed), "seed": seed}
+                runs[name].append(r)
                 print(
-                    f"[{rep}] seed {seed} {_label(key)}: {r['steps_per_s']:.1f} steps/s "
-                    f"({r['steps']} steps, {r['updates']} updates, {r['episodes']} episodes, "
-                    f"{r['successes']} successes)",
-                    flush=True,
-                )
-            if not args.skip_sb3:
-                torch.set_num_threads(args.threads)
-                r = run_sb3(args.steps, seed, args.max_steps)
-                r["seed"] = seed
-                sb3_runs.append(r)
-                print(
-                    f"[{rep}] seed {seed} SB3 DQN:    {r['steps_per_s']:.1f} steps/s ({r['steps']} "
+                    f"[{rep}] seed {seed} {name}: {r['steps_per_s']:.1f} steps/s ({r['steps']} "
                     f"steps, {r['updates']} updates, {r['episodes']} episodes, "
                     f"{r['successes']} successes)",
                     flush=True,
                 )
-    ours_by = {k: _median_run(runs) for k, runs in ours_runs.items()}
-    ours = ours_by[next(iter(agents))]
-    sb3 = _median_run(sb3_runs) if sb3_runs else None
-    totals = {_label(k): _totals(runs) for k, runs in ours_runs.items()}
-    if sb3_runs:
-        totals["SB3 (fp32)"] = _totals(sb3_runs)
     # steps/s over all runs of an agent (all seeds, all repeats): total steps / total time
-    speedups = (
-        {k: totals[_label(k)]["steps_per_s"] / totals["SB3 (fp32)"]["steps_per_s"] for k in agents}
-        if sb3
-        else {}
-    )
-    for p, x in speedups.items():
-        print(
-            f"speed-up ({_label(p)}, all runs): {x:.2f}x; replay memory "
-            f"{ours_by[p]['replay_nbytes'] / 2**20:.0f} MiB vs {sb3['replay_nbytes'] / 2**20:.0f} MiB"
-        )
-    for name, t in totals.items():
-        print(
-            f"{name}: {t['successes']} successes in {t['episodes']} episodes over {len(seeds)} seed(s)"
-        )
+    totals = {}
+    for name, rs in runs.items():
+        t = {k: sum(r[k] for r in rs) for k in ("steps", "wall_s", "episodes", "successes")}
+        totals[name] = {"runs": len(rs), **t, "steps_per_s": t["steps"] / t["wall_s"]}
+    speedups = {
+        name: t["steps_per_s"] / totals[SB3]["steps_per_s"]
+        for name, t in totals.items()
+        if SB3 in totals and name != SB3
+    }
     inf = inference(args.inference_repeats)
-    print(
-        f"inference:  {inf['median_ms']:.3f} ms/frame median (p90 {inf['p90_ms']:.3f}), 1 thread; "
-        f"with the rules {inf['with_rules']['median_ms']:.3f} ms"
-    )
-
     record = {
-        "command": command,
-        "machine": {
-            "platform": platform.platform(),
-            "processor": platform.processor(),
-            "cpu_model": cpu_model(),
-            "torch": torch.__version__,
-            "cpu_threads": args.threads,
-        },
-        "ours": ours,
-        "ours_by_precision": ours_by,
-        "sb3": sb3,
-        "ours_runs": ours_runs,
-        "sb3_runs": sb3_runs,
+        **provenance(torch=torch.__version__, cpu_threads=args.threads),
         "seeds": seeds,
-        "totals": totals,
-        "speedup": speedups.get(next(iter(agents))),
         "algorithms": algorithms,
-        "speedup_by_precision": speedups,
+        "runs": runs,
+        "totals": totals,
+        "speedup": speedups,
         "inference": inf,
     }
-    stem = Path(args.out)
-    stem.parent.mkdir(parents=True, exist_ok=True)
-    stem.with_suffix(".json").write_text(json.dumps(record, indent=2) + "\n")
+    mib = 2**20
     lines = [
         "# DQN performance",
         "",
-        f"Command: `{command}`",
+        f"Command: `{record['command']}`",
         "",
         f"Machine: {record['machine']['platform']}, torch {torch.__version__}, "
         f"{args.threads} training thread(s).",
         "",
         "Every run (the agents alternate seed by seed, so machine load hits all alike):",
         "",
-        "| agent | seed | steps/s | steps | updates | episodes | successes | replay memory (MiB) |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|",
-    ]
-    rows = [(_label(k), r) for k, runs in ours_runs.items() for r in runs]
-    rows += [("SB3 (fp32)", r) for r in sb3_runs]
-    for name, r in rows:
-        lines.append(
-            f"| {name} | {r['seed']} | {r['steps_per_s']:.1f} | {r['steps']} | {r['updates']} | "
-            f"{r['episodes']} | {r['successes']} | {r['replay_nbytes'] / 2**20:.0f} |"
-        )
-    lines += [
-        "",
+        md_table(
+            "agent | seed | steps/s | steps | updates | episodes | successes | replay memory (MiB)",
+            (
+                f"{name} | {r['seed']} | {r['steps_per_s']:.1f} | {r['steps']} | {r['updates']} | "
+                f"{r['episodes']} | {r['successes']} | {r['replay_nbytes'] / mib:.0f}"
+                for name, rs in runs.items()
+                for r in rs
+            ),
+        ),
         f"Totals over {len(seeds)} seed(s) x {args.repeats} repeat(s):",
         "",
-        "| agent | steps/s (total steps / total time) | episodes | successes | success rate |",
-        "|---|---:|---:|---:|---:|",
-    ]
-    for name, t in totals.items():
-        rate = t["successes"] / t["episodes"] if t["episodes"] else 0.0
-        lines.append(
-            f"| {name} | {t['steps_per_s']:.1f} | {t['episodes']} | {t['successes']} | "
-            f"{100 * rate:.1f} % |"
-        )
-    if sb3:
-        lines.append("")
-        for p, x in speedups.items():
-            lines.append(f"Speed-up, {_label(p)} / SB3 (steps/s over all runs): {x:.2f}x  ")
-    lines += [
+        md_table(
+            "agent | steps/s (total steps / total time) | episodes | successes | success rate",
+            (
+                f"{name} | {t['steps_per_s']:.1f} | {t['episodes']} | {t['successes']} | "
+                f"{100 * t['successes'] / max(t['episodes'], 1):.1f} %"
+                for name, t in totals.items()
+            ),
+        ),
+        *(
+            f"Speed-up, {name} / SB3 (steps/s over all runs): {x:.2f}x  "
+            for name, x in speedups.items()
+        ),
         "",
         f"Inference (1 thread, `DQNController.act`, {inf['repeats']} frames): median "
-        f"{inf['median_ms']:.3f} ms, p90 {inf['p90_ms']:.3f} ms; with `info['q']` (blocked-"
-        f"action masking and loop avoidance): median {inf['with_rules']['median_ms']:.3f} ms, "
-        f"p90 {inf['with_rules']['p90_ms']:.3f} ms",
-        "",
+        f"{inf['plain']['median_ms']:.3f} ms, p90 {inf['plain']['p90_ms']:.3f} ms; with `info['q']` "
+        f"(blocked-action masking and loop avoidance): median "
+        f"{inf['with_rules']['median_ms']:.3f} ms, p90 {inf['with_rules']['p90_ms']:.3f} ms",
     ]
-    stem.with_suffix(".md").write_text("\n".join(lines))
+    write_record(args.out, record, "\n".join(lines))
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main_guard(run, None))

@@ -182,18 +182,19 @@ def test_dqn_experiments_table(tmp_path, tiny_runs):
     assert proc.returncode == 2 and "not a training run folder" in proc.stderr
 
 
-def _load_perf_dqn():
+def _load_perf_dqn(monkeypatch):
     import importlib.util
 
+    monkeypatch.syspath_prepend(str(BENCHMARKS))  # where it finds _common
     spec = importlib.util.spec_from_file_location("perf_dqn", BENCHMARKS / "perf_dqn.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
-def test_perf_dqn_improved_rules_keep_sb3s_schedule():
+def test_perf_dqn_improved_rules_keep_sb3s_schedule(monkeypatch):
     """The improved agent of perf_dqn differs from SB3's algorithm only in how it learns."""
-    perf = _load_perf_dqn()
+    perf = _load_perf_dqn(monkeypatch)
     sb3, improved = perf.paper_config(None), perf.improved_config(None)
     schedule = (
         "batch_size",
@@ -228,7 +229,7 @@ def test_perf_dqn_runs_both_algorithms_and_records_them(tmp_path):
     assert proc.returncode == 0, proc.stderr
     record = json.loads(out.with_suffix(".json").read_text())
     assert set(record["totals"]) == {"lapctl (fp32)", "lapctl improved (fp32)"}
-    assert [r["algorithm"] for r in record["ours_runs"]["improved-fp32"]] == ["improved"]
+    assert [r["algorithm"] for r in record["runs"]["lapctl improved (fp32)"]] == ["improved"]
     assert all(t["steps"] >= 40 for t in record["totals"].values())
     assert "| lapctl improved (fp32) | 0 |" in out.with_suffix(".md").read_text()
     bad = run_script("perf_dqn.py", "--algorithms", "fast", cwd=tmp_path)
