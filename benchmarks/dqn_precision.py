@@ -38,30 +38,33 @@ writes ``benchmarks/results/dqn_runtime/dqn_runtime.{json,md}`` (``--out`` is th
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+from _common import (
+    RESULTS,
+    choices,
+    main_guard,
+    md_table,
+    names,
+    provenance,
+    stats_ms,
+    time_acts,
+    write_record,
+)
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import command_line, machine, main_guard  # noqa: E402
+from lapctl.errors import ConfigurationError
+from lapctl.evaluation.cells import Cell, episode_seeds
+from lapctl.evaluation.episode import run_episode
+from lapctl.evaluation.statistics import wilson_interval
+from lapctl.policies.dqn.agent import bf16_is_native
+from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, DQNController
+from lapctl.task import make_env
 
-from lapctl._provenance import git_commit  # noqa: E402
-from lapctl.errors import ConfigurationError  # noqa: E402
-from lapctl.evaluation.cells import Cell, episode_seeds  # noqa: E402
-from lapctl.evaluation.episode import run_episode  # noqa: E402
-from lapctl.evaluation.report import atomic_write_text  # noqa: E402
-from lapctl.evaluation.statistics import wilson_interval  # noqa: E402
-from lapctl.policies.dqn.agent import bf16_is_native  # noqa: E402
-from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, DQNController  # noqa: E402
-from lapctl.task import make_env  # noqa: E402
-
-RESULTS = Path(__file__).resolve().parent / "results"
-PRECISIONS = ("fp32", "bf16", "onnxruntime")
+#: The variants, each with its name in the page.
+VARIANTS = {"fp32": "float32", "bf16": "bfloat16", "onnxruntime": "float32 on ONNX Runtime"}
 
 
 def _policy(model: str, variant: str) -> DQNController:
@@ -99,46 +102,6 @@ class _Shadowed:
         return action
 
 
-def _time_acts(
-    policies: dict[str, DQNController], frames: list[Any], rounds: int
-) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for rules in (False, True):
-        times: dict[str, list[float]] = {p: [] for p in policies}
-        for r in range(rounds + 1):
-            for frame, q in frames:
-                info = {"q": q} if rules else {}
-                for name, pol in policies.items():
-                    pol.reset()
-                    t = time.perf_counter()
-                    pol.act(frame, info)
-                    dt = time.perf_counter() - t
-                    if r:  # the first round warms up
-                        times[name].append(dt)
-        for name, ts in times.items():
-            ms = np.array(ts) * 1e3
-            stats = {
-                "median_ms": float(np.median(ms)),
-                "p90_ms": float(np.percentile(ms, 90)),
-                "n": len(ts),
-            }
-            out.setdefault(name, {})["with_rules" if rules else "plain"] = stats
-    return out
-
-
-_LABELS = {
-    "fp32": "float32",
-    "bf16": "bfloat16",
-    "onnxruntime": "float32 on ONNX Runtime",
-}
-
-
-def _onnxruntime_version() -> str:
-    import onnxruntime
-
-    return str(onnxruntime.__version__)
-
-
 def run(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--model", default=str(DEFAULT_MODEL_PATH), help="default: the shipped model")
@@ -156,40 +119,29 @@ def run(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.episodes < 1 or args.timing_frames < 1 or args.timing_rounds < 1:
         raise ConfigurationError("--episodes, --timing-frames and --timing-rounds must be >= 1")
-    precisions = [x.strip() for x in args.precisions.split(",") if x.strip()]
-    if not precisions or any(x not in PRECISIONS for x in precisions):
-        raise ConfigurationError(
-            f"--precisions must list fp32, bf16 and/or onnxruntime, got {args.precisions!r}"
-        )
-    precisions = list(dict.fromkeys(precisions))
-    scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
+    precisions = choices(args.precisions, "--precisions", tuple(VARIANTS))
     torch.set_num_threads(1)
     policies = {prec: _policy(args.model, prec) for prec in precisions}
     loop_times: dict[str, list[float]] = {prec: [] for prec in precisions}
     t_start = time.perf_counter()
     cells: list[dict[str, Any]] = []
     kept: list[Any] = []
-    for scen in scenarios:
+    for scen in names(args.scenarios):
         seeds = episode_seeds(args.seed, Cell("dqn", "recover", scen), args.episodes)
         env = make_env("recover", scen, "discrete", policies[precisions[0]].network.image_size)
         try:
             for prec in precisions:
-                others = [policies[x] for x in precisions if x != prec]
-                other = others[0] if others else None
+                other = next((policies[x] for x in precisions if x != prec), None)
                 shadow = _Shadowed(policies[prec], other, kept, args.timing_frames)
-                wins = 0
-                steps: list[int] = []
+                results = []
                 for i, s in enumerate(seeds):
-                    res = run_episode(env, shadow, s, "recover")
-                    wins += int(res.success)
-                    steps.append(res.steps)
+                    results.append(run_episode(env, shadow, s, "recover"))
                     if (i + 1) % 200 == 0:
-                        print(
-                            f"  {scen} {prec}: {i + 1}/{len(seeds)} episodes, {wins} successes",
-                            flush=True,
-                        )
+                        wins = sum(r.success for r in results)
+                        print(f"  {scen} {prec}: {i + 1}/{len(seeds)} episodes, {wins} successes")
                 loop_times[prec] += shadow.times
-                lo, hi = wilson_interval(wins, len(seeds))
+                wins = sum(r.success for r in results)
+                agreement = None if other is None else shadow.agree / max(shadow.steps, 1)
                 cells.append(
                     {
                         "scenario": scen,
@@ -197,53 +149,31 @@ def run(argv: list[str] | None = None) -> int:
                         "episodes": len(seeds),
                         "successes": wins,
                         "success_rate": wins / len(seeds),
-                        "wilson95": [lo, hi],
-                        "mean_steps": float(np.mean(steps)),
+                        "wilson95": list(wilson_interval(wins, len(seeds))),
+                        "mean_steps": float(np.mean([r.steps for r in results])),
                         "frames": shadow.steps,
-                        "agreement": (
-                            None if other is None else shadow.agree / max(shadow.steps, 1)
-                        ),
+                        "agreement": agreement,
                     }
                 )
-                c = cells[-1]
-                agreed = (
-                    ""
-                    if c["agreement"] is None
-                    else f", same action as the other variant on {100 * c['agreement']:.3f} % "
-                    f"of {c['frames']} frames"
-                )
-                print(
-                    f"{scen} {prec}: {wins}/{len(seeds)} ({100 * c['success_rate']:.2f} %)"
-                    + agreed,
-                    flush=True,
-                )
+                print(f"{scen} {prec}: {wins}/{len(seeds)}, agreement {agreement}", flush=True)
         finally:
             env.close()
-    timing = _time_acts(policies, kept, args.timing_rounds)
+    timing = time_acts(policies, kept, args.timing_rounds * len(kept))
     for prec, ts in loop_times.items():
-        ms = np.array(ts) * 1e3
-        timing[prec]["in_episodes"] = {
-            "median_ms": float(np.median(ms)),
-            "p90_ms": float(np.percentile(ms, 90)),
-            "n": len(ts),
-        }
-    for prec, t in timing.items():
-        print(
-            f"act ({prec}): {t['plain']['median_ms']:.3f} ms median, "
-            f"{t['with_rules']['median_ms']:.3f} ms with the rules, "
-            f"{t['in_episodes']['median_ms']:.3f} ms in the episodes"
-        )
+        timing[prec]["in_episodes"] = stats_ms(ts)
+    extra = {}
+    if "onnxruntime" in precisions:
+        import onnxruntime
+
+        extra["onnxruntime"] = onnxruntime.__version__
     record = {
-        "command": command_line(),
-        "commit": git_commit(),
-        "machine": {
-            **machine(),
-            "torch": torch.__version__,
-            "torch_threads": 1,
-            "cpu_capability": torch.backends.cpu.get_cpu_capability(),
-            "bf16_native": bf16_is_native("cpu"),
-            **({"onnxruntime": _onnxruntime_version()} if "onnxruntime" in precisions else {}),
-        },
+        **provenance(
+            torch=torch.__version__,
+            torch_threads=1,
+            cpu_capability=torch.backends.cpu.get_cpu_capability(),
+            bf16_native=bf16_is_native("cpu"),
+            **extra,
+        ),
         "precisions": precisions,
         "model": str(args.model),
         "seed": args.seed,
@@ -251,59 +181,58 @@ def run(argv: list[str] | None = None) -> int:
         "cells": cells,
         "timing": timing,
     }
-    stem = Path(args.out)
-    stem.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(stem.with_suffix(".json"), json.dumps(record, indent=2) + "\n")
     m = record["machine"]
+    several = len(precisions) > 1
     lines = [
-        "# DQN policy: " + ", ".join(_LABELS[x] for x in precisions),
+        "# DQN policy: " + ", ".join(VARIANTS[x] for x in precisions),
         "",
         f"Command: `{record['command']}`",
         "",
-        f"Commit: `{record['commit']}`; machine: {m['platform']}, {m['cpu_model'] or 'CPU model unknown'} "
-        f"({m['cpu_capability']}, bfloat16 {'native' if m['bf16_native'] else 'emulated'}), "
-        f"{m['cpu_count']} CPUs, torch {m['torch']}"
+        f"Commit: `{record['commit']}`; machine: {m['platform']}, "
+        f"{m['cpu_model'] or 'CPU model unknown'} ({m['cpu_capability']}, bfloat16 "
+        f"{'native' if m['bf16_native'] else 'emulated'}), {m['cpu_count']} CPUs, torch "
+        f"{m['torch']}"
         + (f", ONNX Runtime {m['onnxruntime']}" if "onnxruntime" in m else "")
-        + f", 1 thread; model `{args.model}`; "
-        f"wall time {record['wall_s']:.0f} s.",
+        + f", 1 thread; model `{args.model}`; wall time {record['wall_s']:.0f} s.",
         "",
-        "| scenario | variant | episodes | success | 95 % Wilson CI | mean steps | same action as the other |",
-        "|---|---|---:|---:|---|---:|---:|",
-    ]
-    for c in cells:
-        lo, hi = c["wilson95"]
-        lines.append(
-            f"| {c['scenario']} | {c['precision']} | {c['episodes']} | "
-            f"{100 * c['success_rate']:.2f} % | [{100 * lo:.2f}, {100 * hi:.2f}] | "
-            f"{c['mean_steps']:.1f} | "
-            + ("–" if c["agreement"] is None else f"{100 * c['agreement']:.3f} % of {c['frames']}")
-            + " |"
-        )
-    lines += [
-        "",
+        md_table(
+            "scenario | variant | episodes | success | 95 % Wilson CI | mean steps "
+            "| same action as the other",
+            (
+                f"{c['scenario']} | {c['precision']} | {c['episodes']} | "
+                f"{100 * c['success_rate']:.2f} % | [{100 * c['wilson95'][0]:.2f}, "
+                f"{100 * c['wilson95'][1]:.2f}] | {c['mean_steps']:.1f} | "
+                + (
+                    "–"
+                    if c["agreement"] is None
+                    else f"{100 * c['agreement']:.3f} % of {c['frames']}"
+                )
+                for c in cells
+            ),
+        ),
         f"Time per frame, `DQNController.act`, one core, median over {len(kept)} frames of these "
         f"episodes x {args.timing_rounds} rounds"
-        + (", the variants interleaved" if len(precisions) > 1 else "")
+        + (", the variants interleaved" if several else "")
         + "; and in the episodes, between the env's steps (the rules on"
         + (
             "; each frame was also given to the other variant, between two timed calls)"
-            if len(precisions) > 1
+            if several
             else ")"
         )
         + ":",
         "",
-        "| variant | act (ms) | p90 (ms) | act with the rules (ms) | p90 (ms) "
-        "| in the episodes (ms) | p90 (ms) |",
-        "|---|---:|---:|---:|---:|---:|---:|",
+        md_table(
+            "variant | act (ms) | p90 (ms) | act with the rules (ms) | p90 (ms) "
+            "| in the episodes (ms) | p90 (ms)",
+            (
+                f"{prec} | {t['plain']['median_ms']:.3f} | {t['plain']['p90_ms']:.3f} | "
+                f"{t['with_rules']['median_ms']:.3f} | {t['with_rules']['p90_ms']:.3f} | "
+                f"{t['in_episodes']['median_ms']:.3f} | {t['in_episodes']['p90_ms']:.3f}"
+                for prec, t in timing.items()
+            ),
+        ),
     ]
-    for prec, t in timing.items():
-        lines.append(
-            f"| {prec} | {t['plain']['median_ms']:.3f} | {t['plain']['p90_ms']:.3f} | "
-            f"{t['with_rules']['median_ms']:.3f} | {t['with_rules']['p90_ms']:.3f} | "
-            f"{t['in_episodes']['median_ms']:.3f} | {t['in_episodes']['p90_ms']:.3f} |"
-        )
-    atomic_write_text(stem.with_suffix(".md"), "\n".join(lines) + "\n")
-    print(f"wrote {stem.with_suffix('.md')}")
+    write_record(args.out, record, "\n".join(lines))
     return 0
 
 
