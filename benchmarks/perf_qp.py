@@ -24,18 +24,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
-import shlex
-import sys
-import time
 import warnings
 from pathlib import Path
 
 import numpy as np
+from _common import md_table, median_s, provenance, write_record
 
 import lapctl.policies.ibvs.controller as ibvs_controller
-from lapctl._provenance import cpu_model
 from lapctl.errors import SolverError
 from lapctl.kinematics import LaparoscopeArm
 from lapctl.policies.ibvs.controller import IBVSController
@@ -54,15 +49,6 @@ def make_problems(arm: LaparoscopeArm, n: int, seed: int) -> list[tuple[np.ndarr
         f = np.array([*rng.uniform(-0.9, 0.9, 2), rng.uniform(0.05, 0.4)])
         out.append((q, f))
     return out
-
-
-def median_us(fn, repeats: int) -> float:
-    times = np.empty(repeats)
-    for r in range(repeats):
-        t0 = time.perf_counter_ns()
-        fn()
-        times[r] = time.perf_counter_ns() - t0
-    return float(np.median(times)) / 1e3
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -90,14 +76,10 @@ def main(argv: list[str] | None = None) -> int:
     ibvs_controller.solve_qp = original
     with_rows = sum(r[2] is not None for r in recorded)
 
-    jac_us = float(
-        np.median(
-            [
-                median_us(lambda q=q: arm.camera_pose_and_jacobian(q), args.repeats)
-                for q, _ in problems
-            ]
-        )
-    )
+    jac_s = [
+        median_s(lambda q=q: arm.camera_pose_and_jacobian(q), args.repeats) for q, _ in problems
+    ]
+    jac_us = 1e6 * float(np.median(jac_s))
     rows = []
     for solver in QP_SOLVERS:
         ctrl = IBVSController(arm, solver=solver)
@@ -110,9 +92,9 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             devs.append(float(np.abs(u - ref).max()))
             step_times.append(
-                median_us(lambda q=q, f=f, c=ctrl: c.solve(q, f, TARGET), args.repeats)
+                1e6 * median_s(lambda q=q, f=f, c=ctrl: c.solve(q, f, TARGET), args.repeats)
             )
-            qp_times.append(median_us(lambda qp=qp, s=solver: solve_qp(*qp, s), args.repeats))
+            qp_times.append(1e6 * median_s(lambda qp=qp, s=solver: solve_qp(*qp, s), args.repeats))
         rows.append(
             {
                 "solver": solver,
@@ -125,41 +107,29 @@ def main(argv: list[str] | None = None) -> int:
             }
         )
 
-    command = (
-        "python benchmarks/perf_qp.py " + shlex.join(sys.argv[1:] if argv is None else argv)
-    ).strip()
-    header = (
-        "| solver | step median (us) | step p90 (us) | QP only median (us) | max dev vs daqp "
-        "| median dev | failures |\n|---|---|---|---|---|---|---|\n"
-    )
-    table = header + "".join(
-        f"| {r['solver']} | {r['step_us']:.1f} | {r['step_us_p90']:.1f} | {r['qp_us']:.1f} "
-        f"| {r['max_dev']:.2e} | {r['median_dev']:.2e} | {r['failures']} |\n"
-        for r in rows
-    )
-    env = {
-        "python": platform.python_version(),
-        "machine": platform.machine(),
-        "processor": platform.processor() or platform.platform(),
-        "cpu_model": cpu_model(),
-        "cpu_count": os.cpu_count(),
-        "numpy": np.__version__,
-    }
+    versions = {"numpy": np.__version__}
     for mod in ("qpsolvers", "daqp", "osqp", "quadprog", "proxsuite", "pinocchio", "coal"):
         try:
-            env[mod] = getattr(__import__(mod), "__version__", "?")
+            versions[mod] = getattr(__import__(mod), "__version__", "?")
         except ImportError:
-            env[mod] = None
+            versions[mod] = None
+    head = provenance(**versions)
+    table = md_table(
+        "solver | step median (us) | step p90 (us) | QP only median (us) | max dev vs daqp "
+        "| median dev | failures",
+        (
+            f"{r['solver']} | {r['step_us']:.1f} | {r['step_us_p90']:.1f} | {r['qp_us']:.1f} "
+            f"| {r['max_dev']:.2e} | {r['median_dev']:.2e} | {r['failures']}"
+            for r in rows
+        ),
+    )
     summary = (
         f"{len(problems)} problems (seed {args.seed}), {with_rows} with an active clearance row; "
         f"each timed {args.repeats} times (median per problem, then median over problems). "
         f"Jacobian and camera pose alone: {jac_us:.1f} us median. Default solver: {DEFAULT_QP_SOLVER}."
     )
-    print(summary)
-    print(table)
-    args.out.mkdir(parents=True, exist_ok=True)
     result = {
-        "command": command,
+        **head,
         "problems": len(problems),
         "seed": args.seed,
         "repeats": args.repeats,
@@ -167,19 +137,15 @@ def main(argv: list[str] | None = None) -> int:
         "jacobian_us": jac_us,
         "default_solver": DEFAULT_QP_SOLVER,
         "solvers": rows,
-        "environment": env,
     }
-    tmp = args.out / "perf_qp.json.tmp"
-    tmp.write_text(json.dumps(result, indent=2) + "\n")
-    tmp.replace(args.out / "perf_qp.json")
-    md = (
+    page = (
         "# IBVS-QP: compute per step and QP solvers\n\n"
-        f"Command: `{command}`\n\n{summary}\n\n{table}\n"
+        f"Command: `{head['command']}`\n\n{summary}\n\n{table}\n"
         "step = `IBVSController.solve`: Jacobian + interaction matrix + limits + QP. "
         "dev = largest |action - daqp's action| in step-normalised units.\n\n"
-        f"Environment: {json.dumps(env)}\n"
+        f"Environment: {json.dumps(head['machine'])}\n"
     )
-    (args.out / "perf_qp.md").write_text(md)
+    write_record(args.out / "perf_qp", result, page)
     return 0
 
 
