@@ -13,18 +13,14 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
-import shlex
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+from _common import md_table, provenance, write_record
 
-from lapctl._provenance import cpu_model
 from lapctl.policies.dqn.agent import DQNAgent
 from lapctl.policies.dqn.config import DQNConfig
 from lapctl.policies.dqn.replay import ReplayBuffer
@@ -63,7 +59,7 @@ def _time_updates(batch: int, threads: int, channels_last: bool, repeats: int) -
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=15)
-    ap.add_argument("--out", default="benchmarks/results")
+    ap.add_argument("--out", default="benchmarks/results/perf_dqn_update")
     args = ap.parse_args()
     rows = []
     for layout in (True, False):
@@ -74,36 +70,25 @@ def main() -> None:
                     {"batch": batch, "threads": threads, "channels_last": layout, "update_s": s}
                 )
                 print(rows[-1], flush=True)
-    command = " ".join(shlex.quote(a) for a in [".venv/bin/python", *sys.argv])
     meta = {
-        "command": command,
-        "machine": platform.platform(),
-        "cpu_model": cpu_model(),
-        "cpu_count": os.cpu_count(),
+        **provenance(torch=torch.__version__),
         "load_avg_1m": os.getloadavg()[0],
         "date": time.strftime("%Y-%m-%d"),
-        "torch": torch.__version__,
     }
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "perf_dqn_update.json").write_text(
-        json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n"
+    m = meta["machine"]
+    page = (
+        f"# DQN update cost\n\nCommand: `{meta['command']}`  \nMachine: {m['platform']}, "
+        f"{m['cpu_model']}, {m['cpu_count']} CPUs, load average {meta['load_avg_1m']:.1f}, "
+        f"torch {m['torch']}, {meta['date']}\n\n"
+    ) + md_table(
+        "layout | torch threads | batch | update (s, median)",
+        (
+            f"{'channels_last' if r['channels_last'] else 'NCHW'} | {r['threads']} | "
+            f"{r['batch']} | {r['update_s']:.3f}"
+            for r in rows
+        ),
     )
-    md = [
-        "# DQN update cost\n",
-        f"Command: `{command}`  ",
-        f"Machine: {meta['machine']}, {meta['cpu_model']}, {meta['cpu_count']} CPUs, load average {meta['load_avg_1m']:.1f}, "
-        f"torch {meta['torch']}, {meta['date']}\n",
-        "| layout | torch threads | batch | update (s, median) |",
-        "|---|---:|---:|---:|",
-    ]
-    md += [
-        f"| {'channels_last' if r['channels_last'] else 'NCHW'} | {r['threads']} | {r['batch']} | "
-        f"{r['update_s']:.3f} |"
-        for r in rows
-    ]
-    (out / "perf_dqn_update.md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
+    write_record(Path(args.out) / "perf_dqn_update", {"meta": meta, "rows": rows}, page)
 
 
 if __name__ == "__main__":
