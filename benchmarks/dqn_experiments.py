@@ -20,12 +20,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
-import shlex
 import sys
 from pathlib import Path
 
-from lapctl._provenance import cpu_model
+from _common import main_guard, md_table, provenance, write_record
+
+from lapctl.errors import ConfigurationError
 from lapctl.policies.dqn.config import PRESETS, DQNConfig
 from lapctl.policies.dqn.trainer import read_log
 
@@ -82,60 +82,44 @@ def summarise(run: Path) -> dict:
     }
 
 
-def main(argv: list[str] | None = None) -> int:
+def run(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", help="run folders")
     parser.add_argument("--out", default="benchmarks/results/dqn_experiments")
     parser.add_argument("--note", default="", help="a paragraph printed above the table")
     args = parser.parse_args(argv)
-    command = "python " + shlex.join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
-    summaries = []
-    for name in args.runs:
-        run = Path(name)
+    for run in map(Path, args.runs):
         if not (run / "config.json").exists() or not (run / "log.csv").exists():
-            parser.error(f"{run} is not a training run folder (config.json and log.csv)")
-        summaries.append(summarise(run))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    record = {
-        "command": command,
-        "machine": platform.platform(),
-        "cpu_model": cpu_model(),
-        "runs": summaries,
-    }
-    (out / "summary.json").write_text(json.dumps(record, indent=2) + "\n")
-    head = " | ".join(f"ep {e}" for e in CHECKPOINTS)
-    lines = [
-        "# DQN training runs compared",
-        "",
-        f"Command: `{command}`",
-        "",
-        f"Machine: {record['machine']}.",
-        "",
-    ]
-    if args.note:
-        lines += [args.note, ""]
-    lines += [
-        f"| run | seed | changed from the preset | episodes | {head} | first ≥ 99 % "
-        "| last 200: first-step / later / timeout failures | wall (s) |",
-        "|---|---:|---|---:|" + "---:|" * len(CHECKPOINTS) + "---:|---|---:|",
-    ]
-    for s in summaries:
+            raise ConfigurationError(
+                f"{run} is not a training run folder (config.json and log.csv)"
+            )
+    record = {**provenance(), "runs": [summarise(Path(run)) for run in args.runs]}
+
+    def row(s: dict) -> str:
         changed = ", ".join(f"{k}={v}" for k, v in s["changed"].items()) or "–"
-        cells = " | ".join(
-            "–" if s["success_at"][str(e)] is None else f"{100 * s['success_at'][str(e)]:.0f} %"
-            for e in CHECKPOINTS
-        )
+        at = (s["success_at"][str(e)] for e in CHECKPOINTS)
+        cells = " | ".join("–" if v is None else f"{100 * v:.0f} %" for v in at)
         f = s["last_200_failures"]
-        lines.append(
-            f"| `{s['run']}` | {s['seed']} | {changed} | {s['episodes']} | {cells} | "
+        return (
+            f"`{s['run']}` | {s['seed']} | {changed} | {s['episodes']} | {cells} | "
             f"{s['first_99'] or '–'} | {f['first_step']} / {f['later']} / {f['timeout']} | "
-            f"{s['wall_s']:.0f} |"
+            f"{s['wall_s']:.0f}"
         )
-    (out / "summary.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+
+    head = " | ".join(f"ep {e}" for e in CHECKPOINTS)
+    table = md_table(
+        f"run | seed | changed from the preset | episodes | {head} | first ≥ 99 % "
+        "| last 200: first-step / later / timeout failures | wall (s)",
+        map(row, record["runs"]),
+    )
+    note = f"{args.note}\n\n" if args.note else ""
+    page = (
+        f"# DQN training runs compared\n\nCommand: `{record['command']}`\n\n"
+        f"Machine: {record['machine']['platform']}.\n\n{note}{table}"
+    )
+    write_record(Path(args.out) / "summary", record, page)
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main_guard(run, None))
