@@ -34,18 +34,17 @@ load with the numbers (``os.getloadavg`` is stored).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
 from collections.abc import Sequence
 from typing import Any
 
-from _common import RESULTS, command_line, git_commit, machine, main_guard, names
+from _common import RESULTS, main_guard, md_table, names, provenance, write_record
 
 from lapctl.errors import ConfigurationError, MissingDependencyError
 from lapctl.evaluation.cells import make_cells
-from lapctl.evaluation.report import atomic_write_text, check_out_dir
+from lapctl.evaluation.report import check_out_dir
 from lapctl.evaluation.runner import make_batches, run_cells
 
 NAME = "scaling"
@@ -68,10 +67,8 @@ def _time_local(batches: Sequence[Any], workers: int) -> dict[str, Any]:
 
 
 def _time_ray(batches: Sequence[Any], cpus: int) -> dict[str, Any]:
-    try:
-        import ray
-    except ImportError as exc:
-        raise MissingDependencyError("ray", "ray") from exc
+    import ray
+
     if ray.is_initialized():
         raise ConfigurationError("Ray is already running in this process; cannot size it")
     t0 = time.perf_counter()
@@ -95,7 +92,6 @@ def run(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--image-size", type=int, default=128)
     p.add_argument("--repeats", type=int, default=1, help="runs of each configuration")
-    p.add_argument("--no-ray", action="store_true", help="time only the local pool")
     p.add_argument("--out", default=str(RESULTS / NAME), help=f"default results/{NAME}")
     args = p.parse_args(argv)
     for flag, v in (
@@ -105,11 +101,10 @@ def run(argv: Sequence[str] | None = None) -> int:
     ):
         if v < 1:
             raise ConfigurationError(f"{flag} must be >= 1, got {v}")
-    if not args.no_ray:
-        try:
-            import ray  # noqa: F401
-        except ImportError as exc:
-            raise MissingDependencyError("ray", "ray") from exc
+    try:
+        import ray  # noqa: F401
+    except ImportError as exc:
+        raise MissingDependencyError("ray", "ray") from exc
     out = check_out_dir(args.out)
     cells = make_cells(args.controllers, ["recover"], [args.scenario], [])
     batches = make_batches(
@@ -118,12 +113,9 @@ def run(argv: Sequence[str] | None = None) -> int:
     configs: list[tuple[str, Any]] = [
         ("local-1", lambda: _time_local(batches, 1)),
         ("local-2", lambda: _time_local(batches, 2)),
+        ("ray-1", lambda: _time_ray(batches, 1)),
+        ("ray-2", lambda: _time_ray(batches, 2)),
     ]
-    if not args.no_ray:
-        configs += [
-            ("ray-1", lambda: _time_ray(batches, 1)),
-            ("ray-2", lambda: _time_ray(batches, 2)),
-        ]
     load_before = os.getloadavg()
     timings: dict[str, dict[str, Any]] = {}
     reference = None
@@ -139,15 +131,17 @@ def run(argv: Sequence[str] | None = None) -> int:
             print(f"{name}: {r['total_s']:.2f} s", file=sys.stderr)
         best = min(runs, key=lambda x: x["total_s"])
         timings[name] = {"best": best, "runs": runs}
-    ratios = {"local-1 / local-2 (total)": _ratio(timings, "local-1", "local-2", "total_s")}
-    if not args.no_ray:
-        ratios["ray-1 / ray-2 (total)"] = _ratio(timings, "ray-1", "ray-2", "total_s")
-        ratios["ray-1 / ray-2 (run, without ray.init)"] = _ratio(timings, "ray-1", "ray-2", "run_s")
-        ratios["local-2 / ray-2 (total)"] = _ratio(timings, "local-2", "ray-2", "total_s")
+    ratios = {
+        f"{a} / {b} ({what})": round(timings[a]["best"][key] / timings[b]["best"][key], 3)
+        for a, b, key, what in (
+            ("local-1", "local-2", "total_s", "total"),
+            ("ray-1", "ray-2", "total_s", "total"),
+            ("ray-1", "ray-2", "run_s", "run, without ray.init"),
+            ("local-2", "ray-2", "total_s", "total"),
+        )
+    }
     record: dict[str, Any] = {
-        "command": command_line(),
-        "commit": git_commit(),
-        "machine": machine(),
+        **provenance(),
         "load_average_before": [round(v, 2) for v in load_before],
         "load_average_after": [round(v, 2) for v in os.getloadavg()],
         "bench": {
@@ -165,34 +159,28 @@ def run(argv: Sequence[str] | None = None) -> int:
         "speedups": ratios,
         "identical_results": identical,
     }
-    atomic_write_text(out / "scaling.json", json.dumps(record, indent=1) + "\n")
-    table = _table(timings, ratios)
-    atomic_write_text(
-        out / "scaling.md",
+    m = record["machine"]
+    table = md_table(
+        "configuration | total s | ray.init s | run s",
+        (
+            f"{name} | {t['best']['total_s']:.2f} | {t['best']['startup_s']:.2f} | "
+            f"{t['best']['run_s']:.2f}"
+            for name, t in timings.items()
+        ),
+    )
+    table += "\n" + md_table("ratio | value", (f"{k} | {v:.2f}" for k, v in ratios.items()))
+    page = (
         f"# scaling\n\nCommand: `{record['command']}`\n\nCommit: `{record['commit']}`; machine: "
-        f"{record['machine']['platform']}, {record['machine']['cpu_count']} CPUs; load average "
-        f"before/after: {record['load_average_before']} / {record['load_average_after']}.\n\n"
+        f"{m['platform']}, {m['cpu_count']} CPUs; load average before/after: "
+        f"{record['load_average_before']} / {record['load_average_after']}.\n\n"
         f"Bench: {', '.join(args.controllers)}, recover {args.scenario}, {args.episodes} "
         f"episodes each, {len(batches)} batches. Same episodes on every configuration: "
-        f"{identical}.\n\n{table}",
+        f"{identical}.\n\n{table}"
     )
+    write_record(out / NAME, record, page, echo=False)
     print(table)
     print(f"same episodes on every configuration: {identical}; results in {out}/")
     return 0 if identical else 1
-
-
-def _ratio(timings: dict[str, dict[str, Any]], a: str, b: str, key: str) -> float:
-    return round(timings[a]["best"][key] / timings[b]["best"][key], 3)
-
-
-def _table(timings: dict[str, dict[str, Any]], ratios: dict[str, float]) -> str:
-    lines = ["| configuration | total s | ray.init s | run s |", "|---|---:|---:|---:|"]
-    for name, t in timings.items():
-        b = t["best"]
-        lines.append(f"| {name} | {b['total_s']:.2f} | {b['startup_s']:.2f} | {b['run_s']:.2f} |")
-    lines += ["", "| ratio | value |", "|---|---:|"]
-    lines += [f"| {k} | {v:.2f} |" for k, v in ratios.items()]
-    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":
