@@ -35,6 +35,8 @@ __all__ = [
     "machine",
     "provenance",
     "main_guard",
+    "read_json",
+    "load_record",
     "write_record",
     "md_table",
     "stats_ms",
@@ -80,6 +82,33 @@ def main_guard(run: Callable[[Sequence[str] | None], Any], argv: Sequence[str] |
     script was started in the background, where SIGINT comes ignored.
     """
     return run_command(lambda: run(argv), Path(sys.argv[0]).name)
+
+
+def read_json(path: str | Path) -> Any:
+    """The JSON in ``path``; a file that cannot be read or parsed is a ConfigurationError."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigurationError(
+            f"cannot read {path}: {getattr(exc, 'strerror', 0) or exc}"
+        ) from exc
+    except json.JSONDecodeError as exc:
+        raise ConfigurationError(f"{path} is not JSON ({exc.msg})") from exc
+
+
+def load_record(path: str | Path, need_meta: bool = True) -> tuple[Path, list[dict], dict]:
+    """A record's ``results.json`` (its path and cells) and ``meta.json`` (``{}`` when it has
+    none and ``need_meta`` is false); ``path`` is the record's folder or its ``results.json``."""
+    p = Path(path)
+    results = p / "results.json" if p.is_dir() else p
+    meta_path = results.parent / "meta.json"
+    cells = read_json(results)
+    meta = read_json(meta_path) if need_meta or meta_path.is_file() else {}
+    if not isinstance(cells, list) or not all(isinstance(c, dict) for c in cells):
+        raise ConfigurationError(f"{results} is not a results record (a list of cells)")
+    if not isinstance(meta, dict):
+        raise ConfigurationError(f"{meta_path} is not a results record's meta (an object)")
+    return results, cells, meta
 
 
 def write_record(stem: str | Path, record: Any, page: str, echo: bool = True) -> Path:

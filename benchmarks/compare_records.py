@@ -19,37 +19,24 @@ that off), 2 on bad input.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from _common import command_line, git_commit, machine, main_guard
+from _common import load_record, main_guard, md_table, provenance, write_record
 
 from lapctl.errors import ConfigurationError
-from lapctl.evaluation.report import atomic_write_text, check_out_dir
 
 
-def load_record(path: str | Path) -> tuple[Path, list[dict[str, Any]], dict[str, Any]]:
+def _record(path: str | Path) -> tuple[Path, list[dict[str, Any]], dict[str, Any]]:
     """The record's ``results.json`` cells and its ``meta.json`` (``{}`` if none)."""
-    p = Path(path)
-    results = p / "results.json" if p.is_dir() else p
-    try:
-        cells = json.loads(results.read_text())
-    except OSError as exc:
-        raise ConfigurationError(f"cannot read {results}: {exc.strerror or exc}") from exc
-    except json.JSONDecodeError as exc:
-        raise ConfigurationError(f"{results} is not JSON ({exc.msg})") from exc
-    if not isinstance(cells, list) or not all(isinstance(c, dict) for c in cells):
-        raise ConfigurationError(f"{results} is not a list of cells")
+    results, cells, meta = load_record(path, need_meta=False)
     for c in cells:
         missing = {"controller", "task", "scenario", "episode_success"} - set(c)
         if missing:
             raise ConfigurationError(f"{results}: a cell lacks {', '.join(sorted(missing))}")
-    meta_path = results.parent / "meta.json"
-    meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
     return results, cells, meta
 
 
@@ -102,43 +89,36 @@ def compare(
     return rows
 
 
-def _ratio(a: float | None, b: float | None) -> str:
-    return "–" if not a or not b else f"{a / b:.2f}"
+def _pair(a: float | None, b: float | None, spec: str) -> str:
+    return "–" if a is None or b is None else f"{a:{spec}} / {b:{spec}}"
 
 
 def markdown(rows: Sequence[dict[str, Any]], old: Path, new: Path, meta: dict[str, Any]) -> str:
     """The comparison as a Markdown page."""
-    lines = [
-        "# compare_records",
-        "",
-        f"Command: `{meta['command']}`",
-        "",
+
+    def row(r: dict[str, Any]) -> str:
+        env_o, env_n = r["env_step_ms_old"], r["env_step_ms_new"]
+        env = _pair(env_o, env_n, ".2f")
+        if env != "–":
+            env += f" ({env_o / env_n:.2f}x)" if env_o and env_n else " (–x)"
+        return (
+            f"{r['controller']} | {r['task']} | {r['scenario']} | {r['trajectory']} "
+            f"| {r['episodes']} | {r['same_success']} | {r['same_final_error']} "
+            f"| {r['successes_old']} / {r['successes_new']} | {env} "
+            f"| {_pair(r['step_ms_old'], r['step_ms_new'], '.3f')}"
+        )
+
+    table = md_table(
+        "controller | task | scen. | traj. | episodes | same success | same final error "
+        "| successes old / new | env ms/step old / new (ratio) | ctrl ms/step old / new",
+        map(row, rows),
+    )
+    return (
+        f"# compare_records\n\nCommand: `{meta['command']}`\n\n"
         f"Old: `{old}` (commit `{meta['old_commit']}`); new: `{new}` (commit "
         f"`{meta['new_commit']}`). Timings come from two runs: compare them only when the "
-        "machine was equally loaded.",
-        "",
-        "| controller | task | scen. | traj. | episodes | same success | same final error "
-        "| successes old / new | env ms/step old / new (ratio) | ctrl ms/step old / new |",
-        "|---|---|---|---|---:|---:|---:|---|---|---|",
-    ]
-    for r in rows:
-        env_o, env_n = r["env_step_ms_old"], r["env_step_ms_new"]
-        env = (
-            "–"
-            if env_o is None or env_n is None
-            else f"{env_o:.2f} / {env_n:.2f} ({_ratio(env_o, env_n)}x)"
-        )
-        ctrl = (
-            "–"
-            if r["step_ms_old"] is None or r["step_ms_new"] is None
-            else f"{r['step_ms_old']:.3f} / {r['step_ms_new']:.3f}"
-        )
-        lines.append(
-            f"| {r['controller']} | {r['task']} | {r['scenario']} | {r['trajectory']} "
-            f"| {r['episodes']} | {r['same_success']} | {r['same_final_error']} "
-            f"| {r['successes_old']} / {r['successes_new']} | {env} | {ctrl} |"
-        )
-    return "\n".join(lines) + "\n"
+        f"machine was equally loaded.\n\n{table}"
+    )
 
 
 def run(argv: Sequence[str] | None = None) -> int:
@@ -159,15 +139,13 @@ def run(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     if not (args.tolerance_px >= 0 and math.isfinite(args.tolerance_px)):
         raise ConfigurationError(f"--tolerance-px must be >= 0, got {args.tolerance_px}")
-    old_path, old, old_meta = load_record(args.old)
-    new_path, new, new_meta = load_record(args.new)
+    old_path, old, old_meta = _record(args.old)
+    new_path, new, new_meta = _record(args.new)
     rows = compare(old, new, args.tolerance_px)
     if not rows:
         raise ConfigurationError("the two records have no cell in common")
     meta = {
-        "command": command_line(),
-        "commit": git_commit(),
-        "machine": machine(),
+        **provenance(),
         "old": str(old_path),
         "new": str(new_path),
         "old_commit": old_meta.get("commit"),
@@ -177,9 +155,7 @@ def run(argv: Sequence[str] | None = None) -> int:
     page = markdown(rows, old_path, new_path, meta)
     print(page, end="")
     if args.out is not None:
-        out = check_out_dir(args.out)
-        atomic_write_text(out / "compare.json", json.dumps({"meta": meta, "rows": rows}, indent=1))
-        atomic_write_text(out / "compare.md", page)
+        write_record(Path(args.out) / "compare", {"meta": meta, "rows": rows}, page, echo=False)
     differ = sum(r["episodes"] - min(r["same_success"], r["same_final_error"]) for r in rows)
     if differ:
         print(f"{differ} episodes end differently", file=sys.stderr)
