@@ -30,49 +30,32 @@ writes ``failures.json`` and ``failures.md`` (and ``failures.png``) under ``--ou
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import command_line, git_commit, machine, main_guard  # noqa: E402
+from _common import load_record, main_guard, md_table, provenance, write_record
 
 from lapctl._files import atomic_write_file
-from lapctl.errors import ConfigurationError  # noqa: E402
-from lapctl.evaluation.cells import Cell, episode_seeds  # noqa: E402
-from lapctl.evaluation.controllers import build_controller  # noqa: E402
-from lapctl.evaluation.episode import policy_seed  # noqa: E402
-from lapctl.evaluation.report import atomic_write_text, check_out_dir  # noqa: E402
-from lapctl.kinematics.actions import DISCRETE_ACTIONS  # noqa: E402
-from lapctl.policies.dqn.labels import is_hard_start  # noqa: E402
-from lapctl.task import (
-    TaskSpec,  # noqa: E402
-    make_env,  # noqa: E402
-)
+from lapctl.errors import ConfigurationError
+from lapctl.evaluation.cells import Cell, episode_seeds
+from lapctl.evaluation.controllers import build_controller
+from lapctl.evaluation.episode import policy_seed
+from lapctl.evaluation.report import check_out_dir
+from lapctl.kinematics.actions import DISCRETE_ACTIONS
+from lapctl.policies.dqn.labels import is_hard_start
+from lapctl.task import TaskSpec, make_env
 
 FEATURES = ("x", "y", "size")
 N_ACTIONS = len(DISCRETE_ACTIONS)
 
 
 def _load_record(folder: Path) -> tuple[list[dict[str, Any]], dict[str, Any]]:
-    try:
-        results = json.loads((folder / "results.json").read_text())
-        meta = json.loads((folder / "meta.json").read_text())
-    except (FileNotFoundError, NotADirectoryError) as exc:
-        raise ConfigurationError(f"{folder} is not a recorded bench folder: {exc}") from exc
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ConfigurationError(f"{folder}: unreadable record: {exc}") from exc
-    if (
-        not isinstance(results, list)
-        or not all(isinstance(r, dict) for r in results)
-        or not isinstance(meta, dict)
-        or not all(isinstance(e, dict) for e in meta.get("controllers") or [])
-    ):
-        raise ConfigurationError(f"{folder}: results.json / meta.json have the wrong shape")
+    _, results, meta = load_record(folder)
+    if not all(isinstance(e, dict) for e in meta.get("controllers") or []):
+        raise ConfigurationError(f"{folder}: meta.json lists its controllers in the wrong shape")
     seed = meta.get("seed")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ConfigurationError(f"{folder}: meta.json has no episode seed (got {seed!r})")
@@ -218,23 +201,27 @@ def _markdown(report: dict[str, Any]) -> str:
         "",
         _agreement(report),
         "",
-        "| episode | seed | start x | start y | start size | ending | steps | left by | actions "
-        "| Q at start | actions that survive step 1 |",
-        "|---:|---:|---:|---:|---:|---|---:|---|---|---|---|",
     ]
-    for f in report["episodes_failed"]:
+
+    def row(f: dict[str, Any]) -> str:
         survive = f.get("survive_step1")
-        lines.append(
-            f"| {f['index']} | {f['seed']} | {f['start'][0]:.3f} | {f['start'][1]:.3f} | "
+        return (
+            f"{f['index']} | {f['seed']} | {f['start'][0]:.3f} | {f['start'][1]:.3f} | "
             f"{f['start'][2]:.3f} | {f['ending']} | {f['steps']} | "
             f"{', '.join(f['left_box_by']) or '-'} | {_actions(f['actions'])} | "
             f"{' '.join(f'{v:.2f}' for v in f['q_start'])} | "
-            f"{'-' if survive is None else (', '.join(map(str, survive)) or 'none')} |"
+            f"{'-' if survive is None else (', '.join(map(str, survive)) or 'none')}"
         )
+
+    head = "episode | seed | start x | start y | start size | ending | steps | left by | actions "
+    lines.append(
+        md_table(
+            head + "| Q at start | actions that survive step 1", map(row, report["episodes_failed"])
+        )
+    )
     c = report["classes"]
     legend = ", ".join(f"{i} = {a.name}" for i, a in enumerate(DISCRETE_ACTIONS))
     lines += [
-        "",
         f"Actions: {legend} (joints 5 and 6 turn the scope about the RCM, joint 8 moves it "
         "along its axis; joint8+ inserts it).",
         "",
@@ -292,22 +279,18 @@ def run(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     results, meta = _load_record(args.results)
-    cells = [
-        r
-        for r in results
-        if r.get("controller") == args.label
-        and r.get("task") == "recover"
-        and r.get("scenario") == args.scenario
-    ]
-    if not cells:
+    wanted = (args.label, "recover", args.scenario)
+    cell_rec = next(
+        (r for r in results if (r.get("controller"), r.get("task"), r.get("scenario")) == wanted),
+        None,
+    )
+    if cell_rec is None:
         raise ConfigurationError(
             f"{args.results} has no recovery cell of {args.label!r} in scenario {args.scenario}"
         )
-    cell_rec = cells[0]
-    if not isinstance(cell_rec.get("episode_success"), list) or "seed" not in meta:
+    if not isinstance(cell_rec.get("episode_success"), list):
         raise ConfigurationError(
-            f"{args.results}: the record lacks per-episode successes or its seed "
-            "(made by an older lapctl?)"
+            f"{args.results}: the record lacks per-episode successes (made by an older lapctl?)"
         )
     success = [bool(s) for s in cell_rec["episode_success"]]
     n = len(success)
@@ -380,9 +363,7 @@ def run(argv: list[str] | None = None) -> int:
         "first_step_avoidable": sum(bool(r.get("survive_step1")) for r in rows),
     }
     report = {
-        "command": command_line(),
-        "commit": git_commit(),
-        "machine": machine(),
+        **provenance(),
         "record": str(args.results),
         "label": args.label,
         "scenario": args.scenario,
@@ -396,10 +377,7 @@ def run(argv: list[str] | None = None) -> int:
         "episodes_failed": rows,
         "starts": starts_info,
     }
-    atomic_write_text(out / "failures.json", json.dumps(report, indent=2) + "\n")
-    md = _markdown(report)
-    atomic_write_text(out / "failures.md", md)
-    print(md)
+    write_record(out / "failures", report, _markdown(report))
     return 0 if report["replays_agree"] else 1
 
 

@@ -349,9 +349,12 @@ def test_dqn_failures_replays_every_recorded_failure(tmp_path, tiny_runs):
     assert "did NOT reproduce the record" in (out_b / "failures.md").read_text()
 
     proc, _ = failures(tmp_path / "nope")
-    assert proc.returncode == 2 and "not a recorded bench folder" in proc.stderr
-    proc, _ = failures(record / "results.json")
-    assert proc.returncode == 2 and "not a recorded bench folder" in proc.stderr
+    assert proc.returncode == 2 and "cannot read" in proc.stderr and "Traceback" not in proc.stderr
+    no_meta = tmp_path / "no_meta"
+    no_meta.mkdir()
+    shutil.copy(record / "results.json", no_meta / "results.json")
+    proc, _ = failures(no_meta)
+    assert proc.returncode == 2 and "meta.json" in proc.stderr and "Traceback" not in proc.stderr
     proc, _ = failures(record, "--label", "random")
     assert proc.returncode == 2 and "no recovery cell of 'random'" in proc.stderr
     cells = json.loads((bench / "results.json").read_text())
