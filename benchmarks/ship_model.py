@@ -31,9 +31,11 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
+
+from _common import load_record, main_guard, read_json
 
 from lapctl._files import atomic_write_file
+from lapctl.errors import ConfigurationError, LapctlError
 
 MODELS = Path(__file__).resolve().parents[1] / "lapctl" / "assets" / "models"
 
@@ -51,34 +53,18 @@ CELL_KEYS = (
 )
 
 
-class ShipError(Exception):
-    """A bad argument or record: one line, exit status 2."""
-
-
-def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ShipError(f"cannot read {path}: {exc}") from exc
-
-
 def eval_entry(ev: Path, label: str | None = None, scenarios: list[str] | None = None) -> dict:
     """One evaluation record (``lapctl eval`` / ``lapctl bench`` / a suite script) for a card.
 
     ``label`` keeps the cells of one controller (a suite record holds several);
     ``scenarios`` keeps those scenarios only.
     """
-    meta = _read_json(ev / "meta.json")
-    cells = _read_json(ev / "results.json")
-    if (
-        not isinstance(meta, dict)
-        or not isinstance(cells, list)
-        or not all(isinstance(c, dict) for c in cells)
-    ):
-        raise ShipError(f"{ev}: not a results record")
+    _, cells, meta = load_record(ev)
     labels = {c.get("controller") for c in cells}
     if label is None and len(labels) > 1:
-        raise ShipError(f"{ev} holds {', '.join(sorted(map(str, labels)))}: pick one with --label")
+        raise ConfigurationError(
+            f"{ev} holds {', '.join(sorted(map(str, labels)))}: pick one with --label"
+        )
     chosen = [
         c
         for c in cells
@@ -87,7 +73,7 @@ def eval_entry(ev: Path, label: str | None = None, scenarios: list[str] | None =
     ]
     if not chosen:
         where = ", ".join(scenarios) if scenarios else "any scenario"
-        raise ShipError(f"{ev}: no cells of {label or 'the controller'} in {where}")
+        raise ConfigurationError(f"{ev}: no cells of {label or 'the controller'} in {where}")
     try:
         entry = {
             "command": meta["command"],
@@ -97,11 +83,11 @@ def eval_entry(ev: Path, label: str | None = None, scenarios: list[str] | None =
             "cells": [{k: c[k] for k in CELL_KEYS} for c in chosen],
         }
     except KeyError as exc:
-        raise ShipError(f"{ev}: the record lacks {exc}") from exc
+        raise ConfigurationError(f"{ev}: the record lacks {exc}") from exc
     for c in entry["cells"]:
         ci = c["ci95"]
         if not (isinstance(ci, list) and len(ci) == 2 and all(isinstance(v, float) for v in ci)):
-            raise ShipError(f"{ev}: a cell's ci95 is not a pair of numbers: {ci!r}")
+            raise ConfigurationError(f"{ev}: a cell's ci95 is not a pair of numbers: {ci!r}")
     return entry
 
 
@@ -204,12 +190,7 @@ def main(argv: list[str] | None = None) -> int:
         "--scenarios", default=None, help="comma-separated scenarios to take from a record"
     )
     ap.add_argument("--models-dir", type=Path, default=MODELS, help=argparse.SUPPRESS)
-    args = ap.parse_intermixed_args(argv)
-    try:
-        return _run(args)
-    except ShipError as exc:
-        print(f"ship_model.py: error: {exc}", file=sys.stderr)
-        return 2
+    return _run(ap.parse_intermixed_args(argv))
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -229,17 +210,19 @@ def _run(args: argparse.Namespace) -> int:
             if value
         ]
         if ship_only:
-            raise ShipError(f"{', '.join(ship_only)}: not with --add-eval (the card keeps its own)")
+            raise ConfigurationError(
+                f"{', '.join(ship_only)}: not with --add-eval (the card keeps its own)"
+            )
         name = args.add_eval
         records = [p for p in (args.run, *args.eval) if p is not None]
         if not records:
-            raise ShipError("--add-eval needs at least one evaluation record")
+            raise ConfigurationError("--add-eval needs at least one evaluation record")
         card_path = models / f"{name}.json"
         if not (models / f"{name}.safetensors").is_file() or not card_path.is_file():
-            raise ShipError(f"no shipped model {name!r} with a card in {models}")
-        card = _read_json(card_path)
+            raise ConfigurationError(f"no shipped model {name!r} with a card in {models}")
+        card = read_json(card_path)
         if not isinstance(card, dict) or not isinstance(card.get("evaluation"), list):
-            raise ShipError(f"{card_path}: not a model card (no evaluation list)")
+            raise ConfigurationError(f"{card_path}: not a model card (no evaluation list)")
         for ev in records:
             entry = eval_entry(ev, args.label, scenarios)
             if any(_same_eval(entry, old) for old in card["evaluation"]):
@@ -249,13 +232,13 @@ def _run(args: argparse.Namespace) -> int:
         _write_card(models, name, card)
         return 0
     if args.run is None or not args.eval:
-        raise ShipError("give a run folder and at least one evaluation record")
+        raise ConfigurationError("give a run folder and at least one evaluation record")
     name = args.name
     if not name or "/" in name or name.startswith("."):
-        raise ShipError(f"--name must be a plain file stem, got {name!r}")
-    card = _read_json(args.run / "model.json")
+        raise ConfigurationError(f"--name must be a plain file stem, got {name!r}")
+    card = read_json(args.run / "model.json")
     if not isinstance(card, dict):
-        raise ShipError(f"{args.run / 'model.json'}: not a model card")
+        raise ConfigurationError(f"{args.run / 'model.json'}: not a model card")
     if args.train_command:
         card["command"] = args.train_command
     if args.wall_s is not None:
@@ -275,7 +258,7 @@ def _run(args: argparse.Namespace) -> int:
     try:
         weights = weights_path.read_bytes()
     except OSError as exc:
-        raise ShipError(f"cannot read the run's weights: {exc}") from exc
+        raise ConfigurationError(f"cannot read the run's weights: {exc}") from exc
     models.mkdir(parents=True, exist_ok=True)
     _write_card(models, name, card, weights)
     return 0
@@ -295,9 +278,9 @@ def _snapshot_card(card: dict, run: Path, episode: int) -> None:
         with (run / "log.csv").open(newline="") as fh:
             rows = {int(r["episode"]): r for r in csv.DictReader(fh)}
     except (OSError, KeyError, ValueError) as exc:
-        raise ShipError(f"cannot read {run / 'log.csv'}: {exc}") from exc
+        raise ConfigurationError(f"cannot read {run / 'log.csv'}: {exc}") from exc
     if episode not in rows:
-        raise ShipError(f"{run / 'log.csv'} has no episode {episode}")
+        raise ConfigurationError(f"{run / 'log.csv'} has no episode {episode}")
     row, cfg = rows[episode], card.get("config", {})
     try:
         steps = int(row["total_steps"])
@@ -305,10 +288,12 @@ def _snapshot_card(card: dict, run: Path, episode: int) -> None:
         batch = int(cfg["batch_size"])
         last = (float(row["success_rate_100"]), float(row["mean_return_100"]))
     except (KeyError, TypeError, ValueError) as exc:
-        raise ShipError(f"the run's card or log lacks a field of the schedule: {exc!r}") from exc
+        raise ConfigurationError(
+            f"the run's card or log lacks a field of the schedule: {exc!r}"
+        ) from exc
     updates = _snapshot_updates(run / "snapshots" / f"ep{episode}.safetensors")
     if updates is None and (batch > start or not cfg.get("checkpoint_replay", True)):
-        raise ShipError("this snapshot does not record its updates, and they follow from the "
+        raise ConfigurationError("this snapshot does not record its updates, and they follow from the "
                         "schedule only when the batch size is at most learning_starts and the "
                         "replay buffer was checkpointed")  # fmt: skip
     card["final_episodes"] = card["episodes"]
@@ -325,14 +310,13 @@ def _snapshot_card(card: dict, run: Path, episode: int) -> None:
 
 def _snapshot_updates(path: Path) -> int | None:
     """The updates a snapshot records in its metadata (snapshots since session 9), or None."""
-    from lapctl.errors import LapctlError
     from lapctl.policies.dqn.checkpoint import load_model
 
     try:
         meta = load_model(path).metadata
         return int(meta["updates"]) if "updates" in meta else None
     except (LapctlError, ValueError) as exc:
-        raise ShipError(f"cannot read {path}: {exc}") from exc
+        raise ConfigurationError(f"cannot read {path}: {exc}") from exc
 
 
 def _write_card(models: Path, name: str, card: dict, weights: bytes | None = None) -> None:
@@ -340,7 +324,7 @@ def _write_card(models: Path, name: str, card: dict, weights: bytes | None = Non
     try:
         md = card_markdown(name, card)
     except (KeyError, TypeError, ValueError) as exc:
-        raise ShipError(f"the card of {name!r} lacks or mangles a field: {exc!r}") from exc
+        raise ConfigurationError(f"the card of {name!r} lacks or mangles a field: {exc!r}") from exc
     if weights is not None:
         atomic_write_file(models / f"{name}.safetensors", lambda fh: fh.write(weights))
     text = json.dumps(card, indent=2, sort_keys=True) + "\n"
@@ -350,4 +334,4 @@ def _write_card(models: Path, name: str, card: dict, weights: bytes | None = Non
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main_guard(main, None))
