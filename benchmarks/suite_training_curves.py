@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from _common import RESULTS, command_line, git_commit, machine, main_guard
+from _common import RESULTS, main_guard, md_table, provenance, write_record
 
 from lapctl.errors import ConfigurationError
 from lapctl.evaluation.report import atomic_write_text, check_out_dir
@@ -198,25 +198,21 @@ def run(argv: Sequence[str] | None = None) -> int:
     meta = {
         "suite": NAME,
         "curves_all": together,
-        "command": command_line(),
-        "commit": git_commit(),
-        "machine": machine(),
+        **provenance(),
         "window": args.window,
         "target": args.target,
         "min_seeds": args.min_seeds,
     }
-    atomic_write_text(
-        out / "summary.json", json.dumps({"meta": meta, "groups": records}, indent=1) + "\n"
-    )
     atomic_write_text(out / "summary.csv", _csv(records))
     table = _table(records, args.window, args.target)
     if together:
         table += f"\nAll groups in one figure: {together}\n"
-    atomic_write_text(
-        out / "summary.md",
+    m = meta["machine"]
+    page = (
         f"# {NAME}\n\nCommand: `{meta['command']}`\n\nCommit: `{meta['commit']}`; machine: "
-        f"{meta['machine']['platform']}, {meta['machine']['cpu_count']} CPUs.\n\n{table}",
+        f"{m['platform']}, {m['cpu_count']} CPUs.\n\n{table}"
     )
+    write_record(out / "summary", {"meta": meta, "groups": records}, page, echo=False)
     print(table)
     print(f"{len(records)} group(s); results in {out}/")
     return 0
@@ -235,24 +231,23 @@ def _csv(records: Sequence[dict[str, Any]]) -> str:
 
 
 def _table(records: Sequence[dict[str, Any]], window: int, target: float) -> str:
-    head = (
-        f"| group | seeds | episodes (shortest) | final success per {window} (mean ± s.d.) "
-        f"| episodes to {100 * target:g} % (per seed) | curves |\n"
-        "|---|---|---:|---:|---|---|\n"
-    )
-    lines = []
-    for r in records:
+    def row(r: dict[str, Any]) -> str:
         mean, std = r["final_success_rate_mean"], r["final_success_rate_std"]
         per_seed = ", ".join(
             "–" if x["episodes_to_target"] is None else str(x["episodes_to_target"])
             for x in r["runs"]
         )
-        lines.append(
-            f"| {r['group']} | {','.join(map(str, r['seeds']))} | {r['shortest_run_episodes']} "
+        return (
+            f"{r['group']} | {','.join(map(str, r['seeds']))} | {r['shortest_run_episodes']} "
             f"| {'–' if mean is None else f'{100 * mean:.1f} ± {100 * std:.1f} %'} "
-            f"| {per_seed} | {r['curves'] or '–'} |"
+            f"| {per_seed} | {r['curves'] or '–'}"
         )
-    return head + "\n".join(lines) + "\n"
+
+    return md_table(
+        f"group | seeds | episodes (shortest) | final success per {window} (mean ± s.d.) "
+        f"| episodes to {100 * target:g} % (per seed) | curves",
+        map(row, records),
+    )
 
 
 if __name__ == "__main__":
