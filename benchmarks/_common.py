@@ -13,7 +13,7 @@ import re
 import shlex
 import sys
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +25,7 @@ from lapctl._signals import run_command
 from lapctl.commands.bench import _names as names  # "a,b c" -> ["a", "b", "c"]
 from lapctl.errors import ConfigurationError
 from lapctl.evaluation.report import check_out_dir
+from lapctl.evaluation.suite import _machine_text
 
 __all__ = [
     "RESULTS",
@@ -39,6 +40,7 @@ __all__ = [
     "load_record",
     "write_record",
     "md_table",
+    "page_head",
     "stats_ms",
     "median_s",
     "time_acts",
@@ -133,6 +135,12 @@ def md_table(head: str, rows: Iterable[str]) -> str:
     cells = rows[0].split(" | ") if rows else head.split(" | ")
     align = "|".join("---:" if number.match(c) else "---" for c in cells)
     return f"| {head} |\n|{align}|\n" + "".join(f"| {r} |\n" for r in rows)
+
+
+def page_head(title: str, record: Mapping[str, Any], *more: str) -> str:
+    """A page's head: the title, the command, then the commit, the machine and ``more``."""
+    facts = [f"Commit: `{record['commit']}`", f"machine: {_machine_text(record['machine'])}"]
+    return f"# {title}\n\nCommand: `{record['command']}`\n\n{'; '.join([*facts, *more])}.\n\n"
 
 
 def stats_ms(seconds: Sequence[float]) -> dict[str, float]:

@@ -23,7 +23,7 @@ import json
 import sys
 from pathlib import Path
 
-from _common import main_guard, md_table, provenance, write_record
+from _common import main_guard, md_table, page_head, provenance, write_record
 
 from lapctl.errors import ConfigurationError
 from lapctl.policies.dqn.config import PRESETS, DQNConfig
@@ -113,10 +113,7 @@ def run(argv: list[str] | None = None) -> int:
         map(row, record["runs"]),
     )
     note = f"{args.note}\n\n" if args.note else ""
-    page = (
-        f"# DQN training runs compared\n\nCommand: `{record['command']}`\n\n"
-        f"Machine: {record['machine']['platform']}.\n\n{note}{table}"
-    )
+    page = page_head("DQN training runs compared", record) + note + table
     write_record(Path(args.out) / "summary", record, page)
     return 0
 

@@ -49,6 +49,7 @@ from _common import (
     main_guard,
     md_table,
     names,
+    page_head,
     provenance,
     stats_ms,
     time_acts,
@@ -183,19 +184,13 @@ def run(argv: list[str] | None = None) -> int:
     }
     m = record["machine"]
     several = len(precisions) > 1
+    runtime = f", ONNX Runtime {m['onnxruntime']}" if "onnxruntime" in m else ""
+    bf16 = "native" if m["bf16_native"] else "emulated"
+    more = f"{m['cpu_capability']}, bfloat16 {bf16}", f"torch {m['torch']}{runtime}, 1 thread"
+    more += f"model `{args.model}`", f"wall time {record['wall_s']:.0f} s"
     lines = [
-        "# DQN policy: " + ", ".join(VARIANTS[x] for x in precisions),
-        "",
-        f"Command: `{record['command']}`",
-        "",
-        f"Commit: `{record['commit']}`; machine: {m['platform']}, "
-        f"{m['cpu_model'] or 'CPU model unknown'} ({m['cpu_capability']}, bfloat16 "
-        f"{'native' if m['bf16_native'] else 'emulated'}), {m['cpu_count']} CPUs, torch "
-        f"{m['torch']}"
-        + (f", ONNX Runtime {m['onnxruntime']}" if "onnxruntime" in m else "")
-        + f", 1 thread; model `{args.model}`; wall time {record['wall_s']:.0f} s.",
-        "",
-        md_table(
+        page_head("DQN policy: " + ", ".join(VARIANTS[x] for x in precisions), record, *more)
+        + md_table(
             "scenario | variant | episodes | success | 95 % Wilson CI | mean steps "
             "| same action as the other",
             (

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-from _common import md_table, provenance, write_record
+from _common import md_table, page_head, provenance, write_record
 
 import lapctl  # noqa: F401
 from lapctl.evaluation.cells import Cell, episode_seeds
@@ -72,7 +72,6 @@ def main() -> None:
         "image_size": args.image_size,
         "steps": args.steps,
     }
-    m = meta["machine"]
     table = md_table(
         "controller | scen. | n | in tol. at end | final centre err px (median / p90) "
         "| size err % (median) | RCM max m | limit viol.",
@@ -84,10 +83,7 @@ def main() -> None:
             for r in rows
         ),
     )
-    page = (
-        f"# IBVS convergence at {args.image_size} px\n\nCommand: `{meta['command']}`  \n"
-        f"Machine: {m['platform']}, {m['cpu_model']}, {m['cpu_count']} CPUs, {meta['date']}\n\n"
-    )
+    page = page_head(f"IBVS convergence at {args.image_size} px", meta, meta["date"])
     write_record(Path(args.out) / "ibvs_convergence", {"meta": meta, "rows": rows}, page + table)
 
 

@@ -63,7 +63,16 @@ from pathlib import Path
 import gymnasium
 import numpy as np
 import torch
-from _common import RESULTS, choices, main_guard, md_table, provenance, time_acts, write_record
+from _common import (
+    RESULTS,
+    choices,
+    main_guard,
+    md_table,
+    page_head,
+    provenance,
+    time_acts,
+    write_record,
+)
 from torch import nn
 
 import lapctl  # noqa: F401  (registers the envs)
@@ -331,15 +340,10 @@ def run(argv: list[str] | None = None) -> int:
         "inference": inf,
     }
     mib = 2**20
+    threads = f"torch {torch.__version__}", f"{args.threads} training thread(s)"
     lines = [
-        "# DQN performance",
-        "",
-        f"Command: `{record['command']}`",
-        "",
-        f"Machine: {record['machine']['platform']}, torch {torch.__version__}, "
-        f"{args.threads} training thread(s).",
-        "",
-        "Every run (the agents alternate seed by seed, so machine load hits all alike):",
+        page_head("DQN performance", record, *threads)
+        + "Every run (the agents alternate seed by seed, so machine load hits all alike):",
         "",
         md_table(
             "agent | seed | steps/s | steps | updates | episodes | successes | replay memory (MiB)",

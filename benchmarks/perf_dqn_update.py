@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from _common import md_table, provenance, write_record
+from _common import md_table, page_head, provenance, write_record
 
 from lapctl.policies.dqn.agent import DQNAgent
 from lapctl.policies.dqn.config import DQNConfig
@@ -75,12 +75,8 @@ def main() -> None:
         "load_avg_1m": os.getloadavg()[0],
         "date": time.strftime("%Y-%m-%d"),
     }
-    m = meta["machine"]
-    page = (
-        f"# DQN update cost\n\nCommand: `{meta['command']}`  \nMachine: {m['platform']}, "
-        f"{m['cpu_model']}, {m['cpu_count']} CPUs, load average {meta['load_avg_1m']:.1f}, "
-        f"torch {m['torch']}, {meta['date']}\n\n"
-    ) + md_table(
+    more = f"load average {meta['load_avg_1m']:.1f}", f"torch {torch.__version__}", meta["date"]
+    page = page_head("DQN update cost", meta, *more) + md_table(
         "layout | torch threads | batch | update (s, median)",
         (
             f"{'channels_last' if r['channels_last'] else 'NCHW'} | {r['threads']} | "

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-from _common import md_table, median_s, provenance, write_record
+from _common import md_table, median_s, page_head, provenance, write_record
 
 import lapctl  # noqa: F401
 from lapctl.kinematics import CollisionModel, LaparoscopeArm
@@ -147,11 +147,9 @@ def main() -> None:
                 rows.append(("env", f"{name} reset", "ms", float(np.median(reset_t) * 1e3)))
     rows += _render_start_states(args.start_states)
     meta = {**provenance(), "date": time.strftime("%Y-%m-%d")}
-    m = meta["machine"]
-    page = (
-        f"# perf_sim\n\nCommand: `{meta['command']}`  \nMachine: {m['platform']}, "
-        f"{m['cpu_model']}, {m['cpu_count']} CPUs, {meta['date']}\n\n"
-    ) + md_table("group | what | median", (f"{g} | {w} | {v:.2f} {un}" for g, w, un, v in rows))
+    page = page_head("perf_sim", meta, meta["date"]) + md_table(
+        "group | what | median", (f"{g} | {w} | {v:.2f} {un}" for g, w, un, v in rows)
+    )
     keys = ("group", "what", "unit", "median")
     write_record(
         Path(args.out) / "perf_sim",

@@ -40,7 +40,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from _common import RESULTS, main_guard, md_table, names, provenance, write_record
+from _common import RESULTS, main_guard, md_table, names, page_head, provenance, write_record
 
 from lapctl.errors import ConfigurationError, MissingDependencyError
 from lapctl.evaluation.cells import make_cells
@@ -159,7 +159,6 @@ def run(argv: Sequence[str] | None = None) -> int:
         "speedups": ratios,
         "identical_results": identical,
     }
-    m = record["machine"]
     table = md_table(
         "configuration | total s | ray.init s | run s",
         (
@@ -169,10 +168,8 @@ def run(argv: Sequence[str] | None = None) -> int:
         ),
     )
     table += "\n" + md_table("ratio | value", (f"{k} | {v:.2f}" for k, v in ratios.items()))
-    page = (
-        f"# scaling\n\nCommand: `{record['command']}`\n\nCommit: `{record['commit']}`; machine: "
-        f"{m['platform']}, {m['cpu_count']} CPUs; load average before/after: "
-        f"{record['load_average_before']} / {record['load_average_after']}.\n\n"
+    load = f"{record['load_average_before']} / {record['load_average_after']}"
+    page = page_head(NAME, record, f"load average before/after: {load}") + (
         f"Bench: {', '.join(args.controllers)}, recover {args.scenario}, {args.episodes} "
         f"episodes each, {len(batches)} batches. Same episodes on every configuration: "
         f"{identical}.\n\n{table}"

@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from _common import RESULTS, main_guard, md_table, provenance, write_record
+from _common import RESULTS, main_guard, md_table, page_head, provenance, write_record
 
 from lapctl.errors import ConfigurationError
 from lapctl.evaluation.report import atomic_write_text, check_out_dir
@@ -207,11 +207,7 @@ def run(argv: Sequence[str] | None = None) -> int:
     table = _table(records, args.window, args.target)
     if together:
         table += f"\nAll groups in one figure: {together}\n"
-    m = meta["machine"]
-    page = (
-        f"# {NAME}\n\nCommand: `{meta['command']}`\n\nCommit: `{meta['commit']}`; machine: "
-        f"{m['platform']}, {m['cpu_count']} CPUs.\n\n{table}"
-    )
+    page = page_head(NAME, meta) + table
     write_record(out / "summary", {"meta": meta, "groups": records}, page, echo=False)
     print(table)
     print(f"{len(records)} group(s); results in {out}/")
