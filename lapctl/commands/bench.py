@@ -210,6 +210,29 @@ def add_parser(sub: Any) -> None:
         help="continue the unfinished run in --out (its partial.jsonl): only the missing "
         "batches play",
     )
+    p.add_argument(
+        "--record",
+        default=None,
+        metavar="DIR",
+        help="also write recorded episodes as ROS 2 bags (rosbag2, MCAP storage), one folder "
+        "each under DIR, named CONTROLLER_TASK_SCENARIO[_TRAJECTORY]_seedSEED: the first "
+        "episode of every cell (--record-episodes N: the first N); results are unchanged. "
+        "Needs pip install 'lapctl[ros]'",
+    )
+    p.add_argument(
+        "--record-episodes",
+        type=int,
+        default=None,
+        metavar="N",
+        help="--record: the first N episodes of every cell (default 1)",
+    )
+    p.add_argument(
+        "--record-format",
+        choices=["raw", "png"],
+        default=None,
+        help="--record: frames as sensor_msgs/Image rgb8 (raw, default) or lossless PNG "
+        "CompressedImage (png: about a tenth of the size)",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -310,6 +333,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigurationError(f"--workers must be >= 1, got {args.workers}")
     if args.batch_size < 1:
         raise ConfigurationError(f"--batch-size must be >= 1, got {args.batch_size}")
+    args.record_plan = _check_record(args)
     if getattr(args, "suite", None) is not None:  # (lapctl eval passes no suite)
         return _run_suite(args)
     if getattr(args, "dqn_models", None) is not None:
@@ -397,6 +421,7 @@ def _run_bench(args: argparse.Namespace) -> int:
         args.dqn_precision,
         args.dqn_runtime,
     )
+    batches = _with_recording(batches, [b.cell.controller for b in batches], args.record_plan)
     dqn_used = dqn_model or (str(DEFAULT_MODEL_PATH) if has_dqn else None)
     plan = {
         "run": "lapctl bench",
@@ -425,6 +450,7 @@ def _run_bench(args: argparse.Namespace) -> int:
         "dqn_model": dqn_used,
         "dqn_precision": args.dqn_precision if has_dqn else None,
         "dqn_runtime": args.dqn_runtime if has_dqn else None,
+        **_record_meta(args.record_plan),
     }
     with _records(out, journal):
         write_results(summaries, out, meta, plots=not args.no_plots)
@@ -585,6 +611,7 @@ def _run_suite(args: argparse.Namespace) -> int:
         ):
             groups.append((entry.label, b.cell))
             batches.append(dataclasses.replace(b, index=len(batches)))
+    batches = _with_recording(batches, [label for label, _ in groups], args.record_plan)
     has_dqn = any(e.controller == "dqn" for e in entries)
     columns = [dataclasses.asdict(e) for e in entries]
     plan = {
@@ -621,6 +648,7 @@ def _run_suite(args: argparse.Namespace) -> int:
         "image_size": args.image_size,
         "controllers": columns,
         **_timing_meta(timing),
+        **_record_meta(args.record_plan),
     }
     table = suite_table(rows)
     with _records(out, journal):
@@ -635,6 +663,86 @@ def _run_suite(args: argparse.Namespace) -> int:
         f"({args.backend}, {args.workers} workers); {out}/"
     )
     return 0
+
+
+# ---------------------------------------------------------------- recording episodes
+
+
+@dataclasses.dataclass(frozen=True)
+class _RecordPlan:
+    """``--record DIR``: the first ``episodes`` of every cell, as bags under ``folder``."""
+
+    folder: Path
+    episodes: int
+    image_format: str
+
+
+def _check_record(args: argparse.Namespace) -> _RecordPlan | None:
+    """``--record`` and its options, checked before anything is written (nothing is made here)."""
+    from lapctl.commands._record import check_bag_folder, require_ros
+
+    record = getattr(args, "record", None)  # (lapctl eval has no --record)
+    episodes = getattr(args, "record_episodes", None)
+    image_format = getattr(args, "record_format", None)
+    if record is None:
+        for flag, value in (("--record-episodes", episodes), ("--record-format", image_format)):
+            if value is not None:
+                raise ConfigurationError(
+                    f"{flag} belongs to --record DIR: add --record, or drop it"
+                )
+        return None
+    episodes = 1 if episodes is None else episodes
+    if not 1 <= episodes <= MAX_EPISODES:
+        raise ConfigurationError(
+            f"--record-episodes must be in [1, {MAX_EPISODES}] (episodes per cell), got {episodes}"
+        )
+    folder = check_bag_folder(record, "--record")
+    if folder.resolve() == Path(args.out).absolute().resolve():
+        raise ConfigurationError(
+            "--record names the --out folder; give a folder of its own (e.g. --out's bags/)"
+        )
+    require_ros()  # the extra, before any episode plays
+    return _RecordPlan(folder, episodes, image_format or "raw")
+
+
+def _with_recording(
+    batches: Sequence[Any], labels: Sequence[str], plan: _RecordPlan | None
+) -> list[Any]:
+    """``batches``, the first ``plan.episodes`` of each (label, cell) naming their bag folders."""
+    from lapctl.commands._record import bag_name
+
+    if plan is None:
+        return list(batches)
+    played: dict[tuple[str, Any], int] = {}  # episodes of each column's cell so far
+    out = []
+    for batch, label in zip(batches, labels, strict=True):
+        start = played.get((label, batch.cell), 0)
+        played[(label, batch.cell)] = start + len(batch.seeds)
+        cell = batch.cell
+        names = [
+            bag_name(label, cell.task, cell.scenario, cell.trajectory, s)
+            for s in batch.seeds[: max(0, plan.episodes - start)]
+        ]
+        out.append(
+            dataclasses.replace(
+                batch,
+                record=tuple(str(plan.folder / n) for n in names),
+                record_format=plan.image_format,
+            )
+        )
+    return out
+
+
+def _record_meta(plan: _RecordPlan | None) -> dict[str, Any]:
+    if plan is None:
+        return {}
+    return {
+        "record": {
+            "folder": str(plan.folder),
+            "episodes_per_cell": plan.episodes,
+            "image_format": plan.image_format,
+        }
+    }
 
 
 # ---------------------------------------------------------------- the run's driver
@@ -691,6 +799,23 @@ def _lost_batches(lost: Sequence[int], batches: Sequence[Any]) -> str:
     if len(lost) == 1:
         return f"batch {parts[0]} is lost"
     return f"batches {', '.join(parts)} are lost"
+
+
+@contextlib.contextmanager
+def _record_folder(plan: _RecordPlan | None, episodes: int) -> Iterator[None]:
+    """Make ``--record``'s folder (when an episode is to be recorded) and lock it in the block.
+
+    Raises:
+        ConfigurationError: When it cannot be made, or another run holds it.
+    """
+    from lapctl._files import locked_folder
+    from lapctl.evaluation.report import check_out_dir
+
+    if plan is None or episodes == 0:
+        yield
+        return
+    with locked_folder(check_out_dir(plan.folder, "--record")):
+        yield
 
 
 def _run_journaled(
@@ -758,6 +883,8 @@ def _run_journaled(
         )
 
     saved = [len(journal.done)]
+    plan_record: _RecordPlan | None = getattr(args, "record_plan", None)
+    to_record = sum(len(batches[i].record) for i in todo)
 
     def finished(k: int, results: list[Any]) -> None:
         journal.record(todo[k], results)
@@ -766,14 +893,18 @@ def _run_journaled(
 
     try:
         if todo:
-            with tqdm(
-                total=total,
-                initial=ahead,
-                unit="ep",
-                desc=desc,
-                disable=args.quiet,
-                file=sys.stderr,
-            ) as bar:
+            held = _record_folder(plan_record, to_record)
+            with (
+                held,
+                tqdm(
+                    total=total,
+                    initial=ahead,
+                    unit="ep",
+                    desc=desc,
+                    disable=args.quiet,
+                    file=sys.stderr,
+                ) as bar,
+            ):
                 run_cells(
                     [dataclasses.replace(batches[i], index=k) for k, i in enumerate(todo)],
                     backend=args.backend,
@@ -783,6 +914,14 @@ def _run_journaled(
                     on_batch=finished,
                     connect_timeout=_check_connect_timeout(args),
                 )
+        if plan_record is not None:
+            skipped = sum(len(b.record) for b in batches) - to_record
+            print(
+                f"recorded {to_record} episode{'s' if to_record != 1 else ''} as bags in "
+                f"{plan_record.folder}/"
+                + (f"; {skipped} in batches journalled before are not played again" if skipped else ""),
+                file=sys.stderr,
+            )  # fmt: skip
     except KeyboardInterrupt:
         print(
             f"interrupted: the finished batches are kept in {journal.path}; run the same "

@@ -4,11 +4,19 @@ Each frame is the laparoscope view (upscaled for viewing), annotated with the
 tolerance box (green), the ground-truth marker position (cyan cross) and the
 step, reward and features. The file is written to a temporary name and
 renamed at the end, so an interrupted render leaves no half-written video.
+
+``--record BAG`` also writes the episode as a ROS 2 bag (a rosbag2 folder,
+:class:`lapctl.runtime.bag.BagWriter`; an existing bag there is replaced,
+anything else there is refused) and ``--rerun FILE.rrd`` as a Rerun recording
+(:class:`lapctl.runtime.viewer.RerunWriter`): the env is wrapped in
+:class:`lapctl.runtime.recording.EpisodeRecorder`, so the bag holds the very
+frames of the video, on the control clock. Both are written whole or not at all.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 from pathlib import Path
 from typing import Any
@@ -41,6 +49,26 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--fps", type=float, default=10.0)
     p.add_argument("--dqn-model", default=None)
     p.add_argument("--out", default="episode.gif", help="output .gif or .mp4 (default episode.gif)")
+    p.add_argument(
+        "--record",
+        default=None,
+        metavar="BAG",
+        help="also write the episode as a ROS 2 bag folder BAG (MCAP storage; pip install "
+        "'lapctl[ros]')",
+    )
+    p.add_argument(
+        "--record-format",
+        choices=["raw", "png"],
+        default=None,
+        help="--record: frames as sensor_msgs/Image rgb8 (raw, default) or lossless PNG",
+    )
+    p.add_argument(
+        "--rerun",
+        default=None,
+        metavar="FILE.rrd",
+        help="also write a Rerun recording of the episode (open it with `rerun FILE.rrd`; "
+        "pip install 'lapctl[viewer]')",
+    )
     p.set_defaults(func=run)
 
 
@@ -100,6 +128,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigurationError("--scale must be >= 1 and --fps > 0")
     if not out.parent.exists() or not os.access(out.parent, os.W_OK):
         raise ConfigurationError(f"cannot write to {str(out.parent)!r}")
+    bag, rrd = _check_recording(args)
     # build_controller refuses an unknown controller, or one that does not run the task
     policy, mode = build_controller(
         args.controller, args.task, args.scenario, dqn_model=args.dqn_model
@@ -107,30 +136,92 @@ def run(args: argparse.Namespace) -> int:
     trajectory = args.trajectory if args.task == "track" else None  # recovery has none
     env = make_env(args.task, args.scenario, mode, args.image_size, trajectory)
     frames = []
-    try:
-        obs, info = env.reset(seed=args.seed)
-        policy.reset(seed=policy_seed(args.seed))
-        frames.append(annotate(obs, info, 0, 0.0, args.scale))
-        step = 0
-        while True:
-            obs, reward, term, trunc, info = env.step(policy.act(obs, info))
-            step += 1
-            frames.append(annotate(obs, info, step, float(reward), args.scale))
-            if term or trunc:
-                break
-    finally:
-        env.close()
-    with atomic_path(out, suffix) as tmp:  # the file appears whole or not at all
-        if suffix == ".gif":
-            iio.imwrite(tmp, frames, duration=1000.0 / args.fps, loop=0)
-        else:
-            h, w = frames[0].shape[:2]
-            writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter.fourcc(*"mp4v"), args.fps, (w, h))
-            if not writer.isOpened():
-                raise SimulationError("OpenCV could not open an MP4 writer")
-            for fr in frames:
-                writer.write(cv2.cvtColor(fr, cv2.COLOR_RGB2BGR))
-            writer.release()
+    with contextlib.ExitStack() as sinks:  # the bag and the .rrd: complete at the end, or dropped
+        try:
+            env = _recording(env, policy, bag, rrd, args.record_format or "raw", sinks)
+            obs, info = env.reset(seed=args.seed)
+            policy.reset(seed=policy_seed(args.seed))
+            frames.append(annotate(obs, info, 0, 0.0, args.scale))
+            step = 0
+            while True:
+                obs, reward, term, trunc, info = env.step(policy.act(obs, info))
+                step += 1
+                frames.append(annotate(obs, info, step, float(reward), args.scale))
+                if term or trunc:
+                    break
+        finally:
+            env.close()
+        with atomic_path(out, suffix) as tmp:  # the file appears whole or not at all
+            if suffix == ".gif":
+                iio.imwrite(tmp, frames, duration=1000.0 / args.fps, loop=0)
+            else:
+                h, w = frames[0].shape[:2]
+                fourcc = cv2.VideoWriter.fourcc(*"mp4v")
+                writer = cv2.VideoWriter(str(tmp), fourcc, args.fps, (w, h))
+                if not writer.isOpened():
+                    raise SimulationError("OpenCV could not open an MP4 writer")
+                for fr in frames:
+                    writer.write(cv2.cvtColor(fr, cv2.COLOR_RGB2BGR))
+                writer.release()
     ok = info.get("success")
-    print(f"{args.controller} {args.task} {args.scenario}: {step} steps, success={ok}; wrote {out}")
+    wrote = ", ".join(str(p) for p in (out, bag, rrd) if p is not None)
+    print(
+        f"{args.controller} {args.task} {args.scenario}: {step} steps, success={ok}; wrote {wrote}"
+    )
     return 0
+
+
+def _check_recording(args: argparse.Namespace) -> tuple[Path | None, Path | None]:
+    """``--record`` and ``--rerun``, checked (and their extras found) before the episode plays."""
+    from lapctl.commands._record import (
+        check_bag_target,
+        check_rrd_target,
+        require_rerun,
+        require_ros,
+    )
+
+    if args.record is None and args.record_format is not None:
+        raise ConfigurationError(
+            "--record-format belongs to --record BAG: add --record, or drop it"
+        )
+    bag = None if args.record is None else check_bag_target(args.record, "--record")
+    rrd = None if args.rerun is None else check_rrd_target(args.rerun, "--rerun")
+    if bag is not None and rrd is not None and bag.absolute() == rrd.absolute():
+        raise ConfigurationError("--record and --rerun name the same path")
+    if bag is not None:
+        require_ros()
+    if rrd is not None:
+        require_rerun()
+    return bag, rrd
+
+
+def _recording(
+    env: Any, policy: Any, bag: Path | None, rrd: Path | None, image_format: str, sinks: Any
+) -> Any:
+    """``env``, wrapped to hand every step to a bag writer and a Rerun writer (those given).
+
+    The writers enter ``sinks`` (an :class:`contextlib.ExitStack`): they are
+    complete when it closes, and dropped when it closes on an exception.
+    """
+    if bag is None and rrd is None:
+        return env
+    from lapctl.runtime.recording import EpisodeRecorder
+
+    unwrapped = env.unwrapped
+    camera, arm = getattr(unwrapped, "camera", None), getattr(unwrapped, "arm", None)
+    writers: list[Any] = []
+    if bag is not None:
+        from lapctl.runtime.bag import BagWriter
+
+        writers.append(
+            sinks.enter_context(
+                BagWriter(bag, camera=camera, arm=arm, image_format=image_format, overwrite=True)
+            )
+        )
+    if rrd is not None:
+        from lapctl.runtime.viewer import RerunWriter
+
+        writers.append(
+            sinks.enter_context(RerunWriter(rrd, arm=arm, camera=camera, overwrite=True))
+        )
+    return EpisodeRecorder(env, writers, policy=policy)

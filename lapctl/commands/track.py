@@ -1,12 +1,21 @@
-"""``lapctl track VIDEO``: run the marker (or marker-less tip) tracker over a video.
+"""``lapctl track VIDEO``: run the marker (or marker-less tip) tracker over a video or a bag.
 
-VIDEO is a video file OpenCV can read (mp4, avi, ...) or a folder of frames
-(png, jpg, bmp, tif; sorted by name). The colour model is learnt from the
+VIDEO is a video file OpenCV can read (mp4, avi, ...), a folder of frames
+(png, jpg, bmp, tif; sorted by name), or a ROS 2 bag: a rosbag2 folder or an
+``.mcap`` file (:func:`lapctl.runtime.bag.is_bag`), whose image topic
+``--topic`` is read (by default its first ``Image`` or ``CompressedImage``
+topic; an unknown one is refused with the bag's topics). The colour model is learnt from the
 first frame (the marker is found automatically unless ``--roi`` is given).
 Writes ``OUT/track.csv`` (one row per frame: ``frame, found, u_px, v_px,
 major_px, minor_px, angle_rad, confidence, x, y, size``) and, unless
 ``--no-video``, ``OUT/annotated.mp4`` with the tracking window and the fitted
-ellipse drawn. Files are written under temporary names and renamed at the
+ellipse drawn. For a bag (or with ``--bag``) it also writes ``OUT/track_bag``,
+a bag of the frames (lossless PNG, ``/camera/image_raw/compressed``, with the
+input's camera info) and the estimates (``/lapctl/estimate``) at the input's
+stamps (a video's: frame ``k`` at ``k / fps``); ``--rerun FILE.rrd`` writes a
+Rerun view of the tracking (the frame, the fitted ellipse while the marker is
+found and none while it is lost, the estimated features over time).
+Files are written under temporary names and renamed at the
 end, so a failed run leaves no half-written result, and OUT is locked for the
 whole run: a second ``lapctl track`` into it is refused (exit status 2).
 """
@@ -26,6 +35,7 @@ import numpy as np
 from tqdm import tqdm
 
 from lapctl._files import atomic_path, locked_folder
+from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError, VisionError
 from lapctl.vision import (
     InstrumentEstimate,
@@ -61,7 +71,29 @@ def add_parser(subparsers: Any) -> None:
         help="track the marker (or the instrument tip) through a video or a folder of frames",
         description=__doc__.splitlines()[0] if __doc__ else None,
     )
-    p.add_argument("video", metavar="VIDEO", help="video file or folder of frames")
+    p.add_argument(
+        "video",
+        metavar="VIDEO",
+        help="video file, folder of frames, or ROS 2 bag (folder or .mcap)",
+    )
+    p.add_argument(
+        "--topic",
+        default=None,
+        help="a bag's image topic (default: its first Image or CompressedImage topic)",
+    )
+    p.add_argument(
+        "--bag",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="write OUT/track_bag, the frames and estimates as a ROS 2 bag (default: for a bag "
+        "input only; pip install 'lapctl[ros]')",
+    )
+    p.add_argument(
+        "--rerun",
+        default=None,
+        metavar="FILE.rrd",
+        help="also write a Rerun view of the tracking (pip install 'lapctl[viewer]')",
+    )
     p.add_argument("--out", default="track-out", help="output folder (default: track-out)")
     p.add_argument(
         "--roi",
@@ -144,6 +176,24 @@ def read_frames(path: Path) -> tuple[Iterator[np.ndarray], int | None, float | N
     return video(), (count if count > 0 else None), (fps if fps > 0 else None)
 
 
+def _bag_frames(
+    path: Path, topic: str | None, stack: contextlib.ExitStack
+) -> tuple[Iterator[tuple[int | None, np.ndarray]], CameraIntrinsics | None]:
+    """The ``(stamp_ns, frame)`` of a bag's image topic, and its camera, if it records one.
+
+    The bag stays open until ``stack`` closes.
+
+    Raises:
+        BagError: For a corrupt bag; BagTopicError (naming the bag's topics)
+            for a topic it lacks, or when it has no image topic.
+    """
+    from lapctl.runtime.bag import BagReader
+
+    reader = stack.enter_context(BagReader(path))
+    images = reader.images(topic)  # the topic is checked here, before OUT is made
+    return ((im.stamp_ns, im.image) for im in images), reader.camera_intrinsics()
+
+
 def _annotate(frame: np.ndarray, est: InstrumentEstimate) -> np.ndarray:
     bgr = cv2.cvtColor(frame, cv2.COLOR_RGB2BGR)
     scale = max(1, round(max(frame.shape[:2]) / 256))
@@ -201,29 +251,81 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigurationError("--tip-region needs --markerless")
     if not args.out:
         raise ConfigurationError('--out must name a folder, got ""')
-    frames, total, fps = read_frames(Path(args.video))
+    from lapctl.commands._record import check_rrd_target, require_rerun, require_ros
     from lapctl.evaluation.report import check_out_dir
+    from lapctl.runtime.bag import is_bag
 
-    out = check_out_dir(args.out)
-    with locked_folder(out):  # the whole run: a second one into OUT is refused
-        return _track(args, frames, total, fps, roi, out)
+    path = Path(args.video)
+    from_bag = is_bag(path)
+    if args.topic is not None and not from_bag:
+        raise ConfigurationError(f"--topic reads a ROS 2 bag; {args.video!r} is not one")
+    write_bag = from_bag if args.bag is None else args.bag
+    if write_bag:
+        require_ros()
+    rrd = None if args.rerun is None else check_rrd_target(args.rerun, "--rerun")
+    if rrd is not None:
+        require_rerun()
+    with contextlib.ExitStack() as stack:
+        camera = None
+        if from_bag:
+            stamped, camera = _bag_frames(path, args.topic, stack)
+            total, fps = None, None
+        else:
+            frames, total, fps = read_frames(path)
+            stamped = ((None, f) for f in frames)
+        out = check_out_dir(args.out)
+        stack.enter_context(locked_folder(out))  # the whole run: a second one into OUT is refused
+        return _track(args, stamped, total, fps, roi, out, camera, write_bag, rrd)
+
+
+#: The bag ``lapctl track`` writes in OUT.
+_BAG_NAME = "track_bag"
+
+
+def _sinks(
+    files: contextlib.ExitStack,
+    out: Path,
+    camera: CameraIntrinsics | None,
+    write_bag: bool,
+    rrd: Path | None,
+) -> list[Any]:
+    """The bag and Rerun writers asked for, entered in ``files`` (complete when it closes)."""
+    sinks: list[Any] = []
+    if write_bag:
+        from lapctl.runtime.bag import BagWriter
+
+        bag = BagWriter(out / _BAG_NAME, camera=camera, image_format="png", overwrite=True)
+        sinks.append(files.enter_context(bag))
+    if rrd is not None:
+        from lapctl.runtime.viewer import RerunWriter
+
+        sinks.append(files.enter_context(RerunWriter(rrd, camera=camera, overwrite=True)))
+    return sinks
 
 
 def _track(
     args: argparse.Namespace,
-    frames: Iterator[np.ndarray],
+    frames: Iterator[tuple[int | None, np.ndarray]],
     total: int | None,
     fps: float | None,
     roi: tuple[int, int, int, int] | None,
     out: Path,
+    camera: CameraIntrinsics | None = None,
+    write_bag: bool = False,
+    rrd: Path | None = None,
 ) -> int:
+    from lapctl.runtime.recording import ControlClock, StepRecord
+
     csv_path, video_path = out / "track.csv", out / "annotated.mp4"
     writer: cv2.VideoWriter | None = None
     tracker: CamShiftTracker | None = None
+    rate = args.fps or fps or 10.0  # of the annotated video, and the stamps of a video's frames
+    clock = ControlClock(1.0 / rate)
     n = found = 0
     try:
         # each file appears whole or not at all: the video first, then the table
         with contextlib.ExitStack() as files:
+            sinks = _sinks(files, out, camera, write_bag, rrd)
             tmp_csv = files.enter_context(atomic_path(csv_path, ".csv"))
             tmp_video = (
                 None if args.no_video else files.enter_context(atomic_path(video_path, ".mp4"))
@@ -231,7 +333,7 @@ def _track(
             with open(tmp_csv, "w", newline="") as fh:
                 table = csv.writer(fh)
                 table.writerow(CSV_COLUMNS)
-                for index, frame in enumerate(
+                for index, (stamp, frame) in enumerate(
                     tqdm(frames, total=total, unit="frame", disable=args.no_progress, desc="track")
                 ):
                     if tracker is None:
@@ -244,13 +346,17 @@ def _track(
                             tracker = MarkerTracker.from_reference(frame, roi)
                     est = tracker.update(frame)
                     table.writerow(_row(index, est))
+                    if sinks:
+                        t = clock.stamp_ns(index) if stamp is None else stamp
+                        record = StepRecord(index, t, image=frame, estimate=est)
+                        for sink in sinks:
+                            sink.write_step(record)
                     n += 1
                     found += int(est.found)
                     if tmp_video is not None:
                         if writer is None:
                             h, w = frame.shape[:2]
                             fourcc = cv2.VideoWriter.fourcc(*"mp4v")
-                            rate = args.fps or fps or 10.0
                             writer = cv2.VideoWriter(str(tmp_video), fourcc, rate, (w, h))
                             if not writer.isOpened():
                                 raise VisionError(f"cannot write an mp4 video to {str(out)!r}")
@@ -265,6 +371,15 @@ def _track(
     finally:
         if writer is not None:
             writer.release()
-    outputs = str(csv_path) + ("" if args.no_video else f", {video_path}")
+    outputs = ", ".join(
+        str(p)
+        for p in (
+            csv_path,
+            None if args.no_video else video_path,
+            out / _BAG_NAME if write_bag else None,
+            rrd,
+        )
+        if p is not None
+    )
     print(f"tracked {n} frames, found in {found} ({100.0 * found / n:.1f} %); wrote {outputs}")
     return 0

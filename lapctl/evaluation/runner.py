@@ -23,7 +23,13 @@ __all__ = ["Batch", "make_batches", "run_batch", "run_cells"]
 
 @dataclass(frozen=True)
 class Batch:
-    """Episodes ``seeds`` of ``cell`` (``index`` orders the results)."""
+    """Episodes ``seeds`` of ``cell`` (``index`` orders the results).
+
+    ``record`` names a bag folder for each of the batch's first
+    ``len(record)`` episodes: those are played through
+    :func:`lapctl.runtime.recording.record_episode` (the same episode, recorded;
+    ``record_format`` ``"raw"`` or ``"png"``), by the worker that plays them.
+    """
 
     index: int
     cell: Cell
@@ -33,6 +39,8 @@ class Batch:
     keep_trace_first: bool = False
     dqn_precision: str = "fp32"
     dqn_runtime: str = "torch"
+    record: tuple[str, ...] = ()
+    record_format: str = "raw"
 
 
 def run_batch(batch: Batch) -> tuple[int, list[EpisodeResult]]:
@@ -50,10 +58,20 @@ def run_batch(batch: Batch) -> tuple[int, list[EpisodeResult]]:
     )
     env = make_env(cell.task, cell.scenario, action_mode, batch.image_size, cell.trajectory)
     try:
-        results = [
-            run_episode(env, policy, s, cell.task, keep_trace=batch.keep_trace_first and i == 0)
-            for i, s in enumerate(batch.seeds)
-        ]
+        results = []
+        for i, s in enumerate(batch.seeds):
+            trace = batch.keep_trace_first and i == 0
+            if i < len(batch.record):
+                from lapctl.runtime.recording import record_episode
+
+                recorded = record_episode(
+                    env, policy, s, cell.task, batch.record[i],
+                    image_format=batch.record_format,  # type: ignore[arg-type]
+                    overwrite=True, keep_trace=trace,
+                )  # fmt: skip
+                results.append(recorded.result)
+            else:
+                results.append(run_episode(env, policy, s, cell.task, keep_trace=trace))
     finally:
         env.close()
     return batch.index, results

@@ -1,0 +1,161 @@
+"""The ``--record`` and ``--rerun`` flags of the commands: checking where they write (internal).
+
+Every check runs before a command writes anything, so a refused path leaves
+nothing on disk; the writers themselves are :class:`lapctl.runtime.bag.BagWriter`
+and :class:`lapctl.runtime.viewer.RerunWriter` (both atomic).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from lapctl.errors import ConfigurationError
+
+__all__ = [
+    "check_bag_folder",
+    "check_bag_target",
+    "check_rrd_target",
+    "require_ros",
+    "require_rerun",
+    "bag_name",
+]
+
+
+def _writable_parent(path: Path, flag: str, value: str) -> None:
+    """Refuse ``path`` unless its nearest existing ancestor is a folder this process can write to."""
+    probe = path.parent
+    while not os.path.lexists(probe):
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ConfigurationError(f"{flag} {value!r}: {str(probe)!r} is a file, not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ConfigurationError(f"cannot write to {flag} {value!r}: {str(probe)!r} is read-only")
+
+
+def _named(value: str | None, flag: str, what: str) -> str:
+    if value is None or not str(value).strip():
+        raise ConfigurationError(f"{flag} must name {what}, got an empty name")
+    return str(value)
+
+
+def check_bag_folder(value: str, flag: str = "--record") -> Path:
+    """The folder that will hold one bag per recorded episode (``bench --record DIR``), absolute.
+
+    It may exist (a folder this process can write to, and not a bag itself),
+    or be made later: nothing is created here.
+
+    Raises:
+        ConfigurationError: For an empty name, a file, a bag, or a folder that
+            cannot be written to or made.
+    """
+    from lapctl.runtime.bag import is_bag
+
+    text = _named(value, flag, "a folder")
+    path = Path(text).absolute()
+    if os.path.lexists(path):
+        if not path.is_dir():
+            raise ConfigurationError(f"{flag} {text!r} is a file, not a folder")
+        if is_bag(path):
+            raise ConfigurationError(
+                f"{flag} {text!r} is a bag; name the folder that is to hold one bag per "
+                "recorded episode"
+            )
+        if not os.access(path, os.W_OK | os.X_OK):
+            raise ConfigurationError(f"cannot write to {flag} {text!r}: it is read-only")
+    else:
+        _writable_parent(path, flag, text)
+    return path
+
+
+def check_bag_target(value: str, flag: str = "--record") -> Path:
+    """The bag folder one episode is written to (``render --record BAG``).
+
+    It must not exist, or be a bag (replaced by the new one once that is
+    complete); its folder must exist and be writable.
+
+    Raises:
+        ConfigurationError: For an empty name, an existing file or folder
+            that is not a bag, or a missing or read-only parent folder.
+    """
+    from lapctl.runtime.bag import is_bag
+
+    text = _named(value, flag, "a bag folder")
+    path = Path(text)
+    if os.path.lexists(path) and not is_bag(path):
+        raise ConfigurationError(
+            f"{flag} {text!r} exists and is not a bag; name a new folder (a bag there is replaced)"
+        )
+    _check_parent(path, flag, text)
+    return path
+
+
+def check_rrd_target(value: str, flag: str = "--rerun") -> Path:
+    """The Rerun recording to write: a ``.rrd`` file (an existing one is replaced).
+
+    Raises:
+        ConfigurationError: For a name without ``.rrd``, a folder, or a
+            missing or read-only parent folder.
+    """
+    text = _named(value, flag, "a .rrd file")
+    path = Path(text)
+    if path.suffix.lower() != ".rrd":
+        raise ConfigurationError(f"{flag} must end in .rrd, got {path.name!r}")
+    if path.is_dir():
+        raise ConfigurationError(f"{flag} {text!r} is a folder")
+    _check_parent(path, flag, text)
+    return path
+
+
+def _check_parent(path: Path, flag: str, value: str) -> None:
+    parent = path.parent
+    if not parent.is_dir():
+        raise ConfigurationError(f"{flag} {value!r}: the folder {str(parent)!r} is missing")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ConfigurationError(f"cannot write to {flag} {value!r}: {str(parent)!r} is read-only")
+
+
+def require_ros() -> None:
+    """Refuse at once when the ``ros`` extra (``rosbags``) is missing.
+
+    Raises:
+        MissingDependencyError: Naming the extra.
+    """
+    from lapctl.runtime.bag import typestore
+
+    typestore()
+
+
+def require_rerun() -> None:
+    """Refuse at once when the ``viewer`` extra (``rerun-sdk``) is missing.
+
+    Raises:
+        MissingDependencyError: Naming the extra.
+    """
+    from lapctl.runtime.viewer import _rerun
+
+    _rerun()
+
+
+def bag_name(label: str, task: str, scenario: str, trajectory: str | None, seed: int) -> str:
+    """The folder name of a recorded episode: ``<controller>_<task>_<scenario>[_<trajectory>]_seed<seed>``.
+
+    Recovery has no trajectory (``None`` or ``"-"``).
+
+    >>> bag_name("ibvs-gated", "track", "B", "line", 7)
+    'ibvs-gated_track_B_line_seed7'
+    >>> bag_name("random", "recover", "A", "-", 3)
+    'random_recover_A_seed3'
+
+    Raises:
+        ConfigurationError: For a label that cannot name a folder (it is a
+            user's ``--dqn-models`` name: letters, digits, ``.``, ``_``, ``-``).
+    """
+    import re
+
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*", label):
+        raise ConfigurationError(
+            f"{label!r} cannot name a bag folder (letters, digits, '.', '_' and '-' only)"
+        )
+    parts = [label, task, scenario, *([] if trajectory in (None, "-") else [str(trajectory)])]
+    return "_".join([*parts, f"seed{seed}"])
