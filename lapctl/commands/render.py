@@ -19,11 +19,14 @@ import argparse
 import contextlib
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from lapctl._files import atomic_path
 from lapctl._validation import check_seed
 from lapctl.errors import ConfigurationError, SimulationError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from lapctl.runtime.bag import ImageFormat
 
 __all__ = ["add_parser", "run", "annotate"]
 
@@ -196,7 +199,12 @@ def _check_recording(args: argparse.Namespace) -> tuple[Path | None, Path | None
 
 
 def _recording(
-    env: Any, policy: Any, bag: Path | None, rrd: Path | None, image_format: str, sinks: Any
+    env: Any,
+    policy: Any,
+    bag: Path | None,
+    rrd: Path | None,
+    image_format: ImageFormat,
+    sinks: Any,
 ) -> Any:
     """``env``, wrapped to hand every step to a bag writer and a Rerun writer (those given).
 
