@@ -5,6 +5,15 @@
 beside the usual files. Every finished batch is journalled
 (:class:`lapctl.evaluation.journal.RunJournal`), so a run that was cut off
 continues with ``--resume``.
+
+``--record DIR`` also writes recorded episodes as ROS 2 bags
+(:func:`lapctl.runtime.recording.record_episode`): the first episode of every
+cell, or the first N (``--record-episodes N``), each a rosbag2 folder under
+DIR named ``CONTROLLER_TASK_SCENARIO[_TRAJECTORY]_seedSEED``, written whole
+by the worker that plays it; the results are unchanged. DIR is checked before
+anything runs; a bag of the same name in it is replaced, and ``--resume``
+does not record again the batches it does not play again (see
+:doc:`/concepts/robot`).
 """
 
 from __future__ import annotations
