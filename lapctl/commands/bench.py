@@ -717,8 +717,14 @@ def _check_record(args: argparse.Namespace) -> _RecordPlan | None:
 def _with_recording(
     batches: Sequence[Any], labels: Sequence[str], plan: _RecordPlan | None
 ) -> list[Any]:
-    """``batches``, the first ``plan.episodes`` of each (label, cell) naming their bag folders."""
+    """``batches``, the first ``plan.episodes`` of each (label, cell) naming their bag folders.
+
+    Raises:
+        ConfigurationError: When one of those names is taken by something
+            other than a bag (a bag is replaced; anything else is kept).
+    """
     from lapctl.commands._record import bag_name
+    from lapctl.runtime.bag import is_bag
 
     if plan is None:
         return list(batches)
@@ -732,6 +738,12 @@ def _with_recording(
             bag_name(label, cell.task, cell.scenario, cell.trajectory, s)
             for s in batch.seeds[: max(0, plan.episodes - start)]
         ]
+        for name in names:
+            if os.path.lexists(plan.folder / name) and not is_bag(plan.folder / name):
+                raise ConfigurationError(
+                    f"--record: {plan.folder / name} exists and is not a bag; move it, or "
+                    "record elsewhere"
+                )
         out.append(
             dataclasses.replace(
                 batch,

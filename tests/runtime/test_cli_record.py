@@ -300,6 +300,25 @@ def test_bench_refuses_bad_record_paths_before_writing(places, capsys, extra, me
     assert _tree(places) == before  # neither --out nor --record was made
 
 
+def test_bench_keeps_a_non_bag_where_a_bag_would_go(places, capsys):
+    name = bag_name("random", "recover", "A", "-", _first_seed("random"))
+    (places / "folder" / name).mkdir()
+    before = _tree(places)
+    argv = [*BENCH, "--workers", "1", "--out", str(places / "out")]
+    assert main([*argv, "--record", str(places / "folder")]) == 2
+    assert "exists and is not a bag" in capsys.readouterr().err
+    assert _tree(places) == before
+
+
+def test_a_suite_records_its_columns(tmp_path: Path) -> None:
+    argv = ["bench", "--suite", "scenarios", "--controllers", "random", "--scenarios", "A"]
+    argv += ["--episodes", "1", "--image-size", "64", "--workers", "1", "--no-plots", "--quiet"]
+    assert main([*argv, "--out", str(tmp_path / "o"), "--record", str(tmp_path / "b")]) == 0
+    name = bag_name("random", "recover", "A", "-", _first_seed("random"))
+    assert [p.name for p in (tmp_path / "b").iterdir()] == [name]
+    assert json.loads((tmp_path / "o" / "suite.json").read_text())["meta"]["record"]["folder"]
+
+
 def test_bench_without_the_ros_extra_is_refused_before_writing(places, capsys, monkeypatch):
     import lapctl.runtime.bag as bag
     from lapctl.errors import MissingDependencyError
