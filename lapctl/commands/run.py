@@ -128,14 +128,10 @@ def _watchdog(args: argparse.Namespace) -> Any:
 def _check_record(record: str | None) -> Path | None:
     if record is None:
         return None
-    path = Path(record)
-    if path.exists():
-        raise ConfigurationError(f"--record {record!r} exists already; give a new folder")
-    if not path.parent.is_dir():
-        raise ConfigurationError(f"--record {record!r}: the folder {str(path.parent)!r} is missing")
-    from lapctl.runtime.drivers import check_recording_available
+    from lapctl.commands._record import check_bag_target, require_ros
 
-    check_recording_available()
+    path = check_bag_target(record)  # as render --record: a bag there is replaced
+    require_ros()
     return path
 
 
@@ -213,7 +209,9 @@ def run(args: argparse.Namespace) -> int:
             driver = DryRunDriver(arm=watchdog.arm)
             what = f"{kind} {args.source} (dry run)"
         if record is not None:
-            driver = stack.enter_context(RecordingDriver(driver, record, arm=watchdog.arm))
+            driver = stack.enter_context(
+                RecordingDriver(driver, record, arm=watchdog.arm, overwrite=True)
+            )
         loop = ControlLoop(source, controller, driver, watchdog=watchdog, rate_hz=rate)
         print(f"lapctl run: {what} -> {args.controller} at {rate:g} Hz")
         result = loop.run(max_cycles=args.frames, duration_s=duration, seed=args.seed)

@@ -40,7 +40,7 @@ from lapctl._validation import as_finite_vector
 from lapctl.errors import DriverError
 from lapctl.runtime.sources import SimSource, bag_module
 
-__all__ = ["Driver", "SimDriver", "DryRunDriver", "RecordingDriver", "check_recording_available"]
+__all__ = ["Driver", "SimDriver", "DryRunDriver", "RecordingDriver"]
 
 # joints 5, 6 and 8: the components of the envs' continuous action
 _STEPPED = np.array([0, 1, 3])
@@ -184,21 +184,6 @@ class DryRunDriver:
         self.stopped = True
 
 
-def check_recording_available() -> None:
-    """Raise unless bags can be written (:mod:`lapctl.runtime.bag` and ``rosbags``).
-
-    Raises:
-        MissingDependencyError: Without ``rosbags`` (``pip install 'lapctl[ros]'``).
-    """
-    from lapctl.errors import MissingDependencyError
-
-    bag_module()
-    try:
-        import rosbags.rosbag2  # noqa: F401
-    except ImportError as exc:
-        raise MissingDependencyError(exc.name or "rosbags", "ros") from exc
-
-
 class RecordingDriver:
     """Another driver, with each cycle's joint reading and command written to a ROS 2 bag.
 
@@ -229,6 +214,7 @@ class RecordingDriver:
         *,
         arm: Any = None,
         clock: Callable[[], float] = time.monotonic,
+        overwrite: bool = False,
     ) -> None:
         if not isinstance(inner, Driver):
             raise DriverError(f"inner must be a Driver, got {type(inner).__name__}")
@@ -238,7 +224,7 @@ class RecordingDriver:
             arm = LaparoscopeArm()
         self.inner = inner
         self._clock = clock
-        self._writer: Any = bag_module().BagWriter(path, arm=arm)
+        self._writer: Any = bag_module().BagWriter(path, arm=arm, overwrite=overwrite)
         self._last: np.ndarray | None = None
         self.path = Path(path)
 

@@ -108,11 +108,22 @@ def test_the_oracle_needs_the_simulator(video, capsys):
     assert "ibvs-oracle reads the simulator's ground truth" in capsys.readouterr().err
 
 
-def test_an_existing_record_folder_is_refused(tmp_path, capsys):
+def test_an_existing_folder_that_is_not_a_bag_is_refused(tmp_path, capsys):
     (tmp_path / "bag").mkdir()
     assert main(["run", "--source", "sim", "--frames", "2", "--record", str(tmp_path / "bag")]) == 2
-    assert "exists already" in capsys.readouterr().err
+    assert "exists and is not a bag" in capsys.readouterr().err
     assert list((tmp_path / "bag").iterdir()) == []
+
+
+def test_an_existing_bag_is_replaced_as_render_replaces_one(tmp_path, capsys):
+    from lapctl.runtime.bag import BagReader
+
+    bag = str(tmp_path / "bag")
+    assert main(["run", "--source", "sim", "--frames", "2", "--record", bag]) in (0, 1)
+    assert main(["run", "--source", "sim", "--frames", "4", "--record", bag]) in (0, 1)
+    with BagReader(bag) as reader:
+        stamps = [m.stamp_ns for m in reader.messages(["/joint_states"])]
+    assert len(stamps) > 2  # the second run's bag, not the first's
 
 
 def test_frames_and_duration_exclude_each_other():
