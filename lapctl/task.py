@@ -25,7 +25,9 @@ Targets and boxes
     thresholds from it.
 
 >>> TASKS, SCENARIOS, TRAJECTORIES
-(('recover', 'track'), ('A', 'B', 'C'), ('random', 'line', 'curve'))
+(('recover', 'track'), ('A', 'B', 'C', 'D'), ('random', 'line', 'curve'))
+>>> BENCH_SCENARIOS
+('A', 'B', 'C')
 >>> TASK_ENV_ID["track"], HOLD_ACTION
 ('lapctl/LapTrack-v0', 6)
 """
@@ -52,6 +54,7 @@ __all__ = [
     "ACTION_MODES",
     "TASKS",
     "SCENARIOS",
+    "BENCH_SCENARIOS",
     "TRAJECTORIES",
     "RECOVER_ENV_ID",
     "TRACK_ENV_ID",
@@ -71,8 +74,12 @@ ACTION_MODES: tuple[str, ...] = ("discrete", "continuous")
 #: The two tasks: recover the instrument into tolerance, or track a moving one.
 TASKS: tuple[str, ...] = ("recover", "track")
 #: Scenes: ``"A"`` plain red background with marker, ``"B"`` textured tissue,
-#: ``"C"`` no marker (the instrument tip is tracked).
-SCENARIOS: tuple[str, ...] = ("A", "B", "C")
+#: ``"C"`` no marker (the instrument tip is tracked), ``"D"`` an abdominal cavity
+#: seen through an endoscope (relief, tissue looks, the scope's light and lens,
+#: breathing, a second instrument in the way).
+SCENARIOS: tuple[str, ...] = ("A", "B", "C", "D")
+#: The scenarios ``lapctl bench`` runs unless told otherwise: the paper's three.
+BENCH_SCENARIOS: tuple[str, ...] = ("A", "B", "C")
 #: Instrument trajectories of the tracking task (:mod:`lapctl.sim.trajectories`).
 TRAJECTORIES: tuple[str, ...] = ("random", "line", "curve")
 

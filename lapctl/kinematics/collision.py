@@ -17,7 +17,14 @@ from lapctl._validation import is_number
 from lapctl.errors import KinematicsError
 from lapctl.kinematics.arm import LaparoscopeArm
 
-__all__ = ["CollisionModel", "Clearances", "ScopeShapes", "SCOPE_RADIUS_M", "SCOPE_LENGTH_M"]
+__all__ = [
+    "CollisionModel",
+    "Clearances",
+    "ScopeShapes",
+    "SCOPE_RADIUS_M",
+    "SCOPE_LENGTH_M",
+    "triangle_mesh",
+]
 
 SCOPE_RADIUS_M = 0.005
 SCOPE_LENGTH_M = 0.33
@@ -40,6 +47,36 @@ def _transform(R: np.ndarray, t: np.ndarray) -> coal.Transform3s:
 
 
 _IDENTITY = coal.Transform3s()
+
+
+def triangle_mesh(vertices: ArrayLike, triangles: ArrayLike) -> coal.BVHModelOBBRSS:
+    """A coal triangle mesh (for :meth:`CollisionModel.scope_to_mesh`), e.g. the cavity floor.
+
+    Args:
+        vertices: (N, 3) points (m).
+        triangles: (M, 3) 0-based vertex indices.
+
+    Raises:
+        KinematicsError: Arrays of another shape, non-finite points, or indices
+            outside the vertices.
+    """
+    try:
+        v = np.array(vertices, dtype=float)
+        t = np.array(triangles, dtype=np.int64)
+    except (TypeError, ValueError) as exc:
+        raise KinematicsError("vertices and triangles must be numeric arrays") from exc
+    if v.ndim != 2 or v.shape[1] != 3 or not len(v) or not np.isfinite(v).all():
+        raise KinematicsError(f"vertices must be finite, of shape (N, 3), got {v.shape}")
+    if t.ndim != 2 or t.shape[1] != 3 or not len(t) or t.min() < 0 or t.max() >= len(v):
+        raise KinematicsError(
+            f"triangles must be (M, 3) indices into the {len(v)} vertices, got shape {t.shape}"
+        )
+    mesh = coal.BVHModelOBBRSS()
+    mesh.beginModel(len(t), len(v))
+    mesh.addVertices(v)
+    mesh.addTriangles(t)
+    mesh.endModel()
+    return mesh
 
 
 class ScopeShapes:
@@ -162,6 +199,22 @@ class CollisionModel:
     def scope_to_tissue(self, q: ArrayLike) -> float:
         """Signed distance (m) from the scope to the tissue half-space."""
         return self._shapes.to_tissue(self.arm.camera_pose(q))[0]
+
+    def scope_to_mesh(
+        self, q: ArrayLike, mesh: coal.BVHModelOBBRSS, offset_m: ArrayLike = (0.0, 0.0, 0.0)
+    ) -> float:
+        """Distance (m) from the scope to a :func:`triangle_mesh` translated by ``offset_m``.
+
+        For a tissue that is not a plane (scenario D's cavity floor, moved by
+        breathing). Negative when the scope is inside the mesh's surface (the
+        penetration depth).
+        """
+        o = np.asarray(offset_m, dtype=float)
+        if o.shape != (3,) or not np.isfinite(o).all():
+            raise KinematicsError(f"offset_m must be a finite 3-vector, got {offset_m!r}")
+        tf = coal.Transform3s()
+        tf.setTranslation(o)
+        return self._shapes._distance(self.arm.camera_pose(q), mesh, tf)[0]
 
     def scope_to_instrument(self, q: ArrayLike, world_T_instrument: ArrayLike) -> float:
         """Distance (m) between the scope and the instrument shaft.

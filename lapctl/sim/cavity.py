@@ -38,6 +38,7 @@ __all__ = [
     "MAX_HEIGHT_M",
     "RELIEF_M",
     "cavity_obj",
+    "cavity_triangles",
     "write_cavity_obj",
 ]
 
@@ -191,6 +192,39 @@ class CavityShape:
             zx = zx - e * (x - g.x_m) / g.radius_m**2
             zy = zy - e * (y - g.y_m) / g.radius_m**2
         return np.asarray(zx), np.asarray(zy)
+
+
+def _grid(s: CavityShape) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The mesh grid's x, y (each (n + 1, n + 1); row j: y = ticks[j]) and heights."""
+    n, h = int(s.resolution), s.half_extent_m
+    ticks = np.linspace(-h, h, n + 1)
+    x, y = np.meshgrid(ticks, ticks)
+    return x, y, s.height_m(x, y)
+
+
+def _cells(n: int) -> np.ndarray:
+    """0-based vertex indices (2 n², 3) of the grid's triangles, counter-clockwise from +z."""
+    j, i = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    a = (j * (n + 1) + i).ravel()
+    b, c, d = a + 1, a + n + 2, a + n + 1
+    return np.stack([np.stack([a, b, c], 1), np.stack([a, c, d], 1)], 1).reshape(-1, 3)
+
+
+def cavity_triangles(shape: CavityShape | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The floor's mesh as arrays: vertices (N, 3) m and 0-based triangles (M, 3).
+
+    The same vertices and triangles, in the same order, as :func:`cavity_obj`
+    writes (for a collision model of the mesh the renderer draws).
+
+    >>> v, t = cavity_triangles(CavityShape(resolution=4))
+    >>> v.shape, t.shape, t[:2].tolist()
+    ((25, 3), (32, 3), [[0, 1, 6], [0, 6, 5]])
+    """
+    s = CavityShape() if shape is None else shape
+    if not isinstance(s, CavityShape):
+        raise ConfigurationError(f"shape must be a CavityShape, got {type(s).__name__}")
+    x, y, z = _grid(s)
+    return np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1), _cells(int(s.resolution))
 
 
 def cavity_obj(shape: CavityShape | None = None, name: str = "") -> str:

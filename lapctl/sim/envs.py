@@ -14,16 +14,28 @@ from lapctl._validation import as_finite_vector, check_keywords, check_seed, cho
 from lapctl.camera import DEFAULT_FOV_Y_DEG, CameraIntrinsics
 from lapctl.errors import ConfigurationError, SimulationError
 from lapctl.kinematics.arm import LaparoscopeArm
-from lapctl.kinematics.collision import CollisionModel
+from lapctl.kinematics.collision import CollisionModel, triangle_mesh
 from lapctl.sim.action_maps import ContinuousActionMap, DiscreteActionMap
-from lapctl.sim.instrument import InstrumentModel
-from lapctl.sim.projection import marker_ground_truth, project_marker
+from lapctl.sim.breathing import (
+    DEFAULT_BREATHING_AMPLITUDE_M,
+    DEFAULT_BREATHING_RATE_BPM,
+    Breathing,
+)
+from lapctl.sim.cavity import cavity_triangles
+from lapctl.sim.instrument import CLUTTER_TROCAR, InstrumentModel
+from lapctl.sim.optics import EndoscopeOptics, depth_buffer_to_metric, image_motion_px
+from lapctl.sim.projection import (
+    ProjectedMarker,
+    marker_ground_truth,
+    marker_visible_fraction,
+    project_marker,
+)
 from lapctl.sim.reward import FAILURE_REWARD, recover_reward, shaped_reward
 from lapctl.sim.scene import RENDERERS, LaparoscopeScene
-from lapctl.sim.trajectories import Trajectory, make_trajectory
+from lapctl.sim.trajectories import ClutterPass, Trajectory, make_trajectory
 from lapctl.task import ACTION_MODES, MAX_EPISODE_STEPS, SCENARIOS, TRAJECTORIES, TaskSpec
 
-__all__ = ["LapRecoverEnv", "LapTrackEnv", "CONTROL_PERIOD_S"]
+__all__ = ["LapRecoverEnv", "LapTrackEnv", "CONTROL_PERIOD_S", "SCENARIO_D_OPTICS"]
 
 #: Time between two control steps (s): the trajectories advance by this per step.
 CONTROL_PERIOD_S = 0.1
@@ -32,6 +44,14 @@ _N_TEXTURES = 8
 #: Smallest clearance (m) of the scope from the tissue; closer motions are refused.
 TISSUE_MARGIN_M = 0.005
 _MARKER_MIN_HEIGHT_M = 0.010
+#: The tool tip's least height above the tissue at a recovery start (m).
+_TIP_MIN_HEIGHT_M = 0.003
+#: Scenario D's endoscope (:class:`~lapctl.sim.optics.EndoscopeOptics`): the defaults with
+#: the light's gain halved, so that the cavity wall, 6 to 10 cm from the scope at home,
+#: shows about its surface colour and the marker, nearer, stays below saturation in hue.
+SCENARIO_D_OPTICS = EndoscopeOptics(light_gain=0.5)
+#: Chance that an episode of scenario D has a pass of the untracked instrument.
+_CLUTTER_PROBABILITY = 0.5
 
 
 def _is_int(value: Any) -> bool:
@@ -55,6 +75,10 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         task: TaskSpec | None = None,
         fov_y_deg: float = DEFAULT_FOV_Y_DEG,
         render_mode: str | None = None,
+        breathing_rate_bpm: float | None = None,
+        breathing_amplitude_m: Any = None,
+        clutter: bool | None = None,
+        optics: EndoscopeOptics | None = None,
     ) -> None:
         choice(scenario, SCENARIOS, "scenario")
         choice(action_mode, ACTION_MODES, "action_mode")
@@ -71,6 +95,9 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
             )
         if task is not None and not isinstance(task, TaskSpec):
             raise ConfigurationError(f"task must be a TaskSpec, got {type(task).__name__}")
+        self._check_scenario_d_options(
+            scenario, breathing_rate_bpm, breathing_amplitude_m, clutter, optics
+        )
         self.scenario = scenario
         self.action_mode = action_mode
         self.max_steps = int(max_steps)
@@ -95,6 +122,30 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
             0, 255, shape=(image_size, image_size, 3), dtype=np.uint8
         )
         self._scene = LaparoscopeScene(self.arm, scenario, renderer=renderer, texture_seed=0)
+        #: Scenario D: breathing, the endoscope's optics, the second instrument's model.
+        self.breathing = Breathing(amplitude_m=0.0)
+        self.optics: EndoscopeOptics | None = None
+        self.clutter_instrument: InstrumentModel | None = None
+        self._tissue_mesh = None
+        if scenario == "D":
+            self.breathing = Breathing(
+                DEFAULT_BREATHING_RATE_BPM if breathing_rate_bpm is None else breathing_rate_bpm,
+                DEFAULT_BREATHING_AMPLITUDE_M
+                if breathing_amplitude_m is None
+                else breathing_amplitude_m,
+            )
+            self.optics = SCENARIO_D_OPTICS if optics is None else optics
+            self.optics.distortion.check(self.render_camera)
+            if clutter is None or clutter:
+                self.clutter_instrument = InstrumentModel(CLUTTER_TROCAR)
+            self._tissue_mesh = triangle_mesh(*cavity_triangles(self._scene.cavity))
+        self._tissue_offset = np.zeros(3)
+        self._clutter: ClutterPass | None = None
+        self._T_clutter: np.ndarray | None = None
+        self._noise_rng = np.random.default_rng(0)  # reseeded by reset()
+        self._blur_from: np.ndarray | None = None  # camera pose before this step's motion
+        self._visible_fraction = 0.0
+        self._clutter_occlusion = 0.0
         self._q = self.arm.home()
         self._T_instrument = np.eye(4)  # placed by reset()
         self._obs: np.ndarray | None = None
@@ -102,6 +153,36 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self._gt: tuple[np.ndarray, np.ndarray, float, str] | None = None
         self._depth_m = float("nan")
         self._episode_open = False  # reset() has started an episode that step() may advance
+
+    @staticmethod
+    def _check_scenario_d_options(
+        scenario: str, rate: Any, amplitude: Any, clutter: Any, optics: Any
+    ) -> None:
+        """Refuse scenario D's options in A to C (where they would do nothing)."""
+        if clutter is not None and not isinstance(clutter, (bool, np.bool_)):
+            raise ConfigurationError(f"clutter must be true, false or None, got {clutter!r}")
+        if optics is not None and not isinstance(optics, EndoscopeOptics):
+            raise ConfigurationError(
+                f"optics must be an EndoscopeOptics or None, got {type(optics).__name__}"
+            )
+        if scenario == "D":
+            return
+        given = [
+            name
+            for name, value in (
+                ("breathing_rate_bpm", rate),
+                ("breathing_amplitude_m", amplitude),
+                ("optics", optics),
+            )
+            if value is not None
+        ]
+        if clutter:
+            given.append("clutter")
+        if given:
+            raise ConfigurationError(
+                f"{', '.join(given)}: scenario D's option(s); scenario {scenario} has a flat "
+                "tissue patch lit evenly, with no breathing, clutter or endoscope optics"
+            )
 
     @staticmethod
     def _check_options(options: Any, allowed: tuple[str, ...]) -> dict[str, Any]:
@@ -143,7 +224,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
                 cmd[2] * self.camera.width
             )
             marker = self._marker_at_features(self._q, cmd[0], cmd[1], depth)
-            marker[2] = max(marker[2], _MARKER_MIN_HEIGHT_M)
+            marker[2] = max(marker[2], self._lowest_marker_m(marker))
             self._place_instrument(marker)
             obs = self._observe()
             got = self._info()["features"]
@@ -152,6 +233,20 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
             cmd[:2] += np.array([x, y]) - got[:2]
             cmd[2] *= size / got[2]
         return obs
+
+    def _floor_m(self, x_m: float, y_m: float) -> float:
+        """The highest the tissue comes under world (x, y) over a breath (m; 0 in A to C)."""
+        cavity = self._scene.cavity
+        if cavity is None:
+            return 0.0
+        s = np.linspace(0.0, 1.0, 5)[:, None] * self.breathing.peak_m
+        return float(np.max(cavity.height_m(x_m - s[:, 0], y_m - s[:, 1]) + s[:, 2]))
+
+    def _lowest_marker_m(self, marker_world: np.ndarray) -> float:
+        """The lowest the marker centre may be (world z, m): 10 mm above the tissue."""
+        if self._scene.cavity is None:
+            return _MARKER_MIN_HEIGHT_M
+        return self._floor_m(marker_world[0], marker_world[1]) + _MARKER_MIN_HEIGHT_M
 
     def _place_instrument(self, marker_world: np.ndarray) -> None:
         self._T_instrument = self.instrument.pose_from_marker(marker_world)
@@ -162,7 +257,11 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         projected = project_marker(
             T, self.instrument.marker_rim(self._T_instrument), self.render_camera
         )
-        img, mask = self._scene.render(T, self.render_camera)
+        if self.optics is None:
+            img, mask = self._scene.render(T, self.render_camera)
+            self._visible_fraction = marker_visible_fraction(projected, mask)
+        else:
+            img, mask = self._observe_d(T, projected)
         self._gt = marker_ground_truth(projected, mask, self.render_camera, self.camera)
         self._depth_m = projected.depth_m
         if self.render_camera is not self.camera:
@@ -171,6 +270,90 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
             )
         self._obs = img
         return img
+
+    def _observe_d(
+        self, T: np.ndarray, projected: ProjectedMarker
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Scenario D's frame (the optics applied) and the marker mask the ground truth uses.
+
+        The ground truth does not see the second instrument: where it hides the
+        marker, the mask is that of a render without it (one more render, only
+        when it is near the marker in the image), so ``info["features"]`` are
+        where the marker is, by the rule of A to C, and
+        ``info["marker_visible_fraction"]`` and ``info["clutter_occlusion"]``
+        say how much of it the camera sees.
+        """
+        cam = self.render_camera
+        out = self._scene.render_with_depth(T, cam)
+        assert self.optics is not None  # noqa: S101 - D has optics (for mypy)
+        img = self.optics.apply(
+            out.rgb,
+            out.depth_buffer,
+            cam,
+            rng=self._noise_rng,
+            motion_px=self._image_motion_px(T, out.depth_buffer),
+        )
+        self._visible_fraction = marker_visible_fraction(projected, out.marker_mask)
+        self._clutter_occlusion = 0.0
+        mask = out.marker_mask
+        if out.clutter_mask is not None and projected.visible and out.clutter_mask.any():
+            r = 0.5 * projected.major_px + 2.0
+            (u0, v0), (u1, v1) = projected.center_px - r, projected.center_px + r
+            box = out.clutter_mask[
+                max(0, int(v0)) : max(0, int(v1) + 1), max(0, int(u0)) : max(0, int(u1) + 1)
+            ]
+            if box.any():
+                mask = self._scene.marker_mask_without_clutter(T, cam)
+                unhidden = np.count_nonzero(mask)
+                if unhidden:
+                    self._clutter_occlusion = 1.0 - np.count_nonzero(out.marker_mask) / unhidden
+        return img, mask
+
+    def _image_motion_px(self, T: np.ndarray, depth_buffer: np.ndarray) -> np.ndarray:
+        """Pixel motion of the image centre in this step's camera motion (0 when none)."""
+        before, self._blur_from = self._blur_from, None
+        if before is None:
+            return np.zeros(2)
+        cam = self.render_camera
+        centre = depth_buffer[int(round(cam.cy)), int(round(cam.cx))]
+        depth_m = float(depth_buffer_to_metric(centre, cam.near_m, cam.far_m))
+        return image_motion_px(cam, before, T, depth_m)
+
+    def _advance_world(self) -> None:
+        """Scenario D: move the tissue (breathing) and the clutter to this step's time."""
+        if self._scene.cavity is None:
+            return
+        t = self._steps * CONTROL_PERIOD_S
+        self._tissue_offset = self.breathing.offset_m(t)
+        self._scene.set_tissue_position(self._tissue_offset)
+        if self.clutter_instrument is not None:
+            self._T_clutter = None
+            if self._clutter is not None and self._clutter.active(t):
+                self._T_clutter = self.clutter_instrument.pose_from_marker(
+                    self._clutter.tip_position(t)
+                )
+            self._scene.set_clutter_pose(self._T_clutter)
+
+    def _draw_clutter(self, window_s: float) -> None:
+        """Scenario D: the seeded pass (or none) of the untracked instrument, for this episode."""
+        self._clutter = None
+        if self.clutter_instrument is None:
+            return
+        if self.np_random.random() < _CLUTTER_PROBABILITY:
+            self._clutter = ClutterPass.draw(
+                self.np_random,
+                self.arm.camera_pose(self._q)[:3, 3],
+                self.instrument.marker_centre(self._T_instrument),
+                self.clutter_instrument.trocar,
+                window_s,
+            )
+
+    def _tissue_clearance_m(self, q: np.ndarray, offset_m: np.ndarray | None = None) -> float:
+        """Scope-to-tissue clearance at ``q`` (D: to the cavity, moved by ``offset_m``)."""
+        if self._tissue_mesh is None:
+            return self.collision.scope_to_tissue(q)
+        offset = self._tissue_offset if offset_m is None else offset_m
+        return self.collision.scope_to_mesh(q, self._tissue_mesh, offset)
 
     def _info(self) -> dict[str, Any]:
         if self._gt is None:
@@ -189,11 +372,15 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
             "marker_depth_m": self._depth_m,
             "features_source": source,
             "world_T_instrument": self._T_instrument.copy(),
-            "clearance_tissue_m": self.collision.scope_to_tissue(self._q),
+            "clearance_tissue_m": self._tissue_clearance_m(self._q),
             "clearance_instrument_m": self.collision.scope_to_instrument(
                 self._q, self._T_instrument
             ),
             "step": self._steps,
+            "marker_visible_fraction": self._visible_fraction,
+            "tissue_offset_m": self._tissue_offset.copy(),
+            "clutter_active": self._T_clutter is not None,
+            "clutter_occlusion": self._clutter_occlusion,
         }
 
     def _begin_episode(self, seed: int | None) -> None:
@@ -205,6 +392,11 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self._q = self.arm.home()
         self._scene.set_q(self._q)
         self._new_texture()
+        if self.scenario == "D":
+            self._noise_rng = np.random.default_rng(int(self.np_random.integers(2**63)))
+            self._blur_from = None
+            self._clutter = None
+            self._advance_world()
 
     def _open_episode(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
         """Reset's result; from now on step() may advance the episode."""
@@ -223,16 +415,32 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
             raise SimulationError("call reset() before step()")
         delta = self._action_map.delta(action)
         self._steps += 1
+        self._advance_world()
         if not np.any(delta):
             return False
         q_new = np.clip(self._q + delta, self.arm.lower, self.arm.upper)
-        if self.collision.scope_to_tissue(q_new) < TISSUE_MARGIN_M:
+        if self._motion_clearance_m(q_new) < TISSUE_MARGIN_M:
             return True  # refused: the scope would touch the tissue
+        if self.optics is not None:
+            self._blur_from = self.arm.camera_pose(self._q)
         self._q = q_new
         self._scene.set_q(self._q)
         return False
 
+    def _motion_clearance_m(self, q: np.ndarray) -> float:
+        """The clearance a motion to ``q`` is checked with.
+
+        In scenario D the least over the breath's two ends, so that the scope
+        keeps its margin from the moving wall wherever the breath takes it.
+        """
+        if self._tissue_mesh is None:
+            return self.collision.scope_to_tissue(q)
+        ends = (np.zeros(3),) if self.breathing.is_off else (np.zeros(3), self.breathing.peak_m)
+        return min(self._tissue_clearance_m(q, e) for e in ends)
+
     def _new_texture(self) -> None:
+        if self.scenario == "D":
+            self._scene.set_texture_seed(int(self.np_random.integers(_N_TEXTURES)))
         if self.scenario == "B":
             self._scene.set_texture_seed(int(self.np_random.integers(_N_TEXTURES)))
             self._scene.set_tissue_offset(
@@ -352,9 +560,9 @@ class LapRecoverEnv(_LapEnv):
                     "would start failed"
                 )
         self._begin_episode(seed)
-        return self._open_episode(
-            self._place_at_features(wanted) if wanted is not None else self._sample_start()
-        )
+        obs = self._place_at_features(wanted) if wanted is not None else self._sample_start()
+        self._draw_clutter(0.25 * self.max_steps * CONTROL_PERIOD_S)
+        return self._open_episode(obs)
 
     def _sample_start(self) -> np.ndarray:
         half = self.task.max_error[:2] / 2
@@ -362,11 +570,11 @@ class LapRecoverEnv(_LapEnv):
             x, y = self.np_random.uniform(-half, half)
             depth = float(self.np_random.uniform(0.035, 0.095))
             marker = self._marker_at_features(self._q, x, y, depth)
-            if marker[2] < _MARKER_MIN_HEIGHT_M:
+            if marker[2] < self._lowest_marker_m(marker):
                 continue
             T_i = self.instrument.pose_from_marker(marker)
-            if T_i[2, 3] < 0.003:  # tool tip would be in the tissue
-                continue
+            if T_i[2, 3] < self._floor_m(T_i[0, 3], T_i[1, 3]) + _TIP_MIN_HEIGHT_M:
+                continue  # tool tip would be in the tissue
             pm = project_marker(
                 self.arm.camera_pose(self._q), self.instrument.marker_rim(T_i), self.camera
             )
@@ -457,8 +665,10 @@ class LapTrackEnv(_LapEnv):
         self._begin_episode(seed)
         self._place_at_features(self.task.target)
         start = self.instrument.marker_centre(self._T_instrument)
-        self._trajectory = make_trajectory(self.trajectory_name, start, self.np_random)
+        floor = self._floor_m if self._scene.cavity is not None else None
+        self._trajectory = make_trajectory(self.trajectory_name, start, self.np_random, floor)
         self._place_instrument(self._trajectory.position(0.0))
+        self._draw_clutter(0.75 * self.max_steps * CONTROL_PERIOD_S)
         return self._open_episode(self._observe())
 
     def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:

@@ -10,6 +10,7 @@ from lapctl.errors import SimulationError
 __all__ = [
     "InstrumentModel",
     "INSTRUMENT_TROCAR",
+    "CLUTTER_TROCAR",
     "MARKER_OFFSET_M",
     "MARKER_DIAMETER_M",
 ]
@@ -17,6 +18,9 @@ __all__ = [
 #: The instrument's own trocar (world, m): 90 mm and 70 mm off the scope's trocar.
 INSTRUMENT_TROCAR = np.array([0.09, 0.07, 0.15])
 INSTRUMENT_TROCAR.setflags(write=False)
+#: The trocar of scenario D's second, untracked instrument (world, m), on the other side.
+CLUTTER_TROCAR = np.array([-0.09, -0.06, 0.15])
+CLUTTER_TROCAR.setflags(write=False)
 #: The marker disc's centre lies this far behind the tool tip, along the shaft.
 MARKER_OFFSET_M = 0.025
 #: Diameter of the circular marker disc (instrument.urdf).
@@ -29,11 +33,20 @@ class InstrumentModel:
     The instrument is placed by the world position of its marker centre; the
     shaft direction follows from the trocar, so the pose has the three degrees
     of freedom that matter for the view (pivot about the trocar, insertion).
+
+    Args:
+        trocar: The instrument's trocar (world, m; default :data:`INSTRUMENT_TROCAR`).
     """
 
-    trocar = INSTRUMENT_TROCAR
     marker_offset_m = MARKER_OFFSET_M
     marker_diameter_m = MARKER_DIAMETER_M
+
+    def __init__(self, trocar: ArrayLike = INSTRUMENT_TROCAR) -> None:
+        t = np.array(trocar, dtype=float)
+        if t.shape != (3,) or not np.isfinite(t).all():
+            raise SimulationError(f"trocar must be a finite 3-vector, got {trocar!r}")
+        t.setflags(write=False)
+        self.trocar = t
 
     def pose_from_marker(self, marker_world: ArrayLike) -> np.ndarray:
         """4×4 ``world_T_instrument`` (tip frame, z along the shaft out of the patient).

@@ -11,6 +11,14 @@
 projects inside the image and at least a quarter of it is visible, the projected
 ones otherwise (so a marker leaving the view, or hidden, or not drawn as in
 scenario C, still has a continuous position that runs out of the failure box).
+
+Whatever hides the marker counts the same: its own shaft, the edge of the
+image, or scenario D's second instrument passing in front of it. While that
+instrument hides part of the marker, the features are those of the part still
+visible (what a camera sees); once less than a quarter is visible, the
+projected features of the whole disc (where the marker is).
+:func:`marker_visible_fraction` (``info["marker_visible_fraction"]``) says how
+much of the disc is visible.
 """
 
 from __future__ import annotations
@@ -28,6 +36,7 @@ __all__ = [
     "polygon_ellipse",
     "visible_marker",
     "marker_ground_truth",
+    "marker_visible_fraction",
 ]
 
 
@@ -104,3 +113,16 @@ def marker_ground_truth(
         if vis is not None and vis[3] >= 0.25 * projected.area_px * scale2:
             return vis[0], vis[1], vis[2], "visible"
     return projected.features, projected.center_px, projected.major_px, "projected"
+
+
+def marker_visible_fraction(projected: ProjectedMarker, mask: np.ndarray) -> float:
+    """The visible marker pixels in ``mask`` over the projected disc's area, in [0, 1].
+
+    ``mask`` is rendered with the camera ``projected`` was computed with. 0 when
+    the disc is behind the camera or nothing of it is visible; an unhidden disc
+    seen obliquely measures below 1 (its own shaft hides a strip), about 0.7 to
+    0.9 at the task's target.
+    """
+    if not projected.visible or projected.area_px <= 0:
+        return 0.0
+    return float(min(1.0, np.count_nonzero(mask) / projected.area_px))

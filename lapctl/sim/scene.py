@@ -6,6 +6,14 @@ the instrument pose are set directly, and the only simulation work is
 rendering (TinyRenderer by default, EGL when asked for and available). The
 scene is built only from files, so both renderers draw the same world; how their
 shading differs is on the docs page "The environments".
+
+Scenario D builds the abdominal cavity from files as well: the cavity floor
+(:mod:`lapctl.sim.cavity`, written as an OBJ when the scene starts) painted
+with a seeded tissue look (:mod:`lapctl.sim.tissue_looks`, written as PNGs),
+and a second, untracked instrument (the same URDF, its marker painted the
+shaft's black). It is rendered with ambient light only, so the frame is the
+surface colour and the depth buffer comes with it: the envs then apply the
+endoscope's own light and lens (:mod:`lapctl.sim.optics`).
 """
 
 from __future__ import annotations
@@ -16,7 +24,7 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
@@ -29,13 +37,34 @@ from lapctl.assets import INSTRUMENT_URDF
 from lapctl.camera import CameraIntrinsics
 from lapctl.errors import SimulationError
 from lapctl.kinematics.arm import LaparoscopeArm
+from lapctl.sim.cavity import CavityShape, write_cavity_obj
 from lapctl.sim.meshes import TISSUE_MESH
 from lapctl.sim.texture import plain_tissue_texture, tissue_texture
+from lapctl.sim.tissue_looks import TISSUE_LOOKS, write_tissue_look
 from lapctl.task import SCENARIOS
 
-__all__ = ["LaparoscopeScene", "SCENARIOS", "RENDERERS"]
+__all__ = ["LaparoscopeScene", "SceneRender", "SCENARIOS", "RENDERERS", "CAVITY_RESOLUTION"]
 
 RENDERERS: tuple[str, ...] = ("tiny", "egl")
+#: Grid cells per side of scenario D's cavity mesh (the docs page "The environments"
+#: compares 24 with :class:`~lapctl.sim.cavity.CavityShape`'s default 48).
+CAVITY_RESOLUTION = 24
+#: Side (px) of scenario D's tissue-look textures.
+_LOOK_TEXTURE_PX = 512
+#: The clutter instrument's marker colour: the shaft's black (no tracked colour).
+_CLUTTER_MARKER_RGBA = [0.08, 0.08, 0.09, 1.0]
+#: Where a withdrawn clutter instrument is put (world, m): far behind every camera.
+_CLUTTER_AWAY = np.eye(4)
+_CLUTTER_AWAY[2, 3] = 50.0
+
+
+class SceneRender(NamedTuple):
+    """One render of :meth:`LaparoscopeScene.render_with_depth`."""
+
+    rgb: np.ndarray  #: uint8 (H, W, 3) frame
+    marker_mask: np.ndarray  #: bool (H, W): where the tracked marker is visible
+    depth_buffer: np.ndarray  #: float32 (H, W), PyBullet's buffer in [0, 1]
+    clutter_mask: np.ndarray | None  #: bool (H, W): the second instrument (scenario D)
 
 
 class LaparoscopeScene:
@@ -44,12 +73,14 @@ class LaparoscopeScene:
     Args:
         arm: The kinematic model; the scene loads the same URDF.
         scenario: ``"A"`` plain red tissue with marker, ``"B"`` textured tissue
-            with marker, ``"C"`` plain red tissue without the marker.
+            with marker, ``"C"`` plain red tissue without the marker, ``"D"``
+            the abdominal cavity (see the module docstring).
         renderer: ``"tiny"`` (PyBullet's CPU TinyRenderer) or ``"egl"``
             (OpenGL through PyBullet's EGL plug-in: a GPU, or Mesa's llvmpipe
             on the CPU; :class:`SimulationError` where the plug-in does not
             load). Same world, different shading (see the module docstring).
-        texture_seed: Seed of the scenario-B texture.
+        texture_seed: Seed of the scenario-B texture (scenario D: the tissue look
+            ``TISSUE_LOOKS[seed % 4]`` with texture seed ``seed // 4``).
     """
 
     def __init__(
@@ -65,6 +96,12 @@ class LaparoscopeScene:
         self.scenario = scenario
         #: Scenario C removes the marker: it is neither drawn nor in the mask.
         self._marker_visible = scenario != "C"
+        #: Scenario D's cavity floor (``None`` in A to C: the flat patch).
+        self.cavity: CavityShape | None = (
+            CavityShape(resolution=CAVITY_RESOLUTION) if scenario == "D" else None
+        )
+        self.clutter_id = -1
+        self._clutter_pose: np.ndarray | None = None
         self._tmpdir = Path(tempfile.mkdtemp(prefix="lapctl-scene-"))
         self._client = p.connect(p.DIRECT)
         if self._client < 0:
@@ -133,37 +170,101 @@ class LaparoscopeScene:
                 physicsClientId=cid,
             )
         self._tissue_id = self._make_tissue()
+        if self.scenario == "D":
+            self._load_clutter()
         self._textures: dict[int, int] = {}
         self._current_texture = -1
         self.set_texture_seed(texture_seed)
 
     def _make_tissue(self) -> int:
         # From a file, not from vertex arrays: the EGL plug-in draws only the former.
+        mesh = TISSUE_MESH
+        if self.cavity is not None:
+            mesh = write_cavity_obj(self._tmpdir / "cavity.obj", self.cavity)
         try:
-            vis = p.createVisualShape(
-                p.GEOM_MESH, fileName=str(TISSUE_MESH), physicsClientId=self._client
-            )
+            vis = p.createVisualShape(p.GEOM_MESH, fileName=str(mesh), physicsClientId=self._client)
         except p.error as exc:
-            raise SimulationError(f"PyBullet could not load {TISSUE_MESH}: {exc}") from exc
+            raise SimulationError(f"PyBullet could not load {mesh}: {exc}") from exc
         return int(
             p.createMultiBody(baseMass=0, baseVisualShapeIndex=vis, physicsClientId=self._client)
         )
 
-    def set_texture_seed(self, seed: int) -> None:
-        """Paint the tissue: plain red in A and C, the seeded texture in B.
+    def _load_clutter(self) -> None:
+        """Scenario D's second instrument: the same URDF, marker in black, withdrawn."""
+        cid = self._client
+        try:
+            self.clutter_id = p.loadURDF(
+                str(INSTRUMENT_URDF), useFixedBase=True, physicsClientId=cid
+            )
+        except p.error as exc:
+            raise SimulationError(f"PyBullet could not load the URDFs: {exc}") from exc
+        p.changeVisualShape(
+            self.clutter_id, self._marker_link, rgbaColor=_CLUTTER_MARKER_RGBA, physicsClientId=cid
+        )
+        self._clutter_rgba = [
+            (int(v[1]), list(v[7]))
+            for v in p.getVisualShapeData(self.clutter_id, physicsClientId=cid)
+        ]
+        self._clutter_shown = True
+        self.set_clutter_pose(None)
 
-        Each texture is generated and loaded once per scene and reused (PyBullet
-        never frees a loaded texture).
+    def set_clutter_pose(self, world_T_instrument: np.ndarray | None) -> None:
+        """Place scenario D's untracked instrument's tip frame, or withdraw it (``None``).
+
+        A withdrawn instrument is put far behind the camera and made fully
+        transparent: not drawn (TinyRenderer skips it whole) and in no mask.
         """
-        key = int(seed) if self.scenario == "B" else 0
+        if self.clutter_id < 0:
+            raise SimulationError("only scenario D has the second instrument")
+        show = world_T_instrument is not None
+        self._clutter_pose = None if world_T_instrument is None else world_T_instrument.copy()
+        self._place(
+            self.clutter_id, _CLUTTER_AWAY if world_T_instrument is None else world_T_instrument
+        )
+        if show == self._clutter_shown:
+            return
+        self._clutter_shown = show
+        counts: dict[int, int] = {}
+        for link, rgba in self._clutter_rgba:
+            k = counts.get(link, 0)
+            counts[link] = k + 1
+            p.changeVisualShape(
+                self.clutter_id,
+                link,
+                shapeIndex=k,
+                rgbaColor=rgba if show else [*rgba[:3], 0.0],
+                physicsClientId=self._client,
+            )
+
+    def set_tissue_position(self, offset_m: ArrayLike) -> None:
+        """Translate the tissue by ``offset_m`` (world, m): scenario D's breathing."""
+        o = np.asarray(offset_m, dtype=float)
+        p.resetBasePositionAndOrientation(
+            self._tissue_id, o.tolist(), [0.0, 0.0, 0.0, 1.0], physicsClientId=self._client
+        )
+
+    def _texture_file(self, key: int) -> Path:
+        """Write the tissue texture ``key`` of this scenario as a PNG; its path."""
+        path = self._tmpdir / f"tissue_{self.scenario}_{key}.png"
+        if self.scenario == "D":
+            look = TISSUE_LOOKS[key % len(TISSUE_LOOKS)]
+            return write_tissue_look(path, look, key // len(TISSUE_LOOKS), _LOOK_TEXTURE_PX)
+        img = tissue_texture(key, size=512) if self.scenario == "B" else plain_tissue_texture(16)
+        if not cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
+            raise SimulationError(f"could not write the tissue texture to {path}")
+        return path
+
+    def set_texture_seed(self, seed: int) -> None:
+        """Paint the tissue: plain red in A and C, the seeded texture in B, a look in D.
+
+        Scenario D paints the look ``TISSUE_LOOKS[seed % 4]`` with texture seed
+        ``seed // 4``. Each texture is generated and loaded once per scene and
+        reused (PyBullet never frees a loaded texture).
+        """
+        key = int(seed) if self.scenario in ("B", "D") else 0
         tex = self._textures.get(key)
         if tex is None:
-            img = (
-                tissue_texture(key, size=512) if self.scenario == "B" else plain_tissue_texture(16)
-            )
-            path = self._tmpdir / f"tissue_{self.scenario}_{key}.png"
-            if not cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
-                raise SimulationError(f"could not write the tissue texture to {path}")
+            path = self._texture_file(key)
             tex = int(p.loadTexture(str(path), physicsClientId=self._client))
             self._textures[key] = tex
         if tex == self._current_texture:
@@ -197,10 +298,13 @@ class LaparoscopeScene:
 
     def set_instrument_pose(self, world_T_instrument: np.ndarray) -> None:
         """Place the instrument's tip frame."""
+        self._place(self.instrument_id, world_T_instrument)
+
+    def _place(self, body: int, world_T_instrument: np.ndarray) -> None:
         # Pinocchio's quaternion is (x, y, z, w), PyBullet's order
         quat = pin.Quaternion(world_T_instrument[:3, :3]).coeffs().tolist()
         p.resetBasePositionAndOrientation(
-            self.instrument_id,
+            body,
             world_T_instrument[:3, 3].tolist(),
             quat,
             physicsClientId=self._client,
@@ -214,6 +318,32 @@ class LaparoscopeScene:
         Returns:
             The uint8 RGB frame (cam.height, cam.width, 3) and a boolean mask of
             the pixels where the marker disc is visible (not occluded).
+        """
+        out = self.render_with_depth(world_T_camera, cam)
+        return out.rgb, out.marker_mask
+
+    def marker_mask_without_clutter(
+        self, world_T_camera: np.ndarray, cam: CameraIntrinsics
+    ) -> np.ndarray:
+        """The marker's visible pixels as they would be without scenario D's second instrument.
+
+        Renders once more with that instrument withdrawn, then puts it back.
+        """
+        pose = self._clutter_pose if self.clutter_id >= 0 else None
+        if pose is None:
+            return self.render_with_depth(world_T_camera, cam).marker_mask
+        self._place(self.clutter_id, _CLUTTER_AWAY)
+        try:
+            return self.render_with_depth(world_T_camera, cam).marker_mask
+        finally:
+            self._place(self.clutter_id, pose)
+
+    def render_with_depth(self, world_T_camera: np.ndarray, cam: CameraIntrinsics) -> SceneRender:
+        """:meth:`render`, with PyBullet's depth buffer of the same render and (D) the clutter.
+
+        In scenario D the frame is lit by ambient light only (the surface
+        colour, which :class:`~lapctl.sim.optics.EndoscopeOptics` lights); in A
+        to C by the scene's light from the camera's direction.
         """
         eye = world_T_camera[:3, 3]
         forward = world_T_camera[:3, 2]
@@ -234,8 +364,10 @@ class LaparoscopeScene:
             "lightDiffuseCoeff": 0.5,
             "lightSpecularCoeff": 0.15,
         }
+        if self.scenario == "D":  # the surface colour: the optics bring the scope's light
+            kwargs.update(lightAmbientCoeff=1.0, lightDiffuseCoeff=0.0, lightSpecularCoeff=0.0)
         try:
-            _, _, rgba, _, seg = p.getCameraImage(cam.width, cam.height, view, proj, **kwargs)
+            _, _, rgba, depth, seg = p.getCameraImage(cam.width, cam.height, view, proj, **kwargs)
         except p.error as exc:
             raise SimulationError(f"PyBullet rendering failed: {exc}") from exc
         img = np.asarray(rgba, dtype=np.uint8).reshape(cam.height, cam.width, 4)
@@ -244,7 +376,12 @@ class LaparoscopeScene:
             mask = np.asarray(seg, dtype=np.int64).reshape(cam.height, cam.width) == marker_id
         else:  # EGL's segmentation pass draws the transparent marker; it is not there
             mask = np.zeros((cam.height, cam.width), dtype=bool)
-        return np.ascontiguousarray(img[:, :, :3]), mask
+        depth_buffer = np.asarray(depth, dtype=np.float32).reshape(cam.height, cam.width)
+        clutter = None
+        if self.clutter_id >= 0:  # the object id is the low 24 bits of PyBullet's ids
+            ids = np.asarray(seg, dtype=np.int64).reshape(cam.height, cam.width)
+            clutter = (ids >= 0) & ((ids & 0xFFFFFF) == self.clutter_id)
+        return SceneRender(np.ascontiguousarray(img[:, :, :3]), mask, depth_buffer, clutter)
 
     def close(self) -> None:
         """Disconnect the PyBullet client and remove temporary files (idempotent)."""

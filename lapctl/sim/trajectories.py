@@ -10,12 +10,20 @@ starting at ``start`` (where the marker is centred in the view at ``t = 0``):
 * ``random``: a smooth random motion, the sum of three random sinusoids per
   axis (periods 3–12 s), scaled to an RMS speed of 8 mm/s.
 
-The marker never goes below ``min_height_m`` above the tissue.
+The marker never goes below ``min_height_m`` above the tissue: above ``z = 0``
+(the flat patch of scenarios A to C), or above a floor given as a function of
+x, y (scenario D's cavity, :func:`make_trajectory`'s ``floor``).
+
+:class:`ClutterPass` is the path of scenario D's second, untracked instrument:
+a seeded pass between the scope and the tissue that hides the tracked marker
+for a while.
 """
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 
 import numpy as np
 
@@ -28,8 +36,12 @@ __all__ = [
     "CurveTrajectory",
     "RandomTrajectory",
     "make_trajectory",
+    "ClutterPass",
     "TRAJECTORIES",
 ]
+
+#: A floor height (m) as a function of world x, y (m).
+Floor = Callable[[float, float], float]
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -44,6 +56,8 @@ class Trajectory(ABC):
 
     def __init__(self, start: np.ndarray) -> None:
         self.start = np.array(start, dtype=float)
+        #: The tissue's height under a point (``None``: the plane ``z = 0``).
+        self.floor: Floor | None = None
 
     @abstractmethod
     def _offset(self, t_s: float) -> np.ndarray:
@@ -52,7 +66,10 @@ class Trajectory(ABC):
     def position(self, t_s: float) -> np.ndarray:
         """World position at time ``t_s`` (clamped above the tissue)."""
         p = self.start + self._offset(float(t_s))
-        p[2] = max(p[2], self.min_height_m)
+        if self.floor is None:
+            p[2] = max(p[2], self.min_height_m)
+        else:
+            p[2] = max(p[2], float(self.floor(float(p[0]), float(p[1]))) + self.min_height_m)
         return p
 
 
@@ -114,7 +131,92 @@ class RandomTrajectory(Trajectory):
         return s.sum(axis=1)
 
 
-def make_trajectory(name: str, start: np.ndarray, rng: np.random.Generator) -> Trajectory:
-    """Build the trajectory called ``name`` (``random``, ``line`` or ``curve``)."""
+def make_trajectory(
+    name: str, start: np.ndarray, rng: np.random.Generator, floor: Floor | None = None
+) -> Trajectory:
+    """Build the trajectory called ``name`` (``random``, ``line`` or ``curve``).
+
+    ``floor`` (x, y) -> height (m) keeps the marker ``min_height_m`` above a
+    tissue that is not the plane ``z = 0``.
+    """
     classes = {"random": RandomTrajectory, "line": LineTrajectory, "curve": CurveTrajectory}
-    return classes[choice(name, TRAJECTORIES, "trajectory")](start, rng)  # type: ignore[abstract]
+    traj = classes[choice(name, TRAJECTORIES, "trajectory")](start, rng)  # type: ignore[abstract]
+    traj.floor = floor
+    return traj
+
+
+class ClutterPass:
+    r"""A second, untracked instrument's pass between the scope and the target (scenario D).
+
+    The instrument's tip starts parked beside the view, at ``crossing_m −
+    travel_m · direction``, is pushed across the line of sight to ``crossing_m
+    + overshoot_m · direction`` and withdrawn again over ``duration_s`` from
+    ``start_s``, along :math:`s(\tau) = \sin^2(\pi\tau)`,
+    :math:`\tau = (t - t_0)/T`: its shaft, which trails back to its trocar,
+    then crosses the line of sight and hides the tracked marker, partly or
+    fully, for a few steps. Outside the pass the instrument is withdrawn (not
+    in the scene).
+
+    Args:
+        start_s: When the pass starts (s since the episode's start).
+        duration_s: How long it lasts (s).
+        crossing_m: The point (world, m) on the line of sight that the tip passes.
+        direction: Unit direction (world) of the push, across the line of sight.
+        travel_m: Distance of the parked tip from ``crossing_m``.
+        overshoot_m: How far beyond ``crossing_m`` the tip goes.
+    """
+
+    def __init__(
+        self,
+        start_s: float,
+        duration_s: float,
+        crossing_m: np.ndarray,
+        direction: np.ndarray,
+        travel_m: float = 0.07,
+        overshoot_m: float = 0.015,
+    ) -> None:
+        self.start_s = float(start_s)
+        self.duration_s = float(duration_s)
+        self.crossing_m = np.array(crossing_m, dtype=float)
+        self.direction = _unit(np.array(direction, dtype=float))
+        self.travel_m = float(travel_m)
+        self.overshoot_m = float(overshoot_m)
+
+    @classmethod
+    def draw(
+        cls,
+        rng: np.random.Generator,
+        camera_m: np.ndarray,
+        target_m: np.ndarray,
+        trocar_m: np.ndarray,
+        window_s: float,
+    ) -> ClutterPass:
+        """A seeded pass that starts within ``window_s`` and crosses the line of sight.
+
+        The crossing point lies 30 to 50 % of the way from the target to the
+        camera; the push goes away from the instrument's trocar, across the
+        line of sight; the pass starts 0.1 s to ``window_s`` after the episode's
+        start (never at it) and lasts 1.5 to 3 s.
+        """
+        camera = np.asarray(camera_m, dtype=float)
+        target = np.asarray(target_m, dtype=float)
+        start = float(rng.uniform(0.1, max(0.1, float(window_s))))
+        duration = float(rng.uniform(1.5, 3.0))
+        crossing = target + float(rng.uniform(0.3, 0.5)) * (camera - target)
+        sight = _unit(camera - target)
+        away = crossing - np.asarray(trocar_m, dtype=float)
+        away[2] = 0.0
+        away += rng.normal(0.0, 0.2, 3) * np.linalg.norm(away) * np.array([1.0, 1.0, 0.0])
+        across = away - np.dot(away, sight) * sight
+        return cls(start, duration, crossing, across)
+
+    def active(self, t_s: float) -> bool:
+        """Whether the instrument is in the scene at ``t_s`` (during the pass)."""
+        return self.start_s <= float(t_s) <= self.start_s + self.duration_s
+
+    def tip_position(self, t_s: float) -> np.ndarray:
+        """The tip's world position (m) at ``t_s`` (parked beside the view outside the pass)."""
+        tau = min(max((float(t_s) - self.start_s) / self.duration_s, 0.0), 1.0)
+        s = math.sin(math.pi * tau) ** 2
+        park = self.crossing_m - self.travel_m * self.direction
+        return park + s * (self.travel_m + self.overshoot_m) * self.direction
