@@ -92,6 +92,7 @@ def add_parser(sub: Any) -> None:
     from lapctl.evaluation.controllers import CONTROLLERS, DEFAULT_CONTROLLERS
     from lapctl.evaluation.suite import SUITES
     from lapctl.policies.dqn.export import RUNTIMES
+    from lapctl.task import BENCH_SCENARIOS
 
     p = sub.add_parser(
         "bench",
@@ -125,7 +126,10 @@ def add_parser(sub: Any) -> None:
         help=f"{', '.join(TASKS)} (default: both; --suite sets the task)",
     )
     p.add_argument(
-        "--scenarios", type=_names, default=list(SCENARIOS), help="A, B, C (default: all)"
+        "--scenarios",
+        type=_names,
+        default=list(BENCH_SCENARIOS),
+        help=f"from {', '.join(SCENARIOS)} (default: {','.join(BENCH_SCENARIOS)})",
     )
     p.add_argument(
         "--trajectories",

@@ -34,6 +34,7 @@ __all__ = ["add_parser", "run", "annotate"]
 def add_parser(sub: Any) -> None:
     """Add the ``render`` sub-command."""
     from lapctl.evaluation.controllers import CONTROLLERS
+    from lapctl.task import SCENARIOS
 
     p = sub.add_parser(
         "render",
@@ -44,7 +45,7 @@ def add_parser(sub: Any) -> None:
         "--controller", default="ibvs", help=f"one of: {', '.join(CONTROLLERS)} (default ibvs)"
     )
     p.add_argument("--task", default="recover", choices=["recover", "track"])
-    p.add_argument("--scenario", default="A", choices=["A", "B", "C"])
+    p.add_argument("--scenario", default="A", choices=list(SCENARIOS))
     p.add_argument("--trajectory", default="curve", choices=["random", "line", "curve"])
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--image-size", type=int, default=128, help="observation size (px)")

@@ -33,9 +33,11 @@ from lapctl.camera import CameraIntrinsics
 from lapctl.errors import SimulationError
 from lapctl.kinematics.arm import LaparoscopeArm
 from lapctl.sim.envs import LapRecoverEnv
-from lapctl.sim.scene import SCENARIOS, LaparoscopeScene, _egl_failure
+from lapctl.sim.scene import LaparoscopeScene, _egl_failure
 from lapctl.vision import fit_ellipse_moments
 
+#: The flat-patch scenarios (scenario D's cavity: tests/sim/test_scenario_d.py).
+SCENARIOS = ("A", "B", "C")
 #: Mean absolute difference per channel (R, G, B) of an EGL and a TinyRenderer frame.
 MAX_MEAN_ABS_DIFF = np.array([40.0, 12.0, 12.0])
 #: A pixel "differs" when some channel differs by more than this (shading stays below).

@@ -1,0 +1,218 @@
+"""Scenario D: the abdominal cavity, endoscope optics, breathing and the second instrument."""
+
+import hashlib
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+
+import lapctl  # noqa: F401  (registers the envs)
+from lapctl.errors import ConfigurationError
+from lapctl.sim.breathing import Breathing
+from lapctl.sim.envs import CONTROL_PERIOD_S, TISSUE_MARGIN_M
+from lapctl.sim.optics import EndoscopeOptics
+from lapctl.task import BENCH_SCENARIOS, SCENARIOS
+
+IDS = ["lapctl/LapRecover-v0", "lapctl/LapTrack-v0"]
+
+
+def _digest(frames):
+    h = hashlib.sha256()
+    for f in frames:
+        h.update(np.ascontiguousarray(f).tobytes())
+    return h.hexdigest()
+
+
+def test_d_is_a_scenario_but_not_in_the_default_benchmark():
+    assert "D" in SCENARIOS and BENCH_SCENARIOS == ("A", "B", "C")
+
+
+@pytest.mark.parametrize("env_id", IDS)
+@pytest.mark.parametrize("action_mode", ["discrete", "continuous"])
+def test_both_env_checkers_in_d(env_id, action_mode):
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    env = gym.make(env_id, scenario="D", action_mode=action_mode, image_size=64, max_steps=8)
+    gym_check_env(env.unwrapped, skip_render_check=True)
+    sb3_check_env(env.unwrapped, warn=True)
+    env.close()
+
+
+def _rollout(env_id, seed, steps=10, **kwargs):
+    env = gym.make(env_id, scenario="D", image_size=64, **kwargs)
+    try:
+        obs, info = env.reset(seed=seed)
+        env.action_space.seed(seed)
+        frames, infos = [obs], [info]
+        for _ in range(steps):
+            obs, _, term, trunc, info = env.step(env.action_space.sample())
+            frames.append(obs)
+            infos.append(info)
+            if term or trunc:
+                break
+    finally:
+        env.close()
+    return frames, infos
+
+
+def _same_info(a, b):
+    assert a.keys() == b.keys()
+    for key in a:
+        np.testing.assert_array_equal(np.asarray(a[key]), np.asarray(b[key]), err_msg=key)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_same_seed_same_frames_and_info(env_id):
+    fa, ia = _rollout(env_id, 3)
+    fb, ib = _rollout(env_id, 3)
+    fc, _ = _rollout(env_id, 4)
+    assert _digest(fa) == _digest(fb)
+    for a, b in zip(ia, ib, strict=True):
+        _same_info(a, b)
+    assert _digest(fa) != _digest(fc)
+
+
+def test_d_frames_differ_from_a_and_are_noisy():
+    frames = {}
+    for sc in ("A", "D"):
+        env = gym.make("lapctl/LapRecover-v0", scenario=sc, image_size=64)
+        frames[sc], _ = env.reset(seed=0)
+        env.close()
+    assert frames["D"].shape == frames["A"].shape and frames["D"].dtype == np.uint8
+    assert np.abs(frames["D"].astype(int) - frames["A"].astype(int)).mean() > 20
+    # the optics' vignetting and field stop: the corners are far darker than the centre
+    d = frames["D"].astype(float).mean(axis=-1)
+    assert d[:4, :4].mean() < 0.3 * d[24:40, 24:40].mean()
+
+
+def test_a_farther_wall_is_darker():
+    """Retracting the scope darkens the image (the tip light's inverse-square fall-off)."""
+    env = gym.make(
+        "lapctl/LapRecover-v0", scenario="D", clutter=False, breathing_amplitude_m=0.0
+    )
+    obs, info = env.reset(seed=1, options={"features": (0.0, 0.0, 0.15)})
+    means = [obs.mean()]
+    for _ in range(3):
+        obs, _, _, _, info = env.step(5)  # joint8-: retract 10 mm
+        assert not info["refused_motion"]
+        means.append(obs.mean())
+    env.close()
+    assert all(b < a for a, b in zip(means, means[1:], strict=False)), means
+    assert means[-1] < 0.85 * means[0], means
+
+
+def test_breathing_follows_the_formula_and_zero_turns_it_off():
+    env = gym.make("lapctl/LapTrack-v0", scenario="D", image_size=32, clutter=False)
+    _, info = env.reset(seed=0)
+    offsets = [info["tissue_offset_m"]]
+    for _ in range(30):
+        _, _, _, _, info = env.step(6)
+        offsets.append(info["tissue_offset_m"])
+    env.close()
+    t = np.arange(31) * CONTROL_PERIOD_S
+    phase = 0.5 * (1 - np.cos(2 * np.pi * 12 / 60 * t))
+    expected = phase[:, None] * np.array([0.010, 0.0, 0.004])
+    np.testing.assert_allclose(np.array(offsets), expected, atol=1e-12)
+    assert np.array(offsets)[:, 0].max() == pytest.approx(0.010, abs=1e-9)  # peak at t = 2.5 s
+    for kwargs in ({"breathing_amplitude_m": 0}, {"breathing_rate_bpm": 0}):
+        env = gym.make("lapctl/LapTrack-v0", scenario="D", image_size=32, **kwargs)
+        env.reset(seed=0)
+        for _ in range(5):
+            _, _, _, _, info = env.step(6)
+            assert not info["tissue_offset_m"].any()
+        env.close()
+    env = gym.make("lapctl/LapTrack-v0", scenario="A", image_size=32)
+    _, info = env.reset(seed=0)
+    assert info["tissue_offset_m"].tolist() == [0.0, 0.0, 0.0] and not info["clutter_active"]
+    env.close()
+
+
+def test_breathing_arguments():
+    assert Breathing(amplitude_m=0.003).amplitude_m == (0.003, 0.003)
+    assert Breathing(rate_bpm=30, amplitude_m=(0.01, 0.0)).offset_m(1.0).tolist() == [
+        pytest.approx(0.01),
+        0.0,
+        0.0,
+    ]
+    for bad in ({"amplitude_m": -0.001}, {"amplitude_m": (0.01, 0.0, 0.0)}, {"rate_bpm": 120}):
+        with pytest.raises(ConfigurationError):
+            Breathing(**bad)
+    with pytest.raises(ConfigurationError, match="scenario D's option"):
+        gym.make("lapctl/LapTrack-v0", scenario="A", breathing_rate_bpm=12)
+    with pytest.raises(ConfigurationError, match="scenario D's option"):
+        gym.make("lapctl/LapRecover-v0", scenario="B", clutter=True)
+    with pytest.raises(ConfigurationError, match="optics must be"):
+        gym.make("lapctl/LapRecover-v0", scenario="D", optics="smoky")
+
+
+def test_the_scope_keeps_its_margin_from_the_breathing_wall():
+    """Inserting the scope stops 5 mm from the cavity wall at either end of the breath.
+
+    The episode would end when the scope passes the marker, so the arm's motion
+    check (the first part of a step) is driven alone.
+    """
+    env = gym.make("lapctl/LapRecover-v0", scenario="D", image_size=32, clutter=False)
+    env.reset(seed=0)
+    u = env.unwrapped
+    refusals, clearances = [], []
+    for _ in range(12):
+        refusals.append(u._move_arm(4))  # joint8+: insert 10 mm
+        # the clearance at every phase of the breath, not only the current one
+        for s in np.linspace(0.0, 1.0, 6):
+            clearances.append(u._tissue_clearance_m(u._q, s * u.breathing.peak_m))
+    env.close()
+    assert refusals[0] is False and refusals[-1] is True
+    assert TISSUE_MARGIN_M - 5e-4 <= min(clearances) < 0.02, min(clearances)
+
+
+def _occluded_episode(env_id, seed, clutter, action):
+    env = gym.make(env_id, scenario="D", image_size=64, clutter=clutter, max_steps=60)
+    _, info = env.reset(seed=seed)
+    infos = [info]
+    for _ in range(60):
+        _, _, term, trunc, info = env.step(action)
+        infos.append(info)
+        if term or trunc:
+            break
+    env.close()
+    return infos
+
+
+def test_the_second_instrument_hides_the_target_and_the_ground_truth_says_so():
+    """Seed 2 of the tracking task has a pass that hides the whole marker for some steps."""
+    with_clutter = _occluded_episode("lapctl/LapTrack-v0", 2, True, 6)
+    without = _occluded_episode("lapctl/LapTrack-v0", 2, False, 6)
+    active = [i for i in with_clutter if i["clutter_active"]]
+    assert active and not with_clutter[0]["clutter_active"]
+    full = [i for i in active if i["clutter_occlusion"] == 1.0]
+    assert full and all(i["marker_visible_fraction"] == 0.0 for i in full)
+    partial = [i for i in active if 0.0 < i["clutter_occlusion"] < 1.0]
+    assert partial
+    assert all(i["clutter_occlusion"] == 0.0 for i in with_clutter if not i["clutter_active"])
+    # the ground truth is where the marker is: the same with and without the second instrument
+    for a, b in zip(with_clutter, without, strict=True):
+        np.testing.assert_array_equal(a["features"], b["features"])
+        assert a["features_source"] == b["features_source"]
+        if not a["clutter_active"]:
+            assert a["marker_visible_fraction"] == b["marker_visible_fraction"]
+    assert not any(i["clutter_active"] for i in without)
+
+
+def test_some_episodes_have_no_pass():
+    actives = [
+        any(i["clutter_active"] for i in _occluded_episode("lapctl/LapTrack-v0", s, True, 6))
+        for s in (0, 1, 2)
+    ]
+    assert actives == [False, False, True]
+
+
+def test_smoke_and_other_optics():
+    frames = {}
+    for name, optics in (("clear", None), ("smoke", EndoscopeOptics(smoke_density_per_m=20.0))):
+        env = gym.make("lapctl/LapRecover-v0", scenario="D", image_size=64, optics=optics)
+        frames[name], _ = env.reset(seed=0)
+        env.close()
+    centre = (slice(16, 48), slice(16, 48))
+    # smoke pulls the image towards the grey airlight: less contrast
+    assert frames["smoke"][centre].std() < 0.8 * frames["clear"][centre].std()
