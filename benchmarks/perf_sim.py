@@ -97,6 +97,45 @@ def _render_start_states(n: int) -> list[tuple[str, str, str, float]]:
     return rows
 
 
+def _observation_d_vs_a(n: int, repeats: int = 5) -> list[tuple[str, str, str, float]]:
+    """Observation cost (render, optics, ground truth) in D and in A at 128 px, interleaved.
+
+    At ``n`` recovery start states of each scenario (seeds 0..n-1), with the
+    scene's stored frames forgotten before each call (a step in D always draws:
+    the tissue breathes); per state the least of ``repeats`` calls.
+    """
+    envs = {
+        sc: gym.make("lapctl/LapRecover-v0", scenario=sc, image_size=128) for sc in ("A", "D")
+    }
+    times: dict[str, list[float]] = {sc: [] for sc in envs}
+    try:
+        for seed in range(n):
+            best = {sc: float("inf") for sc in envs}
+            for env in envs.values():
+                env.reset(seed=seed)
+            for _ in range(repeats):
+                for sc, env in envs.items():
+                    u = env.unwrapped
+                    forget = getattr(u._scene, "_forget_frames", None)
+                    if forget is not None:
+                        forget()
+                    t0 = time.perf_counter()
+                    u._observe()
+                    best[sc] = min(best[sc], time.perf_counter() - t0)
+            for sc in envs:
+                times[sc].append(best[sc])
+    finally:
+        for env in envs.values():
+            env.close()
+    a, d = (float(np.median(times[sc]) * 1e3) for sc in ("A", "D"))
+    what = f"observation at recovery starts, 128px ({n} states)"
+    return [
+        ("observation", f"{what}, A", "ms", a),
+        ("observation", f"{what}, D (optics included)", "ms", d),
+        ("observation", f"{what}, D / A", "x", d / a),
+    ]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=300)
@@ -146,6 +185,7 @@ def main() -> None:
             if reset_t:
                 rows.append(("env", f"{name} reset", "ms", float(np.median(reset_t) * 1e3)))
     rows += _render_start_states(args.start_states)
+    rows += _observation_d_vs_a(args.start_states)
     meta = {**provenance(), "date": time.strftime("%Y-%m-%d")}
     page = page_head("perf_sim", meta, meta["date"]) + md_table(
         "group | what | median", (f"{g} | {w} | {v:.2f} {un}" for g, w, un, v in rows)

@@ -48,7 +48,7 @@ __all__ = ["LaparoscopeScene", "SceneRender", "SCENARIOS", "RENDERERS", "CAVITY_
 RENDERERS: tuple[str, ...] = ("tiny", "egl")
 #: Grid cells per side of scenario D's cavity mesh (the docs page "The environments"
 #: compares 24 with :class:`~lapctl.sim.cavity.CavityShape`'s default 48).
-CAVITY_RESOLUTION = 24
+CAVITY_RESOLUTION = 48
 #: Side (px) of scenario D's tissue-look textures.
 _LOOK_TEXTURE_PX = 512
 #: The clutter instrument's marker colour: the shaft's black (no tracked colour).
@@ -211,8 +211,8 @@ class LaparoscopeScene:
     def set_clutter_pose(self, world_T_instrument: np.ndarray | None) -> None:
         """Place scenario D's untracked instrument's tip frame, or withdraw it (``None``).
 
-        A withdrawn instrument is put far behind the camera and made fully
-        transparent: not drawn (TinyRenderer skips it whole) and in no mask.
+        A withdrawn instrument is put far behind the camera and, with
+        TinyRenderer, made fully transparent (TinyRenderer then skips it whole).
         """
         if self.clutter_id < 0:
             raise SimulationError("only scenario D has the second instrument")
@@ -221,7 +221,9 @@ class LaparoscopeScene:
         self._place(
             self.clutter_id, _CLUTTER_AWAY if world_T_instrument is None else world_T_instrument
         )
-        if show == self._clutter_shown:
+        if show == self._clutter_shown or self._renderer_flag != p.ER_TINY_RENDERER:
+            # EGL: only moved away (its transparent pass draws the other bodies in
+            # wrong places when several links are transparent)
             return
         self._clutter_shown = show
         counts: dict[int, int] = {}

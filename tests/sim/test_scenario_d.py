@@ -88,9 +88,7 @@ def test_d_frames_differ_from_a_and_are_noisy():
 
 def test_a_farther_wall_is_darker():
     """Retracting the scope darkens the image (the tip light's inverse-square fall-off)."""
-    env = gym.make(
-        "lapctl/LapRecover-v0", scenario="D", clutter=False, breathing_amplitude_m=0.0
-    )
+    env = gym.make("lapctl/LapRecover-v0", scenario="D", clutter=False, breathing_amplitude_m=0.0)
     obs, info = env.reset(seed=1, options={"features": (0.0, 0.0, 0.15)})
     means = [obs.mean()]
     for _ in range(3):
@@ -216,3 +214,71 @@ def test_smoke_and_other_optics():
     centre = (slice(16, 48), slice(16, 48))
     # smoke pulls the image towards the grey airlight: less contrast
     assert frames["smoke"][centre].std() < 0.8 * frames["clear"][centre].std()
+
+
+@pytest.fixture(scope="module")
+def egl_available():
+    from lapctl.errors import SimulationError
+    from lapctl.kinematics.arm import LaparoscopeArm
+    from lapctl.sim.scene import LaparoscopeScene
+
+    try:
+        LaparoscopeScene(LaparoscopeArm(), "D", renderer="egl").close()
+    except SimulationError as exc:
+        pytest.skip(f"the EGL plug-in cannot load here: {exc}")
+
+
+#: Bounds for D. Measured on Mesa's llvmpipe against TinyRenderer at the states below
+#: (128 and 512 px): mean absolute difference at most 9.5 / 9.5 / 6.0 (R / G / B), at most
+#: 0.6 % of the pixels differing by more than 64, EGL's mean 0.96-0.97 of TinyRenderer's,
+#: the second instrument's mask differing on at most 0.2 % of the pixels. Rendered with
+#: ambient light only, the renderers differ by EGL's own shading of the surface colour.
+D_MAX_MEAN_ABS_DIFF = np.array([15.0, 15.0, 10.0])
+D_DARKER = (0.92, 1.0)
+
+
+@pytest.mark.parametrize("size", [128, 512])
+def test_egl_draws_d_close_to_tinyrenderer(size, egl_available):
+    """Same cavity, looks, instruments and masks: tracking seed 2, whose pass hides the marker."""
+    from lapctl.sim.optics import depth_buffer_to_metric
+    from lapctl.vision import fit_ellipse_moments
+
+    envs = {
+        r: gym.make("lapctl/LapTrack-v0", scenario="D", renderer=r, image_size=size)
+        for r in ("tiny", "egl")
+    }
+    checked_clutter = 0
+    try:
+        for env in envs.values():
+            env.reset(seed=2)
+        for step in range(46):
+            if step in (0, 30, 34, 38, 45):
+                out = {}
+                for r, env in envs.items():
+                    u = env.unwrapped
+                    out[r] = u._scene.render_with_depth(u.arm.camera_pose(u._q), u.render_camera)
+                tiny, egl = out["tiny"], out["egl"]
+                diff = np.abs(tiny.rgb.astype(int) - egl.rgb.astype(int))
+                assert np.all(diff.reshape(-1, 3).mean(axis=0) <= D_MAX_MEAN_ABS_DIFF)
+                assert (diff.max(axis=-1) > 64).mean() <= 0.01
+                ratio = egl.rgb.reshape(-1, 3).mean(axis=0) / tiny.rgb.reshape(-1, 3).mean(axis=0)
+                assert np.all((ratio > D_DARKER[0]) & (ratio < D_DARKER[1])), ratio
+                cam = envs["tiny"].unwrapped.render_camera
+                z = [
+                    depth_buffer_to_metric(o.depth_buffer, cam.near_m, cam.far_m)
+                    for o in out.values()
+                ]
+                assert np.median(np.abs(z[0] - z[1])) < 5e-4
+                assert (tiny.clutter_mask != egl.clutter_mask).mean() <= 0.005
+                checked_clutter += int(tiny.clutter_mask.any())
+                if tiny.marker_mask.sum() > 20 and egl.marker_mask.sum() > 20:
+                    a = fit_ellipse_moments(tiny.marker_mask.astype(float))
+                    b = fit_ellipse_moments(egl.marker_mask.astype(float))
+                    assert np.hypot(*np.subtract(a.center, b.center)) <= 1.5
+                    assert abs(b.major / a.major - 1.0) <= 0.08
+            for env in envs.values():
+                env.step(6)
+    finally:
+        for env in envs.values():
+            env.close()
+    assert checked_clutter >= 2  # the second instrument was in view, and drawn by both
