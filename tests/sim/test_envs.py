@@ -177,7 +177,7 @@ def test_continuous_action_scaling():
 @pytest.mark.parametrize(
     "kwargs",
     [
-        {"scenario": "D"},
+        {"scenario": "E"},
         {"action_mode": "joint"},
         {"image_size": 3},
         {"max_steps": 0},
