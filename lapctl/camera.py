@@ -1,22 +1,32 @@
-"""Camera intrinsics, projection and the image-feature conversions (no Pinocchio import).
+"""Camera intrinsics, projection, lens distortion and the image-feature conversions.
 
 :class:`CameraIntrinsics` converts pixels to the normalised image features that
-:mod:`lapctl.task` defines, and back. This module needs only numpy, so the vision
-pipeline can use it without the kinematics.
+:mod:`lapctl.task` defines, and back. With a :class:`LensDistortion` it is the
+camera of a real endoscope: :meth:`CameraIntrinsics.project` gives the pixels
+that the distorted lens shows, and :meth:`CameraIntrinsics.undistort_pixels`,
+:meth:`~CameraIntrinsics.undistort_features` and
+:meth:`~CameraIntrinsics.undistort_ellipse` take a tracker's measurements back
+to the ideal pinhole camera (:attr:`CameraIntrinsics.pinhole`) in which the
+task's features, the ground truth and the IBVS law are defined. This module
+needs only numpy (no Pinocchio, no simulator); OpenCV is imported only by the
+distortion's methods, so the vision pipeline and the task's vocabulary can use
+it without the kinematics.
 """
 
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from lapctl._validation import is_number
-from lapctl.errors import ConfigurationError
+from lapctl.errors import ConfigurationError, SimulationError
 
-__all__ = ["CameraIntrinsics", "DEFAULT_FOV_Y_DEG", "polygon_ellipse"]
+__all__ = ["CameraIntrinsics", "LensDistortion", "DEFAULT_FOV_Y_DEG", "polygon_ellipse"]
 
 #: Vertical field of view of the simulated 0° laparoscope (typical scopes: 70–80° diagonal).
 DEFAULT_FOV_Y_DEG = 70.0
@@ -24,7 +34,13 @@ DEFAULT_FOV_Y_DEG = 70.0
 
 @dataclass(frozen=True)
 class CameraIntrinsics:
-    """Pinhole camera with square pixels and the principal point at the centre.
+    """Camera with square pixels, the principal point at the centre and an optional lens.
+
+    Without ``lens`` (the default) it is a pinhole camera, as in scenarios A to
+    C. With one, :meth:`project` includes the lens's distortion, and the
+    ``undistort_*`` methods take what the distorted image shows back to the
+    pinhole camera (:attr:`pinhole`). A lens with both coefficients 0 is stored
+    as ``None``, so "no distortion" has one form and compares equal.
 
     Args:
         width: Image width (px).
@@ -32,6 +48,8 @@ class CameraIntrinsics:
         fov_y_deg: Vertical field of view (degrees), as PyBullet's projection takes it.
         near_m: Near clipping distance for rendering.
         far_m: Far clipping distance for rendering.
+        lens: Radial distortion of the lens (:class:`LensDistortion`), or ``None``
+            for none; one that folds over inside this camera's image is refused.
 
     Example:
         >>> cam = CameraIntrinsics(128, 128)
@@ -39,6 +57,12 @@ class CameraIntrinsics:
         91.4
         >>> cam.project([[0.0, 0.0, 0.1]]).tolist()
         [[63.5, 63.5]]
+        >>> scope = CameraIntrinsics(128, 128, lens=LensDistortion(k1=-0.2, k2=0.02))
+        >>> seen = scope.project([[0.05, -0.04, 0.1]])     # a point near the corner
+        >>> seen.round(2).tolist(), scope.pinhole.project([[0.05, -0.04, 0.1]]).round(2).tolist()
+        ([[105.61, 29.81]], [[109.2, 26.94]])
+        >>> scope.undistort_pixels(seen).round(2).tolist()
+        [[109.2, 26.94]]
     """
 
     width: int = 128
@@ -46,6 +70,7 @@ class CameraIntrinsics:
     fov_y_deg: float = DEFAULT_FOV_Y_DEG
     near_m: float = 0.002
     far_m: float = 1.0
+    lens: LensDistortion | None = None
 
     def __post_init__(self) -> None:
         for name in ("width", "height"):
@@ -60,6 +85,20 @@ class CameraIntrinsics:
             raise ConfigurationError(f"fov_y_deg must be in [1, 170], got {self.fov_y_deg!r}")
         if not (0 < self.near_m < self.far_m < math.inf):
             raise ConfigurationError(f"need 0 < near_m < far_m, got {self.near_m}, {self.far_m}")
+        if self.lens is not None:
+            if not isinstance(self.lens, LensDistortion):
+                raise ConfigurationError(
+                    f"lens must be a LensDistortion or None, got {type(self.lens).__name__}"
+                )
+            if self.lens.is_identity:
+                object.__setattr__(self, "lens", None)
+            else:
+                self.lens.check(self)
+
+    @property
+    def pinhole(self) -> CameraIntrinsics:
+        """The same camera without its lens (itself when it has none)."""
+        return self if self.lens is None else replace(self, lens=None)
 
     @property
     def fy(self) -> float:
@@ -82,7 +121,11 @@ class CameraIntrinsics:
         return (self.height - 1) / 2.0
 
     def project(self, points_camera: ArrayLike) -> np.ndarray:
-        """Project (N, 3) points in the optical frame (z forward) to (N, 2) pixels."""
+        """Project (N, 3) points in the optical frame (z forward) to (N, 2) pixels.
+
+        The pixels the image shows: through the lens when there is one
+        (:meth:`LensDistortion.distort_points`), the pinhole projection otherwise.
+        """
         p = np.atleast_2d(_float_array(points_camera, "points"))
         if p.ndim != 2 or p.shape[1] != 3:
             raise ConfigurationError(f"points must have shape (N, 3), got {p.shape}")
@@ -91,7 +134,84 @@ class CameraIntrinsics:
         z = p[:, 2]
         if np.any(z <= 0):
             raise ConfigurationError("cannot project points at or behind the camera (z <= 0)")
-        return np.stack([self.fx * p[:, 0] / z + self.cx, self.fy * p[:, 1] / z + self.cy], axis=1)
+        uv = np.stack([self.fx * p[:, 0] / z + self.cx, self.fy * p[:, 1] / z + self.cy], axis=1)
+        return uv if self.lens is None else self.lens.distort_points(uv, self)
+
+    def distort_pixels(self, uv: ArrayLike) -> np.ndarray:
+        """Pinhole pixels (..., 2) to where this camera's lens shows them (a copy without a lens)."""
+        a = _pairs(uv, "pixel coordinates")
+        if self.lens is None:
+            return a.copy()
+        return self.lens.distort_points(a.reshape(-1, 2), self).reshape(a.shape)
+
+    def undistort_pixels(self, uv: ArrayLike) -> np.ndarray:
+        """Pixels (..., 2) of this camera's image to the pinhole camera's (a copy without a lens)."""
+        a = _pairs(uv, "pixel coordinates")
+        if self.lens is None:
+            return a.copy()
+        return self.lens.undistort_points(a.reshape(-1, 2), self).reshape(a.shape)
+
+    def undistort_features(self, xy: ArrayLike) -> np.ndarray:
+        """Features x, y (..., 2) measured in this camera's image to the pinhole camera's.
+
+        >>> scope = CameraIntrinsics(128, 128, lens=LensDistortion(k1=-0.2, k2=0.02))
+        >>> scope.undistort_features([[0.0, 0.0], [0.6, -0.5]]).round(3).tolist()
+        [[0.0, 0.0], [0.643, -0.535]]
+        """
+        if self.lens is None:
+            return _pairs(xy, "features").copy()
+        return self.pixels_to_features(self.undistort_pixels(self.features_to_pixels(xy)))
+
+    def distort_features(self, xy: ArrayLike) -> np.ndarray:
+        """Pinhole features x, y (..., 2) to where this camera's image shows them."""
+        if self.lens is None:
+            return _pairs(xy, "features").copy()
+        return self.pixels_to_features(self.distort_pixels(self.features_to_pixels(xy)))
+
+    def undistort_ellipse(
+        self, center: ArrayLike, major: float, minor: float, angle: float
+    ) -> tuple[np.ndarray, float, float, float]:
+        """An ellipse measured in this camera's image (pixels) as the pinhole camera sees it.
+
+        The centre and the four ends of the axes are undistorted; the axes are
+        the distances between the undistorted ends and the angle the direction
+        of the undistorted major axis: a first-order account, since the lens
+        changes its scale across the ellipse and the undistorted outline is not
+        exactly an ellipse. Without a lens, the ellipse itself.
+
+        Args:
+            center: Centre ``(u, v)`` (px).
+            major: Full major axis (px, >= 0).
+            minor: Full minor axis (px, >= 0).
+            angle: Direction of the major axis (rad, from ``+u`` towards ``+v``).
+
+        Returns:
+            ``(center, major, minor, angle)`` in the pinhole camera's pixels.
+
+        >>> scope = CameraIntrinsics(128, 128, lens=LensDistortion(k1=-0.2, k2=0.02))
+        >>> c, major, minor, angle = scope.undistort_ellipse((110.0, 20.0), 12.0, 12.0, 0.0)
+        >>> c.round(2).tolist(), round(major, 2), round(minor, 2)
+        ([116.14, 14.26], 16.18, 15.88)
+        """
+        c = _pairs(center, "center").reshape(2)
+        values = (major, minor, angle)
+        if not all(is_number(v) and math.isfinite(v) for v in values) or min(major, minor) < 0:
+            raise ConfigurationError(
+                f"the ellipse needs finite axes >= 0 and a finite angle, got {values!r}"
+            )
+        if self.lens is None:
+            return c.copy(), float(major), float(minor), float(angle)
+        ca, sa = math.cos(angle), math.sin(angle)
+        a = np.array([ca, sa]) * (major / 2.0)
+        b = np.array([-sa, ca]) * (minor / 2.0)
+        p = self.lens.undistort_points(np.stack([c, c + a, c - a, c + b, c - b]), self)
+        d = p[1] - p[2]
+        return (
+            p[0],
+            float(np.hypot(*d)),
+            float(np.hypot(*(p[3] - p[4]))),
+            float(math.atan2(d[1], d[0])) if major > 0 else float(angle),
+        )
 
     def pixels_to_features(self, uv: ArrayLike) -> np.ndarray:
         """Pixel coordinates (..., 2) to normalised features x, y in [-1, 1]."""
@@ -117,8 +237,8 @@ class CameraIntrinsics:
         return (self.width / 2.0) / self.fx, (self.height / 2.0) / self.fy
 
     def scaled(self, width: int, height: int) -> CameraIntrinsics:
-        """The same lens at another resolution."""
-        return CameraIntrinsics(width, height, self.fov_y_deg, self.near_m, self.far_m)
+        """The same lens (field of view and distortion) at another resolution."""
+        return replace(self, width=width, height=height)
 
 
 def _float_array(value: ArrayLike, name: str) -> np.ndarray:
@@ -134,6 +254,204 @@ def _pairs(value: ArrayLike, name: str) -> np.ndarray:
     if a.ndim == 0 or a.shape[-1] != 2:
         raise ConfigurationError(f"{name} must have shape (..., 2), got {a.shape}")
     return a
+
+
+@dataclass(frozen=True)
+class LensDistortion:
+    """Radial lens distortion, OpenCV's model with ``k1`` and ``k2`` (no tangential terms).
+
+    An ideal (pinhole) point at normalised coordinates :math:`(x, y)`, radius
+    :math:`r`, is seen at :math:`(x, y)(1 + k_1 r^2 + k_2 r^4)`; :math:`k_1 < 0`
+    is barrel distortion, what a wide-angle endoscope shows. The same
+    coefficients map points (:meth:`distort_points`, :meth:`undistort_points`)
+    and images (:meth:`warp`), so a tracker's pixels can be taken back to the
+    pinhole camera that the IBVS and the ground truth use. A camera carries its
+    lens as :attr:`CameraIntrinsics.lens`; the methods here take the camera
+    whose focal length and principal point the coefficients refer to.
+
+    Args:
+        k1: Second-order radial coefficient, in [-0.5, 0.5] (endoscopes: about
+            -0.3 to 0).
+        k2: Fourth-order radial coefficient, in [-0.5, 0.5].
+
+    Example:
+        >>> lens = LensDistortion(k1=-0.2)
+        >>> cam = CameraIntrinsics(128, 128)
+        >>> seen = lens.distort_points([[120.0, 10.0]], cam)
+        >>> seen.round(2).tolist(), lens.undistort_points(seen, cam).round(3).tolist()
+        ([[111.81, 17.75]], [[120.0, 10.0]])
+    """
+
+    k1: float = 0.0
+    k2: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("k1", "k2"):
+            v = getattr(self, name)
+            if not (is_number(v) and math.isfinite(v) and -0.5 <= v <= 0.5):
+                raise ConfigurationError(f"{name} must be a number in [-0.5, 0.5], got {v!r}")
+            object.__setattr__(self, name, float(v))
+
+    @property
+    def is_identity(self) -> bool:
+        """Whether both coefficients are 0 (no distortion)."""
+        return self.k1 == 0.0 and self.k2 == 0.0
+
+    @property
+    def fold_radius(self) -> float:
+        """Normalised radius where the distorted radius stops growing (``inf``: never).
+
+        The smallest :math:`r > 0` with :math:`1 + 3k_1r^2 + 5k_2r^4 = 0`.
+        """
+        return _fold_radius(self.k1, self.k2)
+
+    def _opencv(self, cam: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+        K = np.array([[cam.fx, 0.0, cam.cx], [0.0, cam.fy, cam.cy], [0.0, 0.0, 1.0]])
+        return K, np.array([self.k1, self.k2, 0.0, 0.0])
+
+    def check(self, cam: CameraIntrinsics) -> None:
+        """Raise unless the distortion is one-to-one over the whole image of ``cam``.
+
+        Strong barrel distortion folds over: beyond some radius a larger ideal
+        radius is seen at a smaller one, and the image's corners then show no
+        point of the scene at all. Both are refused.
+
+        Raises:
+            ConfigurationError: When the distorted radius stops growing before it
+                reaches the image's corner.
+        """
+        corner = math.hypot(cam.cx / cam.fx, cam.cy / cam.fy)
+        r_fold = self.fold_radius
+        if r_fold == math.inf:
+            return
+        reach = r_fold * (1 + self.k1 * r_fold**2 + self.k2 * r_fold**4)
+        if reach < corner:
+            raise ConfigurationError(
+                f"lens distortion k1={self.k1:g}, k2={self.k2:g} folds over inside the "
+                f"image of a {cam.width}x{cam.height} camera with a {cam.fov_y_deg:g} degree "
+                "field of view (its corners would show nothing); use a smaller |k1| or |k2|"
+            )
+
+    def distort_points(self, uv: ArrayLike, cam: CameraIntrinsics) -> np.ndarray:
+        """Pinhole pixels (N, 2) to where the distorted lens shows them (``cv2.projectPoints``).
+
+        Beyond :attr:`fold_radius` (outside the image of any camera that
+        :meth:`check` accepts) the polynomial turns back towards the centre;
+        such points are moved out along their ray instead, in proportion to
+        their radius, so that no point outside the view lands inside it.
+        """
+        pts = _points(uv)
+        if self.is_identity or not len(pts):
+            return pts
+        import cv2
+
+        K, D = self._opencv(cam)
+        xy = np.column_stack([(pts[:, 0] - cam.cx) / cam.fx, (pts[:, 1] - cam.cy) / cam.fy])
+        obj = np.column_stack([xy, np.ones(len(xy))])
+        out, _ = cv2.projectPoints(obj, np.zeros(3), np.zeros(3), K, D)
+        out = out.reshape(-1, 2)
+        r = np.hypot(xy[:, 0], xy[:, 1])
+        r_fold = self.fold_radius
+        beyond = r > r_fold
+        if beyond.any():
+            scale = 1 + self.k1 * r_fold**2 + self.k2 * r_fold**4
+            out[beyond, 0] = xy[beyond, 0] * scale * cam.fx + cam.cx
+            out[beyond, 1] = xy[beyond, 1] * scale * cam.fy + cam.cy
+        return out
+
+    def undistort_points(self, uv: ArrayLike, cam: CameraIntrinsics) -> np.ndarray:
+        """Distorted pixels (N, 2) back to pinhole pixels (``cv2.undistortPoints``, iterated).
+
+        OpenCV's iteration runs until it moves less than 1e-10 (normalised
+        units) or 100 times, not its default 5, so that a round trip through
+        :meth:`distort_points` is exact to far below a pixel.
+        """
+        pts = _points(uv)
+        if self.is_identity or not len(pts):
+            return pts
+        import cv2
+
+        K, D = self._opencv(cam)
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
+        out = cv2.undistortPoints(pts.reshape(-1, 1, 2), K, D, P=K, criteria=criteria)
+        return out.reshape(-1, 2).astype(np.float64)
+
+    def warp(
+        self,
+        image: np.ndarray,
+        cam: CameraIntrinsics,
+        interpolation: Literal["linear", "nearest"] = "linear",
+    ) -> np.ndarray:
+        """The pinhole ``image`` (H, W[, C]) as the distorted lens shows it (``cv2.remap``).
+
+        Each output pixel samples the pinhole image where :meth:`undistort_points`
+        puts it; output pixels whose ray falls outside the rendered view are 0.
+        Pass ``interpolation="nearest"`` for masks and label images.
+        """
+        if interpolation not in ("linear", "nearest"):
+            raise ConfigurationError(
+                f"interpolation must be 'linear' or 'nearest', got {interpolation!r}"
+            )
+        if not isinstance(image, np.ndarray) or image.shape[:2] != (cam.height, cam.width):
+            raise ConfigurationError(
+                f"image must have the camera's shape {(cam.height, cam.width)}, "
+                f"got {getattr(image, 'shape', type(image).__name__)}"
+            )
+        if self.is_identity:
+            return image.copy()
+        import cv2
+
+        map1, map2 = _distortion_maps(self, cam.pinhole)
+        flag = cv2.INTER_LINEAR if interpolation == "linear" else cv2.INTER_NEAREST
+        return cv2.remap(image, map1, map2, flag, borderMode=cv2.BORDER_CONSTANT)
+
+
+@functools.lru_cache(maxsize=64)
+def _fold_radius(k1: float, k2: float) -> float:
+    """Smallest r > 0 where d/dr [r (1 + k1 r² + k2 r⁴)] = 1 + 3 k1 r² + 5 k2 r⁴ is 0 (or inf)."""
+    if k2 == 0.0:
+        return math.sqrt(-1.0 / (3.0 * k1)) if k1 < 0 else math.inf
+    roots = np.roots([5.0 * k2, 3.0 * k1, 1.0])  # in t = r²
+    t = [float(z.real) for z in roots if abs(z.imag) < 1e-12 and z.real > 0]
+    return math.sqrt(min(t)) if t else math.inf
+
+
+def _points(uv: ArrayLike) -> np.ndarray:
+    try:
+        pts = np.array(uv, dtype=np.float64, ndmin=2)
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"points must be numbers, got {uv!r:.60}") from exc
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise ConfigurationError(f"points must have shape (N, 2), got {pts.shape}")
+    if not np.isfinite(pts).all():
+        raise ConfigurationError("points must be finite (no NaN or infinity)")
+    return pts
+
+
+@functools.lru_cache(maxsize=16)
+def _distortion_maps(lens: LensDistortion, cam: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """``cv2.remap`` maps (fixed point) from each distorted pixel to its pinhole location.
+
+    ``cv2.initUndistortRectifyMap`` computes the opposite direction (the
+    distorted location of each pinhole pixel), so the map is built from
+    :meth:`LensDistortion.undistort_points` over the pixel grid and checked by
+    mapping it forward again.
+    """
+    import cv2
+
+    lens.check(cam)
+    u, v = np.meshgrid(np.arange(cam.width, dtype=np.float64), np.arange(cam.height))
+    grid = np.column_stack([u.ravel(), v.ravel()])
+    ideal = lens.undistort_points(grid, cam)
+    back = lens.distort_points(ideal, cam)
+    err = float(np.abs(back - grid).max())
+    if not err < 1e-3:
+        raise SimulationError(
+            f"undistorting the pixel grid did not converge (round-trip error {err:.3g} px)"
+        )
+    mx = ideal[:, 0].reshape(cam.height, cam.width).astype(np.float32)
+    my = ideal[:, 1].reshape(cam.height, cam.width).astype(np.float32)
+    return cv2.convertMaps(mx, my, cv2.CV_16SC2)
 
 
 def polygon_ellipse(uv: np.ndarray) -> tuple[np.ndarray, float, float, float]:

@@ -51,7 +51,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from lapctl._files import atomic_directory
-from lapctl.camera import CameraIntrinsics
+from lapctl.camera import CameraIntrinsics, LensDistortion
 from lapctl.decision import MoveDecision
 from lapctl.errors import (
     BagError,
@@ -284,8 +284,9 @@ class BagWriter:
             joints. ``joint_names`` instead names the entries of ``q``.
         joint_names: Names of the entries of ``q`` when there is no ``arm``.
         lens: Radial distortion of the camera
-            (:class:`~lapctl.sim.optics.LensDistortion`): camera info's ``d``
-            is ``(k1, k2, 0, 0, 0)``; zeros without one.
+            (:class:`~lapctl.camera.LensDistortion`): camera info's ``d``
+            is ``(k1, k2, 0, 0, 0)``; ``camera.lens`` when ``None``; zeros
+            without either.
         image_format: ``"raw"`` (``sensor_msgs/msg/Image``, ``rgb8``, on
             ``/camera/image_raw``) or ``"png"`` (``sensor_msgs/msg/CompressedImage``
             on ``/camera/image_raw/compressed``; lossless).
@@ -312,7 +313,7 @@ class BagWriter:
         camera: CameraIntrinsics | None = None,
         arm: Any = None,
         joint_names: Sequence[str] | None = None,
-        lens: Any = None,
+        lens: LensDistortion | None = None,
         image_format: ImageFormat = "raw",
         overwrite: bool = False,
     ) -> None:
@@ -320,8 +321,10 @@ class BagWriter:
             raise ConfigurationError(f"image_format must be 'raw' or 'png', got {image_format!r}")
         if camera is not None and not isinstance(camera, CameraIntrinsics):
             raise ConfigurationError(f"camera must be a CameraIntrinsics, got {camera!r}")
-        if lens is not None and not all(hasattr(lens, k) for k in ("k1", "k2")):
+        if lens is not None and not isinstance(lens, LensDistortion):
             raise ConfigurationError(f"lens must be a LensDistortion (k1, k2), got {lens!r}")
+        if lens is None and camera is not None:
+            lens = camera.lens
         if arm is not None and joint_names is not None:
             raise ConfigurationError("give arm or joint_names, not both")
         self._fixed: dict[str, float] = {}

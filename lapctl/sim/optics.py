@@ -23,8 +23,10 @@ such a scope shows, in this order (the physical order of the light's path):
    :math:`\beta` (1/m) and airlight colour :math:`L_a`; :math:`\beta = 0` is the
    identity.
 3. **Radial lens distortion**, OpenCV's model with :math:`k_1, k_2`
-   (:class:`LensDistortion`); the same object maps points, so the camera model
-   and the IBVS use the same calibration as the image.
+   (:class:`~lapctl.camera.LensDistortion`, which lives with the camera
+   model); the same object maps points, so the camera model
+   (:attr:`lapctl.camera.CameraIntrinsics.lens`) and the IBVS use the same
+   calibration as the image.
 4. **Vignetting**, :math:`V = 1 - s\,\rho^2` with :math:`\rho` the distance from
    the principal point over the half diagonal (1 in the corners).
 5. **Motion blur** from the camera's pixel motion during the exposure: a line
@@ -53,12 +55,11 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from lapctl._validation import as_finite_vector, is_number
-from lapctl.camera import CameraIntrinsics
-from lapctl.errors import ConfigurationError, SimulationError
+from lapctl.camera import CameraIntrinsics, LensDistortion
+from lapctl.errors import ConfigurationError
 
 __all__ = [
     "EndoscopeOptics",
-    "LensDistortion",
     "depth_buffer_to_metric",
     "metric_to_depth_buffer",
     "depth_to_range",
@@ -239,155 +240,6 @@ def _incidence_cosine(z: np.ndarray, cam: CameraIntrinsics, smoothing_px: float)
     n_len *= norm
     np.divide(z_f, n_len, out=z_f)
     return np.clip(z_f, 0.0, 1.0, out=z_f)
-
-
-@dataclass(frozen=True)
-class LensDistortion:
-    """Radial lens distortion, OpenCV's model with ``k1`` and ``k2`` (no tangential terms).
-
-    An ideal (pinhole) point at normalised coordinates :math:`(x, y)`, radius
-    :math:`r`, is seen at :math:`(x, y)(1 + k_1 r^2 + k_2 r^4)`; :math:`k_1 < 0`
-    is barrel distortion, what a wide-angle endoscope shows. The same
-    coefficients map points (:meth:`distort_points`, :meth:`undistort_points`)
-    and images (:meth:`warp`), so a tracker's pixels can be taken back to the
-    pinhole camera of :class:`~lapctl.camera.CameraIntrinsics` that the IBVS
-    and the ground truth use.
-
-    Args:
-        k1: Second-order radial coefficient, in [-0.5, 0.5] (endoscopes: about
-            -0.3 to 0).
-        k2: Fourth-order radial coefficient, in [-0.5, 0.5].
-
-    Example:
-        >>> lens = LensDistortion(k1=-0.2)
-        >>> cam = CameraIntrinsics(128, 128)
-        >>> seen = lens.distort_points([[120.0, 10.0]], cam)
-        >>> seen.round(2).tolist(), lens.undistort_points(seen, cam).round(3).tolist()
-        ([[111.81, 17.75]], [[120.0, 10.0]])
-    """
-
-    k1: float = 0.0
-    k2: float = 0.0
-
-    def __post_init__(self) -> None:
-        for name in ("k1", "k2"):
-            v = getattr(self, name)
-            if not (is_number(v) and math.isfinite(v) and -0.5 <= v <= 0.5):
-                raise ConfigurationError(f"{name} must be a number in [-0.5, 0.5], got {v!r}")
-
-    @property
-    def is_identity(self) -> bool:
-        """Whether both coefficients are 0 (no distortion)."""
-        return self.k1 == 0.0 and self.k2 == 0.0
-
-    def _opencv(self, cam: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
-        K = np.array([[cam.fx, 0.0, cam.cx], [0.0, cam.fy, cam.cy], [0.0, 0.0, 1.0]])
-        return K, np.array([self.k1, self.k2, 0.0, 0.0])
-
-    def check(self, cam: CameraIntrinsics) -> None:
-        """Raise unless the distortion is one-to-one over the whole image of ``cam``.
-
-        Strong barrel distortion folds over: beyond some radius a larger ideal
-        radius is seen at a smaller one, and the image's corners then show no
-        point of the scene at all. Both are refused.
-
-        Raises:
-            ConfigurationError: When the distorted radius stops growing before it
-                reaches the image's corner.
-        """
-        corner = math.hypot(cam.cx / cam.fx, cam.cy / cam.fy)
-        r = np.linspace(0.0, 4.0 * corner, 4001)
-        r_d = r * (1 + self.k1 * r**2 + self.k2 * r**4)
-        slope = 1 + 3 * self.k1 * r**2 + 5 * self.k2 * r**4
-        folds = np.flatnonzero(slope <= 0)
-        reach = r_d[: folds[0]] if folds.size else r_d
-        if reach.max() < corner:
-            raise ConfigurationError(
-                f"lens distortion k1={self.k1:g}, k2={self.k2:g} folds over inside the "
-                f"image of a {cam.width}x{cam.height} camera with a {cam.fov_y_deg:g} degree "
-                "field of view (its corners would show nothing); use a smaller |k1| or |k2|"
-            )
-
-    def distort_points(self, uv: ArrayLike, cam: CameraIntrinsics) -> np.ndarray:
-        """Pinhole pixels (N, 2) to where the distorted lens shows them (``cv2.projectPoints``)."""
-        pts = _points(uv)
-        if self.is_identity or not len(pts):
-            return pts
-        K, D = self._opencv(cam)
-        xy = np.column_stack([(pts[:, 0] - cam.cx) / cam.fx, (pts[:, 1] - cam.cy) / cam.fy])
-        obj = np.column_stack([xy, np.ones(len(xy))])
-        out, _ = cv2.projectPoints(obj, np.zeros(3), np.zeros(3), K, D)
-        return out.reshape(-1, 2)
-
-    def undistort_points(self, uv: ArrayLike, cam: CameraIntrinsics) -> np.ndarray:
-        """Distorted pixels (N, 2) back to pinhole pixels (``cv2.undistortPoints``, iterated).
-
-        OpenCV's iteration runs until it moves less than 1e-10 (normalised
-        units) or 100 times, not its default 5, so that a round trip through
-        :meth:`distort_points` is exact to far below a pixel.
-        """
-        pts = _points(uv)
-        if self.is_identity or not len(pts):
-            return pts
-        K, D = self._opencv(cam)
-        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
-        out = cv2.undistortPoints(pts.reshape(-1, 1, 2), K, D, P=K, criteria=criteria)
-        return out.reshape(-1, 2).astype(np.float64)
-
-    def warp(
-        self, image: np.ndarray, cam: CameraIntrinsics, interpolation: int = cv2.INTER_LINEAR
-    ) -> np.ndarray:
-        """The pinhole ``image`` (H, W[, C]) as the distorted lens shows it (``cv2.remap``).
-
-        Each output pixel samples the pinhole image where :meth:`undistort_points`
-        puts it; output pixels whose ray falls outside the rendered view are 0.
-        Pass ``cv2.INTER_NEAREST`` for masks and label images.
-        """
-        if image.shape[:2] != (cam.height, cam.width):
-            raise ConfigurationError(
-                f"image must have the camera's shape {(cam.height, cam.width)}, "
-                f"got {image.shape[:2]}"
-            )
-        if self.is_identity:
-            return image.copy()
-        map1, map2 = _distortion_maps(self, cam)
-        return cv2.remap(image, map1, map2, interpolation, borderMode=cv2.BORDER_CONSTANT)
-
-
-def _points(uv: ArrayLike) -> np.ndarray:
-    try:
-        pts = np.array(uv, dtype=np.float64, ndmin=2)
-    except (TypeError, ValueError) as exc:
-        raise ConfigurationError(f"points must be numbers, got {uv!r:.60}") from exc
-    if pts.ndim != 2 or pts.shape[1] != 2:
-        raise ConfigurationError(f"points must have shape (N, 2), got {pts.shape}")
-    if not np.isfinite(pts).all():
-        raise ConfigurationError("points must be finite (no NaN or infinity)")
-    return pts
-
-
-@functools.lru_cache(maxsize=16)
-def _distortion_maps(lens: LensDistortion, cam: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
-    """``cv2.remap`` maps (fixed point) from each distorted pixel to its pinhole location.
-
-    ``cv2.initUndistortRectifyMap`` computes the opposite direction (the
-    distorted location of each pinhole pixel), so the map is built from
-    :meth:`LensDistortion.undistort_points` over the pixel grid and checked by
-    mapping it forward again.
-    """
-    lens.check(cam)
-    u, v = np.meshgrid(np.arange(cam.width, dtype=np.float64), np.arange(cam.height))
-    grid = np.column_stack([u.ravel(), v.ravel()])
-    ideal = lens.undistort_points(grid, cam)
-    back = lens.distort_points(ideal, cam)
-    err = float(np.abs(back - grid).max())
-    if not err < 1e-3:
-        raise SimulationError(
-            f"undistorting the pixel grid did not converge (round-trip error {err:.3g} px)"
-        )
-    mx = ideal[:, 0].reshape(cam.height, cam.width).astype(np.float32)
-    my = ideal[:, 1].reshape(cam.height, cam.width).astype(np.float32)
-    return cv2.convertMaps(mx, my, cv2.CV_16SC2)
 
 
 def motion_blur_kernel(motion_px: ArrayLike) -> np.ndarray:
@@ -616,7 +468,10 @@ class EndoscopeOptics:
             rgb: The rendered frame, uint8 (H, W, 3), the surface colour.
             depth_buffer: PyBullet's depth buffer of the same render, (H, W) in
                 [0, 1], with ``cam``'s near and far planes.
-            cam: The camera the frame was rendered with.
+            cam: The camera the frame was rendered with. A camera with a lens
+                (:attr:`~lapctl.camera.CameraIntrinsics.lens`) is accepted when
+                its lens is this optics' ``distortion`` (one calibration for
+                the image and the points); the frame is its pinhole render.
             rng: The generator of the sensor noise; required when there is noise.
             motion_px: The image motion (du, dv) in pixels over the step
                 (:func:`image_motion_px`); blurred over ``exposure_fraction`` of it.
@@ -626,9 +481,18 @@ class EndoscopeOptics:
 
         Raises:
             ConfigurationError: A frame or depth buffer of another shape or type,
-                non-finite values, a motion longer than the image, or noise
-                without ``rng``.
+                non-finite values, a motion longer than the image, noise
+                without ``rng``, or a camera whose lens is not ``distortion``.
         """
+        if not isinstance(cam, CameraIntrinsics):
+            raise ConfigurationError(f"cam must be a CameraIntrinsics, got {type(cam).__name__}")
+        if cam.lens is not None:
+            if cam.lens != self.distortion:
+                raise ConfigurationError(
+                    f"the camera's lens {cam.lens} is not the optics' distortion "
+                    f"{self.distortion}: the image and the points must share one calibration"
+                )
+            cam = cam.pinhole
         if not (isinstance(rgb, np.ndarray) and rgb.dtype == np.uint8):
             raise ConfigurationError(
                 f"rgb must be a uint8 numpy array, got {getattr(rgb, 'dtype', type(rgb).__name__)}"

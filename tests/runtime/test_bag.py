@@ -110,15 +110,20 @@ def test_round_trip_is_exact(tmp_path: Path, image_format: str) -> None:
 
 
 def test_lens_distortion_goes_into_camera_info(tmp_path: Path) -> None:
-    from lapctl.sim.optics import LensDistortion
+    from lapctl.camera import LensDistortion
 
-    with BagWriter(
-        tmp_path / "b", camera=CameraIntrinsics(16, 16), lens=LensDistortion(-0.2, 0.05)
-    ) as w:
-        w.write_image(0, np.zeros((16, 16, 3), np.uint8))
-    with BagReader(tmp_path / "b") as r:
-        info = next(m.message for m in r.messages(bagmod.CAMERA_INFO_TOPIC))
-    assert info.d.tolist() == [-0.2, 0.05, 0.0, 0.0, 0.0]
+    lens = LensDistortion(-0.2, 0.05)
+    for name, kwargs in (
+        ("given", {"camera": CameraIntrinsics(16, 16), "lens": lens}),
+        ("camera's", {"camera": CameraIntrinsics(16, 16, lens=lens)}),
+    ):
+        with BagWriter(tmp_path / name, **kwargs) as w:
+            w.write_image(0, np.zeros((16, 16, 3), np.uint8))
+        with BagReader(tmp_path / name) as r:
+            info = next(m.message for m in r.messages(bagmod.CAMERA_INFO_TOPIC))
+        assert info.d.tolist() == [-0.2, 0.05, 0.0, 0.0, 0.0]
+    with pytest.raises(ConfigurationError, match="must be a LensDistortion"):
+        BagWriter(tmp_path / "bad", camera=CameraIntrinsics(16, 16), lens=(-0.2, 0.05))  # type: ignore[arg-type]
 
 
 def test_mcap_ros2_support_decodes_every_topic(tmp_path: Path) -> None:

@@ -9,11 +9,10 @@ import cv2
 import numpy as np
 import pytest
 
-from lapctl.camera import CameraIntrinsics
+from lapctl.camera import CameraIntrinsics, LensDistortion
 from lapctl.errors import ConfigurationError
 from lapctl.sim.optics import (
     EndoscopeOptics,
-    LensDistortion,
     depth_buffer_to_metric,
     depth_to_range,
     image_motion_px,
