@@ -173,11 +173,11 @@ class CameraIntrinsics:
     ) -> tuple[np.ndarray, float, float, float]:
         """An ellipse measured in this camera's image (pixels) as the pinhole camera sees it.
 
-        The centre and the four ends of the axes are undistorted; the axes are
-        the distances between the undistorted ends and the angle the direction
-        of the undistorted major axis: a first-order account, since the lens
-        changes its scale across the ellipse and the undistorted outline is not
-        exactly an ellipse. Without a lens, the ellipse itself.
+        The ellipse's outline (64 points) is undistorted and the moment
+        ellipse of the undistorted outline (:func:`polygon_ellipse`) returned:
+        the lens changes its scale across the ellipse, so undistorting the
+        centre alone would leave the outline's centroid off by a few tenths of
+        a pixel near the corners. Without a lens, the ellipse itself.
 
         Args:
             center: Centre ``(u, v)`` (px).
@@ -191,7 +191,7 @@ class CameraIntrinsics:
         >>> scope = CameraIntrinsics(128, 128, lens=LensDistortion(k1=-0.2, k2=0.02))
         >>> c, major, minor, angle = scope.undistort_ellipse((110.0, 20.0), 12.0, 12.0, 0.0)
         >>> c.round(2).tolist(), round(major, 2), round(minor, 2)
-        ([116.14, 14.26], 16.18, 15.88)
+        ([116.49, 13.93], 18.16, 13.61)
         """
         c = _pairs(center, "center").reshape(2)
         values = (major, minor, angle)
@@ -201,16 +201,26 @@ class CameraIntrinsics:
             )
         if self.lens is None:
             return c.copy(), float(major), float(minor), float(angle)
+        if major == 0.0:
+            return self.lens.undistort_points(c[None, :], self)[0], 0.0, 0.0, float(angle)
+        t = _OUTLINE
         ca, sa = math.cos(angle), math.sin(angle)
-        a = np.array([ca, sa]) * (major / 2.0)
-        b = np.array([-sa, ca]) * (minor / 2.0)
-        p = self.lens.undistort_points(np.stack([c, c + a, c - a, c + b, c - b]), self)
-        d = p[1] - p[2]
+        a, b = (major / 2.0) * np.cos(t), (minor / 2.0) * np.sin(t)
+        outline = np.c_[c[0] + a * ca - b * sa, c[1] + a * sa + b * ca]
+        ideal = self.lens.undistort_points(outline, self)
+        centroid, sxx, syy, sxy, area = _polygon_moments(ideal)
+        if area == 0.0:  # a segment (minor 0): its ends and middle
+            ends = self.lens.undistort_points(np.stack([c - major / 2 * np.array([ca, sa]),
+                                                        c + major / 2 * np.array([ca, sa]), c]),
+                                              self)  # fmt: skip
+            d = ends[1] - ends[0]
+            return ends[2], float(np.hypot(*d)), 0.0, float(math.atan2(d[1], d[0]))
+        major_u, minor_u = _axes(sxx, syy, sxy)
         return (
-            p[0],
-            float(np.hypot(*d)),
-            float(np.hypot(*(p[3] - p[4]))),
-            float(math.atan2(d[1], d[0])) if major > 0 else float(angle),
+            centroid,
+            major_u * _OUTLINE_AXIS_SCALE,
+            minor_u * _OUTLINE_AXIS_SCALE,
+            float(0.5 * math.atan2(2.0 * sxy, sxx - syy)),
         )
 
     def pixels_to_features(self, uv: ArrayLike) -> np.ndarray:
@@ -468,18 +478,43 @@ def polygon_ellipse(uv: np.ndarray) -> tuple[np.ndarray, float, float, float]:
     >>> [round(float(v), 2) for v in (*c, major, minor)]
     [10.0, 5.0, 16.0, 6.0]
     """
+    c, sxx, syy, sxy, area = _polygon_moments(uv)
+    if area == 0.0:
+        return c, 0.0, 0.0, 0.0
+    major, minor = _axes(sxx, syy, sxy)
+    return c, major, minor, area
+
+
+#: Parameters of the outline points :meth:`CameraIntrinsics.undistort_ellipse` maps.
+_OUTLINE = np.linspace(0.0, 2.0 * np.pi, 64, endpoint=False)
+#: The axes of a polygon of N points equally spaced in parameter on an ellipse are
+#: those of the ellipse times sqrt((2 + cos(2 pi / N)) / 3) (a regular N-gon's
+#: second moment over its area is R² (2 + cos(2 pi / N)) / 6, a circle's R² / 2;
+#: an affine map keeps the ratio); this undoes it.
+_OUTLINE_AXIS_SCALE = 1.0 / math.sqrt((2.0 + math.cos(2.0 * math.pi / len(_OUTLINE))) / 3.0)
+
+
+def _polygon_moments(uv: np.ndarray) -> tuple[np.ndarray, float, float, float, float]:
+    """Centroid, second central moments over the area (xx, yy, xy) and |area| of a polygon.
+
+    A degenerate polygon (area under 1e-12) gives its vertices' mean and zeros.
+    """
     x, y = uv[:, 0], uv[:, 1]
     xn, yn = np.roll(x, -1), np.roll(y, -1)
     cross = x * yn - xn * y
     area = cross.sum() / 2.0
     if abs(area) < 1e-12:
-        c = uv.mean(axis=0)
-        return c, 0.0, 0.0, 0.0
+        return uv.mean(axis=0), 0.0, 0.0, 0.0, 0.0
     cx = ((x + xn) * cross).sum() / (6 * area)
     cy = ((y + yn) * cross).sum() / (6 * area)
     sxx = ((x * x + x * xn + xn * xn) * cross).sum() / (12 * area) - cx * cx
     syy = ((y * y + y * yn + yn * yn) * cross).sum() / (12 * area) - cy * cy
     sxy = ((x * yn + 2 * x * y + 2 * xn * yn + xn * y) * cross).sum() / (24 * area) - cx * cy
+    return np.array([cx, cy]), sxx, syy, sxy, abs(area)
+
+
+def _axes(sxx: float, syy: float, sxy: float) -> tuple[float, float]:
+    """Full major and minor axes, ``4 sqrt(eigenvalue)``, of the second moments."""
     evals = np.linalg.eigvalsh(np.array([[sxx, sxy], [sxy, syy]]))
     evals = np.clip(evals, 0.0, None)
-    return np.array([cx, cy]), float(4 * np.sqrt(evals[1])), float(4 * np.sqrt(evals[0])), abs(area)
+    return float(4 * np.sqrt(evals[1])), float(4 * np.sqrt(evals[0]))

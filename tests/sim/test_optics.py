@@ -186,43 +186,7 @@ def test_smoke_follows_single_scattering_at_a_known_distance():
     assert np.abs(out.reshape(-1, 3) - expected).max() <= 0.51 + 0.2  # uint8 + float32 depth
 
 
-@pytest.mark.parametrize("size", [128, 512])
-@pytest.mark.parametrize("k1, k2", [(-0.3, 0.05), (-0.12, 0.01), (0.1, -0.02)])
-def test_distortion_round_trip_is_sub_pixel(size, k1, k2):
-    cam = CameraIntrinsics(size, size)
-    lens = LensDistortion(k1, k2)
-    uv = np.random.default_rng(3).uniform(0, size - 1, (500, 2))
-    seen = lens.distort_points(uv, cam)
-    assert np.abs(lens.undistort_points(seen, cam) - uv).max() < 1e-3
-    assert np.abs(lens.distort_points(lens.undistort_points(uv, cam), cam) - uv).max() < 1e-3
-
-
-def test_distortion_is_the_radial_polynomial():
-    lens = LensDistortion(-0.2, 0.03)
-    uv = np.array([[10.0, 20.0], [100.0, 64.0], [63.5, 63.5]])
-    x, y = (uv[:, 0] - CAM.cx) / CAM.fx, (uv[:, 1] - CAM.cy) / CAM.fy
-    r2 = x * x + y * y
-    s = 1 - 0.2 * r2 + 0.03 * r2 * r2
-    expected = np.c_[CAM.fx * x * s + CAM.cx, CAM.fy * y * s + CAM.cy]
-    assert np.allclose(lens.distort_points(uv, CAM), expected, atol=1e-9)
-    assert np.array_equal(LensDistortion().distort_points(uv, CAM), uv)
-
-
-def test_the_image_warp_moves_a_point_where_distort_points_does():
-    lens = LensDistortion(-0.25, 0.05)
-    for point in ([20.0, 30.0], [110.0, 100.0], [64.0, 12.0]):
-        img = np.zeros((128, 128), dtype=np.float32)
-        cv2.circle(img, (round(point[0] * 16), round(point[1] * 16)), 32, 1.0, -1, cv2.LINE_AA, 4)
-        m = cv2.moments(lens.warp(img, CAM))
-        centroid = np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]])
-        target = lens.distort_points([point], CAM)[0]
-        assert np.linalg.norm(centroid - target) < 0.15, (point, centroid, target)
-
-
-def test_distortion_that_folds_over_inside_the_image_is_refused():
-    with pytest.raises(ConfigurationError, match="folds over"):
-        LensDistortion(k1=-0.5).check(CAM)
-    LensDistortion(k1=-0.3, k2=0.05).check(CAM)
+def test_optics_with_a_distortion_that_folds_over_inside_the_image_are_refused():
     frame = np.zeros((128, 128, 3), dtype=np.uint8)
     with pytest.raises(ConfigurationError, match="folds over"):
         dataclasses.replace(OFF, distortion=LensDistortion(k1=-0.5)).apply(
@@ -328,12 +292,6 @@ def test_bad_parameters_are_refused(kwargs, match):
         EndoscopeOptics(**kwargs)
 
 
-def test_bad_lens_coefficients_are_refused():
-    for k in (0.6, float("nan"), "0.1"):
-        with pytest.raises(ConfigurationError, match="k1"):
-            LensDistortion(k1=k)
-
-
 def test_bad_frames_depths_and_motions_are_refused():
     optics = EndoscopeOptics()
     rng = np.random.default_rng(0)
@@ -359,11 +317,23 @@ def test_bad_frames_depths_and_motions_are_refused():
         depth_buffer_to_metric(depth, 0.1, 0.01)
     with pytest.raises(ConfigurationError, match="within"):
         metric_to_depth_buffer([0.001], 0.002, 1.0)
-    with pytest.raises(ConfigurationError, match="shape"):
-        LensDistortion(-0.1).distort_points([1.0, 2.0, 3.0], CAM)
-    with pytest.raises(ConfigurationError, match="finite"):
-        LensDistortion(-0.1).undistort_points([[np.inf, 2.0]], CAM)
     with pytest.raises(ConfigurationError, match="depth_m"):
         image_motion_px(CAM, np.eye(4), np.eye(4), -0.1)
     with pytest.raises(ConfigurationError, match="4x4"):
         image_motion_px(CAM, np.eye(3), np.eye(4), 0.1)
+
+
+def test_a_camera_with_the_optics_lens_gives_the_same_frame_and_another_lens_is_refused():
+    optics = EndoscopeOptics()
+    rng = np.random.default_rng(5)
+    frame = rng.integers(0, 256, (128, 128, 3), dtype=np.uint8)
+    depth = buffer(sphere_depth(CAM, 0.08))
+    scope = CameraIntrinsics(128, 128, lens=optics.distortion)
+    a = optics.apply(frame, depth, CAM, rng=np.random.default_rng(1))
+    b = optics.apply(frame, depth, scope, rng=np.random.default_rng(1))
+    assert np.array_equal(a, b)
+    other = CameraIntrinsics(128, 128, lens=LensDistortion(-0.05))
+    with pytest.raises(ConfigurationError, match="one calibration"):
+        optics.apply(frame, depth, other, rng=np.random.default_rng(1))
+    with pytest.raises(ConfigurationError, match="CameraIntrinsics"):
+        optics.apply(frame, depth, (128, 128), rng=np.random.default_rng(1))

@@ -16,6 +16,7 @@ from lapctl.policies.ibvs.feature_source import (
     OracleFeatureSource,
     TrackerFeatureSource,
     feature_source_or_tracker,
+    undistort_estimate,
 )
 from lapctl.policies.ibvs.interaction import FeatureInteraction
 from lapctl.policies.ibvs.limits import JointPositionLimit, Limit
@@ -44,4 +45,5 @@ __all__ = [
     "TrackerFeatureSource",
     "OracleFeatureSource",
     "feature_source_or_tracker",
+    "undistort_estimate",
 ]

@@ -80,6 +80,9 @@ class IBVSController:
     Args:
         arm: The arm model (a new :class:`~lapctl.kinematics.LaparoscopeArm` by default).
         intrinsics: Camera intrinsics (``CameraIntrinsics(128, 128)`` by default).
+            The features are those of its pinhole camera; a lens on it is the
+            calibration that the IBVS policies' default tracker source
+            undistorts with.
         marker_diameter_m: Diameter of the circular marker (sets the depth estimate).
         gain: Feature-error gain ``k`` in (0, 1].
         damping: Damping ``λ`` >= 0 on the step-normalised joint step.

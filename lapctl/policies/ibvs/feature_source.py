@@ -5,6 +5,15 @@ A feature source turns an observation (and the env's ``info``) into an
 decision and policies share. The controller never looks at ground truth unless
 it is given :class:`OracleFeatureSource`, which the oracle policy (named so)
 uses.
+
+A source gives the features of the pinhole camera, in which the task's
+targets, the ground truth and the interaction matrix are defined. Behind a
+distorted lens (scenario D) the tracker measures in the distorted image, so
+:class:`TrackerFeatureSource` undistorts its estimate
+(:func:`undistort_estimate`) with the camera's calibration: the episode's,
+``info["appearance"]`` (:func:`lapctl.sim.appearance.camera_from_info`), when
+the env reports one, else the lens of the ``camera`` it was given. Without
+either (scenarios A to C) the tracker's estimate is returned as it is.
 """
 
 from __future__ import annotations
@@ -14,6 +23,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError, VisionError
 from lapctl.vision.estimate import InstrumentEstimate
 
@@ -22,6 +32,7 @@ __all__ = [
     "TrackerFeatureSource",
     "OracleFeatureSource",
     "feature_source_or_tracker",
+    "undistort_estimate",
 ]
 
 _NOT_FOUND = InstrumentEstimate.not_found()
@@ -49,22 +60,36 @@ class TrackerFeatureSource:
     the factory cannot find the marker (:class:`~lapctl.errors.VisionError`) the
     reading is "not found" and the factory is tried again on the next frame.
 
+    The estimate is then taken to the pinhole camera (:func:`undistort_estimate`)
+    when the camera has a lens: the calibration in ``info["appearance"]`` when
+    the env gives one, else ``camera``'s lens (at the frame's resolution).
+
     Args:
         tracker_factory: Callable ``frame -> tracker`` whose ``update(frame)``
             returns an :class:`~lapctl.vision.InstrumentEstimate`.
+        camera: The calibrated camera (field of view and
+            :attr:`~lapctl.camera.CameraIntrinsics.lens`) for frames whose env
+            reports no calibration; ``None``: a pinhole camera.
         **tracker_options: Passed to the default factory.
     """
 
     def __init__(
-        self, tracker_factory: Callable[[np.ndarray], Any] | None = None, **tracker_options: Any
+        self,
+        tracker_factory: Callable[[np.ndarray], Any] | None = None,
+        *,
+        camera: CameraIntrinsics | None = None,
+        **tracker_options: Any,
     ) -> None:
         if tracker_factory is not None and not callable(tracker_factory):
             raise ConfigurationError(f"tracker_factory must be callable, got {tracker_factory!r}")
         if tracker_factory is not None and tracker_options:
             raise ConfigurationError("tracker_options apply only to the default tracker factory")
+        if camera is not None and not isinstance(camera, CameraIntrinsics):
+            raise ConfigurationError(f"camera must be a CameraIntrinsics, got {camera!r:.60}")
         self._factory = tracker_factory
         self._options = dict(tracker_options)
         self._tracker: Any = None
+        self.camera = camera
 
     def reset(self) -> None:
         """Drop the tracker; the next frame builds a new one."""
@@ -78,10 +103,11 @@ class TrackerFeatureSource:
         return MarkerTracker.from_reference(frame, **self._options)
 
     def read(self, observation: np.ndarray, info: Mapping[str, Any]) -> InstrumentEstimate:
-        """Track the marker in ``observation`` (``info`` is not read).
+        """Track the marker in ``observation``; ``info`` gives only the calibration.
 
-        The tracker's estimate, or :meth:`InstrumentEstimate.not_found` when
-        it is lost or reports no positive size.
+        The tracker's estimate in the pinhole camera (undistorted when the
+        camera has a lens), or :meth:`InstrumentEstimate.not_found` when it is
+        lost or reports no positive size.
         """
         if self._tracker is None:
             try:
@@ -95,7 +121,27 @@ class TrackerFeatureSource:
             )
         if not est.found or not est.features[2] > 0.0:
             return _NOT_FOUND
-        return est
+        camera = self._calibration(observation, info)
+        if camera is None:
+            return est
+        est = undistort_estimate(est, camera)
+        return est if est.features[2] > 0.0 else _NOT_FOUND
+
+    def _calibration(
+        self, observation: np.ndarray, info: Mapping[str, Any]
+    ) -> CameraIntrinsics | None:
+        """The camera with a lens that the estimate is undistorted with, or ``None``."""
+        if self.camera is None and (not isinstance(info, Mapping) or "appearance" not in info):
+            return None  # scenarios A to C: nothing to undistort (and nothing imported)
+        h, w = np.shape(observation)[:2]
+        base = self.camera if self.camera is not None else CameraIntrinsics(w, h)
+        base = base.scaled(w, h) if (base.width, base.height) != (w, h) else base
+        camera = base
+        if isinstance(info, Mapping) and "appearance" in info:
+            from lapctl.sim.appearance import camera_from_info
+
+            camera = camera_from_info(info, base) or base
+        return camera if camera.lens is not None else None
 
 
 class OracleFeatureSource:
@@ -134,6 +180,40 @@ class OracleFeatureSource:
             return InstrumentEstimate.from_features(f, int(shape[1]), int(shape[0]))
         except VisionError as exc:
             raise ConfigurationError(f"observation of shape {shape}: {exc}") from exc
+
+
+def undistort_estimate(estimate: InstrumentEstimate, camera: CameraIntrinsics) -> InstrumentEstimate:
+    """``estimate``, measured in ``camera``'s (distorted) image, in the pinhole camera.
+
+    The ellipse is undistorted by
+    :meth:`~lapctl.camera.CameraIntrinsics.undistort_ellipse` and the features
+    recomputed from it (``x``, ``y`` of the undistorted centre, ``size`` its
+    major axis over the width); ``confidence``, ``mass`` and the tracker's
+    ``window`` (in the image's pixels) are kept. ``camera`` must have the
+    frame's size. A lost estimate, or a camera without a lens, is returned as
+    it is.
+
+    Example:
+        >>> from lapctl.camera import LensDistortion
+        >>> scope = CameraIntrinsics(128, 128, lens=LensDistortion(-0.12, 0.01))
+        >>> seen = InstrumentEstimate.from_features([0.6, -0.5, 0.1], 128)
+        >>> undistort_estimate(seen, scope).features.round(3).tolist()
+        [0.624, -0.52, 0.109]
+    """
+    if not isinstance(camera, CameraIntrinsics):
+        raise ConfigurationError(f"camera must be a CameraIntrinsics, got {camera!r:.60}")
+    if not isinstance(estimate, InstrumentEstimate):
+        raise ConfigurationError(
+            f"estimate must be an InstrumentEstimate, got {type(estimate).__name__}"
+        )
+    if camera.lens is None or not estimate.found:
+        return estimate
+    ellipse = camera.undistort_ellipse(
+        estimate.center, estimate.major, estimate.minor, estimate.angle
+    )
+    return InstrumentEstimate.from_ellipse(
+        camera.pinhole, ellipse, estimate.confidence, estimate.window, estimate.mass
+    )
 
 
 def feature_source_or_tracker(feature_source: Any) -> FeatureSource:

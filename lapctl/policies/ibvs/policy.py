@@ -26,6 +26,7 @@ from lapctl.policies.ibvs.controller import IBVSController, IBVSSolution
 from lapctl.policies.ibvs.feature_source import (
     FeatureSource,
     OracleFeatureSource,
+    TrackerFeatureSource,
     feature_source_or_tracker,
 )
 from lapctl.policies.ibvs.limits import JointPositionLimit
@@ -98,10 +99,13 @@ class _IBVSBase:
             raise ConfigurationError("give either controller or controller options, not both")
         if controller is not None and not isinstance(controller, IBVSController):
             raise ConfigurationError(f"controller must be an IBVSController, got {controller!r}")
-        self.feature_source: FeatureSource = feature_source_or_tracker(feature_source)
         self.controller = (
             controller if controller is not None else self._build_controller(controller_options)
         )
+        if feature_source is None and self.controller.interaction.intrinsics.lens is not None:
+            # the same calibration for the law and the tracker's undistortion
+            feature_source = TrackerFeatureSource(camera=self.controller.interaction.intrinsics)
+        self.feature_source: FeatureSource = feature_source_or_tracker(feature_source)
         self.target_features = (
             None
             if target_features is None
@@ -158,10 +162,19 @@ class _IBVSBase:
 class IBVSPolicy(_IBVSBase):
     """IBVS-QP with the continuous action of the envs (``action_mode="continuous"``).
 
+    The features it servoes on are those of the pinhole camera: the default
+    tracker source undistorts what it measures behind a lens, with the
+    calibration in ``info["appearance"]`` or, without one, the lens of the
+    controller's ``intrinsics``
+    (:class:`~lapctl.policies.ibvs.feature_source.TrackerFeatureSource`). An
+    estimate given to :meth:`act_on` must be in the pinhole camera too
+    (:func:`~lapctl.policies.ibvs.feature_source.undistort_estimate`).
+
     Args:
         feature_source: Where the features come from; a
             :class:`~lapctl.policies.ibvs.feature_source.TrackerFeatureSource` (the
-            vision pipeline, built on the first frame) by default.
+            vision pipeline, built on the first frame, with the controller's
+            camera) by default.
         controller: The IBVS-QP law; built from ``controller_options`` by default.
         target_features: A fixed goal ``(x, y, size)``; ``None`` reads
             ``info["target_features"]`` (or :data:`DEFAULT_TARGET_FEATURES`).
