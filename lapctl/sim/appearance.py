@@ -298,8 +298,8 @@ class Appearance:
         v *= np.float32(self.brightness_scale)
         np.clip(s, 0.0, 1.0, out=s)
         np.clip(v, 0.0, 1.0, out=v)
-        rgb = cv2.cvtColor(cv2.merge([h, s, v]), cv2.COLOR_HSV2RGB)
-        rgb *= np.float32(255.0)
+        rgb: np.ndarray = cv2.cvtColor(cv2.merge([h, s, v]), cv2.COLOR_HSV2RGB)
+        rgb = rgb * np.float32(255.0)
         out = np.rint(np.clip(rgb, 0.0, 255.0, out=rgb), out=rgb).astype(np.uint8)
         if where is not None:
             out = np.where(where[..., None], out, image)
@@ -454,9 +454,7 @@ def _check_range(value: Any, name: str) -> tuple[float, float]:
     return float(a), float(b)
 
 
-def draw_appearance(
-    rng: np.random.Generator, ranges: AppearanceRanges | None = None
-) -> Appearance:
+def draw_appearance(rng: np.random.Generator, ranges: AppearanceRanges | None = None) -> Appearance:
     """Draw an :class:`Appearance` uniformly from ``ranges`` (the defaults when ``None``).
 
     The look, then the texture seed, then one uniform number for each range in

@@ -182,7 +182,9 @@ class OracleFeatureSource:
             raise ConfigurationError(f"observation of shape {shape}: {exc}") from exc
 
 
-def undistort_estimate(estimate: InstrumentEstimate, camera: CameraIntrinsics) -> InstrumentEstimate:
+def undistort_estimate(
+    estimate: InstrumentEstimate, camera: CameraIntrinsics
+) -> InstrumentEstimate:
     """``estimate``, measured in ``camera``'s (distorted) image, in the pinhole camera.
 
     The ellipse is undistorted by
