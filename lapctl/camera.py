@@ -206,7 +206,7 @@ class CameraIntrinsics:
         t = _OUTLINE
         ca, sa = math.cos(angle), math.sin(angle)
         a, b = (major / 2.0) * np.cos(t), (minor / 2.0) * np.sin(t)
-        outline = np.c_[c[0] + a * ca - b * sa, c[1] + a * sa + b * ca]
+        outline = np.column_stack([c[0] + a * ca - b * sa, c[1] + a * sa + b * ca])
         ideal = self.lens.undistort_points(outline, self)
         centroid, sxx, syy, sxy, area = _polygon_moments(ideal)
         if area == 0.0:  # a segment (minor 0): its ends and middle
