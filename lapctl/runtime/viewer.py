@@ -216,8 +216,11 @@ class RerunWriter:
         if self.arm is None:
             return
         urdf = Path(self.arm.urdf_path)
-        rec.log_file_from_path(urdf, entity_path_prefix="world/arm", static=True)
         tree = rr.urdf.UrdfTree.from_file_path(urdf, "world/arm")
+        # The loader's geometry only: its static joint transforms (``/tf_static``) hold every
+        # joint at zero, and a child frame may be defined by one entity only (``re_tf``), so
+        # each joint's transform is logged once, below, at its value in lapctl's model.
+        rec.send_chunks(tree.stream(include_joint_transforms=False))
         # the URDF's root link is the world frame of lapctl.kinematics
         rec.log(
             "world/arm/root",
@@ -225,14 +228,14 @@ class RerunWriter:
             static=True,
         )
         self._active = tuple(str(n) for n in self.arm.active_joint_names)
-        moving = [j for j in tree.joints() if j.joint_type != "fixed"]
-        self._joints = [j for j in moving if j.name in self._active]
-        # the locked set-up joints hold their values for the whole recording
-        for name, value in self.arm.setup_joint_values.items():
-            joint = tree.get_joint_by_name(str(name))
-            if joint is not None:
-                transform = joint.compute_transform(float(value), clamp=False)
-                rec.log(f"world/arm/setup_transforms/{name}", transform, static=True)
+        self._joints = [j for j in tree.joints() if j.name in self._active]
+        # fixed joints, and the locked set-up joints at their values, for the whole recording
+        setup = {str(k): float(v) for k, v in self.arm.setup_joint_values.items()}
+        for joint in tree.joints():
+            if joint.name not in self._active:
+                value = [] if joint.num_values == 0 else setup.get(joint.name, 0.0)
+                transform = joint.compute_transform(value, clamp=False)
+                rec.log(f"world/arm/fixed_transforms/{joint.name}", transform, static=True)
         rec.log(
             "world/trocar",
             rr.Points3D([np.asarray(self.arm.rcm_point, dtype=float)], radii=0.003,
