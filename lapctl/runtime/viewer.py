@@ -11,9 +11,10 @@ when it is closed (:func:`lapctl._files.atomic_path`).
 ====================================  ==========================================================
 entity                                what
 ====================================  ==========================================================
-``world/arm``                         the arm's URDF (Rerun's URDF loader), posed at every step
-                                      by its joint transforms (``world/arm/joint_transforms``;
-                                      the locked set-up joints: ``world/arm/setup_transforms``)
+``world/arm``                         the arm's URDF (Rerun's URDF loader: its geometry), posed
+                                      at every step by its active joints' transforms
+                                      (``world/arm/joint_transforms``); the fixed joints and the
+                                      locked set-up joints: ``world/arm/fixed_transforms/{joint}``
 ``world/camera``                      the camera pose (``Transform3D``) and the scope's view
                                       frustum (``Pinhole``, OpenCV axes: right, down, forward)
 ``world/camera/image``                the frame
@@ -30,6 +31,14 @@ entity                                what
 
 Two timelines: ``step`` (the control step) and ``control_time`` (its stamp on
 the control clock, :class:`~lapctl.runtime.recording.ControlClock`).
+
+Each URDF frame is defined by one entity: the loader's own static transforms
+(``/tf_static``, every joint at zero) are left out, since the viewer refuses a
+frame that two entities define. The file holds a blueprint (the viewer's
+layout), written on :meth:`RerunWriter.close`, with the views of what was
+logged: the camera image with the ellipse and the decision log; the arm in
+3-D with the frustum, the trocar and the instrument; the features (estimate
+and ground truth); the joints with the RCM error.
 """
 
 from __future__ import annotations
@@ -70,6 +79,19 @@ ENTITIES: tuple[str, ...] = (
 
 _HOLD_COLOUR = (40, 200, 80)
 _MOVE_COLOUR = (255, 140, 0)
+
+#: Legend names and colours of the time series (estimate dark, ground truth light).
+_SERIES: dict[str, tuple[str, tuple[int, int, int]]] = {
+    "features/estimate/x": ("x (estimate)", (220, 60, 50)),
+    "features/ground_truth/x": ("x (truth)", (250, 170, 160)),
+    "features/estimate/y": ("y (estimate)", (40, 110, 220)),
+    "features/ground_truth/y": ("y (truth)", (150, 195, 250)),
+    "features/estimate/size": ("size (estimate)", (30, 160, 60)),
+    "features/ground_truth/size": ("size (truth)", (150, 225, 160)),
+    "rcm_error_m": ("RCM error (m)", (255, 255, 255)),
+}
+#: Colours of the joint series, in the order the joints are first logged.
+_JOINT_COLOURS = ((235, 150, 40), (70, 190, 90), (170, 100, 230), (80, 180, 235), (230, 90, 150))
 
 
 def _rerun() -> Any:
@@ -154,6 +176,9 @@ class RerunWriter:
         self._rr = rr
         self.arm = arm
         self.camera = camera
+        # the views of the blueprint (sent on close): those of what was logged
+        self._views: set[str] = set() if arm is None else {"3d"}
+        self._series: set[str] = set()
         self._stack = contextlib.ExitStack()
         tmp = self._stack.enter_context(atomic_path(self.path, suffix=".rrd"))
         self._rec = rr.RecordingStream(application_id, recording_id=recording_id)
@@ -177,6 +202,7 @@ class RerunWriter:
             raise ConfigurationError(f"the Rerun writer of {self.path} is closed")
         self._open = False
         try:
+            self._rec.send_blueprint(self._blueprint())
             self._disconnect()
         except BaseException:
             self._stack.__exit__(ConfigurationError, ConfigurationError("aborted"), None)
@@ -233,8 +259,8 @@ class RerunWriter:
         setup = {str(k): float(v) for k, v in self.arm.setup_joint_values.items()}
         for joint in tree.joints():
             if joint.name not in self._active:
-                value = [] if joint.num_values == 0 else setup.get(joint.name, 0.0)
-                transform = joint.compute_transform(value, clamp=False)
+                # a fixed joint ignores the value; a moving one not locked stays at zero
+                transform = joint.compute_transform(setup.get(joint.name, 0.0), clamp=False)
                 rec.log(f"world/arm/fixed_transforms/{joint.name}", transform, static=True)
         rec.log(
             "world/trocar",
@@ -248,15 +274,17 @@ class RerunWriter:
         if record.world_T_camera is not None:
             T = record.world_T_camera
             rec.log("world/camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+            self._views.add("3d")
         if record.image is None:
             return
+        self._views.add("camera")
         h, w = record.image.shape[:2]
         cam = self.camera if self.camera is not None else CameraIntrinsics(w, h)
         K = np.array([[cam.fx, 0.0, cam.cx], [0.0, cam.fy, cam.cy], [0.0, 0.0, 1.0]])
         rec.log(
             "world/camera",
             rr.Pinhole(image_from_camera=K, resolution=[w, h], camera_xyz=rr.ViewCoordinates.RDF,
-                       image_plane_distance=0.02),
+                       image_plane_distance=0.05),
         )  # fmt: skip
         rec.log("world/camera/image", rr.Image(record.image))
 
@@ -266,6 +294,7 @@ class RerunWriter:
         if record.decision is not None:
             text, moving = _decision_text(record.decision)
             rec.log("decision", rr.TextLog(text, level="INFO" if not moving else "WARN"))
+            self._views.add("decision")
         est = record.estimate
         if est is None:
             return
@@ -277,7 +306,7 @@ class RerunWriter:
                                 labels=[text or "estimate"], radii=0.5),
             )  # fmt: skip
             for name, v in zip(("x", "y", "size"), est.features, strict=True):
-                rec.log(f"features/estimate/{name}", rr.Scalars(float(v)))
+                self._scalar(f"features/estimate/{name}", float(v))
         else:
             rec.log("world/camera/image/ellipse", rr.Clear(recursive=False))
 
@@ -295,23 +324,74 @@ class RerunWriter:
         if record.features is not None:
             for name, v in zip(("x", "y", "size"), record.features, strict=True):
                 if math.isfinite(v):
-                    rec.log(f"features/ground_truth/{name}", rr.Scalars(float(v)))
+                    self._scalar(f"features/ground_truth/{name}", float(v))
         if record.rcm_error_m is not None and math.isfinite(record.rcm_error_m):
-            rec.log("rcm_error_m", rr.Scalars(float(record.rcm_error_m)))
+            self._scalar("rcm_error_m", float(record.rcm_error_m))
         if record.world_T_instrument is not None:
             rec.log(
                 "world/instrument",
                 rr.Points3D([record.world_T_instrument[:3, 3]], radii=0.002,
                             colors=[(200, 200, 200)], labels=["instrument"]),
             )  # fmt: skip
+            self._views.add("3d")
         if record.q is not None:
             self._log_joints(record.q)
 
-    def _log_joints(self, q: np.ndarray) -> None:
+    def _scalar(self, path: str, value: float) -> None:
         rr, rec = self._rr, self._rec
+        if path not in self._series:
+            self._series.add(path)
+            self._views.add("features" if path.startswith("features/") else "joints")
+            if path in _SERIES:
+                name, colour = _SERIES[path]
+            else:  # a joint
+                n = sum(p.startswith("joints/") for p in self._series) - 1
+                name, colour = path.rsplit("/", 1)[-1], _JOINT_COLOURS[n % len(_JOINT_COLOURS)]
+            rec.log(path, rr.SeriesLines(names=[name], colors=[colour]), static=True)
+        rec.log(path, rr.Scalars(value))
+
+    def _blueprint(self) -> Any:
+        """The layout of the views of what was logged (Rerun's default puts each in its own)."""
+        rrb = self._rr.blueprint
+        columns: list[Any] = []
+        left = []
+        if "camera" in self._views:
+            left.append(rrb.Spatial2DView(origin="world/camera", name="camera: ellipse, decision"))
+        if "decision" in self._views:
+            left.append(rrb.TextLogView(origin="decision", name="decision"))
+        if left:
+            columns.append(rrb.Vertical(*left, row_shares=[3, 1][: len(left)]))
+        if "3d" in self._views:
+            eye = None
+            if self.arm is not None:  # the trocar, the scope and the frustum, the arm behind
+                target = np.asarray(self.arm.rcm_point, dtype=float) + [-0.1, 0.0, -0.03]
+                eye = rrb.EyeControls3D(position=target + [0.45, -0.6, 0.3],
+                                        look_target=target, eye_up=[0.0, 0.0, 1.0])  # fmt: skip
+            columns.append(
+                rrb.Spatial3DView(origin="world", name="arm, frustum, trocar", eye_controls=eye)
+            )
+        plots = []
+        if "features" in self._views:
+            plots.append(rrb.TimeSeriesView(origin="features", name="features"))
+        if "joints" in self._views:
+            plots.append(rrb.TimeSeriesView(
+                origin="/", contents=["joints/**", "rcm_error_m"],
+                name="joints (rad, m), RCM error (m)"))  # fmt: skip
+        if plots:
+            columns.append(rrb.Vertical(*plots))
+        shares = {1: [1.0], 2: [1.0, 1.0], 3: [1.0, 1.3, 1.0]}[max(len(columns), 1)]
+        return rrb.Blueprint(
+            rrb.Horizontal(*columns, column_shares=shares),
+            rrb.BlueprintPanel(state="collapsed"),
+            rrb.SelectionPanel(state="collapsed"),
+            rrb.TimePanel(timeline="step", state="collapsed"),
+        )
+
+    def _log_joints(self, q: np.ndarray) -> None:
+        rec = self._rec
         if self.arm is None:
             for i, v in enumerate(q):
-                rec.log(f"joints/q{i}", rr.Scalars(float(v)))
+                self._scalar(f"joints/q{i}", float(v))
             return
         if len(q) != len(self._active):
             raise ConfigurationError(
@@ -319,7 +399,7 @@ class RerunWriter:
             )
         values = dict(zip(self._active, (float(v) for v in q), strict=True))
         for name in self._active:
-            rec.log(f"joints/{name}", rr.Scalars(values[name]))
+            self._scalar(f"joints/{name}", values[name])
         for joint in self._joints:
             transform = joint.compute_transform(values[joint.name], clamp=False)
             rec.log("world/arm/joint_transforms", transform)
