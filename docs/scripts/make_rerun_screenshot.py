@@ -8,7 +8,7 @@ Records one episode with ``lapctl render ... --rerun episode.rrd`` (ibvs-gated,
 LapTrack, scenario A, seed 3, 256 px), opens the file in a headless Rerun
 viewer (``rerun.Viewer.spawn(headless=True)``, 1280×720, the layout is the
 blueprint stored in the recording), moves the time cursor to the last step,
-paused, and saves the screenshot, quantized to 256 colours. It stops, writing
+paused, and saves the screenshot (in 256 colours if it is over 400 kB). It stops, writing
 nothing, when a view reports an error or the viewer logs one.
 
 The viewer needs a Vulkan driver; Mesa's software one, lavapipe (Debian's
@@ -116,7 +116,10 @@ def main() -> None:
         png = screenshot(rrd)
     image = Image.open(io.BytesIO(png)).convert("RGB")
     buf = io.BytesIO()
-    image.quantize(colors=256, method=Image.Quantize.MEDIANCUT).save(buf, "PNG", optimize=True)
+    image.save(buf, "PNG", optimize=True)
+    if buf.tell() > MAX_BYTES:  # 256 colours then
+        buf = io.BytesIO()
+        image.quantize(colors=256, method=Image.Quantize.MEDIANCUT).save(buf, "PNG", optimize=True)
     if buf.tell() > MAX_BYTES:
         sys.exit(f"the screenshot is {buf.tell()} bytes, over {MAX_BYTES}")
     args.out.write_bytes(buf.getvalue())
