@@ -178,6 +178,7 @@ class RerunWriter:
         self.camera = camera
         # the views of the blueprint (sent on close): those of what was logged
         self._views: set[str] = set() if arm is None else {"3d"}
+        self._ellipse_shown = False
         self._series: set[str] = set()
         self._stack = contextlib.ExitStack()
         tmp = self._stack.enter_context(atomic_path(self.path, suffix=".rrd"))
@@ -297,7 +298,13 @@ class RerunWriter:
             self._views.add("decision")
         est = record.estimate
         if est is None:
+            # a frame no policy read (the one after the last action): the previous
+            # frame's ellipse must not stay drawn over it
+            if self._ellipse_shown:
+                rec.log("world/camera/image/ellipse", rr.Clear(recursive=False))
+                self._ellipse_shown = False
             return
+        self._ellipse_shown = est.found
         if est.found:
             outline = ellipse_outline(est.center, est.major, est.minor, est.angle)
             rec.log(

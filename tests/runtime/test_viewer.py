@@ -197,3 +197,29 @@ def test_ellipse_outline_lies_on_the_ellipse() -> None:
     u, v = d[:, 0] * c + d[:, 1] * s, -d[:, 0] * s + d[:, 1] * c
     assert np.allclose((u / 4.0) ** 2 + (v / 2.0) ** 2, 1.0)
     assert np.array_equal(pts[0], pts[-1])
+
+
+def test_a_frame_without_an_estimate_clears_the_previous_ellipse(tmp_path: Path) -> None:
+    from rerun.chunk import RrdReader
+
+    from lapctl.vision import InstrumentEstimate
+
+    found = InstrumentEstimate.from_features([0.1, -0.2, 0.15], 64, 64)
+    image = np.zeros((64, 64, 3), np.uint8)
+    path = tmp_path / "e.rrd"
+    with RerunWriter(path) as writer:
+        writer.write_step(StepRecord(step=0, stamp_ns=0, image=image, estimate=found))
+        writer.write_step(StepRecord(step=1, stamp_ns=100, image=image))  # read by no policy
+    lines, clears = set(), set()
+    for chunk in RrdReader(path).store().stream():
+        if chunk.entity_path != "/world/camera/image/ellipse":
+            continue
+        batch = chunk.to_record_batch()
+        steps = batch.column("step").to_pylist()
+        for name in batch.schema.names:
+            target = lines if name.startswith("LineStrips2D:strips") else None
+            target = clears if name.startswith("Clear:") else target
+            if target is not None:
+                values = batch.column(name).to_pylist()
+                target.update(s for s, v in zip(steps, values, strict=True) if v)
+    assert lines == {0} and clears == {1}
