@@ -7,7 +7,8 @@ Usage::
 Records one episode with ``lapctl render ... --rerun episode.rrd`` (ibvs-gated,
 LapTrack, scenario A, seed 3, 256 px), opens the file in a headless Rerun
 viewer (``rerun.Viewer.spawn(headless=True)``, 1280×720, the layout is the
-blueprint stored in the recording), moves the time cursor to the last step,
+blueprint stored in the recording), moves the time cursor to the last step a policy acted on (the frame after it
+has no estimate),
 paused, and saves the screenshot (in 256 colours if it is over 400 kB). It stops, writing
 nothing, when a view reports an error or the viewer logs one.
 
@@ -61,7 +62,7 @@ def viewer_executable() -> str:
 
 
 def screenshot(rrd: Path) -> bytes:
-    """Open ``rrd`` headless, put the cursor at its last step and take the screenshot (PNG)."""
+    """Open ``rrd`` headless, put the cursor at its last acted step, take the screenshot (PNG)."""
     viewer = rr.Viewer.spawn(
         headless=True,
         port=free_port(),
@@ -80,7 +81,8 @@ def screenshot(rrd: Path) -> bytes:
         (step,) = [t for t in recording.timelines if t.name == "step"]
         if step.end is None:
             sys.exit(f"{rrd} has no steps")
-        viewer.set_time("step", sequence=step.end, play_state="paused")
+        at = step.end - 1  # the last frame with an estimate and a decision
+        viewer.set_time("step", sequence=at, play_state="paused")
         # the views settle (the plots fit their axes over a few frames): the first screenshot
         # that equals the one before
         png, previous = viewer.take_screenshot(), b""
@@ -97,7 +99,7 @@ def screenshot(rrd: Path) -> bytes:
                      for e in viewer.get_logs() if e.level == "ERROR"]  # fmt: skip
         if problems:
             sys.exit("the viewer reported errors, no screenshot written:\n" + "\n".join(problems))
-        print(f"step {step.end}: {len(viewer.get_state().views)} views, no errors")
+        print(f"step {at}: {len(viewer.get_state().views)} views, no errors")
         return png
     finally:
         viewer.quit()
