@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import replace
 from typing import Any, SupportsFloat
 
 import cv2
@@ -16,6 +17,7 @@ from lapctl.errors import ConfigurationError, SimulationError
 from lapctl.kinematics.arm import LaparoscopeArm
 from lapctl.kinematics.collision import CollisionModel, triangle_mesh
 from lapctl.sim.action_maps import ContinuousActionMap, DiscreteActionMap
+from lapctl.sim.appearance import Appearance, AppearanceRanges, draw_appearance
 from lapctl.sim.breathing import (
     DEFAULT_BREATHING_AMPLITUDE_M,
     DEFAULT_BREATHING_RATE_BPM,
@@ -31,7 +33,8 @@ from lapctl.sim.projection import (
     project_marker,
 )
 from lapctl.sim.reward import FAILURE_REWARD, recover_reward, shaped_reward
-from lapctl.sim.scene import RENDERERS, LaparoscopeScene
+from lapctl.sim.scene import MARKER_RGBA, RENDERERS, LaparoscopeScene
+from lapctl.sim.tissue_looks import TISSUE_LOOKS
 from lapctl.sim.trajectories import ClutterPass, Trajectory, make_trajectory
 from lapctl.task import ACTION_MODES, MAX_EPISODE_STEPS, SCENARIOS, TRAJECTORIES, TaskSpec
 
@@ -47,9 +50,11 @@ _MARKER_MIN_HEIGHT_M = 0.010
 #: The tool tip's least height above the tissue at a recovery start (m).
 _TIP_MIN_HEIGHT_M = 0.003
 #: Scenario D's endoscope (:class:`~lapctl.sim.optics.EndoscopeOptics`): the defaults with
-#: the light's gain halved, so that the cavity wall, 6 to 10 cm from the scope at home,
-#: shows about its surface colour and the marker, nearer, stays below saturation in hue.
-SCENARIO_D_OPTICS = EndoscopeOptics(light_gain=0.5)
+#: the light's reference distance at 7 cm, where the cavity wall is from the scope at home
+#: (bulge tops 6 cm, the floor 10 cm), so that the wall shows about its surface colour at
+#: the light's gain 1 (and the randomised gains of
+#: :class:`~lapctl.sim.appearance.AppearanceRanges` are relative to that).
+SCENARIO_D_OPTICS = EndoscopeOptics(reference_distance_m=0.07)
 #: Chance that an episode of scenario D has a pass of the untracked instrument.
 _CLUTTER_PROBABILITY = 0.5
 
@@ -79,6 +84,8 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         breathing_amplitude_m: Any = None,
         clutter: bool | None = None,
         optics: EndoscopeOptics | None = None,
+        randomize: bool = False,
+        appearance_ranges: AppearanceRanges | None = None,
     ) -> None:
         choice(scenario, SCENARIOS, "scenario")
         choice(action_mode, ACTION_MODES, "action_mode")
@@ -98,17 +105,28 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self._check_scenario_d_options(
             scenario, breathing_rate_bpm, breathing_amplitude_m, clutter, optics
         )
+        if not isinstance(randomize, (bool, np.bool_)):
+            raise ConfigurationError(f"randomize must be true or false, got {randomize!r}")
+        if randomize and scenario != "D":
+            raise ConfigurationError(
+                f"randomize: scenario D's appearance randomisation; scenario {scenario} has none"
+            )
+        if appearance_ranges is not None and not (
+            randomize and isinstance(appearance_ranges, AppearanceRanges)
+        ):
+            raise ConfigurationError(
+                "appearance_ranges must be an AppearanceRanges, given with randomize=True, got "
+                f"{type(appearance_ranges).__name__} with randomize={randomize!r}"
+            )
+        self.randomize = bool(randomize)
+        self.appearance_ranges = appearance_ranges
         self.scenario = scenario
         self.action_mode = action_mode
         self.max_steps = int(max_steps)
         self.render_mode = render_mode
         self.task = task if task is not None else TaskSpec()
-        self.camera = CameraIntrinsics(image_size, image_size, fov_y_deg)
-        self.render_camera = (
-            self.camera
-            if render_size is None
-            else self.camera.scaled(int(render_size), int(render_size))
-        )
+        self._render_size = render_size
+        self._set_camera(CameraIntrinsics(image_size, image_size, fov_y_deg))
         self.arm = LaparoscopeArm()
         self.collision = CollisionModel(self.arm)
         self.instrument = InstrumentModel()
@@ -125,6 +143,9 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         #: Scenario D: breathing, the endoscope's optics, the second instrument's model.
         self.breathing = Breathing(amplitude_m=0.0)
         self.optics: EndoscopeOptics | None = None
+        self._optics_base: EndoscopeOptics | None = None
+        #: Scenario D: how the episode looks (``info["appearance"]``; drawn at each reset).
+        self.appearance: Appearance | None = None
         self.clutter_instrument: InstrumentModel | None = None
         self._tissue_mesh = None
         if scenario == "D":
@@ -134,8 +155,9 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
                 if breathing_amplitude_m is None
                 else breathing_amplitude_m,
             )
-            self.optics = SCENARIO_D_OPTICS if optics is None else optics
-            self.optics.distortion.check(self.render_camera)
+            self._optics_base = SCENARIO_D_OPTICS if optics is None else optics
+            self._optics_base.distortion.check(self.render_camera)
+            self._apply_appearance(self._fixed_appearance(TISSUE_LOOKS[0], 0))
             if clutter is None or clutter:
                 self.clutter_instrument = InstrumentModel(CLUTTER_TROCAR)
             self._tissue_mesh = triangle_mesh(*cavity_triangles(self._scene.cavity))
@@ -153,6 +175,42 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self._gt: tuple[np.ndarray, np.ndarray, float, str] | None = None
         self._depth_m = float("nan")
         self._episode_open = False  # reset() has started an episode that step() may advance
+
+    def _set_camera(self, camera: CameraIntrinsics) -> None:
+        """The observation's (pinhole) camera and the one rendered with."""
+        self.camera = camera
+        self.render_camera = (
+            camera
+            if self._render_size is None
+            else camera.scaled(int(self._render_size), int(self._render_size))
+        )
+
+    def _fixed_appearance(self, look: str, seed: int) -> Appearance:
+        """Scenario D without randomisation: a look, the env's optics and field of view."""
+        o = self._optics_base
+        assert o is not None  # noqa: S101 - scenario D (for mypy)
+        return replace(
+            Appearance.default(),
+            tissue_look=look,
+            tissue_seed=seed,
+            light_gain=o.light_gain,
+            ambient=o.ambient,
+            noise_std=o.noise_std,
+            smoke_density_per_m=o.smoke_density_per_m,
+            lens_k1=o.distortion.k1,
+            lens_k2=o.distortion.k2,
+            fov_y_deg=self.camera.fov_y_deg,
+        )
+
+    def _apply_appearance(self, app: Appearance) -> None:
+        """Scenario D: render, light and distort the episode as ``app`` says."""
+        self.appearance = app
+        self.optics = app.optics(self._optics_base)
+        if app.fov_y_deg != self.camera.fov_y_deg:
+            self._set_camera(replace(self.camera, fov_y_deg=app.fov_y_deg))
+        self._scene.set_tissue_look(app.tissue_look, app.tissue_seed)
+        self._scene.set_marker_rgba(app.marker_rgba(MARKER_RGBA))
+        self._scene.set_specular(app.specular_coeff)
 
     @staticmethod
     def _check_scenario_d_options(
@@ -285,9 +343,12 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         """
         cam = self.render_camera
         out = self._scene.render_with_depth(T, cam)
-        assert self.optics is not None  # noqa: S101 - D has optics (for mypy)
+        assert self.optics is not None and self.appearance is not None  # noqa: S101 - D
+        rgb = out.rgb
+        if self.appearance.shifts_colour:  # the tissue's colour shifts, on its pixels
+            rgb = self.appearance.apply_colour(rgb, mask=out.tissue_mask)
         img = self.optics.apply(
-            out.rgb,
+            rgb,
             out.depth_buffer,
             cam,
             rng=self._noise_rng,
@@ -381,6 +442,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
             "tissue_offset_m": self._tissue_offset.copy(),
             "clutter_active": self._T_clutter is not None,
             "clutter_occlusion": self._clutter_occlusion,
+            **({} if self.appearance is None else {"appearance": self.appearance.to_info()}),
         }
 
     def _begin_episode(self, seed: int | None) -> None:
@@ -439,8 +501,14 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         return min(self._tissue_clearance_m(q, e) for e in ends)
 
     def _new_texture(self) -> None:
-        if self.scenario == "D":
-            self._scene.set_texture_seed(int(self.np_random.integers(_N_TEXTURES)))
+        if self.scenario == "D":  # the look (and with randomize the rest) from the seed
+            if self.randomize:
+                rng = np.random.default_rng(int(self.np_random.integers(2**63)))
+                self._apply_appearance(draw_appearance(rng, self.appearance_ranges))
+            else:
+                k = int(self.np_random.integers(_N_TEXTURES))
+                n = len(TISSUE_LOOKS)
+                self._apply_appearance(self._fixed_appearance(TISSUE_LOOKS[k % n], k // n))
         if self.scenario == "B":
             self._scene.set_texture_seed(int(self.np_random.integers(_N_TEXTURES)))
             self._scene.set_tissue_offset(

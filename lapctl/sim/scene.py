@@ -43,12 +43,21 @@ from lapctl.sim.texture import plain_tissue_texture, tissue_texture
 from lapctl.sim.tissue_looks import TISSUE_LOOKS, write_tissue_look
 from lapctl.task import SCENARIOS
 
-__all__ = ["LaparoscopeScene", "SceneRender", "SCENARIOS", "RENDERERS", "CAVITY_RESOLUTION"]
+__all__ = [
+    "LaparoscopeScene",
+    "SceneRender",
+    "SCENARIOS",
+    "RENDERERS",
+    "CAVITY_RESOLUTION",
+    "MARKER_RGBA",
+]
 
 RENDERERS: tuple[str, ...] = ("tiny", "egl")
 #: Grid cells per side of scenario D's cavity mesh (the docs page "The environments"
 #: compares 24 with :class:`~lapctl.sim.cavity.CavityShape`'s default 48).
 CAVITY_RESOLUTION = 48
+#: The marker's colour in instrument.urdf (RGBA).
+MARKER_RGBA = (0.05, 0.85, 0.25, 1.0)
 #: Side (px) of scenario D's tissue-look textures.
 _LOOK_TEXTURE_PX = 512
 #: The clutter instrument's marker colour: the shaft's black (no tracked colour).
@@ -65,6 +74,7 @@ class SceneRender(NamedTuple):
     marker_mask: np.ndarray  #: bool (H, W): where the tracked marker is visible
     depth_buffer: np.ndarray  #: float32 (H, W), PyBullet's buffer in [0, 1]
     clutter_mask: np.ndarray | None  #: bool (H, W): the second instrument (scenario D)
+    tissue_mask: np.ndarray | None  #: bool (H, W): the tissue's pixels (scenario D)
 
 
 class LaparoscopeScene:
@@ -79,8 +89,8 @@ class LaparoscopeScene:
             (OpenGL through PyBullet's EGL plug-in: a GPU, or Mesa's llvmpipe
             on the CPU; :class:`SimulationError` where the plug-in does not
             load). Same world, different shading (see the module docstring).
-        texture_seed: Seed of the scenario-B texture (scenario D: the tissue look
-            ``TISSUE_LOOKS[seed % 4]`` with texture seed ``seed // 4``).
+        texture_seed: Seed of the scenario-B texture (scenario D paints a look:
+            :meth:`set_tissue_look`).
     """
 
     def __init__(
@@ -101,6 +111,9 @@ class LaparoscopeScene:
             CavityShape(resolution=CAVITY_RESOLUTION) if scenario == "D" else None
         )
         self.clutter_id = -1
+        #: The renderer's specular coefficient (scenario D: :meth:`set_specular`).
+        self._specular = 0.15
+        self._look: tuple[str, int] = (TISSUE_LOOKS[0], 0)
         self._clutter_pose: np.ndarray | None = None
         self._tmpdir = Path(tempfile.mkdtemp(prefix="lapctl-scene-"))
         self._client = p.connect(p.DIRECT)
@@ -166,7 +179,7 @@ class LaparoscopeScene:
             p.changeVisualShape(
                 self.instrument_id,
                 marker_link,
-                rgbaColor=[0.05, 0.85, 0.25, 0.0],
+                rgbaColor=[*MARKER_RGBA[:3], 0.0],
                 physicsClientId=cid,
             )
         self._tissue_id = self._make_tissue()
@@ -245,6 +258,34 @@ class LaparoscopeScene:
             self._tissue_id, o.tolist(), [0.0, 0.0, 0.0, 1.0], physicsClientId=self._client
         )
 
+    def set_tissue_look(self, look: str, seed: int) -> None:
+        """Scenario D: paint the cavity with a tissue look (:mod:`lapctl.sim.tissue_looks`).
+
+        Each look and seed is generated, written and loaded once per scene.
+        """
+        if self.scenario != "D":
+            raise SimulationError("only scenario D paints tissue looks")
+        choice(look, TISSUE_LOOKS, "tissue look")
+        self._look = (look, int(seed))
+        self.set_texture_seed(TISSUE_LOOKS.index(look) + len(TISSUE_LOOKS) * int(seed))
+
+    def set_marker_rgba(self, rgba: ArrayLike) -> None:
+        """Colour the tracked marker (scenario D's appearance: a hue shift)."""
+        if self.scenario == "C":
+            raise SimulationError("scenario C has no marker to colour")
+        p.changeVisualShape(
+            self.instrument_id,
+            self._marker_link,
+            rgbaColor=[float(c) for c in np.asarray(rgba, dtype=float)],
+            physicsClientId=self._client,
+        )
+
+    def set_specular(self, coeff: float) -> None:
+        """The renderer's specular coefficient (scenario D's appearance; TinyRenderer only)."""
+        if self.scenario != "D":
+            raise SimulationError("only scenario D sets the specular coefficient")
+        self._specular = float(coeff)
+
     def _texture_file(self, key: int) -> Path:
         """Write the tissue texture ``key`` of this scenario as a PNG; its path."""
         path = self._tmpdir / f"tissue_{self.scenario}_{key}.png"
@@ -260,7 +301,7 @@ class LaparoscopeScene:
         """Paint the tissue: plain red in A and C, the seeded texture in B, a look in D.
 
         Scenario D paints the look ``TISSUE_LOOKS[seed % 4]`` with texture seed
-        ``seed // 4``. Each texture is generated and loaded once per scene and
+        ``seed // 4`` (:meth:`set_tissue_look`). Each texture is generated and loaded once per scene and
         reused (PyBullet never frees a loaded texture).
         """
         key = int(seed) if self.scenario in ("B", "D") else 0
@@ -367,7 +408,9 @@ class LaparoscopeScene:
             "lightSpecularCoeff": 0.15,
         }
         if self.scenario == "D":  # the surface colour: the optics bring the scope's light
-            kwargs.update(lightAmbientCoeff=1.0, lightDiffuseCoeff=0.0, lightSpecularCoeff=0.0)
+            kwargs.update(
+                lightAmbientCoeff=1.0, lightDiffuseCoeff=0.0, lightSpecularCoeff=self._specular
+            )
         try:
             _, _, rgba, depth, seg = p.getCameraImage(cam.width, cam.height, view, proj, **kwargs)
         except p.error as exc:
@@ -379,11 +422,14 @@ class LaparoscopeScene:
         else:  # EGL's segmentation pass draws the transparent marker; it is not there
             mask = np.zeros((cam.height, cam.width), dtype=bool)
         depth_buffer = np.asarray(depth, dtype=np.float32).reshape(cam.height, cam.width)
-        clutter = None
-        if self.clutter_id >= 0:  # the object id is the low 24 bits of PyBullet's ids
+        clutter = tissue = None
+        if self.scenario == "D":  # the object id is the low 24 bits of PyBullet's ids
             ids = np.asarray(seg, dtype=np.int64).reshape(cam.height, cam.width)
-            clutter = (ids >= 0) & ((ids & 0xFFFFFF) == self.clutter_id)
-        return SceneRender(np.ascontiguousarray(img[:, :, :3]), mask, depth_buffer, clutter)
+            body = np.where(ids >= 0, ids & 0xFFFFFF, -1)
+            clutter = body == self.clutter_id
+            tissue = body == self._tissue_id
+        rgb = np.ascontiguousarray(img[:, :, :3])
+        return SceneRender(rgb, mask, depth_buffer, clutter, tissue)
 
     def close(self) -> None:
         """Disconnect the PyBullet client and remove temporary files (idempotent)."""

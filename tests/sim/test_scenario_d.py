@@ -229,12 +229,13 @@ def egl_available():
 
 
 #: Bounds for D. Measured on Mesa's llvmpipe against TinyRenderer at the states below
-#: (128 and 512 px): mean absolute difference at most 9.5 / 9.5 / 6.0 (R / G / B), at most
-#: 0.6 % of the pixels differing by more than 64, EGL's mean 0.96-0.97 of TinyRenderer's,
-#: the second instrument's mask differing on at most 0.2 % of the pixels. Rendered with
-#: ambient light only, the renderers differ by EGL's own shading of the surface colour.
-D_MAX_MEAN_ABS_DIFF = np.array([15.0, 15.0, 10.0])
-D_DARKER = (0.92, 1.0)
+#: (128 and 512 px): mean absolute difference at most 16.5 / 15.4 / 9.0 (R / G / B), at
+#: most 0.6 % of the pixels differing by more than 64, EGL's mean 0.93-0.94 of
+#: TinyRenderer's, the second instrument's mask differing on at most 0.2 % of the pixels.
+#: Rendered with ambient light and the appearance's specular coefficient (which EGL's
+#: fixed shader ignores), the renderers differ by EGL's own shading of the surface colour.
+D_MAX_MEAN_ABS_DIFF = np.array([22.0, 22.0, 14.0])
+D_DARKER = (0.88, 1.0)
 
 
 @pytest.mark.parametrize("size", [128, 512])
@@ -282,3 +283,48 @@ def test_egl_draws_d_close_to_tinyrenderer(size, egl_available):
         for env in envs.values():
             env.close()
     assert checked_clutter >= 2  # the second instrument was in view, and drawn by both
+
+
+def test_randomize_draws_the_appearance_from_the_reset_seed():
+    from lapctl.sim.appearance import Appearance, AppearanceRanges
+
+    env = gym.make("lapctl/LapRecover-v0", scenario="D", image_size=64, randomize=True)
+    obs3, info3 = env.reset(seed=3)
+    obs4, info4 = env.reset(seed=4)
+    again, info_again = env.reset(seed=3)
+    env.close()
+    assert np.array_equal(obs3, again) and info3["appearance"] == info_again["appearance"]
+    assert info3["appearance"] != info4["appearance"]
+    app = Appearance.from_info(info3["appearance"])
+    ranges = AppearanceRanges()
+    for name in ("light_gain", "fov_y_deg", "noise_std", "smoke_density_per_m", "hue_shift_deg"):
+        low, high = getattr(ranges, name)
+        assert low <= getattr(app, name) <= high
+    # the drawn field of view is the camera's: the ground truth's pinhole camera uses it
+    u = gym.make("lapctl/LapRecover-v0", scenario="D", image_size=64, randomize=True).unwrapped
+    u.reset(seed=3)
+    assert u.camera.fov_y_deg == app.fov_y_deg and u.camera.lens is None
+    u.close()
+    # range ends: a fixed range gives its value
+    fixed = AppearanceRanges(light_gain=(1.3, 1.3), tissue_looks=("bowel",))
+    env = gym.make(
+        "lapctl/LapTrack-v0", scenario="D", image_size=64, randomize=True, appearance_ranges=fixed
+    )
+    _, info = env.reset(seed=0)
+    env.close()
+    assert info["appearance"]["light_gain"] == 1.3 and info["appearance"]["tissue_look"] == "bowel"
+
+
+def test_without_randomize_d_reports_its_fixed_appearance():
+    env = gym.make("lapctl/LapRecover-v0", scenario="D", image_size=64)
+    _, a = env.reset(seed=0)
+    _, b = env.reset(seed=1)
+    env.close()
+    same = {k for k in a["appearance"] if a["appearance"][k] == b["appearance"][k]}
+    assert same >= {"light_gain", "fov_y_deg", "lens_k1", "hue_shift_deg", "noise_std"}
+    assert a["appearance"]["fov_y_deg"] == 70.0 and a["appearance"]["hue_shift_deg"] == 0.0
+    for kwargs in ({"scenario": "A", "randomize": True}, {"scenario": "D", "randomize": 1}):
+        with pytest.raises(ConfigurationError, match="randomize"):
+            gym.make("lapctl/LapRecover-v0", **kwargs)
+    with pytest.raises(ConfigurationError, match="appearance_ranges"):
+        gym.make("lapctl/LapRecover-v0", scenario="D", appearance_ranges={"light_gain": (1, 2)})
