@@ -328,3 +328,49 @@ def test_without_randomize_d_reports_its_fixed_appearance():
             gym.make("lapctl/LapRecover-v0", **kwargs)
     with pytest.raises(ConfigurationError, match="appearance_ranges"):
         gym.make("lapctl/LapRecover-v0", scenario="D", appearance_ranges={"light_gain": (1, 2)})
+
+
+#: :func:`_abc_fingerprint` on main before scenario D (commit 78f8bab, PyBullet 3.2.7's
+#: TinyRenderer): adding D must leave A, B and C bit for bit as they were.
+ABC_FINGERPRINT = "1e9e58583f4d0f17f9cc1debefa14189f9f84bce6e3b1ac3fca1648b543ab20c"
+
+
+def _abc_fingerprint():
+    """SHA-256 of frames, ground truth and rewards of seeded A, B, C episodes (64 px)."""
+    h = hashlib.sha256()
+    keys = (
+        "features",
+        "q",
+        "rcm_error",
+        "in_tolerance",
+        "out_of_bounds",
+        "marker_center_px",
+        "marker_major_px",
+        "marker_depth_m",
+        "features_source",
+        "world_T_instrument",
+        "clearance_tissue_m",
+        "clearance_instrument_m",
+        "refused_motion",
+    )
+    for env_id in ("lapctl/LapRecover-v0", "lapctl/LapTrack-v0"):
+        for sc in "ABC":
+            env = gym.make(env_id, scenario=sc, image_size=64)
+            for seed in (0, 1):
+                obs, info = env.reset(seed=seed)
+                env.action_space.seed(seed)
+                for _ in range(6):
+                    h.update(obs.tobytes())
+                    for k in keys:
+                        v = info.get(k)
+                        h.update(str(v).encode() if isinstance(v, str) else np.asarray(v).tobytes())
+                    obs, r, te, tr, info = env.step(env.action_space.sample())
+                    h.update(np.float64(r).tobytes())
+                    if te or tr:
+                        break
+            env.close()
+    return h.hexdigest()
+
+
+def test_scenarios_a_to_c_are_unchanged():
+    assert _abc_fingerprint() == ABC_FINGERPRINT
