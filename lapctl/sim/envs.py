@@ -52,9 +52,11 @@ _TIP_MIN_HEIGHT_M = 0.003
 #: Scenario D's endoscope (:class:`~lapctl.sim.optics.EndoscopeOptics`): the defaults with
 #: the light's reference distance at 7 cm, where the cavity wall is from the scope at home
 #: (bulge tops 6 cm, the floor 10 cm), so that the wall shows about its surface colour at
-#: the light's gain 1 (and the randomised gains of
-#: :class:`~lapctl.sim.appearance.AppearanceRanges` are relative to that).
-SCENARIO_D_OPTICS = EndoscopeOptics(reference_distance_m=0.07)
+#: the light's gain 1 (the randomised gains of
+#: :class:`~lapctl.sim.appearance.AppearanceRanges` are relative to that), and the normals
+#: smoothed over 3 % of the image width, so that the facets of the cavity's 24-cell mesh
+#: (:data:`~lapctl.sim.scene.CAVITY_RESOLUTION`) do not show in the light.
+SCENARIO_D_OPTICS = EndoscopeOptics(reference_distance_m=0.07, normal_smoothing=0.03)
 #: Chance that an episode of scenario D has a pass of the untracked instrument.
 _CLUTTER_PROBABILITY = 0.5
 

@@ -53,9 +53,11 @@ __all__ = [
 ]
 
 RENDERERS: tuple[str, ...] = ("tiny", "egl")
-#: Grid cells per side of scenario D's cavity mesh (the docs page "The environments"
-#: compares 24 with :class:`~lapctl.sim.cavity.CavityShape`'s default 48).
-CAVITY_RESOLUTION = 48
+#: Grid cells per side of scenario D's cavity mesh: 24 render, at 128 px, in about
+#: half the added time of :class:`~lapctl.sim.cavity.CavityShape`'s default 48 (docs page
+#: "The environments"); the envs' optics smooth the normals enough that the coarser
+#: facets do not show.
+CAVITY_RESOLUTION = 24
 #: The marker's colour in instrument.urdf (RGBA).
 MARKER_RGBA = (0.05, 0.85, 0.25, 1.0)
 #: Side (px) of scenario D's tissue-look textures.

@@ -229,8 +229,8 @@ def egl_available():
 
 
 #: Bounds for D. Measured on Mesa's llvmpipe against TinyRenderer at the states below
-#: (128 and 512 px): mean absolute difference at most 16.5 / 15.4 / 9.0 (R / G / B), at
-#: most 0.6 % of the pixels differing by more than 64, EGL's mean 0.93-0.94 of
+#: (128 and 512 px): mean absolute difference at most 16.9 / 15.7 / 9.1 (R / G / B), at
+#: most 0.6 % of the pixels differing by more than 64, EGL's mean 0.93 of
 #: TinyRenderer's, the second instrument's mask differing on at most 0.2 % of the pixels.
 #: Rendered with ambient light and the appearance's specular coefficient (which EGL's
 #: fixed shader ignores), the renderers differ by EGL's own shading of the surface colour.
