@@ -575,15 +575,34 @@ class LapRecoverEnv(_LapEnv):
 
     ## Arguments
     ``scenario`` ("A" plain red with marker, "B" textured tissue, "C" no
-    marker), ``image_size`` (128), ``action_mode``, ``max_steps``,
-    ``render_size`` (render larger and resize, e.g. the paper's 512→128),
-    ``renderer`` ("tiny" or "egl"), ``task`` (:class:`TaskSpec`: target,
-    tolerance, failure box, reward weights), ``fov_y_deg``, ``render_mode``.
+    marker, "D" the abdominal cavity through an endoscope), ``image_size``
+    (128), ``action_mode``, ``max_steps``, ``render_size`` (render larger and
+    resize, e.g. the paper's 512→128), ``renderer`` ("tiny" or "egl"),
+    ``task`` (:class:`TaskSpec`: target, tolerance, failure box, reward
+    weights), ``fov_y_deg``, ``render_mode``.
+
+    Scenario D only (a ConfigurationError elsewhere): ``breathing_rate_bpm``
+    (default 12) and ``breathing_amplitude_m`` (default (0.010, 0.004) m,
+    craniocaudal and anteroposterior; one number for both; 0 turns breathing
+    off; :mod:`lapctl.sim.breathing`), ``clutter`` (the second instrument's
+    seeded pass; default on), ``optics`` (an
+    :class:`~lapctl.sim.optics.EndoscopeOptics`; default
+    :data:`SCENARIO_D_OPTICS`), ``randomize`` (draw an
+    :class:`~lapctl.sim.appearance.Appearance` at each reset from its seed;
+    default false) and ``appearance_ranges`` (its ranges). The docs page
+    "The environments" describes D.
 
     ``info``: ``features`` (ground truth x, y, size), ``q``, ``rcm_error``,
     ``in_tolerance``, ``out_of_bounds``, ``success`` (at the end),
     ``target_features``, ``tolerance``, ``world_T_instrument``,
-    ``clearance_tissue_m``, ``clearance_instrument_m``, ``refused_motion``.
+    ``clearance_tissue_m``, ``clearance_instrument_m``, ``refused_motion``,
+    ``marker_visible_fraction`` (the share of the marker the camera sees),
+    ``tissue_offset_m`` (the breathing's displacement, world frame; zeros in
+    A to C), ``clutter_active`` and ``clutter_occlusion`` (the second
+    instrument in the scene; the share of the marker it hides), and in D
+    ``appearance`` (:meth:`~lapctl.sim.appearance.Appearance.to_info`). In D
+    ``features`` are where the marker is whether or not the second
+    instrument hides it.
 
     ``terminate_on_success=False`` keeps the episode going after the marker
     enters the tolerance box (+3 every step spent inside it; failure still
@@ -591,7 +610,7 @@ class LapRecoverEnv(_LapEnv):
     ``info["success"]`` is then whether the marker is inside the box at the end.
 
     ## Version history
-    * v0: first version.
+    * v0: first version; scenario D added without changing A, B or C.
     """
 
     def __init__(self, *, terminate_on_success: bool = True, **kwargs: Any) -> None:
