@@ -141,7 +141,7 @@ def test_config_presets_and_validation():
     for bad in (
         {"gamma": 1.5},
         {"episodes": 0},
-        {"scenario": "D"},
+        {"scenario": "E"},
         {"image_size": 100},
         {"batch_size": 64, "replay_capacity": 10},
         {"no_such_field": 1},

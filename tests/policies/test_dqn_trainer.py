@@ -314,7 +314,7 @@ def test_resume_can_fine_tune_on_another_scenario(tmp_path):
     assert [r["scenario"] for r in log][3:] == ["C", "C", "C"]
     assert {r["scenario"] for r in log[:3]} != {"C"}  # drawn per episode before
     with pytest.raises(ConfigurationError, match="scenario"):
-        Trainer.resume(tmp_path / "r", episodes=7, env_factory=blob_factory, scenario="D")
+        Trainer.resume(tmp_path / "r", episodes=7, env_factory=blob_factory, scenario="E")
     # the card's command tells the chain: started mixed for 3, fine-tuned on C to 6 ...
     out = tmp_path / "r"
     first, second = json.loads((out / "model.json").read_text())["command"].split("; then ")
