@@ -89,9 +89,9 @@ def _render_start_states(n: int) -> list[tuple[str, str, str, float]]:
                 uncut.set_instrument_pose(info["world_T_instrument"])
                 frames = {}
                 for name, sc in (("uncut", uncut), ("cut", shipped)):
-                    sc.render(T, u.render_camera)  # warm
+                    sc.render(T, u.render_camera, reuse=False)  # warm
                     t0 = time.perf_counter()
-                    frames[name], mask = sc.render(T, u.render_camera)
+                    frames[name], mask = sc.render(T, u.render_camera, reuse=False)
                     times[name].append(time.perf_counter() - t0)
                 marker_px.append(int(mask.sum()))
                 differing += int((frames["uncut"] != frames["cut"]).sum())
@@ -181,7 +181,10 @@ def main() -> None:
                     reset_t.append(time.perf_counter() - t0)
             u = env.unwrapped
             T = u.arm.camera_pose(u._q)
-            render_ms = _median_us(lambda u=u, T=T: u._scene.render(T, u.render_camera), 50) / 1e3
+            render_ms = (
+                _median_us(lambda u=u, T=T: u._scene.render(T, u.render_camera, reuse=False), 50)
+                / 1e3
+            )
             env.close()
             name = f"{env_id.split('/')[1]} {scenario} {size}px"
             rows.append(("env", f"{name} step", "ms", float(np.median(step_t) * 1e3)))

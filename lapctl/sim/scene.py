@@ -6,6 +6,12 @@ the instrument pose are set directly, and the only simulation work is
 rendering (TinyRenderer by default, EGL when asked for and available). The
 scene is built only from files, so both renderers draw the same world; how their
 shading differs is on the docs page "The environments".
+
+A scene state it has already drawn is not drawn again: :meth:`LaparoscopeScene.render`
+keeps the frames of the arm poses seen since the instrument or the tissue last
+changed (a recovery episode's instrument stands still, so an arm pose revisited or
+a refused motion gives the frame already drawn, bit for bit: the renderers draw
+from the state alone).
 """
 
 from __future__ import annotations
@@ -36,6 +42,9 @@ from lapctl.task import SCENARIOS
 __all__ = ["LaparoscopeScene", "SCENARIOS", "RENDERERS"]
 
 RENDERERS: tuple[str, ...] = ("tiny", "egl")
+#: Most bytes of frames and masks a scene keeps for :meth:`LaparoscopeScene.render`
+#: (about 250 frames at 128 px, 16 at 512 px).
+_FRAME_MEMO_BYTES = 16 * 1024 * 1024
 
 
 class LaparoscopeScene:
@@ -71,6 +80,13 @@ class LaparoscopeScene:
             raise SimulationError("could not start a PyBullet DIRECT client")
         self._renderer_flag = p.ER_TINY_RENDERER
         self._egl_plugin = -1
+        #: (q, world_T_camera, camera) -> (frame, mask) drawn in the current state of
+        #: the instrument and tissue; emptied when either changes.
+        self._frames: dict[tuple[bytes, bytes, CameraIntrinsics], tuple[np.ndarray, np.ndarray]]
+        self._frames = {}
+        self._frame_bytes = 0
+        self._q_key = b""
+        self._instrument_key = b""
         try:
             if renderer == "egl":
                 self._enable_egl()
@@ -169,6 +185,7 @@ class LaparoscopeScene:
         if tex == self._current_texture:
             return
         self._current_texture = tex
+        self._forget_frames()
         p.changeVisualShape(
             self._tissue_id,
             -1,
@@ -184,6 +201,11 @@ class LaparoscopeScene:
         p.resetBasePositionAndOrientation(
             self._tissue_id, [xy[0], xy[1], 0.0], quat, physicsClientId=self._client
         )
+        self._forget_frames()
+
+    def _forget_frames(self) -> None:
+        self._frames.clear()
+        self._frame_bytes = 0
 
     @property
     def client(self) -> int:
@@ -192,11 +214,17 @@ class LaparoscopeScene:
 
     def set_q(self, q: ArrayLike) -> None:
         """Set the active joints (already validated by the caller)."""
-        for j, v in zip(self._active, np.asarray(q, dtype=float), strict=True):
+        values = np.asarray(q, dtype=float)
+        for j, v in zip(self._active, values, strict=True):
             p.resetJointState(self.arm_id, j, float(v), physicsClientId=self._client)
+        self._q_key = values.tobytes()
 
     def set_instrument_pose(self, world_T_instrument: np.ndarray) -> None:
         """Place the instrument's tip frame."""
+        key = np.asarray(world_T_instrument, dtype=float).tobytes()
+        if key != self._instrument_key:
+            self._instrument_key = key
+            self._forget_frames()
         # Pinocchio's quaternion is (x, y, z, w), PyBullet's order
         quat = pin.Quaternion(world_T_instrument[:3, :3]).coeffs().tolist()
         p.resetBasePositionAndOrientation(
@@ -207,14 +235,43 @@ class LaparoscopeScene:
         )
 
     def render(
-        self, world_T_camera: np.ndarray, cam: CameraIntrinsics
+        self, world_T_camera: np.ndarray, cam: CameraIntrinsics, *, reuse: bool = True
     ) -> tuple[np.ndarray, np.ndarray]:
         """Render the laparoscope view.
+
+        A view already drawn in the same state (arm pose, instrument pose,
+        tissue) is returned again without drawing (a copy of it) unless
+        ``reuse`` is false, which always draws (as for timing the renderer).
 
         Returns:
             The uint8 RGB frame (cam.height, cam.width, 3) and a boolean mask of
             the pixels where the marker disc is visible (not occluded).
         """
+        key = (self._q_key, np.asarray(world_T_camera, dtype=float).tobytes(), cam)
+        kept = self._frames.get(key) if reuse else None
+        if kept is None:
+            kept = self._draw(world_T_camera, cam)
+            self._keep_frame(key, kept)
+        return kept[0].copy(), kept[1].copy()
+
+    def _keep_frame(
+        self, key: tuple[bytes, bytes, CameraIntrinsics], frame: tuple[np.ndarray, np.ndarray]
+    ) -> None:
+        """Keep a drawn frame for :meth:`render`, dropping the oldest beyond the byte budget."""
+        size = frame[0].nbytes + frame[1].nbytes
+        old = self._frames.pop(key, None)
+        if old is not None:
+            self._frame_bytes -= old[0].nbytes + old[1].nbytes
+        while self._frames and self._frame_bytes + size > _FRAME_MEMO_BYTES:
+            dropped = self._frames.pop(next(iter(self._frames)))
+            self._frame_bytes -= dropped[0].nbytes + dropped[1].nbytes
+        if size <= _FRAME_MEMO_BYTES:
+            self._frames[key] = frame
+            self._frame_bytes += size
+
+    def _draw(
+        self, world_T_camera: np.ndarray, cam: CameraIntrinsics
+    ) -> tuple[np.ndarray, np.ndarray]:
         eye = world_T_camera[:3, 3]
         forward = world_T_camera[:3, 2]
         down = world_T_camera[:3, 1]

@@ -1,0 +1,118 @@
+"""What the scene does to draw less: it keeps the frames of states already drawn."""
+
+import numpy as np
+import pytest
+
+from lapctl.camera import CameraIntrinsics
+from lapctl.kinematics import LaparoscopeArm
+from lapctl.sim.instrument import InstrumentModel
+from lapctl.sim.scene import LaparoscopeScene
+
+CAM = CameraIntrinsics(64, 64)
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return LaparoscopeArm()
+
+
+def _counting(scene, monkeypatch):
+    calls = []
+    draw = scene._draw
+
+    def counted(T, cam):
+        calls.append(1)
+        return draw(T, cam)
+
+    monkeypatch.setattr(scene, "_draw", counted)
+    return calls
+
+
+def test_a_state_drawn_before_is_not_drawn_again_and_gives_the_same_frame(arm, monkeypatch):
+    scene = LaparoscopeScene(arm, "A")
+    try:
+        scene.set_instrument_pose(InstrumentModel().pose_from_marker([0.0, 0.0, 0.04]))
+        calls = _counting(scene, monkeypatch)
+        q0 = arm.home()
+        q1 = q0 + np.array([0.05, 0.0, 0.0, 0.0])
+        frames = []
+        for q in (q0, q1, q0, q1):
+            scene.set_q(q)
+            frames.append(scene.render(arm.camera_pose(q), CAM))
+        assert len(calls) == 2  # q0 and q1 drawn once each
+        for kept, drawn in ((frames[2], frames[0]), (frames[3], frames[1])):
+            assert np.array_equal(kept[0], drawn[0]) and np.array_equal(kept[1], drawn[1])
+        assert frames[0][1].any() and not np.array_equal(frames[0][0], frames[1][0])
+        # reuse=False draws, and gives the same frame
+        scene.set_q(q0)
+        fresh = scene.render(arm.camera_pose(q0), CAM, reuse=False)
+        assert len(calls) == 3
+        assert np.array_equal(fresh[0], frames[0][0]) and np.array_equal(fresh[1], frames[0][1])
+        # a caller writing into a returned frame does not change what is kept
+        frames[0][0][:] = 0
+        frames[0][1][:] = False
+        again = scene.render(arm.camera_pose(q0), CAM)
+        assert np.array_equal(again[0], fresh[0]) and np.array_equal(again[1], fresh[1])
+    finally:
+        scene.close()
+
+
+@pytest.mark.parametrize("change", ["instrument", "texture", "tissue offset", "camera"])
+def test_the_kept_frames_are_forgotten_when_the_scene_changes(arm, monkeypatch, change):
+    scene = LaparoscopeScene(arm, "B")
+    try:
+        inst = InstrumentModel()
+        scene.set_instrument_pose(inst.pose_from_marker([0.0, 0.0, 0.04]))
+        q = arm.home()
+        scene.set_q(q)
+        T = arm.camera_pose(q)
+        before = scene.render(T, CAM)
+        calls = _counting(scene, monkeypatch)
+        cam = CAM
+        if change == "instrument":
+            scene.set_instrument_pose(inst.pose_from_marker([0.01, 0.0, 0.04]))
+        elif change == "texture":
+            scene.set_texture_seed(3)
+        elif change == "tissue offset":
+            scene.set_tissue_offset([0.02, 0.0], 0.5)
+        else:
+            cam = CameraIntrinsics(64, 64, fov_y_deg=50.0)
+        after = scene.render(T, cam)
+        assert len(calls) == 1
+        assert not np.array_equal(after[0], before[0])
+    finally:
+        scene.close()
+
+
+def test_placing_the_instrument_where_it_is_keeps_the_frames(arm, monkeypatch):
+    scene = LaparoscopeScene(arm, "A")
+    try:
+        pose = InstrumentModel().pose_from_marker([0.0, 0.0, 0.04])
+        scene.set_instrument_pose(pose)
+        q = arm.home()
+        scene.set_q(q)
+        scene.render(arm.camera_pose(q), CAM)
+        calls = _counting(scene, monkeypatch)
+        scene.set_instrument_pose(pose.copy())
+        scene.render(arm.camera_pose(q), CAM)
+        assert calls == []
+    finally:
+        scene.close()
+
+
+def test_the_kept_frames_stay_within_their_byte_budget(arm, monkeypatch):
+    import lapctl.sim.scene as scene_module
+
+    frame_bytes = 64 * 64 * 3 + 64 * 64
+    monkeypatch.setattr(scene_module, "_FRAME_MEMO_BYTES", 3 * frame_bytes)
+    scene = LaparoscopeScene(arm, "A")
+    try:
+        scene.set_instrument_pose(InstrumentModel().pose_from_marker([0.0, 0.0, 0.04]))
+        for k in range(5):
+            q = arm.home() + np.array([0.02 * k, 0.0, 0.0, 0.0])
+            scene.set_q(q)
+            scene.render(arm.camera_pose(q), CAM)
+        assert len(scene._frames) == 3
+        assert scene._frame_bytes == 3 * frame_bytes
+    finally:
+        scene.close()
