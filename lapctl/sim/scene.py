@@ -116,12 +116,18 @@ class LaparoscopeScene:
 
     def _load(self, texture_seed: int) -> None:
         cid = self._client
+        # TinyRenderer draws the bodies in the order they were made, and shades only
+        # the fragments nearer than what is drawn: the instrument first, then the
+        # tissue (not shaded behind the instrument), then the arm (not shaded
+        # behind the tissue, as its base below the tissue mostly is). Surfaces at
+        # distinct depths give the same frame in any order.
         try:
-            self.arm_id = p.loadURDF(
-                str(self.arm.urdf_path), useFixedBase=True, physicsClientId=cid
-            )
             self.instrument_id = p.loadURDF(
                 str(INSTRUMENT_URDF), useFixedBase=True, physicsClientId=cid
+            )
+            self._tissue_id = self._make_tissue()
+            self.arm_id = p.loadURDF(
+                str(self.arm.urdf_path), useFixedBase=True, physicsClientId=cid
             )
         except p.error as exc:
             raise SimulationError(f"PyBullet could not load the URDFs: {exc}") from exc
@@ -148,7 +154,6 @@ class LaparoscopeScene:
                 rgbaColor=[0.05, 0.85, 0.25, 0.0],
                 physicsClientId=cid,
             )
-        self._tissue_id = self._make_tissue()
         self._textures: dict[int, int] = {}
         self._current_texture = -1
         self.set_texture_seed(texture_seed)

@@ -116,3 +116,15 @@ def test_the_kept_frames_stay_within_their_byte_budget(arm, monkeypatch):
         assert scene._frame_bytes == 3 * frame_bytes
     finally:
         scene.close()
+
+
+def test_the_bodies_are_drawn_instrument_then_tissue_then_arm(arm):
+    """TinyRenderer draws in creation order and shades only what is nearer than the drawn."""
+    import pybullet as p
+
+    scene = LaparoscopeScene(arm, "A")
+    try:
+        assert scene.instrument_id < scene._tissue_id < scene.arm_id
+        assert p.getNumBodies(physicsClientId=scene.client) == 3
+    finally:
+        scene.close()
