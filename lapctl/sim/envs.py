@@ -97,6 +97,9 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self._scene = LaparoscopeScene(self.arm, scenario, renderer=renderer, texture_seed=0)
         self._q = self.arm.home()
         self._T_instrument = np.eye(4)  # placed by reset()
+        self._rim = self.instrument.marker_rim(self._T_instrument)  # the marker's, as placed
+        #: (q as bytes, scope-to-tissue clearance at q) of the last motion checked
+        self._tissue_clearance: tuple[bytes, float] = (b"", float("nan"))
         self._obs: np.ndarray | None = None
         self._steps = 0
         self._gt: tuple[np.ndarray, np.ndarray, float, str] | None = None
@@ -155,13 +158,12 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
 
     def _place_instrument(self, marker_world: np.ndarray) -> None:
         self._T_instrument = self.instrument.pose_from_marker(marker_world)
+        self._rim = self.instrument.marker_rim(self._T_instrument)
         self._scene.set_instrument_pose(self._T_instrument)
 
     def _observe(self) -> np.ndarray:
         T = self.arm.camera_pose(self._q)
-        projected = project_marker(
-            T, self.instrument.marker_rim(self._T_instrument), self.render_camera
-        )
+        projected = project_marker(T, self._rim, self.render_camera)
         img, mask = self._scene.render(T, self.render_camera)
         self._gt = marker_ground_truth(projected, mask, self.render_camera, self.camera)
         self._depth_m = projected.depth_m
@@ -189,7 +191,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
             "marker_depth_m": self._depth_m,
             "features_source": source,
             "world_T_instrument": self._T_instrument.copy(),
-            "clearance_tissue_m": self.collision.scope_to_tissue(self._q),
+            "clearance_tissue_m": self._clearance_to_tissue(self._q),
             "clearance_instrument_m": self.collision.scope_to_instrument(
                 self._q, self._T_instrument
             ),
@@ -226,11 +228,18 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         if not np.any(delta):
             return False
         q_new = np.clip(self._q + delta, self.arm.lower, self.arm.upper)
-        if self.collision.scope_to_tissue(q_new) < TISSUE_MARGIN_M:
+        if self._clearance_to_tissue(q_new) < TISSUE_MARGIN_M:
             return True  # refused: the scope would touch the tissue
         self._q = q_new
         self._scene.set_q(self._q)
         return False
+
+    def _clearance_to_tissue(self, q: np.ndarray) -> float:
+        """Scope-to-tissue clearance at ``q``; the motion's check and the step's info share it."""
+        key = q.tobytes()
+        if key != self._tissue_clearance[0]:
+            self._tissue_clearance = (key, self.collision.scope_to_tissue(q))
+        return self._tissue_clearance[1]
 
     def _new_texture(self) -> None:
         if self.scenario == "B":

@@ -303,7 +303,7 @@ class LaparoscopeScene:
         img = np.asarray(rgba, dtype=np.uint8).reshape(cam.height, cam.width, 4)
         if self._marker_visible:
             marker_id = self.instrument_id + ((self._marker_link + 1) << 24)
-            mask = np.asarray(seg, dtype=np.int64).reshape(cam.height, cam.width) == marker_id
+            mask = np.asarray(seg).reshape(cam.height, cam.width) == marker_id
         else:  # EGL's segmentation pass draws the transparent marker; it is not there
             mask = np.zeros((cam.height, cam.width), dtype=bool)
         return np.ascontiguousarray(img[:, :, :3]), mask

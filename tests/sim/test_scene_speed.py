@@ -128,3 +128,25 @@ def test_the_bodies_are_drawn_instrument_then_tissue_then_arm(arm):
         assert p.getNumBodies(physicsClientId=scene.client) == 3
     finally:
         scene.close()
+
+
+def test_a_step_checks_the_tissue_clearance_once_and_reports_that_value(monkeypatch):
+    import gymnasium as gym
+
+    env = gym.make("lapctl/LapRecover-v0", scenario="A", image_size=64)
+    try:
+        u = env.unwrapped
+        env.reset(seed=0)
+        seen = []
+        compute = u.collision.scope_to_tissue
+
+        def counted(q):
+            seen.append(np.array(q))
+            return compute(q)
+
+        monkeypatch.setattr(u.collision, "scope_to_tissue", counted)
+        _, _, _, _, info = env.step(0)  # joint5+: a motion, checked, then reported
+        assert len(seen) == 1 and np.array_equal(seen[0], info["q"])
+        assert info["clearance_tissue_m"] == compute(info["q"])
+    finally:
+        env.close()
