@@ -44,14 +44,33 @@ def _median_us(fn, n: int) -> float:
 
 
 def _uncut_instrument_urdf(tmp: Path) -> Path:
-    """A copy of the instrument URDF whose jaw and shaft are single-section cylinders."""
+    """A copy of the instrument URDF whose jaw and shaft are single-section cylinders.
+
+    The shaft is one visual there, not the shipped sectors (the scene then draws it whole).
+    """
+    import re
+
     from lapctl.assets import INSTRUMENT_URDF
-    from lapctl.sim.meshes import INSTRUMENT_MESHES, cylinder_obj
+    from lapctl.sim.meshes import INSTRUMENT_MESHES, SHAFT_MESH, cylinder_obj
 
     text = Path(INSTRUMENT_URDF).read_text()
     mesh_dir = Path(INSTRUMENT_URDF).parent.parent / "meshes"
     (tmp / "meshes").mkdir()
     (tmp / "urdf").mkdir()
+    sectors = re.compile(
+        r"(\s*)<visual>((?:(?!</visual>).)*?)\.\./meshes/"
+        + re.escape(SHAFT_MESH.removesuffix(".obj"))
+        + r"_sector\d+\.obj(.*?)</visual>"
+    )
+    kept = []
+
+    def one_visual(match: re.Match[str]) -> str:
+        kept.append(match)
+        if len(kept) > 1:
+            return ""
+        return f"{match[1]}<visual>{match[2]}../meshes/{SHAFT_MESH}{match[3]}</visual>"
+
+    text = sectors.sub(one_visual, text)
     for name, (radius, length, _) in INSTRUMENT_MESHES.items():
         # another file name: PyBullet caches meshes by path
         (tmp / "meshes" / f"uncut_{name}").write_text(cylinder_obj(radius, length))

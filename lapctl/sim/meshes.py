@@ -7,6 +7,11 @@ meshes, because TinyRenderer draws a URDF ``<cylinder>`` too wide (the docs page
 "The environments" gives the measurements; ``tests/sim/test_meshes.py`` checks
 that the shipped files are what this module writes and render at their size).
 
+The shaft is shipped as :data:`SHAFT_SECTORS` files, the faces of its cylinder
+cut by angle (:func:`sector_objs`): the scene leaves out a sector that faces away
+from the camera, whose triangles TinyRenderer would transform and then cull
+(``LaparoscopeScene``; the frames are the same bit for bit).
+
 Regenerate the files with::
 
     .venv/bin/python -m lapctl.sim.meshes
@@ -21,6 +26,11 @@ from lapctl._files import atomic_write_file
 
 __all__ = [
     "cylinder_obj",
+    "sector_objs",
+    "SHAFT_MESH",
+    "SHAFT_SECTORS",
+    "SEGMENTS",
+    "shaft_sector_name",
     "mesh_texts",
     "plane_obj",
     "INSTRUMENT_MESHES",
@@ -36,6 +46,13 @@ INSTRUMENT_MESHES: dict[str, tuple[float, float, int]] = {
     "shaft_cylinder.obj": (0.0025, 0.36, 64),
 }
 
+#: Segments around every cylinder (:func:`cylinder_obj`'s default).
+SEGMENTS = 48
+#: The shaft's cylinder, shipped as :data:`SHAFT_SECTORS` sector files, not as one file.
+SHAFT_MESH = "shaft_cylinder.obj"
+#: Sectors of the shaft (3 of the 48 segments each).
+SHAFT_SECTORS = 16
+
 #: Half extent of the square tissue patch (m): it spans [-h, h] in x and y at z = 0.
 TISSUE_HALF_EXTENT_M = 0.15
 
@@ -45,7 +62,7 @@ TISSUE_MESH = _MESH_DIR / "tissue_patch.obj"
 
 
 def cylinder_obj(
-    radius_m: float, length_m: float, segments: int = 48, name: str = "", sections: int = 1
+    radius_m: float, length_m: float, segments: int = SEGMENTS, name: str = "", sections: int = 1
 ) -> str:
     """Wavefront OBJ text of a closed cylinder: axis z, centred at the origin.
 
@@ -97,6 +114,46 @@ def cylinder_obj(
     return "\n".join(lines) + "\n"
 
 
+def sector_objs(text: str, segments: int, sectors: int) -> list[str]:
+    """Cut a :func:`cylinder_obj` text into ``sectors`` texts of consecutive segments.
+
+    Sector ``s`` holds, in their order, the faces of segments ``s·g`` to
+    ``(s + 1)·g − 1`` (``g = segments / sectors``): the two cap triangles and
+    the side of each. The sectors drawn one after the other are the cylinder's
+    faces in the cylinder's order. Each keeps the vertex and normal lines it
+    uses, renumbered (the same text, so the same numbers).
+
+    >>> parts = sector_objs(cylinder_obj(0.0025, 0.02, segments=8, sections=2), 8, 4)
+    >>> [sum(line.startswith("f ") for line in p.splitlines()) for p in parts]
+    [12, 12, 12, 12]
+    """
+    if sectors < 1 or segments % sectors:
+        raise ValueError(f"{segments} segments do not split into {sectors} equal sectors")
+    lines = text.splitlines()
+    comments = [line for line in lines if line.startswith("#")]
+    vertices = [line for line in lines if line.startswith("v ")]
+    normals = [line for line in lines if line.startswith("vn ")]
+    faces = [line.split()[1:] for line in lines if line.startswith("f ")]
+    per_sector = len(faces) // sectors
+    out = []
+    for s in range(sectors):
+        part = faces[s * per_sector : (s + 1) * per_sector]
+        refs = [[int(i) for i in corner.split("//")] for face in part for corner in face]
+        v_new = {v: k + 1 for k, v in enumerate(dict.fromkeys(r[0] for r in refs))}
+        n_new = {n: k + 1 for k, n in enumerate(dict.fromkeys(r[1] for r in refs))}
+        body = [
+            f"# sector {s + 1} of {sectors}: segments {s * segments // sectors} to "
+            f"{(s + 1) * segments // sectors - 1}"
+        ]
+        body += [vertices[v - 1] for v in v_new] + [normals[n - 1] for n in n_new]
+        body += [
+            "f " + " ".join(f"{v_new[v]}//{n_new[n]}" for v, n in refs[i : i + 3])
+            for i in range(0, len(refs), 3)
+        ]
+        out.append("\n".join(comments + body) + "\n")
+    return out
+
+
 def plane_obj(half_extent_m: float, name: str = "") -> str:
     """Wavefront OBJ text of a square in the plane z = 0, facing +z, textured once.
 
@@ -121,6 +178,11 @@ def plane_obj(half_extent_m: float, name: str = "") -> str:
     return "\n".join(lines) + "\n"
 
 
+def shaft_sector_name(k: int) -> str:
+    """File name of the shaft's sector ``k``."""
+    return f"{SHAFT_MESH.removesuffix('.obj')}_sector{k:02d}.obj"
+
+
 def mesh_texts() -> dict[str, str]:
     """File name -> OBJ text of every generated mesh (the instrument's and the tissue's)."""
     texts = {
@@ -129,6 +191,9 @@ def mesh_texts() -> dict[str, str]:
         )
         for file_name, (radius, length, sections) in INSTRUMENT_MESHES.items()
     }
+    shaft = texts.pop(SHAFT_MESH)
+    for k, part in enumerate(sector_objs(shaft, SEGMENTS, SHAFT_SECTORS)):
+        texts[shaft_sector_name(k)] = part
     texts[TISSUE_MESH.name] = plane_obj(TISSUE_HALF_EXTENT_M, name=TISSUE_MESH.stem)
     return texts
 

@@ -7,6 +7,13 @@ rendering (TinyRenderer by default, EGL when asked for and available). The
 scene is built only from files, so both renderers draw the same world; how their
 shading differs is on the docs page "The environments".
 
+The renderer is not asked to draw what it would cull: the shaft is drawn from
+16 sector meshes (:mod:`lapctl.sim.meshes`), and a sector whose every triangle
+faces away from the camera (TinyRenderer would transform and then discard each)
+is made transparent for that frame, which TinyRenderer skips whole (EGL draws
+every sector). The other sectors draw the same triangles in the same order, so the
+frame is the same bit for bit.
+
 A scene state it has already drawn is not drawn again: :meth:`LaparoscopeScene.render`
 keeps the frames of the arm poses seen since the instrument or the tissue last
 changed (a recovery episode's instrument stands still, so an arm pose revisited or
@@ -35,13 +42,15 @@ from lapctl.assets import INSTRUMENT_URDF
 from lapctl.camera import CameraIntrinsics
 from lapctl.errors import SimulationError
 from lapctl.kinematics.arm import LaparoscopeArm
-from lapctl.sim.meshes import TISSUE_MESH
+from lapctl.sim.meshes import INSTRUMENT_MESHES, SEGMENTS, SHAFT_MESH, SHAFT_SECTORS, TISSUE_MESH
 from lapctl.sim.texture import plain_tissue_texture, tissue_texture
 from lapctl.task import SCENARIOS
 
 __all__ = ["LaparoscopeScene", "SCENARIOS", "RENDERERS"]
 
 RENDERERS: tuple[str, ...] = ("tiny", "egl")
+#: How far (m) the camera must be behind a face's plane for its sector to be left out.
+_CULL_MARGIN_M = 1e-5
 #: Most bytes of frames and masks a scene keeps for :meth:`LaparoscopeScene.render`
 #: (about 250 frames at 128 px, 16 at 512 px).
 _FRAME_MEMO_BYTES = 16 * 1024 * 1024
@@ -154,9 +163,65 @@ class LaparoscopeScene:
                 rgbaColor=[0.05, 0.85, 0.25, 0.0],
                 physicsClientId=cid,
             )
+        self._shaft_sectors = self._find_shaft_sectors(
+            links.index("shaft") if "shaft" in links else -1
+        )
+        self._sector_hidden = np.zeros(SHAFT_SECTORS, dtype=bool)
         self._textures: dict[int, int] = {}
         self._current_texture = -1
         self.set_texture_seed(texture_seed)
+
+    def _find_shaft_sectors(
+        self, link: int
+    ) -> tuple[int, list[float], tuple[Any, Any], np.ndarray] | None:
+        """(link, colour, visual frame in the link, outward face normals (sectors, g, 2)).
+
+        ``None`` when the shaft is not drawn from :data:`SHAFT_SECTORS` visuals
+        (another instrument file): then every visual is always drawn.
+        """
+        shapes = [
+            v
+            for v in p.getVisualShapeData(self.instrument_id, physicsClientId=self._client)
+            if v[1] == link
+        ]
+        if link < 0 or len(shapes) != SHAFT_SECTORS:
+            return None
+        # side face k spans the ring angles 2 pi k / n .. 2 pi (k + 1) / n
+        mid = (np.arange(SEGMENTS) + 0.5) * (2 * np.pi / SEGMENTS)
+        normals = np.stack([np.cos(mid), np.sin(mid)], axis=1).reshape(SHAFT_SECTORS, -1, 2)
+        return link, list(shapes[0][7]), (shapes[0][5], shapes[0][6]), normals
+
+    def _hide_back_facing_sectors(self, world_T_camera: np.ndarray) -> None:
+        """Make the shaft sectors that face wholly away from the camera transparent.
+
+        TinyRenderer culls a triangle when the camera is on or behind its plane.
+        A sector is left out when the camera lies, by :data:`_CULL_MARGIN_M`,
+        behind the planes of all its side faces and between the two end caps
+        (whose triangles each sector holds a share of).
+        """
+        if self._shaft_sectors is None or self._renderer_flag != p.ER_TINY_RENDERER:
+            return  # EGL draws every sector (it does not skip transparent shapes)
+        link, rgba, (pos, orn), normals = self._shaft_sectors
+        state = p.getLinkState(
+            self.instrument_id, link, computeForwardKinematics=True, physicsClientId=self._client
+        )
+        pos_w, orn_w = p.multiplyTransforms(state[4], state[5], pos, orn)
+        R = np.array(p.getMatrixFromQuaternion(orn_w)).reshape(3, 3)
+        eye = R.T @ (world_T_camera[:3, 3] - np.asarray(pos_w))  # in the mesh's frame
+        radius, length, _ = INSTRUMENT_MESHES[SHAFT_MESH]
+        m = _CULL_MARGIN_M
+        chord = radius * np.cos(np.pi / SEGMENTS)  # distance of a side face from the axis
+        between_caps = abs(eye[2]) < length / 2 - m
+        hidden = between_caps & np.all(normals @ eye[:2] < chord - m, axis=1)
+        for k in np.flatnonzero(hidden != self._sector_hidden).tolist():
+            self._sector_hidden[k] = hidden[k]
+            p.changeVisualShape(
+                self.instrument_id,
+                link,
+                shapeIndex=k,
+                rgbaColor=[*rgba[:3], 0.0] if hidden[k] else rgba,
+                physicsClientId=self._client,
+            )
 
     def _make_tissue(self) -> int:
         # From a file, not from vertex arrays: the EGL plug-in draws only the former.
@@ -277,6 +342,7 @@ class LaparoscopeScene:
     def _draw(
         self, world_T_camera: np.ndarray, cam: CameraIntrinsics
     ) -> tuple[np.ndarray, np.ndarray]:
+        self._hide_back_facing_sectors(world_T_camera)
         eye = world_T_camera[:3, 3]
         forward = world_T_camera[:3, 2]
         down = world_T_camera[:3, 1]

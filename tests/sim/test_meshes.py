@@ -6,11 +6,16 @@ import pytest
 from lapctl.sim.meshes import (
     _MESH_DIR,
     INSTRUMENT_MESHES,
+    SEGMENTS,
+    SHAFT_MESH,
+    SHAFT_SECTORS,
     TISSUE_HALF_EXTENT_M,
     TISSUE_MESH,
     cylinder_obj,
     mesh_texts,
     plane_obj,
+    sector_objs,
+    shaft_sector_name,
 )
 
 
@@ -43,10 +48,15 @@ def test_the_tissue_patch_is_the_square_the_scene_used_to_build_in_code():
 @pytest.mark.parametrize("name", sorted(INSTRUMENT_MESHES))
 def test_shipped_meshes_are_what_the_generator_writes(name):
     radius, length, sections = INSTRUMENT_MESHES[name]
-    shipped = (_MESH_DIR / name).read_text()
-    assert shipped == cylinder_obj(
-        radius, length, name=name.removesuffix(".obj"), sections=sections
-    )
+    text = cylinder_obj(radius, length, name=name.removesuffix(".obj"), sections=sections)
+    if name == SHAFT_MESH:  # shipped as its sectors
+        assert not (_MESH_DIR / name).exists()
+        parts = [(_MESH_DIR / shaft_sector_name(k)).read_text() for k in range(SHAFT_SECTORS)]
+        assert parts == sector_objs(text, SEGMENTS, SHAFT_SECTORS)
+        shipped = "".join(parts)
+    else:
+        shipped = (_MESH_DIR / name).read_text()
+        assert shipped == text
     vertices = np.array(
         [
             [float(v) for v in line.split()[1:]]
@@ -196,3 +206,47 @@ def test_a_cut_shaft_draws_the_same_picture(tmp_path):
     # at most a few edge pixels change hands between neighbouring triangles
     assert (mask1 != mask64).sum() <= 5
     assert (np.abs(rgb1.astype(int) - rgb64.astype(int)).max(axis=-1) > 2).sum() <= 5
+
+
+def _faces_as_coordinates(text):
+    lines = text.splitlines()
+    v = [line for line in lines if line.startswith("v ")]
+    vn = [line for line in lines if line.startswith("vn ")]
+    return [
+        tuple((v[int(c.split("//")[0]) - 1], vn[int(c.split("//")[1]) - 1]) for c in face)
+        for face in (line.split()[1:] for line in lines if line.startswith("f "))
+    ]
+
+
+@pytest.mark.parametrize("sectors", [1, 4, 16])
+def test_the_sectors_are_the_cylinders_faces_in_its_order(sectors):
+    text = cylinder_obj(0.0025, 0.36, sections=8)
+    parts = sector_objs(text, SEGMENTS, sectors)
+    assert len(parts) == sectors
+    joined = [face for part in parts for face in _faces_as_coordinates(part)]
+    assert joined == _faces_as_coordinates(text)  # same corners, same text, same order
+    # each sector holds whole segments: 3 * 16 segments' sides and caps, no vertex unused
+    for part in parts:
+        lines = part.splitlines()
+        used = {
+            int(c.split("//")[0])
+            for line in lines
+            if line.startswith("f ")
+            for c in line.split()[1:]
+        }
+        assert used == set(range(1, sum(line.startswith("v ") for line in lines) + 1))
+    with pytest.raises(ValueError, match="equal sectors"):
+        sector_objs(text, SEGMENTS, 5)
+
+
+def test_the_instrument_urdf_draws_the_shaft_from_its_sectors_in_order():
+    import re
+
+    from lapctl.assets import INSTRUMENT_URDF
+
+    urdf = INSTRUMENT_URDF.read_text()
+    shaft = urdf[urdf.index('<link name="shaft">') :]
+    shaft = shaft[: shaft.index("</link>")]
+    files = re.findall(r'<mesh filename="../meshes/([^"]+)"/>', shaft)
+    assert files == [shaft_sector_name(k) for k in range(SHAFT_SECTORS)]
+    assert len(re.findall(r'<visual><origin xyz="0 0 0.18"/><geometry>', shaft)) == SHAFT_SECTORS

@@ -150,3 +150,65 @@ def test_a_step_checks_the_tissue_clearance_once_and_reports_that_value(monkeypa
         assert info["clearance_tissue_m"] == compute(info["q"])
     finally:
         env.close()
+
+
+def test_leaving_out_the_back_facing_shaft_sectors_changes_no_frame(monkeypatch):
+    import gymnasium as gym
+    import pybullet as p
+
+    from lapctl.sim.meshes import SHAFT_SECTORS
+
+    env = gym.make("lapctl/LapRecover-v0", scenario="A", image_size=64)
+    try:
+        u = env.unwrapped
+        scene = u._scene
+        assert scene._shaft_sectors is not None
+        link, rgba = scene._shaft_sectors[:2]
+        hidden_counts = []
+        for seed in range(12):  # start states: the marker and shaft in view
+            env.reset(seed=seed)
+            T = u.arm.camera_pose(u._q)
+            culled = scene.render(T, u.render_camera, reuse=False)
+            hidden_counts.append(int(scene._sector_hidden.sum()))
+            with monkeypatch.context() as m:  # every sector drawn
+                m.setattr(scene, "_hide_back_facing_sectors", lambda T: None)
+                for k in range(SHAFT_SECTORS):
+                    p.changeVisualShape(
+                        scene.instrument_id,
+                        link,
+                        shapeIndex=k,
+                        rgbaColor=rgba,
+                        physicsClientId=scene.client,
+                    )
+                scene._sector_hidden[:] = False
+                every = scene.render(T, u.render_camera, reuse=False)
+            assert np.array_equal(culled[0], every[0]) and np.array_equal(culled[1], every[1])
+            assert culled[1].any()
+        # about half the sectors face away from the camera; never all (some face it)
+        assert 0 < min(hidden_counts) and max(hidden_counts) < SHAFT_SECTORS
+    finally:
+        env.close()
+
+
+def test_an_instrument_without_shaft_sectors_is_drawn_whole(arm, tmp_path, monkeypatch):
+    import lapctl.sim.scene as scene_module
+    from lapctl.assets import INSTRUMENT_URDF
+
+    text = INSTRUMENT_URDF.read_text()
+    start = text.index("<visual>", text.index('<link name="shaft">'))
+    end = text.rindex("</visual>", 0, text.index("<collision>", start)) + len("</visual>")
+    one = text[start:end].split("</visual>")[0] + "</visual>"
+    mesh_dir = INSTRUMENT_URDF.parent.parent / "meshes"
+    (tmp_path / "urdf").mkdir()
+    (tmp_path / "meshes").symlink_to(mesh_dir)
+    (tmp_path / "urdf" / "one.urdf").write_text(text[:start] + one + text[end:])
+    monkeypatch.setattr(scene_module, "INSTRUMENT_URDF", tmp_path / "urdf" / "one.urdf")
+    scene = LaparoscopeScene(arm, "A")
+    try:
+        assert scene._shaft_sectors is None
+        scene.set_instrument_pose(InstrumentModel().pose_from_marker([0.0, 0.0, 0.04]))
+        scene.set_q(arm.home())
+        _, mask = scene.render(arm.camera_pose(arm.home()), CAM)
+        assert mask.any()
+    finally:
+        scene.close()

@@ -11,7 +11,9 @@
     shaft   : 360 mm black cylinder, radius 2.5 mm (z in [0.02, 0.38])
   The marker link is separate so scenario C can hide it (rgba alpha 0).
   The visuals of jaw and shaft are exact meshes (lapctl/sim/meshes.py writes them):
-  PyBullet's TinyRenderer draws a <cylinder> of 2.5 mm radius 6.9 mm wide.
+  PyBullet's TinyRenderer draws a <cylinder> of 2.5 mm radius 6.9 mm wide. The
+  shaft's cylinder is cut by angle into 16 sector visuals, in the cylinder's face
+  order, so that the scene can leave out the sectors facing away from the camera.
 -->
 <robot name="lapctl_instrument">
   <material name="steel"><color rgba="0.75 0.77 0.8 1"/></material>
@@ -42,7 +44,22 @@
   <link name="shaft">
     <inertial><origin xyz="0 0 0.18"/><mass value="0.1"/>
       <inertia ixx="0.00108" ixy="0" ixz="0" iyy="0.00108" iyz="0" izz="3.1e-7"/></inertial>
-    <visual><origin xyz="0 0 0.18"/><geometry><mesh filename="../meshes/shaft_cylinder.obj"/></geometry><material name="black"/></visual>
+    <visual><origin xyz="0 0 0.18"/><geometry><mesh filename="../meshes/shaft_cylinder_sector00.obj"/></geometry><material name="black"/></visual>
+    <visual><origin xyz="0 0 0.18"/><geometry><mesh filename="../meshes/shaft_cylinder_sector01.obj"/></geometry><material name="black"/></visual>
+    <visual><origin xyz="0 0 0.18"/><geometry><mesh filename="../meshes/shaft_cylinder_sector02.obj"/></geometry><material name="black"/></visual>
+    <visual><origin xyz="0 0 0.18"/><geometry><mesh filename="../meshes/shaft_cylinder_sector03.obj"/></geometry><material name="black"/></visual>
+    <visual><origin xyz="0 0 0.18"/><geometry><mesh filename="../meshes/shaft_cylinder_sector04.obj"/></geometry><material name="black"/></visual>
+    <visual><origin xyz="0 0 0.18"/><geometry><mesh filename="../meshes/shaft_cylinder_sector05.obj"/></geometry><material name="black"/></visual>
+    <visual><origin xyz="0 0 0.18"/><geometry><mesh filename="../meshes/shaft_cylinder_sector06.obj"/></geometry><material name="black"/></visual>
+    <visual><origin xyz="0 0 0.18"/><geometry><mesh filename="../meshes/shaft_cylinder_sector07.obj"/></geometry><material name="black"/></visual>
+    <visual><origin xyz="0 0 0.18"/><geometry><mesh filename="../meshes/shaft_cylinder_sector08.obj"/></geometry><material name="black"/></visual>
+    <visual><origin xyz="0 0 0.18"/><geometry><mesh filename="../meshes/shaft_cylinder_sector09.obj"/></geometry><material name="black"/></visual>
+    <visual><origin xyz="0 0 0.18"/><geometry><mesh filename="../meshes/shaft_cylinder_sector10.obj"/></geometry><material name="black"/></visual>
+    <visual><origin xyz="0 0 0.18"/><geometry><mesh filename="../meshes/shaft_cylinder_sector11.obj"/></geometry><material name="black"/></visual>
+    <visual><origin xyz="0 0 0.18"/><geometry><mesh filename="../meshes/shaft_cylinder_sector12.obj"/></geometry><material name="black"/></visual>
+    <visual><origin xyz="0 0 0.18"/><geometry><mesh filename="../meshes/shaft_cylinder_sector13.obj"/></geometry><material name="black"/></visual>
+    <visual><origin xyz="0 0 0.18"/><geometry><mesh filename="../meshes/shaft_cylinder_sector14.obj"/></geometry><material name="black"/></visual>
+    <visual><origin xyz="0 0 0.18"/><geometry><mesh filename="../meshes/shaft_cylinder_sector15.obj"/></geometry><material name="black"/></visual>
     <collision><origin xyz="0 0 0.18"/><geometry><cylinder radius="0.0025" length="0.36"/></geometry></collision>
   </link>
 </robot>
