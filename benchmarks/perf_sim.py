@@ -6,13 +6,20 @@ instrument and with the shaft uncut (one section, as before the shaft was cut
 into rings), alternately in one run, and counts the channel values in which
 the two frames differ.
 
+``steps/s`` counts the random policy's steps (seeded, resets included) per
+second of the process's CPU time, one BLAS thread: steps per second per core.
+Each count runs in a child process; with ``--baseline DIR`` (another checkout,
+e.g. ``git archive main | tar -x -C DIR``) the baseline's and this tree's
+children alternate, ``--rounds`` times, and the table gives both medians and
+their ratio.
+
 Everything is measured in one run, so the numbers compare as ratios on this
 (shared, noisy) machine. Prints a table and writes
-``benchmarks/results/perf_sim.{json,md}`` with the command.
+``benchmarks/results/perf_sim/perf_sim.{json,md}`` with the command.
 
 Usage::
 
-    .venv/bin/python benchmarks/perf_sim.py [--steps 300] [--out benchmarks/results]
+    .venv/bin/python benchmarks/perf_sim.py [--steps 300] [--baseline DIR] [--out DIR]
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ import json
 import os
 import platform
 import shlex
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -41,6 +49,69 @@ def _median_us(fn, n: int) -> float:
         fn()
         ts.append(time.perf_counter() - t0)
     return float(np.median(ts) * 1e6)
+
+
+#: The env ids and scenarios whose steps/s are counted (128 px).
+_SPS_CELLS = [
+    (env_id, scenario)
+    for env_id in ("lapctl/LapRecover-v0", "lapctl/LapTrack-v0")
+    for scenario in ("A", "B", "C")
+]
+
+
+def _steps_per_s(env_id: str, scenario: str, size: int, steps: int) -> float:
+    """Random-policy steps (seeded, resets included) per second of this process's CPU time."""
+    env = gym.make(env_id, scenario=scenario, image_size=size)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    t0 = time.process_time()
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(env.action_space.sample())
+        if term or trunc:
+            env.reset()
+    rate = steps / (time.process_time() - t0)
+    env.close()
+    return rate
+
+
+def _steps_per_s_in(tree: Path, env_id: str, scenario: str, steps: int) -> float:
+    """:func:`_steps_per_s` in a child process that imports lapctl from ``tree``."""
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+    env["PYTHONPATH"] = os.pathsep.join([str(tree), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    run = subprocess.run(
+        [sys.executable, __file__, "--sps", env_id, scenario, str(steps)],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tree,
+        timeout=1800,
+        check=False,
+    )
+    if run.returncode != 0:
+        raise SystemExit(f"steps/s child in {tree} failed:\n{run.stderr[-2000:]}")
+    return float(run.stdout.strip().splitlines()[-1])
+
+
+def _sps_rows(steps: int, rounds: int, baseline: Path | None) -> list[tuple[str, str, str, float]]:
+    here = Path(__file__).resolve().parents[1]
+    trees = ([("baseline", baseline)] if baseline is not None else []) + [("this tree", here)]
+    rates: dict[tuple[str, str, str], list[float]] = {}
+    for _ in range(rounds):
+        for env_id, scenario in _SPS_CELLS:
+            for label, tree in trees:  # alternately, so that load changes hit both
+                rate = _steps_per_s_in(tree, env_id, scenario, steps)
+                rates.setdefault((env_id, scenario, label), []).append(rate)
+    rows = []
+    for env_id, scenario in _SPS_CELLS:
+        name = f"{env_id.split('/')[1]} {scenario} 128px steps/s per core"
+        medians = {}
+        for label, _ in trees:
+            medians[label] = float(np.median(rates[(env_id, scenario, label)]))
+            rows.append(("steps/s", f"{name}, {label}", "steps/s", medians[label]))
+        if baseline is not None:
+            ratio = medians["this tree"] / medians["baseline"]
+            rows.append(("steps/s", f"{name}, this tree / baseline", "x", ratio))
+    return rows
 
 
 def _uncut_instrument_urdf(tmp: Path) -> Path:
@@ -140,8 +211,17 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--start-states", type=int, default=50)
     ap.add_argument("--out", default="benchmarks/results/perf_sim")
+    ap.add_argument("--sps-steps", type=int, default=500, help="steps per steps/s count")
+    ap.add_argument("--rounds", type=int, default=3, help="steps/s counts per tree")
+    ap.add_argument("--baseline", type=Path, help="another checkout to count steps/s beside")
+    ap.add_argument("--sps", nargs=3, metavar=("ENV", "SCENARIO", "STEPS"), help=argparse.SUPPRESS)
     args = ap.parse_args()
-    rows = []
+    if args.sps:  # a child of _steps_per_s_in
+        print(_steps_per_s(args.sps[0], args.sps[1], 128, int(args.sps[2])))
+        return
+    if args.baseline is not None and not (args.baseline / "lapctl" / "__init__.py").is_file():
+        ap.error(f"--baseline {args.baseline} holds no lapctl package")
+    rows = _sps_rows(args.sps_steps, args.rounds, args.baseline)
     arm = LaparoscopeArm()
     cm = CollisionModel(arm)
     rng = np.random.default_rng(0)
@@ -216,6 +296,7 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     meta = {
         "command": command,
+        "baseline": None if args.baseline is None else str(args.baseline),
         "machine": platform.platform(),
         "cpu_model": cpu_model(),
         "cpu_count": os.cpu_count(),
@@ -232,7 +313,9 @@ def main() -> None:
         + "\n"
     )
     md = [
-        f"# perf_sim\n\nCommand: `{command}`  \nMachine: {meta['machine']}, {meta['cpu_model']}, {meta['cpu_count']} CPUs, {meta['date']}\n",
+        f"# perf_sim\n\nCommand: `{command}`  \nMachine: {meta['machine']}, {meta['cpu_model']}, {meta['cpu_count']} CPUs, {meta['date']}"
+        + ("" if args.baseline is None else f"  \nBaseline (steps/s): `{args.baseline}`")
+        + "\n",
         "| group | what | median |",
         "|---|---|---:|",
     ]
