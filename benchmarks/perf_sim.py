@@ -7,11 +7,12 @@ into rings), alternately in one run, and counts the channel values in which
 the two frames differ.
 
 ``steps/s`` counts the random policy's steps (seeded, resets included) per
-second of the process's CPU time, one BLAS thread: steps per second per core.
-Each count runs in a child process; with ``--baseline DIR`` (another checkout,
-e.g. ``git archive main | tar -x -C DIR``) the baseline's and this tree's
-children alternate, ``--rounds`` times, and the table gives both medians and
-their ratio.
+second of the process's CPU time, one BLAS thread: steps per second per core
+(one count per cell, of ``--steps`` steps). With ``--baseline DIR`` (another checkout,
+e.g. ``git archive main | tar -x -C DIR``) each count runs in a child process
+importing lapctl from its tree, the baseline's and this tree's alternate,
+``--rounds`` times, 500 steps each, and the table gives both medians and their
+ratio.
 
 Everything is measured in one run, so the numbers compare as ratios on this
 (shared, noisy) machine. Prints a table and writes
@@ -34,12 +35,15 @@ import sys
 import time
 from pathlib import Path
 
-import gymnasium as gym
-import numpy as np
+# steps per second per core: one BLAS thread here and in the child processes
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import lapctl  # noqa: F401
-from lapctl._provenance import cpu_model
-from lapctl.kinematics import CollisionModel, LaparoscopeArm
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+
+import lapctl  # noqa: E402, F401
+from lapctl._provenance import cpu_model  # noqa: E402
+from lapctl.kinematics import CollisionModel, LaparoscopeArm  # noqa: E402
 
 
 def _median_us(fn, n: int) -> float:
@@ -93,13 +97,18 @@ def _steps_per_s_in(tree: Path, env_id: str, scenario: str, steps: int) -> float
 
 
 def _sps_rows(steps: int, rounds: int, baseline: Path | None) -> list[tuple[str, str, str, float]]:
+    """steps/s rows: this tree in this process, or with a baseline both in child processes."""
     here = Path(__file__).resolve().parents[1]
     trees = ([("baseline", baseline)] if baseline is not None else []) + [("this tree", here)]
     rates: dict[tuple[str, str, str], list[float]] = {}
-    for _ in range(rounds):
+    for _ in range(rounds if baseline is not None else 1):
         for env_id, scenario in _SPS_CELLS:
             for label, tree in trees:  # alternately, so that load changes hit both
-                rate = _steps_per_s_in(tree, env_id, scenario, steps)
+                rate = (
+                    _steps_per_s_in(tree, env_id, scenario, steps)
+                    if baseline is not None
+                    else _steps_per_s(env_id, scenario, 128, steps)
+                )
                 rates.setdefault((env_id, scenario, label), []).append(rate)
     rows = []
     for env_id, scenario in _SPS_CELLS:
@@ -211,8 +220,10 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--start-states", type=int, default=50)
     ap.add_argument("--out", default="benchmarks/results/perf_sim")
-    ap.add_argument("--sps-steps", type=int, default=500, help="steps per steps/s count")
-    ap.add_argument("--rounds", type=int, default=3, help="steps/s counts per tree")
+    ap.add_argument(
+        "--sps-steps", type=int, help="steps per steps/s count (500 with --baseline, else --steps)"
+    )
+    ap.add_argument("--rounds", type=int, default=3, help="steps/s counts per tree (--baseline)")
     ap.add_argument("--baseline", type=Path, help="another checkout to count steps/s beside")
     ap.add_argument("--sps", nargs=3, metavar=("ENV", "SCENARIO", "STEPS"), help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -221,7 +232,8 @@ def main() -> None:
         return
     if args.baseline is not None and not (args.baseline / "lapctl" / "__init__.py").is_file():
         ap.error(f"--baseline {args.baseline} holds no lapctl package")
-    rows = _sps_rows(args.sps_steps, args.rounds, args.baseline)
+    sps_steps = args.sps_steps or (500 if args.baseline is not None else args.steps)
+    rows = _sps_rows(sps_steps, args.rounds, args.baseline)
     arm = LaparoscopeArm()
     cm = CollisionModel(arm)
     rng = np.random.default_rng(0)
