@@ -6,6 +6,19 @@ the instrument pose are set directly, and the only simulation work is
 rendering (TinyRenderer by default, EGL when asked for and available). The
 scene is built only from files, so both renderers draw the same world; how their
 shading differs is on the docs page "The environments".
+
+The renderer is not asked to draw what it would cull: the shaft is drawn from
+16 sector meshes (:mod:`lapctl.sim.meshes`), and a sector whose every triangle
+faces away from the camera (TinyRenderer would transform and then discard each)
+is made transparent for that frame, which TinyRenderer skips whole (EGL draws
+every sector). The other sectors draw the same triangles in the same order, so the
+frame is the same bit for bit.
+
+A scene state it has already drawn is not drawn again: :meth:`LaparoscopeScene.render`
+keeps the frames of the arm poses seen since the instrument or the tissue last
+changed (a recovery episode's instrument stands still, so an arm pose revisited or
+a refused motion gives the frame already drawn, bit for bit: the renderers draw
+from the state alone).
 """
 
 from __future__ import annotations
@@ -29,13 +42,18 @@ from lapctl.assets import INSTRUMENT_URDF
 from lapctl.camera import CameraIntrinsics
 from lapctl.errors import SimulationError
 from lapctl.kinematics.arm import LaparoscopeArm
-from lapctl.sim.meshes import TISSUE_MESH
+from lapctl.sim.meshes import INSTRUMENT_MESHES, SEGMENTS, SHAFT_MESH, SHAFT_SECTORS, TISSUE_MESH
 from lapctl.sim.texture import plain_tissue_texture, tissue_texture
 from lapctl.task import SCENARIOS
 
 __all__ = ["LaparoscopeScene", "SCENARIOS", "RENDERERS"]
 
 RENDERERS: tuple[str, ...] = ("tiny", "egl")
+#: How far (m) the camera must be behind a face's plane for its sector to be left out.
+_CULL_MARGIN_M = 1e-5
+#: Most bytes of frames and masks a scene keeps for :meth:`LaparoscopeScene.render`
+#: (about 250 frames at 128 px, 16 at 512 px).
+_FRAME_MEMO_BYTES = 16 * 1024 * 1024
 
 
 class LaparoscopeScene:
@@ -71,6 +89,13 @@ class LaparoscopeScene:
             raise SimulationError("could not start a PyBullet DIRECT client")
         self._renderer_flag = p.ER_TINY_RENDERER
         self._egl_plugin = -1
+        #: (q, world_T_camera, camera) -> (frame, mask) drawn in the current state of
+        #: the instrument and tissue; emptied when either changes.
+        self._frames: dict[tuple[bytes, bytes, CameraIntrinsics], tuple[np.ndarray, np.ndarray]]
+        self._frames = {}
+        self._frame_bytes = 0
+        self._q_key = b""
+        self._instrument_key = b""
         try:
             if renderer == "egl":
                 self._enable_egl()
@@ -100,12 +125,18 @@ class LaparoscopeScene:
 
     def _load(self, texture_seed: int) -> None:
         cid = self._client
+        # TinyRenderer draws the bodies in the order they were made, and shades only
+        # the fragments nearer than what is drawn: the instrument first, then the
+        # tissue (not shaded behind the instrument), then the arm (not shaded
+        # behind the tissue, as its base below the tissue mostly is). Surfaces at
+        # distinct depths give the same frame in any order.
         try:
-            self.arm_id = p.loadURDF(
-                str(self.arm.urdf_path), useFixedBase=True, physicsClientId=cid
-            )
             self.instrument_id = p.loadURDF(
                 str(INSTRUMENT_URDF), useFixedBase=True, physicsClientId=cid
+            )
+            self._tissue_id = self._make_tissue()
+            self.arm_id = p.loadURDF(
+                str(self.arm.urdf_path), useFixedBase=True, physicsClientId=cid
             )
         except p.error as exc:
             raise SimulationError(f"PyBullet could not load the URDFs: {exc}") from exc
@@ -132,10 +163,65 @@ class LaparoscopeScene:
                 rgbaColor=[0.05, 0.85, 0.25, 0.0],
                 physicsClientId=cid,
             )
-        self._tissue_id = self._make_tissue()
+        self._shaft_sectors = self._find_shaft_sectors(
+            links.index("shaft") if "shaft" in links else -1
+        )
+        self._sector_hidden = np.zeros(SHAFT_SECTORS, dtype=bool)
         self._textures: dict[int, int] = {}
         self._current_texture = -1
         self.set_texture_seed(texture_seed)
+
+    def _find_shaft_sectors(
+        self, link: int
+    ) -> tuple[int, list[float], tuple[Any, Any], np.ndarray] | None:
+        """(link, colour, visual frame in the link, outward face normals (sectors, g, 2)).
+
+        ``None`` when the shaft is not drawn from :data:`SHAFT_SECTORS` visuals
+        (another instrument file): then every visual is always drawn.
+        """
+        shapes = [
+            v
+            for v in p.getVisualShapeData(self.instrument_id, physicsClientId=self._client)
+            if v[1] == link
+        ]
+        if link < 0 or len(shapes) != SHAFT_SECTORS:
+            return None
+        # side face k spans the ring angles 2 pi k / n .. 2 pi (k + 1) / n
+        mid = (np.arange(SEGMENTS) + 0.5) * (2 * np.pi / SEGMENTS)
+        normals = np.stack([np.cos(mid), np.sin(mid)], axis=1).reshape(SHAFT_SECTORS, -1, 2)
+        return link, list(shapes[0][7]), (shapes[0][5], shapes[0][6]), normals
+
+    def _hide_back_facing_sectors(self, world_T_camera: np.ndarray) -> None:
+        """Make the shaft sectors that face wholly away from the camera transparent.
+
+        TinyRenderer culls a triangle when the camera is on or behind its plane.
+        A sector is left out when the camera lies, by :data:`_CULL_MARGIN_M`,
+        behind the planes of all its side faces and between the two end caps
+        (whose triangles each sector holds a share of).
+        """
+        if self._shaft_sectors is None or self._renderer_flag != p.ER_TINY_RENDERER:
+            return  # EGL draws every sector (it does not skip transparent shapes)
+        link, rgba, (pos, orn), normals = self._shaft_sectors
+        state = p.getLinkState(
+            self.instrument_id, link, computeForwardKinematics=True, physicsClientId=self._client
+        )
+        pos_w, orn_w = p.multiplyTransforms(state[4], state[5], pos, orn)
+        R = np.array(p.getMatrixFromQuaternion(orn_w)).reshape(3, 3)
+        eye = R.T @ (world_T_camera[:3, 3] - np.asarray(pos_w))  # in the mesh's frame
+        radius, length, _ = INSTRUMENT_MESHES[SHAFT_MESH]
+        m = _CULL_MARGIN_M
+        chord = radius * np.cos(np.pi / SEGMENTS)  # distance of a side face from the axis
+        between_caps = abs(eye[2]) < length / 2 - m
+        hidden = between_caps & np.all(normals @ eye[:2] < chord - m, axis=1)
+        for k in np.flatnonzero(hidden != self._sector_hidden).tolist():
+            self._sector_hidden[k] = hidden[k]
+            p.changeVisualShape(
+                self.instrument_id,
+                link,
+                shapeIndex=k,
+                rgbaColor=[*rgba[:3], 0.0] if hidden[k] else rgba,
+                physicsClientId=self._client,
+            )
 
     def _make_tissue(self) -> int:
         # From a file, not from vertex arrays: the EGL plug-in draws only the former.
@@ -169,6 +255,7 @@ class LaparoscopeScene:
         if tex == self._current_texture:
             return
         self._current_texture = tex
+        self._forget_frames()
         p.changeVisualShape(
             self._tissue_id,
             -1,
@@ -184,6 +271,11 @@ class LaparoscopeScene:
         p.resetBasePositionAndOrientation(
             self._tissue_id, [xy[0], xy[1], 0.0], quat, physicsClientId=self._client
         )
+        self._forget_frames()
+
+    def _forget_frames(self) -> None:
+        self._frames.clear()
+        self._frame_bytes = 0
 
     @property
     def client(self) -> int:
@@ -192,11 +284,17 @@ class LaparoscopeScene:
 
     def set_q(self, q: ArrayLike) -> None:
         """Set the active joints (already validated by the caller)."""
-        for j, v in zip(self._active, np.asarray(q, dtype=float), strict=True):
+        values = np.asarray(q, dtype=float)
+        for j, v in zip(self._active, values, strict=True):
             p.resetJointState(self.arm_id, j, float(v), physicsClientId=self._client)
+        self._q_key = values.tobytes()
 
     def set_instrument_pose(self, world_T_instrument: np.ndarray) -> None:
         """Place the instrument's tip frame."""
+        key = np.asarray(world_T_instrument, dtype=float).tobytes()
+        if key != self._instrument_key:
+            self._instrument_key = key
+            self._forget_frames()
         # Pinocchio's quaternion is (x, y, z, w), PyBullet's order
         quat = pin.Quaternion(world_T_instrument[:3, :3]).coeffs().tolist()
         p.resetBasePositionAndOrientation(
@@ -207,14 +305,44 @@ class LaparoscopeScene:
         )
 
     def render(
-        self, world_T_camera: np.ndarray, cam: CameraIntrinsics
+        self, world_T_camera: np.ndarray, cam: CameraIntrinsics, *, reuse: bool = True
     ) -> tuple[np.ndarray, np.ndarray]:
         """Render the laparoscope view.
+
+        A view already drawn in the same state (arm pose, instrument pose,
+        tissue) is returned again without drawing (a copy of it) unless
+        ``reuse`` is false, which always draws (as for timing the renderer).
 
         Returns:
             The uint8 RGB frame (cam.height, cam.width, 3) and a boolean mask of
             the pixels where the marker disc is visible (not occluded).
         """
+        key = (self._q_key, np.asarray(world_T_camera, dtype=float).tobytes(), cam)
+        kept = self._frames.get(key) if reuse else None
+        if kept is None:
+            kept = self._draw(world_T_camera, cam)
+            self._keep_frame(key, kept)
+        return kept[0].copy(), kept[1].copy()
+
+    def _keep_frame(
+        self, key: tuple[bytes, bytes, CameraIntrinsics], frame: tuple[np.ndarray, np.ndarray]
+    ) -> None:
+        """Keep a drawn frame for :meth:`render`, dropping the oldest beyond the byte budget."""
+        size = frame[0].nbytes + frame[1].nbytes
+        old = self._frames.pop(key, None)
+        if old is not None:
+            self._frame_bytes -= old[0].nbytes + old[1].nbytes
+        while self._frames and self._frame_bytes + size > _FRAME_MEMO_BYTES:
+            dropped = self._frames.pop(next(iter(self._frames)))
+            self._frame_bytes -= dropped[0].nbytes + dropped[1].nbytes
+        if size <= _FRAME_MEMO_BYTES:
+            self._frames[key] = frame
+            self._frame_bytes += size
+
+    def _draw(
+        self, world_T_camera: np.ndarray, cam: CameraIntrinsics
+    ) -> tuple[np.ndarray, np.ndarray]:
+        self._hide_back_facing_sectors(world_T_camera)
         eye = world_T_camera[:3, 3]
         forward = world_T_camera[:3, 2]
         down = world_T_camera[:3, 1]
@@ -241,7 +369,7 @@ class LaparoscopeScene:
         img = np.asarray(rgba, dtype=np.uint8).reshape(cam.height, cam.width, 4)
         if self._marker_visible:
             marker_id = self.instrument_id + ((self._marker_link + 1) << 24)
-            mask = np.asarray(seg, dtype=np.int64).reshape(cam.height, cam.width) == marker_id
+            mask = np.asarray(seg).reshape(cam.height, cam.width) == marker_id
         else:  # EGL's segmentation pass draws the transparent marker; it is not there
             mask = np.zeros((cam.height, cam.width), dtype=bool)
         return np.ascontiguousarray(img[:, :, :3]), mask
