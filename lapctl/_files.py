@@ -22,11 +22,13 @@ import tempfile
 import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import IO
+from types import TracebackType
+from typing import IO, TypeVar
 
 from lapctl.errors import ConfigurationError, LapctlWarning
 
 __all__ = [
+    "WholeOrNothing",
     "new_file_mode",
     "atomic_path",
     "atomic_write_file",
@@ -250,3 +252,35 @@ def atomic_directory(path: str | os.PathLike[str], *, overwrite: bool = False) -
                 raise
     finally:
         shutil.rmtree(holder, ignore_errors=True)
+
+
+_W = TypeVar("_W", bound="WholeOrNothing")
+
+
+class WholeOrNothing:
+    """A writer used as a context manager: ``close()`` when the block ends, ``abort()`` on an exception.
+
+    For writers that build a file or folder under a temporary name (a bag, a
+    Rerun recording): ``close()`` makes it the target, ``abort()`` removes
+    what was written. Subclasses define both.
+    """
+
+    def close(self) -> object:  # pragma: no cover - defined by subclasses
+        raise NotImplementedError
+
+    def abort(self) -> None:  # pragma: no cover - defined by subclasses
+        raise NotImplementedError
+
+    def __enter__(self: _W) -> _W:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()

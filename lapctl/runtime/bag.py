@@ -44,13 +44,12 @@ import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import TracebackType
 from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lapctl._files import atomic_directory
+from lapctl._files import WholeOrNothing, atomic_directory
 from lapctl.camera import CameraIntrinsics, LensDistortion
 from lapctl.decision import MoveDecision
 from lapctl.errors import (
@@ -271,7 +270,7 @@ def _matrix(pose: Any) -> np.ndarray:
     return T
 
 
-class BagWriter:
+class BagWriter(WholeOrNothing):
     """Write control steps as a rosbag2 folder with MCAP storage (see the module docstring).
 
     Args:
@@ -394,20 +393,6 @@ class BagWriter:
         with contextlib.suppress(Exception):
             self._writer.abort()
         self._abort_folder()
-
-    def __enter__(self) -> BagWriter:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
     # -- writing ------------------------------------------------------------------------------
 

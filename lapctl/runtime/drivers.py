@@ -30,12 +30,12 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from pathlib import Path
-from types import TracebackType
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from lapctl._files import WholeOrNothing
 from lapctl._validation import as_finite_vector
 from lapctl.errors import DriverError
 from lapctl.runtime.sources import SimSource, bag_module
@@ -184,7 +184,7 @@ class DryRunDriver:
         self.stopped = True
 
 
-class RecordingDriver:
+class RecordingDriver(WholeOrNothing):
     """Another driver, with each cycle's joint reading and command written to a ROS 2 bag.
 
     ``/joint_states`` gets the inner driver's reading at every ``read()``;
@@ -261,17 +261,3 @@ class RecordingDriver:
     def abort(self) -> None:
         """Drop the bag."""
         self._writer.abort()
-
-    def __enter__(self) -> RecordingDriver:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()

@@ -46,12 +46,11 @@ from __future__ import annotations
 import contextlib
 import math
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
 import numpy as np
 
-from lapctl._files import atomic_path
+from lapctl._files import WholeOrNothing, atomic_path
 from lapctl.camera import CameraIntrinsics
 from lapctl.decision import MoveDecision
 from lapctl.errors import ConfigurationError, MissingDependencyError
@@ -131,7 +130,7 @@ def _decision_text(decision: Any) -> tuple[str, bool]:
     )
 
 
-class RerunWriter:
+class RerunWriter(WholeOrNothing):
     """Write control steps as a Rerun recording (see the module docstring for the entities).
 
     Args:
@@ -219,20 +218,6 @@ class RerunWriter:
         with contextlib.suppress(Exception):
             self._disconnect()
         self._stack.__exit__(ConfigurationError, ConfigurationError("aborted"), None)
-
-    def __enter__(self) -> RerunWriter:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
     # -- logging ------------------------------------------------------------------------------
 
