@@ -172,6 +172,9 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self._clutter_occlusion = 0.0
         self._q = self.arm.home()
         self._T_instrument = np.eye(4)  # placed by reset()
+        self._rim = self.instrument.marker_rim(self._T_instrument)  # the marker's, as placed
+        #: (q as bytes, scope-to-tissue clearance at q) of the last motion checked
+        self._tissue_clearance: tuple[bytes, float] = (b"", float("nan"))
         self._obs: np.ndarray | None = None
         self._steps = 0
         self._gt: tuple[np.ndarray, np.ndarray, float, str] | None = None
@@ -310,13 +313,12 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
 
     def _place_instrument(self, marker_world: np.ndarray) -> None:
         self._T_instrument = self.instrument.pose_from_marker(marker_world)
+        self._rim = self.instrument.marker_rim(self._T_instrument)
         self._scene.set_instrument_pose(self._T_instrument)
 
     def _observe(self) -> np.ndarray:
         T = self.arm.camera_pose(self._q)
-        projected = project_marker(
-            T, self.instrument.marker_rim(self._T_instrument), self.render_camera
-        )
+        projected = project_marker(T, self._rim, self.render_camera)
         if self.optics is None:
             img, mask = self._scene.render(T, self.render_camera)
             self._visible_fraction = marker_visible_fraction(projected, mask)
@@ -344,17 +346,19 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         say how much of it the camera sees.
         """
         cam = self.render_camera
-        out = self._scene.render_with_depth(T, cam)
-        assert self.optics is not None and self.appearance is not None  # noqa: S101 - D
+        out = self._scene.render_layers(T, cam)
+        depth = out.depth_buffer
+        if self.optics is None or self.appearance is None or depth is None:
+            raise SimulationError("scenario D's observation needs its optics and depth buffer")
         rgb = out.rgb
         if self.appearance.shifts_colour:  # the tissue's colour shifts, on its pixels
             rgb = self.appearance.apply_colour(rgb, mask=out.tissue_mask)
         img = self.optics.apply(
             rgb,
-            out.depth_buffer,
+            depth,
             cam,
             rng=self._noise_rng,
-            motion_px=self._image_motion_px(T, out.depth_buffer),
+            motion_px=self._image_motion_px(T, depth),
         )
         self._visible_fraction = marker_visible_fraction(projected, out.marker_mask)
         self._clutter_occlusion = 0.0
@@ -414,7 +418,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
     def _tissue_clearance_m(self, q: np.ndarray, offset_m: np.ndarray | None = None) -> float:
         """Scope-to-tissue clearance at ``q`` (D: to the cavity, moved by ``offset_m``)."""
         if self._tissue_mesh is None:
-            return self.collision.scope_to_tissue(q)
+            return self._clearance_to_tissue(q)
         offset = self._tissue_offset if offset_m is None else offset_m
         return self.collision.scope_to_mesh(q, self._tissue_mesh, offset)
 
@@ -498,9 +502,16 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         keeps its margin from the moving wall wherever the breath takes it.
         """
         if self._tissue_mesh is None:
-            return self.collision.scope_to_tissue(q)
+            return self._clearance_to_tissue(q)
         ends = (np.zeros(3),) if self.breathing.is_off else (np.zeros(3), self.breathing.peak_m)
         return min(self._tissue_clearance_m(q, e) for e in ends)
+
+    def _clearance_to_tissue(self, q: np.ndarray) -> float:
+        """Scope-to-tissue clearance at ``q``; the motion's check and the step's info share it."""
+        key = q.tobytes()
+        if key != self._tissue_clearance[0]:
+            self._tissue_clearance = (key, self.collision.scope_to_tissue(q))
+        return self._tissue_clearance[1]
 
     def _new_texture(self) -> None:
         if self.scenario == "D":  # the look (and with randomize the rest) from the seed

@@ -14,6 +14,19 @@ and a second, untracked instrument (the same URDF, its marker painted the
 shaft's black). It is rendered with ambient light only, so the frame is the
 surface colour and the depth buffer comes with it: the envs then apply the
 endoscope's own light and lens (:mod:`lapctl.sim.optics`).
+
+The renderer is not asked to draw what it would cull: the shaft is drawn from
+16 sector meshes (:mod:`lapctl.sim.meshes`), and a sector whose every triangle
+faces away from the camera (TinyRenderer would transform and then discard each)
+is made transparent for that frame, which TinyRenderer skips whole (EGL draws
+every sector). The other sectors draw the same triangles in the same order, so the
+frame is the same bit for bit.
+
+A scene state it has already drawn is not drawn again: :meth:`LaparoscopeScene.render`
+keeps the frames of the arm poses seen since the instrument or the tissue last
+changed (a recovery episode's instrument stands still, so an arm pose revisited or
+a refused motion gives the frame already drawn, bit for bit: the renderers draw
+from the state alone).
 """
 
 from __future__ import annotations
@@ -38,7 +51,7 @@ from lapctl.camera import CameraIntrinsics
 from lapctl.errors import SimulationError
 from lapctl.kinematics.arm import LaparoscopeArm
 from lapctl.sim.cavity import CavityShape, write_cavity_obj
-from lapctl.sim.meshes import TISSUE_MESH
+from lapctl.sim.meshes import INSTRUMENT_MESHES, SEGMENTS, SHAFT_MESH, SHAFT_SECTORS, TISSUE_MESH
 from lapctl.sim.texture import plain_tissue_texture, tissue_texture
 from lapctl.sim.tissue_looks import TISSUE_LOOKS, write_tissue_look
 from lapctl.task import SCENARIOS
@@ -53,6 +66,11 @@ __all__ = [
 ]
 
 RENDERERS: tuple[str, ...] = ("tiny", "egl")
+#: How far (m) the camera must be behind a face's plane for its sector to be left out.
+_CULL_MARGIN_M = 1e-5
+#: Most bytes of frames and masks a scene keeps for :meth:`LaparoscopeScene.render`
+#: (about 250 frames at 128 px, 16 at 512 px).
+_FRAME_MEMO_BYTES = 16 * 1024 * 1024
 #: Grid cells per side of scenario D's cavity mesh: 24 render, at 128 px, in about
 #: half the added time of :class:`~lapctl.sim.cavity.CavityShape`'s default 48 (docs page
 #: "The environments"); the envs' optics smooth the normals enough that the coarser
@@ -70,11 +88,11 @@ _CLUTTER_AWAY[2, 3] = 50.0
 
 
 class SceneRender(NamedTuple):
-    """One render of :meth:`LaparoscopeScene.render_with_depth`."""
+    """One render of :meth:`LaparoscopeScene.render_layers` (the layers in D, ``None`` else)."""
 
     rgb: np.ndarray  #: uint8 (H, W, 3) frame
     marker_mask: np.ndarray  #: bool (H, W): where the tracked marker is visible
-    depth_buffer: np.ndarray  #: float32 (H, W), PyBullet's buffer in [0, 1]
+    depth_buffer: np.ndarray | None  #: float32 (H, W), PyBullet's buffer in [0, 1] (D)
     clutter_mask: np.ndarray | None  #: bool (H, W): the second instrument (scenario D)
     tissue_mask: np.ndarray | None  #: bool (H, W): the tissue's pixels (scenario D)
 
@@ -117,12 +135,21 @@ class LaparoscopeScene:
         self._specular = 0.15
         self._look: tuple[str, int] = (TISSUE_LOOKS[0], 0)
         self._clutter_pose: np.ndarray | None = None
+        self._tissue_key = np.zeros(3).tobytes()  # the tissue's translation (scenario D)
         self._tmpdir = Path(tempfile.mkdtemp(prefix="lapctl-scene-"))
         self._client = p.connect(p.DIRECT)
         if self._client < 0:
             raise SimulationError("could not start a PyBullet DIRECT client")
         self._renderer_flag = p.ER_TINY_RENDERER
         self._egl_plugin = -1
+        #: (q, world_T_camera, camera) -> render drawn in the current state of the
+        #: instrument and tissue (and in D the second instrument and the look); emptied
+        #: when one changes.
+        self._frames: dict[tuple[bytes, bytes, CameraIntrinsics], SceneRender]
+        self._frames = {}
+        self._frame_bytes = 0
+        self._q_key = b""
+        self._instrument_key = b""
         try:
             if renderer == "egl":
                 self._enable_egl()
@@ -152,12 +179,18 @@ class LaparoscopeScene:
 
     def _load(self, texture_seed: int) -> None:
         cid = self._client
+        # TinyRenderer draws the bodies in the order they were made, and shades only
+        # the fragments nearer than what is drawn: the instrument first, then the
+        # tissue (not shaded behind the instrument), then the arm (not shaded
+        # behind the tissue, as its base below the tissue mostly is). Surfaces at
+        # distinct depths give the same frame in any order.
         try:
-            self.arm_id = p.loadURDF(
-                str(self.arm.urdf_path), useFixedBase=True, physicsClientId=cid
-            )
             self.instrument_id = p.loadURDF(
                 str(INSTRUMENT_URDF), useFixedBase=True, physicsClientId=cid
+            )
+            self._tissue_id = self._make_tissue()
+            self.arm_id = p.loadURDF(
+                str(self.arm.urdf_path), useFixedBase=True, physicsClientId=cid
             )
         except p.error as exc:
             raise SimulationError(f"PyBullet could not load the URDFs: {exc}") from exc
@@ -184,12 +217,67 @@ class LaparoscopeScene:
                 rgbaColor=[*MARKER_RGBA[:3], 0.0],
                 physicsClientId=cid,
             )
-        self._tissue_id = self._make_tissue()
+        self._shaft_sectors = self._find_shaft_sectors(
+            links.index("shaft") if "shaft" in links else -1
+        )
+        self._sector_hidden = np.zeros(SHAFT_SECTORS, dtype=bool)
         if self.scenario == "D":
             self._load_clutter()
         self._textures: dict[int, int] = {}
         self._current_texture = -1
         self.set_texture_seed(texture_seed)
+
+    def _find_shaft_sectors(
+        self, link: int
+    ) -> tuple[int, list[float], tuple[Any, Any], np.ndarray] | None:
+        """(link, colour, visual frame in the link, outward face normals (sectors, g, 2)).
+
+        ``None`` when the shaft is not drawn from :data:`SHAFT_SECTORS` visuals
+        (another instrument file): then every visual is always drawn.
+        """
+        shapes = [
+            v
+            for v in p.getVisualShapeData(self.instrument_id, physicsClientId=self._client)
+            if v[1] == link
+        ]
+        if link < 0 or len(shapes) != SHAFT_SECTORS:
+            return None
+        # side face k spans the ring angles 2 pi k / n .. 2 pi (k + 1) / n
+        mid = (np.arange(SEGMENTS) + 0.5) * (2 * np.pi / SEGMENTS)
+        normals = np.stack([np.cos(mid), np.sin(mid)], axis=1).reshape(SHAFT_SECTORS, -1, 2)
+        return link, list(shapes[0][7]), (shapes[0][5], shapes[0][6]), normals
+
+    def _hide_back_facing_sectors(self, world_T_camera: np.ndarray) -> None:
+        """Make the shaft sectors that face wholly away from the camera transparent.
+
+        TinyRenderer culls a triangle when the camera is on or behind its plane.
+        A sector is left out when the camera lies, by :data:`_CULL_MARGIN_M`,
+        behind the planes of all its side faces and between the two end caps
+        (whose triangles each sector holds a share of).
+        """
+        if self._shaft_sectors is None or self._renderer_flag != p.ER_TINY_RENDERER:
+            return  # EGL draws every sector (it does not skip transparent shapes)
+        link, rgba, (pos, orn), normals = self._shaft_sectors
+        state = p.getLinkState(
+            self.instrument_id, link, computeForwardKinematics=True, physicsClientId=self._client
+        )
+        pos_w, orn_w = p.multiplyTransforms(state[4], state[5], pos, orn)
+        R = np.array(p.getMatrixFromQuaternion(orn_w)).reshape(3, 3)
+        eye = R.T @ (world_T_camera[:3, 3] - np.asarray(pos_w))  # in the mesh's frame
+        radius, length, _ = INSTRUMENT_MESHES[SHAFT_MESH]
+        m = _CULL_MARGIN_M
+        chord = radius * np.cos(np.pi / SEGMENTS)  # distance of a side face from the axis
+        between_caps = abs(eye[2]) < length / 2 - m
+        hidden = between_caps & np.all(normals @ eye[:2] < chord - m, axis=1)
+        for k in np.flatnonzero(hidden != self._sector_hidden).tolist():
+            self._sector_hidden[k] = hidden[k]
+            p.changeVisualShape(
+                self.instrument_id,
+                link,
+                shapeIndex=k,
+                rgbaColor=[*rgba[:3], 0.0] if hidden[k] else rgba,
+                physicsClientId=self._client,
+            )
 
     def _make_tissue(self) -> int:
         # From a file, not from vertex arrays: the EGL plug-in draws only the former.
@@ -232,6 +320,11 @@ class LaparoscopeScene:
         if self.clutter_id < 0:
             raise SimulationError("only scenario D has the second instrument")
         show = world_T_instrument is not None
+        old = self._clutter_pose
+        if (old is None) != (not show) or (
+            show and not np.array_equal(old, world_T_instrument)  # type: ignore[arg-type]
+        ):
+            self._forget_frames()
         self._clutter_pose = None if world_T_instrument is None else world_T_instrument.copy()
         self._place(
             self.clutter_id, _CLUTTER_AWAY if world_T_instrument is None else world_T_instrument
@@ -256,9 +349,13 @@ class LaparoscopeScene:
     def set_tissue_position(self, offset_m: ArrayLike) -> None:
         """Translate the tissue by ``offset_m`` (world, m): scenario D's breathing."""
         o = np.asarray(offset_m, dtype=float)
+        if o.tobytes() == self._tissue_key:
+            return
+        self._tissue_key = o.tobytes()
         p.resetBasePositionAndOrientation(
             self._tissue_id, o.tolist(), [0.0, 0.0, 0.0, 1.0], physicsClientId=self._client
         )
+        self._forget_frames()
 
     def set_tissue_look(self, look: str, seed: int) -> None:
         """Scenario D: paint the cavity with a tissue look (:mod:`lapctl.sim.tissue_looks`).
@@ -281,12 +378,15 @@ class LaparoscopeScene:
             rgbaColor=[float(c) for c in np.asarray(rgba, dtype=float)],
             physicsClientId=self._client,
         )
+        self._forget_frames()
 
     def set_specular(self, coeff: float) -> None:
         """The renderer's specular coefficient (scenario D's appearance; TinyRenderer only)."""
         if self.scenario != "D":
             raise SimulationError("only scenario D sets the specular coefficient")
-        self._specular = float(coeff)
+        if float(coeff) != self._specular:
+            self._specular = float(coeff)
+            self._forget_frames()
 
     def _texture_file(self, key: int) -> Path:
         """Write the tissue texture ``key`` of this scenario as a PNG; its path."""
@@ -315,6 +415,7 @@ class LaparoscopeScene:
         if tex == self._current_texture:
             return
         self._current_texture = tex
+        self._forget_frames()
         p.changeVisualShape(
             self._tissue_id,
             -1,
@@ -330,6 +431,11 @@ class LaparoscopeScene:
         p.resetBasePositionAndOrientation(
             self._tissue_id, [xy[0], xy[1], 0.0], quat, physicsClientId=self._client
         )
+        self._forget_frames()
+
+    def _forget_frames(self) -> None:
+        self._frames.clear()
+        self._frame_bytes = 0
 
     @property
     def client(self) -> int:
@@ -338,11 +444,17 @@ class LaparoscopeScene:
 
     def set_q(self, q: ArrayLike) -> None:
         """Set the active joints (already validated by the caller)."""
-        for j, v in zip(self._active, np.asarray(q, dtype=float), strict=True):
+        values = np.asarray(q, dtype=float)
+        for j, v in zip(self._active, values, strict=True):
             p.resetJointState(self.arm_id, j, float(v), physicsClientId=self._client)
+        self._q_key = values.tobytes()
 
     def set_instrument_pose(self, world_T_instrument: np.ndarray) -> None:
         """Place the instrument's tip frame."""
+        key = np.asarray(world_T_instrument, dtype=float).tobytes()
+        if key != self._instrument_key:
+            self._instrument_key = key
+            self._forget_frames()
         self._place(self.instrument_id, world_T_instrument)
 
     def _place(self, body: int, world_T_instrument: np.ndarray) -> None:
@@ -356,15 +468,19 @@ class LaparoscopeScene:
         )
 
     def render(
-        self, world_T_camera: np.ndarray, cam: CameraIntrinsics
+        self, world_T_camera: np.ndarray, cam: CameraIntrinsics, *, reuse: bool = True
     ) -> tuple[np.ndarray, np.ndarray]:
         """Render the laparoscope view.
+
+        A view already drawn in the same state (arm pose, instrument pose,
+        tissue) is returned again without drawing (a copy of it) unless
+        ``reuse`` is false, which always draws (as for timing the renderer).
 
         Returns:
             The uint8 RGB frame (cam.height, cam.width, 3) and a boolean mask of
             the pixels where the marker disc is visible (not occluded).
         """
-        out = self.render_with_depth(world_T_camera, cam)
+        out = self.render_layers(world_T_camera, cam, reuse=reuse)
         return out.rgb, out.marker_mask
 
     def marker_mask_without_clutter(
@@ -372,24 +488,54 @@ class LaparoscopeScene:
     ) -> np.ndarray:
         """The marker's visible pixels as they would be without scenario D's second instrument.
 
-        Renders once more with that instrument withdrawn, then puts it back.
+        Renders once more with that instrument withdrawn (not kept for
+        :meth:`render`), then puts it back.
         """
         pose = self._clutter_pose if self.clutter_id >= 0 else None
         if pose is None:
-            return self.render_with_depth(world_T_camera, cam).marker_mask
+            return self.render_layers(world_T_camera, cam).marker_mask
         self._place(self.clutter_id, _CLUTTER_AWAY)
         try:
-            return self.render_with_depth(world_T_camera, cam).marker_mask
+            return self._draw(world_T_camera, cam).marker_mask
         finally:
             self._place(self.clutter_id, pose)
 
-    def render_with_depth(self, world_T_camera: np.ndarray, cam: CameraIntrinsics) -> SceneRender:
-        """:meth:`render`, with PyBullet's depth buffer of the same render and (D) the clutter.
+    def render_layers(
+        self, world_T_camera: np.ndarray, cam: CameraIntrinsics, *, reuse: bool = True
+    ) -> SceneRender:
+        """:meth:`render`, with (scenario D) the depth buffer and the clutter and tissue masks.
 
         In scenario D the frame is lit by ambient light only (the surface
         colour, which :class:`~lapctl.sim.optics.EndoscopeOptics` lights); in A
-        to C by the scene's light from the camera's direction.
+        to C by the scene's light from the camera's direction. Kept frames are
+        reused as by :meth:`render`; the arrays returned are copies.
         """
+        key = (self._q_key, np.asarray(world_T_camera, dtype=float).tobytes(), cam)
+        kept = self._frames.get(key) if reuse else None
+        if kept is None:
+            kept = self._draw(world_T_camera, cam)
+            self._keep_frame(key, kept)
+        return SceneRender(
+            kept.rgb.copy(),
+            kept.marker_mask.copy(),
+            *(None if a is None else a.copy() for a in kept[2:]),
+        )
+
+    def _keep_frame(self, key: tuple[bytes, bytes, CameraIntrinsics], frame: SceneRender) -> None:
+        """Keep a drawn frame for :meth:`render`, dropping the oldest beyond the byte budget."""
+        size = _nbytes(frame)
+        old = self._frames.pop(key, None)
+        if old is not None:
+            self._frame_bytes -= _nbytes(old)
+        while self._frames and self._frame_bytes + size > _FRAME_MEMO_BYTES:
+            dropped = self._frames.pop(next(iter(self._frames)))
+            self._frame_bytes -= _nbytes(dropped)
+        if size <= _FRAME_MEMO_BYTES:
+            self._frames[key] = frame
+            self._frame_bytes += size
+
+    def _draw(self, world_T_camera: np.ndarray, cam: CameraIntrinsics) -> SceneRender:
+        self._hide_back_facing_sectors(world_T_camera)
         eye = world_T_camera[:3, 3]
         forward = world_T_camera[:3, 2]
         down = world_T_camera[:3, 1]
@@ -420,12 +566,12 @@ class LaparoscopeScene:
         img = np.asarray(rgba, dtype=np.uint8).reshape(cam.height, cam.width, 4)
         if self._marker_visible:
             marker_id = self.instrument_id + ((self._marker_link + 1) << 24)
-            mask = np.asarray(seg, dtype=np.int64).reshape(cam.height, cam.width) == marker_id
+            mask = np.asarray(seg).reshape(cam.height, cam.width) == marker_id
         else:  # EGL's segmentation pass draws the transparent marker; it is not there
             mask = np.zeros((cam.height, cam.width), dtype=bool)
-        depth_buffer = np.asarray(depth, dtype=np.float32).reshape(cam.height, cam.width)
-        clutter = tissue = None
+        depth_buffer = clutter = tissue = None
         if self.scenario == "D":  # the object id is the low 24 bits of PyBullet's ids
+            depth_buffer = np.asarray(depth, dtype=np.float32).reshape(cam.height, cam.width)
             ids = np.asarray(seg, dtype=np.int64).reshape(cam.height, cam.width)
             body = np.where(ids >= 0, ids & 0xFFFFFF, -1)
             clutter = body == self.clutter_id
@@ -452,6 +598,10 @@ class LaparoscopeScene:
             self.close()
         except Exception:  # pragma: no cover - interpreter shutdown
             pass
+
+
+def _nbytes(frame: SceneRender) -> int:
+    return sum(a.nbytes for a in frame if a is not None)
 
 
 #: Loads the EGL plug-in in a fresh PyBullet client and renders one small frame.

@@ -257,7 +257,7 @@ def test_egl_draws_d_close_to_tinyrenderer(size, egl_available):
                 out = {}
                 for r, env in envs.items():
                     u = env.unwrapped
-                    out[r] = u._scene.render_with_depth(u.arm.camera_pose(u._q), u.render_camera)
+                    out[r] = u._scene.render_layers(u.arm.camera_pose(u._q), u.render_camera)
                 tiny, egl = out["tiny"], out["egl"]
                 diff = np.abs(tiny.rgb.astype(int) - egl.rgb.astype(int))
                 assert np.all(diff.reshape(-1, 3).mean(axis=0) <= D_MAX_MEAN_ABS_DIFF)
