@@ -93,7 +93,7 @@ def _frame_and_depth(size: int) -> tuple[Any, Any, np.ndarray, np.ndarray, Camer
         return out
 
     with mock.patch.object(scene_module.p, "getCameraImage", capture):
-        frame, _ = u._scene.render(T, cam)
+        frame, _ = u._scene.render(T, cam, reuse=False)  # drawn now, not a kept frame
     depth = np.asarray(captured["depth"], dtype=np.float32).reshape(cam.height, cam.width)
     return env, (u, T), frame, depth, cam
 
@@ -154,7 +154,7 @@ def _time_optics(
                 "optics (all on)": lambda: all_on.apply(
                     frame, depth, cam, rng=rng, motion_px=(10.0, 0.0)
                 ),
-                "render": lambda: u._scene.render(T, cam),
+                "render": lambda: u._scene.render(T, cam, reuse=False),
             },
             repeats,
         )

@@ -46,7 +46,7 @@ def scene_a_frame():
         return out
 
     with mock.patch.object(scene_module.p, "getCameraImage", capture):
-        frame, _ = u._scene.render(u.arm.camera_pose(u._q), u.render_camera)
+        frame, _ = u._scene.render(u.arm.camera_pose(u._q), u.render_camera, reuse=False)
     cam = u.render_camera
     env.close()
     return frame, np.reshape(captured["depth"], (cam.height, cam.width)), cam
