@@ -168,6 +168,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self._T_clutter: np.ndarray | None = None
         self._noise_rng = np.random.default_rng(0)  # reseeded by reset()
         self._blur_from: np.ndarray | None = None  # camera pose before this step's motion
+        self._centre_depth_m: float | None = None  # the last frame's depth at its centre
         self._visible_fraction = 0.0
         self._clutter_occlusion = 0.0
         self._q = self.arm.home()
@@ -377,14 +378,24 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         return img, mask
 
     def _image_motion_px(self, T: np.ndarray, depth_buffer: np.ndarray) -> np.ndarray:
-        """Pixel motion of the image centre in this step's camera motion (0 when none)."""
-        before, self._blur_from = self._blur_from, None
-        if before is None:
-            return np.zeros(2)
+        """Pixel motion of the image centre in this step's camera motion (0 when none).
+
+        The point is the one the previous frame saw at its centre, at that frame's
+        depth (:func:`~lapctl.sim.optics.image_motion_px`). Where the scope moved
+        past it (something a few millimetres from the lens, the second instrument
+        say) the step has no blur.
+        """
         cam = self.render_camera
         centre = depth_buffer[int(round(cam.cy)), int(round(cam.cx))]
         depth_m = float(depth_buffer_to_metric(centre, cam.near_m, cam.far_m))
-        return image_motion_px(cam, before, T, depth_m)
+        before, self._blur_from = self._blur_from, None
+        before_depth, self._centre_depth_m = self._centre_depth_m, depth_m
+        if before is None or before_depth is None:
+            return np.zeros(2)
+        try:
+            return image_motion_px(cam, before, T, before_depth)
+        except ConfigurationError:  # the point is behind the camera now
+            return np.zeros(2)
 
     def _advance_world(self) -> None:
         """Scenario D: move the tissue (breathing) and the clutter to this step's time."""
@@ -463,6 +474,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         if self.scenario == "D":
             self._noise_rng = np.random.default_rng(int(self.np_random.integers(2**63)))
             self._blur_from = None
+            self._centre_depth_m = None
             self._clutter = None
             self._advance_world()
 

@@ -82,3 +82,27 @@ def test_visible_fraction():
     assert marker_visible_fraction(pm._replace(visible=False), mask) == 0.0
     mask[:] = True
     assert marker_visible_fraction(pm, mask) == 1.0
+
+
+def test_motion_blur_does_not_fail_when_the_scope_moves_past_the_centre_point():
+    # a bench in D stopped with "the scene point left the front of the camera between the
+    # poses": the second instrument a few millimetres from the lens, then the scope inserted
+    import gymnasium as gym
+    import numpy as np
+
+    env = gym.make("lapctl/LapRecover-v0", scenario="D", image_size=32)
+    try:
+        env.reset(seed=0)
+        u = env.unwrapped
+        T_before = u.arm.camera_pose(u._q)
+        T_after = T_before.copy()
+        T_after[:3, 3] += T_before[:3, 2] * 0.01  # 1 cm along the optical axis
+        near = np.full((32, 32), 0.0, dtype=np.float32)  # the near plane at the centre
+        u._blur_from, u._centre_depth_m = T_before, 0.002  # a point 2 mm in front
+        assert np.array_equal(u._image_motion_px(T_after, near), np.zeros(2))
+        u._blur_from, u._centre_depth_m = T_before, 0.05  # 5 cm: blurred along the motion
+        T_side = T_before.copy()
+        T_side[:3, 3] += T_before[:3, 0] * 0.002
+        assert abs(u._image_motion_px(T_side, near)[0]) > 0.5
+    finally:
+        env.close()
