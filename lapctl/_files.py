@@ -14,6 +14,7 @@ and renamed into place the same way (:func:`atomic_directory`).
 
 from __future__ import annotations
 
+import abc
 import contextlib
 import errno
 import os
@@ -257,7 +258,7 @@ def atomic_directory(path: str | os.PathLike[str], *, overwrite: bool = False) -
 _W = TypeVar("_W", bound="WholeOrNothing")
 
 
-class WholeOrNothing:
+class WholeOrNothing(abc.ABC):
     """A writer used as a context manager: ``close()`` when the block ends, ``abort()`` on an exception.
 
     For writers that build a file or folder under a temporary name (a bag, a
@@ -265,11 +266,13 @@ class WholeOrNothing:
     what was written. Subclasses define both.
     """
 
-    def close(self) -> object:  # pragma: no cover - defined by subclasses
-        raise NotImplementedError
+    @abc.abstractmethod
+    def close(self) -> object:
+        """Finish: the file or folder becomes the target."""
 
-    def abort(self) -> None:  # pragma: no cover - defined by subclasses
-        raise NotImplementedError
+    @abc.abstractmethod
+    def abort(self) -> None:
+        """Drop what was written; the target is left as it was."""
 
     def __enter__(self: _W) -> _W:
         return self
