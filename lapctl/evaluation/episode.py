@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 
 from lapctl.policies.base import Policy
+from lapctl.sim.envs import CONTROL_PERIOD_S
 
 __all__ = ["EpisodeResult", "run_episode", "policy_seed"]
 
@@ -33,7 +34,13 @@ class EpisodeResult:
 
     Errors are in the observation's pixels (``center_error_px``) and in
     normalised size (``size_error``, ``|size - size0|``): for recovery at the
-    last step, for tracking averaged over the steps.
+    last step, for tracking averaged over the steps. ``camera_moves`` counts the
+    steps in which the arm moved (``camera_moves_per_min`` the same per minute of
+    simulated time, a camera that chases breathing moves often);
+    ``camera_path_m`` is the length of the path of the camera's optical centre;
+    ``time_in_view`` the fraction of steps with every instrument in view (with
+    two, ``info["both_in_view"]``; with one, the marker seen). These three are
+    ``None`` in episodes read from a journal written before they existed.
     """
 
     seed: int
@@ -51,6 +58,9 @@ class EpisodeResult:
     policy_ms: float
     step_ms: float
     trace_xy: tuple[tuple[float, float], ...] = ()
+    camera_moves_per_min: float | None = None
+    camera_path_m: float | None = None
+    time_in_view: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict."""
@@ -71,6 +81,9 @@ def run_episode(
     width = obs.shape[1]
     target = np.asarray(info["target_features"], dtype=float)
     q_prev = np.asarray(info["q"], dtype=float)
+    c_prev = arm.camera_pose(q_prev)[:3, 3]
+    path_m = 0.0
+    in_view: list[bool] = []
     centre_errs, size_errs, in_tol = [], [], []
     moves = 0
     travel_rad = travel_m = 0.0
@@ -95,6 +108,9 @@ def run_episode(
         dq = np.abs(q - q_prev)
         if np.any(dq > 0):
             moves += 1
+            c = arm.camera_pose(q)[:3, 3]
+            path_m += float(np.linalg.norm(c - c_prev))
+            c_prev = c
         travel_rad += float(dq[:3].sum())
         travel_m += float(dq[3])
         q_prev = q
@@ -103,6 +119,7 @@ def run_episode(
         min_clear = min(min_clear, float(info["clearance_tissue_m"]))
         f = np.asarray(info["features"], dtype=float)
         finite = bool(np.all(np.isfinite(f)))
+        in_view.append(bool(info["both_in_view"]) if "both_in_view" in info else finite)
         centre_errs.append(
             float(np.linalg.norm(f[:2] - target[:2]) * width / 2) if finite else np.inf
         )
@@ -133,4 +150,7 @@ def run_episode(
         policy_ms=1e3 * policy_s / steps,
         step_ms=1e3 * step_s / steps,
         trace_xy=tuple(trace),
+        camera_moves_per_min=60.0 * moves / (steps * CONTROL_PERIOD_S),
+        camera_path_m=path_m,
+        time_in_view=float(np.mean(in_view)),
     )

@@ -211,9 +211,14 @@ def _result(d: Any, where: str) -> EpisodeResult:
         )
         raise ConfigurationError(f"{where}: not an episode record ({what})")
     for name, (kind, ok) in _field_kinds().items():
-        if not ok(d[name]):
+        if name in d and not ok(d[name]):
             raise ConfigurationError(
                 f"{where}: episode field {name!r} must be {kind}, got {d[name]!r}"
+            )
+    for name in ("camera_moves_per_min", "camera_path_m", "time_in_view"):  # None: not measured
+        if d.get(name) is not None and not _is_real(d[name]):
+            raise ConfigurationError(
+                f"{where}: episode field {name!r} must be a number or null, got {d[name]!r}"
             )
     if not _is_trace(d.get("trace_xy", [])):
         raise ConfigurationError(f"{where}: episode field 'trace_xy' must be a list of [x, y]")

@@ -20,6 +20,11 @@ def _finite_median(values: list[float]) -> float:
     return float(np.median(a)) if a.size else float("nan")
 
 
+def _measured_mean(values: list[float | None]) -> float:
+    a = [v for v in values if v is not None]
+    return float(np.mean(a)) if a else float("nan")
+
+
 @dataclass(frozen=True)
 class CellResult:
     """Metrics of one cell.
@@ -28,7 +33,9 @@ class CellResult:
     the per-episode values (final for recovery, mean over the steps for
     tracking; see :class:`~lapctl.evaluation.episode.EpisodeResult`);
     ``mean_steps`` counts all episodes; ``step_ms`` is the controller's compute
-    time per step (median over episodes), ``env_step_ms`` the simulator's.
+    time per step (median over episodes), ``env_step_ms`` the simulator's;
+    ``camera_moves_per_min``, ``camera_path_m`` and ``time_in_view`` are means
+    over the episodes that measured them (NaN if none did: an older journal).
     """
 
     controller: str
@@ -55,6 +62,9 @@ class CellResult:
     sample_trace_xy: list[list[float]] = field(default_factory=list)
     episode_success: list[bool] = field(default_factory=list)
     episode_center_error_px: list[float] = field(default_factory=list)
+    camera_moves_per_min: float = float("nan")
+    camera_path_m: float = float("nan")
+    time_in_view: float = float("nan")
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (non-finite numbers become ``None``)."""
@@ -99,4 +109,7 @@ def summarise(cell: Cell, results: list[EpisodeResult], image_size: int) -> Cell
         sample_trace_xy=[list(p) for p in trace],
         episode_success=[r.success for r in results],
         episode_center_error_px=[float(r.center_error_px) for r in results],
+        camera_moves_per_min=_measured_mean([r.camera_moves_per_min for r in results]),
+        camera_path_m=_measured_mean([r.camera_path_m for r in results]),
+        time_in_view=_measured_mean([r.time_in_view for r in results]),
     )
