@@ -210,20 +210,32 @@ def _acc_row(name: str, n_px: int, c_err, s_err, lost: int, n: int, **extra) -> 
     }
 
 
-def sim_accuracy(n_px: int, episodes: int, steps: int, seed: int) -> list[dict[str, Any]]:
+def sim_accuracy(
+    n_px: int, episodes: int, steps: int, seed: int, scenarios: tuple[str, ...] = ("A", "B", "C")
+) -> list[dict[str, Any]]:
     import gymnasium
 
     import lapctl  # noqa: F401  (registers the envs)
+    from lapctl.task import HOLD_ACTION
 
     rows = []
-    for scenario in ("A", "B", "C"):
-        env = gymnasium.make("lapctl/LapRecover-v0", scenario=scenario, image_size=n_px)
+    for scenario in scenarios:
+        # D: the tracking task with the camera held, so that the instrument's own motion,
+        # breathing and the second instrument's passes (occlusions) are what the tracker sees
+        env = (
+            gymnasium.make("lapctl/LapTrack-v0", scenario="D", image_size=n_px)
+            if scenario == "D"
+            else gymnasium.make("lapctl/LapRecover-v0", scenario=scenario, image_size=n_px)
+        )
         env.action_space.seed(seed)
         vis = {"c": [], "s": [], "lost": 0, "n": 0}
         allf = {"c": [], "s": [], "lost": 0, "n": 0}
         ref_failures = 0
+        reacquire: list[int] = []  # frames from the marker's reappearance to the first find
         for ep in range(episodes):
             obs, info = env.reset(seed=seed + ep)
+            hidden_since: int | None = None  # frames since it was seen again, while not found
+            was_visible = True
             try:
                 if scenario == "C":
                     tracker = InstrumentTipTracker.from_reference(
@@ -234,10 +246,23 @@ def sim_accuracy(n_px: int, episodes: int, steps: int, seed: int) -> list[dict[s
             except Exception:  # noqa: BLE001 - counted: automatic detection failed
                 ref_failures += 1
                 tracker = None
-            for _ in range(steps):
+            for _ in range(steps if scenario != "D" else 6 * steps):
                 gt = np.asarray(info["features"], dtype=float)
-                buckets = [allf] + ([vis] if info.get("features_source") == "visible" else [])
+                visible = info.get("features_source") == "visible"
+                buckets = [allf] + ([vis] if visible else [])
                 est = tracker.update(obs) if tracker is not None else None
+                found = est is not None and est.found
+                # in view again: at least half the marker seen (a pass in front hides it)
+                seen = visible and info.get("marker_visible_fraction", 1.0) >= 0.5
+                if seen and not was_visible:
+                    hidden_since = 0
+                if hidden_since is not None and seen:
+                    if found:
+                        reacquire.append(hidden_since)
+                        hidden_since = None
+                    else:
+                        hidden_since += 1
+                was_visible = seen
                 for b in buckets:
                     b["n"] += 1
                     if est is None or not est.found:
@@ -246,7 +271,8 @@ def sim_accuracy(n_px: int, episodes: int, steps: int, seed: int) -> list[dict[s
                         d = (est.features[:2] - gt[:2]) * np.array([n_px / 2, n_px / 2])
                         b["c"].append(float(np.hypot(*d)))
                         b["s"].append(100.0 * (est.features[2] / gt[2] - 1.0))
-                obs, _, term, trunc, info = env.step(env.action_space.sample())
+                action = HOLD_ACTION if scenario == "D" else env.action_space.sample()
+                obs, _, term, trunc, info = env.step(action)
                 if term or trunc:
                     break
         env.close()
@@ -261,12 +287,17 @@ def sim_accuracy(n_px: int, episodes: int, steps: int, seed: int) -> list[dict[s
                     b["n"],
                     reference_failures=ref_failures,
                     episodes=episodes,
+                    reacquisitions=len(reacquire),
+                    reacquire_frames_median=float(np.median(reacquire)) if reacquire else None,
+                    reacquire_frames_max=max(reacquire) if reacquire else None,
                 )
             )
     return rows
 
 
 def _fmt(v: Any) -> str:
+    if v is None:
+        return "-"
     if isinstance(v, float):
         return "nan" if math.isnan(v) else f"{v:.3f}"
     return str(v)
@@ -279,14 +310,28 @@ def main() -> int:
     p.add_argument("--steps", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-sim", action="store_true")
+    p.add_argument(
+        "--accuracy-only", action="store_true", help="skip the timings (a loaded machine)"
+    )
+    p.add_argument(
+        "--scenarios",
+        default="A,B,C,D",
+        help="simulator scenarios (D: the tracking task, camera held, 6x --steps)",
+    )
     p.add_argument("--out", default="benchmarks/results/perf_vision")
     args = p.parse_args()
-    speed = [timing(n, args.frames, args.seed) for n in (512, 128)]
-    epsilon = [epsilon_comparison(n, args.frames, args.seed) for n in (512, 128)]
+    sizes = () if args.accuracy_only else (512, 128)
+    speed = [timing(n, args.frames, args.seed) for n in sizes]
+    epsilon = [epsilon_comparison(n, args.frames, args.seed) for n in sizes]
     synth = [r for n in (128, 512) for r in synthetic_accuracy(n, min(args.frames, 120), args.seed)]
     sim = []
     if not args.no_sim:
-        sim = [r for n in (128, 512) for r in sim_accuracy(n, args.episodes, args.steps, args.seed)]
+        scen = tuple(args.scenarios.split(","))
+        sim = [
+            r
+            for n in (128, 512)
+            for r in sim_accuracy(n, args.episodes, args.steps, args.seed, scen)
+        ]
     env = {
         "opencv": cv2.__version__,
         "opencv_threads": cv2.getNumThreads(),
@@ -306,43 +351,50 @@ def main() -> int:
         "",
         f"Command: `{result['command']}`",
         "",
-        "## Speed (textured synthetic sequence, moving and resizing marker, noise and blur)",
-        "",
-        "core = crop + RGB->HSV + back-projection + CAMShift + moments + ellipse (the tracked-frame "
-        "path); update = the whole `MarkerTracker.update`; global = a frame after `reset()` "
-        "(full-frame search). Target: core <= 0.3 ms median at 512x512.",
-        "",
-        md_table(
-            "image | frames timed | core median (ms) | core p90 (ms) | update median (ms) "
-            "| update p90 (ms) | global search median (ms)",
-            (
-                f"{r['image_px']}x{r['image_px']} | {r['frames_timed']} | "
-                f"{f(r['core_ms_median'])} | {f(r['core_ms_p90'])} | {f(r['update_ms_median'])} | "
-                f"{f(r['update_ms_p90'])} | {f(r['global_search_ms_median'])}"
-                for r in speed
+    ]
+    if speed:
+        lines += [
+            "## Speed (textured synthetic sequence, moving and resizing marker, noise and blur)",
+            "",
+            "core = crop + RGB->HSV + back-projection + CAMShift + moments + ellipse (the tracked-frame "
+            "path); update = the whole `MarkerTracker.update`; global = a frame after `reset()` "
+            "(full-frame search). Target: core <= 0.3 ms median at 512x512.",
+            "",
+            md_table(
+                "image | frames timed | core median (ms) | core p90 (ms) | update median (ms) "
+                "| update p90 (ms) | global search median (ms)",
+                (
+                    f"{r['image_px']}x{r['image_px']} | {r['frames_timed']} | "
+                    f"{f(r['core_ms_median'])} | {f(r['core_ms_p90'])} | {f(r['update_ms_median'])} | "
+                    f"{f(r['update_ms_p90'])} | {f(r['global_search_ms_median'])}"
+                    for r in speed
+                ),
             ),
-        ),
-        "## CAMShift's convergence threshold: 1 px (the default) against the former 0.5 px",
-        "",
-        "OpenCV stops when the squared whole-pixel shift is below round(eps^2), so 0.5 px never "
-        "stopped early. Two `MarkerTracker`s from the same reference on the same textured "
-        "sequence, `update` calls interleaved (order alternating), "
-        f"{epsilon[0]['rounds']} passes; centre error on the first pass against the exact centre.",
-        "",
-        md_table(
-            "image | frames | threshold | update median (ms) | update p90 (ms) "
-            "| centre err median (px) | centre err p90 (px) | lost",
-            (
-                f"{r['image_px']}x{r['image_px']} | {r['frames']} | {label} | "
-                f"{f(e['update_ms_median'])} | {f(e['update_ms_p90'])} | "
-                f"{f(e['centre_err_px_median'])} | {f(e['centre_err_px_p90'])} | {e['lost']}"
-                for r in epsilon
-                for e, label in ((r["eps_1px"], "1 px"), (r["eps_0.5px"], "0.5 px (former)"))
+            "## CAMShift's convergence threshold: 1 px (the default) against the former 0.5 px",
+            "",
+            "OpenCV stops when the squared whole-pixel shift is below round(eps^2), so 0.5 px never "
+            "stopped early. Two `MarkerTracker`s from the same reference on the same textured "
+            "sequence, `update` calls interleaved (order alternating), "
+            f"{epsilon[0]['rounds']} passes; centre error on the first pass against the exact centre.",
+            "",
+            md_table(
+                "image | frames | threshold | update median (ms) | update p90 (ms) "
+                "| centre err median (px) | centre err p90 (px) | lost",
+                (
+                    f"{r['image_px']}x{r['image_px']} | {r['frames']} | {label} | "
+                    f"{f(e['update_ms_median'])} | {f(e['update_ms_p90'])} | "
+                    f"{f(e['centre_err_px_median'])} | {f(e['centre_err_px_p90'])} | {e['lost']}"
+                    for r in epsilon
+                    for e, label in ((r["eps_1px"], "1 px"), (r["eps_0.5px"], "0.5 px (former)"))
+                ),
             ),
-        ),
-        "Time ratio 1 px / 0.5 px (medians): "
-        + ", ".join(f"{r['image_px']} px {r['time_ratio_1px_over_0.5px']:.2f}" for r in epsilon),
-        "",
+            "Time ratio 1 px / 0.5 px (medians): "
+            + ", ".join(
+                f"{r['image_px']} px {r['time_ratio_1px_over_0.5px']:.2f}" for r in epsilon
+            ),
+            "",
+        ]
+    lines += [
         "## Accuracy on synthetic frames (exact ground truth)",
         "",
         "C-like tip region: against the jaw centre and length; C-like marker point: "
@@ -371,11 +423,18 @@ def main() -> int:
             "ground truth is the visible marker's moments; 'all' = every frame (including a marker "
             "partly outside the image or hidden, where the ground truth is the projected disc). "
             "C: `InstrumentTipTracker` with `InstrumentGeometry()` (marker-equivalent point from "
-            "the jaw).",
+            "the jaw). D: `lapctl/LapTrack-v0`, the camera held for 6x as many steps (the "
+            "instrument's trajectory, breathing, the second instrument passing in front); "
+            "'reacquired' = times the marker became visible again after being hidden, and the "
+            "frames from then to the tracker's next find (median / max).",
             "",
             md_table(
-                head + " | reference detection failures",
-                (f"{accuracy(r)} | {r['reference_failures']}" for r in sim),
+                head + " | reference detection failures | reacquired | frames to reacquire",
+                (
+                    f"{accuracy(r)} | {r['reference_failures']} | {r['reacquisitions']} | "
+                    f"{f(r['reacquire_frames_median'])} / {f(r['reacquire_frames_max'])}"
+                    for r in sim
+                ),
             ),
         ]
     else:
