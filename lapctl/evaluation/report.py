@@ -67,11 +67,15 @@ def _fmt(v: float | None, spec: str) -> str:
 
 
 def markdown_table(cells: Sequence[CellResult]) -> str:
-    """The comparison table (one row per cell)."""
+    """The comparison table (one row per cell).
+
+    ``in view``: the share of steps with every instrument in view; ``moves/min``:
+    the steps in which the camera moved, per minute of simulated time.
+    """
     head = (
         "| controller | task | scen. | traj. | n | success | 95 % CI | steps | centre err px "
-        "| size err | in tol. | RCM max m | ctrl ms |\n"
-        "|---|---|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|\n"
+        "| size err | in tol. | in view | moves/min | RCM max m | ctrl ms |\n"
+        "|---|---|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|\n"
     )
     rows = []
     for c in cells:
@@ -79,7 +83,9 @@ def markdown_table(cells: Sequence[CellResult]) -> str:
             f"| {c.controller} | {c.task} | {c.scenario} | {c.trajectory} | {c.episodes} "
             f"| {100 * c.success_rate:.1f} % | [{100 * c.ci95[0]:.1f}, {100 * c.ci95[1]:.1f}] "
             f"| {c.mean_steps:.1f} | {_fmt(c.center_error_px, '.2f')} | {_fmt(c.size_error, '.3f')} "
-            f"| {100 * c.time_in_tolerance:.0f} % | {c.max_rcm_error_m:.1e} | {c.step_ms:.3f} |"
+            f"| {100 * c.time_in_tolerance:.0f} % | {_fmt(100 * c.time_in_view, '.0f')}"
+            f"{'' if c.time_in_view != c.time_in_view else ' %'} "
+            f"| {_fmt(c.camera_moves_per_min, '.0f')} | {c.max_rcm_error_m:.1e} | {c.step_ms:.3f} |"
         )
     return head + "\n".join(rows) + "\n"
 
