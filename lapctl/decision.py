@@ -21,11 +21,27 @@ and the reasons for them.
 >>> d = decide(est, Thresholds(), moving=False)
 >>> d.move, d.violated, d.reason
 (True, ('y',), 'start')
+
+Two instruments: pass the pair of estimates ``(left, right)`` and the pair task's
+thresholds, :meth:`Thresholds.from_task` of :data:`lapctl.task.PAIR_TASK`; the
+decision is taken on their :func:`~lapctl.task.pair_features` (the spread in
+place of the size), and a lost instrument is named:
+
+>>> from lapctl.task import PAIR_TASK
+>>> pair_th = Thresholds.from_task(PAIR_TASK)
+>>> left = InstrumentEstimate.from_features([-0.5, 0.0, 0.15], 128)
+>>> right = InstrumentEstimate.from_features([0.5, 0.3, 0.15], 128)
+>>> decide((left, right), pair_th, moving=False).reason  # my = 0.15: on T_y, not beyond
+'idle'
+>>> d = decide((left, InstrumentEstimate.not_found()), pair_th, moving=True)
+>>> d.move, d.reason, d.lost
+(False, 'lost', ('right',))
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -33,7 +49,7 @@ import numpy as np
 
 from lapctl._validation import finite
 from lapctl.errors import ConfigurationError
-from lapctl.task import TaskSpec
+from lapctl.task import INSTRUMENT_NAMES, TaskSpec, pair_features
 from lapctl.vision.estimate import InstrumentEstimate
 
 __all__ = [
@@ -237,13 +253,16 @@ class MoveDecision:
             box for ``"continue"`` and ``"settled"``; empty for ``"lost"``.
         reason: See :data:`Reason`.
         error: ``features - target`` ``(x - x0, y - y0, size - s0)``, read-only;
-            zeros for ``"lost"``.
+            zeros for ``"lost"``. For a pair, of its features ``(mx, my, spread)``.
+        lost: For ``"lost"``, the instruments not found (``"left"``, ``"right"``,
+            both for a pair; empty for one instrument); empty otherwise.
     """
 
     move: bool
     violated: tuple[Bound, ...]
     reason: Reason
     error: np.ndarray
+    lost: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         err = np.array(self.error, dtype=np.float64, copy=True)
@@ -251,6 +270,7 @@ class MoveDecision:
         object.__setattr__(self, "error", err)
         object.__setattr__(self, "move", bool(self.move))
         object.__setattr__(self, "violated", tuple(self.violated))
+        object.__setattr__(self, "lost", tuple(self.lost))
 
 
 def _violations(
@@ -265,7 +285,28 @@ def _violations(
     return tuple(name for name, crossed in checks if crossed)
 
 
-def decide(estimate: InstrumentEstimate, thresholds: Thresholds, moving: bool) -> MoveDecision:
+def _pair_estimate(
+    estimate: Sequence[Any],
+) -> tuple[InstrumentEstimate | None, tuple[str, ...]]:
+    """The pair's estimate (its features :func:`~lapctl.task.pair_features`) or who is lost."""
+    if len(estimate) != 2 or not all(isinstance(e, InstrumentEstimate) for e in estimate):
+        raise ConfigurationError(
+            "a pair estimate must be two InstrumentEstimates (left, right), got "
+            f"{[type(e).__name__ for e in estimate]}"
+        )
+    lost = tuple(n for n, e in zip(INSTRUMENT_NAMES, estimate, strict=True) if not e.found)
+    if lost:
+        return None, lost
+    f = pair_features(estimate[0].features, estimate[1].features)
+    centre = (estimate[0].center + estimate[1].center) / 2
+    return InstrumentEstimate(True, centre, 0.0, features=f), ()
+
+
+def decide(
+    estimate: InstrumentEstimate | Sequence[InstrumentEstimate],
+    thresholds: Thresholds,
+    moving: bool,
+) -> MoveDecision:
     """Decide whether the arm moves this step.
 
     Not moving: ``"start"`` when a threshold is crossed strictly, else ``"idle"``.
@@ -275,7 +316,11 @@ def decide(estimate: InstrumentEstimate, thresholds: Thresholds, moving: bool) -
     Args:
         estimate: The :class:`~lapctl.vision.InstrumentEstimate` of this frame
             (from a tracker, or :meth:`~lapctl.vision.InstrumentEstimate.from_features`
-            for ground truth).
+            for ground truth); or, with two instruments, the pair ``(left,
+            right)``, decided on :func:`~lapctl.task.pair_features` (both must
+            be found, else ``"lost"`` naming the missing ones in
+            :attr:`MoveDecision.lost`). An estimate that already holds the
+            pair's features is decided as one.
         thresholds: The thresholds and tolerance box.
         moving: Whether the arm was moving at the previous step.
 
@@ -302,9 +347,15 @@ def decide(estimate: InstrumentEstimate, thresholds: Thresholds, moving: bool) -
         )
     if not isinstance(moving, (bool, np.bool_)):
         raise ConfigurationError(f"moving must be a bool, got {type(moving).__name__}")
+    if isinstance(estimate, (tuple, list)):
+        pair, lost = _pair_estimate(estimate)
+        if pair is None:
+            return MoveDecision(False, (), "lost", np.zeros(3), lost)
+        estimate = pair
     if not isinstance(estimate, InstrumentEstimate):
         raise ConfigurationError(
-            f"estimate must be an InstrumentEstimate, got {type(estimate).__name__}"
+            "estimate must be an InstrumentEstimate or a pair (left, right) of them, got "
+            f"{type(estimate).__name__}"
         )
     if not estimate.found:
         return MoveDecision(False, (), "lost", np.zeros(3))
@@ -358,8 +409,8 @@ class MoveDecider:
         """Forget the moving state (e.g. at the start of an episode)."""
         self._moving = False
 
-    def update(self, estimate: InstrumentEstimate) -> MoveDecision:
-        """Decide for this step and remember the outcome."""
+    def update(self, estimate: InstrumentEstimate | Sequence[InstrumentEstimate]) -> MoveDecision:
+        """Decide for this step and remember the outcome (one estimate, or a pair)."""
         decision = decide(estimate, self._thresholds, self._moving)
         self._moving = decision.move
         return decision

@@ -30,6 +30,18 @@ Targets and boxes
 ('A', 'B', 'C')
 >>> TASK_ENV_ID["track"], HOLD_ACTION
 ('lapctl/LapTrack-v0', 6)
+
+Two instruments
+    With ``instruments=2`` the envs track a pair: instrument 0, ``"left"``,
+    and instrument 1, ``"right"`` (:data:`INSTRUMENT_NAMES`). The camera
+    servoes on the pair's features (:func:`pair_features`): the midpoint of
+    the two markers and their spread, half their distance in normalised
+    image coordinates, with the targets and boxes of :data:`PAIR_TASK`.
+
+>>> pair_features([-0.5, 0.0, 0.15], [0.5, 0.0, 0.15]).tolist()
+[0.0, 0.0, 0.5]
+>>> FOCUSES, PAIR_TRAJECTORIES
+(('midpoint', 'left', 'right'), ('random', 'line', 'curve', 'bimanual'))
 """
 
 from __future__ import annotations
@@ -61,6 +73,13 @@ __all__ = [
     "ENV_IDS",
     "TASK_ENV_ID",
     "MAX_EPISODE_STEPS",
+    "INSTRUMENT_COUNTS",
+    "INSTRUMENT_NAMES",
+    "FOCUSES",
+    "PAIR_TRAJECTORIES",
+    "PAIR_TASK",
+    "pair_features",
+    "markers_in_box",
     "make_env",
 ]
 
@@ -82,6 +101,20 @@ SCENARIOS: tuple[str, ...] = ("A", "B", "C", "D")
 BENCH_SCENARIOS: tuple[str, ...] = ("A", "B", "C")
 #: Instrument trajectories of the tracking task (:mod:`lapctl.sim.trajectories`).
 TRAJECTORIES: tuple[str, ...] = ("random", "line", "curve")
+
+#: How many tracked instruments an env may have (``instruments=``).
+INSTRUMENT_COUNTS: tuple[int, ...] = (1, 2)
+#: The names of the two instruments of ``instruments=2``, in the order of
+#: ``info["instruments"]``: instrument 0 is today's (its trocar and green marker).
+INSTRUMENT_NAMES: tuple[str, ...] = ("left", "right")
+#: What the camera serves with two instruments: the pair (``"midpoint"``: the
+#: midpoint centred, the spread at its target) or one of them at the paper's
+#: target (``"left"``, ``"right"``: that instrument centred at size 0.15).
+FOCUSES: tuple[str, ...] = ("midpoint", "left", "right")
+#: Trajectories of the tracking task with two instruments: each instrument its own
+#: draw of :data:`TRAJECTORIES`, or ``"bimanual"`` (the hands take turns, as in
+#: suturing; :class:`lapctl.sim.trajectories.BimanualTrajectory`).
+PAIR_TRAJECTORIES: tuple[str, ...] = (*TRAJECTORIES, "bimanual")
 
 #: Gymnasium id of the recovery task (the paper's training task and its tests).
 RECOVER_ENV_ID = "lapctl/LapRecover-v0"
@@ -181,6 +214,80 @@ class TaskSpec:
         if not np.all(np.isfinite(f)):
             return True
         return bool(np.any(self.error(f) > self.max_error / 2))
+
+
+#: The pair task (``instruments=2``, ``focus="midpoint"``) on the features
+#: ``(mx, my, spread)`` of :func:`pair_features`.
+#:
+#: * target ``(0, 0, 0.5)``: the midpoint at the image centre and the markers
+#:   half a half-image apart (at ``x = ±0.5`` when side by side);
+#: * tolerance ``(0.2, 0.2, 0.2)``: the midpoint within ±0.1, as one marker
+#:   in :class:`TaskSpec` (wider than one 2° step), and the spread in
+#:   [0.4, 0.6]: one 10 mm step of joint 8 scales the spread by the depth ratio,
+#:   about +0.11 (inserting) or −0.08 (retracting) at the target, so a controller
+#:   can land inside; inside it the two markers lie within ±0.7 of the centre,
+#:   clear of the border, and neither is tiny;
+#: * failure box ``(1.8, 1.8, 0.9)``: the midpoint within ±0.9, the spread in
+#:   (0.05, 0.95); besides, each marker's own ``x, y`` must stay within the
+#:   ±0.9 of :class:`TaskSpec`'s failure box (:func:`markers_in_box`): the pair
+#:   fails when either marker leaves the view.
+PAIR_TASK = TaskSpec(target=(0.0, 0.0, 0.5), tolerance=(0.2, 0.2, 0.2), max_error=(1.8, 1.8, 0.9))
+
+
+def pair_features(f_left: ArrayLike, f_right: ArrayLike) -> np.ndarray:
+    """The pair's features ``(mx, my, spread)`` from the two instruments' ``(x, y, size)``.
+
+    ``mx, my`` are the mean of the two markers' normalised ``x, y`` (the
+    convention of this module) and ``spread = ||(x_l, y_l) - (x_r, y_r)|| / 2``,
+    half their distance: two markers at ``x = -0.5`` and ``+0.5`` have spread
+    0.5. The sizes are not used. Non-finite inputs give non-finite features
+    (out of every box).
+
+    Args:
+        f_left: Instrument 0's ``(x, y, size)`` (or ``(x, y)``).
+        f_right: Instrument 1's.
+
+    Returns:
+        ``(mx, my, spread)``, shape ``(3,)``.
+
+    Raises:
+        ConfigurationError: When an input has fewer than two numbers.
+
+    Example:
+        >>> pair_features([0.2, -0.4, 0.1], [0.2, 0.4, 0.1]).tolist()
+        [0.2, 0.0, 0.4]
+    """
+    pts = []
+    for name, f in (("f_left", f_left), ("f_right", f_right)):
+        a = np.asarray(f, dtype=float).reshape(-1)
+        if a.shape[0] < 2:
+            raise ConfigurationError(f"{name} must hold at least (x, y), got {a.tolist()}")
+        pts.append(a[:2])
+    mid = (pts[0] + pts[1]) / 2
+    spread = float(np.hypot(*(pts[0] - pts[1]))) / 2
+    return np.array([mid[0], mid[1], spread])
+
+
+def markers_in_box(features: ArrayLike, spec: TaskSpec | None = None) -> bool:
+    """Whether every marker's ``x, y`` lies within ``spec``'s failure box about the image centre.
+
+    The rule by which the pair task fails when either marker leaves the view:
+    ``|x| <= m_x / 2`` and ``|y| <= m_y / 2`` for each row of ``features``
+    (default :class:`TaskSpec`: ±0.9). Non-finite features are outside.
+
+    Args:
+        features: ``(n, 2)`` or ``(n, 3)`` markers' features.
+        spec: The box (its ``max_error`` x, y widths); default :class:`TaskSpec`.
+
+    Example:
+        >>> markers_in_box([[-0.5, 0.0, 0.15], [0.95, 0.0, 0.15]])
+        False
+    """
+    s = TaskSpec() if spec is None else spec
+    f = np.atleast_2d(np.asarray(features, dtype=float))[:, :2]
+    if not np.all(np.isfinite(f)):
+        return False
+    return bool(np.all(np.abs(f) <= s.max_error[:2] / 2))
 
 
 def make_env(

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import replace
-from typing import Any, SupportsFloat
+from typing import Any, NamedTuple, SupportsFloat
 
 import cv2
 import gymnasium as gym
@@ -24,7 +24,7 @@ from lapctl.sim.breathing import (
     Breathing,
 )
 from lapctl.sim.cavity import cavity_triangles
-from lapctl.sim.instrument import CLUTTER_TROCAR, InstrumentModel
+from lapctl.sim.instrument import CLUTTER_TROCAR, PAIR_TROCAR, InstrumentModel
 from lapctl.sim.optics import EndoscopeOptics, depth_buffer_to_metric, image_motion_px
 from lapctl.sim.projection import (
     ProjectedMarker,
@@ -33,10 +33,28 @@ from lapctl.sim.projection import (
     project_marker,
 )
 from lapctl.sim.reward import FAILURE_REWARD, recover_reward, shaped_reward
-from lapctl.sim.scene import MARKER_RGBA, RENDERERS, LaparoscopeScene
+from lapctl.sim.scene import MARKER_RGBA, PAIR_MARKER_RGBA, RENDERERS, LaparoscopeScene
 from lapctl.sim.tissue_looks import TISSUE_LOOKS
-from lapctl.sim.trajectories import ClutterPass, Trajectory, make_trajectory
-from lapctl.task import ACTION_MODES, MAX_EPISODE_STEPS, SCENARIOS, TRAJECTORIES, TaskSpec
+from lapctl.sim.trajectories import (
+    ClutterPass,
+    Trajectory,
+    make_pair_trajectories,
+    make_trajectory,
+)
+from lapctl.task import (
+    ACTION_MODES,
+    FOCUSES,
+    INSTRUMENT_COUNTS,
+    INSTRUMENT_NAMES,
+    MAX_EPISODE_STEPS,
+    PAIR_TASK,
+    PAIR_TRAJECTORIES,
+    SCENARIOS,
+    TRAJECTORIES,
+    TaskSpec,
+    markers_in_box,
+    pair_features,
+)
 
 __all__ = ["LapRecoverEnv", "LapTrackEnv", "CONTROL_PERIOD_S", "SCENARIO_D_OPTICS"]
 
@@ -59,10 +77,42 @@ _TIP_MIN_HEIGHT_M = 0.003
 SCENARIO_D_OPTICS = EndoscopeOptics(reference_distance_m=0.07, normal_smoothing=0.03)
 #: Chance that an episode of scenario D has a pass of the untracked instrument.
 _CLUTTER_PROBABILITY = 0.5
+#: ``instruments=2``: a marker counts as visible (``info["instruments"][i]["visible"]``)
+#: when its centre is in the image, in front of the camera, and (where markers are
+#: drawn) at least this share of its disc shows.
+PAIR_MIN_VISIBLE_FRACTION = 0.1
+#: ``instruments=2`` recovery starts: the markers' distance (m) and the depth of their
+#: midpoint along the optical axis (m), drawn uniformly (see :class:`LapRecoverEnv`).
+PAIR_START_DISTANCE_M = (0.030, 0.060)
+PAIR_START_DEPTH_M = (0.045, 0.095)
 
 
 def _is_int(value: Any) -> bool:
     return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
+def _check_instruments(instruments: Any, focus: Any) -> None:
+    """ConfigurationError for an instrument count not in (1, 2) or a focus it cannot have."""
+    if not _is_int(instruments) or instruments not in INSTRUMENT_COUNTS:
+        raise ConfigurationError(
+            f"instruments must be 1 or 2 (tracked instruments), got {instruments!r}"
+        )
+    choice(focus, FOCUSES, "focus")
+    if instruments == 1 and focus != "midpoint":
+        raise ConfigurationError(
+            f"focus={focus!r} chooses between two instruments; it needs instruments=2 "
+            "(with one instrument the camera serves that one)"
+        )
+
+
+class _PairState(NamedTuple):
+    """``instruments=2``: what the task's rules read (see :class:`LapRecoverEnv`)."""
+
+    features: np.ndarray  #: the task's features: the pair's, or the focused instrument's
+    pair: np.ndarray  #: the pair's features (:func:`lapctl.task.pair_features`)
+    visible: tuple[bool, bool]  #: each marker in view
+    in_view: bool  #: what success needs in view: both (midpoint) or the focused one
+    in_box: bool  #: midpoint: both markers inside the failure box (else true)
 
 
 class _LapEnv(gym.Env[np.ndarray, Any]):
@@ -75,6 +125,8 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self,
         scenario: str = "A",
         image_size: int = 128,
+        instruments: int = 1,
+        focus: str = "midpoint",
         action_mode: str = "discrete",
         max_steps: int = MAX_EPISODE_STEPS["recover"],
         render_size: int | None = None,
@@ -104,6 +156,10 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
             )
         if task is not None and not isinstance(task, TaskSpec):
             raise ConfigurationError(f"task must be a TaskSpec, got {type(task).__name__}")
+        _check_instruments(instruments, focus)
+        #: Tracked instruments (1 or 2) and, with 2, what the camera serves (:data:`FOCUSES`).
+        self.instruments = int(instruments)
+        self.focus = focus
         self._check_scenario_d_options(
             scenario, breathing_rate_bpm, breathing_amplitude_m, clutter, optics
         )
@@ -126,12 +182,16 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self.action_mode = action_mode
         self.max_steps = int(max_steps)
         self.render_mode = render_mode
-        self.task = task if task is not None else TaskSpec()
+        if task is None:
+            task = PAIR_TASK if self.instruments == 2 and focus == "midpoint" else TaskSpec()
+        self.task = task
         self._render_size = render_size
         self._set_camera(CameraIntrinsics(image_size, image_size, fov_y_deg))
         self.arm = LaparoscopeArm()
         self.collision = CollisionModel(self.arm)
         self.instrument = InstrumentModel()
+        #: The second tracked instrument (``instruments=2``, "right"), else ``None``.
+        self.pair_instrument = InstrumentModel(PAIR_TROCAR) if self.instruments == 2 else None
         self._action_map: DiscreteActionMap | ContinuousActionMap = (
             DiscreteActionMap(self._with_hold)
             if action_mode == "discrete"
@@ -141,7 +201,9 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self.observation_space = spaces.Box(
             0, 255, shape=(image_size, image_size, 3), dtype=np.uint8
         )
-        self._scene = LaparoscopeScene(self.arm, scenario, renderer=renderer, texture_seed=0)
+        self._scene = LaparoscopeScene(
+            self.arm, scenario, renderer=renderer, texture_seed=0, instruments=self.instruments
+        )
         #: Scenario D: breathing, the endoscope's optics, the second instrument's model.
         self.breathing = Breathing(amplitude_m=0.0)
         self.optics: EndoscopeOptics | None = None
@@ -174,6 +236,11 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self._q = self.arm.home()
         self._T_instrument = np.eye(4)  # placed by reset()
         self._rim = self.instrument.marker_rim(self._T_instrument)  # the marker's, as placed
+        self._T_pair = np.eye(4)  # instruments=2: the second one, placed by reset()
+        self._pair_rim = self._rim
+        self._gt_pair: tuple[np.ndarray, np.ndarray, float, str] | None = None
+        self._projected: tuple[ProjectedMarker, ...] = ()
+        self._pair_visible_fraction = 0.0
         #: (q as bytes, scope-to-tissue clearance at q) of the last motion checked
         self._tissue_clearance: tuple[bytes, float] = (b"", float("nan"))
         self._obs: np.ndarray | None = None
@@ -216,6 +283,8 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
             self._set_camera(replace(self.camera, fov_y_deg=app.fov_y_deg))
         self._scene.set_tissue_look(app.tissue_look, app.tissue_seed)
         self._scene.set_marker_rgba(app.marker_rgba(MARKER_RGBA))
+        if self.instruments == 2:
+            self._scene.set_pair_marker_rgba(app.marker_rgba(PAIR_MARKER_RGBA))
         self._scene.set_specular(app.specular_coeff)
 
     @staticmethod
@@ -317,16 +386,76 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self._rim = self.instrument.marker_rim(self._T_instrument)
         self._scene.set_instrument_pose(self._T_instrument)
 
+    def _place_pair(self, markers_world: np.ndarray) -> None:
+        """``instruments=2``: place both instruments by their marker centres (2, 3) (world, m)."""
+        assert self.pair_instrument is not None  # noqa: S101 - instruments=2 (for mypy)
+        self._place_instrument(markers_world[0])
+        self._T_pair = self.pair_instrument.pose_from_marker(markers_world[1])
+        self._pair_rim = self.pair_instrument.marker_rim(self._T_pair)
+        self._scene.set_pair_instrument_pose(self._T_pair)
+
+    def _pair_placeable(self, markers_world: np.ndarray) -> bool:
+        """Both markers >= 10 mm and both tool tips >= 3 mm above the tissue."""
+        assert self.pair_instrument is not None  # noqa: S101 - instruments=2 (for mypy)
+        for model, m in zip((self.instrument, self.pair_instrument), markers_world, strict=True):
+            if m[2] < self._lowest_marker_m(m):
+                return False
+            T_i = model.pose_from_marker(m)
+            if T_i[2, 3] < self._floor_m(T_i[0, 3], T_i[1, 3]) + _TIP_MIN_HEIGHT_M:
+                return False
+        return True
+
+    def _place_pair_at_features(self, features: np.ndarray) -> np.ndarray:
+        """``instruments=2``: both markers placed near their features (2, 3) (x, y, size); render.
+
+        Each marker as :meth:`_place_at_features` places the one: the pinhole
+        relation, then a few corrections with the rendered features.
+        """
+        want = np.array(features, dtype=float).reshape(2, 3)
+        if not np.all(want[:, 2] > 0):
+            raise ConfigurationError(f"features sizes must be > 0, got {want[:, 2].tolist()}")
+        cmd = want.copy()
+        obs = self._obs
+        for _ in range(4):
+            markers = np.empty((2, 3))
+            for i in range(2):
+                depth = (self.instrument.marker_diameter_m * self.camera.fx) / (
+                    cmd[i, 2] * self.camera.width
+                )
+                markers[i] = self._marker_at_features(self._q, cmd[i, 0], cmd[i, 1], depth)
+                markers[i, 2] = max(markers[i, 2], self._lowest_marker_m(markers[i]))
+            self._place_pair(markers)
+            obs = self._observe()
+            assert self._gt is not None and self._gt_pair is not None  # noqa: S101 - observed
+            got = np.stack([self._gt[0], self._gt_pair[0]])
+            if not np.all(np.isfinite(got)):
+                break
+            cmd[:, :2] += want[:, :2] - got[:, :2]
+            cmd[:, 2] *= want[:, 2] / got[:, 2]
+        assert obs is not None  # noqa: S101 - rendered above
+        return obs
+
     def _observe(self) -> np.ndarray:
         T = self.arm.camera_pose(self._q)
         projected = project_marker(T, self._rim, self.render_camera)
+        pair_mask = None
         if self.optics is None:
-            img, mask = self._scene.render(T, self.render_camera)
+            if self.instruments == 1:
+                img, mask = self._scene.render(T, self.render_camera)
+            else:
+                out = self._scene.render_layers(T, self.render_camera)
+                img, mask, pair_mask = out.rgb, out.marker_mask, out.pair_marker_mask
             self._visible_fraction = marker_visible_fraction(projected, mask)
         else:
-            img, mask = self._observe_d(T, projected)
+            img, mask, pair_mask = self._observe_d(T, projected)
         self._gt = marker_ground_truth(projected, mask, self.render_camera, self.camera)
         self._depth_m = projected.depth_m
+        self._projected = (projected,)
+        if pair_mask is not None:  # instruments=2: the second marker, by the same rule
+            pair = project_marker(T, self._pair_rim, self.render_camera)
+            self._pair_visible_fraction = marker_visible_fraction(pair, pair_mask)
+            self._gt_pair = marker_ground_truth(pair, pair_mask, self.render_camera, self.camera)
+            self._projected = (projected, pair)
         if self.render_camera is not self.camera:
             img = cv2.resize(
                 img, (self.camera.width, self.camera.height), interpolation=cv2.INTER_AREA
@@ -336,8 +465,12 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
 
     def _observe_d(
         self, T: np.ndarray, projected: ProjectedMarker
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Scenario D's frame (the optics applied) and the marker mask the ground truth uses.
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Scenario D's frame (the optics applied) and the marker masks the ground truth uses.
+
+        The masks are the tracked marker's and (``instruments=2``) the second
+        tracked marker's; the latter as rendered (the untracked instrument's
+        pass hides it as any occluder does, :mod:`lapctl.sim.projection`).
 
         The ground truth does not see the second instrument: where it hides the
         marker, the mask is that of a render without it (one more render, only
@@ -375,7 +508,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
                 unhidden = np.count_nonzero(mask)
                 if unhidden:
                     self._clutter_occlusion = 1.0 - np.count_nonzero(out.marker_mask) / unhidden
-        return img, mask
+        return img, mask, out.pair_marker_mask
 
     def _image_motion_px(self, T: np.ndarray, depth_buffer: np.ndarray) -> np.ndarray:
         """Pixel motion of the image centre in this step's camera motion (0 when none).
@@ -436,6 +569,68 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
     def _info(self) -> dict[str, Any]:
         if self._gt is None:
             raise SimulationError("call reset() before step()")
+        info = self._one_info()
+        if self.instruments == 2:
+            info.update(self._pair_info())
+        return info
+
+    def _marker_visible(self, i: int) -> bool:
+        """``instruments=2``: instrument ``i``'s marker in view (see :data:`PAIR_MIN_VISIBLE_FRACTION`)."""
+        gt = self._gt if i == 0 else self._gt_pair
+        assert gt is not None  # noqa: S101 - observed
+        projected = self._projected[i]
+        frac = self._visible_fraction if i == 0 else self._pair_visible_fraction
+        return bool(
+            projected.visible
+            and np.all(np.abs(gt[0][:2]) <= 1.0)
+            and (self.scenario == "C" or frac >= PAIR_MIN_VISIBLE_FRACTION)
+        )
+
+    def _pair_state(self) -> _PairState:
+        """``instruments=2``: the features the task reads and what its rules need."""
+        if self._gt is None or self._gt_pair is None:
+            raise SimulationError("call reset() before step()")
+        f = (self._gt[0], self._gt_pair[0])
+        visible = (self._marker_visible(0), self._marker_visible(1))
+        pair = pair_features(*f)
+        if self.focus == "midpoint":
+            return _PairState(pair, pair, visible, all(visible), markers_in_box(f, self.task))
+        k = INSTRUMENT_NAMES.index(self.focus)
+        return _PairState(f[k].copy(), pair, visible, visible[k], True)
+
+    def _pair_info(self) -> dict[str, Any]:
+        """``instruments=2``: the pair's info (see the class docstrings); replaces the task keys."""
+        st = self._pair_state()
+        assert self._gt is not None and self._gt_pair is not None  # noqa: S101 - by _pair_state
+        gts = (self._gt, self._gt_pair)
+        poses = (self._T_instrument, self._T_pair)
+        visible = st.visible
+        instruments = tuple(
+            {
+                "name": name,
+                "features": gt[0].copy() if vis else np.full(3, np.nan),
+                "visible": vis,
+                "marker_center_px": gt[1].copy(),
+                "tip_world": T[:3, 3].copy(),
+                "world_T_instrument": T.copy(),
+            }
+            for name, gt, T, vis in zip(INSTRUMENT_NAMES, gts, poses, visible, strict=True)
+        )
+        return {
+            "features": st.features,
+            "pair_features": st.pair,
+            "both_in_view": all(visible),
+            "instruments": instruments,
+            "in_tolerance": st.in_view and self.task.in_tolerance(st.features),
+            "out_of_bounds": not st.in_box or self.task.out_of_bounds(st.features),
+            "clearance_instrument_m": min(
+                self.collision.scope_to_instrument(self._q, T) for T in poses
+            ),
+        }
+
+    def _one_info(self) -> dict[str, Any]:
+        """The info of one instrument (instrument 0's with two)."""
+        assert self._gt is not None  # noqa: S101 - checked by _info
         f, centre, major, source = self._gt
         return {
             "features": f.copy(),
@@ -661,6 +856,8 @@ class LapRecoverEnv(_LapEnv):
         """
         seed = check_seed(seed)
         opts = self._check_options(options, ("features",))
+        if self.instruments == 2:
+            return self._reset_pair(seed, opts)
         wanted = None
         if "features" in opts:
             wanted = as_finite_vector(opts["features"], 3, "options['features'] (x, y, size)")
@@ -675,6 +872,71 @@ class LapRecoverEnv(_LapEnv):
         obs = self._place_at_features(wanted) if wanted is not None else self._sample_start()
         self._draw_clutter(0.25 * self.max_steps * CONTROL_PERIOD_S)
         return self._open_episode(obs)
+
+    def _reset_pair(
+        self, seed: int | None, opts: dict[str, Any]
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """:meth:`reset` with two instruments (``options["features"]``: both rows)."""
+        wanted = None
+        if "features" in opts:
+            wanted = np.asarray(opts["features"], dtype=float)
+            if wanted.shape != (2, 3) or not np.all(np.isfinite(wanted)):
+                raise ConfigurationError(
+                    "options['features'] with instruments=2 must be two rows of three finite "
+                    f"numbers (x, y, size) for left and right, got {opts['features']!r}"
+                )
+            f = pair_features(*wanted) if self.focus == "midpoint" else None
+            k = INSTRUMENT_NAMES.index(self.focus) if f is None else 0
+            if (f is not None and not markers_in_box(wanted, self.task)) or self.task.out_of_bounds(
+                wanted[k] if f is None else f
+            ):
+                raise ConfigurationError(
+                    f"options['features'] {wanted.tolist()} lie outside the failure box "
+                    f"(focus {self.focus!r}): the episode would start failed"
+                )
+        self._begin_episode(seed)
+        if wanted is not None:
+            obs = self._place_pair_at_features(wanted)
+        else:
+            obs = self._sample_pair_start()
+        self._draw_clutter(0.25 * self.max_steps * CONTROL_PERIOD_S)
+        return self._open_episode(obs)
+
+    def _sample_pair_start(self) -> np.ndarray:
+        """A seeded two-instrument start (see the class docstring for the distribution)."""
+        half = self.task.max_error[:2] / 2 if self.focus == "midpoint" else np.full(2, 0.9)
+        rng = self.np_random
+        for _ in range(1000):
+            mx, my = rng.uniform(-half, half)
+            depth = float(rng.uniform(*PAIR_START_DEPTH_M))
+            distance = float(rng.uniform(*PAIR_START_DISTANCE_M))
+            yaw = float(rng.uniform(-np.pi / 6, np.pi / 6))
+            rise = float(rng.uniform(-0.01, 0.01))
+            mid = self._marker_at_features(self._q, mx, my, depth)
+            half_d = 0.5 * distance * np.array([np.cos(yaw), np.sin(yaw), 0.0])
+            half_d[2] = 0.5 * rise
+            markers = np.stack([mid - half_d, mid + half_d])  # left on the image's left
+            if not self._pair_placeable(markers):
+                continue
+            self._place_pair(markers)
+            T = self.arm.camera_pose(self._q)
+            if not all(
+                project_marker(T, rim, self.camera).visible for rim in (self._rim, self._pair_rim)
+            ):
+                continue
+            obs = self._observe()  # the rule applies to the reported features
+            st = self._pair_state()
+            if (
+                not all(st.visible)
+                or not st.in_box
+                or self.task.out_of_bounds(st.features)
+                or self.task.in_tolerance(st.features)
+            ):
+                continue
+            return obs
+        raise SimulationError(
+            "could not sample a two-instrument start inside the failure box in 1000 tries"
+        )
 
     def _sample_start(self) -> np.ndarray:
         half = self.task.max_error[:2] / 2
@@ -710,7 +972,11 @@ class LapRecoverEnv(_LapEnv):
         refused = self._move_arm(action)
         obs = self._observe()
         info = self._info()
-        outcome = recover_reward(info["features"], self.task)
+        if self.instruments == 1:
+            outcome = recover_reward(info["features"], self.task)
+        else:
+            st = self._pair_state()
+            outcome = recover_reward(st.features, self.task, in_view=st.in_view, in_box=st.in_box)
         terminated = outcome.failure or (outcome.success and self.terminate_on_success)
         truncated = not terminated and self._steps >= self.max_steps
         info["refused_motion"] = refused
@@ -762,11 +1028,18 @@ class LapTrackEnv(_LapEnv):
     def __init__(
         self, trajectory: str = "random", max_steps: int = MAX_EPISODE_STEPS["track"], **kwargs: Any
     ) -> None:
-        choice(trajectory, TRAJECTORIES, "trajectory")
+        two = kwargs.get("instruments", 1) == 2 and _is_int(kwargs.get("instruments", 1))
+        if trajectory == "bimanual" and not two:
+            raise ConfigurationError(
+                "trajectory 'bimanual' moves two hands in turn; it needs instruments=2 "
+                f"(with one instrument: {', '.join(TRAJECTORIES)})"
+            )
+        choice(trajectory, PAIR_TRAJECTORIES if two else TRAJECTORIES, "trajectory")
         check_keywords(_LapEnv.__init__, kwargs, "env", extra=("trajectory",))
         super().__init__(max_steps=max_steps, **kwargs)
         self.trajectory_name = trajectory
         self._trajectory: Trajectory | None = None
+        self._pair_trajectories: tuple[Trajectory, Trajectory] | None = None
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -775,6 +1048,8 @@ class LapTrackEnv(_LapEnv):
         seed = check_seed(seed)
         self._check_options(options, ())
         self._begin_episode(seed)
+        if self.instruments == 2:
+            return self._reset_pair()
         self._place_at_features(self.task.target)
         start = self.instrument.marker_centre(self._T_instrument)
         floor = self._floor_m if self._scene.cavity is not None else None
@@ -783,12 +1058,50 @@ class LapTrackEnv(_LapEnv):
         self._draw_clutter(0.75 * self.max_steps * CONTROL_PERIOD_S)
         return self._open_episode(self._observe())
 
+    def _pair_start_features(self) -> np.ndarray:
+        """The two markers' start features (2, 3): the target of the focus, both at size s0."""
+        s0 = float(TaskSpec().target[2])
+        if self.focus == "midpoint":
+            mx, my, spread = self.task.target
+            return np.array([[mx - spread, my, s0], [mx + spread, my, s0]])
+        x0, y0, size0 = self.task.target
+        side = 0.6 if self.focus == "left" else -0.6  # the other beside it, in view
+        row = np.array([[x0, y0, size0], [x0 + side, y0, s0]])
+        return row if self.focus == "left" else row[::-1].copy()
+
+    def _reset_pair(self) -> tuple[np.ndarray, dict[str, Any]]:
+        """:meth:`reset` with two instruments: placed at the focus's target, then moving."""
+        self._place_pair_at_features(self._pair_start_features())
+        starts = [
+            self.instrument.marker_centre(self._T_instrument),
+            self.instrument.marker_centre(self._T_pair),
+        ]
+        floor = self._floor_m if self._scene.cavity is not None else None
+        self._pair_trajectories = make_pair_trajectories(
+            self.trajectory_name,
+            starts,
+            self.np_random,
+            floor,
+            self.max_steps * CONTROL_PERIOD_S,
+        )
+        self._place_pair(np.stack([traj.position(0.0) for traj in self._pair_trajectories]))
+        self._draw_clutter(0.75 * self.max_steps * CONTROL_PERIOD_S)
+        return self._open_episode(self._observe())
+
+    def _place_moving(self) -> None:
+        """Put the instrument(s) where the trajectories are at this step."""
+        t = self._steps * CONTROL_PERIOD_S
+        if self._pair_trajectories is not None:
+            self._place_pair(np.stack([traj.position(t) for traj in self._pair_trajectories]))
+            return
+        if self._trajectory is None:  # pragma: no cover - an open episode has one
+            raise SimulationError("call reset() before step()")
+        self._place_instrument(self._trajectory.position(t))
+
     def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         """Apply one action, advance the instrument by one control period."""
         refused = self._move_arm(action)
-        if self._trajectory is None:  # pragma: no cover - an open episode has one
-            raise SimulationError("call reset() before step()")
-        self._place_instrument(self._trajectory.position(self._steps * CONTROL_PERIOD_S))
+        self._place_moving()
         obs = self._observe()
         info = self._info()
         failed = info["out_of_bounds"]

@@ -11,6 +11,7 @@ __all__ = [
     "InstrumentModel",
     "INSTRUMENT_TROCAR",
     "CLUTTER_TROCAR",
+    "PAIR_TROCAR",
     "MARKER_OFFSET_M",
     "MARKER_DIAMETER_M",
 ]
@@ -18,6 +19,12 @@ __all__ = [
 #: The instrument's own trocar (world, m): 90 mm and 70 mm off the scope's trocar.
 INSTRUMENT_TROCAR = np.array([0.09, 0.07, 0.15])
 INSTRUMENT_TROCAR.setflags(write=False)
+#: The trocar of the second tracked instrument (``instruments=2``, ``"right"``; world,
+#: m): :data:`INSTRUMENT_TROCAR` mirrored about the plane ``x = 0`` through the scope's
+#: trocar, so that the two enter from the two sides of the view, at the same height
+#: and distance, and reach it alike.
+PAIR_TROCAR = np.array([-0.09, 0.07, 0.15])
+PAIR_TROCAR.setflags(write=False)
 #: The trocar of scenario D's second, untracked instrument (world, m), on the other side.
 CLUTTER_TROCAR = np.array([-0.09, -0.06, 0.15])
 CLUTTER_TROCAR.setflags(write=False)

@@ -51,10 +51,24 @@ def shaped_reward(features: ArrayLike, spec: TaskSpec) -> float:
     )
 
 
-def recover_reward(features: ArrayLike, spec: TaskSpec) -> RewardOutcome:
-    """Eq. (1)–(2): +3 on success, −3 on failure, the shaped term otherwise."""
-    if spec.out_of_bounds(features):
+def recover_reward(
+    features: ArrayLike, spec: TaskSpec, *, in_view: bool = True, in_box: bool = True
+) -> RewardOutcome:
+    """Eq. (1)–(2): +3 on success, −3 on failure, the shaped term otherwise.
+
+    With two instruments (:data:`lapctl.task.PAIR_TASK` on the pair's features)
+    success also needs ``in_view`` (both markers in view) and failure also
+    comes when ``in_box`` is false (a marker left the failure box,
+    :func:`lapctl.task.markers_in_box`).
+
+    >>> from lapctl.task import PAIR_TASK
+    >>> recover_reward([0.0, 0.0, 0.5], PAIR_TASK).success
+    True
+    >>> recover_reward([0.0, 0.0, 0.5], PAIR_TASK, in_view=False)[1:]  # in tolerance, one lost
+    (False, False)
+    """
+    if not in_box or spec.out_of_bounds(features):
         return RewardOutcome(FAILURE_REWARD, False, True)
-    if spec.in_tolerance(features):
+    if in_view and spec.in_tolerance(features):
         return RewardOutcome(SUCCESS_REWARD, True, False)
     return RewardOutcome(shaped_reward(features, spec), False, False)

@@ -63,6 +63,7 @@ __all__ = [
     "RENDERERS",
     "CAVITY_RESOLUTION",
     "MARKER_RGBA",
+    "PAIR_MARKER_RGBA",
 ]
 
 RENDERERS: tuple[str, ...] = ("tiny", "egl")
@@ -78,6 +79,9 @@ _FRAME_MEMO_BYTES = 16 * 1024 * 1024
 CAVITY_RESOLUTION = 24
 #: The marker's colour in instrument.urdf (RGBA).
 MARKER_RGBA = (0.05, 0.85, 0.25, 1.0)
+#: The second tracked instrument's marker colour (``instruments=2``): a blue, its hue
+#: (about 215°) far from the green marker's (about 140°) and from the tissue's reds.
+PAIR_MARKER_RGBA = (0.10, 0.45, 0.95, 1.0)
 #: Side (px) of scenario D's tissue-look textures.
 _LOOK_TEXTURE_PX = 512
 #: The clutter instrument's marker colour: the shaft's black (no tracked colour).
@@ -95,6 +99,8 @@ class SceneRender(NamedTuple):
     depth_buffer: np.ndarray | None  #: float32 (H, W), PyBullet's buffer in [0, 1] (D)
     clutter_mask: np.ndarray | None  #: bool (H, W): the second instrument (scenario D)
     tissue_mask: np.ndarray | None  #: bool (H, W): the tissue's pixels (scenario D)
+    #: bool (H, W): where the second tracked instrument's marker is visible (``instruments=2``)
+    pair_marker_mask: np.ndarray | None = None
 
 
 class LaparoscopeScene:
@@ -111,6 +117,10 @@ class LaparoscopeScene:
             load). Same world, different shading (see the module docstring).
         texture_seed: Seed of the scenario-B texture (scenario D paints a look:
             :meth:`set_tissue_look`).
+        instruments: Tracked instruments, 1 or 2. The second is the same URDF
+            with its marker in :data:`PAIR_MARKER_RGBA` (not drawn in
+            scenario C), placed by :meth:`set_pair_instrument_pose`; its
+            marker's pixels are :attr:`SceneRender.pair_marker_mask`.
     """
 
     def __init__(
@@ -119,9 +129,16 @@ class LaparoscopeScene:
         scenario: str = "A",
         renderer: str = "tiny",
         texture_seed: int = 0,
+        instruments: int = 1,
     ) -> None:
         choice(scenario, SCENARIOS, "scenario")
         choice(renderer, RENDERERS, "renderer")
+        if instruments not in (1, 2) or isinstance(instruments, bool):
+            raise SimulationError(f"instruments must be 1 or 2, got {instruments!r}")
+        self.instruments = int(instruments)
+        #: The second tracked instrument's body (-1 with one instrument).
+        self.pair_id = -1
+        self._pair_key = b""
         self.arm = arm
         self.scenario = scenario
         #: Scenario C removes the marker: it is neither drawn nor in the mask.
@@ -223,6 +240,8 @@ class LaparoscopeScene:
         self._sector_hidden = np.zeros(SHAFT_SECTORS, dtype=bool)
         if self.scenario == "D":
             self._load_clutter()
+        if self.instruments == 2:
+            self._load_pair()
         self._textures: dict[int, int] = {}
         self._current_texture = -1
         self.set_texture_seed(texture_seed)
@@ -310,6 +329,49 @@ class LaparoscopeScene:
         ]
         self._clutter_shown = True
         self.set_clutter_pose(None)
+
+    def _load_pair(self) -> None:
+        """The second tracked instrument: the same URDF, its marker in :data:`PAIR_MARKER_RGBA`.
+
+        Loaded after every other body, so that the bodies of one instrument
+        draw as they do without it.
+        """
+        cid = self._client
+        try:
+            self.pair_id = p.loadURDF(str(INSTRUMENT_URDF), useFixedBase=True, physicsClientId=cid)
+        except p.error as exc:
+            raise SimulationError(f"PyBullet could not load the URDFs: {exc}") from exc
+        alpha = 1.0 if self._marker_visible else 0.0  # scenario C: no marker
+        p.changeVisualShape(
+            self.pair_id,
+            self._marker_link,
+            rgbaColor=[*PAIR_MARKER_RGBA[:3], alpha],
+            physicsClientId=cid,
+        )
+
+    def set_pair_instrument_pose(self, world_T_instrument: np.ndarray) -> None:
+        """Place the second tracked instrument's tip frame (``instruments=2``)."""
+        if self.pair_id < 0:
+            raise SimulationError("the scene has one instrument (instruments=1)")
+        key = np.asarray(world_T_instrument, dtype=float).tobytes()
+        if key != self._pair_key:
+            self._pair_key = key
+            self._forget_frames()
+        self._place(self.pair_id, world_T_instrument)
+
+    def set_pair_marker_rgba(self, rgba: ArrayLike) -> None:
+        """Colour the second tracked instrument's marker (scenario D's appearance)."""
+        if self.pair_id < 0:
+            raise SimulationError("the scene has one instrument (instruments=1)")
+        if self.scenario == "C":
+            raise SimulationError("scenario C has no marker to colour")
+        p.changeVisualShape(
+            self.pair_id,
+            self._marker_link,
+            rgbaColor=[float(c) for c in np.asarray(rgba, dtype=float)],
+            physicsClientId=self._client,
+        )
+        self._forget_frames()
 
     def set_clutter_pose(self, world_T_instrument: np.ndarray | None) -> None:
         """Place scenario D's untracked instrument's tip frame, or withdraw it (``None``).
@@ -569,6 +631,12 @@ class LaparoscopeScene:
             mask = np.asarray(seg).reshape(cam.height, cam.width) == marker_id
         else:  # EGL's segmentation pass draws the transparent marker; it is not there
             mask = np.zeros((cam.height, cam.width), dtype=bool)
+        pair_mask = None
+        if self.pair_id >= 0:
+            pair_mask = np.zeros((cam.height, cam.width), dtype=bool)
+            if self._marker_visible:
+                pair_marker = self.pair_id + ((self._marker_link + 1) << 24)
+                pair_mask = np.asarray(seg).reshape(cam.height, cam.width) == pair_marker
         depth_buffer = clutter = tissue = None
         if self.scenario == "D":  # the object id is the low 24 bits of PyBullet's ids
             depth_buffer = np.asarray(depth, dtype=np.float32).reshape(cam.height, cam.width)
@@ -577,7 +645,7 @@ class LaparoscopeScene:
             clutter = body == self.clutter_id
             tissue = body == self._tissue_id
         rgb = np.ascontiguousarray(img[:, :, :3])
-        return SceneRender(rgb, mask, depth_buffer, clutter, tissue)
+        return SceneRender(rgb, mask, depth_buffer, clutter, tissue, pair_mask)
 
     def close(self) -> None:
         """Disconnect the PyBullet client and remove temporary files (idempotent)."""

@@ -10,6 +10,16 @@ starting at ``start`` (where the marker is centred in the view at ``t = 0``):
 * ``random``: a smooth random motion, the sum of three random sinusoids per
   axis (periods 3–12 s), scaled to an RMS speed of 8 mm/s.
 
+With two instruments (:func:`make_pair_trajectories`) each follows its own
+draw of one of these, or the pair follows ``bimanual``
+(:class:`BimanualTrajectory`): the hands take turns, as in suturing. After a
+first pause of 0.3–1.0 s one hand (drawn) makes a stroke of 1.5–2.5 s while the
+other holds still; a pause of 0.3–1.0 s with both still follows, then the other
+hand strokes, and so on. A stroke goes, along a minimum-jerk profile, from where
+the hand is to a point drawn uniformly in a 10 mm disc (lateral) about the
+hand's start, ±4 mm in depth, lifted on the way by up to 5 mm (the arc of a
+needle drive); strokes reach ≈ 25 mm/s at most, ≈ 8 mm/s typically.
+
 The marker never goes below ``min_height_m`` above the tissue: above ``z = 0``
 (the flat patch of scenarios A to C), or above a floor given as a function of
 x, y (scenario D's cavity, :func:`make_trajectory`'s ``floor``).
@@ -23,12 +33,13 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import numpy as np
 
 from lapctl._validation import choice
-from lapctl.task import TRAJECTORIES
+from lapctl.task import PAIR_TRAJECTORIES, TRAJECTORIES
 
 __all__ = [
     "Trajectory",
@@ -36,8 +47,12 @@ __all__ = [
     "CurveTrajectory",
     "RandomTrajectory",
     "make_trajectory",
+    "BimanualTrajectory",
+    "Stroke",
+    "make_pair_trajectories",
     "ClutterPass",
     "TRAJECTORIES",
+    "PAIR_TRAJECTORIES",
 ]
 
 #: A floor height (m) as a function of world x, y (m).
@@ -143,6 +158,113 @@ def make_trajectory(
     traj = classes[choice(name, TRAJECTORIES, "trajectory")](start, rng)  # type: ignore[abstract]
     traj.floor = floor
     return traj
+
+
+class Stroke(NamedTuple):
+    """One stroke of a hand in :class:`BimanualTrajectory` (offsets from the hand's start)."""
+
+    start_s: float  #: when it starts (s)
+    duration_s: float  #: how long it lasts (s)
+    from_m: np.ndarray  #: (3,) offset at its start
+    to_m: np.ndarray  #: (3,) offset at its end
+
+
+def _min_jerk(s: float) -> float:
+    """The minimum-jerk profile ``10 s³ − 15 s⁴ + 6 s⁵`` on [0, 1]."""
+    return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+
+
+class BimanualTrajectory(Trajectory):
+    """One hand of the ``bimanual`` pair: still except during its own strokes.
+
+    Build the pair with :meth:`pair`, which draws the two hands' alternating
+    schedule (see the module docstring for the distribution).
+
+    Args:
+        start: The marker's start (world, m).
+        strokes: This hand's strokes, in time order, not overlapping.
+    """
+
+    #: Range of a stroke's duration (s).
+    stroke_s = (1.5, 2.5)
+    #: Range of the pauses (both hands still) between strokes, and before the first (s).
+    pause_s = (0.3, 1.0)
+    #: Radius of the disc (lateral, m) about the hand's start where a stroke ends.
+    reach_m = 0.010
+    #: A stroke's end is within this of the start in depth (world z, m).
+    depth_m = 0.004
+    #: Most lift (world +z, m) along a stroke: a sine arc over its course.
+    lift_m = 0.005
+
+    def __init__(self, start: np.ndarray, strokes: Sequence[Stroke]) -> None:
+        super().__init__(start)
+        self.strokes = tuple(strokes)
+
+    @classmethod
+    def pair(
+        cls,
+        starts: Sequence[np.ndarray],
+        rng: np.random.Generator,
+        duration_s: float,
+    ) -> tuple[BimanualTrajectory, BimanualTrajectory]:
+        """The two hands, taking turns over ``duration_s`` (still afterwards)."""
+        strokes: tuple[list[Stroke], list[Stroke]] = ([], [])
+        where = [np.zeros(3), np.zeros(3)]
+        t = float(rng.uniform(*cls.pause_s))
+        hand = int(rng.integers(2))
+        while t < float(duration_s):
+            length = float(rng.uniform(*cls.stroke_s))
+            r = cls.reach_m * math.sqrt(float(rng.uniform()))
+            a = float(rng.uniform(0.0, 2 * math.pi))
+            dz = float(rng.uniform(-cls.depth_m, cls.depth_m))
+            to = np.array([r * math.cos(a), r * math.sin(a), dz])
+            strokes[hand].append(Stroke(t, length, where[hand], to))
+            where[hand] = to
+            t += length + float(rng.uniform(*cls.pause_s))
+            hand = 1 - hand
+        return cls(starts[0], strokes[0]), cls(starts[1], strokes[1])
+
+    def moving(self, t_s: float) -> bool:
+        """Whether this hand is in a stroke at ``t_s``."""
+        return any(k.start_s < t_s < k.start_s + k.duration_s for k in self.strokes)
+
+    def _offset(self, t_s: float) -> np.ndarray:
+        offset = np.zeros(3)
+        for k in self.strokes:
+            if t_s <= k.start_s:
+                break
+            s = (t_s - k.start_s) / k.duration_s
+            if s >= 1.0:
+                offset = k.to_m.copy()
+                continue
+            m = _min_jerk(s)
+            offset = k.from_m + m * (k.to_m - k.from_m)
+            offset[2] += self.lift_m * math.sin(math.pi * m)
+        return offset
+
+
+def make_pair_trajectories(
+    name: str,
+    starts: Sequence[np.ndarray],
+    rng: np.random.Generator,
+    floor: Floor | None = None,
+    duration_s: float = 15.0,
+) -> tuple[Trajectory, Trajectory]:
+    """The two instruments' trajectories (``instruments=2``), in the order left, right.
+
+    ``random``, ``line``, ``curve``: each instrument its own draw of
+    :func:`make_trajectory` (the left's first, from the same ``rng``);
+    ``bimanual``: :meth:`BimanualTrajectory.pair` over ``duration_s``.
+    """
+    choice(name, PAIR_TRAJECTORIES, "trajectory")
+    if name == "bimanual":
+        pair: tuple[Trajectory, Trajectory] = BimanualTrajectory.pair(starts, rng, duration_s)
+        for traj in pair:
+            traj.floor = floor
+        return pair
+    return make_trajectory(name, starts[0], rng, floor), make_trajectory(
+        name, starts[1], rng, floor
+    )
 
 
 class ClutterPass:
