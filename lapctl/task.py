@@ -229,9 +229,13 @@ class TaskSpec:
 #:   clear of the border, and neither is tiny;
 #: * failure box ``(1.8, 1.8, 0.9)``: the midpoint within ±0.9, the spread in
 #:   (0.05, 0.95); besides, each marker's own ``x, y`` must stay within the
-#:   ±0.9 of :class:`TaskSpec`'s failure box (:func:`markers_in_box`): the pair
-#:   fails when either marker leaves the view.
-PAIR_TASK = TaskSpec(target=(0.0, 0.0, 0.5), tolerance=(0.2, 0.2, 0.2), max_error=(1.8, 1.8, 0.9))
+#:   same ±0.9 about the image centre (:func:`markers_in_box`): the pair fails
+#:   when either marker leaves the view.
+PAIR_TASK = TaskSpec(
+    target=np.array([0.0, 0.0, 0.5]),
+    tolerance=np.array([0.2, 0.2, 0.2]),
+    max_error=np.array([1.8, 1.8, 0.9]),
+)
 
 
 def pair_features(f_left: ArrayLike, f_right: ArrayLike) -> np.ndarray:
@@ -273,17 +277,17 @@ def markers_in_box(features: ArrayLike, spec: TaskSpec | None = None) -> bool:
 
     The rule by which the pair task fails when either marker leaves the view:
     ``|x| <= m_x / 2`` and ``|y| <= m_y / 2`` for each row of ``features``
-    (default :class:`TaskSpec`: ±0.9). Non-finite features are outside.
+    (default :data:`PAIR_TASK`: ±0.9). Non-finite features are outside.
 
     Args:
         features: ``(n, 2)`` or ``(n, 3)`` markers' features.
-        spec: The box (its ``max_error`` x, y widths); default :class:`TaskSpec`.
+        spec: The box (its ``max_error`` x, y widths); default :data:`PAIR_TASK`.
 
     Example:
         >>> markers_in_box([[-0.5, 0.0, 0.15], [0.95, 0.0, 0.15]])
         False
     """
-    s = TaskSpec() if spec is None else spec
+    s = PAIR_TASK if spec is None else spec
     f = np.atleast_2d(np.asarray(features, dtype=float))[:, :2]
     if not np.all(np.isfinite(f)):
         return False

@@ -20,10 +20,13 @@ __all__ = [
 INSTRUMENT_TROCAR = np.array([0.09, 0.07, 0.15])
 INSTRUMENT_TROCAR.setflags(write=False)
 #: The trocar of the second tracked instrument (``instruments=2``, ``"right"``; world,
-#: m): :data:`INSTRUMENT_TROCAR` mirrored about the plane ``x = 0`` through the scope's
-#: trocar, so that the two enter from the two sides of the view, at the same height
-#: and distance, and reach it alike.
-PAIR_TROCAR = np.array([-0.09, 0.07, 0.15])
+#: m): :data:`INSTRUMENT_TROCAR` mirrored about the plane ``y = 0`` through the scope's
+#: trocar, so that the two reach the view alike, from its right, one above and one
+#: below its horizontal midline (at home the image's x runs along world x, its y along
+#: world −y): with "left" on the image's left and "right" on its right the shafts do
+#: not cross. (Mirrored about ``x = 0`` they would cross over the view, and one shaft
+#: would hide the other's marker.)
+PAIR_TROCAR = np.array([0.09, -0.07, 0.15])
 PAIR_TROCAR.setflags(write=False)
 #: The trocar of scenario D's second, untracked instrument (world, m), on the other side.
 CLUTTER_TROCAR = np.array([-0.09, -0.06, 0.15])
