@@ -56,7 +56,15 @@ from lapctl.task import (
     pair_features,
 )
 
-__all__ = ["LapRecoverEnv", "LapTrackEnv", "CONTROL_PERIOD_S", "SCENARIO_D_OPTICS"]
+__all__ = [
+    "LapRecoverEnv",
+    "LapTrackEnv",
+    "CONTROL_PERIOD_S",
+    "SCENARIO_D_OPTICS",
+    "PAIR_MIN_VISIBLE_FRACTION",
+    "PAIR_START_DISTANCE_M",
+    "PAIR_START_DEPTH_M",
+]
 
 #: Time between two control steps (s): the trajectories advance by this per step.
 CONTROL_PERIOD_S = 0.1
@@ -827,8 +835,35 @@ class LapRecoverEnv(_LapEnv):
     terminates), to measure how precisely a controller settles;
     ``info["success"]`` is then whether the marker is inside the box at the end.
 
+    ## Two instruments
+    ``instruments=2`` (default 1) adds a second tracked instrument, "right",
+    through :data:`~lapctl.sim.instrument.PAIR_TROCAR` with its marker in
+    :data:`~lapctl.sim.scene.PAIR_MARKER_RGBA` (none in scenario C; in D beside
+    the untracked clutter). ``focus="midpoint"`` (default) serves the pair's
+    features :func:`~lapctl.task.pair_features` with :data:`~lapctl.task.PAIR_TASK`:
+    success when they are in tolerance with both markers in view, failure when
+    they leave the failure box or either marker leaves ±0.9
+    (:func:`~lapctl.task.markers_in_box`); the reward is Eq. (1)–(2) on the
+    pair's features. ``focus="left"|"right"`` serves that instrument with the
+    paper's :class:`~lapctl.task.TaskSpec` (success needs only it in view).
+    Start: the two markers' midpoint at features ``(mx, my)`` drawn uniformly
+    in the failure box (±0.9) at an optical depth of 45–95 mm
+    (:data:`PAIR_START_DEPTH_M`), the markers 30–60 mm apart
+    (:data:`PAIR_START_DISTANCE_M`) along a horizontal direction within ±30°
+    of the image's x axis ("left" on the left), their heights up to 10 mm
+    apart; redrawn (at most 1000 times) until both are placeable (as for one
+    instrument), both in view, the task's features outside the tolerance box
+    and inside the failure box. ``options={"features": [[x, y, size], [x, y,
+    size]]}`` places both instead. ``info`` then also holds ``pair_features``,
+    ``both_in_view``, ``instruments`` (per instrument: ``name``, ``features``
+    (NaN when not visible), ``visible``, ``marker_center_px``, ``tip_world``,
+    ``world_T_instrument``); ``features``, ``in_tolerance`` and
+    ``out_of_bounds`` follow the focus; the other one-instrument keys are the
+    left instrument's, and ``clearance_instrument_m`` the nearer one's.
+
     ## Version history
-    * v0: first version; scenario D added without changing A, B or C.
+    * v0: first version; scenario D and ``instruments=2`` added without changing
+      the one-instrument episodes of A, B or C.
     """
 
     def __init__(self, *, terminate_on_success: bool = True, **kwargs: Any) -> None:
@@ -1017,10 +1052,22 @@ class LapTrackEnv(_LapEnv):
 
     ## Arguments
     Those of :class:`LapRecoverEnv`, plus ``trajectory`` ("random", "line",
-    "curve").
+    "curve"; with ``instruments=2`` also "bimanual").
+
+    ## Two instruments
+    As :class:`LapRecoverEnv` describes (the focus, the pair's features and
+    boxes, ``info``). Start: the two markers at the focus's target, both at
+    size 0.15: ``focus="midpoint"`` puts them at ``x = mx ∓ spread`` (−0.5 and
+    +0.5); ``"left"``/``"right"`` puts that one at the paper's target and the
+    other 0.6 beside it. Each then follows its own seeded draw of the
+    trajectory (:func:`~lapctl.sim.trajectories.make_pair_trajectories`), or,
+    with ``"bimanual"``, the hands take turns
+    (:class:`~lapctl.sim.trajectories.BimanualTrajectory`). Failure: as the
+    recovery task's, so with the midpoint focus when either marker leaves ±0.9.
 
     ## Version history
-    * v0: first version.
+    * v0: first version; ``instruments=2`` and ``bimanual`` added without
+      changing the one-instrument episodes.
     """
 
     _with_hold = True
