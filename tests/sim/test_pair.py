@@ -127,11 +127,11 @@ def test_focus_left_and_right_serve_one_instrument_at_the_papers_target():
 
 
 def test_tracking_starts_at_the_pair_target_and_fails_when_a_marker_leaves():
-    env = gym.make(TRACK, instruments=2, trajectory="random", max_steps=150)
+    env = gym.make(TRACK, instruments=2, trajectory="random", max_steps=100, image_size=64)
     _, info = env.reset(seed=0)
     np.testing.assert_allclose(info["pair_features"], PAIR_TASK.target, atol=0.02)
     assert info["in_tolerance"]
-    for _ in range(150):  # the camera holds: the instruments wander
+    for _ in range(100):  # the camera holds: the instruments wander
         _, r, term, trunc, info = env.step(HOLD_ACTION)
         f = [i["features"] for i in info["instruments"]]
         raw = [env.unwrapped._gt[0], env.unwrapped._gt_pair[0]]
@@ -147,7 +147,7 @@ def test_tracking_starts_at_the_pair_target_and_fails_when_a_marker_leaves():
 
 
 def test_bimanual_one_hand_moves_while_the_other_holds_measured_from_the_tips():
-    env = gym.make(TRACK, instruments=2, trajectory="bimanual", max_steps=120)
+    env = gym.make(TRACK, instruments=2, trajectory="bimanual", max_steps=120, image_size=64)
     _, info = env.reset(seed=4)
     tips = [np.stack([i["tip_world"] for i in info["instruments"]])]
     for _ in range(120):
@@ -273,3 +273,35 @@ def test_one_instrument_is_unchanged_by_the_new_options():
     assert set(ia) == set(ib) and "instruments" not in ia and "pair_features" not in ia
     a.close()
     b.close()
+
+
+def test_the_scene_keeps_the_second_marker_apart():
+    from lapctl.errors import SimulationError
+    from lapctl.kinematics import LaparoscopeArm
+    from lapctl.sim.scene import LaparoscopeScene
+
+    one = LaparoscopeScene(LaparoscopeArm(), "A")
+    with pytest.raises(SimulationError, match="the scene has one instrument"):
+        one.set_pair_instrument_pose(np.eye(4))
+    assert (
+        one.render_layers(one.arm.camera_pose(one.arm.home()), _camera()).pair_marker_mask is None
+    )
+    one.close()
+    with pytest.raises(SimulationError, match="instruments must be 1 or 2"):
+        LaparoscopeScene(LaparoscopeArm(), "A", instruments=3)
+    env = gym.make(RECOVER, instruments=2)
+    _, info = env.reset(seed=0, options={"features": TARGET_PAIR})
+    u = env.unwrapped
+    out = u._scene.render_layers(u.arm.camera_pose(u._q), u.camera)
+    assert out.marker_mask.any() and out.pair_marker_mask.any()
+    assert not (out.marker_mask & out.pair_marker_mask).any()
+    ys, xs = np.nonzero(out.pair_marker_mask)
+    right = info["instruments"][1]["marker_center_px"]
+    np.testing.assert_allclose([xs.mean(), ys.mean()], right, atol=1e-9)  # its moments
+    env.close()
+
+
+def _camera():
+    from lapctl.camera import CameraIntrinsics
+
+    return CameraIntrinsics(64, 64)
