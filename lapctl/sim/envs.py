@@ -862,8 +862,9 @@ class LapRecoverEnv(_LapEnv):
     left instrument's, and ``clearance_instrument_m`` the nearer one's.
 
     ## Version history
-    * v0: first version; scenario D and ``instruments=2`` added without changing
-      the one-instrument episodes of A, B or C.
+
+    * v0: first version; scenario D and ``instruments=2`` added without
+      changing the one-instrument episodes of A, B or C.
     """
 
     def __init__(self, *, terminate_on_success: bool = True, **kwargs: Any) -> None:
@@ -1066,6 +1067,7 @@ class LapTrackEnv(_LapEnv):
     recovery task's, so with the midpoint focus when either marker leaves ±0.9.
 
     ## Version history
+
     * v0: first version; ``instruments=2`` and ``bimanual`` added without
       changing the one-instrument episodes.
     """

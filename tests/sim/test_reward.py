@@ -49,3 +49,15 @@ def test_nan_features_fail():
 def test_bad_task_spec(kwargs):
     with pytest.raises(ConfigurationError):
         TaskSpec(**kwargs)
+
+
+def test_pair_rules_need_both_in_view_for_success_and_fail_on_a_marker_out():
+    from lapctl.task import PAIR_TASK
+
+    inside, between = [0.05, 0.0, 0.55], [0.3, 0.0, 0.5]
+    assert recover_reward(inside, PAIR_TASK) == (3.0, True, False)
+    out = recover_reward(inside, PAIR_TASK, in_view=False)  # in tolerance, one marker hidden
+    assert not out.success and not out.failure and out.reward <= 0.0
+    assert recover_reward(inside, PAIR_TASK, in_box=False) == (-3.0, False, True)
+    assert recover_reward(between, PAIR_TASK, in_box=False) == (-3.0, False, True)
+    assert recover_reward(between, PAIR_TASK) == recover_reward(between, PAIR_TASK, in_view=False)
