@@ -1,39 +1,10 @@
 """ROS 2 bags: write control steps as a rosbag2 folder (MCAP storage), read images and steps back.
 
-A bag that lapctl writes is a rosbag2 folder (``metadata.yaml`` and one
-``.mcap`` file, format version 8) made with the `rosbags
-<https://ternaris.gitlab.io/rosbags/>`_ library, which needs no ROS
-installation and serialises every message (CDR) from its type store; the MCAP
-file embeds each topic's message definition, so a reader of ROS 2 MCAP files
-decodes every topic, lapctl's own included, without lapctl (the tests check
-this with ``mcap-ros2-support``).
-
-=================================  ====================================  =================================
-topic                              type                                  what
-=================================  ====================================  =================================
-``/camera/image_raw``              ``sensor_msgs/msg/Image``             the frame, ``rgb8``
-``/camera/image_raw/compressed``   ``sensor_msgs/msg/CompressedImage``     the frame as PNG (``image_format="png"``)
-``/camera/camera_info``            ``sensor_msgs/msg/CameraInfo``        K, P of the pinhole camera; ``plumb_bob``
-``/joint_states``                  ``sensor_msgs/msg/JointState``        the arm's joints (set-up joints included)
-``/camera/pose``                   ``geometry_msgs/msg/PoseStamped``     ``world_T_camera`` (frame ``world``)
-``/lapctl/instrument_pose``        ``geometry_msgs/msg/PoseStamped``     ground-truth instrument pose
-``/lapctl/estimate``               ``lapctl_msgs/msg/Estimate``          the policy's estimate
-``/lapctl/decision``               ``lapctl_msgs/msg/Decision``          the policy's move decision
-``/lapctl/action``                 ``lapctl_msgs/msg/Action``            the action taken
-``/lapctl/ground_truth``           ``lapctl_msgs/msg/GroundTruth``       the simulator's features and boxes
-``/lapctl/joint_targets``          ``sensor_msgs/msg/JointState``        commanded active joints (runtime)
-=================================  ====================================  =================================
-
-The lapctl types are defined by :data:`LAPCTL_MESSAGE_DEFINITIONS` (``.msg``
-text). Each message's ``header.stamp`` and its bag time are the step's stamp on
-the control clock (:class:`lapctl.runtime.recording.ControlClock`). Images
-keep their frame id ``camera_optical``, the URDF's optical frame. The bag is
-written into a hidden folder beside its target and renamed into place when it
-is complete (:func:`lapctl._files.atomic_directory`): a writer stopped by an
-exception leaves nothing.
-
-:class:`BagReader` reads a rosbag2 folder or a plain ``.mcap`` file, lapctl's
-or anyone's, with the message definitions it carries.
+A bag is a rosbag2 folder (``metadata.yaml`` and one ``.mcap`` file, format
+version 8) written by `rosbags <https://ternaris.gitlab.io/rosbags/>`_ from its
+ROS 2 type store, with every topic's message definition embedded; its topics,
+stamps and atomic writing are described in :doc:`/concepts/robot`.
+:class:`BagReader` reads a rosbag2 folder or a plain ``.mcap`` file, anyone's.
 """
 
 from __future__ import annotations
@@ -41,7 +12,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -50,6 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from lapctl._files import WholeOrNothing, atomic_directory
+from lapctl._validation import choice
 from lapctl.camera import CameraIntrinsics, LensDistortion
 from lapctl.decision import MoveDecision
 from lapctl.errors import (
@@ -60,7 +32,7 @@ from lapctl.errors import (
     ImageEncodingError,
     MissingDependencyError,
 )
-from lapctl.runtime.recording import StepRecord
+from lapctl.runtime.recording import StepRecord, _count, is_decision
 from lapctl.vision.estimate import InstrumentEstimate
 
 __all__ = [
@@ -111,8 +83,7 @@ IMAGE_TYPES: tuple[str, ...] = ("sensor_msgs/msg/Image", "sensor_msgs/msg/Compre
 #: How :class:`BagWriter` stores frames: ``"raw"`` Image (rgb8) or ``"png"`` CompressedImage.
 ImageFormat = Literal["raw", "png"]
 
-_IMAGE = "sensor_msgs/msg/Image"
-_COMPRESSED = "sensor_msgs/msg/CompressedImage"
+_IMAGE, _COMPRESSED = IMAGE_TYPES
 _CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 _JOINT_STATE = "sensor_msgs/msg/JointState"
 _POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
@@ -120,7 +91,14 @@ _ESTIMATE = "lapctl_msgs/msg/Estimate"
 _DECISION = "lapctl_msgs/msg/Decision"
 _ACTION = "lapctl_msgs/msg/Action"
 _GROUND_TRUTH = "lapctl_msgs/msg/GroundTruth"
-_BAG_VERSION: Literal[8] = 8
+#: The type of each topic lapctl writes.
+_TOPIC_TYPES = {
+    IMAGE_TOPIC: _IMAGE, COMPRESSED_IMAGE_TOPIC: _COMPRESSED, CAMERA_INFO_TOPIC: _CAMERA_INFO,
+    JOINT_STATES_TOPIC: _JOINT_STATE, JOINT_TARGETS_TOPIC: _JOINT_STATE,
+    CAMERA_POSE_TOPIC: _POSE_STAMPED, INSTRUMENT_POSE_TOPIC: _POSE_STAMPED,
+    ESTIMATE_TOPIC: _ESTIMATE, DECISION_TOPIC: _DECISION, ACTION_TOPIC: _ACTION,
+    GROUND_TRUTH_TOPIC: _GROUND_TRUTH,
+}  # fmt: skip
 
 #: ``.msg`` definitions of lapctl's own topics, registered with rosbags' type store.
 LAPCTL_MESSAGE_DEFINITIONS: dict[str, str] = {
@@ -198,10 +176,8 @@ def typestore() -> Any:
     except ImportError as exc:
         raise _import_error(exc) from exc
     store = get_typestore(Stores.ROS2_HUMBLE)
-    types: dict[str, Any] = {}
     for name, text in LAPCTL_MESSAGE_DEFINITIONS.items():
-        types.update(get_types_from_msg(text, name))
-    store.register(types)
+        store.register(get_types_from_msg(text, name))
     return store
 
 
@@ -241,9 +217,7 @@ def _header(stamp_ns: int, frame_id: str) -> Any:
 
 
 def _stamp(stamp_ns: Any) -> int:
-    if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, (int, np.integer)) or stamp_ns < 0:
-        raise ConfigurationError(f"stamp_ns must be an integer >= 0, got {stamp_ns!r}")
-    return int(stamp_ns)
+    return _count(stamp_ns, "stamp_ns")
 
 
 def _pose(T: ArrayLike, name: str) -> Any:
@@ -252,11 +226,11 @@ def _pose(T: ArrayLike, name: str) -> Any:
     M = np.asarray(T, dtype=np.float64)
     if M.shape != (4, 4) or not np.all(np.isfinite(M)):
         raise ConfigurationError(f"{name} must be a finite 4x4 matrix, got shape {M.shape}")
-    ts = typestore()
+    types = typestore().types
     x, y, z, w = Rotation.from_matrix(M[:3, :3]).as_quat()
-    return ts.types["geometry_msgs/msg/Pose"](
-        position=ts.types["geometry_msgs/msg/Point"](x=M[0, 3], y=M[1, 3], z=M[2, 3]),
-        orientation=ts.types["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w),
+    return types["geometry_msgs/msg/Pose"](
+        position=types["geometry_msgs/msg/Point"](x=M[0, 3], y=M[1, 3], z=M[2, 3]),
+        orientation=types["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w),
     )
 
 
@@ -279,16 +253,13 @@ class BagWriter(WholeOrNothing):
             every frame when given.
         arm: The arm (``active_joint_names``, ``setup_joint_values``, as
             :class:`~lapctl.kinematics.LaparoscopeArm`): ``/joint_states``
-            names its set-up joints (at their locked values) and its active
-            joints. ``joint_names`` instead names the entries of ``q``.
+            names its set-up joints (at their locked values), then its active ones.
         joint_names: Names of the entries of ``q`` when there is no ``arm``.
-        lens: Radial distortion of the camera
-            (:class:`~lapctl.camera.LensDistortion`): camera info's ``d``
-            is ``(k1, k2, 0, 0, 0)``; ``camera.lens`` when ``None``; zeros
-            without either.
-        image_format: ``"raw"`` (``sensor_msgs/msg/Image``, ``rgb8``, on
-            ``/camera/image_raw``) or ``"png"`` (``sensor_msgs/msg/CompressedImage``
-            on ``/camera/image_raw/compressed``; lossless).
+        lens: Radial distortion (:class:`~lapctl.camera.LensDistortion`):
+            camera info's ``d`` is ``(k1, k2, 0, 0, 0)``; ``camera.lens``
+            when ``None``; zeros without either.
+        image_format: ``"raw"`` (``Image``, ``rgb8``) or ``"png"``
+            (``CompressedImage`` on ``/camera/image_raw/compressed``; lossless).
         overwrite: Replace an existing bag at ``path`` (when this one is complete).
 
     Raises:
@@ -316,27 +287,23 @@ class BagWriter(WholeOrNothing):
         image_format: ImageFormat = "raw",
         overwrite: bool = False,
     ) -> None:
-        if image_format not in ("raw", "png"):
-            raise ConfigurationError(f"image_format must be 'raw' or 'png', got {image_format!r}")
+        choice(image_format, ("raw", "png"), "image_format")
         if camera is not None and not isinstance(camera, CameraIntrinsics):
             raise ConfigurationError(f"camera must be a CameraIntrinsics, got {camera!r}")
         if lens is not None and not isinstance(lens, LensDistortion):
             raise ConfigurationError(f"lens must be a LensDistortion (k1, k2), got {lens!r}")
-        if lens is None and camera is not None:
-            lens = camera.lens
         if arm is not None and joint_names is not None:
             raise ConfigurationError("give arm or joint_names, not both")
         self._fixed: dict[str, float] = {}
         self._active: tuple[str, ...] | None = None
         if arm is not None:
-            self._active = tuple(str(n) for n in arm.active_joint_names)
-            self._fixed = {
-                str(k): float(v) for k, v in getattr(arm, "setup_joint_values", {}).items()
-            }
-        elif joint_names is not None:
+            joint_names = arm.active_joint_names
+            setup = getattr(arm, "setup_joint_values", {})
+            self._fixed = {str(k): float(v) for k, v in setup.items()}
+        if joint_names is not None:
             self._active = tuple(str(n) for n in joint_names)
         self.camera = camera
-        self.lens = lens
+        self.lens = camera.lens if lens is None and camera is not None else lens
         self.image_format: ImageFormat = image_format
         self.path = Path(path)
         if not self.path.parent.is_dir():
@@ -354,7 +321,7 @@ class BagWriter(WholeOrNothing):
             raise BagError(
                 f"{self.path} exists already; choose another folder or overwrite it"
             ) from None
-        self._writer: Any = Writer(tmp, version=_BAG_VERSION, storage_plugin=StoragePlugin.MCAP)
+        self._writer: Any = Writer(tmp, version=8, storage_plugin=StoragePlugin.MCAP)
         try:
             self._writer.open()
         except BaseException:
@@ -362,18 +329,13 @@ class BagWriter(WholeOrNothing):
             raise
         self._connections: dict[str, Any] = {}
         self._open = True
-        self.message_count = 0
-
-    # -- life cycle -------------------------------------------------------------------------
 
     def _abort_folder(self) -> None:
-        err = BagError("writing aborted")
-        self._stack.__exit__(BagError, err, None)  # removes the temporary folder
+        self._stack.__exit__(BagError, BagError("writing aborted"), None)  # removes the folder
 
     def close(self) -> Path:
         """Finish the bag (index, ``metadata.yaml``) and move it to :attr:`path`."""
-        if not self._open:
-            raise BagError(f"the bag writer of {self.path} is closed")
+        self._check_open()
         self._open = False
         try:
             self._writer.close()
@@ -394,22 +356,20 @@ class BagWriter(WholeOrNothing):
             self._writer.abort()
         self._abort_folder()
 
-    # -- writing ------------------------------------------------------------------------------
-
-    def _write(self, topic: str, msgtype: str, message: Any, stamp_ns: int) -> None:
+    def _check_open(self) -> None:
         if not self._open:
             raise BagError(f"the bag writer of {self.path} is closed")
-        ts = typestore()
+
+    def _write(self, topic: str, stamp_ns: int, frame_id: str, **fields: Any) -> None:
+        """Write one message of ``topic``'s type: a header (``stamp_ns``, ``frame_id``) and ``fields``."""
+        ts, msgtype = typestore(), _TOPIC_TYPES[topic]
+        message = ts.types[msgtype](header=_header(stamp_ns, frame_id), **fields)
+        self._check_open()
         conn = self._connections.get(topic)
         if conn is None:
             conn = self._writer.add_connection(topic, msgtype, typestore=ts)
             self._connections[topic] = conn
-        elif conn.msgtype != msgtype:
-            raise BagMessageTypeError(
-                f"topic {topic} carries {conn.msgtype}; cannot write a {msgtype} on it"
-            )
         self._writer.write(conn, stamp_ns, ts.serialize_cdr(message, msgtype))
-        self.message_count += 1
 
     def write_image(self, stamp_ns: int, image: ArrayLike) -> None:
         """Write a uint8 RGB frame (and camera info when the writer has a camera)."""
@@ -424,29 +384,17 @@ class BagWriter(WholeOrNothing):
             raise ConfigurationError(
                 f"image is {w}x{h} but the camera is {self.camera.width}x{self.camera.height}"
             )
-        ts = typestore()
-        header = _header(t, CAMERA_FRAME)
         if self.image_format == "raw":
-            msg = ts.types[_IMAGE](
-                header=header,
-                height=h,
-                width=w,
-                encoding="rgb8",
-                is_bigendian=0,
-                step=3 * w,
-                data=img.reshape(-1).copy(),
-            )
-            self._write(IMAGE_TOPIC, _IMAGE, msg, t)
+            self._write(IMAGE_TOPIC, t, CAMERA_FRAME, height=h, width=w, encoding="rgb8",
+                        is_bigendian=0, step=3 * w, data=img.reshape(-1).copy())  # fmt: skip
         else:
             import cv2
 
             ok, buf = cv2.imencode(".png", np.ascontiguousarray(img[..., ::-1]))
             if not ok:  # pragma: no cover - OpenCV encodes every uint8 image
                 raise ImageEncodingError("OpenCV could not encode the frame as PNG")
-            msg = ts.types[_COMPRESSED](
-                header=header, format="rgb8; png compressed bgr8", data=buf.reshape(-1)
-            )
-            self._write(COMPRESSED_IMAGE_TOPIC, _COMPRESSED, msg, t)
+            self._write(COMPRESSED_IMAGE_TOPIC, t, CAMERA_FRAME,
+                        format="rgb8; png compressed bgr8", data=buf.reshape(-1))  # fmt: skip
         if self.camera is not None:
             self.write_camera_info(t)
 
@@ -454,43 +402,24 @@ class BagWriter(WholeOrNothing):
         """Write the camera's ``CameraInfo``: K, R = I, P = [K | 0], ``plumb_bob`` distortion."""
         if self.camera is None:
             raise ConfigurationError("this bag writer has no camera")
-        t = _stamp(stamp_ns)
-        c = self.camera
-        ts = typestore()
-        k = np.array([c.fx, 0.0, c.cx, 0.0, c.fy, c.cy, 0.0, 0.0, 1.0])
-        p = np.array([c.fx, 0.0, c.cx, 0.0, 0.0, c.fy, c.cy, 0.0, 0.0, 0.0, 1.0, 0.0])
+        t, c = _stamp(stamp_ns), self.camera
         d = np.zeros(5)
         if self.lens is not None:
             d[:2] = (float(self.lens.k1), float(self.lens.k2))
-        roi = ts.types["sensor_msgs/msg/RegionOfInterest"](
+        roi = typestore().types["sensor_msgs/msg/RegionOfInterest"](
             x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
         )
-        msg = ts.types[_CAMERA_INFO](
-            header=_header(t, CAMERA_FRAME),
-            height=c.height,
-            width=c.width,
-            distortion_model="plumb_bob",
-            d=d,
-            k=k,
+        self._write(
+            CAMERA_INFO_TOPIC, t, CAMERA_FRAME, height=c.height, width=c.width,
+            distortion_model="plumb_bob", d=d,
+            k=np.array([c.fx, 0.0, c.cx, 0.0, c.fy, c.cy, 0.0, 0.0, 1.0]),
             r=np.eye(3).reshape(-1),
-            p=p,
-            binning_x=0,
-            binning_y=0,
-            roi=roi,
-        )
-        self._write(CAMERA_INFO_TOPIC, _CAMERA_INFO, msg, t)
+            p=np.array([c.fx, 0.0, c.cx, 0.0, 0.0, c.fy, c.cy, 0.0, 0.0, 0.0, 1.0, 0.0]),
+            binning_x=0, binning_y=0, roi=roi,
+        )  # fmt: skip
 
-    def _joint_state(self, stamp_ns: int, names: Sequence[str], positions: Any) -> Any:
-        ts = typestore()
-        return ts.types[_JOINT_STATE](
-            header=_header(stamp_ns, ""),
-            name=list(names),
-            position=np.asarray(positions, dtype=np.float64),
-            velocity=np.zeros(0),
-            effort=np.zeros(0),
-        )
-
-    def _active_q(self, q: ArrayLike, name: str) -> np.ndarray:
+    def _write_joints(self, topic: str, stamp_ns: int, q: ArrayLike, name: str) -> None:
+        t = _stamp(stamp_ns)
         if self._active is None:
             raise ConfigurationError(
                 "this bag writer knows no joint names: give it an arm or joint_names"
@@ -501,94 +430,60 @@ class BagWriter(WholeOrNothing):
                 f"{name} must have {len(self._active)} entries ({', '.join(self._active)}), "
                 f"got shape {np.shape(q)}"
             )
-        return v
+        fixed = self._fixed if topic == JOINT_STATES_TOPIC else {}
+        self._write(topic, t, "", name=[*fixed, *self._active],
+                    position=np.array([*fixed.values(), *v], dtype=np.float64),
+                    velocity=np.zeros(0), effort=np.zeros(0))  # fmt: skip
 
     def write_joint_state(self, stamp_ns: int, q: ArrayLike) -> None:
         """Write ``/joint_states``: the set-up joints at their locked values, then ``q``."""
-        t = _stamp(stamp_ns)
-        v = self._active_q(q, "q")
-        assert self._active is not None
-        names = [*self._fixed, *self._active]
-        positions = np.concatenate([np.array(list(self._fixed.values()), dtype=float), v])
-        self._write(JOINT_STATES_TOPIC, _JOINT_STATE, self._joint_state(t, names, positions), t)
+        self._write_joints(JOINT_STATES_TOPIC, stamp_ns, q, "q")
 
     def write_joint_targets(self, stamp_ns: int, q_target: ArrayLike) -> None:
         """Write ``/lapctl/joint_targets``: the commanded active joint positions."""
-        t = _stamp(stamp_ns)
-        v = self._active_q(q_target, "q_target")
-        assert self._active is not None
-        self._write(JOINT_TARGETS_TOPIC, _JOINT_STATE, self._joint_state(t, self._active, v), t)
+        self._write_joints(JOINT_TARGETS_TOPIC, stamp_ns, q_target, "q_target")
 
     def write_camera_pose(self, stamp_ns: int, world_T_camera: ArrayLike) -> None:
         """Write ``/camera/pose``: the optical frame's pose in ``world``."""
         t = _stamp(stamp_ns)
-        msg = typestore().types[_POSE_STAMPED](
-            header=_header(t, WORLD_FRAME), pose=_pose(world_T_camera, "world_T_camera")
-        )
-        self._write(CAMERA_POSE_TOPIC, _POSE_STAMPED, msg, t)
+        self._write(CAMERA_POSE_TOPIC, t, WORLD_FRAME, pose=_pose(world_T_camera, "world_T_camera"))
 
     def write_instrument_pose(self, stamp_ns: int, world_T_instrument: ArrayLike) -> None:
         """Write ``/lapctl/instrument_pose``: the ground-truth instrument pose in ``world``."""
         t = _stamp(stamp_ns)
-        msg = typestore().types[_POSE_STAMPED](
-            header=_header(t, WORLD_FRAME), pose=_pose(world_T_instrument, "world_T_instrument")
-        )
-        self._write(INSTRUMENT_POSE_TOPIC, _POSE_STAMPED, msg, t)
+        pose = _pose(world_T_instrument, "world_T_instrument")
+        self._write(INSTRUMENT_POSE_TOPIC, t, WORLD_FRAME, pose=pose)
 
     def write_estimate(self, stamp_ns: int, estimate: InstrumentEstimate) -> None:
         """Write ``/lapctl/estimate`` (every field of the estimate, exactly)."""
-        t = _stamp(stamp_ns)
-        if not isinstance(estimate, InstrumentEstimate):
+        t, e = _stamp(stamp_ns), estimate
+        if not isinstance(e, InstrumentEstimate):
             raise ConfigurationError(
-                f"estimate must be an InstrumentEstimate, got {type(estimate).__name__}"
+                f"estimate must be an InstrumentEstimate, got {type(e).__name__}"
             )
-        e = estimate
-        msg = typestore().types[_ESTIMATE](
-            header=_header(t, CAMERA_FRAME),
-            found=e.found,
-            x=float(e.features[0]),
-            y=float(e.features[1]),
-            size=float(e.features[2]),
-            center_u=float(e.center[0]),
-            center_v=float(e.center[1]),
-            major_px=e.major,
-            minor_px=e.minor,
-            angle_rad=e.angle,
-            confidence=e.confidence,
-            mass=e.mass,
+        self._write(
+            ESTIMATE_TOPIC, t, CAMERA_FRAME, found=e.found, x=float(e.features[0]),
+            y=float(e.features[1]), size=float(e.features[2]), center_u=float(e.center[0]),
+            center_v=float(e.center[1]), major_px=e.major, minor_px=e.minor, angle_rad=e.angle,
+            confidence=e.confidence, mass=e.mass,
             window=np.array([] if e.window is None else list(e.window), dtype=np.int32),
-        )
-        self._write(ESTIMATE_TOPIC, _ESTIMATE, msg, t)
+        )  # fmt: skip
 
     def write_decision(self, stamp_ns: int, decision: Any) -> None:
         """Write ``/lapctl/decision``: a :class:`~lapctl.decision.MoveDecision` or a DQN decision."""
-        t = _stamp(stamp_ns)
-        if isinstance(decision, MoveDecision):
-            fields: dict[str, Any] = dict(
-                source="thresholds",
-                move=decision.move,
-                reason=decision.reason,
-                violated=list(decision.violated),
-                error=np.asarray(decision.error, dtype=np.float64),
-                move_probability=1.0 if decision.move else 0.0,
-                action=-1,
-            )
-        elif all(hasattr(decision, a) for a in ("move", "move_probability", "action")):
-            fields = dict(
-                source="dqn",
-                move=bool(decision.move),
-                reason="",
-                violated=[],
-                error=np.zeros(3),
-                move_probability=float(decision.move_probability),
-                action=int(decision.action),
-            )
+        t, d = _stamp(stamp_ns), decision
+        if isinstance(d, MoveDecision):
+            self._write(DECISION_TOPIC, t, "", source="thresholds", move=d.move, reason=d.reason,
+                        violated=list(d.violated), error=np.asarray(d.error, dtype=np.float64),
+                        move_probability=1.0 if d.move else 0.0, action=-1)  # fmt: skip
+        elif is_decision(d):
+            self._write(DECISION_TOPIC, t, "", source="dqn", move=bool(d.move), reason="",
+                        violated=[], error=np.zeros(3),
+                        move_probability=float(d.move_probability), action=int(d.action))  # fmt: skip
         else:
             raise ConfigurationError(
-                f"decision must be a MoveDecision or a DQN decision, got {type(decision).__name__}"
+                f"decision must be a MoveDecision or a DQN decision, got {type(d).__name__}"
             )
-        msg = typestore().types[_DECISION](header=_header(t, ""), **fields)
-        self._write(DECISION_TOPIC, _DECISION, msg, t)
 
     def write_action(self, stamp_ns: int, action: Any) -> None:
         """Write ``/lapctl/action``: a discrete index or a continuous vector."""
@@ -603,8 +498,7 @@ class BagWriter(WholeOrNothing):
                     f"action must be an int or numbers, got {action!r}"
                 ) from exc
             index = -1
-        msg = typestore().types[_ACTION](header=_header(t, ""), index=index, values=values)
-        self._write(ACTION_TOPIC, _ACTION, msg, t)
+        self._write(ACTION_TOPIC, t, "", index=index, values=values)
 
     def write_ground_truth(
         self,
@@ -622,46 +516,35 @@ class BagWriter(WholeOrNothing):
             raise ConfigurationError(
                 f"features must be 3 numbers (x, y, size), got {np.shape(features)}"
             )
-        msg = typestore().types[_GROUND_TRUTH](
-            header=_header(t, ""),
-            x=f[0],
-            y=f[1],
-            size=f[2],
-            in_tolerance=bool(in_tolerance),
-            out_of_bounds=bool(out_of_bounds),
-            rcm_error_m=float(rcm_error_m),
-        )
-        self._write(GROUND_TRUTH_TOPIC, _GROUND_TRUTH, msg, t)
+        self._write(GROUND_TRUTH_TOPIC, t, "", x=f[0], y=f[1], size=f[2],
+                    in_tolerance=bool(in_tolerance), out_of_bounds=bool(out_of_bounds),
+                    rcm_error_m=float(rcm_error_m))  # fmt: skip
 
     def write_step(self, record: StepRecord) -> None:
         """Write every part of ``record`` that is present, stamped ``record.stamp_ns``."""
         if not isinstance(record, StepRecord):
             raise ConfigurationError(f"record must be a StepRecord, got {type(record).__name__}")
-        t = record.stamp_ns
-        if record.image is not None:
-            self.write_image(t, record.image)
-        if record.q is not None and self._active is not None:
-            self.write_joint_state(t, record.q)
-        if record.world_T_camera is not None:
-            self.write_camera_pose(t, record.world_T_camera)
-        if record.world_T_instrument is not None:
-            self.write_instrument_pose(t, record.world_T_instrument)
-        if record.estimate is not None:
-            self.write_estimate(t, record.estimate)
-        if record.decision is not None:
-            self.write_decision(t, record.decision)
-        if record.action is not None:
-            self.write_action(t, record.action)
-        if record.features is not None:
-            self.write_ground_truth(
-                t,
-                record.features,
-                in_tolerance=bool(record.in_tolerance),
-                out_of_bounds=bool(record.out_of_bounds),
-                rcm_error_m=math.nan if record.rcm_error_m is None else record.rcm_error_m,
-            )
-        if record.joint_targets is not None:
-            self.write_joint_targets(t, record.joint_targets)
+        r, t = record, record.stamp_ns
+        if r.image is not None:
+            self.write_image(t, r.image)
+        if r.q is not None and self._active is not None:
+            self.write_joint_state(t, r.q)
+        if r.world_T_camera is not None:
+            self.write_camera_pose(t, r.world_T_camera)
+        if r.world_T_instrument is not None:
+            self.write_instrument_pose(t, r.world_T_instrument)
+        if r.estimate is not None:
+            self.write_estimate(t, r.estimate)
+        if r.decision is not None:
+            self.write_decision(t, r.decision)
+        if r.action is not None:
+            self.write_action(t, r.action)
+        if r.features is not None:
+            rcm = math.nan if r.rcm_error_m is None else r.rcm_error_m
+            self.write_ground_truth(t, r.features, in_tolerance=bool(r.in_tolerance),
+                                    out_of_bounds=bool(r.out_of_bounds), rcm_error_m=rcm)  # fmt: skip
+        if r.joint_targets is not None:
+            self.write_joint_targets(t, r.joint_targets)
 
 
 # -- reading ---------------------------------------------------------------------------------
@@ -687,6 +570,9 @@ def _reader_errors() -> tuple[type[BaseException], ...]:
             OSError, KeyError, ValueError, IndexError, AssertionError)  # fmt: skip
 
 
+_CHANNELS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1, "8uc1": 1, "8uc3": 3}
+
+
 def _decode_image(msgtype: str, msg: Any, topic: str) -> np.ndarray:
     """An Image or CompressedImage message as uint8 RGB ``(H, W, 3)``."""
     import cv2
@@ -704,13 +590,12 @@ def _decode_image(msgtype: str, msg: Any, topic: str) -> np.ndarray:
                 f"{topic}: the compressed image ({msg.format!r}) does not decode"
             )
         return np.ascontiguousarray(img[..., ::-1])
-    channels = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1, "8uc1": 1, "8uc3": 3}
     enc = str(msg.encoding).lower()
-    if enc not in channels:
+    if enc not in _CHANNELS:
         raise ImageEncodingError(
             f"{topic}: image encoding {msg.encoding!r} is not one of rgb8, bgr8, rgba8, bgra8, mono8"
         )
-    ch = channels[enc]
+    ch = _CHANNELS[enc]
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     if h < 1 or w < 1 or step < w * ch or data.size < h * step:
         raise ImageEncodingError(
@@ -745,12 +630,16 @@ def _decision(msg: Any) -> MoveDecision | MoveHeadDecision:
     return MoveDecision(bool(msg.move), tuple(msg.violated), msg.reason, np.asarray(msg.error))
 
 
+def _ground_truth(msg: Any) -> dict[str, Any]:
+    return dict(features=np.array([msg.x, msg.y, msg.size]), in_tolerance=bool(msg.in_tolerance),
+                out_of_bounds=bool(msg.out_of_bounds), rcm_error_m=float(msg.rcm_error_m))  # fmt: skip
+
+
 class BagReader:
     """Read a rosbag2 folder or a plain ``.mcap`` file (use it as a context manager).
 
-    Messages are decoded with the definitions the bag carries (lapctl's
-    types come with every bag lapctl writes); a bag without definitions is
-    read with :func:`typestore`.
+    Messages are decoded with the definitions the bag carries; a bag
+    without them is read with :func:`typestore`.
 
     Args:
         path: A rosbag2 folder (with ``metadata.yaml``) or an ``.mcap`` file.
@@ -794,14 +683,11 @@ class BagReader:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _check_open(self) -> None:
-        if not self._open:
-            raise BagError(f"the reader of {self.path} is closed")
-
     @property
     def topics(self) -> dict[str, str]:
         """Topic → message type, in the bag's order."""
-        self._check_open()
+        if not self._open:
+            raise BagError(f"the reader of {self.path} is closed")
         return {c.topic: c.msgtype for c in self._reader.connections}
 
     @property
@@ -829,10 +715,9 @@ class BagReader:
             BagTopicError: For a topic the bag does not have (at once, not when iterating).
             BagError: When the bag turns out to be corrupt while reading.
         """
-        self._check_open()
-        if isinstance(topics, str):
-            topics = [topics]
-        names = list(self.topics) if topics is None else list(topics)
+        names = (
+            [topics] if isinstance(topics, str) else list(self.topics if topics is None else topics)
+        )
         return self._messages(self._connections(names))
 
     def _messages(self, connections: list[Any]) -> Iterator[BagMessage]:
@@ -858,7 +743,6 @@ class BagReader:
             ImageEncodingError: For an encoding other than rgb8, bgr8, rgba8,
                 bgra8, mono8, or a compressed format other than PNG and JPEG.
         """
-        self._check_open()
         if topic is None:
             if not self.image_topics:
                 raise BagTopicError(
@@ -877,8 +761,7 @@ class BagReader:
     def _typed(self, topic: str, msgtype: str) -> Iterator[BagMessage]:
         if topic not in self.topics:
             return iter(())
-        self._connections([topic], [msgtype])
-        return self.messages([topic])
+        return self._messages(self._connections([topic], [msgtype]))
 
     def estimates(self, topic: str = ESTIMATE_TOPIC) -> Iterator[tuple[int, InstrumentEstimate]]:
         """``(stamp_ns, estimate)`` of the recorded estimates (none when the topic is absent)."""
@@ -921,21 +804,6 @@ class BagReader:
             joint_names: The joints that make ``q`` (e.g. the arm's active
                 joints); all joints of ``/joint_states`` when ``None``.
         """
-        self._check_open()
-        image_topic = self.image_topics[0] if self.image_topics else None
-        wanted = {
-            JOINT_STATES_TOPIC, JOINT_TARGETS_TOPIC, CAMERA_POSE_TOPIC, INSTRUMENT_POSE_TOPIC,
-            ESTIMATE_TOPIC, DECISION_TOPIC, ACTION_TOPIC, GROUND_TRUTH_TOPIC,
-        }  # fmt: skip
-        if image_topic is not None:
-            wanted.add(image_topic)
-        topics = [t for t in self.topics if t in wanted]
-        parts: dict[str, Any] = {}
-        current: int | None = None
-        step = 0
-
-        def record() -> StepRecord:
-            return StepRecord(step=step, stamp_ns=current or 0, **parts)
 
         def joints(msg: Any) -> np.ndarray:
             pos = dict(zip(msg.name, np.asarray(msg.position, dtype=float), strict=False))
@@ -945,35 +813,35 @@ class BagReader:
                 raise BagError(f"{self.path}: joint states lack {', '.join(missing)}")
             return np.array([pos[n] for n in names])
 
+        def action(msg: Any) -> Any:
+            return int(msg.index) if msg.index >= 0 else np.asarray(msg.values)
+
+        parts_of: dict[str, Callable[[Any], dict[str, Any]]] = {
+            JOINT_STATES_TOPIC: lambda m: {"q": joints(m)},
+            JOINT_TARGETS_TOPIC: lambda m: {"joint_targets": joints(m)},
+            CAMERA_POSE_TOPIC: lambda m: {"world_T_camera": _matrix(m.pose)},
+            INSTRUMENT_POSE_TOPIC: lambda m: {"world_T_instrument": _matrix(m.pose)},
+            ESTIMATE_TOPIC: lambda m: {"estimate": _estimate(m)},
+            DECISION_TOPIC: lambda m: {"decision": _decision(m)},
+            ACTION_TOPIC: lambda m: {"action": action(m)},
+            GROUND_TRUTH_TOPIC: _ground_truth,
+        }
+        image_topic = self.image_topics[0] if self.image_topics else None
+        topics = [t for t in self.topics if t in parts_of or t == image_topic]
+        parts: dict[str, Any] = {}
+        current: int | None = None
+        step = 0
         for m in self.messages(topics):
             if current is not None and m.stamp_ns != current:
-                yield record()
+                yield StepRecord(step=step, stamp_ns=current, **parts)
                 parts, step = {}, step + 1
             current = m.stamp_ns
-            msg = m.message
             if m.topic == image_topic:
-                parts["image"] = _decode_image(m.msgtype, msg, m.topic)
-            elif m.topic == JOINT_STATES_TOPIC:
-                parts["q"] = joints(msg)
-            elif m.topic == JOINT_TARGETS_TOPIC:
-                parts["joint_targets"] = joints(msg)
-            elif m.topic == CAMERA_POSE_TOPIC:
-                parts["world_T_camera"] = _matrix(msg.pose)
-            elif m.topic == INSTRUMENT_POSE_TOPIC:
-                parts["world_T_instrument"] = _matrix(msg.pose)
-            elif m.topic == ESTIMATE_TOPIC:
-                parts["estimate"] = _estimate(msg)
-            elif m.topic == DECISION_TOPIC:
-                parts["decision"] = _decision(msg)
-            elif m.topic == ACTION_TOPIC:
-                parts["action"] = int(msg.index) if msg.index >= 0 else np.asarray(msg.values)
-            elif m.topic == GROUND_TRUTH_TOPIC:
-                parts["features"] = np.array([msg.x, msg.y, msg.size])
-                parts["in_tolerance"] = bool(msg.in_tolerance)
-                parts["out_of_bounds"] = bool(msg.out_of_bounds)
-                parts["rcm_error_m"] = float(msg.rcm_error_m)
+                parts["image"] = _decode_image(m.msgtype, m.message, m.topic)
+            else:
+                parts.update(parts_of[m.topic](m.message))
         if current is not None:
-            yield record()
+            yield StepRecord(step=step, stamp_ns=current, **parts)
 
 
 def read_images(path: str | Path, topic: str | None = None) -> Iterator[BagImage]:

@@ -8,15 +8,9 @@ a Rerun recording, :class:`lapctl.runtime.viewer.RerunWriter`). The episode is
 played by :func:`lapctl.evaluation.episode.run_episode` on the wrapped env, so
 recording changes nothing in the episode itself.
 
-The control clock
------------------
-Step ``k`` is stamped ``start_ns + k × period`` (:class:`ControlClock`; the
-period is :data:`lapctl.sim.envs.CONTROL_PERIOD_S`, 0.1 s, and the start 0 by
-default, so that one seed gives one byte-identical bag). Step ``k``'s record
-holds the observation of step ``k`` (the frame the policy saw), the arm and
-ground truth at that frame, and the estimate, decision and action the policy
-made of it; the last record of an episode (the frame after the last action)
-has no action, estimate or decision. The step counter runs on across resets.
+Step ``k`` is stamped on the control clock (:class:`ControlClock`) and holds
+the frame the policy saw, the arm and ground truth at it, and the estimate,
+decision and action made of it (:doc:`/concepts/robot`).
 
 This module imports neither ``rosbags`` nor ``rerun``.
 """
@@ -44,6 +38,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = [
     "ControlClock",
+    "is_decision",
     "StepRecord",
     "StepSink",
     "EpisodeRecorder",
@@ -82,19 +77,28 @@ class ControlClock:
             period = CONTROL_PERIOD_S
         if not (is_number(period) and np.isfinite(period) and period > 0):
             raise ConfigurationError(f"period_s must be a number > 0, got {self.period_s!r}")
-        if not isinstance(self.start_ns, (int, np.integer)) or isinstance(self.start_ns, bool):
-            raise ConfigurationError(f"start_ns must be an integer, got {self.start_ns!r}")
-        if self.start_ns < 0:
-            raise ConfigurationError(f"start_ns must be >= 0, got {self.start_ns}")
         object.__setattr__(self, "period_s", float(period))
-        object.__setattr__(self, "start_ns", int(self.start_ns))
+        object.__setattr__(self, "start_ns", _count(self.start_ns, "start_ns"))
 
     def stamp_ns(self, step: int) -> int:
         """The stamp of control step ``step`` (>= 0)."""
-        if not isinstance(step, (int, np.integer)) or isinstance(step, bool) or step < 0:
-            raise ConfigurationError(f"step must be an integer >= 0, got {step!r}")
+        step = _count(step, "step")
         assert self.period_s is not None  # set by __post_init__
-        return self.start_ns + round(int(step) * self.period_s * 1e9)
+        return self.start_ns + round(step * self.period_s * 1e9)
+
+
+def _count(value: Any, name: str) -> int:
+    """``value`` as an int >= 0 (numpy's included, not a bool), else a ConfigurationError."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise ConfigurationError(f"{name} must be an integer >= 0, got {value!r}")
+    return int(value)
+
+
+def is_decision(decision: Any) -> bool:
+    """Whether ``decision`` is a MoveDecision or a DQN decision (``move``, ``move_probability``, ``action``)."""
+    return isinstance(decision, MoveDecision) or all(
+        hasattr(decision, a) for a in ("move", "move_probability", "action")
+    )
 
 
 def _copy(a: Any, dtype: Any = np.float64) -> np.ndarray | None:
@@ -186,12 +190,7 @@ def policy_readout(policy: Any) -> tuple[InstrumentEstimate | None, Any]:
     if not isinstance(estimate, InstrumentEstimate):
         estimate = None
     decision = getattr(policy, "last_decision", None)
-    if not (
-        isinstance(decision, MoveDecision)
-        or all(hasattr(decision, a) for a in ("move", "move_probability", "action"))
-    ):
-        decision = None
-    return estimate, decision
+    return estimate, decision if is_decision(decision) else None
 
 
 def _action_value(action: Any) -> Any:
