@@ -2,45 +2,9 @@
 
 The watchdog holds no I/O; :class:`~lapctl.runtime.loop.ControlLoop` tells it
 what happened (frames, tracker results, deadlines) and asks it before every
-command. Its rules:
-
-**Hold** (the arm keeps its place; the loop carries on and resumes when the
-rule no longer applies):
-
-=================  ==============================================================
-rule               holds when
-=================  ==============================================================
-``stale-frame``    the newest frame is older than ``stale_s`` (a delayed or
-                   dropped frame, a camera that stopped delivering), or no frame
-                   has come yet
-``frozen-frame``   the image has not changed for ``frozen_s`` (a camera that
-                   repeats one frame; a real camera's noise changes every frame)
-``deadline``       ``miss_limit`` cycles in a row finished after their deadline
-``tracker-lost``   the instrument has not been found for ``lost_s`` (frames with
-                   no contrast, black or one flat colour, count as not found)
-=================  ==============================================================
-
-**Stop** (final: the driver's ``stop()`` is called and nothing is commanded
-after it):
-
-=================  ==============================================================
-rule               stops when
-=================  ==============================================================
-``joint-reading``  the driver's joint reading is not 4 finite numbers
-``joint-limit``    a joint target lies outside the arm's joint limits
-``velocity``       a joint would move faster than its cap to reach its target
-                   within one cycle
-``rcm``            the target's RCM error (distance of the scope axis from the
-                   trocar) exceeds ``rcm_error_m``
-``driver``         the driver raised, or a command took longer than
-                   ``command_timeout_s``
-``controller``     the controller raised a lapctl error or gave an invalid action
-``interrupted``    the operator interrupted the loop (Ctrl-C, SIGTERM)
-=================  ==============================================================
-
-The controllers of :mod:`lapctl.evaluation.controllers` step at most ±2°
-(joints 5, 6) and ±10 mm (joint 8) per 0.1 s, 0.35 rad/s and 0.1 m/s, which
-the default caps leave room for.
+command. A hold (:data:`HOLD_RULES`) keeps the arm in place until its rule no
+longer applies; every other :class:`Rule` stops the arm for good. The rules and
+their default bounds are tabled in :doc:`/concepts/runtime`.
 
 Example:
     >>> import numpy as np
@@ -61,7 +25,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lapctl._validation import finite, is_number, positive
+from lapctl._validation import as_finite_vector, finite, is_number, positive
 from lapctl.errors import ConfigurationError
 from lapctl.runtime.sources import Frame
 
@@ -150,35 +114,20 @@ class ArmModel(Protocol):
         ...
 
 
-def _bound(value: Any, name: str, allow_none: bool = False) -> float | None:
-    if value is None and allow_none:
-        return None
-    return positive(value, name)
-
-
 class Watchdog:
     """The safety rules of the control loop (see the module docstring).
 
     Args:
         arm: The arm's model (joint limits, RCM); :class:`LaparoscopeArm` by default.
-        stale_s: Oldest frame the loop acts on (s); default 0.1 s, three
-            cycles at 30 Hz.
-        frozen_s: Longest an image may stay unchanged (s), or ``None`` to
-            never hold for it; default 0.5 s. A simulator renders a still
-            scene seen by a still camera identically, so in simulation this
-            rule can hold a still arm.
-        lost_s: Longest the instrument may stay lost before the arm is held
-            (s); default 0.25 s. Until then the controller's own rule for a
-            lost instrument applies.
-        miss_limit: Missed deadlines in a row that hold the arm; default 3.
-        velocity_caps: Largest joint speeds (4,), rad/s for joints 5–7, m/s
-            for joint 8; default :data:`DEFAULT_VELOCITY_CAPS`.
-        rcm_error_m: Largest RCM error of a target (m); default 2 mm.
-        command_timeout_s: Longest a driver's ``command()`` may take (s);
-            default 0.1 s.
+        stale_s: Oldest frame the loop acts on (s).
+        frozen_s: Longest an image may stay unchanged (s); ``None``: no such hold.
+        lost_s: Longest the instrument may stay lost before the arm is held (s).
+        miss_limit: Missed deadlines in a row that hold the arm.
+        velocity_caps: Largest joint speeds (4,), rad/s for joints 5–7, m/s for joint 8.
+        rcm_error_m: Largest RCM error of a target (m).
+        command_timeout_s: Longest a driver's ``command()`` may take (s).
         blank_contrast: A frame each of whose channels spans at most this
-            many levels (on a grid of about 32 x 32 pixels) has no content;
-            default 8.
+            many levels (on a grid of about 32 x 32 pixels) has no content.
 
     Raises:
         ConfigurationError: For a bound that is not a positive number.
@@ -202,25 +151,19 @@ class Watchdog:
 
             arm = LaparoscopeArm()
         self.arm = arm
-        self.stale_s = float(positive(stale_s, "stale_s"))
-        self.frozen_s = _bound(frozen_s, "frozen_s", allow_none=True)
-        self.lost_s = float(positive(lost_s, "lost_s"))
+        self.stale_s = positive(stale_s, "stale_s")
+        self.frozen_s = None if frozen_s is None else positive(frozen_s, "frozen_s")
+        self.lost_s = positive(lost_s, "lost_s")
         if not (is_number(miss_limit) and float(miss_limit).is_integer() and miss_limit >= 1):
             raise ConfigurationError(f"miss_limit must be an integer >= 1, got {miss_limit!r}")
         self.miss_limit = int(miss_limit)
-        try:
-            caps = np.array(velocity_caps, dtype=float)
-        except (TypeError, ValueError) as exc:
+        self.velocity_caps = as_finite_vector(velocity_caps, 4, "velocity_caps")
+        if np.any(self.velocity_caps <= 0):
             raise ConfigurationError(
-                f"velocity_caps must be 4 numbers, got {velocity_caps!r}"
-            ) from exc
-        if caps.shape != (4,) or not np.all(np.isfinite(caps)) or np.any(caps <= 0):
-            raise ConfigurationError(
-                f"velocity_caps must be 4 finite numbers > 0, got {np.asarray(velocity_caps).tolist()}"
+                f"velocity_caps must be > 0, got {self.velocity_caps.tolist()}"
             )
-        self.velocity_caps = caps
-        self.rcm_error_m = float(positive(rcm_error_m, "rcm_error_m"))
-        self.command_timeout_s = float(positive(command_timeout_s, "command_timeout_s"))
+        self.rcm_error_m = positive(rcm_error_m, "rcm_error_m")
+        self.command_timeout_s = positive(command_timeout_s, "command_timeout_s")
         if not (is_number(blank_contrast) and 0 <= blank_contrast < 255):
             raise ConfigurationError(f"blank_contrast must be in [0, 255), got {blank_contrast!r}")
         self.blank_contrast = float(finite(blank_contrast, "blank_contrast"))
@@ -358,18 +301,17 @@ class Watchdog:
                 Rule.JOINT_LIMIT,
                 f"the joint target is not {q.shape[0]} finite numbers: {t.tolist()}",
             )
-        for i in range(t.shape[0]):
-            name, unit = self._names[i], JOINT_UNITS[i]
-            if t[i] < self._lower[i] - _LIMIT_SLACK:
-                return Verdict(
-                    Rule.JOINT_LIMIT,
-                    f"{name} target {t[i]:.4f} {unit} is below its lower limit {self._lower[i]:.4f} {unit}",
-                )
-            if t[i] > self._upper[i] + _LIMIT_SLACK:
-                return Verdict(
-                    Rule.JOINT_LIMIT,
-                    f"{name} target {t[i]:.4f} {unit} is above its upper limit {self._upper[i]:.4f} {unit}",
-                )
+        out = np.flatnonzero((t < self._lower - _LIMIT_SLACK) | (t > self._upper + _LIMIT_SLACK))
+        if out.size:
+            i = int(out[0])
+            side, limit = ("below its lower", self._lower[i])
+            if t[i] > self._upper[i]:
+                side, limit = ("above its upper", self._upper[i])
+            return Verdict(
+                Rule.JOINT_LIMIT,
+                f"{self._names[i]} target {t[i]:.4f} {JOINT_UNITS[i]} is {side} limit "
+                f"{limit:.4f} {JOINT_UNITS[i]}",
+            )
         speed = np.abs(t - q) / period_s
         fast = np.flatnonzero(speed > self.velocity_caps)
         if fast.size:
