@@ -1,28 +1,13 @@
 """Arm drivers: what the control loop sends its joint targets to.
 
-A driver is any object with the four methods of :class:`Driver`; wrapping a
-real robot's API is one small class (the docs page "Running on a robot" shows
-one). Joint vectors are the arm's active joints in the order of
-:attr:`lapctl.kinematics.LaparoscopeArm.active_joint_names` (joint5, joint6,
-joint7, joint8), in rad, rad, rad and m.
-
-The loop calls, once per cycle, ``read()`` and then exactly one of
-``command(q)`` (a target the watchdog accepted) or ``hold()`` (no target this
-cycle, or the watchdog holds the arm). ``stop()`` is called once, when the
-watchdog stops the arm or the loop fails or is interrupted; the loop calls
-nothing after it. A driver signals failure by raising (any exception; a
-:class:`~lapctl.errors.DriverError` for a refusal it understands): the loop
-then stops the arm.
-
-========================  ========================================================
-driver                    what it moves
-========================  ========================================================
-:class:`SimDriver`        the simulated arm of a :class:`~lapctl.runtime.sources.SimSource`
-:class:`DryRunDriver`     nothing: a virtual arm that reaches every target at once
-                          (a dry run on real footage)
-:class:`RecordingDriver`  another driver, writing its readings and commands to a
-                          ROS 2 bag (:class:`lapctl.runtime.bag.BagWriter`)
-========================  ========================================================
+A driver is any object with the four methods of :class:`Driver` (a real
+robot's API wraps in one small class, :doc:`/concepts/runtime`); joint vectors
+are the arm's active joints (joint5 … joint8; rad, rad, rad, m). Every cycle
+the loop calls ``read()`` and then ``command(q)`` or ``hold()``; ``stop()``
+once, after which nothing. A driver fails by raising, and the loop stops the arm.
+:class:`SimDriver` moves the simulated arm, :class:`DryRunDriver` a virtual
+one, :class:`RecordingDriver` writes another driver's readings and commands
+to a ROS 2 bag.
 """
 
 from __future__ import annotations
@@ -38,12 +23,17 @@ from numpy.typing import ArrayLike
 from lapctl._files import WholeOrNothing
 from lapctl._validation import as_finite_vector
 from lapctl.errors import DriverError
-from lapctl.runtime.sources import SimSource, bag_module
+from lapctl.runtime.sources import SimSource
 
 __all__ = ["Driver", "SimDriver", "DryRunDriver", "RecordingDriver"]
 
 # joints 5, 6 and 8: the components of the envs' continuous action
 _STEPPED = np.array([0, 1, 3])
+
+
+def _refuse_after_stop(stopped: bool) -> None:
+    if stopped:
+        raise DriverError("the arm was stopped; it takes no command")
 
 
 @runtime_checkable
@@ -75,11 +65,8 @@ class SimDriver:
     """The simulated arm: each command or hold steps the env of a :class:`SimSource`.
 
     A target becomes the env's continuous action (the step of joints 5, 6 and
-    8 over their per-step limits, ±2°, ±2°, ±10 mm); the env clips it to the
-    joint limits and refuses motions into the tissue, as the benchmark's
-    episodes do. A hold steps the env with no motion, so the simulated
-    instrument keeps moving. After the episode's end nothing is stepped
-    (the source reports the end).
+    8 over their per-step limits, ±2°, ±2°, ±10 mm); a hold steps the env with
+    no motion (the instrument keeps moving). After the episode's end nothing is stepped.
 
     Args:
         source: The simulator source whose env this driver moves.
@@ -99,8 +86,7 @@ class SimDriver:
         self.stopped = False
 
     def _check(self) -> bool:
-        if self.stopped:
-            raise DriverError("the arm was stopped; it takes no command")
+        _refuse_after_stop(self.stopped)
         return not self.source.ended
 
     def read(self) -> np.ndarray:
@@ -136,9 +122,7 @@ class SimDriver:
 class DryRunDriver:
     """A virtual arm that is at every accepted target at once (no robot moves).
 
-    For a dry run on recorded or live footage: the controller and the
-    watchdog run as on a robot, and the commands can be recorded, but nothing
-    moves, so the footage does not respond to them.
+    For a dry run on footage: the controller and watchdog run as on a robot; nothing moves.
 
     Args:
         q0: Starting joint positions (4,); the arm's home when ``None``.
@@ -168,15 +152,13 @@ class DryRunDriver:
 
     def command(self, q_target: np.ndarray) -> None:
         """Be at ``q_target``."""
-        if self.stopped:
-            raise DriverError("the arm was stopped; it takes no command")
+        _refuse_after_stop(self.stopped)
         self._q = as_finite_vector(q_target, 4, "q_target", DriverError)
         self.commands += 1
 
     def hold(self) -> None:
         """Stay."""
-        if self.stopped:
-            raise DriverError("the arm was stopped; it takes no command")
+        _refuse_after_stop(self.stopped)
         self.holds += 1
 
     def stop(self) -> None:
@@ -187,13 +169,10 @@ class DryRunDriver:
 class RecordingDriver(WholeOrNothing):
     """Another driver, with each cycle's joint reading and command written to a ROS 2 bag.
 
-    ``/joint_states`` gets the inner driver's reading at every ``read()``;
-    ``/lapctl/joint_targets`` every commanded target, and at a hold the
-    position held (the last reading). Stamps are the loop's clock in
-    nanoseconds. Use it as a context manager: the bag folder appears at
-    ``path`` when the block ends (also after a stop), and not at all when the
-    block ends with an exception. Wrap a :class:`DryRunDriver` for a dry run
-    on real footage.
+    ``/joint_states`` gets every finite reading; ``/lapctl/joint_targets`` every
+    commanded target, and at a hold the last reading; stamped by the loop's
+    clock (ns). As a context manager, the bag appears at ``path`` when the
+    block ends, and not at all when it ends with an exception.
 
     Args:
         inner: The driver that moves (or pretends to move) the arm.
@@ -224,7 +203,9 @@ class RecordingDriver(WholeOrNothing):
             arm = LaparoscopeArm()
         self.inner = inner
         self._clock = clock
-        self._writer: Any = bag_module().BagWriter(path, arm=arm, overwrite=overwrite)
+        from lapctl.runtime.bag import BagWriter
+
+        self._writer = BagWriter(path, arm=arm, overwrite=overwrite)
         self._last: np.ndarray | None = None
         self.path = Path(path)
 

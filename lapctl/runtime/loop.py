@@ -1,30 +1,12 @@
 """The fixed-rate control loop: camera frame in, controller, watchdog, joint target out.
 
-Every cycle (30 Hz by default) :class:`ControlLoop`
-
-1. reads the arm's joints (``driver.read()``); a reading that is not finite
-   stops the arm;
-2. reads a frame (``source.read()``); a new frame goes through the controller
-   (its tracker keeps tracking even while the arm is held);
-3. asks the :class:`~lapctl.runtime.watchdog.Watchdog` whether to hold (a
-   stale or frozen frame, a lost instrument, missed deadlines);
-4. turns the controller's action into a joint target, the reading plus the
-   action's joint step, and checks it (joint limits, velocity caps, RCM): a
-   target that fails stops the arm; one that passes is sent with
-   ``driver.command(target)``. Without a new frame, or while held, the cycle
-   sends ``driver.hold()`` instead.
-
-The controllers' steps (the paper's ±2°, ±2°, ±10 mm, or the continuous
-action scaled to them) are defined per 0.1 s control period of the envs
-(:data:`lapctl.sim.envs.CONTROL_PERIOD_S`); the loop scales them by its own
-period over 0.1 s, so the arm moves as fast at any rate (at 10 Hz the steps
-are the envs' own).
-
-Time comes from an injectable monotonic clock and sleep, so tests run on a
-:class:`ManualClock`. The loop ends after ``max_cycles`` cycles, after
-``duration_s``, when the source ends, or at a stop, and returns a
-:class:`LoopResult`: counts, the capture-to-command latencies, the deadline
-misses and the event log of every hold and stop with its reason.
+Every cycle (30 Hz by default) :class:`ControlLoop` reads the arm's joints and
+a frame, runs the controller on a new frame, asks the
+:class:`~lapctl.runtime.watchdog.Watchdog` whether to hold, and sends the
+checked joint target (the reading plus the action's joint step, scaled by the
+loop's period over the envs' 0.1 s) with ``driver.command`` or else
+``driver.hold()``. Time comes from an injectable clock and sleep
+(:class:`ManualClock` in tests). See :doc:`/concepts/runtime`.
 """
 
 from __future__ import annotations
@@ -66,9 +48,7 @@ DEFAULT_RATE_HZ = 30.0
 class ManualClock:
     """A monotonic clock that moves only when told: ``sleep`` and ``advance`` move it.
 
-    Pass the clock as the loop's ``clock`` and its :meth:`sleep` as the loop's
-    ``sleep``; a test injects delays by calling :meth:`advance` from a fake
-    source, controller or driver.
+    Pass it as the loop's ``clock`` and its :meth:`sleep` as the loop's ``sleep``.
 
     >>> clock = ManualClock()
     >>> clock.sleep(0.25); clock.advance(0.5); clock()
@@ -130,13 +110,10 @@ class Controller:
     """A policy, and how its action becomes a joint step (the envs' action maps).
 
     The policy gets the frame's image and an ``info`` holding ``q`` (the
-    driver's reading), ``target_features`` and ``tolerance`` (the task
-    spec's, unless a simulated frame's ground truth gives them) and, for a
-    simulated frame, the rest of the env's ``info`` (which only an oracle
-    reads). When the policy has a ``feature_source`` (the IBVS and gated
-    controllers), the controller reports whether it found the instrument, for
-    the watchdog's ``tracker-lost`` rule; the policy's ``feature_source`` is
-    wrapped for that.
+    driver's reading), the task spec's ``target_features`` and ``tolerance``,
+    and for a simulated frame the env's ``info``. A policy's
+    ``feature_source`` (IBVS, gated) is wrapped to report whether it found the
+    instrument, for the watchdog's ``tracker-lost`` rule.
 
     Args:
         policy: Any :class:`lapctl.policies.Policy`.

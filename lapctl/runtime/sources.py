@@ -1,24 +1,10 @@
 """Where the control loop's frames come from: the simulator, an OpenCV capture, a ROS 2 bag.
 
-A source is any object with ``read()`` and ``close()`` (:class:`Source`).
-``read()`` returns the next :class:`Frame`, or a :class:`NoFrame` marker:
-:attr:`NoFrame.DROPPED` when no new frame arrived this cycle (the loop carries
-on; the watchdog holds the arm once the last frame is too old) and
-:attr:`NoFrame.ENDED` when the footage is over (the loop ends).
-
-A frame's ``stamp`` is its capture time on the loop's clock (monotonic
-seconds): sources take the clock as an argument, so that tests drive them
-with a :class:`~lapctl.runtime.loop.ManualClock`.
-
-=====================  ===========================================================
-source                 what it reads
-=====================  ===========================================================
-:class:`SimSource`     a lapctl env's observations (the :class:`~lapctl.runtime.
-                       drivers.SimDriver` steps the same env)
-:class:`OpenCVSource`  a camera (device index) or a video file, ``cv2.VideoCapture``
-:class:`BagSource`     the images of a ROS 2 bag (rosbag2 folder or ``.mcap`` file),
-                       :class:`lapctl.runtime.bag.BagReader`
-=====================  ===========================================================
+A source is any object with ``read()`` and ``close()`` (:class:`Source`):
+``read()`` returns the next :class:`Frame`, stamped on the loop's clock, or a
+:class:`NoFrame` marker. :class:`SimSource` reads a lapctl env,
+:class:`OpenCVSource` a camera or video file, :class:`BagSource` the images of
+a ROS 2 bag (:doc:`/concepts/runtime`).
 """
 
 from __future__ import annotations
@@ -46,24 +32,9 @@ __all__ = [
     "OpenCVSource",
     "BagSource",
     "check_image",
-    "bag_module",
 ]
 
 Clock = Callable[[], float]
-
-
-def bag_module() -> Any:
-    """:mod:`lapctl.runtime.bag` (imported on first use; it loads ``rosbags`` lazily itself)."""
-    import importlib
-
-    try:
-        return importlib.import_module("lapctl.runtime.bag")
-    except ModuleNotFoundError as exc:
-        if exc.name != "lapctl.runtime.bag":
-            raise
-        raise ConfigurationError(
-            "this lapctl has no ROS 2 bag support (lapctl.runtime.bag)"
-        ) from exc
 
 
 def _check_size(size: Any) -> tuple[int, int] | None:
@@ -146,15 +117,11 @@ class Source(Protocol):
 class SimSource:
     """The frames of a lapctl env; :class:`~lapctl.runtime.drivers.SimDriver` moves its arm.
 
-    The env must have ``action_mode="continuous"`` (the driver turns joint
-    targets into continuous steps). The source resets the env on
-    construction; each env step (a command or a hold of the driver) makes one
-    new frame, which ``read()`` returns once (a second ``read()`` before the
-    next step is :attr:`NoFrame.DROPPED`). When the episode ends (the
-    instrument left the view, or ``max_steps`` was reached) ``read()``
-    returns :attr:`NoFrame.ENDED` (the last observation is not acted on, as
-    in :func:`lapctl.evaluation.episode.run_episode`). The simulated world
-    does not move between steps, so a frame is stamped when it is read.
+    The source resets the env; each env step (a command or hold of the
+    driver) makes one frame, which ``read()`` returns once (then
+    :attr:`NoFrame.DROPPED`), stamped when read. At the episode's end
+    ``read()`` returns :attr:`NoFrame.ENDED`; the last observation is not
+    acted on, as in :func:`lapctl.evaluation.episode.run_episode`.
 
     Args:
         env: A lapctl env (``make_env(..., action_mode="continuous")``).
@@ -251,15 +218,12 @@ class OpenCVSource:
     """Frames from ``cv2.VideoCapture``: a camera (device index) or a video file.
 
     A video file ends (:attr:`NoFrame.ENDED`) after its last frame; a camera
-    that delivers no frame gives :attr:`NoFrame.DROPPED` (the watchdog holds
-    the arm once the last frame is older than its bound). Frames are
-    converted to RGB, resized to ``size`` when given, and stamped when
-    ``cap.read()`` returns.
+    that delivers nothing gives :attr:`NoFrame.DROPPED`. Frames are converted
+    to RGB, resized to ``size`` when given, and stamped when ``cap.read()`` returns.
 
     Args:
         spec: A device index (``0``, or the string ``"0"``) or a video file path.
-        size: ``(width, height)`` to resize every frame to (e.g. the DQN's
-            input), or ``None`` to keep the camera's.
+        size: ``(width, height)`` to resize every frame to, or ``None``.
         clock: The loop's clock.
 
     Raises:
@@ -359,9 +323,10 @@ class BagSource:
         size: tuple[int, int] | None = None,
         clock: Clock = time.monotonic,
     ) -> None:
+        from lapctl.runtime.bag import BagReader
+
         self.size = _check_size(size)
-        bag = bag_module()
-        self._reader = bag.BagReader(path)
+        self._reader = BagReader(path)
         try:
             self._images = iter(self._reader.images(topic))
         except BaseException:
