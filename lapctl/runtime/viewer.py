@@ -1,44 +1,11 @@
 """Rerun recordings (``.rrd``): look at an episode instead of reading it.
 
-:class:`RerunWriter` is a step sink (:class:`lapctl.runtime.recording.StepSink`):
-give it to :class:`~lapctl.runtime.recording.EpisodeRecorder` (or
-:func:`~lapctl.runtime.recording.record_episode`'s ``rerun_path``), or convert a
-recorded bag with :func:`bag_to_rerun`. It writes a file with
-``rerun.RecordingStream.save`` and spawns no viewer; open the file with
-``rerun episode.rrd``. The file is written under a temporary name and renamed
-when it is closed (:func:`lapctl._files.atomic_path`).
-
-====================================  ==========================================================
-entity                                what
-====================================  ==========================================================
-``world/arm``                         the arm's URDF (Rerun's URDF loader: its geometry), posed
-                                      at every step by its active joints' transforms
-                                      (``world/arm/joint_transforms``); the fixed joints and the
-                                      locked set-up joints: ``world/arm/fixed_transforms/{joint}``
-``world/camera``                      the camera pose (``Transform3D``) and the scope's view
-                                      frustum (``Pinhole``, OpenCV axes: right, down, forward)
-``world/camera/image``                the frame
-``world/camera/image/ellipse``        the tracked ellipse, labelled with the decision
-                                      (green: hold, orange: move, no ellipse: lost)
-``world/trocar``                      the trocar point (the RCM)
-``world/instrument``                  the ground-truth instrument origin
-``decision``                          the decision as a text log (reason, violated bounds)
-``features/estimate/{x,y,size}``      the estimate's features (time series)
-``features/ground_truth/{x,y,size}``  the simulator's features
-``joints/{name}``                     the active joint positions (rad, m)
-``rcm_error_m``                       the distance of the scope axis from the trocar (m)
-====================================  ==========================================================
-
-Two timelines: ``step`` (the control step) and ``control_time`` (its stamp on
-the control clock, :class:`~lapctl.runtime.recording.ControlClock`).
-
-Each URDF frame is defined by one entity: the loader's own static transforms
-(``/tf_static``, every joint at zero) are left out, since the viewer refuses a
-frame that two entities define. The file holds a blueprint (the viewer's
-layout), written on :meth:`RerunWriter.close`, with the views of what was
-logged: the camera image with the ellipse and the decision log; the arm in
-3-D with the frustum, the trocar and the instrument; the features (estimate
-and ground truth); the joints with the RCM error.
+:class:`RerunWriter` is a step sink (:class:`lapctl.runtime.recording.StepSink`)
+that writes a file with ``rerun.RecordingStream.save`` (no viewer is spawned;
+open it with ``rerun episode.rrd``), under a temporary name renamed when it
+is closed; :func:`bag_to_rerun` converts a recorded bag. The entities
+(:data:`ENTITIES`), the two timelines (``step``, ``control_time``) and the
+layout are described in :doc:`/concepts/robot`.
 """
 
 from __future__ import annotations
@@ -58,37 +25,24 @@ from lapctl.runtime.recording import StepRecord
 
 __all__ = ["RerunWriter", "bag_to_rerun", "ellipse_outline", "ENTITIES"]
 
-#: The entity paths a recording of a full lapctl step holds (see the module docstring).
-ENTITIES: tuple[str, ...] = (
-    "world/arm/joint_transforms",
-    "world/camera",
-    "world/camera/image",
-    "world/camera/image/ellipse",
-    "world/trocar",
-    "world/instrument",
-    "decision",
-    "features/estimate/x",
-    "features/estimate/y",
-    "features/estimate/size",
-    "features/ground_truth/x",
-    "features/ground_truth/y",
-    "features/ground_truth/size",
-    "rcm_error_m",
-)
-
 _HOLD_COLOUR = (40, 200, 80)
 _MOVE_COLOUR = (255, 140, 0)
 
 #: Legend names and colours of the time series (estimate dark, ground truth light).
 _SERIES: dict[str, tuple[str, tuple[int, int, int]]] = {
     "features/estimate/x": ("x (estimate)", (220, 60, 50)),
-    "features/ground_truth/x": ("x (truth)", (250, 170, 160)),
     "features/estimate/y": ("y (estimate)", (40, 110, 220)),
-    "features/ground_truth/y": ("y (truth)", (150, 195, 250)),
     "features/estimate/size": ("size (estimate)", (30, 160, 60)),
+    "features/ground_truth/x": ("x (truth)", (250, 170, 160)),
+    "features/ground_truth/y": ("y (truth)", (150, 195, 250)),
     "features/ground_truth/size": ("size (truth)", (150, 225, 160)),
     "rcm_error_m": ("RCM error (m)", (255, 255, 255)),
 }
+#: The entity paths a recording of a full lapctl step holds (see the module docstring).
+ENTITIES: tuple[str, ...] = (
+    "world/arm/joint_transforms", "world/camera", "world/camera/image",
+    "world/camera/image/ellipse", "world/trocar", "world/instrument", "decision", *_SERIES,
+)  # fmt: skip
 #: Colours of the joint series, in the order the joints are first logged.
 _JOINT_COLOURS = ((235, 150, 40), (70, 190, 90), (170, 100, 230), (80, 180, 235), (230, 90, 150))
 
@@ -205,10 +159,13 @@ class RerunWriter(WholeOrNothing):
             self._rec.send_blueprint(self._blueprint())
             self._disconnect()
         except BaseException:
-            self._stack.__exit__(ConfigurationError, ConfigurationError("aborted"), None)
+            self._drop_file()
             raise
         self._stack.close()
         return self.path
+
+    def _drop_file(self) -> None:
+        self._stack.__exit__(ConfigurationError, ConfigurationError("aborted"), None)
 
     def abort(self) -> None:
         """Drop the recording; :attr:`path` is left as it was. Idempotent."""
@@ -217,7 +174,7 @@ class RerunWriter(WholeOrNothing):
         self._open = False
         with contextlib.suppress(Exception):
             self._disconnect()
-        self._stack.__exit__(ConfigurationError, ConfigurationError("aborted"), None)
+        self._drop_file()
 
     # -- logging ------------------------------------------------------------------------------
 
