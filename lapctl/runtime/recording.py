@@ -323,28 +323,15 @@ def record_episode(
     from lapctl.evaluation.episode import run_episode
     from lapctl.runtime.bag import BagWriter
 
-    unwrapped: Any = env.unwrapped
-    sinks: list[Any] = []
-    writer = BagWriter(
-        path,
-        camera=getattr(unwrapped, "camera", None),
-        arm=getattr(unwrapped, "arm", None),
-        image_format=image_format,
-        overwrite=overwrite,
-    )
-    sinks.append(writer)
+    camera, arm = getattr(env.unwrapped, "camera", None), getattr(env.unwrapped, "arm", None)
+    writer = BagWriter(path, camera=camera, arm=arm, image_format=image_format, overwrite=overwrite)
     rerun = None
     try:
         if rerun_path is not None:
             from lapctl.runtime.viewer import RerunWriter
 
-            rerun = RerunWriter(
-                rerun_path,
-                arm=getattr(unwrapped, "arm", None),
-                camera=getattr(unwrapped, "camera", None),
-                overwrite=overwrite,
-            )
-            sinks.append(rerun)
+            rerun = RerunWriter(rerun_path, arm=arm, camera=camera, overwrite=overwrite)
+        sinks: list[Any] = [writer] if rerun is None else [writer, rerun]
         recorder = EpisodeRecorder(env, sinks, policy=policy, clock=clock)
         result = run_episode(recorder, policy, seed, task, keep_trace=keep_trace)
         bag = writer.close()
