@@ -1,4 +1,5 @@
-"""Kinematics of the laparoscope arm: Pinocchio model, RCM, camera pose, actions, coal distances.
+"""Kinematics of the arms holding the laparoscope: Pinocchio models, RCM, camera pose, actions,
+coal distances; general serial arms with a software RCM (:func:`make_arm`, :class:`RcmFollower`).
 
 Camera intrinsics live in :mod:`lapctl.camera` (re-exported here).
 
@@ -7,6 +8,7 @@ Camera intrinsics live in :mod:`lapctl.camera` (re-exported here).
 4
 """
 
+from lapctl.assets.urdf_builder import SCOPE_ANGLES_DEG
 from lapctl.camera import DEFAULT_FOV_Y_DEG, CameraIntrinsics
 from lapctl.kinematics.actions import (
     DISCRETE_ACTIONS,
@@ -22,11 +24,34 @@ from lapctl.kinematics.arm import (
     DEFAULT_SETUP,
     SETUP_JOINT_NAMES,
     LaparoscopeArm,
+    ScopeArm,
 )
+from lapctl.kinematics.arm_collision import ArmClearances, ArmCollisionModel
+from lapctl.kinematics.arms import ARM_NAMES, make_arm
 from lapctl.kinematics.collision import Clearances, CollisionModel
+from lapctl.kinematics.rcm_follower import (
+    FollowStep,
+    RcmFollower,
+    SelfClearance,
+    TissueClearance,
+)
+from lapctl.kinematics.serial_arm import ARM_SPECS, ArmSpec, SerialArm
 
 __all__ = [
     "LaparoscopeArm",
+    "ScopeArm",
+    "SerialArm",
+    "ArmSpec",
+    "ARM_SPECS",
+    "ARM_NAMES",
+    "SCOPE_ANGLES_DEG",
+    "make_arm",
+    "RcmFollower",
+    "FollowStep",
+    "TissueClearance",
+    "SelfClearance",
+    "ArmCollisionModel",
+    "ArmClearances",
     "ACTIVE_JOINT_NAMES",
     "SETUP_JOINT_NAMES",
     "DEFAULT_SETUP",

@@ -1,0 +1,477 @@
+r"""The software RCM: a QP that moves a serial arm so that its scope follows a motion about the trocar.
+
+Each QP step finds the joint step :math:`\delta q` that brings the scope's tip
+frame (rigidly the camera) towards a target pose, while the shaft keeps
+passing through the trocar:
+
+.. math::
+
+   \min_{\delta q}\ \tfrac12 \lVert J\,\delta q - e \rVert_W^2
+       + \tfrac{\mu}{2} \lVert \delta q \rVert^2
+       + \tfrac{\nu}{2} \lVert \delta q - (q_\text{home} - q) \rVert^2
+   \quad\text{s.t.}\quad
+   J_\text{rcm}\,\delta q = e_\text{rcm},\quad
+   \underline{\delta q} \le \delta q \le \overline{\delta q},\quad
+   G\,\delta q \le h
+
+* :math:`J` is the (6, n) Jacobian of ``scope_link`` in its own frame (rows
+  :math:`[v; \omega]`), :math:`e = \log(T^{-1} T_\text{target})` the pose
+  error as a twist, clamped to a trust region (``max_step_m``,
+  ``max_step_rad``) so that each linearised step stays small;
+* the RCM rows (an equality) are the RCM Jacobian of Aghakhani et al.
+  (N. Aghakhani, M. Geravand, N. Shahriari, M. Vendittelli, G. Oriolo, *Task
+  control with remote center of motion constraint for minimally invasive
+  robotic surgery*, ICRA 2013), the formulation implemented in RViMLab/rcm
+  (M. Huber et al., ISMR 2021): the velocity of the shaft point nearest the
+  trocar, :math:`p_c = p_\text{tip} + t\,z` with
+  :math:`t = z^\top(p_\text{trocar} - p_\text{tip})`, in the two directions
+  across the shaft (the motion along the shaft, Aghakhani's
+  :math:`\dot\lambda` column, is free), must cancel the offset
+  :math:`e_\text{rcm}` of the trocar from the shaft; in the shaft frame,
+  :math:`J_\text{rcm} = [J_{v_x} + t J_{\omega_y};\ J_{v_y} - t J_{\omega_x}]`;
+* the bounds are the joint position limits (less ``limit_margin_rad``) and the
+  velocity limits times ``dt_s``;
+* :math:`G\,\delta q \le h` are the constraint objects of ``constraints``
+  (pink's design: a list), here linearised coal distances with a velocity
+  damper (Faverjon and Tournassoud, ICRA 1987):
+  :math:`\dot d \ge -\xi\,(d - d_\text{safe})` for the tissue plane
+  (:class:`TissueClearance`) and for non-adjacent link pairs
+  (:class:`SelfClearance`); a row is added only while its distance is
+  within ``activation_m``.
+
+When the hard RCM row makes the QP infeasible (limits or a clearance pinned
+against it), the step is solved again with the RCM as a heavily weighted
+cost, and the follower counts it (:attr:`FollowStep.soft_steps`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import NamedTuple, Protocol
+
+import numpy as np
+import pinocchio as pin
+import qpsolvers
+from numpy.typing import ArrayLike
+
+from lapctl._validation import is_number
+from lapctl.errors import KinematicsError, SolverError
+from lapctl.kinematics.arm_collision import ArmCollisionModel
+from lapctl.kinematics.serial_arm import SerialArm
+
+__all__ = [
+    "RcmFollower",
+    "FollowStep",
+    "StepState",
+    "ClearanceConstraint",
+    "TissueClearance",
+    "SelfClearance",
+    "scope_coordinate_limits",
+]
+
+_SOFT_RCM_WEIGHT = 1e6
+_NO_BOUND = 1e30  # DAQP's infinity
+
+
+def _solve_daqp(
+    P: np.ndarray,
+    c: np.ndarray,
+    G: np.ndarray | None,
+    h: np.ndarray | None,
+    A: np.ndarray | None,
+    b: np.ndarray | None,
+    lb: np.ndarray,
+    ub: np.ndarray,
+) -> np.ndarray:
+    """The QP of :meth:`RcmFollower._solve` through ``daqp.solve`` (bounds, equalities, rows)."""
+    import daqp
+
+    rows, upper, lower, sense = [], [ub], [lb], [np.zeros(len(lb), dtype=np.intc)]
+    if A is not None and b is not None:
+        rows.append(A)
+        upper.append(b)
+        lower.append(b)
+        sense.append(np.full(len(b), 5, dtype=np.intc))  # 5: an equality
+    if G is not None and h is not None:
+        rows.append(G)
+        upper.append(h)
+        lower.append(np.full(len(h), -_NO_BOUND))
+        sense.append(np.zeros(len(h), dtype=np.intc))
+    M = np.vstack(rows) if rows else np.zeros((0, len(c)))
+    x, _, exitflag, _ = daqp.solve(
+        P, c, M, np.concatenate(upper), np.concatenate(lower), np.concatenate(sense)
+    )
+    if exitflag < 1 or not np.isfinite(x).all():
+        raise SolverError(f"QP solver 'daqp' found no solution (exit flag {exitflag})")
+    return np.asarray(x, dtype=float)
+
+
+def scope_coordinate_limits(arm: SerialArm) -> tuple[np.ndarray, np.ndarray]:
+    """The limits of the scope coordinates (those of the lapctl arm's joints 5–8)."""
+    return arm.scope_reference.lower, arm.scope_reference.upper
+
+
+class StepState:
+    """What one QP step knows of the arm at ``q`` (forward kinematics and Jacobians done).
+
+    Constraint objects read it; :meth:`point_rows` gives the rows of the
+    velocity of world points on capsules along given normals.
+    """
+
+    __slots__ = ("arm", "collision", "data", "q", "world_T_shaft", "shaft_jacobian", "_ends")
+
+    def __init__(
+        self,
+        arm: SerialArm,
+        collision: ArmCollisionModel,
+        data: pin.Data,
+        q: np.ndarray,
+        world_T_shaft: pin.SE3,
+        shaft_jacobian: np.ndarray,
+    ) -> None:
+        self.arm, self.collision, self.data, self.q = arm, collision, data, q
+        self.world_T_shaft = world_T_shaft
+        #: (6, n) Jacobian of ``scope_link`` in its own frame, rows [v; w].
+        self.shaft_jacobian = shaft_jacobian
+        self._ends: tuple[np.ndarray, np.ndarray] | None = None
+
+    def endpoints(self) -> tuple[np.ndarray, np.ndarray]:
+        """World endpoints of the capsules (computed once per step)."""
+        if self._ends is None:
+            self._ends = self.collision.endpoints(self.data, self.world_T_shaft)
+        return self._ends
+
+    def point_row(self, capsule: int, point: np.ndarray, normal: np.ndarray) -> np.ndarray:
+        """``normal · d(point)/dq`` for a world ``point`` moving with capsule ``capsule``."""
+        jid = int(self.collision.joint_ids[capsule])
+        if jid == 0:
+            return np.zeros(self.arm.n_active)
+        J = pin.getJointJacobian(self.arm.model, self.data, jid, pin.LOCAL_WORLD_ALIGNED)
+        r = point - self.data.oMi[jid].translation
+        return normal @ J[:3] - np.cross(normal, r) @ J[3:]
+
+
+class ClearanceConstraint(Protocol):
+    """A linearised inequality of the QP: rows ``G δq ≤ h`` at a step (possibly none)."""
+
+    def rows(self, state: StepState) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(G, h)`` at ``state``, or ``None`` when nothing is near."""
+        ...
+
+
+def _check_positive(value: object, name: str) -> float:
+    if not (is_number(value) and np.isfinite(value) and value > 0):  # type: ignore[operator]
+        raise KinematicsError(f"{name} must be a finite number > 0, got {value!r}")
+    return float(value)  # type: ignore[arg-type]
+
+
+class TissueClearance:
+    """Every capsule (arm and scope) stays ``margin_m`` above the tissue plane.
+
+    Args:
+        margin_m: The smallest allowed distance (5 mm, as the simulator's refusal).
+        activation_m: Rows are added for capsules within this distance.
+        gain: The velocity damper's :math:`\\xi` (0–1].
+        links: Check the arm's links too, not only the scope.
+    """
+
+    def __init__(
+        self,
+        margin_m: float = 0.005,
+        activation_m: float = 0.03,
+        gain: float = 0.5,
+        links: bool = True,
+    ) -> None:
+        self.links = bool(links)
+        self.margin_m = _check_positive(margin_m, "margin_m")
+        self.activation_m = _check_positive(activation_m, "activation_m")
+        self.gain = _check_positive(gain, "gain")
+
+    def rows(self, state: StepState) -> tuple[np.ndarray, np.ndarray] | None:
+        cm = state.collision
+        T = state.world_T_shaft
+        G, h = [], []
+        # The scope's lowest point is its tip (the shaft frame's origin), pointing down.
+        tip_gap = T.translation[2] - cm.radii[-1] - cm.tissue_height_m
+        if tip_gap < self.activation_m:
+            G.append(-(T.rotation[2] @ state.shaft_jacobian[:3]))
+            h.append(self.gain * (tip_gap - self.margin_m))
+        if self.links:
+            A, B = state.endpoints()
+            low = np.where((A[:, 2] <= B[:, 2])[:, None], A, B)  # a capsule's lowest point
+            dist = low[:, 2] - cm.radii - cm.tissue_height_m  # exact for a capsule and a plane
+            links = cm.moving[:-1]
+            up = np.array([0.0, 0.0, 1.0])
+            for k in links[dist[links] < self.activation_m]:
+                G.append(-state.point_row(int(k), low[k], up))
+                h.append(self.gain * (dist[k] - self.margin_m))
+        if not G:
+            return None
+        return np.array(G), np.array(h)
+
+
+class SelfClearance:
+    """Non-adjacent capsules (:attr:`ArmCollisionModel.pairs`) stay ``margin_m`` apart.
+
+    A bounding-sphere test picks the pairs that may be within ``activation_m``;
+    coal measures those (distance and witness points).
+    """
+
+    def __init__(
+        self, margin_m: float = 0.01, activation_m: float = 0.05, gain: float = 0.5
+    ) -> None:
+        self.margin_m = _check_positive(margin_m, "margin_m")
+        self.activation_m = _check_positive(activation_m, "activation_m")
+        self.gain = _check_positive(gain, "gain")
+
+    def rows(self, state: StepState) -> tuple[np.ndarray, np.ndarray] | None:
+        cm = state.collision
+        pairs = cm.pairs
+        if not len(pairs):
+            return None
+        A, B = state.endpoints()
+        centre = (A + B) / 2
+        reach = np.linalg.norm(B - A, axis=1) / 2 + cm.radii
+        i, j = pairs[:, 0], pairs[:, 1]
+        bound = np.linalg.norm(centre[i] - centre[j], axis=1) - reach[i] - reach[j]
+        G, h = [], []
+        for k in np.flatnonzero(bound < self.activation_m):
+            pd = cm.pair_distance(state.data, int(i[k]), int(j[k]))
+            if pd.distance_m >= self.activation_m:
+                continue
+            gap = pd.point_j - pd.point_i
+            n = gap / max(float(np.linalg.norm(gap)), 1e-12)
+            row = state.point_row(pd.j, pd.point_j, n) - state.point_row(pd.i, pd.point_i, n)
+            G.append(-row)
+            h.append(self.gain * (pd.distance_m - self.margin_m))
+        if not G:
+            return None
+        return np.array(G), np.array(h)
+
+
+class FollowStep(NamedTuple):
+    """The result of :meth:`RcmFollower.step`."""
+
+    q: np.ndarray
+    converged: bool
+    iterations: int
+    position_error_m: float
+    rotation_error_rad: float
+    rcm_error_m: float
+    soft_steps: int
+
+
+class RcmFollower:
+    """Moves a :class:`SerialArm` so that its scope follows scope coordinates, the RCM held by a QP.
+
+    Args:
+        arm: The arm.
+        constraints: The clearance constraints (default: :class:`TissueClearance`
+            and :class:`SelfClearance`); ``()`` for none.
+        tissue_height_m: The tissue plane of the collision model.
+        dt_s: The duration of one QP step (joint velocity limits × ``dt_s`` bound it).
+        max_step_m: The trust region of one step's tip translation.
+        max_step_rad: The trust region of one step's rotation.
+        max_iterations: QP steps at most per :meth:`step`.
+        tolerance_m: :meth:`step` stops when the tip is this close to its target ...
+        tolerance_rad: ... and turned this little from it.
+        rotation_weight_m2: Weight of the rotation error against the position error (m²/rad²).
+        limit_margin_rad: The QP keeps this far inside the joint position limits.
+        solver: The qpsolvers back-end (DAQP, the IBVS-QP's measured default).
+
+    Example:
+        >>> import numpy as np
+        >>> from lapctl.kinematics import make_arm
+        >>> arm = make_arm("lbr-iiwa")
+        >>> follower = RcmFollower(arm)
+        >>> s = arm.scope_home() + np.array([np.deg2rad(2.0), 0.0, 0.0, 0.01])
+        >>> out = follower.step(arm.home(), s)
+        >>> out.converged, out.rcm_error_m < 1e-4
+        (True, True)
+    """
+
+    def __init__(
+        self,
+        arm: SerialArm,
+        *,
+        constraints: Sequence[ClearanceConstraint] | None = None,
+        tissue_height_m: float = 0.0,
+        dt_s: float = 0.01,
+        max_step_m: float = 0.004,
+        max_step_rad: float = 0.008,
+        max_iterations: int = 30,
+        tolerance_m: float = 1e-5,
+        tolerance_rad: float = 1e-4,
+        rotation_weight_m2: float = 0.01,
+        limit_margin_rad: float = 0.02,
+        solver: str = "daqp",
+    ) -> None:
+        if not isinstance(arm, SerialArm):
+            raise KinematicsError(
+                f"arm must be a SerialArm (the lapctl arm holds its RCM mechanically), got {arm!r}"
+            )
+        self.arm = arm
+        self.collision = ArmCollisionModel(arm, tissue_height_m=tissue_height_m)
+        self.constraints: list[ClearanceConstraint] = (
+            [TissueClearance(), SelfClearance()] if constraints is None else list(constraints)
+        )
+        self.dt_s = _check_positive(dt_s, "dt_s")
+        self.max_step_m = _check_positive(max_step_m, "max_step_m")
+        self.max_step_rad = _check_positive(max_step_rad, "max_step_rad")
+        if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 1:
+            raise KinematicsError(f"max_iterations must be an integer >= 1, got {max_iterations!r}")
+        self.max_iterations = max_iterations
+        self.tolerance_m = _check_positive(tolerance_m, "tolerance_m")
+        self.tolerance_rad = _check_positive(tolerance_rad, "tolerance_rad")
+        w = _check_positive(rotation_weight_m2, "rotation_weight_m2")
+        self.limit_margin_rad = _check_positive(limit_margin_rad, "limit_margin_rad")
+        if solver not in qpsolvers.available_solvers:
+            raise SolverError(
+                f"QP solver {solver!r} is not installed; installed: "
+                f"{', '.join(qpsolvers.available_solvers)}"
+            )
+        self.solver = solver
+        self._w = np.array([1.0, 1.0, 1.0, w, w, w])
+        self._data = arm.model.createData()
+        self._fid = arm._shaft_fid
+        self._lo = arm.lower + self.limit_margin_rad
+        self._hi = arm.upper - self.limit_margin_rad
+        self._vstep = arm.velocity_limits * self.dt_s
+        self._home = arm.home()
+        self._rcm = arm.rcm_point
+        self._damping = 1e-8
+        self._posture = 1e-6
+
+    def _errors(self, q: np.ndarray, target: pin.SE3) -> tuple[pin.SE3, np.ndarray]:
+        pin.computeJointJacobians(self.arm.model, self._data, q)  # includes forward kinematics
+        T = pin.updateFramePlacement(self.arm.model, self._data, self._fid)
+        return T, pin.log6(T.actInv(target)).vector
+
+    def qp_step(self, q: ArrayLike, world_T_target: ArrayLike | pin.SE3) -> np.ndarray:
+        """One QP step: the joint step ``δq`` towards the scope tip pose ``world_T_target``.
+
+        ``q`` must lie within the limits; the target is a 4×4 ``world_T_shaft``
+        (or a ``pin.SE3``), e.g. :meth:`SerialArm.scope_pose`.
+
+        Raises:
+            KinematicsError: For a bad ``q`` or target.
+            SolverError: When even the soft-RCM QP has no solution.
+        """
+        arr = self.arm.check_within_limits(q)
+        return self._qp(arr, self._target(world_T_target))[0]
+
+    def _target(self, world_T_target: ArrayLike | pin.SE3) -> pin.SE3:
+        if isinstance(world_T_target, pin.SE3):
+            return world_T_target
+        T = np.asarray(world_T_target, dtype=float)
+        if T.shape != (4, 4) or not np.isfinite(T).all():
+            raise KinematicsError(f"world_T_target must be a finite 4x4 matrix, got {T.shape}")
+        return pin.SE3(T)
+
+    def _qp(self, q: np.ndarray, target: pin.SE3) -> tuple[np.ndarray, np.ndarray, bool]:
+        T, e = self._errors(q, target)
+        model, data = self.arm.model, self._data
+        J = pin.getFrameJacobian(model, data, self._fid, pin.LOCAL)
+        # Trust region on the tracking error (the RCM row is not scaled).
+        lin = float(np.linalg.norm(e[:3]))
+        ang = float(np.linalg.norm(e[3:]))
+        scale = min(1.0, self.max_step_m / max(lin, 1e-15), self.max_step_rad / max(ang, 1e-15))
+        e_step = e * scale
+        # RCM (Aghakhani et al. 2013): the shaft point nearest the trocar, in the shaft frame.
+        R, p = T.rotation, T.translation
+        d = R.T @ (self._rcm - p)
+        t = d[2]
+        A = np.vstack([J[0] + t * J[4], J[1] - t * J[3]])
+        b = d[:2]
+        JW = J.T * self._w
+        n = model.nv
+        P = JW @ J + (self._damping + self._posture) * np.eye(n)
+        c = -(JW @ e_step) - self._posture * (self._home - q)
+        lb = np.minimum(np.maximum(self._lo - q, -self._vstep), 0.0)
+        ub = np.maximum(np.minimum(self._hi - q, self._vstep), 0.0)
+        G, h = self._clearance_rows(q, T, J)
+        try:
+            dq = self._solve(P, c, G, h, A, b, lb, ub)
+            return dq, e, False
+        except SolverError:
+            Pw = P + _SOFT_RCM_WEIGHT * A.T @ A
+            cw = c - _SOFT_RCM_WEIGHT * A.T @ b
+            return self._solve(Pw, cw, G, h, None, None, lb, ub), e, True
+
+    def _clearance_rows(
+        self, q: np.ndarray, T: pin.SE3, J: np.ndarray
+    ) -> tuple[np.ndarray | None, np.ndarray | None]:
+        if not self.constraints:
+            return None, None
+        state = StepState(self.arm, self.collision, self._data, q, T, J)
+        Gs, hs = [], []
+        for constraint in self.constraints:
+            rows = constraint.rows(state)
+            if rows is not None:
+                Gs.append(rows[0])
+                hs.append(rows[1])
+        if not Gs:
+            return None, None
+        return np.vstack(Gs), np.concatenate(hs)
+
+    def _solve(
+        self,
+        P: np.ndarray,
+        c: np.ndarray,
+        G: np.ndarray | None,
+        h: np.ndarray | None,
+        A: np.ndarray | None,
+        b: np.ndarray | None,
+        lb: np.ndarray,
+        ub: np.ndarray,
+    ) -> np.ndarray:
+        if self.solver == "daqp":  # DAQP's own call: qpsolvers' conversions cost 5x the solve
+            return _solve_daqp(P, c, G, h, A, b, lb, ub)
+        try:
+            x = qpsolvers.solve_qp(P, c, G, h, A, b, lb=lb, ub=ub, solver=self.solver)
+        except (qpsolvers.QPError, ValueError, ArithmeticError) as exc:
+            raise SolverError(f"QP solver {self.solver!r} failed: {exc}") from exc
+        if x is None or not np.isfinite(x).all():
+            raise SolverError(f"QP solver {self.solver!r} found no solution (infeasible QP)")
+        return np.asarray(x, dtype=float)
+
+    def step(self, q: ArrayLike, scope_coordinates: ArrayLike) -> FollowStep:
+        """QP steps from ``q`` until the scope is at ``scope_coordinates`` (or ``max_iterations``).
+
+        Args:
+            q: The arm's joints now (within the limits).
+            scope_coordinates: The target (pan, tilt, roll, insertion), within the
+                lapctl arm's limits of joints 5–8.
+
+        Returns:
+            The new joints and how well they reach the target; ``converged`` is
+            false when a limit or a clearance stopped the scope short.
+        """
+        arr = self.arm.check_within_limits(q)
+        target = pin.SE3(self.arm.scope_pose(scope_coordinates))
+        soft = 0
+        converged = False
+        e = np.zeros(6)
+        k = 0
+        for k in range(self.max_iterations + 1):
+            if k == self.max_iterations:
+                e = self._errors(arr, target)[1]
+                break
+            dq, e, was_soft = self._qp(arr, target)
+            if (
+                np.linalg.norm(e[:3]) <= self.tolerance_m
+                and np.linalg.norm(e[3:]) <= self.tolerance_rad
+            ):
+                converged = True
+                break
+            soft += was_soft
+            arr = np.clip(arr + dq, self.arm.lower, self.arm.upper)
+        return FollowStep(
+            arr,
+            converged,
+            k,
+            float(np.linalg.norm(e[:3])),
+            float(np.linalg.norm(e[3:])),
+            self.arm.rcm_error(arr),
+            soft,
+        )
