@@ -301,7 +301,7 @@ class RcmFollower:
         max_step_rad: float = 0.008,
         max_iterations: int = 30,
         tolerance_m: float = 1e-5,
-        tolerance_rad: float = 1e-4,
+        tolerance_rad: float = 2e-5,
         rotation_weight_m2: float = 0.01,
         limit_margin_rad: float = 0.02,
         solver: str = "daqp",
@@ -340,7 +340,7 @@ class RcmFollower:
         self._home = arm.home()
         self._rcm = arm.rcm_point
         self._damping = 1e-8
-        self._posture = 1e-6
+        self._posture = 1e-9
 
     def _errors(self, q: np.ndarray, target: pin.SE3) -> tuple[pin.SE3, np.ndarray]:
         pin.computeJointJacobians(self.arm.model, self._data, q)  # includes forward kinematics
