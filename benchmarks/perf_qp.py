@@ -14,10 +14,18 @@ features, some near the tissue so that the clearance row is active) through
 The fastest solver whose steps agree with the active-set reference is the
 default (``lapctl.policies.ibvs.qp_solver.DEFAULT_QP_SOLVER``).
 
+The software RCM (``lapctl.kinematics.RcmFollower``) on the 7-joint arms:
+``RcmFollower.qp_step`` (Jacobians, RCM rows, limits, clearance rows, DAQP)
+on states and targets of a seeded random walk of scope steps, timed with all
+constraints, without the clearance rows, and through qpsolvers instead of
+DAQP's own call (``ratio`` = step / the IBVS-QP daqp step timed interleaved
+with it, problem by problem; the "<= 100 us" target is about 2.3x the IBVS
+step's recorded 43 us), and the RCM error over the walk (max and mean).
+
 Usage::
 
     .venv/bin/python benchmarks/perf_qp.py [--problems 400] [--repeats 30] [--seed 0] \
-        [--out benchmarks/results]
+        [--rcm-steps 300] [--out benchmarks/results]
 """
 
 from __future__ import annotations
@@ -32,7 +40,7 @@ from _common import md_table, median_s, provenance, write_record
 
 import lapctl.policies.ibvs.controller as ibvs_controller
 from lapctl.errors import SolverError
-from lapctl.kinematics import LaparoscopeArm
+from lapctl.kinematics import LaparoscopeArm, RcmFollower, make_arm
 from lapctl.policies.ibvs.controller import IBVSController
 from lapctl.policies.ibvs.qp_solver import DEFAULT_QP_SOLVER, QP_SOLVERS, solve_qp
 
@@ -51,11 +59,90 @@ def make_problems(arm: LaparoscopeArm, n: int, seed: int) -> list[tuple[np.ndarr
     return out
 
 
+#: One random scope step of each coordinate: the paper's 2 deg and 10 mm, roll 5 deg.
+SCOPE_STEP = np.array([np.deg2rad(2.0), np.deg2rad(2.0), np.deg2rad(5.0), 0.010])
+
+
+def rcm_walk(follower: RcmFollower, n: int, seed: int) -> tuple[list, np.ndarray, float]:
+    """A seeded random walk of scope steps: the QP problems met on it, the RCM errors, and
+    the mean time (us) per QP inside ``RcmFollower.step`` (coal measuring what it must)."""
+    import time
+
+    arm = follower.arm
+    rng = np.random.default_rng(seed)
+    lo, hi = arm.scope_reference.lower, arm.scope_reference.upper
+    q, s = arm.home(), arm.scope_home()
+    problems, rcm = [], []
+    spent, qps = 0.0, 0
+    for _ in range(n):
+        delta = np.zeros(4)
+        k = rng.integers(4)
+        delta[k] = rng.choice([-1.0, 1.0]) * SCOPE_STEP[k]
+        s = np.clip(s + delta, lo, hi)
+        problems.append((q, arm.scope_pose(s)))
+        t0 = time.perf_counter()
+        out = follower.step(q, s)
+        spent += time.perf_counter() - t0
+        qps += out.iterations + out.converged  # a converged step ends on a QP it does not apply
+        q = out.q
+        rcm.append(out.rcm_error_m)
+    return problems, np.array(rcm), 1e6 * spent / max(qps, 1)
+
+
+def rcm_rows(args: argparse.Namespace, ibvs_step) -> list[dict]:
+    """The software-RCM rows: per arm, the QP step timed three ways, and the walk's RCM error.
+
+    ``ibvs_step(k)`` runs the IBVS-QP daqp step of problem ``k``; it is timed
+    interleaved with the variants, problem by problem, so that the ratios see
+    the same machine load.
+    """
+    import pinocchio as pin
+
+    rows = []
+    for name in ("lbr-iiwa", "panda"):
+        arm = make_arm(name, scope_angle_deg=30)
+        full = RcmFollower(arm)
+        problems, rcm, walk_us = rcm_walk(full, args.rcm_steps, args.seed)
+        targets = [(q, pin.SE3(T)) for q, T in problems]
+        variants = {
+            "all constraints": full,
+            "no clearance rows": RcmFollower(arm, constraints=()),
+            "via qpsolvers": RcmFollower(arm, daqp_api=False),
+        }
+        times: dict[str, list[float]] = {label: [] for label in (*variants, "ibvs")}
+        for k, (q, T) in enumerate(targets):
+            times["ibvs"].append(1e6 * median_s(lambda k=k: ibvs_step(k), args.repeats))
+            for label, follower in variants.items():
+                times[label].append(
+                    1e6 * median_s(lambda q=q, T=T, f=follower: f.qp_step(q, T), args.repeats)
+                )
+        ibvs_us = float(np.median(times["ibvs"]))
+        via = variants["via qpsolvers"]
+        dev = max(float(np.abs(via.qp_step(q, T) - full.qp_step(q, T)).max()) for q, T in targets)
+        for label in variants:
+            rows.append(
+                {
+                    "arm": name,
+                    "variant": label,
+                    "step_us": float(np.median(times[label])),
+                    "step_us_p90": float(np.percentile(times[label], 90)),
+                    "ibvs_daqp_step_us": ibvs_us,
+                    "ratio_to_ibvs_daqp": float(np.median(times[label])) / ibvs_us,
+                    "max_dev": dev if label == "via qpsolvers" else None,
+                    "walk_us_per_qp": walk_us if label == "all constraints" else None,
+                    "rcm_max_m": float(rcm.max()),
+                    "rcm_mean_m": float(rcm.mean()),
+                }
+            )
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--problems", type=int, default=400)
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--rcm-steps", type=int, default=300)
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/perf_qp"))
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore")  # OSQP's deprecation chatter; failures are counted
@@ -107,6 +194,9 @@ def main(argv: list[str] | None = None) -> int:
             }
         )
 
+    ibvs = IBVSController(arm, solver="daqp")
+    rcm = rcm_rows(args, lambda k: ibvs.solve(*problems[k % len(problems)], TARGET))
+
     versions = {"numpy": np.__version__}
     for mod in ("qpsolvers", "daqp", "osqp", "quadprog", "proxsuite", "pinocchio", "coal"):
         try:
@@ -137,12 +227,32 @@ def main(argv: list[str] | None = None) -> int:
         "jacobian_us": jac_us,
         "default_solver": DEFAULT_QP_SOLVER,
         "solvers": rows,
+        "rcm_steps": args.rcm_steps,
+        "rcm_follower": rcm,
     }
+    rcm_table = md_table(
+        "arm (30 deg scope) | QP step | median (us) | p90 (us) | IBVS-QP daqp step, same run (us) "
+        "| ratio | max dev vs DAQP's call (rad, m) | walk: us per QP in step() "
+        "| walk RCM error max (mm) | mean (mm)",
+        (
+            f"{r['arm']} | {r['variant']} | {r['step_us']:.1f} | {r['step_us_p90']:.1f} "
+            f"| {r['ibvs_daqp_step_us']:.1f} | {r['ratio_to_ibvs_daqp']:.2f} | "
+            + ("-" if r["max_dev"] is None else f"{r['max_dev']:.1e}")
+            + " | "
+            + ("-" if r["walk_us_per_qp"] is None else f"{r['walk_us_per_qp']:.1f}")
+            + f" | {1e3 * r['rcm_max_m']:.4f} | {1e3 * r['rcm_mean_m']:.5f}"
+            for r in rcm
+        ),
+    )
     page = (
         "# IBVS-QP: compute per step and QP solvers\n\n"
         f"Command: `{head['command']}`\n\n{summary}\n\n{table}\n"
         "step = `IBVSController.solve`: Jacobian + interaction matrix + limits + QP. "
         "dev = largest |action - daqp's action| in step-normalised units.\n\n"
+        "## The software RCM (`RcmFollower.qp_step`)\n\n"
+        f"{args.rcm_steps} scope steps of a seeded random walk (seed {args.seed}) per arm; "
+        "each step's first QP timed "
+        f"{args.repeats} times (median per problem, then over problems).\n\n{rcm_table}\n"
         f"Environment: {json.dumps(head['machine'])}\n"
     )
     write_record(args.out / "perf_qp", result, page)

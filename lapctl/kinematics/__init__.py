@@ -1,5 +1,8 @@
-"""Kinematics of the arms holding the laparoscope: Pinocchio models, RCM, camera pose, actions,
-coal distances; general serial arms with a software RCM (:func:`make_arm`, :class:`RcmFollower`).
+"""Kinematics of the arms holding the laparoscope: Pinocchio models, RCM, camera, coal distances.
+
+The lapctl arm (:class:`LaparoscopeArm`, a mechanical RCM), general serial
+arms with a software RCM (:func:`make_arm`, :class:`RcmFollower`), 0/30/45
+degree scopes, the paper's actions.
 
 Camera intrinsics live in :mod:`lapctl.camera` (re-exported here).
 

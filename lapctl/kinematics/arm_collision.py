@@ -90,9 +90,7 @@ class ArmCollisionModel:
         self.radii = np.array([c.radius_m for c in caps])
         self._a = np.array([c.a for c in caps])
         self._b = np.array([c.b for c in caps])
-        self._shapes = [
-            coal.Capsule(c.radius_m, float(np.linalg.norm(c.b - c.a))) for c in caps
-        ]
+        self._shapes = [coal.Capsule(c.radius_m, float(np.linalg.norm(c.b - c.a))) for c in caps]
         self._local = [_segment_frame(c.a, c.b) for c in caps]
         # The capsules' endpoints as indices into [base, joint origins..., tail, tip].
         m = arm.model
@@ -116,6 +114,30 @@ class ArmCollisionModel:
         gaps = [self._pair(self._data, i, j).distance_m for i, j in candidates]
         kept = [p for p, g in zip(candidates, gaps, strict=True) if g > min_home_gap_m]
         self.pairs = np.array(kept, dtype=int).reshape(-1, 2)
+        # Conservative advancement: reach[m, k] bounds how far a point of capsule k
+        # lies from joint m's origin (along the chain), so a motion dq moves capsule
+        # j relative to capsule i by at most sum over joints m in (joint_i, joint_j]
+        # of reach[m, j] * |dq_m| (a chord is shorter than its arc).
+        nv = m.nv
+        hop = np.array([np.linalg.norm(m.jointPlacements[j].translation) for j in range(m.njoints)])
+        reach = np.zeros((nv + 1, n))
+        for k, cap in enumerate(caps):
+            own = max(np.linalg.norm(cap.a), np.linalg.norm(cap.b)) + cap.radius_m
+            for jm in range(1, cap.joint_id + 1):
+                reach[jm, k] = hop[jm + 1 : cap.joint_id + 1].sum() + own
+        self._pair_reach = np.zeros((len(self.pairs), nv))
+        for row, (i, j) in enumerate(self.pairs):
+            lo, hi = sorted((int(self.joint_ids[i]), int(self.joint_ids[j])))
+            far = j if self.joint_ids[j] >= self.joint_ids[i] else i
+            for jm in range(lo + 1, hi + 1):
+                self._pair_reach[row, jm - 1] = reach[jm, far]
+        self._ref_q = np.full((len(self.pairs), nv), np.nan)
+        self._ref_d = np.zeros(len(self.pairs))
+        # The same for the links (not the scope) against the tissue: all joints up to theirs.
+        self._links = self.moving[:-1]
+        self._link_reach = np.array([reach[1:, k] for k in self._links])
+        self._link_ref_q = np.full((len(self._links), nv), np.nan)
+        self._link_ref_d = np.zeros(len(self._links))
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -162,11 +184,57 @@ class ArmCollisionModel:
         )
 
     def pair_distance(self, data: pin.Data, i: int, j: int) -> PairDistance:
-        """coal distance and witness points of capsules ``i`` and ``j`` (``data`` after FK)."""
+        """The coal distance and witness points of capsules ``i`` and ``j`` (``data`` after FK)."""
         return self._pair(data, i, j)
 
+    def near_pairs(self, data: pin.Data, q: np.ndarray, within_m: float) -> list[PairDistance]:
+        """The checked pairs closer than ``within_m`` at ``q`` (``data`` after FK at ``q``).
+
+        coal measures a pair only when a conservative bound (its distance when
+        last measured, less the most its capsules can have moved relative to
+        each other since) could be below ``within_m``; the other pairs are
+        certainly farther, and are not measured.
+        """
+        moved = np.abs(q - self._ref_q)
+        bound = self._ref_d - np.where(np.isnan(moved), np.inf, moved * self._pair_reach).sum(
+            axis=1
+        )
+        out = []
+        for k in np.flatnonzero(bound < within_m):
+            pd = self._pair(data, int(self.pairs[k, 0]), int(self.pairs[k, 1]))
+            self._ref_q[k], self._ref_d[k] = q, pd.distance_m
+            if pd.distance_m < within_m:
+                out.append(pd)
+        return out
+
+    def near_tissue(
+        self, data: pin.Data, q: np.ndarray, within_m: float
+    ) -> list[tuple[int, np.ndarray, float]]:
+        """The links (not the scope) closer than ``within_m`` to the tissue at ``q``.
+
+        Each as ``(capsule, lowest point (world), distance)``; measured only where
+        the conservative bound of :meth:`near_pairs` could be below ``within_m``.
+        """
+        moved = np.abs(q - self._link_ref_q)
+        bound = self._link_ref_d - np.where(np.isnan(moved), np.inf, moved * self._link_reach).sum(
+            axis=1
+        )
+        out = []
+        for row in np.flatnonzero(bound < within_m):
+            k = int(self._links[row])
+            M = pin.updateFramePlacement(
+                self.arm.model, data, self._joint_fids[self.joint_ids[k] - 1]
+            )
+            a, b = M.act(self._a[k]), M.act(self._b[k])
+            low = a if a[2] <= b[2] else b
+            d = float(low[2] - self.radii[k] - self.tissue_height_m)  # exact for a plane
+            self._link_ref_q[row], self._link_ref_d[row] = q, d
+            if d < within_m:
+                out.append((k, low, d))
+        return out
+
     def tissue_distances(self, q: ArrayLike) -> np.ndarray:
-        """coal distance (m) of every moving capsule (:attr:`moving`) from the tissue half-space.
+        """The coal distance (m) of every moving capsule (:attr:`moving`) from the tissue half-space.
 
         Negative where a capsule is inside the tissue.
         """

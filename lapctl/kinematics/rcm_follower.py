@@ -47,7 +47,7 @@ cost, and the follower counts it (:attr:`FollowStep.soft_steps`).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import NamedTuple, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 import pinocchio as pin
@@ -159,19 +159,19 @@ class ClearanceConstraint(Protocol):
         ...
 
 
-def _check_positive(value: object, name: str) -> float:
-    if not (is_number(value) and np.isfinite(value) and value > 0):  # type: ignore[operator]
+def _check_positive(value: Any, name: str) -> float:
+    if not (is_number(value) and np.isfinite(value) and value > 0):
         raise KinematicsError(f"{name} must be a finite number > 0, got {value!r}")
-    return float(value)  # type: ignore[arg-type]
+    return float(value)
 
 
 class TissueClearance:
-    """Every capsule (arm and scope) stays ``margin_m`` above the tissue plane.
+    r"""Every capsule (arm and scope) stays ``margin_m`` above the tissue plane.
 
     Args:
         margin_m: The smallest allowed distance (5 mm, as the simulator's refusal).
         activation_m: Rows are added for capsules within this distance.
-        gain: The velocity damper's :math:`\\xi` (0–1].
+        gain: The velocity damper's :math:`\xi` (0–1].
         links: Check the arm's links too, not only the scope.
     """
 
@@ -188,6 +188,7 @@ class TissueClearance:
         self.gain = _check_positive(gain, "gain")
 
     def rows(self, state: StepState) -> tuple[np.ndarray, np.ndarray] | None:
+        """Rows for the scope tip and the links near the tissue (``None`` when none is)."""
         cm = state.collision
         T = state.world_T_shaft
         G, h = [], []
@@ -197,14 +198,10 @@ class TissueClearance:
             G.append(-(T.rotation[2] @ state.shaft_jacobian[:3]))
             h.append(self.gain * (tip_gap - self.margin_m))
         if self.links:
-            A, B = state.endpoints()
-            low = np.where((A[:, 2] <= B[:, 2])[:, None], A, B)  # a capsule's lowest point
-            dist = low[:, 2] - cm.radii - cm.tissue_height_m  # exact for a capsule and a plane
-            links = cm.moving[:-1]
             up = np.array([0.0, 0.0, 1.0])
-            for k in links[dist[links] < self.activation_m]:
-                G.append(-state.point_row(int(k), low[k], up))
-                h.append(self.gain * (dist[k] - self.margin_m))
+            for k, low, d in cm.near_tissue(state.data, state.q, self.activation_m):
+                G.append(-state.point_row(k, low, up))
+                h.append(self.gain * (d - self.margin_m))
         if not G:
             return None
         return np.array(G), np.array(h)
@@ -213,8 +210,9 @@ class TissueClearance:
 class SelfClearance:
     """Non-adjacent capsules (:attr:`ArmCollisionModel.pairs`) stay ``margin_m`` apart.
 
-    A bounding-sphere test picks the pairs that may be within ``activation_m``;
-    coal measures those (distance and witness points).
+    coal measures (distance and witness points) only the pairs that may be within
+    ``activation_m``: :meth:`ArmCollisionModel.near_pairs` bounds how far each
+    pair can have come since it was last measured (conservative advancement).
     """
 
     def __init__(
@@ -225,20 +223,9 @@ class SelfClearance:
         self.gain = _check_positive(gain, "gain")
 
     def rows(self, state: StepState) -> tuple[np.ndarray, np.ndarray] | None:
-        cm = state.collision
-        pairs = cm.pairs
-        if not len(pairs):
-            return None
-        A, B = state.endpoints()
-        centre = (A + B) / 2
-        reach = np.linalg.norm(B - A, axis=1) / 2 + cm.radii
-        i, j = pairs[:, 0], pairs[:, 1]
-        bound = np.linalg.norm(centre[i] - centre[j], axis=1) - reach[i] - reach[j]
+        """Rows for the pairs within ``activation_m`` (``None`` when none is)."""
         G, h = [], []
-        for k in np.flatnonzero(bound < self.activation_m):
-            pd = cm.pair_distance(state.data, int(i[k]), int(j[k]))
-            if pd.distance_m >= self.activation_m:
-                continue
+        for pd in state.collision.near_pairs(state.data, state.q, self.activation_m):
             gap = pd.point_j - pd.point_i
             n = gap / max(float(np.linalg.norm(gap)), 1e-12)
             row = state.point_row(pd.j, pd.point_j, n) - state.point_row(pd.i, pd.point_i, n)
@@ -250,7 +237,13 @@ class SelfClearance:
 
 
 class FollowStep(NamedTuple):
-    """The result of :meth:`RcmFollower.step`."""
+    """The result of :meth:`RcmFollower.step`.
+
+    ``iterations`` counts the QP steps applied; the errors are those of the
+    returned ``q`` (the pose error twist's linear and angular norms against the
+    target, and :meth:`SerialArm.rcm_error`); ``soft_steps`` counts the steps
+    solved with the RCM as a cost (the hard row was infeasible).
+    """
 
     q: np.ndarray
     converged: bool
@@ -278,6 +271,9 @@ class RcmFollower:
         rotation_weight_m2: Weight of the rotation error against the position error (m²/rad²).
         limit_margin_rad: The QP keeps this far inside the joint position limits.
         solver: The qpsolvers back-end (DAQP, the IBVS-QP's measured default).
+        daqp_api: For ``solver="daqp"``, call DAQP's own ``daqp.solve`` (the same
+            solver without qpsolvers' per-call conversions, which cost several
+            times the solve: ``benchmarks/perf_qp.py``); ``False`` goes through qpsolvers.
 
     Example:
         >>> import numpy as np
@@ -305,6 +301,7 @@ class RcmFollower:
         rotation_weight_m2: float = 0.01,
         limit_margin_rad: float = 0.02,
         solver: str = "daqp",
+        daqp_api: bool = True,
     ) -> None:
         if not isinstance(arm, SerialArm):
             raise KinematicsError(
@@ -318,7 +315,11 @@ class RcmFollower:
         self.dt_s = _check_positive(dt_s, "dt_s")
         self.max_step_m = _check_positive(max_step_m, "max_step_m")
         self.max_step_rad = _check_positive(max_step_rad, "max_step_rad")
-        if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 1:
+        if (
+            isinstance(max_iterations, bool)
+            or not isinstance(max_iterations, int)
+            or max_iterations < 1
+        ):
             raise KinematicsError(f"max_iterations must be an integer >= 1, got {max_iterations!r}")
         self.max_iterations = max_iterations
         self.tolerance_m = _check_positive(tolerance_m, "tolerance_m")
@@ -331,6 +332,7 @@ class RcmFollower:
                 f"{', '.join(qpsolvers.available_solvers)}"
             )
         self.solver = solver
+        self._daqp_api = bool(daqp_api) and solver == "daqp"
         self._w = np.array([1.0, 1.0, 1.0, w, w, w])
         self._data = arm.model.createData()
         self._fid = arm._shaft_fid
@@ -425,7 +427,7 @@ class RcmFollower:
         lb: np.ndarray,
         ub: np.ndarray,
     ) -> np.ndarray:
-        if self.solver == "daqp":  # DAQP's own call: qpsolvers' conversions cost 5x the solve
+        if self._daqp_api:  # DAQP's own call: qpsolvers' conversions cost several times the solve
             return _solve_daqp(P, c, G, h, A, b, lb, ub)
         try:
             x = qpsolvers.solve_qp(P, c, G, h, A, b, lb=lb, ub=ub, solver=self.solver)

@@ -97,7 +97,9 @@ def test_serial_camera_jacobian_matches_finite_differences(arms, name):
         e = np.zeros(arm.n_active)
         e[i] = h
         Tp, Tm = pin.SE3(arm.camera_pose(q + e)), pin.SE3(arm.camera_pose(q - e))
-        fd = (pin.log6(pin.SE3(T0).actInv(Tp)).vector - pin.log6(pin.SE3(T0).actInv(Tm)).vector) / (2 * h)
+        fd = (pin.log6(pin.SE3(T0).actInv(Tp)).vector - pin.log6(pin.SE3(T0).actInv(Tm)).vector) / (
+            2 * h
+        )
         np.testing.assert_allclose(J[:, i], fd, atol=1e-6)
 
 
@@ -121,9 +123,17 @@ def test_generated_urdfs_are_cached_by_content():
 @pytest.mark.parametrize(
     "call, error, message",
     [
-        (lambda: make_arm("ur5"), ConfigurationError, "unknown arm 'ur5'; allowed: lapctl-8, lbr-iiwa, panda"),
+        (
+            lambda: make_arm("ur5"),
+            ConfigurationError,
+            "unknown arm 'ur5'; allowed: lapctl-8, lbr-iiwa, panda",
+        ),
         (lambda: make_arm(None), ConfigurationError, "unknown arm None"),
-        (lambda: make_arm("panda", scope_angle_deg=20), ConfigurationError, "must be one of 0, 30, 45"),
+        (
+            lambda: make_arm("panda", scope_angle_deg=20),
+            ConfigurationError,
+            "must be one of 0, 30, 45",
+        ),
         (lambda: make_arm("lapctl-8", scope_angle_deg="30"), ConfigurationError, "must be one of"),
         (lambda: make_arm("lbr-iiwa", scope_angle_deg=True), ConfigurationError, "must be one of"),
         (lambda: LaparoscopeArm(scope_angle_deg=60), ConfigurationError, "must be one of"),

@@ -43,13 +43,16 @@ def _random_walk(follower, rng, n_steps):
 
 
 @pytest.mark.parametrize(
-    "name, angle, seed", [("lbr-iiwa", 0, 0), ("lbr-iiwa", 30, 1), ("panda", 0, 2), ("panda", 45, 3)]
+    "name, angle, seed",
+    [("lbr-iiwa", 0, 0), ("lbr-iiwa", 30, 1), ("panda", 0, 2), ("panda", 45, 3)],
 )
 def test_random_scope_motions_keep_the_rcm(name, angle, seed):
     follower = RcmFollower(make_arm(name, scope_angle_deg=angle))
     rcm, converged = _random_walk(follower, np.random.default_rng(seed), 60)
     assert rcm.max() <= 0.5e-3 and rcm.mean() <= 0.1e-3, (rcm.max(), rcm.mean())
-    assert converged >= 30  # most targets are reached; the rest are stopped by a limit or the tissue
+    assert (
+        converged >= 30
+    )  # most targets are reached; the rest are stopped by a limit or the tissue
 
 
 @pytest.mark.parametrize("name", ["lbr-iiwa", "panda"])
@@ -133,3 +136,28 @@ def test_solvers_agree_on_a_step():
     T = arm.scope_pose([0.03, -0.02, 0.05, 0.07])
     steps = [RcmFollower(arm, solver=s).qp_step(arm.home(), T) for s in ("daqp", "quadprog")]
     np.testing.assert_allclose(steps[0], steps[1], atol=1e-8)
+
+
+@pytest.mark.parametrize("name", ["lbr-iiwa", "panda"])
+def test_the_conservative_bounds_never_miss_a_near_pair(name):
+    arm = make_arm(name)
+    cm = ArmCollisionModel(arm)
+    rng = np.random.default_rng(4)
+    data = arm.model.createData()
+    q = arm.home()
+    for _ in range(40):
+        q = np.clip(q + rng.uniform(-0.15, 0.15, 7), arm.lower, arm.upper)
+        pin.forwardKinematics(arm.model, data, q)
+        for within in (0.05, 0.2):
+            near = {(pd.i, pd.j) for pd in cm.near_pairs(data, q, within)}
+            exact = {
+                (int(i), int(j))
+                for i, j in cm.pairs
+                if cm.pair_distance(data, int(i), int(j)).distance_m < within
+            }
+            assert near == exact
+            tissue = {k for k, _, _ in cm.near_tissue(data, q, within)}
+            d = cm.tissue_distances(q)[:-1]  # the links; leaves the model's own data at q
+            assert tissue == {
+                int(k) for k, dk in zip(cm.moving[:-1], d, strict=True) if dk < within
+            }
