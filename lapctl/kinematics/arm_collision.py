@@ -70,9 +70,11 @@ class ArmCollisionModel:
     Example:
         >>> from lapctl.kinematics import make_arm
         >>> cm = ArmCollisionModel(make_arm("lbr-iiwa"))
-        >>> c = cm.clearances(cm.arm.home())
-        >>> round(c.tissue_m, 3)   # the scope tip at z = 0.10 m, radius 5 mm
+        >>> round(float(cm.tissue_distances(cm.arm.home())[-1]), 3)  # the scope: tip at z = 0.10 m
         0.095
+        >>> c = cm.clearances(cm.arm.home())
+        >>> round(c.tissue_m, 4), round(c.self_m, 3), c.closest_pair   # link 1 is lower, r = 65 mm
+        (0.0925, 0.106, ('lbr_iiwa_joint_5', 'scope'))
     """
 
     def __init__(

@@ -14,8 +14,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from lapctl._validation import is_number
+from lapctl.assets.urdf_builder import SCOPE_LENGTH_M, SCOPE_RADIUS_M
 from lapctl.errors import KinematicsError
-from lapctl.kinematics.arm import LaparoscopeArm
+from lapctl.kinematics.arm import ScopeArm
 
 __all__ = [
     "CollisionModel",
@@ -26,8 +27,6 @@ __all__ = [
     "triangle_mesh",
 ]
 
-SCOPE_RADIUS_M = 0.005
-SCOPE_LENGTH_M = 0.33
 INSTRUMENT_RADIUS_M = 0.0025
 INSTRUMENT_LENGTH_M = 0.38
 
@@ -107,7 +106,9 @@ class ScopeShapes:
     def _distance(
         self, world_T_camera: np.ndarray, shape: object, tf: coal.Transform3s
     ) -> tuple[float, coal.DistanceResult]:
-        # The shaft extends back from the tip (the camera) along -z of the camera.
+        # The shaft extends back from the tip (the camera) along -z of the camera:
+        # for an oblique scope pass the shaft's pose (ScopeArm.shaft_pose), whose
+        # z is the shaft; for a 0-degree scope the two are the same.
         R = world_T_camera[:3, :3]
         tf_scope = _transform(R, world_T_camera[:3, 3] - self.scope_half_m * R[:, 2])
         result = coal.DistanceResult()
@@ -149,7 +150,8 @@ class CollisionModel:
     """coal geometry of the scope shaft, the instrument shaft and the tissue plane.
 
     Args:
-        arm: The arm whose camera frame carries the scope (tip at the camera).
+        arm: The arm holding the scope (any :class:`~lapctl.kinematics.arm.ScopeArm`);
+            the shaft is posed by its ``scope_link`` (tip at the camera).
         tissue_height_m: Height of the tissue plane ``z = tissue_height_m``.
         scope_radius_m: Radius of the scope shaft.
         scope_length_m: Length of the scope shaft.
@@ -157,6 +159,7 @@ class CollisionModel:
         instrument_length_m: Length of the instrument from tip to proximal end.
 
     Example:
+        >>> from lapctl.kinematics import LaparoscopeArm
         >>> arm = LaparoscopeArm()
         >>> cm = CollisionModel(arm)
         >>> round(cm.scope_to_tissue(arm.home()), 4)   # tip at z = 0.10 m
@@ -165,7 +168,7 @@ class CollisionModel:
 
     def __init__(
         self,
-        arm: LaparoscopeArm,
+        arm: ScopeArm,
         tissue_height_m: float = 0.0,
         scope_radius_m: float = SCOPE_RADIUS_M,
         scope_length_m: float = SCOPE_LENGTH_M,
@@ -180,8 +183,8 @@ class CollisionModel:
         ):
             if not (is_number(v) and np.isfinite(v) and v > 0):
                 raise KinematicsError(f"{name} must be a number > 0, got {v!r}")
-        if not isinstance(arm, LaparoscopeArm):
-            raise KinematicsError(f"arm must be a LaparoscopeArm, got {arm!r}")
+        if not isinstance(arm, ScopeArm):
+            raise KinematicsError(f"arm must be a LaparoscopeArm or another ScopeArm, got {arm!r}")
         if not (is_number(tissue_height_m) and np.isfinite(tissue_height_m)):
             raise KinematicsError(
                 f"tissue_height_m must be a finite number, got {tissue_height_m!r}"
@@ -198,7 +201,7 @@ class CollisionModel:
 
     def scope_to_tissue(self, q: ArrayLike) -> float:
         """Signed distance (m) from the scope to the tissue half-space."""
-        return self._shapes.to_tissue(self.arm.camera_pose(q))[0]
+        return self._shapes.to_tissue(self.arm.shaft_pose(q))[0]
 
     def scope_to_mesh(
         self, q: ArrayLike, mesh: coal.BVHModelOBBRSS, offset_m: ArrayLike = (0.0, 0.0, 0.0)
@@ -214,7 +217,7 @@ class CollisionModel:
             raise KinematicsError(f"offset_m must be a finite 3-vector, got {offset_m!r}")
         tf = coal.Transform3s()
         tf.setTranslation(o)
-        return self._shapes._distance(self.arm.camera_pose(q), mesh, tf)[0]
+        return self._shapes._distance(self.arm.shaft_pose(q), mesh, tf)[0]
 
     def scope_to_instrument(self, q: ArrayLike, world_T_instrument: ArrayLike) -> float:
         """Distance (m) between the scope and the instrument shaft.
@@ -225,7 +228,7 @@ class CollisionModel:
                 shaft, pointing out of the patient), as in ``instrument.urdf``.
         """
         T_i = _check_pose(world_T_instrument, "world_T_instrument")
-        return self._shapes.to_instrument(self.arm.camera_pose(q), T_i)[0]
+        return self._shapes.to_instrument(self.arm.shaft_pose(q), T_i)[0]
 
     def clearances(self, q: ArrayLike, world_T_instrument: ArrayLike) -> Clearances:
         """Both distances at once."""

@@ -163,3 +163,20 @@ def test_bad_configurations_are_clear_errors(arms, name):
     assert not arm.within_limits(q)
     with pytest.raises(LapctlError, match="scope coordinates"):
         arm.scope_pose([0.0, 0.0, 0.0, 0.5])
+
+
+def test_the_scope_collision_model_follows_the_shaft_of_an_oblique_scope():
+    from lapctl.kinematics import CollisionModel
+
+    for angle in SCOPE_ANGLES_DEG:
+        arm = make_arm("lapctl-8", scope_angle_deg=angle)
+        # The shaft is vertical at home whatever the view: the tip is 0.10 m up, radius 5 mm.
+        assert abs(CollisionModel(arm).scope_to_tissue(arm.home()) - 0.10) < 1e-9
+    iiwa = make_arm("lbr-iiwa", scope_angle_deg=45)
+    assert abs(CollisionModel(iiwa).scope_to_tissue(iiwa.home()) - 0.10) < 1e-9
+
+
+def test_lapctl_8_shaft_is_its_zero_degree_camera_bit_for_bit():
+    arm = LaparoscopeArm()
+    for q in np.random.default_rng(0).uniform(arm.lower, arm.upper, (50, 4)):
+        assert np.array_equal(arm.shaft_pose(q), arm.camera_pose(q))
