@@ -20,12 +20,13 @@ on states and targets of a seeded random walk of scope steps, timed with all
 constraints, without the clearance rows, and through qpsolvers instead of
 DAQP's own call (``ratio`` = step / the IBVS-QP daqp step timed interleaved
 with it, problem by problem; the "<= 100 us" target is about 2.3x the IBVS
-step's recorded 43 us), and the RCM error over the walk (max and mean).
+step's recorded 43 us), and the RCM error over the walk (max and mean):
+the record ``perf_qp_rcm`` (``--rcm-only`` writes only it).
 
 Usage::
 
     .venv/bin/python benchmarks/perf_qp.py [--problems 400] [--repeats 30] [--seed 0] \
-        [--rcm-steps 300] [--out benchmarks/results]
+        [--rcm-steps 300] [--rcm-only] [--out benchmarks/results/perf_qp]
 """
 
 from __future__ import annotations
@@ -65,28 +66,27 @@ SCOPE_STEP = np.array([np.deg2rad(2.0), np.deg2rad(2.0), np.deg2rad(5.0), 0.010]
 
 def rcm_walk(follower: RcmFollower, n: int, seed: int) -> tuple[list, np.ndarray, float]:
     """A seeded random walk of scope steps: the QP problems met on it, the RCM errors, and
-    the mean time (us) per QP inside ``RcmFollower.step`` (coal measuring what it must)."""
-    import time
+    how many pair distances coal measured per QP (the conservative bounds skip the rest)."""
 
     arm = follower.arm
     rng = np.random.default_rng(seed)
     lo, hi = arm.scope_reference.lower, arm.scope_reference.upper
     q, s = arm.home(), arm.scope_home()
     problems, rcm = [], []
-    spent, qps = 0.0, 0
+    qps = 0
+    measured0 = follower.collision.pairs_measured
     for _ in range(n):
         delta = np.zeros(4)
         k = rng.integers(4)
         delta[k] = rng.choice([-1.0, 1.0]) * SCOPE_STEP[k]
         s = np.clip(s + delta, lo, hi)
         problems.append((q, arm.scope_pose(s)))
-        t0 = time.perf_counter()
         out = follower.step(q, s)
-        spent += time.perf_counter() - t0
         qps += out.iterations + out.converged  # a converged step ends on a QP it does not apply
         q = out.q
         rcm.append(out.rcm_error_m)
-    return problems, np.array(rcm), 1e6 * spent / max(qps, 1)
+    pairs_per_qp = (follower.collision.pairs_measured - measured0) / max(qps, 1)
+    return problems, np.array(rcm), pairs_per_qp
 
 
 def rcm_rows(args: argparse.Namespace, ibvs_step) -> list[dict]:
@@ -102,7 +102,7 @@ def rcm_rows(args: argparse.Namespace, ibvs_step) -> list[dict]:
     for name in ("lbr-iiwa", "panda"):
         arm = make_arm(name, scope_angle_deg=30)
         full = RcmFollower(arm)
-        problems, rcm, walk_us = rcm_walk(full, args.rcm_steps, args.seed)
+        problems, rcm, pairs_per_qp = rcm_walk(full, args.rcm_steps, args.seed)
         targets = [(q, pin.SE3(T)) for q, T in problems]
         variants = {
             "all constraints": full,
@@ -129,7 +129,8 @@ def rcm_rows(args: argparse.Namespace, ibvs_step) -> list[dict]:
                     "ibvs_daqp_step_us": ibvs_us,
                     "ratio_to_ibvs_daqp": float(np.median(times[label])) / ibvs_us,
                     "max_dev": dev if label == "via qpsolvers" else None,
-                    "walk_us_per_qp": walk_us if label == "all constraints" else None,
+                    "coal_pairs_per_qp": pairs_per_qp if label == "all constraints" else None,
+                    "checked_pairs": len(full.collision.pairs),
                     "rcm_max_m": float(rcm.max()),
                     "rcm_mean_m": float(rcm.mean()),
                 }
@@ -144,8 +145,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--rcm-steps", type=int, default=300)
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/perf_qp"))
+    ap.add_argument(
+        "--rcm-only", action="store_true", help="only the software-RCM record (perf_qp_rcm)"
+    )
     args = ap.parse_args(argv)
     warnings.simplefilter("ignore")  # OSQP's deprecation chatter; failures are counted
+    if args.rcm_only:
+        return rcm_main(args)
 
     arm = LaparoscopeArm()
     problems = make_problems(arm, args.problems, args.seed)
@@ -194,9 +200,6 @@ def main(argv: list[str] | None = None) -> int:
             }
         )
 
-    ibvs = IBVSController(arm, solver="daqp")
-    rcm = rcm_rows(args, lambda k: ibvs.solve(*problems[k % len(problems)], TARGET))
-
     versions = {"numpy": np.__version__}
     for mod in ("qpsolvers", "daqp", "osqp", "quadprog", "proxsuite", "pinocchio", "coal"):
         try:
@@ -227,9 +230,24 @@ def main(argv: list[str] | None = None) -> int:
         "jacobian_us": jac_us,
         "default_solver": DEFAULT_QP_SOLVER,
         "solvers": rows,
-        "rcm_steps": args.rcm_steps,
-        "rcm_follower": rcm,
     }
+    page = (
+        "# IBVS-QP: compute per step and QP solvers\n\n"
+        f"Command: `{head['command']}`\n\n{summary}\n\n{table}\n"
+        "step = `IBVSController.solve`: Jacobian + interaction matrix + limits + QP. "
+        "dev = largest |action - daqp's action| in step-normalised units.\n\n"
+        f"Environment: {json.dumps(head['machine'])}\n"
+    )
+    write_record(args.out / "perf_qp", result, page)
+    return rcm_main(args)
+
+
+def rcm_main(args: argparse.Namespace) -> int:
+    """The software-RCM record, ``perf_qp_rcm``: its rows against the IBVS-QP daqp step."""
+    arm = LaparoscopeArm()
+    problems = make_problems(arm, args.problems, args.seed)
+    ibvs = IBVSController(arm, solver="daqp")
+    rcm = rcm_rows(args, lambda k: ibvs.solve(*problems[k % len(problems)], TARGET))
     rcm_table = md_table(
         "arm (30 deg scope) | QP step | median (us) | p90 (us) | IBVS-QP daqp step, same run (us) "
         "| ratio | max dev vs DAQP's call (rad, m) | walk: us per QP in step() "
@@ -239,23 +257,37 @@ def main(argv: list[str] | None = None) -> int:
             f"| {r['ibvs_daqp_step_us']:.1f} | {r['ratio_to_ibvs_daqp']:.2f} | "
             + ("-" if r["max_dev"] is None else f"{r['max_dev']:.1e}")
             + " | "
-            + ("-" if r["walk_us_per_qp"] is None else f"{r['walk_us_per_qp']:.1f}")
+            + (
+                "-"
+                if r["coal_pairs_per_qp"] is None
+                else f"{r['coal_pairs_per_qp']:.2f} of {r['checked_pairs']}"
+            )
             + f" | {1e3 * r['rcm_max_m']:.4f} | {1e3 * r['rcm_mean_m']:.5f}"
             for r in rcm
         ),
     )
+    head = provenance(numpy=np.__version__)
+    result = {
+        **head,
+        "rcm_steps": args.rcm_steps,
+        "seed": args.seed,
+        "repeats": args.repeats,
+        "rcm_follower": rcm,
+    }
     page = (
-        "# IBVS-QP: compute per step and QP solvers\n\n"
-        f"Command: `{head['command']}`\n\n{summary}\n\n{table}\n"
-        "step = `IBVSController.solve`: Jacobian + interaction matrix + limits + QP. "
-        "dev = largest |action - daqp's action| in step-normalised units.\n\n"
-        "## The software RCM (`RcmFollower.qp_step`)\n\n"
-        f"{args.rcm_steps} scope steps of a seeded random walk (seed {args.seed}) per arm; "
-        "each step's first QP timed "
-        f"{args.repeats} times (median per problem, then over problems).\n\n{rcm_table}\n"
-        f"Environment: {json.dumps(head['machine'])}\n"
+        "# The software RCM: `RcmFollower.qp_step` on the 7-joint arms\n\n"
+        f"Command: `{head['command']}`\n\n"
+        f"{args.rcm_steps} scope steps of a seeded random walk (seed {args.seed}) per arm, "
+        "a 30 degree scope; each step's first QP timed "
+        f"{args.repeats} times (median per problem, then over problems), interleaved problem "
+        "by problem with the IBVS-QP daqp step (`IBVSController.solve`) on the IBVS problems "
+        "of this script; ratio = QP step / that IBVS step. `walk: coal pair distances` = "
+        "how many link pairs coal measured per QP inside `RcmFollower.step` along the walk "
+        "(the conservative bounds skip the others); "
+        "dev = the largest difference of the step through qpsolvers from DAQP's own call.\n\n"
+        f"{rcm_table}\nEnvironment: {json.dumps(head['machine'])}\n"
     )
-    write_record(args.out / "perf_qp", result, page)
+    write_record(args.out / "perf_qp_rcm", result, page)
     return 0
 
 

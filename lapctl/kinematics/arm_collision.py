@@ -135,6 +135,8 @@ class ArmCollisionModel:
                 self._pair_reach[row, jm - 1] = reach[jm, far]
         self._ref_q = np.full((len(self.pairs), nv), np.nan)
         self._ref_d = np.zeros(len(self.pairs))
+        #: How many pair distances :meth:`near_pairs` had coal measure (a benchmark's count).
+        self.pairs_measured = 0
         # The same for the links (not the scope) against the tissue: all joints up to theirs.
         self._links = self.moving[:-1]
         self._link_reach = np.array([reach[1:, k] for k in self._links])
@@ -204,6 +206,7 @@ class ArmCollisionModel:
         out = []
         for k in np.flatnonzero(bound < within_m):
             pd = self._pair(data, int(self.pairs[k, 0]), int(self.pairs[k, 1]))
+            self.pairs_measured += 1
             self._ref_q[k], self._ref_d[k] = q, pd.distance_m
             if pd.distance_m < within_m:
                 out.append(pd)
