@@ -5,7 +5,7 @@
   it at its home, and draws the tissue plane, the trocar (a red ball at the RCM
   point) and the optical axis (a blue line from the tip, 60 mm long);
 * docs/images/arm_perf_qp.png: the QP step times of
-  ``benchmarks/results/perf_qp/perf_qp.json``, as ratios to the IBVS-QP step
+  ``benchmarks/results/perf_qp/perf_qp_rcm.json``, as ratios to the IBVS-QP step
   timed in the same run.
 
 Run: .venv/bin/python docs/scripts/make_arm_figures.py
@@ -28,7 +28,7 @@ from lapctl.kinematics import LaparoscopeArm, make_arm
 
 ROOT = Path(__file__).resolve().parents[2]
 IMAGES = ROOT / "docs" / "images"
-RECORD = ROOT / "benchmarks" / "results" / "perf_qp" / "perf_qp.json"
+RECORD = ROOT / "benchmarks" / "results" / "perf_qp" / "perf_qp_rcm.json"
 ARMS = ("lapctl-8", "lbr-iiwa", "panda")
 ANGLE = 30
 #: Where each view looks from (yaw, pitch in degrees, distance in m) and at.
@@ -89,6 +89,7 @@ def perf_figure() -> Path:
     fig, ax = plt.subplots(figsize=(8, 3.2))
     ax.bar(range(len(rows)), ratios, color=["#4c72b0", "#8fa8d0", "#c8d3e8"] * 2)
     ax.axhline(1.0, color="k", lw=0.8)
+    ax.set_ylim(0, 2.7)
     ax.axhline(100.0 / 43.2, color="tab:red", lw=0.8, ls="--")
     ax.text(
         len(rows) - 0.5,
