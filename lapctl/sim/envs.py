@@ -133,8 +133,6 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self,
         scenario: str = "A",
         image_size: int = 128,
-        instruments: int = 1,
-        focus: str = "midpoint",
         action_mode: str = "discrete",
         max_steps: int = MAX_EPISODE_STEPS["recover"],
         render_size: int | None = None,
@@ -148,6 +146,8 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         optics: EndoscopeOptics | None = None,
         randomize: bool = False,
         appearance_ranges: AppearanceRanges | None = None,
+        instruments: int = 1,
+        focus: str = "midpoint",
     ) -> None:
         choice(scenario, SCENARIOS, "scenario")
         choice(action_mode, ACTION_MODES, "action_mode")
