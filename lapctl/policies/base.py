@@ -55,6 +55,7 @@ class EstimatePolicy(Policy, Protocol):
 # that, e.g., torch is imported only when the DQN is asked for.
 _REGISTRY: dict[str, str | Callable[..., Policy]] = {
     "random": "lapctl.policies.random_policy:RandomPolicy",
+    "autocamera": "lapctl.policies.autocamera:AutocameraPolicy",
     "ibvs": "lapctl.policies.ibvs:IBVSPolicy",
     "ibvs-discrete": "lapctl.policies.ibvs:DiscreteIBVSPolicy",
     "ibvs-oracle": "lapctl.policies.ibvs:OracleIBVSPolicy",
