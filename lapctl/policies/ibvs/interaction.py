@@ -1,10 +1,25 @@
-r"""Interaction matrix of the image features ``s = (x, y, log size)`` of a circular marker.
+r"""Interaction matrices: of one marker's ``s = (x, y, log size)``, and of a pair's features.
 
 The classical point interaction matrix (Chaumette & Hutchinson 2006) for ``x`` and
 ``y``, and for ``log size`` the row of the disc's depth, :math:`-\dot Z / Z`; the
 depth is never fixed but estimated from the apparent size,
 :math:`\hat Z = f_x D / (W\,\mathrm{size})`. The docs page "IBVS as a quadratic
 program" derives the matrix.
+
+Two instruments (:class:`PairInteraction`): the pair's features are the
+midpoint :math:`m = (p_l + p_r)/2` of the two markers' ``(x, y)`` and the spread
+:math:`\sigma = \lVert p_l - p_r \rVert / 2` (the convention of
+``lapctl.task.pair_features``). With :math:`L_l, L_r` the two markers' point
+rows (each at its own depth, from its own size),
+
+.. math::
+
+    L_m = \tfrac12 (L_l + L_r), \qquad
+    L_\sigma = \frac{(p_l - p_r)^\top (L_l - L_r)}{4\sigma}, \qquad
+    L_{\log\sigma} = L_\sigma / \sigma ,
+
+the last by the chain rule on :math:`\sigma = \lVert d \rVert / 2`,
+:math:`\dot\sigma = d^\top \dot d / (2 \lVert d \rVert)`.
 """
 
 from __future__ import annotations
@@ -17,7 +32,10 @@ from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError
 from lapctl.sim.instrument import MARKER_DIAMETER_M
 
-__all__ = ["FeatureInteraction"]
+__all__ = ["FeatureInteraction", "PairInteraction", "MIN_SPREAD"]
+
+#: Smallest spread the pair's log-spread row is computed at (markers closer than this overlap).
+MIN_SPREAD = 1e-3
 
 
 class FeatureInteraction:
@@ -83,4 +101,103 @@ class FeatureInteraction:
         L[2, 2] = inv_z
         L[2, 3] = ym
         L[2, 4] = -xm
+        return L
+
+
+class PairInteraction:
+    r"""Interaction matrix (3×6) of a pair's ``(m_x, m_y, spread)`` or ``(m_x, m_y, log spread)``.
+
+    The rows of the module docstring, from each marker's ``(x, y, size)``: its
+    point rows and its depth (estimated from its size, as
+    :class:`FeatureInteraction` does).
+
+    For :class:`~lapctl.policies.ibvs.controller.IBVSController`, which asks its
+    ``interaction`` for ``matrix_unchecked(x, y, size)`` of the features it is
+    given and servoes ``(x, y, log size)``, :meth:`bind` stores this step's two
+    markers: ``matrix_unchecked(m_x, m_y, spread)`` then returns the
+    ``(m_x, m_y, log spread)`` matrix of the bound pair (and refuses features
+    that are not the bound pair's).
+
+    Args:
+        intrinsics: The camera (``CameraIntrinsics(128, 128)`` by default).
+        marker_diameter_m: Diameter of each circular marker (m).
+
+    Example:
+        >>> pi = PairInteraction()
+        >>> L = pi.matrix([-0.5, 0.0, 0.15], [0.5, 0.0, 0.15])   # spread 0.5, both 57 mm away
+        >>> L.shape, round(float(L[2, 2]), 2)    # spread grows as the scope moves in
+        ((3, 6), 8.75)
+        >>> bool(np.allclose(L[:2], 0.5 * (pi.point.matrix([-0.5, 0, 0.15])[:2]
+        ...                                + pi.point.matrix([0.5, 0, 0.15])[:2])))
+        True
+    """
+
+    def __init__(
+        self,
+        intrinsics: CameraIntrinsics | None = None,
+        marker_diameter_m: float = MARKER_DIAMETER_M,
+    ) -> None:
+        self.point = FeatureInteraction(intrinsics, marker_diameter_m)
+        self.intrinsics = self.point.intrinsics
+        self.marker_diameter_m = self.point.marker_diameter_m
+        self._bound: tuple[np.ndarray, np.ndarray] | None = None
+        self._L = np.zeros((3, 6))
+
+    @staticmethod
+    def features(left: ArrayLike, right: ArrayLike) -> np.ndarray:
+        """The pair's ``(m_x, m_y, spread)`` of two markers' ``(x, y, size)``."""
+        lf = as_finite_vector(left, 3, "left features")
+        rf = as_finite_vector(right, 3, "right features")
+        d = lf[:2] - rf[:2]
+        return np.array([*(0.5 * (lf[:2] + rf[:2])), 0.5 * float(np.hypot(d[0], d[1]))])
+
+    def _rows(self, left: ArrayLike, right: ArrayLike) -> tuple[np.ndarray, np.ndarray, float]:
+        lf = as_finite_vector(left, 3, "left features")
+        rf = as_finite_vector(right, 3, "right features")
+        Ll = self.point.matrix(lf)[:2]
+        Lr = self.point.matrix(rf)[:2]
+        d = lf[:2] - rf[:2]
+        spread = 0.5 * float(np.hypot(d[0], d[1]))
+        mid = 0.5 * (Ll + Lr)
+        if spread < MIN_SPREAD:  # coincident markers: the spread has no direction
+            return mid, np.zeros(6), spread
+        return mid, d @ (Ll - Lr) / (4.0 * spread), spread
+
+    def matrix(self, left: ArrayLike, right: ArrayLike) -> np.ndarray:
+        """``d(m_x, m_y, spread)/d[v; ω]`` (3, 6), camera frame, a new array."""
+        mid, row, _ = self._rows(left, right)
+        return np.vstack([mid, row])
+
+    def log_matrix(self, left: ArrayLike, right: ArrayLike) -> np.ndarray:
+        """``d(m_x, m_y, log spread)/d[v; ω]`` (3, 6); the spread is floored at :data:`MIN_SPREAD`."""
+        mid, row, spread = self._rows(left, right)
+        return np.vstack([mid, row / max(spread, MIN_SPREAD)])
+
+    def bind(self, left: ArrayLike, right: ArrayLike) -> np.ndarray:
+        """Store this step's two markers; returns the pair's features the controller is given.
+
+        The spread returned is floored at :data:`MIN_SPREAD` (the controller
+        takes the log of it).
+        """
+        self._L[:] = self.log_matrix(left, right)
+        f = self.features(left, right)
+        f[2] = max(f[2], MIN_SPREAD)
+        self._bound = (f, self._L)
+        return f.copy()
+
+    def matrix_unchecked(self, x: float, y: float, size: float) -> np.ndarray:
+        """The bound pair's ``(m_x, m_y, log spread)`` matrix (the controller's hot path).
+
+        Raises:
+            ConfigurationError: When no pair is bound, or ``(x, y, size)`` is not
+                the bound pair's ``(m_x, m_y, spread)``.
+        """
+        if self._bound is None:
+            raise ConfigurationError("PairInteraction: bind(left, right) the two markers first")
+        f, L = self._bound
+        if not np.allclose((x, y, size), f, rtol=0.0, atol=1e-12):
+            raise ConfigurationError(
+                f"PairInteraction is bound to the pair features {f.tolist()}, asked for "
+                f"{[x, y, size]}; bind(left, right) this step's markers"
+            )
         return L
