@@ -21,6 +21,7 @@ from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.frames import Window, as_rgb_frame
 from lapctl.vision.instrument_geometry import InstrumentGeometry, marker_from_jaw
 from lapctl.vision.marker_tracker import MarkerTracker
+from lapctl.vision.pair_tracker import PairEstimate, PairMarkerTracker, find_marker_of_color
 from lapctl.vision.tip_tracker import InstrumentTipTracker
 from lapctl.vision.tracker import CamShiftTracker
 
@@ -37,6 +38,9 @@ __all__ = [
     "InstrumentEstimate",
     "CamShiftTracker",
     "MarkerTracker",
+    "PairMarkerTracker",
+    "PairEstimate",
+    "find_marker_of_color",
     "InstrumentTipTracker",
     "InstrumentGeometry",
     "marker_from_jaw",

@@ -25,6 +25,7 @@ from lapctl.errors import ConfigurationError
 
 __all__ = [
     "MARKER_RGB",
+    "PAIR_MARKER_RGB",
     "SHAFT_RGB",
     "JAW_RGB",
     "TISSUE_RGB",
@@ -37,6 +38,8 @@ __all__ = [
 
 #: Marker colour of the simulator, rgba (0.05, 0.85, 0.25) as uint8.
 MARKER_RGB = (13, 217, 64)
+#: Marker colour of the second (right) instrument, ``PAIR_MARKER_RGBA`` (0.10, 0.45, 0.95) as uint8.
+PAIR_MARKER_RGB = (26, 115, 242)
 #: Shaft colour (0.08, 0.08, 0.09).
 SHAFT_RGB = (20, 20, 23)
 #: Jaw colour (0.75, 0.77, 0.8).

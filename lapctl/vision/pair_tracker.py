@@ -1,0 +1,206 @@
+"""Two instruments, two colour models: a tracker per marker colour and the pair's estimate.
+
+Instrument 0 (``"left"``) carries the green marker of one instrument
+(:data:`lapctl.vision.synthetic.MARKER_RGB`), instrument 1 (``"right"``) the
+blue one (:data:`lapctl.vision.synthetic.PAIR_MARKER_RGB`, the simulator's
+``PAIR_MARKER_RGBA``). Each marker is found by its hue
+(:func:`find_marker_of_color`), its own colour model learnt there
+(:class:`~lapctl.vision.MarkerTracker`) and tracked on its own; a marker not
+in view is "not found" and sought again on every frame, so one lost
+instrument never stops the other's track.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import cv2
+import numpy as np
+
+from lapctl._validation import check_keywords
+from lapctl.errors import ConfigurationError, VisionError
+from lapctl.vision.color_model import marker_color_model
+from lapctl.vision.detection import _largest_blob
+from lapctl.vision.estimate import InstrumentEstimate
+from lapctl.vision.frames import Window, as_rgb_frame
+from lapctl.vision.marker_tracker import MarkerTracker
+from lapctl.vision.reference import reference_model
+from lapctl.vision.synthetic import MARKER_RGB, PAIR_MARKER_RGB
+from lapctl.vision.tracker import CamShiftTracker
+
+__all__ = [
+    "PAIR_COLORS",
+    "PAIR_NAMES",
+    "PairEstimate",
+    "PairMarkerTracker",
+    "find_marker_of_color",
+]
+
+#: The instruments' names, in the order of their estimates (the env's ``info["instruments"]``).
+PAIR_NAMES: tuple[str, str] = ("left", "right")
+#: Their marker colours (uint8 RGB), in that order.
+PAIR_COLORS: tuple[tuple[int, int, int], tuple[int, int, int]] = (MARKER_RGB, PAIR_MARKER_RGB)
+
+
+class PairEstimate(NamedTuple):
+    """The estimates of the two instruments in one frame, ``(left, right)``.
+
+    A tuple of two :class:`~lapctl.vision.InstrumentEstimate`, as
+    :func:`lapctl.decision.decide` takes a pair.
+
+    Example:
+        >>> left = InstrumentEstimate.from_features([-0.5, 0.0, 0.15], 128)
+        >>> pair = PairEstimate(left, InstrumentEstimate.not_found())
+        >>> pair.found, pair.lost
+        (False, ('right',))
+        >>> PairEstimate(left, left).features is None, pair.features is None
+        (False, True)
+    """
+
+    left: InstrumentEstimate
+    right: InstrumentEstimate
+
+    @property
+    def found(self) -> bool:
+        """Whether both instruments were found."""
+        return self.left.found and self.right.found
+
+    @property
+    def lost(self) -> tuple[str, ...]:
+        """The names of the instruments not found."""
+        return tuple(n for n, e in zip(PAIR_NAMES, self, strict=True) if not e.found)
+
+    @property
+    def features(self) -> np.ndarray | None:
+        """The pair's ``(m_x, m_y, spread)`` when both are found, else ``None``."""
+        if not self.found:
+            return None
+        d = self.left.features[:2] - self.right.features[:2]
+        mid = 0.5 * (self.left.features[:2] + self.right.features[:2])
+        return np.array([mid[0], mid[1], 0.5 * float(np.hypot(d[0], d[1]))])
+
+
+def find_marker_of_color(
+    frame: np.ndarray,
+    rgb: tuple[int, int, int],
+    *,
+    max_hue_distance: int = 12,
+    min_saturation: int = 60,
+    min_value: int = 40,
+    min_area_px: int = 4,
+) -> Window:
+    """Find the marker of colour ``rgb``: the largest blob of saturated pixels of its hue.
+
+    Args:
+        frame: uint8 RGB frame.
+        rgb: The marker's colour (uint8 RGB); only its hue is used.
+        max_hue_distance: Largest circular hue distance (OpenCV units, 0..90)
+            from the marker's hue.
+        min_saturation: Saturation (0..255) below which a pixel has no reliable hue.
+        min_value: Value (0..255) below which a pixel has no reliable hue.
+        min_area_px: Smallest marker area (px).
+
+    Returns:
+        The marker's bounding window ``(x, y, w, h)``.
+
+    Raises:
+        VisionError: On a bad frame, or when no blob of that hue is in view.
+
+    Example:
+        >>> frame = np.full((64, 64, 3), (185, 45, 40), np.uint8)
+        >>> _ = cv2.circle(frame, (16, 20), 5, MARKER_RGB, -1)
+        >>> _ = cv2.circle(frame, (44, 40), 5, PAIR_MARKER_RGB, -1)
+        >>> find_marker_of_color(frame, MARKER_RGB), find_marker_of_color(frame, PAIR_MARKER_RGB)
+        ((11, 15, 11, 11), (39, 35, 11, 11))
+    """
+    frame = as_rgb_frame(frame)
+    try:
+        colour = np.array([[rgb]], dtype=np.uint8)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise VisionError(f"rgb must be three integers 0..255, got {rgb!r}") from exc
+    if colour.shape != (1, 1, 3):
+        raise VisionError(f"rgb must be three integers 0..255, got {rgb!r}")
+    target = int(cv2.cvtColor(colour, cv2.COLOR_RGB2HSV)[0, 0, 0])
+    hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)
+    d = np.abs(hsv[..., 0].astype(np.int16) - target)
+    d = np.minimum(d, 180 - d)
+    mask = (d <= max_hue_distance) & (hsv[..., 1] >= min_saturation) & (hsv[..., 2] >= min_value)
+    window = _largest_blob(mask, min_area_px, None)
+    if window is None:
+        raise VisionError(f"no marker of colour {tuple(rgb)} (hue {target}) in the frame")
+    return window
+
+
+class PairMarkerTracker:
+    """Track two markers of different colours, each with its own colour model and tracker.
+
+    Each instrument's :class:`~lapctl.vision.MarkerTracker` is built on the
+    first frame that shows its marker (:func:`find_marker_of_color`, its colour model learnt in
+    that window, as :meth:`MarkerTracker.from_reference` learns it); until then, and
+    whenever its tracker loses it, its estimate is
+    :meth:`~lapctl.vision.InstrumentEstimate.not_found`.
+
+    Args:
+        colors: The two markers' colours (uint8 RGB), left then right.
+        **tracker_options: Keyword arguments of :class:`~lapctl.vision.CamShiftTracker`.
+
+    Example:
+        >>> frame = np.full((128, 128, 3), (185, 45, 40), np.uint8)
+        >>> _ = cv2.circle(frame, (40, 64), 8, MARKER_RGB, -1)
+        >>> _ = cv2.circle(frame, (90, 60), 8, PAIR_MARKER_RGB, -1)
+        >>> pair = PairMarkerTracker().update(frame)
+        >>> [round(c) for c in pair.left.center], [round(c) for c in pair.right.center]
+        ([40, 64], [90, 60])
+        >>> np.round(pair.features, 2).tolist()
+        [0.02, -0.02, 0.39]
+    """
+
+    def __init__(
+        self,
+        colors: tuple[tuple[int, int, int], tuple[int, int, int]] = PAIR_COLORS,
+        **tracker_options: Any,
+    ) -> None:
+        try:
+            pair = tuple(tuple(int(v) for v in c) for c in colors)
+        except (TypeError, ValueError) as exc:
+            raise ConfigurationError(f"colors must be two RGB colours, got {colors!r:.80}") from exc
+        if len(pair) != 2 or any(len(c) != 3 or not all(0 <= v <= 255 for v in c) for c in pair):
+            raise ConfigurationError(f"colors must be two RGB colours 0..255, got {colors!r:.80}")
+        if pair[0] == pair[1]:
+            raise ConfigurationError(f"the two markers need different colours, got {pair[0]} twice")
+        check_keywords(CamShiftTracker, tracker_options, "tracker")
+        self.colors: tuple[tuple[int, ...], ...] = pair
+        self._options = dict(tracker_options)
+        self._trackers: list[MarkerTracker | None] = [None, None]
+
+    def reset(self) -> None:
+        """Drop both trackers; the next frames find the markers again."""
+        self._trackers = [None, None]
+
+    def _estimate(self, k: int, frame: np.ndarray) -> InstrumentEstimate:
+        tracker = self._trackers[k]
+        if tracker is None:
+            colour = self.colors[k]
+            try:
+                # found automatically: a doubtful region warns (as MarkerTracker's own search)
+                window, model = reference_model(
+                    frame,
+                    None,
+                    lambda f: find_marker_of_color(f, colour),  # type: ignore[arg-type]
+                    marker_color_model,
+                    None,
+                    "marker",
+                )
+            except VisionError:
+                return InstrumentEstimate.not_found()
+            try:
+                tracker = MarkerTracker(model, frame.shape, window, **self._options)
+            except TypeError as exc:
+                raise ConfigurationError(f"invalid tracker option: {exc}") from exc
+            self._trackers[k] = tracker
+        return tracker.update(frame)
+
+    def update(self, frame: np.ndarray) -> PairEstimate:
+        """Track both markers into ``frame``; a marker not in view reads as not found."""
+        frame = as_rgb_frame(frame)
+        return PairEstimate(self._estimate(0, frame), self._estimate(1, frame))
