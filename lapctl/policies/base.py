@@ -56,9 +56,10 @@ class EstimatePolicy(Policy, Protocol):
 _REGISTRY: dict[str, str | Callable[..., Policy]] = {
     "random": "lapctl.policies.random_policy:RandomPolicy",
     "autocamera": "lapctl.policies.autocamera:AutocameraPolicy",
-    "ibvs": "lapctl.policies.ibvs:IBVSPolicy",
-    "ibvs-discrete": "lapctl.policies.ibvs:DiscreteIBVSPolicy",
-    "ibvs-oracle": "lapctl.policies.ibvs:OracleIBVSPolicy",
+    "ibvs": "lapctl.policies.ibvs.factory:ibvs_policy",
+    "ibvs-discrete": "lapctl.policies.ibvs.factory:ibvs_discrete_policy",
+    "ibvs-oracle": "lapctl.policies.ibvs.factory:ibvs_oracle_policy",
+    "ibvs-gated": "lapctl.policies.gated:gated_ibvs_policy",
     "dqn": "lapctl.policies.dqn.policy:DQNController",
 }
 

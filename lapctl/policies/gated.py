@@ -3,6 +3,13 @@
 The docs page "Controllers" describes the pipeline: the gate holds while
 :class:`lapctl.decision.MoveDecider` says "no move" (or the marker is lost) and
 otherwise lets the inner policy act, on the gate's own estimate when it can.
+
+Two instruments: the gate's feature source gives a
+:class:`~lapctl.vision.PairEstimate` and the decision is taken on the pair's
+features with the pair task's thresholds (:func:`gated_ibvs_policy` with
+``instruments=2``). While exactly one instrument is lost the gate lets the
+inner policy act (the pair IBVS re-centres the visible one and zooms out to
+find the other, :mod:`lapctl.policies.ibvs.pair_policy`); with both lost it holds.
 """
 
 from __future__ import annotations
@@ -18,8 +25,9 @@ from lapctl.policies.base import EstimatePolicy, Policy
 from lapctl.policies.ibvs.feature_source import FeatureSource, feature_source_or_tracker
 from lapctl.task import HOLD_ACTION
 from lapctl.vision.estimate import InstrumentEstimate
+from lapctl.vision.pair_estimate import PairEstimate
 
-__all__ = ["GatedController"]
+__all__ = ["GatedController", "gated_ibvs_policy"]
 
 
 class GatedController:
@@ -68,7 +76,7 @@ class GatedController:
         self.feature_source: FeatureSource = feature_source_or_tracker(feature_source)
         self.hold_action = hold_action
         self.last_decision: MoveDecision | None = None
-        self.last_estimate: InstrumentEstimate | None = None
+        self.last_estimate: InstrumentEstimate | PairEstimate | None = None
 
     def reset(self, seed: int | None = None) -> None:
         """Reset the tracker, the hysteresis state and the inner policy."""
@@ -89,8 +97,64 @@ class GatedController:
         decision = self.decider.update(estimate)
         self.last_estimate = estimate
         self.last_decision = decision
-        if not decision.move:
+        if not decision.move and not _one_lost(estimate):
             return self._hold()
         if isinstance(self.policy, EstimatePolicy):
             return self.policy.act_on(estimate, observation, info)
         return self.policy.act(observation, info)
+
+
+def _one_lost(estimate: Any) -> bool:
+    """Whether ``estimate`` is a pair with exactly one instrument lost."""
+    return isinstance(estimate, PairEstimate) and len(estimate.lost) == 1
+
+
+def _pair_thresholds() -> Thresholds:
+    """The pair task's thresholds, ``Thresholds.from_task(PAIR_TASK)``."""
+    from lapctl.task import PAIR_TASK  # type: ignore[attr-defined]
+
+    return Thresholds.from_task(PAIR_TASK)
+
+
+def gated_ibvs_policy(
+    *,
+    instruments: int = 1,
+    n_actions: int = 7,
+    thresholds: Thresholds | None = None,
+    feature_source: FeatureSource | None = None,
+    **kwargs: Any,
+) -> GatedController:
+    """``make_policy("ibvs-gated")``: the gate in front of the discrete IBVS-QP (tracking).
+
+    Args:
+        instruments: 1, or 2 for the pair (its discrete IBVS, the pair tracker's
+            estimates and, by default, ``Thresholds.from_task(PAIR_TASK)``).
+        n_actions: The inner discrete policy's actions; 7 (with hold) for
+            tracking, where the gate is meant to run.
+        thresholds: Decision thresholds; the task's by default.
+        feature_source: The gate's estimates; the tracker (one instrument) or
+            the pair tracker (two) by default.
+        **kwargs: Keyword arguments of the inner discrete IBVS policy.
+
+    Example:
+        >>> gate = gated_ibvs_policy()
+        >>> type(gate.policy).__name__, gate.hold_action
+        ('DiscreteIBVSPolicy', 6)
+    """
+    from lapctl.policies.ibvs.factory import check_instruments, ibvs_discrete_policy
+
+    n = check_instruments(instruments)
+    if isinstance(n_actions, bool) or n_actions != HOLD_ACTION + 1:
+        raise ConfigurationError(
+            f"the gate holds with action {HOLD_ACTION}: n_actions must be {HOLD_ACTION + 1} "
+            f"(the tracking task's actions), got {n_actions!r}"
+        )
+    inner = ibvs_discrete_policy(instruments=n, n_actions=n_actions, **kwargs)
+    if n == 2:
+        from lapctl.policies.ibvs.feature_source import PairTrackerFeatureSource
+
+        if thresholds is None:
+            thresholds = _pair_thresholds()
+        if feature_source is None:
+            feature_source = PairTrackerFeatureSource()  # type: ignore[assignment]
+    return GatedController(inner, thresholds=thresholds, feature_source=feature_source)

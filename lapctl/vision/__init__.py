@@ -21,7 +21,8 @@ from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.frames import Window, as_rgb_frame
 from lapctl.vision.instrument_geometry import InstrumentGeometry, marker_from_jaw
 from lapctl.vision.marker_tracker import MarkerTracker
-from lapctl.vision.pair_tracker import PairEstimate, PairMarkerTracker, find_marker_of_color
+from lapctl.vision.pair_estimate import PairEstimate
+from lapctl.vision.pair_tracker import PairMarkerTracker, find_marker_of_color
 from lapctl.vision.tip_tracker import InstrumentTipTracker
 from lapctl.vision.tracker import CamShiftTracker
 

@@ -12,7 +12,7 @@ instrument never stops the other's track.
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any
 
 import cv2
 import numpy as np
@@ -24,6 +24,7 @@ from lapctl.vision.detection import _largest_blob
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.frames import Window, as_rgb_frame
 from lapctl.vision.marker_tracker import MarkerTracker
+from lapctl.vision.pair_estimate import PAIR_NAMES, PairEstimate
 from lapctl.vision.reference import reference_model
 from lapctl.vision.synthetic import MARKER_RGB, PAIR_MARKER_RGB
 from lapctl.vision.tracker import CamShiftTracker
@@ -36,48 +37,8 @@ __all__ = [
     "find_marker_of_color",
 ]
 
-#: The instruments' names, in the order of their estimates (the env's ``info["instruments"]``).
-PAIR_NAMES: tuple[str, str] = ("left", "right")
 #: Their marker colours (uint8 RGB), in that order.
 PAIR_COLORS: tuple[tuple[int, int, int], tuple[int, int, int]] = (MARKER_RGB, PAIR_MARKER_RGB)
-
-
-class PairEstimate(NamedTuple):
-    """The estimates of the two instruments in one frame, ``(left, right)``.
-
-    A tuple of two :class:`~lapctl.vision.InstrumentEstimate`, as
-    :func:`lapctl.decision.decide` takes a pair.
-
-    Example:
-        >>> left = InstrumentEstimate.from_features([-0.5, 0.0, 0.15], 128)
-        >>> pair = PairEstimate(left, InstrumentEstimate.not_found())
-        >>> pair.found, pair.lost
-        (False, ('right',))
-        >>> PairEstimate(left, left).features is None, pair.features is None
-        (False, True)
-    """
-
-    left: InstrumentEstimate
-    right: InstrumentEstimate
-
-    @property
-    def found(self) -> bool:
-        """Whether both instruments were found."""
-        return self.left.found and self.right.found
-
-    @property
-    def lost(self) -> tuple[str, ...]:
-        """The names of the instruments not found."""
-        return tuple(n for n, e in zip(PAIR_NAMES, self, strict=True) if not e.found)
-
-    @property
-    def features(self) -> np.ndarray | None:
-        """The pair's ``(m_x, m_y, spread)`` when both are found, else ``None``."""
-        if not self.found:
-            return None
-        d = self.left.features[:2] - self.right.features[:2]
-        mid = 0.5 * (self.left.features[:2] + self.right.features[:2])
-        return np.array([mid[0], mid[1], 0.5 * float(np.hypot(d[0], d[1]))])
 
 
 def find_marker_of_color(

@@ -40,8 +40,8 @@ def test_pair_interaction_matches_finite_differences_of_a_projected_pair(seed: i
     fl, fr = marker_features(pl), marker_features(pr)
     s0 = pair_of(pl, pr)
     np.testing.assert_allclose(PairInteraction.features(fl, fr), s0, atol=1e-12)
-    L = pi.matrix(fl, fr)
-    L_log = pi.log_matrix(fl, fr)
+    L = pi.pair_matrix(fl, fr)
+    L_log = pi.log_pair_matrix(fl, fr)
     h = 1e-6
     for k in range(6):
         twist = np.zeros(6)
@@ -59,7 +59,7 @@ def test_midpoint_rows_are_the_mean_of_the_point_rows() -> None:
     pi = PairInteraction(CAM)
     fl, fr = [-0.4, 0.1, 0.12], [0.3, -0.2, 0.2]
     mean = 0.5 * (pi.point.matrix(fl)[:2] + pi.point.matrix(fr)[:2])
-    np.testing.assert_allclose(pi.matrix(fl, fr)[:2], mean, atol=0.0)
+    np.testing.assert_allclose(pi.pair_matrix(fl, fr)[:2], mean, atol=0.0)
 
 
 def test_bound_pair_serves_the_controller_and_refuses_another() -> None:
@@ -69,7 +69,10 @@ def test_bound_pair_serves_the_controller_and_refuses_another() -> None:
     fl, fr = [-0.5, 0.0, 0.15], [0.5, 0.0, 0.15]
     f = pi.bind(fl, fr)
     np.testing.assert_allclose(f, [0.0, 0.0, 0.5])
-    np.testing.assert_allclose(pi.matrix_unchecked(*f), pi.log_matrix(fl, fr))
+    np.testing.assert_allclose(pi.matrix_unchecked(*f), pi.log_pair_matrix(fl, fr))
+    np.testing.assert_allclose(pi.matrix(f), pi.log_pair_matrix(fl, fr))
+    f1 = pi.bind_one(fl)  # one marker: its own (x, y, log size) rows
+    np.testing.assert_allclose(pi.matrix(f1), pi.point.matrix(fl))
     with pytest.raises(ConfigurationError, match="bound"):
         pi.matrix_unchecked(0.1, 0.0, 0.5)
     # coincident markers: spread floored, no zoom row (the spread has no direction)
@@ -81,6 +84,6 @@ def test_bound_pair_serves_the_controller_and_refuses_another() -> None:
 def test_pair_interaction_rejects_bad_features() -> None:
     pi = PairInteraction(CAM)
     with pytest.raises(ConfigurationError):
-        pi.matrix([0.0, 0.0, 0.0], [0.1, 0.0, 0.15])  # size 0: no depth
+        pi.pair_matrix([0.0, 0.0, 0.0], [0.1, 0.0, 0.15])  # size 0: no depth
     with pytest.raises(ConfigurationError):
-        pi.matrix([0.0, np.nan, 0.1], [0.1, 0.0, 0.15])
+        pi.pair_matrix([0.0, np.nan, 0.1], [0.1, 0.0, 0.15])

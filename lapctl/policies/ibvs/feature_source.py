@@ -6,6 +6,12 @@ decision and policies share. The controller never looks at ground truth unless
 it is given :class:`OracleFeatureSource`, which the oracle policy (named so)
 uses.
 
+Two instruments: a :class:`PairFeatureSource` gives a
+:class:`~lapctl.vision.PairEstimate` ``(left, right)`` instead, from the pair
+tracker's two colour models (:class:`PairTrackerFeatureSource`) or from ground
+truth (:class:`PairOracleFeatureSource`); each instrument's estimate is
+"not found" on its own.
+
 A source gives the features of the pinhole camera, in which the task's
 targets, the ground truth and the interaction matrix are defined. Behind a
 distorted lens (scenario D) the tracker measures in the distorted image, so
@@ -26,11 +32,15 @@ import numpy as np
 from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError, VisionError
 from lapctl.vision.estimate import InstrumentEstimate
+from lapctl.vision.pair_estimate import PairEstimate
 
 __all__ = [
     "FeatureSource",
     "TrackerFeatureSource",
     "OracleFeatureSource",
+    "PairFeatureSource",
+    "PairTrackerFeatureSource",
+    "PairOracleFeatureSource",
     "feature_source_or_tracker",
     "undistort_estimate",
 ]
@@ -119,6 +129,12 @@ class TrackerFeatureSource:
             raise ConfigurationError(
                 f"the tracker's update() must return an InstrumentEstimate, got {est!r:.60}"
             )
+        return self._to_pinhole(est, observation, info)
+
+    def _to_pinhole(
+        self, est: InstrumentEstimate, observation: np.ndarray, info: Mapping[str, Any]
+    ) -> InstrumentEstimate:
+        """``est`` in the pinhole camera, or not found when lost or of no positive size."""
         if not est.found or not est.features[2] > 0.0:
             return _NOT_FOUND
         camera = self._calibration(observation, info)
@@ -231,3 +247,115 @@ def feature_source_or_tracker(feature_source: Any) -> FeatureSource:
             f"feature_source must have reset() and read(observation, info), got {feature_source!r}"
         )
     return source
+
+
+_LOST_PAIR = PairEstimate(_NOT_FOUND, _NOT_FOUND)
+
+
+@runtime_checkable
+class PairFeatureSource(Protocol):
+    """Produces the two instruments' estimates the pair's IBVS law servoes on."""
+
+    def reset(self) -> None:
+        """Forget everything (a new episode starts)."""
+        ...
+
+    def read(self, observation: np.ndarray, info: Mapping[str, Any]) -> PairEstimate:
+        """The pair's estimate of this frame, ``(left, right)``."""
+        ...
+
+
+class PairTrackerFeatureSource(TrackerFeatureSource):
+    """Both instruments' estimates from :class:`~lapctl.vision.PairMarkerTracker`.
+
+    The tracker (two colour models: the left instrument's green marker, the
+    right's blue one) is built on the first frame of an episode; each
+    estimate is taken to the pinhole camera as :class:`TrackerFeatureSource`
+    does, and one that is lost, or has no positive size, reads as not found
+    on its own.
+
+    Args:
+        tracker_factory: Callable ``frame -> tracker`` whose ``update(frame)``
+            returns a :class:`~lapctl.vision.PairEstimate`; by default a
+            :class:`~lapctl.vision.PairMarkerTracker` with ``tracker_options``.
+        camera: As :class:`TrackerFeatureSource`.
+        **tracker_options: Passed to :class:`~lapctl.vision.PairMarkerTracker`.
+
+    Example:
+        >>> import cv2
+        >>> from lapctl.vision.synthetic import MARKER_RGB, PAIR_MARKER_RGB
+        >>> frame = np.full((128, 128, 3), (185, 45, 40), np.uint8)
+        >>> _ = cv2.circle(frame, (32, 64), 8, MARKER_RGB, -1)
+        >>> pair = PairTrackerFeatureSource().read(frame, {})
+        >>> pair.left.found, pair.lost
+        (True, ('right',))
+    """
+
+    def _make(self, frame: np.ndarray) -> Any:
+        if self._factory is not None:
+            return self._factory(frame)
+        from lapctl.vision import PairMarkerTracker
+
+        return PairMarkerTracker(**self._options)
+
+    def read(self, observation: np.ndarray, info: Mapping[str, Any]) -> PairEstimate:  # type: ignore[override]
+        """Track both markers in ``observation``; ``info`` gives only the calibration."""
+        if self._tracker is None:
+            try:
+                self._tracker = self._make(observation)
+            except VisionError:
+                return _LOST_PAIR
+        pair = self._tracker.update(observation)
+        if not isinstance(pair, PairEstimate):
+            raise ConfigurationError(
+                f"the pair tracker's update() must return a PairEstimate, got {pair!r:.60}"
+            )
+        return PairEstimate(
+            self._to_pinhole(pair.left, observation, info),
+            self._to_pinhole(pair.right, observation, info),
+        )
+
+
+class PairOracleFeatureSource:
+    """Ground truth ``info["instruments"][i]["features"]`` (for the pair's oracle only).
+
+    A marker out of view (its features NaN) reads as not found.
+
+    Example:
+        >>> info = {"instruments": ({"features": [-0.5, 0.0, 0.15]},
+        ...                         {"features": [np.nan] * 3})}
+        >>> PairOracleFeatureSource().read(np.zeros((8, 8, 3), np.uint8), info).lost
+        ('right',)
+    """
+
+    def reset(self) -> None:
+        """Nothing to forget."""
+
+    def read(self, observation: np.ndarray, info: Mapping[str, Any]) -> PairEstimate:
+        """Read both instruments' ground-truth features."""
+        if not isinstance(info, Mapping) or "instruments" not in info:
+            raise ConfigurationError(
+                "the pair oracle needs info['instruments'] (an env made with instruments=2); "
+                f"info has: {', '.join(map(str, info)) if isinstance(info, Mapping) else info!r}"
+            )
+        instruments = info["instruments"]
+        if not isinstance(instruments, (tuple, list)) or len(instruments) != 2:
+            raise ConfigurationError(
+                f"info['instruments'] must hold two instruments, got {instruments!r:.80}"
+            )
+        shape = np.shape(observation)
+        if len(shape) != 3:
+            raise ConfigurationError(f"observation must be an image (H, W, 3), got shape {shape}")
+        estimates = []
+        for i, inst in enumerate(instruments):
+            if not isinstance(inst, Mapping) or "features" not in inst:
+                raise ConfigurationError(
+                    f"the pair oracle needs info['instruments'][{i}]['features']"
+                )
+            try:
+                estimates.append(
+                    InstrumentEstimate.from_features(inst["features"], int(shape[1]), int(shape[0]))
+                )
+            except VisionError as exc:
+                raise ConfigurationError(f"info['instruments'][{i}]['features']: {exc}") from exc
+        return PairEstimate(estimates[0], estimates[1])

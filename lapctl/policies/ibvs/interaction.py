@@ -114,9 +114,10 @@ class PairInteraction:
     For :class:`~lapctl.policies.ibvs.controller.IBVSController`, which asks its
     ``interaction`` for ``matrix_unchecked(x, y, size)`` of the features it is
     given and servoes ``(x, y, log size)``, :meth:`bind` stores this step's two
-    markers: ``matrix_unchecked(m_x, m_y, spread)`` then returns the
-    ``(m_x, m_y, log spread)`` matrix of the bound pair (and refuses features
-    that are not the bound pair's).
+    markers: ``matrix(f)`` and ``matrix_unchecked(m_x, m_y, spread)`` then
+    return the ``(m_x, m_y, log spread)`` matrix of the bound pair (and refuse
+    features that are not the bound pair's); :meth:`bind_one` binds one marker
+    instead.
 
     Args:
         intrinsics: The camera (``CameraIntrinsics(128, 128)`` by default).
@@ -124,7 +125,7 @@ class PairInteraction:
 
     Example:
         >>> pi = PairInteraction()
-        >>> L = pi.matrix([-0.5, 0.0, 0.15], [0.5, 0.0, 0.15])   # spread 0.5, both 57 mm away
+        >>> L = pi.pair_matrix([-0.5, 0.0, 0.15], [0.5, 0.0, 0.15])  # spread 0.5, 57 mm away
         >>> L.shape, round(float(L[2, 2]), 2)    # spread grows as the scope moves in
         ((3, 6), 8.75)
         >>> bool(np.allclose(L[:2], 0.5 * (pi.point.matrix([-0.5, 0, 0.15])[:2]
@@ -163,12 +164,12 @@ class PairInteraction:
             return mid, np.zeros(6), spread
         return mid, d @ (Ll - Lr) / (4.0 * spread), spread
 
-    def matrix(self, left: ArrayLike, right: ArrayLike) -> np.ndarray:
+    def pair_matrix(self, left: ArrayLike, right: ArrayLike) -> np.ndarray:
         """``d(m_x, m_y, spread)/d[v; ω]`` (3, 6), camera frame, a new array."""
         mid, row, _ = self._rows(left, right)
         return np.vstack([mid, row])
 
-    def log_matrix(self, left: ArrayLike, right: ArrayLike) -> np.ndarray:
+    def log_pair_matrix(self, left: ArrayLike, right: ArrayLike) -> np.ndarray:
         """``d(m_x, m_y, log spread)/d[v; ω]`` (3, 6); the spread is floored at :data:`MIN_SPREAD`."""
         mid, row, spread = self._rows(left, right)
         return np.vstack([mid, row / max(spread, MIN_SPREAD)])
@@ -179,18 +180,36 @@ class PairInteraction:
         The spread returned is floored at :data:`MIN_SPREAD` (the controller
         takes the log of it).
         """
-        self._L[:] = self.log_matrix(left, right)
+        self._L[:] = self.log_pair_matrix(left, right)
         f = self.features(left, right)
         f[2] = max(f[2], MIN_SPREAD)
         self._bound = (f, self._L)
         return f.copy()
 
+    def bind_one(self, features: ArrayLike) -> np.ndarray:
+        """Store one marker's ``(x, y, size)``: the controller then servoes it alone.
+
+        :meth:`matrix_unchecked` gives that marker's ``(x, y, log size)``
+        matrix (:class:`FeatureInteraction`): the pair policies' fallback while
+        the other instrument is lost. Returns the features, checked.
+        """
+        f = as_finite_vector(features, 3, "features")
+        self._L[:] = self.point.matrix(f)
+        self._bound = (f, self._L)
+        return f.copy()
+
+    def matrix(self, features: ArrayLike) -> np.ndarray:
+        """:meth:`matrix_unchecked` of ``features`` (the bound ones), a new array."""
+        f = as_finite_vector(features, 3, "features")
+        return self.matrix_unchecked(f[0], f[1], f[2]).copy()
+
     def matrix_unchecked(self, x: float, y: float, size: float) -> np.ndarray:
         """The bound pair's ``(m_x, m_y, log spread)`` matrix (the controller's hot path).
 
         Raises:
-            ConfigurationError: When no pair is bound, or ``(x, y, size)`` is not
-                the bound pair's ``(m_x, m_y, spread)``.
+            ConfigurationError: When nothing is bound, or ``(x, y, size)`` is not
+                what was bound (the pair's ``(m_x, m_y, spread)``, or the one marker's
+                features).
         """
         if self._bound is None:
             raise ConfigurationError("PairInteraction: bind(left, right) the two markers first")

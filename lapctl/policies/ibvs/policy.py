@@ -102,10 +102,9 @@ class _IBVSBase:
         self.controller = (
             controller if controller is not None else self._build_controller(controller_options)
         )
-        if feature_source is None and self.controller.interaction.intrinsics.lens is not None:
-            # the same calibration for the law and the tracker's undistortion
-            feature_source = TrackerFeatureSource(camera=self.controller.interaction.intrinsics)
-        self.feature_source: FeatureSource = feature_source_or_tracker(feature_source)
+        self.feature_source: Any = (
+            self._default_source() if feature_source is None else self._check_source(feature_source)
+        )
         self.target_features = (
             None
             if target_features is None
@@ -114,6 +113,16 @@ class _IBVSBase:
         self.last_solution: IBVSSolution | None = None
         #: The estimate the last action was computed on (``None`` before the first); a recorder reads it.
         self.last_estimate: InstrumentEstimate | None = None
+
+    def _default_source(self) -> Any:
+        """The tracker's source, with the controller's lens when it has one."""
+        if self.controller.interaction.intrinsics.lens is not None:
+            # the same calibration for the law and the tracker's undistortion
+            return TrackerFeatureSource(camera=self.controller.interaction.intrinsics)
+        return feature_source_or_tracker(None)
+
+    def _check_source(self, feature_source: Any) -> Any:
+        return feature_source_or_tracker(feature_source)
 
     def _build_controller(self, options: dict[str, Any]) -> IBVSController:
         check_keywords(IBVSController, options, "IBVS controller")

@@ -1,0 +1,267 @@
+r"""IBVS-QP on two instruments: the pair's midpoint and spread (``make_policy("ibvs", instruments=2)``).
+
+The features are the pair's ``(m_x, m_y, spread)`` (midpoint of the two markers
+and half their distance, ``lapctl.task.pair_features``), servoed as ``(m_x, m_y,
+log spread)`` by the same :class:`~lapctl.policies.ibvs.controller.IBVSController`,
+with the same limits (joint limits, tissue clearance) and the same RCM, on the
+interaction matrix of :class:`~lapctl.policies.ibvs.interaction.PairInteraction`:
+the policy binds this step's two markers to it before each solve, and the
+controller reads it as it reads one marker's matrix.
+
+The goal is ``info["target_features"]`` (the pair task's ``(0, 0, 0.5)`` in an
+env made with ``instruments=2, focus="midpoint"``), or :data:`PAIR_TARGET_FEATURES`.
+
+When one instrument is lost (out of view, or the tracker lost it) the policy
+falls back to the visible one: it re-centres it and zooms out, i.e. servoes
+that marker's ``(x, y, log size)`` to ``(0, 0, log(lost_zoom_out · size))``
+(by default a fifth smaller each step, so the scope retracts until the other
+marker comes back into view and the pair law takes over). Both lost: as one
+lost marker today (zeros; the discrete policy holds or retracts).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from lapctl._validation import finite
+from lapctl.errors import ConfigurationError
+from lapctl.policies.ibvs.clearance import InstrumentClearanceLimit, TissueClearanceLimit
+from lapctl.policies.ibvs.controller import IBVSController, IBVSSolution
+from lapctl.policies.ibvs.feature_source import (
+    PairFeatureSource,
+    PairOracleFeatureSource,
+    PairTrackerFeatureSource,
+)
+from lapctl.policies.ibvs.interaction import PairInteraction
+from lapctl.policies.ibvs.limits import ArmState, JointPositionLimit, QPInequalities
+from lapctl.policies.ibvs.policy import (
+    DiscreteIBVSPolicy,
+    IBVSPolicy,
+    _check_info,
+    _check_observation,
+)
+from lapctl.vision.pair_estimate import PairEstimate
+
+__all__ = [
+    "PAIR_TARGET_FEATURES",
+    "DEFAULT_LOST_ZOOM_OUT",
+    "PairIBVSPolicy",
+    "PairDiscreteIBVSPolicy",
+    "PairOracleIBVSPolicy",
+]
+
+#: The pair's goal ``(m_x, m_y, spread)`` when ``info`` gives none: the pair task's target
+#: (``lapctl.task.PAIR_TASK``).
+PAIR_TARGET_FEATURES = (0.0, 0.0, 0.5)
+#: Size ratio the visible marker is servoed to per step while the other is lost.
+DEFAULT_LOST_ZOOM_OUT = 0.8
+
+
+class _PairIBVS:
+    """What the pair policies share; mixed in before an IBVS policy class."""
+
+    controller: IBVSController
+    feature_source: Any
+    target_features: np.ndarray | None
+    last_solution: IBVSSolution | None
+    last_estimate: Any
+
+    def _init_pair(self, lost_zoom_out: float) -> None:
+        z = finite(lost_zoom_out, "lost_zoom_out", 0.0, strict=True)
+        if not z < 1.0:
+            raise ConfigurationError(f"lost_zoom_out must be in (0, 1), got {lost_zoom_out!r}")
+        self.lost_zoom_out = z
+        inner = self.controller.interaction
+        self.pair_interaction = PairInteraction(inner.intrinsics, inner.marker_diameter_m)
+        # the controller reads the bound pair's matrix (controller.py is unchanged)
+        self.controller.interaction = self.pair_interaction  # type: ignore[assignment]
+
+    def _default_source(self) -> Any:
+        intrinsics = self.controller.interaction.intrinsics
+        return PairTrackerFeatureSource(camera=intrinsics if intrinsics.lens is not None else None)
+
+    def _check_source(self, feature_source: Any) -> Any:
+        if not isinstance(feature_source, PairFeatureSource):
+            raise ConfigurationError(
+                "feature_source must have reset() and read(observation, info) giving a "
+                f"PairEstimate, got {feature_source!r:.80}"
+            )
+        return feature_source
+
+    def _target(self, info: Mapping[str, Any]) -> Any:
+        if self.target_features is not None:
+            return self.target_features
+        return info.get("target_features", PAIR_TARGET_FEATURES)
+
+    def _instrument_pose(self, info: Mapping[str, Any]) -> np.ndarray | None:
+        return None  # ground truth: only the oracle reads it
+
+    def _solve(
+        self, observation: Any, info: Any, estimate: Any = None
+    ) -> tuple[Mapping[str, Any], IBVSSolution | None]:
+        obs = _check_observation(observation)
+        inf = _check_info(info)
+        reading = self.feature_source.read(obs, inf) if estimate is None else estimate
+        if not isinstance(reading, PairEstimate):
+            raise ConfigurationError(
+                "the pair's estimate must be a PairEstimate (left, right), got "
+                f"{type(reading).__name__}"
+            )
+        self.last_estimate = reading
+        pose = self._instrument_pose(inf)
+        if reading.found:
+            f = self.pair_interaction.bind(reading.left.features, reading.right.features)
+            target = self._target(inf)
+        elif len(reading.lost) == 1:  # the fallback: re-centre the visible one, zoom out
+            visible = reading.right if reading.lost == ("left",) else reading.left
+            f = self.pair_interaction.bind_one(visible.features)
+            target = (0.0, 0.0, float(visible.features[2]) * self.lost_zoom_out)
+        else:
+            self.last_solution = None
+            return inf, None
+        self.last_solution = self.controller.solve(inf["q"], f, target, world_T_instrument=pose)
+        return inf, self.last_solution
+
+
+class PairIBVSPolicy(_PairIBVS, IBVSPolicy):
+    """IBVS-QP on the pair's features with the continuous action (``make_policy("ibvs", instruments=2)``).
+
+    The module docstring gives the law, the goal and the fallback when one
+    instrument is lost.
+
+    Args:
+        feature_source: A :class:`~lapctl.policies.ibvs.feature_source.PairFeatureSource`;
+            the pair tracker (two colour models) by default.
+        lost_zoom_out: Size ratio the visible marker is servoed to while the
+            other is lost, in (0, 1).
+        **kwargs: As :class:`~lapctl.policies.ibvs.policy.IBVSPolicy`
+            (``target_features`` is the pair's ``(m_x, m_y, spread)``).
+
+    Example:
+        >>> from lapctl.policies.ibvs.feature_source import PairOracleFeatureSource
+        >>> policy = PairIBVSPolicy(feature_source=PairOracleFeatureSource())
+        >>> frame = np.zeros((128, 128, 3), np.uint8)
+        >>> info = {"q": [0.0, 0.0, 0.0, 0.05],
+        ...         "instruments": ({"features": [-0.2, 0.0, 0.15]}, {"features": [0.2, 0.0, 0.15]})}
+        >>> a = policy.act(frame, info)        # spread 0.2 < 0.5: move the scope in
+        >>> a.dtype, bool(a[2] > 0)
+        (dtype('float32'), True)
+    """
+
+    def __init__(
+        self,
+        *,
+        feature_source: PairFeatureSource | None = None,
+        lost_zoom_out: float = DEFAULT_LOST_ZOOM_OUT,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(feature_source=feature_source, **kwargs)  # type: ignore[arg-type]
+        self._init_pair(lost_zoom_out)
+
+    def act_on(self, estimate: Any, observation: Any, info: Any) -> np.ndarray:
+        """As :meth:`act`, on ``estimate`` (a :class:`~lapctl.vision.PairEstimate`)."""
+        return super().act_on(estimate, observation, info)
+
+
+class PairDiscreteIBVSPolicy(_PairIBVS, DiscreteIBVSPolicy):
+    """The pair's IBVS-QP quantised to the paper's actions (``make_policy("ibvs-discrete", instruments=2)``).
+
+    The rule of :class:`~lapctl.policies.ibvs.policy.DiscreteIBVSPolicy` on the
+    pair's features: with the hold action it holds while the midpoint and the
+    spread are inside the tolerance box (``info["tolerance"]``: the pair task's
+    in an env with ``instruments=2``), never while an instrument is lost.
+
+    Args:
+        n_actions: 6 (recovery) or 7 (tracking, with hold).
+        feature_source: As :class:`PairIBVSPolicy`.
+        lost_zoom_out: As :class:`PairIBVSPolicy`.
+        **kwargs: As :class:`~lapctl.policies.ibvs.policy.IBVSPolicy`.
+    """
+
+    def __init__(
+        self,
+        *,
+        n_actions: int = 6,
+        feature_source: PairFeatureSource | None = None,
+        lost_zoom_out: float = DEFAULT_LOST_ZOOM_OUT,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(n_actions=n_actions, feature_source=feature_source, **kwargs)  # type: ignore[arg-type]
+        self._init_pair(lost_zoom_out)
+
+    def _inside_tolerance(self, sol: IBVSSolution, info: Mapping[str, Any]) -> bool:
+        if not (isinstance(self.last_estimate, PairEstimate) and self.last_estimate.found):
+            return False  # the fallback is moving to find the lost instrument
+        return super()._inside_tolerance(sol, info)
+
+
+class _PoseClearance(InstrumentClearanceLimit):
+    """The instrument clearance of a second instrument, whose pose is set each step."""
+
+    pose: np.ndarray | None = None
+
+    def compute_qp_inequalities(self, state: ArmState) -> QPInequalities | None:
+        if self.pose is None:
+            return None
+        return super().compute_qp_inequalities(state._replace(world_T_instrument=self.pose))
+
+
+class PairOracleIBVSPolicy(PairIBVSPolicy):
+    """The pair's IBVS-QP on ground truth (``make_policy("ibvs-oracle", instruments=2)``).
+
+    Reads ``info["instruments"][i]["features"]`` (the upper bound of the
+    pair's vision) and keeps the scope ``instrument_margin_m`` clear of both
+    instruments' shafts (``info["instruments"][i]["world_T_instrument"]``).
+
+    Args:
+        instrument_margin_m: Smallest allowed scope-to-instrument distance (m).
+        **kwargs: As :class:`PairIBVSPolicy` (a given ``feature_source`` is refused).
+    """
+
+    def __init__(self, *, instrument_margin_m: float = 0.005, **kwargs: Any) -> None:
+        if "feature_source" in kwargs:
+            raise ConfigurationError(
+                "the pair oracle reads info['instruments']; it takes no feature_source"
+            )
+        self._instrument_margin_m = instrument_margin_m
+        self._second: _PoseClearance | None = None
+        super().__init__(feature_source=PairOracleFeatureSource(), **kwargs)
+
+    def _build_controller(self, options: dict[str, Any]) -> IBVSController:
+        ctrl = super()._build_controller(options)
+        if "limits" not in options:
+            self._second = _PoseClearance(margin_m=self._instrument_margin_m)
+            ctrl.limits = [
+                JointPositionLimit(ctrl.arm),
+                TissueClearanceLimit(),
+                InstrumentClearanceLimit(margin_m=self._instrument_margin_m),
+                self._second,
+            ]
+        return ctrl
+
+    def _instrument_pose(self, info: Mapping[str, Any]) -> np.ndarray | None:
+        poses = [_pose(inst, i) for i, inst in enumerate(info.get("instruments", ()))]
+        if self._second is not None:
+            self._second.pose = poses[1] if len(poses) > 1 else None
+        return poses[0] if poses else None
+
+
+def _pose(instrument: Any, i: int) -> np.ndarray | None:
+    pose = instrument.get("world_T_instrument") if isinstance(instrument, Mapping) else None
+    if pose is None:
+        return None
+    try:
+        arr = np.asarray(pose, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(
+            f"info['instruments'][{i}]['world_T_instrument'] must be a finite 4x4 matrix"
+        ) from exc
+    if arr.shape != (4, 4) or not np.isfinite(arr).all():
+        raise ConfigurationError(
+            f"info['instruments'][{i}]['world_T_instrument'] must be a finite 4x4 matrix, "
+            f"got shape {arr.shape}"
+        )
+    return arr

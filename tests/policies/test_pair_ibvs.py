@@ -1,0 +1,179 @@
+"""IBVS-QP on two instruments: the registry, the pair law in closed loop, the lost fallback."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lapctl.camera import CameraIntrinsics
+from lapctl.errors import ConfigurationError
+from lapctl.kinematics import LaparoscopeArm
+from lapctl.kinematics.actions import STEP_LIMITS
+from lapctl.policies import make_policy
+from lapctl.policies.ibvs import DiscreteIBVSPolicy, IBVSPolicy, OracleIBVSPolicy
+from lapctl.policies.ibvs.feature_source import OracleFeatureSource, PairOracleFeatureSource
+from lapctl.policies.ibvs.interaction import MARKER_DIAMETER_M
+from lapctl.policies.ibvs.pair_policy import (
+    PairDiscreteIBVSPolicy,
+    PairIBVSPolicy,
+    PairOracleIBVSPolicy,
+)
+from lapctl.task import HOLD_ACTION
+from lapctl.vision import InstrumentEstimate, PairEstimate
+from lapctl.vision.synthetic import MARKER_RGB, PAIR_MARKER_RGB, draw_ellipse, tissue_background
+
+CAM = CameraIntrinsics(128, 128)
+FRAME = np.zeros((128, 128, 3), np.uint8)
+ARM = LaparoscopeArm()
+_JOINTS = [0, 1, 3]
+
+
+def features_of(q, points_world):
+    """Ground truth (x, y, size) of discs at ``points_world`` seen from ``q`` (NaN when out)."""
+    T = ARM.camera_pose(q)
+    out = []
+    for p in points_world:
+        pc = T[:3, :3].T @ (np.asarray(p) - T[:3, 3])
+        x, y = CAM.pixels_to_features(CAM.project(pc[None])[0])
+        size = CAM.fx * MARKER_DIAMETER_M / (CAM.width * pc[2])
+        out.append([x, y, size] if max(abs(x), abs(y)) <= 1.0 else [np.nan] * 3)
+    return out
+
+
+def info_of(q, points_world, **extra):
+    fl, fr = features_of(q, points_world)
+    return {
+        "q": np.asarray(q, dtype=float).tolist(),
+        "instruments": ({"features": fl}, {"features": fr}),
+        **extra,
+    }
+
+
+def pair_of(f):
+    a, b = np.asarray(f[0])[:2], np.asarray(f[1])[:2]
+    return np.array([*(0.5 * (a + b)), 0.5 * np.linalg.norm(a - b)])
+
+
+@pytest.mark.parametrize(
+    ("name", "single", "pair"),
+    [
+        ("ibvs", IBVSPolicy, PairIBVSPolicy),
+        ("ibvs-discrete", DiscreteIBVSPolicy, PairDiscreteIBVSPolicy),
+        ("ibvs-oracle", OracleIBVSPolicy, PairOracleIBVSPolicy),
+    ],
+)
+def test_registry_builds_one_or_two_instruments(name, single, pair):
+    assert type(make_policy(name)) is single
+    assert type(make_policy(name, instruments=1)) is single
+    assert type(make_policy(name, instruments=2)) is pair
+    for bad in (0, 3, True, "2", 2.0):
+        with pytest.raises(ConfigurationError, match="instruments must be 1 or 2"):
+            make_policy(name, instruments=bad)
+
+
+def test_gated_registry_entry_and_its_errors():
+    gate = make_policy("ibvs-gated")
+    assert type(gate.policy) is DiscreteIBVSPolicy and gate.policy.n_actions == 7
+    with pytest.raises(ConfigurationError, match="instruments must be 1 or 2"):
+        make_policy("ibvs-gated", instruments=3)
+    with pytest.raises(ConfigurationError, match="n_actions must be 7"):
+        make_policy("ibvs-gated", n_actions=6)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_pair_law_brings_the_pair_to_its_target_in_closed_loop(seed):
+    rng = np.random.default_rng(seed)
+    policy = make_policy("ibvs-oracle", instruments=2)
+    q = ARM.home()
+    q[:2] = rng.uniform(-0.1, 0.1, 2)
+    # two markers ~45-75 mm below the home camera, 20-40 mm apart
+    c = np.array([*rng.uniform(-0.01, 0.01, 2), rng.uniform(0.025, 0.055)])
+    half = np.array([rng.uniform(0.01, 0.02), rng.uniform(-0.005, 0.005), 0.0])
+    points = [c - half, c + half]
+    start = pair_of(features_of(q, points))
+    for _ in range(40):
+        a = policy.act(FRAME, info_of(q, points))
+        q[_JOINTS] += a * STEP_LIMITS[_JOINTS]
+        q = ARM.clip(q)
+    final = pair_of(features_of(q, points))
+    assert np.all(np.isfinite(final))
+    assert abs(final[0]) <= 0.1 and abs(final[1]) <= 0.1  # the pair task's tolerance
+    assert abs(final[2] - 0.5) <= 0.1, (start, final)
+    assert ARM.rcm_error(q) < 1e-9  # the RCM holds by construction
+
+
+def test_one_instrument_lost_recentres_the_visible_one_and_zooms_out():
+    policy = PairIBVSPolicy(feature_source=PairOracleFeatureSource())
+    info = {
+        "q": [0.0, 0.0, 0.0, 0.05],
+        "instruments": ({"features": [0.5, 0.2, 0.15]}, {"features": [np.nan] * 3}),
+    }
+    a = policy.act(FRAME, info)
+    assert policy.last_estimate.lost == ("right",)
+    assert a[2] < 0  # retract: zoom out
+    # the step moves the visible marker towards the centre
+    q = np.array(info["q"])
+    q[_JOINTS] += a * STEP_LIMITS[_JOINTS]
+    dx = policy.last_solution.task_jacobian @ (q - np.array(info["q"]))
+    assert dx[0] < 0 and dx[1] < 0
+    # mirrored: the left lost
+    info["instruments"] = ({"features": [np.nan] * 3}, {"features": [-0.5, 0.0, 0.15]})
+    a = policy.act(FRAME, info)
+    assert policy.last_estimate.lost == ("left",) and a[2] < 0
+
+
+def test_both_lost_and_the_discrete_hold_rule():
+    lost = {"q": [0, 0, 0, 0.05], "instruments": ({"features": [np.nan] * 3},) * 2}
+    assert not make_policy("ibvs-oracle", instruments=2).act(FRAME, lost).any()
+    src = PairOracleFeatureSource()
+    assert PairDiscreteIBVSPolicy(n_actions=7, feature_source=src).act(FRAME, lost) == HOLD_ACTION
+    assert PairDiscreteIBVSPolicy(n_actions=6, feature_source=src).act(FRAME, lost) == 5
+    # inside the pair's tolerance box: hold; one lost: never hold
+    disc = PairDiscreteIBVSPolicy(n_actions=7, feature_source=src)
+    inside = {
+        "q": [0, 0, 0, 0.05],
+        "tolerance": [0.2, 0.2, 0.2],
+        "instruments": ({"features": [-0.5, 0.05, 0.15]}, {"features": [0.45, 0.0, 0.15]}),
+    }
+    assert disc.act(FRAME, inside) == HOLD_ACTION
+    inside["instruments"] = ({"features": [0.02, 0.0, 0.15]}, {"features": [np.nan] * 3})
+    assert disc.act(FRAME, inside) != HOLD_ACTION
+
+
+def test_pair_policy_refuses_a_single_estimate():
+    policy = PairIBVSPolicy(feature_source=OracleFeatureSource())  # a one-instrument source
+    with pytest.raises(ConfigurationError, match="PairEstimate"):
+        policy.act(FRAME, {"q": [0, 0, 0, 0.05], "features": [0.0, 0.0, 0.15]})
+    with pytest.raises(ConfigurationError, match="PairEstimate"):
+        policy.act_on(InstrumentEstimate.not_found(), FRAME, {"q": [0, 0, 0, 0.05]})
+    with pytest.raises(ConfigurationError, match="instruments=2"):
+        make_policy("ibvs-oracle", instruments=2).act(FRAME, {"q": [0, 0, 0, 0.05]})
+    with pytest.raises(ConfigurationError, match="lost_zoom_out"):
+        PairIBVSPolicy(lost_zoom_out=1.0)
+    with pytest.raises(ConfigurationError, match="feature_source"):
+        PairOracleIBVSPolicy(feature_source=PairOracleFeatureSource())
+
+
+def test_pair_oracle_keeps_clear_of_both_instruments():
+    policy = PairOracleIBVSPolicy()
+    assert len(policy.controller.limits) == 4
+    T0, T1 = np.eye(4), np.eye(4)
+    T1[0, 3] = 0.03
+    info = info_of(ARM.home(), [(-0.015, 0, 0.04), (0.015, 0, 0.04)])
+    info["instruments"][0]["world_T_instrument"] = T0
+    info["instruments"][1]["world_T_instrument"] = T1
+    policy.act(FRAME, info)
+    np.testing.assert_array_equal(policy.controller.limits[3].pose, T1)
+
+
+def test_pair_policy_on_the_pair_tracker_of_a_synthetic_frame():
+    frame = tissue_background((128, 128), np.random.default_rng(0))
+    frame = draw_ellipse(frame, (40.0, 60.0), 16.0, 11.0, 0.3, MARKER_RGB)
+    frame = draw_ellipse(frame, (92.0, 70.0), 16.0, 10.0, -0.5, PAIR_MARKER_RGB)
+    policy = make_policy("ibvs", instruments=2)
+    a = policy.act(frame, {"q": [0.0, 0.0, 0.0, 0.05]})
+    est = policy.last_estimate
+    assert isinstance(est, PairEstimate) and est.found
+    np.testing.assert_allclose(est.left.center, (40, 60), atol=0.6)
+    np.testing.assert_allclose(est.right.center, (92, 70), atol=0.6)
+    assert a.shape == (3,) and np.all(np.abs(a) <= 1.0) and np.abs(a).max() > 0
