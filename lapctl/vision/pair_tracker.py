@@ -24,20 +24,18 @@ from lapctl.vision.detection import _largest_blob
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.frames import Window, as_rgb_frame
 from lapctl.vision.marker_tracker import MarkerTracker
-from lapctl.vision.pair_estimate import PAIR_NAMES, PairEstimate
+from lapctl.vision.pair_estimate import PairEstimate
 from lapctl.vision.reference import reference_model
 from lapctl.vision.synthetic import MARKER_RGB, PAIR_MARKER_RGB
 from lapctl.vision.tracker import CamShiftTracker
 
 __all__ = [
     "PAIR_COLORS",
-    "PAIR_NAMES",
-    "PairEstimate",
     "PairMarkerTracker",
     "find_marker_of_color",
 ]
 
-#: Their marker colours (uint8 RGB), in that order.
+#: The markers' colours (uint8 RGB), in the order of :data:`~lapctl.vision.pair_estimate.PAIR_NAMES`.
 PAIR_COLORS: tuple[tuple[int, int, int], tuple[int, int, int]] = (MARKER_RGB, PAIR_MARKER_RGB)
 
 
