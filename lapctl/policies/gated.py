@@ -111,7 +111,7 @@ def _one_lost(estimate: Any) -> bool:
 
 def _pair_thresholds() -> Thresholds:
     """The pair task's thresholds, ``Thresholds.from_task(PAIR_TASK)``."""
-    from lapctl.task import PAIR_TASK  # type: ignore[attr-defined]
+    from lapctl.task import PAIR_TASK
 
     return Thresholds.from_task(PAIR_TASK)
 

@@ -1,5 +1,8 @@
 """The estimate of two instruments in one frame: a pair of the one estimate type.
 
+In the order of :data:`lapctl.task.INSTRUMENT_NAMES` (``"left"``, ``"right"``), as
+the env's ``info["instruments"]``.
+
 No OpenCV here: the IBVS feature sources and the decision import it.
 """
 
@@ -9,12 +12,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from lapctl.task import INSTRUMENT_NAMES, pair_features
 from lapctl.vision.estimate import InstrumentEstimate
 
-__all__ = ["PAIR_NAMES", "PairEstimate"]
-
-#: The instruments' names, in the order of their estimates (the env's ``info["instruments"]``).
-PAIR_NAMES: tuple[str, str] = ("left", "right")
+__all__ = ["PairEstimate"]
 
 
 class PairEstimate(NamedTuple):
@@ -43,13 +44,11 @@ class PairEstimate(NamedTuple):
     @property
     def lost(self) -> tuple[str, ...]:
         """The names of the instruments not found."""
-        return tuple(n for n, e in zip(PAIR_NAMES, self, strict=True) if not e.found)
+        return tuple(n for n, e in zip(INSTRUMENT_NAMES, self, strict=True) if not e.found)
 
     @property
     def features(self) -> np.ndarray | None:
-        """The pair's ``(m_x, m_y, spread)`` when both are found, else ``None``."""
+        """The pair's features :func:`lapctl.task.pair_features` when both are found, else ``None``."""
         if not self.found:
             return None
-        d = self.left.features[:2] - self.right.features[:2]
-        mid = 0.5 * (self.left.features[:2] + self.right.features[:2])
-        return np.array([mid[0], mid[1], 0.5 * float(np.hypot(d[0], d[1]))])
+        return pair_features(self.left.features, self.right.features)

@@ -35,7 +35,7 @@ __all__ = [
     "find_marker_of_color",
 ]
 
-#: The markers' colours (uint8 RGB), in the order of :data:`~lapctl.vision.pair_estimate.PAIR_NAMES`.
+#: The markers' colours (uint8 RGB), in the order of :data:`lapctl.task.INSTRUMENT_NAMES`.
 PAIR_COLORS: tuple[tuple[int, int, int], tuple[int, int, int]] = (MARKER_RGB, PAIR_MARKER_RGB)
 
 

@@ -9,7 +9,7 @@ program" derives the matrix.
 Two instruments (:class:`PairInteraction`): the pair's features are the
 midpoint :math:`m = (p_l + p_r)/2` of the two markers' ``(x, y)`` and the spread
 :math:`\sigma = \lVert p_l - p_r \rVert / 2` (the convention of
-``lapctl.task.pair_features``). With :math:`L_l, L_r` the two markers' point
+:func:`lapctl.task.pair_features`). With :math:`L_l, L_r` the two markers' point
 rows (each at its own depth, from its own size),
 
 .. math::
@@ -31,6 +31,7 @@ from lapctl._validation import as_finite_vector, positive
 from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError
 from lapctl.sim.instrument import MARKER_DIAMETER_M
+from lapctl.task import pair_features
 
 __all__ = ["FeatureInteraction", "PairInteraction", "MIN_SPREAD"]
 
@@ -146,11 +147,10 @@ class PairInteraction:
 
     @staticmethod
     def features(left: ArrayLike, right: ArrayLike) -> np.ndarray:
-        """The pair's ``(m_x, m_y, spread)`` of two markers' ``(x, y, size)``."""
+        """The pair's ``(m_x, m_y, spread)`` (:func:`lapctl.task.pair_features`), checked."""
         lf = as_finite_vector(left, 3, "left features")
         rf = as_finite_vector(right, 3, "right features")
-        d = lf[:2] - rf[:2]
-        return np.array([*(0.5 * (lf[:2] + rf[:2])), 0.5 * float(np.hypot(d[0], d[1]))])
+        return pair_features(lf, rf)
 
     def _rows(self, left: ArrayLike, right: ArrayLike) -> tuple[np.ndarray, np.ndarray, float]:
         lf = as_finite_vector(left, 3, "left features")

@@ -1,7 +1,7 @@
 r"""IBVS-QP on two instruments: the pair's midpoint and spread (``make_policy("ibvs", instruments=2)``).
 
 The features are the pair's ``(m_x, m_y, spread)`` (midpoint of the two markers
-and half their distance, ``lapctl.task.pair_features``), servoed as ``(m_x, m_y,
+and half their distance, :func:`lapctl.task.pair_features`), servoed as ``(m_x, m_y,
 log spread)`` by the same :class:`~lapctl.policies.ibvs.controller.IBVSController`,
 with the same limits (joint limits, tissue clearance) and the same RCM, on the
 interaction matrix of :class:`~lapctl.policies.ibvs.interaction.PairInteraction`:
@@ -43,6 +43,7 @@ from lapctl.policies.ibvs.policy import (
     _check_info,
     _check_observation,
 )
+from lapctl.task import PAIR_TASK
 from lapctl.vision.pair_estimate import PairEstimate
 
 __all__ = [
@@ -53,9 +54,9 @@ __all__ = [
     "PairOracleIBVSPolicy",
 ]
 
-#: The pair's goal ``(m_x, m_y, spread)`` when ``info`` gives none: the pair task's target
-#: (``lapctl.task.PAIR_TASK``).
-PAIR_TARGET_FEATURES = (0.0, 0.0, 0.5)
+#: The pair's goal ``(m_x, m_y, spread)`` when ``info`` gives none: the target of
+#: :data:`lapctl.task.PAIR_TASK`, ``(0, 0, 0.5)``.
+PAIR_TARGET_FEATURES: tuple[float, ...] = tuple(float(v) for v in PAIR_TASK.target)
 #: Size ratio the visible marker is servoed to per step while the other is lost.
 DEFAULT_LOST_ZOOM_OUT = 0.8
 
