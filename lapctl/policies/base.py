@@ -55,9 +55,11 @@ class EstimatePolicy(Policy, Protocol):
 # that, e.g., torch is imported only when the DQN is asked for.
 _REGISTRY: dict[str, str | Callable[..., Policy]] = {
     "random": "lapctl.policies.random_policy:RandomPolicy",
-    "ibvs": "lapctl.policies.ibvs:IBVSPolicy",
-    "ibvs-discrete": "lapctl.policies.ibvs:DiscreteIBVSPolicy",
-    "ibvs-oracle": "lapctl.policies.ibvs:OracleIBVSPolicy",
+    "autocamera": "lapctl.policies.autocamera:AutocameraPolicy",
+    "ibvs": "lapctl.policies.ibvs.factory:ibvs_policy",
+    "ibvs-discrete": "lapctl.policies.ibvs.factory:ibvs_discrete_policy",
+    "ibvs-oracle": "lapctl.policies.ibvs.factory:ibvs_oracle_policy",
+    "ibvs-gated": "lapctl.policies.gated:gated_ibvs_policy",
     "dqn": "lapctl.policies.dqn.policy:DQNController",
 }
 
