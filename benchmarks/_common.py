@@ -22,7 +22,7 @@ import numpy as np
 from lapctl._files import atomic_write_text
 from lapctl._provenance import git_commit, machine_info
 from lapctl._signals import run_command
-from lapctl.commands.bench import _names as names  # "a,b c" -> ["a", "b", "c"]
+from lapctl.commands._options import names  # "a,b c" -> ["a", "b", "c"]
 from lapctl.errors import ConfigurationError
 from lapctl.evaluation.report import check_out_dir
 from lapctl.evaluation.suite import _machine_text

@@ -33,7 +33,14 @@ from typing import Any
 
 from lapctl._provenance import git_commit, machine_info
 from lapctl._signals import os_error_text
-from lapctl._validation import check_seed
+from lapctl._validation import check_seed, choice
+from lapctl.commands._options import (
+    check_at_least,
+    check_image_size,
+    check_model_file,
+    check_named,
+    names,
+)
 from lapctl.errors import ConfigurationError, OutputError
 from lapctl.evaluation.backends import DEFAULT_CONNECT_TIMEOUT_S, WorkerLostError, probe_cluster
 
@@ -55,10 +62,6 @@ DEFAULT_RECOVER_EPISODES = 20
 #: The most episodes a cell may play (``--episodes``, ``--track-episodes``): 20 times the
 #: paper's count; a larger count is refused rather than allocated.
 MAX_EPISODES = 100_000
-
-
-def _names(value: str) -> list[str]:
-    return [v for v in value.replace(",", " ").split() if v]
 
 
 def parse_dqn_models(value: str) -> dict[str, str]:
@@ -113,7 +116,7 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument(
         "--controllers",
-        type=_names,
+        type=names,
         default=None,
         help=f"comma-separated, from: {', '.join(CONTROLLERS)} (default: "
         f"{','.join(DEFAULT_CONTROLLERS)}; with --suite: every one that runs the task, and "
@@ -121,19 +124,19 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument(
         "--tasks",
-        type=_names,
+        type=names,
         default=None,
         help=f"{', '.join(TASKS)} (default: both; --suite sets the task)",
     )
     p.add_argument(
         "--scenarios",
-        type=_names,
+        type=names,
         default=list(BENCH_SCENARIOS),
         help=f"from {', '.join(SCENARIOS)} (default: {','.join(BENCH_SCENARIOS)})",
     )
     p.add_argument(
         "--trajectories",
-        type=_names,
+        type=names,
         default=None,
         help=f"{', '.join(TRAJECTORIES)} (default: all)",
     )
@@ -295,12 +298,6 @@ def _episode_counts(args: argparse.Namespace) -> tuple[int, int]:
     return recover_n, track_n
 
 
-def _check_model_file(flag: str, name: str, path: str) -> None:
-    if not Path(path).is_file():
-        what = "is a folder, not a model file" if Path(path).is_dir() else "does not exist"
-        raise ConfigurationError(f"{flag} {name!r} {what}")
-
-
 def _check_connect_timeout(args: argparse.Namespace) -> float:
     timeout = getattr(args, "connect_timeout", None)  # (lapctl eval has no --address)
     if timeout is None:
@@ -314,69 +311,104 @@ def _check_connect_timeout(args: argparse.Namespace) -> float:
     return float(timeout)
 
 
-def _check_image_size(size: int, flag: str = "--image-size") -> int:
-    """``size`` if the envs render frames of it, else the camera's rule, named as ``flag``.
-
-    Raises:
-        ConfigurationError: Outside the rule of
-            :class:`~lapctl.camera.CameraIntrinsics` (before any folder is made).
-    """
-    from lapctl.camera import CameraIntrinsics
-
-    try:
-        CameraIntrinsics(size, size)
-    except ConfigurationError as exc:
-        raise ConfigurationError(f"{flag}: {exc}") from None
-    return size
-
-
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark (or, with ``args.suite``, a suite); returns the exit status."""
     # every argument is checked before --out is made: a refused run leaves nothing on disk
     check_seed(args.seed, "--seed", allow_none=False)  # named as the flag the user typed
-    if not str(args.out).strip():
-        raise ConfigurationError("--out must name a folder, got an empty name")
+    check_named(args.out, "--out")
     if args.address is not None and args.backend != "ray":
         raise ConfigurationError("--address joins a Ray cluster: it needs --backend ray")
     timeout = _check_connect_timeout(args)
-    _check_image_size(args.image_size)
+    check_image_size(args.image_size)
     if args.backend == "ray" and args.address is not None:
         probe_cluster(args.address, timeout)  # an address that answers nothing: before --out
-    if args.workers < 1:
-        raise ConfigurationError(f"--workers must be >= 1, got {args.workers}")
-    if args.batch_size < 1:
-        raise ConfigurationError(f"--batch-size must be >= 1, got {args.batch_size}")
+    check_at_least(args.workers, "--workers")
+    check_at_least(args.batch_size, "--batch-size")
     args.record_plan = _check_record(args)
-    if getattr(args, "suite", None) is not None:  # (lapctl eval passes no suite)
-        return _run_suite(args)
-    if getattr(args, "dqn_models", None) is not None:
+    suite = getattr(args, "suite", None)  # (lapctl eval passes no suite)
+    if suite is None and getattr(args, "dqn_models", None) is not None:
         raise ConfigurationError(
             "--dqn-models runs DQN checkpoints side by side in a suite: it needs --suite"
         )
-    return _run_bench(args)
+    plan = _suite_plan(args) if suite is not None else _bench_plan(args)
+    return _play(args, plan)
 
 
-def _run_bench(args: argparse.Namespace) -> int:
-    from lapctl.evaluation.cells import TASKS, TRAJECTORIES, make_cells
+@dataclasses.dataclass
+class _Plan:
+    """What a run plays: its columns, their cells and batches, and the journal's plan."""
+
+    name: str  # the progress bar's, and a suite's name in its records
+    cells: list[tuple[str, Any]]  # (label, cell) in the order of the records
+    batches: list[Any]
+    labels: list[str]  # each batch's column
+    keys: list[Any]
+    journal: dict[str, Any]
+    meta: dict[str, Any]  # the record's settings: before the timing, and after it
+    meta_tail: dict[str, Any]
+    suite: bool
+
+
+def _batches(
+    args: argparse.Namespace,
+    entries: Sequence[Any],
+    tasks: Sequence[str],
+    trajectories: Sequence[str],
+    counts: tuple[int, int],
+    key_label: bool,
+) -> tuple[list[tuple[str, Any]], list[Any], list[str], list[Any]]:
+    """Every entry's cells, its batches (numbered in order), their labels and journal keys."""
+    from lapctl.evaluation.cells import make_cells
+    from lapctl.evaluation.controllers import supports
+    from lapctl.evaluation.journal import BatchKey
+    from lapctl.evaluation.runner import make_batches
+
+    cells: list[tuple[str, Any]] = []
+    batches: list[Any] = []
+    labels: list[str] = []
+    for entry in entries:
+        mine = [
+            c
+            for c in make_cells([entry.controller], list(tasks), args.scenarios, list(trajectories))
+            if supports(c.controller, c.task)
+        ]
+        cells += [(entry.label, c) for c in mine]
+        for b in make_batches(
+            mine,
+            lambda c: counts[0] if c.task == "recover" else counts[1],
+            args.seed,
+            args.batch_size,
+            entry.dqn_model,
+            args.image_size,
+            args.dqn_precision,
+            args.dqn_runtime,
+        ):
+            labels.append(entry.label)
+            batches.append(dataclasses.replace(b, index=len(batches)))
+    batches = _with_recording(batches, labels, args.record_plan)
+    keys = [
+        BatchKey.of(b, label if key_label else "") for b, label in zip(batches, labels, strict=True)
+    ]
+    return cells, batches, labels, keys
+
+
+def _bench_plan(args: argparse.Namespace) -> _Plan:
+    from lapctl.evaluation.cells import TASKS, TRAJECTORIES
     from lapctl.evaluation.controllers import (
         CONTROLLERS,
         DEFAULT_CONTROLLERS,
         dqn_image_size,
         parse_dqn_model,
-        supports,
     )
-    from lapctl.evaluation.journal import BatchKey, model_digests
-    from lapctl.evaluation.report import markdown_table, write_results
-    from lapctl.evaluation.runner import make_batches
-    from lapctl.evaluation.summary import summarise
+    from lapctl.evaluation.journal import model_digests
+    from lapctl.evaluation.suite import Entry
     from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, shipped_model_path
 
     controllers = list(DEFAULT_CONTROLLERS if args.controllers is None else args.controllers)
     tasks = list(TASKS if args.tasks is None else args.tasks)
     trajectories = list(TRAJECTORIES if args.trajectories is None else args.trajectories)
     for c in controllers:
-        if c not in CONTROLLERS:
-            raise ConfigurationError(f"unknown controller {c!r}; allowed: {', '.join(CONTROLLERS)}")
+        choice(c, CONTROLLERS, "controller")
     recover_n, track_n = _episode_counts(args)
     dqn_model = None if args.dqn_model is None else parse_dqn_model(args.dqn_model)
     if args.dqn_fine_tuned:
@@ -395,14 +427,11 @@ def _run_bench(args: argparse.Namespace) -> int:
     per_scenario = dqn_model if isinstance(dqn_model, dict) else {"": dqn_model}
     for scenario, path in per_scenario.items():
         if path is not None:
-            _check_model_file("--dqn-model", f"{scenario}={path}" if scenario else path, path)
+            check_model_file(path, f"--dqn-model {(f'{scenario}={path}' if scenario else path)!r}")
     has_dqn = "dqn" in controllers
     if dqn_model is not None and not has_dqn:
         flag = "--dqn-fine-tuned" if args.dqn_fine_tuned else "--dqn-model"
-        raise ConfigurationError(
-            f"{flag} chooses the dqn controller's model, but --controllers "
-            f"{','.join(controllers)} has no dqn: add dqn to --controllers, or drop {flag}"
-        )
+        raise _no_dqn(flag, controllers)
     if isinstance(dqn_model, dict) and has_dqn:
         missing = [s for s in args.scenarios if s not in dqn_model]
         if missing:
@@ -418,27 +447,15 @@ def _run_bench(args: argparse.Namespace) -> int:
                 f"the DQN model takes {size} px frames but --image-size is "
                 f"{args.image_size}; pass --image-size {size} or another model"
             )
-    # cells and batches first: bad names and seeds are refused before --out is made
-    cells = [
-        c
-        for c in make_cells(controllers, tasks, args.scenarios, trajectories)
-        if supports(c.controller, c.task)
-    ]
-    batches = make_batches(
-        cells,
-        lambda c: recover_n if c.task == "recover" else track_n,
-        args.seed,
-        args.batch_size,
-        dqn_model,
-        args.image_size,
-        args.dqn_precision,
-        args.dqn_runtime,
+    # every batch carries the model, as the journals written so far name it
+    entries = [Entry(c, c, dqn_model) for c in controllers]
+    cells, batches, labels, keys = _batches(
+        args, entries, tasks, trajectories, (recover_n, track_n), key_label=False
     )
-    batches = _with_recording(batches, [b.cell.controller for b in batches], args.record_plan)
     dqn_used = dqn_model or (str(DEFAULT_MODEL_PATH) if has_dqn else None)
-    plan = {
+    journal = {
         "run": "lapctl bench",
-        "cells": [c.key for c in cells],
+        "cells": [c.key for _, c in cells],
         "recover_episodes": recover_n,
         "track_episodes": track_n,
         "seed": args.seed,
@@ -450,32 +467,81 @@ def _run_bench(args: argparse.Namespace) -> int:
         **({"dqn_runtime": args.dqn_runtime} if has_dqn and args.dqn_runtime != "torch" else {}),
         "dqn_model_sha256": model_digests(dqn_used) if has_dqn else {},
     }
-    keys = [BatchKey.of(b) for b in batches]
-    out, grouped, journal, timing = _run_journaled(
-        args, batches, keys, [b.cell for b in batches], plan, "lapctl bench"
-    )
-    summaries = [summarise(c, grouped[c], args.image_size) for c in cells]
-    meta = {
-        **_run_meta(args, timing),
-        "recover_episodes": recover_n,
-        "track_episodes": track_n,
-        **_timing_meta(timing),
+    meta = {"recover_episodes": recover_n, "track_episodes": track_n}
+    tail = {
         "dqn_model": dqn_used,
         "dqn_precision": args.dqn_precision if has_dqn else None,
         "dqn_runtime": args.dqn_runtime if has_dqn else None,
-        **_record_meta(args.record_plan),
     }
-    with _records(out, journal):
-        write_results(summaries, out, meta, plots=not args.no_plots)
-    print(markdown_table(summaries))
-    print(
-        f"{sum(len(b.seeds) for b in batches)} episodes in {timing['wall_s']:.1f} s "
-        f"({args.backend}, {args.workers} workers); results in {out}/"
+    return _Plan("lapctl bench", cells, batches, labels, keys, journal, meta, tail, suite=False)
+
+
+def _no_dqn(flag: str, controllers: Sequence[str]) -> ConfigurationError:
+    return ConfigurationError(
+        f"{flag} chooses the dqn controller's model, but --controllers "
+        f"{','.join(controllers)} has no dqn: add dqn to --controllers, or drop {flag}"
     )
-    return 0
 
 
-# ---------------------------------------------------------------- the suites
+def _suite_plan(args: argparse.Namespace) -> _Plan:
+    from lapctl.evaluation.controllers import parse_dqn_model
+    from lapctl.evaluation.journal import model_digests
+    from lapctl.evaluation.suite import SUITES
+    from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH
+
+    suite = SUITES[args.suite]
+    if args.tasks is not None:
+        raise ConfigurationError(f"--suite {args.suite} plays the {suite.task} task; drop --tasks")
+    if suite.task == "recover" and args.trajectories is not None:
+        raise ConfigurationError(
+            f"--trajectories belongs to tracking; --suite {args.suite} plays recovery"
+        )
+    trajectories = (
+        list(suite.trajectories if args.trajectories is None else args.trajectories)
+        if suite.task == "track"
+        else []
+    )
+    counts = _episode_counts(args)
+    episodes = counts[0] if suite.task == "recover" else counts[1]
+    entries = _entries(
+        suite.task,
+        args.controllers,
+        None if args.dqn_model is None else parse_dqn_model(args.dqn_model),
+        None if args.dqn_models is None else parse_dqn_models(args.dqn_models),
+        args.image_size,
+        list(args.scenarios) if args.dqn_fine_tuned else None,
+    )
+    cells, batches, labels, keys = _batches(
+        args, entries, [suite.task], trajectories, (episodes, episodes), key_label=True
+    )
+    has_dqn = any(e.controller == "dqn" for e in entries)
+    columns = [dataclasses.asdict(e) for e in entries]
+    journal = {
+        "suite": suite.name,
+        "task": suite.task,
+        "controllers": columns,
+        "scenarios": list(args.scenarios),
+        "trajectories": trajectories,
+        "episodes_per_cell": episodes,
+        "seed": args.seed,
+        "batch_size": args.batch_size,
+        "image_size": args.image_size,
+        # the weights, not only their paths
+        "model_sha256": {
+            e.label: model_digests(e.dqn_model if e.dqn_model is not None else DEFAULT_MODEL_PATH)
+            for e in entries
+            if e.controller == "dqn"
+        },
+        # only where not the default: journals written before these options resume as they were
+        **(
+            {"dqn_precision": args.dqn_precision}
+            if has_dqn and args.dqn_precision != "fp32"
+            else {}
+        ),
+        **({"dqn_runtime": args.dqn_runtime} if has_dqn and args.dqn_runtime != "torch" else {}),
+    }
+    meta = {"episodes_per_cell": episodes, "image_size": args.image_size, "controllers": columns}
+    return _Plan(suite.name, cells, batches, labels, keys, journal, meta, {}, suite=True)
 
 
 def _entries(
@@ -494,10 +560,8 @@ def _entries(
     if dqn_model is not None and dqn_models is not None:
         raise ConfigurationError("--dqn-model and --dqn-models are exclusive")
     asked = list(CONTROLLERS) if controllers is None else list(controllers)
-    allowed = (*CONTROLLERS, "dqn-fine-tuned")
     for c in asked:
-        if c not in allowed:
-            raise ConfigurationError(f"unknown controller {c!r}; allowed: {', '.join(allowed)}")
+        choice(c, (*CONTROLLERS, "dqn-fine-tuned"), "controller")
     if "dqn-fine-tuned" in asked and fine_tuned_scenarios is None:
         raise ConfigurationError("--controllers dqn-fine-tuned needs --dqn-fine-tuned")
     if "dqn-fine-tuned" in asked and "dqn" not in asked and (dqn_model or dqn_models):
@@ -506,11 +570,7 @@ def _entries(
             "--controllers dqn-fine-tuned alone runs the shipped fine-tuned ones"
         )
     if "dqn" not in asked and (dqn_model or dqn_models):
-        flag = "--dqn-model" if dqn_model else "--dqn-models"
-        raise ConfigurationError(
-            f"{flag} chooses the dqn controller's model, but --controllers "
-            f"{','.join(asked)} has no dqn: add dqn to --controllers, or drop {flag}"
-        )
+        raise _no_dqn("--dqn-model" if dqn_model else "--dqn-models", asked)
     if "dqn" not in asked and "dqn-fine-tuned" not in asked and fine_tuned_scenarios is not None:
         raise ConfigurationError(
             f"--dqn-fine-tuned runs the shipped fine-tuned DQNs, but --controllers "
@@ -530,11 +590,11 @@ def _entries(
             entries.append(Entry(c, c))
         elif dqn_models is not None:
             for name, path in dqn_models.items():
-                _check_model_file("--dqn-models", f"{name}={path}", path)
+                check_model_file(path, f"--dqn-models {f'{name}={path}'!r}")
                 entries.append(Entry(f"dqn-{name}", "dqn", str(path)))
         elif dqn_model is not None:
             for path in dqn_model.values() if isinstance(dqn_model, dict) else [dqn_model]:
-                _check_model_file("--dqn-model", path, path)
+                check_model_file(path, f"--dqn-model {path!r}")
             entries.append(Entry("dqn", "dqn", dqn_model))
         elif not DEFAULT_MODEL_PATH.is_file():
             print(
@@ -576,104 +636,36 @@ def _fine_tuned_entry(scenarios: Sequence[str], image_size: int) -> Any:
     return Entry("dqn-fine-tuned", "dqn", per_scenario)
 
 
-def _run_suite(args: argparse.Namespace) -> int:
+def _play(args: argparse.Namespace, plan: _Plan) -> int:
+    """Play ``plan`` journalled in ``--out``, then write its records and print its table."""
     from lapctl._files import atomic_write_text
-    from lapctl.evaluation.cells import make_cells
-    from lapctl.evaluation.controllers import parse_dqn_model
-    from lapctl.evaluation.journal import BatchKey, model_digests
-    from lapctl.evaluation.report import write_results
-    from lapctl.evaluation.runner import make_batches
-    from lapctl.evaluation.suite import SUITES, suite_markdown, suite_results, suite_table
-    from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH
+    from lapctl.evaluation.report import markdown_table, write_results
+    from lapctl.evaluation.suite import suite_markdown, suite_results, suite_table
 
-    suite = SUITES[args.suite]
-    if args.tasks is not None:
-        raise ConfigurationError(f"--suite {args.suite} plays the {suite.task} task; drop --tasks")
-    if suite.task == "recover" and args.trajectories is not None:
-        raise ConfigurationError(
-            f"--trajectories belongs to tracking; --suite {args.suite} plays recovery"
-        )
-    trajectories = (
-        list(suite.trajectories if args.trajectories is None else args.trajectories)
-        if suite.task == "track"
-        else []
+    groups = [(label, b.cell) for label, b in zip(plan.labels, plan.batches, strict=True)]
+    out, grouped, journal, timing = _run_journaled(
+        args, plan.batches, plan.keys, groups, plan.journal, plan.name
     )
-    recover_n, track_n = _episode_counts(args)
-    episodes = recover_n if suite.task == "recover" else track_n
-    entries = _entries(
-        suite.task,
-        args.controllers,
-        None if args.dqn_model is None else parse_dqn_model(args.dqn_model),
-        None if args.dqn_models is None else parse_dqn_models(args.dqn_models),
-        args.image_size,
-        list(args.scenarios) if args.dqn_fine_tuned else None,
-    )
-    groups: list[tuple[str, Any]] = []  # (label, cell) of each batch
-    batches: list[Any] = []
-    for entry in entries:
-        cells = make_cells([entry.controller], [suite.task], list(args.scenarios), trajectories)
-        for b in make_batches(
-            cells,
-            lambda c: episodes,
-            args.seed,
-            args.batch_size,
-            entry.dqn_model,
-            args.image_size,
-            args.dqn_precision,
-            args.dqn_runtime,
-        ):
-            groups.append((entry.label, b.cell))
-            batches.append(dataclasses.replace(b, index=len(batches)))
-    batches = _with_recording(batches, [label for label, _ in groups], args.record_plan)
-    has_dqn = any(e.controller == "dqn" for e in entries)
-    columns = [dataclasses.asdict(e) for e in entries]
-    plan = {
-        "suite": suite.name,
-        "task": suite.task,
-        "controllers": columns,
-        "scenarios": list(args.scenarios),
-        "trajectories": trajectories,
-        "episodes_per_cell": episodes,
-        "seed": args.seed,
-        "batch_size": args.batch_size,
-        "image_size": args.image_size,
-        # the weights, not only their paths
-        "model_sha256": {
-            e.label: model_digests(e.dqn_model if e.dqn_model is not None else DEFAULT_MODEL_PATH)
-            for e in entries
-            if e.controller == "dqn"
-        },
-        # only where not the default: journals written before these options resume as they were
-        **(
-            {"dqn_precision": args.dqn_precision}
-            if has_dqn and args.dqn_precision != "fp32"
-            else {}
-        ),
-        **({"dqn_runtime": args.dqn_runtime} if has_dqn and args.dqn_runtime != "torch" else {}),
-    }
-    keys = [BatchKey.of(b, label) for b, (label, _) in zip(batches, groups, strict=True)]
-    out, grouped, journal, timing = _run_journaled(args, batches, keys, groups, plan, suite.name)
-    summaries, rows = suite_results(list(grouped), grouped, args.image_size)
+    summaries, rows = suite_results(plan.cells, grouped, args.image_size)
     meta = {
-        "suite": suite.name,
+        **({"suite": plan.name} if plan.suite else {}),
         **_run_meta(args, timing),
-        "episodes_per_cell": episodes,
-        "image_size": args.image_size,
-        "controllers": columns,
+        **plan.meta,
         **_timing_meta(timing),
+        **plan.meta_tail,
         **_record_meta(args.record_plan),
     }
-    table = suite_table(rows)
+    table = suite_table(rows) if plan.suite else markdown_table(summaries)
     with _records(out, journal):
         write_results(summaries, out, meta, plots=not args.no_plots)
-        atomic_write_text(
-            out / "suite.json", json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n"
-        )
-        atomic_write_text(out / "suite.md", suite_markdown(suite.name, meta, table))
+        if plan.suite:
+            text = json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n"
+            atomic_write_text(out / "suite.json", text)
+            atomic_write_text(out / "suite.md", suite_markdown(plan.name, meta, table))
     print(table)
     print(
-        f"{sum(len(b.seeds) for b in batches)} episodes in {timing['wall_s']:.1f} s "
-        f"({args.backend}, {args.workers} workers); {out}/"
+        f"{sum(len(b.seeds) for b in plan.batches)} episodes in {timing['wall_s']:.1f} s "
+        f"({args.backend}, {args.workers} workers); {'' if plan.suite else 'results in '}{out}/"
     )
     return 0
 

@@ -64,16 +64,11 @@ def add_parser(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the evaluation through ``lapctl bench``."""
     from lapctl.commands import bench
-    from lapctl.errors import ConfigurationError
+    from lapctl.commands._options import check_model_file, names
     from lapctl.evaluation.controllers import dqn_image_size
 
-    names = bench._names
     check_seed(args.seed, "--seed", allow_none=False)  # (bench checks it too; before the model)
-    if not os.path.isfile(args.model):
-        raise ConfigurationError(
-            f"model {args.model!r} "
-            + ("is a folder, not a model file" if os.path.isdir(args.model) else "does not exist")
-        )
+    check_model_file(args.model, f"model {args.model!r}")
     bench_args = argparse.Namespace(
         controllers=["dqn"], tasks=names(args.tasks), scenarios=names(args.scenarios),
         trajectories=names(args.trajectories), episodes=args.episodes, track_episodes=args.track_episodes,
