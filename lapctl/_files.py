@@ -1,15 +1,7 @@
-"""Writing files whole or not at all (internal).
+"""Writing files and folders whole or not at all, and locking a run's folder (internal).
 
-Records, plots, models, checkpoints and meshes go to a temporary file in the
-target's folder, are synced and renamed over the target, so a crash leaves
-the previous file or the new one, never half of one; the renamed file gets the
-mode a plain ``open`` would have given it. (The training log and the run
-journal grow a line at a time instead.) A command that writes a folder holds
-:func:`lock_folder` on it for the whole run, so that a second run into the
-same folder is refused instead of mixing its files with the first's.
-Folders written as a whole (a ROS 2 bag: its storage file and
-``metadata.yaml``) are built in a hidden temporary folder beside the target
-and renamed into place the same way (:func:`atomic_directory`).
+A file goes to a temporary name beside its target, is synced and renamed over
+it, so a crash leaves the old file or the new one, never half of one.
 """
 
 from __future__ import annotations
@@ -41,12 +33,7 @@ __all__ = [
 
 
 def new_file_mode() -> int:
-    """The mode a plain ``open(path, "w")`` gives a new file: ``0o666`` less the umask.
-
-    The umask is read from ``/proc/self/status`` where there is one, without
-    changing it; elsewhere it is set and restored at once (another thread
-    creating a file in between would get a ``0o666`` one).
-    """
+    """The mode a plain ``open(path, "w")`` gives a new file: ``0o666`` less the umask."""
     try:
         with open("/proc/self/status", encoding="ascii", errors="replace") as fh:
             for line in fh:
@@ -61,13 +48,9 @@ def new_file_mode() -> int:
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike[str], suffix: str = ".tmp") -> Iterator[Path]:
-    """Yield a temporary path to write ``path`` through; it becomes ``path`` when the block ends.
+    """Yield a temporary path (ending in ``suffix``) that becomes ``path`` when the block ends.
 
-    For writers that take a file name (video and image writers; ``suffix``
-    ends the temporary name, for those that pick a format by it). Without an
-    exception the file gets the usual mode, is synced and renamed over
-    ``path``; on any exception it is removed and ``path`` is untouched. The
-    folder must exist.
+    On an exception it is removed and ``path`` is untouched.
 
     >>> import tempfile, pathlib
     >>> d = pathlib.Path(tempfile.mkdtemp())
@@ -86,11 +69,7 @@ def atomic_path(path: str | os.PathLike[str], suffix: str = ".tmp") -> Iterator[
             os.chmod(tmp, new_file_mode())
         except OSError:  # a file system without modes (some network or FUSE mounts)
             pass
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)  # on disk before the rename makes it the file
-        finally:
-            os.close(fd)
+        _fsync(tmp)  # on disk before the rename makes it the file
         os.replace(tmp, target)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -120,14 +99,10 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
 
 
 def lock_folder(folder: str | os.PathLike[str]) -> int:
-    """Hold an exclusive lock on the folder ``folder``; close the returned descriptor to release it.
+    """Hold an exclusive ``flock`` on ``folder``; close the returned descriptor to release it.
 
-    The lock is ``flock`` on the folder itself (no lock file is left
-    behind); the system releases it when the process ends, however it ends,
-    so a killed run never leaves a stale lock. A second lock on the same
-    folder is refused, in another process or in this one. Where the file
-    system cannot lock (some network mounts), the run goes on unlocked with a
-    :class:`~lapctl.errors.LapctlWarning`.
+    A second lock is refused, in any process; the system drops the lock when the
+    process ends. A file system that cannot lock gives a :class:`~lapctl.errors.LapctlWarning`.
 
     >>> import tempfile
     >>> d = tempfile.mkdtemp()
@@ -189,39 +164,33 @@ def locked_folder(folder: str | os.PathLike[str]) -> Iterator[Path]:
         os.close(fd)
 
 
+def _fsync(path: str | os.PathLike[str]) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 def _fsync_tree(root: Path) -> None:
     """Sync every file under ``root`` and the folders that hold them."""
     for folder, _, files in os.walk(root):
         for name in files:
-            fd = os.open(os.path.join(folder, name), os.O_RDONLY)
-            try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
+            _fsync(os.path.join(folder, name))
         with contextlib.suppress(OSError):  # some file systems cannot sync a folder
-            fd = os.open(folder, os.O_RDONLY)
-            try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
+            _fsync(folder)
 
 
 @contextlib.contextmanager
 def atomic_directory(path: str | os.PathLike[str], *, overwrite: bool = False) -> Iterator[Path]:
-    """Yield a path (not yet created) to build the folder ``path`` at; it becomes ``path`` at the end.
+    """Yield a path (not yet created) to build a folder at; it becomes ``path`` at the end.
 
-    The yielded path lies in a hidden temporary folder beside ``path``, for
-    writers that create their folder themselves (and refuse an existing
-    one). Without an exception the tree is synced and renamed to ``path``
-    (an existing ``path`` is replaced when ``overwrite``, after the new one
-    is complete); on any exception, or when the block creates nothing,
-    everything temporary is removed and ``path`` is untouched. The parent
-    folder must exist.
+    An existing ``path`` is replaced (with ``overwrite``) once the new one is
+    complete; on an exception everything temporary goes and ``path`` is untouched.
 
     Raises:
-        FileExistsError: When ``path`` exists and ``overwrite`` is false
-            (before the block runs).
-        FileNotFoundError: When the block did not create the folder.
+        FileExistsError: ``path`` exists and not ``overwrite`` (before the block).
+        FileNotFoundError: The block created no folder.
 
     >>> import tempfile, pathlib
     >>> d = pathlib.Path(tempfile.mkdtemp())
@@ -259,12 +228,7 @@ _W = TypeVar("_W", bound="WholeOrNothing")
 
 
 class WholeOrNothing(abc.ABC):
-    """A writer used as a context manager: ``close()`` when the block ends, ``abort()`` on an exception.
-
-    For writers that build a file or folder under a temporary name (a bag, a
-    Rerun recording): ``close()`` makes it the target, ``abort()`` removes
-    what was written. Subclasses define both.
-    """
+    """A writer used as a context manager: ``close()`` when the block ends, ``abort()`` on an exception."""
 
     @abc.abstractmethod
     def close(self) -> object:

@@ -1,15 +1,10 @@
 """Run independent work items on a local process pool or on Ray: the one home of both back-ends.
 
-``"local"`` is a ``spawn`` process pool of ``workers`` processes, each with one
-torch / OpenMP thread and ended when its parent dies (``workers=1`` runs the
-items in this process); ``"ray"`` runs one Ray task per item (``num_cpus=1``,
-no retries), in a local Ray of ``workers`` CPUs unless ``address`` names a
-running cluster (Ray is the ``ray`` extra); reaching that cluster takes at most
-about ``connect_timeout`` seconds, or fails with an error that names the
-address (Ray itself retries for minutes). A :class:`~lapctl.errors.LapctlError`
-raised in a worker reaches the caller as itself; a worker killed by a signal
-raises :class:`WorkerLostError`. This module imports neither torch nor ray
-(docs: "Scaling out with Ray").
+``"local"``: a ``spawn`` pool of one-thread workers that end with their parent
+(``workers=1`` runs in this process); ``"ray"``: one Ray task per item, on a
+local Ray or the cluster at ``address`` (docs: "Scaling out with Ray"). A
+:class:`~lapctl.errors.LapctlError` in a worker reaches the caller as itself.
+This module imports neither torch nor ray.
 
 >>> run_tasks(abs, [-2, 3, -1])
 [2, 3, 1]
@@ -47,11 +42,7 @@ _started: Any = None
 
 
 class WorkerLostError(LapctlError):
-    """A worker died without raising (killed by a signal); its items' results are lost.
-
-    Attributes:
-        indices: The indices (into the items) of the items that were lost.
-    """
+    """A worker died without raising (killed by a signal); ``indices``: the items lost."""
 
     def __init__(self, message: str, indices: Sequence[int] = ()) -> None:
         super().__init__(message)
@@ -123,31 +114,21 @@ def run_tasks(
     on_result: Callable[[int, R], None] | None = None,
     connect_timeout: float = DEFAULT_CONNECT_TIMEOUT_S,
 ) -> list[R]:
-    """Run ``fn`` on every item; return the results in the order of ``items``.
+    """``[fn(item) for item in items]``, run on ``backend``.
 
     Args:
         fn: A picklable top-level function of one item.
         items: Picklable work items.
         backend: ``"local"`` (process pool) or ``"ray"``.
-        workers: Local: worker processes (``1`` runs the items in this process,
-            in order). Ray: CPUs of a local Ray when ``address`` is ``None``.
+        workers: Local processes (1: in this process), or a local Ray's CPUs.
         address: Address of a running Ray cluster (Ray only).
-        on_result: Called in this process with ``(index, result)`` as each item
-            finishes, in the order they finish.
-        connect_timeout: Seconds (> 0) to reach the cluster at ``address``:
-            the address must accept a connection within it, and Ray's own
-            attempts to join are bounded by it (about that long in all).
-
-    Returns:
-        ``[fn(item) for item in items]``.
+        on_result: Called here with ``(index, result)`` as each item finishes.
+        connect_timeout: Seconds (> 0) that bound reaching the cluster at ``address``.
 
     Raises:
-        ConfigurationError: For an unknown ``backend``, ``workers < 1``, an
-            ``address`` without the Ray back-end, a bad ``connect_timeout``, or
-            a cluster that cannot be reached at ``address`` (the message names it).
-        WorkerLostError: A worker died without an exception; the error names
-            the items that were running.
-        LapctlError: Whatever ``fn`` raised in a worker, as itself.
+        ConfigurationError: Bad arguments, or a cluster that cannot be reached.
+        WorkerLostError: A worker died without an exception (naming the items).
+        LapctlError: Whatever ``fn`` raised in a worker.
     """
     if backend not in BACKENDS:
         raise ConfigurationError(f"unknown backend {backend!r}; allowed: {', '.join(BACKENDS)}")
@@ -221,10 +202,9 @@ _RAY_WAITS = ("RAY_gcs_rpc_server_connect_timeout_s", "RAY_py_gcs_connect_timeou
 
 @contextlib.contextmanager
 def _bounded_ray_waits(timeout: float) -> Iterator[None]:
-    """Within the block Ray joins a cluster in about ``timeout`` s: one attempt, three waits.
+    """Within the block Ray joins a cluster in about ``timeout`` s (not 13 minutes).
 
-    Without them one attempt waits 40 s and Ray makes 20 (13 minutes). The
-    caller's own ``RAY_*`` settings win; the environment is restored after.
+    The caller's own ``RAY_*`` settings win; the environment is restored after.
     """
     settings = dict.fromkeys(_RAY_WAITS, str(max(1, int(timeout // 3))))
     settings["RAY_gcs_server_port_wait_time_s"] = "1"  # one attempt
@@ -245,12 +225,9 @@ def _unreachable(address: str, why: object) -> ConfigurationError:
 
 
 def probe_cluster(address: str, timeout: float = DEFAULT_CONNECT_TIMEOUT_S) -> None:
-    """Refuse within ``timeout`` seconds a cluster ``address`` where nothing accepts a connection.
+    """Refuse within ``timeout`` s a ``host:port`` (or ``ray://``) where nothing accepts a connection.
 
-    :func:`run_tasks` does it before it joins a cluster; a command does it
-    before it writes anything. ``host:port`` and ``ray://host:port`` are
-    probed; ``auto``, ``local`` and other forms are left to Ray (whose
-    attempts :func:`run_tasks` bounds too).
+    Other forms (``auto``, ``local``) are left to Ray.
 
     >>> probe_cluster("127.0.0.1:1", timeout=2)  # doctest: +ELLIPSIS
     Traceback (most recent call last):
@@ -279,11 +256,7 @@ def _not_sigterm_note(record: logging.LogRecord) -> bool:
 
 
 def _join_ray(ray: Any, address: str) -> None:
-    """``ray.init(address=...)``, or a clear error naming ``address``; Ctrl-C stops it at once.
-
-    Ray waits in its C++ core, where a signal reaches Python only when the
-    wait ends: the join runs in a daemon thread, and this one waits for it.
-    """
+    """``ray.init(address=...)`` in a daemon thread (so that Ctrl-C stops it), or a clear error."""
     outcome: list[BaseException | None] = []
 
     def join() -> None:

@@ -70,21 +70,16 @@ def dqn_image_size(model_path: str | Path | None = None) -> int:
 def parse_dqn_model(spec: str) -> str | dict[str, str]:
     """A ``--dqn-model`` value: one model ``PATH``, or one per scenario ``A=PATH,B=PATH,C=PATH``.
 
-    The per-scenario form is for models fine-tuned on one scenario each, as
-    the paper fine-tuned its scenario-A model for B and C. Files are not
-    checked here.
-
     >>> parse_dqn_model("runs/dqn/model.safetensors")
     'runs/dqn/model.safetensors'
     >>> parse_dqn_model("A=a.safetensors,C=c.safetensors")
     {'A': 'a.safetensors', 'C': 'c.safetensors'}
 
-    A value whose parts are not all ``A=``, ``B=`` or ``C=`` entries is one
-    path (so ``runs/x=1/model.safetensors`` stays a path).
+    A value whose parts are not all ``A=``, ``B=`` or ``C=`` entries is one path.
 
     Raises:
-        ConfigurationError: For an empty value, a path mixed with
-            ``SCENARIO=PATH`` entries, a scenario named twice, or an empty path.
+        ConfigurationError: An empty value or path, a path mixed with
+            ``SCENARIO=PATH`` entries, or a scenario named twice.
     """
     spec = spec.strip()
     if not spec:
@@ -166,9 +161,7 @@ def build_controller(
 ) -> tuple[Policy, str]:
     """Build controller ``name`` for a cell; returns ``(policy, action_mode)``.
 
-    ``dqn_precision`` (``"fp32"`` or ``"bf16"``) is the DQN policy's
-    convolution precision and ``dqn_runtime`` (``"torch"`` or ``"onnxruntime"``)
-    what runs its network (:class:`lapctl.policies.dqn.policy.DQNController`).
+    ``dqn_precision`` and ``dqn_runtime`` are :class:`~lapctl.policies.dqn.policy.DQNController`'s.
     """
     if name not in CONTROLLERS:
         raise ConfigurationError(f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}")
@@ -195,12 +188,6 @@ def build_controller(
         return GatedController(inner, feature_source=_tracker_source(scenario)), "discrete"
     # dqn
     dqn = make_policy(
-        "dqn",
-        model_path=dqn_model,
-        num_threads=1,
-        precision=dqn_precision,
-        runtime=dqn_runtime,
+        "dqn", model_path=dqn_model, num_threads=1, precision=dqn_precision, runtime=dqn_runtime
     )
-    if task == "track":
-        return DQNTrackPolicy(dqn), "discrete"
-    return dqn, "discrete"
+    return (DQNTrackPolicy(dqn) if task == "track" else dqn), "discrete"

@@ -1,14 +1,9 @@
 """A journal of finished batches, so that a long benchmark run survives a cut-off.
 
-Every finished batch is appended to ``partial.jsonl`` in the output folder
-(one JSON line, flushed and synced); a later :meth:`RunJournal.open` with
-``resume=True`` gives back the batches done, so only the missing ones play
-(docs: "Long runs: stopping and resuming"). The first line holds the plan (the
-settings, the models' digests, the digest of the batch keys): a resume with
-other settings is refused. Each start adds a ``segment`` line (commit,
-command, start time). A batch's key is stored as the text of
-:attr:`BatchKey.text`, the format of every journal written so far. This module
-prints nothing; :mod:`lapctl.commands.bench` says how to resume.
+Every finished batch is one synced JSON line of ``partial.jsonl``; a resume
+plays only the missing ones (docs: "Long runs: stopping and resuming"). The
+first line holds the plan: a resume with other settings is refused. Each start
+adds a ``segment`` line (commit, command, start time).
 
 >>> import tempfile
 >>> from pathlib import Path
@@ -74,12 +69,7 @@ JOURNAL_VERSION = 1
 
 
 class UnfinishedRunError(ConfigurationError):
-    """The output folder holds an unfinished run, and no resume was asked for.
-
-    Attributes:
-        path: The journal file.
-        saved: How many of its batches are saved.
-    """
+    """The output folder holds an unfinished run (``path``, ``saved`` batches), and no resume."""
 
     def __init__(self, path: Path, saved: int) -> None:
         super().__init__(
@@ -91,11 +81,7 @@ class UnfinishedRunError(ConfigurationError):
 
 
 class NothingToResumeError(ConfigurationError):
-    """A resume was asked for in a folder that holds a finished run and no journal.
-
-    Attributes:
-        out_dir: The output folder.
-    """
+    """A resume in ``out_dir``, which holds a finished run and no journal."""
 
     def __init__(self, out_dir: Path) -> None:
         super().__init__(
@@ -111,15 +97,7 @@ class ResumeCommitWarning(UserWarning):
 
 @dataclass(frozen=True)
 class BatchKey:
-    """The journal's name of a batch (the settings all batches share are in the plan).
-
-    Attributes:
-        label: The batch's column, for runs where two batches share a cell (the
-            suite's DQN checkpoints side by side); ``""`` otherwise.
-        cell: The batch's cell.
-        model: The batch's DQN model path, or ``None``.
-        seeds: The batch's episode seeds, in order.
-    """
+    """The journal's name of a batch: its column (a suite's label, else ``""``), cell, model, seeds."""
 
     label: str
     cell: Cell
@@ -138,10 +116,7 @@ class BatchKey:
 
 
 def model_digests(models: Any) -> dict[str, str]:
-    """SHA-256 of each model file named in ``models`` (a path, a mapping of paths, or ``None``).
-
-    For a journal's plan: a resume must play the same weights.
-    """
+    """SHA-256 of each model file in ``models`` (a path, a mapping of paths, or ``None``)."""
     paths = models.values() if isinstance(models, Mapping) else [models]
     digests = {}
     for p in (str(p) for p in paths if p is not None):
@@ -222,16 +197,10 @@ def _result(d: Any, where: str) -> EpisodeResult:
 
 
 class RunJournal:
-    """The ``partial.jsonl`` of one run: what is done, and a place to add to it.
+    """The ``partial.jsonl`` of one run: :meth:`open`, :meth:`record` each batch, :meth:`finish`.
 
-    Use :meth:`open`, then :meth:`record` for each finished batch, and
-    :meth:`finish` once the final records are written.
-
-    Attributes:
-        path: The journal file.
-        done: Results of the batches finished before, by batch index.
-        segments: One dict per start of the run (the first run and each resume),
-            this one last; earlier ones carry their ``wall_s``.
+    ``done`` holds the batches finished before, by index; ``segments`` one dict
+    per start of the run, this one last.
     """
 
     def __init__(
@@ -261,29 +230,19 @@ class RunJournal:
         resume: bool,
         segment: Mapping[str, Any],
     ) -> RunJournal:
-        """Start a journal in ``out``, or (``resume``) continue the one there.
+        """Start a journal in the folder ``out``, or (``resume``) continue the one there.
 
-        Args:
-            out: The run's output folder (it must exist).
-            plan: The settings that make the run what it is (JSON-ready); a
-                resume must give the same.
-            batch_keys: One key per batch, in order, naming its cell, seeds and
-                model; the digest of their texts joins the plan.
-            resume: Continue the journal in ``out``. Without it, an unfinished
-                journal there is an error (it would be overwritten).
-            segment: What to record of this start (commit, command, ...).
+        ``plan`` (JSON-ready settings, joined by the digest of ``batch_keys``)
+        must match on a resume; ``segment`` is what to record of this start.
 
         Raises:
             UnfinishedRunError: An unfinished run in ``out`` without ``resume``.
-            NothingToResumeError: ``resume`` in a folder that holds a finished
-                run and no journal.
-            ConfigurationError: A journal of other settings, another format or
-                with a corrupt line; a file that cannot be written; another run
-                writing to ``out``.
+            NothingToResumeError: ``resume`` where a finished run and no journal are.
+            ConfigurationError: A journal of other settings or format, a corrupt
+                line, a file that cannot be written, a locked ``out``.
 
         Warns:
-            ResumeCommitWarning: When the run resumes at another commit than
-                its first start's.
+            ResumeCommitWarning: The run resumes at another commit than it started.
         """
         out_dir = Path(out)
         path = out_dir / JOURNAL_NAME
@@ -429,12 +388,10 @@ class RunJournal:
         self.segments[-1]["batches"] = self.segments[-1].get("batches", 0) + 1
 
     def record_meta(self) -> dict[str, Any]:
-        """The run's ``command``, ``commit`` (the first start's) and ``wall_s`` for ``meta.json``.
+        """The run's ``command``, first ``commit`` and ``wall_s`` for ``meta.json``.
 
-        A resumed run adds ``segments`` (:meth:`segment_record`), ``commits``
-        when its starts ran different commits and ``machines`` when they ran
-        on different machines (each once, in order; ``None`` where a start did
-        not record its machine).
+        A resumed run adds ``segments``, and ``commits`` and ``machines`` where its
+        starts differ in them (each once, in order).
         """
         segments = self.segment_record()
         meta: dict[str, Any] = {

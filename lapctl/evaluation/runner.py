@@ -25,10 +25,8 @@ __all__ = ["Batch", "make_batches", "run_batch", "run_cells"]
 class Batch:
     """Episodes ``seeds`` of ``cell`` (``index`` orders the results).
 
-    ``record`` names a bag folder for each of the batch's first
-    ``len(record)`` episodes: those are played through
-    :func:`lapctl.runtime.recording.record_episode` (the same episode, recorded;
-    ``record_format`` ``"raw"`` or ``"png"``), by the worker that plays them.
+    ``record`` names a bag folder for each of the first ``len(record)`` episodes,
+    played through :func:`lapctl.runtime.recording.record_episode`.
     """
 
     index: int
@@ -89,14 +87,11 @@ def make_batches(
 ) -> list[Batch]:
     """Split every cell's episodes into batches of at most ``batch_size``.
 
-    ``dqn_model`` is one model for every cell, or a mapping of scenarios to
-    models (one fine-tuned per scenario); ``None`` is the shipped model.
+    ``dqn_model`` is one model, or one per scenario; ``None`` is the shipped model.
 
     Raises:
-        ConfigurationError: For a bad ``batch_size``, ``dqn_precision`` or
-            ``dqn_runtime`` (``"torch"`` or ``"onnxruntime"``; the latter
-            float32 only),
-            or a mapping without a model for the scenario of a DQN cell.
+        ConfigurationError: A bad ``batch_size``, ``dqn_precision`` or
+            ``dqn_runtime``, or no model for a DQN cell's scenario.
     """
     from lapctl.policies.dqn.export import check_runtime
 
@@ -106,6 +101,7 @@ def make_batches(
         raise ConfigurationError(f"dqn_precision must be 'fp32' or 'bf16', got {dqn_precision!r}")
     check_runtime(dqn_runtime, dqn_precision, "dqn_runtime")  # in the driver, not every worker
     batches: list[Batch] = []
+    settings = (dqn_precision, dqn_runtime)
     for cell in cells:
         if isinstance(dqn_model, Mapping):
             if cell.controller == "dqn" and cell.scenario not in dqn_model:
@@ -119,17 +115,9 @@ def make_batches(
         model = None if chosen is None else str(chosen)
         seeds = episode_seeds(seed, cell, episodes_of(cell))
         for start in range(0, len(seeds), batch_size):
+            chunk = tuple(seeds[start : start + batch_size])
             batches.append(
-                Batch(
-                    len(batches),
-                    cell,
-                    tuple(seeds[start : start + batch_size]),
-                    model,
-                    image_size,
-                    start == 0,
-                    dqn_precision,
-                    dqn_runtime,
-                )
+                Batch(len(batches), cell, chunk, model, image_size, start == 0, *settings)
             )
     return batches
 
@@ -143,24 +131,13 @@ def run_cells(
     on_batch: Callable[[int, list[EpisodeResult]], None] | None = None,
     connect_timeout: float = DEFAULT_CONNECT_TIMEOUT_S,
 ) -> list[list[EpisodeResult]]:
-    """Run all batches; returns the results in batch order.
+    """Run all batches on :func:`~lapctl.evaluation.backends.run_tasks`; results in batch order.
 
-    Args:
-        batches: From :func:`make_batches`.
-        backend: ``"local"`` (process pool; ``workers=1`` runs in this process)
-            or ``"ray"`` (Ray tasks; a local Ray unless ``address`` is given).
-        workers: Processes of the local pool, or CPUs of a local Ray.
-        address: Address of a running Ray cluster.
-        progress: Called with the number of episodes each finished batch held.
-        on_batch: Called with ``(batch.index, results)`` as each batch finishes
-            (in the order they finish), e.g. to journal them
-            (:class:`lapctl.evaluation.journal.RunJournal`).
-        connect_timeout: Seconds to reach the cluster at ``address``
-            (:func:`~lapctl.evaluation.backends.run_tasks`).
+    ``progress`` is called with each finished batch's episode count, and
+    ``on_batch`` with ``(batch.index, results)`` (to journal them).
 
     Raises:
-        WorkerLostError: A worker was killed; its ``indices`` are the lost
-            batches' positions in ``batches``.
+        WorkerLostError: A worker was killed; ``indices`` are positions in ``batches``.
     """
 
     def done(index: int, result: tuple[int, list[EpisodeResult]]) -> None:

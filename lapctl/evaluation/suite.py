@@ -1,12 +1,7 @@
-"""The paper's tables as benchmark suites: labelled controller columns and the wide table.
+"""The paper's tables as benchmark suites (``lapctl bench --suite scenarios|table2``).
 
-``lapctl bench --suite scenarios`` is the paper's scenario table (recovery in
-scenarios A, B and C), ``--suite table2`` its Table 2 (tracking per trajectory
-and scenario). A suite plays every controller that runs its task with the same
-episode seeds and adds ``suite.json`` and ``suite.md`` to the ``lapctl bench``
-records. Its columns are :class:`Entry` objects: several DQN checkpoints run
-side by side as ``dqn-<name>``; ``dqn-fine-tuned`` is, in each scenario, the
-shipped model fine-tuned for it.
+A suite's columns are :class:`Entry` objects (DQN checkpoints side by side as
+``dqn-<name>``); it adds ``suite.json`` and ``suite.md`` to the bench records.
 """
 
 from __future__ import annotations
@@ -28,14 +23,7 @@ __all__ = ["Suite", "SUITES", "Entry", "suite_results", "suite_table", "suite_ma
 
 @dataclass(frozen=True)
 class Suite:
-    """One of the paper's tables.
-
-    Attributes:
-        name: The name in the records (``meta.json``'s ``suite``, the heading of
-            ``suite.md``, the journal's plan).
-        task: ``"recover"`` or ``"track"``.
-        trajectories: The tracking trajectories (none for recovery).
-    """
+    """One of the paper's tables: its name in the records, its task and trajectories."""
 
     name: str
     task: str
@@ -51,14 +39,7 @@ SUITES: dict[str, Suite] = {
 
 @dataclass(frozen=True)
 class Entry:
-    """One controller column of a suite: a label, the controller it builds, its model.
-
-    Attributes:
-        label: The column's name in the records (``dqn-paper``, ``dqn-fine-tuned``, ...).
-        controller: The controller it builds (:data:`~lapctl.evaluation.controllers.CONTROLLERS`).
-        dqn_model: One model, or one per scenario (``dqn-fine-tuned``); ``None``:
-            the shipped model.
-    """
+    """A column: its label, the controller it builds, its model(s) (``None``: the shipped one)."""
 
     label: str
     controller: str
@@ -67,13 +48,7 @@ class Entry:
 
 #: The per-cell figures of :class:`~lapctl.evaluation.summary.CellResult` that suite rows leave out.
 _NOT_IN_ROWS = frozenset(
-    {
-        "min_clearance_tissue_m",
-        "image_size",
-        "sample_trace_xy",
-        "episode_success",
-        "episode_center_error_px",
-    }
+    "min_clearance_tissue_m image_size sample_trace_xy episode_success episode_center_error_px".split()
 )
 
 
@@ -84,13 +59,8 @@ def suite_results(
 ) -> tuple[list[CellResult], list[dict[str, Any]]]:
     """Summaries (labelled) and the rows of ``suite.json``, one per ``(label, cell)``.
 
-    A row is the summary's figures (non-finite ones ``None``) less the
-    per-episode lists, with the median steps to success after ``ci95``.
-
-    Args:
-        cells: ``(label, cell)`` pairs in the order of the records.
-        results: Each pair's episodes.
-        image_size: The observations' size in pixels.
+    A row is the summary's figures less the per-episode lists, with the median
+    steps to success after ``ci95``.
     """
     summaries, rows = [], []
     for label, cell in cells:
@@ -132,10 +102,7 @@ def suite_table(rows: Sequence[Mapping[str, Any]]) -> str:
 
 
 def suite_markdown(name: str, meta: Mapping[str, Any], table: str) -> str:
-    """The recorded Markdown page: command, commit, machine, then the table.
-
-    A run resumed on other machines (``meta["machines"]``) names each, and
-    says where a start's machine was not recorded.
+    """The recorded Markdown page: command, commit, machine(s), then the table.
 
     >>> m = {"platform": "Linux", "cpu_model": "CPU", "cpu_count": 2, "python": "3.11"}
     >>> meta = {"command": "lapctl bench --suite table2", "commit": "abc", "machine": m,

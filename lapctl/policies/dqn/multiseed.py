@@ -1,18 +1,10 @@
 """Multi-seed training: one ordinary run folder per seed, trained in parallel.
 
-``train_seeds(config, "runs/improved", [1, 2, 3])`` trains ``seed_1/`` …
-``seed_3/`` (each an ordinary :class:`~lapctl.policies.dqn.trainer.Trainer`
-run folder) on the evaluation runner's back-ends
-(:func:`lapctl.evaluation.backends.run_tasks`), then writes ``curves.png``
-(Fig. 8 over the seeds) and ``summary.json`` beside them. A run is a function
-of its configuration and seed alone, and every worker trains with the same
-torch thread count, so a seed gives the same run on any back-end; on a Ray
-cluster ``out_dir`` must be on a file system every node shares. The parent
-folder is locked for the whole call and each seed folder by its trainer, so a
-second run (or a resume) into them is refused while this one trains; the local
-pool's workers end with the process that started them (even killed by SIGKILL).
-
-This module imports neither torch nor ray.
+``train_seeds(config, "runs/improved", [1, 2, 3])`` trains ``seed_1/`` … ``seed_3/``
+on :func:`lapctl.evaluation.backends.run_tasks`, then writes ``curves.png`` and
+``summary.json`` beside them. Every worker trains with the same thread count, so a
+seed gives the same run on any back-end (on Ray, ``out_dir`` must be shared). The
+parent folder is locked for the whole call. This module imports neither torch nor ray.
 """
 
 from __future__ import annotations
@@ -48,11 +40,7 @@ __all__ = [
 
 @dataclass(frozen=True)
 class SeedJob:
-    """What one worker trains: a new run (``config_json``) or, with ``None``, a resumption.
-
-    The fields are :func:`train_seeds`' arguments for one seed; ``git_commit``
-    is the commit the multi-seed run started from, recorded on every card.
-    """
+    """What one worker trains: a new run (``config_json``) or, with ``None``, a resumption."""
 
     seed: int
     out_dir: str
@@ -96,15 +84,10 @@ MAX_SEEDS = 1000
 
 
 def parse_seeds(text: str) -> list[int]:
-    """Parse ``"1,2,3"`` or a range ``"1-5"`` (or a mix, ``"0,4-6"``) into distinct seeds.
+    """Parse ``"1,2,3"`` or a range ``"1-5"`` (or a mix) into distinct seeds, at most MAX_SEEDS.
 
     >>> parse_seeds("1,2,3"), parse_seeds("0, 4-6")
     ([1, 2, 3], [0, 4, 5, 6])
-
-    Raises:
-        ConfigurationError: For an empty list, a non-integer, a seed outside
-            ``[0, 2**64 - 1]`` (the rule of every seed), a
-            descending range, a repeated seed, or more than :data:`MAX_SEEDS` seeds.
     """
     seeds: list[int] = []
     for part in (p.strip() for p in text.split(",")):
@@ -134,7 +117,7 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def seed_dir(out_dir: str | os.PathLike[str], seed: int) -> Path:
-    """The run folder of ``seed`` under ``out_dir``: ``out_dir/seed_<seed>``."""
+    """``out_dir/seed_<seed>``."""
     return Path(out_dir) / f"seed_{seed}"
 
 
@@ -209,33 +192,27 @@ def train_seeds(
     """Train one run per seed in ``out_dir/seed_<s>/``, in parallel; plot and summarise.
 
     Args:
-        config: The configuration of new runs; ``None`` resumes every seed's
-            folder from its last checkpoint.
+        config: The configuration of new runs; ``None`` resumes every seed's folder.
         out_dir: Parent folder of the seed folders (created).
         seeds: Distinct seeds >= 0.
-        backend: ``"local"`` (process pool) or ``"ray"``.
-        workers: Parallel workers (processes, or CPUs of a local Ray); default
-            ``min(len(seeds), os.cpu_count())``.
-        address: Address of a running Ray cluster (``backend="ray"`` only).
-        episodes: With ``config=None``, the new total of episodes of every run.
+        backend: ``"local"`` or ``"ray"`` (:func:`~lapctl.evaluation.backends.run_tasks`).
+        workers: Parallel workers; default ``min(len(seeds), os.cpu_count())``.
+        address: A running Ray cluster's address.
+        episodes: The new total of every resumed run.
         device: ``"cpu"`` or ``"cuda"``.
-        num_threads: torch threads per worker (the same on every back-end).
-        curve_window: Episodes per point of ``curves.png`` (at most the
-            shortest run's length).
+        num_threads: torch threads per worker.
+        checkpoint_every: Episodes between checkpoints, and ``snapshot_every``
+            between snapshots (0: none).
+        snapshot_every: See ``checkpoint_every``.
+        curve_window: Episodes per point of ``curves.png`` (at most the shortest run).
         command: The command line to record in ``summary.json``.
-        checkpoint_every: Episodes between two checkpoints of each run.
-        snapshot_every: Episodes between two snapshots of each run (0: none).
         on_seed_done: Called in this process with each seed's run as it ends.
 
-    Returns:
-        The runs, in the order of ``seeds``, and the written files.
-
     Raises:
-        ConfigurationError: For bad arguments, a seed folder that already
-            holds a run (new runs), or another run writing to ``out_dir`` or
-            a seed folder.
-        CheckpointError: For a seed folder without a checkpoint (resume).
-        MissingDependencyError: For ``backend="ray"`` without ray installed.
+        ConfigurationError: Bad arguments; a seed folder that holds a run (new
+            runs); a locked folder.
+        CheckpointError: A seed folder without a checkpoint (resume).
+        MissingDependencyError: ``backend="ray"`` without ray.
     """
     if backend not in BACKENDS:
         raise ConfigurationError(f"unknown backend {backend!r}; allowed: {', '.join(BACKENDS)}")

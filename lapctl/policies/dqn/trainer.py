@@ -1,11 +1,7 @@
-"""The training loop of Algorithm 1: episodes, logs, checkpoints and resume.
+"""The training loop of Algorithm 1: episodes, logs, checkpoints and resume (docs: *Training*).
 
-A run lives in one folder (``config.json``, ``log.csv``, ``checkpoint.pt``
-with its ``replay-<frames>.npz``, ``model.safetensors`` with its
-``model.json`` card; see the docs' *Training* page). Each episode's env seed
-and scenario derive from the run's seed and the episode number alone
-(:func:`episode_seed`), so a resumed run meets the same episodes as an
-uninterrupted one.
+Each episode's env seed and scenario derive from the run's seed and the episode
+number alone (:func:`episode_seed`), so a resumed run meets the same episodes.
 """
 
 from __future__ import annotations
@@ -83,18 +79,9 @@ LOG_COLUMNS: tuple[str, ...] = (
 
 @dataclass(frozen=True)
 class TrainResult:
-    """Summary of a finished (or extended) training run.
+    """A finished (or extended) run: totals, this call's ``wall_s``, the last 100 episodes.
 
-    Attributes:
-        out_dir: The run folder.
-        episodes: Episodes completed in total.
-        total_steps: Environment steps in total.
-        updates: Gradient updates in total.
-        wall_s: Wall time of this call in seconds.
-        success_rate_100: Success rate over the last 100 episodes.
-        mean_return_100: Mean return over the last 100 episodes.
-        model_path: The final safetensors model.
-        checkpoint_path: The last checkpoint (``None`` without a ``CheckpointCallback``).
+    ``checkpoint_path`` is ``None`` without a ``CheckpointCallback``.
     """
 
     out_dir: Path
@@ -137,29 +124,21 @@ class Trainer:
 
     Args:
         config: Hyperparameters and task.
-        out_dir: Run folder (created); must not hold a run already (use
-            :meth:`resume` for that).
-        seed: The one seed from which torch's, numpy's and every episode's
-            env seed are derived.
+        out_dir: Run folder (created); one that holds a run is refused (see :meth:`resume`).
+        seed: The one seed of torch, numpy and every episode's env.
         device: ``"cpu"`` or ``"cuda"``.
         env_factory: ``scenario -> env``; defaults to :func:`lapctl.task.make_env`.
-        init_from: A model file (or a run's checkpoint) whose network weights
-            both networks start from (to fine-tune it); only the weights are
-            taken, and its path and SHA-256 are recorded.
-        git_commit: The commit to record as the code of this call (``None``:
-            read HEAD when the trainer is made).
+        init_from: A model (or checkpoint) whose weights both networks start from;
+            its path and SHA-256 are recorded.
+        git_commit: The commit to record (``None``: HEAD now).
 
-    The trainer holds a lock on ``out_dir`` (:func:`lapctl._files.lock_folder`)
-    from before it writes ``config.json`` until :meth:`train` returns (or
-    :meth:`close`), so a second trainer, in this process or another, cannot
-    write into the same run folder meanwhile.
+    ``out_dir`` is locked (:func:`lapctl._files.lock_folder`) from before
+    ``config.json`` is written until :meth:`train` returns or :meth:`close`.
 
     Raises:
-        ConfigurationError: For a bad seed or device, or an ``out_dir`` that
-            holds a run already, cannot be written, or that another run is
-            writing to.
-        CheckpointError: When ``init_from`` is unreadable, unsafe, or of
-            another architecture (action count or image size).
+        ConfigurationError: A bad seed or device; an ``out_dir`` that holds a run,
+            cannot be written, or is locked.
+        CheckpointError: An unreadable ``init_from``, or one of another architecture.
     """
 
     def __init__(
@@ -181,16 +160,12 @@ class Trainer:
         self.out_dir = Path(out_dir)
         self.env_factory: EnvFactory = env_factory or (
             lambda scenario: make_env(
-                self.config.task,
-                scenario,
-                "discrete",
-                self.config.image_size,
-                max_steps=self.config.max_steps,
+                config.task, scenario, "discrete", config.image_size, max_steps=config.max_steps
             )
         )
         self._envs: dict[str, Any] = {}
         try:
-            self._init(config, seed, device, _resuming, init_from, git_commit)
+            self._init(config, device, _resuming, init_from, git_commit)
         except BaseException:
             self.close()
             raise
@@ -198,7 +173,6 @@ class Trainer:
     def _init(
         self,
         config: DQNConfig,
-        seed: int,
         device: str,
         _resuming: bool,
         init_from: str | os.PathLike[str] | None,
@@ -288,37 +262,17 @@ class Trainer:
         epsilon_end: float | None = None,
         git_commit: str | None = None,
     ) -> Trainer:
-        """Reload the run in ``out_dir`` from its last checkpoint.
+        """Reload the run in ``out_dir`` from its last checkpoint (the folder locked first).
 
-        Args:
-            out_dir: Folder of a run started by :class:`Trainer`.
-            episodes: New total number of episodes (to extend a finished run);
-                ``None`` keeps the configured total.
-            device: ``"cpu"`` or ``"cuda"``.
-            env_factory: As for :class:`Trainer`.
-            failed_start_replay: A new value of this field from here on (to
-                fine-tune the run); ``None`` keeps it, as for the next three.
-            scenario: A new ``DQNConfig.scenario``.
-            learning_rate: A new ``DQNConfig.learning_rate`` (the optimiser
-                keeps its moment estimates).
-            epsilon_end: A new ``DQNConfig.epsilon_end``.
-            git_commit: As for :class:`Trainer`.
-
-        The run folder is locked first (as by :class:`Trainer`): a resume is
-        refused while another process still writes the run. The log rows
-        after the checkpoint's episode are dropped, and a torn or garbage
-        last line of ``log.csv`` (a run cut off while writing it) with a
-        :class:`~lapctl.errors.LapctlWarning`
-        (:func:`~lapctl.policies.dqn.curves.read_log_rows`), so that the log
-        holds one row per episode up to the checkpoint.
+        ``episodes`` is a new total (``None`` keeps it); ``failed_start_replay``,
+        ``scenario``, ``learning_rate`` and ``epsilon_end`` change those fields from
+        here on (``None`` keeps them). Log rows after the checkpoint are dropped, as
+        is a torn last line (with a :class:`~lapctl.errors.LapctlWarning`).
 
         Raises:
-            CheckpointError: When there is no checkpoint or it is unreadable,
-                or ``log.csv`` is damaged before its last line or lacks rows
-                up to the checkpoint.
-            ConfigurationError: For an invalid ``failed_start_replay``,
-                ``scenario``, ``learning_rate`` or ``epsilon_end``; when
-                another run is writing to ``out_dir``.
+            CheckpointError: No readable checkpoint, or a log damaged before its
+                last line or short of the checkpoint.
+            ConfigurationError: An invalid new value; a locked ``out_dir``.
         """
         out = Path(out_dir)
         lock = lock_folder(out) if out.is_dir() else -1  # (no folder: the checkpoint's error)
@@ -419,19 +373,10 @@ class Trainer:
     ) -> TrainResult:
         """Run episodes until ``config.episodes`` are done, then save the model.
 
-        Args:
-            max_total_steps: Also stop after the episode in which the run's
-                environment steps reach this budget (benchmarks); ``None``: no
-                step budget.
-            callbacks: Called at the start, after every episode and at the end
-                (:mod:`lapctl.policies.dqn.callbacks`); without a
-                ``CheckpointCallback`` the run cannot be resumed.
-
-        The run folder's lock is released when this returns (or raises).
-
-        Raises:
-            ConfigurationError: On a second call, when another run is writing
-                to the folder meanwhile.
+        ``max_total_steps`` also stops after the episode that reaches that many
+        env steps; ``callbacks`` (:mod:`lapctl.policies.dqn.callbacks`) need a
+        ``CheckpointCallback`` for the run to be resumable. The folder's lock is
+        released on return.
         """
         callback = CallbackList(
             [callbacks] if isinstance(callbacks, Callback) else list(callbacks or [])
@@ -499,11 +444,7 @@ class Trainer:
         return float(np.mean(self.recent_returns)) if self.recent_returns else 0.0
 
     def _hard_start(self, env: Any) -> tuple[int, np.ndarray, dict[str, Any]]:
-        """Reset ``env`` with seeds of this episode's own stream until the start is hard.
-
-        Gives up (keeping the last start, with a warning) after
-        ``_HARD_START_TRIES`` resets: at about 5 % hard starts, a chance of 10⁻⁹.
-        """
+        """Reset ``env`` from this episode's own seed stream until the start is hard (or warn)."""
         rng = np.random.default_rng([self.seed, self.episode, 0x4A2D])
         for _ in range(_HARD_START_TRIES):
             env_seed = int(rng.integers(0, 2**31 - 1))
@@ -603,11 +544,7 @@ class Trainer:
         }
 
     def save_checkpoint(self, replay: bool = True) -> Path:
-        """Write the checkpoint (and, with ``replay``, the replay file) of now, atomically.
-
-        The log's rows up to now are synced to disk first, so that the log is
-        never behind a checkpoint, even after a power cut.
-        """
+        """Write the checkpoint (and the replay file), atomically, after syncing the log."""
         if self._log is not None:
             self._log.flush()
             os.fsync(self._log.fileno())
@@ -689,11 +626,7 @@ class Trainer:
         return path
 
     def _command(self) -> str:
-        """The ``lapctl train`` lines that rebuild this run: its start, then one per resume change.
-
-        Fields that differ from the preset are written as their flags, or as
-        ``--set FIELD=VALUE`` where they have none.
-        """
+        """The ``lapctl train`` lines that rebuild this run: its start, then one per resume change."""
         start = self.config
         for change in reversed(self.resume_changes):
             start = start.with_overrides(**{f: old for f, (old, _) in change["changes"].items()})
@@ -708,7 +641,7 @@ class Trainer:
         return "; then ".join(lines)
 
     def _start_command(self, cfg: DQNConfig) -> str:
-        """The ``lapctl train`` line that starts a run with ``cfg``."""
+        """The line that starts a run with ``cfg`` (fields off the preset as flags or ``--set``)."""
         words = ["lapctl", "train", "--preset", cfg.preset, "--episodes", str(cfg.episodes)]
         words += ["--seed", str(self.seed), "--scenario", cfg.scenario, "--task", cfg.task]
         base = PRESETS.get(cfg.preset)
