@@ -8,6 +8,8 @@ from __future__ import annotations
 import json
 import math
 import os
+import shlex
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +17,7 @@ from lapctl.errors import ConfigurationError
 
 __all__ = [
     "names",
+    "command_line",
     "check_named",
     "check_at_least",
     "check_in",
@@ -27,6 +30,16 @@ __all__ = [
 def names(value: str) -> list[str]:
     """``"a,b c"`` as ``["a", "b", "c"]`` (a list flag's value)."""
     return [v for v in value.replace(",", " ").split() if v]
+
+
+def command_line(args: Any) -> str:
+    """The command line that ran, as the records store it."""
+    argv = getattr(args, "argv", None)
+    if argv is not None:  # from lapctl.cli.main
+        return "lapctl " + shlex.join(argv)
+    if sys.argv[0].endswith("lapctl"):
+        return "lapctl " + shlex.join(sys.argv[1:])
+    return shlex.join(sys.argv)
 
 
 def check_named(value: Any, flag: str, what: str = "a folder") -> str:

@@ -1,8 +1,6 @@
 """The ``--record`` and ``--rerun`` flags of the commands: checking where they write (internal).
 
-Every check runs before a command writes anything, so a refused path leaves
-nothing on disk; the writers themselves are :class:`lapctl.runtime.bag.BagWriter`
-and :class:`lapctl.runtime.viewer.RerunWriter` (both atomic).
+Every check runs before a command writes anything; nothing is made here.
 """
 
 from __future__ import annotations
@@ -10,6 +8,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from lapctl.commands._options import check_named
 from lapctl.errors import ConfigurationError
 
 __all__ = [
@@ -33,25 +32,16 @@ def _writable_parent(path: Path, flag: str, value: str) -> None:
         raise ConfigurationError(f"cannot write to {flag} {value!r}: {str(probe)!r} is read-only")
 
 
-def _named(value: str | None, flag: str, what: str) -> str:
-    if value is None or not str(value).strip():
-        raise ConfigurationError(f"{flag} must name {what}, got an empty name")
-    return str(value)
-
-
 def check_bag_folder(value: str, flag: str = "--record") -> Path:
     """The folder that will hold one bag per recorded episode (``bench --record DIR``), absolute.
 
-    It may exist (a folder this process can write to, and not a bag itself),
-    or be made later: nothing is created here.
-
     Raises:
-        ConfigurationError: For an empty name, a file, a bag, or a folder that
-            cannot be written to or made.
+        ConfigurationError: An empty name, a file, a bag, or a folder that cannot
+            be written to or made.
     """
     from lapctl.runtime.bag import is_bag
 
-    text = _named(value, flag, "a folder")
+    text = check_named(value, flag, "a folder")
     path = Path(text).absolute()
     if os.path.lexists(path):
         if not path.is_dir():
@@ -69,18 +59,15 @@ def check_bag_folder(value: str, flag: str = "--record") -> Path:
 
 
 def check_bag_target(value: str, flag: str = "--record") -> Path:
-    """The bag folder one episode is written to (``render --record BAG``).
-
-    It must not exist, or be a bag (replaced by the new one once that is
-    complete); its folder must exist and be writable.
+    """The bag folder one episode is written to (``render --record BAG``): new, or a bag.
 
     Raises:
-        ConfigurationError: For an empty name, an existing file or folder
-            that is not a bag, or a missing or read-only parent folder.
+        ConfigurationError: An empty name, something there that is not a bag, or a
+            missing or read-only parent folder.
     """
     from lapctl.runtime.bag import is_bag
 
-    text = _named(value, flag, "a bag folder")
+    text = check_named(value, flag, "a bag folder")
     path = Path(text)
     if os.path.lexists(path) and not is_bag(path):
         raise ConfigurationError(
@@ -91,13 +78,8 @@ def check_bag_target(value: str, flag: str = "--record") -> Path:
 
 
 def check_rrd_target(value: str, flag: str = "--rerun") -> Path:
-    """The Rerun recording to write: a ``.rrd`` file (an existing one is replaced).
-
-    Raises:
-        ConfigurationError: For a name without ``.rrd``, a folder, or a
-            missing or read-only parent folder.
-    """
-    text = _named(value, flag, "a .rrd file")
+    """The Rerun recording to write: a ``.rrd`` file (an existing one is replaced)."""
+    text = check_named(value, flag, "a .rrd file")
     path = Path(text)
     if path.suffix.lower() != ".rrd":
         raise ConfigurationError(f"{flag} must end in .rrd, got {path.name!r}")
@@ -116,22 +98,14 @@ def _check_parent(path: Path, flag: str, value: str) -> None:
 
 
 def require_ros() -> None:
-    """Refuse at once when the ``ros`` extra (``rosbags``) is missing.
-
-    Raises:
-        MissingDependencyError: Naming the extra.
-    """
+    """MissingDependencyError at once when the ``ros`` extra (``rosbags``) is missing."""
     from lapctl.runtime.bag import typestore
 
     typestore()
 
 
 def require_rerun() -> None:
-    """Refuse at once when the ``viewer`` extra (``rerun-sdk``) is missing.
-
-    Raises:
-        MissingDependencyError: Naming the extra.
-    """
+    """MissingDependencyError at once when the ``viewer`` extra (``rerun-sdk``) is missing."""
     from lapctl.runtime.viewer import _rerun
 
     _rerun()
@@ -140,16 +114,13 @@ def require_rerun() -> None:
 def bag_name(label: str, task: str, scenario: str, trajectory: str | None, seed: int) -> str:
     """The folder name of a recorded episode: ``<controller>_<task>_<scenario>[_<trajectory>]_seed<seed>``.
 
-    Recovery has no trajectory (``None`` or ``"-"``).
-
     >>> bag_name("ibvs-gated", "track", "B", "line", 7)
     'ibvs-gated_track_B_line_seed7'
     >>> bag_name("random", "recover", "A", "-", 3)
     'random_recover_A_seed3'
 
     Raises:
-        ConfigurationError: For a label that cannot name a folder (it is a
-            user's ``--dqn-models`` name: letters, digits, ``.``, ``_``, ``-``).
+        ConfigurationError: A label (a ``--dqn-models`` name) that cannot name a folder.
     """
     import re
 

@@ -1,19 +1,10 @@
 """``lapctl bench``: compare controllers on the benchmark cells and write the results.
 
-``lapctl bench --suite scenarios|table2`` runs one of the paper's tables
-(:mod:`lapctl.evaluation.suite`) and writes ``suite.json`` and ``suite.md``
-beside the usual files. Every finished batch is journalled
-(:class:`lapctl.evaluation.journal.RunJournal`), so a run that was cut off
-continues with ``--resume``.
-
-``--record DIR`` also writes recorded episodes as ROS 2 bags
-(:func:`lapctl.runtime.recording.record_episode`): the first episode of every
-cell, or the first N (``--record-episodes N``), each a rosbag2 folder under
-DIR named ``CONTROLLER_TASK_SCENARIO[_TRAJECTORY]_seedSEED``, written whole
-by the worker that plays it; the results are unchanged. DIR is checked before
-anything runs; a bag of the same name in it is replaced, and ``--resume``
-does not record again the batches it does not play again (see
-:doc:`/concepts/robot`).
+``--suite scenarios|table2`` runs one of the paper's tables
+(:mod:`lapctl.evaluation.suite`). Every finished batch is journalled
+(:class:`lapctl.evaluation.journal.RunJournal`), so a cut-off run continues
+with ``--resume``. ``--record DIR`` also writes the first episodes of every
+cell as ROS 2 bags (:doc:`/concepts/robot`); the results are unchanged.
 """
 
 from __future__ import annotations
@@ -24,7 +15,6 @@ import dataclasses
 import json
 import math
 import os
-import shlex
 import sys
 import warnings
 from collections.abc import Iterator, Mapping, Sequence
@@ -39,6 +29,7 @@ from lapctl.commands._options import (
     check_image_size,
     check_model_file,
     check_named,
+    command_line,
     names,
 )
 from lapctl.errors import ConfigurationError, OutputError
@@ -69,10 +60,6 @@ def parse_dqn_models(value: str) -> dict[str, str]:
 
     >>> parse_dqn_models("paper=a.safetensors, improved=b.safetensors")
     {'paper': 'a.safetensors', 'improved': 'b.safetensors'}
-
-    Raises:
-        ConfigurationError: For a part that is not ``NAME=PATH``, a name given
-            twice, or no model at all.
     """
     models: dict[str, str] = {}
     for part in (p.strip() for p in value.split(",")):
@@ -100,168 +87,100 @@ def add_parser(sub: Any) -> None:
     p = sub.add_parser(
         "bench",
         help="compare controllers on the benchmark cells",
-        description=(
-            "Play every cell (controller x task x scenario x trajectory) and write "
-            "results.json, results.csv, results.md and plots to --out; --suite runs one of "
-            "the paper's tables."
-        ),
+        description="Play every cell (controller x task x scenario x trajectory) and write "
+        "results.json, results.csv, results.md and plots to --out; --suite runs one of the "
+        "paper's tables.",
     )
-    p.add_argument(
+    arg = p.add_argument
+    arg(
         "--suite",
         choices=list(SUITES),
-        default=None,
         help="the paper's scenario table (recovery in A, B, C) or its Table 2 (tracking per "
-        "trajectory): every controller that runs the task, labelled DQN columns, and "
-        "suite.json / suite.md",
+        "trajectory): every controller that runs the task, and suite.json / suite.md",
     )
-    p.add_argument(
+    arg(
         "--controllers",
         type=names,
-        default=None,
-        help=f"comma-separated, from: {', '.join(CONTROLLERS)} (default: "
-        f"{','.join(DEFAULT_CONTROLLERS)}; with --suite: every one that runs the task, and "
-        "dqn-fine-tuned with --dqn-fine-tuned)",
+        help=f"from: {', '.join(CONTROLLERS)} (default: {','.join(DEFAULT_CONTROLLERS)}; with "
+        "--suite: every one that runs the task, and dqn-fine-tuned with --dqn-fine-tuned)",
     )
-    p.add_argument(
-        "--tasks",
-        type=names,
-        default=None,
-        help=f"{', '.join(TASKS)} (default: both; --suite sets the task)",
-    )
-    p.add_argument(
+    arg("--tasks", type=names, help=f"{', '.join(TASKS)} (default: both; --suite sets the task)")
+    arg(
         "--scenarios",
         type=names,
         default=list(BENCH_SCENARIOS),
         help=f"from {', '.join(SCENARIOS)} (default: {','.join(BENCH_SCENARIOS)})",
     )
-    p.add_argument(
-        "--trajectories",
-        type=names,
-        default=None,
-        help=f"{', '.join(TRAJECTORIES)} (default: all)",
-    )
-    p.add_argument(
+    arg("--trajectories", type=names, help=f"{', '.join(TRAJECTORIES)} (default: all)")
+    arg(
         "--episodes",
         type=int,
-        default=None,
-        help=f"episodes per recovery cell (default {DEFAULT_RECOVER_EPISODES}; --full: {FULL_RECOVER_EPISODES})",
+        help=f"episodes per recovery cell (default {DEFAULT_RECOVER_EPISODES}; --full: "
+        f"{FULL_RECOVER_EPISODES})",
     )
-    p.add_argument(
+    arg(
         "--track-episodes",
         type=int,
-        default=None,
-        help=f"episodes per tracking cell (default: episodes/5, at least 1; --full: {FULL_TRACK_EPISODES})",
+        help=f"per tracking cell (default: episodes/5, at least 1; --full: {FULL_TRACK_EPISODES})",
     )
-    p.add_argument(
-        "--full",
-        action="store_true",
-        help="the paper's counts (5000 recovery, 500 tracking episodes per cell)",
-    )
-    p.add_argument("--seed", type=int, default=0, help="one seed for every episode (default 0)")
-    p.add_argument(
-        "--backend", choices=["local", "ray"], default="local", help="local process pool or Ray"
-    )
-    p.add_argument(
-        "--workers",
-        type=int,
-        default=os.cpu_count() or 1,
-        help="worker processes (default: CPU count)",
-    )
-    p.add_argument(
-        "--address", default=None, help="address of a running Ray cluster (--backend ray)"
-    )
-    p.add_argument(
+    arg("--full", action="store_true", help="the paper's counts (5000 recovery, 500 tracking)")
+    arg("--seed", type=int, default=0, help="one seed for every episode (default 0)")
+    arg("--backend", choices=["local", "ray"], default="local", help="local process pool or Ray")
+    arg("--workers", type=int, default=os.cpu_count() or 1, help="worker processes (default: CPUs)")
+    arg("--address", help="address of a running Ray cluster (--backend ray)")
+    arg(
         "--connect-timeout",
         type=float,
-        default=None,
         metavar="SECONDS",
-        help=f"--address: give up joining the cluster after about this long (default "
-        f"{DEFAULT_CONNECT_TIMEOUT_S:g})",
+        help=f"--address: give up joining after about this long ({DEFAULT_CONNECT_TIMEOUT_S:g})",
     )
-    p.add_argument(
-        "--batch-size", type=int, default=10, help="episodes per task sent to a worker (default 10)"
-    )
-    p.add_argument(
-        "--image-size", type=int, default=128, help="observation size in px (default 128)"
-    )
-    p.add_argument(
+    arg("--batch-size", type=int, default=10, help="episodes per task sent to a worker (10)")
+    arg("--image-size", type=int, default=128, help="observation size in px (default 128)")
+    arg(
         "--dqn-model",
-        default=None,
         metavar="PATH | A=PATH,B=PATH,C=PATH",
-        help="DQN checkpoint instead of the shipped model, or one per scenario (models "
-        "fine-tuned on one scenario each)",
+        help="DQN checkpoint instead of the shipped model, or one per scenario",
     )
-    p.add_argument(
+    arg(
         "--dqn-models",
-        default=None,
         metavar="NAME=PATH,...",
-        help="--suite: several DQN checkpoints side by side, labelled dqn-NAME, e.g. "
-        "paper=A.safetensors,improved=B.safetensors",
+        help="--suite: several DQN checkpoints side by side, labelled dqn-NAME",
     )
-    p.add_argument(
+    arg(
         "--dqn-fine-tuned",
         action="store_true",
-        help="run each scenario's shipped fine-tuned DQN where there is one (A, B, C), else the "
-        "shipped model; not with --dqn-model. With --suite: as the extra column "
+        help="each scenario's shipped fine-tuned DQN; with --suite the extra column "
         "dqn-fine-tuned (--controllers dqn-fine-tuned: that column alone)",
     )
-    p.add_argument(
+    arg(
         "--dqn-precision",
         choices=["fp32", "bf16"],
         default="fp32",
-        help="the DQN's convolutions in float32 (default) or bfloat16 (faster on CPUs with "
-        "AVX-512 BF16 / AMX; see the docs' The learned controller)",
+        help="the DQN's convolutions in float32 (default) or bfloat16",
     )
-    p.add_argument(
+    arg(
         "--dqn-runtime",
         choices=list(RUNTIMES),
         default="torch",
-        help="what runs the DQN's network: torch (default) or ONNX Runtime (float32; needs "
-        "pip install 'lapctl[onnx]')",
+        help="what runs the DQN: torch (default) or ONNX Runtime (pip install 'lapctl[onnx]')",
     )
-    p.add_argument("--out", default="bench-out", help="output folder (default: bench-out)")
-    p.add_argument(
-        "--resume",
-        action="store_true",
-        help="continue the unfinished run in --out (its partial.jsonl): only the missing "
-        "batches play",
-    )
-    p.add_argument(
+    arg("--out", default="bench-out", help="output folder (default: bench-out)")
+    arg("--resume", action="store_true", help="continue the unfinished run in --out")
+    arg(
         "--record",
-        default=None,
         metavar="DIR",
-        help="also write recorded episodes as ROS 2 bags (rosbag2, MCAP storage), one folder "
-        "each under DIR, named CONTROLLER_TASK_SCENARIO[_TRAJECTORY]_seedSEED: the first "
-        "episode of every cell (--record-episodes N: the first N); results are unchanged. "
-        "Needs pip install 'lapctl[ros]'",
+        help="also write the first episode of every cell as a ROS 2 bag under DIR, named "
+        "CONTROLLER_TASK_SCENARIO[_TRAJECTORY]_seedSEED (pip install 'lapctl[ros]')",
     )
-    p.add_argument(
-        "--record-episodes",
-        type=int,
-        default=None,
-        metavar="N",
-        help="--record: the first N episodes of every cell (default 1)",
-    )
-    p.add_argument(
+    arg("--record-episodes", type=int, metavar="N", help="--record: the first N episodes (1)")
+    arg(
         "--record-format",
         choices=["raw", "png"],
-        default=None,
-        help="--record: frames as sensor_msgs/Image rgb8 (raw, default) or lossless PNG "
-        "CompressedImage (png: about a tenth of the size)",
+        help="--record: frames as sensor_msgs/Image rgb8 (raw, default) or lossless PNG",
     )
-    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    arg("--no-plots", action="store_true", help="skip the PNG plots")
+    arg("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
-
-
-def _command(args: argparse.Namespace) -> str:
-    """The command line that ran, as the records store it."""
-    argv = getattr(args, "argv", None)
-    if argv is not None:  # from lapctl.cli.main
-        return "lapctl " + shlex.join(argv)
-    if sys.argv[0].endswith("lapctl"):
-        return "lapctl " + shlex.join(sys.argv[1:])
-    return shlex.join(sys.argv)
 
 
 def _episode_counts(args: argparse.Namespace) -> tuple[int, int]:
@@ -716,8 +635,7 @@ def _with_recording(
     """``batches``, the first ``plan.episodes`` of each (label, cell) naming their bag folders.
 
     Raises:
-        ConfigurationError: When one of those names is taken by something
-            other than a bag (a bag is replaced; anything else is kept).
+        ConfigurationError: A name taken by something other than a bag.
     """
     from lapctl.commands._record import bag_name
     from lapctl.runtime.bag import is_bag
@@ -787,8 +705,7 @@ def _records(out: Path, journal: Any) -> Iterator[None]:
     """Write the records in the block; the journal ends with it, or stays to resume from.
 
     Raises:
-        OutputError: For a record that cannot be written (no permission, a full
-            disk): one line naming the path and the cause, and the journal, kept.
+        OutputError: A record that cannot be written (the journal is kept).
     """
     try:
         yield
@@ -820,11 +737,7 @@ def _lost_batches(lost: Sequence[int], batches: Sequence[Any]) -> str:
 
 @contextlib.contextmanager
 def _record_folder(plan: _RecordPlan | None, episodes: int) -> Iterator[None]:
-    """Make ``--record``'s folder (when an episode is to be recorded) and lock it in the block.
-
-    Raises:
-        ConfigurationError: When it cannot be made, or another run holds it.
-    """
+    """Make ``--record``'s folder (when an episode is to be recorded) and lock it in the block."""
     from lapctl._files import locked_folder
     from lapctl.evaluation.report import check_out_dir
 
@@ -845,16 +758,9 @@ def _run_journaled(
 ) -> tuple[Path, dict[Any, list[Any]], Any, dict[str, Any]]:
     """Play ``batches`` journalled in ``--out``, skipping those a ``--resume`` finds done.
 
-    Returns the output folder, the episodes of each group (in the order the
-    groups first appear in ``groups``, one per batch), the journal (still
-    open and holding the folder's lock: write the records, then call its
-    ``finish()``) and its :meth:`~lapctl.evaluation.journal.RunJournal.record_meta`.
-
-    Raises:
-        ConfigurationError: For a journal that cannot be continued (naming
-            ``--resume`` where it helps).
-        KeyboardInterrupt: Ctrl-C, after a line on stderr that says how to
-            resume; the finished batches stay in the journal.
+    Returns the output folder, the episodes of each group (one group per batch),
+    the journal (still open and locked: write the records, then ``finish()``) and
+    its :meth:`~lapctl.evaluation.journal.RunJournal.record_meta`.
     """
     from tqdm import tqdm
 
@@ -868,7 +774,7 @@ def _run_journaled(
     from lapctl.evaluation.runner import run_cells
 
     out = check_out_dir(args.out, "--out")
-    segment = {"commit": git_commit(), "command": _command(args), "machine": machine_info()}
+    segment = {"commit": git_commit(), "command": command_line(args), "machine": machine_info()}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ResumeCommitWarning)
         try:

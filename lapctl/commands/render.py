@@ -1,16 +1,10 @@
 """``lapctl render``: play one episode of a controller and save it as a GIF or MP4.
 
-Each frame is the laparoscope view (upscaled for viewing), annotated with the
-tolerance box (green), the ground-truth marker position (cyan cross) and the
-step, reward and features. The file is written to a temporary name and
-renamed at the end, so an interrupted render leaves no half-written video.
-
-``--record BAG`` also writes the episode as a ROS 2 bag (a rosbag2 folder,
-:class:`lapctl.runtime.bag.BagWriter`; an existing bag there is replaced,
-anything else there is refused) and ``--rerun FILE.rrd`` as a Rerun recording
-(:class:`lapctl.runtime.viewer.RerunWriter`): the env is wrapped in
-:class:`lapctl.runtime.recording.EpisodeRecorder`, so the bag holds the very
-frames of the video, on the control clock. Both are written whole or not at all.
+Each frame is the laparoscope view, upscaled, with the tolerance box (green),
+the true marker position (cyan cross) and a caption. ``--record BAG`` also
+writes the episode as a ROS 2 bag and ``--rerun FILE.rrd`` as a Rerun recording
+(:class:`lapctl.runtime.recording.EpisodeRecorder`: the very frames of the
+video). Every file is written whole or not at all.
 """
 
 from __future__ import annotations
@@ -23,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 from lapctl._files import atomic_path
 from lapctl._validation import check_seed
+from lapctl.commands._options import check_named
 from lapctl.errors import ConfigurationError, SimulationError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -41,38 +36,24 @@ def add_parser(sub: Any) -> None:
         help="save one episode of a controller as a GIF or MP4",
         description=__doc__.splitlines()[0],
     )
-    p.add_argument(
-        "--controller", default="ibvs", help=f"one of: {', '.join(CONTROLLERS)} (default ibvs)"
-    )
-    p.add_argument("--task", default="recover", choices=["recover", "track"])
-    p.add_argument("--scenario", default="A", choices=list(SCENARIOS))
-    p.add_argument("--trajectory", default="curve", choices=["random", "line", "curve"])
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--image-size", type=int, default=128, help="observation size (px)")
-    p.add_argument("--scale", type=int, default=3, help="upscaling of the saved frames (default 3)")
-    p.add_argument("--fps", type=float, default=10.0)
-    p.add_argument("--dqn-model", default=None)
-    p.add_argument("--out", default="episode.gif", help="output .gif or .mp4 (default episode.gif)")
-    p.add_argument(
-        "--record",
-        default=None,
-        metavar="BAG",
-        help="also write the episode as a ROS 2 bag folder BAG (MCAP storage; pip install "
-        "'lapctl[ros]')",
-    )
-    p.add_argument(
+    arg = p.add_argument
+    arg("--controller", default="ibvs", help=f"one of: {', '.join(CONTROLLERS)} (default ibvs)")
+    arg("--task", default="recover", choices=["recover", "track"])
+    arg("--scenario", default="A", choices=list(SCENARIOS))
+    arg("--trajectory", default="curve", choices=["random", "line", "curve"])
+    arg("--seed", type=int, default=0)
+    arg("--image-size", type=int, default=128, help="observation size (px)")
+    arg("--scale", type=int, default=3, help="upscaling of the saved frames (default 3)")
+    arg("--fps", type=float, default=10.0)
+    arg("--dqn-model")
+    arg("--out", default="episode.gif", help="output .gif or .mp4 (default episode.gif)")
+    arg("--record", metavar="BAG", help="also write a ROS 2 bag BAG (pip install 'lapctl[ros]')")
+    arg(
         "--record-format",
         choices=["raw", "png"],
-        default=None,
         help="--record: frames as sensor_msgs/Image rgb8 (raw, default) or lossless PNG",
     )
-    p.add_argument(
-        "--rerun",
-        default=None,
-        metavar="FILE.rrd",
-        help="also write a Rerun recording of the episode (open it with `rerun FILE.rrd`; "
-        "pip install 'lapctl[viewer]')",
-    )
+    arg("--rerun", metavar="FILE.rrd", help="also write a Rerun recording (lapctl[viewer])")
     p.set_defaults(func=run)
 
 
@@ -122,9 +103,7 @@ def run(args: argparse.Namespace) -> int:
     from lapctl.task import make_env
 
     check_seed(args.seed, "--seed", allow_none=False)  # the one seed rule of every command
-    if not args.out.strip():
-        raise ConfigurationError("--out must name a .gif or .mp4 file, got an empty name")
-    out = Path(args.out)
+    out = Path(check_named(args.out, "--out", "a .gif or .mp4 file"))
     suffix = out.suffix.lower()
     if suffix not in (".gif", ".mp4"):
         raise ConfigurationError(f"--out must end in .gif or .mp4, got {out.name!r}")
@@ -207,11 +186,7 @@ def _recording(
     image_format: ImageFormat,
     sinks: Any,
 ) -> Any:
-    """``env``, wrapped to hand every step to a bag writer and a Rerun writer (those given).
-
-    The writers enter ``sinks`` (an :class:`contextlib.ExitStack`): they are
-    complete when it closes, and dropped when it closes on an exception.
-    """
+    """``env``, wrapped to hand every step to the writers given (entered in ``sinks``)."""
     if bag is None and rrd is None:
         return env
     from lapctl.runtime.recording import EpisodeRecorder

@@ -20,7 +20,9 @@ import math
 from pathlib import Path
 from typing import Any
 
-from lapctl._validation import check_seed
+from lapctl._validation import check_seed, choice
+from lapctl.commands._options import check_in
+from lapctl.commands._options import check_positive as _positive
 from lapctl.errors import ConfigurationError
 
 __all__ = ["add_parser", "run", "MAX_RATE_HZ", "SIM_MIN_RATE_HZ"]
@@ -87,12 +89,6 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def _positive(value: float, flag: str) -> float:
-    if not (math.isfinite(value) and value > 0):
-        raise ConfigurationError(f"{flag} must be a number > 0, got {value!r}")
-    return float(value)
-
-
 def _source_kind(spec: str) -> str:
     if spec == "sim":
         return "sim"
@@ -145,12 +141,9 @@ def run(args: argparse.Namespace) -> int:
     if rate > MAX_RATE_HZ:
         raise ConfigurationError(f"--rate must be <= {MAX_RATE_HZ:g} Hz, got {args.rate:g}")
     duration = None if args.duration is None else _positive(args.duration, "--duration")
-    if args.frames is not None and not 1 <= args.frames <= MAX_FRAMES:
-        raise ConfigurationError(f"--frames must be in [1, {MAX_FRAMES}], got {args.frames}")
-    if args.controller not in CONTROLLERS:
-        raise ConfigurationError(
-            f"unknown controller {args.controller!r}; allowed: {', '.join(CONTROLLERS)}"
-        )
+    if args.frames is not None:
+        check_in(args.frames, "--frames", 1, MAX_FRAMES)
+    choice(args.controller, CONTROLLERS, "controller")
     kind = _source_kind(args.source)
     if kind == "sim" and rate < SIM_MIN_RATE_HZ:
         raise ConfigurationError(
@@ -161,8 +154,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigurationError("ibvs-oracle reads the simulator's ground truth: use --source sim")
     if args.topic is not None and kind != "bag":
         raise ConfigurationError("--topic is for a bag source")
-    if args.image_size is not None and not 16 <= args.image_size <= 4096:
-        raise ConfigurationError(f"--image-size must be in [16, 4096], got {args.image_size}")
+    if args.image_size is not None:
+        check_in(args.image_size, "--image-size", 16, 4096)
     watchdog = _watchdog(args)
     record = _check_record(args.record)
     size = args.image_size

@@ -1,23 +1,11 @@
 """``lapctl track VIDEO``: run the marker (or marker-less tip) tracker over a video or a bag.
 
-VIDEO is a video file OpenCV can read (mp4, avi, ...), a folder of frames
-(png, jpg, bmp, tif; sorted by name), or a ROS 2 bag: a rosbag2 folder or an
-``.mcap`` file (:func:`lapctl.runtime.bag.is_bag`), whose image topic
-``--topic`` is read (by default its first ``Image`` or ``CompressedImage``
-topic; an unknown one is refused with the bag's topics). The colour model is learnt from the
-first frame (the marker is found automatically unless ``--roi`` is given).
-Writes ``OUT/track.csv`` (one row per frame: ``frame, found, u_px, v_px,
-major_px, minor_px, angle_rad, confidence, x, y, size``) and, unless
-``--no-video``, ``OUT/annotated.mp4`` with the tracking window and the fitted
-ellipse drawn. For a bag (or with ``--bag``) it also writes ``OUT/track_bag``,
-a bag of the frames (lossless PNG, ``/camera/image_raw/compressed``, with the
-input's camera info) and the estimates (``/lapctl/estimate``) at the input's
-stamps (a video's: frame ``k`` at ``k / fps``); ``--rerun FILE.rrd`` writes a
-Rerun view of the tracking (the frame, the fitted ellipse while the marker is
-found and none while it is lost, the estimated features over time).
-Files are written under temporary names and renamed at the
-end, so a failed run leaves no half-written result, and OUT is locked for the
-whole run: a second ``lapctl track`` into it is refused (exit status 2).
+VIDEO is a video file, a folder of frames (sorted by name), or a ROS 2 bag
+(``--topic``: its image topic). The colour model is learnt from the first frame
+(``--roi``, or found automatically). Writes ``OUT/track.csv`` (:data:`CSV_COLUMNS`)
+and ``OUT/annotated.mp4``; for a bag (or ``--bag``) ``OUT/track_bag``, the frames
+and estimates at the input's stamps; ``--rerun FILE.rrd`` a Rerun view. Every file
+is written whole or not at all, and OUT is locked for the run.
 """
 
 from __future__ import annotations
@@ -36,6 +24,7 @@ from tqdm import tqdm
 
 from lapctl._files import atomic_path, locked_folder
 from lapctl.camera import CameraIntrinsics
+from lapctl.commands._options import check_named
 from lapctl.errors import ConfigurationError, VisionError
 from lapctl.vision import (
     InstrumentEstimate,
@@ -48,19 +37,7 @@ from lapctl.vision.tracker import CamShiftTracker
 __all__ = ["add_parser", "run", "read_frames", "CSV_COLUMNS"]
 
 #: Columns of ``track.csv``.
-CSV_COLUMNS = (
-    "frame",
-    "found",
-    "u_px",
-    "v_px",
-    "major_px",
-    "minor_px",
-    "angle_rad",
-    "confidence",
-    "x",
-    "y",
-    "size",
-)
+CSV_COLUMNS = tuple("frame found u_px v_px major_px minor_px angle_rad confidence x y size".split())
 _IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
 
 
@@ -71,46 +48,22 @@ def add_parser(subparsers: Any) -> None:
         help="track the marker (or the instrument tip) through a video or a folder of frames",
         description=__doc__.splitlines()[0] if __doc__ else None,
     )
-    p.add_argument(
-        "video",
-        metavar="VIDEO",
-        help="video file, folder of frames, or ROS 2 bag (folder or .mcap)",
-    )
-    p.add_argument(
-        "--topic",
-        default=None,
-        help="a bag's image topic (default: its first Image or CompressedImage topic)",
-    )
-    p.add_argument(
+    arg = p.add_argument
+    arg("video", metavar="VIDEO", help="video file, folder of frames, or ROS 2 bag")
+    arg("--topic", help="a bag's image topic (default: its first image topic)")
+    arg(
         "--bag",
         action=argparse.BooleanOptionalAction,
-        default=None,
-        help="write OUT/track_bag, the frames and estimates as a ROS 2 bag (default: for a bag "
-        "input only; pip install 'lapctl[ros]')",
+        help="write OUT/track_bag, the frames and estimates as a ROS 2 bag (default: for a bag)",
     )
-    p.add_argument(
-        "--rerun",
-        default=None,
-        metavar="FILE.rrd",
-        help="also write a Rerun view of the tracking (pip install 'lapctl[viewer]')",
+    arg(
+        "--rerun", metavar="FILE.rrd", help="also write a Rerun view (pip install 'lapctl[viewer]')"
     )
-    p.add_argument("--out", default="track-out", help="output folder (default: track-out)")
-    p.add_argument(
-        "--roi",
-        default=None,
-        help="marker window in the first frame, X,Y,W,H in pixels (default: found automatically)",
-    )
-    p.add_argument(
-        "--markerless",
-        action="store_true",
-        help="track the instrument's grey tip instead of a marker (scenario C)",
-    )
-    p.add_argument(
-        "--tip-region",
-        action="store_true",
-        help="with --markerless: report the tip region itself, not marker-equivalent features",
-    )
-    p.add_argument("--fps", type=float, default=None, help="frame rate of the annotated video")
+    arg("--out", default="track-out", help="output folder (default: track-out)")
+    arg("--roi", help="marker window in the first frame, X,Y,W,H in pixels (default: found)")
+    arg("--markerless", action="store_true", help="track the instrument's grey tip (scenario C)")
+    arg("--tip-region", action="store_true", help="--markerless: the tip region's own features")
+    arg("--fps", type=float, help="frame rate of the annotated video")
     p.add_argument("--no-video", action="store_true", help="write only the CSV")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
@@ -127,18 +80,11 @@ def _parse_roi(text: str | None) -> tuple[int, int, int, int] | None:
 
 
 def read_frames(path: Path) -> tuple[Iterator[np.ndarray], int | None, float | None]:
-    """Open a video file or a folder of frames.
-
-    Args:
-        path: Video file or folder.
-
-    Returns:
-        An iterator over uint8 RGB frames, the number of frames when known, and
-        the video's frame rate when known.
+    """Open a video file or a folder of frames: uint8 RGB frames, their count and rate if known.
 
     Raises:
-        ConfigurationError: When ``path`` does not exist.
-        VisionError: When it holds no readable frame.
+        ConfigurationError: A ``path`` that does not exist.
+        VisionError: One that holds no readable frame.
     """
     if not path.exists():
         raise ConfigurationError(f"VIDEO {str(path)!r} does not exist")
@@ -179,14 +125,7 @@ def read_frames(path: Path) -> tuple[Iterator[np.ndarray], int | None, float | N
 def _bag_frames(
     path: Path, topic: str | None, stack: contextlib.ExitStack
 ) -> tuple[Iterator[tuple[int | None, np.ndarray]], CameraIntrinsics | None]:
-    """The ``(stamp_ns, frame)`` of a bag's image topic, and its camera, if it records one.
-
-    The bag stays open until ``stack`` closes.
-
-    Raises:
-        BagError: For a corrupt bag; BagTopicError (naming the bag's topics)
-            for a topic it lacks, or when it has no image topic.
-    """
+    """The ``(stamp_ns, frame)`` of a bag's image topic (open until ``stack`` closes), its camera."""
     from lapctl.runtime.bag import BagReader
 
     reader = stack.enter_context(BagReader(path))
@@ -205,40 +144,23 @@ def _annotate(frame: np.ndarray, est: InstrumentEstimate) -> np.ndarray:
         axes = (max(est.major, 1.0), max(est.minor, 1.0))
         box = (center, axes, math.degrees(est.angle))
         cv2.ellipse(bgr, box, (0, 255, 255), scale, cv2.LINE_AA)
-        cv2.drawMarker(
-            bgr,
-            (round(center[0]), round(center[1])),
-            (0, 255, 255),
-            cv2.MARKER_CROSS,
-            4 * scale,
-            scale,
-        )
+        mark = (round(center[0]), round(center[1]))
+        cv2.drawMarker(bgr, mark, (0, 255, 255), cv2.MARKER_CROSS, 4 * scale, scale)
     else:
-        cv2.putText(
-            bgr,
-            "lost",
-            (4, 14 * scale),
-            cv2.FONT_HERSHEY_SIMPLEX,
-            0.4 * scale,
-            (255, 255, 255),
-            scale,
-        )
+        font = cv2.FONT_HERSHEY_SIMPLEX
+        cv2.putText(bgr, "lost", (4, 14 * scale), font, 0.4 * scale, (255, 255, 255), scale)
     return bgr
 
 
 def _row(index: int, est: InstrumentEstimate) -> list[Any]:
+    four = (est.center[0], est.center[1], est.major, est.minor)
     return [
         index,
         int(est.found),
-        f"{est.center[0]:.4f}",
-        f"{est.center[1]:.4f}",
-        f"{est.major:.4f}",
-        f"{est.minor:.4f}",
+        *(f"{v:.4f}" for v in four),
         f"{est.angle:.6f}",
         f"{est.confidence:.4f}",
-        f"{est.features[0]:.6f}",
-        f"{est.features[1]:.6f}",
-        f"{est.features[2]:.6f}",
+        *(f"{v:.6f}" for v in est.features[:3]),
     ]
 
 
@@ -249,8 +171,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigurationError(f"--fps must be > 0, got {args.fps}")
     if args.tip_region and not args.markerless:
         raise ConfigurationError("--tip-region needs --markerless")
-    if not args.out:
-        raise ConfigurationError('--out must name a folder, got ""')
+    check_named(args.out, "--out")
     from lapctl.commands._record import check_rrd_target, require_rerun, require_ros
     from lapctl.evaluation.report import check_out_dir
     from lapctl.runtime.bag import is_bag
@@ -289,7 +210,7 @@ def _sinks(
     write_bag: bool,
     rrd: Path | None,
 ) -> list[Any]:
-    """The bag and Rerun writers asked for, entered in ``files`` (complete when it closes)."""
+    """The bag and Rerun writers asked for, entered in ``files``."""
     sinks: list[Any] = []
     if write_bag:
         from lapctl.runtime.bag import BagWriter

@@ -14,11 +14,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shlex
 from pathlib import Path
 from typing import Any
 
 from lapctl._validation import check_seed
+from lapctl.commands._options import check_at_least, check_in, check_named, command_line
 from lapctl.errors import ConfigurationError
 from lapctl.policies.dqn.callbacks import Callback
 from lapctl.policies.dqn.config import PRESETS, SCENARIOS, TASKS
@@ -37,144 +37,97 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="train the DQN controller",
         description="Train the DQN of Yu et al. (2022) on the lapctl env (Algorithm 1).",
     )
-    p.add_argument(
+    arg = p.add_argument
+    arg(
         "--preset",
         choices=tuple(PRESETS),
         default="improved",
         help="hyperparameters: the paper's exactly, or the improved set (default)",
     )
-    p.add_argument(
+    arg(
         "--episodes",
         type=int,
         help=f"training episodes, at most {MAX_EPISODES} (default: the preset's); with --resume, "
         "the new total",
     )
-    p.add_argument("--seed", type=int, help="the run's one seed (default 0); not with --seeds")
-    p.add_argument(
-        "--seeds",
-        metavar="LIST",
-        help="train one run per seed in --out/seed_<s>/, in parallel: 1,2,3 or 1-3",
-    )
-    p.add_argument(
-        "--backend",
-        choices=("local", "ray"),
-        help="with --seeds: local process pool (default) or one Ray task per seed",
-    )
-    p.add_argument(
-        "--workers",
-        type=int,
-        help="with --seeds: parallel seeds (default min(seeds, CPU count))",
-    )
-    p.add_argument("--address", help="with --backend ray: address of a running Ray cluster")
-    p.add_argument(
-        "--out",
-        default="runs/dqn",
-        help="run folder, or with --seeds the parent of the seed folders (default runs/dqn)",
-    )
-    p.add_argument(
-        "--resume",
-        action="store_true",
-        help="continue the run in --out (with --seeds: every seed folder) from its last checkpoint",
-    )
-    p.add_argument(
+    arg("--seed", type=int, help="the run's one seed (default 0); not with --seeds")
+    arg("--seeds", metavar="LIST", help="one run per seed in --out/seed_<s>/: 1,2,3 or 1-3")
+    arg("--backend", choices=("local", "ray"), help="with --seeds: process pool (default) or Ray")
+    arg("--workers", type=int, help="with --seeds: parallel seeds (default min(seeds, CPUs))")
+    arg("--address", help="with --backend ray: address of a running Ray cluster")
+    arg("--out", default="runs/dqn", help="run folder, or the parent of --seeds' (runs/dqn)")
+    arg("--resume", action="store_true", help="continue the run(s) in --out from the checkpoint")
+    arg(
         "--scenario",
         choices=SCENARIOS,
-        help="A, B, C, or mixed (one drawn per episode); default A; with --resume, the "
-        "scenario from here on",
+        help="A, B, C, or mixed (one drawn per episode); default A; with --resume, from here on",
     )
-    p.add_argument("--task", choices=TASKS, default="recover", help="recover (default) or track")
-    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="default cpu")
-    p.add_argument("--max-steps", type=int, help="episode step limit (default: the env's)")
-    p.add_argument(
-        "--threads",
-        type=int,
-        help="torch threads (default: torch's; with --seeds: 1 per worker)",
-    )
-    p.add_argument(
+    arg("--task", choices=TASKS, default="recover", help="recover (default) or track")
+    arg("--device", choices=("cpu", "cuda"), default="cpu", help="default cpu")
+    arg("--max-steps", type=int, help="episode step limit (default: the env's)")
+    arg("--threads", type=int, help="torch threads (default: torch's; with --seeds: 1 each)")
+    arg(
         "--checkpoint-every",
         type=int,
         default=100,
         metavar="N",
         help="episodes between checkpoints (default 100; one is always written at the end)",
     )
-    p.add_argument(
-        "--snapshot-every",
-        type=int,
-        metavar="N",
-        help="also keep the weights every N episodes in snapshots/ (default: none)",
-    )
-    p.add_argument(
+    arg("--snapshot-every", type=int, metavar="N", help="also keep the weights every N episodes")
+    arg(
         "--eval-every",
         type=int,
         metavar="N",
-        help="every N episodes, play --eval-episodes greedy episodes and append the success "
-        "rate to eval.csv (default: never)",
+        help="every N episodes, append the success rate of --eval-episodes greedy ones to eval.csv",
     )
-    p.add_argument(
-        "--eval-episodes",
-        type=int,
-        default=20,
-        metavar="K",
-        help="episodes per evaluation of --eval-every (default 20)",
-    )
-    p.add_argument(
+    arg("--eval-episodes", type=int, default=20, metavar="K", help="--eval-every's episodes (20)")
+    arg(
         "--failed-start-replay",
         type=float,
         metavar="P",
-        help="probability that an episode restarts from a failed start (default: the "
-        "preset's); with --resume, from here on",
+        help="probability of restarting from a failed start (default: the preset's); with "
+        "--resume, from here on",
     )
-    p.add_argument(
+    arg(
         "--hard-starts",
         type=float,
         metavar="P",
-        help="probability that an episode starts with a large marker near the border "
-        "(default: the preset's); not with --resume",
+        help="probability of a large marker near the border (default: the preset's)",
     )
-    p.add_argument(
-        "--init-from",
-        metavar="MODEL",
-        help="start the networks from this model's weights (.safetensors or checkpoint.pt); "
-        "not with --resume or --seeds",
-    )
-    p.add_argument(
+    arg("--init-from", metavar="MODEL", help="start the networks from this model's weights")
+    arg(
         "--learning-rate",
         type=float,
         metavar="LR",
-        help="the optimiser's learning rate (default: the preset's); with --resume, from here on",
+        help="learning rate (default: the preset's); with --resume, from here on",
     )
-    p.add_argument(
+    arg(
         "--epsilon-end",
         type=float,
         metavar="EPS",
-        help="exploration rate once its decay is over (default: the preset's); with --resume, "
-        "from here on",
+        help="exploration rate after its decay (default: the preset's); with --resume, from here on",
     )
-    p.add_argument(
+    arg(
         "--precision",
         choices=("fp32", "bf16"),
-        help="the update's network passes in float32 or bfloat16 mixed precision (default: "
-        "the preset's); not with --resume",
+        help="the update's network passes in float32 or bfloat16 (default: the preset's)",
     )
-    p.add_argument(
+    arg(
         "--set",
         action="append",
         default=[],
         metavar="FIELD=VALUE",
         dest="overrides",
-        help="override any DQNConfig field (repeatable); VALUE is read as JSON, else as a "
-        "string; not with --resume",
+        help="override any DQNConfig field (repeatable); VALUE is read as JSON, else a string",
     )
-    p.add_argument("--tensorboard", action="store_true", help="also write TensorBoard logs")
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    arg("--tensorboard", action="store_true", help="also write TensorBoard logs")
+    arg("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
     return p
 
 
 def _check_out(text: str) -> Path:
-    if not text:
-        raise ConfigurationError('--out must name a folder, got ""')
-    out = Path(text)
+    out = Path(check_named(text, "--out"))
     probe = out
     while not probe.exists():
         probe = probe.parent
@@ -201,11 +154,7 @@ def _config(args: argparse.Namespace) -> Any:
             overrides[key] = value
     overrides.update(_parse_overrides(args.overrides))
     config = DQNConfig.from_preset(args.preset, **overrides)
-    if config.episodes > MAX_EPISODES:
-        raise ConfigurationError(
-            f"episodes must be in [1, {MAX_EPISODES}] (training episodes of one run), got "
-            f"{config.episodes}"
-        )
+    check_in(config.episodes, "episodes", 1, MAX_EPISODES, "training episodes of one run")
     return config
 
 
@@ -223,45 +172,6 @@ def _parse_overrides(items: list[str]) -> dict[str, Any]:
             value = text
         out[field] = value
     return out
-
-
-def _command(args: argparse.Namespace) -> str:
-    """The ``lapctl train`` command line equivalent to ``args`` (for the records)."""
-    words = ["lapctl", "train"]
-    if not args.resume:
-        words += ["--preset", args.preset, "--scenario", args.scenario or "A", "--task", args.task]
-    elif args.scenario is not None:
-        words += ["--scenario", args.scenario]
-    for flag, value in (
-        ("--episodes", args.episodes),
-        ("--seeds", args.seeds),
-        ("--backend", args.backend),
-        ("--workers", args.workers),
-        ("--address", args.address),
-        ("--out", args.out),
-        ("--device", args.device),
-        ("--max-steps", None if args.resume else args.max_steps),
-        ("--threads", args.threads),
-        ("--checkpoint-every", args.checkpoint_every if args.checkpoint_every != 100 else None),
-        ("--snapshot-every", args.snapshot_every),
-        ("--eval-every", args.eval_every),
-        ("--eval-episodes", args.eval_episodes if args.eval_every is not None else None),
-        ("--failed-start-replay", args.failed_start_replay),
-        ("--hard-starts", args.hard_starts),
-        ("--init-from", args.init_from),
-        ("--learning-rate", args.learning_rate),
-        ("--epsilon-end", args.epsilon_end),
-        ("--precision", None if args.resume else args.precision),
-    ):
-        if value is not None:
-            words += [flag, str(value)]
-    for item in args.overrides:
-        words += ["--set", item]
-    if args.resume:
-        words.append("--resume")
-    if args.tensorboard:
-        words.append("--tensorboard")
-    return shlex.join(words)
 
 
 def _print_seed(r: Any) -> None:
@@ -285,10 +195,8 @@ def _run_seeds(args: argparse.Namespace, out: Path) -> int:
         )
     if args.eval_every is not None or args.tensorboard:
         raise ConfigurationError("--eval-every and --tensorboard need a single run, not --seeds")
-    if args.workers is not None and args.workers < 1:
-        raise ConfigurationError(f"--workers must be >= 1, got {args.workers}")
-    if args.threads is not None and args.threads < 1:
-        raise ConfigurationError(f"--threads must be >= 1, got {args.threads}")
+    check_at_least(args.workers, "--workers")
+    check_at_least(args.threads, "--threads")
     backend = args.backend or "local"
     if args.address is not None and backend != "ray":
         raise ConfigurationError("--address needs --backend ray")
@@ -302,7 +210,7 @@ def _run_seeds(args: argparse.Namespace, out: Path) -> int:
         episodes=args.episodes if args.resume else None,
         device=args.device,
         num_threads=args.threads or 1,
-        command=_command(args),
+        command=command_line(args),
         checkpoint_every=args.checkpoint_every,
         snapshot_every=args.snapshot_every or 0,
         on_seed_done=_print_seed,
@@ -378,20 +286,13 @@ def run(args: argparse.Namespace) -> int:
     if args.seed is not None and args.seeds is not None:
         raise ConfigurationError("--seed and --seeds are exclusive: pass one of them")
     check_seed(args.seed, "--seed")  # the one seed rule of every command
-    for flag, value, low in (
-        ("--episodes", args.episodes, 1),
-        ("--checkpoint-every", args.checkpoint_every, 1),
-        ("--snapshot-every", args.snapshot_every, 0),
-        ("--eval-every", args.eval_every, 1),
-        ("--eval-episodes", args.eval_episodes, 1),
-    ):
-        if value is not None and value < low:
-            raise ConfigurationError(f"{flag} must be >= {low}, got {value}")
-    if args.episodes is not None and args.episodes > MAX_EPISODES:
-        raise ConfigurationError(
-            f"--episodes must be in [1, {MAX_EPISODES}] (training episodes of one run), got "
-            f"{args.episodes}"
-        )
+    check_at_least(args.episodes, "--episodes")
+    check_at_least(args.checkpoint_every, "--checkpoint-every")
+    check_at_least(args.snapshot_every, "--snapshot-every", 0)
+    check_at_least(args.eval_every, "--eval-every")
+    check_at_least(args.eval_episodes, "--eval-episodes")
+    if args.episodes is not None:
+        check_in(args.episodes, "--episodes", 1, MAX_EPISODES, "training episodes of one run")
     if args.seeds is None and (
         args.backend is not None or args.workers is not None or args.address is not None
     ):
