@@ -13,7 +13,6 @@ import argparse
 import contextlib
 import dataclasses
 import json
-import math
 import os
 import sys
 import warnings
@@ -27,8 +26,10 @@ from lapctl._validation import check_seed, choice
 from lapctl.commands._options import (
     check_at_least,
     check_image_size,
+    check_in,
     check_model_file,
     check_named,
+    check_positive,
     command_line,
     names,
 )
@@ -196,24 +197,14 @@ def _episode_counts(args: argparse.Namespace) -> tuple[int, int]:
                 f"{FULL_TRACK_EPISODES} tracking episodes per cell): drop {' and '.join(given)}, "
                 "or --full"
             )
-    recover_n = (
-        args.episodes
-        if args.episodes is not None
-        else (FULL_RECOVER_EPISODES if args.full else DEFAULT_RECOVER_EPISODES)
-    )
-    if not 1 <= recover_n <= MAX_EPISODES:
-        raise ConfigurationError(
-            f"--episodes must be in [1, {MAX_EPISODES}] (episodes per cell), got {recover_n}"
-        )
-    track_n = (
-        args.track_episodes
-        if args.track_episodes is not None
-        else (FULL_TRACK_EPISODES if args.full else max(1, recover_n // 5))
-    )
-    if not 1 <= track_n <= MAX_EPISODES:
-        raise ConfigurationError(
-            f"--track-episodes must be in [1, {MAX_EPISODES}] (episodes per cell), got {track_n}"
-        )
+    recover_n = args.episodes
+    if recover_n is None:
+        recover_n = FULL_RECOVER_EPISODES if args.full else DEFAULT_RECOVER_EPISODES
+    check_in(recover_n, "--episodes", 1, MAX_EPISODES, "episodes per cell")
+    track_n = args.track_episodes
+    if track_n is None:
+        track_n = FULL_TRACK_EPISODES if args.full else max(1, recover_n // 5)
+    check_in(track_n, "--track-episodes", 1, MAX_EPISODES, "episodes per cell")
     return recover_n, track_n
 
 
@@ -225,9 +216,7 @@ def _check_connect_timeout(args: argparse.Namespace) -> float:
         raise ConfigurationError(
             "--connect-timeout bounds joining a Ray cluster: it needs --address"
         )
-    if not math.isfinite(timeout) or timeout <= 0:
-        raise ConfigurationError(f"--connect-timeout must be seconds > 0, got {timeout:g}")
-    return float(timeout)
+    return check_positive(timeout, "--connect-timeout")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -561,16 +550,16 @@ def _play(args: argparse.Namespace, plan: _Plan) -> int:
     from lapctl.evaluation.report import markdown_table, write_results
     from lapctl.evaluation.suite import suite_markdown, suite_results, suite_table
 
-    groups = [(label, b.cell) for label, b in zip(plan.labels, plan.batches, strict=True)]
-    out, grouped, journal, timing = _run_journaled(
-        args, plan.batches, plan.keys, groups, plan.journal, plan.name
-    )
+    out, grouped, journal, timing = _run_journaled(args, plan)
     summaries, rows = suite_results(plan.cells, grouped, args.image_size)
     meta = {
         **({"suite": plan.name} if plan.suite else {}),
-        **_run_meta(args, timing),
+        "command": timing.pop("command"),
+        "commit": timing.pop("commit"),
+        "machine": machine_info(),
+        **{k: getattr(args, k) for k in ("seed", "backend", "workers")},
         **plan.meta,
-        **_timing_meta(timing),
+        **timing,
         **plan.meta_tail,
         **_record_meta(args.record_plan),
     }
@@ -683,23 +672,6 @@ def _record_meta(plan: _RecordPlan | None) -> dict[str, Any]:
 # ---------------------------------------------------------------- the run's driver
 
 
-def _run_meta(args: argparse.Namespace, timing: dict[str, Any]) -> dict[str, Any]:
-    """The head of a record's meta: what ran, where, and on which back-end."""
-    return {
-        "command": timing["command"],
-        "commit": timing["commit"],
-        "machine": machine_info(),
-        "seed": args.seed,
-        "backend": args.backend,
-        "workers": args.workers,
-    }
-
-
-def _timing_meta(timing: dict[str, Any]) -> dict[str, Any]:
-    """The rest of the run driver's timing record (its command and commit lead the meta)."""
-    return {k: v for k, v in timing.items() if k not in ("command", "commit")}
-
-
 @contextlib.contextmanager
 def _records(out: Path, journal: Any) -> Iterator[None]:
     """Write the records in the block; the journal ends with it, or stays to resume from.
@@ -749,18 +721,13 @@ def _record_folder(plan: _RecordPlan | None, episodes: int) -> Iterator[None]:
 
 
 def _run_journaled(
-    args: argparse.Namespace,
-    batches: Sequence[Any],
-    keys: Sequence[Any],
-    groups: Sequence[Any],
-    plan: Mapping[str, Any],
-    desc: str,
+    args: argparse.Namespace, plan: _Plan
 ) -> tuple[Path, dict[Any, list[Any]], Any, dict[str, Any]]:
-    """Play ``batches`` journalled in ``--out``, skipping those a ``--resume`` finds done.
+    """Play ``plan``'s batches journalled in ``--out``, skipping those a ``--resume`` finds done.
 
-    Returns the output folder, the episodes of each group (one group per batch),
-    the journal (still open and locked: write the records, then ``finish()``) and
-    its :meth:`~lapctl.evaluation.journal.RunJournal.record_meta`.
+    Returns the output folder, the episodes of each ``(label, cell)``, the journal
+    (still open and locked: write the records, then ``finish()``) and its
+    :meth:`~lapctl.evaluation.journal.RunJournal.record_meta`.
     """
     from tqdm import tqdm
 
@@ -773,12 +740,15 @@ def _run_journaled(
     from lapctl.evaluation.report import check_out_dir
     from lapctl.evaluation.runner import run_cells
 
+    batches = plan.batches
     out = check_out_dir(args.out, "--out")
     segment = {"commit": git_commit(), "command": command_line(args), "machine": machine_info()}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ResumeCommitWarning)
         try:
-            journal = RunJournal.open(out, plan, keys, resume=args.resume, segment=segment)
+            journal = RunJournal.open(
+                out, plan.journal, plan.keys, resume=args.resume, segment=segment
+            )
         except UnfinishedRunError as exc:
             raise ConfigurationError(
                 f"{exc.path.parent} holds an unfinished run ({exc.saved} of its batches are in "
@@ -823,7 +793,7 @@ def _run_journaled(
                     total=total,
                     initial=ahead,
                     unit="ep",
-                    desc=desc,
+                    desc=plan.name,
                     disable=args.quiet,
                     file=sys.stderr,
                 ) as bar,
@@ -867,6 +837,6 @@ def _run_journaled(
         journal.close()
         raise
     grouped: dict[Any, list[Any]] = {}
-    for group, results in zip(groups, per_batch, strict=True):
-        grouped.setdefault(group, []).extend(results)
+    for label, batch, results in zip(plan.labels, batches, per_batch, strict=True):
+        grouped.setdefault((label, batch.cell), []).extend(results)
     return out, grouped, journal, journal.record_meta()

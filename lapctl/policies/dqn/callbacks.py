@@ -1,11 +1,8 @@
 """What happens around the training loop: checkpoints, snapshots, evaluation, TensorBoard.
 
-:meth:`Trainer.train <lapctl.policies.dqn.trainer.Trainer.train>` calls each
-callback at the start, after every episode and at the end, as
-Stable-Baselines3 calls its callbacks; an ``on_episode_end`` that returns
-``False`` stops the run. They read the trainer, never its random streams, so
-a run gives the same ``log.csv`` with or without them. The progress bar of
-``lapctl train`` is a callback of the command layer.
+:meth:`Trainer.train <lapctl.policies.dqn.trainer.Trainer.train>` calls each callback
+at the start, after every episode (``False`` stops the run) and at the end, as
+Stable-Baselines3 does. They never touch the trainer's random streams.
 """
 
 from __future__ import annotations
@@ -75,17 +72,11 @@ class CheckpointCallback(Callback):
     """Checkpoint the run every ``every`` episodes and at the end; keep snapshots.
 
     Args:
-        every: Episodes between two checkpoints (one is always written when
-            training ends).
-        replay: Store the replay buffer's contents with each checkpoint, so
-            that a resume continues exactly; without it a resumed run starts
-            with an empty buffer and waits ``learning_starts`` steps again.
-        snapshot_every: Also keep the online network every this many episodes
-            as ``snapshots/ep<episode>.safetensors`` (loadable like the final
-            model); 0: none.
-
-    Raises:
-        ConfigurationError: For a bad ``every``, ``replay`` or ``snapshot_every``.
+        every: Episodes between two checkpoints (one is always written at the end).
+        replay: Store the replay buffer with each checkpoint, so that a resume
+            continues exactly.
+        snapshot_every: Also keep the online network every this many episodes as
+            ``snapshots/ep<episode>.safetensors``; 0: none.
     """
 
     def __init__(self, every: int = 100, replay: bool = True, snapshot_every: int = 0) -> None:
@@ -123,20 +114,10 @@ EVAL_COLUMNS: tuple[str, ...] = (
 class EvalCallback(Callback):
     """Evaluate the greedy online network every ``every`` episodes; append to ``eval.csv``.
 
-    Each evaluation plays ``episodes`` greedy episodes on an env of its own,
-    reset with the seeds ``seed``, ``seed + 1``, ... (the same every time), in
-    the run's scenario (``"mixed"``: A, B and C in turn).
-
-    Args:
-        every: Training episodes between two evaluations.
-        episodes: Episodes per evaluation.
-        seed: The first evaluation seed.
-        stop_at_success_rate: Stop training once an evaluation's success
-            rate reaches this value (``None``: never).
-        env_factory: ``scenario -> env``; the trainer's own factory when ``None``.
-
-    Raises:
-        ConfigurationError: For bad arguments.
+    Each evaluation plays ``episodes`` greedy episodes with the seeds ``seed``,
+    ``seed + 1``, ... in the run's scenario (``"mixed"``: A, B and C in turn), on
+    envs of ``env_factory`` (default: the trainer's); training stops once the
+    success rate reaches ``stop_at_success_rate`` (``None``: never).
     """
 
     def __init__(
@@ -200,12 +181,7 @@ class EvalCallback(Callback):
 
 
 class TensorBoardCallback(Callback):
-    """Write each episode's log figures as TensorBoard scalars in ``<run>/tb/``.
-
-    Raises:
-        MissingDependencyError: At the start of training, without the
-            ``tensorboard`` package.
-    """
+    """Write each episode's log figures as TensorBoard scalars in ``<run>/tb/``."""
 
     #: Columns of the log row that are not written as scalars (counters, labels, clock).
     _SKIP = frozenset({"episode", "scenario", "steps", "total_steps", "success", "wall_s"})

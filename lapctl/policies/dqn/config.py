@@ -1,8 +1,7 @@
 """Training configuration of the DQN and its two presets, ``paper`` and ``improved``.
 
-``paper`` is Sect. 6.1 of Yu et al. (2022) exactly; ``improved`` makes the
-changes that the docs' *The learned controller* page explains and measures.
-This module does not import torch.
+``paper`` is Sect. 6.1 of Yu et al. (2022) exactly; the docs' *The learned
+controller* page explains ``improved``. This module does not import torch.
 
 >>> paper = DQNConfig.from_preset("paper")
 >>> (paper.learning_rate, paper.gamma, paper.epsilon_end, paper.batch_size)
@@ -35,17 +34,8 @@ PRECISIONS: tuple[str, ...] = ("fp32", "bf16")
 
 #: Fields of earlier versions' configs that :meth:`DQNConfig.from_dict` drops.
 _RETIRED_FIELDS: frozenset[str] = frozenset(
-    {
-        "checkpoint_every",
-        "checkpoint_replay",
-        "snapshot_every",
-        "tensorboard",
-        "prioritized_replay",
-        "priority_alpha",
-        "priority_beta_start",
-        "priority_beta_steps",
-        "priority_epsilon",
-    }
+    "checkpoint_every checkpoint_replay snapshot_every tensorboard prioritized_replay "
+    "priority_alpha priority_beta_start priority_beta_steps priority_epsilon".split()
 )
 
 #: Largest ``image_size`` a config or a model may name (the paper's is 128).
@@ -207,21 +197,13 @@ class DQNConfig:
 
     @classmethod
     def from_preset(cls, name: str, **overrides: Any) -> DQNConfig:
-        """Return the preset ``name`` (``"paper"`` or ``"improved"``) with ``overrides``.
-
-        Raises:
-            ConfigurationError: For an unknown preset or an invalid override.
-        """
+        """Return the preset ``name`` (``"paper"`` or ``"improved"``) with ``overrides``."""
         if not isinstance(name, str) or name not in PRESETS:
             raise ConfigurationError(f"unknown preset {name!r}; allowed: {', '.join(PRESETS)}")
         return PRESETS[name].with_overrides(**overrides)
 
     def with_overrides(self, **overrides: Any) -> DQNConfig:
-        """Return a copy with the given fields replaced (and validated).
-
-        Raises:
-            ConfigurationError: For an unknown field or an invalid value.
-        """
+        """Return a copy with the given fields replaced (and validated)."""
         names = {f.name for f in dataclasses.fields(self)}
         unknown = sorted(set(overrides) - names)
         if unknown:
@@ -241,14 +223,10 @@ class DQNConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> DQNConfig:
-        """Inverse of :meth:`to_dict`; also reads the configs of earlier versions.
-
-        Their retired fields (now callback settings, or prioritised replay when
-        off) are dropped.
+        """Inverse of :meth:`to_dict`; earlier versions' retired fields are dropped.
 
         Raises:
-            ConfigurationError: When ``data`` is not a mapping of known fields,
-                or it asks for prioritised replay.
+            ConfigurationError: Not a mapping of known fields, or prioritised replay.
         """
         if not isinstance(data, dict):
             raise ConfigurationError(f"a DQN config must be a dict, got {type(data).__name__}")
@@ -264,11 +242,7 @@ class DQNConfig:
 
     @classmethod
     def from_json(cls, text: str) -> DQNConfig:
-        """Inverse of :meth:`to_json`.
-
-        Raises:
-            ConfigurationError: When ``text`` is not a JSON object of known fields.
-        """
+        """Inverse of :meth:`to_json`."""
         try:
             data = json.loads(text)
         except (TypeError, ValueError) as exc:

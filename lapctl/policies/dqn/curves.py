@@ -27,13 +27,7 @@ _TEXT_COLUMNS = frozenset({"scenario"})
 
 @dataclass(frozen=True)
 class TrainingLog:
-    """Per-episode columns of one run's ``log.csv``.
-
-    Attributes:
-        episodes: Episode numbers (1-based).
-        returns: Episode returns.
-        successes: 1.0 for a successful episode, else 0.0.
-    """
+    """Per-episode columns of one run's ``log.csv``: numbers (from 1), returns, successes (0/1)."""
 
     episodes: np.ndarray
     returns: np.ndarray
@@ -69,20 +63,14 @@ def _row_problem(header: list[str], fields: list[str], expected: int) -> str | N
 def read_log_rows(
     path: str | os.PathLike[str], error: type[LapctlError] = ConfigurationError
 ) -> list[dict[str, str]]:
-    """The rows of a run's ``log.csv`` (strings by column), checked; a torn last line is dropped.
+    """The rows of a run's ``log.csv`` (strings by column), checked.
 
-    The trainer appends one row per episode. A run cut off while it writes
-    one leaves the last line torn (without its newline); a machine that
-    crashed can leave garbage there. Either is dropped with a
-    :class:`~lapctl.errors.LapctlWarning` that says so (on a resume the
-    checkpoint decides where the run goes on, and that row is after it).
-    Every line before the last must be whole: the header, then rows of as
-    many fields, episodes 1, 2, 3, ... in order, numbers (or nothing) in
-    every column but ``scenario``.
+    A torn or garbage last line (a run cut off while writing it) is dropped with
+    a :class:`~lapctl.errors.LapctlWarning`. Every line before it must be whole:
+    the header, then episodes 1, 2, 3, ..., numbers in every column but ``scenario``.
 
     Raises:
-        error: When the file cannot be read or a line before the last is
-            damaged (the message names the line).
+        error: A file that cannot be read, or a damaged line before the last.
     """
     p = Path(path)
     try:
@@ -129,12 +117,7 @@ def read_log_rows(
 
 
 def load_training_log(path: str | os.PathLike[str]) -> TrainingLog:
-    """Read a run's ``log.csv`` (or the run folder holding it) with :func:`read_log_rows`.
-
-    Raises:
-        ConfigurationError: When the file is missing, damaged before its last
-            line or lacks the columns.
-    """
+    """Read a run's ``log.csv`` (or the run folder holding it) with :func:`read_log_rows`."""
     p = Path(path)
     if p.is_dir():
         p = p / "log.csv"
@@ -167,23 +150,14 @@ def plot_training_curves(
     window: int = 100,
     title: str | None = None,
 ) -> Path:
-    """Plot Fig. 8 (success and mean return per ``window`` episodes) for ``runs``.
+    """Plot Fig. 8 (success and mean return per ``window`` episodes) to ``out_path``.
 
-    Args:
-        runs: ``log.csv`` files or run folders, one per seed; or a mapping of
-            labels to such lists (one per preset, say), drawn in one figure,
-            one colour per label, each over its own runs' common length.
-        out_path: Image to write (``.png``, ``.pdf``, ``.svg``).
-        window: Episodes per point.
-        title: Figure title.
-
-    Returns:
-        The written path.
+    ``runs`` are ``log.csv`` files or run folders, one per seed, or a mapping of
+    labels to such lists (one colour each).
 
     Raises:
-        ConfigurationError: When no run (of some label) has a full window of
-            episodes, a label has no run, or ``out_path`` ends in a suffix
-            matplotlib cannot write.
+        ConfigurationError: A label without runs, runs shorter than a window, or
+            a suffix matplotlib cannot write.
     """
     import matplotlib
 

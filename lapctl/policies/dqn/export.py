@@ -1,11 +1,8 @@
 """The DQN network as an ONNX graph (``torch.onnx.export``), and acting through ONNX Runtime.
 
 The graph takes uint8 frames ``(B, H, W, 3)`` and gives the Q values
-``(B, n_actions)`` and the move head's logits ``(B, 2)``; it is the network's
-own forward, traced. Needs the ``onnx`` extra (``pip install 'lapctl[onnx]'``);
-without it these functions raise a :class:`~lapctl.errors.ConfigurationError`
-that says so. The docs' *The learned controller* page gives the background
-and the recorded timings.
+``(B, n_actions)`` and the move logits ``(B, 2)``: the network's own forward,
+traced. Needs the ``onnx`` extra (``pip install 'lapctl[onnx]'``).
 
 >>> from lapctl.policies.dqn.network import QMoveNetwork
 >>> import numpy as np, torch
@@ -71,11 +68,7 @@ def onnx_available() -> bool:
 
 
 def check_runtime(runtime: Any, precision: Any = "fp32", name: str = "runtime") -> None:
-    """ConfigurationError unless ``runtime`` can run the network in ``precision`` here.
-
-    ``"onnxruntime"`` runs float32 only and needs the ``onnx`` extra; ``name``
-    is what the message calls the option.
-    """
+    """ConfigurationError (calling it ``name``) unless ``runtime`` can run ``precision`` here."""
     if runtime not in RUNTIMES:
         raise ConfigurationError(
             f"{name} must be one of {', '.join(map(repr, RUNTIMES))}, got {runtime!r}"
@@ -97,17 +90,12 @@ def _import(name: str, why: str) -> Any:
 def to_onnx(network: Any, metadata: Mapping[str, str] | None = None) -> bytes:
     """The serialised ONNX model of a :class:`~lapctl.policies.dqn.network.QMoveNetwork`.
 
-    Exported from a copy in eval mode on the CPU; the batch dimension is free
-    (named ``batch``), height and width are the network's ``image_size``.
-
-    Args:
-        network: The network; its current weights are copied into the graph.
-        metadata: Strings stored in the model's ``metadata_props``.
+    Exported from a copy, with a free batch dimension; ``metadata`` (strings)
+    goes into ``metadata_props``.
 
     Raises:
-        ConfigurationError: When ``network`` is not a ``QMoveNetwork``, its
-            weights are not finite, ``metadata`` is not a mapping of strings,
-            a package of the ``onnx`` extra is missing, or the export fails.
+        ConfigurationError: Another network, weights not finite, bad metadata, a
+            missing package, or a failed export.
     """
     import torch
 
@@ -171,24 +159,15 @@ def to_onnx(network: Any, metadata: Mapping[str, str] | None = None) -> bytes:
 def export_onnx(
     model_path: str | os.PathLike[str], out: str | os.PathLike[str], check: bool = True
 ) -> Path:
-    """Write the ONNX graph of a lapctl model file to ``out``, atomically.
+    """Write the ONNX graph of a model (or checkpoint) file to ``out`` (``.onnx``), atomically.
 
-    The metadata records the source file's name and SHA-256 and, when the
-    model has one, its DQN config (JSON).
-
-    Args:
-        model_path: A ``.safetensors`` model or a training ``checkpoint.pt``.
-        out: The ``.onnx`` file to write (its folder is created).
-        check: Run the graph once in ONNX Runtime on a seeded random frame
-            and write nothing when it differs from torch by more than 1e-3.
-
-    Returns:
-        ``out``.
+    The metadata records the source's name, SHA-256 and config. With ``check``
+    nothing is written when ONNX Runtime differs from torch by more than 1e-3 on
+    a seeded random frame.
 
     Raises:
-        CheckpointError: For a missing, corrupt or unsafe model file.
-        ConfigurationError: When ``out`` does not end in ``.onnx``, a package
-            is missing, or the check fails.
+        CheckpointError: A missing, corrupt or unsafe model file.
+        ConfigurationError: A bad ``out``, a missing package, or a failed check.
     """
     from lapctl.policies.dqn.checkpoint import _read_bytes, load_model
 
@@ -234,23 +213,15 @@ def _check_against_torch(network: Any, onnx_net: OnnxNetwork, tolerance: float =
 
 
 class OnnxNetwork:
-    """An exported DQN network on ONNX Runtime's CPU kernels.
+    """An exported DQN network on ONNX Runtime's CPU kernels (``n_actions``, ``image_size``).
 
     Args:
-        model: The serialised model (:func:`to_onnx`), or the path of an
-            ``.onnx`` file written by :func:`export_onnx`.
-        num_threads: ONNX Runtime's threads for one call; ``1`` is the
-            fastest for one frame at a time.
-
-    Attributes:
-        n_actions: Outputs of the Q head.
-        image_size: Side of the square input frames.
-        metadata: The model's ``metadata_props``.
+        model: The serialised model (:func:`to_onnx`), or an ``.onnx`` file's path.
+        num_threads: ONNX Runtime's threads for one call (1: fastest for one frame).
 
     Raises:
-        CheckpointError: For a file that is missing, is not an ONNX model, or
-            is not a lapctl DQN graph (other inputs or outputs).
-        ConfigurationError: For a bad thread count or a missing package.
+        CheckpointError: A missing file, or not a lapctl DQN graph.
+        ConfigurationError: A bad thread count or a missing package.
     """
 
     def __init__(self, model: bytes | str | os.PathLike[str], num_threads: int = 1) -> None:
@@ -304,12 +275,7 @@ class OnnxNetwork:
         self.metadata: dict[str, str] = dict(self._session.get_modelmeta().custom_metadata_map)
 
     def __call__(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Q values ``(B, n_actions)`` and move logits ``(B, 2)`` (float32) of uint8 frames.
-
-        Raises:
-            VisionError: When ``frames`` is not uint8 ``(B, S, S, 3)`` of the
-                network's size, B >= 1.
-        """
+        """Q values ``(B, n_actions)`` and move logits ``(B, 2)`` of uint8 ``(B, S, S, 3)`` frames."""
         frames = np.asarray(frames)
         size = self.image_size
         if frames.dtype != np.uint8 or frames.shape[1:] != (size, size, 3) or len(frames) < 1:
