@@ -209,7 +209,7 @@ def _episode_counts(args: argparse.Namespace) -> tuple[int, int]:
 
 
 def _check_connect_timeout(args: argparse.Namespace) -> float:
-    timeout = getattr(args, "connect_timeout", None)  # (lapctl eval has no --address)
+    timeout = args.connect_timeout
     if timeout is None:
         return DEFAULT_CONNECT_TIMEOUT_S
     if args.address is None:
@@ -233,12 +233,11 @@ def run(args: argparse.Namespace) -> int:
     check_at_least(args.workers, "--workers")
     check_at_least(args.batch_size, "--batch-size")
     args.record_plan = _check_record(args)
-    suite = getattr(args, "suite", None)  # (lapctl eval passes no suite)
-    if suite is None and getattr(args, "dqn_models", None) is not None:
+    if args.suite is None and args.dqn_models is not None:
         raise ConfigurationError(
             "--dqn-models runs DQN checkpoints side by side in a suite: it needs --suite"
         )
-    plan = _suite_plan(args) if suite is not None else _bench_plan(args)
+    plan = _suite_plan(args) if args.suite is not None else _bench_plan(args)
     return _play(args, plan)
 
 
@@ -594,9 +593,7 @@ def _check_record(args: argparse.Namespace) -> _RecordPlan | None:
     """``--record`` and its options, checked before anything is written (nothing is made here)."""
     from lapctl.commands._record import check_bag_folder, require_ros
 
-    record = getattr(args, "record", None)  # (lapctl eval has no --record)
-    episodes = getattr(args, "record_episodes", None)
-    image_format = getattr(args, "record_format", None)
+    record, episodes, image_format = args.record, args.record_episodes, args.record_format
     if record is None:
         for flag, value in (("--record-episodes", episodes), ("--record-format", image_format)):
             if value is not None:
@@ -776,7 +773,7 @@ def _run_journaled(
         )
 
     saved = [len(journal.done)]
-    plan_record: _RecordPlan | None = getattr(args, "record_plan", None)
+    plan_record: _RecordPlan | None = args.record_plan
     to_record = sum(len(batches[i].record) for i in todo)
 
     def finished(k: int, results: list[Any]) -> None:

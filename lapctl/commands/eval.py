@@ -69,12 +69,14 @@ def run(args: argparse.Namespace) -> int:
 
     check_seed(args.seed, "--seed", allow_none=False)  # (bench checks it too; before the model)
     check_model_file(args.model, f"model {args.model!r}")
-    bench_args = argparse.Namespace(
+    parser = argparse.ArgumentParser(prog="lapctl")
+    bench.add_parser(parser.add_subparsers())
+    bench_args = parser.parse_args(["bench"])  # bench's defaults, then this command's settings
+    vars(bench_args).update(
         controllers=["dqn"], tasks=names(args.tasks), scenarios=names(args.scenarios),
         trajectories=names(args.trajectories), episodes=args.episodes, track_episodes=args.track_episodes,
-        full=False, seed=args.seed, backend=args.backend, workers=args.workers, address=None, batch_size=10,
-        image_size=dqn_image_size(args.model), dqn_model=args.model, out=args.out, no_plots=False, quiet=args.quiet,
-        dqn_precision=args.precision, dqn_runtime=args.runtime, dqn_fine_tuned=False,
-        resume=args.resume,
+        seed=args.seed, backend=args.backend, workers=args.workers, image_size=dqn_image_size(args.model),
+        dqn_model=args.model, out=args.out, quiet=args.quiet, dqn_precision=args.precision,
+        dqn_runtime=args.runtime, resume=args.resume, argv=getattr(args, "argv", None),
     )  # fmt: skip
     return bench.run(bench_args)
