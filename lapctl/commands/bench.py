@@ -582,10 +582,10 @@ def _play(args: argparse.Namespace, plan: _Plan) -> int:
 
 @dataclasses.dataclass(frozen=True)
 class _RecordPlan:
-    """``--record DIR``: the first ``episodes`` of every cell, as bags under ``folder``."""
+    """``--record DIR``: the first ``episodes_per_cell`` of every cell, as bags under ``folder``."""
 
     folder: Path
-    episodes: int
+    episodes_per_cell: int
     image_format: str
 
 
@@ -601,11 +601,13 @@ def _check_record(args: argparse.Namespace) -> _RecordPlan | None:
                     f"{flag} belongs to --record DIR: add --record, or drop it"
                 )
         return None
-    episodes = 1 if episodes is None else episodes
-    if not 1 <= episodes <= MAX_EPISODES:
-        raise ConfigurationError(
-            f"--record-episodes must be in [1, {MAX_EPISODES}] (episodes per cell), got {episodes}"
-        )
+    episodes = check_in(
+        1 if episodes is None else episodes,
+        "--record-episodes",
+        1,
+        MAX_EPISODES,
+        "episodes per cell",
+    )
     folder = check_bag_folder(record, "--record")
     if folder.resolve() == Path(args.out).absolute().resolve():
         raise ConfigurationError(
@@ -636,7 +638,7 @@ def _with_recording(
         cell = batch.cell
         names = [
             bag_name(label, cell.task, cell.scenario, cell.trajectory, s)
-            for s in batch.seeds[: max(0, plan.episodes - start)]
+            for s in batch.seeds[: max(0, plan.episodes_per_cell - start)]
         ]
         for name in names:
             if os.path.lexists(plan.folder / name) and not is_bag(plan.folder / name):
@@ -655,15 +657,9 @@ def _with_recording(
 
 
 def _record_meta(plan: _RecordPlan | None) -> dict[str, Any]:
-    if plan is None:
-        return {}
-    return {
-        "record": {
-            "folder": str(plan.folder),
-            "episodes_per_cell": plan.episodes,
-            "image_format": plan.image_format,
-        }
-    }
+    return (
+        {} if plan is None else {"record": {**dataclasses.asdict(plan), "folder": str(plan.folder)}}
+    )
 
 
 # ---------------------------------------------------------------- the run's driver

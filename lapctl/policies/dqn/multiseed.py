@@ -16,10 +16,9 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
 
 from lapctl import _provenance
-from lapctl._files import atomic_write_file, locked_folder
+from lapctl._files import atomic_write_text, locked_folder
 from lapctl._validation import check_seed
 from lapctl.errors import CheckpointError, ConfigurationError, MissingDependencyError
 from lapctl.evaluation.backends import BACKENDS, run_tasks
@@ -168,11 +167,6 @@ def _check_folders(jobs: Sequence[SeedJob], resume: bool) -> None:
             )
 
 
-def _write_json(path: Path, data: Any) -> None:
-    text = json.dumps(data, indent=2, sort_keys=True) + "\n"
-    atomic_write_file(path, lambda fh: fh.write(text.encode()))
-
-
 def train_seeds(
     config: DQNConfig | None,
     out_dir: str | os.PathLike[str],
@@ -291,8 +285,7 @@ def train_seeds(
             )
         summary_path = out / "summary.json"
         rates = [r.success_rate_100 for r in runs]
-        _write_json(
-            summary_path,
+        summary = json.dumps(
             {
                 "command": command,
                 "preset": preset,
@@ -315,7 +308,10 @@ def train_seeds(
                 "git_commit": commit,
                 "machine": _provenance.machine_info(),
             },
+            indent=2,
+            sort_keys=True,
         )
+        atomic_write_text(summary_path, summary + "\n")
         return MultiSeedResult(out, tuple(runs), wall_s, curves_path, summary_path)
 
 
