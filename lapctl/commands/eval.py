@@ -64,22 +64,19 @@ def add_parser(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the evaluation through ``lapctl bench``."""
     from lapctl.commands import bench
-    from lapctl.errors import ConfigurationError
+    from lapctl.commands._options import check_model_file, names
     from lapctl.evaluation.controllers import dqn_image_size
 
-    names = bench._names
     check_seed(args.seed, "--seed", allow_none=False)  # (bench checks it too; before the model)
-    if not os.path.isfile(args.model):
-        raise ConfigurationError(
-            f"model {args.model!r} "
-            + ("is a folder, not a model file" if os.path.isdir(args.model) else "does not exist")
-        )
-    bench_args = argparse.Namespace(
+    check_model_file(args.model, f"model {args.model!r}")
+    parser = argparse.ArgumentParser(prog="lapctl")
+    bench.add_parser(parser.add_subparsers())
+    bench_args = parser.parse_args(["bench"])  # bench's defaults, then this command's settings
+    vars(bench_args).update(
         controllers=["dqn"], tasks=names(args.tasks), scenarios=names(args.scenarios),
         trajectories=names(args.trajectories), episodes=args.episodes, track_episodes=args.track_episodes,
-        full=False, seed=args.seed, backend=args.backend, workers=args.workers, address=None, batch_size=10,
-        image_size=dqn_image_size(args.model), dqn_model=args.model, out=args.out, no_plots=False, quiet=args.quiet,
-        dqn_precision=args.precision, dqn_runtime=args.runtime, dqn_fine_tuned=False,
-        resume=args.resume,
+        seed=args.seed, backend=args.backend, workers=args.workers, image_size=dqn_image_size(args.model),
+        dqn_model=args.model, out=args.out, quiet=args.quiet, dqn_precision=args.precision,
+        dqn_runtime=args.runtime, resume=args.resume, argv=getattr(args, "argv", None),
     )  # fmt: skip
     return bench.run(bench_args)
