@@ -38,9 +38,10 @@ class EpisodeResult:
     steps in which the arm moved (``camera_moves_per_min`` the same per minute of
     simulated time, a camera that chases breathing moves often);
     ``camera_path_m`` is the length of the path of the camera's optical centre;
-    ``time_in_view`` the fraction of steps with every instrument in view (with
-    two, ``info["both_in_view"]``; with one, the marker seen). These three are
-    ``None`` in episodes read from a journal written before they existed.
+    ``time_in_view`` the fraction of steps with both instruments in view
+    (``info["both_in_view"]``; ``None`` with one instrument, whose episode fails
+    as soon as its marker nears the border). These three are ``None`` in
+    episodes read from a journal written before they existed.
     """
 
     seed: int
@@ -119,7 +120,8 @@ def run_episode(
         min_clear = min(min_clear, float(info["clearance_tissue_m"]))
         f = np.asarray(info["features"], dtype=float)
         finite = bool(np.all(np.isfinite(f)))
-        in_view.append(bool(info["both_in_view"]) if "both_in_view" in info else finite)
+        if "both_in_view" in info:
+            in_view.append(bool(info["both_in_view"]))
         centre_errs.append(
             float(np.linalg.norm(f[:2] - target[:2]) * width / 2) if finite else np.inf
         )
@@ -152,5 +154,5 @@ def run_episode(
         trace_xy=tuple(trace),
         camera_moves_per_min=60.0 * moves / (steps * CONTROL_PERIOD_S),
         camera_path_m=path_m,
-        time_in_view=float(np.mean(in_view)),
+        time_in_view=float(np.mean(in_view)) if in_view else None,
     )

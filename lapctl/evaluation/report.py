@@ -69,7 +69,7 @@ def _fmt(v: float | None, spec: str) -> str:
 def markdown_table(cells: Sequence[CellResult]) -> str:
     """The comparison table (one row per cell).
 
-    ``in view``: the share of steps with every instrument in view; ``moves/min``:
+    ``in view``: the share of steps with both instruments in view (– with one); ``moves/min``:
     the steps in which the camera moved, per minute of simulated time.
     """
     head = (

@@ -47,10 +47,10 @@ def test_camera_metrics_follow_the_arm() -> None:
     path = sum(float(np.linalg.norm(b - a)) for a, b in zip(centres[:-1], centres[1:], strict=True))
     assert np.isclose(path, 0.050)  # five 10 mm insertions or retractions along the axis
     assert np.isclose(r.camera_path_m, path)
-    assert r.time_in_view == 1.0  # the marker was seen at every step
+    assert r.time_in_view is None  # one instrument
     cell = summarise(Cell("script", "track", "A", "random"), [r, r], 64)
     assert cell.camera_path_m == r.camera_path_m
-    assert cell.time_in_view == 1.0
+    assert cell.to_dict()["time_in_view"] is None
     old = EpisodeResult(**{**r.to_dict(), "trace_xy": (), "camera_path_m": None})
     assert summarise(Cell("script", "track", "A", "random"), [old, r], 64).camera_path_m == path
     assert (
