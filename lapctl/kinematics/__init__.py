@@ -14,10 +14,15 @@ Camera intrinsics live in :mod:`lapctl.camera` (re-exported here).
 from lapctl.assets.urdf_builder import SCOPE_ANGLES_DEG
 from lapctl.camera import DEFAULT_FOV_Y_DEG, CameraIntrinsics
 from lapctl.kinematics.actions import (
+    CONTINUOUS_JOINTS,
+    CONTINUOUS_JOINTS_ROLL,
     DISCRETE_ACTIONS,
+    ROLL_ACTIONS,
     STEP_ANGLE_RAD,
     STEP_INSERTION_M,
     STEP_LIMITS,
+    STEP_LIMITS_ROLL,
+    STEP_ROLL_RAD,
     JointStep,
     action_delta,
     apply_action,
@@ -32,6 +37,13 @@ from lapctl.kinematics.arm import (
 from lapctl.kinematics.arm_collision import ArmClearances, ArmCollisionModel
 from lapctl.kinematics.arms import ARM_NAMES, make_arm
 from lapctl.kinematics.collision import Clearances, CollisionModel
+from lapctl.kinematics.horizon import (
+    HORIZON_BOUND_DEG,
+    horizon_error_deg,
+    horizon_error_rad,
+    horizon_jacobian,
+    horizon_reference_up,
+)
 from lapctl.kinematics.rcm_follower import (
     FollowStep,
     RcmFollower,
@@ -63,6 +75,16 @@ __all__ = [
     "STEP_ANGLE_RAD",
     "STEP_INSERTION_M",
     "STEP_LIMITS",
+    "STEP_LIMITS_ROLL",
+    "STEP_ROLL_RAD",
+    "ROLL_ACTIONS",
+    "CONTINUOUS_JOINTS",
+    "CONTINUOUS_JOINTS_ROLL",
+    "HORIZON_BOUND_DEG",
+    "horizon_reference_up",
+    "horizon_error_deg",
+    "horizon_error_rad",
+    "horizon_jacobian",
     "action_delta",
     "apply_action",
     "CollisionModel",

@@ -1,4 +1,12 @@
-"""The paper's six discrete joint actions and how to apply them within the limits."""
+"""The paper's six discrete joint actions, the roll actions, and how to apply them within the limits.
+
+The actions are steps of the four scope coordinates (pan, tilt, roll,
+insertion): on ``lapctl-8`` its joints 5–8, on a serial arm what
+:class:`~lapctl.kinematics.RcmFollower` resolves into the arm's joints
+(:mod:`lapctl.kinematics.serial_arm`). Roll (joint 7) is held unless an env
+has ``roll=True``: then :data:`ROLL_ACTIONS` (±5°) join the discrete actions
+and the continuous action gains a fourth component (:data:`CONTINUOUS_JOINTS_ROLL`).
+"""
 
 from __future__ import annotations
 
@@ -16,6 +24,11 @@ __all__ = [
     "STEP_LIMITS",
     "STEP_ANGLE_RAD",
     "STEP_INSERTION_M",
+    "STEP_ROLL_RAD",
+    "STEP_LIMITS_ROLL",
+    "ROLL_ACTIONS",
+    "CONTINUOUS_JOINTS",
+    "CONTINUOUS_JOINTS_ROLL",
     "action_delta",
     "apply_action",
 ]
@@ -28,6 +41,20 @@ STEP_INSERTION_M: float = 0.010
 #: Largest per-step change of each active joint (joint7, roll, is held).
 STEP_LIMITS: np.ndarray = np.array([STEP_ANGLE_RAD, STEP_ANGLE_RAD, 0.0, STEP_INSERTION_M])
 STEP_LIMITS.setflags(write=False)
+
+#: Per-step roll of joint 7 (the scope coordinate roll) when roll is an action: 5 degrees.
+STEP_ROLL_RAD: float = float(np.deg2rad(5.0))
+#: :data:`STEP_LIMITS` with roll free (``roll=True``): ±2°, ±2°, ±5°, ±10 mm.
+STEP_LIMITS_ROLL: np.ndarray = np.array(
+    [STEP_ANGLE_RAD, STEP_ANGLE_RAD, STEP_ROLL_RAD, STEP_INSERTION_M]
+)
+STEP_LIMITS_ROLL.setflags(write=False)
+
+#: The joints (indices into ``q``) of the continuous action's components, in order:
+#: joint5, joint6, joint8 (the paper's three) ...
+CONTINUOUS_JOINTS: tuple[int, ...] = (0, 1, 3)
+#: ... and with ``roll=True`` joint7 as the fourth component (the first three keep their meaning).
+CONTINUOUS_JOINTS_ROLL: tuple[int, ...] = (0, 1, 3, 2)
 
 
 class JointStep(NamedTuple):
@@ -46,6 +73,14 @@ DISCRETE_ACTIONS: tuple[JointStep, ...] = (
     JointStep("joint6-", 1, -STEP_ANGLE_RAD),
     JointStep("joint8+", 3, +STEP_INSERTION_M),
     JointStep("joint8-", 3, -STEP_INSERTION_M),
+)
+
+#: The two roll actions of ``roll=True`` (joint7 ±5°); an env's discrete space puts them
+#: after the paper's six and after the hold action where it has one
+#: (:class:`lapctl.sim.action_maps.DiscreteActionMap`).
+ROLL_ACTIONS: tuple[JointStep, ...] = (
+    JointStep("roll+", 2, +STEP_ROLL_RAD),
+    JointStep("roll-", 2, -STEP_ROLL_RAD),
 )
 
 

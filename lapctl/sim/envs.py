@@ -14,8 +14,13 @@ from gymnasium import spaces
 from lapctl._validation import as_finite_vector, check_keywords, check_seed, choice
 from lapctl.camera import DEFAULT_FOV_Y_DEG, CameraIntrinsics
 from lapctl.errors import ConfigurationError, SimulationError
-from lapctl.kinematics.arm import LaparoscopeArm
+from lapctl.assets.urdf_builder import check_scope_angle
+from lapctl.kinematics.arm import LaparoscopeArm, ScopeArm
+from lapctl.kinematics.arms import make_arm
 from lapctl.kinematics.collision import CollisionModel, triangle_mesh
+from lapctl.kinematics.horizon import horizon_error_deg, horizon_reference_up
+from lapctl.kinematics.rcm_follower import RcmFollower
+from lapctl.kinematics.serial_arm import SerialArm
 from lapctl.sim.action_maps import ContinuousActionMap, DiscreteActionMap
 from lapctl.sim.appearance import Appearance, AppearanceRanges, draw_appearance
 from lapctl.sim.breathing import (
@@ -32,7 +37,7 @@ from lapctl.sim.projection import (
     marker_visible_fraction,
     project_marker,
 )
-from lapctl.sim.reward import FAILURE_REWARD, recover_reward, shaped_reward
+from lapctl.sim.reward import FAILURE_REWARD, horizon_penalty, recover_reward, shaped_reward
 from lapctl.sim.scene import MARKER_RGBA, PAIR_MARKER_RGBA, RENDERERS, LaparoscopeScene
 from lapctl.sim.tissue_looks import TISSUE_LOOKS
 from lapctl.sim.trajectories import (
@@ -148,8 +153,30 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         appearance_ranges: AppearanceRanges | None = None,
         instruments: int = 1,
         focus: str = "midpoint",
+        arm: str = "lapctl-8",
+        scope_angle_deg: int = 0,
+        roll: bool | None = None,
     ) -> None:
         choice(scenario, SCENARIOS, "scenario")
+        angle = check_scope_angle(scope_angle_deg)
+        if roll is not None and not isinstance(roll, (bool, np.bool_)):
+            raise ConfigurationError(f"roll must be true, false or None, got {roll!r}")
+        robot = make_arm(arm, scope_angle_deg=angle)  # ConfigurationError for an unknown arm
+        #: The physical arm (:func:`lapctl.kinematics.make_arm`); ``info["arm_q"]`` its joints.
+        self.robot: ScopeArm = robot
+        #: The 4-DoF scope model the controllers use (a :class:`LaparoscopeArm` with the
+        #: scope angle): ``lapctl-8`` itself, a serial arm's ``scope_reference``.
+        self.arm: LaparoscopeArm = (
+            robot.scope_reference if isinstance(robot, SerialArm) else robot  # type: ignore[assignment]
+        )
+        self.arm_name = arm
+        self.scope_angle_deg = angle
+        #: Whether roll (joint7, the scope coordinate roll) is an action (default: oblique scopes).
+        self.roll = angle != 0 if roll is None else bool(roll)
+        #: A serial arm's software RCM: moves the arm's joints after the scope coordinates.
+        self._follower = RcmFollower(robot) if isinstance(robot, SerialArm) else None
+        #: The reference up direction of the horizon error (world; the image up at home).
+        self._horizon_up = horizon_reference_up(self.arm)
         choice(action_mode, ACTION_MODES, "action_mode")
         choice(renderer, RENDERERS, "renderer")
         if not _is_int(max_steps) or max_steps < 1:
@@ -195,22 +222,21 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self.task = task
         self._render_size = render_size
         self._set_camera(CameraIntrinsics(image_size, image_size, fov_y_deg))
-        self.arm = LaparoscopeArm()
-        self.collision = CollisionModel(self.arm)
+        self.collision = CollisionModel(self.robot)
         self.instrument = InstrumentModel()
         #: The second tracked instrument (``instruments=2``, "right"), else ``None``.
         self.pair_instrument = InstrumentModel(PAIR_TROCAR) if self.instruments == 2 else None
         self._action_map: DiscreteActionMap | ContinuousActionMap = (
-            DiscreteActionMap(self._with_hold)
+            DiscreteActionMap(self._with_hold, roll=self.roll)
             if action_mode == "discrete"
-            else ContinuousActionMap()
+            else ContinuousActionMap(roll=self.roll)
         )
         self.action_space = self._action_map.space
         self.observation_space = spaces.Box(
             0, 255, shape=(image_size, image_size, 3), dtype=np.uint8
         )
         self._scene = LaparoscopeScene(
-            self.arm, scenario, renderer=renderer, texture_seed=0, instruments=self.instruments
+            self.robot, scenario, renderer=renderer, texture_seed=0, instruments=self.instruments
         )
         #: Scenario D: breathing, the endoscope's optics, the second instrument's model.
         self.breathing = Breathing(amplitude_m=0.0)
@@ -241,7 +267,8 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self._centre_depth_m: float | None = None  # the last frame's depth at its centre
         self._visible_fraction = 0.0
         self._clutter_occlusion = 0.0
-        self._q = self.arm.home()
+        self._q = self.arm.home()  # scope coordinates (lapctl-8: its joints 5-8)
+        self._arm_q = self.robot.home()  # the physical arm's joints
         self._T_instrument = np.eye(4)  # placed by reset()
         self._rim = self.instrument.marker_rim(self._T_instrument)  # the marker's, as placed
         self._T_pair = np.eye(4)  # instruments=2: the second one, placed by reset()
@@ -342,9 +369,13 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
             )
         return dict(options)
 
-    def _marker_at_features(self, q: np.ndarray, x: float, y: float, depth_m: float) -> np.ndarray:
-        """World point seen at normalised features (x, y) at optical depth ``depth_m``."""
-        T = self.arm.camera_pose(q)
+    def _camera_pose(self) -> np.ndarray:
+        """``world_T_camera`` of the physical arm now (what the env renders)."""
+        return self.robot.camera_pose(self._arm_q)
+
+    def _marker_at_features(self, x: float, y: float, depth_m: float) -> np.ndarray:
+        """World point seen now at normalised features (x, y) at optical depth ``depth_m``."""
+        T = self._camera_pose()
         sx, sy = self.camera.feature_to_metric_scale()
         p_cam = np.array([x * sx * depth_m, y * sy * depth_m, depth_m])
         return T[:3, :3] @ p_cam + T[:3, 3]
@@ -364,7 +395,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
             depth = (self.instrument.marker_diameter_m * self.camera.fx) / (
                 cmd[2] * self.camera.width
             )
-            marker = self._marker_at_features(self._q, cmd[0], cmd[1], depth)
+            marker = self._marker_at_features(cmd[0], cmd[1], depth)
             marker[2] = max(marker[2], self._lowest_marker_m(marker))
             self._place_instrument(marker)
             obs = self._observe()
@@ -430,7 +461,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
                 depth = (self.instrument.marker_diameter_m * self.camera.fx) / (
                     cmd[i, 2] * self.camera.width
                 )
-                markers[i] = self._marker_at_features(self._q, cmd[i, 0], cmd[i, 1], depth)
+                markers[i] = self._marker_at_features(cmd[i, 0], cmd[i, 1], depth)
                 markers[i, 2] = max(markers[i, 2], self._lowest_marker_m(markers[i]))
             self._place_pair(markers)
             obs = self._observe()
@@ -444,7 +475,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         return obs
 
     def _observe(self) -> np.ndarray:
-        T = self.arm.camera_pose(self._q)
+        T = self._camera_pose()
         projected = project_marker(T, self._rim, self.render_camera)
         pair_mask = None
         if self.optics is None:
@@ -561,7 +592,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         if self.np_random.random() < _CLUTTER_PROBABILITY:
             self._clutter = ClutterPass.draw(
                 self.np_random,
-                self.arm.camera_pose(self._q)[:3, 3],
+                self._camera_pose()[:3, 3],
                 self.instrument.marker_centre(self._T_instrument),
                 self.clutter_instrument.trocar,
                 window_s,
@@ -632,7 +663,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
             "in_tolerance": st.in_view and self.task.in_tolerance(st.features),
             "out_of_bounds": not st.in_box or self.task.out_of_bounds(st.features),
             "clearance_instrument_m": min(
-                self.collision.scope_to_instrument(self._q, T) for T in poses
+                self.collision.scope_to_instrument(self._arm_q, T) for T in poses
             ),
         }
 
@@ -643,7 +674,9 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         return {
             "features": f.copy(),
             "q": self._q.copy(),
-            "rcm_error": self.arm.rcm_error(self._q),
+            "arm_q": self._arm_q.copy(),
+            "rcm_error": self.robot.rcm_error(self._arm_q),
+            "horizon_error_deg": horizon_error_deg(self._camera_pose(), self._horizon_up),
             "in_tolerance": self.task.in_tolerance(f),
             "out_of_bounds": self.task.out_of_bounds(f),
             "target_features": self.task.target.copy(),
@@ -653,9 +686,9 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
             "marker_depth_m": self._depth_m,
             "features_source": source,
             "world_T_instrument": self._T_instrument.copy(),
-            "clearance_tissue_m": self._tissue_clearance_m(self._q),
+            "clearance_tissue_m": self._tissue_clearance_m(self._arm_q),
             "clearance_instrument_m": self.collision.scope_to_instrument(
-                self._q, self._T_instrument
+                self._arm_q, self._T_instrument
             ),
             "step": self._steps,
             "marker_visible_fraction": self._visible_fraction,
@@ -672,7 +705,8 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self._episode_open = False
         self._steps = 0
         self._q = self.arm.home()
-        self._scene.set_q(self._q)
+        self._arm_q = self.robot.home()
+        self._scene.set_q(self._arm_q)
         self._new_texture()
         if self.scenario == "D":
             self._noise_rng = np.random.default_rng(int(self.np_random.integers(2**63)))
@@ -702,16 +736,25 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         if not np.any(delta):
             return False
         q_new = np.clip(self._q + delta, self.arm.lower, self.arm.upper)
-        if self._motion_clearance_m(q_new) < TISSUE_MARGIN_M:
+        arm_q = q_new
+        if self._follower is not None:  # a serial arm: the software RCM moves its joints
+            if np.array_equal(q_new, self._q):
+                return False  # clipped to no motion at a limit
+            out = self._follower.step(self._arm_q, q_new)
+            if not out.converged:
+                return True  # refused: a joint limit or a clearance stopped the scope short
+            arm_q = out.q
+        if self._motion_clearance_m(arm_q) < TISSUE_MARGIN_M:
             return True  # refused: the scope would touch the tissue
         if self.optics is not None:
-            self._blur_from = self.arm.camera_pose(self._q)
+            self._blur_from = self._camera_pose()
         self._q = q_new
-        self._scene.set_q(self._q)
+        self._arm_q = arm_q
+        self._scene.set_q(self._arm_q)
         return False
 
     def _motion_clearance_m(self, q: np.ndarray) -> float:
-        """The clearance a motion to ``q`` is checked with.
+        """The clearance a motion to the arm's joints ``q`` is checked with.
 
         In scenario D the least over the breath's two ends, so that the scope
         keeps its margin from the moving wall wherever the breath takes it.
@@ -948,14 +991,14 @@ class LapRecoverEnv(_LapEnv):
             distance = float(rng.uniform(*PAIR_START_DISTANCE_M))
             yaw = float(rng.uniform(-np.pi / 6, np.pi / 6))
             rise = float(rng.uniform(-0.01, 0.01))
-            mid = self._marker_at_features(self._q, mx, my, depth)
+            mid = self._marker_at_features(mx, my, depth)
             half_d = 0.5 * distance * np.array([np.cos(yaw), np.sin(yaw), 0.0])
             half_d[2] = 0.5 * rise
             markers = np.stack([mid - half_d, mid + half_d])  # left on the image's left
             if not self._pair_placeable(markers):
                 continue
             self._place_pair(markers)
-            T = self.arm.camera_pose(self._q)
+            T = self._camera_pose()
             if not all(
                 project_marker(T, rim, self.camera).visible for rim in (self._rim, self._pair_rim)
             ):
@@ -979,14 +1022,14 @@ class LapRecoverEnv(_LapEnv):
         for _ in range(1000):
             x, y = self.np_random.uniform(-half, half)
             depth = float(self.np_random.uniform(0.035, 0.095))
-            marker = self._marker_at_features(self._q, x, y, depth)
+            marker = self._marker_at_features(x, y, depth)
             if marker[2] < self._lowest_marker_m(marker):
                 continue
             T_i = self.instrument.pose_from_marker(marker)
             if T_i[2, 3] < self._floor_m(T_i[0, 3], T_i[1, 3]) + _TIP_MIN_HEIGHT_M:
                 continue  # tool tip would be in the tissue
             pm = project_marker(
-                self.arm.camera_pose(self._q), self.instrument.marker_rim(T_i), self.camera
+                self._camera_pose(), self.instrument.marker_rim(T_i), self.camera
             )
             if (
                 not pm.visible
@@ -1013,12 +1056,15 @@ class LapRecoverEnv(_LapEnv):
         else:
             st = self._pair_state()
             outcome = recover_reward(st.features, self.task, in_view=st.in_view, in_box=st.in_box)
+        reward = outcome.reward
+        if self.roll:
+            reward -= horizon_penalty(info["horizon_error_deg"])
         terminated = outcome.failure or (outcome.success and self.terminate_on_success)
         truncated = not terminated and self._steps >= self.max_steps
         info["refused_motion"] = refused
         if terminated or truncated:
             info["success"] = outcome.success
-        return obs, outcome.reward, terminated, truncated, info
+        return obs, reward, terminated, truncated, info
 
 
 class LapTrackEnv(_LapEnv):
@@ -1155,6 +1201,8 @@ class LapTrackEnv(_LapEnv):
         info = self._info()
         failed = info["out_of_bounds"]
         reward = FAILURE_REWARD if failed else shaped_reward(info["features"], self.task)
+        if self.roll:
+            reward -= horizon_penalty(info["horizon_error_deg"])
         truncated = not failed and self._steps >= self.max_steps
         info["refused_motion"] = refused
         if failed or truncated:

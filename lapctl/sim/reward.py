@@ -12,6 +12,11 @@ The shaped term is 0 on the tolerance border and :math:`-\lambda_i` on the
 failure border of feature *i*. The transcription of the paper reads "≤" in the
 failure case and "+" in front of :math:`t_i/(m_i-t_i)`; with those signs the
 reward would grow with the error, which contradicts the text around it.
+
+With ``roll=True`` (an env whose scope can roll) every step's reward also
+loses :func:`horizon_penalty`, :data:`HORIZON_WEIGHT` per
+:data:`~lapctl.kinematics.horizon.HORIZON_BOUND_DEG` of horizon error
+(:mod:`lapctl.kinematics.horizon`); without roll the reward is the paper's.
 """
 
 from __future__ import annotations
@@ -21,12 +26,35 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike
 
+from lapctl.kinematics.horizon import HORIZON_BOUND_DEG
 from lapctl.task import TaskSpec
 
-__all__ = ["RewardOutcome", "shaped_reward", "recover_reward", "SUCCESS_REWARD", "FAILURE_REWARD"]
+__all__ = [
+    "RewardOutcome",
+    "shaped_reward",
+    "recover_reward",
+    "horizon_penalty",
+    "SUCCESS_REWARD",
+    "FAILURE_REWARD",
+    "HORIZON_WEIGHT",
+]
 
 SUCCESS_REWARD = 3.0
 FAILURE_REWARD = -3.0
+#: The horizon penalty per :data:`~lapctl.kinematics.horizon.HORIZON_BOUND_DEG` (10°) of
+#: horizon error: at the IBVS-QP's bound a tenth of a feature's shaped penalty on its
+#: failure border.
+HORIZON_WEIGHT = 0.1
+
+
+def horizon_penalty(horizon_error_deg: float) -> float:
+    """``HORIZON_WEIGHT · |h| / HORIZON_BOUND_DEG`` (≥ 0; 0 for an undefined horizon, NaN).
+
+    >>> horizon_penalty(-10.0)
+    0.1
+    """
+    h = float(horizon_error_deg)
+    return 0.0 if h != h else HORIZON_WEIGHT * abs(h) / HORIZON_BOUND_DEG
 
 
 class RewardOutcome(NamedTuple):

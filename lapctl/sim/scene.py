@@ -49,7 +49,7 @@ from lapctl._validation import choice
 from lapctl.assets import INSTRUMENT_URDF
 from lapctl.camera import CameraIntrinsics
 from lapctl.errors import SimulationError
-from lapctl.kinematics.arm import LaparoscopeArm
+from lapctl.kinematics.arm import LaparoscopeArm, ScopeArm
 from lapctl.sim.cavity import CavityShape, write_cavity_obj
 from lapctl.sim.meshes import INSTRUMENT_MESHES, SEGMENTS, SHAFT_MESH, SHAFT_SECTORS, TISSUE_MESH
 from lapctl.sim.texture import plain_tissue_texture, tissue_texture
@@ -107,7 +107,10 @@ class LaparoscopeScene:
     """PyBullet world with the laparoscope arm, the instrument and the tissue.
 
     Args:
-        arm: The kinematic model; the scene loads the same URDF.
+        arm: The physical arm (:func:`lapctl.kinematics.make_arm`): the scene loads
+            its URDF with a fixed base at the origin (a serial arm's base placement
+            is in its URDF) and sets its active joints (and ``lapctl-8``'s set-up
+            joints).
         scenario: ``"A"`` plain red tissue with marker, ``"B"`` textured tissue
             with marker, ``"C"`` plain red tissue without the marker, ``"D"``
             the abdominal cavity (see the module docstring).
@@ -125,7 +128,7 @@ class LaparoscopeScene:
 
     def __init__(
         self,
-        arm: LaparoscopeArm,
+        arm: ScopeArm,
         scenario: str = "A",
         renderer: str = "tiny",
         texture_seed: int = 0,
@@ -215,7 +218,8 @@ class LaparoscopeScene:
             p.getJointInfo(self.arm_id, j, physicsClientId=cid)[1].decode(): j
             for j in range(p.getNumJoints(self.arm_id, physicsClientId=cid))
         }
-        for name, value in self.arm.setup_joint_values.items():
+        setup = self.arm.setup_joint_values if isinstance(self.arm, LaparoscopeArm) else {}
+        for name, value in setup.items():
             p.resetJointState(self.arm_id, joint_index[name], value, physicsClientId=cid)
         self._active = [joint_index[n] for n in self.arm.active_joint_names]
         links = [
