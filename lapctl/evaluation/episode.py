@@ -9,10 +9,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from lapctl.errors import ConfigurationError
 from lapctl.policies.base import Policy
 from lapctl.sim.envs import CONTROL_PERIOD_S
 
-__all__ = ["EpisodeResult", "run_episode", "policy_seed"]
+__all__ = ["EpisodeResult", "run_episode", "policy_seed", "check_policy_fits"]
 
 
 def policy_seed(seed: int) -> int:
@@ -41,6 +42,14 @@ class EpisodeResult:
     ``time_in_view`` the fraction of steps with every instrument in view (with
     two, ``info["both_in_view"]``; with one, the marker seen). These three are
     ``None`` in episodes read from a journal written before they existed.
+
+    ``limit_violations`` counts the steps with a joint of the physical arm
+    (``info["arm_q"]``, the env's ``robot``) outside its limits, and
+    ``max_rcm_error_m`` is the largest ``info["rcm_error"]`` (the physical arm's:
+    a serial arm's software RCM). ``max_horizon_error_deg`` is the largest
+    ``|info["horizon_error_deg"]|`` over the episode, start included
+    (:mod:`lapctl.kinematics.horizon`); ``None`` where the env does not report it
+    (or never had a defined horizon) and in older journals.
     """
 
     seed: int
@@ -61,6 +70,7 @@ class EpisodeResult:
     camera_moves_per_min: float | None = None
     camera_path_m: float | None = None
     time_in_view: float | None = None
+    max_horizon_error_deg: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict."""
@@ -69,15 +79,44 @@ class EpisodeResult:
         return d
 
 
+def check_policy_fits(policy: Any, env: gym.Env[Any, Any]) -> None:
+    """Refuse a learned network whose outputs cannot cover the env's discrete actions.
+
+    A Q network (a policy with ``network.n_actions``, or wrapping one as ``dqn``)
+    trained without the roll actions has no output for them; in an env with
+    ``roll=True`` it would play an env it never saw. Other policies (a model-based
+    controller that never rolls, a random policy) are left to play.
+
+    Raises:
+        ConfigurationError: For such a network in a roll env.
+    """
+    unwrapped: Any = env.unwrapped
+    names = getattr(getattr(unwrapped, "_action_map", None), "names", None)
+    if not getattr(unwrapped, "roll", False) or names is None:
+        return
+    inner = getattr(policy, "dqn", policy)
+    n = getattr(getattr(inner, "network", None), "n_actions", None)
+    needed = len([a for a in names if a != "hold"])
+    if isinstance(n, int) and n < needed:
+        raise ConfigurationError(
+            f"the policy's network has {n} action outputs, but this env (roll=True, "
+            f"scope {unwrapped.scope_angle_deg} deg) has {needed} moves "
+            f"({', '.join(a for a in names if a != 'hold')}): train it with roll=True, "
+            "or make the env with roll=False"
+        )
+
+
 def run_episode(
     env: gym.Env[Any, Any], policy: Policy, seed: int, task: str, keep_trace: bool = False
 ) -> EpisodeResult:
     """Reset ``env`` with ``seed``, play ``policy`` to the end, return the measurements."""
+    check_policy_fits(policy, env)
     obs, info = env.reset(seed=seed)
     policy.reset(seed=policy_seed(seed))
     unwrapped: Any = env.unwrapped
     arm = unwrapped.arm
-    lower, upper = arm.lower - 1e-9, arm.upper + 1e-9
+    robot = getattr(unwrapped, "robot", arm)  # the physical arm (info["arm_q"] its joints)
+    lower, upper = robot.lower - 1e-9, robot.upper + 1e-9
     width = obs.shape[1]
     target = np.asarray(info["target_features"], dtype=float)
     q_prev = np.asarray(info["q"], dtype=float)
@@ -88,6 +127,8 @@ def run_episode(
     moves = 0
     travel_rad = travel_m = 0.0
     max_rcm = float(info["rcm_error"])
+    horizon: list[float] = []
+    _add_horizon(horizon, info)
     violations = 0
     min_clear = float(info["clearance_tissue_m"])
     policy_s = step_s = 0.0
@@ -114,7 +155,9 @@ def run_episode(
         travel_rad += float(dq[:3].sum())
         travel_m += float(dq[3])
         q_prev = q
-        violations += int(np.any(q < lower) or np.any(q > upper))
+        qa = np.asarray(info.get("arm_q", q), dtype=float)
+        violations += int(np.any(qa < lower) or np.any(qa > upper))
+        _add_horizon(horizon, info)
         max_rcm = max(max_rcm, float(info["rcm_error"]))
         min_clear = min(min_clear, float(info["clearance_tissue_m"]))
         f = np.asarray(info["features"], dtype=float)
@@ -153,4 +196,12 @@ def run_episode(
         camera_moves_per_min=60.0 * moves / (steps * CONTROL_PERIOD_S),
         camera_path_m=path_m,
         time_in_view=float(np.mean(in_view)),
+        max_horizon_error_deg=max(horizon) if horizon else None,
     )
+
+
+def _add_horizon(values: list[float], info: Any) -> None:
+    """Append ``|info["horizon_error_deg"]|`` where it is reported and defined."""
+    h = info.get("horizon_error_deg")
+    if h is not None and np.isfinite(h):
+        values.append(abs(float(h)))

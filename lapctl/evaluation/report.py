@@ -24,7 +24,7 @@ CSV_FIELDS: tuple[str, ...] = (
     "ci95_low", "ci95_high", "mean_steps", "center_error_px", "size_error", "time_in_tolerance",
     "camera_moves", "joint_travel_rad", "joint_travel_m", "max_rcm_error_m", "limit_violations",
     "min_clearance_tissue_m", "step_ms", "env_step_ms", "image_size", "camera_moves_per_min",
-    "camera_path_m", "time_in_view",
+    "camera_path_m", "time_in_view", "max_horizon_error_deg",
 )  # fmt: skip
 
 
@@ -70,12 +70,13 @@ def markdown_table(cells: Sequence[CellResult]) -> str:
     """The comparison table (one row per cell).
 
     ``in view``: the share of steps with every instrument in view; ``moves/min``:
-    the steps in which the camera moved, per minute of simulated time.
+    the steps in which the camera moved, per minute of simulated time; ``horizon
+    max °``: the largest horizon error (:mod:`lapctl.kinematics.horizon`).
     """
     head = (
         "| controller | task | scen. | traj. | n | success | 95 % CI | steps | centre err px "
-        "| size err | in tol. | in view | moves/min | RCM max m | ctrl ms |\n"
-        "|---|---|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|\n"
+        "| size err | in tol. | in view | moves/min | RCM max m | horizon max ° | ctrl ms |\n"
+        "|---|---|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
     )
     rows = []
     for c in cells:
@@ -85,7 +86,8 @@ def markdown_table(cells: Sequence[CellResult]) -> str:
             f"| {c.mean_steps:.1f} | {_fmt(c.center_error_px, '.2f')} | {_fmt(c.size_error, '.3f')} "
             f"| {100 * c.time_in_tolerance:.0f} % | {_fmt(100 * c.time_in_view, '.0f')}"
             f"{'' if c.time_in_view != c.time_in_view else ' %'} "
-            f"| {_fmt(c.camera_moves_per_min, '.0f')} | {c.max_rcm_error_m:.1e} | {c.step_ms:.3f} |"
+            f"| {_fmt(c.camera_moves_per_min, '.0f')} | {c.max_rcm_error_m:.1e} "
+            f"| {_fmt(c.max_horizon_error_deg, '.1f')} | {c.step_ms:.3f} |"
         )
     return head + "\n".join(rows) + "\n"
 

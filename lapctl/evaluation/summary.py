@@ -25,6 +25,11 @@ def _measured_mean(values: list[float | None]) -> float:
     return float(np.mean(a)) if a else float("nan")
 
 
+def _measured_max(values: list[float | None]) -> float:
+    a = [v for v in values if v is not None]
+    return float(max(a)) if a else float("nan")
+
+
 @dataclass(frozen=True)
 class CellResult:
     """Metrics of one cell.
@@ -35,7 +40,8 @@ class CellResult:
     ``mean_steps`` counts all episodes; ``step_ms`` is the controller's compute
     time per step (median over episodes), ``env_step_ms`` the simulator's;
     ``camera_moves_per_min``, ``camera_path_m`` and ``time_in_view`` are means
-    over the episodes that measured them (NaN if none did: an older journal).
+    over the episodes that measured them (NaN if none did: an older journal);
+    ``max_horizon_error_deg`` the largest of the episodes' (NaN where none measured it).
     """
 
     controller: str
@@ -65,6 +71,7 @@ class CellResult:
     camera_moves_per_min: float = float("nan")
     camera_path_m: float = float("nan")
     time_in_view: float = float("nan")
+    max_horizon_error_deg: float = float("nan")
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (non-finite numbers become ``None``)."""
@@ -112,4 +119,5 @@ def summarise(cell: Cell, results: list[EpisodeResult], image_size: int) -> Cell
         camera_moves_per_min=_measured_mean([r.camera_moves_per_min for r in results]),
         camera_path_m=_measured_mean([r.camera_path_m for r in results]),
         time_in_view=_measured_mean([r.time_in_view for r in results]),
+        max_horizon_error_deg=_measured_max([r.max_horizon_error_deg for r in results]),
     )

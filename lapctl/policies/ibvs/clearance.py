@@ -10,6 +10,11 @@ The distance :math:`d(q)` from the scope shaft to an obstacle (coal, the geometr
 
 into the velocity damper :math:`\nabla_q d\, \Delta q \ge \xi\,(d_{\min} - d)`. The
 row is left out while the clearance exceeds the margin by more than ``activation_m``.
+
+The shapes are posed by the shaft (``ArmState.world_T_shaft``, which differs
+from the camera for an oblique scope, :class:`~lapctl.policies.ibvs.limits.ArmState`);
+the gradient is taken in the camera frame with the camera Jacobian (the shaft
+and the camera move as one body).
 """
 
 from __future__ import annotations
@@ -77,6 +82,11 @@ class _ScopeClearance:
             tolerance=1e-10,
         )
 
+    @staticmethod
+    def _shaft(state: ArmState) -> np.ndarray:
+        """The pose the shapes are posed by: the shaft's (the camera's for a 0° scope)."""
+        return state.world_T_camera if state.world_T_shaft is None else state.world_T_shaft
+
     def _row(
         self, state: ArmState, distance_m: float, witness_world: np.ndarray, n_world: np.ndarray
     ) -> QPInequalities:
@@ -120,7 +130,7 @@ class TissueClearanceLimit(_ScopeClearance):
 
     def compute_qp_inequalities(self, state: ArmState) -> QPInequalities | None:
         """One row ``∇d·Δq ≥ ξ (margin − d)`` near the tissue, else ``None``."""
-        T = state.world_T_camera
+        T = self._shaft(state)
         # Cheap lower bound first: the lowest point of the shaft is at an end disc.
         tip_z = T[2, 3]
         back_z = tip_z - self.scope_length_m * T[2, 2]
@@ -154,7 +164,7 @@ class InstrumentClearanceLimit(_ScopeClearance):
         """One row ``∇d·Δq ≥ ξ (margin − d)`` near the instrument, else ``None``."""
         if state.world_T_instrument is None:
             return None
-        d, result = self._shapes.to_instrument(state.world_T_camera, state.world_T_instrument)
+        d, result = self._shapes.to_instrument(self._shaft(state), state.world_T_instrument)
         if d > self.margin_m + self.activation_m:
             return None
         p1 = np.asarray(result.getNearestPoint1())

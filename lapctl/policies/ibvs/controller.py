@@ -14,11 +14,21 @@ With the features :math:`s = (x, y, \log \mathrm{size})`, their target
     \text{and every limit's rows (joint limits, clearances)},
 
 where :math:`S` is the diagonal of per-step limits (±2°, ±2°, ±10 mm; joint7,
-whose limit is 0, is held and left out of the QP), :math:`k \in (0, 1]` the gain
+whose limit is 0, is held and left out of the QP; with
+:data:`~lapctl.kinematics.STEP_LIMITS_ROLL` roll is free, ±5°), :math:`k \in (0, 1]` the gain
 (``k = 1`` asks for the whole linearised correction in one step) and
 :math:`\lambda` the damping. The QP is solved in the step-normalised variable
 :math:`u = S^{-1}\Delta q \in [-1, 1]^3`, which is exactly the continuous action of
-the environment.
+the environment (with roll free, the same components in joint order: the env's
+fourth component, roll, is the third here, :data:`~lapctl.kinematics.CONTINUOUS_JOINTS_ROLL`).
+
+With roll free the default limits also keep the horizon level
+(:class:`~lapctl.policies.ibvs.limits.HorizonLimit`,
+:math:`|h + J_h \Delta q| \le 10°`): rolling the scope is how the image
+turns, and without roll the horizon follows pan and tilt.
+The arm may have an oblique scope (``LaparoscopeArm(scope_angle_deg=30)``):
+its camera Jacobian is the oblique one, and the clearance shapes are posed by
+the shaft (:attr:`~lapctl.policies.ibvs.limits.ArmState.world_T_shaft`).
 """
 
 from __future__ import annotations
@@ -35,9 +45,10 @@ from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError, KinematicsError
 from lapctl.kinematics.actions import STEP_LIMITS
 from lapctl.kinematics.arm import LaparoscopeArm
+from lapctl.kinematics.horizon import HORIZON_BOUND_DEG
 from lapctl.policies.ibvs.clearance import TissueClearanceLimit, nonnegative, unit_gain
 from lapctl.policies.ibvs.interaction import MARKER_DIAMETER_M, FeatureInteraction
-from lapctl.policies.ibvs.limits import ArmState, JointPositionLimit, Limit
+from lapctl.policies.ibvs.limits import ArmState, HorizonLimit, JointPositionLimit, Limit
 from lapctl.policies.ibvs.qp_solver import DEFAULT_QP_SOLVER, check_solver, solve_qp
 
 __all__ = ["IBVSController", "IBVSSolution"]
@@ -89,7 +100,11 @@ class IBVSController:
         weights: Positive weights ``W`` of the errors in ``(x, y, log size)``.
         step_limits: Largest per-step ``|Δq|`` of each active joint; a 0 holds the joint.
         limits: The hard limits; ``None`` means ``[JointPositionLimit(arm),
-            TissueClearanceLimit()]``. Pass a list to add or drop limits.
+            TissueClearanceLimit()]``, and ``HorizonLimit(arm, horizon_bound_deg)``
+            when roll is free (``step_limits[2] > 0``). Pass a list to add or drop limits.
+        horizon_bound_deg: The default limits' bound on the horizon error (degrees,
+            :mod:`lapctl.kinematics.horizon`; default 10°) when roll is free;
+            ``None`` leaves it out. Not with ``limits``.
         solver: QP solver name, one of :data:`~lapctl.policies.ibvs.qp_solver.QP_SOLVERS`.
 
     Example:
@@ -115,6 +130,7 @@ class IBVSController:
         step_limits: ArrayLike = STEP_LIMITS,
         limits: Sequence[Limit] | None = None,
         solver: str = DEFAULT_QP_SOLVER,
+        horizon_bound_deg: float | None = HORIZON_BOUND_DEG,
     ) -> None:
         self.arm = arm if arm is not None else LaparoscopeArm()
         if not isinstance(self.arm, LaparoscopeArm):
@@ -135,6 +151,12 @@ class IBVSController:
             raise ConfigurationError("step_limits hold every joint; nothing to control")
         if limits is None:
             limits = [JointPositionLimit(self.arm), TissueClearanceLimit()]
+            if s[2] > 0 and horizon_bound_deg is not None:
+                limits.append(HorizonLimit(self.arm, horizon_bound_deg))
+        elif horizon_bound_deg not in (None, HORIZON_BOUND_DEG):
+            raise ConfigurationError(
+                "horizon_bound_deg sets the default limits; with limits= add a HorizonLimit"
+            )
         for lim in limits:
             if not isinstance(lim, Limit):
                 raise ConfigurationError(
@@ -158,6 +180,13 @@ class IBVSController:
         self._ones.setflags(write=False)
         self._minus_ones = -self._ones
         self._minus_ones.setflags(write=False)
+        # An oblique scope: the shaft's pose from the camera's (one rigid body).
+        self._camera_T_shaft: np.ndarray | None = None
+        if self.arm.scope_angle_deg != 0:
+            home = self.arm.home()
+            self._camera_T_shaft = np.linalg.inv(self.arm.camera_pose(home)) @ self.arm.shaft_pose(
+                home
+            )
 
     def task_jacobian(self, q: ArrayLike, features: ArrayLike) -> np.ndarray:
         """``L J`` (3, 4): the derivative of ``(x, y, log size)`` with respect to ``q``."""
@@ -204,7 +233,8 @@ class IBVSController:
         c *= scale
         lb = self._minus_ones
         ub = self._ones
-        state = ArmState(qv, pose, J, world_T_instrument)
+        shaft = None if self._camera_T_shaft is None else pose @ self._camera_T_shaft
+        state = ArmState(qv, pose, J, world_T_instrument, shaft)
         G_rows: list[np.ndarray] = []
         h_rows: list[np.ndarray] = []
         for lim in self.limits:

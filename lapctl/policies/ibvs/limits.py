@@ -14,9 +14,23 @@ from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
+from lapctl.errors import ConfigurationError
 from lapctl.kinematics.arm import LaparoscopeArm
+from lapctl.kinematics.horizon import (
+    HORIZON_BOUND_DEG,
+    horizon_error_rad,
+    horizon_jacobian,
+    horizon_reference_up,
+)
 
-__all__ = ["ArmState", "QPBounds", "QPInequalities", "Limit", "JointPositionLimit"]
+__all__ = [
+    "ArmState",
+    "QPBounds",
+    "QPInequalities",
+    "Limit",
+    "JointPositionLimit",
+    "HorizonLimit",
+]
 
 
 class ArmState(NamedTuple):
@@ -27,12 +41,15 @@ class ArmState(NamedTuple):
         world_T_camera: 4×4 pose of ``camera_optical`` at ``q``.
         camera_jacobian: (6, 4) camera Jacobian at ``q``, camera frame, rows ``[v; ω]``.
         world_T_instrument: 4×4 instrument pose when known (oracle only), else ``None``.
+        world_T_shaft: 4×4 pose of ``scope_link`` (tip, ``z`` along the shaft) for an
+            oblique scope; ``None`` where it is the camera pose (a 0° scope).
     """
 
     q: np.ndarray
     world_T_camera: np.ndarray
     camera_jacobian: np.ndarray
     world_T_instrument: np.ndarray | None = None
+    world_T_shaft: np.ndarray | None = None
 
 
 class QPBounds(NamedTuple):
@@ -95,3 +112,57 @@ class JointPositionLimit:
     def compute_qp_inequalities(self, state: ArmState) -> None:
         """No inequalities (the limit is a box)."""
         return None
+
+
+class HorizonLimit:
+    r"""Keep the horizon error within ``±bound_deg``, linearised: :math:`|h + J_h \Delta q| \le b`.
+
+    :math:`h` and :math:`J_h` are :func:`~lapctl.kinematics.horizon.horizon_error_rad`
+    and :func:`~lapctl.kinematics.horizon.horizon_jacobian` about the reference up
+    direction of ``arm`` (its image up at home). Two rows,
+    :math:`J_h \Delta q \le b - h` and :math:`-J_h \Delta q \le b + h`; none where the
+    horizon is undefined. A state already beyond the bound asks for the way back
+    (the controller relaxes a row the step box cannot meet).
+
+    Args:
+        arm: The scope model (its home defines the reference up).
+        bound_deg: The bound (degrees), > 0; default
+            :data:`~lapctl.kinematics.horizon.HORIZON_BOUND_DEG` (10°).
+
+    Example:
+        >>> import numpy as np
+        >>> from lapctl.kinematics import LaparoscopeArm
+        >>> arm = LaparoscopeArm()
+        >>> q = arm.home(); q[2] = np.deg2rad(-8.0)          # rolled: horizon +8 degrees
+        >>> T, J = arm.camera_pose_and_jacobian(q)
+        >>> rows = HorizonLimit(arm).compute_qp_inequalities(ArmState(q, T, J))
+        >>> np.rad2deg(rows.h).round(6).tolist()              # 2 more one way, 18 the other
+        [2.0, 18.0]
+    """
+
+    def __init__(self, arm: LaparoscopeArm, bound_deg: float = HORIZON_BOUND_DEG) -> None:
+        try:
+            b = float(bound_deg)
+        except (TypeError, ValueError):
+            b = float("nan")
+        if isinstance(bound_deg, bool) or not (np.isfinite(b) and 0.0 < b < 180.0):
+            raise ConfigurationError(
+                f"horizon bound_deg must be a number in (0, 180) degrees, got {bound_deg!r}"
+            )
+        self.bound_deg = b
+        self._bound = float(np.deg2rad(b))
+        self.reference_up = horizon_reference_up(arm)
+
+    def compute_qp_bounds(self, state: ArmState) -> None:
+        """No box (the limit is an inequality)."""
+        return None
+
+    def compute_qp_inequalities(self, state: ArmState) -> QPInequalities | None:
+        """The two rows at ``state`` (``None`` where the horizon is undefined)."""
+        h = horizon_error_rad(state.world_T_camera, self.reference_up)
+        if h != h:
+            return None
+        g = horizon_jacobian(state.world_T_camera, state.camera_jacobian, self.reference_up)
+        return QPInequalities(
+            np.vstack([g, -g]), np.array([self._bound - h, self._bound + h])
+        )
