@@ -54,9 +54,7 @@ class DiscreteActionMap:
         #: The actions' names in the order of the space.
         self.names: tuple[str, ...] = tuple(names)
         #: Indices of roll+ and roll− (empty without roll).
-        self.roll_actions: tuple[int, ...] = (
-            (len(names) - 2, len(names) - 1) if roll else ()
-        )
+        self.roll_actions: tuple[int, ...] = (len(names) - 2, len(names) - 1) if roll else ()
         self.space = spaces.Discrete(len(names))
 
     def delta(self, action: Any) -> np.ndarray:

@@ -12,9 +12,9 @@ import numpy as np
 from gymnasium import spaces
 
 from lapctl._validation import as_finite_vector, check_keywords, check_seed, choice
+from lapctl.assets.urdf_builder import check_scope_angle
 from lapctl.camera import DEFAULT_FOV_Y_DEG, CameraIntrinsics
 from lapctl.errors import ConfigurationError, SimulationError
-from lapctl.assets.urdf_builder import check_scope_angle
 from lapctl.kinematics.arm import LaparoscopeArm, ScopeArm
 from lapctl.kinematics.arms import make_arm
 from lapctl.kinematics.collision import CollisionModel, triangle_mesh
@@ -1028,9 +1028,7 @@ class LapRecoverEnv(_LapEnv):
             T_i = self.instrument.pose_from_marker(marker)
             if T_i[2, 3] < self._floor_m(T_i[0, 3], T_i[1, 3]) + _TIP_MIN_HEIGHT_M:
                 continue  # tool tip would be in the tissue
-            pm = project_marker(
-                self._camera_pose(), self.instrument.marker_rim(T_i), self.camera
-            )
+            pm = project_marker(self._camera_pose(), self.instrument.marker_rim(T_i), self.camera)
             if (
                 not pm.visible
                 or self.task.out_of_bounds(pm.features)

@@ -185,9 +185,7 @@ def test_horizon_penalty_only_with_roll():
 
 
 def test_ibvs_keeps_the_horizon_on_an_oblique_scope_with_roll():
-    env = LapRecoverEnv(
-        scope_angle_deg=30, image_size=64, action_mode="continuous", max_steps=40
-    )
+    env = LapRecoverEnv(scope_angle_deg=30, image_size=64, action_mode="continuous", max_steps=40)
     assert env.roll
     policy = ScopeIBVS(env)
     worst, successes = 0.0, 0

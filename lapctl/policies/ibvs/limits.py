@@ -163,6 +163,4 @@ class HorizonLimit:
         if h != h:
             return None
         g = horizon_jacobian(state.world_T_camera, state.camera_jacobian, self.reference_up)
-        return QPInequalities(
-            np.vstack([g, -g]), np.array([self._bound - h, self._bound + h])
-        )
+        return QPInequalities(np.vstack([g, -g]), np.array([self._bound - h, self._bound + h]))
