@@ -820,6 +820,11 @@ class LapRecoverEnv(_LapEnv):
     same ±2°, ±2°, ±10 mm. Joint limits clip the motion; a motion that would
     bring the scope within 5 mm of the tissue is refused (``info["refused_motion"]``).
     Actions outside the space raise :class:`lapctl.errors.ActionError`.
+    With ``roll=True`` (the default for an oblique scope) roll joins them:
+    ``Discrete(8)``, actions 6 and 7 roll+ and roll− (joint7 ±5°,
+    :data:`lapctl.kinematics.ROLL_ACTIONS`; in :class:`LapTrackEnv` after its
+    hold action 6: 7 and 8), and ``Box(-1, 1, (4,))`` with roll (±5°) as the
+    fourth component.
 
     ## Observation space
     ``Box(0, 255, (image_size, image_size, 3), uint8)``: the RGB laparoscope
@@ -829,6 +834,8 @@ class LapRecoverEnv(_LapEnv):
     ## Rewards
     Eq. (1)–(2) of the paper with the signs restored (:mod:`lapctl.sim.reward`):
     +3 on success, −3 on failure, otherwise a shaped penalty in [−1, 0].
+    With ``roll=True`` every step's reward also loses
+    :func:`~lapctl.sim.reward.horizon_penalty` (0.1 per 10° of horizon error).
 
     ## Starting state
     Arm at :meth:`LaparoscopeArm.home`; marker features drawn uniformly (x, y in
@@ -850,6 +857,20 @@ class LapRecoverEnv(_LapEnv):
     ``task`` (:class:`TaskSpec`: target, tolerance, failure box, reward
     weights), ``fov_y_deg``, ``render_mode``.
 
+    The arm and the scope: ``arm`` (``"lapctl-8"``, the default, ``"lbr-iiwa"``
+    or ``"panda"``: :func:`lapctl.kinematics.make_arm`), ``scope_angle_deg``
+    (0, 30 or 45; default 0) and ``roll`` (``None``: on for an oblique scope,
+    off at 0°). ``env.arm`` is the 4-DoF scope model the controllers use (a
+    :class:`~lapctl.kinematics.LaparoscopeArm` with the scope angle) and
+    ``info["q"]`` its coordinates (pan, tilt, roll, insertion; joints 5–8 of
+    ``lapctl-8``); ``env.robot`` is the physical arm and ``info["arm_q"]`` its
+    joints. On a serial arm an :class:`~lapctl.kinematics.RcmFollower` moves the
+    joints after each step of the scope coordinates, and a step it cannot make
+    (a joint limit or a clearance stops it short) is refused like a tissue
+    collision (``info["refused_motion"]``); the frame is rendered from
+    ``robot.camera_pose(arm_q)`` and ``info["rcm_error"]`` is the physical
+    arm's. The docs page "Arms and scopes" describes them.
+
     Scenario D only (a ConfigurationError elsewhere): ``breathing_rate_bpm``
     (default 12) and ``breathing_amplitude_m`` (default (0.010, 0.004) m,
     craniocaudal and anteroposterior; one number for both; 0 turns breathing
@@ -861,7 +882,9 @@ class LapRecoverEnv(_LapEnv):
     default false) and ``appearance_ranges`` (its ranges). The docs page
     "The environments" describes D.
 
-    ``info``: ``features`` (ground truth x, y, size), ``q``, ``rcm_error``,
+    ``info``: ``features`` (ground truth x, y, size), ``q``, ``arm_q``,
+    ``rcm_error``, ``horizon_error_deg`` (:mod:`lapctl.kinematics.horizon`: the
+    image's turn from the patient's up, 0 at home),
     ``in_tolerance``, ``out_of_bounds``, ``success`` (at the end),
     ``target_features``, ``tolerance``, ``world_T_instrument``,
     ``clearance_tissue_m``, ``clearance_instrument_m``, ``refused_motion``,
@@ -906,8 +929,9 @@ class LapRecoverEnv(_LapEnv):
 
     ## Version history
 
-    * v0: first version; scenario D and ``instruments=2`` added without
-      changing the one-instrument episodes of A, B or C.
+    * v0: first version; scenario D, ``instruments=2``, ``arm``,
+      ``scope_angle_deg`` and ``roll`` added without changing the
+      one-instrument episodes of A, B or C on ``lapctl-8`` with a 0° scope.
     """
 
     def __init__(self, *, terminate_on_success: bool = True, **kwargs: Any) -> None:

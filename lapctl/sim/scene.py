@@ -124,6 +124,12 @@ class LaparoscopeScene:
             with its marker in :data:`PAIR_MARKER_RGBA` (not drawn in
             scenario C), placed by :meth:`set_pair_instrument_pose`; its
             marker's pixels are :attr:`SceneRender.pair_marker_mask`.
+        draw_arm: Whether the renderer draws the arm. ``None`` (default): the
+            ``lapctl-8`` arm is drawn (as it always was) and a serial arm is not:
+            the laparoscope's camera, at the scope tip inside the patient, cannot
+            see the arm behind it, and TinyRenderer would otherwise transform each
+            of its mesh triangles for every frame (the frames are the same either
+            way; ``tests/sim/test_arm_envs.py`` checks).
     """
 
     def __init__(
@@ -133,12 +139,14 @@ class LaparoscopeScene:
         renderer: str = "tiny",
         texture_seed: int = 0,
         instruments: int = 1,
+        draw_arm: bool | None = None,
     ) -> None:
         choice(scenario, SCENARIOS, "scenario")
         choice(renderer, RENDERERS, "renderer")
         if instruments not in (1, 2) or isinstance(instruments, bool):
             raise SimulationError(f"instruments must be 1 or 2, got {instruments!r}")
         self.instruments = int(instruments)
+        self.draw_arm = isinstance(arm, LaparoscopeArm) if draw_arm is None else bool(draw_arm)
         #: The second tracked instrument's body (-1 with one instrument).
         self.pair_id = -1
         self._pair_key = b""
@@ -222,6 +230,18 @@ class LaparoscopeScene:
         for name, value in setup.items():
             p.resetJointState(self.arm_id, joint_index[name], value, physicsClientId=cid)
         self._active = [joint_index[n] for n in self.arm.active_joint_names]
+        if not self.draw_arm:  # fully transparent: TinyRenderer skips the shapes whole
+            counts: dict[int, int] = {}
+            for v in p.getVisualShapeData(self.arm_id, physicsClientId=cid):
+                k = counts.get(v[1], 0)
+                counts[v[1]] = k + 1
+                p.changeVisualShape(
+                    self.arm_id,
+                    v[1],
+                    shapeIndex=k,
+                    rgbaColor=[*v[7][:3], 0.0],
+                    physicsClientId=cid,
+                )
         links = [
             p.getJointInfo(self.instrument_id, j, physicsClientId=cid)[12].decode()
             for j in range(p.getNumJoints(self.instrument_id, physicsClientId=cid))

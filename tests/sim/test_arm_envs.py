@@ -224,3 +224,26 @@ def test_serial_arm_is_the_scene_arm():
     assert isinstance(env.robot, SerialArm) and env._scene.arm is env.robot
     assert env.arm is env.robot.scope_reference
     env.close()
+
+
+@pytest.mark.parametrize("angle", [0, 30])
+def test_serial_arm_left_undrawn_gives_the_same_frames(angle):
+    from lapctl.sim.scene import LaparoscopeScene
+
+    env = LapRecoverEnv(arm="panda", scope_angle_deg=angle, image_size=64, max_steps=8)
+    assert not env._scene.draw_arm
+    drawn = LaparoscopeScene(env.robot, "A", draw_arm=True)
+    try:
+        env.reset(seed=3)
+        drawn.set_instrument_pose(env._T_instrument)
+        env.action_space.seed(3)
+        for _ in range(8):
+            obs, _, term, trunc, info = env.step(env.action_space.sample())
+            drawn.set_q(info["arm_q"])
+            frame, _ = drawn.render(env.robot.camera_pose(info["arm_q"]), env.render_camera)
+            np.testing.assert_array_equal(frame, obs)
+            if term or trunc:
+                break
+    finally:
+        drawn.close()
+        env.close()
