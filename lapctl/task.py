@@ -63,6 +63,7 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = [
     "TaskSpec",
     "HOLD_ACTION",
+    "HORIZON_BOUND_DEG",
     "ACTION_MODES",
     "TASKS",
     "SCENARIOS",
@@ -82,6 +83,11 @@ __all__ = [
     "markers_in_box",
     "make_env",
 ]
+
+#: The bound on ``|horizon error|`` (degrees; :mod:`lapctl.kinematics.horizon`) that the
+#: IBVS-QP keeps by default and that scales the reward's horizon penalty: a surgeon
+#: notices an image turned by more than about this.
+HORIZON_BOUND_DEG: float = 10.0
 
 #: Index of the hold action (no motion) in the tracking task's discrete space,
 #: after the paper's six actions 0–5.

@@ -38,7 +38,6 @@ from lapctl.kinematics.arm_collision import ArmClearances, ArmCollisionModel
 from lapctl.kinematics.arms import ARM_NAMES, make_arm
 from lapctl.kinematics.collision import Clearances, CollisionModel
 from lapctl.kinematics.horizon import (
-    HORIZON_BOUND_DEG,
     horizon_error_deg,
     horizon_error_rad,
     horizon_jacobian,
@@ -51,6 +50,7 @@ from lapctl.kinematics.rcm_follower import (
     TissueClearance,
 )
 from lapctl.kinematics.serial_arm import ARM_SPECS, ArmSpec, SerialArm
+from lapctl.task import HORIZON_BOUND_DEG
 
 __all__ = [
     "LaparoscopeArm",

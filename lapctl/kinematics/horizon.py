@@ -40,16 +40,12 @@ from lapctl.errors import KinematicsError
 from lapctl.kinematics.arm import ScopeArm
 
 __all__ = [
-    "HORIZON_BOUND_DEG",
     "horizon_reference_up",
     "horizon_error_deg",
     "horizon_error_rad",
     "horizon_jacobian",
 ]
 
-#: The IBVS-QP's default bound on ``|horizon error|`` (degrees): a surgeon notices
-#: an image turned by more than about this.
-HORIZON_BOUND_DEG: float = 10.0
 
 #: Below this squared length of the projected reference (unit vector), the horizon is undefined.
 _DEGENERATE = 1e-12

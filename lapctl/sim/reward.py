@@ -15,7 +15,7 @@ reward would grow with the error, which contradicts the text around it.
 
 With ``roll=True`` (an env whose scope can roll) every step's reward also
 loses :func:`horizon_penalty`, :data:`HORIZON_WEIGHT` per
-:data:`~lapctl.kinematics.horizon.HORIZON_BOUND_DEG` of horizon error
+:data:`~lapctl.task.HORIZON_BOUND_DEG` of horizon error
 (:mod:`lapctl.kinematics.horizon`); without roll the reward is the paper's.
 """
 
@@ -26,8 +26,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lapctl.kinematics.horizon import HORIZON_BOUND_DEG
-from lapctl.task import TaskSpec
+from lapctl.task import HORIZON_BOUND_DEG, TaskSpec
 
 __all__ = [
     "RewardOutcome",
@@ -41,7 +40,7 @@ __all__ = [
 
 SUCCESS_REWARD = 3.0
 FAILURE_REWARD = -3.0
-#: The horizon penalty per :data:`~lapctl.kinematics.horizon.HORIZON_BOUND_DEG` (10°) of
+#: The horizon penalty per :data:`~lapctl.task.HORIZON_BOUND_DEG` (10°) of
 #: horizon error: at the IBVS-QP's bound a tenth of a feature's shaped penalty on its
 #: failure border.
 HORIZON_WEIGHT = 0.1

@@ -45,11 +45,11 @@ from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError, KinematicsError
 from lapctl.kinematics.actions import STEP_LIMITS
 from lapctl.kinematics.arm import LaparoscopeArm
-from lapctl.kinematics.horizon import HORIZON_BOUND_DEG
 from lapctl.policies.ibvs.clearance import TissueClearanceLimit, nonnegative, unit_gain
 from lapctl.policies.ibvs.interaction import MARKER_DIAMETER_M, FeatureInteraction
 from lapctl.policies.ibvs.limits import ArmState, HorizonLimit, JointPositionLimit, Limit
 from lapctl.policies.ibvs.qp_solver import DEFAULT_QP_SOLVER, check_solver, solve_qp
+from lapctl.task import HORIZON_BOUND_DEG
 
 __all__ = ["IBVSController", "IBVSSolution"]
 

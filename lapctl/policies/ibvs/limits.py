@@ -17,11 +17,11 @@ import numpy as np
 from lapctl.errors import ConfigurationError
 from lapctl.kinematics.arm import LaparoscopeArm
 from lapctl.kinematics.horizon import (
-    HORIZON_BOUND_DEG,
     horizon_error_rad,
     horizon_jacobian,
     horizon_reference_up,
 )
+from lapctl.task import HORIZON_BOUND_DEG
 
 __all__ = [
     "ArmState",
@@ -127,7 +127,7 @@ class HorizonLimit:
     Args:
         arm: The scope model (its home defines the reference up).
         bound_deg: The bound (degrees), > 0; default
-            :data:`~lapctl.kinematics.horizon.HORIZON_BOUND_DEG` (10°).
+            :data:`~lapctl.task.HORIZON_BOUND_DEG` (10°).
 
     Example:
         >>> import numpy as np
