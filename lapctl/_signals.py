@@ -1,10 +1,8 @@
 """Make a long command stoppable by SIGINT and SIGTERM, as by Ctrl-C (internal).
 
-A command started in the background inherits SIGINT as ignored, and SIGTERM
-ends it without a clean stop; :func:`stop_on_signals` turns both into
-``KeyboardInterrupt``, and :func:`run_command` turns that into exit status 130,
-a lapctl error or a file that cannot be written (:func:`os_error_text`) into
-one line and exit status 2.
+A command started in the background ignores SIGINT; :func:`stop_on_signals` turns
+both signals into ``KeyboardInterrupt`` and :func:`run_command` that into exit status
+130, and an error into one line and exit status 2.
 """
 
 from __future__ import annotations
@@ -82,10 +80,8 @@ def os_error_text(exc: OSError) -> str:
 def run_command(run: Callable[[], Any], prog: str) -> int:
     """``run()``'s exit status; an error is one line on stderr (status 2), a stop 130.
 
-    A lapctl error prints its message; a file that cannot be read or written
-    (``OSError``: no permission, a full disk) its path and cause
-    (:func:`os_error_text`), not three chained tracebacks. ``run`` runs
-    under :func:`stop_on_signals`; ``prog`` begins the lines.
+    An ``OSError`` prints :func:`os_error_text`; ``run`` runs under
+    :func:`stop_on_signals`; ``prog`` begins the lines.
     """
     try:
         with stop_on_signals():

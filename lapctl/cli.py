@@ -1,7 +1,7 @@
-"""The ``lapctl`` command: ``bench``, ``train``, ``eval``, ``track``, ``render``, ``export``.
+"""The ``lapctl`` command: ``bench``, ``train``, ``eval``, ``track``, ``render``, ``export``, ``run``.
 
-Each sub-command lives in ``lapctl/commands/<name>.py`` with two functions,
-``add_parser(subparsers)`` and ``run(args) -> int``; this module only wires them.
+Each sub-command is ``lapctl/commands/<name>.py`` with ``add_parser(subparsers)`` and
+``run(args) -> int``; the flags several share are checked in ``lapctl/commands/_options.py``.
 Errors of lapctl print one clear line and exit with status 2.
 """
 

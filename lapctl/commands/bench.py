@@ -13,6 +13,7 @@ import argparse
 import contextlib
 import dataclasses
 import json
+import math
 import os
 import sys
 import warnings
@@ -29,7 +30,6 @@ from lapctl.commands._options import (
     check_in,
     check_model_file,
     check_named,
-    check_positive,
     command_line,
     names,
 )
@@ -216,7 +216,9 @@ def _check_connect_timeout(args: argparse.Namespace) -> float:
         raise ConfigurationError(
             "--connect-timeout bounds joining a Ray cluster: it needs --address"
         )
-    return check_positive(timeout, "--connect-timeout")
+    if not math.isfinite(timeout) or timeout <= 0:
+        raise ConfigurationError(f"--connect-timeout must be seconds > 0, got {timeout:g}")
+    return float(timeout)
 
 
 def run(args: argparse.Namespace) -> int:

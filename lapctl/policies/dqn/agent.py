@@ -1,9 +1,7 @@
 """One step of Algorithm 1: ε-greedy acting, the TD update and the target copy.
 
-The update minimises the (Double) DQN TD error over an n-step return, with
-the squared error or the Huber loss, plus ``move_loss_weight`` times the move
-head's cross-entropy; the docs' *The learned controller* page gives the
-formula and what each pass computes.
+The update minimises the (Double) DQN n-step TD error plus ``move_loss_weight``
+times the move head's cross-entropy (docs: *The learned controller*).
 """
 
 from __future__ import annotations
@@ -117,11 +115,7 @@ def _caller_stacklevel() -> int:
 
 
 def warn_if_bf16_emulated(precision: str, device: str | torch.device, what: str) -> None:
-    """Warn (``RuntimeWarning``) when ``precision`` is ``"bf16"`` on a device that emulates it.
-
-    The warning names the first line outside lapctl that led here (the user's
-    ``make_policy``, ``DQNController`` or ``Trainer`` call).
-    """
+    """Warn (``RuntimeWarning``, at the caller's line) when ``"bf16"`` runs emulated on ``device``."""
     if precision == "bf16" and not bf16_is_native(device):
         kind = torch.device(device).type
         units = "AVX-512 BF16 or AMX" if kind == "cpu" else "bfloat16 units (Ampere or later)"

@@ -1,13 +1,9 @@
 """A replay memory that stores every uint8 frame once.
 
-Slot ``i`` of a ring of frames holds an observation and the action, reward
-and flags of the transition that starts there; its next observation is slot
-``i + 1``. An episode's final frame takes one slot that starts no transition,
-so nothing bootstraps from another episode's frame. n-step returns are
-walked along the ring at sampling time. Each frame also carries a move label
-and, when given, its ground-truth features (NaN otherwise). The docs' *The
-learned controller* page compares the memory with a buffer of separate
-``obs`` and ``next_obs``.
+Slot ``i`` of a ring holds an observation and the transition that starts there
+(its next observation is slot ``i + 1``); an episode's final frame starts none,
+and n-step returns are walked along the ring when sampled. Each frame carries a
+move label and, when given, its ground-truth features (NaN otherwise).
 
 >>> import numpy as np
 >>> buf = ReplayBuffer(capacity=8, frame_shape=(4, 4, 3))
@@ -243,11 +239,7 @@ class ReplayBuffer:
         return returns.astype(np.float32), next_idx, discounts.astype(np.float32)
 
     def state_dict(self) -> dict[str, Any]:
-        """Arrays and counters that :meth:`load_state_dict` restores (numpy only).
-
-        Only the slots written so far are included (views, not copies), so the
-        state of a young buffer is small.
-        """
+        """Arrays (views of the slots written so far) and counters for :meth:`load_state_dict`."""
         filled = min(self._frames_written, self.capacity)
         state: dict[str, Any] = {name: getattr(self, name)[:filled] for name in self._ARRAYS}
         state["meta"] = np.array(
