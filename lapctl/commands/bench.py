@@ -21,6 +21,9 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from tqdm import tqdm
+
+from lapctl._files import atomic_write_text, locked_folder
 from lapctl._provenance import git_commit, machine_info
 from lapctl._signals import os_error_text
 from lapctl._validation import check_seed, choice
@@ -33,8 +36,30 @@ from lapctl.commands._options import (
     command_line,
     names,
 )
+from lapctl.commands._record import bag_name, check_bag_folder, require_ros
 from lapctl.errors import ConfigurationError, OutputError
 from lapctl.evaluation.backends import DEFAULT_CONNECT_TIMEOUT_S, WorkerLostError, probe_cluster
+from lapctl.evaluation.cells import SCENARIOS, TASKS, TRAJECTORIES, make_cells
+from lapctl.evaluation.controllers import (
+    CONTROLLERS,
+    DEFAULT_CONTROLLERS,
+    dqn_image_size,
+    parse_dqn_model,
+    supports,
+)
+from lapctl.evaluation.journal import (
+    BatchKey,
+    NothingToResumeError,
+    ResumeCommitWarning,
+    RunJournal,
+    UnfinishedRunError,
+    model_digests,
+)
+from lapctl.evaluation.report import check_out_dir, markdown_table, write_results
+from lapctl.evaluation.runner import make_batches, run_cells
+from lapctl.evaluation.suite import SUITES, Entry, suite_markdown, suite_results, suite_table
+from lapctl.policies.dqn.export import RUNTIMES
+from lapctl.task import BENCH_SCENARIOS
 
 __all__ = [
     "add_parser",
@@ -79,12 +104,6 @@ def parse_dqn_models(value: str) -> dict[str, str]:
 
 def add_parser(sub: Any) -> None:
     """Add the ``bench`` sub-command."""
-    from lapctl.evaluation.cells import SCENARIOS, TASKS, TRAJECTORIES
-    from lapctl.evaluation.controllers import CONTROLLERS, DEFAULT_CONTROLLERS
-    from lapctl.evaluation.suite import SUITES
-    from lapctl.policies.dqn.export import RUNTIMES
-    from lapctl.task import BENCH_SCENARIOS
-
     p = sub.add_parser(
         "bench",
         help="compare controllers on the benchmark cells",
@@ -267,11 +286,6 @@ def _batches(
     key_label: bool,
 ) -> tuple[list[tuple[str, Any]], list[Any], list[str], list[Any]]:
     """Every entry's cells, its batches (numbered in order), their labels and journal keys."""
-    from lapctl.evaluation.cells import make_cells
-    from lapctl.evaluation.controllers import supports
-    from lapctl.evaluation.journal import BatchKey
-    from lapctl.evaluation.runner import make_batches
-
     cells: list[tuple[str, Any]] = []
     batches: list[Any] = []
     labels: list[str] = []
@@ -302,15 +316,6 @@ def _batches(
 
 
 def _bench_plan(args: argparse.Namespace) -> _Plan:
-    from lapctl.evaluation.cells import TASKS, TRAJECTORIES
-    from lapctl.evaluation.controllers import (
-        CONTROLLERS,
-        DEFAULT_CONTROLLERS,
-        dqn_image_size,
-        parse_dqn_model,
-    )
-    from lapctl.evaluation.journal import model_digests
-    from lapctl.evaluation.suite import Entry
     from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, shipped_model_path
 
     controllers = list(DEFAULT_CONTROLLERS if args.controllers is None else args.controllers)
@@ -393,9 +398,6 @@ def _no_dqn(flag: str, controllers: Sequence[str]) -> ConfigurationError:
 
 
 def _suite_plan(args: argparse.Namespace) -> _Plan:
-    from lapctl.evaluation.controllers import parse_dqn_model
-    from lapctl.evaluation.journal import model_digests
-    from lapctl.evaluation.suite import SUITES
     from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH
 
     suite = SUITES[args.suite]
@@ -462,8 +464,6 @@ def _entries(
     fine_tuned_scenarios: Sequence[str] | None,
 ) -> list[Any]:
     """A suite's columns: ``controllers`` (``None``: all that run ``task``), DQNs labelled."""
-    from lapctl.evaluation.controllers import CONTROLLERS, dqn_image_size, supports
-    from lapctl.evaluation.suite import Entry
     from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH
 
     if dqn_model is not None and dqn_models is not None:
@@ -528,8 +528,6 @@ def _entries(
 
 def _fine_tuned_entry(scenarios: Sequence[str], image_size: int) -> Any:
     """``dqn-fine-tuned``: in each scenario the shipped model fine-tuned for it, if any."""
-    from lapctl.evaluation.controllers import dqn_image_size
-    from lapctl.evaluation.suite import Entry
     from lapctl.policies.dqn.policy import shipped_model_path
 
     per_scenario = {s: str(shipped_model_path(s)) for s in scenarios}
@@ -547,10 +545,6 @@ def _fine_tuned_entry(scenarios: Sequence[str], image_size: int) -> Any:
 
 def _play(args: argparse.Namespace, plan: _Plan) -> int:
     """Play ``plan`` journalled in ``--out``, then write its records and print its table."""
-    from lapctl._files import atomic_write_text
-    from lapctl.evaluation.report import markdown_table, write_results
-    from lapctl.evaluation.suite import suite_markdown, suite_results, suite_table
-
     out, grouped, journal, timing = _run_journaled(args, plan)
     summaries, rows = suite_results(plan.cells, grouped, args.image_size)
     meta = {
@@ -593,8 +587,6 @@ class _RecordPlan:
 
 def _check_record(args: argparse.Namespace) -> _RecordPlan | None:
     """``--record`` and its options, checked before anything is written (nothing is made here)."""
-    from lapctl.commands._record import check_bag_folder, require_ros
-
     record, episodes, image_format = args.record, args.record_episodes, args.record_format
     if record is None:
         for flag, value in (("--record-episodes", episodes), ("--record-format", image_format)):
@@ -627,7 +619,6 @@ def _with_recording(
     Raises:
         ConfigurationError: A name taken by something other than a bag.
     """
-    from lapctl.commands._record import bag_name
     from lapctl.runtime.bag import is_bag
 
     if plan is None:
@@ -705,9 +696,6 @@ def _lost_batches(lost: Sequence[int], batches: Sequence[Any]) -> str:
 @contextlib.contextmanager
 def _record_folder(plan: _RecordPlan | None, episodes: int) -> Iterator[None]:
     """Make ``--record``'s folder (when an episode is to be recorded) and lock it in the block."""
-    from lapctl._files import locked_folder
-    from lapctl.evaluation.report import check_out_dir
-
     if plan is None or episodes == 0:
         yield
         return
@@ -724,17 +712,6 @@ def _run_journaled(
     (still open and locked: write the records, then ``finish()``) and its
     :meth:`~lapctl.evaluation.journal.RunJournal.record_meta`.
     """
-    from tqdm import tqdm
-
-    from lapctl.evaluation.journal import (
-        NothingToResumeError,
-        ResumeCommitWarning,
-        RunJournal,
-        UnfinishedRunError,
-    )
-    from lapctl.evaluation.report import check_out_dir
-    from lapctl.evaluation.runner import run_cells
-
     batches = plan.batches
     out = check_out_dir(args.out, "--out")
     segment = {"commit": git_commit(), "command": command_line(args), "machine": machine_info()}

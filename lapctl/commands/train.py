@@ -174,13 +174,16 @@ def _parse_overrides(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def _print_seed(r: Any) -> None:
-    print(
-        f"seed {r.seed}: {r.episodes} episodes ({r.total_steps} steps, {r.updates} updates) "
-        f"in {r.wall_s:.1f} s; success over the last 100: {r.success_rate_100:.3f}, "
-        f"mean return {r.mean_return_100:.3f}; run folder: {r.out_dir}",
-        flush=True,
+def _figures(r: Any) -> str:
+    """A run's totals and its last 100 episodes' figures, as both prints say them."""
+    return (
+        f"{r.episodes} episodes ({r.total_steps} steps, {r.updates} updates) in {r.wall_s:.1f} s; "
+        f"success over the last 100: {r.success_rate_100:.3f}, mean return {r.mean_return_100:.3f}"
     )
+
+
+def _print_seed(r: Any) -> None:
+    print(f"seed {r.seed}: {_figures(r)}; run folder: {r.out_dir}", flush=True)
 
 
 def _run_seeds(args: argparse.Namespace, out: Path) -> int:
@@ -335,10 +338,5 @@ def run(args: argparse.Namespace) -> int:
             _config(args), out, seed=args.seed or 0, device=args.device, init_from=args.init_from
         )
     result = trainer.train(callbacks=callbacks)
-    print(
-        f"trained {result.episodes} episodes ({result.total_steps} steps, {result.updates} "
-        f"updates) in {result.wall_s:.1f} s; success over the last 100: "
-        f"{result.success_rate_100:.3f}, mean return {result.mean_return_100:.3f}; "
-        f"model: {result.model_path}"
-    )
+    print(f"trained {_figures(result)}; model: {result.model_path}")
     return 0
