@@ -76,6 +76,8 @@ __all__ = [
     "MAX_EPISODE_STEPS",
     "INSTRUMENT_COUNTS",
     "INSTRUMENT_NAMES",
+    "MARKER_RGBA",
+    "PAIR_MARKER_RGBA",
     "FOCUSES",
     "PAIR_TRAJECTORIES",
     "PAIR_TASK",
@@ -113,6 +115,12 @@ INSTRUMENT_COUNTS: tuple[int, ...] = (1, 2)
 #: The names of the two instruments of ``instruments=2``, in the order of
 #: ``info["instruments"]``: instrument 0 is today's (its trocar and green marker).
 INSTRUMENT_NAMES: tuple[str, ...] = ("left", "right")
+#: The tracked marker's colour (RGBA, 0-1): the green of the simulator's instrument
+#: (and of its URDF), which the vision's colour models are made for.
+MARKER_RGBA: tuple[float, float, float, float] = (0.05, 0.85, 0.25, 1.0)
+#: The second tracked instrument's marker colour (``instruments=2``): a blue, its hue
+#: (about 215°) far from the green marker's (about 140°) and from the tissue's reds.
+PAIR_MARKER_RGBA: tuple[float, float, float, float] = (0.10, 0.45, 0.95, 1.0)
 #: What the camera serves with two instruments: the pair (``"midpoint"``: the
 #: midpoint centred, the spread at its target) or one of them at the paper's
 #: target (``"left"``, ``"right"``: that instrument centred at size 0.15).
@@ -261,7 +269,7 @@ def pair_features(f_left: ArrayLike, f_right: ArrayLike) -> np.ndarray:
         ``(mx, my, spread)``, shape ``(3,)``.
 
     Raises:
-        ConfigurationError: When an input has fewer than two numbers.
+        ConfigurationError: When an input is not ``(x, y)`` or ``(x, y, size)``.
 
     Example:
         >>> pair_features([0.2, -0.4, 0.1], [0.2, 0.4, 0.1]).tolist()
@@ -269,9 +277,14 @@ def pair_features(f_left: ArrayLike, f_right: ArrayLike) -> np.ndarray:
     """
     pts = []
     for name, f in (("f_left", f_left), ("f_right", f_right)):
-        a = np.asarray(f, dtype=float).reshape(-1)
-        if a.shape[0] < 2:
-            raise ConfigurationError(f"{name} must hold at least (x, y), got {a.tolist()}")
+        try:
+            a = np.asarray(f, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ConfigurationError(f"{name} must be (x, y) or (x, y, size), got {f!r}") from exc
+        if a.shape not in ((2,), (3,)):
+            raise ConfigurationError(
+                f"{name} must be (x, y) or (x, y, size), shape (2,) or (3,); got shape {a.shape}"
+            )
         pts.append(a[:2])
     mid = (pts[0] + pts[1]) / 2
     spread = float(np.hypot(*(pts[0] - pts[1]))) / 2
@@ -289,12 +302,26 @@ def markers_in_box(features: ArrayLike, spec: TaskSpec | None = None) -> bool:
         features: ``(n, 2)`` or ``(n, 3)`` markers' features.
         spec: The box (its ``max_error`` x, y widths); default :data:`PAIR_TASK`.
 
+    Raises:
+        ConfigurationError: When ``features`` is not one row per marker.
+
     Example:
         >>> markers_in_box([[-0.5, 0.0, 0.15], [0.95, 0.0, 0.15]])
         False
     """
     s = PAIR_TASK if spec is None else spec
-    f = np.atleast_2d(np.asarray(features, dtype=float))[:, :2]
+    try:
+        f = np.atleast_2d(np.asarray(features, dtype=float))
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(
+            f"features must be (n, 2) or (n, 3) numbers, got {features!r}"
+        ) from exc
+    if f.ndim != 2 or f.shape[1] not in (2, 3):
+        raise ConfigurationError(
+            f"features must be one row (x, y[, size]) per marker, shape (n, 2) or (n, 3); "
+            f"got shape {f.shape}"
+        )
+    f = f[:, :2]
     if not np.all(np.isfinite(f)):
         return False
     return bool(np.all(np.abs(f) <= s.max_error[:2] / 2))

@@ -44,7 +44,9 @@ class EpisodeResult:
     as soon as its marker nears the border). These three are ``None`` in
     episodes read from a journal written before they existed.
 
-    ``limit_violations`` counts the steps with a joint of the physical arm
+    ``joint_travel_rad`` and ``joint_travel_m`` sum ``info["q"]``'s motion: the
+    eight-joint arm's joints 5-7 and 8, on a serial arm the scope coordinates (pan,
+    tilt, roll; insertion). ``limit_violations`` counts the steps with a joint of the physical arm
     (``info["arm_q"]``, the env's ``robot``) outside its limits, and
     ``max_rcm_error_m`` is the largest ``info["rcm_error"]`` (the physical arm's:
     a serial arm's software RCM). ``max_horizon_error_deg`` is the largest
@@ -80,8 +82,21 @@ class EpisodeResult:
         return d
 
 
+def _policy_arm(policy: Any) -> Any:
+    """The scope model a model-based policy computes with (its own or its controller's), if any."""
+    for p in (policy, getattr(policy, "policy", None)):  # the gated controller wraps one
+        for arm in (getattr(p, "arm", None), getattr(getattr(p, "controller", None), "arm", None)):
+            if hasattr(arm, "scope_angle_deg"):
+                return arm
+    return None
+
+
 def check_policy_fits(policy: Any, env: gym.Env[Any, Any]) -> None:
-    """Refuse a learned network whose outputs cannot cover the env's discrete actions.
+    """Refuse a policy that would silently play another env than this one.
+
+    A model-based policy (IBVS, the autocamera rule) whose scope model has another
+    scope angle than the env's computes with the wrong camera Jacobian and
+    horizon: it is refused (build it with ``arm=env.unwrapped.arm``).
 
     A Q network (a policy with ``network.n_actions``, or wrapping one as ``dqn``)
     trained without the roll actions has no output for them; in an env with
@@ -89,9 +104,18 @@ def check_policy_fits(policy: Any, env: gym.Env[Any, Any]) -> None:
     controller that never rolls, a random policy) are left to play.
 
     Raises:
-        ConfigurationError: For such a network in a roll env.
+        ConfigurationError: For such a policy, or such a network in a roll env.
     """
     unwrapped: Any = env.unwrapped
+    arm: Any = _policy_arm(policy)
+    env_arm: Any = getattr(unwrapped, "arm", None)
+    if arm is not None and hasattr(env_arm, "scope_angle_deg"):
+        if arm.scope_angle_deg != env_arm.scope_angle_deg:
+            raise ConfigurationError(
+                f"the policy computes with a {arm.scope_angle_deg} deg scope, the env has a "
+                f"{env_arm.scope_angle_deg} deg scope: build the policy with "
+                "arm=env.unwrapped.arm (the env's scope model)"
+            )
     names = getattr(getattr(unwrapped, "_action_map", None), "names", None)
     if not getattr(unwrapped, "roll", False) or names is None:
         return

@@ -25,7 +25,12 @@ __all__ = [
     "SCOPE_RADIUS_M",
     "SCOPE_LENGTH_M",
     "triangle_mesh",
+    "TISSUE_MARGIN_M",
 ]
+
+#: Smallest clearance (m) of the scope from the tissue: the envs refuse closer motions and the
+#: software RCM (:class:`~lapctl.kinematics.rcm_follower.TissueClearance`) keeps it.
+TISSUE_MARGIN_M = 0.005
 
 INSTRUMENT_RADIUS_M = 0.0025
 INSTRUMENT_LENGTH_M = 0.38

@@ -57,6 +57,7 @@ from numpy.typing import ArrayLike
 from lapctl._validation import is_number
 from lapctl.errors import KinematicsError, SolverError
 from lapctl.kinematics.arm_collision import ArmCollisionModel
+from lapctl.kinematics.collision import TISSUE_MARGIN_M
 from lapctl.kinematics.serial_arm import SerialArm
 
 __all__ = [
@@ -177,7 +178,7 @@ class TissueClearance:
 
     def __init__(
         self,
-        margin_m: float = 0.005,
+        margin_m: float = TISSUE_MARGIN_M,
         activation_m: float = 0.03,
         gain: float = 0.5,
         links: bool = True,

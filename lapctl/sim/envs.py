@@ -17,7 +17,7 @@ from lapctl.camera import DEFAULT_FOV_Y_DEG, CameraIntrinsics
 from lapctl.errors import ConfigurationError, SimulationError
 from lapctl.kinematics.arm import LaparoscopeArm, ScopeArm
 from lapctl.kinematics.arms import make_arm
-from lapctl.kinematics.collision import CollisionModel, triangle_mesh
+from lapctl.kinematics.collision import TISSUE_MARGIN_M, CollisionModel, triangle_mesh
 from lapctl.kinematics.horizon import horizon_error_deg, horizon_reference_up
 from lapctl.kinematics.rcm_follower import RcmFollower
 from lapctl.kinematics.serial_arm import SerialArm
@@ -75,8 +75,6 @@ __all__ = [
 CONTROL_PERIOD_S = 0.1
 #: Number of scenario-B textures an env cycles through (one per reset, seeded).
 _N_TEXTURES = 8
-#: Smallest clearance (m) of the scope from the tissue; closer motions are refused.
-TISSUE_MARGIN_M = 0.005
 _MARKER_MIN_HEIGHT_M = 0.010
 #: The tool tip's least height above the tissue at a recovery start (m).
 _TIP_MIN_HEIGHT_M = 0.003
@@ -659,6 +657,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
             "features": st.features,
             "pair_features": st.pair,
             "both_in_view": all(visible),
+            "focus": self.focus,
             "instruments": instruments,
             "in_tolerance": st.in_view and self.task.in_tolerance(st.features),
             "out_of_bounds": not st.in_box or self.task.out_of_bounds(st.features),
@@ -921,7 +920,7 @@ class LapRecoverEnv(_LapEnv):
     instrument), both in view, the task's features outside the tolerance box
     and inside the failure box. ``options={"features": [[x, y, size], [x, y,
     size]]}`` places both instead. ``info`` then also holds ``pair_features``,
-    ``both_in_view``, ``instruments`` (per instrument: ``name``, ``features``
+    ``both_in_view``, ``focus``, ``instruments`` (per instrument: ``name``, ``features``
     (NaN when not visible), ``visible``, ``marker_center_px``, ``tip_world``,
     ``world_T_instrument``); ``features``, ``in_tolerance`` and
     ``out_of_bounds`` follow the focus; the other one-instrument keys are the
@@ -1007,7 +1006,7 @@ class LapRecoverEnv(_LapEnv):
 
     def _sample_pair_start(self) -> np.ndarray:
         """A seeded two-instrument start (see the class docstring for the distribution)."""
-        half = self.task.max_error[:2] / 2 if self.focus == "midpoint" else np.full(2, 0.9)
+        half = (self.task if self.focus == "midpoint" else PAIR_TASK).max_error[:2] / 2
         rng = self.np_random
         for _ in range(1000):
             mx, my = rng.uniform(-half, half)
@@ -1189,9 +1188,10 @@ class LapTrackEnv(_LapEnv):
     def _reset_pair(self) -> tuple[np.ndarray, dict[str, Any]]:
         """:meth:`reset` with two instruments: placed at the focus's target, then moving."""
         self._place_pair_at_features(self._pair_start_features())
+        assert self.pair_instrument is not None  # noqa: S101 - instruments=2 (for mypy)
         starts = [
             self.instrument.marker_centre(self._T_instrument),
-            self.instrument.marker_centre(self._T_pair),
+            self.pair_instrument.marker_centre(self._T_pair),
         ]
         floor = self._floor_m if self._scene.cavity is not None else None
         self._pair_trajectories = make_pair_trajectories(

@@ -54,7 +54,7 @@ from lapctl.sim.cavity import CavityShape, write_cavity_obj
 from lapctl.sim.meshes import INSTRUMENT_MESHES, SEGMENTS, SHAFT_MESH, SHAFT_SECTORS, TISSUE_MESH
 from lapctl.sim.texture import plain_tissue_texture, tissue_texture
 from lapctl.sim.tissue_looks import TISSUE_LOOKS, write_tissue_look
-from lapctl.task import SCENARIOS
+from lapctl.task import MARKER_RGBA, PAIR_MARKER_RGBA, SCENARIOS
 
 __all__ = [
     "LaparoscopeScene",
@@ -77,11 +77,6 @@ _FRAME_MEMO_BYTES = 16 * 1024 * 1024
 #: "The environments"); the envs' optics smooth the normals enough that the coarser
 #: facets do not show.
 CAVITY_RESOLUTION = 24
-#: The marker's colour in instrument.urdf (RGBA).
-MARKER_RGBA = (0.05, 0.85, 0.25, 1.0)
-#: The second tracked instrument's marker colour (``instruments=2``): a blue, its hue
-#: (about 215°) far from the green marker's (about 140°) and from the tissue's reds.
-PAIR_MARKER_RGBA = (0.10, 0.45, 0.95, 1.0)
 #: Side (px) of scenario D's tissue-look textures.
 _LOOK_TEXTURE_PX = 512
 #: The clutter instrument's marker colour: the shaft's black (no tracked colour).

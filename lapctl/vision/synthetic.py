@@ -22,6 +22,14 @@ import cv2
 import numpy as np
 
 from lapctl.errors import ConfigurationError
+from lapctl.task import MARKER_RGBA, PAIR_MARKER_RGBA
+
+
+def _rgb(rgba: tuple[float, ...]) -> tuple[int, int, int]:
+    """An RGBA colour (0-1) as uint8 RGB."""
+    r, g, b = (int(round(255 * c)) for c in rgba[:3])
+    return r, g, b
+
 
 __all__ = [
     "MARKER_RGB",
@@ -36,10 +44,11 @@ __all__ = [
     "degrade",
 ]
 
-#: Marker colour of the simulator, rgba (0.05, 0.85, 0.25) as uint8.
-MARKER_RGB = (13, 217, 64)
-#: Marker colour of the second (right) instrument, ``PAIR_MARKER_RGBA`` (0.10, 0.45, 0.95) as uint8.
-PAIR_MARKER_RGB = (26, 115, 242)
+#: Marker colour of the simulator (:data:`lapctl.task.MARKER_RGBA`) as uint8 RGB: (13, 217, 64).
+MARKER_RGB: tuple[int, int, int] = _rgb(MARKER_RGBA)
+#: Marker colour of the second (right) instrument (:data:`lapctl.task.PAIR_MARKER_RGBA`) as
+#: uint8 RGB: (26, 115, 242).
+PAIR_MARKER_RGB: tuple[int, int, int] = _rgb(PAIR_MARKER_RGBA)
 #: Shaft colour (0.08, 0.08, 0.09).
 SHAFT_RGB = (20, 20, 23)
 #: Jaw colour (0.75, 0.77, 0.8).

@@ -56,3 +56,24 @@ def test_camera_metrics_follow_the_arm() -> None:
     assert (
         summarise(Cell("s", "track", "A", "random"), [old], 64).to_dict()["camera_path_m"] is None
     )
+
+
+def test_a_policy_for_another_scope_angle_is_refused() -> None:
+    import pytest
+
+    from lapctl.errors import ConfigurationError
+    from lapctl.policies import make_policy
+    from lapctl.policies.gated import GatedController
+
+    env = make_env("recover", "A", "continuous", 64, scope_angle_deg=30, roll=False)
+    try:
+        gated = GatedController(make_policy("ibvs-oracle"))
+        for policy in (make_policy("ibvs-oracle"), gated):
+            with pytest.raises(ConfigurationError, match="30 deg scope"):
+                run_episode(env, policy, seed=0, task="recover")
+        fits = make_policy("ibvs-oracle", arm=env.unwrapped.arm)
+        assert fits.controller.arm.scope_angle_deg == 30
+        r = run_episode(env, fits, seed=0, task="recover")
+        assert r.steps >= 1
+    finally:
+        env.close()
