@@ -1,37 +1,10 @@
-r"""Appearance randomisation for scenario D: the documented ranges and the values drawn from them.
+"""Appearance randomisation for scenario D: the documented ranges and the values drawn from them.
 
-With ``randomize=True`` scenario D draws, at each reset and from the reset's
-seed, how the cavity looks through the scope: the tissue look and its texture,
-hue, saturation and brightness shifts of the tissue, the tip light's power and
-the ambient level, the renderer's specular strength, the sensor noise, the
-smoke, the lens distortion, the field of view, and a hue shift of the marker.
-
-* :class:`AppearanceRanges` holds the ranges, each ``(low, high)`` (a fixed
-  value when ``low == high``). Its defaults are part of the API (the table in
-  ``docs/concepts/optics.rst`` is tested against them).
-* :func:`draw_appearance` draws an :class:`Appearance` from a
-  :class:`numpy.random.Generator`: the same generator state gives the same
-  values, so the same reset seed gives the same frames.
-* :class:`Appearance` holds the drawn values and turns them into what the
-  renderer and the optics take: :meth:`~Appearance.optics` (the
-  :class:`~lapctl.sim.optics.EndoscopeOptics`), :meth:`~Appearance.camera`
-  (the calibrated :class:`~lapctl.camera.CameraIntrinsics`: field of view and
-  lens), :meth:`~Appearance.apply_colour` (the tissue's colour shifts),
-  :meth:`~Appearance.marker_rgba` (the marker's colour) and
-  :meth:`~Appearance.to_info` (``info["appearance"]``, plain floats, ints and
-  strings). :meth:`Appearance.default` is scenario D without randomisation.
-* :func:`camera_from_info` reads the camera calibration back from
-  ``info["appearance"]``: what a real system knows of its scope, and what the
-  IBVS uses to undistort the tracker's measurements
-  (:class:`~lapctl.policies.ibvs.feature_source.TrackerFeatureSource`).
-
-The marker's hue range is set by what the marker colour model handles
-(:func:`lapctl.vision.marker_color_model`: 30 hue bins of 12°, smoothed once):
-a model learnt on the default marker (hue 135°) still finds, by its global
-search, a marker shifted by up to +20° / −16° within 1 px (all of 20 random
-placements on each of the plain, textured and four tissue-look backgrounds);
-from +22° / −18° on it loses some. The default range, ±8°, stays inside that
-even when the tissue's hue shift (±6°) is applied to the whole frame.
+With ``randomize=True`` scenario D draws an :class:`Appearance` at each reset from the
+reset's seed (:func:`draw_appearance`) within :class:`AppearanceRanges`, whose defaults
+are part of the API; ``docs/concepts/optics.rst`` ("Appearance randomisation") gives the
+table and the measurement behind the marker's hue range. :func:`camera_from_info` reads
+the scope's calibration back from ``info["appearance"]``.
 """
 
 from __future__ import annotations
@@ -46,7 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lapctl._validation import as_finite_vector, is_number
+from lapctl._validation import as_finite_vector, check_seed, choice, is_number
 from lapctl.camera import DEFAULT_FOV_Y_DEG, CameraIntrinsics, LensDistortion
 from lapctl.errors import ConfigurationError
 from lapctl.sim.optics import EndoscopeOptics
@@ -141,14 +114,8 @@ class Appearance:
     marker_hue_shift_deg: float
 
     def __post_init__(self) -> None:
-        if self.tissue_look not in TISSUE_LOOKS:
-            raise ConfigurationError(
-                f"unknown tissue_look {self.tissue_look!r}; allowed: {', '.join(TISSUE_LOOKS)}"
-            )
-        seed = self.tissue_seed
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise ConfigurationError(f"tissue_seed must be an integer >= 0, got {seed!r}")
-        object.__setattr__(self, "tissue_seed", int(seed))
+        choice(self.tissue_look, TISSUE_LOOKS, "tissue_look")
+        object.__setattr__(self, "tissue_seed", check_seed(self.tissue_seed, "tissue_seed", False))
         for name in _NUMBERS:
             object.__setattr__(self, name, _check_number(getattr(self, name), name))
         # the lens must be one-to-one over the image (a square one: the envs')
@@ -156,12 +123,10 @@ class Appearance:
 
     @classmethod
     def default(cls) -> Appearance:
-        """Scenario D without randomisation: the liver look and the optics' defaults.
+        """Scenario D without randomisation: the liver look, no colour shift, the optics' defaults.
 
-        No colour shifts; the optics of :class:`~lapctl.sim.optics.EndoscopeOptics`
-        (light gain 1, ambient 0.1, read noise 0.01, no smoke, lens ``k1 = -0.12``,
-        ``k2 = 0.01``), the renderer's specular coefficient of scenarios A to C
-        and the field of view of :data:`~lapctl.camera.DEFAULT_FOV_Y_DEG`.
+        With the renderer's specular coefficient of scenarios A to C and
+        :data:`~lapctl.camera.DEFAULT_FOV_Y_DEG`.
         """
         optics = EndoscopeOptics()
         return cls(
@@ -395,10 +360,7 @@ class AppearanceRanges:
                 f"got {looks!r}"
             )
         for look in looks:
-            if look not in TISSUE_LOOKS:
-                raise ConfigurationError(
-                    f"unknown tissue look {look!r}; allowed: {', '.join(TISSUE_LOOKS)}"
-                )
+            choice(look, TISSUE_LOOKS, "tissue look")
         if len(set(looks)) != len(looks):
             raise ConfigurationError(f"tissue_looks must not repeat a look, got {looks!r}")
         object.__setattr__(self, "tissue_looks", tuple(str(x) for x in looks))

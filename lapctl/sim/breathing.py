@@ -1,20 +1,9 @@
 r"""Breathing: the periodic motion of the abdominal tissue (scenario D).
 
-The tissue (the cavity floor) is displaced, at time :math:`t` since the
-episode's start, by
-
-.. math::
-
-    \mathbf{o}(t) = \frac{1 - \cos(2\pi f t)}{2}\,(A_\mathrm{cc}, 0, A_\mathrm{ap}),
-    \qquad f = \frac{\text{rate (breaths per minute)}}{60},
-
-in the world frame: craniocaudal along world +x, anteroposterior along world
-+z (towards the scope). The displacement is 0 at the end of expiration
-(:math:`t = 0`, the episode's start) and the full amplitude
-:math:`(A_\mathrm{cc}, 0, A_\mathrm{ap})` at the end of inspiration, so an
-amplitude is the excursion of the tissue (porcine liver: about 11.7 mm
-craniocaudal and 3.9 mm anteroposterior at about 0.35 Hz; the default is 10 mm
-and 4 mm at 12 breaths per minute).
+At time :math:`t` since the episode's start the tissue is displaced by
+:math:`\tfrac{1}{2}(1 - \cos 2\pi f t)\,(A_\mathrm{cc}, 0, A_\mathrm{ap})`, world
+frame, :math:`f` = rate / 60: 0 at the start (end of expiration), the full
+excursion at the end of inspiration (``docs/concepts/envs.rst``, "Breathing").
 
 >>> b = Breathing(rate_bpm=12.0, amplitude_m=(0.010, 0.004))
 >>> b.offset_m(0.0).tolist(), b.offset_m(2.5).round(6).tolist()   # half a breath: the peak

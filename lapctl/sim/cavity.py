@@ -1,15 +1,9 @@
 """The abdominal cavity's wall as a mesh file: a curved floor with organ-like bulges.
 
-:class:`CavityShape` is a height field over the square tissue patch (the
-plane ``z = 0`` of :mod:`lapctl.sim.meshes`, the same extent): a bowl that
-rises towards the patch's edges plus smooth Gaussian bulges of different
-heights and widths (liver lobes, bowel loops), so that the depth seen by the
-scope varies by several centimetres across the view. :func:`cavity_obj`
-writes it as a Wavefront OBJ with texture coordinates and smooth vertex
-normals, and :func:`write_cavity_obj` puts it in a file, because the scene is
-built only from files that every renderer loads (EGL included; see
-:mod:`lapctl.sim.meshes`). PyBullet loads the same file as a visual shape and,
-with ``p.GEOM_FORCE_CONCAVE_TRIMESH``, as a static collision shape.
+:class:`CavityShape` is a height field over the tissue patch's square (a bowl plus
+Gaussian bulges, :class:`Bulge`); :func:`write_cavity_obj` writes it as a Wavefront
+OBJ, since the scene is built only from files that every renderer loads
+(``docs/concepts/optics.rst``, "The cavity floor").
 
 >>> shape = CavityShape()
 >>> round(float(shape.height_m(0.0, 0.0)), 4), round(float(shape.height_m(0.15, 0.0)), 4)
@@ -67,17 +61,17 @@ class Bulge:
     height_m: float
 
     def __post_init__(self) -> None:
-        for name, low, high in (
-            ("x_m", -1.0, 1.0),
-            ("y_m", -1.0, 1.0),
-            ("radius_m", 0.005, 0.2),
-            ("height_m", -0.08, 0.08),
-        ):
-            v = getattr(self, name)
-            if not (is_number(v) and math.isfinite(v) and low <= v <= high):
-                raise ConfigurationError(
-                    f"bulge {name} must be a number in [{low:g}, {high:g}], got {v!r}"
-                )
+        limits = {"x_m": (-1.0, 1.0), "y_m": (-1.0, 1.0), "radius_m": (0.005, 0.2)}
+        _check_numbers(self, {**limits, "height_m": (-0.08, 0.08)}, "bulge ")
+
+
+def _check_numbers(obj: object, limits: dict[str, tuple[float, float]], what: str = "") -> None:
+    for name, (low, high) in limits.items():
+        v = getattr(obj, name)
+        if not (is_number(v) and math.isfinite(v) and low <= v <= high):
+            raise ConfigurationError(
+                f"{what}{name} must be a number in [{low:g}, {high:g}], got {v!r}"
+            )
 
 
 #: The default floor under the scope's home view (which spans about ±7 cm at
@@ -120,12 +114,7 @@ class CavityShape:
     uv_repeat: float = 1.0
 
     def __post_init__(self) -> None:
-        h = self.half_extent_m
-        if not (is_number(h) and math.isfinite(h) and 0.02 <= h <= 1.0):
-            raise ConfigurationError(f"half_extent_m must be a number in [0.02, 1], got {h!r}")
-        b = self.bowl_m
-        if not (is_number(b) and math.isfinite(b) and -0.1 <= b <= 0.1):
-            raise ConfigurationError(f"bowl_m must be a number in [-0.1, 0.1], got {b!r}")
+        _check_numbers(self, {"half_extent_m": (0.02, 1.0), "bowl_m": (-0.1, 0.1)})
         if not isinstance(self.bulges, tuple) or not all(isinstance(g, Bulge) for g in self.bulges):
             raise ConfigurationError("bulges must be a tuple of Bulge")
         n = self.resolution
@@ -147,9 +136,11 @@ class CavityShape:
         under the home view and stays 5 cm below the scope's home position.
         """
         check_seed(seed, allow_none=False)
-        if isinstance(bulges, bool) or not isinstance(bulges, (int, np.integer)):
-            raise ConfigurationError(f"bulges must be an integer in [1, 12], got {bulges!r}")
-        if not 1 <= bulges <= 12:
+        if (
+            isinstance(bulges, bool)
+            or not isinstance(bulges, (int, np.integer))
+            or not 1 <= bulges <= 12
+        ):
             raise ConfigurationError(f"bulges must be an integer in [1, 12], got {bulges!r}")
         rng = np.random.default_rng(int(seed))
         g = np.linspace(-0.05, 0.05, 21)
@@ -210,6 +201,13 @@ def _cells(n: int) -> np.ndarray:
     return np.stack([np.stack([a, b, c], 1), np.stack([a, c, d], 1)], 1).reshape(-1, 3)
 
 
+def _shape(shape: CavityShape | None) -> CavityShape:
+    s = CavityShape() if shape is None else shape
+    if not isinstance(s, CavityShape):
+        raise ConfigurationError(f"shape must be a CavityShape, got {type(s).__name__}")
+    return s
+
+
 def cavity_triangles(shape: CavityShape | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The floor's mesh as arrays: vertices (N, 3) m and 0-based triangles (M, 3).
 
@@ -220,9 +218,7 @@ def cavity_triangles(shape: CavityShape | None = None) -> tuple[np.ndarray, np.n
     >>> v.shape, t.shape, t[:2].tolist()
     ((25, 3), (32, 3), [[0, 1, 6], [0, 6, 5]])
     """
-    s = CavityShape() if shape is None else shape
-    if not isinstance(s, CavityShape):
-        raise ConfigurationError(f"shape must be a CavityShape, got {type(s).__name__}")
+    s = _shape(shape)
     x, y, z = _grid(s)
     return np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1), _cells(int(s.resolution))
 
@@ -239,13 +235,9 @@ def cavity_obj(shape: CavityShape | None = None, name: str = "") -> str:
     ...     line.startswith("f ") for line in text.splitlines())
     (25, 32)
     """
-    s = CavityShape() if shape is None else shape
-    if not isinstance(s, CavityShape):
-        raise ConfigurationError(f"shape must be a CavityShape, got {type(s).__name__}")
+    s = _shape(shape)
     n, h = int(s.resolution), s.half_extent_m
-    ticks = np.linspace(-h, h, n + 1)
-    x, y = np.meshgrid(ticks, ticks)  # row j: y = ticks[j]; column i: x = ticks[i]
-    z = s.height_m(x, y)
+    x, y, z = _grid(s)
     zx, zy = s.gradient(x, y)
     normals = np.stack([-zx, -zy, np.ones_like(zx)], axis=-1)
     normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
@@ -262,14 +254,7 @@ def cavity_obj(shape: CavityShape | None = None, name: str = "") -> str:
     lines += [f"vt {a:.6f} {b:.6f}" for a, b in uv.reshape(-1, 2)]
     lines += [f"vn {a:.6f} {b:.6f} {c:.6f}" for a, b, c in normals.reshape(-1, 3)]
 
-    def k(i: int, j: int) -> int:  # 1-based OBJ index of the vertex at column i, row j
-        return j * (n + 1) + i + 1
-
-    for j in range(n):
-        for i in range(n):
-            a, b, c, d = k(i, j), k(i + 1, j), k(i + 1, j + 1), k(i, j + 1)
-            lines.append(f"f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}")
-            lines.append(f"f {a}/{a}/{a} {c}/{c}/{c} {d}/{d}/{d}")
+    lines += [f"f {a}/{a}/{a} {b}/{b}/{b} {c}/{c}/{c}" for a, b, c in _cells(n) + 1]
     return "\n".join(lines) + "\n"
 
 

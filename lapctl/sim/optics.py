@@ -1,46 +1,10 @@
-r"""Endoscope optics applied to a rendered frame and its depth buffer, in one vectorised pass.
+"""Endoscope optics applied to a rendered frame and its depth buffer, in one vectorised pass.
 
-A laparoscope carries its light at its tip and looks through a wide-angle lens
-onto a small sensor. :class:`EndoscopeOptics` turns a rendered RGB frame (taken
-as the surface colour) and PyBullet's depth buffer of the same view into what
-such a scope shows, in this order (the physical order of the light's path):
-
-1. **Light at the scope tip.** A point light at the camera centre: the surface
-   colour is scaled by
-
-   .. math::
-
-      g = a + P \, \cos\theta \, \left(\frac{d_\mathrm{ref}}{d}\right)^2
-
-   where :math:`d` is the distance of the surface point from the tip (the
-   range, not the depth along the axis), :math:`\theta` the angle between the
-   surface normal (from the depth map) and the ray back to the tip,
-   :math:`P` the light's gain at the reference distance :math:`d_\mathrm{ref}`
-   at normal incidence and :math:`a` the ambient level. A farther wall is
-   darker; retracting the scope darkens the image.
-2. **Smoke** (optional), single scattering along the ray:
-   :math:`I = I_c\,e^{-\beta d} + L_a\,(1 - e^{-\beta d})`, with density
-   :math:`\beta` (1/m) and airlight colour :math:`L_a`; :math:`\beta = 0` is the
-   identity.
-3. **Radial lens distortion**, OpenCV's model with :math:`k_1, k_2`
-   (:class:`~lapctl.camera.LensDistortion`, which lives with the camera
-   model); the same object maps points, so the camera model
-   (:attr:`lapctl.camera.CameraIntrinsics.lens`) and the IBVS use the same
-   calibration as the image.
-4. **Vignetting**, :math:`V = 1 - s\,\rho^2` with :math:`\rho` the distance from
-   the principal point over the half diagonal (1 in the corners).
-5. **Motion blur** from the camera's pixel motion during the exposure: a line
-   kernel along the motion, as long as the motion times the exposure fraction.
-6. **Sensor noise**: Gaussian, variance :math:`\sigma_r^2 + k_s I` (read and
-   shot noise), from a seeded :class:`numpy.random.Generator` passed in (by
-   inverse-transform sampling of 16-bit uniform integers, which is faster
-   here than ``Generator.standard_normal``).
-
-Intensities are handled as the frame's values over 255 (no gamma), then
-clipped and rounded back to uint8. Every step whose parameters make it the
-identity is skipped, so :meth:`EndoscopeOptics.off` returns its input exactly.
-The per-camera maps (rays, vignetting, distortion) are computed once per
-camera and parameters and cached.
+:class:`EndoscopeOptics` turns a render (the surface colour) and PyBullet's depth
+buffer of it into what a laparoscope shows, in the light's order: the light at
+the scope tip, smoke, radial lens distortion (:class:`~lapctl.camera.LensDistortion`),
+vignetting, motion blur and sensor noise. ``docs/concepts/optics.rst`` gives the
+model of each step; a step whose parameters make it the identity is skipped.
 """
 
 from __future__ import annotations
@@ -48,7 +12,6 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field
-from typing import Any
 
 import cv2
 import numpy as np
@@ -83,12 +46,8 @@ def depth_buffer_to_metric(depth_buffer: ArrayLike, near_m: float, far_m: float)
         ConfigurationError: Planes not ``0 < near < far``, or a buffer value
             that is not finite or lies outside [0, 1].
     """
-    if not (is_number(near_m) and is_number(far_m) and 0 < near_m < far_m < math.inf):
-        raise ConfigurationError(f"need 0 < near_m < far_m, got {near_m!r}, {far_m!r}")
-    try:
-        b = np.asarray(depth_buffer, dtype=np.float32)
-    except (TypeError, ValueError) as exc:
-        raise ConfigurationError(f"depth buffer must be numbers, got {depth_buffer!r:.60}") from exc
+    _check_planes(near_m, far_m)
+    b = _numbers(depth_buffer, np.float32, "depth buffer")
     if not np.isfinite(b).all():
         raise ConfigurationError("depth buffer must be finite (no NaN or infinity)")
     if b.size and (b.min() < 0.0 or b.max() > 1.0):
@@ -110,15 +69,23 @@ def metric_to_depth_buffer(depth_m: ArrayLike, near_m: float, far_m: float) -> n
     >>> [round(float(v), 4) for v in b], [round(float(z), 6) for z in depth_buffer_to_metric(b, 0.002, 1.0)]
     ([0.0, 0.9734, 1.0], [0.002, 0.07, 1.0])
     """
-    if not (is_number(near_m) and is_number(far_m) and 0 < near_m < far_m < math.inf):
-        raise ConfigurationError(f"need 0 < near_m < far_m, got {near_m!r}, {far_m!r}")
-    try:
-        z = np.asarray(depth_m, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ConfigurationError(f"depth must be numbers, got {depth_m!r:.60}") from exc
+    _check_planes(near_m, far_m)
+    z = _numbers(depth_m, np.float64, "depth")
     if not np.isfinite(z).all() or (z.size and (z.min() < near_m or z.max() > far_m)):
         raise ConfigurationError(f"depth must be finite and within [{near_m:g}, {far_m:g}] m")
     return ((far_m - far_m * near_m / z) / (far_m - near_m)).astype(np.float32)
+
+
+def _check_planes(near_m: float, far_m: float) -> None:
+    if not (is_number(near_m) and is_number(far_m) and 0 < near_m < far_m < math.inf):
+        raise ConfigurationError(f"need 0 < near_m < far_m, got {near_m!r}, {far_m!r}")
+
+
+def _numbers(value: ArrayLike, dtype: type, what: str) -> np.ndarray:
+    try:
+        return np.asarray(value, dtype=dtype)
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"{what} must be numbers, got {value!r:.60}") from exc
 
 
 @functools.lru_cache(maxsize=32)
@@ -147,10 +114,7 @@ def depth_to_range(depth_m: ArrayLike, cam: CameraIntrinsics) -> np.ndarray:
 
 def _depth_map(depth_m: ArrayLike, cam: CameraIntrinsics) -> np.ndarray:
     """``depth_m`` as a float32 (H, W) map of finite depths > 0 (ConfigurationError else)."""
-    try:
-        z = np.asarray(depth_m, dtype=np.float32)
-    except (TypeError, ValueError) as exc:
-        raise ConfigurationError(f"depth must be numbers, got {depth_m!r:.60}") from exc
+    z = _numbers(depth_m, np.float32, "depth")
     if z.shape != (cam.height, cam.width):
         raise ConfigurationError(
             f"depth must have the camera's shape {(cam.height, cam.width)}, got {z.shape}"
@@ -342,11 +306,17 @@ def _vignetting_map(cam: CameraIntrinsics, strength: float) -> np.ndarray:
     return vmap
 
 
-def _unit_range(value: Any, name: str, low: float, high: float, what: str = "") -> None:
-    if not (is_number(value) and math.isfinite(value) and low <= value <= high):
-        raise ConfigurationError(
-            f"{name} must be a number in [{low:g}, {high:g}]{what}, got {value!r}"
-        )
+#: The accepted range of each numeric parameter of :class:`EndoscopeOptics`.
+_LIMITS = {
+    "light_gain": (0.0, 20.0),
+    "ambient": (0.0, 1.0),
+    "vignetting": (0.0, 1.0),
+    "noise_std": (0.0, 0.5),
+    "shot_noise": (0.0, 0.1),
+    "exposure_fraction": (0.0, 1.0),
+    "smoke_density_per_m": (0.0, 1e4),
+    "normal_smoothing": (0.0, 0.1),
+}
 
 
 @dataclass(frozen=True)
@@ -411,33 +381,23 @@ class EndoscopeOptics:
     normal_smoothing: float = 0.01
 
     def __post_init__(self) -> None:
-        _unit_range(self.light_gain, "light_gain", 0.0, 20.0)
-        if not (
-            is_number(self.reference_distance_m)
-            and math.isfinite(self.reference_distance_m)
-            and 0 < self.reference_distance_m <= 1.0
-        ):
-            raise ConfigurationError(
-                f"reference_distance_m must be a number in (0, 1], got "
-                f"{self.reference_distance_m!r}"
-            )
-        _unit_range(self.ambient, "ambient", 0.0, 1.0)
-        _unit_range(self.vignetting, "vignetting", 0.0, 1.0)
+        for name, (low, high) in _LIMITS.items():
+            v = getattr(self, name)
+            if not (is_number(v) and math.isfinite(v) and low <= v <= high):
+                raise ConfigurationError(
+                    f"{name} must be a number in [{low:g}, {high:g}], got {v!r}"
+                )
+        d = self.reference_distance_m
+        if not (is_number(d) and math.isfinite(d) and 0 < d <= 1.0):
+            raise ConfigurationError(f"reference_distance_m must be a number in (0, 1], got {d!r}")
         if not isinstance(self.distortion, LensDistortion):
             raise ConfigurationError(
                 f"distortion must be a LensDistortion, got {type(self.distortion).__name__}"
             )
-        _unit_range(self.noise_std, "noise_std", 0.0, 0.5)
-        _unit_range(self.shot_noise, "shot_noise", 0.0, 0.1)
-        _unit_range(self.exposure_fraction, "exposure_fraction", 0.0, 1.0)
-        _unit_range(
-            self.smoke_density_per_m, "smoke_density_per_m", 0.0, 1e4, " (1/m; 0 is no smoke)"
-        )
         color = as_finite_vector(self.smoke_color, 3, "smoke_color")
         if color.min() < 0 or color.max() > 1:
             raise ConfigurationError(f"smoke_color must be RGB in [0, 1], got {color.tolist()}")
         object.__setattr__(self, "smoke_color", tuple(float(c) for c in color))
-        _unit_range(self.normal_smoothing, "normal_smoothing", 0.0, 0.1)
 
     @classmethod
     def off(cls) -> EndoscopeOptics:

@@ -1,24 +1,11 @@
 """Ground-truth image features of the marker, with the moment definition vision uses.
 
-* :func:`project_marker`: the moments of the marker disc's rim projected through
-  the pinhole camera (the whole disc, as if nothing hid any of it);
-* :func:`visible_marker`: the moments of the marker's *visible* pixels in the
-  segmentation mask, what a camera sees: the shaft hides a strip of an obliquely
-  seen disc (over 53 scenario-A starts at 128 px this lengthens the major axis by
-  17 % median, 19 % at most, and shifts the centroid by 0.6 px median, 1.4 px at most).
-
-:func:`marker_ground_truth` reports the visible features while the whole disc
-projects inside the image and at least a quarter of it is visible, the projected
-ones otherwise (so a marker leaving the view, or hidden, or not drawn as in
-scenario C, still has a continuous position that runs out of the failure box).
-
-Whatever hides the marker counts the same: its own shaft, the edge of the
-image, or scenario D's second instrument passing in front of it. While that
-instrument hides part of the marker, the features are those of the part still
-visible (what a camera sees); once less than a quarter is visible, the
-projected features of the whole disc (where the marker is).
-:func:`marker_visible_fraction` (``info["marker_visible_fraction"]``) says how
-much of the disc is visible.
+:func:`project_marker` gives the moments of the whole marker disc's projected rim,
+:func:`visible_marker` those of its visible pixels in the segmentation mask, and
+:func:`marker_ground_truth` the envs' choice between the two: the visible features
+while the whole disc projects inside the image and at least a quarter of it is
+visible (whatever hides it), the projected ones otherwise (``docs/concepts/envs.rst``,
+"Ground truth"). :func:`marker_visible_fraction` is ``info["marker_visible_fraction"]``.
 """
 
 from __future__ import annotations

@@ -1,11 +1,7 @@
 """Procedural tissue looks for the abdominal cavity: liver, bowel, fat and peritoneum.
 
-Each look is a seeded texture built from the value noise and the branching
-vessels of :mod:`lapctl.sim.texture` (the scenario-B texture's helpers), with
-its own base colour, structure (liver lobules, bowel folds, fat lobules,
-the peritoneum's fine vessels) and wet specular spots. The same look and seed
-always give the same texture; :func:`write_tissue_look` writes it as a PNG,
-the file form every PyBullet renderer loads (``p.loadTexture``).
+Seeded textures from the helpers of :mod:`lapctl.sim.texture` (``docs/concepts/optics.rst``,
+"Tissue looks"); :func:`write_tissue_look` writes one as a PNG for ``p.loadTexture``.
 
 >>> a = tissue_look_texture("liver", seed=1, size=64)
 >>> a.shape, a.dtype.name, bool((a == tissue_look_texture("liver", seed=1, size=64)).all())
