@@ -1,16 +1,11 @@
 """Camera intrinsics, projection, lens distortion and the image-feature conversions.
 
-:class:`CameraIntrinsics` converts pixels to the normalised image features that
-:mod:`lapctl.task` defines, and back. With a :class:`LensDistortion` it is the
-camera of a real endoscope: :meth:`CameraIntrinsics.project` gives the pixels
-that the distorted lens shows, and :meth:`CameraIntrinsics.undistort_pixels`,
-:meth:`~CameraIntrinsics.undistort_features` and
-:meth:`~CameraIntrinsics.undistort_ellipse` take a tracker's measurements back
-to the ideal pinhole camera (:attr:`CameraIntrinsics.pinhole`) in which the
-task's features, the ground truth and the IBVS law are defined. This module
-needs only numpy (no Pinocchio, no simulator); OpenCV is imported only by the
-distortion's methods, so the vision pipeline and the task's vocabulary can use
-it without the kinematics.
+:class:`CameraIntrinsics` converts pixels to the normalised image features of
+:mod:`lapctl.task` and back; with a :class:`LensDistortion` it is a real endoscope's
+camera, whose ``undistort_*`` methods take a tracker's measurements back to the pinhole
+camera (:attr:`CameraIntrinsics.pinhole`) of the features, the ground truth and the IBVS
+(``docs/concepts/optics.rst``, "The lens in the camera model"). Needs only numpy (and
+OpenCV in the distortion's methods): no Pinocchio, no simulator.
 """
 
 from __future__ import annotations
@@ -126,11 +121,7 @@ class CameraIntrinsics:
         The pixels the image shows: through the lens when there is one
         (:meth:`LensDistortion.distort_points`), the pinhole projection otherwise.
         """
-        p = np.atleast_2d(_float_array(points_camera, "points"))
-        if p.ndim != 2 or p.shape[1] != 3:
-            raise ConfigurationError(f"points must have shape (N, 3), got {p.shape}")
-        if not np.isfinite(p).all():
-            raise ConfigurationError("points must be finite (no NaN or infinity)")
+        p = _points(points_camera, 3)
         z = p[:, 2]
         if np.any(z <= 0):
             raise ConfigurationError("cannot project points at or behind the camera (z <= 0)")
@@ -139,17 +130,17 @@ class CameraIntrinsics:
 
     def distort_pixels(self, uv: ArrayLike) -> np.ndarray:
         """Pinhole pixels (..., 2) to where this camera's lens shows them (a copy without a lens)."""
-        a = _pairs(uv, "pixel coordinates")
-        if self.lens is None:
-            return a.copy()
-        return self.lens.distort_points(a.reshape(-1, 2), self).reshape(a.shape)
+        return self._through_lens(uv, "distort_points")
 
     def undistort_pixels(self, uv: ArrayLike) -> np.ndarray:
         """Pixels (..., 2) of this camera's image to the pinhole camera's (a copy without a lens)."""
+        return self._through_lens(uv, "undistort_points")
+
+    def _through_lens(self, uv: ArrayLike, method: str) -> np.ndarray:
         a = _pairs(uv, "pixel coordinates")
         if self.lens is None:
             return a.copy()
-        return self.lens.undistort_points(a.reshape(-1, 2), self).reshape(a.shape)
+        return getattr(self.lens, method)(a.reshape(-1, 2), self).reshape(a.shape)
 
     def undistort_features(self, xy: ArrayLike) -> np.ndarray:
         """Features x, y (..., 2) measured in this camera's image to the pinhole camera's.
@@ -251,16 +242,12 @@ class CameraIntrinsics:
         return replace(self, width=width, height=height)
 
 
-def _float_array(value: ArrayLike, name: str) -> np.ndarray:
-    try:
-        return np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ConfigurationError(f"{name} must be numbers, got {value!r:.60}") from exc
-
-
 def _pairs(value: ArrayLike, name: str) -> np.ndarray:
     """``value`` as floats whose last axis holds (x, y) pairs (ConfigurationError else)."""
-    a = _float_array(value, name)
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"{name} must be numbers, got {value!r:.60}") from exc
     if a.ndim == 0 or a.shape[-1] != 2:
         raise ConfigurationError(f"{name} must have shape (..., 2), got {a.shape}")
     return a
@@ -426,13 +413,14 @@ def _fold_radius(k1: float, k2: float) -> float:
     return math.sqrt(min(t)) if t else math.inf
 
 
-def _points(uv: ArrayLike) -> np.ndarray:
+def _points(uv: ArrayLike, n: int = 2) -> np.ndarray:
+    """``uv`` as a finite float64 (N, n) array (ConfigurationError else)."""
     try:
         pts = np.array(uv, dtype=np.float64, ndmin=2)
     except (TypeError, ValueError) as exc:
         raise ConfigurationError(f"points must be numbers, got {uv!r:.60}") from exc
-    if pts.ndim != 2 or pts.shape[1] != 2:
-        raise ConfigurationError(f"points must have shape (N, 2), got {pts.shape}")
+    if pts.ndim != 2 or pts.shape[1] != n:
+        raise ConfigurationError(f"points must have shape (N, {n}), got {pts.shape}")
     if not np.isfinite(pts).all():
         raise ConfigurationError("points must be finite (no NaN or infinity)")
     return pts

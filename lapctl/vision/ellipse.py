@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from typing import Any, NamedTuple
 
+import cv2
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -118,24 +119,12 @@ def fit_ellipse_moments(weights: ArrayLike) -> Ellipse | None:
         >>> fit_ellipse_moments(np.zeros((4, 4))) is None
         True
     """
-    w = _as_weight_map(weights)
-    m00 = float(w.sum())
-    if m00 <= 0.0:
+    m = cv2.moments(_as_weight_map(weights))
+    if not m["m00"] > 0.0:
         return None
-    if not math.isfinite(m00):
+    if not math.isfinite(m["m00"]):
         raise VisionError("weights are too large: their sum overflows")
-    u = np.arange(w.shape[1], dtype=np.float64)
-    v = np.arange(w.shape[0], dtype=np.float64)
-    col = w.sum(axis=0)
-    row = w.sum(axis=1)
-    cu = float(col @ u) / m00
-    cv = float(row @ v) / m00
-    du = u - cu
-    dv = v - cv
-    mu20 = float(col @ (du * du))
-    mu02 = float(row @ (dv * dv))
-    mu11 = float(dv @ (w @ du))
-    return ellipse_from_moments(m00, cu * m00, cv * m00, mu20, mu11, mu02)
+    return ellipse_from_moments(m["m00"], m["m10"], m["m01"], m["mu20"], m["mu11"], m["mu02"])
 
 
 def _as_weight_map(weights: Any) -> np.ndarray:

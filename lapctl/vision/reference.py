@@ -32,22 +32,15 @@ __all__ = [
     "reference_model",
 ]
 
-#: Largest fraction of the frame above one half. Measured at 128 px (scenarios
-#: A, B, C; 214 frames): the marker's and tip's regions at most 0.021; 9071 of
-#: 10098 background regions more than 0.5.
+#: Largest fraction of the frame above one half (the docs page gives the measurements).
 MAX_COVERAGE = 0.5
-#: Fewest hits in the region: the smallest marker :func:`lapctl.vision.find_marker`
-#: accepts (its ``min_area_px``). Measured: targets at least 36.
+#: Fewest hits in the region: the smallest marker :func:`lapctl.vision.find_marker` accepts.
 MIN_HITS = 4
-#: Smallest fill. Measured: detected regions at least 0.366; regions twice
-#: their size (a loose box drawn by hand) at least 0.076.
+#: Smallest fill.
 MIN_FILL = 0.05
-#: Largest spill. Measured: target regions, tight or loose, at most 0.0051; it leaves
-#: room for a second object of the target's colour about the region's size.
+#: Largest spill: room for a second object of the target's colour about the region's size.
 MAX_SPILL = 2.0
-
-#: Probability (0..255) above which a pixel counts as the target; the tracker's
-#: global search uses the same threshold.
+#: Probability (0..255) above which a pixel counts as the target (as in the global search).
 _THRESHOLD = 127
 
 
@@ -101,10 +94,8 @@ def region_contrast(frame: np.ndarray, model: ColorModel, roi: Window) -> Region
         (100, 0.51, 0.0, 0.024)
     """
     frame = as_rgb_frame(frame)
-    x, y, w, h = roi
+    x, y, w, h = as_window(roi, frame.shape, clip=False)
     height, width = frame.shape[:2]
-    if w < 1 or h < 1 or x < 0 or y < 0 or x + w > width or y + h > height:
-        raise VisionError(f"roi {tuple(roi)} is not inside the {width}x{height} frame")
     prob = backproject_region(frame, model, (0, 0, width, height))
     _, above = cv2.threshold(prob, _THRESHOLD, 1, cv2.THRESH_BINARY)
     area = w * h
