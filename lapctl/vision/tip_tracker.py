@@ -10,9 +10,8 @@ from lapctl.errors import ConfigurationError
 from lapctl.vision.color_model import ColorModel, instrument_color_model
 from lapctl.vision.detection import find_instrument_tip
 from lapctl.vision.estimate import InstrumentEstimate
-from lapctl.vision.frames import Window, as_rgb_frame
+from lapctl.vision.frames import Window
 from lapctl.vision.instrument_geometry import InstrumentGeometry, marker_from_jaw
-from lapctl.vision.reference import reference_model
 from lapctl.vision.tracker import CamShiftTracker
 
 __all__ = ["InstrumentTipTracker"]
@@ -32,7 +31,9 @@ class InstrumentTipTracker(CamShiftTracker):
         frame_shape: ``(H, W[, 3])`` of the frames to come.
         window: Initial window.
         geometry: Report marker-equivalent features for this instrument;
-            ``None`` reports the tip region itself.
+            ``None`` reports the tip region itself. :meth:`~CamShiftTracker.from_reference`
+            takes it too, with :func:`lapctl.vision.find_instrument_tip` and
+            :func:`lapctl.vision.instrument_color_model`.
         **options: Keyword arguments of :class:`CamShiftTracker`.
 
     Example:
@@ -45,6 +46,10 @@ class InstrumentTipTracker(CamShiftTracker):
         >>> est.found, [round(c) for c in est.center]
         (True, [68, 66])
     """
+
+    _target = "instrument tip"
+    _find = staticmethod(find_instrument_tip)
+    _factory = staticmethod(instrument_color_model)
 
     def __init__(
         self,
@@ -72,44 +77,3 @@ class InstrumentTipTracker(CamShiftTracker):
             estimate, frame, self._geometry, self._camera, self._direction
         )
         return estimate
-
-    @classmethod
-    def from_reference(
-        cls,
-        frame: np.ndarray,
-        roi: Window | None = None,
-        *,
-        geometry: InstrumentGeometry | None = None,
-        model_options: dict[str, Any] | None = None,
-        **tracker_options: Any,
-    ) -> InstrumentTipTracker:
-        """Learn the tip's colour model from ``frame`` and start tracking there.
-
-        Args:
-            frame: uint8 RGB reference frame showing the instrument tip.
-            roi: Window ``(x, y, w, h)`` around the tip; ``None`` finds it with
-                :func:`lapctl.vision.find_instrument_tip`.
-            geometry: See the class docstring.
-            model_options: Keyword arguments of :func:`lapctl.vision.instrument_color_model`.
-            **tracker_options: Keyword arguments of :class:`CamShiftTracker`.
-
-        Returns:
-            The tracker, its window on the tip.
-
-        Raises:
-            VisionError: On a bad frame or region, or when no tip is found.
-            ConfigurationError: On an invalid tracker option.
-        """
-        frame = as_rgb_frame(frame)
-        try:
-            window, model = reference_model(
-                frame,
-                roi,
-                find_instrument_tip,
-                instrument_color_model,
-                model_options,
-                "instrument tip",
-            )
-            return cls(model, frame.shape, window, geometry=geometry, **tracker_options)
-        except TypeError as exc:  # an unknown keyword option
-            raise ConfigurationError(f"invalid InstrumentTipTracker option: {exc}") from exc

@@ -11,6 +11,8 @@ frame; a lost local track falls back to a global search of the whole frame
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any, ClassVar
 
 import cv2
 import numpy as np
@@ -23,7 +25,7 @@ from lapctl.vision.color_model import ColorModel
 from lapctl.vision.ellipse import Ellipse, ellipse_from_moments
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.frames import Window, as_rgb_frame, as_window, clip_window
-from lapctl.vision.reference import _THRESHOLD, MAX_COVERAGE
+from lapctl.vision.reference import _THRESHOLD, MAX_COVERAGE, reference_model
 
 __all__ = ["CamShiftTracker"]
 
@@ -38,8 +40,7 @@ class CamShiftTracker:
 
     :class:`~lapctl.vision.MarkerTracker` and
     :class:`~lapctl.vision.InstrumentTipTracker` are this tracker with a colour
-    model and an automatic detector of their own; use them through their
-    ``from_reference`` constructors.
+    model and an automatic detector of their own (:meth:`from_reference`).
 
     Args:
         model: The colour model to track.
@@ -65,6 +66,11 @@ class CamShiftTracker:
         ConfigurationError: On an invalid parameter.
         VisionError: On an invalid frame shape or window.
     """
+
+    #: What :meth:`from_reference` learns and finds (set by the subclasses).
+    _target: ClassVar[str] = ""
+    _find: ClassVar[Callable[..., Window]]
+    _factory: ClassVar[Callable[..., ColorModel]]
 
     def __init__(
         self,
@@ -128,6 +134,48 @@ class CamShiftTracker:
         self._criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, max_iterations, eps)
         self._window: Window | None = None if window is None else as_window(window, self._shape)
         self._lost_frames = 0
+
+    @classmethod
+    def from_reference(
+        cls,
+        frame: np.ndarray,
+        roi: Window | None = None,
+        *,
+        model_options: dict[str, Any] | None = None,
+        **tracker_options: Any,
+    ) -> Any:
+        """Learn the target's colour model from ``frame`` and start tracking there.
+
+        Args:
+            frame: uint8 RGB reference frame showing the target.
+            roi: Window ``(x, y, w, h)`` around the target; ``None`` finds it with
+                the subclass's detector (:func:`lapctl.vision.find_marker`,
+                :func:`lapctl.vision.find_instrument_tip`).
+            model_options: Keyword arguments of the subclass's colour model
+                (:func:`lapctl.vision.marker_color_model`,
+                :func:`lapctl.vision.instrument_color_model`).
+            **tracker_options: Keyword arguments of the subclass's constructor.
+
+        Returns:
+            The tracker, its window on the target.
+
+        Raises:
+            VisionError: On a bad frame or region, or when no target is found.
+            ConfigurationError: On an invalid tracker option, or on this base
+                class, which has no detector.
+        """
+        if not cls._target:
+            raise ConfigurationError(
+                f"{cls.__name__} has no detector; use MarkerTracker or InstrumentTipTracker"
+            )
+        frame = as_rgb_frame(frame)
+        try:
+            window, model = reference_model(
+                frame, roi, cls._find, cls._factory, model_options, cls._target
+            )
+            return cls(model, frame.shape, window, **tracker_options)
+        except TypeError as exc:  # an unknown keyword option
+            raise ConfigurationError(f"invalid {cls.__name__} option: {exc}") from exc
 
     @property
     def model(self) -> ColorModel:

@@ -1,8 +1,9 @@
 import numpy as np
 import pytest
 
-from lapctl.errors import LapctlError, VisionError
+from lapctl.errors import ConfigurationError, LapctlError, VisionError
 from lapctl.vision import (
+    CamShiftTracker,
     InstrumentTipTracker,
     MarkerTracker,
     backproject,
@@ -117,6 +118,8 @@ def test_bad_tracker_options(reference: np.ndarray) -> None:
     ):
         with pytest.raises(LapctlError):
             MarkerTracker.from_reference(reference, **kwargs)
+    with pytest.raises(ConfigurationError, match="no detector"):
+        CamShiftTracker.from_reference(reference)
 
 
 def test_reference_frame_is_not_modified(reference: np.ndarray) -> None:
