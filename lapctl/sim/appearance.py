@@ -175,12 +175,7 @@ class Appearance:
         return cls(**{n: info[n] for n in names})
 
     def optics(self, base: EndoscopeOptics | None = None) -> EndoscopeOptics:
-        """The :class:`~lapctl.sim.optics.EndoscopeOptics` of this appearance.
-
-        ``base`` (the optics' defaults when ``None``) with its light gain,
-        ambient, read noise, smoke density and lens replaced by these values;
-        its other parameters (vignetting, shot noise, exposure, ...) are kept.
-        """
+        """``base`` (the optics' defaults when ``None``) with this light, noise, smoke and lens."""
         if base is None:
             base = EndoscopeOptics()
         elif not isinstance(base, EndoscopeOptics):
@@ -195,12 +190,9 @@ class Appearance:
         )
 
     def camera(self, base: CameraIntrinsics) -> CameraIntrinsics:
-        """``base`` (size, near and far planes) with this field of view and lens.
+        """``base`` (size, near and far planes) with this field of view and lens: the calibrated camera.
 
-        The calibrated camera: :meth:`~lapctl.camera.CameraIntrinsics.project`
-        gives what this appearance's image shows, and its
-        :attr:`~lapctl.camera.CameraIntrinsics.pinhole` is the camera to render
-        with (the optics then distort the render).
+        Its :attr:`~lapctl.camera.CameraIntrinsics.pinhole` is the camera to render with.
         """
         if not isinstance(base, CameraIntrinsics):
             raise ConfigurationError(f"base must be a CameraIntrinsics, got {base!r:.60}")
@@ -218,13 +210,8 @@ class Appearance:
     def apply_colour(self, image: np.ndarray, mask: ArrayLike | None = None) -> np.ndarray:
         """The tissue's hue, saturation and brightness shifts applied to a uint8 RGB image.
 
-        In HSV (``cv2.cvtColor`` on float32, so nothing is lost to OpenCV's
-        8-bit hue): hue plus ``hue_shift_deg`` (modulo 360), saturation and
-        value times their scales (clipped to 1), then back to RGB and rounded.
-        Meant for the tissue: its texture before it is loaded, or a frame with
-        ``mask`` the tissue's pixels (from the render's segmentation), so that
-        the marker's colour follows :meth:`marker_rgba` alone. With no shift
-        it returns an unchanged copy.
+        One ``cv2.cvtColor`` round trip on float32 (``docs/concepts/optics.rst``,
+        "Colour shifts"); with no shift, an unchanged copy.
 
         Args:
             image: uint8 RGB (H, W, 3).
@@ -419,10 +406,8 @@ def _check_range(value: Any, name: str) -> tuple[float, float]:
 def draw_appearance(rng: np.random.Generator, ranges: AppearanceRanges | None = None) -> Appearance:
     """Draw an :class:`Appearance` uniformly from ``ranges`` (the defaults when ``None``).
 
-    The look, then the texture seed, then one uniform number for each range in
-    the order of :data:`APPEARANCE_LIMITS`. Every range takes its number from
-    ``rng`` even when it is fixed, so fixing one range leaves the others'
-    values as they were; the same generator state gives the same appearance.
+    The look, the texture seed, then one number per range in the order of
+    :data:`APPEARANCE_LIMITS`, even for a fixed range (so fixing one leaves the others).
 
     Args:
         rng: The generator (for example one seeded from the reset's seed).
@@ -455,10 +440,8 @@ def draw_appearance(rng: np.random.Generator, ranges: AppearanceRanges | None = 
 def camera_from_info(info: Mapping[str, Any], base: CameraIntrinsics) -> CameraIntrinsics | None:
     """The calibrated camera of an episode, from ``info["appearance"]`` (``None`` without one).
 
-    ``base`` with the field of view and lens that :meth:`Appearance.to_info`
-    recorded (:meth:`Appearance.camera`): the calibration of the scope, which
-    a real system knows, not ground truth of the scene. Cached, so reading it
-    at every step costs little.
+    :meth:`Appearance.camera` of ``base`` with the recorded field of view and lens
+    (cached: it is read at every step).
 
     Raises:
         ConfigurationError: ``info["appearance"]`` without ``fov_y_deg``,

@@ -39,71 +39,28 @@ class _Recipe:
     vessel: tuple[float, float, float]
     vessel_strength: float
     vessel_roots: tuple[int, int]  #: number of vessel trees drawn from [low, high)
-    lobule_cells: int  #: Voronoi lobules across the texture (0: none)
-    lobule_border: tuple[float, float, float]
-    folds: float  #: depth of the bowel's folds (0: none)
-    fat: float  #: amount of fat patches
     spots: int  #: number of wet specular spots
+    lobule_cells: int = 0  #: Voronoi lobules across the texture (0: none)
+    lobule_border: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    folds: float = 0.0  #: depth of the bowel's folds (0: none)
+    fat: float = 0.0  #: amount of fat patches
 
 
+# fmt: off
 _RECIPES: dict[str, _Recipe] = {
-    "liver": _Recipe(
-        base=(0.46, 0.11, 0.09),
-        mottle=0.20,
-        fine_cells=48,
-        fine=0.14,
-        vessel=(0.26, 0.04, 0.05),
-        vessel_strength=0.5,
-        vessel_roots=(2, 4),
-        lobule_cells=0,
-        lobule_border=(0.0, 0.0, 0.0),
-        folds=0.0,
-        fat=0.0,
-        spots=70,
-    ),
-    "bowel": _Recipe(
-        base=(0.80, 0.44, 0.40),
-        mottle=0.15,
-        fine_cells=32,
-        fine=0.06,
-        vessel=(0.62, 0.10, 0.12),
-        vessel_strength=0.6,
-        vessel_roots=(4, 7),
-        lobule_cells=0,
-        lobule_border=(0.0, 0.0, 0.0),
-        folds=0.28,
-        fat=0.35,
-        spots=45,
-    ),
-    "fat": _Recipe(
-        base=(0.93, 0.78, 0.42),
-        mottle=0.10,
-        fine_cells=24,
-        fine=0.05,
-        vessel=(0.72, 0.22, 0.14),
-        vessel_strength=0.45,
-        vessel_roots=(2, 4),
-        lobule_cells=60,
-        lobule_border=(0.78, 0.42, 0.22),
-        folds=0.0,
-        fat=0.0,
-        spots=60,
-    ),
-    "peritoneum": _Recipe(
-        base=(0.90, 0.76, 0.72),
-        mottle=0.08,
-        fine_cells=20,
-        fine=0.05,
-        vessel=(0.72, 0.14, 0.16),
-        vessel_strength=0.75,
-        vessel_roots=(8, 12),
-        lobule_cells=0,
-        lobule_border=(0.0, 0.0, 0.0),
-        folds=0.0,
-        fat=0.15,
-        spots=35,
-    ),
+    "liver": _Recipe(base=(0.46, 0.11, 0.09), mottle=0.20, fine_cells=48, fine=0.14,
+                     vessel=(0.26, 0.04, 0.05), vessel_strength=0.5, vessel_roots=(2, 4), spots=70),
+    "bowel": _Recipe(base=(0.80, 0.44, 0.40), mottle=0.15, fine_cells=32, fine=0.06,
+                     vessel=(0.62, 0.10, 0.12), vessel_strength=0.6, vessel_roots=(4, 7), spots=45,
+                     folds=0.28, fat=0.35),
+    "fat": _Recipe(base=(0.93, 0.78, 0.42), mottle=0.10, fine_cells=24, fine=0.05,
+                   vessel=(0.72, 0.22, 0.14), vessel_strength=0.45, vessel_roots=(2, 4), spots=60,
+                   lobule_cells=60, lobule_border=(0.78, 0.42, 0.22)),
+    "peritoneum": _Recipe(base=(0.90, 0.76, 0.72), mottle=0.08, fine_cells=20, fine=0.05,
+                          vessel=(0.72, 0.14, 0.16), vessel_strength=0.75, vessel_roots=(8, 12),
+                          spots=35, fat=0.15),
 }
+# fmt: on
 _FAT_RGB = np.array([0.90, 0.72, 0.38])
 _SPOT_RGB = np.array([1.0, 0.96, 0.94])
 

@@ -188,9 +188,6 @@ def marker_color_model(
         min_saturation: Pixels less saturated than this (0..255) are ignored.
         min_value: Pixels darker than this (0..255) are ignored.
 
-    Returns:
-        The model.
-
     Raises:
         VisionError: On a bad frame, a region not wholly inside the frame, or
             when no pixel of the region passes the saturation/value mask.
@@ -238,9 +235,6 @@ def instrument_color_model(
         value_spread: Extra [1/4, 1/2, 1/4] smoothing passes along value, for
             both the region's and the frame's histograms (steel's brightness
             follows the viewing angle: ``docs/concepts/vision.rst``).
-
-    Returns:
-        The model.
 
     Raises:
         VisionError: On a bad frame, a region not wholly inside the frame, or

@@ -71,7 +71,8 @@ class InstrumentEstimate:
         object.__setattr__(self, "found", bool(self.found))
         object.__setattr__(self, "center", _frozen(self.center))
         object.__setattr__(self, "features", _frozen(self.features))
-        for name in ("major", "minor", "angle", "confidence", "mass"):
+        numbers = ("major", "minor", "angle", "confidence", "mass")
+        for name in numbers:
             value = getattr(self, name)
             if not is_number(value):
                 raise VisionError(f"{name} must be a number, got {value!r}")
@@ -81,15 +82,7 @@ class InstrumentEstimate:
                 f"InstrumentEstimate needs center (2,) and features (3,), got "
                 f"{self.center.shape} and {self.features.shape}"
             )
-        values = (
-            *self.center,
-            *self.features,
-            self.major,
-            self.minor,
-            self.angle,
-            self.confidence,
-            self.mass,
-        )
+        values = (*self.center, *self.features, *(getattr(self, n) for n in numbers))
         if not np.all(np.isfinite(values)):
             raise VisionError("InstrumentEstimate values must be finite (never NaN)")
 

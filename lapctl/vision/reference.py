@@ -78,9 +78,6 @@ def region_contrast(frame: np.ndarray, model: ColorModel, roi: Window) -> Region
         model: The colour model.
         roi: Window ``(x, y, w, h)`` inside the frame.
 
-    Returns:
-        The measurements.
-
     Raises:
         VisionError: On a bad frame or model, or a window not inside the frame.
 
@@ -187,9 +184,6 @@ def reference_model(
         factory: Colour model factory, ``(frame, window, **model_options) -> model``.
         model_options: Keyword arguments of ``factory``.
         target: What the region holds, for messages ("marker", "instrument tip").
-
-    Returns:
-        The window and the model.
 
     Raises:
         VisionError: On a region partly outside the frame, of zero size, or

@@ -156,9 +156,6 @@ class CamShiftTracker:
                 :func:`lapctl.vision.instrument_color_model`).
             **tracker_options: Keyword arguments of the subclass's constructor.
 
-        Returns:
-            The tracker, its window on the target.
-
         Raises:
             VisionError: On a bad frame or region, or when no target is found.
             ConfigurationError: On an invalid tracker option, or on this base
