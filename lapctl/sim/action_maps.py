@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from lapctl._validation import as_finite_vector
 from lapctl.errors import ActionError
 from lapctl.kinematics.actions import STEP_LIMITS, action_delta
 from lapctl.task import HOLD_ACTION
@@ -55,16 +56,7 @@ class ContinuousActionMap:
 
     def delta(self, action: Any) -> np.ndarray:
         """Joint change (4,) of ``action``; raises :class:`ActionError` outside the space."""
-        try:
-            a = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ActionError(
-                f"continuous action must be 3 numbers in [-1, 1], got {action!r}"
-            ) from exc
-        if a.shape != (3,):
-            raise ActionError(f"continuous action must have shape (3,), got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ActionError(f"continuous action must be finite, got {a.tolist()}")
+        a = as_finite_vector(action, 3, "continuous action", ActionError)
         if np.any(np.abs(a) > 1.0 + 1e-6):
             raise ActionError(f"continuous action must lie in [-1, 1], got {a.tolist()}")
         d = np.zeros(4)

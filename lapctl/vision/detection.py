@@ -32,6 +32,13 @@ def _largest_blob(mask: np.ndarray, min_area_px: int, prefer: np.ndarray | None)
     return (x, y, w, h)
 
 
+def dark_mask(rgb: np.ndarray, dark_value: int = 70) -> np.ndarray:
+    """Near-black pixels (the shaft): judged by value and low chroma, as their saturation is noise."""
+    c = rgb.astype(np.int16)
+    value = c.max(axis=2)
+    return (value <= dark_value) & (value - c.min(axis=2) <= 25)
+
+
 def find_marker(
     frame: np.ndarray,
     *,
@@ -117,11 +124,7 @@ def find_instrument_tip(
     hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)
     grey = hsv[..., 1] <= max_saturation
     tip = grey & (hsv[..., 2] >= min_value)
-    # near-black pixels have a noisy saturation; judge them by value and low chroma
-    rgb = frame.astype(np.int16)
-    chroma = rgb.max(axis=2) - rgb.min(axis=2)
-    dark = (hsv[..., 2] <= dark_value) & (chroma <= 25)
-    window = _largest_blob(tip, min_area_px, dark)
+    window = _largest_blob(tip, min_area_px, dark_mask(frame, dark_value))
     if window is None:
         raise VisionError("no instrument tip found: no bright grey blob in the frame; pass roi")
     return window

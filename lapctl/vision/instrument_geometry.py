@@ -16,6 +16,7 @@ import numpy as np
 from lapctl._validation import positive
 from lapctl.camera import CameraIntrinsics, polygon_ellipse
 from lapctl.errors import ConfigurationError
+from lapctl.vision.detection import dark_mask
 from lapctl.vision.estimate import InstrumentEstimate
 
 __all__ = ["InstrumentGeometry", "marker_from_jaw", "jaw_axis_3d"]
@@ -66,10 +67,7 @@ def _darkness(frame: np.ndarray, u: float, v: float, r: int) -> float:
     y0, y1 = max(0, int(v) - r), min(h, int(v) + r + 1)
     if x1 <= x0 or y1 <= y0:
         return 0.0
-    patch = frame[y0:y1, x0:x1].astype(np.int16)
-    value = patch.max(axis=2)
-    chroma = value - patch.min(axis=2)
-    return float(np.mean((value <= 70) & (chroma <= 25)))
+    return float(np.mean(dark_mask(frame[y0:y1, x0:x1])))
 
 
 def _viewing_ray(camera: CameraIntrinsics, uv: np.ndarray) -> np.ndarray:
