@@ -40,16 +40,13 @@ def _amplitude(value: Any) -> tuple[float, float]:
     else:
         try:
             arr = np.asarray(value, dtype=float)
+            if arr.shape != (2,):
+                raise ValueError(f"shape {arr.shape}")
         except (TypeError, ValueError) as exc:
             raise ConfigurationError(
                 f"breathing_amplitude_m must be a number or a pair (craniocaudal, "
                 f"anteroposterior) in metres, got {value!r}"
             ) from exc
-        if arr.shape != (2,):
-            raise ConfigurationError(
-                f"breathing_amplitude_m must be a number or a pair (craniocaudal, "
-                f"anteroposterior) in metres, got shape {arr.shape}"
-            )
         pair = (float(arr[0]), float(arr[1]))
     if not all(math.isfinite(a) and 0.0 <= a <= _MAX_AMPLITUDE_M for a in pair):
         raise ConfigurationError(

@@ -19,13 +19,9 @@ __all__ = [
 #: The instrument's own trocar (world, m): 90 mm and 70 mm off the scope's trocar.
 INSTRUMENT_TROCAR = np.array([0.09, 0.07, 0.15])
 INSTRUMENT_TROCAR.setflags(write=False)
-#: The trocar of the second tracked instrument (``instruments=2``, ``"right"``; world,
-#: m): :data:`INSTRUMENT_TROCAR` mirrored about the plane ``y = 0`` through the scope's
-#: trocar, so that the two reach the view alike, from its right, one above and one
-#: below its horizontal midline (at home the image's x runs along world x, its y along
-#: world −y): with "left" on the image's left and "right" on its right the shafts do
-#: not cross. (Mirrored about ``x = 0`` they would cross over the view, and one shaft
-#: would hide the other's marker.)
+#: The trocar of the second tracked instrument (``instruments=2``, ``"right"``; world, m):
+#: :data:`INSTRUMENT_TROCAR` mirrored about ``y = 0``, so that the shafts do not cross
+#: (``docs/concepts/two_instruments.rst``, "The instruments").
 PAIR_TROCAR = np.array([0.09, -0.07, 0.15])
 PAIR_TROCAR.setflags(write=False)
 #: The trocar of scenario D's second, untracked instrument (world, m), on the other side.

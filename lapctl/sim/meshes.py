@@ -1,20 +1,11 @@
 """The scene's triangle meshes as files: the instrument's cylinders and the tissue patch.
 
-The scene is built only from files so that every renderer draws the same world
-(PyBullet's EGL plug-in cannot draw a mesh passed as vertex arrays). The tissue
-patch is :func:`plane_obj`; the instrument's visuals are :func:`cylinder_obj`
-meshes, because TinyRenderer draws a URDF ``<cylinder>`` too wide (the docs page
-"The environments" gives the measurements; ``tests/sim/test_meshes.py`` checks
-that the shipped files are what this module writes and render at their size).
-
-The shaft is shipped as :data:`SHAFT_SECTORS` files, the faces of its cylinder
-cut by angle (:func:`sector_objs`): the scene leaves out a sector that faces away
-from the camera, whose triangles TinyRenderer would transform and then cull
-(``LaparoscopeScene``; the frames are the same bit for bit).
-
-Regenerate the files with::
-
-    .venv/bin/python -m lapctl.sim.meshes
+The scene is built only from files so that every renderer draws the same world; the
+instrument's visuals are :func:`cylinder_obj` meshes (TinyRenderer draws a URDF
+``<cylinder>`` too wide) and the shaft is shipped as :data:`SHAFT_SECTORS` sector files
+(:func:`sector_objs`), of which the scene leaves out one facing away from the camera
+(``docs/concepts/envs.rst`` gives the measurements). Regenerate the files with
+``.venv/bin/python -m lapctl.sim.meshes``.
 """
 
 from __future__ import annotations

@@ -52,15 +52,8 @@ def _draw_vessels(rng: np.random.Generator, size: int, n_roots: int) -> np.ndarr
             heading += rng.normal(0, 0.3)
             step = size * 0.02
             nx, ny = x + step * np.cos(heading), y + step * np.sin(heading)
-            cv2.line(
-                acc,
-                (int(x * 16), int(y * 16)),
-                (int(nx * 16), int(ny * 16)),
-                1.0,
-                thickness=max(1, int(round(width))),
-                lineType=cv2.LINE_AA,
-                shift=4,
-            )
+            p0, p1 = (int(x * 16), int(y * 16)), (int(nx * 16), int(ny * 16))
+            cv2.line(acc, p0, p1, 1.0, max(1, int(round(width))), cv2.LINE_AA, 4)
             x, y = nx, ny
             segments += 1
             if not (0 <= x < size and 0 <= y < size):

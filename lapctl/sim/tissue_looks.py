@@ -94,18 +94,9 @@ def _wet_spots(rng: np.random.Generator, size: int, count: int) -> np.ndarray:
     for _ in range(count):
         centre = rng.uniform(0, size, 2)
         axes = size * np.array([rng.uniform(0.003, 0.012), rng.uniform(0.0015, 0.005)])
-        cv2.ellipse(
-            acc,
-            (round(centre[0] * 16), round(centre[1] * 16)),
-            (max(1, round(axes[0] * 16)), max(1, round(axes[1] * 16))),
-            float(rng.uniform(0, 180)),
-            0,
-            360,
-            1.0,
-            -1,
-            cv2.LINE_AA,
-            4,
-        )
+        c = (round(centre[0] * 16), round(centre[1] * 16))
+        ax = (max(1, round(axes[0] * 16)), max(1, round(axes[1] * 16)))
+        cv2.ellipse(acc, c, ax, float(rng.uniform(0, 180)), 0, 360, 1.0, -1, cv2.LINE_AA, 4)
     blurred = cv2.GaussianBlur(acc, (0, 0), max(0.6, size / 400))
     return np.clip(blurred * 1.6, 0.0, 1.0).astype(np.float64)
 
