@@ -281,36 +281,27 @@ def _calibrated(base: CameraIntrinsics, fov_y_deg: float, k1: float, k2: float) 
 class AppearanceRanges:
     """The ranges :func:`draw_appearance` draws from (uniformly; ``(low, high)`` each).
 
-    A range with ``low == high`` is a fixed value. The defaults are the
-    documented ranges of scenario D's randomisation; each must lie within
-    :data:`APPEARANCE_LIMITS`.
+    A range with ``low == high`` is a fixed value; each must lie within
+    :data:`APPEARANCE_LIMITS`. The defaults are the documented ranges of scenario D
+    (``docs/concepts/optics.rst`` gives the table and why each range is what it is).
 
     Args:
-        tissue_looks: The looks drawn from (each equally likely); default all
-            four of :data:`~lapctl.sim.tissue_looks.TISSUE_LOOKS`.
-        tissue_variants: Textures per look: ``tissue_seed`` is drawn from
-            ``0 .. tissue_variants - 1`` (default 8; a small number lets the
-            renderer keep the textures), in [1, 1000].
-        hue_shift_deg: The tissue's hue shift (default ±6°).
-        saturation_scale: The tissue's saturation factor (default 0.85–1.15).
-        brightness_scale: The tissue's brightness factor (default 0.85–1.15).
-        light_gain: The tip light's gain (default 0.7–1.4; the optics' default is 1).
-        ambient: The ambient level (default 0.05–0.2; the optics' 0.1).
-        specular_coeff: The renderer's specular coefficient (default 0.05–0.4;
-            scenarios A to C: 0.15).
-        noise_std: The read noise (default 0.005–0.02, about 1.3 to 5 grey
-            levels; the optics' 0.01).
-        smoke_density_per_m: Smoke (default 0–6 /m: from none to a haze that
-            takes about 45 % of the contrast at 10 cm).
-        lens_k1: The lens's ``k1`` (default −0.15 to −0.06: mild to strong barrel;
-            the optics' −0.12).
-        lens_k2: The lens's ``k2`` (default 0.01–0.02; the optics' 0.01). With
-            ``k2`` below 0.01, a ``k1`` of −0.15 folds over inside the corners
-            at 73°.
-        fov_y_deg: The vertical field of view (default 67–73°, the nominal 70° ± 3°).
-        marker_hue_shift_deg: The marker's hue shift (default ±8°, inside the
-            +20° / −16° that the marker colour model handles: the module
-            docstring gives the measurement).
+        tissue_looks: The looks drawn from (each equally likely).
+        tissue_variants: Textures per look, in [1, 1000]: ``tissue_seed`` is drawn
+            from ``0 .. tissue_variants - 1`` (a few, so the renderer keeps them).
+        hue_shift_deg: The tissue's hue shift.
+        saturation_scale: The tissue's saturation factor.
+        brightness_scale: The tissue's brightness factor.
+        light_gain: The tip light's gain.
+        ambient: The ambient level.
+        specular_coeff: The renderer's specular coefficient.
+        noise_std: The read noise.
+        smoke_density_per_m: Smoke (1/m).
+        lens_k1: The lens's ``k1``.
+        lens_k2: The lens's ``k2``.
+        fov_y_deg: The vertical field of view (degrees).
+        marker_hue_shift_deg: The marker's hue shift, inside what the marker
+            colour model handles.
 
     Raises:
         ConfigurationError: A range that is not two finite numbers with

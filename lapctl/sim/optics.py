@@ -321,38 +321,31 @@ _LIMITS = {
 
 @dataclass(frozen=True)
 class EndoscopeOptics:
-    r"""The endoscope's light, lens and sensor (the module docstring gives the model).
+    r"""The endoscope's light, lens and sensor (``docs/concepts/optics.rst`` gives the model).
 
-    The defaults are a plausible 0° laparoscope at the task's working distance;
-    the ranges are what the arguments accept.
+    The defaults are a plausible 0° laparoscope at the task's working distance.
 
     Args:
         light_gain: The light's gain :math:`P` at ``reference_distance_m`` at
-            normal incidence, in [0, 20] (default 1: a wall facing the scope at
-            the reference distance shows its rendered colour, plus ambient).
-        reference_distance_m: :math:`d_\mathrm{ref}` (m), in (0, 1] (default
-            0.1, the tissue's distance from the scope's home position).
-        ambient: Ambient level :math:`a` (light not from the tip), in [0, 1]
-            (default 0.1).
-        vignetting: Strength :math:`s` of :math:`V = 1 - s\rho^2`, in [0, 1]
-            (default 0.35: the corners get 65 %).
-        distortion: The lens (default ``LensDistortion(k1=-0.12, k2=0.01)``,
-            mild barrel).
+            normal incidence, in [0, 20] (1: a wall facing the scope there shows
+            its rendered colour, plus ambient).
+        reference_distance_m: :math:`d_\mathrm{ref}` (m), in (0, 1] (the default is
+            the tissue's distance from the scope's home position).
+        ambient: Ambient level :math:`a` (light not from the tip), in [0, 1].
+        vignetting: Strength :math:`s` of :math:`V = 1 - s\rho^2`, in [0, 1].
+        distortion: The lens (the default is a mild barrel).
         noise_std: Read noise :math:`\sigma_r` in intensity units (1 is white),
-            in [0, 0.5] (default 0.01, about 2.5 grey levels).
+            in [0, 0.5] (0.01 is about 2.5 grey levels).
         shot_noise: Shot-noise factor :math:`k_s` (variance per unit intensity),
-            in [0, 0.1] (default 1e-4).
+            in [0, 0.1].
         exposure_fraction: Fraction of the step's pixel motion that falls in the
-            exposure (sets the blur length), in [0, 1] (default 0.3).
-        smoke_density_per_m: Smoke extinction :math:`\beta` (1/m), in
-            [0, 10000] (default 0: no smoke; at 10 cm, 3 /m is a light haze,
-            8 /m halves the contrast, 20 /m leaves an eighth of it; large values
-            tend to the airlight).
-        smoke_color: Airlight :math:`L_a`, RGB in [0, 1] (default light grey).
+            exposure (sets the blur length), in [0, 1].
+        smoke_density_per_m: Smoke extinction :math:`\beta` (1/m), in [0, 10000]
+            (at 10 cm, 3 /m is a light haze, 8 /m halves the contrast).
+        smoke_color: Airlight :math:`L_a`, RGB in [0, 1].
         normal_smoothing: Standard deviation of the blur of the depth gradient
-            that gives the normals, as a fraction of the image width, in
-            [0, 0.1] (default 0.01, about 1.3 px at 128 px and 5 px at 512 px,
-            so the look does not depend on the resolution).
+            that gives the normals, as a fraction of the image width, in [0, 0.1]
+            (so the look does not depend on the resolution).
 
     Example:
         >>> cam = CameraIntrinsics(32, 32)
