@@ -31,11 +31,8 @@ DEFAULT_FOV_Y_DEG = 70.0
 class CameraIntrinsics:
     """Camera with square pixels, the principal point at the centre and an optional lens.
 
-    Without ``lens`` (the default) it is a pinhole camera, as in scenarios A to
-    C. With one, :meth:`project` includes the lens's distortion, and the
-    ``undistort_*`` methods take what the distorted image shows back to the
-    pinhole camera (:attr:`pinhole`). A lens with both coefficients 0 is stored
-    as ``None``, so "no distortion" has one form and compares equal.
+    Without ``lens`` it is a pinhole camera (scenarios A to C); a lens with both
+    coefficients 0 is stored as ``None``, so "no distortion" has one form.
 
     Args:
         width: Image width (px).
@@ -164,11 +161,8 @@ class CameraIntrinsics:
     ) -> tuple[np.ndarray, float, float, float]:
         """An ellipse measured in this camera's image (pixels) as the pinhole camera sees it.
 
-        The ellipse's outline (64 points) is undistorted and the moment
-        ellipse of the undistorted outline (:func:`polygon_ellipse`) returned:
-        the lens changes its scale across the ellipse, so undistorting the
-        centre alone would leave the outline's centroid off by a few tenths of
-        a pixel near the corners. Without a lens, the ellipse itself.
+        The moment ellipse (:func:`polygon_ellipse`) of its undistorted outline
+        (64 points); without a lens, the ellipse itself.
 
         Args:
             center: Centre ``(u, v)`` (px).
@@ -259,12 +253,8 @@ class LensDistortion:
 
     An ideal (pinhole) point at normalised coordinates :math:`(x, y)`, radius
     :math:`r`, is seen at :math:`(x, y)(1 + k_1 r^2 + k_2 r^4)`; :math:`k_1 < 0`
-    is barrel distortion, what a wide-angle endoscope shows. The same
-    coefficients map points (:meth:`distort_points`, :meth:`undistort_points`)
-    and images (:meth:`warp`), so a tracker's pixels can be taken back to the
-    pinhole camera that the IBVS and the ground truth use. A camera carries its
-    lens as :attr:`CameraIntrinsics.lens`; the methods here take the camera
-    whose focal length and principal point the coefficients refer to.
+    is barrel distortion. The same coefficients map points and images; the
+    methods take the camera whose focal length and principal point they refer to.
 
     Args:
         k1: Second-order radial coefficient, in [-0.5, 0.5] (endoscopes: about
@@ -332,10 +322,8 @@ class LensDistortion:
     def distort_points(self, uv: ArrayLike, cam: CameraIntrinsics) -> np.ndarray:
         """Pinhole pixels (N, 2) to where the distorted lens shows them (``cv2.projectPoints``).
 
-        Beyond :attr:`fold_radius` (outside the image of any camera that
-        :meth:`check` accepts) the polynomial turns back towards the centre;
-        such points are moved out along their ray instead, in proportion to
-        their radius, so that no point outside the view lands inside it.
+        Beyond :attr:`fold_radius` (outside the image) points move out along their
+        ray in proportion to their radius, so that none outside the view lands inside it.
         """
         pts = _points(uv)
         if self.is_identity or not len(pts):

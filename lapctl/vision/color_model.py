@@ -144,6 +144,8 @@ def _ratio_model(
     high: tuple[int, int, int],
     extra_smoothing: dict[int, int] | None = None,
 ) -> ColorModel:
+    frame = as_rgb_frame(frame)
+    roi = as_window(roi, frame.shape, clip=False)
     try:
         hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)
         mask = cv2.inRange(hsv, np.array(low, np.uint8), np.array(high, np.uint8))
@@ -200,17 +202,9 @@ def marker_color_model(
         >>> model.histogram.shape, model.channels
         ((30, 16), (0, 1))
     """
-    frame = as_rgb_frame(frame)
-    window = as_window(roi, frame.shape, clip=False)
     bins = (_int(hue_bins, "hue_bins", 1, 256), _int(saturation_bins, "saturation_bins", 1, 256))
-    return _ratio_model(
-        frame,
-        window,
-        (0, 1),
-        bins,
-        (0, _int(min_saturation, "min_saturation"), _int(min_value, "min_value")),
-        (180, 255, 255),
-    )
+    low = (0, _int(min_saturation, "min_saturation"), _int(min_value, "min_value"))
+    return _ratio_model(frame, roi, (0, 1), bins, low, (180, 255, 255))
 
 
 def instrument_color_model(
@@ -247,22 +241,14 @@ def instrument_color_model(
         >>> instrument_color_model(frame, (12, 10, 4, 10)).channels
         (1, 2)
     """
-    frame = as_rgb_frame(frame)
-    window = as_window(roi, frame.shape, clip=False)
     bins = (
         _int(saturation_bins, "saturation_bins", 1, 256),
         _int(value_bins, "value_bins", 1, 256),
     )
-    spread = _int(value_spread, "value_spread", 0, 64)
-    return _ratio_model(
-        frame,
-        window,
-        (1, 2),
-        bins,
-        (0, 0, _int(min_value, "min_value")),
-        (180, _int(max_saturation, "max_saturation"), 255),
-        {2: spread},
-    )
+    low = (0, 0, _int(min_value, "min_value"))
+    high = (180, _int(max_saturation, "max_saturation"), 255)
+    spread = {2: _int(value_spread, "value_spread", 0, 64)}
+    return _ratio_model(frame, roi, (1, 2), bins, low, high, spread)
 
 
 def _int(value: int, name: str, low: int = 0, high: int = 255) -> int:
