@@ -13,9 +13,10 @@ class MarkerTracker(CamShiftTracker):
     """CAMShift tracker of the circular marker, the paper's Sect. 4 pipeline.
 
     The marker's colour model is learnt once from a reference frame
-    (:meth:`~CamShiftTracker.from_reference`, with :func:`lapctl.vision.find_marker`
-    and :func:`lapctl.vision.marker_color_model`); the ellipse's major axis is the
-    disc's diameter whatever its tilt, so ``features[2]`` (size) measures distance only.
+    (:meth:`~lapctl.vision.CamShiftTracker.from_reference`, with
+    :func:`lapctl.vision.find_marker` and :func:`lapctl.vision.marker_color_model`);
+    the ellipse's major axis is the disc's diameter whatever its tilt, so
+    ``features[2]`` (size) measures distance only.
 
     Example:
         >>> import numpy as np, cv2

@@ -31,8 +31,9 @@ class InstrumentTipTracker(CamShiftTracker):
         frame_shape: ``(H, W[, 3])`` of the frames to come.
         window: Initial window.
         geometry: Report marker-equivalent features for this instrument;
-            ``None`` reports the tip region itself. :meth:`~CamShiftTracker.from_reference`
-            takes it too, with :func:`lapctl.vision.find_instrument_tip` and
+            ``None`` reports the tip region itself. ``from_reference``
+            (:meth:`~lapctl.vision.CamShiftTracker.from_reference`) takes it too,
+            with :func:`lapctl.vision.find_instrument_tip` and
             :func:`lapctl.vision.instrument_color_model`.
         **options: Keyword arguments of :class:`CamShiftTracker`.
 

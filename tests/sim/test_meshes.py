@@ -68,45 +68,41 @@ def test_shipped_meshes_are_what_the_generator_writes(name):
     assert np.isclose(np.hypot(vertices[:, 0], vertices[:, 1]).max(), radius, atol=1e-7)
 
 
-def test_mesh_cylinder_renders_at_its_size_where_a_urdf_cylinder_does_not():
-    """TinyRenderer: the mesh is drawn 5 mm wide; PyBullet's own cylinder is not."""
+def _render_one(n, eye, fov, near, position, euler, **shape):
+    """TinyRenderer's (rgb, mask) of one body of visual ``shape`` seen from ``eye`` down -z."""
     import pybullet as p
 
     client = p.connect(p.DIRECT)
     try:
-        n, fov, z_cam = 256, 70.0, 0.08
-        f = (n / 2) / math.tan(math.radians(fov / 2))
-        view = p.computeViewMatrix([0, 0, z_cam], [0, 0, 0], [0, 1, 0], physicsClientId=client)
-        proj = p.computeProjectionMatrixFOV(fov, 1.0, 0.002, 1.0, physicsClientId=client)
-        widths = {}
-        for kind in ("mesh", "cylinder"):
-            p.resetSimulation(physicsClientId=client)
-            if kind == "mesh":
-                vis = p.createVisualShape(
-                    p.GEOM_MESH,
-                    fileName=str(_MESH_DIR / "jaw_cylinder.obj"),
-                    physicsClientId=client,
-                )
-            else:
-                vis = p.createVisualShape(
-                    p.GEOM_CYLINDER, radius=0.0025, length=0.02, physicsClientId=client
-                )
-            body = p.createMultiBody(
-                0,
-                -1,
-                vis,
-                basePosition=[0, 0, 0],
-                baseOrientation=p.getQuaternionFromEuler([0, math.pi / 2, 0]),
-                physicsClientId=client,
-            )
-            seg = p.getCameraImage(
-                n, n, view, proj, renderer=p.ER_TINY_RENDERER, physicsClientId=client
-            )[4]
-            rows = np.nonzero((np.asarray(seg).reshape(n, n) == body).any(axis=1))[0]
-            # width across the axis, in mm at the axis' depth (the top surface is 2.5 mm nearer)
-            widths[kind] = (rows.max() - rows.min() + 1) / f * (z_cam - 0.0025) * 1000
+        vis = p.createVisualShape(physicsClientId=client, **shape)
+        orientation = p.getQuaternionFromEuler(euler)
+        body = p.createMultiBody(0, -1, vis, position, orientation, physicsClientId=client)
+        view = p.computeViewMatrix(eye, [0, 0, 0], [0, 1, 0], physicsClientId=client)
+        proj = p.computeProjectionMatrixFOV(fov, 1.0, near, 1.0, physicsClientId=client)
+        _, _, rgba, _, seg = p.getCameraImage(
+            n, n, view, proj, renderer=p.ER_TINY_RENDERER, physicsClientId=client
+        )
     finally:
         p.disconnect(client)
+    rgb = np.asarray(rgba, dtype=np.uint8).reshape(n, n, 4)[..., :3]
+    return rgb, np.asarray(seg).reshape(n, n) == body
+
+
+def test_mesh_cylinder_renders_at_its_size_where_a_urdf_cylinder_does_not():
+    """TinyRenderer: the mesh is drawn 5 mm wide; PyBullet's own cylinder is not."""
+    import pybullet as p
+
+    n, fov, z_cam = 256, 70.0, 0.08
+    f = (n / 2) / math.tan(math.radians(fov / 2))
+    widths = {}
+    for kind, shape in (
+        ("mesh", {"shapeType": p.GEOM_MESH, "fileName": str(_MESH_DIR / "jaw_cylinder.obj")}),
+        ("cylinder", {"shapeType": p.GEOM_CYLINDER, "radius": 0.0025, "length": 0.02}),
+    ):
+        _, mask = _render_one(n, [0, 0, z_cam], fov, 0.002, [0, 0, 0], [0, math.pi / 2, 0], **shape)
+        rows = np.nonzero(mask.any(axis=1))[0]
+        # width across the axis, in mm at the axis' depth (the top surface is 2.5 mm nearer)
+        widths[kind] = (rows.max() - rows.min() + 1) / f * (z_cam - 0.0025) * 1000
     assert abs(widths["mesh"] - 5.0) < 0.4  # one pixel is 0.3 mm here
     assert widths["cylinder"] > 6.0  # why the instrument uses meshes
 
@@ -168,39 +164,15 @@ def test_a_cut_shaft_draws_the_same_picture(tmp_path):
     """The shaft is cut into sections for speed; the frame it gives must not change."""
     import pybullet as p
 
-    n = 128
     frames = {}
     for sections in (1, 64):
         path = tmp_path / f"shaft_{sections}.obj"  # one name each: PyBullet caches by path
         path.write_text(cylinder_obj(0.0025, 0.36, sections=sections))
-        client = p.connect(p.DIRECT)
-        try:
-            vis = p.createVisualShape(
-                p.GEOM_MESH,
-                fileName=str(path),
-                rgbaColor=[0.1, 0.1, 0.1, 1],
-                physicsClientId=client,
-            )
-            # the shaft runs from near the camera out across the frame, as in the scene
-            body = p.createMultiBody(
-                0,
-                -1,
-                vis,
-                basePosition=[0.02, 0.0, 0.17],
-                baseOrientation=p.getQuaternionFromEuler([0.0, 1.2, 0.3]),
-                physicsClientId=client,
-            )
-            view = p.computeViewMatrix([0, 0, 0.3], [0, 0, 0], [0, 1, 0], physicsClientId=client)
-            proj = p.computeProjectionMatrixFOV(70.0, 1.0, 0.01, 1.0, physicsClientId=client)
-            _, _, rgba, _, seg = p.getCameraImage(
-                n, n, view, proj, renderer=p.ER_TINY_RENDERER, physicsClientId=client
-            )
-            frames[sections] = (
-                np.asarray(rgba, dtype=np.uint8).reshape(n, n, 4)[..., :3],
-                np.asarray(seg).reshape(n, n) == body,
-            )
-        finally:
-            p.disconnect(client)
+        # the shaft runs from near the camera out across the frame, as in the scene
+        frames[sections] = _render_one(
+            128, [0, 0, 0.3], 70.0, 0.01, [0.02, 0.0, 0.17], [0.0, 1.2, 0.3],
+            shapeType=p.GEOM_MESH, fileName=str(path), rgbaColor=[0.1, 0.1, 0.1, 1],
+        )  # fmt: skip
     (rgb1, mask1), (rgb64, mask64) = frames[1], frames[64]
     assert mask1.sum() > 300  # the shaft crosses the frame
     # at most a few edge pixels change hands between neighbouring triangles
