@@ -127,12 +127,9 @@ def _depth_map(depth_m: ArrayLike, cam: CameraIntrinsics) -> np.ndarray:
 def _edge_aware_gradient(z: np.ndarray, axis: int) -> np.ndarray:
     """Central differences of ``z``, one-sided across depth edges.
 
-    Where the forward and backward differences disagree by more than 5 % of
-    the depth (a depth edge: the instrument in front of the tissue), the
-    smaller in magnitude of the two is taken, so that each side keeps its own
-    slope; elsewhere the central difference (second-order accurate). NumPy's
-    and OpenCV's derivatives (``np.gradient``, ``cv2.Sobel``) difference across
-    edges, which tilts the normals on both sides, hence this.
+    Where the forward and backward differences disagree by more than 5 % of the
+    depth (the instrument in front of the tissue), the smaller one: ``np.gradient``
+    and ``cv2.Sobel`` difference across edges, which tilts the normals on both sides.
     """
     d = np.diff(z, axis=axis)
     if axis == 1:

@@ -1,11 +1,6 @@
 """CAMShift tracking of a colour model, with lost-track detection and global re-search.
 
-Per frame, :meth:`CamShiftTracker.update` back-projects the model into a search
-region around the last window, runs CAMShift, fits the moment ellipse (refitted
-inside its padded bounding box until that box stops changing), and declares the
-target lost on too little mass, too low a confidence or a fit larger than the
-frame; a lost local track falls back to a global search of the whole frame
-(``docs/concepts/vision.rst``, "Tracking, lost track and re-acquisition").
+``docs/concepts/vision.rst`` ("Tracking, lost track and re-acquisition") gives each step.
 """
 
 from __future__ import annotations
