@@ -22,7 +22,7 @@ from numpy.typing import ArrayLike
 from lapctl._validation import as_finite_vector, check_seed, choice, is_number
 from lapctl.camera import DEFAULT_FOV_Y_DEG, CameraIntrinsics, LensDistortion
 from lapctl.errors import ConfigurationError
-from lapctl.sim.optics import EndoscopeOptics
+from lapctl.sim.optics import EndoscopeOptics, check_rgb
 from lapctl.sim.tissue_looks import TISSUE_LOOKS
 
 __all__ = [
@@ -223,13 +223,7 @@ class Appearance:
         Raises:
             ConfigurationError: Not a uint8 (H, W, 3) array, or a mask of another shape.
         """
-        if not (isinstance(image, np.ndarray) and image.dtype == np.uint8):
-            raise ConfigurationError(
-                "image must be a uint8 RGB array (H, W, 3), got "
-                f"{getattr(image, 'dtype', type(image).__name__)}"
-            )
-        if image.ndim != 3 or image.shape[2] != 3:
-            raise ConfigurationError(f"image must have shape (H, W, 3), got {image.shape}")
+        check_rgb(image, "image")
         where: np.ndarray | None = None
         if mask is not None:
             where = np.asarray(mask)

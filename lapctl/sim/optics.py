@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import cv2
 import numpy as np
@@ -303,6 +304,16 @@ def _vignetting_map(cam: CameraIntrinsics, strength: float) -> np.ndarray:
     return vmap
 
 
+def check_rgb(image: Any, name: str, shape: tuple[int, int] | None = None) -> None:
+    """ConfigurationError unless ``image`` is a uint8 (H, W, 3) array (of ``shape`` if given)."""
+    if not (isinstance(image, np.ndarray) and image.dtype == np.uint8):
+        got = getattr(image, "dtype", type(image).__name__)
+        raise ConfigurationError(f"{name} must be a uint8 RGB array (H, W, 3), got {got}")
+    if image.ndim != 3 or image.shape[2] != 3 or shape not in (None, image.shape[:2]):
+        want = "(H, W, 3)" if shape is None else f"{(*shape, 3)} (the camera's)"
+        raise ConfigurationError(f"{name} must have shape {want}, got {image.shape}")
+
+
 #: The accepted range of each numeric parameter of :class:`EndoscopeOptics`.
 _LIMITS = {
     "light_gain": (0.0, 20.0),
@@ -443,14 +454,7 @@ class EndoscopeOptics:
                     f"{self.distortion}: the image and the points must share one calibration"
                 )
             cam = cam.pinhole
-        if not (isinstance(rgb, np.ndarray) and rgb.dtype == np.uint8):
-            raise ConfigurationError(
-                f"rgb must be a uint8 numpy array, got {getattr(rgb, 'dtype', type(rgb).__name__)}"
-            )
-        if rgb.shape != (cam.height, cam.width, 3):
-            raise ConfigurationError(
-                f"rgb must have shape {(cam.height, cam.width, 3)} (the camera's), got {rgb.shape}"
-            )
+        check_rgb(rgb, "rgb", (cam.height, cam.width))
         noisy = self.noise_std > 0 or self.shot_noise > 0
         if noisy and not isinstance(rng, np.random.Generator):
             raise ConfigurationError(
