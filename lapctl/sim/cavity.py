@@ -163,23 +163,24 @@ class CavityShape:
 
     def height_m(self, x_m: ArrayLike, y_m: ArrayLike) -> np.ndarray:
         """The floor's height z (m) at world x, y (arrays broadcast together)."""
-        x = np.asarray(x_m, dtype=float)
-        y = np.asarray(y_m, dtype=float)
+        x, y = np.asarray(x_m, dtype=float), np.asarray(y_m, dtype=float)
         z = self.bowl_m * (x * x + y * y) / self.half_extent_m**2
-        for g in self.bulges:
-            z = z + g.height_m * np.exp(
-                -((x - g.x_m) ** 2 + (y - g.y_m) ** 2) / (2 * g.radius_m**2)
-            )
+        for _, e in self._bulges(x, y):
+            z = z + e
         return np.asarray(z)
+
+    def _bulges(self, x: np.ndarray, y: np.ndarray) -> list[tuple[Bulge, np.ndarray]]:
+        return [
+            (g, g.height_m * np.exp(-((x - g.x_m) ** 2 + (y - g.y_m) ** 2) / (2 * g.radius_m**2)))
+            for g in self.bulges
+        ]
 
     def gradient(self, x_m: ArrayLike, y_m: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """The height field's derivatives dz/dx, dz/dy at world x, y (analytic)."""
-        x = np.asarray(x_m, dtype=float)
-        y = np.asarray(y_m, dtype=float)
+        x, y = np.asarray(x_m, dtype=float), np.asarray(y_m, dtype=float)
         zx = 2 * self.bowl_m * x / self.half_extent_m**2
         zy = 2 * self.bowl_m * y / self.half_extent_m**2
-        for g in self.bulges:
-            e = g.height_m * np.exp(-((x - g.x_m) ** 2 + (y - g.y_m) ** 2) / (2 * g.radius_m**2))
+        for g, e in self._bulges(x, y):
             zx = zx - e * (x - g.x_m) / g.radius_m**2
             zy = zy - e * (y - g.y_m) / g.radius_m**2
         return np.asarray(zx), np.asarray(zy)

@@ -58,11 +58,7 @@ def project_marker(
     centre, major, minor, area = polygon_ellipse(uv)
     xy = cam.pixels_to_features(centre)
     feats = np.array([xy[0], xy[1], major / cam.width])
-    inside = bool(
-        np.all(uv >= -0.5)
-        and np.all(uv[:, 0] <= cam.width - 0.5)
-        and np.all(uv[:, 1] <= cam.height - 0.5)
-    )
+    inside = bool(np.all(uv >= -0.5) and np.all(uv <= np.array([cam.width, cam.height]) - 0.5))
     return ProjectedMarker(feats, centre, major, minor, depth, True, area, inside)
 
 

@@ -69,11 +69,8 @@ def ellipse_from_moments(
         raise VisionError(f"moments and offset must be numbers: {exc}") from exc
     if not (math.isfinite(m00) and m00 > 0.0):
         return None
-    cu = m10 / m00 + ou
-    cv = m01 / m00 + ov
-    a = mu20 / m00
-    b = mu11 / m00
-    c = mu02 / m00
+    cu, cv = m10 / m00 + ou, m01 / m00 + ov
+    a, b, c = mu20 / m00, mu11 / m00, mu02 / m00
     half_trace = 0.5 * (a + c)
     root = math.sqrt(max(0.0, 0.25 * (a - c) ** 2 + b * b))
     lam1 = half_trace + root
