@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 import cv2
 import numpy as np
@@ -23,6 +23,8 @@ from lapctl.vision.frames import Window, as_rgb_frame, as_window, clip_window
 from lapctl.vision.reference import _THRESHOLD, MAX_COVERAGE, reference_model
 
 __all__ = ["CamShiftTracker"]
+
+_T = TypeVar("_T", bound="CamShiftTracker")
 
 
 #: Most CAMShift iterations a tracker may ask for (OpenCV's own limit is 2**31 - 1,
@@ -132,13 +134,13 @@ class CamShiftTracker:
 
     @classmethod
     def from_reference(
-        cls,
+        cls: type[_T],
         frame: np.ndarray,
         roi: Window | None = None,
         *,
         model_options: dict[str, Any] | None = None,
         **tracker_options: Any,
-    ) -> Any:
+    ) -> _T:
         """Learn the target's colour model from ``frame`` and start tracking there.
 
         Args:
