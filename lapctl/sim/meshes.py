@@ -14,6 +14,7 @@ import math
 from pathlib import Path
 
 from lapctl._files import atomic_write_file
+from lapctl.errors import ConfigurationError
 
 __all__ = [
     "cylinder_obj",
@@ -69,7 +70,7 @@ def cylinder_obj(
     80
     """
     if not (radius_m > 0 and length_m > 0) or segments < 3 or sections < 1:
-        raise ValueError("radius and length must be > 0, segments >= 3 and sections >= 1")
+        raise ConfigurationError("radius and length must be > 0, segments >= 3 and sections >= 1")
     h = 0.5 * length_m
     lines = [
         f"# lapctl {name or 'cylinder'}: radius {radius_m * 1000:g} mm, length "
@@ -119,7 +120,7 @@ def sector_objs(text: str, segments: int, sectors: int) -> list[str]:
     [12, 12, 12, 12]
     """
     if sectors < 1 or segments % sectors:
-        raise ValueError(f"{segments} segments do not split into {sectors} equal sectors")
+        raise ConfigurationError(f"{segments} segments do not split into {sectors} equal sectors")
     lines = text.splitlines()
     comments = [line for line in lines if line.startswith("#")]
     vertices = [line for line in lines if line.startswith("v ")]
@@ -156,7 +157,7 @@ def plane_obj(half_extent_m: float, name: str = "") -> str:
     ['f 1/1/1 2/2/1 3/3/1', 'f 1/1/1 3/3/1 4/4/1']
     """
     if not half_extent_m > 0:
-        raise ValueError(f"half_extent_m must be > 0, got {half_extent_m!r}")
+        raise ConfigurationError(f"half_extent_m must be > 0, got {half_extent_m!r}")
     h = half_extent_m
     lines = [
         f"# lapctl {name or 'plane'}: square of half extent {h * 1000:g} mm in z = 0, "
