@@ -109,3 +109,8 @@ def test_moments_helper_matches_opencv_offset() -> None:
 def test_bad_weights_raise_vision_error(bad: object) -> None:
     with pytest.raises(VisionError):
         fit_ellipse_moments(bad)  # type: ignore[arg-type]
+
+
+def test_complex_weights_are_refused() -> None:
+    with pytest.raises(VisionError, match="complex"):
+        fit_ellipse_moments(np.ones((4, 4), dtype=complex))

@@ -31,3 +31,18 @@ def test_features_no_camera_can_see_are_not_found(features) -> None:
 def test_bad_input_raises(features, width) -> None:
     with pytest.raises(VisionError):
         InstrumentEstimate.from_features(features, width)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"center": [np.nan, 1.0]},
+        {"center": [1.0, 2.0, 3.0]},
+        {"features": np.zeros(7)},
+        {"major": np.inf},
+    ],
+)
+def test_estimate_enforces_its_documented_shapes(kwargs) -> None:
+    base = {"found": True, "center": [1.0, 2.0], "major": 3.0, "features": np.zeros(3)}
+    with pytest.raises(VisionError):
+        InstrumentEstimate(**{**base, **kwargs})

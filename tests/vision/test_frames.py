@@ -118,6 +118,8 @@ def test_bad_tracker_options(reference: np.ndarray) -> None:
     ):
         with pytest.raises(LapctlError):
             MarkerTracker.from_reference(reference, **kwargs)
+    with pytest.raises(ConfigurationError, match="option"):
+        MarkerTracker.from_reference(reference, no_such_option=1)
     with pytest.raises(ConfigurationError, match="no detector"):
         CamShiftTracker.from_reference(reference)
 
