@@ -146,17 +146,13 @@ class CamShiftTracker:
         Args:
             frame: uint8 RGB reference frame showing the target.
             roi: Window ``(x, y, w, h)`` around the target; ``None`` finds it with
-                the subclass's detector (:func:`lapctl.vision.find_marker`,
-                :func:`lapctl.vision.find_instrument_tip`).
-            model_options: Keyword arguments of the subclass's colour model
-                (:func:`lapctl.vision.marker_color_model`,
-                :func:`lapctl.vision.instrument_color_model`).
+                the subclass's detector.
+            model_options: Keyword arguments of the subclass's colour model.
             **tracker_options: Keyword arguments of the subclass's constructor.
 
         Raises:
             VisionError: On a bad frame or region, or when no target is found.
-            ConfigurationError: On an invalid tracker option, or on this base
-                class, which has no detector.
+            ConfigurationError: On an invalid option, or on this base class.
         """
         if not cls._target:
             raise ConfigurationError(
