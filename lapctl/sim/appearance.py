@@ -1,37 +1,10 @@
-r"""Appearance randomisation for scenario D: the documented ranges and the values drawn from them.
+"""Appearance randomisation for scenario D: the documented ranges and the values drawn from them.
 
-With ``randomize=True`` scenario D draws, at each reset and from the reset's
-seed, how the cavity looks through the scope: the tissue look and its texture,
-hue, saturation and brightness shifts of the tissue, the tip light's power and
-the ambient level, the renderer's specular strength, the sensor noise, the
-smoke, the lens distortion, the field of view, and a hue shift of the marker.
-
-* :class:`AppearanceRanges` holds the ranges, each ``(low, high)`` (a fixed
-  value when ``low == high``). Its defaults are part of the API (the table in
-  ``docs/concepts/optics.rst`` is tested against them).
-* :func:`draw_appearance` draws an :class:`Appearance` from a
-  :class:`numpy.random.Generator`: the same generator state gives the same
-  values, so the same reset seed gives the same frames.
-* :class:`Appearance` holds the drawn values and turns them into what the
-  renderer and the optics take: :meth:`~Appearance.optics` (the
-  :class:`~lapctl.sim.optics.EndoscopeOptics`), :meth:`~Appearance.camera`
-  (the calibrated :class:`~lapctl.camera.CameraIntrinsics`: field of view and
-  lens), :meth:`~Appearance.apply_colour` (the tissue's colour shifts),
-  :meth:`~Appearance.marker_rgba` (the marker's colour) and
-  :meth:`~Appearance.to_info` (``info["appearance"]``, plain floats, ints and
-  strings). :meth:`Appearance.default` is scenario D without randomisation.
-* :func:`camera_from_info` reads the camera calibration back from
-  ``info["appearance"]``: what a real system knows of its scope, and what the
-  IBVS uses to undistort the tracker's measurements
-  (:class:`~lapctl.policies.ibvs.feature_source.TrackerFeatureSource`).
-
-The marker's hue range is set by what the marker colour model handles
-(:func:`lapctl.vision.marker_color_model`: 30 hue bins of 12°, smoothed once):
-a model learnt on the default marker (hue 135°) still finds, by its global
-search, a marker shifted by up to +20° / −16° within 1 px (all of 20 random
-placements on each of the plain, textured and four tissue-look backgrounds);
-from +22° / −18° on it loses some. The default range, ±8°, stays inside that
-even when the tissue's hue shift (±6°) is applied to the whole frame.
+With ``randomize=True`` scenario D draws an :class:`Appearance` at each reset from the
+reset's seed (:func:`draw_appearance`) within :class:`AppearanceRanges`, whose defaults
+are part of the API; ``docs/concepts/optics.rst`` ("Appearance randomisation") gives the
+table and the measurement behind the marker's hue range. :func:`camera_from_info` reads
+the scope's calibration back from ``info["appearance"]``.
 """
 
 from __future__ import annotations
@@ -46,10 +19,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lapctl._validation import as_finite_vector, is_number
+from lapctl._validation import as_finite_vector, check_seed, choice, is_number
 from lapctl.camera import DEFAULT_FOV_Y_DEG, CameraIntrinsics, LensDistortion
 from lapctl.errors import ConfigurationError
-from lapctl.sim.optics import EndoscopeOptics
+from lapctl.sim.optics import _OPTICS_LIMITS, EndoscopeOptics, check_rgb
 from lapctl.sim.tissue_looks import TISSUE_LOOKS
 
 __all__ = [
@@ -66,11 +39,11 @@ APPEARANCE_LIMITS: dict[str, tuple[float, float]] = {
     "hue_shift_deg": (-180.0, 180.0),
     "saturation_scale": (0.0, 3.0),
     "brightness_scale": (0.0, 3.0),
-    "light_gain": (0.0, 20.0),
-    "ambient": (0.0, 1.0),
+    "light_gain": _OPTICS_LIMITS["light_gain"],
+    "ambient": _OPTICS_LIMITS["ambient"],
     "specular_coeff": (0.0, 1.0),
-    "noise_std": (0.0, 0.5),
-    "smoke_density_per_m": (0.0, 1e4),
+    "noise_std": _OPTICS_LIMITS["noise_std"],
+    "smoke_density_per_m": _OPTICS_LIMITS["smoke_density_per_m"],
     "lens_k1": (-0.5, 0.5),
     "lens_k2": (-0.5, 0.5),
     "fov_y_deg": (1.0, 170.0),
@@ -141,14 +114,8 @@ class Appearance:
     marker_hue_shift_deg: float
 
     def __post_init__(self) -> None:
-        if self.tissue_look not in TISSUE_LOOKS:
-            raise ConfigurationError(
-                f"unknown tissue_look {self.tissue_look!r}; allowed: {', '.join(TISSUE_LOOKS)}"
-            )
-        seed = self.tissue_seed
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise ConfigurationError(f"tissue_seed must be an integer >= 0, got {seed!r}")
-        object.__setattr__(self, "tissue_seed", int(seed))
+        choice(self.tissue_look, TISSUE_LOOKS, "tissue_look")
+        object.__setattr__(self, "tissue_seed", check_seed(self.tissue_seed, "tissue_seed", False))
         for name in _NUMBERS:
             object.__setattr__(self, name, _check_number(getattr(self, name), name))
         # the lens must be one-to-one over the image (a square one: the envs')
@@ -156,12 +123,10 @@ class Appearance:
 
     @classmethod
     def default(cls) -> Appearance:
-        """Scenario D without randomisation: the liver look and the optics' defaults.
+        """Scenario D without randomisation: the liver look, no colour shift, the optics' defaults.
 
-        No colour shifts; the optics of :class:`~lapctl.sim.optics.EndoscopeOptics`
-        (light gain 1, ambient 0.1, read noise 0.01, no smoke, lens ``k1 = -0.12``,
-        ``k2 = 0.01``), the renderer's specular coefficient of scenarios A to C
-        and the field of view of :data:`~lapctl.camera.DEFAULT_FOV_Y_DEG`.
+        With the renderer's specular coefficient of scenarios A to C and
+        :data:`~lapctl.camera.DEFAULT_FOV_Y_DEG`.
         """
         optics = EndoscopeOptics()
         return cls(
@@ -210,12 +175,7 @@ class Appearance:
         return cls(**{n: info[n] for n in names})
 
     def optics(self, base: EndoscopeOptics | None = None) -> EndoscopeOptics:
-        """The :class:`~lapctl.sim.optics.EndoscopeOptics` of this appearance.
-
-        ``base`` (the optics' defaults when ``None``) with its light gain,
-        ambient, read noise, smoke density and lens replaced by these values;
-        its other parameters (vignetting, shot noise, exposure, ...) are kept.
-        """
+        """``base`` (the optics' defaults when ``None``) with this light, noise, smoke and lens."""
         if base is None:
             base = EndoscopeOptics()
         elif not isinstance(base, EndoscopeOptics):
@@ -230,12 +190,9 @@ class Appearance:
         )
 
     def camera(self, base: CameraIntrinsics) -> CameraIntrinsics:
-        """``base`` (size, near and far planes) with this field of view and lens.
+        """``base`` (size, near and far planes) with this field of view and lens: the calibrated camera.
 
-        The calibrated camera: :meth:`~lapctl.camera.CameraIntrinsics.project`
-        gives what this appearance's image shows, and its
-        :attr:`~lapctl.camera.CameraIntrinsics.pinhole` is the camera to render
-        with (the optics then distort the render).
+        Its :attr:`~lapctl.camera.CameraIntrinsics.pinhole` is the camera to render with.
         """
         if not isinstance(base, CameraIntrinsics):
             raise ConfigurationError(f"base must be a CameraIntrinsics, got {base!r:.60}")
@@ -253,13 +210,8 @@ class Appearance:
     def apply_colour(self, image: np.ndarray, mask: ArrayLike | None = None) -> np.ndarray:
         """The tissue's hue, saturation and brightness shifts applied to a uint8 RGB image.
 
-        In HSV (``cv2.cvtColor`` on float32, so nothing is lost to OpenCV's
-        8-bit hue): hue plus ``hue_shift_deg`` (modulo 360), saturation and
-        value times their scales (clipped to 1), then back to RGB and rounded.
-        Meant for the tissue: its texture before it is loaded, or a frame with
-        ``mask`` the tissue's pixels (from the render's segmentation), so that
-        the marker's colour follows :meth:`marker_rgba` alone. With no shift
-        it returns an unchanged copy.
+        One ``cv2.cvtColor`` round trip on float32 (``docs/concepts/optics.rst``,
+        "Colour shifts"); with no shift, an unchanged copy.
 
         Args:
             image: uint8 RGB (H, W, 3).
@@ -271,13 +223,7 @@ class Appearance:
         Raises:
             ConfigurationError: Not a uint8 (H, W, 3) array, or a mask of another shape.
         """
-        if not (isinstance(image, np.ndarray) and image.dtype == np.uint8):
-            raise ConfigurationError(
-                "image must be a uint8 RGB array (H, W, 3), got "
-                f"{getattr(image, 'dtype', type(image).__name__)}"
-            )
-        if image.ndim != 3 or image.shape[2] != 3:
-            raise ConfigurationError(f"image must have shape (H, W, 3), got {image.shape}")
+        check_rgb(image, "image")
         where: np.ndarray | None = None
         if mask is not None:
             where = np.asarray(mask)
@@ -329,36 +275,27 @@ def _calibrated(base: CameraIntrinsics, fov_y_deg: float, k1: float, k2: float) 
 class AppearanceRanges:
     """The ranges :func:`draw_appearance` draws from (uniformly; ``(low, high)`` each).
 
-    A range with ``low == high`` is a fixed value. The defaults are the
-    documented ranges of scenario D's randomisation; each must lie within
-    :data:`APPEARANCE_LIMITS`.
+    A range with ``low == high`` is a fixed value; each must lie within
+    :data:`APPEARANCE_LIMITS`. The defaults are the documented ranges of scenario D
+    (``docs/concepts/optics.rst`` gives the table and why each range is what it is).
 
     Args:
-        tissue_looks: The looks drawn from (each equally likely); default all
-            four of :data:`~lapctl.sim.tissue_looks.TISSUE_LOOKS`.
-        tissue_variants: Textures per look: ``tissue_seed`` is drawn from
-            ``0 .. tissue_variants - 1`` (default 8; a small number lets the
-            renderer keep the textures), in [1, 1000].
-        hue_shift_deg: The tissue's hue shift (default ±6°).
-        saturation_scale: The tissue's saturation factor (default 0.85–1.15).
-        brightness_scale: The tissue's brightness factor (default 0.85–1.15).
-        light_gain: The tip light's gain (default 0.7–1.4; the optics' default is 1).
-        ambient: The ambient level (default 0.05–0.2; the optics' 0.1).
-        specular_coeff: The renderer's specular coefficient (default 0.05–0.4;
-            scenarios A to C: 0.15).
-        noise_std: The read noise (default 0.005–0.02, about 1.3 to 5 grey
-            levels; the optics' 0.01).
-        smoke_density_per_m: Smoke (default 0–6 /m: from none to a haze that
-            takes about 45 % of the contrast at 10 cm).
-        lens_k1: The lens's ``k1`` (default −0.15 to −0.06: mild to strong barrel;
-            the optics' −0.12).
-        lens_k2: The lens's ``k2`` (default 0.01–0.02; the optics' 0.01). With
-            ``k2`` below 0.01, a ``k1`` of −0.15 folds over inside the corners
-            at 73°.
-        fov_y_deg: The vertical field of view (default 67–73°, the nominal 70° ± 3°).
-        marker_hue_shift_deg: The marker's hue shift (default ±8°, inside the
-            +20° / −16° that the marker colour model handles: the module
-            docstring gives the measurement).
+        tissue_looks: The looks drawn from (each equally likely).
+        tissue_variants: Textures per look, in [1, 1000]: ``tissue_seed`` is drawn
+            from ``0 .. tissue_variants - 1`` (a few, so the renderer keeps them).
+        hue_shift_deg: The tissue's hue shift.
+        saturation_scale: The tissue's saturation factor.
+        brightness_scale: The tissue's brightness factor.
+        light_gain: The tip light's gain.
+        ambient: The ambient level.
+        specular_coeff: The renderer's specular coefficient.
+        noise_std: The read noise.
+        smoke_density_per_m: Smoke (1/m).
+        lens_k1: The lens's ``k1``.
+        lens_k2: The lens's ``k2``.
+        fov_y_deg: The vertical field of view (degrees).
+        marker_hue_shift_deg: The marker's hue shift, inside what the marker
+            colour model handles.
 
     Raises:
         ConfigurationError: A range that is not two finite numbers with
@@ -395,10 +332,7 @@ class AppearanceRanges:
                 f"got {looks!r}"
             )
         for look in looks:
-            if look not in TISSUE_LOOKS:
-                raise ConfigurationError(
-                    f"unknown tissue look {look!r}; allowed: {', '.join(TISSUE_LOOKS)}"
-                )
+            choice(look, TISSUE_LOOKS, "tissue look")
         if len(set(looks)) != len(looks):
             raise ConfigurationError(f"tissue_looks must not repeat a look, got {looks!r}")
         object.__setattr__(self, "tissue_looks", tuple(str(x) for x in looks))
@@ -457,10 +391,8 @@ def _check_range(value: Any, name: str) -> tuple[float, float]:
 def draw_appearance(rng: np.random.Generator, ranges: AppearanceRanges | None = None) -> Appearance:
     """Draw an :class:`Appearance` uniformly from ``ranges`` (the defaults when ``None``).
 
-    The look, then the texture seed, then one uniform number for each range in
-    the order of :data:`APPEARANCE_LIMITS`. Every range takes its number from
-    ``rng`` even when it is fixed, so fixing one range leaves the others'
-    values as they were; the same generator state gives the same appearance.
+    The look, the texture seed, then one number per range in the order of
+    :data:`APPEARANCE_LIMITS`, even for a fixed range (so fixing one leaves the others).
 
     Args:
         rng: The generator (for example one seeded from the reset's seed).
@@ -493,10 +425,8 @@ def draw_appearance(rng: np.random.Generator, ranges: AppearanceRanges | None = 
 def camera_from_info(info: Mapping[str, Any], base: CameraIntrinsics) -> CameraIntrinsics | None:
     """The calibrated camera of an episode, from ``info["appearance"]`` (``None`` without one).
 
-    ``base`` with the field of view and lens that :meth:`Appearance.to_info`
-    recorded (:meth:`Appearance.camera`): the calibration of the scope, which
-    a real system knows, not ground truth of the scene. Cached, so reading it
-    at every step costs little.
+    :meth:`Appearance.camera` of ``base`` with the recorded field of view and lens
+    (cached: it is read at every step).
 
     Raises:
         ConfigurationError: ``info["appearance"]`` without ``fov_y_deg``,

@@ -1,20 +1,11 @@
 """The scene's triangle meshes as files: the instrument's cylinders and the tissue patch.
 
-The scene is built only from files so that every renderer draws the same world
-(PyBullet's EGL plug-in cannot draw a mesh passed as vertex arrays). The tissue
-patch is :func:`plane_obj`; the instrument's visuals are :func:`cylinder_obj`
-meshes, because TinyRenderer draws a URDF ``<cylinder>`` too wide (the docs page
-"The environments" gives the measurements; ``tests/sim/test_meshes.py`` checks
-that the shipped files are what this module writes and render at their size).
-
-The shaft is shipped as :data:`SHAFT_SECTORS` files, the faces of its cylinder
-cut by angle (:func:`sector_objs`): the scene leaves out a sector that faces away
-from the camera, whose triangles TinyRenderer would transform and then cull
-(``LaparoscopeScene``; the frames are the same bit for bit).
-
-Regenerate the files with::
-
-    .venv/bin/python -m lapctl.sim.meshes
+The scene is built only from files so that every renderer draws the same world; the
+instrument's visuals are :func:`cylinder_obj` meshes (TinyRenderer draws a URDF
+``<cylinder>`` too wide) and the shaft is shipped as :data:`SHAFT_SECTORS` sector files
+(:func:`sector_objs`), of which the scene leaves out one facing away from the camera
+(``docs/concepts/envs.rst`` gives the measurements). Regenerate the files with
+``.venv/bin/python -m lapctl.sim.meshes``.
 """
 
 from __future__ import annotations
@@ -23,6 +14,7 @@ import math
 from pathlib import Path
 
 from lapctl._files import atomic_write_file
+from lapctl.errors import ConfigurationError
 
 __all__ = [
     "cylinder_obj",
@@ -78,7 +70,7 @@ def cylinder_obj(
     80
     """
     if not (radius_m > 0 and length_m > 0) or segments < 3 or sections < 1:
-        raise ValueError("radius and length must be > 0, segments >= 3 and sections >= 1")
+        raise ConfigurationError("radius and length must be > 0, segments >= 3 and sections >= 1")
     h = 0.5 * length_m
     lines = [
         f"# lapctl {name or 'cylinder'}: radius {radius_m * 1000:g} mm, length "
@@ -128,7 +120,7 @@ def sector_objs(text: str, segments: int, sectors: int) -> list[str]:
     [12, 12, 12, 12]
     """
     if sectors < 1 or segments % sectors:
-        raise ValueError(f"{segments} segments do not split into {sectors} equal sectors")
+        raise ConfigurationError(f"{segments} segments do not split into {sectors} equal sectors")
     lines = text.splitlines()
     comments = [line for line in lines if line.startswith("#")]
     vertices = [line for line in lines if line.startswith("v ")]
@@ -165,7 +157,7 @@ def plane_obj(half_extent_m: float, name: str = "") -> str:
     ['f 1/1/1 2/2/1 3/3/1', 'f 1/1/1 3/3/1 4/4/1']
     """
     if not half_extent_m > 0:
-        raise ValueError(f"half_extent_m must be > 0, got {half_extent_m!r}")
+        raise ConfigurationError(f"half_extent_m must be > 0, got {half_extent_m!r}")
     h = half_extent_m
     lines = [
         f"# lapctl {name or 'plane'}: square of half extent {h * 1000:g} mm in z = 0, "

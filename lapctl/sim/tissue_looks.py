@@ -1,11 +1,7 @@
 """Procedural tissue looks for the abdominal cavity: liver, bowel, fat and peritoneum.
 
-Each look is a seeded texture built from the value noise and the branching
-vessels of :mod:`lapctl.sim.texture` (the scenario-B texture's helpers), with
-its own base colour, structure (liver lobules, bowel folds, fat lobules,
-the peritoneum's fine vessels) and wet specular spots. The same look and seed
-always give the same texture; :func:`write_tissue_look` writes it as a PNG,
-the file form every PyBullet renderer loads (``p.loadTexture``).
+Seeded textures from the helpers of :mod:`lapctl.sim.texture` (``docs/concepts/optics.rst``,
+"Tissue looks"); :func:`write_tissue_look` writes one as a PNG for ``p.loadTexture``.
 
 >>> a = tissue_look_texture("liver", seed=1, size=64)
 >>> a.shape, a.dtype.name, bool((a == tissue_look_texture("liver", seed=1, size=64)).all())
@@ -43,71 +39,28 @@ class _Recipe:
     vessel: tuple[float, float, float]
     vessel_strength: float
     vessel_roots: tuple[int, int]  #: number of vessel trees drawn from [low, high)
-    lobule_cells: int  #: Voronoi lobules across the texture (0: none)
-    lobule_border: tuple[float, float, float]
-    folds: float  #: depth of the bowel's folds (0: none)
-    fat: float  #: amount of fat patches
     spots: int  #: number of wet specular spots
+    lobule_cells: int = 0  #: Voronoi lobules across the texture (0: none)
+    lobule_border: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    folds: float = 0.0  #: depth of the bowel's folds (0: none)
+    fat: float = 0.0  #: amount of fat patches
 
 
+# fmt: off
 _RECIPES: dict[str, _Recipe] = {
-    "liver": _Recipe(
-        base=(0.46, 0.11, 0.09),
-        mottle=0.20,
-        fine_cells=48,
-        fine=0.14,
-        vessel=(0.26, 0.04, 0.05),
-        vessel_strength=0.5,
-        vessel_roots=(2, 4),
-        lobule_cells=0,
-        lobule_border=(0.0, 0.0, 0.0),
-        folds=0.0,
-        fat=0.0,
-        spots=70,
-    ),
-    "bowel": _Recipe(
-        base=(0.80, 0.44, 0.40),
-        mottle=0.15,
-        fine_cells=32,
-        fine=0.06,
-        vessel=(0.62, 0.10, 0.12),
-        vessel_strength=0.6,
-        vessel_roots=(4, 7),
-        lobule_cells=0,
-        lobule_border=(0.0, 0.0, 0.0),
-        folds=0.28,
-        fat=0.35,
-        spots=45,
-    ),
-    "fat": _Recipe(
-        base=(0.93, 0.78, 0.42),
-        mottle=0.10,
-        fine_cells=24,
-        fine=0.05,
-        vessel=(0.72, 0.22, 0.14),
-        vessel_strength=0.45,
-        vessel_roots=(2, 4),
-        lobule_cells=60,
-        lobule_border=(0.78, 0.42, 0.22),
-        folds=0.0,
-        fat=0.0,
-        spots=60,
-    ),
-    "peritoneum": _Recipe(
-        base=(0.90, 0.76, 0.72),
-        mottle=0.08,
-        fine_cells=20,
-        fine=0.05,
-        vessel=(0.72, 0.14, 0.16),
-        vessel_strength=0.75,
-        vessel_roots=(8, 12),
-        lobule_cells=0,
-        lobule_border=(0.0, 0.0, 0.0),
-        folds=0.0,
-        fat=0.15,
-        spots=35,
-    ),
+    "liver": _Recipe(base=(0.46, 0.11, 0.09), mottle=0.20, fine_cells=48, fine=0.14,
+                     vessel=(0.26, 0.04, 0.05), vessel_strength=0.5, vessel_roots=(2, 4), spots=70),
+    "bowel": _Recipe(base=(0.80, 0.44, 0.40), mottle=0.15, fine_cells=32, fine=0.06,
+                     vessel=(0.62, 0.10, 0.12), vessel_strength=0.6, vessel_roots=(4, 7), spots=45,
+                     folds=0.28, fat=0.35),
+    "fat": _Recipe(base=(0.93, 0.78, 0.42), mottle=0.10, fine_cells=24, fine=0.05,
+                   vessel=(0.72, 0.22, 0.14), vessel_strength=0.45, vessel_roots=(2, 4), spots=60,
+                   lobule_cells=60, lobule_border=(0.78, 0.42, 0.22)),
+    "peritoneum": _Recipe(base=(0.90, 0.76, 0.72), mottle=0.08, fine_cells=20, fine=0.05,
+                          vessel=(0.72, 0.14, 0.16), vessel_strength=0.75, vessel_roots=(8, 12),
+                          spots=35, fat=0.15),
 }
+# fmt: on
 _FAT_RGB = np.array([0.90, 0.72, 0.38])
 _SPOT_RGB = np.array([1.0, 0.96, 0.94])
 
@@ -141,18 +94,9 @@ def _wet_spots(rng: np.random.Generator, size: int, count: int) -> np.ndarray:
     for _ in range(count):
         centre = rng.uniform(0, size, 2)
         axes = size * np.array([rng.uniform(0.003, 0.012), rng.uniform(0.0015, 0.005)])
-        cv2.ellipse(
-            acc,
-            (round(centre[0] * 16), round(centre[1] * 16)),
-            (max(1, round(axes[0] * 16)), max(1, round(axes[1] * 16))),
-            float(rng.uniform(0, 180)),
-            0,
-            360,
-            1.0,
-            -1,
-            cv2.LINE_AA,
-            4,
-        )
+        c = (round(centre[0] * 16), round(centre[1] * 16))
+        ax = (max(1, round(axes[0] * 16)), max(1, round(axes[1] * 16)))
+        cv2.ellipse(acc, c, ax, float(rng.uniform(0, 180)), 0, 360, 1.0, -1, cv2.LINE_AA, 4)
     blurred = cv2.GaussianBlur(acc, (0, 0), max(0.6, size / 400))
     return np.clip(blurred * 1.6, 0.0, 1.0).astype(np.float64)
 

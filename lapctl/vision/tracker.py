@@ -1,16 +1,13 @@
 """CAMShift tracking of a colour model, with lost-track detection and global re-search.
 
-Per frame, :meth:`CamShiftTracker.update` back-projects the model into a search
-region around the last window, runs CAMShift, fits the moment ellipse (refitted
-inside its padded bounding box until that box stops changing), and declares the
-target lost on too little mass, too low a confidence or a fit larger than the
-frame; a lost local track falls back to a global search of the whole frame
-(``docs/concepts/vision.rst``, "Tracking, lost track and re-acquisition").
+``docs/concepts/vision.rst`` ("Tracking, lost track and re-acquisition") gives each step.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any, ClassVar, TypeVar
 
 import cv2
 import numpy as np
@@ -23,9 +20,11 @@ from lapctl.vision.color_model import ColorModel
 from lapctl.vision.ellipse import Ellipse, ellipse_from_moments
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.frames import Window, as_rgb_frame, as_window, clip_window
-from lapctl.vision.reference import MAX_COVERAGE
+from lapctl.vision.reference import _THRESHOLD, MAX_COVERAGE, reference_model
 
 __all__ = ["CamShiftTracker"]
+
+_T = TypeVar("_T", bound="CamShiftTracker")
 
 
 #: Most CAMShift iterations a tracker may ask for (OpenCV's own limit is 2**31 - 1,
@@ -38,8 +37,7 @@ class CamShiftTracker:
 
     :class:`~lapctl.vision.MarkerTracker` and
     :class:`~lapctl.vision.InstrumentTipTracker` are this tracker with a colour
-    model and an automatic detector of their own; use them through their
-    ``from_reference`` constructors.
+    model and an automatic detector of their own (:meth:`from_reference`).
 
     Args:
         model: The colour model to track.
@@ -65,6 +63,11 @@ class CamShiftTracker:
         ConfigurationError: On an invalid parameter.
         VisionError: On an invalid frame shape or window.
     """
+
+    #: What :meth:`from_reference` learns and finds (set by the subclasses).
+    _target: ClassVar[str] = ""
+    _find: ClassVar[Callable[..., Window]]
+    _factory: ClassVar[Callable[..., ColorModel]]
 
     def __init__(
         self,
@@ -128,6 +131,41 @@ class CamShiftTracker:
         self._criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, max_iterations, eps)
         self._window: Window | None = None if window is None else as_window(window, self._shape)
         self._lost_frames = 0
+
+    @classmethod
+    def from_reference(
+        cls: type[_T],
+        frame: np.ndarray,
+        roi: Window | None = None,
+        *,
+        model_options: dict[str, Any] | None = None,
+        **tracker_options: Any,
+    ) -> _T:
+        """Learn the target's colour model from ``frame`` and start tracking there.
+
+        Args:
+            frame: uint8 RGB reference frame showing the target.
+            roi: Window ``(x, y, w, h)`` around the target; ``None`` finds it with
+                the subclass's detector.
+            model_options: Keyword arguments of the subclass's colour model.
+            **tracker_options: Keyword arguments of the subclass's constructor.
+
+        Raises:
+            VisionError: On a bad frame or region, or when no target is found.
+            ConfigurationError: On an invalid option, or on this base class.
+        """
+        if not cls._target:
+            raise ConfigurationError(
+                f"{cls.__name__} has no detector; use MarkerTracker or InstrumentTipTracker"
+            )
+        frame = as_rgb_frame(frame)
+        try:
+            window, model = reference_model(
+                frame, roi, cls._find, cls._factory, model_options, cls._target
+            )
+            return cls(model, frame.shape, window, **tracker_options)
+        except TypeError as exc:  # an unknown keyword option
+            raise ConfigurationError(f"invalid {cls.__name__} option: {exc}") from exc
 
     @property
     def model(self) -> ColorModel:
@@ -216,7 +254,7 @@ class CamShiftTracker:
         full = (0, 0, self._shape[1], self._shape[0])
         prob = backproject_region(frame, self._model, full)
         try:
-            _, mask = cv2.threshold(prob, 127, 255, cv2.THRESH_BINARY)
+            _, mask = cv2.threshold(prob, _THRESHOLD, 255, cv2.THRESH_BINARY)
             n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
         except cv2.error as exc:
             raise VisionError(f"global search failed: {exc.msg.strip()}") from exc
