@@ -1,7 +1,8 @@
 """``lapctl bench``: compare controllers on the benchmark cells and write the results.
 
 ``--suite scenarios|table2`` runs one of the paper's tables
-(:mod:`lapctl.evaluation.suite`). Every finished batch is journalled
+(:mod:`lapctl.evaluation.suite`). ``--instruments 2`` plays the two-instrument
+task (:doc:`/concepts/two_instruments`) with the controllers that run it. Every finished batch is journalled
 (:class:`lapctl.evaluation.journal.RunJournal`), so a cut-off run continues
 with ``--resume``. ``--record DIR`` also writes the first episodes of every
 cell as ROS 2 bags (:doc:`/concepts/robot`); the results are unchanged.
@@ -80,10 +81,14 @@ def parse_dqn_models(value: str) -> dict[str, str]:
 def add_parser(sub: Any) -> None:
     """Add the ``bench`` sub-command."""
     from lapctl.evaluation.cells import SCENARIOS, TASKS, TRAJECTORIES
-    from lapctl.evaluation.controllers import CONTROLLERS, DEFAULT_CONTROLLERS
+    from lapctl.evaluation.controllers import (
+        CONTROLLERS,
+        DEFAULT_CONTROLLERS,
+        PAIR_DEFAULT_CONTROLLERS,
+    )
     from lapctl.evaluation.suite import SUITES
     from lapctl.policies.dqn.export import RUNTIMES
-    from lapctl.task import BENCH_SCENARIOS
+    from lapctl.task import BENCH_SCENARIOS, FOCUSES, PAIR_TRAJECTORIES
 
     p = sub.add_parser(
         "bench",
@@ -102,8 +107,9 @@ def add_parser(sub: Any) -> None:
     arg(
         "--controllers",
         type=names,
-        help=f"from: {', '.join(CONTROLLERS)} (default: {','.join(DEFAULT_CONTROLLERS)}; with "
-        "--suite: every one that runs the task, and dqn-fine-tuned with --dqn-fine-tuned)",
+        help=f"from: {', '.join(CONTROLLERS)} (default: {','.join(DEFAULT_CONTROLLERS)}; "
+        f"--instruments 2: {','.join(PAIR_DEFAULT_CONTROLLERS)}; with --suite: every one that "
+        "runs the task, and dqn-fine-tuned with --dqn-fine-tuned)",
     )
     arg("--tasks", type=names, help=f"{', '.join(TASKS)} (default: both; --suite sets the task)")
     arg(
@@ -112,7 +118,27 @@ def add_parser(sub: Any) -> None:
         default=list(BENCH_SCENARIOS),
         help=f"from {', '.join(SCENARIOS)} (default: {','.join(BENCH_SCENARIOS)})",
     )
-    arg("--trajectories", type=names, help=f"{', '.join(TRAJECTORIES)} (default: all)")
+    arg(
+        "--trajectories",
+        type=names,
+        help=f"{', '.join(TRAJECTORIES)} (default: all; --instruments 2 adds "
+        f"{', '.join(t for t in PAIR_TRAJECTORIES if t not in TRAJECTORIES)})",
+    )
+    arg(
+        "--instruments",
+        type=int,
+        default=1,
+        metavar="N",
+        help="instruments in the scene: 1 (default, the paper's task) or 2 (the pair: both kept "
+        "in view; the DQN has no pair model, and scenario C runs only the controllers that "
+        "read no image)",
+    )
+    arg(
+        "--focus",
+        choices=list(FOCUSES),
+        default="midpoint",
+        help="--instruments 2: what the camera serves (default midpoint: the pair)",
+    )
     arg(
         "--episodes",
         type=int,
@@ -232,6 +258,7 @@ def run(args: argparse.Namespace) -> int:
         probe_cluster(args.address, timeout)  # an address that answers nothing: before --out
     check_at_least(args.workers, "--workers")
     check_at_least(args.batch_size, "--batch-size")
+    args.env_options = _env_options(args)
     args.record_plan = _check_record(args)
     if args.suite is None and args.dqn_models is not None:
         raise ConfigurationError(
@@ -239,6 +266,29 @@ def run(args: argparse.Namespace) -> int:
         )
     plan = _suite_plan(args) if args.suite is not None else _bench_plan(args)
     return _play(args, plan)
+
+
+def _env_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The env options of every cell, from ``--instruments`` and ``--focus`` (``{}``: the defaults)."""
+    from lapctl.task import INSTRUMENT_COUNTS
+
+    if args.instruments not in INSTRUMENT_COUNTS:
+        raise ConfigurationError(
+            f"--instruments must be 1 or 2 (instruments in the scene), got {args.instruments}"
+        )
+    if args.instruments == 1:
+        if args.focus != "midpoint":
+            raise ConfigurationError(
+                f"--focus {args.focus} chooses which of two instruments the camera serves: it "
+                "needs --instruments 2"
+            )
+        return {}
+    if args.suite is not None:
+        raise ConfigurationError(
+            f"--suite {args.suite} is one of the paper's tables, with one instrument: drop "
+            "--instruments 2, or --suite"
+        )
+    return {"instruments": args.instruments, "focus": args.focus}
 
 
 @dataclasses.dataclass
@@ -264,21 +314,31 @@ def _batches(
     counts: tuple[int, int],
     key_label: bool,
 ) -> tuple[list[tuple[str, Any]], list[Any], list[str], list[Any]]:
-    """Every entry's cells, its batches (numbered in order), their labels and journal keys."""
+    """Every entry's cells, its batches (numbered in order), their labels and journal keys.
+
+    A cell its controller cannot run is left out: silently for a task it does not run
+    (the gate in recovery), with a note for any other reason (with two instruments,
+    scenario C's vision controllers); none left is an error.
+    """
     from lapctl.evaluation.cells import make_cells
-    from lapctl.evaluation.controllers import supports
+    from lapctl.evaluation.controllers import supports, unsupported
     from lapctl.evaluation.journal import BatchKey
     from lapctl.evaluation.runner import make_batches
 
     cells: list[tuple[str, Any]] = []
     batches: list[Any] = []
     labels: list[str] = []
+    skipped: dict[str, None] = {}  # the reasons, in order, once each
     for entry in entries:
-        mine = [
-            c
-            for c in make_cells([entry.controller], list(tasks), args.scenarios, list(trajectories))
-            if supports(c.controller, c.task)
-        ]
+        mine = []
+        for c in make_cells(
+            [entry.controller], list(tasks), args.scenarios, list(trajectories), args.env_options
+        ):
+            why = unsupported(c)
+            if why is None:
+                mine.append(c)
+            elif supports(c.controller, c.task):
+                skipped[why] = None
         cells += [(entry.label, c) for c in mine]
         for b in make_batches(
             mine,
@@ -292,6 +352,12 @@ def _batches(
         ):
             labels.append(entry.label)
             batches.append(dataclasses.replace(b, index=len(batches)))
+    for why in skipped:
+        print(f"note: {why}; its cells are left out", file=sys.stderr)
+    if not cells:
+        raise ConfigurationError(
+            "no cell left to run" + (f": {'; '.join(skipped)}" if skipped else "")
+        )
     batches = _with_recording(batches, labels, args.record_plan)
     keys = [
         BatchKey.of(b, label if key_label else "") for b, label in zip(batches, labels, strict=True)
@@ -304,18 +370,24 @@ def _bench_plan(args: argparse.Namespace) -> _Plan:
     from lapctl.evaluation.controllers import (
         CONTROLLERS,
         DEFAULT_CONTROLLERS,
+        PAIR_DEFAULT_CONTROLLERS,
         dqn_image_size,
         parse_dqn_model,
     )
     from lapctl.evaluation.journal import model_digests
     from lapctl.evaluation.suite import Entry
     from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, shipped_model_path
+    from lapctl.task import PAIR_TRAJECTORIES
 
-    controllers = list(DEFAULT_CONTROLLERS if args.controllers is None else args.controllers)
+    pair = bool(args.env_options)
+    default_controllers = PAIR_DEFAULT_CONTROLLERS if pair else DEFAULT_CONTROLLERS
+    controllers = list(default_controllers if args.controllers is None else args.controllers)
     tasks = list(TASKS if args.tasks is None else args.tasks)
-    trajectories = list(TRAJECTORIES if args.trajectories is None else args.trajectories)
+    default_trajectories = PAIR_TRAJECTORIES if pair else TRAJECTORIES
+    trajectories = list(default_trajectories if args.trajectories is None else args.trajectories)
     for c in controllers:
         choice(c, CONTROLLERS, "controller")
+    _check_instruments(controllers, args.instruments)
     recover_n, track_n = _episode_counts(args)
     dqn_model = None if args.dqn_model is None else parse_dqn_model(args.dqn_model)
     if args.dqn_fine_tuned:
@@ -362,6 +434,8 @@ def _bench_plan(args: argparse.Namespace) -> _Plan:
     dqn_used = dqn_model or (str(DEFAULT_MODEL_PATH) if has_dqn else None)
     journal = {
         "run": "lapctl bench",
+        # only with two instruments: journals written before the option resume as they were
+        **({"env_options": args.env_options} if args.env_options else {}),
         "cells": [c.key for _, c in cells],
         "recover_episodes": recover_n,
         "track_episodes": track_n,
@@ -374,13 +448,30 @@ def _bench_plan(args: argparse.Namespace) -> _Plan:
         **({"dqn_runtime": args.dqn_runtime} if has_dqn and args.dqn_runtime != "torch" else {}),
         "dqn_model_sha256": model_digests(dqn_used) if has_dqn else {},
     }
-    meta = {"recover_episodes": recover_n, "track_episodes": track_n}
+    meta = {"recover_episodes": recover_n, "track_episodes": track_n, **args.env_options}
     tail = {
         "dqn_model": dqn_used,
         "dqn_precision": args.dqn_precision if has_dqn else None,
         "dqn_runtime": args.dqn_runtime if has_dqn else None,
     }
     return _Plan("lapctl bench", cells, batches, labels, keys, journal, meta, tail, suite=False)
+
+
+def _check_instruments(controllers: Sequence[str], instruments: int) -> None:
+    """Refuse a controller that cannot run ``instruments`` in any cell (before ``--out``)."""
+    if instruments == 2 and "dqn" in controllers:
+        raise ConfigurationError(
+            "--instruments 2: the dqn controller has no model trained on two instruments yet "
+            "(the shipped DQNs see one); drop dqn from --controllers"
+        )
+    from lapctl.evaluation.controllers import PAIR_ONLY_CONTROLLERS
+
+    pair_only = [c for c in controllers if c in PAIR_ONLY_CONTROLLERS]
+    if instruments == 1 and pair_only:
+        raise ConfigurationError(
+            f"controller {pair_only[0]!r} steers the camera to a pair of instruments: it needs "
+            "--instruments 2"
+        )
 
 
 def _no_dqn(flag: str, controllers: Sequence[str]) -> ConfigurationError:
@@ -460,15 +551,22 @@ def _entries(
     fine_tuned_scenarios: Sequence[str] | None,
 ) -> list[Any]:
     """A suite's columns: ``controllers`` (``None``: all that run ``task``), DQNs labelled."""
-    from lapctl.evaluation.controllers import CONTROLLERS, dqn_image_size, supports
+    from lapctl.evaluation.controllers import (
+        CONTROLLERS,
+        PAIR_ONLY_CONTROLLERS,
+        dqn_image_size,
+        supports,
+    )
     from lapctl.evaluation.suite import Entry
     from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH
 
     if dqn_model is not None and dqn_models is not None:
         raise ConfigurationError("--dqn-model and --dqn-models are exclusive")
-    asked = list(CONTROLLERS) if controllers is None else list(controllers)
+    every = [c for c in CONTROLLERS if c not in PAIR_ONLY_CONTROLLERS]  # a suite: one instrument
+    asked = every if controllers is None else list(controllers)
     for c in asked:
         choice(c, (*CONTROLLERS, "dqn-fine-tuned"), "controller")
+    _check_instruments(asked, 1)
     if "dqn-fine-tuned" in asked and fine_tuned_scenarios is None:
         raise ConfigurationError("--controllers dqn-fine-tuned needs --dqn-fine-tuned")
     if "dqn-fine-tuned" in asked and "dqn" not in asked and (dqn_model or dqn_models):
@@ -562,7 +660,11 @@ def _play(args: argparse.Namespace, plan: _Plan) -> int:
         **plan.meta_tail,
         **_record_meta(args.record_plan),
     }
-    table = suite_table(rows) if plan.suite else markdown_table(summaries)
+    table = (
+        suite_table(rows)
+        if plan.suite
+        else markdown_table(summaries, spread=args.env_options.get("focus") == "midpoint")
+    )
     with _records(out, journal):
         write_results(summaries, out, meta, plots=not args.no_plots)
         if plan.suite:

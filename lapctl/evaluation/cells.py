@@ -1,50 +1,112 @@
-"""Benchmark cells (controller × task × scenario × trajectory) and their seeds."""
+"""Benchmark cells (controller × task × scenario × trajectory, with env options) and their seeds."""
 
 from __future__ import annotations
 
 import zlib
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import cast
+from types import MappingProxyType
+from typing import Any, cast
 
 import numpy as np
 
 from lapctl._validation import check_seed, choice
 from lapctl.errors import ConfigurationError
-from lapctl.task import SCENARIOS, TASKS, TRAJECTORIES
+from lapctl.sim.envs import _check_instruments as check_env_instruments
+from lapctl.task import PAIR_TRAJECTORIES, SCENARIOS, TASKS, TRAJECTORIES
 
-__all__ = ["Cell", "make_cells", "episode_seeds"]
+__all__ = ["Cell", "make_cells", "episode_seeds", "cell_options", "ENV_OPTION_DEFAULTS"]
+
+#: The env keyword arguments a cell may set beyond its task, scenario and trajectory, with the
+#: env's defaults: a cell stores only those that differ, so a cell at the defaults keeps the
+#: key (and the episode seeds) it had before the option existed.
+ENV_OPTION_DEFAULTS: Mapping[str, Any] = MappingProxyType({"instruments": 1, "focus": "midpoint"})
+
+
+def cell_options(options: Mapping[str, Any] | None = None) -> tuple[tuple[str, Any], ...]:
+    """``options`` as a cell stores them: the non-default ones, sorted by name.
+
+    >>> cell_options({"instruments": 2, "focus": "midpoint"})
+    (('instruments', 2),)
+    >>> cell_options({"instruments": 1})
+    ()
+
+    Raises:
+        ConfigurationError: An option not in :data:`ENV_OPTION_DEFAULTS`, a bad
+            instrument count or focus, or a focus other than ``"midpoint"`` with one
+            instrument.
+    """
+    given = dict(options or {})
+    for name in given:
+        choice(name, tuple(ENV_OPTION_DEFAULTS), "env option")
+    merged = {**ENV_OPTION_DEFAULTS, **given}
+    check_env_instruments(merged["instruments"], merged["focus"])  # the env's own rule
+    return tuple(sorted((k, v) for k, v in merged.items() if v != ENV_OPTION_DEFAULTS[k]))
 
 
 @dataclass(frozen=True)
 class Cell:
-    """One benchmark cell. ``trajectory`` is ``"-"`` for the recovery task."""
+    """One benchmark cell. ``trajectory`` is ``"-"`` for the recovery task.
+
+    ``options`` are further env keyword arguments (:func:`cell_options`: those
+    that differ from :data:`ENV_OPTION_DEFAULTS`, sorted), e.g.
+    ``(("instruments", 2),)`` for the two-instrument task.
+    """
 
     controller: str
     task: str
     scenario: str
     trajectory: str = "-"
+    options: tuple[tuple[str, Any], ...] = ()
+
+    @property
+    def _suffix(self) -> str:
+        return "".join(f"/{k}={v}" for k, v in self.options)
 
     @property
     def key(self) -> str:
-        """A stable text key, e.g. ``ibvs/track/B/line``."""
-        return f"{self.controller}/{self.task}/{self.scenario}/{self.trajectory}"
+        """A stable text key, e.g. ``ibvs/track/B/line`` or ``ibvs/track/B/line/instruments=2``."""
+        return f"{self.controller}/{self.task}/{self.scenario}/{self.trajectory}{self._suffix}"
 
     @property
     def env_key(self) -> str:
         """The key of the episodes (without the controller): every controller sees the same starts."""
-        return f"{self.task}/{self.scenario}/{self.trajectory}"
+        return f"{self.task}/{self.scenario}/{self.trajectory}{self._suffix}"
+
+    @property
+    def env_options(self) -> dict[str, Any]:
+        """The env keyword arguments of :attr:`options`, e.g. ``{"instruments": 2}``."""
+        return dict(self.options)
+
+    def option(self, name: str) -> Any:
+        """The value of env option ``name`` (its default unless the cell sets it).
+
+        >>> Cell("ibvs", "recover", "A", options=(("instruments", 2),)).option("instruments")
+        2
+        """
+        return dict(self.options).get(name, ENV_OPTION_DEFAULTS[name])
 
 
 def make_cells(
-    controllers: list[str], tasks: list[str], scenarios: list[str], trajectories: list[str]
+    controllers: list[str],
+    tasks: list[str],
+    scenarios: list[str],
+    trajectories: list[str],
+    options: Mapping[str, Any] | None = None,
 ) -> list[Cell]:
-    """All combinations, with validated names (recovery has no trajectory)."""
+    """All combinations, with validated names (recovery has no trajectory).
+
+    ``options`` are env options every cell carries (:func:`cell_options`); with
+    ``instruments=2`` the trajectories are those of :data:`lapctl.task.PAIR_TRAJECTORIES`.
+    """
+    stored = cell_options(options)
+    allowed = PAIR_TRAJECTORIES if dict(stored).get("instruments", 1) == 2 else TRAJECTORIES
     for t in tasks:
         choice(t, TASKS, "task")
     for s in scenarios:
         choice(s, SCENARIOS, "scenario")
     for tr in trajectories:
-        choice(tr, TRAJECTORIES, "trajectory")
+        choice(tr, allowed, "trajectory")
     if not controllers or not tasks or not scenarios:
         raise ConfigurationError("need at least one controller, task and scenario")
     cells = []
@@ -52,19 +114,19 @@ def make_cells(
         for t in tasks:
             for s in scenarios:
                 if t == "recover":
-                    cells.append(Cell(c, t, s))
+                    cells.append(Cell(c, t, s, options=stored))
                 else:
                     if not trajectories:
                         raise ConfigurationError("the track task needs at least one trajectory")
-                    cells.extend(Cell(c, t, s, tr) for tr in trajectories)
+                    cells.extend(Cell(c, t, s, tr, stored) for tr in trajectories)
     return cells
 
 
 def episode_seeds(seed: int, cell: Cell, n: int) -> list[int]:
     """Seeds of a cell's ``n`` episodes, derived from one ``seed``.
 
-    They depend on the task, scenario and trajectory but not on the
-    controller, so every controller faces the same start states; and not on
+    They depend on the task, scenario, trajectory and env options (:attr:`Cell.env_key`)
+    but not on the controller, so every controller faces the same start states; and not on
     which other cells run, nor on the back-end.
 
     >>> episode_seeds(0, Cell("a", "recover", "A"), 3) == episode_seeds(0, Cell("b", "recover", "A"), 3)

@@ -12,7 +12,16 @@ name                action mode  what it is
 ``dqn``             discrete     the DQN from raw images; in tracking it holds while its
                                  move head says "no move" (the paper's test procedure; the
                                  shipped model's move head always says "move", see its card)
+``autocamera``      continuous   the dVRK autocamera rule (two instruments only); privileged:
+                                 it reads the tool tips' ground-truth positions
 ==================  ===========  ===========================================================
+
+With two instruments (a cell with ``instruments=2``,
+:data:`PAIR_CONTROLLERS`) the IBVS controllers are built with
+``instruments=2`` (the pair's features from the two-colour tracker); the DQN
+has no model trained on the pair and is refused; the autocamera rule runs only
+there. The pair tracker follows the two markers, so in scenario C (no marker)
+only the controllers that read no image run the pair (:data:`GROUND_TRUTH_CONTROLLERS`).
 
 In scenario C (no marker) the vision-based controllers track the instrument
 tip (:class:`lapctl.vision.InstrumentTipTracker`) and convert the jaw to the
@@ -37,6 +46,12 @@ __all__ = [
     "build_controller",
     "parse_dqn_model",
     "supports",
+    "unsupported",
+    "PAIR_CONTROLLERS",
+    "PAIR_DEFAULT_CONTROLLERS",
+    "PAIR_ONLY_CONTROLLERS",
+    "GROUND_TRUTH_CONTROLLERS",
+    "PRIVILEGED_CONTROLLERS",
     "DQNTrackPolicy",
     "dqn_image_size",
 ]
@@ -48,9 +63,35 @@ CONTROLLERS: tuple[str, ...] = (
     "ibvs-gated",
     "ibvs-oracle",
     "dqn",
+    "autocamera",
 )
 #: The controllers of ``lapctl bench`` without ``--controllers`` (the DQN joins when its model exists).
 DEFAULT_CONTROLLERS: tuple[str, ...] = ("random", "ibvs", "ibvs-discrete", "ibvs-gated", "dqn")
+#: The controllers that run two instruments (no DQN: none is trained on the pair yet).
+PAIR_CONTROLLERS: tuple[str, ...] = (
+    "random",
+    "autocamera",
+    "ibvs",
+    "ibvs-discrete",
+    "ibvs-gated",
+    "ibvs-oracle",
+)
+#: ``lapctl bench --instruments 2`` without ``--controllers``.
+PAIR_DEFAULT_CONTROLLERS: tuple[str, ...] = (
+    "random",
+    "autocamera",
+    "ibvs",
+    "ibvs-discrete",
+    "ibvs-gated",
+)
+#: The controllers that run only two instruments.
+PAIR_ONLY_CONTROLLERS: tuple[str, ...] = ("autocamera",)
+#: The controllers that read no image: they run the pair in scenario C, which the pair
+#: tracker (marker colours) cannot follow.
+GROUND_TRUTH_CONTROLLERS: tuple[str, ...] = ("random", "autocamera", "ibvs-oracle")
+#: The controllers that read ground truth as a deployed system could (the tips' positions from
+#: the instrument arms' kinematics, as the dVRK does): every table marks them "(privileged)".
+PRIVILEGED_CONTROLLERS: frozenset[str] = frozenset({"autocamera"})
 
 
 def dqn_image_size(model_path: str | Path | None = None) -> int:
@@ -108,6 +149,40 @@ def supports(controller: str, task: str) -> bool:
     return not (controller == "ibvs-gated" and task != "track")
 
 
+def unsupported(cell: Any) -> str | None:
+    """Why ``cell`` (a :class:`~lapctl.evaluation.cells.Cell`) cannot run, or ``None`` if it can.
+
+    Besides :func:`supports`: the DQN has no two-instrument model; the autocamera rule
+    steers a pair only; with two instruments scenario C (no marker) runs only
+    :data:`GROUND_TRUTH_CONTROLLERS`.
+
+    >>> from lapctl.evaluation.cells import Cell
+    >>> unsupported(Cell("autocamera", "recover", "A"))
+    "controller 'autocamera' steers the camera to a pair of instruments: it needs two"
+    >>> unsupported(Cell("ibvs", "recover", "A")) is None
+    True
+    """
+    name, pair = cell.controller, cell.option("instruments") == 2
+    if not supports(name, cell.task):
+        return f"controller {name!r} does not run the {cell.task!r} task"
+    if pair and name == "dqn":
+        return (
+            "controller 'dqn' does not run two instruments: no DQN is trained on the pair "
+            "task yet (the shipped models see one instrument)"
+        )
+    if pair and name not in PAIR_CONTROLLERS:
+        return f"controller {name!r} does not run two instruments"
+    if not pair and name in PAIR_ONLY_CONTROLLERS:
+        return f"controller {name!r} steers the camera to a pair of instruments: it needs two"
+    if pair and cell.scenario == "C" and name not in GROUND_TRUTH_CONTROLLERS:
+        return (
+            f"controller {name!r} does not run two instruments in scenario C: the pair tracker "
+            "follows the markers' colours and C has no marker (there only "
+            f"{', '.join(GROUND_TRUTH_CONTROLLERS)} run the pair)"
+        )
+    return None
+
+
 def _tracker_source(scenario: str) -> Any:
     from lapctl.policies.ibvs.feature_source import TrackerFeatureSource
 
@@ -158,18 +233,32 @@ def build_controller(
     seed: int = 0,
     dqn_precision: str = "fp32",
     dqn_runtime: str = "torch",
+    env_options: Mapping[str, Any] | None = None,
 ) -> tuple[Policy, str]:
     """Build controller ``name`` for a cell; returns ``(policy, action_mode)``.
 
-    ``dqn_precision`` and ``dqn_runtime`` are :class:`~lapctl.policies.dqn.policy.DQNController`'s.
+    ``dqn_precision`` and ``dqn_runtime`` are :class:`~lapctl.policies.dqn.policy.DQNController`'s;
+    ``env_options`` are the cell's env options (:attr:`~lapctl.evaluation.cells.Cell.env_options`),
+    from which the controller takes what it must match (``instruments``).
+
+    Raises:
+        ConfigurationError: An unknown controller, or a cell it cannot run (:func:`unsupported`).
     """
+    from lapctl.evaluation.cells import Cell, cell_options
+
     if name not in CONTROLLERS:
         raise ConfigurationError(f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}")
-    if not supports(name, task):
-        raise ConfigurationError(f"controller {name!r} does not run the {task!r} task")
+    cell = Cell(name, task, scenario, options=cell_options(env_options))
+    why = unsupported(cell)
+    if why is not None:
+        raise ConfigurationError(why)
     n_actions = 7 if task == "track" else 6
     if name == "random":
         return make_policy("random", n_actions=n_actions, seed=seed), "discrete"
+    if name == "autocamera":
+        return make_policy("autocamera", action_mode="continuous"), "continuous"
+    if cell.option("instruments") == 2:
+        return _pair_controller(name, n_actions)
     if name == "ibvs":
         return make_policy("ibvs", feature_source=_tracker_source(scenario)), "continuous"
     if name == "ibvs-oracle":
@@ -191,3 +280,10 @@ def build_controller(
         "dqn", model_path=dqn_model, num_threads=1, precision=dqn_precision, runtime=dqn_runtime
     )
     return (DQNTrackPolicy(dqn) if task == "track" else dqn), "discrete"
+
+
+def _pair_controller(name: str, n_actions: int) -> tuple[Policy, str]:
+    """The IBVS controllers on two instruments (their pair tracker is their default source)."""
+    if name in ("ibvs", "ibvs-oracle"):
+        return make_policy(name, instruments=2), "continuous"
+    return make_policy(name, instruments=2, n_actions=n_actions), "discrete"

@@ -66,21 +66,33 @@ def _fmt(v: float | None, spec: str) -> str:
     return "–" if v is None or v != v else format(v, spec)
 
 
-def markdown_table(cells: Sequence[CellResult]) -> str:
+def markdown_table(cells: Sequence[CellResult], spread: bool = False) -> str:
     """The comparison table (one row per cell).
 
     ``in view``: the share of steps with every instrument in view; ``moves/min``:
-    the steps in which the camera moved, per minute of simulated time.
+    the steps in which the camera moved, per minute of simulated time. ``spread``:
+    the size column is the pair's ``spread err`` (``size_error`` on the pair's
+    features, :func:`lapctl.task.pair_features`: two instruments, focus on their
+    midpoint). A controller that reads
+    ground truth (:data:`~lapctl.evaluation.controllers.PRIVILEGED_CONTROLLERS`) is
+    marked ``(privileged)``.
     """
+    from lapctl.evaluation.controllers import PRIVILEGED_CONTROLLERS
+
+    def name(c: CellResult) -> str:
+        marked = c.controller in PRIVILEGED_CONTROLLERS
+        return f"{c.controller} (privileged)" if marked else c.controller
+
+    size = "spread err" if spread else "size err"
     head = (
         "| controller | task | scen. | traj. | n | success | 95 % CI | steps | centre err px "
-        "| size err | in tol. | in view | moves/min | RCM max m | ctrl ms |\n"
+        f"| {size} | in tol. | in view | moves/min | RCM max m | ctrl ms |\n"
         "|---|---|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|\n"
     )
     rows = []
     for c in cells:
         rows.append(
-            f"| {c.controller} | {c.task} | {c.scenario} | {c.trajectory} | {c.episodes} "
+            f"| {name(c)} | {c.task} | {c.scenario} | {c.trajectory} | {c.episodes} "
             f"| {100 * c.success_rate:.1f} % | [{100 * c.ci95[0]:.1f}, {100 * c.ci95[1]:.1f}] "
             f"| {c.mean_steps:.1f} | {_fmt(c.center_error_px, '.2f')} | {_fmt(c.size_error, '.3f')} "
             f"| {100 * c.time_in_tolerance:.0f} % | {_fmt(100 * c.time_in_view, '.0f')}"
@@ -185,10 +197,16 @@ def _save(fig: Any, path: Path) -> Path:
 def write_results(
     cells: Sequence[CellResult], out: Path, meta: dict[str, Any], plots: bool = True
 ) -> None:
-    """Write ``results.json`` (a list of cells), ``results.csv``, ``results.md``, ``meta.json`` and plots."""
+    """Write ``results.json`` (a list of cells), ``results.csv``, ``results.md``, ``meta.json`` and plots.
+
+    With ``meta["instruments"] == 2`` and ``meta["focus"] == "midpoint"`` the size column
+    of ``results.md`` is the pair's spread error (:func:`markdown_table`).
+    """
     out = check_out_dir(out)
     atomic_write_text(out / "results.csv", _csv_text(cells))
-    md = f"# lapctl bench\n\nCommand: `{meta.get('command', '')}`\n\n" + markdown_table(cells)
+    pair = meta.get("instruments") == 2 and meta.get("focus") == "midpoint"
+    table = markdown_table(cells, spread=pair)
+    md = f"# lapctl bench\n\nCommand: `{meta.get('command', '')}`\n\n" + table
     atomic_write_text(out / "results.md", md)
     atomic_write_text(out / "meta.json", json.dumps(meta, indent=2) + "\n")
     if plots:

@@ -1,8 +1,9 @@
 """Run benchmark cells: batches of episodes on a local process pool or on Ray.
 
 A batch is (cell, a slice of its episode seeds). Each batch builds its own env
-and controller, so batches are independent and the same seed gives the same
-results whatever the back-end, the number of workers or the batch size.
+(with the cell's env options, e.g. ``instruments=2``) and controller, so
+batches are independent and the same seed gives the same results whatever the
+back-end, the number of workers or the batch size.
 """
 
 from __future__ import annotations
@@ -53,8 +54,11 @@ def run_batch(batch: Batch) -> tuple[int, list[EpisodeResult]]:
         dqn_model=batch.dqn_model,
         dqn_precision=batch.dqn_precision,
         dqn_runtime=batch.dqn_runtime,
+        env_options=cell.env_options,
     )
-    env = make_env(cell.task, cell.scenario, action_mode, batch.image_size, cell.trajectory)
+    env = make_env(
+        cell.task, cell.scenario, action_mode, batch.image_size, cell.trajectory, **cell.env_options
+    )
     try:
         results = []
         for i, s in enumerate(batch.seeds):

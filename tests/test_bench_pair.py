@@ -1,0 +1,104 @@
+"""``lapctl bench --instruments 2``: the pair's cells end to end, and what it refuses."""
+
+import argparse
+import json
+
+import pytest
+
+from lapctl.cli import main
+
+
+def test_a_pair_bench_writes_time_in_view_and_marks_the_privileged_rule(tmp_path, capsys):
+    out = tmp_path / "pair"
+    args = ["bench", "--instruments", "2", "--controllers", "autocamera,ibvs-discrete"]
+    args += ["--scenarios", "A", "--trajectories", "bimanual", "--episodes", "2"]
+    args += ["--track-episodes", "1", "--image-size", "64", "--workers", "1", "--quiet"]
+    assert main([*args, "--no-plots", "--out", str(out)]) == 0
+    data = json.loads((out / "results.json").read_text())
+    assert {(d["controller"], d["task"], d["trajectory"]) for d in data} == {
+        (c, t, tr)
+        for c in ("autocamera", "ibvs-discrete")
+        for t, tr in (("recover", "-"), ("track", "bimanual"))
+    }
+    for d in data:
+        assert d["episodes"] == (2 if d["task"] == "recover" else 1)
+        assert 0.0 <= d["time_in_view"] <= 1.0
+        assert d["camera_moves_per_min"] is not None and d["camera_path_m"] is not None
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["instruments"] == 2 and meta["focus"] == "midpoint"
+    md = (out / "results.md").read_text()
+    assert "| spread err |" in md and "| autocamera (privileged) | recover | A |" in md
+    assert "| autocamera |" not in md
+    printed = capsys.readouterr().out
+    assert "| autocamera (privileged) | track | A | bimanual |" in printed
+
+
+def test_scenario_c_runs_only_the_controllers_that_read_no_image(tmp_path, capsys):
+    out = tmp_path / "c"
+    args = ["bench", "--instruments", "2", "--controllers", "random,ibvs", "--tasks", "recover"]
+    args += ["--scenarios", "A,C", "--episodes", "1", "--image-size", "64", "--workers", "1"]
+    assert main([*args, "--quiet", "--no-plots", "--out", str(out)]) == 0
+    data = json.loads((out / "results.json").read_text())
+    assert [(d["controller"], d["scenario"]) for d in data] == [
+        ("random", "A"),
+        ("random", "C"),
+        ("ibvs", "A"),
+    ]
+    assert "note: controller 'ibvs' does not run two instruments in scenario C" in (
+        capsys.readouterr().err
+    )
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["--instruments", "3"], "--instruments must be 1 or 2 (instruments in the scene), got 3"),
+        (["--instruments", "2", "--controllers", "ibvs,dqn"], "no model trained on two"),
+        (["--controllers", "autocamera"], "it needs --instruments 2"),
+        (["--focus", "left"], "--focus left chooses which of two instruments"),
+        (["--trajectories", "bimanual"], "unknown trajectory 'bimanual'"),
+        (["--instruments", "2", "--suite", "table2"], "drop --instruments 2, or --suite"),
+        (["--suite", "table2", "--controllers", "autocamera"], "it needs --instruments 2"),
+        (
+            ["--instruments", "2", "--controllers", "ibvs", "--scenarios", "C"],
+            "no cell left to run: controller 'ibvs' does not run two instruments in scenario C",
+        ),
+    ],
+)
+def test_bad_pair_options_exit_2_with_one_clear_line(args, needle, capsys, tmp_path):
+    base = ["bench", "--controllers", "random", "--quiet", "--out", str(tmp_path / "o")]
+    assert main(base + args) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if not line.startswith("note:")]
+    assert len(err) == 1 and needle in err[-1], err
+    assert not (tmp_path / "o").exists()
+
+
+def _plan(argv):
+    from lapctl.commands import bench
+
+    parser = argparse.ArgumentParser()
+    bench.add_parser(parser.add_subparsers())
+    args = parser.parse_args(["bench", *argv])
+    args.env_options = bench._env_options(args)
+    args.record_plan = None
+    return bench._bench_plan(args)
+
+
+def test_one_instrument_plans_keep_the_journal_they_had():
+    """No env option in the journal's plan nor in its keys: journals written before resume."""
+    plan = _plan(["--controllers", "random,ibvs", "--scenarios", "A"])
+    assert "env_options" not in plan.journal and "instruments" not in plan.meta
+    assert plan.journal["cells"][:2] == ["random/recover/A/-", "random/track/A/random"]
+    assert plan.keys[0].text.startswith("|random/recover/A/-|None|")
+    pair = _plan(["--instruments", "2", "--controllers", "random", "--scenarios", "A"])
+    assert pair.journal["env_options"] == {"instruments": 2, "focus": "midpoint"}
+    assert pair.journal["cells"][-1] == "random/track/A/bimanual/instruments=2"
+    # default controllers with two instruments: the pair's, without the DQN
+    default = _plan(["--instruments", "2", "--scenarios", "A"])
+    assert sorted({c.controller for _, c in default.cells}) == [
+        "autocamera",
+        "ibvs",
+        "ibvs-discrete",
+        "ibvs-gated",
+        "random",
+    ]
