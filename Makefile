@@ -31,8 +31,11 @@ pytest: $(STAMP)
 # pytest also builds the docs with warnings as errors (tests/test_docs.py) and runs examples/.
 test: lint typecheck pytest
 
+# the default table, then a small two-instrument section (docs/concepts/benchmark.rst)
 bench: $(STAMP)
 	$(BIN)/lapctl bench --out $(OUT)
+	$(BIN)/lapctl bench --instruments 2 --controllers autocamera,ibvs,ibvs-discrete,random \
+	  --scenarios A --trajectories bimanual --episodes 10 --track-episodes 4 --out $(OUT)/pair
 
 docs: $(STAMP)
 	$(BIN)/sphinx-build -W --keep-going -b html docs docs/_build/html

@@ -153,8 +153,9 @@ def unsupported(cell: Any) -> str | None:
     """Why ``cell`` (a :class:`~lapctl.evaluation.cells.Cell`) cannot run, or ``None`` if it can.
 
     Besides :func:`supports`: the DQN has no two-instrument model; the autocamera rule
-    steers a pair only; with two instruments scenario C (no marker) runs only
-    :data:`GROUND_TRUTH_CONTROLLERS`.
+    steers a pair only; the pair's controllers serve its midpoint, not ``focus="left"``
+    or ``"right"`` (only ``random`` runs those); with two instruments scenario C (no
+    marker) runs only :data:`GROUND_TRUTH_CONTROLLERS`.
 
     >>> from lapctl.evaluation.cells import Cell
     >>> unsupported(Cell("autocamera", "recover", "A"))
@@ -174,6 +175,12 @@ def unsupported(cell: Any) -> str | None:
         return f"controller {name!r} does not run two instruments"
     if not pair and name in PAIR_ONLY_CONTROLLERS:
         return f"controller {name!r} steers the camera to a pair of instruments: it needs two"
+    focus = cell.option("focus")
+    if pair and focus != "midpoint" and name != "random":
+        return (
+            f"controller {name!r} serves the pair's midpoint: none serves focus {focus!r} yet "
+            "(only random runs it)"
+        )
     if pair and cell.scenario == "C" and name not in GROUND_TRUTH_CONTROLLERS:
         return (
             f"controller {name!r} does not run two instruments in scenario C: the pair tracker "

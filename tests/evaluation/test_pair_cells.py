@@ -90,6 +90,9 @@ def test_what_cannot_run_is_refused_with_the_reason():
         build_controller("dqn", "recover", "A", env_options=PAIR)
     with pytest.raises(ConfigurationError, match="'autocamera' .* needs two"):
         build_controller("autocamera", "recover", "A")
+    with pytest.raises(ConfigurationError, match="none serves focus 'left' yet"):
+        build_controller("autocamera", "track", "A", env_options={**PAIR, "focus": "left"})
+    assert build_controller("random", "track", "A", env_options={**PAIR, "focus": "left"})
     with pytest.raises(ConfigurationError, match="scenario C"):
         build_controller("ibvs", "recover", "C", env_options=PAIR)
     # in C the controllers that read no image run the pair
