@@ -53,8 +53,11 @@ def test_scenario_c_runs_only_the_controllers_that_read_no_image(tmp_path, capsy
     "args,needle",
     [
         (["--instruments", "3"], "--instruments must be 1 or 2 (instruments in the scene), got 3"),
-        (["--instruments", "2", "--controllers", "ibvs,dqn"], "no model trained on two"),
-        (["--controllers", "autocamera"], "it needs --instruments 2"),
+        (
+            ["--instruments", "2", "--controllers", "ibvs,dqn"],
+            "--instruments 2: controller 'dqn' does not run two instruments: no DQN is trained",
+        ),
+        (["--controllers", "autocamera"], "--instruments 1: controller 'autocamera' steers"),
         (["--focus", "left"], "--focus left chooses which of two instruments"),
         (["--trajectories", "bimanual"], "unknown trajectory 'bimanual'"),
         (
@@ -62,7 +65,7 @@ def test_scenario_c_runs_only_the_controllers_that_read_no_image(tmp_path, capsy
             "no cell left to run: controller 'ibvs' serves the pair's midpoint",
         ),
         (["--instruments", "2", "--suite", "table2"], "drop --instruments 2, or --suite"),
-        (["--suite", "table2", "--controllers", "autocamera"], "it needs --instruments 2"),
+        (["--suite", "table2", "--controllers", "autocamera"], "pair of instruments: it needs two"),
         (
             ["--instruments", "2", "--controllers", "ibvs", "--scenarios", "C"],
             "no cell left to run: controller 'ibvs' does not run two instruments in scenario C",

@@ -2,9 +2,9 @@
 
 ``--suite scenarios|table2`` runs one of the paper's tables
 (:mod:`lapctl.evaluation.suite`). ``--instruments 2`` plays the two-instrument
-task (:doc:`/concepts/two_instruments`) with the controllers that run it. Every finished batch is journalled
-(:class:`lapctl.evaluation.journal.RunJournal`), so a cut-off run continues
-with ``--resume``. ``--record DIR`` also writes the first episodes of every
+task (:doc:`/concepts/two_instruments`) with the controllers that run it.
+Every finished batch is journalled (:class:`lapctl.evaluation.journal.RunJournal`),
+so a cut-off run continues with ``--resume``. ``--record DIR`` also writes the first episodes of every
 cell as ROS 2 bags (:doc:`/concepts/robot`); the results are unchanged.
 """
 
@@ -458,20 +458,15 @@ def _bench_plan(args: argparse.Namespace) -> _Plan:
 
 
 def _check_instruments(controllers: Sequence[str], instruments: int) -> None:
-    """Refuse a controller that cannot run ``instruments`` in any cell (before ``--out``)."""
-    if instruments == 2 and "dqn" in controllers:
-        raise ConfigurationError(
-            "--instruments 2: the dqn controller has no model trained on two instruments yet "
-            "(the shipped DQNs see one); drop dqn from --controllers"
-        )
-    from lapctl.evaluation.controllers import PAIR_ONLY_CONTROLLERS
+    """Refuse a controller that runs no cell with ``instruments`` (dqn with 2, autocamera with 1)."""
+    from lapctl.evaluation.cells import Cell, cell_options
+    from lapctl.evaluation.controllers import unsupported
 
-    pair_only = [c for c in controllers if c in PAIR_ONLY_CONTROLLERS]
-    if instruments == 1 and pair_only:
-        raise ConfigurationError(
-            f"controller {pair_only[0]!r} steers the camera to a pair of instruments: it needs "
-            "--instruments 2"
-        )
+    options = cell_options({"instruments": instruments})
+    for c in controllers:
+        why = unsupported(Cell(c, "track", "A", options=options))  # a cell every controller runs
+        if why is not None:
+            raise ConfigurationError(f"--instruments {instruments}: {why}")
 
 
 def _no_dqn(flag: str, controllers: Sequence[str]) -> ConfigurationError:
