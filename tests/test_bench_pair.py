@@ -87,6 +87,7 @@ def _plan(argv):
     bench.add_parser(parser.add_subparsers())
     args = parser.parse_args(["bench", *argv])
     args.env_options = bench._env_options(args)
+    args.hardware = bench._hardware(args)
     args.record_plan = None
     return bench._bench_plan(args)
 

@@ -158,6 +158,18 @@ def add_parser(sub: Any) -> None:
         help="--instruments 2: what the camera serves (default midpoint: the pair)",
     )
     arg(
+        "--arms",
+        type=names,
+        help="the arms holding the scope, comma-separated: lapctl-8 (default; its RCM is "
+        "mechanical), lbr-iiwa, panda (RCM held by a QP); every cell runs on each",
+    )
+    arg(
+        "--scope-angles",
+        type=names,
+        help="scope angles in degrees, comma-separated, from 0, 30, 45 (default 0); an "
+        "oblique scope adds the roll actions",
+    )
+    arg(
         "--episodes",
         type=int,
         help=f"episodes per recovery cell (default {DEFAULT_RECOVER_EPISODES}; --full: "
@@ -279,6 +291,7 @@ def run(args: argparse.Namespace) -> int:
     check_at_least(args.workers, "--workers")
     check_at_least(args.batch_size, "--batch-size")
     args.env_options = _env_options(args)
+    args.hardware = _hardware(args)
     args.record_plan = _check_record(args)
     if args.suite is None and args.dqn_models is not None:
         raise ConfigurationError(
@@ -309,6 +322,30 @@ def _env_options(args: argparse.Namespace) -> dict[str, Any]:
             "--instruments 2, or --suite"
         )
     return {"instruments": args.instruments, "focus": args.focus}
+
+
+def _hardware(args: argparse.Namespace) -> list[dict[str, Any]]:
+    """The (arm, scope angle) of each copy of the cells, as env options (``[{}]``: the default)."""
+    from lapctl.evaluation.cells import cell_options
+
+    arms = ["lapctl-8"] if args.arms is None else args.arms
+    angles: list[Any] = ["0"] if args.scope_angles is None else args.scope_angles
+    out = []
+    for arm in dict.fromkeys(arms):
+        for text in dict.fromkeys(angles):
+            try:
+                angle = int(text)
+            except ValueError:
+                raise ConfigurationError(
+                    f"--scope-angles takes whole degrees (0, 30, 45), got {text!r}"
+                ) from None
+            out.append(dict(cell_options({"arm": arm, "scope_angle_deg": angle})))
+    if out != [{}] and args.suite is not None:
+        raise ConfigurationError(
+            f"--suite {args.suite} is one of the paper's tables, on its arm and 0 deg scope: "
+            "drop --arms/--scope-angles, or --suite"
+        )
+    return out
 
 
 @dataclasses.dataclass
@@ -346,9 +383,17 @@ def _batches(
     skipped: dict[str, None] = {}  # the reasons, in order, once each
     for entry in entries:
         mine = []
-        for c in make_cells(
-            [entry.controller], list(tasks), args.scenarios, list(trajectories), args.env_options
-        ):
+        for c in [
+            cell
+            for hw in args.hardware
+            for cell in make_cells(
+                [entry.controller],
+                list(tasks),
+                args.scenarios,
+                list(trajectories),
+                {**args.env_options, **hw},
+            )
+        ]:
             why = unsupported(c)
             if why is None:
                 mine.append(c)
@@ -441,6 +486,8 @@ def _bench_plan(args: argparse.Namespace) -> _Plan:
         "run": "lapctl bench",
         # only with two instruments: journals written before the option resume as they were
         **({"env_options": args.env_options} if args.env_options else {}),
+        # only off the default arm and scope, for the same reason
+        **({"hardware": args.hardware} if args.hardware != [{}] else {}),
         "cells": [c.key for _, c in cells],
         "recover_episodes": recover_n,
         "track_episodes": track_n,
@@ -454,6 +501,8 @@ def _bench_plan(args: argparse.Namespace) -> _Plan:
         "dqn_model_sha256": model_digests(dqn_used) if has_dqn else {},
     }
     meta = {"recover_episodes": recover_n, "track_episodes": track_n, **args.env_options}
+    if args.hardware != [{}]:
+        meta["hardware"] = args.hardware
     tail = {
         "dqn_model": dqn_used,
         "dqn_precision": args.dqn_precision if has_dqn else None,

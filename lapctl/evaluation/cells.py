@@ -20,7 +20,9 @@ __all__ = ["Cell", "make_cells", "episode_seeds", "cell_options", "ENV_OPTION_DE
 #: The env keyword arguments a cell may set beyond its task, scenario and trajectory, with the
 #: env's defaults: a cell stores only those that differ, so a cell at the defaults keeps the
 #: key (and the episode seeds) it had before the option existed.
-ENV_OPTION_DEFAULTS: Mapping[str, Any] = MappingProxyType({"instruments": 1, "focus": "midpoint"})
+ENV_OPTION_DEFAULTS: Mapping[str, Any] = MappingProxyType(
+    {"instruments": 1, "focus": "midpoint", "arm": "lapctl-8", "scope_angle_deg": 0}
+)
 
 
 def cell_options(options: Mapping[str, Any] | None = None) -> tuple[tuple[str, Any], ...]:
@@ -41,6 +43,12 @@ def cell_options(options: Mapping[str, Any] | None = None) -> tuple[tuple[str, A
         choice(name, tuple(ENV_OPTION_DEFAULTS), "env option")
     merged = {**ENV_OPTION_DEFAULTS, **given}
     check_env_instruments(merged["instruments"], merged["focus"])  # the env's own rule
+    if merged["arm"] != ENV_OPTION_DEFAULTS["arm"] or merged["scope_angle_deg"] != 0:
+        from lapctl.assets.urdf_builder import check_scope_angle
+        from lapctl.kinematics.arms import ARM_NAMES
+
+        choice(merged["arm"], ARM_NAMES, "arm")
+        merged["scope_angle_deg"] = check_scope_angle(merged["scope_angle_deg"])
     return tuple(sorted((k, v) for k, v in merged.items() if v != ENV_OPTION_DEFAULTS[k]))
 
 

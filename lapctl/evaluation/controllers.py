@@ -23,6 +23,15 @@ has no model trained on the pair and is refused; the autocamera rule runs only
 there. The pair tracker follows the two markers, so in scenario C (no marker)
 only the controllers that read no image run the pair (:data:`GROUND_TRUTH_CONTROLLERS`).
 
+On another arm or scope (a cell with ``arm=`` or ``scope_angle_deg=``), the
+model-based controllers compute with the env's scope model (a
+:class:`~lapctl.kinematics.LaparoscopeArm` with the cell's scope angle: the
+camera Jacobian, the horizon); an oblique scope's env adds the roll actions
+(``roll`` on), which the discrete controllers and ``random`` play from the env's
+own action list. The continuous IBVS controllers and the autocamera rule do not
+roll yet, and the DQN has no model trained with roll: on an oblique scope they
+are refused (:func:`unsupported`).
+
 In scenario C (no marker) the vision-based controllers track the instrument
 tip (:class:`lapctl.vision.InstrumentTipTracker`) and convert the jaw to the
 point where the marker would be (:class:`lapctl.vision.InstrumentGeometry`).
@@ -52,6 +61,7 @@ __all__ = [
     "PAIR_ONLY_CONTROLLERS",
     "GROUND_TRUTH_CONTROLLERS",
     "PRIVILEGED_CONTROLLERS",
+    "ROLL_LESS_CONTINUOUS",
     "DQNTrackPolicy",
     "dqn_image_size",
 ]
@@ -92,6 +102,9 @@ GROUND_TRUTH_CONTROLLERS: tuple[str, ...] = ("random", "autocamera", "ibvs-oracl
 #: The controllers that read ground truth as a deployed system could (the tips' positions from
 #: the instrument arms' kinematics, as the dVRK does): every table marks them "(privileged)".
 PRIVILEGED_CONTROLLERS: frozenset[str] = frozenset({"autocamera"})
+#: Continuous controllers whose action has no roll component: an oblique scope's env
+#: (roll on) refuses their three-component actions.
+ROLL_LESS_CONTINUOUS: tuple[str, ...] = ("ibvs", "ibvs-oracle", "autocamera")
 
 
 def dqn_image_size(model_path: str | Path | None = None) -> int:
@@ -181,6 +194,17 @@ def unsupported(cell: Any) -> str | None:
             f"controller {name!r} serves the pair's midpoint: none serves focus {focus!r} yet "
             "(only random runs it)"
         )
+    angle = cell.option("scope_angle_deg")
+    if angle != 0 and name in ("dqn", *ROLL_LESS_CONTINUOUS):
+        why = (
+            "no DQN is trained with the roll actions yet"
+            if name == "dqn"
+            else "its continuous action has no roll component yet"
+        )
+        return (
+            f"controller {name!r} does not run a {angle} deg scope (the roll actions are on "
+            f"there): {why}"
+        )
     if pair and cell.scenario == "C" and name not in GROUND_TRUTH_CONTROLLERS:
         return (
             f"controller {name!r} does not run two instruments in scenario C: the pair tracker "
@@ -259,28 +283,42 @@ def build_controller(
     why = unsupported(cell)
     if why is not None:
         raise ConfigurationError(why)
-    n_actions = 7 if task == "track" else 6
+    from lapctl.sim.action_maps import DiscreteActionMap
+
+    angle = cell.option("scope_angle_deg")
+    roll = angle != 0  # the envs' default: roll on for an oblique scope
+    n_actions = 7 if task == "track" else 6  # the paper's actions (and hold) the QP quantises to
     if name == "random":
-        return make_policy("random", n_actions=n_actions, seed=seed), "discrete"
+        n_all = len(DiscreteActionMap(task == "track", roll=roll).names)
+        return make_policy("random", n_actions=n_all, seed=seed), "discrete"
+    # the env's scope model: the camera Jacobian and horizon of the cell's scope angle
+    model: dict[str, Any] = {}
+    if angle != 0:
+        from lapctl.kinematics import LaparoscopeArm
+
+        model = {"arm": LaparoscopeArm(scope_angle_deg=angle)}
     if name == "autocamera":
-        return make_policy("autocamera", action_mode="continuous"), "continuous"
+        return make_policy("autocamera", action_mode="continuous", **model), "continuous"
     if cell.option("instruments") == 2:
-        return _pair_controller(name, n_actions)
+        return _pair_controller(name, n_actions, model)
     if name == "ibvs":
-        return make_policy("ibvs", feature_source=_tracker_source(scenario)), "continuous"
+        return make_policy("ibvs", feature_source=_tracker_source(scenario), **model), "continuous"
     if name == "ibvs-oracle":
-        return make_policy("ibvs-oracle"), "continuous"
+        return make_policy("ibvs-oracle", **model), "continuous"
     if name == "ibvs-discrete":
         return (
             make_policy(
-                "ibvs-discrete", n_actions=n_actions, feature_source=_tracker_source(scenario)
+                "ibvs-discrete",
+                n_actions=n_actions,
+                feature_source=_tracker_source(scenario),
+                **model,
             ),
             "discrete",
         )
     if name == "ibvs-gated":
         from lapctl.policies.gated import GatedController
 
-        inner = make_policy("ibvs-discrete", n_actions=n_actions)
+        inner = make_policy("ibvs-discrete", n_actions=n_actions, **model)
         return GatedController(inner, feature_source=_tracker_source(scenario)), "discrete"
     # dqn
     dqn = make_policy(
@@ -289,8 +327,8 @@ def build_controller(
     return (DQNTrackPolicy(dqn) if task == "track" else dqn), "discrete"
 
 
-def _pair_controller(name: str, n_actions: int) -> tuple[Policy, str]:
+def _pair_controller(name: str, n_actions: int, model: dict[str, Any]) -> tuple[Policy, str]:
     """The IBVS controllers on two instruments (their pair tracker is their default source)."""
     if name in ("ibvs", "ibvs-oracle"):
-        return make_policy(name, instruments=2), "continuous"
-    return make_policy(name, instruments=2, n_actions=n_actions), "discrete"
+        return make_policy(name, instruments=2, **model), "continuous"
+    return make_policy(name, instruments=2, n_actions=n_actions, **model), "discrete"

@@ -76,7 +76,8 @@ def markdown_table(cells: Sequence[CellResult], spread: bool = False) -> str:
     features, :func:`lapctl.task.pair_features`: two instruments, focus on their
     midpoint). A controller that reads ground truth
     (:data:`~lapctl.evaluation.controllers.PRIVILEGED_CONTROLLERS`) is marked
-    ``(privileged)``.
+    ``(privileged)``. A cell on another arm or scope than the default names them
+    beside its scenario (``A, lbr-iiwa 30°``).
     """
     from lapctl.evaluation.controllers import PRIVILEGED_CONTROLLERS
 
@@ -90,10 +91,16 @@ def markdown_table(cells: Sequence[CellResult], spread: bool = False) -> str:
         f"| {size} | in tol. | in view | moves/min | RCM max m | horizon max ° | ctrl ms |\n"
         "|---|---|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
     )
+    def scenario(c: CellResult) -> str:  # with the arm and scope, where not the default
+        o = c.env_options
+        if "arm" not in o and "scope_angle_deg" not in o:
+            return c.scenario
+        return f"{c.scenario}, {o.get('arm', 'lapctl-8')} {o.get('scope_angle_deg', 0)}°"
+
     rows = []
     for c in cells:
         rows.append(
-            f"| {name(c)} | {c.task} | {c.scenario} | {c.trajectory} | {c.episodes} "
+            f"| {name(c)} | {c.task} | {scenario(c)} | {c.trajectory} | {c.episodes} "
             f"| {100 * c.success_rate:.1f} % | [{100 * c.ci95[0]:.1f}, {100 * c.ci95[1]:.1f}] "
             f"| {c.mean_steps:.1f} | {_fmt(c.center_error_px, '.2f')} | {_fmt(c.size_error, '.3f')} "
             f"| {100 * c.time_in_tolerance:.0f} % | {_fmt(100 * c.time_in_view, '.0f')}"

@@ -72,6 +72,8 @@ class CellResult:
     camera_path_m: float = float("nan")
     time_in_view: float = float("nan")
     max_horizon_error_deg: float = float("nan")
+    #: The cell's env options off their defaults (:attr:`~lapctl.evaluation.cells.Cell.env_options`).
+    env_options: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (non-finite numbers become ``None``)."""
@@ -92,6 +94,7 @@ def summarise(cell: Cell, results: list[EpisodeResult], image_size: int) -> Cell
     lo, hi = wilson_interval(k, n)
     trace = next((r.trace_xy for r in results if r.trace_xy), ())
     return CellResult(
+        env_options=cell.env_options,
         controller=cell.controller,
         task=cell.task,
         scenario=cell.scenario,

@@ -1,0 +1,69 @@
+"""``lapctl bench --arms --scope-angles``: cells on other arms and scopes, and what it refuses."""
+
+import json
+
+import pytest
+
+from lapctl.cli import main
+from lapctl.evaluation.cells import Cell, cell_options, episode_seeds, make_cells
+
+
+def test_arm_and_scope_cells_have_their_own_keys_and_seeds_the_default_keeps_its_own():
+    default = make_cells(
+        ["ibvs"], ["recover"], ["A"], [], {"arm": "lapctl-8", "scope_angle_deg": 0}
+    )
+    assert default == [Cell("ibvs", "recover", "A")]  # the default arm and scope: no option
+    iiwa = make_cells(["ibvs"], ["recover"], ["A"], [], {"arm": "lbr-iiwa", "scope_angle_deg": 30})
+    assert iiwa[0].key == "ibvs/recover/A/-/arm=lbr-iiwa/scope_angle_deg=30"
+    assert episode_seeds(0, iiwa[0], 3) != episode_seeds(0, default[0], 3)
+    with pytest.raises(Exception, match="unknown arm 'ur5'"):
+        cell_options({"arm": "ur5"})
+    with pytest.raises(Exception, match="scope_angle_deg must be one of 0, 30, 45"):
+        cell_options({"scope_angle_deg": 20})
+
+
+def test_a_bench_on_two_arms_and_scopes_names_them_and_skips_what_cannot_roll(tmp_path, capsys):
+    out = tmp_path / "arms"
+    args = ["bench", "--arms", "lapctl-8,lbr-iiwa", "--scope-angles", "0,30", "--tasks", "recover"]
+    args += ["--controllers", "random,ibvs-discrete,ibvs", "--scenarios", "A", "--episodes", "1"]
+    args += ["--image-size", "64", "--workers", "1", "--quiet", "--no-plots", "--out", str(out)]
+    assert main(args) == 0
+    data = json.loads((out / "results.json").read_text())
+    got = {
+        (d["controller"], d["env_options"].get("arm"), d["env_options"].get("scope_angle_deg"))
+        for d in data
+    }
+    assert got == {
+        (c, arm, angle)
+        for c in ("random", "ibvs-discrete")
+        for arm in (None, "lbr-iiwa")
+        for angle in (None, 30)
+    } | {("ibvs", None, None), ("ibvs", "lbr-iiwa", None)}
+    for d in data:
+        assert d["limit_violations"] == 0
+        if d["env_options"].get("arm") == "lbr-iiwa":
+            assert 0 < d["max_rcm_error_m"] < 5e-4  # the software RCM, measured on the arm
+    assert json.loads((out / "meta.json").read_text())["hardware"][-1] == {
+        "arm": "lbr-iiwa",
+        "scope_angle_deg": 30,
+    }
+    assert "| ibvs-discrete | recover | A, lbr-iiwa 30° |" in (out / "results.md").read_text()
+    err = capsys.readouterr().err
+    assert "note: controller 'ibvs' does not run a 30 deg scope" in err
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["--arms", "ur5"], "unknown arm 'ur5'; allowed: lapctl-8, lbr-iiwa, panda"),
+        (["--scope-angles", "20"], "scope_angle_deg must be one of 0, 30, 45 (degrees), got 20"),
+        (["--scope-angles", "thirty"], "--scope-angles takes whole degrees (0, 30, 45)"),
+        (["--suite", "table2", "--arms", "panda"], "drop --arms/--scope-angles, or --suite"),
+    ],
+)
+def test_bad_arm_options_exit_2_with_one_clear_line(args, needle, capsys, tmp_path):
+    base = ["bench", "--controllers", "random", "--quiet", "--out", str(tmp_path / "o")]
+    assert main(base + args) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if not line.startswith("note:")]
+    assert len(err) == 1 and needle in err[-1], err
+    assert not (tmp_path / "o").exists()
