@@ -29,6 +29,7 @@ __all__ = [
     "ROLL_ACTIONS",
     "CONTINUOUS_JOINTS",
     "CONTINUOUS_JOINTS_ROLL",
+    "ACTION_OF_STEP",
     "action_delta",
     "apply_action",
 ]
@@ -74,6 +75,12 @@ DISCRETE_ACTIONS: tuple[JointStep, ...] = (
     JointStep("joint8+", 3, +STEP_INSERTION_M),
     JointStep("joint8-", 3, -STEP_INSERTION_M),
 )
+
+#: The discrete action (index into :data:`DISCRETE_ACTIONS`) of a (joint index, positive?)
+#: step: how a controller that computes a joint step picks the paper's action for it.
+ACTION_OF_STEP: dict[tuple[int, bool], int] = {
+    (s.joint_index, s.delta > 0): i for i, s in enumerate(DISCRETE_ACTIONS)
+}
 
 #: The two roll actions of ``roll=True`` (joint7 ±5°); an env's discrete space puts them
 #: after the paper's six and after the hold action where it has one

@@ -58,7 +58,12 @@ import numpy as np
 from lapctl._validation import as_finite_vector, choice, finite, positive
 from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError
-from lapctl.kinematics.actions import DISCRETE_ACTIONS, STEP_LIMITS
+from lapctl.kinematics.actions import (
+    ACTION_OF_STEP,
+    CONTINUOUS_JOINTS,
+    DISCRETE_ACTIONS,
+    STEP_LIMITS,
+)
 from lapctl.kinematics.arm import LaparoscopeArm
 from lapctl.task import ACTION_MODES, HOLD_ACTION
 
@@ -89,13 +94,10 @@ DWELL_S = 0.3
 STILL_THRESHOLD_M = 0.001
 ZOOMING_STILL_THRESHOLD_M = 0.005
 
-_ACTION_JOINTS = np.array([0, 1, 3])  # joint5, joint6, joint8: the continuous action
+_ACTION_JOINTS = np.array(CONTINUOUS_JOINTS)  # joint5, joint6, joint8: the continuous action
 _ACTION_SCALE = STEP_LIMITS[_ACTION_JOINTS]
 _PAN_TILT = np.array([0, 1])
-#: Discrete action of (joint index, sign).
-_ACTION_OF: dict[tuple[int, bool], int] = {
-    (s.joint_index, s.delta > 0): i for i, s in enumerate(DISCRETE_ACTIONS)
-}
+_ACTION_OF = ACTION_OF_STEP
 _RETRACT = _ACTION_OF[(3, False)]
 
 

@@ -20,7 +20,14 @@ from numpy.typing import ArrayLike
 from lapctl._validation import as_finite_vector, check_keywords
 from lapctl.decision import DEFAULT_TOLERANCE, Thresholds
 from lapctl.errors import ConfigurationError
-from lapctl.kinematics.actions import DISCRETE_ACTIONS, STEP_LIMITS
+from lapctl.kinematics.actions import (
+    ACTION_OF_STEP,
+    CONTINUOUS_JOINTS,
+    CONTINUOUS_JOINTS_ROLL,
+    DISCRETE_ACTIONS,
+    STEP_LIMITS,
+    STEP_LIMITS_ROLL,
+)
 from lapctl.policies.ibvs.clearance import InstrumentClearanceLimit, TissueClearanceLimit
 from lapctl.policies.ibvs.controller import IBVSController, IBVSSolution
 from lapctl.policies.ibvs.feature_source import (
@@ -44,13 +51,11 @@ __all__ = [
 
 #: The environments' goal ``(x0, y0, size0)`` (the task spec's) when ``info`` gives none.
 DEFAULT_TARGET_FEATURES = Thresholds().target
-#: Indices of joint5, joint6, joint8: the continuous action's components.
-_ACTION_JOINTS = np.array([0, 1, 3])
+#: Indices of joint5, joint6, joint8: the continuous action's components (and the
+#: discrete quantisation's joints).
+_ACTION_JOINTS = np.array(CONTINUOUS_JOINTS)
 _ACTION_SCALE = STEP_LIMITS[_ACTION_JOINTS]
-#: Discrete action of (joint index, sign).
-_ACTION_OF: dict[tuple[int, bool], int] = {
-    (s.joint_index, s.delta > 0): i for i, s in enumerate(DISCRETE_ACTIONS)
-}
+_ACTION_OF = ACTION_OF_STEP
 _N_ACTIONS = len(DISCRETE_ACTIONS)  # the paper's six; HOLD_ACTION comes after them
 _RETRACT = _ACTION_OF[(3, False)]
 
@@ -202,17 +207,30 @@ class IBVSPolicy(_IBVSBase):
     """
 
     def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> np.ndarray:
-        """Continuous action (3,) float32 in [-1, 1]; zeros while the marker is lost."""
+        """Continuous action (3,) float32 in [-1, 1]; zeros while the marker is lost.
+
+        With roll free in the controller (``step_limits`` with a roll step, e.g.
+        :data:`~lapctl.kinematics.STEP_LIMITS_ROLL`: an env with ``roll=True``) the
+        action has four components, roll the fourth
+        (:data:`~lapctl.kinematics.CONTINUOUS_JOINTS_ROLL`).
+        """
         return self.act_on(None, observation, info)
+
+    @property
+    def action_joints(self) -> tuple[int, ...]:
+        """The joints of the continuous action's components, in the env's order."""
+        return CONTINUOUS_JOINTS_ROLL if self.controller.step_limits[2] > 0 else CONTINUOUS_JOINTS
 
     def act_on(
         self, estimate: InstrumentEstimate | None, observation: Any, info: Any
     ) -> np.ndarray:
         """As :meth:`act`, on ``estimate`` instead of the feature source's reading."""
         _, sol = self._solve(observation, info, estimate)
+        joints = np.array(self.action_joints)
         if sol is None:
-            return np.zeros(3, dtype=np.float32)
-        return np.clip(sol.dq[_ACTION_JOINTS] / _ACTION_SCALE, -1.0, 1.0).astype(np.float32)
+            return np.zeros(len(joints), dtype=np.float32)
+        u = sol.dq[joints] / STEP_LIMITS_ROLL[joints]
+        return np.clip(u, -1.0, 1.0).astype(np.float32)
 
 
 class DiscreteIBVSPolicy(_IBVSBase):
