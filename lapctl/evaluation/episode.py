@@ -9,7 +9,6 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from lapctl.errors import ConfigurationError
 from lapctl.policies.base import Policy
 from lapctl.sim.envs import CONTROL_PERIOD_S
 
@@ -81,30 +80,21 @@ class EpisodeResult:
 
 
 def check_policy_fits(policy: Any, env: gym.Env[Any, Any]) -> None:
-    """Refuse a learned network whose outputs cannot cover the env's discrete actions.
+    """Refuse a learned network whose outputs are not the env's discrete actions.
 
-    A Q network (a policy with ``network.n_actions``, or wrapping one as ``dqn``)
-    trained without the roll actions has no output for them; in an env with
-    ``roll=True`` it would play an env it never saw. Other policies (a model-based
-    controller that never rolls, a random policy) are left to play.
+    A policy with a ``check_env(env)`` method (or wrapping one as ``dqn``) is
+    asked: :meth:`lapctl.policies.dqn.policy.DQNController.check_env` refuses
+    an env whose actions are not its network's (a network trained without roll
+    in an env with ``roll=True``, or the reverse). Other policies (a
+    model-based controller that never rolls, a random policy) are left to play.
 
     Raises:
-        ConfigurationError: For such a network in a roll env.
+        ConfigurationError: For such a network.
     """
-    unwrapped: Any = env.unwrapped
-    names = getattr(getattr(unwrapped, "_action_map", None), "names", None)
-    if not getattr(unwrapped, "roll", False) or names is None:
-        return
     inner = getattr(policy, "dqn", policy)
-    n = getattr(getattr(inner, "network", None), "n_actions", None)
-    needed = len([a for a in names if a != "hold"])
-    if isinstance(n, int) and n < needed:
-        raise ConfigurationError(
-            f"the policy's network has {n} action outputs, but this env (roll=True, "
-            f"scope {unwrapped.scope_angle_deg} deg) has {needed} moves "
-            f"({', '.join(a for a in names if a != 'hold')}): train it with roll=True, "
-            "or make the env with roll=False"
-        )
+    check = getattr(inner, "check_env", None)
+    if callable(check):
+        check(env)
 
 
 def run_episode(

@@ -96,6 +96,13 @@ class DQNConfig:
             (:func:`~lapctl.policies.dqn.labels.feature_target`); 0: off.
         precision: ``"fp32"`` or ``"bf16"``: the update's network passes in
             bfloat16 mixed precision (``torch.autocast``); acting is float32.
+        arm: The arm holding the scope (:data:`lapctl.kinematics.ARM_NAMES`),
+            passed to the env as ``arm=``.
+        scope_angle_deg: The scope's angle, 0, 30 or 45 (the env's
+            ``scope_angle_deg=``).
+        roll: Whether roll+ and roll- join the discrete actions (the env's
+            ``roll=``, passed explicitly: a config never leaves it to the env's
+            default, so a 30° scope trains without roll unless ``roll`` is true).
     """
 
     preset: str = "paper"
@@ -126,6 +133,9 @@ class DQNConfig:
     random_warmup: bool = False
     feature_loss_weight: float = 0.0
     precision: str = "fp32"
+    arm: str = "lapctl-8"
+    scope_angle_deg: int = 0
+    roll: bool = False
 
     def __post_init__(self) -> None:
         choice(self.task, TASKS, "task")
@@ -134,6 +144,7 @@ class DQNConfig:
         choice(self.loss, LOSSES, "loss")
         choice(self.precision, PRECISIONS, "precision")
         _check_image_size(self.image_size)
+        _check_arm_and_scope(self.arm, self.scope_angle_deg)
         if self.max_steps is not None:
             _check_int(self.max_steps, "max_steps", 1)
         _check_int(self.episodes, "episodes", 1)
@@ -178,8 +189,13 @@ class DQNConfig:
 
     @property
     def n_actions(self) -> int:
-        """Discrete actions of the task: 6 for recovery, 7 (with hold) for tracking."""
-        return 6 if self.task == "recover" else 7
+        """Discrete actions of the task: 6 for recovery, 7 (with hold) for tracking, +2 with roll.
+
+        The env's own count (:class:`lapctl.sim.action_maps.DiscreteActionMap`).
+        """
+        from lapctl.sim.action_maps import DiscreteActionMap
+
+        return int(DiscreteActionMap(with_hold=self.task == "track", roll=self.roll).space.n)
 
     def epsilon(self, step: int) -> float:
         """Exploration probability after ``step`` environment steps (linear decay).
@@ -260,6 +276,21 @@ def _check_int(value: Any, name: str, low: int, high: int | None = None) -> int:
         bounds = f">= {low}" if high is None else f"in [{low}, {high}]"
         raise ConfigurationError(f"{name} must be an integer {bounds}, got {value!r}")
     return int(value)
+
+
+def _check_arm_and_scope(arm: Any, scope_angle_deg: Any) -> None:
+    """Refuse an unknown arm or scope angle (the kinematics imported only for another arm)."""
+    if not isinstance(arm, str):
+        raise ConfigurationError(f"arm must be an arm's name, got {arm!r}")
+    _check_int(scope_angle_deg, "scope_angle_deg", 0)
+    if arm != "lapctl-8":
+        from lapctl.kinematics.arms import ARM_NAMES
+
+        choice(arm, ARM_NAMES, "arm")
+    if scope_angle_deg != 0:
+        from lapctl.assets.urdf_builder import check_scope_angle
+
+        check_scope_angle(scope_angle_deg)
 
 
 def _check_image_size(value: Any) -> int:

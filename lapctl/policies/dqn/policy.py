@@ -22,7 +22,7 @@ import torch
 
 from lapctl._validation import as_finite_vector, choice
 from lapctl.errors import ActionError, ConfigurationError, VisionError
-from lapctl.kinematics.actions import DISCRETE_ACTIONS
+from lapctl.kinematics.actions import DISCRETE_ACTIONS, ROLL_ACTIONS, JointStep
 from lapctl.kinematics.arm import LaparoscopeArm
 from lapctl.policies.dqn.agent import resolve_device, warn_if_bf16_emulated
 from lapctl.policies.dqn.checkpoint import load_model
@@ -193,7 +193,8 @@ class DQNController:
             )
             _check_against_torch(self.network, self._onnx)
         self._arm = arm
-        self._limits: tuple[tuple[int, bool, float, float], ...] | None = None
+        self._limits: tuple[tuple[int, int, bool, float, float], ...] | None = None
+        self._action_steps: tuple[JointStep | None, ...] | None = None
         self._prev_q: list[float] | None = None
         self._prev_action: int | None = None
         self.avoid_loops = avoid_loops
@@ -203,6 +204,61 @@ class DQNController:
     def n_actions(self) -> int:
         """Number of discrete actions of the Q head."""
         return self.network.n_actions
+
+    @property
+    def action_names(self) -> tuple[str, ...]:
+        """The Q head's actions in order, as the env names them (its config's task and roll).
+
+        A model without a stored config is read by its count: 6 the paper's
+        actions, 7 with hold, 8 with roll, 9 with hold and roll; any other
+        count, the paper's actions as far as they go, then ``"action6"``, ...
+        """
+        from lapctl.sim.action_maps import DiscreteActionMap
+
+        cfg = self.config
+        layouts = (
+            [(cfg.task == "track", cfg.roll)]
+            if cfg is not None
+            else [(False, False), (True, False), (False, True), (True, True)]
+        )
+        for with_hold, roll in layouts:
+            names = DiscreteActionMap(with_hold=with_hold, roll=roll).names
+            if len(names) == self.n_actions:
+                return names
+        paper = [a.name for a in DISCRETE_ACTIONS]
+        return tuple(paper[i] if i < len(paper) else f"action{i}" for i in range(self.n_actions))
+
+    def check_env(self, env: Any) -> None:
+        """Refuse an env whose discrete actions are not the network's.
+
+        The env's actions must be the network's, in the same order; an env may
+        have the hold action beyond them (the tracking task played by a model
+        without hold: it never holds, or
+        :class:`~lapctl.evaluation.controllers.DQNTrackPolicy` holds for it).
+        An env without discrete actions (or that does not name them) is not
+        checked. :func:`lapctl.evaluation.episode.run_episode` calls this.
+
+        Raises:
+            ConfigurationError: For an env with other actions, more or fewer
+                (roll+ and roll- with ``roll=True``, say) than the network has.
+        """
+        unwrapped = getattr(env, "unwrapped", env)
+        env_names = getattr(getattr(unwrapped, "_action_map", None), "names", None)
+        if env_names is None:
+            return
+        env_names = tuple(env_names)
+        names = self.action_names
+        n = len(names)
+        if env_names[:n] == names and all(a == "hold" for a in env_names[n:]):
+            return
+        roll = bool(getattr(unwrapped, "roll", False))
+        angle = getattr(unwrapped, "scope_angle_deg", 0)
+        raise ConfigurationError(
+            f"the policy's network has {n} action outputs ({', '.join(names)}), but this env "
+            f"(roll={roll}, scope {angle} deg) has {len(env_names)} actions "
+            f"({', '.join(env_names)}): train the network for this env "
+            f"(DQNConfig task and roll={roll}), or make the env with roll={not roll}"
+        )
 
     def reset(self, seed: int | None = None) -> None:
         """Start an episode; the greedy policy has no randomness, so ``seed`` is unused."""
@@ -228,32 +284,45 @@ class DQNController:
         # plain Python on a handful of floats: several times faster than numpy here
         if self._limits is None:
             arm = self._arm = self._arm or LaparoscopeArm()
-            steps = DISCRETE_ACTIONS[: min(self.n_actions, len(DISCRETE_ACTIONS))]
             self._limits = tuple(
                 (
+                    i,
                     st.joint_index,
                     float(st.delta) > 0,
                     float(arm.upper[st.joint_index]) - 0.5 * abs(float(st.delta)),
                     float(arm.lower[st.joint_index]) + 0.5 * abs(float(st.delta)),
                 )
-                for st in steps
+                for i, st in enumerate(self._steps)
+                if st is not None
             )
         qs = q_arr.tolist()
         blocked = [
             i
-            for i, (joint, up, upper_edge, lower_edge) in enumerate(self._limits)
+            for i, joint, up, upper_edge, lower_edge in self._limits
             if (qs[joint] > upper_edge if up else qs[joint] < lower_edge)
         ]
         if (
             self._prev_action is not None
             and self._prev_q is not None
             and self._prev_q == qs
-            and self._prev_action < len(DISCRETE_ACTIONS)
+            and self._is_move(self._prev_action)
             and self._prev_action not in blocked
         ):
             blocked.append(self._prev_action)
             blocked.sort()
         return tuple(blocked)
+
+    @property
+    def _steps(self) -> tuple[JointStep | None, ...]:
+        """The joint step of each action (``None``: hold, or an output the layout does not name)."""
+        if self._action_steps is None:
+            by_name = {st.name: st for st in (*DISCRETE_ACTIONS, *ROLL_ACTIONS)}
+            self._action_steps = tuple(by_name.get(a) for a in self.action_names)
+        return self._action_steps
+
+    def _is_move(self, action: int) -> bool:
+        steps = self._steps
+        return action < len(steps) and steps[action] is not None
 
     def _joint_positions(self, q: Any) -> np.ndarray:
         self._arm = self._arm or LaparoscopeArm()
@@ -344,7 +413,7 @@ class DQNController:
         if self.mask_blocked:
             self._prev_q = q_arr.tolist()
             self._prev_action = action
-        if key is not None and action < len(DISCRETE_ACTIONS):  # hold is never a loop
+        if key is not None and self._is_move(action):  # hold is never a loop
             self._visited.setdefault(key, set()).add(action)
             self._visited.move_to_end(key)
             while len(self._visited) > _MAX_VISITED:

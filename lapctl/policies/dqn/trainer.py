@@ -127,7 +127,8 @@ class Trainer:
         out_dir: Run folder (created); one that holds a run is refused (see :meth:`resume`).
         seed: The one seed of torch, numpy and every episode's env.
         device: ``"cpu"`` or ``"cuda"``.
-        env_factory: ``scenario -> env``; defaults to :func:`lapctl.task.make_env`.
+        env_factory: ``scenario -> env``; defaults to :func:`lapctl.task.make_env` with the
+            config's task, image size, ``max_steps``, ``arm``, ``scope_angle_deg`` and ``roll``.
         init_from: A model (or checkpoint) whose weights both networks start from;
             its path and SHA-256 are recorded.
         git_commit: The commit to record (``None``: HEAD now).
@@ -160,7 +161,14 @@ class Trainer:
         self.out_dir = Path(out_dir)
         self.env_factory: EnvFactory = env_factory or (
             lambda scenario: make_env(
-                config.task, scenario, "discrete", config.image_size, max_steps=config.max_steps
+                config.task,
+                scenario,
+                "discrete",
+                config.image_size,
+                max_steps=config.max_steps,
+                arm=config.arm,
+                scope_angle_deg=config.scope_angle_deg,
+                roll=config.roll,
             )
         )
         self._envs: dict[str, Any] = {}
