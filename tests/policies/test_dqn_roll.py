@@ -15,6 +15,7 @@ from lapctl.policies.dqn.checkpoint import load_model, load_training_state, save
 from lapctl.policies.dqn.config import DQNConfig
 from lapctl.policies.dqn.network import QMoveNetwork
 from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, DQNController
+from lapctl.policies.dqn.trainer import read_log
 from lapctl.task import make_env
 
 
@@ -113,10 +114,14 @@ def test_a_tiny_run_on_the_iiwa_with_a_rolling_30_degree_scope(tmp_path) -> None
     out = tmp_path / "run"
     try:
         assert _tiny_run(out) == 0
+        resume = ["train", "--resume", "--episodes", "3", "--no-progress", "--out", str(out)]
+        assert main(resume) == 0  # the resumed run keeps its arm, scope and roll
     finally:
         torch.set_num_threads(threads)
-    cfg = DQNConfig.from_json(load_training_state(out / "checkpoint.pt")["config"])
+    state = load_training_state(out / "checkpoint.pt")
+    cfg = DQNConfig.from_json(state["config"])
     assert (cfg.arm, cfg.scope_angle_deg, cfg.roll, cfg.n_actions) == ("lbr-iiwa", 30, True, 8)
+    assert state["counters"]["episode"] == 3 and len(read_log(out / "log.csv")) == 3
     card = json.loads((out / "model.json").read_text())
     assert "--set 'arm=\"lbr-iiwa\"'" in card["command"] and "--set roll=true" in card["command"]
     env = make_env("recover", "A", image_size=32, max_steps=6, arm="lbr-iiwa", scope_angle_deg=30)
