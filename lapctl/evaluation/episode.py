@@ -98,13 +98,14 @@ def check_policy_fits(policy: Any, env: gym.Env[Any, Any]) -> None:
     scope angle than the env's computes with the wrong camera Jacobian and
     horizon: it is refused (build it with ``arm=env.unwrapped.arm``).
 
-    A Q network (a policy with ``network.n_actions``, or wrapping one as ``dqn``)
-    trained without the roll actions has no output for them; in an env with
-    ``roll=True`` it would play an env it never saw. Other policies (a model-based
-    controller that never rolls, a random policy) are left to play.
+    A policy with a ``check_env(env)`` method (or wrapping one as ``dqn``) is
+    asked: :meth:`lapctl.policies.dqn.policy.DQNController.check_env` refuses
+    an env whose actions are not its network's (a network trained without roll
+    in an env with ``roll=True``, or the reverse). Other policies (a
+    model-based controller that never rolls, a random policy) are left to play.
 
     Raises:
-        ConfigurationError: For such a policy, or such a network in a roll env.
+        ConfigurationError: For such a policy or network.
     """
     unwrapped: Any = env.unwrapped
     arm: Any = _policy_arm(policy)
@@ -116,19 +117,10 @@ def check_policy_fits(policy: Any, env: gym.Env[Any, Any]) -> None:
                 f"{env_arm.scope_angle_deg} deg scope: build the policy with "
                 "arm=env.unwrapped.arm (the env's scope model)"
             )
-    names = getattr(getattr(unwrapped, "_action_map", None), "names", None)
-    if not getattr(unwrapped, "roll", False) or names is None:
-        return
     inner = getattr(policy, "dqn", policy)
-    n = getattr(getattr(inner, "network", None), "n_actions", None)
-    needed = len([a for a in names if a != "hold"])
-    if isinstance(n, int) and n < needed:
-        raise ConfigurationError(
-            f"the policy's network has {n} action outputs, but this env (roll=True, "
-            f"scope {unwrapped.scope_angle_deg} deg) has {needed} moves "
-            f"({', '.join(a for a in names if a != 'hold')}): train it with roll=True, "
-            "or make the env with roll=False"
-        )
+    check = getattr(inner, "check_env", None)
+    if callable(check):
+        check(env)
 
 
 def run_episode(
