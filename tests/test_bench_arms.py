@@ -6,6 +6,7 @@ import pytest
 
 from lapctl.cli import main
 from lapctl.evaluation.cells import Cell, cell_options, episode_seeds, make_cells
+from lapctl.evaluation.controllers import unsupported
 
 
 def test_arm_and_scope_cells_have_their_own_keys_and_seeds_the_default_keeps_its_own():
@@ -22,10 +23,11 @@ def test_arm_and_scope_cells_have_their_own_keys_and_seeds_the_default_keeps_its
         cell_options({"scope_angle_deg": 20})
 
 
-def test_a_bench_on_two_arms_and_scopes_names_them_and_skips_what_cannot_roll(tmp_path, capsys):
+def test_a_bench_on_two_arms_and_scopes_names_them_and_refuses_what_cannot_roll(tmp_path):
     out = tmp_path / "arms"
     args = ["bench", "--arms", "lapctl-8,lbr-iiwa", "--scope-angles", "0,30", "--tasks", "recover"]
-    args += ["--controllers", "random,ibvs-discrete,ibvs", "--scenarios", "A", "--episodes", "1"]
+    args += ["--controllers", "random,ibvs-discrete,ibvs", "--scenarios", "A"]
+    args += ["--episodes", "1"]
     args += ["--image-size", "64", "--workers", "1", "--quiet", "--no-plots", "--out", str(out)]
     assert main(args) == 0
     data = json.loads((out / "results.json").read_text())
@@ -35,10 +37,10 @@ def test_a_bench_on_two_arms_and_scopes_names_them_and_skips_what_cannot_roll(tm
     }
     assert got == {
         (c, arm, angle)
-        for c in ("random", "ibvs-discrete")
+        for c in ("random", "ibvs-discrete", "ibvs")
         for arm in (None, "lbr-iiwa")
         for angle in (None, 30)
-    } | {("ibvs", None, None), ("ibvs", "lbr-iiwa", None)}
+    }
     for d in data:
         assert d["limit_violations"] == 0
         if d["env_options"].get("arm") == "lbr-iiwa":
@@ -48,8 +50,11 @@ def test_a_bench_on_two_arms_and_scopes_names_them_and_skips_what_cannot_roll(tm
         "scope_angle_deg": 30,
     }
     assert "| ibvs-discrete | recover | A, lbr-iiwa 30° |" in (out / "results.md").read_text()
-    err = capsys.readouterr().err
-    assert "note: controller 'ibvs' does not run a 30 deg scope" in err
+    oblique = cell_options({"scope_angle_deg": 30})
+    assert "no DQN is trained with the roll actions" in unsupported(
+        Cell("dqn", "recover", "A", options=oblique)
+    )
+    assert unsupported(Cell("ibvs", "recover", "A", options=oblique)) is None  # it rolls
 
 
 @pytest.mark.parametrize(

@@ -35,7 +35,7 @@ def test_pair_features_by_hand(left, right, expected):
 def test_non_finite_pair_features_are_out_of_bounds_and_short_inputs_refused():
     f = pair_features((np.nan, 0.0, 0.1), (0.5, 0.0, 0.15))
     assert not np.isfinite(f).all() and PAIR_TASK.out_of_bounds(f)
-    with pytest.raises(ConfigurationError, match="f_right must be \(x, y\) or"):
+    with pytest.raises(ConfigurationError, match=r"f_right must be \(x, y\) or"):
         pair_features((0.0, 0.0), (1.0,))
 
 

@@ -29,8 +29,9 @@ model-based controllers compute with the env's scope model (a
 camera Jacobian, the horizon); an oblique scope's env adds the roll actions
 (``roll`` on), which the discrete controllers and ``random`` play from the env's
 own action list. The continuous IBVS controllers and the autocamera rule do not
-roll yet, and the DQN has no model trained with roll: on an oblique scope they
-are refused (:func:`unsupported`).
+roll yet, except the IBVS-QP with one instrument (its fourth component), and the
+shipped DQN has no roll outputs: on an oblique scope the others are refused
+(:func:`unsupported`).
 
 In scenario C (no marker) the vision-based controllers track the instrument
 tip (:class:`lapctl.vision.InstrumentTipTracker`) and convert the jaw to the
@@ -103,8 +104,8 @@ GROUND_TRUTH_CONTROLLERS: tuple[str, ...] = ("random", "autocamera", "ibvs-oracl
 #: the instrument arms' kinematics, as the dVRK does): every table marks them "(privileged)".
 PRIVILEGED_CONTROLLERS: frozenset[str] = frozenset({"autocamera"})
 #: Continuous controllers whose action has no roll component: an oblique scope's env
-#: (roll on) refuses their three-component actions.
-ROLL_LESS_CONTINUOUS: tuple[str, ...] = ("ibvs", "ibvs-oracle", "autocamera")
+#: (roll on) refuses their three-component actions (the IBVS-QP rolls with one instrument).
+ROLL_LESS_CONTINUOUS: tuple[str, ...] = ("autocamera",)
 
 
 def dqn_image_size(model_path: str | Path | None = None) -> int:
@@ -195,7 +196,8 @@ def unsupported(cell: Any) -> str | None:
             "(only random runs it)"
         )
     angle = cell.option("scope_angle_deg")
-    if angle != 0 and name in ("dqn", *ROLL_LESS_CONTINUOUS):
+    rolls_not = (*ROLL_LESS_CONTINUOUS, *(("ibvs", "ibvs-oracle") if pair else ()))
+    if angle != 0 and name in ("dqn", *rolls_not):
         why = (
             "no DQN is trained with the roll actions yet"
             if name == "dqn"
@@ -297,14 +299,21 @@ def build_controller(
         from lapctl.kinematics import LaparoscopeArm
 
         model = {"arm": LaparoscopeArm(scope_angle_deg=angle)}
+    # the continuous IBVS-QP rolls where the env does (its fourth action component)
+    rolling: dict[str, Any] = {}
+    if roll and name in ("ibvs", "ibvs-oracle"):
+        from lapctl.kinematics import STEP_LIMITS_ROLL
+
+        rolling = {"step_limits": STEP_LIMITS_ROLL}
     if name == "autocamera":
         return make_policy("autocamera", action_mode="continuous", **model), "continuous"
     if cell.option("instruments") == 2:
         return _pair_controller(name, n_actions, model)
     if name == "ibvs":
-        return make_policy("ibvs", feature_source=_tracker_source(scenario), **model), "continuous"
+        source = _tracker_source(scenario)
+        return make_policy("ibvs", feature_source=source, **model, **rolling), "continuous"
     if name == "ibvs-oracle":
-        return make_policy("ibvs-oracle", **model), "continuous"
+        return make_policy("ibvs-oracle", **model, **rolling), "continuous"
     if name == "ibvs-discrete":
         return (
             make_policy(

@@ -28,7 +28,7 @@ import numpy as np
 
 from lapctl._validation import finite
 from lapctl.errors import ConfigurationError
-from lapctl.policies.ibvs.clearance import InstrumentClearanceLimit, TissueClearanceLimit
+from lapctl.policies.ibvs.clearance import InstrumentClearanceLimit
 from lapctl.policies.ibvs.controller import IBVSController, IBVSSolution
 from lapctl.policies.ibvs.feature_source import (
     PairFeatureSource,
@@ -36,7 +36,7 @@ from lapctl.policies.ibvs.feature_source import (
     PairTrackerFeatureSource,
 )
 from lapctl.policies.ibvs.interaction import PairInteraction
-from lapctl.policies.ibvs.limits import ArmState, JointPositionLimit, QPInequalities
+from lapctl.policies.ibvs.limits import ArmState, QPInequalities
 from lapctl.policies.ibvs.policy import (
     DiscreteIBVSPolicy,
     IBVSPolicy,
@@ -236,8 +236,7 @@ class PairOracleIBVSPolicy(PairIBVSPolicy):
         if "limits" not in options:
             self._second = _PoseClearance(margin_m=self._instrument_margin_m)
             ctrl.limits = [
-                JointPositionLimit(ctrl.arm),
-                TissueClearanceLimit(),
+                *ctrl.limits,  # the defaults (with the horizon's where roll is free)
                 InstrumentClearanceLimit(margin_m=self._instrument_margin_m),
                 self._second,
             ]

@@ -28,7 +28,7 @@ from lapctl.kinematics.actions import (
     STEP_LIMITS,
     STEP_LIMITS_ROLL,
 )
-from lapctl.policies.ibvs.clearance import InstrumentClearanceLimit, TissueClearanceLimit
+from lapctl.policies.ibvs.clearance import InstrumentClearanceLimit
 from lapctl.policies.ibvs.controller import IBVSController, IBVSSolution
 from lapctl.policies.ibvs.feature_source import (
     FeatureSource,
@@ -36,7 +36,6 @@ from lapctl.policies.ibvs.feature_source import (
     TrackerFeatureSource,
     feature_source_or_tracker,
 )
-from lapctl.policies.ibvs.limits import JointPositionLimit
 from lapctl.task import HOLD_ACTION
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.frames import MIN_FRAME_SIZE
@@ -325,10 +324,9 @@ class OracleIBVSPolicy(IBVSPolicy):
 
     def _build_controller(self, options: dict[str, Any]) -> IBVSController:
         ctrl = super()._build_controller(options)
-        if "limits" not in options:
-            ctrl.limits = [
-                JointPositionLimit(ctrl.arm),
-                TissueClearanceLimit(),
+        if "limits" not in options:  # the defaults (with the horizon's where roll is free) and
+            ctrl.limits = [  # the instrument's clearance, whose pose only the oracle reads
+                *ctrl.limits,
                 InstrumentClearanceLimit(margin_m=self._instrument_margin_m),
             ]
         return ctrl
