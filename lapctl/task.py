@@ -82,6 +82,7 @@ __all__ = [
     "PAIR_TRAJECTORIES",
     "PAIR_TASK",
     "pair_features",
+    "check_instruments",
     "markers_in_box",
     "make_env",
 ]
@@ -250,6 +251,34 @@ PAIR_TASK = TaskSpec(
     tolerance=np.array([0.2, 0.2, 0.2]),
     max_error=np.array([1.8, 1.8, 0.9]),
 )
+
+
+def check_instruments(instruments: Any, focus: Any = "midpoint") -> int:
+    """``instruments`` as 1 or 2, with a focus it can have; else a ConfigurationError.
+
+    Example:
+        >>> check_instruments(2, "left")
+        2
+        >>> check_instruments(3)
+        Traceback (most recent call last):
+        ...
+        lapctl.errors.ConfigurationError: instruments must be 1 or 2 (tracked instruments), got 3
+    """
+    if (
+        isinstance(instruments, bool)
+        or not isinstance(instruments, (int, np.integer))
+        or instruments not in INSTRUMENT_COUNTS
+    ):
+        raise ConfigurationError(
+            f"instruments must be 1 or 2 (tracked instruments), got {instruments!r}"
+        )
+    choice(focus, FOCUSES, "focus")
+    if instruments == 1 and focus != "midpoint":
+        raise ConfigurationError(
+            f"focus={focus!r} chooses between two instruments; it needs instruments=2 "
+            "(with one instrument the camera serves that one)"
+        )
+    return int(instruments)
 
 
 def pair_features(f_left: ArrayLike, f_right: ArrayLike) -> np.ndarray:

@@ -12,8 +12,7 @@ import numpy as np
 
 from lapctl._validation import check_seed, choice
 from lapctl.errors import ConfigurationError
-from lapctl.sim.envs import _check_instruments as check_env_instruments
-from lapctl.task import PAIR_TRAJECTORIES, SCENARIOS, TASKS, TRAJECTORIES
+from lapctl.task import PAIR_TRAJECTORIES, SCENARIOS, TASKS, TRAJECTORIES, check_instruments
 
 __all__ = ["Cell", "make_cells", "episode_seeds", "cell_options", "ENV_OPTION_DEFAULTS"]
 
@@ -42,7 +41,7 @@ def cell_options(options: Mapping[str, Any] | None = None) -> tuple[tuple[str, A
     for name in given:
         choice(name, tuple(ENV_OPTION_DEFAULTS), "env option")
     merged = {**ENV_OPTION_DEFAULTS, **given}
-    check_env_instruments(merged["instruments"], merged["focus"])  # the env's own rule
+    check_instruments(merged["instruments"], merged["focus"])  # the env's own rule
     if merged["arm"] != ENV_OPTION_DEFAULTS["arm"] or merged["scope_angle_deg"] != 0:
         from lapctl.assets.urdf_builder import check_scope_angle
         from lapctl.kinematics.arms import ARM_NAMES

@@ -91,6 +91,7 @@ def markdown_table(cells: Sequence[CellResult], spread: bool = False) -> str:
         f"| {size} | in tol. | in view | moves/min | RCM max m | horizon max ° | ctrl ms |\n"
         "|---|---|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
     )
+
     def scenario(c: CellResult) -> str:  # with the arm and scope, where not the default
         o = c.env_options
         if "arm" not in o and "scope_angle_deg" not in o:

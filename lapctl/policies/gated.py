@@ -141,7 +141,8 @@ def gated_ibvs_policy(
         >>> type(gate.policy).__name__, gate.hold_action
         ('DiscreteIBVSPolicy', 6)
     """
-    from lapctl.policies.ibvs.factory import check_instruments, ibvs_discrete_policy
+    from lapctl.policies.ibvs.factory import ibvs_discrete_policy
+    from lapctl.task import check_instruments
 
     n = check_instruments(instruments)
     if isinstance(n_actions, bool) or n_actions != HOLD_ACTION + 1:

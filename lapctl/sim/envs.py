@@ -48,8 +48,6 @@ from lapctl.sim.trajectories import (
 )
 from lapctl.task import (
     ACTION_MODES,
-    FOCUSES,
-    INSTRUMENT_COUNTS,
     INSTRUMENT_NAMES,
     MAX_EPISODE_STEPS,
     PAIR_TASK,
@@ -57,6 +55,7 @@ from lapctl.task import (
     SCENARIOS,
     TRAJECTORIES,
     TaskSpec,
+    check_instruments,
     markers_in_box,
     pair_features,
 )
@@ -100,20 +99,6 @@ PAIR_START_DEPTH_M = (0.045, 0.095)
 
 def _is_int(value: Any) -> bool:
     return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-
-
-def _check_instruments(instruments: Any, focus: Any) -> None:
-    """ConfigurationError for an instrument count not in (1, 2) or a focus it cannot have."""
-    if not _is_int(instruments) or instruments not in INSTRUMENT_COUNTS:
-        raise ConfigurationError(
-            f"instruments must be 1 or 2 (tracked instruments), got {instruments!r}"
-        )
-    choice(focus, FOCUSES, "focus")
-    if instruments == 1 and focus != "midpoint":
-        raise ConfigurationError(
-            f"focus={focus!r} chooses between two instruments; it needs instruments=2 "
-            "(with one instrument the camera serves that one)"
-        )
 
 
 class _PairState(NamedTuple):
@@ -189,7 +174,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
             )
         if task is not None and not isinstance(task, TaskSpec):
             raise ConfigurationError(f"task must be a TaskSpec, got {type(task).__name__}")
-        _check_instruments(instruments, focus)
+        check_instruments(instruments, focus)
         #: Tracked instruments (1 or 2) and, with 2, what the camera serves (:data:`FOCUSES`).
         self.instruments = int(instruments)
         self.focus = focus

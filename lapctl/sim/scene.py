@@ -54,7 +54,7 @@ from lapctl.sim.cavity import CavityShape, write_cavity_obj
 from lapctl.sim.meshes import INSTRUMENT_MESHES, SEGMENTS, SHAFT_MESH, SHAFT_SECTORS, TISSUE_MESH
 from lapctl.sim.texture import plain_tissue_texture, tissue_texture
 from lapctl.sim.tissue_looks import TISSUE_LOOKS, write_tissue_look
-from lapctl.task import MARKER_RGBA, PAIR_MARKER_RGBA, SCENARIOS
+from lapctl.task import INSTRUMENT_COUNTS, MARKER_RGBA, PAIR_MARKER_RGBA, SCENARIOS
 
 __all__ = [
     "LaparoscopeScene",
@@ -138,7 +138,7 @@ class LaparoscopeScene:
     ) -> None:
         choice(scenario, SCENARIOS, "scenario")
         choice(renderer, RENDERERS, "renderer")
-        if instruments not in (1, 2) or isinstance(instruments, bool):
+        if instruments not in INSTRUMENT_COUNTS or isinstance(instruments, bool):
             raise SimulationError(f"instruments must be 1 or 2, got {instruments!r}")
         self.instruments = int(instruments)
         self.draw_arm = isinstance(arm, LaparoscopeArm) if draw_arm is None else bool(draw_arm)

@@ -15,7 +15,12 @@ from lapctl.vision.frames import Window, as_rgb_frame
 __all__ = ["find_marker", "find_instrument_tip"]
 
 
-def _largest_blob(mask: np.ndarray, min_area_px: int, prefer: np.ndarray | None) -> Window | None:
+def largest_blob(mask: np.ndarray, min_area_px: int, prefer: np.ndarray | None) -> Window | None:
+    """The bounding window of the largest blob of ``mask`` of at least ``min_area_px`` pixels.
+
+    With ``prefer`` (a mask), only the blobs that touch it (within 2 px) count,
+    if any of them is large enough. ``None`` when no blob is.
+    """
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
     areas = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
     if n <= 1 or areas.max() < min_area_px:
@@ -81,7 +86,7 @@ def find_marker(
     dominant = int(np.argmax(counts))
     d = np.abs(hue - dominant)
     d = np.minimum(d, 180 - d)
-    window = _largest_blob(chroma & (d >= min_hue_distance), min_area_px, None)
+    window = largest_blob(chroma & (d >= min_hue_distance), min_area_px, None)
     if window is None:
         raise VisionError(
             "no marker found: no blob of a hue different from the background; pass roi"
@@ -124,7 +129,7 @@ def find_instrument_tip(
     hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)
     grey = hsv[..., 1] <= max_saturation
     tip = grey & (hsv[..., 2] >= min_value)
-    window = _largest_blob(tip, min_area_px, dark_mask(frame, dark_value))
+    window = largest_blob(tip, min_area_px, dark_mask(frame, dark_value))
     if window is None:
         raise VisionError("no instrument tip found: no bright grey blob in the frame; pass roi")
     return window

@@ -20,7 +20,7 @@ import numpy as np
 from lapctl._validation import check_keywords
 from lapctl.errors import ConfigurationError, VisionError
 from lapctl.vision.color_model import marker_color_model
-from lapctl.vision.detection import _largest_blob
+from lapctl.vision.detection import largest_blob
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.frames import Window, as_rgb_frame
 from lapctl.vision.marker_tracker import MarkerTracker
@@ -84,7 +84,7 @@ def find_marker_of_color(
     d = np.abs(hsv[..., 0].astype(np.int16) - target)
     d = np.minimum(d, 180 - d)
     mask = (d <= max_hue_distance) & (hsv[..., 1] >= min_saturation) & (hsv[..., 2] >= min_value)
-    window = _largest_blob(mask, min_area_px, None)
+    window = largest_blob(mask, min_area_px, None)
     if window is None:
         raise VisionError(f"no marker of colour {tuple(rgb)} (hue {target}) in the frame")
     return window

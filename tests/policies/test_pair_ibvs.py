@@ -177,3 +177,20 @@ def test_pair_policy_on_the_pair_tracker_of_a_synthetic_frame():
     np.testing.assert_allclose(est.left.center, (40, 60), atol=0.6)
     np.testing.assert_allclose(est.right.center, (92, 70), atol=0.6)
     assert a.shape == (3,) and np.all(np.abs(a) <= 1.0) and np.abs(a).max() > 0
+
+
+def test_the_pair_policies_refuse_an_env_that_serves_one_instrument():
+    import gymnasium as gym
+
+    import lapctl  # noqa: F401 - registers the envs
+    from lapctl.policies import make_policy
+
+    env = gym.make("lapctl/LapRecover-v0", instruments=2, focus="left", action_mode="continuous")
+    try:
+        obs, info = env.reset(seed=1)
+        assert info["focus"] == "left"
+        for name in ("ibvs", "ibvs-oracle"):
+            with pytest.raises(ConfigurationError, match="this env's focus is 'left'"):
+                make_policy(name, instruments=2).act(obs, info)
+    finally:
+        env.close()

@@ -9,35 +9,15 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
-from lapctl.errors import ConfigurationError
 from lapctl.policies.ibvs.pair_policy import (
     PairDiscreteIBVSPolicy,
     PairIBVSPolicy,
     PairOracleIBVSPolicy,
 )
 from lapctl.policies.ibvs.policy import DiscreteIBVSPolicy, IBVSPolicy, OracleIBVSPolicy
+from lapctl.task import check_instruments
 
-__all__ = ["check_instruments", "ibvs_policy", "ibvs_discrete_policy", "ibvs_oracle_policy"]
-
-
-def check_instruments(instruments: Any) -> int:
-    """``instruments`` as 1 or 2, else a :class:`~lapctl.errors.ConfigurationError`.
-
-    Example:
-        >>> check_instruments(3)
-        Traceback (most recent call last):
-        ...
-        lapctl.errors.ConfigurationError: instruments must be 1 or 2, got 3
-    """
-    if (
-        isinstance(instruments, bool)
-        or not isinstance(instruments, (int, np.integer))
-        or instruments not in (1, 2)
-    ):
-        raise ConfigurationError(f"instruments must be 1 or 2, got {instruments!r}")
-    return int(instruments)
+__all__ = ["ibvs_policy", "ibvs_discrete_policy", "ibvs_oracle_policy"]
 
 
 def ibvs_policy(*, instruments: int = 1, **kwargs: Any) -> IBVSPolicy:

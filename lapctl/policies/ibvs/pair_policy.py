@@ -105,6 +105,11 @@ class _PairIBVS:
     ) -> tuple[Mapping[str, Any], IBVSSolution | None]:
         obs = _check_observation(observation)
         inf = _check_info(info)
+        if inf.get("focus", "midpoint") != "midpoint":
+            raise ConfigurationError(
+                f"the pair's IBVS-QP serves the pair's midpoint; this env's focus is "
+                f"{inf['focus']!r} (make the env with focus='midpoint')"
+            )
         reading = self.feature_source.read(obs, inf) if estimate is None else estimate
         if not isinstance(reading, PairEstimate):
             raise ConfigurationError(
