@@ -3,6 +3,10 @@
 The docs page "Controllers" describes the pipeline: the gate holds while
 :class:`lapctl.decision.MoveDecider` says "no move" (or the marker is lost) and
 otherwise lets the inner policy act, on the gate's own estimate when it can.
+With an IBVS inner policy the gate's estimates go through the same
+:class:`~lapctl.policies.ibvs.feature_source.ConsistencyGate` as the IBVS
+policy's own readings: one that the marker's motion cannot explain (another
+instrument hides part of the marker) reads as lost, and the gate holds.
 
 Two instruments: the gate's feature source gives a
 :class:`~lapctl.vision.PairEstimate` and the decision is taken on the pair's
@@ -22,7 +26,11 @@ import numpy as np
 from lapctl.decision import MoveDecider, MoveDecision, Thresholds
 from lapctl.errors import ConfigurationError
 from lapctl.policies.base import EstimatePolicy, Policy
-from lapctl.policies.ibvs.feature_source import FeatureSource, feature_source_or_tracker
+from lapctl.policies.ibvs.feature_source import (
+    ConsistencyGate,
+    FeatureSource,
+    feature_source_or_tracker,
+)
 from lapctl.task import HOLD_ACTION
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.pair_estimate import PairEstimate
@@ -41,6 +49,11 @@ class GatedController:
         hold_action: Action returned while holding: :data:`lapctl.task.HOLD_ACTION`
             (6) for the discrete tracking space, or ``"zeros"`` for the
             continuous space.
+        consistency_gate: The validation gate of one instrument's estimates
+            (it reads ``info["q"]``): ``True`` (default) a fresh copy of the
+            inner policy's ``consistency_gate`` when it has one (the IBVS
+            policies), else none; ``False`` none; or a
+            :class:`~lapctl.policies.ibvs.feature_source.ConsistencyGate`.
 
     Attributes:
         last_estimate: The estimate of the frame :meth:`act` last saw
@@ -64,6 +77,7 @@ class GatedController:
         thresholds: Thresholds | None = None,
         feature_source: FeatureSource | None = None,
         hold_action: int | str = HOLD_ACTION,
+        consistency_gate: ConsistencyGate | bool = True,
     ) -> None:
         if not isinstance(policy, Policy):
             raise ConfigurationError(f"policy must have reset() and act(), got {policy!r}")
@@ -75,12 +89,15 @@ class GatedController:
         self.decider = MoveDecider(thresholds)
         self.feature_source: FeatureSource = feature_source_or_tracker(feature_source)
         self.hold_action = hold_action
+        self.consistency_gate = _gate_for(policy, consistency_gate)
         self.last_decision: MoveDecision | None = None
         self.last_estimate: InstrumentEstimate | PairEstimate | None = None
 
     def reset(self, seed: int | None = None) -> None:
         """Reset the tracker, the hysteresis state and the inner policy."""
         self.feature_source.reset()
+        if self.consistency_gate is not None:
+            self.consistency_gate.reset()
         self.decider.reset()
         self.policy.reset(seed=seed)
         self.last_estimate = None
@@ -94,6 +111,8 @@ class GatedController:
     def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> Any:
         """Hold, or the inner policy's action, as the decision module says."""
         estimate = self.feature_source.read(observation, info)
+        if self.consistency_gate is not None and isinstance(estimate, InstrumentEstimate):
+            estimate = self.consistency_gate.check(estimate, _joints(info))
         decision = self.decider.update(estimate)
         self.last_estimate = estimate
         self.last_decision = decision
@@ -102,6 +121,32 @@ class GatedController:
         if isinstance(self.policy, EstimatePolicy):
             return self.policy.act_on(estimate, observation, info)
         return self.policy.act(observation, info)
+
+
+def _gate_for(policy: Policy, consistency_gate: Any) -> ConsistencyGate | None:
+    """The gate's :class:`ConsistencyGate`, by the rule of :class:`GatedController`."""
+    if isinstance(consistency_gate, ConsistencyGate):
+        return consistency_gate
+    if consistency_gate is False:
+        return None
+    if consistency_gate is not True:
+        raise ConfigurationError(
+            f"consistency_gate must be True, False or a ConsistencyGate, got {consistency_gate!r:.60}"
+        )
+    inner = getattr(policy, "consistency_gate", None)
+    if isinstance(policy, EstimatePolicy) and isinstance(inner, ConsistencyGate):
+        return inner.fresh()  # the inner policy's own gate sees only the frames it acts on
+    return None
+
+
+def _joints(info: Any) -> Any:
+    """``info["q"]``, which the consistency gate predicts the camera's motion from."""
+    if not isinstance(info, Mapping) or "q" not in info:
+        raise ConfigurationError(
+            "the gated controller's consistency gate needs info['q'] (the joint encoders); "
+            f"got {info!r:.80}"
+        )
+    return info["q"]
 
 
 def _one_lost(estimate: Any) -> bool:

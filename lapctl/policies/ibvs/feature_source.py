@@ -20,6 +20,12 @@ distorted lens (scenario D) the tracker measures in the distorted image, so
 ``info["appearance"]`` (:func:`lapctl.sim.appearance.camera_from_info`), when
 the env reports one, else the lens of the ``camera`` it was given. Without
 either (scenarios A to C) the tracker's estimate is returned as it is.
+
+A tracker's estimate can be found and wrong: while another instrument passes
+in front of the marker (scenario D's clutter), the tracker fits the visible
+fragment, whose ellipse is smaller and off-centre. :class:`ConsistencyGate`
+(the IBVS policies' validation gate) accepts an estimate only where the
+marker can be, given the last accepted one and the camera's own motion since.
 """
 
 from __future__ import annotations
@@ -29,6 +35,9 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from numpy.typing import ArrayLike
+
+from lapctl._validation import finite
 from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError, VisionError
 from lapctl.vision.estimate import InstrumentEstimate
@@ -38,6 +47,7 @@ __all__ = [
     "FeatureSource",
     "TrackerFeatureSource",
     "OracleFeatureSource",
+    "ConsistencyGate",
     "PairFeatureSource",
     "PairTrackerFeatureSource",
     "PairOracleFeatureSource",
@@ -196,6 +206,148 @@ class OracleFeatureSource:
             return InstrumentEstimate.from_features(f, int(shape[1]), int(shape[0]))
         except VisionError as exc:
             raise ConfigurationError(f"observation of shape {shape}: {exc}") from exc
+
+
+class ConsistencyGate:
+    r"""Validation gate: accept an estimate only where the marker can have moved to.
+
+    The marker is a disc of fixed diameter, and between two frames its image
+    features change by the camera's own motion, which the joint encoders give,
+    and by the instrument's motion, which is bounded. With the last accepted
+    estimate :math:`s_a = (x, y, \log \mathrm{size})` at joints :math:`q_a`,
+    :math:`n` frames ago, the prediction at joints :math:`q` is the first-order
+    :math:`\hat s = s_a + (LJ)(q_a, s_a)\,(q - q_a)` (``task_jacobian``, the
+    IBVS law's ``L J``), and an estimate is accepted when
+
+    .. math::
+
+       \lVert (x, y) - (\hat x, \hat y) \rVert \le g_c + (n - 1)\,r_c,
+       \qquad
+       \lvert \log \mathrm{size} - \log \widehat{\mathrm{size}} \rvert
+       \le \max\!\big(g_s, \sigma_\mathrm{px} / d_a\big) + (n - 1)\,r_s,
+
+    with :math:`d_a` the accepted estimate's major axis in pixels. The gates
+    :math:`g` cover one frame's tracker noise and instrument motion; the rates
+    :math:`r` the motion of each further frame without an accepted estimate
+    (lost or rejected), so the gate widens while the marker is hidden and
+    re-acquires it wherever it went. A rejected estimate reads as not found
+    (the policies hold); the reference is not moved by it, so a fragment that
+    shrinks step by step cannot walk the reference along with it.
+
+    The defaults: the normalised centre moves at most about 0.05 a step (the
+    trajectories' 15.7 mm/s peak at the home depth of about 6 cm, with the
+    breathing), and the size's log about 0.03 (the same speed in depth);
+    the tracker's own step-to-step noise, with the camera's motion
+    compensated, stays under 0.06 in both in scenarios A to D (128 px). A
+    marker half hidden by another instrument reads 10 % to 75 % smaller.
+
+    Args:
+        task_jacobian: ``(q, features) -> (3, n_joints)``, the derivative of
+            ``(x, y, log size)`` with respect to the joints
+            (:meth:`~lapctl.policies.ibvs.controller.IBVSController.task_jacobian`).
+        center_gate: :math:`g_c`, normalised image units (> 0).
+        size_gate: :math:`g_s`, in log size (> 0).
+        size_noise_px: :math:`\sigma_\mathrm{px}`, the major axis's noise (px,
+            >= 0): a small marker's size is noisier in log.
+        center_rate: :math:`r_c` per further frame (>= 0).
+        size_rate: :math:`r_s` per further frame (>= 0).
+
+    Attributes:
+        rejected: Whether the last :meth:`check` rejected a found estimate.
+        frames_since_accepted: :math:`n`, frames since the last accepted
+            estimate (0 right after one; 0 before the first).
+
+    Example:
+        >>> import numpy as np
+        >>> gate = ConsistencyGate(lambda q, f: np.zeros((3, 4)))  # a still camera
+        >>> q = np.zeros(4)
+        >>> gate.check(InstrumentEstimate.from_features([0.0, 0.0, 0.15], 128), q).found
+        True
+        >>> gate.check(InstrumentEstimate.from_features([0.01, 0.0, 0.09], 128), q).found
+        False
+        >>> gate.rejected, gate.frames_since_accepted
+        (True, 1)
+    """
+
+    def __init__(
+        self,
+        task_jacobian: Callable[[np.ndarray, np.ndarray], np.ndarray],
+        *,
+        center_gate: float = 0.08,
+        size_gate: float = 0.08,
+        size_noise_px: float = 1.5,
+        center_rate: float = 0.05,
+        size_rate: float = 0.03,
+    ) -> None:
+        if not callable(task_jacobian):
+            raise ConfigurationError(f"task_jacobian must be callable, got {task_jacobian!r:.60}")
+        self._jacobian = task_jacobian
+        self.center_gate = finite(center_gate, "center_gate", 0.0, strict=True)
+        self.size_gate = finite(size_gate, "size_gate", 0.0, strict=True)
+        self.size_noise_px = finite(size_noise_px, "size_noise_px", 0.0)
+        self.center_rate = finite(center_rate, "center_rate", 0.0)
+        self.size_rate = finite(size_rate, "size_rate", 0.0)
+        self.rejected = False
+        self.frames_since_accepted = 0
+        self._ref: tuple[np.ndarray, np.ndarray, float] | None = None  # s_a, q_a, d_a
+
+    def fresh(self) -> ConsistencyGate:
+        """A new gate with this one's Jacobian and parameters, and no reference."""
+        return ConsistencyGate(
+            self._jacobian,
+            center_gate=self.center_gate,
+            size_gate=self.size_gate,
+            size_noise_px=self.size_noise_px,
+            center_rate=self.center_rate,
+            size_rate=self.size_rate,
+        )
+
+    def reset(self) -> None:
+        """Forget the reference: the next found estimate is accepted as it is."""
+        self._ref = None
+        self.rejected = False
+        self.frames_since_accepted = 0
+
+    def check(self, estimate: InstrumentEstimate, q: ArrayLike) -> InstrumentEstimate:
+        """``estimate`` when it is consistent (or lost), else :meth:`InstrumentEstimate.not_found`.
+
+        Args:
+            estimate: The feature source's estimate of this frame (pinhole camera).
+            q: The joint reading of this frame, ``info["q"]``.
+
+        Raises:
+            ConfigurationError: When ``estimate`` is not an
+                :class:`~lapctl.vision.InstrumentEstimate`.
+        """
+        if not isinstance(estimate, InstrumentEstimate):
+            raise ConfigurationError(
+                f"estimate must be an InstrumentEstimate, got {type(estimate).__name__}"
+            )
+        self.rejected = False
+        if self._ref is not None:
+            self.frames_since_accepted += 1
+        if not estimate.found:
+            return estimate
+        f = estimate.features
+        s = np.array([f[0], f[1], np.log(f[2])])
+        qv = np.array(q, dtype=float)
+        if self._ref is not None:
+            s_ref, q_ref, major_ref = self._ref
+            predicted = s_ref + self._jacobian(q_ref, self._features(s_ref)) @ (qv - q_ref)
+            d = s - predicted
+            extra = self.frames_since_accepted - 1
+            center_ok = np.hypot(d[0], d[1]) <= self.center_gate + extra * self.center_rate
+            size_bound = max(self.size_gate, self.size_noise_px / major_ref)
+            if not (center_ok and abs(d[2]) <= size_bound + extra * self.size_rate):
+                self.rejected = True
+                return _NOT_FOUND
+        self._ref = (s, qv, max(float(estimate.major), 1e-9))
+        self.frames_since_accepted = 0
+        return estimate
+
+    @staticmethod
+    def _features(s: np.ndarray) -> np.ndarray:
+        return np.array([s[0], s[1], np.exp(s[2])])
 
 
 def undistort_estimate(

@@ -4,9 +4,13 @@ All three read the joint encoders ``info["q"]`` and the goal
 ``info["target_features"]``, get an :class:`~lapctl.vision.InstrumentEstimate`
 from a :class:`~lapctl.policies.ibvs.feature_source.FeatureSource` (or are given
 one: ``act_on``) and solve one
-:class:`~lapctl.policies.ibvs.controller.IBVSController` step. The docs page "IBVS
-as a quadratic program" describes the actions and what each does when the marker
-is lost.
+:class:`~lapctl.policies.ibvs.controller.IBVSController` step. The tracker's
+readings go through a
+:class:`~lapctl.policies.ibvs.feature_source.ConsistencyGate` first (the law's
+own ``L J`` predicts where the marker can be): an estimate of a marker partly
+hidden by another instrument is rejected and the policy holds, as it does when
+the marker is lost. The docs page "IBVS as a quadratic program" describes the
+actions and what each does when the marker is lost.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from lapctl.kinematics.actions import DISCRETE_ACTIONS, STEP_LIMITS
 from lapctl.policies.ibvs.clearance import InstrumentClearanceLimit, TissueClearanceLimit
 from lapctl.policies.ibvs.controller import IBVSController, IBVSSolution
 from lapctl.policies.ibvs.feature_source import (
+    ConsistencyGate,
     FeatureSource,
     OracleFeatureSource,
     TrackerFeatureSource,
@@ -93,6 +98,7 @@ class _IBVSBase:
         feature_source: FeatureSource | None = None,
         controller: IBVSController | None = None,
         target_features: ArrayLike | None = None,
+        consistency_gate: ConsistencyGate | bool = True,
         **controller_options: Any,
     ) -> None:
         if controller is not None and controller_options:
@@ -110,9 +116,22 @@ class _IBVSBase:
             if target_features is None
             else as_finite_vector(target_features, 3, "target_features")
         )
+        #: The validation gate of the feature source's readings (``None``: none).
+        self.consistency_gate = self._gate(consistency_gate)
         self.last_solution: IBVSSolution | None = None
         #: The estimate the last action was computed on (``None`` before the first); a recorder reads it.
         self.last_estimate: InstrumentEstimate | None = None
+
+    def _gate(self, consistency_gate: Any) -> ConsistencyGate | None:
+        if isinstance(consistency_gate, ConsistencyGate):
+            return consistency_gate
+        if consistency_gate is True:
+            return ConsistencyGate(self.controller.task_jacobian)
+        if consistency_gate is False:
+            return None
+        raise ConfigurationError(
+            f"consistency_gate must be True, False or a ConsistencyGate, got {consistency_gate!r:.60}"
+        )
 
     def _default_source(self) -> Any:
         """The tracker's source, with the controller's lens when it has one."""
@@ -129,8 +148,10 @@ class _IBVSBase:
         return IBVSController(**options)
 
     def reset(self, seed: int | None = None) -> None:
-        """Start an episode: forget the tracker and the last solution (nothing is random)."""
+        """Start an episode: forget the tracker, the gate and the last solution (nothing is random)."""
         self.feature_source.reset()
+        if self.consistency_gate is not None:
+            self.consistency_gate.reset()
         self.last_solution = None
         self.last_estimate = None
 
@@ -146,6 +167,8 @@ class _IBVSBase:
         inf = _check_info(info)
         if estimate is None:
             reading = self.feature_source.read(obs, inf)
+            if self.consistency_gate is not None:
+                reading = self.consistency_gate.check(reading, inf["q"])
         elif isinstance(estimate, InstrumentEstimate):
             reading = estimate
         else:
@@ -187,6 +210,12 @@ class IBVSPolicy(_IBVSBase):
         controller: The IBVS-QP law; built from ``controller_options`` by default.
         target_features: A fixed goal ``(x, y, size)``; ``None`` reads
             ``info["target_features"]`` (or :data:`DEFAULT_TARGET_FEATURES`).
+        consistency_gate: The validation gate of the feature source's
+            readings: ``True`` (default) a
+            :class:`~lapctl.policies.ibvs.feature_source.ConsistencyGate` on the
+            controller's ``task_jacobian``, ``False`` none, or a gate. A
+            rejected reading holds, as a lost one does; an estimate given to
+            :meth:`act_on` is used as it is (its giver validates it).
         **controller_options: Keyword arguments of
             :class:`~lapctl.policies.ibvs.controller.IBVSController` (``gain``,
             ``damping``, ``solver``, ``marker_diameter_m``, ...).
@@ -202,7 +231,7 @@ class IBVSPolicy(_IBVSBase):
     """
 
     def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> np.ndarray:
-        """Continuous action (3,) float32 in [-1, 1]; zeros while the marker is lost."""
+        """Continuous action (3,) float32 in [-1, 1]; zeros while the marker is lost (or rejected)."""
         return self.act_on(None, observation, info)
 
     def act_on(
@@ -292,6 +321,8 @@ class OracleIBVSPolicy(IBVSPolicy):
     Besides the default limits it keeps the scope ``instrument_margin_m`` clear of
     the instrument shaft, whose pose only the oracle may read.
 
+    Ground truth needs no validation: ``consistency_gate`` is ``False`` by default.
+
     Args:
         instrument_margin_m: Smallest allowed scope-to-instrument distance (m).
         **kwargs: As :class:`IBVSPolicy` (a given ``feature_source`` is refused).
@@ -302,6 +333,7 @@ class OracleIBVSPolicy(IBVSPolicy):
             raise ConfigurationError(
                 "the oracle reads info['features']; it takes no feature_source"
             )
+        kwargs.setdefault("consistency_gate", False)
         self._instrument_margin_m = instrument_margin_m
         super().__init__(feature_source=OracleFeatureSource(), **kwargs)
 
