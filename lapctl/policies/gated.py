@@ -29,6 +29,7 @@ from lapctl.policies.base import EstimatePolicy, Policy
 from lapctl.policies.ibvs.feature_source import (
     ConsistencyGate,
     FeatureSource,
+    OracleFeatureSource,
     feature_source_or_tracker,
 )
 from lapctl.task import HOLD_ACTION
@@ -50,9 +51,12 @@ class GatedController:
             (6) for the discrete tracking space, or ``"zeros"`` for the
             continuous space.
         consistency_gate: The validation gate of one instrument's estimates
-            (it reads ``info["q"]``): ``True`` (default) a fresh copy of the
+            (it reads ``info["q"]``): ``"auto"`` (default) a fresh copy of the
             inner policy's ``consistency_gate`` when it has one (the IBVS
-            policies), else none; ``False`` none; or a
+            policies; it applies where the inner one does) and
+            ``feature_source`` is not ground truth (an
+            :class:`~lapctl.policies.ibvs.feature_source.OracleFeatureSource`),
+            else none; ``False`` none; or a
             :class:`~lapctl.policies.ibvs.feature_source.ConsistencyGate`.
 
     Attributes:
@@ -77,7 +81,7 @@ class GatedController:
         thresholds: Thresholds | None = None,
         feature_source: FeatureSource | None = None,
         hold_action: int | str = HOLD_ACTION,
-        consistency_gate: ConsistencyGate | bool = True,
+        consistency_gate: ConsistencyGate | bool | str = "auto",
     ) -> None:
         if not isinstance(policy, Policy):
             raise ConfigurationError(f"policy must have reset() and act(), got {policy!r}")
@@ -89,7 +93,7 @@ class GatedController:
         self.decider = MoveDecider(thresholds)
         self.feature_source: FeatureSource = feature_source_or_tracker(feature_source)
         self.hold_action = hold_action
-        self.consistency_gate = _gate_for(policy, consistency_gate)
+        self.consistency_gate = _gate_for(policy, consistency_gate, self.feature_source)
         self.last_decision: MoveDecision | None = None
         self.last_estimate: InstrumentEstimate | PairEstimate | None = None
 
@@ -110,9 +114,12 @@ class GatedController:
 
     def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> Any:
         """Hold, or the inner policy's action, as the decision module says."""
+        gate = self.consistency_gate
+        checked = gate is not None and gate.applies(info)
+        q = _joints(info) if checked else None
         estimate = self.feature_source.read(observation, info)
-        if self.consistency_gate is not None and isinstance(estimate, InstrumentEstimate):
-            estimate = self.consistency_gate.check(estimate, _joints(info))
+        if gate is not None and checked and isinstance(estimate, InstrumentEstimate):
+            estimate = gate.check(estimate, q)
         decision = self.decider.update(estimate)
         self.last_estimate = estimate
         self.last_decision = decision
@@ -123,16 +130,18 @@ class GatedController:
         return self.policy.act(observation, info)
 
 
-def _gate_for(policy: Policy, consistency_gate: Any) -> ConsistencyGate | None:
+def _gate_for(policy: Policy, consistency_gate: Any, source: Any) -> ConsistencyGate | None:
     """The gate's :class:`ConsistencyGate`, by the rule of :class:`GatedController`."""
     if isinstance(consistency_gate, ConsistencyGate):
         return consistency_gate
     if consistency_gate is False:
         return None
-    if consistency_gate is not True:
+    if not (isinstance(consistency_gate, str) and consistency_gate == "auto"):
         raise ConfigurationError(
-            f"consistency_gate must be True, False or a ConsistencyGate, got {consistency_gate!r:.60}"
+            f"consistency_gate must be 'auto', False or a ConsistencyGate, got {consistency_gate!r:.60}"
         )
+    if isinstance(source, OracleFeatureSource):
+        return None  # ground truth needs no validation
     inner = getattr(policy, "consistency_gate", None)
     if isinstance(policy, EstimatePolicy) and isinstance(inner, ConsistencyGate):
         return inner.fresh()  # the inner policy's own gate sees only the frames it acts on

@@ -30,11 +30,11 @@ marker can be, given the last accepted one and the camera's own motion since.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
-
 from numpy.typing import ArrayLike
 
 from lapctl._validation import finite
@@ -48,6 +48,7 @@ __all__ = [
     "TrackerFeatureSource",
     "OracleFeatureSource",
     "ConsistencyGate",
+    "predict_features",
     "PairFeatureSource",
     "PairTrackerFeatureSource",
     "PairOracleFeatureSource",
@@ -208,26 +209,63 @@ class OracleFeatureSource:
             raise ConfigurationError(f"observation of shape {shape}: {exc}") from exc
 
 
+def predict_features(
+    arm: Any, interaction: Any, q_ref: ArrayLike, features_ref: ArrayLike, q: ArrayLike
+) -> np.ndarray:
+    """Where a world-fixed marker seen at ``features_ref`` from ``q_ref`` appears from ``q``.
+
+    The marker's centre is back-projected at the depth its size gives
+    (:meth:`~lapctl.policies.ibvs.interaction.FeatureInteraction.depth_m`),
+    moved into the camera at ``q`` (``arm.camera_pose``) and projected again;
+    its size scales with the inverse of its depth. Exact for a world-fixed
+    point, whatever the step (the law's ``L J`` is its derivative).
+
+    Args:
+        arm: The arm (:meth:`~lapctl.kinematics.LaparoscopeArm.camera_pose`).
+        interaction: The law's
+            :class:`~lapctl.policies.ibvs.interaction.FeatureInteraction`.
+        q_ref: Joints the marker was seen from.
+        features_ref: Its ``(x, y, size)`` then.
+        q: Joints now.
+
+    Returns:
+        The predicted ``(x, y, size)``; NaN when the marker would be behind the camera.
+    """
+    x, y, size = (float(v) for v in np.asarray(features_ref, dtype=float))
+    kx, ky = interaction.intrinsics.feature_to_metric_scale()
+    z = interaction.depth_m(size)
+    p_ref = np.array([kx * x * z, ky * y * z, z, 1.0])
+    p = np.linalg.solve(arm.camera_pose(q), arm.camera_pose(q_ref) @ p_ref)
+    if not p[2] > 0.0:
+        return np.full(3, np.nan)
+    return np.array([p[0] / p[2] / kx, p[1] / p[2] / ky, size * z / p[2]])
+
+
 class ConsistencyGate:
     r"""Validation gate: accept an estimate only where the marker can have moved to.
 
     The marker is a disc of fixed diameter, and between two frames its image
     features change by the camera's own motion, which the joint encoders give,
     and by the instrument's motion, which is bounded. With the last accepted
-    estimate :math:`s_a = (x, y, \log \mathrm{size})` at joints :math:`q_a`,
-    :math:`n` frames ago, the prediction at joints :math:`q` is the first-order
-    :math:`\hat s = s_a + (LJ)(q_a, s_a)\,(q - q_a)` (``task_jacobian``, the
-    IBVS law's ``L J``), and an estimate is accepted when
+    estimate :math:`s_a` at joints :math:`q_a`, :math:`n` frames ago,
+    ``predict(q_a, s_a, q)`` gives where a still marker would be now
+    (:func:`predict_features` with the law's arm and interaction matrix), and
+    an estimate is accepted when, in :math:`(x, y, \log \mathrm{size})`,
 
     .. math::
 
-       \lVert (x, y) - (\hat x, \hat y) \rVert \le g_c + (n - 1)\,r_c,
-       \qquad
+       \lVert (x, y) - (\hat x, \hat y) \rVert \le g_c + \kappa\,\lVert (\hat x, \hat y) - (x_a, y_a) \rVert + (n - 1)\,r_c,
+
        \lvert \log \mathrm{size} - \log \widehat{\mathrm{size}} \rvert
-       \le \max\!\big(g_s, \sigma_\mathrm{px} / d_a\big) + (n - 1)\,r_s,
+       \le \max\!\big(g_s, \sigma_\mathrm{px} / d_a\big)
+       + \kappa\,\lvert \log \widehat{\mathrm{size}} - \log \mathrm{size}_a \rvert + (n - 1)\,r_s,
 
     with :math:`d_a` the accepted estimate's major axis in pixels. The gates
-    :math:`g` cover one frame's tracker noise and instrument motion; the rates
+    :math:`g` cover one frame's tracker noise and instrument motion;
+    :math:`\kappa` the prediction's own error, a share of the predicted
+    motion (the depth read from the size is off by some 10 to 20 % where the
+    disc is seen obliquely, near the image's corners, and the motion of the
+    image scales with the inverse depth); the rates
     :math:`r` the motion of each further frame without an accepted estimate
     (lost or rejected), so the gate widens while the marker is hidden and
     re-acquires it wherever it went. A rejected estimate reads as not found
@@ -241,16 +279,26 @@ class ConsistencyGate:
     compensated, stays under 0.06 in both in scenarios A to D (128 px). A
     marker half hidden by another instrument reads 10 % to 75 % smaller.
 
+    Where it applies: with ``endoscope_only`` (the policies' default,
+    ``consistency_gate="auto"``) only to frames of the endoscopic world, whose
+    ``info`` holds its calibration (``info["appearance"]``, scenario D),
+    where a second instrument can pass in front of the marker: :meth:`applies`.
+    In scenarios A to C the tracker's errors are of another kind (on B's
+    textured tissue, or the tip's size in C, recovery sometimes reads a
+    size 20 to 75 % off for a few steps, and the ungated law still recovers),
+    and the benchmark there stays that of the ungated law.
+
     Args:
-        task_jacobian: ``(q, features) -> (3, n_joints)``, the derivative of
-            ``(x, y, log size)`` with respect to the joints
-            (:meth:`~lapctl.policies.ibvs.controller.IBVSController.task_jacobian`).
+        predict: ``(q_ref, features_ref, q) -> features``, where a still marker
+            seen at ``features_ref`` from ``q_ref`` is seen from ``q``.
         center_gate: :math:`g_c`, normalised image units (> 0).
         size_gate: :math:`g_s`, in log size (> 0).
         size_noise_px: :math:`\sigma_\mathrm{px}`, the major axis's noise (px,
             >= 0): a small marker's size is noisier in log.
+        model_error: :math:`\kappa` (>= 0).
         center_rate: :math:`r_c` per further frame (>= 0).
         size_rate: :math:`r_s` per further frame (>= 0).
+        endoscope_only: Apply only to the endoscopic world's frames (:meth:`applies`).
 
     Attributes:
         rejected: Whether the last :meth:`check` rejected a found estimate.
@@ -259,7 +307,7 @@ class ConsistencyGate:
 
     Example:
         >>> import numpy as np
-        >>> gate = ConsistencyGate(lambda q, f: np.zeros((3, 4)))  # a still camera
+        >>> gate = ConsistencyGate(lambda q_ref, f, q: f)  # a still camera
         >>> q = np.zeros(4)
         >>> gate.check(InstrumentEstimate.from_features([0.0, 0.0, 0.15], 128), q).found
         True
@@ -271,36 +319,65 @@ class ConsistencyGate:
 
     def __init__(
         self,
-        task_jacobian: Callable[[np.ndarray, np.ndarray], np.ndarray],
+        predict: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray],
         *,
         center_gate: float = 0.08,
         size_gate: float = 0.08,
         size_noise_px: float = 1.5,
+        model_error: float = 0.25,
         center_rate: float = 0.05,
         size_rate: float = 0.03,
+        endoscope_only: bool = False,
     ) -> None:
-        if not callable(task_jacobian):
-            raise ConfigurationError(f"task_jacobian must be callable, got {task_jacobian!r:.60}")
-        self._jacobian = task_jacobian
+        if not callable(predict):
+            raise ConfigurationError(f"predict must be callable, got {predict!r:.60}")
+        self._predict = predict
         self.center_gate = finite(center_gate, "center_gate", 0.0, strict=True)
         self.size_gate = finite(size_gate, "size_gate", 0.0, strict=True)
         self.size_noise_px = finite(size_noise_px, "size_noise_px", 0.0)
+        self.model_error = finite(model_error, "model_error", 0.0)
         self.center_rate = finite(center_rate, "center_rate", 0.0)
         self.size_rate = finite(size_rate, "size_rate", 0.0)
+        if not isinstance(endoscope_only, bool):
+            raise ConfigurationError(f"endoscope_only must be a bool, got {endoscope_only!r:.60}")
+        self.endoscope_only = endoscope_only
         self.rejected = False
         self.frames_since_accepted = 0
-        self._ref: tuple[np.ndarray, np.ndarray, float] | None = None  # s_a, q_a, d_a
+        self._ref: tuple[np.ndarray, np.ndarray, float] | None = None  # features, q, major px
+
+    @classmethod
+    def for_controller(cls, controller: Any, **options: Any) -> ConsistencyGate:
+        """The gate of an :class:`~lapctl.policies.ibvs.controller.IBVSController`'s geometry.
+
+        Its ``arm`` and ``interaction`` predict the marker (:func:`predict_features`).
+        """
+        arm, interaction = controller.arm, controller.interaction
+
+        def predict(q_ref: np.ndarray, features_ref: np.ndarray, q: np.ndarray) -> np.ndarray:
+            return predict_features(arm, interaction, q_ref, features_ref, q)
+
+        return cls(predict, **options)
 
     def fresh(self) -> ConsistencyGate:
-        """A new gate with this one's Jacobian and parameters, and no reference."""
+        """A new gate with this one's prediction and parameters, and no reference."""
         return ConsistencyGate(
-            self._jacobian,
+            self._predict,
             center_gate=self.center_gate,
             size_gate=self.size_gate,
             size_noise_px=self.size_noise_px,
+            model_error=self.model_error,
             center_rate=self.center_rate,
             size_rate=self.size_rate,
+            endoscope_only=self.endoscope_only,
         )
+
+    def applies(self, info: Mapping[str, Any]) -> bool:
+        """Whether to check the estimates of a frame with this ``info``.
+
+        Always, or with ``endoscope_only`` when ``info`` holds the endoscope's
+        calibration ``info["appearance"]`` (scenario D's frames).
+        """
+        return not self.endoscope_only or (isinstance(info, Mapping) and "appearance" in info)
 
     def reset(self) -> None:
         """Forget the reference: the next found estimate is accepted as it is."""
@@ -328,26 +405,36 @@ class ConsistencyGate:
             self.frames_since_accepted += 1
         if not estimate.found:
             return estimate
-        f = estimate.features
-        s = np.array([f[0], f[1], np.log(f[2])])
+        f = np.array(estimate.features, dtype=float)
         qv = np.array(q, dtype=float)
         if self._ref is not None:
-            s_ref, q_ref, major_ref = self._ref
-            predicted = s_ref + self._jacobian(q_ref, self._features(s_ref)) @ (qv - q_ref)
-            d = s - predicted
-            extra = self.frames_since_accepted - 1
-            center_ok = np.hypot(d[0], d[1]) <= self.center_gate + extra * self.center_rate
-            size_bound = max(self.size_gate, self.size_noise_px / major_ref)
-            if not (center_ok and abs(d[2]) <= size_bound + extra * self.size_rate):
+            f_ref, q_ref, major_ref = self._ref
+            p = np.asarray(self._predict(q_ref, f_ref, qv), dtype=float)
+            if not p[2] > 0.0:  # behind the camera (NaN)
                 self.rejected = True
                 return _NOT_FOUND
-        self._ref = (s, qv, max(float(estimate.major), 1e-9))
+            extra = self.frames_since_accepted - 1
+            k = self.model_error
+            center_gate = (
+                self.center_gate
+                + k * math.hypot(p[0] - f_ref[0], p[1] - f_ref[1])
+                + extra * self.center_rate
+            )
+            size_gate = (
+                max(self.size_gate, self.size_noise_px / major_ref)
+                + k * abs(math.log(p[2] / f_ref[2]))
+                + extra * self.size_rate
+            )
+            consistent = (
+                math.hypot(f[0] - p[0], f[1] - p[1]) <= center_gate
+                and abs(math.log(f[2] / p[2])) <= size_gate
+            )
+            if not consistent:
+                self.rejected = True
+                return _NOT_FOUND
+        self._ref = (f, qv, max(float(estimate.major), 1e-9))
         self.frames_since_accepted = 0
         return estimate
-
-    @staticmethod
-    def _features(s: np.ndarray) -> np.ndarray:
-        return np.array([s[0], s[1], np.exp(s[2])])
 
 
 def undistort_estimate(

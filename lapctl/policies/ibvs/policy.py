@@ -6,8 +6,8 @@ from a :class:`~lapctl.policies.ibvs.feature_source.FeatureSource` (or are given
 one: ``act_on``) and solve one
 :class:`~lapctl.policies.ibvs.controller.IBVSController` step. The tracker's
 readings go through a
-:class:`~lapctl.policies.ibvs.feature_source.ConsistencyGate` first (the law's
-own ``L J`` predicts where the marker can be): an estimate of a marker partly
+:class:`~lapctl.policies.ibvs.feature_source.ConsistencyGate` first (the law's arm
+and camera predict where the marker can be): an estimate of a marker partly
 hidden by another instrument is rejected and the policy holds, as it does when
 the marker is lost. The docs page "IBVS as a quadratic program" describes the
 actions and what each does when the marker is lost.
@@ -98,7 +98,7 @@ class _IBVSBase:
         feature_source: FeatureSource | None = None,
         controller: IBVSController | None = None,
         target_features: ArrayLike | None = None,
-        consistency_gate: ConsistencyGate | bool = True,
+        consistency_gate: ConsistencyGate | bool | str = "auto",
         **controller_options: Any,
     ) -> None:
         if controller is not None and controller_options:
@@ -125,12 +125,17 @@ class _IBVSBase:
     def _gate(self, consistency_gate: Any) -> ConsistencyGate | None:
         if isinstance(consistency_gate, ConsistencyGate):
             return consistency_gate
-        if consistency_gate is True:
-            return ConsistencyGate(self.controller.task_jacobian)
-        if consistency_gate is False:
-            return None
+        auto = isinstance(consistency_gate, str) and consistency_gate == "auto"
+        if consistency_gate is False or (
+            (auto or consistency_gate is True)
+            and isinstance(self.feature_source, OracleFeatureSource)
+        ):
+            return None  # ground truth needs no validation
+        if auto or consistency_gate is True:
+            return ConsistencyGate.for_controller(self.controller, endoscope_only=auto)
         raise ConfigurationError(
-            f"consistency_gate must be True, False or a ConsistencyGate, got {consistency_gate!r:.60}"
+            "consistency_gate must be 'auto', True, False or a ConsistencyGate, "
+            f"got {consistency_gate!r:.60}"
         )
 
     def _default_source(self) -> Any:
@@ -167,8 +172,9 @@ class _IBVSBase:
         inf = _check_info(info)
         if estimate is None:
             reading = self.feature_source.read(obs, inf)
-            if self.consistency_gate is not None:
-                reading = self.consistency_gate.check(reading, inf["q"])
+            gate = self.consistency_gate
+            if gate is not None and gate.applies(inf):
+                reading = gate.check(reading, inf["q"])
         elif isinstance(estimate, InstrumentEstimate):
             reading = estimate
         else:
@@ -211,9 +217,13 @@ class IBVSPolicy(_IBVSBase):
         target_features: A fixed goal ``(x, y, size)``; ``None`` reads
             ``info["target_features"]`` (or :data:`DEFAULT_TARGET_FEATURES`).
         consistency_gate: The validation gate of the feature source's
-            readings: ``True`` (default) a
-            :class:`~lapctl.policies.ibvs.feature_source.ConsistencyGate` on the
-            controller's ``task_jacobian``, ``False`` none, or a gate. A
+            readings: ``"auto"`` (default) a
+            :class:`~lapctl.policies.ibvs.feature_source.ConsistencyGate` of the
+            controller's arm and camera for the endoscopic world's frames
+            (scenario D, where a second instrument passes), ``True`` the same
+            for every frame, ``False`` none, or a gate. Ground truth (an
+            :class:`~lapctl.policies.ibvs.feature_source.OracleFeatureSource`)
+            is not gated but by a gate given. A
             rejected reading holds, as a lost one does; an estimate given to
             :meth:`act_on` is used as it is (its giver validates it).
         **controller_options: Keyword arguments of
@@ -321,7 +331,7 @@ class OracleIBVSPolicy(IBVSPolicy):
     Besides the default limits it keeps the scope ``instrument_margin_m`` clear of
     the instrument shaft, whose pose only the oracle may read.
 
-    Ground truth needs no validation: ``consistency_gate`` is ``False`` by default.
+    Ground truth needs no validation: it has no ``consistency_gate``.
 
     Args:
         instrument_margin_m: Smallest allowed scope-to-instrument distance (m).
@@ -333,7 +343,6 @@ class OracleIBVSPolicy(IBVSPolicy):
             raise ConfigurationError(
                 "the oracle reads info['features']; it takes no feature_source"
             )
-        kwargs.setdefault("consistency_gate", False)
         self._instrument_margin_m = instrument_margin_m
         super().__init__(feature_source=OracleFeatureSource(), **kwargs)
 
