@@ -115,10 +115,9 @@ class GatedController:
     def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> Any:
         """Hold, or the inner policy's action, as the decision module says."""
         gate = self.consistency_gate
-        checked = gate is not None and gate.applies(info)
-        q = _joints(info) if checked else None
+        q = _joints(info) if gate is not None and gate.applies(info) else None
         estimate = self.feature_source.read(observation, info)
-        if gate is not None and checked and isinstance(estimate, InstrumentEstimate):
+        if gate is not None and q is not None and isinstance(estimate, InstrumentEstimate):
             estimate = gate.check(estimate, q)
         decision = self.decider.update(estimate)
         self.last_estimate = estimate
