@@ -3,6 +3,10 @@
 The docs page "Controllers" describes the pipeline: the gate holds while
 :class:`lapctl.decision.MoveDecider` says "no move" (or the marker is lost) and
 otherwise lets the inner policy act, on the gate's own estimate when it can.
+With an IBVS inner policy the gate's estimates go through the same
+:class:`~lapctl.policies.ibvs.feature_source.ConsistencyGate` as the IBVS
+policy's own readings: one that the marker's motion cannot explain (another
+instrument hides part of the marker) reads as lost, and the gate holds.
 
 Two instruments: the gate's feature source gives a
 :class:`~lapctl.vision.PairEstimate` and the decision is taken on the pair's
@@ -22,7 +26,12 @@ import numpy as np
 from lapctl.decision import MoveDecider, MoveDecision, Thresholds
 from lapctl.errors import ConfigurationError
 from lapctl.policies.base import EstimatePolicy, Policy
-from lapctl.policies.ibvs.feature_source import FeatureSource, feature_source_or_tracker
+from lapctl.policies.ibvs.feature_source import (
+    ConsistencyGate,
+    FeatureSource,
+    OracleFeatureSource,
+    feature_source_or_tracker,
+)
 from lapctl.task import HOLD_ACTION
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.pair_estimate import PairEstimate
@@ -41,6 +50,14 @@ class GatedController:
         hold_action: Action returned while holding: :data:`lapctl.task.HOLD_ACTION`
             (6) for the discrete tracking space, or ``"zeros"`` for the
             continuous space.
+        consistency_gate: The validation gate of one instrument's estimates
+            (it reads ``info["q"]``): ``"auto"`` (default) a fresh copy of the
+            inner policy's ``consistency_gate`` when it has one (the IBVS
+            policies; it applies where the inner one does) and
+            ``feature_source`` is not ground truth (an
+            :class:`~lapctl.policies.ibvs.feature_source.OracleFeatureSource`),
+            else none; ``False`` none; or a
+            :class:`~lapctl.policies.ibvs.feature_source.ConsistencyGate`.
 
     Attributes:
         last_estimate: The estimate of the frame :meth:`act` last saw
@@ -64,6 +81,7 @@ class GatedController:
         thresholds: Thresholds | None = None,
         feature_source: FeatureSource | None = None,
         hold_action: int | str = HOLD_ACTION,
+        consistency_gate: ConsistencyGate | bool | str = "auto",
     ) -> None:
         if not isinstance(policy, Policy):
             raise ConfigurationError(f"policy must have reset() and act(), got {policy!r}")
@@ -75,12 +93,15 @@ class GatedController:
         self.decider = MoveDecider(thresholds)
         self.feature_source: FeatureSource = feature_source_or_tracker(feature_source)
         self.hold_action = hold_action
+        self.consistency_gate = _gate_for(policy, consistency_gate, self.feature_source)
         self.last_decision: MoveDecision | None = None
         self.last_estimate: InstrumentEstimate | PairEstimate | None = None
 
     def reset(self, seed: int | None = None) -> None:
         """Reset the tracker, the hysteresis state and the inner policy."""
         self.feature_source.reset()
+        if self.consistency_gate is not None:
+            self.consistency_gate.reset()
         self.decider.reset()
         self.policy.reset(seed=seed)
         self.last_estimate = None
@@ -93,7 +114,11 @@ class GatedController:
 
     def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> Any:
         """Hold, or the inner policy's action, as the decision module says."""
+        gate = self.consistency_gate
+        q = _joints(info) if gate is not None and gate.applies(info) else None
         estimate = self.feature_source.read(observation, info)
+        if gate is not None and q is not None and isinstance(estimate, InstrumentEstimate):
+            estimate = gate.check(estimate, q)
         decision = self.decider.update(estimate)
         self.last_estimate = estimate
         self.last_decision = decision
@@ -102,6 +127,34 @@ class GatedController:
         if isinstance(self.policy, EstimatePolicy):
             return self.policy.act_on(estimate, observation, info)
         return self.policy.act(observation, info)
+
+
+def _gate_for(policy: Policy, consistency_gate: Any, source: Any) -> ConsistencyGate | None:
+    """The gate's :class:`ConsistencyGate`, by the rule of :class:`GatedController`."""
+    if isinstance(consistency_gate, ConsistencyGate):
+        return consistency_gate
+    if consistency_gate is False:
+        return None
+    if not (isinstance(consistency_gate, str) and consistency_gate == "auto"):
+        raise ConfigurationError(
+            f"consistency_gate must be 'auto', False or a ConsistencyGate, got {consistency_gate!r:.60}"
+        )
+    if isinstance(source, OracleFeatureSource):
+        return None  # ground truth needs no validation
+    inner = getattr(policy, "consistency_gate", None)
+    if isinstance(policy, EstimatePolicy) and isinstance(inner, ConsistencyGate):
+        return inner.fresh()  # the inner policy's own gate sees only the frames it acts on
+    return None
+
+
+def _joints(info: Any) -> Any:
+    """``info["q"]``, which the consistency gate predicts the camera's motion from."""
+    if not isinstance(info, Mapping) or "q" not in info:
+        raise ConfigurationError(
+            "the gated controller's consistency gate needs info['q'] (the joint encoders); "
+            f"got {info!r:.80}"
+        )
+    return info["q"]
 
 
 def _one_lost(estimate: Any) -> bool:

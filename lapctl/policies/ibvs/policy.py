@@ -4,9 +4,13 @@ All three read the joint encoders ``info["q"]`` and the goal
 ``info["target_features"]``, get an :class:`~lapctl.vision.InstrumentEstimate`
 from a :class:`~lapctl.policies.ibvs.feature_source.FeatureSource` (or are given
 one: ``act_on``) and solve one
-:class:`~lapctl.policies.ibvs.controller.IBVSController` step. The docs page "IBVS
-as a quadratic program" describes the actions and what each does when the marker
-is lost.
+:class:`~lapctl.policies.ibvs.controller.IBVSController` step. The tracker's
+readings go through a
+:class:`~lapctl.policies.ibvs.feature_source.ConsistencyGate` first (the law's arm
+and camera predict where the marker can be): an estimate of a marker partly
+hidden by another instrument is rejected and the policy holds, as it does when
+the marker is lost. The docs page "IBVS as a quadratic program" describes the
+actions and what each does when the marker is lost.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from lapctl.kinematics.actions import (
 from lapctl.policies.ibvs.clearance import InstrumentClearanceLimit
 from lapctl.policies.ibvs.controller import IBVSController, IBVSSolution
 from lapctl.policies.ibvs.feature_source import (
+    ConsistencyGate,
     FeatureSource,
     OracleFeatureSource,
     TrackerFeatureSource,
@@ -97,6 +102,7 @@ class _IBVSBase:
         feature_source: FeatureSource | None = None,
         controller: IBVSController | None = None,
         target_features: ArrayLike | None = None,
+        consistency_gate: ConsistencyGate | bool | str = "auto",
         **controller_options: Any,
     ) -> None:
         if controller is not None and controller_options:
@@ -114,9 +120,27 @@ class _IBVSBase:
             if target_features is None
             else as_finite_vector(target_features, 3, "target_features")
         )
+        #: The validation gate of the feature source's readings (``None``: none).
+        self.consistency_gate = self._gate(consistency_gate)
         self.last_solution: IBVSSolution | None = None
         #: The estimate the last action was computed on (``None`` before the first); a recorder reads it.
         self.last_estimate: InstrumentEstimate | None = None
+
+    def _gate(self, consistency_gate: Any) -> ConsistencyGate | None:
+        if isinstance(consistency_gate, ConsistencyGate):
+            return consistency_gate
+        auto = isinstance(consistency_gate, str) and consistency_gate == "auto"
+        if consistency_gate is False or (
+            (auto or consistency_gate is True)
+            and isinstance(self.feature_source, OracleFeatureSource)
+        ):
+            return None  # ground truth needs no validation
+        if auto or consistency_gate is True:
+            return ConsistencyGate.for_controller(self.controller, endoscope_only=auto)
+        raise ConfigurationError(
+            "consistency_gate must be 'auto', True, False or a ConsistencyGate, "
+            f"got {consistency_gate!r:.60}"
+        )
 
     def _default_source(self) -> Any:
         """The tracker's source, with the controller's lens when it has one."""
@@ -133,8 +157,10 @@ class _IBVSBase:
         return IBVSController(**options)
 
     def reset(self, seed: int | None = None) -> None:
-        """Start an episode: forget the tracker and the last solution (nothing is random)."""
+        """Start an episode: forget the tracker, the gate and the last solution (nothing is random)."""
         self.feature_source.reset()
+        if self.consistency_gate is not None:
+            self.consistency_gate.reset()
         self.last_solution = None
         self.last_estimate = None
 
@@ -150,6 +176,9 @@ class _IBVSBase:
         inf = _check_info(info)
         if estimate is None:
             reading = self.feature_source.read(obs, inf)
+            gate = self.consistency_gate
+            if gate is not None and gate.applies(inf):
+                reading = gate.check(reading, inf["q"])
         elif isinstance(estimate, InstrumentEstimate):
             reading = estimate
         else:
@@ -191,6 +220,16 @@ class IBVSPolicy(_IBVSBase):
         controller: The IBVS-QP law; built from ``controller_options`` by default.
         target_features: A fixed goal ``(x, y, size)``; ``None`` reads
             ``info["target_features"]`` (or :data:`DEFAULT_TARGET_FEATURES`).
+        consistency_gate: The validation gate of the feature source's
+            readings: ``"auto"`` (default) a
+            :class:`~lapctl.policies.ibvs.feature_source.ConsistencyGate` of the
+            controller's arm and camera for the endoscopic world's frames
+            (scenario D, where a second instrument passes), ``True`` the same
+            for every frame, ``False`` none, or a gate. Ground truth (an
+            :class:`~lapctl.policies.ibvs.feature_source.OracleFeatureSource`)
+            is not gated but by a gate given. A
+            rejected reading holds, as a lost one does; an estimate given to
+            :meth:`act_on` is used as it is (its giver validates it).
         **controller_options: Keyword arguments of
             :class:`~lapctl.policies.ibvs.controller.IBVSController` (``gain``,
             ``damping``, ``solver``, ``marker_diameter_m``, ...).
@@ -206,7 +245,7 @@ class IBVSPolicy(_IBVSBase):
     """
 
     def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> np.ndarray:
-        """Continuous action (3,) float32 in [-1, 1]; zeros while the marker is lost.
+        """Continuous action (3,) float32 in [-1, 1]; zeros while the marker is lost (or rejected).
 
         With roll free in the controller (``step_limits`` with a roll step, e.g.
         :data:`~lapctl.kinematics.STEP_LIMITS_ROLL`: an env with ``roll=True``) the
@@ -308,6 +347,8 @@ class OracleIBVSPolicy(IBVSPolicy):
     The upper bound of the vision pipeline (named oracle: it reads ground truth).
     Besides the default limits it keeps the scope ``instrument_margin_m`` clear of
     the instrument shaft, whose pose only the oracle may read.
+
+    Ground truth needs no validation: it has no ``consistency_gate``.
 
     Args:
         instrument_margin_m: Smallest allowed scope-to-instrument distance (m).
