@@ -548,9 +548,15 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         if before is None or before_depth is None:
             return np.zeros(2)
         try:
-            return image_motion_px(cam, before, T, before_depth)
+            motion = image_motion_px(cam, before, T, before_depth)
         except ConfigurationError:  # the point is behind the camera now
             return np.zeros(2)
+        # A streak longer than the image smears the whole frame: a sudden large motion (a
+        # point a few centimetres away swept across the view) is capped there, not refused.
+        assert self.optics is not None  # noqa: S101 - scenario D's optics blur
+        longest = 0.999 * max(cam.width, cam.height) / max(self.optics.exposure_fraction, 1e-12)
+        length = float(np.hypot(*motion))
+        return motion if length <= longest else motion * (longest / length)
 
     def _advance_world(self) -> None:
         """Scenario D: move the tissue (breathing) and the clutter to this step's time."""

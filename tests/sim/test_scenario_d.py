@@ -374,3 +374,30 @@ def _abc_fingerprint():
 
 def test_scenarios_a_to_c_are_unchanged():
     assert _abc_fingerprint() == ABC_FINGERPRINT
+
+
+def test_a_motion_longer_than_the_image_blurs_the_whole_frame_instead_of_failing():
+    """A sudden sweep (the old view's centre 1 cm from its lens, the scope 5 cm aside)
+    would streak past the image: the blur is capped at the image, the step renders."""
+    import gymnasium as gym
+
+    env = gym.make("lapctl/LapTrack-v0", scenario="D", image_size=64)
+    try:
+        env.reset(seed=0)
+        u = env.unwrapped
+        T = u.arm.camera_pose(u._q)
+        turn = np.eye(4)
+        turn[0, 3] = 0.05  # the previous camera 5 cm along its own x
+        from lapctl.sim.optics import image_motion_px
+
+        raw = image_motion_px(u.render_camera, T @ turn, T, 0.01)  # the uncapped streak
+        assert np.hypot(*raw) * u.optics.exposure_fraction > 64  # longer than the image
+        u._blur_from, u._centre_depth_m = T @ turn, 0.01
+        obs = u._observe()
+        assert obs.shape == (64, 64, 3)
+        u._blur_from, u._centre_depth_m = T @ turn, 0.01
+        cam = u.render_camera
+        motion = u._image_motion_px(T, np.full((cam.height, cam.width), 0.5, np.float32))
+        assert np.hypot(*motion) * u.optics.exposure_fraction < max(cam.width, cam.height)
+    finally:
+        env.close()
