@@ -49,7 +49,7 @@ class EpisodeResult:
     tilt, roll; insertion). ``limit_violations`` counts the steps with a joint of the physical arm
     (``info["arm_q"]``, the env's ``robot``) outside its limits, and
     ``max_rcm_error_m`` is the largest ``info["rcm_error"]`` (the physical arm's:
-    a serial arm's software RCM). ``max_horizon_error_deg`` is the largest
+    a serial arm's software RCM), ``mean_rcm_error_m`` its mean over the steps. ``max_horizon_error_deg`` is the largest
     ``|info["horizon_error_deg"]|`` over the episode, start included
     (:mod:`lapctl.kinematics.horizon`); ``None`` where the env does not report it
     (or never had a defined horizon) and in older journals.
@@ -74,6 +74,7 @@ class EpisodeResult:
     camera_path_m: float | None = None
     time_in_view: float | None = None
     max_horizon_error_deg: float | None = None
+    mean_rcm_error_m: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict."""
@@ -144,6 +145,7 @@ def run_episode(
     moves = 0
     travel_rad = travel_m = 0.0
     max_rcm = float(info["rcm_error"])
+    sum_rcm = max_rcm
     horizon: list[float] = []
     _add_horizon(horizon, info)
     violations = 0
@@ -176,6 +178,7 @@ def run_episode(
         violations += int(np.any(qa < lower) or np.any(qa > upper))
         _add_horizon(horizon, info)
         max_rcm = max(max_rcm, float(info["rcm_error"]))
+        sum_rcm += float(info["rcm_error"])
         min_clear = min(min_clear, float(info["clearance_tissue_m"]))
         f = np.asarray(info["features"], dtype=float)
         finite = bool(np.all(np.isfinite(f)))
@@ -215,6 +218,7 @@ def run_episode(
         camera_path_m=path_m,
         time_in_view=float(np.mean(in_view)) if in_view else None,
         max_horizon_error_deg=max(horizon) if horizon else None,
+        mean_rcm_error_m=sum_rcm / (steps + 1),  # the start and every step
     )
 
 

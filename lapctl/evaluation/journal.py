@@ -190,7 +190,13 @@ def _result(d: Any, where: str) -> EpisodeResult:
             raise ConfigurationError(
                 f"{where}: episode field {name!r} must be {kind}, got {d[name]!r}"
             )
-    for name in ("camera_moves_per_min", "camera_path_m", "time_in_view", "max_horizon_error_deg"):
+    for name in (
+        "camera_moves_per_min",
+        "camera_path_m",
+        "time_in_view",
+        "max_horizon_error_deg",
+        "mean_rcm_error_m",
+    ):
         if d.get(name) is not None and not _is_real(d[name]):
             raise ConfigurationError(
                 f"{where}: episode field {name!r} must be a number or null, got {d[name]!r}"

@@ -24,7 +24,7 @@ CSV_FIELDS: tuple[str, ...] = (
     "ci95_low", "ci95_high", "mean_steps", "center_error_px", "size_error", "time_in_tolerance",
     "camera_moves", "joint_travel_rad", "joint_travel_m", "max_rcm_error_m", "limit_violations",
     "min_clearance_tissue_m", "step_ms", "env_step_ms", "image_size", "camera_moves_per_min",
-    "camera_path_m", "time_in_view", "max_horizon_error_deg",
+    "camera_path_m", "time_in_view", "mean_rcm_error_m", "max_horizon_error_deg",
 )  # fmt: skip
 
 

@@ -72,6 +72,8 @@ class CellResult:
     camera_path_m: float = float("nan")
     time_in_view: float = float("nan")
     max_horizon_error_deg: float = float("nan")
+    #: The largest of the episodes' mean ``info["rcm_error"]`` over their steps.
+    mean_rcm_error_m: float = float("nan")
     #: The cell's env options off their defaults (:attr:`~lapctl.evaluation.cells.Cell.env_options`).
     env_options: dict[str, Any] = field(default_factory=dict)
 
@@ -111,6 +113,10 @@ def summarise(cell: Cell, results: list[EpisodeResult], image_size: int) -> Cell
         joint_travel_rad=float(np.mean([r.joint_travel_rad for r in results])),
         joint_travel_m=float(np.mean([r.joint_travel_m for r in results])),
         max_rcm_error_m=float(max(r.max_rcm_error_m for r in results)),
+        mean_rcm_error_m=max(
+            (r.mean_rcm_error_m for r in results if r.mean_rcm_error_m is not None),
+            default=float("nan"),
+        ),
         limit_violations=int(sum(r.limit_violations for r in results)),
         min_clearance_tissue_m=float(min(r.min_clearance_tissue_m for r in results)),
         step_ms=float(np.median([r.policy_ms for r in results])),

@@ -77,3 +77,17 @@ def test_a_policy_for_another_scope_angle_is_refused() -> None:
         assert r.steps >= 1
     finally:
         env.close()
+
+
+def test_the_mean_rcm_error_is_measured_on_the_physical_arm() -> None:
+    from lapctl.policies import make_policy
+
+    env = make_env("recover", "A", "discrete", 64, arm="panda")
+    try:
+        r = run_episode(env, make_policy("ibvs-discrete"), seed=2, task="recover")
+    finally:
+        env.close()
+    assert r.mean_rcm_error_m is not None
+    assert 0.0 < r.mean_rcm_error_m <= r.max_rcm_error_m < 5e-4  # the software RCM's
+    cell = summarise(Cell("ibvs-discrete", "recover", "A"), [r, r], 64)
+    assert cell.mean_rcm_error_m == r.mean_rcm_error_m
