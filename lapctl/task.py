@@ -74,6 +74,7 @@ __all__ = [
     "ENV_IDS",
     "TASK_ENV_ID",
     "MAX_EPISODE_STEPS",
+    "CONTROL_PERIOD_S",
     "INSTRUMENT_COUNTS",
     "INSTRUMENT_NAMES",
     "MARKER_RGBA",
@@ -141,6 +142,9 @@ ENV_IDS: tuple[str, ...] = (RECOVER_ENV_ID, TRACK_ENV_ID)
 TASK_ENV_ID: Mapping[str, str] = MappingProxyType(
     {"recover": RECOVER_ENV_ID, "track": TRACK_ENV_ID}
 )
+#: Time between two control steps (s): 10 steps a second; the trajectories, breathing and
+#: the camera-motion rates advance by this per step.
+CONTROL_PERIOD_S = 0.1
 #: Default episode length (control steps) of each task: the envs truncate there
 #: and Gymnasium's ``TimeLimit`` is registered with it (recovery: the paper's
 #: hardest starts needed more than 40 steps; tracking: 15 s at 0.1 s per step).

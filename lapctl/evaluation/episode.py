@@ -11,7 +11,7 @@ import numpy as np
 
 from lapctl.errors import ConfigurationError
 from lapctl.policies.base import Policy
-from lapctl.sim.envs import CONTROL_PERIOD_S
+from lapctl.task import CONTROL_PERIOD_S
 
 __all__ = ["EpisodeResult", "run_episode", "policy_seed", "check_policy_fits"]
 

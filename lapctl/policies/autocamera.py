@@ -384,7 +384,7 @@ class AutocameraPolicy:
         self.inner_zone = finite(inner_zone, "inner_zone", 0.0)
         self.dead_zone = finite(dead_zone, "dead_zone", 0.0)
         if period_s is None:
-            from lapctl.sim.envs import CONTROL_PERIOD_S
+            from lapctl.task import CONTROL_PERIOD_S
 
             period_s = CONTROL_PERIOD_S
         self.period_s = positive(period_s, "period_s")

@@ -339,7 +339,7 @@ class ControlLoop:
         self.rate_hz = positive(rate_hz, "rate_hz")
         self.period_s = 1.0 / self.rate_hz
         if step_scale is None:
-            from lapctl.sim.envs import CONTROL_PERIOD_S
+            from lapctl.task import CONTROL_PERIOD_S
 
             step_scale = self.period_s / CONTROL_PERIOD_S
         self.step_scale = positive(step_scale, "step_scale")

@@ -72,7 +72,7 @@ class ControlClock:
     def __post_init__(self) -> None:
         period = self.period_s
         if period is None:
-            from lapctl.sim.envs import CONTROL_PERIOD_S
+            from lapctl.task import CONTROL_PERIOD_S
 
             period = CONTROL_PERIOD_S
         if not (is_number(period) and np.isfinite(period) and period > 0):

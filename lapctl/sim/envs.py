@@ -48,6 +48,7 @@ from lapctl.sim.trajectories import (
 )
 from lapctl.task import (
     ACTION_MODES,
+    CONTROL_PERIOD_S,
     INSTRUMENT_NAMES,
     MAX_EPISODE_STEPS,
     PAIR_TASK,
@@ -70,8 +71,6 @@ __all__ = [
     "PAIR_START_DEPTH_M",
 ]
 
-#: Time between two control steps (s): the trajectories advance by this per step.
-CONTROL_PERIOD_S = 0.1
 #: Number of scenario-B textures an env cycles through (one per reset, seeded).
 _N_TEXTURES = 8
 _MARKER_MIN_HEIGHT_M = 0.010
