@@ -17,9 +17,10 @@ Controllers (``--controllers``):
 * ``ibvs-discrete``: the IBVS-QP step quantised to the paper's six actions
   (``make_policy("ibvs-discrete", arm=env.arm)``, the oblique scope's Jacobian)
   in the same discrete env: it never rolls;
-* ``ibvs``: the continuous IBVS-QP (``make_policy("ibvs", arm=env.arm)``), a
-  reference, in the continuous env **without roll** (its three components; the
-  same start states: a reset does not depend on the action space).
+* ``ibvs``: the continuous IBVS-QP (``make_policy("ibvs", arm=env.arm)``, with
+  ``step_limits=STEP_LIMITS_ROLL`` where the model rolls: its fourth component,
+  the horizon bounded), in the continuous env with the model's roll (the same
+  start states: a reset does not depend on the action space).
 
 Usage::
 
@@ -44,6 +45,7 @@ from lapctl.errors import ConfigurationError
 from lapctl.evaluation.cells import Cell, episode_seeds
 from lapctl.evaluation.episode import EpisodeResult, run_episode
 from lapctl.evaluation.summary import summarise
+from lapctl.kinematics import STEP_LIMITS_ROLL
 from lapctl.policies.base import make_policy
 from lapctl.policies.dqn.checkpoint import TRAINING_FORMAT, load_training_state
 from lapctl.policies.dqn.policy import DQNController
@@ -174,12 +176,13 @@ def run(argv: Sequence[str] | None) -> int:
             rolls[name] = cfg.roll
     finally:
         discrete.close()
-    if "ibvs" in controllers:
-        continuous = make_env("recover", scenario, "continuous", roll=False, **common)
+    if "ibvs" in controllers:  # the continuous IBVS-QP rolls where the model's env does
+        continuous = make_env("recover", scenario, "continuous", roll=cfg.roll, **common)
         try:
-            policy = make_policy("ibvs", arm=continuous.unwrapped.arm)
+            limits = {"step_limits": STEP_LIMITS_ROLL} if cfg.roll else {}
+            policy = make_policy("ibvs", arm=continuous.unwrapped.arm, **limits)
             results["ibvs"] = _play("ibvs", continuous, policy, seeds)
-            rolls["ibvs"] = False
+            rolls["ibvs"] = cfg.roll
         finally:
             continuous.close()
     cells = []

@@ -54,7 +54,7 @@ def test_a_roll_model_against_ibvs_on_the_iiwa(tmp_path) -> None:
     }
     cells = {c["controller"]: c for c in rec["cells"]}
     assert list(cells) == ["dqn", "ibvs-discrete", "ibvs"]
-    assert [cells[k]["env_roll"] for k in cells] == [True, True, False]
+    assert [cells[k]["env_roll"] for k in cells] == [True, True, True]  # the IBVS-QP rolls too
     for c in cells.values():
         assert c["episodes"] == 3 and 0 <= c["ci95"][0] <= c["success_rate"] <= c["ci95"][1] <= 1
         assert c["max_rcm_error_m"] < 5e-4 and c["max_horizon_error_deg"] is not None
