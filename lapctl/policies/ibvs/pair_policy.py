@@ -40,8 +40,8 @@ from lapctl.policies.ibvs.limits import ArmState, QPInequalities
 from lapctl.policies.ibvs.policy import (
     DiscreteIBVSPolicy,
     IBVSPolicy,
-    _check_info,
-    _check_observation,
+    check_info,
+    check_observation,
 )
 from lapctl.task import PAIR_TASK
 from lapctl.vision.pair_estimate import PairEstimate
@@ -103,8 +103,8 @@ class _PairIBVS:
     def _solve(
         self, observation: Any, info: Any, estimate: Any = None
     ) -> tuple[Mapping[str, Any], IBVSSolution | None]:
-        obs = _check_observation(observation)
-        inf = _check_info(info)
+        obs = check_observation(observation)
+        inf = check_info(info)
         if inf.get("focus", "midpoint") != "midpoint":
             raise ConfigurationError(
                 f"the pair's IBVS-QP serves the pair's midpoint; this env's focus is "

@@ -64,7 +64,8 @@ _N_ACTIONS = len(DISCRETE_ACTIONS)  # the paper's six; HOLD_ACTION comes after t
 _RETRACT = _ACTION_OF[(3, False)]
 
 
-def _check_observation(observation: Any) -> np.ndarray:
+def check_observation(observation: Any) -> np.ndarray:
+    """``observation`` if it is a uint8 RGB frame the tracker can read, else a ConfigurationError."""
     if not isinstance(observation, np.ndarray):
         raise ConfigurationError(
             f"observation must be a uint8 RGB array (H, W, 3), got {type(observation).__name__}"
@@ -82,7 +83,8 @@ def _check_observation(observation: Any) -> np.ndarray:
     return observation
 
 
-def _check_info(info: Any) -> Mapping[str, Any]:
+def check_info(info: Any) -> Mapping[str, Any]:
+    """``info`` if it is a mapping with the joint encoders ``q``, else a ConfigurationError."""
     if not isinstance(info, Mapping):
         raise ConfigurationError(f"info must be a mapping (the env's info dict), got {info!r}")
     if "q" not in info:
@@ -172,8 +174,8 @@ class _IBVSBase:
     def _solve(
         self, observation: Any, info: Any, estimate: InstrumentEstimate | None = None
     ) -> tuple[Mapping[str, Any], IBVSSolution | None]:
-        obs = _check_observation(observation)
-        inf = _check_info(info)
+        obs = check_observation(observation)
+        inf = check_info(info)
         if estimate is None:
             reading = self.feature_source.read(obs, inf)
             gate = self.consistency_gate
