@@ -54,7 +54,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lapctl._validation import as_finite_vector, choice
+from lapctl._validation import as_finite_vector, choice, is_number
 from lapctl.errors import ConfigurationError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -84,6 +84,8 @@ __all__ = [
     "PAIR_TASK",
     "pair_features",
     "check_instruments",
+    "check_hardware",
+    "default_roll",
     "markers_in_box",
     "make_env",
 ]
@@ -283,6 +285,29 @@ def check_instruments(instruments: Any, focus: Any = "midpoint") -> int:
             "(with one instrument the camera serves that one)"
         )
     return int(instruments)
+
+
+def check_hardware(arm: Any, scope_angle_deg: Any) -> tuple[str, int]:
+    """``(arm, scope_angle_deg)`` if the arm and scope exist, else a ConfigurationError.
+
+    The kinematics (Pinocchio) is imported only for another arm or scope than the
+    default ``("lapctl-8", 0)``.
+    """
+    if arm == "lapctl-8" and is_number(scope_angle_deg) and scope_angle_deg == 0:
+        return "lapctl-8", 0
+    from lapctl.assets.urdf_builder import check_scope_angle
+    from lapctl.kinematics.arms import ARM_NAMES
+
+    return choice(arm, ARM_NAMES, "arm"), check_scope_angle(scope_angle_deg)
+
+
+def default_roll(scope_angle_deg: int) -> bool:
+    """Whether an env's roll actions are on when not told: for an oblique scope.
+
+    >>> default_roll(0), default_roll(30)
+    (False, True)
+    """
+    return scope_angle_deg != 0
 
 
 def pair_features(f_left: ArrayLike, f_right: ArrayLike) -> np.ndarray:

@@ -12,7 +12,14 @@ import numpy as np
 
 from lapctl._validation import check_seed, choice
 from lapctl.errors import ConfigurationError
-from lapctl.task import PAIR_TRAJECTORIES, SCENARIOS, TASKS, TRAJECTORIES, check_instruments
+from lapctl.task import (
+    PAIR_TRAJECTORIES,
+    SCENARIOS,
+    TASKS,
+    TRAJECTORIES,
+    check_hardware,
+    check_instruments,
+)
 
 __all__ = ["Cell", "make_cells", "episode_seeds", "cell_options", "ENV_OPTION_DEFAULTS"]
 
@@ -42,12 +49,9 @@ def cell_options(options: Mapping[str, Any] | None = None) -> tuple[tuple[str, A
         choice(name, tuple(ENV_OPTION_DEFAULTS), "env option")
     merged = {**ENV_OPTION_DEFAULTS, **given}
     check_instruments(merged["instruments"], merged["focus"])  # the env's own rule
-    if merged["arm"] != ENV_OPTION_DEFAULTS["arm"] or merged["scope_angle_deg"] != 0:
-        from lapctl.assets.urdf_builder import check_scope_angle
-        from lapctl.kinematics.arms import ARM_NAMES
-
-        choice(merged["arm"], ARM_NAMES, "arm")
-        merged["scope_angle_deg"] = check_scope_angle(merged["scope_angle_deg"])
+    merged["arm"], merged["scope_angle_deg"] = check_hardware(
+        merged["arm"], merged["scope_angle_deg"]
+    )
     return tuple(sorted((k, v) for k, v in merged.items() if v != ENV_OPTION_DEFAULTS[k]))
 
 

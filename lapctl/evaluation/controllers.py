@@ -48,7 +48,7 @@ import numpy as np
 
 from lapctl.errors import ConfigurationError
 from lapctl.policies.base import Policy, make_policy
-from lapctl.task import HOLD_ACTION
+from lapctl.task import HOLD_ACTION, default_roll
 
 __all__ = [
     "CONTROLLERS",
@@ -288,7 +288,7 @@ def build_controller(
     from lapctl.sim.action_maps import DiscreteActionMap
 
     angle = cell.option("scope_angle_deg")
-    roll = angle != 0  # the envs' default: roll on for an oblique scope
+    roll = default_roll(angle)  # the envs' default
     n_actions = 7 if task == "track" else 6  # the paper's actions (and hold) the QP quantises to
     if name == "random":
         n_all = len(DiscreteActionMap(task == "track", roll=roll).names)

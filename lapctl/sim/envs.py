@@ -57,6 +57,7 @@ from lapctl.task import (
     TRAJECTORIES,
     TaskSpec,
     check_instruments,
+    default_roll,
     markers_in_box,
     pair_features,
 )
@@ -154,7 +155,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self.arm_name = arm
         self.scope_angle_deg = angle
         #: Whether roll (joint7, the scope coordinate roll) is an action (default: oblique scopes).
-        self.roll = angle != 0 if roll is None else bool(roll)
+        self.roll = default_roll(angle) if roll is None else bool(roll)
         #: A serial arm's software RCM: moves the arm's joints after the scope coordinates.
         self._follower = RcmFollower(robot) if isinstance(robot, SerialArm) else None
         #: The reference up direction of the horizon error (world; the image up at home).

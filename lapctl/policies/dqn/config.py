@@ -21,7 +21,7 @@ from typing import Any
 from lapctl._validation import choice
 from lapctl.errors import ConfigurationError
 from lapctl.task import SCENARIOS as _TASK_SCENARIOS
-from lapctl.task import TASKS
+from lapctl.task import TASKS, check_hardware
 
 __all__ = ["DQNConfig", "PRESETS", "TASKS", "SCENARIOS", "OPTIMIZERS", "LOSSES", "PRECISIONS"]
 
@@ -283,14 +283,7 @@ def _check_arm_and_scope(arm: Any, scope_angle_deg: Any) -> None:
     if not isinstance(arm, str):
         raise ConfigurationError(f"arm must be an arm's name, got {arm!r}")
     _check_int(scope_angle_deg, "scope_angle_deg", 0)
-    if arm != "lapctl-8":
-        from lapctl.kinematics.arms import ARM_NAMES
-
-        choice(arm, ARM_NAMES, "arm")
-    if scope_angle_deg != 0:
-        from lapctl.assets.urdf_builder import check_scope_angle
-
-        check_scope_angle(scope_angle_deg)
+    check_hardware(arm, scope_angle_deg)
 
 
 def _check_image_size(value: Any) -> int:
