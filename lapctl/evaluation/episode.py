@@ -53,6 +53,11 @@ class EpisodeResult:
     ``|info["horizon_error_deg"]|`` over the episode, start included
     (:mod:`lapctl.kinematics.horizon`); ``None`` where the env does not report it
     (or never had a defined horizon) and in older journals.
+    ``min_clearance_arm_tissue_m`` and ``min_clearance_self_m`` are a serial arm's
+    least coal distances over the episode, start included: of any of its capsules
+    (links and scope) from the tissue, and between its checked link pairs
+    (``info["clearance_arm_tissue_m"]``, ``info["clearance_self_m"]``; ``None`` on
+    the eight-joint arm, whose links stand outside the patient).
     """
 
     seed: int
@@ -75,6 +80,8 @@ class EpisodeResult:
     time_in_view: float | None = None
     max_horizon_error_deg: float | None = None
     mean_rcm_error_m: float | None = None
+    min_clearance_arm_tissue_m: float | None = None
+    min_clearance_self_m: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict."""
@@ -150,6 +157,7 @@ def run_episode(
     _add_horizon(horizon, info)
     violations = 0
     min_clear = float(info["clearance_tissue_m"])
+    arm_clear = {k: [float(info[k])] for k in _ARM_CLEARANCES if k in info}
     policy_s = step_s = 0.0
     f0 = info["features"]
     trace: list[tuple[float, float]] = [(float(f0[0]), float(f0[1]))] if keep_trace else []
@@ -180,6 +188,8 @@ def run_episode(
         max_rcm = max(max_rcm, float(info["rcm_error"]))
         sum_rcm += float(info["rcm_error"])
         min_clear = min(min_clear, float(info["clearance_tissue_m"]))
+        for k, values in arm_clear.items():
+            values.append(float(info[k]))
         f = np.asarray(info["features"], dtype=float)
         finite = bool(np.all(np.isfinite(f)))
         if "both_in_view" in info:
@@ -219,7 +229,12 @@ def run_episode(
         time_in_view=float(np.mean(in_view)) if in_view else None,
         max_horizon_error_deg=max(horizon) if horizon else None,
         mean_rcm_error_m=sum_rcm / (steps + 1),  # the start and every step
+        **{f"min_{k}": min(v) for k, v in arm_clear.items()},
     )
+
+
+#: A serial arm's coal clearances in the info (its capsules from the tissue, its links' pairs).
+_ARM_CLEARANCES = ("clearance_arm_tissue_m", "clearance_self_m")
 
 
 def _add_horizon(values: list[float], info: Any) -> None:

@@ -196,6 +196,8 @@ def _result(d: Any, where: str) -> EpisodeResult:
         "time_in_view",
         "max_horizon_error_deg",
         "mean_rcm_error_m",
+        "min_clearance_arm_tissue_m",
+        "min_clearance_self_m",
     ):
         if d.get(name) is not None and not _is_real(d[name]):
             raise ConfigurationError(

@@ -25,6 +25,7 @@ CSV_FIELDS: tuple[str, ...] = (
     "camera_moves", "joint_travel_rad", "joint_travel_m", "max_rcm_error_m", "limit_violations",
     "min_clearance_tissue_m", "step_ms", "env_step_ms", "image_size", "camera_moves_per_min",
     "camera_path_m", "time_in_view", "mean_rcm_error_m", "max_horizon_error_deg",
+    "min_clearance_arm_tissue_m", "min_clearance_self_m",
 )  # fmt: skip
 
 

@@ -30,6 +30,11 @@ def _measured_max(values: list[float | None]) -> float:
     return float(max(a)) if a else float("nan")
 
 
+def _measured_min(values: list[float | None]) -> float:
+    a = [v for v in values if v is not None]
+    return float(min(a)) if a else float("nan")
+
+
 @dataclass(frozen=True)
 class CellResult:
     """Metrics of one cell.
@@ -74,6 +79,9 @@ class CellResult:
     max_horizon_error_deg: float = float("nan")
     #: The largest of the episodes' mean ``info["rcm_error"]`` over their steps.
     mean_rcm_error_m: float = float("nan")
+    #: A serial arm's least capsule-to-tissue and link-to-link coal distances (NaN on lapctl-8).
+    min_clearance_arm_tissue_m: float = float("nan")
+    min_clearance_self_m: float = float("nan")
     #: The cell's env options off their defaults (:attr:`~lapctl.evaluation.cells.Cell.env_options`).
     env_options: dict[str, Any] = field(default_factory=dict)
 
@@ -129,4 +137,6 @@ def summarise(cell: Cell, results: list[EpisodeResult], image_size: int) -> Cell
         camera_path_m=_measured_mean([r.camera_path_m for r in results]),
         time_in_view=_measured_mean([r.time_in_view for r in results]),
         max_horizon_error_deg=_measured_max([r.max_horizon_error_deg for r in results]),
+        min_clearance_arm_tissue_m=_measured_min([r.min_clearance_arm_tissue_m for r in results]),
+        min_clearance_self_m=_measured_min([r.min_clearance_self_m for r in results]),
     )

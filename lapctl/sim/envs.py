@@ -261,6 +261,8 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self._pair_visible_fraction = 0.0
         #: (q as bytes, scope-to-tissue clearance at q) of the last motion checked
         self._tissue_clearance: tuple[bytes, float] = (b"", float("nan"))
+        #: (arm q as bytes, capsules-to-tissue and self clearances) of a serial arm's last pose
+        self._arm_clearances: tuple[bytes, float, float] = (b"", float("nan"), float("nan"))
         self._obs: np.ndarray | None = None
         self._steps = 0
         self._gt: tuple[np.ndarray, np.ndarray, float, str] | None = None
@@ -600,6 +602,12 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         info = self._one_info()
         if self.instruments == 2:
             info.update(self._pair_info())
+        if self._follower is not None:  # a serial arm: its links' coal clearances
+            key = self._arm_q.tobytes()
+            if key != self._arm_clearances[0]:  # about 1 ms (coal, 20 pairs): once per arm pose
+                c = self._follower.collision.clearances(self._arm_q)
+                self._arm_clearances = (key, c.tissue_m, c.self_m)
+            info["clearance_arm_tissue_m"], info["clearance_self_m"] = self._arm_clearances[1:]
         return info
 
     def _marker_visible(self, i: int) -> bool:

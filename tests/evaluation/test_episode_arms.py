@@ -83,3 +83,32 @@ def test_a_six_output_dqn_refuses_a_roll_env() -> None:
             run_episode(env, dqn, seed=0, task="recover")
     finally:
         env.close()
+
+
+def test_serial_arm_clearances_are_the_least_over_the_episode() -> None:
+    from lapctl.kinematics.arm_collision import ArmCollisionModel
+
+    env = make_env("recover", scenario="A", image_size=64, max_steps=4, arm="panda", roll=True)
+    try:
+        policy = _Rolls()
+        r = run_episode(env, policy, seed=0, task="recover")
+        model = ArmCollisionModel(env.unwrapped.robot)
+        qs = [*policy.arm_qs, np.asarray(env.unwrapped._arm_q)]  # every state the episode met
+    finally:
+        env.close()
+    c = [model.clearances(q) for q in qs]
+    assert r.min_clearance_arm_tissue_m == pytest.approx(min(x.tissue_m for x in c), abs=1e-12)
+    assert r.min_clearance_self_m == pytest.approx(min(x.self_m for x in c), abs=1e-12)
+    assert 0.0 < r.min_clearance_self_m < 1.0
+    cell = summarise(Cell("rolls", "recover", "A", "-"), [r], 64).to_dict()
+    assert cell["min_clearance_self_m"] == pytest.approx(r.min_clearance_self_m)
+    plain = make_env("recover", scenario="A", image_size=64, max_steps=2, roll=True)
+    try:  # the eight-joint arm has no link model: nothing reported
+        r8 = run_episode(plain, _Rolls(), seed=0, task="recover")
+    finally:
+        plain.close()
+    assert r8.min_clearance_self_m is None and r8.min_clearance_arm_tissue_m is None
+    assert (
+        summarise(Cell("r", "recover", "A", "-"), [r8], 64).to_dict()["min_clearance_self_m"]
+        is None
+    )
