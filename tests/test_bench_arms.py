@@ -51,8 +51,12 @@ def test_a_bench_on_two_arms_and_scopes_names_them_and_refuses_what_cannot_roll(
     }
     assert "| ibvs-discrete | recover | A, lbr-iiwa 30° |" in (out / "results.md").read_text()
     oblique = cell_options({"scope_angle_deg": 30})
-    assert "no DQN is trained with the roll actions" in unsupported(
+    assert "its model has no roll actions" in unsupported(
         Cell("dqn", "recover", "A", options=oblique)
+    )
+    assert unsupported(Cell("dqn", "recover", "A", options=oblique), dqn_roll=True) is None
+    assert "its model has the roll actions" in unsupported(
+        Cell("dqn", "recover", "A"), dqn_roll=True
     )
     assert unsupported(Cell("ibvs", "recover", "A", options=oblique)) is None  # it rolls
 
@@ -72,3 +76,32 @@ def test_bad_arm_options_exit_2_with_one_clear_line(args, needle, capsys, tmp_pa
     err = [line for line in capsys.readouterr().err.splitlines() if not line.startswith("note:")]
     assert len(err) == 1 and needle in err[-1], err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_roll_model_plays_the_oblique_cells_and_eval_its_own_arm(tmp_path, capsys) -> None:
+    import torch
+
+    from lapctl.policies.dqn.checkpoint import save_model
+    from lapctl.policies.dqn.config import DQNConfig
+    from lapctl.policies.dqn.network import QMoveNetwork
+
+    torch.manual_seed(0)
+    cfg = DQNConfig(image_size=32, arm="lbr-iiwa", scope_angle_deg=30, roll=True)
+    model = save_model(tmp_path / "m.safetensors", QMoveNetwork(8, 32), cfg, {"episodes": "0"})
+    out = tmp_path / "b"
+    base = ["--tasks", "recover", "--scenarios", "A", "--episodes", "2", "--workers", "1"]
+    argv = ["bench", "--controllers", "dqn,ibvs", "--dqn-model", str(model), "--arms", "lbr-iiwa"]
+    assert main([*argv, "--scope-angles", "0,30", *base, "--image-size", "32", "--quiet",
+                 "--no-plots", "--out", str(out)]) == 0  # fmt: skip
+    assert "its model has the roll actions, which that scope's env has not" in (
+        capsys.readouterr().err
+    )
+    data = json.loads((out / "results.json").read_text())
+    hw = {(d["controller"], d["env_options"].get("scope_angle_deg", 0)) for d in data}
+    assert hw == {("dqn", 30), ("ibvs", 0), ("ibvs", 30)}  # the roll model: the 30 deg cell only
+    ev = tmp_path / "e"
+    assert main(["eval", str(model), "--scenarios", "A", "--episodes", "2", "--workers", "1",
+                 "--quiet", "--out", str(ev)]) == 0  # fmt: skip
+    (cell,) = json.loads((ev / "results.json").read_text())
+    assert cell["env_options"] == {"arm": "lbr-iiwa", "scope_angle_deg": 30}
+    assert cell["episodes"] == 2 and cell["max_rcm_error_m"] < 5e-4

@@ -383,6 +383,7 @@ def _batches(
     skipped: dict[str, None] = {}  # the reasons, in order, once each
     for entry in entries:
         mine = []
+        dqn_roll = entry.controller == "dqn" and _dqn_rolls(entry.dqn_model)
         for c in [
             cell
             for hw in args.hardware
@@ -394,7 +395,7 @@ def _batches(
                 {**args.env_options, **hw},
             )
         ]:
-            why = unsupported(c)
+            why = unsupported(c, dqn_roll=dqn_roll)
             if why is None:
                 mine.append(c)
             elif supports(c.controller, c.task):
@@ -509,6 +510,20 @@ def _bench_plan(args: argparse.Namespace) -> _Plan:
         "dqn_runtime": args.dqn_runtime if has_dqn else None,
     }
     return _Plan("lapctl bench", cells, batches, labels, keys, journal, meta, tail, suite=False)
+
+
+def _dqn_rolls(model: str | dict[str, str] | None) -> bool:
+    """Whether the DQN model (or every per-scenario one) has the roll actions; mixed: an error."""
+    from lapctl.evaluation.controllers import dqn_model_hardware
+
+    paths = list(model.values()) if isinstance(model, dict) else [model]
+    rolls = {dqn_model_hardware(p)["roll"] for p in paths}
+    if len(rolls) > 1:
+        raise ConfigurationError(
+            "--dqn-model: the per-scenario models differ in their actions (some have roll+ "
+            "and roll-, some not): give models trained alike"
+        )
+    return rolls.pop()
 
 
 def _check_instruments(controllers: Sequence[str], instruments: int) -> None:

@@ -2,7 +2,9 @@
 
 A shortcut for ``lapctl bench --controllers dqn --dqn-model MODEL`` with the
 recovery task and more episodes by default; it prints the table and writes the
-same files as ``bench`` to ``--out``.
+same files as ``bench`` to ``--out``. The model plays the arm and scope it was
+trained on (its config's ``arm`` and ``scope_angle_deg``: ``--arms`` and
+``--scope-angles`` of ``bench``).
 """
 
 from __future__ import annotations
@@ -65,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the evaluation through ``lapctl bench``."""
     from lapctl.commands import bench
     from lapctl.commands._options import check_model_file, names
-    from lapctl.evaluation.controllers import dqn_image_size
+    from lapctl.evaluation.controllers import dqn_image_size, dqn_model_hardware
 
     check_seed(args.seed, "--seed", allow_none=False)  # (bench checks it too; before the model)
     check_model_file(args.model, f"model {args.model!r}")
@@ -79,4 +81,8 @@ def run(args: argparse.Namespace) -> int:
         dqn_model=args.model, out=args.out, quiet=args.quiet, dqn_precision=args.precision,
         dqn_runtime=args.runtime, resume=args.resume, argv=getattr(args, "argv", None),
     )  # fmt: skip
+    hardware = dqn_model_hardware(args.model)  # the arm and scope the model was trained on
+    if (hardware["arm"], hardware["scope_angle_deg"]) != ("lapctl-8", 0):
+        bench_args.arms = [hardware["arm"]]
+        bench_args.scope_angles = [str(hardware["scope_angle_deg"])]
     return bench.run(bench_args)

@@ -29,9 +29,11 @@ model-based controllers compute with the env's scope model (a
 camera Jacobian, the horizon); an oblique scope's env adds the roll actions
 (``roll`` on), which the discrete controllers and ``random`` play from the env's
 own action list. The continuous IBVS controllers and the autocamera rule do not
-roll yet, except the IBVS-QP with one instrument (its fourth component), and the
-shipped DQN has no roll outputs: on an oblique scope the others are refused
-(:func:`unsupported`).
+roll yet, except the IBVS-QP with one instrument (its fourth component): on an
+oblique scope the others are refused (:func:`unsupported`). The DQN runs the
+cells whose env has its model's actions: the shipped model (no roll) a 0° scope,
+a model trained with ``roll=True`` (``lapctl train --set roll=true``) an oblique
+one (:func:`dqn_model_hardware` reads what a model was trained with).
 
 In scenario C (no marker) the vision-based controllers track the instrument
 tip (:class:`lapctl.vision.InstrumentTipTracker`) and convert the jaw to the
@@ -54,6 +56,7 @@ __all__ = [
     "CONTROLLERS",
     "DEFAULT_CONTROLLERS",
     "build_controller",
+    "dqn_model_hardware",
     "parse_dqn_model",
     "supports",
     "unsupported",
@@ -122,6 +125,24 @@ def dqn_image_size(model_path: str | Path | None = None) -> int:
     )
 
 
+def dqn_model_hardware(model_path: str | Path | None = None) -> dict[str, Any]:
+    """The ``arm``, ``scope_angle_deg`` and ``roll`` a DQN model was trained with.
+
+    From the model's stored config (the shipped model when ``None``); a model whose
+    file carries no config is the paper's (lapctl-8, 0°, no roll).
+
+    Raises:
+        CheckpointError: When the file is missing or not a lapctl model.
+    """
+    from lapctl.policies.dqn.checkpoint import load_model
+    from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH
+
+    config = load_model(DEFAULT_MODEL_PATH if model_path is None else model_path).config
+    if config is None:
+        return {"arm": "lapctl-8", "scope_angle_deg": 0, "roll": False}
+    return {"arm": config.arm, "scope_angle_deg": config.scope_angle_deg, "roll": config.roll}
+
+
 def parse_dqn_model(spec: str) -> str | dict[str, str]:
     """A ``--dqn-model`` value: one model ``PATH``, or one per scenario ``A=PATH,B=PATH,C=PATH``.
 
@@ -163,8 +184,12 @@ def supports(controller: str, task: str) -> bool:
     return not (controller == "ibvs-gated" and task != "track")
 
 
-def unsupported(cell: Any) -> str | None:
+def unsupported(cell: Any, dqn_roll: bool = False) -> str | None:
     """Why ``cell`` (a :class:`~lapctl.evaluation.cells.Cell`) cannot run, or ``None`` if it can.
+
+    ``dqn_roll``: whether the cell's DQN model has the roll actions
+    (:func:`dqn_model_hardware`); it runs the cells whose env has them (an oblique
+    scope's, roll on) and no other.
 
     Besides :func:`supports`: the DQN has no two-instrument model; the autocamera rule
     steers a pair only; the pair's controllers serve its midpoint, not ``focus="left"``
@@ -196,16 +221,21 @@ def unsupported(cell: Any) -> str | None:
             "(only random runs it)"
         )
     angle = cell.option("scope_angle_deg")
-    rolls_not = (*ROLL_LESS_CONTINUOUS, *(("ibvs", "ibvs-oracle") if pair else ()))
-    if angle != 0 and name in ("dqn", *rolls_not):
-        why = (
-            "no DQN is trained with the roll actions yet"
-            if name == "dqn"
-            else "its continuous action has no roll component yet"
+    if name == "dqn" and default_roll(angle) != dqn_roll:
+        if dqn_roll:
+            return (
+                f"controller 'dqn' does not run a {angle} deg scope: its model has the roll "
+                "actions, which that scope's env has not"
+            )
+        return (
+            f"controller 'dqn' does not run a {angle} deg scope (the roll actions are on "
+            "there): its model has no roll actions (give one trained with roll, --dqn-model)"
         )
+    rolls_not = (*ROLL_LESS_CONTINUOUS, *(("ibvs", "ibvs-oracle") if pair else ()))
+    if angle != 0 and name in rolls_not:
         return (
             f"controller {name!r} does not run a {angle} deg scope (the roll actions are on "
-            f"there): {why}"
+            "there): its continuous action has no roll component yet"
         )
     if pair and cell.scenario == "C" and name not in GROUND_TRUTH_CONTROLLERS:
         return (
@@ -282,7 +312,8 @@ def build_controller(
     if name not in CONTROLLERS:
         raise ConfigurationError(f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}")
     cell = Cell(name, task, scenario, options=cell_options(env_options))
-    why = unsupported(cell)
+    roll_model = name == "dqn" and dqn_model_hardware(dqn_model)["roll"]
+    why = unsupported(cell, dqn_roll=roll_model)
     if why is not None:
         raise ConfigurationError(why)
     from lapctl.sim.action_maps import DiscreteActionMap
