@@ -106,9 +106,9 @@ def require_ros() -> None:
 
 def require_rerun() -> None:
     """MissingDependencyError at once when the ``viewer`` extra (``rerun-sdk``) is missing."""
-    from lapctl.runtime.viewer import _rerun
+    from lapctl.runtime.viewer import import_rerun
 
-    _rerun()
+    import_rerun()
 
 
 def bag_name(label: str, task: str, scenario: str, trajectory: str | None, seed: int) -> str:

@@ -15,7 +15,14 @@ from lapctl._files import atomic_write_file, atomic_write_text
 from lapctl.errors import ConfigurationError
 from lapctl.evaluation.summary import CellResult
 
-__all__ = ["write_results", "markdown_table", "results_json", "check_out_dir", "CSV_FIELDS"]
+__all__ = [
+    "write_results",
+    "markdown_table",
+    "results_json",
+    "check_out_dir",
+    "format_figure",
+    "CSV_FIELDS",
+]
 # atomic_write_text (lapctl._files) stays importable from here for the benchmark scripts
 
 #: Columns of ``results.csv``, in order.
@@ -62,7 +69,12 @@ def results_json(cells: Sequence[dict[str, Any]]) -> str:
     return "[\n" + ",\n".join(json.dumps(c, separators=(",", ":")) for c in cells) + "\n]\n"
 
 
-def _fmt(v: float | None, spec: str) -> str:
+def format_figure(v: float | None, spec: str) -> str:
+    """A table's figure: ``v`` formatted by ``spec``, or – when it is missing (None or NaN).
+
+    >>> format_figure(1.234, ".1f"), format_figure(None, ".1f"), format_figure(float("nan"), ".1f")
+    ('1.2', '–', '–')
+    """
     return "–" if v is None or v != v else format(v, spec)
 
 
@@ -103,11 +115,12 @@ def markdown_table(cells: Sequence[CellResult], spread: bool = False) -> str:
         rows.append(
             f"| {name(c)} | {c.task} | {scenario(c)} | {c.trajectory} | {c.episodes} "
             f"| {100 * c.success_rate:.1f} % | [{100 * c.ci95[0]:.1f}, {100 * c.ci95[1]:.1f}] "
-            f"| {c.mean_steps:.1f} | {_fmt(c.center_error_px, '.2f')} | {_fmt(c.size_error, '.3f')} "
-            f"| {100 * c.time_in_tolerance:.0f} % | {_fmt(100 * c.time_in_view, '.0f')}"
+            f"| {c.mean_steps:.1f} | {format_figure(c.center_error_px, '.2f')} "
+            f"| {format_figure(c.size_error, '.3f')} "
+            f"| {100 * c.time_in_tolerance:.0f} % | {format_figure(100 * c.time_in_view, '.0f')}"
             f"{'' if c.time_in_view != c.time_in_view else ' %'} "
-            f"| {_fmt(c.camera_moves_per_min, '.0f')} | {c.max_rcm_error_m:.1e} "
-            f"| {_fmt(c.max_horizon_error_deg, '.1f')} | {c.step_ms:.3f} |"
+            f"| {format_figure(c.camera_moves_per_min, '.0f')} | {c.max_rcm_error_m:.1e} "
+            f"| {format_figure(c.max_horizon_error_deg, '.1f')} | {c.step_ms:.3f} |"
         )
     return head + "\n".join(rows) + "\n"
 

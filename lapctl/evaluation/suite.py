@@ -15,7 +15,7 @@ import numpy as np
 
 from lapctl.evaluation.cells import TRAJECTORIES, Cell
 from lapctl.evaluation.episode import EpisodeResult
-from lapctl.evaluation.report import _fmt
+from lapctl.evaluation.report import format_figure
 from lapctl.evaluation.summary import CellResult, summarise
 
 __all__ = ["Suite", "SUITES", "Entry", "suite_results", "suite_table", "suite_markdown"]
@@ -91,9 +91,9 @@ def suite_table(rows: Sequence[Mapping[str, Any]]) -> str:
     lines = [
         f"| {r['controller']} | {r['scenario']} | {r['trajectory']} | {r['episodes']} "
         f"| {100 * r['success_rate']:.2f} % | [{100 * r['ci95'][0]:.2f}, {100 * r['ci95'][1]:.2f}] "
-        + (f"| {_fmt(r['median_steps_to_success'], '.0f')} " if recover else "")
-        + f"| {_fmt(r['center_error_px'], '.2f')} "
-        f"| {_fmt(r['size_error'], '.3f')} | {100 * r['time_in_tolerance']:.0f} % "
+        + (f"| {format_figure(r['median_steps_to_success'], '.0f')} " if recover else "")
+        + f"| {format_figure(r['center_error_px'], '.2f')} "
+        f"| {format_figure(r['size_error'], '.3f')} | {100 * r['time_in_tolerance']:.0f} % "
         f"| {r['camera_moves']:.1f} | {r['joint_travel_rad']:.3f} | {r['joint_travel_m']:.4f} "
         f"| {r['step_ms']:.3f} |"
         for r in rows

@@ -23,7 +23,7 @@ from lapctl.decision import MoveDecision
 from lapctl.errors import ConfigurationError, MissingDependencyError
 from lapctl.runtime.recording import StepRecord
 
-__all__ = ["RerunWriter", "bag_to_rerun", "ellipse_outline", "ENTITIES"]
+__all__ = ["RerunWriter", "bag_to_rerun", "ellipse_outline", "import_rerun", "ENTITIES"]
 
 _HOLD_COLOUR = (40, 200, 80)
 _MOVE_COLOUR = (255, 140, 0)
@@ -47,7 +47,8 @@ ENTITIES: tuple[str, ...] = (
 _JOINT_COLOURS = ((235, 150, 40), (70, 190, 90), (170, 100, 230), (80, 180, 235), (230, 90, 150))
 
 
-def _rerun() -> Any:
+def import_rerun() -> Any:
+    """The ``rerun`` module; MissingDependencyError naming the ``viewer`` extra when it is missing."""
     try:
         import rerun as rr
     except ImportError as exc:
@@ -125,7 +126,7 @@ class RerunWriter(WholeOrNothing):
             )
         if camera is not None and not isinstance(camera, CameraIntrinsics):
             raise ConfigurationError(f"camera must be a CameraIntrinsics, got {camera!r}")
-        rr = _rerun()
+        rr = import_rerun()
         self._rr = rr
         self.arm = arm
         self.camera = camera

@@ -22,7 +22,7 @@ from numpy.typing import ArrayLike
 from lapctl._validation import as_finite_vector, check_seed, choice, is_number
 from lapctl.camera import DEFAULT_FOV_Y_DEG, CameraIntrinsics, LensDistortion
 from lapctl.errors import ConfigurationError
-from lapctl.sim.optics import _OPTICS_LIMITS, EndoscopeOptics, check_rgb
+from lapctl.sim.optics import OPTICS_LIMITS, EndoscopeOptics, check_rgb
 from lapctl.sim.tissue_looks import TISSUE_LOOKS
 
 __all__ = [
@@ -39,11 +39,11 @@ APPEARANCE_LIMITS: dict[str, tuple[float, float]] = {
     "hue_shift_deg": (-180.0, 180.0),
     "saturation_scale": (0.0, 3.0),
     "brightness_scale": (0.0, 3.0),
-    "light_gain": _OPTICS_LIMITS["light_gain"],
-    "ambient": _OPTICS_LIMITS["ambient"],
+    "light_gain": OPTICS_LIMITS["light_gain"],
+    "ambient": OPTICS_LIMITS["ambient"],
     "specular_coeff": (0.0, 1.0),
-    "noise_std": _OPTICS_LIMITS["noise_std"],
-    "smoke_density_per_m": _OPTICS_LIMITS["smoke_density_per_m"],
+    "noise_std": OPTICS_LIMITS["noise_std"],
+    "smoke_density_per_m": OPTICS_LIMITS["smoke_density_per_m"],
     "lens_k1": (-0.5, 0.5),
     "lens_k2": (-0.5, 0.5),
     "fov_y_deg": (1.0, 170.0),

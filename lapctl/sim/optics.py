@@ -30,6 +30,7 @@ __all__ = [
     "incidence_cosine",
     "image_motion_px",
     "motion_blur_kernel",
+    "OPTICS_LIMITS",
 ]
 
 
@@ -315,7 +316,7 @@ def check_rgb(image: Any, name: str, shape: tuple[int, int] | None = None) -> No
 
 
 #: The accepted range of each numeric parameter of :class:`EndoscopeOptics`.
-_OPTICS_LIMITS = {
+OPTICS_LIMITS = {
     "light_gain": (0.0, 20.0),
     "ambient": (0.0, 1.0),
     "vignetting": (0.0, 1.0),
@@ -382,7 +383,7 @@ class EndoscopeOptics:
     normal_smoothing: float = 0.01
 
     def __post_init__(self) -> None:
-        for name, (low, high) in _OPTICS_LIMITS.items():
+        for name, (low, high) in OPTICS_LIMITS.items():
             v = getattr(self, name)
             if not (is_number(v) and math.isfinite(v) and low <= v <= high):
                 raise ConfigurationError(

@@ -10,7 +10,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["plain_tissue_texture", "tissue_texture"]
+__all__ = ["plain_tissue_texture", "tissue_texture", "smooth_noise", "draw_vessels"]
 
 _BASE_RED = np.array([0.72, 0.12, 0.10])
 
@@ -22,7 +22,7 @@ def plain_tissue_texture(size: int = 64) -> np.ndarray:
     return img
 
 
-def _smooth_noise(rng: np.random.Generator, size: int, cells: int) -> np.ndarray:
+def smooth_noise(rng: np.random.Generator, size: int, cells: int) -> np.ndarray:
     """Bilinearly upsampled random grid in [0, 1] (value noise)."""
     grid = rng.random((cells + 1, cells + 1))
     t = np.linspace(0, cells, size, endpoint=False)
@@ -38,7 +38,7 @@ def _smooth_noise(rng: np.random.Generator, size: int, cells: int) -> np.ndarray
     return (a * (1 - fx) + b * fx) * (1 - fy) + (c * (1 - fx) + d * fx) * fy
 
 
-def _draw_vessels(rng: np.random.Generator, size: int, n_roots: int) -> np.ndarray:
+def draw_vessels(rng: np.random.Generator, size: int, n_roots: int) -> np.ndarray:
     """A map in [0, 1] of branching vessels: random walks drawn as tapering lines."""
     acc = np.zeros((size, size), dtype=np.float32)
     stack = [
@@ -74,14 +74,14 @@ def tissue_texture(seed: int, size: int = 256) -> np.ndarray:
     ((64, 64, 3), 'uint8', True)
     """
     rng = np.random.default_rng(seed)
-    mottle = 0.6 * _smooth_noise(rng, size, 6) + 0.4 * _smooth_noise(rng, size, 18)
+    mottle = 0.6 * smooth_noise(rng, size, 6) + 0.4 * smooth_noise(rng, size, 18)
     base = _BASE_RED[None, None, :] * (0.75 + 0.45 * mottle[..., None])
     # yellowish fat patches
-    fat = np.clip((_smooth_noise(rng, size, 4) - 0.72) * 5.0, 0, 1)[..., None]
+    fat = np.clip((smooth_noise(rng, size, 4) - 0.72) * 5.0, 0, 1)[..., None]
     base = base * (1 - 0.6 * fat) + np.array([0.85, 0.62, 0.35]) * 0.6 * fat
-    vessels = _draw_vessels(rng, size, n_roots=int(rng.integers(3, 6)))[..., None]
+    vessels = draw_vessels(rng, size, n_roots=int(rng.integers(3, 6)))[..., None]
     base = base * (1 - 0.65 * vessels) + np.array([0.35, 0.03, 0.08]) * 0.65 * vessels
     # specular highlights: small bright spots
-    spots = np.clip((_smooth_noise(rng, size, 24) - 0.85) * 8.0, 0, 1)[..., None]
+    spots = np.clip((smooth_noise(rng, size, 24) - 0.85) * 8.0, 0, 1)[..., None]
     base = base * (1 - 0.7 * spots) + 0.7 * spots * np.array([1.0, 0.92, 0.9])
     return np.clip(np.round(base * 255), 0, 255).astype(np.uint8)

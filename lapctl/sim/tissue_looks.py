@@ -20,7 +20,7 @@ import numpy as np
 from lapctl._files import atomic_write_file
 from lapctl._validation import check_seed, choice
 from lapctl.errors import ConfigurationError, SimulationError
-from lapctl.sim.texture import _draw_vessels, _smooth_noise
+from lapctl.sim.texture import draw_vessels, smooth_noise
 
 __all__ = ["TISSUE_LOOKS", "tissue_look_texture", "write_tissue_look"]
 
@@ -128,13 +128,13 @@ def tissue_look_texture(look: str, seed: int, size: int = 512) -> np.ndarray:
     r = _RECIPES[look]
     # one stream per look: the looks of one seed are not the same pattern recoloured
     rng = np.random.default_rng([int(seed), TISSUE_LOOKS.index(look)])
-    coarse = _smooth_noise(rng, size, 5)
+    coarse = smooth_noise(rng, size, 5)
     # value noise is blocky at fine scales: soften it over a third of a cell
-    fine = cv2.GaussianBlur(_smooth_noise(rng, size, r.fine_cells), (0, 0), size / r.fine_cells / 3)
+    fine = cv2.GaussianBlur(smooth_noise(rng, size, r.fine_cells), (0, 0), size / r.fine_cells / 3)
     shade = 1.0 + r.mottle * (coarse - 0.5) * 2 + r.fine * (fine - 0.5) * 2
     img = np.asarray(r.base)[None, None, :] * shade[..., None]
     if r.folds > 0:  # bowel loops: wavy grooves across the texture
-        warp = _smooth_noise(rng, size, 4)
+        warp = smooth_noise(rng, size, 4)
         y = np.linspace(0, 1, size)[:, None]
         phase = 2 * np.pi * (7 * y + 1.2 * warp)
         groove = (0.5 + 0.5 * np.cos(phase)) ** 3
@@ -142,10 +142,10 @@ def tissue_look_texture(look: str, seed: int, size: int = 512) -> np.ndarray:
     if r.lobule_cells:
         img = _mix(img, r.lobule_border, 0.6 * _lobule_borders(rng, size, r.lobule_cells))
     if r.fat > 0:
-        fat = np.clip((_smooth_noise(rng, size, 6) - (1 - r.fat)) * 4.0, 0, 1)
+        fat = np.clip((smooth_noise(rng, size, 6) - (1 - r.fat)) * 4.0, 0, 1)
         img = _mix(img, _FAT_RGB, 0.8 * fat)
     lo, hi = r.vessel_roots
-    vessels = _draw_vessels(rng, size, n_roots=int(rng.integers(lo, hi)))
+    vessels = draw_vessels(rng, size, n_roots=int(rng.integers(lo, hi)))
     img = _mix(img, r.vessel, r.vessel_strength * vessels)
     img = _mix(img, _SPOT_RGB, _wet_spots(rng, size, r.spots))
     return np.clip(np.round(img * 255), 0, 255).astype(np.uint8)

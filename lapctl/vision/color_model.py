@@ -15,9 +15,15 @@ import numpy as np
 from lapctl.errors import VisionError
 from lapctl.vision.frames import Window, as_rgb_frame, as_window
 
-__all__ = ["ColorModel", "marker_color_model", "instrument_color_model"]
+__all__ = [
+    "ColorModel",
+    "marker_color_model",
+    "instrument_color_model",
+    "HSV_RANGES",
+]
 
-_RANGES = {0: (0.0, 180.0), 1: (0.0, 256.0), 2: (0.0, 256.0)}
+#: OpenCV's histogram range of each 8-bit HSV channel (hue 0..179, saturation and value 0..255).
+HSV_RANGES = {0: (0.0, 180.0), 1: (0.0, 256.0), 2: (0.0, 256.0)}
 #: Bins whose ratio is below this fraction of the largest are zeroed.
 _MIN_RATIO = 0.1
 #: Largest HSV values of OpenCV's 8-bit conversion (hue is halved to 0..179).
@@ -52,7 +58,7 @@ class ColorModel:
                 f"histogram must be numbers and channels a sequence of HSV indices: {exc}"
             ) from exc
         if any(
-            isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c not in _RANGES
+            isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c not in HSV_RANGES
             for c in channels
         ):
             raise VisionError(f"channels must be HSV indices 0, 1, 2, got {self.channels!r}")
@@ -108,7 +114,7 @@ class ColorModel:
 
 
 def _ranges_of(channels: tuple[int, ...]) -> list[float]:
-    return [bound for c in channels for bound in _RANGES[c]]
+    return [bound for c in channels for bound in HSV_RANGES[c]]
 
 
 def _smooth(

@@ -18,10 +18,11 @@ import numpy as np
 
 from lapctl.errors import LapctlWarning, VisionError
 from lapctl.vision.backprojection import backproject_region
-from lapctl.vision.color_model import _RANGES, ColorModel
+from lapctl.vision.color_model import HSV_RANGES, ColorModel
 from lapctl.vision.frames import Window, as_rgb_frame, as_window
 
 __all__ = [
+    "PROBABILITY_THRESHOLD",
     "MAX_COVERAGE",
     "MIN_HITS",
     "MIN_FILL",
@@ -41,7 +42,7 @@ MIN_FILL = 0.05
 #: Largest spill: room for a second object of the target's colour about the region's size.
 MAX_SPILL = 2.0
 #: Probability (0..255) above which a pixel counts as the target (as in the global search).
-_THRESHOLD = 127
+PROBABILITY_THRESHOLD = 127
 
 
 class RegionContrast(NamedTuple):
@@ -94,7 +95,7 @@ def region_contrast(frame: np.ndarray, model: ColorModel, roi: Window) -> Region
     x, y, w, h = as_window(roi, frame.shape, clip=False)
     height, width = frame.shape[:2]
     prob = backproject_region(frame, model, (0, 0, width, height))
-    _, above = cv2.threshold(prob, _THRESHOLD, 1, cv2.THRESH_BINARY)
+    _, above = cv2.threshold(prob, PROBABILITY_THRESHOLD, 1, cv2.THRESH_BINARY)
     area = w * h
     total_mass = float(prob.sum())
     in_mass = float(prob[y : y + h, x : x + w].sum())
@@ -105,7 +106,7 @@ def region_contrast(frame: np.ndarray, model: ColorModel, roi: Window) -> Region
     hist = model.histogram
     index = np.unravel_index(int(np.argmax(hist)), hist.shape)
     peak = tuple(
-        (_NAMES[c], int((i + 0.5) * _RANGES[c][1] / hist.shape[axis]))
+        (_NAMES[c], int((i + 0.5) * HSV_RANGES[c][1] / hist.shape[axis]))
         for axis, (c, i) in enumerate(zip(model.channels, index, strict=True))
     )
     return RegionContrast(

@@ -20,7 +20,7 @@ from lapctl.vision.color_model import ColorModel
 from lapctl.vision.ellipse import Ellipse, ellipse_from_moments
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.frames import Window, as_rgb_frame, as_window, clip_window
-from lapctl.vision.reference import _THRESHOLD, MAX_COVERAGE, reference_model
+from lapctl.vision.reference import MAX_COVERAGE, PROBABILITY_THRESHOLD, reference_model
 
 __all__ = ["CamShiftTracker"]
 
@@ -254,7 +254,7 @@ class CamShiftTracker:
         full = (0, 0, self._shape[1], self._shape[0])
         prob = backproject_region(frame, self._model, full)
         try:
-            _, mask = cv2.threshold(prob, _THRESHOLD, 255, cv2.THRESH_BINARY)
+            _, mask = cv2.threshold(prob, PROBABILITY_THRESHOLD, 255, cv2.THRESH_BINARY)
             n, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
         except cv2.error as exc:
             raise VisionError(f"global search failed: {exc.msg.strip()}") from exc
