@@ -74,6 +74,7 @@ __all__ = [
     "ENV_IDS",
     "TASK_ENV_ID",
     "MAX_EPISODE_STEPS",
+    "ENV_OPTION_DEFAULTS",
     "CONTROL_PERIOD_S",
     "INSTRUMENT_COUNTS",
     "INSTRUMENT_NAMES",
@@ -151,6 +152,13 @@ CONTROL_PERIOD_S = 0.1
 #: and Gymnasium's ``TimeLimit`` is registered with it (recovery: the paper's
 #: hardest starts needed more than 40 steps; tracking: 15 s at 0.1 s per step).
 MAX_EPISODE_STEPS: Mapping[str, int] = MappingProxyType({"recover": 60, "track": 150})
+#: The envs' defaults of the keyword arguments a benchmark cell may set beyond its task,
+#: scenario and trajectory (:func:`lapctl.evaluation.cells.cell_options`): the envs take their
+#: defaults from here, and a cell stores only the options that differ, so a cell at the
+#: defaults keeps the key (and the episode seeds) it had before the option existed.
+ENV_OPTION_DEFAULTS: Mapping[str, Any] = MappingProxyType(
+    {"instruments": 1, "focus": "midpoint", "arm": "lapctl-8", "scope_angle_deg": 0}
+)
 
 
 def _vec(values: ArrayLike, name: str) -> np.ndarray:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass
-from types import MappingProxyType
 from typing import Any, cast
 
 import numpy as np
@@ -13,6 +12,7 @@ import numpy as np
 from lapctl._validation import check_seed, choice
 from lapctl.errors import ConfigurationError
 from lapctl.task import (
+    ENV_OPTION_DEFAULTS,
     PAIR_TRAJECTORIES,
     SCENARIOS,
     TASKS,
@@ -23,14 +23,6 @@ from lapctl.task import (
 
 __all__ = ["Cell", "make_cells", "episode_seeds", "cell_options", "ENV_OPTION_DEFAULTS"]
 
-#: The env keyword arguments a cell may set beyond its task, scenario and trajectory, with the
-#: env's defaults: a cell stores only those that differ, so a cell at the defaults keeps the
-#: key (and the episode seeds) it had before the option existed.
-ENV_OPTION_DEFAULTS: Mapping[str, Any] = MappingProxyType(
-    {"instruments": 1, "focus": "midpoint", "arm": "lapctl-8", "scope_angle_deg": 0}
-)
-
-
 def cell_options(options: Mapping[str, Any] | None = None) -> tuple[tuple[str, Any], ...]:
     """``options`` as a cell stores them: the non-default ones, sorted by name.
 
@@ -40,7 +32,7 @@ def cell_options(options: Mapping[str, Any] | None = None) -> tuple[tuple[str, A
     ()
 
     Raises:
-        ConfigurationError: An option not in :data:`ENV_OPTION_DEFAULTS`, a bad
+        ConfigurationError: An option not in :data:`~lapctl.task.ENV_OPTION_DEFAULTS`, a bad
             instrument count or focus, or a focus other than ``"midpoint"`` with one
             instrument.
     """
@@ -60,7 +52,7 @@ class Cell:
     """One benchmark cell. ``trajectory`` is ``"-"`` for the recovery task.
 
     ``options`` are further env keyword arguments (:func:`cell_options`: those
-    that differ from :data:`ENV_OPTION_DEFAULTS`, sorted), e.g.
+    that differ from :data:`~lapctl.task.ENV_OPTION_DEFAULTS`, sorted), e.g.
     ``(("instruments", 2),)`` for the two-instrument task.
     """
 

@@ -49,6 +49,7 @@ from lapctl.sim.trajectories import (
 from lapctl.task import (
     ACTION_MODES,
     CONTROL_PERIOD_S,
+    ENV_OPTION_DEFAULTS,
     INSTRUMENT_NAMES,
     MAX_EPISODE_STEPS,
     PAIR_TASK,
@@ -134,10 +135,10 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         optics: EndoscopeOptics | None = None,
         randomize: bool = False,
         appearance_ranges: AppearanceRanges | None = None,
-        instruments: int = 1,
-        focus: str = "midpoint",
-        arm: str = "lapctl-8",
-        scope_angle_deg: int = 0,
+        instruments: int = ENV_OPTION_DEFAULTS["instruments"],
+        focus: str = ENV_OPTION_DEFAULTS["focus"],
+        arm: str = ENV_OPTION_DEFAULTS["arm"],
+        scope_angle_deg: int = ENV_OPTION_DEFAULTS["scope_angle_deg"],
         roll: bool | None = None,
     ) -> None:
         choice(scenario, SCENARIOS, "scenario")
