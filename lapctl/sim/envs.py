@@ -10,6 +10,7 @@ import cv2
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from numpy.typing import ArrayLike
 
 from lapctl._validation import as_finite_vector, check_keywords, check_seed, choice
 from lapctl.assets.urdf_builder import check_scope_angle
@@ -102,6 +103,13 @@ def _is_int(value: Any) -> bool:
     return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
 
 
+def _check_flag(value: Any, name: str, allow_none: bool = False) -> None:
+    """ConfigurationError unless ``value`` is a bool (or, with ``allow_none``, None)."""
+    if not (isinstance(value, (bool, np.bool_)) or (allow_none and value is None)):
+        allowed = "true, false or None" if allow_none else "true or false"
+        raise ConfigurationError(f"{name} must be {allowed}, got {value!r}")
+
+
 class _PairState(NamedTuple):
     """``instruments=2``: what the task's rules read (see :class:`LapRecoverEnv`)."""
 
@@ -143,8 +151,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
     ) -> None:
         choice(scenario, SCENARIOS, "scenario")
         angle = check_scope_angle(scope_angle_deg)
-        if roll is not None and not isinstance(roll, (bool, np.bool_)):
-            raise ConfigurationError(f"roll must be true, false or None, got {roll!r}")
+        _check_flag(roll, "roll", allow_none=True)
         robot = make_arm(arm, scope_angle_deg=angle)  # ConfigurationError for an unknown arm
         #: The physical arm (:func:`lapctl.kinematics.make_arm`); ``info["arm_q"]`` its joints.
         self.robot: ScopeArm = robot
@@ -182,8 +189,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self._check_scenario_d_options(
             scenario, breathing_rate_bpm, breathing_amplitude_m, clutter, optics
         )
-        if not isinstance(randomize, (bool, np.bool_)):
-            raise ConfigurationError(f"randomize must be true or false, got {randomize!r}")
+        _check_flag(randomize, "randomize")
         if randomize and scenario != "D":
             raise ConfigurationError(
                 f"randomize: scenario D's appearance randomisation; scenario {scenario} has none"
@@ -311,8 +317,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         scenario: str, rate: Any, amplitude: Any, clutter: Any, optics: Any
     ) -> None:
         """Refuse scenario D's options in A to C (where they would do nothing)."""
-        if clutter is not None and not isinstance(clutter, (bool, np.bool_)):
-            raise ConfigurationError(f"clutter must be true, false or None, got {clutter!r}")
+        _check_flag(clutter, "clutter", allow_none=True)
         if optics is not None and not isinstance(optics, EndoscopeOptics):
             raise ConfigurationError(
                 f"optics must be an EndoscopeOptics or None, got {type(optics).__name__}"
@@ -364,30 +369,34 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         p_cam = np.array([x * sx * depth_m, y * sy * depth_m, depth_m])
         return T[:3, :3] @ p_cam + T[:3, 3]
 
-    def _place_at_features(self, features: np.ndarray) -> np.ndarray:
-        """Place the marker so that its reported features approach ``features``; render.
+    def _place_at_features(self, features: ArrayLike) -> np.ndarray:
+        """Place the marker(s) so that their reported features approach ``features``; render.
 
-        Starts from the pinhole relation (size·W = f·D/Z) and corrects the
-        command a few times with the rendered features (the visible disc is
+        ``features``: ``(x, y, size)``, with ``instruments=2`` one row per marker
+        (2, 3). Starts from the pinhole relation (size·W = f·D/Z) and corrects
+        the command a few times with the rendered features (the visible disc is
         not the whole disc, see :mod:`lapctl.sim.projection`).
         """
-        x, y, size = (float(v) for v in features)
-        if not size > 0:
-            raise ConfigurationError(f"features size must be > 0, got {size}")
-        cmd = np.array([x, y, size])
+        want = np.array(features, dtype=float).reshape(self.instruments, 3)
+        if not np.all(want[:, 2] > 0):
+            raise ConfigurationError(f"features sizes must be > 0, got {want[:, 2].tolist()}")
+        cmd = want.copy()
         for _ in range(4):
             depth = (self.instrument.marker_diameter_m * self.camera.fx) / (
-                cmd[2] * self.camera.width
+                cmd[:, 2] * self.camera.width
             )
-            marker = self._marker_at_features(cmd[0], cmd[1], depth)
-            marker[2] = max(marker[2], self._lowest_marker_m(marker))
-            self._place_instrument(marker)
+            markers = np.stack(
+                [self._marker_at_features(c[0], c[1], d) for c, d in zip(cmd, depth, strict=True)]
+            )
+            for m in markers:
+                m[2] = max(m[2], self._lowest_marker_m(m))
+            self._place_markers(markers)
             obs = self._observe()
-            got = self._info()["features"]
+            got = np.stack([gt[0] for gt in self._ground_truth()])
             if not np.all(np.isfinite(got)):
                 break
-            cmd[:2] += np.array([x, y]) - got[:2]
-            cmd[2] *= size / got[2]
+            cmd[:, :2] += want[:, :2] - got[:, :2]
+            cmd[:, 2] *= want[:, 2] / got[:, 2]
         return obs
 
     def _floor_m(self, x_m: float, y_m: float) -> float:
@@ -404,23 +413,21 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
             return _MARKER_MIN_HEIGHT_M
         return self._floor_m(marker_world[0], marker_world[1]) + _MARKER_MIN_HEIGHT_M
 
-    def _place_instrument(self, marker_world: np.ndarray) -> None:
-        self._T_instrument = self.instrument.pose_from_marker(marker_world)
+    def _place_markers(self, markers_world: np.ndarray) -> None:
+        """Place the tracked instrument(s) by their marker centres (n, 3) (world, m)."""
+        self._T_instrument = self.instrument.pose_from_marker(markers_world[0])
         self._rim = self.instrument.marker_rim(self._T_instrument)
         self._scene.set_instrument_pose(self._T_instrument)
+        if self.pair_instrument is not None:
+            self._T_pair = self.pair_instrument.pose_from_marker(markers_world[1])
+            self._pair_rim = self.pair_instrument.marker_rim(self._T_pair)
+            self._scene.set_pair_instrument_pose(self._T_pair)
 
-    def _place_pair(self, markers_world: np.ndarray) -> None:
-        """``instruments=2``: place both instruments by their marker centres (2, 3) (world, m)."""
-        assert self.pair_instrument is not None  # noqa: S101 - instruments=2 (for mypy)
-        self._place_instrument(markers_world[0])
-        self._T_pair = self.pair_instrument.pose_from_marker(markers_world[1])
-        self._pair_rim = self.pair_instrument.marker_rim(self._T_pair)
-        self._scene.set_pair_instrument_pose(self._T_pair)
-
-    def _pair_placeable(self, markers_world: np.ndarray) -> bool:
-        """Both markers >= 10 mm and both tool tips >= 3 mm above the tissue."""
-        assert self.pair_instrument is not None  # noqa: S101 - instruments=2 (for mypy)
-        for model, m in zip((self.instrument, self.pair_instrument), markers_world, strict=True):
+    def _placeable(self, markers_world: np.ndarray) -> bool:
+        """Every marker (n, 3) >= 10 mm and every tool tip >= 3 mm above the tissue."""
+        models = (self.instrument, self.pair_instrument)[: len(markers_world)]
+        for model, m in zip(models, markers_world, strict=True):
+            assert model is not None  # noqa: S101 - instruments=2 (for mypy)
             if m[2] < self._lowest_marker_m(m):
                 return False
             T_i = model.pose_from_marker(m)
@@ -428,35 +435,12 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
                 return False
         return True
 
-    def _place_pair_at_features(self, features: np.ndarray) -> np.ndarray:
-        """``instruments=2``: both markers placed near their features (2, 3) (x, y, size); render.
-
-        Each marker as :meth:`_place_at_features` places the one: the pinhole
-        relation, then a few corrections with the rendered features.
-        """
-        want = np.array(features, dtype=float).reshape(2, 3)
-        if not np.all(want[:, 2] > 0):
-            raise ConfigurationError(f"features sizes must be > 0, got {want[:, 2].tolist()}")
-        cmd = want.copy()
-        obs = self._obs
-        for _ in range(4):
-            markers = np.empty((2, 3))
-            for i in range(2):
-                depth = (self.instrument.marker_diameter_m * self.camera.fx) / (
-                    cmd[i, 2] * self.camera.width
-                )
-                markers[i] = self._marker_at_features(cmd[i, 0], cmd[i, 1], depth)
-                markers[i, 2] = max(markers[i, 2], self._lowest_marker_m(markers[i]))
-            self._place_pair(markers)
-            obs = self._observe()
-            assert self._gt is not None and self._gt_pair is not None  # noqa: S101 - observed
-            got = np.stack([self._gt[0], self._gt_pair[0]])
-            if not np.all(np.isfinite(got)):
-                break
-            cmd[:, :2] += want[:, :2] - got[:, :2]
-            cmd[:, 2] *= want[:, 2] / got[:, 2]
-        assert obs is not None  # noqa: S101 - rendered above
-        return obs
+    def _ground_truth(self) -> tuple[tuple[np.ndarray, np.ndarray, float, str], ...]:
+        """The last frame's ground truth of each tracked marker (features, centre px, major, source)."""
+        gts = tuple(gt for gt in (self._gt, self._gt_pair)[: self.instruments] if gt is not None)
+        if len(gts) < self.instruments:
+            raise SimulationError("call reset() before step()")
+        return gts
 
     def _observe(self) -> np.ndarray:
         T = self._camera_pose()
@@ -615,25 +599,32 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
             and (self.scenario == "C" or frac >= PAIR_MIN_VISIBLE_FRACTION)
         )
 
+    def _focus_features(self, rows: Any) -> tuple[np.ndarray, bool]:
+        """``instruments=2``: the task's features from the markers' (2, 3), and ``in_box``.
+
+        ``in_box``: with the midpoint focus, both markers inside the failure box
+        (:func:`~lapctl.task.markers_in_box`); else true.
+        """
+        if self.focus == "midpoint":
+            return pair_features(*rows), markers_in_box(rows, self.task)
+        return np.array(rows[INSTRUMENT_NAMES.index(self.focus)], dtype=float), True
+
     def _pair_state(self) -> _PairState:
         """``instruments=2``: the features the task reads and what its rules need."""
-        if self._gt is None or self._gt_pair is None:
-            raise SimulationError("call reset() before step()")
-        f = (self._gt[0], self._gt_pair[0])
+        f = tuple(gt[0] for gt in self._ground_truth())
         visible = (self._marker_visible(0), self._marker_visible(1))
-        pair = pair_features(*f)
-        if self.focus == "midpoint":
-            return _PairState(pair, pair, visible, all(visible), markers_in_box(f, self.task))
-        k = INSTRUMENT_NAMES.index(self.focus)
-        return _PairState(f[k].copy(), pair, visible, visible[k], True)
+        features, in_box = self._focus_features(f)
+        in_view = (
+            all(visible)
+            if self.focus == "midpoint"
+            else visible[INSTRUMENT_NAMES.index(self.focus)]
+        )
+        return _PairState(features, pair_features(*f), visible, in_view, in_box)
 
     def _pair_info(self) -> dict[str, Any]:
         """``instruments=2``: the pair's info (see the class docstrings); replaces the task keys."""
         st = self._pair_state()
-        assert self._gt is not None and self._gt_pair is not None  # noqa: S101 - by _pair_state
-        gts = (self._gt, self._gt_pair)
         poses = (self._T_instrument, self._T_pair)
-        visible = st.visible
         instruments = tuple(
             {
                 "name": name,
@@ -643,23 +634,22 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
                 "tip_world": T[:3, 3].copy(),
                 "world_T_instrument": T.copy(),
             }
-            for name, gt, T, vis in zip(INSTRUMENT_NAMES, gts, poses, visible, strict=True)
+            for name, gt, T, vis in zip(
+                INSTRUMENT_NAMES, self._ground_truth(), poses, st.visible, strict=True
+            )
         )
         return {
             "features": st.features,
             "pair_features": st.pair,
-            "both_in_view": all(visible),
+            "both_in_view": all(st.visible),
             "focus": self.focus,
             "instruments": instruments,
             "in_tolerance": st.in_view and self.task.in_tolerance(st.features),
             "out_of_bounds": not st.in_box or self.task.out_of_bounds(st.features),
-            "clearance_instrument_m": min(
-                self.collision.scope_to_instrument(self._arm_q, T) for T in poses
-            ),
         }
 
     def _one_info(self) -> dict[str, Any]:
-        """The info of one instrument (instrument 0's with two)."""
+        """The info of one instrument (instrument 0's with two, but the nearer one's clearance)."""
         assert self._gt is not None  # noqa: S101 - checked by _info
         f, centre, major, source = self._gt
         return {
@@ -678,8 +668,9 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
             "features_source": source,
             "world_T_instrument": self._T_instrument.copy(),
             "clearance_tissue_m": self._tissue_clearance_m(self._arm_q),
-            "clearance_instrument_m": self.collision.scope_to_instrument(
-                self._arm_q, self._T_instrument
+            "clearance_instrument_m": min(
+                self.collision.scope_to_instrument(self._arm_q, T)
+                for T in (self._T_instrument, self._T_pair)[: self.instruments]
             ),
             "step": self._steps,
             "marker_visible_fraction": self._visible_fraction,
@@ -744,14 +735,30 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self._scene.set_q(self._arm_q)
         return False
 
+    def _end_step(
+        self,
+        obs: np.ndarray,
+        info: dict[str, Any],
+        reward: float,
+        terminated: bool,
+        success: bool,
+        refused: bool,
+    ) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Step's result: the roll's horizon penalty, truncation, ``refused_motion``, ``success``."""
+        if self.roll:
+            reward -= horizon_penalty(info["horizon_error_deg"])
+        truncated = not terminated and self._steps >= self.max_steps
+        info["refused_motion"] = refused
+        if terminated or truncated:
+            info["success"] = success
+        return obs, reward, terminated, truncated, info
+
     def _motion_clearance_m(self, q: np.ndarray) -> float:
         """The clearance a motion to the arm's joints ``q`` is checked with.
 
         In scenario D the least over the breath's two ends, so that the scope
         keeps its margin from the moving wall wherever the breath takes it.
         """
-        if self._tissue_mesh is None:
-            return self._clearance_to_tissue(q)
         ends = (np.zeros(3),) if self.breathing.is_off else (np.zeros(3), self.breathing.peak_m)
         return min(self._tissue_clearance_m(q, e) for e in ends)
 
@@ -932,10 +939,7 @@ class LapRecoverEnv(_LapEnv):
                 "use lapctl/LapTrack-v0 for trajectory='random'|'line'|'curve'"
             )
         check_keywords(_LapEnv.__init__, kwargs, "env", extra=("terminate_on_success",))
-        if not isinstance(terminate_on_success, (bool, np.bool_)):
-            raise ConfigurationError(
-                f"terminate_on_success must be true or false, got {terminate_on_success!r}"
-            )
+        _check_flag(terminate_on_success, "terminate_on_success")
         super().__init__(**kwargs)
         self.terminate_on_success = bool(terminate_on_success)
 
@@ -950,11 +954,19 @@ class LapRecoverEnv(_LapEnv):
         """
         seed = check_seed(seed)
         opts = self._check_options(options, ("features",))
-        if self.instruments == 2:
-            return self._reset_pair(seed, opts)
-        wanted = None
-        if "features" in opts:
-            wanted = as_finite_vector(opts["features"], 3, "options['features'] (x, y, size)")
+        wanted = self._wanted_features(opts["features"]) if "features" in opts else None
+        self._begin_episode(seed)
+        if wanted is not None:
+            obs = self._place_at_features(wanted)
+        else:
+            obs = self._sample_start() if self.instruments == 1 else self._sample_pair_start()
+        self._draw_clutter(0.25 * self.max_steps * CONTROL_PERIOD_S)
+        return self._open_episode(obs)
+
+    def _wanted_features(self, given: Any) -> np.ndarray:
+        """``options["features"]`` (two rows with ``instruments=2``), checked to start inside the failure box."""
+        if self.instruments == 1:
+            wanted = as_finite_vector(given, 3, "options['features'] (x, y, size)")
             if self.task.out_of_bounds(wanted):
                 raise ConfigurationError(
                     f"options['features'] {tuple(float(v) for v in wanted)} lie outside the "
@@ -962,39 +974,20 @@ class LapRecoverEnv(_LapEnv):
                     f"widths {tuple(float(v) for v in self.task.max_error / 2)}): the episode "
                     "would start failed"
                 )
-        self._begin_episode(seed)
-        obs = self._place_at_features(wanted) if wanted is not None else self._sample_start()
-        self._draw_clutter(0.25 * self.max_steps * CONTROL_PERIOD_S)
-        return self._open_episode(obs)
-
-    def _reset_pair(
-        self, seed: int | None, opts: dict[str, Any]
-    ) -> tuple[np.ndarray, dict[str, Any]]:
-        """:meth:`reset` with two instruments (``options["features"]``: both rows)."""
-        wanted = None
-        if "features" in opts:
-            wanted = np.asarray(opts["features"], dtype=float)
-            if wanted.shape != (2, 3) or not np.all(np.isfinite(wanted)):
-                raise ConfigurationError(
-                    "options['features'] with instruments=2 must be two rows of three finite "
-                    f"numbers (x, y, size) for left and right, got {opts['features']!r}"
-                )
-            f = pair_features(*wanted) if self.focus == "midpoint" else None
-            k = INSTRUMENT_NAMES.index(self.focus) if f is None else 0
-            if (f is not None and not markers_in_box(wanted, self.task)) or self.task.out_of_bounds(
-                wanted[k] if f is None else f
-            ):
-                raise ConfigurationError(
-                    f"options['features'] {wanted.tolist()} lie outside the failure box "
-                    f"(focus {self.focus!r}): the episode would start failed"
-                )
-        self._begin_episode(seed)
-        if wanted is not None:
-            obs = self._place_pair_at_features(wanted)
-        else:
-            obs = self._sample_pair_start()
-        self._draw_clutter(0.25 * self.max_steps * CONTROL_PERIOD_S)
-        return self._open_episode(obs)
+            return wanted
+        wanted = np.asarray(given, dtype=float)
+        if wanted.shape != (2, 3) or not np.all(np.isfinite(wanted)):
+            raise ConfigurationError(
+                "options['features'] with instruments=2 must be two rows of three finite "
+                f"numbers (x, y, size) for left and right, got {given!r}"
+            )
+        features, in_box = self._focus_features(wanted)
+        if not in_box or self.task.out_of_bounds(features):
+            raise ConfigurationError(
+                f"options['features'] {wanted.tolist()} lie outside the failure box "
+                f"(focus {self.focus!r}): the episode would start failed"
+            )
+        return wanted
 
     def _sample_pair_start(self) -> np.ndarray:
         """A seeded two-instrument start (see the class docstring for the distribution)."""
@@ -1010,9 +1003,9 @@ class LapRecoverEnv(_LapEnv):
             half_d = 0.5 * distance * np.array([np.cos(yaw), np.sin(yaw), 0.0])
             half_d[2] = 0.5 * rise
             markers = np.stack([mid - half_d, mid + half_d])  # left on the image's left
-            if not self._pair_placeable(markers):
+            if not self._placeable(markers):
                 continue
-            self._place_pair(markers)
+            self._place_markers(markers)
             T = self._camera_pose()
             if not all(
                 project_marker(T, rim, self.camera).visible for rim in (self._rim, self._pair_rim)
@@ -1038,11 +1031,9 @@ class LapRecoverEnv(_LapEnv):
             x, y = self.np_random.uniform(-half, half)
             depth = float(self.np_random.uniform(0.035, 0.095))
             marker = self._marker_at_features(x, y, depth)
-            if marker[2] < self._lowest_marker_m(marker):
-                continue
+            if not self._placeable(marker[None]):
+                continue  # marker or tool tip too near (or in) the tissue
             T_i = self.instrument.pose_from_marker(marker)
-            if T_i[2, 3] < self._floor_m(T_i[0, 3], T_i[1, 3]) + _TIP_MIN_HEIGHT_M:
-                continue  # tool tip would be in the tissue
             pm = project_marker(self._camera_pose(), self.instrument.marker_rim(T_i), self.camera)
             if (
                 not pm.visible
@@ -1051,7 +1042,7 @@ class LapRecoverEnv(_LapEnv):
             ):
                 continue
             # the rule applies to the reported (visible) features: render and check
-            self._place_instrument(marker)
+            self._place_markers(marker[None])
             obs = self._observe()
             f = self._info()["features"]
             if self.task.out_of_bounds(f) or self.task.in_tolerance(f):
@@ -1069,15 +1060,8 @@ class LapRecoverEnv(_LapEnv):
         else:
             st = self._pair_state()
             outcome = recover_reward(st.features, self.task, in_view=st.in_view, in_box=st.in_box)
-        reward = outcome.reward
-        if self.roll:
-            reward -= horizon_penalty(info["horizon_error_deg"])
         terminated = outcome.failure or (outcome.success and self.terminate_on_success)
-        truncated = not terminated and self._steps >= self.max_steps
-        info["refused_motion"] = refused
-        if terminated or truncated:
-            info["success"] = outcome.success
-        return obs, reward, terminated, truncated, info
+        return self._end_step(obs, info, outcome.reward, terminated, outcome.success, refused)
 
 
 class LapTrackEnv(_LapEnv):
@@ -1136,7 +1120,8 @@ class LapTrackEnv(_LapEnv):
     def __init__(
         self, trajectory: str = "random", max_steps: int = MAX_EPISODE_STEPS["track"], **kwargs: Any
     ) -> None:
-        two = kwargs.get("instruments", 1) == 2 and _is_int(kwargs.get("instruments", 1))
+        n = kwargs.get("instruments", ENV_OPTION_DEFAULTS["instruments"])
+        two = _is_int(n) and n == 2
         if trajectory == "bimanual" and not two:
             raise ConfigurationError(
                 "trajectory 'bimanual' moves two hands in turn; it needs instruments=2 "
@@ -1146,8 +1131,7 @@ class LapTrackEnv(_LapEnv):
         check_keywords(_LapEnv.__init__, kwargs, "env", extra=("trajectory",))
         super().__init__(max_steps=max_steps, **kwargs)
         self.trajectory_name = trajectory
-        self._trajectory: Trajectory | None = None
-        self._pair_trajectories: tuple[Trajectory, Trajectory] | None = None
+        self._trajectories: tuple[Trajectory, ...] = ()  # one per tracked instrument
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -1156,13 +1140,19 @@ class LapTrackEnv(_LapEnv):
         seed = check_seed(seed)
         self._check_options(options, ())
         self._begin_episode(seed)
-        if self.instruments == 2:
-            return self._reset_pair()
-        self._place_at_features(self.task.target)
-        start = self.instrument.marker_centre(self._T_instrument)
+        two = self.pair_instrument is not None
+        self._place_at_features(self._pair_start_features() if two else self.task.target)
+        starts = [self.instrument.marker_centre(self._T_instrument)]
+        if self.pair_instrument is not None:
+            starts.append(self.pair_instrument.marker_centre(self._T_pair))
         floor = self._floor_m if self._scene.cavity is not None else None
-        self._trajectory = make_trajectory(self.trajectory_name, start, self.np_random, floor)
-        self._place_instrument(self._trajectory.position(0.0))
+        name, rng = self.trajectory_name, self.np_random
+        self._trajectories = (
+            make_pair_trajectories(name, starts, rng, floor, self.max_steps * CONTROL_PERIOD_S)
+            if two
+            else (make_trajectory(name, starts[0], rng, floor),)
+        )
+        self._place_moving()
         self._draw_clutter(0.75 * self.max_steps * CONTROL_PERIOD_S)
         return self._open_episode(self._observe())
 
@@ -1177,35 +1167,12 @@ class LapTrackEnv(_LapEnv):
         row = np.array([[x0, y0, size0], [x0 + side, y0, s0]])
         return row if self.focus == "left" else row[::-1].copy()
 
-    def _reset_pair(self) -> tuple[np.ndarray, dict[str, Any]]:
-        """:meth:`reset` with two instruments: placed at the focus's target, then moving."""
-        self._place_pair_at_features(self._pair_start_features())
-        assert self.pair_instrument is not None  # noqa: S101 - instruments=2 (for mypy)
-        starts = [
-            self.instrument.marker_centre(self._T_instrument),
-            self.pair_instrument.marker_centre(self._T_pair),
-        ]
-        floor = self._floor_m if self._scene.cavity is not None else None
-        self._pair_trajectories = make_pair_trajectories(
-            self.trajectory_name,
-            starts,
-            self.np_random,
-            floor,
-            self.max_steps * CONTROL_PERIOD_S,
-        )
-        self._place_pair(np.stack([traj.position(0.0) for traj in self._pair_trajectories]))
-        self._draw_clutter(0.75 * self.max_steps * CONTROL_PERIOD_S)
-        return self._open_episode(self._observe())
-
     def _place_moving(self) -> None:
         """Put the instrument(s) where the trajectories are at this step."""
-        t = self._steps * CONTROL_PERIOD_S
-        if self._pair_trajectories is not None:
-            self._place_pair(np.stack([traj.position(t) for traj in self._pair_trajectories]))
-            return
-        if self._trajectory is None:  # pragma: no cover - an open episode has one
+        if not self._trajectories:  # pragma: no cover - an open episode has them
             raise SimulationError("call reset() before step()")
-        self._place_instrument(self._trajectory.position(t))
+        t = self._steps * CONTROL_PERIOD_S
+        self._place_markers(np.stack([traj.position(t) for traj in self._trajectories]))
 
     def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         """Apply one action, advance the instrument by one control period."""
@@ -1213,12 +1180,6 @@ class LapTrackEnv(_LapEnv):
         self._place_moving()
         obs = self._observe()
         info = self._info()
-        failed = info["out_of_bounds"]
+        failed = bool(info["out_of_bounds"])
         reward = FAILURE_REWARD if failed else shaped_reward(info["features"], self.task)
-        if self.roll:
-            reward -= horizon_penalty(info["horizon_error_deg"])
-        truncated = not failed and self._steps >= self.max_steps
-        info["refused_motion"] = refused
-        if failed or truncated:
-            info["success"] = not failed
-        return obs, reward, bool(failed), truncated, info
+        return self._end_step(obs, info, reward, failed, not failed, refused)
