@@ -24,11 +24,7 @@ from lapctl.kinematics.rcm_follower import RcmFollower
 from lapctl.kinematics.serial_arm import SerialArm
 from lapctl.sim.action_maps import ContinuousActionMap, DiscreteActionMap
 from lapctl.sim.appearance import Appearance, AppearanceRanges, draw_appearance
-from lapctl.sim.breathing import (
-    DEFAULT_BREATHING_AMPLITUDE_M,
-    DEFAULT_BREATHING_RATE_BPM,
-    Breathing,
-)
+from lapctl.sim.breathing import Breathing
 from lapctl.sim.cavity import cavity_triangles
 from lapctl.sim.instrument import CLUTTER_TROCAR, PAIR_TROCAR, InstrumentModel
 from lapctl.sim.optics import EndoscopeOptics, depth_buffer_to_metric, image_motion_px
@@ -237,12 +233,8 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self.clutter_instrument: InstrumentModel | None = None
         self._tissue_mesh = None
         if scenario == "D":
-            self.breathing = Breathing(
-                DEFAULT_BREATHING_RATE_BPM if breathing_rate_bpm is None else breathing_rate_bpm,
-                DEFAULT_BREATHING_AMPLITUDE_M
-                if breathing_amplitude_m is None
-                else breathing_amplitude_m,
-            )
+            given = {"rate_bpm": breathing_rate_bpm, "amplitude_m": breathing_amplitude_m}
+            self.breathing = Breathing(**{k: v for k, v in given.items() if v is not None})
             self._optics_base = SCENARIO_D_OPTICS if optics is None else optics
             self._optics_base.distortion.check(self.render_camera)
             self._apply_appearance(self._fixed_appearance(TISSUE_LOOKS[0], 0))
