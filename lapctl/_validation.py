@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, TypeGuard
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -41,6 +41,18 @@ def is_number(value: Any) -> bool:
     return not isinstance(value, (bool, np.bool_)) and isinstance(
         value, (int, float, np.integer, np.floating)
     )
+
+
+def is_integer(value: Any) -> TypeGuard[int | np.integer[Any]]:
+    """Whether ``value`` is an integer (int or numpy's; not a bool)."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
+def check_count(value: Any, name: str) -> int:
+    """``value`` as an int >= 0 (numpy's included, not a bool), else a ConfigurationError."""
+    if not is_integer(value) or value < 0:
+        raise ConfigurationError(f"{name} must be an integer >= 0, got {value!r}")
+    return int(value)
 
 
 #: The largest seed lapctl takes, everywhere (envs, controllers, every command):

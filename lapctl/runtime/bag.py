@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from lapctl._files import WholeOrNothing, atomic_directory
-from lapctl._validation import choice
+from lapctl._validation import check_count, choice, is_integer
 from lapctl.camera import CameraIntrinsics, LensDistortion
 from lapctl.decision import MoveDecision
 from lapctl.errors import (
@@ -32,7 +32,7 @@ from lapctl.errors import (
     ImageEncodingError,
     MissingDependencyError,
 )
-from lapctl.runtime.recording import StepRecord, _count, is_decision
+from lapctl.runtime.recording import StepRecord, is_decision
 from lapctl.vision.estimate import InstrumentEstimate
 
 __all__ = [
@@ -217,7 +217,7 @@ def _header(stamp_ns: int, frame_id: str) -> Any:
 
 
 def _stamp(stamp_ns: Any) -> int:
-    return _count(stamp_ns, "stamp_ns")
+    return check_count(stamp_ns, "stamp_ns")
 
 
 def _pose(T: ArrayLike, name: str) -> Any:
@@ -488,7 +488,7 @@ class BagWriter(WholeOrNothing):
     def write_action(self, stamp_ns: int, action: Any) -> None:
         """Write ``/lapctl/action``: a discrete index or a continuous vector."""
         t = _stamp(stamp_ns)
-        if isinstance(action, (int, np.integer)) and not isinstance(action, bool):
+        if is_integer(action):
             index, values = int(action), np.zeros(0)
         else:
             try:

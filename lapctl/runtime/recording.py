@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 import gymnasium as gym
 import numpy as np
 
-from lapctl._validation import is_number
+from lapctl._validation import check_count, is_integer, is_number
 from lapctl.decision import MoveDecider, MoveDecision, Thresholds
 from lapctl.errors import ConfigurationError
 from lapctl.vision.estimate import InstrumentEstimate
@@ -78,20 +78,13 @@ class ControlClock:
         if not (is_number(period) and np.isfinite(period) and period > 0):
             raise ConfigurationError(f"period_s must be a number > 0, got {self.period_s!r}")
         object.__setattr__(self, "period_s", float(period))
-        object.__setattr__(self, "start_ns", _count(self.start_ns, "start_ns"))
+        object.__setattr__(self, "start_ns", check_count(self.start_ns, "start_ns"))
 
     def stamp_ns(self, step: int) -> int:
         """The stamp of control step ``step`` (>= 0)."""
-        step = _count(step, "step")
+        step = check_count(step, "step")
         assert self.period_s is not None  # set by __post_init__
         return self.start_ns + round(step * self.period_s * 1e9)
-
-
-def _count(value: Any, name: str) -> int:
-    """``value`` as an int >= 0 (numpy's included, not a bool), else a ConfigurationError."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-        raise ConfigurationError(f"{name} must be an integer >= 0, got {value!r}")
-    return int(value)
 
 
 def is_decision(decision: Any) -> bool:
@@ -194,7 +187,7 @@ def policy_readout(policy: Any) -> tuple[InstrumentEstimate | None, Any]:
 
 
 def _action_value(action: Any) -> Any:
-    if isinstance(action, (int, np.integer)) and not isinstance(action, bool):
+    if is_integer(action):
         return int(action)
     return np.array(action, dtype=np.float64, copy=True)
 

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from lapctl._validation import check_seed
+from lapctl._validation import check_seed, is_integer
 from lapctl.errors import ConfigurationError, SimulationError, VisionError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -241,7 +241,7 @@ class OpenCVSource:
         import cv2
 
         device: int | None = None
-        if isinstance(spec, (int, np.integer)) and not isinstance(spec, bool):
+        if is_integer(spec):
             device = int(spec)
         elif isinstance(spec, str) and spec.isdigit():
             device = int(spec)

@@ -12,7 +12,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import ArrayLike
 
-from lapctl._validation import as_finite_vector, check_keywords, check_seed, choice
+from lapctl._validation import as_finite_vector, check_keywords, check_seed, choice, is_integer
 from lapctl.assets.urdf_builder import check_scope_angle
 from lapctl.camera import DEFAULT_FOV_Y_DEG, CameraIntrinsics
 from lapctl.errors import ConfigurationError, SimulationError
@@ -95,10 +95,6 @@ PAIR_START_DISTANCE_M = (0.030, 0.060)
 PAIR_START_DEPTH_M = (0.045, 0.095)
 
 
-def _is_int(value: Any) -> bool:
-    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-
-
 def _check_flag(value: Any, name: str, allow_none: bool = False) -> None:
     """ConfigurationError unless ``value`` is a bool (or, with ``allow_none``, None)."""
     if not (isinstance(value, (bool, np.bool_)) or (allow_none and value is None)):
@@ -166,13 +162,13 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self._horizon_up = horizon_reference_up(self.arm)
         choice(action_mode, ACTION_MODES, "action_mode")
         choice(renderer, RENDERERS, "renderer")
-        if not _is_int(max_steps) or max_steps < 1:
+        if not is_integer(max_steps) or max_steps < 1:
             raise ConfigurationError(f"max_steps must be an integer >= 1, got {max_steps!r}")
         if render_mode not in (None, "rgb_array"):
             raise ConfigurationError(
                 f"render_mode must be None or 'rgb_array', got {render_mode!r}"
             )
-        if render_size is not None and not (_is_int(render_size) and 16 <= render_size <= 4096):
+        if render_size is not None and not (is_integer(render_size) and 16 <= render_size <= 4096):
             raise ConfigurationError(
                 f"render_size must be None or an integer in [16, 4096], got {render_size!r}"
             )
@@ -1113,7 +1109,7 @@ class LapTrackEnv(_LapEnv):
         self, trajectory: str = "random", max_steps: int = MAX_EPISODE_STEPS["track"], **kwargs: Any
     ) -> None:
         n = kwargs.get("instruments", ENV_OPTION_DEFAULTS["instruments"])
-        two = _is_int(n) and n == 2
+        two = is_integer(n) and n == 2
         if trajectory == "bimanual" and not two:
             raise ConfigurationError(
                 "trajectory 'bimanual' moves two hands in turn; it needs instruments=2 "
