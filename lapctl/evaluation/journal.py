@@ -148,20 +148,21 @@ def _is_real(v: Any) -> bool:
 
 
 #: What a stored episode's fields hold, by :class:`EpisodeResult`'s own annotations.
-_KINDS: dict[type, tuple[str, Any]] = {
+_KINDS: dict[Any, tuple[str, Any]] = {
     bool: ("true or false", lambda v: isinstance(v, bool)),
     int: ("an integer", lambda v: isinstance(v, int) and not isinstance(v, bool)),
     float: ("a number", _is_real),
+    (float, type(None)): ("a number or null", lambda v: v is None or _is_real(v)),
 }
 
 
 @functools.cache
 def _field_kinds() -> dict[str, tuple[str, Any]]:
     hints = typing.get_type_hints(EpisodeResult)
-    return {
-        f.name: _KINDS[hints[f.name]]
+    return {  # a union (float | None) by its members
+        f.name: _KINDS[kind]
         for f in dataclasses.fields(EpisodeResult)
-        if hints[f.name] in _KINDS
+        if (kind := typing.get_args(hints[f.name]) or hints[f.name]) in _KINDS
     }
 
 
@@ -189,17 +190,6 @@ def _result(d: Any, where: str) -> EpisodeResult:
         if name in d and not ok(d[name]):
             raise ConfigurationError(
                 f"{where}: episode field {name!r} must be {kind}, got {d[name]!r}"
-            )
-    for name in (
-        "camera_moves_per_min",
-        "camera_path_m",
-        "time_in_view",
-        "max_horizon_error_deg",
-        "mean_rcm_error_m",
-    ):
-        if d.get(name) is not None and not _is_real(d[name]):
-            raise ConfigurationError(
-                f"{where}: episode field {name!r} must be a number or null, got {d[name]!r}"
             )
     if not _is_trace(d.get("trace_xy", [])):
         raise ConfigurationError(f"{where}: episode field 'trace_xy' must be a list of [x, y]")
