@@ -18,6 +18,7 @@ __all__ = ["add_parser", "run"]
 
 def add_parser(sub: Any) -> None:
     """Add the ``eval`` sub-command."""
+    from lapctl.policies.dqn.config import PRECISIONS
     from lapctl.policies.dqn.export import RUNTIMES
 
     p = sub.add_parser(
@@ -40,7 +41,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument(
         "--precision",
-        choices=["fp32", "bf16"],
+        choices=list(PRECISIONS),
         default="fp32",
         help="the convolutions in float32 (default) or bfloat16 (DQNController's precision)",
     )

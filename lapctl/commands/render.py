@@ -29,7 +29,7 @@ __all__ = ["add_parser", "run", "annotate"]
 def add_parser(sub: Any) -> None:
     """Add the ``render`` sub-command."""
     from lapctl.evaluation.controllers import CONTROLLERS
-    from lapctl.task import SCENARIOS
+    from lapctl.task import SCENARIOS, TASKS, TRAJECTORIES
 
     p = sub.add_parser(
         "render",
@@ -38,9 +38,9 @@ def add_parser(sub: Any) -> None:
     )
     arg = p.add_argument
     arg("--controller", default="ibvs", help=f"one of: {', '.join(CONTROLLERS)} (default ibvs)")
-    arg("--task", default="recover", choices=["recover", "track"])
+    arg("--task", default="recover", choices=list(TASKS))
     arg("--scenario", default="A", choices=list(SCENARIOS))
-    arg("--trajectory", default="curve", choices=["random", "line", "curve"])
+    arg("--trajectory", default="curve", choices=list(TRAJECTORIES))
     arg("--seed", type=int, default=0)
     arg("--image-size", type=int, default=128, help="observation size (px)")
     arg("--scale", type=int, default=3, help="upscaling of the saved frames (default 3)")

@@ -97,12 +97,14 @@ def make_batches(
         ConfigurationError: A bad ``batch_size``, ``dqn_precision`` or
             ``dqn_runtime``, or no model for a DQN cell's scenario.
     """
+    from lapctl.policies.dqn.config import PRECISIONS
     from lapctl.policies.dqn.export import check_runtime
 
     if batch_size < 1:
         raise ConfigurationError(f"batch_size must be >= 1, got {batch_size}")
-    if dqn_precision not in ("fp32", "bf16"):
-        raise ConfigurationError(f"dqn_precision must be 'fp32' or 'bf16', got {dqn_precision!r}")
+    if dqn_precision not in PRECISIONS:
+        allowed = " or ".join(map(repr, PRECISIONS))
+        raise ConfigurationError(f"dqn_precision must be {allowed}, got {dqn_precision!r}")
     check_runtime(dqn_runtime, dqn_precision, "dqn_runtime")  # in the driver, not every worker
     batches: list[Batch] = []
     settings = (dqn_precision, dqn_runtime)

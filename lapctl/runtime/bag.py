@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import math
+import typing
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -287,7 +288,7 @@ class BagWriter(WholeOrNothing):
         image_format: ImageFormat = "raw",
         overwrite: bool = False,
     ) -> None:
-        choice(image_format, ("raw", "png"), "image_format")
+        choice(image_format, typing.get_args(ImageFormat), "image_format")
         if camera is not None and not isinstance(camera, CameraIntrinsics):
             raise ConfigurationError(f"camera must be a CameraIntrinsics, got {camera!r}")
         if lens is not None and not isinstance(lens, LensDistortion):
