@@ -174,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
     controller = make_controller(args.controller, scenario=args.scenario, dqn_model=args.dqn_model)
     with contextlib.ExitStack() as stack:
         if kind == "sim":
-            steps = args.frames if args.frames is not None else None
+            steps = args.frames
             if duration is not None:
                 steps = math.ceil(duration * rate) + 1
             extra: dict[str, Any] = (

@@ -397,8 +397,6 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
 
     def _lowest_marker_m(self, marker_world: np.ndarray) -> float:
         """The lowest the marker centre may be (world z, m): 10 mm above the tissue."""
-        if self._scene.cavity is None:
-            return _MARKER_MIN_HEIGHT_M
         return self._floor_m(marker_world[0], marker_world[1]) + _MARKER_MIN_HEIGHT_M
 
     def _place_markers(self, markers_world: np.ndarray) -> None:
