@@ -23,6 +23,7 @@ from lapctl.task import (
 
 __all__ = ["Cell", "make_cells", "episode_seeds", "cell_options", "ENV_OPTION_DEFAULTS"]
 
+
 def cell_options(options: Mapping[str, Any] | None = None) -> tuple[tuple[str, Any], ...]:
     """``options`` as a cell stores them: the non-default ones, sorted by name.
 
