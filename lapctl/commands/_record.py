@@ -1,15 +1,21 @@
-"""The ``--record`` and ``--rerun`` flags of the commands: checking where they write (internal).
+"""The ``--record`` and ``--rerun`` flags of the commands: where they write, and the writers (internal).
 
-Every check runs before a command writes anything; nothing is made here.
+Every check runs before a command writes anything; nothing is made before
+:func:`open_writers`.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from lapctl.commands._options import check_named
 from lapctl.errors import ConfigurationError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from lapctl.runtime.bag import ImageFormat
 
 __all__ = [
     "check_bag_folder",
@@ -18,6 +24,7 @@ __all__ = [
     "require_ros",
     "require_rerun",
     "bag_name",
+    "open_writers",
 ]
 
 
@@ -130,3 +137,31 @@ def bag_name(label: str, task: str, scenario: str, trajectory: str | None, seed:
         )
     parts = [label, task, scenario, *([] if trajectory in (None, "-") else [str(trajectory)])]
     return "_".join([*parts, f"seed{seed}"])
+
+
+def open_writers(
+    stack: contextlib.ExitStack[Any],
+    bag: Path | None,
+    rrd: Path | None,
+    *,
+    camera: Any = None,
+    arm: Any = None,
+    image_format: ImageFormat = "raw",
+) -> list[Any]:
+    """The bag and Rerun writers asked for (each replacing what is there), entered in ``stack``.
+
+    Each appears whole when ``stack`` closes, and not at all when it closes with an exception.
+    """
+    writers: list[Any] = []
+    if bag is not None:
+        from lapctl.runtime.bag import BagWriter
+
+        writer = BagWriter(bag, camera=camera, arm=arm, image_format=image_format, overwrite=True)
+        writers.append(stack.enter_context(writer))
+    if rrd is not None:
+        from lapctl.runtime.viewer import RerunWriter
+
+        writers.append(
+            stack.enter_context(RerunWriter(rrd, arm=arm, camera=camera, overwrite=True))
+        )
+    return writers

@@ -189,23 +189,10 @@ def _recording(
     """``env``, wrapped to hand every step to the writers given (entered in ``sinks``)."""
     if bag is None and rrd is None:
         return env
+    from lapctl.commands._record import open_writers
     from lapctl.runtime.recording import EpisodeRecorder
 
     unwrapped = env.unwrapped
     camera, arm = getattr(unwrapped, "camera", None), getattr(unwrapped, "arm", None)
-    writers: list[Any] = []
-    if bag is not None:
-        from lapctl.runtime.bag import BagWriter
-
-        writers.append(
-            sinks.enter_context(
-                BagWriter(bag, camera=camera, arm=arm, image_format=image_format, overwrite=True)
-            )
-        )
-    if rrd is not None:
-        from lapctl.runtime.viewer import RerunWriter
-
-        writers.append(
-            sinks.enter_context(RerunWriter(rrd, arm=arm, camera=camera, overwrite=True))
-        )
+    writers = open_writers(sinks, bag, rrd, camera=camera, arm=arm, image_format=image_format)
     return EpisodeRecorder(env, writers, policy=policy)

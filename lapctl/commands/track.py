@@ -203,27 +203,6 @@ def run(args: argparse.Namespace) -> int:
 _BAG_NAME = "track_bag"
 
 
-def _sinks(
-    files: contextlib.ExitStack,
-    out: Path,
-    camera: CameraIntrinsics | None,
-    write_bag: bool,
-    rrd: Path | None,
-) -> list[Any]:
-    """The bag and Rerun writers asked for, entered in ``files``."""
-    sinks: list[Any] = []
-    if write_bag:
-        from lapctl.runtime.bag import BagWriter
-
-        bag = BagWriter(out / _BAG_NAME, camera=camera, image_format="png", overwrite=True)
-        sinks.append(files.enter_context(bag))
-    if rrd is not None:
-        from lapctl.runtime.viewer import RerunWriter
-
-        sinks.append(files.enter_context(RerunWriter(rrd, camera=camera, overwrite=True)))
-    return sinks
-
-
 def _track(
     args: argparse.Namespace,
     frames: Iterator[tuple[int | None, np.ndarray]],
@@ -235,6 +214,7 @@ def _track(
     write_bag: bool = False,
     rrd: Path | None = None,
 ) -> int:
+    from lapctl.commands._record import open_writers
     from lapctl.runtime.recording import ControlClock, StepRecord
 
     csv_path, video_path = out / "track.csv", out / "annotated.mp4"
@@ -246,7 +226,8 @@ def _track(
     try:
         # each file appears whole or not at all: the video first, then the table
         with contextlib.ExitStack() as files:
-            sinks = _sinks(files, out, camera, write_bag, rrd)
+            bag = out / _BAG_NAME if write_bag else None
+            sinks = open_writers(files, bag, rrd, camera=camera, image_format="png")
             tmp_csv = files.enter_context(atomic_path(csv_path, ".csv"))
             tmp_video = (
                 None if args.no_video else files.enter_context(atomic_path(video_path, ".mp4"))
