@@ -14,6 +14,7 @@ from typing import Any
 from lapctl._files import atomic_write_file, atomic_write_text
 from lapctl.errors import ConfigurationError
 from lapctl.evaluation.summary import CellResult
+from lapctl.task import ENV_OPTION_DEFAULTS
 
 __all__ = [
     "write_results",
@@ -105,10 +106,10 @@ def markdown_table(cells: Sequence[CellResult], spread: bool = False) -> str:
     )
 
     def scenario(c: CellResult) -> str:  # with the arm and scope, where not the default
-        o = c.env_options
-        if "arm" not in o and "scope_angle_deg" not in o:
+        if "arm" not in c.env_options and "scope_angle_deg" not in c.env_options:
             return c.scenario
-        return f"{c.scenario}, {o.get('arm', 'lapctl-8')} {o.get('scope_angle_deg', 0)}°"
+        o = {**ENV_OPTION_DEFAULTS, **c.env_options}
+        return f"{c.scenario}, {o['arm']} {o['scope_angle_deg']}°"
 
     rows = []
     for c in cells:
