@@ -34,7 +34,7 @@ from lapctl.kinematics.arm import (
     LaparoscopeArm,
     ScopeArm,
 )
-from lapctl.kinematics.arm_collision import ArmClearances, ArmCollisionModel
+from lapctl.kinematics.arm_collision import ArmClearances, ArmCollisionModel, TissuePoint
 from lapctl.kinematics.arms import ARM_NAMES, make_arm
 from lapctl.kinematics.collision import Clearances, CollisionModel
 from lapctl.kinematics.horizon import (
@@ -50,6 +50,13 @@ from lapctl.kinematics.rcm_follower import (
     TissueClearance,
 )
 from lapctl.kinematics.serial_arm import ARM_SPECS, ArmSpec, SerialArm
+from lapctl.kinematics.tissue_surface import (
+    HeightField,
+    SurfaceDistances,
+    TissuePlane,
+    TissueSurface,
+    surface_distances,
+)
 from lapctl.task import HORIZON_BOUND_DEG
 
 __all__ = [
@@ -67,6 +74,12 @@ __all__ = [
     "SelfClearance",
     "ArmCollisionModel",
     "ArmClearances",
+    "TissuePoint",
+    "TissueSurface",
+    "TissuePlane",
+    "HeightField",
+    "SurfaceDistances",
+    "surface_distances",
     "ACTIVE_JOINT_NAMES",
     "SETUP_JOINT_NAMES",
     "DEFAULT_SETUP",

@@ -3,11 +3,18 @@
 Each link of a :class:`~lapctl.kinematics.SerialArm` is a capsule from its
 joint's origin to the next joint's origin (:attr:`SerialArm.capsules`), the
 scope a thin capsule along its shaft. :class:`ArmCollisionModel` measures
-with coal the distance of every capsule from the tissue half-space and of
-every pair of capsules that are not neighbours in the chain (three links
-apart or more, and apart at home), and gives the witness points that
+with coal the distance of every pair of capsules that are not neighbours in
+the chain (three links apart or more, and apart at home), the distance of
+every capsule from the tissue, and gives the witness points and normals that
 :class:`~lapctl.kinematics.RcmFollower` linearises. The base's capsule does
 not move and stands beside the patient: it is left out of the tissue distances.
+
+The tissue is a :class:`~lapctl.kinematics.TissueSurface`: the plane ``z =
+tissue_height_m`` (the default; coal's half-space, exact) or a height field
+such as scenario D's cavity floor (:meth:`ArmCollisionModel.set_tissue`),
+whose distances are the tangent-plane approximation of
+:func:`~lapctl.kinematics.tissue_surface.surface_distances` at points sampled
+along each capsule's axis (less its radius).
 """
 
 from __future__ import annotations
@@ -22,11 +29,23 @@ from numpy.typing import ArrayLike
 from lapctl._validation import is_number
 from lapctl.errors import KinematicsError
 from lapctl.kinematics.serial_arm import SerialArm
+from lapctl.kinematics.tissue_surface import (
+    TissuePlane,
+    TissueSurface,
+    half_extent,
+    surface_distances,
+    tissue_surface,
+)
 
-__all__ = ["ArmClearances", "ArmCollisionModel", "PairDistance"]
+__all__ = ["ArmClearances", "ArmCollisionModel", "PairDistance", "TissuePoint"]
 
 #: Capsules at most this far apart in the chain are neighbours (never checked).
 _NEIGHBOURS = 2
+#: Height field: the spacing (m) of the points sampled along a link's axis and the scope's.
+_LINK_SPACING_M = 0.01
+_SCOPE_SPACING_M = 0.004
+#: ... and along every capsule for :meth:`ArmCollisionModel.tissue_distances` (the report).
+_REPORT_SPACING_M = 0.001
 
 
 class ArmClearances(NamedTuple):
@@ -37,6 +56,19 @@ class ArmClearances(NamedTuple):
     closest_pair: tuple[str, str]
 
 
+class TissuePoint(NamedTuple):
+    """A capsule's point nearest the tissue: ``distance_m`` (less the radius) along ``normal``.
+
+    ``point`` (world, m) is on the capsule's axis and moves with capsule
+    ``capsule``; ``normal`` is the tissue's unit normal there (``+z`` for a plane).
+    """
+
+    capsule: int
+    point: np.ndarray
+    distance_m: float
+    normal: np.ndarray
+
+
 class PairDistance(NamedTuple):
     """The distance of two capsules and their witness points (world, m)."""
 
@@ -45,6 +77,15 @@ class PairDistance(NamedTuple):
     distance_m: float
     point_i: np.ndarray
     point_j: np.ndarray
+
+
+_UP = np.array([0.0, 0.0, 1.0])
+
+
+def _axis_points(a: np.ndarray, b: np.ndarray, spacing_m: float) -> np.ndarray:
+    """Points from ``a`` to ``b`` (both included), at most ``spacing_m`` apart."""
+    count = max(2, int(np.ceil(float(np.linalg.norm(b - a)) / spacing_m)) + 1)
+    return a + np.linspace(0.0, 1.0, count)[:, None] * (b - a)
 
 
 def _segment_frame(a: np.ndarray, b: np.ndarray) -> pin.SE3:
@@ -59,13 +100,14 @@ def _segment_frame(a: np.ndarray, b: np.ndarray) -> pin.SE3:
 
 
 class ArmCollisionModel:
-    """coal capsules of a serial arm and its scope, the tissue plane, and the pairs to check.
+    """coal capsules of a serial arm and its scope, the tissue, and the pairs to check.
 
     Args:
         arm: The arm.
         tissue_height_m: The tissue plane ``z = tissue_height_m``.
         min_home_gap_m: Pairs of capsules closer than this at the arm's home are
             not checked (they touch by construction: a joint's housing).
+        tissue: Another tissue surface (:meth:`set_tissue`; ``None``: the plane).
 
     Example:
         >>> from lapctl.kinematics import make_arm
@@ -78,7 +120,12 @@ class ArmCollisionModel:
     """
 
     def __init__(
-        self, arm: SerialArm, tissue_height_m: float = 0.0, min_home_gap_m: float = 0.02
+        self,
+        arm: SerialArm,
+        tissue_height_m: float = 0.0,
+        min_home_gap_m: float = 0.02,
+        *,
+        tissue: object = None,
     ) -> None:
         if not isinstance(arm, SerialArm):
             raise KinematicsError(f"arm must be a SerialArm, got {arm!r}")
@@ -107,6 +154,7 @@ class ArmCollisionModel:
         #: The capsules that move (all but the base): those checked against the tissue.
         self.moving = np.flatnonzero(self.joint_ids > 0)
         self._tissue = coal.Halfspace(np.array([0.0, 0.0, 1.0]), self.tissue_height_m)
+        self.tissue: TissueSurface = TissuePlane(self.tissue_height_m)
         self._request = coal.DistanceRequest()
         n = len(caps)
         candidates = [(i, j) for i in range(n) for j in range(i + _NEIGHBOURS + 1, n)]
@@ -142,6 +190,38 @@ class ArmCollisionModel:
         self._link_reach = np.array([reach[1:, k] for k in self._links])
         self._link_ref_q = np.full((len(self._links), nv), np.nan)
         self._link_ref_d = np.zeros(len(self._links))
+        # Height field: the scope too is measured only when its bound could be near.
+        self._scope_reach = reach[1:, n - 1]
+        self._scope_ref_q = np.full(nv, np.nan)
+        self._scope_ref_d = 0.0
+        if tissue is not None:
+            if self.tissue_height_m != 0.0:
+                raise KinematicsError("give the tissue as tissue_height_m or as tissue, not both")
+            self.set_tissue(tissue)
+
+    @property
+    def tissue_is_plane(self) -> bool:
+        """Whether the tissue is a plane (exact closed-form distances and coal's half-space)."""
+        return isinstance(self.tissue, TissuePlane)
+
+    def set_tissue(self, surface: object) -> None:
+        """Measure from another tissue surface from now on (e.g. at each reset of scenario D).
+
+        Args:
+            surface: What :func:`~lapctl.kinematics.tissue_surface.tissue_surface`
+                accepts: ``None`` or a number (a plane ``z``), a pair of callables
+                ``(height, slope)``, or an object with ``height_m(x, y)`` and
+                ``gradient(x, y)`` such as a ``CavityShape``.
+
+        Raises:
+            KinematicsError: For anything else.
+        """
+        self.tissue = tissue_surface(surface)
+        if isinstance(self.tissue, TissuePlane):
+            self.tissue_height_m = float(self.tissue.z_m)
+            self._tissue = coal.Halfspace(np.array([0.0, 0.0, 1.0]), self.tissue_height_m)
+        self._link_ref_q[:] = np.nan  # the distances last measured were to the old surface
+        self._scope_ref_q[:] = np.nan
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -212,20 +292,23 @@ class ArmCollisionModel:
                 out.append(pd)
         return out
 
-    def near_tissue(
-        self, data: pin.Data, q: np.ndarray, within_m: float
-    ) -> list[tuple[int, np.ndarray, float]]:
+    def near_tissue(self, data: pin.Data, q: np.ndarray, within_m: float) -> list[TissuePoint]:
         """The links (not the scope) closer than ``within_m`` to the tissue at ``q``.
 
-        Each as ``(capsule, lowest point (world), distance)``; measured only where
-        the conservative bound of :meth:`near_pairs` could be below ``within_m``.
+        A plane: each link's lowest axis end (exact). A height field: the local
+        minima of the distance along each link's axis (sampled every 10 mm).
+        Measured only where the conservative bound of :meth:`near_pairs` could
+        be below ``within_m``.
         """
         moved = np.abs(q - self._link_ref_q)
         bound = self._link_ref_d - np.where(np.isnan(moved), np.inf, moved * self._link_reach).sum(
             axis=1
         )
+        rows = np.flatnonzero(bound < within_m)
+        if not self.tissue_is_plane:
+            return self._near_surface(data, q, None, within_m, rows)
         out = []
-        for row in np.flatnonzero(bound < within_m):
+        for row in rows:
             k = int(self._links[row])
             M = pin.updateFramePlacement(
                 self.arm.model, data, self._joint_fids[self.joint_ids[k] - 1]
@@ -235,17 +318,120 @@ class ArmCollisionModel:
             d = float(low[2] - self.radii[k] - self.tissue_height_m)  # exact for a plane
             self._link_ref_q[row], self._link_ref_d[row] = q, d
             if d < within_m:
-                out.append((k, low, d))
+                out.append(TissuePoint(k, low, d, _UP))
         return out
 
-    def tissue_distances(self, q: ArrayLike) -> np.ndarray:
-        """The coal distance (m) of every moving capsule (:attr:`moving`) from the tissue half-space.
+    def near_surface(
+        self, data: pin.Data, q: np.ndarray, world_T_shaft: pin.SE3, within_m: float, links: bool
+    ) -> list[TissuePoint]:
+        """A height field: the scope's (and the links') points nearer than ``within_m``.
 
-        Negative where a capsule is inside the tissue.
+        The local minima of the distance along each capsule's axis (the scope's
+        sampled every 4 mm, the links' every 10 mm), all in one evaluation of
+        the surface; a capsule is measured only where its conservative bound
+        (:meth:`near_pairs`) could be below ``within_m``.
+        """
+        rows = np.zeros(0, dtype=int)
+        if links:
+            moved = np.abs(q - self._link_ref_q)
+            bound = self._link_ref_d - np.where(
+                np.isnan(moved), np.inf, moved * self._link_reach
+            ).sum(axis=1)
+            rows = np.flatnonzero(bound < within_m)
+        return self._near_surface(data, q, world_T_shaft, within_m, rows)
+
+    def _near_surface(
+        self,
+        data: pin.Data,
+        q: np.ndarray,
+        world_T_shaft: pin.SE3 | None,
+        within_m: float,
+        link_rows: np.ndarray,
+    ) -> list[TissuePoint]:
+        caps: list[int] = []
+        axes: list[np.ndarray] = []
+        for row in link_rows:
+            k = int(self._links[row])
+            M = pin.updateFramePlacement(
+                self.arm.model, data, self._joint_fids[self.joint_ids[k] - 1]
+            )
+            caps.append(k)
+            axes.append(_axis_points(M.act(self._a[k]), M.act(self._b[k]), _LINK_SPACING_M))
+        scope = len(self.radii) - 1
+        if world_T_shaft is not None:
+            moved = np.abs(q - self._scope_ref_q)
+            if (
+                self._scope_ref_d
+                - np.where(np.isnan(moved), np.inf, moved * self._scope_reach).sum()
+                < within_m
+            ):
+                tip = world_T_shaft.translation
+                tail = tip - self._scope_length * world_T_shaft.rotation[:, 2]
+                caps.append(scope)
+                axes.append(_axis_points(tip, tail, _SCOPE_SPACING_M))
+        if not caps:
+            return []
+        d, n, lower = self._axis_distances(axes, caps)
+        out = []
+        start = 0
+        for k, pts in zip(caps, axes, strict=True):
+            dk = d[start : start + len(pts)]
+            low = float(lower[start : start + len(pts)].min())
+            if k == scope:
+                self._scope_ref_q, self._scope_ref_d = q.copy(), low
+            else:
+                row = int(np.flatnonzero(self._links == k)[0])
+                self._link_ref_q[row], self._link_ref_d[row] = q, low
+            left = np.concatenate([[np.inf], dk[:-1]])
+            right = np.concatenate([dk[1:], [np.inf]])
+            for i in np.flatnonzero((dk <= left) & (dk < right) & (dk < within_m)):
+                out.append(TissuePoint(k, pts[i], float(dk[i]), n[start + i]))
+            start += len(pts)
+        return out
+
+    def _axis_distances(
+        self, axes: list[np.ndarray], caps: list[int]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Distances (less the radii) of axis points from a height field, normals, lower bounds.
+
+        The lower bounds are finite: outside the surface's square, the horizontal
+        distance to the square (less the radius).
+        """
+        P = np.concatenate(axes)
+        r = np.concatenate(
+            [np.full(len(a), self.radii[k]) for a, k in zip(axes, caps, strict=True)]
+        )
+        found = surface_distances(self.tissue, P)
+        d = found.distance_m - r
+        lower = d
+        e = half_extent(self.tissue)
+        if e is not None:
+            out = np.hypot(
+                np.maximum(np.abs(P[:, 0]) - e, 0.0), np.maximum(np.abs(P[:, 1]) - e, 0.0)
+            )
+            lower = np.where(np.isfinite(d), d, out - r)
+        return d, found.normal, lower
+
+    def tissue_distances(self, q: ArrayLike) -> np.ndarray:
+        """The distance (m) of every moving capsule (:attr:`moving`) from the tissue.
+
+        A plane: coal's capsule to half-space distance. A height field: the
+        least approximate distance (:func:`~lapctl.kinematics.tissue_surface.surface_distances`)
+        of points every 1 mm along each capsule's axis, less its radius (``inf``
+        for a capsule wholly outside the surface's square). Negative where a
+        capsule is inside the tissue.
         """
         arr = self.arm.check_q(q)
         pin.forwardKinematics(self.arm.model, self._data, arr)
         out = np.empty(len(self.moving))
+        if not self.tissue_is_plane:
+            T = pin.SE3(self.arm.shaft_pose(arr))
+            A, B = self.endpoints(self._data, T)
+            caps = [int(i) for i in self.moving]
+            axes = [_axis_points(A[i], B[i], _REPORT_SPACING_M) for i in caps]
+            d = self._axis_distances(axes, caps)[0]
+            ends = np.cumsum([len(a) for a in axes])
+            return np.minimum.reduceat(d, np.concatenate([[0], ends[:-1]]))
         for k, i in enumerate(self.moving):
             result = coal.DistanceResult()
             out[k] = coal.distance(

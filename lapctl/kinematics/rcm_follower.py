@@ -34,8 +34,10 @@ passing through the trocar:
 * :math:`G\,\delta q \le h` are the constraint objects of ``constraints``
   (pink's design: a list), here linearised coal distances with a velocity
   damper (Faverjon and Tournassoud, ICRA 1987):
-  :math:`\dot d \ge -\xi\,(d - d_\text{safe})` for the tissue plane
-  (:class:`TissueClearance`) and for non-adjacent link pairs
+  :math:`\dot d \ge -\xi\,(d - d_\text{safe})` for the tissue
+  (:class:`TissueClearance`: the plane, or a height field such as scenario
+  D's cavity, :meth:`RcmFollower.set_tissue`, with the normal of its tangent
+  plane) and for non-adjacent link pairs
   (:class:`SelfClearance`); a row is added only while its distance is
   within ``activation_m``.
 
@@ -59,6 +61,7 @@ from lapctl.errors import KinematicsError, SolverError
 from lapctl.kinematics.arm_collision import ArmCollisionModel
 from lapctl.kinematics.collision import TISSUE_MARGIN_M
 from lapctl.kinematics.serial_arm import SerialArm
+from lapctl.kinematics.tissue_surface import TissueSurface
 
 __all__ = [
     "RcmFollower",
@@ -167,7 +170,15 @@ def _check_positive(value: Any, name: str) -> float:
 
 
 class TissueClearance:
-    r"""Every capsule (arm and scope) stays ``margin_m`` above the tissue plane.
+    r"""Every capsule (arm and scope) stays ``margin_m`` above the tissue.
+
+    A plane: one row for the scope's tip and one for each link's lowest end.
+    A height field (:meth:`ArmCollisionModel.set_tissue`): one row for each
+    local minimum of the distance along the scope's and the links' axes
+    (:meth:`ArmCollisionModel.near_surface`), along the surface's normal there
+    (:func:`~lapctl.kinematics.tissue_surface.surface_distances`: the tangent
+    plane, an approximation where the surface's radius of curvature is large
+    against the distance).
 
     Args:
         margin_m: The smallest allowed distance (5 mm, as the simulator's refusal).
@@ -193,16 +204,20 @@ class TissueClearance:
         cm = state.collision
         T = state.world_T_shaft
         G, h = [], []
+        if not cm.tissue_is_plane:
+            for tp in cm.near_surface(state.data, state.q, T, self.activation_m, self.links):
+                G.append(-state.point_row(tp.capsule, tp.point, tp.normal))
+                h.append(self.gain * (tp.distance_m - self.margin_m))
+            return (np.array(G), np.array(h)) if G else None
         # The scope's lowest point is its tip (the shaft frame's origin), pointing down.
         tip_gap = T.translation[2] - cm.radii[-1] - cm.tissue_height_m
         if tip_gap < self.activation_m:
             G.append(-(T.rotation[2] @ state.shaft_jacobian[:3]))
             h.append(self.gain * (tip_gap - self.margin_m))
         if self.links:
-            up = np.array([0.0, 0.0, 1.0])
-            for k, low, d in cm.near_tissue(state.data, state.q, self.activation_m):
-                G.append(-state.point_row(k, low, up))
-                h.append(self.gain * (d - self.margin_m))
+            for tp in cm.near_tissue(state.data, state.q, self.activation_m):
+                G.append(-state.point_row(tp.capsule, tp.point, tp.normal))
+                h.append(self.gain * (tp.distance_m - self.margin_m))
         if not G:
             return None
         return np.array(G), np.array(h)
@@ -263,6 +278,8 @@ class RcmFollower:
         constraints: The clearance constraints (default: :class:`TissueClearance`
             and :class:`SelfClearance`); ``()`` for none.
         tissue_height_m: The tissue plane of the collision model.
+        tissue: Another tissue surface (:meth:`set_tissue`): e.g. scenario D's
+            ``CavityShape``; ``None``: the plane ``z = tissue_height_m``.
         dt_s: The duration of one QP step (joint velocity limits × ``dt_s`` bound it).
         max_step_m: The trust region of one step's tip translation.
         max_step_rad: The trust region of one step's rotation.
@@ -293,6 +310,7 @@ class RcmFollower:
         *,
         constraints: Sequence[ClearanceConstraint] | None = None,
         tissue_height_m: float = 0.0,
+        tissue: object = None,
         dt_s: float = 0.01,
         max_step_m: float = 0.004,
         max_step_rad: float = 0.008,
@@ -309,7 +327,7 @@ class RcmFollower:
                 f"arm must be a SerialArm (the lapctl arm holds its RCM mechanically), got {arm!r}"
             )
         self.arm = arm
-        self.collision = ArmCollisionModel(arm, tissue_height_m=tissue_height_m)
+        self.collision = ArmCollisionModel(arm, tissue_height_m=tissue_height_m, tissue=tissue)
         self.constraints: list[ClearanceConstraint] = (
             [TissueClearance(), SelfClearance()] if constraints is None else list(constraints)
         )
@@ -344,6 +362,25 @@ class RcmFollower:
         self._rcm = arm.rcm_point
         self._damping = 1e-8
         self._posture = 1e-9
+
+    @property
+    def tissue(self) -> TissueSurface:
+        """The tissue surface the clearance rows keep the arm above."""
+        return self.collision.tissue
+
+    def set_tissue(self, surface: object) -> None:
+        """Keep the arm above another tissue surface from the next step on.
+
+        Args:
+            surface: ``None`` or a number (the plane ``z``), a pair of callables
+                ``(height, slope)`` of world ``(x, y)``, or an object with
+                ``height_m(x, y)`` and ``gradient(x, y)`` and optionally
+                ``half_extent_m`` (scenario D's ``CavityShape``, drawn at each reset).
+
+        Raises:
+            KinematicsError: For anything else.
+        """
+        self.collision.set_tissue(surface)
 
     def _errors(self, q: np.ndarray, target: pin.SE3) -> tuple[pin.SE3, np.ndarray]:
         pin.computeJointJacobians(self.arm.model, self._data, q)  # includes forward kinematics

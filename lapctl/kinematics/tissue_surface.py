@@ -1,0 +1,222 @@
+r"""The tissue surface the software RCM keeps the arm above: a plane, or a height field.
+
+:class:`~lapctl.kinematics.ArmCollisionModel` and
+:class:`~lapctl.kinematics.RcmFollower` measure the arm's clearance from a
+:class:`TissueSurface`: anything with ``height_m(x, y)`` and ``gradient(x, y)``
+(arrays in, arrays out, world metres), such as scenario D's
+:class:`~lapctl.sim.cavity.CavityShape`. The plane ``z = z_m``
+(:class:`TissuePlane`, the default) has exact closed forms; a height field
+given as two functions is a :class:`HeightField`. A surface may say where it
+exists with an attribute ``half_extent_m`` (the square ``|x|, |y| <=
+half_extent_m``, as ``CavityShape``); outside it there is no tissue.
+
+The distance of a point :math:`p` from a height field :math:`z = h(x, y)`
+(:func:`surface_distances`) is that from its tangent plane at the point's
+:math:`(x, y)`,
+
+.. math::
+
+    d \approx \frac{p_z - h(p_x, p_y)}{\sqrt{1 + \lVert\nabla h\rVert^2}},
+    \qquad n = \frac{(-\nabla h, 1)}{\sqrt{1 + \lVert\nabla h\rVert^2}},
+
+then, ``refine`` times, that from the tangent plane at the foot of the last
+estimate, :math:`(x, y)` of :math:`p - d\,n` (a fixed-point step towards the
+closest surface point, where :math:`p - f` is along the normal). It is an
+approximation, exact for a plane, close where the surface's radius of
+curvature is large against the distance; tests measure it against a
+brute-force distance to a sampled cavity floor.
+
+>>> import numpy as np
+>>> bump = HeightField(lambda x, y: 0.01 * x, lambda x, y: (np.full_like(x, 0.01), 0 * y))
+>>> r = surface_distances(bump, [[0.0, 0.0, 0.02]])
+>>> round(float(r.distance_m[0]), 6), np.round(r.normal[0], 4).tolist()
+(0.019999, [-0.01, 0.0, 1.0])
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, NamedTuple, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from lapctl._validation import is_number
+from lapctl.errors import KinematicsError
+
+__all__ = [
+    "TissueSurface",
+    "TissuePlane",
+    "HeightField",
+    "SurfaceDistances",
+    "tissue_surface",
+    "surface_distances",
+]
+
+#: Fixed-point steps of :func:`surface_distances` after the tangent plane at the point's (x, y).
+DEFAULT_REFINE = 1
+
+
+@runtime_checkable
+class TissueSurface(Protocol):
+    """A tissue surface ``z = height_m(x, y)`` (world, m) with its analytic gradient."""
+
+    def height_m(self, x_m: ArrayLike, y_m: ArrayLike) -> np.ndarray:
+        """The height z (m) at world x, y (arrays broadcast together)."""
+        ...
+
+    def gradient(self, x_m: ArrayLike, y_m: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """``(dz/dx, dz/dy)`` at world x, y."""
+        ...
+
+
+@dataclass(frozen=True)
+class TissuePlane:
+    """The plane ``z = z_m`` (the tissue of scenarios A to C, at ``z_m = 0``)."""
+
+    z_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (is_number(self.z_m) and math.isfinite(self.z_m)):
+            raise KinematicsError(
+                f"the tissue plane's z_m must be a finite number, got {self.z_m!r}"
+            )
+
+    def height_m(self, x_m: ArrayLike, y_m: ArrayLike) -> np.ndarray:
+        """``z_m`` everywhere."""
+        return np.full(np.broadcast(np.asarray(x_m), np.asarray(y_m)).shape, float(self.z_m))
+
+    def gradient(self, x_m: ArrayLike, y_m: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Zeros."""
+        shape = np.broadcast(np.asarray(x_m), np.asarray(y_m)).shape
+        return np.zeros(shape), np.zeros(shape)
+
+
+@dataclass(frozen=True)
+class HeightField:
+    """A :class:`TissueSurface` from two functions of world ``(x, y)`` arrays.
+
+    Args:
+        height: ``height(x, y) -> z`` (m).
+        slope: ``slope(x, y) -> (dz/dx, dz/dy)``.
+        half_extent_m: The surface exists over ``|x|, |y| <= half_extent_m``
+            (``None``: everywhere).
+    """
+
+    height: Callable[[np.ndarray, np.ndarray], ArrayLike]
+    slope: Callable[[np.ndarray, np.ndarray], tuple[ArrayLike, ArrayLike]]
+    half_extent_m: float | None = None
+
+    def __post_init__(self) -> None:
+        if not (callable(self.height) and callable(self.slope)):
+            raise KinematicsError("a HeightField needs two callables: height(x, y) and slope(x, y)")
+        e = self.half_extent_m
+        if e is not None and not (is_number(e) and math.isfinite(e) and e > 0):
+            raise KinematicsError(f"half_extent_m must be a finite number > 0 or None, got {e!r}")
+
+    def height_m(self, x_m: ArrayLike, y_m: ArrayLike) -> np.ndarray:
+        """``height(x, y)`` as a float array."""
+        return np.asarray(self.height(np.asarray(x_m, float), np.asarray(y_m, float)), float)
+
+    def gradient(self, x_m: ArrayLike, y_m: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """``slope(x, y)`` as two float arrays."""
+        gx, gy = self.slope(np.asarray(x_m, float), np.asarray(y_m, float))
+        return np.asarray(gx, float), np.asarray(gy, float)
+
+
+def tissue_surface(surface: Any) -> TissueSurface:
+    """The :class:`TissueSurface` that ``surface`` names.
+
+    ``None`` is the plane ``z = 0``; a number ``z`` the plane ``z``; a pair of
+    callables ``(height, slope)`` a :class:`HeightField`; an object with
+    callable ``height_m`` and ``gradient`` (a ``CavityShape``) itself.
+
+    Raises:
+        KinematicsError: For anything else, or a bad ``half_extent_m``.
+    """
+    if surface is None:
+        return TissuePlane()
+    if is_number(surface):
+        return TissuePlane(surface)
+    if isinstance(surface, tuple) and len(surface) == 2 and all(map(callable, surface)):
+        return HeightField(*surface)
+    if callable(getattr(surface, "height_m", None)) and callable(
+        getattr(surface, "gradient", None)
+    ):
+        half_extent(surface)  # checked now, not at the first QP
+        return surface  # type: ignore[no-any-return]
+    raise KinematicsError(
+        "the tissue surface must be None, a number (a plane's z), a pair of callables "
+        f"(height, slope) or an object with height_m(x, y) and gradient(x, y), got {surface!r}"
+    )
+
+
+def half_extent(surface: TissueSurface) -> float | None:
+    """The surface's ``half_extent_m`` (where it exists), or ``None`` (everywhere)."""
+    e = getattr(surface, "half_extent_m", None)
+    if e is not None and not (is_number(e) and math.isfinite(e) and e > 0):
+        raise KinematicsError(
+            f"the tissue surface's half_extent_m must be a finite number > 0, got {e!r}"
+        )
+    return None if e is None else float(e)
+
+
+class SurfaceDistances(NamedTuple):
+    """Signed distances (n,) (m; negative below the surface) and unit normals (n, 3) (world)."""
+
+    distance_m: np.ndarray
+    normal: np.ndarray
+
+
+def _tangent(
+    surface: TissueSurface, p: np.ndarray, x: np.ndarray, y: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Distance of points ``p`` from the tangent planes at ``(x, y)`` and their unit normals."""
+    z = np.asarray(surface.height_m(x, y), dtype=float)
+    gx, gy = surface.gradient(x, y)
+    norm = np.sqrt(1.0 + gx * gx + gy * gy)
+    n = np.stack([-gx / norm, -gy / norm, 1.0 / norm], axis=-1)
+    d = (p[:, 0] - x) * n[:, 0] + (p[:, 1] - y) * n[:, 1] + (p[:, 2] - z) * n[:, 2]
+    return d, n
+
+
+def surface_distances(
+    surface: TissueSurface, points: ArrayLike, refine: int = DEFAULT_REFINE
+) -> SurfaceDistances:
+    """Approximate signed distances of world points from a height field (module docstring).
+
+    Points outside the surface's ``half_extent_m`` square are infinitely far
+    (no tissue there); feet that would leave the square are held on its edge.
+
+    Args:
+        surface: The surface.
+        points: (n, 3) world points (m).
+        refine: Fixed-point steps after the tangent plane at each point's (x, y)
+            (0: that tangent plane only).
+
+    Raises:
+        KinematicsError: Points not (n, 3) finite, a bad ``refine``, or a
+            surface that gives non-finite heights or gradients there.
+    """
+    p = np.asarray(points, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 3 or not np.isfinite(p).all():
+        raise KinematicsError(f"points must be finite, of shape (n, 3), got {p.shape}")
+    if isinstance(refine, bool) or not isinstance(refine, int) or refine < 0:
+        raise KinematicsError(f"refine must be an integer >= 0, got {refine!r}")
+    e = half_extent(surface)
+    x, y = p[:, 0], p[:, 1]
+    d, n = _tangent(surface, p, x, y)
+    for _ in range(refine):
+        fx, fy = x - d * n[:, 0], y - d * n[:, 1]
+        if e is not None:
+            fx, fy = np.clip(fx, -e, e), np.clip(fy, -e, e)
+        d, n = _tangent(surface, p, fx, fy)
+    if not (np.isfinite(d).all() and np.isfinite(n).all()):
+        raise KinematicsError(
+            "the tissue surface's height or gradient is not finite at some points"
+        )
+    if e is not None:
+        d = np.where((np.abs(x) <= e) & (np.abs(y) <= e), d, np.inf)
+    return SurfaceDistances(d, n)
