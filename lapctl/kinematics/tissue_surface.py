@@ -19,12 +19,18 @@ The distance of a point :math:`p` from a height field :math:`z = h(x, y)`
     d \approx \frac{p_z - h(p_x, p_y)}{\sqrt{1 + \lVert\nabla h\rVert^2}},
     \qquad n = \frac{(-\nabla h, 1)}{\sqrt{1 + \lVert\nabla h\rVert^2}},
 
-then, ``refine`` times, that from the tangent plane at the foot of the last
+then, ``refine`` times for the points that estimate puts within
+:data:`REFINE_WITHIN_M`, that from the tangent plane at the foot of the last
 estimate, :math:`(x, y)` of :math:`p - d\,n` (a fixed-point step towards the
 closest surface point, where :math:`p - f` is along the normal). It is an
 approximation, exact for a plane, close where the surface's radius of
-curvature is large against the distance; tests measure it against a
-brute-force distance to a sampled cavity floor.
+curvature is large against the distance. Measured against a brute-force
+distance to scenario D's floors (``CavityShape.random``, seeds 0 to 3; the
+test in ``tests/kinematics/test_follower_cavity.py``): within 10 mm of the
+floor, over by at most 0.1 mm (the tangent plane alone: 1 mm); at 10 to 20
+mm, by 3.5 mm; farther, by up to about a third of the distance (steep bulges
+beside the point). The clearance rows act within 30 mm and hold 5 mm, where
+it is good to a tenth of a millimetre.
 
 >>> import numpy as np
 >>> bump = HeightField(lambda x, y: 0.01 * x, lambda x, y: (np.full_like(x, 0.01), 0 * y))
@@ -47,6 +53,7 @@ from lapctl._validation import is_number
 from lapctl.errors import KinematicsError
 
 __all__ = [
+    "REFINE_WITHIN_M",
     "TissueSurface",
     "TissuePlane",
     "HeightField",
@@ -57,6 +64,9 @@ __all__ = [
 
 #: Fixed-point steps of :func:`surface_distances` after the tangent plane at the point's (x, y).
 DEFAULT_REFINE = 1
+#: ... for the points whose estimate is within this (m): farther, a step may land on a steep
+#: flank whose tangent plane passes far closer than the surface does (measured).
+REFINE_WITHIN_M = 0.015
 
 
 @runtime_checkable
@@ -194,7 +204,7 @@ def surface_distances(
         surface: The surface.
         points: (n, 3) world points (m).
         refine: Fixed-point steps after the tangent plane at each point's (x, y)
-            (0: that tangent plane only).
+            (0: that tangent plane only), for the points within :data:`REFINE_WITHIN_M`.
 
     Raises:
         KinematicsError: Points not (n, 3) finite, a bad ``refine``, or a
@@ -209,10 +219,14 @@ def surface_distances(
     x, y = p[:, 0], p[:, 1]
     d, n = _tangent(surface, p, x, y)
     for _ in range(refine):
-        fx, fy = x - d * n[:, 0], y - d * n[:, 1]
+        near = np.flatnonzero(d < REFINE_WITHIN_M)
+        if not len(near):
+            break
+        fx, fy = x[near] - d[near] * n[near, 0], y[near] - d[near] * n[near, 1]
         if e is not None:
             fx, fy = np.clip(fx, -e, e), np.clip(fy, -e, e)
-        d, n = _tangent(surface, p, fx, fy)
+        d, n = d.copy(), n.copy()
+        d[near], n[near] = _tangent(surface, p[near], fx, fy)
     if not (np.isfinite(d).all() and np.isfinite(n).all()):
         raise KinematicsError(
             "the tissue surface's height or gradient is not finite at some points"

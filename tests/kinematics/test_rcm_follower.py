@@ -156,7 +156,7 @@ def test_the_conservative_bounds_never_miss_a_near_pair(name):
                 if cm.pair_distance(data, int(i), int(j)).distance_m < within
             }
             assert near == exact
-            tissue = {k for k, _, _ in cm.near_tissue(data, q, within)}
+            tissue = {tp.capsule for tp in cm.near_tissue(data, q, within)}
             d = cm.tissue_distances(q)[:-1]  # the links; leaves the model's own data at q
             assert tissue == {
                 int(k) for k, dk in zip(cm.moving[:-1], d, strict=True) if dk < within
