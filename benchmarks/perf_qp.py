@@ -17,8 +17,10 @@ default (``lapctl.policies.ibvs.qp_solver.DEFAULT_QP_SOLVER``).
 The software RCM (``lapctl.kinematics.RcmFollower``) on the 7-joint arms:
 ``RcmFollower.qp_step`` (Jacobians, RCM rows, limits, clearance rows, DAQP)
 on states and targets of a seeded random walk of scope steps, timed with all
-constraints, without the clearance rows, and through qpsolvers instead of
-DAQP's own call (``ratio`` = step / the IBVS-QP daqp step timed interleaved
+constraints, without the clearance rows, through qpsolvers instead of
+DAQP's own call, and with scenario D's cavity floor as the tissue
+(``CavityShape.random(seed)``: the height-field rows; ``ratio_to_plane`` =
+its step / the plane's, problem by problem in the same run) (``ratio`` = step / the IBVS-QP daqp step timed interleaved
 with it, problem by problem; the "<= 100 us" target is about 2.3x the IBVS
 step's recorded 43 us), and the RCM error over the walk (max and mean):
 the record ``perf_qp_rcm`` (``--rcm-only`` writes only it).
@@ -44,6 +46,7 @@ from lapctl.errors import SolverError
 from lapctl.kinematics import LaparoscopeArm, RcmFollower, make_arm
 from lapctl.policies.ibvs.controller import IBVSController
 from lapctl.policies.ibvs.qp_solver import DEFAULT_QP_SOLVER, QP_SOLVERS, solve_qp
+from lapctl.sim.cavity import CavityShape
 
 TARGET = np.array([0.0, 0.0, 0.15])
 
@@ -108,6 +111,7 @@ def rcm_rows(args: argparse.Namespace, ibvs_step) -> list[dict]:
             "all constraints": full,
             "no clearance rows": RcmFollower(arm, constraints=()),
             "via qpsolvers": RcmFollower(arm, daqp_api=False),
+            "cavity floor (D)": RcmFollower(arm, tissue=CavityShape.random(args.seed)),
         }
         times: dict[str, list[float]] = {label: [] for label in (*variants, "ibvs")}
         for k, (q, T) in enumerate(targets):
@@ -119,6 +123,9 @@ def rcm_rows(args: argparse.Namespace, ibvs_step) -> list[dict]:
         ibvs_us = float(np.median(times["ibvs"]))
         via = variants["via qpsolvers"]
         dev = max(float(np.abs(via.qp_step(q, T) - full.qp_step(q, T)).max()) for q, T in targets)
+        to_plane = float(
+            np.median(np.array(times["cavity floor (D)"]) / np.array(times["all constraints"]))
+        )
         for label in variants:
             rows.append(
                 {
@@ -130,6 +137,7 @@ def rcm_rows(args: argparse.Namespace, ibvs_step) -> list[dict]:
                     "ratio_to_ibvs_daqp": float(np.median(times[label])) / ibvs_us,
                     "max_dev": dev if label == "via qpsolvers" else None,
                     "coal_pairs_per_qp": pairs_per_qp if label == "all constraints" else None,
+                    "ratio_to_plane": to_plane if label == "cavity floor (D)" else None,
                     "checked_pairs": len(full.collision.pairs),
                     "rcm_max_m": float(rcm.max()),
                     "rcm_mean_m": float(rcm.mean()),
@@ -284,7 +292,14 @@ def rcm_main(args: argparse.Namespace) -> int:
         "of this script; ratio = QP step / that IBVS step. `walk: coal pair distances` = "
         "how many link pairs coal measured per QP inside `RcmFollower.step` along the walk "
         "(the conservative bounds skip the others); "
-        "dev = the largest difference of the step through qpsolvers from DAQP's own call.\n\n"
+        "dev = the largest difference of the step through qpsolvers from DAQP's own call. "
+        "`cavity floor (D)`: the same problems with `CavityShape.random(seed)` as the tissue "
+        "(the height-field rows); its step over the plane's (all constraints), median over "
+        "problems: "
+        + ", ".join(
+            f"{r['arm']} {r['ratio_to_plane']:.2f}" for r in rcm if r["ratio_to_plane"] is not None
+        )
+        + ".\n\n"
         f"{rcm_table}\nEnvironment: {json.dumps(head['machine'])}\n"
     )
     write_record(args.out / "perf_qp_rcm", result, page)

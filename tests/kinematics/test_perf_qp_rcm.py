@@ -25,8 +25,9 @@ def test_perf_qp_rcm_only_records_every_arm_and_variant(tmp_path):
     assert {(r["arm"], r["variant"]) for r in rows} == {
         (a, v)
         for a in ("lbr-iiwa", "panda")
-        for v in ("all constraints", "no clearance rows", "via qpsolvers")
+        for v in ("all constraints", "no clearance rows", "via qpsolvers", "cavity floor (D)")
     }
+    assert all((r["ratio_to_plane"] is None) == (r["variant"] != "cavity floor (D)") for r in rows)
     for r in rows:
         assert r["step_us"] > 0 and r["ratio_to_ibvs_daqp"] > 0
         assert r["rcm_max_m"] <= 0.5e-3
