@@ -35,7 +35,7 @@ it is good to a tenth of a millimetre.
 >>> import numpy as np
 >>> bump = HeightField(lambda x, y: 0.01 * x, lambda x, y: (np.full_like(x, 0.01), 0 * y))
 >>> r = surface_distances(bump, [[0.0, 0.0, 0.02]])
->>> round(float(r.distance_m[0]), 6), np.round(r.normal[0], 4).tolist()
+>>> round(float(r.distance_m[0]), 6), [round(float(v), 4) + 0.0 for v in r.normal[0]]
 (0.019999, [-0.01, 0.0, 1.0])
 """
 
