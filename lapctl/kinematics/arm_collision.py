@@ -30,6 +30,7 @@ from lapctl._validation import is_number
 from lapctl.errors import KinematicsError
 from lapctl.kinematics.serial_arm import SerialArm
 from lapctl.kinematics.tissue_surface import (
+    TabulatedSurface,
     TissuePlane,
     TissueSurface,
     half_extent,
@@ -82,10 +83,15 @@ class PairDistance(NamedTuple):
 _UP = np.array([0.0, 0.0, 1.0])
 
 
+def _fractions(length_m: float, spacing_m: float) -> np.ndarray:
+    """Fractions (m, 1) of a segment of ``length_m`` at most ``spacing_m`` apart, ends included."""
+    count = max(2, int(np.ceil(length_m / spacing_m)) + 1)
+    return np.linspace(0.0, 1.0, count)[:, None]
+
+
 def _axis_points(a: np.ndarray, b: np.ndarray, spacing_m: float) -> np.ndarray:
     """Points from ``a`` to ``b`` (both included), at most ``spacing_m`` apart."""
-    count = max(2, int(np.ceil(float(np.linalg.norm(b - a)) / spacing_m)) + 1)
-    return a + np.linspace(0.0, 1.0, count)[:, None] * (b - a)
+    return a + _fractions(float(np.linalg.norm(b - a)), spacing_m) * (b - a)
 
 
 def _segment_frame(a: np.ndarray, b: np.ndarray) -> pin.SE3:
@@ -155,6 +161,8 @@ class ArmCollisionModel:
         self.moving = np.flatnonzero(self.joint_ids > 0)
         self._tissue = coal.Halfspace(np.array([0.0, 0.0, 1.0]), self.tissue_height_m)
         self.tissue: TissueSurface = TissuePlane(self.tissue_height_m)
+        self._rows_tissue: TissueSurface = self.tissue
+        self._top_m = np.inf
         self._request = coal.DistanceRequest()
         n = len(caps)
         candidates = [(i, j) for i in range(n) for j in range(i + _NEIGHBOURS + 1, n)]
@@ -190,6 +198,11 @@ class ArmCollisionModel:
         self._link_reach = np.array([reach[1:, k] for k in self._links])
         self._link_ref_q = np.full((len(self._links), nv), np.nan)
         self._link_ref_d = np.zeros(len(self._links))
+        # Height field: the rows' sample fractions along each capsule (fixed lengths).
+        self._row_fractions = [
+            _fractions(float(np.linalg.norm(c.b - c.a)), _LINK_SPACING_M) for c in caps
+        ]
+        self._row_fractions[-1] = _fractions(self._scope_length, _SCOPE_SPACING_M)
         # Height field: the scope too is measured only when its bound could be near.
         self._scope_reach = reach[1:, n - 1]
         self._scope_ref_q = np.full(nv, np.nan)
@@ -217,6 +230,14 @@ class ArmCollisionModel:
             KinematicsError: For anything else.
         """
         self.tissue = tissue_surface(surface)
+        #: What the rows evaluate: a surface with a ``half_extent_m`` tabulated every 1 mm.
+        self._rows_tissue = self.tissue
+        if half_extent(self.tissue) is not None and not isinstance(self.tissue, TabulatedSurface):
+            self._rows_tissue = TabulatedSurface(self.tissue)
+        #: The highest the surface comes (a bound for points outside its square; + 1 mm).
+        self._top_m = np.inf
+        if isinstance(self._rows_tissue, TabulatedSurface):
+            self._top_m = self._rows_tissue.top_m + 0.001
         if isinstance(self.tissue, TissuePlane):
             self.tissue_height_m = float(self.tissue.z_m)
             self._tissue = coal.Halfspace(np.array([0.0, 0.0, 1.0]), self.tissue_height_m)
@@ -355,8 +376,9 @@ class ArmCollisionModel:
             M = pin.updateFramePlacement(
                 self.arm.model, data, self._joint_fids[self.joint_ids[k] - 1]
             )
+            a = M.act(self._a[k])
             caps.append(k)
-            axes.append(_axis_points(M.act(self._a[k]), M.act(self._b[k]), _LINK_SPACING_M))
+            axes.append(a + self._row_fractions[k] * (M.act(self._b[k]) - a))
         scope = len(self.radii) - 1
         if world_T_shaft is not None:
             moved = np.abs(q - self._scope_ref_q)
@@ -368,7 +390,7 @@ class ArmCollisionModel:
                 tip = world_T_shaft.translation
                 tail = tip - self._scope_length * world_T_shaft.rotation[:, 2]
                 caps.append(scope)
-                axes.append(_axis_points(tip, tail, _SCOPE_SPACING_M))
+                axes.append(tip + self._row_fractions[scope] * (tail - tip))
         if not caps:
             return []
         d, n, lower = self._axis_distances(axes, caps)
@@ -390,24 +412,27 @@ class ArmCollisionModel:
         return out
 
     def _axis_distances(
-        self, axes: list[np.ndarray], caps: list[int]
+        self, axes: list[np.ndarray], caps: list[int], exact: bool = False
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Distances (less the radii) of axis points from a height field, normals, lower bounds.
 
-        The lower bounds are finite: outside the surface's square, the horizontal
-        distance to the square (less the radius).
+        The lower bounds are finite: outside the surface's square, the distance
+        to the box over the square up to the surface's highest sample (+ 1 mm),
+        less the radius.
         """
         P = np.concatenate(axes)
         r = np.concatenate(
             [np.full(len(a), self.radii[k]) for a, k in zip(axes, caps, strict=True)]
         )
-        found = surface_distances(self.tissue, P)
+        found = surface_distances(self.tissue if exact else self._rows_tissue, P)
         d = found.distance_m - r
         lower = d
         e = half_extent(self.tissue)
         if e is not None:
-            out = np.hypot(
-                np.maximum(np.abs(P[:, 0]) - e, 0.0), np.maximum(np.abs(P[:, 1]) - e, 0.0)
+            out = np.sqrt(
+                np.maximum(np.abs(P[:, 0]) - e, 0.0) ** 2
+                + np.maximum(np.abs(P[:, 1]) - e, 0.0) ** 2
+                + np.maximum(P[:, 2] - self._top_m, 0.0) ** 2
             )
             lower = np.where(np.isfinite(d), d, out - r)
         return d, found.normal, lower
@@ -429,7 +454,7 @@ class ArmCollisionModel:
             A, B = self.endpoints(self._data, T)
             caps = [int(i) for i in self.moving]
             axes = [_axis_points(A[i], B[i], _REPORT_SPACING_M) for i in caps]
-            d = self._axis_distances(axes, caps)[0]
+            d = self._axis_distances(axes, caps, exact=True)[0]
             ends = np.cumsum([len(a) for a in axes])
             return np.minimum.reduceat(d, np.concatenate([[0], ends[:-1]]))
         for k, i in enumerate(self.moving):

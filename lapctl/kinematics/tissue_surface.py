@@ -57,6 +57,7 @@ __all__ = [
     "TissueSurface",
     "TissuePlane",
     "HeightField",
+    "TabulatedSurface",
     "SurfaceDistances",
     "tissue_surface",
     "surface_distances",
@@ -136,6 +137,71 @@ class HeightField:
         return np.asarray(gx, float), np.asarray(gy, float)
 
 
+class TabulatedSurface:
+    """A surface with a ``half_extent_m`` tabulated on a grid: bilinear height and gradient.
+
+    The height and the analytic gradient are sampled once (at construction)
+    every ``spacing_m`` over the square; between samples both are bilinear, in
+    one lookup (:meth:`height_and_gradient`), whatever the surface costs to
+    evaluate (a ``CavityShape``'s Gaussians). Outside the square: its edge's values.
+
+    Args:
+        surface: The surface (it must have ``half_extent_m``).
+        spacing_m: The grid's spacing (m), in [1e-4, 0.05] (default 1 mm: on
+            scenario D's floors, heights within about 0.03 mm of the surface's).
+
+    Raises:
+        KinematicsError: A surface without ``half_extent_m``, or a bad spacing.
+    """
+
+    def __init__(self, surface: TissueSurface, spacing_m: float = 0.001) -> None:
+        e = half_extent(surface)
+        if e is None:
+            raise KinematicsError("only a surface with a half_extent_m can be tabulated")
+        if not (is_number(spacing_m) and 1e-4 <= spacing_m <= 0.05):
+            raise KinematicsError(f"spacing_m must be a number in [1e-4, 0.05], got {spacing_m!r}")
+        n = max(1, math.ceil(2 * e / spacing_m))
+        t = np.linspace(-e, e, n + 1)
+        x, y = np.meshgrid(t, t)  # row j: y = t[j]
+        gx, gy = surface.gradient(x, y)
+        table = np.stack([np.asarray(surface.height_m(x, y), float), gx, gy], axis=-1)
+        if table.shape != (n + 1, n + 1, 3) or not np.isfinite(table).all():
+            raise KinematicsError(
+                "the tissue surface's height or gradient is not finite on its square"
+            )
+        self.surface = surface
+        self.half_extent_m = e
+        self._n = n
+        self._step = 2 * e / n
+        self._table = table
+        #: The highest sample (m).
+        self.top_m = float(table[..., 0].max())
+
+    def height_and_gradient(
+        self, x_m: ArrayLike, y_m: ArrayLike
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(z, dz/dx, dz/dy)`` at world x, y (bilinear between the grid's samples)."""
+        e, n = self.half_extent_m, self._n
+        u = (np.clip(np.asarray(x_m, float), -e, e) + e) / self._step
+        v = (np.clip(np.asarray(y_m, float), -e, e) + e) / self._step
+        i = np.minimum(u.astype(int), n - 1)
+        j = np.minimum(v.astype(int), n - 1)
+        fu, fv = (u - i)[..., None], (v - j)[..., None]
+        t = self._table
+        low = t[j, i] + fu * (t[j, i + 1] - t[j, i])
+        high = t[j + 1, i] + fu * (t[j + 1, i + 1] - t[j + 1, i])
+        r = low + fv * (high - low)
+        return r[..., 0], r[..., 1], r[..., 2]
+
+    def height_m(self, x_m: ArrayLike, y_m: ArrayLike) -> np.ndarray:
+        """The tabulated height (m)."""
+        return self.height_and_gradient(x_m, y_m)[0]
+
+    def gradient(self, x_m: ArrayLike, y_m: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """The tabulated gradient."""
+        return self.height_and_gradient(x_m, y_m)[1:]
+
+
 def tissue_surface(surface: Any) -> TissueSurface:
     """The :class:`TissueSurface` that ``surface`` names.
 
@@ -184,8 +250,11 @@ def _tangent(
     surface: TissueSurface, p: np.ndarray, x: np.ndarray, y: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Distance of points ``p`` from the tangent planes at ``(x, y)`` and their unit normals."""
-    z = np.asarray(surface.height_m(x, y), dtype=float)
-    gx, gy = surface.gradient(x, y)
+    if isinstance(surface, TabulatedSurface):  # one lookup for both
+        z, gx, gy = surface.height_and_gradient(x, y)
+    else:
+        z = np.asarray(surface.height_m(x, y), dtype=float)
+        gx, gy = surface.gradient(x, y)
     norm = np.sqrt(1.0 + gx * gx + gy * gy)
     n = np.stack([-gx / norm, -gy / norm, 1.0 / norm], axis=-1)
     d = (p[:, 0] - x) * n[:, 0] + (p[:, 1] - y) * n[:, 1] + (p[:, 2] - z) * n[:, 2]
