@@ -30,9 +30,11 @@ from lapctl._validation import is_number
 from lapctl.errors import KinematicsError
 from lapctl.kinematics.serial_arm import SerialArm
 from lapctl.kinematics.tissue_surface import (
+    DEFAULT_REFINE,
     TabulatedSurface,
     TissuePlane,
     TissueSurface,
+    _distances,
     half_extent,
     surface_distances,
     tissue_surface,
@@ -163,6 +165,7 @@ class ArmCollisionModel:
         self.tissue: TissueSurface = TissuePlane(self.tissue_height_m)
         self._rows_tissue: TissueSurface = self.tissue
         self._top_m = np.inf
+        self._extent: float | None = None
         self._request = coal.DistanceRequest()
         n = len(caps)
         candidates = [(i, j) for i in range(n) for j in range(i + _NEIGHBOURS + 1, n)]
@@ -232,7 +235,8 @@ class ArmCollisionModel:
         self.tissue = tissue_surface(surface)
         #: What the rows evaluate: a surface with a ``half_extent_m`` tabulated every 1 mm.
         self._rows_tissue = self.tissue
-        if half_extent(self.tissue) is not None and not isinstance(self.tissue, TabulatedSurface):
+        self._extent = half_extent(self.tissue)
+        if self._extent is not None and not isinstance(self.tissue, TabulatedSurface):
             self._rows_tissue = TabulatedSurface(self.tissue)
         #: The highest the surface comes (a bound for points outside its square; + 1 mm).
         self._top_m = np.inf
@@ -424,10 +428,13 @@ class ArmCollisionModel:
         r = np.concatenate(
             [np.full(len(a), self.radii[k]) for a, k in zip(axes, caps, strict=True)]
         )
-        found = surface_distances(self.tissue if exact else self._rows_tissue, P)
+        e = self._extent
+        if exact:
+            found = surface_distances(self.tissue, P)
+        else:  # the rows: points built here, the surface checked by set_tissue
+            found = _distances(self._rows_tissue, P, DEFAULT_REFINE, e)
         d = found.distance_m - r
         lower = d
-        e = half_extent(self.tissue)
         if e is not None:
             out = np.sqrt(
                 np.maximum(np.abs(P[:, 0]) - e, 0.0) ** 2

@@ -284,7 +284,13 @@ def surface_distances(
         raise KinematicsError(f"points must be finite, of shape (n, 3), got {p.shape}")
     if isinstance(refine, bool) or not isinstance(refine, int) or refine < 0:
         raise KinematicsError(f"refine must be an integer >= 0, got {refine!r}")
-    e = half_extent(surface)
+    return _distances(surface, p, refine, half_extent(surface))
+
+
+def _distances(
+    surface: TissueSurface, p: np.ndarray, refine: int, e: float | None
+) -> SurfaceDistances:
+    """:func:`surface_distances` of checked (n, 3) points, the half extent ``e`` given."""
     x, y = p[:, 0], p[:, 1]
     d, n = _tangent(surface, p, x, y)
     for _ in range(refine):
@@ -296,7 +302,8 @@ def surface_distances(
             fx, fy = np.clip(fx, -e, e), np.clip(fy, -e, e)
         d, n = d.copy(), n.copy()
         d[near], n[near] = _tangent(surface, p[near], fx, fy)
-    if not (np.isfinite(d).all() and np.isfinite(n).all()):
+    checked = isinstance(surface, TabulatedSurface)  # finite by construction
+    if not checked and not (np.isfinite(d).all() and np.isfinite(n).all()):
         raise KinematicsError(
             "the tissue surface's height or gradient is not finite at some points"
         )
