@@ -53,6 +53,7 @@ from lapctl.kinematics.serial_arm import ARM_SPECS, ArmSpec, SerialArm
 from lapctl.kinematics.tissue_surface import (
     HeightField,
     SurfaceDistances,
+    TabulatedSurface,
     TissuePlane,
     TissueSurface,
     surface_distances,
@@ -78,6 +79,7 @@ __all__ = [
     "TissueSurface",
     "TissuePlane",
     "HeightField",
+    "TabulatedSurface",
     "SurfaceDistances",
     "surface_distances",
     "ACTIVE_JOINT_NAMES",
