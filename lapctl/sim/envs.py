@@ -237,6 +237,8 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
             if clutter is None or clutter:
                 self.clutter_instrument = InstrumentModel(CLUTTER_TROCAR)
             self._tissue_mesh = triangle_mesh(*cavity_triangles(self._scene.cavity))
+            if self._follower is not None:  # the software RCM's tissue rows: the cavity at rest
+                self._follower.set_tissue(self._scene.cavity)
         self._tissue_offset = np.zeros(3)
         self._clutter: ClutterPass | None = None
         self._T_clutter: np.ndarray | None = None

@@ -247,3 +247,28 @@ def test_serial_arm_left_undrawn_gives_the_same_frames(angle):
     finally:
         drawn.close()
         env.close()
+
+
+def test_scenario_d_gives_the_follower_the_cavity():
+    from lapctl.task import make_env
+
+    env = make_env("recover", scenario="D", image_size=64, max_steps=6, arm="lbr-iiwa")
+    try:
+        obs, info = env.reset(seed=3)
+        cm = env.unwrapped._follower.collision
+        assert not cm.tissue_is_plane  # the rows see the cavity, not the plane z = 0
+        cavity = env.unwrapped._scene.cavity
+        x, y = 0.01, -0.02  # a point of the floor under the scope
+        assert cm.tissue.height_m(x, y) == pytest.approx(float(cavity.height_m(x, y)), abs=2e-4)
+        for a in (5, 5, 0, 2):  # insertion in twice, then pan and tilt
+            obs, _, term, trunc, info = env.step(a)
+            assert info["clearance_arm_tissue_m"] > 0 and info["rcm_error"] < 5e-4
+            if term or trunc:
+                break
+    finally:
+        env.close()
+    plain = make_env("recover", scenario="A", image_size=64, arm="lbr-iiwa")
+    try:
+        assert plain.unwrapped._follower.collision.tissue_is_plane
+    finally:
+        plain.close()
