@@ -11,7 +11,9 @@ instrument hides part of the marker) reads as lost, and the gate holds.
 Two instruments: the gate's feature source gives a
 :class:`~lapctl.vision.PairEstimate` and the decision is taken on the pair's
 features with the pair task's thresholds (:func:`gated_ibvs_policy` with
-``instruments=2``). While exactly one instrument is lost the gate lets the
+``instruments=2``), after the inner pair policy's
+:class:`~lapctl.policies.ibvs.feature_source.PairConsistencyGate` (a fresh
+copy) has checked each instrument's estimate on its own. While exactly one instrument is lost the gate lets the
 inner policy act (the pair IBVS re-centres the visible one and zooms out to
 find the other, :mod:`lapctl.policies.ibvs.pair_policy`); with both lost it holds.
 """
@@ -30,6 +32,8 @@ from lapctl.policies.ibvs.feature_source import (
     ConsistencyGate,
     FeatureSource,
     OracleFeatureSource,
+    PairConsistencyGate,
+    PairOracleFeatureSource,
     feature_source_or_tracker,
 )
 from lapctl.task import HOLD_ACTION
@@ -55,9 +59,12 @@ class GatedController:
             inner policy's ``consistency_gate`` when it has one (the IBVS
             policies; it applies where the inner one does) and
             ``feature_source`` is not ground truth (an
-            :class:`~lapctl.policies.ibvs.feature_source.OracleFeatureSource`),
-            else none; ``False`` none; or a
-            :class:`~lapctl.policies.ibvs.feature_source.ConsistencyGate`.
+            :class:`~lapctl.policies.ibvs.feature_source.OracleFeatureSource`
+            or its pair's), else none; ``False`` none; or a
+            :class:`~lapctl.policies.ibvs.feature_source.ConsistencyGate`
+            (two instruments: the inner pair policy's
+            :class:`~lapctl.policies.ibvs.feature_source.PairConsistencyGate`,
+            or one given, which checks each instrument on its own).
 
     Attributes:
         last_estimate: The estimate of the frame :meth:`act` last saw
@@ -81,7 +88,7 @@ class GatedController:
         thresholds: Thresholds | None = None,
         feature_source: FeatureSource | None = None,
         hold_action: int | str = HOLD_ACTION,
-        consistency_gate: ConsistencyGate | bool | str = "auto",
+        consistency_gate: ConsistencyGate | PairConsistencyGate | bool | str = "auto",
     ) -> None:
         if not isinstance(policy, Policy):
             raise ConfigurationError(f"policy must have reset() and act(), got {policy!r}")
@@ -116,9 +123,9 @@ class GatedController:
         """Hold, or the inner policy's action, as the decision module says."""
         gate = self.consistency_gate
         q = _joints(info) if gate is not None and gate.applies(info) else None
-        estimate = self.feature_source.read(observation, info)
-        if gate is not None and q is not None and isinstance(estimate, InstrumentEstimate):
-            estimate = gate.check(estimate, q)
+        estimate: Any = self.feature_source.read(observation, info)
+        if gate is not None and q is not None:
+            estimate = gate.check(estimate, q)  # a pair's gate checks each instrument
         decision = self.decider.update(estimate)
         self.last_estimate = estimate
         self.last_decision = decision
@@ -129,9 +136,11 @@ class GatedController:
         return self.policy.act(observation, info)
 
 
-def _gate_for(policy: Policy, consistency_gate: Any, source: Any) -> ConsistencyGate | None:
+def _gate_for(
+    policy: Policy, consistency_gate: Any, source: Any
+) -> ConsistencyGate | PairConsistencyGate | None:
     """The gate's :class:`ConsistencyGate`, by the rule of :class:`GatedController`."""
-    if isinstance(consistency_gate, ConsistencyGate):
+    if isinstance(consistency_gate, (ConsistencyGate, PairConsistencyGate)):
         return consistency_gate
     if consistency_gate is False:
         return None
@@ -139,10 +148,12 @@ def _gate_for(policy: Policy, consistency_gate: Any, source: Any) -> Consistency
         raise ConfigurationError(
             f"consistency_gate must be 'auto', False or a ConsistencyGate, got {consistency_gate!r:.60}"
         )
-    if isinstance(source, OracleFeatureSource):
+    if isinstance(source, (OracleFeatureSource, PairOracleFeatureSource)):
         return None  # ground truth needs no validation
     inner = getattr(policy, "consistency_gate", None)
-    if isinstance(policy, EstimatePolicy) and isinstance(inner, ConsistencyGate):
+    if isinstance(policy, EstimatePolicy) and isinstance(
+        inner, (ConsistencyGate, PairConsistencyGate)
+    ):
         return inner.fresh()  # the inner policy's own gate sees only the frames it acts on
     return None
 

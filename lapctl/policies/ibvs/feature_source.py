@@ -26,6 +26,7 @@ in front of the marker (scenario D's clutter), the tracker fits the visible
 fragment, whose ellipse is smaller and off-centre. :class:`ConsistencyGate`
 (the IBVS policies' validation gate) accepts an estimate only where the
 marker can be, given the last accepted one and the camera's own motion since.
+Two instruments: :class:`PairConsistencyGate` runs one such gate per instrument.
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ __all__ = [
     "TrackerFeatureSource",
     "OracleFeatureSource",
     "ConsistencyGate",
+    "PairConsistencyGate",
     "predict_features",
     "PairFeatureSource",
     "PairTrackerFeatureSource",
@@ -435,6 +437,101 @@ class ConsistencyGate:
         self._ref = (f, qv, max(float(estimate.major), 1e-9))
         self.frames_since_accepted = 0
         return estimate
+
+
+class PairConsistencyGate:
+    """The validation gate of a pair: one :class:`ConsistencyGate` per instrument.
+
+    Each instrument's estimate is checked against its own reference, by the
+    rule and defaults of :class:`ConsistencyGate`, and a rejected one reads as
+    not found on its own (the pair's policies then serve the other, as when
+    one is lost). The gate is per instrument, not on the pair's features,
+    because its prediction is a world-fixed disc whose depth its size gives
+    (:func:`predict_features`): each marker is one, the pair's midpoint and
+    spread are not (the midpoint of two markers at different depths does not
+    move as a point does, and the spread gives no depth); and another
+    instrument hides one marker at a time, whose rejection then leaves the
+    other marker's reading in use.
+
+    Args:
+        gate: The left instrument's gate; the right one's is its
+            :meth:`ConsistencyGate.fresh` copy (same prediction and parameters).
+
+    Attributes:
+        gates: ``(left, right)``, the two :class:`ConsistencyGate`.
+
+    Example:
+        >>> gate = PairConsistencyGate(ConsistencyGate(lambda q_ref, f, q: f))  # a still camera
+        >>> est = lambda x, y, s: InstrumentEstimate.from_features([x, y, s], 128)
+        >>> q = np.zeros(4)
+        >>> gate.check(PairEstimate(est(-0.5, 0, 0.15), est(0.5, 0, 0.15)), q).found
+        True
+        >>> gate.check(PairEstimate(est(-0.5, 0, 0.15), est(0.56, 0, 0.1)), q).lost
+        ('right',)
+        >>> gate.rejected
+        ('right',)
+    """
+
+    def __init__(self, gate: ConsistencyGate) -> None:
+        if not isinstance(gate, ConsistencyGate):
+            raise ConfigurationError(f"gate must be a ConsistencyGate, got {gate!r:.60}")
+        self.gates: tuple[ConsistencyGate, ConsistencyGate] = (gate, gate.fresh())
+
+    @classmethod
+    def for_controller(cls, controller: Any, **options: Any) -> PairConsistencyGate:
+        """The pair gate of an IBVS controller's geometry (:meth:`ConsistencyGate.for_controller`).
+
+        ``controller.interaction`` must be one marker's
+        :class:`~lapctl.policies.ibvs.interaction.FeatureInteraction` (or a
+        :class:`~lapctl.policies.ibvs.interaction.PairInteraction`, whose
+        ``point`` is one).
+        """
+        interaction = getattr(controller.interaction, "point", controller.interaction)
+
+        def predict(q_ref: np.ndarray, features_ref: np.ndarray, q: np.ndarray) -> np.ndarray:
+            return predict_features(controller.arm, interaction, q_ref, features_ref, q)
+
+        return cls(ConsistencyGate(predict, **options))
+
+    @property
+    def endoscope_only(self) -> bool:
+        """As :attr:`ConsistencyGate.endoscope_only`."""
+        return self.gates[0].endoscope_only
+
+    @property
+    def rejected(self) -> tuple[str, ...]:
+        """The names of the instruments whose estimate the last :meth:`check` rejected."""
+        from lapctl.task import INSTRUMENT_NAMES
+
+        return tuple(n for n, g in zip(INSTRUMENT_NAMES, self.gates, strict=True) if g.rejected)
+
+    def fresh(self) -> PairConsistencyGate:
+        """A new pair gate with these gates' prediction and parameters, and no reference."""
+        return PairConsistencyGate(self.gates[0].fresh())
+
+    def applies(self, info: Mapping[str, Any]) -> bool:
+        """As :meth:`ConsistencyGate.applies`."""
+        return self.gates[0].applies(info)
+
+    def reset(self) -> None:
+        """Forget both references."""
+        for gate in self.gates:
+            gate.reset()
+
+    def check(self, estimate: PairEstimate, q: ArrayLike) -> PairEstimate:
+        """``estimate`` with each instrument's reading checked by its own gate.
+
+        Raises:
+            ConfigurationError: When ``estimate`` is not a :class:`~lapctl.vision.PairEstimate`.
+        """
+        if not isinstance(estimate, PairEstimate):
+            raise ConfigurationError(
+                f"the pair's estimate must be a PairEstimate (left, right), got "
+                f"{type(estimate).__name__}"
+            )
+        return PairEstimate(
+            self.gates[0].check(estimate.left, q), self.gates[1].check(estimate.right, q)
+        )
 
 
 def undistort_estimate(

@@ -11,7 +11,15 @@ controller reads it as it reads one marker's matrix.
 The goal is ``info["target_features"]`` (the pair task's ``(0, 0, 0.5)`` in an
 env made with ``instruments=2, focus="midpoint"``), or :data:`PAIR_TARGET_FEATURES`.
 
-When one instrument is lost (out of view, or the tracker lost it) the policy
+The tracker's readings go through a
+:class:`~lapctl.policies.ibvs.feature_source.PairConsistencyGate` first (one
+:class:`~lapctl.policies.ibvs.feature_source.ConsistencyGate` per instrument,
+by the single-instrument policies' rule: ``consistency_gate="auto"`` checks
+scenario D's frames, where the untracked clutter instrument passes in front of
+the markers): a reading of one marker that the camera's motion cannot explain
+reads as that marker lost.
+
+When one instrument is lost (out of view, the tracker lost it, or the gate rejected it) the policy
 falls back to the visible one: it re-centres it and zooms out, i.e. servoes
 that marker's ``(x, y, log size)`` to ``(0, 0, log(lost_zoom_out · size))``
 (by default a fifth smaller each step, so the scope retracts until the other
@@ -31,6 +39,7 @@ from lapctl.errors import ConfigurationError
 from lapctl.policies.ibvs.clearance import InstrumentClearanceLimit
 from lapctl.policies.ibvs.controller import IBVSController, IBVSSolution
 from lapctl.policies.ibvs.feature_source import (
+    PairConsistencyGate,
     PairFeatureSource,
     PairOracleFeatureSource,
     PairTrackerFeatureSource,
@@ -66,6 +75,7 @@ class _PairIBVS:
 
     controller: IBVSController
     feature_source: Any
+    consistency_gate: Any
     target_features: np.ndarray | None
     last_solution: IBVSSolution | None
     last_estimate: Any
@@ -79,6 +89,12 @@ class _PairIBVS:
         self.pair_interaction = PairInteraction(inner.intrinsics, inner.marker_diameter_m)
         # the controller reads the bound pair's matrix (controller.py is unchanged)
         self.controller.interaction = self.pair_interaction  # type: ignore[assignment]
+
+    def _own_gate(self, gate: Any) -> Any:
+        """A given gate as the pair's: a :class:`PairConsistencyGate`, or one made of a single gate."""
+        if isinstance(gate, PairConsistencyGate):
+            return gate
+        return PairConsistencyGate(gate)  # the right's: a fresh copy of it
 
     def _default_source(self) -> Any:
         intrinsics = self.controller.interaction.intrinsics
@@ -116,6 +132,9 @@ class _PairIBVS:
                 "the pair's estimate must be a PairEstimate (left, right), got "
                 f"{type(reading).__name__}"
             )
+        gate = self.consistency_gate
+        if estimate is None and gate is not None and gate.applies(inf):
+            reading = gate.check(reading, inf["q"])  # a rejected reading reads as lost
         self.last_estimate = reading
         pose = self._instrument_pose(inf)
         if reading.found:

@@ -38,6 +38,8 @@ from lapctl.policies.ibvs.feature_source import (
     ConsistencyGate,
     FeatureSource,
     OracleFeatureSource,
+    PairConsistencyGate,
+    PairOracleFeatureSource,
     TrackerFeatureSource,
     feature_source_or_tracker,
 )
@@ -123,26 +125,37 @@ class _IBVSBase:
             else as_finite_vector(target_features, 3, "target_features")
         )
         #: The validation gate of the feature source's readings (``None``: none).
-        self.consistency_gate = self._gate(consistency_gate)
+        self.consistency_gate: Any = self._gate(consistency_gate)
         self.last_solution: IBVSSolution | None = None
         #: The estimate the last action was computed on (``None`` before the first); a recorder reads it.
         self.last_estimate: InstrumentEstimate | None = None
 
-    def _gate(self, consistency_gate: Any) -> ConsistencyGate | None:
-        if isinstance(consistency_gate, ConsistencyGate):
-            return consistency_gate
+    def _gate(self, consistency_gate: Any) -> Any:
+        if isinstance(consistency_gate, (ConsistencyGate, PairConsistencyGate)):
+            return self._own_gate(consistency_gate)
         auto = isinstance(consistency_gate, str) and consistency_gate == "auto"
         if consistency_gate is False or (
             (auto or consistency_gate is True)
-            and isinstance(self.feature_source, OracleFeatureSource)
+            and isinstance(self.feature_source, (OracleFeatureSource, PairOracleFeatureSource))
         ):
             return None  # ground truth needs no validation
         if auto or consistency_gate is True:
-            return ConsistencyGate.for_controller(self.controller, endoscope_only=auto)
+            return self._own_gate(
+                ConsistencyGate.for_controller(self.controller, endoscope_only=auto)
+            )
         raise ConfigurationError(
-            "consistency_gate must be 'auto', True, False or a ConsistencyGate, "
-            f"got {consistency_gate!r:.60}"
+            "consistency_gate must be 'auto', True, False or a ConsistencyGate "
+            f"(or a PairConsistencyGate for two instruments), got {consistency_gate!r:.60}"
         )
+
+    def _own_gate(self, gate: Any) -> ConsistencyGate:
+        """A given gate as this policy's (the pair's policies make a pair gate of it)."""
+        if not isinstance(gate, ConsistencyGate):
+            raise ConfigurationError(
+                "one instrument's consistency_gate must be a ConsistencyGate, "
+                f"got {type(gate).__name__}"
+            )
+        return gate
 
     def _default_source(self) -> Any:
         """The tracker's source, with the controller's lens when it has one."""
