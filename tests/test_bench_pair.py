@@ -61,8 +61,8 @@ def test_scenario_c_runs_only_the_controllers_that_read_no_image(tmp_path, capsy
         (["--focus", "left"], "--focus left chooses which of two instruments"),
         (["--trajectories", "bimanual"], "unknown trajectory 'bimanual'"),
         (
-            ["--instruments", "2", "--focus", "left", "--controllers", "ibvs"],
-            "no cell left to run: controller 'ibvs' serves the pair's midpoint",
+            ["--instruments", "2", "--focus", "left", "--controllers", "autocamera"],
+            "no cell left to run: controller 'autocamera' serves the pair's midpoint",
         ),
         (["--instruments", "2", "--suite", "table2"], "drop --instruments 2, or --suite"),
         (["--suite", "table2", "--controllers", "autocamera"], "pair of instruments: it needs two"),

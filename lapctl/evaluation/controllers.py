@@ -60,6 +60,7 @@ __all__ = [
     "PAIR_CONTROLLERS",
     "PAIR_DEFAULT_CONTROLLERS",
     "PAIR_ONLY_CONTROLLERS",
+    "FOCUS_CONTROLLERS",
     "GROUND_TRUTH_CONTROLLERS",
     "PRIVILEGED_CONTROLLERS",
     "ROLL_LESS_CONTINUOUS",
@@ -94,6 +95,15 @@ PAIR_DEFAULT_CONTROLLERS: tuple[str, ...] = (
     "ibvs",
     "ibvs-discrete",
     "ibvs-gated",
+)
+#: The pair's controllers that serve ``focus="left"|"right"`` (the focused instrument centred at
+#: the paper's size, the other kept in view where possible; random plays any task).
+FOCUS_CONTROLLERS: tuple[str, ...] = (
+    "random",
+    "ibvs",
+    "ibvs-discrete",
+    "ibvs-gated",
+    "ibvs-oracle",
 )
 #: The controllers that run only two instruments.
 PAIR_ONLY_CONTROLLERS: tuple[str, ...] = ("autocamera",)
@@ -167,8 +177,8 @@ def unsupported(cell: Any) -> str | None:
     """Why ``cell`` (a :class:`~lapctl.evaluation.cells.Cell`) cannot run, or ``None`` if it can.
 
     Besides :func:`supports`: the DQN has no two-instrument model; the autocamera rule
-    steers a pair only; the pair's controllers serve its midpoint, not ``focus="left"``
-    or ``"right"`` (only ``random`` runs those); with two instruments scenario C (no
+    steers a pair only and serves its midpoint, not ``focus="left"`` or ``"right"``
+    (:data:`FOCUS_CONTROLLERS` serve those); with two instruments scenario C (no
     marker) runs only :data:`GROUND_TRUTH_CONTROLLERS`.
 
     >>> from lapctl.evaluation.cells import Cell
@@ -190,10 +200,10 @@ def unsupported(cell: Any) -> str | None:
     if not pair and name in PAIR_ONLY_CONTROLLERS:
         return f"controller {name!r} steers the camera to a pair of instruments: it needs two"
     focus = cell.option("focus")
-    if pair and focus != "midpoint" and name != "random":
+    if pair and focus != "midpoint" and name not in FOCUS_CONTROLLERS:
         return (
-            f"controller {name!r} serves the pair's midpoint: none serves focus {focus!r} yet "
-            "(only random runs it)"
+            f"controller {name!r} serves the pair's midpoint, not focus {focus!r} (the "
+            f"controllers that serve a focus: {', '.join(FOCUS_CONTROLLERS)})"
         )
     angle = cell.option("scope_angle_deg")
     rolls_not = (*ROLL_LESS_CONTINUOUS, *(("ibvs", "ibvs-oracle") if pair else ()))
@@ -308,7 +318,7 @@ def build_controller(
     if name == "autocamera":
         return make_policy("autocamera", action_mode="continuous", **model), "continuous"
     if cell.option("instruments") == 2:
-        return _pair_controller(name, n_actions, model)
+        return _pair_controller(name, n_actions, model, cell.option("focus"))
     if name == "ibvs":
         source = _tracker_source(scenario)
         return make_policy("ibvs", feature_source=source, **model, **rolling), "continuous"
@@ -336,8 +346,14 @@ def build_controller(
     return (DQNTrackPolicy(dqn) if task == "track" else dqn), "discrete"
 
 
-def _pair_controller(name: str, n_actions: int, model: dict[str, Any]) -> tuple[Policy, str]:
-    """The IBVS controllers on two instruments (their pair tracker is their default source)."""
+def _pair_controller(
+    name: str, n_actions: int, model: dict[str, Any], focus: str
+) -> tuple[Policy, str]:
+    """The IBVS controllers on two instruments (their pair tracker is their default source).
+
+    The IBVS policies read the focus from the env's ``info``; the gate decides for ``focus``.
+    """
     if name in ("ibvs", "ibvs-oracle"):
         return make_policy(name, instruments=2, **model), "continuous"
-    return make_policy(name, instruments=2, n_actions=n_actions, **model), "discrete"
+    gated = {"focus": focus} if name == "ibvs-gated" else {}
+    return make_policy(name, instruments=2, n_actions=n_actions, **gated, **model), "discrete"

@@ -16,6 +16,9 @@ features with the pair task's thresholds (:func:`gated_ibvs_policy` with
 copy) has checked each instrument's estimate on its own. While exactly one instrument is lost the gate lets the
 inner policy act (the pair IBVS re-centres the visible one and zooms out to
 find the other, :mod:`lapctl.policies.ibvs.pair_policy`); with both lost it holds.
+With ``focus="left"`` or ``"right"`` the decision is taken on that instrument's
+estimate with the paper's thresholds, and the gate lets the inner policy act
+while that one is lost and the other seen.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from lapctl._validation import choice
 from lapctl.decision import MoveDecider, MoveDecision, Thresholds
 from lapctl.errors import ConfigurationError
 from lapctl.policies.base import EstimatePolicy, Policy
@@ -36,7 +40,7 @@ from lapctl.policies.ibvs.feature_source import (
     PairOracleFeatureSource,
     feature_source_or_tracker,
 )
-from lapctl.task import HOLD_ACTION
+from lapctl.task import FOCUSES, HOLD_ACTION, INSTRUMENT_NAMES
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.pair_estimate import PairEstimate
 
@@ -65,6 +69,10 @@ class GatedController:
             (two instruments: the inner pair policy's
             :class:`~lapctl.policies.ibvs.feature_source.PairConsistencyGate`,
             or one given, which checks each instrument on its own).
+        focus: Two instruments: what the decision is taken on, ``"midpoint"``
+            (the pair's features, with the pair task's thresholds) or
+            ``"left"``/``"right"`` (that instrument's estimate, with the
+            paper's thresholds); the env's ``info["focus"]`` must be the same.
 
     Attributes:
         last_estimate: The estimate of the frame :meth:`act` last saw
@@ -89,6 +97,7 @@ class GatedController:
         feature_source: FeatureSource | None = None,
         hold_action: int | str = HOLD_ACTION,
         consistency_gate: ConsistencyGate | PairConsistencyGate | bool | str = "auto",
+        focus: str = "midpoint",
     ) -> None:
         if not isinstance(policy, Policy):
             raise ConfigurationError(f"policy must have reset() and act(), got {policy!r}")
@@ -96,6 +105,10 @@ class GatedController:
             isinstance(hold_action, int) and not isinstance(hold_action, bool)
         ):
             raise ConfigurationError(f"hold_action must be an int or 'zeros', got {hold_action!r}")
+        choice(focus, FOCUSES, "focus")
+        #: Two instruments: ``"midpoint"`` decides on the pair, ``"left"``/``"right"`` on that one.
+        self.focus = focus
+        self._k = None if focus == "midpoint" else INSTRUMENT_NAMES.index(focus)
         self.policy = policy
         self.decider = MoveDecider(thresholds)
         self.feature_source: FeatureSource = feature_source_or_tracker(feature_source)
@@ -124,12 +137,30 @@ class GatedController:
         gate = self.consistency_gate
         q = _joints(info) if gate is not None and gate.applies(info) else None
         estimate: Any = self.feature_source.read(observation, info)
+        rejected = False
         if gate is not None and q is not None:
             estimate = gate.check(estimate, q)  # a pair's gate checks each instrument
-        decision = self.decider.update(estimate)
+            rejected = bool(gate.rejected)
+        k = self._k
+        if (
+            isinstance(estimate, PairEstimate)
+            and isinstance(info, Mapping)
+            and info.get("focus", self.focus) != self.focus
+        ):
+            raise ConfigurationError(
+                f"this gated controller decides for focus {self.focus!r}; the env's focus is "
+                f"{info['focus']!r} (build it with focus={info['focus']!r})"
+            )
+        focused = k is not None and isinstance(estimate, PairEstimate)
+        decision = self.decider.update(estimate[k] if focused else estimate)
         self.last_estimate = estimate
         self.last_decision = decision
-        if not decision.move and not _one_lost(estimate):
+        # one lost: the inner pair policy's fallback looks for it (with a focus: the focused
+        # one); one rejected by the consistency gate is hidden, not lost: hold
+        searching = not rejected and (
+            (not estimate[k].found and estimate[1 - k].found) if focused else _one_lost(estimate)
+        )
+        if not decision.move and not searching:
             return self._hold()
         if isinstance(self.policy, EstimatePolicy):
             return self.policy.act_on(estimate, observation, info)
@@ -183,6 +214,7 @@ def _pair_thresholds() -> Thresholds:
 def gated_ibvs_policy(
     *,
     instruments: int = 1,
+    focus: str = "midpoint",
     n_actions: int = 7,
     thresholds: Thresholds | None = None,
     feature_source: FeatureSource | None = None,
@@ -193,6 +225,9 @@ def gated_ibvs_policy(
     Args:
         instruments: 1, or 2 for the pair (its discrete IBVS, the pair tracker's
             estimates and, by default, ``Thresholds.from_task(PAIR_TASK)``).
+        focus: With two instruments, the env's focus: ``"left"`` or
+            ``"right"`` decides on that instrument with the paper's thresholds
+            (:class:`~lapctl.decision.Thresholds` by default).
         n_actions: The inner discrete policy's actions; 7 (with hold) for
             tracking, where the gate is meant to run.
         thresholds: Decision thresholds; the task's by default.
@@ -208,7 +243,7 @@ def gated_ibvs_policy(
     from lapctl.policies.ibvs.factory import ibvs_discrete_policy
     from lapctl.task import check_instruments
 
-    n = check_instruments(instruments)
+    n = check_instruments(instruments, focus)
     if isinstance(n_actions, bool) or n_actions != HOLD_ACTION + 1:
         raise ConfigurationError(
             f"the gate holds with action {HOLD_ACTION}: n_actions must be {HOLD_ACTION + 1} "
@@ -218,8 +253,8 @@ def gated_ibvs_policy(
     if n == 2:
         from lapctl.policies.ibvs.feature_source import PairTrackerFeatureSource
 
-        if thresholds is None:
+        if thresholds is None and focus == "midpoint":
             thresholds = _pair_thresholds()
         if feature_source is None:
             feature_source = PairTrackerFeatureSource()  # type: ignore[assignment]
-    return GatedController(inner, thresholds=thresholds, feature_source=feature_source)
+    return GatedController(inner, thresholds=thresholds, feature_source=feature_source, focus=focus)

@@ -90,7 +90,7 @@ def test_what_cannot_run_is_refused_with_the_reason():
         build_controller("dqn", "recover", "A", env_options=PAIR)
     with pytest.raises(ConfigurationError, match="'autocamera' .* needs two"):
         build_controller("autocamera", "recover", "A")
-    with pytest.raises(ConfigurationError, match="none serves focus 'left' yet"):
+    with pytest.raises(ConfigurationError, match="'autocamera' serves the pair's midpoint, not"):
         build_controller("autocamera", "track", "A", env_options={**PAIR, "focus": "left"})
     assert build_controller("random", "track", "A", env_options={**PAIR, "focus": "left"})
     with pytest.raises(ConfigurationError, match="scenario C"):
@@ -107,3 +107,14 @@ def test_a_pair_batch_plays_both_instruments():
     _, (result,) = run_batch(batch)
     assert result.steps > 0 and result.time_in_view is not None
     assert 0.0 <= result.time_in_view <= 1.0
+
+
+def test_the_ibvs_controllers_serve_a_focus():
+    from lapctl.decision import Thresholds
+
+    left = {**PAIR, "focus": "left"}
+    for name in ("ibvs", "ibvs-discrete", "ibvs-oracle"):
+        policy, _ = build_controller(name, "track", "A", env_options=left)
+        assert type(policy).__name__.startswith("Pair")
+    gate, _ = build_controller("ibvs-gated", "track", "B", env_options={**PAIR, "focus": "right"})
+    assert gate.focus == "right" and gate.decider._thresholds == Thresholds()

@@ -83,7 +83,7 @@ def test_each_instrument_is_checked_against_its_own_motion() -> None:
     assert g_left is not g_right and g_left.center_gate == g_right.center_gate
 
 
-def test_the_pair_policy_gates_scenario_d_and_falls_back_on_the_other() -> None:
+def test_the_pair_policy_gates_scenario_d_and_holds_on_a_rejection() -> None:
     q1, left, right = _moved_and_seen()
     fragment = (left[0] + 0.05, left[1], left[2] * 0.67)
     script = [(LEFT, RIGHT), (fragment, right)]
@@ -92,10 +92,18 @@ def test_the_pair_policy_gates_scenario_d_and_falls_back_on_the_other() -> None:
     assert policy.consistency_gate.endoscope_only  # "auto": scenario D's frames only
     policy.act(FRAME, _d_info())
     a = policy.act(FRAME, _d_info(q1))
-    assert policy.last_estimate.lost == ("left",)  # rejected: read as lost
-    # the fallback on the right marker: as if the tracker had lost the left
+    assert policy.last_estimate.lost == ("left",)  # rejected: read as lost ...
+    assert not a.any() and policy.last_solution is None  # ... and held, not the fallback
+    # a marker the tracker lost (not rejected) takes the fallback: re-centre the other, zoom out
     twin = PairIBVSPolicy(feature_source=_Scripted([(None, right)]), consistency_gate=False)
-    np.testing.assert_array_equal(a, twin.act(FRAME, _d_info(q1)))
+    assert twin.act(FRAME, _d_info(q1))[2] < 0
+    # with a focus only the focused marker's rejection holds; the other's reads as lost
+    focus = PairIBVSPolicy(feature_source=_Scripted(script))
+    focus.act(FRAME, {**_d_info(), "focus": "right"})
+    served = focus.act(FRAME, {**_d_info(q1), "focus": "right"})
+    assert focus.last_estimate.lost == ("left",) and served.any()
+    single = PairIBVSPolicy(feature_source=_Scripted([(None, right)]), consistency_gate=False)
+    np.testing.assert_array_equal(served, single.act(FRAME, {**_d_info(q1), "focus": "right"}))
     # scenarios A to C (no calibration in info): the default gate does not apply
     policy.reset()
     policy.act(FRAME, {"q": Q.tolist()})
@@ -142,4 +150,6 @@ def test_the_gated_pair_controller_checks_with_a_fresh_copy() -> None:
     gated.act(FRAME, _d_info())
     action = gated.act(FRAME, _d_info(q1))
     assert gated.last_estimate.lost == ("left",) and gated.last_decision.lost == ("left",)
-    assert action != HOLD_ACTION  # one lost: the inner policy's fallback acts
+    assert action == HOLD_ACTION  # rejected: hidden, not lost; the fallback does not act
+    lost = make_policy("ibvs-gated", instruments=2, feature_source=_Scripted([(None, right)]))
+    assert lost.act(FRAME, _d_info(q1)) != HOLD_ACTION  # lost: the inner fallback acts

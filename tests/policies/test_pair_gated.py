@@ -48,3 +48,26 @@ def test_one_lost_lets_the_fallback_act_and_both_lost_holds():
     assert gate.last_decision.reason == "lost" and gate.last_decision.lost == ("right",)
     assert action == inner.act(FRAME, info) != HOLD_ACTION
     assert gate.act(FRAME, _info(NAN, NAN)) == HOLD_ACTION
+
+
+def test_a_focused_gate_decides_on_that_instrument_with_the_papers_thresholds():
+    import pytest
+
+    from lapctl.errors import ConfigurationError
+
+    gate = make_policy(
+        "ibvs-gated", instruments=2, focus="left", feature_source=PairOracleFeatureSource()
+    )
+    assert gate.focus == "left" and gate.decider._thresholds == Thresholds()  # noqa: SLF001
+    info = {**_info([0.02, 0.0, 0.15], [0.6, 0.0, 0.15]), "focus": "left"}
+    info["target_features"], info["tolerance"] = [0.0, 0.0, 0.15], [0.2, 0.2, 0.2]
+    assert gate.act(FRAME, info) == HOLD_ACTION  # the left centred: hold (the pair's spread 0.29)
+    info["instruments"] = ({"features": [0.6, 0.3, 0.15]}, {"features": [0.9, 0.3, 0.15]})
+    assert gate.act(FRAME, info) != HOLD_ACTION and gate.last_decision.reason == "start"
+    # the focused one lost and the other seen: the inner fallback looks for it
+    info["instruments"] = ({"features": NAN}, {"features": [0.5, 0.0, 0.15]})
+    assert gate.act(FRAME, info) != HOLD_ACTION
+    with pytest.raises(ConfigurationError, match="decides for focus 'left'; the env's focus is"):
+        gate.act(FRAME, {**info, "focus": "right"})
+    with pytest.raises(ConfigurationError, match="focus='left' chooses between two instruments"):
+        make_policy("ibvs-gated", focus="left")

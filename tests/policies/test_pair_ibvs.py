@@ -179,18 +179,85 @@ def test_pair_policy_on_the_pair_tracker_of_a_synthetic_frame():
     assert a.shape == (3,) and np.all(np.abs(a) <= 1.0) and np.abs(a).max() > 0
 
 
-def test_the_pair_policies_refuse_an_env_that_serves_one_instrument():
+def _focus_info(left, right, focus="left"):
+    return {
+        "q": [0.0, 0.0, 0.0, 0.05],
+        "focus": focus,
+        "target_features": [0.0, 0.0, 0.15],
+        "tolerance": [0.2, 0.2, 0.2],
+        "instruments": ({"features": left}, {"features": right}),
+    }
+
+
+def test_a_focus_serves_that_instrument_as_the_single_law_does():
+    src = PairOracleFeatureSource()
+    single = IBVSPolicy(feature_source=OracleFeatureSource())
+    for focus, k in (("left", 0), ("right", 1)):
+        f = ([0.3, -0.2, 0.12], [0.7, 0.1, 0.15])  # the other inside the band (0.8)
+        f = f if k == 0 else f[::-1]
+        info = _focus_info(*f, focus=focus)
+        a = PairIBVSPolicy(feature_source=src).act(FRAME, info)
+        expected = single.act(FRAME, {"q": info["q"], "features": f[k]})
+        np.testing.assert_allclose(a, expected, atol=1e-9)
+    # the other lost: the focused one is still served; the focused lost: the fallback
+    lost = PairIBVSPolicy(feature_source=src)
+    a = lost.act(FRAME, _focus_info([0.3, -0.2, 0.12], [np.nan] * 3))
+    np.testing.assert_allclose(
+        a, single.act(FRAME, {"q": [0, 0, 0, 0.05], "features": [0.3, -0.2, 0.12]}), atol=1e-9
+    )
+    a = lost.act(FRAME, _focus_info([np.nan] * 3, [0.5, 0.2, 0.15]))
+    assert lost.last_estimate.lost == ("left",) and a[2] < 0  # zoom out to find it
+
+
+def test_a_focus_keeps_the_other_in_view_where_possible():
+    src = PairOracleFeatureSource()
+    info = _focus_info([-0.05, 0.0, 0.15], [0.95, 0.0, 0.15])  # the other beyond the band
+    with_term = PairIBVSPolicy(feature_source=src)
+    a = with_term.act(FRAME, info)
+    L_other = with_term.pair_interaction.point.matrix([0.95, 0.0, 0.15])
+    J = ARM.camera_jacobian(np.array(info["q"]))
+
+    def other_dx(action):
+        dq = np.zeros(4)
+        dq[_JOINTS] = action * STEP_LIMITS[_JOINTS]
+        return float((L_other @ J @ dq)[0])
+
+    # without the term (a tiny weight) the law centres the focused one: the other drifts out
+    without = PairIBVSPolicy(feature_source=src, in_view_weight=1e-9).act(FRAME, info)
+    assert other_dx(without) > 0.0 > other_dx(a)  # the term brings the other back in
+    # the focused one is kept near its target: the discrete law holds inside its box
+    disc = PairDiscreteIBVSPolicy(n_actions=7, feature_source=src)
+    assert disc.act(FRAME, _focus_info([0.05, 0.0, 0.15], [0.5, 0.0, 0.15])) == HOLD_ACTION
+    assert disc.act(FRAME, _focus_info([np.nan] * 3, [0.05, 0.0, 0.15])) != HOLD_ACTION
+    with pytest.raises(ConfigurationError, match="in_view_band must be in"):
+        PairIBVSPolicy(in_view_band=1.5)
+    with pytest.raises(ConfigurationError, match="in_view_weight must be"):
+        PairDiscreteIBVSPolicy(in_view_weight=0.0)
+    with pytest.raises(ConfigurationError, match="info\\['focus'\\] must be one of"):
+        PairIBVSPolicy(feature_source=src).act(FRAME, {**info, "focus": "both"})
+
+
+@pytest.mark.parametrize("focus", ["left", "right"])
+def test_focus_centres_that_instrument_in_a_seeded_episode(focus):
     import gymnasium as gym
 
     import lapctl  # noqa: F401 - registers the envs
-    from lapctl.policies import make_policy
 
-    env = gym.make("lapctl/LapRecover-v0", instruments=2, focus="left", action_mode="continuous")
+    env = gym.make("lapctl/LapRecover-v0", instruments=2, focus=focus, action_mode="continuous")
     try:
-        obs, info = env.reset(seed=1)
-        assert info["focus"] == "left"
-        for name in ("ibvs", "ibvs-oracle"):
-            with pytest.raises(ConfigurationError, match="this env's focus is 'left'"):
-                make_policy(name, instruments=2).act(obs, info)
+        obs, info = env.reset(seed=3)
+        k = ("left", "right").index(focus)
+        start = info["instruments"][k]["features"]
+        policy = make_policy("ibvs", instruments=2)  # the pair tracker's estimates
+        policy.reset(seed=3)
+        for _ in range(40):
+            obs, reward, terminated, truncated, info = env.step(policy.act(obs, info))
+            if terminated or truncated:
+                break
+        assert terminated and reward > 0 and info["in_tolerance"], (start, info["features"])
+        f = info["instruments"][k]["features"]
+        np.testing.assert_allclose(info["features"], f)  # the focused one is the task's
+        assert abs(f[0]) <= 0.1 and abs(f[1]) <= 0.1 and abs(f[2] - 0.15) <= 0.1
+        assert max(abs(start[0]), abs(start[1]), abs(start[2] - 0.15) * 2) > 0.1  # it moved
     finally:
         env.close()

@@ -200,14 +200,20 @@ class IBVSController:
         target: ArrayLike,
         *,
         world_T_instrument: np.ndarray | None = None,
+        secondary: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> IBVSSolution:
-        """Solve one control step.
+        r"""Solve one control step.
 
         Args:
             q: Active joint configuration (4,).
             features: Measured ``(x, y, size)``.
             target: Target ``(x*, y*, size*)``.
             world_T_instrument: Instrument pose for clearance limits (oracle only).
+            secondary: A soft secondary task ``(L_2, e_2)``: interaction rows
+                (m, 6) in the camera frame and their errors (m,), weights
+                included; the objective gains :math:`\lVert L_2 J\,\Delta q + k\,e_2
+                \rVert^2` (the pair's in-view term,
+                :class:`~lapctl.policies.ibvs.in_view.InViewTerm`). ``None``: none.
 
         Raises:
             KinematicsError: For a ``q`` of the wrong shape or with NaN.
@@ -227,6 +233,11 @@ class IBVSController:
         WB = self._sqrt_w_col * (LJ @ self._select)  # W^½ d s / d u
         P = WB.T @ WB + self._lam_eye
         c = WB.T @ (self._gain_sqrt_w * e)
+        if secondary is not None:
+            L2, e2 = secondary
+            B = (L2 @ J) @ self._select
+            P += B.T @ B
+            c += B.T @ (self.gain * e2)
         # Same minimiser, unit-sized Hessian: solver tolerances become meaningful.
         scale = self._n_free / (P.trace() + 1e-12)
         P *= scale

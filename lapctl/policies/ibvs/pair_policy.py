@@ -11,15 +11,27 @@ controller reads it as it reads one marker's matrix.
 The goal is ``info["target_features"]`` (the pair task's ``(0, 0, 0.5)`` in an
 env made with ``instruments=2, focus="midpoint"``), or :data:`PAIR_TARGET_FEATURES`.
 
+With a focus (the env's ``info["focus"]`` is ``"left"`` or ``"right"``) the
+policy serves that instrument as the single-instrument law does: its ``(x, y,
+log size)`` to ``info["target_features"]`` (the paper's ``(0, 0, 0.15)``, or
+:data:`~lapctl.policies.ibvs.policy.DEFAULT_TARGET_FEATURES`), and keeps the
+other in view where possible with a soft term of the same QP, active only
+while the other's marker is outside a band of the image
+(:class:`~lapctl.policies.ibvs.in_view.InViewTerm`: the primary task fixes the
+three free joints' step, so it has no null space to put the other in).
+
 The tracker's readings go through a
 :class:`~lapctl.policies.ibvs.feature_source.PairConsistencyGate` first (one
 :class:`~lapctl.policies.ibvs.feature_source.ConsistencyGate` per instrument,
 by the single-instrument policies' rule: ``consistency_gate="auto"`` checks
 scenario D's frames, where the untracked clutter instrument passes in front of
 the markers): a reading of one marker that the camera's motion cannot explain
-reads as that marker lost.
+reads as that marker lost, and the policy holds that step, as the
+single-instrument policies do (it does not take the fallback below: the camera
+stays still while the hidden marker's gate widens); with a focus, only a
+rejected focused marker holds, a rejected other one reads as lost.
 
-When one instrument is lost (out of view, the tracker lost it, or the gate rejected it) the policy
+When one instrument is lost (out of view, or the tracker lost it) the policy
 falls back to the visible one: it re-centres it and zooms out, i.e. servoes
 that marker's ``(x, y, log size)`` to ``(0, 0, log(lost_zoom_out · size))``
 (by default a fifth smaller each step, so the scope retracts until the other
@@ -44,15 +56,21 @@ from lapctl.policies.ibvs.feature_source import (
     PairOracleFeatureSource,
     PairTrackerFeatureSource,
 )
+from lapctl.policies.ibvs.in_view import (
+    DEFAULT_IN_VIEW_BAND,
+    DEFAULT_IN_VIEW_WEIGHT,
+    InViewTerm,
+)
 from lapctl.policies.ibvs.interaction import PairInteraction
 from lapctl.policies.ibvs.limits import ArmState, QPInequalities
 from lapctl.policies.ibvs.policy import (
+    DEFAULT_TARGET_FEATURES,
     DiscreteIBVSPolicy,
     IBVSPolicy,
     check_info,
     check_observation,
 )
-from lapctl.task import PAIR_TASK
+from lapctl.task import FOCUSES, INSTRUMENT_NAMES, PAIR_TASK
 from lapctl.vision.pair_estimate import PairEstimate
 
 __all__ = [
@@ -80,11 +98,19 @@ class _PairIBVS:
     last_solution: IBVSSolution | None
     last_estimate: Any
 
-    def _init_pair(self, lost_zoom_out: float) -> None:
+    def _init_pair(
+        self,
+        lost_zoom_out: float,
+        in_view_band: float = DEFAULT_IN_VIEW_BAND,
+        in_view_weight: float = DEFAULT_IN_VIEW_WEIGHT,
+    ) -> None:
         z = finite(lost_zoom_out, "lost_zoom_out", 0.0, strict=True)
         if not z < 1.0:
             raise ConfigurationError(f"lost_zoom_out must be in (0, 1), got {lost_zoom_out!r}")
         self.lost_zoom_out = z
+        #: The other instrument's soft in-view term with a focus (``focus="left"|"right"``).
+        self.in_view = InViewTerm(in_view_band, in_view_weight)
+        self._serving = False  # whether the last step served the task (not the fallback)
         inner = self.controller.interaction
         self.pair_interaction = PairInteraction(inner.intrinsics, inner.marker_diameter_m)
         # the controller reads the bound pair's matrix (controller.py is unchanged)
@@ -108,24 +134,32 @@ class _PairIBVS:
             )
         return feature_source
 
-    def _target(self, info: Mapping[str, Any]) -> Any:
+    def _target(self, info: Mapping[str, Any], focused: bool = False) -> Any:
         if self.target_features is not None:
             return self.target_features
-        return info.get("target_features", PAIR_TARGET_FEATURES)
+        default = DEFAULT_TARGET_FEATURES if focused else PAIR_TARGET_FEATURES
+        return info.get("target_features", default)
 
     def _instrument_pose(self, info: Mapping[str, Any]) -> np.ndarray | None:
         return None  # ground truth: only the oracle reads it
+
+    def _focus(self, info: Mapping[str, Any]) -> int | None:
+        """The index of the instrument the env's ``info["focus"]`` serves, ``None`` for the midpoint."""
+        focus = info.get("focus", "midpoint")
+        if focus == "midpoint":
+            return None
+        if focus not in INSTRUMENT_NAMES:
+            raise ConfigurationError(
+                f"info['focus'] must be one of {', '.join(FOCUSES)}, got {focus!r:.40}"
+            )
+        return INSTRUMENT_NAMES.index(focus)
 
     def _solve(
         self, observation: Any, info: Any, estimate: Any = None
     ) -> tuple[Mapping[str, Any], IBVSSolution | None]:
         obs = check_observation(observation)
         inf = check_info(info)
-        if inf.get("focus", "midpoint") != "midpoint":
-            raise ConfigurationError(
-                f"the pair's IBVS-QP serves the pair's midpoint; this env's focus is "
-                f"{inf['focus']!r} (make the env with focus='midpoint')"
-            )
+        k = self._focus(inf)
         reading = self.feature_source.read(obs, inf) if estimate is None else estimate
         if not isinstance(reading, PairEstimate):
             raise ConfigurationError(
@@ -133,13 +167,31 @@ class _PairIBVS:
                 f"{type(reading).__name__}"
             )
         gate = self.consistency_gate
+        rejected: tuple[str, ...] = ()
         if estimate is None and gate is not None and gate.applies(inf):
             reading = gate.check(reading, inf["q"])  # a rejected reading reads as lost
+            rejected = gate.rejected
         self.last_estimate = reading
+        self._serving = False
         pose = self._instrument_pose(inf)
-        if reading.found:
+        secondary = None
+        if rejected and (k is None or INSTRUMENT_NAMES[k] in rejected):
+            # hold, as one instrument's policies do: the camera stays still while the
+            # hidden marker's gate widens (its prediction is exact for a still camera)
+            self.last_solution = None
+            return inf, None
+        if k is None and reading.found:  # the midpoint: the pair's features
             f = self.pair_interaction.bind(reading.left.features, reading.right.features)
             target = self._target(inf)
+            self._serving = True
+        elif k is not None and reading[k].found:  # a focus: that one, the other in view
+            f = self.pair_interaction.bind_one(reading[k].features)
+            target = self._target(inf, focused=True)
+            other = reading[1 - k]
+            if other.found:
+                L = self.pair_interaction.point.matrix(other.features)
+                secondary = self.in_view.rows(L, other.features[:2])
+            self._serving = True
         elif len(reading.lost) == 1:  # the fallback: re-centre the visible one, zoom out
             visible = reading.right if reading.lost == ("left",) else reading.left
             f = self.pair_interaction.bind_one(visible.features)
@@ -147,7 +199,9 @@ class _PairIBVS:
         else:
             self.last_solution = None
             return inf, None
-        self.last_solution = self.controller.solve(inf["q"], f, target, world_T_instrument=pose)
+        self.last_solution = self.controller.solve(
+            inf["q"], f, target, world_T_instrument=pose, secondary=secondary
+        )
         return inf, self.last_solution
 
 
@@ -162,8 +216,14 @@ class PairIBVSPolicy(_PairIBVS, IBVSPolicy):
             the pair tracker (two colour models) by default.
         lost_zoom_out: Size ratio the visible marker is servoed to while the
             other is lost, in (0, 1).
+        in_view_band: With a focus, the band ``|x|, |y| <= b`` of the image the
+            other instrument is kept inside where possible
+            (:class:`~lapctl.policies.ibvs.in_view.InViewTerm`), in (0, 1].
+        in_view_weight: With a focus, the weight of that soft term (> 0).
         **kwargs: As :class:`~lapctl.policies.ibvs.policy.IBVSPolicy`
-            (``target_features`` is the pair's ``(m_x, m_y, spread)``).
+            (``target_features`` is the goal of what it serves: the pair's
+            ``(m_x, m_y, spread)``, or with a focus the focused instrument's
+            ``(x, y, size)``).
 
     Example:
         >>> from lapctl.policies.ibvs.feature_source import PairOracleFeatureSource
@@ -181,10 +241,12 @@ class PairIBVSPolicy(_PairIBVS, IBVSPolicy):
         *,
         feature_source: PairFeatureSource | None = None,
         lost_zoom_out: float = DEFAULT_LOST_ZOOM_OUT,
+        in_view_band: float = DEFAULT_IN_VIEW_BAND,
+        in_view_weight: float = DEFAULT_IN_VIEW_WEIGHT,
         **kwargs: Any,
     ) -> None:
         super().__init__(feature_source=feature_source, **kwargs)  # type: ignore[arg-type]
-        self._init_pair(lost_zoom_out)
+        self._init_pair(lost_zoom_out, in_view_band, in_view_weight)
 
     def act_on(self, estimate: Any, observation: Any, info: Any) -> np.ndarray:
         """As :meth:`act`, on ``estimate`` (a :class:`~lapctl.vision.PairEstimate`)."""
@@ -197,12 +259,16 @@ class PairDiscreteIBVSPolicy(_PairIBVS, DiscreteIBVSPolicy):
     The rule of :class:`~lapctl.policies.ibvs.policy.DiscreteIBVSPolicy` on the
     pair's features: with the hold action it holds while the midpoint and the
     spread are inside the tolerance box (``info["tolerance"]``: the pair task's
-    in an env with ``instruments=2``), never while an instrument is lost.
+    in an env with ``instruments=2``), never while an instrument is lost; with a
+    focus, while the focused instrument's features are inside the paper's box
+    (the env's ``info["tolerance"]``), never while it is lost.
 
     Args:
         n_actions: 6 (recovery) or 7 (tracking, with hold).
         feature_source: As :class:`PairIBVSPolicy`.
         lost_zoom_out: As :class:`PairIBVSPolicy`.
+        in_view_band: As :class:`PairIBVSPolicy`.
+        in_view_weight: As :class:`PairIBVSPolicy`.
         **kwargs: As :class:`~lapctl.policies.ibvs.policy.IBVSPolicy`.
     """
 
@@ -212,13 +278,15 @@ class PairDiscreteIBVSPolicy(_PairIBVS, DiscreteIBVSPolicy):
         n_actions: int = 6,
         feature_source: PairFeatureSource | None = None,
         lost_zoom_out: float = DEFAULT_LOST_ZOOM_OUT,
+        in_view_band: float = DEFAULT_IN_VIEW_BAND,
+        in_view_weight: float = DEFAULT_IN_VIEW_WEIGHT,
         **kwargs: Any,
     ) -> None:
         super().__init__(n_actions=n_actions, feature_source=feature_source, **kwargs)  # type: ignore[arg-type]
-        self._init_pair(lost_zoom_out)
+        self._init_pair(lost_zoom_out, in_view_band, in_view_weight)
 
     def _inside_tolerance(self, sol: IBVSSolution, info: Mapping[str, Any]) -> bool:
-        if not (isinstance(self.last_estimate, PairEstimate) and self.last_estimate.found):
+        if not self._serving:
             return False  # the fallback is moving to find the lost instrument
         return super()._inside_tolerance(sol, info)
 
