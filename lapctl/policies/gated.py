@@ -151,16 +151,18 @@ class GatedController:
                 f"this gated controller decides for focus {self.focus!r}; the env's focus is "
                 f"{info['focus']!r} (build it with focus={info['focus']!r})"
             )
-        focused = k is not None and isinstance(estimate, PairEstimate)
-        decision = self.decider.update(estimate[k] if focused else estimate)
-        self.last_estimate = estimate
-        self.last_decision = decision
         # one lost: the inner pair policy's fallback looks for it (with a focus: the focused
         # one); one rejected by the consistency gate is hidden, not lost: hold
-        searching = not rejected and (
-            (not estimate[k].found and estimate[1 - k].found) if focused else _one_lost(estimate)
-        )
-        if not decision.move and not searching:
+        if k is not None and isinstance(estimate, PairEstimate):
+            decided = estimate[k]
+            searching = not estimate[k].found and estimate[1 - k].found
+        else:
+            decided = estimate
+            searching = _one_lost(estimate)
+        decision = self.decider.update(decided)
+        self.last_estimate = estimate
+        self.last_decision = decision
+        if not decision.move and (rejected or not searching):
             return self._hold()
         if isinstance(self.policy, EstimatePolicy):
             return self.policy.act_on(estimate, observation, info)
