@@ -164,6 +164,18 @@ def test_pair_oracle_keeps_clear_of_both_instruments():
     info["instruments"][1]["world_T_instrument"] = T1
     policy.act(FRAME, info)
     np.testing.assert_array_equal(policy.controller.limits[3].pose, T1)
+    # the oracle's one home (OracleIBVSPolicy): its limits and pose checks, named per instrument
+    assert isinstance(policy, OracleIBVSPolicy) and policy.consistency_gate is None
+    info["instruments"][1]["world_T_instrument"] = np.eye(3)
+    with pytest.raises(
+        ConfigurationError,
+        match=r"info\['instruments'\]\[1\]\['world_T_instrument'\] must be a finite 4x4 matrix, got shape \(3, 3\)",
+    ):
+        policy.act(FRAME, info)
+    with pytest.raises(
+        ConfigurationError, match="the oracle reads info\\['features'\\]; it takes no"
+    ):
+        OracleIBVSPolicy(feature_source=OracleFeatureSource())
 
 
 def test_pair_policy_on_the_pair_tracker_of_a_synthetic_frame():

@@ -67,8 +67,10 @@ from lapctl.policies.ibvs.policy import (
     DEFAULT_TARGET_FEATURES,
     DiscreteIBVSPolicy,
     IBVSPolicy,
+    OracleIBVSPolicy,
     check_info,
     check_observation,
+    instrument_pose,
 )
 from lapctl.task import FOCUSES, INSTRUMENT_NAMES, PAIR_TASK
 from lapctl.vision.pair_estimate import PairEstimate
@@ -302,58 +304,35 @@ class _PoseClearance(InstrumentClearanceLimit):
         return super().compute_qp_inequalities(state._replace(world_T_instrument=self.pose))
 
 
-class PairOracleIBVSPolicy(PairIBVSPolicy):
+class PairOracleIBVSPolicy(PairIBVSPolicy, OracleIBVSPolicy):
     """The pair's IBVS-QP on ground truth (``make_policy("ibvs-oracle", instruments=2)``).
 
     Reads ``info["instruments"][i]["features"]`` (the upper bound of the
     pair's vision) and keeps the scope ``instrument_margin_m`` clear of both
-    instruments' shafts (``info["instruments"][i]["world_T_instrument"]``).
+    instruments' shafts (``info["instruments"][i]["world_T_instrument"]``):
+    :class:`~lapctl.policies.ibvs.policy.OracleIBVSPolicy` on the pair's law.
 
     Args:
         instrument_margin_m: Smallest allowed scope-to-instrument distance (m).
         **kwargs: As :class:`PairIBVSPolicy` (a given ``feature_source`` is refused).
     """
 
-    def __init__(self, *, instrument_margin_m: float = 0.005, **kwargs: Any) -> None:
-        if "feature_source" in kwargs:
-            raise ConfigurationError(
-                "the pair oracle reads info['instruments']; it takes no feature_source"
-            )
-        self._instrument_margin_m = instrument_margin_m
-        self._second: _PoseClearance | None = None
-        super().__init__(feature_source=PairOracleFeatureSource(), **kwargs)
+    _oracle_source = PairOracleFeatureSource
+    _oracle_reads = "the pair oracle reads info['instruments']"
+    _second: _PoseClearance | None = None
 
-    def _build_controller(self, options: dict[str, Any]) -> IBVSController:
-        ctrl = super()._build_controller(options)
-        if "limits" not in options:
-            self._second = _PoseClearance(margin_m=self._instrument_margin_m)
-            ctrl.limits = [
-                *ctrl.limits,  # the defaults (with the horizon's where roll is free)
-                InstrumentClearanceLimit(margin_m=self._instrument_margin_m),
-                self._second,
-            ]
-        return ctrl
+    def _clearance_limits(self) -> list[InstrumentClearanceLimit]:
+        self._second = _PoseClearance(margin_m=self._instrument_margin_m)
+        return [*super()._clearance_limits(), self._second]
 
     def _instrument_pose(self, info: Mapping[str, Any]) -> np.ndarray | None:
-        poses = [_pose(inst, i) for i, inst in enumerate(info.get("instruments", ()))]
+        poses = [
+            instrument_pose(
+                inst.get("world_T_instrument") if isinstance(inst, Mapping) else None,
+                f"info['instruments'][{i}]['world_T_instrument']",
+            )
+            for i, inst in enumerate(info.get("instruments", ()))
+        ]
         if self._second is not None:
             self._second.pose = poses[1] if len(poses) > 1 else None
         return poses[0] if poses else None
-
-
-def _pose(instrument: Any, i: int) -> np.ndarray | None:
-    pose = instrument.get("world_T_instrument") if isinstance(instrument, Mapping) else None
-    if pose is None:
-        return None
-    try:
-        arr = np.asarray(pose, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ConfigurationError(
-            f"info['instruments'][{i}]['world_T_instrument'] must be a finite 4x4 matrix"
-        ) from exc
-    if arr.shape != (4, 4) or not np.isfinite(arr).all():
-        raise ConfigurationError(
-            f"info['instruments'][{i}]['world_T_instrument'] must be a finite 4x4 matrix, "
-            f"got shape {arr.shape}"
-        )
-    return arr

@@ -370,35 +370,39 @@ class OracleIBVSPolicy(IBVSPolicy):
         **kwargs: As :class:`IBVSPolicy` (a given ``feature_source`` is refused).
     """
 
+    #: The ground-truth source it reads (the pair's oracle reads both instruments').
+    _oracle_source: type = OracleFeatureSource
+    #: What it reads, for the message that refuses a ``feature_source``.
+    _oracle_reads = "the oracle reads info['features']"
+
     def __init__(self, *, instrument_margin_m: float = 0.005, **kwargs: Any) -> None:
-        if "feature_source" in kwargs:
-            raise ConfigurationError(
-                "the oracle reads info['features']; it takes no feature_source"
-            )
+        if kwargs.pop("feature_source", None) is not None:
+            raise ConfigurationError(f"{self._oracle_reads}; it takes no feature_source")
         self._instrument_margin_m = instrument_margin_m
-        super().__init__(feature_source=OracleFeatureSource(), **kwargs)
+        super().__init__(feature_source=self._oracle_source(), **kwargs)
 
     def _build_controller(self, options: dict[str, Any]) -> IBVSController:
         ctrl = super()._build_controller(options)
         if "limits" not in options:  # the defaults (with the horizon's where roll is free) and
-            ctrl.limits = [  # the instrument's clearance, whose pose only the oracle reads
-                *ctrl.limits,
-                InstrumentClearanceLimit(margin_m=self._instrument_margin_m),
-            ]
+            ctrl.limits = [*ctrl.limits, *self._clearance_limits()]  # the instruments' clearance
         return ctrl
 
+    def _clearance_limits(self) -> list[InstrumentClearanceLimit]:
+        """The clearance of the instrument, whose pose only the oracle reads."""
+        return [InstrumentClearanceLimit(margin_m=self._instrument_margin_m)]
+
     def _instrument_pose(self, info: Mapping[str, Any]) -> np.ndarray | None:
-        pose = info.get("world_T_instrument")
-        if pose is None:
-            return None
-        try:
-            arr = np.asarray(pose, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ConfigurationError(
-                f"info['world_T_instrument'] must be a finite 4x4 matrix, got {pose!r:.60}"
-            ) from exc
-        if arr.shape != (4, 4) or not np.isfinite(arr).all():
-            raise ConfigurationError(
-                f"info['world_T_instrument'] must be a finite 4x4 matrix, got shape {arr.shape}"
-            )
-        return arr
+        return instrument_pose(info.get("world_T_instrument"), "info['world_T_instrument']")
+
+
+def instrument_pose(pose: Any, name: str) -> np.ndarray | None:
+    """``pose`` as a finite 4x4 matrix (``None`` stays ``None``), else a ConfigurationError naming ``name``."""
+    if pose is None:
+        return None
+    try:
+        arr = np.asarray(pose, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"{name} must be a finite 4x4 matrix, got {pose!r:.60}") from exc
+    if arr.shape != (4, 4) or not np.isfinite(arr).all():
+        raise ConfigurationError(f"{name} must be a finite 4x4 matrix, got shape {arr.shape}")
+    return arr
