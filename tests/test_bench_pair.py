@@ -55,7 +55,7 @@ def test_scenario_c_runs_only_the_controllers_that_read_no_image(tmp_path, capsy
         (["--instruments", "3"], "--instruments must be 1 or 2 (instruments in the scene), got 3"),
         (
             ["--instruments", "2", "--controllers", "ibvs,dqn"],
-            "--instruments 2: controller 'dqn' does not run two instruments: no DQN is trained",
+            "was trained on one instrument, but the env has two instruments (focus 'midpoint')",
         ),
         (["--controllers", "autocamera"], "--instruments 1: controller 'autocamera' steers"),
         (["--focus", "left"], "--focus left chooses which of two instruments"),

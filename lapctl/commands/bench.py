@@ -46,6 +46,7 @@ from lapctl.evaluation.controllers import (
     DEFAULT_CONTROLLERS,
     PAIR_DEFAULT_CONTROLLERS,
     PAIR_ONLY_CONTROLLERS,
+    check_dqn_instruments,
     dqn_image_size,
     parse_dqn_model,
     supports,
@@ -148,8 +149,8 @@ def add_parser(sub: Any) -> None:
         default=1,
         metavar="N",
         help="instruments in the scene: 1 (default, the paper's task) or 2 (the pair: both kept "
-        "in view; the DQN has no pair model, and scenario C runs only the controllers that "
-        "read no image)",
+        "in view; dqn needs --dqn-model, a model trained on the pair, and scenario C runs only "
+        "the controllers that read no image)",
     )
     arg(
         "--focus",
@@ -476,6 +477,8 @@ def _bench_plan(args: argparse.Namespace) -> _Plan:
                 f"the DQN model takes {size} px frames but --image-size is "
                 f"{args.image_size}; pass --image-size {size} or another model"
             )
+        # a model trained on one instrument plays only one, a pair's only the pair (and its focus)
+        check_dqn_instruments(path, args.instruments, args.focus)
     # every batch carries the model, as the journals written so far name it
     entries = [Entry(c, c, dqn_model) for c in controllers]
     cells, batches, labels, keys = _batches(

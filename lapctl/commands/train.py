@@ -22,6 +22,7 @@ from lapctl.commands._options import check_at_least, check_in, check_named, comm
 from lapctl.errors import ConfigurationError
 from lapctl.policies.dqn.callbacks import Callback
 from lapctl.policies.dqn.config import PRESETS, SCENARIOS, TASKS
+from lapctl.task import FOCUSES
 
 __all__ = ["add_parser", "run", "ProgressCallback", "MAX_EPISODES"]
 
@@ -63,6 +64,17 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="A, B, C, or mixed (one drawn per episode); default A; with --resume, from here on",
     )
     arg("--task", choices=TASKS, default="recover", help="recover (default) or track")
+    arg(
+        "--instruments",
+        type=int,
+        metavar="N",
+        help="instruments in the scene: 1 (default, the paper's task) or 2 (the pair)",
+    )
+    arg(
+        "--focus",
+        choices=FOCUSES,
+        help="--instruments 2: what the camera serves, midpoint (default: the pair), left or right",
+    )
     arg("--device", choices=("cpu", "cuda"), default="cpu", help="default cpu")
     arg("--max-steps", type=int, help="episode step limit (default: the env's)")
     arg("--threads", type=int, help="torch threads (default: torch's; with --seeds: 1 each)")
@@ -149,6 +161,8 @@ def _config(args: argparse.Namespace) -> Any:
         ("learning_rate", args.learning_rate),
         ("epsilon_end", args.epsilon_end),
         ("precision", args.precision),
+        ("instruments", args.instruments),
+        ("focus", args.focus),
     ):
         if value is not None:
             overrides[key] = value
@@ -313,6 +327,11 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.init_from is not None and args.seeds is not None:
         raise ConfigurationError("--init-from starts one run: pass --seed, not --seeds")
+    if args.resume and (args.instruments is not None or args.focus is not None):
+        raise ConfigurationError(
+            "--instruments and --focus cannot change on --resume: the run keeps the task it "
+            "was started with"
+        )
     if args.resume and args.precision is not None:
         raise ConfigurationError(
             "--precision cannot change on --resume: the run keeps the precision it was started with"

@@ -19,8 +19,9 @@ name                action mode  what it is
 With two instruments (a cell with ``instruments=2``,
 :data:`PAIR_CONTROLLERS`) the IBVS controllers are built with
 ``instruments=2`` (the pair's features from the two-colour tracker); the DQN
-has no model trained on the pair and is refused; the autocamera rule runs only
-there. The pair tracker follows the two markers, so in scenario C (no marker)
+runs a model trained on the pair (``--dqn-model``; a model trained for another
+instrument count or focus is refused, by its stored config); the autocamera
+rule runs only there. The pair tracker follows the two markers, so in scenario C (no marker)
 only the controllers that read no image run the pair (:data:`GROUND_TRUTH_CONTROLLERS`).
 
 On another arm or scope (a cell with ``arm=`` or ``scope_angle_deg=``), the
@@ -42,7 +43,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -66,6 +67,7 @@ __all__ = [
     "ROLL_LESS_CONTINUOUS",
     "DQNTrackPolicy",
     "dqn_image_size",
+    "check_dqn_instruments",
 ]
 
 CONTROLLERS: tuple[str, ...] = (
@@ -79,7 +81,8 @@ CONTROLLERS: tuple[str, ...] = (
 )
 #: The controllers of ``lapctl bench`` without ``--controllers`` (the DQN joins when its model exists).
 DEFAULT_CONTROLLERS: tuple[str, ...] = ("random", "ibvs", "ibvs-discrete", "ibvs-gated", "dqn")
-#: The controllers that run two instruments (no DQN: none is trained on the pair yet).
+#: The controllers that run two instruments (the DQN with a model trained on the pair,
+#: ``--dqn-model``: the shipped models see one instrument).
 PAIR_CONTROLLERS: tuple[str, ...] = (
     "random",
     "autocamera",
@@ -87,6 +90,7 @@ PAIR_CONTROLLERS: tuple[str, ...] = (
     "ibvs-discrete",
     "ibvs-gated",
     "ibvs-oracle",
+    "dqn",
 )
 #: ``lapctl bench --instruments 2`` without ``--controllers``.
 PAIR_DEFAULT_CONTROLLERS: tuple[str, ...] = (
@@ -104,6 +108,7 @@ FOCUS_CONTROLLERS: tuple[str, ...] = (
     "ibvs-discrete",
     "ibvs-gated",
     "ibvs-oracle",
+    "dqn",
 )
 #: The controllers that run only two instruments.
 PAIR_ONLY_CONTROLLERS: tuple[str, ...] = ("autocamera",)
@@ -130,6 +135,22 @@ def dqn_image_size(model_path: str | Path | None = None) -> int:
     return int(
         load_model(DEFAULT_MODEL_PATH if model_path is None else model_path).network.image_size
     )
+
+
+def check_dqn_instruments(
+    model_path: str | Path | None, instruments: int, focus: str = "midpoint"
+) -> None:
+    """Refuse a DQN model (the shipped one when ``None``) trained for another instrument count or focus.
+
+    Raises:
+        CheckpointError: When the file is missing or not a lapctl model.
+        ConfigurationError: As :func:`lapctl.policies.dqn.policy.check_trained_instruments`.
+    """
+    from lapctl.policies.dqn.checkpoint import load_model
+    from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, check_trained_instruments
+
+    path = DEFAULT_MODEL_PATH if model_path is None else model_path
+    check_trained_instruments(load_model(path).config, path, instruments, focus)
 
 
 def parse_dqn_model(spec: str) -> str | dict[str, str]:
@@ -176,7 +197,7 @@ def supports(controller: str, task: str) -> bool:
 def unsupported(cell: Any) -> str | None:
     """Why ``cell`` (a :class:`~lapctl.evaluation.cells.Cell`) cannot run, or ``None`` if it can.
 
-    Besides :func:`supports`: the DQN has no two-instrument model; the autocamera rule
+    Besides :func:`supports`: the autocamera rule
     steers a pair only and serves its midpoint, not ``focus="left"`` or ``"right"``
     (:data:`FOCUS_CONTROLLERS` serve those); with two instruments scenario C (no
     marker) runs only :data:`GROUND_TRUTH_CONTROLLERS`.
@@ -190,11 +211,6 @@ def unsupported(cell: Any) -> str | None:
     name, pair = cell.controller, cell.option("instruments") == 2
     if not supports(name, cell.task):
         return f"controller {name!r} does not run the {cell.task!r} task"
-    if pair and name == "dqn":
-        return (
-            "controller 'dqn' does not run two instruments: no DQN is trained on the pair "
-            "task yet (the shipped models see one instrument)"
-        )
     if pair and name not in PAIR_CONTROLLERS:
         return f"controller {name!r} does not run two instruments"
     if not pair and name in PAIR_ONLY_CONTROLLERS:
@@ -317,7 +333,7 @@ def build_controller(
         rolling = {"step_limits": STEP_LIMITS_ROLL}
     if name == "autocamera":
         return make_policy("autocamera", action_mode="continuous", **model), "continuous"
-    if cell.option("instruments") == 2:
+    if cell.option("instruments") == 2 and name != "dqn":  # the DQN's model knows its task
         return _pair_controller(name, n_actions, model, cell.option("focus"))
     if name == "ibvs":
         source = _tracker_source(scenario)
@@ -343,6 +359,8 @@ def build_controller(
     dqn = make_policy(
         "dqn", model_path=dqn_model, num_threads=1, precision=dqn_precision, runtime=dqn_runtime
     )
+    # a model trained on one instrument plays one, a pair's the pair (its stored config says)
+    cast(Any, dqn).check_instruments(cell.option("instruments"), cell.option("focus"))
     return (DQNTrackPolicy(dqn) if task == "track" else dqn), "discrete"
 
 

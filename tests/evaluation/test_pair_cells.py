@@ -86,8 +86,10 @@ def test_the_gate_runs_the_pair_thresholds():
 
 
 def test_what_cannot_run_is_refused_with_the_reason():
-    with pytest.raises(ConfigurationError, match="no DQN is trained on the pair"):
-        build_controller("dqn", "recover", "A", env_options=PAIR)
+    with pytest.raises(
+        ConfigurationError, match="was trained on one instrument, but the env has two"
+    ):
+        build_controller("dqn", "recover", "A", env_options=PAIR)  # the shipped model
     with pytest.raises(ConfigurationError, match="'autocamera' .* needs two"):
         build_controller("autocamera", "recover", "A")
     with pytest.raises(ConfigurationError, match="'autocamera' serves the pair's midpoint, not"):

@@ -21,7 +21,7 @@ from typing import Any
 from lapctl._validation import choice
 from lapctl.errors import ConfigurationError
 from lapctl.task import SCENARIOS as _TASK_SCENARIOS
-from lapctl.task import TASKS, check_hardware
+from lapctl.task import TASKS, check_hardware, check_instruments
 
 __all__ = ["DQNConfig", "PRESETS", "TASKS", "SCENARIOS", "OPTIMIZERS", "LOSSES", "PRECISIONS"]
 
@@ -103,6 +103,10 @@ class DQNConfig:
         roll: Whether roll+ and roll- join the discrete actions (the env's
             ``roll=``, passed explicitly: a config never leaves it to the env's
             default, so a 30° scope trains without roll unless ``roll`` is true).
+        instruments: Tracked instruments in the scene, 1 (the paper's task) or
+            2 (the pair: the env's ``instruments=``).
+        focus: With two instruments, what the camera serves: ``"midpoint"``
+            (the pair's features), ``"left"`` or ``"right"`` (the env's ``focus=``).
     """
 
     preset: str = "paper"
@@ -136,6 +140,8 @@ class DQNConfig:
     arm: str = "lapctl-8"
     scope_angle_deg: int = 0
     roll: bool = False
+    instruments: int = 1
+    focus: str = "midpoint"
 
     def __post_init__(self) -> None:
         choice(self.task, TASKS, "task")
@@ -145,6 +151,7 @@ class DQNConfig:
         choice(self.precision, PRECISIONS, "precision")
         _check_image_size(self.image_size)
         _check_arm_and_scope(self.arm, self.scope_angle_deg)
+        check_instruments(self.instruments, self.focus)
         if self.max_steps is not None:
             _check_int(self.max_steps, "max_steps", 1)
         _check_int(self.episodes, "episodes", 1)
@@ -173,6 +180,11 @@ class DQNConfig:
             raise ConfigurationError(
                 "hard_start_fraction is for the recover task (a tracking episode starts "
                 f"centred, never hard), got task {self.task!r}"
+            )
+        if self.hard_start_fraction > 0 and self.instruments != 1:
+            raise ConfigurationError(
+                "hard_start_fraction is for one instrument (a hard start is one marker's: "
+                f"large and near the border), got instruments={self.instruments}"
             )
         for field in dataclasses.fields(self):
             if field.type in ("bool", bool) and not isinstance(getattr(self, field.name), bool):

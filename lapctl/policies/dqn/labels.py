@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from lapctl.decision import DEFAULT_SIZE_TARGET, DEFAULT_TOLERANCE, Thresholds, decide
+from lapctl.task import INSTRUMENT_NAMES
 from lapctl.vision.estimate import InstrumentEstimate
 
 __all__ = ["move_label", "feature_target", "is_hard_start"]
@@ -39,8 +40,30 @@ def _thresholds(info: Mapping[str, Any]) -> Thresholds:
     )
 
 
+def _task_in_view(info: Mapping[str, Any]) -> bool:
+    """Whether what the task needs in view is (two instruments: both, or the focused one).
+
+    One instrument's ``info`` has no ``instruments``: always true here (its
+    features say whether the marker is seen).
+    """
+    if "instruments" not in info:
+        return True
+    focus = info.get("focus", "midpoint")
+    if focus == "midpoint":
+        return bool(info.get("both_in_view", True))
+    return bool(info["instruments"][INSTRUMENT_NAMES.index(focus)].get("visible", True))
+
+
 def move_label(info: Mapping[str, Any]) -> int:
-    """Return 1 if the arm should move (instrument outside tolerance), else 0."""
+    """Return 1 if the arm should move (instrument outside tolerance), else 0.
+
+    Two instruments: ``info["features"]`` are the task's (the pair's, or the
+    focused instrument's, with the env's target and tolerance), and the label
+    is 1 too while what the task needs in view is not (``info["both_in_view"]``,
+    or the focused one's ``visible``).
+    """
+    if not _task_in_view(info):
+        return 1
     if "features" in info:
         est = InstrumentEstimate.from_features(info["features"], _LABEL_IMAGE_SIZE)
         if not est.found:  # a marker the camera cannot see: the arm must move

@@ -42,6 +42,7 @@ __all__ = [
     "FINE_TUNED_MODEL_PATHS",
     "shipped_model_path",
     "RUNTIMES",
+    "check_trained_instruments",
 ]
 
 #: States remembered per episode for loop avoidance.
@@ -238,11 +239,18 @@ class DQNController:
         An env without discrete actions (or that does not name them) is not
         checked. :func:`lapctl.evaluation.episode.run_episode` calls this.
 
+        The env's instrument count and focus must be the network's training's
+        (:meth:`check_instruments`).
+
         Raises:
             ConfigurationError: For an env with other actions, more or fewer
-                (roll+ and roll- with ``roll=True``, say) than the network has.
+                (roll+ and roll- with ``roll=True``, say) than the network has,
+                or another instrument count or focus.
         """
         unwrapped = getattr(env, "unwrapped", env)
+        self.check_instruments(
+            getattr(unwrapped, "instruments", 1), getattr(unwrapped, "focus", "midpoint")
+        )
         env_names = getattr(getattr(unwrapped, "_action_map", None), "names", None)
         if env_names is None:
             return
@@ -259,6 +267,14 @@ class DQNController:
             f"({', '.join(env_names)}): train the network for this env "
             f"(DQNConfig task and roll={roll}), or make the env with roll={not roll}"
         )
+
+    def check_instruments(self, instruments: Any, focus: Any = "midpoint") -> None:
+        """Refuse an env of another instrument count or focus than the network's training.
+
+        Raises:
+            ConfigurationError: As :func:`check_trained_instruments`.
+        """
+        check_trained_instruments(self.config, self.model_path, instruments, focus)
 
     def reset(self, seed: int | None = None) -> None:
         """Start an episode; the greedy policy has no randomness, so ``seed`` is unused."""
@@ -433,3 +449,34 @@ class DQNController:
     def should_move(self, observation: np.ndarray) -> bool:
         """The move head's decision for ``observation`` (``True``: move)."""
         return self.decide(observation).move
+
+
+def check_trained_instruments(
+    config: DQNConfig | None, model_path: Any, instruments: Any, focus: Any = "midpoint"
+) -> None:
+    """Refuse to play a model on an env of another instrument count or focus than its training's.
+
+    Args:
+        config: The model's stored training config (``None``: a model without
+            one, trained on one instrument, as every model before the pair's).
+        model_path: The model's file, for the message.
+        instruments: The env's instrument count.
+        focus: The env's focus.
+
+    Raises:
+        ConfigurationError: A model trained on one instrument played on the pair,
+            or the other way round, or with another focus.
+    """
+    trained = (1, "midpoint") if config is None else (config.instruments, config.focus)
+    if (instruments, focus) == trained:
+        return
+
+    def said(n: Any, f: Any) -> str:
+        return "one instrument" if n == 1 else f"two instruments (focus {f!r})"
+
+    flags = f" --instruments {instruments}" if instruments != 1 else ""
+    flags += f" --focus {focus}" if instruments != 1 and focus != "midpoint" else ""
+    raise ConfigurationError(
+        f"the DQN model {str(model_path)!r} was trained on {said(*trained)}, but the env has "
+        f"{said(instruments, focus)}: give a model trained for it (lapctl train{flags})"
+    )

@@ -119,6 +119,16 @@ def episode_seed(seed: int, episode: int) -> tuple[int, int]:
     return int(env_seed), int(draw)
 
 
+def _pair_options(config: DQNConfig) -> dict[str, Any]:
+    """The env's ``instruments`` and ``focus`` of a pair config (none for one instrument).
+
+    One instrument passes neither, so its env is made exactly as before they existed.
+    """
+    if config.instruments == 1:
+        return {}
+    return {"instruments": config.instruments, "focus": config.focus}
+
+
 class Trainer:
     """Trains a :class:`DQNAgent` on the lapctl env, with logs and checkpoints.
 
@@ -128,7 +138,8 @@ class Trainer:
         seed: The one seed of torch, numpy and every episode's env.
         device: ``"cpu"`` or ``"cuda"``.
         env_factory: ``scenario -> env``; defaults to :func:`lapctl.task.make_env` with the
-            config's task, image size, ``max_steps``, ``arm``, ``scope_angle_deg`` and ``roll``.
+            config's task, image size, ``max_steps``, ``arm``, ``scope_angle_deg``, ``roll``
+            and, with two instruments, ``instruments`` and ``focus``.
         init_from: A model (or checkpoint) whose weights both networks start from;
             its path and SHA-256 are recorded.
         git_commit: The commit to record (``None``: HEAD now).
@@ -169,6 +180,7 @@ class Trainer:
                 arm=config.arm,
                 scope_angle_deg=config.scope_angle_deg,
                 roll=config.roll,
+                **_pair_options(config),
             )
         )
         self._envs: dict[str, Any] = {}
@@ -660,6 +672,8 @@ class Trainer:
                 "hard_start_fraction": "--hard-starts",
                 "precision": "--precision",
                 "num_threads": "--threads",
+                "instruments": "--instruments",
+                "focus": "--focus",
             }
             skip = {"preset", "episodes", "scenario", "task"}
             for field, value in cfg.to_dict().items():
