@@ -474,9 +474,13 @@ def check_trained_instruments(
     def said(n: Any, f: Any) -> str:
         return "one instrument" if n == 1 else f"two instruments (focus {f!r})"
 
-    flags = f" --instruments {instruments}" if instruments != 1 else ""
-    flags += f" --focus {focus}" if instruments != 1 and focus != "midpoint" else ""
+    def flags(n: Any, f: Any) -> str:
+        return (f" --instruments {n}" if n != 1 else "") + (
+            f" --focus {f}" if n != 1 and f != "midpoint" else ""
+        )
+
     raise ConfigurationError(
         f"the DQN model {str(model_path)!r} was trained on {said(*trained)}, but the env has "
-        f"{said(instruments, focus)}: give a model trained for it (lapctl train{flags})"
+        f"{said(instruments, focus)}: play it where it was trained (lapctl bench"
+        f"{flags(*trained)}), or train one for this env (lapctl train{flags(instruments, focus)})"
     )
