@@ -115,7 +115,7 @@ class _PairIBVS:
         self._serving = False  # whether the last step served the task (not the fallback)
         inner = self.controller.interaction
         self.pair_interaction = PairInteraction(inner.intrinsics, inner.marker_diameter_m)
-        # the controller reads the bound pair's matrix (controller.py is unchanged)
+        # the controller reads the bound pair's matrix as it reads one marker's
         self.controller.interaction = self.pair_interaction  # type: ignore[assignment]
 
     def _own_gate(self, gate: Any) -> Any:
