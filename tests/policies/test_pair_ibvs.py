@@ -237,6 +237,19 @@ def test_a_focus_keeps_the_other_in_view_where_possible():
     # without the term (a tiny weight) the law centres the focused one: the other drifts out
     without = PairIBVSPolicy(feature_source=src, in_view_weight=1e-9).act(FRAME, info)
     assert other_dx(without) > 0.0 > other_dx(a)  # the term brings the other back in
+    # the focused one stays inside its tolerance box (shrunk by keep_margin): hard rows
+    dq = np.zeros(4)
+    dq[_JOINTS] = a * STEP_LIMITS[_JOINTS]
+    e_next = with_term.last_solution.error + with_term.last_solution.task_jacobian @ dq
+    assert abs(e_next[0]) <= 0.08 + 1e-6 and abs(e_next[1]) <= 0.08 + 1e-6
+    assert np.log(0.126 / 0.15) - 1e-6 <= e_next[2] <= np.log(0.174 / 0.15) + 1e-6
+    # the focused one outside that box: its law alone, whatever the other
+    near = _focus_info([-0.09, 0.0, 0.15], [0.95, 0.0, 0.15])
+    np.testing.assert_allclose(
+        PairIBVSPolicy(feature_source=src).act(FRAME, near),
+        PairIBVSPolicy(feature_source=src, in_view_weight=1e-12).act(FRAME, near),
+        atol=1e-9,
+    )
     # the focused one is kept near its target: the discrete law holds inside its box
     disc = PairDiscreteIBVSPolicy(n_actions=7, feature_source=src)
     assert disc.act(FRAME, _focus_info([0.05, 0.0, 0.15], [0.5, 0.0, 0.15])) == HOLD_ACTION
@@ -245,6 +258,8 @@ def test_a_focus_keeps_the_other_in_view_where_possible():
         PairIBVSPolicy(in_view_band=1.5)
     with pytest.raises(ConfigurationError, match="in_view_weight must be"):
         PairDiscreteIBVSPolicy(in_view_weight=0.0)
+    with pytest.raises(ConfigurationError, match="keep_margin must be in"):
+        PairIBVSPolicy(keep_margin=1.2)
     with pytest.raises(ConfigurationError, match="info\\['focus'\\] must be one of"):
         PairIBVSPolicy(feature_source=src).act(FRAME, {**info, "focus": "both"})
 
@@ -271,5 +286,25 @@ def test_focus_centres_that_instrument_in_a_seeded_episode(focus):
         np.testing.assert_allclose(info["features"], f)  # the focused one is the task's
         assert abs(f[0]) <= 0.1 and abs(f[1]) <= 0.1 and abs(f[2] - 0.15) <= 0.1
         assert max(abs(start[0]), abs(start[1]), abs(start[2] - 0.15) * 2) > 0.1  # it moved
+    finally:
+        env.close()
+
+
+def test_the_in_view_term_never_keeps_the_focused_one_from_its_tolerance():
+    # an episode where a soft term without the box stalled the focused marker at x = -0.114,
+    # just outside its tolerance, pulling the other (x = 0.98) into view
+    import gymnasium as gym
+
+    import lapctl  # noqa: F401 - registers the envs
+
+    env = gym.make("lapctl/LapRecover-v0", instruments=2, focus="left", action_mode="continuous")
+    try:
+        obs, info = env.reset(seed=718332538)
+        policy = make_policy("ibvs-oracle", instruments=2)
+        for _ in range(20):
+            obs, reward, terminated, truncated, info = env.step(policy.act(obs, info))
+            if terminated or truncated:
+                break
+        assert terminated and reward > 0 and info["in_tolerance"]
     finally:
         env.close()

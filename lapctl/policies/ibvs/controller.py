@@ -51,7 +51,7 @@ from lapctl.policies.ibvs.limits import ArmState, HorizonLimit, JointPositionLim
 from lapctl.policies.ibvs.qp_solver import DEFAULT_QP_SOLVER, check_solver, solve_qp
 from lapctl.task import HORIZON_BOUND_DEG
 
-__all__ = ["IBVSController", "IBVSSolution"]
+__all__ = ["IBVSController", "IBVSSolution", "SecondaryTask"]
 
 #: Fraction of a row's range left feasible when a box-unreachable inequality is relaxed.
 _RELAX = 1e-3
@@ -83,6 +83,26 @@ class IBVSSolution(NamedTuple):
     action: np.ndarray
     error: np.ndarray
     task_jacobian: np.ndarray
+
+
+class SecondaryTask(NamedTuple):
+    r"""A soft secondary task of :meth:`IBVSController.solve`, and where it may take the primary.
+
+    Fields:
+        matrix: Interaction rows :math:`L_2` (m, 6) in the camera frame, weights included.
+        error: Their errors :math:`e_2` (m,), weights included; the objective
+            gains :math:`\lVert L_2 J\,\Delta q + k\,e_2 \rVert^2`.
+        keep_lower: With ``keep_upper``, bounds (3,) on the primary's
+            linearised next error :math:`e + L J\,\Delta q` in ``(x, y, log
+            size)``: hard rows of the QP, so the secondary task acts only
+            inside them (``None``: no bounds).
+        keep_upper: See ``keep_lower``.
+    """
+
+    matrix: np.ndarray
+    error: np.ndarray
+    keep_lower: np.ndarray | None = None
+    keep_upper: np.ndarray | None = None
 
 
 class IBVSController:
@@ -200,7 +220,7 @@ class IBVSController:
         target: ArrayLike,
         *,
         world_T_instrument: np.ndarray | None = None,
-        secondary: tuple[np.ndarray, np.ndarray] | None = None,
+        secondary: SecondaryTask | None = None,
     ) -> IBVSSolution:
         r"""Solve one control step.
 
@@ -209,11 +229,10 @@ class IBVSController:
             features: Measured ``(x, y, size)``.
             target: Target ``(x*, y*, size*)``.
             world_T_instrument: Instrument pose for clearance limits (oracle only).
-            secondary: A soft secondary task ``(L_2, e_2)``: interaction rows
-                (m, 6) in the camera frame and their errors (m,), weights
-                included; the objective gains :math:`\lVert L_2 J\,\Delta q + k\,e_2
-                \rVert^2` (the pair's in-view term,
-                :class:`~lapctl.policies.ibvs.in_view.InViewTerm`). ``None``: none.
+            secondary: A soft secondary task (:class:`SecondaryTask`: the
+                pair's in-view term with a focus,
+                :class:`~lapctl.policies.ibvs.in_view.InViewTerm`), with the
+                box it keeps the primary features in. ``None``: none.
 
         Raises:
             KinematicsError: For a ``q`` of the wrong shape or with NaN.
@@ -234,10 +253,9 @@ class IBVSController:
         P = WB.T @ WB + self._lam_eye
         c = WB.T @ (self._gain_sqrt_w * e)
         if secondary is not None:
-            L2, e2 = secondary
-            B = (L2 @ J) @ self._select
+            B = (secondary.matrix @ J) @ self._select
             P += B.T @ B
-            c += B.T @ (self.gain * e2)
+            c += B.T @ (self.gain * secondary.error)
         # Same minimiser, unit-sized Hessian: solver tolerances become meaningful.
         scale = self._n_free / (P.trace() + 1e-12)
         P *= scale
@@ -261,6 +279,15 @@ class IBVSController:
                 norms[norms == 0.0] = 1.0
                 G_rows.append(Gu / norms[:, None])
                 h_rows.append(rows.h / norms)
+        if secondary is not None and secondary.keep_lower is not None:
+            assert secondary.keep_upper is not None  # noqa: S101 - both or neither
+            A = LJ @ self._select  # the primary's next error: e + A u
+            Gk = np.vstack([A, -A])
+            hk = np.concatenate([secondary.keep_upper - e, e - secondary.keep_lower])
+            norms = np.sqrt((Gk * Gk).sum(axis=1))
+            norms[norms == 0.0] = 1.0
+            G_rows.append(Gk / norms[:, None])
+            h_rows.append(hk / norms)
         G = h = None
         if G_rows:
             G = np.vstack(G_rows)

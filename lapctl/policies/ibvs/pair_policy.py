@@ -16,9 +16,10 @@ policy serves that instrument as the single-instrument law does: its ``(x, y,
 log size)`` to ``info["target_features"]`` (the paper's ``(0, 0, 0.15)``, or
 :data:`~lapctl.policies.ibvs.policy.DEFAULT_TARGET_FEATURES`), and keeps the
 other in view where possible with a soft term of the same QP, active only
-while the other's marker is outside a band of the image
-(:class:`~lapctl.policies.ibvs.in_view.InViewTerm`: the primary task fixes the
-three free joints' step, so it has no null space to put the other in).
+while the other's marker is outside a band of the image and the focused one
+inside its tolerance box (``info["tolerance"]``), which hard rows then keep it
+in (:class:`~lapctl.policies.ibvs.in_view.InViewTerm`: the primary task fixes
+the three free joints' step, so it has no null space to put the other in).
 
 The tracker's readings go through a
 :class:`~lapctl.policies.ibvs.feature_source.PairConsistencyGate` first (one
@@ -41,15 +42,16 @@ lost marker today (zeros; the discrete policy holds or retracts).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
-from lapctl._validation import finite
+from lapctl._validation import as_finite_vector, finite
 from lapctl.errors import ConfigurationError
 from lapctl.policies.ibvs.clearance import InstrumentClearanceLimit
-from lapctl.policies.ibvs.controller import IBVSController, IBVSSolution
+from lapctl.policies.ibvs.controller import IBVSController, IBVSSolution, SecondaryTask
 from lapctl.policies.ibvs.feature_source import (
     PairConsistencyGate,
     PairFeatureSource,
@@ -59,12 +61,14 @@ from lapctl.policies.ibvs.feature_source import (
 from lapctl.policies.ibvs.in_view import (
     DEFAULT_IN_VIEW_BAND,
     DEFAULT_IN_VIEW_WEIGHT,
+    DEFAULT_KEEP_MARGIN,
     InViewTerm,
 )
 from lapctl.policies.ibvs.interaction import PairInteraction
 from lapctl.policies.ibvs.limits import ArmState, QPInequalities
 from lapctl.policies.ibvs.policy import (
     DEFAULT_TARGET_FEATURES,
+    DEFAULT_TOLERANCE,
     DiscreteIBVSPolicy,
     IBVSPolicy,
     OracleIBVSPolicy,
@@ -100,18 +104,13 @@ class _PairIBVS:
     last_solution: IBVSSolution | None
     last_estimate: Any
 
-    def _init_pair(
-        self,
-        lost_zoom_out: float,
-        in_view_band: float = DEFAULT_IN_VIEW_BAND,
-        in_view_weight: float = DEFAULT_IN_VIEW_WEIGHT,
-    ) -> None:
+    def _init_pair(self, lost_zoom_out: float, in_view: InViewTerm) -> None:
         z = finite(lost_zoom_out, "lost_zoom_out", 0.0, strict=True)
         if not z < 1.0:
             raise ConfigurationError(f"lost_zoom_out must be in (0, 1), got {lost_zoom_out!r}")
         self.lost_zoom_out = z
         #: The other instrument's soft in-view term with a focus (``focus="left"|"right"``).
-        self.in_view = InViewTerm(in_view_band, in_view_weight)
+        self.in_view = in_view
         self._serving = False  # whether the last step served the task (not the fallback)
         inner = self.controller.interaction
         self.pair_interaction = PairInteraction(inner.intrinsics, inner.marker_diameter_m)
@@ -144,6 +143,18 @@ class _PairIBVS:
 
     def _instrument_pose(self, info: Mapping[str, Any]) -> np.ndarray | None:
         return None  # ground truth: only the oracle reads it
+
+    def _in_view_task(
+        self, focused: np.ndarray, target: Any, other: np.ndarray, info: Mapping[str, Any]
+    ) -> SecondaryTask | None:
+        """The other instrument's in-view task (:class:`~lapctl.policies.ibvs.in_view.InViewTerm`)."""
+        t = as_finite_vector(target, 3, "target_features")
+        if not t[2] > 0.0:
+            return None  # the controller refuses the target
+        tol = as_finite_vector(info.get("tolerance", DEFAULT_TOLERANCE), 3, "info['tolerance']")
+        e = (focused[0] - t[0], focused[1] - t[1], math.log(focused[2] / t[2]))
+        L = self.pair_interaction.point.matrix(other)
+        return self.in_view.task(L, other[:2], e, tol, float(t[2]))
 
     def _focus(self, info: Mapping[str, Any]) -> int | None:
         """The index of the instrument the env's ``info["focus"]`` serves, ``None`` for the midpoint."""
@@ -191,8 +202,7 @@ class _PairIBVS:
             target = self._target(inf, focused=True)
             other = reading[1 - k]
             if other.found:
-                L = self.pair_interaction.point.matrix(other.features)
-                secondary = self.in_view.rows(L, other.features[:2])
+                secondary = self._in_view_task(f, target, other.features, inf)
             self._serving = True
         elif len(reading.lost) == 1:  # the fallback: re-centre the visible one, zoom out
             visible = reading.right if reading.lost == ("left",) else reading.left
@@ -222,6 +232,8 @@ class PairIBVSPolicy(_PairIBVS, IBVSPolicy):
             other instrument is kept inside where possible
             (:class:`~lapctl.policies.ibvs.in_view.InViewTerm`), in (0, 1].
         in_view_weight: With a focus, the weight of that soft term (> 0).
+        keep_margin: With a focus, the share of the focused instrument's
+            tolerance half-widths the term may take it to, in (0, 1].
         **kwargs: As :class:`~lapctl.policies.ibvs.policy.IBVSPolicy`
             (``target_features`` is the goal of what it serves: the pair's
             ``(m_x, m_y, spread)``, or with a focus the focused instrument's
@@ -245,10 +257,11 @@ class PairIBVSPolicy(_PairIBVS, IBVSPolicy):
         lost_zoom_out: float = DEFAULT_LOST_ZOOM_OUT,
         in_view_band: float = DEFAULT_IN_VIEW_BAND,
         in_view_weight: float = DEFAULT_IN_VIEW_WEIGHT,
+        keep_margin: float = DEFAULT_KEEP_MARGIN,
         **kwargs: Any,
     ) -> None:
         super().__init__(feature_source=feature_source, **kwargs)  # type: ignore[arg-type]
-        self._init_pair(lost_zoom_out, in_view_band, in_view_weight)
+        self._init_pair(lost_zoom_out, InViewTerm(in_view_band, in_view_weight, keep_margin))
 
     def act_on(self, estimate: Any, observation: Any, info: Any) -> np.ndarray:
         """As :meth:`act`, on ``estimate`` (a :class:`~lapctl.vision.PairEstimate`)."""
@@ -271,6 +284,7 @@ class PairDiscreteIBVSPolicy(_PairIBVS, DiscreteIBVSPolicy):
         lost_zoom_out: As :class:`PairIBVSPolicy`.
         in_view_band: As :class:`PairIBVSPolicy`.
         in_view_weight: As :class:`PairIBVSPolicy`.
+        keep_margin: As :class:`PairIBVSPolicy`.
         **kwargs: As :class:`~lapctl.policies.ibvs.policy.IBVSPolicy`.
     """
 
@@ -282,10 +296,11 @@ class PairDiscreteIBVSPolicy(_PairIBVS, DiscreteIBVSPolicy):
         lost_zoom_out: float = DEFAULT_LOST_ZOOM_OUT,
         in_view_band: float = DEFAULT_IN_VIEW_BAND,
         in_view_weight: float = DEFAULT_IN_VIEW_WEIGHT,
+        keep_margin: float = DEFAULT_KEEP_MARGIN,
         **kwargs: Any,
     ) -> None:
         super().__init__(n_actions=n_actions, feature_source=feature_source, **kwargs)  # type: ignore[arg-type]
-        self._init_pair(lost_zoom_out, in_view_band, in_view_weight)
+        self._init_pair(lost_zoom_out, InViewTerm(in_view_band, in_view_weight, keep_margin))
 
     def _inside_tolerance(self, sol: IBVSSolution, info: Mapping[str, Any]) -> bool:
         if not self._serving:
