@@ -301,6 +301,14 @@ class ConsistencyGate:
         center_rate: :math:`r_c` per further frame (>= 0).
         size_rate: :math:`r_s` per further frame (>= 0).
         endoscope_only: Apply only to the endoscopic world's frames (:meth:`applies`).
+        nominal_size: The marker size the gates and rates are given for
+            (``None``: for every size). A marker seen larger is nearer, and the
+            same motion moves its image faster (by the inverse of its depth,
+            which is in proportion to its size): with ``nominal_size`` the
+            gates :math:`g` and rates :math:`r` are scaled by
+            :math:`\max(1, \mathrm{size}_a / \mathrm{nominal\_size})`. The
+            pair's gates set it to the paper's 0.15, at which the defaults
+            were measured (:class:`PairConsistencyGate`).
 
     Attributes:
         rejected: Whether the last :meth:`check` rejected a found estimate.
@@ -330,6 +338,7 @@ class ConsistencyGate:
         center_rate: float = 0.05,
         size_rate: float = 0.03,
         endoscope_only: bool = False,
+        nominal_size: float | None = None,
     ) -> None:
         if not callable(predict):
             raise ConfigurationError(f"predict must be callable, got {predict!r:.60}")
@@ -343,6 +352,9 @@ class ConsistencyGate:
         if not isinstance(endoscope_only, bool):
             raise ConfigurationError(f"endoscope_only must be a bool, got {endoscope_only!r:.60}")
         self.endoscope_only = endoscope_only
+        self.nominal_size = (
+            None if nominal_size is None else finite(nominal_size, "nominal_size", 0.0, strict=True)
+        )
         self.rejected = False
         self.frames_since_accepted = 0
         self._ref: tuple[np.ndarray, np.ndarray, float] | None = None  # features, q, major px
@@ -371,6 +383,7 @@ class ConsistencyGate:
             center_rate=self.center_rate,
             size_rate=self.size_rate,
             endoscope_only=self.endoscope_only,
+            nominal_size=self.nominal_size,
         )
 
     def applies(self, info: Mapping[str, Any]) -> bool:
@@ -417,15 +430,16 @@ class ConsistencyGate:
                 return _NOT_FOUND
             extra = self.frames_since_accepted - 1
             k = self.model_error
+            m = 1.0 if self.nominal_size is None else max(1.0, f_ref[2] / self.nominal_size)
             center_gate = (
-                self.center_gate
+                m * self.center_gate
                 + k * math.hypot(p[0] - f_ref[0], p[1] - f_ref[1])
-                + extra * self.center_rate
+                + extra * m * self.center_rate
             )
             size_gate = (
-                max(self.size_gate, self.size_noise_px / major_ref)
+                max(m * self.size_gate, self.size_noise_px / major_ref)
                 + k * abs(math.log(p[2] / f_ref[2]))
-                + extra * self.size_rate
+                + extra * m * self.size_rate
             )
             consistent = (
                 math.hypot(f[0] - p[0], f[1] - p[1]) <= center_gate

@@ -117,6 +117,10 @@ class _PairIBVS:
         # the controller reads the bound pair's matrix as it reads one marker's
         self.controller.interaction = self.pair_interaction  # type: ignore[assignment]
 
+    #: The pair's markers are seen at other depths than the paper's one marker (near ones
+    #: larger and faster): the default gate's motion allowance scales with the size above 0.15.
+    _gate_options: dict[str, Any] = {"nominal_size": float(DEFAULT_TARGET_FEATURES[2])}
+
     def _own_gate(self, gate: Any) -> Any:
         """A given gate as the pair's: a :class:`PairConsistencyGate`, or one made of a single gate."""
         if isinstance(gate, PairConsistencyGate):

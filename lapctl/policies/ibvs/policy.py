@@ -141,12 +141,17 @@ class _IBVSBase:
             return None  # ground truth needs no validation
         if auto or consistency_gate is True:
             return self._own_gate(
-                ConsistencyGate.for_controller(self.controller, endoscope_only=auto)
+                ConsistencyGate.for_controller(
+                    self.controller, endoscope_only=auto, **self._gate_options
+                )
             )
         raise ConfigurationError(
             "consistency_gate must be 'auto', True, False or a ConsistencyGate "
             f"(or a PairConsistencyGate for two instruments), got {consistency_gate!r:.60}"
         )
+
+    #: Options of the default gate beyond the rule (the pair's: its nominal size).
+    _gate_options: dict[str, Any] = {}
 
     def _own_gate(self, gate: Any) -> ConsistencyGate:
         """A given gate as this policy's (the pair's policies make a pair gate of it)."""
