@@ -153,3 +153,23 @@ def test_the_gated_pair_controller_checks_with_a_fresh_copy() -> None:
     assert action == HOLD_ACTION  # rejected: hidden, not lost; the fallback does not act
     lost = make_policy("ibvs-gated", instruments=2, feature_source=_Scripted([(None, right)]))
     assert lost.act(FRAME, _d_info(q1)) != HOLD_ACTION  # lost: the inner fallback acts
+
+
+def test_a_near_marker_gets_a_motion_allowance_in_proportion_to_its_size() -> None:
+    still = ConsistencyGate(lambda q_ref, f, q: np.asarray(f, dtype=float))
+    near = ConsistencyGate(lambda q_ref, f, q: np.asarray(f, dtype=float), nominal_size=0.15)
+    for gate in (still, near):
+        gate.check(_est((0.6, 0.0, 0.25)), Q)  # a marker nearer than the paper's (size 0.25)
+    moved = _est((0.7, 0.0, 0.25 * 1.1))  # 0.1 and 10 % in a frame: its speed at that depth
+    assert not still.check(moved, Q).found and near.check(moved, Q).found
+    # at the nominal size and below, the gate is the unscaled one
+    small = ConsistencyGate(lambda q_ref, f, q: np.asarray(f, dtype=float), nominal_size=0.15)
+    small.check(_est((0.0, 0.0, 0.12)), Q)
+    assert not small.check(_est((0.1, 0.0, 0.12)), Q).found
+    assert near.fresh().nominal_size == 0.15 and still.nominal_size is None
+    # the pair's default gates scale; one instrument's do not (its behaviour is unchanged)
+    pair_gate = make_policy("ibvs", instruments=2).consistency_gate
+    assert all(g.nominal_size == 0.15 for g in pair_gate.gates)
+    assert make_policy("ibvs").consistency_gate.nominal_size is None
+    with pytest.raises(ConfigurationError, match="nominal_size must be a finite number > 0"):
+        ConsistencyGate(lambda q_ref, f, q: f, nominal_size=0.0)
