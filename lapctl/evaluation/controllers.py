@@ -101,15 +101,8 @@ PAIR_DEFAULT_CONTROLLERS: tuple[str, ...] = (
     "ibvs-gated",
 )
 #: The pair's controllers that serve ``focus="left"|"right"`` (the focused instrument centred at
-#: the paper's size, the other kept in view where possible; random plays any task).
-FOCUS_CONTROLLERS: tuple[str, ...] = (
-    "random",
-    "ibvs",
-    "ibvs-discrete",
-    "ibvs-gated",
-    "ibvs-oracle",
-    "dqn",
-)
+#: the paper's size, the other kept in view where possible): every pair controller but autocamera.
+FOCUS_CONTROLLERS: tuple[str, ...] = tuple(c for c in PAIR_CONTROLLERS if c != "autocamera")
 #: The controllers that run only two instruments.
 PAIR_ONLY_CONTROLLERS: tuple[str, ...] = ("autocamera",)
 #: The controllers that read no image: they run the pair in scenario C, which the pair
