@@ -115,3 +115,23 @@ def test_eval_on_onnx_runtime_plays_the_episodes_torch_plays(tmp_path, monkeypat
     with pytest.raises(SystemExit):
         main([*args, "--runtime", "native", "--out", str(out)])
     assert not out.exists()
+
+
+def test_eval_plays_a_pair_model_on_two_instruments(tmp_path):
+    import json
+
+    import torch
+
+    from lapctl.cli import main
+    from lapctl.policies.dqn.checkpoint import save_model
+    from lapctl.policies.dqn.config import DQNConfig
+    from lapctl.policies.dqn.network import QMoveNetwork
+
+    torch.manual_seed(0)
+    cfg = DQNConfig(image_size=32, instruments=2)
+    model = save_model(tmp_path / "p.safetensors", QMoveNetwork(6, 32), cfg, {"episodes": "0"})
+    out = tmp_path / "e"
+    argv = ["eval", str(model), "--scenarios", "A", "--episodes", "1", "--workers", "1"]
+    assert main([*argv, "--quiet", "--out", str(out)]) == 0
+    (cell,) = json.loads((out / "results.json").read_text())
+    assert cell["env_options"]["instruments"] == 2 and cell["episodes"] == 1

@@ -4,7 +4,7 @@ A shortcut for ``lapctl bench --controllers dqn --dqn-model MODEL`` with the
 recovery task and more episodes by default; it prints the table and writes the
 same files as ``bench`` to ``--out``. The model plays the arm and scope it was
 trained on (its config's ``arm`` and ``scope_angle_deg``: ``--arms`` and
-``--scope-angles`` of ``bench``).
+``--scope-angles`` of ``bench``) with its instruments and focus.
 """
 
 from __future__ import annotations
@@ -82,8 +82,9 @@ def run(args: argparse.Namespace) -> int:
         dqn_model=args.model, out=args.out, quiet=args.quiet, dqn_precision=args.precision,
         dqn_runtime=args.runtime, resume=args.resume, argv=getattr(args, "argv", None),
     )  # fmt: skip
-    hardware = dqn_model_hardware(args.model)  # the arm and scope the model was trained on
-    if (hardware["arm"], hardware["scope_angle_deg"]) != ("lapctl-8", 0):
-        bench_args.arms = [hardware["arm"]]
-        bench_args.scope_angles = [str(hardware["scope_angle_deg"])]
+    trained = dqn_model_hardware(args.model)  # the arm, scope and instruments it was trained on
+    if (trained["arm"], trained["scope_angle_deg"]) != ("lapctl-8", 0):
+        bench_args.arms = [trained["arm"]]
+        bench_args.scope_angles = [str(trained["scope_angle_deg"])]
+    bench_args.instruments, bench_args.focus = trained["instruments"], trained["focus"]
     return bench.run(bench_args)

@@ -19,8 +19,9 @@ name                action mode  what it is
 With two instruments (a cell with ``instruments=2``,
 :data:`PAIR_CONTROLLERS`) the IBVS controllers are built with
 ``instruments=2`` (the pair's features from the two-colour tracker); the DQN
-has no model trained on the pair and is refused; the autocamera rule runs only
-there. The pair tracker follows the two markers, so in scenario C (no marker)
+runs a model trained on the pair (``--dqn-model``; a model trained for another
+instrument count or focus is refused, by its stored config); the autocamera
+rule runs only there. The pair tracker follows the two markers, so in scenario C (no marker)
 only the controllers that read no image run the pair (:data:`GROUND_TRUTH_CONTROLLERS`).
 
 On another arm or scope (a cell with ``arm=`` or ``scope_angle_deg=``), the
@@ -44,7 +45,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -63,11 +64,13 @@ __all__ = [
     "PAIR_CONTROLLERS",
     "PAIR_DEFAULT_CONTROLLERS",
     "PAIR_ONLY_CONTROLLERS",
+    "FOCUS_CONTROLLERS",
     "GROUND_TRUTH_CONTROLLERS",
     "PRIVILEGED_CONTROLLERS",
     "ROLL_LESS_CONTINUOUS",
     "DQNTrackPolicy",
     "dqn_image_size",
+    "check_dqn_instruments",
 ]
 
 CONTROLLERS: tuple[str, ...] = (
@@ -81,7 +84,8 @@ CONTROLLERS: tuple[str, ...] = (
 )
 #: The controllers of ``lapctl bench`` without ``--controllers`` (the DQN joins when its model exists).
 DEFAULT_CONTROLLERS: tuple[str, ...] = ("random", "ibvs", "ibvs-discrete", "ibvs-gated", "dqn")
-#: The controllers that run two instruments (no DQN: none is trained on the pair yet).
+#: The controllers that run two instruments (the DQN with a model trained on the pair,
+#: ``--dqn-model``: the shipped models see one instrument).
 PAIR_CONTROLLERS: tuple[str, ...] = (
     "random",
     "autocamera",
@@ -89,6 +93,7 @@ PAIR_CONTROLLERS: tuple[str, ...] = (
     "ibvs-discrete",
     "ibvs-gated",
     "ibvs-oracle",
+    "dqn",
 )
 #: ``lapctl bench --instruments 2`` without ``--controllers``.
 PAIR_DEFAULT_CONTROLLERS: tuple[str, ...] = (
@@ -98,6 +103,9 @@ PAIR_DEFAULT_CONTROLLERS: tuple[str, ...] = (
     "ibvs-discrete",
     "ibvs-gated",
 )
+#: The pair's controllers that serve ``focus="left"|"right"`` (the focused instrument centred at
+#: the paper's size, the other kept in view where possible): every pair controller but autocamera.
+FOCUS_CONTROLLERS: tuple[str, ...] = tuple(c for c in PAIR_CONTROLLERS if c != "autocamera")
 #: The controllers that run only two instruments.
 PAIR_ONLY_CONTROLLERS: tuple[str, ...] = ("autocamera",)
 #: The controllers that read no image: they run the pair in scenario C, which the pair
@@ -126,10 +134,11 @@ def dqn_image_size(model_path: str | Path | None = None) -> int:
 
 
 def dqn_model_hardware(model_path: str | Path | None = None) -> dict[str, Any]:
-    """The ``arm``, ``scope_angle_deg`` and ``roll`` a DQN model was trained with.
+    """The ``arm``, ``scope_angle_deg``, ``roll``, ``instruments`` and ``focus`` of a DQN model.
 
-    From the model's stored config (the shipped model when ``None``); a model whose
-    file carries no config is the paper's (lapctl-8, 0°, no roll).
+    From the model's stored config (the shipped model when ``None``): what it was
+    trained on. A model whose file carries no config is the paper's (lapctl-8, 0°,
+    no roll, one instrument).
 
     Raises:
         CheckpointError: When the file is missing or not a lapctl model.
@@ -139,8 +148,26 @@ def dqn_model_hardware(model_path: str | Path | None = None) -> dict[str, Any]:
 
     config = load_model(DEFAULT_MODEL_PATH if model_path is None else model_path).config
     if config is None:
-        return {"arm": "lapctl-8", "scope_angle_deg": 0, "roll": False}
-    return {"arm": config.arm, "scope_angle_deg": config.scope_angle_deg, "roll": config.roll}
+        return {"arm": "lapctl-8", "scope_angle_deg": 0, "roll": False, "instruments": 1,
+                "focus": "midpoint"}  # fmt: skip
+    keys = ("arm", "scope_angle_deg", "roll", "instruments", "focus")
+    return {k: getattr(config, k) for k in keys}
+
+
+def check_dqn_instruments(
+    model_path: str | Path | None, instruments: int, focus: str = "midpoint"
+) -> None:
+    """Refuse a DQN model (the shipped one when ``None``) trained for another instrument count or focus.
+
+    Raises:
+        CheckpointError: When the file is missing or not a lapctl model.
+        ConfigurationError: As :func:`lapctl.policies.dqn.policy.check_trained_instruments`.
+    """
+    from lapctl.policies.dqn.checkpoint import load_model
+    from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, check_trained_instruments
+
+    path = DEFAULT_MODEL_PATH if model_path is None else model_path
+    check_trained_instruments(load_model(path).config, path, instruments, focus)
 
 
 def parse_dqn_model(spec: str) -> str | dict[str, str]:
@@ -191,9 +218,9 @@ def unsupported(cell: Any, dqn_roll: bool = False) -> str | None:
     (:func:`dqn_model_hardware`); it runs the cells whose env has them (an oblique
     scope's, roll on) and no other.
 
-    Besides :func:`supports`: the DQN has no two-instrument model; the autocamera rule
-    steers a pair only; the pair's controllers serve its midpoint, not ``focus="left"``
-    or ``"right"`` (only ``random`` runs those); with two instruments scenario C (no
+    Besides :func:`supports`: the autocamera rule
+    steers a pair only and serves its midpoint, not ``focus="left"`` or ``"right"``
+    (:data:`FOCUS_CONTROLLERS` serve those); with two instruments scenario C (no
     marker) runs only :data:`GROUND_TRUTH_CONTROLLERS`.
 
     >>> from lapctl.evaluation.cells import Cell
@@ -205,20 +232,15 @@ def unsupported(cell: Any, dqn_roll: bool = False) -> str | None:
     name, pair = cell.controller, cell.option("instruments") == 2
     if not supports(name, cell.task):
         return f"controller {name!r} does not run the {cell.task!r} task"
-    if pair and name == "dqn":
-        return (
-            "controller 'dqn' does not run two instruments: no DQN is trained on the pair "
-            "task yet (the shipped models see one instrument)"
-        )
     if pair and name not in PAIR_CONTROLLERS:
         return f"controller {name!r} does not run two instruments"
     if not pair and name in PAIR_ONLY_CONTROLLERS:
         return f"controller {name!r} steers the camera to a pair of instruments: it needs two"
     focus = cell.option("focus")
-    if pair and focus != "midpoint" and name != "random":
+    if pair and focus != "midpoint" and name not in FOCUS_CONTROLLERS:
         return (
-            f"controller {name!r} serves the pair's midpoint: none serves focus {focus!r} yet "
-            "(only random runs it)"
+            f"controller {name!r} serves the pair's midpoint, not focus {focus!r} (the "
+            f"controllers that serve a focus: {', '.join(FOCUS_CONTROLLERS)})"
         )
     angle = cell.option("scope_angle_deg")
     if name == "dqn" and default_roll(angle) != dqn_roll:
@@ -338,8 +360,8 @@ def build_controller(
         rolling = {"step_limits": STEP_LIMITS_ROLL}
     if name == "autocamera":
         return make_policy("autocamera", action_mode="continuous", **model), "continuous"
-    if cell.option("instruments") == 2:
-        return _pair_controller(name, n_actions, model)
+    if cell.option("instruments") == 2 and name != "dqn":  # the DQN's model knows its task
+        return _pair_controller(name, n_actions, model, cell.option("focus"))
     if name == "ibvs":
         source = _tracker_source(scenario)
         return make_policy("ibvs", feature_source=source, **model, **rolling), "continuous"
@@ -364,11 +386,19 @@ def build_controller(
     dqn = make_policy(
         "dqn", model_path=dqn_model, num_threads=1, precision=dqn_precision, runtime=dqn_runtime
     )
+    # a model trained on one instrument plays one, a pair's the pair (its stored config says)
+    cast(Any, dqn).check_instruments(cell.option("instruments"), cell.option("focus"))
     return (DQNTrackPolicy(dqn) if task == "track" else dqn), "discrete"
 
 
-def _pair_controller(name: str, n_actions: int, model: dict[str, Any]) -> tuple[Policy, str]:
-    """The IBVS controllers on two instruments (their pair tracker is their default source)."""
+def _pair_controller(
+    name: str, n_actions: int, model: dict[str, Any], focus: str
+) -> tuple[Policy, str]:
+    """The IBVS controllers on two instruments (their pair tracker is their default source).
+
+    The IBVS policies read the focus from the env's ``info``; the gate decides for ``focus``.
+    """
     if name in ("ibvs", "ibvs-oracle"):
         return make_policy(name, instruments=2, **model), "continuous"
-    return make_policy(name, instruments=2, n_actions=n_actions, **model), "discrete"
+    gated = {"focus": focus} if name == "ibvs-gated" else {}
+    return make_policy(name, instruments=2, n_actions=n_actions, **gated, **model), "discrete"

@@ -38,6 +38,8 @@ from lapctl.policies.ibvs.feature_source import (
     ConsistencyGate,
     FeatureSource,
     OracleFeatureSource,
+    PairConsistencyGate,
+    PairOracleFeatureSource,
     TrackerFeatureSource,
     feature_source_or_tracker,
 )
@@ -123,26 +125,42 @@ class _IBVSBase:
             else as_finite_vector(target_features, 3, "target_features")
         )
         #: The validation gate of the feature source's readings (``None``: none).
-        self.consistency_gate = self._gate(consistency_gate)
+        self.consistency_gate: Any = self._gate(consistency_gate)
         self.last_solution: IBVSSolution | None = None
         #: The estimate the last action was computed on (``None`` before the first); a recorder reads it.
         self.last_estimate: InstrumentEstimate | None = None
 
-    def _gate(self, consistency_gate: Any) -> ConsistencyGate | None:
-        if isinstance(consistency_gate, ConsistencyGate):
-            return consistency_gate
+    def _gate(self, consistency_gate: Any) -> Any:
+        if isinstance(consistency_gate, (ConsistencyGate, PairConsistencyGate)):
+            return self._own_gate(consistency_gate)
         auto = isinstance(consistency_gate, str) and consistency_gate == "auto"
         if consistency_gate is False or (
             (auto or consistency_gate is True)
-            and isinstance(self.feature_source, OracleFeatureSource)
+            and isinstance(self.feature_source, (OracleFeatureSource, PairOracleFeatureSource))
         ):
             return None  # ground truth needs no validation
         if auto or consistency_gate is True:
-            return ConsistencyGate.for_controller(self.controller, endoscope_only=auto)
+            return self._own_gate(
+                ConsistencyGate.for_controller(
+                    self.controller, endoscope_only=auto, **self._gate_options
+                )
+            )
         raise ConfigurationError(
-            "consistency_gate must be 'auto', True, False or a ConsistencyGate, "
-            f"got {consistency_gate!r:.60}"
+            "consistency_gate must be 'auto', True, False or a ConsistencyGate "
+            f"(or a PairConsistencyGate for two instruments), got {consistency_gate!r:.60}"
         )
+
+    #: Options of the default gate beyond the rule (the pair's: its nominal size).
+    _gate_options: dict[str, Any] = {}
+
+    def _own_gate(self, gate: Any) -> ConsistencyGate:
+        """A given gate as this policy's (the pair's policies make a pair gate of it)."""
+        if not isinstance(gate, ConsistencyGate):
+            raise ConfigurationError(
+                "one instrument's consistency_gate must be a ConsistencyGate, "
+                f"got {type(gate).__name__}"
+            )
+        return gate
 
     def _default_source(self) -> Any:
         """The tracker's source, with the controller's lens when it has one."""
@@ -357,35 +375,39 @@ class OracleIBVSPolicy(IBVSPolicy):
         **kwargs: As :class:`IBVSPolicy` (a given ``feature_source`` is refused).
     """
 
+    #: The ground-truth source it reads (the pair's oracle reads both instruments').
+    _oracle_source: type = OracleFeatureSource
+    #: What it reads, for the message that refuses a ``feature_source``.
+    _oracle_reads = "the oracle reads info['features']"
+
     def __init__(self, *, instrument_margin_m: float = 0.005, **kwargs: Any) -> None:
-        if "feature_source" in kwargs:
-            raise ConfigurationError(
-                "the oracle reads info['features']; it takes no feature_source"
-            )
+        if kwargs.pop("feature_source", None) is not None:
+            raise ConfigurationError(f"{self._oracle_reads}; it takes no feature_source")
         self._instrument_margin_m = instrument_margin_m
-        super().__init__(feature_source=OracleFeatureSource(), **kwargs)
+        super().__init__(feature_source=self._oracle_source(), **kwargs)
 
     def _build_controller(self, options: dict[str, Any]) -> IBVSController:
         ctrl = super()._build_controller(options)
         if "limits" not in options:  # the defaults (with the horizon's where roll is free) and
-            ctrl.limits = [  # the instrument's clearance, whose pose only the oracle reads
-                *ctrl.limits,
-                InstrumentClearanceLimit(margin_m=self._instrument_margin_m),
-            ]
+            ctrl.limits = [*ctrl.limits, *self._clearance_limits()]  # the instruments' clearance
         return ctrl
 
+    def _clearance_limits(self) -> list[InstrumentClearanceLimit]:
+        """The clearance of the instrument, whose pose only the oracle reads."""
+        return [InstrumentClearanceLimit(margin_m=self._instrument_margin_m)]
+
     def _instrument_pose(self, info: Mapping[str, Any]) -> np.ndarray | None:
-        pose = info.get("world_T_instrument")
-        if pose is None:
-            return None
-        try:
-            arr = np.asarray(pose, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ConfigurationError(
-                f"info['world_T_instrument'] must be a finite 4x4 matrix, got {pose!r:.60}"
-            ) from exc
-        if arr.shape != (4, 4) or not np.isfinite(arr).all():
-            raise ConfigurationError(
-                f"info['world_T_instrument'] must be a finite 4x4 matrix, got shape {arr.shape}"
-            )
-        return arr
+        return instrument_pose(info.get("world_T_instrument"), "info['world_T_instrument']")
+
+
+def instrument_pose(pose: Any, name: str) -> np.ndarray | None:
+    """``pose`` as a finite 4x4 matrix (``None`` stays ``None``), else a ConfigurationError naming ``name``."""
+    if pose is None:
+        return None
+    try:
+        arr = np.asarray(pose, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"{name} must be a finite 4x4 matrix, got {pose!r:.60}") from exc
+    if arr.shape != (4, 4) or not np.isfinite(arr).all():
+        raise ConfigurationError(f"{name} must be a finite 4x4 matrix, got shape {arr.shape}")
+    return arr
