@@ -36,6 +36,7 @@ from _common import load_record, main_guard, read_json
 
 from lapctl._files import atomic_write_file
 from lapctl.errors import ConfigurationError, LapctlError
+from lapctl.policies.dqn.config import DQNConfig
 
 MODELS = Path(__file__).resolve().parents[1] / "lapctl" / "assets" / "models"
 
@@ -104,12 +105,14 @@ def _same_eval(a: dict, b: dict) -> bool:
 
 def card_markdown(name: str, card: dict) -> str:
     """The model card for people."""
+    config = card.get("config")
+    n_actions = DQNConfig.from_dict(config).n_actions if isinstance(config, dict) else 6
     lines = [
         f"# Model card: lapctl shipped DQN (`{name}.safetensors`)",
         "",
         "The network of Yu et al. (2022), Table 1 (five conv 3x3 + max-pool + ReLU blocks, "
-        "16-16-32-32-64 filters, Q head 1024-256-6, move head 1024-128-2), trained by lapctl's own "
-        "`lapctl train` command.",
+        f"16-16-32-32-64 filters, Q head 1024-256-{n_actions}, move head 1024-128-2), trained by "
+        "lapctl's own `lapctl train` command.",
         "",
         "## Training",
         "",
