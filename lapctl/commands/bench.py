@@ -530,7 +530,7 @@ def _dqn_rolls(model: str | dict[str, str] | None) -> bool:
 
 
 def _check_instruments(controllers: Sequence[str], instruments: int) -> None:
-    """Refuse a controller that runs no cell with ``instruments`` (dqn with 2, autocamera with 1)."""
+    """Refuse a controller that runs no cell with ``instruments`` (autocamera with 1)."""
     from lapctl.evaluation.cells import Cell, cell_options
     from lapctl.evaluation.controllers import unsupported
 

@@ -69,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
     from lapctl.commands import bench
     from lapctl.commands._options import check_model_file, names
     from lapctl.evaluation.controllers import dqn_image_size, dqn_model_hardware
+    from lapctl.task import ENV_OPTION_DEFAULTS
 
     check_seed(args.seed, "--seed", allow_none=False)  # (bench checks it too; before the model)
     check_model_file(args.model, f"model {args.model!r}")
@@ -83,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
         dqn_runtime=args.runtime, resume=args.resume, argv=getattr(args, "argv", None),
     )  # fmt: skip
     trained = dqn_model_hardware(args.model)  # the arm, scope and instruments it was trained on
-    if (trained["arm"], trained["scope_angle_deg"]) != ("lapctl-8", 0):
+    if any(trained[k] != ENV_OPTION_DEFAULTS[k] for k in ("arm", "scope_angle_deg")):
         bench_args.arms = [trained["arm"]]
         bench_args.scope_angles = [str(trained["scope_angle_deg"])]
     bench_args.instruments, bench_args.focus = trained["instruments"], trained["focus"]

@@ -51,7 +51,7 @@ import numpy as np
 
 from lapctl.errors import ConfigurationError
 from lapctl.policies.base import Policy, make_policy
-from lapctl.task import HOLD_ACTION, default_roll
+from lapctl.task import ENV_OPTION_DEFAULTS, HOLD_ACTION, default_roll
 
 __all__ = [
     "CONTROLLERS",
@@ -147,11 +147,9 @@ def dqn_model_hardware(model_path: str | Path | None = None) -> dict[str, Any]:
     from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH
 
     config = load_model(DEFAULT_MODEL_PATH if model_path is None else model_path).config
-    if config is None:
-        return {"arm": "lapctl-8", "scope_angle_deg": 0, "roll": False, "instruments": 1,
-                "focus": "midpoint"}  # fmt: skip
-    keys = ("arm", "scope_angle_deg", "roll", "instruments", "focus")
-    return {k: getattr(config, k) for k in keys}
+    if config is None:  # the envs' defaults, without roll
+        return {**ENV_OPTION_DEFAULTS, "roll": False}
+    return {k: getattr(config, k) for k in (*ENV_OPTION_DEFAULTS, "roll")}
 
 
 def check_dqn_instruments(

@@ -54,8 +54,10 @@ class EpisodeResult:
     (:mod:`lapctl.kinematics.horizon`); ``None`` where the env does not report it
     (or never had a defined horizon) and in older journals.
     ``min_clearance_arm_tissue_m`` and ``min_clearance_self_m`` are a serial arm's
-    least coal distances over the episode, start included: of any of its capsules
-    (links and scope) from the tissue, and between its checked link pairs
+    least distances over the episode, start included: of any of its capsules
+    (links and scope) from the tissue (coal's to the plane; in D the cavity's
+    tangent-plane distance, :mod:`lapctl.kinematics.tissue_surface`), and between
+    its checked link pairs (coal)
     (``info["clearance_arm_tissue_m"]``, ``info["clearance_self_m"]``; ``None`` on
     the eight-joint arm, whose links stand outside the patient).
     """

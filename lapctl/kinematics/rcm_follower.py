@@ -375,7 +375,7 @@ class RcmFollower:
             surface: ``None`` or a number (the plane ``z``), a pair of callables
                 ``(height, slope)`` of world ``(x, y)``, or an object with
                 ``height_m(x, y)`` and ``gradient(x, y)`` and optionally
-                ``half_extent_m`` (scenario D's ``CavityShape``, drawn at each reset).
+                ``half_extent_m`` (scenario D's ``CavityShape``: the env sets its own, once).
 
         Raises:
             KinematicsError: For anything else.

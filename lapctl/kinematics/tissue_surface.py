@@ -163,8 +163,7 @@ class TabulatedSurface:
         n = max(1, math.ceil(2 * e / spacing_m))
         t = np.linspace(-e, e, n + 1)
         x, y = np.meshgrid(t, t)  # row j: y = t[j]
-        gx, gy = surface.gradient(x, y)
-        table = np.stack([np.asarray(surface.height_m(x, y), float), gx, gy], axis=-1)
+        table = np.stack(_evaluate(surface, x, y), axis=-1)
         if table.shape != (n + 1, n + 1, 3) or not np.isfinite(table).all():
             raise KinematicsError(
                 "the tissue surface's height or gradient is not finite on its square"
@@ -246,6 +245,27 @@ class SurfaceDistances(NamedTuple):
     normal: np.ndarray
 
 
+def _evaluate(
+    surface: TissueSurface, x: np.ndarray, y: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Height and gradient at ``(x, y)``, each of ``x``'s shape (a constant is broadcast).
+
+    Raises:
+        KinematicsError: When the surface returns values of another shape.
+    """
+    g = surface.gradient(x, y)
+    try:
+        gx, gy = g
+        out = [np.broadcast_to(np.asarray(v, dtype=float), x.shape)
+               for v in (surface.height_m(x, y), gx, gy)]  # fmt: skip
+    except (TypeError, ValueError):
+        raise KinematicsError(
+            f"a tissue surface's height_m and gradient must give one value per point (x of shape "
+            f"{x.shape}), got {np.shape(surface.height_m(x, y))} and a gradient {g!r:.60}"
+        ) from None
+    return out[0], out[1], out[2]
+
+
 def _tangent(
     surface: TissueSurface, p: np.ndarray, x: np.ndarray, y: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -253,8 +273,7 @@ def _tangent(
     if isinstance(surface, TabulatedSurface):  # one lookup for both
         z, gx, gy = surface.height_and_gradient(x, y)
     else:
-        z = np.asarray(surface.height_m(x, y), dtype=float)
-        gx, gy = surface.gradient(x, y)
+        z, gx, gy = _evaluate(surface, x, y)
     norm = np.sqrt(1.0 + gx * gx + gy * gy)
     n = np.stack([-gx / norm, -gy / norm, 1.0 / norm], axis=-1)
     d = (p[:, 0] - x) * n[:, 0] + (p[:, 1] - y) * n[:, 1] + (p[:, 2] - z) * n[:, 2]

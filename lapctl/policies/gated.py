@@ -38,6 +38,7 @@ from lapctl.policies.ibvs.feature_source import (
     OracleFeatureSource,
     PairConsistencyGate,
     PairOracleFeatureSource,
+    PairTrackerFeatureSource,
     feature_source_or_tracker,
 )
 from lapctl.task import FOCUSES, HOLD_ACTION, INSTRUMENT_NAMES
@@ -173,7 +174,15 @@ def _gate_for(
     policy: Policy, consistency_gate: Any, source: Any
 ) -> ConsistencyGate | PairConsistencyGate | None:
     """The gate's :class:`ConsistencyGate`, by the rule of :class:`GatedController`."""
-    if isinstance(consistency_gate, (ConsistencyGate, PairConsistencyGate)):
+    pair = isinstance(source, (PairTrackerFeatureSource, PairOracleFeatureSource))
+    if isinstance(consistency_gate, ConsistencyGate):  # a pair's: one per instrument
+        return PairConsistencyGate(consistency_gate) if pair else consistency_gate
+    if isinstance(consistency_gate, PairConsistencyGate):
+        if not pair:
+            raise ConfigurationError(
+                "a PairConsistencyGate checks two instruments' estimates: this gated controller "
+                "reads one instrument (give a ConsistencyGate)"
+            )
         return consistency_gate
     if consistency_gate is False:
         return None

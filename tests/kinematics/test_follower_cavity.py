@@ -186,3 +186,18 @@ def test_bad_tissue_surfaces():
     follower = RcmFollower(ARM, tissue=nan)
     with pytest.raises(KinematicsError, match="not finite"):
         follower.step(ARM.home(), ARM.scope_home() + np.array([0, 0, 0, 0.05]))
+
+
+def test_a_constant_height_field_is_broadcast_and_a_wrong_shape_refused() -> None:
+    from lapctl.errors import KinematicsError
+    from lapctl.kinematics import HeightField, surface_distances
+    from lapctl.kinematics.tissue_surface import TabulatedSurface
+
+    slope = HeightField(lambda x, y: 0.01 * x, lambda x, y: (0.01, 0.0))
+    d = surface_distances(slope, np.array([[0.0, 0.0, 0.05], [0.01, 0.0, 0.05]])).distance_m
+    assert d.shape == (2,) and d[0] == pytest.approx(0.05 / np.sqrt(1 + 1e-4))
+    flat = TabulatedSurface(HeightField(lambda x, y: 0.0, lambda x, y: (0.0, 0.0), 0.1))
+    assert float(flat.height_m(0.02, 0.03)) == 0.0
+    bad = HeightField(lambda x, y: np.zeros(7), lambda x, y: (0.0, 0.0))
+    with pytest.raises(KinematicsError, match="one value per point"):
+        surface_distances(bad, np.zeros((2, 3)))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -184,3 +186,25 @@ def test_tissue_clearance_stops_the_insertion() -> None:
         q = q + ctrl.step(q, [0.0, 0.0, 0.05], TARGET)
         assert CollisionModel(ARM).scope_to_tissue(q) >= margin - 1e-6
     assert CollisionModel(ARM).scope_to_tissue(q) == pytest.approx(margin, abs=1e-4)
+
+
+@pytest.mark.parametrize(
+    "task,needle",
+    [
+        ((np.zeros((2, 5)), np.zeros(2)), "matrix (m, 6) and error (m,)"),
+        ((np.zeros((2, 6)), np.zeros(3)), "matrix (m, 6) and error (m,)"),
+        ((np.zeros((2, 6)), np.zeros(2), np.zeros(3)), "keep_lower and keep_upper, or neither"),
+        ((np.zeros((2, 6)), np.zeros(2), np.zeros(2), np.zeros(2)), "are (3,) each"),
+        ((np.full((1, 6), np.nan), np.zeros(1)), "must be finite"),
+    ],
+)
+def test_a_bad_secondary_task_is_refused_clearly(task, needle) -> None:
+    from lapctl.errors import ConfigurationError
+    from lapctl.policies.ibvs.controller import IBVSController, SecondaryTask
+
+    ctrl = IBVSController()
+    q = ctrl.arm.home()
+    with pytest.raises(ConfigurationError, match=re.escape(needle)):
+        ctrl.solve(
+            q, np.array([0.3, 0.2, 0.1]), np.array([0.0, 0.0, 0.15]), secondary=SecondaryTask(*task)
+        )

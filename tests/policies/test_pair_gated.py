@@ -71,3 +71,24 @@ def test_a_focused_gate_decides_on_that_instrument_with_the_papers_thresholds():
         gate.act(FRAME, {**info, "focus": "right"})
     with pytest.raises(ConfigurationError, match="focus='left' chooses between two instruments"):
         make_policy("ibvs-gated", focus="left")
+
+
+def test_a_plain_consistency_gate_checks_each_instrument_of_a_pair() -> None:
+    import pytest
+
+    from lapctl.errors import ConfigurationError
+    from lapctl.policies import make_policy
+    from lapctl.policies.gated import GatedController
+    from lapctl.policies.ibvs.feature_source import (
+        ConsistencyGate,
+        PairConsistencyGate,
+        PairTrackerFeatureSource,
+    )
+
+    still = ConsistencyGate(lambda q_ref, f, q: f)
+    pair = make_policy("ibvs-discrete", instruments=2, n_actions=7)
+    gated = GatedController(pair, feature_source=PairTrackerFeatureSource(), consistency_gate=still)
+    assert isinstance(gated.consistency_gate, PairConsistencyGate)
+    one = make_policy("ibvs-discrete", n_actions=7)
+    with pytest.raises(ConfigurationError, match="checks two instruments"):
+        GatedController(one, consistency_gate=PairConsistencyGate(still))

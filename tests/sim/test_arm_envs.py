@@ -259,7 +259,10 @@ def test_scenario_d_gives_the_follower_the_cavity():
         assert not cm.tissue_is_plane  # the rows see the cavity, not the plane z = 0
         cavity = env.unwrapped._scene.cavity
         x, y = 0.01, -0.02  # a point of the floor under the scope
-        assert cm.tissue.height_m(x, y) == pytest.approx(float(cavity.height_m(x, y)), abs=2e-4)
+        assert cm.tissue is cavity  # and the rows read its table (1 mm, bilinear)
+        assert float(cm._rows_tissue.height_m(x, y)) == pytest.approx(
+            float(cavity.height_m(x, y)), abs=2e-4
+        )
         for a in (5, 5, 0, 2):  # insertion in twice, then pan and tilt
             obs, _, term, trunc, info = env.step(a)
             assert info["clearance_arm_tissue_m"] > 0 and info["rcm_error"] < 5e-4

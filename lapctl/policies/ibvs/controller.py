@@ -104,6 +104,28 @@ class SecondaryTask(NamedTuple):
     keep_lower: np.ndarray | None = None
     keep_upper: np.ndarray | None = None
 
+    def checked(self) -> SecondaryTask:
+        """This task as float arrays of the documented shapes, all finite.
+
+        Raises:
+            ConfigurationError: Another shape, a non-finite number, or one bound without the other.
+        """
+        L, e = np.asarray(self.matrix, dtype=float), np.asarray(self.error, dtype=float)
+        if L.ndim != 2 or L.shape[1] != 6 or e.shape != (L.shape[0],):
+            raise ConfigurationError(
+                f"a SecondaryTask needs matrix (m, 6) and error (m,), got {L.shape} and {e.shape}"
+            )
+        if (self.keep_lower is None) != (self.keep_upper is None):
+            raise ConfigurationError("a SecondaryTask gives keep_lower and keep_upper, or neither")
+        keep = [
+            np.asarray(b, dtype=float) for b in (self.keep_lower, self.keep_upper) if b is not None
+        ]
+        if any(b.shape != (3,) for b in keep):
+            raise ConfigurationError("a SecondaryTask's keep_lower and keep_upper are (3,) each")
+        if not all(np.isfinite(a).all() for a in (L, e, *keep)):
+            raise ConfigurationError("a SecondaryTask's numbers must be finite")
+        return SecondaryTask(L, e, *(keep or (None, None)))
+
 
 class IBVSController:
     """Image-based visual servoing of the laparoscope as a QP (qpsolvers).
@@ -253,6 +275,7 @@ class IBVSController:
         P = WB.T @ WB + self._lam_eye
         c = WB.T @ (self._gain_sqrt_w * e)
         if secondary is not None:
+            secondary = secondary.checked()
             B = (secondary.matrix @ J) @ self._select
             P += B.T @ B
             c += B.T @ (self.gain * secondary.error)

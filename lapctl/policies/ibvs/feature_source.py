@@ -495,16 +495,23 @@ class PairConsistencyGate:
     def for_controller(cls, controller: Any, **options: Any) -> PairConsistencyGate:
         """The pair gate of an IBVS controller's geometry (:meth:`ConsistencyGate.for_controller`).
 
+        Scaled as the pair policies' default gate (``nominal_size`` 0.15 unless given).
+
         ``controller.interaction`` must be one marker's
         :class:`~lapctl.policies.ibvs.interaction.FeatureInteraction` (or a
         :class:`~lapctl.policies.ibvs.interaction.PairInteraction`, whose
         ``point`` is one).
         """
         interaction = getattr(controller.interaction, "point", controller.interaction)
+        arm = controller.arm
 
         def predict(q_ref: np.ndarray, features_ref: np.ndarray, q: np.ndarray) -> np.ndarray:
-            return predict_features(controller.arm, interaction, q_ref, features_ref, q)
+            return predict_features(arm, interaction, q_ref, features_ref, q)
 
+        # the pair policies' default: the allowance scales with the size above the paper's
+        from lapctl.task import TaskSpec
+
+        options.setdefault("nominal_size", float(TaskSpec().target[2]))
         return cls(ConsistencyGate(predict, **options))
 
     @property

@@ -122,16 +122,16 @@ class InViewTerm:
             tolerance: Its tolerance box's full widths ``(t_x, t_y, t_size)``.
             size_target: Its target size (> ``t_size / 2``).
         """
+        t = self.keep_margin * np.asarray(tolerance, dtype=float) / 2.0
+        s0 = float(size_target)
+        if not s0 > t[2]:  # checked at every step, whether the term acts or not
+            raise ConfigurationError(
+                f"the size target {s0} must exceed the kept size half-width {t[2]}"
+            )
         rows = self.rows(matrix, xy)
         if rows is None:
             return None
         e = np.asarray(primary_error, dtype=float)
-        t = self.keep_margin * np.asarray(tolerance, dtype=float) / 2.0
-        s0 = float(size_target)
-        if not s0 > t[2]:
-            raise ConfigurationError(
-                f"the size target {s0} must exceed the kept size half-width {t[2]}"
-            )
         lower = np.array([-t[0], -t[1], math.log((s0 - t[2]) / s0)])
         upper = np.array([t[0], t[1], math.log((s0 + t[2]) / s0)])
         if np.any(e < lower) or np.any(e > upper):
