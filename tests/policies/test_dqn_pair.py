@@ -70,41 +70,11 @@ def test_the_pair_labels_move_while_the_task_is_not_in_view() -> None:
     assert move_label(left) == 1
 
 
-def _tiny_pair_run(out, *extra: str) -> int:
-    return main(
-        [
-            "train",
-            "--preset",
-            "improved",
-            "--instruments",
-            "2",
-            *extra,
-            "--set",
-            "image_size=32",
-            "--set",
-            "learning_starts=4",
-            "--set",
-            "batch_size=4",
-            "--episodes",
-            "2",
-            "--max-steps",
-            "5",
-            "--seed",
-            "3",
-            "--threads",
-            "1",
-            "--no-progress",
-            "--out",
-            str(out),
-        ]
-    )
-
-
-def test_a_tiny_pair_run_trains_and_its_model_plays_only_the_pair(tmp_path) -> None:
+def test_a_tiny_pair_run_trains_and_its_model_plays_only_the_pair(tmp_path, tiny_train) -> None:
     threads = torch.get_num_threads()
     out = tmp_path / "run"
     try:
-        assert _tiny_pair_run(out) == 0
+        assert tiny_train(out, "--instruments", "2") == 0
     finally:
         torch.set_num_threads(threads)
     state = load_training_state(out / "checkpoint.pt")

@@ -76,44 +76,12 @@ def test_a_model_saved_before_the_fields_loads_with_the_defaults(tmp_path) -> No
     assert loaded.config == DQNConfig(task="track", image_size=32)
 
 
-def _tiny_run(out) -> int:
-    return main(
-        [
-            "train",
-            "--preset",
-            "improved",
-            "--set",
-            "arm=lbr-iiwa",
-            "--set",
-            "scope_angle_deg=30",
-            "--set",
-            "roll=true",
-            "--set",
-            "image_size=32",
-            "--set",
-            "learning_starts=4",
-            "--set",
-            "batch_size=4",
-            "--episodes",
-            "2",
-            "--max-steps",
-            "5",
-            "--seed",
-            "3",
-            "--threads",
-            "1",
-            "--no-progress",
-            "--out",
-            str(out),
-        ]
-    )
-
-
-def test_a_tiny_run_on_the_iiwa_with_a_rolling_30_degree_scope(tmp_path) -> None:
+def test_a_tiny_run_on_the_iiwa_with_a_rolling_30_degree_scope(tmp_path, tiny_train) -> None:
     threads = torch.get_num_threads()
     out = tmp_path / "run"
     try:
-        assert _tiny_run(out) == 0
+        hardware = ["--set", "arm=lbr-iiwa", "--set", "scope_angle_deg=30", "--set", "roll=true"]
+        assert tiny_train(out, *hardware) == 0
         resume = ["train", "--resume", "--episodes", "3", "--no-progress", "--out", str(out)]
         assert main(resume) == 0  # the resumed run keeps its arm, scope and roll
     finally:
