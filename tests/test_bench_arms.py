@@ -93,9 +93,9 @@ def test_a_roll_model_plays_the_oblique_cells_and_eval_its_own_arm(tmp_path, cap
     argv = ["bench", "--controllers", "dqn,ibvs", "--dqn-model", str(model), "--arms", "lbr-iiwa"]
     assert main([*argv, "--scope-angles", "0,30", *base, "--image-size", "32", "--quiet",
                  "--no-plots", "--out", str(out)]) == 0  # fmt: skip
-    assert "its model has the roll actions, which that scope's env has not" in (
-        capsys.readouterr().err
-    )
+    err = capsys.readouterr().err
+    assert "its model has the roll actions, which that scope's env has not" in err
+    assert "trained on lbr-iiwa with a 30 deg scope; it also plays" not in err  # its own cell
     data = json.loads((out / "results.json").read_text())
     hw = {(d["controller"], d["env_options"].get("scope_angle_deg", 0)) for d in data}
     assert hw == {("dqn", 30), ("ibvs", 0), ("ibvs", 30)}  # the roll model: the 30 deg cell only
@@ -104,4 +104,11 @@ def test_a_roll_model_plays_the_oblique_cells_and_eval_its_own_arm(tmp_path, cap
                  "--quiet", "--out", str(ev)]) == 0  # fmt: skip
     (cell,) = json.loads((ev / "results.json").read_text())
     assert cell["env_options"] == {"arm": "lbr-iiwa", "scope_angle_deg": 30}
+    other = tmp_path / "o"
+    argv = ["bench", "--controllers", "dqn", "--dqn-model", str(model), "--arms", "panda"]
+    assert main([*argv, "--scope-angles", "30", *base, "--image-size", "32", "--quiet",
+                 "--no-plots", "--out", str(other)]) == 0  # fmt: skip
+    assert "trained on lbr-iiwa with a 30 deg scope; it also plays panda with a 30 deg" in (
+        capsys.readouterr().err
+    )
     assert cell["episodes"] == 2 and cell["max_rcm_error_m"] < 5e-4

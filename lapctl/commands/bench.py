@@ -382,9 +382,11 @@ def _batches(
     batches: list[Any] = []
     labels: list[str] = []
     skipped: dict[str, None] = {}  # the reasons, in order, once each
+    notes: dict[str, None] = {}  # cells that run, with a remark
     for entry in entries:
         mine = []
-        dqn_roll = entry.controller == "dqn" and _dqn_rolls(entry.dqn_model)
+        trained = _dqn_trained(entry.dqn_model) if entry.controller == "dqn" else None
+        dqn_roll = trained is not None and trained["roll"]
         for c in [
             cell
             for hw in args.hardware
@@ -399,6 +401,13 @@ def _batches(
             why = unsupported(c, dqn_roll=dqn_roll)
             if why is None:
                 mine.append(c)
+                hw_cell = (c.option("arm"), c.option("scope_angle_deg"))
+                if trained is not None and hw_cell != (trained["arm"], trained["scope_angle_deg"]):
+                    notes[
+                        f"the dqn model was trained on {trained['arm']} with a "
+                        f"{trained['scope_angle_deg']} deg scope; it also plays {hw_cell[0]} with "
+                        f"a {hw_cell[1]} deg scope (another arm or scope than it saw)"
+                    ] = None
             elif supports(c.controller, c.task):
                 skipped[why] = None
         cells += [(entry.label, c) for c in mine]
@@ -416,6 +425,8 @@ def _batches(
             batches.append(dataclasses.replace(b, index=len(batches)))
     for why in skipped:
         print(f"note: {why}; its cells are left out", file=sys.stderr)
+    for remark in notes:
+        print(f"note: {remark}", file=sys.stderr)
     if not cells:
         raise ConfigurationError(
             "no cell left to run" + (f": {'; '.join(skipped)}" if skipped else "")
@@ -515,18 +526,18 @@ def _bench_plan(args: argparse.Namespace) -> _Plan:
     return _Plan("lapctl bench", cells, batches, labels, keys, journal, meta, tail, suite=False)
 
 
-def _dqn_rolls(model: str | dict[str, str] | None) -> bool:
-    """Whether the DQN model (or every per-scenario one) has the roll actions; mixed: an error."""
+def _dqn_trained(model: str | dict[str, str] | None) -> dict[str, Any]:
+    """What the DQN model (or the first per-scenario one) was trained on; their roll must agree."""
     from lapctl.evaluation.controllers import dqn_model_hardware
 
     paths = list(model.values()) if isinstance(model, dict) else [model]
-    rolls = {dqn_model_hardware(p)["roll"] for p in paths}
-    if len(rolls) > 1:
+    trained = [dqn_model_hardware(p) for p in paths]
+    if len({t["roll"] for t in trained}) > 1:
         raise ConfigurationError(
             "--dqn-model: the per-scenario models differ in their actions (some have roll+ "
             "and roll-, some not): give models trained alike"
         )
-    return rolls.pop()
+    return trained[0]
 
 
 def _check_instruments(controllers: Sequence[str], instruments: int) -> None:

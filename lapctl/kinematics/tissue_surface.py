@@ -137,6 +137,10 @@ class HeightField:
         return np.asarray(gx, float), np.asarray(gy, float)
 
 
+#: The most points a :class:`TabulatedSurface` samples (scenario D's cavity: 301 × 301).
+MAX_TABLE_POINTS = 4_000_000
+
+
 class TabulatedSurface:
     """A surface with a ``half_extent_m`` tabulated on a grid: bilinear height and gradient.
 
@@ -161,6 +165,11 @@ class TabulatedSurface:
         if not (is_number(spacing_m) and 1e-4 <= spacing_m <= 0.05):
             raise KinematicsError(f"spacing_m must be a number in [1e-4, 0.05], got {spacing_m!r}")
         n = max(1, math.ceil(2 * e / spacing_m))
+        if (n + 1) ** 2 > MAX_TABLE_POINTS:  # 3 floats a point: about 100 MB at the cap
+            raise KinematicsError(
+                f"tabulating a {2 * e:g} m square every {spacing_m:g} m takes {(n + 1) ** 2} "
+                f"points, over {MAX_TABLE_POINTS}: give a smaller half_extent_m or spacing_m"
+            )
         t = np.linspace(-e, e, n + 1)
         x, y = np.meshgrid(t, t)  # row j: y = t[j]
         table = np.stack(_evaluate(surface, x, y), axis=-1)

@@ -201,3 +201,13 @@ def test_a_constant_height_field_is_broadcast_and_a_wrong_shape_refused() -> Non
     bad = HeightField(lambda x, y: np.zeros(7), lambda x, y: (0.0, 0.0))
     with pytest.raises(KinematicsError, match="one value per point"):
         surface_distances(bad, np.zeros((2, 3)))
+
+
+def test_a_table_too_large_is_refused() -> None:
+    from lapctl.errors import KinematicsError
+    from lapctl.kinematics import HeightField
+    from lapctl.kinematics.tissue_surface import TabulatedSurface
+
+    huge = HeightField(lambda x, y: 0.0 * x, lambda x, y: (0.0 * x, 0.0 * y), half_extent_m=5.0)
+    with pytest.raises(KinematicsError, match="give a smaller half_extent_m"):
+        TabulatedSurface(huge)
