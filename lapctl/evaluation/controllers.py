@@ -45,7 +45,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -332,8 +332,12 @@ def build_controller(
     if name not in CONTROLLERS:
         raise ConfigurationError(f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}")
     cell = Cell(name, task, scenario, options=cell_options(env_options))
-    roll_model = name == "dqn" and dqn_model_hardware(dqn_model)["roll"]
-    why = unsupported(cell, dqn_roll=roll_model)
+    dqn: Any = None
+    if name == "dqn":  # loaded once: its stored config says which cells it runs
+        dqn = make_policy(
+            "dqn", model_path=dqn_model, num_threads=1, precision=dqn_precision, runtime=dqn_runtime
+        )
+    why = unsupported(cell, dqn_roll=dqn is not None and bool(getattr(dqn.config, "roll", False)))
     if why is not None:
         raise ConfigurationError(why)
     from lapctl.sim.action_maps import DiscreteActionMap
@@ -380,12 +384,8 @@ def build_controller(
 
         inner = make_policy("ibvs-discrete", n_actions=n_actions, **model)
         return GatedController(inner, feature_source=_tracker_source(scenario)), "discrete"
-    # dqn
-    dqn = make_policy(
-        "dqn", model_path=dqn_model, num_threads=1, precision=dqn_precision, runtime=dqn_runtime
-    )
-    # a model trained on one instrument plays one, a pair's the pair (its stored config says)
-    cast(Any, dqn).check_instruments(cell.option("instruments"), cell.option("focus"))
+    # dqn: a model trained on one instrument plays one, a pair's the pair (its stored config says)
+    dqn.check_instruments(cell.option("instruments"), cell.option("focus"))
     return (DQNTrackPolicy(dqn) if task == "track" else dqn), "discrete"
 
 
