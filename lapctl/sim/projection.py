@@ -87,15 +87,20 @@ def marker_ground_truth(
 ) -> tuple[np.ndarray, np.ndarray, float, str]:
     """The ground truth the envs report: ``(features, center_px, major_px, source)``.
 
-    ``source`` is ``"visible"`` (segmentation moments) or ``"projected"``; see
-    the module docstring for the rule.
+    ``projected`` and ``mask`` are both in the pixels of ``mask_cam`` (the camera
+    rendered with); the pixel values returned are in those of ``cam`` (the
+    observation). ``source`` is ``"visible"`` (segmentation moments) or
+    ``"projected"``; see the module docstring for the rule.
     """
     if projected.visible and projected.inside_image:
         vis = visible_marker(mask, mask_cam, cam)
-        scale2 = (mask_cam.width / cam.width) ** 2
-        if vis is not None and vis[3] >= 0.25 * projected.area_px * scale2:
+        if vis is not None and vis[3] >= 0.25 * projected.area_px:  # both in mask_cam's pixels
             return vis[0], vis[1], vis[2], "visible"
-    return projected.features, projected.center_px, projected.major_px, "projected"
+    scale = cam.width / mask_cam.width
+    centre = (
+        projected.center_px + 0.5
+    ) * scale - 0.5  # the same pixel-centre map as visible_marker
+    return projected.features, centre, projected.major_px * scale, "projected"
 
 
 def marker_visible_fraction(projected: ProjectedMarker, mask: np.ndarray) -> float:

@@ -4,6 +4,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 
 import lapctl  # noqa: F401  (registers the envs)
+from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ActionError, ConfigurationError, LapctlError, SimulationError
 from lapctl.task import HOLD_ACTION
 
@@ -295,6 +296,37 @@ def test_render_size_option_resizes():
     assert obs.shape == (128, 128, 3)
     assert env.render().shape == (128, 128, 3)
     env.close()
+
+
+def test_render_size_keeps_the_ground_truth_in_observation_pixels():
+    # rendered at 512 px and shown at 128 px, the ground truth is the same marker as at
+    # 128 px: its visible moments (not the projection, as a 16x area threshold made it)
+    # and its centre and major axis in the observation's pixels, not the render's
+    start = {"features": (0.05, -0.04, 0.15)}
+    infos = []
+    for render_size in (None, 512):
+        env = gym.make("lapctl/LapRecover-v0", render_size=render_size)
+        infos.append(env.reset(seed=0, options=start)[1])
+        env.close()
+    base, big = infos
+    assert base["features_source"] == big["features_source"] == "visible"
+    np.testing.assert_allclose(big["marker_center_px"], base["marker_center_px"], atol=0.5)
+    assert big["marker_major_px"] == pytest.approx(base["marker_major_px"], rel=0.05)
+    np.testing.assert_allclose(big["features"], base["features"], atol=0.01)
+
+
+def test_projected_ground_truth_is_in_observation_pixels():
+    from lapctl.sim.projection import ProjectedMarker, marker_ground_truth
+
+    cam = CameraIntrinsics()
+    big = cam.scaled(4 * cam.width, 4 * cam.height)
+    projected = ProjectedMarker(np.zeros(3), np.array([255.5, 255.5]), 40.0, 30.0, 0.1, True)
+    _, centre, major, source = marker_ground_truth(
+        projected, np.zeros((big.height, big.width), bool), big, cam
+    )
+    assert source == "projected"
+    np.testing.assert_allclose(centre, [63.5, 63.5])
+    assert major == pytest.approx(10.0)
 
 
 def test_recover_without_termination_on_success_keeps_going():
