@@ -157,7 +157,13 @@ MAX_EPISODE_STEPS: Mapping[str, int] = MappingProxyType({"recover": 60, "track":
 #: defaults from here, and a cell stores only the options that differ, so a cell at the
 #: defaults keeps the key (and the episode seeds) it had before the option existed.
 ENV_OPTION_DEFAULTS: Mapping[str, Any] = MappingProxyType(
-    {"instruments": 1, "focus": "midpoint", "arm": "lapctl-8", "scope_angle_deg": 0}
+    {
+        "instruments": 1,
+        "focus": "midpoint",
+        "arm": "lapctl-8",
+        "scope_angle_deg": 0,
+        "randomize": False,
+    }
 )
 
 

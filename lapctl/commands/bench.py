@@ -236,6 +236,12 @@ def add_parser(sub: Any) -> None:
         choices=["raw", "png"],
         help="--record: frames as sensor_msgs/Image rgb8 (raw, default) or lossless PNG",
     )
+    arg(
+        "--randomize",
+        action="store_true",
+        help="scenario D's appearance randomisation (a look drawn from each episode's seed): "
+        "needs --scenarios D; recorded in each cell's options",
+    )
     arg("--no-plots", action="store_true", help="skip the PNG plots")
     arg("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -303,7 +309,34 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _env_options(args: argparse.Namespace) -> dict[str, Any]:
-    """The env options of every cell, from ``--instruments`` and ``--focus`` (``{}``: the defaults)."""
+    """The env options of every cell, from ``--instruments``, ``--focus`` and ``--randomize``.
+
+    ``{}``: the defaults.
+    """
+    return {**_pair_options(args), **_randomize_option(args)}
+
+
+def _randomize_option(args: argparse.Namespace) -> dict[str, Any]:
+    """``{"randomize": True}`` with ``--randomize`` (scenario D's cells only), else ``{}``."""
+    if not args.randomize:
+        return {}
+    if args.suite is not None:
+        raise ConfigurationError(
+            f"--suite {args.suite} is one of the paper's tables, in scenarios A to C: "
+            "--randomize (scenario D's appearance randomisation) needs --scenarios D"
+        )
+    others = [s for s in args.scenarios if s != "D"]
+    if others:
+        raise ConfigurationError(
+            "--randomize is scenario D's appearance randomisation; scenario "
+            f"{', '.join(dict.fromkeys(others))} has none: pass --scenarios D (and bench "
+            "the others in a run without --randomize)"
+        )
+    return {"randomize": True}
+
+
+def _pair_options(args: argparse.Namespace) -> dict[str, Any]:
+    """``instruments`` and ``focus`` from ``--instruments`` and ``--focus`` (``{}``: one)."""
     from lapctl.task import INSTRUMENT_COUNTS
 
     if args.instruments not in INSTRUMENT_COUNTS:
@@ -442,7 +475,7 @@ def _bench_plan(args: argparse.Namespace) -> _Plan:
     from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, shipped_model_path
     from lapctl.task import PAIR_TRAJECTORIES
 
-    pair = bool(args.env_options)
+    pair = args.env_options.get("instruments", 1) == 2
     default_controllers = PAIR_DEFAULT_CONTROLLERS if pair else DEFAULT_CONTROLLERS
     controllers = list(default_controllers if args.controllers is None else args.controllers)
     tasks = list(TASKS if args.tasks is None else args.tasks)

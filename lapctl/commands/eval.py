@@ -54,6 +54,11 @@ def add_parser(sub: Any) -> None:
         help="what runs the network: torch (default) or ONNX Runtime (float32; "
         "DQNController's runtime)",
     )
+    p.add_argument(
+        "--randomize",
+        action="store_true",
+        help="scenario D's appearance randomisation (bench's --randomize; needs --scenarios D)",
+    )
     p.add_argument("--out", default="eval-out")
     p.add_argument(
         "--resume",
@@ -82,6 +87,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed, backend=args.backend, workers=args.workers, image_size=dqn_image_size(args.model),
         dqn_model=args.model, out=args.out, quiet=args.quiet, dqn_precision=args.precision,
         dqn_runtime=args.runtime, resume=args.resume, argv=getattr(args, "argv", None),
+        randomize=args.randomize,
     )  # fmt: skip
     trained = dqn_model_hardware(args.model)  # the arm, scope and instruments it was trained on
     if any(trained[k] != ENV_OPTION_DEFAULTS[k] for k in ("arm", "scope_angle_deg")):

@@ -21,7 +21,7 @@ from lapctl._validation import check_seed
 from lapctl.commands._options import check_at_least, check_in, check_named, command_line
 from lapctl.errors import ConfigurationError
 from lapctl.policies.dqn.callbacks import Callback
-from lapctl.policies.dqn.config import PRESETS, SCENARIOS, TASKS
+from lapctl.policies.dqn.config import PRESETS, TASKS
 from lapctl.task import FOCUSES
 
 __all__ = ["add_parser", "run", "ProgressCallback", "MAX_EPISODES"]
@@ -60,8 +60,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     arg("--resume", action="store_true", help="continue the run(s) in --out from the checkpoint")
     arg(
         "--scenario",
-        choices=SCENARIOS,
-        help="A, B, C, or mixed (one drawn per episode); default A; with --resume, from here on",
+        metavar="SCENARIO",
+        help="A, B, C, D, mixed (one of A, B, C drawn per episode) or a mix written out, e.g. "
+        "A,B,C,D (one of those drawn per episode); default A; with --resume, from here on",
     )
     arg("--task", choices=TASKS, default="recover", help="recover (default) or track")
     arg(
@@ -125,6 +126,19 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="the update's network passes in float32 or bfloat16 (default: the preset's)",
     )
     arg(
+        "--randomize",
+        action="store_true",
+        default=None,
+        help="scenario D's appearance randomisation in every D episode (needs D in --scenario)",
+    )
+    arg(
+        "--augment-shift",
+        type=int,
+        metavar="PX",
+        help="DrQ random shift: pad each sampled frame by PX pixels and crop it back at a random "
+        "offset in every update (default: the preset's, 0: off; at most the image size / 8)",
+    )
+    arg(
         "--set",
         action="append",
         default=[],
@@ -163,6 +177,8 @@ def _config(args: argparse.Namespace) -> Any:
         ("precision", args.precision),
         ("instruments", args.instruments),
         ("focus", args.focus),
+        ("randomize", args.randomize),
+        ("augment_shift", args.augment_shift),
     ):
         if value is not None:
             overrides[key] = value
@@ -335,6 +351,12 @@ def run(args: argparse.Namespace) -> int:
     if args.resume and args.precision is not None:
         raise ConfigurationError(
             "--precision cannot change on --resume: the run keeps the precision it was started with"
+        )
+    if args.resume and (args.randomize is not None or args.augment_shift is not None):
+        raise ConfigurationError(
+            "--randomize and --augment-shift cannot change on --resume: the run keeps the "
+            "randomisation and augmentation it was started with (start a new run with "
+            "--init-from <run>/checkpoint.pt instead)"
         )
     out = _check_out(args.out)
     if args.seeds is not None:

@@ -34,8 +34,8 @@ def cell_options(options: Mapping[str, Any] | None = None) -> tuple[tuple[str, A
 
     Raises:
         ConfigurationError: An option not in :data:`~lapctl.task.ENV_OPTION_DEFAULTS`, a bad
-            instrument count or focus, or a focus other than ``"midpoint"`` with one
-            instrument.
+            instrument count or focus, a focus other than ``"midpoint"`` with one
+            instrument, or a ``randomize`` that is not a bool.
     """
     given = dict(options or {})
     for name in given:
@@ -45,6 +45,8 @@ def cell_options(options: Mapping[str, Any] | None = None) -> tuple[tuple[str, A
     merged["arm"], merged["scope_angle_deg"] = check_hardware(
         merged["arm"], merged["scope_angle_deg"]
     )
+    if not isinstance(merged["randomize"], bool):
+        raise ConfigurationError(f"randomize must be true or false, got {merged['randomize']!r}")
     return tuple(sorted((k, v) for k, v in merged.items() if v != ENV_OPTION_DEFAULTS[k]))
 
 
@@ -101,9 +103,17 @@ def make_cells(
     """All combinations, with validated names (recovery has no trajectory).
 
     ``options`` are env options every cell carries (:func:`cell_options`); with
-    ``instruments=2`` the trajectories are those of :data:`lapctl.task.PAIR_TRAJECTORIES`.
+    ``instruments=2`` the trajectories are those of :data:`lapctl.task.PAIR_TRAJECTORIES`;
+    ``randomize=True`` (scenario D's appearance randomisation) runs only scenario D.
     """
     stored = cell_options(options)
+    if dict(stored).get("randomize", False):
+        others = [s for s in scenarios if s != "D"]
+        if others:
+            raise ConfigurationError(
+                "randomize is scenario D's appearance randomisation; scenario "
+                f"{', '.join(dict.fromkeys(others))} has none: run those cells without it"
+            )
     allowed = PAIR_TRAJECTORIES if dict(stored).get("instruments", 1) == 2 else TRAJECTORIES
     for t in tasks:
         choice(t, TASKS, "task")

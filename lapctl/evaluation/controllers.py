@@ -133,6 +133,10 @@ def dqn_image_size(model_path: str | Path | None = None) -> int:
     )
 
 
+#: The env options :func:`dqn_model_hardware` reads (a model's task and hardware, not its look).
+_HARDWARE: tuple[str, ...] = ("instruments", "focus", "arm", "scope_angle_deg")
+
+
 def dqn_model_hardware(model_path: str | Path | None = None) -> dict[str, Any]:
     """The ``arm``, ``scope_angle_deg``, ``roll``, ``instruments`` and ``focus`` of a DQN model.
 
@@ -148,8 +152,8 @@ def dqn_model_hardware(model_path: str | Path | None = None) -> dict[str, Any]:
 
     config = load_model(DEFAULT_MODEL_PATH if model_path is None else model_path).config
     if config is None:  # the envs' defaults, without roll
-        return {**ENV_OPTION_DEFAULTS, "roll": False}
-    return {k: getattr(config, k) for k in (*ENV_OPTION_DEFAULTS, "roll")}
+        return {**{k: ENV_OPTION_DEFAULTS[k] for k in _HARDWARE}, "roll": False}
+    return {k: getattr(config, k) for k in (*_HARDWARE, "roll")}
 
 
 def check_dqn_instruments(

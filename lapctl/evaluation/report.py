@@ -106,11 +106,12 @@ def markdown_table(cells: Sequence[CellResult], spread: bool = False) -> str:
         "|---|---|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
     )
 
-    def scenario(c: CellResult) -> str:  # with the arm and scope, where not the default
-        if "arm" not in c.env_options and "scope_angle_deg" not in c.env_options:
-            return c.scenario
-        o = {**ENV_OPTION_DEFAULTS, **c.env_options}
-        return f"{c.scenario}, {o['arm']} {o['scope_angle_deg']}°"
+    def scenario(c: CellResult) -> str:  # with the arm, scope and look, where not the default
+        text = c.scenario
+        if "arm" in c.env_options or "scope_angle_deg" in c.env_options:
+            o = {**ENV_OPTION_DEFAULTS, **c.env_options}
+            text += f", {o['arm']} {o['scope_angle_deg']}°"
+        return text + (", randomised" if c.env_options.get("randomize") else "")
 
     rows = []
     for c in cells:

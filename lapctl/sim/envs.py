@@ -133,7 +133,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         breathing_amplitude_m: Any = None,
         clutter: bool | None = None,
         optics: EndoscopeOptics | None = None,
-        randomize: bool = False,
+        randomize: bool = ENV_OPTION_DEFAULTS["randomize"],
         appearance_ranges: AppearanceRanges | None = None,
         instruments: int = ENV_OPTION_DEFAULTS["instruments"],
         focus: str = ENV_OPTION_DEFAULTS["focus"],

@@ -1,7 +1,9 @@
 """One step of Algorithm 1: ε-greedy acting, the TD update and the target copy.
 
 The update minimises the (Double) DQN n-step TD error plus ``move_loss_weight``
-times the move head's cross-entropy (docs: *The learned controller*).
+times the move head's cross-entropy (docs: *The learned controller*). With
+``augment_shift`` the update's observations and next observations are each
+randomly shifted first (:mod:`lapctl.policies.dqn.augment`, DrQ).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 
 from lapctl.errors import CheckpointError, ConfigurationError
+from lapctl.policies.dqn.augment import random_shift
 from lapctl.policies.dqn.config import DQNConfig
 from lapctl.policies.dqn.network import NetworkOutput, QMoveNetwork
 from lapctl.policies.dqn.replay import ReplayBatch
@@ -222,11 +225,14 @@ class DQNAgent:
         return returns + discounts * q_next_target.gather(1, best)[:, 0], z_next
 
     def _losses(
-        self, batch: ReplayBatch
+        self, batch: ReplayBatch, augment: bool = False
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         cfg = self.config
         obs = self._to_device(batch.observations)
         nxt = self._to_device(batch.next_observations)
+        if augment and cfg.augment_shift > 0:  # DrQ: independent shifts of obs and next obs
+            obs = random_shift(obs, cfg.augment_shift)
+            nxt = random_shift(nxt, cfg.augment_shift)
         actions = torch.from_numpy(batch.actions).to(self.device)
         labels = torch.from_numpy(batch.move_labels).to(self.device)
         with self._autocast():
@@ -270,9 +276,14 @@ class DQNAgent:
         return total, td, move, q_taken.mean(), move_acc
 
     def update(self, batch: ReplayBatch) -> UpdateStats:
-        """One gradient step on ``batch``; copies the target when it is due."""
+        """One gradient step on ``batch``; copies the target when it is due.
+
+        With ``config.augment_shift`` the batch's frames are shifted first (the
+        offsets drawn from torch's global CPU generator); :meth:`td_loss` and
+        :meth:`td_targets` never shift.
+        """
         self.online.train()
-        total, td, move, mean_q, move_acc = self._losses(batch)
+        total, td, move, mean_q, move_acc = self._losses(batch, augment=True)
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
         max_norm = self.config.max_grad_norm

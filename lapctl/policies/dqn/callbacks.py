@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from lapctl.errors import ConfigurationError, MissingDependencyError
-from lapctl.policies.dqn.config import _check_float, _check_int
+from lapctl.policies.dqn.config import _check_float, _check_int, draw_scenario
 
 if TYPE_CHECKING:
     from lapctl.policies.dqn.trainer import Trainer
@@ -115,8 +115,10 @@ class EvalCallback(Callback):
     """Evaluate the greedy online network every ``every`` episodes; append to ``eval.csv``.
 
     Each evaluation plays ``episodes`` greedy episodes with the seeds ``seed``,
-    ``seed + 1``, ... in the run's scenario (``"mixed"``: A, B and C in turn), on
-    envs of ``env_factory`` (default: the trainer's); training stops once the
+    ``seed + 1``, ... in the run's scenario (a mix's scenarios in turn,
+    :func:`~lapctl.policies.dqn.config.draw_scenario`: ``"mixed"`` A, B, C, A, ...), on
+    envs of ``env_factory`` (default: the trainer's, so a ``randomize`` run's D
+    episodes are randomised here too); training stops once the
     success rate reaches ``stop_at_success_rate`` (``None``: never).
     """
 
@@ -141,10 +143,9 @@ class EvalCallback(Callback):
 
     def evaluate(self, trainer: Trainer) -> tuple[float, float]:
         """Success rate and mean return of the greedy online network now."""
-        scenarios = ("A", "B", "C") if trainer.config.scenario == "mixed" else None
         successes, returns = 0, []
         for i in range(self.episodes):
-            scenario = scenarios[i % 3] if scenarios else trainer.config.scenario
+            scenario = draw_scenario(trainer.config.scenario, i)
             if scenario not in self._envs:
                 self._envs[scenario] = (self.env_factory or trainer.env_factory)(scenario)
             env = self._envs[scenario]

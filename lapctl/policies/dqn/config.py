@@ -23,10 +23,23 @@ from lapctl.errors import ConfigurationError
 from lapctl.task import SCENARIOS as _TASK_SCENARIOS
 from lapctl.task import TASKS, check_hardware, check_instruments
 
-__all__ = ["DQNConfig", "PRESETS", "TASKS", "SCENARIOS", "OPTIMIZERS", "LOSSES", "PRECISIONS"]
+__all__ = [
+    "DQNConfig",
+    "PRESETS",
+    "TASKS",
+    "SCENARIOS",
+    "OPTIMIZERS",
+    "LOSSES",
+    "PRECISIONS",
+    "scenario_pool",
+    "draw_scenario",
+]
 
-#: The task's scenarios and ``"mixed"`` (training draws one per episode).
+#: The task's scenarios and ``"mixed"`` (training draws one per episode). A config's
+#: ``scenario`` may also be a mix written out (:func:`scenario_pool`), e.g. ``"A,B,C,D"``.
 SCENARIOS: tuple[str, ...] = (*_TASK_SCENARIOS, "mixed")
+#: What ``"mixed"`` draws from: A, B and C, as the shipped models were trained (never D).
+_MIXED: tuple[str, ...] = ("A", "B", "C")
 OPTIMIZERS: tuple[str, ...] = ("rmsprop", "adam")
 LOSSES: tuple[str, ...] = ("mse", "huber")
 PRECISIONS: tuple[str, ...] = ("fp32", "bf16")
@@ -54,8 +67,10 @@ class DQNConfig:
             ``"improved"`` or ``"custom"``); informative only.
         task: ``"recover"`` (``lapctl/LapRecover-v0``, six actions) or
             ``"track"`` (``lapctl/LapTrack-v0``, seven actions with hold).
-        scenario: ``"A"``, ``"B"``, ``"C"``, or ``"mixed"`` (one of the three
-            drawn at random for every episode).
+        scenario: ``"A"``, ``"B"``, ``"C"``, ``"D"``, ``"mixed"`` (one of A, B
+            and C drawn at random for every episode), or a mix written out: two or
+            more scenarios joined by commas in the order A, B, C, D, e.g.
+            ``"A,B,C,D"`` (:func:`scenario_pool`).
         image_size: Side of the square observation in pixels (a multiple of 32).
         max_steps: Episode step limit passed to the env; ``None`` keeps the
             env's default.
@@ -107,6 +122,18 @@ class DQNConfig:
             2 (the pair: the env's ``instruments=``).
         focus: With two instruments, what the camera serves: ``"midpoint"``
             (the pair's features), ``"left"`` or ``"right"`` (the env's ``focus=``).
+        randomize: Scenario D's appearance randomisation (the env's
+            ``randomize=True``: a look, light, noise, smoke, lens and marker hue
+            drawn at each reset from its seed, :mod:`lapctl.sim.appearance`) in
+            every D episode, the in-training evaluation's too; needs D in
+            ``scenario`` (A to C have no randomisation and are made as without it).
+        augment_shift: DrQ's random shift (Kostrikov, Yarats and Fergus, 2021) in
+            every gradient update: each sampled observation and, independently,
+            each next observation is padded by this many pixels (its border
+            repeated) and cropped back at a random offset
+            (:func:`~lapctl.policies.dqn.augment.random_shift`); at most
+            ``image_size // 8``; 0: off (the update without augmentation). Acting
+            and evaluation see the frames unshifted.
     """
 
     preset: str = "paper"
@@ -142,10 +169,12 @@ class DQNConfig:
     roll: bool = False
     instruments: int = 1
     focus: str = "midpoint"
+    randomize: bool = False
+    augment_shift: int = 0
 
     def __post_init__(self) -> None:
         choice(self.task, TASKS, "task")
-        choice(self.scenario, SCENARIOS, "scenario")
+        pool = scenario_pool(self.scenario)
         choice(self.optimizer, OPTIMIZERS, "optimizer")
         choice(self.loss, LOSSES, "loss")
         choice(self.precision, PRECISIONS, "precision")
@@ -193,6 +222,12 @@ class DQNConfig:
                 )
         if self.max_grad_norm is not None:
             _check_float(self.max_grad_norm, "max_grad_norm", low=0.0, low_open=True)
+        if self.randomize and "D" not in pool:
+            raise ConfigurationError(
+                "randomize is scenario D's appearance randomisation: it needs D in the "
+                f"scenario ('D' or a mix such as 'A,B,C,D'), got scenario {self.scenario!r}"
+            )
+        _check_int(self.augment_shift, "augment_shift", 0, high=self.image_size // 8)
         if self.batch_size > self.replay_capacity:
             raise ConfigurationError(
                 f"batch_size ({self.batch_size}) must not exceed replay_capacity "
@@ -276,6 +311,63 @@ class DQNConfig:
         except (TypeError, ValueError) as exc:
             raise ConfigurationError(f"a DQN config must be JSON: {exc}") from exc
         return cls.from_dict(data)
+
+
+def scenario_pool(scenario: str) -> tuple[str, ...]:
+    """The scenarios a config's ``scenario`` draws its episodes from, in draw order.
+
+    One scenario draws only itself; ``"mixed"`` draws A, B and C; a mix written
+    out, two or more of :data:`lapctl.task.SCENARIOS` joined by commas in that
+    order (no spaces), draws those. A, B and C together are spelled ``"mixed"``
+    only, so that every mix has one name.
+
+    >>> scenario_pool("B"), scenario_pool("mixed"), scenario_pool("A,B,C,D")
+    (('B',), ('A', 'B', 'C'), ('A', 'B', 'C', 'D'))
+
+    Raises:
+        ConfigurationError: Anything else, saying what is allowed.
+    """
+    if scenario == "mixed":
+        return _MIXED
+    if scenario in _TASK_SCENARIOS:
+        return (scenario,)
+    allowed = (
+        f"allowed: {', '.join(SCENARIOS)} (A, B and C), or two or more of "
+        f"{', '.join(_TASK_SCENARIOS)} joined by commas in that order, e.g. 'A,B,C,D'"
+    )
+    if not isinstance(scenario, str) or "," not in scenario:
+        raise ConfigurationError(f"unknown scenario {scenario!r}; {allowed}")
+    parts = tuple(scenario.split(","))
+    if not all(p in _TASK_SCENARIOS for p in parts):
+        raise ConfigurationError(
+            f"scenario {scenario!r}: {', '.join(repr(p) for p in parts if p not in _TASK_SCENARIOS)}"
+            f" is no scenario; {allowed}"
+        )
+    ordered = tuple(s for s in _TASK_SCENARIOS if s in parts)
+    if parts != ordered:
+        raise ConfigurationError(
+            f"scenario {scenario!r}: name each scenario of a mix once, in the order "
+            f"{', '.join(_TASK_SCENARIOS)}: {','.join(ordered)!r}"
+        )
+    if parts == _MIXED:
+        raise ConfigurationError(
+            f"scenario {scenario!r} is named 'mixed' (as the shipped models were trained): "
+            "pass 'mixed'"
+        )
+    return parts
+
+
+def draw_scenario(scenario: str, draw: int) -> str:
+    """The scenario of the episode (or evaluation episode) with number ``draw``: ``pool[draw % n]``.
+
+    ``draw`` is the episode's draw (:func:`~lapctl.policies.dqn.trainer.episode_seed`),
+    or an evaluation episode's index, which so takes the mix's scenarios in turn.
+
+    >>> [draw_scenario("mixed", i) for i in range(4)], draw_scenario("C", 7)
+    (['A', 'B', 'C', 'A'], 'C')
+    """
+    pool = scenario_pool(scenario)
+    return pool[int(draw) % len(pool)]
 
 
 def _check_int(value: Any, name: str, low: int, high: int | None = None) -> int:

@@ -40,7 +40,7 @@ from lapctl.policies.dqn.checkpoint import (
     save_model,
     save_training_state,
 )
-from lapctl.policies.dqn.config import PRESETS, DQNConfig
+from lapctl.policies.dqn.config import PRESETS, DQNConfig, draw_scenario
 from lapctl.policies.dqn.curves import read_log_rows
 from lapctl.policies.dqn.labels import feature_target, is_hard_start, move_label
 from lapctl.policies.dqn.replay import ReplayBuffer
@@ -55,7 +55,7 @@ __all__ = [
     "read_log",
 ]
 
-#: Builds the env of one scenario (``"A"``, ``"B"`` or ``"C"``).
+#: Builds the env of one scenario (``"A"``, ``"B"``, ``"C"`` or ``"D"``).
 EnvFactory = Callable[[str], Any]
 
 #: Columns of a run's ``log.csv``, one row per episode.
@@ -129,6 +129,15 @@ def _pair_options(config: DQNConfig) -> dict[str, Any]:
     return {"instruments": config.instruments, "focus": config.focus}
 
 
+def _appearance_options(config: DQNConfig, scenario: str) -> dict[str, Any]:
+    """``randomize=True`` for a D env of a ``randomize`` config; nothing for any other env.
+
+    A, B and C have no randomisation, and a config without it passes nothing, so
+    those envs are made exactly as before the option existed.
+    """
+    return {"randomize": True} if config.randomize and scenario == "D" else {}
+
+
 class Trainer:
     """Trains a :class:`DQNAgent` on the lapctl env, with logs and checkpoints.
 
@@ -138,8 +147,9 @@ class Trainer:
         seed: The one seed of torch, numpy and every episode's env.
         device: ``"cpu"`` or ``"cuda"``.
         env_factory: ``scenario -> env``; defaults to :func:`lapctl.task.make_env` with the
-            config's task, image size, ``max_steps``, ``arm``, ``scope_angle_deg``, ``roll``
-            and, with two instruments, ``instruments`` and ``focus``.
+            config's task, image size, ``max_steps``, ``arm``, ``scope_angle_deg``, ``roll``,
+            with two instruments ``instruments`` and ``focus``, and in scenario D
+            ``randomize`` when the config randomises.
         init_from: A model (or checkpoint) whose weights both networks start from;
             its path and SHA-256 are recorded.
         git_commit: The commit to record (``None``: HEAD now).
@@ -181,6 +191,7 @@ class Trainer:
                 scope_angle_deg=config.scope_angle_deg,
                 roll=config.roll,
                 **_pair_options(config),
+                **_appearance_options(config, scenario),
             )
         )
         self._envs: dict[str, Any] = {}
@@ -490,7 +501,7 @@ class Trainer:
             env_seed, draw = self.failed_starts.popleft()
             self.replayed_starts += 1
             replayed = True
-        scenario = ("A", "B", "C")[draw % 3] if cfg.scenario == "mixed" else cfg.scenario
+        scenario = draw_scenario(cfg.scenario, draw)
         if scenario not in self._envs:
             self._envs[scenario] = self.env_factory(scenario)
         env = self._envs[scenario]
@@ -674,12 +685,15 @@ class Trainer:
                 "num_threads": "--threads",
                 "instruments": "--instruments",
                 "focus": "--focus",
+                "augment_shift": "--augment-shift",
             }
             skip = {"preset", "episodes", "scenario", "task"}
             for field, value in cfg.to_dict().items():
                 if field in skip or value == getattr(base, field):
                     continue
-                if field in flags and value is not None:
+                if field == "randomize" and value is True:
+                    words.append("--randomize")
+                elif field in flags and value is not None:
                     words += [flags[field], str(value)]
                 else:
                     words += ["--set", f"{field}={json.dumps(value)}"]
