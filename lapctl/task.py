@@ -163,6 +163,7 @@ ENV_OPTION_DEFAULTS: Mapping[str, Any] = MappingProxyType(
         "arm": "lapctl-8",
         "scope_angle_deg": 0,
         "randomize": False,
+        "appearance_edges": False,
     }
 )
 

@@ -72,3 +72,36 @@ def test_bench_randomize_records_it_and_refuses_other_scenarios(tmp_path, capsys
         argv = ["bench", "--controllers", "random", "--randomize", *bad, "--quiet"]
         assert main([*argv, "--out", str(refused)]) == 2
         assert needle in capsys.readouterr().err and not refused.exists()
+
+
+def test_bench_randomize_edges_plays_the_ranges_corners(tmp_path):
+    out = tmp_path / "e"
+    args = ["bench", "--controllers", "random", "--tasks", "recover", "--scenarios", "D"]
+    args += ["--randomize", "edges", "--episodes", "1", "--image-size", "32", "--workers", "1"]
+    assert main([*args, "--quiet", "--no-plots", "--out", str(out)]) == 0
+    (cell,) = json.loads((out / "results.json").read_text())
+    assert cell["env_options"] == {"randomize": True, "appearance_edges": True}
+    assert "D, randomised at the ranges' edges" in (out / "results.md").read_text()
+    (edge,) = make_cells(["random"], ["recover"], ["D"], [], cell["env_options"])
+    (uniform,) = make_cells(["random"], ["recover"], ["D"], [], {"randomize": True})
+    assert edge.key == "random/recover/D/-/appearance_edges=True/randomize=True"
+    assert edge.key != uniform.key  # seeds of their own
+    with pytest.raises(ConfigurationError, match="it needs randomize"):
+        cell_options({"appearance_edges": True})
+
+
+def test_the_env_draws_at_the_edges_only_when_randomised():
+    import gymnasium as gym
+
+    from lapctl.sim.appearance import AppearanceRanges
+
+    with pytest.raises(ConfigurationError, match="needs randomize=True"):
+        gym.make("lapctl/LapRecover-v0", scenario="D", appearance_edges=True)
+    env = gym.make(
+        "lapctl/LapRecover-v0", scenario="D", image_size=32, randomize=True, appearance_edges=True
+    )
+    ranges = AppearanceRanges()
+    _, info = env.reset(seed=5)
+    env.close()
+    for name in ("light_gain", "ambient", "noise_std", "fov_y_deg", "lens_k1"):
+        assert info["appearance"][name] in getattr(ranges, name), name

@@ -29,6 +29,7 @@ from lapctl._provenance import git_commit, machine_info
 from lapctl._signals import os_error_text
 from lapctl._validation import check_seed, choice
 from lapctl.commands._options import (
+    RANDOMIZE_DRAWS,
     check_at_least,
     check_image_size,
     check_in,
@@ -238,9 +239,12 @@ def add_parser(sub: Any) -> None:
     )
     arg(
         "--randomize",
-        action="store_true",
+        nargs="?",
+        const="uniform",
+        choices=RANDOMIZE_DRAWS,
         help="scenario D's appearance randomisation (a look drawn from each episode's seed): "
-        "needs --scenarios D; recorded in each cell's options",
+        "uniform within the ranges (the default), or 'edges' (every number at one end of "
+        "its range); needs --scenarios D; recorded in each cell's options",
     )
     arg("--no-plots", action="store_true", help="skip the PNG plots")
     arg("--quiet", action="store_true", help="no progress bar")
@@ -317,7 +321,10 @@ def _env_options(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _randomize_option(args: argparse.Namespace) -> dict[str, Any]:
-    """``{"randomize": True}`` with ``--randomize`` (scenario D's cells only), else ``{}``."""
+    """``{"randomize": True}`` with ``--randomize`` (scenario D's cells only), else ``{}``.
+
+    ``--randomize edges`` adds ``appearance_edges``.
+    """
     if not args.randomize:
         return {}
     if args.suite is not None:
@@ -332,7 +339,7 @@ def _randomize_option(args: argparse.Namespace) -> dict[str, Any]:
             f"{', '.join(dict.fromkeys(others))} has none: pass --scenarios D (and bench "
             "the others in a run without --randomize)"
         )
-    return {"randomize": True}
+    return {"randomize": True, **({"appearance_edges": True} if args.randomize == "edges" else {})}
 
 
 def _pair_options(args: argparse.Namespace) -> dict[str, Any]:

@@ -14,6 +14,7 @@ import os
 from typing import Any
 
 from lapctl._validation import check_seed
+from lapctl.commands._options import RANDOMIZE_DRAWS
 
 __all__ = ["add_parser", "run"]
 
@@ -56,8 +57,11 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument(
         "--randomize",
-        action="store_true",
-        help="scenario D's appearance randomisation (bench's --randomize; needs --scenarios D)",
+        nargs="?",
+        const="uniform",
+        choices=RANDOMIZE_DRAWS,
+        help="scenario D's appearance randomisation, uniform (the default) or at the ranges' "
+        "edges (bench's --randomize; needs --scenarios D)",
     )
     p.add_argument("--out", default="eval-out")
     p.add_argument(

@@ -35,7 +35,8 @@ def cell_options(options: Mapping[str, Any] | None = None) -> tuple[tuple[str, A
     Raises:
         ConfigurationError: An option not in :data:`~lapctl.task.ENV_OPTION_DEFAULTS`, a bad
             instrument count or focus, a focus other than ``"midpoint"`` with one
-            instrument, or a ``randomize`` that is not a bool.
+            instrument, a ``randomize`` or ``appearance_edges`` that is not a bool, or
+            ``appearance_edges`` without ``randomize``.
     """
     given = dict(options or {})
     for name in given:
@@ -45,8 +46,13 @@ def cell_options(options: Mapping[str, Any] | None = None) -> tuple[tuple[str, A
     merged["arm"], merged["scope_angle_deg"] = check_hardware(
         merged["arm"], merged["scope_angle_deg"]
     )
-    if not isinstance(merged["randomize"], bool):
-        raise ConfigurationError(f"randomize must be true or false, got {merged['randomize']!r}")
+    for flag in ("randomize", "appearance_edges"):
+        if not isinstance(merged[flag], bool):
+            raise ConfigurationError(f"{flag} must be true or false, got {merged[flag]!r}")
+    if merged["appearance_edges"] and not merged["randomize"]:
+        raise ConfigurationError(
+            "appearance_edges draws the randomisation at its ranges' ends: it needs randomize"
+        )
     return tuple(sorted((k, v) for k, v in merged.items() if v != ENV_OPTION_DEFAULTS[k]))
 
 

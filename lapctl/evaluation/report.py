@@ -111,6 +111,8 @@ def markdown_table(cells: Sequence[CellResult], spread: bool = False) -> str:
         if "arm" in c.env_options or "scope_angle_deg" in c.env_options:
             o = {**ENV_OPTION_DEFAULTS, **c.env_options}
             text += f", {o['arm']} {o['scope_angle_deg']}°"
+        if c.env_options.get("appearance_edges"):
+            return text + ", randomised at the ranges' edges"
         return text + (", randomised" if c.env_options.get("randomize") else "")
 
     rows = []

@@ -388,15 +388,21 @@ def _check_range(value: Any, name: str) -> tuple[float, float]:
     return float(a), float(b)
 
 
-def draw_appearance(rng: np.random.Generator, ranges: AppearanceRanges | None = None) -> Appearance:
+def draw_appearance(
+    rng: np.random.Generator, ranges: AppearanceRanges | None = None, edges: bool = False
+) -> Appearance:
     """Draw an :class:`Appearance` uniformly from ``ranges`` (the defaults when ``None``).
 
     The look, the texture seed, then one number per range in the order of
     :data:`APPEARANCE_LIMITS`, even for a fixed range (so fixing one leaves the others).
+    With ``edges`` each number is its range's low or high end instead (a fair
+    coin each, from the same draws): a corner of the ranges' box, which uniform
+    draws (training's) come near with a vanishing share of their draws.
 
     Args:
         rng: The generator (for example one seeded from the reset's seed).
         ranges: The ranges.
+        edges: Draw every number at one end of its range.
 
     Raises:
         ConfigurationError: ``rng`` is not a :class:`numpy.random.Generator`, or
@@ -407,6 +413,8 @@ def draw_appearance(rng: np.random.Generator, ranges: AppearanceRanges | None = 
         >>> a == draw_appearance(np.random.default_rng(7)), 67.0 <= a.fov_y_deg <= 73.0
         (True, True)
     """
+    if not isinstance(edges, bool):
+        raise ConfigurationError(f"edges must be true or false, got {edges!r}")
     if not isinstance(rng, np.random.Generator):
         raise ConfigurationError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
     r = AppearanceRanges() if ranges is None else ranges
@@ -418,7 +426,10 @@ def draw_appearance(rng: np.random.Generator, ranges: AppearanceRanges | None = 
     values = {}
     for name, x in zip(_NUMBERS, u, strict=True):
         low, high = getattr(r, name)
-        values[name] = low if low == high else min(high, low + (high - low) * float(x))
+        if edges:
+            values[name] = low if x < 0.5 else high
+        else:
+            values[name] = low if low == high else min(high, low + (high - low) * float(x))
     return Appearance(tissue_look=look, tissue_seed=seed, **values)
 
 

@@ -135,6 +135,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         optics: EndoscopeOptics | None = None,
         randomize: bool = ENV_OPTION_DEFAULTS["randomize"],
         appearance_ranges: AppearanceRanges | None = None,
+        appearance_edges: bool = ENV_OPTION_DEFAULTS["appearance_edges"],
         instruments: int = ENV_OPTION_DEFAULTS["instruments"],
         focus: str = ENV_OPTION_DEFAULTS["focus"],
         arm: str = ENV_OPTION_DEFAULTS["arm"],
@@ -193,8 +194,16 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
                 "appearance_ranges must be an AppearanceRanges, given with randomize=True, got "
                 f"{type(appearance_ranges).__name__} with randomize={randomize!r}"
             )
+        _check_flag(appearance_edges, "appearance_edges")
+        if appearance_edges and not randomize:
+            raise ConfigurationError(
+                "appearance_edges draws the randomisation at its ranges' ends: it needs "
+                "randomize=True"
+            )
         self.randomize = bool(randomize)
         self.appearance_ranges = appearance_ranges
+        #: With ``randomize``: every drawn number at one end of its range.
+        self.appearance_edges = bool(appearance_edges)
         self.scenario = scenario
         self.action_mode = action_mode
         self.max_steps = int(max_steps)
@@ -769,7 +778,9 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         if self.scenario == "D":  # the look (and with randomize the rest) from the seed
             if self.randomize:
                 rng = np.random.default_rng(int(self.np_random.integers(2**63)))
-                self._apply_appearance(draw_appearance(rng, self.appearance_ranges))
+                self._apply_appearance(
+                    draw_appearance(rng, self.appearance_ranges, self.appearance_edges)
+                )
             else:
                 k = int(self.np_random.integers(_N_TEXTURES))
                 n = len(TISSUE_LOOKS)
@@ -873,7 +884,9 @@ class LapRecoverEnv(_LapEnv):
     :class:`~lapctl.sim.optics.EndoscopeOptics`; default
     :data:`SCENARIO_D_OPTICS`), ``randomize`` (draw an
     :class:`~lapctl.sim.appearance.Appearance` at each reset from its seed;
-    default false) and ``appearance_ranges`` (its ranges). The docs page
+    default false), ``appearance_ranges`` (its ranges) and ``appearance_edges``
+    (every number drawn at one end of its range: the ranges' corners, for
+    testing beyond what uniform draws visit; default false). The docs page
     "The environments" describes D.
 
     ``info``: ``features`` (ground truth x, y, size), ``q``, ``arm_q``,

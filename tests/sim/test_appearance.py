@@ -54,6 +54,28 @@ def test_a_thousand_draws_stay_in_their_ranges_and_fill_them() -> None:
     assert looks == set(TISSUE_LOOKS) and seeds == set(range(ranges.tissue_variants))
 
 
+def test_edges_draw_each_number_at_one_end_from_the_same_draws() -> None:
+    ranges = AppearanceRanges(smoke_density_per_m=(2.5, 2.5))  # a fixed range stays fixed
+    draws = [draw_appearance(np.random.default_rng(s), ranges, edges=True) for s in range(200)]
+    for name in NUMBERS:
+        low, high = getattr(ranges, name)
+        values = {getattr(d, name) for d in draws}
+        assert values == ({low} if low == high else {low, high}), name
+    # the look and the texture come from the same draws as the uniform draw's, and each
+    # end follows the uniform draw's half of the range: the corner nearest to it
+    for s in range(20):
+        uniform = draw_appearance(np.random.default_rng(s), ranges)
+        edge = draw_appearance(np.random.default_rng(s), ranges, edges=True)
+        assert (edge.tissue_look, edge.tissue_seed) == (uniform.tissue_look, uniform.tissue_seed)
+        for name in NUMBERS:
+            low, high = getattr(ranges, name)
+            if low != high:
+                nearer = low if getattr(uniform, name) < (low + high) / 2 else high
+                assert getattr(edge, name) == nearer, (s, name)
+    with pytest.raises(ConfigurationError, match="edges must be true or false"):
+        draw_appearance(np.random.default_rng(0), edges="yes")  # type: ignore[arg-type]
+
+
 def test_a_fixed_range_is_that_value_and_leaves_the_other_draws_alone() -> None:
     free = draw_appearance(np.random.default_rng(3))
     fixed = draw_appearance(
