@@ -15,13 +15,14 @@ Importing this package needs only numpy and OpenCV (no PyBullet, no torch).
 
 from lapctl.vision.backprojection import backproject
 from lapctl.vision.color_model import ColorModel, instrument_color_model, marker_color_model
-from lapctl.vision.detection import find_instrument_tip, find_marker
+from lapctl.vision.detection import find_instrument_tip, find_instrument_tips, find_marker
 from lapctl.vision.ellipse import Ellipse, ellipse_from_moments, fit_ellipse_moments
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.frames import Window, as_rgb_frame
 from lapctl.vision.instrument_geometry import InstrumentGeometry, marker_from_jaw
 from lapctl.vision.marker_tracker import MarkerTracker
 from lapctl.vision.pair_estimate import PairEstimate
+from lapctl.vision.pair_tip_tracker import PairTipTracker
 from lapctl.vision.pair_tracker import PairMarkerTracker, find_marker_of_color
 from lapctl.vision.tip_tracker import InstrumentTipTracker
 from lapctl.vision.tracker import CamShiftTracker
@@ -36,10 +37,12 @@ __all__ = [
     "backproject",
     "find_marker",
     "find_instrument_tip",
+    "find_instrument_tips",
     "InstrumentEstimate",
     "CamShiftTracker",
     "MarkerTracker",
     "PairMarkerTracker",
+    "PairTipTracker",
     "PairEstimate",
     "find_marker_of_color",
     "InstrumentTipTracker",

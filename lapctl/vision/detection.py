@@ -6,13 +6,15 @@ model is learnt from.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import cv2
 import numpy as np
 
 from lapctl.errors import VisionError
 from lapctl.vision.frames import Window, as_rgb_frame
 
-__all__ = ["find_marker", "find_instrument_tip"]
+__all__ = ["find_marker", "find_instrument_tip", "find_instrument_tips", "TipRegion"]
 
 
 def largest_blob(mask: np.ndarray, min_area_px: int, prefer: np.ndarray | None) -> Window | None:
@@ -126,10 +128,86 @@ def find_instrument_tip(
         True
     """
     frame = as_rgb_frame(frame)
-    hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)
-    grey = hsv[..., 1] <= max_saturation
-    tip = grey & (hsv[..., 2] >= min_value)
-    window = largest_blob(tip, min_area_px, dark_mask(frame, dark_value))
+    window = largest_blob(
+        tip_mask(frame, max_saturation, min_value), min_area_px, dark_mask(frame, dark_value)
+    )
     if window is None:
         raise VisionError("no instrument tip found: no bright grey blob in the frame; pass roi")
     return window
+
+
+def tip_mask(rgb: np.ndarray, max_saturation: int = 70, min_value: int = 90) -> np.ndarray:
+    """Bright achromatic pixels (the steel tip), as :func:`find_instrument_tip` sees them."""
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+    return (hsv[..., 1] <= max_saturation) & (hsv[..., 2] >= min_value)
+
+
+class TipRegion(NamedTuple):
+    """One grey tip blob of :func:`find_instrument_tips`."""
+
+    window: Window  #: bounding window ``(x, y, w, h)`` (px)
+    mask: np.ndarray  #: ``(H, W)`` bool, the blob's pixels
+    area_px: int  #: the blob's pixel count
+
+
+def find_instrument_tips(
+    frame: np.ndarray,
+    *,
+    max_count: int = 4,
+    max_saturation: int = 70,
+    min_value: int = 90,
+    dark_value: int = 70,
+    min_area_px: int = 4,
+) -> tuple[TipRegion, ...]:
+    """Every grey tip blob of ``frame``, largest first (several instruments in view).
+
+    The blobs :func:`find_instrument_tip` chooses among: of at least
+    ``min_area_px`` pixels and, when any such blob touches the dark shaft
+    (within 2 px), only those that do. Its options are this function's.
+
+    Args:
+        frame: uint8 RGB frame.
+        max_count: Most blobs returned (>= 1).
+        max_saturation: As :func:`find_instrument_tip`.
+        min_value: As :func:`find_instrument_tip`.
+        dark_value: As :func:`find_instrument_tip`.
+        min_area_px: As :func:`find_instrument_tip`.
+
+    Returns:
+        Up to ``max_count`` :class:`TipRegion`, largest first; empty when no
+        blob is large enough.
+
+    Raises:
+        VisionError: On a bad frame or ``max_count``.
+
+    Example:
+        >>> frame = np.full((64, 64, 3), (200, 30, 30), np.uint8)
+        >>> for (x0, y0), (x1, y1) in (((0, 0), (20, 20)), ((63, 10), (45, 30))):
+        ...     _ = cv2.line(frame, (x0, y0), (x1, y1), (20, 20, 23), 4)
+        >>> _ = cv2.line(frame, (20, 20), (28, 28), (190, 196, 204), 4)
+        >>> _ = cv2.line(frame, (45, 30), (40, 36), (190, 196, 204), 4)
+        >>> [r.window[:2] for r in find_instrument_tips(frame)]
+        [(18, 18), (38, 28)]
+    """
+    if isinstance(max_count, bool) or not isinstance(max_count, int) or max_count < 1:
+        raise VisionError(f"max_count must be an int >= 1, got {max_count!r}")
+    frame = as_rgb_frame(frame)
+    mask = tip_mask(frame, max_saturation, min_value).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    keep = areas >= min_area_px
+    dark = dark_mask(frame, dark_value)
+    if dark.any():  # as largest_blob's preference: the blobs next to the shaft, if any
+        near = cv2.dilate(dark.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        touching = np.bincount(labels[near].ravel(), minlength=n)[1:] > 0
+        if np.any(touching & keep):
+            keep &= touching
+    order = [int(i) for i in np.argsort(-areas, kind="stable") if keep[i]][:max_count]
+    return tuple(
+        TipRegion(
+            tuple(int(v) for v in stats[1 + i, :4]),  # type: ignore[arg-type]
+            labels == 1 + i,
+            int(areas[i]),
+        )
+        for i in order
+    )

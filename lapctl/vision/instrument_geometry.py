@@ -142,6 +142,8 @@ def marker_from_jaw(
     geometry: InstrumentGeometry,
     camera: CameraIntrinsics,
     previous_direction: np.ndarray | None = None,
+    *,
+    shaft_direction: np.ndarray | None = None,
 ) -> tuple[InstrumentEstimate, np.ndarray]:
     """Marker-equivalent estimate from a jaw estimate (see the module docstring).
 
@@ -152,6 +154,9 @@ def marker_from_jaw(
         camera: Intrinsics of the frame's size.
         previous_direction: Unit vector from the jaw towards the shaft in the
             last frame, used when the shaft's side is ambiguous.
+        shaft_direction: An image vector towards the shaft's side known from
+            elsewhere (:class:`~lapctl.vision.PairTipTracker`: each instrument's
+            shaft direction); it picks the side instead of the frame's darkness.
 
     Returns:
         The marker-equivalent estimate (centre, major and minor axes and
@@ -168,7 +173,9 @@ def marker_from_jaw(
     p_end, m_end = c + reach * axis, c - reach * axis
     plus = _darkness(frame, float(p_end[0]), float(p_end[1]), r)
     minus = _darkness(frame, float(m_end[0]), float(m_end[1]), r)
-    if abs(plus - minus) > 0.1 or previous_direction is None:
+    if shaft_direction is not None:
+        direction = axis if float(axis @ np.asarray(shaft_direction, dtype=float)) >= 0 else -axis
+    elif abs(plus - minus) > 0.1 or previous_direction is None:
         direction = axis if plus >= minus else -axis
     else:
         direction = axis if float(axis @ previous_direction) >= 0 else -axis
