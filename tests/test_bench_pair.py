@@ -6,6 +6,10 @@ import json
 import pytest
 
 from lapctl.cli import main
+from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH
+
+#: The shipped DQN trained on the pair (in scenario A).
+PAIR_MODEL = DEFAULT_MODEL_PATH.parent / "dqn_recover_pair.safetensors"
 
 
 def test_a_pair_bench_writes_time_in_view_and_marks_the_privileged_rule(tmp_path, capsys):
@@ -33,7 +37,7 @@ def test_a_pair_bench_writes_time_in_view_and_marks_the_privileged_rule(tmp_path
     assert "| autocamera (privileged) | track | A | bimanual |" in printed
 
 
-def test_scenario_c_runs_only_the_controllers_that_read_no_image(tmp_path, capsys):
+def test_scenario_c_runs_the_ibvs_on_both_tips(tmp_path):
     out = tmp_path / "c"
     args = ["bench", "--instruments", "2", "--controllers", "random,ibvs", "--tasks", "recover"]
     args += ["--scenarios", "A,C", "--episodes", "1", "--image-size", "64", "--workers", "1"]
@@ -43,10 +47,8 @@ def test_scenario_c_runs_only_the_controllers_that_read_no_image(tmp_path, capsy
         ("random", "A"),
         ("random", "C"),
         ("ibvs", "A"),
+        ("ibvs", "C"),
     ]
-    assert "note: controller 'ibvs' does not run two instruments in scenario C" in (
-        capsys.readouterr().err
-    )
 
 
 @pytest.mark.parametrize(
@@ -67,8 +69,9 @@ def test_scenario_c_runs_only_the_controllers_that_read_no_image(tmp_path, capsy
         (["--instruments", "2", "--suite", "table2"], "drop --instruments 2, or --suite"),
         (["--suite", "table2", "--controllers", "autocamera"], "pair of instruments: it needs two"),
         (
-            ["--instruments", "2", "--controllers", "ibvs", "--scenarios", "C"],
-            "no cell left to run: controller 'ibvs' does not run two instruments in scenario C",
+            ["--instruments", "2", "--controllers", "dqn", "--scenarios", "C"]
+            + ["--dqn-model", str(PAIR_MODEL)],
+            "no cell left to run: controller 'dqn' does not run two instruments in scenario C",
         ),
     ],
 )

@@ -21,8 +21,10 @@ With two instruments (a cell with ``instruments=2``,
 ``instruments=2`` (the pair's features from the two-colour tracker); the DQN
 runs a model trained on the pair (``--dqn-model``; a model trained for another
 instrument count or focus is refused, by its stored config); the autocamera
-rule runs only there. The pair tracker follows the two markers, so in scenario C (no marker)
-only the controllers that read no image run the pair (:data:`GROUND_TRUTH_CONTROLLERS`).
+rule runs only there. The pair tracker follows the two markers; in scenario C (no marker)
+the IBVS controllers track both instruments' tips instead
+(:class:`lapctl.vision.PairTipTracker`), and the DQN does not run the pair
+(:data:`PAIR_C_CONTROLLERS` do).
 
 On another arm or scope (a cell with ``arm=`` or ``scope_angle_deg=``), the
 model-based controllers compute with the env's scope model (a
@@ -66,6 +68,7 @@ __all__ = [
     "PAIR_ONLY_CONTROLLERS",
     "FOCUS_CONTROLLERS",
     "GROUND_TRUTH_CONTROLLERS",
+    "PAIR_C_CONTROLLERS",
     "PRIVILEGED_CONTROLLERS",
     "ROLL_LESS_CONTINUOUS",
     "DQNTrackPolicy",
@@ -108,9 +111,17 @@ PAIR_DEFAULT_CONTROLLERS: tuple[str, ...] = (
 FOCUS_CONTROLLERS: tuple[str, ...] = tuple(c for c in PAIR_CONTROLLERS if c != "autocamera")
 #: The controllers that run only two instruments.
 PAIR_ONLY_CONTROLLERS: tuple[str, ...] = ("autocamera",)
-#: The controllers that read no image: they run the pair in scenario C, which the pair
-#: tracker (marker colours) cannot follow.
+#: The controllers that read no image.
 GROUND_TRUTH_CONTROLLERS: tuple[str, ...] = ("random", "autocamera", "ibvs-oracle")
+#: The controllers that run the pair in scenario C (no marker): those that read no image and
+#: the IBVS controllers on both tips (:class:`lapctl.vision.PairTipTracker`); not the DQN,
+#: whose pair model was trained in A only.
+PAIR_C_CONTROLLERS: tuple[str, ...] = (
+    *GROUND_TRUTH_CONTROLLERS,
+    "ibvs",
+    "ibvs-discrete",
+    "ibvs-gated",
+)
 #: The controllers that read ground truth as a deployed system could (the tips' positions from
 #: the instrument arms' kinematics, as the dVRK does): every table marks them "(privileged)".
 PRIVILEGED_CONTROLLERS: frozenset[str] = frozenset({"autocamera"})
@@ -219,7 +230,7 @@ def unsupported(cell: Any, dqn_roll: bool = False) -> str | None:
     Besides :func:`supports`: the autocamera rule
     steers a pair only and serves its midpoint, not ``focus="left"`` or ``"right"``
     (:data:`FOCUS_CONTROLLERS` serve those); with two instruments scenario C (no
-    marker) runs only :data:`GROUND_TRUTH_CONTROLLERS`.
+    marker) runs only :data:`PAIR_C_CONTROLLERS`.
 
     >>> from lapctl.evaluation.cells import Cell
     >>> unsupported(Cell("autocamera", "recover", "A"))
@@ -257,11 +268,11 @@ def unsupported(cell: Any, dqn_roll: bool = False) -> str | None:
             f"controller {name!r} does not run a {angle} deg scope (the roll actions are on "
             "there): its continuous action has no roll component yet"
         )
-    if pair and cell.scenario == "C" and name not in GROUND_TRUTH_CONTROLLERS:
+    if pair and cell.scenario == "C" and name not in PAIR_C_CONTROLLERS:
         return (
-            f"controller {name!r} does not run two instruments in scenario C: the pair tracker "
-            "follows the markers' colours and C has no marker (there only "
-            f"{', '.join(GROUND_TRUTH_CONTROLLERS)} run the pair)"
+            f"controller {name!r} does not run two instruments in scenario C: the pair's DQN "
+            "is trained and checked in scenario A only (in C "
+            f"{', '.join(PAIR_C_CONTROLLERS)} run the pair)"
         )
     return None
 
@@ -363,7 +374,7 @@ def build_controller(
     if name == "autocamera":
         return make_policy("autocamera", action_mode="continuous", **model), "continuous"
     if cell.option("instruments") == 2 and name != "dqn":  # the DQN's model knows its task
-        return _pair_controller(name, n_actions, model, cell.option("focus"))
+        return _pair_controller(name, n_actions, model, cell.option("focus"), scenario)
     if name == "ibvs":
         source = _tracker_source(scenario)
         return make_policy("ibvs", feature_source=source, **model, **rolling), "continuous"
@@ -389,14 +400,34 @@ def build_controller(
     return (DQNTrackPolicy(dqn) if task == "track" else dqn), "discrete"
 
 
+def _pair_tracker_source(scenario: str) -> dict[str, Any]:
+    """The pair's feature source for ``scenario``: ``{}`` (the policies' default, the two
+    markers' colours) but in C, where :class:`lapctl.vision.PairTipTracker` tracks both tips."""
+    if scenario != "C":
+        return {}
+    from lapctl.policies.ibvs.feature_source import PairTrackerFeatureSource
+    from lapctl.vision import PairTipTracker
+
+    def factory(frame: np.ndarray) -> Any:
+        return PairTipTracker()  # each tip converted to its hidden marker's point
+
+    return {"feature_source": PairTrackerFeatureSource(tracker_factory=factory)}
+
+
 def _pair_controller(
-    name: str, n_actions: int, model: dict[str, Any], focus: str
+    name: str, n_actions: int, model: dict[str, Any], focus: str, scenario: str
 ) -> tuple[Policy, str]:
     """The IBVS controllers on two instruments (their pair tracker is their default source).
 
     The IBVS policies read the focus from the env's ``info``; the gate decides for ``focus``.
     """
-    if name in ("ibvs", "ibvs-oracle"):
+    if name == "ibvs-oracle":
         return make_policy(name, instruments=2, **model), "continuous"
+    source = _pair_tracker_source(scenario)
+    if name == "ibvs":
+        return make_policy(name, instruments=2, **source, **model), "continuous"
     gated = {"focus": focus} if name == "ibvs-gated" else {}
-    return make_policy(name, instruments=2, n_actions=n_actions, **gated, **model), "discrete"
+    return (
+        make_policy(name, instruments=2, n_actions=n_actions, **gated, **source, **model),
+        "discrete",
+    )

@@ -44,7 +44,7 @@ import numpy as np
 from lapctl._validation import check_keywords, finite
 from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError, VisionError
-from lapctl.vision.detection import TipRegion, find_instrument_tips
+from lapctl.vision.detection import TipRegion, dark_mask, find_instrument_tips
 from lapctl.vision.ellipse import fit_ellipse_moments
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.frames import as_rgb_frame
@@ -64,8 +64,12 @@ PAIR_SHAFT_ANGLES_DEG: tuple[float, float] = (-44.0, 35.0)
 _PAINT = np.array([200, 30, 30], np.uint8)
 #: Most blobs considered per frame (two tips, each possibly cut in two by the other's shaft).
 _MAX_BLOBS = 4
-#: Smallest angle (degrees) between two blobs' shafts that sets the references by their order.
-_MIN_SEPARATION_DEG = 30.0
+#: The rays along which a shaft is sought from each blob (degrees), their length (a share of
+#: the image width beyond the blob) and the share of dark pixels that makes a ray a shaft.
+_RAY_ANGLES_DEG = np.arange(0.0, 360.0, 5.0) - 180.0
+_RAY_COS, _RAY_SIN = np.cos(np.radians(_RAY_ANGLES_DEG)), np.sin(np.radians(_RAY_ANGLES_DEG))
+_RAY_LENGTH = 0.1
+_RAY_DARK = 0.8
 
 
 def _wrap_deg(a: float) -> float:
@@ -73,20 +77,40 @@ def _wrap_deg(a: float) -> float:
     return -((-a + 180.0) % 360.0 - 180.0)
 
 
-def _line_turn(axis_deg: float, direction_deg: float) -> tuple[float, bool]:
-    """The turn (degrees, -90 to 90) from a line to a direction, and whether the line is reversed."""
-    d = _wrap_deg(direction_deg - axis_deg)
-    if d > 90.0:
-        return d - 180.0, True
-    if d <= -90.0:
-        return d + 180.0, True
-    return d, False
+def _wrap_deg_array(a: np.ndarray) -> np.ndarray:
+    """``a`` in (-180, 180]."""
+    return -((-a + 180.0) % 360.0 - 180.0)
 
 
 class _Blob(NamedTuple):
     region: TipRegion
     center: np.ndarray  # px
-    axis_deg: float  # the jaw's axis (a line: either way)
+    shaft_deg: np.ndarray  # the directions (degrees) in which a shaft leaves the blob
+
+
+def _shaft_directions(dark: np.ndarray, region: TipRegion, center: np.ndarray) -> np.ndarray:
+    """The ray directions (degrees) from ``center`` along which the frame stays dark.
+
+    Along each of :data:`_RAY_ANGLES_DEG`, the pixels from the blob's edge out to
+    ``_RAY_LENGTH`` of the image width beyond it (in the image) are dark for at least
+    ``_RAY_DARK`` of them: a shaft leaves the blob that way (its own, or another's that
+    it lies on).
+    """
+    h, w = dark.shape
+    x, y, bw, bh = region.window
+    reach = math.hypot(bw, bh) + max(4.0, _RAY_LENGTH * w)
+    r = np.arange(1.0, reach + 1.0)
+    u = np.rint(center[0] + _RAY_COS[:, None] * r).astype(int)
+    v = np.rint(center[1] + _RAY_SIN[:, None] * r).astype(int)
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    uc, vc = np.clip(u, 0, w - 1), np.clip(v, 0, h - 1)
+    outside_blob = inside & ~region.mask[vc, uc]
+    # the first samples past the blob's edge, as many as the ray length
+    count = np.cumsum(outside_blob, axis=1)
+    use = outside_blob & (count <= max(4.0, _RAY_LENGTH * w))
+    n = use.sum(axis=1)
+    darkness = np.where(n >= 3, (dark[vc, uc] & use).sum(axis=1) / np.maximum(n, 1), 0.0)
+    return _RAY_ANGLES_DEG[darkness >= _RAY_DARK]
 
 
 class PairTipTracker:
@@ -191,15 +215,14 @@ class PairTipTracker:
                 self._last[k] = None
                 estimates.append(InstrumentEstimate.not_found())
                 continue
-            # the shaft's side: the jaw's axis taken the way of this instrument's reference
-            angle = b.axis_deg + (180.0 if _line_turn(b.axis_deg, self._refs[k])[1] else 0.0)
+            angle = self._shaft_of(b, k)
             # paint out the other's blobs: those whose axis is nearer the other's reference
             others = [
                 o.region
                 for o in blobs
                 if o is not b and (o is chosen[1 - k] or self._distance(o, 1 - k) < self._distance(o, k))
             ]
-            estimates.append(self._track(k, frame, b.region, others))
+            estimates.append(self._track(k, frame, b.region, others, angle))
             self._refs[k] += self.adapt * _wrap_deg(angle - self._refs[k])
             self._last[k] = b.center
         return PairEstimate(estimates[0], estimates[1])
@@ -207,18 +230,30 @@ class PairTipTracker:
     # -- internals -------------------------------------------------------------------------
 
     def _distance(self, blob: _Blob, k: int) -> float:
-        """Angle (degrees, 0 to 90) between ``blob``'s axis and instrument ``k``'s shaft line."""
-        return abs(_line_turn(blob.axis_deg, self._refs[k])[0])
+        """Angle (degrees) from instrument ``k``'s shaft direction to ``blob``'s nearest shaft.
+
+        ``inf`` when no shaft leaves the blob.
+        """
+        if blob.shaft_deg.size == 0:
+            return math.inf
+        return float(np.min(np.abs(_wrap_deg_array(blob.shaft_deg - self._refs[k]))))
+
+    def _shaft_of(self, blob: _Blob, k: int) -> float:
+        """``blob``'s shaft direction nearest instrument ``k``'s (degrees)."""
+        d = _wrap_deg_array(blob.shaft_deg - self._refs[k])
+        return float(self._refs[k] + d[int(np.argmin(np.abs(d)))])
 
     def _blobs(self, frame: np.ndarray) -> list[_Blob]:
-        """The grey blobs next to a shaft, with the direction of their axis."""
+        """The grey blobs next to a shaft, with the directions of their shafts."""
         blobs = []
+        dark = dark_mask(frame)
         for region in find_instrument_tips(frame, max_count=_MAX_BLOBS):
             ellipse = fit_ellipse_moments(region.mask.astype(np.uint8))
             if ellipse is None or not ellipse.major > 0.0:
                 continue
             center = np.asarray(ellipse.center, dtype=float)
-            blobs.append(_Blob(region, center, math.degrees(ellipse.angle)))
+            shafts = _shaft_directions(dark, region, center)
+            blobs.append(_Blob(region, center, shafts))
         return blobs
 
     def _assign(self, blobs: list[_Blob], width: int) -> tuple[_Blob | None, _Blob | None]:
@@ -252,7 +287,12 @@ class PairTipTracker:
         return best[1], best[2]
 
     def _track(
-        self, k: int, frame: np.ndarray, region: TipRegion, others: list[TipRegion]
+        self,
+        k: int,
+        frame: np.ndarray,
+        region: TipRegion,
+        others: list[TipRegion],
+        shaft_deg: float,
     ) -> InstrumentEstimate:
         """Instrument ``k``'s tracker on ``region``, the other blobs painted out."""
         assert self._camera is not None  # noqa: S101 - set by update
@@ -277,7 +317,6 @@ class PairTipTracker:
         jaw = tracker.update(view)
         if self.geometry is None or not jaw.found:
             return jaw
-        ref = math.radians(self._refs[k])
-        shaft = np.array([math.cos(ref), math.sin(ref)])
+        shaft = np.array([math.cos(math.radians(shaft_deg)), math.sin(math.radians(shaft_deg))])
         est, _ = marker_from_jaw(jaw, view, self.geometry, self._camera, shaft_direction=shaft)
         return est
