@@ -149,8 +149,8 @@ def add_parser(sub: Any) -> None:
         default=1,
         metavar="N",
         help="instruments in the scene: 1 (default, the paper's task) or 2 (the pair: both kept "
-        "in view; dqn needs --dqn-model, a model trained on the pair, and scenario C runs only "
-        "the controllers that read no image)",
+        "in view; dqn needs --dqn-model, a model trained on the pair, and does not run "
+        "scenario C, where the IBVS controllers track both tips)",
     )
     arg(
         "--focus",

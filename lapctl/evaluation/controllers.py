@@ -401,8 +401,11 @@ def build_controller(
 
 
 def _pair_tracker_source(scenario: str) -> dict[str, Any]:
-    """The pair's feature source for ``scenario``: ``{}`` (the policies' default, the two
-    markers' colours) but in C, where :class:`lapctl.vision.PairTipTracker` tracks both tips."""
+    """The pair's feature source for ``scenario``, as keyword arguments of the policy.
+
+    ``{}`` (the policies' default: the two markers' colours), but in C, where
+    :class:`lapctl.vision.PairTipTracker` tracks both tips.
+    """
     if scenario != "C":
         return {}
     from lapctl.policies.ibvs.feature_source import PairTrackerFeatureSource

@@ -3,34 +3,41 @@
 Both tips are the same steel, so colour cannot tell them apart as it tells the
 pair's markers (:class:`~lapctl.vision.PairMarkerTracker`). What does is the
 side their shafts come from: each shaft trails back to its own trocar, so in
-the image it leaves its tip in its own direction. In the lapctl envs (measured
-on 1277 frames of recovery and tracking in C, ``docs/concepts/two_instruments.rst``)
-the left instrument's shaft leaves its tip at -61 to -31 degrees (up and to
-the right of the image), the right one's at 27 to 45 degrees (down and to the
-right), 65 to 93 degrees apart, and the right one's always clockwise of the
-left one's. That cue is chosen over the two others at hand because
+the image it leaves its tip in its own direction. In the lapctl envs (1277
+frames of recovery and tracking in C, at 128 px) the left instrument's shaft
+leaves its tip at -61 to -31 degrees (up and to the right of the image), the
+right one's at 27 to 45 degrees (down and to the right), 65 to 93 degrees
+apart. That cue is chosen over the two others at hand because
 
 * it needs nothing but the frame: a trocar's projection needs the trocars'
   positions and the camera's pose, which a tracker of frames has not;
 * it holds where continuity fails: two tips that cross or touch look alike,
   and a tip that leaves the view and comes back has no track to continue,
-  while each shaft still points to its own side;
-* the clockwise order is unchanged when the image rotates (the scope's roll),
-  so it sets the two shaft directions on the first frame that shows both tips
-  apart, whatever the scope; the directions then follow the camera (each
-  assigned tip moves its instrument's reference a share ``adapt`` of the way).
+  while each shaft still points to its own side (the right tip left of the
+  left one is still the right one);
+* the shaft is long and dark, so its direction is read well where the jaw's
+  own axis is not (a jaw seen end-on, or cut in two by the other shaft).
 
-Each frame: :func:`~lapctl.vision.detection.find_instrument_tips` gives the
-grey blobs next to a shaft, :func:`~lapctl.vision.marker_from_jaw` the side of
-each one's shaft; each instrument takes the blob whose shaft direction is
-nearest its reference (within ``max_angle_deg``; the distance from its last
-position breaks ties between fragments of one jaw), and its own
-:class:`~lapctl.vision.InstrumentTipTracker` (colour model learnt on its first
-blob, ``geometry`` converting the jaw to the hidden marker point) tracks it
-from that blob's window, in a copy of the frame where the other blobs are
-painted out, so that two tips close together are never fitted as one. An
-instrument given no blob (out of view, hidden, or merged with the other's tip)
-reads as not found on its own.
+Each frame: :func:`~lapctl.vision.find_instrument_tips` gives the grey blobs
+next to a shaft, and rays from each blob's centre the directions in which the
+frame stays dark beyond it (its shaft, or another shaft it lies on). Each
+instrument takes the blob with a shaft nearest its reference direction
+(within ``max_angle_deg``; never both the same blob; the distance from the
+instrument's last position breaks ties between fragments of one jaw), and the
+reference follows the camera (the blob's shaft moves it a share ``adapt`` of
+the way). Its own :class:`~lapctl.vision.InstrumentTipTracker` (colour model
+learnt on its first blob) then tracks the jaw from that blob's window, in a
+copy of the frame where the other instrument's blobs are painted out, so that
+two tips close together are never fitted as one, and
+:func:`~lapctl.vision.marker_from_jaw` converts the jaw to the hidden marker's
+point (``geometry``), with the shaft's side taken from the ray, not from the
+darkness at the jaw's ends (another shaft passing by the jaw's tip confuses
+that). An instrument given no blob (out of view, hidden, or merged with the
+other's tip) reads as not found on its own.
+
+Limits: a jaw partly hidden by the other instrument's shaft is fitted by its
+visible part, and its marker point can be off by 5 to 20 px at 128 px; two
+tips that touch make one blob, given to one instrument, the other lost.
 """
 
 from __future__ import annotations
@@ -57,10 +64,10 @@ __all__ = ["PairTipTracker", "PAIR_SHAFT_ANGLES_DEG"]
 
 #: The image direction (degrees, from ``+u`` towards ``+v``) in which each instrument's shaft
 #: leaves its tip in the lapctl envs, left then right (the medians of the measurement in the
-#: module docstring): the references until a frame shows both tips apart.
+#: module docstring): the references each episode starts from.
 PAIR_SHAFT_ANGLES_DEG: tuple[float, float] = (-44.0, 35.0)
 
-#: Painted over the other instruments' tips: saturated red, neither steel nor shaft.
+#: Painted over the other instrument's tips: saturated red, neither steel nor shaft.
 _PAINT = np.array([200, 30, 30], np.uint8)
 #: Most blobs considered per frame (two tips, each possibly cut in two by the other's shaft).
 _MAX_BLOBS = 4
@@ -72,13 +79,8 @@ _RAY_LENGTH = 0.1
 _RAY_DARK = 0.8
 
 
-def _wrap_deg(a: float) -> float:
-    """``a`` in (-180, 180]."""
-    return -((-a + 180.0) % 360.0 - 180.0)
-
-
-def _wrap_deg_array(a: np.ndarray) -> np.ndarray:
-    """``a`` in (-180, 180]."""
+def _wrap_deg(a: Any) -> Any:
+    """``a`` (degrees, a number or an array) in (-180, 180]."""
     return -((-a + 180.0) % 360.0 - 180.0)
 
 
@@ -97,7 +99,7 @@ def _shaft_directions(dark: np.ndarray, region: TipRegion, center: np.ndarray) -
     it lies on).
     """
     h, w = dark.shape
-    x, y, bw, bh = region.window
+    bw, bh = region.window[2:]
     reach = math.hypot(bw, bh) + max(4.0, _RAY_LENGTH * w)
     r = np.arange(1.0, reach + 1.0)
     u = np.rint(center[0] + _RAY_COS[:, None] * r).astype(int)
@@ -220,7 +222,8 @@ class PairTipTracker:
             others = [
                 o.region
                 for o in blobs
-                if o is not b and (o is chosen[1 - k] or self._distance(o, 1 - k) < self._distance(o, k))
+                if o is not b
+                and (o is chosen[1 - k] or self._distance(o, 1 - k) < self._distance(o, k))
             ]
             estimates.append(self._track(k, frame, b.region, others, angle))
             self._refs[k] += self.adapt * _wrap_deg(angle - self._refs[k])
@@ -236,11 +239,11 @@ class PairTipTracker:
         """
         if blob.shaft_deg.size == 0:
             return math.inf
-        return float(np.min(np.abs(_wrap_deg_array(blob.shaft_deg - self._refs[k]))))
+        return float(np.min(np.abs(_wrap_deg(blob.shaft_deg - self._refs[k]))))
 
     def _shaft_of(self, blob: _Blob, k: int) -> float:
         """``blob``'s shaft direction nearest instrument ``k``'s (degrees)."""
-        d = _wrap_deg_array(blob.shaft_deg - self._refs[k])
+        d = _wrap_deg(blob.shaft_deg - self._refs[k])
         return float(self._refs[k] + d[int(np.argmin(np.abs(d)))])
 
     def _blobs(self, frame: np.ndarray) -> list[_Blob]:
@@ -298,11 +301,10 @@ class PairTipTracker:
         assert self._camera is not None  # noqa: S101 - set by update
         view = frame
         if others:
-            hide = np.zeros(frame.shape[:2], np.uint8)
+            blobs = np.zeros(frame.shape[:2], np.uint8)
             for o in others:
-                hide[o.mask] = 1
-            hide = cv2.dilate(hide, np.ones((3, 3), np.uint8)) > 0
-            hide &= ~region.mask
+                blobs[o.mask] = 1
+            hide = (cv2.dilate(blobs, np.ones((3, 3), np.uint8)) > 0) & ~region.mask
             view = frame.copy()
             view[hide] = _PAINT
         tracker = self._trackers[k]

@@ -95,7 +95,9 @@ def test_what_cannot_run_is_refused_with_the_reason():
     with pytest.raises(ConfigurationError, match="'autocamera' serves the pair's midpoint, not"):
         build_controller("autocamera", "track", "A", env_options={**PAIR, "focus": "left"})
     assert build_controller("random", "track", "A", env_options={**PAIR, "focus": "left"})
-    with pytest.raises(ConfigurationError, match="'dqn' does not run two instruments in scenario C"):
+    with pytest.raises(
+        ConfigurationError, match="'dqn' does not run two instruments in scenario C"
+    ):
         build_controller("dqn", "recover", "C", env_options=PAIR)
     # in C the controllers that read no image run the pair, and the IBVS ones on both tips
     for name in ("random", "autocamera", "ibvs-oracle", "ibvs", "ibvs-discrete"):
