@@ -77,7 +77,7 @@ def test_bench_randomize_records_it_and_refuses_other_scenarios(tmp_path, capsys
 def test_bench_randomize_edges_plays_the_ranges_corners(tmp_path):
     out = tmp_path / "e"
     args = ["bench", "--controllers", "random", "--tasks", "recover", "--scenarios", "D"]
-    args += ["--randomize", "edges", "--episodes", "1", "--image-size", "32", "--workers", "1"]
+    args += ["--randomize-edges", "--episodes", "1", "--image-size", "32", "--workers", "1"]
     assert main([*args, "--quiet", "--no-plots", "--out", str(out)]) == 0
     (cell,) = json.loads((out / "results.json").read_text())
     assert cell["env_options"] == {"randomize": True, "appearance_edges": True}

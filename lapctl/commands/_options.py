@@ -24,12 +24,7 @@ __all__ = [
     "check_positive",
     "check_image_size",
     "check_model_file",
-    "RANDOMIZE_DRAWS",
 ]
-
-#: ``--randomize``'s draws (bench and eval): ``uniform`` within scenario D's appearance
-#: ranges, or ``edges`` (each number at one end of its range, the env's ``appearance_edges``).
-RANDOMIZE_DRAWS: tuple[str, ...] = ("uniform", "edges")
 
 
 def names(value: str) -> list[str]:

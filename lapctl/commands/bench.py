@@ -29,7 +29,6 @@ from lapctl._provenance import git_commit, machine_info
 from lapctl._signals import os_error_text
 from lapctl._validation import check_seed, choice
 from lapctl.commands._options import (
-    RANDOMIZE_DRAWS,
     check_at_least,
     check_image_size,
     check_in,
@@ -239,12 +238,14 @@ def add_parser(sub: Any) -> None:
     )
     arg(
         "--randomize",
-        nargs="?",
-        const="uniform",
-        choices=RANDOMIZE_DRAWS,
-        help="scenario D's appearance randomisation (a look drawn from each episode's seed): "
-        "uniform within the ranges (the default), or 'edges' (every number at one end of "
-        "its range); needs --scenarios D; recorded in each cell's options",
+        action="store_true",
+        help="scenario D's appearance randomisation (a look drawn from each episode's seed, "
+        "uniform within the ranges): needs --scenarios D; recorded in each cell's options",
+    )
+    arg(
+        "--randomize-edges",
+        action="store_true",
+        help="--randomize with every number at one end of its range (the ranges' corners)",
     )
     arg("--no-plots", action="store_true", help="skip the PNG plots")
     arg("--quiet", action="store_true", help="no progress bar")
@@ -323,9 +324,9 @@ def _env_options(args: argparse.Namespace) -> dict[str, Any]:
 def _randomize_option(args: argparse.Namespace) -> dict[str, Any]:
     """``{"randomize": True}`` with ``--randomize`` (scenario D's cells only), else ``{}``.
 
-    ``--randomize edges`` adds ``appearance_edges``.
+    ``--randomize-edges`` adds ``appearance_edges``.
     """
-    if not args.randomize:
+    if not (args.randomize or args.randomize_edges):
         return {}
     if args.suite is not None:
         raise ConfigurationError(
@@ -339,7 +340,7 @@ def _randomize_option(args: argparse.Namespace) -> dict[str, Any]:
             f"{', '.join(dict.fromkeys(others))} has none: pass --scenarios D (and bench "
             "the others in a run without --randomize)"
         )
-    return {"randomize": True, **({"appearance_edges": True} if args.randomize == "edges" else {})}
+    return {"randomize": True, **({"appearance_edges": True} if args.randomize_edges else {})}
 
 
 def _pair_options(args: argparse.Namespace) -> dict[str, Any]:

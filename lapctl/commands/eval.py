@@ -14,7 +14,6 @@ import os
 from typing import Any
 
 from lapctl._validation import check_seed
-from lapctl.commands._options import RANDOMIZE_DRAWS
 
 __all__ = ["add_parser", "run"]
 
@@ -57,11 +56,13 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument(
         "--randomize",
-        nargs="?",
-        const="uniform",
-        choices=RANDOMIZE_DRAWS,
-        help="scenario D's appearance randomisation, uniform (the default) or at the ranges' "
-        "edges (bench's --randomize; needs --scenarios D)",
+        action="store_true",
+        help="scenario D's appearance randomisation (bench's --randomize; needs --scenarios D)",
+    )
+    p.add_argument(
+        "--randomize-edges",
+        action="store_true",
+        help="--randomize at the ranges' edges (bench's --randomize-edges)",
     )
     p.add_argument("--out", default="eval-out")
     p.add_argument(
@@ -91,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed, backend=args.backend, workers=args.workers, image_size=dqn_image_size(args.model),
         dqn_model=args.model, out=args.out, quiet=args.quiet, dqn_precision=args.precision,
         dqn_runtime=args.runtime, resume=args.resume, argv=getattr(args, "argv", None),
-        randomize=args.randomize,
+        randomize=args.randomize, randomize_edges=args.randomize_edges,
     )  # fmt: skip
     trained = dqn_model_hardware(args.model)  # the arm, scope and instruments it was trained on
     if any(trained[k] != ENV_OPTION_DEFAULTS[k] for k in ("arm", "scope_angle_deg")):

@@ -53,7 +53,7 @@ import numpy as np
 
 from lapctl.errors import ConfigurationError
 from lapctl.policies.base import Policy, make_policy
-from lapctl.task import ENV_OPTION_DEFAULTS, HOLD_ACTION, default_roll
+from lapctl.task import ENV_OPTION_DEFAULTS, HOLD_ACTION, SCENARIOS, default_roll
 
 __all__ = [
     "CONTROLLERS",
@@ -114,8 +114,8 @@ PAIR_ONLY_CONTROLLERS: tuple[str, ...] = ("autocamera",)
 #: The controllers that read no image.
 GROUND_TRUTH_CONTROLLERS: tuple[str, ...] = ("random", "autocamera", "ibvs-oracle")
 #: The controllers that run the pair in scenario C (no marker): those that read no image and
-#: the IBVS controllers on both tips (:class:`lapctl.vision.PairTipTracker`); not the DQN,
-#: whose pair model was trained in A only.
+#: the IBVS controllers on both tips (:class:`lapctl.vision.PairTipTracker`; on the default
+#: arm with a 0° scope only); not the DQN (the bench plays it where the markers are).
 PAIR_C_CONTROLLERS: tuple[str, ...] = (
     *GROUND_TRUTH_CONTROLLERS,
     "ibvs",
@@ -184,14 +184,14 @@ def check_dqn_instruments(
 
 
 def parse_dqn_model(spec: str) -> str | dict[str, str]:
-    """A ``--dqn-model`` value: one model ``PATH``, or one per scenario ``A=PATH,B=PATH,C=PATH``.
+    """A ``--dqn-model`` value: one model ``PATH``, or one per scenario ``A=PATH,...,D=PATH``.
 
     >>> parse_dqn_model("runs/dqn/model.safetensors")
     'runs/dqn/model.safetensors'
     >>> parse_dqn_model("A=a.safetensors,C=c.safetensors")
     {'A': 'a.safetensors', 'C': 'c.safetensors'}
 
-    A value whose parts are not all ``A=``, ``B=`` or ``C=`` entries is one path.
+    A value whose parts are not all ``SCENARIO=`` entries (A to D) is one path.
 
     Raises:
         ConfigurationError: An empty value or path, a path mixed with
@@ -201,8 +201,8 @@ def parse_dqn_model(spec: str) -> str | dict[str, str]:
     if not spec:
         raise ConfigurationError("--dqn-model needs a PATH or A=PATH,B=PATH,C=PATH")
     parts = [part.strip() for part in spec.split(",")]
-    if not all("=" in part and part.split("=", 1)[0].strip() in ("A", "B", "C") for part in parts):
-        if any(part.split("=", 1)[0].strip() in ("A", "B", "C") for part in parts if "=" in part):
+    if not all("=" in part and part.split("=", 1)[0].strip() in SCENARIOS for part in parts):
+        if any(part.split("=", 1)[0].strip() in SCENARIOS for part in parts if "=" in part):
             raise ConfigurationError(
                 f"--dqn-model {spec!r} mixes a path with SCENARIO=PATH entries; give one "
                 "PATH, or A=PATH,B=PATH,C=PATH"
@@ -234,7 +234,8 @@ def unsupported(cell: Any, dqn_roll: bool = False) -> str | None:
     Besides :func:`supports`: the autocamera rule
     steers a pair only and serves its midpoint, not ``focus="left"`` or ``"right"``
     (:data:`FOCUS_CONTROLLERS` serve those); with two instruments scenario C (no
-    marker) runs only :data:`PAIR_C_CONTROLLERS`.
+    marker) runs only :data:`PAIR_C_CONTROLLERS`, and those that read an image only on
+    the default arm with a 0° scope (the tip tracker's shaft directions).
 
     >>> from lapctl.evaluation.cells import Cell
     >>> unsupported(Cell("autocamera", "recover", "A"))
@@ -274,9 +275,17 @@ def unsupported(cell: Any, dqn_roll: bool = False) -> str | None:
         )
     if pair and cell.scenario == "C" and name not in PAIR_C_CONTROLLERS:
         return (
-            f"controller {name!r} does not run two instruments in scenario C: the pair's DQN "
-            "is trained and checked in scenario A only (in C "
+            f"controller {name!r} does not run two instruments in scenario C: the bench "
+            "plays the pair's DQN in the scenarios with markers (in C "
             f"{', '.join(PAIR_C_CONTROLLERS)} run the pair)"
+        )
+    hardware = (cell.option("arm"), angle) != (ENV_OPTION_DEFAULTS["arm"], 0)
+    if pair and cell.scenario == "C" and name not in GROUND_TRUTH_CONTROLLERS and hardware:
+        return (
+            f"controller {name!r} does not run two instruments in scenario C on the "
+            f"{cell.option('arm')} arm with a {angle} deg scope: the pair's tip tracker tells "
+            "the instruments apart by their shafts' directions in the image, measured on "
+            f"the {ENV_OPTION_DEFAULTS['arm']} arm with a 0 deg scope only"
         )
     return None
 

@@ -97,9 +97,10 @@ def marker_ground_truth(
         if vis is not None and vis[3] >= 0.25 * projected.area_px:  # both in mask_cam's pixels
             return vis[0], vis[1], vis[2], "visible"
     scale = cam.width / mask_cam.width
-    centre = (
-        projected.center_px + 0.5
-    ) * scale - 0.5  # the same pixel-centre map as visible_marker
+    if scale == 1.0:  # rendered at the observation's size: the values as they are
+        return projected.features, projected.center_px, projected.major_px, "projected"
+    # the same pixel-centre map as visible_marker
+    centre = (projected.center_px + 0.5) * scale - 0.5
     return projected.features, centre, projected.major_px * scale, "projected"
 
 

@@ -104,6 +104,14 @@ def test_what_cannot_run_is_refused_with_the_reason():
         assert unsupported(Cell(name, "recover", "C", options=(("instruments", 2),))) is None
     assert unsupported(Cell("ibvs-gated", "track", "C", options=(("instruments", 2),))) is None
     assert "does not run the 'recover'" in unsupported(Cell("ibvs-gated", "recover", "A"))
+    # the tip tracker's shaft directions are the default arm's with a 0 deg scope: elsewhere
+    # the IBVS controllers are refused in pair C (the ground-truth ones still run)
+    for arm, angle in (("lbr-iiwa", 30), ("panda", 0)):
+        options = cell_options({**PAIR, "arm": arm, "scope_angle_deg": angle})
+        why = unsupported(Cell("ibvs-discrete", "recover", "C", options=options))
+        assert why is not None and "shafts' directions" in why and arm in why
+        assert unsupported(Cell("ibvs-discrete", "recover", "A", options=options)) is None
+        assert unsupported(Cell("random", "recover", "C", options=options)) is None
 
 
 def test_a_pair_batch_plays_both_instruments():

@@ -117,12 +117,17 @@ DETERMINISTIC = (
 )
 
 
-def test_training_is_deterministic_and_resume_continues_exactly(tmp_path):
-    full = Trainer(tiny(), tmp_path / "full", seed=3, env_factory=blob_factory)
+@pytest.mark.parametrize(
+    "extra",
+    [{}, {"augment_shift": 2, "scenario": "A,C"}],
+    ids=["plain", "drq-shift-mix"],  # the shift's draws and the mix's resume exactly too
+)
+def test_training_is_deterministic_and_resume_continues_exactly(tmp_path, extra):
+    full = Trainer(tiny(**extra), tmp_path / "full", seed=3, env_factory=blob_factory)
     result = full.train(callbacks=ck())
     assert result.episodes == 6 and result.updates > 0
     # interrupted after 4 episodes (the checkpoint at episode 4), then resumed to 6
-    part = Trainer(tiny(episodes=4), tmp_path / "part", seed=3, env_factory=blob_factory)
+    part = Trainer(tiny(episodes=4, **extra), tmp_path / "part", seed=3, env_factory=blob_factory)
     part.train(callbacks=ck())
     resumed = Trainer.resume(tmp_path / "part", episodes=6, env_factory=blob_factory)
     assert resumed.episode == 4

@@ -327,6 +327,10 @@ def test_projected_ground_truth_is_in_observation_pixels():
     assert source == "projected"
     np.testing.assert_allclose(centre, [63.5, 63.5])
     assert major == pytest.approx(10.0)
+    # at the observation's own size the projection's values come back exactly
+    at = ProjectedMarker(np.zeros(3), np.array([0.1, 127.3]), 40.0, 30.0, 0.1, True)
+    _, centre, major, _ = marker_ground_truth(at, np.zeros((128, 128), bool), cam, cam)
+    assert centre.tolist() == [0.1, 127.3] and major == 40.0
 
 
 def test_recover_without_termination_on_success_keeps_going():
