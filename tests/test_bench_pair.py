@@ -110,3 +110,45 @@ def test_one_instrument_plans_keep_the_journal_they_had():
         "ibvs-gated",
         "random",
     ]
+
+
+def _shipped_pair_model():
+    from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH
+
+    return str(DEFAULT_MODEL_PATH.with_name("dqn_recover_pair.safetensors"))
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (  # a suite plays one instrument: the pair's model is refused while planning
+            ["--suite", "scenarios", "--controllers", "dqn", "--scenarios", "A"],
+            "was trained on two instruments (focus 'midpoint'), but the env has one instrument",
+        ),
+        (
+            ["--suite", "table2", "--controllers", "random,dqn", "--trajectories", "line"],
+            "was trained on two instruments (focus 'midpoint'), but the env has one instrument",
+        ),
+        (  # the plain bench: the same check (another focus than the model's)
+            ["--instruments", "2", "--focus", "left", "--controllers", "dqn"],
+            "was trained on two instruments (focus 'midpoint'), but the env has two "
+            "instruments (focus 'left')",
+        ),
+    ],
+)
+def test_a_dqn_model_for_another_task_is_refused_before_any_episode(args, needle, capsys, tmp_path):
+    out = tmp_path / "o"
+    argv = ["bench", *args, "--dqn-model", _shipped_pair_model(), "--episodes", "1"]
+    assert main([*argv, "--workers", "1", "--quiet", "--out", str(out)]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if not line.startswith("note:")]
+    assert len(err) == 1 and needle in err[-1], err
+    assert not out.exists()  # refused while planning: no journal, no episode
+
+
+def test_eval_plays_the_shipped_pair_model(tmp_path):
+    out = tmp_path / "e"
+    argv = ["eval", _shipped_pair_model(), "--scenarios", "A", "--episodes", "1"]
+    assert main([*argv, "--workers", "1", "--quiet", "--out", str(out)]) == 0
+    (cell,) = json.loads((out / "results.json").read_text())
+    assert cell["env_options"]["instruments"] == 2
+    assert (cell["controller"], cell["task"], cell["episodes"]) == ("dqn", "recover", 1)

@@ -483,14 +483,7 @@ def _bench_plan(args: argparse.Namespace) -> _Plan:
                 f"{','.join(s for s in args.scenarios if s in dqn_model) or 'A'}"
             )
     for path in per_scenario.values() if has_dqn else ():
-        size = dqn_image_size(path)
-        if size != args.image_size:
-            raise ConfigurationError(
-                f"the DQN model takes {size} px frames but --image-size is "
-                f"{args.image_size}; pass --image-size {size} or another model"
-            )
-        # a model trained on one instrument plays only one, a pair's only the pair (and its focus)
-        check_dqn_instruments(path, args.instruments, args.focus)
+        _check_dqn_model(path, args.image_size, args.instruments, args.focus)
     # every batch carries the model, as the journals written so far name it
     entries = [Entry(c, c, dqn_model) for c in controllers]
     cells, batches, labels, keys = _batches(
@@ -524,6 +517,22 @@ def _bench_plan(args: argparse.Namespace) -> _Plan:
         "dqn_runtime": args.dqn_runtime if has_dqn else None,
     }
     return _Plan("lapctl bench", cells, batches, labels, keys, journal, meta, tail, suite=False)
+
+
+def _check_dqn_model(path: str | None, image_size: int, instruments: int, focus: str) -> None:
+    """Refuse, before any episode, a DQN model (``None``: the shipped one) that cannot play the run.
+
+    Its frames must be ``--image-size`` and it must have been trained for the run's
+    instruments and focus (:func:`~lapctl.evaluation.controllers.check_dqn_instruments`): a
+    model trained on one instrument plays only one, a pair's only the pair (and its focus).
+    """
+    size = dqn_image_size(path)
+    if size != image_size:
+        raise ConfigurationError(
+            f"the DQN model takes {size} px frames but --image-size is "
+            f"{image_size}; pass --image-size {size} or another model"
+        )
+    check_dqn_instruments(path, instruments, focus)
 
 
 def _dqn_trained(model: str | dict[str, str] | None) -> dict[str, Any]:
@@ -584,6 +593,12 @@ def _suite_plan(args: argparse.Namespace) -> _Plan:
         args.image_size,
         list(args.scenarios) if args.dqn_fine_tuned else None,
     )
+    for entry in entries:  # each DQN column's model(s), checked as a plain bench checks its own
+        if entry.controller != "dqn" or entry.label == "dqn-fine-tuned":  # (shipped, checked)
+            continue
+        given = entry.dqn_model
+        for path in given.values() if isinstance(given, dict) else [given]:
+            _check_dqn_model(path, args.image_size, args.instruments, args.focus)
     cells, batches, labels, keys = _batches(
         args, entries, [suite.task], trajectories, (episodes, episodes), key_label=True
     )

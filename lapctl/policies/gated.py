@@ -19,6 +19,15 @@ find the other, :mod:`lapctl.policies.ibvs.pair_policy`); with both lost it hold
 With ``focus="left"`` or ``"right"`` the decision is taken on that instrument's
 estimate with the paper's thresholds, and the gate lets the inner policy act
 while that one is lost and the other seen.
+
+A pair's rejected reading does not make the camera hold at once: while the
+other instrument is seen, the rejected one is servoed on its gate's prediction
+(:meth:`~lapctl.policies.ibvs.feature_source.PairConsistencyGate.bridge`: the
+last accepted reading moved by the camera's motion and by the marker's own
+image motion then) for at most ``predict_frames`` frames, after which it reads
+as lost (hidden, not lost: the gate holds). Holding for a whole occlusion let
+the instruments drift out of view in scenario D (the two-instruments page
+gives the benchmark).
 """
 
 from __future__ import annotations
@@ -45,7 +54,10 @@ from lapctl.task import FOCUSES, HOLD_ACTION, INSTRUMENT_NAMES
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.pair_estimate import PairEstimate
 
-__all__ = ["GatedController", "gated_ibvs_policy"]
+__all__ = ["GatedController", "gated_ibvs_policy", "DEFAULT_PREDICT_FRAMES"]
+
+#: Frames a pair's rejected reading is servoed on its gate's prediction before the gate holds.
+DEFAULT_PREDICT_FRAMES = 10
 
 
 class GatedController:
@@ -74,6 +86,11 @@ class GatedController:
             (the pair's features, with the pair task's thresholds) or
             ``"left"``/``"right"`` (that instrument's estimate, with the
             paper's thresholds); the env's ``info["focus"]`` must be the same.
+        predict_frames: Two instruments: the most frames a reading rejected by
+            the consistency gate is replaced by the gate's prediction while the
+            other instrument is seen
+            (:meth:`~lapctl.policies.ibvs.feature_source.PairConsistencyGate.bridge`);
+            0 holds at once (an int >= 0).
 
     Attributes:
         last_estimate: The estimate of the frame :meth:`act` last saw
@@ -99,6 +116,7 @@ class GatedController:
         hold_action: int | str = HOLD_ACTION,
         consistency_gate: ConsistencyGate | PairConsistencyGate | bool | str = "auto",
         focus: str = "midpoint",
+        predict_frames: int = DEFAULT_PREDICT_FRAMES,
     ) -> None:
         if not isinstance(policy, Policy):
             raise ConfigurationError(f"policy must have reset() and act(), got {policy!r}")
@@ -107,6 +125,15 @@ class GatedController:
         ):
             raise ConfigurationError(f"hold_action must be an int or 'zeros', got {hold_action!r}")
         choice(focus, FOCUSES, "focus")
+        if (
+            isinstance(predict_frames, bool)
+            or not isinstance(predict_frames, int)
+            or predict_frames < 0
+        ):
+            raise ConfigurationError(
+                f"predict_frames must be an int >= 0, got {predict_frames!r:.40}"
+            )
+        self.predict_frames = predict_frames
         #: Two instruments: ``"midpoint"`` decides on the pair, ``"left"``/``"right"`` on that one.
         self.focus = focus
         self._k = None if focus == "midpoint" else INSTRUMENT_NAMES.index(focus)
@@ -141,7 +168,14 @@ class GatedController:
         rejected = False
         if gate is not None and q is not None:
             estimate = gate.check(estimate, q)  # a pair's gate checks each instrument
-            rejected = bool(gate.rejected)
+            if isinstance(gate, PairConsistencyGate) and isinstance(estimate, PairEstimate):
+                h, w = np.shape(observation)[:2]
+                estimate = gate.bridge(estimate, q, int(w), int(h), self.predict_frames)
+                rejected = any(
+                    g.rejected and not e.found for g, e in zip(gate.gates, estimate, strict=True)
+                )
+            else:
+                rejected = bool(gate.rejected)
         k = self._k
         if (
             isinstance(estimate, PairEstimate)

@@ -92,3 +92,103 @@ def test_a_plain_consistency_gate_checks_each_instrument_of_a_pair() -> None:
     one = make_policy("ibvs-discrete", n_actions=7)
     with pytest.raises(ConfigurationError, match="checks two instruments"):
         GatedController(one, consistency_gate=PairConsistencyGate(still))
+
+
+def test_the_gates_prediction_is_the_last_accepted_reading_at_its_own_speed() -> None:
+    from lapctl.policies.ibvs.feature_source import ConsistencyGate
+    from lapctl.vision.estimate import InstrumentEstimate
+
+    def est(x, size=0.15):
+        return InstrumentEstimate.from_features([x, 0.1, size], 128)
+
+    gate = ConsistencyGate(lambda q_ref, f, q: f)  # a still camera
+    q = np.zeros(4)
+    assert gate.prediction(q) is None  # nothing accepted yet
+    gate.check(est(0.40), q)
+    assert np.allclose(gate.prediction(q), [0.40, 0.1, 0.15])  # one reading: no speed yet
+    gate.check(InstrumentEstimate.not_found(), q)  # a frame without it: the speed is per frame
+    gate.check(est(0.46), q)
+    assert np.allclose(gate.prediction(q), [0.46, 0.1, 0.15])
+    assert not gate.check(est(0.5, size=0.05), q).found and gate.rejected  # a fragment
+    assert np.allclose(gate.prediction(q), [0.49, 0.1, 0.15])  # 0.46 + 1 frame at 0.03
+    gate.check(InstrumentEstimate.not_found(), q)
+    assert np.allclose(gate.prediction(q), [0.52, 0.1, 0.15])
+    gate.reset()
+    assert gate.prediction(q) is None
+
+
+class _Scripted:
+    """A pair source that plays a script of (left, right) features (None: not found)."""
+
+    def __init__(self, script):
+        self.script, self.i = list(script), 0
+
+    def reset(self):
+        self.i = 0
+
+    def read(self, observation, info):
+        from lapctl.vision.estimate import InstrumentEstimate
+        from lapctl.vision.pair_estimate import PairEstimate
+
+        row = self.script[self.i]
+        self.i += 1
+        return PairEstimate(
+            *(
+                InstrumentEstimate.not_found()
+                if f is None
+                else InstrumentEstimate.from_features(f, 128)
+                for f in row
+            )
+        )
+
+
+def _bridging_gate(script, predict_frames):
+    from lapctl.policies.gated import GatedController
+    from lapctl.policies.ibvs.feature_source import (
+        ConsistencyGate,
+        PairConsistencyGate,
+        PairTrackerFeatureSource,
+    )
+
+    class Source(_Scripted, PairTrackerFeatureSource):  # a pair source, by its type
+        pass
+
+    still = PairConsistencyGate(ConsistencyGate(lambda q_ref, f, q: f))
+    inner = PairDiscreteIBVSPolicy(n_actions=7, feature_source=PairOracleFeatureSource())
+    return GatedController(
+        inner,
+        thresholds=Thresholds.from_task(PAIR_TASK),
+        feature_source=Source(script),
+        consistency_gate=still,
+        predict_frames=predict_frames,
+    )
+
+
+def test_a_rejected_reading_is_servoed_on_the_prediction_for_a_bounded_number_of_frames():
+    import pytest
+
+    from lapctl.errors import ConfigurationError
+
+    left = [-0.50, 0.0, 0.15]
+    # the right instrument drifts out at 0.08 a frame; then only fragments of it are read
+    script = [(left, [0.50, 0.0, 0.15]), (left, [0.58, 0.0, 0.15])]
+    script += [(left, [0.6, 0.0, 0.04])] * 6
+    info = _info(left, [0.4, 0.0, 0.15])  # the oracle's features: not read by this gate
+    gate = _bridging_gate(script, predict_frames=4)
+    gate.reset()
+    seen, actions = [], []
+    for _ in script:
+        actions.append(gate.act(FRAME, info))
+        right = gate.last_estimate.right
+        seen.append(round(float(right.features[0]), 3) if right.found else None)
+    # four frames on the prediction (0.58 + 0.08 n), then the gate holds: hidden, not lost
+    assert seen == [0.5, 0.58, 0.66, 0.74, 0.82, 0.9, None, None]
+    assert gate.last_decision.reason == "lost" and actions[-2:] == [HOLD_ACTION] * 2
+    # meanwhile the predicted midpoint leaves the pair's band: the inner policy acts
+    assert actions[:4] == [HOLD_ACTION] * 4 and HOLD_ACTION not in actions[4:6]
+    held = _bridging_gate(script, predict_frames=0)  # the former rule: hold at once
+    held.reset()
+    assert [held.act(FRAME, info) for _ in script] == [HOLD_ACTION] * 8
+    assert held.last_estimate.right.found is False
+    with pytest.raises(ConfigurationError, match="predict_frames must be an int >= 0"):
+        _bridging_gate(script, predict_frames=-1)

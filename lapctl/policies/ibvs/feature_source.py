@@ -358,6 +358,8 @@ class ConsistencyGate:
         self.rejected = False
         self.frames_since_accepted = 0
         self._ref: tuple[np.ndarray, np.ndarray, float] | None = None  # features, q, major px
+        # the marker's own image motion per frame at the last accepted estimate (x, y)
+        self._velocity: np.ndarray | None = None
 
     @classmethod
     def for_controller(cls, controller: Any, **options: Any) -> ConsistencyGate:
@@ -397,6 +399,7 @@ class ConsistencyGate:
     def reset(self) -> None:
         """Forget the reference: the next found estimate is accepted as it is."""
         self._ref = None
+        self._velocity = None
         self.rejected = False
         self.frames_since_accepted = 0
 
@@ -422,6 +425,7 @@ class ConsistencyGate:
             return estimate
         f = np.array(estimate.features, dtype=float)
         qv = np.array(q, dtype=float)
+        velocity = None
         if self._ref is not None:
             f_ref, q_ref, major_ref = self._ref
             p = np.asarray(self._predict(q_ref, f_ref, qv), dtype=float)
@@ -448,9 +452,40 @@ class ConsistencyGate:
             if not consistent:
                 self.rejected = True
                 return _NOT_FOUND
+            # what the camera's motion does not explain, per frame since the reference
+            velocity = (f[:2] - p[:2]) / max(self.frames_since_accepted, 1)
+        self._velocity = velocity
         self._ref = (f, qv, max(float(estimate.major), 1e-9))
         self.frames_since_accepted = 0
         return estimate
+
+    def prediction(self, q: ArrayLike) -> np.ndarray | None:
+        r"""Where the marker is expected now: the last accepted estimate advanced by its motion.
+
+        The last accepted features :math:`s_a` (at joints :math:`q_a`, :math:`n`
+        frames ago) moved by the camera's own motion to ``q`` (the gate's
+        ``predict``) and by :math:`n` times the marker's own image motion per
+        frame when it was accepted (the part of its last step that the
+        camera's motion did not explain; none after the first accepted
+        estimate): a constant-velocity model of the instrument, in the image,
+        with the size as the camera's motion leaves it.
+
+        Args:
+            q: The joint reading of this frame, ``info["q"]``.
+
+        Returns:
+            The predicted ``(x, y, size)``, or ``None`` before the first
+            accepted estimate and where the marker would be behind the camera.
+        """
+        if self._ref is None:
+            return None
+        f_ref, q_ref, _ = self._ref
+        p = np.array(self._predict(q_ref, f_ref, np.array(q, dtype=float)), dtype=float)
+        if p.shape != (3,) or not np.all(np.isfinite(p)) or not p[2] > 0.0:
+            return None
+        if self._velocity is not None and np.all(np.isfinite(self._velocity)):
+            p[:2] += self.frames_since_accepted * self._velocity
+        return p
 
 
 class PairConsistencyGate:
@@ -553,6 +588,45 @@ class PairConsistencyGate:
         return PairEstimate(
             self.gates[0].check(estimate.left, q), self.gates[1].check(estimate.right, q)
         )
+
+    def bridge(
+        self, checked: PairEstimate, q: ArrayLike, width: int, height: int, max_frames: int
+    ) -> PairEstimate:
+        """``checked`` with a rejected reading replaced by its gate's :meth:`ConsistencyGate.prediction`.
+
+        Only while the other instrument's reading is found, and for at most
+        ``max_frames`` frames since the rejected one's last accepted estimate
+        (then it reads as not found again); a marker merely lost (out of view,
+        or the tracker lost it) is left lost. Call it right after :meth:`check`
+        on the same frame.
+
+        Args:
+            checked: What :meth:`check` returned for this frame.
+            q: The joint reading of this frame.
+            width: The frame's width (px), for the predicted estimate.
+            height: The frame's height (px).
+            max_frames: The most frames a rejected marker is predicted for (>= 0).
+
+        Example:
+            >>> gate = PairConsistencyGate(ConsistencyGate(lambda q_ref, f, q: f))  # a still camera
+            >>> est = lambda x, y, s: InstrumentEstimate.from_features([x, y, s], 128)
+            >>> q = np.zeros(4)
+            >>> _ = gate.check(PairEstimate(est(-0.5, 0, 0.15), est(0.5, 0, 0.15)), q)
+            >>> _ = gate.check(PairEstimate(est(-0.5, 0, 0.15), est(0.52, 0, 0.15)), q)
+            >>> checked = gate.check(PairEstimate(est(-0.5, 0, 0.15), est(0.56, 0, 0.1)), q)
+            >>> gate.bridge(checked, q, 128, 128, max_frames=5).right.features.round(2).tolist()
+            [0.54, 0.0, 0.15]
+        """
+        parts = [checked.left, checked.right]
+        for k, gate in enumerate(self.gates):
+            if not (gate.rejected and parts[1 - k].found):
+                continue
+            if not gate.frames_since_accepted <= max_frames:
+                continue
+            p = gate.prediction(q)
+            if p is not None:
+                parts[k] = InstrumentEstimate.from_features(p, width, height)
+        return PairEstimate(parts[0], parts[1])
 
 
 def undistort_estimate(
