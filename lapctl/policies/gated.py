@@ -25,9 +25,13 @@ other instrument is seen, the rejected one is servoed on its gate's prediction
 (:meth:`~lapctl.policies.ibvs.feature_source.PairConsistencyGate.bridge`: the
 last accepted reading moved by the camera's motion and by the marker's own
 image motion then) for at most ``predict_frames`` frames, after which it reads
-as lost (hidden, not lost: the gate holds). Holding for a whole occlusion let
-the instruments drift out of view in scenario D (the two-instruments page
-gives the benchmark).
+as lost (hidden, not lost: the gate holds). Its copy of the pair gate also
+re-acquires a marker after ``reacquire_frames`` rejected readings in a row
+that agree with each other
+(:class:`~lapctl.policies.ibvs.feature_source.ConsistencyGate`'s
+``reacquire_frames``), so that a fragment it accepted cannot lock the whole
+marker out. Holding for a whole occlusion let the instruments drift out of
+view in scenario D (the two-instruments page gives the benchmark).
 """
 
 from __future__ import annotations
@@ -37,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from lapctl._validation import choice
+from lapctl._validation import check_count, choice
 from lapctl.decision import MoveDecider, MoveDecision, Thresholds
 from lapctl.errors import ConfigurationError
 from lapctl.policies.base import EstimatePolicy, Policy
@@ -54,10 +58,18 @@ from lapctl.task import FOCUSES, HOLD_ACTION, INSTRUMENT_NAMES
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.pair_estimate import PairEstimate
 
-__all__ = ["GatedController", "gated_ibvs_policy", "DEFAULT_PREDICT_FRAMES"]
+__all__ = [
+    "GatedController",
+    "gated_ibvs_policy",
+    "DEFAULT_PREDICT_FRAMES",
+    "DEFAULT_REACQUIRE_FRAMES",
+]
 
 #: Frames a pair's rejected reading is servoed on its gate's prediction before the gate holds.
 DEFAULT_PREDICT_FRAMES = 10
+#: Rejected readings in a row, agreeing with each other, after which the pair gate's copy
+#: re-acquires the marker.
+DEFAULT_REACQUIRE_FRAMES = 3
 
 
 class GatedController:
@@ -91,6 +103,9 @@ class GatedController:
             other instrument is seen
             (:meth:`~lapctl.policies.ibvs.feature_source.PairConsistencyGate.bridge`);
             0 holds at once (an int >= 0).
+        reacquire_frames: Two instruments, with ``consistency_gate="auto"``:
+            the ``reacquire_frames`` of the gate's copy of the inner pair gate
+            (an int >= 0; 0 never re-acquires). A gate given is used as it is.
 
     Attributes:
         last_estimate: The estimate of the frame :meth:`act` last saw
@@ -117,6 +132,7 @@ class GatedController:
         consistency_gate: ConsistencyGate | PairConsistencyGate | bool | str = "auto",
         focus: str = "midpoint",
         predict_frames: int = DEFAULT_PREDICT_FRAMES,
+        reacquire_frames: int = DEFAULT_REACQUIRE_FRAMES,
     ) -> None:
         if not isinstance(policy, Policy):
             raise ConfigurationError(f"policy must have reset() and act(), got {policy!r}")
@@ -125,15 +141,8 @@ class GatedController:
         ):
             raise ConfigurationError(f"hold_action must be an int or 'zeros', got {hold_action!r}")
         choice(focus, FOCUSES, "focus")
-        if (
-            isinstance(predict_frames, bool)
-            or not isinstance(predict_frames, int)
-            or predict_frames < 0
-        ):
-            raise ConfigurationError(
-                f"predict_frames must be an int >= 0, got {predict_frames!r:.40}"
-            )
-        self.predict_frames = predict_frames
+        self.predict_frames = check_count(predict_frames, "predict_frames")
+        check_count(reacquire_frames, "reacquire_frames")
         #: Two instruments: ``"midpoint"`` decides on the pair, ``"left"``/``"right"`` on that one.
         self.focus = focus
         self._k = None if focus == "midpoint" else INSTRUMENT_NAMES.index(focus)
@@ -141,7 +150,9 @@ class GatedController:
         self.decider = MoveDecider(thresholds)
         self.feature_source: FeatureSource = feature_source_or_tracker(feature_source)
         self.hold_action = hold_action
-        self.consistency_gate = _gate_for(policy, consistency_gate, self.feature_source)
+        self.consistency_gate = _gate_for(
+            policy, consistency_gate, self.feature_source, reacquire_frames
+        )
         self.last_decision: MoveDecision | None = None
         self.last_estimate: InstrumentEstimate | PairEstimate | None = None
 
@@ -205,7 +216,7 @@ class GatedController:
 
 
 def _gate_for(
-    policy: Policy, consistency_gate: Any, source: Any
+    policy: Policy, consistency_gate: Any, source: Any, reacquire_frames: int = 0
 ) -> ConsistencyGate | PairConsistencyGate | None:
     """The gate's :class:`ConsistencyGate`, by the rule of :class:`GatedController`."""
     pair = isinstance(source, (PairTrackerFeatureSource, PairOracleFeatureSource))
@@ -227,9 +238,10 @@ def _gate_for(
     if isinstance(source, (OracleFeatureSource, PairOracleFeatureSource)):
         return None  # ground truth needs no validation
     inner = getattr(policy, "consistency_gate", None)
-    if isinstance(policy, EstimatePolicy) and isinstance(
-        inner, (ConsistencyGate, PairConsistencyGate)
-    ):
+    if isinstance(policy, EstimatePolicy) and isinstance(inner, PairConsistencyGate):
+        # the inner policy's own gate sees only the frames it acts on; this one re-acquires
+        return inner.fresh(reacquire_frames=reacquire_frames)
+    if isinstance(policy, EstimatePolicy) and isinstance(inner, ConsistencyGate):
         return inner.fresh()  # the inner policy's own gate sees only the frames it acts on
     return None
 

@@ -190,5 +190,47 @@ def test_a_rejected_reading_is_servoed_on_the_prediction_for_a_bounded_number_of
     held.reset()
     assert [held.act(FRAME, info) for _ in script] == [HOLD_ACTION] * 8
     assert held.last_estimate.right.found is False
-    with pytest.raises(ConfigurationError, match="predict_frames must be an int >= 0"):
+    with pytest.raises(ConfigurationError, match="predict_frames must be an integer >= 0"):
         _bridging_gate(script, predict_frames=-1)
+
+
+def test_a_run_of_agreeing_rejected_readings_re_acquires_the_marker() -> None:
+    import pytest
+
+    from lapctl.errors import ConfigurationError
+    from lapctl.policies.ibvs.feature_source import ConsistencyGate
+    from lapctl.vision.estimate import InstrumentEstimate
+
+    def est(x, size):
+        return InstrumentEstimate.from_features([x, 0.0, size], 128)
+
+    q = np.zeros(4)
+    off = ConsistencyGate(lambda q_ref, f, q: f)  # a still camera; never re-acquires
+    on = off.fresh(reacquire_frames=3)
+    assert (off.reacquire_frames, on.reacquire_frames, on.center_gate) == (0, 3, off.center_gate)
+    for gate in (off, on):
+        gate.check(est(0.30, 0.10), q)  # a fragment became the reference
+    # the whole marker, read correctly and steadily: about 0.5 larger in log size
+    whole = [est(0.30 + 0.01 * n, 0.165) for n in range(5)]
+    assert [off.check(e, q).found for e in whole] == [False] * 5
+    assert [on.check(e, q).found for e in whole] == [False, False, True, True, True]
+    on.check(InstrumentEstimate.not_found(), q)
+    assert np.allclose(on.prediction(q), [0.35, 0.0, 0.165])  # 0.34 + its own 0.01 a frame
+    # a frame without it breaks a run: it starts again
+    again = ConsistencyGate(lambda q_ref, f, q: f, reacquire_frames=2)
+    again.check(est(0.30, 0.10), q)
+    seen = [again.check(e, q).found for e in (whole[0], InstrumentEstimate.not_found(), whole[1])]
+    assert seen == [False, False, False] and again.check(whole[2], q).found
+    with pytest.raises(ConfigurationError, match="reacquire_frames must be an integer >= 0"):
+        ConsistencyGate(lambda q_ref, f, q: f, reacquire_frames=-1)
+    with pytest.raises(ConfigurationError, match="unknown gate parameter"):
+        off.fresh(gain=2)
+
+
+def test_the_pair_gated_controllers_own_gate_re_acquires_and_the_ibvs_ones_do_not():
+    gated = make_policy("ibvs-gated", instruments=2)
+    assert [g.reacquire_frames for g in gated.consistency_gate.gates] == [3, 3]
+    assert [g.reacquire_frames for g in gated.policy.consistency_gate.gates] == [0, 0]
+    assert make_policy("ibvs", instruments=2).consistency_gate.gates[0].reacquire_frames == 0
+    one = make_policy("ibvs-gated")  # one instrument: its gate as before
+    assert one.consistency_gate.reacquire_frames == 0

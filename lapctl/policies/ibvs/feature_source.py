@@ -38,7 +38,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lapctl._validation import finite
+from lapctl._validation import check_count, finite
 from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError, VisionError
 from lapctl.vision.estimate import InstrumentEstimate
@@ -59,6 +59,9 @@ __all__ = [
 ]
 
 _NOT_FOUND = InstrumentEstimate.not_found()
+#: A run of rejected estimates: the last one's features, joints and major axis (px), the
+#: run's length, and its last step's own image motion (``None`` for a run of one).
+_Run = tuple[np.ndarray, np.ndarray, float, int, "np.ndarray | None"]
 
 
 @runtime_checkable
@@ -309,6 +312,15 @@ class ConsistencyGate:
             :math:`\max(1, \mathrm{size}_a / \mathrm{nominal\_size})`. The
             pair's gates set it to the paper's 0.15, at which the defaults
             were measured (:class:`PairConsistencyGate`).
+        reacquire_frames: :math:`k`, re-acquisition (an int >= 0; 0, the
+            default, never): after :math:`k` rejected estimates in a row that
+            are consistent with each other (each one within the one-frame gate
+            of the one before, :math:`n = 1`), the last one is accepted as the
+            new reference. Without it, a fragment that was accepted while the
+            gate was wide becomes the reference, and the gate then rejects the
+            whole marker, read correctly, for many frames. The pair's gated
+            controller turns it on for its own copy
+            (:class:`~lapctl.policies.gated.GatedController`).
 
     Attributes:
         rejected: Whether the last :meth:`check` rejected a found estimate.
@@ -339,6 +351,7 @@ class ConsistencyGate:
         size_rate: float = 0.03,
         endoscope_only: bool = False,
         nominal_size: float | None = None,
+        reacquire_frames: int = 0,
     ) -> None:
         if not callable(predict):
             raise ConfigurationError(f"predict must be callable, got {predict!r:.60}")
@@ -355,9 +368,12 @@ class ConsistencyGate:
         self.nominal_size = (
             None if nominal_size is None else finite(nominal_size, "nominal_size", 0.0, strict=True)
         )
+        self.reacquire_frames = check_count(reacquire_frames, "reacquire_frames")
         self.rejected = False
         self.frames_since_accepted = 0
         self._ref: tuple[np.ndarray, np.ndarray, float] | None = None  # features, q, major px
+        # re-acquisition: the run of rejected estimates, each consistent with the one before
+        self._candidate: _Run | None = None
         # the marker's own image motion per frame at the last accepted estimate (x, y)
         self._velocity: np.ndarray | None = None
 
@@ -374,19 +390,29 @@ class ConsistencyGate:
 
         return cls(predict, **options)
 
-    def fresh(self) -> ConsistencyGate:
-        """A new gate with this one's prediction and parameters, and no reference."""
-        return ConsistencyGate(
-            self._predict,
-            center_gate=self.center_gate,
-            size_gate=self.size_gate,
-            size_noise_px=self.size_noise_px,
-            model_error=self.model_error,
-            center_rate=self.center_rate,
-            size_rate=self.size_rate,
-            endoscope_only=self.endoscope_only,
-            nominal_size=self.nominal_size,
-        )
+    def fresh(self, **changes: Any) -> ConsistencyGate:
+        """A new gate with this one's prediction and parameters, and no reference.
+
+        ``changes``: parameters of the copy that differ (``reacquire_frames=3``).
+        """
+        options = {
+            "center_gate": self.center_gate,
+            "size_gate": self.size_gate,
+            "size_noise_px": self.size_noise_px,
+            "model_error": self.model_error,
+            "center_rate": self.center_rate,
+            "size_rate": self.size_rate,
+            "endoscope_only": self.endoscope_only,
+            "nominal_size": self.nominal_size,
+            "reacquire_frames": self.reacquire_frames,
+        }
+        unknown = set(changes) - set(options)
+        if unknown:
+            raise ConfigurationError(
+                f"unknown gate parameter(s) {', '.join(sorted(unknown))}; allowed: "
+                f"{', '.join(options)}"
+            )
+        return ConsistencyGate(self._predict, **{**options, **changes})
 
     def applies(self, info: Mapping[str, Any]) -> bool:
         """Whether to check the estimates of a frame with this ``info``.
@@ -400,6 +426,7 @@ class ConsistencyGate:
         """Forget the reference: the next found estimate is accepted as it is."""
         self._ref = None
         self._velocity = None
+        self._candidate = None
         self.rejected = False
         self.frames_since_accepted = 0
 
@@ -422,42 +449,67 @@ class ConsistencyGate:
         if self._ref is not None:
             self.frames_since_accepted += 1
         if not estimate.found:
+            self._candidate = None  # a frame without it breaks a run of rejected ones
             return estimate
         f = np.array(estimate.features, dtype=float)
         qv = np.array(q, dtype=float)
+        major = max(float(estimate.major), 1e-9)
         velocity = None
         if self._ref is not None:
-            f_ref, q_ref, major_ref = self._ref
-            p = np.asarray(self._predict(q_ref, f_ref, qv), dtype=float)
-            if not p[2] > 0.0:  # behind the camera (NaN)
-                self.rejected = True
-                return _NOT_FOUND
-            extra = self.frames_since_accepted - 1
-            k = self.model_error
-            m = 1.0 if self.nominal_size is None else max(1.0, f_ref[2] / self.nominal_size)
-            center_gate = (
-                m * self.center_gate
-                + k * math.hypot(p[0] - f_ref[0], p[1] - f_ref[1])
-                + extra * m * self.center_rate
-            )
-            size_gate = (
-                max(m * self.size_gate, self.size_noise_px / major_ref)
-                + k * abs(math.log(p[2] / f_ref[2]))
-                + extra * m * self.size_rate
-            )
-            consistent = (
-                math.hypot(f[0] - p[0], f[1] - p[1]) <= center_gate
-                and abs(math.log(f[2] / p[2])) <= size_gate
-            )
-            if not consistent:
-                self.rejected = True
-                return _NOT_FOUND
-            # what the camera's motion does not explain, per frame since the reference
-            velocity = (f[:2] - p[:2]) / max(self.frames_since_accepted, 1)
+            p, consistent = self._within(f, self._ref, qv, self.frames_since_accepted - 1)
+            if consistent:
+                # what the camera's motion does not explain, per frame since the reference
+                velocity = (f[:2] - p[:2]) / max(self.frames_since_accepted, 1)
+            else:
+                run = self._run(f, qv, major)
+                if run is None or run[3] < self.reacquire_frames:
+                    self.rejected = True
+                    return _NOT_FOUND
+                velocity = run[4]  # re-acquired: the run's own last step
         self._velocity = velocity
-        self._ref = (f, qv, max(float(estimate.major), 1e-9))
+        self._candidate = None
+        self._ref = (f, qv, major)
         self.frames_since_accepted = 0
         return estimate
+
+    def _within(
+        self, f: np.ndarray, ref: tuple[np.ndarray, np.ndarray, float], qv: np.ndarray, extra: int
+    ) -> tuple[np.ndarray, bool]:
+        """The prediction from ``ref`` and whether ``f`` is inside the gate, ``extra`` frames on."""
+        f_ref, q_ref, major_ref = ref
+        p = np.asarray(self._predict(q_ref, f_ref, qv), dtype=float)
+        if not p[2] > 0.0:  # behind the camera (NaN)
+            return p, False
+        k = self.model_error
+        m = 1.0 if self.nominal_size is None else max(1.0, f_ref[2] / self.nominal_size)
+        center_gate = (
+            m * self.center_gate
+            + k * math.hypot(p[0] - f_ref[0], p[1] - f_ref[1])
+            + extra * m * self.center_rate
+        )
+        size_gate = (
+            max(m * self.size_gate, self.size_noise_px / major_ref)
+            + k * abs(math.log(p[2] / f_ref[2]))
+            + extra * m * self.size_rate
+        )
+        consistent = (
+            math.hypot(f[0] - p[0], f[1] - p[1]) <= center_gate
+            and abs(math.log(f[2] / p[2])) <= size_gate
+        )
+        return p, consistent
+
+    def _run(self, f: np.ndarray, qv: np.ndarray, major: float) -> _Run | None:
+        """This rejected estimate's run of mutually consistent ones (``None``: not counted)."""
+        if self.reacquire_frames == 0:
+            return None
+        run: _Run = (f, qv, major, 1, None)
+        if self._candidate is not None:
+            f_c, q_c, major_c, n, _ = self._candidate
+            p, consistent = self._within(f, (f_c, q_c, major_c), qv, 0)
+            if consistent:
+                run = (f, qv, major, n + 1, f[:2] - p[:2])
+        self._candidate = run
+        return run
 
     def prediction(self, q: ArrayLike) -> np.ndarray | None:
         r"""Where the marker is expected now: the last accepted estimate advanced by its motion.
@@ -561,9 +613,12 @@ class PairConsistencyGate:
 
         return tuple(n for n, g in zip(INSTRUMENT_NAMES, self.gates, strict=True) if g.rejected)
 
-    def fresh(self) -> PairConsistencyGate:
-        """A new pair gate with these gates' prediction and parameters, and no reference."""
-        return PairConsistencyGate(self.gates[0].fresh())
+    def fresh(self, **changes: Any) -> PairConsistencyGate:
+        """A new pair gate with these gates' prediction and parameters, and no reference.
+
+        ``changes``: as :meth:`ConsistencyGate.fresh`, for both gates.
+        """
+        return PairConsistencyGate(self.gates[0].fresh(**changes))
 
     def applies(self, info: Mapping[str, Any]) -> bool:
         """As :meth:`ConsistencyGate.applies`."""
