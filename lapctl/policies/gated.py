@@ -19,6 +19,19 @@ find the other, :mod:`lapctl.policies.ibvs.pair_policy`); with both lost it hold
 With ``focus="left"`` or ``"right"`` the decision is taken on that instrument's
 estimate with the paper's thresholds, and the gate lets the inner policy act
 while that one is lost and the other seen.
+
+A pair's rejected reading does not make the camera hold at once: while the
+other instrument is seen, the rejected one is servoed on its gate's prediction
+(:meth:`~lapctl.policies.ibvs.feature_source.PairConsistencyGate.bridge`: the
+last accepted reading moved by the camera's motion and by the marker's own
+image motion then) for at most ``predict_frames`` frames, after which it reads
+as lost (hidden, not lost: the gate holds). Its copy of the pair gate also
+re-acquires a marker after ``reacquire_frames`` rejected readings in a row
+that agree with each other
+(:class:`~lapctl.policies.ibvs.feature_source.ConsistencyGate`'s
+``reacquire_frames``), so that a fragment it accepted cannot lock the whole
+marker out. Holding for a whole occlusion let the instruments drift out of
+view in scenario D (the two-instruments page gives the benchmark).
 """
 
 from __future__ import annotations
@@ -28,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from lapctl._validation import choice
+from lapctl._validation import check_count, choice
 from lapctl.decision import MoveDecider, MoveDecision, Thresholds
 from lapctl.errors import ConfigurationError
 from lapctl.policies.base import EstimatePolicy, Policy
@@ -45,7 +58,18 @@ from lapctl.task import FOCUSES, HOLD_ACTION, INSTRUMENT_NAMES
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.pair_estimate import PairEstimate
 
-__all__ = ["GatedController", "gated_ibvs_policy"]
+__all__ = [
+    "GatedController",
+    "gated_ibvs_policy",
+    "DEFAULT_PREDICT_FRAMES",
+    "DEFAULT_REACQUIRE_FRAMES",
+]
+
+#: Frames a pair's rejected reading is servoed on its gate's prediction before the gate holds.
+DEFAULT_PREDICT_FRAMES = 10
+#: Rejected readings in a row, agreeing with each other, after which the pair gate's copy
+#: re-acquires the marker.
+DEFAULT_REACQUIRE_FRAMES = 3
 
 
 class GatedController:
@@ -74,6 +98,14 @@ class GatedController:
             (the pair's features, with the pair task's thresholds) or
             ``"left"``/``"right"`` (that instrument's estimate, with the
             paper's thresholds); the env's ``info["focus"]`` must be the same.
+        predict_frames: Two instruments: the most frames a reading rejected by
+            the consistency gate is replaced by the gate's prediction while the
+            other instrument is seen
+            (:meth:`~lapctl.policies.ibvs.feature_source.PairConsistencyGate.bridge`);
+            0 holds at once (an int >= 0).
+        reacquire_frames: Two instruments, with ``consistency_gate="auto"``:
+            the ``reacquire_frames`` of the gate's copy of the inner pair gate
+            (an int >= 0; 0 never re-acquires). A gate given is used as it is.
 
     Attributes:
         last_estimate: The estimate of the frame :meth:`act` last saw
@@ -99,6 +131,8 @@ class GatedController:
         hold_action: int | str = HOLD_ACTION,
         consistency_gate: ConsistencyGate | PairConsistencyGate | bool | str = "auto",
         focus: str = "midpoint",
+        predict_frames: int = DEFAULT_PREDICT_FRAMES,
+        reacquire_frames: int = DEFAULT_REACQUIRE_FRAMES,
     ) -> None:
         if not isinstance(policy, Policy):
             raise ConfigurationError(f"policy must have reset() and act(), got {policy!r}")
@@ -107,6 +141,8 @@ class GatedController:
         ):
             raise ConfigurationError(f"hold_action must be an int or 'zeros', got {hold_action!r}")
         choice(focus, FOCUSES, "focus")
+        self.predict_frames = check_count(predict_frames, "predict_frames")
+        check_count(reacquire_frames, "reacquire_frames")
         #: Two instruments: ``"midpoint"`` decides on the pair, ``"left"``/``"right"`` on that one.
         self.focus = focus
         self._k = None if focus == "midpoint" else INSTRUMENT_NAMES.index(focus)
@@ -114,7 +150,9 @@ class GatedController:
         self.decider = MoveDecider(thresholds)
         self.feature_source: FeatureSource = feature_source_or_tracker(feature_source)
         self.hold_action = hold_action
-        self.consistency_gate = _gate_for(policy, consistency_gate, self.feature_source)
+        self.consistency_gate = _gate_for(
+            policy, consistency_gate, self.feature_source, reacquire_frames
+        )
         self.last_decision: MoveDecision | None = None
         self.last_estimate: InstrumentEstimate | PairEstimate | None = None
 
@@ -141,7 +179,14 @@ class GatedController:
         rejected = False
         if gate is not None and q is not None:
             estimate = gate.check(estimate, q)  # a pair's gate checks each instrument
-            rejected = bool(gate.rejected)
+            if isinstance(gate, PairConsistencyGate) and isinstance(estimate, PairEstimate):
+                h, w = np.shape(observation)[:2]
+                estimate = gate.bridge(estimate, q, int(w), int(h), self.predict_frames)
+                rejected = any(
+                    g.rejected and not e.found for g, e in zip(gate.gates, estimate, strict=True)
+                )
+            else:
+                rejected = bool(gate.rejected)
         k = self._k
         if (
             isinstance(estimate, PairEstimate)
@@ -171,7 +216,7 @@ class GatedController:
 
 
 def _gate_for(
-    policy: Policy, consistency_gate: Any, source: Any
+    policy: Policy, consistency_gate: Any, source: Any, reacquire_frames: int = 0
 ) -> ConsistencyGate | PairConsistencyGate | None:
     """The gate's :class:`ConsistencyGate`, by the rule of :class:`GatedController`."""
     pair = isinstance(source, (PairTrackerFeatureSource, PairOracleFeatureSource))
@@ -193,9 +238,10 @@ def _gate_for(
     if isinstance(source, (OracleFeatureSource, PairOracleFeatureSource)):
         return None  # ground truth needs no validation
     inner = getattr(policy, "consistency_gate", None)
-    if isinstance(policy, EstimatePolicy) and isinstance(
-        inner, (ConsistencyGate, PairConsistencyGate)
-    ):
+    if isinstance(policy, EstimatePolicy) and isinstance(inner, PairConsistencyGate):
+        # the inner policy's own gate sees only the frames it acts on; this one re-acquires
+        return inner.fresh(reacquire_frames=reacquire_frames)
+    if isinstance(policy, EstimatePolicy) and isinstance(inner, ConsistencyGate):
         return inner.fresh()  # the inner policy's own gate sees only the frames it acts on
     return None
 
