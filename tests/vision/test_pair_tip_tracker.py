@@ -8,6 +8,7 @@ import pytest
 
 from lapctl.errors import ConfigurationError, VisionError
 from lapctl.evaluation.cells import make_cells
+from lapctl.evaluation.controllers import build_controller
 from lapctl.evaluation.runner import make_batches, run_batch
 from lapctl.vision import PairEstimate, PairTipTracker, find_instrument_tip, find_instrument_tips
 
@@ -107,3 +108,55 @@ def test_the_pair_ibvs_recovers_in_scenario_c_on_both_tips(controller):
     (batch,) = make_batches(cells, lambda c: 2, 0, 10, None, 128)
     _, results = run_batch(batch)
     assert [r.success for r in results] == [True, True]
+
+
+def _errors(est: PairEstimate, info) -> list[float]:
+    """Each instrument's distance (px) from its own marker point; ``inf`` if not found."""
+    truth = _truth(info)
+    return [
+        float(np.linalg.norm(est[k].center - truth[k][1])) if est[k].found else np.inf
+        for k in (0, 1)
+    ]
+
+
+@pytest.mark.parametrize("seed", [2, 6, 9])
+def test_a_jaw_cut_by_the_other_shaft_is_fitted_as_a_whole(env, seed):
+    # the left shaft hides the right jaw's shaft end: only its tip is seen beyond it
+    # (fitted from that part alone, the right's marker point was 14 to 20 px off)
+    obs, info = env.reset(seed=seed)
+    _check_pair(PairTipTracker().update(obs), info, 5.0)
+
+
+def test_a_jaw_passing_under_the_other_shaft_stays_on_its_marker():
+    # the right jaw passes under the left shaft in the first steps of this episode (its
+    # visible part alone put the right's marker point 20 to 25 px off)
+    pol, mode = build_controller("ibvs-oracle", "track", "C", env_options={"instruments": 2})
+    track = gym.make(
+        "lapctl/LapTrack-v0", instruments=2, scenario="C", action_mode=mode, trajectory="curve",
+        focus="left",
+    )  # fmt: skip
+    obs, info = track.reset(seed=1000)
+    pol.reset(seed=0)
+    tracker = PairTipTracker()
+    worst = [0.0, 0.0]
+    for _ in range(10):
+        errors = _errors(tracker.update(obs), info)
+        worst = [max(w, e) for w, e in zip(worst, errors, strict=True)]
+        obs, _, _, _, info = track.step(pol.act(obs, info))
+    track.close()
+    assert max(worst) < 6.0, worst
+
+
+@pytest.mark.parametrize(
+    "left,right",
+    [
+        ([-0.2, 0.0, 0.15], [-0.25, 0.15, 0.15]),
+        ([-0.2, 0.0, 0.15], [-0.2, 0.15, 0.15]),
+        ([0.0, 0.1, 0.15], [-0.05, 0.25, 0.15]),
+        ([0.0, 0.1, 0.15], [0.0, 0.25, 0.15]),
+    ],
+)
+def test_two_touching_tips_are_split_between_the_instruments(env, left, right):
+    # the tips touch: one grey blob, which went to one instrument, the other read as lost
+    obs, info = env.reset(seed=0, options={"features": [left, right]})
+    _check_pair(PairTipTracker().update(obs), info, 5.0)
