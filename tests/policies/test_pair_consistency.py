@@ -148,8 +148,16 @@ def test_the_gated_pair_controller_checks_with_a_fresh_copy() -> None:
     gate = gated.consistency_gate
     assert isinstance(gate, PairConsistencyGate) and gate is not gated.policy.consistency_gate
     gated.act(FRAME, _d_info())
-    action = gated.act(FRAME, _d_info(q1))
-    assert gated.last_estimate.lost == ("left",) and gated.last_decision.lost == ("left",)
+    gated.act(FRAME, _d_info(q1))
+    # by default a rejected reading is bridged by the gate's prediction (test_pair_gated.py)
+    assert gated.predict_frames > 0 and gated.last_estimate.lost == ()
+    held = make_policy(
+        "ibvs-gated", instruments=2, feature_source=_Scripted([(LEFT, RIGHT), (fragment, right)])
+    )
+    held.predict_frames = 0  # the rule without the bridge: hold at once
+    held.act(FRAME, _d_info())
+    action = held.act(FRAME, _d_info(q1))
+    assert held.last_estimate.lost == ("left",) and held.last_decision.lost == ("left",)
     assert action == HOLD_ACTION  # rejected: hidden, not lost; the fallback does not act
     lost = make_policy("ibvs-gated", instruments=2, feature_source=_Scripted([(None, right)]))
     assert lost.act(FRAME, _d_info(q1)) != HOLD_ACTION  # lost: the inner fallback acts
