@@ -17,24 +17,35 @@ from lapctl.vision.frames import Window, as_rgb_frame
 __all__ = ["find_marker", "find_instrument_tip", "find_instrument_tips", "TipRegion"]
 
 
+def _blobs(
+    mask: np.ndarray, min_area_px: int, prefer: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``mask``'s blobs: ``(labels, stats, areas, keep)``, ``keep`` those that count.
+
+    A blob counts with at least ``min_area_px`` pixels and, with ``prefer`` (a
+    mask), only if it touches it (within 2 px), when any large-enough blob does.
+    """
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    keep = areas >= min_area_px
+    if prefer is not None and prefer.any():
+        near = cv2.dilate(prefer.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        touching = np.bincount(labels[near].ravel(), minlength=n)[1:] > 0
+        if np.any(touching & keep):
+            keep &= touching
+    return labels, stats, areas, keep
+
+
 def largest_blob(mask: np.ndarray, min_area_px: int, prefer: np.ndarray | None) -> Window | None:
     """The bounding window of the largest blob of ``mask`` of at least ``min_area_px`` pixels.
 
     With ``prefer`` (a mask), only the blobs that touch it (within 2 px) count,
     if any of them is large enough. ``None`` when no blob is.
     """
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-    areas = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
-    if n <= 1 or areas.max() < min_area_px:
+    _, stats, areas, keep = _blobs(mask, min_area_px, prefer)
+    if not keep.any():
         return None
-    score = areas.copy()
-    score[areas < min_area_px] = -1.0
-    if prefer is not None and prefer.any():
-        near = cv2.dilate(prefer.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-        touching = np.bincount(labels[near].ravel(), minlength=n)[1:] > 0
-        if np.any(touching & (areas >= min_area_px)):
-            score[~touching] = -1.0
-    best = 1 + int(np.argmax(score))
+    best = 1 + int(np.argmax(np.where(keep, areas, -1)))
     x, y, w, h = (int(v) for v in stats[best, :4])
     return (x, y, w, h)
 
@@ -192,16 +203,9 @@ def find_instrument_tips(
     if isinstance(max_count, bool) or not isinstance(max_count, int) or max_count < 1:
         raise VisionError(f"max_count must be an int >= 1, got {max_count!r}")
     frame = as_rgb_frame(frame)
-    mask = tip_mask(frame, max_saturation, min_value).astype(np.uint8)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    areas = stats[1:, cv2.CC_STAT_AREA]
-    keep = areas >= min_area_px
-    dark = dark_mask(frame, dark_value)
-    if dark.any():  # as largest_blob's preference: the blobs next to the shaft, if any
-        near = cv2.dilate(dark.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-        touching = np.bincount(labels[near].ravel(), minlength=n)[1:] > 0
-        if np.any(touching & keep):
-            keep &= touching
+    mask = tip_mask(frame, max_saturation, min_value)
+    # largest_blob's rule: the blobs next to the shaft, if any
+    labels, stats, areas, keep = _blobs(mask, min_area_px, dark_mask(frame, dark_value))
     order = [int(i) for i in np.argsort(-areas, kind="stable") if keep[i]][:max_count]
     return tuple(
         TipRegion(

@@ -3,11 +3,11 @@
 Both tips are the same steel, so colour cannot tell them apart as it tells the
 pair's markers (:class:`~lapctl.vision.PairMarkerTracker`). What does is the
 side their shafts come from: each shaft trails back to its own trocar, so in
-the image it leaves its tip in its own direction. In the lapctl envs (1277
-frames of recovery and tracking in C, at 128 px) the left instrument's shaft
-leaves its tip at -61 to -31 degrees (up and to the right of the image), the
-right one's at 27 to 45 degrees (down and to the right), 65 to 93 degrees
-apart. That cue is chosen over the two others at hand because
+the image it leaves its tip in its own direction. In the lapctl envs (the
+default arm with a 0 degree scope) the left instrument's shaft leaves its tip
+up and to the right of the image, the right one's down and to the right
+(:data:`PAIR_SHAFT_ANGLES_DEG` the starting references), several tens of
+degrees apart. That cue is chosen over the two others at hand because
 
 * it needs nothing but the frame: a trocar's projection needs the trocars'
   positions and the camera's pose, which a tracker of frames has not;
@@ -81,8 +81,8 @@ from lapctl.vision.tracker import CamShiftTracker
 __all__ = ["PairTipTracker", "PAIR_SHAFT_ANGLES_DEG"]
 
 #: The image direction (degrees, from ``+u`` towards ``+v``) in which each instrument's shaft
-#: leaves its tip in the lapctl envs, left then right (the medians of the measurement in the
-#: module docstring): the references each episode starts from.
+#: leaves its tip in the lapctl envs (default arm, 0 degree scope), left then right: the
+#: references each episode starts from.
 PAIR_SHAFT_ANGLES_DEG: tuple[float, float] = (-44.0, 35.0)
 
 #: Painted over the other instrument's tips: saturated red, neither steel nor shaft.
@@ -225,7 +225,6 @@ class PairTipTracker:
     def reset(self) -> None:
         """Forget both tracks and the shafts' directions (a new episode starts)."""
         self._refs = list(self._initial)
-        self._ordered = False  # whether a frame with both tips apart set the references
         self._last: list[np.ndarray | None] = [None, None]
         self._trackers: list[InstrumentTipTracker | None] = [None, None]
         # each instrument's last whole jaw: its length over width, its axis (radians, towards
@@ -248,7 +247,8 @@ class PairTipTracker:
         h, w = frame.shape[:2]
         if self._camera is None or (self._camera.width, self._camera.height) != (w, h):
             self._camera = CameraIntrinsics(w, h)
-            self._trackers = [None, None]
+            # the tracks, last centres and jaw widths are in the former size's pixels
+            self._trackers, self._last, self._whole = [None, None], [None, None], [None, None]
         blobs = self._blobs(frame)
         chosen = self._assign(blobs, w)
         if (chosen[0] is None) != (chosen[1] is None):  # two tips touching: one blob?
