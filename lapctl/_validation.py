@@ -48,10 +48,28 @@ def is_integer(value: Any) -> TypeGuard[int | np.integer[Any]]:
     return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
 
 
-def check_count(value: Any, name: str) -> int:
-    """``value`` as an int >= 0 (numpy's included, not a bool), else a ConfigurationError."""
-    if not is_integer(value) or value < 0:
-        raise ConfigurationError(f"{name} must be an integer >= 0, got {value!r}")
+def check_int(
+    value: Any,
+    name: str,
+    low: int,
+    high: int | None = None,
+    error: type[LapctlError] = ConfigurationError,
+) -> int:
+    """``value`` as a Python int in ``[low, high]`` (``>= low`` without ``high``), else ``error``.
+
+    Python's and numpy's integers pass; a bool or a float (even ``3.0``) does not.
+
+    Example:
+        >>> check_int(np.int64(3), "n", 1)
+        3
+        >>> check_int(0, "n", 1, high=8)
+        Traceback (most recent call last):
+        ...
+        lapctl.errors.ConfigurationError: n must be an integer in [1, 8], got 0
+    """
+    if not is_integer(value) or value < low or (high is not None and value > high):
+        bounds = f">= {low}" if high is None else f"in [{low}, {high}]"
+        raise error(f"{name} must be an integer {bounds}, got {value!r}")
     return int(value)
 
 
@@ -104,14 +122,36 @@ def check_keywords(
         )
 
 
-def finite(value: Any, name: str, low: float | None = None, strict: bool = False) -> float:
-    """``value`` as a finite float, ``>= low`` (``> low`` when ``strict``) if given, else raise."""
+def finite(
+    value: Any,
+    name: str,
+    low: float | None = None,
+    strict: bool = False,
+    high: float | None = None,
+    numbers_only: bool = False,
+) -> float:
+    """``value`` as a finite float, ``>= low`` (``> low`` when ``strict``) and ``<= high`` if given.
+
+    Anything ``float()`` takes passes (a numeric string, a bool) unless
+    ``numbers_only``: then only a real number (:func:`is_number`) does.
+
+    Raises:
+        ConfigurationError: Not a number, not finite, or out of the bounds.
+    """
+    if numbers_only and not is_number(value):
+        raise ConfigurationError(f"{name} must be a number, got {value!r}")
     try:
         v = float(value)
     except (TypeError, ValueError) as exc:
         raise ConfigurationError(f"{name} must be a number, got {value!r}") from exc
-    if not np.isfinite(v) or (low is not None and (v <= low if strict else v < low)):
-        need = "finite" if low is None else f"a finite number {'>' if strict else '>='} {low:g}"
+    too_low = low is not None and (v <= low if strict else v < low)
+    if not np.isfinite(v) or too_low or (high is not None and v > high):
+        if low is None:
+            need = "finite" if high is None else f"a finite number <= {high:g}"
+        elif high is None:
+            need = f"a finite number {'>' if strict else '>='} {low:g}"
+        else:
+            need = f"a finite number in {'(' if strict else '['}{low:g}, {high:g}]"
         raise ConfigurationError(f"{name} must be {need}, got {value!r}")
     return v
 

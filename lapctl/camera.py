@@ -18,7 +18,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lapctl._validation import is_number
+from lapctl._validation import check_int, is_number
 from lapctl.errors import ConfigurationError, SimulationError
 
 __all__ = ["CameraIntrinsics", "LensDistortion", "DEFAULT_FOV_Y_DEG", "polygon_ellipse"]
@@ -66,9 +66,7 @@ class CameraIntrinsics:
 
     def __post_init__(self) -> None:
         for name in ("width", "height"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 8 <= v <= 4096:
-                raise ConfigurationError(f"{name} must be an integer in [8, 4096], got {v!r}")
+            check_int(getattr(self, name), name, 8, 4096)
         for name in ("fov_y_deg", "near_m", "far_m"):
             v = getattr(self, name)
             if not is_number(v):

@@ -20,7 +20,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from lapctl._validation import check_seed, choice
+from lapctl._validation import check_int, check_seed, choice
 from lapctl.commands._options import check_in
 from lapctl.commands._options import check_positive as _positive
 from lapctl.errors import ConfigurationError
@@ -109,8 +109,7 @@ def _watchdog(args: argparse.Namespace) -> Any:
     from lapctl.runtime.watchdog import Watchdog
 
     frozen = _positive(args.frozen_ms, "--frozen-ms") if args.frozen_ms != 0 else None
-    if isinstance(args.miss_limit, bool) or args.miss_limit < 1:
-        raise ConfigurationError(f"--miss-limit must be an integer >= 1, got {args.miss_limit}")
+    check_int(args.miss_limit, "--miss-limit", 1)
     return Watchdog(
         stale_s=_positive(args.stale_ms, "--stale-ms") / 1e3,
         frozen_s=None if frozen is None else frozen / 1e3,

@@ -25,6 +25,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, TypeVar
 
+from lapctl._validation import check_int
 from lapctl.errors import ConfigurationError, LapctlError, MissingDependencyError
 
 __all__ = ["BACKENDS", "DEFAULT_CONNECT_TIMEOUT_S", "WorkerLostError", "probe_cluster", "run_tasks"]
@@ -132,8 +133,7 @@ def run_tasks(
     """
     if backend not in BACKENDS:
         raise ConfigurationError(f"unknown backend {backend!r}; allowed: {', '.join(BACKENDS)}")
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ConfigurationError(f"workers must be an integer >= 1, got {workers!r}")
+    workers = check_int(workers, "workers", 1)
     if address is not None and backend != "ray":
         raise ConfigurationError("address names a Ray cluster; it needs backend='ray'")
     if (

@@ -56,7 +56,7 @@ import pinocchio as pin
 import qpsolvers
 from numpy.typing import ArrayLike
 
-from lapctl._validation import is_number
+from lapctl._validation import check_int, is_number
 from lapctl.errors import KinematicsError, SolverError
 from lapctl.kinematics.arm_collision import ArmCollisionModel
 from lapctl.kinematics.collision import TISSUE_MARGIN_M
@@ -334,13 +334,7 @@ class RcmFollower:
         self.dt_s = _check_positive(dt_s, "dt_s")
         self.max_step_m = _check_positive(max_step_m, "max_step_m")
         self.max_step_rad = _check_positive(max_step_rad, "max_step_rad")
-        if (
-            isinstance(max_iterations, bool)
-            or not isinstance(max_iterations, int)
-            or max_iterations < 1
-        ):
-            raise KinematicsError(f"max_iterations must be an integer >= 1, got {max_iterations!r}")
-        self.max_iterations = max_iterations
+        self.max_iterations = check_int(max_iterations, "max_iterations", 1, error=KinematicsError)
         self.tolerance_m = _check_positive(tolerance_m, "tolerance_m")
         self.tolerance_rad = _check_positive(tolerance_rad, "tolerance_rad")
         w = _check_positive(rotation_weight_m2, "rotation_weight_m2")

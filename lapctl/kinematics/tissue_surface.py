@@ -49,7 +49,7 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lapctl._validation import is_number
+from lapctl._validation import check_int, is_number
 from lapctl.errors import KinematicsError
 
 __all__ = [
@@ -310,8 +310,7 @@ def surface_distances(
     p = np.asarray(points, dtype=float)
     if p.ndim != 2 or p.shape[1] != 3 or not np.isfinite(p).all():
         raise KinematicsError(f"points must be finite, of shape (n, 3), got {p.shape}")
-    if isinstance(refine, bool) or not isinstance(refine, int) or refine < 0:
-        raise KinematicsError(f"refine must be an integer >= 0, got {refine!r}")
+    refine = check_int(refine, "refine", 0, error=KinematicsError)
     return _distances(surface, p, refine, half_extent(surface))
 
 

@@ -55,7 +55,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from lapctl._validation import as_finite_vector, choice, finite, positive
+from lapctl._validation import as_finite_vector, check_int, choice, finite, positive
 from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError
 from lapctl.kinematics.actions import (
@@ -166,9 +166,7 @@ class ToolStillness:
     """
 
     def __init__(self, n_tools: int = 2) -> None:
-        if isinstance(n_tools, bool) or not isinstance(n_tools, int) or n_tools < 1:
-            raise ConfigurationError(f"n_tools must be an int >= 1, got {n_tools!r}")
-        self.n_tools = n_tools
+        self.n_tools = check_int(n_tools, "n_tools", 1)
         self.reset()
 
     def reset(self) -> None:
@@ -212,9 +210,7 @@ class ZoomDwell:
     """
 
     def __init__(self, dwell_steps: int = 3) -> None:
-        if isinstance(dwell_steps, bool) or not isinstance(dwell_steps, int) or dwell_steps < 0:
-            raise ConfigurationError(f"dwell_steps must be an int >= 0, got {dwell_steps!r}")
-        self.dwell_steps = dwell_steps
+        self.dwell_steps = check_int(dwell_steps, "dwell_steps", 0)
         self.reset()
 
     def reset(self) -> None:
@@ -399,15 +395,7 @@ class AutocameraPolicy:
         self.zooming_still_threshold_m = finite(
             zooming_still_threshold_m, "zooming_still_threshold_m", 0.0
         )
-        if (
-            isinstance(pointing_iterations, bool)
-            or not isinstance(pointing_iterations, int)
-            or pointing_iterations < 1
-        ):
-            raise ConfigurationError(
-                f"pointing_iterations must be an int >= 1, got {pointing_iterations!r}"
-            )
-        self.pointing_iterations = pointing_iterations
+        self.pointing_iterations = check_int(pointing_iterations, "pointing_iterations", 1)
         #: The dwell in control steps: 0.3 s / 0.1 s = 3 (rounded: 0.3 / 0.1 is 2.999...).
         self.dwell_steps = int(round(self.dwell_s / self.period_s))
         self._dwell = ZoomDwell(self.dwell_steps)

@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from lapctl._validation import check_count, choice
+from lapctl._validation import check_int, choice
 from lapctl.decision import MoveDecider, MoveDecision, Thresholds
 from lapctl.errors import ConfigurationError
 from lapctl.policies.base import EstimatePolicy, Policy
@@ -141,8 +141,8 @@ class GatedController:
         ):
             raise ConfigurationError(f"hold_action must be an int or 'zeros', got {hold_action!r}")
         choice(focus, FOCUSES, "focus")
-        self.predict_frames = check_count(predict_frames, "predict_frames")
-        check_count(reacquire_frames, "reacquire_frames")
+        self.predict_frames = check_int(predict_frames, "predict_frames", 0)
+        check_int(reacquire_frames, "reacquire_frames", 0)
         #: Two instruments: ``"midpoint"`` decides on the pair, ``"left"``/``"right"`` on that one.
         self.focus = focus
         self._k = None if focus == "midpoint" else INSTRUMENT_NAMES.index(focus)

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from lapctl._validation import check_seed, choice
+from lapctl._validation import check_int, check_seed, choice
 from lapctl.errors import ConfigurationError
 from lapctl.task import ACTION_MODES
 
@@ -65,9 +65,7 @@ class RandomPolicy:
                     f"action_space must be a Discrete or a Box space, got {action_space!r}"
                 )
         elif choice(action_mode, ACTION_MODES, "action_mode") == "discrete":
-            if isinstance(n_actions, bool) or not isinstance(n_actions, (int, np.integer)):
-                raise ConfigurationError(f"n_actions must be an integer >= 1, got {n_actions!r}")
-            self._discrete_n = int(n_actions)
+            self._discrete_n = check_int(n_actions, "n_actions", 1)
         else:
             self._low, self._high = -np.ones(3), np.ones(3)
         if self._discrete_n is not None and not 1 <= self._discrete_n <= 2**62:

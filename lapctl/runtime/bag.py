@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from lapctl._files import WholeOrNothing, atomic_directory
-from lapctl._validation import check_count, choice, is_integer
+from lapctl._validation import check_int, choice, is_integer
 from lapctl.camera import CameraIntrinsics, LensDistortion
 from lapctl.decision import MoveDecision
 from lapctl.errors import (
@@ -218,7 +218,7 @@ def _header(stamp_ns: int, frame_id: str) -> Any:
 
 
 def _stamp(stamp_ns: Any) -> int:
-    return check_count(stamp_ns, "stamp_ns")
+    return check_int(stamp_ns, "stamp_ns", 0)
 
 
 def _pose(T: ArrayLike, name: str) -> Any:

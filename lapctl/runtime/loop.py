@@ -20,7 +20,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from lapctl._validation import check_seed, choice, positive
+from lapctl._validation import check_int, check_seed, choice, positive
 from lapctl.errors import ConfigurationError, LapctlError
 from lapctl.runtime.drivers import Driver
 from lapctl.runtime.sources import Frame, NoFrame, Source
@@ -368,10 +368,8 @@ class ControlLoop:
         Raises:
             ConfigurationError: For a bad ``max_cycles``, ``duration_s`` or ``seed``.
         """
-        if max_cycles is not None and (
-            isinstance(max_cycles, bool) or not isinstance(max_cycles, int) or max_cycles < 1
-        ):
-            raise ConfigurationError(f"max_cycles must be an integer >= 1, got {max_cycles!r}")
+        if max_cycles is not None:
+            max_cycles = check_int(max_cycles, "max_cycles", 1)
         if duration_s is not None:
             duration_s = positive(duration_s, "duration_s")
         seed = check_seed(seed)

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 import gymnasium as gym
 import numpy as np
 
-from lapctl._validation import check_count, is_integer, is_number
+from lapctl._validation import check_int, is_integer, is_number
 from lapctl.decision import MoveDecider, MoveDecision, Thresholds
 from lapctl.errors import ConfigurationError
 from lapctl.vision.estimate import InstrumentEstimate
@@ -78,11 +78,11 @@ class ControlClock:
         if not (is_number(period) and np.isfinite(period) and period > 0):
             raise ConfigurationError(f"period_s must be a number > 0, got {self.period_s!r}")
         object.__setattr__(self, "period_s", float(period))
-        object.__setattr__(self, "start_ns", check_count(self.start_ns, "start_ns"))
+        object.__setattr__(self, "start_ns", check_int(self.start_ns, "start_ns", 0))
 
     def stamp_ns(self, step: int) -> int:
         """The stamp of control step ``step`` (>= 0)."""
-        step = check_count(step, "step")
+        step = check_int(step, "step", 0)
         assert self.period_s is not None  # set by __post_init__
         return self.start_ns + round(step * self.period_s * 1e9)
 

@@ -25,7 +25,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lapctl._validation import as_finite_vector, finite, is_number, positive
+from lapctl._validation import as_finite_vector, check_int, finite, is_number, positive
 from lapctl.errors import ConfigurationError
 from lapctl.runtime.sources import Frame
 
@@ -154,9 +154,7 @@ class Watchdog:
         self.stale_s = positive(stale_s, "stale_s")
         self.frozen_s = None if frozen_s is None else positive(frozen_s, "frozen_s")
         self.lost_s = positive(lost_s, "lost_s")
-        if not (is_number(miss_limit) and float(miss_limit).is_integer() and miss_limit >= 1):
-            raise ConfigurationError(f"miss_limit must be an integer >= 1, got {miss_limit!r}")
-        self.miss_limit = int(miss_limit)
+        self.miss_limit = check_int(miss_limit, "miss_limit", 1)
         self.velocity_caps = as_finite_vector(velocity_caps, 4, "velocity_caps")
         if np.any(self.velocity_caps <= 0):
             raise ConfigurationError(

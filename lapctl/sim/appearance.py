@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lapctl._validation import as_finite_vector, check_seed, choice, is_number
+from lapctl._validation import as_finite_vector, check_int, check_seed, choice, is_number
 from lapctl.camera import DEFAULT_FOV_Y_DEG, CameraIntrinsics, LensDistortion
 from lapctl.errors import ConfigurationError
 from lapctl.sim.optics import OPTICS_LIMITS, EndoscopeOptics, check_rgb
@@ -336,10 +336,8 @@ class AppearanceRanges:
         if len(set(looks)) != len(looks):
             raise ConfigurationError(f"tissue_looks must not repeat a look, got {looks!r}")
         object.__setattr__(self, "tissue_looks", tuple(str(x) for x in looks))
-        n = self.tissue_variants
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= 1000:
-            raise ConfigurationError(f"tissue_variants must be an integer in [1, 1000], got {n!r}")
-        object.__setattr__(self, "tissue_variants", int(n))
+        n = check_int(self.tissue_variants, "tissue_variants", 1, 1000)
+        object.__setattr__(self, "tissue_variants", n)
         for name in _NUMBERS:
             object.__setattr__(self, name, _check_range(getattr(self, name), name))
         fov = self.fov_y_deg[1]  # the largest corner radius: the widest view

@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from lapctl._files import atomic_write_file
-from lapctl._validation import check_seed, is_number
+from lapctl._validation import check_int, check_seed, is_number
 from lapctl.errors import ConfigurationError
 from lapctl.sim.meshes import TISSUE_HALF_EXTENT_M
 
@@ -117,9 +117,7 @@ class CavityShape:
         _check_numbers(self, {"half_extent_m": (0.02, 1.0), "bowl_m": (-0.1, 0.1)})
         if not isinstance(self.bulges, tuple) or not all(isinstance(g, Bulge) for g in self.bulges):
             raise ConfigurationError("bulges must be a tuple of Bulge")
-        n = self.resolution
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 2 <= n <= 512:
-            raise ConfigurationError(f"resolution must be an integer in [2, 512], got {n!r}")
+        check_int(self.resolution, "resolution", 2, 512)
         u = self.uv_repeat
         if not (is_number(u) and math.isfinite(u) and 0 < u <= 64):
             raise ConfigurationError(f"uv_repeat must be a number in (0, 64], got {u!r}")
@@ -136,12 +134,7 @@ class CavityShape:
         under the home view and stays 5 cm below the scope's home position.
         """
         check_seed(seed, allow_none=False)
-        if (
-            isinstance(bulges, bool)
-            or not isinstance(bulges, (int, np.integer))
-            or not 1 <= bulges <= 12
-        ):
-            raise ConfigurationError(f"bulges must be an integer in [1, 12], got {bulges!r}")
+        check_int(bulges, "bulges", 1, 12)
         rng = np.random.default_rng(int(seed))
         g = np.linspace(-0.05, 0.05, 21)
         x, y = np.meshgrid(g, g)

@@ -12,7 +12,14 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import ArrayLike
 
-from lapctl._validation import as_finite_vector, check_keywords, check_seed, choice, is_integer
+from lapctl._validation import (
+    as_finite_vector,
+    check_int,
+    check_keywords,
+    check_seed,
+    choice,
+    is_integer,
+)
 from lapctl.assets.urdf_builder import check_scope_angle
 from lapctl.camera import DEFAULT_FOV_Y_DEG, CameraIntrinsics
 from lapctl.errors import ConfigurationError, SimulationError
@@ -163,8 +170,7 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
         self._horizon_up = horizon_reference_up(self.arm)
         choice(action_mode, ACTION_MODES, "action_mode")
         choice(renderer, RENDERERS, "renderer")
-        if not is_integer(max_steps) or max_steps < 1:
-            raise ConfigurationError(f"max_steps must be an integer >= 1, got {max_steps!r}")
+        check_int(max_steps, "max_steps", 1)
         if render_mode not in (None, "rgb_array"):
             raise ConfigurationError(
                 f"render_mode must be None or 'rgb_array', got {render_mode!r}"

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from lapctl._files import atomic_write_file
-from lapctl._validation import check_seed, choice
+from lapctl._validation import check_int, check_seed, choice
 from lapctl.errors import ConfigurationError, SimulationError
 from lapctl.sim.texture import draw_vessels, smooth_noise
 
@@ -123,8 +123,7 @@ def tissue_look_texture(look: str, seed: int, size: int = 512) -> np.ndarray:
     """
     choice(look, TISSUE_LOOKS, "tissue look")
     check_seed(seed, allow_none=False)
-    if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or not 16 <= size <= 4096:
-        raise ConfigurationError(f"size must be an integer in [16, 4096], got {size!r}")
+    check_int(size, "size", 16, 4096)
     r = _RECIPES[look]
     # one stream per look: the looks of one seed are not the same pattern recoloured
     rng = np.random.default_rng([int(seed), TISSUE_LOOKS.index(look)])

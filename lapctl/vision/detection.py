@@ -11,6 +11,7 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
+from lapctl._validation import check_int
 from lapctl.errors import VisionError
 from lapctl.vision.frames import Window, as_rgb_frame
 
@@ -200,8 +201,7 @@ def find_instrument_tips(
         >>> [r.window[:2] for r in find_instrument_tips(frame)]
         [(18, 18), (38, 28)]
     """
-    if isinstance(max_count, bool) or not isinstance(max_count, int) or max_count < 1:
-        raise VisionError(f"max_count must be an int >= 1, got {max_count!r}")
+    max_count = check_int(max_count, "max_count", 1, error=VisionError)
     frame = as_rgb_frame(frame)
     mask = tip_mask(frame, max_saturation, min_value)
     # largest_blob's rule: the blobs next to the shaft, if any

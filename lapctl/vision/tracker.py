@@ -12,7 +12,7 @@ from typing import Any, ClassVar, TypeVar
 import cv2
 import numpy as np
 
-from lapctl._validation import finite
+from lapctl._validation import check_int, finite
 from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError, VisionError
 from lapctl.vision.backprojection import backproject_region
@@ -113,15 +113,8 @@ class CamShiftTracker:
         self._min_conf = finite(min_confidence, "min_confidence", 0.0)
         if self._min_conf > 1.0:
             raise ConfigurationError(f"min_confidence must be in [0, 1], got {min_confidence!r}")
-        for name, value, top in (
-            ("max_iterations", max_iterations, _MAX_ITERATIONS),
-            ("max_refinements", max_refinements, None),
-        ):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ConfigurationError(f"{name} must be an int >= 1, got {value!r}")
-            if top is not None and value > top:
-                raise ConfigurationError(f"{name} must be an int in [1, {top}], got {value!r}")
-        self._refinements = max_refinements
+        max_iterations = check_int(max_iterations, "max_iterations", 1, _MAX_ITERATIONS)
+        self._refinements = check_int(max_refinements, "max_refinements", 1)
         eps = finite(epsilon_px, "epsilon_px", 0.0)
         if eps < 1.0:
             raise ConfigurationError(

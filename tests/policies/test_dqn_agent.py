@@ -337,3 +337,19 @@ def test_bf16_on_a_cpu_that_emulates_it_is_warned_about(monkeypatch):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         DQNAgent(small_config("improved", precision="bf16"))
+
+
+def test_config_stores_numpy_numbers_as_the_python_ones_json_takes():
+    cfg = DQNConfig.from_preset(
+        "paper", episodes=np.int64(5), image_size=np.int32(64), gamma=np.float32(0.5),
+        scope_angle_deg=np.int64(0), instruments=np.int64(1), max_grad_norm=np.float64(2.0),
+    )  # fmt: skip
+    fields = cfg.to_dict()
+    assert [
+        type(fields[k]) for k in ("episodes", "image_size", "scope_angle_deg", "instruments")
+    ] == [int] * 4
+    assert type(fields["gamma"]) is float and type(fields["max_grad_norm"]) is float
+    assert DQNConfig.from_json(cfg.to_json()) == cfg
+    for bad in ({"episodes": 5.0}, {"episodes": True}, {"gamma": True}, {"gamma": "0.5"}):
+        with pytest.raises(ConfigurationError):
+            DQNConfig.from_preset("paper", **bad)

@@ -26,17 +26,19 @@ from __future__ import annotations
 
 import torch
 
+from lapctl._validation import check_int
 from lapctl.errors import ConfigurationError
 
 __all__ = ["random_shift", "shift_frames", "draw_offsets"]
 
 
-def _check(frames: torch.Tensor, pad: int) -> None:
-    if isinstance(pad, bool) or not isinstance(pad, int) or pad < 0:
-        raise ConfigurationError(f"pad must be an integer >= 0, got {pad!r}")
+def _check(frames: torch.Tensor, pad: int) -> int:
+    """``pad`` as an int, once it and ``frames`` are checked."""
+    pad = check_int(pad, "pad", 0)
     if not isinstance(frames, torch.Tensor) or frames.ndim != 4:
         shape = tuple(frames.shape) if isinstance(frames, torch.Tensor) else type(frames).__name__
         raise ConfigurationError(f"frames must be a (B, H, W, C) tensor, got {shape}")
+    return pad
 
 
 def draw_offsets(n: int, pad: int, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -60,7 +62,7 @@ def shift_frames(frames: torch.Tensor, offsets: torch.Tensor, pad: int) -> torch
         ConfigurationError: Frames that are not ``(B, H, W, C)``, offsets that
             are not ``(B, 2)`` in ``[0, 2 pad]``, or a negative ``pad``.
     """
-    _check(frames, pad)
+    pad = _check(frames, pad)
     b, h, w, _ = frames.shape
     offsets = torch.as_tensor(offsets).to(device=frames.device, dtype=torch.int64)
     if tuple(offsets.shape) != (b, 2):
@@ -84,7 +86,7 @@ def random_shift(
     Raises:
         ConfigurationError: As :func:`shift_frames`.
     """
-    _check(frames, pad)
+    pad = _check(frames, pad)
     if pad == 0:
         return frames
     return shift_frames(frames, draw_offsets(frames.shape[0], pad, generator), pad)

@@ -14,8 +14,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from lapctl._validation import check_int, finite
 from lapctl.errors import ConfigurationError, MissingDependencyError
-from lapctl.policies.dqn.config import _check_float, _check_int, draw_scenario
+from lapctl.policies.dqn.config import draw_scenario
 
 if TYPE_CHECKING:
     from lapctl.policies.dqn.trainer import Trainer
@@ -80,11 +81,11 @@ class CheckpointCallback(Callback):
     """
 
     def __init__(self, every: int = 100, replay: bool = True, snapshot_every: int = 0) -> None:
-        self.every = _check_int(every, "checkpoint every", 1)
+        self.every = check_int(every, "checkpoint every", 1)
         if not isinstance(replay, bool):
             raise ConfigurationError(f"replay must be True or False, got {replay!r}")
         self.replay = replay
-        self.snapshot_every = _check_int(snapshot_every, "snapshot_every", 0)
+        self.snapshot_every = check_int(snapshot_every, "snapshot_every", 0)
         self._saved_at: int | None = None
 
     def on_episode_end(self, trainer: Trainer, row: dict[str, Any]) -> bool:  # noqa: D102
@@ -130,12 +131,16 @@ class EvalCallback(Callback):
         stop_at_success_rate: float | None = None,
         env_factory: Callable[[str], Any] | None = None,
     ) -> None:
-        self.every = _check_int(every, "eval every", 1)
-        self.episodes = _check_int(episodes, "eval episodes", 1)
-        self.seed = _check_int(seed, "eval seed", 0)
-        if stop_at_success_rate is not None:
-            _check_float(stop_at_success_rate, "stop_at_success_rate", low=0.0, high=1.0)
-        self.stop_at_success_rate = stop_at_success_rate
+        self.every = check_int(every, "eval every", 1)
+        self.episodes = check_int(episodes, "eval episodes", 1)
+        self.seed = check_int(seed, "eval seed", 0)
+        self.stop_at_success_rate = (
+            None
+            if stop_at_success_rate is None
+            else finite(
+                stop_at_success_rate, "stop_at_success_rate", 0.0, high=1.0, numbers_only=True
+            )
+        )
         self.env_factory = env_factory
         self._envs: dict[str, Any] = {}
         #: ``(episode, success_rate, mean_return)`` of every evaluation of this call.

@@ -13,12 +13,12 @@ controller* page explains ``improved``. This module does not import torch.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
-import math
 from dataclasses import dataclass
 from typing import Any
 
-from lapctl._validation import choice
+from lapctl._validation import check_int, choice, finite
 from lapctl.errors import ConfigurationError
 from lapctl.task import SCENARIOS as _TASK_SCENARIOS
 from lapctl.task import TASKS, check_hardware, check_instruments
@@ -56,6 +56,34 @@ MAX_IMAGE_SIZE = 1024
 
 #: Largest ``replay_capacity``: ten million frames, 490 GB of 128 px frames.
 MAX_REPLAY_CAPACITY = 10_000_000
+
+#: The integer fields :meth:`DQNConfig.__post_init__` checks: ``(name, low, high)``.
+_INT_FIELDS: tuple[tuple[str, int, int | None], ...] = (
+    ("max_steps", 1, None),
+    ("episodes", 1, None),
+    ("batch_size", 1, None),
+    ("replay_capacity", 2, MAX_REPLAY_CAPACITY),
+    ("learning_starts", 0, None),
+    ("train_every", 1, None),
+    ("target_update_every", 1, None),
+    ("epsilon_decay_steps", 0, None),
+    ("n_step", 1, None),
+    ("num_threads", 1, None),
+)
+#: The float fields it checks: ``(name, low, high, strict)`` (``strict``: ``> low``).
+_FLOAT_FIELDS: tuple[tuple[str, float, float | None, bool], ...] = (
+    ("learning_rate", 0.0, None, True),
+    ("gamma", 0.0, 1.0, False),
+    ("epsilon_start", 0.0, 1.0, False),
+    ("epsilon_end", 0.0, 1.0, False),
+    ("move_loss_weight", 0.0, None, False),
+    ("feature_loss_weight", 0.0, None, False),
+    ("failed_start_replay", 0.0, 1.0, False),
+    ("hard_start_fraction", 0.0, 1.0, False),
+    ("max_grad_norm", 0.0, None, True),
+)
+#: Of those, the ones that may be ``None``.
+_OPTIONAL_FIELDS: frozenset[str] = frozenset({"max_steps", "num_threads", "max_grad_norm"})
 
 
 @dataclass(frozen=True)
@@ -178,33 +206,23 @@ class DQNConfig:
         choice(self.optimizer, OPTIMIZERS, "optimizer")
         choice(self.loss, LOSSES, "loss")
         choice(self.precision, PRECISIONS, "precision")
-        _check_image_size(self.image_size)
-        _check_arm_and_scope(self.arm, self.scope_angle_deg)
-        check_instruments(self.instruments, self.focus)
-        if self.max_steps is not None:
-            _check_int(self.max_steps, "max_steps", 1)
-        _check_int(self.episodes, "episodes", 1)
-        _check_int(self.batch_size, "batch_size", 1)
-        _check_int(self.replay_capacity, "replay_capacity", 2, high=MAX_REPLAY_CAPACITY)
-        _check_int(self.learning_starts, "learning_starts", 0)
-        _check_int(self.train_every, "train_every", 1)
-        _check_int(self.target_update_every, "target_update_every", 1)
-        _check_int(self.epsilon_decay_steps, "epsilon_decay_steps", 0)
-        _check_int(self.n_step, "n_step", 1)
-        if self.num_threads is not None:
-            _check_int(self.num_threads, "num_threads", 1)
-        _check_float(self.learning_rate, "learning_rate", low=0.0, low_open=True)
-        _check_float(self.gamma, "gamma", low=0.0, high=1.0)
-        _check_float(self.epsilon_start, "epsilon_start", low=0.0, high=1.0)
-        _check_float(self.epsilon_end, "epsilon_end", low=0.0, high=1.0)
-        _check_float(self.move_loss_weight, "move_loss_weight", low=0.0)
-        _check_float(self.feature_loss_weight, "feature_loss_weight", low=0.0)
-        _check_float(self.failed_start_replay, "failed_start_replay", low=0.0, high=1.0)
+        # the checked values are stored: a numpy number becomes the Python one JSON takes
+        store = functools.partial(object.__setattr__, self)
+        store("image_size", check_image_size(self.image_size))
+        store("scope_angle_deg", _check_arm_and_scope(self.arm, self.scope_angle_deg))
+        store("instruments", check_instruments(self.instruments, self.focus))
+        for name, low, high in _INT_FIELDS:
+            value = getattr(self, name)
+            if value is not None or name not in _OPTIONAL_FIELDS:
+                store(name, check_int(value, name, low, high))
+        for name, bottom, top, strict in _FLOAT_FIELDS:
+            value = getattr(self, name)
+            if value is not None or name not in _OPTIONAL_FIELDS:
+                store(name, finite(value, name, bottom, strict, top, numbers_only=True))
         if self.failed_start_replay >= 1.0:
             raise ConfigurationError(
                 f"failed_start_replay must be in [0, 1), got {self.failed_start_replay}"
             )
-        _check_float(self.hard_start_fraction, "hard_start_fraction", low=0.0, high=1.0)
         if self.hard_start_fraction > 0 and self.task != "recover":
             raise ConfigurationError(
                 "hard_start_fraction is for the recover task (a tracking episode starts "
@@ -220,14 +238,14 @@ class DQNConfig:
                 raise ConfigurationError(
                     f"{field.name} must be true or false, got {getattr(self, field.name)!r}"
                 )
-        if self.max_grad_norm is not None:
-            _check_float(self.max_grad_norm, "max_grad_norm", low=0.0, low_open=True)
         if self.randomize and "D" not in pool:
             raise ConfigurationError(
                 "randomize is scenario D's appearance randomisation: it needs D in the "
                 f"scenario ('D' or a mix such as 'A,B,C,D'), got scenario {self.scenario!r}"
             )
-        _check_int(self.augment_shift, "augment_shift", 0, high=self.image_size // 8)
+        store(
+            "augment_shift", check_int(self.augment_shift, "augment_shift", 0, self.image_size // 8)
+        )
         if self.batch_size > self.replay_capacity:
             raise ConfigurationError(
                 f"batch_size ({self.batch_size}) must not exceed replay_capacity "
@@ -370,52 +388,26 @@ def draw_scenario(scenario: str, draw: int) -> str:
     return pool[int(draw) % len(pool)]
 
 
-def _check_int(value: Any, name: str, low: int, high: int | None = None) -> int:
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, int)
-        or value < low
-        or (high is not None and value > high)
-    ):
-        bounds = f">= {low}" if high is None else f"in [{low}, {high}]"
-        raise ConfigurationError(f"{name} must be an integer {bounds}, got {value!r}")
-    return int(value)
+def _check_arm_and_scope(arm: Any, scope_angle_deg: Any) -> int:
+    """The scope angle as an int; refuse an unknown arm or scope angle.
 
-
-def _check_arm_and_scope(arm: Any, scope_angle_deg: Any) -> None:
-    """Refuse an unknown arm or scope angle (the kinematics imported only for another arm)."""
+    (The kinematics is imported only for another arm.)
+    """
     if not isinstance(arm, str):
         raise ConfigurationError(f"arm must be an arm's name, got {arm!r}")
-    _check_int(scope_angle_deg, "scope_angle_deg", 0)
-    check_hardware(arm, scope_angle_deg)
+    angle = check_int(scope_angle_deg, "scope_angle_deg", 0)
+    check_hardware(arm, angle)
+    return angle
 
 
-def _check_image_size(value: Any) -> int:
-    _check_int(value, "image_size", 32, high=MAX_IMAGE_SIZE)
+def check_image_size(value: Any) -> int:
+    """``value`` as an int image side: a multiple of 32 in ``[32, MAX_IMAGE_SIZE]``, else raise."""
+    check_int(value, "image_size", 32, high=MAX_IMAGE_SIZE)
     if value % 32:
         raise ConfigurationError(
             f"image_size must be a multiple of 32 (five 2x2 poolings), got {value}"
         )
     return int(value)
-
-
-def _check_float(
-    value: Any,
-    name: str,
-    low: float | None = None,
-    high: float | None = None,
-    low_open: bool = False,
-) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigurationError(f"{name} must be a number, got {value!r}")
-    v = float(value)
-    bad = not math.isfinite(v) or (low is not None and (v <= low if low_open else v < low))
-    bad = bad or (high is not None and v > high)
-    if bad:
-        lo = "" if low is None else f"{'>' if low_open else '>='} {low}"
-        hi = "" if high is None else f"<= {high}"
-        bounds = " and ".join(p for p in (lo, hi) if p)
-        raise ConfigurationError(f"{name} must be {bounds}, got {v}")
 
 
 #: The two presets. ``paper`` is Sect. 6.1 of the paper exactly.

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from lapctl._files import atomic_write_file
+from lapctl._validation import check_int
 from lapctl.errors import ConfigurationError, LapctlError, LapctlWarning
-from lapctl.policies.dqn.config import _check_int
 
 __all__ = ["TrainingLog", "load_training_log", "read_log_rows", "windowed", "plot_training_curves"]
 
@@ -139,7 +139,7 @@ def windowed(values: np.ndarray, window: int = 100) -> np.ndarray:
     >>> windowed(np.arange(10.0), window=5).tolist()
     [2.0, 7.0]
     """
-    _check_int(window, "window", 1)
+    window = check_int(window, "window", 1)
     n = len(values) // window
     return np.asarray(values[: n * window], dtype=np.float64).reshape(n, window).mean(axis=1)
 

@@ -31,8 +31,8 @@ from typing import Any
 import numpy as np
 
 from lapctl._files import atomic_write_file
+from lapctl._validation import check_int
 from lapctl.errors import CheckpointError, ConfigurationError, VisionError
-from lapctl.policies.dqn.config import _check_int
 
 __all__ = [
     "RUNTIMES",
@@ -225,7 +225,7 @@ class OnnxNetwork:
     """
 
     def __init__(self, model: bytes | str | os.PathLike[str], num_threads: int = 1) -> None:
-        _check_int(num_threads, "num_threads", 1)
+        num_threads = check_int(num_threads, "num_threads", 1)
         ort = _import("onnxruntime", "runtime 'onnxruntime'")
         if isinstance(model, (bytes, bytearray)):
             data, source = bytes(model), "the ONNX model"

@@ -19,10 +19,10 @@ from pathlib import Path
 
 from lapctl import _provenance
 from lapctl._files import atomic_write_text, locked_folder
-from lapctl._validation import check_seed
+from lapctl._validation import check_int, check_seed
 from lapctl.errors import CheckpointError, ConfigurationError, MissingDependencyError
 from lapctl.evaluation.backends import BACKENDS, run_tasks
-from lapctl.policies.dqn.config import DQNConfig, _check_int
+from lapctl.policies.dqn.config import DQNConfig
 
 __all__ = [
     "BACKENDS",
@@ -216,17 +216,16 @@ def train_seeds(
     seeds = list(seeds)
     if not seeds:
         raise ConfigurationError("train_seeds needs at least one seed")
-    for s in seeds:
-        _check_int(s, "seeds", 0)
+    seeds = [check_int(s, "seeds", 0) for s in seeds]
     if len(set(seeds)) != len(seeds):
         raise ConfigurationError(f"seeds must be distinct, got {seeds}")
     if workers is None:
         workers = max(1, min(len(seeds), os.cpu_count() or 1))
-    _check_int(workers, "workers", 1)
-    _check_int(num_threads, "num_threads", 1)
+    workers = check_int(workers, "workers", 1)
+    num_threads = check_int(num_threads, "num_threads", 1)
     if episodes is not None and config is not None:
         raise ConfigurationError("episodes only applies when resuming (config=None)")
-    _check_int(curve_window, "curve_window", 1)
+    curve_window = check_int(curve_window, "curve_window", 1)
     from lapctl.policies.dqn.callbacks import CheckpointCallback
 
     CheckpointCallback(checkpoint_every, snapshot_every=snapshot_every)  # refuse bad values now

@@ -27,8 +27,9 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
+from lapctl._validation import check_int
 from lapctl.errors import ConfigurationError
-from lapctl.policies.dqn.config import _check_image_size, _check_int
+from lapctl.policies.dqn.config import check_image_size
 
 __all__ = [
     "QMoveNetwork",
@@ -76,8 +77,8 @@ class QMoveNetwork(nn.Module):
 
     def __init__(self, n_actions: int = 6, image_size: int = 128) -> None:
         super().__init__()
-        self.n_actions = _check_int(n_actions, "n_actions", 1, high=64)
-        self.image_size = _check_image_size(image_size)
+        self.n_actions = check_int(n_actions, "n_actions", 1, high=64)
+        self.image_size = check_image_size(image_size)
         blocks: list[nn.Module] = []
         in_ch = 3
         for out_ch in TRUNK_CHANNELS:

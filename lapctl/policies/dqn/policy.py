@@ -20,13 +20,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from lapctl._validation import as_finite_vector, choice
+from lapctl._validation import as_finite_vector, check_int, choice
 from lapctl.errors import ActionError, ConfigurationError, VisionError
 from lapctl.kinematics.actions import DISCRETE_ACTIONS, ROLL_ACTIONS, JointStep
 from lapctl.kinematics.arm import LaparoscopeArm
 from lapctl.policies.dqn.agent import resolve_device, warn_if_bf16_emulated
 from lapctl.policies.dqn.checkpoint import load_model
-from lapctl.policies.dqn.config import PRECISIONS, DQNConfig, _check_int
+from lapctl.policies.dqn.config import PRECISIONS, DQNConfig
 from lapctl.policies.dqn.export import (
     RUNTIMES,
     OnnxNetwork,
@@ -168,7 +168,7 @@ class DQNController:
                 f"arm must be a LaparoscopeArm or None, got {type(arm).__name__}"
             )
         if num_threads is not None:
-            torch.set_num_threads(_check_int(num_threads, "num_threads", 1))
+            torch.set_num_threads(check_int(num_threads, "num_threads", 1))
         self.device = resolve_device(device)
         if runtime != "torch" and self.device.type != "cpu":
             raise ConfigurationError(

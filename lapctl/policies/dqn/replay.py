@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from lapctl._validation import check_int
 from lapctl.errors import CheckpointError, ConfigurationError
-from lapctl.policies.dqn.config import _check_int
 
 __all__ = ["ReplayBuffer", "ReplayBatch"]
 
@@ -80,7 +80,7 @@ class ReplayBuffer:
     _OPTIONAL: tuple[str, ...] = ("features",)
 
     def __init__(self, capacity: int, frame_shape: Sequence[int] = (128, 128, 3)) -> None:
-        _check_int(capacity, "capacity", 2)
+        capacity = check_int(capacity, "capacity", 2)
         shape = tuple(int(s) for s in frame_shape)
         if not shape or any(s < 1 for s in shape):
             raise ConfigurationError(f"frame_shape must be positive sizes, got {frame_shape!r}")
@@ -195,8 +195,8 @@ class ReplayBuffer:
             ConfigurationError: When the buffer holds no transition or the
                 arguments are invalid.
         """
-        _check_int(batch_size, "batch_size", 1)
-        _check_int(n_step, "n_step", 1)
+        batch_size = check_int(batch_size, "batch_size", 1)
+        n_step = check_int(n_step, "n_step", 1)
         valid = np.flatnonzero(self.flags & _HAS_TRANSITION)
         if valid.size == 0:
             raise ConfigurationError("the replay buffer holds no transition yet")

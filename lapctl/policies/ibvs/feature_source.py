@@ -38,7 +38,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lapctl._validation import check_count, finite
+from lapctl._validation import check_int, finite
 from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError, VisionError
 from lapctl.vision.estimate import InstrumentEstimate
@@ -368,7 +368,7 @@ class ConsistencyGate:
         self.nominal_size = (
             None if nominal_size is None else finite(nominal_size, "nominal_size", 0.0, strict=True)
         )
-        self.reacquire_frames = check_count(reacquire_frames, "reacquire_frames")
+        self.reacquire_frames = check_int(reacquire_frames, "reacquire_frames", 0)
         self.rejected = False
         self.frames_since_accepted = 0
         self._ref: tuple[np.ndarray, np.ndarray, float] | None = None  # features, q, major px
