@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from lapctl._validation import check_int, is_integer
 from lapctl.errors import VisionError
 from lapctl.vision.frames import Window, as_rgb_frame, as_window
 
@@ -57,10 +58,7 @@ class ColorModel:
             raise VisionError(
                 f"histogram must be numbers and channels a sequence of HSV indices: {exc}"
             ) from exc
-        if any(
-            isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c not in HSV_RANGES
-            for c in channels
-        ):
+        if any(not is_integer(c) or c not in HSV_RANGES for c in channels):
             raise VisionError(f"channels must be HSV indices 0, 1, 2, got {self.channels!r}")
         if len(set(channels)) != len(channels):
             raise VisionError(f"channels must differ, got {self.channels!r}")
@@ -72,7 +70,7 @@ class ColorModel:
             except TypeError as exc:
                 raise VisionError(f"{name} must be three HSV values, got {bound!r}") from exc
             if len(values) != 3 or any(
-                isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= v <= u
+                not is_integer(v) or not 0 <= v <= u
                 for v, u in zip(values, _MASK_UPPER, strict=True)
             ):
                 raise VisionError(
@@ -258,10 +256,5 @@ def instrument_color_model(
 
 
 def _int(value: int, name: str, low: int = 0, high: int = 255) -> int:
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, (int, np.integer))
-        or not low <= value <= high
-    ):
-        raise VisionError(f"{name} must be an integer in [{low}, {high}], got {value!r}")
-    return int(value)
+    """check_int with this module's defaults: a byte value, a VisionError."""
+    return check_int(value, name, low, high, VisionError)

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from lapctl._validation import as_finite_vector, check_int, choice
+from lapctl._validation import as_finite_vector, check_int, choice, is_integer
 from lapctl.errors import ActionError, ConfigurationError, VisionError
 from lapctl.kinematics.actions import DISCRETE_ACTIONS, ROLL_ACTIONS, JointStep
 from lapctl.kinematics.arm import LaparoscopeArm
@@ -367,11 +367,7 @@ class DQNController:
                 f"blocked must be a sequence of action indices, got {blocked!r}"
             ) from exc
         for a in out:
-            if (
-                isinstance(a, (bool, np.bool_))
-                or not isinstance(a, (int, np.integer))
-                or not 0 <= a < n
-            ):
+            if not is_integer(a) or not 0 <= a < n:
                 raise ActionError(f"blocked actions must be integers in [0, {n}), got {blocked!r}")
         return tuple(int(a) for a in out)
 
