@@ -142,6 +142,10 @@ def finite(
         raise ConfigurationError(f"{name} must be a number, got {value!r}")
     try:
         v = float(value)
+    except OverflowError as exc:  # an int beyond any float
+        raise ConfigurationError(
+            f"{name} must be a finite number, got an integer of {len(str(value))} digits"
+        ) from exc
     except (TypeError, ValueError) as exc:
         raise ConfigurationError(f"{name} must be a number, got {value!r}") from exc
     too_low = low is not None and (v <= low if strict else v < low)

@@ -73,3 +73,10 @@ def test_finite_numbers_only_refuses_what_float_would_take() -> None:
     out = finite(np.float32(0.5), "p", 0.0, high=1.0, numbers_only=True)
     assert out == 0.5 and type(out) is float
     assert type(finite(np.int64(1), "p", numbers_only=True)) is float
+
+
+def test_finite_refuses_an_integer_beyond_any_float() -> None:
+    with pytest.raises(
+        ConfigurationError, match="w must be a finite number, got an integer of 401 digits"
+    ):
+        finite(10**400, "w")
