@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import cv2
 import numpy as np
 import pytest
 
-from lapctl.errors import ConfigurationError, KinematicsError, LapctlError, VisionError
+from lapctl.errors import (
+    ConfigurationError,
+    KinematicsError,
+    LapctlError,
+    LapctlWarning,
+    VisionError,
+)
 from lapctl.policies import make_policy
 from lapctl.policies.base import Policy
 from lapctl.policies.ibvs import DiscreteIBVSPolicy, IBVSPolicy, OracleIBVSPolicy
@@ -127,6 +134,63 @@ def test_tracker_source_retries_when_the_first_frame_has_no_marker() -> None:
     assert len(calls) == 2
     with pytest.raises(ConfigurationError):
         TrackerFeatureSource(factory, vmin=3)
+
+
+def _disc_frame(center: tuple[int, int], color: tuple[int, int, int]) -> np.ndarray:
+    frame = np.full((128, 128, 3), (190, 40, 35), np.uint8)
+    cv2.circle(frame, center, 9, color, -1)
+    return frame
+
+
+def test_tracker_source_learns_the_colour_again_when_it_no_longer_matches() -> None:
+    # first seen washed out (close to the scope's light), then dark and saturated
+    pale, dark = (150, 255, 225), (10, 120, 35)
+    for relearn_after, expected in (
+        (3, [True, False, False, True, True]),
+        (None, [True] + [False] * 4),
+    ):
+        src = TrackerFeatureSource(relearn_after=relearn_after)
+        found = [src.read(_disc_frame((40, 64), pale), {}).found]
+        found += [src.read(_disc_frame((80, 64), dark), {}).found for _ in range(4)]
+        assert found == expected
+    src = TrackerFeatureSource(relearn_after=3)
+    src.read(_disc_frame((40, 64), pale), {})
+    for _ in range(3):
+        src.read(_disc_frame((80, 64), dark), {})
+    est = src.read(_disc_frame((80, 64), dark), {})
+    assert est.found and abs(est.features[0] - (80 - 64) / 64) < 0.05
+
+
+def test_tracker_source_keeps_its_tracker_where_nothing_is_found_or_the_region_is_doubted() -> None:
+    made: list[Any] = []
+
+    class _Tracker:
+        lost_frames = 0
+
+        def update(self, frame: np.ndarray) -> InstrumentEstimate:
+            self.lost_frames += 1
+            return InstrumentEstimate.not_found()
+
+    def factory(frame: np.ndarray) -> Any:
+        if made and frame[0, 0, 0] == 1:
+            raise VisionError("no marker")
+        if made and frame[0, 0, 0] == 2:
+            warnings.warn("the marker region may be wrong", LapctlWarning, stacklevel=2)
+        made.append(_Tracker())
+        return made[-1]
+
+    src = TrackerFeatureSource(factory, relearn_after=2)
+    src.read(FRAME, {})
+    first = src._tracker
+    for value in (1, 2):  # no marker found; a doubted region
+        frame = FRAME.copy()
+        frame[0, 0, 0] = value
+        for _ in range(3):
+            assert not src.read(frame, {}).found
+        assert src._tracker is first
+    for bad in (0, 1.5, True, "3"):
+        with pytest.raises(ConfigurationError, match="relearn_after"):
+            TrackerFeatureSource(relearn_after=bad)  # type: ignore[arg-type]
 
 
 def test_a_joint_reading_no_arm_can_have_is_refused() -> None:

@@ -32,6 +32,7 @@ Two instruments: :class:`PairConsistencyGate` runs one such gate per instrument.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable, Mapping
 from typing import Any, Protocol, runtime_checkable
 
@@ -40,7 +41,7 @@ from numpy.typing import ArrayLike
 
 from lapctl._validation import check_int, finite
 from lapctl.camera import CameraIntrinsics
-from lapctl.errors import ConfigurationError, VisionError
+from lapctl.errors import ConfigurationError, LapctlWarning, VisionError
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.pair_estimate import PairEstimate
 
@@ -86,6 +87,15 @@ class TrackerFeatureSource:
     the factory cannot find the marker (:class:`~lapctl.errors.VisionError`) the
     reading is "not found" and the factory is tried again on the next frame.
 
+    The colour is learnt again where it no longer matches: when the tracker has
+    lost the marker for ``relearn_after`` frames in a row (its ``lost_frames``)
+    and the factory finds one in the frame, without doubting its region (no
+    :class:`~lapctl.errors.LapctlWarning`), the new tracker replaces the old one
+    from that frame on. Under scenario D's scope light a marker first seen
+    close up is washed out and darkens as the scope withdraws, so that the first
+    frame's colour no longer matches it. While the marker is out of view or
+    hidden the factory finds nothing and the old tracker stays.
+
     The estimate is then taken to the pinhole camera (:func:`undistort_estimate`)
     when the camera has a lens: the calibration in ``info["appearance"]`` when
     the env gives one, else ``camera``'s lens (at the frame's resolution).
@@ -96,6 +106,9 @@ class TrackerFeatureSource:
         camera: The calibrated camera (field of view and
             :attr:`~lapctl.camera.CameraIntrinsics.lens`) for frames whose env
             reports no calibration; ``None``: a pinhole camera.
+        relearn_after: Lost frames in a row after which the colour is learnt
+            again from a frame where the factory finds the marker (see above);
+            ``None``: never.
         **tracker_options: Passed to the default factory.
     """
 
@@ -104,6 +117,7 @@ class TrackerFeatureSource:
         tracker_factory: Callable[[np.ndarray], Any] | None = None,
         *,
         camera: CameraIntrinsics | None = None,
+        relearn_after: int | None = 3,
         **tracker_options: Any,
     ) -> None:
         if tracker_factory is not None and not callable(tracker_factory):
@@ -116,6 +130,9 @@ class TrackerFeatureSource:
         self._options = dict(tracker_options)
         self._tracker: Any = None
         self.camera = camera
+        self.relearn_after = (
+            None if relearn_after is None else check_int(relearn_after, "relearn_after", 1)
+        )
 
     def reset(self) -> None:
         """Drop the tracker; the next frame builds a new one."""
@@ -145,7 +162,40 @@ class TrackerFeatureSource:
             raise ConfigurationError(
                 f"the tracker's update() must return an InstrumentEstimate, got {est!r:.60}"
             )
+        if not est.found and self._lost_long():
+            fresh = self._relearn(observation)
+            if fresh is not None:
+                self._tracker, est = fresh
         return self._to_pinhole(est, observation, info)
+
+    def _lost_long(self) -> bool:
+        """Whether the tracker has been lost for ``relearn_after`` frames in a row."""
+        lost = getattr(self._tracker, "lost_frames", None)
+        return (
+            self.relearn_after is not None and isinstance(lost, int) and lost >= self.relearn_after
+        )
+
+    def _relearn(self, observation: np.ndarray) -> tuple[Any, InstrumentEstimate] | None:
+        """A tracker learnt afresh on ``observation`` and its estimate there, or ``None``.
+
+        ``None`` where the factory finds no marker, doubts its region (a
+        :class:`~lapctl.errors.LapctlWarning`) or the new tracker does not find it.
+        """
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", LapctlWarning)
+            try:
+                tracker = self._make(observation)
+            except VisionError:
+                return None
+        for w in caught:  # pass on the warnings that do not doubt the region
+            if not issubclass(w.category, LapctlWarning):
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        if any(issubclass(w.category, LapctlWarning) for w in caught):
+            return None
+        est = tracker.update(observation)
+        if not isinstance(est, InstrumentEstimate) or not est.found:
+            return None
+        return tracker, est
 
     def _to_pinhole(
         self, est: InstrumentEstimate, observation: np.ndarray, info: Mapping[str, Any]
@@ -776,6 +826,16 @@ class PairTrackerFeatureSource(TrackerFeatureSource):
         >>> pair.left.found, pair.lost
         (True, ('right',))
     """
+
+    def __init__(
+        self,
+        tracker_factory: Callable[[np.ndarray], Any] | None = None,
+        *,
+        camera: CameraIntrinsics | None = None,
+        **tracker_options: Any,
+    ) -> None:
+        # the pair tracker learns each marker's colour when it first finds it: nothing to relearn
+        super().__init__(tracker_factory, camera=camera, relearn_after=None, **tracker_options)
 
     def _make(self, frame: np.ndarray) -> Any:
         if self._factory is not None:
