@@ -147,6 +147,35 @@ def test_a_revisited_state_tries_the_next_best_action(tmp_path):
         DQNController(policy.model_path, avoid_loops=1)
 
 
+def test_in_a_recovery_env_the_pose_alone_is_the_state(tmp_path):
+    """Scenario D's noise and breathing make every frame new; the pose still repeats."""
+    import gymnasium as gym
+
+    path = _policy_preferring(tmp_path, [2, 3, 0, 1, 4, 5]).model_path
+    policy = DQNController(path, mask_blocked=False)  # the same q again is no refused motion here
+    q0 = LaparoscopeArm().home().copy()
+    f0, f1 = frames(2)  # two frames of one pose
+    assert policy.loop_state == "auto"
+    assert [policy.act(f, {"q": q0}) for f in (f0, f1)] == [2, 2]  # no env seen: frames key
+    recover = gym.make("lapctl/LapRecover-v0", scenario="A")
+    track = gym.make("lapctl/LapTrack-v0", scenario="A")
+    try:
+        for env, second in ((recover, 3), (track, 2)):
+            policy.check_env(env)
+            policy.reset()
+            assert [policy.act(f, {"q": q0}) for f in (f0, f1)] == [2, second]
+        pose = DQNController(path, mask_blocked=False, loop_state="pose")
+        assert [pose.act(f, {"q": q0}) for f in (f0, f1)] == [2, 3]
+        frame = DQNController(path, mask_blocked=False, loop_state="frame")
+        frame.check_env(recover)
+        assert [frame.act(f, {"q": q0}) for f in (f0, f1)] == [2, 2]
+    finally:
+        recover.close()
+        track.close()
+    with pytest.raises(ConfigurationError, match="loop_state"):
+        DQNController(path, loop_state="q")
+
+
 def test_hold_is_never_treated_as_a_loop(tmp_path):
     torch.manual_seed(0)
     net = QMoveNetwork(n_actions=7)

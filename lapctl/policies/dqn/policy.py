@@ -42,11 +42,14 @@ __all__ = [
     "FINE_TUNED_MODEL_PATHS",
     "shipped_model_path",
     "RUNTIMES",
+    "LOOP_STATES",
     "check_trained_instruments",
 ]
 
 #: States remembered per episode for loop avoidance.
 _MAX_VISITED = 4096
+#: What identifies a state for loop avoidance (:class:`DQNController`'s ``loop_state``).
+LOOP_STATES: tuple[str, ...] = ("auto", "frame", "pose")
 
 #: The shipped model (its model card is ``dqn_recover.json`` beside it).
 DEFAULT_MODEL_PATH: Path = (
@@ -110,10 +113,15 @@ class DQNController:
     positions ``info["q"]``; never ``info``'s ground truth of the instrument.
     With ``mask_blocked``, :meth:`act` skips actions that cannot move the arm
     (see :meth:`blocked_actions`); with ``avoid_loops``, the actions already
-    chosen in an identical state of the episode (same ``q``, same frame
-    bytes; the last 4096 states). The hold action is never excluded, and
-    nothing is masked without ``info["q"]``. The docs' *The learned
-    controller* page says why and what each rule measured.
+    chosen in an identical state of the episode (the last 4096 states). A
+    state is the joint positions ``q`` and the frame's bytes, or ``q`` alone
+    in a recovery env (``loop_state``): there the instrument stands still, so
+    the pose is the state, while scenario D's sensor noise and breathing
+    tissue make no two frames of one pose alike. In scenarios A to C, whose
+    frames are a function of the pose, both keys give the same choices. The
+    hold action is never excluded, and nothing is masked without
+    ``info["q"]``. The docs' *The learned controller* page says why and what
+    each rule measured.
 
     Args:
         model_path: A ``.safetensors`` model (from ``lapctl train``, or the
@@ -123,6 +131,11 @@ class DQNController:
             process-wide setting); ``1`` is the fastest for one frame at a time.
         mask_blocked: Exclude actions that cannot move the arm (see above).
         avoid_loops: Exclude actions already chosen in an identical state (see above).
+        loop_state: What identifies a state for ``avoid_loops``: ``"frame"``
+            (``q`` and the frame), ``"pose"`` (``q`` alone) or ``"auto"`` (the
+            default): ``"pose"`` once :meth:`check_env` has seen a
+            ``lapctl/LapRecover-v0`` env (as :func:`~lapctl.evaluation.episode.run_episode`
+            shows it every episode's env), else ``"frame"``.
         arm: The arm whose joint limits apply (the envs' default arm when ``None``).
         precision: ``"fp32"`` (the default) or ``"bf16"``: the forward under
             ``torch.autocast`` in bfloat16 (a ``RuntimeWarning`` where the
@@ -150,6 +163,7 @@ class DQNController:
         avoid_loops: bool = True,
         precision: str = "fp32",
         runtime: str = "torch",
+        loop_state: str = "auto",
     ) -> None:
         if model_path is not None and not isinstance(model_path, (str, os.PathLike)):
             raise ConfigurationError(
@@ -159,6 +173,7 @@ class DQNController:
         if model_path is not None and not isinstance(os.fspath(model_path), str):
             raise ConfigurationError("model_path must be a text path, got a bytes path")
         choice(precision, PRECISIONS, "precision")
+        choice(loop_state, LOOP_STATES, "loop_state")
         check_runtime(runtime, precision)
         for name, flag in (("mask_blocked", mask_blocked), ("avoid_loops", avoid_loops)):
             if not isinstance(flag, bool):
@@ -199,6 +214,8 @@ class DQNController:
         self._prev_q: list[float] | None = None
         self._prev_action: int | None = None
         self.avoid_loops = avoid_loops
+        self.loop_state = loop_state
+        self._pose_keys = loop_state == "pose"
         self._visited: OrderedDict[tuple[bytes, int], set[int]] = OrderedDict()
 
     @property
@@ -230,7 +247,7 @@ class DQNController:
         return tuple(paper[i] if i < len(paper) else f"action{i}" for i in range(self.n_actions))
 
     def check_env(self, env: Any) -> None:
-        """Refuse an env whose discrete actions are not the network's.
+        """Refuse an env whose discrete actions are not the network's; fit ``loop_state="auto"``.
 
         The env's actions must be the network's, in the same order; an env may
         have the hold action beyond them (the tracking task played by a model
@@ -251,6 +268,10 @@ class DQNController:
         self.check_instruments(
             getattr(unwrapped, "instruments", 1), getattr(unwrapped, "focus", "midpoint")
         )
+        if self.loop_state == "auto":
+            from lapctl.sim.envs import LapRecoverEnv  # imported already: env is one of its envs
+
+            self._pose_keys = isinstance(unwrapped, LapRecoverEnv)
         env_names = getattr(getattr(unwrapped, "_action_map", None), "names", None)
         if env_names is None:
             return
@@ -417,7 +438,8 @@ class DQNController:
         key = None
         if self.avoid_loops:
             # Python's hash of the frame bytes: 4x faster than blake2b, enough within an episode
-            key = (q_arr.tobytes(), hash(np.ascontiguousarray(frame).tobytes()))
+            seen = 0 if self._pose_keys else hash(np.ascontiguousarray(frame).tobytes())
+            key = (q_arr.tobytes(), seen)
             tried = self._visited.get(key)
             if tried:
                 blocked = tuple(sorted(set(blocked) | tried))
