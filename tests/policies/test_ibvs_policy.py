@@ -191,6 +191,11 @@ def test_tracker_source_keeps_its_tracker_where_nothing_is_found_or_the_region_i
     for bad in (0, 1.5, True, "3"):
         with pytest.raises(ConfigurationError, match="relearn_after"):
             TrackerFeatureSource(relearn_after=bad)  # type: ignore[arg-type]
+    from lapctl.policies.ibvs.feature_source import PairTrackerFeatureSource
+
+    assert PairTrackerFeatureSource().relearn_after is None
+    with pytest.raises(ConfigurationError, match="relearn_after is for one instrument"):
+        PairTrackerFeatureSource(relearn_after=3)  # type: ignore[arg-type]
 
 
 def test_a_joint_reading_no_arm_can_have_is_refused() -> None:

@@ -187,10 +187,13 @@ class TrackerFeatureSource:
                 tracker = self._make(observation)
             except VisionError:
                 return None
+        doubted = False
         for w in caught:  # pass on the warnings that do not doubt the region
-            if not issubclass(w.category, LapctlWarning):
+            if issubclass(w.category, LapctlWarning):
+                doubted = True
+            else:
                 warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-        if any(issubclass(w.category, LapctlWarning) for w in caught):
+        if doubted:
             return None
         est = tracker.update(observation)
         if not isinstance(est, InstrumentEstimate) or not est.found:
@@ -832,9 +835,14 @@ class PairTrackerFeatureSource(TrackerFeatureSource):
         tracker_factory: Callable[[np.ndarray], Any] | None = None,
         *,
         camera: CameraIntrinsics | None = None,
+        relearn_after: None = None,
         **tracker_options: Any,
     ) -> None:
-        # the pair tracker learns each marker's colour when it first finds it: nothing to relearn
+        if relearn_after is not None:  # the rule lives in TrackerFeatureSource.read, not used here
+            raise ConfigurationError(
+                "relearn_after is for one instrument's tracker; the pair tracker learns each "
+                f"marker's colour when it first finds it (got relearn_after={relearn_after!r})"
+            )
         super().__init__(tracker_factory, camera=camera, relearn_after=None, **tracker_options)
 
     def _make(self, frame: np.ndarray) -> Any:
