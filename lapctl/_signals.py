@@ -87,7 +87,8 @@ def run_command(run: Callable[[], Any], prog: str) -> int:
         with stop_on_signals():
             return int(run())
     except LapctlError as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
+        # one line, even where the message quotes a dependency's own several lines
+        print(f"{prog}: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     except OSError as exc:
         print(f"{prog}: error: {os_error_text(exc)}", file=sys.stderr)

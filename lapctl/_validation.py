@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import inspect
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any, TypeGuard
 
 import numpy as np
@@ -172,3 +172,28 @@ def choice(value: Any, allowed: tuple[str, ...] | list[str], name: str) -> str:
             f"unknown {name} {value!r}; allowed: {', '.join(map(str, allowed))}"
         )
     return str(value)
+
+
+def check_unique(values: Sequence[Any], name: str) -> None:
+    """Refuse a list that names an item twice (``name``: what the list holds, plural).
+
+    A benchmark list with a repeat would play its cells twice and count the same
+    seeds as new episodes.
+
+    >>> check_unique(["A", "B"], "scenarios")
+    >>> check_unique(["A", "B", "A"], "scenarios")
+    Traceback (most recent call last):
+    ...
+    lapctl.errors.ConfigurationError: the scenarios name 'A' twice; name each once
+    """
+    seen: set[Any] = set()
+    twice: list[Any] = []
+    for v in values:
+        if v in seen:
+            twice.append(v)
+        seen.add(v)
+    if twice:
+        raise ConfigurationError(
+            f"the {name} name {', '.join(repr(v) for v in dict.fromkeys(twice))} twice; "
+            "name each once"
+        )

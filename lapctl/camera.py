@@ -21,10 +21,19 @@ from numpy.typing import ArrayLike
 from lapctl._validation import check_int, is_number
 from lapctl.errors import ConfigurationError, SimulationError
 
-__all__ = ["CameraIntrinsics", "LensDistortion", "DEFAULT_FOV_Y_DEG", "polygon_ellipse"]
+__all__ = [
+    "CameraIntrinsics",
+    "LensDistortion",
+    "DEFAULT_FOV_Y_DEG",
+    "MIN_IMAGE_SIDE",
+    "MAX_IMAGE_SIDE",
+    "polygon_ellipse",
+]
 
 #: Vertical field of view of the simulated 0° laparoscope (typical scopes: 70–80° diagonal).
 DEFAULT_FOV_Y_DEG = 70.0
+#: The smallest and largest image side in pixels that a camera (and every frame lapctl writes) has.
+MIN_IMAGE_SIDE, MAX_IMAGE_SIDE = 8, 4096
 
 
 @dataclass(frozen=True)
@@ -66,7 +75,7 @@ class CameraIntrinsics:
 
     def __post_init__(self) -> None:
         for name in ("width", "height"):
-            check_int(getattr(self, name), name, 8, 4096)
+            check_int(getattr(self, name), name, MIN_IMAGE_SIDE, MAX_IMAGE_SIDE)
         for name in ("fov_y_deg", "near_m", "far_m"):
             v = getattr(self, name)
             if not is_number(v):
@@ -316,6 +325,27 @@ class LensDistortion:
                 f"image of a {cam.width}x{cam.height} camera with a {cam.fov_y_deg:g} degree "
                 "field of view (its corners would show nothing); use a smaller |k1| or |k2|"
             )
+
+    def check_inverse(self, cam: CameraIntrinsics) -> None:
+        """Raise unless every pixel of ``cam`` undistorts and comes back to within 1e-3 px.
+
+        OpenCV's iterative inverse stops converging at wide fields of view well
+        before the distortion folds over (:meth:`check`); this builds the maps
+        :meth:`warp` uses (kept, so a later warp does not build them again).
+
+        Raises:
+            ConfigurationError: When the round trip misses somewhere in the image.
+        """
+        if self.is_identity:
+            return
+        try:
+            _distortion_maps(self, cam.pinhole)
+        except SimulationError as exc:
+            raise ConfigurationError(
+                f"lens distortion k1={self.k1:g}, k2={self.k2:g} cannot be inverted over the "
+                f"image of a {cam.width}x{cam.height} camera with a {cam.fov_y_deg:g} degree "
+                f"field of view ({exc}); use a smaller field of view or a smaller |k1| or |k2|"
+            ) from None
 
     def distort_points(self, uv: ArrayLike, cam: CameraIntrinsics) -> np.ndarray:
         """Pinhole pixels (N, 2) to where the distorted lens shows them (``cv2.projectPoints``).

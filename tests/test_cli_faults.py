@@ -67,6 +67,23 @@ def test_episode_counts_are_bounded(flag, count, suite, tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["bench", "--controllers", "ibvs,ibvs", "--tasks", "recover"],
+        ["bench", "--controllers", "ibvs", "--scenarios", "A,A"],
+        ["eval", "MODEL", "--scenarios", "A,A"],
+    ],
+)
+def test_a_repeated_name_in_a_list_is_refused(argv, tmp_path, model, capsys):
+    out = tmp_path / "out"
+    argv = [model if a == "MODEL" else a for a in argv]
+    assert main([*argv, "--episodes", "1", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "twice; name each once" in err and "Traceback" not in err
+    assert not out.exists()
+
+
 def test_eval_episode_counts_are_bounded(tmp_path, model, capsys):
     out = tmp_path / "out"
     assert main(["eval", model, "--episodes", "1000000000", "--out", str(out)]) == 2

@@ -5,14 +5,14 @@ from lapctl.cli import main
 
 
 def test_render_gif(tmp_path, capsys):
-    out = tmp_path / "ep.gif"
+    out = tmp_path / "new" / "ep.gif"  # a missing folder is made
     args = ["--controller", "ibvs-oracle", "--scenario", "A", "--image-size", "64", "--scale", "1"]
     code = main(["render", *args, "--seed", "2", "--out", str(out)])
     assert code == 0
     frames = iio.imread(out, index=None)
     assert frames.shape[0] >= 2 and frames.shape[1:3] == (64, 64)
     assert "success=True" in capsys.readouterr().out
-    assert list(tmp_path.iterdir()) == [out]  # no temporary left behind
+    assert list(out.parent.iterdir()) == [out]  # no temporary left behind
 
 
 def test_render_mp4(tmp_path):
@@ -28,6 +28,12 @@ def test_render_mp4(tmp_path):
         ["--out", "x.avi"],
         ["--controller", "nope"],
         ["--scale", "0"],
+        ["--scale", "33"],  # 128 px x 33 > 4096
+        ["--image-size", "512", "--scale", "9"],
+        ["--fps", "nan"],
+        ["--fps", "inf"],
+        ["--fps", "0"],
+        ["--fps", "101"],
         ["--controller", "ibvs-gated", "--task", "recover"],
     ],
 )
@@ -36,4 +42,6 @@ def test_render_bad_input(tmp_path, args, capsys):
     if "--out" in args:
         argv = ["render", *args]
     assert main(argv) == 2
-    assert "error" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "error" in err and "Traceback" not in err
+    assert not (tmp_path / "e.gif").exists()

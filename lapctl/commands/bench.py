@@ -27,7 +27,7 @@ from tqdm import tqdm
 from lapctl._files import atomic_write_text, locked_folder
 from lapctl._provenance import git_commit, machine_info
 from lapctl._signals import os_error_text
-from lapctl._validation import check_seed, choice
+from lapctl._validation import check_seed, check_unique, choice
 from lapctl.commands._options import (
     check_at_least,
     check_image_size,
@@ -491,6 +491,7 @@ def _bench_plan(args: argparse.Namespace) -> _Plan:
     trajectories = list(default_trajectories if args.trajectories is None else args.trajectories)
     for c in controllers:
         choice(c, CONTROLLERS, "controller")
+    check_unique(controllers, "controllers")
     _check_instruments(controllers, args.instruments)
     recover_n, track_n = _episode_counts(args)
     dqn_model = None if args.dqn_model is None else parse_dqn_model(args.dqn_model)

@@ -31,16 +31,26 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument("--tasks", default="recover", help="recover, track (default recover)")
     p.add_argument("--scenarios", default="A,B,C", help="default A,B,C")
-    p.add_argument("--trajectories", default="random,line,curve")
+    p.add_argument("--trajectories", default="random,line,curve", help="default random,line,curve")
     p.add_argument(
         "--episodes", type=int, default=200, help="episodes per recovery cell (default 200)"
     )
-    p.add_argument("--track-episodes", type=int, default=None)
+    p.add_argument(
+        "--track-episodes",
+        type=int,
+        default=None,
+        help="episodes per tracking cell (default: --episodes // 5, at least 1)",
+    )
     p.add_argument(
         "--seed", type=int, default=12345, help="seed of the fresh episodes (default 12345)"
     )
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    p.add_argument("--backend", choices=["local", "ray"], default="local")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="parallel episodes (default: the CPUs)",
+    )
+    p.add_argument("--backend", choices=["local", "ray"], default="local", help="default local")
     p.add_argument(
         "--precision",
         choices=list(PRECISIONS),
@@ -64,13 +74,13 @@ def add_parser(sub: Any) -> None:
         action="store_true",
         help="--randomize at the ranges' edges (bench's --randomize-edges)",
     )
-    p.add_argument("--out", default="eval-out")
+    p.add_argument("--out", default="eval-out", help="results folder (default eval-out)")
     p.add_argument(
         "--resume",
         action="store_true",
         help="continue the unfinished evaluation in --out: only the missing batches play",
     )
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 

@@ -17,13 +17,16 @@ from typing import TYPE_CHECKING, Any
 
 from lapctl._files import atomic_path
 from lapctl._validation import check_seed
-from lapctl.commands._options import check_named
+from lapctl.commands._options import check_image_size, check_in, check_named, check_positive
 from lapctl.errors import ConfigurationError, SimulationError
 
 if TYPE_CHECKING:  # pragma: no cover
     from lapctl.runtime.bag import ImageFormat
 
-__all__ = ["add_parser", "run", "annotate"]
+__all__ = ["add_parser", "run", "annotate", "MAX_FPS"]
+
+#: The highest ``--fps``: a GIF stores each frame's delay in units of 10 ms.
+MAX_FPS = 100.0
 
 
 def add_parser(sub: Any) -> None:
@@ -43,8 +46,18 @@ def add_parser(sub: Any) -> None:
     arg("--trajectory", default="curve", choices=list(TRAJECTORIES))
     arg("--seed", type=int, default=0)
     arg("--image-size", type=int, default=128, help="observation size (px)")
-    arg("--scale", type=int, default=3, help="upscaling of the saved frames (default 3)")
-    arg("--fps", type=float, default=10.0)
+    arg(
+        "--scale",
+        type=int,
+        default=3,
+        help="upscaling of the saved frames (default 3; --image-size x --scale at most 4096)",
+    )
+    arg(
+        "--fps",
+        type=float,
+        default=10.0,
+        help=f"frames per second (default 10, at most {MAX_FPS:g})",
+    )
     arg("--dqn-model")
     arg("--out", default="episode.gif", help="output .gif or .mp4 (default episode.gif)")
     arg("--record", metavar="BAG", help="also write a ROS 2 bag BAG (pip install 'lapctl[ros]')")
@@ -98,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
     import imageio.v3 as iio
 
     import lapctl  # noqa: F401
+    from lapctl.camera import MAX_IMAGE_SIDE
     from lapctl.evaluation.controllers import build_controller
     from lapctl.evaluation.episode import policy_seed
     from lapctl.task import make_env
@@ -107,9 +121,23 @@ def run(args: argparse.Namespace) -> int:
     suffix = out.suffix.lower()
     if suffix not in (".gif", ".mp4"):
         raise ConfigurationError(f"--out must end in .gif or .mp4, got {out.name!r}")
-    if args.scale < 1 or args.fps <= 0:
-        raise ConfigurationError("--scale must be >= 1 and --fps > 0")
-    if not out.parent.exists() or not os.access(out.parent, os.W_OK):
+    check_image_size(args.image_size)
+    check_in(
+        args.scale,
+        "--scale",
+        1,
+        max(1, MAX_IMAGE_SIDE // args.image_size),
+        f"the saved frames' side, --image-size x --scale, is at most {MAX_IMAGE_SIDE} px",
+    )
+    if check_positive(args.fps, "--fps") > MAX_FPS:
+        raise ConfigurationError(
+            f"--fps must be at most {MAX_FPS} (a GIF keeps frame delays in 10 ms), got {args.fps:g}"
+        )
+    try:  # missing folders are made, as bench, eval and export make theirs
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigurationError(f"cannot write to {str(out.parent)!r}: {exc.strerror}") from None
+    if not os.access(out.parent, os.W_OK):
         raise ConfigurationError(f"cannot write to {str(out.parent)!r}")
     bag, rrd = _check_recording(args)
     # build_controller refuses an unknown controller, or one that does not run the task

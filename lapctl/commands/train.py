@@ -157,7 +157,9 @@ def _check_out(text: str) -> Path:
     probe = out
     while not probe.exists():
         probe = probe.parent
-    if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
+    if not probe.is_dir():
+        raise ConfigurationError(f"--out {out}: {probe} is a file, not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
         raise ConfigurationError(f"--out {out} is not writable")
     return out
 
@@ -166,23 +168,28 @@ def _config(args: argparse.Namespace) -> Any:
     from lapctl.policies.dqn.config import DQNConfig
 
     overrides: dict[str, Any] = {"scenario": args.scenario or "A", "task": args.task}
-    for key, value in (
-        ("episodes", args.episodes),
-        ("max_steps", args.max_steps),
-        ("num_threads", args.threads),
-        ("failed_start_replay", args.failed_start_replay),
-        ("hard_start_fraction", args.hard_starts),
-        ("learning_rate", args.learning_rate),
-        ("epsilon_end", args.epsilon_end),
-        ("precision", args.precision),
-        ("instruments", args.instruments),
-        ("focus", args.focus),
-        ("randomize", args.randomize),
-        ("augment_shift", args.augment_shift),
+    flags = {} if args.scenario is None else {"scenario": "--scenario"}  # the flags given
+    for key, flag, value in (
+        ("episodes", "--episodes", args.episodes),
+        ("max_steps", "--max-steps", args.max_steps),
+        ("num_threads", "--threads", args.threads),
+        ("failed_start_replay", "--failed-start-replay", args.failed_start_replay),
+        ("hard_start_fraction", "--hard-starts", args.hard_starts),
+        ("learning_rate", "--learning-rate", args.learning_rate),
+        ("epsilon_end", "--epsilon-end", args.epsilon_end),
+        ("precision", "--precision", args.precision),
+        ("instruments", "--instruments", args.instruments),
+        ("focus", "--focus", args.focus),
+        ("randomize", "--randomize", args.randomize),
+        ("augment_shift", "--augment-shift", args.augment_shift),
     ):
         if value is not None:
             overrides[key] = value
-    overrides.update(_parse_overrides(args.overrides))
+            flags[key] = flag
+    for key, value in _parse_overrides(args.overrides).items():
+        if key in flags:
+            raise ConfigurationError(f"--set {key}= and {flags[key]} both set {key}: give it once")
+        overrides[key] = value
     config = DQNConfig.from_preset(args.preset, **overrides)
     check_in(config.episodes, "episodes", 1, MAX_EPISODES, "training episodes of one run")
     return config

@@ -9,7 +9,7 @@ from typing import Any, cast
 
 import numpy as np
 
-from lapctl._validation import check_seed, choice
+from lapctl._validation import check_seed, check_unique, choice
 from lapctl.errors import ConfigurationError
 from lapctl.task import (
     ENV_OPTION_DEFAULTS,
@@ -121,6 +121,13 @@ def make_cells(
                 f"{', '.join(dict.fromkeys(others))} has none: run those cells without it"
             )
     allowed = PAIR_TRAJECTORIES if dict(stored).get("instruments", 1) == 2 else TRAJECTORIES
+    for what, items in (
+        ("controllers", controllers),
+        ("tasks", tasks),
+        ("scenarios", scenarios),
+        ("trajectories", trajectories),
+    ):
+        check_unique(items, what)
     for t in tasks:
         choice(t, TASKS, "task")
     for s in scenarios:

@@ -72,3 +72,18 @@ def test_the_file_mode_follows_the_umask_and_leaves_it_alone(tmp_path, monkeypat
     finally:
         os.umask(old)
     assert (tmp_path / "m.bin").stat().st_mode & 0o777 == 0o640
+
+
+def test_a_file_that_cannot_be_made_is_named_in_the_error_not_its_temporary(tmp_path):
+    import errno
+
+    import pytest
+
+    from lapctl._files import atomic_write_text
+    from lapctl._signals import os_error_text
+
+    target = tmp_path / "missing" / "a.md"  # the folder is not there
+    with pytest.raises(OSError) as info:
+        atomic_write_text(target, "hello")
+    assert info.value.errno == errno.ENOENT and info.value.filename == str(target)
+    assert os_error_text(info.value) == f"{target}: No such file or directory (ENOENT)"

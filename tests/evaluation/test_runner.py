@@ -34,6 +34,21 @@ def test_make_cells_validates_names():
         make_cells(["random"], ["fly"], ["A"], [])
 
 
+@pytest.mark.parametrize(
+    ("lists", "what"),
+    [
+        ((["ibvs", "ibvs"], ["recover"], ["A"], []), "controllers name 'ibvs' twice"),
+        ((["ibvs"], ["recover", "recover"], ["A"], []), "tasks name 'recover' twice"),
+        ((["ibvs"], ["recover"], ["A", "B", "A"], []), "scenarios name 'A' twice"),
+        ((["ibvs"], ["track"], ["A"], ["line", "line"]), "trajectories name 'line' twice"),
+    ],
+)
+def test_make_cells_refuses_a_repeated_name(lists, what):
+    # a repeat would play the same seeds twice and count them as new episodes
+    with pytest.raises(ConfigurationError, match=what):
+        make_cells(*lists)
+
+
 def _run(workers, batch_size, backend="local"):
     cells = make_cells(["random", "ibvs-oracle"], ["recover"], ["A"], [])
     batches = make_batches(cells, lambda c: 4, 3, batch_size, None, 64)

@@ -89,6 +89,15 @@ def test_corrupt_and_missing_files_are_refused(tmp_path):
             load_model(tmp_path / name)
 
 
+def test_an_onnx_graph_is_refused_with_what_to_pass_instead(tmp_path):
+    from lapctl.policies.dqn.export import to_onnx
+
+    path = tmp_path / "ship.onnx"
+    path.write_bytes(to_onnx(QMoveNetwork()))
+    with pytest.raises(CheckpointError, match=r"ONNX graph .* pass the \.safetensors model"):
+        load_model(path)
+
+
 def test_other_architecture_is_refused(tmp_path):
     path = save_model(tmp_path / "m7.safetensors", QMoveNetwork(n_actions=7))
     blob = path.read_bytes()

@@ -24,7 +24,7 @@ def test_unwritable_out_exit_2_with_one_line(tmp_path, capsys):
     blocker.write_text("a file, not a folder")
     assert main(["train", "--episodes", "1", "--out", str(blocker / "run")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "not writable" in err[0]
+    assert len(err) == 1 and "file.txt is a file, not a folder" in err[0]
 
 
 def test_resume_without_checkpoint_exit_2(tmp_path, capsys):
@@ -62,9 +62,15 @@ def test_train_tiny_budget_and_resume(tmp_path, capsys):
     for name in ("config.json", "log.csv", "checkpoint.pt", "model.safetensors", "model.json"):
         assert (out / name).exists()
     assert main(args) == 2  # the folder holds a run: refuse, do not overwrite
-    assert "already holds a training run" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "already holds a training run: resume it (lapctl train --resume" in err
+    assert main(["train", "--episodes", "2", "--out", str(out / "model.json")]) == 2
+    assert "model.json is a file, not a folder" in capsys.readouterr().err
     assert main(["train", "--resume", "--episodes", "3", "--out", str(out), "--no-progress"]) == 0
     assert [r["episode"] for r in read_log(out / "log.csv")] == ["1", "2", "3"]
+    # a total below what the run has played is refused, not taken as "nothing to do"
+    assert main(["train", "--resume", "--episodes", "2", "--out", str(out), "--no-progress"]) == 2
+    assert "episodes 2 is below the 3 episodes the run" in capsys.readouterr().err
     # fine-tuning: the scenario may change on --resume, and the record says so
     resume = ["train", "--resume", "--episodes", "4", "--out", str(out), "--no-progress"]
     assert main([*resume, "--scenario", "C"]) == 0
@@ -154,6 +160,8 @@ def test_set_overrides_any_field_and_the_card_command_rebuilds_the_config(tmp_pa
         (["--set", "gamma"], "FIELD=VALUE"),
         (["--set", "gamma=2.0"], "gamma must be"),
         (["--set", "no_such_field=1"], "unknown DQN config field"),
+        (["--episodes", "1", "--set", "episodes=5"], "--set episodes= and --episodes both set"),
+        (["--scenario", "B", "--set", "scenario=C"], "--set scenario= and --scenario both set"),
     ):
         assert main(["train", "--out", str(tmp_path / "bad"), *bad]) == 2
         err = capsys.readouterr().err.strip().splitlines()

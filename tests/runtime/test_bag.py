@@ -193,6 +193,19 @@ def test_a_truncated_or_corrupt_bag_is_a_bag_error(tmp_path: Path, cut: float) -
         list(read_images(tmp_path / "bag"))
 
 
+def test_a_bag_with_broken_yaml_is_one_line_at_the_command_line(tmp_path: Path, capsys) -> None:
+    from lapctl.cli import main
+
+    _write_steps(tmp_path / "bag")
+    (tmp_path / "bag" / "metadata.yaml").write_text(": : [\n")
+    with pytest.raises(BagError, match="cannot read the bag"):
+        list(read_images(tmp_path / "bag"))
+    assert main(["track", str(tmp_path / "bag"), "--out", str(tmp_path / "t.mp4")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "lapctl track: error: cannot read the bag" in err
+    assert not (tmp_path / "t.mp4").exists()
+
+
 def test_an_undecodable_image_encoding_is_an_image_encoding_error(tmp_path: Path) -> None:
     from rosbags.rosbag2 import StoragePlugin, Writer
 

@@ -252,6 +252,10 @@ def test_bad_render_size_and_fov_are_refused():
             gym.make("lapctl/LapRecover-v0", image_size=32, **kwargs)
     with pytest.raises(ConfigurationError, match="fov_y_deg"):
         gym.make("lapctl/LapRecover-v0", image_size=32, fov_y_deg="a")
+    # D's lens cannot be inverted over so wide a view: refused when the env is made,
+    # not at its first reset (it was a SimulationError there)
+    with pytest.raises(ConfigurationError, match="cannot be inverted .* 120 degree"):
+        gym.make("lapctl/LapRecover-v0", scenario="D", image_size=32, fov_y_deg=120)
 
 
 def test_envs_in_one_process_do_not_share_state():

@@ -39,6 +39,7 @@ __all__ = [
     "load_training_state",
     "save_arrays",
     "load_arrays",
+    "run_exists_error",
 ]
 
 MODEL_FORMAT = "lapctl-dqn-model"
@@ -170,6 +171,14 @@ def _parse_config(text: str | None, source: str) -> DQNConfig | None:
         raise CheckpointError(f"{source}: stored config is invalid: {exc}") from exc
 
 
+def run_exists_error(folder: str | os.PathLike[str]) -> ConfigurationError:
+    """The error for a new run asked to start in a folder that already holds one."""
+    return ConfigurationError(
+        f"{folder} already holds a training run: resume it (lapctl train --resume, "
+        "Trainer.resume) or give another folder"
+    )
+
+
 def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu") -> LoadedModel:
     """Load a network from a safetensors model or a training checkpoint.
 
@@ -179,6 +188,12 @@ def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu")
     """
     data = _read_bytes(path)
     source = f"checkpoint {path}"
+    if str(path).lower().endswith(".onnx") and not _looks_like_safetensors(data):
+        raise CheckpointError(
+            f"{path} is an ONNX graph (as lapctl export writes), not a model lapctl loads: pass "
+            "the .safetensors model it was exported from; --runtime onnxruntime (or "
+            "DQNController(runtime='onnxruntime')) acts through ONNX Runtime"
+        )
     if not _looks_like_safetensors(data) and (data[:2] == b"PK" or data[:1] == b"\x80"):
         # a torch zip archive or a legacy pickle: the restricted unpickler only
         state = _torch_load(data, source)

@@ -162,9 +162,9 @@ def _check_folders(jobs: Sequence[SeedJob], resume: bool) -> None:
         if resume and not checkpoint.is_file():
             raise CheckpointError(f"no checkpoint to resume in {folder} (seed {job.seed})")
         if not resume and checkpoint.exists():
-            raise ConfigurationError(
-                f"{folder} already holds a training run; pass resume or another folder"
-            )
+            from lapctl.policies.dqn.checkpoint import run_exists_error
+
+            raise run_exists_error(folder)
 
 
 def train_seeds(

@@ -36,6 +36,7 @@ from lapctl.policies.dqn.checkpoint import (
     load_arrays,
     load_model,
     load_training_state,
+    run_exists_error,
     save_arrays,
     save_model,
     save_training_state,
@@ -213,9 +214,7 @@ class Trainer:
         resolve_device(device)
         initial = None if init_from is None else self._read_initial_weights(init_from)
         if not _resuming and (self.out_dir / "checkpoint.pt").exists():
-            raise ConfigurationError(
-                f"{self.out_dir} already holds a training run; pass resume or another folder"
-            )
+            raise run_exists_error(self.out_dir)
         try:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             (self.out_dir / ".write-probe").write_bytes(b"")
@@ -226,9 +225,7 @@ class Trainer:
             self._lock = lock_folder(self.out_dir)  # before anything of the run is written
         if not _resuming:
             if (self.out_dir / "checkpoint.pt").exists():  # written before the lock was held
-                raise ConfigurationError(
-                    f"{self.out_dir} already holds a training run; pass resume or another folder"
-                )
+                raise run_exists_error(self.out_dir)
             # a run stopped before its first checkpoint left only a log: nothing to resume,
             # so it starts over (the stale log would otherwise be appended to)
             (self.out_dir / "log.csv").unlink(missing_ok=True)
@@ -341,6 +338,11 @@ class Trainer:
         )
         try:
             trainer._restore(state)
+            if episodes is not None and episodes < trainer.episode:
+                raise ConfigurationError(
+                    f"episodes {episodes} is below the {trainer.episode} episodes the run in "
+                    f"{out} has played; the total must be at least that"
+                )
         except BaseException:
             trainer.close()
             raise
