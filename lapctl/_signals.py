@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import re
 import signal
 import sys
 import threading
@@ -88,7 +89,8 @@ def run_command(run: Callable[[], Any], prog: str) -> int:
             return int(run())
     except LapctlError as exc:
         # one line, even where the message quotes a dependency's own several lines
-        print(f"{prog}: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        one_line = re.sub(r"\s*\n\s*", " ", str(exc)).strip()
+        print(f"{prog}: error: {one_line}", file=sys.stderr)
         return 2
     except OSError as exc:
         print(f"{prog}: error: {os_error_text(exc)}", file=sys.stderr)

@@ -184,7 +184,7 @@ def check_unique(values: Sequence[Any], name: str) -> None:
     >>> check_unique(["A", "B", "A"], "scenarios")
     Traceback (most recent call last):
     ...
-    lapctl.errors.ConfigurationError: the scenarios name 'A' twice; name each once
+    lapctl.errors.ConfigurationError: the scenarios name 'A' more than once; name each once
     """
     seen: set[Any] = set()
     twice: list[Any] = []
@@ -194,6 +194,6 @@ def check_unique(values: Sequence[Any], name: str) -> None:
         seen.add(v)
     if twice:
         raise ConfigurationError(
-            f"the {name} name {', '.join(repr(v) for v in dict.fromkeys(twice))} twice; "
+            f"the {name} name {', '.join(repr(v) for v in dict.fromkeys(twice))} more than once; "
             "name each once"
         )

@@ -326,26 +326,42 @@ class LensDistortion:
                 "field of view (its corners would show nothing); use a smaller |k1| or |k2|"
             )
 
-    def check_inverse(self, cam: CameraIntrinsics) -> None:
-        """Raise unless every pixel of ``cam`` undistorts and comes back to within 1e-3 px.
+    def check_inverse(self, cam: CameraIntrinsics, samples: int | None = None) -> None:
+        """Raise unless the image of ``cam`` undistorts and comes back to within 1e-3 px.
 
         OpenCV's iterative inverse stops converging at wide fields of view well
-        before the distortion folds over (:meth:`check`); this builds the maps
-        :meth:`warp` uses (kept, so a later warp does not build them again).
+        before the distortion folds over (:meth:`check`). Every pixel is checked
+        by building the maps :meth:`warp` uses (kept, so a later warp does not
+        build them again); ``samples`` checks a ``samples`` x ``samples`` grid of
+        pixels, edges included, instead (cheaper, and a miss between its points
+        is caught when :meth:`warp` builds its maps).
 
         Raises:
-            ConfigurationError: When the round trip misses somewhere in the image.
+            ConfigurationError: When the round trip misses.
         """
         if self.is_identity:
             return
-        try:
-            _distortion_maps(self, cam.pinhole)
-        except SimulationError as exc:
-            raise ConfigurationError(
-                f"lens distortion k1={self.k1:g}, k2={self.k2:g} cannot be inverted over the "
-                f"image of a {cam.width}x{cam.height} camera with a {cam.fov_y_deg:g} degree "
-                f"field of view ({exc}); use a smaller field of view or a smaller |k1| or |k2|"
-            ) from None
+        pinhole = cam.pinhole
+        if samples is None:
+            try:
+                _distortion_maps(self, pinhole)
+                return
+            except SimulationError as exc:
+                miss = str(exc)
+        else:
+            n = check_int(samples, "samples", 2)
+            u, v = np.meshgrid(np.linspace(0, cam.width - 1, n), np.linspace(0, cam.height - 1, n))
+            grid = np.column_stack([u.ravel(), v.ravel()])
+            back = self.distort_points(self.undistort_points(grid, pinhole), pinhole)
+            err = float(np.abs(back - grid).max())
+            if err < 1e-3:
+                return
+            miss = f"a round trip misses by {err:.3g} px"
+        raise ConfigurationError(
+            f"lens distortion k1={self.k1:g}, k2={self.k2:g} cannot be inverted over the "
+            f"image of a {cam.width}x{cam.height} camera with a {cam.fov_y_deg:g} degree "
+            f"field of view ({miss}); use a smaller field of view or a smaller |k1| or |k2|"
+        )
 
     def distort_points(self, uv: ArrayLike, cam: CameraIntrinsics) -> np.ndarray:
         """Pinhole pixels (N, 2) to where the distorted lens shows them (``cv2.projectPoints``).

@@ -80,8 +80,15 @@ def test_a_repeated_name_in_a_list_is_refused(argv, tmp_path, model, capsys):
     argv = [model if a == "MODEL" else a for a in argv]
     assert main([*argv, "--episodes", "1", "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert "twice; name each once" in err and "Traceback" not in err
+    assert "more than once; name each once" in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_a_one_line_error_keeps_the_spaces_of_the_paths_it_names(tmp_path, capsys):
+    out = tmp_path / "two  spaces"
+    assert main(["train", "--resume", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(out) in err
 
 
 def test_eval_episode_counts_are_bounded(tmp_path, model, capsys):

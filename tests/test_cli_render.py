@@ -17,9 +17,9 @@ def test_render_gif(tmp_path, capsys):
 
 def test_render_mp4(tmp_path):
     out = tmp_path / "ep.mp4"
-    args = ["--controller", "random", "--task", "track", "--trajectory", "line"]
+    args = ["--controller", "random", "--task", "track", "--trajectory", "line", "--fps", "120"]
     assert main(["render", *args, "--image-size", "32", "--scale", "2", "--out", str(out)]) == 0
-    assert out.stat().st_size > 1000
+    assert out.stat().st_size > 1000  # (120 fps: only a GIF is limited to 100)
 
 
 @pytest.mark.parametrize(
@@ -38,10 +38,10 @@ def test_render_mp4(tmp_path):
     ],
 )
 def test_render_bad_input(tmp_path, args, capsys):
-    argv = ["render", "--out", str(tmp_path / "e.gif"), *args]
+    argv = ["render", "--out", str(tmp_path / "new" / "e.gif"), *args]
     if "--out" in args:
         argv = ["render", *args]
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "error" in err and "Traceback" not in err
-    assert not (tmp_path / "e.gif").exists()
+    assert not (tmp_path / "new").exists()  # nothing made, not even the missing folder

@@ -24,6 +24,7 @@ __all__ = [
     "check_positive",
     "check_image_size",
     "check_model_file",
+    "check_writable",
 ]
 
 
@@ -87,3 +88,18 @@ def check_model_file(path: str | os.PathLike[str], what: str) -> None:
     if not Path(path).is_file():
         why = "is a folder, not a model file" if Path(path).is_dir() else "does not exist"
         raise ConfigurationError(f"{what} {why}")
+
+
+def check_writable(path: Path, flag: str) -> Path:
+    """``path``, if it can be made: its nearest existing folder is a writable folder.
+
+    Nothing is made here (the command makes the missing folders when it writes).
+    """
+    probe = path
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ConfigurationError(f"{flag} {path}: {probe} is a file, not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ConfigurationError(f"{flag} {path} is not writable")
+    return path

@@ -11,22 +11,27 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from lapctl._files import atomic_path
 from lapctl._validation import check_seed
-from lapctl.commands._options import check_image_size, check_in, check_named, check_positive
+from lapctl.commands._options import (
+    check_image_size,
+    check_in,
+    check_named,
+    check_positive,
+    check_writable,
+)
 from lapctl.errors import ConfigurationError, SimulationError
 
 if TYPE_CHECKING:  # pragma: no cover
     from lapctl.runtime.bag import ImageFormat
 
-__all__ = ["add_parser", "run", "annotate", "MAX_FPS"]
+__all__ = ["add_parser", "run", "annotate", "MAX_GIF_FPS"]
 
-#: The highest ``--fps``: a GIF stores each frame's delay in units of 10 ms.
-MAX_FPS = 100.0
+#: The highest ``--fps`` of a GIF, which stores each frame's delay in units of 10 ms.
+MAX_GIF_FPS = 100.0
 
 
 def add_parser(sub: Any) -> None:
@@ -56,7 +61,7 @@ def add_parser(sub: Any) -> None:
         "--fps",
         type=float,
         default=10.0,
-        help=f"frames per second (default 10, at most {MAX_FPS:g})",
+        help=f"frames per second (default 10; a GIF at most {MAX_GIF_FPS:g})",
     )
     arg("--dqn-model")
     arg("--out", default="episode.gif", help="output .gif or .mp4 (default episode.gif)")
@@ -129,16 +134,12 @@ def run(args: argparse.Namespace) -> int:
         max(1, MAX_IMAGE_SIDE // args.image_size),
         f"the saved frames' side, --image-size x --scale, is at most {MAX_IMAGE_SIDE} px",
     )
-    if check_positive(args.fps, "--fps") > MAX_FPS:
+    if check_positive(args.fps, "--fps") > MAX_GIF_FPS and suffix == ".gif":
         raise ConfigurationError(
-            f"--fps must be at most {MAX_FPS} (a GIF keeps frame delays in 10 ms), got {args.fps:g}"
+            f"--fps must be at most {MAX_GIF_FPS:g} for a GIF (it keeps frame delays in 10 ms), "
+            f"got {args.fps:g}"
         )
-    try:  # missing folders are made, as bench, eval and export make theirs
-        out.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigurationError(f"cannot write to {str(out.parent)!r}: {exc.strerror}") from None
-    if not os.access(out.parent, os.W_OK):
-        raise ConfigurationError(f"cannot write to {str(out.parent)!r}")
+    check_writable(out.parent, "--out")  # its missing folders are made when it is written
     bag, rrd = _check_recording(args)
     # build_controller refuses an unknown controller, or one that does not run the task
     policy, mode = build_controller(
@@ -162,6 +163,7 @@ def run(args: argparse.Namespace) -> int:
                     break
         finally:
             env.close()
+        out.parent.mkdir(parents=True, exist_ok=True)  # as bench, eval and export make theirs
         with atomic_path(out, suffix) as tmp:  # the file appears whole or not at all
             if suffix == ".gif":
                 iio.imwrite(tmp, frames, duration=1000.0 / args.fps, loop=0)

@@ -13,12 +13,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 from lapctl._validation import check_seed
-from lapctl.commands._options import check_at_least, check_in, check_named, command_line
+from lapctl.commands._options import (
+    check_at_least,
+    check_in,
+    check_named,
+    check_writable,
+    command_line,
+)
 from lapctl.errors import ConfigurationError
 from lapctl.policies.dqn.callbacks import Callback
 from lapctl.policies.dqn.config import PRESETS, TASKS
@@ -64,7 +69,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="A, B, C, D, mixed (one of A, B, C drawn per episode) or a mix written out, e.g. "
         "A,B,C,D (one of those drawn per episode); default A; with --resume, from here on",
     )
-    arg("--task", choices=TASKS, default="recover", help="recover (default) or track")
+    arg("--task", choices=TASKS, help="recover (default) or track")
     arg(
         "--instruments",
         type=int,
@@ -153,22 +158,21 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def _check_out(text: str) -> Path:
-    out = Path(check_named(text, "--out"))
-    probe = out
-    while not probe.exists():
-        probe = probe.parent
-    if not probe.is_dir():
-        raise ConfigurationError(f"--out {out}: {probe} is a file, not a folder")
-    if not os.access(probe, os.W_OK | os.X_OK):
-        raise ConfigurationError(f"--out {out} is not writable")
-    return out
+    return check_writable(Path(check_named(text, "--out")), "--out")
 
 
 def _config(args: argparse.Namespace) -> Any:
     from lapctl.policies.dqn.config import DQNConfig
 
-    overrides: dict[str, Any] = {"scenario": args.scenario or "A", "task": args.task}
-    flags = {} if args.scenario is None else {"scenario": "--scenario"}  # the flags given
+    overrides: dict[str, Any] = {"scenario": args.scenario or "A", "task": args.task or "recover"}
+    flags = {  # the flags given
+        key: flag
+        for key, flag, value in (
+            ("scenario", "--scenario", args.scenario),
+            ("task", "--task", args.task),
+        )
+        if value is not None
+    }
     for key, flag, value in (
         ("episodes", "--episodes", args.episodes),
         ("max_steps", "--max-steps", args.max_steps),

@@ -121,19 +121,19 @@ def make_cells(
                 f"{', '.join(dict.fromkeys(others))} has none: run those cells without it"
             )
     allowed = PAIR_TRAJECTORIES if dict(stored).get("instruments", 1) == 2 else TRAJECTORIES
-    for what, items in (
-        ("controllers", controllers),
-        ("tasks", tasks),
-        ("scenarios", scenarios),
-        ("trajectories", trajectories),
-    ):
-        check_unique(items, what)
     for t in tasks:
         choice(t, TASKS, "task")
     for s in scenarios:
         choice(s, SCENARIOS, "scenario")
     for tr in trajectories:
         choice(tr, allowed, "trajectory")
+    for what, items in (
+        ("controllers", controllers),
+        ("tasks", tasks),
+        ("scenarios", scenarios),
+        ("trajectories", trajectories),
+    ):
+        check_unique(items, what)  # (after the names: unhashable ones are refused above)
     if not controllers or not tasks or not scenarios:
         raise ConfigurationError("need at least one controller, task and scenario")
     cells = []

@@ -343,13 +343,22 @@ class AppearanceRanges:
         fov = self.fov_y_deg[1]  # the largest corner radius: the widest view
         for k1 in np.linspace(*self.lens_k1, 5):
             for k2 in np.linspace(*self.lens_k2, 5):
+                lens = LensDistortion(k1, k2)
                 try:
-                    CameraIntrinsics(_CHECK_SIZE, _CHECK_SIZE, fov, lens=LensDistortion(k1, k2))
+                    cam = CameraIntrinsics(_CHECK_SIZE, _CHECK_SIZE, fov, lens=lens)
                 except ConfigurationError as exc:
                     raise ConfigurationError(
                         f"the lens ranges lens_k1={self.lens_k1}, lens_k2={self.lens_k2} "
                         f"include k1={k1:g}, k2={k2:g}, which folds over inside a square image "
                         f"with a {fov:g} degree field of view; narrow them"
+                    ) from exc
+                try:  # (when the envs draw it, not at an episode's first frame)
+                    lens.check_inverse(cam, samples=33)
+                except ConfigurationError as exc:
+                    raise ConfigurationError(
+                        f"the ranges fov_y_deg={self.fov_y_deg}, lens_k1={self.lens_k1}, "
+                        f"lens_k2={self.lens_k2} include k1={k1:g}, k2={k2:g} at {fov:g} degrees, "
+                        "which cannot be inverted over a square image; narrow them"
                     ) from exc
 
     def low(self) -> Appearance:

@@ -248,7 +248,8 @@ class _LapEnv(gym.Env[np.ndarray, Any]):
             self.breathing = Breathing(**{k: v for k, v in given.items() if v is not None})
             self._optics_base = SCENARIO_D_OPTICS if optics is None else optics
             self._optics_base.distortion.check(self.render_camera)
-            self._optics_base.distortion.check_inverse(self.render_camera)  # at make, not reset
+            if not self.randomize:  # (randomised, the ranges are checked: AppearanceRanges)
+                self._optics_base.distortion.check_inverse(self.render_camera)  # at make
             self._apply_appearance(self._fixed_appearance(TISSUE_LOOKS[0], 0))
             if clutter is None or clutter:
                 self.clutter_instrument = InstrumentModel(CLUTTER_TROCAR)

@@ -37,10 +37,10 @@ def test_make_cells_validates_names():
 @pytest.mark.parametrize(
     ("lists", "what"),
     [
-        ((["ibvs", "ibvs"], ["recover"], ["A"], []), "controllers name 'ibvs' twice"),
-        ((["ibvs"], ["recover", "recover"], ["A"], []), "tasks name 'recover' twice"),
-        ((["ibvs"], ["recover"], ["A", "B", "A"], []), "scenarios name 'A' twice"),
-        ((["ibvs"], ["track"], ["A"], ["line", "line"]), "trajectories name 'line' twice"),
+        ((["ibvs", "ibvs"], ["recover"], ["A"], []), "controllers name 'ibvs' more than once"),
+        ((["ibvs"], ["recover", "recover"], ["A"], []), "tasks name 'recover' more than once"),
+        ((["ibvs"], ["recover"], ["A", "B", "A"], []), "scenarios name 'A' more than once"),
+        ((["ibvs"], ["track"], ["A"], ["line", "line"]), "trajectories name 'line' more than once"),
     ],
 )
 def test_make_cells_refuses_a_repeated_name(lists, what):

@@ -68,9 +68,17 @@ def test_train_tiny_budget_and_resume(tmp_path, capsys):
     assert "model.json is a file, not a folder" in capsys.readouterr().err
     assert main(["train", "--resume", "--episodes", "3", "--out", str(out), "--no-progress"]) == 0
     assert [r["episode"] for r in read_log(out / "log.csv")] == ["1", "2", "3"]
-    # a total below what the run has played is refused, not taken as "nothing to do"
+    # a total below what the run has played is refused, not taken as "nothing to do",
+    # before the log (or anything else of the run) is touched
+    log = (out / "log.csv").read_bytes()
+    (out / "log.csv").write_bytes(
+        log + log.splitlines(keepends=True)[-1]
+    )  # a row past the checkpoint
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
     assert main(["train", "--resume", "--episodes", "2", "--out", str(out), "--no-progress"]) == 2
     assert "episodes 2 is below the 3 episodes the run" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+    (out / "log.csv").write_bytes(log)
     # fine-tuning: the scenario may change on --resume, and the record says so
     resume = ["train", "--resume", "--episodes", "4", "--out", str(out), "--no-progress"]
     assert main([*resume, "--scenario", "C"]) == 0
@@ -162,6 +170,7 @@ def test_set_overrides_any_field_and_the_card_command_rebuilds_the_config(tmp_pa
         (["--set", "no_such_field=1"], "unknown DQN config field"),
         (["--episodes", "1", "--set", "episodes=5"], "--set episodes= and --episodes both set"),
         (["--scenario", "B", "--set", "scenario=C"], "--set scenario= and --scenario both set"),
+        (["--task", "track", "--set", "task=recover"], "--set task= and --task both set"),
     ):
         assert main(["train", "--out", str(tmp_path / "bad"), *bad]) == 2
         err = capsys.readouterr().err.strip().splitlines()

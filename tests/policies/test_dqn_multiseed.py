@@ -115,6 +115,14 @@ def test_cli_resume_every_seed_folder(tmp_path, capsys):
     assert summary["preset"] == "paper" and "--resume" in summary["command"]
     # an ordinary run folder: the single-run resume works on it
     assert main(["train", "--resume", "--episodes", "4", "--out", str(seed_dir(out, 1))]) == 0
+    # a total below one seed's played episodes is refused before any seed trains:
+    # seed 1 (at 4) would train to 5 before seed 2 (at 6) is reached
+    assert main(["train", "--resume", "--episodes", "6", "--out", str(seed_dir(out, 2))]) == 0
+    before = (seed_dir(out, 1) / "log.csv").read_bytes()
+    capsys.readouterr()
+    assert main([*base, "--seeds", "1,2", "--resume", "--episodes", "5", "--workers", "1"]) == 2
+    assert "episodes 5 is below the 6 episodes the run" in capsys.readouterr().err
+    assert (seed_dir(out, 1) / "log.csv").read_bytes() == before
 
 
 def test_resume_of_a_missing_seed_folder_fails_before_training(tmp_path):

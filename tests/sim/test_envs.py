@@ -256,6 +256,12 @@ def test_bad_render_size_and_fov_are_refused():
     # not at its first reset (it was a SimulationError there)
     with pytest.raises(ConfigurationError, match="cannot be inverted .* 120 degree"):
         gym.make("lapctl/LapRecover-v0", scenario="D", image_size=32, fov_y_deg=120)
+    # randomised, each episode draws its own field of view: the ranges are what is checked
+    gym.make("lapctl/LapRecover-v0", scenario="D", image_size=32, fov_y_deg=120, randomize=True)
+    from lapctl.sim.appearance import AppearanceRanges
+
+    with pytest.raises(ConfigurationError, match="cannot be inverted over a square image"):
+        AppearanceRanges(lens_k1=(-0.12, -0.12), lens_k2=(0.01, 0.01), fov_y_deg=(120, 120))
 
 
 def test_envs_in_one_process_do_not_share_state():

@@ -40,6 +40,7 @@ __all__ = [
     "save_arrays",
     "load_arrays",
     "run_exists_error",
+    "check_resume_total",
 ]
 
 MODEL_FORMAT = "lapctl-dqn-model"
@@ -179,6 +180,22 @@ def run_exists_error(folder: str | os.PathLike[str]) -> ConfigurationError:
     )
 
 
+def check_resume_total(state: dict[str, Any], episodes: int | None, folder: object) -> None:
+    """Refuse a new total ``episodes`` below the episodes the checkpoint ``state`` has played.
+
+    Run before anything of the resumed run is touched (its log, its replay).
+    """
+    try:
+        played = int(state["counters"]["episode"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"checkpoint in {folder} has no episode counter: {exc}") from exc
+    if episodes is not None and episodes < played:
+        raise ConfigurationError(
+            f"episodes {episodes} is below the {played} episodes the run in {folder} has "
+            "played; the total must be at least that"
+        )
+
+
 def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu") -> LoadedModel:
     """Load a network from a safetensors model or a training checkpoint.
 
@@ -191,8 +208,8 @@ def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu")
     if str(path).lower().endswith(".onnx") and not _looks_like_safetensors(data):
         raise CheckpointError(
             f"{path} is an ONNX graph (as lapctl export writes), not a model lapctl loads: pass "
-            "the .safetensors model it was exported from; --runtime onnxruntime (or "
-            "DQNController(runtime='onnxruntime')) acts through ONNX Runtime"
+            "the .safetensors model it was exported from, and choose ONNX Runtime to act "
+            "(DQNController(runtime='onnxruntime'); lapctl eval --runtime, bench --dqn-runtime)"
         )
     if not _looks_like_safetensors(data) and (data[:2] == b"PK" or data[:1] == b"\x80"):
         # a torch zip archive or a legacy pickle: the restricted unpickler only

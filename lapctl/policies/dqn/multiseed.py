@@ -161,6 +161,10 @@ def _check_folders(jobs: Sequence[SeedJob], resume: bool) -> None:
         folder = checkpoint.parent
         if resume and not checkpoint.is_file():
             raise CheckpointError(f"no checkpoint to resume in {folder} (seed {job.seed})")
+        if resume and job.episodes is not None:  # every seed's total, before any seed trains
+            from lapctl.policies.dqn.checkpoint import check_resume_total, load_training_state
+
+            check_resume_total(load_training_state(checkpoint), job.episodes, folder)
         if not resume and checkpoint.exists():
             from lapctl.policies.dqn.checkpoint import run_exists_error
 

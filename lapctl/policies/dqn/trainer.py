@@ -33,6 +33,7 @@ from lapctl.policies.dqn.callbacks import Callback, CallbackList
 from lapctl.policies.dqn.checkpoint import (
     _atomic_write,
     _read_bytes,
+    check_resume_total,
     load_arrays,
     load_model,
     load_training_state,
@@ -311,6 +312,7 @@ class Trainer:
                 seed = int(state["seed"])
             except (KeyError, TypeError, ValueError, ConfigurationError) as exc:
                 raise CheckpointError(f"checkpoint in {out} has no valid config: {exc}") from exc
+            check_resume_total(state, episodes, out)  # before the log or replay is touched
             if episodes is not None:
                 config = config.with_overrides(episodes=episodes)
             changes: dict[str, list[Any]] = {}
@@ -338,11 +340,6 @@ class Trainer:
         )
         try:
             trainer._restore(state)
-            if episodes is not None and episodes < trainer.episode:
-                raise ConfigurationError(
-                    f"episodes {episodes} is below the {trainer.episode} episodes the run in "
-                    f"{out} has played; the total must be at least that"
-                )
         except BaseException:
             trainer.close()
             raise
