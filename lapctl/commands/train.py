@@ -100,6 +100,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     arg("--eval-episodes", type=int, default=20, metavar="K", help="--eval-every's episodes (20)")
     arg(
+        "--keep-best",
+        action="store_true",
+        help="with --eval-every: keep the network of the best evaluation as best.safetensors "
+        "(best.json says its episode and success rate)",
+    )
+    arg(
         "--failed-start-replay",
         type=float,
         metavar="P",
@@ -318,7 +324,9 @@ def _callbacks(args: argparse.Namespace) -> list[Callback]:
         CheckpointCallback(args.checkpoint_every, snapshot_every=args.snapshot_every or 0)
     ]
     if args.eval_every is not None:
-        callbacks.append(EvalCallback(args.eval_every, args.eval_episodes))
+        callbacks.append(
+            EvalCallback(args.eval_every, args.eval_episodes, keep_best=args.keep_best)
+        )
     if args.tensorboard:
         callbacks.append(TensorBoardCallback())
     callbacks.append(ProgressCallback(disable=args.no_progress))
@@ -334,6 +342,8 @@ def run(args: argparse.Namespace) -> int:
     check_at_least(args.checkpoint_every, "--checkpoint-every")
     check_at_least(args.snapshot_every, "--snapshot-every", 0)
     check_at_least(args.eval_every, "--eval-every")
+    if args.keep_best and args.eval_every is None:
+        raise ConfigurationError("--keep-best keeps the best evaluation: it needs --eval-every")
     check_at_least(args.eval_episodes, "--eval-episodes")
     if args.episodes is not None:
         check_in(args.episodes, "--episodes", 1, MAX_EPISODES, "training episodes of one run")

@@ -8,14 +8,18 @@ Stable-Baselines3 does. They never touch the trainer's random streams.
 from __future__ import annotations
 
 import csv
+import json
 import math
+import os
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from lapctl._files import atomic_write_text
 from lapctl._validation import check_int, finite
-from lapctl.errors import ConfigurationError, MissingDependencyError
+from lapctl.errors import CheckpointError, ConfigurationError, MissingDependencyError
 from lapctl.policies.dqn.config import draw_scenario
 
 if TYPE_CHECKING:
@@ -28,6 +32,8 @@ __all__ = [
     "EvalCallback",
     "TensorBoardCallback",
     "EVAL_COLUMNS",
+    "BEST_MODEL",
+    "read_best",
 ]
 
 
@@ -102,6 +108,31 @@ class CheckpointCallback(Callback):
             self._saved_at = trainer.episode
 
 
+#: The file of :class:`EvalCallback`'s ``keep_best`` in the run folder (with ``best.json``).
+BEST_MODEL = "best.safetensors"
+
+
+def read_best(folder: str | os.PathLike[str]) -> dict[str, Any] | None:
+    """The run's ``best.json`` (:class:`EvalCallback`'s ``keep_best``), or ``None`` if it has none.
+
+    Raises:
+        CheckpointError: A ``best.json`` that is not the callback's, or whose
+            ``best.safetensors`` is missing.
+    """
+    path = Path(folder) / "best.json"
+    if not path.exists():
+        return None
+    try:
+        best = json.loads(path.read_text())
+        rate = float(best["success_rate"])
+        int(best["episode"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CheckpointError(f"{path} is not a best-model record: {exc}") from exc
+    if not (0.0 <= rate <= 1.0) or not (Path(folder) / BEST_MODEL).is_file():
+        raise CheckpointError(f"{path} names no {BEST_MODEL} with a success rate in [0, 1]")
+    return dict(best)
+
+
 #: Columns of ``eval.csv`` (:class:`EvalCallback`), one row per evaluation.
 EVAL_COLUMNS: tuple[str, ...] = (
     "episode",
@@ -121,6 +152,13 @@ class EvalCallback(Callback):
     envs of ``env_factory`` (default: the trainer's, so a ``randomize`` run's D
     episodes are randomised here too); training stops once the
     success rate reaches ``stop_at_success_rate`` (``None``: never).
+
+    With ``keep_best``, the network of the best evaluation so far (the first
+    of equal ones) is kept as ``best.safetensors`` in the run folder, and
+    ``best.json`` says its episode and success rate; a resumed run goes on from
+    that best. Training seldom settles on its best stage (a DQN's greedy policy
+    changes with small changes of its values), so this keeps the stage to
+    evaluate on fresh seeds afterwards: these evaluation seeds chose it.
     """
 
     def __init__(
@@ -130,7 +168,11 @@ class EvalCallback(Callback):
         seed: int = 10**9,
         stop_at_success_rate: float | None = None,
         env_factory: Callable[[str], Any] | None = None,
+        keep_best: bool = False,
     ) -> None:
+        if not isinstance(keep_best, bool):
+            raise ConfigurationError(f"keep_best must be True or False, got {keep_best!r}")
+        self.keep_best = keep_best
         self.every = check_int(every, "eval every", 1)
         self.episodes = check_int(episodes, "eval episodes", 1)
         self.seed = check_int(seed, "eval seed", 0)
@@ -145,6 +187,12 @@ class EvalCallback(Callback):
         self._envs: dict[str, Any] = {}
         #: ``(episode, success_rate, mean_return)`` of every evaluation of this call.
         self.results: list[tuple[int, float, float]] = []
+        #: ``keep_best``: the best evaluation so far (``best.json``'s contents), or ``None``.
+        self.best: dict[str, Any] | None = None
+
+    def on_training_start(self, trainer: Trainer) -> None:  # noqa: D102
+        if self.keep_best:  # a resumed run goes on from its best
+            self.best = read_best(trainer.out_dir)
 
     def evaluate(self, trainer: Trainer) -> tuple[float, float]:
         """Success rate and mean return of the greedy online network now."""
@@ -178,7 +226,24 @@ class EvalCallback(Callback):
             writer.writerow(
                 [trainer.episode, trainer.total_steps, self.episodes, rate, round(mean_return, 6)]
             )
+        if self.keep_best and (self.best is None or rate > self.best["success_rate"]):
+            self._keep(trainer, rate, mean_return)
         return self.stop_at_success_rate is None or rate < self.stop_at_success_rate
+
+    def _keep(self, trainer: Trainer, rate: float, mean_return: float) -> None:
+        best = {
+            "model": BEST_MODEL,
+            "episode": trainer.episode,
+            "total_steps": trainer.total_steps,
+            "success_rate": rate,
+            "mean_return": round(mean_return, 6),
+            "eval_episodes": self.episodes,
+            "eval_seed": self.seed,
+        }
+        # the weights first: best.json never names weights that are not there yet
+        trainer.save_snapshot(trainer.out_dir / BEST_MODEL, {"eval_success_rate": str(rate)})
+        atomic_write_text(trainer.out_dir / "best.json", json.dumps(best, indent=2) + "\n")
+        self.best = best
 
     def on_training_end(self, trainer: Trainer) -> None:  # noqa: D102
         for env in self._envs.values():

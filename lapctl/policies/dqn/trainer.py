@@ -607,15 +607,21 @@ class Trainer:
                 stale.unlink(missing_ok=True)
         return path
 
-    def save_snapshot(self) -> Path:
-        """Save the online network now as ``snapshots/ep<episode>.safetensors`` (atomically)."""
+    def save_snapshot(self, path: Path | None = None, meta: dict[str, str] | None = None) -> Path:
+        """Save the online network now (atomically), by default as ``snapshots/ep<episode>.safetensors``.
+
+        ``meta`` adds entries to the model's metadata (the episode, steps and
+        updates are always there).
+        """
         meta = {
             "seed": str(self.seed),
             "episodes": str(self.episode),
             "total_steps": str(self.total_steps),
             "updates": str(self.agent.updates),
+            **(meta or {}),
         }
-        path = self.out_dir / "snapshots" / f"ep{self.episode}.safetensors"
+        if path is None:
+            path = self.out_dir / "snapshots" / f"ep{self.episode}.safetensors"
         return save_model(path, self.agent.online, self.config, meta)
 
     def save_final_model(self, wall_s: float) -> Path:
