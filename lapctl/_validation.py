@@ -189,9 +189,12 @@ def check_unique(values: Sequence[Any], name: str) -> None:
     seen: set[Any] = set()
     twice: list[Any] = []
     for v in values:
-        if v in seen:
-            twice.append(v)
-        seen.add(v)
+        try:
+            if v in seen:
+                twice.append(v)
+            seen.add(v)
+        except TypeError:  # unhashable: no name at all
+            raise ConfigurationError(f"the {name} must be names, got {v!r:.60}") from None
     if twice:
         raise ConfigurationError(
             f"the {name} name {', '.join(repr(v) for v in dict.fromkeys(twice))} more than once; "

@@ -34,13 +34,14 @@ def test_render_mp4(tmp_path):
         ["--fps", "inf"],
         ["--fps", "0"],
         ["--fps", "101"],
+        ["--fps", "1001", "--out", "OUTDIR/e.mp4"],
         ["--controller", "ibvs-gated", "--task", "recover"],
     ],
 )
 def test_render_bad_input(tmp_path, args, capsys):
     argv = ["render", "--out", str(tmp_path / "new" / "e.gif"), *args]
     if "--out" in args:
-        argv = ["render", *args]
+        argv = ["render", *(a.replace("OUTDIR", str(tmp_path / "new")) for a in args)]
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "error" in err and "Traceback" not in err

@@ -28,10 +28,12 @@ from lapctl.errors import ConfigurationError, SimulationError
 if TYPE_CHECKING:  # pragma: no cover
     from lapctl.runtime.bag import ImageFormat
 
-__all__ = ["add_parser", "run", "annotate", "MAX_GIF_FPS"]
+__all__ = ["add_parser", "run", "annotate", "MAX_GIF_FPS", "MAX_MP4_FPS"]
 
 #: The highest ``--fps`` of a GIF, which stores each frame's delay in units of 10 ms.
 MAX_GIF_FPS = 100.0
+#: The highest ``--fps`` of an MP4 (OpenCV's writer refuses far higher rates only at the end).
+MAX_MP4_FPS = 1000.0
 
 
 def add_parser(sub: Any) -> None:
@@ -61,7 +63,8 @@ def add_parser(sub: Any) -> None:
         "--fps",
         type=float,
         default=10.0,
-        help=f"frames per second (default 10; a GIF at most {MAX_GIF_FPS:g})",
+        help=f"frames per second (default 10; at most {MAX_GIF_FPS:g} for a GIF, "
+        f"{MAX_MP4_FPS:g} for an MP4)",
     )
     arg("--dqn-model")
     arg("--out", default="episode.gif", help="output .gif or .mp4 (default episode.gif)")
@@ -134,11 +137,10 @@ def run(args: argparse.Namespace) -> int:
         max(1, MAX_IMAGE_SIDE // args.image_size),
         f"the saved frames' side, --image-size x --scale, is at most {MAX_IMAGE_SIDE} px",
     )
-    if check_positive(args.fps, "--fps") > MAX_GIF_FPS and suffix == ".gif":
-        raise ConfigurationError(
-            f"--fps must be at most {MAX_GIF_FPS:g} for a GIF (it keeps frame delays in 10 ms), "
-            f"got {args.fps:g}"
-        )
+    top = MAX_GIF_FPS if suffix == ".gif" else MAX_MP4_FPS
+    if check_positive(args.fps, "--fps") > top:
+        what = "a GIF (it keeps frame delays in 10 ms)" if suffix == ".gif" else "an MP4"
+        raise ConfigurationError(f"--fps must be at most {top:g} for {what}, got {args.fps:g}")
     check_writable(out.parent, "--out")  # its missing folders are made when it is written
     bag, rrd = _check_recording(args)
     # build_controller refuses an unknown controller, or one that does not run the task

@@ -103,7 +103,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--keep-best",
         action="store_true",
         help="with --eval-every: keep the network of the best evaluation as best.safetensors "
-        "(best.json says its episode and success rate)",
+        "(its metadata says the episode and success rate: lapctl.policies.dqn.callbacks.read_best)",
     )
     arg(
         "--failed-start-replay",
@@ -364,10 +364,10 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.init_from is not None and args.seeds is not None:
         raise ConfigurationError("--init-from starts one run: pass --seed, not --seeds")
-    if args.resume and (args.instruments is not None or args.focus is not None):
+    if args.resume and any(v is not None for v in (args.task, args.instruments, args.focus)):
         raise ConfigurationError(
-            "--instruments and --focus cannot change on --resume: the run keeps the task it "
-            "was started with"
+            "--task, --instruments and --focus cannot change on --resume: the run keeps the "
+            "task it was started with"
         )
     if args.resume and args.precision is not None:
         raise ConfigurationError(

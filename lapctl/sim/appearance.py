@@ -395,6 +395,12 @@ def _check_range(value: Any, name: str) -> tuple[float, float]:
     return float(a), float(b)
 
 
+@functools.cache
+def _default_ranges() -> AppearanceRanges:
+    """The documented ranges, built (and their lenses checked) once."""
+    return AppearanceRanges()
+
+
 def draw_appearance(
     rng: np.random.Generator, ranges: AppearanceRanges | None = None, edges: bool = False
 ) -> Appearance:
@@ -424,7 +430,7 @@ def draw_appearance(
         raise ConfigurationError(f"edges must be true or false, got {edges!r}")
     if not isinstance(rng, np.random.Generator):
         raise ConfigurationError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
-    r = AppearanceRanges() if ranges is None else ranges
+    r = _default_ranges() if ranges is None else ranges
     if not isinstance(r, AppearanceRanges):
         raise ConfigurationError(f"ranges must be an AppearanceRanges, got {ranges!r:.60}")
     look = r.tissue_looks[int(rng.integers(len(r.tissue_looks)))]

@@ -47,6 +47,8 @@ def test_make_cells_refuses_a_repeated_name(lists, what):
     # a repeat would play the same seeds twice and count them as new episodes
     with pytest.raises(ConfigurationError, match=what):
         make_cells(*lists)
+    with pytest.raises(ConfigurationError, match="the controllers must be names"):
+        make_cells([["ibvs"]], ["recover"], ["A"], [])
 
 
 def _run(workers, batch_size, backend="local"):

@@ -177,6 +177,8 @@ def test_set_overrides_any_field_and_the_card_command_rebuilds_the_config(tmp_pa
         assert len(err) == 1 and message in err[0], err
     assert main(["train", "--resume", "--out", str(out), "--set", "gamma=0.5"]) == 2
     assert "--set cannot change" in capsys.readouterr().err
+    assert main(["train", "--resume", "--out", str(out), "--task", "track"]) == 2
+    assert "--task, --instruments and --focus cannot change on --resume" in capsys.readouterr().err
 
 
 def test_init_from_and_hard_starts_flags(tmp_path, capsys):

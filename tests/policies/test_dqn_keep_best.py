@@ -9,9 +9,10 @@ import pytest
 import torch
 
 from lapctl.cli import main
-from lapctl.errors import CheckpointError, ConfigurationError
-from lapctl.policies.dqn.callbacks import BEST_MODEL, EvalCallback, read_best
+from lapctl.errors import CheckpointError, ConfigurationError, LapctlWarning
+from lapctl.policies.dqn.callbacks import BEST_MODEL, BEST_RECORD_KEY, EvalCallback, read_best
 from lapctl.policies.dqn.checkpoint import load_model, save_model
+from lapctl.policies.dqn.config import DQNConfig
 from lapctl.policies.dqn.network import QMoveNetwork
 from lapctl.policies.dqn.trainer import read_log
 
@@ -19,11 +20,12 @@ from lapctl.policies.dqn.trainer import read_log
 class _Trainer:
     """What the callback reads of a trainer; its network changes at every episode."""
 
-    def __init__(self, out_dir: Path) -> None:
+    def __init__(self, out_dir: Path, scenario: str = "A") -> None:
         self.out_dir = out_dir
         self.episode = 0
         self.total_steps = 0
         self.net = QMoveNetwork()
+        self.config = DQNConfig(scenario=scenario)
 
     def save_snapshot(self, path: Path, meta: dict[str, str]) -> Path:
         return save_model(path, self.net, None, {"episodes": str(self.episode), **meta})
@@ -32,8 +34,8 @@ class _Trainer:
 class _Scripted(EvalCallback):
     """Evaluations that return the rates given, in turn."""
 
-    def __init__(self, rates: list[float]) -> None:
-        super().__init__(every=1, episodes=4, keep_best=True)
+    def __init__(self, rates: list[float], episodes: int = 4) -> None:
+        super().__init__(every=1, episodes=episodes, keep_best=True)
         self.rates = list(rates)
 
     def evaluate(self, trainer):  # noqa: D102
@@ -55,14 +57,18 @@ def _play(cb: EvalCallback, trainer: _Trainer, episodes: int) -> list[float]:
     return firsts
 
 
+def _first_weight(path: Path) -> float:
+    return float(next(load_model(path).network.parameters()).detach().flatten()[0])
+
+
 def test_the_best_evaluation_is_kept_the_first_of_equal_ones(tmp_path):
     trainer = _Trainer(tmp_path)
     firsts = _play(_Scripted([0.25, 0.75, 0.5, 0.75, 0.0]), trainer, 5)
     best = read_best(tmp_path)
     assert best is not None and (best["episode"], best["success_rate"]) == (2, 0.75)
-    kept = load_model(tmp_path / BEST_MODEL)
-    assert kept.metadata["episodes"] == "2" and kept.metadata["eval_success_rate"] == "0.75"
-    assert float(next(kept.network.parameters()).detach().flatten()[0]) == pytest.approx(firsts[1])
+    assert (best["eval_episodes"], best["scenario"]) == (4, "A")
+    assert load_model(tmp_path / BEST_MODEL).metadata["episodes"] == "2"
+    assert _first_weight(tmp_path / BEST_MODEL) == pytest.approx(firsts[1])
     # a resumed run goes on from that best: only a better evaluation replaces it
     _play(_Scripted([0.5, 0.75]), trainer, 2)
     assert read_best(tmp_path)["episode"] == 2
@@ -70,12 +76,42 @@ def test_the_best_evaluation_is_kept_the_first_of_equal_ones(tmp_path):
     assert read_best(tmp_path)["episode"] == 8
 
 
+def test_a_best_past_the_checkpoint_or_from_other_runs_or_evaluations_is_dropped(tmp_path):
+    trainer = _Trainer(tmp_path)
+    _play(_Scripted([0.25, 0.75, 0.5]), trainer, 3)  # best at episode 2
+    # a resume from the checkpoint at episode 1: the best came after it, and is played again
+    trainer.episode = 1
+    _play(_Scripted([0.5]), trainer, 1)
+    assert read_best(tmp_path)["episode"] == 2 and read_best(tmp_path)["success_rate"] == 0.5
+    # a resume that evaluates on other episodes: warned, and the best starts afresh
+    with pytest.warns(LapctlWarning, match="the best starts afresh"):
+        _play(_Scripted([0.1], episodes=9), trainer, 1)
+    assert read_best(tmp_path)["success_rate"] == 0.1
+    # a new run in the folder (episode 0) does not inherit an earlier run's best
+    fresh = _Trainer(tmp_path, scenario="B")
+    cb = _Scripted([0.0])
+    cb.on_training_start(fresh)
+    assert cb.best is None and not (tmp_path / BEST_MODEL).exists()
+
+
 def test_a_damaged_best_record_is_refused(tmp_path):
-    (tmp_path / "best.json").write_text("{not json")
-    with pytest.raises(CheckpointError, match="best-model record"):
+    path = tmp_path / BEST_MODEL
+    save_model(path, QMoveNetwork(), None, {BEST_RECORD_KEY: "{not json"})
+    with pytest.raises(CheckpointError, match="no valid best record"):
         read_best(tmp_path)
-    (tmp_path / "best.json").write_text(json.dumps({"episode": 3, "success_rate": 0.5}))
-    with pytest.raises(CheckpointError, match="names no best.safetensors"):
+    record = {
+        "episode": 3,
+        "success_rate": "0.5",
+        "eval_episodes": 4,
+        "eval_seed": 0,
+        "scenario": "A",
+    }
+    save_model(path, QMoveNetwork(), None, {BEST_RECORD_KEY: json.dumps(record)})
+    with pytest.raises(CheckpointError, match="success_rate '0.5' is no number"):
+        read_best(tmp_path)
+    record.update(success_rate=0.5, episode=1.5)
+    save_model(path, QMoveNetwork(), None, {BEST_RECORD_KEY: json.dumps(record)})
+    with pytest.raises(CheckpointError, match="episode 1.5 is no whole number"):
         read_best(tmp_path)
     with pytest.raises(ConfigurationError, match="keep_best"):
         EvalCallback(keep_best="yes")  # type: ignore[arg-type]
@@ -89,8 +125,22 @@ def test_train_keep_best_flag(tmp_path, capsys):
     assert not out.exists()
     flags = ["--threads", "1", "--eval-every", "1", "--eval-episodes", "1", "--keep-best"]
     assert main([*base, *flags]) == 0
-    rates = [float(r["success_rate"]) for r in read_log(out / "eval.csv")]
+    rows = read_log(out / "eval.csv")
+    rates = [float(r["success_rate"]) for r in rows]
     best = read_best(out)
     assert best is not None and best["success_rate"] == max(rates)
-    assert best["episode"] == 1 + rates.index(max(rates))
+    assert best["episode"] == int(rows[rates.index(max(rates))]["episode"])
     assert load_model(out / BEST_MODEL).metadata["episodes"] == str(best["episode"])
+
+
+def test_eval_log_is_cut_back_to_the_checkpoint_and_cleared_for_a_new_run(tmp_path):
+    header = "episode,total_steps,episodes,success_rate,mean_return\n"
+    rows = "".join(f"{e},{10 * e},4,0.5,0.0\n" for e in range(1, 6))
+    (tmp_path / "eval.csv").write_text(header + rows + "6,60,4,0.")  # a torn last row
+    trainer = _Trainer(tmp_path)
+    trainer.episode = 3  # a resume from the checkpoint at episode 3
+    EvalCallback(every=1).on_training_start(trainer)
+    assert [r["episode"] for r in read_log(tmp_path / "eval.csv")] == ["1", "2", "3"]
+    trainer.episode = 0  # a new run in the folder
+    EvalCallback(every=1).on_training_start(trainer)
+    assert not (tmp_path / "eval.csv").exists()

@@ -304,3 +304,15 @@ def test_the_docs_table_is_the_default_ranges() -> None:
         assert [float(x) for x in numbers[:2]] == [low, high], (name, rows[name])
     assert rows["tissue_looks"].split(", ") == list(ranges.tissue_looks)
     assert int(rows["tissue_variants"].split()[0]) == ranges.tissue_variants
+
+
+def test_the_default_ranges_are_built_and_checked_once_not_per_draw():
+    # checking every lens the ranges can draw costs tens of ms: not at every randomised reset
+    import numpy as np
+
+    from lapctl.sim import appearance
+
+    appearance._default_ranges.cache_clear()
+    for seed in range(3):
+        appearance.draw_appearance(np.random.default_rng(seed))
+    assert appearance._default_ranges.cache_info().misses == 1

@@ -11,6 +11,7 @@ import csv
 import json
 import math
 import os
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -19,7 +20,12 @@ import numpy as np
 
 from lapctl._files import atomic_write_text
 from lapctl._validation import check_int, finite
-from lapctl.errors import CheckpointError, ConfigurationError, MissingDependencyError
+from lapctl.errors import (
+    CheckpointError,
+    ConfigurationError,
+    LapctlWarning,
+    MissingDependencyError,
+)
 from lapctl.policies.dqn.config import draw_scenario
 
 if TYPE_CHECKING:
@@ -33,6 +39,7 @@ __all__ = [
     "TensorBoardCallback",
     "EVAL_COLUMNS",
     "BEST_MODEL",
+    "BEST_RECORD_KEY",
     "read_best",
 ]
 
@@ -108,29 +115,44 @@ class CheckpointCallback(Callback):
             self._saved_at = trainer.episode
 
 
-#: The file of :class:`EvalCallback`'s ``keep_best`` in the run folder (with ``best.json``).
+#: The file of :class:`EvalCallback`'s ``keep_best`` in the run folder.
 BEST_MODEL = "best.safetensors"
+#: The metadata entry of :data:`BEST_MODEL` that holds its record (JSON).
+BEST_RECORD_KEY = "best_record"
+#: What a best record holds (:func:`read_best`).
+_BEST_KEYS = ("episode", "success_rate", "eval_episodes", "eval_seed", "scenario")
 
 
 def read_best(folder: str | os.PathLike[str]) -> dict[str, Any] | None:
-    """The run's ``best.json`` (:class:`EvalCallback`'s ``keep_best``), or ``None`` if it has none.
+    """The record of the run's ``best.safetensors`` (``keep_best``), or ``None`` if it has none.
+
+    The record lives in the model file's own metadata (one file, written
+    atomically, so weights and record always agree): ``episode``,
+    ``success_rate``, ``mean_return``, ``total_steps``, and the evaluation that
+    chose it, ``eval_episodes``, ``eval_seed`` and ``scenario``.
 
     Raises:
-        CheckpointError: A ``best.json`` that is not the callback's, or whose
-            ``best.safetensors`` is missing.
+        CheckpointError: A ``best.safetensors`` without a valid record.
     """
-    path = Path(folder) / "best.json"
+    from lapctl.policies.dqn.checkpoint import load_model
+
+    path = Path(folder) / BEST_MODEL
     if not path.exists():
         return None
+    text = load_model(path).metadata.get(BEST_RECORD_KEY)
     try:
-        best = json.loads(path.read_text())
-        rate = float(best["success_rate"])
-        int(best["episode"])
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise CheckpointError(f"{path} is not a best-model record: {exc}") from exc
-    if not (0.0 <= rate <= 1.0) or not (Path(folder) / BEST_MODEL).is_file():
-        raise CheckpointError(f"{path} names no {BEST_MODEL} with a success rate in [0, 1]")
-    return dict(best)
+        best = json.loads(text) if text is not None else None
+        if not isinstance(best, dict) or not all(k in best for k in _BEST_KEYS):
+            raise ValueError(f"it needs {', '.join(_BEST_KEYS)}")
+        rate = best["success_rate"]
+        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 0 <= rate <= 1:
+            raise ValueError(f"success_rate {rate!r} is no number in [0, 1]")
+        for key in ("episode", "eval_episodes", "eval_seed"):
+            if isinstance(best[key], bool) or not isinstance(best[key], int) or best[key] < 0:
+                raise ValueError(f"{key} {best[key]!r} is no whole number >= 0")
+    except ValueError as exc:
+        raise CheckpointError(f"{path} carries no valid best record: {exc}") from exc
+    return best
 
 
 #: Columns of ``eval.csv`` (:class:`EvalCallback`), one row per evaluation.
@@ -141,6 +163,14 @@ EVAL_COLUMNS: tuple[str, ...] = (
     "success_rate",
     "mean_return",
 )
+
+
+def _episode_of(line: str) -> float:
+    """The episode of an ``eval.csv`` row (infinite for a row that does not parse)."""
+    try:
+        return int(line.split(",", 1)[0])
+    except ValueError:
+        return math.inf
 
 
 class EvalCallback(Callback):
@@ -154,9 +184,11 @@ class EvalCallback(Callback):
     success rate reaches ``stop_at_success_rate`` (``None``: never).
 
     With ``keep_best``, the network of the best evaluation so far (the first
-    of equal ones) is kept as ``best.safetensors`` in the run folder, and
-    ``best.json`` says its episode and success rate; a resumed run goes on from
-    that best. Training seldom settles on its best stage (a DQN's greedy policy
+    of equal ones) is kept as ``best.safetensors`` in the run folder, its
+    episode, success rate and evaluation in its metadata (:func:`read_best`). A
+    resumed run goes on from that best unless it came after the checkpoint
+    (that stretch is played again) or from other evaluation episodes (a
+    :class:`~lapctl.errors.LapctlWarning`); a new run starts without one. Training seldom settles on its best stage (a DQN's greedy policy
     changes with small changes of its values), so this keeps the stage to
     evaluate on fresh seeds afterwards: these evaluation seeds chose it.
     """
@@ -187,12 +219,51 @@ class EvalCallback(Callback):
         self._envs: dict[str, Any] = {}
         #: ``(episode, success_rate, mean_return)`` of every evaluation of this call.
         self.results: list[tuple[int, float, float]] = []
-        #: ``keep_best``: the best evaluation so far (``best.json``'s contents), or ``None``.
+        #: ``keep_best``: the best evaluation so far (:func:`read_best`'s record), or ``None``.
         self.best: dict[str, Any] | None = None
 
     def on_training_start(self, trainer: Trainer) -> None:  # noqa: D102
-        if self.keep_best:  # a resumed run goes on from its best
-            self.best = read_best(trainer.out_dir)
+        self._cut_eval_log(trainer)
+        if not self.keep_best:
+            return
+        path = trainer.out_dir / BEST_MODEL
+        best = read_best(trainer.out_dir)
+        if best is not None and trainer.episode == 0:  # an earlier run's, in a new run's folder
+            best = None
+        elif best is not None and best["episode"] > trainer.episode:  # that stretch is replayed
+            best = None
+        elif best is not None:
+            mine = (self.episodes, self.seed, trainer.config.scenario)
+            theirs = (best["eval_episodes"], best["eval_seed"], best["scenario"])
+            if mine != theirs:
+                warnings.warn(
+                    f"{path} was chosen on {theirs[0]} evaluation episodes from seed {theirs[1]} "
+                    f"in {theirs[2]}; this run evaluates {mine[0]} from seed {mine[1]} in "
+                    f"{mine[2]}: the best starts afresh",
+                    LapctlWarning,
+                    stacklevel=2,
+                )
+                best = None
+        if best is None:
+            path.unlink(missing_ok=True)
+        self.best = best
+
+    def _cut_eval_log(self, trainer: Trainer) -> None:
+        """``eval.csv`` as the run now stands: none for a new run, a resume's to its checkpoint."""
+        path = trainer.out_dir / "eval.csv"
+        if not path.exists():
+            return
+        if trainer.episode == 0:
+            path.unlink()
+            return
+        lines = path.read_text().splitlines(keepends=True)
+        kept = lines[:1] + [
+            line
+            for line in lines[1:]
+            if _episode_of(line) <= trainer.episode and line.endswith("\n")
+        ]
+        if kept != lines:  # evaluated after the checkpoint (played again), or a torn last line
+            atomic_write_text(path, "".join(kept))
 
     def evaluate(self, trainer: Trainer) -> tuple[float, float]:
         """Success rate and mean return of the greedy online network now."""
@@ -232,17 +303,17 @@ class EvalCallback(Callback):
 
     def _keep(self, trainer: Trainer, rate: float, mean_return: float) -> None:
         best = {
-            "model": BEST_MODEL,
             "episode": trainer.episode,
             "total_steps": trainer.total_steps,
             "success_rate": rate,
             "mean_return": round(mean_return, 6),
             "eval_episodes": self.episodes,
             "eval_seed": self.seed,
+            "scenario": trainer.config.scenario,
         }
-        # the weights first: best.json never names weights that are not there yet
-        trainer.save_snapshot(trainer.out_dir / BEST_MODEL, {"eval_success_rate": str(rate)})
-        atomic_write_text(trainer.out_dir / "best.json", json.dumps(best, indent=2) + "\n")
+        # the record in the model's own metadata: one file, written whole or not at all
+        meta = {BEST_RECORD_KEY: json.dumps(best), "eval_success_rate": str(rate)}
+        trainer.save_snapshot(trainer.out_dir / BEST_MODEL, meta)
         self.best = best
 
     def on_training_end(self, trainer: Trainer) -> None:  # noqa: D102
