@@ -161,14 +161,21 @@ def _check_folders(jobs: Sequence[SeedJob], resume: bool) -> None:
         folder = checkpoint.parent
         if resume and not checkpoint.is_file():
             raise CheckpointError(f"no checkpoint to resume in {folder} (seed {job.seed})")
-        if resume and job.episodes is not None:  # every seed's total, before any seed trains
-            from lapctl.policies.dqn.checkpoint import check_resume_total, load_training_state
 
-            check_resume_total(load_training_state(checkpoint), job.episodes, folder)
         if not resume and checkpoint.exists():
             from lapctl.policies.dqn.checkpoint import run_exists_error
 
             raise run_exists_error(folder)
+
+
+def _check_totals(jobs: Sequence[SeedJob]) -> None:
+    """Refuse a new total below the episodes any seed has played (under the run's lock)."""
+    from lapctl.policies.dqn.checkpoint import check_resume_total, load_training_state
+
+    for job in jobs:
+        if job.episodes is not None:
+            folder = Path(job.out_dir)
+            check_resume_total(load_training_state(folder / "checkpoint.pt"), job.episodes, folder)
 
 
 def train_seeds(
@@ -265,6 +272,8 @@ def train_seeds(
         raise ConfigurationError(f"cannot write to --out {out}: {exc}") from exc
     with locked_folder(out):  # the whole call, until summary.json is written
         _check_folders(jobs, resume)  # again: another run may have written before the lock
+        if resume:
+            _check_totals(jobs)  # every seed's new total, before any seed trains
 
         def done(index: int, run: SeedRun) -> None:
             if on_seed_done is not None:
