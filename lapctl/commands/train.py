@@ -170,16 +170,11 @@ def _check_out(text: str) -> Path:
 def _config(args: argparse.Namespace) -> Any:
     from lapctl.policies.dqn.config import DQNConfig
 
-    overrides: dict[str, Any] = {"scenario": args.scenario or "A", "task": args.task or "recover"}
-    flags = {  # the flags given
-        key: flag
-        for key, flag, value in (
-            ("scenario", "--scenario", args.scenario),
-            ("task", "--task", args.task),
-        )
-        if value is not None
-    }
+    overrides: dict[str, Any] = {}
+    flags: dict[str, str] = {}  # the fields the flags given set, and those flags
     for key, flag, value in (
+        ("scenario", "--scenario", args.scenario),
+        ("task", "--task", args.task),
         ("episodes", "--episodes", args.episodes),
         ("max_steps", "--max-steps", args.max_steps),
         ("num_threads", "--threads", args.threads),
@@ -200,6 +195,8 @@ def _config(args: argparse.Namespace) -> Any:
         if key in flags:
             raise ConfigurationError(f"--set {key}= and {flags[key]} both set {key}: give it once")
         overrides[key] = value
+    overrides.setdefault("scenario", "A")
+    overrides.setdefault("task", "recover")
     config = DQNConfig.from_preset(args.preset, **overrides)
     check_in(config.episodes, "episodes", 1, MAX_EPISODES, "training episodes of one run")
     return config

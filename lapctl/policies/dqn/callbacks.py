@@ -188,9 +188,10 @@ class EvalCallback(Callback):
     episode, success rate and evaluation in its metadata (:func:`read_best`). A
     resumed run goes on from that best unless it came after the checkpoint
     (that stretch is played again) or from other evaluation episodes (a
-    :class:`~lapctl.errors.LapctlWarning`); a new run starts without one. Training seldom settles on its best stage (a DQN's greedy policy
-    changes with small changes of its values), so this keeps the stage to
-    evaluate on fresh seeds afterwards: these evaluation seeds chose it.
+    :class:`~lapctl.errors.LapctlWarning`); a new run starts without one.
+    Training seldom settles on its best stage (a DQN's greedy policy changes
+    with small changes of its values), so this keeps the stage to evaluate on
+    fresh seeds afterwards: these evaluation seeds chose it.
     """
 
     def __init__(
@@ -227,10 +228,9 @@ class EvalCallback(Callback):
         if not self.keep_best:
             return
         path = trainer.out_dir / BEST_MODEL
-        best = read_best(trainer.out_dir)
-        if best is not None and trainer.episode == 0:  # an earlier run's, in a new run's folder
-            best = None
-        elif best is not None and best["episode"] > trainer.episode:  # that stretch is replayed
+        # a new run's folder may hold an earlier run's best: not read, not kept
+        best = None if trainer.episode == 0 else read_best(trainer.out_dir)
+        if best is not None and best["episode"] > trainer.episode:  # that stretch is replayed
             best = None
         elif best is not None:
             mine = (self.episodes, self.seed, trainer.config.scenario)
