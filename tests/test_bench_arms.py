@@ -68,6 +68,9 @@ def test_a_bench_on_two_arms_and_scopes_names_them_and_refuses_what_cannot_roll(
         (["--scope-angles", "20"], "scope_angle_deg must be one of 0, 30, 45 (degrees), got 20"),
         (["--scope-angles", "thirty"], "--scope-angles takes whole degrees (0, 30, 45)"),
         (["--suite", "table2", "--arms", "panda"], "drop --arms/--scope-angles, or --suite"),
+        # a repeat would play its cells twice and count the same seeds as new episodes
+        (["--arms", "panda,panda"], "the arms name 'panda' more than once"),
+        (["--scope-angles", "0,00"], "the scope angles name 0 more than once"),
     ],
 )
 def test_bad_arm_options_exit_2_with_one_clear_line(args, needle, capsys, tmp_path):

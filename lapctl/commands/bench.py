@@ -371,17 +371,22 @@ def _hardware(args: argparse.Namespace) -> list[dict[str, Any]]:
     from lapctl.evaluation.cells import cell_options
 
     arms = ["lapctl-8"] if args.arms is None else args.arms
-    angles: list[Any] = ["0"] if args.scope_angles is None else args.scope_angles
-    out = []
-    for arm in dict.fromkeys(arms):
-        for text in dict.fromkeys(angles):
-            try:
-                angle = int(text)
-            except ValueError:
-                raise ConfigurationError(
-                    f"--scope-angles takes whole degrees (0, 30, 45), got {text!r}"
-                ) from None
-            out.append(dict(cell_options({"arm": arm, "scope_angle_deg": angle})))
+    texts: list[Any] = ["0"] if args.scope_angles is None else args.scope_angles
+    angles = []
+    for text in texts:
+        try:
+            angles.append(int(text))
+        except ValueError:
+            raise ConfigurationError(
+                f"--scope-angles takes whole degrees (0, 30, 45), got {text!r}"
+            ) from None
+    check_unique(arms, "arms")
+    check_unique(angles, "scope angles")  # after int(): "0,00" is one angle twice
+    out = [
+        dict(cell_options({"arm": arm, "scope_angle_deg": angle}))
+        for arm in arms
+        for angle in angles
+    ]
     if out != [{}] and args.suite is not None:
         raise ConfigurationError(
             f"--suite {args.suite} is one of the paper's tables, on its arm and 0 deg scope: "

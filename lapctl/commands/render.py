@@ -4,7 +4,9 @@ Each frame is the laparoscope view, upscaled, with the tolerance box (green),
 the true marker position (cyan cross) and a caption. ``--record BAG`` also
 writes the episode as a ROS 2 bag and ``--rerun FILE.rrd`` as a Rerun recording
 (:class:`lapctl.runtime.recording.EpisodeRecorder`: the very frames of the
-video). Every file is written whole or not at all.
+video). Every file is written whole or not at all. An MP4's frames are written
+as they come; a GIF is encoded from all its frames at the end, so a render whose
+frames would take more than :data:`MAX_GIF_BYTES` is refused up front.
 """
 
 from __future__ import annotations
@@ -28,12 +30,15 @@ from lapctl.errors import ConfigurationError, SimulationError
 if TYPE_CHECKING:  # pragma: no cover
     from lapctl.runtime.bag import ImageFormat
 
-__all__ = ["add_parser", "run", "annotate", "MAX_GIF_FPS", "MAX_MP4_FPS"]
+__all__ = ["add_parser", "run", "annotate", "MAX_GIF_FPS", "MAX_MP4_FPS", "MAX_GIF_BYTES"]
 
 #: The highest ``--fps`` of a GIF, which stores each frame's delay in units of 10 ms.
 MAX_GIF_FPS = 100.0
 #: The highest ``--fps`` of an MP4 (OpenCV's writer refuses far higher rates only at the end).
 MAX_MP4_FPS = 1000.0
+#: The most memory a GIF's frames may take (they are encoded together at the end; an MP4's
+#: frames are written as they come).
+MAX_GIF_BYTES = 2 * 2**30
 
 
 def add_parser(sub: Any) -> None:
@@ -115,9 +120,6 @@ def annotate(frame: Any, info: dict[str, Any], step: int, reward: float, scale: 
 
 def run(args: argparse.Namespace) -> int:
     """Render the episode; returns the exit status."""
-    import cv2
-    import imageio.v3 as iio
-
     import lapctl  # noqa: F401
     from lapctl.camera import MAX_IMAGE_SIDE
     from lapctl.evaluation.controllers import build_controller
@@ -149,41 +151,69 @@ def run(args: argparse.Namespace) -> int:
     )
     trajectory = args.trajectory if args.task == "track" else None  # recovery has none
     env = make_env(args.task, args.scenario, mode, args.image_size, trajectory)
-    frames = []
-    with contextlib.ExitStack() as sinks:  # the bag and the .rrd: complete at the end, or dropped
+    side = args.image_size * args.scale
+    if suffix == ".gif":  # a GIF is encoded from all its frames at once: they are kept
+        lap: Any = env.unwrapped  # a LapRecoverEnv or LapTrackEnv
+        count = int(lap.max_steps) + 1
+        need = count * side * side * 3
+        if need > MAX_GIF_BYTES:
+            env.close()
+            raise ConfigurationError(
+                f"a GIF keeps every frame in memory until it is written: {need / 2**20:.0f} "
+                f"MiB for {count} frames of {side} px, more than "
+                f"{MAX_GIF_BYTES / 2**20:.0f} MiB; write an .mp4 (its frames are streamed), or "
+                "lower --scale or --image-size"
+            )
+    out.parent.mkdir(parents=True, exist_ok=True)  # as bench, eval and export make theirs
+    with contextlib.ExitStack() as sinks:  # the video, the bag and the .rrd: whole, or dropped
+        tmp = sinks.enter_context(atomic_path(out, suffix))
+        write = _writer(tmp, suffix, side, args.fps, sinks)
         try:
             env = _recording(env, policy, bag, rrd, args.record_format or "raw", sinks)
             obs, info = env.reset(seed=args.seed)
             policy.reset(seed=policy_seed(args.seed))
-            frames.append(annotate(obs, info, 0, 0.0, args.scale))
+            write(annotate(obs, info, 0, 0.0, args.scale))
             step = 0
             while True:
                 obs, reward, term, trunc, info = env.step(policy.act(obs, info))
                 step += 1
-                frames.append(annotate(obs, info, step, float(reward), args.scale))
+                write(annotate(obs, info, step, float(reward), args.scale))
                 if term or trunc:
                     break
         finally:
             env.close()
-        out.parent.mkdir(parents=True, exist_ok=True)  # as bench, eval and export make theirs
-        with atomic_path(out, suffix) as tmp:  # the file appears whole or not at all
-            if suffix == ".gif":
-                iio.imwrite(tmp, frames, duration=1000.0 / args.fps, loop=0)
-            else:
-                h, w = frames[0].shape[:2]
-                fourcc = cv2.VideoWriter.fourcc(*"mp4v")
-                writer = cv2.VideoWriter(str(tmp), fourcc, args.fps, (w, h))
-                if not writer.isOpened():
-                    raise SimulationError("OpenCV could not open an MP4 writer")
-                for fr in frames:
-                    writer.write(cv2.cvtColor(fr, cv2.COLOR_RGB2BGR))
-                writer.release()
     ok = info.get("success")
     wrote = ", ".join(str(p) for p in (out, bag, rrd) if p is not None)
     print(
         f"{args.controller} {args.task} {args.scenario}: {step} steps, success={ok}; wrote {wrote}"
     )
     return 0
+
+
+def _writer(tmp: Path, suffix: str, side: int, fps: float, sinks: Any) -> Any:
+    """A function that takes each RGB frame of the video ``tmp``; its end is entered in ``sinks``.
+
+    An MP4's frames go to OpenCV's writer as they come. A GIF's are kept and encoded
+    when ``sinks`` closes without an error (Pillow builds its palettes from all of them).
+    """
+    import cv2
+    import imageio.v3 as iio
+
+    if suffix == ".mp4":
+        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter.fourcc(*"mp4v"), fps, (side, side))
+        if not writer.isOpened():
+            raise SimulationError("OpenCV could not open an MP4 writer")
+        sinks.callback(writer.release)  # before atomic_path moves the file into place
+        return lambda frame: writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+    frames: list[Any] = []
+
+    @contextlib.contextmanager
+    def encode() -> Any:
+        yield
+        iio.imwrite(tmp, frames, duration=1000.0 / fps, loop=0)  # only after a whole episode
+
+    sinks.enter_context(encode())
+    return frames.append
 
 
 def _check_recording(args: argparse.Namespace) -> tuple[Path | None, Path | None]:

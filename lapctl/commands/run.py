@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from lapctl._validation import check_int, check_seed, choice
-from lapctl.commands._options import check_in
+from lapctl.commands._options import check_image_size, check_in
 from lapctl.commands._options import check_positive as _positive
 from lapctl.errors import ConfigurationError
 
@@ -154,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
     if args.topic is not None and kind != "bag":
         raise ConfigurationError("--topic is for a bag source")
     if args.image_size is not None:
-        check_in(args.image_size, "--image-size", 16, 4096)
+        check_image_size(args.image_size)
     watchdog = _watchdog(args)
     record = _check_record(args.record)
     size = args.image_size
