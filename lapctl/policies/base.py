@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable, Mapping
-from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, cast, runtime_checkable
 
 import numpy as np
 
@@ -65,10 +65,62 @@ _REGISTRY: dict[str, str | Callable[..., Policy]] = {
 
 
 def register_policy(name: str, factory: str | Callable[..., Policy]) -> None:
-    """Register a policy factory under ``name`` (a callable or ``"module:attr"``)."""
+    """Register a policy factory under ``name`` (a callable or ``"module:attr"``).
+
+    A string is imported lazily, by the first :func:`make_policy` of ``name``;
+    its form is checked here, so a malformed one is refused before it is kept.
+
+    Raises:
+        ConfigurationError: For an empty name, a string that is not
+            ``"module:attribute"``, or a factory that is neither.
+
+    Example:
+        >>> register_policy("mine", "my_package.controllers")
+        Traceback (most recent call last):
+        ...
+        lapctl.errors.ConfigurationError: policy 'mine': a factory string must be ...
+    """
     if not isinstance(name, str) or not name:
         raise ConfigurationError(f"policy name must be a non-empty string, got {name!r}")
+    if isinstance(factory, str):
+        module_name, sep, attr = factory.partition(":")
+        if not sep or not module_name or not attr or ":" in attr:
+            raise ConfigurationError(
+                f"policy {name!r}: a factory string must be 'module:attribute', "
+                f"e.g. 'my_package.controllers:MyPolicy', got {factory!r}"
+            )
+    elif not callable(factory):
+        raise ConfigurationError(
+            f"policy {name!r}: the factory must be a callable or a 'module:attribute' "
+            f"string, got {type(factory).__name__}"
+        )
     _REGISTRY[name] = factory
+
+
+def _import_factory(name: str, factory: str) -> Callable[..., Policy]:
+    """The callable a ``"module:attribute"`` string names (a ConfigurationError if none)."""
+    module_name, _, attr = factory.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        # Only the named module (or a package above it) being absent is the
+        # registration's fault; a missing dependency inside it propagates.
+        if exc.name is None or not (module_name + ".").startswith(exc.name + "."):
+            raise
+        raise ConfigurationError(
+            f"policy {name!r}: cannot import module {module_name!r} of {factory!r}: {exc}"
+        ) from exc
+    try:
+        value = getattr(module, attr)
+    except AttributeError as exc:
+        raise ConfigurationError(
+            f"policy {name!r}: module {module_name!r} has no attribute {attr!r} ({factory!r})"
+        ) from exc
+    if not callable(value):
+        raise ConfigurationError(
+            f"policy {name!r}: {factory!r} is a {type(value).__name__}, not a callable"
+        )
+    return cast("Callable[..., Policy]", value)
 
 
 def available_policies() -> tuple[str, ...]:
@@ -80,7 +132,8 @@ def make_policy(name: str, **kwargs: Any) -> Policy:
     """Build the policy registered as ``name`` with keyword arguments ``kwargs``.
 
     Raises:
-        ConfigurationError: For an unknown name.
+        ConfigurationError: For an unknown name, keywords the factory does not
+            take, or a registered ``"module:attribute"`` that does not import.
 
     Example:
         >>> make_policy("no-such-policy")
@@ -94,7 +147,6 @@ def make_policy(name: str, **kwargs: Any) -> Policy:
         )
     factory = _REGISTRY[name]
     if isinstance(factory, str):
-        module_name, attr = factory.split(":")
-        factory = getattr(importlib.import_module(module_name), attr)
+        factory = _import_factory(name, factory)
     check_keywords(factory, kwargs, f"policy {name!r}")
     return factory(**kwargs)
