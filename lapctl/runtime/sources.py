@@ -10,6 +10,7 @@ a ROS 2 bag (:doc:`/concepts/runtime`).
 from __future__ import annotations
 
 import enum
+import math
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -18,7 +19,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from lapctl._validation import check_seed, is_integer
+from lapctl._validation import check_seed, is_integer, is_number
 from lapctl.errors import ConfigurationError, SimulationError, VisionError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -65,6 +66,8 @@ def check_image(image: Any, what: str = "frame") -> np.ndarray:
         raise VisionError(f"{what} must be a uint8 RGB array (H, W, 3), got {kind}")
     if image.ndim != 3 or image.shape[2] != 3:
         raise VisionError(f"{what} must be a uint8 RGB array (H, W, 3), got shape {image.shape}")
+    if image.size == 0:
+        raise VisionError(f"{what} is empty: shape {image.shape}")
     return image
 
 
@@ -88,8 +91,8 @@ class Frame:
 
     def __post_init__(self) -> None:
         check_image(self.image)
-        if not np.isfinite(self.stamp):
-            raise VisionError(f"a frame's stamp must be finite, got {self.stamp!r}")
+        if not (is_number(self.stamp) and math.isfinite(self.stamp)):
+            raise VisionError(f"a frame's stamp must be a finite number (s), got {self.stamp!r}")
 
 
 class NoFrame(enum.Enum):

@@ -237,6 +237,12 @@ class Watchdog:
         if self._last_stamp is None:
             return Verdict(Rule.STALE_FRAME, "no frame has arrived yet")
         age = now - self._last_stamp
+        if age < 0:  # a stamp on another clock (wall time, a camera's own): its age is unknown
+            return Verdict(
+                Rule.STALE_FRAME,
+                f"the newest frame is stamped {-age:.3f} s after the loop's clock: frames must "
+                "be stamped on the loop's clock",
+            )
         if age > self.stale_s:
             return Verdict(
                 Rule.STALE_FRAME,
@@ -269,10 +275,15 @@ class Watchdog:
 
     def check_reading(self, q: Any) -> Verdict | None:
         """A stop verdict when the joint reading ``q`` is not 4 finite numbers."""
+        not_numeric = Verdict(Rule.JOINT_READING, f"the joint reading is not numeric: {q!r:.80}")
         try:
-            arr = np.asarray(q, dtype=float)
+            raw = np.asarray(q)
+            # real numbers only: no truth value, complex number or string is read as a position
+            if raw.dtype.kind not in "iufO":
+                return not_numeric
+            arr = np.asarray(raw, dtype=float)  # objects: numbers, or None (not finite)
         except (TypeError, ValueError):
-            return Verdict(Rule.JOINT_READING, f"the joint reading is not numeric: {q!r:.80}")
+            return not_numeric
         if arr.shape != (len(self._names),):
             return Verdict(
                 Rule.JOINT_READING,

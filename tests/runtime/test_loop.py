@@ -199,6 +199,22 @@ def test_delayed_frames_hold_then_resume():
     assert [n for n, _ in driver.log[5:10]] == ["hold"] * 5
 
 
+def test_frames_stamped_on_another_clock_are_never_acted_on():
+    """A camera stamping wall time (time.time()) against the loop's monotonic clock."""
+    clock = ManualClock(100.0)
+
+    class WallClockSource(FaultySource):
+        def read(self):
+            frame = super().read()
+            return Frame(frame.image, frame.stamp + 1.7e9, frame.index)
+
+    loop, driver, _ = _loop(source=WallClockSource(clock), clock=clock)
+    r = loop.run(max_cycles=10)
+    assert r.commands == 0 and r.latency_s == () and not driver.targets()
+    assert _kinds(r)[0] == ("hold", Rule.STALE_FRAME)
+    assert "after the loop's clock" in r.events[0].reason
+
+
 def test_dropped_frames_hold_once_the_last_frame_is_stale():
     drop = lambda k: "drop" if 3 <= k < 13 else None  # noqa: E731
     clock = ManualClock()
@@ -411,6 +427,20 @@ def test_importing_the_runtime_loads_neither_rosbags_nor_rerun():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
+
+
+def test_a_frame_is_a_non_empty_image_with_a_real_stamp():
+    from lapctl.errors import VisionError
+
+    image = _image(0)
+    with pytest.raises(VisionError, match="empty"):
+        Frame(np.zeros((0, 0, 3), np.uint8), 0.0, 0)
+    with pytest.raises(VisionError, match="empty"):
+        Frame(np.zeros((4, 0, 3), np.uint8), 0.0, 0)
+    for stamp in (None, "1.0", True, np.nan, np.inf):
+        with pytest.raises(VisionError, match="stamp"):
+            Frame(image, stamp, 0)
+    assert Frame(image, np.float32(1.5), 0).stamp == 1.5
 
 
 def test_bad_arguments():

@@ -42,6 +42,20 @@ def test_stale_frame_holds_past_its_bound_only():
     assert v.rule is Rule.STALE_FRAME and "0.126 s old" in v.reason and "bound 0.125 s" in v.reason
 
 
+def test_a_frame_stamped_in_the_future_holds():
+    """A stamp on another clock (wall time against the loop's monotonic one) has no age to trust."""
+    dog = _dog()
+    dog.observe_frame(Frame(_image(), 1.0, 0))
+    dog.observe_estimate(True, 1.0)
+    assert dog.hold_verdict(1.0) is None
+    dog.observe_frame(Frame(_image(1), 1.5, 1))  # read at 1.03 s, stamped 1.5 s
+    v = dog.hold_verdict(1.03)
+    assert v.rule is Rule.STALE_FRAME and not v.stops
+    assert "stamped 0.470 s after the loop's clock" in v.reason
+    dog.observe_frame(Frame(_image(2), 1.06, 2))  # a frame on the loop's clock clears it
+    assert dog.hold_verdict(1.06) is None
+
+
 def test_frozen_image_holds_after_its_bound_and_a_new_image_clears_it():
     dog = _dog(frozen_s=0.5)
     img = _image()
@@ -139,6 +153,17 @@ def test_reading_checks():
     assert dog.check_reading(["a", "b", "c", "d"]).rule is Rule.JOINT_READING
     v = dog.check_reading(None)
     assert v is not None and v.stops
+    # numbers of another kind are not joint positions: no truth value or complex number is read
+    # as one, and no string is parsed
+    for odd in (
+        [True, False, False, True],
+        np.array([0, 0, 0, 0.05 + 1e-3j]),
+        ["0", "0", "0", "0.05"],
+    ):
+        v = dog.check_reading(odd)
+        assert v is not None and v.rule is Rule.JOINT_READING and "not numeric" in v.reason, odd
+    assert dog.check_reading(np.array([0, 0, 0, 0], dtype=np.int32)) is None
+    assert dog.check_reading([np.float32(0), 0, 0.0, 0.05]) is None
 
 
 def test_joint_limits_stop_at_the_limit_exactly():
