@@ -801,6 +801,8 @@ class BagReader:
     def steps(self, joint_names: Sequence[str] | None = None) -> Iterator[StepRecord]:
         """The bag's messages grouped by stamp into :class:`StepRecord`, in time order.
 
+        A topic that comes again at the same stamp starts a new step with that stamp.
+
         Args:
             joint_names: The joints that make ``q`` (e.g. the arm's active
                 joints); all joints of ``/joint_states`` when ``None``.
@@ -830,13 +832,17 @@ class BagReader:
         image_topic = self.image_topics[0] if self.image_topics else None
         topics = [t for t in self.topics if t in parts_of or t == image_topic]
         parts: dict[str, Any] = {}
+        seen: set[str] = set()  # the topics of this step
         current: int | None = None
         step = 0
         for m in self.messages(topics):
-            if current is not None and m.stamp_ns != current:
+            # a new stamp, or a topic again at the same stamp (a camera that stamps two
+            # frames alike), starts a new step: no message is merged away
+            if current is not None and (m.stamp_ns != current or m.topic in seen):
                 yield StepRecord(step=step, stamp_ns=current, **parts)
-                parts, step = {}, step + 1
+                parts, seen, step = {}, set(), step + 1
             current = m.stamp_ns
+            seen.add(m.topic)
             if m.topic == image_topic:
                 parts["image"] = _decode_image(m.msgtype, m.message, m.topic)
             else:

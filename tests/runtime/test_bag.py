@@ -193,6 +193,22 @@ def test_a_truncated_or_corrupt_bag_is_a_bag_error(tmp_path: Path, cut: float) -
         list(read_images(tmp_path / "bag"))
 
 
+def test_steps_keep_every_message_of_a_repeated_or_out_of_order_stamp(tmp_path: Path) -> None:
+    """A foreign camera that stamps two frames alike: no frame or reading is merged away."""
+    frames = _frames(5)
+    stamps = [0, 300, 100, 100, 200]  # out of order, and 100 twice
+    with BagWriter(tmp_path / "bag", arm=_Arm()) as w:
+        for k, t in enumerate(stamps):
+            w.write_image(t, frames[k])
+            w.write_joint_state(t, [0.0, 0.0, 0.0, 0.05 + 0.001 * k])
+    with BagReader(tmp_path / "bag") as r:
+        steps = list(r.steps(_Arm.active_joint_names))
+    assert [s.stamp_ns for s in steps] == [0, 100, 100, 200, 300]
+    assert [s.step for s in steps] == [0, 1, 2, 3, 4]
+    for s, k in zip(steps, [0, 2, 3, 4, 1], strict=True):  # each frame with its own reading
+        assert np.array_equal(s.image, frames[k]) and s.q[3] == pytest.approx(0.05 + 0.001 * k)
+
+
 def test_a_bag_with_broken_yaml_is_one_line_at_the_command_line(tmp_path: Path, capsys) -> None:
     from lapctl.cli import main
 
