@@ -245,6 +245,41 @@ def _matrix(pose: Any) -> np.ndarray:
     return T
 
 
+_CHUNK, _DATA_END = 0x06, 0x0F  # MCAP record opcodes
+
+
+def _write_chunk_crcs(path: Path) -> None:
+    """Fill in the CRC-32 of each uncompressed chunk of the MCAP file ``path``, in place.
+
+    rosbags writes 0 ("no CRC"), so a reader cannot tell a flipped byte of a
+    message from data; a non-zero CRC is checked by rosbags' reader and by
+    ``mcap`` (``validate_crcs``). A Chunk record (MCAP spec) is opcode (u8),
+    length (u64), then message start and end time (u64, u64), uncompressed
+    size (u64), uncompressed CRC (u32), compression (u32 length and bytes),
+    records length (u64) and the records; all little-endian.
+    """
+    import struct
+    import zlib
+
+    with path.open("r+b") as f:
+        f.seek(8)  # the magic
+        while head := f.read(9):
+            opcode, length = struct.unpack("<BQ", head)
+            start = f.tell()
+            if opcode == _DATA_END:
+                return
+            if opcode == _CHUNK:
+                content = f.read(length)
+                (name_len,) = struct.unpack_from("<I", content, 28)
+                compression = content[32 : 32 + name_len]
+                (records_len,) = struct.unpack_from("<Q", content, 32 + name_len)
+                records = content[40 + name_len : 40 + name_len + records_len]
+                if compression == b"" and len(records) == records_len:
+                    f.seek(start + 24)
+                    f.write(struct.pack("<I", zlib.crc32(records)))
+            f.seek(start + length)
+
+
 class BagWriter(WholeOrNothing):
     """Write control steps as a rosbag2 folder with MCAP storage (see the module docstring).
 
@@ -322,6 +357,7 @@ class BagWriter(WholeOrNothing):
             raise BagError(
                 f"{self.path} exists already; choose another folder or overwrite it"
             ) from None
+        self._mcap = tmp / f"{tmp.name}.mcap"  # where rosbags puts it
         self._writer: Any = Writer(tmp, version=8, storage_plugin=StoragePlugin.MCAP)
         try:
             self._writer.open()
@@ -340,6 +376,7 @@ class BagWriter(WholeOrNothing):
         self._open = False
         try:
             self._writer.close()
+            _write_chunk_crcs(self._mcap)
         except BaseException:
             with contextlib.suppress(Exception):
                 self._writer.abort()

@@ -209,6 +209,23 @@ def test_steps_keep_every_message_of_a_repeated_or_out_of_order_stamp(tmp_path: 
         assert np.array_equal(s.image, frames[k]) and s.q[3] == pytest.approx(0.05 + 0.001 * k)
 
 
+def test_a_flipped_byte_inside_a_frame_is_a_bag_error(tmp_path: Path) -> None:
+    """The writer fills in MCAP's chunk CRCs (rosbags leaves them 0: unchecked)."""
+    from mcap.reader import make_reader
+
+    records = _write_steps(tmp_path / "bag")
+    mcap = tmp_path / "bag" / "bag.mcap"
+    with mcap.open("rb") as f:  # every CRC is right: a validating reader reads it all
+        assert sum(1 for _ in make_reader(f, validate_crcs=True).iter_messages()) > 3
+    data = bytearray(mcap.read_bytes())
+    at = data.find(records[1].image.tobytes()[:256])
+    assert at > 0
+    data[at + 1000] ^= 0x01  # one bit of a pixel of the second frame
+    mcap.write_bytes(bytes(data))
+    with pytest.raises(BagError, match="corrupt"):
+        list(read_images(tmp_path / "bag"))
+
+
 def test_a_bag_with_broken_yaml_is_one_line_at_the_command_line(tmp_path: Path, capsys) -> None:
     from lapctl.cli import main
 
