@@ -170,8 +170,8 @@ class RecordingDriver(WholeOrNothing):
     """Another driver, with each cycle's joint reading and command written to a ROS 2 bag.
 
     ``/joint_states`` gets every finite reading; ``/lapctl/joint_targets`` every
-    commanded target, and at a hold the last reading; stamped by the loop's
-    clock (ns). As a context manager, the bag appears at ``path`` when the
+    commanded target, and at a hold the position held: the newer of the last
+    reading and the last target sent; stamped by the loop's clock (ns). As a context manager, the bag appears at ``path`` when the
     block ends, and not at all when it ends with an exception.
 
     Args:
@@ -224,9 +224,10 @@ class RecordingDriver(WholeOrNothing):
         """Command the inner driver, then record the target."""
         self.inner.command(q_target)
         self._writer.write_joint_targets(self._ns(), q_target)
+        self._last = np.array(q_target, dtype=float)  # where the arm is going: a hold keeps it
 
     def hold(self) -> None:
-        """Hold the inner driver, then record the held position as the target."""
+        """Hold the inner driver, then record the held position (see the class) as the target."""
         self.inner.hold()
         if self._last is not None:
             self._writer.write_joint_targets(self._ns(), self._last)

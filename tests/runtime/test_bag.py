@@ -226,6 +226,56 @@ def test_a_flipped_byte_inside_a_frame_is_a_bag_error(tmp_path: Path) -> None:
         list(read_images(tmp_path / "bag"))
 
 
+def test_a_recording_driver_records_what_the_arm_was_told(tmp_path: Path) -> None:
+    """Readings on /joint_states, targets on /lapctl/joint_targets; the last hold holds the last target."""
+    from lapctl.runtime import Controller, ControlLoop, DryRunDriver, Frame, ManualClock, Watchdog
+    from lapctl.runtime.drivers import RecordingDriver
+
+    clock = ManualClock(5.0)
+    frames = iter(_frames(6))
+
+    class Source:
+        def read(self):
+            return Frame(next(frames), clock(), 0)
+
+        def close(self):
+            pass
+
+    class Policy:
+        def reset(self, seed=None):
+            pass
+
+        def act(self, observation, info):
+            return np.array([0.5, -0.25, 0.5], dtype=np.float32)
+
+    class Logged(DryRunDriver):
+        def __init__(self, q0):
+            super().__init__(q0=q0)
+            self.sent: list[np.ndarray] = []
+
+        def command(self, q_target):
+            super().command(q_target)
+            self.sent.append(np.array(q_target))
+
+    inner = Logged(q0=[0.0, 0.0, 0.0, 0.05])
+    with RecordingDriver(inner, tmp_path / "bag", arm=_Arm(), clock=clock) as drv:
+        loop = ControlLoop(Source(), Controller(Policy(), "continuous"), drv,
+                           watchdog=Watchdog(lost_s=10), rate_hz=32, clock=clock, sleep=clock.sleep)  # fmt: skip
+        r = loop.run(max_cycles=5)
+    assert (r.commands, r.end) == (5, "cycles")
+    with BagReader(tmp_path / "bag") as b:
+        read = [np.asarray(m.message.position)[4:] for m in b.messages(bagmod.JOINT_STATES_TOPIC)]
+        told = [np.asarray(m.message.position) for m in b.messages(bagmod.JOINT_TARGETS_TOPIC)]
+    assert len(read) == 5 and np.array_equal(read[0], [0.0, 0.0, 0.0, 0.05])
+    assert all(np.array_equal(a, b) for a, b in zip(read[1:], inner.sent[:4], strict=True))
+    # five commands, then the loop's closing hold: it holds the arm at the last target, where
+    # it is, not at the reading before that target
+    assert len(told) == 6 and all(
+        np.array_equal(a, b) for a, b in zip(told[:5], inner.sent, strict=True)
+    )
+    assert np.array_equal(told[5], inner.sent[-1]) and np.array_equal(inner.read(), told[5])
+
+
 def test_a_bag_with_broken_yaml_is_one_line_at_the_command_line(tmp_path: Path, capsys) -> None:
     from lapctl.cli import main
 
