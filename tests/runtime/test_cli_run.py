@@ -92,7 +92,10 @@ def test_holds_are_printed_with_their_reasons(tmp_path, capsys):
         (["--source", "sim", "--stale-ms", "0"], "--stale-ms must be a number > 0"),
         (["--source", "sim", "--miss-limit", "0"], "--miss-limit must be an integer >= 1"),
         (["--source", "sim", "--seed", "-1"], "--seed must be"),
-        (["--source", "sim", "--image-size", "4"], "--image-size: width must be an integer in [8, 4096], got 4"),
+        (
+            ["--source", "sim", "--image-size", "4"],
+            "--image-size: width must be an integer in [8, 4096], got 4",
+        ),
     ],
 )
 def test_bad_flags_exit_2_before_anything_is_written(args, message, tmp_path, capsys):
