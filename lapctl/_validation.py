@@ -12,6 +12,41 @@ from numpy.typing import ArrayLike
 from lapctl.errors import ConfigurationError, LapctlError
 
 
+def as_real_array(
+    value: Any,
+    name: str,
+    error: type[LapctlError] = ConfigurationError,
+    what: str = "numeric",
+) -> np.ndarray:
+    """Return ``value`` as a new float64 array; complex and boolean arrays are refused.
+
+    numpy turns a complex array into floats by dropping the imaginary part (only a
+    ``ComplexWarning``) and reads ``True`` as 1: a joint vector or an action of
+    either kind is a caller's mistake, not numbers.
+
+    Raises:
+        error: When the value is not real numbers (the message says ``name``
+            must be ``what``, or real numbers for a complex or boolean array).
+
+    Example:
+        >>> as_real_array([1, 2.5], "q").tolist()
+        [1.0, 2.5]
+        >>> as_real_array(np.array([0.1 + 1j]), "q")
+        Traceback (most recent call last):
+        ...
+        lapctl.errors.ConfigurationError: q must be real numbers, got an array of complex128
+    """
+    try:
+        raw = np.asarray(value)
+        kind = raw.dtype.kind
+        arr = None if kind in "bc" else np.array(raw, dtype=np.float64, copy=True)
+    except (TypeError, ValueError) as exc:
+        raise error(f"{name} must be {what}, got {type(value).__name__}") from exc
+    if arr is None:
+        raise error(f"{name} must be real numbers, got an array of {raw.dtype}")
+    return arr
+
+
 def as_finite_vector(
     value: ArrayLike,
     length: int,
@@ -22,13 +57,10 @@ def as_finite_vector(
     """Return ``value`` as a new float64 vector of ``length`` entries, finite unless ``finite=False``.
 
     Raises:
-        error: When the value is not numeric, has another shape, or (with
-            ``finite``) holds NaN/inf.
+        error: When the value is not real numbers (:func:`as_real_array`), has
+            another shape, or (with ``finite``) holds NaN/inf.
     """
-    try:
-        arr = np.array(value, dtype=np.float64, copy=True)
-    except (TypeError, ValueError) as exc:
-        raise error(f"{name} must be numeric, got {type(value).__name__}") from exc
+    arr = as_real_array(value, name, error)
     if arr.shape != (length,):
         raise error(f"{name} must have shape ({length},), got {arr.shape}")
     if finite and not np.all(np.isfinite(arr)):

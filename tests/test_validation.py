@@ -80,3 +80,16 @@ def test_finite_refuses_an_integer_beyond_any_float() -> None:
         ConfigurationError, match="w must be a finite number, got an integer of 401 digits"
     ):
         finite(10**400, "w")
+
+
+def test_as_real_array_refuses_complex_and_boolean_arrays():
+    from lapctl._validation import as_finite_vector, as_real_array
+
+    assert as_real_array(np.array([1, 2], np.int16), "v").dtype == np.float64
+    for bad in (np.array([0.1 + 1j, 0.0, 0.0]), np.array([True, False, True]), [1j, 0, 0]):
+        with pytest.raises(ConfigurationError, match="must be real numbers"):
+            as_real_array(bad, "v")
+        with pytest.raises(ConfigurationError, match="must be real numbers"):
+            as_finite_vector(bad, 3, "v")  # was [0.1, 0, 0] / [1, 0, 1]
+    with pytest.raises(ConfigurationError, match="v must be numeric, got list"):
+        as_finite_vector([None, "a", 0], 3, "v")

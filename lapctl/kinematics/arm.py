@@ -13,7 +13,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike
 
-from lapctl._validation import is_number
+from lapctl._validation import as_real_array, is_number
 from lapctl.assets.urdf_builder import check_scope_angle, laparoscope_arm_urdf
 from lapctl.errors import JointLimitError, KinematicsError
 
@@ -112,10 +112,7 @@ class ScopeArm:
 
     def check_q(self, q: ArrayLike, name: str = "q") -> np.ndarray:
         """Return ``q`` as a new float vector of length :attr:`n_active`, or raise :class:`KinematicsError`."""
-        try:
-            arr = np.array(q, dtype=np.float64, copy=True)
-        except (TypeError, ValueError) as exc:
-            raise KinematicsError(f"{name} must be a numeric vector, got {q!r}") from exc
+        arr = as_real_array(q, name, KinematicsError, what="a numeric vector")
         if arr.shape != (self.n_active,):
             raise KinematicsError(
                 f"{name} must have shape ({self.n_active},) for joints "

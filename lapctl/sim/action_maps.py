@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from lapctl._validation import as_real_array
 from lapctl.errors import ActionError
 from lapctl.kinematics.actions import (
     CONTINUOUS_JOINTS,
@@ -92,12 +93,7 @@ class ContinuousActionMap:
     def delta(self, action: Any) -> np.ndarray:
         """Scope-coordinate step (4,) of ``action``; raises :class:`ActionError` outside the space."""
         n = len(self._joints)
-        try:
-            a = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ActionError(
-                f"continuous action must be {n} numbers in [-1, 1], got {action!r}"
-            ) from exc
+        a = as_real_array(action, "continuous action", ActionError, f"{n} numbers in [-1, 1]")
         if a.shape != (n,):
             raise ActionError(f"continuous action must have shape ({n},), got {a.shape}")
         if not np.all(np.isfinite(a)):
