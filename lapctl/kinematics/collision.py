@@ -13,7 +13,7 @@ import coal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lapctl._validation import is_number
+from lapctl._validation import as_real_array, is_number
 from lapctl.assets.urdf_builder import SCOPE_LENGTH_M, SCOPE_RADIUS_M
 from lapctl.errors import KinematicsError
 from lapctl.kinematics.arm import ScopeArm
@@ -135,10 +135,8 @@ class ScopeShapes:
 
 
 def _check_pose(T: ArrayLike, name: str) -> np.ndarray:
-    try:
-        arr = np.array(T, dtype=float, copy=True)
-    except (TypeError, ValueError) as exc:
-        raise KinematicsError(f"{name} must be a 4x4 numeric matrix") from exc
+    """``T`` as a new 4x4 rigid transform (rotation block, bottom row 0 0 0 1), else KinematicsError."""
+    arr = as_real_array(T, name, KinematicsError, what="a 4x4 numeric matrix")
     if arr.shape != (4, 4) or not np.all(np.isfinite(arr)):
         raise KinematicsError(
             f"{name} must be a finite 4x4 homogeneous matrix, got shape {arr.shape}"

@@ -36,8 +36,10 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
+from lapctl._validation import as_real_array
 from lapctl.errors import KinematicsError
 from lapctl.kinematics.arm import ScopeArm
+from lapctl.kinematics.collision import _check_pose
 
 __all__ = [
     "horizon_reference_up",
@@ -65,10 +67,8 @@ def horizon_reference_up(arm: ScopeArm) -> np.ndarray:
 
 
 def _reference_in_camera(world_T_camera: ArrayLike, reference_up: ArrayLike) -> np.ndarray:
-    T = np.asarray(world_T_camera, dtype=float)
-    d = np.asarray(reference_up, dtype=float)
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise KinematicsError(f"world_T_camera must be a finite 4x4 matrix, got shape {T.shape}")
+    T = _check_pose(world_T_camera, "world_T_camera")
+    d = as_real_array(reference_up, "reference_up", KinematicsError)
     if d.shape != (3,) or not np.all(np.isfinite(d)) or not np.linalg.norm(d) > 0:
         raise KinematicsError(f"reference_up must be a finite non-zero 3-vector, got {d!r}")
     return T[:3, :3].T @ (d / np.linalg.norm(d))
@@ -104,7 +104,11 @@ def horizon_jacobian(
     Zeros where the horizon is undefined.
     """
     a = _reference_in_camera(world_T_camera, reference_up)
-    J = np.asarray(camera_jacobian, dtype=float)
+    J = as_real_array(camera_jacobian, "camera_jacobian", KinematicsError)
+    if J.ndim != 2 or J.shape[0] != 6 or not np.all(np.isfinite(J)):
+        raise KinematicsError(
+            f"camera_jacobian must be a finite (6, n) matrix (rows [v; w]), got shape {J.shape}"
+        )
     n2 = a[0] * a[0] + a[1] * a[1]
     if n2 < _DEGENERATE:
         return np.zeros(J.shape[1])

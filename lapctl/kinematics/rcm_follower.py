@@ -59,7 +59,7 @@ from numpy.typing import ArrayLike
 from lapctl._validation import check_int, is_number
 from lapctl.errors import KinematicsError, SolverError
 from lapctl.kinematics.arm_collision import ArmCollisionModel
-from lapctl.kinematics.collision import TISSUE_MARGIN_M
+from lapctl.kinematics.collision import TISSUE_MARGIN_M, _check_pose
 from lapctl.kinematics.serial_arm import SerialArm
 from lapctl.kinematics.tissue_surface import TissueSurface
 
@@ -328,6 +328,15 @@ class RcmFollower:
             )
         self.arm = arm
         self.collision = ArmCollisionModel(arm, tissue_height_m=tissue_height_m, tissue=tissue)
+        if constraints is not None and (
+            isinstance(constraints, (str, bytes))
+            or not isinstance(constraints, Sequence)
+            or not all(callable(getattr(c, "rows", None)) for c in constraints)
+        ):
+            raise KinematicsError(
+                "constraints must be a sequence of clearance constraints (objects with "
+                f"rows(state), e.g. TissueClearance(), SelfClearance()), got {constraints!r:.80}"
+            )
         self.constraints: list[ClearanceConstraint] = (
             [TissueClearance(), SelfClearance()] if constraints is None else list(constraints)
         )
@@ -397,10 +406,7 @@ class RcmFollower:
     def _target(self, world_T_target: ArrayLike | pin.SE3) -> pin.SE3:
         if isinstance(world_T_target, pin.SE3):
             return world_T_target
-        T = np.asarray(world_T_target, dtype=float)
-        if T.shape != (4, 4) or not np.isfinite(T).all():
-            raise KinematicsError(f"world_T_target must be a finite 4x4 matrix, got {T.shape}")
-        return pin.SE3(T)
+        return pin.SE3(_check_pose(world_T_target, "world_T_target"))
 
     def _qp(self, q: np.ndarray, target: pin.SE3) -> tuple[np.ndarray, np.ndarray, bool]:
         T, e = self._errors(q, target)

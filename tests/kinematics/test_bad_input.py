@@ -74,3 +74,49 @@ def test_a_pose_with_a_wrong_bottom_row_and_bad_tracker_shapes_are_refused():
     for shape in ((-1, 128), (10**10, 10**10)):
         with pytest.raises(VisionError, match="frame_shape"):
             CamShiftTracker(model, shape)
+
+
+def test_complex_and_boolean_joint_vectors_are_refused_not_truncated():
+    # numpy casts a complex vector to floats by dropping the imaginary part (only a
+    # ComplexWarning) and reads True as 1: the pose of another q came back
+    q = ARM.home()
+    for bad in (q + 0.5j, np.array([True, False, True, False])):
+        with pytest.raises(KinematicsError, match="q must be real numbers"):
+            ARM.camera_pose(bad)
+    with pytest.raises(KinematicsError, match="numeric vector"):
+        ARM.camera_pose([None, "a", 0, 0])
+
+
+def test_horizon_refuses_a_non_rigid_pose_and_a_bad_jacobian():
+    from lapctl.kinematics import horizon_error_deg, horizon_jacobian
+
+    up = [0.0, -1.0, 0.0]
+    with pytest.raises(KinematicsError, match="rotation block"):
+        horizon_error_deg(np.diag([2.0, 2.0, 2.0, 1.0]), [1.0, -1.0, 0.0])  # was 45.0
+    with pytest.raises(KinematicsError, match="4x4 numeric matrix"):
+        horizon_error_deg("abc", up)  # was numpy's ValueError
+    for J in (np.zeros((3, 4)), np.zeros(4), np.full((6, 4), np.nan), "abc"):
+        with pytest.raises(KinematicsError, match="camera_jacobian"):
+            horizon_jacobian(np.eye(4), J, up)  # was a matmul error or NaNs
+    assert horizon_jacobian(np.eye(4), np.eye(6)[:, :4], up).tolist() == [0.0, 0.0, 0.0, 0.0]
+
+
+def test_the_follower_refuses_a_non_rigid_target_and_bad_constraints():
+    from lapctl.kinematics import RcmFollower, make_arm
+
+    arm = make_arm("lbr-iiwa")
+    follower = RcmFollower(arm)
+    T = arm.scope_pose(arm.scope_home())
+    bottom = T.copy()
+    bottom[3] = [1.0, 2.0, 3.0, 4.0]  # Pinocchio read only the top rows
+    for bad, message in (
+        (np.diag([2.0, 2.0, 2.0, 1.0]) @ T, "rotation block"),
+        (bottom, "bottom row"),
+        ("abc", "4x4 numeric matrix"),
+    ):
+        with pytest.raises(KinematicsError, match=message):
+            follower.qp_step(arm.home(), bad)
+    assert np.abs(follower.qp_step(arm.home(), T)).max() < 1e-8
+    for constraints in ([1], "ab", 3):  # [1] failed at the first step with AttributeError
+        with pytest.raises(KinematicsError, match="constraints must be"):
+            RcmFollower(arm, constraints=constraints)
