@@ -81,6 +81,8 @@ class ColorModel:
             raise VisionError(
                 f"histogram has {hist.ndim} axes but {len(channels)} channels were given"
             )
+        if hist.size == 0:  # OpenCV's assertion at the first back-projection
+            raise VisionError(f"histogram must have at least one bin, got shape {hist.shape}")
         if not np.all(np.isfinite(hist)) or np.any(hist < 0):
             raise VisionError("histogram must be finite and non-negative")
         hist.setflags(write=False)

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lapctl._validation import as_finite_vector, is_number
+from lapctl._validation import as_finite_vector, is_integer, is_number
 from lapctl.camera import CameraIntrinsics
 from lapctl.errors import VisionError
 from lapctl.vision.frames import Window
@@ -27,6 +27,19 @@ def _frozen(a: np.ndarray) -> np.ndarray:
         raise VisionError(f"InstrumentEstimate needs numbers, got {a!r:.60}") from exc
     out.setflags(write=False)
     return out
+
+
+def _window(window: object) -> Window | None:
+    """``window`` as ``None`` or four Python ints ``(x, y, w, h)`` with ``w, h >= 1``."""
+    if window is None:
+        return None
+    values = tuple(window) if isinstance(window, (tuple, list, np.ndarray)) else ()
+    if len(values) != 4 or not all(is_integer(v) for v in values) or min(values[2:]) < 1:
+        raise VisionError(
+            f"window must be None or (x, y, w, h), 4 integers with w, h >= 1, got {window!r:.60}"
+        )
+    x, y, w, h = (int(v) for v in values)
+    return (x, y, w, h)
 
 
 @dataclass(frozen=True, eq=False)
@@ -85,6 +98,12 @@ class InstrumentEstimate:
         values = (*self.center, *self.features, *(getattr(self, n) for n in numbers))
         if not np.all(np.isfinite(values)):
             raise VisionError("InstrumentEstimate values must be finite (never NaN)")
+        if min(self.major, self.minor, self.mass) < 0.0 or not 0.0 <= self.confidence <= 1.0:
+            raise VisionError(
+                "InstrumentEstimate needs major, minor and mass >= 0 and confidence in [0, 1], "
+                f"got {self.major}, {self.minor}, {self.mass} and {self.confidence}"
+            )
+        object.__setattr__(self, "window", _window(self.window))
 
     @classmethod
     def not_found(cls) -> InstrumentEstimate:

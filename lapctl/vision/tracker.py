@@ -12,7 +12,7 @@ from typing import Any, ClassVar, TypeVar
 import cv2
 import numpy as np
 
-from lapctl._validation import check_int, finite
+from lapctl._validation import check_int, finite, is_integer
 from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError, VisionError
 from lapctl.vision.backprojection import backproject_region
@@ -87,9 +87,12 @@ class CamShiftTracker:
         if not isinstance(model, ColorModel):
             raise ConfigurationError(f"model must be a ColorModel, got {type(model).__name__}")
         try:
-            h, w = int(frame_shape[0]), int(frame_shape[1])
-        except (TypeError, ValueError, IndexError) as exc:
-            raise VisionError(f"frame_shape must be (H, W[, 3]), got {frame_shape!r}") from exc
+            h, w = frame_shape[0], frame_shape[1]
+        except (TypeError, KeyError, IndexError) as exc:
+            raise VisionError(f"frame_shape must be (H, W[, 3]), got {frame_shape!r:.80}") from exc
+        if not (is_integer(h) and is_integer(w)):  # int() took 127.9 as 127 and "128"
+            raise VisionError(f"frame_shape must be integers (H, W[, 3]), got {frame_shape!r:.80}")
+        h, w = int(h), int(w)
         if not (0 < h <= 8192 and 0 < w <= 8192):
             raise VisionError(
                 f"frame_shape must be (H, W) of 1 to 8192 pixels, got {frame_shape!r}"
