@@ -41,7 +41,7 @@ place of the size), and a lost instrument is named:
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence, Set
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -73,8 +73,12 @@ DEFAULT_BAND = 1.5
 
 def _tolerance(value: Any) -> tuple[float, float, float]:
     """``value`` as three finite full widths >= 0 (ConfigurationError else)."""
-    try:
-        tol = tuple(finite(t, "tolerance") for t in value)
+    try:  # a mapping or a set has no order of (t_x, t_y, t_size)
+        tol = (
+            ()
+            if isinstance(value, (Mapping, Set, str))
+            else tuple(finite(t, "tolerance", numbers_only=True) for t in value)
+        )
     except TypeError:  # not iterable
         tol = ()
     if len(tol) != 3 or min(tol) < 0:
@@ -149,7 +153,7 @@ class Thresholds:
 
     def __post_init__(self) -> None:
         for name in ("T_l", "T_h", "T_x", "T_y", "x_target", "y_target", "size_target"):
-            object.__setattr__(self, name, finite(getattr(self, name), name))
+            object.__setattr__(self, name, finite(getattr(self, name), name, numbers_only=True))
         object.__setattr__(self, "tolerance", _tolerance(self.tolerance))
         if not 0.0 < self.T_l < self.size_target < self.T_h:
             raise ConfigurationError(
@@ -199,13 +203,13 @@ class Thresholds:
             >>> Thresholds.from_tolerance((0.1, 0.1, 0.04), band=2.0).T_x
             0.1
         """
-        b = finite(band, "band")
+        b = finite(band, "band", numbers_only=True)
         if b < 1.0:
             raise ConfigurationError(
                 f"band must be >= 1 (thresholds outside the box), got {band!r}"
             )
         tol = _tolerance(tolerance)
-        s0 = finite(size_target, "size_target")
+        s0 = finite(size_target, "size_target", numbers_only=True)
         T_l, T_h, T_x, T_y = _band_thresholds(tol, s0, b)
         return cls(T_l, T_h, T_x, T_y, x_target, y_target, s0, tol)
 

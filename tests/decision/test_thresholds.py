@@ -88,3 +88,23 @@ def test_defaults_are_derived_from_the_task_spec_and_keep_their_values() -> None
 def test_band_one_puts_the_thresholds_on_the_border() -> None:
     th = Thresholds.from_tolerance((0.2, 0.2, 0.04), band=1.0)
     assert (th.T_x, th.T_l, th.T_h) == (0.1, 0.13, 0.17)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [  # each was read as a number: "0.2" as 0.2, True as 1.0, a dict's keys as widths
+        {"T_x": "0.2"},
+        {"T_x": True},
+        {"tolerance": ("0.2", 0.2, 0.06)},
+        {"tolerance": {0.2: 1, 0.3: 2, 0.06: 3}},
+        {"tolerance": {0.2, 0.3, 0.06}},
+    ],
+)
+def test_thresholds_take_numbers_only(kwargs: dict) -> None:
+    with pytest.raises(ConfigurationError):
+        Thresholds(**kwargs)
+    with pytest.raises(ConfigurationError):
+        Thresholds.from_tolerance(band="2")
+    import numpy as np
+
+    assert Thresholds(T_x=np.float64(0.2)).T_x == 0.2
