@@ -55,7 +55,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from lapctl._validation import as_finite_vector, check_int, choice, finite, positive
+from lapctl._validation import as_finite_vector, check_int, check_seed, choice, finite, positive
 from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError
 from lapctl.kinematics.actions import (
@@ -405,6 +405,7 @@ class AutocameraPolicy:
 
     def reset(self, seed: int | None = None) -> None:
         """Start an episode: clear the timers (nothing is random)."""
+        check_seed(seed)  # unused, but checked as every lapctl seed is
         self._dwell.reset()
         self._stillness.reset()
         self.last_zone = None

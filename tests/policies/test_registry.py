@@ -81,3 +81,14 @@ def test_a_missing_dependency_inside_the_module_still_propagates(
     register_policy("mine", "lapctl_test_pkg_dep.ctl:MyPolicy")
     with pytest.raises(ModuleNotFoundError, match="lapctl_absent_dependency_xyz"):
         make_policy("mine")
+
+
+@pytest.mark.parametrize("name", ["ibvs", "ibvs-discrete", "ibvs-gated", "autocamera"])
+def test_every_policy_checks_its_seed_even_when_unused(name: str) -> None:
+    # the deterministic policies took reset(seed=1.5) or reset(seed="x") silently
+    policy = make_policy(name)
+    for seed in (1.5, "1", -1, True):
+        with pytest.raises(ConfigurationError, match="seed must be"):
+            policy.reset(seed=seed)
+    policy.reset(seed=3)
+    policy.reset()

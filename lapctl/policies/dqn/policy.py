@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from lapctl._validation import as_finite_vector, check_int, choice, is_integer
+from lapctl._validation import as_finite_vector, check_int, check_seed, choice, is_integer
 from lapctl.errors import ActionError, ConfigurationError, VisionError
 from lapctl.kinematics.actions import DISCRETE_ACTIONS, ROLL_ACTIONS, JointStep
 from lapctl.kinematics.arm import LaparoscopeArm
@@ -299,6 +299,7 @@ class DQNController:
 
     def reset(self, seed: int | None = None) -> None:
         """Start an episode; the greedy policy has no randomness, so ``seed`` is unused."""
+        check_seed(seed)  # unused, but checked as every lapctl seed is
         self.last_decision = None
         self._prev_q = None
         self._prev_action = None

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lapctl._validation import as_finite_vector, check_keywords
+from lapctl._validation import as_finite_vector, check_keywords, check_seed
 from lapctl.decision import DEFAULT_TOLERANCE, Thresholds
 from lapctl.errors import ConfigurationError
 from lapctl.kinematics.actions import (
@@ -178,6 +178,7 @@ class _IBVSBase:
 
     def reset(self, seed: int | None = None) -> None:
         """Start an episode: forget the tracker, the gate and the last solution (nothing is random)."""
+        check_seed(seed)  # unused, but checked as every lapctl seed is
         self.feature_source.reset()
         if self.consistency_gate is not None:
             self.consistency_gate.reset()
