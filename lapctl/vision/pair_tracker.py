@@ -17,8 +17,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from lapctl._validation import check_keywords
-from lapctl.errors import ConfigurationError, VisionError
+from lapctl._validation import check_keywords, is_integer
+from lapctl.errors import ConfigurationError, LapctlError, VisionError
 from lapctl.vision.color_model import marker_color_model
 from lapctl.vision.detection import largest_blob
 from lapctl.vision.estimate import InstrumentEstimate
@@ -37,6 +37,17 @@ __all__ = [
 
 #: The markers' colours (uint8 RGB), in the order of :data:`lapctl.task.INSTRUMENT_NAMES`.
 PAIR_COLORS: tuple[tuple[int, int, int], tuple[int, int, int]] = (MARKER_RGB, PAIR_MARKER_RGB)
+
+
+def _rgb(value: Any, name: str, error: type[LapctlError]) -> tuple[int, int, int]:
+    """``value`` as three Python ints 0..255 (a float, a string or a bool is refused, not cast)."""
+    try:
+        values = tuple(value) if not isinstance(value, (str, bytes)) else ()
+    except TypeError:
+        values = ()
+    if len(values) != 3 or not all(is_integer(v) and 0 <= v <= 255 for v in values):
+        raise error(f"{name} must be three integers 0..255, got {value!r:.60}")
+    return (int(values[0]), int(values[1]), int(values[2]))
 
 
 def find_marker_of_color(
@@ -73,12 +84,7 @@ def find_marker_of_color(
         ((11, 15, 11, 11), (39, 35, 11, 11))
     """
     frame = as_rgb_frame(frame)
-    try:
-        colour = np.array([[rgb]], dtype=np.uint8)
-    except (TypeError, ValueError, OverflowError) as exc:
-        raise VisionError(f"rgb must be three integers 0..255, got {rgb!r}") from exc
-    if colour.shape != (1, 1, 3):
-        raise VisionError(f"rgb must be three integers 0..255, got {rgb!r}")
+    colour = np.array([[_rgb(rgb, "rgb", VisionError)]], dtype=np.uint8)
     target = int(cv2.cvtColor(colour, cv2.COLOR_RGB2HSV)[0, 0, 0])
     hsv = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)
     d = np.abs(hsv[..., 0].astype(np.int16) - target)
@@ -120,11 +126,12 @@ class PairMarkerTracker:
         **tracker_options: Any,
     ) -> None:
         try:
-            pair = tuple(tuple(int(v) for v in c) for c in colors)
-        except (TypeError, ValueError) as exc:
+            given = tuple(colors)
+        except TypeError as exc:
             raise ConfigurationError(f"colors must be two RGB colours, got {colors!r:.80}") from exc
-        if len(pair) != 2 or any(len(c) != 3 or not all(0 <= v <= 255 for v in c) for c in pair):
+        if len(given) != 2:
             raise ConfigurationError(f"colors must be two RGB colours 0..255, got {colors!r:.80}")
+        pair = tuple(_rgb(c, "each of colors", ConfigurationError) for c in given)
         if pair[0] == pair[1]:
             raise ConfigurationError(f"the two markers need different colours, got {pair[0]} twice")
         check_keywords(CamShiftTracker, tracker_options, "tracker")

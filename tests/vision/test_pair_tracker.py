@@ -108,3 +108,19 @@ def test_pair_estimate_features_and_decide_reads_it():
 def test_bad_pair_tracker_arguments_are_refused(kwargs):
     with pytest.raises(ConfigurationError):
         PairMarkerTracker(**kwargs)
+
+
+def test_marker_colours_are_three_integers_not_cast() -> None:
+    # int() and numpy's uint8 cast took 13.9 as 13, "13" as 13 and True as 1
+    from lapctl.errors import ConfigurationError, VisionError
+    from lapctl.vision import PairMarkerTracker, find_marker_of_color
+    from lapctl.vision.synthetic import MARKER_RGB, PAIR_MARKER_RGB
+
+    frame = np.full((64, 64, 3), (185, 45, 40), np.uint8)
+    for bad in ((13.9, 217, 64), ("13", "217", "64"), (True, 217, 64), (300, 0, 0), "red"):
+        with pytest.raises(ConfigurationError, match="each of colors must be three integers"):
+            PairMarkerTracker(colors=(bad, PAIR_MARKER_RGB))
+        with pytest.raises(VisionError, match="rgb must be three integers 0..255"):
+            find_marker_of_color(frame, bad)  # type: ignore[arg-type]
+    colours = PairMarkerTracker(colors=(np.array(MARKER_RGB), PAIR_MARKER_RGB)).colors
+    assert colours == (MARKER_RGB, PAIR_MARKER_RGB) and type(colours[0][0]) is int
