@@ -510,7 +510,7 @@ class _Run:
         """One cycle; ``True`` when the source has ended. Raises :class:`_Stop`."""
         loop, dog = self.loop, self.loop.watchdog
         raw = self.driver_call("read", loop.driver.read)
-        bad = dog.check_reading(raw)
+        bad = dog.check_reading(raw, self.clock(), loop.period_s)
         if bad is not None:
             raise _Stop(bad)
         q = np.array(raw, dtype=float)

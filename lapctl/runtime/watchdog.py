@@ -61,6 +61,7 @@ class Rule(str, enum.Enum):
     DEADLINE = "deadline"
     TRACKER_LOST = "tracker-lost"
     JOINT_READING = "joint-reading"
+    JOINT_JUMP = "joint-jump"
     JOINT_LIMIT = "joint-limit"
     VELOCITY = "velocity"
     RCM = "rcm"
@@ -126,6 +127,10 @@ class Watchdog:
         velocity_caps: Largest joint speeds (4,), rad/s for joints 5–7, m/s for joint 8.
         rcm_error_m: Largest RCM error of a target (m).
         command_timeout_s: Longest a driver's ``command()`` may take (s).
+        jump_factor: A reading may have moved from the one before it by at most
+            this times the velocity cap times the time between them (at least
+            one period); a larger move (a glitched encoder, an arm moved by
+            hand) stops the arm. ``None``: no such check.
         blank_contrast: A frame each of whose channels spans at most this
             many levels (on a grid of about 32 x 32 pixels) has no content.
 
@@ -145,6 +150,7 @@ class Watchdog:
         rcm_error_m: float = 0.002,
         command_timeout_s: float = 0.1,
         blank_contrast: int = 8,
+        jump_factor: float | None = 2.0,
     ) -> None:
         if arm is None:
             from lapctl.kinematics import LaparoscopeArm
@@ -165,6 +171,7 @@ class Watchdog:
         if not (is_number(blank_contrast) and 0 <= blank_contrast < 255):
             raise ConfigurationError(f"blank_contrast must be in [0, 255), got {blank_contrast!r}")
         self.blank_contrast = float(finite(blank_contrast, "blank_contrast"))
+        self.jump_factor = None if jump_factor is None else positive(jump_factor, "jump_factor")
         self._lower = np.asarray(arm.lower, dtype=float)
         self._upper = np.asarray(arm.upper, dtype=float)
         self._names = tuple(arm.active_joint_names)
@@ -179,6 +186,8 @@ class Watchdog:
         self._seen_since: float | None = None  # last time the instrument was seen
         self._lost_blank = False
         self._misses = 0
+        self._last_reading: np.ndarray | None = None
+        self._last_read_at = 0.0
 
     # -- what happened ------------------------------------------------------------------------
 
@@ -273,8 +282,15 @@ class Watchdog:
 
     # -- stops --------------------------------------------------------------------------------
 
-    def check_reading(self, q: Any) -> Verdict | None:
-        """A stop verdict when the joint reading ``q`` is not 4 finite numbers."""
+    def check_reading(
+        self, q: Any, now: float | None = None, period_s: float | None = None
+    ) -> Verdict | None:
+        """A stop verdict when the joint reading ``q`` is not 4 finite numbers.
+
+        Given the loop's clock ``now`` and its ``period_s``, also when ``q`` has
+        moved from the last reading faster than the arm can be commanded to
+        (``jump_factor``); a reading that passes becomes the last one.
+        """
         not_numeric = Verdict(Rule.JOINT_READING, f"the joint reading is not numeric: {q!r:.80}")
         try:
             raw = np.asarray(q)
@@ -291,6 +307,23 @@ class Watchdog:
             )
         if not np.all(np.isfinite(arr)):
             return Verdict(Rule.JOINT_READING, f"the joint reading is not finite: {arr.tolist()}")
+        if now is None or period_s is None or self.jump_factor is None:
+            return None
+        prev, dt = self._last_reading, max(float(now) - self._last_read_at, float(period_s))
+        if prev is not None:
+            bound = self.jump_factor * self.velocity_caps * dt
+            moved = np.abs(arr - prev)
+            far = np.flatnonzero(moved > bound)
+            if far.size:
+                k = int(far[0])
+                unit = JOINT_UNITS[k]
+                return Verdict(
+                    Rule.JOINT_JUMP,
+                    f"{self._names[k]} reads {moved[k]:.4f} {unit} from its last reading "
+                    f"{dt:.3f} s before (bound {bound[k]:.4f} {unit}: {self.jump_factor:g} x "
+                    f"its cap {self.velocity_caps[k]:g} {unit}/s)",
+                )
+        self._last_reading, self._last_read_at = arr, float(now)
         return None
 
     def check_command(

@@ -166,6 +166,28 @@ def test_reading_checks():
     assert dog.check_reading([np.float32(0), 0, 0.0, 0.05]) is None
 
 
+def test_a_reading_may_move_at_most_jump_factor_times_the_caps():
+    dog = _dog()
+    period = 0.1
+    assert dog.check_reading(HOME, 0.0, period) is None
+    step = HOME + np.array([0.099, 0, 0, 0])  # within 2 x 0.5 rad/s x 0.1 s
+    assert dog.check_reading(step, 0.1, period) is None
+    v = dog.check_reading(step + np.array([0, 0, 0, 0.031]), 0.2, period)  # 2 x 0.15 x 0.1
+    assert v.rule is Rule.JOINT_JUMP and v.stops and "joint8 reads 0.0310 m" in v.reason
+    # a refused reading does not become the last one; a longer gap allows a longer move
+    assert dog.check_reading(step + np.array([0, 0, 0, 0.031]), 0.3, period) is None
+    # a clock running behind counts at least one period
+    assert dog.check_reading(step + np.array([0, 0, 0, 0.055]), 0.3, period) is None
+    assert dog.check_reading(HOME + np.array([5.0, 0, 0, 0])) is None  # no clock: no check
+    dog.reset()  # a new run starts from wherever the arm is
+    assert dog.check_reading(HOME + np.array([1.0, 0, 0, 0]), 0.4, period) is None
+    off = Watchdog(ARM, jump_factor=None)
+    assert off.check_reading(HOME, 0.0, period) is None
+    assert off.check_reading(HOME + 1.0, 0.1, period) is None
+    with pytest.raises(ConfigurationError, match="jump_factor"):
+        Watchdog(ARM, jump_factor=0)
+
+
 def test_joint_limits_stop_at_the_limit_exactly():
     dog = _dog()
     at = HOME.copy()
