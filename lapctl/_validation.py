@@ -18,11 +18,13 @@ def as_real_array(
     error: type[LapctlError] = ConfigurationError,
     what: str = "numeric",
 ) -> np.ndarray:
-    """Return ``value`` as a new float64 array; complex and boolean arrays are refused.
+    """Return ``value`` as a new float64 array of real numbers; anything else is refused.
 
     numpy turns a complex array into floats by dropping the imaginary part (only a
-    ``ComplexWarning``) and reads ``True`` as 1: a joint vector or an action of
-    either kind is a caller's mistake, not numbers.
+    ``ComplexWarning``), reads ``True`` as 1 (also inside a list of floats) and
+    parses strings: a joint vector or an action of any of these is a caller's
+    mistake, not numbers. ``None`` in a list becomes NaN (not finite, for the
+    caller's finiteness check to refuse).
 
     Raises:
         error: When the value is not real numbers (the message says ``name``
@@ -35,16 +37,32 @@ def as_real_array(
         Traceback (most recent call last):
         ...
         lapctl.errors.ConfigurationError: q must be real numbers, got an array of complex128
+        >>> as_real_array([True, 0.5], "q")
+        Traceback (most recent call last):
+        ...
+        lapctl.errors.ConfigurationError: q must be real numbers, got a truth value in a list
     """
     try:
         raw = np.asarray(value)
-        kind = raw.dtype.kind
-        arr = None if kind in "bc" else np.array(raw, dtype=np.float64, copy=True)
     except (TypeError, ValueError) as exc:
         raise error(f"{name} must be {what}, got {type(value).__name__}") from exc
-    if arr is None:
+    kind = raw.dtype.kind
+    if kind in "bc":
         raise error(f"{name} must be real numbers, got an array of {raw.dtype}")
-    return arr
+    if kind == "O" and not all(v is None or is_number(v) for v in raw.flat):
+        raise error(f"{name} must be {what}, got {type(value).__name__}")
+    if kind not in "iufO":  # strings, dates, records
+        raise error(f"{name} must be {what}, got {type(value).__name__} of {raw.dtype}")
+    if isinstance(value, (list, tuple)) and _has_truth_value(value):  # [True, 1] is int64
+        raise error(f"{name} must be real numbers, got a truth value in a list")
+    return np.array(raw, dtype=np.float64, copy=True)
+
+
+def _has_truth_value(values: Any) -> bool:
+    """Whether the (nested) list ``values`` holds a bool (numpy casts it to 1.0 or 0.0)."""
+    if isinstance(values, (list, tuple)):
+        return any(_has_truth_value(v) for v in values)
+    return isinstance(values, (bool, np.bool_))
 
 
 def as_finite_vector(

@@ -93,3 +93,13 @@ def test_as_real_array_refuses_complex_and_boolean_arrays():
             as_finite_vector(bad, 3, "v")  # was [0.1, 0, 0] / [1, 0, 1]
     with pytest.raises(ConfigurationError, match="v must be numeric, got list"):
         as_finite_vector([None, "a", 0], 3, "v")
+    # a truth value among numbers (numpy casts the list to floats or ints), and strings, which
+    # numpy would parse: each is refused, not read as 1.0 or 0.5
+    for bad in ([True, 0.0, 0.05], (0, 1, False), [[0.0, True]], [1, True]):
+        with pytest.raises(ConfigurationError, match="truth value in a list"):
+            as_real_array(bad, "v")
+    for bad in (["0.5", "1"], "0.5", [object(), 1.0], np.array(["1"], dtype=object)):
+        with pytest.raises(ConfigurationError, match="v must be numeric"):
+            as_real_array(bad, "v")
+    assert np.isnan(as_real_array([None, 1.0], "v")[0])  # for the finiteness check to refuse
+    assert as_real_array(np.array(2.0), "v") == 2.0 and as_real_array([np.int8(1)], "v") == [1]

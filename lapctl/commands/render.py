@@ -166,9 +166,9 @@ def run(args: argparse.Namespace) -> int:
             )
     out.parent.mkdir(parents=True, exist_ok=True)  # as bench, eval and export make theirs
     with contextlib.ExitStack() as sinks:  # the video, the bag and the .rrd: whole, or dropped
-        tmp = sinks.enter_context(atomic_path(out, suffix))
-        write = _writer(tmp, suffix, side, args.fps, sinks)
-        try:
+        try:  # the env is closed whatever fails, the video's writer included
+            tmp = sinks.enter_context(atomic_path(out, suffix))
+            write = _writer(tmp, suffix, side, args.fps, sinks)
             env = _recording(env, policy, bag, rrd, args.record_format or "raw", sinks)
             obs, info = env.reset(seed=args.seed)
             policy.reset(seed=policy_seed(args.seed))

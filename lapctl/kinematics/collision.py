@@ -134,6 +134,10 @@ class ScopeShapes:
         return self._distance(world_T_camera, self.instrument, tf)
 
 
+_EYE3, _BOTTOM = np.eye(3), np.array([0.0, 0.0, 0.0, 1.0])
+_ROTATION_TOL, _BOTTOM_TOL = 1e-6 + 1e-5 * _EYE3, 1e-9 + 1e-5 * _BOTTOM
+
+
 def _check_pose(T: ArrayLike, name: str) -> np.ndarray:
     """``T`` as a new 4x4 rigid transform (rotation block, bottom row 0 0 0 1), else KinematicsError."""
     arr = as_real_array(T, name, KinematicsError, what="a 4x4 numeric matrix")
@@ -142,9 +146,11 @@ def _check_pose(T: ArrayLike, name: str) -> np.ndarray:
             f"{name} must be a finite 4x4 homogeneous matrix, got shape {arr.shape}"
         )
     R = arr[:3, :3]
-    if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+    # np.allclose's test (atol, and rtol 1e-5 of the expected value), written out: it runs
+    # at every step, where np.allclose cost about 50 us a call
+    if not (np.abs(R @ R.T - _EYE3) <= _ROTATION_TOL).all() or np.linalg.det(R) < 0:
         raise KinematicsError(f"{name} rotation block is not a rotation matrix")
-    if not np.allclose(arr[3], (0.0, 0.0, 0.0, 1.0), atol=1e-9):
+    if not (np.abs(arr[3] - _BOTTOM) <= _BOTTOM_TOL).all():
         raise KinematicsError(f"{name} bottom row must be (0, 0, 0, 1), got {arr[3].tolist()}")
     return arr
 

@@ -266,18 +266,27 @@ def _write_chunk_crcs(path: Path) -> None:
         while head := f.read(9):
             opcode, length = struct.unpack("<BQ", head)
             start = f.tell()
-            if opcode == _DATA_END:
+            if opcode == _DATA_END:  # its data-section CRC: rosbags writes 0 (unchecked) too
+                if struct.unpack("<I", f.read(4))[0] != 0:
+                    raise BagError(f"{path}: the data section has a CRC; its chunks' are unset")
                 return
             if opcode == _CHUNK:
                 content = f.read(length)
-                (name_len,) = struct.unpack_from("<I", content, 28)
+                (crc, name_len) = struct.unpack_from("<II", content, 24)
+                if crc != 0:  # a writer that fills in CRCs: nothing to do
+                    return
                 compression = content[32 : 32 + name_len]
                 (records_len,) = struct.unpack_from("<Q", content, 32 + name_len)
                 records = content[40 + name_len : 40 + name_len + records_len]
-                if compression == b"" and len(records) == records_len:
-                    f.seek(start + 24)
-                    f.write(struct.pack("<I", zlib.crc32(records)))
+                if compression != b"" or len(records) != records_len:
+                    raise BagError(
+                        f"{path}: a chunk is compressed ({compression!r}) or cut short; "
+                        "lapctl writes uncompressed chunks and fills in their CRCs"
+                    )
+                f.seek(start + 24)
+                f.write(struct.pack("<I", zlib.crc32(records)))
             f.seek(start + length)
+    raise BagError(f"{path} has no end of its data section")
 
 
 class BagWriter(WholeOrNothing):
@@ -357,7 +366,6 @@ class BagWriter(WholeOrNothing):
             raise BagError(
                 f"{self.path} exists already; choose another folder or overwrite it"
             ) from None
-        self._mcap = tmp / f"{tmp.name}.mcap"  # where rosbags puts it
         self._writer: Any = Writer(tmp, version=8, storage_plugin=StoragePlugin.MCAP)
         try:
             self._writer.open()
@@ -375,8 +383,9 @@ class BagWriter(WholeOrNothing):
         self._check_open()
         self._open = False
         try:
+            mcap = Path(self._writer.storage.path)  # the storage's file (gone after close)
             self._writer.close()
-            _write_chunk_crcs(self._mcap)
+            _write_chunk_crcs(mcap)
         except BaseException:
             with contextlib.suppress(Exception):
                 self._writer.abort()

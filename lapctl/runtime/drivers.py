@@ -21,8 +21,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from lapctl._files import WholeOrNothing
-from lapctl._validation import as_finite_vector
-from lapctl.errors import DriverError
+from lapctl._validation import as_finite_vector, as_real_array
+from lapctl.errors import ConfigurationError, DriverError
 from lapctl.runtime.sources import SimSource
 
 __all__ = ["Driver", "SimDriver", "DryRunDriver", "RecordingDriver"]
@@ -212,13 +212,20 @@ class RecordingDriver(WholeOrNothing):
     def _ns(self) -> int:
         return max(0, round(self._clock() * 1e9))
 
-    def read(self) -> np.ndarray:
-        """The inner reading, recorded on ``/joint_states`` when it is finite."""
-        q = np.asarray(self.inner.read(), dtype=float)
+    def read(self) -> Any:
+        """The inner reading, unchanged: the watchdog judges it; recorded when valid.
+
+        It goes on ``/joint_states`` when it is 4 finite real numbers.
+        """
+        raw = self.inner.read()
+        try:
+            q = as_real_array(raw, "the joint reading")
+        except ConfigurationError:
+            return raw
         if q.shape == (4,) and np.all(np.isfinite(q)):
             self._writer.write_joint_state(self._ns(), q)
             self._last = q.copy()
-        return q
+        return raw
 
     def command(self, q_target: np.ndarray) -> None:
         """Command the inner driver, then record the target."""

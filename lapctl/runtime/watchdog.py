@@ -25,7 +25,14 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lapctl._validation import as_finite_vector, check_int, finite, is_number, positive
+from lapctl._validation import (
+    as_finite_vector,
+    as_real_array,
+    check_int,
+    finite,
+    is_number,
+    positive,
+)
 from lapctl.errors import ConfigurationError
 from lapctl.runtime.sources import Frame
 
@@ -291,15 +298,10 @@ class Watchdog:
         moved from the last reading faster than the arm can be commanded to
         (``jump_factor``); a reading that passes becomes the last one.
         """
-        not_numeric = Verdict(Rule.JOINT_READING, f"the joint reading is not numeric: {q!r:.80}")
-        try:
-            raw = np.asarray(q)
-            # real numbers only: no truth value, complex number or string is read as a position
-            if raw.dtype.kind not in "iufO":
-                return not_numeric
-            arr = np.asarray(raw, dtype=float)  # objects: numbers, or None (not finite)
-        except (TypeError, ValueError):
-            return not_numeric
+        try:  # real numbers only: no truth value, complex number or string is a position
+            arr = as_real_array(q, "the joint reading")  # None: NaN, refused below
+        except ConfigurationError:
+            return Verdict(Rule.JOINT_READING, f"the joint reading is not numeric: {q!r:.80}")
         if arr.shape != (len(self._names),):
             return Verdict(
                 Rule.JOINT_READING,

@@ -12,10 +12,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lapctl._validation import as_finite_vector, is_integer, is_number
+from lapctl._validation import as_finite_vector, is_number
 from lapctl.camera import CameraIntrinsics
 from lapctl.errors import VisionError
-from lapctl.vision.frames import Window
+from lapctl.vision.frames import Window, check_window
 
 __all__ = ["InstrumentEstimate"]
 
@@ -31,15 +31,7 @@ def _frozen(a: np.ndarray) -> np.ndarray:
 
 def _window(window: object) -> Window | None:
     """``window`` as ``None`` or four Python ints ``(x, y, w, h)`` with ``w, h >= 1``."""
-    if window is None:
-        return None
-    values = tuple(window) if isinstance(window, (tuple, list, np.ndarray)) else ()
-    if len(values) != 4 or not all(is_integer(v) for v in values) or min(values[2:]) < 1:
-        raise VisionError(
-            f"window must be None or (x, y, w, h), 4 integers with w, h >= 1, got {window!r:.60}"
-        )
-    x, y, w, h = (int(v) for v in values)
-    return (x, y, w, h)
+    return None if window is None else check_window(window, "window")
 
 
 @dataclass(frozen=True, eq=False)

@@ -20,7 +20,7 @@ import numpy as np
 
 from lapctl.errors import VisionError
 
-__all__ = ["Window", "MIN_FRAME_SIZE", "as_rgb_frame", "as_window", "clip_window"]
+__all__ = ["Window", "MIN_FRAME_SIZE", "as_rgb_frame", "as_window", "check_window", "clip_window"]
 
 #: OpenCV window ``(x, y, w, h)`` in pixels.
 Window = tuple[int, int, int, int]
@@ -63,6 +63,30 @@ def as_rgb_frame(frame: Any, name: str = "frame") -> np.ndarray:
     return np.ascontiguousarray(frame)
 
 
+def check_window(roi: Any, name: str = "roi") -> Window:
+    """``roi`` as a window ``(x, y, w, h)`` of 4 Python ints with ``w, h >= 1``, else VisionError.
+
+    Example:
+        >>> check_window([np.int64(2), 3, 4, 5])
+        (2, 3, 4, 5)
+    """
+    bad = f"{name} must be a window (x, y, w, h) of 4 integers, got {roi!r:.60}"
+    if isinstance(roi, (str, bytes)):
+        raise VisionError(bad)
+    try:
+        values = list(roi)
+    except TypeError as exc:
+        raise VisionError(bad) from exc
+    if len(values) != 4 or any(
+        isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) for v in values
+    ):
+        raise VisionError(bad)
+    x, y, w, h = (int(v) for v in values)
+    if w < 1 or h < 1:
+        raise VisionError(f"{name} must have width and height >= 1, got {roi!r:.60}")
+    return (x, y, w, h)
+
+
 def as_window(roi: Any, shape: tuple[int, ...], name: str = "roi", *, clip: bool = True) -> Window:
     """Check an OpenCV window ``(x, y, w, h)`` and clip it to an image of ``shape``.
 
@@ -89,19 +113,7 @@ def as_window(roi: Any, shape: tuple[int, ...], name: str = "roi", *, clip: bool
             ...
         lapctl.errors.VisionError: roi (-2, 3, 10, 4) is partly outside the 16x16 image (x 0..15, y 0..15): it would be clipped to (0, 3, 8, 4); give a window inside the image
     """
-    bad = f"{name} must be a window (x, y, w, h) of 4 integers, got {roi!r}"
-    try:
-        values = list(roi)
-    except TypeError as exc:
-        raise VisionError(bad) from exc
-    if len(values) != 4 or any(
-        isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) for v in values
-    ):
-        raise VisionError(bad)
-    ints = [int(v) for v in values]
-    x, y, w, h = ints
-    if w < 1 or h < 1:
-        raise VisionError(f"{name} must have width and height >= 1, got {roi!r}")
+    x, y, w, h = ints = check_window(roi, name)
     clipped = clip_window((x, y, w, h), shape)
     if clipped is None:
         raise VisionError(f"{name} {tuple(ints)} does not overlap the {shape[1]}x{shape[0]} image")

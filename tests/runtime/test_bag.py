@@ -526,3 +526,21 @@ def test_the_dqn_move_head_is_recorded_as_a_decision(tmp_path: Path) -> None:
     # head says move (or the model has a hold action of its own), else hold
     own_hold = policy.dqn.n_actions > 6  # type: ignore[attr-defined]
     assert actions == [d.action if d.move or own_hold else 6 for d in decisions]
+
+
+def test_a_recording_driver_hands_an_odd_reading_to_the_watchdog_unchanged(tmp_path: Path) -> None:
+    """A reading of truth values is the watchdog's to refuse, not the recorder's to make floats."""
+    from lapctl.runtime import DryRunDriver, ManualClock, Watchdog
+    from lapctl.runtime.drivers import RecordingDriver
+    from lapctl.runtime.watchdog import Rule
+
+    class Odd(DryRunDriver):
+        def read(self):
+            return [True, False, False, True]
+
+    with RecordingDriver(Odd(), tmp_path / "bag", arm=_Arm(), clock=ManualClock()) as drv:
+        raw = drv.read()
+        assert raw == [True, False, False, True]  # was np.array([1.0, 0.0, 0.0, 1.0])
+        assert Watchdog().check_reading(raw).rule is Rule.JOINT_READING
+    with BagReader(tmp_path / "bag") as b:
+        assert bagmod.JOINT_STATES_TOPIC not in b.topics  # nothing recorded as a position

@@ -114,8 +114,8 @@ class SpyDriver(DryRunDriver):
         f = self.fault("read", self.reads - 1)
         if f == "nan":
             return np.array([0.0, np.nan, 0.0, 0.05])
-        if isinstance(f, float):  # a glitched encoder: joint5 reads off by f rad
-            return super().read() + np.array([f, 0.0, 0.0, 0.0])
+        if isinstance(f, tuple) and f[0] == "glitch":  # an encoder glitch: joint5 off by f[1]
+            return super().read() + np.array([f[1], 0.0, 0.0, 0.0])
         return super().read()
 
     def command(self, q_target):
@@ -357,7 +357,9 @@ def test_a_glitched_reading_stops_before_a_command_is_built_on_it():
     # 0.3 rad in one cycle is 18 times what the caps allow (0.5 rad/s for 1/32 s): the arm did
     # not move there, and a target from it would send the arm 0.3 rad away
     clock = ManualClock()
-    driver = SpyDriver(clock, fault=lambda name, k: 0.3 if name == "read" and k == 4 else None)
+    driver = SpyDriver(
+        clock, fault=lambda name, k: ("glitch", 0.3) if name == "read" and k == 4 else None
+    )
     loop, _, _ = _loop(driver=driver, clock=clock)
     r = loop.run(max_cycles=20)
     assert r.stop.rule is Rule.JOINT_JUMP and "joint5 reads 0.3" in r.stop.reason

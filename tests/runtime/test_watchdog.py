@@ -157,6 +157,7 @@ def test_reading_checks():
     # as one, and no string is parsed
     for odd in (
         [True, False, False, True],
+        [True, 0.0, 0.0, 0.05],  # numpy would make it floats
         np.array([0, 0, 0, 0.05 + 1e-3j]),
         ["0", "0", "0", "0.05"],
     ):
@@ -174,10 +175,11 @@ def test_a_reading_may_move_at_most_jump_factor_times_the_caps():
     assert dog.check_reading(step, 0.1, period) is None
     v = dog.check_reading(step + np.array([0, 0, 0, 0.031]), 0.2, period)  # 2 x 0.15 x 0.1
     assert v.rule is Rule.JOINT_JUMP and v.stops and "joint8 reads 0.0310 m" in v.reason
-    # a refused reading does not become the last one; a longer gap allows a longer move
-    assert dog.check_reading(step + np.array([0, 0, 0, 0.031]), 0.3, period) is None
+    # a refused reading does not become the last one: 0.05 m from the reading at 0.1 s (bound
+    # 0.06 m over 0.2 s) passes; from the refused one at 0.2 s it would be 0.081 m (bound 0.03)
+    assert dog.check_reading(step + np.array([0, 0, 0, -0.05]), 0.3, period) is None
     # a clock running behind counts at least one period
-    assert dog.check_reading(step + np.array([0, 0, 0, 0.055]), 0.3, period) is None
+    assert dog.check_reading(step + np.array([0, 0, 0, -0.025]), 0.3, period) is None
     assert dog.check_reading(HOME + np.array([5.0, 0, 0, 0])) is None  # no clock: no check
     dog.reset()  # a new run starts from wherever the arm is
     assert dog.check_reading(HOME + np.array([1.0, 0, 0, 0]), 0.4, period) is None

@@ -57,7 +57,7 @@ def test_estimate_enforces_its_documented_shapes(kwargs) -> None:
         ({"minor": -1.0}, "major, minor and mass >= 0"),
         ({"mass": -3.0}, "major, minor and mass >= 0"),
         ({"window": (1, 2)}, "window must be"),
-        ({"window": (1, 2, 0, 4)}, "window must be"),
+        ({"window": (1, 2, 0, 4)}, "window must have width and height >= 1"),
         ({"window": (1.0, 2, 3, 4)}, "window must be"),
         ({"window": "abcd"}, "window must be"),
     ],
