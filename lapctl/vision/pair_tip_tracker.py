@@ -66,7 +66,7 @@ from typing import Any, NamedTuple
 import cv2
 import numpy as np
 
-from lapctl._validation import check_keywords, finite
+from lapctl._validation import as_real_array, check_keywords, finite
 from lapctl.camera import CameraIntrinsics
 from lapctl.errors import ConfigurationError, VisionError
 from lapctl.vision.detection import TipRegion, dark_mask, find_instrument_tips, tip_mask
@@ -199,16 +199,17 @@ class PairTipTracker:
             raise ConfigurationError(
                 f"geometry must be an InstrumentGeometry or None, got {type(geometry).__name__}"
             )
-        try:
-            angles = tuple(float(a) for a in shaft_angles_deg)
-        except (TypeError, ValueError) as exc:
+        try:  # real numbers only: a string or a truth value is not an angle
+            arr = as_real_array(shaft_angles_deg, "shaft_angles_deg", what="two angles (degrees)")
+        except ConfigurationError:
             raise ConfigurationError(
                 f"shaft_angles_deg must be two angles (degrees), got {shaft_angles_deg!r:.60}"
-            ) from exc
-        if len(angles) != 2 or not all(math.isfinite(a) for a in angles):
+            ) from None
+        if arr.shape != (2,) or not np.all(np.isfinite(arr)):
             raise ConfigurationError(
                 f"shaft_angles_deg must be two finite angles (degrees), got {shaft_angles_deg!r:.60}"
             )
+        angles = (float(arr[0]), float(arr[1]))
         self.max_angle_deg = finite(max_angle_deg, "max_angle_deg", 0.0, strict=True)
         if self.max_angle_deg > 180.0:
             raise ConfigurationError(f"max_angle_deg must be in (0, 180], got {max_angle_deg!r}")

@@ -91,6 +91,10 @@ def test_find_instrument_tips_starts_with_the_one_tip_finder_would_take(env):
     [
         ({"geometry": "x"}, "geometry must be"),
         ({"shaft_angles_deg": (1.0,)}, "shaft_angles_deg"),
+        # a string or a truth value is not an angle (float() parsed "30" and read True as 1)
+        ({"shaft_angles_deg": ("30", 150.0)}, "shaft_angles_deg must be two angles"),
+        ({"shaft_angles_deg": (True, 150.0)}, "shaft_angles_deg must be two angles"),
+        ({"shaft_angles_deg": (30.0, float("nan"))}, "two finite angles"),
         ({"max_angle_deg": 0.0}, "max_angle_deg"),
         ({"adapt": 2.0}, "adapt must be"),
         ({"search_margni": 1.0}, "search_margni"),
