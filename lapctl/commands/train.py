@@ -106,6 +106,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "(its metadata says the episode and success rate: lapctl.policies.dqn.callbacks.read_best)",
     )
     arg(
+        "--eval-rules",
+        action="store_true",
+        help="with --eval-every: play the evaluations as lapctl eval does, through the "
+        "controller's rules (blocked actions masked, loops avoided), not plain greedy",
+    )
+    arg(
         "--failed-start-replay",
         type=float,
         metavar="P",
@@ -322,7 +328,12 @@ def _callbacks(args: argparse.Namespace) -> list[Callback]:
     ]
     if args.eval_every is not None:
         callbacks.append(
-            EvalCallback(args.eval_every, args.eval_episodes, keep_best=args.keep_best)
+            EvalCallback(
+                args.eval_every,
+                args.eval_episodes,
+                keep_best=args.keep_best,
+                rules=args.eval_rules,
+            )
         )
     if args.tensorboard:
         callbacks.append(TensorBoardCallback())
@@ -341,6 +352,8 @@ def run(args: argparse.Namespace) -> int:
     check_at_least(args.eval_every, "--eval-every")
     if args.keep_best and args.eval_every is None:
         raise ConfigurationError("--keep-best keeps the best evaluation: it needs --eval-every")
+    if args.eval_rules and args.eval_every is None:
+        raise ConfigurationError("--eval-rules is how evaluations play: it needs --eval-every")
     check_at_least(args.eval_episodes, "--eval-episodes")
     if args.episodes is not None:
         check_in(args.episodes, "--episodes", 1, MAX_EPISODES, "training episodes of one run")

@@ -144,3 +144,55 @@ def test_eval_log_is_cut_back_to_the_checkpoint_and_cleared_for_a_new_run(tmp_pa
     trainer.episode = 0  # a new run in the folder
     EvalCallback(every=1).on_training_start(trainer)
     assert not (tmp_path / "eval.csv").exists()
+
+
+class _ShippedTrainer(_Trainer):
+    """A trainer whose online network is the shipped model, in recovery in scenario C."""
+
+    def __init__(self, out_dir: Path) -> None:
+        super().__init__(out_dir)
+        from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH
+        from lapctl.task import make_env
+
+        loaded = load_model(DEFAULT_MODEL_PATH)
+        self.net, self.config = loaded.network, loaded.config
+        self.agent = self  # only its greedy values are asked for (q_values below)
+        self.env_factory = lambda scenario: make_env("recover", "C", "discrete", 128)
+
+    def q_values(self, frame):  # as DQNAgent.q_values
+        with torch.inference_mode():
+            return self.net.q_values(torch.from_numpy(frame[None].copy()))[0].double().numpy()
+
+    def save_snapshot(self, path: Path, meta: dict[str, str] | None = None) -> Path:
+        return save_model(path, self.net, self.config, {"episodes": str(self.episode)})
+
+
+def test_rules_evaluate_the_network_as_lapctl_eval_plays_it(tmp_path):
+    from lapctl.evaluation.episode import run_episode
+    from lapctl.policies.dqn.policy import DEFAULT_MODEL_PATH, DQNController
+    from lapctl.task import make_env
+
+    trainer = _ShippedTrainer(tmp_path)
+    seed, n = 504, 2  # C's starts 504 and 505: the greedy action fails both, the rules save them
+    greedy = EvalCallback(every=1, episodes=n, seed=seed)
+    assert greedy.evaluate(trainer)[0] == 0.0
+    ruled = EvalCallback(every=1, episodes=n, seed=seed, rules=True)
+    rate, _ = ruled.evaluate(trainer)
+    for cb in (greedy, ruled):
+        cb.on_training_end(trainer)
+    assert list(tmp_path.iterdir()) == []  # the controller's snapshot is gone
+    # the evaluation runner's own episodes with the same weights and seeds
+    env, dqn = make_env("recover", "C", "discrete", 128), DQNController(DEFAULT_MODEL_PATH)
+    played = [run_episode(env, dqn, seed + i, "recover") for i in range(n)]
+    env.close()
+    assert rate == sum(r.success for r in played) / n == 1.0
+    with pytest.raises(ConfigurationError, match="rules"):
+        EvalCallback(rules=1)  # type: ignore[arg-type]
+
+
+def test_train_eval_rules_needs_eval_every(tmp_path, capsys):
+    out = tmp_path / "run"
+    base = ["train", "--episodes", "3", "--max-steps", "3", "--out", str(out), "--no-progress"]
+    assert main([*base, "--eval-rules"]) == 2
+    assert "--eval-rules is how evaluations play: it needs --eval-every" in capsys.readouterr().err
+    assert not out.exists()

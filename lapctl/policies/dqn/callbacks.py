@@ -119,6 +119,8 @@ class CheckpointCallback(Callback):
 BEST_MODEL = "best.safetensors"
 #: The metadata entry of :data:`BEST_MODEL` that holds its record (JSON).
 BEST_RECORD_KEY = "best_record"
+#: The snapshot an evaluation with ``rules`` loads its controller from (removed at once).
+EVAL_SNAPSHOT = ".eval-rules.safetensors"
 #: What a best record holds (:func:`read_best`).
 _BEST_KEYS = ("episode", "success_rate", "eval_episodes", "eval_seed", "scenario")
 
@@ -192,6 +194,14 @@ class EvalCallback(Callback):
     Training seldom settles on its best stage (a DQN's greedy policy changes
     with small changes of its values), so this keeps the stage to evaluate on
     fresh seeds afterwards: these evaluation seeds chose it.
+
+    With ``rules``, each evaluation plays the network as ``lapctl eval`` does:
+    through :class:`~lapctl.policies.dqn.policy.DQNController` and its rules
+    (blocked actions masked, loops avoided; in tracking the move head's hold,
+    :class:`~lapctl.evaluation.controllers.DQNTrackPolicy`), loaded from a
+    snapshot of the online network taken for it. Without, the plain greedy
+    action of the online network (the rules can turn a failing greedy
+    episode into a success, so the two rates differ).
     """
 
     def __init__(
@@ -202,10 +212,13 @@ class EvalCallback(Callback):
         stop_at_success_rate: float | None = None,
         env_factory: Callable[[str], Any] | None = None,
         keep_best: bool = False,
+        rules: bool = False,
     ) -> None:
-        if not isinstance(keep_best, bool):
-            raise ConfigurationError(f"keep_best must be True or False, got {keep_best!r}")
+        for name, flag in (("keep_best", keep_best), ("rules", rules)):
+            if not isinstance(flag, bool):
+                raise ConfigurationError(f"{name} must be True or False, got {flag!r}")
         self.keep_best = keep_best
+        self.rules = rules
         self.every = check_int(every, "eval every", 1)
         self.episodes = check_int(episodes, "eval episodes", 1)
         self.seed = check_int(seed, "eval seed", 0)
@@ -233,13 +246,19 @@ class EvalCallback(Callback):
         if best is not None and best["episode"] > trainer.episode:  # that stretch is replayed
             best = None
         elif best is not None:
-            mine = (self.episodes, self.seed, trainer.config.scenario)
-            theirs = (best["eval_episodes"], best["eval_seed"], best["scenario"])
+            mine = (self.episodes, self.seed, trainer.config.scenario, self.rules)
+            theirs = (
+                best["eval_episodes"],
+                best["eval_seed"],
+                best["scenario"],
+                bool(best.get("rules", False)),  # (a record from before rules existed)
+            )
             if mine != theirs:
+                how = {True: "with the controller's rules", False: "greedy"}
                 warnings.warn(
                     f"{path} was chosen on {theirs[0]} evaluation episodes from seed {theirs[1]} "
-                    f"in {theirs[2]}; this run evaluates {mine[0]} from seed {mine[1]} in "
-                    f"{mine[2]}: the best starts afresh",
+                    f"in {theirs[2]}, {how[theirs[3]]}; this run evaluates {mine[0]} from seed "
+                    f"{mine[1]} in {mine[2]}, {how[mine[3]]}: the best starts afresh",
                     LapctlWarning,
                     stacklevel=2,
                 )
@@ -266,22 +285,46 @@ class EvalCallback(Callback):
             atomic_write_text(path, "".join(kept))
 
     def evaluate(self, trainer: Trainer) -> tuple[float, float]:
-        """Success rate and mean return of the greedy online network now."""
+        """Success rate and mean return of the online network now (greedy, or with ``rules``)."""
+        from lapctl.evaluation.episode import check_policy_fits, policy_seed
+
+        policy = self._controller(trainer) if self.rules else None
         successes, returns = 0, []
         for i in range(self.episodes):
             scenario = draw_scenario(trainer.config.scenario, i)
             if scenario not in self._envs:
                 self._envs[scenario] = (self.env_factory or trainer.env_factory)(scenario)
             env = self._envs[scenario]
+            if policy is not None:
+                check_policy_fits(policy, env)
             obs, info = env.reset(seed=self.seed + i)
+            if policy is not None:
+                policy.reset(seed=policy_seed(self.seed + i))  # as run_episode seeds it
             total, terminated, truncated, reward = 0.0, False, False, 0.0
             while not (terminated or truncated):
-                action = int(np.argmax(trainer.agent.q_values(obs)))
+                if policy is None:
+                    action = int(np.argmax(trainer.agent.q_values(obs)))
+                else:
+                    action = policy.act(obs, info)
                 obs, reward, terminated, truncated, info = env.step(action)
                 total += float(reward)
             successes += int(bool(info.get("success", terminated and reward > 0)))
             returns.append(total)
         return successes / self.episodes, math.fsum(returns) / self.episodes
+
+    @staticmethod
+    def _controller(trainer: Trainer) -> Any:
+        """The online network as ``lapctl eval`` plays it, loaded from a snapshot taken now."""
+        from lapctl.evaluation.controllers import DQNTrackPolicy
+        from lapctl.policies.dqn.policy import DQNController
+
+        path = trainer.out_dir / EVAL_SNAPSHOT
+        try:
+            trainer.save_snapshot(path)
+            dqn = DQNController(path)  # the rules' defaults, as make_policy("dqn") builds it
+        finally:
+            path.unlink(missing_ok=True)
+        return DQNTrackPolicy(dqn) if trainer.config.task == "track" else dqn
 
     def on_episode_end(self, trainer: Trainer, row: dict[str, Any]) -> bool:  # noqa: D102
         if trainer.episode % self.every:
@@ -310,6 +353,7 @@ class EvalCallback(Callback):
             "eval_episodes": self.episodes,
             "eval_seed": self.seed,
             "scenario": trainer.config.scenario,
+            "rules": self.rules,
         }
         # the record in the model's own metadata: one file, written whole or not at all
         meta = {BEST_RECORD_KEY: json.dumps(best), "eval_success_rate": str(rate)}
