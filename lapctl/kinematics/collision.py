@@ -147,7 +147,7 @@ def _check_pose(T: ArrayLike, name: str) -> np.ndarray:
         )
     R = arr[:3, :3]
     # np.allclose's test (atol, and rtol 1e-5 of the expected value), written out: it runs
-    # at every step, where np.allclose cost about 50 us a call
+    # at every step, and np.allclose's generality costs more than the check itself
     if not (np.abs(R @ R.T - _EYE3) <= _ROTATION_TOL).all() or np.linalg.det(R) < 0:
         raise KinematicsError(f"{name} rotation block is not a rotation matrix")
     if not (np.abs(arr[3] - _BOTTOM) <= _BOTTOM_TOL).all():
