@@ -245,3 +245,30 @@ def test_a_d_tracking_episode_survives_the_second_instruments_pass() -> None:
         assert abs(info["features"][2] - 0.15) < 0.03
     finally:
         env.close()
+
+
+def test_reacquire_frames_lets_the_gate_take_the_whole_marker_back() -> None:
+    """Seed 1813095357 (``lapctl bench`` seed 0, track/D/line, episode 484).
+
+    One of ``scenario_d_table2_500``'s 12 IBVS-QP failures. While the second
+    instrument hid most of the marker, the widened gate accepted a fragment as its
+    reference. The whole marker, back in view and found by the tracker, was then
+    rejected at every frame; the law held and the episode failed at step 46. With
+    ``reacquire_frames=3`` the gate takes the marker back and the episode tracks.
+    """
+    from lapctl.evaluation.episode import run_episode
+    from lapctl.task import make_env
+
+    env = make_env("track", "D", "continuous", 128, "line")
+    try:
+        plain = run_episode(env, make_policy("ibvs"), 1813095357, "track")
+        gate = ConsistencyGate.for_controller(
+            IBVSController(), endoscope_only=True, reacquire_frames=3
+        )
+        reacquiring = run_episode(
+            env, make_policy("ibvs", consistency_gate=gate), 1813095357, "track"
+        )
+    finally:
+        env.close()
+    assert not plain.success and plain.steps == 46
+    assert reacquiring.success and reacquiring.steps == 150
