@@ -54,6 +54,7 @@ from lapctl.policies.ibvs.feature_source import (
     PairTrackerFeatureSource,
     feature_source_or_tracker,
 )
+from lapctl.policies.ibvs.policy import check_observation
 from lapctl.task import FOCUSES, HOLD_ACTION, INSTRUMENT_NAMES
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.pair_estimate import PairEstimate
@@ -173,6 +174,7 @@ class GatedController:
 
     def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> Any:
         """Hold, or the inner policy's action, as the decision module says."""
+        check_observation(observation)  # a frame the tracker cannot read is not "lost"
         gate = self.consistency_gate
         q = _joints(info) if gate is not None and gate.applies(info) else None
         estimate: Any = self.feature_source.read(observation, info)

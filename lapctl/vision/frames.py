@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from lapctl.camera import MIN_IMAGE_SIDE
 from lapctl.errors import VisionError
 
 __all__ = ["Window", "MIN_FRAME_SIZE", "as_rgb_frame", "as_window", "check_window", "clip_window"]
@@ -25,8 +26,8 @@ __all__ = ["Window", "MIN_FRAME_SIZE", "as_rgb_frame", "as_window", "check_windo
 #: OpenCV window ``(x, y, w, h)`` in pixels.
 Window = tuple[int, int, int, int]
 
-#: Smallest accepted frame side (px); the camera model needs at least 8.
-MIN_FRAME_SIZE = 8
+#: Smallest accepted frame side (px): the camera model's smallest image side.
+MIN_FRAME_SIZE = MIN_IMAGE_SIDE
 
 
 def as_rgb_frame(frame: Any, name: str = "frame") -> np.ndarray:

@@ -82,3 +82,14 @@ def test_bad_arguments() -> None:
         GatedController(_Recorder(), feature_source=object())  # type: ignore[arg-type]
     with pytest.raises(ConfigurationError, match="InstrumentEstimate"):
         DiscreteIBVSPolicy().act_on((True, [0.1, 0.0, 0.15]), FRAME, {"q": Q})  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    "frame",
+    [np.zeros((4, 128, 3), np.uint8), np.zeros((128, 128), np.uint8), FRAME.astype(float)],
+)
+def test_a_frame_the_tracker_cannot_read_is_refused_not_held_on(frame: np.ndarray) -> None:
+    # before, the tracker's VisionError read as "lost", and the controller held
+    gated = GatedController(DiscreteIBVSPolicy(n_actions=7))
+    with pytest.raises(ConfigurationError, match="observation must"):
+        gated.act(frame, {"q": Q})
