@@ -362,8 +362,10 @@ class ControlLoop:
         The controller is reset with ``seed`` (its own stream,
         :func:`lapctl.evaluation.episode.policy_seed`). A normal end sends one
         last ``hold()``. An interrupt (``KeyboardInterrupt``) stops the arm
-        and ends the run (``end == "interrupted"``); any other exception stops
-        the arm and propagates.
+        and ends the run (``end == "interrupted"``). A source's ``read()`` that
+        raises stops the arm (``Rule.SOURCE``), as a driver's failure does
+        (``Rule.DRIVER``); any other exception (a controller's own bug) stops the
+        arm and propagates.
 
         Raises:
             ConfigurationError: For a bad ``max_cycles``, ``duration_s`` or ``seed``.
@@ -514,7 +516,10 @@ class _Run:
         if bad is not None:
             raise _Stop(bad)
         q = np.array(raw, dtype=float)
-        got = self.timed(loop.source.read)
+        try:
+            got = self.timed(loop.source.read)
+        except Exception as exc:  # a camera that fails stops the arm, as a failed driver does
+            raise _Stop(Verdict(Rule.SOURCE, _failure("the source's read()", exc))) from exc
         if got is NoFrame.ENDED:
             return True
         step: ControlStep | None = None

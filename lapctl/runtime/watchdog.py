@@ -73,6 +73,7 @@ class Rule(str, enum.Enum):
     VELOCITY = "velocity"
     RCM = "rcm"
     DRIVER = "driver"
+    SOURCE = "source"
     CONTROLLER = "controller"
     INTERRUPTED = "interrupted"
 

@@ -419,13 +419,17 @@ def test_an_interrupt_stops_the_arm():
     assert driver.log[-1][0] == "stop" and driver.after_stop() == []
 
 
-def test_a_failing_source_stops_the_arm_and_raises():
+def test_a_failing_source_stops_the_arm_with_its_rule():
+    # before, the exception propagated out of run(): no result, no stop event
     clock = ManualClock()
     boom = lambda k: ("raise", RuntimeError("camera unplugged")) if k == 2 else None  # noqa: E731
     loop, driver, _ = _loop(source=FaultySource(clock, boom), clock=clock)
-    with pytest.raises(RuntimeError, match="camera unplugged"):
-        loop.run(max_cycles=10)
-    assert driver.stopped and driver.log[-1][0] == "stop"
+    r = loop.run(max_cycles=10)
+    assert r.end == "stopped" and r.stop.rule is Rule.SOURCE
+    assert "source's read() raised RuntimeError: camera unplugged" in r.stop.reason
+    assert r.events[-1].kind == "stop" and r.events[-1].rule is Rule.SOURCE
+    assert r.frames == 2 and driver.stopped and driver.log[-1][0] == "stop"
+    assert driver.after_stop() == []
 
 
 def test_the_end_of_the_footage_ends_the_loop():
