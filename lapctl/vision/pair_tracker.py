@@ -19,7 +19,7 @@ import numpy as np
 
 from lapctl._validation import check_keywords, is_integer
 from lapctl.errors import ConfigurationError, LapctlError, VisionError
-from lapctl.vision.color_model import marker_color_model
+from lapctl.vision.color_model import ColorModel, marker_color_model
 from lapctl.vision.detection import largest_blob
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.frames import Window, as_rgb_frame
@@ -135,6 +135,9 @@ class PairMarkerTracker:
         if pair[0] == pair[1]:
             raise ConfigurationError(f"the two markers need different colours, got {pair[0]} twice")
         check_keywords(CamShiftTracker, tracker_options, "tracker")
+        # their values now, not at the first marker found: a tracker of a one-bin model
+        # on a nominal frame (explicit option values depend on neither)
+        CamShiftTracker(ColorModel(np.ones(1, np.float32), (0,)), (128, 128), **tracker_options)
         self.colors: tuple[tuple[int, ...], ...] = pair
         self._options = dict(tracker_options)
         self._trackers: list[MarkerTracker | None] = [None, None]

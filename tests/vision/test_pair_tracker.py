@@ -103,6 +103,10 @@ def test_pair_estimate_features_and_decide_reads_it():
         {"colors": (MARKER_RGB,)},
         {"colors": ((0, 0, 300), MARKER_RGB)},
         {"no_such_option": 1},
+        # option values, checked before any marker is found (they were at the first find)
+        {"min_confidence": 2.0},
+        {"epsilon_px": 0.5},
+        {"max_iterations": 0},
     ],
 )
 def test_bad_pair_tracker_arguments_are_refused(kwargs):
