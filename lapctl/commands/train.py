@@ -156,6 +156,40 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "offset in every update (default: the preset's, 0: off; at most the image size / 8)",
     )
     arg(
+        "--demo-episodes",
+        type=int,
+        metavar="N",
+        help="DQfD: first let the ground-truth discrete IBVS play N demonstration episodes "
+        "(a training-time signal, as the move labels) and learn from its successful ones "
+        "(default 0: off)",
+    )
+    arg(
+        "--demo-fraction",
+        type=float,
+        metavar="F",
+        help="with --demo-episodes: share of each update's batch drawn from the "
+        "demonstrations (default 0.25)",
+    )
+    arg(
+        "--demo-margin",
+        type=float,
+        metavar="M",
+        help="with --demo-episodes: the large-margin loss's margin (default 0.8)",
+    )
+    arg(
+        "--demo-loss-weight",
+        type=float,
+        metavar="W",
+        help="with --demo-episodes: weight of the large-margin loss (default 1)",
+    )
+    arg(
+        "--pretrain-updates",
+        type=int,
+        metavar="K",
+        help="with --demo-episodes: updates on the demonstrations alone before the first "
+        "episode (default 0)",
+    )
+    arg(
         "--set",
         action="append",
         default=[],
@@ -167,6 +201,16 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     arg("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
     return p
+
+
+#: The demonstration flags, by the config field each sets.
+_DEMO_FLAGS: dict[str, str] = {
+    "demo_episodes": "--demo-episodes",
+    "demo_fraction": "--demo-fraction",
+    "demo_margin": "--demo-margin",
+    "demo_loss_weight": "--demo-loss-weight",
+    "pretrain_updates": "--pretrain-updates",
+}
 
 
 def _check_out(text: str) -> Path:
@@ -193,6 +237,7 @@ def _config(args: argparse.Namespace) -> Any:
         ("focus", "--focus", args.focus),
         ("randomize", "--randomize", args.randomize),
         ("augment_shift", "--augment-shift", args.augment_shift),
+        *((field, flag, getattr(args, field)) for field, flag in _DEMO_FLAGS.items()),
     ):
         if value is not None:
             overrides[key] = value
@@ -276,6 +321,10 @@ def _run_seeds(args: argparse.Namespace, out: Path) -> int:
     return 0
 
 
+#: Demonstration episodes (``play``), or pretraining updates, between two progress lines.
+_DEMO_LINE_EVERY = {"play": 25, "pretrain": 100}
+
+
 class ProgressCallback(Callback):
     """A tqdm progress bar over the run's episodes, with the log's running figures.
 
@@ -308,6 +357,21 @@ class ProgressCallback(Callback):
             sps=f"{row['steps_per_s']:.0f}",
         )
         return True
+
+    def on_demo_progress(  # noqa: D102
+        self, trainer: Any, phase: str, done: int, total: int, figures: dict[str, float]
+    ) -> None:
+        # a line now and then above the episodes' bar, which starts at 0 meanwhile
+        if self.disable or self._bar is None or (done % _DEMO_LINE_EVERY[phase] and done != total):
+            return
+        if phase == "play":
+            text = f"demonstrations: {done}/{total} played, {int(figures['kept'])} successful kept"
+        else:
+            text = (
+                f"pretraining on demonstrations: {done}/{total} updates, margin loss "
+                f"{figures['demo_loss']:.3f}, agreement {figures['demo_agreement']:.2f}"
+            )
+        self._bar.write(text)
 
     def on_training_end(self, trainer: Any) -> None:  # noqa: D102
         if self._bar is not None:
@@ -388,6 +452,12 @@ def run(args: argparse.Namespace) -> int:
             "--randomize and --augment-shift cannot change on --resume: the run keeps the "
             "randomisation and augmentation it was started with (start a new run with "
             "--init-from <run>/checkpoint.pt instead)"
+        )
+    if args.resume and any(getattr(args, f) is not None for f in _DEMO_FLAGS):
+        raise ConfigurationError(
+            f"{', '.join(_DEMO_FLAGS.values())} cannot change on --resume: the run keeps the "
+            "demonstrations it was started with (start a new run with --init-from "
+            "<run>/checkpoint.pt instead)"
         )
     out = _check_out(args.out)
     if args.seeds is not None:

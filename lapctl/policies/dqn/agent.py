@@ -3,7 +3,10 @@
 The update minimises the (Double) DQN n-step TD error plus ``move_loss_weight``
 times the move head's cross-entropy (docs: *The learned controller*). With
 ``augment_shift`` the update's observations and next observations are each
-randomly shifted first (:mod:`lapctl.policies.dqn.augment`, DrQ).
+randomly shifted first (:mod:`lapctl.policies.dqn.augment`, DrQ). With
+demonstrations (``demo_episodes``) the first ``n_demo`` transitions of a batch
+are the demonstrator's, and they add ``demo_loss_weight`` times DQfD's
+large-margin loss (:func:`large_margin_loss`); TD applies to them too.
 """
 
 from __future__ import annotations
@@ -26,7 +29,14 @@ from lapctl.policies.dqn.config import DQNConfig
 from lapctl.policies.dqn.network import NetworkOutput, QMoveNetwork
 from lapctl.policies.dqn.replay import ReplayBatch
 
-__all__ = ["DQNAgent", "UpdateStats", "resolve_device", "bf16_is_native", "warn_if_bf16_emulated"]
+__all__ = [
+    "DQNAgent",
+    "UpdateStats",
+    "large_margin_loss",
+    "resolve_device",
+    "bf16_is_native",
+    "warn_if_bf16_emulated",
+]
 
 
 @dataclass(frozen=True)
@@ -42,6 +52,10 @@ class UpdateStats:
         target_synced: Whether the target network was copied after this update.
         feature_loss: Squared error of the feature head (NaN without one, or
             when the batch has no known features).
+        demo_loss: The large-margin loss on the batch's demonstrations (NaN
+            without any).
+        demo_agreement: Share of the batch's demonstrations whose greedy
+            action is the demonstrator's (NaN without any).
     """
 
     loss: float
@@ -51,6 +65,42 @@ class UpdateStats:
     move_accuracy: float
     target_synced: bool
     feature_loss: float = math.nan
+    demo_loss: float = math.nan
+    demo_agreement: float = math.nan
+
+
+def large_margin_loss(
+    q: torch.Tensor, expert_actions: torch.Tensor, margin: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    r"""DQfD's large-margin loss (Hester et al., 2018, Eq. 2) and the greedy agreement.
+
+    .. math::
+
+        J_E = \frac{1}{B} \sum_{b} \Big[ \max_a \big( Q(s_b, a) + l\,[a \ne a_{E,b}] \big)
+              - Q(s_b, a_{E,b}) \Big]
+
+    It is 0 where the demonstrator's action ``a_E`` beats every other by at
+    least ``margin`` (``l``), and positive otherwise.
+
+    Args:
+        q: Q values ``(B, n_actions)``.
+        expert_actions: The demonstrator's actions ``(B,)`` (int64).
+        margin: ``l`` (Q units).
+
+    Returns:
+        The loss (a scalar with gradient) and the share of rows whose greedy
+        action is ``a_E`` (no gradient).
+
+    >>> q = torch.tensor([[1.0, 0.5], [0.0, 2.0]])
+    >>> loss, agree = large_margin_loss(q, torch.tensor([0, 0]), 0.8)
+    >>> round(float(loss), 3), float(agree)  # row 0: 1.3 - 1.0; row 1: 2.8 - 0.0
+    (1.55, 0.5)
+    """
+    a = expert_actions[:, None]
+    penalty = torch.full_like(q, float(margin)).scatter(1, a, 0.0)
+    loss = ((q + penalty).max(1).values - q.gather(1, a)[:, 0]).mean()
+    agreement = (q.detach().argmax(1) == expert_actions).float().mean()
+    return loss, agreement
 
 
 def resolve_device(device: str | torch.device) -> torch.device:
@@ -163,6 +213,7 @@ class DQNAgent:
             self.optimizer = torch.optim.RMSprop(params, lr=config.learning_rate)
         self.updates = 0
         self._last_feature_loss = math.nan
+        self._last_demo = (math.nan, math.nan)
 
     @property
     def n_actions(self) -> int:
@@ -225,7 +276,7 @@ class DQNAgent:
         return returns + discounts * q_next_target.gather(1, best)[:, 0], z_next
 
     def _losses(
-        self, batch: ReplayBatch, augment: bool = False
+        self, batch: ReplayBatch, augment: bool = False, n_demo: int = 0
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         cfg = self.config
         obs = self._to_device(batch.observations)
@@ -272,18 +323,33 @@ class DQNAgent:
                 feature_loss = err[known].mean()
                 total = total + cfg.feature_loss_weight * feature_loss
                 self._last_feature_loss = float(feature_loss.detach())
+        self._last_demo = (math.nan, math.nan)
+        if n_demo > 0:  # DQfD: the batch's first n_demo transitions are the demonstrator's
+            demo_loss, agreement = large_margin_loss(
+                out.q.float()[:n_demo], actions[:n_demo], cfg.demo_margin
+            )
+            total = total + cfg.demo_loss_weight * demo_loss
+            self._last_demo = (float(demo_loss.detach()), float(agreement))
         move_acc = (logits.argmax(1) == all_labels).float().mean()
         return total, td, move, q_taken.mean(), move_acc
 
-    def update(self, batch: ReplayBatch) -> UpdateStats:
+    def update(self, batch: ReplayBatch, n_demo: int = 0) -> UpdateStats:
         """One gradient step on ``batch``; copies the target when it is due.
 
         With ``config.augment_shift`` the batch's frames are shifted first (the
         offsets drawn from torch's global CPU generator); :meth:`td_loss` and
-        :meth:`td_targets` never shift.
+        :meth:`td_targets` never shift. The first ``n_demo`` transitions are
+        demonstrations: they add the large-margin loss (module docstring).
+
+        Raises:
+            ConfigurationError: ``n_demo`` outside ``[0, len(batch)]``.
         """
+        if isinstance(n_demo, bool) or not isinstance(n_demo, int) or not 0 <= n_demo <= len(batch):
+            raise ConfigurationError(
+                f"n_demo must be an integer in [0, {len(batch)}] (the batch's size), got {n_demo!r}"
+            )
         self.online.train()
-        total, td, move, mean_q, move_acc = self._losses(batch, augment=True)
+        total, td, move, mean_q, move_acc = self._losses(batch, augment=True, n_demo=n_demo)
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
         max_norm = self.config.max_grad_norm
@@ -303,6 +369,8 @@ class DQNAgent:
             move_accuracy=float(move_acc),
             target_synced=synced,
             feature_loss=self._last_feature_loss,
+            demo_loss=self._last_demo[0],
+            demo_agreement=self._last_demo[1],
         )
 
     def sync_target(self) -> None:

@@ -1,7 +1,8 @@
 """What happens around the training loop: checkpoints, snapshots, evaluation, TensorBoard.
 
 :meth:`Trainer.train <lapctl.policies.dqn.trainer.Trainer.train>` calls each callback
-at the start, after every episode (``False`` stops the run) and at the end, as
+at the start, while demonstrations are played and learnt (``demo_episodes``),
+after every episode (``False`` stops the run) and at the end, as
 Stable-Baselines3 does. They never touch the trainer's random streams.
 """
 
@@ -54,6 +55,17 @@ class Callback:
         """Called after each episode with its ``log.csv`` row; ``False`` stops the run."""
         return True
 
+    def on_demo_progress(
+        self, trainer: Trainer, phase: str, done: int, total: int, figures: dict[str, float]
+    ) -> None:
+        """Called while a run with demonstrations prepares, before its first episode.
+
+        ``phase`` is ``"play"`` after each demonstration episode (``figures``:
+        ``kept``, the successful ones so far) and ``"pretrain"`` after each
+        pretraining update (``figures``: its ``demo_loss`` and ``demo_agreement``);
+        ``done`` of ``total``.
+        """
+
     def on_training_end(self, trainer: Trainer) -> None:
         """Called once after the last episode (also when a callback stopped the run)."""
 
@@ -70,6 +82,12 @@ class CallbackList(Callback):
     def on_training_start(self, trainer: Trainer) -> None:  # noqa: D102
         for cb in self.callbacks:
             cb.on_training_start(trainer)
+
+    def on_demo_progress(  # noqa: D102
+        self, trainer: Trainer, phase: str, done: int, total: int, figures: dict[str, float]
+    ) -> None:
+        for cb in self.callbacks:
+            cb.on_demo_progress(trainer, phase, done, total, figures)
 
     def on_episode_end(self, trainer: Trainer, row: dict[str, Any]) -> bool:  # noqa: D102
         go_on = True

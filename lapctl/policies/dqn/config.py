@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -69,6 +70,8 @@ _INT_FIELDS: tuple[tuple[str, int, int | None], ...] = (
     ("epsilon_decay_steps", 0, None),
     ("n_step", 1, None),
     ("num_threads", 1, None),
+    ("demo_episodes", 0, None),
+    ("pretrain_updates", 0, None),
 )
 #: The float fields it checks: ``(name, low, high, strict)`` (``strict``: ``> low``).
 _FLOAT_FIELDS: tuple[tuple[str, float, float | None, bool], ...] = (
@@ -81,6 +84,9 @@ _FLOAT_FIELDS: tuple[tuple[str, float, float | None, bool], ...] = (
     ("failed_start_replay", 0.0, 1.0, False),
     ("hard_start_fraction", 0.0, 1.0, False),
     ("max_grad_norm", 0.0, None, True),
+    ("demo_fraction", 0.0, 1.0, False),
+    ("demo_margin", 0.0, None, False),
+    ("demo_loss_weight", 0.0, None, False),
 )
 #: Of those, the ones that may be ``None``.
 _OPTIONAL_FIELDS: frozenset[str] = frozenset({"max_steps", "num_threads", "max_grad_norm"})
@@ -162,6 +168,21 @@ class DQNConfig:
             (:func:`~lapctl.policies.dqn.augment.random_shift`); at most
             ``image_size // 8``; 0: off (the update without augmentation). Acting
             and evaluation see the frames unshifted.
+        demo_episodes: Demonstration episodes (DQfD, Hester et al., 2018) played
+            before the first training episode by the ground-truth discrete IBVS
+            (:func:`~lapctl.policies.dqn.demos.make_demonstrator`, training only);
+            the successful ones are kept in a replay buffer of their own, never
+            overwritten (:mod:`lapctl.policies.dqn.demos`). 0: off, and the
+            four fields below are unused.
+        demo_fraction: Share of every update's batch drawn from the
+            demonstrations (rounded to whole transitions), the rest from the
+            agent's own replay; 0 to 1.
+        demo_margin: The large-margin loss's margin ``l`` (Q units): the
+            demonstrator's action must beat every other by this much.
+        demo_loss_weight: Weight of the large-margin loss on the batch's
+            demonstration part (0: TD only, on the demonstrations too).
+        pretrain_updates: Updates on demonstrations alone before the first
+            environment step (needs ``demo_episodes``).
     """
 
     preset: str = "paper"
@@ -199,6 +220,11 @@ class DQNConfig:
     focus: str = "midpoint"
     randomize: bool = False
     augment_shift: int = 0
+    demo_episodes: int = 0
+    demo_fraction: float = 0.25
+    demo_margin: float = 0.8
+    demo_loss_weight: float = 1.0
+    pretrain_updates: int = 0
 
     def __post_init__(self) -> None:
         choice(self.task, TASKS, "task")
@@ -246,6 +272,23 @@ class DQNConfig:
         store(
             "augment_shift", check_int(self.augment_shift, "augment_shift", 0, self.image_size // 8)
         )
+        if self.pretrain_updates > 0 and self.demo_episodes == 0:
+            raise ConfigurationError(
+                f"pretrain_updates ({self.pretrain_updates}) trains on demonstrations: it "
+                "needs demo_episodes > 0"
+            )
+        if self.demo_episodes > 0 and self.demo_fraction > 0 and self.demo_batch_size == 0:
+            raise ConfigurationError(
+                f"demo_fraction {self.demo_fraction} of batch_size {self.batch_size} is no whole "
+                f"transition: give at least {1 / self.batch_size:.4g} (1 / batch_size), or 0 "
+                "(demonstrations in pretraining only)"
+            )
+        if self.demo_episodes > 0 and self.demo_batch_size == 0 and self.pretrain_updates == 0:
+            raise ConfigurationError(
+                "demo_episodes > 0 with demo_fraction 0 and no pretrain_updates: the "
+                "demonstrations would never be learnt from; give demo_fraction > 0 or "
+                "pretrain_updates > 0"
+            )
         if self.batch_size > self.replay_capacity:
             raise ConfigurationError(
                 f"batch_size ({self.batch_size}) must not exceed replay_capacity "
@@ -261,6 +304,19 @@ class DQNConfig:
         from lapctl.sim.action_maps import DiscreteActionMap
 
         return int(DiscreteActionMap(with_hold=self.task == "track", roll=self.roll).space.n)
+
+    @property
+    def demo_batch_size(self) -> int:
+        """Transitions of each update's batch drawn from the demonstrations (0 without them).
+
+        ``batch_size * demo_fraction`` rounded half up; the rest come from the replay.
+
+        >>> DQNConfig(batch_size=32, demo_episodes=10).demo_batch_size, DQNConfig().demo_batch_size
+        (8, 0)
+        """
+        if self.demo_episodes == 0:
+            return 0
+        return int(math.floor(self.batch_size * self.demo_fraction + 0.5))
 
     def epsilon(self, step: int) -> float:
         """Exploration probability after ``step`` environment steps (linear decay).

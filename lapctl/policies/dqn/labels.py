@@ -22,7 +22,7 @@ from lapctl.decision import DEFAULT_SIZE_TARGET, DEFAULT_TOLERANCE, Thresholds, 
 from lapctl.task import INSTRUMENT_NAMES
 from lapctl.vision.estimate import InstrumentEstimate
 
-__all__ = ["move_label", "feature_target", "is_hard_start"]
+__all__ = ["move_label", "feature_target", "is_hard_start", "episode_success"]
 
 #: Image width the ground-truth estimate's pixel fields are given in; the
 #: label reads only its features, which do not depend on it.
@@ -118,3 +118,14 @@ def is_hard_start(info: Mapping[str, Any]) -> bool:
     if not np.all(np.isfinite(t)):
         return False
     return bool(t[2] > HARD_START_SIZE and max(abs(t[0]), abs(t[1])) > HARD_START_BORDER)
+
+
+def episode_success(info: Mapping[str, Any], terminated: bool, reward: float) -> bool:
+    """Whether an episode that ended with this step succeeded: ``info["success"]``.
+
+    An env without that key succeeded when it terminated on a positive reward.
+
+    >>> episode_success({"success": False}, True, 3.0), episode_success({}, True, 3.0)
+    (False, True)
+    """
+    return bool(info.get("success", terminated and reward > 0))

@@ -17,6 +17,7 @@ move label and, when given, its ground-truth features (NaN otherwise).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -61,6 +62,20 @@ class ReplayBatch:
     move_labels: np.ndarray
     next_move_labels: np.ndarray
     features: np.ndarray
+
+    def __len__(self) -> int:
+        """Transitions in the batch."""
+        return int(self.actions.shape[0])
+
+    @classmethod
+    def join(cls, first: ReplayBatch, second: ReplayBatch) -> ReplayBatch:
+        """One batch of ``first``'s transitions followed by ``second``'s."""
+        return cls(
+            **{
+                f.name: np.concatenate([getattr(first, f.name), getattr(second, f.name)])
+                for f in dataclasses.fields(cls)
+            }
+        )
 
 
 class ReplayBuffer:

@@ -2,6 +2,9 @@
 
 Each episode's env seed and scenario derive from the run's seed and the episode
 number alone (:func:`episode_seed`), so a resumed run meets the same episodes.
+With ``demo_episodes`` the run first plays its demonstrations
+(:mod:`lapctl.policies.dqn.demos`) and pretrains on them (``pretrain_updates``);
+the checkpoint keeps them (``demos.npz``), so a resume goes on with the same ones.
 """
 
 from __future__ import annotations
@@ -44,8 +47,14 @@ from lapctl.policies.dqn.checkpoint import (
 )
 from lapctl.policies.dqn.config import PRESETS, DQNConfig, draw_scenario
 from lapctl.policies.dqn.curves import read_log_rows
-from lapctl.policies.dqn.labels import feature_target, is_hard_start, move_label
-from lapctl.policies.dqn.replay import ReplayBuffer
+from lapctl.policies.dqn.demos import (
+    Demonstrations,
+    DemonstratorFactory,
+    make_demonstrator,
+    play_demonstrations,
+)
+from lapctl.policies.dqn.labels import episode_success, feature_target, is_hard_start, move_label
+from lapctl.policies.dqn.replay import ReplayBatch, ReplayBuffer
 from lapctl.task import make_env
 
 __all__ = [
@@ -53,6 +62,7 @@ __all__ = [
     "TrainResult",
     "EnvFactory",
     "LOG_COLUMNS",
+    "DEMO_LOG_COLUMNS",
     "episode_seed",
     "read_log",
 ]
@@ -77,6 +87,14 @@ LOG_COLUMNS: tuple[str, ...] = (
     "steps_per_s",
     "wall_s",
 )
+#: Columns a run with demonstrations adds after :data:`LOG_COLUMNS`: the episode's mean
+#: large-margin loss and greedy agreement with the demonstrator on the demonstrations
+#: of its updates (NaN without any).
+DEMO_LOG_COLUMNS: tuple[str, ...] = ("demo_loss", "demo_agreement")
+#: The file of a run's demonstrations (written with its first checkpoint).
+_DEMO_FILE = "demos.npz"
+#: Pretraining updates whose figures the run's record averages (the last ones).
+_PRETRAIN_FIGURES = 100
 
 
 @dataclass(frozen=True)
@@ -155,6 +173,9 @@ class Trainer:
         init_from: A model (or checkpoint) whose weights both networks start from;
             its path and SHA-256 are recorded.
         git_commit: The commit to record (``None``: HEAD now).
+        demonstrator: ``(scenario, env) -> policy`` playing the demonstrations of a
+            config with ``demo_episodes``; defaults to the ground-truth discrete IBVS
+            (:func:`~lapctl.policies.dqn.demos.make_demonstrator`).
 
     ``out_dir`` is locked (:func:`lapctl._files.lock_folder`) from before
     ``config.json`` is written until :meth:`train` returns or :meth:`close`.
@@ -176,8 +197,12 @@ class Trainer:
         init_from: str | os.PathLike[str] | None = None,
         git_commit: str | None = None,
         _lock: int | None = None,
+        demonstrator: DemonstratorFactory | None = None,
     ) -> None:
         self._lock = -1 if _lock is None else _lock  # the folder's lock, once held
+        self.demonstrator: DemonstratorFactory = demonstrator or (
+            lambda scenario, env: make_demonstrator(config, env)
+        )
         self._log: Any = None  # the open log.csv while train() runs
         self.config = config
         self.seed = cast(int, check_seed(seed, "seed", allow_none=False))
@@ -255,6 +280,11 @@ class Trainer:
         #: ``{"at_episode": E, "changes": {field: [old, new]}}`` per resume that changed settings.
         self.resume_changes: list[dict[str, Any]] = []
         self._replay_file: str | None = None
+        #: The demonstrations (``demo_episodes``), once played or restored.
+        self.demos: Demonstrations | None = None
+        #: What the run's demonstrations and pretraining gave (the checkpoint and card keep it).
+        self.demo_record: dict[str, Any] = {}
+        self._demos_saved = False  # demos.npz written by this trainer
         if initial is not None:
             network, self.init_from = initial
             self.agent.online.load_state_dict(network.state_dict())
@@ -376,7 +406,29 @@ class Trainer:
         if replay_file:
             self.buffer.load_state_dict(load_arrays(self.out_dir / str(replay_file)))
             self._replay_file = str(replay_file)
+        if self.config.demo_episodes > 0:
+            self._restore_demos(state)
         self._truncate_log(self.episode)
+
+    def _restore_demos(self, state: dict[str, Any]) -> None:
+        """Reload the demonstrations the checkpoint names (a run with them always has them)."""
+        try:
+            record = json.loads(state.get("demos") or "{}")
+            arrays = load_arrays(self.out_dir / str(record["file"])) if record else None
+            if arrays is None:
+                raise KeyError("demos")
+            capacity = int(np.asarray(arrays["meta"])[0])
+            buffer = ReplayBuffer(capacity, tuple(int(v) for v in arrays["frame_shape"]))
+            played, kept = int(record["played"]), int(record["kept"])
+        except (KeyError, IndexError, TypeError, ValueError, ConfigurationError) as exc:
+            raise CheckpointError(
+                f"checkpoint in {self.out_dir} has no readable demonstrations, which its "
+                f"config (demo_episodes={self.config.demo_episodes}) needs: {exc}"
+            ) from exc
+        buffer.load_state_dict(arrays)
+        self.demos = Demonstrations(buffer, played, kept)
+        self.demo_record = record
+        self._demos_saved = True
 
     def _truncate_log(self, episodes: int) -> None:
         """Keep the log's rows of episodes 1 to ``episodes`` (the checkpoint's), no other."""
@@ -391,7 +443,7 @@ class Trainer:
             )
         del rows[episodes:]  # logged after the checkpoint: they are played again
         text = io.StringIO()
-        writer = csv.DictWriter(text, fieldnames=LOG_COLUMNS, lineterminator="\n")
+        writer = csv.DictWriter(text, fieldnames=self.log_columns, lineterminator="\n")
         writer.writeheader()
         writer.writerows(rows)
         _write(path, text.getvalue())
@@ -427,9 +479,11 @@ class Trainer:
         try:
             with log_path.open("a", newline="") as fh:
                 self._log = fh
-                log = csv.DictWriter(fh, fieldnames=LOG_COLUMNS, lineterminator="\n")
+                log = csv.DictWriter(fh, fieldnames=self.log_columns, lineterminator="\n")
                 if new_log:
                     log.writeheader()
+                if cfg.demo_episodes > 0 and self.demos is None:
+                    self._learn_demonstrations(callback)
                 while self.episode < cfg.episodes and (
                     max_total_steps is None or self.total_steps < max_total_steps
                 ):
@@ -457,6 +511,63 @@ class Trainer:
             model_path=model_path,
             checkpoint_path=checkpoint if checkpoint.is_file() else None,
         )
+
+    @property
+    def log_columns(self) -> tuple[str, ...]:
+        """This run's ``log.csv`` columns: :data:`LOG_COLUMNS` (then, with demos, :data:`DEMO_LOG_COLUMNS`)."""
+        return LOG_COLUMNS + (DEMO_LOG_COLUMNS if self.config.demo_episodes > 0 else ())
+
+    def _env(self, scenario: str) -> Any:
+        """The run's env of ``scenario`` (made on first use, closed when :meth:`train` ends)."""
+        if scenario not in self._envs:
+            self._envs[scenario] = self.env_factory(scenario)
+        return self._envs[scenario]
+
+    def _learn_demonstrations(self, callback: CallbackList) -> None:
+        """Play the demonstrations, then pretrain on them alone (``pretrain_updates``)."""
+        cfg = self.config
+        self.demos = play_demonstrations(
+            cfg,
+            self.seed,
+            self._env,
+            self.demonstrator,
+            self.buffer.frame_shape,
+            on_episode=lambda done, kept: callback.on_demo_progress(
+                self, "play", done, cfg.demo_episodes, {"kept": kept}
+            ),
+        )
+        buffer = self.demos.buffer
+        losses: deque[float] = deque(maxlen=_PRETRAIN_FIGURES)
+        agreements: deque[float] = deque(maxlen=_PRETRAIN_FIGURES)
+        for done in range(1, cfg.pretrain_updates + 1):
+            batch = buffer.sample(cfg.batch_size, self.rng, cfg.n_step, cfg.gamma)
+            stats = self.agent.update(batch, n_demo=cfg.batch_size)
+            losses.append(stats.demo_loss)
+            agreements.append(stats.demo_agreement)
+            figures = {"demo_loss": stats.demo_loss, "demo_agreement": stats.demo_agreement}
+            callback.on_demo_progress(self, "pretrain", done, cfg.pretrain_updates, figures)
+        self.demo_record = {
+            "file": _DEMO_FILE,
+            "played": self.demos.played,
+            "kept": self.demos.kept,
+            "transitions": len(buffer),
+            "pretrain_updates": cfg.pretrain_updates,
+        }
+        if losses:  # the last updates' means
+            self.demo_record["pretrain_demo_loss"] = float(np.mean(losses))
+            self.demo_record["pretrain_demo_agreement"] = float(np.mean(agreements))
+
+    def _sample(self) -> tuple[ReplayBatch, int]:
+        """An update's batch and how many of its transitions (the first) are demonstrations."""
+        cfg = self.config
+        n_demo = cfg.demo_batch_size if self.demos is not None else 0
+        if n_demo == 0:
+            return self.buffer.sample(cfg.batch_size, self.rng, cfg.n_step, cfg.gamma), 0
+        demo = self.demos.buffer.sample(n_demo, self.rng, cfg.n_step, cfg.gamma)  # type: ignore[union-attr]
+        if n_demo == cfg.batch_size:
+            return demo, n_demo
+        own = self.buffer.sample(cfg.batch_size - n_demo, self.rng, cfg.n_step, cfg.gamma)
+        return ReplayBatch.join(demo, own), n_demo
 
     def close(self) -> None:
         """Release the run folder's lock (:meth:`train` does when it returns); idempotent."""
@@ -501,9 +612,7 @@ class Trainer:
             self.replayed_starts += 1
             replayed = True
         scenario = draw_scenario(cfg.scenario, draw)
-        if scenario not in self._envs:
-            self._envs[scenario] = self.env_factory(scenario)
-        env = self._envs[scenario]
+        env = self._env(scenario)
         t_start = time.perf_counter()
         # drawn before the reset (each reset reseeds the env) to save a replaced uniform reset
         if cfg.hard_start_fraction > 0 and self.rng.random() < cfg.hard_start_fraction:
@@ -517,6 +626,8 @@ class Trainer:
         losses: list[float] = []
         qs: list[float] = []
         accs: list[float] = []
+        demo_losses: list[float] = []
+        demo_agreements: list[float] = []
         terminated = truncated = False
         reward = 0.0
         eps = cfg.epsilon(self.total_steps)
@@ -544,19 +655,25 @@ class Trainer:
                 and self.total_steps % cfg.train_every == 0
                 and len(self.buffer) >= cfg.batch_size
             ):
-                batch = self.buffer.sample(cfg.batch_size, self.rng, cfg.n_step, cfg.gamma)
-                stats = self.agent.update(batch)
+                if self.demos is None:  # (the batch of a run without demonstrations, as ever)
+                    batch = self.buffer.sample(cfg.batch_size, self.rng, cfg.n_step, cfg.gamma)
+                    stats = self.agent.update(batch)
+                else:
+                    batch, n_demo = self._sample()
+                    stats = self.agent.update(batch, n_demo=n_demo)
+                    demo_losses.append(stats.demo_loss)
+                    demo_agreements.append(stats.demo_agreement)
                 losses.append(stats.td_loss)
                 qs.append(stats.mean_q)
                 accs.append(stats.move_accuracy)
-        success = bool(info.get("success", terminated and reward > 0))
+        success = episode_success(info, terminated, reward)
         if not success and p_replay > 0:
             self.failed_starts.append((env_seed, draw))
         self.episode += 1
         self.recent_returns.append(ep_return)
         self.recent_successes.append(success)
         dt = time.perf_counter() - t_start
-        return {
+        row = {
             "episode": self.episode,
             "scenario": scenario,
             "steps": steps,
@@ -572,6 +689,10 @@ class Trainer:
             "steps_per_s": round(steps / dt, 3) if dt > 0 else math.nan,
             "wall_s": round(time.perf_counter() - t0, 3),
         }
+        if cfg.demo_episodes > 0:
+            row["demo_loss"] = float(np.mean(demo_losses)) if demo_losses else math.nan
+            row["demo_agreement"] = float(np.mean(demo_agreements)) if demo_agreements else math.nan
+        return row
 
     def save_checkpoint(self, replay: bool = True) -> Path:
         """Write the checkpoint (and the replay file), atomically, after syncing the log."""
@@ -583,6 +704,8 @@ class Trainer:
             replay_file = f"replay-{self.buffer.frames_written}.npz"
             if replay_file != self._replay_file:
                 save_arrays(self.out_dir / replay_file, self.buffer.state_dict())
+        if self.demos is not None and not self._demos_saved:  # written once: they never change
+            save_arrays(self.out_dir / _DEMO_FILE, self.demos.buffer.state_dict())
         state = {
             "config": self.config.to_json(),
             "seed": self.seed,
@@ -600,8 +723,11 @@ class Trainer:
             "resume_changes": json.dumps(self.resume_changes),
             "code_commits": json.dumps(self.code_commits),
         }
+        if self.demos is not None:
+            state["demos"] = json.dumps(self.demo_record)
         path = save_training_state(self.out_dir / "checkpoint.pt", state)
         self._replay_file = replay_file
+        self._demos_saved = self.demos is not None
         for stale in self.out_dir.glob("replay-*.npz"):  # older ones, now unreferenced
             if stale.name != replay_file:
                 stale.unlink(missing_ok=True)
@@ -658,6 +784,8 @@ class Trainer:
         }
         if self.init_from:
             card["init_from"] = self.init_from
+        if self.demo_record:
+            card["demonstrations"] = {k: v for k, v in self.demo_record.items() if k != "file"}
         _write(self.out_dir / "model.json", json.dumps(card, indent=2, sort_keys=True))
         return path
 
@@ -691,6 +819,11 @@ class Trainer:
                 "instruments": "--instruments",
                 "focus": "--focus",
                 "augment_shift": "--augment-shift",
+                "demo_episodes": "--demo-episodes",
+                "demo_fraction": "--demo-fraction",
+                "demo_margin": "--demo-margin",
+                "demo_loss_weight": "--demo-loss-weight",
+                "pretrain_updates": "--pretrain-updates",
             }
             skip = {"preset", "episodes", "scenario", "task"}
             for field, value in cfg.to_dict().items():
