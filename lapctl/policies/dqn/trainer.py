@@ -30,7 +30,7 @@ import torch
 from lapctl import _provenance
 from lapctl._files import lock_folder
 from lapctl._validation import check_seed
-from lapctl.errors import CheckpointError, ConfigurationError
+from lapctl.errors import CheckpointError, ConfigurationError, LapctlError
 from lapctl.policies.dqn.agent import DQNAgent, resolve_device
 from lapctl.policies.dqn.callbacks import Callback, CallbackList
 from lapctl.policies.dqn.checkpoint import (
@@ -420,7 +420,7 @@ class Trainer:
             capacity = int(np.asarray(arrays["meta"])[0])
             buffer = ReplayBuffer(capacity, tuple(int(v) for v in arrays["frame_shape"]))
             played, kept = int(record["played"]), int(record["kept"])
-        except (KeyError, IndexError, TypeError, ValueError, ConfigurationError) as exc:
+        except (KeyError, IndexError, TypeError, ValueError, LapctlError) as exc:
             raise CheckpointError(
                 f"checkpoint in {self.out_dir} has no readable demonstrations, which its "
                 f"config (demo_episodes={self.config.demo_episodes}) needs: {exc}"
