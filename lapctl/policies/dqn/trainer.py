@@ -558,12 +558,16 @@ class Trainer:
             self.demo_record["pretrain_demo_agreement"] = float(np.mean(agreements))
 
     def _sample(self) -> tuple[ReplayBatch, int]:
-        """An update's batch and how many of its transitions (the first) are demonstrations."""
+        """An update's batch and how many of its transitions (the first) are demonstrations.
+
+        Without demonstrations in the batch (none, or ``demo_fraction`` 0) it is the
+        replay's sample alone, drawn as it always was.
+        """
         cfg = self.config
-        n_demo = cfg.demo_batch_size if self.demos is not None else 0
-        if n_demo == 0:
+        n_demo = cfg.demo_batch_size
+        if self.demos is None or n_demo == 0:
             return self.buffer.sample(cfg.batch_size, self.rng, cfg.n_step, cfg.gamma), 0
-        demo = self.demos.buffer.sample(n_demo, self.rng, cfg.n_step, cfg.gamma)  # type: ignore[union-attr]
+        demo = self.demos.buffer.sample(n_demo, self.rng, cfg.n_step, cfg.gamma)
         if n_demo == cfg.batch_size:
             return demo, n_demo
         own = self.buffer.sample(cfg.batch_size - n_demo, self.rng, cfg.n_step, cfg.gamma)
@@ -655,14 +659,10 @@ class Trainer:
                 and self.total_steps % cfg.train_every == 0
                 and len(self.buffer) >= cfg.batch_size
             ):
-                if self.demos is None:  # (the batch of a run without demonstrations, as ever)
-                    batch = self.buffer.sample(cfg.batch_size, self.rng, cfg.n_step, cfg.gamma)
-                    stats = self.agent.update(batch)
-                else:
-                    batch, n_demo = self._sample()
-                    stats = self.agent.update(batch, n_demo=n_demo)
-                    demo_losses.append(stats.demo_loss)
-                    demo_agreements.append(stats.demo_agreement)
+                batch, n_demo = self._sample()
+                stats = self.agent.update(batch, n_demo=n_demo)
+                demo_losses.append(stats.demo_loss)
+                demo_agreements.append(stats.demo_agreement)
                 losses.append(stats.td_loss)
                 qs.append(stats.mean_q)
                 accs.append(stats.move_accuracy)
