@@ -316,3 +316,30 @@ def test_cli_flags_set_the_fields_and_are_refused_on_resume(tmp_path, capsys):
     assert main(["train", "--resume", "--demo-episodes", "3", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "cannot change on --resume" in err[0]
+
+
+def test_the_progress_bar_prints_a_line_now_and_then(capsys):
+    from types import SimpleNamespace
+
+    from lapctl.commands.train import ProgressCallback
+
+    bar = ProgressCallback()
+    bar.on_training_start(SimpleNamespace(config=DQNConfig(episodes=5), episode=0))
+    for done in range(1, 51):
+        bar.on_demo_progress(None, "play", done, 50, {"kept": done - 1})
+    for done in range(1, 201):
+        figures = {"demo_loss": 0.25, "demo_agreement": 0.875}
+        bar.on_demo_progress(None, "pretrain", done, 200, figures)
+    bar.on_training_end(None)
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.strip()]
+    assert lines == [
+        "demonstrations: 25/50 played, 24 successful kept",
+        "demonstrations: 50/50 played, 49 successful kept",
+        "pretraining on demonstrations: 100/200 updates, margin loss 0.250, agreement 0.88",
+        "pretraining on demonstrations: 200/200 updates, margin loss 0.250, agreement 0.88",
+    ]
+    quiet = ProgressCallback(disable=True)
+    quiet.on_training_start(SimpleNamespace(config=DQNConfig(episodes=5), episode=0))
+    quiet.on_demo_progress(None, "play", 25, 25, {"kept": 3})
+    quiet.on_training_end(None)
+    assert "demonstrations" not in capsys.readouterr().out
