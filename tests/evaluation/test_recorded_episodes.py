@@ -98,3 +98,23 @@ def test_the_shipped_dqn_replays_a_recorded_episode_and_a_recorded_failure():
     (result,) = run_batch(batch)[1]
     assert not result.success and result.steps == failed["steps"]
     assert result.center_error_px == pytest.approx(failed["final_center_error_px"], abs=1e-9)
+
+
+@pytest.mark.parametrize(
+    "controller,scenario,failure",
+    [("ibvs", "C", False), ("ibvs-discrete", "B", True)],
+)
+def test_two_instrument_recovery_episodes_replay(controller, scenario, failure):
+    """``pair_recover_5000``: a recovery of the pair in C (the tracker of both tips) and a
+    recorded failure of the quantised IBVS in B (played at the record's earlier commit)."""
+    meta, cells = _record("pair_recover_5000")
+    recorded = _cell(cells, controller, scenario)
+    assert recorded["env_options"]["instruments"] == 2
+    cell = Cell(controller, "recover", scenario, "-", (("instruments", 2),))
+    seeds = episode_seeds(meta["seed"], cell, recorded["episodes"])
+    i = recorded["episode_success"].index(not failure)
+    (result,) = run_batch(Batch(0, cell, (seeds[i],), None, recorded["image_size"]))[1]
+    assert result.success == (not failure)
+    assert result.center_error_px == pytest.approx(
+        recorded["episode_center_error_px"][i], rel=1e-9, abs=1e-9
+    )
