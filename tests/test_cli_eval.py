@@ -30,7 +30,11 @@ def test_eval_runs_a_model_through_the_benchmark(tmp_path, capsys):
     assert code == 0
     data = json.loads((out / "results.json").read_text())
     assert [(d["controller"], d["task"], d["episodes"]) for d in data] == [("dqn", "recover", 2)]
-    assert "| dqn | recover | A |" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "| dqn | recover | A |" in printed
+    assert (
+        "2 episodes in " in printed and "(local, 1 worker); results in" in printed
+    )  # not "1 workers"
 
 
 def test_eval_missing_model(tmp_path, capsys):

@@ -796,9 +796,11 @@ def _play(args: argparse.Namespace, plan: _Plan) -> int:
             atomic_write_text(out / "suite.json", text)
             atomic_write_text(out / "suite.md", suite_markdown(plan.name, meta, table))
     print(table)
+    episodes = sum(len(b.seeds) for b in plan.batches)
     print(
-        f"{sum(len(b.seeds) for b in plan.batches)} episodes in {timing['wall_s']:.1f} s "
-        f"({args.backend}, {args.workers} workers); {'' if plan.suite else 'results in '}{out}/"
+        f"{episodes} episode{'s' * (episodes != 1)} in {timing['wall_s']:.1f} s ({args.backend}, "
+        f"{args.workers} worker{'s' * (args.workers != 1)}); "
+        f"{'' if plan.suite else 'results in '}{out}/"
     )
     return 0
 

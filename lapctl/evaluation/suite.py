@@ -134,7 +134,7 @@ def suite_markdown(name: str, meta: Mapping[str, Any], table: str) -> str:
             else f"Commit: `{meta['commit']}`; "
         )
         + f"{where}; {meta['backend']} back-end, "
-        f"{meta['workers']} workers, wall time {meta['wall_s']:.1f} s.\n\n"
+        f"{meta['workers']} worker{'s' * (meta['workers'] != 1)}, wall time {meta['wall_s']:.1f} s.\n\n"
         f"{table}"
     )
 
