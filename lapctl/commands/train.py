@@ -26,7 +26,7 @@ from lapctl.commands._options import (
 )
 from lapctl.errors import ConfigurationError
 from lapctl.policies.dqn.callbacks import Callback
-from lapctl.policies.dqn.config import PRESETS, TASKS
+from lapctl.policies.dqn.config import DEMO_FLAGS, PRESETS, TASKS
 from lapctl.task import FOCUSES
 
 __all__ = ["add_parser", "run", "ProgressCallback", "MAX_EPISODES"]
@@ -204,13 +204,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 #: The demonstration flags, by the config field each sets.
-_DEMO_FLAGS: dict[str, str] = {
-    "demo_episodes": "--demo-episodes",
-    "demo_fraction": "--demo-fraction",
-    "demo_margin": "--demo-margin",
-    "demo_loss_weight": "--demo-loss-weight",
-    "pretrain_updates": "--pretrain-updates",
-}
 
 
 def _check_out(text: str) -> Path:
@@ -237,7 +230,7 @@ def _config(args: argparse.Namespace) -> Any:
         ("focus", "--focus", args.focus),
         ("randomize", "--randomize", args.randomize),
         ("augment_shift", "--augment-shift", args.augment_shift),
-        *((field, flag, getattr(args, field)) for field, flag in _DEMO_FLAGS.items()),
+        *((field, flag, getattr(args, field)) for field, flag in DEMO_FLAGS.items()),
     ):
         if value is not None:
             overrides[key] = value
@@ -453,9 +446,9 @@ def run(args: argparse.Namespace) -> int:
             "randomisation and augmentation it was started with (start a new run with "
             "--init-from <run>/checkpoint.pt instead)"
         )
-    if args.resume and any(getattr(args, f) is not None for f in _DEMO_FLAGS):
+    if args.resume and any(getattr(args, f) is not None for f in DEMO_FLAGS):
         raise ConfigurationError(
-            f"{', '.join(_DEMO_FLAGS.values())} cannot change on --resume: the run keeps the "
+            f"{', '.join(DEMO_FLAGS.values())} cannot change on --resume: the run keeps the "
             "demonstrations it was started with (start a new run with --init-from "
             "<run>/checkpoint.pt instead)"
         )

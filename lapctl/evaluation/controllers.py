@@ -74,7 +74,28 @@ __all__ = [
     "DQNTrackPolicy",
     "dqn_image_size",
     "check_dqn_instruments",
+    "quantised_actions",
+    "scope_model",
 ]
+
+
+def quantised_actions(task: str) -> int:
+    """The discrete IBVS's action count: the paper's six, and hold in tracking."""
+    return 7 if task == "track" else 6
+
+
+def scope_model(scope_angle_deg: int) -> dict[str, Any]:
+    """The IBVS policies' scope model of an env with this scope angle, as keyword arguments.
+
+    ``{}`` (the policies' default arm) at 0°, else ``{"arm": LaparoscopeArm(...)}`` with the
+    angle: the camera Jacobian and horizon of the env's scope.
+    """
+    if scope_angle_deg == 0:
+        return {}
+    from lapctl.kinematics import LaparoscopeArm
+
+    return {"arm": LaparoscopeArm(scope_angle_deg=scope_angle_deg)}
+
 
 CONTROLLERS: tuple[str, ...] = (
     "random",
@@ -368,16 +389,11 @@ def build_controller(
 
     angle = cell.option("scope_angle_deg")
     roll = default_roll(angle)  # the envs' default
-    n_actions = 7 if task == "track" else 6  # the paper's actions (and hold) the QP quantises to
+    n_actions = quantised_actions(task)  # the paper's actions (and hold) the QP quantises to
     if name == "random":
         n_all = len(DiscreteActionMap(task == "track", roll=roll).names)
         return make_policy("random", n_actions=n_all, seed=seed), "discrete"
-    # the env's scope model: the camera Jacobian and horizon of the cell's scope angle
-    model: dict[str, Any] = {}
-    if angle != 0:
-        from lapctl.kinematics import LaparoscopeArm
-
-        model = {"arm": LaparoscopeArm(scope_angle_deg=angle)}
+    model = scope_model(angle)  # the camera Jacobian and horizon of the cell's scope
     # the continuous IBVS-QP rolls where the env does (its fourth action component)
     rolling: dict[str, Any] = {}
     if roll and name in ("ibvs", "ibvs-oracle"):

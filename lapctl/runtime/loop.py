@@ -538,7 +538,7 @@ class _Run:
             dog.observe_estimate(step.found, got.stamp)
         elif got is not NoFrame.DROPPED:
             raise _Stop(
-                Verdict(Rule.DRIVER, f"the source's read() returned {got!r:.60}, not a Frame")
+                Verdict(Rule.SOURCE, f"the source's read() returned {got!r:.60}, not a Frame")
             )
         verdict = dog.hold_verdict(self.clock())
         if verdict is None and step is not None and isinstance(got, Frame):

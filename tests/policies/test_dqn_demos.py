@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from lapctl.errors import CheckpointError, ConfigurationError
+from lapctl.evaluation.episode import policy_seed
 from lapctl.policies.dqn.agent import DQNAgent, large_margin_loss
 from lapctl.policies.dqn.callbacks import Callback
 from lapctl.policies.dqn.checkpoint import load_model
@@ -115,9 +116,10 @@ def test_demo_buffer_holds_only_successful_demos_and_interaction_never_overwrite
 
     snap = Snapshot()
     trainer.train(callbacks=[snap, *ck()])
-    # the demonstrations' seeds: their own stream, none a training episode's
+    # the demonstrations' seeds: their own stream, none a training episode's; the
+    # demonstrator is reset with the policy's own seed of each, as run_episode does
     seeds = [demo_seed(3, k)[0] for k in range(9)]
-    assert [s for s, _, _ in demo.episodes] == seeds
+    assert [s for s, _, _ in demo.episodes] == [policy_seed(s) for s in seeds]
     assert not set(seeds) & {episode_seed(3, e)[0] for e in range(cfg.episodes)}
     good = [(f, a) for s, f, a in demo.episodes if s % 3]
     assert 0 < len(good) < 9  # some demonstrations failed, and were left out
@@ -131,7 +133,8 @@ def test_demo_buffer_holds_only_successful_demos_and_interaction_never_overwrite
     for (frames, actions), i in zip(good, starts, strict=False):
         np.testing.assert_array_equal(buf.frames[i : i + len(frames)], np.stack(frames))
         np.testing.assert_array_equal(buf.actions[i : i + len(actions)], actions)
-    assert buf.rewards[starts[1] - 2] == 3.0  # each kept episode ends on the success reward
+    for end in starts[1:]:  # each kept episode ends on the success reward
+        assert buf.rewards[end - 2] == 3.0
     after = buf.state_dict()
     assert all(np.array_equal(snap.arrays[k], after[k]) for k in after)  # untouched by training
     assert trainer.buffer.frames_written > 0 and trainer.buffer is not buf
@@ -230,6 +233,14 @@ def test_resume_without_the_demo_file_is_refused(tmp_path):
         Trainer.resume(tmp_path / "r", episodes=3, env_factory=blob_factory)
 
 
+def test_resume_with_another_runs_demo_file_is_refused(tmp_path):
+    blob_trainer(tmp_path / "r", demo_cfg(episodes=2)).train(callbacks=ck())
+    blob_trainer(tmp_path / "o", demo_cfg(episodes=2, demo_episodes=9)).train(callbacks=ck())
+    (tmp_path / "o" / "demos.npz").replace(tmp_path / "r" / "demos.npz")
+    with pytest.raises(CheckpointError, match="another run's"):
+        Trainer.resume(tmp_path / "r", episodes=3, env_factory=blob_factory)
+
+
 def test_a_demonstrator_that_never_succeeds_is_refused(tmp_path):
     with pytest.raises(ConfigurationError, match="succeeded in none of 6 demonstration"):
         blob_trainer(tmp_path / "r", demo_cfg(), BlobDemonstrator(fail_every=1)).train()
@@ -254,6 +265,9 @@ def test_without_demos_the_log_and_checkpoint_are_as_before(tmp_path):
         ({"demo_episodes": -1}, "demo_episodes must be an integer >= 0"),
         ({"demo_episodes": 2.0}, "demo_episodes must be an integer"),
         ({"pretrain_updates": True}, "pretrain_updates must be an integer"),
+        # a demonstration setting without demonstrations did nothing, silently
+        ({"demo_fraction": 0.5}, "demo_fraction=0.5 set without demonstrations"),
+        ({"demo_margin": 2.0, "demo_loss_weight": 0.5}, "demo_margin=2.0, demo_loss_weight=0.5"),
     ],
 )
 def test_config_refuses_bad_demo_settings(overrides, message):

@@ -432,6 +432,17 @@ def test_a_failing_source_stops_the_arm_with_its_rule():
     assert driver.after_stop() == []
 
 
+def test_a_source_that_returns_no_frame_stops_the_arm_with_its_rule():
+    clock = ManualClock()
+    source = FaultySource(clock)
+    read = source.read
+    source.read = lambda: "not a frame" if source.k == 1 else read()  # type: ignore[method-assign]
+    loop, driver, _ = _loop(source=source, clock=clock)
+    r = loop.run(max_cycles=10)
+    assert r.stop.rule is Rule.SOURCE and "not a Frame" in r.stop.reason
+    assert driver.stopped and driver.after_stop() == []
+
+
 def test_the_end_of_the_footage_ends_the_loop():
     clock = ManualClock()
     loop, driver, _ = _loop(source=FaultySource(clock, lambda k: "end" if k >= 4 else None))

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812
 
+from lapctl._validation import check_int
 from lapctl.errors import CheckpointError, ConfigurationError
 from lapctl.policies.dqn.augment import random_shift
 from lapctl.policies.dqn.config import DQNConfig
@@ -344,10 +345,7 @@ class DQNAgent:
         Raises:
             ConfigurationError: ``n_demo`` outside ``[0, len(batch)]``.
         """
-        if isinstance(n_demo, bool) or not isinstance(n_demo, int) or not 0 <= n_demo <= len(batch):
-            raise ConfigurationError(
-                f"n_demo must be an integer in [0, {len(batch)}] (the batch's size), got {n_demo!r}"
-            )
+        n_demo = check_int(n_demo, "n_demo", 0, len(batch))
         self.online.train()
         total, td, move, mean_q, move_acc = self._losses(batch, augment=True, n_demo=n_demo)
         self.optimizer.zero_grad(set_to_none=True)

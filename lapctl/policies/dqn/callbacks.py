@@ -28,6 +28,7 @@ from lapctl.errors import (
     MissingDependencyError,
 )
 from lapctl.policies.dqn.config import draw_scenario
+from lapctl.policies.dqn.labels import episode_success
 
 if TYPE_CHECKING:
     from lapctl.policies.dqn.trainer import Trainer
@@ -326,7 +327,7 @@ class EvalCallback(Callback):
                     action = policy.act(obs, info)
                 obs, reward, terminated, truncated, info = env.step(action)
                 total += float(reward)
-            successes += int(bool(info.get("success", terminated and reward > 0)))
+            successes += int(episode_success(info, terminated, reward))
             returns.append(total)
         return successes / self.episodes, math.fsum(returns) / self.episodes
 

@@ -27,6 +27,7 @@ from lapctl.task import TASKS, check_hardware, check_instruments
 __all__ = [
     "DQNConfig",
     "PRESETS",
+    "DEMO_FLAGS",
     "TASKS",
     "SCENARIOS",
     "OPTIMIZERS",
@@ -90,6 +91,16 @@ _FLOAT_FIELDS: tuple[tuple[str, float, float | None, bool], ...] = (
 )
 #: Of those, the ones that may be ``None``.
 _OPTIONAL_FIELDS: frozenset[str] = frozenset({"max_steps", "num_threads", "max_grad_norm"})
+
+
+#: The demonstrations' settings (fixed for a run), and their ``lapctl train`` flags.
+DEMO_FLAGS = {
+    "demo_episodes": "--demo-episodes",
+    "demo_fraction": "--demo-fraction",
+    "demo_margin": "--demo-margin",
+    "demo_loss_weight": "--demo-loss-weight",
+    "pretrain_updates": "--pretrain-updates",
+}
 
 
 @dataclass(frozen=True)
@@ -272,6 +283,16 @@ class DQNConfig:
         store(
             "augment_shift", check_int(self.augment_shift, "augment_shift", 0, self.image_size // 8)
         )
+        if self.demo_episodes == 0:  # a demonstration setting without demonstrations does nothing
+            given = [
+                f"{name}={getattr(self, name)!r}"
+                for name in ("demo_fraction", "demo_margin", "demo_loss_weight")
+                if getattr(self, name) != getattr(type(self), name)
+            ]
+            if given:
+                raise ConfigurationError(
+                    f"{', '.join(given)} set without demonstrations: it needs demo_episodes > 0"
+                )
         if self.pretrain_updates > 0 and self.demo_episodes == 0:
             raise ConfigurationError(
                 f"pretrain_updates ({self.pretrain_updates}) trains on demonstrations: it "

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from lapctl.errors import ConfigurationError
+from lapctl.evaluation.episode import policy_seed
 from lapctl.policies.dqn.config import DQNConfig, draw_scenario
 from lapctl.policies.dqn.labels import episode_success, feature_target, move_label
 from lapctl.policies.dqn.replay import ReplayBuffer
@@ -72,17 +73,13 @@ def make_demonstrator(config: DQNConfig, env: Any = None) -> Any:
     its actions keep their indices). ``env`` is unused (a
     :data:`DemonstratorFactory` receives it).
     """
+    from lapctl.evaluation.controllers import quantised_actions, scope_model
     from lapctl.policies import make_policy
+    from lapctl.policies.ibvs.feature_source import OracleFeatureSource, PairOracleFeatureSource
 
-    model: dict[str, Any] = {}
-    if config.scope_angle_deg != 0:
-        from lapctl.kinematics import LaparoscopeArm
-
-        model["arm"] = LaparoscopeArm(scope_angle_deg=config.scope_angle_deg)
-    n_actions = 7 if config.task == "track" else 6
+    model = scope_model(config.scope_angle_deg)
+    n_actions = quantised_actions(config.task)
     if config.instruments == 2:
-        from lapctl.policies.ibvs.feature_source import PairOracleFeatureSource
-
         return make_policy(
             "ibvs-discrete",
             instruments=2,
@@ -90,8 +87,6 @@ def make_demonstrator(config: DQNConfig, env: Any = None) -> Any:
             feature_source=PairOracleFeatureSource(),
             **model,
         )
-    from lapctl.policies.ibvs.feature_source import OracleFeatureSource
-
     return make_policy(
         "ibvs-discrete", n_actions=n_actions, feature_source=OracleFeatureSource(), **model
     )
@@ -119,7 +114,7 @@ class _Episode:
 
 def _play(env: Any, policy: Any, env_seed: int) -> tuple[_Episode, bool]:
     obs, info = env.reset(seed=env_seed)
-    policy.reset(seed=env_seed)
+    policy.reset(seed=policy_seed(env_seed))  # the policy's own stream, as run_episode's
     ep = _Episode([obs], [move_label(info)], [feature_target(info)], [])
     terminated = truncated = False
     reward = 0.0

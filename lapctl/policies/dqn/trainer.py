@@ -45,7 +45,7 @@ from lapctl.policies.dqn.checkpoint import (
     save_model,
     save_training_state,
 )
-from lapctl.policies.dqn.config import PRESETS, DQNConfig, draw_scenario
+from lapctl.policies.dqn.config import DEMO_FLAGS, PRESETS, DQNConfig, draw_scenario
 from lapctl.policies.dqn.curves import read_log_rows
 from lapctl.policies.dqn.demos import (
     Demonstrations,
@@ -420,12 +420,21 @@ class Trainer:
             capacity = int(np.asarray(arrays["meta"])[0])
             buffer = ReplayBuffer(capacity, tuple(int(v) for v in arrays["frame_shape"]))
             played, kept = int(record["played"]), int(record["kept"])
+            if buffer.frame_shape != self.buffer.frame_shape:
+                raise ValueError(
+                    f"its frames are {buffer.frame_shape}, the run's {self.buffer.frame_shape}"
+                )
         except (KeyError, IndexError, TypeError, ValueError, LapctlError) as exc:
             raise CheckpointError(
                 f"checkpoint in {self.out_dir} has no readable demonstrations, which its "
                 f"config (demo_episodes={self.config.demo_episodes}) needs: {exc}"
             ) from exc
         buffer.load_state_dict(arrays)
+        if len(buffer) != record.get("transitions"):
+            raise CheckpointError(
+                f"the demonstrations in {self.out_dir} hold {len(buffer)} transitions, the "
+                f"checkpoint names {record.get('transitions')!r}: they are another run's"
+            )
         self.demos = Demonstrations(buffer, played, kept)
         self.demo_record = record
         self._demos_saved = True
@@ -819,11 +828,7 @@ class Trainer:
                 "instruments": "--instruments",
                 "focus": "--focus",
                 "augment_shift": "--augment-shift",
-                "demo_episodes": "--demo-episodes",
-                "demo_fraction": "--demo-fraction",
-                "demo_margin": "--demo-margin",
-                "demo_loss_weight": "--demo-loss-weight",
-                "pretrain_updates": "--pretrain-updates",
+                **DEMO_FLAGS,
             }
             skip = {"preset", "episodes", "scenario", "task"}
             for field, value in cfg.to_dict().items():
