@@ -23,6 +23,7 @@ training episodes' (:func:`~lapctl.policies.dqn.trainer.episode_seed`).
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -168,11 +169,15 @@ def play_demonstrations(
             f"the demonstrator succeeded in none of {config.demo_episodes} demonstration "
             f"episode(s) of scenario {config.scenario!r}: there is nothing to learn from"
         )
+    n_kept = len(kept)
     buffer = ReplayBuffer(sum(len(ep.frames) for ep in kept), frame_shape)
-    for ep in kept:
+    queue = deque(kept)
+    del kept
+    while queue:  # each episode's frames are dropped once copied: one copy of them at a time
+        ep = queue.popleft()
         buffer.start_episode(ep.frames[0], ep.labels[0], ep.features[0])
         for i, (action, reward, terminated, truncated) in enumerate(ep.steps, 1):
             buffer.add(
                 action, reward, ep.frames[i], terminated, truncated, ep.labels[i], ep.features[i]
             )
-    return Demonstrations(buffer, config.demo_episodes, len(kept))
+    return Demonstrations(buffer, config.demo_episodes, n_kept)
