@@ -12,7 +12,8 @@ the agent's own replay. The agent's updates then mix them in
 The default demonstrator (:func:`make_demonstrator`) is the IBVS-QP quantised to
 the DQN's discrete actions, reading the **ground-truth** features
 (:class:`~lapctl.policies.ibvs.feature_source.OracleFeatureSource`; the pair's
-:class:`~lapctl.policies.ibvs.feature_source.PairOracleFeatureSource`). Like the
+:class:`~lapctl.policies.ibvs.feature_source.PairOracleFeatureSource`); for one
+instrument with the safety margin :data:`DEMO_SAFETY_MARGIN`. Like the
 move labels (:mod:`lapctl.policies.dqn.labels`), it is a privileged signal of
 training time only: the trained network still acts from the image alone.
 
@@ -37,12 +38,21 @@ from lapctl.policies.dqn.labels import episode_success, feature_target, move_lab
 from lapctl.policies.dqn.replay import ReplayBuffer
 
 __all__ = [
+    "DEMO_SAFETY_MARGIN",
     "DemonstratorFactory",
     "Demonstrations",
     "make_demonstrator",
     "demo_seed",
     "play_demonstrations",
 ]
+
+#: The one-instrument demonstrator's ``safety_margin`` (image units, size) of
+#: :class:`~lapctl.policies.ibvs.policy.DiscreteIBVSPolicy`: a move predicted to end
+#: within 0.1 of the image's failure border or 0.03 of the size's is passed over for
+#: the next nearest. On ground truth in 200 recovery episodes per scenario (seed 777)
+#: it recovers 800 of 800 in A-D where the nearest rule alone recovers 787 (189 of
+#: 200 in D); ``docs/concepts/training.rst`` gives the command.
+DEMO_SAFETY_MARGIN: tuple[float, float] = (0.1, 0.03)
 
 #: Builds the demonstrator of one scenario's env: ``(scenario, env) -> policy``
 #: (``reset(seed=None)`` and ``act(observation, info)`` giving a discrete action).
@@ -71,8 +81,9 @@ def make_demonstrator(config: DQNConfig, env: Any = None) -> Any:
     with hold), the oracle feature source, the pair's policy for two
     instruments, and the scope model of ``config.scope_angle_deg``, as
     ``lapctl bench`` builds its discrete IBVS (it never rolls: with ``roll``
-    its actions keep their indices). ``env`` is unused (a
-    :data:`DemonstratorFactory` receives it).
+    its actions keep their indices), and for one instrument
+    :data:`DEMO_SAFETY_MARGIN` (``lapctl bench``'s ``ibvs-discrete`` has none).
+    ``env`` is unused (a :data:`DemonstratorFactory` receives it).
     """
     from lapctl.evaluation.controllers import quantised_actions, scope_model
     from lapctl.policies import make_policy
@@ -89,7 +100,11 @@ def make_demonstrator(config: DQNConfig, env: Any = None) -> Any:
             **model,
         )
     return make_policy(
-        "ibvs-discrete", n_actions=n_actions, feature_source=OracleFeatureSource(), **model
+        "ibvs-discrete",
+        n_actions=n_actions,
+        feature_source=OracleFeatureSource(),
+        safety_margin=DEMO_SAFETY_MARGIN,
+        **model,
     )
 
 

@@ -303,6 +303,11 @@ class PairDiscreteIBVSPolicy(_PairIBVS, DiscreteIBVSPolicy):
         keep_margin: float = DEFAULT_KEEP_MARGIN,
         **kwargs: Any,
     ) -> None:
+        if kwargs.get("safety_margin") is not None:
+            raise ConfigurationError(
+                "safety_margin is one instrument's rule (its failure box); the pair keeps its "
+                "markers in view with keep_margin and in_view_band"
+            )
         super().__init__(n_actions=n_actions, feature_source=feature_source, **kwargs)  # type: ignore[arg-type]
         self._init_pair(lost_zoom_out, InViewTerm(in_view_band, in_view_weight, keep_margin))
 

@@ -31,6 +31,7 @@ from lapctl.kinematics.actions import (
     DISCRETE_ACTIONS,
     STEP_LIMITS,
     STEP_LIMITS_ROLL,
+    action_delta,
 )
 from lapctl.policies.ibvs.clearance import InstrumentClearanceLimit
 from lapctl.policies.ibvs.controller import IBVSController, IBVSSolution
@@ -43,7 +44,7 @@ from lapctl.policies.ibvs.feature_source import (
     TrackerFeatureSource,
     feature_source_or_tracker,
 )
-from lapctl.task import HOLD_ACTION
+from lapctl.task import HOLD_ACTION, TaskSpec
 from lapctl.vision.estimate import InstrumentEstimate
 from lapctl.vision.frames import MIN_FRAME_SIZE
 
@@ -64,6 +65,7 @@ _ACTION_SCALE = STEP_LIMITS[_ACTION_JOINTS]
 _ACTION_OF = ACTION_OF_STEP
 _N_ACTIONS = len(DISCRETE_ACTIONS)  # the paper's six; HOLD_ACTION comes after them
 _RETRACT = _ACTION_OF[(3, False)]
+_ACTION_COLUMN = {int(j): c for c, j in enumerate(_ACTION_JOINTS)}  # joint index -> column of u
 
 
 def check_observation(observation: Any) -> np.ndarray:
@@ -304,8 +306,23 @@ class DiscreteIBVSPolicy(_IBVSBase):
     t_size/2``, with ``t`` from ``info["tolerance"]`` or :data:`DEFAULT_TOLERANCE`)
     or when the QP asks for no motion at all.
 
+    With ``safety_margin=(m_xy, m_size)`` the chosen move must also keep the
+    features inside the task's failure box (:class:`~lapctl.task.TaskSpec`:
+    ``|x - x0|, |y - y0| ≤ 0.9``, size in (0.05, 0.25)) shrunk by those margins,
+    as predicted by the QP's linearisation ``e + L J Δq`` of that action. When
+    the nearest move's prediction leaves the shrunk box, the next nearest that
+    keeps it is taken (when none does: the nearest). This guards the rule's
+    known failure: a large marker near the border, where the nearest move (a
+    rotation towards the centre, the lower joint of a tie between clipped
+    components) takes the size past its failure bound. ``None`` (the default,
+    as every recorded ``ibvs-discrete`` result) is the nearest rule alone. The
+    DQN's demonstrator takes
+    :data:`~lapctl.policies.dqn.demos.DEMO_SAFETY_MARGIN`.
+
     Args:
-        n_actions: 6 (recovery: the paper's actions) or 7 (tracking: with hold).
+        n_actions: 6 (recovery: the paper's actions) or 7 (tracking, with hold).
+        safety_margin: ``(m_xy, m_size)``, each ≥ 0 and smaller than the failure
+            box's half-widths less the tolerance's, or ``None`` (off).
         **kwargs: As :class:`IBVSPolicy`.
 
     Example:
@@ -319,14 +336,34 @@ class DiscreteIBVSPolicy(_IBVSBase):
         6
     """
 
-    def __init__(self, *, n_actions: int = 6, **kwargs: Any) -> None:
+    #: The failure box's full widths ``m_i`` (:class:`~lapctl.task.TaskSpec`) that ``safety_margin`` shrinks.
+    _failure_widths: np.ndarray = TaskSpec().max_error
+
+    def __init__(
+        self, *, n_actions: int = 6, safety_margin: ArrayLike | None = None, **kwargs: Any
+    ) -> None:
         if isinstance(n_actions, bool) or n_actions not in (_N_ACTIONS, _N_ACTIONS + 1):
             raise ConfigurationError(
                 f"n_actions must be {_N_ACTIONS} (recovery) or {_N_ACTIONS + 1} (tracking, with hold), "
                 f"got {n_actions!r}"
             )
+        self.safety_margin = self._check_safety_margin(safety_margin)
         super().__init__(**kwargs)
         self.n_actions = int(n_actions)
+
+    @classmethod
+    def _check_safety_margin(cls, margin: ArrayLike | None) -> np.ndarray | None:
+        if margin is None:
+            return None
+        m = as_finite_vector(margin, 2, "safety_margin")
+        half = cls._failure_widths / 2 - TaskSpec().tolerance / 2  # the room outside tolerance
+        room = np.array([min(half[0], half[1]), half[2]])
+        if np.any(m < 0) or np.any(m >= room):
+            raise ConfigurationError(
+                f"safety_margin (m_xy, m_size) must be >= 0 and below {room.tolist()} "
+                f"(the failure box's half-widths less the tolerance's), got {m.tolist()}"
+            )
+        return m
 
     @property
     def can_hold(self) -> bool:
@@ -348,7 +385,28 @@ class DiscreteIBVSPolicy(_IBVSBase):
         k = int(np.argmax(np.abs(u)))
         if u[k] == 0.0 and self.can_hold:
             return HOLD_ACTION
-        return _ACTION_OF[(int(_ACTION_JOINTS[k]), bool(u[k] > 0.0))]
+        nearest = _ACTION_OF[(int(_ACTION_JOINTS[k]), bool(u[k] > 0.0))]
+        if self.safety_margin is None or self._keeps_margin(nearest, sol, inf):
+            return nearest
+        # the other moves, nearest to u first: |u - s_a|^2 = |u|^2 + 1 - 2 u.s_a for the unit
+        # step s_a of each move, so the order is that of -u.s_a (ties: the lower index)
+        dot = [u[_ACTION_COLUMN[a.joint_index]] * np.sign(a.delta) for a in DISCRETE_ACTIONS]
+        for a in sorted(range(len(DISCRETE_ACTIONS)), key=lambda i: (-dot[i], i)):
+            if a != nearest and self._keeps_margin(a, sol, inf):
+                return a
+        return nearest
+
+    def _keeps_margin(self, action: int, sol: IBVSSolution, info: Mapping[str, Any]) -> bool:
+        """Whether ``action``'s linearised next features stay inside the failure box less ``safety_margin``."""
+        assert self.safety_margin is not None
+        target = as_finite_vector(self._target(info), 3, "target_features")
+        e = sol.error + sol.task_jacobian @ action_delta(action)  # (x, y, log size) after the move
+        off = np.abs([e[0], e[1], target[2] * np.exp(e[2]) - target[2]])
+        m_xy, m_size = self.safety_margin
+        half = self._failure_widths / 2
+        return bool(
+            off[0] <= half[0] - m_xy and off[1] <= half[1] - m_xy and off[2] <= half[2] - m_size
+        )
 
     def _inside_tolerance(self, sol: IBVSSolution, info: Mapping[str, Any]) -> bool:
         tol = as_finite_vector(info.get("tolerance", DEFAULT_TOLERANCE), 3, "info['tolerance']")
