@@ -4,7 +4,9 @@
 in ``--out/seed_<s>/`` (:mod:`lapctl.policies.dqn.multiseed`). Checkpoints,
 snapshots, evaluation, TensorBoard and the progress bar
 (:class:`ProgressCallback`, this layer's own) are callbacks built from the
-flags. The run folder (with ``--seeds``, the parent and every seed folder) is
+flags; a run records their flags in ``callbacks.json``, and ``--resume`` takes
+the recorded ones for each it is not given (:data:`CALLBACK_FLAGS`). The run
+folder (with ``--seeds``, the parent and every seed folder) is
 locked while the run writes it, so a second run or a resume into it exits with
 status 2 and changes nothing. torch is imported only when the command runs.
 """
@@ -29,11 +31,29 @@ from lapctl.policies.dqn.callbacks import Callback
 from lapctl.policies.dqn.config import DEMO_FLAGS, PRESETS, TASKS
 from lapctl.task import FOCUSES
 
-__all__ = ["add_parser", "run", "ProgressCallback", "MAX_EPISODES"]
+__all__ = ["add_parser", "run", "ProgressCallback", "MAX_EPISODES", "CALLBACK_FLAGS"]
 
 #: The most training episodes of one run (``--episodes``, ``--set episodes=``):
 #: 100 times the longest run recorded (the shipped models' 9500 and fewer).
 MAX_EPISODES = 1_000_000
+
+#: The callbacks' flags of one run (``args`` names) and their defaults. A run writes
+#: their values to ``callbacks.json`` in its folder when it starts; ``--resume`` takes
+#: the recorded value of each flag it is not given, so a resumed run keeps evaluating,
+#: snapshotting and keeping its best as it was started to (a flag given on ``--resume``
+#: changes it from there on, and is recorded). With ``--seeds`` the flags are the
+#: command's own.
+CALLBACK_FLAGS: dict[str, Any] = {
+    "checkpoint_every": 100,
+    "snapshot_every": None,
+    "eval_every": None,
+    "eval_episodes": 20,
+    "keep_best": False,
+    "eval_rules": False,
+    "tensorboard": False,
+}
+#: Where a run records :data:`CALLBACK_FLAGS`' values.
+_CALLBACKS_FILE = "callbacks.json"
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -87,7 +107,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     arg(
         "--checkpoint-every",
         type=int,
-        default=100,
         metavar="N",
         help="episodes between checkpoints (default 100; one is always written at the end)",
     )
@@ -98,16 +117,18 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         metavar="N",
         help="every N episodes, append the success rate of --eval-episodes greedy ones to eval.csv",
     )
-    arg("--eval-episodes", type=int, default=20, metavar="K", help="--eval-every's episodes (20)")
+    arg("--eval-episodes", type=int, metavar="K", help="--eval-every's episodes (20)")
     arg(
         "--keep-best",
         action="store_true",
+        default=None,
         help="with --eval-every: keep the network of the best evaluation as best.safetensors "
         "(its metadata says the episode and success rate: lapctl.policies.dqn.callbacks.read_best)",
     )
     arg(
         "--eval-rules",
         action="store_true",
+        default=None,
         help="with --eval-every: play the evaluations as lapctl eval does, through the "
         "controller's rules (blocked actions masked, loops avoided), not plain greedy",
     )
@@ -197,7 +218,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         dest="overrides",
         help="override any DQNConfig field (repeatable); VALUE is read as JSON, else a string",
     )
-    arg("--tensorboard", action="store_true", help="also write TensorBoard logs")
+    arg("--tensorboard", action="store_true", default=None, help="also write TensorBoard logs")
     arg("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
     return p
@@ -372,6 +393,48 @@ class ProgressCallback(Callback):
             self._bar = None
 
 
+def _callback_flags(args: argparse.Namespace) -> None:
+    """Fill each of :data:`CALLBACK_FLAGS` not given.
+
+    On ``--resume`` of one run from its ``callbacks.json`` (printed), else (and for a
+    run that has none) from the defaults.
+    """
+    recorded: dict[str, Any] = {}
+    path = Path(args.out) / _CALLBACKS_FILE
+    if args.resume and args.seeds is None and path.is_file():
+        try:
+            recorded = json.loads(path.read_text())
+            if not isinstance(recorded, dict) or set(recorded) - set(CALLBACK_FLAGS):
+                raise ValueError(f"not an object of {', '.join(CALLBACK_FLAGS)}")
+        except (OSError, ValueError) as exc:
+            raise ConfigurationError(
+                f"{path} does not hold the run's callback flags ({exc}); give them on the "
+                "command line and delete the file"
+            ) from exc
+    taken = []
+    for name, default in CALLBACK_FLAGS.items():
+        if getattr(args, name) is None:
+            setattr(args, name, recorded.get(name, default))
+            if name in recorded and recorded[name] not in (None, False):
+                flag = "--" + name.replace("_", "-")
+                taken.append(flag if recorded[name] is True else f"{flag} {recorded[name]}")
+    if taken:
+        print(f"resuming with the run's callbacks ({path}): {' '.join(taken)}", flush=True)
+
+
+class _RecordCallbackFlags(Callback):
+    """Writes the run's :data:`CALLBACK_FLAGS` to ``callbacks.json`` as it starts (the folder is locked)."""
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.flags = {name: getattr(args, name) for name in CALLBACK_FLAGS}
+
+    def on_training_start(self, trainer: Any) -> None:  # noqa: D102
+        from lapctl._files import atomic_write_text
+
+        text = json.dumps(self.flags, indent=1) + "\n"
+        atomic_write_text(Path(trainer.out_dir) / _CALLBACKS_FILE, text)
+
+
 def _callbacks(args: argparse.Namespace) -> list[Callback]:
     """The callbacks of one run, from the flags."""
     from lapctl.policies.dqn.callbacks import (
@@ -381,7 +444,8 @@ def _callbacks(args: argparse.Namespace) -> list[Callback]:
     )
 
     callbacks: list[Callback] = [
-        CheckpointCallback(args.checkpoint_every, snapshot_every=args.snapshot_every or 0)
+        _RecordCallbackFlags(args),
+        CheckpointCallback(args.checkpoint_every, snapshot_every=args.snapshot_every or 0),
     ]
     if args.eval_every is not None:
         callbacks.append(
@@ -403,6 +467,7 @@ def run(args: argparse.Namespace) -> int:
     if args.seed is not None and args.seeds is not None:
         raise ConfigurationError("--seed and --seeds are exclusive: pass one of them")
     check_seed(args.seed, "--seed")  # the one seed rule of every command
+    _callback_flags(args)
     check_at_least(args.episodes, "--episodes")
     check_at_least(args.checkpoint_every, "--checkpoint-every")
     check_at_least(args.snapshot_every, "--snapshot-every", 0)

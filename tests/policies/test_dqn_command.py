@@ -153,6 +153,51 @@ def test_precision_recorded_and_fixed_on_resume_and_callback_flags(tmp_path, cap
     assert "need a single run" in capsys.readouterr().err
 
 
+def test_a_resume_keeps_the_runs_callbacks_unless_told_otherwise(tmp_path, capsys):
+    out = tmp_path / "run"
+    tiny = ["--preset", "paper", "--max-steps", "2", "--threads", "1", "--no-progress"]
+    start = ["--checkpoint-every", "1", "--snapshot-every", "2", "--eval-every", "2"]
+    start += ["--eval-episodes", "1", "--keep-best"]
+    assert main(["train", *tiny, *start, "--episodes", "2", "--seed", "1", "--out", str(out)]) == 0
+    recorded = json.loads((out / "callbacks.json").read_text())
+    assert recorded == {
+        "checkpoint_every": 1,
+        "snapshot_every": 2,
+        "eval_every": 2,
+        "eval_episodes": 1,
+        "keep_best": True,
+        "eval_rules": False,
+        "tensorboard": False,
+    }
+    capsys.readouterr()
+    resume = ["train", "--resume", "--threads", "1", "--no-progress", "--out", str(out)]
+    assert main([*resume, "--episodes", "4"]) == 0  # no callback flags: the recorded ones
+    printed = capsys.readouterr().out
+    assert "resuming with the run's callbacks" in printed
+    assert "--eval-every 2 --eval-episodes 1 --keep-best" in printed
+    assert [r["episode"] for r in read_log(out / "eval.csv")] == ["2", "4"]
+    assert sorted(p.name for p in (out / "snapshots").iterdir()) == [
+        "ep2.safetensors",
+        "ep4.safetensors",
+    ]
+    # a flag given on --resume changes it from there on, and is recorded
+    assert main([*resume, "--episodes", "6", "--eval-every", "3"]) == 0
+    assert [r["episode"] for r in read_log(out / "eval.csv")] == ["2", "4", "6"]
+    assert json.loads((out / "callbacks.json").read_text())["eval_every"] == 3
+    # a run without the file (started before it was written) resumes on the command's flags
+    (out / "callbacks.json").unlink()
+    assert main([*resume, "--episodes", "7"]) == 0
+    assert [r["episode"] for r in read_log(out / "eval.csv")] == ["2", "4", "6"]
+    assert json.loads((out / "callbacks.json").read_text())["eval_every"] is None
+    for bad in ("{not json", '{"eval_every": 2, "color": 1}', "[1]"):
+        (out / "callbacks.json").write_text(bad)
+        capsys.readouterr()
+        assert main([*resume, "--episodes", "8"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "does not hold the run's callback flags" in err[0]
+    assert [r["episode"] for r in read_log(out / "log.csv")][-1] == "7"
+
+
 def test_set_overrides_any_field_and_the_card_command_rebuilds_the_config(tmp_path, capsys):
     out = tmp_path / "set"
     args = ["train", "--episodes", "1", "--max-steps", "3", "--out", str(out), "--no-progress",
