@@ -190,6 +190,15 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "episode (default 0)",
     )
     arg(
+        "--expert-label-weight",
+        type=float,
+        metavar="W",
+        help="expert labels (DAgger-style): the ground-truth discrete IBVS labels every state "
+        "of the agent's own episodes with its action (never taken), and each update adds W "
+        "times the large-margin loss (margin --demo-margin) on the labelled ones; "
+        "a training-time signal (default 0: off)",
+    )
+    arg(
         "--set",
         action="append",
         default=[],
@@ -449,7 +458,7 @@ def run(args: argparse.Namespace) -> int:
     if args.resume and any(getattr(args, f) is not None for f in DEMO_FLAGS):
         raise ConfigurationError(
             f"{', '.join(DEMO_FLAGS.values())} cannot change on --resume: the run keeps the "
-            "demonstrations it was started with (start a new run with --init-from "
+            "demonstrations and expert labels it was started with (start a new run with --init-from "
             "<run>/checkpoint.pt instead)"
         )
     out = _check_out(args.out)

@@ -6,7 +6,10 @@ times the move head's cross-entropy (docs: *The learned controller*). With
 randomly shifted first (:mod:`lapctl.policies.dqn.augment`, DrQ). With
 demonstrations (``demo_episodes``) the first ``n_demo`` transitions of a batch
 are the demonstrator's, and they add ``demo_loss_weight`` times DQfD's
-large-margin loss (:func:`large_margin_loss`); TD applies to them too.
+large-margin loss (:func:`large_margin_loss`); TD applies to them too. With
+expert labels (``expert_label_weight``) the other transitions whose first state
+carries the expert's action (``ReplayBatch.expert_actions >= 0``) add
+``expert_label_weight`` times the same loss, towards that action.
 """
 
 from __future__ import annotations
@@ -57,6 +60,11 @@ class UpdateStats:
             without any).
         demo_agreement: Share of the batch's demonstrations whose greedy
             action is the demonstrator's (NaN without any).
+        expert_loss: The large-margin loss on the batch's agent transitions
+            that carry an expert label (NaN with ``expert_label_weight`` 0 or
+            without any such transition).
+        expert_agreement: Share of those whose greedy action is the label (NaN
+            likewise).
     """
 
     loss: float
@@ -68,6 +76,8 @@ class UpdateStats:
     feature_loss: float = math.nan
     demo_loss: float = math.nan
     demo_agreement: float = math.nan
+    expert_loss: float = math.nan
+    expert_agreement: float = math.nan
 
 
 def large_margin_loss(
@@ -215,6 +225,7 @@ class DQNAgent:
         self.updates = 0
         self._last_feature_loss = math.nan
         self._last_demo = (math.nan, math.nan)
+        self._last_expert = (math.nan, math.nan)
 
     @property
     def n_actions(self) -> int:
@@ -331,6 +342,16 @@ class DQNAgent:
             )
             total = total + cfg.demo_loss_weight * demo_loss
             self._last_demo = (float(demo_loss.detach()), float(agreement))
+        self._last_expert = (math.nan, math.nan)
+        if cfg.expert_label_weight > 0:  # the agent's own states that carry the expert's action
+            experts = torch.from_numpy(batch.expert_actions[n_demo:]).to(self.device)
+            labelled = experts >= 0
+            if bool(labelled.any()):
+                expert_loss, agreement = large_margin_loss(
+                    out.q.float()[n_demo:][labelled], experts[labelled], cfg.demo_margin
+                )
+                total = total + cfg.expert_label_weight * expert_loss
+                self._last_expert = (float(expert_loss.detach()), float(agreement))
         move_acc = (logits.argmax(1) == all_labels).float().mean()
         return total, td, move, q_taken.mean(), move_acc
 
@@ -340,7 +361,8 @@ class DQNAgent:
         With ``config.augment_shift`` the batch's frames are shifted first (the
         offsets drawn from torch's global CPU generator); :meth:`td_loss` and
         :meth:`td_targets` never shift. The first ``n_demo`` transitions are
-        demonstrations: they add the large-margin loss (module docstring).
+        demonstrations: they add the large-margin loss (module docstring), as
+        do, with ``config.expert_label_weight``, the others' expert labels.
 
         Raises:
             ConfigurationError: ``n_demo`` outside ``[0, len(batch)]``.
@@ -369,6 +391,8 @@ class DQNAgent:
             feature_loss=self._last_feature_loss,
             demo_loss=self._last_demo[0],
             demo_agreement=self._last_demo[1],
+            expert_loss=self._last_expert[0],
+            expert_agreement=self._last_expert[1],
         )
 
     def sync_target(self) -> None:

@@ -88,18 +88,21 @@ _FLOAT_FIELDS: tuple[tuple[str, float, float | None, bool], ...] = (
     ("demo_fraction", 0.0, 1.0, False),
     ("demo_margin", 0.0, None, False),
     ("demo_loss_weight", 0.0, None, False),
+    ("expert_label_weight", 0.0, None, False),
 )
 #: Of those, the ones that may be ``None``.
 _OPTIONAL_FIELDS: frozenset[str] = frozenset({"max_steps", "num_threads", "max_grad_norm"})
 
 
-#: The demonstrations' settings (fixed for a run), and their ``lapctl train`` flags.
+#: The demonstrations' and expert labels' settings (fixed for a run), and their
+#: ``lapctl train`` flags.
 DEMO_FLAGS = {
     "demo_episodes": "--demo-episodes",
     "demo_fraction": "--demo-fraction",
     "demo_margin": "--demo-margin",
     "demo_loss_weight": "--demo-loss-weight",
     "pretrain_updates": "--pretrain-updates",
+    "expert_label_weight": "--expert-label-weight",
 }
 
 
@@ -189,11 +192,20 @@ class DQNConfig:
             demonstrations (rounded to whole transitions), the rest from the
             agent's own replay; 0 to 1.
         demo_margin: The large-margin loss's margin ``l`` (Q units): the
-            demonstrator's action must beat every other by this much.
+            demonstrator's action must beat every other by this much (the
+            expert labels' loss too).
         demo_loss_weight: Weight of the large-margin loss on the batch's
             demonstration part (0: TD only, on the demonstrations too).
         pretrain_updates: Updates on demonstrations alone before the first
             environment step (needs ``demo_episodes``).
+        expert_label_weight: Expert labels on the agent's own states (DAgger's
+            labelling, Ross et al., 2011): in every training episode the
+            demonstrator is asked what it would do in each state the agent
+            visits (never executed), its action is stored with the frame, and
+            the update adds this weight times the large-margin loss
+            (``demo_margin``) on the batch's agent transitions that carry one.
+            A privileged signal of training time only, with or without
+            ``demo_episodes``; 0: off.
     """
 
     preset: str = "paper"
@@ -236,6 +248,7 @@ class DQNConfig:
     demo_margin: float = 0.8
     demo_loss_weight: float = 1.0
     pretrain_updates: int = 0
+    expert_label_weight: float = 0.0
 
     def __post_init__(self) -> None:
         choice(self.task, TASKS, "task")
@@ -284,9 +297,12 @@ class DQNConfig:
             "augment_shift", check_int(self.augment_shift, "augment_shift", 0, self.image_size // 8)
         )
         if self.demo_episodes == 0:  # a demonstration setting without demonstrations does nothing
+            unused = ["demo_fraction", "demo_loss_weight"]
+            if self.expert_label_weight == 0:  # the expert labels' loss has this margin too
+                unused.insert(1, "demo_margin")
             given = [
                 f"{name}={getattr(self, name)!r}"
-                for name in ("demo_fraction", "demo_margin", "demo_loss_weight")
+                for name in unused
                 if getattr(self, name) != getattr(type(self), name)
             ]
             if given:

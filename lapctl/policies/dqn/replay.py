@@ -3,7 +3,8 @@
 Slot ``i`` of a ring holds an observation and the transition that starts there
 (its next observation is slot ``i + 1``); an episode's final frame starts none,
 and n-step returns are walked along the ring when sampled. Each frame carries a
-move label and, when given, its ground-truth features (NaN otherwise).
+move label, when given its ground-truth features (NaN otherwise), and when given
+an expert's action in its state (``DQNConfig.expert_label_weight``; -1 otherwise).
 
 >>> import numpy as np
 >>> buf = ReplayBuffer(capacity=8, frame_shape=(4, 4, 3))
@@ -12,7 +13,7 @@ move label and, when given, its ground-truth features (NaN otherwise).
 >>> buf.add(action=1, reward=-0.5, next_frame=frame + 1, terminated=False, truncated=False)
 >>> buf.add(action=2, reward=3.0, next_frame=frame + 2, terminated=True, truncated=False)
 >>> len(buf), buf.nbytes
-(2, 592)
+(2, 600)
 """
 
 from __future__ import annotations
@@ -52,6 +53,8 @@ class ReplayBatch:
         next_move_labels: Move label of ``next_observations``, ``(B,)`` int64.
         features: Ground-truth features of the first observations stored
             with them, ``(B, 3)`` float32, NaN where none were given.
+        expert_actions: The expert's action in each first observation's state
+            stored with it, ``(B,)`` int64, -1 where none was given.
     """
 
     observations: np.ndarray
@@ -62,6 +65,7 @@ class ReplayBatch:
     move_labels: np.ndarray
     next_move_labels: np.ndarray
     features: np.ndarray
+    expert_actions: np.ndarray
 
     def __len__(self) -> int:
         """Transitions in the batch."""
@@ -90,9 +94,18 @@ class ReplayBuffer:
             more memory than the machine can allocate.
     """
 
-    _ARRAYS: tuple[str, ...] = ("frames", "actions", "rewards", "flags", "labels", "features")
-    #: Arrays a state may lack (saved before they existed); they load as NaN.
-    _OPTIONAL: tuple[str, ...] = ("features",)
+    _ARRAYS: tuple[str, ...] = (
+        "frames",
+        "actions",
+        "rewards",
+        "flags",
+        "labels",
+        "features",
+        "expert_actions",
+    )
+    #: Arrays a state may lack, and what they load as: saved before they existed, or
+    #: (``expert_actions``) left out of a state whose frames carry none.
+    _OPTIONAL: dict[str, float] = {"features": np.nan, "expert_actions": -1}
 
     def __init__(self, capacity: int, frame_shape: Sequence[int] = (128, 128, 3)) -> None:
         capacity = check_int(capacity, "capacity", 2)
@@ -108,8 +121,9 @@ class ReplayBuffer:
             self.flags = np.zeros(capacity, dtype=np.uint8)
             self.labels = np.zeros(capacity, dtype=np.uint8)
             self.features = np.full((capacity, 3), np.nan, dtype=np.float32)
+            self.expert_actions = np.full(capacity, -1, dtype=np.int8)
         except (MemoryError, ValueError) as exc:  # numpy's _ArrayMemoryError is a MemoryError
-            need = capacity * (math.prod(shape) + 8 + 4 + 1 + 1 + 12 + 8)
+            need = capacity * (math.prod(shape) + 8 + 4 + 1 + 1 + 12 + 1 + 8)
             raise ConfigurationError(
                 f"a replay buffer of {capacity} frames of {shape} needs about "
                 f"{need / 2**30:.1f} GiB, which this machine cannot allocate: {exc}"
@@ -119,13 +133,18 @@ class ReplayBuffer:
         self._open = False  # an episode is running (the newest frame awaits its action)
 
     def start_episode(
-        self, frame: ArrayLike, move_label: int = 0, features: ArrayLike | None = None
+        self,
+        frame: ArrayLike,
+        move_label: int = 0,
+        features: ArrayLike | None = None,
+        expert_action: int = -1,
     ) -> None:
-        """Store the first frame of a new episode (and, optionally, its features)."""
+        """Store the first frame of a new episode (and, optionally, its features and expert action)."""
         arr, feats = self._checked(frame, features)  # before anything changes
+        expert = self._checked_expert(expert_action)
         if self._frames_written:
             self._pos = (self._pos + 1) % self.capacity
-        self._write(self._pos, arr, move_label, feats)
+        self._write(self._pos, arr, move_label, feats, expert)
         self._open = True
 
     def add(
@@ -137,11 +156,14 @@ class ReplayBuffer:
         truncated: bool,
         next_move_label: int = 0,
         next_features: ArrayLike | None = None,
+        next_expert_action: int = -1,
     ) -> None:
         """Store one step taken from the newest frame.
 
         ``next_features`` are the ground-truth features ``(3,)`` of
-        ``next_frame`` for an auxiliary loss (``None``: not stored, NaN).
+        ``next_frame`` for an auxiliary loss (``None``: not stored, NaN);
+        ``next_expert_action`` is an expert's action in ``next_frame``'s state
+        (-1: none).
 
         Raises:
             ConfigurationError: When no episode is running (call
@@ -150,6 +172,7 @@ class ReplayBuffer:
         if not self._open:
             raise ConfigurationError("no episode is running; call start_episode(frame) first")
         arr, feats = self._checked(next_frame, next_features)  # before anything changes
+        expert = self._checked_expert(next_expert_action)
         i = self._pos
         self.actions[i] = int(action)
         self.rewards[i] = float(reward)
@@ -161,7 +184,12 @@ class ReplayBuffer:
             self._open = False
         self.flags[i] = flag
         self._pos = (i + 1) % self.capacity
-        self._write(self._pos, arr, next_move_label, feats)
+        self._write(self._pos, arr, next_move_label, feats, expert)
+
+    @staticmethod
+    def _checked_expert(action: int) -> int:
+        """An expert action as an int in ``[-1, 127]`` (-1: none), else a ConfigurationError."""
+        return check_int(action, "expert_action", -1, 127)
 
     def _checked(
         self, frame: ArrayLike, features: ArrayLike | None
@@ -179,9 +207,15 @@ class ReplayBuffer:
         return arr, f
 
     def _write(
-        self, slot: int, frame: np.ndarray, label: int, features: np.ndarray | None = None
+        self,
+        slot: int,
+        frame: np.ndarray,
+        label: int,
+        features: np.ndarray | None = None,
+        expert_action: int = -1,
     ) -> None:
         self.features[slot] = np.nan if features is None else features
+        self.expert_actions[slot] = expert_action
         self.frames[slot] = frame
         self.labels[slot] = 1 if label else 0
         self.flags[slot] = 0  # the transition that started here (if any) is gone
@@ -226,6 +260,7 @@ class ReplayBuffer:
             move_labels=self.labels[idx].astype(np.int64),
             next_move_labels=self.labels[next_idx].astype(np.int64),
             features=self.features[idx],
+            expert_actions=self.expert_actions[idx].astype(np.int64),
         )
 
     def _n_step(
@@ -254,9 +289,15 @@ class ReplayBuffer:
         return returns.astype(np.float32), next_idx, discounts.astype(np.float32)
 
     def state_dict(self) -> dict[str, Any]:
-        """Arrays (views of the slots written so far) and counters for :meth:`load_state_dict`."""
+        """Arrays (views of the slots written so far) and counters for :meth:`load_state_dict`.
+
+        ``expert_actions`` is left out while no frame written carries one (a
+        buffer without them saves the state it saved before they existed).
+        """
         filled = min(self._frames_written, self.capacity)
         state: dict[str, Any] = {name: getattr(self, name)[:filled] for name in self._ARRAYS}
+        if not (state["expert_actions"] >= 0).any():
+            del state["expert_actions"]
         state["meta"] = np.array(
             [self.capacity, self._pos, self._frames_written, int(self._open)], dtype=np.int64
         )
@@ -298,8 +339,8 @@ class ReplayBuffer:
         for name, arr in arrays.items():
             ref = getattr(self, name)
             ref[:filled] = arr
-            ref[filled:] = np.nan if name == "features" else 0
-        for name in self._OPTIONAL:
+            ref[filled:] = self._OPTIONAL.get(name, 0)
+        for name, fill in self._OPTIONAL.items():
             if name not in arrays:
-                getattr(self, name)[:] = np.nan
+                getattr(self, name)[:] = fill
         self._pos, self._frames_written, self._open = pos, written, bool(is_open)

@@ -5,6 +5,8 @@ number alone (:func:`episode_seed`), so a resumed run meets the same episodes.
 With ``demo_episodes`` the run first plays its demonstrations
 (:mod:`lapctl.policies.dqn.demos`) and pretrains on them (``pretrain_updates``);
 the checkpoint keeps them (``demos.npz``), so a resume goes on with the same ones.
+With ``expert_label_weight`` the demonstrator also labels every frame of the
+run's own episodes with the action it would take there (never taken).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from lapctl import _provenance
 from lapctl._files import lock_folder
 from lapctl._validation import check_seed
 from lapctl.errors import CheckpointError, ConfigurationError, LapctlError
+from lapctl.evaluation.episode import policy_seed
 from lapctl.policies.dqn.agent import DQNAgent, resolve_device
 from lapctl.policies.dqn.callbacks import Callback, CallbackList
 from lapctl.policies.dqn.checkpoint import (
@@ -63,6 +66,7 @@ __all__ = [
     "EnvFactory",
     "LOG_COLUMNS",
     "DEMO_LOG_COLUMNS",
+    "EXPERT_LOG_COLUMNS",
     "episode_seed",
     "read_log",
 ]
@@ -91,6 +95,10 @@ LOG_COLUMNS: tuple[str, ...] = (
 #: large-margin loss and greedy agreement with the demonstrator on the demonstrations
 #: of its updates (NaN without any).
 DEMO_LOG_COLUMNS: tuple[str, ...] = ("demo_loss", "demo_agreement")
+#: Columns a run with expert labels (``expert_label_weight``) adds after those: the
+#: episode's mean large-margin loss and greedy agreement with the labels on the labelled
+#: agent transitions of its updates (NaN without any).
+EXPERT_LOG_COLUMNS: tuple[str, ...] = ("expert_loss", "expert_agreement")
 #: The file of a run's demonstrations (written with its first checkpoint).
 _DEMO_FILE = "demos.npz"
 #: Pretraining updates whose figures the run's record averages (the last ones).
@@ -174,7 +182,8 @@ class Trainer:
             its path and SHA-256 are recorded.
         git_commit: The commit to record (``None``: HEAD now).
         demonstrator: ``(scenario, env) -> policy`` playing the demonstrations of a
-            config with ``demo_episodes``; defaults to the ground-truth discrete IBVS
+            config with ``demo_episodes`` and labelling the run's own frames of one with
+            ``expert_label_weight``; defaults to the ground-truth discrete IBVS
             (:func:`~lapctl.policies.dqn.demos.make_demonstrator`).
 
     ``out_dir`` is locked (:func:`lapctl._files.lock_folder`) from before
@@ -222,6 +231,7 @@ class Trainer:
             )
         )
         self._envs: dict[str, Any] = {}
+        self._labellers: dict[str, Any] = {}  # the demonstrators of expert_label_weight
         try:
             self._init(config, device, _resuming, init_from, git_commit)
         except BaseException:
@@ -507,6 +517,7 @@ class Trainer:
             for env in self._envs.values():
                 env.close()
             self._envs.clear()
+            self._labellers.clear()  # each was built on its env
         model_path = self.save_final_model(time.perf_counter() - t0)
         checkpoint = self.out_dir / "checkpoint.pt"
         return TrainResult(
@@ -523,8 +534,34 @@ class Trainer:
 
     @property
     def log_columns(self) -> tuple[str, ...]:
-        """This run's ``log.csv`` columns: :data:`LOG_COLUMNS` (then, with demos, :data:`DEMO_LOG_COLUMNS`)."""
-        return LOG_COLUMNS + (DEMO_LOG_COLUMNS if self.config.demo_episodes > 0 else ())
+        """This run's ``log.csv`` columns: :data:`LOG_COLUMNS`, then those of its options.
+
+        With demos :data:`DEMO_LOG_COLUMNS`, then with expert labels
+        :data:`EXPERT_LOG_COLUMNS`.
+        """
+        cfg = self.config
+        return (
+            LOG_COLUMNS
+            + (DEMO_LOG_COLUMNS if cfg.demo_episodes > 0 else ())
+            + (EXPERT_LOG_COLUMNS if cfg.expert_label_weight > 0 else ())
+        )
+
+    def _expert_label(self, labeller: Any, obs: Any, info: Any) -> int:
+        """The demonstrator's action in the state of ``obs`` (not taken), or -1 without labels."""
+        if labeller is None:
+            return -1
+        action = labeller.act(obs, info)
+        n = self.config.n_actions
+        if (
+            isinstance(action, bool)
+            or not isinstance(action, (int, np.integer))
+            or not (0 <= action < n)
+        ):
+            raise ConfigurationError(
+                f"the demonstrator labelled a state with {action!r}, not one of the run's "
+                f"{n} discrete actions (0 to {n - 1})"
+            )
+        return int(action)
 
     def _env(self, scenario: str) -> Any:
         """The run's env of ``scenario`` (made on first use, closed when :meth:`train` ends)."""
@@ -634,13 +671,22 @@ class Trainer:
             env_seed, obs, info = self._hard_start(env)
         else:
             obs, info = env.reset(seed=env_seed)
-        self.buffer.start_episode(obs, move_label(info), feature_target(info))
+        labeller = None
+        if cfg.expert_label_weight > 0:  # the demonstrator labels each state; the agent acts
+            if scenario not in self._labellers:
+                self._labellers[scenario] = self.demonstrator(scenario, env)
+            labeller = self._labellers[scenario]
+            labeller.reset(seed=policy_seed(env_seed))  # as a demonstration's (demos._play)
+        self.buffer.start_episode(
+            obs, move_label(info), feature_target(info), self._expert_label(labeller, obs, info)
+        )
         ep_return, steps = 0.0, 0
         losses: list[float] = []
         qs: list[float] = []
         accs: list[float] = []
         demo_losses: list[float] = []
         demo_agreements: list[float] = []
+        expert_figures: list[tuple[float, float]] = []
         terminated = truncated = False
         reward = 0.0
         eps = cfg.epsilon(self.total_steps)
@@ -659,6 +705,7 @@ class Trainer:
                 truncated,
                 move_label(info),
                 feature_target(info),
+                self._expert_label(labeller, obs, info),
             )
             ep_return += reward
             steps += 1
@@ -672,6 +719,7 @@ class Trainer:
                 stats = self.agent.update(batch, n_demo=n_demo)
                 demo_losses.append(stats.demo_loss)
                 demo_agreements.append(stats.demo_agreement)
+                expert_figures.append((stats.expert_loss, stats.expert_agreement))
                 losses.append(stats.td_loss)
                 qs.append(stats.mean_q)
                 accs.append(stats.move_accuracy)
@@ -701,6 +749,9 @@ class Trainer:
         if cfg.demo_episodes > 0:
             row["demo_loss"] = float(np.mean(demo_losses)) if demo_losses else math.nan
             row["demo_agreement"] = float(np.mean(demo_agreements)) if demo_agreements else math.nan
+        if cfg.expert_label_weight > 0:
+            means = np.mean(expert_figures, axis=0) if expert_figures else (math.nan, math.nan)
+            row["expert_loss"], row["expert_agreement"] = float(means[0]), float(means[1])
         return row
 
     def save_checkpoint(self, replay: bool = True) -> Path:
