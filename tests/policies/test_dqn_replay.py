@@ -49,8 +49,8 @@ def test_wrap_around_keeps_only_consistent_transitions_and_memory_bound():
     cap = 7
     buf = ReplayBuffer(capacity=cap, frame_shape=SHAPE)
     nbytes = buf.nbytes
-    # frame, action (int64), reward (f32), flags, label, features (3 f32)
-    assert nbytes == cap * (int(np.prod(SHAPE)) + 8 + 4 + 1 + 1 + 12)
+    # frame, action (int64), reward (f32), flags, label, features (3 f32), expert action (int8)
+    assert nbytes == cap * (int(np.prod(SHAPE)) + 8 + 4 + 1 + 1 + 12 + 1)
     truth = fill(buf, [(5, False), (4, True), (6, False), (3, True)])
     assert buf.frames_written == 22 and len(buf) <= cap - 1
     assert buf.nbytes == nbytes
