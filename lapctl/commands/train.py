@@ -458,8 +458,8 @@ def run(args: argparse.Namespace) -> int:
     if args.resume and any(getattr(args, f) is not None for f in DEMO_FLAGS):
         raise ConfigurationError(
             f"{', '.join(DEMO_FLAGS.values())} cannot change on --resume: the run keeps the "
-            "demonstrations and expert labels it was started with (start a new run with --init-from "
-            "<run>/checkpoint.pt instead)"
+            "demonstrations and expert labels it was started with (start a new run with "
+            "--init-from <run>/checkpoint.pt instead)"
         )
     out = _check_out(args.out)
     if args.seeds is not None:
