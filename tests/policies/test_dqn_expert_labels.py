@@ -261,3 +261,19 @@ def test_cli_flag_sets_the_field_and_bad_values_exit_2(tmp_path, capsys):
     assert main(["train", "--resume", "--expert-label-weight", "1", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "--expert-label-weight" in err and "cannot change on --resume" in err
+
+
+def test_real_env_labels_by_the_default_demonstrator_leave_the_episodes_as_they_were(tmp_path):
+    cfg = DQNConfig.from_preset(
+        "improved", episodes=2, max_steps=6, learning_starts=10_000, replay_capacity=50
+    )
+    plain = Trainer(cfg.with_overrides(num_threads=1), tmp_path / "p", seed=0)
+    plain.train()
+    labelled = Trainer(cfg.with_overrides(num_threads=1, expert_label_weight=1.0), tmp_path / "l")
+    labelled.train()
+    a, b = plain.buffer, labelled.buffer
+    n = b.frames_written
+    assert n == a.frames_written > 0
+    for name in ("frames", "actions", "rewards", "flags", "labels", "features"):
+        np.testing.assert_array_equal(getattr(a, name)[:n], getattr(b, name)[:n])
+    assert ((b.expert_actions[:n] >= 0) & (b.expert_actions[:n] < 6)).all()
