@@ -49,9 +49,9 @@ __all__ = [
 #: The one-instrument demonstrator's ``safety_margin`` (image units, size) of
 #: :class:`~lapctl.policies.ibvs.policy.DiscreteIBVSPolicy`: a move predicted to end
 #: within 0.1 of the image's failure border or 0.03 of the size's is passed over for
-#: the next nearest. On ground truth in 200 recovery episodes per scenario (seed 777)
-#: it recovers 800 of 800 in A-D where the nearest rule alone recovers 787 (189 of
-#: 200 in D); ``docs/concepts/training.rst`` gives the command.
+#: the next nearest. On the same 500 recovery episodes per scenario it recovers 1999
+#: of 2000 in A-D where the nearest rule alone recovers 1972 (482 of 500 in D):
+#: ``benchmarks/results/demonstrator_margin/``.
 DEMO_SAFETY_MARGIN: tuple[float, float] = (0.1, 0.03)
 
 #: Builds the demonstrator of one scenario's env: ``(scenario, env) -> policy``
