@@ -410,25 +410,48 @@ def _callback_flags(args: argparse.Namespace) -> None:
     """
     recorded: dict[str, Any] = {}
     path = Path(args.out) / _CALLBACKS_FILE
-    if args.resume and args.seeds is None and path.is_file():
-        try:
-            recorded = json.loads(path.read_text())
-            if not isinstance(recorded, dict) or set(recorded) - set(CALLBACK_FLAGS):
-                raise ValueError(f"not an object of {', '.join(CALLBACK_FLAGS)}")
-        except (OSError, ValueError) as exc:
-            raise ConfigurationError(
-                f"{path} does not hold the run's callback flags ({exc}); give them on the "
-                "command line and delete the file"
-            ) from exc
+    if args.resume and args.seeds is None:
+        if path.is_file():
+            recorded = _read_callback_flags(path)
+        elif (Path(args.out) / "checkpoint.pt").is_file():
+            print(
+                f"{path} does not exist (a run started before lapctl recorded its callbacks): "
+                "the callbacks are this command's flags",
+                flush=True,
+            )
     taken = []
     for name, default in CALLBACK_FLAGS.items():
         if getattr(args, name) is None:
             setattr(args, name, recorded.get(name, default))
-            if name in recorded and recorded[name] not in (None, False):
+            if recorded.get(name, default) != default:
                 flag = "--" + name.replace("_", "-")
                 taken.append(flag if recorded[name] is True else f"{flag} {recorded[name]}")
     if taken:
         print(f"resuming with the run's callbacks ({path}): {' '.join(taken)}", flush=True)
+
+
+def _read_callback_flags(path: Path) -> dict[str, Any]:
+    """``callbacks.json``'s flags, each of the type its flag takes, else a ConfigurationError."""
+    try:
+        recorded = json.loads(path.read_text())
+        if not isinstance(recorded, dict) or set(recorded) - set(CALLBACK_FLAGS):
+            raise ValueError(f"not an object of {', '.join(CALLBACK_FLAGS)}")
+        for name, value in recorded.items():
+            switch = isinstance(CALLBACK_FLAGS[name], bool)
+            if switch and not isinstance(value, bool):
+                raise ValueError(f"{name} must be true or false, got {value!r:.40}")
+            least = 0 if name == "snapshot_every" else 1
+            if not switch and not (
+                (value is None and CALLBACK_FLAGS[name] is None)
+                or (isinstance(value, int) and not isinstance(value, bool) and value >= least)
+            ):
+                raise ValueError(f"{name} must be a whole number >= {least}, got {value!r:.40}")
+    except (OSError, ValueError) as exc:
+        raise ConfigurationError(
+            f"{path} does not hold the run's callback flags ({exc}); give them on the "
+            "command line and delete the file"
+        ) from exc
+    return recorded
 
 
 class _RecordCallbackFlags(Callback):

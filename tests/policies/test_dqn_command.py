@@ -186,10 +186,14 @@ def test_a_resume_keeps_the_runs_callbacks_unless_told_otherwise(tmp_path, capsy
     assert json.loads((out / "callbacks.json").read_text())["eval_every"] == 3
     # a run without the file (started before it was written) resumes on the command's flags
     (out / "callbacks.json").unlink()
+    capsys.readouterr()
     assert main([*resume, "--episodes", "7"]) == 0
+    assert "callbacks.json does not exist" in capsys.readouterr().out
     assert [r["episode"] for r in read_log(out / "eval.csv")] == ["2", "4", "6"]
     assert json.loads((out / "callbacks.json").read_text())["eval_every"] is None
-    for bad in ("{not json", '{"eval_every": 2, "color": 1}', "[1]"):
+    bad_values = ('{"snapshot_every": "5"}', '{"checkpoint_every": 0}', '{"tensorboard": "no"}')
+    bad_values += ('{"eval_every": true}', '{"eval_episodes": null}')
+    for bad in ("{not json", '{"eval_every": 2, "color": 1}', "[1]", *bad_values):
         (out / "callbacks.json").write_text(bad)
         capsys.readouterr()
         assert main([*resume, "--episodes", "8"]) == 2

@@ -50,13 +50,17 @@ def test_each_frame_of_the_agents_episodes_carries_the_demonstrators_action(tmp_
         policy_seed(episode_seed(3, e)[0]) for e in range(3)
     ]
     buf = trainer.buffer
+    # every frame asked, in order, but each episode's last, which starts no transition
+    asked, labels = [], []
+    for _, fs, acts in demo.episodes:
+        asked += [len(labels) + i for i in range(len(fs))]
+        labels += [*acts, -1]
+    assert len(labels) == buf.frames_written < buf.capacity
     frames = [f for _, fs, _ in demo.episodes for f in fs]
-    labels = [a for _, _, acts in demo.episodes for a in acts]
-    assert len(frames) == buf.frames_written < buf.capacity  # every frame asked, in order
-    np.testing.assert_array_equal(buf.frames[: len(frames)], np.stack(frames))
+    np.testing.assert_array_equal(buf.frames[asked], np.stack(frames))
     np.testing.assert_array_equal(buf.expert_actions[: len(labels)], labels)
     assert (buf.expert_actions[len(labels) :] == -1).all()
-    has = (buf.flags[: len(labels)] & 1) != 0
+    has = np.array(labels) >= 0
     # the agent acted on its own (epsilon-greedy), not as labelled
     assert (buf.actions[: len(labels)][has] != np.array(labels)[has]).any()
     log = read_log(tmp_path / "r" / "log.csv")
@@ -77,7 +81,8 @@ def test_labelling_alone_changes_nothing_the_agent_sees_or_does(tmp_path):
     assert a.frames_written == b.frames_written > 0
     for name in ("frames", "actions", "rewards", "flags", "labels"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
-    assert (a.expert_actions == -1).all() and (b.expert_actions[: b.frames_written] >= 0).all()
+    assert (a.expert_actions == -1).all()
+    assert (b.expert_actions[: b.frames_written] == -1).sum() == 3  # the 3 episodes' last frames
 
 
 def test_off_the_demonstrator_is_never_asked_and_the_run_saves_as_before(tmp_path):
@@ -209,8 +214,12 @@ def test_resume_with_labels_continues_exactly(tmp_path):
     run(tmp_path / "full", cfg, callbacks=ck())
     run(tmp_path / "part", cfg.with_overrides(episodes=4), callbacks=ck())
     assert "expert_actions" in load_arrays(next((tmp_path / "part").glob("replay-*.npz")))
-    resumed = Trainer.resume(tmp_path / "part", episodes=6, env_factory=blob_factory)
-    resumed.demonstrator = lambda scenario, env: BlobDemonstrator()
+    resumed = Trainer.resume(
+        tmp_path / "part",
+        episodes=6,
+        env_factory=blob_factory,
+        demonstrator=lambda scenario, env: BlobDemonstrator(),
+    )
     resumed.train(callbacks=ck())
     a, b = read_log(tmp_path / "full" / "log.csv"), read_log(tmp_path / "part" / "log.csv")
     assert tuple(b[0]) == LOG_COLUMNS + DEMO_LOG_COLUMNS + EXPERT_LOG_COLUMNS
@@ -276,4 +285,6 @@ def test_real_env_labels_by_the_default_demonstrator_leave_the_episodes_as_they_
     assert n == a.frames_written > 0
     for name in ("frames", "actions", "rewards", "flags", "labels", "features"):
         np.testing.assert_array_equal(getattr(a, name)[:n], getattr(b, name)[:n])
-    assert ((b.expert_actions[:n] >= 0) & (b.expert_actions[:n] < 6)).all()
+    labels = b.expert_actions[:n]
+    assert (labels == -1).sum() == 2  # the two episodes' last frames start no transition
+    assert ((labels[labels >= 0]) < 6).all()

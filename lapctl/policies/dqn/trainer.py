@@ -330,6 +330,7 @@ class Trainer:
         learning_rate: float | None = None,
         epsilon_end: float | None = None,
         git_commit: str | None = None,
+        demonstrator: DemonstratorFactory | None = None,
     ) -> Trainer:
         """Reload the run in ``out_dir`` from its last checkpoint (the folder locked first).
 
@@ -337,6 +338,9 @@ class Trainer:
         ``scenario``, ``learning_rate`` and ``epsilon_end`` change those fields from
         here on (``None`` keeps them). Log rows after the checkpoint are dropped, as
         is a torn last line (with a :class:`~lapctl.errors.LapctlWarning`).
+        ``demonstrator`` is the run's own, as given to the constructor: the
+        demonstrations are reloaded, but a run with ``expert_label_weight`` asks it
+        again for every state (``None``: the default demonstrator).
 
         Raises:
             CheckpointError: No readable checkpoint, or a log damaged before its
@@ -377,6 +381,7 @@ class Trainer:
             _resuming=True,
             git_commit=git_commit,
             _lock=lock,
+            demonstrator=demonstrator,
         )
         try:
             trainer._restore(state)
@@ -705,7 +710,8 @@ class Trainer:
                 truncated,
                 move_label(info),
                 feature_target(info),
-                self._expert_label(labeller, obs, info),
+                # an episode's last frame starts no transition: it needs no label
+                -1 if terminated or truncated else self._expert_label(labeller, obs, info),
             )
             ep_return += reward
             steps += 1

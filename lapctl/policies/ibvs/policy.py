@@ -311,7 +311,8 @@ class DiscreteIBVSPolicy(_IBVSBase):
     ``|x - x0|, |y - y0| ≤ 0.9``, size in (0.05, 0.25)) shrunk by those margins,
     as predicted by the QP's linearisation ``e + L J Δq`` of that action. When
     the nearest move's prediction leaves the shrunk box, the next nearest that
-    keeps it is taken (when none does: the nearest). This guards the rule's
+    keeps it is taken (when none does: the nearest; with ``n_actions=7`` the
+    hold action is not among the fallbacks). This guards the rule's
     known failure: a large marker near the border, where the nearest move (a
     rotation towards the centre, the lower joint of a tie between clipped
     components) takes the size past its failure bound. ``None`` (the default,
